@@ -1,0 +1,111 @@
+"""Small vector helpers shared by every stage: input coercion, unit vectors, frames, planes.
+
+All functions take and return float64 numpy arrays; lengths are in mm unless stated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .tolerances import TOL
+
+
+def as_vector3(value: object, name: str) -> np.ndarray:
+    """Coerce ``value`` to a finite ``(3,)`` float64 vector or raise ``ValueError`` naming it."""
+    v = np.asarray(value, dtype=np.float64)
+    if v.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} contains NaN or inf: {v.tolist()}")
+    return v
+
+
+def as_unit3(value: object, name: str) -> np.ndarray:
+    """Coerce ``value`` to a finite unit ``(3,)`` vector; a zero vector raises ``ValueError``."""
+    v = as_vector3(value, name)
+    norm = float(np.linalg.norm(v))
+    if norm <= TOL.zero_vector:
+        raise ValueError(f"{name} must be a non-zero direction, got {v.tolist()}")
+    return v / norm
+
+
+def as_points(value: object, name: str, min_points: int = 1) -> np.ndarray:
+    """Coerce ``value`` to a finite ``(n, 3)`` float64 array with ``n >= min_points``."""
+    pts = np.asarray(value, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (n, 3), got {pts.shape}")
+    if len(pts) < min_points:
+        raise ValueError(f"{name} has {len(pts)} points, at least {min_points} are needed")
+    bad = ~np.all(np.isfinite(pts), axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        raise ValueError(f"{name} has NaN or inf in rows {rows[:10].tolist()}")
+    return pts
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """Normalise vectors along the last axis. ``v``: ``(..., 3)``."""
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def orthonormal_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors ``(e1, e2)`` with ``e1 x e2 = normal`` (``normal`` unit, ``(3,)``).
+
+    Deterministic: ``e1`` is the world axis least aligned with ``normal`` (x before y
+    before z on ties), made orthogonal to it.
+    """
+    axis = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    e1 = unit(axis - normal * (axis @ normal))
+    return e1, np.cross(normal, e1)
+
+
+def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """``(3, 3)`` rotation by ``angle`` radians about the unit ``axis`` (right-handed)."""
+    x, y, z = axis
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def sampling_planes(
+    approach: np.ndarray,
+    azimuths_deg: np.ndarray | list[float],
+    tilts_deg: np.ndarray | list[float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sampling planes through a reference point, as in Section 2.2 of the thesis.
+
+    Plane ``i`` contains the approach axis rotated about it by ``azimuths_deg[i]`` (from the
+    first vector of :func:`orthonormal_basis` of the approach), then is tilted by
+    ``tilts_deg[i]`` about its in-plane line perpendicular to the approach.
+
+    Parameters
+    ----------
+    approach : (3,) float
+        Direction in which the probe presses (outside -> inside).
+    azimuths_deg : (m,) float
+        Rotation of each plane about the approach axis, degrees.
+    tilts_deg : (m,) float, optional
+        Tilt of each plane about its tracking direction, degrees (default all 0).
+
+    Returns
+    -------
+    normals : (m, 3) float
+        Unit plane normals.
+    directions : (m, 3) float
+        Unit tracking directions (in-plane, perpendicular to the approach).
+    approaches : (m, 3) float
+        Unit in-plane approach directions (the approach tilted with its plane).
+    """
+    a = as_unit3(approach, "approach")
+    az = np.deg2rad(np.atleast_1d(np.asarray(azimuths_deg, dtype=np.float64)))
+    tilt = np.zeros_like(az) if tilts_deg is None else np.deg2rad(np.asarray(tilts_deg, float))
+    if tilt.shape != az.shape:
+        raise ValueError(f"tilts_deg has {tilt.size} entries but azimuths_deg has {az.size}")
+    e1, e2 = orthonormal_basis(a)
+    normals, directions, approaches = [], [], []
+    for phi, psi in zip(az, np.atleast_1d(tilt)):
+        t = np.cos(phi) * e1 + np.sin(phi) * e2
+        rot = rotation_about(t, psi)
+        normals.append(rot @ np.cross(a, t))
+        directions.append(t)
+        approaches.append(rot @ a)
+    return np.array(normals), np.array(directions), np.array(approaches)
