@@ -1,0 +1,568 @@
+"""Touch sensing (thesis Section 2.2): the :class:`TouchSensor` protocol and a ray-cast sensor.
+
+The probe moves in a sampling plane through the reference point ``p`` and presses along an
+in-plane approach direction; each contact is one point of a :class:`~toolkit.curves.DataCurve`.
+:class:`RaycastSensor` simulates that on a triangle mesh with Open3D's ``RaycastingScene``:
+every curve's rays go to the library in one batched ``cast_rays`` call, in coordinates
+relative to ``p`` (Open3D is float32, and a scan can sit hundreds of mm from its origin), and
+each hit is then re-intersected in float64 with the plane of the triangle it hit.
+
+Sensor effects are modelled only when asked for; each is a small frozen dataclass and
+``None`` means off (see :class:`SensorEffects`). Misses and gaps make curves shorter, never
+NaN; a curve left with fewer than ``min_points`` contacts raises :class:`CurveTooShort`
+naming it (or is flagged in :meth:`RaycastSensor.trace_detailed`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from ._open3d import o3d
+from .curves import DataCurve
+from .geometry import as_unit3, as_vector3, sampling_planes, unit
+from .mesh import Mesh
+
+DEFAULT_MIN_POINTS = 5
+"""Fewest contacts a curve may have (a local quadratic fit needs a few on each side)."""
+
+ARC_OVERSAMPLING = 8
+"""Dense samples per requested spacing used to measure arc length (:class:`SampleSpacing`)."""
+
+TIP_GRID = 24
+"""Coarse samples along each ray when searching the first contact of a round tip."""
+
+TIP_BISECTIONS = 40
+"""Bisection steps refining the tip contact (each halves a bracket of a few tip radii)."""
+
+TIP_MAX_SLOPE_FACTOR = 6.0
+"""The tip search starts ``factor * radius`` before the bare-ray hit (slopes up to ~80 deg)."""
+
+
+class SensingError(RuntimeError):
+    """Touch sensing failed (no surface along the approach, or unusable curves)."""
+
+
+class CurveTooShort(SensingError):
+    """One or more curves have too few contacts; the message names each and why."""
+
+    def __init__(self, results: Sequence["TraceResult"], min_points: int) -> None:
+        self.results = list(results)
+        parts = [
+            f"{r.name}: {r.n_contacts} contacts of {r.n_requested} requested "
+            f"({r.n_misses} missed the mesh, {r.n_gaps} beyond the reach limit), "
+            f"need {min_points}"
+            for r in self.results
+        ]
+        super().__init__("curve too short: " + "; ".join(parts))
+
+
+# ----------------------------------------------------------------------------- requests
+
+
+@dataclass(frozen=True)
+class SamplingPlane:
+    """One sampling plane through the reference point.
+
+    Parameters
+    ----------
+    normal : (3,) float
+        Unit plane normal.
+    approach : (3,) float
+        Unit in-plane direction the probe presses along (outside -> inside).
+    name : str
+        Label of the resulting curve.
+    """
+
+    normal: np.ndarray
+    approach: np.ndarray
+    name: str = "curve"
+
+    def __post_init__(self) -> None:
+        n = as_unit3(self.normal, f"{self.name}: normal")
+        a = as_unit3(self.approach, f"{self.name}: approach")
+        a_in = a - n * (a @ n)
+        if np.linalg.norm(a_in) < 1e-6:
+            raise ValueError(f"{self.name}: approach is perpendicular to the sampling plane")
+        object.__setattr__(self, "normal", n)
+        object.__setattr__(self, "approach", unit(a_in))
+
+    @property
+    def track(self) -> np.ndarray:
+        """Unit tracking direction ``normal x approach`` (in-plane, across the approach)."""
+        return np.cross(self.normal, self.approach)
+
+
+def planes_from_angles(
+    approach: np.ndarray,
+    azimuths_deg: Sequence[float],
+    tilts_deg: Sequence[float] | None = None,
+    prefix: str = "curve",
+) -> list[SamplingPlane]:
+    """Sampling planes from azimuths and tilts (see :func:`toolkit.geometry.sampling_planes`).
+
+    Curve ``i`` is named ``f"{prefix}{i}"``.
+    """
+    normals, _, approaches = sampling_planes(approach, azimuths_deg, tilts_deg)
+    return [SamplingPlane(n, a, f"{prefix}{i}") for i, (n, a) in enumerate(zip(normals, approaches))]
+
+
+# ----------------------------------------------------------------------------- effects
+
+
+def _check(cond: bool, message: str) -> None:
+    if not cond:
+        raise ValueError(message)
+
+
+@dataclass(frozen=True)
+class PositionNoise:
+    """Isotropic Gaussian error of each reported position, ``sigma_mm`` per axis (mm)."""
+
+    sigma_mm: float
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check(np.isfinite(self.sigma_mm) and self.sigma_mm >= 0, f"noise sigma_mm must be >= 0, got {self.sigma_mm!r}")
+
+
+@dataclass(frozen=True)
+class SampleSpacing:
+    """How contacts are spaced along a curve.
+
+    Without this effect samples are uniform along the tracking direction (the projection of
+    the curve onto the line across the approach). With it, ``along="arc"`` spaces them
+    uniformly along the curve's arc length, as a tracker moving at constant speed does, and
+    ``jitter_mm`` adds Gaussian timing jitter to every sample position (mm).
+    """
+
+    along: str = "arc"
+    jitter_mm: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check(self.along in ("arc", "track"), f"spacing along must be 'arc' or 'track', got {self.along!r}")
+        _check(np.isfinite(self.jitter_mm) and self.jitter_mm >= 0, f"spacing jitter_mm must be >= 0, got {self.jitter_mm!r}")
+
+
+@dataclass(frozen=True)
+class ProbeTip:
+    """A round probe tip of ``radius_mm``: its centre traces the offset surface.
+
+    ``recover_contact=True`` reports the true contact point on the surface (what a sensor that
+    knows the contact normal would report); ``False`` reports the tip centre.
+    """
+
+    radius_mm: float
+    recover_contact: bool = False
+
+    def __post_init__(self) -> None:
+        _check(np.isfinite(self.radius_mm) and self.radius_mm > 0, f"tip radius_mm must be > 0, got {self.radius_mm!r}")
+
+
+@dataclass(frozen=True)
+class OutOfPlaneDeviation:
+    """The controller strays from the sampling plane by a Gaussian offset along its normal.
+
+    The contact is real (on the surface) but off the plane. ``sigma_mm`` is the standard
+    deviation; ``correlation_mm`` > 0 smooths the offset along the curve (a drifting controller)
+    with a Gaussian kernel of that width, rescaled to keep ``sigma_mm``.
+    """
+
+    sigma_mm: float
+    correlation_mm: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check(np.isfinite(self.sigma_mm) and self.sigma_mm >= 0, f"deviation sigma_mm must be >= 0, got {self.sigma_mm!r}")
+        _check(np.isfinite(self.correlation_mm) and self.correlation_mm >= 0, f"deviation correlation_mm must be >= 0, got {self.correlation_mm!r}")
+
+
+@dataclass(frozen=True)
+class ReachLimit:
+    """No contact where the surface normal is more than ``max_slope_deg`` from ``-approach``.
+
+    The 4-DOF arm cannot tilt the pin; on steep parts the pin slides off, leaving a gap.
+    """
+
+    max_slope_deg: float
+
+    def __post_init__(self) -> None:
+        _check(0 < self.max_slope_deg <= 90, f"reach max_slope_deg must be in (0, 90], got {self.max_slope_deg!r}")
+
+
+@dataclass(frozen=True)
+class BeamBending:
+    """Residual error of the beam-bending compensation, proportional to the contact force.
+
+    Each contact is reported ``error_mm_per_n * F`` behind the surface (against the approach),
+    with ``F = force_n`` plus Gaussian variation of ``force_sigma_n`` (clipped at 0), newtons.
+    """
+
+    force_n: float
+    error_mm_per_n: float
+    force_sigma_n: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check(np.isfinite(self.force_n) and self.force_n >= 0, f"bending force_n must be >= 0, got {self.force_n!r}")
+        _check(np.isfinite(self.error_mm_per_n), f"bending error_mm_per_n must be finite, got {self.error_mm_per_n!r}")
+        _check(np.isfinite(self.force_sigma_n) and self.force_sigma_n >= 0, f"bending force_sigma_n must be >= 0, got {self.force_sigma_n!r}")
+
+
+@dataclass(frozen=True)
+class SensorEffects:
+    """Which sensor effects to model; ``None`` leaves an effect out (the default: ideal)."""
+
+    noise: PositionNoise | None = None
+    spacing: SampleSpacing | None = None
+    tip: ProbeTip | None = None
+    deviation: OutOfPlaneDeviation | None = None
+    reach: ReachLimit | None = None
+    bending: BeamBending | None = None
+
+
+# ----------------------------------------------------------------------------- protocol
+
+
+@runtime_checkable
+class TouchSensor(Protocol):
+    """Anything that touches a surface: the simulated sensor here, the rig's tracker later.
+
+    All positions in mm, in the sensor's world frame.
+    """
+
+    def snap_to_surface(self, point: np.ndarray, approach: np.ndarray) -> np.ndarray:
+        """The surface point nearest ``point`` ``(3,)`` along the line through it in ``approach``."""
+        ...
+
+    def trace(
+        self,
+        reference: np.ndarray,
+        planes: Sequence[SamplingPlane],
+        half_length_mm: float,
+        spacing_mm: float,
+    ) -> list[DataCurve]:
+        """One data curve per plane through ``reference`` ``(3,)``, over ``+-half_length_mm``
+        along each plane's tracking direction, samples ``spacing_mm`` apart.
+
+        Raises :class:`CurveTooShort` when a curve has too few contacts.
+        """
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class TraceResult:
+    """One traced curve and what happened to its samples.
+
+    Attributes
+    ----------
+    name : str
+    curve : DataCurve or None
+        None when no contact was made at all.
+    n_requested, n_contacts, n_misses, n_gaps : int
+        Samples requested, contacts kept, rays that missed the mesh (or met it from inside),
+        contacts dropped beyond the reach limit.
+    too_short : bool
+        Fewer than ``min_points`` contacts.
+    """
+
+    name: str
+    curve: DataCurve | None
+    n_requested: int
+    n_contacts: int
+    n_misses: int
+    n_gaps: int
+    too_short: bool
+
+
+# ----------------------------------------------------------------------------- sensor
+
+
+@dataclass
+class _Scene:
+    origin: np.ndarray
+    scene: object
+    rel_vertices: np.ndarray
+
+
+class RaycastSensor:
+    """Simulated touch sensor on a triangle mesh (Open3D ``RaycastingScene``).
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The touched object, mm. Faces must be wound outward where the mesh is closed (hits on
+        a triangle's back side count as misses: the ray started inside the object).
+    effects : SensorEffects, optional
+        Sensor effects to model (default none: ideal contacts).
+    standoff_mm : float, optional
+        How far behind each sample the probe starts along the approach, mm (default: the
+        mesh's bounding-box diagonal, so every ray starts outside the object).
+    min_points : int
+        Fewest contacts a curve may have (default :data:`DEFAULT_MIN_POINTS`).
+    nthreads : int
+        Threads for Open3D (0 = all cores).
+
+    Notes
+    -----
+    Construction does not build the ray-casting scene; the first query does, in coordinates
+    relative to its reference point, and rebuilds it when the reference moves.
+    """
+
+    def __init__(
+        self,
+        mesh: Mesh,
+        effects: SensorEffects | None = None,
+        *,
+        standoff_mm: float | None = None,
+        min_points: int = DEFAULT_MIN_POINTS,
+        nthreads: int = 0,
+    ) -> None:
+        if not isinstance(mesh, Mesh):
+            raise ValueError(f"mesh must be a toolkit.mesh.Mesh, got {type(mesh).__name__}")
+        self.mesh = mesh
+        self.effects = effects if effects is not None else SensorEffects()
+        if not isinstance(self.effects, SensorEffects):
+            raise ValueError(f"effects must be a SensorEffects, got {type(effects).__name__}")
+        self.standoff_mm = float(standoff_mm) if standoff_mm is not None else max(mesh.extent, 1.0)
+        if not (np.isfinite(self.standoff_mm) and self.standoff_mm > 0):
+            raise ValueError(f"standoff_mm must be > 0, got {standoff_mm!r}")
+        if int(min_points) < 1:
+            raise ValueError(f"min_points must be >= 1, got {min_points!r}")
+        self.min_points = int(min_points)
+        self.nthreads = int(nthreads)
+        self._scene: _Scene | None = None
+
+    # -- scene -------------------------------------------------------------------------
+
+    def _scene_at(self, origin: np.ndarray) -> _Scene:
+        if self._scene is not None and np.array_equal(self._scene.origin, origin):
+            return self._scene
+        rel = self.mesh.vertices - origin
+        scene = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
+        scene.add_triangles(
+            o3d.core.Tensor(rel.astype(np.float32)),
+            o3d.core.Tensor(self.mesh.faces.astype(np.uint32)),
+        )
+        self._scene = _Scene(origin.copy(), scene, rel)
+        return self._scene
+
+    def _cast(self, sc: _Scene, origins: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Cast rays ``origins (n, 3)`` (relative to the scene origin) along one unit ``direction``.
+
+        Returns ``hit (n,) bool``, points ``(n, 3)`` refined in float64 (garbage where not hit),
+        unit face normals ``(n, 3)`` and face ids ``(n,)``. Back-side hits are not hits.
+        """
+        n = len(origins)
+        rays = np.empty((n, 6), np.float32)
+        rays[:, :3] = origins
+        rays[:, 3:] = direction
+        out = sc.scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+        ids = out["primitive_ids"].numpy().astype(np.int64)
+        hit = ids != np.iinfo(np.uint32).max
+        ids = np.where(hit, ids, 0)
+        tri = sc.rel_vertices[self.mesh.faces[ids]]
+        a = tri[:, 0]
+        fn = np.cross(tri[:, 1] - a, tri[:, 2] - a)
+        denom = fn @ direction
+        ok = hit & (denom < 0)  # front side only: the ray came from outside
+        safe = np.where(ok, denom, -1.0)
+        t = np.einsum("ij,ij->i", a - origins, fn) / safe
+        points = origins + t[:, None] * direction
+        normals = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        return ok, points, normals, ids
+
+    # -- public API --------------------------------------------------------------------
+
+    def snap_to_surface(self, point: np.ndarray, approach: np.ndarray) -> np.ndarray:
+        """Nearest surface point to ``point`` on the line through it along ``approach``.
+
+        Parameters
+        ----------
+        point : (3,) float
+            Near the surface, mm.
+        approach : (3,) float
+            Probe direction (outside -> inside).
+
+        Returns
+        -------
+        (3,) float
+            On the mesh, mm. Raises :class:`SensingError` when the line misses the mesh.
+        """
+        p = as_vector3(point, "point")
+        a = as_unit3(approach, "approach")
+        sc = self._scene_at(p)
+        # Entering hits (front side) along +a from behind, or ahead of p along +a.
+        origins = np.array([-self.standoff_mm * a, np.zeros(3)])
+        ok, pts, _, _ = self._cast(sc, origins, a)
+        candidates = pts[ok]
+        if len(candidates) == 0:
+            raise SensingError(f"no surface along the approach {a.tolist()} through {p.tolist()}")
+        best = candidates[np.argmin(np.linalg.norm(candidates, axis=1))]
+        return p + best
+
+    def trace(
+        self,
+        reference: np.ndarray,
+        planes: Sequence[SamplingPlane],
+        half_length_mm: float,
+        spacing_mm: float,
+    ) -> list[DataCurve]:
+        """Data curves through ``reference``, one per plane (see :class:`TouchSensor`).
+
+        Raises
+        ------
+        CurveTooShort
+            Naming every curve with fewer than ``min_points`` contacts.
+        """
+        results = self.trace_detailed(reference, planes, half_length_mm, spacing_mm)
+        short = [r for r in results if r.too_short]
+        if short:
+            raise CurveTooShort(short, self.min_points)
+        return [r.curve for r in results]  # type: ignore[misc]
+
+    def trace_detailed(
+        self,
+        reference: np.ndarray,
+        planes: Sequence[SamplingPlane],
+        half_length_mm: float,
+        spacing_mm: float,
+    ) -> list[TraceResult]:
+        """Like :meth:`trace` but never raises for short curves: returns a :class:`TraceResult` each.
+
+        Parameters
+        ----------
+        reference : (3,) float
+            Reference point ``p``, mm (on or near the surface).
+        planes : sequence of SamplingPlane
+            Sampling planes through ``p``.
+        half_length_mm : float
+            Samples cover ``[-half_length_mm, half_length_mm]`` along each tracking direction
+            (along the arc with ``SampleSpacing(along="arc")``).
+        spacing_mm : float
+            Distance between consecutive samples, mm.
+        """
+        p = as_vector3(reference, "reference")
+        half = float(half_length_mm)
+        step = float(spacing_mm)
+        if not (np.isfinite(half) and half > 0):
+            raise ValueError(f"half_length_mm must be > 0, got {half_length_mm!r}")
+        if not (np.isfinite(step) and 0 < step <= half):
+            raise ValueError(f"spacing_mm must be in (0, half_length_mm], got {spacing_mm!r}")
+        planes = list(planes)
+        if not planes or not all(isinstance(pl, SamplingPlane) for pl in planes):
+            raise ValueError("planes must be a non-empty sequence of SamplingPlane")
+        sc = self._scene_at(p)
+        return [self._trace_one(sc, i, pl, half, step) for i, pl in enumerate(planes)]
+
+    # -- one curve ---------------------------------------------------------------------
+
+    def _rng(self, seed: int, index: int, salt: int) -> np.random.Generator:
+        return np.random.default_rng([int(seed), index, salt])
+
+    def _positions(self, sc: _Scene, index: int, plane: SamplingPlane, half: float, step: float) -> np.ndarray:
+        """Track coordinates ``u (k,)`` of the samples, mm, ordered."""
+        k = int(np.floor(half / step + 1e-9))
+        u = step * np.arange(-k, k + 1, dtype=np.float64)
+        spacing = self.effects.spacing
+        if spacing is None:
+            return u
+        if spacing.along == "arc":
+            dense_u = np.linspace(-half, half, 2 * k * ARC_OVERSAMPLING + 1)
+            origins = dense_u[:, None] * plane.track - self.standoff_mm * plane.approach
+            ok, pts, _, _ = self._cast(sc, origins, plane.approach)
+            if np.count_nonzero(ok) >= 2:
+                du, dp = dense_u[ok], pts[ok]
+                arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dp, axis=0), axis=1))])
+                arc -= np.interp(0.0, du, arc)  # arc length measured from the reference
+                targets = step * np.arange(-int(np.ceil(-arc[0] / step)), int(np.floor(arc[-1] / step)) + 1)
+                targets = targets[(targets >= -half) & (targets <= half)]
+                u = np.interp(targets, arc, du)
+        if spacing.jitter_mm > 0:
+            u = np.sort(u + self._rng(spacing.seed, index, 1).normal(0.0, spacing.jitter_mm, len(u)))
+        return u
+
+    def _trace_one(self, sc: _Scene, index: int, plane: SamplingPlane, half: float, step: float) -> TraceResult:
+        fx = self.effects
+        a, n, t = plane.approach, plane.normal, plane.track
+        u = self._positions(sc, index, plane, half, step)
+        offset = np.zeros(len(u))
+        if fx.deviation is not None and fx.deviation.sigma_mm > 0:
+            offset = self._rng(fx.deviation.seed, index, 2).normal(0.0, 1.0, len(u))
+            if fx.deviation.correlation_mm > 0 and len(u) > 1:
+                from scipy.ndimage import gaussian_filter1d
+
+                offset = gaussian_filter1d(offset, fx.deviation.correlation_mm / step, mode="nearest")
+                offset /= max(float(np.std(offset)), 1e-300)
+            offset = offset * fx.deviation.sigma_mm
+        starts = u[:, None] * t + offset[:, None] * n
+        origins = starts - self.standoff_mm * a
+        ok, pts, normals, _ = self._cast(sc, origins, a)
+        n_requested = len(u)
+        n_misses = int(np.count_nonzero(~ok))
+        origins, pts, normals = origins[ok], pts[ok], normals[ok]
+
+        if fx.tip is not None and len(pts):
+            centres, contacts = self._tip_contacts(sc, origins, pts, a, fx.tip.radius_mm)
+            normals = unit(centres - contacts)
+            pts = contacts if fx.tip.recover_contact else centres
+
+        n_gaps = 0
+        if fx.reach is not None and len(pts):
+            reachable = normals @ (-a) >= np.cos(np.deg2rad(fx.reach.max_slope_deg))
+            n_gaps = int(np.count_nonzero(~reachable))
+            pts = pts[reachable]
+
+        if fx.bending is not None and len(pts):
+            b = fx.bending
+            force = np.full(len(pts), b.force_n)
+            if b.force_sigma_n > 0:
+                force = np.maximum(force + self._rng(b.seed, index, 3).normal(0.0, b.force_sigma_n, len(pts)), 0.0)
+            pts = pts - (b.error_mm_per_n * force)[:, None] * a
+
+        if fx.noise is not None and fx.noise.sigma_mm > 0 and len(pts):
+            pts = pts + self._rng(fx.noise.seed, index, 4).normal(0.0, fx.noise.sigma_mm, pts.shape)
+
+        world = pts + sc.origin
+        curve = DataCurve(world, n, a, name=plane.name) if len(world) else None
+        return TraceResult(
+            name=plane.name,
+            curve=curve,
+            n_requested=n_requested,
+            n_contacts=len(world),
+            n_misses=n_misses,
+            n_gaps=n_gaps,
+            too_short=len(world) < self.min_points,
+        )
+
+    def _tip_contacts(
+        self, sc: _Scene, origins: np.ndarray, hits: np.ndarray, a: np.ndarray, radius: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Tip centres and contact points (both ``(k, 3)``, scene coordinates) of a ball of
+        ``radius`` moving from each origin along ``a`` until it first touches the mesh."""
+        t_hit = (hits - origins) @ a
+        span = TIP_MAX_SLOPE_FACTOR * radius
+
+        def dist(t: np.ndarray) -> np.ndarray:
+            q = (origins[:, None, :] + t[..., None] * a).reshape(-1, 3).astype(np.float32)
+            d = sc.scene.compute_distance(o3d.core.Tensor(q), nthreads=self.nthreads).numpy()
+            return d.astype(np.float64).reshape(t.shape)
+
+        lo = np.maximum(t_hit - span, 0.0)
+        grid = lo[:, None] + (t_hit - lo)[:, None] * np.linspace(0.0, 1.0, TIP_GRID)[None, :]
+        touching = dist(grid) <= radius
+        first = np.argmax(touching, axis=1)  # the bare-ray hit (last column) always touches
+        hi = grid[np.arange(len(grid)), first]
+        lo = grid[np.arange(len(grid)), np.maximum(first - 1, 0)]
+        for _ in range(TIP_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            inside = dist(mid[:, None])[:, 0] <= radius
+            hi = np.where(inside, mid, hi)
+            lo = np.where(inside, lo, mid)
+        centres = origins + hi[:, None] * a
+        closest = sc.scene.compute_closest_points(o3d.core.Tensor(centres.astype(np.float32)), nthreads=self.nthreads)
+        contacts = closest["points"].numpy().astype(np.float64)
+        return centres, contacts
