@@ -1,0 +1,547 @@
+"""Device emulators backed by a simulated world, on real OS transports.
+
+* :class:`AdeptEmulator`: the V+ line protocol on a loopback TCP socket (threaded).
+* :class:`JoystickEmulator`: the joystick frame protocol on a pseudo-terminal
+  (``os.openpty``): a real serial device that pyserial opens by its path.
+* :class:`BarrettEmulator`: the BH8 supervisory command set on another pseudo-terminal.
+
+All three share one :class:`SimulatedRig`: the Adept emulator moves its flange pose, the
+joystick emulator reports the force of the pin pressing into :attr:`SimulatedRig.world`
+(``force = stiffness * penetration``, with the beam deflecting under it), the Barrett emulator
+keeps finger positions. Faults are switched on through attributes (``mute``, ``drop_on_move``,
+``corrupt_next``, ...) and each emulator sets :class:`threading.Event` flags when a fault fires,
+so tests wait on events rather than sleeping. Every emulator stops cleanly
+(:meth:`stop`, or a ``with`` block).
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import threading
+import tty
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .adept import PROTOCOL_NAME, PROTOCOL_VERSION, Pose, Workspace
+from .framing import (
+    BH8_PROMPT,
+    JS_RAW_MAX,
+    FrameError,
+    LineFramer,
+    encode_joystick_frame,
+    format_adept_reply,
+    parse_adept_command,
+)
+from .joystick import JoystickCalibration, SensorMount
+from .world import World
+
+# Adept error codes (docs/adept-protocol.md)
+E_WORKSPACE, E_SPEED, E_SYNTAX, E_ARGS, E_STOPPED = 10, 11, 20, 21, 30
+
+
+@dataclass
+class SimulatedRig:
+    """Shared state of the emulated cell.
+
+    Attributes
+    ----------
+    world : World
+        What the pin presses into.
+    mount : SensorMount
+        Pin and joystick geometry (the same as the host's unless testing calibration errors).
+    calibration : JoystickCalibration
+        How the emulated converter turns force into counts.
+    stiffness_n_per_mm : float
+        Contact stiffness of the object, N/mm: ``force = stiffness * penetration``.
+    pose : Pose
+        Current flange pose.
+    noise_n : float
+        Standard deviation of Gaussian force noise per axis, N.
+    seed : int
+        Seed of the noise generator.
+    """
+
+    world: World
+    mount: SensorMount = field(default_factory=SensorMount)
+    calibration: JoystickCalibration = field(default_factory=JoystickCalibration)
+    stiffness_n_per_mm: float = 20.0
+    pose: Pose = field(default_factory=lambda: Pose(300.0, 0.0, 150.0, 0.0))
+    noise_n: float = 0.0
+    seed: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+
+    def set_pose(self, pose: Pose) -> None:
+        with self.lock:
+            self.pose = pose
+
+    def get_pose(self) -> Pose:
+        with self.lock:
+            return self.pose
+
+    def contact(self) -> tuple[np.ndarray, np.ndarray]:
+        """Force on the pin and its deflected tip at the current pose.
+
+        The beam deflects by ``C * A^T A f`` (``A`` the sensing axes, ``C`` the compliance)
+        and the object pushes back with ``f = k * depth(tip) * n``; the equilibrium is solved
+        by linearising the depth along ``n`` and correcting twice.
+
+        Returns
+        -------
+        force_axes : (2,) float
+            Force along the two sensing axes, N (noise-free).
+        tip : (3,) float
+            Deflected pin tip, mm.
+        """
+        pose = self.get_pose()
+        a = self.mount.axes_world(pose)
+        c, k = self.mount.compliance_mm_per_n, self.stiffness_n_per_mm
+        x0 = self.mount.tip_at_rest(pose)
+        d, n = self.world.penetration(x0[None])
+        depth, nrm = float(d[0]), n[0]
+        if depth <= 0.0:
+            return np.zeros(2), x0
+        an = a @ nrm
+        gain = 1.0 + c * k * float(an @ an)
+        s = depth / gain  # equilibrium depth, linearised
+        for _ in range(2):
+            x = x0 + c * k * s * (a.T @ an)
+            d, n = self.world.penetration(x[None])
+            resid = float(d[0]) - s
+            nrm = n[0]
+            an = a @ nrm
+            s = max(s + resid / (1.0 + c * k * float(an @ an)), 0.0)
+        f_axes = k * s * an
+        return f_axes, x0 + c * (a.T @ f_axes)
+
+    def noisy_raw(self, saturate: bool = False) -> tuple[int, int]:
+        """Converter counts of the current force, with noise; rails when ``saturate``."""
+        if saturate:
+            return (JS_RAW_MAX, self.calibration.to_raw(np.zeros(2))[1])
+        f, _ = self.contact()
+        if self.noise_n > 0:
+            with self.lock:
+                f = f + self._rng.normal(0.0, self.noise_n, 2)
+        return self.calibration.to_raw(f)
+
+
+class _Threaded:
+    """Start/stop plumbing shared by the emulators."""
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.started = threading.Event()
+        self.error: BaseException | None = None
+
+    def _run(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _guarded(self) -> None:
+        try:
+            self._run()
+        except BaseException as exc:  # kept for the test or CLI to report
+            self.error = exc
+
+    def start(self):
+        if self._thread is not None:
+            raise RuntimeError(f"{type(self).__name__} already started")
+        self._open()
+        self._thread = threading.Thread(target=self._guarded, name=type(self).__name__, daemon=True)
+        self._thread.start()
+        self.started.set()
+        return self
+
+    def _open(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _close(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop serving and release the socket / pseudo-terminal (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        self._close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class AdeptEmulator(_Threaded):
+    """The V+ server of ``docs/adept-protocol.md`` on ``tcp://127.0.0.1:<port>``.
+
+    Moves complete instantly (or after ``distance * seconds_per_mm``), then the reply gives
+    the reached pose. The controller side checks its own ``workspace`` too, as V+ would.
+
+    Fault switches (attributes, settable while running):
+
+    ``drop_on_move`` : int or None
+        Close the connection, without replying, on receiving that many-th MOVE (1-based).
+    ``mute_after`` : int or None
+        After answering that many commands, read but never answer again.
+
+    Events: ``dropped`` and ``muted`` are set when those faults fire; ``client_gone`` when a
+    client connection ends.
+    """
+
+    def __init__(self, rig: SimulatedRig, host: str = "127.0.0.1", port: int = 0,
+                 workspace: Workspace | None = None, seconds_per_mm: float = 0.0) -> None:
+        super().__init__()
+        if host not in ("127.0.0.1", "localhost", "::1"):
+            raise ValueError(f"the emulator serves loopback only, got host {host!r}")
+        self.rig = rig
+        self.host, self.port = host, int(port)
+        self.workspace = workspace or Workspace()
+        self.seconds_per_mm = float(seconds_per_mm)
+        self.drop_on_move: int | None = None
+        self.mute_after: int | None = None
+        self.dropped = threading.Event()
+        self.muted = threading.Event()
+        self.client_gone = threading.Event()
+        self.moves = 0
+        self.answered = 0
+        self.state = "IDLE"
+        self.last_code = 0
+        self.received: list[str] = []
+        self._server: socket.socket | None = None
+
+    @property
+    def url(self) -> str:
+        return f"tcp://{self.host}:{self.port}"
+
+    def _open(self) -> None:
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((self.host, self.port))
+        srv.listen(1)
+        srv.settimeout(0.05)
+        self.port = srv.getsockname()[1]
+        self._server = srv
+
+    def _close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+            self._server = None
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._server.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            self.client_gone.clear()
+            try:
+                self._serve(conn)
+            finally:
+                conn.close()
+                self.client_gone.set()
+
+    def _serve(self, conn: socket.socket) -> None:
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.settimeout(0.05)
+        framer = LineFramer(max_line=256)
+        while not self._stop.is_set():
+            try:
+                data = conn.recv(4096)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            for line in framer.feed(data):
+                if not line.strip():
+                    continue
+                self.received.append(line.decode("ascii", "replace"))
+                if self.mute_after is not None and self.answered >= self.mute_after:
+                    self.muted.set()
+                    continue
+                reply = self._handle(line)
+                if reply is None:  # dropped
+                    return
+                conn.sendall(reply)
+                self.answered += 1
+
+    def _handle(self, line: bytes) -> bytes | None:
+        try:
+            cmd = parse_adept_command(line)
+        except FrameError as exc:
+            seq = line.split(b" ", 1)[0]
+            seq_i = int(seq) if seq.isdigit() else 0
+            self.last_code = E_SYNTAX
+            return format_adept_reply(seq_i, False, code=E_SYNTAX, message=str(exc))
+        seq, verb, args = cmd.seq, cmd.verb, cmd.args
+        if verb == "HELLO":
+            return format_adept_reply(seq, True, (PROTOCOL_NAME, str(PROTOCOL_VERSION)))
+        if verb == "WHERE":
+            return format_adept_reply(seq, True, self.rig.get_pose().fields())
+        if verb == "STATUS":
+            return format_adept_reply(seq, True, (self.state, str(self.last_code)))
+        if verb == "STOP":
+            self.state = "STOPPED"
+            return format_adept_reply(seq, True)
+        if verb == "RESET":
+            self.state, self.last_code = "IDLE", 0
+            return format_adept_reply(seq, True)
+        # MOVE x y z yaw speed
+        self.moves += 1
+        if self.drop_on_move is not None and self.moves >= self.drop_on_move:
+            self.dropped.set()
+            return None
+        if len(args) != 5:
+            self.last_code = E_ARGS
+            return format_adept_reply(seq, False, code=E_ARGS, message="MOVE needs x y z yaw speed")
+        if self.state == "STOPPED":
+            self.last_code = E_STOPPED
+            return format_adept_reply(seq, False, code=E_STOPPED, message="stopped; send RESET")
+        target, speed = Pose(*args[:4]), args[4]
+        why = self.workspace.violation(target, speed)
+        if why is not None:
+            code = E_SPEED if why.startswith("speed") else E_WORKSPACE
+            self.last_code = code
+            return format_adept_reply(seq, False, code=code, message=why)
+        if self.seconds_per_mm > 0:
+            dist = float(np.linalg.norm(target.position - self.rig.get_pose().position))
+            self.state = "MOVING"
+            self._stop.wait(dist * self.seconds_per_mm)
+        self.rig.set_pose(target)
+        self.state = "IDLE"
+        return format_adept_reply(seq, True, target.fields())
+
+
+class _PtyEmulator(_Threaded):
+    """A pseudo-terminal whose slave side is the emulated device's serial port."""
+
+    terminator = b"\n"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.device = ""
+
+    @property
+    def url(self) -> str:
+        """The serial device path for the host driver (e.g. ``/dev/pts/4``)."""
+        return self.device
+
+    def _open(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no line editing: a plain byte pipe like a UART
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        self.device = os.ttyname(slave)
+
+    def _close(self) -> None:
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._master = self._slave = None
+
+    def hang_up(self) -> None:
+        """Close the pseudo-terminal now, as if the device were unplugged."""
+        self._stop.set()
+        self._close()
+
+    def _send(self, data: bytes) -> None:
+        try:
+            os.write(self._master, data)
+        except (BlockingIOError, OSError):
+            pass  # nobody reading and the buffer is full: a real UART would drop too
+
+    def _run(self) -> None:
+        buf = bytearray()
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([self._master], [], [], 0.05)
+                if not ready:
+                    continue
+                data = os.read(self._master, 4096)
+            except (OSError, TypeError, ValueError):
+                return
+            if not data:
+                continue
+            buf += data
+            while True:
+                i = buf.find(self.terminator)
+                if i < 0:
+                    break
+                line = bytes(buf[:i]).strip()
+                del buf[: i + 1]
+                self._request(line)
+            if len(buf) > 1024:
+                buf.clear()
+
+    def _request(self, line: bytes) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+
+class JoystickEmulator(_PtyEmulator):
+    """The joystick's converter board on a pseudo-terminal.
+
+    Answers each ``R`` line with one frame of the force at the rig's current pose.
+
+    Fault switches: ``mute`` (ignore requests), ``garbage`` (bytes sent before every frame),
+    ``corrupt_next`` (that many frames with a wrong checksum), ``split`` (send each frame in
+    two writes), ``oversized_next`` (that many over-long junk lines first), ``saturate``
+    (report a converter rail). ``faults_fired`` is set when any fault first acts.
+    """
+
+    def __init__(self, rig: SimulatedRig) -> None:
+        super().__init__()
+        self.rig = rig
+        self.mute = False
+        self.garbage = b""
+        self.corrupt_next = 0
+        self.split = False
+        self.oversized_next = 0
+        self.saturate = False
+        self.requests = 0
+        self.frames_sent = 0
+        self.faults_fired = threading.Event()
+        self._seq = 0
+
+    def _request(self, line: bytes) -> None:
+        if line != b"R":
+            return
+        self.requests += 1
+        if self.mute:
+            self.faults_fired.set()
+            return
+        out = bytearray()
+        if self.oversized_next > 0:
+            self.oversized_next -= 1
+            out += b"#" * 300 + b"\r\n"
+            self.faults_fired.set()
+        if self.garbage:
+            out += self.garbage
+            self.faults_fired.set()
+        corrupt = self.corrupt_next > 0
+        if corrupt:
+            self.corrupt_next -= 1
+            self.faults_fired.set()
+        if self.saturate:
+            self.faults_fired.set()
+        raw = self.rig.noisy_raw(saturate=self.saturate)
+        out += encode_joystick_frame(self._seq, raw[0], raw[1], corrupt=corrupt)
+        self._seq = (self._seq + 1) % 65536
+        self.frames_sent += 1
+        if self.split:
+            half = len(out) // 2
+            self._send(bytes(out[:half]))
+            self._send(bytes(out[half:]))
+        else:
+            self._send(bytes(out))
+
+
+# BH8 assumptions (see toolkit/rig/barrett.py): encoder ranges of the BH8-262.
+BH8_FINGER_MAX = 17800
+BH8_SPREAD_MAX = 3150
+BH8_MOTORS = ("1", "2", "3", "S")
+
+
+class BarrettEmulator(_PtyEmulator):
+    """A BH8-262 hand in supervisory mode on a pseudo-terminal.
+
+    Commands are lines ended by ``\\r``; every answer ends with the prompt ``"=> "``. Motor
+    commands take an optional prefix of motors (``1``, ``2``, ``3``, ``S``, ``G`` = 1-3; none
+    = all). Implemented: ``HI``, ``HOME``, ``C``, ``O``, ``M [pos]``, ``IC [step]``,
+    ``IO [step]``, ``T``, ``FGET <prop>``, ``FSET <prop> <value>``, ``RESET``. Errors are
+    answered ``ERR <code> <text>`` (an assumption; see the driver).
+    """
+
+    terminator = b"\r"
+
+    def __init__(self, echo: bool = False) -> None:
+        super().__init__()
+        self.echo = echo
+        self.initialized = False
+        self.props: dict[str, dict[str, int]] = {
+            m: {"P": 0, "DP": 4000 if m != "S" else 1575, "DS": 2000 if m != "S" else 400,
+                "MCV": 100, "MOV": 100} for m in BH8_MOTORS}
+        self.commands: list[str] = []
+
+    def _open(self) -> None:
+        super()._open()
+        self._send(b"\r\nBarrett Technology BH8-262 (emulated)\r\n" + BH8_PROMPT)
+
+    @staticmethod
+    def _limit(m: str) -> int:
+        return BH8_SPREAD_MAX if m == "S" else BH8_FINGER_MAX
+
+    def _request(self, line: bytes) -> None:
+        text = line.decode("ascii", "replace").strip().upper()
+        self.commands.append(text)
+        body = self._execute(text) if text else ""
+        out = (text + "\r\n" if self.echo else "") + (body + "\r\n" if body else "")
+        self._send(out.encode() + BH8_PROMPT)
+
+    def _execute(self, text: str) -> str:
+        i = 0
+        while i < len(text) and text[i] in "123SG":
+            i += 1
+        prefix, rest = text[:i], text[i:].split()
+        if not rest:
+            return "ERR 1 no command"
+        motors = sorted({m for c in prefix for m in (("1", "2", "3") if c == "G" else (c,))},
+                        key=BH8_MOTORS.index) or list(BH8_MOTORS)
+        cmd, args = rest[0], rest[1:]
+        if cmd == "RESET":
+            self.initialized = False
+            return ""
+        if cmd == "HI":
+            self.initialized = True
+            for m in motors:
+                self.props[m]["P"] = 0
+            return ""
+        if cmd == "FGET":
+            if len(args) != 1 or args[0] not in self.props["1"]:
+                return "ERR 3 unknown property"
+            return " ".join(str(self.props[m][args[0]]) for m in motors)
+        if cmd == "FSET":
+            if len(args) != 2 or args[0] not in self.props["1"]:
+                return "ERR 3 unknown property"
+            try:
+                v = int(args[1])
+            except ValueError:
+                return "ERR 4 bad value"
+            for m in motors:
+                self.props[m][args[0]] = v
+            return ""
+        if cmd not in ("HOME", "C", "O", "M", "IC", "IO", "T"):
+            return f"ERR 2 unknown command {cmd}"
+        if not self.initialized:
+            return "ERR 5 hand not initialized (send HI)"
+        try:
+            val = int(args[0]) if args else None
+        except ValueError:
+            return "ERR 4 bad value"
+        for m in motors:
+            p = self.props[m]
+            top = self._limit(m)
+            if cmd in ("HOME", "O"):
+                p["P"] = 0
+            elif cmd == "C":
+                p["P"] = top
+            elif cmd == "M":
+                p["P"] = int(np.clip(p["DP"] if val is None else val, 0, top))
+            elif cmd == "IC":
+                p["P"] = int(np.clip(p["P"] + (p["DS"] if val is None else val), 0, top))
+            elif cmd == "IO":
+                p["P"] = int(np.clip(p["P"] - (p["DS"] if val is None else val), 0, top))
+        return ""

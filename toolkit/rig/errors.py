@@ -1,0 +1,63 @@
+"""Exception hierarchy of the rig layer.
+
+Every failure of a transport, a device or the tracker is a :class:`RigError`, so callers can
+catch one type and still tell the cases apart::
+
+    RigError
+    +-- ConnectionLost      the link went away (socket closed, serial device vanished)
+    +-- RigTimeout          no (complete) answer within the deadline
+    +-- ProtocolError       bytes that do not parse, a wrong sequence number, ...
+    |   +-- CommandRejected the device understood the command and refused it (its error code)
+    +-- SafetyStop          the host stopped motion on purpose
+        +-- LimitViolation  a command outside the workspace or speed limits, never sent
+        +-- ForceLimit      contact force above the safety limit, or sensor saturation
+"""
+
+from __future__ import annotations
+
+
+class RigError(Exception):
+    """Base class of every rig failure."""
+
+
+class ConnectionLost(RigError):
+    """The transport was closed by the other end, or the device disappeared."""
+
+
+class RigTimeout(RigError):
+    """A read did not complete before its deadline."""
+
+
+class ProtocolError(RigError):
+    """Received bytes that do not follow the protocol."""
+
+
+class CommandRejected(ProtocolError):
+    """The device answered a command with an error.
+
+    Attributes
+    ----------
+    code : int
+        The device's error code (see ``docs/adept-protocol.md`` for the Adept codes).
+    device_message : str
+        The device's own text.
+    """
+
+    def __init__(self, code: int, device_message: str, command: str = "") -> None:
+        self.code = int(code)
+        self.device_message = device_message
+        self.command = command
+        where = f" to {command!r}" if command else ""
+        super().__init__(f"device error {self.code}{where}: {device_message}")
+
+
+class SafetyStop(RigError):
+    """Motion was stopped (or refused) by the host for safety."""
+
+
+class LimitViolation(SafetyStop):
+    """A commanded pose or speed lies outside the configured limits; nothing was sent."""
+
+
+class ForceLimit(SafetyStop):
+    """The contact force exceeded the safety limit, or the force sensor saturated."""

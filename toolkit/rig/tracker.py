@@ -1,0 +1,588 @@
+"""Planar contour tracking on the rig (thesis Section 2.2, Figure 4.2).
+
+Each control step: estimate the tangent from recent contacts, compute the target (a step
+along the tangent plus a PI force correction along the in-plane normal), keep it in the
+sampling plane, move, read the force, locate the contact, repeat. A curve through ``p`` is
+tracked in two halves from ``p`` (``+t`` then ``-t``), lifting off in between.
+
+The tracker has the same interface as the simulated sensor (:class:`toolkit.sensing.TouchSensor`:
+``snap_to_surface`` and ``trace``), plus :meth:`ContourTracker.sense` for one curve and
+:meth:`ContourTracker.track_curve`, which never raises for rig faults and says why it stopped.
+
+Stops: the requested length (``"length"``), loss of contact (``"contact_lost"``), no contact
+on approach (``"no_contact"``), force above the limit (``"force_limit"``) or sensor saturation
+(``"saturation"``) -- both retract first, then STOP -- and any rig error (``"error"``: timeout,
+connection lost, protocol error, refused command), after a best-effort retract and STOP.
+Contacts go to an optional JSON-lines log as they are captured (:class:`ContactLog`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from ..curves import DataCurve
+from ..geometry import as_unit3, as_vector3, unit
+from .adept import Pose
+from .errors import ForceLimit, RigError, SafetyStop
+from .joystick import ForceReading, SensorMount
+
+STOP_LENGTH = "length"
+STOP_CONTACT_LOST = "contact_lost"
+STOP_NO_CONTACT = "no_contact"
+STOP_FORCE_LIMIT = "force_limit"
+STOP_SATURATION = "saturation"
+STOP_ERROR = "error"
+STOP_MAX_STEPS = "max_steps"
+SAFETY_REASONS = (STOP_FORCE_LIMIT, STOP_SATURATION)
+COMPLETE_REASONS = (STOP_LENGTH,)
+
+
+class Robot(Protocol):
+    """What the tracker needs from the arm (:class:`~toolkit.rig.adept.AdeptCobra`)."""
+
+    last_pose: Pose | None
+
+    def where(self) -> Pose: ...
+    def move_to(self, pose: Pose, speed_mm_s: float) -> Pose: ...
+    def stop(self) -> None: ...
+
+
+class ForceSensor(Protocol):
+    """What the tracker needs from the sensor (:class:`~toolkit.rig.joystick.JoystickSensor`)."""
+
+    def read(self) -> ForceReading: ...
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Control parameters. Forces in N, lengths in mm, speeds in mm/s.
+
+    Attributes
+    ----------
+    force_n : float
+        Contact force to hold along the in-plane normal.
+    contact_threshold_n : float
+        In-plane force above which the pin is in contact (contacts are recorded).
+    lost_threshold_n : float
+        In-plane force below which a step counts as out of contact.
+    lost_steps : int
+        Consecutive out-of-contact steps that end a curve (``"contact_lost"``).
+    force_limit_n : float
+        Safety limit: retract and stop above it.
+    kp_mm_per_n, ki_mm_per_n : float
+        PI gains of the normal correction per step (``ki`` per step of accumulated error).
+    max_correction_mm : float
+        Largest normal correction in one step.
+    speed_mm_s, approach_speed_mm_s : float
+        Commanded speed while tracking / approaching and retracting.
+    standoff_mm : float
+        Start of each approach, outside the surface along the approach.
+    approach_step_mm : float
+        Step of the guarded approach.
+    max_approach_mm : float
+        Approach travel after which there is no contact (``"no_contact"``).
+    retract_mm : float
+        Retraction along the outward normal after a safety stop.
+    tangent_window : int
+        Recent contacts used for the tangent estimate.
+    settle_tolerance_n, settle_steps, max_settle_steps : float, int, int
+        After each approach the tracker holds still under force control until the force is
+        within ``settle_tolerance_n`` of ``force_n`` for ``settle_steps`` steps (at most
+        ``max_settle_steps``); only then does it advance and record contacts, so the first
+        contacts near ``p`` are not taken at a lower force (a dent in the curve at ``p``).
+    min_points : int
+        Fewest contacts a curve may have in :meth:`ContourTracker.trace`.
+    max_steps_factor : float
+        Steps allowed per half curve, as a multiple of ``half_length / spacing``.
+    """
+
+    force_n: float = 1.0
+    contact_threshold_n: float = 0.3
+    lost_threshold_n: float = 0.15
+    lost_steps: int = 3
+    force_limit_n: float = 3.5
+    kp_mm_per_n: float = 0.04
+    ki_mm_per_n: float = 0.008
+    max_correction_mm: float = 0.3
+    speed_mm_s: float = 20.0
+    approach_speed_mm_s: float = 5.0
+    standoff_mm: float = 2.0
+    approach_step_mm: float = 0.05
+    max_approach_mm: float = 6.0
+    retract_mm: float = 3.0
+    tangent_window: int = 6
+    settle_tolerance_n: float = 0.05
+    settle_steps: int = 2
+    max_settle_steps: int = 40
+    min_points: int = 5
+    max_steps_factor: float = 3.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.lost_threshold_n <= self.contact_threshold_n < self.force_n < self.force_limit_n:
+            raise ValueError("need 0 < lost_threshold_n <= contact_threshold_n < force_n < force_limit_n, "
+                             f"got {self.lost_threshold_n}, {self.contact_threshold_n}, "
+                             f"{self.force_n}, {self.force_limit_n}")
+
+
+@dataclass(frozen=True, eq=False)
+class TrackResult:
+    """One tracked curve and how it ended.
+
+    Attributes
+    ----------
+    name : str
+    curve : DataCurve or None
+        The contacts captured (ordered along the curve), ``None`` when there are none.
+    stop_reason : str
+        Why tracking ended (module docstring); ``complete`` is ``stop_reason == "length"``.
+    error : RigError or None
+        The fault behind ``"error"``/safety stops.
+    forces_n : (n,) float
+        In-plane force magnitude at each contact, N.
+    force_errors_n : (n,) float
+        ``force_n`` minus the normal force at each contact after the first ``settle`` steps, N.
+    steps : int
+        Control steps executed.
+    retracted : bool
+        A retraction was performed after a safety stop or error.
+    """
+
+    name: str
+    curve: DataCurve | None
+    stop_reason: str
+    error: RigError | None
+    forces_n: np.ndarray
+    force_errors_n: np.ndarray
+    steps: int
+    retracted: bool = False
+
+    @property
+    def complete(self) -> bool:
+        return self.stop_reason in COMPLETE_REASONS
+
+    @property
+    def safety_stop(self) -> bool:
+        return self.stop_reason in SAFETY_REASONS
+
+    @property
+    def n_contacts(self) -> int:
+        return 0 if self.curve is None else len(self.curve)
+
+
+class TrackingAborted(RigError):
+    """Tracking ended early for a fault or safety stop; ``results`` keeps everything captured."""
+
+    def __init__(self, results: Sequence[TrackResult]) -> None:
+        self.results = list(results)
+        bad = [r for r in self.results if not r.complete]
+        parts = [f"{r.name}: {r.stop_reason} after {r.n_contacts} contacts"
+                 + (f" ({r.error})" if r.error else "") for r in bad]
+        super().__init__("tracking aborted: " + "; ".join(parts))
+
+
+class ContactLog:
+    """Append-only JSON-lines record of contacts, flushed per line so nothing is lost.
+
+    Records: ``{"type": "curve", "name", "reference", "plane_normal", "approach"}``, then
+    ``{"type": "contact", "curve", "half", "i", "point_mm", "force_n", "flange"}`` per
+    contact, then ``{"type": "end", "curve", "reason", "error"}``. ``half`` is ``+1`` or
+    ``-1`` (the direction along the tracking direction from ``p``). Read back with
+    :func:`load_contact_log`.
+    """
+
+    def __init__(self, path: str | os.PathLike, fsync: bool = False) -> None:
+        self.path = Path(path)
+        self.fsync = fsync
+        self._f = None
+
+    def __enter__(self) -> "ContactLog":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        if self._f is None:
+            self._f = open(self.path, "a", encoding="utf-8")
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+    def write(self, record: dict) -> None:
+        self.open()
+        self._f.write(json.dumps(record) + "\n")
+        self._f.flush()
+        if self.fsync:
+            os.fsync(self._f.fileno())
+
+
+def load_contact_log(path: str | os.PathLike) -> dict[str, DataCurve]:
+    """Rebuild the data curves of a contact log (also of an interrupted run).
+
+    A truncated last line (the process died mid-write) is ignored.
+    """
+    meta: dict[str, dict] = {}
+    pts: dict[str, dict[int, list]] = {}
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if rec.get("type") == "curve":
+            meta[rec["name"]] = rec
+            pts[rec["name"]] = {1: [], -1: []}
+        elif rec.get("type") == "contact" and rec.get("curve") in pts:
+            pts[rec["curve"]][int(rec["half"])].append(rec["point_mm"])
+    out = {}
+    for name, m in meta.items():
+        halves = pts[name]
+        ordered = list(reversed(halves[-1])) + halves[1]
+        if ordered:
+            out[name] = DataCurve(np.array(ordered), m["plane_normal"], m["approach"], name=name)
+    return out
+
+
+def best_yaw(mount: SensorMount, plane_normal: np.ndarray, yaw_range: tuple[float, float] = (-180.0, 180.0)) -> float:
+    """Flange yaw (degrees) putting the joystick's sensing axes closest to the sampling plane.
+
+    Minimises ``sum_i (n . a_i(yaw))^2`` on a 0.1 degree grid; among equal minima the yaw
+    nearest 0 wins. With a 4-DOF arm the axes lie exactly in the plane only for vertical
+    planes; otherwise the out-of-plane part of the force is unmeasured.
+    """
+    yaws = np.arange(yaw_range[0], yaw_range[1] + 1e-9, 0.1)
+    c, s = np.cos(np.radians(yaws)), np.sin(np.radians(yaws))
+    a = np.asarray(mount.axes)  # (2, 3) tool frame
+    n = np.asarray(plane_normal)
+    # world axis i at yaw: (c ax - s ay, s ax + c ay, az)
+    dots = (n[0] * (c[:, None] * a[None, :, 0] - s[:, None] * a[None, :, 1])
+            + n[1] * (s[:, None] * a[None, :, 0] + c[:, None] * a[None, :, 1])
+            + n[2] * a[None, :, 2])
+    cost = np.sum(dots**2, axis=1)
+    best = np.flatnonzero(cost <= cost.min() + 1e-12)
+    return float(yaws[best[np.argmin(np.abs(yaws[best]))]])
+
+
+def tangent_from_contacts(contacts: np.ndarray, plane_normal: np.ndarray, forward: np.ndarray) -> np.ndarray | None:
+    """Unit tangent at the last of ``contacts`` ``(m, 3)``, in the plane, along ``forward``.
+
+    Fits ``h = c0 + c1 s + c2 s^2`` over the chord of the window (a line with fewer than 4
+    points) and differentiates at the last point. ``None`` with fewer than 2 distinct points.
+    """
+    if len(contacts) < 2:
+        return None
+    chord = contacts[-1] - contacts[0]
+    chord = chord - plane_normal * (chord @ plane_normal)
+    length = float(np.linalg.norm(chord))
+    if length < 1e-9:
+        return None
+    et = chord / length
+    if et @ forward < 0:
+        et = -et
+    en = np.cross(plane_normal, et)
+    rel = contacts - contacts[-1]
+    s, h = rel @ et, rel @ en
+    if len(contacts) >= 4:
+        c2, c1, _ = np.polyfit(s, h, 2)
+        slope = c1  # derivative at s = 0, the last point
+    else:
+        slope = np.polyfit(s, h, 1)[0]
+    return unit(et + slope * en)
+
+
+@dataclass
+class _HalfState:
+    contacts: list = field(default_factory=list)
+    forces: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+
+
+class ContourTracker:
+    """Hybrid force/position planar contour tracker over the rig drivers.
+
+    Parameters
+    ----------
+    robot : Robot
+        An opened :class:`~toolkit.rig.adept.AdeptCobra` (or anything alike).
+    sensor : ForceSensor
+        An opened :class:`~toolkit.rig.joystick.JoystickSensor`.
+    mount : SensorMount
+        The pin and joystick geometry.
+    config : TrackerConfig
+    log : ContactLog, optional
+        Where contacts are written as they are captured.
+    """
+
+    def __init__(self, robot: Robot, sensor: ForceSensor, mount: SensorMount | None = None,
+                 config: TrackerConfig | None = None, log: ContactLog | None = None) -> None:
+        self.robot = robot
+        self.sensor = sensor
+        self.mount = mount or SensorMount()
+        self.config = config or TrackerConfig()
+        self.log = log
+        self.results: list[TrackResult] = []
+        self.safety_stops = 0
+        self.step_times_s: list[float] = []
+
+    # -- TouchSensor interface ----------------------------------------------------------
+    def snap_to_surface(self, point: np.ndarray, approach: np.ndarray) -> np.ndarray:
+        """First contact along ``approach`` starting ``standoff_mm`` before ``point`` ``(3,)``.
+
+        The plane used for the yaw is the vertical one through the approach (any yaw for a
+        vertical approach). Raises :class:`RigError` on faults or when nothing is touched.
+        """
+        p = as_vector3(point, "point")
+        a = as_unit3(approach, "approach")
+        helper = np.cross(a, [0.0, 0.0, 1.0])
+        nrm = unit(helper) if np.linalg.norm(helper) > 1e-6 else np.array([0.0, 1.0, 0.0])
+        yaw = best_yaw(self.mount, nrm)
+        start = p - self.config.standoff_mm * a
+        x, reading, pose = self._approach(start, a, nrm, yaw)
+        if reading is None:
+            raise RigError(f"no contact within {self.config.max_approach_mm} mm along {a.tolist()} from {start.tolist()}")
+        contact = self.mount.contact_point(pose, reading.force_n)
+        self._lift_to(x - self.config.standoff_mm * a, yaw)
+        return contact
+
+    def trace(self, reference: np.ndarray, planes: Sequence, half_length_mm: float,
+              spacing_mm: float) -> list[DataCurve]:
+        """One data curve per plane (objects with ``normal``, ``approach``, ``name``).
+
+        Raises
+        ------
+        TrackingAborted
+            A curve ended for a fault or safety stop; ``.results`` holds every curve so far.
+        toolkit.sensing.CurveTooShort
+            A curve has fewer than ``min_points`` contacts.
+        """
+        results = []
+        for i, plane in enumerate(planes):
+            r = self.track_curve(reference, plane.normal, plane.approach, half_length_mm,
+                                 spacing_mm, name=getattr(plane, "name", f"curve{i}"))
+            results.append(r)
+            if r.stop_reason in SAFETY_REASONS or r.stop_reason == STOP_ERROR:
+                raise TrackingAborted(results)
+        short = [r for r in results if r.n_contacts < self.config.min_points]
+        if short:
+            from ..sensing import CurveTooShort, TraceResult
+
+            raise CurveTooShort([TraceResult(r.name, r.curve, 0, r.n_contacts, 0, 0, True) for r in short],
+                                self.config.min_points)
+        return [r.curve for r in results]
+
+    def sense(self, reference: np.ndarray, plane_normal: np.ndarray, approach: np.ndarray,
+              half_length_mm: float, spacing_mm: float = 0.5, name: str = "curve") -> DataCurve:
+        """Track one curve and return it; raises :class:`TrackingAborted` unless complete."""
+        r = self.track_curve(reference, plane_normal, approach, half_length_mm, spacing_mm, name)
+        if not r.complete:
+            raise TrackingAborted([r])
+        return r.curve
+
+    # -- tracking -------------------------------------------------------------------------
+    def track_curve(self, reference: np.ndarray, plane_normal: np.ndarray, approach: np.ndarray,
+                    half_length_mm: float, spacing_mm: float = 0.5, name: str = "curve") -> TrackResult:
+        """Track the section of the sampling plane through ``reference`` over +-``half_length_mm``.
+
+        Never raises for rig faults: they end the curve and are reported in the result.
+
+        Parameters
+        ----------
+        reference : (3,) float
+            The point ``p`` on the surface, mm.
+        plane_normal : (3,) float
+            Sampling plane normal.
+        approach : (3,) float
+            Pressing direction (outside -> inside); its in-plane part is used.
+        half_length_mm : float
+            Extent on each side of ``p`` along the tracking direction ``t = n x a``, mm.
+        spacing_mm : float
+            Advance along the tangent per control step, mm.
+        """
+        cfg = self.config
+        p = as_vector3(reference, "reference")
+        nrm = as_unit3(plane_normal, "plane_normal")
+        a = as_unit3(approach, "approach")
+        a_in = a - nrm * (a @ nrm)
+        if np.linalg.norm(a_in) < 1e-6:
+            raise ValueError(f"{name}: approach is perpendicular to the sampling plane")
+        a_in = unit(a_in)
+        if not half_length_mm > 0 or not spacing_mm > 0:
+            raise ValueError(f"half_length_mm and spacing_mm must be > 0, got {half_length_mm}, {spacing_mm}")
+        t0 = np.cross(nrm, a_in)
+        yaw = best_yaw(self.mount, nrm)
+        if self.log:
+            self.log.write({"type": "curve", "name": name, "reference": p.tolist(),
+                            "plane_normal": nrm.tolist(), "approach": a_in.tolist()})
+        halves = {1: _HalfState(), -1: _HalfState()}
+        reason, error, steps, retracted = STOP_LENGTH, None, 0, False
+        max_steps = int(np.ceil(cfg.max_steps_factor * half_length_mm / spacing_mm)) + 10
+        start = p - cfg.standoff_mm * a_in
+        try:
+            for sigma in (1, -1):
+                x, reading, pose = self._approach(start, a_in, nrm, yaw)
+                if reading is None:
+                    reason = STOP_NO_CONTACT
+                    break
+                reason, n_steps, x = self._track_half(p, nrm, a_in, sigma * t0, sigma, x, reading,
+                                                      pose, yaw, half_length_mm, spacing_mm,
+                                                      max_steps, halves[sigma], name)
+                steps += n_steps
+                if reason != STOP_LENGTH:
+                    break
+                # Lift off above every contact so far, then go back over p.
+                hs = [(c - p) @ (-a_in) for h in halves.values() for c in h.contacts]
+                lift = max(max(hs, default=0.0), 0.0) + cfg.standoff_mm
+                x_up = x + (lift - (x - p) @ (-a_in)) * (-a_in)
+                self._move_tip(x_up, yaw, cfg.approach_speed_mm_s)
+                self._move_tip(p + lift * (-a_in), yaw, cfg.speed_mm_s)
+        except _SafetyEvent as ev:
+            reason, error, retracted = ev.reason, ev.error, ev.retracted
+            self.safety_stops += 1
+        except RigError as exc:
+            reason, error = STOP_ERROR, exc
+            retracted = self._emergency(a_in)
+        h1, h2 = halves[1], halves[-1]
+        pts = list(reversed(h2.contacts)) + h1.contacts
+        curve = DataCurve(np.array(pts), nrm, a_in, name=name) if pts else None
+        result = TrackResult(
+            name=name, curve=curve, stop_reason=reason, error=error,
+            forces_n=np.array(list(reversed(h2.forces)) + h1.forces),
+            force_errors_n=np.array(h2.errors + h1.errors), steps=steps, retracted=retracted)
+        if self.log:
+            self.log.write({"type": "end", "curve": name, "reason": reason,
+                            "error": None if error is None else f"{type(error).__name__}: {error}"})
+        self.results.append(result)
+        return result
+
+    # -- pieces ---------------------------------------------------------------------------
+    def _move_tip(self, tip: np.ndarray, yaw: float, speed: float) -> Pose:
+        return self.robot.move_to(self.mount.flange_for_tip(tip, yaw), speed)
+
+    def _in_plane_force(self, pose: Pose, reading: ForceReading, nrm: np.ndarray) -> np.ndarray:
+        f = self.mount.force_world(pose, reading.force_n)
+        return f - nrm * (f @ nrm)
+
+    def _check_safety(self, reading: ForceReading, f_in: np.ndarray, outward: np.ndarray, yaw: float) -> None:
+        mag = float(np.linalg.norm(f_in))
+        if reading.saturated or mag > self.config.force_limit_n:
+            reason = STOP_SATURATION if reading.saturated else STOP_FORCE_LIMIT
+            what = ("joystick saturated" if reading.saturated else
+                    f"contact force {mag:.3f} N above the limit {self.config.force_limit_n} N")
+            retracted = self._retract(outward, yaw)
+            raise _SafetyEvent(reason, ForceLimit(f"{what}; retracted and stopped"), retracted)
+
+    def _retract(self, outward: np.ndarray, yaw: float) -> bool:
+        """Back off along ``outward`` then STOP; True when the retraction move succeeded."""
+        ok = False
+        try:
+            pose = self.robot.last_pose or self.robot.where()
+            tip = self.mount.tip_at_rest(pose) + self.config.retract_mm * unit(outward)
+            self._move_tip(tip, yaw, self.config.approach_speed_mm_s)
+            ok = True
+        except RigError:
+            pass
+        try:
+            self.robot.stop()
+        except RigError:
+            pass
+        return ok
+
+    def _emergency(self, a_in: np.ndarray) -> bool:
+        pose = self.robot.last_pose
+        return self._retract(-a_in, pose.yaw if pose else 0.0)
+
+    def _approach(self, start: np.ndarray, a_in: np.ndarray, nrm: np.ndarray, yaw: float):
+        """Guarded move from ``start`` along ``a_in`` until the force crosses the threshold."""
+        cfg = self.config
+        pose = self._move_tip(start, yaw, cfg.speed_mm_s)
+        n_steps = int(np.ceil(cfg.max_approach_mm / cfg.approach_step_mm))
+        x = start.copy()
+        for _ in range(n_steps + 1):
+            reading = self.sensor.read()
+            f_in = self._in_plane_force(pose, reading, nrm)
+            self._check_safety(reading, f_in, -a_in, yaw)
+            if np.linalg.norm(f_in) >= cfg.contact_threshold_n:
+                return x, reading, pose
+            x = x + cfg.approach_step_mm * a_in
+            pose = self._move_tip(x, yaw, cfg.approach_speed_mm_s)
+        return x, None, pose
+
+    def _lift_to(self, tip: np.ndarray, yaw: float) -> None:
+        self._move_tip(tip, yaw, self.config.approach_speed_mm_s)
+
+    def _track_half(self, p, nrm, a_in, forward, sigma, x, reading, pose, yaw, half_length,
+                    spacing, max_steps, state: _HalfState, name: str):
+        cfg = self.config
+        integ = 0.0
+        lost = 0
+        outward = -a_in
+        t_est = forward
+        calm = 0
+        settled = False
+        for k in range(max_steps + cfg.max_settle_steps):
+            t_step = time.perf_counter()
+            f_in = self._in_plane_force(pose, reading, nrm)
+            mag = float(np.linalg.norm(f_in))
+            self._check_safety(reading, f_in, outward, yaw)
+            if mag < cfg.lost_threshold_n:
+                lost += 1
+                if lost >= cfg.lost_steps:
+                    return STOP_CONTACT_LOST, k, x
+            else:
+                lost = 0
+            if not settled:
+                calm = calm + 1 if abs(cfg.force_n - mag) <= cfg.settle_tolerance_n else 0
+                settled = calm >= cfg.settle_steps or k >= cfg.max_settle_steps
+            if settled and mag >= cfg.contact_threshold_n:
+                c = self.mount.contact_point(pose, reading.force_n)
+                state.contacts.append(c)
+                state.forces.append(mag)
+                if self.log:
+                    self.log.write({"type": "contact", "curve": name, "half": sigma,
+                                    "i": len(state.contacts) - 1, "point_mm": c.tolist(),
+                                    "force_n": reading.force_n.tolist(),
+                                    "flange": list(pose.fields())})
+                if (c - p) @ forward >= half_length:
+                    return STOP_LENGTH, k, x
+            # Tangent from recent contacts (force direction before there are enough).
+            window = np.array(state.contacts[-cfg.tangent_window:])
+            t_new = tangent_from_contacts(window, nrm, t_est) if len(window) >= 3 else None
+            if t_new is None and mag >= cfg.contact_threshold_n:
+                t_new = unit(np.cross(nrm, f_in / mag))
+                if t_new @ t_est < 0:
+                    t_new = -t_new
+            if t_new is not None:
+                t_est = t_new
+            n_est = np.cross(t_est, nrm)
+            if n_est @ outward < 0:
+                n_est = -n_est
+            outward = n_est
+            f_normal = float(f_in @ n_est)
+            err = cfg.force_n - f_normal
+            if settled and mag >= cfg.contact_threshold_n:
+                state.errors.append(err)
+            integ = float(np.clip(integ + err, -cfg.max_correction_mm / max(cfg.ki_mm_per_n, 1e-12),
+                                  cfg.max_correction_mm / max(cfg.ki_mm_per_n, 1e-12)))
+            corr = float(np.clip(cfg.kp_mm_per_n * err + cfg.ki_mm_per_n * integ,
+                                 -cfg.max_correction_mm, cfg.max_correction_mm))
+            advance = spacing if settled and mag >= cfg.contact_threshold_n else 0.0
+            x = x + advance * t_est - corr * n_est
+            x = x - nrm * ((x - p) @ nrm)  # stay in the sampling plane
+            pose = self._move_tip(x, yaw, cfg.speed_mm_s)
+            reading = self.sensor.read()
+            self.step_times_s.append(time.perf_counter() - t_step)
+        return STOP_MAX_STEPS, max_steps + cfg.max_settle_steps, x
+
+
+class _SafetyEvent(Exception):
+    def __init__(self, reason: str, error: SafetyStop, retracted: bool) -> None:
+        self.reason, self.error, self.retracted = reason, error, retracted
