@@ -1,0 +1,40 @@
+"""Shared fixtures: the real-scan folder and a few built-in meshes (built once per session)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from toolkit.mesh import Mesh, builtin_mesh
+
+MESHES_DIR = Path(os.environ.get("TOUCHPATCH_MESHES", Path(__file__).resolve().parents[2] / "shared" / "meshes"))
+
+
+@pytest.fixture(scope="session")
+def scan_path():
+    """Path of a real scan in the shared meshes folder; skips when the folder or file is missing."""
+
+    def get(name: str) -> Path:
+        path = MESHES_DIR / name
+        if not path.is_file():
+            pytest.skip(f"real scan {name} not found in {MESHES_DIR} (set TOUCHPATCH_MESHES to the shared meshes folder)")
+        return path
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def ellipsoid() -> Mesh:
+    return builtin_mesh("ellipsoid")
+
+
+@pytest.fixture(scope="session")
+def fine_ellipsoid() -> Mesh:
+    return builtin_mesh("ellipsoid", resolution_mm=0.75)
+
+
+@pytest.fixture(scope="session")
+def fine_torus() -> Mesh:
+    return builtin_mesh("torus", resolution_mm=0.75)

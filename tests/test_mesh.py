@@ -1,0 +1,177 @@
+"""Mesh loading, units, cleaning, health report and built-in analytic meshes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from toolkit.analytic import exact_curvature
+from toolkit.mesh import (
+    BUILTINS,
+    Mesh,
+    MeshFileError,
+    builtin_mesh,
+    export_builtin,
+    inspect_mesh,
+    load_mesh,
+    parse_units,
+)
+
+ON_SURFACE_MM = 1e-9
+"""Built-in vertices are placed on the exact surface to round-off."""
+
+NOISE_RTOL = 0.1
+"""Sample standard deviation of ~10^4 Gaussian offsets is within a few % of sigma."""
+
+
+def _export(mesh: Mesh, path, scale: float = 1.0):
+    trimesh.Trimesh(mesh.vertices * scale, mesh.faces, process=False).export(str(path))
+    return path
+
+
+@pytest.mark.parametrize("suffix", ["ply", "obj", "stl", "off", "glb"])
+def test_formats_round_trip(ellipsoid, tmp_path, suffix):
+    path = _export(ellipsoid, tmp_path / f"e.{suffix}")
+    m = load_mesh(path)
+    assert m.report.n_faces == len(ellipsoid.faces)
+    assert m.report.watertight
+    assert m.trimesh.area == pytest.approx(ellipsoid.trimesh.area, rel=1e-6)
+
+
+@pytest.mark.parametrize("units, scale", [("m", 1e-3), ("cm", 0.1), ("mm", 1.0), (25.4, 1 / 25.4)])
+def test_units_scale_to_mm(ellipsoid, tmp_path, units, scale):
+    path = _export(ellipsoid, tmp_path / "e.ply", scale)
+    m = load_mesh(path, units=units)
+    assert m.mm_per_unit == pytest.approx(1 / scale)
+    np.testing.assert_allclose(np.sort(m.vertices, axis=0), np.sort(ellipsoid.vertices, axis=0), rtol=1e-6, atol=1e-5)
+
+
+@pytest.mark.parametrize("bad", ["inch", "", -1.0, 0, float("nan"), True, None, [1]])
+def test_bad_units_rejected(bad):
+    with pytest.raises(ValueError, match="units"):
+        parse_units(bad)
+
+
+def test_missing_file_named(tmp_path):
+    path = tmp_path / "nope.ply"
+    with pytest.raises(MeshFileError, match="not found.*nope.ply"):
+        load_mesh(path)
+
+
+def test_empty_file_named(tmp_path):
+    path = tmp_path / "empty.stl"
+    path.write_bytes(b"")
+    with pytest.raises(MeshFileError, match="empty.*empty.stl"):
+        load_mesh(path)
+
+
+@pytest.mark.parametrize("suffix", ["ply", "obj", "stl", "off"])
+def test_corrupt_file_named(tmp_path, suffix):
+    path = tmp_path / f"garbage.{suffix}"
+    path.write_bytes(b"\x00\x13this is not a mesh\xff" * 7)
+    with pytest.raises(MeshFileError, match=f"garbage.{suffix}"):
+        load_mesh(path)
+
+
+def test_directory_rejected(tmp_path):
+    with pytest.raises(MeshFileError, match="not a file"):
+        load_mesh(tmp_path)
+
+
+def test_cleaning_counts_what_it_removes(tmp_path):
+    base = trimesh.creation.icosphere(subdivisions=2, radius=10.0)
+    v = np.vstack([base.vertices, base.vertices[:1]])  # an exact duplicate of vertex 0
+    f = np.vstack([base.faces, base.faces[:1], [[0, 0, 1]], [[len(v) - 1, 2, 3]]])
+    path = tmp_path / "dirty.ply"
+    trimesh.Trimesh(v, f, process=False).export(str(path))
+    m = load_mesh(path)
+    assert m.report.merged_vertices == 1
+    assert m.report.removed_degenerate_faces == 1
+    assert m.report.removed_duplicate_faces == 1
+    assert m.report.n_faces == len(base.faces) + 1
+
+
+def test_report_holes_nonmanifold_components(ellipsoid):
+    v, f = ellipsoid.vertices, ellipsoid.faces
+    holed = inspect_mesh(v, f[1:])
+    assert (holed.holes, holed.boundary_edges, holed.watertight) == (1, 3, False)
+    # a fin: a new vertex joined to one existing edge makes that edge shared by 3 faces
+    fin_v = np.vstack([v, v[f[0, 0]] + 5.0])
+    fin = inspect_mesh(fin_v, np.vstack([f, [[f[0, 0], f[0, 1], len(v)]]]))
+    assert fin.nonmanifold_edges == 1
+    two = inspect_mesh(np.vstack([v, v + 200.0]), np.vstack([f, f + len(v)]))
+    assert two.components == 2 and two.watertight
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_on_exact_surface_and_outward(name):
+    m = builtin_mesh(name)
+    s = m.surface
+    dist = np.abs(s.value(m.vertices)) / np.linalg.norm(s.gradient(m.vertices), axis=1)
+    assert dist.max() < ON_SURFACE_MM
+    assert 0.7 < m.mean_edge_length < 2.2  # scan-like resolution
+    tri = m.vertices[m.faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert np.all(np.einsum("ij,ij->i", fn, s.gradient(tri.mean(axis=1))) > 0)
+    again = builtin_mesh(name)
+    assert np.array_equal(again.vertices, m.vertices) and np.array_equal(again.faces, m.faces)
+
+
+def test_builtin_topology():
+    assert builtin_mesh("ellipsoid").report.watertight
+    assert builtin_mesh("torus").report.watertight
+    assert builtin_mesh("pebble").report.watertight
+    assert builtin_mesh("bottle").report.holes == 2  # open tube
+    assert builtin_mesh("saddle").report.holes == 1  # open patch
+
+
+def test_bottle_neck_curvatures_like_thesis():
+    m = builtin_mesh("bottle")
+    waist = m.surface.profile.waist
+    e = exact_curvature(m.surface, np.array([[waist, 0.0, 0.0], [0.0, -waist, 0.0]]))
+    np.testing.assert_allclose(e.k1, 0.0172, rtol=1e-12)
+    np.testing.assert_allclose(e.k2, -0.0424, rtol=1e-12)
+    np.testing.assert_allclose(np.abs(e.d1[:, 2]), 1.0, atol=1e-12)  # k1 along the axis
+
+
+def test_builtin_noise_is_seeded_and_sized():
+    clean = builtin_mesh("pebble")
+    a = builtin_mesh("pebble", noise_mm=0.05, seed=3)
+    b = builtin_mesh("pebble", noise_mm=0.05, seed=3)
+    c = builtin_mesh("pebble", noise_mm=0.05, seed=4)
+    assert np.array_equal(a.vertices, b.vertices)
+    assert not np.array_equal(a.vertices, c.vertices)
+    offsets = np.linalg.norm(a.vertices - clean.vertices, axis=1)
+    rms = float(np.sqrt(np.mean(offsets**2)))
+    assert rms == pytest.approx(0.05, rel=NOISE_RTOL)
+    assert a.surface == clean.surface
+
+
+def test_builtin_bad_arguments():
+    with pytest.raises(ValueError, match="unknown built-in"):
+        builtin_mesh("teapot")
+    with pytest.raises(ValueError, match="noise_mm"):
+        builtin_mesh("torus", noise_mm=-1)
+    with pytest.raises(ValueError, match="resolution_mm"):
+        builtin_mesh("torus", resolution_mm=0)
+
+
+def test_export_and_builtin_path(tmp_path):
+    path = export_builtin("saddle", tmp_path)
+    m = load_mesh(path)
+    assert m.report.n_faces == builtin_mesh("saddle").report.n_faces
+    assert load_mesh("builtin:torus").surface is not None
+
+
+def test_real_scan_in_metres(scan_path):
+    m = load_mesh(scan_path("016_pear_nontextured.ply"), units="m")
+    size = m.vertices.max(axis=0) - m.vertices.min(axis=0)
+    assert 40 < size.max() < 150  # a pear, in mm
+    assert m.report.watertight  # cleaning closes the scan's zero-length-edge fins
+    assert 1.0 < m.mean_edge_length < 2.5
+
+
+def test_real_scan_with_holes_reported(scan_path):
+    m = load_mesh(scan_path("stanford-bunny.obj"), units="m")
+    assert m.report.holes > 0 and not m.report.watertight

@@ -1,0 +1,239 @@
+"""Ray-cast touch sensor against exact plane-mesh sections, and one test per sensor effect."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from toolkit._open3d import o3d
+from toolkit.analytic import Sphere
+from toolkit.geometry import rotation_about, unit
+from toolkit.mesh import Mesh, builtin_mesh, load_mesh
+from toolkit.sensing import (
+    BeamBending,
+    CurveTooShort,
+    OutOfPlaneDeviation,
+    PositionNoise,
+    ProbeTip,
+    RaycastSensor,
+    ReachLimit,
+    SampleSpacing,
+    SamplingPlane,
+    SensingError,
+    SensorEffects,
+    TouchSensor,
+    planes_from_angles,
+)
+
+SECTION_RTOL = 1e-6
+"""Noise-free contacts lie on the exact plane-mesh section within this fraction of the mesh size."""
+
+ON_MESH_MM = 1e-5
+"""Distance of a real contact from the mesh (Open3D's float32 distance query, near p)."""
+
+STAT_RTOL = 0.15
+"""Sample standard deviations of a few hundred Gaussian draws are within ~15% of sigma."""
+
+APPROACH = np.array([0.0, 0.0, -1.0])
+ODD_PLANES = dict(azimuths_deg=[7.0, 67.0, 131.0], tilts_deg=[0.0, 13.0, -21.0])
+
+
+def section_distance(mesh: Mesh, points: np.ndarray, normal: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Distance of each point to the segments of trimesh's exact plane-mesh section."""
+    segs = trimesh.intersections.mesh_plane(mesh.trimesh, normal, origin)
+    a, d = segs[:, 0], segs[:, 1] - segs[:, 0]
+    q = points[:, None, :]
+    t = np.clip(np.einsum("nsk,sk->ns", q - a, d) / np.einsum("sk,sk->s", d, d), 0.0, 1.0)
+    return np.linalg.norm(q - (a + t[..., None] * d), axis=2).min(axis=1)
+
+
+def mesh_distance(mesh: Mesh, points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor((mesh.vertices - origin).astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor((points - origin).astype(np.float32))).numpy().astype(float)
+
+
+@pytest.fixture(scope="module")
+def sphere() -> Mesh:
+    ico = trimesh.creation.icosphere(subdivisions=5, radius=30.0)
+    return Mesh(ico.vertices, ico.faces, name="sphere30", surface=Sphere(30.0))
+
+
+def ideal(mesh, reference, planes, half=12.0, step=0.5, **effects):
+    sensor = RaycastSensor(mesh, SensorEffects(**effects))
+    return sensor.trace(reference, planes, half, step)
+
+
+def test_is_a_touch_sensor(ellipsoid):
+    assert isinstance(RaycastSensor(ellipsoid), TouchSensor)
+
+
+@pytest.mark.parametrize("name, guess, approach", [
+    ("ellipsoid", [6.0, -4.0, 25.0], [0.0, 0.0, -1.0]),
+    ("torus", [30.0, 30.0, 20.0], [-0.3, -0.2, -1.0]),
+    ("bottle", [30.0, 2.0, 1.0], [-1.0, 0.0, 0.1]),
+    ("pebble", [4.0, 6.0, 20.0], [0.1, 0.0, -1.0]),
+])
+def test_noise_free_points_on_exact_section(name, guess, approach):
+    mesh = builtin_mesh(name)
+    sensor = RaycastSensor(mesh)
+    p = sensor.snap_to_surface(guess, approach)
+    planes = planes_from_angles(approach, **ODD_PLANES)
+    curves = sensor.trace(p, planes, 10.0, 0.4)
+    for c in curves:
+        d = section_distance(mesh, c.points, c.plane_normal, p)
+        assert d.max() <= SECTION_RTOL * mesh.extent
+        assert np.all(np.isfinite(c.points))
+        assert len(c) == 51
+
+
+def test_far_from_origin_keeps_float64_accuracy(ellipsoid):
+    """A mesh ~450 mm out (like the stone flake): accuracy is relative to p, not the origin."""
+    rot = rotation_about(unit(np.array([1.0, 2.0, 3.0])), 0.7)
+    moved = Mesh(ellipsoid.vertices @ rot.T + [31.0, -17.0, 452.0], ellipsoid.faces)
+    sensor = RaycastSensor(moved)
+    approach = -rot[:, 2]
+    p = sensor.snap_to_surface(rot @ [5.0, 5.0, 25.0] + [31.0, -17.0, 452.0], approach)
+    for c in sensor.trace(p, planes_from_angles(approach, **ODD_PLANES), 10.0, 0.4):
+        assert section_distance(moved, c.points, c.plane_normal, p).max() <= SECTION_RTOL * moved.extent
+        # float32 alone would be ~ 450 mm * 6e-8 = 3e-5 mm off; float64 refinement is far better
+        assert np.abs((c.points - p) @ c.plane_normal).max() < 1e-9 * moved.extent
+
+
+def test_real_flake_section(scan_path):
+    mesh = load_mesh(scan_path("demoFlake1.ply"), units="mm")
+    sensor = RaycastSensor(mesh)
+    centre = mesh.vertices.mean(axis=0)
+    p = sensor.snap_to_surface(centre + [0.0, 0.0, 40.0], APPROACH)
+    for c in sensor.trace(p, planes_from_angles(APPROACH, **ODD_PLANES), 6.0, 0.3):
+        assert section_distance(mesh, c.points, c.plane_normal, p).max() <= SECTION_RTOL * mesh.extent
+
+
+def test_snap_onto_surface_along_approach(ellipsoid):
+    sensor = RaycastSensor(ellipsoid)
+    for guess in ([6.0, -4.0, 30.0], [6.0, -4.0, 15.0]):  # outside, then inside the object
+        p = sensor.snap_to_surface(guess, APPROACH)
+        np.testing.assert_allclose(p[:2], guess[:2], atol=1e-12)
+        assert mesh_distance(ellipsoid, p[None], p)[0] < ON_MESH_MM
+        assert p[2] > 15.0  # the near (top) sheet, not the far one
+    with pytest.raises(SensingError, match="no surface"):
+        sensor.snap_to_surface([500.0, 0.0, 0.0], APPROACH)
+
+
+def test_misses_shorten_curves_and_short_curves_are_named():
+    saddle = builtin_mesh("saddle")
+    sensor = RaycastSensor(saddle)
+    p = sensor.snap_to_surface([25.0, 0.0, 10.0], APPROACH)
+    planes = [SamplingPlane([0.0, 1.0, 0.0], APPROACH, "across-edge"), SamplingPlane([1.0, 0.0, 0.0], APPROACH, "along-edge")]
+    res = sensor.trace_detailed(p, planes, 12.0, 0.5)
+    assert res[0].n_misses > 0 and res[0].n_contacts == res[0].n_requested - res[0].n_misses
+    assert res[0].curve.points[:, 0].max() <= 30.0 + 1e-9
+    assert np.all(np.isfinite(res[0].curve.points))
+    strict = RaycastSensor(saddle, min_points=res[0].n_contacts + 1)
+    with pytest.raises(CurveTooShort, match="across-edge: .* missed the mesh"):
+        strict.trace(p, planes, 12.0, 0.5)
+
+
+def test_bad_requests_rejected(ellipsoid):
+    sensor = RaycastSensor(ellipsoid)
+    planes = planes_from_angles(APPROACH, [0.0])
+    with pytest.raises(ValueError, match="spacing_mm"):
+        sensor.trace([0, 0, 20], planes, 5.0, 6.0)
+    with pytest.raises(ValueError, match="half_length_mm"):
+        sensor.trace([0, 0, 20], planes, -1.0, 0.5)
+    with pytest.raises(ValueError, match="planes"):
+        sensor.trace([0, 0, 20], [], 5.0, 0.5)
+    with pytest.raises(ValueError, match="perpendicular"):
+        SamplingPlane([0, 0, 1], [0, 0, -1])
+
+
+# ----------------------------------------------------------------------------- effects
+
+
+def test_position_noise_is_gaussian_and_seeded(ellipsoid):
+    p = RaycastSensor(ellipsoid).snap_to_surface([5.0, 3.0, 25.0], APPROACH)
+    planes = planes_from_angles(APPROACH, [0.0, 60.0, 120.0])
+    clean = ideal(ellipsoid, p, planes, step=0.1)
+    a = ideal(ellipsoid, p, planes, step=0.1, noise=PositionNoise(0.05, seed=1))
+    b = ideal(ellipsoid, p, planes, step=0.1, noise=PositionNoise(0.05, seed=1))
+    c = ideal(ellipsoid, p, planes, step=0.1, noise=PositionNoise(0.05, seed=2))
+    err = np.concatenate([x.points - y.points for x, y in zip(a, clean)])
+    assert np.std(err) == pytest.approx(0.05, rel=STAT_RTOL)
+    assert abs(np.mean(err)) < 4 * 0.05 / np.sqrt(err.size)
+    assert all(np.array_equal(x.points, y.points) for x, y in zip(a, b))
+    assert not np.array_equal(a[0].points, c[0].points)
+
+
+def test_sample_spacing_along_arc(sphere):
+    p = np.array([0.0, 0.0, 30.0])
+    planes = planes_from_angles(APPROACH, [0.0, 90.0])
+    track = ideal(sphere, p, planes, half=20.0, step=1.0)[0]
+    arc = ideal(sphere, p, planes, half=20.0, step=1.0, spacing=SampleSpacing("arc"))[0]
+    t = planes_from_angles(APPROACH, [0.0])[0].track
+    np.testing.assert_allclose(np.diff(track.points @ t), 1.0, atol=1e-9)  # default: along the track
+    chords = np.linalg.norm(np.diff(arc.points, axis=0), axis=1)
+    np.testing.assert_allclose(chords, 1.0, rtol=0.01)  # equal steps along the curve
+    assert np.diff(arc.points @ t).min() < 0.95  # so the track steps shrink where it is steep
+    assert section_distance(sphere, arc.points, arc.plane_normal, p).max() <= SECTION_RTOL * sphere.extent
+    jit = ideal(sphere, p, planes, half=20.0, step=1.0, spacing=SampleSpacing("track", jitter_mm=0.1, seed=5))[0]
+    steps = np.diff(jit.points @ t)
+    assert np.std(steps) == pytest.approx(0.1 * np.sqrt(2), rel=0.3)
+
+
+def test_probe_tip_traces_offset_surface(sphere):
+    r = 2.0
+    p = np.array([0.0, 0.0, 30.0])
+    planes = planes_from_angles(APPROACH, [0.0, 75.0])
+    centres = ideal(sphere, p, planes, tip=ProbeTip(r, recover_contact=False))
+    contacts = ideal(sphere, p, planes, tip=ProbeTip(r, recover_contact=True))
+    for cen, con in zip(centres, contacts):
+        # the centre is one radius from the mesh: on the offset surface (sphere of 30 + r)
+        np.testing.assert_allclose(mesh_distance(sphere, cen.points, p), r, atol=1e-4)
+        np.testing.assert_allclose(np.linalg.norm(cen.points, axis=1), 30.0 + r, atol=0.01)
+        # the recovered contact is on the mesh, one radius from its centre
+        assert mesh_distance(sphere, con.points, p).max() < ON_MESH_MM
+        np.testing.assert_allclose(np.linalg.norm(cen.points - con.points, axis=1), r, atol=1e-4)
+    # a bare ray would touch the apex at z = 30; the ball's centre stops at 30 + r there
+    assert np.max(centres[0].points[:, 2]) == pytest.approx(30.0 + r, abs=0.01)
+
+
+def test_out_of_plane_deviation_stays_on_surface(ellipsoid):
+    p = RaycastSensor(ellipsoid).snap_to_surface([5.0, 3.0, 25.0], APPROACH)
+    planes = planes_from_angles(APPROACH, [0.0, 60.0, 120.0])
+    curves = ideal(ellipsoid, p, planes, step=0.1, deviation=OutOfPlaneDeviation(0.2, seed=3))
+    off = np.concatenate([(c.points - p) @ c.plane_normal for c in curves])
+    assert np.std(off) == pytest.approx(0.2, rel=STAT_RTOL)
+    assert mesh_distance(ellipsoid, np.concatenate([c.points for c in curves]), p).max() < ON_MESH_MM
+    smooth = ideal(ellipsoid, p, planes, step=0.1, deviation=OutOfPlaneDeviation(0.2, correlation_mm=3.0, seed=3))[0]
+    off_s = (smooth.points - p) @ smooth.plane_normal
+    assert np.std(off_s) == pytest.approx(0.2, rel=0.05)  # rescaled to sigma exactly
+    # correlated: neighbours nearly equal, unlike white noise
+    assert np.std(np.diff(off_s)) < 0.2 * np.std(np.diff(off[: len(off_s)]))
+
+
+def test_reach_limit_leaves_gaps_on_steep_parts(sphere):
+    p = np.array([0.0, 0.0, 30.0])
+    planes = planes_from_angles(APPROACH, [0.0, 50.0])
+    limit = 30.0
+    res = RaycastSensor(sphere, SensorEffects(reach=ReachLimit(limit))).trace_detailed(p, planes, 25.0, 0.5)
+    for r in res:
+        assert r.n_gaps > 0 and r.n_misses == 0
+        pts = r.curve.points
+        slope = np.degrees(np.arccos(np.clip(unit(pts) @ -APPROACH, -1, 1)))
+        assert slope.max() <= limit + 1.0  # facet normals differ from the sphere's by < 1 deg
+        assert np.abs(pts[:, :2]).max() <= 30.0 * np.sin(np.radians(limit + 1.0))
+
+
+def test_beam_bending_error_proportional_to_force(ellipsoid):
+    p = RaycastSensor(ellipsoid).snap_to_surface([5.0, 3.0, 25.0], APPROACH)
+    planes = planes_from_angles(APPROACH, [0.0, 60.0])
+    clean = ideal(ellipsoid, p, planes)
+    one = ideal(ellipsoid, p, planes, bending=BeamBending(force_n=1.0, error_mm_per_n=0.03))
+    two = ideal(ellipsoid, p, planes, bending=BeamBending(force_n=2.0, error_mm_per_n=0.03))
+    for c, a, b in zip(clean, one, two):
+        np.testing.assert_allclose(a.points - c.points, -0.03 * c.approach[None, :].repeat(len(c), 0), atol=1e-12)
+        np.testing.assert_allclose(b.points - c.points, 2 * (a.points - c.points), atol=1e-12)
+    varied = ideal(ellipsoid, p, planes, bending=BeamBending(1.0, 0.03, force_sigma_n=0.3, seed=2))[0]
+    along = (clean[0].points - varied.points) @ clean[0].approach
+    assert np.std(along) == pytest.approx(0.03 * 0.3, rel=0.3)
