@@ -12,12 +12,12 @@ These give the ground truth for tests, benchmarks and the built-in meshes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, Sequence
 
 import numpy as np
 
 from .curves import DataCurve
-from .geometry import as_points, as_unit3, as_vector3, unit
+from .geometry import as_points, as_unit3, as_vector3, sampling_planes, unit
 
 
 class ImplicitSurface(Protocol):
@@ -278,3 +278,99 @@ def section_curve(
     s = np.linspace(-half_length, half_length, n_points)
     pts = project_to_surface(surface, p + s[:, None] * t, direction=a_in)
     return DataCurve(pts, nrm, a_in, name=name)
+
+
+def section_curvature(
+    surface: ImplicitSurface, point: np.ndarray, plane_normal: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """Exact signed curvature (1/mm) and unit tangent of the plane section at ``point``.
+
+    The sign follows the toolkit convention: positive when the section bends towards the
+    outward side. By Meusnier, ``curvature = k_n(T) / cos(theta)`` with ``theta`` the angle
+    between the sampling plane and the normal plane through the tangent ``T``.
+    """
+    x = as_vector3(point, "point")[None]
+    nrm = as_unit3(plane_normal, "plane_normal")
+    ex = exact_curvature(surface, x)
+    normal = ex.normal[0]
+    t = unit(np.cross(nrm, normal))
+    c1, c2 = t @ ex.d1[0], t @ ex.d2[0]
+    k_n = ex.k1[0] * c1**2 + ex.k2[0] * c2**2
+    cos_theta = np.cross(nrm, t) @ normal
+    return float(k_n / abs(cos_theta)), t
+
+
+def exact_curves(
+    surface: ImplicitSurface,
+    reference: np.ndarray,
+    azimuths_deg: Sequence[float] = (0.0, 60.0, 120.0),
+    tilts_deg: Sequence[float] | None = None,
+    half_length: float = 12.0,
+    n_points: int = 41,
+    approach: np.ndarray | None = None,
+    prefix: str = "curve",
+) -> list[DataCurve]:
+    """Exact sections of ``surface`` through ``reference`` in planes from :func:`sampling_planes`.
+
+    ``approach`` defaults to the inward surface normal at ``reference``. Curves are named
+    ``f"{prefix} {i}"``.
+    """
+    p = as_vector3(reference, "reference")
+    a = -exact_curvature(surface, p[None]).normal[0] if approach is None else approach
+    normals, _, approaches = sampling_planes(a, azimuths_deg, tilts_deg)
+    return [
+        section_curve(surface, p, nrm, ap, half_length, n_points, name=f"{prefix} {i}")
+        for i, (nrm, ap) in enumerate(zip(normals, approaches))
+    ]
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """A uniformly random ``(3, 3)`` rotation matrix drawn from ``rng``."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q *= np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+#: Surface families of :func:`random_case`.
+FAMILIES = ("ellipsoid", "torus-outer", "torus-inner", "quartic")
+
+
+def random_case(
+    rng: np.random.Generator, family: str, offset: float = 0.0
+) -> tuple[ImplicitSurface, np.ndarray]:
+    """A random surface of ``family`` in a random rigid pose, and a point on it (mm).
+
+    Ellipsoids have semi-axes in [20, 80] mm and a random point; tori have tube radius in
+    [8, 20] mm and ring radius 2 to 4 times that, with a point on the outer (elliptic) or
+    inner (hyperbolic) equator region; quartic graphs have curvatures in +-[0.005, 0.08]
+    1/mm and random cubic and quartic terms. ``offset`` moves the pose by about that many mm
+    from the origin along a random direction.
+    """
+    if family == "ellipsoid":
+        surface: ImplicitSurface = Ellipsoid(*rng.uniform(20.0, 80.0, 3))
+        u = unit(rng.normal(size=3))
+        local = project_to_surface(surface, (u * 50.0)[None])[0]
+    elif family in ("torus-outer", "torus-inner"):
+        r = rng.uniform(8.0, 20.0)
+        big = r * rng.uniform(2.0, 4.0)
+        surface = Torus(big, r)
+        phi, theta = rng.uniform(0, 2 * np.pi), rng.uniform(-0.6, 0.6)
+        if family == "torus-inner":
+            theta += np.pi
+        rho = big + r * np.cos(theta)
+        local = np.array([rho * np.cos(phi), rho * np.sin(phi), r * np.sin(theta)])
+    elif family == "quartic":
+        k = rng.uniform(0.005, 0.08, 2) * rng.choice([-1.0, 1.0], 2)
+        coefficients = {(2, 0): k[0] / 2, (0, 2): k[1] / 2, (1, 1): 0.0}
+        scale = float(np.max(np.abs(k)))
+        for i, j in [(3, 0), (2, 1), (1, 2), (0, 3)]:
+            coefficients[(i, j)] = rng.normal(0.0, 0.2) * scale**2
+        for i, j in [(4, 0), (3, 1), (2, 2), (1, 3), (0, 4)]:
+            coefficients[(i, j)] = rng.normal(0.0, 0.2) * scale**3
+        surface = PolynomialGraph(coefficients)
+        local = np.zeros(3)
+    else:
+        raise ValueError(f"family must be one of {FAMILIES}, got {family!r}")
+    rotation = random_rotation(rng)
+    translation = unit(rng.normal(size=3)) * offset if offset else np.zeros(3)
+    return Posed(surface, rotation, translation), rotation @ local + translation

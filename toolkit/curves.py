@@ -55,3 +55,339 @@ class DataCurve:
     def with_name(self, name: str) -> "DataCurve":
         """The same curve under another label."""
         return DataCurve(self.points, self.plane_normal, self.approach, name=name)
+
+    def with_points(self, points: np.ndarray) -> "DataCurve":
+        """The same plane, approach and label with other points ``(n, 3)`` mm (e.g. noisy)."""
+        return DataCurve(points, self.plane_normal, self.approach, name=self.name)
+
+
+@dataclass(frozen=True)
+class CurveFit:
+    """Local fit of one data curve at the reference point (Section 3.1.2).
+
+    Attributes
+    ----------
+    name : str
+        The curve's label.
+    tangent : (3,) float
+        Unit tangent at the point of the curve nearest the reference point.
+    normal : (3,) float
+        Unit in-plane normal, perpendicular to ``tangent``, on the outward side (against the
+        approach).
+    curvature : float
+        Signed curvature in 1/mm: positive when the curve bends towards ``normal`` (so a
+        convex section has negative curvature, as in the thesis).
+    curvature_std : float
+        Standard error of ``curvature`` from the noise estimate, 1/mm.
+    tangent_std : float
+        Standard error of the tangent direction, radians.
+    degree : int
+        Degree of the polynomial chosen for the curvature.
+    half_window : float
+        Half-width of the window chosen for the curvature, along the tangent, mm.
+    n_used : int
+        Points inside that window.
+    tangent_degree, tangent_half_window : int, float
+        The same choice for the tangent (made separately: a slope is hurt by odd terms
+        that leave a curvature untouched).
+    noise_std : float
+        Estimated position noise of the curve's points (normal to the curve), mm.
+    offset : float
+        Signed distance of the fitted curve from the reference point along ``normal``, mm.
+    """
+
+    name: str
+    tangent: np.ndarray
+    normal: np.ndarray
+    curvature: float
+    curvature_std: float
+    tangent_std: float
+    degree: int
+    half_window: float
+    n_used: int
+    tangent_degree: int
+    tangent_half_window: float
+    noise_std: float
+    offset: float
+
+
+#: Polynomial degrees the automatic choice considers.
+AUTO_DEGREES = (2, 3, 4)
+#: Ratio between successive candidate windows.
+WINDOW_RATIO = 2.0**0.5
+#: Extra points beyond ``degree + 1`` a window must hold.
+WINDOW_SPARE_POINTS = 2
+#: Consecutive points in each window of the noise estimate.
+NOISE_WINDOW = 11
+#: Noise samples above this multiple of their median are discarded as outliers.
+NOISE_OUTLIER_RATIO = 25.0
+#: A candidate's bias is predicted by a pilot fit this many degrees higher.
+PILOT_EXTRA_DEGREE = 2
+
+
+def fit_curve(
+    curve: DataCurve,
+    reference: np.ndarray,
+    degree: int | None = None,
+    half_window: float | None = None,
+) -> CurveFit:
+    """Fit ``curve`` near ``reference``: tangent, curvature and their standard errors.
+
+    The curve is written as a graph ``w(s)`` over its approximate tangent line in the
+    sampling plane and a polynomial of degree ``d`` is fitted by least squares (in scaled
+    coordinates) to the points with ``|s| <= h``. The thesis uses ``d = 2``: unbiased for
+    circles only, about 1% off on general curves. Higher degrees remove that bias but
+    amplify noise. By default ``d`` and ``h`` are chosen from the data, separately for the
+    curvature and for the tangent, by a plug-in rule: the position noise is estimated from
+    local quartic fits along the curve, and among candidate degrees (:data:`AUTO_DEGREES`)
+    and windows (a geometric series) the one of least estimated mean squared error is kept,
+    its variance from the noise estimate and its bias predicted by a pilot fit two degrees
+    higher over the whole curve.
+    On exact data this picks a small window and the highest degree; on noisy data, the
+    widest window whose bias stays below the noise.
+
+    Parameters
+    ----------
+    curve : DataCurve
+    reference : (3,) float
+        The reference point ``p``, mm.
+    degree : int, optional
+        Force this polynomial degree (2 to 8).
+    half_window : float, optional
+        Force this half-window along the tangent, mm.
+
+    Returns
+    -------
+    CurveFit
+
+    Raises
+    ------
+    ValueError
+        Naming the curve: too few points, points off the sampling plane, a curve that does
+        not pass near ``reference``.
+    """
+    from .tolerances import TOL  # local: keeps the module import light
+
+    name = curve.name
+    p = np.asarray(reference, dtype=np.float64)
+    n = curve.plane_normal
+    if degree is not None and not 2 <= int(degree) <= 8:
+        raise ValueError(f"{name}: degree must be between 2 and 8, got {degree}")
+    if half_window is not None and not half_window > 0:
+        raise ValueError(f"{name}: half_window must be positive, got {half_window}")
+    min_points = (degree or 2) + 1 + WINDOW_SPARE_POINTS
+    if len(curve) < min_points:
+        raise ValueError(
+            f"{name}: {len(curve)} points, the local fit needs at least {min_points}"
+        )
+
+    q = curve.points - p
+    extent = float(np.max(np.linalg.norm(q, axis=1)))
+    resolution = TOL.roundoff * max(extent, float(np.max(np.abs(curve.points))))
+    if extent <= resolution:
+        raise ValueError(f"{name}: all points coincide with the reference point")
+    off_plane = float(np.median(np.abs(q @ n)))
+    if off_plane > TOL.plane_offset_rtol * extent:
+        raise ValueError(
+            f"{name}: points lie a median {off_plane:.3g} mm from the sampling plane through "
+            f"the reference point (curve extent {extent:.3g} mm); check plane_normal and reference"
+        )
+
+    # In-plane frame: w along the outward side (against the approach), s along the curve.
+    a = curve.approach
+    e_w = -(a - n * (a @ n))
+    e_w /= np.linalg.norm(e_w)
+    e_s = np.cross(n, e_w)
+    s0, w0 = q @ e_s, q @ e_w
+
+    run = _graph_run(s0, w0)
+    if run is None:
+        raise ValueError(f"{name}: no point of the curve lies near the reference point")
+    s0, w0 = s0[run], w0[run]
+    # Rotate so s runs along the chord of the points nearest p: a good tangent guess.
+    near = np.argsort(np.hypot(s0, w0))[: max(min_points, len(s0) // 4)]
+    local = np.column_stack([s0[near], w0[near]])
+    _, _, vt = np.linalg.svd(local - local.mean(axis=0))
+    t2 = vt[0] if vt[0][0] >= 0 else -vt[0]
+    rot = np.array([[t2[0], t2[1]], [-t2[1], t2[0]]])
+    s, w = rot @ np.vstack([s0, w0])
+    order = np.argsort(s)
+    s, w = s[order], w[order]
+    nearest = float(np.min(np.hypot(s, w)))
+    half_extent = 0.5 * float(s[-1] - s[0])
+    if nearest > 0.25 * half_extent:
+        raise ValueError(
+            f"{name}: the nearest point is {nearest:.3g} mm from the reference point "
+            f"(curve half-extent {half_extent:.3g} mm): the curve does not pass through it"
+        )
+
+    sigma = max(_noise_std(s, w), resolution)
+    candidates = _candidates(s, w, sigma, degree, half_window, min_points)
+    if not candidates:
+        raise ValueError(
+            f"{name}: no fit window holds {min_points} points around the reference point"
+        )
+    best = _least_risk(candidates, s, w, which=2)
+    tan_fit = _least_risk(candidates, s, w, which=1)
+
+    c0, c1 = tan_fit.coef[:2]
+    slope = 1.0 + c1 * c1
+    offset = c0 / np.sqrt(slope)
+    if abs(offset) > max(TOL.reference_offset_rtol * tan_fit.h, TOL.reference_offset_sigmas * tan_fit.c0_std):
+        raise ValueError(
+            f"{name}: the curve passes {abs(offset):.3g} mm from the reference point "
+            f"(fit window +-{tan_fit.h:.3g} mm, noise {sigma:.2g} mm): it does not pass through it"
+        )
+    t_plane = rot.T @ np.array([1.0, c1]) / np.sqrt(slope)
+    nu_plane = rot.T @ np.array([-c1, 1.0]) / np.sqrt(slope)
+    # The curvature fit's own slope enters its curvature formula.
+    k_slope = 1.0 + best.coef[1] ** 2
+    tangent = t_plane[0] * e_s + t_plane[1] * e_w
+    normal = nu_plane[0] * e_s + nu_plane[1] * e_w
+    return CurveFit(
+        name=name,
+        tangent=tangent,
+        normal=normal,
+        curvature=float(2.0 * best.coef[2] / k_slope**1.5),
+        curvature_std=float(best.k_std),
+        tangent_std=float(tan_fit.c1_std / slope),
+        degree=best.degree,
+        half_window=float(best.h),
+        n_used=best.n,
+        tangent_degree=tan_fit.degree,
+        tangent_half_window=float(tan_fit.h),
+        noise_std=float(sigma),
+        offset=float(offset),
+    )
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    degree: int
+    h: float
+    n: int
+    coef: np.ndarray
+    k: float
+    k_std: float
+    c0_std: float
+    c1_std: float
+
+
+def _graph_run(s: np.ndarray, w: np.ndarray) -> slice | None:
+    """Contiguous index range around the point nearest p over which the curve is a graph.
+
+    Along the run, ``s`` must advance in one direction when compared over a stride of a few
+    points (so noise that swaps neighbours does not cut it): the curve does not turn back
+    over its tangent line. Returns ``None`` for an empty curve.
+    """
+    if len(s) == 0:
+        return None
+    i0 = int(np.argmin(np.hypot(s, w)))
+    k = max(1, min(NOISE_WINDOW // 2, (len(s) - 1) // 4))
+    ahead = np.sign(s[k:] - s[:-k])  # ahead[i] compares points i and i + k
+    if len(ahead) == 0:
+        return slice(0, len(s))
+    sign = np.sign(np.sum(ahead[max(0, i0 - k) : i0 + 1]))
+    lo = min(i0, len(ahead) - 1)
+    while lo > 0 and ahead[lo - 1] == sign:
+        lo -= 1
+    hi = max(i0 - k, 0)
+    while hi < len(ahead) and ahead[hi] == sign:
+        hi += 1
+    return slice(lo, min(len(s), hi + k))
+
+
+def _noise_std(s: np.ndarray, w: np.ndarray) -> float:
+    """Position noise from leave-in residuals of local quartic fits over sliding windows.
+
+    Each window of :data:`NOISE_WINDOW` consecutive points gets a least-squares polynomial
+    (degree 4, or less when the curve is short); its residual at the middle point, divided by
+    ``sqrt(1 - leverage)``, is an unbiased noise sample. The mean, without gross outliers, estimates the variance.
+    """
+    m = min(NOISE_WINDOW, len(s))
+    deg = min(4, m - 3)
+    starts = np.arange(len(s) - m + 1)
+    idx = starts[:, None] + np.arange(m)[None, :]
+    ss, ww = s[idx], w[idx]
+    mid = m // 2
+    centre = ss[:, mid : mid + 1]
+    scale = np.max(np.abs(ss - centre), axis=1, keepdims=True)
+    x = (ss - centre) / scale
+    design = x[:, :, None] ** np.arange(deg + 1)[None, None, :]
+    qmat, _ = np.linalg.qr(design)
+    proj = np.einsum("wij,wj->wi", qmat, np.einsum("wji,wj->wi", qmat, ww))
+    resid = (ww - proj)[:, mid]
+    lev = np.sum(qmat[:, mid, :] ** 2, axis=1)
+    z2 = resid**2 / np.maximum(1.0 - lev, 1e-12)
+    return float(np.sqrt(np.mean(z2[z2 <= NOISE_OUTLIER_RATIO * np.median(z2)])))
+
+
+def _candidates(
+    s: np.ndarray,
+    w: np.ndarray,
+    sigma: float,
+    degree: int | None,
+    half_window: float | None,
+    min_points: int,
+) -> list[_Candidate]:
+    degrees = (degree,) if degree is not None else AUTO_DEGREES
+    h_max = float(max(-s[0], s[-1]))
+    if half_window is not None:
+        windows = [float(half_window)]
+    else:
+        windows = [h_max / WINDOW_RATIO**j for j in range(40)]
+    out = []
+    for h in windows:
+        inside = np.abs(s) <= h * (1.0 + 1e-12)
+        n = int(inside.sum())
+        for d in degrees:
+            if n < d + 1 + WINDOW_SPARE_POINTS:
+                continue
+            x = s[inside] / h
+            design = x[:, None] ** np.arange(d + 1)[None, :]
+            pinv = np.linalg.pinv(design)
+            coef = (pinv @ w[inside]) / h ** np.arange(d + 1)
+            row_norm = np.linalg.norm(pinv[:3], axis=1)
+            slope = 1.0 + coef[1] ** 2
+            out.append(
+                _Candidate(
+                    degree=d,
+                    h=h,
+                    n=n,
+                    coef=coef,
+                    k=2.0 * coef[2] / slope**1.5,
+                    k_std=2.0 * sigma * row_norm[2] / h**2 / slope**1.5,
+                    c0_std=sigma * row_norm[0],
+                    c1_std=sigma * row_norm[1] / h,
+                )
+            )
+        if n < min_points:
+            break
+    return out
+
+
+def _least_risk(candidates: list[_Candidate], s: np.ndarray, w: np.ndarray, which: int) -> _Candidate:
+    """The candidate of least estimated mean squared error in coefficient ``which``.
+
+    ``which`` is 1 for the slope (tangent) and 2 for the curvature. A candidate of degree
+    ``d`` has its bias predicted by a pilot polynomial of degree ``d + PILOT_EXTRA_DEGREE``
+    fitted over the whole graph run: the pilot's terms above ``d``, pushed through the
+    candidate's least-squares fit. Its variance comes from the noise estimate.
+    """
+    h = float(max(-s[0], s[-1]))
+    pilots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    best, best_risk = candidates[0], np.inf
+    for c in candidates:
+        if c.degree not in pilots:
+            powers = np.arange(min(c.degree + PILOT_EXTRA_DEGREE, len(s) - 1) + 1)
+            coef = np.linalg.lstsq((s / h)[:, None] ** powers, w, rcond=None)[0] / h**powers
+            pilots[c.degree] = (powers[c.degree + 1 :], coef[c.degree + 1 :])
+        powers, high_coef = pilots[c.degree]
+        x = s[np.abs(s) <= c.h * (1.0 + 1e-12)]
+        row = np.linalg.pinv((x / c.h)[:, None] ** np.arange(c.degree + 1))[which] / c.h**which
+        bias = float(row @ (x[:, None] ** powers @ high_coef))
+        std = c.c1_std if which == 1 else 0.5 * c.k_std
+        risk = bias * bias + std * std
+        if risk < best_risk:
+            best, best_risk = c, risk
+    return best

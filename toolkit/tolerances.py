@@ -37,9 +37,6 @@ class Tolerances:
         reference point does not pass through it.
     reference_offset_sigmas : float
         ... and farther than this many noise standard deviations.
-    lepski_threshold : float
-        Agreement threshold, in combined standard errors, of the balancing rule that picks
-        each curve's local fit.
     """
 
     zero_vector: float = 1e-12
@@ -52,7 +49,6 @@ class Tolerances:
     plane_offset_rtol: float = 0.02
     reference_offset_rtol: float = 0.1
     reference_offset_sigmas: float = 8.0
-    lepski_threshold: float = 2.0
 
 
 TOL = Tolerances()

@@ -1,0 +1,339 @@
+"""Principal curvatures, directions and the Darboux frame from three or more data curves.
+
+Section 3.1.2 of the thesis: each curve's local fit gives a tangent ``T_i`` and curvature
+``k_i``; the normal minimises ``sum (N . T_i)^2``; Meusnier's theorem turns each ``k_i``
+into a normal curvature ``k_i cos(theta_i)``; and Euler's formula
+``k_n(phi) = H + A cos 2 phi + B sin 2 phi`` (equivalently the thesis's system (3.2))
+gives ``k1, k2 = H +- sqrt(A^2 + B^2)`` and the principal directions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Sequence
+
+import numpy as np
+
+from .curves import CurveFit, DataCurve, fit_curve
+from .geometry import as_vector3, unit
+from .tolerances import TOL
+
+
+class DegenerateSampling(ValueError):
+    """The sampling planes cannot determine the principal curvatures (thesis case (b))."""
+
+
+Method = Literal["auto", "linear", "thesis"]
+
+
+@dataclass(frozen=True)
+class CurvatureEstimate:
+    """Principal curvatures and the Darboux frame at the reference point.
+
+    Attributes
+    ----------
+    k1, k2 : float
+        Principal curvatures, 1/mm, ``k1 >= k2``; z along the outward normal, ``k = z_xx``,
+        so a convex point has negative curvature.
+    d1, d2 : (3,) float
+        Unit principal directions (``d1`` belongs to ``k1``), ``d1 x d2 = normal``.
+    normal : (3,) float
+        Unit outward normal (opposite to the approach).
+    reference : (3,) float
+        The reference point ``p`` (origin of the Darboux frame), mm.
+    k1_std, k2_std : float
+        Standard errors of ``k1`` and ``k2`` propagated from the curve fits, 1/mm.
+    umbilic : bool
+        ``k1`` and ``k2`` agree within tolerance: ``d1`` and ``d2`` are then an arbitrary
+        orthonormal pair of the tangent plane.
+    method : str
+        ``"linear"`` (Euler's formula by least squares) or ``"thesis"`` (the closed form).
+    condition : float
+        Relative condition number of the chosen curvature solve.
+    normal_curvatures : (m,) float
+        Meusnier normal curvature of each curve, 1/mm.
+    curve_fits : tuple of CurveFit
+        Per-curve local fits, with the degree and window each one chose.
+    notes : tuple of str
+        Human-readable remarks (umbilic point, method chosen, ...).
+    """
+
+    k1: float
+    k2: float
+    d1: np.ndarray
+    d2: np.ndarray
+    normal: np.ndarray
+    reference: np.ndarray
+    k1_std: float
+    k2_std: float
+    umbilic: bool
+    method: str
+    condition: float
+    normal_curvatures: np.ndarray
+    curve_fits: tuple[CurveFit, ...]
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def frame(self) -> np.ndarray:
+        """``(4, 4)`` transform from Darboux-frame to world coordinates (mm)."""
+        m = np.eye(4)
+        m[:3, :3] = np.column_stack([self.d1, self.d2, self.normal])
+        m[:3, 3] = self.reference
+        return m
+
+    @property
+    def gaussian(self) -> float:
+        """Gaussian curvature ``k1 k2``, 1/mm^2."""
+        return self.k1 * self.k2
+
+    @property
+    def mean(self) -> float:
+        """Mean curvature ``(k1 + k2) / 2``, 1/mm."""
+        return 0.5 * (self.k1 + self.k2)
+
+    def to_frame(self, points: np.ndarray) -> np.ndarray:
+        """World points ``(n, 3)`` mm -> Darboux-frame coordinates ``(n, 3)`` mm."""
+        pts = np.asarray(points, dtype=np.float64)
+        return (pts - self.reference) @ self.frame[:3, :3]
+
+    def to_world(self, points: np.ndarray) -> np.ndarray:
+        """Darboux-frame points ``(n, 3)`` mm -> world coordinates ``(n, 3)`` mm."""
+        pts = np.asarray(points, dtype=np.float64)
+        return pts @ self.frame[:3, :3].T + self.reference
+
+
+def estimate_curvature(
+    curves: Sequence[DataCurve],
+    reference: np.ndarray,
+    method: Method = "auto",
+    degree: int | None = None,
+    half_window: float | None = None,
+) -> CurvatureEstimate:
+    """Estimate principal curvatures and directions at ``reference`` from data curves.
+
+    Parameters
+    ----------
+    curves : sequence of DataCurve
+        Three or more planar data curves through the reference point, mm.
+    reference : (3,) float
+        The point ``p`` where the curves meet, mm.
+    method : {"auto", "linear", "thesis"}
+        How the normal curvatures become principal curvatures: ``"linear"`` solves
+        Euler's formula ``k_n = H + A cos 2phi + B sin 2phi`` (least squares for more than
+        three curves); ``"thesis"`` uses the thesis's closed form for three curves;
+        ``"auto"`` (default) takes the better conditioned of the two.
+    degree, half_window : optional
+        Force every curve's local fit (see :func:`toolkit.curves.fit_curve`); by default
+        each curve chooses its own from the data.
+
+    Returns
+    -------
+    CurvatureEstimate
+
+    Raises
+    ------
+    DegenerateSampling
+        Tangents too close to parallel (the thesis's case (b)), or a sampling plane too far
+        from the normal plane; the message says which planes to change.
+    ValueError
+        Bad input: fewer than three curves, bad reference, or a curve that cannot be fitted
+        (the message names the curve).
+    """
+    if method not in ("auto", "linear", "thesis"):
+        raise ValueError(f"method must be 'auto', 'linear' or 'thesis', got {method!r}")
+    p = as_vector3(reference, "reference")
+    curves = [c if isinstance(c, DataCurve) else _not_a_curve(i, c) for i, c in enumerate(curves)]
+    if len(curves) < 3:
+        raise ValueError(f"at least 3 data curves are needed, got {len(curves)}")
+    named = [c if c.name != "curve" else c.with_name(f"curve {i}") for i, c in enumerate(curves)]
+    fits = tuple(fit_curve(c, p, degree=degree, half_window=half_window) for c in named)
+    if method == "thesis" and len(fits) != 3:
+        raise ValueError(f"method='thesis' takes exactly 3 curves, got {len(fits)}")
+
+    tangents = np.array([f.tangent for f in fits])
+    normal = _normal(tangents, np.array([c.approach for c in named]))
+    cos_theta = np.array([f.normal @ normal for f in fits])
+    _check_tilts(fits, cos_theta)
+    kn = np.array([f.curvature for f in fits]) * cos_theta
+    kn_std = np.array([f.curvature_std for f in fits]) * np.abs(cos_theta)
+
+    e1 = unit(tangents[0] - normal * (tangents[0] @ normal))
+    e2 = np.cross(normal, e1)
+    phi = np.arctan2(tangents @ e2, tangents @ e1)
+    _check_spread(fits, phi)
+
+    design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
+    linear_cond = _relative_condition(lambda k: _solve_linear(design, k), kn)
+    chosen = method
+    if method == "auto":
+        chosen = "linear"
+        if len(fits) == 3:
+            thesis_cond = _relative_condition(lambda k: _solve_thesis(phi, k), kn)
+            if thesis_cond < linear_cond:
+                chosen = "thesis"
+    if chosen == "linear":
+        k1, k2, phi1 = _solve_linear(design, kn)
+        condition = linear_cond
+    else:
+        k1, k2, phi1 = _solve_thesis(phi, kn)
+        condition = _relative_condition(lambda k: _solve_thesis(phi, k), kn)
+    if condition > TOL.max_condition:
+        raise DegenerateSampling(
+            f"the curvature system is ill-conditioned (condition {condition:.3g}); "
+            f"{_spread_advice(fits, phi)}"
+        )
+
+    k1_std, k2_std, diff_std = _propagate(design, kn, kn_std)
+    notes = [f"principal curvatures by the {chosen} form (condition {condition:.3g})"]
+    scale = max(abs(k1), abs(k2))
+    umbilic = (k1 - k2) <= max(TOL.umbilic_sigmas * diff_std, TOL.umbilic_rtol * scale)
+    if umbilic:
+        phi1 = 0.0
+        notes.append(
+            f"umbilic point: k1 - k2 = {k1 - k2:.3g} 1/mm is within tolerance "
+            f"({max(TOL.umbilic_sigmas * diff_std, TOL.umbilic_rtol * scale):.3g}); "
+            "d1, d2 are an arbitrary orthonormal pair"
+        )
+    d1 = np.cos(phi1) * e1 + np.sin(phi1) * e2
+    return CurvatureEstimate(
+        k1=float(k1),
+        k2=float(k2),
+        d1=d1,
+        d2=np.cross(normal, d1),
+        normal=normal,
+        reference=p,
+        k1_std=float(k1_std),
+        k2_std=float(k2_std),
+        umbilic=bool(umbilic),
+        method=chosen,
+        condition=float(condition),
+        normal_curvatures=kn,
+        curve_fits=fits,
+        notes=tuple(notes),
+    )
+
+
+def _not_a_curve(i: int, value: object) -> DataCurve:
+    raise ValueError(f"curve {i} is a {type(value).__name__}, expected a DataCurve")
+
+
+def _normal(tangents: np.ndarray, approaches: np.ndarray) -> np.ndarray:
+    """Unit ``N`` minimising ``sum (N . T_i)^2``, oriented against the mean approach."""
+    _, vecs = np.linalg.eigh(tangents.T @ tangents)
+    n = vecs[:, 0]
+    return -n if n @ approaches.sum(axis=0) > 0 else n
+
+
+def _check_tilts(fits: Sequence[CurveFit], cos_theta: np.ndarray) -> None:
+    limit = np.cos(np.deg2rad(TOL.max_plane_tilt_deg))
+    for f, c in zip(fits, cos_theta):
+        if c < limit:
+            tilt = np.rad2deg(np.arccos(np.clip(c, -1.0, 1.0)))
+            raise DegenerateSampling(
+                f"{f.name}: its sampling plane is {tilt:.1f} deg from the normal plane through "
+                f"its tangent (limit {TOL.max_plane_tilt_deg:g} deg): Meusnier's cos(theta) "
+                "would amplify its curvature error; tilt that plane towards the surface normal"
+                + (" (the curve bends away from the outward side: is its approach reversed?)" if c < 0 else "")
+            )
+
+
+def _line_gaps(phi: np.ndarray) -> np.ndarray:
+    """Angles (deg, in [0, 90]) between tangent lines ``i, j``: an ``(m, m)`` matrix."""
+    d = np.abs(np.rad2deg(phi[:, None] - phi[None, :])) % 180.0
+    return np.minimum(d, 180.0 - d)
+
+
+def _spread_advice(fits: Sequence[CurveFit], phi: np.ndarray) -> str:
+    gaps = _line_gaps(phi) + np.diag(np.full(len(phi), np.inf))
+    i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
+    target = 180.0 / len(phi)
+    return (
+        f"the tangents of {fits[i].name} and {fits[j].name} are only {gaps[i, j]:.2f} deg apart "
+        f"as lines in the tangent plane (thesis case (b)): rotate the sampling plane of "
+        f"{fits[j].name} about the approach so the tangents are spread about {target:.0f} deg apart"
+    )
+
+
+def _check_spread(fits: Sequence[CurveFit], phi: np.ndarray) -> None:
+    # Euler's formula has three unknowns: three tangent lines must be pairwise distinct.
+    gaps = _line_gaps(phi)
+    distinct = [0]
+    for i in range(1, len(phi)):
+        if all(gaps[i, j] >= TOL.min_tangent_angle_deg for j in distinct):
+            distinct.append(i)
+    if len(distinct) < 3:
+        raise DegenerateSampling(_spread_advice(fits, phi))
+
+
+def _solve_linear(design: np.ndarray, kn: np.ndarray) -> tuple[float, float, float]:
+    (h, a, b), *_ = np.linalg.lstsq(design, kn, rcond=None)
+    r = np.hypot(a, b)
+    return h + r, h - r, 0.5 * np.arctan2(b, a)
+
+
+def _solve_thesis(phi: np.ndarray, kn: np.ndarray) -> tuple[float, float, float]:
+    """The thesis's closed form (3.2)-(3.3) for exactly three curves.
+
+    Curve ``alpha`` is the one whose normal curvature differs most from the other two;
+    ``theta_1, theta_2`` are the angles from ``T_alpha`` to ``T_beta, T_gamma``, and
+    ``tan(2 theta + theta_2)`` follows from the ratio of curvature differences. Returns
+    ``k1, k2`` and the angle of ``d1`` in the same tangent-plane basis as ``phi``.
+    """
+    spread = [abs(kn[i] - 0.5 * (kn[(i + 1) % 3] + kn[(i + 2) % 3])) for i in range(3)]
+    ia = int(np.argmax(spread))
+    ib, ig = (ia + 1) % 3, (ia + 2) % 3
+    ka, kb, kg = kn[ia], kn[ib], kn[ig]
+    if ka == kb == kg:  # case (a): umbilic
+        return ka, ka, phi[ia]
+    t1, t2 = phi[ib] - phi[ia], phi[ig] - phi[ia]
+    ratio = (ka - kb) / (ka - kg)
+    x = np.arctan2(np.sin(t1 - t2), ratio * np.sin(t2) / np.sin(t1) - np.cos(t1 - t2))
+    best = None
+    for two_theta in (x - t2, x - t2 + np.pi):
+        theta = 0.5 * two_theta  # angle from d1 to T_alpha
+        c = np.cos(np.array([theta, theta + t1, theta + t2])) ** 2
+        m = np.column_stack([c, 1.0 - c])
+        (k1, k2), *_ = np.linalg.lstsq(m, np.array([ka, kb, kg]), rcond=None)
+        resid = float(np.sum((m @ [k1, k2] - [ka, kb, kg]) ** 2))
+        if best is None or resid < best[0]:
+            best = (resid, k1, k2, theta)
+    _, k1, k2, theta = best
+    phi1 = phi[ia] - theta
+    if k1 < k2:
+        k1, k2, phi1 = k2, k1, phi1 + 0.5 * np.pi
+    return float(k1), float(k2), float(phi1)
+
+
+def _relative_condition(solve, kn: np.ndarray) -> float:
+    """Relative condition number of ``(k1, k2) = solve(kn)`` by central differences."""
+    base = np.array(solve(kn)[:2])
+    scale = max(float(np.max(np.abs(kn))), np.finfo(float).tiny)
+    step = 1e-6 * scale
+    jac = np.empty((2, len(kn)))
+    for i in range(len(kn)):
+        dk = np.zeros_like(kn)
+        dk[i] = step
+        jac[:, i] = (np.array(solve(kn + dk)[:2]) - np.array(solve(kn - dk)[:2])) / (2 * step)
+    if not np.all(np.isfinite(jac)):
+        return np.inf
+    out_scale = max(float(np.max(np.abs(base))), scale)
+    return float(np.linalg.norm(jac, 2) * scale / out_scale)
+
+
+def _propagate(
+    design: np.ndarray, kn: np.ndarray, kn_std: np.ndarray
+) -> tuple[float, float, float]:
+    """Standard errors of ``k1``, ``k2`` and ``k1 - k2`` from those of the normal curvatures."""
+    pinv = np.linalg.pinv(design)
+    cov = (pinv * kn_std**2) @ pinv.T
+    h, a, b = pinv @ kn
+    r = np.hypot(a, b)
+    dr = np.array([0.0, a, b]) / r if r > 0 else np.array([0.0, 1.0, 0.0])
+    var_r = float(dr @ cov @ dr)
+    var_h = float(cov[0, 0])
+    cov_hr = float(cov[0] @ dr)
+    return (
+        float(np.sqrt(max(var_h + var_r + 2 * cov_hr, 0.0))),
+        float(np.sqrt(max(var_h + var_r - 2 * cov_hr, 0.0))),
+        float(2.0 * np.sqrt(var_r)),
+    )
