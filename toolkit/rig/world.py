@@ -59,12 +59,17 @@ class MeshWorld:
         Mesh vertices, mm.
     faces : (f, 3) int
         Triangles; the mesh must be closed (watertight) for inside/outside to mean anything.
+    origin : (3,) float, optional
+        Open3D works in float32; vertices and queries are taken relative to this point (default
+        the vertex centroid) so a mesh placed hundreds of mm away keeps micrometre precision.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray | None = None) -> None:
         from .._open3d import o3d
 
-        v = as_points(vertices, "vertices", min_points=4).astype(np.float32)
+        v64 = as_points(vertices, "vertices", min_points=4)
+        self.origin = v64.mean(axis=0) if origin is None else np.asarray(origin, dtype=np.float64)
+        v = (v64 - self.origin).astype(np.float32)
         f = np.asarray(faces, dtype=np.uint32)
         if f.ndim != 2 or f.shape[1] != 3:
             raise ValueError(f"faces must have shape (f, 3), got {f.shape}")
@@ -76,7 +81,7 @@ class MeshWorld:
         self._scene.add_triangles(mesh)
 
     def penetration(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x = as_points(points, "points")
+        x = as_points(points, "points") - self.origin
         q = self._o3d.core.Tensor(x.astype(np.float32))
         sd = self._scene.compute_signed_distance(q).numpy().astype(np.float64)
         ans = self._scene.compute_closest_points(q)

@@ -1,0 +1,243 @@
+"""End-to-end rig demo and the emulator launcher behind ``touchpatch rig demo|emulate``.
+
+:func:`start_emulators` places a built-in shape in the Cobra's workspace and serves the Adept
+protocol on loopback TCP and the joystick on a pseudo-terminal (optionally a Barrett hand
+on a second one). :func:`run_demo` tracks three curves through the real drivers, estimates
+the curvatures and compares them with the ray-cast sensor on the same mesh (or, for an
+analytic world, with exact planar sections) and with the exact curvature.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..analytic import ImplicitSurface, Posed, exact_curvature, project_to_surface, section_curve
+from ..geometry import sampling_planes
+from .adept import AdeptCobra, Workspace
+from .emulators import AdeptEmulator, BarrettEmulator, JoystickEmulator, SimulatedRig
+from .joystick import JoystickSensor, SensorMount
+from .tracker import ContactLog, ContourTracker, TrackerConfig
+from .world import AnalyticWorld, MeshWorld, World
+
+PLACEMENT_MM = np.array([350.0, 0.0, 40.0])
+"""Where the built-in shape's origin goes in the robot base frame (inside the workspace)."""
+
+APPROACH = np.array([0.0, 0.0, -1.0])
+"""The pin presses down: the 4-DOF arm tracks the top of the object (thesis Section 2.1)."""
+
+
+@dataclass
+class DemoScene:
+    """A built-in shape placed in the robot base frame.
+
+    Attributes
+    ----------
+    name : str
+    surface : ImplicitSurface
+        Exact surface, posed (mm, base frame).
+    mesh : toolkit.mesh.Mesh or None
+        The built-in mesh, posed, for the ``"mesh"`` world.
+    world : World
+        What the emulated pin presses into.
+    reference : (3,) float
+        The reference point ``p``, on ``world``'s surface, mm.
+    """
+
+    name: str
+    surface: ImplicitSurface
+    mesh: object | None
+    world: World
+    reference: np.ndarray
+    planes: list = field(default_factory=list)
+
+
+def make_scene(shape: str = "ellipsoid", world: str = "mesh", offset_mm: tuple[float, float] = (12.0, 8.0),
+               resolution_mm: float = 1.0, azimuths_deg: tuple[float, ...] = (0.0, 60.0, 120.0)) -> DemoScene:
+    """Place built-in ``shape`` at :data:`PLACEMENT_MM`; ``p`` lies above ``offset_mm`` (x, y).
+
+    ``world="mesh"`` uses the built-in triangle mesh (Open3D distance queries),
+    ``world="analytic"`` the exact implicit surface.
+    """
+    from ..mesh import Mesh, builtin_mesh, builtin_surface
+
+    if world not in ("mesh", "analytic"):
+        raise ValueError(f"world must be 'mesh' or 'analytic', got {world!r}")
+    surface = Posed(builtin_surface(shape), np.eye(3), PLACEMENT_MM.copy())
+    top = PLACEMENT_MM + np.array([offset_mm[0], offset_mm[1], 200.0])
+    p_exact = project_to_surface(surface, top[None], direction=APPROACH)[0]
+    normals, _, approaches = sampling_planes(APPROACH, list(azimuths_deg))
+    planes = [_Plane(n, a, f"curve{i}") for i, (n, a) in enumerate(zip(normals, approaches))]
+    if world == "analytic":
+        return DemoScene(shape, surface, None, AnalyticWorld(surface), p_exact, planes)
+    m = builtin_mesh(shape, resolution_mm=resolution_mm)
+    posed = Mesh(m.vertices + PLACEMENT_MM, m.faces, name=m.name, surface=surface)
+    mw = MeshWorld(posed.vertices, posed.faces, origin=PLACEMENT_MM)
+    from ..sensing import RaycastSensor, SamplingPlane
+
+    p = RaycastSensor(posed).snap_to_surface(p_exact, APPROACH)
+    planes = [SamplingPlane(pl.normal, pl.approach, pl.name) for pl in planes]
+    return DemoScene(shape, surface, posed, mw, p, planes)
+
+
+@dataclass(frozen=True)
+class _Plane:
+    normal: np.ndarray
+    approach: np.ndarray
+    name: str
+
+
+@dataclass
+class EmulatorSet:
+    """Running emulators sharing one :class:`SimulatedRig`; stop with :meth:`stop` or ``with``."""
+
+    rig: SimulatedRig
+    adept: AdeptEmulator
+    joystick: JoystickEmulator
+    barrett: BarrettEmulator | None = None
+
+    @property
+    def urls(self) -> dict[str, str]:
+        out = {"adept": self.adept.url, "joystick": self.joystick.url}
+        if self.barrett is not None:
+            out["barrett"] = self.barrett.url
+        return out
+
+    def stop(self) -> None:
+        for em in (self.barrett, self.joystick, self.adept):
+            if em is not None:
+                em.stop()
+
+    def __enter__(self) -> "EmulatorSet":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def start_emulators(world: World, port: int = 0, stiffness_n_per_mm: float = 50.0, noise_n: float = 0.0,
+                    seed: int = 0, barrett: bool = False, mount: SensorMount | None = None,
+                    workspace: Workspace | None = None) -> EmulatorSet:
+    """Start the Adept (loopback TCP ``port``, 0 = any free) and joystick emulators on ``world``."""
+    rig = SimulatedRig(world, mount=mount or SensorMount(), stiffness_n_per_mm=stiffness_n_per_mm,
+                       noise_n=noise_n, seed=seed)
+    adept = AdeptEmulator(rig, port=port, workspace=workspace).start()
+    try:
+        joy = JoystickEmulator(rig).start()
+    except BaseException:
+        adept.stop()
+        raise
+    hand = None
+    if barrett:
+        try:
+            hand = BarrettEmulator().start()
+        except BaseException:
+            adept.stop()
+            joy.stop()
+            raise
+    return EmulatorSet(rig, adept, joy, hand)
+
+
+def _estimate_dict(est) -> dict:
+    return {"k1": est.k1, "k2": est.k2, "d1": est.d1.tolist(), "d2": est.d2.tolist(),
+            "normal": est.normal.tolist(), "method": est.method}
+
+
+def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance of each of ``points`` ``(n, 3)`` to the polyline ``line`` ``(m, 3)``."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    t = np.einsum("nmk,mk->nm", points[:, None, :] - a[None], ab) / np.einsum("mk,mk->m", ab, ab)
+    t = np.clip(t, 0.0, 1.0)
+    foot = a[None] + t[..., None] * ab[None]
+    return np.min(np.linalg.norm(points[:, None, :] - foot, axis=2), axis=1)
+
+
+def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: float = 12.0,
+             spacing_mm: float = 0.5, noise_n: float = 0.0, stiffness_n_per_mm: float = 50.0,
+             seed: int = 0, log_path: str | Path | None = None,
+             config: TrackerConfig | None = None) -> dict:
+    """Track three curves on an emulated rig and compare the estimate with the simulation.
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``tracked`` and ``raycast`` estimates (``k1``, ``k2`` in 1/mm, ``d1``,
+        ``d2``, ``normal``), ``exact`` curvature, ``agreement`` (relative differences, normal
+        angle in degrees), ``curves`` (``points_mm``, stop reason, distances to the ray-cast
+        section), ``max_force_error`` (N), ``safety_stops``, ``contact_log``, step timing.
+    """
+    from ..estimate import estimate_curvature
+
+    scene = make_scene(shape, world)
+    p = scene.reference
+    cfg = config or TrackerConfig()
+    if log_path is None:
+        log_path = Path(tempfile.mkdtemp(prefix="touchpatch-rig-")) / "contacts.jsonl"
+    log_path = Path(log_path)
+    with start_emulators(scene.world, stiffness_n_per_mm=stiffness_n_per_mm, noise_n=noise_n, seed=seed) as emu, \
+            AdeptCobra(emu.adept.url) as robot, JoystickSensor(emu.joystick.url) as sensor, \
+            ContactLog(log_path) as log:
+        tracker = ContourTracker(robot, sensor, emu.rig.mount, cfg, log=log)
+        results = [tracker.track_curve(p, pl.normal, pl.approach, half_length_mm, spacing_mm, name=pl.name)
+                   for pl in scene.planes]
+        rejected = sensor.stats.rejected
+    tracked_curves = [r.curve for r in results]
+    complete = all(r.complete for r in results)
+    tracked = estimate_curvature(tracked_curves, p) if complete else None
+    if scene.mesh is not None:
+        from ..sensing import RaycastSensor
+
+        ref_curves = RaycastSensor(scene.mesh).trace(p, scene.planes, half_length_mm, spacing_mm / 2)
+        ref_kind = "raycast on the same mesh"
+    else:
+        n = int(round(2 * half_length_mm / (spacing_mm / 2))) + 1
+        ref_curves = [section_curve(scene.surface, p, pl.normal, pl.approach, half_length_mm, n, pl.name)
+                      for pl in scene.planes]
+        ref_kind = "exact planar sections"
+    reference = estimate_curvature(ref_curves, p)
+    exact = exact_curvature(scene.surface, project_to_surface(scene.surface, p[None], direction=APPROACH))
+    curves = []
+    for r, ref in zip(results, ref_curves):
+        pts = r.curve.points if r.curve is not None else np.zeros((0, 3))
+        t = np.cross(ref.plane_normal, ref.approach)
+        s_ref = (ref.points - p) @ t
+        s_pts = (pts - p) @ t
+        inside = (s_pts >= s_ref.min()) & (s_pts <= s_ref.max())  # compare where both exist
+        dist = _polyline_distance(pts[inside], ref.points) if inside.any() else np.zeros(0)
+        curves.append({
+            "name": r.name, "stop_reason": r.stop_reason, "n_contacts": r.n_contacts,
+            "plane_normal": r.curve.plane_normal.tolist() if r.curve is not None else None,
+            "points_mm": pts.tolist(),
+            "max_distance_to_reference_mm": float(dist.max()) if len(dist) else None,
+            "max_plane_offset_mm": float(np.max(np.abs((pts - p) @ r.curve.plane_normal))) if len(pts) else None,
+            "max_force_error": float(np.max(np.abs(r.force_errors_n))) if len(r.force_errors_n) else None,
+        })
+    max_ferr = max((c["max_force_error"] or 0.0) for c in curves)
+    out = {
+        "shape": shape, "world": world, "reference_kind": ref_kind,
+        "reference_mm": p.tolist(), "approach": APPROACH.tolist(),
+        "half_length_mm": half_length_mm, "spacing_mm": spacing_mm,
+        "force_n": cfg.force_n, "stiffness_n_per_mm": stiffness_n_per_mm, "noise_n": noise_n,
+        "tracked": _estimate_dict(tracked) if tracked is not None else None,
+        "raycast": _estimate_dict(reference),
+        "exact": {"k1": float(exact.k1[0]), "k2": float(exact.k2[0]), "normal": exact.normal[0].tolist()},
+        "curves": curves,
+        "max_force_error": max_ferr,
+        "force_error_distance_bound_mm": (cfg.force_n + max_ferr) / stiffness_n_per_mm,
+        "safety_stops": tracker.safety_stops,
+        "rejected_sensor_frames": rejected,
+        "complete": complete,
+        "contact_log": str(log_path),
+        "median_step_ms": float(np.median(tracker.step_times_s) * 1e3) if tracker.step_times_s else None,
+    }
+    if tracked is not None:
+        out["agreement"] = {
+            "k1_rel": abs(tracked.k1 - reference.k1) / max(abs(reference.k1), 1e-12),
+            "k2_rel": abs(tracked.k2 - reference.k2) / max(abs(reference.k2), 1e-12),
+            "normal_angle_deg": float(np.degrees(np.arccos(np.clip(tracked.normal @ reference.normal, -1, 1)))),
+        }
+    return out
