@@ -205,7 +205,11 @@ class JoystickSensor:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise RigTimeout(f"{self.transport.url}: no joystick frame within {self.timeout:.3g} s")
-                line = self._reader.read_line(left)
+                try:
+                    line = self._reader.read_line(left)
+                except RigTimeout:
+                    raise RigTimeout(f"{self.transport.url}: no joystick frame within "
+                                     f"{self.timeout:.3g} s") from None
                 if not line.strip():
                     continue
                 try:

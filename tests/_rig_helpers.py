@@ -1,0 +1,77 @@
+"""Shared pieces of the rig tests (imported explicitly; not a conftest, to stay out of others' way)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit.analytic import Posed, Sphere
+from toolkit.rig.adept import AdeptCobra
+from toolkit.rig.emulators import AdeptEmulator, JoystickEmulator, SimulatedRig
+from toolkit.rig.joystick import JoystickSensor
+from toolkit.rig.world import AnalyticWorld
+
+CENTRE = np.array([350.0, 0.0, 30.0])
+RADIUS = 25.0
+TOP = CENTRE + np.array([0.0, 0.0, RADIUS])
+
+
+def sphere_surface():
+    return Posed(Sphere(RADIUS), np.eye(3), CENTRE)
+
+
+class BoxWorld:
+    """Axis-aligned box ``lo..hi`` (mm): an object with edges, for contact-loss tests."""
+
+    def __init__(self, lo, hi) -> None:
+        self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
+
+    def penetration(self, points):
+        x = np.asarray(points, float)
+        d = np.concatenate([x - self.lo, self.hi - x], axis=1)  # distance to the 6 faces
+        inside = np.all(d > 0, axis=1)
+        face = np.argmin(d, axis=1)
+        normals = np.vstack([-np.eye(3), np.eye(3)])[face]
+        return np.where(inside, d[np.arange(len(x)), face], 0.0), normals
+
+
+class UnionWorld:
+    """Deepest penetration of several worlds (an obstacle on an object)."""
+
+    def __init__(self, *worlds) -> None:
+        self.worlds = worlds
+
+    def penetration(self, points):
+        res = [w.penetration(points) for w in self.worlds]
+        depth = np.stack([r[0] for r in res])
+        k = np.argmax(depth, axis=0)
+        idx = np.arange(depth.shape[1])
+        return depth[k, idx], np.stack([r[1] for r in res])[k, idx]
+
+
+class Bench:
+    """Emulators plus opened drivers on one simulated rig."""
+
+    def __init__(self, world, **rig_kwargs) -> None:
+        self.rig = SimulatedRig(world, **rig_kwargs)
+        self.adept_emu = AdeptEmulator(self.rig)
+        self.joy_emu = JoystickEmulator(self.rig)
+
+    def __enter__(self):
+        self.adept_emu.start()
+        self.joy_emu.start()
+        self.robot = AdeptCobra(self.adept_emu.url, timeout=0.5).open()
+        self.sensor = JoystickSensor(self.joy_emu.url, calibration=self.rig.calibration, timeout=0.3).open()
+        return self
+
+    def __exit__(self, *exc):
+        self.robot.close()
+        self.sensor.close()
+        self.joy_emu.stop()
+        self.adept_emu.stop()
+
+
+@pytest.fixture
+def sphere_bench():
+    with Bench(AnalyticWorld(sphere_surface()), stiffness_n_per_mm=50.0) as b:
+        yield b

@@ -1,0 +1,152 @@
+"""Adept Cobra driver against the V+ emulator on loopback TCP."""
+
+from __future__ import annotations
+
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from _rig_helpers import sphere_bench  # noqa: F401  (fixture)
+from toolkit.rig.adept import AdeptCobra, Pose, Workspace
+from toolkit.rig.emulators import E_STOPPED, E_WORKSPACE, AdeptEmulator, SimulatedRig
+from toolkit.rig.errors import CommandRejected, ConnectionLost, LimitViolation, ProtocolError, RigTimeout
+from toolkit.rig.world import AnalyticWorld
+from toolkit.analytic import Sphere
+
+
+def test_constructor_does_not_connect():
+    robot = AdeptCobra("tcp://127.0.0.1:9")  # discard port: nothing listens, nothing is tried
+    assert not robot.is_open and robot.commands_sent == 0
+
+
+def test_move_where_status_stop_reset(sphere_bench):
+    robot, emu = sphere_bench.robot, sphere_bench.adept_emu
+    reached = robot.move_to(Pose(300.0, 50.0, 150.0, 30.0), 50.0)
+    assert reached == Pose(300.0, 50.0, 150.0, 30.0)
+    assert robot.where() == reached and sphere_bench.rig.get_pose() == reached
+    assert robot.status().state == "IDLE"
+    robot.stop()
+    assert robot.status().state == "STOPPED"
+    with pytest.raises(CommandRejected) as info:
+        robot.move_to(Pose(310.0, 50.0, 150.0, 30.0), 50.0)
+    assert info.value.code == E_STOPPED and "RESET" in str(info.value)
+    robot.reset()
+    assert robot.move_to(Pose(310.0, 50.0, 150.0, 30.0), 50.0).x == 310.0
+    assert emu.error is None
+
+
+@pytest.mark.parametrize("pose, speed, why", [
+    (Pose(700.0, 0.0, 100.0, 0.0), 10.0, "radius"),
+    (Pose(100.0, 0.0, 100.0, 0.0), 10.0, "radius"),
+    (Pose(300.0, 0.0, 250.0, 0.0), 10.0, "z "),
+    (Pose(300.0, 0.0, 100.0, 400.0), 10.0, "yaw"),
+    (Pose(300.0, 0.0, 100.0, 0.0), 1000.0, "speed"),
+    (Pose(300.0, 0.0, float("nan"), 0.0), 10.0, "non-finite"),
+])
+def test_limits_are_checked_on_the_host_and_nothing_is_sent(sphere_bench, pose, speed, why):
+    robot, emu = sphere_bench.robot, sphere_bench.adept_emu
+    before = list(emu.received)
+    with pytest.raises(LimitViolation, match=why):
+        robot.move_to(pose, speed)
+    assert emu.received == before  # the controller never saw it
+    assert robot.where() == sphere_bench.rig.get_pose()
+
+
+def test_max_step_limit(sphere_bench):
+    robot = sphere_bench.robot
+    robot.workspace = Workspace(max_step_mm=5.0)
+    robot.move_to(Pose.from_position(robot.where().position + [0, 0, -4.0], 0.0), 10.0)
+    with pytest.raises(LimitViolation, match="step"):
+        robot.move_to(Pose.from_position(robot.last_pose.position + [0, 6.0, 0], 0.0), 10.0)
+
+
+def test_controller_side_limits_report_their_error_code():
+    rig = SimulatedRig(AnalyticWorld(Sphere(10.0)))
+    with AdeptEmulator(rig, workspace=Workspace(r_max_mm=320.0)) as emu, AdeptCobra(emu.url) as robot:
+        with pytest.raises(CommandRejected) as info:
+            robot.move_to(Pose(330.0, 0.0, 100.0, 0.0), 10.0)  # fine for the host, not for V+
+        assert info.value.code == E_WORKSPACE and "radius" in info.value.device_message
+
+
+def test_connection_drop_mid_move_raises_connection_lost(sphere_bench):
+    robot, emu = sphere_bench.robot, sphere_bench.adept_emu
+    emu.drop_on_move = emu.moves + 1
+    with pytest.raises(ConnectionLost):
+        robot.move_to(Pose(300.0, 0.0, 140.0, 0.0), 10.0)
+    assert emu.dropped.is_set() and not robot.is_open
+
+
+def test_silent_controller_raises_timeout(sphere_bench):
+    robot, emu = sphere_bench.robot, sphere_bench.adept_emu
+    emu.mute_after = emu.answered
+    with pytest.raises(RigTimeout, match="no reply to WHERE"):
+        robot.where()
+    assert emu.muted.wait(1.0)
+
+
+class ScriptedServer:
+    """A one-connection TCP server answering each line with the next scripted reply."""
+
+    def __init__(self, replies):
+        self.replies = list(replies)
+        self.srv = socket.socket()
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(1)
+        self.url = f"tcp://127.0.0.1:{self.srv.getsockname()[1]}"
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        conn, _ = self.srv.accept()
+        buf = b""
+        with conn:
+            for reply in self.replies:
+                while b"\n" not in buf:
+                    data = conn.recv(1024)
+                    if not data:
+                        return
+                    buf += data
+                line, buf = buf.split(b"\n", 1)
+                seq = line.split()[0].decode()
+                conn.sendall(reply.replace("{seq}", seq).replace("{old}", str(int(seq) - 1)).encode())
+            self.done.wait(5)
+
+    def close(self):
+        self.done.set()
+        self.thread.join(2)
+        self.srv.close()
+
+
+def test_stale_replies_are_skipped_and_counted():
+    server = ScriptedServer([
+        "{seq} OK TOUCHPATCH-VPLUS 1\r\n",
+        "{seq} OK 300 0 100 0\r\n",
+        "{old} OK 1 2 3 4\r\n{seq} OK 301 0 100 0\r\n",  # a late answer precedes the right one
+    ])
+    try:
+        with AdeptCobra(server.url) as robot:
+            assert robot.where() == Pose(301.0, 0.0, 100.0, 0.0)
+            assert robot.stale_replies == 1
+    finally:
+        server.close()
+
+
+@pytest.mark.parametrize("hello, match", [("{seq} OK SOMETHING-ELSE 1\r\n", "expected"),
+                                          ("{seq} MAYBE\r\n", "bad reply")])
+def test_wrong_protocol_is_a_protocol_error_and_closes(hello, match):
+    server = ScriptedServer([hello])
+    robot = AdeptCobra(server.url, timeout=0.5)
+    try:
+        with pytest.raises(ProtocolError, match=match):
+            robot.open()
+        assert not robot.is_open
+    finally:
+        server.close()
+
+
+def test_pose_rotation_is_about_z():
+    r = Pose(0, 0, 0, 90.0).rotation()
+    assert np.allclose(r @ [1.0, 0, 0], [0, 1.0, 0]) and np.allclose(r @ [0, 0, 1.0], [0, 0, 1.0])

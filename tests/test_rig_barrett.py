@@ -1,0 +1,68 @@
+"""Barrett BH8 driver against the supervisory-mode emulator on a pseudo-terminal."""
+
+from __future__ import annotations
+
+import pytest
+
+from toolkit.rig.barrett import BarrettHand
+from toolkit.rig.emulators import BH8_FINGER_MAX, BarrettEmulator
+from toolkit.rig.errors import CommandRejected, ConnectionLost, RigTimeout
+
+
+@pytest.fixture(params=[False, True], ids=["no-echo", "echo"])
+def hand(request):
+    with BarrettEmulator(echo=request.param) as emu, BarrettHand(emu.url, timeout=0.5) as h:
+        yield h, emu
+
+
+def test_commands_before_hi_are_rejected_then_work(hand):
+    h, emu = hand
+    with pytest.raises(CommandRejected, match="not initialized") as info:
+        h.move("2", 1000)
+    assert info.value.code == 5
+    h.initialize()
+    h.move("2", 9000)
+    assert h.position("2") == 9000
+    assert h.positions() == {"1": 0, "2": 9000, "3": 0, "S": 0}
+    assert emu.commands[-1] == "FGET P" and "2M 9000" in emu.commands
+
+
+def test_angles_map_linearly_to_counts(hand):
+    h, _ = hand
+    h.initialize()
+    assert h.set_angle("1", 70.0) == round(70.0 / 140.0 * BH8_FINGER_MAX)
+    assert h.angle("1") == pytest.approx(70.0, abs=0.01)
+    assert h.set_angle("S", 90.0) == 1575
+    h.close_fingers()
+    assert h.position("3") == BH8_FINGER_MAX
+    h.open_fingers()
+    assert h.position("3") == 0
+    h.terminate()
+
+
+def test_host_side_range_and_motor_checks(hand):
+    h, emu = hand
+    n = len(emu.commands)
+    with pytest.raises(ValueError, match="outside"):
+        h.move("1", BH8_FINGER_MAX + 1)
+    with pytest.raises(ValueError, match="motor"):
+        h.position("4")
+    assert len(emu.commands) == n
+
+
+def test_unknown_property_is_rejected(hand):
+    h, _ = hand
+    with pytest.raises(CommandRejected, match="unknown property"):
+        h.command("1FGET XYZ")
+
+
+def test_silent_or_unplugged_hand():
+    emu = BarrettEmulator().start()
+    h = BarrettHand(emu.url, timeout=0.2).open()
+    try:
+        emu.hang_up()
+        with pytest.raises((ConnectionLost, RigTimeout)):
+            h.command("FGET P")
+    finally:
+        h.close()
+        emu.stop()

@@ -1,0 +1,207 @@
+"""Framing and parsing as pure functions over bytes: no I/O anywhere in this file."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from toolkit.rig.errors import ProtocolError
+from toolkit.rig.framing import (
+    JS_RAW_MAX,
+    FrameError,
+    JoystickDecoder,
+    LineFramer,
+    encode_joystick_frame,
+    format_adept_command,
+    format_adept_reply,
+    nmea_checksum,
+    parse_adept_command,
+    parse_adept_reply,
+    parse_joystick_line,
+    split_bh8_responses,
+)
+
+# ------------------------------------------------------------------ lines
+
+
+def test_line_framer_keeps_partial_lines_until_completed():
+    f = LineFramer(max_line=32)
+    assert f.feed(b"1 OK 3.0") == []
+    assert f.pending == 8
+    assert f.feed(b"000\r\n2 OK\n3 O") == [b"1 OK 3.0000", b"2 OK"]
+    assert f.feed(b"K\r\n") == [b"3 OK"]
+    assert f.pending == 0
+
+
+def test_line_framer_drops_and_counts_oversized_lines_then_resynchronises():
+    f = LineFramer(max_line=10)
+    # over-long without a terminator yet: dropped as it grows, then the rest up to '\n'
+    assert f.feed(b"x" * 25) == []
+    assert f.pending == 0
+    assert f.feed(b"yyyy\nshort\n") == [b"short"]
+    assert f.oversized == 1
+    # over-long inside one chunk
+    assert f.feed(b"z" * 11 + b"\nok\n") == [b"ok"]
+    assert f.oversized == 2
+
+
+def test_line_framer_accepts_exactly_max_line_with_crlf():
+    f = LineFramer(max_line=5)
+    assert f.feed(b"abcde\r\n") == [b"abcde"]
+    assert f.feed(b"abcdef\r\n") == []
+    assert f.oversized == 1
+
+
+@given(st.lists(st.binary(max_size=20).map(lambda b: b.replace(b"\n", b"")), max_size=20),
+       st.lists(st.integers(1, 15), min_size=1, max_size=40))
+def test_line_framer_any_chunking_gives_the_same_lines(lines, cuts):
+    data = b"".join(line + b"\n" for line in lines)
+    f = LineFramer(max_line=64)
+    out, i, k = [], 0, 0
+    while i < len(data):
+        n = cuts[k % len(cuts)]
+        out += f.feed(data[i:i + n])
+        i, k = i + n, k + 1
+    expected = [line[:-1] if line.endswith(b"\r") else line for line in lines]
+    assert out == expected
+
+
+@given(st.binary(max_size=2000))
+def test_line_framer_never_raises_and_bounds_memory(data):
+    f = LineFramer(max_line=16)
+    for line in f.feed(data):
+        assert len(line) <= 16
+    assert f.pending <= 17
+
+
+# ------------------------------------------------------------------ joystick frames
+
+
+def test_joystick_frame_round_trip_and_checksum_value():
+    line = encode_joystick_frame(7, 512, 1000).rstrip(b"\r\n")
+    assert line.startswith(b"$JS,7,512,1000*")
+    assert int(line[-2:], 16) == nmea_checksum(b"JS,7,512,1000")
+    frame = parse_joystick_line(line)
+    assert (frame.seq, frame.raw) == (7, (512, 1000))
+    assert not frame.at_rail
+
+
+@pytest.mark.parametrize("raw, rail", [((0, 500), True), ((500, JS_RAW_MAX), True), ((1, 1022), False)])
+def test_joystick_frame_rail_detection(raw, rail):
+    assert parse_joystick_line(encode_joystick_frame(1, *raw).strip()).at_rail is rail
+
+
+@pytest.mark.parametrize(
+    "line, reason",
+    [
+        (b"hello", "no_frame"),
+        (encode_joystick_frame(1, 2, 3, corrupt=True).strip(), "checksum"),
+        (b"$JS,1,2,3", "malformed"),
+        (b"$JS,1,2*" + b"%02X" % nmea_checksum(b"JS,1,2"), "malformed"),
+        (b"$JS,1,x,3*" + b"%02X" % nmea_checksum(b"JS,1,x,3"), "malformed"),
+        (b"$JS,1,2,3*ZZ", "malformed"),
+        (b"$JS,1,2000,3*" + b"%02X" % nmea_checksum(b"JS,1,2000,3"), "range"),
+    ],
+)
+def test_joystick_bad_lines_raise_frame_error_with_reason(line, reason):
+    with pytest.raises(FrameError) as info:
+        parse_joystick_line(line)
+    assert info.value.reason == reason
+    assert isinstance(info.value, ProtocolError)
+
+
+def test_joystick_garbage_before_a_frame_on_the_same_line_is_skipped():
+    frame = parse_joystick_line(b"\x00\xff#noise" + encode_joystick_frame(3, 10, 20).strip())
+    assert frame.raw == (10, 20)
+
+
+def test_decoder_counts_every_kind_of_bad_input_and_keeps_good_frames():
+    d = JoystickDecoder(max_line=64)
+    stream = (b"noise line\r\n" + encode_joystick_frame(1, 100, 200, corrupt=True)
+              + b"#" * 200 + b"\r\n" + b"$JS,2,1,1*00\r\n" + encode_joystick_frame(3, 300, 400))
+    half = len(stream) // 2
+    frames = d.feed(stream[:half]) + d.feed(stream[half:])
+    assert [(f.seq, f.raw) for f in frames] == [(3, (300, 400))]
+    assert d.stats.garbage_lines == 1
+    assert d.stats.checksum_errors == 2  # the corrupt frame and the '*00' one
+    assert d.stats.oversized == 1
+    assert d.stats.frames == 1
+
+
+garbage = st.binary(max_size=20).map(lambda b: b.replace(b"$", b"").replace(b"\n", b""))
+frame_values = st.tuples(st.integers(0, 65535), st.integers(0, JS_RAW_MAX), st.integers(0, JS_RAW_MAX))
+
+
+@settings(max_examples=150)
+@given(st.lists(st.tuples(frame_values, garbage, st.booleans(), st.booleans()), max_size=25),
+       st.lists(st.integers(1, 40), min_size=1, max_size=10))
+def test_decoder_resynchronises_after_garbage_and_bad_checksums(items, cuts):
+    """Any garbage, any corrupt frames, any chunking: exactly the good frames come out."""
+    data = bytearray()
+    expected = []
+    for (seq, x, y), junk, corrupt, junk_own_line in items:
+        data += junk + (b"\n" if junk_own_line else b"")
+        data += encode_joystick_frame(seq, x, y, corrupt=corrupt)
+        if not corrupt:
+            expected.append((seq, (x, y)))
+    d = JoystickDecoder(max_line=64)
+    out, i, k = [], 0, 0
+    while i < len(data):
+        n = cuts[k % len(cuts)]
+        out += d.feed(bytes(data[i:i + n]))
+        i, k = i + n, k + 1
+    assert [(f.seq, f.raw) for f in out] == expected
+    assert d.stats.checksum_errors == sum(1 for it in items if it[2])
+
+
+@given(st.binary(max_size=3000))
+def test_decoder_never_raises_on_arbitrary_bytes(data):
+    d = JoystickDecoder()
+    for f in d.feed(data):
+        assert 0 <= f.raw[0] <= JS_RAW_MAX and 0 <= f.raw[1] <= JS_RAW_MAX
+
+
+# ------------------------------------------------------------------ Adept lines
+
+
+def test_adept_command_round_trip():
+    line = format_adept_command(12, "MOVE", 350.0, -1.25, 100.5, 30.0, 20.0)
+    assert line == b"12 MOVE 350.0000 -1.2500 100.5000 30.0000 20.0000\r\n"
+    cmd = parse_adept_command(line.strip())
+    assert (cmd.seq, cmd.verb, cmd.args) == (12, "MOVE", (350.0, -1.25, 100.5, 30.0, 20.0))
+
+
+def test_adept_reply_round_trip_ok_and_error():
+    ok = parse_adept_reply(format_adept_reply(5, True, (1.0, 2.0, 3.0, 4.0)).strip())
+    assert ok.ok and ok.seq == 5 and tuple(map(float, ok.fields)) == (1.0, 2.0, 3.0, 4.0)
+    err = parse_adept_reply(format_adept_reply(6, False, code=10, message="radius 700 mm outside").strip())
+    assert (err.ok, err.seq, err.code, err.message) == (False, 6, 10, "radius 700 mm outside")
+
+
+@pytest.mark.parametrize("line", [b"", b"OK", b"x OK", b"3 MAYBE", b"3 ERR", b"3 ERR x text"])
+def test_adept_reply_rejects_malformed_lines(line):
+    with pytest.raises(FrameError):
+        parse_adept_reply(line)
+
+
+@pytest.mark.parametrize("line, reason", [(b"1 JUMP 1", "verb"), (b"x MOVE", "malformed"),
+                                          (b"1 MOVE a b", "malformed"), (b"1", "malformed")])
+def test_adept_command_rejects_malformed_lines(line, reason):
+    with pytest.raises(FrameError) as info:
+        parse_adept_command(line)
+    assert info.value.reason == reason
+
+
+def test_adept_format_refuses_unknown_verbs():
+    with pytest.raises(ValueError, match="unknown Adept verb"):
+        format_adept_command(1, "JUMP")
+
+
+# ------------------------------------------------------------------ BH8 prompt
+
+
+def test_bh8_responses_split_at_prompts_and_keep_the_tail():
+    texts, rest = split_bh8_responses(b"\r\nBarrett BH8\r\n=> 1FGET P\r\n4000\r\n=> ERR 5 x\r\n=> 12")
+    assert texts == ["Barrett BH8", "1FGET P\n\n4000", "ERR 5 x"]
+    assert rest == b"12"
