@@ -78,9 +78,10 @@ class CurveFit:
         Signed curvature in 1/mm: positive when the curve bends towards ``normal`` (so a
         convex section has negative curvature, as in the thesis).
     curvature_std : float
-        Standard error of ``curvature`` from the noise estimate, 1/mm.
+        Estimated root mean squared error of ``curvature``: the noise-driven standard error
+        and the predicted bias of the chosen fit, combined; 1/mm.
     tangent_std : float
-        Standard error of the tangent direction, radians.
+        The same for the tangent direction, radians.
     degree : int
         Degree of the polynomial chosen for the curvature.
     half_window : float
@@ -112,7 +113,7 @@ class CurveFit:
 
 
 #: Polynomial degrees the automatic choice considers.
-AUTO_DEGREES = (2, 3, 4)
+AUTO_DEGREES = (2, 3, 4, 6)
 #: Ratio between successive candidate windows.
 WINDOW_RATIO = 2.0**0.5
 #: Extra points beyond ``degree + 1`` a window must hold.
@@ -227,8 +228,8 @@ def fit_curve(
         raise ValueError(
             f"{name}: no fit window holds {min_points} points around the reference point"
         )
-    best = _least_risk(candidates, s, w, which=2)
-    tan_fit = _least_risk(candidates, s, w, which=1)
+    best, c2_rmse = _least_risk(candidates, s, w, which=2)
+    tan_fit, c1_rmse = _least_risk(candidates, s, w, which=1)
 
     c0, c1 = tan_fit.coef[:2]
     slope = 1.0 + c1 * c1
@@ -249,8 +250,8 @@ def fit_curve(
         tangent=tangent,
         normal=normal,
         curvature=float(2.0 * best.coef[2] / k_slope**1.5),
-        curvature_std=float(best.k_std),
-        tangent_std=float(tan_fit.c1_std / slope),
+        curvature_std=float(2.0 * c2_rmse / k_slope**1.5),
+        tangent_std=float(c1_rmse / slope),
         degree=best.degree,
         half_window=float(best.h),
         n_used=best.n,
@@ -366,8 +367,12 @@ def _candidates(
     return out
 
 
-def _least_risk(candidates: list[_Candidate], s: np.ndarray, w: np.ndarray, which: int) -> _Candidate:
+def _least_risk(
+    candidates: list[_Candidate], s: np.ndarray, w: np.ndarray, which: int
+) -> tuple[_Candidate, float]:
     """The candidate of least estimated mean squared error in coefficient ``which``.
+
+    Returns the candidate and its estimated root mean squared error in that coefficient.
 
     ``which`` is 1 for the slope (tangent) and 2 for the curvature. A candidate of degree
     ``d`` has its bias predicted by a pilot polynomial of degree ``d + PILOT_EXTRA_DEGREE``
@@ -390,4 +395,4 @@ def _least_risk(candidates: list[_Candidate], s: np.ndarray, w: np.ndarray, whic
         risk = bias * bias + std * std
         if risk < best_risk:
             best, best_risk = c, risk
-    return best
+    return best, float(np.sqrt(best_risk))

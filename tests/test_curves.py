@@ -1,0 +1,132 @@
+"""DataCurve validation and per-curve local fits against exact plane sections."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit import DataCurve, analytic, fit_curve
+from toolkit.geometry import sampling_planes
+
+
+def circle_curve(radius: float, half_angle: float, n: int, rng=None, noise=0.0) -> DataCurve:
+    """Arc of a circle in the xz-plane, through p = (0, 0, radius), convex upwards."""
+    t = np.linspace(-half_angle, half_angle, n)
+    pts = np.column_stack([radius * np.sin(t), np.zeros(n), radius * np.cos(t)])
+    if noise:
+        pts = pts + rng.normal(0.0, noise, pts.shape)
+    return DataCurve(pts, [0, 1, 0], [0, 0, -1], name="arc")
+
+
+class TestDataCurve:
+    def test_normalises_directions_and_freezes_points(self):
+        c = circle_curve(10.0, 0.3, 9)
+        c2 = DataCurve(c.points, [0, 3, 0], [0, 0, -2])
+        np.testing.assert_allclose(c2.plane_normal, [0, 1, 0])
+        np.testing.assert_allclose(c2.approach, [0, 0, -1])
+        with pytest.raises(ValueError):
+            c2.points[0, 0] = 1.0
+
+    @pytest.mark.parametrize(
+        "points, normal, approach, message",
+        [
+            (np.zeros((5, 2)), [0, 1, 0], [0, 0, -1], r"shape \(n, 3\)"),
+            ([[0, 0, np.nan]] * 5, [0, 1, 0], [0, 0, -1], "NaN or inf in rows"),
+            ([[0, 0, np.inf]] * 5, [0, 1, 0], [0, 0, -1], "NaN or inf"),
+            (np.zeros((5, 3)), [0, 0, 0], [0, 0, -1], "non-zero"),
+            (np.zeros((5, 3)), [0, 1, 0], [0, 1, 0], "perpendicular to the sampling plane"),
+            (np.zeros((5, 3)), [0, 1], [0, 0, -1], r"shape \(3,\)"),
+        ],
+    )
+    def test_rejects_bad_input_naming_the_curve(self, points, normal, approach, message):
+        with pytest.raises(ValueError, match=message) as err:
+            DataCurve(points, normal, approach, name="alpha")
+        assert "alpha" in str(err.value)
+
+
+class TestFitCurve:
+    def test_circle_exact(self):
+        f = fit_curve(circle_curve(10.0, 0.5, 41), [0, 0, 10.0])
+        assert f.curvature == pytest.approx(-0.1, rel=1e-5)
+        np.testing.assert_allclose(np.abs(f.tangent), [1, 0, 0], atol=1e-7)
+        np.testing.assert_allclose(f.normal, [0, 0, 1], atol=1e-7)
+        assert abs(f.offset) < 1e-3
+
+    @pytest.mark.parametrize("tilt", [0.0, 17.0, 25.0])
+    def test_exact_ellipsoid_section(self, tilt):
+        surface = analytic.Ellipsoid(30.0, 45.0, 60.0)
+        p = analytic.project_to_surface(surface, np.array([[10.0, 12.0, 60.0]]))[0]
+        normals, _, approaches = sampling_planes([0.1, 0.2, -1], [33.0], [tilt])
+        c = analytic.section_curve(surface, p, normals[0], approaches[0], 6.0, 41)
+        exact_k, exact_t = analytic.section_curvature(surface, p, normals[0])
+        f = fit_curve(c, p)
+        assert f.curvature == pytest.approx(exact_k, rel=5e-5)
+        assert abs(f.tangent @ exact_t) == pytest.approx(1.0, abs=1e-10)
+        # Exact data: the rule picks more than a quadratic over a small window.
+        assert f.degree >= 3 and f.half_window < 6.0
+        assert f.noise_std < 1e-5  # the quartic noise windows see model error only
+
+    def test_noisy_round_trip_with_honest_error_estimate(self):
+        rng = np.random.default_rng(11)
+        z = []
+        for _ in range(60):
+            f = fit_curve(circle_curve(20.0, 0.6, 101, rng, noise=0.01), [0, 0, 20.0])
+            z.append(abs(f.curvature + 0.05) / f.curvature_std)
+            assert f.noise_std == pytest.approx(0.01, rel=0.4)
+            assert f.curvature == pytest.approx(-0.05, rel=0.05)
+        z = np.array(z)
+        # The reported error (noise and predicted bias) covers the real one, without
+        # being uselessly pessimistic.
+        assert np.mean(z <= 2.0) >= 0.85
+        assert np.median(z) >= 0.2
+
+    def test_noise_widens_the_window(self):
+        rng = np.random.default_rng(5)
+        exact = fit_curve(circle_curve(20.0, 0.6, 101), [0, 0, 20.0])
+        noisy = fit_curve(circle_curve(20.0, 0.6, 101, rng, noise=0.02), [0, 0, 20.0])
+        assert noisy.half_window > exact.half_window
+
+    def test_forced_degree_and_window(self):
+        f = fit_curve(circle_curve(10.0, 0.5, 41), [0, 0, 10.0], degree=2, half_window=2.0)
+        assert (f.degree, f.half_window) == (2, 2.0)
+        # A quadratic over +-2 mm on a circle of radius 10 is biased by about (h k)^2 / 8.
+        assert f.curvature == pytest.approx(-0.1, rel=0.01)
+
+    def test_five_point_curve_reports_its_error(self):
+        # Only a quadratic fits 5 points with spare; its bias shows in the reported error.
+        f = fit_curve(circle_curve(10.0, 0.2, 5), [0, 0, 10.0])
+        assert f.degree == 2
+        assert abs(f.curvature + 0.1) <= 3.0 * f.curvature_std
+        assert f.curvature_std <= 0.03 * 0.1
+
+    def test_too_few_points_names_the_curve(self):
+        with pytest.raises(ValueError, match="arc: 4 points, the local fit needs at least 5"):
+            fit_curve(circle_curve(10.0, 0.2, 4), [0, 0, 10.0])
+
+    def test_curve_not_through_reference(self):
+        with pytest.raises(ValueError, match="arc: the curve passes .* from the reference point"):
+            fit_curve(circle_curve(10.0, 0.5, 41), [0, 0, 11.0])
+
+    def test_reference_far_along_the_curve(self):
+        c = circle_curve(10.0, 0.5, 41)
+        shifted = c.with_points(c.points[c.points[:, 0] > 2.0])
+        with pytest.raises(ValueError, match="does not pass through it"):
+            fit_curve(shifted, [0, 0, 10.0])
+
+    def test_points_off_the_plane(self):
+        c = circle_curve(10.0, 0.5, 41)
+        moved = c.with_points(c.points + [0, 1.0, 0])
+        with pytest.raises(ValueError, match="from the sampling plane"):
+            fit_curve(moved, [0, 0, 10.0])
+
+    @pytest.mark.parametrize("kw, message", [({"degree": 1}, "degree"), ({"half_window": -1.0}, "half_window")])
+    def test_bad_settings(self, kw, message):
+        with pytest.raises(ValueError, match=message):
+            fit_curve(circle_curve(10.0, 0.5, 41), [0, 0, 10.0], **kw)
+
+    def test_noise_that_swaps_neighbours_does_not_cut_the_curve(self):
+        rng = np.random.default_rng(2)
+        c = circle_curve(5.0, 0.5, 201, rng, noise=0.03)  # noise > sample spacing (0.025 mm)
+        f = fit_curve(c, [0, 0, 5.0])
+        assert f.curvature == pytest.approx(-0.2, rel=0.1)
+        assert f.half_window > 1.0
