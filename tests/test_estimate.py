@@ -1,0 +1,226 @@
+"""Three-curve estimator against exact geometry: accuracy, invariances, extremes, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from toolkit import DataCurve, DegenerateSampling, analytic, estimate_curvature
+
+AZ = (0.0, 60.0, 120.0)
+TILTS = (0.0, 12.0, -20.0)
+
+
+def curves_on(surface, p, half=None, n=41, az=AZ, tilts=TILTS, approach=None):
+    exact = analytic.exact_curvature(surface, np.asarray(p, float)[None])
+    kmax = max(abs(exact.k1[0]), abs(exact.k2[0]))
+    if half is None:
+        half = min(15.0, 0.35 / kmax) if kmax > 0 else 15.0
+    return analytic.exact_curves(surface, p, az, tilts, half, n, approach=approach), exact
+
+
+def assert_matches(est, exact, rtol, normal_deg=1e-3, directions=True):
+    kmax = max(abs(exact.k1[0]), abs(exact.k2[0]))
+    assert abs(est.k1 - exact.k1[0]) <= rtol * kmax
+    assert abs(est.k2 - exact.k2[0]) <= rtol * kmax
+    angle = np.degrees(np.arccos(np.clip(est.normal @ exact.normal[0], -1, 1)))
+    assert angle <= normal_deg
+    np.testing.assert_allclose(np.cross(est.d1, est.d2), est.normal, atol=1e-12)
+    if directions:
+        assert abs(est.d1 @ exact.d1[0]) == pytest.approx(1.0, abs=1e-6)
+
+
+SHAPES = {
+    "ellipsoid": (analytic.Ellipsoid(30.0, 40.0, 50.0), None),
+    "torus outer": (analytic.Torus(40.0, 10.0), [48.0, 0.0, 6.0]),
+    "torus inner": (analytic.Torus(40.0, 10.0), [31.0, 0.0, -4.35889894354]),
+    "cylinder": (analytic.Cylinder(20.0), [20.0, 0.0, 3.0]),
+    "hyperbolic paraboloid": (analytic.PolynomialGraph({(2, 0): 0.015, (0, 2): -0.01}), [0, 0, 0]),
+    "quartic Monge": (
+        analytic.PolynomialGraph({(2, 0): -0.02, (0, 2): 0.01, (3, 0): 2e-4, (1, 2): -1e-4,
+                                  (4, 0): 1e-5, (2, 2): -2e-5, (0, 4): 1e-5}),
+        [0, 0, 0],
+    ),
+}
+
+
+@pytest.mark.parametrize("name", SHAPES)
+def test_exact_surfaces(name):
+    surface, p = SHAPES[name]
+    if p is None:
+        p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]))[0]
+    else:
+        p = analytic.project_to_surface(surface, np.array([p], float))[0]
+    curves, exact = curves_on(surface, p)
+    est = estimate_curvature(curves, p)
+    assert_matches(est, exact, rtol=1e-4)
+    assert not est.umbilic
+    assert len(est.curve_fits) == 3 and all(f.degree >= 3 for f in est.curve_fits)
+
+
+def test_convex_point_has_negative_curvatures_and_outward_normal():
+    curves, exact = curves_on(analytic.Sphere(10.0), [0, 0, 10.0])
+    est = estimate_curvature(curves, [0, 0, 10.0])
+    assert est.k1 == pytest.approx(-0.1, rel=1e-5) and est.k2 == pytest.approx(-0.1, rel=1e-5)
+    np.testing.assert_allclose(est.normal, [0, 0, 1], atol=1e-6)
+    assert est.umbilic and any("umbilic" in n for n in est.notes)
+
+
+def test_linear_and_thesis_closed_form_agree():
+    surface, p = analytic.Torus(40.0, 10.0), np.array([31.0, 0.0, -4.35889894354])
+    p = analytic.project_to_surface(surface, p[None])[0]
+    curves, _ = curves_on(surface, p)
+    lin = estimate_curvature(curves, p, method="linear")
+    thesis = estimate_curvature(curves, p, method="thesis")
+    auto = estimate_curvature(curves, p)
+    assert (lin.method, thesis.method) == ("linear", "thesis")
+    assert thesis.k1 == pytest.approx(lin.k1, rel=1e-9)
+    assert thesis.k2 == pytest.approx(lin.k2, rel=1e-9)
+    assert abs(thesis.d1 @ lin.d1) == pytest.approx(1.0, abs=1e-9)
+    assert auto.condition <= min(lin.condition, thesis.condition) * (1 + 1e-9)
+
+
+def test_more_than_three_curves_least_squares():
+    surface = analytic.Ellipsoid(30.0, 40.0, 50.0)
+    p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]))[0]
+    curves, exact = curves_on(surface, p, az=(0, 30, 60, 90, 120, 150), tilts=(0, 5, 10, -5, -10, 15))
+    est = estimate_curvature(curves, p)
+    assert est.method == "linear"
+    assert_matches(est, exact, rtol=1e-4)
+    with pytest.raises(ValueError, match="exactly 3 curves"):
+        estimate_curvature(curves, p, method="thesis")
+
+
+def test_noisy_round_trip():
+    rng = np.random.default_rng(42)
+    surface = analytic.Ellipsoid(30.0, 40.0, 50.0)
+    p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]))[0]
+    curves, exact = curves_on(surface, p, n=101)
+    errs = []
+    for _ in range(10):
+        noisy = [c.with_points(c.points + rng.normal(0, 0.01, c.points.shape)) for c in curves]
+        est = estimate_curvature(noisy, p)
+        kmax = max(abs(exact.k1[0]), abs(exact.k2[0]))
+        errs.append(max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) / kmax)
+        assert est.k1_std > 0 and est.k2_std > 0
+    assert np.percentile(errs, 90) <= 0.05
+
+
+# --- invariances (hypothesis) -------------------------------------------------------------
+
+BASE_SURFACE = analytic.Ellipsoid(25.0, 35.0, 45.0)
+BASE_P = analytic.project_to_surface(BASE_SURFACE, np.array([[8.0, 6.0, 40.0]]))[0]
+BASE_CURVES, _ = curves_on(BASE_SURFACE, BASE_P)
+BASE_EST = estimate_curvature(BASE_CURVES, BASE_P)
+
+
+def moved(curves, rot, t, scale=1.0):
+    return [
+        DataCurve(scale * (c.points @ rot.T) + t, rot @ c.plane_normal, rot @ c.approach, c.name)
+        for c in curves
+    ]
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    offset=st.floats(-1e5, 1e5, allow_nan=False),
+)
+def test_rigid_motion_invariance(seed, offset):
+    rot = analytic.random_rotation(np.random.default_rng(seed))
+    t = np.full(3, offset)
+    est = estimate_curvature(moved(BASE_CURVES, rot, t), rot @ BASE_P + t)
+    assert est.k1 == pytest.approx(BASE_EST.k1, rel=1e-6)
+    assert est.k2 == pytest.approx(BASE_EST.k2, rel=1e-6)
+    np.testing.assert_allclose(est.normal, rot @ BASE_EST.normal, atol=1e-7)
+    assert abs(est.d1 @ (rot @ BASE_EST.d1)) == pytest.approx(1.0, abs=1e-7)
+
+
+@settings(max_examples=15, deadline=None)
+@given(exponent=st.integers(-3, 3))
+def test_exact_scaling(exponent):
+    # Curves given in units 10^e mm: curvatures scale by 10^-e (e.g. mm vs m: e = 3).
+    scale = 10.0**exponent
+    est = estimate_curvature(moved(BASE_CURVES, np.eye(3), 0.0, scale), scale * BASE_P)
+    assert est.k1 * scale == pytest.approx(BASE_EST.k1, rel=1e-6)
+    assert est.k2 * scale == pytest.approx(BASE_EST.k2, rel=1e-6)
+    np.testing.assert_allclose(est.normal, BASE_EST.normal, atol=1e-7)
+
+
+# --- extremes: accurate or a clear error ---------------------------------------------------
+
+
+@pytest.mark.parametrize("radius", [0.1, 1.0, 100.0, 1e4])
+def test_curvature_radius_range(radius):
+    surface = analytic.Ellipsoid(radius, 1.3 * radius, 1.7 * radius)
+    p = analytic.project_to_surface(surface, radius * np.array([[0.3, 0.2, 1.5]]))[0]
+    curves, exact = curves_on(surface, p)
+    assert_matches(estimate_curvature(curves, p), exact, rtol=1e-4)
+
+
+def test_near_flat_is_accurate_in_absolute_terms():
+    surface = analytic.PolynomialGraph({(2, 0): 4e-7, (0, 2): -2e-7})  # |k| < 1e-6 1/mm
+    curves, exact = curves_on(surface, [0, 0, 0], half=15.0)
+    est = estimate_curvature(curves, [0, 0, 0])
+    assert abs(est.k1 - 8e-7) < 1e-10 and abs(est.k2 + 4e-7) < 1e-10
+    assert abs(est.d1 @ [1, 0, 0]) == pytest.approx(1.0, abs=1e-4)
+
+
+def test_plane_is_flat_and_umbilic():
+    surface = analytic.PolynomialGraph({})
+    curves, _ = curves_on(surface, [0, 0, 0], half=15.0)
+    est = estimate_curvature(curves, [0, 0, 0])
+    assert abs(est.k1) < 1e-12 and abs(est.k2) < 1e-12
+    assert est.umbilic
+
+
+def test_offset_by_a_million_mm():
+    t = np.array([1e6, -1e6, 1e6])
+    surface = analytic.Posed(analytic.Ellipsoid(30.0, 40.0, 50.0), np.eye(3), t)
+    p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]) + t)[0]
+    curves, exact = curves_on(surface, p)
+    assert_matches(estimate_curvature(curves, p), exact, rtol=1e-3, normal_deg=0.01)
+
+
+def test_nearly_coincident_planes_raise_degenerate_sampling():
+    surface = analytic.Ellipsoid(30.0, 40.0, 50.0)
+    p = np.array([0.0, 0.0, 50.0])
+    curves, _ = curves_on(surface, p, az=(0.0, 60.0, 61.0), tilts=None)
+    with pytest.raises(DegenerateSampling, match="curve 1 and curve 2 .* apart") as err:
+        estimate_curvature(curves, p)
+    assert isinstance(err.value, ValueError)
+    assert "rotate the sampling plane of curve 2" in str(err.value)
+
+
+def test_plane_far_from_normal_plane_raises():
+    surface = analytic.Sphere(30.0)
+    p = np.array([0.0, 0.0, 30.0])
+    # The third plane is tilted 80 deg: it meets the surface almost tangentially.
+    curves = analytic.exact_curves(surface, p, (0, 60, 120), (0, 0, 80), 0.5, 41)
+    with pytest.raises(DegenerateSampling, match="curve 2: its sampling plane is 80.0 deg from the normal plane"):
+        estimate_curvature(curves, p)
+
+
+def test_input_errors():
+    curves, _ = curves_on(analytic.Sphere(10.0), [0, 0, 10.0])
+    with pytest.raises(ValueError, match="at least 3 data curves"):
+        estimate_curvature(curves[:2], [0, 0, 10.0])
+    with pytest.raises(ValueError, match="reference contains NaN"):
+        estimate_curvature(curves, [0, np.nan, 10.0])
+    with pytest.raises(ValueError, match="curve 1 is a ndarray"):
+        estimate_curvature([curves[0], curves[1].points, curves[2]], [0, 0, 10.0])
+    with pytest.raises(ValueError, match="method"):
+        estimate_curvature(curves, [0, 0, 10.0], method="best")
+    short = [curves[0], curves[1], curves[2].with_points(curves[2].points[:3])]
+    with pytest.raises(ValueError, match="curve 2: 3 points"):
+        estimate_curvature(short, [0, 0, 10.0])
+
+
+def test_frame_transforms_round_trip():
+    est = BASE_EST
+    pts = np.random.default_rng(0).normal(size=(5, 3)) * 10
+    np.testing.assert_allclose(est.to_world(est.to_frame(pts)), pts, atol=1e-12)
+    np.testing.assert_allclose(est.frame[:3, :3].T @ est.frame[:3, :3], np.eye(3), atol=1e-12)
+    assert est.gaussian == pytest.approx(est.k1 * est.k2)
