@@ -52,8 +52,8 @@ class UnionWorld:
 class Bench:
     """Emulators plus opened drivers on one simulated rig."""
 
-    def __init__(self, world, **rig_kwargs) -> None:
-        self.rig = SimulatedRig(world, **rig_kwargs)
+    def __init__(self, world=None, rig=None, **rig_kwargs) -> None:
+        self.rig = rig if rig is not None else SimulatedRig(world, **rig_kwargs)
         self.adept_emu = AdeptEmulator(self.rig)
         self.joy_emu = JoystickEmulator(self.rig)
 

@@ -398,8 +398,10 @@ class JoystickEmulator(_PtyEmulator):
 
     Fault switches: ``mute`` (ignore requests), ``garbage`` (bytes sent before every frame),
     ``corrupt_next`` (that many frames with a wrong checksum), ``split`` (send each frame in
-    two writes), ``oversized_next`` (that many over-long junk lines first), ``saturate``
-    (report a converter rail). ``faults_fired`` is set when any fault first acts.
+    two writes), ``corrupt_every`` (every that many-th frame with a wrong checksum),
+    ``oversized_next`` (that many over-long junk lines first), ``saturate``
+    (report a converter rail), ``saturate_after`` (saturate from that many-th request on).
+    ``faults_fired`` is set when any fault first acts.
     """
 
     def __init__(self, rig: SimulatedRig) -> None:
@@ -408,9 +410,11 @@ class JoystickEmulator(_PtyEmulator):
         self.mute = False
         self.garbage = b""
         self.corrupt_next = 0
+        self.corrupt_every: int | None = None
         self.split = False
         self.oversized_next = 0
         self.saturate = False
+        self.saturate_after: int | None = None
         self.requests = 0
         self.frames_sent = 0
         self.faults_fired = threading.Event()
@@ -434,7 +438,12 @@ class JoystickEmulator(_PtyEmulator):
         corrupt = self.corrupt_next > 0
         if corrupt:
             self.corrupt_next -= 1
+        if self.corrupt_every and self.requests % self.corrupt_every == 0:
+            corrupt = True
+        if corrupt:
             self.faults_fired.set()
+        if self.saturate_after is not None and self.requests >= self.saturate_after:
+            self.saturate = True
         if self.saturate:
             self.faults_fired.set()
         raw = self.rig.noisy_raw(saturate=self.saturate)

@@ -346,7 +346,14 @@ class ContourTracker:
         nrm = unit(helper) if np.linalg.norm(helper) > 1e-6 else np.array([0.0, 1.0, 0.0])
         yaw = best_yaw(self.mount, nrm)
         start = p - self.config.standoff_mm * a
-        x, reading, pose = self._approach(start, a, nrm, yaw)
+        try:
+            x, reading, pose = self._approach(start, a, nrm, yaw)
+        except _SensorFailure as fail:
+            self._retract(-a, yaw)
+            raise fail.error from None
+        except _SafetyEvent as ev:
+            self.safety_stops += 1
+            raise ev.error from None
         if reading is None:
             raise RigError(f"no contact within {self.config.max_approach_mm} mm along {a.tolist()} from {start.tolist()}")
         contact = self.mount.contact_point(pose, reading.force_n)
@@ -447,9 +454,14 @@ class ContourTracker:
         except _SafetyEvent as ev:
             reason, error, retracted = ev.reason, ev.error, ev.retracted
             self.safety_stops += 1
-        except RigError as exc:
-            reason, error = STOP_ERROR, exc
+        except _SensorFailure as fail:
+            # The arm still answers: back off the surface, then stop.
+            reason, error = STOP_ERROR, fail.error
             retracted = self._emergency(a_in)
+        except RigError as exc:
+            # The arm itself failed (or refused): only try to stop it.
+            reason, error = STOP_ERROR, exc
+            self._try_stop()
         h1, h2 = halves[1], halves[-1]
         pts = list(reversed(h2.contacts)) + h1.contacts
         curve = DataCurve(np.array(pts), nrm, a_in, name=name) if pts else None
@@ -490,11 +502,20 @@ class ContourTracker:
             ok = True
         except RigError:
             pass
+        self._try_stop()
+        return ok
+
+    def _try_stop(self) -> None:
         try:
             self.robot.stop()
         except RigError:
             pass
-        return ok
+
+    def _read(self) -> ForceReading:
+        try:
+            return self.sensor.read()
+        except RigError as exc:
+            raise _SensorFailure(exc) from exc
 
     def _emergency(self, a_in: np.ndarray) -> bool:
         pose = self.robot.last_pose
@@ -507,7 +528,7 @@ class ContourTracker:
         n_steps = int(np.ceil(cfg.max_approach_mm / cfg.approach_step_mm))
         x = start.copy()
         for _ in range(n_steps + 1):
-            reading = self.sensor.read()
+            reading = self._read()
             f_in = self._in_plane_force(pose, reading, nrm)
             self._check_safety(reading, f_in, -a_in, yaw)
             if np.linalg.norm(f_in) >= cfg.contact_threshold_n:
@@ -542,8 +563,10 @@ class ContourTracker:
             if not settled:
                 calm = calm + 1 if abs(cfg.force_n - mag) <= cfg.settle_tolerance_n else 0
                 settled = calm >= cfg.settle_steps or k >= cfg.max_settle_steps
-            if settled and mag >= cfg.contact_threshold_n:
-                c = self.mount.contact_point(pose, reading.force_n)
+            c = self.mount.contact_point(pose, reading.force_n)
+            # The second half starts where the first did: skip what the first half covered.
+            fresh = sigma == 1 or (c - p) @ forward >= 0.5 * spacing
+            if settled and fresh and mag >= cfg.contact_threshold_n:
                 state.contacts.append(c)
                 state.forces.append(mag)
                 if self.log:
@@ -578,9 +601,14 @@ class ContourTracker:
             x = x + advance * t_est - corr * n_est
             x = x - nrm * ((x - p) @ nrm)  # stay in the sampling plane
             pose = self._move_tip(x, yaw, cfg.speed_mm_s)
-            reading = self.sensor.read()
+            reading = self._read()
             self.step_times_s.append(time.perf_counter() - t_step)
         return STOP_MAX_STEPS, max_steps + cfg.max_settle_steps, x
+
+
+class _SensorFailure(Exception):
+    def __init__(self, error: RigError) -> None:
+        self.error = error
 
 
 class _SafetyEvent(Exception):
