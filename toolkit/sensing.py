@@ -41,6 +41,10 @@ TIP_MAX_SLOPE_FACTOR = 6.0
 """The tip search starts ``factor * radius`` before the bare-ray hit (slopes up to ~80 deg)."""
 
 
+_INVALID_ID = np.iinfo(np.uint32).max
+"""Open3D's primitive id of a ray that hit nothing."""
+
+
 class SensingError(RuntimeError):
     """Touch sensing failed (no surface along the approach, or unusable curves)."""
 
@@ -79,6 +83,8 @@ class SamplingPlane:
     normal: np.ndarray
     approach: np.ndarray
     name: str = "curve"
+    track: np.ndarray = field(init=False, repr=False, compare=False)
+    """Unit tracking direction ``normal x approach`` (in-plane, across the approach)."""
 
     def __post_init__(self) -> None:
         n = as_unit3(self.normal, f"{self.name}: normal")
@@ -88,11 +94,7 @@ class SamplingPlane:
             raise ValueError(f"{self.name}: approach is perpendicular to the sampling plane")
         object.__setattr__(self, "normal", n)
         object.__setattr__(self, "approach", unit(a_in))
-
-    @property
-    def track(self) -> np.ndarray:
-        """Unit tracking direction ``normal x approach`` (in-plane, across the approach)."""
-        return np.cross(self.normal, self.approach)
+        object.__setattr__(self, "track", np.cross(n, self.approach))
 
 
 def planes_from_angles(
@@ -283,9 +285,15 @@ class TraceResult:
 
 @dataclass
 class _Scene:
+    """A ray-casting scene built in coordinates relative to ``origin``, with float64 planes.
+
+    ``face_planes (m, 4)`` holds each triangle's plane ``n . x = offset`` as ``(n, offset)``
+    ``n . x = offset`` in the same relative coordinates, for the float64 refinement.
+    """
+
     origin: np.ndarray
     scene: object
-    rel_vertices: np.ndarray
+    face_planes: np.ndarray
 
 
 class RaycastSensor:
@@ -347,33 +355,83 @@ class RaycastSensor:
             o3d.core.Tensor(rel.astype(np.float32)),
             o3d.core.Tensor(self.mesh.faces.astype(np.uint32)),
         )
-        self._scene = _Scene(origin.copy(), scene, rel)
+        tri = rel[self.mesh.faces]
+        fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        offsets = np.einsum("ij,ij->i", fn, tri.mean(axis=1))
+        self._scene = _Scene(origin.copy(), scene, np.column_stack([fn, offsets]))
         return self._scene
 
-    def _cast(self, sc: _Scene, origins: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _cast_params(self, sc: _Scene, origins: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cast rays ``origins (n, 3)`` (relative to the scene origin) along one unit ``direction``.
 
-        Returns ``hit (n,) bool``, points ``(n, 3)`` refined in float64 (garbage where not hit),
-        unit face normals ``(n, 3)`` and face ids ``(n,)``. Back-side hits are not hits.
+        Returns ``hit (n,) bool``, the float64 ray parameter ``t (n,)`` of each hit (the hit is
+        ``origin + t * direction``, re-intersected with the plane of the triangle Open3D hit;
+        meaningless where not hit) and unit face normals ``(n, 3)``. Back-side hits are not
+        hits (the ray started inside the object).
         """
         n = len(origins)
         rays = np.empty((n, 6), np.float32)
         rays[:, :3] = origins
         rays[:, 3:] = direction
-        out = sc.scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
-        ids = out["primitive_ids"].numpy().astype(np.int64)
-        hit = ids != np.iinfo(np.uint32).max
-        ids = np.where(hit, ids, 0)
-        tri = sc.rel_vertices[self.mesh.faces[ids]]
-        a = tri[:, 0]
-        fn = np.cross(tri[:, 1] - a, tri[:, 2] - a)
-        denom = fn @ direction
-        ok = hit & (denom < 0)  # front side only: the ray came from outside
-        safe = np.where(ok, denom, -1.0)
-        t = np.einsum("ij,ij->i", a - origins, fn) / safe
-        points = origins + t[:, None] * direction
-        normals = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
-        return ok, points, normals, ids
+        out = sc.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
+        ids = out["primitive_ids"].numpy()
+        hit = ids != _INVALID_ID
+        all_hit = bool(hit.all())
+        idx = ids if all_hit else np.where(hit, ids, 0)
+        planes = np.take(sc.face_planes, idx, axis=0)  # one gather per ray
+        normals = planes[:, :3]
+        denom = normals @ direction
+        ok = hit & (denom < 0)
+        if not all_hit or not ok.all():
+            denom = np.where(ok, denom, -1.0)
+        t = planes[:, 3].copy()
+        t -= np.einsum("ij,ij->i", normals, origins)
+        t /= denom
+        return ok, t, normals
+
+    def _cast_sweep(
+        self, sc: _Scene, coeffs: np.ndarray, dirs: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One planar sweep, rays from ``coeffs (n, k) @ dirs (k, 3)`` along ``dirs[1]``.
+
+        ``dirs`` rows are the tracking direction, the approach (the ray direction) and
+        optionally the plane normal; ``coeffs`` columns their coefficients (``u``, ``-L``,
+        offset). The same computation as :meth:`_cast_params`, with the float64 dot products
+        ``normal . origin`` assembled from ``k`` matrix-vector products: the hot path of every
+        trace. Returns ``hit``, the ray parameter ``t`` and normals.
+        """
+        a = dirs[1]
+        k = len(dirs)
+        # rays (n, 6) = [coeffs, 1] @ [[dirs, 0], [0, a]], in float32 (Open3D's type)
+        c32 = np.empty((len(coeffs), k + 1), np.float32)
+        c32[:, :k] = coeffs
+        c32[:, k] = 1.0
+        m = np.zeros((k + 1, 6), np.float32)
+        m[:k, :3] = dirs
+        m[k, 3:] = a
+        rays = c32 @ m
+        out = sc.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
+        ids = out["primitive_ids"].numpy()
+        hit = ids != _INVALID_ID
+        all_hit = bool(hit.all())
+        idx = ids if all_hit else np.where(hit, ids, 0)
+        planes = np.take(sc.face_planes, idx, axis=0)  # one gather per ray
+        normals = planes[:, :3]
+        denom = normals @ a
+        ok = hit & (denom < 0)
+        t = planes[:, 3].copy()
+        t -= coeffs[:, 1] * denom
+        for j in range(k):
+            if j != 1:
+                t -= coeffs[:, j] * (normals @ dirs[j])
+        t /= denom if (all_hit and ok.all()) else np.where(ok, denom, -1.0)
+        return ok, t, normals
+
+    def _cast(self, sc: _Scene, origins: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Like :meth:`_cast_params`, returning hit points ``(n, 3)`` (relative) instead of ``t``."""
+        ok, t, normals = self._cast_params(sc, origins, direction)
+        return ok, origins + np.multiply.outer(t, direction), normals
 
     # -- public API --------------------------------------------------------------------
 
@@ -397,7 +455,7 @@ class RaycastSensor:
         sc = self._scene_at(p)
         # Entering hits (front side) along +a from behind, or ahead of p along +a.
         origins = np.array([-self.standoff_mm * a, np.zeros(3)])
-        ok, pts, _, _ = self._cast(sc, origins, a)
+        ok, pts, _ = self._cast(sc, origins, a)
         candidates = pts[ok]
         if len(candidates) == 0:
             raise SensingError(f"no surface along the approach {a.tolist()} through {p.tolist()}")
@@ -473,7 +531,7 @@ class RaycastSensor:
         if spacing.along == "arc":
             dense_u = np.linspace(-half, half, 2 * k * ARC_OVERSAMPLING + 1)
             origins = dense_u[:, None] * plane.track - self.standoff_mm * plane.approach
-            ok, pts, _, _ = self._cast(sc, origins, plane.approach)
+            ok, pts, _ = self._cast(sc, origins, plane.approach)
             if np.count_nonzero(ok) >= 2:
                 du, dp = dense_u[ok], pts[ok]
                 arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dp, axis=0), axis=1))])
@@ -489,8 +547,8 @@ class RaycastSensor:
         fx = self.effects
         a, n, t = plane.approach, plane.normal, plane.track
         u = self._positions(sc, index, plane, half, step)
-        offset = np.zeros(len(u))
-        if fx.deviation is not None and fx.deviation.sigma_mm > 0:
+        offset = None
+        if fx.deviation is not None:
             offset = self._rng(fx.deviation.seed, index, 2).normal(0.0, 1.0, len(u))
             if fx.deviation.correlation_mm > 0 and len(u) > 1:
                 from scipy.ndimage import gaussian_filter1d
@@ -498,13 +556,31 @@ class RaycastSensor:
                 offset = gaussian_filter1d(offset, fx.deviation.correlation_mm / step, mode="nearest")
                 offset /= max(float(np.std(offset)), 1e-300)
             offset = offset * fx.deviation.sigma_mm
-        starts = u[:, None] * t + offset[:, None] * n
-        origins = starts - self.standoff_mm * a
-        ok, pts, normals, _ = self._cast(sc, origins, a)
+        # Positions as coefficients over a small basis: origin_i = u_i t - L a (+ off_i n), so
+        # the rays and the world hit points are each one small matrix product.
+        basis = np.vstack([t, a, n, sc.origin]) if offset is not None else np.vstack([t, a, sc.origin])
+        coeffs = np.empty((len(basis), len(u))).T  # column-major: cheap column writes
+        coeffs[:, 0] = u
+        coeffs[:, 1] = -self.standoff_mm
+        if offset is not None:
+            coeffs[:, 2] = offset
+        coeffs[:, -1] = 0.0
+        ok, t_hit, normals = self._cast_sweep(sc, coeffs[:, :-1], basis[:-1])
+        coeffs[:, 1] += t_hit
         n_requested = len(u)
-        n_misses = int(np.count_nonzero(~ok))
-        origins, pts, normals = origins[ok], pts[ok], normals[ok]
-
+        n_misses = n_requested - int(np.count_nonzero(ok))
+        if n_misses:
+            coeffs, normals = coeffs[ok], normals[ok]
+        if fx.tip is not None:
+            origins = coeffs @ basis
+            origins -= np.multiply.outer(coeffs[:, 1] + self.standoff_mm, a)  # back to the ray start
+        needs_relative = fx.tip is not None or fx.bending is not None or fx.noise is not None or fx.reach is not None
+        # (basis^T coeffs^T)^T is column-major, which makes per-row checks downstream fast
+        if needs_relative:
+            pts = (basis.T @ coeffs.T).T  # relative to the scene origin (last coefficient 0)
+        else:
+            coeffs[:, -1] = 1.0
+            pts = (basis.T @ coeffs.T).T  # world coordinates directly
         if fx.tip is not None and len(pts):
             centres, contacts = self._tip_contacts(sc, origins, pts, a, fx.tip.radius_mm)
             normals = unit(centres - contacts)
@@ -526,7 +602,7 @@ class RaycastSensor:
         if fx.noise is not None and fx.noise.sigma_mm > 0 and len(pts):
             pts = pts + self._rng(fx.noise.seed, index, 4).normal(0.0, fx.noise.sigma_mm, pts.shape)
 
-        world = pts + sc.origin
+        world = pts + sc.origin if needs_relative else pts
         curve = DataCurve(world, n, a, name=plane.name) if len(world) else None
         return TraceResult(
             name=plane.name,
