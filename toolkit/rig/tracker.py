@@ -19,6 +19,7 @@ Contacts go to an optional JSON-lines log as they are captured (:class:`ContactL
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -288,14 +289,16 @@ def tangent_from_contacts(contacts: np.ndarray, plane_normal: np.ndarray, forwar
     et = chord / length
     if et @ forward < 0:
         et = -et
-    en = np.cross(plane_normal, et)
+    en = _cross(plane_normal, et)
     rel = contacts - contacts[-1]
     s, h = rel @ et, rel @ en
     if len(contacts) >= 4:
-        c2, c1, _ = np.polyfit(s, h, 2)
-        slope = c1  # derivative at s = 0, the last point
+        # least squares h = c0 + c1 s + c2 s^2 by its normal equations (3 x 3)
+        v = np.stack([np.ones_like(s), s, s * s], axis=1)
+        slope = float(np.linalg.solve(v.T @ v, v.T @ h)[1])  # derivative at s = 0, the last point
     else:
-        slope = np.polyfit(s, h, 1)[0]
+        s0 = s - s.mean()
+        slope = float((s0 @ h) / (s0 @ s0))
     return unit(et + slope * en)
 
 
@@ -542,7 +545,16 @@ class ContourTracker:
 
     def _track_half(self, p, nrm, a_in, forward, sigma, x, reading, pose, yaw, half_length,
                     spacing, max_steps, state: _HalfState, name: str):
+        """Force-controlled tracking from ``x`` along ``forward``; the hot loop of the tracker.
+
+        Kept lean (no per-step rotation matrices, scalar clipping in Python): its cost is the
+        host side of the control rate (``benchmarks/bench_tracker.py``).
+        """
         cfg = self.config
+        axes = self.mount.axes_world(Pose(0.0, 0.0, 0.0, yaw))  # (2, 3), fixed for the curve
+        offset = Pose(0.0, 0.0, 0.0, yaw).rotation() @ np.asarray(self.mount.pin_offset_mm, dtype=np.float64)
+        compliance = self.mount.compliance_mm_per_n
+        i_limit = cfg.max_correction_mm / max(cfg.ki_mm_per_n, 1e-12)
         integ = 0.0
         lost = 0
         outward = -a_in
@@ -551,22 +563,26 @@ class ContourTracker:
         settled = False
         for k in range(max_steps + cfg.max_settle_steps):
             t_step = time.perf_counter()
-            f_in = self._in_plane_force(pose, reading, nrm)
-            mag = float(np.linalg.norm(f_in))
-            self._check_safety(reading, f_in, outward, yaw)
+            f_world = reading.force_n @ axes
+            f_in = f_world - nrm * (f_world @ nrm)
+            mag = math.sqrt(f_in @ f_in)
+            if reading.saturated or mag > cfg.force_limit_n:
+                self._check_safety(reading, f_in, outward, yaw)
             if mag < cfg.lost_threshold_n:
                 lost += 1
                 if lost >= cfg.lost_steps:
                     return STOP_CONTACT_LOST, k, x
             else:
                 lost = 0
+            touching = mag >= cfg.contact_threshold_n
             if not settled:
                 calm = calm + 1 if abs(cfg.force_n - mag) <= cfg.settle_tolerance_n else 0
                 settled = calm >= cfg.settle_steps or k >= cfg.max_settle_steps
-            c = self.mount.contact_point(pose, reading.force_n)
+            c = pose.position + offset + compliance * f_world
+            progress = (c - p) @ forward
             # The second half starts where the first did: skip what the first half covered.
-            fresh = sigma == 1 or (c - p) @ forward >= 0.5 * spacing
-            if settled and fresh and mag >= cfg.contact_threshold_n:
+            fresh = sigma == 1 or progress >= 0.5 * spacing
+            if settled and fresh and touching:
                 state.contacts.append(c)
                 state.forces.append(mag)
                 if self.log:
@@ -574,36 +590,42 @@ class ContourTracker:
                                     "i": len(state.contacts) - 1, "point_mm": c.tolist(),
                                     "force_n": reading.force_n.tolist(),
                                     "flange": list(pose.fields())})
-                if (c - p) @ forward >= half_length:
+                if progress >= half_length:
                     return STOP_LENGTH, k, x
             # Tangent from recent contacts (force direction before there are enough).
-            window = np.array(state.contacts[-cfg.tangent_window:])
-            t_new = tangent_from_contacts(window, nrm, t_est) if len(window) >= 3 else None
-            if t_new is None and mag >= cfg.contact_threshold_n:
-                t_new = unit(np.cross(nrm, f_in / mag))
+            t_new = None
+            if len(state.contacts) >= 3:
+                t_new = tangent_from_contacts(np.array(state.contacts[-cfg.tangent_window:]), nrm, t_est)
+            if t_new is None and touching:
+                t_new = _cross(nrm, f_in / mag)
                 if t_new @ t_est < 0:
                     t_new = -t_new
             if t_new is not None:
-                t_est = t_new
-            n_est = np.cross(t_est, nrm)
+                t_est = t_new / math.sqrt(t_new @ t_new)
+            n_est = _cross(t_est, nrm)
             if n_est @ outward < 0:
                 n_est = -n_est
             outward = n_est
-            f_normal = float(f_in @ n_est)
-            err = cfg.force_n - f_normal
-            if settled and mag >= cfg.contact_threshold_n:
+            err = cfg.force_n - float(f_in @ n_est)
+            if settled and touching:
                 state.errors.append(err)
-            integ = float(np.clip(integ + err, -cfg.max_correction_mm / max(cfg.ki_mm_per_n, 1e-12),
-                                  cfg.max_correction_mm / max(cfg.ki_mm_per_n, 1e-12)))
-            corr = float(np.clip(cfg.kp_mm_per_n * err + cfg.ki_mm_per_n * integ,
-                                 -cfg.max_correction_mm, cfg.max_correction_mm))
-            advance = spacing if settled and mag >= cfg.contact_threshold_n else 0.0
+            integ = min(max(integ + err, -i_limit), i_limit)
+            corr = min(max(cfg.kp_mm_per_n * err + cfg.ki_mm_per_n * integ, -cfg.max_correction_mm),
+                       cfg.max_correction_mm)
+            advance = spacing if settled and touching else 0.0
             x = x + advance * t_est - corr * n_est
             x = x - nrm * ((x - p) @ nrm)  # stay in the sampling plane
-            pose = self._move_tip(x, yaw, cfg.speed_mm_s)
+            target = x - offset
+            pose = self.robot.move_to(Pose(float(target[0]), float(target[1]), float(target[2]), yaw),
+                                      cfg.speed_mm_s)
             reading = self._read()
             self.step_times_s.append(time.perf_counter() - t_step)
         return STOP_MAX_STEPS, max_steps + cfg.max_settle_steps, x
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` for two ``(3,)`` vectors (``np.cross`` costs ~10 us of argument handling)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 class _SensorFailure(Exception):
