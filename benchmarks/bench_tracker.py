@@ -23,7 +23,6 @@ import json
 import resource
 import subprocess
 import sys
-import time
 
 import numpy as np
 

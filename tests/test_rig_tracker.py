@@ -288,3 +288,29 @@ def test_running_off_an_edge_is_contact_loss(tmp_path):
 def test_nothing_to_touch_is_no_contact(sphere_bench, tmp_path):
     _, r = _track(sphere_bench, tmp_path, reference=TOP + [0, 0, 20.0])
     assert r.stop_reason == STOP_NO_CONTACT and r.curve is None and r.error is None
+
+
+class _InterruptingSensor:
+    """Raises KeyboardInterrupt on the n-th read, as a Ctrl-C in the middle of a curve."""
+
+    def __init__(self, sensor, n):
+        self.sensor, self.n, self.reads = sensor, n, 0
+
+    def read(self):
+        self.reads += 1
+        if self.reads == self.n:
+            raise KeyboardInterrupt
+        return self.sensor.read()
+
+
+def test_an_interrupted_run_loses_no_contact_and_stops_the_arm(sphere_bench, tmp_path):
+    b = sphere_bench
+    log = ContactLog(tmp_path / "contacts.jsonl")
+    tr = ContourTracker(b.robot, _InterruptingSensor(b.sensor, 70), b.rig.mount, log=log)
+    with pytest.raises(KeyboardInterrupt):
+        tr.track_curve(TOP, NORMALS[0], APPROACHES[0], HALF, STEP, name="cut")
+    log.close()
+    kept = _logged(tmp_path, "cut")
+    assert kept is not None and len(kept) > 10
+    _assert_on_sphere(kept.points, b)
+    assert b.adept_emu.state == "STOPPED"

@@ -13,7 +13,8 @@ Stops: the requested length (``"length"``), loss of contact (``"contact_lost"``)
 on approach (``"no_contact"``), force above the limit (``"force_limit"``) or sensor saturation
 (``"saturation"``) -- both retract first, then STOP -- and any rig error (``"error"``: timeout,
 connection lost, protocol error, refused command), after a best-effort retract and STOP.
-Contacts go to an optional JSON-lines log as they are captured (:class:`ContactLog`).
+Contacts go to an optional JSON-lines log as they are captured (:class:`ContactLog`); an
+interrupted run (Ctrl-C, a crash) loses none of them, and the arm is sent STOP on the way out.
 """
 
 from __future__ import annotations
@@ -465,6 +466,13 @@ class ContourTracker:
             # The arm itself failed (or refused): only try to stop it.
             reason, error = STOP_ERROR, exc
             self._try_stop()
+        except BaseException:
+            # Ctrl-C or a bug: stop the arm, close the log record, let the exception go on.
+            # Every contact so far is already in the log.
+            self._try_stop()
+            if self.log:
+                self.log.write({"type": "end", "curve": name, "reason": "interrupted", "error": None})
+            raise
         h1, h2 = halves[1], halves[-1]
         pts = list(reversed(h2.contacts)) + h1.contacts
         curve = DataCurve(np.array(pts), nrm, a_in, name=name) if pts else None
