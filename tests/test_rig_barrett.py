@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from toolkit.rig.barrett import BarrettHand
+from toolkit.rig.barrett import BarrettHand, finger_sensor_mount
 from toolkit.rig.emulators import BH8_FINGER_MAX, BarrettEmulator
 from toolkit.rig.errors import CommandRejected, ConnectionLost, RigTimeout
+from toolkit.rig.joystick import SensorMount
 
 
 @pytest.fixture(params=[False, True], ids=["no-echo", "echo"])
@@ -66,3 +68,16 @@ def test_silent_or_unplugged_hand():
     finally:
         h.close()
         emu.stop()
+
+
+def test_finger_angle_orients_the_pin_and_the_sensing_axes(hand):
+    h, _ = hand
+    h.initialize()
+    h.set_angle("3", 90.0)
+    base = SensorMount(pin_offset_mm=(0.0, 0.0, -60.0))
+    joint = np.array([0.0, 0.0, -20.0])
+    m = finger_sensor_mount(base, joint, [0.0, 1.0, 0.0], h.angle("3"))
+    # 90 deg about +y through the joint: the pin (40 mm below the joint) swings to -x
+    assert np.allclose(m.pin_offset_mm, [-40.0, 0.0, -20.0], atol=0.01)
+    assert np.allclose(m.axes, [[0.0, 0.0, -1.0], [1.0, 0.0, 0.0]], atol=2e-4)
+    assert finger_sensor_mount(base, joint, [0, 1, 0], 0.0) == base

@@ -28,8 +28,12 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
+from ..geometry import as_unit3, as_vector3, rotation_about
 from .errors import CommandRejected, ProtocolError, RigTimeout
 from .framing import split_bh8_responses
+from .joystick import SensorMount
 from .transport import Transport, open_transport
 
 FINGERS = ("1", "2", "3")
@@ -191,3 +195,35 @@ class BarrettHand:
 
     def _range(self, motor: str) -> float:
         return self.spread_range_deg if motor == SPREAD else self.finger_range_deg
+
+
+def finger_sensor_mount(mount_at_zero: SensorMount, joint_point_mm: np.ndarray, joint_axis: np.ndarray,
+                        angle_deg: float) -> SensorMount:
+    """The joystick mount when the finger carrying it is bent by ``angle_deg`` (8-DOF setup).
+
+    The joystick and pin ride on the finger (Section 4.1): bending the finger rotates the pin
+    offset and the sensing axes, in the tool (flange) frame, about the finger joint.
+
+    Parameters
+    ----------
+    mount_at_zero : SensorMount
+        The mount with the finger at 0 degrees (tool frame of the Adept flange).
+    joint_point_mm : (3,) float
+        A point on the finger joint axis, tool frame, mm.
+    joint_axis : (3,) float
+        The joint axis, tool frame (right-handed: positive angles close the finger).
+    angle_deg : float
+        Finger joint angle, degrees (e.g. :meth:`BarrettHand.angle`).
+
+    Returns
+    -------
+    SensorMount
+        Same compliance; pin offset and axes rotated. Pass it to the tracker (and the emulator).
+    """
+    q = as_vector3(joint_point_mm, "joint_point_mm")
+    rot = rotation_about(as_unit3(joint_axis, "joint_axis"), np.radians(float(angle_deg)))
+    pin = q + rot @ (np.asarray(mount_at_zero.pin_offset_mm, dtype=np.float64) - q)
+    axes = np.asarray(mount_at_zero.axes, dtype=np.float64) @ rot.T
+    return SensorMount(pin_offset_mm=tuple(float(v) for v in pin),
+                       axes=tuple(tuple(float(v) for v in ax) for ax in axes),
+                       compliance_mm_per_n=mount_at_zero.compliance_mm_per_n)

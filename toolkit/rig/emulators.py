@@ -116,6 +116,8 @@ class SimulatedRig:
             nrm = n[0]
             an = a @ nrm
             s = max(s + resid / (1.0 + c * k * float(an @ an)), 0.0)
+            if abs(resid) < 1e-7:  # converged (always, on a flat patch)
+                break
         f_axes = k * s * an
         return f_axes, x0 + c * (a.T @ f_axes)
 
