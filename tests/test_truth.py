@@ -196,3 +196,16 @@ def test_validation_rejects_bad_frames(ellipsoid):
         mesh_validation(ellipsoid, pts, "not a frame")
     with pytest.raises(ValueError, match="height"):
         mesh_validation(ellipsoid, pts, ([0.0, 0.0, 20.0], np.eye(3)), height=3.0)
+
+
+def test_indexed_crop_equals_linear_crop(fine_torus):
+    from toolkit.truth import mesh_index
+
+    p = exact_truth(fine_torus.surface, [25.0, 0.0, 0.0]).point
+    a = crop_mesh(fine_torus.vertices, fine_torus.faces, p, 9.0)
+    b = crop_mesh(fine_torus.vertices, fine_torus.faces, p, 9.0, index=mesh_index(fine_torus))
+    assert len(a[1]) == len(b[1]) > 0
+    np.testing.assert_array_equal(np.sort(a[0], axis=0), np.sort(b[0], axis=0))
+    arrays = libigl_curvature((fine_torus.vertices, fine_torus.faces), p)
+    indexed = libigl_curvature(fine_torus, p)
+    assert arrays.k1 == pytest.approx(indexed.k1, abs=CROP_ATOL)

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -22,7 +23,7 @@ import igl
 import numpy as np
 import trimesh
 from scipy.interpolate import LinearNDInterpolator
-from scipy.spatial import ConvexHull, Delaunay, QhullError
+from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 
 from .analytic import ImplicitSurface, exact_curvature, project_to_surface
 from .curves import DataCurve
@@ -30,7 +31,7 @@ from .geometry import as_points, as_unit3, as_vector3, unit
 from .mesh import Mesh
 
 CROP_MARGIN = 2.0
-"""Automatic crop radius = ``CROP_MARGIN * (radius + 2)`` mean edge lengths (ring search)."""
+"""Automatic crop radius = ``CROP_MARGIN * (radius + 2)`` local mean edge lengths."""
 
 HULL_TOLERANCE_MM = 1e-9
 """A vertex on the hull boundary within this distance (mm) counts as inside."""
@@ -49,7 +50,7 @@ class LibiglSettings:
         Ring neighbourhood (True) or ball neighbourhood (False).
     crop_radius_mm : float or None
         Radius of the crop around the point, mm; None picks
-        ``CROP_MARGIN * (radius + 2) * mean_edge_length``.
+        ``CROP_MARGIN * (radius + 2) * local mean edge length`` (around the point).
     """
 
     radius: int = 5
@@ -127,22 +128,97 @@ def _closest(vertices: np.ndarray, faces: np.ndarray, point: np.ndarray) -> tupl
     return pts[0], int(idx[0])
 
 
+class MeshIndex:
+    """Spatial index of a mesh for crops: a k-d tree of the vertices and vertex -> faces.
+
+    Built once per mesh (``O(n log n)``); each crop then costs ``O(log n + crop size)``.
+    :func:`mesh_index` caches one per :class:`Mesh`.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        self.vertices = vertices
+        self.faces = faces
+        self.tree = cKDTree(vertices)
+        flat = faces.ravel()
+        order = np.argsort(flat, kind="stable")
+        self._face_of = order // 3
+        self._starts = np.searchsorted(flat[order], np.arange(len(vertices) + 1))
+
+    def faces_of(self, vertex_ids: np.ndarray) -> np.ndarray:
+        """Unique faces touching any of ``vertex_ids``."""
+        starts, stops = self._starts[vertex_ids], self._starts[vertex_ids + 1]
+        counts = stops - starts
+        if counts.sum() == 0:
+            return np.zeros(0, np.int64)
+        offsets = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        return np.unique(self._face_of[offsets])
+
+    def local_edge_length(self, point: np.ndarray) -> float:
+        """Mean edge length of the faces around the vertex nearest ``point``, mm."""
+        _, i = self.tree.query(point)
+        tri = self.vertices[self.faces[self.faces_of(np.array([int(i)]))]]
+        return float(np.mean(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)))
+
+
+_INDEX_CACHE: "weakref.WeakKeyDictionary[Mesh, MeshIndex]" = weakref.WeakKeyDictionary()
+
+
+def mesh_index(mesh: Mesh | tuple[np.ndarray, np.ndarray]) -> MeshIndex:
+    """The :class:`MeshIndex` of ``mesh``, cached for :class:`Mesh` objects."""
+    if isinstance(mesh, Mesh):
+        if mesh not in _INDEX_CACHE:
+            _INDEX_CACHE[mesh] = MeshIndex(mesh.vertices, mesh.faces)
+        return _INDEX_CACHE[mesh]
+    return MeshIndex(*_mesh_arrays(mesh))
+
+
+def _local_edge_length(vertices: np.ndarray, faces: np.ndarray, point: np.ndarray, index: MeshIndex | None) -> float:
+    if index is not None:
+        return index.local_edge_length(point)
+    i = int(np.argmin(np.linalg.norm(vertices - point, axis=1)))
+    tri = vertices[faces[np.any(faces == i, axis=1)]]
+    return float(np.mean(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)))
+
+
 def crop_mesh(
-    vertices: np.ndarray, faces: np.ndarray, point: np.ndarray, radius_mm: float
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    point: np.ndarray,
+    radius_mm: float,
+    index: MeshIndex | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The surface sheet around ``point``: faces with all vertices within ``radius_mm``,
     restricted to the connected component nearest the point.
 
-    Returns ``vertices (k, 3)`` and ``faces (j, 3)`` of the crop (re-indexed). Raises
-    ``ValueError`` when no face lies within the radius.
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    point : (3,) float
+        mm.
+    radius_mm : float
+    index : MeshIndex, optional
+        Of the same mesh; with it the crop costs ``O(log n + crop size)``.
+
+    Returns
+    -------
+    vertices : (k, 3) float
+    faces : (j, 3) int
+        The crop, re-indexed. Raises ``ValueError`` when no face lies within the radius.
     """
     p = as_vector3(point, "point")
-    near = np.linalg.norm(vertices - p, axis=1) <= radius_mm
-    fmask = near[faces].all(axis=1)
-    if not fmask.any():
+    if index is not None:
+        near_ids = np.asarray(index.tree.query_ball_point(p, radius_mm), dtype=np.int64)
+        cand = index.faces_of(near_ids)
+    else:
+        cand = np.arange(len(faces))
+    cand_faces = faces[cand]
+    inside = (np.linalg.norm(vertices[cand_faces] - p, axis=2) <= radius_mm).all(axis=1)
+    kept = cand_faces[inside]
+    if len(kept) == 0:
         raise ValueError(f"no mesh face lies within {radius_mm:g} mm of {p.tolist()}: increase the crop radius")
-    sub = trimesh.Trimesh(vertices, faces[fmask], process=False)
-    sub.remove_unreferenced_vertices()
+    used, local = np.unique(kept, return_inverse=True)
+    sub = trimesh.Trimesh(vertices[used], local.reshape(-1, 3), process=False)
     components = trimesh.graph.connected_components(sub.face_adjacency, nodes=np.arange(len(sub.faces)), min_len=1)
     if len(components) > 1:
         tri = _closest(np.asarray(sub.vertices), np.asarray(sub.faces, np.int64), p)[1]
@@ -187,11 +263,13 @@ def libigl_curvature(
     v, f = _mesh_arrays(mesh)
     p = as_vector3(point, "point")
     if crop:
+        # a Mesh gets a cached spatial index (crop cost independent of the mesh size);
+        # plain arrays are cropped by one linear pass instead of building an index
+        index = mesh_index(mesh) if isinstance(mesh, Mesh) else None
         radius = s.crop_radius_mm
         if radius is None:
-            edge = float(np.mean(np.linalg.norm(v[f[:, 1]] - v[f[:, 0]], axis=1)))
-            radius = CROP_MARGIN * (s.radius + 2) * edge
-        v, f = crop_mesh(v, f, p, radius)
+            radius = CROP_MARGIN * (s.radius + 2) * _local_edge_length(v, f, p, index)
+        v, f = crop_mesh(v, f, p, radius, index=index)
     pd1, pd2, pv1, pv2, _bad = igl.principal_curvature(
         np.ascontiguousarray(v), np.ascontiguousarray(f), int(s.radius), bool(s.use_kring)
     )
@@ -362,7 +440,7 @@ def mesh_validation(
     origin_world, axes = frame_axes(frame)
     reach = float(np.max(np.linalg.norm(local_data, axis=1)))
     radius = float(crop_radius_mm) if crop_radius_mm is not None else 1.5 * reach + 1e-9
-    cv, cf = crop_mesh(v, f, origin_world, radius)
+    cv, cf = crop_mesh(v, f, origin_world, radius, index=mesh_index(mesh) if isinstance(mesh, Mesh) else None)
     normals = igl.per_vertex_normals(np.ascontiguousarray(cv), np.ascontiguousarray(cf))
     along = normals @ axes[2]
     # the winding may be inward: keep the side that the vertex nearest the origin faces
