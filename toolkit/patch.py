@@ -47,33 +47,14 @@ def monomials(degree: int) -> list[tuple[int, int]]:
 DERIVATIVES = ((1, 0), (0, 1), (2, 0), (0, 2), (1, 1))
 
 
-def _basis(
-    exps: list[tuple[int, int]],
-    x: np.ndarray,
-    y: np.ndarray,
-    rho: float,
-    orders: Sequence[tuple[int, int]] = ((0, 0),),
-) -> np.ndarray:
-    """Scaled monomials ``(x/rho)^i (y/rho)^j`` differentiated by each of ``orders``.
-
-    Returns ``(len(orders) * m, nb)``: the blocks for each order stacked in that order, so
-    that ``basis @ b`` gives the derivatives of the free part of ``z`` at all ``m`` points.
-    """
+def _basis(exps: list[tuple[int, int]], x: np.ndarray, y: np.ndarray, rho: float) -> np.ndarray:
+    """Scaled monomials ``(x/rho)^i (y/rho)^j`` for ``exps`` at ``m`` points: ``(m, len(exps))``."""
     degree = max(i + j for i, j in exps)
-    m = len(x)
-    pu, pv = np.ones((degree + 1, m)), np.ones((degree + 1, m))
+    pu, pv = np.ones((degree + 1, len(x))), np.ones((degree + 1, len(x)))
     for k in range(1, degree + 1):
         pu[k] = pu[k - 1] * (x / rho)
         pv[k] = pv[k - 1] * (y / rho)
-    blocks = []
-    for di, dj in orders:
-        cols = np.zeros((m, len(exps)))
-        for col, (i, j) in enumerate(exps):
-            if i >= di and j >= dj:
-                c = _falling(i, di) * _falling(j, dj) / rho ** (di + dj)
-                cols[:, col] = c * pu[i - di] * pv[j - dj]
-        blocks.append(cols)
-    return np.vstack(blocks)
+    return np.column_stack([pu[i] * pv[j] for i, j in exps])
 
 
 def _falling(n: int, k: int) -> int:
@@ -87,23 +68,39 @@ def _falling(n: int, k: int) -> int:
 class _Tagc:
     """The TAGC term (3.7) on a fixed grid, with its gradient in the scaled coefficients.
 
-    ``stacked @ b + fixed`` gives ``z_x, z_y, z_xx, z_yy, z_xy`` at every grid point in one
-    matrix product (blocks in :data:`DERIVATIVES` order).
+    The five derivatives ``z_x, z_y, z_xx, z_yy, z_xy`` (:data:`DERIVATIVES`) of a degree-d
+    patch are polynomials of degree ``< d``; their coefficients on the scaled monomials of
+    degree ``< d`` are linear in ``b`` (``coef = fixed + lift @ b``), and one product with
+    the grid's monomial table ``table`` evaluates all five at every grid point.
     """
 
-    stacked: np.ndarray  # (5 m, nb)
-    fixed: np.ndarray  # (5 m,)
+    table: np.ndarray  # (K, m): scaled monomials of degree < d at the grid points
+    lift: np.ndarray  # (5 K, nb)
+    fixed: np.ndarray  # (5, K): the k1, k2 part
     weight: float  # h^2
 
     @classmethod
     def on_grid(cls, exps, grid: np.ndarray, rho: float, k1: float, k2: float, weight: float) -> "_Tagc":
-        x, y = grid[:, 0], grid[:, 1]
-        m = len(x)
-        fixed = np.concatenate([k1 * x, k2 * y, np.full(m, k1), np.full(m, k2), np.zeros(m)])
-        return cls(_basis(exps, x, y, rho, DERIVATIVES), fixed, weight)
+        degree = max(i + j for i, j in exps)
+        low = [(k - j, j) for k in range(degree) for j in range(k + 1)]
+        index = {e: n for n, e in enumerate(low)}
+        table = np.ascontiguousarray(_basis(low, grid[:, 0], grid[:, 1], rho).T)
+        lift = np.zeros((len(DERIVATIVES), len(low), len(exps)))
+        for d, (di, dj) in enumerate(DERIVATIVES):
+            for col, (i, j) in enumerate(exps):
+                if i >= di and j >= dj:
+                    c = _falling(i, di) * _falling(j, dj) / rho ** (di + dj)
+                    lift[d, index[(i - di, j - dj)], col] = c
+        fixed = np.zeros((len(DERIVATIVES), len(low)))
+        fixed[0, index[(1, 0)]] = k1 * rho
+        fixed[1, index[(0, 1)]] = k2 * rho
+        fixed[2, index[(0, 0)]] = k1
+        fixed[3, index[(0, 0)]] = k2
+        return cls(table, lift.reshape(-1, len(exps)), fixed, weight)
 
     def parts(self, b: np.ndarray):
-        zx, zy, zxx, zyy, zxy = (self.fixed + self.stacked @ b).reshape(5, -1)
+        coef = self.fixed + (self.lift @ b).reshape(self.fixed.shape)
+        zx, zy, zxx, zyy, zxy = coef @ self.table
         num = zxx * zyy - zxy * zxy  # K (1 + |grad z|^2)^2
         w = 1.0 + zx * zx + zy * zy
         return zx, zy, zxx, zyy, zxy, num, w
@@ -119,10 +116,11 @@ class _Tagc:
         coef_num = (np.sign(num) if signs is None else signs) / (w * np.sqrt(w))
         term = coef_num * num  # |K| sqrt(1 + |grad z|^2) per grid point
         coef_w = -3.0 * term / w
-        chain = np.concatenate(
+        chain = np.stack(
             [coef_w * zx, coef_w * zy, coef_num * zyy, coef_num * zxx, -2.0 * coef_num * zxy]
         )
-        return self.weight * float(term.sum()), self.weight * (chain @ self.stacked)
+        grad = (chain @ self.table.T).ravel() @ self.lift
+        return self.weight * float(term.sum()), self.weight * grad
 
     def signs(self, b: np.ndarray) -> np.ndarray:
         *_, num, _ = self.parts(b)
@@ -250,7 +248,7 @@ def fit_patch(
     grid_spacing: float | None = None,
     grid_points: int = DEFAULT_GRID_POINTS,
     max_iter: int = 2000,
-    tol: float = 1e-10,
+    tol: float = 1e-8,
 ) -> MongePatch:
     """Fit the Monge patch (3.1) to the data curves in the estimate's Darboux frame.
 
@@ -263,7 +261,10 @@ def fit_patch(
     degree : int
         Polynomial degree ``d >= 3`` (default 4: nine free coefficients).
     tagc_weight : float
-        ``lambda`` in (3.8); 0 gives the plain least-squares fit (3.4).
+        ``lambda`` in (3.8); 0 gives the plain least-squares fit (3.4). As in the thesis,
+        ``f`` is in mm^2 and ``g`` is dimensionless, so ``lambda`` belongs to millimetre
+        data (the thesis's 0.3 included): data in other units need ``lambda`` times the
+        squared unit in mm.
     method : {"fast", "thesis", "powell"}
         Minimiser of (3.8): ``"fast"`` is L-BFGS with analytic gradients, started from
         whichever of the plain fit and the thesis's initial fit has the lower objective; ``"thesis"`` is the thesis's

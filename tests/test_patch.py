@@ -1,0 +1,182 @@
+"""Monge patch fitting, TAGC and the regularised fit, against exact geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import integrate
+
+from toolkit import analytic, estimate_curvature, fit_patch
+from toolkit.patch import artificial_points, monomials
+
+NECK = analytic.Torus(81.7, 23.6)  # inner equator: k = -1/23.6 = -0.0424, 1/58.1 = 0.0172
+NECK_P = np.array([58.1, 0.0, 0.0])
+
+
+def test_monomials_order():
+    assert monomials(4) == [(3, 0), (2, 1), (1, 2), (0, 3), (4, 0), (3, 1), (2, 2), (1, 3), (0, 4)]
+    assert len(monomials(5)) == 15
+
+
+def quartic_surface():
+    coefficients = {(2, 0): -0.02, (0, 2): 0.01, (3, 0): 2e-4, (2, 1): -1e-4, (0, 3): 1.5e-4,
+                    (4, 0): 1e-5, (2, 2): -2e-5, (1, 3): 5e-6, (0, 4): 1e-5}
+    return analytic.PolynomialGraph(coefficients), coefficients
+
+
+def test_exact_quartic_is_recovered_by_plain_least_squares():
+    surface, coefficients = quartic_surface()
+    # Six tilted planes: the projections are curved enough to determine all nine coefficients.
+    curves = analytic.exact_curves(surface, [0, 0, 0], (0, 30, 60, 90, 120, 150),
+                                   (20, -15, 25, -20, 15, -25), 10.0, 41)
+    est = estimate_curvature(curves, [0, 0, 0])
+    patch = fit_patch(curves, est, tagc_weight=0.0)
+    assert patch.method == "lstsq" and patch.rank == 9
+    pts = np.vstack([c.points for c in curves])
+    assert patch.mean_abs_error(pts) < 1e-5
+    # Between the curves too: points of the true surface over a grid.
+    x, y = (g.ravel() for g in np.meshgrid(np.linspace(-5, 5, 11), np.linspace(-5, 5, 11)))
+    on_surface = np.column_stack([x, y, np.zeros_like(x)])
+    on_surface[:, 2] = -surface.value(on_surface)  # F = z - f(x, y)
+    assert patch.mean_abs_error(on_surface) < 1e-4
+    assert patch.coefficients[(2, 0)] == pytest.approx(est.k1 / 2)
+    assert patch.coefficients[(0, 2)] == pytest.approx(est.k2 / 2)
+    assert patch.coefficients[(1, 1)] == 0.0
+
+
+def test_mean_abs_error_is_equation_3_5():
+    curves = analytic.exact_curves(NECK, NECK_P, (10, 70, 130), None, 12.0, 19)
+    est = estimate_curvature(curves, NECK_P)
+    patch = fit_patch(curves, est)
+    pts = np.vstack([c.points for c in curves]) + [0.0, 0.0, 0.3]
+    local = est.to_frame(pts)
+    manual = np.mean(np.abs(patch.height(local[:, 0], local[:, 1]) - local[:, 2]))
+    assert patch.mean_abs_error(pts) == pytest.approx(manual, rel=1e-12)
+    np.testing.assert_allclose(patch.to_world(patch.to_frame(pts)), pts, atol=1e-9)
+
+
+def test_tagc_matches_independent_quadrature():
+    # A paraboloid of revolution: the plain fit has (numerically) zero free coefficients, so
+    # TAGC = integral over the domain of k^2 / (1 + k^2 r^2)^(3/2).
+    k = -0.05
+    surface = analytic.PolynomialGraph({(2, 0): k / 2, (0, 2): k / 2})
+    curves = analytic.exact_curves(surface, [0, 0, 0], (0, 60, 120), None, 8.0, 41)
+    est = estimate_curvature(curves, [0, 0, 0])
+    patch = fit_patch(curves, est, tagc_weight=0.0, grid_spacing=0.05)
+    assert np.max(np.abs(patch.free_coefficients)) < 1e-8
+    dom = patch.domain
+
+    def integrand(y, x):
+        return k * k / (1 + k * k * (x * x + y * y)) ** 1.5
+
+    total = 0.0
+    for a, b in zip(dom, np.roll(dom, -1, axis=0)):  # fan of triangles from the origin
+        tri = np.array([[0.0, 0.0], a, b])
+        total += _triangle_integral(integrand, tri)
+    assert patch.tagc == pytest.approx(total, rel=2e-3)
+
+
+def _triangle_integral(f, tri):
+    # Map the unit triangle (u, v), 0 <= v <= 1 - u, onto ``tri``.
+    o, e1, e2 = tri[0], tri[1] - tri[0], tri[2] - tri[0]
+    jac = abs(e1[0] * e2[1] - e1[1] * e2[0])
+    val, _ = integrate.dblquad(
+        lambda v, u: f(*(o + u * e1 + v * e2)[::-1]), 0, 1, 0, lambda u: 1 - u, epsabs=1e-12
+    )
+    return val * jac
+
+
+def test_tagc_gradient_matches_finite_differences():
+    curves = analytic.exact_curves(NECK, NECK_P, (10, 70, 130), None, 12.0, 19)
+    patch = fit_patch(curves, estimate_curvature(curves, NECK_P), tagc_weight=0.0)
+    tagc = patch._tagc
+    b = patch._scaled + np.random.default_rng(0).normal(0, 0.05, patch._scaled.shape)
+    signs = tagc.signs(b)
+    _, grad = tagc.value_grad(b, signs)
+    eps = 1e-7
+    numeric = np.array([(tagc.value(b + eps * e, signs) - tagc.value(b - eps * e, signs)) / (2 * eps)
+                        for e in np.eye(len(b))])
+    np.testing.assert_allclose(grad, numeric, rtol=1e-5, atol=1e-9)
+
+
+def neck_scene(seed: int, noise: float = 0.05):
+    """Thesis Table 3.1 layout: 3 x 19 data points over +-12 mm, 9 verification curves."""
+    rng = np.random.default_rng(seed)
+    az0 = rng.uniform(0, 180)
+    data = analytic.exact_curves(NECK, NECK_P, az0 + np.array([0.0, 60.0, 120.0]), None, 12.0, 19)
+    verify = analytic.exact_curves(NECK, NECK_P, az0 + np.arange(9) * 20.0 + 10.0, None, 11.0, 19)
+    data = [c.with_points(c.points + rng.normal(0, noise, c.points.shape)) for c in data]
+    return data, np.vstack([c.points for c in verify])
+
+
+def test_regularisation_fixes_folding_at_a_bottle_neck():
+    ratios = []
+    for seed in range(10):
+        data, verify = neck_scene(seed)
+        est = estimate_curvature(data, NECK_P)
+        assert est.k2 == pytest.approx(-0.0424, rel=0.1) and est.k1 == pytest.approx(0.0172, rel=0.15)
+        plain = fit_patch(data, est, tagc_weight=0.0)
+        reg = fit_patch(data, est, tagc_weight=0.3)
+        assert reg.tagc < plain.tagc
+        assert reg.converged
+        ratios.append(plain.mean_abs_error(verify) / reg.mean_abs_error(verify))
+    assert np.median(ratios) >= 3.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fast_reaches_the_thesis_and_powell_objectives(seed):
+    data, _ = neck_scene(seed)
+    est = estimate_curvature(data, NECK_P)
+    fast = fit_patch(data, est, tagc_weight=0.3)
+    thesis = fit_patch(data, est, tagc_weight=0.3, method="thesis", max_iter=300)
+    powell = fit_patch(data, est, tagc_weight=0.3, method="powell")
+    assert (fast.method, thesis.method, powell.method) == ("fast", "thesis", "powell")
+    assert fast.objective <= thesis.objective * (1 + 1e-9)
+    assert fast.objective <= powell.objective * (1 + 1e-6)
+
+
+def test_artificial_points_lie_between_the_curves():
+    curves = analytic.exact_curves(NECK, NECK_P, (0, 60, 120), None, 12.0, 19)
+    est = estimate_curvature(curves, NECK_P)
+    local = [est.to_frame(c.points) for c in curves]
+    extra = artificial_points(local)
+    assert len(extra) == 6 * 3 * 9  # 6 gaps between branches, 3 fractions, 9 radii
+    # Branches are 60 deg apart (normal planes, approach along the normal): blends sit in
+    # between, never on a branch.
+    angle = np.degrees(np.arctan2(extra[:, 1], extra[:, 0])) % 60.0
+    assert np.all((angle > 5.0) & (angle < 55.0))
+    assert np.all(np.hypot(extra[:, 0], extra[:, 1]) <= 12.5)
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        ({"degree": 2}, "degree"),
+        ({"tagc_weight": -1.0}, "tagc_weight"),
+        ({"tagc_weight": np.nan}, "tagc_weight"),
+        ({"method": "adam"}, "method"),
+        ({"grid_spacing": 0.0}, "grid_spacing"),
+    ],
+)
+def test_bad_settings(kw, message):
+    curves = analytic.exact_curves(NECK, NECK_P, (0, 60, 120), None, 12.0, 19)
+    est = estimate_curvature(curves, NECK_P)
+    with pytest.raises(ValueError, match=message):
+        fit_patch(curves, est, **kw)
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.3])
+def test_patch_scales_with_units(weight):
+    # f (3.4) is in squared length units and g (3.7) is dimensionless, so lambda is tied to
+    # the unit: data in metres need lambda * 1e-6 for the same patch.
+    data, verify = neck_scene(3)
+    est = estimate_curvature(data, NECK_P)
+    mm = fit_patch(data, est, tagc_weight=weight)
+    scaled = [c.with_points(c.points / 1000.0) for c in data]
+    est_m = estimate_curvature(scaled, NECK_P / 1000.0)
+    m = fit_patch(scaled, est_m, tagc_weight=weight * 1e-6)
+    # Exact for the linear fit; the regularised minimum is flat (K near 0 on much of the
+    # grid), so the two minimisers stop within their tolerance of it.
+    rel = 1e-6 if weight == 0 else 5e-3
+    assert m.tagc == pytest.approx(mm.tagc, rel=rel)
+    assert 1000.0 * m.mean_abs_error(verify / 1000.0) == pytest.approx(mm.mean_abs_error(verify), rel=rel)
