@@ -175,8 +175,9 @@ def test_patch_scales_with_units(weight):
     scaled = [c.with_points(c.points / 1000.0) for c in data]
     est_m = estimate_curvature(scaled, NECK_P / 1000.0)
     m = fit_patch(scaled, est_m, tagc_weight=weight * 1e-6)
-    # Exact for the linear fit; the regularised minimum is flat (K near 0 on much of the
-    # grid), so the two minimisers stop within their tolerance of it.
-    rel = 1e-6 if weight == 0 else 5e-3
+    assert 1e6 * m.objective == pytest.approx(mm.objective, rel=1e-6)
+    # Exact for the linear fit; the regularised minimum is a flat valley (K near 0 on much
+    # of the grid), along which the two minimisers stop at slightly different points.
+    rel = 1e-6 if weight == 0 else 0.05
     assert m.tagc == pytest.approx(mm.tagc, rel=rel)
     assert 1000.0 * m.mean_abs_error(verify / 1000.0) == pytest.approx(mm.mean_abs_error(verify), rel=rel)
