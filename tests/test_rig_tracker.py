@@ -283,6 +283,8 @@ def test_running_off_an_edge_is_contact_loss(tmp_path):
     pts = r.curve.points
     assert np.all(pts[:, 0] <= CENTRE[0] + 4.0 + 1e-6) and pts[:, 0].max() > CENTRE[0] + 3.0
     assert np.allclose(pts[:, 2], TOP[2], atol=0.05)
+    tip = b.rig.mount.tip_at_rest(b.rig.get_pose())
+    assert tip[2] > TOP[2] + 1.0 and abs(tip[0] - TOP[0]) < 1e-6  # lifted, then back over p
 
 
 def test_nothing_to_touch_is_no_contact(sphere_bench, tmp_path):

@@ -447,14 +447,15 @@ class ContourTracker:
                                                       pose, yaw, half_length_mm, spacing_mm,
                                                       max_steps, halves[sigma], name)
                 steps += n_steps
-                if reason != STOP_LENGTH:
-                    break
-                # Lift off above every contact so far, then go back over p.
+                # Lift off above every contact so far (also after running off an edge, so the
+                # next move cannot sweep through the object), then go back over p.
                 hs = [(c - p) @ (-a_in) for h in halves.values() for c in h.contacts]
                 lift = max(max(hs, default=0.0), 0.0) + cfg.standoff_mm
                 x_up = x + (lift - (x - p) @ (-a_in)) * (-a_in)
                 self._move_tip(x_up, yaw, cfg.approach_speed_mm_s)
                 self._move_tip(p + lift * (-a_in), yaw, cfg.speed_mm_s)
+                if reason != STOP_LENGTH:
+                    break
         except _SafetyEvent as ev:
             reason, error, retracted = ev.reason, ev.error, ev.retracted
             self.safety_stops += 1
