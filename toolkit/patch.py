@@ -326,25 +326,37 @@ def fit_patch(
         r = design @ b - target
         return float(r @ r) + lam_n * tagc.value(b, signs)
 
-    def objective_grad(b: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
-        r = design @ b - target
-        g_val, g_grad = tagc.value_grad(b, signs)
-        return float(r @ r) + lam_n * g_val, 2.0 * design.T @ r + lam_n * g_grad
-
     iterations, converged, used = 0, True, "lstsq"
     b = b_ls
     if tagc_weight > 0:
-        b0 = _thesis_start(exps, local_curves, k1, k2, rho)
         used = method
+        b0 = _thesis_start(exps, local_curves, k1, k2, rho)
+        start = b0 if method != "fast" else min((b0, b_ls), key=objective)
+        # Minimise in dimensionless terms, so tolerances mean the same in mm and in m:
+        # coefficients in units of the patch radius, objective relative to its start.
+        f0 = max(objective(start), np.finfo(float).tiny)
+
+        def obj(beta: np.ndarray, signs: np.ndarray | None = None) -> float:
+            return objective(beta * rho, signs) / f0
+
+        def obj_grad(beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+            b = beta * rho
+            r = design @ b - target
+            g_val, g_grad = tagc.value_grad(b, signs)
+            grad = 2.0 * design.T @ r + lam_n * g_grad
+            return (float(r @ r) + lam_n * g_val) / f0, grad * (rho / f0)
+
         if method == "thesis":
-            b, iterations, converged = _steepest_descent(objective, objective_grad, tagc, b0, max_iter, tol)
+            beta, iterations, converged = _steepest_descent(
+                obj, obj_grad, lambda beta: tagc.signs(beta * rho), start / rho, max_iter, tol
+            )
         elif method == "powell":
-            res = optimize.minimize(objective, b0, method="Powell",
+            res = optimize.minimize(obj, start / rho, method="Powell",
                                     options={"maxiter": max_iter * 50, "xtol": 1e-10, "ftol": tol})
-            b, iterations, converged = res.x, int(res.nit), bool(res.success)
+            beta, iterations, converged = res.x, int(res.nit), bool(res.success)
         else:
-            start = min((b0, b_ls), key=objective)
-            b, iterations, converged = _lbfgs(objective_grad, start, max_iter, tol)
+            beta, iterations, converged = _lbfgs(obj_grad, start / rho, max_iter, tol)
+        b = beta * rho
 
     return MongePatch(
         k1=k1,
@@ -451,7 +463,7 @@ def _lbfgs(objective_grad, start: np.ndarray, max_iter: int, tol: float):
     return res.x, int(res.nit), ok
 
 
-def _steepest_descent(objective, objective_grad, tagc: _Tagc, b0, max_iter: int, tol: float):
+def _steepest_descent(objective, objective_grad, signs_of, b0, max_iter: int, tol: float):
     """Steepest descent with sign fixing, as in Section 3.2.2 of the thesis.
 
     At each iterate the signs ``delta_j`` of the grid Gaussian curvatures are frozen, the
@@ -461,7 +473,7 @@ def _steepest_descent(objective, objective_grad, tagc: _Tagc, b0, max_iter: int,
     The thesis stops on the sign test alone, which can end after a single step.
     """
     b = np.array(b0, dtype=float)
-    signs = tagc.signs(b)
+    signs = signs_of(b)
     value = objective(b)
     for it in range(1, max_iter + 1):
         _, grad = objective_grad(b, signs)
@@ -478,7 +490,7 @@ def _steepest_descent(objective, objective_grad, tagc: _Tagc, b0, max_iter: int,
         if not res.fun < value:  # no descent along the gradient: a (local) minimum
             return b, it, True
         b_new = b + res.x * direction
-        new_signs, new_value = tagc.signs(b_new), objective(b_new)
+        new_signs, new_value = signs_of(b_new), objective(b_new)
         settled = np.array_equal(new_signs, signs) and value - new_value <= tol * abs(value)
         b, signs, value = b_new, new_signs, new_value
         if settled:
