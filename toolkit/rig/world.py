@@ -26,9 +26,10 @@ class World(Protocol):
 class AnalyticWorld:
     """World from an implicit surface of :mod:`toolkit.analytic` (``F < 0`` inside).
 
-    Inside points are projected onto the surface along their gradient
-    (:func:`~toolkit.analytic.project_to_surface`); the depth is the distance to that foot
-    and the normal the gradient there. Outside points get depth 0.
+    Inside points are projected onto the surface along their gradient (two Newton steps,
+    falling back to :func:`~toolkit.analytic.project_to_surface` when those have not
+    converged to 1e-9 mm); the depth is the distance to that foot and the normal the gradient
+    there. Outside points get depth 0.
     """
 
     def __init__(self, surface: ImplicitSurface) -> None:
@@ -38,12 +39,28 @@ class AnalyticWorld:
         x = as_points(points, "points")
         depth = np.zeros(len(x))
         normal = unit(self.surface.gradient(x))
-        inside = self.surface.value(x) < 0.0
+        f = self.surface.value(x)
+        inside = f < 0.0
         if inside.any():
-            foot = project_to_surface(self.surface, x[inside])
+            foot = self._foot(x[inside])
             depth[inside] = np.linalg.norm(foot - x[inside], axis=1)
             normal[inside] = unit(self.surface.gradient(foot))
         return depth, normal
+
+
+    def _foot(self, x: np.ndarray) -> np.ndarray:
+        """Closest-point foot by two gradient Newton steps (the pin is never deep), checked to
+        1e-9 mm; anything not converged goes through :func:`project_to_surface`."""
+        foot = x
+        for _ in range(2):
+            g = self.surface.gradient(foot)
+            foot = foot - (self.surface.value(foot) / np.einsum("ij,ij->i", g, g))[:, None] * g
+        g = self.surface.gradient(foot)
+        resid = np.abs(self.surface.value(foot)) / np.linalg.norm(g, axis=1)
+        bad = ~(resid <= 1e-9)
+        if bad.any():
+            foot[bad] = project_to_surface(self.surface, x[bad])
+        return foot
 
 
 class MeshWorld:
