@@ -1,0 +1,145 @@
+"""Scene files: validation messages, the full pipeline, units, and the `run` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from toolkit.mesh import builtin_mesh
+from toolkit.scene import SceneError, add_cli, parse_scene, run_scene
+
+SCENES = Path(__file__).resolve().parents[1] / "experiments" / "scenes"
+
+BASE = """
+[mesh]
+path = "{path}"
+units = {units}
+[reference]
+point = {point}
+approach = [0, 0, -1]
+[sampling]
+azimuths_deg = [0, 60, 120]
+tilts_deg = [0, 10, -10]
+half_length_mm = 10.0
+spacing_mm = 0.5
+verify_curves = 3
+[sensor]
+noise_mm = 0.01
+seed = 4
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "scene.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("units = \"mm\"", "units = \"furlong\""), r"mesh.units must be .*'furlong'"),
+    (("spacing_mm = 0.5", "spacing_mm = -0.5"), r"sampling.spacing_mm must be a positive number \(mm\), got -0.5"),
+    (("seed = 4", "seed = 4\nnoise_sigma = 1"), r"unknown key sensor.noise_sigma = 1"),
+    (("tilts_deg = [0, 10, -10]", "tilts_deg = [0, 10]"), r"sampling.tilts_deg has 2 entries"),
+    (("approach = [0, 0, -1]", "approach = [0, 0]"), r"reference.approach must be three numbers.*\[0, 0\]"),
+    (("approach = [0, 0, -1]", "approach = [0, 0, 0]"), r"reference.approach must be a non-zero direction"),
+    (("[sensor]", "[sensr]"), r"unknown section \[sensr\]"),
+    (("verify_curves = 3", "verify_curves = 2.5"), r"sampling.verify_curves must be an integer >= 0, got 2.5"),
+    (("half_length_mm = 10.0\n", ""), r"missing required key sampling.half_length_mm"),
+])
+def test_validation_names_key_and_value(tmp_path, edit, message):
+    text = BASE.format(path="builtin:ellipsoid", units='"mm"', point="[5.0, 3.0, 30.0]").replace(*edit)
+    with pytest.raises(SceneError, match=message):
+        parse_scene(write(tmp_path, text))
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    with pytest.raises(SceneError, match="not valid TOML"):
+        parse_scene(write(tmp_path, "[mesh\npath = 1"))
+    with pytest.raises(SceneError, match="not found"):
+        parse_scene(tmp_path / "none.toml")
+
+
+def _finite(obj) -> bool:
+    if isinstance(obj, dict):
+        return all(_finite(v) for v in obj.values())
+    if isinstance(obj, list):
+        return all(_finite(v) for v in obj)
+    return not isinstance(obj, float) or math.isfinite(obj)
+
+
+def test_run_builtin_scene_structure_and_truth(tmp_path):
+    path = write(tmp_path, BASE.format(path="builtin:ellipsoid", units='"mm"', point="[5.0, 3.0, 30.0]"))
+    r = run_scene(path)
+    json.dumps(r, allow_nan=False)
+    assert _finite(r)
+    for key in ("k1", "k2", "normal", "d1"):
+        assert key in r["estimate"]
+    ex, lg = r["ground_truth"]["exact"], r["ground_truth"]["libigl"]
+    assert ex is not None and lg is not None
+    # estimate, libigl and exact agree on a smooth ellipsoid (2e-3 1/mm ~ 10% here)
+    for k in ("k1", "k2"):
+        assert abs(r["estimate"][k] - ex[k]) < 2e-3
+        assert abs(lg[k] - ex[k]) < 1e-3
+    assert r["ground_truth"]["difference"]["k1"] == pytest.approx(lg["k1"] - ex["k1"])
+    for label in ("plain", "regularised"):
+        q = r["patch"][label]
+        assert q["error_data_mm"] >= 0 and q["error_verify_mm"] >= 0 and q["tagc"] >= 0
+    assert 0 <= r["mesh_validation"]["error_mm"] < 0.05
+    assert set(r["timing_s"]) >= {"load_mesh", "sense", "estimate", "patch_plain", "patch_regularised", "truth_libigl", "mesh_validation"}
+    p = np.array(r["reference_point"])
+    assert np.abs(builtin_mesh("ellipsoid").surface.value(p[None]))[0] < 1e-3  # snapped onto the surface
+
+
+def test_metres_and_millimetres_give_the_same_answer(tmp_path):
+    mesh = builtin_mesh("ellipsoid")
+    trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(str(tmp_path / "e_mm.ply"))
+    trimesh.Trimesh(mesh.vertices / 1000.0, mesh.faces, process=False).export(str(tmp_path / "e_m.ply"))
+    mm = run_scene(write(tmp_path, BASE.format(path="e_mm.ply", units='"mm"', point="[5.0, 3.0, 30.0]"), "mm.toml"))
+    m = run_scene(write(tmp_path, BASE.format(path="e_m.ply", units='"m"', point="[0.005, 0.003, 0.030]"), "m.toml"))
+    np.testing.assert_allclose(np.array(m["reference_point"]) * 1000.0, mm["reference_point"], atol=1e-6)
+    for k in ("k1", "k2"):
+        assert m["estimate"][k] == pytest.approx(mm["estimate"][k], rel=1e-4)
+        # PLY stores float32: 1e-9 m of rounding in metres is 1e-6 mm, ~1e-5 of these values
+        assert m["ground_truth"]["libigl"][k] == pytest.approx(mm["ground_truth"]["libigl"][k], rel=1e-4)
+    assert m["ground_truth"]["exact"] is None  # a file: exact curvature unknown
+
+
+def test_missing_mesh_names_file_and_places(tmp_path):
+    path = write(tmp_path, BASE.format(path="nowhere.ply", units='"mm"', point="[0, 0, 0]"))
+    from toolkit.mesh import MeshFileError
+
+    with pytest.raises(MeshFileError, match="nowhere.ply.*tried"):
+        run_scene(path)
+
+
+def test_cli_run_writes_json(tmp_path, capsys):
+    parser = argparse.ArgumentParser(prog="touchpatch")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    out = tmp_path / "out.json"
+    args = parser.parse_args(["run", str(SCENES / "bottle_neck.toml"), "--json", str(out)])
+    assert args.func(args) == 0
+    result = json.loads(out.read_text())
+    assert result["ground_truth"]["exact"]["k2"] == pytest.approx(-0.0424, abs=1e-3)
+    assert "timing (s)" in capsys.readouterr().out
+
+
+def test_cli_reports_errors(tmp_path, capsys):
+    parser = argparse.ArgumentParser(prog="touchpatch")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    bad = write(tmp_path, BASE.format(path="builtin:ellipsoid", units='"mm"', point="[500.0, 0.0, 0.0]"))
+    args = parser.parse_args(["run", str(bad)])
+    assert args.func(args) == 2
+    assert "no surface" in capsys.readouterr().err
+
+
+def test_example_scene_on_real_scan(scan_path, tmp_path):
+    scan = scan_path("016_pear_nontextured.ply")
+    r = run_scene(SCENES / "pear.toml", meshes_dir=scan.parent)
+    assert r["timing_s"]["total"] < 5.0
+    assert r["estimate"]["k1"] < 0 and r["ground_truth"]["libigl"]["k1"] < 0  # a convex pear

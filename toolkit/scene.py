@@ -1,0 +1,476 @@
+"""Scene files: parse and validate a TOML experiment, run the whole pipeline on it.
+
+A scene names a mesh, a reference point, the sampling planes, the sensor effects and the
+patch settings (the schema is in :data:`SCHEMA`; see ``experiments/scenes/`` for examples).
+:func:`run_scene` loads the mesh, snaps the reference point onto it along the approach,
+senses the data and verification curves, estimates the principal curvatures, fits the plain
+and the regularised patches, computes the ground truth (libigl on a crop; exact for built-in
+meshes) and the Section 3.4.1 mesh validation, and returns a JSON-ready dict with per-stage
+timings. ``touchpatch run SCENE.toml [--json OUT.json] [--meshes DIR]`` does the same from
+the command line (:func:`add_cli`).
+
+Units: ``reference.point`` and the reported ``reference_point`` are in mesh units; every
+other length is in mm and every curvature in 1/mm, in the toolkit's sign convention.
+Built-in meshes (``path = "builtin:NAME"``) are in mm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .estimate import DegenerateSampling, estimate_curvature
+from .geometry import as_unit3
+from .mesh import BUILTIN_PREFIX, Mesh, MeshFileError, builtin_mesh, load_mesh, parse_units
+from .patch import fit_patch
+from .sensing import (
+    BeamBending,
+    OutOfPlaneDeviation,
+    PositionNoise,
+    ProbeTip,
+    RaycastSensor,
+    ReachLimit,
+    SampleSpacing,
+    SensingError,
+    SensorEffects,
+    planes_from_angles,
+)
+from .truth import LibiglSettings, exact_truth, libigl_curvature, mesh_validation
+
+MESHES_ENV = "TOUCHPATCH_MESHES"
+"""Environment variable naming a folder where relative mesh paths are also looked up."""
+
+
+class SceneError(ValueError):
+    """A scene file is unreadable or invalid; the message names the file, key and value."""
+
+
+# ----------------------------------------------------------------------------- schema
+
+_Check = Callable[[Any], bool]
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _positive(v: Any) -> bool:
+    return _number(v) and v > 0
+
+
+def _nonneg(v: Any) -> bool:
+    return _number(v) and v >= 0
+
+
+def _vec3(v: Any) -> bool:
+    return isinstance(v, list) and len(v) == 3 and all(_number(x) for x in v)
+
+
+def _angles(v: Any) -> bool:
+    return isinstance(v, list) and len(v) >= 1 and all(_number(x) for x in v)
+
+
+def _int_ge(lo: int) -> _Check:
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= lo
+
+
+def _units(v: Any) -> bool:
+    try:
+        parse_units(v)
+        return True
+    except ValueError:
+        return False
+
+
+SCHEMA: dict[str, dict[str, tuple[_Check, str, Any]]] = {
+    "mesh": {
+        "path": (lambda v: isinstance(v, str) and v != "", "a file path or 'builtin:NAME'", None),
+        "units": (_units, "'mm', 'cm', 'm' or a positive number of mm per unit", "mm"),
+        "resolution_mm": (_positive, "a positive number (built-in meshes only)", 1.5),
+        "noise_mm": (_nonneg, "a number >= 0 (built-in meshes only)", 0.0),
+        "noise_seed": (_int_ge(0), "an integer >= 0 (built-in meshes only)", 0),
+    },
+    "reference": {
+        "point": (_vec3, "three numbers (mesh units)", None),
+        "approach": (_vec3, "three numbers, not all zero", None),
+    },
+    "sampling": {
+        "azimuths_deg": (_angles, "a non-empty list of numbers (degrees)", None),
+        "tilts_deg": (_angles, "a list of numbers (degrees), one per azimuth", None),
+        "half_length_mm": (_positive, "a positive number (mm)", None),
+        "spacing_mm": (_positive, "a positive number (mm)", None),
+        "verify_curves": (_int_ge(0), "an integer >= 0", 0),
+    },
+    "sensor": {
+        "noise_mm": (_nonneg, "a number >= 0 (mm)", None),
+        "seed": (_int_ge(0), "an integer >= 0", 0),
+        "spacing_along": (lambda v: v in ("track", "arc"), "'track' or 'arc'", None),
+        "spacing_jitter_mm": (_nonneg, "a number >= 0 (mm)", None),
+        "tip_radius_mm": (_positive, "a positive number (mm)", None),
+        "recover_contact": (lambda v: isinstance(v, bool), "true or false", False),
+        "deviation_mm": (_nonneg, "a number >= 0 (mm)", None),
+        "deviation_correlation_mm": (_nonneg, "a number >= 0 (mm)", 0.0),
+        "max_slope_deg": (lambda v: _number(v) and 0 < v <= 90, "a number in (0, 90] (degrees)", None),
+        "bending_force_n": (_nonneg, "a number >= 0 (N)", None),
+        "bending_error_mm_per_n": (_number, "a number (mm/N)", None),
+        "bending_force_sigma_n": (_nonneg, "a number >= 0 (N)", 0.0),
+        "standoff_mm": (_positive, "a positive number (mm)", None),
+        "min_points": (_int_ge(1), "an integer >= 1", 5),
+    },
+    "patch": {
+        "degree": (_int_ge(3), "an integer >= 3", 4),
+        "tagc_weight": (_nonneg, "a number >= 0", 0.3),
+    },
+    "truth": {
+        "libigl_radius": (_int_ge(1), "an integer >= 1 (rings)", 5),
+        "crop_radius_mm": (_positive, "a positive number (mm)", None),
+    },
+}
+"""Section -> key -> (check, what is expected, default). A default of None with no entry in
+:data:`REQUIRED` means "absent: not modelled"."""
+
+REQUIRED = {
+    "mesh": ("path",),
+    "reference": ("point", "approach"),
+    "sampling": ("azimuths_deg", "half_length_mm", "spacing_mm"),
+}
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene. ``values[section][key]`` holds every key, defaults filled in."""
+
+    path: Path
+    values: dict[str, dict[str, Any]] = field(repr=False)
+    mesh_path: str = ""
+
+    def __getitem__(self, section: str) -> dict[str, Any]:
+        return self.values[section]
+
+
+def parse_scene(path: str | Path) -> Scene:
+    """Read and validate a scene file.
+
+    Raises
+    ------
+    SceneError
+        Missing or unreadable file, TOML syntax error, unknown section or key, missing
+        required key, or a value of the wrong kind; the message names the file, the key
+        (``section.key``) and the offending value.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise SceneError(f"scene file not found: {p}")
+    try:
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SceneError(f"{p}: not valid TOML: {exc}") from None
+    return validate_scene(raw, p)
+
+
+def validate_scene(raw: dict[str, Any], path: Path | str = "<scene>") -> Scene:
+    """Validate a parsed scene dict (see :func:`parse_scene`)."""
+    where = str(path)
+    for section, value in raw.items():
+        if section not in SCHEMA:
+            raise SceneError(f"{where}: unknown section [{section}]; expected one of {sorted(SCHEMA)}")
+        if not isinstance(value, dict):
+            raise SceneError(f"{where}: {section} must be a table [{section}], got {value!r}")
+    values: dict[str, dict[str, Any]] = {}
+    for section, keys in SCHEMA.items():
+        given = raw.get(section, {})
+        for key in given:
+            if key not in keys:
+                raise SceneError(f"{where}: unknown key {section}.{key} = {given[key]!r}; expected one of {sorted(keys)}")
+        for key in REQUIRED.get(section, ()):
+            if key not in given:
+                raise SceneError(f"{where}: missing required key {section}.{key}")
+        out = {}
+        for key, (check, expected, default) in keys.items():
+            if key in given:
+                if not check(given[key]):
+                    raise SceneError(f"{where}: {section}.{key} must be {expected}, got {given[key]!r}")
+                out[key] = given[key]
+            else:
+                out[key] = default
+        values[section] = out
+    s = values["sampling"]
+    if s["tilts_deg"] is not None and len(s["tilts_deg"]) != len(s["azimuths_deg"]):
+        raise SceneError(
+            f"{where}: sampling.tilts_deg has {len(s['tilts_deg'])} entries but sampling.azimuths_deg has "
+            f"{len(s['azimuths_deg'])}: {s['tilts_deg']!r}"
+        )
+    if s["spacing_mm"] > s["half_length_mm"]:
+        raise SceneError(f"{where}: sampling.spacing_mm = {s['spacing_mm']!r} exceeds sampling.half_length_mm = {s['half_length_mm']!r}")
+    if all(x == 0 for x in values["reference"]["approach"]):
+        raise SceneError(f"{where}: reference.approach must be a non-zero direction, got {values['reference']['approach']!r}")
+    sensor = values["sensor"]
+    if (sensor["bending_force_n"] is None) != (sensor["bending_error_mm_per_n"] is None):
+        raise SceneError(f"{where}: sensor.bending_force_n and sensor.bending_error_mm_per_n go together (got only one)")
+    return Scene(path=Path(path), values=values, mesh_path=values["mesh"]["path"])
+
+
+def sensor_effects(scene: Scene) -> SensorEffects:
+    """The :class:`SensorEffects` a scene asks for (absent keys: effect not modelled)."""
+    s = scene["sensor"]
+    seed = s["seed"]
+    spacing = None
+    if s["spacing_along"] is not None or s["spacing_jitter_mm"] is not None:
+        spacing = SampleSpacing(s["spacing_along"] or "track", s["spacing_jitter_mm"] or 0.0, seed)
+    return SensorEffects(
+        noise=PositionNoise(s["noise_mm"], seed) if s["noise_mm"] is not None else None,
+        spacing=spacing,
+        tip=ProbeTip(s["tip_radius_mm"], s["recover_contact"]) if s["tip_radius_mm"] is not None else None,
+        deviation=(
+            OutOfPlaneDeviation(s["deviation_mm"], s["deviation_correlation_mm"], seed)
+            if s["deviation_mm"] is not None else None
+        ),
+        reach=ReachLimit(s["max_slope_deg"]) if s["max_slope_deg"] is not None else None,
+        bending=(
+            BeamBending(s["bending_force_n"], s["bending_error_mm_per_n"], s["bending_force_sigma_n"], seed)
+            if s["bending_force_n"] is not None else None
+        ),
+    )
+
+
+def resolve_mesh_path(scene: Scene, meshes_dir: str | Path | None = None) -> str:
+    """Where the scene's mesh is: ``builtin:NAME``, an absolute path, or a path relative to
+    ``meshes_dir`` (when given), the scene file's folder, or ``$TOUCHPATCH_MESHES``, first
+    found wins. Raises :class:`MeshFileError` naming every place tried."""
+    text = scene.mesh_path
+    if text.startswith(BUILTIN_PREFIX):
+        return text
+    rel = Path(text).expanduser()
+    if rel.is_absolute():
+        return str(rel)
+    candidates = []
+    if meshes_dir is not None:
+        candidates.append(Path(meshes_dir) / rel)
+    candidates.append(scene.path.parent / rel)
+    if os.environ.get(MESHES_ENV):
+        candidates.append(Path(os.environ[MESHES_ENV]) / rel)
+    for c in candidates:
+        if c.is_file():
+            return str(c)
+    raise MeshFileError(f"mesh file {text!r} (mesh.path in {scene.path}) not found; tried " + ", ".join(str(c) for c in candidates))
+
+
+# ----------------------------------------------------------------------------- run
+
+
+def _verify_azimuths(data_az: list[float], n: int) -> list[float]:
+    """``n`` azimuths spread over 180 deg, offset half a step (between data planes)."""
+    start = float(data_az[0])
+    return [start + (i + 0.5) * 180.0 / n for i in range(n)]
+
+
+def _load(scene: Scene, meshes_dir: str | Path | None) -> Mesh:
+    m = scene["mesh"]
+    where = resolve_mesh_path(scene, meshes_dir)
+    if where.startswith(BUILTIN_PREFIX):
+        return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"])
+    return load_mesh(where, m["units"])
+
+
+def _fmt(x: float | None, spec: str = ".5f") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
+def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[str, Any]:
+    """Run the whole pipeline on a scene file and return the result as a JSON-ready dict.
+
+    Parameters
+    ----------
+    path : str or Path
+        The scene TOML file.
+    meshes_dir : str or Path, optional
+        Folder searched first for a relative ``mesh.path``.
+
+    Returns
+    -------
+    dict
+        ``scene``, ``mesh`` (name, file, faces, report), ``reference_point`` (snapped, mesh
+        units), ``reference_point_mm``, ``curves`` (per-curve contact counts),
+        ``estimate.{k1, k2, normal, d1, d2, k1_std, k2_std, umbilic, method}``,
+        ``ground_truth.{libigl, exact}`` (``exact`` is None for scans) with
+        ``ground_truth.difference`` (libigl minus exact), ``errors`` (estimate minus each
+        truth), ``patch.{plain, regularised}.{tagc, error_data_mm, error_verify_mm}``,
+        ``mesh_validation.{error_mm, patch_error_mm, ...}`` and ``timing_s`` per stage.
+        Curvatures in 1/mm (convex negative), lengths in mm unless named otherwise.
+
+    Raises
+    ------
+    SceneError, MeshFileError
+        Invalid scene or mesh.
+    SensingError
+        No surface along the approach, or a curve too short (named).
+    DegenerateSampling
+        The sampling planes cannot determine the curvatures.
+    """
+    timing: dict[str, float] = {}
+
+    def stage(name: str, fn: Callable[[], Any]) -> Any:
+        t = time.perf_counter()
+        out = fn()
+        timing[name] = time.perf_counter() - t
+        return out
+
+    t_start = time.perf_counter()
+    scene = stage("parse", lambda: parse_scene(path))
+    mesh = stage("load_mesh", lambda: _load(scene, meshes_dir))
+    unit = mesh.mm_per_unit
+    ref, smp, sen = scene["reference"], scene["sampling"], scene["sensor"]
+    approach = as_unit3(ref["approach"], "reference.approach")
+    sensor = RaycastSensor(mesh, sensor_effects(scene), standoff_mm=sen["standoff_mm"], min_points=sen["min_points"])
+    p = stage("snap", lambda: sensor.snap_to_surface(np.asarray(ref["point"], float) * unit, approach))
+
+    data_planes = planes_from_angles(approach, smp["azimuths_deg"], smp["tilts_deg"], prefix="data")
+    n_verify = smp["verify_curves"]
+    verify_planes = planes_from_angles(approach, _verify_azimuths(smp["azimuths_deg"], n_verify), prefix="verify") if n_verify else []
+    results = stage("sense", lambda: sensor.trace_detailed(p, data_planes + verify_planes, smp["half_length_mm"], smp["spacing_mm"]))
+    short = [r for r in results[: len(data_planes)] if r.too_short]
+    if short:
+        from .sensing import CurveTooShort
+
+        raise CurveTooShort(short, sensor.min_points)
+    data = [r.curve for r in results[: len(data_planes)]]
+    verify = [r.curve for r in results[len(data_planes):] if not r.too_short]
+
+    est = stage("estimate", lambda: estimate_curvature(data, p))
+    deg, weight = scene["patch"]["degree"], scene["patch"]["tagc_weight"]
+    plain = stage("patch_plain", lambda: fit_patch(data, est, degree=deg, tagc_weight=0.0))
+    reg = stage("patch_regularised", lambda: fit_patch(data, est, degree=deg, tagc_weight=weight))
+
+    data_pts = np.vstack([c.points for c in data])
+    verify_pts = np.vstack([c.points for c in verify]) if verify else None
+
+    def patch_summary(patch) -> dict[str, Any]:
+        return {
+            "tagc": float(patch.tagc),
+            "error_data_mm": patch.mean_abs_error(data_pts),
+            "error_verify_mm": patch.mean_abs_error(verify_pts) if verify_pts is not None else None,
+            "method": patch.method,
+            "converged": bool(patch.converged),
+        }
+
+    tr = scene["truth"]
+    settings = LibiglSettings(radius=tr["libigl_radius"], crop_radius_mm=tr["crop_radius_mm"])
+    lg = stage("truth_libigl", lambda: libigl_curvature(mesh, p, settings, outward=-approach))
+    ex = stage("truth_exact", lambda: exact_truth(mesh.surface, p) if mesh.surface is not None else None)
+    val = stage("mesh_validation", lambda: mesh_validation(mesh, data, est, height=reg))
+    timing["total"] = time.perf_counter() - t_start
+
+    def truth_dict(t) -> dict[str, Any] | None:
+        return None if t is None else {**t.as_dict(), "point": (t.point / unit).tolist()}
+
+    def diff(a, b) -> dict[str, float] | None:
+        return None if a is None or b is None else {"k1": a.k1 - b.k1, "k2": a.k2 - b.k2}
+
+    return {
+        "scene": str(scene.path),
+        "mesh": {
+            "name": mesh.name,
+            "file": resolve_mesh_path(scene, meshes_dir),
+            "mm_per_unit": unit,
+            "faces": int(len(mesh.faces)),
+            "report": mesh.report.__dict__,
+        },
+        "reference_point": (p / unit).tolist(),
+        "reference_point_mm": p.tolist(),
+        "approach": approach.tolist(),
+        "curves": [
+            {"name": r.name, "requested": r.n_requested, "contacts": r.n_contacts, "misses": r.n_misses,
+             "gaps": r.n_gaps, "too_short": r.too_short}
+            for r in results
+        ],
+        "estimate": {
+            "k1": est.k1, "k2": est.k2, "normal": est.normal.tolist(), "d1": est.d1.tolist(), "d2": est.d2.tolist(),
+            "k1_std": est.k1_std, "k2_std": est.k2_std, "umbilic": bool(est.umbilic), "method": est.method,
+        },
+        "ground_truth": {"libigl": truth_dict(lg), "exact": truth_dict(ex), "difference": diff(lg, ex)},
+        "errors": {"vs_libigl": diff(est, lg), "vs_exact": diff(est, ex)},
+        "patch": {"degree": deg, "tagc_weight": weight, "plain": patch_summary(plain), "regularised": patch_summary(reg)},
+        "mesh_validation": {
+            "error_mm": val.error_data_mm,
+            "max_error_mm": val.max_error_data_mm,
+            "patch_error_mm": val.error_height_mm,
+            "max_patch_error_mm": val.max_error_height_mm,
+            "n_vertices": val.n_selected,
+            "n_data_points": val.n_data_points,
+        },
+        "timing_s": timing,
+    }
+
+
+def summary(result: dict[str, Any]) -> str:
+    """A readable multi-line summary of a :func:`run_scene` result."""
+    e, g, pt, mv = result["estimate"], result["ground_truth"], result["patch"], result["mesh_validation"]
+    lines = [
+        f"scene {result['scene']}: mesh {result['mesh']['name']} ({result['mesh']['faces']} faces)",
+        f"reference point (mesh units) {np.round(result['reference_point'], 6).tolist()}",
+        "curves: " + ", ".join(f"{c['name']} {c['contacts']}/{c['requested']}" for c in result["curves"]),
+        f"{'':18s} {'k1 (1/mm)':>11s} {'k2 (1/mm)':>11s}",
+        f"{'estimate':18s} {e['k1']:11.5f} {e['k2']:11.5f}" + ("  [umbilic]" if e["umbilic"] else ""),
+        f"{'libigl (crop)':18s} {g['libigl']['k1']:11.5f} {g['libigl']['k2']:11.5f}",
+    ]
+    if g["exact"] is not None:
+        lines.append(f"{'exact':18s} {g['exact']['k1']:11.5f} {g['exact']['k2']:11.5f}")
+        d = g["difference"]
+        lines.append(f"{'libigl - exact':18s} {d['k1']:11.5f} {d['k2']:11.5f}")
+    lines.append(f"{'patch':18s} {'TAGC':>9s} {'data err mm':>12s} {'verify err mm':>14s}")
+    for label in ("plain", "regularised"):
+        q = pt[label]
+        lines.append(f"{label:18s} {q['tagc']:9.4f} {q['error_data_mm']:12.4f} {_fmt(q['error_verify_mm'], '14.4f'):>14s}")
+    lines.append(
+        f"mesh validation (Sec. 3.4.1): data vs mesh {_fmt(mv['error_mm'], '.4f')} mm, "
+        f"regularised patch vs mesh {_fmt(mv['patch_error_mm'], '.4f')} mm over {mv['n_vertices']} vertices"
+    )
+    lines.append("timing (s): " + ", ".join(f"{k} {v:.3f}" for k, v in result["timing_s"].items()))
+    return "\n".join(lines)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    try:
+        result = run_scene(args.scene, meshes_dir=args.meshes)
+    except (SensingError, DegenerateSampling, MeshFileError, SceneError) as err:
+        print(f"touchpatch run: error: {err}", file=sys.stderr)
+        return 2
+    print(summary(result))
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        print(f"wrote {out}")
+    return 0
+
+
+def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``touchpatch run SCENE.toml [--json OUT.json] [--meshes DIR]``."""
+    p = subparsers.add_parser("run", help="run one experiment from a TOML scene file")
+    p.add_argument("scene", help="scene file (.toml)")
+    p.add_argument("--json", metavar="OUT.json", default=None, help="write the full result as JSON")
+    p.add_argument("--meshes", metavar="DIR", default=None, help="folder searched first for relative mesh paths")
+    p.set_defaults(func=_cmd_run)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry: ``python -m toolkit.scene SCENE.toml [--json OUT] [--meshes DIR]``."""
+    parser = argparse.ArgumentParser(prog="touchpatch")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["run", *(argv if argv is not None else sys.argv[1:])])
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
