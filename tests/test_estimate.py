@@ -224,3 +224,13 @@ def test_frame_transforms_round_trip():
     np.testing.assert_allclose(est.to_world(est.to_frame(pts)), pts, atol=1e-12)
     np.testing.assert_allclose(est.frame[:3, :3].T @ est.frame[:3, :3], np.eye(3), atol=1e-12)
     assert est.gaussian == pytest.approx(est.k1 * est.k2)
+
+
+def test_five_point_curves_are_accurate_within_their_reported_error():
+    surface = analytic.Ellipsoid(30.0, 40.0, 50.0)
+    p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]))[0]
+    curves, exact = curves_on(surface, p, half=3.0, n=5)
+    est = estimate_curvature(curves, p)
+    assert abs(est.k1 - exact.k1[0]) <= 3 * est.k1_std + 1e-12
+    assert abs(est.k2 - exact.k2[0]) <= 3 * est.k2_std + 1e-12
+    assert max(est.k1_std, est.k2_std) < 0.05 * abs(exact.k2[0])
