@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from .analytic import Ellipsoid, ImplicitSurface, PolynomialGraph, Torus
 from .shapes import DeformedEllipsoid, NeckProfile, SurfaceOfRevolution
@@ -165,23 +167,30 @@ def parse_units(units: str | float | int) -> float:
 
 def inspect_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshReport:
     """Health report of a mesh ``vertices (n, 3)``, ``faces (m, 3)`` (no cleaning)."""
-    tm = trimesh.Trimesh(vertices, faces, process=False)
-    edges = np.sort(tm.edges, axis=1)
-    _, inverse, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
-    uniq = np.unique(edges, axis=0)
-    boundary = uniq[counts == 1]
+    n = len(vertices)
+    f = np.asarray(faces, np.int64)
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    keys, counts = np.unique(edges[:, 0] * n + edges[:, 1], return_counts=True)
+    boundary = keys[counts == 1]
+    nonmanifold = int(np.count_nonzero(counts > 2))
     holes = 0
     if len(boundary):
-        holes = len(trimesh.graph.connected_components(boundary, min_len=1))
-    components = len(trimesh.graph.connected_components(tm.face_adjacency, nodes=np.arange(len(faces)), min_len=1))
-    nonmanifold = int(np.count_nonzero(counts > 2))
+        b = np.column_stack([boundary // n, boundary % n])
+        used, local = np.unique(b, return_inverse=True)
+        graph = coo_matrix((np.ones(len(b)), (local.reshape(-1, 2)[:, 0], local.reshape(-1, 2)[:, 1])), shape=(len(used),) * 2)
+        holes = int(connected_components(graph, directed=False)[0])
+    # face-connected components = components of the vertex graph over referenced vertices
+    ref = np.unique(f)
+    graph = coo_matrix((np.ones(len(keys)), (keys // n, keys % n)), shape=(n, n))
+    labels = connected_components(graph, directed=False)[1]
+    components = int(len(np.unique(labels[ref])))
     return MeshReport(
-        n_vertices=len(vertices),
-        n_faces=len(faces),
+        n_vertices=n,
+        n_faces=len(f),
         boundary_edges=int(len(boundary)),
-        holes=int(holes),
+        holes=holes,
         nonmanifold_edges=nonmanifold,
-        components=int(components),
+        components=components,
         watertight=bool(len(boundary) == 0 and nonmanifold == 0),
     )
 
@@ -236,9 +245,29 @@ def _cyclic_parity(face: np.ndarray) -> bool:
     return bool(tuple(order) in {(0, 1, 2), (1, 2, 0), (2, 0, 1)})
 
 
+def _read_open3d(path: Path, problems: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """Vertices and faces by Open3D, or None (with the reason appended to ``problems``)."""
+    try:
+        from ._open3d import o3d
+
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            m = o3d.io.read_triangle_mesh(str(path))
+        if len(m.triangles):
+            return np.asarray(m.vertices, np.float64), np.asarray(m.triangles, np.int64)
+        problems.append("Open3D found no triangles")
+    except Exception as exc:  # noqa: BLE001 - any reader failure becomes one clear error
+        problems.append(f"Open3D: {type(exc).__name__}: {exc}")
+    return None
+
+
 def _read_arrays(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices and faces from ``path`` with trimesh, falling back to Open3D."""
-    problems = []
+    """Vertices and faces from ``path``: trimesh, then Open3D (Open3D first for PLY, which it
+    parses faster); the error lists what each reader said."""
+    problems: list[str] = []
+    if path.suffix.lower() == ".ply":  # Open3D parses (ASCII) PLY several times faster
+        arrays = _read_open3d(path, problems)
+        if arrays is not None:
+            return arrays
     try:
         loaded = trimesh.load(str(path), force="mesh", process=False)
         if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
@@ -246,15 +275,10 @@ def _read_arrays(path: Path) -> tuple[np.ndarray, np.ndarray]:
         problems.append("trimesh found no triangles")
     except Exception as exc:  # noqa: BLE001 - any reader failure becomes one clear error below
         problems.append(f"trimesh: {type(exc).__name__}: {exc}")
-    try:
-        from ._open3d import o3d
-
-        m = o3d.io.read_triangle_mesh(str(path))
-        if len(m.triangles):
-            return np.asarray(m.vertices, np.float64), np.asarray(m.triangles, np.int64)
-        problems.append("Open3D found no triangles")
-    except Exception as exc:  # noqa: BLE001
-        problems.append(f"Open3D: {type(exc).__name__}: {exc}")
+    if path.suffix.lower() != ".ply":
+        arrays = _read_open3d(path, problems)
+        if arrays is not None:
+            return arrays
     raise MeshFileError(f"cannot read a triangle mesh from {path}: " + "; ".join(problems))
 
 
