@@ -17,7 +17,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from .curves import DataCurve
-from .geometry import as_points, as_unit3, as_vector3, sampling_planes, unit
+from .geometry import as_points, as_unit3, as_vector3, falling_factorial, sampling_planes, unit
 
 
 class ImplicitSurface(Protocol):
@@ -123,7 +123,7 @@ class PolynomialGraph:
         for (i, j), a in self.coefficients.items():
             if i < dx or j < dy:
                 continue
-            c = a * _falling(i, dx) * _falling(j, dy)
+            c = a * falling_factorial(i, dx) * falling_factorial(j, dy)
             out += c * x[:, 0] ** (i - dx) * x[:, 1] ** (j - dy)
         return out
 
@@ -140,12 +140,6 @@ class PolynomialGraph:
         h[:, 0, 1] = h[:, 1, 0] = -self._poly(x, 1, 1)
         return h
 
-
-def _falling(n: int, k: int) -> int:
-    out = 1
-    for m in range(n - k + 1, n + 1):
-        out *= m
-    return out
 
 
 @dataclass(frozen=True)

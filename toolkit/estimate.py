@@ -15,7 +15,7 @@ from typing import Literal, Sequence
 import numpy as np
 
 from .curves import CurveFit, DataCurve, fit_curve
-from .geometry import as_vector3, unit
+from .geometry import as_vector3, to_global, to_local, unit
 from .tolerances import TOL
 
 
@@ -93,13 +93,11 @@ class CurvatureEstimate:
 
     def to_frame(self, points: np.ndarray) -> np.ndarray:
         """World points ``(n, 3)`` mm -> Darboux-frame coordinates ``(n, 3)`` mm."""
-        pts = np.asarray(points, dtype=np.float64)
-        return (pts - self.reference) @ self.frame[:3, :3]
+        return to_local(self.frame, points)
 
     def to_world(self, points: np.ndarray) -> np.ndarray:
         """Darboux-frame points ``(n, 3)`` mm -> world coordinates ``(n, 3)`` mm."""
-        pts = np.asarray(points, dtype=np.float64)
-        return pts @ self.frame[:3, :3].T + self.reference
+        return to_global(self.frame, points)
 
 
 def estimate_curvature(

@@ -109,3 +109,23 @@ def sampling_planes(
         directions.append(t)
         approaches.append(rot @ a)
     return np.array(normals), np.array(directions), np.array(approaches)
+
+
+def to_local(frame: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """World points ``(n, 3)`` -> coordinates in ``frame`` (a ``(4, 4)`` frame -> world transform)."""
+    pts = np.asarray(points, dtype=np.float64)
+    return (pts - frame[:3, 3]) @ frame[:3, :3]
+
+
+def to_global(frame: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Coordinates ``(n, 3)`` in ``frame`` (``(4, 4)`` frame -> world) -> world points."""
+    pts = np.asarray(points, dtype=np.float64)
+    return pts @ frame[:3, :3].T + frame[:3, 3]
+
+
+def falling_factorial(n: int, k: int) -> int:
+    """``n (n - 1) ... (n - k + 1)``: the factor ``d^k/dx^k x^n = falling_factorial(n, k) x^(n-k)``."""
+    out = 1
+    for m in range(n - k + 1, n + 1):
+        out *= m
+    return out

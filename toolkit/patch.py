@@ -25,7 +25,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from .curves import DataCurve
 from .estimate import CurvatureEstimate
-from .geometry import as_points
+from .geometry import as_points, falling_factorial, to_global, to_local
 
 PatchMethod = Literal["fast", "thesis", "powell"]
 
@@ -57,12 +57,6 @@ def _basis(exps: list[tuple[int, int]], x: np.ndarray, y: np.ndarray, rho: float
     return np.column_stack([pu[i] * pv[j] for i, j in exps])
 
 
-def _falling(n: int, k: int) -> int:
-    out = 1
-    for m in range(n - k + 1, n + 1):
-        out *= m
-    return out
-
 
 @dataclass(frozen=True)
 class _Tagc:
@@ -89,7 +83,7 @@ class _Tagc:
         for d, (di, dj) in enumerate(DERIVATIVES):
             for col, (i, j) in enumerate(exps):
                 if i >= di and j >= dj:
-                    c = _falling(i, di) * _falling(j, dj) / rho ** (di + dj)
+                    c = falling_factorial(i, di) * falling_factorial(j, dj) / rho ** (di + dj)
                     lift[d, index[(i - di, j - dj)], col] = c
         fixed = np.zeros((len(DERIVATIVES), len(low)))
         fixed[0, index[(1, 0)]] = k1 * rho
@@ -221,13 +215,11 @@ class MongePatch:
 
     def to_frame(self, points: np.ndarray) -> np.ndarray:
         """World points ``(n, 3)`` mm -> Darboux-frame coordinates ``(n, 3)`` mm."""
-        pts = np.asarray(points, dtype=np.float64)
-        return (pts - self.frame[:3, 3]) @ self.frame[:3, :3]
+        return to_local(self.frame, points)
 
     def to_world(self, points: np.ndarray) -> np.ndarray:
         """Darboux-frame points ``(n, 3)`` mm -> world coordinates ``(n, 3)`` mm."""
-        pts = np.asarray(points, dtype=np.float64)
-        return pts @ self.frame[:3, :3].T + self.frame[:3, 3]
+        return to_global(self.frame, points)
 
     def residuals(self, points: np.ndarray) -> np.ndarray:
         """``z(x_k, y_k) - z_k`` for world points ``(n, 3)`` mm, in the Darboux frame, mm."""
