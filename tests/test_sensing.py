@@ -237,3 +237,16 @@ def test_beam_bending_error_proportional_to_force(ellipsoid):
     varied = ideal(ellipsoid, p, planes, bending=BeamBending(1.0, 0.03, force_sigma_n=0.3, seed=2))[0]
     along = (clean[0].points - varied.points) @ clean[0].approach
     assert np.std(along) == pytest.approx(0.03 * 0.3, rel=0.3)
+
+
+def test_inward_winding_senses_the_same(ellipsoid):
+    flipped = Mesh(ellipsoid.vertices, ellipsoid.faces[:, ::-1])
+    p = RaycastSensor(ellipsoid).snap_to_surface([5.0, 3.0, 25.0], APPROACH)
+    assert np.allclose(RaycastSensor(flipped).snap_to_surface([5.0, 3.0, 25.0], APPROACH), p, atol=1e-12)
+    planes = planes_from_angles(APPROACH, ODD_PLANES["azimuths_deg"])
+    effects = dict(reach=ReachLimit(15.0))
+    a = RaycastSensor(ellipsoid, SensorEffects(**effects)).trace_detailed(p, planes, 25.0, 0.5)
+    b = RaycastSensor(flipped, SensorEffects(**effects)).trace_detailed(p, planes, 25.0, 0.5)
+    for x, y in zip(a, b):
+        assert x.n_gaps == y.n_gaps > 0
+        np.testing.assert_allclose(x.curve.points, y.curve.points, atol=1e-12)

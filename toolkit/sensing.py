@@ -25,6 +25,9 @@ from .curves import DataCurve
 from .geometry import as_unit3, as_vector3, sampling_planes, unit
 from .mesh import Mesh
 
+GRAZING_COS = 1e-9
+"""Rays more nearly parallel to the triangle they hit than this (cosine) count as misses."""
+
 DEFAULT_MIN_POINTS = 5
 """Fewest contacts a curve may have (a local quadratic fit needs a few on each side)."""
 
@@ -265,7 +268,7 @@ class TraceResult:
     curve : DataCurve or None
         None when no contact was made at all.
     n_requested, n_contacts, n_misses, n_gaps : int
-        Samples requested, contacts kept, rays that missed the mesh (or met it from inside),
+        Samples requested, contacts kept, rays that missed the mesh (or grazed it),
         contacts dropped beyond the reach limit.
     too_short : bool
         Fewer than ``min_points`` contacts.
@@ -302,8 +305,9 @@ class RaycastSensor:
     Parameters
     ----------
     mesh : Mesh
-        The touched object, mm. Faces must be wound outward where the mesh is closed (hits on
-        a triangle's back side count as misses: the ray started inside the object).
+        The touched object, mm. Any winding: the first triangle along each ray is the contact,
+        whichever side it faces (scans are not always wound outward). Each ray starts
+        ``standoff_mm`` behind its sample, which must put it outside the object.
     effects : SensorEffects, optional
         Sensor effects to model (default none: ideal contacts).
     standoff_mm : float, optional
@@ -367,8 +371,7 @@ class RaycastSensor:
 
         Returns ``hit (n,) bool``, the float64 ray parameter ``t (n,)`` of each hit (the hit is
         ``origin + t * direction``, re-intersected with the plane of the triangle Open3D hit;
-        meaningless where not hit) and unit face normals ``(n, 3)``. Back-side hits are not
-        hits (the ray started inside the object).
+        meaningless where not hit) and unit face normals ``(n, 3)`` as wound (either side).
         """
         n = len(origins)
         rays = np.empty((n, 6), np.float32)
@@ -382,7 +385,7 @@ class RaycastSensor:
         planes = np.take(sc.face_planes, idx, axis=0)  # one gather per ray
         normals = planes[:, :3]
         denom = normals @ direction
-        ok = hit & (denom < 0)
+        ok = hit & (np.abs(denom) > GRAZING_COS)  # either side: the winding may be inward
         if not all_hit or not ok.all():
             denom = np.where(ok, denom, -1.0)
         t = planes[:, 3].copy()
@@ -419,7 +422,7 @@ class RaycastSensor:
         planes = np.take(sc.face_planes, idx, axis=0)  # one gather per ray
         normals = planes[:, :3]
         denom = normals @ a
-        ok = hit & (denom < 0)
+        ok = hit & (np.abs(denom) > GRAZING_COS)
         t = planes[:, 3].copy()
         t -= coeffs[:, 1] * denom
         for j in range(k):
@@ -453,7 +456,7 @@ class RaycastSensor:
         p = as_vector3(point, "point")
         a = as_unit3(approach, "approach")
         sc = self._scene_at(p)
-        # Entering hits (front side) along +a from behind, or ahead of p along +a.
+        # The first surface along +a from far behind p, and the first one ahead of p.
         origins = np.array([-self.standoff_mm * a, np.zeros(3)])
         ok, pts, _ = self._cast(sc, origins, a)
         candidates = pts[ok]
@@ -588,7 +591,10 @@ class RaycastSensor:
 
         n_gaps = 0
         if fx.reach is not None and len(pts):
-            reachable = normals @ (-a) >= np.cos(np.deg2rad(fx.reach.max_slope_deg))
+            facing = normals @ (-a)
+            if fx.tip is None:
+                facing = np.abs(facing)  # face normals: orient them toward the probe
+            reachable = facing >= np.cos(np.deg2rad(fx.reach.max_slope_deg))
             n_gaps = int(np.count_nonzero(~reachable))
             pts = pts[reachable]
 
