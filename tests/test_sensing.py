@@ -250,3 +250,22 @@ def test_inward_winding_senses_the_same(ellipsoid):
     for x, y in zip(a, b):
         assert x.n_gaps == y.n_gaps > 0
         np.testing.assert_allclose(x.curve.points, y.curve.points, atol=1e-12)
+
+
+@pytest.mark.parametrize("effects", [
+    {},
+    # tip centres (not recovered contacts: where the ball touches two facets at once, as at
+    # a slightly reflex edge of the faceted ellipsoid, the contact point is ambiguous)
+    {"tip": ProbeTip(1.5, recover_contact=False), "spacing": SampleSpacing("arc")},
+    {"deviation": OutOfPlaneDeviation(0.1, seed=1), "reach": ReachLimit(30.0)},
+])
+def test_scene_reuse_near_reference_is_exact(ellipsoid, effects):
+    """A scene built around the snap's guess is reused for a trace at the snapped point."""
+    reused = RaycastSensor(ellipsoid, SensorEffects(**effects))
+    p = reused.snap_to_surface([6.0, -4.0, 45.0], APPROACH)  # scene origin: the guess, 25 mm away
+    assert not np.array_equal(reused._scene.origin, p)
+    fresh = RaycastSensor(ellipsoid, SensorEffects(**effects))
+    planes = planes_from_angles(APPROACH, **ODD_PLANES)
+    for a, b in zip(reused.trace(p, planes, 10.0, 0.5), fresh.trace(p, planes, 10.0, 0.5)):
+        # float32 distance queries place the tip centre to ~1e-5 mm; bare contacts are float64
+        np.testing.assert_allclose(a.points, b.points, atol=1e-5 if "tip" in effects else 1e-9)

@@ -25,6 +25,12 @@ from .curves import DataCurve
 from .geometry import as_unit3, as_vector3, sampling_planes, unit
 from .mesh import Mesh
 
+REBASE_MM = 50.0
+"""The ray-casting scene is rebuilt around a new reference point farther than this (mm) from
+the current origin. Open3D's float32 then sees coordinates of at most ~(REBASE_MM + standoff),
+and every hit is re-intersected in float64 anyway, so this only bounds which triangle is
+picked within ~1e-5 mm of an edge."""
+
 GRAZING_COS = 1e-9
 """Rays more nearly parallel to the triangle they hit than this (cosine) count as misses."""
 
@@ -321,7 +327,8 @@ class RaycastSensor:
     Notes
     -----
     Construction does not build the ray-casting scene; the first query does, in coordinates
-    relative to its reference point, and rebuilds it when the reference moves.
+    relative to its reference point, and rebuilds it when the reference moves by more than
+    :data:`REBASE_MM`.
     """
 
     def __init__(
@@ -351,7 +358,7 @@ class RaycastSensor:
     # -- scene -------------------------------------------------------------------------
 
     def _scene_at(self, origin: np.ndarray) -> _Scene:
-        if self._scene is not None and np.array_equal(self._scene.origin, origin):
+        if self._scene is not None and np.linalg.norm(self._scene.origin - origin) <= REBASE_MM:
             return self._scene
         rel = self.mesh.vertices - origin
         scene = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
@@ -394,9 +401,9 @@ class RaycastSensor:
         return ok, t, normals
 
     def _cast_sweep(
-        self, sc: _Scene, coeffs: np.ndarray, dirs: np.ndarray
+        self, sc: _Scene, coeffs: np.ndarray, dirs: np.ndarray, shift: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One planar sweep, rays from ``coeffs (n, k) @ dirs (k, 3)`` along ``dirs[1]``.
+        """One planar sweep, rays from ``shift + coeffs (n, k) @ dirs (k, 3)`` along ``dirs[1]``.
 
         ``dirs`` rows are the tracking direction, the approach (the ray direction) and
         optionally the plane normal; ``coeffs`` columns their coefficients (``u``, ``-L``,
@@ -406,12 +413,13 @@ class RaycastSensor:
         """
         a = dirs[1]
         k = len(dirs)
-        # rays (n, 6) = [coeffs, 1] @ [[dirs, 0], [0, a]], in float32 (Open3D's type)
+        # rays (n, 6) = [coeffs, 1] @ [[dirs, 0], [shift, a]], in float32 (Open3D's type)
         c32 = np.empty((len(coeffs), k + 1), np.float32)
         c32[:, :k] = coeffs
         c32[:, k] = 1.0
         m = np.zeros((k + 1, 6), np.float32)
         m[:k, :3] = dirs
+        m[k, :3] = shift
         m[k, 3:] = a
         rays = c32 @ m
         out = sc.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
@@ -423,7 +431,7 @@ class RaycastSensor:
         normals = planes[:, :3]
         denom = normals @ a
         ok = hit & (np.abs(denom) > GRAZING_COS)
-        t = planes[:, 3].copy()
+        t = planes[:, 3] - normals @ shift if shift.any() else planes[:, 3].copy()
         t -= coeffs[:, 1] * denom
         for j in range(k):
             if j != 1:
@@ -457,9 +465,10 @@ class RaycastSensor:
         a = as_unit3(approach, "approach")
         sc = self._scene_at(p)
         # The first surface along +a from far behind p, and the first one ahead of p.
-        origins = np.array([-self.standoff_mm * a, np.zeros(3)])
+        shift = p - sc.origin  # p in scene coordinates
+        origins = shift + np.array([-self.standoff_mm * a, np.zeros(3)])
         ok, pts, _ = self._cast(sc, origins, a)
-        candidates = pts[ok]
+        candidates = pts[ok] - shift
         if len(candidates) == 0:
             raise SensingError(f"no surface along the approach {a.tolist()} through {p.tolist()}")
         best = candidates[np.argmin(np.linalg.norm(candidates, axis=1))]
@@ -517,15 +526,16 @@ class RaycastSensor:
         if not planes or not all(isinstance(pl, SamplingPlane) for pl in planes):
             raise ValueError("planes must be a non-empty sequence of SamplingPlane")
         sc = self._scene_at(p)
-        return [self._trace_one(sc, i, pl, half, step) for i, pl in enumerate(planes)]
+        return [self._trace_one(sc, p, i, pl, half, step) for i, pl in enumerate(planes)]
 
     # -- one curve ---------------------------------------------------------------------
 
     def _rng(self, seed: int, index: int, salt: int) -> np.random.Generator:
         return np.random.default_rng([int(seed), index, salt])
 
-    def _positions(self, sc: _Scene, index: int, plane: SamplingPlane, half: float, step: float) -> np.ndarray:
-        """Track coordinates ``u (k,)`` of the samples, mm, ordered."""
+    def _positions(self, sc: _Scene, shift: np.ndarray, index: int, plane: SamplingPlane, half: float, step: float) -> np.ndarray:
+        """Track coordinates ``u (k,)`` of the samples, mm, ordered (``shift``: p in scene
+        coordinates)."""
         k = int(np.floor(half / step + 1e-9))
         u = step * np.arange(-k, k + 1, dtype=np.float64)
         spacing = self.effects.spacing
@@ -533,7 +543,7 @@ class RaycastSensor:
             return u
         if spacing.along == "arc":
             dense_u = np.linspace(-half, half, 2 * k * ARC_OVERSAMPLING + 1)
-            origins = dense_u[:, None] * plane.track - self.standoff_mm * plane.approach
+            origins = shift + dense_u[:, None] * plane.track - self.standoff_mm * plane.approach
             ok, pts, _ = self._cast(sc, origins, plane.approach)
             if np.count_nonzero(ok) >= 2:
                 du, dp = dense_u[ok], pts[ok]
@@ -546,10 +556,10 @@ class RaycastSensor:
             u = np.sort(u + self._rng(spacing.seed, index, 1).normal(0.0, spacing.jitter_mm, len(u)))
         return u
 
-    def _trace_one(self, sc: _Scene, index: int, plane: SamplingPlane, half: float, step: float) -> TraceResult:
+    def _trace_one(self, sc: _Scene, p: np.ndarray, index: int, plane: SamplingPlane, half: float, step: float) -> TraceResult:
         fx = self.effects
         a, n, t = plane.approach, plane.normal, plane.track
-        u = self._positions(sc, index, plane, half, step)
+        u = self._positions(sc, p - sc.origin, index, plane, half, step)
         offset = None
         if fx.deviation is not None:
             offset = self._rng(fx.deviation.seed, index, 2).normal(0.0, 1.0, len(u))
@@ -559,31 +569,30 @@ class RaycastSensor:
                 offset = gaussian_filter1d(offset, fx.deviation.correlation_mm / step, mode="nearest")
                 offset /= max(float(np.std(offset)), 1e-300)
             offset = offset * fx.deviation.sigma_mm
-        # Positions as coefficients over a small basis: origin_i = u_i t - L a (+ off_i n), so
-        # the rays and the world hit points are each one small matrix product.
-        basis = np.vstack([t, a, n, sc.origin]) if offset is not None else np.vstack([t, a, sc.origin])
-        coeffs = np.empty((len(basis), len(u))).T  # column-major: cheap column writes
+        # Positions as coefficients over a small basis: a ray starts at
+        # p + u_i t - L a (+ off_i n), so the rays and the hit points are each one small matrix
+        # product. ``shift`` is p in scene coordinates (the scene origin is within REBASE_MM).
+        shift = p - sc.origin
+        dirs = np.vstack([t, a, n]) if offset is not None else np.vstack([t, a])
+        k = len(dirs)
+        coeffs = np.empty((k + 1, len(u))).T  # column-major: cheap column writes
         coeffs[:, 0] = u
         coeffs[:, 1] = -self.standoff_mm
         if offset is not None:
             coeffs[:, 2] = offset
-        coeffs[:, -1] = 0.0
-        ok, t_hit, normals = self._cast_sweep(sc, coeffs[:, :-1], basis[:-1])
+        coeffs[:, k] = 1.0
+        ok, t_hit, normals = self._cast_sweep(sc, coeffs[:, :k], dirs, shift)
         coeffs[:, 1] += t_hit
         n_requested = len(u)
         n_misses = n_requested - int(np.count_nonzero(ok))
         if n_misses:
-            coeffs, normals = coeffs[ok], normals[ok]
-        if fx.tip is not None:
-            origins = coeffs @ basis
-            origins -= np.multiply.outer(coeffs[:, 1] + self.standoff_mm, a)  # back to the ray start
+            coeffs, t_hit, normals = coeffs[ok], t_hit[ok], normals[ok]
         needs_relative = fx.tip is not None or fx.bending is not None or fx.noise is not None or fx.reach is not None
         # (basis^T coeffs^T)^T is column-major, which makes per-row checks downstream fast
-        if needs_relative:
-            pts = (basis.T @ coeffs.T).T  # relative to the scene origin (last coefficient 0)
-        else:
-            coeffs[:, -1] = 1.0
-            pts = (basis.T @ coeffs.T).T  # world coordinates directly
+        basis = np.vstack([dirs, shift if needs_relative else p])
+        pts = (basis.T @ coeffs.T).T  # scene coordinates, or world coordinates directly
+        if fx.tip is not None:
+            origins = pts - np.multiply.outer(t_hit, a)  # the ray starts
         if fx.tip is not None and len(pts):
             centres, contacts = self._tip_contacts(sc, origins, pts, a, fx.tip.radius_mm)
             normals = unit(centres - contacts)
