@@ -376,7 +376,7 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
     def diff(a, b) -> dict[str, float] | None:
         return None if a is None or b is None else {"k1": a.k1 - b.k1, "k2": a.k2 - b.k2}
 
-    return {
+    return _jsonable({
         "scene": str(scene.path),
         "mesh": {
             "name": mesh.name,
@@ -409,7 +409,22 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
             "n_data_points": val.n_data_points,
         },
         "timing_s": timing,
-    }
+    })
+
+
+def _jsonable(obj: Any) -> Any:
+    """Plain Python types for JSON: numpy scalars and arrays converted, non-finite -> None."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [_jsonable(v) for v in (obj.tolist() if isinstance(obj, np.ndarray) else obj)]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
 
 
 def summary(result: dict[str, Any]) -> str:
