@@ -81,7 +81,7 @@ def test_run_builtin_scene_structure_and_truth(tmp_path):
     for key in ("k1", "k2", "normal", "d1"):
         assert key in r["estimate"]
     ex, lg = r["ground_truth"]["exact"], r["ground_truth"]["libigl"]
-    assert ex is not None and lg is not None
+    assert ex["available"] and lg["available"]
     # estimate, libigl and exact agree on a smooth ellipsoid (2e-3 1/mm ~ 10% here)
     for k in ("k1", "k2"):
         assert abs(r["estimate"][k] - ex[k]) < 2e-3
@@ -107,7 +107,9 @@ def test_metres_and_millimetres_give_the_same_answer(tmp_path):
         assert m["estimate"][k] == pytest.approx(mm["estimate"][k], rel=1e-4)
         # PLY stores float32: 1e-9 m of rounding in metres is 1e-6 mm, ~1e-5 of these values
         assert m["ground_truth"]["libigl"][k] == pytest.approx(mm["ground_truth"]["libigl"][k], rel=1e-4)
-    assert m["ground_truth"]["exact"] is None  # a file: exact curvature unknown
+    exact = m["ground_truth"]["exact"]  # a file: exact curvature unknown, keys kept as null
+    assert exact["available"] is False and exact["k1"] is None and exact["k2"] is None
+    assert m["errors"]["vs_exact"] == {"k1": None, "k2": None}
 
 
 def test_missing_mesh_names_file_and_places(tmp_path):

@@ -302,7 +302,8 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
         ``scene``, ``mesh`` (name, file, faces, report), ``reference_point`` (snapped, mesh
         units), ``reference_point_mm``, ``curves`` (per-curve contact counts),
         ``estimate.{k1, k2, normal, d1, d2, k1_std, k2_std, umbilic, method}``,
-        ``ground_truth.{libigl, exact}`` (``exact`` is None for scans) with
+        ``ground_truth.{libigl, exact}`` (``exact.available`` false and its values null for
+        scans) with
         ``ground_truth.difference`` (libigl minus exact), ``errors`` (estimate minus each
         truth), ``patch.{plain, regularised}.{tagc, error_data_mm, error_verify_mm}``,
         ``mesh_validation.{error_mm, patch_error_mm, ...}`` and ``timing_s`` per stage.
@@ -370,11 +371,15 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
     val = stage("mesh_validation", lambda: mesh_validation(mesh, data, est, height=reg))
     timing["total"] = time.perf_counter() - t_start
 
-    def truth_dict(t) -> dict[str, Any] | None:
-        return None if t is None else {**t.as_dict(), "point": (t.point / unit).tolist()}
+    def truth_dict(t) -> dict[str, Any]:
+        if t is None:  # unknown (a scan): the same keys, all null
+            return {"available": False, "k1": None, "k2": None, "d1": None, "d2": None, "normal": None, "point": None, "n_faces": None}
+        return {"available": True, **t.as_dict(), "point": (t.point / unit).tolist()}
 
-    def diff(a, b) -> dict[str, float] | None:
-        return None if a is None or b is None else {"k1": a.k1 - b.k1, "k2": a.k2 - b.k2}
+    def diff(a, b) -> dict[str, float | None]:
+        if a is None or b is None:
+            return {"k1": None, "k2": None}
+        return {"k1": a.k1 - b.k1, "k2": a.k2 - b.k2}
 
     return _jsonable({
         "scene": str(scene.path),
@@ -438,7 +443,7 @@ def summary(result: dict[str, Any]) -> str:
         f"{'estimate':18s} {e['k1']:11.5f} {e['k2']:11.5f}" + ("  [umbilic]" if e["umbilic"] else ""),
         f"{'libigl (crop)':18s} {g['libigl']['k1']:11.5f} {g['libigl']['k2']:11.5f}",
     ]
-    if g["exact"] is not None:
+    if g["exact"]["k1"] is not None:
         lines.append(f"{'exact':18s} {g['exact']['k1']:11.5f} {g['exact']['k2']:11.5f}")
         d = g["difference"]
         lines.append(f"{'libigl - exact':18s} {d['k1']:11.5f} {d['k2']:11.5f}")
