@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from toolkit._open3d import o3d
+from toolkit.curves import DataCurve
 from toolkit.mesh import builtin_mesh, load_mesh
 from toolkit.sensing import RaycastSensor, planes_from_angles
 
@@ -71,17 +72,27 @@ def main() -> int:
             scene.cast_rays(b, nthreads=1)["primitive_ids"].numpy()
         return time.perf_counter() - t
 
+    curves = [r.curve for r in sensor.trace_detailed(p, planes, half, spacing)]
+
+    def run_datacurves() -> float:  # the part of ours spent validating DataCurve inputs
+        t = time.perf_counter()
+        for c in curves:
+            DataCurve(c.points, c.plane_normal, c.approach, name=c.name)
+        return time.perf_counter() - t
+
     run_sensor(), run_raw()  # warm up (scene build, caches)
-    ours, raw = [], []
+    ours, raw, dcs = [], [], []
     for _ in range(args.repeats):
         ours.append(run_sensor())
         raw.append(run_raw())
-    t_ours, t_raw = statistics.median(ours), statistics.median(raw)
+        dcs.append(run_datacurves())
+    t_ours, t_raw, t_dc = statistics.median(ours), statistics.median(raw), statistics.median(dcs)
     rate = n_rays / t_ours
     ratio = t_ours / t_raw
     print(f"mesh: {mesh.name}, {len(mesh.faces)} faces; {len(planes)} curves x {len(u)} rays = {n_rays} rays, 1 thread")
     print(f"RaycastSensor.trace : median {t_ours * 1e3:8.1f} ms  -> {rate / 1e6:6.2f} M rays/s per core")
     print(f"raw cast_rays       : median {t_raw * 1e3:8.1f} ms  -> {n_rays / t_raw / 1e6:6.2f} M rays/s per core")
+    print(f"  of which DataCurve construction (input validation): {t_dc * 1e3:.1f} ms")
     print(f"overhead ratio (ours / raw): {ratio:.2f}x  (target <= {MAX_OVERHEAD}x)")
     print(f"rate target >= {TARGET_RAYS_PER_S / 1e6:.1f} M rays/s per core: {'PASS' if rate >= TARGET_RAYS_PER_S else 'FAIL'}")
     print(f"overhead target: {'PASS' if ratio <= MAX_OVERHEAD else 'FAIL'}")

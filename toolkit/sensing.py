@@ -354,6 +354,8 @@ class RaycastSensor:
         self.min_points = int(min_points)
         self.nthreads = int(nthreads)
         self._scene: _Scene | None = None
+        self._c32: np.ndarray | None = None  # float32 ray coefficients of the last u grid
+        self._c32_key: tuple | None = None
 
     # -- scene -------------------------------------------------------------------------
 
@@ -401,7 +403,7 @@ class RaycastSensor:
         return ok, t, normals
 
     def _cast_sweep(
-        self, sc: _Scene, coeffs: np.ndarray, dirs: np.ndarray, shift: np.ndarray
+        self, sc: _Scene, coeffs: np.ndarray, dirs: np.ndarray, shift: np.ndarray, c32: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One planar sweep, rays from ``shift + coeffs (n, k) @ dirs (k, 3)`` along ``dirs[1]``.
 
@@ -414,9 +416,10 @@ class RaycastSensor:
         a = dirs[1]
         k = len(dirs)
         # rays (n, 6) = [coeffs, 1] @ [[dirs, 0], [shift, a]], in float32 (Open3D's type)
-        c32 = np.empty((len(coeffs), k + 1), np.float32)
-        c32[:, :k] = coeffs
-        c32[:, k] = 1.0
+        if c32 is None:  # [coeffs, 1] in float32 (callers may pass it, shared by many sweeps)
+            c32 = np.empty((len(coeffs), k + 1), np.float32)
+            c32[:, :k] = coeffs
+            c32[:, k] = 1.0
         m = np.zeros((k + 1, 6), np.float32)
         m[:k, :3] = dirs
         m[k, :3] = shift
@@ -581,7 +584,14 @@ class RaycastSensor:
         if offset is not None:
             coeffs[:, 2] = offset
         coeffs[:, k] = 1.0
-        ok, t_hit, normals = self._cast_sweep(sc, coeffs[:, :k], dirs, shift)
+        c32 = None
+        if offset is None and fx.spacing is None:  # the same u grid for every plane: reuse
+            key = (len(u), float(u[0]), float(u[-1]), self.standoff_mm)
+            if self._c32_key != key:
+                self._c32 = np.column_stack([u, np.full(len(u), -self.standoff_mm), np.ones(len(u))]).astype(np.float32)
+                self._c32_key = key
+            c32 = self._c32
+        ok, t_hit, normals = self._cast_sweep(sc, coeffs[:, :k], dirs, shift, c32)
         coeffs[:, 1] += t_hit
         n_requested = len(u)
         n_misses = n_requested - int(np.count_nonzero(ok))
