@@ -175,3 +175,32 @@ def test_real_scan_in_metres(scan_path):
 def test_real_scan_with_holes_reported(scan_path):
     m = load_mesh(scan_path("stanford-bunny.obj"), units="m")
     assert m.report.holes > 0 and not m.report.watertight
+
+
+def test_point_cloud_is_not_a_mesh(tmp_path):
+    path = tmp_path / "cloud.ply"
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                    "property float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n")
+    with pytest.raises(MeshFileError, match="cloud.ply.*no triangles"):
+        load_mesh(path)
+
+
+def test_quads_are_triangulated(tmp_path):
+    box = trimesh.creation.box(extents=[10.0, 20.0, 30.0])
+    quads = "\n".join(["OFF", "8 6 0", *(" ".join(map(str, v)) for v in box.vertices)])
+    # the box's 12 triangles paired into its 6 quads by shared normal
+    faces = []
+    for axis in range(3):
+        for sign in (-1, 1):
+            idx = np.flatnonzero(np.isclose(box.vertices[:, axis], sign * box.extents[axis] / 2))
+            c = box.vertices[idx].mean(axis=0)
+            others = [i for i in range(3) if i != axis]
+            ang = np.arctan2(*(box.vertices[idx][:, others] - c[others]).T[::-1])
+            ring = idx[np.argsort(ang)]
+            faces.append(ring if sign > 0 else ring[::-1])
+    quads += "\n" + "\n".join("4 " + " ".join(map(str, f)) for f in faces) + "\n"
+    path = tmp_path / "box.off"
+    path.write_text(quads)
+    m = load_mesh(path)
+    assert m.report.n_faces == 12 and m.report.watertight
+    assert abs(m.trimesh.volume) == pytest.approx(6000.0)
