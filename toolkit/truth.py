@@ -394,6 +394,7 @@ class MeshValidation:
     max_error_height_mm: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
+        """JSON-ready values."""
         return dict(self.__dict__)
 
 
