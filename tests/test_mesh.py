@@ -204,3 +204,18 @@ def test_quads_are_triangulated(tmp_path):
     m = load_mesh(path)
     assert m.report.n_faces == 12 and m.report.watertight
     assert abs(m.trimesh.volume) == pytest.approx(6000.0)
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_surface_derivatives(name):
+    """Gradient and Hessian of every built-in surface against central differences."""
+    from toolkit.mesh import builtin_surface
+
+    s = builtin_surface(name)
+    x = builtin_mesh(name).vertices[::997]
+    h = 1e-5
+    eye = np.eye(3)
+    grad = np.stack([(s.value(x + h * e) - s.value(x - h * e)) / (2 * h) for e in eye], axis=1)
+    hess = np.stack([(s.gradient(x + h * e) - s.gradient(x - h * e)) / (2 * h) for e in eye], axis=2)
+    np.testing.assert_allclose(s.gradient(x), grad, atol=1e-8)
+    np.testing.assert_allclose(s.hessian(x), hess, atol=1e-8)

@@ -209,3 +209,13 @@ def test_indexed_crop_equals_linear_crop(fine_torus):
     arrays = libigl_curvature((fine_torus.vertices, fine_torus.faces), p)
     indexed = libigl_curvature(fine_torus, p)
     assert arrays.k1 == pytest.approx(indexed.k1, abs=CROP_ATOL)
+
+
+@pytest.mark.parametrize("name, guess", [("bottle", [30.0, 0.0, 0.0]), ("pebble", [5.0, 5.0, 20.0]), ("saddle", [4.0, -3.0, 1.0])])
+def test_libigl_on_other_builtins(name, guess):
+    mesh = builtin_mesh(name, resolution_mm=1.0)
+    ex = exact_truth(mesh.surface, guess)
+    lg = libigl_curvature(mesh, ex.point)
+    scale = max(abs(ex.k1), abs(ex.k2))
+    assert lg.k1 == pytest.approx(ex.k1, abs=LIBIGL_RTOL * scale)
+    assert lg.k2 == pytest.approx(ex.k2, abs=LIBIGL_RTOL * scale)
