@@ -12,6 +12,7 @@ from . import analytic
 from .estimate import estimate_curvature
 from .patch import fit_patch
 from .rig.cli import add_cli as add_rig_cli
+from .scene import add_cli as add_run_cli
 
 #: Demo cases: (label, surface, reference point on it), mm.
 DEMO_CASES = (
@@ -70,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", type=float, default=0.0, help="Gaussian noise sigma, mm (default 0)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.set_defaults(func=demo)
+    add_run_cli(sub)
     add_rig_cli(sub)
     return parser
 
