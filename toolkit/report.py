@@ -1,0 +1,501 @@
+"""Reports: tables, figures and a self-contained HTML page, plus Markdown, CSV and JSON.
+
+A :class:`Report` collects sections, paragraphs, tables (rows of dicts with :class:`Col`
+formats; reference columns such as the thesis's own figures are marked and shaded) and
+matplotlib figures, and :meth:`Report.write` produces, in its folder:
+
+- ``index.html``: every figure embedded as a base64 PNG, no external reference, opens offline;
+- ``report.md``: the same text and tables, figures linked from ``figures/``;
+- ``figures/*.png``, ``tables/*.csv`` (one per table and data set) and ``numbers.json`` (every
+  table, every data set and the run's summary).
+
+The figure functions (``fig_*``) draw from the JSON-ready results of :mod:`toolkit.studies`.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from .runner import jsonable, write_json  # noqa: E402
+
+DPI = 110
+
+
+@dataclass(frozen=True)
+class Col:
+    """A table column: ``key`` in the rows, ``header`` text, ``fmt`` (format spec for numbers)
+    and ``ref`` (a reference value from the thesis, not ours: shaded and labelled)."""
+
+    key: str
+    header: str
+    fmt: str = ""
+    ref: bool = False
+
+    def render(self, value: Any) -> str:
+        if value is None or (isinstance(value, float) and not np.isfinite(value)):
+            return "-"
+        if isinstance(value, bool):
+            return "yes" if value else "no"
+        if self.fmt and isinstance(value, (int, float, np.floating, np.integer)):
+            return format(value, self.fmt)
+        return str(value)
+
+
+class Report:
+    """Builder of one report folder (see the module docstring).
+
+    Parameters
+    ----------
+    title : str
+    folder : path
+        Created if missing.
+    """
+
+    def __init__(self, title: str, folder: str | Path) -> None:
+        self.title = title
+        self.folder = Path(folder)
+        self.blocks: list[tuple[str, Any]] = []
+        self.tables: dict[str, dict[str, Any]] = {}
+        self.datasets: dict[str, list[dict[str, Any]]] = {}
+        self.figures: dict[str, bytes] = {}
+
+    # -- content ---------------------------------------------------------------------
+
+    def section(self, title: str, text: str = "") -> None:
+        """A new section with an optional introductory paragraph."""
+        self.blocks.append(("h2", title))
+        if text:
+            self.text(text)
+
+    def text(self, text: str) -> None:
+        """A paragraph (``**bold**`` is honoured)."""
+        self.blocks.append(("p", text))
+
+    def table(self, name: str, rows: Sequence[dict[str, Any]], columns: Sequence[Col], caption: str = "") -> None:
+        """A table of ``rows`` with ``columns``; stored as ``tables/<name>.csv``."""
+        if name in self.tables or name in self.datasets:
+            raise ValueError(f"table name {name!r} used twice in one report")
+        self.tables[name] = {"rows": [dict(r) for r in rows], "columns": list(columns), "caption": caption}
+        self.blocks.append(("table", name))
+
+    def data(self, name: str, rows: Sequence[dict[str, Any]]) -> None:
+        """Numbers behind the report that are not shown as a table (CSV and JSON only)."""
+        if name in self.tables or name in self.datasets:
+            raise ValueError(f"data set name {name!r} used twice in one report")
+        self.datasets[name] = [dict(r) for r in rows]
+
+    def figure(self, name: str, fig: Figure, caption: str) -> None:
+        """A matplotlib figure, saved as ``figures/<name>.png`` and embedded in the HTML."""
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
+        plt.close(fig)
+        self.figures[name] = buf.getvalue()
+        self.blocks.append(("figure", (name, caption)))
+
+    def failures(self, title: str, records: Sequence[dict[str, Any]]) -> None:
+        """A list of scenes or tasks that failed, with their messages."""
+        self.blocks.append(("h3", title))
+        for r in records:
+            msg = r.get("error") or r.get("message") or ""
+            self.blocks.append(("p", f"{r.get('key', r.get('label', '?'))}: {r.get('error_type', r.get('type', 'error'))}: {msg}"))
+
+    # -- output ----------------------------------------------------------------------
+
+    def write(self, extra: dict[str, Any] | None = None) -> Path:
+        """Write everything; return the path of ``index.html``."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        (self.folder / "figures").mkdir(exist_ok=True)
+        (self.folder / "tables").mkdir(exist_ok=True)
+        for name, png in self.figures.items():
+            (self.folder / "figures" / f"{name}.png").write_bytes(png)
+        for name, t in self.tables.items():
+            _write_csv(self.folder / "tables" / f"{name}.csv", t["rows"], [c.key for c in t["columns"]])
+        for name, rows in self.datasets.items():
+            keys = list(dict.fromkeys(k for r in rows for k in r))
+            _write_csv(self.folder / "tables" / f"{name}.csv", rows, keys)
+        numbers = {
+            "title": self.title,
+            "tables": {n: {"caption": t["caption"], "columns": {c.key: {"header": c.header, "reference": c.ref} for c in t["columns"]},
+                           "rows": t["rows"]} for n, t in self.tables.items()},
+            "data": self.datasets,
+            **(extra or {}),
+        }
+        write_json(self.folder / "numbers.json", numbers)
+        (self.folder / "report.md").write_text(self._markdown(), encoding="utf-8")
+        index = self.folder / "index.html"
+        tmp = index.with_name(".index.html.tmp")
+        tmp.write_text(self._html(), encoding="utf-8")
+        tmp.replace(index)  # index.html appears last: its presence marks a finished report
+        return index
+
+    def _markdown(self) -> str:
+        out = [f"# {self.title}", ""]
+        for kind, value in self.blocks:
+            if kind == "h2":
+                out += [f"## {value}", ""]
+            elif kind == "h3":
+                out += [f"### {value}", ""]
+            elif kind == "p":
+                out += [value, ""]
+            elif kind == "table":
+                t = self.tables[value]
+                cols = t["columns"]
+                out.append("| " + " | ".join(c.header + (" [thesis]" if c.ref and "thesis" not in c.header else "") for c in cols) + " |")
+                out.append("|" + "|".join("---" for _ in cols) + "|")
+                for r in t["rows"]:
+                    out.append("| " + " | ".join(c.render(r.get(c.key)).replace("|", "/") for c in cols) + " |")
+                out += ["", f"*{t['caption']}* (tables/{value}.csv)" if t["caption"] else f"(tables/{value}.csv)", ""]
+            elif kind == "figure":
+                name, caption = value
+                out += [f"![{name}](figures/{name}.png)", "", f"*{caption}*", ""]
+        return "\n".join(out)
+
+    def _html(self) -> str:
+        esc = html.escape
+
+        def para(text: str) -> str:
+            parts = esc(text).split("**")
+            return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
+
+        body = [f"<h1>{esc(self.title)}</h1>"]
+        for kind, value in self.blocks:
+            if kind in ("h2", "h3"):
+                body.append(f"<{kind}>{esc(value)}</{kind}>")
+            elif kind == "p":
+                body.append(f"<p>{para(value)}</p>")
+            elif kind == "table":
+                t = self.tables[value]
+                cols = t["columns"]
+                head = "".join(f'<th class="{"ref" if c.ref else ""}">{esc(c.header)}</th>' for c in cols)
+                rows = []
+                for r in t["rows"]:
+                    cells = []
+                    for c in cols:
+                        text = c.render(r.get(c.key))
+                        cls = "ref" if c.ref else ("bad" if text in ("FAILURE", "crash") else "")
+                        cells.append(f'<td class="{cls}">{esc(text)}</td>')
+                    rows.append("<tr>" + "".join(cells) + "</tr>")
+                cap = f"<caption>{esc(t['caption'])} <span class='src'>[tables/{esc(value)}.csv]</span></caption>"
+                body.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>")
+            elif kind == "figure":
+                name, caption = value
+                b64 = base64.b64encode(self.figures[name]).decode("ascii")
+                body.append(f'<figure><img alt="{esc(name)}" src="data:image/png;base64,{b64}"/>'
+                            f"<figcaption>{esc(caption)}</figcaption></figure>")
+        style = (
+            "body{font-family:system-ui,sans-serif;max-width:1250px;margin:2em auto;padding:0 1em;color:#222;line-height:1.45}"
+            "table{border-collapse:collapse;margin:1em 0;font-size:13px}th,td{border:1px solid #bbb;padding:3px 7px;text-align:right}"
+            "th{background:#eee}td:first-child,th:first-child{text-align:left}.ref{background:#fff4d6;font-style:italic}"
+            ".bad{background:#f8c0c0;font-weight:bold}caption{caption-side:bottom;text-align:left;font-size:12px;color:#555;padding-top:4px}"
+            ".src{color:#999}figure{margin:1.5em 0}img{max-width:100%}figcaption{font-size:13px;color:#444}"
+        )
+        legend = "<p class='src'>Shaded italic columns are the thesis's own values, shown for reference.</p>"
+        return ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+                f"<title>{esc(self.title)}</title><style>{style}</style></head><body>{legend}{''.join(body)}</body></html>\n")
+
+
+def _write_csv(path: Path, rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> None:
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(keys)
+        for r in rows:
+            w.writerow(["" if r.get(k) is None else json.dumps(jsonable(r.get(k))) if isinstance(r.get(k), (list, dict)) else r.get(k)
+                        for k in keys])
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def _height(coefficients: Sequence[Sequence[float]], x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``z = sum a_ij x^i y^j`` from ``[[i, j, a_ij], ...]`` (mm)."""
+    z = np.zeros_like(x, dtype=float)
+    for i, j, a in coefficients:
+        z = z + a * x ** int(i) * y ** int(j)
+    return z
+
+
+def _inside(poly: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    from matplotlib.path import Path as MPath
+
+    return MPath(poly).contains_points(pts, radius=1e-9)
+
+
+def _patch_mesh(patch: dict[str, Any], n: int = 45) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
+    """Triangulated patch over its domain: x, y, z and a matplotlib Triangulation."""
+    from matplotlib.tri import Triangulation
+
+    dom = np.asarray(patch["domain"], float)
+    lo, hi = dom.min(axis=0), dom.max(axis=0)
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    pts = np.vstack([pts[_inside(dom, pts)], dom])
+    tri = Triangulation(pts[:, 0], pts[:, 1])
+    z = _height(patch["coefficients"], pts[:, 0], pts[:, 1])
+    return pts[:, 0], pts[:, 1], z, tri
+
+
+def _scatter_curves(ax, curves: Sequence[Sequence[Sequence[float]]], color: str, label: str, size: float = 9) -> None:
+    for i, c in enumerate(curves):
+        c = np.asarray(c, float)
+        ax.scatter(c[:, 0], c[:, 1], c[:, 2], s=size, c=color, depthshade=False, label=label if i == 0 else None,
+                   edgecolors="none")
+
+
+def fig_patches_with_curves(geo: dict[str, Any], name: str) -> Figure:
+    """Plain and regularised patch with data curves (red) and verification curves (black),
+    in the Darboux frame (thesis Figures 3.4 b and 3.6); below each, a top view with the
+    patch's error ``z_patch - z`` at every verification point on one colour scale."""
+    fig = plt.figure(figsize=(12.5, 10.5))
+    zs = [np.asarray(c, float)[:, 2] for c in geo["data"] + geo["verify"]]
+    zlo, zhi = float(min(z.min() for z in zs)), float(max(z.max() for z in zs))
+    pad = 0.5 * (zhi - zlo) + 0.5
+    ver = np.vstack([np.asarray(c, float) for c in geo["verify"]])
+    res = {k: _height(geo[k]["coefficients"], ver[:, 0], ver[:, 1]) - ver[:, 2] for k in ("plain", "regularised")}
+    lim = max(float(np.max(np.abs(res["plain"]))), 1e-3)
+    sc = None
+    for k, (key, title) in enumerate((("plain", "plain least squares (3.4)"), ("regularised", "regularised, lambda = 0.3 (3.8)"))):
+        ax = fig.add_subplot(2, 2, k + 1, projection="3d")
+        x, y, z, tri = _patch_mesh(geo[key])
+        zc = np.clip(z, zlo - pad, zhi + pad)
+        ax.plot_trisurf(tri, zc, cmap="viridis", alpha=0.55, linewidth=0.1, edgecolor="none", vmin=zlo - pad, vmax=zhi + pad)
+        _scatter_curves(ax, geo["data"], "red", "data curves", 12)
+        _scatter_curves(ax, geo["verify"], "black", "verification curves", 5)
+        ax.set_zlim(zlo - pad, zhi + pad)
+        ax.set_xlabel("x along d1 (mm)")
+        ax.set_ylabel("y along d2 (mm)")
+        ax.set_zlabel("z along normal (mm)")
+        clipped = "\n(heights clipped to the plot)" if np.any(zc != z) else ""
+        ax.set_title(f"{title}{clipped}", fontsize=11)
+        ax.view_init(elev=28, azim=-58)
+        if k == 0:
+            ax.legend(loc="upper left", fontsize=9)
+        ax2 = fig.add_subplot(2, 2, k + 3)
+        dom = np.asarray(geo[key]["domain"], float)
+        closed = np.vstack([dom, dom[:1]])
+        ax2.plot(closed[:, 0], closed[:, 1], "--", color="tab:blue", lw=1, label="patch domain")
+        for i, c in enumerate(geo["data"]):
+            c = np.asarray(c, float)
+            ax2.plot(c[:, 0], c[:, 1], "-", color="red", lw=2, label="data curves" if i == 0 else None)
+        norm = matplotlib.colors.SymLogNorm(linthresh=min(0.02, lim), vmin=-lim, vmax=lim, base=10)
+        sc = ax2.scatter(ver[:, 0], ver[:, 1], c=res[key], cmap="coolwarm", norm=norm, s=28,
+                         edgecolors="black", linewidths=0.3)
+        ax2.set_aspect("equal")
+        ax2.set_xlabel("x along d1 (mm)")
+        ax2.set_ylabel("y along d2 (mm)")
+        ax2.set_title(f"error at the verification points: mean |dz| {np.mean(np.abs(res[key])):.3f} mm", fontsize=10)
+        ax2.legend(loc="upper right", fontsize=8)
+    cb = fig.colorbar(sc, ax=[a for a in fig.axes if a.name != "3d"], shrink=0.8, pad=0.03)
+    cb.set_label("z_patch - z_verification (mm, linear within +-0.02)")
+    fig.suptitle(f"{name}: Monge patches in the Darboux frame", fontsize=12)
+    return fig
+
+
+def fig_tangent_projection(geo: dict[str, Any], name: str) -> Figure:
+    """Mesh vertices and data curves projected on the tangent plane, with the convex hull
+    of the curves (thesis Figure 3.8)."""
+    from scipy.spatial import ConvexHull
+
+    fig, ax = plt.subplots(figsize=(6.4, 6.0))
+    v = np.asarray(geo["mesh_crop"]["vertices"], float)
+    data = np.vstack([np.asarray(c, float) for c in geo["data"]])
+    hull = ConvexHull(data[:, :2])
+    poly = data[hull.vertices, :2]
+    inside = _inside(poly, v[:, :2])
+    ax.scatter(v[~inside, 0], v[~inside, 1], s=3, c="#bbbbbb", label="mesh vertices")
+    ax.scatter(v[inside, 0], v[inside, 1], s=4, c="black", label=f"selected vertices ({inside.sum()})")
+    for i, c in enumerate(geo["data"]):
+        c = np.asarray(c, float)
+        ax.plot(c[:, 0], c[:, 1], "-", color="red", lw=2, label="data curves" if i == 0 else None)
+    closed = np.vstack([poly, poly[:1]])
+    ax.plot(closed[:, 0], closed[:, 1], "--", color="tab:blue", lw=1.5, label="convex hull")
+    ax.set_aspect("equal")
+    r = 1.15 * float(np.max(np.abs(data[:, :2])))
+    ax.set_xlim(-r, r)
+    ax.set_ylim(-r, r)
+    ax.set_xlabel("x along d1 (mm)")
+    ax.set_ylabel("y along d2 (mm)")
+    ax.set_title(f"{name}: projection onto the tangent plane", fontsize=11)
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def fig_patch_over_mesh(geo: dict[str, Any], name: str) -> Figure:
+    """The regularised patch drawn over the mesh crop, two views (thesis Figure 3.9)."""
+    from matplotlib.tri import Triangulation
+
+    v = np.asarray(geo["mesh_crop"]["vertices"], float)
+    f = np.asarray(geo["mesh_crop"]["faces"], int)
+    x, y, z, tri = _patch_mesh(geo["regularised"], 35)
+    dom = np.asarray(geo["regularised"]["domain"], float)
+    r = 1.3 * float(np.max(np.abs(dom)))
+    near = (np.abs(v[:, 0]) < r) & (np.abs(v[:, 1]) < r)
+    fk = f[near[f].all(axis=1)]
+    # height of the patch above the mesh, at the patch grid (mesh interpolated linearly)
+    from scipy.interpolate import LinearNDInterpolator
+
+    zm = LinearNDInterpolator(v[near][:, :2], v[near][:, 2])(x, y)
+    diff = z - zm
+    fig = plt.figure(figsize=(12.5, 5.4))
+    lim = float(np.nanmax(np.abs(diff))) if np.any(np.isfinite(diff)) else 0.1
+    lim = max(lim, 1e-3)
+    for k, (elev, azim) in enumerate(((30, -60), (-25, 120))):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        mt = Triangulation(v[:, 0], v[:, 1], fk)
+        ax.plot_trisurf(mt, v[:, 2], color="#d0d0d0", alpha=0.35, edgecolor="#777777", linewidth=0.15)
+        col = ax.plot_trisurf(tri, z, cmap="coolwarm", alpha=0.9, linewidth=0, vmin=-lim, vmax=lim)
+        col.set_array(np.nan_to_num(diff[tri.triangles].mean(axis=1)))
+        ax.set_xlim(-r, r)
+        ax.set_ylim(-r, r)
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_zlabel("z (mm)")
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_title("view one" if k == 0 else "view two (flipped)", fontsize=11)
+    fig.subplots_adjust(right=0.86, wspace=0.08)
+    cax = fig.add_axes([0.9, 0.2, 0.015, 0.6])
+    cb = fig.colorbar(col, cax=cax)
+    cb.set_label("patch height above the mesh (mm)")
+    fig.suptitle(f"{name}: regularised patch over the mesh", fontsize=12)
+    return fig
+
+
+def fig_directions(runs: Sequence[dict[str, Any]]) -> Figure:
+    """Estimated against true principal directions in the tangent plane, one panel per shape."""
+    n = len(runs)
+    cols = min(4, n)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 3.4 * rows), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    for ax, r in zip(axes.ravel(), runs):
+        g = r["geometry"]
+        for c in g["data"]:
+            c = np.asarray(c, float)
+            ax.plot(c[:, 0], c[:, 1], color="#aaaaaa", lw=1)
+        half = float(np.max(np.abs(np.vstack([np.asarray(c, float)[:, :2] for c in g["data"]]))))
+        L = 0.8 * half
+        src = "exact" if g.get("true_d1") is not None else "libigl"
+        true_d1 = np.asarray(g.get("true_d1") or g.get("libigl_d1"), float)
+        for vec, color, style in (((1, 0), "tab:blue", "-"), ((0, 1), "tab:orange", "-")):
+            ax.plot([-L * vec[0], L * vec[0]], [-L * vec[1], L * vec[1]], style, color=color, lw=2.5)
+        t1 = true_d1[:2] / (np.linalg.norm(true_d1[:2]) or 1)
+        t2 = np.array([-t1[1], t1[0]])
+        for vec, color in ((t1, "tab:blue"), (t2, "tab:orange")):
+            ax.plot([-L * vec[0], L * vec[0]], [-L * vec[1], L * vec[1]], "--", color=color, lw=1.5, alpha=0.9)
+        ang = np.degrees(np.arccos(min(1.0, abs(float(t1[0])))))
+        umb = " (umbilic)" if r["estimate"]["umbilic"] else ""
+        ax.set_title(f"{r['label']}{umb}\nd1 error {ang:.1f} deg vs {src}", fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlim(-1.1 * half, 1.1 * half)
+        ax.set_ylim(-1.1 * half, 1.1 * half)
+        ax.tick_params(labelsize=7)
+        ax.set_xlabel("x along estimated d1 (mm)", fontsize=8)
+    fig.suptitle("principal directions: estimated (solid) vs true (dashed); d1 blue, d2 orange", fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def fig_compare(per_scene: Sequence[dict[str, Any]], methods: Sequence[str], labels: Sequence[str]) -> Figure:
+    """Relative curvature error per shape for each estimator (log scale)."""
+    shapes = list(dict.fromkeys(r["shape"] for r in per_scene))
+    noises = sorted({r["noise"] for r in per_scene})
+    markers = dict(zip(noises, "o^sDv"))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, ax = plt.subplots(figsize=(11, 4.8))
+    width = 0.8 / len(methods)
+    for mi, (m, lab) in enumerate(zip(methods, labels)):
+        for si, s in enumerate(shapes):
+            for nz in noises:
+                vals = [max(r["rel"], 1e-7) for r in per_scene if r["shape"] == s and r["method"] == m and r["noise"] == nz]
+                if vals:
+                    xs = si + (mi - (len(methods) - 1) / 2) * width + np.linspace(-0.02, 0.02, len(vals))
+                    ax.scatter(xs, vals, color=colors[mi % len(colors)], marker=markers[nz], s=28,
+                               label=lab if (si == 0 and nz == noises[0]) else None, edgecolors="black", linewidths=0.3)
+    for nz in noises:
+        ax.scatter([], [], color="white", edgecolors="black", marker=markers[nz], label=f"noise {nz:g} mm")
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(shapes)))
+    ax.set_xticklabels(shapes, fontsize=9)
+    ax.set_ylabel("max |dk| / max |k|  (vs exact)")
+    ax.grid(axis="y", which="both", alpha=0.3)
+    ax.legend(fontsize=8, ncol=2, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title("curvature error by estimator", fontsize=11)
+    return fig
+
+
+def fig_tradeoff(rows: Sequence[dict[str, Any]]) -> Figure:
+    """Error against time for each setting with the Pareto fronts (two panels)."""
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.6))
+    factors = list(dict.fromkeys(r["factor"] for r in rows if not r["environment"] and r["factor"] != "baseline"))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    cmap = {f: colors[i % len(colors)] for i, f in enumerate(factors)}
+    seen: set[str] = set()
+    for ax, key, front, ylabel in ((axes[0], "curv_err", "front_curv", "relative curvature error"),
+                                   (axes[1], "patch_err", "front_patch", "patch error vs true surface (mm)")):
+        for r in rows:
+            if r[key] is None or r["time_ms"] is None:
+                continue
+            if r["environment"]:
+                ax.scatter(r["time_ms"], r[key], marker="x", color="grey", s=30)
+                ax.annotate(f"noise {r['value']}", (r["time_ms"], r[key]), fontsize=7, color="grey",
+                            xytext=(3, -8), textcoords="offset points")
+                continue
+            if r["factor"] == "baseline":
+                ax.scatter(r["time_ms"], r[key], marker="*", s=220, color="gold", edgecolors="black", zorder=5,
+                       label="baseline" if ax is axes[0] else None)
+                continue
+            first = r["factor"] not in seen
+            seen.add(r["factor"])
+            ax.scatter(r["time_ms"], r[key], color=cmap[r["factor"]], s=36, edgecolors="black", linewidths=0.4,
+                       label=r["factor"] if first else None, zorder=4)
+            ax.annotate(r["value"], (r["time_ms"], r[key]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        fr = sorted([r for r in rows if r.get(front)], key=lambda r: r["time_ms"])
+        if fr:
+            ax.step([r["time_ms"] for r in fr], [r[key] for r in fr], where="post", color="black", lw=1.2, alpha=0.7,
+                    label="Pareto front" if ax is axes[0] else None)
+        ax.margins(x=0.12, y=0.08)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("pipeline CPU time per scene (ms, log)")
+        ax.set_ylabel(ylabel)
+        ax.grid(which="both", alpha=0.25)
+    axes[0].scatter([], [], marker="x", color="grey", label="noise level (not a setting)")
+    fig.suptitle("speed against accuracy (one setting changed at a time; labels give the value)", fontsize=12)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=4, fontsize=9, frameon=False)
+    return fig
+
+
+def fig_stability_scale(rows: Sequence[dict[str, Any]]) -> Figure:
+    """Relative curvature error against the curvature radius."""
+    fig, ax = plt.subplots(figsize=(7, 4.3))
+    for where, marker in (("outer", "o"), ("inner", "s")):
+        sel = sorted([r for r in rows if where in r["case"]], key=lambda r: r["radius"])
+        if not sel:
+            continue
+        rel = [max(abs(r["k1"] - r["k1_true"]), abs(r["k2"] - r["k2_true"])) / max(abs(r["k1_true"]), abs(r["k2_true"])) for r in sel]
+        ax.plot([r["radius"] for r in sel], np.maximum(rel, 1e-12), marker=marker, label=f"torus {where} point")
+    ax.axhline(0.05, color="red", ls="--", lw=1, label="'accurate' limit (5 %)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("tube radius (mm)")
+    ax.set_ylabel("max |dk| / max |k|")
+    ax.grid(which="both", alpha=0.3)
+    ax.legend(fontsize=9)
+    ax.set_title("curvature error from 0.1 mm to 10 m radius", fontsize=11)
+    return fig

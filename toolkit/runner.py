@@ -1,0 +1,294 @@
+"""Resumable, parallel execution of study tasks: one JSON result file per finished task.
+
+A study is a list of :class:`Task` objects (a unique key, a function named as
+``"module:function"`` and JSON parameters). :func:`run_tasks` runs the ones whose result file
+is not yet in the results folder, on ``jobs`` local processes (``concurrent.futures``), shows
+a progress bar, and writes each result atomically as soon as it arrives, so a run that is
+killed half way loses nothing that had finished and, started again on the same folder, only
+runs what is left.
+
+A task that raises is recorded in ``<key>.error.json`` (type, message, traceback) and run
+again on the next start; the run itself carries on with the other tasks.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import multiprocessing
+import os
+import re
+import sys
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+#: Environment variable a worker process sets so that libraries inside one task use one thread
+#: (the parallelism is across processes).
+THREADS_ENV = "TOUCHPATCH_THREADS"
+
+_KEY_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.=+-]*$")
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of work.
+
+    Attributes
+    ----------
+    key : str
+        Unique within a run and file-system safe (letters, digits, ``_ . = + -``): the result
+        is stored as ``<key>.json``.
+    func : str
+        ``"package.module:function"``; called as ``function(**params)`` and returning a
+        JSON-ready dict (numpy values are converted).
+    params : dict
+        JSON-serialisable keyword arguments.
+    """
+
+    key: str
+    func: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.key, str) or not _KEY_RE.match(self.key):
+            raise ValueError(f"task key must match {_KEY_RE.pattern}, got {self.key!r}")
+        if not isinstance(self.func, str) or ":" not in self.func:
+            raise ValueError(f"task {self.key}: func must be 'module:function', got {self.func!r}")
+
+
+@dataclass
+class RunOutcome:
+    """What :func:`run_tasks` did.
+
+    Attributes
+    ----------
+    results : dict
+        ``key -> result dict`` for every finished task (this run's and earlier runs').
+    errors : dict
+        ``key -> error record`` (``type``, ``message``, ``traceback``) of tasks that raised.
+    ran, skipped : int
+        Tasks run now, and tasks skipped because an earlier run had finished them.
+    wall_s : float
+        Wall time of this call, s.
+    """
+
+    results: dict[str, dict[str, Any]]
+    errors: dict[str, dict[str, Any]]
+    ran: int
+    skipped: int
+    wall_s: float
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` with numpy arrays/scalars as lists/numbers and NaN/inf as None (strict JSON)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot store a {type(value).__name__} in a JSON result: {value!r}")
+
+
+def write_json(path: Path, value: Any) -> None:
+    """Write ``value`` as JSON atomically (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(jsonable(value), indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def resolve(func: str) -> Callable[..., dict[str, Any]]:
+    """The function named ``"module:function"``."""
+    module, _, name = func.partition(":")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"cannot find task function {func!r}: {err}") from None
+
+
+def execute(task: Task) -> tuple[str, dict[str, Any] | None, dict[str, Any] | None]:
+    """Run one task here: ``(key, result, None)`` or ``(key, None, error record)``."""
+    t0 = time.perf_counter()
+    try:
+        out = resolve(task.func)(**task.params)
+        if not isinstance(out, dict):
+            raise TypeError(f"task function {task.func} returned a {type(out).__name__}, expected a dict")
+        out = jsonable(out)
+        out.setdefault("task_wall_s", time.perf_counter() - t0)
+        return task.key, out, None
+    except Exception as err:  # recorded, the run goes on; KeyboardInterrupt is not caught
+        return task.key, None, {
+            "key": task.key,
+            "type": type(err).__name__,
+            "message": str(err),
+            "traceback": traceback.format_exc(limit=8),
+        }
+
+
+#: Environment of the worker processes: one thread per library, so that scenes run side by
+#: side without oversubscribing the cores and their CPU times are comparable.
+WORKER_ENV = {THREADS_ENV: "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _worker_init() -> None:
+    os.environ.update(WORKER_ENV)
+
+
+def load_results(results_dir: Path, keys: Iterable[str] | None = None) -> dict[str, dict[str, Any]]:
+    """Finished results in ``results_dir`` (all, or only ``keys``)."""
+    results_dir = Path(results_dir)
+    wanted = None if keys is None else set(keys)
+    out = {}
+    for f in sorted(results_dir.glob("*.json")):
+        if f.name.endswith(".error.json") or f.name.startswith("."):
+            continue
+        key = f.name[: -len(".json")]
+        if wanted is not None and key not in wanted:
+            continue
+        try:
+            out[key] = json.loads(f.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            continue  # a damaged file counts as not finished: the task runs again
+    return out
+
+
+def run_tasks(
+    tasks: Sequence[Task],
+    results_dir: str | Path,
+    jobs: int = 1,
+    progress: bool = True,
+    desc: str = "tasks",
+    inline: bool = False,
+) -> RunOutcome:
+    """Run ``tasks`` not yet finished in ``results_dir``; return every finished result.
+
+    Parameters
+    ----------
+    tasks : sequence of Task
+        Keys must be unique.
+    results_dir : path
+        Folder of ``<key>.json`` results (created if missing).
+    jobs : int
+        Worker processes (spawned, one library thread each: see :data:`WORKER_ENV`).
+    inline : bool
+        Run in this process instead (no pool; for debugging). CPU timings then include
+        whatever threads the libraries of this process use.
+    progress : bool
+        Show a tqdm progress bar on stderr.
+    desc : str
+        Label of the progress bar.
+
+    Returns
+    -------
+    RunOutcome
+
+    Notes
+    -----
+    On ``KeyboardInterrupt`` the pool is shut down without waiting for queued tasks and the
+    interrupt propagates; every result that had arrived is already on disk.
+    """
+    if int(jobs) != jobs or jobs < 1:
+        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    keys = [t.key for t in tasks]
+    dupes = sorted({k for k in keys if keys.count(k) > 1})
+    if dupes:
+        raise ValueError(f"task keys must be unique; repeated: {dupes}")
+    results_dir = Path(results_dir)
+    results_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    done = load_results(results_dir, keys)
+    todo = [t for t in tasks if t.key not in done]
+    errors: dict[str, dict[str, Any]] = {}
+    bar = _bar(len(tasks), len(done), desc, progress)
+
+    def record(key: str, result: dict | None, error: dict | None) -> None:
+        if result is not None:
+            write_json(results_dir / f"{key}.json", result)
+            (results_dir / f"{key}.error.json").unlink(missing_ok=True)
+            done[key] = result
+        else:
+            write_json(results_dir / f"{key}.error.json", error)
+            errors[key] = error  # type: ignore[assignment]
+        bar.update(1)
+        if errors:
+            bar.set_postfix(errors=len(errors))
+
+    try:
+        if inline:
+            for task in todo:
+                record(*execute(task))
+        else:
+            # spawned workers import numpy afresh with WORKER_ENV in their environment (workers
+            # start on the first submits, so the variables stay set while the pool runs)
+            saved = {k: os.environ.get(k) for k in WORKER_ENV}
+            os.environ.update(WORKER_ENV)
+            try:
+                with ProcessPoolExecutor(max_workers=min(int(jobs), len(todo)) or 1, initializer=_worker_init,
+                                         mp_context=multiprocessing.get_context("spawn")) as pool:
+                    pending: set[Future] = {pool.submit(execute, t) for t in todo}
+                    try:
+                        while pending:
+                            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                            for fut in finished:
+                                record(*fut.result())
+                    except BaseException:
+                        for fut in pending:
+                            fut.cancel()
+                        pool.shutdown(wait=False, cancel_futures=True)
+                        raise
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+    finally:
+        bar.close()
+    return RunOutcome(
+        results={k: done[k] for k in keys if k in done},
+        errors=errors,
+        ran=len(todo),
+        skipped=len(tasks) - len(todo),
+        wall_s=time.perf_counter() - t0,
+    )
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass
+
+    def set_postfix(self, **kw: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _bar(total: int, initial: int, desc: str, enabled: bool):
+    if not enabled:
+        return _NoBar()
+    try:
+        from tqdm import tqdm
+    except ImportError:  # progress is a convenience, never a reason to fail
+        return _NoBar()
+    return tqdm(total=total, initial=initial, desc=desc, unit="scene", file=sys.stderr, dynamic_ncols=True, leave=True)
