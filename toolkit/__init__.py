@@ -3,12 +3,32 @@
 Data flows one way: mesh -> sensing -> data curves -> estimate -> patch -> errors -> report.
 
     from toolkit import DataCurve, estimate_curvature, fit_patch, DegenerateSampling
+
+The estimator core is imported eagerly; meshes, sensing (Open3D), ground truth (libigl)
+and scenes load on first use, so ``import toolkit`` stays fast.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 from .curves import CurveFit, DataCurve, fit_curve
 from .estimate import CurvatureEstimate, DegenerateSampling, estimate_curvature
 from .patch import MongePatch, fit_patch
 from .tolerances import TOL, Tolerances
+
+_LAZY = {
+    "mesh": ("Mesh", "MeshReport", "MeshFileError", "load_mesh", "builtin_mesh", "BUILTINS"),
+    "sensing": (
+        "TouchSensor", "RaycastSensor", "SamplingPlane", "planes_from_angles", "SensorEffects",
+        "PositionNoise", "SampleSpacing", "ProbeTip", "OutOfPlaneDeviation", "ReachLimit",
+        "BeamBending", "SensingError", "CurveTooShort",
+    ),
+    "truth": ("CurvatureTruth", "LibiglSettings", "libigl_curvature", "exact_truth", "mesh_validation"),
+    "scene": ("run_scene", "parse_scene", "SceneError"),
+}
+_WHERE = {name: module for module, names in _LAZY.items() for name in names}
 
 __all__ = [
     "TOL",
@@ -21,4 +41,18 @@ __all__ = [
     "estimate_curvature",
     "fit_curve",
     "fit_patch",
+    *_WHERE,
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'toolkit' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))
