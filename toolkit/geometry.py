@@ -36,9 +36,8 @@ def as_points(value: object, name: str, min_points: int = 1) -> np.ndarray:
         raise ValueError(f"{name} must have shape (n, 3), got {pts.shape}")
     if len(pts) < min_points:
         raise ValueError(f"{name} has {len(pts)} points, at least {min_points} are needed")
-    bad = ~np.all(np.isfinite(pts), axis=1)
-    if bad.any():
-        rows = np.flatnonzero(bad)
+    if not np.isfinite(pts).all():  # the cheap test first; rows only to name them
+        rows = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
         raise ValueError(f"{name} has NaN or inf in rows {rows[:10].tolist()}")
     return pts
 
