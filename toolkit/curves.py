@@ -272,6 +272,8 @@ class _Candidate:
     k_std: float
     c0_std: float
     c1_std: float
+    x: np.ndarray  # the window's abscissae s, mm
+    rows: np.ndarray  # (3, n): least-squares maps from the window's w to c0, c1, c2
 
 
 def _graph_run(s: np.ndarray, w: np.ndarray) -> slice | None:
@@ -346,9 +348,11 @@ def _candidates(
                 continue
             x = s[inside] / h
             design = x[:, None] ** np.arange(d + 1)[None, :]
-            pinv = np.linalg.pinv(design)
-            coef = (pinv @ w[inside]) / h ** np.arange(d + 1)
-            row_norm = np.linalg.norm(pinv[:3], axis=1)
+            # Least-squares maps from the window's w to the coefficients of s^j.
+            maps = np.linalg.pinv(design) / (h ** np.arange(d + 1))[:, None]
+            coef = maps @ w[inside]
+            rows = maps[:3]
+            row_norm = np.linalg.norm(rows, axis=1)
             slope = 1.0 + coef[1] ** 2
             out.append(
                 _Candidate(
@@ -357,9 +361,11 @@ def _candidates(
                     n=n,
                     coef=coef,
                     k=2.0 * coef[2] / slope**1.5,
-                    k_std=2.0 * sigma * row_norm[2] / h**2 / slope**1.5,
+                    k_std=2.0 * sigma * row_norm[2] / slope**1.5,
                     c0_std=sigma * row_norm[0],
-                    c1_std=sigma * row_norm[1] / h,
+                    c1_std=sigma * row_norm[1],
+                    x=s[inside],
+                    rows=rows,
                 )
             )
         if n < min_points:
@@ -388,9 +394,7 @@ def _least_risk(
             coef = np.linalg.lstsq((s / h)[:, None] ** powers, w, rcond=None)[0] / h**powers
             pilots[c.degree] = (powers[c.degree + 1 :], coef[c.degree + 1 :])
         powers, high_coef = pilots[c.degree]
-        x = s[np.abs(s) <= c.h * (1.0 + 1e-12)]
-        row = np.linalg.pinv((x / c.h)[:, None] ** np.arange(c.degree + 1))[which] / c.h**which
-        bias = float(row @ (x[:, None] ** powers @ high_coef))
+        bias = float(c.rows[which] @ (c.x[:, None] ** powers @ high_coef))
         std = c.c1_std if which == 1 else 0.5 * c.k_std
         risk = bias * bias + std * std
         if risk < best_risk:
