@@ -7,6 +7,7 @@ import sys
 from typing import Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from . import analytic
 from .estimate import estimate_curvature
@@ -79,7 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        # The toolkit's matrices are small: threaded BLAS only adds contention, and on a
+        # busy 2-core machine it made some stages a hundred times slower.
+        with threadpool_limits(limits=1, user_api="blas"):
+            return args.func(args)
     except ValueError as err:
         print(f"touchpatch: error: {err}", file=sys.stderr)
         return 2
