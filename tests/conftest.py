@@ -6,8 +6,12 @@ import os
 from pathlib import Path
 
 import pytest
+from threadpoolctl import threadpool_limits
 
 from toolkit.mesh import Mesh, builtin_mesh
+
+# As the CLI does: single-threaded BLAS (small matrices; threads only contend on 2 cores).
+threadpool_limits(limits=1, user_api="blas")
 
 MESHES_DIR = Path(os.environ.get("TOUCHPATCH_MESHES", Path(__file__).resolve().parents[2] / "shared" / "meshes"))
 
