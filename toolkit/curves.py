@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import as_points, as_unit3
+from .tolerances import TOL
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,8 +168,6 @@ def fit_curve(
         Naming the curve: too few points, points off the sampling plane, a curve that does
         not pass near ``reference``.
     """
-    from .tolerances import TOL  # local: keeps the module import light
-
     name = curve.name
     p = np.asarray(reference, dtype=np.float64)
     n = curve.plane_normal
@@ -202,8 +201,6 @@ def fit_curve(
     s0, w0 = q @ e_s, q @ e_w
 
     run = _graph_run(s0, w0)
-    if run is None:
-        raise ValueError(f"{name}: no point of the curve lies near the reference point")
     s0, w0 = s0[run], w0[run]
     # Rotate so s runs along the chord of the points nearest p: a good tangent guess.
     near = np.argsort(np.hypot(s0, w0))[: max(min_points, len(s0) // 4)]
@@ -276,15 +273,13 @@ class _Candidate:
     rows: np.ndarray  # (3, n): least-squares maps from the window's w to c0, c1, c2
 
 
-def _graph_run(s: np.ndarray, w: np.ndarray) -> slice | None:
+def _graph_run(s: np.ndarray, w: np.ndarray) -> slice:
     """Contiguous index range around the point nearest p over which the curve is a graph.
 
     Along the run, ``s`` must advance in one direction when compared over a stride of a few
     points (so noise that swaps neighbours does not cut it): the curve does not turn back
-    over its tangent line. Returns ``None`` for an empty curve.
+    over its tangent line.
     """
-    if len(s) == 0:
-        return None
     i0 = int(np.argmin(np.hypot(s, w)))
     k = max(1, min(NOISE_WINDOW // 2, (len(s) - 1) // 4))
     ahead = np.sign(s[k:] - s[:-k])  # ahead[i] compares points i and i + k
