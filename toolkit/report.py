@@ -351,8 +351,8 @@ def fig_patch_over_mesh(geo: dict[str, Any], name: str) -> Figure:
     zm = LinearNDInterpolator(v[near][:, :2], v[near][:, 2])(x, y)
     diff = z - zm
     fig = plt.figure(figsize=(12.5, 5.4))
-    lim = float(np.nanmax(np.abs(diff))) if np.any(np.isfinite(diff)) else 0.1
-    lim = max(lim, 1e-3)
+    finite = np.abs(diff[np.isfinite(diff)])
+    lim = max(float(np.percentile(finite, 95)) if finite.size else 0.1, 1e-3)  # robust: edges may overshoot
     for k, (elev, azim) in enumerate(((30, -60), (-25, 120))):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         mt = Triangulation(v[:, 0], v[:, 1], fk)
@@ -368,8 +368,8 @@ def fig_patch_over_mesh(geo: dict[str, Any], name: str) -> Figure:
         ax.set_title("view one" if k == 0 else "view two (flipped)", fontsize=11)
     fig.subplots_adjust(right=0.86, wspace=0.08)
     cax = fig.add_axes([0.9, 0.2, 0.015, 0.6])
-    cb = fig.colorbar(col, cax=cax)
-    cb.set_label("patch height above the mesh (mm)")
+    cb = fig.colorbar(col, cax=cax, extend="both")
+    cb.set_label("patch height above the mesh (mm; scale to the 95th percentile)")
     fig.suptitle(f"{name}: regularised patch over the mesh", fontsize=12)
     return fig
 

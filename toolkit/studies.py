@@ -571,7 +571,7 @@ class Config:
 
     @property
     def seeds(self) -> int:
-        return 2 if self.quick else 5
+        return 2 if self.quick else 10
 
     @property
     def folder(self) -> Path | None:
@@ -822,7 +822,7 @@ COMPARE_NOISE = (0.0, 0.02, 0.05)
 def compare_tasks(cfg: Config) -> list[Task]:
     tasks = []
     noises = (0.0, 0.05) if cfg.quick else COMPARE_NOISE
-    seeds = range(1, (1 if cfg.quick else 3) + 1)
+    seeds = range(1, (1 if cfg.quick else 5) + 1)
     for shape in BUILTIN_SHAPES:
         for noise in noises:
             for seed in seeds:
@@ -929,6 +929,10 @@ DOMINANCE_ERROR = 0.02
 ENVIRONMENT_FACTORS = ("noise sigma mm",)
 
 
+def _tr_prefix(factor: str, value: str) -> str:
+    return f"tr-{_slug(factor)}--{_slug(value)}--"
+
+
 def tradeoff_tasks(cfg: Config) -> list[Task]:
     tasks = []
     seeds = range(1, (1 if cfg.quick else 3) + 1)
@@ -940,7 +944,7 @@ def tradeoff_tasks(cfg: Config) -> list[Task]:
                 kw = {"half_length_mm": 12.0, "noise_mm": 0.02, "verify_curves": 6, "resolution_mm": 1.5, **scene_kw}
                 scene = scene_for(shape, None, seed=seed, **kw)
                 o = {"jets": False, "libigl": False, "validation": False, "repeat": 1 if factor == "optimiser" else 2, **opts}
-                tasks.append(_task(f"tr-{i:02d}-{_slug(shape.name)}-s{seed}", scene, o, f"{factor}={value}"))
+                tasks.append(_task(f"{_tr_prefix(factor, value)}{_slug(shape.name)}-s{seed}", scene, o, f"{factor}={value}"))
     return tasks
 
 
@@ -960,7 +964,7 @@ def build_tradeoff(report, results: dict[str, dict], cfg: Config) -> dict[str, A
     settings = tradeoff_settings(cfg.quick)
     rows = []
     for i, (factor, value, _, _) in enumerate(settings):
-        runs = _ok(results, f"tr-{i:02d}-")
+        runs = _ok(results, _tr_prefix(factor, value))
         if not runs:
             continue
         rows.append({
@@ -1058,9 +1062,16 @@ def stability_cases(quick: bool) -> list[dict[str, Any]]:
     for n in ((5,) if quick else (5, 7, 9)):
         cases.append({"name": f"bottle neck, {n}-point curves", "group": "few points", "surface": "bottle",
                       "noise_rel": 0.0, "points": n})
-    for i, c in enumerate(cases):
-        c["key"] = f"st-{i:02d}-{_slug(c['group'])}"
+    for c in cases:  # keys from the content, so a resumed run never mixes up cases
+        c["key"] = "st-" + _slug(c["name"])
+        noisy = c.get("noise", 0.0) or c.get("noise_rel", 0.0) or c["surface"] in ("random", "units")
+        c["seeds"] = (STABILITY_SEEDS_QUICK if quick else STABILITY_SEEDS) if noisy and c["surface"] != "mesh-offset" else 1
     return cases
+
+
+#: Noise realisations per noisy stability case (the outcome is the worst of them).
+STABILITY_SEEDS = 10
+STABILITY_SEEDS_QUICK = 3
 
 
 #: Outcome thresholds of the stability study.
@@ -1073,7 +1084,7 @@ COVER_SIGMAS = 3.0
 
 def _case_data(case: dict[str, Any]) -> tuple[Any, np.ndarray, list[DataCurve], list[DataCurve], float, float]:
     """Surface, point, data curves, noise-free verification curves, noise sigma, half length."""
-    rng = np.random.default_rng([ord(ch) for ch in case["key"]])  # deterministic per case
+    rng = np.random.default_rng([ord(ch) for ch in case["key"]] + [int(case.get("seed", 0))])  # deterministic
     kind = case["surface"]
     az, tilts, n_pts = (10.0, 70.0, 130.0), (4.0, -6.0, 8.0), case.get("points", 41)
     approach = None
@@ -1155,18 +1166,38 @@ def classify(est: dict[str, Any], truth: dict[str, Any]) -> tuple[str, str]:
     return "FAILURE", "; ".join(problems) + f", beyond the reported uncertainty (k std {np.max(std):.3g} 1/mm)"
 
 
+#: A patch is accurate within ``2 sigma + PATCH_RTOL * half-length`` of the surface (between
+#: three curves it interpolates; the thesis's good bottle patch is 0.7 % of its radius off).
+PATCH_RTOL = 0.01
+
+
 def _classify_patch(err_truth: float, err_data: float, sigma: float, half: float) -> tuple[str, str]:
-    tol = 2.0 * sigma + 5e-3 * half
+    tol = 2.0 * sigma + PATCH_RTOL * half
     if err_truth <= tol:
         return "accurate", f"patch {err_truth:.3g} mm from the surface"
-    if err_truth <= 3.0 * err_data + 5e-3 * half:
+    if err_truth <= 3.0 * err_data + PATCH_RTOL * half:
         return "flagged", f"patch {err_truth:.3g} mm off, its data residual {err_data:.3g} mm shows the noise"
     return "FAILURE", f"patch {err_truth:.3g} mm off while fitting its data to {err_data:.3g} mm"
 
 
+#: Outcomes from best to worst.
+SEVERITY = ("accurate", "flagged", "clear error", "FAILURE", "crash")
+
+
 def stability_case(case: dict[str, Any]) -> dict[str, Any]:
-    """Run one extreme case: outcome ``accurate`` / ``flagged`` / ``clear error`` / ``FAILURE``
-    (``crash`` for an exception that is not the toolkit's ``ValueError``)."""
+    """Run one extreme case over ``case["seeds"]`` noise realisations.
+
+    Returns the worst realisation's result (``outcome`` one of :data:`SEVERITY`, ``why``,
+    the curvatures), with ``counts`` of every outcome and ``worst_seed``.
+    """
+    runs = [_stability_once({**case, "seed": seed}) for seed in range(int(case.get("seeds", 1)))]
+    worst = max(range(len(runs)), key=lambda i: SEVERITY.index(runs[i]["outcome"]))
+    counts = {o: sum(r["outcome"] == o for r in runs) for o in SEVERITY if any(r["outcome"] == o for r in runs)}
+    return {**runs[worst], "counts": counts, "worst_seed": worst, "n_seeds": len(runs)}
+
+
+def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
+    """One realisation of a stability case (see :func:`stability_case`)."""
     out: dict[str, Any] = {"case": case}
     try:
         if case["surface"] == "mesh-offset":
@@ -1260,17 +1291,19 @@ def build_stability(report, results: dict[str, dict], cfg: Config) -> dict[str, 
         if r is None:
             continue
         rows.append({"group": c["group"], "case": c["name"], "outcome": r["outcome"],
+                     "seeds": ", ".join(f"{k} {v}" for k, v in r.get("counts", {}).items()),
                      "estimate": r.get("estimate_outcome") or "", "patch": r.get("patch_outcome") or "",
                      "k1": r.get("k1"), "k2": r.get("k2"), "k1_true": r.get("k1_true"), "k2_true": r.get("k2_true"),
                      "k1_std": r.get("k1_std"), "why": r["why"]})
     counts = {o: sum(r["outcome"] == o for r in rows) for o in OUTCOMES}
     report.section("Stability at the extremes",
                    "Exact plane sections of analytic surfaces (41 points, planes about 60 deg apart and tilted 4/-6/8 "
-                   "deg unless the case says otherwise, seeded noise as stated), estimated with the defaults and "
+                   "deg unless the case says otherwise, seeded noise as stated, several realisations per noisy "
+                   "case and the worst one reported), estimated with the defaults and "
                    "fitted with the default regularised patch. Outcomes: **accurate** (curvatures within "
                    f"{100 * ACCURATE_REL:g} % of max|k| + {ACCURATE_FLOOR:g} 1/mm, normal within {ACCURATE_NORMAL_DEG:g} "
-                   f"deg, d1 within {ACCURATE_D1_DEG:g} deg where the point is not umbilic; patch within 2 sigma + 0.5 % "
-                   "of the curve half-length of the surface); **flagged** (outside that, but within "
+                   f"deg, d1 within {ACCURATE_D1_DEG:g} deg where the point is not umbilic; patch within 2 sigma + "
+                   f"{100 * PATCH_RTOL:g} % of the curve half-length of the surface, inside its domain); **flagged** (outside that, but within "
                    f"{COVER_SIGMAS:g} times the uncertainty the result itself reports, or directions of a point it "
                    "reports umbilic, or a patch whose data residual shows the noise); **clear error** (a ValueError "
                    "whose message says what is wrong); **FAILURE** (a silently wrong answer) and **crash** (any other "
@@ -1278,10 +1311,12 @@ def build_stability(report, results: dict[str, dict], cfg: Config) -> dict[str, 
     report.text("Outcome counts: " + ", ".join(f"{k} {v}" for k, v in counts.items()) + "."
                 + (" **There are silent failures.**" if counts["FAILURE"] or counts["crash"] else " No silent failure."))
     report.table("stability", rows, [
-        rp.Col("group", "group"), rp.Col("case", "case"), rp.Col("outcome", "outcome"), rp.Col("estimate", "estimate"),
+        rp.Col("group", "group"), rp.Col("case", "case"), rp.Col("outcome", "outcome (worst)"),
+        rp.Col("seeds", "outcomes over the noise realisations"), rp.Col("estimate", "estimate"),
         rp.Col("patch", "patch"), rp.Col("k1", "k1", ".4g"), rp.Col("k1_true", "true k1", ".4g"), rp.Col("k2", "k2", ".4g"),
         rp.Col("k2_true", "true k2", ".4g"), rp.Col("k1_std", "k1 std", ".2g"), rp.Col("why", "why"),
-    ], caption="Curvatures in 1/mm.")
+    ], caption="Curvatures in 1/mm, of the worst realisation; 'why' explains that realisation's outcome. Noisy cases "
+               f"run {STABILITY_SEEDS_QUICK if cfg.quick else STABILITY_SEEDS} noise realisations each.")
     scale_rows = [dict(r, radius=float(c["scale"]) * 15.0) for c, r in zip(stability_cases(cfg.quick), rows)
                   if c["group"] == "curvature radius" and r.get("k1") is not None]
     if scale_rows:
@@ -1396,7 +1431,8 @@ def run_studies(
         report.failures("Tasks that raised (they run again on the next start)", list(outcome.errors.values()))
     wall = time.perf_counter() - t0
     report.text(f"Wall time of this run: {wall:.1f} s (tasks {outcome.wall_s:.1f} s).")
-    report.write(extra={"summary": summaries, "wall_s": wall, "task_errors": outcome.errors})
+    report.write(extra={"summary": summaries, "wall_s": wall, "task_errors": outcome.errors,
+                        "tasks": {"total": len(tasks), "ran": outcome.ran, "skipped": outcome.skipped}})
     return d
 
 
