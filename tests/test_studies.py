@@ -186,6 +186,13 @@ def test_classify_outcomes():
     assert outcome == "FAILURE" and "beyond the reported uncertainty" in why
 
 
+def test_meshes_folder_given_but_missing_is_a_clear_error(tmp_path: Path):
+    with pytest.raises(ValueError, match="meshes folder not found"):
+        studies.run_studies(["stability"], quick=True, meshes=tmp_path / "nope", out=tmp_path / "r", progress=False)
+    assert studies.meshes_dir(tmp_path) == tmp_path.resolve()
+    assert studies.available_scans(tmp_path) == []  # an empty folder: built-in meshes only
+
+
 def test_pareto_front():
     t = np.array([1.0, 2.0, 3.0, 2.5])
     e = np.array([3.0, 1.0, 0.5, 2.0])

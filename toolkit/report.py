@@ -265,7 +265,7 @@ def fig_patches_with_curves(geo: dict[str, Any], name: str) -> Figure:
     pad = 0.5 * (zhi - zlo) + 0.5
     ver = np.vstack([np.asarray(c, float) for c in geo["verify"]])
     res = {k: _height(geo[k]["coefficients"], ver[:, 0], ver[:, 1]) - ver[:, 2] for k in ("plain", "regularised")}
-    lim = max(float(np.max(np.abs(res["plain"]))), 1e-3)
+    lim = max(float(np.percentile(np.abs(res["plain"]), 95)), 1e-3)  # one scale for both panels
     sc = None
     for k, (key, title) in enumerate((("plain", "plain least squares (3.4)"), ("regularised", "regularised, lambda = 0.3 (3.8)"))):
         ax = fig.add_subplot(2, 2, k + 1, projection="3d")
@@ -290,16 +290,15 @@ def fig_patches_with_curves(geo: dict[str, Any], name: str) -> Figure:
         for i, c in enumerate(geo["data"]):
             c = np.asarray(c, float)
             ax2.plot(c[:, 0], c[:, 1], "-", color="red", lw=2, label="data curves" if i == 0 else None)
-        norm = matplotlib.colors.SymLogNorm(linthresh=min(0.02, lim), vmin=-lim, vmax=lim, base=10)
-        sc = ax2.scatter(ver[:, 0], ver[:, 1], c=res[key], cmap="coolwarm", norm=norm, s=28,
+        sc = ax2.scatter(ver[:, 0], ver[:, 1], c=res[key], cmap="coolwarm", vmin=-lim, vmax=lim, s=28,
                          edgecolors="black", linewidths=0.3)
         ax2.set_aspect("equal")
         ax2.set_xlabel("x along d1 (mm)")
         ax2.set_ylabel("y along d2 (mm)")
         ax2.set_title(f"error at the verification points: mean |dz| {np.mean(np.abs(res[key])):.3f} mm", fontsize=10)
         ax2.legend(loc="upper right", fontsize=8)
-    cb = fig.colorbar(sc, ax=[a for a in fig.axes if a.name != "3d"], shrink=0.8, pad=0.03)
-    cb.set_label("z_patch - z_verification (mm, linear within +-0.02)")
+    cb = fig.colorbar(sc, ax=[a for a in fig.axes if a.name != "3d"], shrink=0.8, pad=0.03, extend="both")
+    cb.set_label("z_patch - z_verification (mm; scale to the plain patch's 95th percentile)")
     fig.suptitle(f"{name}: Monge patches in the Darboux frame", fontsize=12)
     return fig
 

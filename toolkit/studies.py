@@ -135,11 +135,13 @@ BOTTLE = BUILTIN_SHAPES[-1]
 def meshes_dir(given: str | Path | None = None) -> Path | None:
     """The real-scan folder: ``given``, else ``$TOUCHPATCH_MESHES``, else ``../shared/meshes``;
     None when it does not exist (the studies then use the built-in meshes only)."""
-    for cand in (given, os.environ.get("TOUCHPATCH_MESHES"), DEFAULT_MESHES):
+    if given:
+        if not Path(given).is_dir():
+            raise ValueError(f"meshes folder not found: {given}")
+        return Path(given).resolve()
+    for cand in (os.environ.get("TOUCHPATCH_MESHES"), DEFAULT_MESHES):
         if cand and Path(cand).is_dir():
             return Path(cand).resolve()
-    if given:
-        raise ValueError(f"meshes folder not found: {given}")
     return None
 
 
@@ -1450,7 +1452,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _cmd(names: Sequence[str], label: str | None) -> Callable[[argparse.Namespace], int]:
+def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Callable[[argparse.Namespace], int]:
+    """The command running ``names``; with ``strict`` it exits 1 on a silent stability failure."""
     def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         d = run_studies(list(args.studies) if getattr(args, "studies", None) else names, name=label, quick=args.quick,
@@ -1459,8 +1462,9 @@ def _cmd(names: Sequence[str], label: str | None) -> Callable[[argparse.Namespac
         numbers = json.loads((d / "numbers.json").read_text())
         st = numbers.get("summary", {}).get("stability")
         if st and (st["counts"].get("FAILURE") or st["counts"].get("crash")):
-            print("stability: silent failures found, see the report", file=sys.stderr)
-            return 1
+            print(f"stability: {st['counts'].get('FAILURE', 0)} silently wrong and {st['counts'].get('crash', 0)} crashed "
+                  "case(s), see the report", file=sys.stderr)
+            return 1 if strict else 0
         return 0
 
     return run
@@ -1475,9 +1479,9 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("tradeoff", help="speed against accuracy sweep with the Pareto front")
     _common(p)
     p.set_defaults(func=_cmd(["tradeoff"], "tradeoff"))
-    p = subparsers.add_parser("stability", help="extreme cases: accurate / flagged / clear error / FAILURE")
+    p = subparsers.add_parser("stability", help="extreme cases: accurate / flagged / clear error / FAILURE (exit 1 on a FAILURE)")
     _common(p)
-    p.set_defaults(func=_cmd(["stability"], "stability"))
+    p.set_defaults(func=_cmd(["stability"], "stability", strict=True))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
