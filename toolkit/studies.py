@@ -32,11 +32,11 @@ import numpy as np
 
 from . import analytic
 from .curves import DataCurve
-from .estimate import DegenerateSampling, estimate_curvature
+from .estimate import estimate_curvature
 from .geometry import orthonormal_basis, unit
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, builtin_surface, bottle_profile, load_mesh
 from .patch import fit_patch
-from .runner import THREADS_ENV, Task, jsonable, run_tasks, write_json
+from .runner import THREADS_ENV, Task, run_tasks, write_json
 from .scene import sensor_effects, validate_scene
 from .sensing import RaycastSensor, SensingError, planes_from_angles
 from .truth import LibiglSettings, exact_truth, libigl_curvature, mesh_validation
@@ -751,6 +751,11 @@ def build_table32(report, results: dict[str, dict], cfg: Config) -> dict[str, An
         report.figure("directions", rp.fig_directions(with_dirs),
                       "Estimated (solid) against true (dashed; exact for built-ins, libigl for scans) principal "
                       "directions d1 (blue) and d2 (orange) in the tangent plane, with the data curves' projections (grey).")
+    for name in ("pebble", "pear", "stone flake"):  # thesis Fig. 3.9: a pebble, a fruit, a stone
+        r = next((r for r in runs if r["label"] == name and "geometry" in r), None)
+        if r is not None:
+            report.figure(f"fig39_{_slug(name)}", rp.fig_patch_over_mesh(r["geometry"], name),
+                          f"{name}: the regularised patch over the mesh, two views (like thesis Fig. 3.9).")
     failed = _failed(results, "t32-")
     if failed:
         report.failures("Table 3.2 scenes that failed", failed)
@@ -938,7 +943,7 @@ def _tr_prefix(factor: str, value: str) -> str:
 def tradeoff_tasks(cfg: Config) -> list[Task]:
     tasks = []
     seeds = range(1, (1 if cfg.quick else 3) + 1)
-    for i, (factor, value, scene_kw, opts) in enumerate(tradeoff_settings(cfg.quick)):
+    for factor, value, scene_kw, opts in tradeoff_settings(cfg.quick):
         for shape in TRADEOFF_SHAPES:
             for seed in seeds:
                 if factor == "optimiser" and value == "powell" and seed > 1:
@@ -965,7 +970,7 @@ def build_tradeoff(report, results: dict[str, dict], cfg: Config) -> dict[str, A
 
     settings = tradeoff_settings(cfg.quick)
     rows = []
-    for i, (factor, value, _, _) in enumerate(settings):
+    for factor, value, _, _ in settings:
         runs = _ok(results, _tr_prefix(factor, value))
         if not runs:
             continue
