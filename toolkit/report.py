@@ -308,7 +308,7 @@ def fig_tangent_projection(geo: dict[str, Any], name: str) -> Figure:
     of the curves (thesis Figure 3.8)."""
     from scipy.spatial import ConvexHull
 
-    fig, ax = plt.subplots(figsize=(6.4, 6.0))
+    fig, ax = plt.subplots(figsize=(8.2, 6.0))
     v = np.asarray(geo["mesh_crop"]["vertices"], float)
     data = np.vstack([np.asarray(c, float) for c in geo["data"]])
     hull = ConvexHull(data[:, :2])
@@ -328,7 +328,7 @@ def fig_tangent_projection(geo: dict[str, Any], name: str) -> Figure:
     ax.set_xlabel("x along d1 (mm)")
     ax.set_ylabel("y along d2 (mm)")
     ax.set_title(f"{name}: projection onto the tangent plane", fontsize=11)
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
     ax.grid(alpha=0.3)
     return fig
 
