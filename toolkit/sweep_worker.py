@@ -1,0 +1,288 @@
+"""What a sweep worker does with one scene: the :func:`toolkit.scene.run_scene` pipeline on a
+cached mesh and ray-casting scene, flattened into one result row.
+
+:class:`WorkerCache` keeps, per worker thread, every mesh it has loaded and the ray-casting
+scenes built on it (:class:`~toolkit.sampling_points.SensorCache`: one per ~50 mm cell, built
+at the cell centre), so a worker pays for loading a mesh and building its scenes once, not
+once per task, and the result of a scene does not depend on what the worker ran before. The
+cache is thread-local, so a Dask worker running several threads never shares a sensor
+between two scenes at once.
+
+:func:`evaluate_job` is the task function of both engines (:mod:`toolkit.sweep_engine`). A
+scene that fails for a reason of its own (no surface, a curve too short, degenerate sampling)
+is a result with ``status = "failed"`` and the exception's name as ``reason``; anything else
+(a bug, a missing mesh) raises, is reported and runs again on the next start.
+
+Units: mm and 1/mm (toolkit convention: convex negative); times in wall seconds.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from .estimate import DegenerateSampling, estimate_curvature
+from .geometry import as_unit3
+from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
+from .patch import fit_patch
+from .sampling_points import SensorCache
+from .scene import Scene, resolve_mesh_path, sensor_effects, validate_scene
+from .sensing import CurveTooShort, SensingError, planes_from_angles
+from .truth import LibiglSettings, exact_truth, libigl_curvature, mesh_validation
+
+
+@dataclass(frozen=True)
+class FlagRules:
+    """When a successful scene is ``flagged`` rather than ``ok`` (each reason named in ``reason``).
+
+    Attributes
+    ----------
+    max_condition : float
+        ``ill_conditioned``: the curvature solve's relative condition number above this.
+    umbilic : bool
+        ``umbilic``: the estimator reports an umbilic point (directions arbitrary).
+    incomplete_curves : bool
+        ``incomplete_curves``: a data curve lost samples (misses or reach-limit gaps).
+    patch_not_converged : bool
+        ``patch_not_converged``: the regularised patch's minimiser did not converge.
+    """
+
+    max_condition: float = 1e3
+    umbilic: bool = True
+    incomplete_curves: bool = True
+    patch_not_converged: bool = True
+
+
+FLAGS = FlagRules()
+
+#: Exceptions that are a scene's own outcome (recorded as ``status = "failed"``).
+SCENE_FAILURES: tuple[type[BaseException], ...] = (SensingError, DegenerateSampling)
+
+
+def mesh_key(mesh_section: dict[str, Any]) -> tuple:
+    """Cache key of a scene's ``[mesh]`` section (validated, defaults filled)."""
+    m = mesh_section
+    return (m["path"], str(m["units"]), float(m["resolution_mm"]), float(m["noise_mm"]), int(m["noise_seed"]))
+
+
+class WorkerCache:
+    """Meshes and ray-casting scenes of one worker thread (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self.meshes: dict[tuple, tuple[Mesh, SensorCache]] = {}
+        self.loads = 0
+
+    def mesh(self, scene: Scene, meshes_dir: str | None) -> tuple[Mesh, SensorCache]:
+        """The scene's mesh and its sensors, loaded on first use."""
+        key = mesh_key(scene["mesh"])
+        got = self.meshes.get(key)
+        if got is None:
+            where = resolve_mesh_path(scene, meshes_dir)
+            m = scene["mesh"]
+            if where.startswith(BUILTIN_PREFIX):
+                mesh = builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"])
+            else:
+                mesh = load_mesh(where, m["units"])
+            got = (mesh, SensorCache(mesh, nthreads=1))
+            self.meshes[key] = got
+            self.loads += 1
+        return got
+
+
+_LOCAL = threading.local()
+
+
+def worker_cache() -> WorkerCache:
+    """This thread's :class:`WorkerCache` (created on first use)."""
+    c = getattr(_LOCAL, "cache", None)
+    if c is None:
+        c = _LOCAL.cache = WorkerCache()
+    return c
+
+
+def clear_worker_cache() -> None:
+    """Forget this thread's meshes and scenes (tests and benchmarks)."""
+    _LOCAL.cache = WorkerCache()
+
+
+def _verify_azimuths(data_az: list[float], n: int) -> list[float]:
+    """As :func:`toolkit.scene._verify_azimuths`: ``n`` azimuths over 180 deg, half a step off."""
+    start = float(data_az[0])
+    return [start + (i + 0.5) * 180.0 / n for i in range(n)]
+
+
+def _truth(t, prefix: str) -> dict[str, Any]:
+    if t is None:
+        return {f"{prefix}_k1": None, f"{prefix}_k2": None}
+    return {f"{prefix}_k1": float(t.k1), f"{prefix}_k2": float(t.k2)}
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(float(np.dot(a, b)), -1.0, 1.0))))
+
+
+def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCache | None = None) -> dict[str, Any]:
+    """Run one validated scene (the :func:`toolkit.scene.run_scene` pipeline) on cached data.
+
+    Parameters
+    ----------
+    scene : Scene
+    meshes_dir : str, optional
+        Folder searched first for a relative ``mesh.path``.
+    cache : WorkerCache, optional
+        Default: this thread's (:func:`worker_cache`).
+
+    Returns
+    -------
+    dict
+        One flat row: ``status`` (``ok``, ``flagged`` or ``failed``), ``reason`` (flag names
+        joined by ``;``, or the exception name), ``message``; the snapped reference point
+        ``ref_{x,y,z}_mm``; ``est_k1, est_k2, est_k1_std, est_k2_std, est_umbilic,
+        est_condition``; ``exact_k1, exact_k2`` (None for scans), ``libigl_k1, libigl_k2``;
+        ``truth`` (``"exact"`` or ``"libigl"``), ``true_k1, true_k2``, ``curvature_mm``
+        (``max(|k1|, |k2|)`` of the truth), ``anisotropy_mm`` (``|k1 - k2|``), ``err_k1,
+        err_k2`` (estimate minus truth), ``err_abs`` (the larger magnitude), ``err_rel``
+        (``err_abs / curvature``), ``err_normal_deg``; ``libigl_minus_exact_k1/k2``; patch
+        and mesh-validation errors (mm); curve counts; ``t_<stage>_s`` wall times.
+        Curvatures in 1/mm.
+
+    Raises
+    ------
+    MeshFileError, SceneError
+        The mesh cannot be found or read (not a scene outcome: the task is retried later).
+    """
+    cache = cache if cache is not None else worker_cache()
+    timing: dict[str, float] = {}
+
+    def stage(name: str, fn: Callable[[], Any]) -> Any:
+        t = time.perf_counter()
+        try:
+            return fn()
+        finally:
+            timing[name] = time.perf_counter() - t
+
+    t0 = time.perf_counter()
+    mesh, sensors = stage("load_mesh", lambda: cache.mesh(scene, meshes_dir))
+    ref, smp, sen = scene["reference"], scene["sampling"], scene["sensor"]
+    approach = as_unit3(ref["approach"], "reference.approach")
+    guess = np.asarray(ref["point"], float) * mesh.mm_per_unit
+    row: dict[str, Any] = {"status": "ok", "reason": "", "message": ""}
+    truth_exact = truth_lg = None
+    try:
+        sensor = sensors.sensor(guess, approach, sen["standoff_mm"])
+        sensor.effects = sensor_effects(scene)
+        sensor.min_points = int(sen["min_points"])
+        p = stage("snap", lambda: sensor.snap_to_surface(guess, approach))
+        row.update(ref_x_mm=float(p[0]), ref_y_mm=float(p[1]), ref_z_mm=float(p[2]))
+        truth_exact = stage("truth_exact", lambda: exact_truth(mesh.surface, p) if mesh.surface is not None else None)
+        truth_lg = stage("truth_libigl", lambda: libigl_curvature(
+            mesh, p, LibiglSettings(radius=scene["truth"]["libigl_radius"], crop_radius_mm=scene["truth"]["crop_radius_mm"]),
+            outward=-approach))
+        data_planes = planes_from_angles(approach, smp["azimuths_deg"], smp["tilts_deg"], prefix="data")
+        nv = smp["verify_curves"]
+        verify_planes = planes_from_angles(approach, _verify_azimuths(smp["azimuths_deg"], nv), prefix="verify") if nv else []
+        traced = stage("sense", lambda: sensor.trace_detailed(p, data_planes + verify_planes, smp["half_length_mm"], smp["spacing_mm"]))
+        data_r = traced[: len(data_planes)]
+        row.update(
+            data_contacts_min=min(r.n_contacts for r in data_r),
+            data_requested=sum(r.n_requested for r in data_r),
+            data_misses=sum(r.n_misses for r in data_r),
+            data_gaps=sum(r.n_gaps for r in data_r),
+        )
+        short = [r for r in data_r if r.too_short]
+        if short:
+            raise CurveTooShort(short, sensor.min_points)
+        data = [r.curve for r in data_r]
+        verify = [r.curve for r in traced[len(data_planes):] if not r.too_short]
+        est = stage("estimate", lambda: estimate_curvature(data, p))
+        deg, weight = scene["patch"]["degree"], scene["patch"]["tagc_weight"]
+        plain = stage("patch_plain", lambda: fit_patch(data, est, degree=deg, tagc_weight=0.0))
+        reg = stage("patch_regularised", lambda: fit_patch(data, est, degree=deg, tagc_weight=weight))
+        val = stage("mesh_validation", lambda: mesh_validation(mesh, data, est, height=reg))
+    except SCENE_FAILURES as err:
+        row.update(status="failed", reason=type(err).__name__, message=str(err))
+        est = None
+    if est is not None:
+        data_pts = np.vstack([c.points for c in data])
+        verify_pts = np.vstack([c.points for c in verify]) if verify else None
+        row.update(
+            est_k1=float(est.k1), est_k2=float(est.k2), est_k1_std=float(est.k1_std), est_k2_std=float(est.k2_std),
+            est_umbilic=bool(est.umbilic), est_condition=float(est.condition), est_method=est.method,
+            plain_tagc=float(plain.tagc), plain_err_data_mm=plain.mean_abs_error(data_pts),
+            plain_err_verify_mm=plain.mean_abs_error(verify_pts) if verify_pts is not None else None,
+            reg_tagc=float(reg.tagc), reg_err_data_mm=reg.mean_abs_error(data_pts),
+            reg_err_verify_mm=reg.mean_abs_error(verify_pts) if verify_pts is not None else None,
+            reg_converged=bool(reg.converged),
+            mv_error_mm=val.error_data_mm, mv_patch_error_mm=val.error_height_mm,
+        )
+        flags = []
+        if FLAGS.umbilic and est.umbilic:
+            flags.append("umbilic")
+        if est.condition > FLAGS.max_condition:
+            flags.append("ill_conditioned")
+        if FLAGS.incomplete_curves and (row["data_misses"] or row["data_gaps"]):
+            flags.append("incomplete_curves")
+        if FLAGS.patch_not_converged and not reg.converged:
+            flags.append("patch_not_converged")
+        if flags:
+            row.update(status="flagged", reason=";".join(flags))
+    row.update(_truth(truth_exact, "exact"))
+    row.update(_truth(truth_lg, "libigl"))
+    truth = truth_exact if truth_exact is not None else truth_lg
+    row["truth"] = None if truth is None else ("exact" if truth_exact is not None else "libigl")
+    if truth is not None:
+        row.update(true_k1=float(truth.k1), true_k2=float(truth.k2),
+                   curvature_mm=max(abs(truth.k1), abs(truth.k2)), anisotropy_mm=abs(truth.k1 - truth.k2))
+    if truth_exact is not None and truth_lg is not None:
+        row.update(libigl_minus_exact_k1=truth_lg.k1 - truth_exact.k1, libigl_minus_exact_k2=truth_lg.k2 - truth_exact.k2)
+    if est is not None and truth is not None:
+        dk1, dk2 = est.k1 - truth.k1, est.k2 - truth.k2
+        err = max(abs(dk1), abs(dk2))
+        row.update(err_k1=dk1, err_k2=dk2, err_abs=err, err_rel=err / max(row["curvature_mm"], 1e-300),
+                   err_normal_deg=_angle_deg(est.normal, truth.normal))
+    timing["total"] = time.perf_counter() - t0
+    row.update({f"t_{k}_s": v for k, v in timing.items()})
+    return {k: _plain(v) for k, v in row.items()}
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(v) else None
+    return v
+
+
+def evaluate_job(job: dict[str, Any]) -> dict[str, Any]:
+    """Task function of the sweep engines: one job (see :func:`toolkit.sweep.plan_sweep`) to
+    one result row (``job["columns"]`` first, then :func:`evaluate_scene`'s columns, then
+    ``worker``).
+
+    Parameters
+    ----------
+    job : dict
+        ``id``, ``scene`` (a scene dict), ``scene_file`` (where it is written, for the
+        relative mesh lookup and the report), ``meshes_dir`` and ``columns`` (the inputs:
+        mesh, point index, setting and its values).
+    """
+    scene = validate_scene(job["scene"], job["scene_file"])
+    row = {"scene_id": job["id"], **job["columns"]}
+    row.update(evaluate_scene(scene, job.get("meshes_dir")))
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    return row
+
+
+#: Row columns that vary from run to run (wall times, which process ran it); everything else
+#: is a deterministic function of the scene.
+def volatile(column: str) -> bool:
+    """True for columns that legitimately differ between two runs of the same scene."""
+    return column == "worker" or (column.startswith("t_") and column.endswith("_s"))
