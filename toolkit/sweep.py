@@ -1,0 +1,646 @@
+"""Dataset-scale validation: meshes x reference points x settings, on one machine or a Dask
+cluster (``touchpatch sweep SPEC.toml``).
+
+A sweep spec (TOML; examples in ``experiments/sweeps/``, format in ``docs/sweep.md``) names
+meshes, how to choose reference points on them (:mod:`toolkit.sampling_points`), a base scene
+(the :mod:`toolkit.scene` schema without ``[mesh]`` and ``[reference]``) and a grid of
+settings (``"section.key" = [values]``). :func:`plan_sweep` expands it into jobs, one per
+scene, each validated with :func:`toolkit.scene.validate_scene`, written out as a scene file
+(``<out>/scenes/<id>.toml``: re-run any one alone with ``touchpatch run``) and keyed by a
+deterministic id (a digest of the scene). :func:`run_sweep` runs what is not yet stored
+(:mod:`toolkit.sweep_store`) on an engine (:mod:`toolkit.sweep_engine`: local processes by
+default, Dask with ``--scheduler``), stores every row as it arrives, merges them into
+``<out>/results.parquet`` (``results.csv`` without pyarrow) and writes the summary report
+(:mod:`toolkit.sweep_report`).
+
+Noise seeds: every scene of one reference point gets the same ``sensor.seed`` (the base seed
+plus the point's index in the sweep), so settings are compared on common random numbers.
+
+Units: mm and 1/mm, except ``reference.point`` in the scene files (mesh units).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import itertools
+import json
+import math
+import os
+import re
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
+from .runner import write_json
+from .sampling_points import CurveCheck, PointSelection, SensorCache, select_reference_points
+from .scene import MESHES_ENV, SCHEMA, SceneError, resolve_mesh_path, validate_scene
+from .sweep_engine import DaskEngine, Engine, InlineEngine, LocalEngine, Outcome
+from .sweep_store import ResultStore, write_table
+from .sweep_worker import evaluate_job, mesh_key
+
+
+class SweepSpecError(ValueError):
+    """A sweep spec is unreadable or invalid; the message names the file, the key and the value."""
+
+
+# ----------------------------------------------------------------------------- spec
+
+_LABEL_RE = r"[A-Za-z0-9_.+-]+"
+
+
+def _pos(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+def _int_ge(lo: int) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= lo
+
+
+def _approach(v: Any) -> bool:
+    if v == "normal":
+        return True
+    return (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+            and any(x != 0 for x in v))
+
+
+_MESH_KEYS = {
+    **SCHEMA["mesh"],
+    "name": (lambda v: isinstance(v, str) and re.fullmatch(_LABEL_RE, v) is not None, "a label of letters, digits and _ . + -", None),
+    "approach": (_approach, "three numbers, not all zero, or \"normal\" (overrides points.approach)", None),
+}
+"""Keys of one ``[[meshes]]`` entry: the scene's ``[mesh]`` keys, a ``name`` and an ``approach``."""
+
+SPEC_SCHEMA: dict[str, dict[str, tuple[Callable[[Any], bool], str, Any]]] = {
+    "sweep": {
+        "name": (lambda v: isinstance(v, str) and re.fullmatch(_LABEL_RE, v) is not None,
+                 "a name of letters, digits and _ . + -", None),
+        "seed": (_int_ge(0), "an integer >= 0", 0),
+    },
+    "points": {
+        "per_mesh": (_int_ge(1), "an integer >= 1", None),
+        "approach": (_approach, "three numbers, not all zero, or \"normal\"", [0.0, 0.0, -1.0]),
+        "min_distance_mm": (_pos, "a positive number (mm)", None),
+        "boundary_margin_mm": (lambda v: _pos(v) or v == 0, "a number >= 0 (mm)", None),
+        "max_incidence_deg": (lambda v: _pos(v) and v < 90, "a number in (0, 90) (degrees)", 60.0),
+        "candidates": (_int_ge(10), "an integer >= 10", None),
+    },
+}
+"""Section -> key -> (check, expected, default); ``[[meshes]]``, ``[scene]`` and ``[settings]``
+are checked separately."""
+
+_REQUIRED_SPEC = {"sweep": ("name",), "points": ("per_mesh",)}
+
+
+@dataclass(frozen=True)
+class MeshEntry:
+    """One mesh of a sweep: its ``[mesh]`` scene section (``path`` and optional keys), a label
+    and its approach (None: ``points.approach``)."""
+
+    section: dict[str, Any]
+    label: str
+    approach: Any = None
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One point of the settings grid: ``label`` and ``values`` (``"section.key"`` -> value)."""
+
+    index: int
+    label: str
+    values: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep spec (see the module docstring)."""
+
+    path: Path
+    name: str
+    seed: int
+    points: dict[str, Any]
+    meshes: tuple[MeshEntry, ...]
+    base: dict[str, dict[str, Any]]
+    settings: tuple[Setting, ...]
+    digest: str = field(default="")
+
+
+def _label(path: str) -> str:
+    text = path[len(BUILTIN_PREFIX):] if path.startswith(BUILTIN_PREFIX) else Path(path).stem
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", text).strip("_") or "mesh"
+
+
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, list):
+        return "/".join(_fmt_value(x) for x in v)
+    return str(v)
+
+
+def parse_sweep_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep spec file (see :func:`validate_sweep_spec`)."""
+    p = Path(path)
+    if not p.is_file():
+        raise SweepSpecError(f"sweep spec not found: {p}")
+    try:
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SweepSpecError(f"{p}: not valid TOML: {exc}") from None
+    return validate_sweep_spec(raw, p)
+
+
+def validate_sweep_spec(raw: dict[str, Any], path: str | Path = "<sweep>") -> SweepSpec:
+    """Validate a parsed sweep spec.
+
+    Raises
+    ------
+    SweepSpecError
+        Unknown section or key, missing required key, a value of the wrong kind, a settings
+        key that is not ``"section.key"`` of the scene schema or whose value is not a
+        non-empty list, or a scene of the grid that :func:`toolkit.scene.validate_scene`
+        rejects; the message names the file, the key and the offending value.
+    """
+    where = str(path)
+    known = {"sweep", "points", "meshes", "scene", "settings"}
+    for section in raw:
+        if section not in known:
+            raise SweepSpecError(f"{where}: unknown section [{section}]; expected one of {sorted(known)}")
+    vals: dict[str, dict[str, Any]] = {}
+    for section, keys in SPEC_SCHEMA.items():
+        given = raw.get(section, {})
+        if not isinstance(given, dict):
+            raise SweepSpecError(f"{where}: {section} must be a table [{section}], got {given!r}")
+        for key in given:
+            if key not in keys:
+                raise SweepSpecError(f"{where}: unknown key {section}.{key} = {given[key]!r}; expected one of {sorted(keys)}")
+        for key in _REQUIRED_SPEC.get(section, ()):
+            if key not in given:
+                raise SweepSpecError(f"{where}: missing required key {section}.{key}")
+        out = {}
+        for key, (check, expected, default) in keys.items():
+            if key in given and not check(given[key]):
+                raise SweepSpecError(f"{where}: {section}.{key} must be {expected}, got {given[key]!r}")
+            out[key] = given.get(key, default)
+        vals[section] = out
+
+    meshes_raw = raw.get("meshes")
+    if not isinstance(meshes_raw, list) or not meshes_raw or not all(isinstance(m, dict) for m in meshes_raw):
+        raise SweepSpecError(f"{where}: [[meshes]] must be a non-empty array of tables (one per mesh), got {meshes_raw!r}")
+    meshes = []
+    for i, m in enumerate(meshes_raw):
+        for key, value in m.items():
+            if key not in _MESH_KEYS:
+                raise SweepSpecError(f"{where}: unknown key meshes[{i}].{key} = {value!r}; expected one of {sorted(_MESH_KEYS)}")
+            check, expected, _ = _MESH_KEYS[key]
+            if not check(value):
+                raise SweepSpecError(f"{where}: meshes[{i}].{key} must be {expected}, got {value!r}")
+        if "path" not in m:
+            raise SweepSpecError(f"{where}: missing required key meshes[{i}].path")
+        section = {k: v for k, v in m.items() if k not in ("name", "approach")}
+        meshes.append(MeshEntry(section, m.get("name") or _label(m["path"]), m.get("approach")))
+    labels = [m.label for m in meshes]
+    dupes = sorted({x for x in labels if labels.count(x) > 1})
+    if dupes:
+        raise SweepSpecError(f"{where}: mesh labels must be unique (set meshes[i].name); repeated: {dupes}")
+
+    base = raw.get("scene", {})
+    if not isinstance(base, dict):
+        raise SweepSpecError(f"{where}: scene must be a table [scene], got {base!r}")
+    for section, value in base.items():
+        if section in ("mesh", "reference"):
+            raise SweepSpecError(f"{where}: scene.{section} is set by the sweep ([[meshes]] and [points]), remove [scene.{section}]")
+        if section not in SCHEMA:
+            raise SweepSpecError(f"{where}: unknown section [scene.{section}]; expected one of {sorted(set(SCHEMA) - {'mesh', 'reference'})}")
+        if not isinstance(value, dict):
+            raise SweepSpecError(f"{where}: scene.{section} must be a table, got {value!r}")
+
+    grid = raw.get("settings", {})
+    if not isinstance(grid, dict):
+        raise SweepSpecError(f"{where}: settings must be a table [settings], got {grid!r}")
+    axes = []
+    for key, values in grid.items():
+        section, _, name = key.partition(".")
+        if section in ("mesh", "reference") or section not in SCHEMA or name not in SCHEMA.get(section, {}):
+            raise SweepSpecError(
+                f"{where}: settings key {key!r} must be \"section.key\" of a scene key outside [mesh] and [reference] "
+                f"(for example \"sensor.noise_mm\"), got {key!r} = {values!r}")
+        if not isinstance(values, list) or not values:
+            raise SweepSpecError(f"{where}: settings.\"{key}\" must be a non-empty list of values, got {values!r}")
+        axes.append((key, values))
+    settings = []
+    for i, combo in enumerate(itertools.product(*[v for _, v in axes])):
+        values = {k: v for (k, _), v in zip(axes, combo)}
+        label = ",".join(f"{k.split('.', 1)[1]}={_fmt_value(v)}" for k, v in values.items()) or "base"
+        settings.append(Setting(i, label, values))
+        try:  # every grid point must make a valid scene (checked on a placeholder mesh)
+            validate_scene(_scene_dict({"path": "builtin:ellipsoid"}, [0.0, 0.0, 1.0], [0.0, 0.0, -1.0], base, values, 0),
+                           f"{where} (setting {label})")
+        except SceneError as err:
+            raise SweepSpecError(str(err)) from None
+    canon = json.dumps({"sweep": vals["sweep"], "points": vals["points"], "meshes": [[m.section, m.approach] for m in meshes],
+                        "scene": base, "settings": [list(a) for a in axes]}, sort_keys=True)
+    return SweepSpec(
+        path=Path(path), name=vals["sweep"]["name"], seed=vals["sweep"]["seed"], points=vals["points"],
+        meshes=tuple(meshes), base=base, settings=tuple(settings),
+        digest=hashlib.sha1(canon.encode()).hexdigest()[:12],
+    )
+
+
+def _scene_dict(mesh: dict[str, Any], point: Sequence[float], approach: Sequence[float], base: dict[str, dict[str, Any]],
+                values: dict[str, Any], seed: int) -> dict[str, Any]:
+    """A scene dict: mesh, reference, the base sections, the setting's values, the seed."""
+    scene: dict[str, dict[str, Any]] = {"mesh": dict(mesh), "reference": {"point": [float(x) for x in point],
+                                                                        "approach": [float(x) for x in approach]}}
+    for section, keys in base.items():
+        scene[section] = dict(keys)
+    for key, value in values.items():
+        section, _, name = key.partition(".")
+        scene.setdefault(section, {})[name] = value
+    sensor = scene.setdefault("sensor", {})
+    sensor["seed"] = int(sensor.get("seed", 0)) + int(seed)
+    return scene
+
+
+def scene_id(label: str, point: int, setting: int, scene: dict[str, Any]) -> str:
+    """Deterministic, file-safe id: ``<mesh>-p<point>-s<setting>-<digest of the scene>``."""
+    digest = hashlib.sha1(json.dumps(scene, sort_keys=True).encode()).hexdigest()[:10]
+    return f"{label}-p{point:04d}-s{setting:02d}-{digest}"
+
+
+def scene_toml(scene: dict[str, Any], header: str = "") -> str:
+    """A scene dict as TOML (floats written with ``repr``: they read back bit for bit)."""
+
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, float):
+            return repr(v)
+        return str(v)
+
+    out = [f"# {line}" for line in header.splitlines()] + ([""] if header else [])
+    for section, keys in scene.items():
+        out.append(f"[{section}]")
+        out.extend(f"{k} = {val(v)}" for k, v in keys.items())
+        out.append("")
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------- plan
+
+
+@dataclass
+class MeshPlan:
+    """Reference points chosen on one mesh of a sweep."""
+
+    label: str
+    path: str
+    faces: int
+    holes: int
+    boundary_edges: int
+    selection: PointSelection
+    seconds: float
+
+
+@dataclass
+class Plan:
+    """Every job of a sweep, with the point selection per mesh."""
+
+    spec: SweepSpec
+    out: Path
+    jobs: list[dict[str, Any]]
+    meshes: list[MeshPlan]
+
+    @property
+    def ids(self) -> list[str]:
+        return [j["id"] for j in self.jobs]
+
+
+def _load_for_plan(entry: MeshEntry, spec: SweepSpec, meshes_dir: str | None) -> tuple[Mesh, str]:
+    sc = validate_scene(_scene_dict(entry.section, [0, 0, 0], [0, 0, -1], spec.base, {}, 0), spec.path)
+    where = resolve_mesh_path(sc, meshes_dir)
+    m = sc["mesh"]
+    if where.startswith(BUILTIN_PREFIX):
+        return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"]), where
+    return load_mesh(where, m["units"]), where
+
+
+def plan_sweep(spec: SweepSpec, out: str | Path, meshes_dir: str | Path | None = None, write_scenes: bool = True) -> Plan:
+    """Choose the reference points and expand the spec into jobs (one per scene).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    out : path
+        The sweep folder; scene files go to ``out/scenes/<id>.toml``.
+    meshes_dir : path, optional
+        Folder searched first for relative mesh paths (also passed to the workers).
+    write_scenes : bool
+        Write the scene files (a file whose content is already right is left alone).
+
+    Returns
+    -------
+    Plan
+        Jobs in order mesh, point, setting; each ``{"id", "scene", "scene_file",
+        "meshes_dir", "columns"}`` (see :func:`toolkit.sweep_worker.evaluate_job`).
+    """
+    out = Path(out)
+    # workers look relative mesh paths up here first (the scene files live in out/scenes/,
+    # not beside the spec): --meshes when given, else the spec's folder
+    mdir = str(Path(meshes_dir if meshes_dir is not None else spec.path.parent).resolve())
+    scenes_dir = out / "scenes"
+    jobs: list[dict[str, Any]] = []
+    mesh_plans = []
+    pts = spec.points
+    # every setting's data curves must stay on the surface at every point
+    checks = []
+    halves = []
+    for s in spec.settings:
+        sc = validate_scene(_scene_dict({"path": "builtin:ellipsoid"}, [0, 0, 1], [0, 0, -1], spec.base, s.values, 0))
+        smp = sc["sampling"]
+        tilts = tuple(float(t) for t in smp["tilts_deg"]) if smp["tilts_deg"] is not None else None
+        checks.append(CurveCheck(tuple(float(a) for a in smp["azimuths_deg"]), tilts, float(smp["half_length_mm"]), float(smp["spacing_mm"])))
+        halves.append(float(smp["half_length_mm"]))
+    checks = list(dict.fromkeys(checks))
+    margin = pts["boundary_margin_mm"] if pts["boundary_margin_mm"] is not None else max(halves) + 2.0
+    global_point = 0
+    for mi, entry in enumerate(spec.meshes):
+        t0 = time.perf_counter()
+        mesh, where = _load_for_plan(entry, spec, mdir)
+        sel = select_reference_points(
+            mesh, pts["per_mesh"], entry.approach if entry.approach is not None else pts["approach"], seed=spec.seed * 1000 + mi,
+            min_distance_mm=pts["min_distance_mm"], boundary_margin_mm=margin,
+            max_incidence_deg=pts["max_incidence_deg"], candidates=pts["candidates"], curve_checks=checks,
+            sensors=SensorCache(mesh),
+        )
+        mesh_plans.append(MeshPlan(entry.label, where, len(mesh.faces), mesh.report.holes, mesh.report.boundary_edges,
+                                   sel, time.perf_counter() - t0))
+        unit = mesh.mm_per_unit
+        for pi in range(len(sel)):
+            point = (sel.points[pi] / unit).tolist()
+            approach = sel.approaches[pi].tolist()
+            for s in spec.settings:
+                scene = _scene_dict(entry.section, point, approach, spec.base, s.values, global_point)
+                sid = scene_id(entry.label, pi, s.index, scene)
+                scene_file = scenes_dir / f"{sid}.toml"
+                columns = {"mesh": entry.label, "point": pi, "setting": s.label, "setting_index": s.index,
+                           "approach_x": approach[0], "approach_y": approach[1], "approach_z": approach[2],
+                           "scene_file": f"scenes/{sid}.toml",
+                           **{f"set.{k}": (json.dumps(v) if isinstance(v, (list, dict)) else v) for k, v in s.values.items()}}
+                jobs.append({"id": sid, "scene": scene, "scene_file": str(scene_file), "meshes_dir": mdir, "columns": columns})
+                if write_scenes:
+                    header = (f"sweep {spec.name}: mesh {entry.label}, point {pi}, setting {s.label}\n"
+                              f"re-run alone: touchpatch run {scene_file}" + (f" --meshes {mdir}" if mdir else ""))
+                    text = scene_toml(scene, header)
+                    if not scene_file.is_file() or scene_file.read_text(encoding="utf-8") != text:
+                        scene_file.parent.mkdir(parents=True, exist_ok=True)
+                        tmp = scene_file.with_name(f".{scene_file.name}.{os.getpid()}.tmp")
+                        tmp.write_text(text, encoding="utf-8")
+                        os.replace(tmp, scene_file)
+            global_point += 1
+    ids = [j["id"] for j in jobs]
+    if len(set(ids)) != len(ids):  # two identical scenes: would be stored once, counted twice
+        seen = sorted({i for i in ids if ids.count(i) > 1})
+        raise SweepSpecError(f"{spec.path}: the sweep has identical scenes (ids {seen[:3]}...): remove repeated settings")
+    return Plan(spec, out, jobs, mesh_plans)
+
+
+# ----------------------------------------------------------------------------- run
+
+
+@dataclass
+class SweepOutcome:
+    """What :func:`run_sweep` did.
+
+    Attributes
+    ----------
+    plan : Plan
+    table : Path or None
+        The merged results (None when the sweep is incomplete and ``merge_partial`` is off).
+    rows : list of dict
+        Stored rows of this plan, sorted by scene id.
+    ran, skipped : int
+        Scenes computed now, and scenes already stored by an earlier run.
+    errors : dict
+        Scene id -> error record of jobs that raised (not stored: they run again next time).
+    duplicates : int
+        Results dropped because their id was already stored (always 0 unless an engine
+        delivered a scene twice).
+    complete : bool
+        Every scene of the plan is stored.
+    wall_s : float
+    report : Path or None
+        ``index.html`` of the summary report.
+    """
+
+    plan: Plan
+    table: Path | None
+    rows: list[dict[str, Any]]
+    ran: int
+    skipped: int
+    errors: dict[str, dict[str, Any]]
+    duplicates: int
+    complete: bool
+    wall_s: float
+    engine: str = ""
+    workers: int = 0
+    report: Path | None = None
+
+
+def make_engine(jobs: int | None = None, scheduler: Any = None) -> Engine:
+    """The engine for ``--jobs`` / ``--scheduler``: Dask when a scheduler is given, inline for
+    ``jobs == 0``, local processes otherwise (default: every core)."""
+    if scheduler is not None:
+        return DaskEngine(scheduler)
+    if jobs == 0:
+        return InlineEngine()
+    return LocalEngine(int(jobs) if jobs is not None else max(1, os.cpu_count() or 1))
+
+
+def run_sweep(
+    spec: SweepSpec | str | Path,
+    out: str | Path,
+    *,
+    engine: Engine | None = None,
+    meshes_dir: str | Path | None = None,
+    limit: int | None = None,
+    fmt: str = "auto",
+    report: bool = True,
+    progress: bool = True,
+    task: Callable[[dict[str, Any]], dict[str, Any]] = evaluate_job,
+) -> SweepOutcome:
+    """Run a sweep: compute the scenes not yet stored in ``out``, store each as it finishes,
+    merge the table and write the report.
+
+    Parameters
+    ----------
+    spec : SweepSpec or path
+    out : path
+        Sweep folder: ``scenes/``, ``results/``, ``results.parquet|csv``, ``report/``,
+        ``sweep.json``.
+    engine : Engine, optional
+        Default: local processes on every core (:func:`make_engine`).
+    meshes_dir : path, optional
+        Folder searched first for relative mesh paths.
+    limit : int, optional
+        Compute at most this many new scenes, then stop (a partial run; start again to
+        continue).
+    fmt : {"auto", "parquet", "csv"}
+        Table format (auto: Parquet when pyarrow is installed).
+    report : bool
+        Write the summary report (``out/report/index.html`` and ``report.md``).
+    progress : bool
+        Progress bar on stderr.
+    task : callable
+        The task function (default :func:`toolkit.sweep_worker.evaluate_job`; tests inject
+        faults through it). Must be importable by the workers.
+
+    Returns
+    -------
+    SweepOutcome
+    """
+    t0 = time.perf_counter()
+    if not isinstance(spec, SweepSpec):
+        spec = parse_sweep_spec(spec)
+    if limit is not None and (not isinstance(limit, int) or limit < 0):
+        raise ValueError(f"limit must be an integer >= 0, got {limit!r}")
+    engine = engine if engine is not None else make_engine()
+    out = Path(out)
+    plan = plan_sweep(spec, out, meshes_dir)
+    store = ResultStore(out)
+    todo = [j for j in plan.jobs if j["id"] not in store]
+    skipped = len(plan.jobs) - len(todo)
+    if limit is not None:
+        todo = todo[:limit]
+    write_json(out / "sweep.json", {"spec": str(spec.path), "name": spec.name, "spec_digest": spec.digest,
+                                    "scenes": len(plan.jobs), "meshes": [_mesh_summary(m) for m in plan.meshes]})
+    errors: dict[str, dict[str, Any]] = {}
+    ran = 0
+    bar = _bar(len(plan.jobs), skipped, f"sweep {spec.name}", progress)
+    err_file = out / "errors.json"
+    gen = engine.run(task, todo)
+    try:
+        for outcome in gen:
+            ran += 1
+            sid = outcome.job["id"]
+            if outcome.row is not None:
+                store.put(outcome.row)
+                errors.pop(sid, None)
+            else:
+                errors[sid] = {**(outcome.error or {}), "attempts": outcome.attempts, "scene_file": outcome.job["scene_file"]}
+            bar.update(1)
+            if errors:
+                bar.set_postfix(errors=len(errors))
+    finally:
+        gen.close()
+        bar.close()
+        if errors:
+            write_json(err_file, errors)
+        else:
+            err_file.unlink(missing_ok=True)
+    rows = store.rows(plan.ids)
+    complete = len(rows) == len(plan.jobs)
+    table = write_table(rows, out / "results", fmt) if rows else None
+    result = SweepOutcome(plan, table, rows, ran, skipped, errors, store.duplicates, complete,
+                          time.perf_counter() - t0, engine.name, engine.workers)
+    if report and rows:
+        from .sweep_report import write_sweep_report
+
+        result.report = write_sweep_report(result, out / "report")
+    return result
+
+
+def _mesh_summary(m: MeshPlan) -> dict[str, Any]:
+    return {"label": m.label, "path": m.path, "faces": m.faces, "holes": m.holes, "boundary_edges": m.boundary_edges,
+            "points": len(m.selection), "min_distance_mm": m.selection.min_distance_mm,
+            "candidates": m.selection.candidates, "skipped": m.selection.skipped, "seconds": m.seconds}
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass
+
+    def set_postfix(self, **kw: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _bar(total: int, initial: int, desc: str, enabled: bool):
+    if not enabled:
+        return _NoBar()
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return _NoBar()
+    return tqdm(total=total, initial=initial, desc=desc, unit="scene", file=sys.stderr, dynamic_ncols=True)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    try:
+        spec = parse_sweep_spec(args.spec)
+        engine = make_engine(args.jobs, args.scheduler)
+        out = Path(args.out) if args.out else Path("sweeps") / spec.name
+        res = run_sweep(spec, out, engine=engine, meshes_dir=args.meshes, limit=args.limit, fmt=args.format,
+                        report=not args.no_report, progress=not args.quiet)
+    except (SweepSpecError, SceneError, ValueError, OSError) as err:
+        print(f"touchpatch sweep: error: {err}", file=sys.stderr)
+        return 2
+    counts: dict[str, int] = {}
+    for r in res.rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    print(f"sweep {spec.name}: {len(res.plan.jobs)} scenes ({len(res.plan.meshes)} meshes x points x "
+          f"{len(spec.settings)} settings); computed {res.ran}, already stored {res.skipped}, "
+          f"{res.wall_s:.1f} s on {res.engine} ({res.workers} workers)")
+    print("status: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    if res.table:
+        print(f"results: {res.table}")
+    if res.report:
+        print(f"report: {res.report}")
+    if res.errors:
+        print(f"{len(res.errors)} scenes raised (see {out / 'errors.json'}); they run again on the next start", file=sys.stderr)
+    if not res.complete:
+        print(f"incomplete: {len(res.plan.jobs) - len(res.rows)} scenes left; run the same command again to continue")
+    return 1 if res.errors else 0
+
+
+def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``touchpatch sweep SPEC.toml [--scheduler ADDR] [--jobs N] [--out DIR] [--meshes DIR]``."""
+    p = subparsers.add_parser("sweep", help="validate over meshes x reference points x settings (local or Dask)")
+    p.add_argument("spec", help="sweep spec (.toml); see docs/sweep.md")
+    p.add_argument("--scheduler", metavar="ADDR", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: local processes)")
+    p.add_argument("--jobs", type=int, default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")
+    p.add_argument("--out", metavar="DIR", default=None, help="sweep folder (default sweeps/<name>); a second run resumes it")
+    p.add_argument("--meshes", metavar="DIR", default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
+    p.add_argument("--limit", type=int, default=None, metavar="N", help="compute at most N new scenes, then stop")
+    p.add_argument("--format", choices=("auto", "parquet", "csv"), default="auto", help="results table format (auto: parquet if pyarrow)")
+    p.add_argument("--no-report", action="store_true", help="do not write the summary report")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Stand-alone entry: ``python -m toolkit.sweep SPEC.toml [options]``."""
+    parser = argparse.ArgumentParser(prog="touchpatch")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["sweep", *(argv if argv is not None else sys.argv[1:])])
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
