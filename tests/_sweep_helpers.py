@@ -1,0 +1,37 @@
+"""Task functions with injected faults for the sweep tests (importable by spawned workers).
+
+The fault and the record of every execution live in the folder named by
+``$TOUCHPATCH_SWEEP_FAULTS``: ``calls/<scene id>.<pid>.<n>`` is written at the start of each
+execution; ``die-<scene id>`` makes the first execution of that scene kill its process.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from toolkit.sweep_worker import evaluate_job
+
+ENV = "TOUCHPATCH_SWEEP_FAULTS"
+
+
+def counting_task(job: dict[str, Any]) -> dict[str, Any]:
+    """:func:`evaluate_job`, recording each execution; dies once where asked."""
+    folder = Path(os.environ[ENV])
+    calls = folder / "calls"
+    calls.mkdir(exist_ok=True)
+    n = len(list(calls.glob(f"{job['id']}.*")))
+    (calls / f"{job['id']}.{os.getpid()}.{n}").write_text("")
+    die = folder / f"die-{job['id']}"
+    if die.exists():
+        die.unlink()
+        os._exit(17)  # a worker process dying mid-scene (no cleanup, like a kill -9)
+    return evaluate_job(job)
+
+
+def raising_task(job: dict[str, Any]) -> dict[str, Any]:
+    """Raises a bug-like error for scenes of point 1, runs the others."""
+    if job["columns"]["point"] == 1:
+        raise RuntimeError(f"injected bug in {job['id']}")
+    return evaluate_job(job)
