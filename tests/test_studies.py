@@ -13,13 +13,6 @@ from test_report import check_self_contained
 from toolkit import analytic, studies
 from toolkit.scene import parse_scene
 
-#: Stability cases that fail silently today because of a known estimator defect (see the
-#: strict xfail below: when the defect is fixed it turns into an XPASS and must be removed).
-#: In-plane noise of 10 % of the patch size: ``fit_curve`` picks a degree-4 fit over 7 points
-#: and reports a curvature standard error of ~1e-6 1/mm for a curve with 1.8 mm noise.
-KNOWN_SILENT_FAILURES = {"st-bottle-neck--in-plane-noise-10---of-the-patch-size"}
-
-
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory) -> Path:
     """All studies, quick settings, two worker processes (real scans when the folder exists)."""
@@ -131,7 +124,7 @@ def test_stability_has_no_silent_failure(numbers: dict):
     rows = _rows(numbers, "stability")
     keys = {c["name"]: c["key"] for c in studies.stability_cases(True)}
     assert len(rows) == len(keys)
-    silent = [r for r in rows if r["outcome"] in ("FAILURE", "crash") and keys[r["case"]] not in KNOWN_SILENT_FAILURES]
+    silent = [r for r in rows if r["outcome"] in ("FAILURE", "crash")]
     assert not silent, silent
     outcomes = {r["outcome"] for r in rows}
     assert {"accurate", "flagged", "clear error"} <= outcomes
@@ -140,10 +133,12 @@ def test_stability_has_no_silent_failure(numbers: dict):
     assert degenerate and all("rotate the sampling plane" in r["why"] for r in degenerate)
 
 
-@pytest.mark.xfail(strict=True, reason="fit_curve under-reports its curvature error at 10 % in-plane noise (see KNOWN_SILENT_FAILURES)")
-def test_known_silent_failure_is_fixed():
-    case = next(c for c in studies.stability_cases(True) if c["key"] in KNOWN_SILENT_FAILURES)
-    assert studies.stability_case(case)["outcome"] not in ("FAILURE", "crash")
+def test_heavy_in_plane_noise_is_not_silently_wrong():
+    # Noise (1.2 mm) above the sample spacing (0.6 mm) once cut the curve at swapped
+    # neighbours and left a 7-point fit that under-reported its error.
+    case = next(c for c in studies.stability_cases(True) if "in-plane noise 10 %" in c["name"])
+    result = studies.stability_case({**case, "seeds": 10})
+    assert set(result["counts"]) <= {"accurate", "flagged", "clear error"}, result["counts"]
 
 
 def test_restarted_run_skips_finished_scenes(quick_run: Path):

@@ -202,6 +202,11 @@ def fit_curve(
 
     run = _graph_run(s0, w0)
     s0, w0 = s0[run], w0[run]
+    if len(s0) < min_points:
+        raise ValueError(
+            f"{name}: only {len(s0)} points near the reference point before the curve turns "
+            f"back over its tangent line; the local fit needs at least {min_points}"
+        )
     # Rotate so s runs along the chord of the points nearest p: a good tangent guess.
     near = np.argsort(np.hypot(s0, w0))[: max(min_points, len(s0) // 4)]
     local = np.column_stack([s0[near], w0[near]])
@@ -276,23 +281,24 @@ class _Candidate:
 def _graph_run(s: np.ndarray, w: np.ndarray) -> slice:
     """Contiguous index range around the point nearest p over which the curve is a graph.
 
-    Along the run, ``s`` must advance in one direction when compared over a stride of a few
-    points (so noise that swaps neighbours does not cut it): the curve does not turn back
-    over its tangent line.
+    ``s`` is compared between points a stride of ``k`` apart; the run ends where the curve
+    turns back over its tangent line, which shows as ``k`` consecutive retreating
+    comparisons. Isolated retreats are noise swapping neighbours and do not end it.
     """
+    n = len(s)
     i0 = int(np.argmin(np.hypot(s, w)))
-    k = max(1, min(NOISE_WINDOW // 2, (len(s) - 1) // 4))
-    ahead = np.sign(s[k:] - s[:-k])  # ahead[i] compares points i and i + k
-    if len(ahead) == 0:
-        return slice(0, len(s))
-    sign = np.sign(np.sum(ahead[max(0, i0 - k) : i0 + 1]))
-    lo = min(i0, len(ahead) - 1)
-    while lo > 0 and ahead[lo - 1] == sign:
-        lo -= 1
-    hi = max(i0 - k, 0)
-    while hi < len(ahead) and ahead[hi] == sign:
-        hi += 1
-    return slice(lo, min(len(s), hi + k))
+    k = max(1, min(NOISE_WINDOW // 2, (n - 1) // 4))
+    if n <= 2 * k:
+        return slice(0, n)
+    ahead = np.sign(s[k:] - s[:-k])  # ahead[j] compares points j and j + k
+    near = ahead[max(0, i0 - k) : i0 + 1]
+    direction = 1.0 if near.sum() >= 0 else -1.0
+    back = (ahead != direction).astype(float)
+    turns = np.flatnonzero(np.convolve(back, np.ones(k), mode="valid") >= k)
+    after, before = turns[turns >= i0], turns[turns + k <= i0]
+    hi = int(after[0]) + k if len(after) else n
+    lo = int(before[-1]) + k if len(before) else 0
+    return slice(lo, hi)
 
 
 def _noise_std(s: np.ndarray, w: np.ndarray) -> float:

@@ -181,7 +181,8 @@ def estimate_curvature(
             f"{_spread_advice(fits, phi)}"
         )
 
-    k1_std, k2_std, diff_std = _propagate(design, kn, kn_std)
+    phi_std = np.array([f.tangent_std for f in fits])
+    k1_std, k2_std, diff_std = _propagate(design, phi, kn, kn_std, phi_std)
     notes = [f"principal curvatures by the {chosen} form (condition {condition:.3g})"]
     scale = max(abs(k1), abs(k2))
     umbilic = (k1 - k2) <= max(TOL.umbilic_sigmas * diff_std, TOL.umbilic_rtol * scale)
@@ -319,12 +320,18 @@ def _relative_condition(solve, kn: np.ndarray) -> float:
 
 
 def _propagate(
-    design: np.ndarray, kn: np.ndarray, kn_std: np.ndarray
+    design: np.ndarray, phi: np.ndarray, kn: np.ndarray, kn_std: np.ndarray, phi_std: np.ndarray
 ) -> tuple[float, float, float]:
-    """Standard errors of ``k1``, ``k2`` and ``k1 - k2`` from those of the normal curvatures."""
+    """Standard errors of ``k1``, ``k2`` and ``k1 - k2``.
+
+    From those of the normal curvatures and of the tangent angles: an angle error ``dphi``
+    reads the normal curvature of a neighbouring direction,
+    ``dk_n = 2 (B cos 2phi - A sin 2phi) dphi``.
+    """
     pinv = np.linalg.pinv(design)
-    cov = (pinv * kn_std**2) @ pinv.T
     h, a, b = pinv @ kn
+    slope = 2.0 * (b * np.cos(2 * phi) - a * np.sin(2 * phi))
+    cov = (pinv * (kn_std**2 + (slope * phi_std) ** 2)) @ pinv.T
     r = np.hypot(a, b)
     dr = np.array([0.0, a, b]) / r if r > 0 else np.array([0.0, 1.0, 0.0])
     var_r = float(dr @ cov @ dr)

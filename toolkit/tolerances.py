@@ -31,7 +31,9 @@ class Tolerances:
         beyond it Meusnier's ``cos(theta)`` amplifies curve-curvature errors too much.
     plane_offset_rtol : float
         Points farther from their sampling plane than this fraction of the curve's extent
-        (median) mean the curve does not lie in the stated plane.
+        (median) mean the curve does not lie in the stated plane (a plane normal off by
+        about 10 deg or more). Smaller deviations (noise, control error, a round tip's
+        recovered contacts) are projected out.
     reference_offset_rtol : float
         A curve whose local fit passes farther than this fraction of its fit window from the
         reference point does not pass through it.
@@ -46,7 +48,7 @@ class Tolerances:
     min_tangent_angle_deg: float = 5.0
     max_condition: float = 1e6
     max_plane_tilt_deg: float = 75.0
-    plane_offset_rtol: float = 0.02
+    plane_offset_rtol: float = 0.1
     reference_offset_rtol: float = 0.1
     reference_offset_sigmas: float = 8.0
 
