@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Set up and run touchpatch on a fresh machine that has only ``python3``.
 
-    python3 dev.py demo     # create .venv if missing, install, run the main job
+    python3 dev.py demo     # create .venv if missing, install, run the main job (touchpatch reproduce)
     python3 dev.py test     # create .venv if missing, install, run the test suite
 
 Extra arguments after the command are passed on (to ``touchpatch`` or ``pytest``).
@@ -70,7 +70,7 @@ def main(argv: list[str]) -> int:
     ensure_environment()
     command, rest = argv[0], argv[1:]
     if command == "demo":
-        cmd = [BIN / "touchpatch", "demo", *rest]
+        cmd = [BIN / "touchpatch", "reproduce", *rest]
     else:
         cmd = [PYTHON, "-m", "pytest", "-q", *rest]
     return subprocess.run([str(c) for c in cmd], cwd=ROOT).returncode

@@ -14,6 +14,7 @@ from .estimate import estimate_curvature
 from .patch import fit_patch
 from .rig.cli import add_cli as add_rig_cli
 from .scene import add_cli as add_run_cli
+from .studies import add_cli as add_studies_cli
 
 #: Demo cases: (label, surface, reference point on it), mm.
 DEMO_CASES = (
@@ -73,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.set_defaults(func=demo)
     add_run_cli(sub)
+    add_studies_cli(sub)
     add_rig_cli(sub)
     return parser
 
