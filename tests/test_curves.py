@@ -130,3 +130,15 @@ class TestFitCurve:
         f = fit_curve(c, [0, 0, 5.0])
         assert f.curvature == pytest.approx(-0.2, rel=0.1)
         assert f.half_window > 1.0
+
+
+def test_heavy_noise_never_picks_a_wild_small_window():
+    # Noise of 10 % of the curve's extent once let a degree-6 fit over 10 points win: its
+    # slope (about 14) shrank the curvature's apparent error by (1 + c1^2)^1.5.
+    rng = np.random.default_rng(9)
+    z = []
+    for _ in range(20):
+        f = fit_curve(circle_curve(30.0, 0.4, 41, rng, noise=1.2), [0, 0, 30.0])
+        z.append(abs(f.curvature + 1 / 30.0) / f.curvature_std)
+        assert abs(f.tangent @ [1, 0, 0]) > 0.9
+    assert max(z) < 5.0

@@ -274,6 +274,7 @@ class _Candidate:
     k_std: float
     c0_std: float
     c1_std: float
+    c2_std: float
     x: np.ndarray  # the window's abscissae s, mm
     rows: np.ndarray  # (3, n): least-squares maps from the window's w to c0, c1, c2
 
@@ -365,6 +366,7 @@ def _candidates(
                     k_std=2.0 * sigma * row_norm[2] / slope**1.5,
                     c0_std=sigma * row_norm[0],
                     c1_std=sigma * row_norm[1],
+                    c2_std=sigma * row_norm[2],
                     x=s[inside],
                     rows=rows,
                 )
@@ -396,7 +398,7 @@ def _least_risk(
             pilots[c.degree] = (powers[c.degree + 1 :], coef[c.degree + 1 :])
         powers, high_coef = pilots[c.degree]
         bias = float(c.rows[which] @ (c.x[:, None] ** powers @ high_coef))
-        std = c.c1_std if which == 1 else 0.5 * c.k_std
+        std = c.c1_std if which == 1 else c.c2_std
         risk = bias * bias + std * std
         if risk < best_risk:
             best, best_risk = c, risk
