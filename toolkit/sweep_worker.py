@@ -23,6 +23,7 @@ import os
 import socket
 import threading
 import time
+import weakref
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -97,6 +98,7 @@ class WorkerCache:
 
 
 _LOCAL = threading.local()
+_ALL: "weakref.WeakSet[WorkerCache]" = weakref.WeakSet()
 
 
 def worker_cache() -> WorkerCache:
@@ -104,12 +106,18 @@ def worker_cache() -> WorkerCache:
     c = getattr(_LOCAL, "cache", None)
     if c is None:
         c = _LOCAL.cache = WorkerCache()
+        _ALL.add(c)
     return c
 
 
-def clear_worker_cache() -> None:
-    """Forget this thread's meshes and scenes (tests and benchmarks)."""
-    _LOCAL.cache = WorkerCache()
+def clear_worker_cache() -> int:
+    """Forget the meshes and scenes of every thread of this process (benchmarks; call it
+    between tasks, not during one). Returns how many meshes were dropped."""
+    dropped = 0
+    for c in list(_ALL):
+        dropped += len(c.meshes)
+        c.meshes.clear()
+    return dropped
 
 
 def _verify_azimuths(data_az: list[float], n: int) -> list[float]:
