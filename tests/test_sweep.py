@@ -328,3 +328,47 @@ def test_report_is_self_contained_and_lists_worst_cases(reference):
     assert Path(scene_file).is_file()
     quant = (index.parent / "tables" / "quantiles.csv").read_text().splitlines()
     assert len(quant) == 1 + 2 * 2  # header + meshes x settings
+
+
+def test_dask_worker_that_dies_is_replaced_and_its_scene_retried(spec_file, reference, tmp_path, monkeypatch):
+    """A real worker process (loopback LocalCluster with a nanny) killed mid-scene."""
+    distributed = pytest.importorskip("distributed")
+    from _sweep_helpers import counting_task
+    from toolkit.sweep_engine import DaskEngine
+
+    faults = tmp_path / "faults"
+    faults.mkdir()
+    victim = reference.plan.ids[2]
+    (faults / f"die-{victim}").write_text("")
+    monkeypatch.setenv(FAULTS_ENV, str(faults))
+    tests_dir = str(Path(__file__).resolve().parent)  # the workers import _sweep_helpers
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([tests_dir, os.environ.get("PYTHONPATH", "")]))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        res = run_sweep(spec_file, tmp_path / "out", engine=DaskEngine(client), task=counting_task,
+                        progress=False, report=False)
+    assert res.complete and not res.errors and res.duplicates == 0
+    assert _identity(res.rows) == _identity(reference.rows)
+    calls = [f.name.split(".")[0] for f in (faults / "calls").iterdir()]
+    assert calls.count(victim) == 2
+    assert len({f.name.split(".")[1] for f in (faults / "calls").iterdir()}) == 2  # a new worker process took over
+
+
+def test_cli_registers_sweep_and_reports_bad_specs(tmp_path, capsys, spec_file):
+    import argparse
+
+    from toolkit.sweep import add_cli
+
+    parser = argparse.ArgumentParser(prog="touchpatch")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SPEC.replace("per_mesh = 3", "per_mesh = -2"), encoding="utf-8")
+    args = parser.parse_args(["sweep", str(bad), "--jobs", "0", "--out", str(tmp_path / "o")])
+    assert args.func(args) == 2
+    assert "points.per_mesh must be an integer >= 1, got -2" in capsys.readouterr().err
+    args = parser.parse_args(["sweep", str(spec_file), "--jobs", "0", "--out", str(tmp_path / "o"), "--limit", "2",
+                              "--quiet", "--format", "csv", "--no-report"])
+    assert args.func(args) == 0
+    out = capsys.readouterr().out
+    assert "computed 2, already stored 0" in out and "incomplete: 10 scenes left" in out
+    assert (tmp_path / "o" / "results.csv").is_file() and not (tmp_path / "o" / "report").exists()

@@ -33,17 +33,15 @@ import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
-
-import numpy as np
+from typing import Any, Callable, Sequence
 
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
 from .runner import write_json
 from .sampling_points import CurveCheck, PointSelection, SensorCache, select_reference_points
 from .scene import MESHES_ENV, SCHEMA, SceneError, resolve_mesh_path, validate_scene
-from .sweep_engine import DaskEngine, Engine, InlineEngine, LocalEngine, Outcome
+from .sweep_engine import DaskEngine, Engine, InlineEngine, LocalEngine
 from .sweep_store import ResultStore, write_table
-from .sweep_worker import evaluate_job, mesh_key
+from .sweep_worker import evaluate_job
 
 
 class SweepSpecError(ValueError):
@@ -426,7 +424,8 @@ class SweepOutcome:
     ----------
     plan : Plan
     table : Path or None
-        The merged results (None when the sweep is incomplete and ``merge_partial`` is off).
+        The merged results of every stored scene of the plan (also of an incomplete sweep;
+        None when nothing is stored yet).
     rows : list of dict
         Stored rows of this plan, sorted by scene id.
     ran, skipped : int
@@ -600,6 +599,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except (SweepSpecError, SceneError, ValueError, OSError) as err:
         print(f"touchpatch sweep: error: {err}", file=sys.stderr)
         return 2
+    for m in res.plan.meshes:
+        if len(m.selection) < spec.points["per_mesh"]:
+            print(f"note: mesh {m.label}: {len(m.selection)} of {spec.points['per_mesh']} reference points "
+                  f"(skipped candidates: {m.selection.skipped})", file=sys.stderr)
     counts: dict[str, int] = {}
     for r in res.rows:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
