@@ -224,12 +224,14 @@ class DaskEngine:
                 fut = client.submit(call, fn, job, key=f"touchpatch-sweep-{job['id']}", pure=False)
                 futures.append(fut)
                 by_key[fut.key] = job
-            for fut in as_completed(futures):
+            # results are gathered in batches as they complete; an exception (KilledWorker,
+            # a lost scheduler) comes back as the result instead of being raised
+            for fut, result in as_completed(futures, with_results=True, raise_errors=False):
                 job = by_key[fut.key]
-                try:
-                    row, err = fut.result()
-                except Exception as exc:  # KilledWorker, a lost scheduler, ...
-                    row, err = None, {"type": type(exc).__name__, "message": str(exc), "traceback": ""}
+                if isinstance(result, BaseException):
+                    row, err = None, {"type": type(result).__name__, "message": str(result), "traceback": ""}
+                else:
+                    row, err = result
                 fut.release()
                 yield Outcome(job, row, err)
         finally:
