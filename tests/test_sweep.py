@@ -17,7 +17,7 @@ import pytest
 
 from _sweep_helpers import ENV as FAULTS_ENV
 from toolkit.scene import parse_scene, run_scene
-from toolkit.sweep import SweepSpecError, parse_sweep_spec, plan_sweep, run_sweep, validate_sweep_spec
+from toolkit.sweep import SweepSpecError, make_engine, parse_sweep_spec, plan_sweep, run_sweep, validate_sweep_spec
 from toolkit.sweep_engine import InlineEngine, LocalEngine
 from toolkit.sweep_store import ResultStore, read_table, write_table
 from toolkit.sweep_worker import volatile
@@ -190,9 +190,13 @@ def test_dask_localcluster_identical_to_local(spec_file, reference, tmp_path):
     # in-process workers (no network at all); two threads: the per-thread caches are exercised
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
-        res = run_sweep(spec_file, tmp_path, engine=DaskEngine(client), progress=False, report=False)
+        res = run_sweep(spec_file, tmp_path / "client", engine=DaskEngine(client), progress=False, report=False)
+        # the --scheduler path: an address, connected (and closed) by the engine itself
+        by_address = run_sweep(spec_file, tmp_path / "address", engine=make_engine(scheduler=cluster.scheduler_address),
+                               progress=False, report=False)
     assert res.complete and res.ran == N_SCENES and res.engine == "dask"
     assert _identity(res.rows) == _identity(reference.rows)
+    assert by_address.complete and _identity(by_address.rows) == _identity(reference.rows)
 
 
 def test_dask_engine_rejects_bad_address():

@@ -174,8 +174,9 @@ def write_sweep_report(res: "SweepOutcome", folder: str | Path) -> Path:
         f"failed {counts['failed']}." + ("" if res.complete else " **The sweep is incomplete: run it again to continue.**")
         + f" This run computed {res.ran} scenes in {res.wall_s:.1f} s ({res.engine}, {res.workers} workers)."))
     rep.text("Error = max(|k1 - k1 true|, |k2 - k2 true|) in 1/mm, against the exact curvature on built-in meshes and "
-             "against libigl (on a crop of the mesh) for scans. Every scene file is in scenes/ and runs alone with "
-             "touchpatch run.")
+             "against libigl (on a crop of the mesh) for scans, where the figure includes libigl's own error on the scan "
+             "(on the built-in meshes, libigl_minus_exact in the results measures it). Every scene file is in scenes/ and "
+             "runs alone with touchpatch run.")
     rep.table("points", [{"mesh": m.label, "faces": m.faces, "holes": m.holes, "points": len(m.selection),
                           "min_dist": m.selection.min_distance_mm, **m.selection.skipped} for m in res.plan.meshes],
               [Col("mesh", "mesh"), Col("faces", "faces"), Col("holes", "holes"), Col("points", "points"),
