@@ -1,7 +1,7 @@
 """Sweep throughput: scenes per second per core, scaling from 1 to 2 workers, the per-scene
 overhead of the Dask engine against the local one, and what the per-worker cache saves.
 
-    python benchmarks/bench_sweep.py [--spec experiments/sweeps/builtins.toml] [--scenes 48] [--repeats 3]
+    python benchmarks/bench_sweep.py [--spec experiments/sweeps/builtins.toml] [--scenes 96] [--repeats 3]
 
 The spec is planned once (reference points chosen, scene files written to a temporary
 folder); then the same jobs (the first ``--scenes`` of the plan, spread over its meshes) run
@@ -69,7 +69,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--spec", default=str(ROOT / "experiments" / "sweeps" / "builtins.toml"))
     ap.add_argument("--meshes", default=None, help="folder of relative mesh paths")
-    ap.add_argument("--scenes", type=int, default=48)
+    ap.add_argument("--scenes", type=int, default=96)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-dask", action="store_true")
     args = ap.parse_args()

@@ -376,3 +376,16 @@ def test_cli_registers_sweep_and_reports_bad_specs(tmp_path, capsys, spec_file):
     out = capsys.readouterr().out
     assert "computed 2, already stored 0" in out and "incomplete: 10 scenes left" in out
     assert (tmp_path / "o" / "results.csv").is_file() and not (tmp_path / "o" / "report").exists()
+
+
+def test_meshes_and_scenes_are_built_once_per_worker(spec_file, tmp_path):
+    from toolkit.sweep_worker import clear_worker_cache, worker_cache
+
+    clear_worker_cache()
+    cache = worker_cache()
+    before = cache.loads
+    res = run_sweep(spec_file, tmp_path, engine=InlineEngine(), progress=False, report=False)
+    assert res.ran == N_SCENES
+    assert cache.loads - before == 2  # two meshes, twelve scenes
+    scenes = sum(len(sensors) for _, sensors in cache.meshes.values())
+    assert scenes <= 4  # one ray-casting scene per ~50 mm cell touched, not one per scene

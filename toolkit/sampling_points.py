@@ -49,10 +49,11 @@ Approach = Sequence[float] | Literal["normal"]
 class SensorCache:
     """Ideal :class:`RaycastSensor` objects of one mesh, one per :data:`CELL_MM` cell.
 
-    Each sensor's ray-casting scene is built at its cell's centre (the sensor builds its
-    scene at the first point it is asked about, and keeps it for points within
-    ``REBASE_MM``), so which scene serves a point depends on the point only, never on the
-    order of the queries: results are reproducible whatever ran before in the process.
+    The cells form a grid centred on the mesh's bounding box. Each sensor's ray-casting
+    scene is built at its cell's centre (the sensor builds its scene at the first point it is
+    asked about, and keeps it for points within ``REBASE_MM``), so which scene serves a point
+    depends on the point only, never on the order of the queries: results are reproducible
+    whatever ran before in the process.
 
     Parameters
     ----------
@@ -65,6 +66,9 @@ class SensorCache:
         self.mesh = mesh
         self.nthreads = int(nthreads)
         self._sensors: dict[tuple, RaycastSensor] = {}
+        # cells are centred on the bounding box's centre: an object up to CELL_MM across
+        # needs one scene
+        self._origin = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
 
     def __len__(self) -> int:
         return len(self._sensors)
@@ -75,12 +79,12 @@ class SensorCache:
         Callers may set its ``effects`` and ``min_points`` per scene (one thread uses it at a
         time; see :class:`toolkit.sweep_worker.WorkerCache`).
         """
-        cell = tuple(np.floor(np.asarray(point_mm, float) / CELL_MM).astype(int).tolist())
+        cell = tuple(np.rint((np.asarray(point_mm, float) - self._origin) / CELL_MM).astype(int).tolist())
         key = (cell, None if standoff_mm is None else float(standoff_mm))
         s = self._sensors.get(key)
         if s is None:
             s = RaycastSensor(self.mesh, None, standoff_mm=standoff_mm, nthreads=self.nthreads)
-            centre = (np.asarray(cell, float) + 0.5) * CELL_MM
+            centre = self._origin + np.asarray(cell, float) * CELL_MM
             try:  # the first query builds the scene at the centre, whatever it finds there
                 s.snap_to_surface(centre, approach)
             except SensingError:
