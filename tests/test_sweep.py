@@ -389,3 +389,11 @@ def test_meshes_and_scenes_are_built_once_per_worker(spec_file, tmp_path):
     assert cache.loads - before == 2  # two meshes, twelve scenes
     scenes = sum(len(sensors) for _, sensors in cache.meshes.values())
     assert scenes <= 4  # one ray-casting scene per ~50 mm cell touched, not one per scene
+
+
+def test_error_in_own_standard_errors(reference):
+    for r in reference.rows:
+        expect = max(abs(r["err_k1"]) / r["est_k1_std"], abs(r["err_k2"]) / r["est_k2_std"])
+        assert r["err_sigmas"] == pytest.approx(expect)
+    quant = (reference.report.parent / "tables" / "quantiles.csv").read_text().splitlines()
+    assert "beyond_3_sigma" in quant[0]

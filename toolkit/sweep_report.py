@@ -58,7 +58,8 @@ def status_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def quantile_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per mesh and setting: quantiles of ``err_abs`` (1/mm), median ``err_rel`` and normal
-    error, median total time (ms), over the scenes with an estimate."""
+    error, the percentage of scenes whose error exceeds three of the estimator's own standard
+    errors, median total time (ms), over the scenes with an estimate."""
     out = []
     for mesh, setting in _groups(rows):
         g = [r for r in rows if r["mesh"] == mesh and r["setting"] == setting and r.get("err_abs") is not None]
@@ -72,6 +73,8 @@ def quantile_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         row["rel_median"] = float(np.median(rel)) if len(rel) else None
         nd = _errs(g, "err_normal_deg")
         row["normal_deg_median"] = float(np.median(nd)) if len(nd) else None
+        z = _errs(g, "err_sigmas")
+        row["beyond_3_sigma"] = 100.0 * float(np.mean(z > 3.0)) if len(z) else None
         t = _errs(g, "t_total_s")
         row["time_ms_median"] = 1e3 * float(np.median(t)) if len(t) else None
         out.append(row)
@@ -194,8 +197,10 @@ def write_sweep_report(res: "SweepOutcome", folder: str | Path) -> Path:
         Col("mesh", "mesh"), Col("setting", "setting"), Col("n", "n"), Col("truth", "truth"),
         Col("q50", "median (1/mm)", ".2e"), Col("q90", "90 % (1/mm)", ".2e"), Col("q99", "99 % (1/mm)", ".2e"),
         Col("max", "max (1/mm)", ".2e"), Col("rel_median", "median rel.", ".3f"),
-        Col("normal_deg_median", "median normal err (deg)", ".3f"), Col("time_ms_median", "median time (ms)", ".0f")],
-        "curvature error quantiles over the scenes with an estimate")
+        Col("normal_deg_median", "median normal err (deg)", ".3f"),
+        Col("beyond_3_sigma", "error > 3 own std (%)", ".0f"), Col("time_ms_median", "median time (ms)", ".0f")],
+        "curvature error quantiles over the scenes with an estimate; 'error > 3 own std': scenes whose error exceeds "
+        "three of the estimator's own standard errors (noise-free scenes: the mesh's facets, not noise, dominate)")
     if any(r.get("err_abs") for r in rows):
         rep.figure("histograms", fig_histograms(rows), "Histograms of the curvature error per mesh, one outline per setting.")
         rep.figure("error_vs_geometry", fig_error_vs_geometry(rows),

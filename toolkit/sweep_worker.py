@@ -157,7 +157,8 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
         ``truth`` (``"exact"`` or ``"libigl"``), ``true_k1, true_k2``, ``curvature_mm``
         (``max(|k1|, |k2|)`` of the truth), ``anisotropy_mm`` (``|k1 - k2|``), ``err_k1,
         err_k2`` (estimate minus truth), ``err_abs`` (the larger magnitude), ``err_rel``
-        (``err_abs / curvature``), ``err_normal_deg``; ``libigl_minus_exact_k1/k2``; patch
+        (``err_abs / curvature``), ``err_normal_deg``, ``err_sigmas`` (the larger of
+        ``|err_k| / est_k_std``); ``libigl_minus_exact_k1/k2``; patch
         and mesh-validation errors (mm); curve counts; ``t_<stage>_s`` wall times.
         Curvatures in 1/mm.
 
@@ -254,7 +255,9 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
         dk1, dk2 = est.k1 - truth.k1, est.k2 - truth.k2
         err = max(abs(dk1), abs(dk2))
         row.update(err_k1=dk1, err_k2=dk2, err_abs=err, err_rel=err / max(row["curvature_mm"], 1e-300),
-                   err_normal_deg=_angle_deg(est.normal, truth.normal))
+                   err_normal_deg=_angle_deg(est.normal, truth.normal),
+                   # the error in the estimator's own standard errors: is its uncertainty honest?
+                   err_sigmas=max(abs(dk1) / max(est.k1_std, 1e-300), abs(dk2) / max(est.k2_std, 1e-300)))
     timing["total"] = time.perf_counter() - t0
     row.update({f"t_{k}_s": v for k, v in timing.items()})
     return {k: _plain(v) for k, v in row.items()}
