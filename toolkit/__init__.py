@@ -27,6 +27,8 @@ _LAZY = {
     ),
     "truth": ("CurvatureTruth", "LibiglSettings", "libigl_curvature", "exact_truth", "mesh_validation"),
     "scene": ("run_scene", "parse_scene", "SceneError"),
+    "sweep": ("run_sweep", "parse_sweep_spec", "plan_sweep", "SweepSpecError"),
+    "sampling_points": ("select_reference_points", "PointSelection"),
 }
 _WHERE = {name: module for module, names in _LAZY.items() for name in names}
 

@@ -15,6 +15,7 @@ from .patch import fit_patch
 from .rig.cli import add_cli as add_rig_cli
 from .scene import add_cli as add_run_cli
 from .studies import add_cli as add_studies_cli
+from .sweep import add_cli as add_sweep_cli
 
 #: Demo cases: (label, surface, reference point on it), mm.
 DEMO_CASES = (
@@ -75,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=demo)
     add_run_cli(sub)
     add_studies_cli(sub)
+    add_sweep_cli(sub)
     add_rig_cli(sub)
     return parser
 
