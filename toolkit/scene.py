@@ -41,6 +41,7 @@ from .sensing import (
     RaycastSensor,
     ReachLimit,
     SampleSpacing,
+    CurveTooShort,
     SensingError,
     SensorEffects,
     planes_from_angles,
@@ -286,6 +287,85 @@ def _fmt(x: float | None, spec: str = ".5f") -> str:
     return "n/a" if x is None else format(x, spec)
 
 
+@dataclass
+class SceneRun:
+    """What the pipeline of one scene produced, filled stage by stage (:func:`run_pipeline`).
+
+    A caller that catches a failure keeps every stage that finished before it. Lengths in
+    mm, curvatures in 1/mm; ``timing`` holds wall seconds per stage.
+    """
+
+    approach: np.ndarray | None = None
+    reference: np.ndarray | None = None
+    exact: Any = None
+    libigl: Any = None
+    traces: list = field(default_factory=list)
+    data: list = field(default_factory=list)
+    verify: list = field(default_factory=list)
+    estimate: Any = None
+    plain: Any = None
+    regularised: Any = None
+    validation: Any = None
+    timing: dict[str, float] = field(default_factory=dict)
+
+    def stage(self, name: str, fn: Callable[[], Any]) -> Any:
+        """Run ``fn`` and record its wall time as stage ``name``."""
+        t = time.perf_counter()
+        try:
+            return fn()
+        finally:
+            self.timing[name] = time.perf_counter() - t
+
+
+def run_pipeline(scene: Scene, mesh: Mesh, sensor: RaycastSensor, run: SceneRun | None = None) -> SceneRun:
+    """The pipeline of one validated scene on a loaded mesh and a configured sensor.
+
+    Snaps the reference point onto the mesh along the approach, computes the ground truth
+    (exact where the mesh knows its surface, libigl on a crop), senses the data and
+    verification curves, estimates, fits the plain and the regularised patch and runs the
+    Section 3.4.1 mesh validation, filling ``run`` (a new :class:`SceneRun` by default) as
+    it goes.
+
+    Raises
+    ------
+    SensingError
+        No surface along the approach, or a data curve too short (named).
+    DegenerateSampling
+        The sampling planes cannot determine the curvatures.
+    """
+    ref, smp, tr = scene["reference"], scene["sampling"], scene["truth"]
+    run = run if run is not None else SceneRun()
+    a = run.approach = as_unit3(ref["approach"], "reference.approach")
+    p = run.reference = run.stage("snap", lambda: sensor.snap_to_surface(np.asarray(ref["point"], float) * mesh.mm_per_unit, a))
+    run.exact = run.stage("truth_exact", lambda: exact_truth(mesh.surface, p) if mesh.surface is not None else None)
+    settings = LibiglSettings(radius=tr["libigl_radius"], crop_radius_mm=tr["crop_radius_mm"])
+    run.libigl = run.stage("truth_libigl", lambda: libigl_curvature(mesh, p, settings, outward=-a))
+
+    data_planes = planes_from_angles(a, smp["azimuths_deg"], smp["tilts_deg"], prefix="data")
+    n_verify = smp["verify_curves"]
+    verify_planes = planes_from_angles(a, _verify_azimuths(smp["azimuths_deg"], n_verify), prefix="verify") if n_verify else []
+    run.traces = run.stage("sense", lambda: sensor.trace_detailed(p, data_planes + verify_planes, smp["half_length_mm"], smp["spacing_mm"]))
+    data_traces = run.traces[: len(data_planes)]
+    short = [r for r in data_traces if r.too_short]
+    if short:
+        raise CurveTooShort(short, sensor.min_points)
+    run.data = [r.curve for r in data_traces]
+    run.verify = [r.curve for r in run.traces[len(data_planes):] if not r.too_short]
+
+    est = run.estimate = run.stage("estimate", lambda: estimate_curvature(run.data, p))
+    deg, weight = scene["patch"]["degree"], scene["patch"]["tagc_weight"]
+    run.plain = run.stage("patch_plain", lambda: fit_patch(run.data, est, degree=deg, tagc_weight=0.0))
+    run.regularised = run.stage("patch_regularised", lambda: fit_patch(run.data, est, degree=deg, tagc_weight=weight))
+    run.validation = run.stage("mesh_validation", lambda: mesh_validation(mesh, run.data, est, height=run.regularised))
+    return run
+
+
+def configured_sensor(scene: Scene, mesh: Mesh) -> RaycastSensor:
+    """A ray-cast sensor on ``mesh`` with the scene's effects, stand-off and minimum points."""
+    sen = scene["sensor"]
+    return RaycastSensor(mesh, sensor_effects(scene), standoff_mm=sen["standoff_mm"], min_points=sen["min_points"])
+
+
 def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[str, Any]:
     """Run the whole pipeline on a scene file and return the result as a JSON-ready dict.
 
@@ -318,42 +398,16 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
     DegenerateSampling
         The sampling planes cannot determine the curvatures.
     """
-    timing: dict[str, float] = {}
-
-    def stage(name: str, fn: Callable[[], Any]) -> Any:
-        t = time.perf_counter()
-        out = fn()
-        timing[name] = time.perf_counter() - t
-        return out
-
     t_start = time.perf_counter()
-    scene = stage("parse", lambda: parse_scene(path))
-    mesh = stage("load_mesh", lambda: _load(scene, meshes_dir))
-    unit = mesh.mm_per_unit
-    ref, smp, sen = scene["reference"], scene["sampling"], scene["sensor"]
-    approach = as_unit3(ref["approach"], "reference.approach")
-    sensor = RaycastSensor(mesh, sensor_effects(scene), standoff_mm=sen["standoff_mm"], min_points=sen["min_points"])
-    p = stage("snap", lambda: sensor.snap_to_surface(np.asarray(ref["point"], float) * unit, approach))
-
-    data_planes = planes_from_angles(approach, smp["azimuths_deg"], smp["tilts_deg"], prefix="data")
-    n_verify = smp["verify_curves"]
-    verify_planes = planes_from_angles(approach, _verify_azimuths(smp["azimuths_deg"], n_verify), prefix="verify") if n_verify else []
-    results = stage("sense", lambda: sensor.trace_detailed(p, data_planes + verify_planes, smp["half_length_mm"], smp["spacing_mm"]))
-    short = [r for r in results[: len(data_planes)] if r.too_short]
-    if short:
-        from .sensing import CurveTooShort
-
-        raise CurveTooShort(short, sensor.min_points)
-    data = [r.curve for r in results[: len(data_planes)]]
-    verify = [r.curve for r in results[len(data_planes):] if not r.too_short]
-
-    est = stage("estimate", lambda: estimate_curvature(data, p))
+    run = SceneRun()
+    scene = run.stage("parse", lambda: parse_scene(path))
+    mesh = run.stage("load_mesh", lambda: _load(scene, meshes_dir))
+    run_pipeline(scene, mesh, configured_sensor(scene, mesh), run)
+    run.timing["total"] = time.perf_counter() - t_start
+    unit, p, est, lg, ex, val = mesh.mm_per_unit, run.reference, run.estimate, run.libigl, run.exact, run.validation
     deg, weight = scene["patch"]["degree"], scene["patch"]["tagc_weight"]
-    plain = stage("patch_plain", lambda: fit_patch(data, est, degree=deg, tagc_weight=0.0))
-    reg = stage("patch_regularised", lambda: fit_patch(data, est, degree=deg, tagc_weight=weight))
-
-    data_pts = np.vstack([c.points for c in data])
-    verify_pts = np.vstack([c.points for c in verify]) if verify else None
+    data_pts = np.vstack([c.points for c in run.data])
+    verify_pts = np.vstack([c.points for c in run.verify]) if run.verify else None
 
     def patch_summary(patch) -> dict[str, Any]:
         return {
@@ -363,13 +417,6 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
             "method": patch.method,
             "converged": bool(patch.converged),
         }
-
-    tr = scene["truth"]
-    settings = LibiglSettings(radius=tr["libigl_radius"], crop_radius_mm=tr["crop_radius_mm"])
-    lg = stage("truth_libigl", lambda: libigl_curvature(mesh, p, settings, outward=-approach))
-    ex = stage("truth_exact", lambda: exact_truth(mesh.surface, p) if mesh.surface is not None else None)
-    val = stage("mesh_validation", lambda: mesh_validation(mesh, data, est, height=reg))
-    timing["total"] = time.perf_counter() - t_start
 
     def truth_dict(t) -> dict[str, Any]:
         if t is None:  # unknown (a scan): the same keys, all null
@@ -392,11 +439,11 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
         },
         "reference_point": (p / unit).tolist(),
         "reference_point_mm": p.tolist(),
-        "approach": approach.tolist(),
+        "approach": run.approach.tolist(),
         "curves": [
             {"name": r.name, "requested": r.n_requested, "contacts": r.n_contacts, "misses": r.n_misses,
              "gaps": r.n_gaps, "too_short": r.too_short}
-            for r in results
+            for r in run.traces
         ],
         "estimate": {
             "k1": est.k1, "k2": est.k2, "normal": est.normal.tolist(), "d1": est.d1.tolist(), "d2": est.d2.tolist(),
@@ -404,7 +451,7 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
         },
         "ground_truth": {"libigl": truth_dict(lg), "exact": truth_dict(ex), "difference": diff(lg, ex)},
         "errors": {"vs_libigl": diff(est, lg), "vs_exact": diff(est, ex)},
-        "patch": {"degree": deg, "tagc_weight": weight, "plain": patch_summary(plain), "regularised": patch_summary(reg)},
+        "patch": {"degree": deg, "tagc_weight": weight, "plain": patch_summary(run.plain), "regularised": patch_summary(run.regularised)},
         "mesh_validation": {
             "error_mm": val.error_data_mm,
             "max_error_mm": val.max_error_data_mm,
@@ -413,7 +460,7 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
             "n_vertices": val.n_selected,
             "n_data_points": val.n_data_points,
         },
-        "timing_s": timing,
+        "timing_s": run.timing,
     })
 
 

@@ -25,18 +25,16 @@ import threading
 import time
 import weakref
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
-from .estimate import DegenerateSampling, estimate_curvature
+from .estimate import DegenerateSampling
 from .geometry import as_unit3
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
-from .patch import fit_patch
 from .sampling_points import SensorCache
-from .scene import Scene, resolve_mesh_path, sensor_effects, validate_scene
-from .sensing import CurveTooShort, SensingError, planes_from_angles
-from .truth import LibiglSettings, exact_truth, libigl_curvature, mesh_validation
+from .scene import Scene, SceneRun, resolve_mesh_path, run_pipeline, sensor_effects, validate_scene
+from .sensing import SensingError
 
 
 @dataclass(frozen=True)
@@ -120,12 +118,6 @@ def clear_worker_cache() -> int:
     return dropped
 
 
-def _verify_azimuths(data_az: list[float], n: int) -> list[float]:
-    """As :func:`toolkit.scene._verify_azimuths`: ``n`` azimuths over 180 deg, half a step off."""
-    start = float(data_az[0])
-    return [start + (i + 0.5) * 180.0 / n for i in range(n)]
-
-
 def _truth(t, prefix: str) -> dict[str, Any]:
     if t is None:
         return {f"{prefix}_k1": None, f"{prefix}_k2": None}
@@ -168,59 +160,35 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
         The mesh cannot be found or read (not a scene outcome: the task is retried later).
     """
     cache = cache if cache is not None else worker_cache()
-    timing: dict[str, float] = {}
-
-    def stage(name: str, fn: Callable[[], Any]) -> Any:
-        t = time.perf_counter()
-        try:
-            return fn()
-        finally:
-            timing[name] = time.perf_counter() - t
-
+    run = SceneRun()
     t0 = time.perf_counter()
-    mesh, sensors = stage("load_mesh", lambda: cache.mesh(scene, meshes_dir))
-    ref, smp, sen = scene["reference"], scene["sampling"], scene["sensor"]
-    approach = as_unit3(ref["approach"], "reference.approach")
+    mesh, sensors = run.stage("load_mesh", lambda: cache.mesh(scene, meshes_dir))
+    ref, sen = scene["reference"], scene["sensor"]
     guess = np.asarray(ref["point"], float) * mesh.mm_per_unit
     row: dict[str, Any] = {"status": "ok", "reason": "", "message": ""}
-    truth_exact = truth_lg = None
+    sensor = sensors.sensor(guess, as_unit3(ref["approach"], "reference.approach"), sen["standoff_mm"])
+    sensor.effects = sensor_effects(scene)
+    sensor.min_points = int(sen["min_points"])
     try:
-        sensor = sensors.sensor(guess, approach, sen["standoff_mm"])
-        sensor.effects = sensor_effects(scene)
-        sensor.min_points = int(sen["min_points"])
-        p = stage("snap", lambda: sensor.snap_to_surface(guess, approach))
+        run_pipeline(scene, mesh, sensor, run)
+    except SCENE_FAILURES as err:
+        row.update(status="failed", reason=type(err).__name__, message=str(err))
+    p, truth_exact, truth_lg, data_r = run.reference, run.exact, run.libigl, run.traces[: len(scene["sampling"]["azimuths_deg"])]
+    if p is not None:
         row.update(ref_x_mm=float(p[0]), ref_y_mm=float(p[1]), ref_z_mm=float(p[2]))
-        truth_exact = stage("truth_exact", lambda: exact_truth(mesh.surface, p) if mesh.surface is not None else None)
-        truth_lg = stage("truth_libigl", lambda: libigl_curvature(
-            mesh, p, LibiglSettings(radius=scene["truth"]["libigl_radius"], crop_radius_mm=scene["truth"]["crop_radius_mm"]),
-            outward=-approach))
-        data_planes = planes_from_angles(approach, smp["azimuths_deg"], smp["tilts_deg"], prefix="data")
-        nv = smp["verify_curves"]
-        verify_planes = planes_from_angles(approach, _verify_azimuths(smp["azimuths_deg"], nv), prefix="verify") if nv else []
-        traced = stage("sense", lambda: sensor.trace_detailed(p, data_planes + verify_planes, smp["half_length_mm"], smp["spacing_mm"]))
-        data_r = traced[: len(data_planes)]
+    if data_r:
         row.update(
             data_contacts_min=min(r.n_contacts for r in data_r),
             data_requested=sum(r.n_requested for r in data_r),
             data_misses=sum(r.n_misses for r in data_r),
             data_gaps=sum(r.n_gaps for r in data_r),
         )
-        short = [r for r in data_r if r.too_short]
-        if short:
-            raise CurveTooShort(short, sensor.min_points)
-        data = [r.curve for r in data_r]
-        verify = [r.curve for r in traced[len(data_planes):] if not r.too_short]
-        est = stage("estimate", lambda: estimate_curvature(data, p))
-        deg, weight = scene["patch"]["degree"], scene["patch"]["tagc_weight"]
-        plain = stage("patch_plain", lambda: fit_patch(data, est, degree=deg, tagc_weight=0.0))
-        reg = stage("patch_regularised", lambda: fit_patch(data, est, degree=deg, tagc_weight=weight))
-        val = stage("mesh_validation", lambda: mesh_validation(mesh, data, est, height=reg))
-    except SCENE_FAILURES as err:
-        row.update(status="failed", reason=type(err).__name__, message=str(err))
+    est, plain, reg, val = run.estimate, run.plain, run.regularised, run.validation
+    if row["status"] == "failed":
         est = None
     if est is not None:
-        data_pts = np.vstack([c.points for c in data])
-        verify_pts = np.vstack([c.points for c in verify]) if verify else None
+        data_pts = np.vstack([c.points for c in run.data])
+        verify_pts = np.vstack([c.points for c in run.verify]) if run.verify else None
         row.update(
             est_k1=float(est.k1), est_k2=float(est.k2), est_k1_std=float(est.k1_std), est_k2_std=float(est.k2_std),
             est_umbilic=bool(est.umbilic), est_condition=float(est.condition), est_method=est.method,
@@ -258,8 +226,8 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
                    err_normal_deg=_angle_deg(est.normal, truth.normal),
                    # the error in the estimator's own standard errors: is its uncertainty honest?
                    err_sigmas=max(abs(dk1) / max(est.k1_std, 1e-300), abs(dk2) / max(est.k2_std, 1e-300)))
-    timing["total"] = time.perf_counter() - t0
-    row.update({f"t_{k}_s": v for k, v in timing.items()})
+    run.timing["total"] = time.perf_counter() - t0
+    row.update({f"t_{k}_s": v for k, v in run.timing.items()})
     return {k: _plain(v) for k, v in row.items()}
 
 
