@@ -269,7 +269,7 @@ def resolve_mesh_path(scene: Scene, meshes_dir: str | Path | None = None) -> str
 # ----------------------------------------------------------------------------- run
 
 
-def _verify_azimuths(data_az: list[float], n: int) -> list[float]:
+def verify_azimuths(data_az: list[float], n: int) -> list[float]:
     """``n`` azimuths spread over 180 deg, offset half a step (between data planes)."""
     start = float(data_az[0])
     return [start + (i + 0.5) * 180.0 / n for i in range(n)]
@@ -307,24 +307,37 @@ class SceneRun:
     regularised: Any = None
     validation: Any = None
     timing: dict[str, float] = field(default_factory=dict)
+    clock: Callable[[], float] = time.perf_counter
 
     def stage(self, name: str, fn: Callable[[], Any]) -> Any:
-        """Run ``fn`` and record its wall time as stage ``name``."""
-        t = time.perf_counter()
+        """Run ``fn`` and record its time on :attr:`clock` (wall seconds by default) as ``name``."""
+        t = self.clock()
         try:
             return fn()
         finally:
-            self.timing[name] = time.perf_counter() - t
+            self.timing[name] = self.clock() - t
 
 
-def run_pipeline(scene: Scene, mesh: Mesh, sensor: RaycastSensor, run: SceneRun | None = None) -> SceneRun:
+def run_pipeline(
+    scene: Scene,
+    mesh: Mesh,
+    sensor: RaycastSensor,
+    run: SceneRun | None = None,
+    *,
+    estimate_options: dict[str, Any] | None = None,
+    patch_options: dict[str, Any] | None = None,
+    libigl: bool = True,
+    validation: bool = True,
+) -> SceneRun:
     """The pipeline of one validated scene on a loaded mesh and a configured sensor.
 
     Snaps the reference point onto the mesh along the approach, computes the ground truth
-    (exact where the mesh knows its surface, libigl on a crop), senses the data and
-    verification curves, estimates, fits the plain and the regularised patch and runs the
-    Section 3.4.1 mesh validation, filling ``run`` (a new :class:`SceneRun` by default) as
-    it goes.
+    (exact where the mesh knows its surface, libigl on a crop unless ``libigl`` is false),
+    senses the data and verification curves, estimates (``estimate_options`` go to
+    :func:`~toolkit.estimate.estimate_curvature`), fits the plain and the regularised patch
+    (``patch_options`` go to the regularised :func:`~toolkit.patch.fit_patch`) and runs the
+    Section 3.4.1 mesh validation (unless ``validation`` is false), filling ``run`` (a new
+    :class:`SceneRun` by default) as it goes.
 
     Raises
     ------
@@ -338,12 +351,13 @@ def run_pipeline(scene: Scene, mesh: Mesh, sensor: RaycastSensor, run: SceneRun 
     a = run.approach = as_unit3(ref["approach"], "reference.approach")
     p = run.reference = run.stage("snap", lambda: sensor.snap_to_surface(np.asarray(ref["point"], float) * mesh.mm_per_unit, a))
     run.exact = run.stage("truth_exact", lambda: exact_truth(mesh.surface, p) if mesh.surface is not None else None)
-    settings = LibiglSettings(radius=tr["libigl_radius"], crop_radius_mm=tr["crop_radius_mm"])
-    run.libigl = run.stage("truth_libigl", lambda: libigl_curvature(mesh, p, settings, outward=-a))
+    if libigl:
+        settings = LibiglSettings(radius=tr["libigl_radius"], crop_radius_mm=tr["crop_radius_mm"])
+        run.libigl = run.stage("truth_libigl", lambda: libigl_curvature(mesh, p, settings, outward=-a))
 
     data_planes = planes_from_angles(a, smp["azimuths_deg"], smp["tilts_deg"], prefix="data")
     n_verify = smp["verify_curves"]
-    verify_planes = planes_from_angles(a, _verify_azimuths(smp["azimuths_deg"], n_verify), prefix="verify") if n_verify else []
+    verify_planes = planes_from_angles(a, verify_azimuths(smp["azimuths_deg"], n_verify), prefix="verify") if n_verify else []
     run.traces = run.stage("sense", lambda: sensor.trace_detailed(p, data_planes + verify_planes, smp["half_length_mm"], smp["spacing_mm"]))
     data_traces = run.traces[: len(data_planes)]
     short = [r for r in data_traces if r.too_short]
@@ -352,11 +366,14 @@ def run_pipeline(scene: Scene, mesh: Mesh, sensor: RaycastSensor, run: SceneRun 
     run.data = [r.curve for r in data_traces]
     run.verify = [r.curve for r in run.traces[len(data_planes):] if not r.too_short]
 
-    est = run.estimate = run.stage("estimate", lambda: estimate_curvature(run.data, p))
+    est = run.estimate = run.stage("estimate", lambda: estimate_curvature(run.data, p, **(estimate_options or {})))
     deg, weight = scene["patch"]["degree"], scene["patch"]["tagc_weight"]
     run.plain = run.stage("patch_plain", lambda: fit_patch(run.data, est, degree=deg, tagc_weight=0.0))
-    run.regularised = run.stage("patch_regularised", lambda: fit_patch(run.data, est, degree=deg, tagc_weight=weight))
-    run.validation = run.stage("mesh_validation", lambda: mesh_validation(mesh, run.data, est, height=run.regularised))
+    run.regularised = run.stage(
+        "patch_regularised", lambda: fit_patch(run.data, est, degree=deg, tagc_weight=weight, **(patch_options or {}))
+    )
+    if validation:
+        run.validation = run.stage("mesh_validation", lambda: mesh_validation(mesh, run.data, est, height=run.regularised))
     return run
 
 

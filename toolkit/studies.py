@@ -37,9 +37,9 @@ from .geometry import orthonormal_basis, unit
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, builtin_surface, bottle_profile, load_mesh
 from .patch import fit_patch
 from .runner import THREADS_ENV, Task, run_tasks, write_json
-from .scene import sensor_effects, validate_scene
+from .scene import SceneRun, run_pipeline, sensor_effects, validate_scene, verify_azimuths
 from .sensing import RaycastSensor, SensingError, planes_from_angles
-from .truth import LibiglSettings, exact_truth, libigl_curvature, mesh_validation
+from .truth import exact_truth
 
 HERE = Path(__file__).resolve().parents[1]
 #: Where the real scans are looked for when no folder is given: ``../shared/meshes`` beside
@@ -246,11 +246,6 @@ def _threads() -> int:
 _clock = time.process_time
 
 
-def _verify_azimuths(data_az: Sequence[float], n: int) -> list[float]:
-    """``n`` azimuths over 180 deg, half a step off the first data plane (as ``run_scene``)."""
-    return [float(data_az[0]) + (i + 0.5) * 180.0 / n for i in range(n)]
-
-
 def _angle_deg(a: np.ndarray, b: np.ndarray, line: bool = False) -> float:
     c = float(np.clip(np.dot(unit(np.asarray(a, float)), unit(np.asarray(b, float))), -1.0, 1.0))
     if line:
@@ -395,46 +390,23 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
     o = {"jets": True, "libigl": True, "validation": True, "truth_curves": True, "geometry": False, **(options or {})}
     sc = validate_scene(scene, "<study scene>")
     m, smp, sen = sc["mesh"], sc["sampling"], sc["sensor"]
-    timing: dict[str, float] = {}
-    t = _clock()
-    mesh = _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]), float(m["noise_mm"]), int(m["noise_seed"]))
-    timing["load_mesh"] = _clock() - t
-    approach = unit(np.asarray(sc["reference"]["approach"], float))
+    run = SceneRun(clock=_clock)
+    mesh = run.stage("load_mesh", lambda: _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]),
+                                                 float(m["noise_mm"]), int(m["noise_seed"])))
     sensor = RaycastSensor(mesh, sensor_effects(sc), standoff_mm=sen["standoff_mm"], min_points=sen["min_points"],
                            nthreads=_threads())
-    t = _clock()
-    p = sensor.snap_to_surface(np.asarray(sc["reference"]["point"], float) * mesh.mm_per_unit, approach)
-    data_planes = planes_from_angles(approach, smp["azimuths_deg"], smp["tilts_deg"], prefix="data")
-    v_az = _verify_azimuths(smp["azimuths_deg"], smp["verify_curves"]) if smp["verify_curves"] else []
-    verify_planes = planes_from_angles(approach, v_az, prefix="verify") if v_az else []
-    traced = sensor.trace_detailed(p, data_planes + verify_planes, smp["half_length_mm"], smp["spacing_mm"])
-    timing["sense"] = _clock() - t
-    short = [r.name for r in traced[: len(data_planes)] if r.too_short]
-    if short:
-        raise SensingError(f"data curves too short: {short}")
-    data = [r.curve for r in traced[: len(data_planes)]]
-    verify = [r.curve for r in traced[len(data_planes):] if not r.too_short]
-
-    t = _clock()
-    est = estimate_curvature(data, p, degree=o.get("fit_degree"), half_window=o.get("fit_half_window"))
-    timing["estimate"] = _clock() - t
-    weight = sc["patch"]["tagc_weight"]
-    degree = sc["patch"]["degree"]
+    fit = {"degree": o.get("fit_degree"), "half_window": o.get("fit_half_window")}
     reg_kw = {k: o[k] for k in ("grid_spacing", "grid_points", "tol") if o.get(k) is not None}
-    t = _clock()
-    plain = fit_patch(data, est, degree=degree, tagc_weight=0.0)
-    timing["patch_plain"] = _clock() - t
-    t = _clock()
-    reg = fit_patch(data, est, degree=degree, tagc_weight=weight, method=o.get("patch_method", "fast"), **reg_kw)
-    timing["patch_regularised"] = _clock() - t
-    timing["pipeline"] = timing["sense"] + timing["estimate"] + timing["patch_regularised"]
-
-    truth_exact = exact_truth(mesh.surface, p) if mesh.surface is not None else None
-    truth_lg = None
-    if o["libigl"]:
-        t = _clock()
-        truth_lg = libigl_curvature(mesh, p, LibiglSettings(), outward=-approach)
-        timing["truth_libigl"] = _clock() - t
+    reg_kw["method"] = o.get("patch_method", "fast")
+    run_pipeline(sc, mesh, sensor, run, estimate_options=fit, patch_options=reg_kw,
+                 libigl=o["libigl"], validation=o["validation"])
+    timing = run.timing
+    timing["pipeline"] = timing["snap"] + timing["sense"] + timing["estimate"] + timing["patch_regularised"]
+    approach, p, traced, data, verify = run.approach, run.reference, run.traces, run.data, run.verify
+    est, plain, reg, truth_exact, truth_lg = run.estimate, run.plain, run.regularised, run.exact, run.libigl
+    weight, degree = sc["patch"]["tagc_weight"], sc["patch"]["degree"]
+    verify_planes = planes_from_angles(approach, verify_azimuths(smp["azimuths_deg"], smp["verify_curves"]),
+                                       prefix="verify") if smp["verify_curves"] else []
 
     # noise-free verification curves: exact sections where the surface is known
     truth_pts = None
@@ -483,8 +455,8 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
         idx = list(o["other_from_verify"])
         picked = [verify[i] for i in idx]
         rest = [c for i, c in enumerate(verify) if i not in idx] + data
-        est_o = estimate_curvature(picked, p, degree=o.get("fit_degree"), half_window=o.get("fit_half_window"))
-        other = fit_patch(picked, est_o, degree=degree, tagc_weight=weight, method=o.get("patch_method", "fast"), **reg_kw)
+        est_o = estimate_curvature(picked, p, **fit)
+        other = fit_patch(picked, est_o, degree=degree, tagc_weight=weight, **reg_kw)
         result["patches"]["other"] = summary(other, np.vstack([c.points for c in picked]), np.vstack([c.points for c in rest]))
         result["estimate_other"] = _est_dict(est_o)
 
@@ -495,10 +467,7 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
             result["jets"][f"jet{deg}"] = {**j, "vs_exact": curvature_errors(j, result["truth"]["exact"]),
                                            "vs_libigl": curvature_errors(j, result["truth"]["libigl"])}
     if o["validation"]:
-        t = _clock()
-        val = mesh_validation(mesh, data, est, height=reg)
-        timing["validation"] = _clock() - t
-        result["validation"] = val.as_dict()
+        result["validation"] = run.validation.as_dict()
     if o["geometry"]:
         geo: dict[str, Any] = {
             "frame": est.frame,
