@@ -62,7 +62,7 @@ def demo(args: argparse.Namespace) -> int:
     for label, weight in (("plain least squares", 0.0), ("regularised, lambda 0.3", 0.3)):
         patch = fit_patch(data, est, tagc_weight=weight)
         print(f"{label:24s} {patch.tagc:10.4f} {patch.mean_abs_error(data_pts):12.4f} {patch.mean_abs_error(verify_pts):14.4f}")
-    print(f"(thesis, real bottle: TAGC 16.3026 -> 0.0083, verification error 13.0042 -> 0.0826 mm)")
+    print("(thesis, real bottle: TAGC 16.3026 -> 0.0083, verification error 13.0042 -> 0.0826 mm)")
     return 0
 
 
