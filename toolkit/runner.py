@@ -219,7 +219,7 @@ def run_tasks(
     done = load_results(results_dir, keys)
     todo = [t for t in tasks if t.key not in done]
     errors: dict[str, dict[str, Any]] = {}
-    bar = _bar(len(tasks), len(done), desc, progress)
+    bar = progress_bar(len(tasks), len(done), desc, progress)
 
     def record(key: str, result: dict | None, error: dict | None) -> None:
         if result is not None:
@@ -284,7 +284,8 @@ class _NoBar:
         pass
 
 
-def _bar(total: int, initial: int, desc: str, enabled: bool):
+def progress_bar(total: int, initial: int, desc: str, enabled: bool):
+    """A tqdm bar on stderr counting scenes (a no-op stand-in when ``enabled`` is false)."""
     if not enabled:
         return _NoBar()
     try:

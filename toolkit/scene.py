@@ -266,6 +266,28 @@ def resolve_mesh_path(scene: Scene, meshes_dir: str | Path | None = None) -> str
     raise MeshFileError(f"mesh file {text!r} (mesh.path in {scene.path}) not found; tried " + ", ".join(str(c) for c in candidates))
 
 
+def scene_toml(scene: dict[str, Any], header: str = "") -> str:
+    """A scene dict as TOML (floats written with ``repr``: they read back bit for bit)."""
+
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, float):
+            return repr(v)
+        return str(v)
+
+    out = [f"# {line}" for line in header.splitlines()] + ([""] if header else [])
+    for section, keys in scene.items():
+        out.append(f"[{section}]")
+        out.extend(f"{k} = {val(v)}" for k, v in keys.items())
+        out.append("")
+    return "\n".join(out)
+
+
 # ----------------------------------------------------------------------------- run
 
 

@@ -37,7 +37,7 @@ from .geometry import orthonormal_basis, unit
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, builtin_surface, bottle_profile, load_mesh
 from .patch import fit_patch
 from .runner import THREADS_ENV, Task, run_tasks, write_json
-from .scene import SceneRun, run_pipeline, sensor_effects, validate_scene, verify_azimuths
+from .scene import SceneRun, run_pipeline, scene_toml, sensor_effects, validate_scene, verify_azimuths
 from .sensing import RaycastSensor, SensingError, planes_from_angles
 from .truth import exact_truth
 
@@ -204,26 +204,6 @@ def scene_for(
         "sensor": sens,
         "patch": {"degree": 4, "tagc_weight": float(tagc_weight)},
     }
-
-
-def scene_toml(scene: dict[str, Any]) -> str:
-    """The scene dict as TOML text (runnable with ``touchpatch run``)."""
-
-    def val(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(float(v)) if isinstance(v, float) else str(v)
-
-    out = []
-    for section, keys in scene.items():
-        out.append(f"[{section}]")
-        out.extend(f"{k} = {val(v)}" for k, v in keys.items())
-        out.append("")
-    return "\n".join(out)
 
 
 # ----------------------------------------------------------------------------- pipeline

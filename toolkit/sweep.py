@@ -36,9 +36,9 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
-from .runner import write_json
+from .runner import progress_bar, write_json
 from .sampling_points import CurveCheck, PointSelection, SensorCache, select_reference_points
-from .scene import MESHES_ENV, SCHEMA, SceneError, resolve_mesh_path, validate_scene
+from .scene import MESHES_ENV, SCHEMA, SceneError, resolve_mesh_path, scene_toml, validate_scene
 from .sweep_engine import DaskEngine, Engine, InlineEngine, LocalEngine
 from .sweep_store import ResultStore, write_table
 from .sweep_worker import evaluate_job
@@ -272,28 +272,6 @@ def scene_id(label: str, point: int, setting: int, scene: dict[str, Any]) -> str
     return f"{label}-p{point:04d}-s{setting:02d}-{digest}"
 
 
-def scene_toml(scene: dict[str, Any], header: str = "") -> str:
-    """A scene dict as TOML (floats written with ``repr``: they read back bit for bit)."""
-
-    def val(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        if isinstance(v, float):
-            return repr(v)
-        return str(v)
-
-    out = [f"# {line}" for line in header.splitlines()] + ([""] if header else [])
-    for section, keys in scene.items():
-        out.append(f"[{section}]")
-        out.extend(f"{k} = {val(v)}" for k, v in keys.items())
-        out.append("")
-    return "\n".join(out)
-
-
 # ----------------------------------------------------------------------------- plan
 
 
@@ -525,7 +503,7 @@ def run_sweep(
                                     "scenes": len(plan.jobs), "meshes": [_mesh_summary(m) for m in plan.meshes]})
     errors: dict[str, dict[str, Any]] = {}
     ran = 0
-    bar = _bar(len(plan.jobs), skipped, f"sweep {spec.name}", progress)
+    bar = progress_bar(len(plan.jobs), skipped, f"sweep {spec.name}", progress)
     err_file = out / "errors.json"
     gen = engine.run(task, todo)
     try:
@@ -563,27 +541,6 @@ def _mesh_summary(m: MeshPlan) -> dict[str, Any]:
     return {"label": m.label, "path": m.path, "faces": m.faces, "holes": m.holes, "boundary_edges": m.boundary_edges,
             "points": len(m.selection), "min_distance_mm": m.selection.min_distance_mm,
             "candidates": m.selection.candidates, "skipped": m.selection.skipped, "seconds": m.seconds}
-
-
-class _NoBar:
-    def update(self, n: int) -> None:
-        pass
-
-    def set_postfix(self, **kw: Any) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _bar(total: int, initial: int, desc: str, enabled: bool):
-    if not enabled:
-        return _NoBar()
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return _NoBar()
-    return tqdm(total=total, initial=initial, desc=desc, unit="scene", file=sys.stderr, dynamic_ncols=True)
 
 
 # ----------------------------------------------------------------------------- CLI
