@@ -711,10 +711,10 @@ def build_table32(report, results: dict[str, dict], cfg: Config) -> dict[str, An
     return {"rows": len(rows)}
 
 
-#: Table 3.3 sensor: noise and the other effects of a real probe.
-#: (No probe tip: a 1 mm ball tip with contact recovery puts contacts 0.1-0.5 mm out of the
-#: sampling plane on these slopes, and the estimator then refuses the curves; see the report.)
-T33_SENSOR = {"noise_mm": 0.1, "deviation_mm": 0.05,
+#: Table 3.3 sensor: a 1 mm ball tip with contact recovery, noise and the other effects of a
+#: real probe. (The recovered contacts leave the sampling plane by 0.1-0.5 mm where the surface
+#: slopes across it; the estimator projects them back into the plane.)
+T33_SENSOR = {"tip_radius_mm": 1.0, "recover_contact": True, "noise_mm": 0.1, "deviation_mm": 0.05,
               "deviation_correlation_mm": 2.0, "bending_force_n": 0.5, "bending_error_mm_per_n": 0.05,
               "bending_force_sigma_n": 0.1}
 
@@ -729,8 +729,7 @@ def _t33_shapes(cfg: Config) -> list[Shape]:
 def table33_tasks(cfg: Config) -> list[Task]:
     tasks = []
     for shape in _t33_shapes(cfg):
-        # +-10 mm everywhere: on shorter curves 0.1 mm noise out of the plane exceeds the
-        # estimator's planarity check (2 % of the curve extent)
+        # +-10 mm everywhere, as the thesis's curves
         scene = scene_for(shape, cfg.folder, tilts=shape.tilts, half_length_mm=10.0, verify_curves=0, noise_mm=0.0,
                           seed=7, sensor=T33_SENSOR)
         tasks.append(_task(f"t33-{_slug(shape.name)}", scene,
@@ -746,8 +745,9 @@ def build_table33(report, results: dict[str, dict], cfg: Config) -> dict[str, An
                    "Section 3.4.1: mesh vertices and the three data curves in the estimated Darboux frame, the "
                    "vertices projecting into the convex hull of the curves selected, and the mean |z| difference "
                    "between the data points and the mesh. Our probe is simulated with the effects of a real one "
-                   f"(noise {T33_SENSOR['noise_mm']} mm, out-of-plane deviation {T33_SENSOR['deviation_mm']} mm, "
-                   "beam-bending compensation error; no tip radius, see the note below). The "
+                   f"({T33_SENSOR['tip_radius_mm']:g} mm ball tip with contact recovery, noise "
+                   f"{T33_SENSOR['noise_mm']} mm, out-of-plane deviation {T33_SENSOR['deviation_mm']} mm, "
+                   "beam-bending compensation error). The "
                    "thesis's values come from its real probe on other objects and are shown where the object "
                    "corresponds.")
     rows = []
@@ -763,9 +763,9 @@ def build_table33(report, results: dict[str, dict], cfg: Config) -> dict[str, An
         rp.Col("n_data", "data points"), rp.Col("err_patch", "patch vs mesh (mm)", ".3f"), rp.Col("n_vertices", "vertices in hull"),
         rp.Col("thesis_model", "thesis model", ref=True), rp.Col("thesis_err", "thesis averaged error (mm)", ".3f", ref=True),
     ], caption="Thesis Table 3.3 in full, for reference: " + ", ".join(f"{k} {v}" for k, v in THESIS_TABLE_33.items()) + " mm.")
-    report.text("Note: with a 1 mm ball tip and contact recovery the recovered contacts leave the sampling plane "
-                "(the ball touches where the surface slopes across the plane) by 0.1-0.5 mm on these shapes, and the "
-                "estimator refuses such curves as not planar; a tip is therefore not modelled here.")
+    report.text("Note: the recovered contacts of the ball tip leave the sampling plane by 0.1-0.5 mm where the "
+                "surface slopes across it (the ball touches beside the plane); the estimator projects the contacts "
+                "back into their plane.")
     failed = _failed(results, "t33-")
     if failed:
         report.failures("Table 3.3 scenes that failed", failed)
