@@ -230,8 +230,8 @@ def fit_curve(
         raise ValueError(
             f"{name}: no fit window holds {min_points} points around the reference point"
         )
-    best, c2_rmse = _least_risk(candidates, s, w, which=2)
-    tan_fit, c1_rmse = _least_risk(candidates, s, w, which=1)
+    best, c2_rmse = _least_risk(candidates, which=2)
+    tan_fit, c1_rmse = _least_risk(candidates, which=1)
 
     c0, c1 = tan_fit.coef[:2]
     slope = 1.0 + c1 * c1
@@ -275,8 +275,8 @@ class _Candidate:
     c0_std: float
     c1_std: float
     c2_std: float
-    x: np.ndarray  # the window's abscissae s, mm
-    rows: np.ndarray  # (3, n): least-squares maps from the window's w to c0, c1, c2
+    c1_bias: float  # predicted by the pilot fit (see _least_risk)
+    c2_bias: float
 
 
 def _graph_run(s: np.ndarray, w: np.ndarray) -> slice:
@@ -341,65 +341,67 @@ def _candidates(
         windows = [float(half_window)]
     else:
         windows = [h_max / WINDOW_RATIO**j for j in range(40)]
+    # Nested windows, largest first, down to the last that still holds min_points.
+    counts = [int(np.sum(np.abs(s) <= h * (1.0 + 1e-12))) for h in windows]
+    last = next((j for j, n in enumerate(counts) if n < min_points), len(windows) - 1)
+    windows, counts = np.array(windows[: last + 1]), counts[: last + 1]
     out = []
-    for h in windows:
-        inside = np.abs(s) <= h * (1.0 + 1e-12)
-        n = int(inside.sum())
-        for d in degrees:
-            if n < d + 1 + WINDOW_SPARE_POINTS:
-                continue
-            x = s[inside] / h
-            design = x[:, None] ** np.arange(d + 1)[None, :]
-            # Least-squares maps from the window's w to the coefficients of s^j.
-            maps = np.linalg.pinv(design) / (h ** np.arange(d + 1))[:, None]
-            coef = maps @ w[inside]
-            rows = maps[:3]
-            row_norm = np.linalg.norm(rows, axis=1)
-            slope = 1.0 + coef[1] ** 2
+    for d in degrees:
+        use = np.array([n >= d + 1 + WINDOW_SPARE_POINTS for n in counts])
+        if not use.any():
+            continue
+        hs = windows[use]
+        mask = (np.abs(s)[None, :] <= hs[:, None] * (1.0 + 1e-12)).astype(float)
+        # Every window's least-squares fit at once: points outside a window get zero rows.
+        design = ((s[None, :] / hs[:, None])[:, :, None] ** np.arange(d + 1)) * mask[:, :, None]
+        q, r = np.linalg.qr(design)
+        maps = np.linalg.solve(r, np.transpose(q, (0, 2, 1))) / (hs[:, None] ** np.arange(d + 1))[:, :, None]
+        coef = maps @ w
+        row_norm = np.linalg.norm(maps[:, :3], axis=2)
+        powers, high_coef = _pilot(s, w, d)
+        bias = maps[:, 1:3] @ (s[:, None] ** powers @ high_coef)
+        for j, h in enumerate(hs):
+            slope = 1.0 + coef[j, 1] ** 2
             out.append(
                 _Candidate(
                     degree=d,
-                    h=h,
-                    n=n,
-                    coef=coef,
-                    k=2.0 * coef[2] / slope**1.5,
-                    k_std=2.0 * sigma * row_norm[2] / slope**1.5,
-                    c0_std=sigma * row_norm[0],
-                    c1_std=sigma * row_norm[1],
-                    c2_std=sigma * row_norm[2],
-                    x=s[inside],
-                    rows=rows,
+                    h=float(h),
+                    n=int(mask[j].sum()),
+                    coef=coef[j],
+                    k=2.0 * coef[j, 2] / slope**1.5,
+                    k_std=2.0 * sigma * row_norm[j, 2] / slope**1.5,
+                    c0_std=sigma * row_norm[j, 0],
+                    c1_std=sigma * row_norm[j, 1],
+                    c2_std=sigma * row_norm[j, 2],
+                    c1_bias=float(bias[j, 0]),
+                    c2_bias=float(bias[j, 1]),
                 )
             )
-        if n < min_points:
-            break
     return out
 
 
-def _least_risk(
-    candidates: list[_Candidate], s: np.ndarray, w: np.ndarray, which: int
-) -> tuple[_Candidate, float]:
-    """The candidate of least estimated mean squared error in coefficient ``which``.
+def _pilot(s: np.ndarray, w: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Powers above ``degree`` and their coefficients in a fit of ``PILOT_EXTRA_DEGREE`` more.
 
-    Returns the candidate and its estimated root mean squared error in that coefficient.
-
-    ``which`` is 1 for the slope (tangent) and 2 for the curvature. A candidate of degree
-    ``d`` has its bias predicted by a pilot polynomial of degree ``d + PILOT_EXTRA_DEGREE``
-    fitted over the whole graph run: the pilot's terms above ``d``, pushed through the
-    candidate's least-squares fit. Its variance comes from the noise estimate.
+    The pilot is fitted over the whole graph run; its terms above a candidate's degree,
+    pushed through the candidate's least-squares fit, predict that candidate's bias.
     """
     h = float(max(-s[0], s[-1]))
-    pilots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    best, best_risk = candidates[0], np.inf
-    for c in candidates:
-        if c.degree not in pilots:
-            powers = np.arange(min(c.degree + PILOT_EXTRA_DEGREE, len(s) - 1) + 1)
-            coef = np.linalg.lstsq((s / h)[:, None] ** powers, w, rcond=None)[0] / h**powers
-            pilots[c.degree] = (powers[c.degree + 1 :], coef[c.degree + 1 :])
-        powers, high_coef = pilots[c.degree]
-        bias = float(c.rows[which] @ (c.x[:, None] ** powers @ high_coef))
-        std = c.c1_std if which == 1 else c.c2_std
-        risk = bias * bias + std * std
-        if risk < best_risk:
-            best, best_risk = c, risk
-    return best, float(np.sqrt(best_risk))
+    powers = np.arange(min(degree + PILOT_EXTRA_DEGREE, len(s) - 1) + 1)
+    coef = np.linalg.lstsq((s / h)[:, None] ** powers, w, rcond=None)[0] / h**powers
+    return powers[degree + 1 :], coef[degree + 1 :]
+
+
+def _least_risk(candidates: list[_Candidate], which: int) -> tuple[_Candidate, float]:
+    """The candidate of least estimated mean squared error in coefficient ``which``.
+
+    ``which`` is 1 for the slope (tangent) and 2 for the curvature; the error is the
+    predicted bias (:func:`_pilot`) and the noise-driven variance. Returns the candidate and
+    its estimated root mean squared error in that coefficient.
+    """
+    def risk(c: _Candidate) -> float:
+        bias, std = (c.c1_bias, c.c1_std) if which == 1 else (c.c2_bias, c.c2_std)
+        return bias * bias + std * std
+
+    best = min(candidates, key=risk)
+    return best, float(np.sqrt(risk(best)))
