@@ -57,7 +57,6 @@ def _basis(exps: list[tuple[int, int]], x: np.ndarray, y: np.ndarray, rho: float
     return np.column_stack([pu[i] * pv[j] for i, j in exps])
 
 
-
 @dataclass(frozen=True)
 class _Tagc:
     """The TAGC term (3.7) on a fixed grid, with its gradient in the scaled coefficients.
@@ -255,14 +254,14 @@ def fit_patch(
     tagc_weight : float
         ``lambda`` in (3.8); 0 gives the plain least-squares fit (3.4). As in the thesis,
         ``f`` is in mm^2 and ``g`` is dimensionless, so ``lambda`` belongs to millimetre
-        data (the thesis's 0.3 included): data in other units need ``lambda`` times the
-        squared unit in mm.
+        data (the thesis's 0.3 included): data in another unit need ``lambda`` times
+        ``(1 mm / unit)^2``, e.g. ``0.3e-6`` for metres.
     method : {"fast", "thesis", "powell"}
         Minimiser of (3.8): ``"fast"`` is L-BFGS with analytic gradients, started from
-        whichever of the plain fit and the thesis's initial fit has the lower objective; ``"thesis"`` is the thesis's
-        steepest descent with sign fixing (Section 3.2.2), initialised by least squares over
-        the data and linearly interpolated artificial points; ``"powell"`` is scipy's
-        derivative-free Powell method (a baseline).
+        whichever of the plain fit and the thesis's initial fit has the lower objective;
+        ``"thesis"`` is the thesis's steepest descent with sign fixing (Section 3.2.2),
+        initialised by least squares over the data and linearly interpolated artificial
+        points; ``"powell"`` is scipy's derivative-free Powell method (a baseline).
     grid_spacing : float, optional
         TAGC grid spacing ``h``, mm. By default chosen to put about ``grid_points`` points in
         the domain.
