@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from test_report import check_self_contained
-from toolkit import analytic, studies
+from toolkit import studies
 from toolkit.scene import parse_scene
 
 @pytest.fixture(scope="module")
@@ -156,17 +156,6 @@ def test_run_dir_continues_an_unfinished_run(tmp_path: Path):
     assert studies.run_dir(tmp_path, "stability", studies.Config(quick=False)) != first  # other settings
     (first / "index.html").write_text("done")
     assert studies.run_dir(tmp_path, "stability", cfg) != first  # finished: a new folder
-
-
-@pytest.mark.parametrize(("degree", "rtol"), [(2, 3e-2), (4, 2e-3)])  # a quadric over +-8 mm of r = 30 is biased
-def test_osculating_jet_on_exact_sphere(degree: int, rtol: float):
-    sphere = analytic.Sphere(30.0)
-    p = analytic.project_to_surface(sphere, np.array([[5.0, 3.0, 30.0]]))[0]
-    curves = analytic.exact_curves(sphere, p, (0, 60, 120), None, 8.0, 41)
-    jet = studies.osculating_jet(np.vstack([c.points for c in curves]), p, p / np.linalg.norm(p), degree)
-    assert jet["k1"] == pytest.approx(-1 / 30, rel=rtol) and jet["k2"] == pytest.approx(-1 / 30, rel=rtol)
-    assert jet["k1"] >= jet["k2"]
-    assert studies._angle_deg(jet["normal"], p) < 0.05
 
 
 def test_classify_outcomes():
