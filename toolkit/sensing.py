@@ -386,12 +386,7 @@ class RaycastSensor:
         rays = np.empty((n, 6), np.float32)
         rays[:, :3] = origins
         rays[:, 3:] = direction
-        out = sc.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
-        ids = out["primitive_ids"].numpy()
-        hit = ids != _INVALID_ID
-        all_hit = bool(hit.all())
-        idx = ids if all_hit else np.where(hit, ids, 0)
-        planes = np.take(sc.face_planes, idx, axis=0)  # one gather per ray
+        hit, all_hit, planes = self._hit_planes(sc, rays)
         normals = planes[:, :3]
         denom = normals @ direction
         ok = hit & (np.abs(denom) > GRAZING_COS)  # either side: the winding may be inward
@@ -424,13 +419,7 @@ class RaycastSensor:
         m[:k, :3] = dirs
         m[k, :3] = shift
         m[k, 3:] = a
-        rays = c32 @ m
-        out = sc.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
-        ids = out["primitive_ids"].numpy()
-        hit = ids != _INVALID_ID
-        all_hit = bool(hit.all())
-        idx = ids if all_hit else np.where(hit, ids, 0)
-        planes = np.take(sc.face_planes, idx, axis=0)  # one gather per ray
+        hit, all_hit, planes = self._hit_planes(sc, c32 @ m)
         normals = planes[:, :3]
         denom = normals @ a
         ok = hit & (np.abs(denom) > GRAZING_COS)
@@ -441,6 +430,16 @@ class RaycastSensor:
                 t -= coeffs[:, j] * (normals @ dirs[j])
         t /= denom if (all_hit and ok.all()) else np.where(ok, denom, -1.0)
         return ok, t, normals
+
+    def _hit_planes(self, sc: _Scene, rays: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray]:
+        """One batched ``cast_rays`` of ``rays (n, 6)`` float32: ``hit (n,)``, whether all
+        hit, and the plane ``(n, 4)`` of each ray's triangle (triangle 0's where it missed)."""
+        out = sc.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
+        ids = out["primitive_ids"].numpy()
+        hit = ids != _INVALID_ID
+        all_hit = bool(hit.all())
+        idx = ids if all_hit else np.where(hit, ids, 0)
+        return hit, all_hit, np.take(sc.face_planes, idx, axis=0)  # one gather per ray
 
     def _cast(self, sc: _Scene, origins: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Like :meth:`_cast_params`, returning hit points ``(n, 3)`` (relative) instead of ``t``."""
