@@ -5,7 +5,7 @@ Usage: python experiments/reproduce.py [--quick] [--meshes DIR] [--jobs N] [--ou
 
 import sys
 
-from toolkit.studies import main
+from toolkit.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["reproduce", *sys.argv[1:]]))

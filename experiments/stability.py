@@ -5,7 +5,7 @@ Usage: python experiments/stability.py [--quick] [--meshes DIR] [--jobs N] [--ou
 
 import sys
 
-from toolkit.studies import main
+from toolkit.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["stability", *sys.argv[1:]]))

@@ -5,7 +5,7 @@ Usage: python experiments/table32.py [--quick] [--meshes DIR] [--jobs N] [--out 
 
 import sys
 
-from toolkit.studies import main
+from toolkit.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["reproduce", "--studies", "table32", *sys.argv[1:]]))

@@ -5,7 +5,7 @@ Usage: python experiments/table33.py [--quick] [--meshes DIR] [--jobs N] [--out 
 
 import sys
 
-from toolkit.studies import main
+from toolkit.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["reproduce", "--studies", "table33", *sys.argv[1:]]))

@@ -5,7 +5,7 @@ Usage: python experiments/tradeoff.py [--quick] [--meshes DIR] [--jobs N] [--out
 
 import sys
 
-from toolkit.studies import main
+from toolkit.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["tradeoff", *sys.argv[1:]]))

@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from toolkit.rig.cli import add_cli, main
+from toolkit.cli import main
+from toolkit.rig.cli import add_cli
 
 KEYS = {"tracked", "raycast", "curves", "max_force_error", "safety_stops", "exact", "agreement"}
 

@@ -270,7 +270,7 @@ def test_raising_scene_is_reported_and_retried_next_run(spec_file, tmp_path):
 def test_killed_sweep_restarts_where_it_stopped(spec_file, tmp_path):
     """A real SIGKILL of the command, then the same command again."""
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "toolkit.sweep", str(spec_file), "--jobs", "0", "--out", str(out), "--quiet", "--no-report"]
+    cmd = [sys.executable, "-m", "toolkit.cli", "sweep", str(spec_file), "--jobs", "0", "--out", str(out), "--quiet", "--no-report"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     results = out / "results"

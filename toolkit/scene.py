@@ -568,15 +568,3 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--meshes", metavar="DIR", default=None, help="folder searched first for relative mesh paths")
     p.set_defaults(func=_cmd_run)
     return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry: ``python -m toolkit.scene SCENE.toml [--json OUT] [--meshes DIR]``."""
-    parser = argparse.ArgumentParser(prog="touchpatch")
-    add_cli(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["run", *(argv if argv is not None else sys.argv[1:])])
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1377,15 +1377,3 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("stability", help="extreme cases: accurate / flagged / clear error / FAILURE (exit 1 on a FAILURE)")
     _common(p)
     p.set_defaults(func=_cmd(["stability"], "stability", strict=True))
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m toolkit.studies reproduce|tradeoff|stability [options]``."""
-    parser = argparse.ArgumentParser(prog="touchpatch")
-    add_cli(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -592,15 +592,3 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
     return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone entry: ``python -m toolkit.sweep SPEC.toml [options]``."""
-    parser = argparse.ArgumentParser(prog="touchpatch")
-    add_cli(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["sweep", *(argv if argv is not None else sys.argv[1:])])
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -87,15 +87,3 @@ def _demo(args: argparse.Namespace) -> int:
     if args.json:
         print(f"  wrote {args.json}")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m toolkit.rig.cli rig demo ...``) until cli.py wires it."""
-    parser = argparse.ArgumentParser(prog="touchpatch")
-    add_cli(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
