@@ -133,6 +133,8 @@ def test_fast_reaches_the_thesis_and_powell_objectives(seed):
     assert (fast.method, thesis.method, powell.method) == ("fast", "thesis", "powell")
     assert fast.objective <= thesis.objective * (1 + 1e-9)
     assert fast.objective <= powell.objective * (1 + 1e-6)
+    # Counted, not timed: the fast fit needs far fewer evaluations of the objective.
+    assert 0 < 50 * fast.evaluations <= powell.evaluations
 
 
 def test_artificial_points_lie_between_the_curves():
@@ -181,3 +183,44 @@ def test_patch_scales_with_units(weight):
     rel = 1e-6 if weight == 0 else 0.05
     assert m.tagc == pytest.approx(mm.tagc, rel=rel)
     assert 1000.0 * m.mean_abs_error(verify / 1000.0) == pytest.approx(mm.mean_abs_error(verify), rel=rel)
+
+
+def test_grid_rows_match_a_point_in_polygon_test():
+    from toolkit.patch import _grid, _hull, _polygon_area
+
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        domain = _hull(rng.normal(size=(int(rng.integers(3, 40)), 2)) * rng.uniform(0.1, 30, 2))
+        h = float(np.sqrt(_polygon_area(domain) / rng.integers(20, 2000)))
+        if trial % 5 == 0:
+            h = float(np.round(h, 1)) or h  # lattice rows through vertices and along edges
+        lo, hi = np.floor(domain.min(axis=0) / h), np.ceil(domain.max(axis=0) / h)
+        gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + 1) * h, np.arange(lo[1], hi[1] + 1) * h)
+        cand = np.column_stack([gx.ravel(), gy.ravel()])
+        edge = np.roll(domain, -1, axis=0) - domain
+        rel = cand[:, None, :] - domain[None, :, :]
+        cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]
+        inside = cand[np.all(cross >= -1e-12 * h * h, axis=1)]
+        if len(inside) < 3:
+            with pytest.raises(ValueError, match="fewer than 3 grid points"):
+                _grid(domain, h)
+            continue
+        np.testing.assert_allclose(_grid(domain, h), inside, rtol=0, atol=1e-9 * h)
+
+
+@pytest.mark.parametrize("degree", [3, 4, 5])
+def test_tagc_hessian_matches_finite_differences(degree):
+    curves = analytic.exact_curves(NECK, NECK_P, (10, 70, 130), None, 12.0, 19)
+    patch = fit_patch(curves, estimate_curvature(curves, NECK_P), degree=degree, tagc_weight=0.0)
+    tagc = patch._tagc
+    b = patch._scaled + np.random.default_rng(degree).normal(0, 0.05, patch._scaled.shape)
+    signs = tagc.signs(b)
+    eps = 1e-6
+    numeric = np.array([(tagc.value_grad(b + eps * e, signs)[1] - tagc.value_grad(b - eps * e, signs)[1])
+                        / (2 * eps) for e in np.eye(len(b))])
+    hessian = tagc.hessian(b)
+    np.testing.assert_allclose(hessian, hessian.T, rtol=0, atol=1e-14 * np.abs(hessian).max())
+    np.testing.assert_allclose(hessian, numeric, rtol=0, atol=1e-7 * np.abs(hessian).max())
+    # From every third grid point: an estimate of it, as the fast fit's first curvature.
+    thinned = tagc.hessian(b, every=3)
+    assert np.linalg.norm(thinned - hessian) <= 0.1 * np.linalg.norm(hessian)

@@ -16,7 +16,8 @@ micrometre to metre patches.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Literal, Sequence
 
 import numpy as np
@@ -50,46 +51,95 @@ DERIVATIVES = ((1, 0), (0, 1), (2, 0), (0, 2), (1, 1))
 def _basis(exps: list[tuple[int, int]], x: np.ndarray, y: np.ndarray, rho: float) -> np.ndarray:
     """Scaled monomials ``(x/rho)^i (y/rho)^j`` for ``exps`` at ``m`` points: ``(m, len(exps))``."""
     degree = max(i + j for i, j in exps)
-    pu, pv = np.ones((degree + 1, len(x))), np.ones((degree + 1, len(x)))
-    for k in range(1, degree + 1):
-        pu[k] = pu[k - 1] * (x / rho)
-        pv[k] = pv[k - 1] * (y / rho)
-    return np.column_stack([pu[i] * pv[j] for i, j in exps])
+    i, j = np.array(exps).T
+    powers_x = np.vander(x / rho, degree + 1, increasing=True)
+    powers_y = np.vander(y / rho, degree + 1, increasing=True)
+    return powers_x[:, i] * powers_y[:, j]
+
+
+#: Pairs ``(d, e)`` of :data:`DERIVATIVES` whose second derivative of ``|K| sqrt(w)`` is not 0.
+_HESSIAN_PAIRS = ((0, 0), (1, 1), (0, 1), (0, 2), (0, 3), (0, 4), (1, 2), (1, 3), (1, 4), (2, 3), (4, 4))
+
+
+def _low_monomials(degree: int) -> list[tuple[int, int]]:
+    """Exponents of all monomials of total degree ``< degree``, ordered by total degree."""
+    return [(k - j, j) for k in range(degree) for j in range(k + 1)]
+
+
+@lru_cache(maxsize=None)
+def _derivative_lift(degree: int) -> np.ndarray:
+    """``(5, K, nb)``: coefficients of the derivatives (:data:`DERIVATIVES`) of the free
+    monomials on the monomials of degree ``< degree``, for ``rho = 1``."""
+    low, exps = _low_monomials(degree), monomials(degree)
+    index = {e: n for n, e in enumerate(low)}
+    lift = np.zeros((len(DERIVATIVES), len(low), len(exps)))
+    for d, (di, dj) in enumerate(DERIVATIVES):
+        for col, (i, j) in enumerate(exps):
+            if i >= di and j >= dj:
+                lift[d, index[(i - di, j - dj)], col] = falling_factorial(i, di) * falling_factorial(j, dj)
+    lift.flags.writeable = False
+    return lift
+
+
+@lru_cache(maxsize=None)
+def _hessian_layout(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Index arrays that assemble the TAGC Hessian from grid moments.
+
+    Returns ``first, second`` (M,): each monomial of degree ``< 2 degree - 1`` as the product
+    of monomials ``first`` and ``second`` of degree ``< degree``; and ``pair_index``
+    ``(5 K, 5 K)``: entry ``(k, l)`` of block ``(d, e)`` of the Hessian's middle factor is
+    element ``pair * M + m`` of the moments, ``pair`` the position of ``(d, e)`` in
+    :data:`_HESSIAN_PAIRS` (one past the end for pairs with zero weight) and ``m`` the
+    monomial ``low[k] * low[l]``.
+    """
+    low, wide = _low_monomials(degree), _low_monomials(2 * degree - 1)
+    at_low, at_wide = {e: n for n, e in enumerate(low)}, {e: n for n, e in enumerate(wide)}
+    top = degree - 1
+    first = [(top, 0) if i >= top else (i, min(j, top - i)) for i, j in wide]
+    second = [(i - f[0], j - f[1]) for (i, j), f in zip(wide, first)]
+    pair = np.full((len(DERIVATIVES),) * 2, len(_HESSIAN_PAIRS))
+    for n, (d, e) in enumerate(_HESSIAN_PAIRS):
+        pair[d, e] = pair[e, d] = n
+    product = np.array([[at_wide[(i + k, j + l)] for k, l in low] for i, j in low])
+    pair_index = pair[:, None, :, None] * len(wide) + product[None, :, None, :]
+    side = len(DERIVATIVES) * len(low)
+    layout = (np.array([at_low[f] for f in first]), np.array([at_low[s] for s in second]),
+              pair_index.reshape(side, side))
+    for array in layout:
+        array.flags.writeable = False
+    return layout
 
 
 @dataclass(frozen=True)
 class _Tagc:
-    """The TAGC term (3.7) on a fixed grid, with its gradient in the scaled coefficients.
+    """The TAGC term (3.7) on a fixed grid, with its gradient and Hessian in the scaled coefficients.
 
     The five derivatives ``z_x, z_y, z_xx, z_yy, z_xy`` (:data:`DERIVATIVES`) of a degree-d
     patch are polynomials of degree ``< d``; their coefficients on the scaled monomials of
     degree ``< d`` are linear in ``b`` (``coef = fixed + lift @ b``), and one product with
-    the grid's monomial table ``table`` evaluates all five at every grid point.
+    the grid's monomial table ``table`` evaluates all five at every grid point. The Hessian
+    needs grid sums of products of two such monomials: the grid moments of the monomials of
+    degree ``< 2 d - 1``, one product for all of them.
     """
 
     table: np.ndarray  # (K, m): scaled monomials of degree < d at the grid points
     lift: np.ndarray  # (5 K, nb)
     fixed: np.ndarray  # (5, K): the k1, k2 part
     weight: float  # h^2
+    degree: int
 
     @classmethod
-    def on_grid(cls, exps, grid: np.ndarray, rho: float, k1: float, k2: float, weight: float) -> "_Tagc":
-        degree = max(i + j for i, j in exps)
-        low = [(k - j, j) for k in range(degree) for j in range(k + 1)]
-        index = {e: n for n, e in enumerate(low)}
+    def on_grid(cls, degree: int, grid: np.ndarray, rho: float, k1: float, k2: float, weight: float) -> "_Tagc":
+        low = _low_monomials(degree)
         table = np.ascontiguousarray(_basis(low, grid[:, 0], grid[:, 1], rho).T)
-        lift = np.zeros((len(DERIVATIVES), len(low), len(exps)))
-        for d, (di, dj) in enumerate(DERIVATIVES):
-            for col, (i, j) in enumerate(exps):
-                if i >= di and j >= dj:
-                    c = falling_factorial(i, di) * falling_factorial(j, dj) / rho ** (di + dj)
-                    lift[d, index[(i - di, j - dj)], col] = c
+        scale = np.array([rho ** -(di + dj) for di, dj in DERIVATIVES])
+        lift = _derivative_lift(degree) * scale[:, None, None]
         fixed = np.zeros((len(DERIVATIVES), len(low)))
-        fixed[0, index[(1, 0)]] = k1 * rho
-        fixed[1, index[(0, 1)]] = k2 * rho
-        fixed[2, index[(0, 0)]] = k1
-        fixed[3, index[(0, 0)]] = k2
-        return cls(table, lift.reshape(-1, len(exps)), fixed, weight)
+        fixed[0, low.index((1, 0))] = k1 * rho
+        fixed[1, low.index((0, 1))] = k2 * rho
+        fixed[2, 0] = k1
+        fixed[3, 0] = k2
+        return cls(table, lift.reshape(-1, lift.shape[2]), fixed, weight, degree)
 
     def parts(self, b: np.ndarray):
         coef = self.fixed + (self.lift @ b).reshape(self.fixed.shape)
@@ -108,12 +158,40 @@ class _Tagc:
         zx, zy, zxx, zyy, zxy, num, w = self.parts(b)
         coef_num = (np.sign(num) if signs is None else signs) / (w * np.sqrt(w))
         term = coef_num * num  # |K| sqrt(1 + |grad z|^2) per grid point
-        coef_w = -3.0 * term / w
-        chain = np.stack(
-            [coef_w * zx, coef_w * zy, coef_num * zyy, coef_num * zxx, -2.0 * coef_num * zxy]
-        )
+        coef_w = term / w
+        coef_w *= -3.0
+        chain = np.empty((len(DERIVATIVES), len(num)))
+        for row, (u, v) in enumerate(((coef_w, zx), (coef_w, zy), (coef_num, zyy), (coef_num, zxx))):
+            np.multiply(u, v, out=chain[row])
+        np.multiply(coef_num, zxy, out=chain[4])
+        chain[4] *= -2.0
         grad = (chain @ self.table.T).ravel() @ self.lift
         return self.weight * float(term.sum()), self.weight * grad
+
+    def hessian(self, b: np.ndarray, every: int = 1) -> np.ndarray:
+        """Hessian ``(nb, nb)`` of ``g_bar`` with the signs of ``K`` at ``b`` (that of ``g``
+        wherever no grid ``K`` changes sign); with ``every = k``, estimated from every k-th
+        grid point (k times the weight)."""
+        if every > 1:
+            sub = np.ascontiguousarray(self.table[:, ::every])
+            return replace(self, table=sub, weight=self.weight * every).hessian(b)
+        zx, zy, zxx, zyy, zxy, num, w = self.parts(b)
+        q = 1.0 / w
+        a = np.where(num >= 0.0, 1.0, -1.0) * q * np.sqrt(q)  # delta / w^(3/2)
+        aq, anq = a * q, a * num * q
+        weights = np.stack([  # second derivatives of delta K w^(3/2), in _HESSIAN_PAIRS order
+            -3.0 * anq * (1.0 - 5.0 * q * zx * zx),
+            -3.0 * anq * (1.0 - 5.0 * q * zy * zy),
+            15.0 * anq * q * zx * zy,
+            -3.0 * aq * zx * zyy, -3.0 * aq * zx * zxx, 6.0 * aq * zx * zxy,
+            -3.0 * aq * zy * zyy, -3.0 * aq * zy * zxx, 6.0 * aq * zy * zxy,
+            a, -2.0 * a,
+        ])
+        first, second, pair_index = _hessian_layout(self.degree)
+        square = self.table[first] * self.table[second]
+        moments = np.vstack([weights @ square.T, np.zeros(len(square))])
+        middle = moments.ravel()[pair_index]
+        return self.weight * (self.lift.T @ middle @ self.lift)
 
     def signs(self, b: np.ndarray) -> np.ndarray:
         *_, num, _ = self.parts(b)
@@ -150,6 +228,8 @@ class MongePatch:
         Final value of ``f(a) + lambda n g(a)``, mm^2.
     iterations : int
         Iterations of the minimiser (0 for the plain fit).
+    evaluations : int
+        Evaluations of the objective (with or without its gradient) by the minimiser.
     converged : bool
         Whether the minimiser met its tolerance.
     condition : float
@@ -174,6 +254,7 @@ class MongePatch:
     method: str
     objective: float
     iterations: int
+    evaluations: int
     converged: bool
     condition: float
     rank: int
@@ -204,7 +285,7 @@ class MongePatch:
         """Gaussian curvature ``K(x, y)`` of the patch, 1/mm^2 (same shapes as ``x``, ``y``)."""
         x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
         xy = np.column_stack([x.ravel(), y.ravel()])
-        t = _Tagc.on_grid(self.exponents, xy, self._rho, self.k1, self.k2, 1.0)
+        t = _Tagc.on_grid(self.degree, xy, self._rho, self.k1, self.k2, 1.0)
         *_, num, w = t.parts(self._scaled)
         return (num / w**2).reshape(x.shape)
 
@@ -239,7 +320,7 @@ def fit_patch(
     grid_spacing: float | None = None,
     grid_points: int = DEFAULT_GRID_POINTS,
     max_iter: int = 2000,
-    tol: float = 1e-8,
+    tol: float = 1e-7,
 ) -> MongePatch:
     """Fit the Monge patch (3.1) to the data curves in the estimate's Darboux frame.
 
@@ -257,11 +338,13 @@ def fit_patch(
         data (the thesis's 0.3 included): data in another unit need ``lambda`` times
         ``(1 mm / unit)^2``, e.g. ``0.3e-6`` for metres.
     method : {"fast", "thesis", "powell"}
-        Minimiser of (3.8): ``"fast"`` is L-BFGS with analytic gradients, started from
-        whichever of the plain fit and the thesis's initial fit has the lower objective;
+        Minimiser of (3.8): ``"fast"`` is BFGS with analytic gradients, started from
+        whichever of the plain fit and the thesis's initial fit has the lower objective,
+        with the exact Hessian there as its first curvature estimate;
         ``"thesis"`` is the thesis's steepest descent with sign fixing (Section 3.2.2),
         initialised by least squares over the data and linearly interpolated artificial
-        points; ``"powell"`` is scipy's derivative-free Powell method (a baseline).
+        points; ``"powell"`` is scipy's derivative-free Powell method (a baseline, from
+        the same start as ``"fast"``).
     grid_spacing : float, optional
         TAGC grid spacing ``h``, mm. By default chosen to put about ``grid_points`` points in
         the domain.
@@ -270,7 +353,9 @@ def fit_patch(
     max_iter : int
         Iteration limit of the minimiser.
     tol : float
-        Relative tolerance on the objective.
+        Relative tolerance on the objective. The default 1e-7 is far below the objective's
+        statistical spread (about ``sqrt(2 / n)`` of its value for ``n`` points with noise)
+        and about where Powell stalls on the kinks of ``|K|``.
 
     Returns
     -------
@@ -293,8 +378,8 @@ def fit_patch(
         raise ValueError("fit_patch needs at least one data curve")
 
     frame = estimate.frame
-    local_curves = [estimate.to_frame(c.points) for c in curves]
-    pts = np.vstack(local_curves)
+    pts = estimate.to_frame(np.vstack([c.points for c in curves]))
+    local_curves = np.split(pts, np.cumsum([len(c.points) for c in curves])[:-1])
     x, y, z = pts.T
     exps = monomials(int(degree))
     domain = _hull(pts[:, :2])
@@ -308,7 +393,7 @@ def fit_patch(
 
     h = grid_spacing or float(np.sqrt(_polygon_area(domain) / grid_points))
     grid = _grid(domain, h)
-    tagc = _Tagc.on_grid(exps, grid, rho, k1, k2, h * h)
+    tagc = _Tagc.on_grid(int(degree), grid, rho, k1, k2, h * h)
 
     n = len(pts)
     lam_n = float(tagc_weight) * n
@@ -317,36 +402,42 @@ def fit_patch(
         r = design @ b - target
         return float(r @ r) + lam_n * tagc.value(b, signs)
 
-    iterations, converged, used = 0, True, "lstsq"
+    iterations, converged, used, calls = 0, True, "lstsq", []
     b = b_ls
     if tagc_weight > 0:
         used = method
         b0 = _thesis_start(exps, local_curves, k1, k2, rho)
-        start = b0 if method != "fast" else min((b0, b_ls), key=objective)
+        candidates = (b0,) if method == "thesis" else (b0, b_ls)
+        f0, start = min(((objective(b), b) for b in candidates), key=lambda pair: pair[0])
         # Minimise in dimensionless terms, so tolerances mean the same in mm and in m:
-        # coefficients in units of the patch radius, objective relative to its start.
-        f0 = max(objective(start), np.finfo(float).tiny)
+        # coefficients beta = b / rho, objective relative to its value at the start.
+        f0 = max(f0, np.finfo(float).tiny)
+        design_beta, target_beta = design * (rho / np.sqrt(f0)), target / np.sqrt(f0)
+        tagc_beta, mu = replace(tagc, lift=tagc.lift * rho), lam_n / f0
 
         def obj(beta: np.ndarray, signs: np.ndarray | None = None) -> float:
-            return objective(beta * rho, signs) / f0
+            calls.append(None)
+            r = design_beta @ beta - target_beta
+            return float(r @ r) + mu * tagc_beta.value(beta, signs)
 
         def obj_grad(beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
-            b = beta * rho
-            r = design @ b - target
-            g_val, g_grad = tagc.value_grad(b, signs)
-            grad = 2.0 * design.T @ r + lam_n * g_grad
-            return (float(r @ r) + lam_n * g_val) / f0, grad * (rho / f0)
+            calls.append(None)
+            r = design_beta @ beta - target_beta
+            g_val, g_grad = tagc_beta.value_grad(beta, signs)
+            return float(r @ r) + mu * g_val, 2.0 * (r @ design_beta) + mu * g_grad
 
         if method == "thesis":
             beta, iterations, converged = _steepest_descent(
-                obj, obj_grad, lambda beta: tagc.signs(beta * rho), start / rho, max_iter, tol
+                obj, obj_grad, tagc_beta.signs, start / rho, max_iter, tol
             )
         elif method == "powell":
             res = optimize.minimize(obj, start / rho, method="Powell",
                                     options={"maxiter": max_iter * 50, "xtol": 1e-10, "ftol": tol})
             beta, iterations, converged = res.x, int(res.nit), bool(res.success)
         else:
-            beta, iterations, converged = _lbfgs(obj_grad, start / rho, max_iter, tol)
+            # The start's curvature (the TAGC part from every third grid point) starts BFGS.
+            hessian = 2.0 * design_beta.T @ design_beta + mu * tagc_beta.hessian(start / rho, every=3)
+            beta, iterations, converged = _bfgs(obj_grad, start / rho, hessian, max_iter, tol)
         b = beta * rho
 
     return MongePatch(
@@ -363,6 +454,7 @@ def fit_patch(
         method=used,
         objective=objective(b),
         iterations=int(iterations),
+        evaluations=len(calls),
         converged=bool(converged),
         condition=condition,
         rank=int(rank),
@@ -389,18 +481,28 @@ def _polygon_area(poly: np.ndarray) -> float:
 
 
 def _grid(domain: np.ndarray, h: float) -> np.ndarray:
-    """Points of the square lattice of spacing ``h`` (through the origin) inside ``domain``."""
-    lo = np.floor(domain.min(axis=0) / h)
-    hi = np.ceil(domain.max(axis=0) / h)
-    gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + 1) * h, np.arange(lo[1], hi[1] + 1) * h)
-    cand = np.column_stack([gx.ravel(), gy.ravel()])
-    edge = np.roll(domain, -1, axis=0) - domain  # counter-clockwise hull edges
-    rel = cand[:, None, :] - domain[None, :, :]
-    cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]
-    inside = np.all(cross >= -1e-12 * h * h, axis=1)
-    if inside.sum() < 3:
+    """Points of the square lattice of spacing ``h`` (through the origin) inside ``domain``.
+
+    Row by row: each lattice row ``y`` meets the convex counter-clockwise polygon in one
+    interval, bounded by the edges that rise (right end) and fall (left end).
+    """
+    lo, hi = np.floor(domain.min(axis=0) / h), np.ceil(domain.max(axis=0) / h)
+    ys = np.arange(lo[1], hi[1] + 1) * h
+    ex, ey = (np.roll(domain, -1, axis=0) - domain).T
+    # Inside the edge from p: ex (y - py) - ey (x - px) >= -eps, i.e. ey x <= c.
+    c = ex * (ys[:, None] - domain[:, 1]) + ey * domain[:, 0] + 1e-12 * h * h
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = c / ey
+    right = np.where(ey > 0, bound, np.inf).min(axis=1)
+    left = np.where(ey < 0, bound, -np.inf).max(axis=1)
+    level = np.all((ey != 0) | (c >= 0), axis=1)  # rows on the inner side of horizontal edges
+    first = np.maximum(np.ceil(left / h), lo[0])
+    counts = np.where(level, np.maximum(np.minimum(np.floor(right / h), hi[0]) - first + 1, 0), 0)
+    counts = counts.astype(int)
+    if counts.sum() < 3:
         raise ValueError(f"grid spacing {h:.3g} mm leaves fewer than 3 grid points in the patch domain")
-    return cand[inside]
+    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    return np.column_stack([(np.repeat(first, counts) + offsets) * h, np.repeat(ys, counts)])
 
 
 def artificial_points(local_curves: Sequence[np.ndarray]) -> np.ndarray:
@@ -411,26 +513,33 @@ def artificial_points(local_curves: Sequence[np.ndarray]) -> np.ndarray:
     between each neighbouring pair points matched by distance from the origin are blended
     at :data:`ARTIFICIAL_FRACTIONS`. Returns ``(k, 3)`` Darboux-frame points, mm.
     """
-    branches = []
+    branches = []  # (direction angle, points, distances from the first point)
     for c in local_curves:
-        i0 = int(np.argmin(np.linalg.norm(c[:, :2], axis=1)))
+        i0 = int(np.argmin(np.einsum("ij,ij->i", c[:, :2], c[:, :2])))
         for br in (c[i0:], c[i0::-1]):
             if len(br) >= 2:
-                branches.append(br)
+                d = br[:, :2] - br[0, :2]
+                branches.append((np.arctan2(d[-1, 1], d[-1, 0]), br, np.hypot(d[:, 0], d[:, 1])))
     if len(branches) < 2:
         return np.zeros((0, 3))
-    angle = [np.arctan2(*(br[-1, 1::-1] - br[0, 1::-1])) for br in branches]
-    branches = [branches[i] for i in np.argsort(angle)]
+    branches.sort(key=lambda branch: branch[0])
+    fractions = np.array(ARTIFICIAL_FRACTIONS)[:, None, None]
     out = []
-    for a, b in zip(branches, branches[1:] + branches[:1]):
-        ra, rb = np.linalg.norm(a[:, :2] - a[0, :2], axis=1), np.linalg.norm(b[:, :2] - b[0, :2], axis=1)
-        if not (np.all(np.diff(ra) > 0) and np.all(np.diff(rb) > 0)):
+    for (_, a, ra), (_, b, rb) in zip(branches, branches[1:] + branches[:1]):
+        if not (np.all(ra[1:] > ra[:-1]) and np.all(rb[1:] > rb[:-1])):
             continue
-        r = np.linspace(0.0, min(ra[-1], rb[-1]), max(len(a), len(b)))[1:]
-        pa = np.column_stack([np.interp(r, ra, a[:, k]) for k in range(3)])
-        pb = np.column_stack([np.interp(r, rb, b[:, k]) for k in range(3)])
-        out.extend((1 - t) * pa + t * pb for t in ARTIFICIAL_FRACTIONS)
+        n = max(len(a), len(b))
+        r = min(ra[-1], rb[-1]) * np.arange(1, n) / (n - 1)
+        pa, pb = _interp_rows(r, ra, a), _interp_rows(r, rb, b)
+        out.append((pa + fractions * (pb - pa)).reshape(-1, 3))
     return np.vstack(out) if out else np.zeros((0, 3))
+
+
+def _interp_rows(r: np.ndarray, at: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Rows ``(n, k)`` given at increasing ``at`` (n,), linearly interpolated at ``r`` in range."""
+    i = np.minimum(np.searchsorted(at, r, side="right"), len(at) - 1)
+    frac = (r - at[i - 1]) / (at[i] - at[i - 1])
+    return rows[i - 1] + frac[:, None] * (rows[i] - rows[i - 1])
 
 
 def _thesis_start(exps, local_curves, k1: float, k2: float, rho: float) -> np.ndarray:
@@ -442,16 +551,58 @@ def _thesis_start(exps, local_curves, k1: float, k2: float, rho: float) -> np.nd
     return b
 
 
-def _lbfgs(objective_grad, start: np.ndarray, max_iter: int, tol: float):
-    """L-BFGS with analytic gradients of (3.8) (exact wherever no grid ``K`` is zero)."""
-    res = optimize.minimize(
-        objective_grad, start, jac=True, method="L-BFGS-B",
-        options={"maxiter": max_iter, "ftol": tol, "gtol": 1e-12, "maxcor": 20},
-    )
-    # L-BFGS-B ends with an abnormal line search at kinks of |K| it cannot cross downhill:
-    # that is a minimum within the tolerance too.
-    ok = bool(res.success) or "ABNORMAL" in str(res.message)
-    return res.x, int(res.nit), ok
+def _bfgs(objective_grad, start: np.ndarray, hessian: np.ndarray, max_iter: int, tol: float):
+    """BFGS with analytic gradients of (3.8), from the exact Hessian at the start.
+
+    The objective is smooth except where a grid ``K`` changes sign, and its minimum sits on
+    a few such kinks, where Newton's method stalls. BFGS averages the curvature across
+    them; started from the start's Hessian (eigenvalues made positive, at least 1% of the
+    largest) it needs about 25 evaluations on the thesis's layout, half as many as L-BFGS
+    from a scaled identity and a hundredth of Powell's. Steps
+    come from backtracking with an Armijo test; the iteration ends when the objective falls
+    by less than ``tol`` (relative) twice running, or no step along the search direction
+    decreases it (a minimum up to the kinks).
+    """
+    eigval, eigvec = np.linalg.eigh(hessian)
+    top = float(np.max(np.abs(eigval)))
+    if not (np.isfinite(top) and top > 0):
+        inverse0 = np.eye(len(start))
+    else:
+        inverse0 = (eigvec / np.maximum(np.abs(eigval), 1e-2 * top)) @ eigvec.T
+    inverse = inverse0
+    x = np.array(start, dtype=float)
+    f, g = objective_grad(x)
+    quiet = 0
+    for it in range(1, max_iter + 1):
+        step = -inverse @ g
+        slope = float(g @ step)
+        if not slope < 0.0:  # the update lost positive definiteness: restart
+            inverse = inverse0
+            step = -inverse @ g
+            slope = float(g @ step)
+            if not slope < 0.0:
+                return x, it, True
+        t = 1.0
+        while True:
+            x_new = x + t * step
+            f_new, g_new = objective_grad(x_new)
+            if f_new <= f + 1e-4 * t * slope:
+                break
+            if t < 1e-10:
+                return x, it, True
+            # minimum of the quadratic through f, the slope and f_new, kept within [0.1, 0.5] t
+            t = min(0.5 * t, max(0.1 * t, -slope * t * t / (2.0 * (f_new - f - slope * t))))
+        s, y = x_new - x, g_new - g
+        sy = float(s @ y)
+        if sy > 1e-12 * np.sqrt(float(s @ s) * float(y @ y)):
+            hy = inverse @ y
+            cross = np.outer(hy, s)
+            inverse = inverse + ((sy + float(y @ hy)) / (sy * sy)) * np.outer(s, s) - (cross + cross.T) / sy
+        quiet = quiet + 1 if f - f_new <= tol * abs(f_new) else 0
+        x, f, g = x_new, f_new, g_new
+        if quiet == 2:
+            return x, it, True
+    return x, max_iter, False
 
 
 def _steepest_descent(objective, objective_grad, signs_of, b0, max_iter: int, tol: float):
