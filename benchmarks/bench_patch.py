@@ -3,9 +3,14 @@
 The thesis's bottle-neck layout (Table 3.1): a hyperbolic point with principal curvatures
 about -0.0424 and 0.0172 1/mm, three 19-point curves over +-12 mm (57 points) with 0.05 mm
 noise, about 1,500 TAGC grid points. Side by side in one run, on one core: the default fit
-(L-BFGS with analytic gradients), scipy's derivative-free Powell on the same objective from
-the same start (tolerances tight enough to reach the same minimum), and the thesis's
-steepest descent with sign fixing. Medians over repeated runs; objectives reached.
+(BFGS with analytic gradients), scipy's derivative-free Powell on the same objective from
+the same start, and the thesis's steepest descent with sign fixing. Medians over repeated
+runs.
+
+Columns: whole-fit times and their ratio; the time the regularisation adds to the plain
+least-squares fit (the part where the methods differ: start, minimiser) and its ratio;
+objective evaluations; and each method's gap to the lowest objective found for the scene
+(including a fast fit run to tolerance 1e-12), so that equal accuracy can be checked.
 
     python benchmarks/bench_patch.py [--scenes N]
 """
@@ -43,29 +48,46 @@ def timed(fn, repeats: int):
         t0 = time.perf_counter()
         result = fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times), result
+    return 1e3 * statistics.median(times), result
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenes", type=int, default=5)
+    parser.add_argument("--scenes", type=int, default=9)
     args = parser.parse_args()
-    print(f"{'scene':>5s} {'grid':>5s} {'fast ms':>8s} {'powell ms':>10s} {'ratio':>6s} "
-          f"{'thesis ms':>10s} {'obj fast':>10s} {'obj powell':>11s} {'obj thesis':>11s}")
-    fast_ms, ratios = [], []
+    print(f"{'scene':>5s} {'grid':>5s} | {'fit ms: fast':>12s} {'powell':>7s} {'ratio':>6s} | "
+          f"{'added ms: fast':>14s} {'powell':>7s} {'ratio':>6s} | {'evals: fast':>11s} {'powell':>6s} | "
+          f"{'gap: fast':>9s} {'powell':>8s} {'thesis':>8s} | {'thesis ms':>9s}")
+    rows = []
     for seed in range(args.scenes):
         data, est = scene(seed)
+        t_plain, _ = timed(lambda: fit_patch(data, est, tagc_weight=0.0), 21)
         t_fast, fast = timed(lambda: fit_patch(data, est, tagc_weight=0.3), 21)
         t_pow, powell = timed(lambda: fit_patch(data, est, tagc_weight=0.3, method="powell"), 3)
         t_th, thesis = timed(lambda: fit_patch(data, est, tagc_weight=0.3, method="thesis"), 1)
-        fast_ms.append(1e3 * t_fast)
-        ratios.append(t_pow / t_fast)
-        print(f"{seed:5d} {len(fast.grid):5d} {1e3 * t_fast:8.2f} {1e3 * t_pow:10.1f} {t_pow / t_fast:6.1f} "
-              f"{1e3 * t_th:10.1f} {fast.objective:10.5f} {powell.objective:11.5f} {thesis.objective:11.5f}")
-    med_ms, med_ratio = statistics.median(fast_ms), statistics.median(ratios)
-    print(f"\nmedian default fit {med_ms:.2f} ms (target < {TARGET_MS:g} ms): {'MET' if med_ms < TARGET_MS else 'NOT MET'}")
-    print(f"median speed-up over Powell {med_ratio:.1f}x (target >= {TARGET_RATIO:g}x): "
-          f"{'MET' if med_ratio >= TARGET_RATIO else 'NOT MET'}")
+        tight = fit_patch(data, est, tagc_weight=0.3, tol=1e-12)
+        best = min(p.objective for p in (fast, powell, thesis, tight))
+        gap = {name: (p.objective - best) / best for name, p in
+               (("fast", fast), ("powell", powell), ("thesis", thesis))}
+        added_fast, added_pow = t_fast - t_plain, t_pow - t_plain
+        rows.append(dict(fast=t_fast, ratio=t_pow / t_fast, added=added_pow / added_fast,
+                         evals=powell.evaluations / fast.evaluations,
+                         not_worse=fast.objective <= powell.objective))
+        print(f"{seed:5d} {len(fast.grid):5d} | {t_fast:12.2f} {t_pow:7.1f} {t_pow / t_fast:6.1f} | "
+              f"{added_fast:14.2f} {added_pow:7.1f} {added_pow / added_fast:6.1f} | "
+              f"{fast.evaluations:11d} {powell.evaluations:6d} | "
+              f"{gap['fast']:9.1e} {gap['powell']:8.1e} {gap['thesis']:8.1e} | {t_th:9.0f}")
+
+    def median(key):
+        return statistics.median(r[key] for r in rows)
+
+    print(f"\nmedian default fit {median('fast'):.2f} ms (target < {TARGET_MS:g} ms): "
+          f"{'MET' if median('fast') < TARGET_MS else 'NOT MET'}")
+    print(f"median speed-up of the whole fit over Powell {median('ratio'):.1f}x "
+          f"(target >= {TARGET_RATIO:g}x): {'MET' if median('ratio') >= TARGET_RATIO else 'NOT MET'}")
+    print(f"median speed-up of the regularisation alone (fit minus plain fit) {median('added'):.1f}x; "
+          f"{median('evals'):.0f}x fewer objective evaluations")
+    print(f"fast objective <= Powell's on {sum(r['not_worse'] for r in rows)} of {len(rows)} scenes")
 
 
 if __name__ == "__main__":
