@@ -892,7 +892,7 @@ def build_tradeoff(report, results: dict[str, dict], cfg: Config) -> dict[str, A
             r.update(front_curv=None, front_patch=None, never_worth_it=None, beaten_by="(not a setting)")
     report.section("Speed against accuracy",
                    "One setting changed at a time from the baseline (41-point curves over +-12 mm, automatic "
-                   "per-curve fits, about 1500 TAGC grid points, L-BFGS 'fast' minimiser with tolerance 1e-8, 1.5 mm "
+                   "per-curve fits, about 1500 TAGC grid points, BFGS 'fast' minimiser with tolerance 1e-7, 1.5 mm "
                    "mesh, noise 0.02 mm), on the built-in bottle neck and ellipsoid. Time is the pipeline's: sensing, "
                    "estimate and regularised patch (median CPU time of the scene's process, one thread, best of two runs). Errors are against the "
                    "exact surface: the relative curvature error and the patch's mean |dz| along noise-free "
