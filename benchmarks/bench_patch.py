@@ -7,10 +7,10 @@ noise, about 1,500 TAGC grid points. Side by side in one run, on one core: the d
 the same start, and the thesis's steepest descent with sign fixing. Medians over repeated
 runs.
 
-Columns: whole-fit times and their ratio; the time the regularisation adds to the plain
-least-squares fit (the part where the methods differ: start, minimiser) and its ratio;
-objective evaluations; and each method's gap to the lowest objective found for the scene
-(including a fast fit run to tolerance 1e-12), so that equal accuracy can be checked.
+Columns: whole-fit times and their ratio; the minimisers' own times (``MongePatch.timing``,
+from the same start, after the shared set-up) and their ratio; objective evaluations; and
+each method's gap to the lowest objective found for the scene (including a fast fit run to
+tolerance 1e-12), so that equal accuracy can be checked.
 
     python benchmarks/bench_patch.py [--scenes N]
 """
@@ -43,12 +43,14 @@ def scene(seed: int):
 
 
 def timed(fn, repeats: int):
-    times, result = [], None
+    """Median whole-call and minimiser milliseconds over ``repeats`` calls, and the last result."""
+    times, minimiser, result = [], [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
         result = fn()
         times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times), result
+        minimiser.append(result.timing["minimise"])
+    return 1e3 * statistics.median(times), 1e3 * statistics.median(minimiser), result
 
 
 def main() -> None:
@@ -56,25 +58,23 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=9)
     args = parser.parse_args()
     print(f"{'scene':>5s} {'grid':>5s} | {'fit ms: fast':>12s} {'powell':>7s} {'ratio':>6s} | "
-          f"{'added ms: fast':>14s} {'powell':>7s} {'ratio':>6s} | {'evals: fast':>11s} {'powell':>6s} | "
+          f"{'minimiser ms: fast':>18s} {'powell':>7s} {'ratio':>6s} | {'evals: fast':>11s} {'powell':>6s} | "
           f"{'gap: fast':>9s} {'powell':>8s} {'thesis':>8s} | {'thesis ms':>9s}")
     rows = []
     for seed in range(args.scenes):
         data, est = scene(seed)
-        t_plain, _ = timed(lambda: fit_patch(data, est, tagc_weight=0.0), 21)
-        t_fast, fast = timed(lambda: fit_patch(data, est, tagc_weight=0.3), 21)
-        t_pow, powell = timed(lambda: fit_patch(data, est, tagc_weight=0.3, method="powell"), 3)
-        t_th, thesis = timed(lambda: fit_patch(data, est, tagc_weight=0.3, method="thesis"), 1)
+        t_fast, m_fast, fast = timed(lambda: fit_patch(data, est, tagc_weight=0.3), 21)
+        t_pow, m_pow, powell = timed(lambda: fit_patch(data, est, tagc_weight=0.3, method="powell"), 3)
+        t_th, _, thesis = timed(lambda: fit_patch(data, est, tagc_weight=0.3, method="thesis"), 1)
         tight = fit_patch(data, est, tagc_weight=0.3, tol=1e-12)
         best = min(p.objective for p in (fast, powell, thesis, tight))
         gap = {name: (p.objective - best) / best for name, p in
                (("fast", fast), ("powell", powell), ("thesis", thesis))}
-        added_fast, added_pow = t_fast - t_plain, t_pow - t_plain
-        rows.append(dict(fast=t_fast, ratio=t_pow / t_fast, added=added_pow / added_fast,
+        rows.append(dict(fast=t_fast, ratio=t_pow / t_fast, minimiser=m_pow / m_fast,
                          evals=powell.evaluations / fast.evaluations,
                          not_worse=fast.objective <= powell.objective))
         print(f"{seed:5d} {len(fast.grid):5d} | {t_fast:12.2f} {t_pow:7.1f} {t_pow / t_fast:6.1f} | "
-              f"{added_fast:14.2f} {added_pow:7.1f} {added_pow / added_fast:6.1f} | "
+              f"{m_fast:18.2f} {m_pow:7.1f} {m_pow / m_fast:6.1f} | "
               f"{fast.evaluations:11d} {powell.evaluations:6d} | "
               f"{gap['fast']:9.1e} {gap['powell']:8.1e} {gap['thesis']:8.1e} | {t_th:9.0f}")
 
@@ -85,8 +85,8 @@ def main() -> None:
           f"{'MET' if median('fast') < TARGET_MS else 'NOT MET'}")
     print(f"median speed-up of the whole fit over Powell {median('ratio'):.1f}x "
           f"(target >= {TARGET_RATIO:g}x): {'MET' if median('ratio') >= TARGET_RATIO else 'NOT MET'}")
-    print(f"median speed-up of the regularisation alone (fit minus plain fit) {median('added'):.1f}x; "
-          f"{median('evals'):.0f}x fewer objective evaluations")
+    print(f"median speed-up of the minimiser alone {median('minimiser'):.1f}x, "
+          f"with {median('evals'):.0f}x fewer objective evaluations")
     print(f"fast objective <= Powell's on {sum(r['not_worse'] for r in rows)} of {len(rows)} scenes")
 
 

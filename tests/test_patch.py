@@ -224,3 +224,13 @@ def test_tagc_hessian_matches_finite_differences(degree):
     # From every third grid point: an estimate of it, as the fast fit's first curvature.
     thinned = tagc.hessian(b, every=3)
     assert np.linalg.norm(thinned - hessian) <= 0.1 * np.linalg.norm(hessian)
+
+
+def test_fit_reports_its_stages_and_evaluations():
+    data, _ = neck_scene(4)
+    est = estimate_curvature(data, NECK_P)
+    plain, reg = fit_patch(data, est, tagc_weight=0.0), fit_patch(data, est)
+    assert set(plain.timing) == set(reg.timing) == {"setup", "start", "minimise"}
+    assert plain.timing["setup"] > 0 and plain.timing["start"] == plain.timing["minimise"] == 0
+    assert all(seconds > 0 for seconds in reg.timing.values())
+    assert plain.evaluations == 0 and reg.evaluations > reg.iterations > 0

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from time import perf_counter
 from typing import Literal, Sequence
 
 import numpy as np
@@ -153,20 +154,30 @@ class _Tagc:
         s = np.abs(num) if signs is None else signs * num
         return self.weight * float(np.sum(s / (w * np.sqrt(w))))
 
-    def value_grad(self, b: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
-        """``g`` and its gradient; with ``signs`` given, of ``g_bar`` (``|K|`` -> ``delta K``)."""
+    def evaluate(self, b: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, tuple]:
+        """``g`` (with ``signs`` given, ``g_bar``: ``|K|`` -> ``delta K``) and what its
+        gradient needs (see :meth:`gradient`)."""
         zx, zy, zxx, zyy, zxy, num, w = self.parts(b)
         coef_num = (np.sign(num) if signs is None else signs) / (w * np.sqrt(w))
         term = coef_num * num  # |K| sqrt(1 + |grad z|^2) per grid point
+        return self.weight * float(term.sum()), (zx, zy, zxx, zyy, zxy, w, coef_num, term)
+
+    def gradient(self, state: tuple) -> np.ndarray:
+        """Gradient ``(nb,)`` of the function :meth:`evaluate` returned ``state`` for."""
+        zx, zy, zxx, zyy, zxy, w, coef_num, term = state
         coef_w = term / w
         coef_w *= -3.0
-        chain = np.empty((len(DERIVATIVES), len(num)))
+        chain = np.empty((len(DERIVATIVES), len(w)))
         for row, (u, v) in enumerate(((coef_w, zx), (coef_w, zy), (coef_num, zyy), (coef_num, zxx))):
             np.multiply(u, v, out=chain[row])
         np.multiply(coef_num, zxy, out=chain[4])
         chain[4] *= -2.0
-        grad = (chain @ self.table.T).ravel() @ self.lift
-        return self.weight * float(term.sum()), self.weight * grad
+        return self.weight * ((chain @ self.table.T).ravel() @ self.lift)
+
+    def value_grad(self, b: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        """``g`` and its gradient; with ``signs`` given, of ``g_bar`` (``|K|`` -> ``delta K``)."""
+        value, state = self.evaluate(b, signs)
+        return value, self.gradient(state)
 
     def hessian(self, b: np.ndarray, every: int = 1) -> np.ndarray:
         """Hessian ``(nb, nb)`` of ``g_bar`` with the signs of ``K`` at ``b`` (that of ``g``
@@ -239,6 +250,9 @@ class MongePatch:
         coefficients undetermined; the plain fit then takes the minimum-norm solution).
     n_points : int
         Number of data points fitted.
+    timing : dict of str to float
+        Wall-clock seconds of the fit's stages: ``"setup"`` (frame, hull, plain fit, grid),
+        ``"start"`` (the regularised fit's start) and ``"minimise"`` (the minimiser).
     """
 
     k1: float
@@ -259,6 +273,7 @@ class MongePatch:
     condition: float
     rank: int
     n_points: int
+    timing: dict[str, float]
     _tagc: _Tagc = field(repr=False)
     _scaled: np.ndarray = field(repr=False)
 
@@ -377,6 +392,7 @@ def fit_patch(
     if len(curves) == 0:
         raise ValueError("fit_patch needs at least one data curve")
 
+    t_begin = perf_counter()
     frame = estimate.frame
     pts = estimate.to_frame(np.vstack([c.points for c in curves]))
     local_curves = np.split(pts, np.cumsum([len(c.points) for c in curves])[:-1])
@@ -404,6 +420,8 @@ def fit_patch(
 
     iterations, converged, used, calls = 0, True, "lstsq", []
     b = b_ls
+    t_setup = perf_counter()
+    timing = {"setup": t_setup - t_begin, "start": 0.0, "minimise": 0.0}
     if tagc_weight > 0:
         used = method
         b0 = _thesis_start(exps, local_curves, k1, k2, rho)
@@ -420,12 +438,22 @@ def fit_patch(
             r = design_beta @ beta - target_beta
             return float(r @ r) + mu * tagc_beta.value(beta, signs)
 
-        def obj_grad(beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        def obj_state(beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, tuple]:
             calls.append(None)
             r = design_beta @ beta - target_beta
-            g_val, g_grad = tagc_beta.value_grad(beta, signs)
-            return float(r @ r) + mu * g_val, 2.0 * (r @ design_beta) + mu * g_grad
+            g_val, state = tagc_beta.evaluate(beta, signs)
+            return float(r @ r) + mu * g_val, (r, state)
 
+        def obj_gradient(state: tuple) -> np.ndarray:
+            r, tagc_state = state
+            return 2.0 * (r @ design_beta) + mu * tagc_beta.gradient(tagc_state)
+
+        def obj_grad(beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+            value, state = obj_state(beta, signs)
+            return value, obj_gradient(state)
+
+        t_start = perf_counter()
+        timing["start"] = t_start - t_setup
         if method == "thesis":
             beta, iterations, converged = _steepest_descent(
                 obj, obj_grad, tagc_beta.signs, start / rho, max_iter, tol
@@ -437,8 +465,9 @@ def fit_patch(
         else:
             # The start's curvature (the TAGC part from every third grid point) starts BFGS.
             hessian = 2.0 * design_beta.T @ design_beta + mu * tagc_beta.hessian(start / rho, every=3)
-            beta, iterations, converged = _bfgs(obj_grad, start / rho, hessian, max_iter, tol)
+            beta, iterations, converged = _bfgs(obj_state, obj_gradient, start / rho, hessian, max_iter, tol)
         b = beta * rho
+        timing["minimise"] = perf_counter() - t_start
 
     return MongePatch(
         k1=k1,
@@ -459,6 +488,7 @@ def fit_patch(
         condition=condition,
         rank=int(rank),
         n_points=n,
+        timing=timing,
         _tagc=tagc,
         _scaled=b,
     )
@@ -551,17 +581,19 @@ def _thesis_start(exps, local_curves, k1: float, k2: float, rho: float) -> np.nd
     return b
 
 
-def _bfgs(objective_grad, start: np.ndarray, hessian: np.ndarray, max_iter: int, tol: float):
+def _bfgs(objective, gradient, start: np.ndarray, hessian: np.ndarray, max_iter: int, tol: float):
     """BFGS with analytic gradients of (3.8), from the exact Hessian at the start.
 
-    The objective is smooth except where a grid ``K`` changes sign, and its minimum sits on
-    a few such kinks, where Newton's method stalls. BFGS averages the curvature across
-    them; started from the start's Hessian (eigenvalues made positive, at least 1% of the
-    largest) it needs about 25 evaluations on the thesis's layout, half as many as L-BFGS
-    from a scaled identity and a hundredth of Powell's. Steps
-    come from backtracking with an Armijo test; the iteration ends when the objective falls
-    by less than ``tol`` (relative) twice running, or no step along the search direction
-    decreases it (a minimum up to the kinks).
+    ``objective(x)`` returns the value and a state from which ``gradient(state)`` finishes
+    the gradient, so that rejected line-search trials cost a value only. The objective is
+    smooth except where a grid ``K`` changes sign, and its minimum sits on a few such kinks,
+    where Newton's method stalls. BFGS averages the curvature across them; started from
+    the start's Hessian (eigenvalues made positive, at least 1% of the largest) it needs
+    about 25 evaluations on the thesis's layout, half as many as L-BFGS from a scaled
+    identity and a hundredth of Powell's. Steps come from backtracking with an Armijo
+    test; the iteration ends when the objective falls by less than ``tol`` (relative)
+    twice running, or no step along the search direction decreases it (a minimum up to
+    the kinks).
     """
     eigval, eigvec = np.linalg.eigh(hessian)
     top = float(np.max(np.abs(eigval)))
@@ -571,7 +603,8 @@ def _bfgs(objective_grad, start: np.ndarray, hessian: np.ndarray, max_iter: int,
         inverse0 = (eigvec / np.maximum(np.abs(eigval), 1e-2 * top)) @ eigvec.T
     inverse = inverse0
     x = np.array(start, dtype=float)
-    f, g = objective_grad(x)
+    f, state = objective(x)
+    g = gradient(state)
     quiet = 0
     for it in range(1, max_iter + 1):
         step = -inverse @ g
@@ -585,19 +618,21 @@ def _bfgs(objective_grad, start: np.ndarray, hessian: np.ndarray, max_iter: int,
         t = 1.0
         while True:
             x_new = x + t * step
-            f_new, g_new = objective_grad(x_new)
+            f_new, state = objective(x_new)
             if f_new <= f + 1e-4 * t * slope:
                 break
             if t < 1e-10:
                 return x, it, True
             # minimum of the quadratic through f, the slope and f_new, kept within [0.1, 0.5] t
             t = min(0.5 * t, max(0.1 * t, -slope * t * t / (2.0 * (f_new - f - slope * t))))
+        g_new = gradient(state)
         s, y = x_new - x, g_new - g
         sy = float(s @ y)
         if sy > 1e-12 * np.sqrt(float(s @ s) * float(y @ y)):
-            hy = inverse @ y
-            cross = np.outer(hy, s)
-            inverse = inverse + ((sy + float(y @ hy)) / (sy * sy)) * np.outer(s, s) - (cross + cross.T) / sy
+            # H + a s s^T - (H y s^T + s y^T H) / sy, as one rank-2 product
+            pair = np.column_stack([s, inverse @ y])
+            a = (sy + float(y @ pair[:, 1])) / (sy * sy)
+            inverse = inverse + pair @ np.array([[a, -1.0 / sy], [-1.0 / sy, 0.0]]) @ pair.T
         quiet = quiet + 1 if f - f_new <= tol * abs(f_new) else 0
         x, f, g = x_new, f_new, g_new
         if quiet == 2:
