@@ -1291,7 +1291,8 @@ def run_studies(
     jobs : int
         Local worker processes.
     out : path, optional
-        The report folder itself (default: a new or unfinished ``reports/<timestamp>-<name>``).
+        The report folder itself (default: a new or unfinished ``reports/<timestamp>-<name>``,
+        ``<name>-quick`` for quick runs).
     progress : bool
         Progress bar.
     fresh : bool
@@ -1305,7 +1306,7 @@ def run_studies(
     folder = meshes_dir(meshes)
     cfg = Config(quick=quick, meshes=str(folder) if folder else None)
     label = name or (names[0] if len(names) == 1 else "reproduce")
-    d = Path(out) if out else run_dir(DEFAULT_REPORTS, label, cfg, fresh)
+    d = Path(out) if out else run_dir(DEFAULT_REPORTS, label + ("-quick" if quick else ""), cfg, fresh)
     d.mkdir(parents=True, exist_ok=True)
     write_json(d / "config.json", {"config": cfg.as_dict(), "studies": list(names), "jobs": jobs})
     t0 = time.perf_counter()
