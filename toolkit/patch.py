@@ -190,7 +190,7 @@ class _Tagc:
         q = 1.0 / w
         a = np.where(num >= 0.0, 1.0, -1.0) * q * np.sqrt(q)  # delta / w^(3/2)
         aq, anq = a * q, a * num * q
-        weights = np.stack([  # second derivatives of delta K w^(3/2), in _HESSIAN_PAIRS order
+        weights = np.stack([  # second derivatives of delta K sqrt(w), in _HESSIAN_PAIRS order
             -3.0 * anq * (1.0 - 5.0 * q * zx * zx),
             -3.0 * anq * (1.0 - 5.0 * q * zy * zy),
             15.0 * anq * q * zx * zy,
