@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     steps, _, _ = _run(_DirectRobot(rig), _DirectSensor(rig), rig.mount, scene.reference, planes)
     out["with emulated physics (no I/O)"] = {"median_step_us": 1e6 * float(np.median(steps)), "steps": len(steps)}
 
-    proc = subprocess.Popen([sys.executable, "-m", "toolkit.rig.cli", "rig", "emulate", "--world", "analytic",
+    proc = subprocess.Popen([sys.executable, "-m", "toolkit.cli", "rig", "emulate", "--world", "analytic",
                              "--duration", "600"], stdout=subprocess.PIPE, text=True)
     try:
         info = json.loads(proc.stdout.readline())
