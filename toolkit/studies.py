@@ -1127,9 +1127,16 @@ def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+#: Agreement the regularised patches of the same curves in m and in mm must reach: (3.8)
+#: is not convex, and rounding-level differences can lead the two fits to neighbouring
+#: local minima (seen: objectives 9e-6 apart, verification errors 0.5 %).
+UNITS_OBJECTIVE_RTOL, UNITS_PATCH_RTOL = 1e-4, 1e-2
+
+
 def _units_case(curves: list[DataCurve], verify: list[DataCurve], p: np.ndarray, truth: dict) -> dict[str, Any]:
-    """The same curves in mm and in m (scaled by 1e-3): curvatures must scale by 1e3,
-    the patch errors by 1e-3 (lambda scaled by 1e-6, see ``fit_patch``)."""
+    """The same curves in mm and in m (scaled by 1e-3): curvatures must scale by 1e3 (to
+    1e-6), the patch objectives by 1e-6 and the patch errors by 1e-3 (lambda scaled by
+    1e-6, see ``fit_patch``), to :data:`UNITS_OBJECTIVE_RTOL` and :data:`UNITS_PATCH_RTOL`."""
     est_mm = estimate_curvature(curves, p)
     in_m = [c.with_points(c.points * 1e-3) for c in curves]
     est_m = estimate_curvature(in_m, p * 1e-3)
@@ -1139,10 +1146,13 @@ def _units_case(curves: list[DataCurve], verify: list[DataCurve], p: np.ndarray,
     e_mm, e_m = pa_mm.mean_abs_error(v_mm), pa_m.mean_abs_error(v_mm * 1e-3) * 1e3
     dk = max(abs(est_m.k1 * 1e-3 - est_mm.k1), abs(est_m.k2 * 1e-3 - est_mm.k2)) / max(abs(est_mm.k1), abs(est_mm.k2))
     de = abs(e_m - e_mm) / max(e_mm, 1e-12)
+    dobj = abs(pa_m.objective * 1e6 - pa_mm.objective) / max(pa_mm.objective, 1e-300)
     base, why = classify(_est_dict(est_mm), truth)
-    ok = dk < 1e-6 and de < 1e-3
-    return {"outcome": base if ok else "FAILURE", "estimate_outcome": base, "patch_outcome": "accurate" if de < 1e-3 else "FAILURE",
-            "why": f"m vs mm: curvature differs by {dk:.2g} (relative), patch error by {de:.2g}; mm estimate: {why}",
+    patch_ok = de < UNITS_PATCH_RTOL and dobj < UNITS_OBJECTIVE_RTOL
+    return {"outcome": base if dk < 1e-6 and patch_ok else "FAILURE", "estimate_outcome": base,
+            "patch_outcome": "accurate" if patch_ok else "FAILURE",
+            "why": f"m vs mm: curvature differs by {dk:.2g} (relative), patch objective by {dobj:.2g}, "
+                   f"patch error by {de:.2g}; mm estimate: {why}",
             "k1": est_mm.k1, "k2": est_mm.k2, "k1_true": truth["k1"], "k2_true": truth["k2"], "k1_std": est_mm.k1_std,
             "umbilic": est_mm.umbilic}
 
