@@ -598,8 +598,8 @@ def _bfgs(objective, gradient, start: np.ndarray, hessian: np.ndarray, max_iter:
     smooth except where a grid ``K`` changes sign, and its minimum sits on a few such kinks,
     where Newton's method stalls. BFGS averages the curvature across them; started from
     the start's Hessian (eigenvalues made positive, at least 1% of the largest) it needs
-    about 25 evaluations on the thesis's layout, half as many as L-BFGS from a scaled
-    identity and a hundredth of Powell's. Steps come from backtracking with an Armijo
+    about 25 evaluations on the thesis's layout at the default tolerance, a hundredth of
+    Powell's. Steps come from backtracking with an Armijo
     test; the iteration ends when the objective falls by less than ``tol`` (relative)
     twice running, or no step along the search direction decreases it (a minimum up to
     the kinks).
