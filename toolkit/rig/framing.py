@@ -193,6 +193,15 @@ class DecoderStats:
     def rejected(self) -> int:
         return self.checksum_errors + self.malformed + self.garbage_lines + self.oversized
 
+    def count(self, exc: FrameError) -> None:
+        """Count one rejected line by its :attr:`FrameError.reason`."""
+        if exc.reason == "checksum":
+            self.checksum_errors += 1
+        elif exc.reason == "no_frame":
+            self.garbage_lines += 1
+        else:
+            self.malformed += 1
+
 
 class JoystickDecoder:
     """Stateful, exception-free joystick frame decoder over a byte stream.
@@ -213,12 +222,7 @@ class JoystickDecoder:
             try:
                 frames.append(parse_joystick_line(line))
             except FrameError as exc:
-                if exc.reason == "checksum":
-                    self.stats.checksum_errors += 1
-                elif exc.reason == "no_frame":
-                    self.stats.garbage_lines += 1
-                else:
-                    self.stats.malformed += 1
+                self.stats.count(exc)
         self.stats.oversized = self._lines.oversized
         self.stats.frames += len(frames)
         return frames

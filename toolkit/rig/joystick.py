@@ -215,7 +215,7 @@ class JoystickSensor:
                 try:
                     frame = parse_joystick_line(line)
                 except FrameError as exc:
-                    self._count(exc)
+                    self.stats.count(exc)
                     last = exc
                     if exc.reason == "no_frame":
                         continue  # garbage line: the frame may still follow
@@ -233,10 +233,3 @@ class JoystickSensor:
         sat = frame.at_rail or float(np.hypot(*force)) > self.calibration.rated_force_n
         return ForceReading(force, frame.raw, frame.seq, bool(sat))
 
-    def _count(self, exc: FrameError) -> None:
-        if exc.reason == "checksum":
-            self.stats.checksum_errors += 1
-        elif exc.reason == "no_frame":
-            self.stats.garbage_lines += 1
-        else:
-            self.stats.malformed += 1
