@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import CommandRejected, LimitViolation, ProtocolError, RigTimeout
 from .framing import FrameError, format_adept_command, parse_adept_reply
-from .transport import LineReader, Transport, open_transport
+from .transport import Device, LineReader, Transport, open_transport
 
 PROTOCOL_NAME = "TOUCHPATCH-VPLUS"
 PROTOCOL_VERSION = 1
@@ -119,7 +119,7 @@ class RobotStatus:
     message: str = ""
 
 
-class AdeptCobra:
+class AdeptCobra(Device):
     """Adept Cobra client. Constructing it connects to nothing; :meth:`open` does.
 
     Parameters
@@ -147,10 +147,6 @@ class AdeptCobra:
         self.commands_sent = 0
 
     # -- connection -------------------------------------------------------------------
-    @property
-    def is_open(self) -> bool:
-        return self.transport.is_open
-
     def open(self) -> "AdeptCobra":
         """Connect, check the protocol version and read the current pose."""
         self.transport.open()
@@ -165,15 +161,6 @@ class AdeptCobra:
             self.transport.close()
             raise
         return self
-
-    def close(self) -> None:
-        self.transport.close()
-
-    def __enter__(self) -> "AdeptCobra":
-        return self.open()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # -- commands ---------------------------------------------------------------------
     def where(self) -> Pose:

@@ -34,13 +34,13 @@ from ..geometry import as_unit3, as_vector3, rotation_about
 from .errors import CommandRejected, ProtocolError, RigTimeout
 from .framing import split_bh8_responses
 from .joystick import SensorMount
-from .transport import Transport, open_transport
+from .transport import Device, Transport, open_transport
 
 FINGERS = ("1", "2", "3")
 SPREAD = "S"
 
 
-class BarrettHand:
+class BarrettHand(Device):
     """Supervisory-mode driver. Nothing is opened before :meth:`open`.
 
     Parameters
@@ -83,15 +83,6 @@ class BarrettHand:
             self.transport.close()
             raise
         return self
-
-    def close(self) -> None:
-        self.transport.close()
-
-    def __enter__(self) -> "BarrettHand":
-        return self.open()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # -- raw command ------------------------------------------------------------------
     def command(self, text: str, timeout: float | None = None) -> str:

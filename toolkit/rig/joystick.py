@@ -23,7 +23,7 @@ import numpy as np
 from .adept import Pose
 from .errors import ProtocolError, RigTimeout
 from .framing import JS_RAW_MAX, DecoderStats, FrameError, JoystickFrame, parse_joystick_line
-from .transport import LineReader, Transport, open_transport
+from .transport import Device, LineReader, Transport, open_transport
 
 REQUEST = b"R\r\n"
 
@@ -144,7 +144,7 @@ class SensorMount:
         return self.tip_at_rest(pose) + self.compliance_mm_per_n * self.force_world(pose, force_n)
 
 
-class JoystickSensor:
+class JoystickSensor(Device):
     """Polling driver of the joystick on a serial port. Does not open the port until asked.
 
     Parameters
@@ -167,23 +167,10 @@ class JoystickSensor:
         self._reader = LineReader(self.transport, max_line=64)
         self.stats = DecoderStats()
 
-    @property
-    def is_open(self) -> bool:
-        return self.transport.is_open
-
     def open(self) -> "JoystickSensor":
         self.transport.open()
         self._reader.discard()
         return self
-
-    def close(self) -> None:
-        self.transport.close()
-
-    def __enter__(self) -> "JoystickSensor":
-        return self.open()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def read_frame(self) -> JoystickFrame:
         """Request and return one valid frame, resending after bad ones.

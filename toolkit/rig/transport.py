@@ -26,6 +26,7 @@ import select
 import socket
 import time
 from abc import ABC, abstractmethod
+from typing import Self
 from urllib.parse import parse_qsl, urlsplit
 
 import serial
@@ -94,6 +95,29 @@ class Transport(ABC):
         state = "open" if self.is_open else "closed"
         return f"<{type(self).__name__} {self.url} {state}>"
 
+
+
+class Device:
+    """A device driven over :attr:`transport`: the subclass's ``open`` connects and
+    handshakes; closing closes the transport, and ``with`` does both."""
+
+    transport: Transport
+
+    @property
+    def is_open(self) -> bool:
+        return self.transport.is_open
+
+    def open(self) -> Self:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self.transport.close()
+
+    def __enter__(self) -> Self:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 class TcpTransport(Transport):
     """TCP client (``tcp://host:port``), with ``TCP_NODELAY`` for small command lines."""
