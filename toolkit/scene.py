@@ -170,13 +170,18 @@ def parse_scene(path: str | Path) -> Scene:
         (``section.key``) and the offending value.
     """
     p = Path(path)
-    if not p.is_file():
-        raise SceneError(f"scene file not found: {p}")
+    return validate_scene(read_toml(p, "scene file", SceneError), p)
+
+
+def read_toml(path: Path, what: str, error: type[ValueError]) -> dict[str, Any]:
+    """The parsed TOML file ``path``; ``error`` naming ``what`` and the file when it is
+    missing, unreadable or not valid TOML."""
+    if not path.is_file():
+        raise error(f"{what} not found: {path}")
     try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SceneError(f"{p}: not valid TOML: {exc}") from None
-    return validate_scene(raw, p)
+        raise error(f"{path}: not valid TOML: {exc}") from None
 
 
 def validate_scene(raw: dict[str, Any], path: Path | str = "<scene>") -> Scene:

@@ -30,7 +30,6 @@ import os
 import re
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -38,7 +37,7 @@ from typing import Any, Callable, Sequence
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
 from .runner import progress_bar, write_json
 from .sampling_points import CurveCheck, PointSelection, SensorCache, select_reference_points
-from .scene import MESHES_ENV, SCHEMA, SceneError, resolve_mesh_path, scene_toml, validate_scene
+from .scene import MESHES_ENV, SCHEMA, SceneError, read_toml, resolve_mesh_path, scene_toml, validate_scene
 from .sweep_engine import DaskEngine, Engine, InlineEngine, LocalEngine
 from .sweep_store import ResultStore, write_table
 from .sweep_worker import evaluate_job
@@ -145,13 +144,7 @@ def _fmt_value(v: Any) -> str:
 def parse_sweep_spec(path: str | Path) -> SweepSpec:
     """Read and validate a sweep spec file (see :func:`validate_sweep_spec`)."""
     p = Path(path)
-    if not p.is_file():
-        raise SweepSpecError(f"sweep spec not found: {p}")
-    try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SweepSpecError(f"{p}: not valid TOML: {exc}") from None
-    return validate_sweep_spec(raw, p)
+    return validate_sweep_spec(read_toml(p, "sweep spec", SweepSpecError), p)
 
 
 def validate_sweep_spec(raw: dict[str, Any], path: str | Path = "<sweep>") -> SweepSpec:
