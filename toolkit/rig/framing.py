@@ -274,15 +274,21 @@ def format_adept_command(seq: int, verb: str, *args: float) -> bytes:
     return b" ".join(parts) + b"\r\n"
 
 
+def _sequence(parts: list[str], form: str, shown: bytes | str) -> int:
+    """The sequence number leading an Adept line split into ``parts`` (at least two, as in
+    ``form``); ``shown`` is what a :class:`FrameError` quotes of the line."""
+    if len(parts) < 2:
+        raise FrameError("malformed", f"expected '{form}', got {shown!r}")
+    try:
+        return int(parts[0])
+    except ValueError:
+        raise FrameError("malformed", f"sequence {parts[0]!r} is not an integer") from None
+
+
 def parse_adept_command(line: bytes) -> AdeptCommand:
     """Controller side: parse one command line. Raises :class:`FrameError`."""
     parts = line.decode("ascii", errors="replace").split()
-    if len(parts) < 2:
-        raise FrameError("malformed", f"expected '<seq> <VERB> ...', got {line[:60]!r}")
-    try:
-        seq = int(parts[0])
-    except ValueError:
-        raise FrameError("malformed", f"sequence {parts[0]!r} is not an integer") from None
+    seq = _sequence(parts, "<seq> <VERB> ...", line[:60])
     verb = parts[1].upper()
     if verb not in ADEPT_VERBS:
         raise FrameError("verb", f"unknown verb {verb!r}")
@@ -306,12 +312,7 @@ def parse_adept_reply(line: bytes) -> AdeptReply:
     """Host side: parse one reply line. Raises :class:`FrameError`."""
     text = line.decode("ascii", errors="replace").strip()
     parts = text.split()
-    if len(parts) < 2:
-        raise FrameError("malformed", f"expected '<seq> OK|ERR ...', got {text[:60]!r}")
-    try:
-        seq = int(parts[0])
-    except ValueError:
-        raise FrameError("malformed", f"sequence {parts[0]!r} is not an integer") from None
+    seq = _sequence(parts, "<seq> OK|ERR ...", text[:60])
     kind = parts[1]
     if kind == "OK":
         return AdeptReply(seq, True, tuple(parts[2:]))
