@@ -33,6 +33,7 @@ from .estimate import DegenerateSampling, estimate_curvature
 from .geometry import as_unit3
 from .mesh import BUILTIN_PREFIX, Mesh, MeshFileError, builtin_mesh, load_mesh, parse_units
 from .patch import fit_patch
+from .runner import jsonable
 from .sensing import (
     BeamBending,
     OutOfPlaneDeviation,
@@ -472,7 +473,7 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
             return {"k1": None, "k2": None}
         return {"k1": a.k1 - b.k1, "k2": a.k2 - b.k2}
 
-    return _jsonable({
+    return jsonable({
         "scene": str(scene.path),
         "mesh": {
             "name": mesh.name,
@@ -506,21 +507,6 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
         },
         "timing_s": run.timing,
     })
-
-
-def _jsonable(obj: Any) -> Any:
-    """Plain Python types for JSON: numpy scalars and arrays converted, non-finite -> None."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, np.ndarray)):
-        return [_jsonable(v) for v in (obj.tolist() if isinstance(obj, np.ndarray) else obj)]
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
 
 
 def summary(result: dict[str, Any]) -> str:

@@ -18,7 +18,6 @@ Units: mm and 1/mm (toolkit convention: convex negative); times in wall seconds.
 
 from __future__ import annotations
 
-import math
 import os
 import socket
 import threading
@@ -33,6 +32,7 @@ from .estimate import DegenerateSampling
 from .geometry import as_unit3
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
 from .sampling_points import SensorCache
+from .runner import jsonable
 from .scene import Scene, SceneRun, resolve_mesh_path, run_pipeline, sensor_effects, validate_scene
 from .sensing import SensingError
 
@@ -228,17 +228,7 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
                    err_sigmas=max(abs(dk1) / max(est.k1_std, 1e-300), abs(dk2) / max(est.k2_std, 1e-300)))
     run.timing["total"] = time.perf_counter() - t0
     row.update({f"t_{k}_s": v for k, v in run.timing.items()})
-    return {k: _plain(v) for k, v in row.items()}
-
-
-def _plain(v: Any) -> Any:
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(v) else None
-    return v
+    return jsonable(row)
 
 
 def evaluate_job(job: dict[str, Any]) -> dict[str, Any]:
