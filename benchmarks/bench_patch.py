@@ -5,7 +5,7 @@ about -0.0424 and 0.0172 1/mm, three 19-point curves over +-12 mm (57 points) wi
 noise, about 1,500 TAGC grid points. Side by side in one run, on one core: the default fit
 (BFGS with analytic gradients), scipy's derivative-free Powell on the same objective from
 the same start, and the thesis's steepest descent with sign fixing. Medians over repeated
-runs.
+runs, the fast and Powell calls interleaved (25 and 5 per scene).
 
 Columns: whole-fit times and their ratio; the minimisers' own times (``MongePatch.timing``,
 from the same start, after the shared set-up) and their ratio; objective evaluations; and
@@ -42,15 +42,24 @@ def scene(seed: int):
     return data, estimate_curvature(data, NECK_P)
 
 
-def timed(fn, repeats: int):
-    """Median whole-call and minimiser milliseconds over ``repeats`` calls, and the last result."""
-    times, minimiser, result = [], [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - t0)
-        minimiser.append(result.timing["minimise"])
-    return 1e3 * statistics.median(times), 1e3 * statistics.median(minimiser), result
+def timed(fns, rounds: int, repeats: tuple[int, ...]):
+    """Median whole-call and minimiser milliseconds of each of ``fns``, and its last result.
+
+    The calls are interleaved, ``rounds`` times ``repeats[i]`` calls of ``fns[i]`` in turn,
+    so that a noisy spell on the machine slows all methods alike.
+    """
+    times = [[] for _ in fns]
+    minimiser = [[] for _ in fns]
+    results = [None] * len(fns)
+    for _ in range(rounds):
+        for i, (fn, repeat) in enumerate(zip(fns, repeats)):
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                results[i] = fn()
+                times[i].append(time.perf_counter() - t0)
+                minimiser[i].append(results[i].timing["minimise"])
+    return [(1e3 * statistics.median(t), 1e3 * statistics.median(m), r)
+            for t, m, r in zip(times, minimiser, results)]
 
 
 def main() -> None:
@@ -63,9 +72,12 @@ def main() -> None:
     rows = []
     for seed in range(args.scenes):
         data, est = scene(seed)
-        t_fast, m_fast, fast = timed(lambda: fit_patch(data, est, tagc_weight=0.3), 21)
-        t_pow, m_pow, powell = timed(lambda: fit_patch(data, est, tagc_weight=0.3, method="powell"), 3)
-        t_th, _, thesis = timed(lambda: fit_patch(data, est, tagc_weight=0.3, method="thesis"), 1)
+        (t_fast, m_fast, fast), (t_pow, m_pow, powell) = timed(
+            [lambda: fit_patch(data, est, tagc_weight=0.3),
+             lambda: fit_patch(data, est, tagc_weight=0.3, method="powell")], 5, (5, 1))
+        t0 = time.perf_counter()
+        thesis = fit_patch(data, est, tagc_weight=0.3, method="thesis")
+        t_th = 1e3 * (time.perf_counter() - t0)
         tight = fit_patch(data, est, tagc_weight=0.3, tol=1e-12)
         best = min(p.objective for p in (fast, powell, thesis, tight))
         gap = {name: (p.objective - best) / best for name, p in

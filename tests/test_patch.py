@@ -186,12 +186,13 @@ def test_patch_scales_with_units(weight):
 
 
 def test_grid_rows_match_a_point_in_polygon_test():
-    from toolkit.patch import _grid, _hull, _polygon_area
+    from toolkit.patch import _grid, _hull
 
     rng = np.random.default_rng(5)
     for trial in range(200):
-        domain = _hull(rng.normal(size=(int(rng.integers(3, 40)), 2)) * rng.uniform(0.1, 30, 2))
-        h = float(np.sqrt(_polygon_area(domain) / rng.integers(20, 2000)))
+        hull = _hull(rng.normal(size=(int(rng.integers(3, 40)), 2)) * rng.uniform(0.1, 30, 2))
+        domain = hull.points[hull.vertices]
+        h = float(np.sqrt(hull.volume / rng.integers(20, 2000)))
         if trial % 5 == 0:
             h = float(np.round(h, 1)) or h  # lattice rows through vertices and along edges
         lo, hi = np.floor(domain.min(axis=0) / h), np.ceil(domain.max(axis=0) / h)
@@ -199,13 +200,13 @@ def test_grid_rows_match_a_point_in_polygon_test():
         cand = np.column_stack([gx.ravel(), gy.ravel()])
         edge = np.roll(domain, -1, axis=0) - domain
         rel = cand[:, None, :] - domain[None, :, :]
-        cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]
-        inside = cand[np.all(cross >= -1e-12 * h * h, axis=1)]
+        cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]  # |edge| x distance inside
+        inside = cand[np.all(cross >= -1e-9 * h * np.hypot(*edge.T), axis=1)]
         if len(inside) < 3:
             with pytest.raises(ValueError, match="fewer than 3 grid points"):
-                _grid(domain, h)
+                _grid(hull, h)
             continue
-        np.testing.assert_allclose(_grid(domain, h), inside, rtol=0, atol=1e-9 * h)
+        np.testing.assert_allclose(_grid(hull, h), inside, rtol=0, atol=1e-9 * h)
 
 
 @pytest.mark.parametrize("degree", [3, 4, 5])

@@ -16,8 +16,9 @@ micrometre to metre patches.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from time import perf_counter
 from typing import Literal, Sequence
 
@@ -49,13 +50,22 @@ def monomials(degree: int) -> list[tuple[int, int]]:
 DERIVATIVES = ((1, 0), (0, 1), (2, 0), (0, 2), (1, 1))
 
 
-def _basis(exps: list[tuple[int, int]], x: np.ndarray, y: np.ndarray, rho: float) -> np.ndarray:
-    """Scaled monomials ``(x/rho)^i (y/rho)^j`` for ``exps`` at ``m`` points: ``(m, len(exps))``."""
-    degree = max(i + j for i, j in exps)
-    i, j = np.array(exps).T
-    powers_x = np.vander(x / rho, degree + 1, increasing=True)
-    powers_y = np.vander(y / rho, degree + 1, increasing=True)
-    return powers_x[:, i] * powers_y[:, j]
+def _powers(degree: int, x: np.ndarray, y: np.ndarray, rho: float) -> np.ndarray:
+    """Scaled monomials ``(x/rho)^i (y/rho)^j`` of total degree ``<= degree`` at ``m``
+    points, in the order of :func:`_low_monomials` ``(degree + 1)``: ``(K, m)``."""
+    out = np.empty(((degree + 1) * (degree + 2) // 2, len(x)))
+    out[0] = 1.0
+    start = 1  # of the block of total degree k, which follows the k entries of degree k - 1
+    for k in range(1, degree + 1):
+        np.multiply(out[start - k:start], x / rho, out=out[start:start + k])  # (i, j) x
+        np.multiply(out[start - 1], y / rho, out=out[start + k])  # (0, k - 1) y
+        start += k + 1
+    return out
+
+
+def _basis(degree: int, x: np.ndarray, y: np.ndarray, rho: float) -> np.ndarray:
+    """Scaled monomials of :func:`monomials` ``(degree)`` at ``m`` points: ``(m, nb)``."""
+    return _powers(degree, x, y, rho)[6:].T
 
 
 #: Pairs ``(d, e)`` of :data:`DERIVATIVES` whose second derivative of ``|K| sqrt(w)`` is not 0.
@@ -132,7 +142,7 @@ class _Tagc:
     @classmethod
     def on_grid(cls, degree: int, grid: np.ndarray, rho: float, k1: float, k2: float, weight: float) -> "_Tagc":
         low = _low_monomials(degree)
-        table = np.ascontiguousarray(_basis(low, grid[:, 0], grid[:, 1], rho).T)
+        table = _powers(degree - 1, grid[:, 0], grid[:, 1], rho)
         scale = np.array([rho ** -(di + dj) for di, dj in DERIVATIVES])
         lift = _derivative_lift(degree) * scale[:, None, None]
         fixed = np.zeros((len(DERIVATIVES), len(low)))
@@ -142,37 +152,51 @@ class _Tagc:
         fixed[3, 0] = k2
         return cls(table, lift.reshape(-1, lift.shape[2]), fixed, weight, degree)
 
-    def parts(self, b: np.ndarray):
+    def parts(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The derivatives ``(5, m)`` (:data:`DERIVATIVES`) at the grid points,
+        ``K (1 + |grad z|^2)^2`` and ``w = 1 + |grad z|^2`` (m,)."""
         coef = self.fixed + (self.lift @ b).reshape(self.fixed.shape)
-        zx, zy, zxx, zyy, zxy = coef @ self.table
-        num = zxx * zyy - zxy * zxy  # K (1 + |grad z|^2)^2
-        w = 1.0 + zx * zx + zy * zy
-        return zx, zy, zxx, zyy, zxy, num, w
+        d = coef @ self.table
+        num = d[2] * d[3]
+        num -= d[4] * d[4]
+        w = d[0] * d[0]
+        w += d[1] * d[1]
+        w += 1.0
+        return d, num, w
 
     def value(self, b: np.ndarray, signs: np.ndarray | None = None) -> float:
-        *_, num, w = self.parts(b)
+        _, num, w = self.parts(b)
         s = np.abs(num) if signs is None else signs * num
-        return self.weight * float(np.sum(s / (w * np.sqrt(w))))
+        w_root = np.sqrt(w)
+        w_root *= w
+        return self.weight * float(np.sum(s / w_root))
 
     def evaluate(self, b: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, tuple]:
         """``g`` (with ``signs`` given, ``g_bar``: ``|K|`` -> ``delta K``) and what its
         gradient needs (see :meth:`gradient`)."""
-        zx, zy, zxx, zyy, zxy, num, w = self.parts(b)
-        coef_num = (np.sign(num) if signs is None else signs) / (w * np.sqrt(w))
+        d, num, w = self.parts(b)
+        w_root = np.sqrt(w)
+        w_root *= w
+        coef_num = (np.sign(num) if signs is None else signs) / w_root
         term = coef_num * num  # |K| sqrt(1 + |grad z|^2) per grid point
-        return self.weight * float(term.sum()), (zx, zy, zxx, zyy, zxy, w, coef_num, term)
+        return self.weight * float(term.sum()), (d, w, coef_num, term)
 
     def gradient(self, state: tuple) -> np.ndarray:
-        """Gradient ``(nb,)`` of the function :meth:`evaluate` returned ``state`` for."""
-        zx, zy, zxx, zyy, zxy, w, coef_num, term = state
-        coef_w = term / w
-        coef_w *= -3.0
-        chain = np.empty((len(DERIVATIVES), len(w)))
-        for row, (u, v) in enumerate(((coef_w, zx), (coef_w, zy), (coef_num, zyy), (coef_num, zxx))):
-            np.multiply(u, v, out=chain[row])
-        np.multiply(coef_num, zxy, out=chain[4])
-        chain[4] *= -2.0
-        return self.weight * ((chain @ self.table.T).ravel() @ self.lift)
+        """Gradient ``(nb,)`` of the function :meth:`evaluate` returned ``state`` for (once:
+        it reuses the state's arrays)."""
+        d, w, coef_num, term = state
+        # Per grid point, the derivatives of |K| sqrt(w) = delta num w^(-3/2) by z_x, z_y,
+        # z_yy, z_xx, z_xy are -3 term / w (z_x, z_y) and coef_num (z_xx, z_yy, -2 z_xy);
+        # _chain_lift holds the constants and pairs each row with its derivative's lift.
+        d[:2] *= term / w
+        d[2:] *= coef_num
+        return (d @ self.table.T).ravel() @ self._chain_lift
+
+    @cached_property
+    def _chain_lift(self) -> np.ndarray:
+        blocks = self.lift.reshape(len(DERIVATIVES), len(self.table), -1)
+        factors = np.array([-3.0, -3.0, 1.0, 1.0, -2.0])[:, None, None]
+        return self.weight * (factors * blocks[[0, 1, 3, 2, 4]]).reshape(self.lift.shape)
 
     def value_grad(self, b: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
         """``g`` and its gradient; with ``signs`` given, of ``g_bar`` (``|K|`` -> ``delta K``)."""
@@ -186,7 +210,7 @@ class _Tagc:
         if every > 1:
             sub = np.ascontiguousarray(self.table[:, ::every])
             return replace(self, table=sub, weight=self.weight * every).hessian(b)
-        zx, zy, zxx, zyy, zxy, num, w = self.parts(b)
+        (zx, zy, zxx, zyy, zxy), num, w = self.parts(b)
         q = 1.0 / w
         a = np.where(num >= 0.0, 1.0, -1.0) * q * np.sqrt(q)  # delta / w^(3/2)
         aq, anq = a * q, a * num * q
@@ -205,7 +229,7 @@ class _Tagc:
         return self.weight * (self.lift.T @ middle @ self.lift)
 
     def signs(self, b: np.ndarray) -> np.ndarray:
-        *_, num, _ = self.parts(b)
+        _, num, _ = self.parts(b)
         return np.where(num >= 0.0, 1.0, -1.0)
 
 
@@ -292,7 +316,7 @@ class MongePatch:
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """``z(x, y)`` in the Darboux frame; arrays of any matching shape, mm -> mm."""
         x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
-        flat = _basis(self.exponents, x.ravel(), y.ravel(), self._rho) @ self._scaled
+        flat = _basis(self.degree, x.ravel(), y.ravel(), self._rho) @ self._scaled
         quad = 0.5 * (self.k1 * x * x + self.k2 * y * y)
         return quad + flat.reshape(x.shape)
 
@@ -301,7 +325,7 @@ class MongePatch:
         x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
         xy = np.column_stack([x.ravel(), y.ravel()])
         t = _Tagc.on_grid(self.degree, xy, self._rho, self.k1, self.k2, 1.0)
-        *_, num, w = t.parts(self._scaled)
+        _, num, w = t.parts(self._scaled)
         return (num / w**2).reshape(x.shape)
 
     @property
@@ -354,8 +378,8 @@ def fit_patch(
         ``(1 mm / unit)^2``, e.g. ``0.3e-6`` for metres.
     method : {"fast", "thesis", "powell"}
         Minimiser of (3.8): ``"fast"`` is BFGS with analytic gradients, started from
-        whichever of the plain fit and the thesis's initial fit has the lower objective,
-        with the exact Hessian there as its first curvature estimate;
+        the plain fit (3.4) with the exact Hessian there as its first curvature estimate
+        (the thesis's start, below, is no better a start for it and costs more);
         ``"thesis"`` is the thesis's steepest descent with sign fixing (Section 3.2.2),
         initialised by least squares over the data and linearly interpolated artificial
         points; ``"powell"`` is scipy's derivative-free Powell method (a baseline, from
@@ -403,21 +427,21 @@ def fit_patch(
 
     t_begin = perf_counter()
     frame = estimate.frame
-    pts = estimate.to_frame(np.vstack([c.points for c in curves]))
-    local_curves = np.split(pts, np.cumsum([len(c.points) for c in curves])[:-1])
+    pts = to_local(frame, np.vstack([c.points for c in curves]))
     x, y, z = pts.T
     exps = monomials(int(degree))
-    domain = _hull(pts[:, :2])
+    hull = _hull(pts[:, :2])
+    domain = pts[hull.vertices, :2]
     rho = float(np.max(np.abs(domain)))
     k1, k2 = estimate.k1, estimate.k2
 
-    design = _basis(exps, x, y, rho)
+    design = _basis(int(degree), x, y, rho)
     target = z - 0.5 * (k1 * x * x + k2 * y * y)
     b_ls, _, rank, sv = np.linalg.lstsq(design, target, rcond=None)
     condition = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
 
-    h = grid_spacing or float(np.sqrt(_polygon_area(domain) / grid_points))
-    grid = _grid(domain, h)
+    h = grid_spacing or float(np.sqrt(hull.volume / grid_points))  # a 2-d hull's volume is its area
+    grid = _grid(hull, h)
     tagc = _Tagc.on_grid(int(degree), grid, rho, k1, k2, h * h)
 
     n = len(pts)
@@ -428,34 +452,34 @@ def fit_patch(
         return float(r @ r) + lam_n * tagc.value(b, signs)
 
     iterations, converged, used, calls = 0, True, "lstsq", []
-    b = b_ls
+    b, final = b_ls, objective(b_ls)
     t_setup = perf_counter()
     timing = {"setup": t_setup - t_begin, "start": 0.0, "minimise": 0.0}
     if tagc_weight > 0:
         used = method
-        b0 = _thesis_start(exps, local_curves, k1, k2, rho)
-        candidates = (b0,) if method == "thesis" else (b0, b_ls)
-        f0, start = min(((objective(b), b) for b in candidates), key=lambda pair: pair[0])
+        start = _thesis_start(int(degree), pts, [len(c.points) for c in curves], k1, k2, rho) if method == "thesis" else b_ls
+        f0 = final if start is b_ls else objective(start)
         # Minimise in dimensionless terms, so tolerances mean the same in mm and in m:
         # coefficients beta = b / rho, objective relative to its value at the start.
         f0 = max(f0, np.finfo(float).tiny)
         design_beta, target_beta = design * (rho / np.sqrt(f0)), target / np.sqrt(f0)
-        tagc_beta, mu = replace(tagc, lift=tagc.lift * rho), lam_n / f0
+        double_design = 2.0 * design_beta
+        tagc_beta = replace(tagc, lift=tagc.lift * rho, weight=tagc.weight * lam_n / f0)  # lambda n g
 
         def obj(beta: np.ndarray, signs: np.ndarray | None = None) -> float:
             calls.append(None)
             r = design_beta @ beta - target_beta
-            return float(r @ r) + mu * tagc_beta.value(beta, signs)
+            return float(r @ r) + tagc_beta.value(beta, signs)
 
         def obj_state(beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, tuple]:
             calls.append(None)
             r = design_beta @ beta - target_beta
             g_val, state = tagc_beta.evaluate(beta, signs)
-            return float(r @ r) + mu * g_val, (r, state)
+            return float(r @ r) + g_val, (r, state)
 
         def obj_gradient(state: tuple) -> np.ndarray:
             r, tagc_state = state
-            return 2.0 * (r @ design_beta) + mu * tagc_beta.gradient(tagc_state)
+            return r @ double_design + tagc_beta.gradient(tagc_state)
 
         def obj_grad(beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
             value, state = obj_state(beta, signs)
@@ -464,18 +488,18 @@ def fit_patch(
         t_start = perf_counter()
         timing["start"] = t_start - t_setup
         if method == "thesis":
-            beta, iterations, converged = _steepest_descent(
+            beta, value, iterations, converged = _steepest_descent(
                 obj, obj_grad, tagc_beta.signs, start / rho, max_iter, tol
             )
         elif method == "powell":
             res = optimize.minimize(obj, start / rho, method="Powell",
                                     options={"maxiter": max_iter * 50, "xtol": 1e-10, "ftol": tol})
-            beta, iterations, converged = res.x, int(res.nit), bool(res.success)
+            beta, value, iterations, converged = res.x, float(res.fun), int(res.nit), bool(res.success)
         else:
             # The start's curvature (the TAGC part from every third grid point) starts BFGS.
-            hessian = 2.0 * design_beta.T @ design_beta + mu * tagc_beta.hessian(start / rho, every=3)
-            beta, iterations, converged = _bfgs(obj_state, obj_gradient, start / rho, hessian, max_iter, tol)
-        b = beta * rho
+            hessian = design_beta.T @ double_design + tagc_beta.hessian(start / rho, every=3)
+            beta, value, iterations, converged = _bfgs(obj_state, obj_gradient, start / rho, hessian, max_iter, tol)
+        b, final = beta * rho, value * f0
         timing["minimise"] = perf_counter() - t_start
 
     return MongePatch(
@@ -490,7 +514,7 @@ def fit_patch(
         grid_spacing=h,
         tagc_weight=float(tagc_weight),
         method=used,
-        objective=objective(b),
+        objective=final,
         iterations=int(iterations),
         evaluations=len(calls),
         converged=bool(converged),
@@ -503,45 +527,39 @@ def fit_patch(
     )
 
 
-def _hull(xy: np.ndarray) -> np.ndarray:
+def _hull(xy: np.ndarray) -> ConvexHull:
     try:
-        hull = ConvexHull(xy)
+        return ConvexHull(xy)
     except QhullError as err:
         raise ValueError(
             "the curves' projections onto the tangent plane span no area "
             "(are all curves along one line?)"
         ) from err
-    return xy[hull.vertices]
 
 
-def _polygon_area(poly: np.ndarray) -> float:
-    x, y = poly.T
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+def _grid(hull: ConvexHull, h: float) -> np.ndarray:
+    """Points ``(m, 2)`` of the square lattice of spacing ``h`` (through the origin) inside
+    the convex polygon ``hull``, points within ``1e-9 h`` of its edges included.
 
-
-def _grid(domain: np.ndarray, h: float) -> np.ndarray:
-    """Points of the square lattice of spacing ``h`` (through the origin) inside ``domain``.
-
-    Row by row: each lattice row ``y`` meets the convex counter-clockwise polygon in one
-    interval, bounded by the edges that rise (right end) and fall (left end).
+    Row by row: each lattice row ``y`` meets the polygon in one interval, bounded by the
+    edges whose outward normal points right (upper end) and left (lower end).
     """
-    lo, hi = np.floor(domain.min(axis=0) / h), np.ceil(domain.max(axis=0) / h)
-    ys = np.arange(lo[1], hi[1] + 1) * h
-    ex, ey = (np.roll(domain, -1, axis=0) - domain).T
-    # Inside the edge from p: ex (y - py) - ey (x - px) >= -eps, i.e. ey x <= c.
-    c = ex * (ys[:, None] - domain[:, 1]) + ey * domain[:, 0] + 1e-12 * h * h
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bound = c / ey
-    right = np.where(ey > 0, bound, np.inf).min(axis=1)
-    left = np.where(ey < 0, bound, -np.inf).max(axis=1)
-    level = np.all((ey != 0) | (c >= 0), axis=1)  # rows on the inner side of horizontal edges
-    first = np.maximum(np.ceil(left / h), lo[0])
-    counts = np.where(level, np.maximum(np.minimum(np.floor(right / h), hi[0]) - first + 1, 0), 0)
-    counts = counts.astype(int)
-    if counts.sum() < 3:
+    nx, ny, offset = hull.equations.T  # n . (x, y) + offset <= 0 inside, |n| = 1
+    ys = np.arange(np.floor(hull.min_bound[1] / h), np.ceil(hull.max_bound[1] / h) + 1) * h
+    # A horizontal edge (nx = 0) bounds rows from above only: x <= +-huge inside / outside.
+    right = nx >= 0.0
+    nx = np.where(nx == 0.0, 1e-290, nx)
+    bound = (1e-9 * h - offset - ys[:, None] * ny) / (h * nx)  # x / h on each edge, per row
+    first = np.ceil(np.max(bound[:, ~right], axis=1, initial=-np.inf))
+    counts = np.maximum(np.floor(np.min(bound[:, right], axis=1, initial=np.inf)) - first + 1, 0).astype(int)
+    total = int(counts.sum())
+    if total < 3:
         raise ValueError(f"grid spacing {h:.3g} mm leaves fewer than 3 grid points in the patch domain")
-    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    return np.column_stack([(np.repeat(first, counts) + offsets) * h, np.repeat(ys, counts)])
+    row = np.repeat(np.arange(len(ys)), counts)
+    grid = np.empty((total, 2))
+    grid[:, 0] = (np.arange(total) - (np.cumsum(counts) - counts - first)[row]) * h
+    grid[:, 1] = ys[row]
+    return grid
 
 
 def artificial_points(local_curves: Sequence[np.ndarray]) -> np.ndarray:
@@ -552,40 +570,62 @@ def artificial_points(local_curves: Sequence[np.ndarray]) -> np.ndarray:
     between each neighbouring pair points matched by distance from the origin are blended
     at :data:`ARTIFICIAL_FRACTIONS`. Returns ``(k, 3)`` Darboux-frame points, mm.
     """
-    branches = []  # (direction angle, points, distances from the first point)
+    branches = []
     for c in local_curves:
         i0 = int(np.argmin(np.einsum("ij,ij->i", c[:, :2], c[:, :2])))
-        for br in (c[i0:], c[i0::-1]):
-            if len(br) >= 2:
-                d = br[:, :2] - br[0, :2]
-                branches.append((np.arctan2(d[-1, 1], d[-1, 0]), br, np.hypot(d[:, 0], d[:, 1])))
+        branches += [br for br in (c[i0:], c[i0::-1]) if len(br) >= 2]
     if len(branches) < 2:
         return np.zeros((0, 3))
-    branches.sort(key=lambda branch: branch[0])
-    fractions = np.array(ARTIFICIAL_FRACTIONS)[:, None, None]
-    out = []
-    for (_, a, ra), (_, b, rb) in zip(branches, branches[1:] + branches[:1]):
-        if not (np.all(ra[1:] > ra[:-1]) and np.all(rb[1:] > rb[:-1])):
-            continue
-        n = max(len(a), len(b))
-        r = min(ra[-1], rb[-1]) * np.arange(1, n) / (n - 1)
-        pa, pb = _interp_rows(r, ra, a), _interp_rows(r, rb, b)
-        out.append((pa + fractions * (pb - pa)).reshape(-1, 3))
-    return np.vstack(out) if out else np.zeros((0, 3))
+    # Branches padded to one length: points (B, L, 3), distances from the first (B, L).
+    sizes = np.array([len(br) for br in branches])
+    longest = int(sizes.max())
+    pts = np.zeros((len(branches), longest, 3))
+    for row, br in zip(pts, branches):
+        row[:len(br)] = br
+    real = np.arange(longest) < sizes[:, None]
+    last = pts[np.arange(len(sizes)), sizes - 1, :2] - pts[:, 0, :2]
+    order = np.argsort(np.arctan2(last[:, 1], last[:, 0]), kind="stable")
+    pts, real, sizes = pts[order], real[order], sizes[order]
+    offset = pts[:, :, :2] - pts[:, :1, :2]
+    dist = np.where(real, np.sqrt(np.einsum("blk,blk->bl", offset, offset)), np.inf)
+    # Neighbouring pairs (a, b) whose distances both increase along the branch.
+    rising = np.all((dist[:, 1:] > dist[:, :-1]) | ~real[:, 1:], axis=1)
+    after = (np.arange(len(sizes)) + 1) % len(sizes)
+    a = np.flatnonzero(rising & rising[after])
+    b = after[a]
+    if len(a) == 0:
+        return np.zeros((0, 3))
+    n = np.maximum(sizes[a], sizes[b])  # blends at n - 1 distances per pair
+    steps = np.arange(1, longest)
+    reach = np.minimum(dist[a, sizes[a] - 1], dist[b, sizes[b] - 1])
+    r = reach[:, None] * steps / (n[:, None] - 1)  # (P, L - 1)
+    pa, pb = np.split(_interp_rows(np.vstack([r, r]), dist[np.r_[a, b]], pts[np.r_[a, b]]), 2)
+    fractions = np.array(ARTIFICIAL_FRACTIONS)[:, None, None, None]
+    blends = pa + fractions * (pb - pa)  # (F, P, L - 1, 3)
+    keep = steps < n[:, None]
+    return blends[:, keep].transpose(1, 0, 2).reshape(-1, 3)
 
 
 def _interp_rows(r: np.ndarray, at: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Rows ``(n, k)`` given at increasing ``at`` (n,), linearly interpolated at ``r`` in range."""
-    i = np.minimum(np.searchsorted(at, r, side="right"), len(at) - 1)
-    frac = (r - at[i - 1]) / (at[i] - at[i - 1])
-    return rows[i - 1] + frac[:, None] * (rows[i] - rows[i - 1])
+    """Rows ``rows`` (P, L, k) given at increasing ``at`` (P, L), linearly interpolated at
+    ``r`` (P, n) within range: ``(P, n, k)``."""
+    size = at.shape[1]
+    i = np.clip(np.sum(at[:, None, :] <= r[:, :, None], axis=2), 1, size - 1)
+    i += size * np.arange(len(at))[:, None]  # into the flattened rows
+    at, rows = at.ravel(), rows.reshape(-1, rows.shape[2])
+    with np.errstate(invalid="ignore"):  # padding beyond the range: dropped by the caller
+        frac = (r - at[i - 1]) / (at[i] - at[i - 1])
+    low = rows[i - 1]
+    return low + frac[:, :, None] * (rows[i] - low)
 
 
-def _thesis_start(exps, local_curves, k1: float, k2: float, rho: float) -> np.ndarray:
-    """Least squares over the data plus the artificial points: the thesis's ``a^(0)``."""
-    pts = np.vstack([*local_curves, artificial_points(local_curves)])
+def _thesis_start(degree: int, pts: np.ndarray, sizes: list[int], k1: float, k2: float, rho: float) -> np.ndarray:
+    """Least squares over the data ``pts`` (curves of ``sizes`` points, Darboux frame) plus
+    the artificial points: the thesis's ``a^(0)``."""
+    local_curves = np.split(pts, np.cumsum(sizes)[:-1])
+    pts = np.vstack([pts, artificial_points(local_curves)])
     x, y, z = pts.T
-    design = _basis(exps, x, y, rho)
+    design = _basis(degree, x, y, rho)
     b, *_ = np.linalg.lstsq(design, z - 0.5 * (k1 * x * x + k2 * y * y), rcond=None)
     return b
 
@@ -602,7 +642,7 @@ def _bfgs(objective, gradient, start: np.ndarray, hessian: np.ndarray, max_iter:
     Powell's. Steps come from backtracking with an Armijo
     test; the iteration ends when the objective falls by less than ``tol`` (relative)
     twice running, or no step along the search direction decreases it (a minimum up to
-    the kinks).
+    the kinks). Returns the minimiser, its value, the iterations and whether it converged.
     """
     eigval, eigvec = np.linalg.eigh(hessian)
     top = float(np.max(np.abs(eigval)))
@@ -616,37 +656,40 @@ def _bfgs(objective, gradient, start: np.ndarray, hessian: np.ndarray, max_iter:
     g = gradient(state)
     quiet = 0
     for it in range(1, max_iter + 1):
-        step = -inverse @ g
-        slope = float(g @ step)
+        step = inverse @ g
+        slope = -float(g @ step)
         if not slope < 0.0:  # the update lost positive definiteness: restart
             inverse = inverse0
-            step = -inverse @ g
-            slope = float(g @ step)
+            step = inverse @ g
+            slope = -float(g @ step)
             if not slope < 0.0:
-                return x, it, True
+                return x, f, it, True
+        step = -step
         t = 1.0
         while True:
-            x_new = x + t * step
+            s = t * step
+            x_new = x + s
             f_new, state = objective(x_new)
             if f_new <= f + 1e-4 * t * slope:
                 break
             if t < 1e-10:
-                return x, it, True
+                return x, f, it, True
             # minimum of the quadratic through f, the slope and f_new, kept within [0.1, 0.5] t
             t = min(0.5 * t, max(0.1 * t, -slope * t * t / (2.0 * (f_new - f - slope * t))))
         g_new = gradient(state)
-        s, y = x_new - x, g_new - g
+        y = g_new - g
         sy = float(s @ y)
-        if sy > 1e-12 * np.sqrt(float(s @ s) * float(y @ y)):
-            # H + a s s^T - (H y s^T + s y^T H) / sy, as one rank-2 product
-            pair = np.column_stack([s, inverse @ y])
-            a = (sy + float(y @ pair[:, 1])) / (sy * sy)
-            inverse = inverse + pair @ np.array([[a, -1.0 / sy], [-1.0 / sy, 0.0]]) @ pair.T
+        if sy > 1e-12 * math.sqrt(float(s @ s) * float(y @ y)):
+            # H + (sy + y.Hy) s s^T / sy^2 - (Hy s^T + s (Hy)^T) / sy = H + u s^T + s u^T
+            hy = inverse @ y
+            u = s * ((sy + float(y @ hy)) / (2.0 * sy * sy)) - hy / sy
+            su = np.outer(s, u)
+            inverse = inverse + su + su.T
         quiet = quiet + 1 if f - f_new <= tol * abs(f_new) else 0
         x, f, g = x_new, f_new, g_new
         if quiet == 2:
-            return x, it, True
-    return x, max_iter, False
+            return x, f, it, True
+    return x, f, max_iter, False
 
 
 def _steepest_descent(objective, objective_grad, signs_of, b0, max_iter: int, tol: float):
@@ -656,7 +699,8 @@ def _steepest_descent(objective, objective_grad, signs_of, b0, max_iter: int, to
     objective ``f + lambda n g_bar`` (``|K_j|`` replaced by ``delta_j K_j``) is minimised
     along its negative gradient by an exact line search, and the iteration ends when the
     signs no longer change and the objective decreases by less than ``tol`` (relative).
-    The thesis stops on the sign test alone, which can end after a single step.
+    The thesis stops on the sign test alone, which can end after a single step. Returns
+    as :func:`_bfgs` does.
     """
     b = np.array(b0, dtype=float)
     signs = signs_of(b)
@@ -665,7 +709,7 @@ def _steepest_descent(objective, objective_grad, signs_of, b0, max_iter: int, to
         _, grad = objective_grad(b, signs)
         gnorm = float(np.linalg.norm(grad))
         if gnorm == 0.0:
-            return b, it, True
+            return b, value, it, True
         direction = -grad / gnorm
 
         def along(t: float, d=direction, s=signs) -> float:
@@ -674,11 +718,11 @@ def _steepest_descent(objective, objective_grad, signs_of, b0, max_iter: int, to
         scale = max(float(np.linalg.norm(b)), 1e-3)
         res = optimize.minimize_scalar(along, bracket=(0.0, 1e-3 * scale), options={"xtol": 1e-10})
         if not res.fun < value:  # no descent along the gradient: a (local) minimum
-            return b, it, True
+            return b, value, it, True
         b_new = b + res.x * direction
         new_signs, new_value = signs_of(b_new), objective(b_new)
         settled = np.array_equal(new_signs, signs) and value - new_value <= tol * abs(value)
         b, signs, value = b_new, new_signs, new_value
         if settled:
-            return b, it, True
-    return b, max_iter, False
+            return b, value, it, True
+    return b, value, max_iter, False
