@@ -4,8 +4,11 @@ The thesis's bottle-neck layout (Table 3.1): a hyperbolic point with principal c
 about -0.0424 and 0.0172 1/mm, three 19-point curves over +-12 mm (57 points) with 0.05 mm
 noise, about 1,500 TAGC grid points. Side by side in one run, on one core: the default fit
 (BFGS with analytic gradients), scipy's derivative-free Powell on the same objective from
-the same start, and the thesis's steepest descent with sign fixing. Medians over repeated
-runs, the fast and Powell calls interleaved (25 and 5 per scene).
+the same start, and the thesis's steepest descent with sign fixing. Both BFGS and Powell
+stop at a relative decrease of 1e-7 (``tol``); Powell keeps scipy's default line-search
+tolerance (``xtol`` 1e-4), since tighter ones (1e-6 to 1e-10) cost it up to twice the
+time and reach no lower objectives. Medians over repeated runs, the fast and Powell calls
+interleaved (25 and 5 per scene).
 
 Columns: whole-fit times and their ratio; the minimisers' own times (``MongePatch.timing``,
 from the same start, after the shared set-up) and their ratio; objective evaluations; and

@@ -210,18 +210,24 @@ class _Tagc:
         if every > 1:
             sub = np.ascontiguousarray(self.table[:, ::every])
             return replace(self, table=sub, weight=self.weight * every).hessian(b)
-        (zx, zy, zxx, zyy, zxy), num, w = self.parts(b)
+        d, num, w = self.parts(b)
         q = 1.0 / w
-        a = np.where(num >= 0.0, 1.0, -1.0) * q * np.sqrt(q)  # delta / w^(3/2)
-        aq, anq = a * q, a * num * q
-        weights = np.stack([  # second derivatives of delta K sqrt(w), in _HESSIAN_PAIRS order
-            -3.0 * anq * (1.0 - 5.0 * q * zx * zx),
-            -3.0 * anq * (1.0 - 5.0 * q * zy * zy),
-            15.0 * anq * q * zx * zy,
-            -3.0 * aq * zx * zyy, -3.0 * aq * zx * zxx, 6.0 * aq * zx * zxy,
-            -3.0 * aq * zy * zyy, -3.0 * aq * zy * zxx, 6.0 * aq * zy * zxy,
-            a, -2.0 * a,
-        ])
+        a = np.copysign(q * np.sqrt(q), num)  # delta / w^(3/2)
+        aq = a * q
+        anq = aq * num
+        # Second derivatives of delta K sqrt(w) (see gradient) in _HESSIAN_PAIRS order:
+        # (z_x, z_x), (z_y, z_y): anq (15 q z^2 - 3); (z_x, z_y): 15 anq q z_x z_y;
+        # (z_x or z_y, z_yy, z_xx, z_xy): aq z (-3 z_xx, -3 z_yy, 6 z_xy); (z_xx, z_yy): a;
+        # (z_xy, z_xy): -2 a.
+        weights = np.empty((len(_HESSIAN_PAIRS), len(w)))
+        slope = d[:2] * (15.0 * anq * q)
+        np.multiply(slope, d[:2], out=weights[:2])
+        weights[:2] -= 3.0 * anq
+        np.multiply(slope[0], d[1], out=weights[2])
+        second = d[[3, 2, 4]] * np.array([-3.0, -3.0, 6.0])[:, None]
+        np.multiply((aq * d[:2])[:, None, :], second[None], out=weights[3:9].reshape(2, 3, -1))
+        weights[9] = a
+        np.multiply(a, -2.0, out=weights[10])
         first, second, pair_index = _hessian_layout(self.degree)
         square = self.table[first] * self.table[second]
         moments = np.vstack([weights @ square.T, np.zeros(len(square))])
@@ -383,7 +389,7 @@ def fit_patch(
         ``"thesis"`` is the thesis's steepest descent with sign fixing (Section 3.2.2),
         initialised by least squares over the data and linearly interpolated artificial
         points; ``"powell"`` is scipy's derivative-free Powell method (a baseline, from
-        the same start as ``"fast"``).
+        the same start as ``"fast"``, with ``ftol = tol``).
     grid_spacing : float, optional
         TAGC grid spacing ``h``, mm. By default chosen to put about ``grid_points`` points in
         the domain.
@@ -492,8 +498,10 @@ def fit_patch(
                 obj, obj_grad, tagc_beta.signs, start / rho, max_iter, tol
             )
         elif method == "powell":
+            # scipy's default line-search tolerance: tighter ones cost Powell up to twice the
+            # evaluations and reach no lower objectives (the benchmark's scenes).
             res = optimize.minimize(obj, start / rho, method="Powell",
-                                    options={"maxiter": max_iter * 50, "xtol": 1e-10, "ftol": tol})
+                                    options={"maxiter": max_iter * 50, "xtol": 1e-4, "ftol": tol})
             beta, value, iterations, converged = res.x, float(res.fun), int(res.nit), bool(res.success)
         else:
             # The start's curvature (the TAGC part from every third grid point) starts BFGS.
@@ -638,11 +646,11 @@ def _bfgs(objective, gradient, start: np.ndarray, hessian: np.ndarray, max_iter:
     smooth except where a grid ``K`` changes sign, and its minimum sits on a few such kinks,
     where Newton's method stalls. BFGS averages the curvature across them; started from
     the start's Hessian (eigenvalues made positive, at least 1% of the largest) it needs
-    about 25 evaluations on the thesis's layout at the default tolerance, a hundredth of
-    Powell's. Steps come from backtracking with an Armijo
-    test; the iteration ends when the objective falls by less than ``tol`` (relative)
-    twice running, or no step along the search direction decreases it (a minimum up to
-    the kinks). Returns the minimiser, its value, the iterations and whether it converged.
+    about 27 evaluations on the thesis's layout at the default tolerance, 1/60 of Powell's.
+    Steps come from backtracking with an Armijo test; the iteration ends when the
+    objective falls by less than ``tol`` (relative) twice running, or no step along the
+    search direction decreases it (a minimum up to the kinks). Returns the minimiser, its
+    value, the iterations and whether it converged.
     """
     eigval, eigvec = np.linalg.eigh(hessian)
     top = float(np.max(np.abs(eigval)))
