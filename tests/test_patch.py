@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy import integrate
 
 from toolkit import analytic, estimate_curvature, fit_patch
-from toolkit.patch import artificial_points, monomials
+from toolkit.patch import _third, artificial_points, monomials
 
 NECK = analytic.Torus(81.7, 23.6)  # inner equator: k = -1/23.6 = -0.0424, 1/58.1 = 0.0172
 NECK_P = np.array([58.1, 0.0, 0.0])
@@ -179,11 +181,22 @@ def test_patch_scales_with_units(weight):
     est_m = estimate_curvature(scaled, NECK_P / 1000.0)
     m = fit_patch(scaled, est_m, tagc_weight=weight * 1e-6)
     assert 1e6 * m.objective == pytest.approx(mm.objective, rel=1e-6)
-    # Exact for the linear fit; the regularised minimum is a flat valley (K near 0 on much
-    # of the grid), along which the two minimisers stop at slightly different points.
-    rel = 1e-6 if weight == 0 else 0.05
+    # The regularised fits take the same path (they agree to 1e-13 on the first 12 seeds).
+    rel = 1e-6
     assert m.tagc == pytest.approx(mm.tagc, rel=rel)
     assert 1000.0 * m.mean_abs_error(verify / 1000.0) == pytest.approx(mm.mean_abs_error(verify), rel=rel)
+
+
+def test_fit_does_not_depend_on_the_sign_of_d1():
+    # d1 is defined up to sign; the half turn (d1, d2) -> (-d1, -d2) maps the grid onto itself
+    # (seed 0: a grid whose every third point would not map onto itself).
+    data, verify = neck_scene(0)
+    est = estimate_curvature(data, NECK_P)
+    turned = replace(est, d1=-est.d1, d2=-est.d2)
+    a, b = fit_patch(data, est), fit_patch(data, turned)
+    assert a.evaluations == b.evaluations
+    assert b.objective == pytest.approx(a.objective, rel=1e-9)
+    np.testing.assert_allclose(b.residuals(verify), a.residuals(verify), rtol=0, atol=1e-9)
 
 
 def test_grid_rows_match_a_point_in_polygon_test():
@@ -223,8 +236,8 @@ def test_tagc_hessian_matches_finite_differences(degree):
     hessian = tagc.hessian(b)
     np.testing.assert_allclose(hessian, hessian.T, rtol=0, atol=1e-14 * np.abs(hessian).max())
     np.testing.assert_allclose(hessian, numeric, rtol=0, atol=1e-7 * np.abs(hessian).max())
-    # From every third grid point: an estimate of it, as the fast fit's first curvature.
-    thinned = tagc.hessian(b, every=3)
+    # From a third of the grid: an estimate of it, as the fast fit's first curvature.
+    thinned = tagc.hessian(b, _third(patch.grid, patch.grid_spacing))
     assert np.linalg.norm(thinned - hessian) <= 0.1 * np.linalg.norm(hessian)
 
 

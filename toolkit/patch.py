@@ -203,13 +203,13 @@ class _Tagc:
         value, state = self.evaluate(b, signs)
         return value, self.gradient(state)
 
-    def hessian(self, b: np.ndarray, every: int = 1) -> np.ndarray:
+    def hessian(self, b: np.ndarray, subset: np.ndarray | None = None) -> np.ndarray:
         """Hessian ``(nb, nb)`` of ``g_bar`` with the signs of ``K`` at ``b`` (that of ``g``
-        wherever no grid ``K`` changes sign); with ``every = k``, estimated from every k-th
-        grid point (k times the weight)."""
-        if every > 1:
-            sub = np.ascontiguousarray(self.table[:, ::every])
-            return replace(self, table=sub, weight=self.weight * every).hessian(b)
+        wherever no grid ``K`` changes sign); with ``subset`` (indices of grid points),
+        estimated from those points alone (the weight scaled to the whole grid)."""
+        if subset is not None:
+            scale = self.table.shape[1] / len(subset)
+            return replace(self, table=self.table[:, subset], weight=self.weight * scale).hessian(b)
         d, num, w = self.parts(b)
         q = 1.0 / w
         a = np.copysign(q * np.sqrt(q), num)  # delta / w^(3/2)
@@ -504,8 +504,8 @@ def fit_patch(
                                     options={"maxiter": max_iter * 50, "xtol": 1e-4, "ftol": tol})
             beta, value, iterations, converged = res.x, float(res.fun), int(res.nit), bool(res.success)
         else:
-            # The start's curvature (the TAGC part from every third grid point) starts BFGS.
-            hessian = design_beta.T @ double_design + tagc_beta.hessian(start / rho, every=3)
+            # The start's curvature (the TAGC part from a third of the grid) starts BFGS.
+            hessian = design_beta.T @ double_design + tagc_beta.hessian(start / rho, _third(grid, h))
             beta, value, iterations, converged = _bfgs(obj_state, obj_gradient, start / rho, hessian, max_iter, tol)
         b, final = beta * rho, value * f0
         timing["minimise"] = perf_counter() - t_start
@@ -568,6 +568,14 @@ def _grid(hull: ConvexHull, h: float) -> np.ndarray:
     grid[:, 0] = (np.arange(total) - (np.cumsum(counts) - counts - first)[row]) * h
     grid[:, 1] = ys[row]
     return grid
+
+
+def _third(grid: np.ndarray, h: float) -> np.ndarray:
+    """Indices of the grid points ``(i h, j h)`` with ``i = j`` (mod 3): a lattice of a third
+    of the points, unchanged by the half turn ``(x, y) -> (-x, -y)``, so that the fit does
+    not depend on the sign the estimate gives ``d1`` (it is only defined up to sign)."""
+    i, j = np.rint(grid / h).astype(int).T
+    return np.flatnonzero((i - j) % 3 == 0)
 
 
 def artificial_points(local_curves: Sequence[np.ndarray]) -> np.ndarray:

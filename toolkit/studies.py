@@ -1127,10 +1127,11 @@ def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-#: Agreement the regularised patches of the same curves in m and in mm must reach: (3.8)
-#: is not convex, and rounding-level differences can lead the two fits to neighbouring
-#: local minima (seen: objectives 9e-6 apart, verification errors 0.5 %).
-UNITS_OBJECTIVE_RTOL, UNITS_PATCH_RTOL = 1e-4, 1e-2
+#: Agreement the regularised patches of the same curves in m and in mm must reach. (3.8) is
+#: not convex and its minimum sits on kinks, where rounding decides signs: the two fits
+#: take the same path but stop slightly apart (seen over 80 fits: objectives 4e-7 apart,
+#: verification errors 5e-5).
+UNITS_OBJECTIVE_RTOL, UNITS_PATCH_RTOL = 1e-5, 1e-3
 
 
 def _units_case(curves: list[DataCurve], verify: list[DataCurve], p: np.ndarray, truth: dict) -> dict[str, Any]:
