@@ -463,7 +463,9 @@ def fit_patch(
     timing = {"setup": t_setup - t_begin, "start": 0.0, "minimise": 0.0}
     if tagc_weight > 0:
         used = method
-        start = _thesis_start(int(degree), pts, [len(c.points) for c in curves], k1, k2, rho) if method == "thesis" else b_ls
+        start = b_ls
+        if method == "thesis":
+            start = _thesis_start(int(degree), pts, [len(c.points) for c in curves], k1, k2, rho)
         f0 = final if start is b_ls else objective(start)
         # Minimise in dimensionless terms, so tolerances mean the same in mm and in m:
         # coefficients beta = b / rho, objective relative to its value at the start.
@@ -506,7 +508,9 @@ def fit_patch(
         else:
             # The start's curvature (the TAGC part from a third of the grid) starts BFGS.
             hessian = design_beta.T @ double_design + tagc_beta.hessian(start / rho, _third(grid, h))
-            beta, value, iterations, converged = _bfgs(obj_state, obj_gradient, start / rho, hessian, max_iter, tol)
+            beta, value, iterations, converged = _bfgs(
+                obj_state, obj_gradient, start / rho, hessian, max_iter, tol
+            )
         b, final = beta * rho, value * f0
         timing["minimise"] = perf_counter() - t_start
 
