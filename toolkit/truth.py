@@ -291,7 +291,7 @@ def libigl_curvature(
     vals, vecs = np.linalg.eigh(proj @ tensor @ proj)
     drop = int(np.argmax(np.abs(vecs.T @ n)))
     keep = [j for j in range(3) if j != drop]
-    (k2, k1), (e2, e1) = vals[keep], vecs[:, keep].T
+    (k2, k1), e1 = vals[keep], vecs[:, keep[1]]
     d1 = unit(e1 - n * (e1 @ n))
     return CurvatureTruth(
         point=closest,
