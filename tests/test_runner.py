@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from toolkit.runner import Task, jsonable, load_results, run_tasks
+from toolkit.runner import FolderBusy, Task, folder_lock, jsonable, load_results, run_tasks
 
 HERE = __name__  # this module, importable by spawned workers (pytest puts tests/ on sys.path)
 
@@ -109,3 +114,29 @@ def test_jsonable_makes_strict_json():
     json.dumps(out, allow_nan=False)
     with pytest.raises(TypeError, match="cannot store"):
         jsonable({"x": object()})
+
+
+def test_folder_lock_stops_a_second_run_and_names_the_holder(tmp_path):
+    with folder_lock(tmp_path / "run"):
+        with pytest.raises(FolderBusy, match=rf"in use by another run \(pid {os.getpid()} on .*\); try later"):
+            with folder_lock(tmp_path / "run", "; try later"):
+                pass
+    with folder_lock(tmp_path / "run"):  # released on leaving
+        pass
+
+
+def test_folder_lock_of_a_killed_run_is_released(tmp_path):
+    holder = ("import sys, time; from toolkit.runner import folder_lock\n"
+              "with folder_lock(sys.argv[1]):\n    print('held', flush=True); time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", holder, str(tmp_path)], stdout=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parents[1])
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        with pytest.raises(FolderBusy, match=f"pid {proc.pid} "):
+            with folder_lock(tmp_path):
+                pass
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    with folder_lock(tmp_path):  # nothing left to clean up
+        pass

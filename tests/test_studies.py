@@ -11,6 +11,7 @@ import pytest
 
 from test_report import check_self_contained
 from toolkit import studies
+from toolkit.runner import FolderBusy, folder_lock
 from toolkit.scene import parse_scene
 
 @pytest.fixture(scope="module")
@@ -181,3 +182,10 @@ def test_pareto_front():
     t = np.array([1.0, 2.0, 3.0, 2.5])
     e = np.array([3.0, 1.0, 0.5, 2.0])
     assert studies.pareto_front(t, e).tolist() == [True, True, True, False]
+
+
+def test_a_second_run_into_a_busy_report_folder_stops(tmp_path):
+    with folder_lock(tmp_path / "r"):
+        with pytest.raises(FolderBusy, match="--fresh"):
+            studies.run_studies(["stability"], quick=True, out=tmp_path / "r", progress=False)
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == [".lock"]

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from _sweep_helpers import ENV as FAULTS_ENV
+from toolkit.runner import FolderBusy, folder_lock
 from toolkit.scene import parse_scene, run_scene
 from toolkit.sweep import SweepSpecError, make_engine, parse_sweep_spec, plan_sweep, run_sweep, validate_sweep_spec
 from toolkit.sweep_engine import InlineEngine, LocalEngine
@@ -289,6 +290,14 @@ def test_killed_sweep_restarts_where_it_stopped(spec_file, tmp_path):
         assert (results / name).stat().st_mtime_ns == stamp
     ids = [r["scene_id"] for r in read_table(out / "results.parquet" if (out / "results.parquet").exists() else out / "results.csv")]
     assert len(ids) == len(set(ids)) == N_SCENES
+
+
+def test_a_second_sweep_into_a_busy_folder_stops_before_writing(spec_file, tmp_path):
+    out = tmp_path / "out"
+    with folder_lock(out):
+        with pytest.raises(FolderBusy, match="sweep into another folder"):
+            run_sweep(spec_file, out, engine=InlineEngine(), progress=False)
+    assert sorted(p.name for p in out.iterdir()) == [".lock"]
 
 
 # ----------------------------------------------------------------------------- outputs

@@ -9,6 +9,9 @@ runs what is left.
 
 A task that raises is recorded in ``<key>.error.json`` (type, message, traceback) and run
 again on the next start; the run itself carries on with the other tasks.
+
+A run holds its folder with :func:`folder_lock`, so a second run started on the same folder
+stops with :class:`FolderBusy` instead of computing the same tasks twice.
 """
 
 from __future__ import annotations
@@ -19,13 +22,15 @@ import math
 import multiprocessing
 import os
 import re
+import socket
 import sys
 import time
 import traceback
+from contextlib import contextmanager
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -115,6 +120,40 @@ def write_json(path: Path, value: Any) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(jsonable(value), indent=1, allow_nan=False) + "\n", encoding="utf-8")
     os.replace(tmp, path)
+
+
+class FolderBusy(RuntimeError):
+    """Another run holds the folder (see :func:`folder_lock`)."""
+
+
+@contextmanager
+def folder_lock(folder: Path, hint: str = "") -> Iterator[None]:
+    """Hold ``folder`` (created if missing) for one run: an exclusive ``flock`` on its
+    ``.lock`` file, which records the holder's process id, host and start time.
+
+    Raises :class:`FolderBusy`, naming the holder and adding ``hint``, when another process
+    holds it. The operating system releases the lock when the holder ends, however it ends
+    (a killed run leaves nothing to clean up). Processes on other hosts are excluded only
+    where the file system supports ``flock`` across hosts.
+    """
+    import fcntl
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / ".lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = path.read_text(encoding="utf-8").strip() or "a run that is starting"
+            raise FolderBusy(f"{folder} is in use by another run ({holder}){hint}") from None
+        os.ftruncate(fd, 0)
+        stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}, since {stamp}\n".encode())
+        yield
+    finally:
+        os.close(fd)
 
 
 def resolve(func: str) -> Callable[..., dict[str, Any]]:

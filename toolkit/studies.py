@@ -37,7 +37,7 @@ from .geometry import orthonormal_basis, unit
 from .jets import osculating_jet
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, builtin_surface, bottle_profile, load_mesh
 from .patch import fit_patch
-from .runner import THREADS_ENV, Task, run_tasks, write_json
+from .runner import THREADS_ENV, FolderBusy, Task, folder_lock, run_tasks, write_json
 from .scene import SceneRun, run_pipeline, scene_toml, sensor_effects, validate_scene, verify_azimuths
 from .sensing import RaycastSensor, SensingError, planes_from_angles
 from .truth import exact_truth
@@ -1308,6 +1308,11 @@ def run_studies(
         Progress bar.
     fresh : bool
         Never continue an unfinished folder.
+
+    Raises
+    ------
+    FolderBusy
+        Another run holds the report folder (:func:`toolkit.runner.folder_lock`).
     """
     from .report import Report
 
@@ -1318,30 +1323,30 @@ def run_studies(
     cfg = Config(quick=quick, meshes=str(folder) if folder else None)
     label = name or (names[0] if len(names) == 1 else "reproduce")
     d = Path(out) if out else run_dir(DEFAULT_REPORTS, label + ("-quick" if quick else ""), cfg, fresh)
-    d.mkdir(parents=True, exist_ok=True)
-    write_json(d / "config.json", {"config": cfg.as_dict(), "studies": list(names), "jobs": jobs})
-    t0 = time.perf_counter()
-    tasks = [t for n in names for t in STUDIES[n].tasks(cfg)]
-    scenes_dir = d / "scenes"
-    scenes_dir.mkdir(exist_ok=True)
-    for t in tasks:
-        if "scene" in t.params:
-            (scenes_dir / f"{t.key}.toml").write_text(scene_toml(t.params["scene"]), encoding="utf-8")
-    outcome = run_tasks(tasks, d / "results", jobs=jobs, progress=progress, desc=label)
-    report = Report(f"touchpatch {label}" + (" (quick)" if quick else ""), d)
-    report.text(f"Configuration: quick = {quick}, real scans: {cfg.meshes or 'none (built-in meshes only)'}, "
-                f"jobs = {jobs}. {len(tasks)} scenes ({outcome.skipped} finished by an earlier run, {outcome.ran} now, "
-                f"{len(outcome.errors)} raised). Every scene is in scenes/*.toml (runnable with touchpatch run), its "
-                "result in results/*.json; every table is in tables/*.csv and all numbers in numbers.json.")
-    summaries = {}
-    for n in names:
-        summaries[n] = STUDIES[n].build(report, outcome.results, cfg)
-    if outcome.errors:
-        report.failures("Tasks that raised (they run again on the next start)", list(outcome.errors.values()))
-    wall = time.perf_counter() - t0
-    report.text(f"Wall time of this run: {wall:.1f} s (tasks {outcome.wall_s:.1f} s).")
-    report.write(extra={"summary": summaries, "wall_s": wall, "task_errors": outcome.errors,
-                        "tasks": {"total": len(tasks), "ran": outcome.ran, "skipped": outcome.skipped}})
+    with folder_lock(d, "; wait for it to finish, or pass --fresh or --out for another folder"):
+        write_json(d / "config.json", {"config": cfg.as_dict(), "studies": list(names), "jobs": jobs})
+        t0 = time.perf_counter()
+        tasks = [t for n in names for t in STUDIES[n].tasks(cfg)]
+        scenes_dir = d / "scenes"
+        scenes_dir.mkdir(exist_ok=True)
+        for t in tasks:
+            if "scene" in t.params:
+                (scenes_dir / f"{t.key}.toml").write_text(scene_toml(t.params["scene"]), encoding="utf-8")
+        outcome = run_tasks(tasks, d / "results", jobs=jobs, progress=progress, desc=label)
+        report = Report(f"touchpatch {label}" + (" (quick)" if quick else ""), d)
+        report.text(f"Configuration: quick = {quick}, real scans: {cfg.meshes or 'none (built-in meshes only)'}, "
+                    f"jobs = {jobs}. {len(tasks)} scenes ({outcome.skipped} finished by an earlier run, {outcome.ran} now, "
+                    f"{len(outcome.errors)} raised). Every scene is in scenes/*.toml (runnable with touchpatch run), its "
+                    "result in results/*.json; every table is in tables/*.csv and all numbers in numbers.json.")
+        summaries = {}
+        for n in names:
+            summaries[n] = STUDIES[n].build(report, outcome.results, cfg)
+        if outcome.errors:
+            report.failures("Tasks that raised (they run again on the next start)", list(outcome.errors.values()))
+        wall = time.perf_counter() - t0
+        report.text(f"Wall time of this run: {wall:.1f} s (tasks {outcome.wall_s:.1f} s).")
+        report.write(extra={"summary": summaries, "wall_s": wall, "task_errors": outcome.errors,
+                            "tasks": {"total": len(tasks), "ran": outcome.ran, "skipped": outcome.skipped}})
     return d
 
 
@@ -1363,8 +1368,13 @@ def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Calla
     """The command running ``names``; with ``strict`` it exits 1 on a silent stability failure."""
     def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
-        d = run_studies(list(args.studies) if getattr(args, "studies", None) else names, name=label, quick=args.quick,
-                        meshes=args.meshes, jobs=args.jobs, out=args.out, progress=not args.no_progress, fresh=args.fresh)
+        try:
+            d = run_studies(list(args.studies) if getattr(args, "studies", None) else names, name=label,
+                            quick=args.quick, meshes=args.meshes, jobs=args.jobs, out=args.out,
+                            progress=not args.no_progress, fresh=args.fresh)
+        except FolderBusy as err:
+            print(f"touchpatch: error: {err}", file=sys.stderr)
+            return 2
         print(f"report: {d / 'index.html'}  ({time.perf_counter() - t0:.1f} s)")
         numbers = json.loads((d / "numbers.json").read_text())
         st = numbers.get("summary", {}).get("stability")

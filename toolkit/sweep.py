@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
-from .runner import progress_bar, write_json
+from .runner import FolderBusy, folder_lock, progress_bar, write_json
 from .sampling_points import CurveCheck, PointSelection, SensorCache, select_reference_points
 from .scene import MESHES_ENV, SCHEMA, SceneError, read_toml, resolve_mesh_path, scene_toml, validate_scene
 from .sweep_engine import DaskEngine, Engine, InlineEngine, LocalEngine
@@ -478,6 +478,11 @@ def run_sweep(
     Returns
     -------
     SweepOutcome
+
+    Raises
+    ------
+    FolderBusy
+        Another run holds ``out`` (:func:`toolkit.runner.folder_lock`).
     """
     t0 = time.perf_counter()
     if not isinstance(spec, SweepSpec):
@@ -486,48 +491,49 @@ def run_sweep(
         raise ValueError(f"limit must be an integer >= 0, got {limit!r}")
     engine = engine if engine is not None else make_engine()
     out = Path(out)
-    plan = plan_sweep(spec, out, meshes_dir)
-    store = ResultStore(out)
-    todo = [j for j in plan.jobs if j["id"] not in store]
-    skipped = len(plan.jobs) - len(todo)
-    if limit is not None:
-        todo = todo[:limit]
-    write_json(out / "sweep.json", {"spec": str(spec.path), "name": spec.name, "spec_digest": spec.digest,
-                                    "scenes": len(plan.jobs), "meshes": [_mesh_summary(m) for m in plan.meshes]})
-    errors: dict[str, dict[str, Any]] = {}
-    ran = 0
-    bar = progress_bar(len(plan.jobs), skipped, f"sweep {spec.name}", progress)
-    err_file = out / "errors.json"
-    gen = engine.run(task, todo)
-    try:
-        for outcome in gen:
-            ran += 1
-            sid = outcome.job["id"]
-            if outcome.row is not None:
-                store.put(outcome.row)
-                errors.pop(sid, None)
-            else:
-                errors[sid] = {**(outcome.error or {}), "attempts": outcome.attempts, "scene_file": outcome.job["scene_file"]}
-            bar.update(1)
+    with folder_lock(out, "; wait for it to finish, or sweep into another folder"):
+        plan = plan_sweep(spec, out, meshes_dir)
+        store = ResultStore(out)
+        todo = [j for j in plan.jobs if j["id"] not in store]
+        skipped = len(plan.jobs) - len(todo)
+        if limit is not None:
+            todo = todo[:limit]
+        write_json(out / "sweep.json", {"spec": str(spec.path), "name": spec.name, "spec_digest": spec.digest,
+                                        "scenes": len(plan.jobs), "meshes": [_mesh_summary(m) for m in plan.meshes]})
+        errors: dict[str, dict[str, Any]] = {}
+        ran = 0
+        bar = progress_bar(len(plan.jobs), skipped, f"sweep {spec.name}", progress)
+        err_file = out / "errors.json"
+        gen = engine.run(task, todo)
+        try:
+            for outcome in gen:
+                ran += 1
+                sid = outcome.job["id"]
+                if outcome.row is not None:
+                    store.put(outcome.row)
+                    errors.pop(sid, None)
+                else:
+                    errors[sid] = {**(outcome.error or {}), "attempts": outcome.attempts, "scene_file": outcome.job["scene_file"]}
+                bar.update(1)
+                if errors:
+                    bar.set_postfix(errors=len(errors))
+        finally:
+            gen.close()
+            bar.close()
             if errors:
-                bar.set_postfix(errors=len(errors))
-    finally:
-        gen.close()
-        bar.close()
-        if errors:
-            write_json(err_file, errors)
-        else:
-            err_file.unlink(missing_ok=True)
-    rows = store.rows(plan.ids)
-    complete = len(rows) == len(plan.jobs)
-    table = write_table(rows, out / "results", fmt) if rows else None
-    result = SweepOutcome(plan, table, rows, ran, skipped, errors, store.duplicates, complete,
-                          time.perf_counter() - t0, engine.name, engine.workers)
-    if report and rows:
-        from .sweep_report import write_sweep_report
+                write_json(err_file, errors)
+            else:
+                err_file.unlink(missing_ok=True)
+        rows = store.rows(plan.ids)
+        complete = len(rows) == len(plan.jobs)
+        table = write_table(rows, out / "results", fmt) if rows else None
+        result = SweepOutcome(plan, table, rows, ran, skipped, errors, store.duplicates, complete,
+                              time.perf_counter() - t0, engine.name, engine.workers)
+        if report and rows:
+            from .sweep_report import write_sweep_report
 
-        result.report = write_sweep_report(result, out / "report")
-    return result
+            result.report = write_sweep_report(result, out / "report")
+        return result
 
 
 def _mesh_summary(m: MeshPlan) -> dict[str, Any]:
@@ -546,7 +552,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else Path("sweeps") / spec.name
         res = run_sweep(spec, out, engine=engine, meshes_dir=args.meshes, limit=args.limit, fmt=args.format,
                         report=not args.no_report, progress=not args.quiet)
-    except (SweepSpecError, SceneError, ValueError, OSError) as err:
+    except (SweepSpecError, SceneError, ValueError, OSError, FolderBusy) as err:
         print(f"touchpatch sweep: error: {err}", file=sys.stderr)
         return 2
     for m in res.plan.meshes:
