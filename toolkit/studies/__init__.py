@@ -1,0 +1,37 @@
+"""Study definitions: the thesis's Tables 3.1-3.3, an estimator comparison, the
+speed/accuracy trade and the stability study.
+
+Each study is a list of :class:`toolkit.runner.Task` (one per scene: the scene itself is a
+dict in the schema of :mod:`toolkit.scene`, so every scene can also be written out as TOML and
+run with ``touchpatch run``) and a ``build_*`` function that turns the finished results into
+report sections (:mod:`toolkit.report`). :func:`run_studies` runs the tasks of several studies
+in one resumable pool and writes one report folder ``reports/<timestamp>-<name>/``.
+
+The per-scene pipeline (:func:`simulate`) is the one of :func:`toolkit.scene.run_scene`
+(mesh -> sensor -> curves -> estimate -> plain and regularised patch -> truth), with the
+extras a study needs: forced fit settings, patch minimiser options, osculating-jet baselines,
+noise-free truth curves for the patch error, and the geometry the figures draw.
+
+One module per concern: :mod:`.common` (shapes, scans, the pipeline, the configuration),
+:mod:`.tables` (Tables 3.1-3.3), :mod:`.compare`, :mod:`.tradeoff`, :mod:`.stability`, and
+:mod:`.run` (the registry, report folders and the commands). Data flow one way: the study
+modules import :mod:`.common`, :mod:`.run` imports them all.
+
+Units: mm and 1/mm throughout (toolkit sign convention: convex is negative).
+"""
+
+from .common import (
+    BOTTLE, BUILTIN_SHAPES, DEFAULT_MESHES, DEFAULT_REPORTS, MUSTARD, SCAN_SHAPES, Config, Shape, available_scans,
+    curvature_errors, in_domain, meshes_dir, scene_for, scene_task, simulate,
+)
+from .compare import METHODS
+from .run import STUDIES, Study, add_cli, run_dir, run_studies
+from .stability import SEVERITY, classify, stability_case, stability_cases
+from .tradeoff import pareto_front, tradeoff_settings
+
+__all__ = [
+    "BOTTLE", "BUILTIN_SHAPES", "DEFAULT_MESHES", "DEFAULT_REPORTS", "METHODS", "MUSTARD", "SCAN_SHAPES", "SEVERITY",
+    "STUDIES", "Config", "Shape", "Study", "add_cli", "available_scans", "classify", "curvature_errors",
+    "in_domain", "meshes_dir", "pareto_front", "run_dir", "run_studies", "scene_for", "scene_task", "simulate",
+    "stability_case", "stability_cases", "tradeoff_settings",
+]

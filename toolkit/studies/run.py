@@ -1,0 +1,189 @@
+"""The study registry, resumable report folders, :func:`run_studies` and the
+``touchpatch reproduce | tradeoff | stability`` commands."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from ..runner import FolderBusy, Task, folder_lock, run_tasks, write_json
+from ..scene import scene_toml
+from .common import Config, DEFAULT_REPORTS, meshes_dir
+from .tables import (
+    build_table31, build_table32, build_table33, table31_tasks, table32_tasks, table33_tasks,
+)
+from .compare import build_compare, compare_tasks
+from .tradeoff import build_tradeoff, tradeoff_tasks
+from .stability import build_stability, stability_tasks
+
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    title: str
+    tasks: Callable[[Config], list[Task]]
+    build: Callable[[Any, dict[str, dict], Config], dict[str, Any]]
+
+
+STUDIES: dict[str, Study] = {
+    "table31": Study("table31", "Table 3.1", table31_tasks, build_table31),
+    "table32": Study("table32", "Table 3.2", table32_tasks, build_table32),
+    "table33": Study("table33", "Table 3.3", table33_tasks, build_table33),
+    "compare": Study("compare", "Estimator comparison", compare_tasks, build_compare),
+    "tradeoff": Study("tradeoff", "Speed vs accuracy", tradeoff_tasks, build_tradeoff),
+    "stability": Study("stability", "Stability", stability_tasks, build_stability),
+}
+
+
+def run_dir(base: Path, name: str, cfg: Config, fresh: bool = False) -> Path:
+    """The report folder for a run: the newest unfinished ``<base>/<timestamp>-<name>`` with the
+    same configuration (so a restarted run continues), else a new one."""
+    base = Path(base)
+    if not fresh and base.is_dir():
+        for d in sorted(base.glob(f"*-{name}"), reverse=True):
+            try:
+                same = json.loads((d / "config.json").read_text())["config"] == cfg.as_dict()
+            except (OSError, ValueError, KeyError):
+                continue
+            if same and not (d / "index.html").is_file():
+                return d
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    d = base / f"{stamp}-{name}"
+    n = 1
+    while d.exists():
+        d = base / f"{stamp}-{n}-{name}"
+        n += 1
+    return d
+
+
+def run_studies(
+    names: Sequence[str],
+    *,
+    name: str | None = None,
+    quick: bool = False,
+    meshes: str | Path | None = None,
+    jobs: int = 1,
+    out: str | Path | None = None,
+    progress: bool = True,
+    fresh: bool = False,
+) -> Path:
+    """Run studies ``names`` and write their report; return the report folder.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Keys of :data:`STUDIES`.
+    name : str, optional
+        Folder suffix (default: the single study's name, or ``"reproduce"``).
+    quick : bool
+        Small settings.
+    meshes : path, optional
+        Real-scan folder (default: ``$TOUCHPATCH_MESHES`` or ``../shared/meshes`` when present).
+    jobs : int
+        Local worker processes.
+    out : path, optional
+        The report folder itself (default: a new or unfinished ``reports/<timestamp>-<name>``,
+        ``<name>-quick`` for quick runs).
+    progress : bool
+        Progress bar.
+    fresh : bool
+        Never continue an unfinished folder.
+
+    Raises
+    ------
+    FolderBusy
+        Another run holds the report folder (:func:`toolkit.runner.folder_lock`).
+    """
+    from ..report import Report
+
+    unknown = [n for n in names if n not in STUDIES]
+    if unknown:
+        raise ValueError(f"unknown studies {unknown}; expected some of {list(STUDIES)}")
+    folder = meshes_dir(meshes)
+    cfg = Config(quick=quick, meshes=str(folder) if folder else None)
+    label = name or (names[0] if len(names) == 1 else "reproduce")
+    d = Path(out) if out else run_dir(DEFAULT_REPORTS, label + ("-quick" if quick else ""), cfg, fresh)
+    with folder_lock(d, "; wait for it to finish, or pass --fresh or --out for another folder"):
+        write_json(d / "config.json", {"config": cfg.as_dict(), "studies": list(names), "jobs": jobs})
+        t0 = time.perf_counter()
+        tasks = [t for n in names for t in STUDIES[n].tasks(cfg)]
+        scenes_dir = d / "scenes"
+        scenes_dir.mkdir(exist_ok=True)
+        for t in tasks:
+            if "scene" in t.params:
+                (scenes_dir / f"{t.key}.toml").write_text(scene_toml(t.params["scene"]), encoding="utf-8")
+        outcome = run_tasks(tasks, d / "results", jobs=jobs, progress=progress, desc=label)
+        report = Report(f"touchpatch {label}" + (" (quick)" if quick else ""), d)
+        report.text(f"Configuration: quick = {quick}, real scans: {cfg.meshes or 'none (built-in meshes only)'}, "
+                    f"jobs = {jobs}. {len(tasks)} scenes ({outcome.skipped} finished by an earlier run, {outcome.ran} now, "
+                    f"{len(outcome.errors)} raised). Every scene is in scenes/*.toml (runnable with touchpatch run), its "
+                    "result in results/*.json; every table is in tables/*.csv and all numbers in numbers.json.")
+        summaries = {}
+        for n in names:
+            summaries[n] = STUDIES[n].build(report, outcome.results, cfg)
+        if outcome.errors:
+            report.failures("Tasks that raised (they run again on the next start)", list(outcome.errors.values()))
+        wall = time.perf_counter() - t0
+        report.text(f"Wall time of this run: {wall:.1f} s (tasks {outcome.wall_s:.1f} s).")
+        report.write(extra={"summary": summaries, "wall_s": wall, "task_errors": outcome.errors,
+                            "tasks": {"total": len(tasks), "ran": outcome.ran, "skipped": outcome.skipped}})
+    return d
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="small settings (seconds; for tests)")
+    p.add_argument("--meshes", metavar="DIR", default=None,
+                   help="folder of real scans (default: $TOUCHPATCH_MESHES or ../shared/meshes when present)")
+    p.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes (default 2)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="report folder (default reports/<timestamp>-<study>; an unfinished one is continued)")
+    p.add_argument("--fresh", action="store_true", help="start a new report folder even if an unfinished one exists")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Callable[[argparse.Namespace], int]:
+    """The command running ``names``; with ``strict`` it exits 1 on a silent stability failure."""
+    def run(args: argparse.Namespace) -> int:
+        t0 = time.perf_counter()
+        try:
+            d = run_studies(list(args.studies) if getattr(args, "studies", None) else names, name=label,
+                            quick=args.quick, meshes=args.meshes, jobs=args.jobs, out=args.out,
+                            progress=not args.no_progress, fresh=args.fresh)
+        except FolderBusy as err:
+            print(f"touchpatch: error: {err}", file=sys.stderr)
+            return 2
+        print(f"report: {d / 'index.html'}  ({time.perf_counter() - t0:.1f} s)")
+        numbers = json.loads((d / "numbers.json").read_text())
+        st = numbers.get("summary", {}).get("stability")
+        if st and (st["counts"].get("FAILURE") or st["counts"].get("crash")):
+            print(f"stability: {st['counts'].get('FAILURE', 0)} silently wrong and {st['counts'].get('crash', 0)} crashed "
+                  "case(s), see the report", file=sys.stderr)
+            return 1 if strict else 0
+        return 0
+
+    return run
+
+
+def add_cli(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``touchpatch reproduce``, ``touchpatch tradeoff`` and ``touchpatch stability``."""
+    p = subparsers.add_parser("reproduce", help="run every study (Tables 3.1-3.3, comparison, trade-off, stability) and write the report")
+    _common(p)
+    p.add_argument("--studies", nargs="+", choices=list(STUDIES), default=None, help="only these studies")
+    p.set_defaults(func=_cmd(list(STUDIES), None))
+    p = subparsers.add_parser("tradeoff", help="speed against accuracy sweep with the Pareto front")
+    _common(p)
+    p.set_defaults(func=_cmd(["tradeoff"], "tradeoff"))
+    p = subparsers.add_parser("stability", help="extreme cases: accurate / flagged / clear error / FAILURE (exit 1 on a FAILURE)")
+    _common(p)
+    p.set_defaults(func=_cmd(["stability"], "stability", strict=True))

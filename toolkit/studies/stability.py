@@ -1,0 +1,332 @@
+"""The stability study: extreme cases (tiny and huge curvature, near-flat, umbilic,
+few points, offsets, units, degenerate planes), each accurate, flagged, a clear error,
+or a silent FAILURE."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .. import analytic
+from ..curves import DataCurve
+from ..estimate import estimate_curvature
+from ..geometry import orthonormal_basis
+from ..mesh import Mesh, builtin_mesh, builtin_surface, bottle_profile
+from ..patch import fit_patch
+from ..runner import Task
+from ..sensing import RaycastSensor, planes_from_angles
+from ..truth import exact_truth
+from .common import Config, angle_between_deg, error_in_domain, estimate_dict, slug, worker_threads
+
+
+
+def stability_cases(quick: bool) -> list[dict[str, Any]]:
+    """The extreme cases: each a dict of ``name``, ``group`` and the parameters of
+    :func:`stability_case`."""
+    cases: list[dict[str, Any]] = []
+    radii = (0.1, 10.0, 10000.0) if quick else (0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0)
+    for r in radii:
+        for where in ("outer", "inner"):
+            cases.append({"name": f"torus {where}, tube radius {r:g} mm", "group": "curvature radius",
+                          "surface": "torus", "scale": r / 15.0, "where": where, "noise_rel": 1e-4})
+    for eps in ((1e-2, 0.0) if quick else (1e-1, 1e-2, 1e-4, 1e-7, 0.0)):
+        cases.append({"name": f"near-umbilic ellipsoid, a/b - 1 = {eps:g}", "group": "near-umbilic",
+                      "surface": "umbilic", "eps": eps, "noise": 1e-3})
+    for k in ((1e-7, 0.0) if quick else (1e-5, 1e-7, 0.0)):
+        for noise in (0.0, 1e-3):
+            cases.append({"name": f"near-flat, |k| = {k:g} 1/mm, noise {noise:g} mm", "group": "near-flat",
+                          "surface": "flat", "k": k, "noise": noise})
+    for gap in ((10.0, 1.0, 0.0) if quick else (60.0, 10.0, 5.5, 3.0, 1.0, 0.1, 0.0)):
+        cases.append({"name": f"planes -> case (b): mirror pair +-20 deg, third {gap:g} deg off", "group": "degenerate planes",
+                      "surface": "saddle", "gap": gap, "noise": 1e-3})
+    for frac in ((0.01, 0.1) if quick else (0.001, 0.01, 0.03, 0.1)):
+        cases.append({"name": f"bottle neck, noise {100 * frac:g} % of the patch size", "group": "noise",
+                      "surface": "bottle", "noise_rel": frac})
+    for frac in ((0.1,) if quick else (0.03, 0.1)):
+        cases.append({"name": f"bottle neck, in-plane noise {100 * frac:g} % of the patch size", "group": "noise",
+                      "surface": "bottle", "noise_rel": frac, "in_plane": True})
+    for fam in (("torus-inner",) if quick else ("ellipsoid", "torus-inner", "quartic")):
+        cases.append({"name": f"{fam}, coordinates offset by 1e6 mm", "group": "offset 1e6 mm",
+                      "surface": "random", "family": fam, "offset": 1e6, "noise": 1e-3})
+    cases.append({"name": "pebble mesh offset by 1e6 mm (ray casting)", "group": "offset 1e6 mm", "surface": "mesh-offset",
+                  "offset": 1e6})
+    for fam in (("quartic",) if quick else ("ellipsoid", "quartic")):
+        cases.append({"name": f"{fam}: same curves in m and in mm", "group": "mm vs m", "surface": "units", "family": fam,
+                      "noise": 1e-3})
+    for n in ((5,) if quick else (5, 7, 9)):
+        cases.append({"name": f"bottle neck, {n}-point curves", "group": "few points", "surface": "bottle",
+                      "noise_rel": 0.0, "points": n})
+    for c in cases:  # keys from the content, so a resumed run never mixes up cases
+        c["key"] = "st-" + slug(c["name"])
+        noisy = c.get("noise", 0.0) or c.get("noise_rel", 0.0) or c["surface"] in ("random", "units")
+        c["seeds"] = (STABILITY_SEEDS_QUICK if quick else STABILITY_SEEDS) if noisy and c["surface"] != "mesh-offset" else 1
+    return cases
+
+
+#: Noise realisations per noisy stability case (the outcome is the worst of them).
+STABILITY_SEEDS = 10
+STABILITY_SEEDS_QUICK = 3
+
+
+#: Outcome thresholds of the stability study.
+ACCURATE_REL = 0.05  # curvature error / max |k|
+ACCURATE_FLOOR = 1e-9  # 1/mm: curvature resolution floor (near-flat cases)
+ACCURATE_NORMAL_DEG = 1.0
+ACCURATE_D1_DEG = 5.0
+COVER_SIGMAS = 3.0
+
+
+def _case_data(case: dict[str, Any]) -> tuple[Any, np.ndarray, list[DataCurve], list[DataCurve], float, float]:
+    """Surface, point, data curves, noise-free verification curves, noise sigma, half length."""
+    rng = np.random.default_rng([ord(ch) for ch in case["key"]] + [int(case.get("seed", 0))])  # deterministic
+    kind = case["surface"]
+    az, tilts, n_pts = (10.0, 70.0, 130.0), (4.0, -6.0, 8.0), case.get("points", 41)
+    approach = None
+    if kind == "torus":
+        s = case["scale"]
+        surf = analytic.Torus(40.0 * s, 15.0 * s)
+        p = np.array([55.0 * s, 0, 0]) if case["where"] == "outer" else np.array([25.0 * s, 0, 0])
+        half = min(15.0, 0.35 * 15.0 * s)
+        sigma = case["noise_rel"] * half
+    elif kind == "umbilic":
+        surf = analytic.Ellipsoid(30.0 * (1 + case["eps"]), 30.0, 20.0)
+        p, half, sigma = np.array([0, 0, 20.0]), 8.0, case["noise"]
+    elif kind == "flat":
+        k = case["k"]
+        surf = analytic.PolynomialGraph({(2, 0): k / 2, (0, 2): -k / 4, (3, 0): k * 1e-3})
+        p, half, sigma = np.zeros(3), 12.0, case["noise"]
+    elif kind == "saddle":
+        surf = analytic.PolynomialGraph({(2, 0): 0.015, (0, 2): -0.025})
+        p, half, sigma = np.zeros(3), 10.0, case["noise"]
+        approach = np.array([0, 0, -1.0])
+        e1, e2 = orthonormal_basis(approach)
+        off = np.degrees(np.arctan2(np.array([1.0, 0, 0]) @ e2, np.array([1.0, 0, 0]) @ e1))
+        # tangent (track) direction of plane i is at azimuth az_i from e1
+        az = tuple(off + a for a in (20.0, -20.0, -20.0 + case["gap"]))
+        tilts = None
+    elif kind == "bottle":
+        surf = builtin_surface("bottle")
+        p, half = np.array([bottle_profile().waist, 0, 0]), 12.0
+        sigma = case["noise_rel"] * half
+    elif kind in ("random", "units"):
+        surf, p = analytic.random_case(rng, case["family"], offset=case.get("offset", 0.0))
+        ex = analytic.exact_curvature(surf, p[None])
+        half = min(15.0, 0.35 / max(abs(ex.k1[0]), abs(ex.k2[0])))
+        sigma = case["noise"]
+    else:
+        raise ValueError(f"unknown stability surface {kind!r}")
+    curves = analytic.exact_curves(surf, p, az, tilts, half, n_pts, approach=approach, prefix="data")
+    verify = analytic.exact_curves(surf, p, np.arange(6) * 30.0 + 15.0, None, half, 41, approach=approach, prefix="verify")
+    if sigma > 0:
+        noisy = []
+        for c in curves:
+            e = rng.normal(0.0, sigma, c.points.shape)
+            if case.get("in_plane"):  # a probe that stays in its plane: errors within it only
+                e -= np.outer(e @ c.plane_normal, c.plane_normal)
+            noisy.append(c.with_points(c.points + e))
+        curves = noisy
+    return surf, p, curves, verify, float(sigma), float(half)
+
+
+def classify(est: dict[str, Any], truth: dict[str, Any]) -> tuple[str, str]:
+    """``(outcome, why)`` of an estimate against the truth: ``"accurate"``, ``"flagged"`` (wrong
+    beyond tolerance, but by no more than the estimate's own reported uncertainty, or
+    directions on a point it reports umbilic) or ``"FAILURE"`` (silently wrong)."""
+    scale = max(abs(truth["k1"]), abs(truth["k2"]))
+    tol = ACCURATE_REL * scale + ACCURATE_FLOOR
+    dk = np.array([est["k1"] - truth["k1"], est["k2"] - truth["k2"]])
+    std = np.array([est["k1_std"], est["k2_std"]])
+    normal_err = angle_between_deg(est["normal"], truth["normal"])
+    tangent_std_deg = np.degrees(max(f["tangent_std"] for f in est["fits"]))
+    gap = truth["k1"] - truth["k2"]
+    d1_err = None if gap <= tol else angle_between_deg(est["d1"], truth["d1"], line=True)
+    problems, covered = [], []
+    if np.any(np.abs(dk) > tol):
+        problems.append(f"curvature off by {np.max(np.abs(dk)):.3g} 1/mm (tolerance {tol:.3g})")
+        covered.append(bool(np.all(np.abs(dk) <= COVER_SIGMAS * std + tol)))
+    if normal_err > ACCURATE_NORMAL_DEG:
+        problems.append(f"normal off by {normal_err:.3g} deg")
+        covered.append(normal_err <= COVER_SIGMAS * tangent_std_deg + ACCURATE_NORMAL_DEG)
+    if d1_err is not None and d1_err > ACCURATE_D1_DEG:
+        problems.append(f"d1 off by {d1_err:.3g} deg")
+        d1_std = np.degrees(np.hypot(*std) / max(gap, 1e-300))
+        covered.append(bool(est["umbilic"]) or d1_err <= COVER_SIGMAS * d1_std + ACCURATE_D1_DEG)
+    if not problems:
+        return "accurate", f"max |dk| {np.max(np.abs(dk)):.2g} 1/mm, normal {normal_err:.2g} deg" + (
+            "; reported umbilic" if est["umbilic"] else "")
+    if all(covered):
+        return "flagged", "; ".join(problems) + f", within the reported uncertainty (k std {np.max(std):.3g} 1/mm" + (
+            ", umbilic" if est["umbilic"] else "") + ")"
+    return "FAILURE", "; ".join(problems) + f", beyond the reported uncertainty (k std {np.max(std):.3g} 1/mm)"
+
+
+#: A patch is accurate within ``2 sigma + PATCH_RTOL * half-length`` of the surface (between
+#: three curves it interpolates; the thesis's good bottle patch is 0.7 % of its radius off).
+PATCH_RTOL = 0.01
+
+
+def _classify_patch(err_truth: float, err_data: float, sigma: float, half: float) -> tuple[str, str]:
+    tol = 2.0 * sigma + PATCH_RTOL * half
+    if err_truth <= tol:
+        return "accurate", f"patch {err_truth:.3g} mm from the surface"
+    if err_truth <= 3.0 * err_data + PATCH_RTOL * half:
+        return "flagged", f"patch {err_truth:.3g} mm off, its data residual {err_data:.3g} mm shows the noise"
+    return "FAILURE", f"patch {err_truth:.3g} mm off while fitting its data to {err_data:.3g} mm"
+
+
+#: Outcomes from best to worst.
+SEVERITY = ("accurate", "flagged", "clear error", "FAILURE", "crash")
+
+
+def stability_case(case: dict[str, Any]) -> dict[str, Any]:
+    """Run one extreme case over ``case["seeds"]`` noise realisations.
+
+    Returns the worst realisation's result (``outcome`` one of :data:`SEVERITY`, ``why``,
+    the curvatures), with ``counts`` of every outcome and ``worst_seed``.
+    """
+    runs = [_stability_once({**case, "seed": seed}) for seed in range(int(case.get("seeds", 1)))]
+    worst = max(range(len(runs)), key=lambda i: SEVERITY.index(runs[i]["outcome"]))
+    counts = {o: sum(r["outcome"] == o for r in runs) for o in SEVERITY if any(r["outcome"] == o for r in runs)}
+    return {**runs[worst], "counts": counts, "worst_seed": worst, "n_seeds": len(runs)}
+
+
+def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
+    """One realisation of a stability case (see :func:`stability_case`)."""
+    out: dict[str, Any] = {"case": case}
+    try:
+        if case["surface"] == "mesh-offset":
+            return {**out, **_mesh_offset_case(case)}
+        surf, p, curves, verify, sigma, half = _case_data(case)
+        ex = analytic.exact_curvature(surf, p[None])
+        truth = {"k1": ex.k1[0], "k2": ex.k2[0], "normal": ex.normal[0], "d1": ex.d1[0]}
+        if case["surface"] == "units":
+            return {**out, **_units_case(curves, verify, p, truth)}
+        est = estimate_curvature(curves, p)
+        e = estimate_dict(est)
+        outcome, why = classify(e, truth)
+        patch = fit_patch(curves, est)
+        vpts = np.vstack([c.points for c in verify])
+        dpts = np.vstack([c.points for c in curves])
+        err_v = error_in_domain(patch, vpts)
+        p_out, p_why = _classify_patch(err_v if err_v is not None else 0.0, patch.mean_abs_error(dpts), sigma, half)
+        if not np.isfinite(patch.tagc):
+            p_out, p_why = "FAILURE", "patch TAGC is not finite"
+        worst = max((outcome, p_out), key=["accurate", "flagged", "FAILURE"].index)
+        out.update(outcome=worst, estimate_outcome=outcome, patch_outcome=p_out, why=f"{why}; {p_why}",
+                   k1=e["k1"], k2=e["k2"], k1_true=truth["k1"], k2_true=truth["k2"], k1_std=e["k1_std"],
+                   umbilic=e["umbilic"], noise_mm=sigma, half_length_mm=half,
+                   rel=max(abs(e["k1"] - truth["k1"]), abs(e["k2"] - truth["k2"])) / max(abs(truth["k1"]), abs(truth["k2"]), 1e-300))
+    except ValueError as err:  # DegenerateSampling is one
+        msg = str(err)
+        out.update(outcome="clear error" if msg else "FAILURE", why=f"{type(err).__name__}: {msg}" if msg else "ValueError without a message")
+    except Exception as err:  # anything else is a bug, not a clear error
+        out.update(outcome="crash", why=f"{type(err).__name__}: {err}")
+    return out
+
+
+#: Agreement the regularised patches of the same curves in m and in mm must reach. (3.8) is
+#: not convex and its minimum sits on kinks, where rounding decides signs: the two fits
+#: take the same path but stop slightly apart (seen over 80 fits: objectives 4e-7 apart,
+#: verification errors 5e-5).
+UNITS_OBJECTIVE_RTOL, UNITS_PATCH_RTOL = 1e-5, 1e-3
+
+
+def _units_case(curves: list[DataCurve], verify: list[DataCurve], p: np.ndarray, truth: dict) -> dict[str, Any]:
+    """The same curves in mm and in m (scaled by 1e-3): curvatures must scale by 1e3 (to
+    1e-6), the patch objectives by 1e-6 and the patch errors by 1e-3 (lambda scaled by
+    1e-6, see ``fit_patch``), to :data:`UNITS_OBJECTIVE_RTOL` and :data:`UNITS_PATCH_RTOL`."""
+    est_mm = estimate_curvature(curves, p)
+    in_m = [c.with_points(c.points * 1e-3) for c in curves]
+    est_m = estimate_curvature(in_m, p * 1e-3)
+    v_mm = np.vstack([c.points for c in verify])
+    pa_mm = fit_patch(curves, est_mm, tagc_weight=0.3)
+    pa_m = fit_patch(in_m, est_m, tagc_weight=0.3e-6)
+    e_mm, e_m = pa_mm.mean_abs_error(v_mm), pa_m.mean_abs_error(v_mm * 1e-3) * 1e3
+    dk = max(abs(est_m.k1 * 1e-3 - est_mm.k1), abs(est_m.k2 * 1e-3 - est_mm.k2)) / max(abs(est_mm.k1), abs(est_mm.k2))
+    de = abs(e_m - e_mm) / max(e_mm, 1e-12)
+    dobj = abs(pa_m.objective * 1e6 - pa_mm.objective) / max(pa_mm.objective, 1e-300)
+    base, why = classify(estimate_dict(est_mm), truth)
+    patch_ok = de < UNITS_PATCH_RTOL and dobj < UNITS_OBJECTIVE_RTOL
+    return {"outcome": base if dk < 1e-6 and patch_ok else "FAILURE", "estimate_outcome": base,
+            "patch_outcome": "accurate" if patch_ok else "FAILURE",
+            "why": f"m vs mm: curvature differs by {dk:.2g} (relative), patch objective by {dobj:.2g}, "
+                   f"patch error by {de:.2g}; mm estimate: {why}",
+            "k1": est_mm.k1, "k2": est_mm.k2, "k1_true": truth["k1"], "k2_true": truth["k2"], "k1_std": est_mm.k1_std,
+            "umbilic": est_mm.umbilic}
+
+
+def _mesh_offset_case(case: dict[str, Any]) -> dict[str, Any]:
+    """Ray-cast sensing on the built-in pebble moved 1e6 mm away: the same answer as at home."""
+    base = builtin_mesh("pebble", 1.5)
+    off = np.array([1.0, -0.6, 0.8]) * case["offset"] / np.sqrt(2.0)
+    moved = Mesh(base.vertices + off, base.faces, name="pebble+offset",
+                 surface=analytic.Posed(base.surface, np.eye(3), off))
+    got = []
+    for mesh, shift in ((base, np.zeros(3)), (moved, off)):
+        sensor = RaycastSensor(mesh, None, nthreads=worker_threads())
+        a = np.array([0, 0, -1.0])
+        p = sensor.snap_to_surface(np.array([6.0, -4.0, 20.0]) + shift, a)
+        curves = sensor.trace(p, planes_from_angles(a, (0, 60, 120), (0, 10, -10)), 10.0, 0.5)
+        est = estimate_curvature(curves, p)
+        got.append((est, exact_truth(mesh.surface, p)))
+    (e0, t0), (e1, t1) = got
+    truth = {"k1": t1.k1, "k2": t1.k2, "normal": t1.normal, "d1": t1.d1}
+    outcome, why = classify(estimate_dict(e1), truth)
+    same = abs(e1.k1 - e0.k1) + abs(e1.k2 - e0.k2)
+    if same > 1e-3 * max(abs(e0.k1), abs(e0.k2)):
+        outcome, why = "FAILURE", f"offset changes the estimate by {same:.3g} 1/mm; {why}"
+    return {"outcome": outcome, "estimate_outcome": outcome, "patch_outcome": None,
+            "why": f"{why}; offset vs home differ by {same:.2g} 1/mm", "k1": e1.k1, "k2": e1.k2,
+            "k1_true": t1.k1, "k2_true": t1.k2, "k1_std": e1.k1_std, "umbilic": e1.umbilic}
+
+
+def stability_tasks(cfg: Config) -> list[Task]:
+    return [Task(c["key"], "toolkit.studies.stability:stability_case", {"case": c}) for c in stability_cases(cfg.quick)]
+
+
+OUTCOMES = ("accurate", "flagged", "clear error", "FAILURE", "crash")
+
+
+def build_stability(report, results: dict[str, dict], cfg: Config) -> dict[str, Any]:
+    from .. import report as rp
+
+    rows = []
+    for c in stability_cases(cfg.quick):
+        r = results.get(c["key"])
+        if r is None:
+            continue
+        rows.append({"group": c["group"], "case": c["name"], "outcome": r["outcome"],
+                     "seeds": ", ".join(f"{k} {v}" for k, v in r.get("counts", {}).items()),
+                     "estimate": r.get("estimate_outcome") or "", "patch": r.get("patch_outcome") or "",
+                     "k1": r.get("k1"), "k2": r.get("k2"), "k1_true": r.get("k1_true"), "k2_true": r.get("k2_true"),
+                     "k1_std": r.get("k1_std"), "why": r["why"]})
+    counts = {o: sum(r["outcome"] == o for r in rows) for o in OUTCOMES}
+    report.section("Stability at the extremes",
+                   "Exact plane sections of analytic surfaces (41 points, planes about 60 deg apart and tilted 4/-6/8 "
+                   "deg unless the case says otherwise, seeded noise as stated, several realisations per noisy "
+                   "case and the worst one reported), estimated with the defaults and "
+                   "fitted with the default regularised patch. Outcomes: **accurate** (curvatures within "
+                   f"{100 * ACCURATE_REL:g} % of max|k| + {ACCURATE_FLOOR:g} 1/mm, normal within {ACCURATE_NORMAL_DEG:g} "
+                   f"deg, d1 within {ACCURATE_D1_DEG:g} deg where the point is not umbilic; patch within 2 sigma + "
+                   f"{100 * PATCH_RTOL:g} % of the curve half-length of the surface, inside its domain); **flagged** (outside that, but within "
+                   f"{COVER_SIGMAS:g} times the uncertainty the result itself reports, or directions of a point it "
+                   "reports umbilic, or a patch whose data residual shows the noise); **clear error** (a ValueError "
+                   "whose message says what is wrong); **FAILURE** (a silently wrong answer) and **crash** (any other "
+                   "exception).")
+    report.text("Outcome counts: " + ", ".join(f"{k} {v}" for k, v in counts.items()) + "."
+                + (" **There are silent failures.**" if counts["FAILURE"] or counts["crash"] else " No silent failure."))
+    report.table("stability", rows, [
+        rp.Col("group", "group"), rp.Col("case", "case"), rp.Col("outcome", "outcome (worst)"),
+        rp.Col("seeds", "outcomes over the noise realisations"), rp.Col("estimate", "estimate"),
+        rp.Col("patch", "patch"), rp.Col("k1", "k1", ".4g"), rp.Col("k1_true", "true k1", ".4g"), rp.Col("k2", "k2", ".4g"),
+        rp.Col("k2_true", "true k2", ".4g"), rp.Col("k1_std", "k1 std", ".2g"), rp.Col("why", "why"),
+    ], caption="Curvatures in 1/mm, of the worst realisation; 'why' explains that realisation's outcome. Noisy cases "
+               f"run {STABILITY_SEEDS_QUICK if cfg.quick else STABILITY_SEEDS} noise realisations each.")
+    scale_rows = [dict(r, radius=float(c["scale"]) * 15.0) for c, r in zip(stability_cases(cfg.quick), rows)
+                  if c["group"] == "curvature radius" and r.get("k1") is not None]
+    if scale_rows:
+        report.figure("stability_scale", rp.fig_stability_scale(scale_rows),
+                      "Relative curvature error against the tube radius (0.1 mm to 10 m) at the outer and inner "
+                      "points of a torus, curves over +-min(15 mm, 0.35 r), noise 1e-4 of the half-length.")
+    return {"counts": counts}
