@@ -25,7 +25,7 @@ def compare_tasks(cfg: Config) -> list[Task]:
                     continue
                 scene = scene_for(shape, cfg.folder, noise_mm=noise, seed=seed, verify_curves=0)
                 tasks.append(study_task(f"cmp-{slug(shape.name)}-n{noise:g}-s{seed}", scene,
-                                   {"validation": False, "truth_curves": False}, shape.name))
+                                        {"validation": False, "truth_curves": False}, shape.name))
     return tasks
 
 

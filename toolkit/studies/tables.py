@@ -202,7 +202,7 @@ def table33_tasks(cfg: Config) -> list[Task]:
         scene = scene_for(shape, cfg.folder, tilts=shape.tilts, half_length_mm=10.0, verify_curves=0, noise_mm=0.0,
                           seed=7, sensor=T33_SENSOR)
         tasks.append(study_task(f"t33-{slug(shape.name)}", scene,
-                           {"jets": False, "libigl": False, "truth_curves": False, "validation": True}, shape.name))
+                                {"jets": False, "libigl": False, "truth_curves": False, "validation": True}, shape.name))
     return tasks
 
 
