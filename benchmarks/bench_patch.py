@@ -13,7 +13,8 @@ interleaved (25 and 5 per scene).
 Columns: whole-fit times and their ratio; the minimisers' own times (``MongePatch.timing``,
 from the same start, after the shared set-up) and their ratio; objective evaluations; and
 each method's gap to the lowest objective found for the scene (including a fast fit run to
-tolerance 1e-12), so that equal accuracy can be checked.
+tolerance 1e-12), so that equal accuracy can be checked. A second table runs Powell at
+tighter line-search tolerances, to show what the baseline's setting costs and buys.
 
     python benchmarks/bench_patch.py [--scenes N]
 """
@@ -31,9 +32,11 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from toolkit import analytic, estimate_curvature, fit_patch  # noqa: E402
+from toolkit import analytic, estimate_curvature, fit_patch, patch  # noqa: E402
 
 TARGET_MS, TARGET_RATIO = 20.0, 50.0
+#: Powell line-search tolerances measured besides the baseline's (patch.POWELL_XTOL).
+POWELL_XTOLS = (1e-4, 1e-6, 1e-8, 1e-10)
 NECK, NECK_P = analytic.Torus(81.7, 23.6), np.array([58.1, 0.0, 0.0])
 
 
@@ -87,7 +90,7 @@ def main() -> None:
                (("fast", fast), ("powell", powell), ("thesis", thesis))}
         rows.append(dict(fast=t_fast, ratio=t_pow / t_fast, minimiser=m_pow / m_fast,
                          evals=powell.evaluations / fast.evaluations,
-                         not_worse=fast.objective <= powell.objective))
+                         not_worse=fast.objective <= powell.objective, data=data, est=est, best=best))
         print(f"{seed:5d} {len(fast.grid):5d} | {t_fast:12.2f} {t_pow:7.1f} {t_pow / t_fast:6.1f} | "
               f"{m_fast:18.2f} {m_pow:7.1f} {m_pow / m_fast:6.1f} | "
               f"{fast.evaluations:11d} {powell.evaluations:6d} | "
@@ -103,6 +106,30 @@ def main() -> None:
     print(f"median speed-up of the minimiser alone {median('minimiser'):.1f}x, "
           f"with {median('evals'):.0f}x fewer objective evaluations")
     print(f"fast objective <= Powell's on {sum(r['not_worse'] for r in rows)} of {len(rows)} scenes")
+    powell_tolerances(rows)
+
+
+def powell_tolerances(rows: list[dict]) -> None:
+    """Powell at other line-search tolerances (one call per scene): its time, the fast fit's
+    speed-up over it and its gap to the scene's lowest objective."""
+    print(f"\nPowell's line-search tolerance (baseline xtol = {patch.POWELL_XTOL:g}), medians over the scenes:")
+    print(f"{'xtol':>7s} | {'ms':>6s} {'evals':>6s} {'fast speed-up':>13s} | {'gap: median':>11s} {'max':>8s}")
+    baseline = patch.POWELL_XTOL
+    try:
+        for xtol in POWELL_XTOLS:
+            patch.POWELL_XTOL = xtol
+            ms, evals, ratio, gaps = [], [], [], []
+            for r in rows:
+                t0 = time.perf_counter()
+                res = fit_patch(r["data"], r["est"], tagc_weight=0.3, method="powell")
+                ms.append(1e3 * (time.perf_counter() - t0))
+                evals.append(res.evaluations)
+                ratio.append(ms[-1] / r["fast"])
+                gaps.append((res.objective - r["best"]) / r["best"])
+            print(f"{xtol:7.0e} | {statistics.median(ms):6.1f} {statistics.median(evals):6.0f} "
+                  f"{statistics.median(ratio):12.1f}x | {statistics.median(gaps):11.1e} {max(gaps):8.1e}")
+    finally:
+        patch.POWELL_XTOL = baseline
 
 
 if __name__ == "__main__":

@@ -36,6 +36,9 @@ PatchMethod = Literal["fast", "thesis", "powell"]
 DEFAULT_GRID_POINTS = 1500
 #: Fractions at which artificial points are interpolated between neighbouring curve branches.
 ARTIFICIAL_FRACTIONS = (0.25, 0.5, 0.75)
+#: Line-search tolerance (``xtol``) of the Powell baseline: scipy's default. Tighter ones cost
+#: Powell up to twice the time and reach no lower objectives (``benchmarks/bench_patch.py``).
+POWELL_XTOL = 1e-4
 
 
 def monomials(degree: int) -> list[tuple[int, int]]:
@@ -389,7 +392,8 @@ def fit_patch(
         ``"thesis"`` is the thesis's steepest descent with sign fixing (Section 3.2.2),
         initialised by least squares over the data and linearly interpolated artificial
         points; ``"powell"`` is scipy's derivative-free Powell method (a baseline, from
-        the same start as ``"fast"``, with ``ftol = tol``).
+        the same start as ``"fast"``, with ``ftol = tol`` and ``xtol =``
+        :data:`POWELL_XTOL`).
     grid_spacing : float, optional
         TAGC grid spacing ``h``, mm. By default chosen to put about ``grid_points`` points in
         the domain.
@@ -500,10 +504,8 @@ def fit_patch(
                 obj, obj_grad, tagc_beta.signs, start / rho, max_iter, tol
             )
         elif method == "powell":
-            # scipy's default line-search tolerance: tighter ones cost Powell up to twice the
-            # evaluations and reach no lower objectives (the benchmark's scenes).
             res = optimize.minimize(obj, start / rho, method="Powell",
-                                    options={"maxiter": max_iter * 50, "xtol": 1e-4, "ftol": tol})
+                                    options={"maxiter": max_iter * 50, "xtol": POWELL_XTOL, "ftol": tol})
             beta, value, iterations, converged = res.x, float(res.fun), int(res.nit), bool(res.success)
         else:
             # The start's curvature (the TAGC part from a third of the grid) starts BFGS.
