@@ -420,9 +420,10 @@ def fit_patch(
     (3.8) is not convex, and its minima sit on kinks of ``|K|``: every minimiser finds a
     local minimum near its start. On noisy data in the thesis's layout the fast fit's is
     as low as Powell's to 1e-6 (the benchmark), but not always at large ``lambda`` or
-    degree, nor on exactly symmetric data: on exact sections of a sphere, degree 4, it
-    keeps the data's symmetry and stops 30-40% above an asymmetric minimum Powell finds
-    (and 35-45% below the thesis's method).
+    degree, nor on exactly symmetric data: on exact sections of a sphere (48 layouts,
+    degree 4) the two end in different minima on half of them, the fast fit's up to 50%
+    higher on 15 and Powell's higher on 9; the fast fit's is 24-69% below the thesis
+    method's on all.
     """
     if int(degree) != degree or degree < 3:
         raise ValueError(f"degree must be an integer >= 3, got {degree}")
