@@ -203,12 +203,19 @@ def test_grid_rows_match_a_point_in_polygon_test():
     from toolkit.patch import _grid, _hull
 
     rng = np.random.default_rng(5)
-    for trial in range(200):
-        hull = _hull(rng.normal(size=(int(rng.integers(3, 40)), 2)) * rng.uniform(0.1, 30, 2))
+    for trial in range(300):
+        if trial % 3 == 2:  # vertices on the lattice: horizontal and vertical edges along rows and columns
+            h = float(rng.choice([0.5, 1.0, 2.0]))
+            points = rng.integers(-6, 7, size=(int(rng.integers(3, 12)), 2)) * h
+            if np.linalg.matrix_rank(points[1:] - points[0]) < 2:
+                continue
+            hull = _hull(points)
+        else:
+            hull = _hull(rng.normal(size=(int(rng.integers(3, 40)), 2)) * rng.uniform(0.1, 30, 2))
+            h = float(np.sqrt(hull.volume / rng.integers(20, 2000)))
+            if trial % 3 == 1:
+                h = float(np.round(h, 1)) or h  # lattice rows through vertices and along edges
         domain = hull.points[hull.vertices]
-        h = float(np.sqrt(hull.volume / rng.integers(20, 2000)))
-        if trial % 5 == 0:
-            h = float(np.round(h, 1)) or h  # lattice rows through vertices and along edges
         lo, hi = np.floor(domain.min(axis=0) / h), np.ceil(domain.max(axis=0) / h)
         gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + 1) * h, np.arange(lo[1], hi[1] + 1) * h)
         cand = np.column_stack([gx.ravel(), gy.ravel()])
