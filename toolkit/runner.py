@@ -26,8 +26,8 @@ import socket
 import sys
 import time
 import traceback
-from contextlib import contextmanager
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
@@ -136,7 +136,7 @@ def folder_lock(folder: Path, hint: str = "") -> Iterator[None]:
     (a killed run leaves nothing to clean up). Processes on other hosts are excluded only
     where the file system supports ``flock`` across hosts.
     """
-    import fcntl
+    import fcntl  # POSIX: imported here, so that the module itself imports anywhere
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
