@@ -161,6 +161,9 @@ def test_artificial_points_lie_between_the_curves():
         ({"tagc_weight": np.nan}, "tagc_weight"),
         ({"method": "adam"}, "method"),
         ({"grid_spacing": 0.0}, "grid_spacing"),
+        ({"grid_spacing": 1e-4}, r"0.0001 mm puts about 3.74e\+10 grid points .* \(374 mm\^2\), more than 5,000,000; "
+                                 r"use a spacing of at least 0.00865 mm"),
+        ({"grid_points": 10**8}, "more than 5,000,000"),
     ],
 )
 def test_bad_settings(kw, message):

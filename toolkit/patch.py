@@ -36,6 +36,8 @@ PatchMethod = Literal["fast", "thesis", "powell"]
 DEFAULT_GRID_POINTS = 1500
 #: Fractions at which artificial points are interpolated between neighbouring curve branches.
 ARTIFICIAL_FRACTIONS = (0.25, 0.5, 0.75)
+#: Most TAGC grid points a fit accepts (about 0.4 GB of working arrays at degree 4).
+MAX_GRID_POINTS = 5_000_000
 #: Line-search tolerance (``xtol``) of the Powell baseline: scipy's default. Tighter ones cost
 #: Powell up to twice the time and reach no lower objectives (``benchmarks/bench_patch.py``).
 POWELL_XTOL = 1e-4
@@ -413,7 +415,8 @@ def fit_patch(
     Raises
     ------
     ValueError
-        Bad settings, or data whose projections span no area (all curves along one line).
+        Bad settings (including a grid of more than :data:`MAX_GRID_POINTS` points), or data
+        whose projections span no area (all curves along one line).
 
     Notes
     -----
@@ -452,6 +455,10 @@ def fit_patch(
     condition = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
 
     h = grid_spacing or float(np.sqrt(hull.volume / grid_points))  # a 2-d hull's volume is its area
+    if hull.volume / (h * h) > MAX_GRID_POINTS:
+        raise ValueError(f"grid spacing {h:.3g} mm puts about {hull.volume / (h * h):.3g} grid points in the "
+                         f"patch domain ({hull.volume:.3g} mm^2), more than {MAX_GRID_POINTS:,}; "
+                         f"use a spacing of at least {np.sqrt(hull.volume / MAX_GRID_POINTS):.3g} mm")
     grid = _grid(hull, h)
     tagc = _Tagc.on_grid(int(degree), grid, rho, k1, k2, h * h)
 
