@@ -190,6 +190,27 @@ def test_patch_scales_with_units(weight):
     assert 1000.0 * m.mean_abs_error(verify / 1000.0) == pytest.approx(mm.mean_abs_error(verify), rel=rel)
 
 
+@pytest.mark.parametrize("seed", [0, 2])
+def test_higher_degrees_fit_no_worse(seed):
+    # A degree-d patch is also one of degree d + 1, so the regularised minimum should not rise
+    # with the degree. From the plain fit alone, degrees 6 and 7 ended 100 times higher (and
+    # 25-100 mm off); the thesis's start (artificial points between the curves) avoids that.
+    data, verify = neck_scene(seed)
+    est = estimate_curvature(data, NECK_P)
+    fits = {d: fit_patch(data, est, degree=d) for d in (4, 5, 6, 7)}
+    for d in (5, 6, 7):
+        assert fits[d].objective <= 1.02 * fits[d - 1].objective
+        assert fits[d].mean_abs_error(verify) < 0.2
+
+
+def test_a_runaway_fit_is_a_clear_error():
+    # Degree 12 has 85 coefficients for 57 points: steep patches have small TAGC, and the fit
+    # follows them to slopes of 1e9 instead of returning a patch 1e8 mm off.
+    data, _ = neck_scene(0)
+    with pytest.raises(ValueError, match=r"ran away: .* slope reaches .* determine 56 of its 85 .* lower degree"):
+        fit_patch(data, estimate_curvature(data, NECK_P), degree=12)
+
+
 def test_fit_does_not_depend_on_the_sign_of_d1():
     # d1 is defined up to sign; the half turn (d1, d2) -> (-d1, -d2) maps the grid onto itself
     # (seed 0: a grid whose every third point would not map onto itself).

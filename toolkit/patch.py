@@ -38,6 +38,10 @@ DEFAULT_GRID_POINTS = 1500
 ARTIFICIAL_FRACTIONS = (0.25, 0.5, 0.75)
 #: Most TAGC grid points a fit accepts (about 0.4 GB of working arrays at degree 4).
 MAX_GRID_POINTS = 5_000_000
+#: Steepest slope ``|grad z|`` a regularised patch may reach on its grid. Beyond it the fit
+#: has run away: a steep enough patch has as small a TAGC as one likes, and where the curves
+#: leave coefficients (nearly) undetermined a high-degree fit can follow that to slopes of 1e7.
+RUNAWAY_SLOPE = 100.0
 #: Line-search tolerance (``xtol``) of the Powell baseline: scipy's default. Tighter ones cost
 #: Powell up to twice the time and reach no lower objectives (``benchmarks/bench_patch.py``).
 POWELL_XTOL = 1e-4
@@ -389,8 +393,9 @@ def fit_patch(
         ``(1 mm / unit)^2``, e.g. ``0.3e-6`` for metres.
     method : {"fast", "thesis", "powell"}
         Minimiser of (3.8): ``"fast"`` is BFGS with analytic gradients, started from
-        the plain fit (3.4) with the exact Hessian there as its first curvature estimate
-        (the thesis's start, below, is no better a start for it and costs more);
+        whichever of the plain fit (3.4) and the thesis's initial fit (below) has the lower
+        objective, with the exact Hessian there as its first curvature estimate (from the
+        plain fit alone, fits of degree 6 and more can end 100 times higher);
         ``"thesis"`` is the thesis's steepest descent with sign fixing (Section 3.2.2),
         initialised by least squares over the data and linearly interpolated artificial
         points; ``"powell"`` is scipy's derivative-free Powell method (a baseline, from
@@ -415,8 +420,10 @@ def fit_patch(
     Raises
     ------
     ValueError
-        Bad settings (including a grid of more than :data:`MAX_GRID_POINTS` points), or data
-        whose projections span no area (all curves along one line).
+        Bad settings (including a grid of more than :data:`MAX_GRID_POINTS` points); data
+        whose projections span no area (all curves along one line); or a regularised fit
+        that ran away (slopes beyond :data:`RUNAWAY_SLOPE` on the grid: a degree too high
+        for the curves).
 
     Notes
     -----
@@ -475,10 +482,10 @@ def fit_patch(
     timing = {"setup": t_setup - t_begin, "start": 0.0, "minimise": 0.0}
     if tagc_weight > 0:
         used = method
-        start = b_ls
-        if method == "thesis":
-            start = _thesis_start(int(degree), pts, [len(c.points) for c in curves], k1, k2, rho)
-        f0 = final if start is b_ls else objective(start)
+        b0 = _thesis_start(int(degree), pts, [len(c.points) for c in curves], k1, k2, rho)
+        f0, start = objective(b0), b0
+        if method != "thesis" and final < f0:  # the plain fit is the better start
+            f0, start = final, b_ls
         # Minimise in dimensionless terms, so tolerances mean the same in mm and in m:
         # coefficients beta = b / rho, objective relative to its value at the start.
         f0 = max(f0, np.finfo(float).tiny)
@@ -523,6 +530,14 @@ def fit_patch(
             )
         b, final = beta * rho, value * f0
         timing["minimise"] = perf_counter() - t_start
+        _, _, w = tagc.parts(b)
+        slope = float(np.sqrt(np.max(w) - 1.0))
+        if not slope <= RUNAWAY_SLOPE:
+            raise ValueError(
+                f"the regularised fit ran away: the degree-{int(degree)} patch's slope reaches {slope:.3g} in its "
+                f"domain (more than {RUNAWAY_SLOPE:g}); the curves determine {rank} of its {len(exps)} free "
+                f"coefficients (condition {condition:.2g}): use a lower degree or more curves"
+            )
 
     return MongePatch(
         k1=k1,
