@@ -7,7 +7,7 @@ noise, about 1,500 TAGC grid points. Side by side in one run, on one core: the d
 the same start, and the thesis's steepest descent with sign fixing. Both BFGS and Powell
 stop at a relative decrease of 1e-7 (``tol``); Powell keeps scipy's default line-search
 tolerance (``xtol`` 1e-4), since tighter ones (1e-6 to 1e-10) cost it up to twice the
-time and reach no lower objectives. Medians over repeated runs, the fast and Powell calls
+time for gaps to the minimum of the same size (the second table). Medians over repeated runs, the fast and Powell calls
 interleaved (25 and 5 per scene).
 
 Columns: whole-fit times and their ratio; the minimisers' own times (``MongePatch.timing``,
@@ -110,8 +110,8 @@ def main() -> None:
 
 
 def powell_tolerances(rows: list[dict]) -> None:
-    """Powell at other line-search tolerances (one call per scene): its time, the fast fit's
-    speed-up over it and its gap to the scene's lowest objective."""
+    """Powell at other line-search tolerances: its time (one call per scene, beside three
+    default fits for the speed-up), evaluations and gap to the scene's lowest objective."""
     print(f"\nPowell's line-search tolerance (baseline xtol = {patch.POWELL_XTOL:g}), medians over the scenes:")
     print(f"{'xtol':>7s} | {'ms':>6s} {'evals':>6s} {'fast speed-up':>13s} | {'gap: median':>11s} {'max':>8s}")
     baseline = patch.POWELL_XTOL
@@ -120,11 +120,12 @@ def powell_tolerances(rows: list[dict]) -> None:
             patch.POWELL_XTOL = xtol
             ms, evals, ratio, gaps = [], [], [], []
             for r in rows:
-                t0 = time.perf_counter()
-                res = fit_patch(r["data"], r["est"], tagc_weight=0.3, method="powell")
-                ms.append(1e3 * (time.perf_counter() - t0))
+                (t_pow, _, res), (t_fast, _, _) = timed(
+                    [lambda: fit_patch(r["data"], r["est"], tagc_weight=0.3, method="powell"),
+                     lambda: fit_patch(r["data"], r["est"], tagc_weight=0.3)], 1, (1, 3))
+                ms.append(t_pow)
                 evals.append(res.evaluations)
-                ratio.append(ms[-1] / r["fast"])
+                ratio.append(t_pow / t_fast)
                 gaps.append((res.objective - r["best"]) / r["best"])
             print(f"{xtol:7.0e} | {statistics.median(ms):6.1f} {statistics.median(evals):6.0f} "
                   f"{statistics.median(ratio):12.1f}x | {statistics.median(gaps):11.1e} {max(gaps):8.1e}")

@@ -135,8 +135,8 @@ def test_fast_reaches_the_thesis_and_powell_objectives(seed):
     assert (fast.method, thesis.method, powell.method) == ("fast", "thesis", "powell")
     assert fast.objective <= thesis.objective * (1 + 1e-9)
     assert fast.objective <= powell.objective * (1 + 1e-6)
-    # Counted, not timed: the fast fit needs far fewer evaluations of the objective (36-80
-    # times fewer on the first 12 seeds, median 59).
+    # Counted, not timed: the fast fit needs far fewer evaluations of the objective (38-75
+    # times fewer on the first 12 seeds, median 45).
     assert 0 < 30 * fast.evaluations <= powell.evaluations
 
 

@@ -43,7 +43,8 @@ MAX_GRID_POINTS = 5_000_000
 #: leave coefficients (nearly) undetermined a high-degree fit can follow that to slopes of 1e7.
 RUNAWAY_SLOPE = 100.0
 #: Line-search tolerance (``xtol``) of the Powell baseline: scipy's default. Tighter ones cost
-#: Powell up to twice the time and reach no lower objectives (``benchmarks/bench_patch.py``).
+#: Powell up to twice the time for gaps to the minimum of the same size, about 1e-6
+#: (``benchmarks/bench_patch.py``).
 POWELL_XTOL = 1e-4
 
 
@@ -683,7 +684,7 @@ def _bfgs(objective, gradient, start: np.ndarray, hessian: np.ndarray, max_iter:
     smooth except where a grid ``K`` changes sign, and its minimum sits on a few such kinks,
     where Newton's method stalls. BFGS averages the curvature across them; started from
     the start's Hessian (eigenvalues made positive, at least 1% of the largest) it needs
-    about 27 evaluations on the thesis's layout at the default tolerance, 1/55 of Powell's.
+    about 26 evaluations on the thesis's layout at the default tolerance, 1/45 of Powell's.
     Steps come from backtracking with an Armijo test; the iteration ends when the
     objective falls by less than ``tol`` (relative) twice running, or no step along the
     search direction decreases it (a minimum up to the kinks). Returns the minimiser, its
