@@ -432,9 +432,8 @@ def fit_patch(
     local minimum near its start. On noisy data in the thesis's layout the fast fit's is
     as low as Powell's to 1e-6 (the benchmark), but not always at large ``lambda`` or
     degree, nor on exactly symmetric data: on exact sections of a sphere (48 layouts,
-    degree 4) the two end in different minima on half of them, the fast fit's up to 50%
-    higher on 15 and Powell's higher on 9; the fast fit's is 24-69% below the thesis
-    method's on all.
+    degree 4) the fast fit's minimum is 4-56% above Powell's on 20 of them (never below by
+    more than 1%), and 24-57% below the thesis method's on all.
     """
     if int(degree) != degree or degree < 3:
         raise ValueError(f"degree must be an integer >= 3, got {degree}")

@@ -227,8 +227,8 @@ def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
 
 #: Agreement the regularised patches of the same curves in m and in mm must reach. (3.8) is
 #: not convex and its minimum sits on kinks, where rounding decides signs: the two fits
-#: take the same path but stop slightly apart (seen over 80 fits: objectives 4e-7 apart,
-#: verification errors 5e-5).
+#: take the same path but stop slightly apart (seen over 80 fits: objectives 2e-7 apart,
+#: verification errors 9e-5).
 UNITS_OBJECTIVE_RTOL, UNITS_PATCH_RTOL = 1e-5, 1e-3
 
 
