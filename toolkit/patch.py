@@ -632,9 +632,11 @@ def artificial_points(local_curves: Sequence[np.ndarray]) -> np.ndarray:
     order = np.argsort(np.arctan2(last[:, 1], last[:, 0]), kind="stable")
     pts, real, sizes = pts[order], real[order], sizes[order]
     offset = pts[:, :, :2] - pts[:, :1, :2]
-    dist = np.where(real, np.sqrt(np.einsum("blk,blk->bl", offset, offset)), np.inf)
+    dist = np.sqrt(np.einsum("blk,blk->bl", offset, offset))
+    # Past a branch's end: distances that keep rising (never interpolated at: see keep).
+    dist = np.where(real, dist, dist.max() + 1.0 + np.arange(longest))
     # Neighbouring pairs (a, b) whose distances both increase along the branch.
-    rising = np.all((dist[:, 1:] > dist[:, :-1]) | ~real[:, 1:], axis=1)
+    rising = np.all(dist[:, 1:] > dist[:, :-1], axis=1)
     after = (np.arange(len(sizes)) + 1) % len(sizes)
     a = np.flatnonzero(rising & rising[after])
     b = after[a]
@@ -644,7 +646,9 @@ def artificial_points(local_curves: Sequence[np.ndarray]) -> np.ndarray:
     steps = np.arange(1, longest)
     reach = np.minimum(dist[a, sizes[a] - 1], dist[b, sizes[b] - 1])
     r = reach[:, None] * steps / (n[:, None] - 1)  # (P, L - 1)
-    pa, pb = np.split(_interp_rows(np.vstack([r, r]), dist[np.r_[a, b]], pts[np.r_[a, b]]), 2)
+    both = np.concatenate((a, b))
+    blended = _interp_rows(np.vstack([r, r]), dist[both], pts[both])
+    pa, pb = blended[:len(a)], blended[len(a):]
     fractions = np.array(ARTIFICIAL_FRACTIONS)[:, None, None, None]
     blends = pa + fractions * (pb - pa)  # (F, P, L - 1, 3)
     keep = steps < n[:, None]
@@ -658,8 +662,7 @@ def _interp_rows(r: np.ndarray, at: np.ndarray, rows: np.ndarray) -> np.ndarray:
     i = np.clip(np.sum(at[:, None, :] <= r[:, :, None], axis=2), 1, size - 1)
     i += size * np.arange(len(at))[:, None]  # into the flattened rows
     at, rows = at.ravel(), rows.reshape(-1, rows.shape[2])
-    with np.errstate(invalid="ignore"):  # padding beyond the range: dropped by the caller
-        frac = (r - at[i - 1]) / (at[i] - at[i - 1])
+    frac = (r - at[i - 1]) / (at[i] - at[i - 1])
     low = rows[i - 1]
     return low + frac[:, :, None] * (rows[i] - low)
 
@@ -667,8 +670,8 @@ def _interp_rows(r: np.ndarray, at: np.ndarray, rows: np.ndarray) -> np.ndarray:
 def _thesis_start(degree: int, pts: np.ndarray, sizes: list[int], k1: float, k2: float, rho: float) -> np.ndarray:
     """Least squares over the data ``pts`` (curves of ``sizes`` points, Darboux frame) plus
     the artificial points: the thesis's ``a^(0)``."""
-    local_curves = np.split(pts, np.cumsum(sizes)[:-1])
-    pts = np.vstack([pts, artificial_points(local_curves)])
+    ends = np.cumsum(sizes)
+    pts = np.vstack([pts, artificial_points([pts[e - n:e] for n, e in zip(sizes, ends)])])
     x, y, z = pts.T
     design = _basis(degree, x, y, rho)
     b, *_ = np.linalg.lstsq(design, z - 0.5 * (k1 * x * x + k2 * y * y), rcond=None)
