@@ -63,19 +63,24 @@ DERIVATIVES = ((1, 0), (0, 1), (2, 0), (0, 2), (1, 1))
 def _powers(degree: int, x: np.ndarray, y: np.ndarray, rho: float) -> np.ndarray:
     """Scaled monomials ``(x/rho)^i (y/rho)^j`` of total degree ``<= degree`` at ``m``
     points, in the order of :func:`_low_monomials` ``(degree + 1)``: ``(K, m)``."""
+    u, v = x / rho, y / rho
     out = np.empty(((degree + 1) * (degree + 2) // 2, len(x)))
     out[0] = 1.0
     start = 1  # of the block of total degree k, which follows the k entries of degree k - 1
     for k in range(1, degree + 1):
-        np.multiply(out[start - k:start], x / rho, out=out[start:start + k])  # (i, j) x
-        np.multiply(out[start - 1], y / rho, out=out[start + k])  # (0, k - 1) y
+        np.multiply(out[start - k:start], u, out=out[start:start + k])  # (i, j) x
+        np.multiply(out[start - 1], v, out=out[start + k])  # (0, k - 1) y
         start += k + 1
     return out
 
 
+#: Number of monomials of total degree < 3 (the fixed part of (3.1)), which :func:`_basis` skips.
+_FIXED_MONOMIALS = 6
+
+
 def _basis(degree: int, x: np.ndarray, y: np.ndarray, rho: float) -> np.ndarray:
     """Scaled monomials of :func:`monomials` ``(degree)`` at ``m`` points: ``(m, nb)``."""
-    return _powers(degree, x, y, rho)[6:].T
+    return _powers(degree, x, y, rho)[_FIXED_MONOMIALS:].T
 
 
 #: Pairs ``(d, e)`` of :data:`DERIVATIVES` whose second derivative of ``|K| sqrt(w)`` is not 0.
