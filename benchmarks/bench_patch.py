@@ -13,7 +13,9 @@ interleaved (25 and 5 per scene).
 Columns: whole-fit times and their ratio; the minimisers' own times (``MongePatch.timing``,
 from the same start, after the shared set-up) and their ratio; objective evaluations; and
 each method's gap to the lowest objective found for the scene (including a fast fit run to
-tolerance 1e-12), so that equal accuracy can be checked. A second table runs Powell at
+tolerance 1e-12), so that equal accuracy can be checked. A ceiling follows: Powell's
+whole fit over the time the fast fit's own TAGC evaluations and gradients take alone, the
+speed-up it would have were everything else free. A second table runs Powell at
 tighter line-search tolerances, to show what the baseline's setting costs and buys.
 
     python benchmarks/bench_patch.py [--scenes N]
@@ -29,6 +31,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
+import timeit  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -68,6 +71,16 @@ def timed(fns, rounds: int, repeats: tuple[int, ...]):
             for t, m, r in zip(times, minimiser, results)]
 
 
+def evaluation_ms(fit) -> float:
+    """Milliseconds that ``fit``'s own objective evaluations and gradients take alone: its
+    ``evaluations`` TAGC values and ``iterations + 1`` gradients, each timed on its final
+    coefficients (the data term and everything else left out, so a lower bound)."""
+    tagc, b = fit._tagc, fit._scaled
+    value = min(timeit.repeat(lambda: tagc.evaluate(b), number=200, repeat=5)) / 200
+    both = min(timeit.repeat(lambda: tagc.gradient(tagc.evaluate(b)[1]), number=200, repeat=5)) / 200
+    return 1e3 * (fit.evaluations * value + (fit.iterations + 1) * (both - value))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=9)
@@ -89,6 +102,7 @@ def main() -> None:
         gap = {name: (p.objective - best) / best for name, p in
                (("fast", fast), ("powell", powell), ("thesis", thesis))}
         rows.append(dict(fast=t_fast, ratio=t_pow / t_fast, minimiser=m_pow / m_fast,
+                         ceiling=t_pow / evaluation_ms(fast),
                          evals=powell.evaluations / fast.evaluations,
                          not_worse=fast.objective <= powell.objective, data=data, est=est, best=best))
         print(f"{seed:5d} {len(fast.grid):5d} | {t_fast:12.2f} {t_pow:7.1f} {t_pow / t_fast:6.1f} | "
@@ -105,6 +119,8 @@ def main() -> None:
           f"(target >= {TARGET_RATIO:g}x): {'MET' if median('ratio') >= TARGET_RATIO else 'NOT MET'}")
     print(f"median speed-up of the minimiser alone {median('minimiser'):.1f}x, "
           f"with {median('evals'):.0f}x fewer objective evaluations")
+    print(f"ceiling of the whole-fit speed-up were all but the fast fit's TAGC evaluations and gradients free "
+          f"(set-up, starts, start Hessian, BFGS algebra): {median('ceiling'):.1f}x")
     print(f"fast objective <= Powell's on {sum(r['not_worse'] for r in rows)} of {len(rows)} scenes")
     powell_tolerances(rows)
 

@@ -181,10 +181,14 @@ class _Tagc:
 
     def value(self, b: np.ndarray, signs: np.ndarray | None = None) -> float:
         _, num, w = self.parts(b)
-        s = np.abs(num) if signs is None else signs * num
+        if signs is None:
+            np.abs(num, out=num)
+        else:
+            num *= signs
         w_root = np.sqrt(w)
         w_root *= w
-        return self.weight * float(np.sum(s / w_root))
+        num /= w_root
+        return self.weight * float(num.sum())
 
     def evaluate(self, b: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, tuple]:
         """``g`` (with ``signs`` given, ``g_bar``: ``|K|`` -> ``delta K``) and what its
