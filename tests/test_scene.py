@@ -90,6 +90,7 @@ def test_run_builtin_scene_structure_and_truth(tmp_path):
     for label in ("plain", "regularised"):
         q = r["patch"][label]
         assert q["error_data_mm"] >= 0 and q["error_verify_mm"] >= 0 and q["tagc"] >= 0
+        assert q["free_coefficients"] == 9 and 6 <= q["rank"] <= 9 and q["condition"] >= 1
     assert 0 <= r["mesh_validation"]["error_mm"] < 0.05
     assert set(r["timing_s"]) >= {"load_mesh", "sense", "estimate", "patch_plain", "patch_regularised", "truth_libigl", "mesh_validation"}
     p = np.array(r["reference_point"])

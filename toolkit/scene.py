@@ -461,6 +461,11 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
             "error_verify_mm": patch.mean_abs_error(verify_pts) if verify_pts is not None else None,
             "method": patch.method,
             "converged": bool(patch.converged),
+            # how many of the free coefficients the curves determine (exact normal sections:
+            # (d - 1)(d - 2) / 2 fewer, the folds the TAGC term is there to settle)
+            "rank": patch.rank,
+            "free_coefficients": len(patch.exponents),
+            "condition": patch.condition,
         }
 
     def truth_dict(t) -> dict[str, Any]:
