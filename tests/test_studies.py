@@ -189,3 +189,18 @@ def test_a_second_run_into_a_busy_report_folder_stops(tmp_path):
         with pytest.raises(FolderBusy, match="--fresh"):
             studies.run_studies(["stability"], quick=True, out=tmp_path / "r", progress=False)
     assert sorted(p.name for p in (tmp_path / "r").iterdir()) == [".lock"]
+
+
+def test_failed_scenes_are_listed_with_their_messages(tmp_path):
+    from toolkit.report import Report
+    from toolkit.studies.common import report_failures
+
+    report = Report("t", tmp_path)
+    results = {"t32-pear": {"status": "ok"}, "t32-stone": {"status": "error", "error_type": "DegenerateSampling",
+                                                            "error": "tangents nearly parallel"},
+               "t33-pear": {"status": "error", "error": "other table"}}
+    report_failures(report, results, "t32-", "Table 3.2 scenes that failed")
+    assert report.blocks == [("h3", "Table 3.2 scenes that failed"),
+                             ("p", "t32-stone: DegenerateSampling: tangents nearly parallel")]
+    report_failures(report, {"t32-pear": {"status": "ok"}}, "t32-", "none")
+    assert len(report.blocks) == 2  # nothing failed: no heading

@@ -462,5 +462,8 @@ def ok_results(results: dict[str, dict], prefix: str) -> list[dict]:
     return [r for k, r in results.items() if k.startswith(prefix) and r.get("status") == "ok"]
 
 
-def failed_results(results: dict[str, dict], prefix: str) -> list[dict]:
-    return [dict(r, key=k) for k, r in results.items() if k.startswith(prefix) and r.get("status") != "ok"]
+def report_failures(report, results: dict[str, dict], prefix: str, title: str) -> None:
+    """List, under ``title``, the results whose keys start with ``prefix`` and that failed."""
+    failed = [dict(r, key=k) for k, r in results.items() if k.startswith(prefix) and r.get("status") != "ok"]
+    if failed:
+        report.failures(title, failed)

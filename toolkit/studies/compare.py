@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from ..runner import Task
-from .common import BUILTIN_SHAPES, Config, failed_results, ok_results, scene_for, slug, study_task
+from .common import BUILTIN_SHAPES, Config, ok_results, report_failures, scene_for, slug, study_task
 
 
 COMPARE_NOISE = (0.0, 0.02, 0.05)
@@ -85,7 +85,5 @@ def build_compare(report, results: dict[str, dict], cfg: Config) -> dict[str, An
     if per_shape:
         report.figure("compare", rp.fig_compare(per_shape, [m for _, m in METHODS], [l for l, _ in METHODS]),
                       "Relative curvature error per shape and estimator (log scale; each dot one scene, noise as marked).")
-    failed = failed_results(results, "cmp-")
-    if failed:
-        report.failures("comparison scenes that failed", failed)
+    report_failures(report, results, "cmp-", "comparison scenes that failed")
     return summary

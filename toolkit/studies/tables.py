@@ -7,8 +7,8 @@ from typing import Any
 
 from ..runner import Task
 from .common import (
-    BOTTLE, BUILTIN_SHAPES, Config, MUSTARD, Shape, available_scans, failed_results, median_of,
-    ok_results, scene_for, slug, study_task,
+    BOTTLE, BUILTIN_SHAPES, Config, MUSTARD, Shape, available_scans, median_of,
+    ok_results, report_failures, scene_for, slug, study_task,
 )
 
 
@@ -110,9 +110,7 @@ def build_table31(report, results: dict[str, dict], cfg: Config) -> dict[str, An
             report.figure(f"fig39_{slug(shape.name)}", rp.fig_patch_over_mesh(geo, shape.name),
                           f"{shape.name}: the regularised patch (colour) over the mesh (grey wireframe), two views "
                           "(like thesis Fig. 3.9); the colour bar gives the patch's height above the mesh.")
-    failed = failed_results(results, "t31-")
-    if failed:
-        report.failures("Table 3.1 scenes that failed", failed)
+    report_failures(report, results, "t31-", "Table 3.1 scenes that failed")
     return summary
 
 
@@ -174,9 +172,7 @@ def build_table32(report, results: dict[str, dict], cfg: Config) -> dict[str, An
         if r is not None:
             report.figure(f"fig39_{slug(name)}", rp.fig_patch_over_mesh(r["geometry"], name),
                           f"{name}: the regularised patch over the mesh, two views (like thesis Fig. 3.9).")
-    failed = failed_results(results, "t32-")
-    if failed:
-        report.failures("Table 3.2 scenes that failed", failed)
+    report_failures(report, results, "t32-", "Table 3.2 scenes that failed")
     return {"rows": len(rows)}
 
 
@@ -235,7 +231,5 @@ def build_table33(report, results: dict[str, dict], cfg: Config) -> dict[str, An
     report.text("Note: the recovered contacts of the ball tip leave the sampling plane by 0.1-0.5 mm where the "
                 "surface slopes across it (the ball touches beside the plane); the estimator projects the contacts "
                 "back into their plane.")
-    failed = failed_results(results, "t33-")
-    if failed:
-        report.failures("Table 3.3 scenes that failed", failed)
+    report_failures(report, results, "t33-", "Table 3.3 scenes that failed")
     return {"rows": len(rows)}

@@ -9,8 +9,8 @@ import numpy as np
 
 from ..runner import Task
 from .common import (
-    BOTTLE, BUILTIN_SHAPES, Config, failed_results, median_of, ok_results, scene_for, slug,
-    study_task,
+    BOTTLE, BUILTIN_SHAPES, Config, median_of, ok_results, report_failures, scene_for,
+    slug, study_task,
 )
 
 
@@ -133,7 +133,5 @@ def build_tradeoff(report, results: dict[str, dict], cfg: Config) -> dict[str, A
         report.figure("tradeoff", rp.fig_tradeoff(rows),
                       "Error against time for every setting (left: curvature, right: patch), Pareto front as a line; "
                       "the baseline is the star, noise levels are grey crosses.")
-    failed = failed_results(results, "tr-")
-    if failed:
-        report.failures("sweep runs that failed", failed)
+    report_failures(report, results, "tr-", "sweep runs that failed")
     return {"never_worth_it": never}
