@@ -16,9 +16,11 @@ each method's gap to the lowest objective found for the scene (including a fast 
 tolerance 1e-12), so that equal accuracy can be checked. A ceiling follows: Powell's
 whole fit over the time the fast fit's own TAGC evaluations and gradients take alone, the
 speed-up it would have were everything else free. A second table runs Powell at
-tighter line-search tolerances, to show what the baseline's setting costs and buys.
+tighter line-search tolerances, to show what the baseline's setting costs and buys. Last,
+exact sections of a sphere, symmetric data where the fast fit can stop over_powell Powell's
+minimum: the objectives, and how near each patch is to the sphere.
 
-    python benchmarks/bench_patch.py [--scenes N]
+    python benchmarks/bench_patch.py [--scenes N] [--layouts N]
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ def evaluation_ms(fit) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=9)
+    parser.add_argument("--layouts", type=int, default=48, help="exact sphere layouts (symmetric data)")
     args = parser.parse_args()
     print(f"{'scene':>5s} {'grid':>5s} | {'fit ms: fast':>12s} {'powell':>7s} {'ratio':>6s} | "
           f"{'minimiser ms: fast':>18s} {'powell':>7s} {'ratio':>6s} | {'evals: fast':>11s} {'powell':>6s} | "
@@ -123,6 +126,41 @@ def main() -> None:
           f"(set-up, starts, start Hessian, BFGS algebra): {median('ceiling'):.1f}x")
     print(f"fast objective <= Powell's on {sum(r['not_worse'] for r in rows)} of {len(rows)} scenes")
     powell_tolerances(rows)
+    symmetric_sphere(args.layouts)
+
+
+def symmetric_sphere(layouts: int) -> None:
+    """Exact sections of a sphere (radius 30 mm, three 41-point curves over +-10 mm, planes
+    50-70 deg apart, every other layout tilted up to 25 deg): symmetric data, where the
+    fast fit can stop in a local minimum above Powell's. Its objective against Powell's and
+    the thesis method's, and each patch's error against the sphere along nine exact
+    verification sections."""
+    radius, rng = 30.0, np.random.default_rng(0)
+    sphere, p = analytic.Sphere(radius), np.array([0.0, 0.0, radius])
+    rows = []
+    for i in range(layouts):
+        az0, step = rng.uniform(0, 180), rng.uniform(50, 70)
+        tilts = rng.uniform(-25, 25, 3) if i % 2 else None
+        data = analytic.exact_curves(sphere, p, az0 + step * np.arange(3), tilts, 10.0, 41)
+        verify = np.vstack([c.points for c in analytic.exact_curves(sphere, p, az0 + 10 + 20 * np.arange(9), None, 10.0, 41)])
+        est = estimate_curvature(data, p)
+        fits = [fit_patch(data, est, method=m) for m in ("fast", "powell", "thesis")]
+        grid = fits[0].grid  # the sphere's own TAGC over the same grid: |K| dA = dx dy / (r sqrt(r^2 - x^2 - y^2))
+        own = fits[0].grid_spacing ** 2 * np.sum(1.0 / (radius * np.sqrt(radius ** 2 - np.sum(grid ** 2, axis=1))))
+        rows.append([fits[0].objective / f.objective - 1 for f in fits[1:]] + [f.mean_abs_error(verify) for f in fits[:2]]
+                    + [f.tagc / own for f in fits[:2]])
+    over_powell, over_thesis, err_fast, err_powell, tagc_fast, tagc_powell = np.array(rows).T
+    high = over_powell > 0.01
+    print(f"\nexact sphere sections, {layouts} layouts: fast objective more than 1% above Powell's on {high.sum()} "
+          f"(by up to {over_powell.max():.0%}); below the thesis method's on {(over_thesis < 0).sum()} "
+          f"(fast over thesis {1 + over_thesis.min():.2f} to {1 + over_thesis.max():.2f})")
+    print(f"  error against the sphere on the verification curves, median mm: fast {np.median(err_fast):.3f}, "
+          f"Powell {np.median(err_powell):.3f}", end="")
+    if high.any():
+        print(f"; where fast's objective is higher: fast {np.median(err_fast[high]):.3f}, "
+              f"Powell {np.median(err_powell[high]):.3f}", end="")
+    print(f"\n  TAGC over the sphere's own on the same grid, median: fast {np.median(tagc_fast):.2f}, "
+          f"Powell {np.median(tagc_powell):.2f}")
 
 
 def powell_tolerances(rows: list[dict]) -> None:

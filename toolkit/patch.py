@@ -440,9 +440,14 @@ def fit_patch(
     (3.8) is not convex, and its minima sit on kinks of ``|K|``: every minimiser finds a
     local minimum near its start. On noisy data in the thesis's layout the fast fit's is
     as low as Powell's to 1e-6 (the benchmark), but not always at large ``lambda`` or
-    degree, nor on exactly symmetric data: on exact sections of a sphere (48 layouts,
-    degree 4) the fast fit's minimum is 4-56% above Powell's on 20 of them (never below by
-    more than 1%), and 24-57% below the thesis method's on all.
+    degree, nor on exactly symmetric data. On exact sections of a sphere (48 layouts,
+    degree 4, ``benchmarks/bench_patch.py``) the fast fit's minimum is more than 1% above
+    Powell's on 20 of them (up to 59%), and below the thesis method's on 46 (0.36 to 1.07
+    times it). A lower objective is not a truer patch, though: on those 20 layouts the fast
+    fit's patches are the nearer to the sphere (median error along nine exact verification
+    sections 0.077 mm, Powell's 0.140 mm). The regulariser pulls the TAGC below the
+    surface's own (to medians 0.51 of the sphere's for the fast fit, 0.39 for Powell), and
+    the lower minimum is the flatter, further from the sphere.
     """
     if int(degree) != degree or degree < 3:
         raise ValueError(f"degree must be an integer >= 3, got {degree}")
