@@ -204,11 +204,32 @@ def test_higher_degrees_fit_no_worse(seed):
 
 
 def test_a_runaway_fit_is_a_clear_error():
-    # Degree 12 has 85 coefficients for 57 points: steep patches have small TAGC, and the fit
-    # follows them to slopes of 1e9 instead of returning a patch 1e8 mm off.
+    # Degree 14 has 114 coefficients for 57 points: steep patches have small TAGC, and the fit
+    # follows them to slopes of 1e4 instead of returning a patch far off between the curves.
     data, _ = neck_scene(0)
-    with pytest.raises(ValueError, match=r"ran away: .* slope reaches .* determine 56 of its 85 .* lower degree"):
-        fit_patch(data, estimate_curvature(data, NECK_P), degree=12)
+    with pytest.raises(ValueError, match=r"ran away: .* slope reaches .* determine 53 of its 114 .* lower degree"):
+        fit_patch(data, estimate_curvature(data, NECK_P), degree=14)
+
+
+def test_exact_normal_sections_leave_three_coefficients_to_the_minimum_norm():
+    # Three normal sections lie on three lines of the tangent plane: cubic and quartic terms
+    # vanishing on them ((d - 1)(d - 2) / 2 directions, 3 at degree 4) are left undetermined, fixed
+    # only by rounding and the estimate's frame error (condition 1e10 to 1e13). Taken at face
+    # value they put the plain patch 1e5 mm off between the curves and ran the regularised fit away.
+    rng = np.random.default_rng(11)
+    for family in ("ellipsoid", "torus-outer", "torus-inner", "quartic"):
+        for _ in range(3):
+            surface, p = analytic.random_case(rng, family)
+            exact = analytic.exact_curvature(surface, p[None])
+            half = min(15.0, 0.35 / max(abs(exact.k1[0]), abs(exact.k2[0])))
+            az = rng.uniform(0, 180) + np.array([0.0, 60.0, 120.0])
+            data = analytic.exact_curves(surface, p, az, None, half, 41)
+            verify = np.vstack([c.points for c in analytic.exact_curves(surface, p, az + 30.0, None, half, 41)])
+            est = estimate_curvature(data, p)
+            plain, regularised = fit_patch(data, est, tagc_weight=0.0), fit_patch(data, est)
+            assert plain.rank == 6 and regularised.rank == 6, family
+            assert plain.mean_abs_error(verify) < 1e-2 * half, family  # measured up to 4e-3
+            assert regularised.mean_abs_error(verify) < 5e-2 * half, family  # up to 2.5e-2
 
 
 def test_fit_does_not_depend_on_the_sign_of_d1():

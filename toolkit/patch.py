@@ -42,6 +42,14 @@ MAX_GRID_POINTS = 5_000_000
 #: has run away: a steep enough patch has as small a TAGC as one likes, and where the curves
 #: leave coefficients (nearly) undetermined a high-degree fit can follow that to slopes of 1e7.
 RUNAWAY_SLOPE = 100.0
+#: Singular values of the scaled least-squares system (3.4) below this fraction of the largest
+#: count as zero, and the fit takes the minimum-norm solution along them. Exact normal sections
+#: leave (d - 1)(d - 2) / 2 directions that only rounding and the estimate's frame error fix
+#: (condition 1e11 to 1e14): numpy's default cut-off (about 1e-14) kept them, put the plain
+#: patch up to 1e6 mm off between the curves, and started the regularised fit from there, which
+#: ran away on most such layouts. Directions the curves do fix have conditions up to about 1e6
+#: (planes tilted 2 deg, or noise 1e-4 mm).
+RCOND = 1e-8
 #: Line-search tolerance (``xtol``) of the Powell baseline: scipy's default. Tighter ones cost
 #: Powell up to twice the time for gaps to the minimum of the same size, about 1e-6
 #: (``benchmarks/bench_patch.py``).
@@ -295,8 +303,9 @@ class MongePatch:
     condition : float
         Condition number of the scaled least-squares system (3.4).
     rank : int
-        Numerical rank of that system (less than ``len(exponents)`` when the curves leave
-        coefficients undetermined; the plain fit then takes the minimum-norm solution).
+        Numerical rank of that system, at the cut-off :data:`RCOND` (less than
+        ``len(exponents)`` when the curves leave coefficients undetermined, as exact normal
+        sections do; the plain fit then takes the minimum-norm solution).
     n_points : int
         Number of data points fitted.
     timing : dict of str to float
@@ -472,7 +481,7 @@ def fit_patch(
 
     design = _basis(int(degree), x, y, rho)
     target = z - 0.5 * (k1 * x * x + k2 * y * y)
-    b_ls, _, rank, sv = np.linalg.lstsq(design, target, rcond=None)
+    b_ls, _, rank, sv = np.linalg.lstsq(design, target, rcond=RCOND)
     condition = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
 
     h = grid_spacing or float(np.sqrt(hull.volume / grid_points))  # a 2-d hull's volume is its area
@@ -688,7 +697,7 @@ def _thesis_start(degree: int, pts: np.ndarray, sizes: list[int], k1: float, k2:
     pts = np.vstack([pts, artificial_points([pts[e - n:e] for n, e in zip(sizes, ends)])])
     x, y, z = pts.T
     design = _basis(degree, x, y, rho)
-    b, *_ = np.linalg.lstsq(design, z - 0.5 * (k1 * x * x + k2 * y * y), rcond=None)
+    b, *_ = np.linalg.lstsq(design, z - 0.5 * (k1 * x * x + k2 * y * y), rcond=RCOND)
     return b
 
 
