@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from toolkit import analytic, estimate_curvature, fit_patch
+from toolkit import analytic, estimate_curvature, fit_patch, patch
 from toolkit.patch import _third, artificial_points, monomials
 
 NECK = analytic.Torus(81.7, 23.6)  # inner equator: k = -1/23.6 = -0.0424, 1/58.1 = 0.0172
@@ -205,9 +205,9 @@ def test_higher_degrees_fit_no_worse(seed):
 
 def test_a_runaway_fit_is_a_clear_error():
     # Degree 14 has 114 coefficients for 57 points: steep patches have small TAGC, and the fit
-    # follows them to slopes of 1e4 instead of returning a patch far off between the curves.
+    # follows them to slopes of 1e2 to 1e4 instead of returning a patch far off between the curves.
     data, _ = neck_scene(0)
-    with pytest.raises(ValueError, match=r"ran away: .* slope reaches .* determine 53 of its 114 .* lower degree"):
+    with pytest.raises(ValueError, match=r"ran away: .* slope reaches .* determine \d+ of its 114 .* lower degree"):
         fit_patch(data, estimate_curvature(data, NECK_P), degree=14)
 
 
@@ -230,6 +230,24 @@ def test_exact_normal_sections_leave_three_coefficients_to_the_minimum_norm():
             assert plain.rank == 6 and regularised.rank == 6, family
             assert plain.mean_abs_error(verify) < 1e-2 * half, family  # measured up to 4e-3
             assert regularised.mean_abs_error(verify) < 5e-2 * half, family  # up to 2.5e-2
+
+
+def test_a_plain_fit_that_ran_away_does_not_start_the_regularised_fit():
+    # Degree 7 (30 coefficients) on three 5-point curves with 0.2 mm noise: the plain patch
+    # is steep and thousands of mm off, yet its low TAGC gave it the lower objective of the
+    # two starts, and the regularised fit ran away from it on 12 of 40 such scenes (these three).
+    for seed in (1, 8, 11):
+        rng = np.random.default_rng(seed)
+        az0, tilts = rng.uniform(0, 180), rng.uniform(-25, 25, 3)
+        data = analytic.exact_curves(NECK, NECK_P, az0 + np.array([0.0, 60.0, 120.0]), tilts, 12.0, 5)
+        data = [c.with_points(c.points + rng.normal(0, 0.2, c.points.shape)) for c in data]
+        verify = np.vstack([c.points for c in analytic.exact_curves(NECK, NECK_P, az0 + np.arange(9) * 20.0 + 10.0, None, 11.0, 19)])
+        est = estimate_curvature(data, NECK_P)
+        plain = fit_patch(data, est, degree=7, tagc_weight=0.0)
+        assert patch._slope(plain._tagc, plain._scaled) > patch.RUNAWAY_SLOPE
+        assert plain.mean_abs_error(verify) > 100.0
+        regularised = fit_patch(data, est, degree=7)  # from the thesis's start instead
+        assert regularised.mean_abs_error(verify) < 0.5  # measured 0.21 to 0.28
 
 
 def test_fit_does_not_depend_on_the_sign_of_d1():

@@ -45,11 +45,11 @@ RUNAWAY_SLOPE = 100.0
 #: Singular values of the scaled least-squares system (3.4) below this fraction of the largest
 #: count as zero, and the fit takes the minimum-norm solution along them. Exact normal sections
 #: leave (d - 1)(d - 2) / 2 directions that only rounding and the estimate's frame error fix
-#: (condition 1e11 to 1e14): numpy's default cut-off (about 1e-14) kept them, put the plain
-#: patch up to 1e6 mm off between the curves, and started the regularised fit from there, which
-#: ran away on most such layouts. Directions the curves do fix have conditions up to about 1e6
-#: (planes tilted 2 deg, or noise 1e-4 mm).
-RCOND = 1e-8
+#: (at degree 4, conditions 2e7 to 1e16 over 144 layouts of 9-41 points): numpy's default
+#: cut-off (about 1e-14) kept them, put the plain patch up to 1e6 mm off between the curves,
+#: and started the regularised fit from there, which ran away on most such layouts. Planes
+#: tilted by 1 deg give conditions of 2e4 to 7e6, noise of 1e-5 mm 2e5 to 4e6.
+RCOND = 1e-7
 #: Line-search tolerance (``xtol``) of the Powell baseline: scipy's default. Tighter ones cost
 #: Powell up to twice the time for gaps to the minimum of the same size, about 1e-6
 #: (``benchmarks/bench_patch.py``).
@@ -414,7 +414,9 @@ def fit_patch(
         Minimiser of (3.8): ``"fast"`` is BFGS with analytic gradients, started from
         whichever of the plain fit (3.4) and the thesis's initial fit (below) has the lower
         objective, with the exact Hessian there as its first curvature estimate (from the
-        plain fit alone, fits of degree 6 and more can end 100 times higher);
+        plain fit alone, fits of degree 6 and more can end 100 times higher; a plain fit
+        steeper than :data:`RUNAWAY_SLOPE`, whose steepness buys it a low TAGC, is passed
+        over);
         ``"thesis"`` is the thesis's steepest descent with sign fixing (Section 3.2.2),
         initialised by least squares over the data and linearly interpolated artificial
         points; ``"powell"`` is scipy's derivative-free Powell method (a baseline, from
@@ -507,8 +509,8 @@ def fit_patch(
         used = method
         b0 = _thesis_start(int(degree), pts, [len(c.points) for c in curves], k1, k2, rho)
         f0, start = objective(b0), b0
-        if method != "thesis" and final < f0:  # the plain fit is the better start
-            f0, start = final, b_ls
+        if method != "thesis" and final < f0 and _slope(tagc, b_ls) <= RUNAWAY_SLOPE:
+            f0, start = final, b_ls  # the plain fit is the better start, and has not run away itself
         # Minimise in dimensionless terms, so tolerances mean the same in mm and in m:
         # coefficients beta = b / rho, objective relative to its value at the start.
         f0 = max(f0, np.finfo(float).tiny)
@@ -553,13 +555,12 @@ def fit_patch(
             )
         b, final = beta * rho, value * f0
         timing["minimise"] = perf_counter() - t_start
-        _, _, w = tagc.parts(b)
-        slope = float(np.sqrt(np.max(w) - 1.0))
+        slope = _slope(tagc, b)
         if not slope <= RUNAWAY_SLOPE:
             raise ValueError(
                 f"the regularised fit ran away: the degree-{int(degree)} patch's slope reaches {slope:.3g} in its "
                 f"domain (more than {RUNAWAY_SLOPE:g}); the curves determine {rank} of its {len(exps)} free "
-                f"coefficients (condition {condition:.2g}): use a lower degree or more curves"
+                f"coefficients (condition {condition:.2g}): use a lower degree, more curves or a smaller tagc_weight"
             )
 
     return MongePatch(
@@ -585,6 +586,12 @@ def fit_patch(
         _tagc=tagc,
         _scaled=b,
     )
+
+
+def _slope(tagc: _Tagc, b: np.ndarray) -> float:
+    """Steepest ``|grad z|`` of the patch with scaled coefficients ``b`` on the TAGC grid."""
+    _, _, w = tagc.parts(b)
+    return float(np.sqrt(np.max(w) - 1.0))
 
 
 def _hull(xy: np.ndarray) -> ConvexHull:
