@@ -80,6 +80,21 @@ class TestFitCurve:
         assert np.mean(z <= 2.0) >= 0.85
         assert np.median(z) >= 0.2
 
+    @pytest.mark.parametrize("n_points, covered, worst", [(7, 0.8, np.inf), (11, 0.85, 8.0)])
+    def test_short_noisy_curves_report_an_honest_error(self, n_points, covered, worst):
+        # One noise window holds the whole curve. Its middle residual alone (1 degree of
+        # freedom) underestimated the noise tenfold one time in twelve, and the choice
+        # favoured fits over the pilot's own window, whose bias the noise hid: errors were
+        # within twice the reported one 67% (7 points) and 55% (11) of the time, up to 25
+        # times it. (Now 83% and 87%; 7 points leave the noise 2 degrees of freedom.)
+        rng = np.random.default_rng(3)
+        z = []
+        for _ in range(100):
+            f = fit_curve(circle_curve(20.0, 0.4, n_points, rng, noise=0.02), [0, 0, 20.0])
+            z.append(abs(f.curvature + 0.05) / f.curvature_std)
+        z = np.array(z)
+        assert np.mean(z <= 2.0) >= covered and max(z) < worst
+
     def test_noise_widens_the_window(self):
         rng = np.random.default_rng(5)
         exact = fit_curve(circle_curve(20.0, 0.6, 101), [0, 0, 20.0])

@@ -121,6 +121,8 @@ WINDOW_RATIO = 2.0**0.5
 WINDOW_SPARE_POINTS = 2
 #: Consecutive points in each window of the noise estimate.
 NOISE_WINDOW = 11
+#: Curves with fewer noise windows than this take noise samples from all their points.
+NOISE_MIN_WINDOWS = 8
 #: Noise samples above this multiple of their median are discarded as outliers.
 NOISE_OUTLIER_RATIO = 25.0
 #: A candidate's bias is predicted by a pilot fit this many degrees higher.
@@ -144,7 +146,7 @@ def fit_curve(
     local quartic fits along the curve, and among candidate degrees (:data:`AUTO_DEGREES`)
     and windows (a geometric series) the one of least estimated mean squared error is kept,
     its variance from the noise estimate and its bias predicted by a pilot fit two degrees
-    higher over the whole curve.
+    higher over the whole curve (the choice also counting the noise in that prediction).
     On exact data this picks a small window and the highest degree; on noisy data, the
     widest window whose bias stays below the noise.
 
@@ -277,6 +279,8 @@ class _Candidate:
     c2_std: float
     c1_bias: float  # predicted by the pilot fit (see _least_risk)
     c2_bias: float
+    c1_bias_std: float  # the noise in that prediction
+    c2_bias_std: float
 
 
 def _graph_run(s: np.ndarray, w: np.ndarray) -> slice:
@@ -307,7 +311,9 @@ def _noise_std(s: np.ndarray, w: np.ndarray) -> float:
 
     Each window of :data:`NOISE_WINDOW` consecutive points gets a least-squares polynomial
     (degree 4, or less when the curve is short); its residual at the middle point, divided by
-    ``sqrt(1 - leverage)``, is an unbiased noise sample. The mean, without gross outliers, estimates the variance.
+    ``sqrt(1 - leverage)``, is an unbiased noise sample (at every point of the window, on
+    curves with fewer than :data:`NOISE_MIN_WINDOWS` windows). The mean, without gross
+    outliers, estimates the variance.
     """
     m = min(NOISE_WINDOW, len(s))
     deg = min(4, m - 3)
@@ -321,9 +327,12 @@ def _noise_std(s: np.ndarray, w: np.ndarray) -> float:
     design = x[:, :, None] ** np.arange(deg + 1)[None, None, :]
     qmat, _ = np.linalg.qr(design)
     proj = np.einsum("wij,wj->wi", qmat, np.einsum("wji,wj->wi", qmat, ww))
-    resid = (ww - proj)[:, mid]
-    lev = np.sum(qmat[:, mid, :] ** 2, axis=1)
-    z2 = resid**2 / np.maximum(1.0 - lev, 1e-12)
+    # Middle points only, unless too few windows: then every point of every window (one
+    # residual of an 11-point curve underestimated the noise tenfold one time in twelve).
+    rows = slice(mid, mid + 1) if len(starts) >= NOISE_MIN_WINDOWS else slice(None)
+    resid = (ww - proj)[:, rows]
+    lev = np.sum(qmat[:, rows, :] ** 2, axis=2)
+    z2 = (resid**2 / np.maximum(1.0 - lev, 1e-12)).ravel()
     return float(np.sqrt(np.mean(z2[z2 <= NOISE_OUTLIER_RATIO * np.median(z2)])))
 
 
@@ -358,8 +367,10 @@ def _candidates(
         maps = np.linalg.solve(r, np.transpose(q, (0, 2, 1))) / (hs[:, None] ** np.arange(d + 1))[:, :, None]
         coef = maps @ w
         row_norm = np.linalg.norm(maps[:, :3], axis=2)
-        powers, high_coef = _pilot(s, w, d)
-        bias = maps[:, 1:3] @ (s[:, None] ** powers @ high_coef)
+        powers, high = _pilot(s, d)
+        bias_map = maps[:, 1:3] @ (s[:, None] ** powers @ high)  # (windows, 2, points)
+        bias = bias_map @ w
+        bias_norm = np.linalg.norm(bias_map, axis=2)
         for j, h in enumerate(hs):
             slope = 1.0 + coef[j, 1] ** 2
             out.append(
@@ -375,33 +386,40 @@ def _candidates(
                     c2_std=sigma * row_norm[j, 2],
                     c1_bias=float(bias[j, 0]),
                     c2_bias=float(bias[j, 1]),
+                    c1_bias_std=sigma * float(bias_norm[j, 0]),
+                    c2_bias_std=sigma * float(bias_norm[j, 1]),
                 )
             )
     return out
 
 
-def _pilot(s: np.ndarray, w: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
-    """Powers above ``degree`` and their coefficients in a fit of ``PILOT_EXTRA_DEGREE`` more.
+def _pilot(s: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Powers above ``degree`` and the map from the points' ``w`` to their coefficients in a
+    fit of ``PILOT_EXTRA_DEGREE`` more: ``(k,)`` and ``(k, n)``.
 
     The pilot is fitted over the whole graph run; its terms above a candidate's degree,
     pushed through the candidate's least-squares fit, predict that candidate's bias.
     """
     h = float(max(-s[0], s[-1]))
     powers = np.arange(min(degree + PILOT_EXTRA_DEGREE, len(s) - 1) + 1)
-    coef = np.linalg.lstsq((s / h)[:, None] ** powers, w, rcond=None)[0] / h**powers
-    return powers[degree + 1 :], coef[degree + 1 :]
+    pinv = np.linalg.pinv((s / h)[:, None] ** powers) / h ** powers[:, None]
+    return powers[degree + 1 :], pinv[degree + 1 :]
 
 
 def _least_risk(candidates: list[_Candidate], which: int) -> tuple[_Candidate, float]:
     """The candidate of least estimated mean squared error in coefficient ``which``.
 
     ``which`` is 1 for the slope (tangent) and 2 for the curvature; the error is the
-    predicted bias (:func:`_pilot`) and the noise-driven variance. Returns the candidate and
-    its estimated root mean squared error in that coefficient.
+    predicted bias (:func:`_pilot`) and the noise-driven variance. The choice also counts the
+    noise in the predicted bias: else, among many candidates, it favours those whose bias the
+    noise happens to hide (a window as wide as the pilot's own, on short curves), and their
+    reported errors fall short. Returns the candidate and its estimated root mean squared
+    error in that coefficient.
     """
-    def risk(c: _Candidate) -> float:
-        bias, std = (c.c1_bias, c.c1_std) if which == 1 else (c.c2_bias, c.c2_std)
-        return bias * bias + std * std
+    def parts(c: _Candidate) -> tuple[float, float]:
+        if which == 1:
+            return c.c1_bias**2 + c.c1_std**2, c.c1_bias_std**2
+        return c.c2_bias**2 + c.c2_std**2, c.c2_bias_std**2
 
-    best = min(candidates, key=risk)
-    return best, float(np.sqrt(risk(best)))
+    best = min(candidates, key=lambda c: sum(parts(c)))
+    return best, float(np.sqrt(parts(best)[0]))
