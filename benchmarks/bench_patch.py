@@ -135,6 +135,8 @@ def symmetric_sphere(layouts: int) -> None:
     fast fit can stop in a local minimum above Powell's. Its objective against Powell's and
     the thesis method's, and each patch's error against the sphere along nine exact
     verification sections."""
+    if layouts <= 0:
+        return
     radius, rng = 30.0, np.random.default_rng(0)
     sphere, p = analytic.Sphere(radius), np.array([0.0, 0.0, radius])
     rows = []
