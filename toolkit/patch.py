@@ -453,11 +453,11 @@ def fit_patch(
     as low as Powell's to 1e-6 (the benchmark), but not always at large ``lambda`` or
     degree, nor on exactly symmetric data. On exact sections of a sphere (48 layouts,
     degree 4, ``benchmarks/bench_patch.py``) the fast fit's minimum is more than 1% above
-    Powell's on 20 of them (up to 59%), and below the thesis method's on 46 (0.36 to 1.07
+    Powell's on 20 of them (up to 42%), and below the thesis method's on all (0.36 to 0.93
     times it). A lower objective is not a truer patch, though: on those 20 layouts the fast
     fit's patches are the nearer to the sphere (median error along nine exact verification
-    sections 0.077 mm, Powell's 0.140 mm). The regulariser pulls the TAGC below the
-    surface's own (to medians 0.51 of the sphere's for the fast fit, 0.39 for Powell), and
+    sections 0.070 mm, Powell's 0.141 mm). The regulariser pulls the TAGC below the
+    surface's own (to medians 0.48 of the sphere's for the fast fit, 0.39 for Powell), and
     the lower minimum is the flatter, further from the sphere.
     """
     if int(degree) != degree or degree < 3:
