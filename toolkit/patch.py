@@ -716,7 +716,7 @@ def _bfgs(objective, gradient, start: np.ndarray, hessian: np.ndarray, max_iter:
     smooth except where a grid ``K`` changes sign, and its minimum sits on a few such kinks,
     where Newton's method stalls. BFGS averages the curvature across them; started from
     the start's Hessian (eigenvalues made positive, at least 1% of the largest) it needs
-    about 26 evaluations on the thesis's layout at the default tolerance, 1/45 of Powell's.
+    about 27 evaluations on the thesis's layout at the default tolerance, 1/44 of Powell's.
     Steps come from backtracking with an Armijo test; the iteration ends when the
     objective falls by less than ``tol`` (relative) twice running, or no step along the
     search direction decreases it (a minimum up to the kinks). Returns the minimiser, its
