@@ -17,7 +17,7 @@ tolerance 1e-12), so that equal accuracy can be checked. A ceiling follows: Powe
 whole fit over the time the fast fit's own TAGC evaluations and gradients take alone, the
 speed-up it would have were everything else free. A second table runs Powell at
 tighter line-search tolerances, to show what the baseline's setting costs and buys. Last,
-exact sections of a sphere, symmetric data where the fast fit can stop over_powell Powell's
+exact sections of a sphere, symmetric data where the fast fit can stop above Powell's
 minimum: the objectives, and how near each patch is to the sphere.
 
     python benchmarks/bench_patch.py [--scenes N] [--layouts N]

@@ -215,7 +215,7 @@ def test_exact_normal_sections_leave_three_coefficients_to_the_minimum_norm():
     # Three normal sections lie on three lines of the tangent plane: cubic and quartic terms
     # vanishing on them ((d - 1)(d - 2) / 2 directions, 3 at degree 4) are left undetermined, fixed
     # only by rounding and the estimate's frame error (condition 1e10 to 1e13). Taken at face
-    # value they put the plain patch 1e5 mm off between the curves and ran the regularised fit away.
+    # value they put the plain patch some 1e6 mm off between the curves and ran the regularised fit away.
     rng = np.random.default_rng(11)
     for family in ("ellipsoid", "torus-outer", "torus-inner", "quartic"):
         for _ in range(3):

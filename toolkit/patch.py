@@ -40,13 +40,13 @@ ARTIFICIAL_FRACTIONS = (0.25, 0.5, 0.75)
 MAX_GRID_POINTS = 5_000_000
 #: Steepest slope ``|grad z|`` a regularised patch may reach on its grid. Beyond it the fit
 #: has run away: a steep enough patch has as small a TAGC as one likes, and where the curves
-#: leave coefficients (nearly) undetermined a high-degree fit can follow that to slopes of 1e7.
+#: leave coefficients (nearly) undetermined a high-degree fit can follow that to slopes of 1e4.
 RUNAWAY_SLOPE = 100.0
 #: Singular values of the scaled least-squares system (3.4) below this fraction of the largest
 #: count as zero, and the fit takes the minimum-norm solution along them. Exact normal sections
 #: leave (d - 1)(d - 2) / 2 directions that only rounding and the estimate's frame error fix
 #: (at degree 4, conditions 2e7 to 1e16 over 144 layouts of 9-41 points): numpy's default
-#: cut-off (about 1e-14) kept them, put the plain patch up to 1e6 mm off between the curves,
+#: cut-off (about 1e-14) kept them, put the plain patch some 1e6 mm off between the curves,
 #: and started the regularised fit from there, which ran away on most such layouts. Planes
 #: tilted by 1 deg give conditions of 2e4 to 7e6, noise of 1e-5 mm 2e5 to 4e6.
 RCOND = 1e-7
