@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from toolkit import sensing
 from toolkit._open3d import o3d
 from toolkit.analytic import Sphere
 from toolkit.geometry import rotation_about, unit
@@ -133,6 +134,24 @@ def test_misses_shorten_curves_and_short_curves_are_named():
     strict = RaycastSensor(saddle, min_points=res[0].n_contacts + 1)
     with pytest.raises(CurveTooShort, match="across-edge: .* missed the mesh"):
         strict.trace(p, planes, 12.0, 0.5)
+
+
+def test_a_ray_through_a_mesh_vertex_does_not_slip_to_the_far_side(monkeypatch):
+    # The reference point lies on a vertex of the built-in ellipsoid; Open3D's intersection
+    # is not watertight, and the ray through it slipped between the triangles to the far
+    # side, 58.7 mm deeper: one such contact made the curvature estimate 4.9 1/mm, not -0.02.
+    p = np.array([-21.63311190293037, 24.88404835968738, 2.7919647616044005])
+    plane = SamplingPlane(np.array([-0.1324142471505503, -0.2716848534203086, 0.9532333437168143]),
+                          np.array([0.4246960000979851, -0.8845028789681134, -0.19310091816946717]))
+    mesh = builtin_mesh("ellipsoid", resolution_mm=1.5)
+
+    def deepest() -> float:
+        (curve,) = RaycastSensor(mesh).trace(p, [plane], 4.5, 0.3)
+        return float(np.max((curve.points - p) @ plane.approach))
+
+    assert deepest() < 0.3  # the front surface: 0.27 mm at the ends of +-4.5 mm
+    monkeypatch.setattr(sensing, "SLIP_DEPTH_STEPS", np.inf)  # no recast: the slip shows
+    assert deepest() > 50.0, "Open3D no longer slips here: the test no longer exercises the recast"
 
 
 def test_bad_requests_rejected(ellipsoid):

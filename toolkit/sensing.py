@@ -50,6 +50,16 @@ TIP_MAX_SLOPE_FACTOR = 6.0
 """The tip search starts ``factor * radius`` before the bare-ray hit (slopes up to ~80 deg)."""
 
 
+SLIP_DEPTH_STEPS = 10.0
+"""A ray whose hit lies deeper than every neighbour's by more than this many sample spacings,
+or that missed beside a neighbour's hit, is cast again beside itself (:data:`SLIP_OFFSET`):
+Open3D's intersection is not watertight, and a ray through a mesh vertex or edge (as the one
+through a reference point on a vertex) can slip through it to the far side of the object."""
+
+SLIP_OFFSET = 1e-3
+"""How far beside a suspect ray (a fraction of the sample spacing, along the track) its two
+recasts go; the nearest hit of the three is kept."""
+
 _INVALID_ID = np.iinfo(np.uint32).max
 """Open3D's primitive id of a ray that hit nothing."""
 
@@ -591,6 +601,7 @@ class RaycastSensor:
                 self._c32_key = key
             c32 = self._c32
         ok, t_hit, normals = self._cast_sweep(sc, coeffs[:, :k], dirs, shift, c32)
+        self._recast_slips(sc, coeffs, dirs, shift, step, ok, t_hit, normals)
         coeffs[:, 1] += t_hit
         n_requested = len(u)
         n_misses = n_requested - int(np.count_nonzero(ok))
@@ -637,6 +648,38 @@ class RaycastSensor:
             n_gaps=n_gaps,
             too_short=len(world) < self.min_points,
         )
+
+    def _recast_slips(
+        self, sc: _Scene, coeffs: np.ndarray, dirs: np.ndarray, shift: np.ndarray, step: float,
+        ok: np.ndarray, t: np.ndarray, normals: np.ndarray,
+    ) -> None:
+        """Cast the rays of one sweep that may have slipped through the mesh again, at
+        ``+-SLIP_OFFSET * step`` along the track, and keep the nearest hit of the three
+        (see :data:`SLIP_DEPTH_STEPS`). Updates ``coeffs`` (their track coordinate), ``ok``,
+        ``t`` and ``normals`` in place."""
+        limit = SLIP_DEPTH_STEPS * step
+        if ok.all() and (len(t) < 2 or np.max(np.abs(np.diff(t))) <= limit):
+            return  # the common case: every ray hit, no jump between neighbours
+        depth = np.where(ok, t, np.nan)
+        beside = np.full((2, len(t)), np.nan)
+        beside[0, 1:], beside[1, :-1] = depth[:-1], depth[1:]
+        hit_beside = ~np.isnan(beside)
+        deepest_beside = np.max(np.where(hit_beside, beside, -np.inf), axis=0)
+        suspect = hit_beside.any(axis=0) & (~ok | (t > deepest_beside + limit))
+        rows = np.flatnonzero(suspect)
+        if len(rows) == 0:
+            return
+        k = len(dirs)
+        moved = np.concatenate([coeffs[rows], coeffs[rows]])
+        moved[:, 0] += np.repeat([SLIP_OFFSET * step, -SLIP_OFFSET * step], len(rows))
+        ok2, t2, n2 = self._cast_sweep(sc, moved[:, :k], dirs, shift)
+        candidates = np.vstack([np.where(ok[rows], t[rows], np.inf), np.where(ok2, t2, np.inf).reshape(2, -1)])
+        best = np.argmin(candidates, axis=0)
+        for row, pick, j in zip(rows, best, range(len(rows))):
+            if pick == 0 or not np.isfinite(candidates[pick, j]):
+                continue
+            m = (pick - 1) * len(rows) + j
+            coeffs[row, 0], t[row], normals[row], ok[row] = moved[m, 0], t2[m], n2[m], True
 
     def _tip_contacts(
         self, sc: _Scene, origins: np.ndarray, hits: np.ndarray, a: np.ndarray, radius: float
