@@ -661,25 +661,19 @@ class RaycastSensor:
         if ok.all() and (len(t) < 2 or np.max(np.abs(np.diff(t))) <= limit):
             return  # the common case: every ray hit, no jump between neighbours
         depth = np.where(ok, t, np.nan)
-        beside = np.full((2, len(t)), np.nan)
-        beside[0, 1:], beside[1, :-1] = depth[:-1], depth[1:]
-        hit_beside = ~np.isnan(beside)
-        deepest_beside = np.max(np.where(hit_beside, beside, -np.inf), axis=0)
-        suspect = hit_beside.any(axis=0) & (~ok | (t > deepest_beside + limit))
-        rows = np.flatnonzero(suspect)
+        deepest_beside = np.fmax(np.r_[np.nan, depth[:-1]], np.r_[depth[1:], np.nan])  # NaN: neither hit
+        rows = np.flatnonzero(~np.isnan(deepest_beside) & (~ok | (t > deepest_beside + limit)))
         if len(rows) == 0:
             return
-        k = len(dirs)
         moved = np.concatenate([coeffs[rows], coeffs[rows]])
         moved[:, 0] += np.repeat([SLIP_OFFSET * step, -SLIP_OFFSET * step], len(rows))
-        ok2, t2, n2 = self._cast_sweep(sc, moved[:, :k], dirs, shift)
-        candidates = np.vstack([np.where(ok[rows], t[rows], np.inf), np.where(ok2, t2, np.inf).reshape(2, -1)])
-        best = np.argmin(candidates, axis=0)
-        for row, pick, j in zip(rows, best, range(len(rows))):
-            if pick == 0 or not np.isfinite(candidates[pick, j]):
-                continue
-            m = (pick - 1) * len(rows) + j
-            coeffs[row, 0], t[row], normals[row], ok[row] = moved[m, 0], t2[m], n2[m], True
+        ok2, t2, n2 = self._cast_sweep(sc, moved[:, :len(dirs)], dirs, shift)
+        depths = np.vstack([np.where(ok[rows], t[rows], np.inf), np.where(ok2, t2, np.inf).reshape(2, -1)])
+        pick = np.argmin(depths, axis=0)  # 0: the ray itself (also when all three missed)
+        better = pick > 0
+        m = (pick[better] - 1) * len(rows) + np.flatnonzero(better)  # into moved
+        r = rows[better]
+        coeffs[r, 0], t[r], normals[r], ok[r] = moved[m, 0], t2[m], n2[m], True
 
     def _tip_contacts(
         self, sc: _Scene, origins: np.ndarray, hits: np.ndarray, a: np.ndarray, radius: float
