@@ -272,8 +272,6 @@ class _Candidate:
     h: float
     n: int
     coef: np.ndarray
-    k: float
-    k_std: float
     c0_std: float
     c1_std: float
     c2_std: float
@@ -372,15 +370,12 @@ def _candidates(
         bias = bias_map @ w
         bias_norm = np.linalg.norm(bias_map, axis=2)
         for j, h in enumerate(hs):
-            slope = 1.0 + coef[j, 1] ** 2
             out.append(
                 _Candidate(
                     degree=d,
                     h=float(h),
                     n=int(mask[j].sum()),
                     coef=coef[j],
-                    k=2.0 * coef[j, 2] / slope**1.5,
-                    k_std=2.0 * sigma * row_norm[j, 2] / slope**1.5,
                     c0_std=sigma * row_norm[j, 0],
                     c1_std=sigma * row_norm[j, 1],
                     c2_std=sigma * row_norm[j, 2],
