@@ -173,6 +173,24 @@ def test_bad_settings(kw, message):
         fit_patch(curves, est, **kw)
 
 
+def test_bad_curves_are_clear_errors():
+    curves = analytic.exact_curves(NECK, NECK_P, (0, 60, 120), None, 12.0, 19)
+    est = estimate_curvature(curves, NECK_P)
+    # Curves from elsewhere: the Monge form, pinned at the reference point, cannot fit them.
+    shifted = [c.with_points(c.points + [0.0, 30.0, 0.0]) for c in curves]
+    with pytest.raises(ValueError, match=r"nearest point is 18.* mm from the estimate's reference point"):
+        fit_patch(shifted, est)
+    lifted = [c.with_points(c.points - 5.0 * est.normal) for c in curves]
+    with pytest.raises(ValueError, match="do not pass through it"):
+        fit_patch(lifted, est)
+    with pytest.raises(ValueError, match="curve 1 is a ndarray, expected a DataCurve"):
+        fit_patch([curves[0], curves[1].points], est)
+    with pytest.raises(ValueError, match="at least 1 data curve needed, got 0"):
+        fit_patch([], est)
+    # Any iterable of curves will do, as for estimate_curvature.
+    assert fit_patch(iter(curves), est).objective == fit_patch(curves, est).objective
+
+
 @pytest.mark.parametrize("weight", [0.0, 0.3])
 def test_patch_scales_with_units(weight):
     # f (3.4) is in squared length units and g (3.7) is dimensionless, so lambda is tied to

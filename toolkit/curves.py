@@ -8,6 +8,7 @@ and chooses the polynomial degree and window from the data (see :func:`fit_curve
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Iterable
 
 import numpy as np
 
@@ -60,6 +61,18 @@ class DataCurve:
     def with_points(self, points: np.ndarray) -> "DataCurve":
         """The same plane, approach and label with other points ``(n, 3)`` mm (e.g. noisy)."""
         return DataCurve(points, self.plane_normal, self.approach, name=self.name)
+
+
+def as_curves(curves: Iterable[DataCurve], min_count: int) -> list[DataCurve]:
+    """``curves`` as a list of at least ``min_count`` data curves; ``ValueError`` naming the
+    first item that is not a :class:`DataCurve`, or giving the count."""
+    curves = list(curves)
+    for i, c in enumerate(curves):
+        if not isinstance(c, DataCurve):
+            raise ValueError(f"curve {i} is a {type(c).__name__}, expected a DataCurve")
+    if len(curves) < min_count:
+        raise ValueError(f"at least {min_count} data curve{'s' * (min_count > 1)} needed, got {len(curves)}")
+    return curves
 
 
 @dataclass(frozen=True)
@@ -220,7 +233,7 @@ def fit_curve(
     s, w = s[order], w[order]
     nearest = float(np.min(np.hypot(s, w)))
     half_extent = 0.5 * float(s[-1] - s[0])
-    if nearest > 0.25 * half_extent:
+    if nearest > TOL.nearest_point_rtol * half_extent:
         raise ValueError(
             f"{name}: the nearest point is {nearest:.3g} mm from the reference point "
             f"(curve half-extent {half_extent:.3g} mm): the curve does not pass through it"

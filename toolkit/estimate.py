@@ -14,7 +14,7 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from .curves import CurveFit, DataCurve, fit_curve
+from .curves import CurveFit, DataCurve, as_curves, fit_curve
 from .geometry import as_vector3, to_global, to_local, unit
 from .tolerances import TOL
 
@@ -140,9 +140,7 @@ def estimate_curvature(
     if method not in ("auto", "linear", "thesis"):
         raise ValueError(f"method must be 'auto', 'linear' or 'thesis', got {method!r}")
     p = as_vector3(reference, "reference")
-    curves = [c if isinstance(c, DataCurve) else _not_a_curve(i, c) for i, c in enumerate(curves)]
-    if len(curves) < 3:
-        raise ValueError(f"at least 3 data curves are needed, got {len(curves)}")
+    curves = as_curves(curves, min_count=3)
     named = [c if c.name != "curve" else c.with_name(f"curve {i}") for i, c in enumerate(curves)]
     fits = tuple(fit_curve(c, p, degree=degree, half_window=half_window) for c in named)
     if method == "thesis" and len(fits) != 3:
@@ -210,10 +208,6 @@ def estimate_curvature(
         curve_fits=fits,
         notes=tuple(notes),
     )
-
-
-def _not_a_curve(i: int, value: object) -> DataCurve:
-    raise ValueError(f"curve {i} is a {type(value).__name__}, expected a DataCurve")
 
 
 def _normal(tangents: np.ndarray, approaches: np.ndarray) -> np.ndarray:

@@ -26,9 +26,10 @@ import numpy as np
 from scipy import optimize
 from scipy.spatial import ConvexHull, QhullError
 
-from .curves import DataCurve
+from .curves import DataCurve, as_curves
 from .estimate import CurvatureEstimate
 from .geometry import as_points, falling_factorial, to_global, to_local
+from .tolerances import TOL
 
 PatchMethod = Literal["fast", "thesis", "powell"]
 
@@ -468,12 +469,12 @@ def fit_patch(
         raise ValueError(f"method must be 'fast', 'thesis' or 'powell', got {method!r}")
     if grid_spacing is not None and not grid_spacing > 0:
         raise ValueError(f"grid_spacing must be positive, got {grid_spacing}")
-    if len(curves) == 0:
-        raise ValueError("fit_patch needs at least one data curve")
+    curves = as_curves(curves, min_count=1)
 
     t_begin = perf_counter()
     frame = estimate.frame
     pts = to_local(frame, np.vstack([c.points for c in curves]))
+    _check_reference(pts)
     x, y, z = pts.T
     exps = monomials(int(degree))
     hull = _hull(pts[:, :2])
@@ -592,6 +593,18 @@ def _slope(tagc: _Tagc, b: np.ndarray) -> float:
     """Steepest ``|grad z|`` of the patch with scaled coefficients ``b`` on the TAGC grid."""
     _, _, w = tagc.parts(b)
     return float(np.sqrt(np.max(w) - 1.0))
+
+
+def _check_reference(pts: np.ndarray) -> None:
+    """``ValueError`` unless some of the points ``(n, 3)`` (in the estimate's frame) lie near
+    its origin, the reference point: the Monge form (3.1) is pinned there."""
+    r = np.linalg.norm(pts, axis=1)
+    if r.min() > TOL.nearest_point_rtol * r.max():
+        raise ValueError(
+            f"the data's nearest point is {r.min():.3g} mm from the estimate's reference point "
+            f"(data extent {r.max():.3g} mm): the curves do not pass through it; fit the "
+            "curves the estimate was made from"
+        )
 
 
 def _hull(xy: np.ndarray) -> ConvexHull:

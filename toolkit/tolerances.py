@@ -39,6 +39,9 @@ class Tolerances:
         reference point does not pass through it.
     reference_offset_sigmas : float
         ... and farther than this many noise standard deviations.
+    nearest_point_rtol : float
+        Data whose nearest point is farther from the reference point than this fraction of
+        their extent do not pass through it (a curve in the estimate, all curves of a patch).
     """
 
     zero_vector: float = 1e-12
@@ -51,6 +54,7 @@ class Tolerances:
     plane_offset_rtol: float = 0.1
     reference_offset_rtol: float = 0.1
     reference_offset_sigmas: float = 8.0
+    nearest_point_rtol: float = 0.25
 
 
 TOL = Tolerances()
