@@ -128,6 +128,14 @@ class TestFitCurve:
         with pytest.raises(ValueError, match="does not pass through it"):
             fit_curve(shifted, [0, 0, 10.0])
 
+    def test_a_gap_in_the_samples_around_the_reference(self):
+        # No sample within 40% of the half-extent of p: the curve still passes through it.
+        c = circle_curve(10.0, 0.5, 41)
+        gapped = c.with_points(c.points[np.abs(c.points[:, 0]) > 0.4 * 4.8])
+        f = fit_curve(gapped, [0, 0, 10.0])
+        assert f.curvature == pytest.approx(-0.1, rel=2e-3)
+        assert abs(f.curvature + 0.1) <= 2.0 * f.curvature_std
+
     def test_points_off_the_plane(self):
         c = circle_curve(10.0, 0.5, 41)
         moved = c.with_points(c.points + [0, 1.0, 0])

@@ -231,12 +231,12 @@ def fit_curve(
     s, w = rot @ np.vstack([s0, w0])
     order = np.argsort(s)
     s, w = s[order], w[order]
-    nearest = float(np.min(np.hypot(s, w)))
+    nearest = _polyline_distance(s, w)
     half_extent = 0.5 * float(s[-1] - s[0])
     if nearest > TOL.nearest_point_rtol * half_extent:
         raise ValueError(
-            f"{name}: the nearest point is {nearest:.3g} mm from the reference point "
-            f"(curve half-extent {half_extent:.3g} mm): the curve does not pass through it"
+            f"{name}: the curve passes {nearest:.3g} mm from the reference point at its nearest "
+            f"(curve half-extent {half_extent:.3g} mm): it does not pass through it"
         )
 
     sigma = max(_noise_std(s, w), resolution)
@@ -277,6 +277,17 @@ def fit_curve(
         noise_std=float(sigma),
         offset=float(offset),
     )
+
+
+def _polyline_distance(s: np.ndarray, w: np.ndarray) -> float:
+    """Distance from the origin to the polyline through ``(s, w)`` in order: a curve sampled
+    with a gap around the reference point still passes through it."""
+    if len(s) == 1:
+        return float(np.hypot(s[0], w[0]))
+    a = np.column_stack([s[:-1], w[:-1]])
+    d = np.column_stack([np.diff(s), np.diff(w)])
+    t = np.clip(-np.einsum("ij,ij->i", a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * d, axis=1)))
 
 
 @dataclass(frozen=True)
