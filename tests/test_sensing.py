@@ -107,8 +107,26 @@ def test_real_flake_section(scan_path):
     sensor = RaycastSensor(mesh)
     centre = mesh.vertices.mean(axis=0)
     p = sensor.snap_to_surface(centre + [0.0, 0.0, 40.0], APPROACH)
-    for c in sensor.trace(p, planes_from_angles(APPROACH, **ODD_PLANES), 6.0, 0.3):
+    for c in sensor.trace(p, planes_from_angles(APPROACH, ODD_PLANES["azimuths_deg"]), 6.0, 0.3):
         assert section_distance(mesh, c.points, c.plane_normal, p).max() <= SECTION_RTOL * mesh.extent
+        assert np.linalg.norm(c.points - p, axis=1).min() < 1e-9 * mesh.extent  # through p
+    # Tilted 13 deg, the second plane's approach through p meets the flake 13.8 mm before it:
+    # its curve would run over that other part, not through p.
+    with pytest.raises(SensingError, match=r"curve1: .* is 13.8 mm before it .* blocks the way"):
+        sensor.trace(p, planes_from_angles(APPROACH, **ODD_PLANES), 6.0, 0.3)
+
+
+def test_a_blocked_or_missed_reference_point_is_a_clear_error(fine_torus):
+    # A point of the torus's hole, approached along its normal from across the hole.
+    p, approach = np.array([25.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    planes = planes_from_angles(approach, [0.0, 60.0, 120.0])
+    with pytest.raises(SensingError, match=r"curve0: .* 80 mm before it .* blocks the way from the probe's start"):
+        RaycastSensor(fine_torus).trace(p, planes, 5.0, 0.25)
+    # A probe starting within the hole reaches it, and every curve passes through it.
+    for c in RaycastSensor(fine_torus, standoff_mm=10.0).trace(p, planes, 5.0, 0.25):
+        assert np.linalg.norm(c.points - p, axis=1).min() < 0.01
+    with pytest.raises(SensingError, match=r"curve0: .* is 5 mm beyond it .* without touching the mesh there"):
+        RaycastSensor(fine_torus, standoff_mm=10.0).trace(p - 5.0 * approach, planes, 5.0, 0.25)
 
 
 def test_snap_onto_surface_along_approach(ellipsoid):
@@ -151,7 +169,8 @@ def test_a_ray_through_a_mesh_vertex_does_not_slip_to_the_far_side(monkeypatch):
 
     assert deepest() < 0.3  # the front surface: 0.27 mm at the ends of +-4.5 mm
     monkeypatch.setattr(sensing, "SLIP_DEPTH_STEPS", np.inf)  # no recast: the slip shows
-    assert deepest() > 50.0, "Open3D no longer slips here: the test no longer exercises the recast"
+    with pytest.raises(SensingError, match="58.7 mm beyond it"):  # (if not, the test no longer exercises the recast)
+        deepest()
 
 
 def test_bad_requests_rejected(ellipsoid):

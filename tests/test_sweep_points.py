@@ -109,7 +109,8 @@ def test_sensor_cache_is_independent_of_query_order(ellipsoid):
     first = SensorCache(ellipsoid)
     r1 = first.sensor(p, a).trace_detailed(p, planes, 5.0, 0.5)
     other = SensorCache(ellipsoid)
-    q = np.array([-30.0, 10.0, 10.0])
+    q = np.array([-30.0, 10.0, 0.0])
+    q[2] = 20.0 * np.sqrt(1 - (q[0] / 40) ** 2 - (q[1] / 30) ** 2)
     other.sensor(q, a).trace_detailed(q, planes, 5.0, 0.5)
     r2 = other.sensor(p, a).trace_detailed(p, planes, 5.0, 0.5)
     for x, y in zip(r1, r2):

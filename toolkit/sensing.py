@@ -24,6 +24,7 @@ from ._open3d import o3d
 from .curves import DataCurve
 from .geometry import as_unit3, as_vector3, sampling_planes, unit
 from .mesh import Mesh
+from .tolerances import TOL
 
 REBASE_MM = 50.0
 """The ray-casting scene is rebuilt around a new reference point farther than this (mm) from
@@ -602,6 +603,7 @@ class RaycastSensor:
             c32 = self._c32
         ok, t_hit, normals = self._cast_sweep(sc, coeffs[:, :k], dirs, shift, c32)
         self._recast_slips(sc, coeffs, dirs, shift, step, ok, t_hit, normals)
+        self._check_reference_reached(plane, u, ok, t_hit, half, step)
         coeffs[:, 1] += t_hit
         n_requested = len(u)
         n_misses = n_requested - int(np.count_nonzero(ok))
@@ -648,6 +650,28 @@ class RaycastSensor:
             n_gaps=n_gaps,
             too_short=len(world) < self.min_points,
         )
+
+    def _check_reference_reached(
+        self, plane: SamplingPlane, u: np.ndarray, ok: np.ndarray, t: np.ndarray, half: float, step: float
+    ) -> None:
+        """:class:`SensingError` when the ray through the reference point (the sample at
+        ``u = 0``, if any) first touches the mesh far from it: another part of the object
+        lies between the probe's start and the point (the hole of a torus, seen across it),
+        or the point is not on the surface. The curve would trace that other part."""
+        i = int(np.argmin(np.abs(u)))
+        if abs(u[i]) > 0.5 * step or not ok[i]:
+            return
+        depth = t[i] - self.standoff_mm  # along the approach, from the reference point
+        if abs(depth) > TOL.nearest_point_rtol * half:
+            where = "before" if depth < 0 else "beyond"
+            raise SensingError(
+                f"{plane.name}: the probe's first contact along the approach through the reference "
+                f"point is {abs(depth):.3g} mm {where} it (half-length {half:.3g} mm): "
+                + ("another part of the object blocks the way from the probe's start "
+                   f"{self.standoff_mm:.3g} mm behind it; give a smaller standoff_mm or another approach"
+                   if depth < 0 else "the probe passes the reference point without touching the mesh there: "
+                   "is the point on the surface?")
+            )
 
     def _recast_slips(
         self, sc: _Scene, coeffs: np.ndarray, dirs: np.ndarray, shift: np.ndarray, step: float,
