@@ -500,6 +500,11 @@ class RaycastSensor:
         ------
         CurveTooShort
             Naming every curve with fewer than ``min_points`` contacts.
+        SensingError
+            Naming the curve whose ray through ``reference`` first touches the mesh farther
+            from it than ``TOL.nearest_point_rtol`` of the half-length (also raised by
+            :meth:`trace_detailed`): something lies between the probe's start and the point,
+            or the point is off the surface.
         """
         results = self.trace_detailed(reference, planes, half_length_mm, spacing_mm)
         short = [r for r in results if r.too_short]
