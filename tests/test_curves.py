@@ -66,6 +66,25 @@ class TestFitCurve:
         assert f.degree >= 3 and f.half_window < 6.0
         assert f.noise_std < 1e-5  # the quartic noise windows see model error only
 
+    def test_facets_sampled_finer_than_their_edges(self):
+        # A mesh's section: a polygon with vertices on a circle of radius 15 mm, edges 0.9 to
+        # 2.1 mm long, sampled every 0.1 mm. Locally every sample lies on a straight line, so
+        # the local noise estimate saw almost none and tiny windows looked exact: a median
+        # error of 7.1% at 29 reported standard errors (now 2.3% at 1.7).
+        rng = np.random.default_rng(3)
+        rel, z = [], []
+        for _ in range(40):
+            xs = np.cumsum(rng.uniform(0.9, 2.1, 12))
+            xs -= xs[6] + rng.uniform(0.0, 1.5)  # the reference point somewhere on a facet
+            vz = np.sqrt(15.0**2 - xs**2)
+            x = np.arange(-5.0, 5.0 + 1e-9, 0.1)
+            curve = DataCurve(np.column_stack([x, 0.0 * x, np.interp(x, xs, vz)]), [0, 1, 0], [0, 0, -1])
+            f = fit_curve(curve, [0.0, 0.0, np.interp(0.0, xs, vz)])
+            rel.append(abs(15.0 * f.curvature + 1.0))
+            z.append(abs(f.curvature + 1.0 / 15.0) / f.curvature_std)
+            assert f.noise_std > 1e-3 and f.noise_correlation > 1.5  # facets: about 4e-3 mm, 3 samples
+        assert np.median(rel) < 0.05 and np.median(z) < 2.5
+
     def test_noisy_round_trip_with_honest_error_estimate(self):
         rng = np.random.default_rng(11)
         z = []

@@ -106,9 +106,14 @@ class CurveFit:
         The same choice for the tangent (made separately: a slope is hurt by odd terms
         that leave a curvature untouched).
     noise_std : float
-        Estimated position noise of the curve's points (normal to the curve), mm.
+        Estimated position noise of the curve's points (normal to the curve), mm: the larger
+        of the local estimate and what no smooth curve explains (see :func:`_roughness`).
     offset : float
         Signed distance of the fitted curve from the reference point along ``normal``, mm.
+    noise_correlation : float
+        Integrated autocorrelation of that deviation, in samples: 1 for independent noise;
+        more when neighbours err alike (a mesh's facets sampled finer than their edges),
+        which the standard errors count.
     """
 
     name: str
@@ -124,6 +129,7 @@ class CurveFit:
     tangent_half_window: float
     noise_std: float
     offset: float
+    noise_correlation: float = 1.0
 
 
 #: Polynomial degrees the automatic choice considers.
@@ -140,6 +146,12 @@ NOISE_MIN_WINDOWS = 8
 NOISE_OUTLIER_RATIO = 25.0
 #: A candidate's bias is predicted by a pilot fit this many degrees higher.
 PILOT_EXTRA_DEGREE = 2
+#: Highest degree of the whole-curve fits that measure what no smooth curve explains
+#: (:func:`_roughness`); at most a third of the points.
+ROUGHNESS_MAX_DEGREE = 16
+#: ... and their least residual counts only if two degrees fewer leave no more than this
+#: many times less (a plateau: noise, facets), not while it still falls (smooth shape).
+ROUGHNESS_PLATEAU = 0.5
 
 
 def fit_curve(
@@ -160,6 +172,8 @@ def fit_curve(
     and windows (a geometric series) the one of least estimated mean squared error is kept,
     its variance from the noise estimate and its bias predicted by a pilot fit two degrees
     higher over the whole curve (the choice also counting the noise in that prediction).
+    The noise estimate is at least what no smooth curve of the whole run explains, and
+    correlated deviations (a mesh's facets) count as fewer samples (:func:`_roughness`).
     On exact data this picks a small window and the highest degree; on noisy data, the
     widest window whose bias stays below the noise.
 
@@ -239,8 +253,11 @@ def fit_curve(
             f"(curve half-extent {half_extent:.3g} mm): it does not pass through it"
         )
 
-    sigma = max(_noise_std(s, w), resolution)
-    candidates = _candidates(s, w, sigma, degree, half_window, min_points)
+    local = max(_noise_std(s, w), resolution)
+    rough, tau = _roughness(s, w)
+    sigma = max(local, rough)
+    # Correlated deviations average out over fewer independent samples: variances grow by tau.
+    candidates = _candidates(s, w, max(local, rough * np.sqrt(tau)), degree, half_window, min_points)
     if not candidates:
         raise ValueError(
             f"{name}: no fit window holds {min_points} points around the reference point"
@@ -276,6 +293,7 @@ def fit_curve(
         tangent_half_window=float(tan_fit.h),
         noise_std=float(sigma),
         offset=float(offset),
+        noise_correlation=float(tau) if rough > local else 1.0,
     )
 
 
@@ -356,6 +374,43 @@ def _noise_std(s: np.ndarray, w: np.ndarray) -> float:
     lev = np.sum(qmat[:, rows, :] ** 2, axis=2)
     z2 = (resid**2 / np.maximum(1.0 - lev, 1e-12)).ravel()
     return float(np.sqrt(np.mean(z2[z2 <= NOISE_OUTLIER_RATIO * np.median(z2)])))
+
+
+def _roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    """Deviation of ``w(s)`` that no smooth curve explains, mm, and its correlation, samples.
+
+    The local noise estimate (:func:`_noise_std`) sees a few points at a time: the facets of
+    a mesh sampled finer than its edges look straight there, and its outlier rejection takes
+    their kinks for outliers. So the whole graph run also gets Legendre fits of degrees 4,
+    6, ... up to :data:`ROUGHNESS_MAX_DEGREE`: on a smooth curve their residual falls by
+    orders of magnitude from one degree to the next, while noise and facets leave a plateau.
+    The least residual per degree of freedom estimates that plateau, if it is one
+    (:data:`ROUGHNESS_PLATEAU`). ``tau`` is that residual's integrated autocorrelation, up to
+    the first lag where it is no longer positive: 1 for independent noise, several samples
+    for facets. ``(0, 1)`` for curves too short for a quartic with three points per
+    coefficient.
+    """
+    n = len(s)
+    top = min(ROUGHNESS_MAX_DEGREE, (n - 1) // 3)
+    if top < 4:
+        return 0.0, 1.0
+    x = (2.0 * s - (s[0] + s[-1])) / (s[-1] - s[0])
+    q, _ = np.linalg.qr(np.polynomial.legendre.legvander(x, top))
+    degrees = np.arange(4, top + 1, 2)
+    # Residuals computed, not ||w||^2 less the projections: that would leave sqrt(eps) ||w||.
+    residuals = w[:, None] - np.cumsum(q * (q.T @ w), axis=1)[:, degrees]
+    per_dof = np.sum(residuals**2, axis=0) / (n - degrees - 1)
+    best = int(np.argmin(per_dof))
+    if best > 0 and per_dof[best] < ROUGHNESS_PLATEAU**2 * per_dof[best - 1]:
+        return 0.0, 1.0  # still falling fast: smooth shape the degrees do not reach, not noise
+    r = residuals[:, best]
+    rough = float(np.sqrt(per_dof[best]))
+    acf = np.fft.irfft(np.abs(np.fft.rfft(r, 2 * n)) ** 2, 2 * n)[:n]
+    if not acf[0] > 0:
+        return rough, 1.0
+    nonpositive = np.flatnonzero(acf <= 0.0)
+    first = int(nonpositive[0]) if len(nonpositive) else n
+    return rough, float(1.0 + 2.0 * np.sum(acf[1:first]) / acf[0])
 
 
 def _candidates(

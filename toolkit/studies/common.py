@@ -230,7 +230,8 @@ def estimate_dict(est) -> dict[str, Any]:
         "k1_std": est.k1_std, "k2_std": est.k2_std, "umbilic": est.umbilic, "method": est.method,
         "condition": est.condition,
         "fits": [{"name": f.name, "degree": f.degree, "half_window": f.half_window, "n_used": f.n_used,
-                  "noise_std": f.noise_std, "tangent_std": f.tangent_std} for f in est.curve_fits],
+                  "noise_std": f.noise_std, "noise_correlation": f.noise_correlation, "tangent_std": f.tangent_std}
+                 for f in est.curve_fits],
         "notes": list(est.notes),
     }
 
