@@ -18,15 +18,20 @@ import argparse
 import numpy as np
 
 from toolkit import analytic, estimate_curvature
+from toolkit.geometry import unit
 
 TARGET_EXACT, TARGET_NORMAL_DEG, TARGET_NOISY = 2e-3, 0.01, 0.05
 
 
 def scenes(n_cases: int, offset: float = 0.0, seed: int = 7):
-    rng = np.random.default_rng(seed)
+    """The same scenes for every ``offset``: translated by ``offset`` mm along a direction
+    drawn from a generator of its own."""
+    rng, directions = np.random.default_rng(seed), np.random.default_rng([seed, 1])
     for i in range(n_cases):
         family = analytic.FAMILIES[i % len(analytic.FAMILIES)]
-        surface, p = analytic.random_case(rng, family, offset)
+        surface, p = analytic.random_case(rng, family)
+        shift = offset * unit(directions.normal(size=3))
+        surface, p = analytic.Posed(surface, np.eye(3), shift), p + shift
         exact = analytic.exact_curvature(surface, p[None])
         kmax = max(abs(exact.k1[0]), abs(exact.k2[0]))
         azimuths = rng.uniform(0, 180) + np.array([0.0, 60.0, 120.0]) + rng.uniform(-5, 5, 3)
