@@ -439,13 +439,13 @@ def _candidates(
         hs = windows[use]
         mask = (np.abs(s)[None, :] <= hs[:, None] * (1.0 + 1e-12)).astype(float)
         # Every window's least-squares fit at once: points outside a window get zero rows.
-        design = ((s[None, :] / hs[:, None])[:, :, None] ** np.arange(d + 1)) * mask[:, :, None]
+        design = np.polynomial.polynomial.polyvander(s[None, :] / hs[:, None], d) * mask[:, :, None]
         q, r = np.linalg.qr(design)
         maps = np.linalg.solve(r, np.transpose(q, (0, 2, 1))) / (hs[:, None] ** np.arange(d + 1))[:, :, None]
         coef = maps @ w
         row_norm = np.linalg.norm(maps[:, :3], axis=2)
         powers, high = _pilot(s, d)
-        bias_map = maps[:, 1:3] @ (s[:, None] ** powers @ high)  # (windows, 2, points)
+        bias_map = (maps[:, 1:3] @ s[:, None] ** powers) @ high  # (windows, 2, points)
         bias = bias_map @ w
         bias_norm = np.linalg.norm(bias_map, axis=2)
         for j, h in enumerate(hs):
