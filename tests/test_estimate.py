@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from toolkit import DataCurve, DegenerateSampling, analytic, estimate_curvature
+from toolkit.geometry import sampling_planes
 
 AZ = (0.0, 60.0, 120.0)
 TILTS = (0.0, 12.0, -20.0)
@@ -174,6 +175,29 @@ def test_plane_is_flat_and_umbilic():
     est = estimate_curvature(curves, [0, 0, 0])
     assert abs(est.k1) < 1e-12 and abs(est.k2) < 1e-12
     assert est.umbilic
+
+
+@pytest.mark.parametrize("stray, old_error, bound", [(0.05, 0.034, 1.5e-3), (0.2, 0.168, 0.02)])
+def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stray, old_error, bound):
+    # Exact contacts of a probe straying smoothly from its sampling plane (by up to ``stray``
+    # mm): projected straight into the plane, they left the curvatures off by ``old_error``.
+    surface = analytic.Ellipsoid(30.0, 45.0, 60.0)
+    p = analytic.project_to_surface(surface, np.array([[10.0, 12.0, 60.0]]))[0]
+    exact = analytic.exact_curvature(surface, p[None])
+    normals, _, approaches = sampling_planes(-exact.normal[0], [10.0, 70.0, 130.0], [12.0, -8.0, 15.0])
+    curves = []
+    for i, (n, a) in enumerate(zip(normals, approaches)):
+        s = np.linspace(-8.0, 8.0, 41)
+        off_plane = stray * np.sin(s / 2.0 + i)
+        track = p + np.outer(s, np.cross(n, a)) + np.outer(off_plane, n)
+        curves.append(DataCurve(analytic.project_to_surface(surface, track, direction=a), n, a))
+    est = estimate_curvature(curves, p)
+    error = max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) / abs(exact.k2[0])
+    assert error < bound < old_error / 8
+    assert "slid into them along the estimated surface (curve 0, curve 1, curve 2)" in est.notes[-1]
+    # In their planes, nothing slides.
+    assert not any("slid" in note for note in estimate_curvature(
+        analytic.exact_curves(surface, p, [10.0, 70.0, 130.0], [12.0, -8.0, 15.0], 8.0, 41), p).notes)
 
 
 def test_offset_by_a_million_mm():

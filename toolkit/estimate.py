@@ -128,6 +128,12 @@ def estimate_curvature(
     -------
     CurvatureEstimate
 
+    Notes
+    -----
+    Contacts off their sampling plane by more than the noise explains (a probe straying from
+    it, a round tip's recovered contacts) are slid into it along the estimated surface and
+    their curves fitted again (:data:`SLIDE_PASSES` times; ``notes`` says which curves).
+
     Raises
     ------
     DegenerateSampling
@@ -142,10 +148,71 @@ def estimate_curvature(
     p = as_vector3(reference, "reference")
     curves = as_curves(curves, min_count=3)
     named = [c if c.name != "curve" else c.with_name(f"curve {i}") for i, c in enumerate(curves)]
-    fits = tuple(fit_curve(c, p, degree=degree, half_window=half_window) for c in named)
-    if method == "thesis" and len(fits) != 3:
-        raise ValueError(f"method='thesis' takes exactly 3 curves, got {len(fits)}")
+    if method == "thesis" and len(named) != 3:
+        raise ValueError(f"method='thesis' takes exactly 3 curves, got {len(named)}")
+    fits = [fit_curve(c, p, degree=degree, half_window=half_window) for c in named]
+    est = _combine(named, fits, p, method, ())
+    # Contacts off their sampling planes slide into them along the estimated surface, and
+    # the curves that moved are fitted again; each pass slides the data from the better
+    # estimate of the last.
+    noise = [f.noise_std for f in fits]
+    for _ in range(SLIDE_PASSES):
+        slid = []
+        for i, c in enumerate(named):
+            shift = _slide_into_plane(c, est, noise[i])
+            if np.max(np.linalg.norm(shift, axis=1)) > SLIDE_MIN_SHIFT * noise[i]:
+                fits[i] = fit_curve(c.with_points(c.points + shift), p, degree=degree, half_window=half_window)
+                slid.append(c.name)
+        if not slid:
+            break
+        note = f"contacts off their sampling planes slid into them along the estimated surface ({', '.join(slid)})"
+        est = _combine(named, fits, p, method, (note,))
+    return est
 
+
+#: Passes of :func:`_slide_into_plane`: on exact contacts straying 0.05 mm from their planes
+#: (an ellipsoid, 41 points over +-8 mm), the curvature error is 3.4% without, 0.18% after
+#: one pass, 0.07% after two and no less after more.
+SLIDE_PASSES = 2
+
+#: A curve is fitted again after sliding its contacts into its plane when one of them moved
+#: by more than this fraction of the curve's noise estimate.
+SLIDE_MIN_SHIFT = 0.05
+
+
+def _slide_into_plane(curve: DataCurve, est: CurvatureEstimate, noise_std: float) -> np.ndarray:
+    """Moves ``(n, 3)`` that take ``curve``'s contacts, on the surface, into its sampling plane.
+
+    Contacts off the plane by ``d`` (a probe that strays from it, a round tip's recovered
+    contacts) are on the surface, but the plane's section passes beside them: projecting
+    them straight into the plane leaves them off the surface by ``d`` times the surface's
+    slope across the plane, which grows along the curve (curvatures were biased by several
+    %). Each moves instead along the surface's tangent plane there, by ``-d`` along the
+    plane normal: exact to first order in ``d``, with the surface normal at the contact from
+    ``est``'s quadric ``z = (k1 x^2 + k2 y^2) / 2``. Position noise (``noise_std`` along the
+    curve's normal, as much across the plane) puts contacts off the plane too, but not on
+    the surface beside it: the moves shrink by the share of ``d``'s mean square that the
+    noise explains, and are none when it may explain all of it (noisy in-plane contacts).
+    """
+    q, n = curve.points, curve.plane_normal
+    d = (q - est.reference) @ n
+    mean_square = float(d @ d) / len(d)
+    if not mean_square > (1.0 + 3.0 * np.sqrt(2.0 / len(d))) * noise_std**2:
+        return np.zeros_like(q)  # within three standard errors of what the noise explains
+    local = est.to_frame(q)
+    nq = est.normal - np.outer(est.k1 * local[:, 0], est.d1) - np.outer(est.k2 * local[:, 1], est.d2)
+    nq /= np.linalg.norm(nq, axis=1, keepdims=True)
+    c = nq @ n  # the sine of the surface's slope across the plane
+    along = n - c[:, None] * nq  # the plane normal's part in the tangent plane, |along|^2 = 1 - c^2
+    share = 1.0 - noise_std**2 / mean_square
+    return -(share * d / (1.0 - c * c))[:, None] * along
+
+
+def _combine(
+    named: list[DataCurve], fits: list[CurveFit], p: np.ndarray, method: Method, notes: tuple[str, ...]
+) -> CurvatureEstimate:
+    """Normal, Meusnier normal curvatures and principal curvatures from the curves' fits."""
+    fits = tuple(fits)
     tangents = np.array([f.tangent for f in fits])
     normal = _normal(tangents, np.array([c.approach for c in named]))
     cos_theta = np.array([f.normal @ normal for f in fits])
@@ -181,7 +248,7 @@ def estimate_curvature(
 
     phi_std = np.array([f.tangent_std for f in fits])
     k1_std, k2_std, diff_std = _propagate(design, phi, kn, kn_std, phi_std)
-    notes = [f"principal curvatures by the {chosen} form (condition {condition:.3g})"]
+    notes = [f"principal curvatures by the {chosen} form (condition {condition:.3g})", *notes]
     scale = max(abs(k1), abs(k2))
     umbilic = (k1 - k2) <= max(TOL.umbilic_sigmas * diff_std, TOL.umbilic_rtol * scale)
     if umbilic:
