@@ -111,9 +111,9 @@ class CurveFit:
     offset : float
         Signed distance of the fitted curve from the reference point along ``normal``, mm.
     noise_correlation : float
-        Integrated autocorrelation of that deviation, in samples: 1 for independent noise;
-        more when neighbours err alike (a mesh's facets sampled finer than their edges),
-        which the standard errors count.
+        How many samples err alike, the integrated autocorrelation of the deviations: 1 for
+        independent noise, more for a mesh's facets sampled finer than their edges. The
+        standard errors take ``noise_std * sqrt(noise_correlation)`` as the noise.
     """
 
     name: str
@@ -257,7 +257,8 @@ def fit_curve(
     rough, tau = _roughness(s, w)
     sigma = max(local, rough)
     # Correlated deviations average out over fewer independent samples: variances grow by tau.
-    candidates = _candidates(s, w, max(local, rough * np.sqrt(tau)), degree, half_window, min_points)
+    effective = max(local, rough * np.sqrt(tau))
+    candidates = _candidates(s, w, effective, degree, half_window, min_points)
     if not candidates:
         raise ValueError(
             f"{name}: no fit window holds {min_points} points around the reference point"
@@ -293,7 +294,7 @@ def fit_curve(
         tangent_half_window=float(tan_fit.h),
         noise_std=float(sigma),
         offset=float(offset),
-        noise_correlation=float(tau) if rough > local else 1.0,
+        noise_correlation=float((effective / sigma) ** 2),
     )
 
 

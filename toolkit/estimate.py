@@ -19,6 +19,16 @@ from .geometry import as_vector3, to_global, to_local, unit
 from .tolerances import TOL
 
 
+#: Passes of :func:`_slide_into_plane`: on exact contacts straying 0.05 mm from their planes
+#: (an ellipsoid, 41 points over +-8 mm), the curvature error is 3.4% without, 0.18% after
+#: one pass, 0.07% after two and no less after more.
+SLIDE_PASSES = 2
+
+#: A curve is fitted again after sliding its contacts into its plane when one of them moved
+#: by more than this fraction of the curve's noise estimate.
+SLIDE_MIN_SHIFT = 0.05
+
+
 class DegenerateSampling(ValueError):
     """The sampling planes cannot determine the principal curvatures (thesis case (b))."""
 
@@ -168,16 +178,6 @@ def estimate_curvature(
         note = f"contacts off their sampling planes slid into them along the estimated surface ({', '.join(slid)})"
         est = _combine(named, fits, p, method, (note,))
     return est
-
-
-#: Passes of :func:`_slide_into_plane`: on exact contacts straying 0.05 mm from their planes
-#: (an ellipsoid, 41 points over +-8 mm), the curvature error is 3.4% without, 0.18% after
-#: one pass, 0.07% after two and no less after more.
-SLIDE_PASSES = 2
-
-#: A curve is fitted again after sliding its contacts into its plane when one of them moved
-#: by more than this fraction of the curve's noise estimate.
-SLIDE_MIN_SHIFT = 0.05
 
 
 def _slide_into_plane(curve: DataCurve, est: CurvatureEstimate, noise_std: float) -> np.ndarray:
