@@ -194,6 +194,8 @@ def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stra
     est = estimate_curvature(curves, p)
     error = max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) / abs(exact.k2[0])
     assert error < bound < old_error / 8
+    # What the slide leaves is within its reported error (was 2300 standard errors).
+    assert max(abs(est.k1 - exact.k1[0]) / est.k1_std, abs(est.k2 - exact.k2[0]) / est.k2_std) < 2.0
     assert "slid into them along the estimated surface (curve 0, curve 1, curve 2)" in est.notes[-1]
     # In their planes, nothing slides.
     assert not any("slid" in note for note in estimate_curvature(

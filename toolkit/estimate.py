@@ -9,7 +9,7 @@ gives ``k1, k2 = H +- sqrt(A^2 + B^2)`` and the principal directions.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, Sequence
 
 import numpy as np
@@ -143,6 +143,7 @@ def estimate_curvature(
     Contacts off their sampling plane by more than the noise explains (a probe straying from
     it, a round tip's recovered contacts) are slid into it along the estimated surface and
     their curves fitted again (:data:`SLIDE_PASSES` times; ``notes`` says which curves).
+    What the last pass still changed joins ``k1_std`` and ``k2_std``.
 
     Raises
     ------
@@ -166,6 +167,7 @@ def estimate_curvature(
     # the curves that moved are fitted again; each pass slides the data from the better
     # estimate of the last.
     noise = [f.noise_std for f in fits]
+    previous = est
     for _ in range(SLIDE_PASSES):
         slid = []
         for i, c in enumerate(named):
@@ -176,7 +178,12 @@ def estimate_curvature(
         if not slid:
             break
         note = f"contacts off their sampling planes slid into them along the estimated surface ({', '.join(slid)})"
-        est = _combine(named, fits, p, method, (note,))
+        previous, est = est, _combine(named, fits, p, method, (note,))
+    if previous is not est:
+        # What the last pass still changed stands for what more passes, and the slide's
+        # first-order model, leave: it joins the standard errors.
+        est = replace(est, k1_std=float(np.hypot(est.k1_std, est.k1 - previous.k1)),
+                      k2_std=float(np.hypot(est.k2_std, est.k2 - previous.k2)))
     return est
 
 
