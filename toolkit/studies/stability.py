@@ -1,6 +1,6 @@
 """The stability study: extreme cases (tiny and huge curvature, near-flat, umbilic,
-few points, offsets, units, degenerate planes), each accurate, flagged, a clear error,
-or a silent FAILURE."""
+few points, offsets, units, degenerate planes, sensor effects), each accurate, flagged, a
+clear error, or a silent FAILURE."""
 
 from __future__ import annotations
 
@@ -57,11 +57,25 @@ def stability_cases(quick: bool) -> list[dict[str, Any]]:
     for n in ((5,) if quick else (5, 7, 9)):
         cases.append({"name": f"bottle neck, {n}-point curves", "group": "few points", "surface": "bottle",
                       "noise_rel": 0.0, "points": n})
+    for stray in ((0.2,) if quick else (0.05, 0.2)):
+        cases.append({"name": f"bottle neck, exact contacts straying up to {stray:g} mm from their planes",
+                      "group": "sensor effects", "surface": "bottle", "noise_rel": 0.0, "stray": stray})
+    for name in (("torus",) if quick else ("torus", "pebble")):
+        cases.append({"name": f"{name} mesh (1.5 mm edges) sampled every 0.1 mm, three points",
+                      "group": "sensor effects", "surface": "mesh-facets", "mesh": name})
     for c in cases:  # keys from the content, so a resumed run never mixes up cases
         c["key"] = "st-" + slug(c["name"])
         noisy = c.get("noise", 0.0) or c.get("noise_rel", 0.0) or c["surface"] in ("random", "units")
-        c["seeds"] = (STABILITY_SEEDS_QUICK if quick else STABILITY_SEEDS) if noisy and c["surface"] != "mesh-offset" else 1
+        if c["surface"] == "mesh-facets":
+            c["seeds"] = len(FACET_POINTS[c["mesh"]])
+        else:
+            c["seeds"] = (STABILITY_SEEDS_QUICK if quick else STABILITY_SEEDS) if noisy and c["surface"] != "mesh-offset" else 1
     return cases
+
+
+#: Reference points of the mesh-facet cases (snapped down onto the mesh), one per seed.
+FACET_POINTS = {"torus": ((30.0, 30.0, 60.0), (-40.0, 10.0, 60.0), (0.0, -45.0, 60.0)),
+                "pebble": ((6.0, -4.0, 60.0), (-12.0, 5.0, 60.0), (0.0, 10.0, 60.0))}
 
 
 #: Noise realisations per noisy stability case (the outcome is the worst of them).
@@ -117,6 +131,10 @@ def _case_data(case: dict[str, Any]) -> tuple[Any, np.ndarray, list[DataCurve], 
     else:
         raise ValueError(f"unknown stability surface {kind!r}")
     curves = analytic.exact_curves(surf, p, az, tilts, half, n_pts, approach=approach, prefix="data")
+    if case.get("stray"):  # a probe straying smoothly from each plane, touching the surface there
+        curves = [c.with_points(analytic.project_to_surface(
+            surf, c.points + np.outer(case["stray"] * np.sin(np.linspace(0.0, 6.0, len(c)) + i), c.plane_normal),
+            direction=c.approach)) for i, c in enumerate(curves)]
     verify = analytic.exact_curves(surf, p, np.arange(6) * 30.0 + 15.0, None, half, 41, approach=approach, prefix="verify")
     if sigma > 0:
         noisy = []
@@ -197,6 +215,8 @@ def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
     try:
         if case["surface"] == "mesh-offset":
             return {**out, **_mesh_offset_case(case)}
+        if case["surface"] == "mesh-facets":
+            return {**out, **_mesh_facets_case(case)}
         surf, p, curves, verify, sigma, half = _case_data(case)
         ex = analytic.exact_curvature(surf, p[None])
         truth = {"k1": ex.k1[0], "k2": ex.k2[0], "normal": ex.normal[0], "d1": ex.d1[0]}
@@ -279,6 +299,20 @@ def _mesh_offset_case(case: dict[str, Any]) -> dict[str, Any]:
     return {"outcome": outcome, "estimate_outcome": outcome, "patch_outcome": None,
             "why": f"{why}; offset vs home differ by {same:.2g} 1/mm", "k1": e1.k1, "k2": e1.k2,
             "k1_true": t1.k1, "k2_true": t1.k2, "k1_std": e1.k1_std, "umbilic": e1.umbilic}
+
+
+def _mesh_facets_case(case: dict[str, Any]) -> dict[str, Any]:
+    """Ray-cast curves sampled ten times finer than the mesh's edges, against the exact
+    surface: locally every sample lies on a flat facet."""
+    mesh = builtin_mesh(case["mesh"], 1.5)
+    sensor = RaycastSensor(mesh, None, nthreads=worker_threads())
+    a = np.array([0, 0, -1.0])
+    p = sensor.snap_to_surface(np.array(FACET_POINTS[case["mesh"]][int(case.get("seed", 0))]), a)
+    est = estimate_curvature(sensor.trace(p, planes_from_angles(a, (0, 60, 120), (0, 10, -10)), 8.0, 0.1), p)
+    t = exact_truth(mesh.surface, p)
+    outcome, why = classify(estimate_dict(est), {"k1": t.k1, "k2": t.k2, "normal": t.normal, "d1": t.d1})
+    return {"outcome": outcome, "estimate_outcome": outcome, "patch_outcome": None, "why": why,
+            "k1": est.k1, "k2": est.k2, "k1_true": t.k1, "k2_true": t.k2, "k1_std": est.k1_std, "umbilic": est.umbilic}
 
 
 def stability_tasks(cfg: Config) -> list[Task]:
