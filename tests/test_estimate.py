@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from toolkit import DataCurve, DegenerateSampling, analytic, estimate_curvature
-from toolkit.geometry import sampling_planes
+from toolkit.geometry import rotation_about, sampling_planes
 
 AZ = (0.0, 60.0, 120.0)
 TILTS = (0.0, 12.0, -20.0)
@@ -200,6 +200,25 @@ def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stra
     # In their planes, nothing slides.
     assert not any("slid" in note for note in estimate_curvature(
         analytic.exact_curves(surface, p, [10.0, 70.0, 130.0], [12.0, -8.0, 15.0], 8.0, 41), p).notes)
+
+
+def test_plane_normals_two_degrees_off():
+    # Exact sections whose stated plane normals are off by 2 deg (a rig's imperfect plane):
+    # the contacts lie up to 0.035 * s off the stated planes. Projected straight into them,
+    # the curvatures were off by a median 1.2% (p90 2.9%, 100 scenes); slid, 0.06% (p90 0.1%).
+    rng = np.random.default_rng(0)
+    for t in range(8):
+        surface, p = analytic.random_case(rng, analytic.FAMILIES[t % 4])
+        exact = analytic.exact_curvature(surface, p[None])
+        kmax = max(abs(exact.k1[0]), abs(exact.k2[0]))
+        curves = []
+        for c in analytic.exact_curves(surface, p, rng.uniform(0, 180) + np.array([0.0, 60.0, 120.0]),
+                                       rng.uniform(-20, 20, 3), min(15.0, 0.35 / kmax), 41):
+            axis = np.cross(c.plane_normal, rng.normal(size=3))
+            curves.append(DataCurve(c.points, rotation_about(axis / np.linalg.norm(axis), np.radians(2.0)) @ c.plane_normal,
+                                    c.approach))
+        est = estimate_curvature(curves, p)
+        assert max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) < 3e-3 * kmax
 
 
 def test_offset_by_a_million_mm():
