@@ -99,13 +99,15 @@ class TestFitCurve:
         assert np.mean(z <= 2.0) >= 0.85
         assert np.median(z) >= 0.2
 
-    @pytest.mark.parametrize("n_points, covered, worst", [(7, 0.8, np.inf), (11, 0.85, 8.0)])
+    @pytest.mark.parametrize("n_points, covered, worst", [(7, 0.9, 5.0), (11, 0.95, 4.0)])
     def test_short_noisy_curves_report_an_honest_error(self, n_points, covered, worst):
         # One noise window holds the whole curve. Its middle residual alone (1 degree of
         # freedom) underestimated the noise tenfold one time in twelve, and the choice
         # favoured fits over the pilot's own window, whose bias the noise hid: errors were
         # within twice the reported one 67% (7 points) and 55% (11) of the time, up to 25
-        # times it. (Now 83% and 87%; 7 points leave the noise 2 degrees of freedom.)
+        # times it. Then 83% and 87% from the residuals normal to the curve alone (2 degrees
+        # of freedom on 7 points); with the scatter across the plane too, 93% and 98%, at
+        # most 3.9 times it.
         rng = np.random.default_rng(3)
         z = []
         for _ in range(100):

@@ -106,8 +106,9 @@ class CurveFit:
         The same choice for the tangent (made separately: a slope is hurt by odd terms
         that leave a curvature untouched).
     noise_std : float
-        Estimated position noise of the curve's points (normal to the curve), mm: the larger
-        of the local estimate and what no smooth curve explains (see :func:`_roughness`).
+        Estimated position noise of the curve's points, mm: the largest of the local
+        estimates normal to the curve and across its plane, and of what no smooth curve
+        explains (see :func:`_roughness`).
     offset : float
         Signed distance of the fitted curve from the reference point along ``normal``, mm.
     noise_correlation : float
@@ -231,6 +232,7 @@ def fit_curve(
 
     run = _graph_run(s0, w0)
     s0, w0 = s0[run], w0[run]
+    d0 = (q @ n)[run]  # across the plane
     if len(s0) < min_points:
         raise ValueError(
             f"{name}: only {len(s0)} points near the reference point before the curve turns "
@@ -244,7 +246,7 @@ def fit_curve(
     rot = np.array([[t2[0], t2[1]], [-t2[1], t2[0]]])
     s, w = rot @ np.vstack([s0, w0])
     order = np.argsort(s)
-    s, w = s[order], w[order]
+    s, w, d0 = s[order], w[order], d0[order]
     nearest = _polyline_distance(s, w)
     half_extent = 0.5 * float(s[-1] - s[0])
     if nearest > TOL.nearest_point_rtol * half_extent:
@@ -253,7 +255,9 @@ def fit_curve(
             f"(curve half-extent {half_extent:.3g} mm): it does not pass through it"
         )
 
-    local = max(_noise_std(s, w), resolution)
+    # The scatter across the plane is a second sample of the position noise (on a curve of
+    # few points the first alone underestimated it eightfold), and no smaller in-plane one.
+    local = max(_noise_std(s, w), _noise_std(s, d0), resolution)
     rough, tau = _roughness(s, w)
     sigma = max(local, rough)
     # Correlated deviations average out over fewer independent samples: variances grow by tau.
