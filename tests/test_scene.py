@@ -80,6 +80,7 @@ def test_run_builtin_scene_structure_and_truth(tmp_path):
     assert _finite(r)
     for key in ("k1", "k2", "normal", "d1"):
         assert key in r["estimate"]
+    assert r["estimate"]["notes"][0].startswith("principal curvatures by the")
     ex, lg = r["ground_truth"]["exact"], r["ground_truth"]["libigl"]
     assert ex["available"] and lg["available"]
     # estimate, libigl and exact agree on a smooth ellipsoid (2e-3 1/mm ~ 10% here)
@@ -129,7 +130,8 @@ def test_cli_run_writes_json(tmp_path, capsys):
     assert args.func(args) == 0
     result = json.loads(out.read_text())
     assert result["ground_truth"]["exact"]["k2"] == pytest.approx(-0.0424, abs=1e-3)
-    assert "timing (s)" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "timing (s)" in printed and "  its std" in printed and "estimate note: principal curvatures" in printed
 
 
 def test_cli_reports_errors(tmp_path, capsys):

@@ -426,7 +426,7 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
     dict
         ``scene``, ``mesh`` (name, file, faces, report), ``reference_point`` (snapped, mesh
         units), ``reference_point_mm``, ``curves`` (per-curve contact counts),
-        ``estimate.{k1, k2, normal, d1, d2, k1_std, k2_std, umbilic, method}``,
+        ``estimate.{k1, k2, normal, d1, d2, k1_std, k2_std, umbilic, method, notes}``,
         ``ground_truth.{libigl, exact}`` (``exact.available`` false and its values null for
         scans) with
         ``ground_truth.difference`` (libigl minus exact), ``errors`` (estimate minus each
@@ -498,6 +498,7 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
         "estimate": {
             "k1": est.k1, "k2": est.k2, "normal": est.normal.tolist(), "d1": est.d1.tolist(), "d2": est.d2.tolist(),
             "k1_std": est.k1_std, "k2_std": est.k2_std, "umbilic": bool(est.umbilic), "method": est.method,
+            "notes": list(est.notes),
         },
         "ground_truth": {"libigl": truth_dict(lg), "exact": truth_dict(ex), "difference": diff(lg, ex)},
         "errors": {"vs_libigl": diff(est, lg), "vs_exact": diff(est, ex)},
@@ -523,6 +524,7 @@ def summary(result: dict[str, Any]) -> str:
         "curves: " + ", ".join(f"{c['name']} {c['contacts']}/{c['requested']}" for c in result["curves"]),
         f"{'':18s} {'k1 (1/mm)':>11s} {'k2 (1/mm)':>11s}",
         f"{'estimate':18s} {e['k1']:11.5f} {e['k2']:11.5f}" + ("  [umbilic]" if e["umbilic"] else ""),
+        f"{'  its std':18s} {e['k1_std']:11.5f} {e['k2_std']:11.5f}",
         f"{'libigl (crop)':18s} {g['libigl']['k1']:11.5f} {g['libigl']['k2']:11.5f}",
     ]
     if g["exact"]["k1"] is not None:
@@ -537,6 +539,7 @@ def summary(result: dict[str, Any]) -> str:
         f"mesh validation (Sec. 3.4.1): data vs mesh {_fmt(mv['error_mm'], '.4f')} mm, "
         f"regularised patch vs mesh {_fmt(mv['patch_error_mm'], '.4f')} mm over {mv['n_vertices']} vertices"
     )
+    lines += [f"estimate note: {note}" for note in e["notes"]]
     lines.append("timing (s): " + ", ".join(f"{k} {v:.3f}" for k, v in result["timing_s"].items()))
     return "\n".join(lines)
 
