@@ -392,11 +392,11 @@ def _roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     The least residual per degree of freedom estimates that plateau, if it is one
     (:data:`ROUGHNESS_PLATEAU`). ``tau`` is that residual's integrated autocorrelation, up to
     the first lag where it is no longer positive: 1 for independent noise, several samples
-    for facets. ``(0, 1)`` for curves too short for a quartic with three points per
-    coefficient.
+    for facets. ``(0, 1)`` for curves too short for a quartic with three distinct positions
+    per coefficient.
     """
     n = len(s)
-    top = min(ROUGHNESS_MAX_DEGREE, (n - 1) // 3)
+    top = min(ROUGHNESS_MAX_DEGREE, (len(np.unique(s)) - 1) // 3)  # repeated positions add no rank
     if top < 4:
         return 0.0, 1.0
     x = (2.0 * s - (s[0] + s[-1])) / (s[-1] - s[0])
