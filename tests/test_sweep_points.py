@@ -79,6 +79,12 @@ def test_boundary_distance_on_the_saddle(saddle):
     assert sel.skipped["near_boundary"] > 0
 
 
+def test_a_reference_point_the_probe_cannot_reach_fails_the_curve_check(fine_torus):
+    # The torus's hole seen from across it: the probe's ray meets the far side first.
+    hole, a = np.array([25.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    assert curve_leaves_surface(SensorCache(fine_torus).sensor(hole, a), hole, a, CHECK)
+
+
 def test_curves_leaving_the_surface_are_detected(saddle):
     cache = SensorCache(saddle)
     a = np.array([0.0, 0.0, -1.0])

@@ -213,10 +213,15 @@ def _first_hits(mesh: Mesh, points: np.ndarray, approaches: np.ndarray, standoff
 
 
 def curve_leaves_surface(sensor: RaycastSensor, point: np.ndarray, approach: np.ndarray, check: CurveCheck) -> bool:
-    """True when an ideal trace of ``check``'s curves at ``point`` misses the surface somewhere
-    or jumps (a step longer than :data:`JUMP_FACTOR` spacings between neighbouring contacts)."""
+    """True when an ideal trace of ``check``'s curves at ``point`` misses the surface somewhere,
+    jumps (a step longer than :data:`JUMP_FACTOR` spacings between neighbouring contacts), or
+    cannot reach ``point`` (another part of the object in the way of a tilted plane's probe)."""
     planes = planes_from_angles(approach, check.azimuths_deg, check.tilts_deg, prefix="check")
-    for r in sensor.trace_detailed(point, planes, check.half_length_mm, check.spacing_mm):
+    try:
+        results = sensor.trace_detailed(point, planes, check.half_length_mm, check.spacing_mm)
+    except SensingError:
+        return True
+    for r in results:
         if r.curve is None or r.n_misses or r.n_gaps:
             return True
         steps = np.linalg.norm(np.diff(r.curve.points, axis=0), axis=1)
