@@ -4,7 +4,9 @@ Section 3.1.2 of the thesis: each curve's local fit gives a tangent ``T_i`` and 
 ``k_i``; the normal minimises ``sum (N . T_i)^2``; Meusnier's theorem turns each ``k_i``
 into a normal curvature ``k_i cos(theta_i)``; and Euler's formula
 ``k_n(phi) = H + A cos 2 phi + B sin 2 phi`` (equivalently the thesis's system (3.2))
-gives ``k1, k2 = H +- sqrt(A^2 + B^2)`` and the principal directions.
+gives ``k1, k2 = H +- sqrt(A^2 + B^2)`` and the principal directions. Contacts off their
+sampling planes then slide into them along that estimate's surface, and the curves that
+moved are fitted again (:func:`_slide_into_plane`).
 """
 
 from __future__ import annotations
