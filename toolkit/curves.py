@@ -220,7 +220,8 @@ def fit_curve(
     if off_plane > TOL.plane_offset_rtol * extent:
         raise ValueError(
             f"{name}: points lie a median {off_plane:.3g} mm from the sampling plane through "
-            f"the reference point (curve extent {extent:.3g} mm); check plane_normal and reference"
+            f"the reference point (curve extent {extent:.3g} mm); check plane_normal and reference "
+            "(a round tip's contacts stray from the plane by up to its radius times the slope across it)"
         )
 
     # In-plane frame: w along the outward side (against the approach), s along the curve.
