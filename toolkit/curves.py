@@ -256,8 +256,9 @@ def fit_curve(
             f"(curve half-extent {half_extent:.3g} mm): it does not pass through it"
         )
 
-    # The scatter across the plane is a second sample of the position noise (on a curve of
-    # few points the first alone underestimated it eightfold), and no smaller in-plane one.
+    # Position noise scatters contacts across the plane as it does within it: a second sample
+    # of it (the in-plane one alone underestimated it eightfold on a 7-point curve). Noise
+    # within the plane only, or a smooth stray from it, leaves the first.
     local = max(_noise_std(s, w), _noise_std(s, d0), resolution)
     rough, tau = _roughness(s, w)
     sigma = max(local, rough)
