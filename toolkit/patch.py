@@ -454,7 +454,7 @@ def fit_patch(
     as low as Powell's to 1e-6 (the benchmark), but not always at large ``lambda`` or
     degree, nor on exactly symmetric data. On exact sections of a sphere (48 layouts,
     degree 4, ``benchmarks/bench_patch.py``) the fast fit's minimum is more than 1% above
-    Powell's on 20 of them (up to 42%), and below the thesis method's on all (0.36 to 0.93
+    Powell's on 20 of them (up to 42%), and below the thesis method's on all (0.36 to 0.91
     times it). A lower objective is not a truer patch, though: on those 20 layouts the fast
     fit's patches are the nearer to the sphere (median error along nine exact verification
     sections 0.070 mm, Powell's 0.141 mm). The regulariser pulls the TAGC below the
