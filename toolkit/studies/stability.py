@@ -276,43 +276,48 @@ def _units_case(curves: list[DataCurve], verify: list[DataCurve], p: np.ndarray,
             "umbilic": est_mm.umbilic}
 
 
+def _traced(mesh: Mesh, guess: np.ndarray, half: float, spacing: float):
+    """Estimate and exact truth at ``guess`` snapped down onto ``mesh``, from ideal ray-cast
+    curves in the planes (0, 60, 120) deg tilted (0, 10, -10) deg."""
+    sensor = RaycastSensor(mesh, None, nthreads=worker_threads())
+    a = np.array([0, 0, -1.0])
+    p = sensor.snap_to_surface(guess, a)
+    est = estimate_curvature(sensor.trace(p, planes_from_angles(a, (0, 60, 120), (0, 10, -10)), half, spacing), p)
+    return est, exact_truth(mesh.surface, p)
+
+
+def _mesh_outcome(est, truth) -> dict[str, Any]:
+    """The result of a ray-cast case: ``est`` classified against ``truth``."""
+    outcome, why = classify(estimate_dict(est), {"k1": truth.k1, "k2": truth.k2, "normal": truth.normal, "d1": truth.d1})
+    return {"outcome": outcome, "estimate_outcome": outcome, "patch_outcome": None, "why": why,
+            "k1": est.k1, "k2": est.k2, "k1_true": truth.k1, "k2_true": truth.k2, "k1_std": est.k1_std,
+            "umbilic": est.umbilic}
+
+
 def _mesh_offset_case(case: dict[str, Any]) -> dict[str, Any]:
     """Ray-cast sensing on the built-in pebble moved 1e6 mm away: the same answer as at home."""
     base = builtin_mesh("pebble", 1.5)
     off = np.array([1.0, -0.6, 0.8]) * case["offset"] / np.sqrt(2.0)
     moved = Mesh(base.vertices + off, base.faces, name="pebble+offset",
                  surface=analytic.Posed(base.surface, np.eye(3), off))
-    got = []
-    for mesh, shift in ((base, np.zeros(3)), (moved, off)):
-        sensor = RaycastSensor(mesh, None, nthreads=worker_threads())
-        a = np.array([0, 0, -1.0])
-        p = sensor.snap_to_surface(np.array([6.0, -4.0, 20.0]) + shift, a)
-        curves = sensor.trace(p, planes_from_angles(a, (0, 60, 120), (0, 10, -10)), 10.0, 0.5)
-        est = estimate_curvature(curves, p)
-        got.append((est, exact_truth(mesh.surface, p)))
-    (e0, t0), (e1, t1) = got
-    truth = {"k1": t1.k1, "k2": t1.k2, "normal": t1.normal, "d1": t1.d1}
-    outcome, why = classify(estimate_dict(e1), truth)
+    guess = np.array([6.0, -4.0, 20.0])
+    e0, _ = _traced(base, guess, 10.0, 0.5)
+    e1, t1 = _traced(moved, guess + off, 10.0, 0.5)
+    out = _mesh_outcome(e1, t1)
     same = abs(e1.k1 - e0.k1) + abs(e1.k2 - e0.k2)
     if same > 1e-3 * max(abs(e0.k1), abs(e0.k2)):
-        outcome, why = "FAILURE", f"offset changes the estimate by {same:.3g} 1/mm; {why}"
-    return {"outcome": outcome, "estimate_outcome": outcome, "patch_outcome": None,
-            "why": f"{why}; offset vs home differ by {same:.2g} 1/mm", "k1": e1.k1, "k2": e1.k2,
-            "k1_true": t1.k1, "k2_true": t1.k2, "k1_std": e1.k1_std, "umbilic": e1.umbilic}
+        out.update(outcome="FAILURE", estimate_outcome="FAILURE",
+                   why=f"offset changes the estimate by {same:.3g} 1/mm; {out['why']}")
+    out["why"] += f"; offset vs home differ by {same:.2g} 1/mm"
+    return out
 
 
 def _mesh_facets_case(case: dict[str, Any]) -> dict[str, Any]:
     """Ray-cast curves sampled ten times finer than the mesh's edges, against the exact
     surface: locally every sample lies on a flat facet."""
     mesh = builtin_mesh(case["mesh"], 1.5)
-    sensor = RaycastSensor(mesh, None, nthreads=worker_threads())
-    a = np.array([0, 0, -1.0])
-    p = sensor.snap_to_surface(np.array(FACET_POINTS[case["mesh"]][int(case.get("seed", 0))]), a)
-    est = estimate_curvature(sensor.trace(p, planes_from_angles(a, (0, 60, 120), (0, 10, -10)), 8.0, 0.1), p)
-    t = exact_truth(mesh.surface, p)
-    outcome, why = classify(estimate_dict(est), {"k1": t.k1, "k2": t.k2, "normal": t.normal, "d1": t.d1})
-    return {"outcome": outcome, "estimate_outcome": outcome, "patch_outcome": None, "why": why,
-            "k1": est.k1, "k2": est.k2, "k1_true": t.k1, "k2_true": t.k2, "k1_std": est.k1_std, "umbilic": est.umbilic}
+    guess = np.array(FACET_POINTS[case["mesh"]][int(case.get("seed", 0))])
+    return _mesh_outcome(*_traced(mesh, guess, 8.0, 0.1))
 
 
 def stability_tasks(cfg: Config) -> list[Task]:
