@@ -259,7 +259,7 @@ def fit_curve(
     # Position noise scatters contacts across the plane as it does within it: a second sample
     # of it (the in-plane one alone underestimated it eightfold on a 7-point curve). Noise
     # within the plane only, or a smooth stray from it, leaves the first.
-    local = max(_noise_std(s, w), _noise_std(s, d0), resolution)
+    local = max(float(np.max(_noise_std(s, np.vstack([w, d0])))), resolution)
     rough, tau = _roughness(s, w)
     sigma = max(local, rough)
     # Correlated deviations average out over fewer independent samples: variances grow by tau.
@@ -353,34 +353,36 @@ def _graph_run(s: np.ndarray, w: np.ndarray) -> slice:
     return slice(lo, hi)
 
 
-def _noise_std(s: np.ndarray, w: np.ndarray) -> float:
-    """Position noise from leave-in residuals of local quartic fits over sliding windows.
+def _noise_std(s: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Position noise of each row of ``values`` ``(k, n)`` given at ``s`` ``(n,)``, from
+    leave-in residuals of local quartic fits over sliding windows: ``(k,)``.
 
     Each window of :data:`NOISE_WINDOW` consecutive points gets a least-squares polynomial
     (degree 4, or less when the curve is short); its residual at the middle point, divided by
     ``sqrt(1 - leverage)``, is an unbiased noise sample (at every point of the window, on
     curves with fewer than :data:`NOISE_MIN_WINDOWS` windows). The mean, without gross
-    outliers, estimates the variance.
+    outliers, estimates the variance. The windows' fits depend on ``s`` alone: one
+    factorisation serves every row.
     """
     m = min(NOISE_WINDOW, len(s))
     deg = min(4, m - 3)
     starts = np.arange(len(s) - m + 1)
     idx = starts[:, None] + np.arange(m)[None, :]
-    ss, ww = s[idx], w[idx]
+    ss, vv = s[idx], values[:, idx]
     mid = m // 2
     centre = ss[:, mid : mid + 1]
     scale = np.max(np.abs(ss - centre), axis=1, keepdims=True)
     x = (ss - centre) / scale
     design = x[:, :, None] ** np.arange(deg + 1)[None, None, :]
     qmat, _ = np.linalg.qr(design)
-    proj = np.einsum("wij,wj->wi", qmat, np.einsum("wji,wj->wi", qmat, ww))
+    proj = np.einsum("wij,kwj->kwi", qmat, np.einsum("wji,kwj->kwi", qmat, vv))
     # Middle points only, unless too few windows: then every point of every window (one
     # residual of an 11-point curve underestimated the noise tenfold one time in twelve).
     rows = slice(mid, mid + 1) if len(starts) >= NOISE_MIN_WINDOWS else slice(None)
-    resid = (ww - proj)[:, rows]
+    resid = (vv - proj)[:, :, rows]
     lev = np.sum(qmat[:, rows, :] ** 2, axis=2)
-    z2 = (resid**2 / np.maximum(1.0 - lev, 1e-12)).ravel()
-    return float(np.sqrt(np.mean(z2[z2 <= NOISE_OUTLIER_RATIO * np.median(z2)])))
+    z2 = (resid**2 / np.maximum(1.0 - lev, 1e-12)).reshape(len(values), -1)
+    return np.array([np.sqrt(np.mean(z[z <= NOISE_OUTLIER_RATIO * np.median(z)])) for z in z2])
 
 
 def _roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:
