@@ -102,8 +102,7 @@ def test_a_setting_the_tracker_cannot_hold_is_infeasible_with_its_reason(monkeyp
 
 
 def _rel(result: dict, truth: str = "exact") -> float:
-    t, e = result["ground_truth"][truth], result["errors"][f"vs_{truth}"]
-    return max(abs(e["k1"]), abs(e["k2"])) / max(abs(t["k1"]), abs(t["k2"]))
+    return result["errors"][f"vs_{truth}"]["rel"]
 
 
 def _plan(args: list[str], out: Path) -> tuple[int, dict]:

@@ -89,18 +89,18 @@ def test_run_builtin_scene_structure_and_truth(tmp_path):
     for key in ("k1", "k2", "normal", "d1"):
         assert key in r["estimate"]
     assert r["estimate"]["notes"][0].startswith("principal curvatures by the")
-    ex, lg = r["ground_truth"]["exact"], r["ground_truth"]["libigl"]
-    assert ex["available"] and lg["available"]
+    ex, lg = r["truth"]["exact"], r["truth"]["libigl"]
+    assert ex is not None and lg is not None
     # estimate, libigl and exact agree on a smooth ellipsoid (2e-3 1/mm ~ 10% here)
     for k in ("k1", "k2"):
         assert abs(r["estimate"][k] - ex[k]) < 2e-3
         assert abs(lg[k] - ex[k]) < 1e-3
-    assert r["ground_truth"]["difference"]["k1"] == pytest.approx(lg["k1"] - ex["k1"])
+    assert r["errors"]["libigl_vs_exact"]["dk1"] == pytest.approx(lg["k1"] - ex["k1"])
     for label in ("plain", "regularised"):
-        q = r["patch"][label]
-        assert q["error_data_mm"] >= 0 and q["error_verify_mm"] >= 0 and q["tagc"] >= 0
+        q = r["patches"][label]
+        assert q["err_data"] >= 0 and q["err_verify"] >= 0 and q["tagc"] >= 0
         assert q["free_coefficients"] == 9 and 6 <= q["rank"] <= 9 and q["condition"] >= 1
-    assert 0 <= r["mesh_validation"]["error_mm"] < 0.05
+    assert 0 <= r["validation"]["error_data_mm"] < 0.05
     assert set(r["timing_s"]) >= {"load_mesh", "sense", "estimate", "patch_plain", "patch_regularised", "truth_libigl", "mesh_validation"}
     p = np.array(r["reference_point"])
     assert np.abs(builtin_mesh("ellipsoid").surface.value(p[None]))[0] < 1e-3  # snapped onto the surface
@@ -111,17 +111,17 @@ def test_estimate_and_patch_settings_are_honoured(tmp_path):
     default = run_scene(write(tmp_path, base, "default.toml"))
     text = base + "[estimate]\nfit_degree = 2\nfit_half_window_mm = 4.0\n[patch]\nmethod = \"thesis\"\nmax_iter = 7\ngrid_points = 300\n"
     r = run_scene(write(tmp_path, text, "set.toml"))
-    reg, plain = r["patch"]["regularised"], r["patch"]["plain"]
+    reg, plain = r["patches"]["regularised"], r["patches"]["plain"]
     assert reg["method"] == "thesis" and reg["iterations"] <= 7
-    assert default["patch"]["regularised"]["method"] == "fast" and default["patch"]["regularised"]["converged"]
+    assert default["patches"]["regularised"]["method"] == "fast" and default["patches"]["regularised"]["converged"]
     # both patches share the grid: about 300 points over the domain instead of 1500 (within 15 %)
     assert reg["grid_points"] == plain["grid_points"] == pytest.approx(300, rel=0.15)
-    assert default["patch"]["plain"]["grid_points"] == pytest.approx(1500, rel=0.15)
+    assert default["patches"]["plain"]["grid_points"] == pytest.approx(1500, rel=0.15)
     # a forced quadratic fit over +-4 mm is another estimate (differences well above rounding)
     assert abs(r["estimate"]["k1"] - default["estimate"]["k1"]) > 1e-6
     spaced = run_scene(write(tmp_path, base + "[patch]\ngrid_spacing_mm = 2.0\n", "spaced.toml"))
     # 2 mm apart: far fewer points than the default's about 1500 (some 0.5 mm apart here)
-    assert spaced["patch"]["plain"]["grid_points"] < default["patch"]["plain"]["grid_points"] / 3
+    assert spaced["patches"]["plain"]["grid_points"] < default["patches"]["plain"]["grid_points"] / 3
 
 
 def test_metres_and_millimetres_give_the_same_answer(tmp_path):
@@ -134,10 +134,9 @@ def test_metres_and_millimetres_give_the_same_answer(tmp_path):
     for k in ("k1", "k2"):
         assert m["estimate"][k] == pytest.approx(mm["estimate"][k], rel=1e-4)
         # PLY stores float32: 1e-9 m of rounding in metres is 1e-6 mm, ~1e-5 of these values
-        assert m["ground_truth"]["libigl"][k] == pytest.approx(mm["ground_truth"]["libigl"][k], rel=1e-4)
-    exact = m["ground_truth"]["exact"]  # a file: exact curvature unknown, keys kept as null
-    assert exact["available"] is False and exact["k1"] is None and exact["k2"] is None
-    assert m["errors"]["vs_exact"] == {"k1": None, "k2": None}
+        assert m["truth"]["libigl"][k] == pytest.approx(mm["truth"]["libigl"][k], rel=1e-4)
+    # a file: exact curvature unknown, so no exact truth and no error against it
+    assert m["truth"]["exact"] is None and m["errors"]["vs_exact"] is None and m["errors"]["libigl_vs_exact"] is None
 
 
 def test_missing_mesh_names_file_and_places(tmp_path):
@@ -155,7 +154,7 @@ def test_cli_run_writes_json(tmp_path, capsys):
     args = parser.parse_args(["run", str(SCENES / "bottle_neck.toml"), "--json", str(out)])
     assert args.func(args) == 0
     result = json.loads(out.read_text())
-    assert result["ground_truth"]["exact"]["k2"] == pytest.approx(-0.0424, abs=1e-3)
+    assert result["truth"]["exact"]["k2"] == pytest.approx(-0.0424, abs=1e-3)
     printed = capsys.readouterr().out
     assert "timing (s)" in printed and "  its std" in printed and "estimate note: principal curvatures" in printed
 
@@ -173,4 +172,4 @@ def test_example_scene_on_real_scan(scan_path, tmp_path):
     scan = scan_path("016_pear_nontextured.ply")
     r = run_scene(SCENES / "pear.toml", meshes_dir=scan.parent)
     assert r["timing_s"]["total"] < 5.0
-    assert r["estimate"]["k1"] < 0 and r["ground_truth"]["libigl"]["k1"] < 0  # a convex pear
+    assert r["estimate"]["k1"] < 0 and r["truth"]["libigl"]["k1"] < 0  # a convex pear

@@ -74,8 +74,7 @@ def test_a_scene_file_reproduces_its_numbers(run: Path):
     for path in picked:
         stored = json.loads(path.read_text())
         again = run_scene(run / "scenes" / f"{path.stem}.toml")
-        e, t = again["errors"]["vs_exact"], again["ground_truth"]["exact"]
-        rel = max(abs(e["k1"]), abs(e["k2"])) / max(abs(t["k1"]), abs(t["k2"]))
+        rel = again["errors"]["vs_exact"]["rel"]
         assert rel == pytest.approx(stored["metrics"]["curvature"], rel=REPRODUCE_RTOL), path.name
 
 

@@ -53,12 +53,11 @@ def test_every_scene_is_a_valid_scene_file(quick_run: Path):
 
 def test_table31_regularisation_cuts_the_verification_error(numbers: dict):
     rows = _rows(numbers, "table31_bottle-neck")
-    plain, reg, other = rows
+    plain, reg = rows
     assert reg["err_verify"] < plain["err_verify"] / 2.0
     assert reg["tagc"] < plain["tagc"]
     assert reg["err_data"] >= plain["err_data"]  # the price: a slightly worse fit to the data
     assert reg["err_truth"] < plain["err_truth"]
-    assert other["err_verify"] < plain["err_verify"]
     # the estimate is close to the exact neck curvatures (0.0172, -0.0424)
     assert plain["k1"] == pytest.approx(0.0172, abs=0.003) and plain["k2"] == pytest.approx(-0.0424, abs=0.004)
     assert plain["thesis_tagc"] == 16.3026 and reg["thesis_err_verify"] == 0.0826
@@ -69,7 +68,7 @@ def test_table31_regularisation_cuts_the_verification_error(numbers: dict):
 def test_table31_on_the_mustard_bottle(numbers: dict):
     if "table31_mustard-bottle-neck" not in numbers["tables"]:
         pytest.skip(f"YCB mustard bottle not found in {studies.DEFAULT_MESHES}")
-    plain, reg, _ = _rows(numbers, "table31_mustard-bottle-neck")
+    plain, reg = _rows(numbers, "table31_mustard-bottle-neck")
     assert reg["err_verify"] < plain["err_verify"] / 3.0 and reg["tagc"] < plain["tagc"]
 
 
@@ -155,7 +154,7 @@ def test_tradeoff_scene_files_carry_their_setting(quick_run: Path):
         again = run_scene(path)
         for k in ("k1", "k2"):
             assert again["estimate"][k] == pytest.approx(study["estimate"][k], rel=1e-9), (label, k)
-        mine, theirs = again["patch"]["regularised"], study["patches"]["regularised"]
+        mine, theirs = again["patches"]["regularised"], study["patches"]["regularised"]
         assert mine["method"] == theirs["method"] and mine["iterations"] == theirs["iterations"], label
         assert mine["grid_points"] == theirs["grid_points"] and mine["converged"] == theirs["converged"], label
         assert mine["tagc"] == pytest.approx(theirs["tagc"], rel=1e-9), label

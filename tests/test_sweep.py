@@ -148,12 +148,12 @@ def test_rows_match_touchpatch_run(reference):
         row = rows[job["id"]]
         res = run_scene(job["scene_file"])
         assert row["status"] in ("ok", "flagged")
-        assert row["exact_k1"] == pytest.approx(res["ground_truth"]["exact"]["k1"], abs=1e-9)
-        assert row["libigl_k1"] == pytest.approx(res["ground_truth"]["libigl"]["k1"], abs=1e-9)
+        assert row["exact_k1"] == pytest.approx(res["truth"]["exact"]["k1"], abs=1e-9)
+        assert row["libigl_k1"] == pytest.approx(res["truth"]["libigl"]["k1"], abs=1e-9)
         # the ray-casting scene is built at another origin (float32): contacts agree to ~1e-5 mm
         assert row["est_k1"] == pytest.approx(res["estimate"]["k1"], abs=2e-5)
         assert row["est_k2"] == pytest.approx(res["estimate"]["k2"], abs=2e-5)
-        assert row["reg_err_data_mm"] == pytest.approx(res["patch"]["regularised"]["error_data_mm"], abs=1e-4)
+        assert row["reg_err_data_mm"] == pytest.approx(res["patches"]["regularised"]["err_data"], abs=1e-4)
 
 
 def test_reference_run_content(reference):

@@ -389,6 +389,43 @@ class MongePatch:
         return float(np.mean(np.abs(self.residuals(points))))
 
 
+#: A point within this distance (mm) outside an edge of the patch domain counts as inside.
+DOMAIN_TOLERANCE_MM = 1e-9
+
+
+def in_domain(patch: MongePatch, points: np.ndarray) -> np.ndarray:
+    """Which world points lie over the patch domain.
+
+    Parameters
+    ----------
+    patch : MongePatch
+    points : (n, 3) float
+        World points, mm.
+
+    Returns
+    -------
+    (n,) bool
+        True where the point's tangent-plane projection lies in :attr:`MongePatch.domain`
+        (the convex hull of the data curves' projections: where the patch interpolates),
+        points within :data:`DOMAIN_TOLERANCE_MM` of its boundary included.
+    """
+    xy = patch.to_frame(as_points(points, "points"))[:, :2]
+    a = np.asarray(patch.domain, float)
+    edge = np.roll(a, -1, axis=0) - a  # counter-clockwise: inside is to the left of every edge
+    cross = edge[:, 0] * (xy[:, None, 1] - a[:, 1]) - edge[:, 1] * (xy[:, None, 0] - a[:, 0])
+    return np.all(cross >= -DOMAIN_TOLERANCE_MM * np.hypot(edge[:, 0], edge[:, 1]), axis=1)
+
+
+def error_in_domain(patch: MongePatch, points: np.ndarray | None) -> float | None:
+    """Error (3.5), mm, over the world points ``(n, 3)`` inside the patch domain
+    (:func:`in_domain`); None when ``points`` is None or none is inside."""
+    if points is None:
+        return None
+    pts = as_points(points, "points")
+    inside = in_domain(patch, pts)
+    return patch.mean_abs_error(pts[inside]) if inside.any() else None
+
+
 def fit_patch(
     curves: Sequence[DataCurve],
     estimate: CurvatureEstimate,

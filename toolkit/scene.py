@@ -28,12 +28,15 @@ from pathlib import Path
 from typing import Any, Callable, get_args
 
 import numpy as np
+from scipy.spatial.distance import pdist
 
 from .curves import MAX_FIT_DEGREE
-from .estimate import DegenerateSampling, Method as EstimateMethod, estimate_curvature
+from .estimate import CurvatureEstimate, DegenerateSampling, Method as EstimateMethod, estimate_curvature
 from .geometry import as_unit3
 from .mesh import BUILTIN_PREFIX, Mesh, MeshFileError, builtin_mesh, load_mesh, parse_units
-from .patch import DEFAULT_GRID_POINTS, DEFAULT_MAX_ITER, DEFAULT_TOL, MAX_GRID_POINTS, PatchMethod, fit_patch
+from .patch import (
+    DEFAULT_GRID_POINTS, DEFAULT_MAX_ITER, DEFAULT_TOL, MAX_GRID_POINTS, MongePatch, PatchMethod, fit_patch, in_domain,
+)
 from .runner import jsonable
 from .sensing import (
     BeamBending,
@@ -48,7 +51,7 @@ from .sensing import (
     SensorEffects,
     planes_from_angles,
 )
-from .truth import LibiglSettings, exact_truth, libigl_curvature, mesh_validation
+from .truth import CurvatureTruth, LibiglSettings, curvature_errors, exact_truth, libigl_curvature, mesh_validation
 
 MESHES_ENV = "TOUCHPATCH_MESHES"
 """Environment variable naming a folder where relative mesh paths are also looked up."""
@@ -342,9 +345,9 @@ def verify_azimuths(data_az: list[float], n: int) -> list[float]:
     return [start + (i + 0.5) * 180.0 / n for i in range(n)]
 
 
-def _load(scene: Scene, meshes_dir: str | Path | None) -> Mesh:
+def _load(scene: Scene, where: str) -> Mesh:
+    """The scene's mesh from ``where`` (:func:`resolve_mesh_path`)."""
     m = scene["mesh"]
-    where = resolve_mesh_path(scene, meshes_dir)
     if where.startswith(BUILTIN_PREFIX):
         return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"])
     return load_mesh(where, m["units"])
@@ -439,10 +442,134 @@ def run_pipeline(
     return run
 
 
-def configured_sensor(scene: Scene, mesh: Mesh) -> RaycastSensor:
-    """A ray-cast sensor on ``mesh`` with the scene's effects, stand-off and minimum points."""
+def configured_sensor(scene: Scene, mesh: Mesh, nthreads: int = 0) -> RaycastSensor:
+    """A ray-cast sensor on ``mesh`` with the scene's effects, stand-off and minimum points
+    (``nthreads``: Open3D threads, 0 for all)."""
     sen = scene["sensor"]
-    return RaycastSensor(mesh, sensor_effects(scene), standoff_mm=sen["standoff_mm"], min_points=sen["min_points"])
+    return RaycastSensor(mesh, sensor_effects(scene), standoff_mm=sen["standoff_mm"], min_points=sen["min_points"],
+                         nthreads=nthreads)
+
+
+def estimate_dict(est: CurvatureEstimate) -> dict[str, Any]:
+    """The result schema's ``estimate`` (``docs/scene_format.md``, "Result schema") of an estimate."""
+    return {
+        "k1": est.k1, "k2": est.k2, "normal": est.normal, "d1": est.d1, "d2": est.d2,
+        "k1_std": est.k1_std, "k2_std": est.k2_std, "umbilic": est.umbilic, "method": est.method,
+        "condition": est.condition,
+        "fits": [{"name": f.name, "degree": f.degree, "half_window": f.half_window, "n_used": f.n_used,
+                  "noise_std": f.noise_std, "noise_correlation": f.noise_correlation, "tangent_std": f.tangent_std}
+                 for f in est.curve_fits],
+        "notes": list(est.notes),
+    }
+
+
+def _mean_abs_or_none(patch: MongePatch, points: np.ndarray) -> float | None:
+    return patch.mean_abs_error(points) if len(points) else None
+
+
+def patch_summary(patch: MongePatch, data_pts: np.ndarray, verify_pts: np.ndarray | None) -> dict[str, Any]:
+    """The result schema's per-patch summary (``patches.plain``, ``patches.regularised``).
+
+    Parameters
+    ----------
+    patch : MongePatch
+    data_pts : (n, 3) float
+        The data points it was fitted to, mm.
+    verify_pts : (m, 3) float or None
+        The verification points, mm (None: no verification curve).
+
+    Returns
+    -------
+    dict
+        Errors (3.5) in mm: ``err_data``, ``err_verify`` (all verification points, as the
+        thesis), ``err_verify_inside`` / ``err_verify_outside`` (those projecting inside /
+        outside the patch domain, :func:`~toolkit.patch.in_domain`; None when there are
+        none) with their counts, and the fit's own figures (see the schema).
+    """
+    verify = np.zeros((0, 3)) if verify_pts is None else verify_pts
+    inside = in_domain(patch, verify) if len(verify) else np.zeros(0, bool)
+    return {
+        "degree": patch.degree,
+        "tagc_weight": patch.tagc_weight,
+        "tagc": patch.tagc,
+        "err_data": patch.mean_abs_error(data_pts),
+        "err_verify": _mean_abs_or_none(patch, verify),
+        "err_verify_inside": _mean_abs_or_none(patch, verify[inside]),
+        "err_verify_outside": _mean_abs_or_none(patch, verify[~inside]),
+        "n_fit": len(data_pts),
+        "n_verify": len(verify),
+        "n_verify_inside": int(inside.sum()),
+        "n_verify_outside": int((~inside).sum()),
+        "domain_mm": float(pdist(patch.domain).max()),
+        "method": patch.method,
+        "converged": patch.converged,
+        "iterations": patch.iterations,
+        "objective": patch.objective,
+        "grid_points": len(patch.grid),
+        # how many of the free coefficients the curves determine (exact normal sections:
+        # (d - 1)(d - 2) / 2 fewer, the folds the TAGC term is there to settle)
+        "rank": patch.rank,
+        "free_coefficients": len(patch.exponents),
+        "condition": patch.condition,
+    }
+
+
+def _truth_dict(t: CurvatureTruth | None) -> dict[str, Any] | None:
+    return None if t is None else t.as_dict()
+
+
+def scene_result(scene: Scene, mesh: Mesh, run: SceneRun, mesh_file: str, scene_file: str | None = None) -> dict[str, Any]:
+    """The result of one scene's pipeline in the one result schema of ``touchpatch run`` and
+    of a report's ``results/*.json`` (every key, its unit and when it is null:
+    ``docs/scene_format.md``, section "Result schema").
+
+    Parameters
+    ----------
+    scene : Scene
+        The validated scene.
+    mesh : Mesh
+        Its loaded mesh.
+    run : SceneRun
+        What :func:`run_pipeline` produced (every stage finished; ``libigl`` and
+        ``validation`` may be None when the caller skipped them).
+    mesh_file : str
+        Where the mesh came from (a path or ``builtin:NAME``).
+    scene_file : str, optional
+        The scene file (None for a scene given as a dict).
+
+    Returns
+    -------
+    dict
+        JSON-ready (lists, numbers, None). Lengths in mm, curvatures in 1/mm (convex
+        negative), angles in degrees, except ``reference_point`` (mesh units).
+    """
+    unit, p, est = mesh.mm_per_unit, run.reference, run.estimate
+    truth = {"exact": _truth_dict(run.exact), "libigl": _truth_dict(run.libigl)}
+    e = estimate_dict(est)
+    data_pts = np.vstack([c.points for c in run.data])
+    verify_pts = np.vstack([c.points for c in run.verify]) if run.verify else None
+    return jsonable({
+        "scene_file": scene_file,
+        "mesh": {"name": mesh.name, "file": mesh_file, "mm_per_unit": unit, "faces": len(mesh.faces),
+                 "edge_mm": mesh.mean_edge_length, "report": mesh.report.__dict__},
+        "reference_point": p / unit,
+        "reference_point_mm": p,
+        "approach": run.approach,
+        "noise_mm": scene["sensor"]["noise_mm"] or 0.0,
+        "curves": [
+            {"name": r.name, "requested": r.n_requested, "contacts": r.n_contacts, "misses": r.n_misses,
+             "gaps": r.n_gaps, "too_short": r.too_short}
+            for r in run.traces
+        ],
+        "estimate": e,
+        "truth": truth,
+        "errors": {"vs_exact": curvature_errors(e, truth["exact"]), "vs_libigl": curvature_errors(e, truth["libigl"]),
+                   "libigl_vs_exact": curvature_errors(truth["libigl"], truth["exact"])},
+        "patches": {name: patch_summary(patch, data_pts, verify_pts)
+                    for name, patch in (("plain", run.plain), ("regularised", run.regularised))},
+        "validation": run.validation.as_dict() if run.validation is not None else None,
+        "timing_s": dict(run.timing),
+    })
 
 
 def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[str, Any]:
@@ -458,15 +585,9 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
     Returns
     -------
     dict
-        ``scene``, ``mesh`` (name, file, faces, report), ``reference_point`` (snapped, mesh
-        units), ``reference_point_mm``, ``curves`` (per-curve contact counts),
-        ``estimate.{k1, k2, normal, d1, d2, k1_std, k2_std, umbilic, method, notes}``,
-        ``ground_truth.{libigl, exact}`` (``exact.available`` false and its values null for
-        scans) with
-        ``ground_truth.difference`` (libigl minus exact), ``errors`` (estimate minus each
-        truth), ``patch.{plain, regularised}.{tagc, error_data_mm, error_verify_mm}``,
-        ``mesh_validation.{error_mm, patch_error_mm, ...}`` and ``timing_s`` per stage.
-        Curvatures in 1/mm (convex negative), lengths in mm unless named otherwise.
+        :func:`scene_result` (the result schema of ``docs/scene_format.md``), with the
+        libigl truth and the mesh validation always computed, and ``timing_s`` in wall
+        seconds per stage, ``parse`` and ``total`` included.
 
     Raises
     ------
@@ -480,100 +601,36 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
     t_start = time.perf_counter()
     run = SceneRun()
     scene = run.stage("parse", lambda: parse_scene(path))
-    mesh = run.stage("load_mesh", lambda: _load(scene, meshes_dir))
+    mesh_file = resolve_mesh_path(scene, meshes_dir)
+    mesh = run.stage("load_mesh", lambda: _load(scene, mesh_file))
     run_pipeline(scene, mesh, configured_sensor(scene, mesh), run)
     run.timing["total"] = time.perf_counter() - t_start
-    unit, p, est, lg, ex, val = mesh.mm_per_unit, run.reference, run.estimate, run.libigl, run.exact, run.validation
-    deg, weight = scene["patch"]["degree"], scene["patch"]["tagc_weight"]
-    data_pts = np.vstack([c.points for c in run.data])
-    verify_pts = np.vstack([c.points for c in run.verify]) if run.verify else None
-
-    def patch_summary(patch) -> dict[str, Any]:
-        return {
-            "tagc": float(patch.tagc),
-            "error_data_mm": patch.mean_abs_error(data_pts),
-            "error_verify_mm": patch.mean_abs_error(verify_pts) if verify_pts is not None else None,
-            "method": patch.method,
-            "converged": bool(patch.converged),
-            "iterations": patch.iterations,
-            "grid_points": len(patch.grid),
-            # how many of the free coefficients the curves determine (exact normal sections:
-            # (d - 1)(d - 2) / 2 fewer, the folds the TAGC term is there to settle)
-            "rank": patch.rank,
-            "free_coefficients": len(patch.exponents),
-            "condition": patch.condition,
-        }
-
-    def truth_dict(t) -> dict[str, Any]:
-        if t is None:  # unknown (a scan): the same keys, all null
-            return {"available": False, "k1": None, "k2": None, "d1": None, "d2": None, "normal": None, "point": None, "n_faces": None}
-        return {"available": True, **t.as_dict(), "point": (t.point / unit).tolist()}
-
-    def diff(a, b) -> dict[str, float | None]:
-        if a is None or b is None:
-            return {"k1": None, "k2": None}
-        return {"k1": a.k1 - b.k1, "k2": a.k2 - b.k2}
-
-    return jsonable({
-        "scene": str(scene.path),
-        "mesh": {
-            "name": mesh.name,
-            "file": resolve_mesh_path(scene, meshes_dir),
-            "mm_per_unit": unit,
-            "faces": int(len(mesh.faces)),
-            "report": mesh.report.__dict__,
-        },
-        "reference_point": (p / unit).tolist(),
-        "reference_point_mm": p.tolist(),
-        "approach": run.approach.tolist(),
-        "curves": [
-            {"name": r.name, "requested": r.n_requested, "contacts": r.n_contacts, "misses": r.n_misses,
-             "gaps": r.n_gaps, "too_short": r.too_short}
-            for r in run.traces
-        ],
-        "estimate": {
-            "k1": est.k1, "k2": est.k2, "normal": est.normal.tolist(), "d1": est.d1.tolist(), "d2": est.d2.tolist(),
-            "k1_std": est.k1_std, "k2_std": est.k2_std, "umbilic": bool(est.umbilic), "method": est.method,
-            "notes": list(est.notes),
-        },
-        "ground_truth": {"libigl": truth_dict(lg), "exact": truth_dict(ex), "difference": diff(lg, ex)},
-        "errors": {"vs_libigl": diff(est, lg), "vs_exact": diff(est, ex)},
-        "patch": {"degree": deg, "tagc_weight": weight, "plain": patch_summary(run.plain), "regularised": patch_summary(run.regularised)},
-        "mesh_validation": {
-            "error_mm": val.error_data_mm,
-            "max_error_mm": val.max_error_data_mm,
-            "patch_error_mm": val.error_height_mm,
-            "max_patch_error_mm": val.max_error_height_mm,
-            "n_vertices": val.n_selected,
-            "n_data_points": val.n_data_points,
-        },
-        "timing_s": run.timing,
-    })
+    return scene_result(scene, mesh, run, mesh_file, str(scene.path))
 
 
 def summary(result: dict[str, Any]) -> str:
     """A readable multi-line summary of a :func:`run_scene` result."""
-    e, g, pt, mv = result["estimate"], result["ground_truth"], result["patch"], result["mesh_validation"]
+    e, t, pt, mv = result["estimate"], result["truth"], result["patches"], result["validation"]
     lines = [
-        f"scene {result['scene']}: mesh {result['mesh']['name']} ({result['mesh']['faces']} faces)",
+        f"scene {result['scene_file']}: mesh {result['mesh']['name']} ({result['mesh']['faces']} faces)",
         f"reference point (mesh units) {np.round(result['reference_point'], 6).tolist()}",
         "curves: " + ", ".join(f"{c['name']} {c['contacts']}/{c['requested']}" for c in result["curves"]),
         f"{'':18s} {'k1 (1/mm)':>11s} {'k2 (1/mm)':>11s}",
         f"{'estimate':18s} {e['k1']:11.5f} {e['k2']:11.5f}" + ("  [umbilic]" if e["umbilic"] else ""),
         f"{'  its std':18s} {e['k1_std']:11.5f} {e['k2_std']:11.5f}",
-        f"{'libigl (crop)':18s} {g['libigl']['k1']:11.5f} {g['libigl']['k2']:11.5f}",
+        f"{'libigl (crop)':18s} {t['libigl']['k1']:11.5f} {t['libigl']['k2']:11.5f}",
     ]
-    if g["exact"]["k1"] is not None:
-        lines.append(f"{'exact':18s} {g['exact']['k1']:11.5f} {g['exact']['k2']:11.5f}")
-        d = g["difference"]
-        lines.append(f"{'libigl - exact':18s} {d['k1']:11.5f} {d['k2']:11.5f}")
+    if t["exact"] is not None:
+        lines.append(f"{'exact':18s} {t['exact']['k1']:11.5f} {t['exact']['k2']:11.5f}")
+        d = result["errors"]["libigl_vs_exact"]
+        lines.append(f"{'libigl - exact':18s} {d['dk1']:11.5f} {d['dk2']:11.5f}")
     lines.append(f"{'patch':18s} {'TAGC':>9s} {'data err mm':>12s} {'verify err mm':>14s}")
     for label in ("plain", "regularised"):
         q = pt[label]
-        lines.append(f"{label:18s} {q['tagc']:9.4f} {q['error_data_mm']:12.4f} {_fmt(q['error_verify_mm'], '14.4f'):>14s}")
+        lines.append(f"{label:18s} {q['tagc']:9.4f} {q['err_data']:12.4f} {_fmt(q['err_verify'], '14.4f'):>14s}")
     lines.append(
-        f"mesh validation (Sec. 3.4.1): data vs mesh {_fmt(mv['error_mm'], '.4f')} mm, "
-        f"regularised patch vs mesh {_fmt(mv['patch_error_mm'], '.4f')} mm over {mv['n_vertices']} vertices"
+        f"mesh validation (Sec. 3.4.1): data vs mesh {_fmt(mv['error_data_mm'], '.4f')} mm, "
+        f"regularised patch vs mesh {_fmt(mv['error_height_mm'], '.4f')} mm over {mv['n_selected']} vertices"
     )
     lines += [f"estimate note: {note}" for note in e["notes"]]
     lines.append("timing (s): " + ", ".join(f"{k} {v:.3f}" for k, v in result["timing_s"].items()))

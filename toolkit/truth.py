@@ -106,6 +106,33 @@ class CurvatureTruth:
         }
 
 
+def angle_between_deg(a: np.ndarray, b: np.ndarray, line: bool = False) -> float:
+    """Angle between the vectors ``a`` and ``b`` (3,), deg; as lines (0 to 90) if ``line``."""
+    c = float(np.clip(np.dot(unit(np.asarray(a, float)), unit(np.asarray(b, float))), -1.0, 1.0))
+    if line:
+        c = abs(c)
+    return float(np.degrees(np.arccos(c)))
+
+
+def curvature_errors(est: dict[str, Any] | None, truth: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Errors of an estimate ``{k1, k2, normal, d1}`` against a truth of the same form.
+
+    Returns ``dk1, dk2`` (estimate minus truth, 1/mm), ``rel`` =
+    ``max(|dk1|, |dk2|) / max(|k1|, |k2|)`` of the truth, ``normal_deg`` and ``d1_deg`` (deg,
+    as lines; None when the truth is within 5 % of umbilic, where directions mean nothing);
+    None when either is None.
+    """
+    if truth is None or est is None:
+        return None
+    dk1, dk2 = est["k1"] - truth["k1"], est["k2"] - truth["k2"]
+    scale = max(abs(truth["k1"]), abs(truth["k2"]), 1e-300)
+    out = {"dk1": dk1, "dk2": dk2, "rel": max(abs(dk1), abs(dk2)) / scale,
+           "normal_deg": angle_between_deg(est["normal"], truth["normal"])}
+    umb = (truth["k1"] - truth["k2"]) < 0.05 * scale
+    out["d1_deg"] = None if umb or est.get("d1") is None else angle_between_deg(est["d1"], truth["d1"], line=True)
+    return out
+
+
 def _mesh_arrays(mesh: Mesh | tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(mesh, Mesh):
         return mesh.vertices, mesh.faces

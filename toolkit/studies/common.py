@@ -11,19 +11,17 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.spatial.distance import pdist
 
 from .. import analytic
-from ..estimate import estimate_curvature
-from ..geometry import unit
 from ..jets import osculating_jet
 from ..mesh import BUILTIN_PREFIX, UNITS_MM, Mesh, builtin_mesh, load_mesh
-from ..patch import fit_patch
+from ..patch import error_in_domain, in_domain  # noqa: F401  (re-exported: studies import them from here)
 from ..runner import THREADS_ENV, Task
-from ..scene import (
-    SceneRun, estimate_options, patch_options, run_pipeline, sensor_effects, validate_scene, verify_azimuths,
+from ..scene import (  # noqa: F401  (estimate_dict re-exported)
+    SceneRun, configured_sensor, estimate_dict, run_pipeline, scene_result, validate_scene, verify_azimuths,
 )
 from ..sensing import RaycastSensor, SensingError, planes_from_angles
+from ..truth import angle_between_deg, curvature_errors  # noqa: F401  (angle_between_deg re-exported)
 
 
 HERE = Path(__file__).resolve().parents[2]
@@ -211,61 +209,9 @@ PIPELINE_STAGES = ("snap", "sense", "estimate", "patch_plain", "patch_regularise
 _clock = time.process_time
 
 
-def angle_between_deg(a: np.ndarray, b: np.ndarray, line: bool = False) -> float:
-    c = float(np.clip(np.dot(unit(np.asarray(a, float)), unit(np.asarray(b, float))), -1.0, 1.0))
-    if line:
-        c = abs(c)
-    return float(np.degrees(np.arccos(c)))
-
-
-def curvature_errors(est: dict[str, Any], truth: dict[str, Any] | None) -> dict[str, Any] | None:
-    """Errors of an estimate ``{k1, k2, normal, d1}`` against a truth of the same form.
-
-    Returns ``dk1, dk2`` (1/mm), ``rel`` = ``max(|dk1|, |dk2|) / max(|k1|, |k2|)`` of the
-    truth, ``normal_deg`` and ``d1_deg`` (as lines; None when the truth is within 5 % of
-    umbilic, where directions mean nothing).
-    """
-    if truth is None or est is None:
-        return None
-    dk1, dk2 = est["k1"] - truth["k1"], est["k2"] - truth["k2"]
-    scale = max(abs(truth["k1"]), abs(truth["k2"]), 1e-300)
-    out = {"dk1": dk1, "dk2": dk2, "rel": max(abs(dk1), abs(dk2)) / scale,
-           "normal_deg": angle_between_deg(est["normal"], truth["normal"])}
-    umb = (truth["k1"] - truth["k2"]) < 0.05 * scale
-    out["d1_deg"] = None if umb or est.get("d1") is None else angle_between_deg(est["d1"], truth["d1"], line=True)
-    return out
-
-
-def estimate_dict(est) -> dict[str, Any]:
-    return {
-        "k1": est.k1, "k2": est.k2, "normal": est.normal, "d1": est.d1, "d2": est.d2,
-        "k1_std": est.k1_std, "k2_std": est.k2_std, "umbilic": est.umbilic, "method": est.method,
-        "condition": est.condition,
-        "fits": [{"name": f.name, "degree": f.degree, "half_window": f.half_window, "n_used": f.n_used,
-                  "noise_std": f.noise_std, "noise_correlation": f.noise_correlation, "tangent_std": f.tangent_std}
-                 for f in est.curve_fits],
-        "notes": list(est.notes),
-    }
-
-
-def _truth_dict(t) -> dict[str, Any] | None:
-    if t is None:
-        return None
-    return {"k1": t.k1, "k2": t.k2, "normal": t.normal, "d1": t.d1, "d2": t.d2, "point": t.point}
-
-
 #: Noise-free verification sections are sampled at least this finely, mm, whatever the data
 #: spacing (a coarse plan's patch is checked between its points too).
 TRUTH_SPACING_MM = 0.25
-
-
-def in_domain(patch, points: np.ndarray) -> np.ndarray:
-    """Mask of world points ``(n, 3)`` whose tangent-plane projection lies in the patch domain
-    (the convex hull of the data curves' projections: where the patch claims to hold)."""
-    from matplotlib.path import Path as MPath
-
-    local = patch.to_frame(np.asarray(points, float))
-    return MPath(np.asarray(patch.domain, float)).contains_points(local[:, :2], radius=1e-9)
 
 
 def _patch_geometry(patch) -> dict[str, Any]:
@@ -282,24 +228,23 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
         A scene in the :mod:`toolkit.scene` schema (validated here).
     options : dict, optional
         What to measure besides the scene's own pipeline (whose estimate and patch settings
-        are the scene's ``[estimate]`` and ``[patch]``): ``other_from_verify`` (indices of
-        three verification curves to fit a third patch from, as the thesis's Table 3.1 row
-        "other"); ``jets`` (degree-2/4 osculating jets), ``libigl``,
-        ``validation`` (Section 3.4.1), ``truth_curves`` (noise-free verification curves:
-        exact sections for built-ins, an ideal sensor on the mesh otherwise) and
-        ``geometry`` (store curves, patches and the mesh crop for figures); all booleans
-        default to True except ``geometry``. Any other key is a ``ValueError``.
+        are the scene's ``[estimate]`` and ``[patch]``): ``jets`` (degree-2/4 osculating
+        jets), ``libigl``, ``validation`` (Section 3.4.1), ``truth_curves`` (noise-free
+        verification curves: exact sections for built-ins, an ideal sensor on the mesh
+        otherwise) and ``geometry`` (store curves, patches and the mesh crop for figures);
+        all default to True except ``geometry``. Any other key is a ``ValueError``.
 
     Returns
     -------
     dict
-        JSON-ready: ``reference_point_mm``, ``estimate``, ``truth.{exact, libigl}``,
-        ``errors.{vs_exact, vs_libigl}``, ``patches.{plain, regularised[, other]}`` with
-        ``tagc, err_data, err_verify, err_truth`` (mm), ``domain_mm`` (the patch domain's diameter), ``jets``, ``validation``,
-        ``timing_s`` (CPU seconds per stage) and optionally ``geometry``.
+        :func:`~toolkit.scene.scene_result` (the result schema of ``docs/scene_format.md``,
+        ``truth.libigl`` and ``validation`` None when switched off, ``timing_s`` in CPU
+        seconds per stage with their ``pipeline`` sum), and the study extras of that schema:
+        ``patches.{plain, regularised}.err_truth`` (mm, against the noise-free verification
+        curves inside the patch domain; None without them), ``jets`` and ``geometry``
+        (when asked for).
     """
-    o = {"jets": True, "libigl": True, "validation": True, "truth_curves": True, "geometry": False,
-         "other_from_verify": None}
+    o = {"jets": True, "libigl": True, "validation": True, "truth_curves": True, "geometry": False}
     unknown = sorted(set(options or {}) - set(o))
     if unknown:
         raise ValueError(f"unknown simulate options {unknown}; expected some of {sorted(o)} "
@@ -310,12 +255,11 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
     run = SceneRun(clock=_clock)
     mesh = run.stage("load_mesh", lambda: _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]),
                                                  float(m["noise_mm"]), int(m["noise_seed"])))
-    sensor = RaycastSensor(mesh, sensor_effects(sc), standoff_mm=sen["standoff_mm"], min_points=sen["min_points"],
-                           nthreads=worker_threads())
-    run_pipeline(sc, mesh, sensor, run, libigl=o["libigl"], validation=o["validation"])
-    timing = run.timing
-    timing["pipeline"] = sum(timing[k] for k in PIPELINE_STAGES)
-    approach, p, traced, data, verify = run.approach, run.reference, run.traces, run.data, run.verify
+    run_pipeline(sc, mesh, configured_sensor(sc, mesh, worker_threads()), run, libigl=o["libigl"],
+                 validation=o["validation"])
+    run.timing["pipeline"] = sum(run.timing[k] for k in PIPELINE_STAGES)
+    result = scene_result(sc, mesh, run, m["path"])
+    approach, p, data, verify = run.approach, run.reference, run.data, run.verify
     est, plain, reg, truth_exact, truth_lg = run.estimate, run.plain, run.regularised, run.exact, run.libigl
     verify_planes = planes_from_angles(approach, verify_azimuths(smp["azimuths_deg"], smp["verify_curves"]),
                                        prefix="verify") if smp["verify_curves"] else []
@@ -333,55 +277,16 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
             tc = [r.curve for r in ideal.trace_detailed(p, verify_planes, smp["half_length_mm"], step)
                   if not r.too_short]
         truth_pts = np.vstack([c.points for c in tc]) if tc else None
-
-    data_pts = np.vstack([c.points for c in data])
-    verify_pts = np.vstack([c.points for c in verify]) if verify else None
-
-    def summary(patch, fit_pts, check_pts) -> dict[str, Any]:
-        return {
-            "tagc": patch.tagc,
-            "err_data": patch.mean_abs_error(fit_pts),
-            "err_verify": patch.mean_abs_error(check_pts) if check_pts is not None else None,
-            "err_truth": error_in_domain(patch, truth_pts),
-            "domain_mm": float(pdist(patch.domain).max()),
-            "n_fit": len(fit_pts),
-            "n_verify": 0 if check_pts is None else len(check_pts),
-            "method": patch.method, "converged": patch.converged, "iterations": patch.iterations,
-            "objective": patch.objective, "grid_points": len(patch.grid),
-        }
-
-    result: dict[str, Any] = {
-        "reference_point_mm": p,
-        "mesh": {"name": mesh.name, "faces": len(mesh.faces), "edge_mm": mesh.mean_edge_length},
-        "curves": [{"name": r.name, "contacts": r.n_contacts, "requested": r.n_requested, "too_short": r.too_short} for r in traced],
-        "estimate": estimate_dict(est),
-        "truth": {"exact": _truth_dict(truth_exact), "libigl": _truth_dict(truth_lg)},
-        "noise_mm": sen["noise_mm"] or 0.0,
-    }
-    e = result["estimate"]
-    result["errors"] = {"vs_exact": curvature_errors(e, result["truth"]["exact"]),
-                        "vs_libigl": curvature_errors(e, result["truth"]["libigl"])}
-    if truth_lg is not None and truth_exact is not None:
-        result["errors"]["libigl_vs_exact"] = curvature_errors(result["truth"]["libigl"], result["truth"]["exact"])
-    result["patches"] = {"plain": summary(plain, data_pts, verify_pts), "regularised": summary(reg, data_pts, verify_pts)}
-
-    if o.get("other_from_verify"):
-        idx = list(o["other_from_verify"])
-        picked = [verify[i] for i in idx]
-        rest = [c for i, c in enumerate(verify) if i not in idx] + data
-        est_o = estimate_curvature(picked, p, **estimate_options(sc))
-        other = fit_patch(picked, est_o, **patch_options(sc))
-        result["patches"]["other"] = summary(other, np.vstack([c.points for c in picked]), np.vstack([c.points for c in rest]))
-        result["estimate_other"] = estimate_dict(est_o)
+    for name, patch in (("plain", plain), ("regularised", reg)):
+        result["patches"][name]["err_truth"] = error_in_domain(patch, truth_pts)
 
     if o["jets"]:
+        data_pts = np.vstack([c.points for c in data])
         result["jets"] = {}
         for deg in (2, 4):
             j = osculating_jet(data_pts, p, -approach, deg)
             result["jets"][f"jet{deg}"] = {**j, "vs_exact": curvature_errors(j, result["truth"]["exact"]),
                                            "vs_libigl": curvature_errors(j, result["truth"]["libigl"])}
-    if o["validation"]:
-        result["validation"] = run.validation.as_dict()
     if o["geometry"]:
         geo: dict[str, Any] = {
             "frame": est.frame,
@@ -402,16 +307,7 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
         if truth_lg is not None:
             geo["libigl_d1"] = est.to_frame(truth_lg.d1 + p)
         result["geometry"] = geo
-    result["timing_s"] = timing
     return result
-
-
-def error_in_domain(patch, pts: np.ndarray | None) -> float | None:
-    """Error (3.5) over the points inside the patch domain (None when there are none)."""
-    if pts is None:
-        return None
-    inside = in_domain(patch, pts)
-    return patch.mean_abs_error(pts[inside]) if inside.any() else None
 
 
 def scene_task(scene: dict[str, Any], options: dict[str, Any] | None = None, label: str = "") -> dict[str, Any]:

@@ -25,8 +25,7 @@ THESIS_TABLE_33 = {"Pear": 0.153, "Stone": 0.169, "Monkey": 0.367, "Fish": 0.197
 # ----------------------------------------------------------------------------- Table 3.1
 
 #: Table 3.1 sampling: three 19-point curves over +-12 mm, nine verification curves.
-T31 = {"azimuths": (10.0, 70.0, 130.0), "tilts": (4.0, -6.0, 8.0), "points": 19, "verify": 9, "noise_mm": 0.05,
-       "other": (1, 4, 7)}
+T31 = {"azimuths": (10.0, 70.0, 130.0), "tilts": (4.0, -6.0, 8.0), "points": 19, "verify": 9, "noise_mm": 0.05}
 
 
 def table31_tasks(cfg: Config) -> list[Task]:
@@ -37,7 +36,7 @@ def table31_tasks(cfg: Config) -> list[Task]:
             scene = scene_for(shape, cfg.folder, azimuths=T31["azimuths"], tilts=T31["tilts"], half_length_mm=shape.half_length_mm,
                               points_per_curve=T31["points"], verify_curves=T31["verify"], noise_mm=T31["noise_mm"],
                               seed=seed, resolution_mm=1.0)
-            opts = {"other_from_verify": list(T31["other"]), "jets": False, "validation": seed == 1,
+            opts = {"jets": False, "validation": seed == 1,
                     "geometry": seed == 1}
             tasks.append(study_task(f"t31-{slug(shape.name)}-s{seed}", scene, opts, shape.name))
     return tasks
@@ -64,14 +63,12 @@ def build_table31(report, results: dict[str, dict], cfg: Config) -> dict[str, An
         truth = runs[0]["truth"]["exact"] or runs[0]["truth"]["libigl"]
         src = "exact" if runs[0]["truth"]["exact"] else "libigl"
         rows = []
-        for row, label in (("plain", "plain least squares (Fig. 3.4 b)"), ("regularised", "regularised, lambda 0.3 (Fig. 3.6)"),
-                           ("other", "other triple of curves, lambda 0.3")):
-            est_key = "estimate_other" if row == "other" else "estimate"
+        for row, label in (("plain", "plain least squares (Fig. 3.4 b)"), ("regularised", "regularised, lambda 0.3 (Fig. 3.6)")):
             th = THESIS_TABLE_31[row]
             rows.append({
                 "patch": label,
-                "k1": median_of([r[est_key]["k1"] for r in runs]),
-                "k2": median_of([r[est_key]["k2"] for r in runs]),
+                "k1": median_of([r["estimate"]["k1"] for r in runs]),
+                "k2": median_of([r["estimate"]["k2"] for r in runs]),
                 "tagc": median_of([r["patches"][row]["tagc"] for r in runs]),
                 "err_data": median_of([r["patches"][row]["err_data"] for r in runs]),
                 "err_verify": median_of([r["patches"][row]["err_verify"] for r in runs]),
@@ -93,7 +90,7 @@ def build_table31(report, results: dict[str, dict], cfg: Config) -> dict[str, An
             caption=f"{shape.name} ({runs[0]['mesh']['name']}, {runs[0]['mesh']['faces']} faces); true curvatures "
                     f"({src}) k1 = {truth['k1']:.4f}, k2 = {truth['k2']:.4f} 1/mm.",
         )
-        per_seed = [{"seed": r["scene"]["sensor"]["seed"], **{f"{row}_{m}": r["patches"][row][m] for row in ("plain", "regularised", "other")
+        per_seed = [{"seed": r["scene"]["sensor"]["seed"], **{f"{row}_{m}": r["patches"][row][m] for row in ("plain", "regularised")
                                                               for m in ("tagc", "err_data", "err_verify", "err_truth")}}
                     for r in runs]
         report.data(f"table31_{slug(shape.name)}_per_seed", per_seed)
