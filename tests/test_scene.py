@@ -5,16 +5,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 
+from toolkit import analytic, estimate_curvature, fit_patch
 from toolkit.mesh import builtin_mesh
-from toolkit.scene import SceneError, add_cli, parse_scene, run_scene
+from toolkit.patch import error_in_domain, in_domain
+from toolkit.runner import execute
+from toolkit.scene import SceneError, add_cli, parse_scene, patch_summary, run_scene, scene_toml
+from toolkit.studies import common
 
-SCENES = Path(__file__).resolve().parents[1] / "experiments" / "scenes"
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "experiments" / "scenes"
 
 BASE = """
 [mesh]
@@ -173,3 +179,148 @@ def test_example_scene_on_real_scan(scan_path, tmp_path):
     r = run_scene(SCENES / "pear.toml", meshes_dir=scan.parent)
     assert r["timing_s"]["total"] < 5.0
     assert r["estimate"]["k1"] < 0 and r["truth"]["libigl"]["k1"] < 0  # a convex pear
+
+
+# ----------------------------------------------------------------------------- result schema
+
+
+def _cli(args: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="touchpatch")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    parsed = parser.parse_args(args)
+    return parsed.func(parsed)
+
+
+def _nodes(value, prefix: str = "") -> dict[str, object]:
+    """Every dotted path of a result (``[i]`` for the elements of a list of dicts) and its
+    value; ``scene`` (a scene dict, the schema of the first table) is one value."""
+    out = {prefix: value} if prefix else {}
+    if isinstance(value, dict) and prefix != "scene":
+        for k, v in value.items():
+            out.update(_nodes(v, f"{prefix}.{k}" if prefix else k))
+    elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        for i, v in enumerate(value):
+            out.update(_nodes(v, f"{prefix}[{i}]"))
+    return out
+
+
+def _leaves(value) -> set[str]:
+    nodes = _nodes(value)
+    return {k for k, v in nodes.items() if not any(o.startswith(k + ".") or o.startswith(k + "[") for o in nodes)}
+
+
+def _schema(paths) -> set[str]:
+    """Paths as the doc names them: ``curves[3].name`` -> ``curves[].name``."""
+    return {re.sub(r"\[\d+\]", "[]", p) for p in paths}
+
+
+def _expand(key: str) -> list[str]:
+    """``a.{b, c}.d`` -> ``[a.b.d, a.c.d]`` (any number of brace groups)."""
+    head, brace, rest = key.partition("{")
+    if not brace:
+        return [key]
+    inner, _, tail = rest.partition("}")
+    return [e for alt in inner.split(",") for e in _expand(head + alt.strip() + tail)]
+
+
+def _documented() -> dict[str, str]:
+    """Key -> its "from" column, from the "Result schema" table of docs/scene_format.md."""
+    text = (ROOT / "docs" / "scene_format.md").read_text(encoding="utf-8")
+    section = text.split("## Result schema", 1)[1].split("\n## ", 1)[0]
+    out: dict[str, str] = {}
+    for line in section.splitlines():
+        if not line.startswith("| `"):
+            continue
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert len(cells) == 5 and cells[2] in ("", "mm", "1/mm", "deg", "rad", "s", "mm^2", "mesh units", "mm^(1-i-j)"), line
+        for key in re.findall(r"`([^`]+)`", cells[0]):
+            for k in _expand(key):
+                assert k not in out, f"documented twice: {k}"
+                out[k] = cells[3]
+    return out
+
+
+@pytest.fixture(scope="module")
+def both_ways(tmp_path_factory):
+    """One small built-in scene run by ``touchpatch run --json`` (from another folder, relative
+    paths) and as a study task (what a report's ``results/<key>.json`` holds)."""
+    scene = common.scene_for(common.BUILTIN_SHAPES[0], None, points_per_curve=21, verify_curves=3)
+    work = tmp_path_factory.mktemp("elsewhere")
+    (work / "scenes").mkdir()
+    (work / "scenes" / "e.toml").write_text(scene_toml(scene))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(work)
+        assert _cli(["run", "scenes/e.toml", "--json", "out/e.json"]) == 0
+    run = json.loads((work / "out" / "e.json").read_text())
+    key, study, error = execute(common.study_task("e", scene, {"geometry": True}))
+    assert error is None and study["status"] == "ok"
+    study = json.loads(json.dumps(study, allow_nan=False))  # as stored in results/e.json
+    far = dict(scene, reference={"point": [500.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]})
+    _, failed, _ = execute(common.study_task("bad", far))
+    return run, study, failed
+
+
+def test_touchpatch_run_and_a_report_result_agree_key_by_key(both_ways):
+    run, study, _ = both_ways
+    doc = _documented()
+    a, b = _nodes(run), _nodes(study)
+    # one schema: what only one side has is what the doc says only that side adds
+    only_run, only_study = _schema(set(a) - set(b)), _schema(_leaves(study) - set(a))
+    assert only_run == {k for k, w in doc.items() if w == "run"} == {"timing_s.parse", "timing_s.total"}
+    assert {doc[k] for k in only_study} == {"simulate", "task"}
+    assert {"patches.plain.err_truth", "jets.jet4.k1", "geometry.frame", "status", "scene"} <= only_study
+    assert not {k for k, w in doc.items() if w in ("simulate", "task")} & _schema(a)
+    # the same values for everything both compute (a deterministic pipeline: bit for bit)
+    shared = _leaves(run) & _leaves(study)
+    assert shared == _leaves(run) - {"timing_s.parse", "timing_s.total"} and len(shared) > 150
+    assert "curves[5].contacts" in shared and "estimate.fits[2].noise_std" in shared
+    differ = {k for k in shared if k != "scene_file" and not k.startswith("timing_s.") and a[k] != b[k]}
+    assert differ == set()
+    assert run["scene_file"] == "scenes/e.toml" and study["scene_file"] is None
+    assert run["mesh"]["file"] == study["mesh"]["file"] == "builtin:ellipsoid"
+    assert run["patches"]["plain"]["err_verify"] == study["patches"]["plain"]["err_verify"] > 0
+    assert set(run["timing_s"]) - set(study["timing_s"]) == {"parse", "total"}
+
+
+def test_every_result_key_is_documented_and_every_documented_key_exists(both_ways):
+    run, study, failed = both_ways
+    assert failed["status"] == "error" and "no surface" in failed["error"]
+    doc = _documented()
+    emitted = _schema(set().union(*(_leaves(r) for r in both_ways)))
+    nodes = _schema(set().union(*(_nodes(r) for r in both_ways)))
+    assert emitted - set(doc) == set(), "result keys missing from docs/scene_format.md"
+    assert set(doc) - nodes == set(), "documented keys no result has"
+
+
+def test_verification_error_inside_and_outside_the_patch_domain():
+    """A paraboloid's exact sections; points scaled from the (convex) domain's boundary by
+    t < 1 are inside and by t > 1 outside, and sit a known height off the patch."""
+    surface = analytic.PolynomialGraph({(2, 0): -0.02, (0, 2): 0.01})
+    curves = analytic.exact_curves(surface, [0, 0, 0], (0, 60, 120), None, 10.0, 21)
+    est = estimate_curvature(curves, [0, 0, 0])
+    patch = fit_patch(curves, est, tagc_weight=0.0)
+    corners = patch.domain
+    mids = 0.5 * (corners + np.roll(corners, -1, axis=0))
+    inside_xy = np.vstack([0.5 * corners, 0.98 * mids, [[0.0, 0.0]]])
+    outside_xy = np.vstack([1.5 * corners, 1.02 * mids])
+
+    def at(xy, dz):
+        return patch.to_world(np.column_stack([xy, patch.height(xy[:, 0], xy[:, 1]) + dz]))
+
+    pts = np.vstack([at(inside_xy, 0.1), at(outside_xy, -0.3)])
+    mask = in_domain(patch, pts)
+    assert mask.tolist() == [True] * len(inside_xy) + [False] * len(outside_xy)
+    assert common.in_domain is in_domain and common.error_in_domain is error_in_domain  # old names still work
+    assert error_in_domain(patch, pts) == pytest.approx(0.1, abs=1e-9)
+    data = np.vstack([c.points for c in curves])
+    q = patch_summary(patch, data, pts)
+    assert (q["n_verify_inside"], q["n_verify_outside"], q["n_verify"]) == (len(inside_xy), len(outside_xy), len(pts))
+    assert q["err_verify_inside"] == pytest.approx(0.1, abs=1e-9)
+    assert q["err_verify_outside"] == pytest.approx(0.3, abs=1e-9)
+    assert q["err_verify"] == pytest.approx((0.1 * len(inside_xy) + 0.3 * len(outside_xy)) / len(pts), abs=1e-9)
+    assert q["err_data"] < 1e-9  # the exact sections of a quadric: the plain patch is the quadric
+    # no point on one side: None, never 0.0
+    only_inside = patch_summary(patch, data, at(inside_xy, 0.1))
+    assert only_inside["err_verify_outside"] is None and only_inside["n_verify_outside"] == 0
+    none = patch_summary(patch, data, None)
+    assert none["err_verify"] is None and none["err_verify_inside"] is None and none["n_verify"] == 0
