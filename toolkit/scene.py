@@ -7,7 +7,9 @@ senses the data and verification curves, estimates the principal curvatures, fit
 and the regularised patches, computes the ground truth (libigl on a crop; exact for built-in
 meshes) and the Section 3.4.1 mesh validation, and returns a JSON-ready dict with per-stage
 timings. ``touchpatch run SCENE.toml [--json OUT.json] [--meshes DIR]`` does the same from
-the command line (:func:`add_cli`).
+the command line (:func:`add_cli`). That dict is built by :func:`scene_result`, which the
+studies' :func:`toolkit.studies.common.simulate` uses too: one result schema, documented key
+by key in ``docs/scene_format.md`` ("Result schema").
 
 Units: ``reference.point`` and the reported ``reference_point`` are in mesh units; every
 other length is in mm and every curvature in 1/mm, in the toolkit's sign convention.
