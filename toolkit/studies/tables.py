@@ -3,6 +3,7 @@ fruit and stone shapes, and the sampled data against the scanned model."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from ..runner import Task
@@ -182,54 +183,146 @@ def build_table32(report, results: dict[str, dict], cfg: Config) -> dict[str, An
 T33_SENSOR = {"tip_radius_mm": 1.0, "recover_contact": True, "noise_mm": 0.1, "deviation_mm": 0.05,
               "deviation_correlation_mm": 2.0, "bending_force_n": 0.5, "bending_error_mm_per_n": 0.05,
               "bending_force_sigma_n": 0.1}
+#: Table 3.3 noise levels sigma, mm: 0 leaves only the other probe effects (ball tip, out-of-plane
+#: deviation, bending), so the sensor's noise and the reconstruction can be told apart.
+T33_NOISE = (0.0, 0.05, T33_SENSOR["noise_mm"])
+#: The objects closest to the thesis's (a pear, a stone and three figurines: a monkey, a fish, a
+#: dog): (our scan, the built-in stand-in when the scan is not found, why it was chosen). The
+#: other scans are left out: the apple, lemon and orange would repeat the pear, the scallop
+#: shell has no counterpart.
+T33_OBJECTS = (
+    ("pear", "ellipsoid", "the thesis's Pear"),
+    ("stone flake", "pebble", "the thesis's Stone"),
+    ("bunny", "saddle", "nearest to the thesis's figurines (Monkey, Fish, Dog)"),
+)
 
 
-def _t33_shapes(cfg: Config) -> list[Shape]:
-    scans = available_scans(cfg.folder)
-    if len(scans) >= 5:
-        return scans[:5]
-    return (scans + [s for s in BUILTIN_SHAPES if s.name != "torus (inner)"])[:5]
+def mean_abs_noise(sigma_mm: float) -> float:
+    """E|N| of a normal noise N(0, sigma) along one axis (the normal), mm: sigma sqrt(2/pi)."""
+    if not sigma_mm >= 0:
+        raise ValueError(f"noise sigma must be a number >= 0 (mm), got {sigma_mm!r}")
+    return sigma_mm * math.sqrt(2.0 / math.pi)
+
+
+def _t33_shapes(cfg: Config) -> list[tuple[Shape, str]]:
+    """The Table 3.3 objects (:data:`T33_OBJECTS`) with why each is there: the scan where its
+    file is found, else the built-in stand-in (said so in the reason)."""
+    scans = {s.name: s for s in available_scans(cfg.folder)}
+    builtins = {s.name: s for s in BUILTIN_SHAPES}
+    return [(scans[scan], why) if scan in scans else
+            (builtins[stand_in], f"built-in stand-in for {scan} ({why}): scan not found")
+            for scan, stand_in, why in T33_OBJECTS]
+
+
+def _t33_key(shape: Shape, noise: float) -> str:
+    return f"t33-{slug(shape.name)}-n{noise:g}"
 
 
 def table33_tasks(cfg: Config) -> list[Task]:
     tasks = []
-    for shape in _t33_shapes(cfg):
-        # +-10 mm everywhere, as the thesis's curves
-        scene = scene_for(shape, cfg.folder, tilts=shape.tilts, half_length_mm=10.0, verify_curves=0, noise_mm=0.0,
-                          seed=7, sensor=T33_SENSOR)
-        tasks.append(study_task(f"t33-{slug(shape.name)}", scene,
-                                {"jets": False, "libigl": False, "truth_curves": False, "validation": True}, shape.name))
+    for shape, _ in _t33_shapes(cfg):
+        for noise in T33_NOISE:
+            # +-10 mm everywhere, as the thesis's curves; one seed, so each noise level adds
+            # noise to the same contacts (the other effects draw from their own streams)
+            scene = scene_for(shape, cfg.folder, tilts=shape.tilts, half_length_mm=10.0, verify_curves=0, noise_mm=0.0,
+                              seed=7, sensor={**T33_SENSOR, "noise_mm": noise})
+            tasks.append(study_task(_t33_key(shape, noise), scene,
+                                    {"jets": False, "libigl": False, "truth_curves": False, "validation": True}, shape.name))
     return tasks
+
+
+def _t33_scatter(rows: list[dict[str, Any]]) -> float:
+    """Standard deviation of the mean of |N| over the fewest data points of a row, at the
+    highest noise level, mm."""
+    n = min(r["n_data"] for r in rows)
+    return max(T33_NOISE) * math.sqrt(1.0 - 2.0 / math.pi) / math.sqrt(max(n, 1))
+
+
+def _t33_findings(rows: list[dict[str, Any]], fallback: list[str]) -> list[str]:
+    """Table 3.3's findings in words, from its rows (one per object and noise level; rows
+    without an averaged error are left out of the means, whose object counts are stated)."""
+    measured = [r for r in rows if r["err_data"] is not None]
+    by_noise = {nz: [r for r in measured if r["noise"] == nz] for nz in T33_NOISE}
+    top, clean = max(T33_NOISE), min(T33_NOISE)
+    if not by_noise[top] or not by_noise[clean]:
+        return []
+    mean = {nz: sum(r["err_data"] for r in rs) / len(rs) for nz, rs in by_noise.items() if rs}
+    force, per_n = T33_SENSOR["bending_force_n"], T33_SENSOR["bending_error_mm_per_n"]
+    each = ", ".join(f"{r['model']} {r['err_data']:.3f}" for r in by_noise[top])
+    middle = "".join(f"; at sigma {nz:g} mm it is {mean[nz]:.3f} mm (E|N| = {mean_abs_noise(nz):.3f} mm)"
+                     for nz in T33_NOISE if clean < nz < top and nz in mean)
+    out = [f"At sensor noise sigma {top:g} mm the averaged error over the {len(by_noise[top])} objects is "
+           f"{mean[top]:.3f} mm ({each}), against E|N| = {mean_abs_noise(top):.3f} mm of the noise alone: the "
+           "averaged error " + ("mostly reflects the simulated noise." if mean_abs_noise(top) >= 0.5 * mean[top]
+                                else "is mostly not the noise."),
+           f"With the noise removed (sigma {clean:g} mm: ball tip, out-of-plane deviation and bending only) it is "
+           f"{mean[clean]:.3f} mm over {len(by_noise[clean])} objects, the reconstruction and probe-geometry part "
+           f"(compare the beam-bending compensation error, {force:g} N x {per_n:g} mm/N = {force * per_n:.3f} mm)"
+           f"{middle}."]
+    paired = [r for r in by_noise[top] if r["thesis_err"] is not None]
+    if paired:
+        out.append("The thesis's real probe gave " + ", ".join(f"{r['thesis_err']:.3f} mm on its {r['thesis_model']}"
+                                                             for r in paired)
+                   + ", against our " + ", ".join(f"{r['err_data']:.3f} mm on the {r['model']}" for r in paired)
+                   + f" at sigma {top:g} mm"
+                   + (": its probe erred more than our simulated one." if all(r["thesis_err"] > r["err_data"] for r in paired)
+                      else "."))
+    if fallback:
+        out.append(f"Scans not found for {', '.join(fallback)}: built-in stand-ins were used, without thesis counterparts.")
+    return out
 
 
 def build_table33(report, results: dict[str, dict], cfg: Config) -> dict[str, Any]:
     from .. import report as rp
 
-    runs = ok_results(results, "t33-")
+    objects = _t33_shapes(cfg)
+    fallback = [scan for (shape, _), (scan, _, _) in zip(objects, T33_OBJECTS) if shape.name != scan]
     report.section("Table 3.3: accuracy of the sampled data against the mesh model",
                    "Section 3.4.1: mesh vertices and the three data curves in the estimated Darboux frame, the "
                    "vertices projecting into the convex hull of the curves selected, and the mean |z| difference "
                    "between the data points and the mesh. Our probe is simulated with the effects of a real one "
-                   f"({T33_SENSOR['tip_radius_mm']:g} mm ball tip with contact recovery, noise "
-                   f"{T33_SENSOR['noise_mm']} mm, out-of-plane deviation {T33_SENSOR['deviation_mm']} mm, "
-                   "beam-bending compensation error). The "
-                   "thesis's values come from its real probe on other objects and are shown where the object "
+                   f"({T33_SENSOR['tip_radius_mm']:g} mm ball tip with contact recovery, out-of-plane deviation "
+                   f"{T33_SENSOR['deviation_mm']} mm, beam-bending compensation error) and noise at "
+                   + ", ".join(f"{nz:g}" for nz in T33_NOISE) + " mm, one row each. The noise is normal with "
+                   "sigma along each axis, so along the normal its mean absolute value is E|N| = sigma sqrt(2/pi) "
+                   f"({mean_abs_noise(max(T33_NOISE)):.3f} mm at {max(T33_NOISE):g} mm), shown beside each row as the mean abs. "
+                   "noise; the "
+                   "noise-free row is the part of the error that the ball tip, the other effects and the Darboux "
+                   "frame leave. (The two parts do not add: the mean of |e + N| lies between the larger of the two "
+                   "and their sum.) The objects are the scans closest to the thesis's (a pear, a stone, three "
+                   "figurines); the thesis's values come from its real probe and are shown where the object "
                    "corresponds.")
     rows = []
-    for r in runs:
-        shape = next((s for s in _shapes(cfg) if s.name == r["label"]), None)
-        tn = shape.thesis_name if shape else None
-        v = r["validation"]
-        rows.append({"model": r["label"], "err_data": v["error_data_mm"], "max_err_data": v["max_error_data_mm"],
-                     "n_data": v["n_data_points"], "err_patch": v["error_height_mm"], "n_vertices": v["n_selected"],
-                     "thesis_model": tn or "", "thesis_err": THESIS_TABLE_33.get(tn) if tn else None})
+    seconds = 0.0
+    for shape, why in objects:
+        for noise in T33_NOISE:
+            r = results.get(_t33_key(shape, noise))
+            if r is None or r.get("status") != "ok":
+                continue
+            v = r["validation"]
+            seconds += sum(t for k, t in r["timing_s"].items() if k != "pipeline")
+            tn = shape.thesis_name
+            rows.append({"model": shape.name, "why": why, "noise": noise, "e_abs_noise": mean_abs_noise(noise),
+                         "err_data": v["error_data_mm"], "max_err_data": v["max_error_data_mm"],
+                         "n_data": v["n_data_points"], "err_patch": v["error_height_mm"], "n_vertices": v["n_selected"],
+                         "thesis_model": tn or "", "thesis_err": THESIS_TABLE_33.get(tn) if tn else None})
     report.table("table33", rows, [
-        rp.Col("model", "model"), rp.Col("err_data", "averaged error (mm)", ".3f"), rp.Col("max_err_data", "max error (mm)", ".3f"),
-        rp.Col("n_data", "data points"), rp.Col("err_patch", "patch vs mesh (mm)", ".3f"), rp.Col("n_vertices", "vertices in hull"),
+        rp.Col("model", "model"), rp.Col("why", "chosen as"), rp.Col("noise", "noise sigma (mm)", ".3g"),
+        rp.Col("e_abs_noise", "mean abs. noise (mm)", ".3f"), rp.Col("err_data", "averaged error (mm)", ".3f"),
+        rp.Col("max_err_data", "max error (mm)", ".3f"), rp.Col("n_data", "data points"),
+        rp.Col("err_patch", "patch vs mesh (mm)", ".3f"), rp.Col("n_vertices", "vertices in hull"),
         rp.Col("thesis_model", "thesis model", ref=True), rp.Col("thesis_err", "thesis averaged error (mm)", ".3f", ref=True),
-    ], caption="Thesis Table 3.3 in full, for reference: " + ", ".join(f"{k} {v}" for k, v in THESIS_TABLE_33.items()) + " mm.")
-    report.text("Note: the recovered contacts of the ball tip leave the sampling plane by 0.1-0.5 mm where the "
-                "surface slopes across it (the ball touches beside the plane); the estimator projects the contacts "
-                "back into their plane.")
+    ], caption="Thesis Table 3.3 in full, for reference: " + ", ".join(f"{k} {v}" for k, v in THESIS_TABLE_33.items())
+               + " mm (its probe's noise is not known). One noise realisation per row (seed 7): over n data points "
+               "the noise's share of the averaged error scatters by sigma sqrt(1 - 2/pi) / sqrt(n)"
+               + (f" ({_t33_scatter(rows):.4f} mm at sigma {max(T33_NOISE):g} mm)." if rows else "."))
+    findings = _t33_findings(rows, fallback)
+    if findings:
+        report.text("**Findings.** " + " ".join(findings))
+    report.text(f"The {len(rows)} scenes of this table took {seconds:.1f} CPU seconds (every stage, mesh loading "
+                "included). Note: the recovered contacts of the ball tip leave the sampling plane by 0.1-0.5 mm where "
+                "the surface slopes across it (the ball touches beside the plane); the estimator projects the "
+                "contacts back into their plane.")
     report_failures(report, results, "t33-", "Table 3.3 scenes that failed")
-    return {"rows": len(rows)}
+    return {"rows": len(rows), "objects": [s.name for s, _ in objects], "fallback": fallback, "cpu_s": seconds,
+            "findings": findings}
