@@ -87,14 +87,22 @@ def test_table32_rows_have_truth_and_errors(numbers: dict):
 
 def test_table33_accuracy_of_sampled_data(numbers: dict):
     rows = _rows(numbers, "table33")
-    assert len(rows) == 5
+    summary = numbers["summary"]["table33"]
+    assert len(rows) == 9 == 3 * len(studies.tables.T33_NOISE) and len(summary["findings"]) >= 2
+    # the objects closest to the thesis's: pear, stone flake, bunny (or the stated stand-ins)
+    assert summary["objects"] == [stand_in if scan in summary["fallback"] else scan
+                                  for scan, stand_in, _ in studies.tables.T33_OBJECTS]
     for r in rows:
-        # 0.1 mm sensor noise: the mean |dz| to the mesh is of that order
-        assert 0.02 < r["err_data"] < 0.3, r
+        assert r["e_abs_noise"] == pytest.approx(r["noise"] * np.sqrt(2 / np.pi), rel=1e-12)
+        assert 0.005 < r["err_data"] < 0.3, r
         assert r["n_vertices"] > 10 and r["n_data"] > 50
-    if any(r["model"] == "pear" for r in rows):
-        pear = next(r for r in rows if r["model"] == "pear")
-        assert pear["thesis_model"] == "Pear" and pear["thesis_err"] == 0.153
+    for name in summary["objects"]:
+        by = {r["noise"]: r for r in rows if r["model"] == name}
+        assert by[0.0]["err_data"] < by[0.1]["err_data"], name  # the noise is most of the 0.1 mm row's error
+    if "pear" in summary["objects"]:
+        thesis = {r["model"]: (r["thesis_model"], r["thesis_err"]) for r in rows}
+        assert thesis["pear"] == ("Pear", 0.153) and thesis["stone flake"] == ("Stone", 0.169)
+        assert thesis["bunny"] == ("", None)  # nearest to the figurines, but none of them
 
 
 def test_estimator_comparison(numbers: dict):
@@ -104,6 +112,11 @@ def test_estimator_comparison(numbers: dict):
     assert three["median_rel"] < 0.01  # noise-free curves: the estimator is accurate
     assert jet2["median_rel"] > three["median_rel"]  # a quadric over +-10 mm is biased
     assert {m for _, m in rows} == {label for label, _ in studies.METHODS}
+    summary = numbers["summary"]["compare"]
+    # quick: the comparison's noise levels 0 and 0.05 mm, Table 3.2's built-ins at 0.02 mm (no repeats)
+    assert summary["scenes"] == {"0": 6, "0.02": 6, "0.05": 6} and summary["duplicates_dropped"] == 0
+    assert all(r["n"] == summary["scenes"][f"{nz:g}"] for (nz, _), r in rows.items())
+    assert [f.split(" (")[0] for f in summary["findings"]] == [f"At noise {nz:g} mm" for nz in (0.0, 0.02, 0.05)]
 
 
 def test_tradeoff_front_and_verdicts(numbers: dict, quick_run: Path):
