@@ -285,11 +285,11 @@ def build_table33(report, results: dict[str, dict], cfg: Config) -> dict[str, An
                    f"{T33_SENSOR['deviation_mm']} mm, beam-bending compensation error) and noise at "
                    + ", ".join(f"{nz:g}" for nz in T33_NOISE) + " mm, one row each. The noise is normal with "
                    "sigma along each axis, so along the normal its mean absolute value is E|N| = sigma sqrt(2/pi) "
-                   f"({mean_abs_noise(max(T33_NOISE)):.3f} mm at {max(T33_NOISE):g} mm), shown beside each row as the mean abs. "
-                   "noise; the "
-                   "noise-free row is the part of the error that the ball tip, the other effects and the Darboux "
-                   "frame leave. (The two parts do not add: the mean of |e + N| lies between the larger of the two "
-                   "and their sum.) The objects are the scans closest to the thesis's (a pear, a stone, three "
+                   f"({mean_abs_noise(max(T33_NOISE)):.3f} mm at {max(T33_NOISE):g} mm), shown beside each row as the "
+                   "mean abs. noise; the noise-free row is the part of the error that the ball tip, the other effects "
+                   "and the Darboux frame leave. (The two parts do not add: for a noise-free error e, the mean of "
+                   "|e + N| lies between the larger of mean |e| and E|N| and their sum.) The objects are the scans "
+                   "closest to the thesis's (a pear, a stone, three "
                    "figurines); the thesis's values come from its real probe and are shown where the object "
                    "corresponds.")
     rows = []
