@@ -23,6 +23,7 @@ from .compare import build_compare, compare_tasks
 from .tradeoff import build_tradeoff, tradeoff_tasks
 from .stability import build_stability, stability_tasks
 from .strategies import build_strategies, strategies_tasks
+from .fold import build_fold, fold_tasks
 
 
 
@@ -42,6 +43,7 @@ STUDIES: dict[str, Study] = {
     "tradeoff": Study("tradeoff", "Speed vs accuracy", tradeoff_tasks, build_tradeoff),
     "strategies": Study("strategies", "Sensing strategies", strategies_tasks, build_strategies),
     "stability": Study("stability", "Stability", stability_tasks, build_stability),
+    "fold": Study("fold", "Why the plain patch folds less", fold_tasks, build_fold),
 }
 
 
