@@ -51,6 +51,7 @@ FOLD_OPTIONS = ("in_plane_noise_mm", "off_plane_noise_mm", "normal_error_deg", "
 #: overrides of scene_for, options of fold_options_task)``.
 FACTORS: tuple[tuple[str, str, str, dict[str, Any], dict[str, float]], ...] = (
     ("t31", "none", "Table 3.1 as run (isotropic noise 0.05 mm)", {}, {}),
+    ("iso0", "noise level", "no noise", {"noise_mm": 0.0}, {}),
     ("iso0.1", "noise level", "isotropic noise 0.1 mm", {"noise_mm": 0.1}, {}),
     ("iso0.2", "noise level", "isotropic noise 0.2 mm", {"noise_mm": 0.2}, {}),
     ("plane0.05", "noise direction", "noise 0.05 mm in the sampling planes", {"noise_mm": 0.0},
@@ -272,7 +273,7 @@ def _columns():
 
     return [
         rp.Col("factor", "factor changed"), rp.Col("condition", "condition"), rp.Col("seeds", "seeds"),
-        rp.Col("normal_deg", "normal err. (deg)", ".2f"), rp.Col("cond", "condition number (3.4)", ".3g"),
+        rp.Col("normal_deg", "normal err. (deg)", ".2f"), rp.Col("cond", "plain condition number", ".3g"),
         rp.Col("plain_tagc", "plain TAGC", ".3f"), rp.Col("plain_tagc_range", "plain TAGC, seeds"),
         rp.Col("plain_err_data", "plain err. data (mm)", ".4f"), rp.Col("plain_err_verify", "plain err. verify (mm)", ".3f"),
         rp.Col("plain_verify_range", "plain err. verify, seeds (mm)"),
@@ -292,7 +293,7 @@ def build_fold(report, results: dict[str, dict], cfg: Config) -> dict[str, Any]:
         f"{th_plain['tagc']}, err. verify {th_plain['err_verify']} mm). Below, one factor of Table 3.1's setting "
         "is changed at a time (three 19-point curves over +-12 mm, planes at 10/70/130 deg tilted 4/-6/8 deg, "
         "nine verification curves, degree 4, lambda 0.3), then the factor that matters is varied. Medians over "
-        "the noise seeds with their range; the condition number is the plain least-squares system's (3.4); "
+        "the noise seeds with their range; the condition number is that of the plain least-squares system (3.4); "
         "err. verify is (3.5) over the noisy verification curves, as the thesis's. The noise 'in the sampling "
         "planes' is a planar tracker's (the thesis's robot moved in the plane, Section 2.2), Gaussian per axis "
         "within the plane; the frame and curvature errors are put into the estimate before the patch fits (k1 "
@@ -363,8 +364,12 @@ def _findings(rows: dict[str, dict[str, Any]]) -> list[str]:
             f"condition {fold['cond']:.0f}).")
     level, share, half, double = (rows.get(k) for k in ("plane0.1", "plane0.05-off0.2", "plane0.05-tilt0.5", "plane0.05-tilt2"))
     if fold and level and share and half and double:
+        quiet = rows.get("iso0")
+        lead = "The fold's size" if quiet is None else (
+            f"The fold is fitted noise (without noise the plain patch's err. verify is {quiet['plain_err_verify']:.3f} "
+            "mm), but its size")
         out.append(
-            f"The fold's size is set by the noise's direction and the plane tilts, not by the noise level: in-plane "
+            f"{lead} is set by the noise's direction and the plane tilts, not by the noise level: in-plane "
             f"noise of 0.1 mm folds as far (err. verify {level['plain_err_verify']:.2f} mm, err. data "
             f"{level['plain_err_data']:.4f} mm; thesis {th_plain['err_data']} mm), an off-plane part of a "
             f"fifth of the noise cuts it to {share['plain_err_verify']:.2f} mm, and halving or doubling the tilts "
@@ -379,7 +384,7 @@ def _findings(rows: dict[str, dict[str, Any]]) -> list[str]:
             f"exceeds 2 mm it ranges from {min(v):.1f} to {max(v):.1f} mm while the plain TAGC stays within "
             f"{min(t):.1f} to {max(t):.1f}, so our TAGC of {fold['plain_tagc']:.1f} against the thesis's "
             f"{th_plain['tagc']} does not make our fold smaller in proportion: its err. verify is "
-            f"{fold['plain_err_verify']:.1f} mm against {th_plain['err_verify']}.")
+            f"{fold['plain_err_verify']:.1f} mm against {th_plain['err_verify']} mm.")
     if fold:
         out.append(
             f"The regularisation removes the fold at the thesis's scale: at the same in-plane noise the regularised "
