@@ -293,3 +293,274 @@ def regularisation_task(scene: dict[str, Any], label: str = "", degrees: Sequenc
     out["label"] = label
     out["scene"] = scene
     return out
+
+
+# ----------------------------------------------------------------------------- report
+
+#: Measures summarised over seeds per (shape, noise, degree, lambda).
+_MEASURES = ("err_inside", "err_outside", "err_data", "err_verify", "tagc", "tagc_ratio", "cpu_s")
+
+
+def _cells(results: dict[str, dict]) -> list[dict[str, Any]]:
+    """One row per (shape, noise, degree, lambda): medians over the seeds of :data:`_MEASURES`,
+    the seed range of the inside error, the true TAGC, the rank, and the failed and
+    unconverged fits' counts."""
+    groups: dict[tuple, list[tuple[dict, dict]]] = {}
+    for r in ok_results(results, "reg-"):
+        for f in r["fits"]:
+            groups.setdefault((r["label"], r["noise_mm"], f["degree"], f["lambda"]), []).append((r, f))
+    rows = []
+    for (shape, noise, degree, lam), pairs in groups.items():
+        ok = [f for _, f in pairs if f["status"] == "ok"]
+        inside = [f["err_inside"] for f in ok]
+        rows.append({
+            "shape": shape, "noise": noise, "degree": degree, "lambda": lam, "seeds": len(pairs),
+            "failed": len(pairs) - len(ok), "unconverged": sum(not f["converged"] for f in ok),
+            **{m: median_of([f[m] for f in ok]) for m in _MEASURES},
+            "err_inside_min": min(inside, default=None), "err_inside_max": max(inside, default=None),
+            "tagc_true": median_of([r["tagc_true"] for r, _ in pairs]),
+            "rank": min((f["rank"] for f in ok), default=None), "free": ok[0]["free_coefficients"] if ok else None,
+            "condition": median_of([f["condition"] for f in ok]),
+        })
+    return rows
+
+
+def _best(cells: list[dict], measure: str) -> dict | None:
+    """The cell of least median ``measure`` (ties: the smaller lambda)."""
+    sel = [c for c in cells if c[measure] is not None]
+    return min(sel, key=lambda c: (c[measure], c["lambda"])) if sel else None
+
+
+def _lam(lam: float) -> str:
+    return f"{lam:g}"
+
+
+def fig_regularisation(cells: list[dict], shapes: Sequence[str], noise: float, what: str) -> Any:
+    """Median errors (``what="errors"``: inside, top row, and outside, bottom) or TAGC fitted /
+    true (``what="tagc"``) against lambda, one panel per shape, one line per degree."""
+    from .. import report as rp  # noqa: F401  (the Agg backend)
+    import matplotlib.pyplot as plt
+
+    rows = (("err_inside", "err. vs true, inside (mm)"), ("err_outside", "err. vs true, outside (mm)")) \
+        if what == "errors" else (("tagc_ratio", "TAGC fitted / true"),)
+    fig, axes = plt.subplots(len(rows), len(shapes), figsize=(9, 2.3 * len(rows) + 0.6), squeeze=False, sharex=True)
+    degrees = sorted({c["degree"] for c in cells})
+    for j, shape in enumerate(shapes):
+        for i, (key, label) in enumerate(rows):
+            ax = axes[i, j]
+            for d in degrees:
+                sel = sorted((c for c in cells if c["shape"] == shape and c["noise"] == noise and c["degree"] == d
+                              and c[key] is not None), key=lambda c: c["lambda"])
+                ax.plot([REG_WEIGHTS.index(c["lambda"]) for c in sel], [c[key] for c in sel], marker="o", ms=3,
+                        label=f"degree {d}")
+            ax.axvline(REG_WEIGHTS.index(THESIS_WEIGHT), color="grey", ls=":", lw=1)
+            if what == "tagc":
+                ax.axhline(1.0, color="black", lw=0.8)
+            ax.set_yscale("log")
+            ax.grid(which="both", alpha=0.3)
+            ax.tick_params(labelsize=8)
+            if i == 0:
+                ax.set_title(shape, fontsize=10)
+            if j == 0:
+                ax.set_ylabel(label, fontsize=9)
+            ax.set_xticks(range(len(REG_WEIGHTS)))
+            ax.set_xticklabels([_lam(w) for w in REG_WEIGHTS])
+        axes[-1, j].set_xlabel("lambda", fontsize=9)
+    axes[0, -1].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def build_regularisation(report, results: dict[str, dict], cfg: Config) -> dict[str, Any]:
+    """The regularisation section: per-shape tables of the error against the exact surface by
+    noise, lambda and degree, the best lambda per shape, noise and degree beside lambda =
+    0.3, two figures and the cost. Returns the summary (``best``, ``tagc_true``,
+    ``cpu_s``, ``findings``)."""
+    from .. import report as rp
+
+    runs = ok_results(results, "reg-")
+    report.section(
+        "Regularisation: lambda and the patch degree against the true surface",
+        f"The TAGC weight lambda of (3.8) from 0 (the plain fit) to 3 ({', '.join(map(_lam, REG_WEIGHTS))}) and the "
+        f"patch degree {REG_DEGREES[0]} to {REG_DEGREES[-1]}, all fitted to the same data curves of each scene: "
+        "Table 3.1's layout (three 19-point curves, planes at azimuths 10/70/130 deg tilted 4/-6/8 deg, nine "
+        "verification curves) on the bottle neck (+-12 mm, hyperbolic), the ellipsoid (+-10 mm, elliptic: not a "
+        "polynomial graph in any frame) and the saddle (+-10 mm, hyperbolic with larger curvatures, a quadric graph "
+        "with a small cubic, nearly inside the patches' own family), at sensor noise "
+        f"{', '.join(f'{n:g}' for n in (REG_NOISE_QUICK if cfg.quick else REG_NOISE))} mm "
+        f"({REG_SEEDS_QUICK if cfg.quick else REG_SEEDS} seed(s) per noisy level, one noise-free). The error against "
+        "the true surface is the mean |dz| along the patch's z between the patch and the exact surface (seen as a "
+        "graph over the estimated tangent plane): 'inside' on the patch's own TAGC grid over its domain (the convex "
+        "hull of the curves' projections, about 1500 points), 'outside' on the same lattice over the ring from the "
+        f"domain's edge to {OUTSIDE_SCALE:g} times its size. The true TAGC is the exact surface's integral of |K| dA "
+        "over the same domain on the same grid, the sum the patch's TAGC makes. Values are medians over seeds. "
+        "To re-run one cell: set [patch] degree and tagc_weight of scenes/reg-*.toml to the cell's and run "
+        "'touchpatch run' on it; its regularised patch is the cell's (same TAGC and data error); the errors "
+        "against the true surface are this study's (toolkit.studies.regularisation.regularisation_fits).")
+    cells = _cells(results)
+    if not cells:
+        report_failures(report, results, "reg-", "regularisation scenes that failed")
+        return {"findings": []}
+    shapes = [s.name for s in REG_SHAPES if any(c["shape"] == s.name for c in cells)]
+    noises = sorted({c["noise"] for c in cells})
+    degrees = sorted({c["degree"] for c in cells})
+    at = {(c["shape"], c["noise"], c["degree"], c["lambda"]): c for c in cells}
+
+    for shape in shapes:
+        rows = []
+        for noise in noises:
+            for lam in REG_WEIGHTS:
+                row: dict[str, Any] = {"noise": noise, "lambda": lam}
+                for d in degrees:
+                    c = at.get((shape, noise, d, lam), {})
+                    row[f"in{d}"], row[f"out{d}"] = c.get("err_inside"), c.get("err_outside")
+                c4 = at.get((shape, noise, 4, lam), {})
+                row["spread4"] = c4["err_inside_max"] - c4["err_inside_min"] if c4.get("seeds", 0) > 1 and c4["err_inside_max"] is not None else None
+                row["seeds"] = c4.get("seeds")
+                rows.append(row)
+        report.table(
+            f"regularisation_{slug(shape)}", rows,
+            [rp.Col("noise", "noise (mm)", ".3g"), rp.Col("lambda", "lambda", "g")]
+            + [rp.Col(f"in{d}", f"err. vs true, inside, degree {d} (mm)", ".4f") for d in degrees]
+            + [rp.Col("spread4", "inside, degree 4, seed range (mm)", ".4f")]
+            + [rp.Col(f"out{d}", f"err. vs true, outside, degree {d} (mm)", ".3f") for d in degrees]
+            + [rp.Col("seeds", "seeds")],
+            caption=f"{shape}: medians over seeds of the patch's error against the exact surface inside its domain "
+                    f"and on the ring outside it (to {OUTSIDE_SCALE:g} times the domain); the seed range is max - min "
+                    "over the seeds at degree 4. Lambda is dimensionless (data in mm).")
+
+    best_rows, best = [], {}
+    for shape in shapes:
+        for noise in noises:
+            for d in degrees:
+                sel = [at[(shape, noise, d, lam)] for lam in REG_WEIGHTS if (shape, noise, d, lam) in at]
+                b_in, b_out = _best(sel, "err_inside"), _best(sel, "err_outside")
+                thesis, plain = at.get((shape, noise, d, THESIS_WEIGHT), {}), at.get((shape, noise, d, 0.0), {})
+                if b_in is None:
+                    continue
+                best_rows.append({
+                    "shape": shape, "noise": noise, "degree": d, "best_in": b_in["lambda"], "in_best": b_in["err_inside"],
+                    "in_03": thesis.get("err_inside"), "in_0": plain.get("err_inside"),
+                    "best_out": b_out["lambda"], "out_best": b_out["err_outside"], "out_03": thesis.get("err_outside"),
+                    "tagc_true": b_in["tagc_true"], "tagc_03": thesis.get("tagc"), "ratio_03": thesis.get("tagc_ratio"),
+                })
+                best[f"{shape}@{noise:g}@d{d}"] = {"inside": b_in["lambda"], "outside": b_out["lambda"]}
+    report.table("regularisation_best", best_rows, [
+        rp.Col("shape", "shape"), rp.Col("noise", "noise (mm)", ".3g"), rp.Col("degree", "degree"),
+        rp.Col("best_in", "best lambda, inside", "g"), rp.Col("in_best", "err. inside at best (mm)", ".4f"),
+        rp.Col("in_03", "err. inside at lambda 0.3 (mm)", ".4f"), rp.Col("in_0", "err. inside at lambda 0 (mm)", ".4f"),
+        rp.Col("best_out", "best lambda, outside", "g"), rp.Col("out_best", "err. outside at best (mm)", ".3f"),
+        rp.Col("out_03", "err. outside at lambda 0.3 (mm)", ".3f"),
+        rp.Col("tagc_true", "true TAGC", ".4f"), rp.Col("tagc_03", "TAGC at lambda 0.3", ".4f"),
+        rp.Col("ratio_03", "TAGC fitted / true at lambda 0.3", ".3f"),
+    ], caption="The best lambda (least median error against the exact surface) per shape, noise and degree, inside "
+               "and outside the domain, beside the thesis's lambda = 0.3 and the plain fit; the true surface's TAGC "
+               "over the same domain beside the fitted one's (TAGC and lambda are dimensionless).")
+    report.data("regularisation_cells", cells)
+    report.data("regularisation_per_seed", [
+        {"shape": r["label"], "noise": r["noise_mm"], "seed": r["seed"], "tagc_true": r["tagc_true"],
+         **{k: v for k, v in f.items() if k != "status"}, "status": f["status"]}
+        for r in runs for f in r["fits"]])
+
+    top = max(noises)
+    report.figure("regularisation_errors", fig_regularisation(cells, shapes, top, "errors"),
+                  f"Median error of the patch against the exact surface inside its domain (top) and outside it (bottom, "
+                  f"the ring to {OUTSIDE_SCALE:g} times the domain) against lambda, per degree, at noise {top:g} mm "
+                  "(the dotted line is the thesis's lambda = 0.3).")
+    report.figure("regularisation_tagc", fig_regularisation(cells, shapes, top, "tagc"),
+                  f"The fitted patches' TAGC over the true surface's over the same domain against lambda, per degree, "
+                  f"at noise {top:g} mm (1: the true surface's TAGC).")
+
+    findings = _findings(cells, at, shapes, noises, degrees, runs)
+    cpu = {k: sum(r["timing_s"][k] for r in runs) for k in ("sensing", "truth", "fits")}
+    fit_cpu = [f["cpu_s"] for r in runs for f in r["fits"]]
+    n_fits = len(fit_cpu)
+    failed = sum(f["status"] != "ok" for r in runs for f in r["fits"])
+    unconverged = sum(c["unconverged"] for c in cells)
+    conds = [c["condition"] for c in cells if c["condition"] is not None]
+    full = sum(c["rank"] == c["free"] for c in cells if c["rank"] is not None)
+    report.text(" ".join(findings))
+    report.text(
+        f"Cost: {len(runs)} scenes, {n_fits} fits; CPU {sum(cpu.values()):.1f} s (sensing {cpu['sensing']:.1f} s, exact "
+        f"surface {cpu['truth']:.1f} s, fits {cpu['fits']:.1f} s: median {1e3 * float(np.median(fit_cpu)):.1f} ms, "
+        f"slowest {1e3 * max(fit_cpu):.1f} ms per fit). {failed} fit(s) failed (ran away), {unconverged} ended at the "
+        f"iteration cap; {full} of {len(cells)} (shape, noise, degree, lambda) cells at full rank on every seed, "
+        f"median conditions of the least-squares system {min(conds):.3g} to {max(conds):.3g}.")
+    report_failures(report, results, "reg-", "regularisation scenes that failed")
+    return {"best": best, "tagc_true": {s: median_of([r["tagc_true"] for r in runs if r["label"] == s]) for s in shapes},
+            "cpu_s": cpu, "fits": n_fits, "failed_fits": failed, "findings": findings}
+
+
+#: Relative slack of the TAGC-against-lambda monotonicity count (the minimiser stops at a
+#: relative objective change of 1e-7; a local minimum can break monotonicity by more).
+MONOTONE_RTOL = 1e-6
+
+
+def tagc_monotone(fits: Sequence[dict[str, Any]], rtol: float = MONOTONE_RTOL) -> dict[int, bool]:
+    """Per degree, whether the fitted TAGC does not increase with lambda (within ``rtol``) over
+    the successful fits of one scene. For global minima it cannot: with ``l1 < l2`` and minima
+    ``a1, a2``, adding the two optimality inequalities gives ``(l2 - l1)(g(a1) - g(a2)) >= 0``;
+    (3.8) is not convex, so a local minimum may break it."""
+    out = {}
+    for d in sorted({f["degree"] for f in fits}):
+        t = [f["tagc"] for f in sorted(fits, key=lambda f: f["lambda"]) if f["degree"] == d and f["status"] == "ok"]
+        out[d] = all(b <= a * (1 + rtol) for a, b in zip(t, t[1:]))
+    return out
+
+
+def _findings(cells, at, shapes, noises, degrees, runs) -> list[str]:
+    """The section's conclusions in words, with their numbers (see :func:`build_regularisation`)."""
+    out, top = [], max(noises)
+
+    def get(shape, noise, d, lam, key):
+        return at.get((shape, noise, d, lam), {}).get(key)
+
+    for shape in shapes:
+        parts, vs = [], []
+        for noise in noises:
+            b = _best([at[k] for k in at if k[:3] == (shape, noise, 4)], "err_inside")
+            e03 = get(shape, noise, 4, THESIS_WEIGHT, "err_inside")
+            parts.append(f"lambda {_lam(b['lambda'])} ({b['err_inside']:.4f} mm) at noise {noise:g} mm")
+            vs.append(f"{e03:.4f} mm ({e03 / b['err_inside']:.2f} times the best)")
+        every = _best([at[k] for k in at if k[:2] == (shape, top)], "err_inside")
+        out.append(f"{shape}, degree 4: the least error inside the domain is at {', '.join(parts)}; lambda = 0.3 gives "
+                   f"{', '.join(vs)}. Over all degrees the best cell at noise {top:g} mm is degree {every['degree']}, "
+                   f"lambda {_lam(every['lambda'])} ({every['err_inside']:.4f} mm).")
+    outs, factors = [], []
+    for shape in shapes:
+        lams = []
+        for noise in noises:
+            b = _best([at[k] for k in at if k[:3] == (shape, noise, 4)], "err_outside")
+            lams.append(_lam(b["lambda"]))
+            factors.append(get(shape, noise, 4, THESIS_WEIGHT, "err_outside") / b["err_outside"])
+        outs.append(f"{shape} {'/'.join(lams)}")
+    spread = [c["err_outside"] / c["err_inside"] for c in cells if c["lambda"] > 0 and c["err_inside"]]
+    out.append(f"Outside the domain (the ring to {OUTSIDE_SCALE:g} times it) the best lambda at degree 4 is "
+               + ", ".join(outs) + f" (noise {'/'.join(f'{n:g}' for n in noises)} mm); lambda = 0.3's outside error is "
+               f"{min(factors):.2f} to {max(factors):.2f} times the best; with lambda > 0 the error outside is "
+               f"{min(spread):.1f} to {max(spread):.1f} times the error inside (medians per cell).")
+    by_degree = {lam: [median_of([get(s, top, d, lam, "err_inside") for s in shapes]) for d in degrees]
+                 for lam in (0.0, THESIS_WEIGHT)}
+    best_d = degrees[int(np.argmin(by_degree[THESIS_WEIGHT]))]
+    out.append(f"The degree: at noise {top:g} mm the plain fit's inside error (median over the shapes) is "
+               + ", ".join(f"{e:.3f}" for e in by_degree[0.0]) + f" mm for degree {degrees[0]} to {degrees[-1]} (the "
+               "folds along the coefficients the three curves leave weak grow with the degree), the regularised one's "
+               "(lambda 0.3) " + ", ".join(f"{e:.3f}" for e in by_degree[THESIS_WEIGHT]) + f" mm, least at degree {best_d}.")
+    reg = [c for c in cells if c["lambda"] > 0 and c["tagc_ratio"] is not None]
+    plain = [c["tagc_ratio"] for c in cells if c["lambda"] == 0 and c["tagc_ratio"] is not None]
+    per_shape = "; ".join(f"{s} " + "/".join(f"{get(s, top, d, THESIS_WEIGHT, 'tagc_ratio'):.2f}" for d in degrees)
+                          for s in shapes)
+    out.append(f"The fitted TAGC does not approach the true one as lambda grows, it falls below it: at lambda 0.3 and "
+               f"noise {top:g} mm fitted / true is {per_shape} for degree {degrees[0]} to {degrees[-1]}; "
+               f"{sum(c['tagc_ratio'] < 1 for c in reg)} of {len(reg)} regularised cells are below 1 (ratios "
+               f"{min(c['tagc_ratio'] for c in reg):.2f} to {max(c['tagc_ratio'] for c in reg):.2f}), while the plain "
+               f"fits' are {min(plain):.2f} to {max(plain):.2f}.")
+    if BOTTLE.name in shapes and (BOTTLE.name, top, 4, THESIS_WEIGHT) in at:
+        c = at[(BOTTLE.name, top, 4, THESIS_WEIGHT)]
+        out.append(f"The built-in bottle neck's true TAGC over the Table 3.1 domain is {c['tagc_true']:.3f} (the issue: "
+                   f"about 0.25) against {c['tagc']:.3f} for the regularised degree-4 patch at noise {top:g} mm "
+                   f"(ratio {c['tagc_ratio']:.2f}).")
+    mono = [ok for r in runs for ok in tagc_monotone(r["fits"]).values()]
+    out.append(f"The fitted TAGC does not increase with lambda in {sum(mono)} of {len(mono)} (scene, degree) "
+               f"sequences (relative slack {MONOTONE_RTOL:g}).")
+    return out

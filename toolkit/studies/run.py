@@ -23,6 +23,7 @@ from .compare import build_compare, compare_tasks
 from .tradeoff import build_tradeoff, tradeoff_tasks
 from .stability import build_stability, stability_tasks
 from .strategies import build_strategies, strategies_tasks
+from .regularisation import build_regularisation, regularisation_tasks
 
 
 
@@ -42,6 +43,7 @@ STUDIES: dict[str, Study] = {
     "tradeoff": Study("tradeoff", "Speed vs accuracy", tradeoff_tasks, build_tradeoff),
     "strategies": Study("strategies", "Sensing strategies", strategies_tasks, build_strategies),
     "stability": Study("stability", "Stability", stability_tasks, build_stability),
+    "regularisation": Study("regularisation", "Regularisation", regularisation_tasks, build_regularisation),
 }
 
 
