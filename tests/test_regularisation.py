@@ -19,8 +19,8 @@ from toolkit.scene import run_scene, scene_toml
 from toolkit.studies import Config, simulate
 from toolkit.studies.common import BOTTLE
 from toolkit.studies.regularisation import (
-    REG_DEGREES, REG_WEIGHTS, build_regularisation, graph_over_frame, outside_ring, regularisation_scene,
-    regularisation_task, regularisation_tasks, tagc_monotone, true_tagc,
+    MONOTONE_RTOL, REG_DEGREES, REG_WEIGHTS, build_regularisation, graph_over_frame, outside_ring, regularisation_scene,
+    regularisation_task, regularisation_tasks, tagc_rise, true_tagc,
 )
 
 
@@ -119,11 +119,13 @@ def test_lambda_zero_is_the_plain_fit_and_lambda_03_the_scenes_own_patch(bottle_
 
 
 def test_tagc_does_not_increase_with_lambda(bottle_runs):
-    # Exact for global minima (see tagc_monotone); here every local minimum keeps it too.
+    # Exact for global minima (see tagc_rise); on the bottle every local minimum keeps it too,
+    # within the minimiser's relative tolerance (1e-7 on the objective; slack 1e-6). (In the
+    # full study 3 of 132 sequences, all on the ellipsoid, rise: the report says so.)
     for run in bottle_runs.values():
-        assert tagc_monotone(run["fits"]) == {d: True for d in REG_DEGREES}
-    assert tagc_monotone([{"degree": 4, "lambda": 0.0, "tagc": 1.0, "status": "ok"},
-                          {"degree": 4, "lambda": 0.1, "tagc": 1.01, "status": "ok"}]) == {4: False}
+        assert all(rise <= MONOTONE_RTOL for rise in tagc_rise(run["fits"]).values())
+    assert tagc_rise([{"degree": 4, "lambda": 0.0, "tagc": 1.0, "status": "ok"},
+                      {"degree": 4, "lambda": 0.1, "tagc": 1.01, "status": "ok"}]) == {4: pytest.approx(0.01)}
 
 
 def test_noise_free_errors_against_the_true_surface(bottle_runs):

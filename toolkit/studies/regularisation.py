@@ -496,15 +496,16 @@ def build_regularisation(report, results: dict[str, dict], cfg: Config) -> dict[
 MONOTONE_RTOL = 1e-6
 
 
-def tagc_monotone(fits: Sequence[dict[str, Any]], rtol: float = MONOTONE_RTOL) -> dict[int, bool]:
-    """Per degree, whether the fitted TAGC does not increase with lambda (within ``rtol``) over
-    the successful fits of one scene. For global minima it cannot: with ``l1 < l2`` and minima
-    ``a1, a2``, adding the two optimality inequalities gives ``(l2 - l1)(g(a1) - g(a2)) >= 0``;
-    (3.8) is not convex, so a local minimum may break it."""
+def tagc_rise(fits: Sequence[dict[str, Any]]) -> dict[int, float]:
+    """Per degree, the largest relative rise ``tagc(next lambda) / tagc - 1`` of the fitted
+    TAGC from one lambda to the next over the successful fits of one scene (<= 0: the TAGC
+    does not increase with lambda). For global minima it cannot rise: with ``l1 < l2`` and
+    minima ``a1, a2``, adding the two optimality inequalities gives
+    ``(l2 - l1)(g(a1) - g(a2)) >= 0``; (3.8) is not convex, and a local minimum may break it."""
     out = {}
     for d in sorted({f["degree"] for f in fits}):
         t = [f["tagc"] for f in sorted(fits, key=lambda f: f["lambda"]) if f["degree"] == d and f["status"] == "ok"]
-        out[d] = all(b <= a * (1 + rtol) for a, b in zip(t, t[1:]))
+        out[d] = max((b / a - 1.0 for a, b in zip(t, t[1:])), default=0.0)
     return out
 
 
@@ -542,17 +543,22 @@ def _findings(cells, at, shapes, noises, degrees, runs) -> list[str]:
     by_degree = {lam: [median_of([get(s, top, d, lam, "err_inside") for s in shapes]) for d in degrees]
                  for lam in (0.0, THESIS_WEIGHT)}
     best_d = degrees[int(np.argmin(by_degree[THESIS_WEIGHT]))]
+    grows = all(b > a for a, b in zip(by_degree[0.0], by_degree[0.0][1:]))
     out.append(f"The degree: at noise {top:g} mm the plain fit's inside error (median over the shapes) is "
-               + ", ".join(f"{e:.3f}" for e in by_degree[0.0]) + f" mm for degree {degrees[0]} to {degrees[-1]} (the "
-               "folds along the coefficients the three curves leave weak grow with the degree), the regularised one's "
+               + ", ".join(f"{e:.3f}" for e in by_degree[0.0]) + f" mm for degree {degrees[0]} to {degrees[-1]}"
+               + (" (the folds along the coefficients the three curves leave weak grow with the degree)" if grows else "")
+               + ", the regularised one's "
                "(lambda 0.3) " + ", ".join(f"{e:.3f}" for e in by_degree[THESIS_WEIGHT]) + f" mm, least at degree {best_d}.")
     reg = [c for c in cells if c["lambda"] > 0 and c["tagc_ratio"] is not None]
     plain = [c["tagc_ratio"] for c in cells if c["lambda"] == 0 and c["tagc_ratio"] is not None]
     per_shape = "; ".join(f"{s} " + "/".join(f"{get(s, top, d, THESIS_WEIGHT, 'tagc_ratio'):.2f}" for d in degrees)
                           for s in shapes)
-    out.append(f"The fitted TAGC does not approach the true one as lambda grows, it falls below it: at lambda 0.3 and "
+    below = sum(c["tagc_ratio"] < 1 for c in reg)
+    verdict = ("does not approach the true one as lambda grows, it falls below it" if below > len(reg) / 2
+               else "stays near or above the true one")
+    out.append(f"The fitted TAGC {verdict}: at lambda 0.3 and "
                f"noise {top:g} mm fitted / true is {per_shape} for degree {degrees[0]} to {degrees[-1]}; "
-               f"{sum(c['tagc_ratio'] < 1 for c in reg)} of {len(reg)} regularised cells are below 1 (ratios "
+               f"{below} of {len(reg)} regularised cells are below 1 (ratios "
                f"{min(c['tagc_ratio'] for c in reg):.2f} to {max(c['tagc_ratio'] for c in reg):.2f}), while the plain "
                f"fits' are {min(plain):.2f} to {max(plain):.2f}.")
     if BOTTLE.name in shapes and (BOTTLE.name, top, 4, THESIS_WEIGHT) in at:
@@ -560,7 +566,14 @@ def _findings(cells, at, shapes, noises, degrees, runs) -> list[str]:
         out.append(f"The built-in bottle neck's true TAGC over the Table 3.1 domain is {c['tagc_true']:.3f} (the issue: "
                    f"about 0.25) against {c['tagc']:.3f} for the regularised degree-4 patch at noise {top:g} mm "
                    f"(ratio {c['tagc_ratio']:.2f}).")
-    mono = [ok for r in runs for ok in tagc_monotone(r["fits"]).values()]
-    out.append(f"The fitted TAGC does not increase with lambda in {sum(mono)} of {len(mono)} (scene, degree) "
-               f"sequences (relative slack {MONOTONE_RTOL:g}).")
+    rises = [(r["label"], d, rise) for r in runs for d, rise in tagc_rise(r["fits"]).items()]
+    broken = [x for x in rises if x[2] > MONOTONE_RTOL]
+    text = (f"The fitted TAGC does not increase with lambda in {len(rises) - len(broken)} of {len(rises)} (scene, degree) "
+            f"sequences (relative slack {MONOTONE_RTOL:g})")
+    if broken:
+        worst = max(broken, key=lambda x: x[2])
+        text += (f"; in the other {len(broken)} ({', '.join(sorted({x[0] for x in broken}))}) it rises by up to "
+                 f"{100 * worst[2]:.0f} % ({worst[0]}, degree {worst[1]}): (3.8) is not convex and each fit ends in a "
+                 "local minimum near its own start, which need not follow the global minima's order")
+    out.append(text + ".")
     return out
