@@ -1,5 +1,5 @@
 """Study definitions: the thesis's Tables 3.1-3.3, an estimator comparison, the
-speed/accuracy trade and the stability study.
+speed/accuracy trade, the stability study and the regularisation study.
 
 Each study is a list of :class:`toolkit.runner.Task` (one per scene: the scene itself is a
 dict in the schema of :mod:`toolkit.scene`, so every scene can also be written out as TOML and
@@ -14,7 +14,9 @@ baselines, noise-free truth curves for the patch error, and the geometry the fig
 
 One module per concern: :mod:`.common` (shapes, scans, the pipeline, the configuration),
 :mod:`.tables` (Tables 3.1-3.3), :mod:`.compare`, :mod:`.tradeoff`, :mod:`.stability`, and
-:mod:`.strategies` (sensing strategies against robot seconds, over :mod:`toolkit.plan`) and
+:mod:`.strategies` (sensing strategies against robot seconds, over :mod:`toolkit.plan`),
+:mod:`.regularisation` (the TAGC weight lambda and the patch degree against the exact surface,
+inside and outside the patch domain, and the true surface's TAGC beside the fitted one's) and
 :mod:`.run` (the registry, report folders and the commands). Data flow one way: the study
 modules import :mod:`.common`, :mod:`.run` imports them all.
 

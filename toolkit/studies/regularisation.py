@@ -516,6 +516,14 @@ def _findings(cells, at, shapes, noises, degrees, runs) -> list[str]:
     def get(shape, noise, d, lam, key):
         return at.get((shape, noise, d, lam), {}).get(key)
 
+    cases = [(s, n, d) for s in shapes for n in noises for d in degrees]
+    bests = [_best([at[k] for k in at if k[:3] == case], "err_inside") for case in cases]
+    near = sum(get(*case, THESIS_WEIGHT, "err_inside") <= 1.05 * b["err_inside"] for case, b in zip(cases, bests))
+    counts = {lam: sum(b["lambda"] == lam for b in bests) for lam in REG_WEIGHTS}
+    out.append(f"Lambda = 0.3 (the thesis's) is the best lambda, or within 5 % of the best, for the error inside the "
+               f"domain in {near} of {len(cases)} (shape, noise, degree) cases; the best lambda is "
+               + ", ".join(f"{_lam(lam)} in {n}" for lam, n in counts.items() if n) + ".")
+
     for shape in shapes:
         parts, vs = [], []
         for noise in noises:
