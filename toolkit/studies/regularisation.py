@@ -335,6 +335,10 @@ def _lam(lam: float) -> str:
     return f"{lam:g}"
 
 
+def _num(value: float | None, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
 def fig_regularisation(cells: list[dict], shapes: Sequence[str], noise: float, what: str) -> Any:
     """Median errors (``what="errors"``: inside, top row, and outside, bottom) or TAGC fitted /
     true (``what="tagc"``) against lambda, one panel per shape, one line per degree."""
@@ -487,6 +491,11 @@ def build_regularisation(report, results: dict[str, dict], cfg: Config) -> dict[
         f"iteration cap; {full} of {len(cells)} (shape, noise, degree, lambda) cells at full rank on every seed, "
         f"median conditions of the least-squares system {min(conds):.3g} to {max(conds):.3g}.")
     report_failures(report, results, "reg-", "regularisation scenes that failed")
+    bad = [{"key": f"{k} degree {f['degree']} lambda {_lam(f['lambda'])}", "error_type": "ValueError", "error": f["error"]}
+           for k, r in results.items() if k.startswith("reg-") and r.get("status") == "ok"
+           for f in r["fits"] if f["status"] != "ok"]
+    if bad:
+        report.failures("regularisation fits that failed (their cells' medians leave them out)", bad)
     return {"best": best, "tagc_true": {s: median_of([r["tagc_true"] for r in runs if r["label"] == s]) for s in shapes},
             "cpu_s": cpu, "fits": n_fits, "failed_fits": failed, "findings": findings}
 
@@ -517,11 +526,13 @@ def _findings(cells, at, shapes, noises, degrees, runs) -> list[str]:
         return at.get((shape, noise, d, lam), {}).get(key)
 
     cases = [(s, n, d) for s in shapes for n in noises for d in degrees]
-    bests = [_best([at[k] for k in at if k[:3] == case], "err_inside") for case in cases]
-    near = sum(get(*case, THESIS_WEIGHT, "err_inside") <= 1.05 * b["err_inside"] for case, b in zip(cases, bests))
-    counts = {lam: sum(b["lambda"] == lam for b in bests) for lam in REG_WEIGHTS}
+    pairs = [(get(*case, THESIS_WEIGHT, "err_inside"), _best([at[k] for k in at if k[:3] == case], "err_inside"))
+             for case in cases]
+    pairs = [(e03, b) for e03, b in pairs if e03 is not None and b is not None]  # cells whose every fit failed: none
+    near = sum(e03 <= 1.05 * b["err_inside"] for e03, b in pairs)
+    counts = {lam: sum(b["lambda"] == lam for _, b in pairs) for lam in REG_WEIGHTS}
     out.append(f"Lambda = 0.3 (the thesis's) is the best lambda, or within 5 % of the best, for the error inside the "
-               f"domain in {near} of {len(cases)} (shape, noise, degree) cases; the best lambda is "
+               f"domain in {near} of {len(pairs)} (shape, noise, degree) cases; the best lambda is "
                + ", ".join(f"{_lam(lam)} in {n}" for lam, n in counts.items() if n) + ".")
 
     for shape in shapes:
@@ -529,9 +540,13 @@ def _findings(cells, at, shapes, noises, degrees, runs) -> list[str]:
         for noise in noises:
             b = _best([at[k] for k in at if k[:3] == (shape, noise, 4)], "err_inside")
             e03 = get(shape, noise, 4, THESIS_WEIGHT, "err_inside")
+            if b is None or e03 is None:
+                continue
             parts.append(f"lambda {_lam(b['lambda'])} ({b['err_inside']:.4f} mm) at noise {noise:g} mm")
             vs.append(f"{e03:.4f} mm ({e03 / b['err_inside']:.2f} times the best)")
         every = _best([at[k] for k in at if k[:2] == (shape, top)], "err_inside")
+        if every is None or not parts:
+            continue
         out.append(f"{shape}, degree 4: the least error inside the domain is at {', '.join(parts)}; lambda = 0.3 gives "
                    f"{', '.join(vs)}. Over all degrees the best cell at noise {top:g} mm is degree {every['degree']}, "
                    f"lambda {_lam(every['lambda'])} ({every['err_inside']:.4f} mm).")
@@ -540,40 +555,43 @@ def _findings(cells, at, shapes, noises, degrees, runs) -> list[str]:
         lams = []
         for noise in noises:
             b = _best([at[k] for k in at if k[:3] == (shape, noise, 4)], "err_outside")
-            lams.append(_lam(b["lambda"]))
-            factors.append(get(shape, noise, 4, THESIS_WEIGHT, "err_outside") / b["err_outside"])
+            e03 = get(shape, noise, 4, THESIS_WEIGHT, "err_outside")
+            lams.append("-" if b is None else _lam(b["lambda"]))
+            if b is not None and e03 is not None:
+                factors.append(e03 / b["err_outside"])
         outs.append(f"{shape} {'/'.join(lams)}")
     spread = [c["err_outside"] / c["err_inside"] for c in cells if c["lambda"] > 0 and c["err_inside"]]
     out.append(f"Outside the domain (the ring to {OUTSIDE_SCALE:g} times it) the best lambda at degree 4 is "
                + ", ".join(outs) + f" (noise {'/'.join(f'{n:g}' for n in noises)} mm); lambda = 0.3's outside error is "
-               f"{min(factors):.2f} to {max(factors):.2f} times the best; with lambda > 0 the error outside is "
-               f"{min(spread):.1f} to {max(spread):.1f} times the error inside (medians per cell).")
+               f"{_num(min(factors, default=None), '.2f')} to {_num(max(factors, default=None), '.2f')} times the best; with lambda > 0 the error outside is "
+               f"{_num(min(spread, default=None), '.1f')} to {_num(max(spread, default=None), '.1f')} times the error inside (medians per cell).")
     by_degree = {lam: [median_of([get(s, top, d, lam, "err_inside") for s in shapes]) for d in degrees]
                  for lam in (0.0, THESIS_WEIGHT)}
-    best_d = degrees[int(np.argmin(by_degree[THESIS_WEIGHT]))]
-    grows = all(b > a for a, b in zip(by_degree[0.0], by_degree[0.0][1:]))
+    best_d = min(((e, d) for e, d in zip(by_degree[THESIS_WEIGHT], degrees) if e is not None), default=(None, "-"))[1]
+    grows = None not in by_degree[0.0] and all(b > a for a, b in zip(by_degree[0.0], by_degree[0.0][1:]))
     out.append(f"The degree: at noise {top:g} mm the plain fit's inside error (median over the shapes) is "
-               + ", ".join(f"{e:.3f}" for e in by_degree[0.0]) + f" mm for degree {degrees[0]} to {degrees[-1]}"
+               + ", ".join(_num(e, ".3f") for e in by_degree[0.0]) + f" mm for degree {degrees[0]} to {degrees[-1]}"
                + (" (the folds along the coefficients the three curves leave weak grow with the degree)" if grows else "")
                + ", the regularised one's "
-               "(lambda 0.3) " + ", ".join(f"{e:.3f}" for e in by_degree[THESIS_WEIGHT]) + f" mm, least at degree {best_d}.")
+               "(lambda 0.3) " + ", ".join(_num(e, ".3f") for e in by_degree[THESIS_WEIGHT]) + f" mm, least at degree {best_d}.")
     reg = [c for c in cells if c["lambda"] > 0 and c["tagc_ratio"] is not None]
     plain = [c["tagc_ratio"] for c in cells if c["lambda"] == 0 and c["tagc_ratio"] is not None]
-    per_shape = "; ".join(f"{s} " + "/".join(f"{get(s, top, d, THESIS_WEIGHT, 'tagc_ratio'):.2f}" for d in degrees)
+    per_shape = "; ".join(f"{s} " + "/".join(_num(get(s, top, d, THESIS_WEIGHT, "tagc_ratio"), ".2f") for d in degrees)
                           for s in shapes)
-    below = sum(c["tagc_ratio"] < 1 for c in reg)
+    ratios = [c["tagc_ratio"] for c in reg]
+    below = sum(r < 1 for r in ratios)
     verdict = ("does not approach the true one as lambda grows, it falls below it" if below > len(reg) / 2
                else "stays near or above the true one")
     out.append(f"The fitted TAGC {verdict}: at lambda 0.3 and "
                f"noise {top:g} mm fitted / true is {per_shape} for degree {degrees[0]} to {degrees[-1]}; "
                f"{below} of {len(reg)} regularised cells are below 1 (ratios "
-               f"{min(c['tagc_ratio'] for c in reg):.2f} to {max(c['tagc_ratio'] for c in reg):.2f}), while the plain "
-               f"fits' are {min(plain):.2f} to {max(plain):.2f}.")
+               f"{_num(min(ratios, default=None), '.2f')} to {_num(max(ratios, default=None), '.2f')}), while the plain "
+               f"fits' are {_num(min(plain, default=None), '.2f')} to {_num(max(plain, default=None), '.2f')}.")
     if BOTTLE.name in shapes and (BOTTLE.name, top, 4, THESIS_WEIGHT) in at:
         c = at[(BOTTLE.name, top, 4, THESIS_WEIGHT)]
-        out.append(f"The built-in bottle neck's true TAGC over the Table 3.1 domain is {c['tagc_true']:.3f} (the issue: "
-                   f"about 0.25) against {c['tagc']:.3f} for the regularised degree-4 patch at noise {top:g} mm "
-                   f"(ratio {c['tagc_ratio']:.2f}).")
+        out.append(f"The built-in bottle neck's true TAGC over the Table 3.1 domain is {_num(c['tagc_true'], '.3f')} (the "
+                   f"issue: about 0.25) against {_num(c['tagc'], '.3f')} for the regularised degree-4 patch at noise "
+                   f"{top:g} mm (ratio {_num(c['tagc_ratio'], '.2f')}).")
     rises = [(r["label"], d, rise) for r in runs for d, rise in tagc_rise(r["fits"]).items()]
     broken = [x for x in rises if x[2] > MONOTONE_RTOL]
     text = (f"The fitted TAGC does not increase with lambda in {len(rises) - len(broken)} of {len(rises)} (scene, degree) "
