@@ -13,9 +13,10 @@ TAGC on the patch's grid (:func:`true_tagc`).
 
 One cell re-runs from its scene file: the report's ``scenes/<key>.toml`` holds the scene with
 ``[patch] degree = 4`` and ``tagc_weight = 0.3``; with those two values set to the cell's,
-``touchpatch run`` fits that cell's patch to the same curves (its ``patch.regularised``
-``tagc`` and ``error_data_mm`` are the cell's ``tagc`` and ``err_data``, to the bit; the
-errors against the exact surface are this study's own, :func:`regularisation_task`).
+``touchpatch run FILE --json OUT.json`` fits that cell's patch to the same curves (its
+``patch.regularised`` ``tagc``, ``error_data_mm`` and ``error_verify_mm`` are the cell's
+``tagc``, ``err_data`` and ``err_verify``, to the bit); the errors against the exact surface
+are this study's own: :func:`regularisation_fits` on the scene re-runs its whole grid.
 """
 
 from __future__ import annotations
@@ -398,9 +399,11 @@ def build_regularisation(report, results: dict[str, dict], cfg: Config) -> dict[
         "hull of the curves' projections, about 1500 points), 'outside' on the same lattice over the ring from the "
         f"domain's edge to {OUTSIDE_SCALE:g} times its size. The true TAGC is the exact surface's integral of |K| dA "
         "over the same domain on the same grid, the sum the patch's TAGC makes. Values are medians over seeds. "
-        "To re-run one cell: set [patch] degree and tagc_weight of scenes/reg-*.toml to the cell's and run "
-        "'touchpatch run' on it; its regularised patch is the cell's (same TAGC and data error); the errors "
-        "against the true surface are this study's (toolkit.studies.regularisation.regularisation_fits).")
+        "To re-run one cell: set [patch] degree and tagc_weight in its scene's file (e.g. "
+        "scenes/reg-bottle-neck-n0.05-s1.toml) to the cell's and run 'touchpatch run FILE --json OUT.json': "
+        "OUT.json's patch.regularised.tagc, error_data_mm and error_verify_mm are the cell's TAGC, data and verification "
+        "errors to the bit (tested); the errors against the true surface are this study's own measures "
+        "(toolkit.studies.regularisation.regularisation_fits(scene) re-runs the scene's whole grid).")
     cells = _cells(results)
     if not cells:
         report_failures(report, results, "reg-", "regularisation scenes that failed")
