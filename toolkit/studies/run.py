@@ -24,6 +24,7 @@ from .tradeoff import build_tradeoff, tradeoff_tasks
 from .stability import build_stability, stability_tasks
 from .strategies import build_strategies, strategies_tasks
 from .fold import build_fold, fold_tasks
+from .regularisation import build_regularisation, regularisation_tasks
 
 
 
@@ -37,13 +38,14 @@ class Study:
 
 STUDIES: dict[str, Study] = {
     "table31": Study("table31", "Table 3.1", table31_tasks, build_table31),
+    "regularisation": Study("regularisation", "Regularisation", regularisation_tasks, build_regularisation),
+    "fold": Study("fold", "Why the plain patch folds less", fold_tasks, build_fold),
     "table32": Study("table32", "Table 3.2", table32_tasks, build_table32),
     "table33": Study("table33", "Table 3.3", table33_tasks, build_table33),
     "compare": Study("compare", "Estimator comparison", compare_tasks, build_compare),
     "tradeoff": Study("tradeoff", "Speed vs accuracy", tradeoff_tasks, build_tradeoff),
     "strategies": Study("strategies", "Sensing strategies", strategies_tasks, build_strategies),
     "stability": Study("stability", "Stability", stability_tasks, build_stability),
-    "fold": Study("fold", "Why the plain patch folds less", fold_tasks, build_fold),
 }
 
 
