@@ -21,6 +21,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from .report import Col, Report  # noqa: E402
+from .verdict import OUTCOMES, RULE  # noqa: E402
 
 if TYPE_CHECKING:
     from .sweep import SweepOutcome
@@ -39,8 +40,14 @@ def _errs(rows: Sequence[dict[str, Any]], key: str = "err_abs") -> np.ndarray:
     return np.array([r[key] for r in rows if r.get(key) is not None], float)
 
 
+#: Row statuses, best to worst (see :func:`toolkit.sweep_worker.evaluate_scene`).
+STATUSES = ("ok", "flagged", "wrong", "failed")
+
+
 def status_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per mesh and setting: scenes, ok, flagged, failed, and the reasons with counts."""
+    """Per mesh and setting: scenes, ok, flagged, wrong, failed, the verdicts with counts
+    (:mod:`toolkit.verdict`, against the truth named in ``verdict_truth``) and the reasons
+    with counts."""
     out = []
     for mesh, setting in _groups(rows):
         g = [r for r in rows if r["mesh"] == mesh and r["setting"] == setting]
@@ -49,9 +56,10 @@ def status_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             if r["status"] != "ok" and r.get("reason"):
                 for why in str(r["reason"]).split(";"):
                     reasons[why] = reasons.get(why, 0) + 1
-        out.append({"mesh": mesh, "setting": setting, "n": len(g),
-                    "ok": sum(r["status"] == "ok" for r in g), "flagged": sum(r["status"] == "flagged" for r in g),
-                    "failed": sum(r["status"] == "failed" for r in g),
+        verdicts = {v: sum(r.get("verdict") == v for r in g) for v in OUTCOMES}
+        truths = sorted({r["verdict_truth"] for r in g if r.get("verdict_truth")})
+        out.append({"mesh": mesh, "setting": setting, "n": len(g), **{st: sum(r["status"] == st for r in g) for st in STATUSES},
+                    "verdicts": ", ".join(f"{k} {v}" for k, v in verdicts.items() if v) + (f" (vs {', '.join(truths)})" if truths else "") or "-",
                     "reasons": ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) or "-"})
     return out
 
@@ -158,6 +166,7 @@ def worst_rows(rows: Sequence[dict[str, Any]], out: Path, meshes_dir: str | None
     ranked = sorted((r for r in rows if r.get("err_abs") is not None), key=lambda r: -r["err_abs"])[:n]
     extra = f" --meshes {meshes_dir}" if meshes_dir else ""
     return [{"scene_id": r["scene_id"], "mesh": r["mesh"], "setting": r["setting"], "status": r["status"],
+             "verdict": r.get("verdict"),
              "err_abs": r["err_abs"], "true_k1": r.get("true_k1"), "true_k2": r.get("true_k2"),
              "est_k1": r.get("est_k1"), "est_k2": r.get("est_k2"),
              "rerun": f"touchpatch run {out / r['scene_file']}{extra}"} for r in ranked]
@@ -170,11 +179,10 @@ def write_sweep_report(res: "SweepOutcome", folder: str | Path) -> Path:
     out = res.plan.out.resolve()
     meshes_dir = res.plan.jobs[0]["meshes_dir"] if res.plan.jobs else None
     rep = Report(f"Sweep {spec.name}: {len(rows)} scenes", folder)
-    counts = {s: sum(r["status"] == s for r in rows) for s in ("ok", "flagged", "failed")}
+    counts = {s: sum(r["status"] == s for r in rows) for s in STATUSES}
     rep.section("Overview", (
         f"Spec {spec.path} ({len(res.plan.meshes)} meshes, {len(spec.settings)} settings). "
-        f"{len(rows)} of {len(res.plan.jobs)} scenes stored: ok {counts['ok']}, flagged {counts['flagged']}, "
-        f"failed {counts['failed']}." + ("" if res.complete else " **The sweep is incomplete: run it again to continue.**")
+        f"{len(rows)} of {len(res.plan.jobs)} scenes stored: " + ", ".join(f"{k} {v}" for k, v in counts.items()) + "." + ("" if res.complete else " **The sweep is incomplete: run it again to continue.**")
         + f" This run computed {res.ran} scenes in {res.wall_s:.1f} s ({res.engine}, {res.workers} workers)."))
     rep.text("Error = max(|k1 - k1 true|, |k2 - k2 true|) in 1/mm, against the exact curvature on built-in meshes and "
              "against libigl (on a crop of the mesh) for scans, where the figure includes libigl's own error on the scan "
@@ -187,10 +195,14 @@ def write_sweep_report(res: "SweepOutcome", folder: str | Path) -> Path:
                Col("unreachable", "unreachable"), Col("near_boundary", "near hole/edge"),
                Col("curve_leaves_surface", "curves leave surface")],
               "reference points per mesh (farthest-point sampling of reachable, non-oblique candidates)")
-    rep.section("Outcomes")
+    rep.section("Outcomes", "Every estimate is judged against the truth (exact on built-in meshes; libigl on a crop "
+                "of the mesh for scans, itself not exact): " + RULE.describe().split(" A patch is")[0] + " Status ok: "
+                "accurate and no flag; flagged: a flag (umbilic, ill-conditioned, incomplete curves, patch not converged) "
+                "or a verdict flagged, overconfident or not measured; wrong: a FAILURE verdict (silently wrong); failed: "
+                "the scene raised (no estimate).")
     rep.table("status", status_rows(rows), [Col("mesh", "mesh"), Col("setting", "setting"), Col("n", "scenes"),
-                                            Col("ok", "ok"), Col("flagged", "flagged"), Col("failed", "failed"),
-                                            Col("reasons", "reasons (flags and failures)")],
+                                            *(Col(st, st) for st in STATUSES), Col("verdicts", "verdicts"),
+                                            Col("reasons", "reasons (flags, verdicts and failures)")],
               "status per mesh and setting")
     rep.section("Error distributions")
     rep.table("quantiles", quantile_rows(rows), [
@@ -208,7 +220,7 @@ def write_sweep_report(res: "SweepOutcome", folder: str | Path) -> Path:
     rep.section("Worst cases", "Largest errors; each line's command re-runs that scene alone.")
     rep.table("worst", worst_rows(rows, out, meshes_dir), [
         Col("scene_id", "scene"), Col("mesh", "mesh"), Col("setting", "setting"), Col("status", "status"),
-        Col("err_abs", "error (1/mm)", ".3e"), Col("true_k1", "k1 true", ".4f"), Col("true_k2", "k2 true", ".4f"),
+        Col("verdict", "verdict"), Col("err_abs", "error (1/mm)", ".3e"), Col("true_k1", "k1 true", ".4f"), Col("true_k2", "k2 true", ".4f"),
         Col("est_k1", "k1 est", ".4f"), Col("est_k2", "k2 est", ".4f"), Col("rerun", "re-run")])
     failed = [r for r in rows if r["status"] == "failed"]
     if failed:

@@ -35,6 +35,7 @@ from .sampling_points import SensorCache
 from .runner import jsonable
 from .scene import Scene, SceneRun, resolve_mesh_path, run_pipeline, sensor_effects, validate_scene
 from .sensing import SensingError
+from .verdict import judge_estimate
 
 
 @dataclass(frozen=True)
@@ -128,6 +129,24 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(float(np.dot(a, b)), -1.0, 1.0))))
 
 
+#: The ``reason`` a verdict other than accurate adds to a row's status (see :func:`evaluate_scene`).
+VERDICT_REASON = {"flagged": "outside_tolerance", "overconfident": "overconfident", "not measured": "not_measured"}
+
+
+def _verdict_columns(est, truth) -> dict[str, Any]:
+    """The estimate's normal, d1 and normal uncertainty, and its verdict against ``truth``
+    (:func:`toolkit.verdict.judge_estimate`; ``"not measured"`` without a truth)."""
+    normal_std = float(np.degrees(max(f.tangent_std for f in est.curve_fits)))
+    cols: dict[str, Any] = {f"est_normal_{a}": float(v) for a, v in zip("xyz", est.normal)}
+    cols.update({f"est_d1_{a}": float(v) for a, v in zip("xyz", est.d1)}, est_normal_std_deg=normal_std)
+    if truth is None:
+        return {**cols, "verdict": "not measured", "verdict_why": "no truth at the reference point"}
+    v = judge_estimate({"k1": est.k1, "k2": est.k2, "k1_std": est.k1_std, "k2_std": est.k2_std, "normal": est.normal,
+                        "d1": est.d1, "umbilic": est.umbilic, "normal_std_deg": normal_std},
+                       {"k1": truth.k1, "k2": truth.k2, "normal": truth.normal, "d1": truth.d1})
+    return {**cols, "verdict": v.outcome, "verdict_why": v.why}
+
+
 def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCache | None = None) -> dict[str, Any]:
     """Run one validated scene (the :func:`toolkit.scene.run_scene` pipeline) on cached data.
 
@@ -142,10 +161,17 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
     Returns
     -------
     dict
-        One flat row: ``status`` (``ok``, ``flagged`` or ``failed``), ``reason`` (flag names
-        joined by ``;``, or the exception name), ``message``; the snapped reference point
-        ``ref_{x,y,z}_mm``; ``est_k1, est_k2, est_k1_std, est_k2_std, est_umbilic,
-        est_condition``; ``exact_k1, exact_k2`` (None for scans), ``libigl_k1, libigl_k2``;
+        One flat row: ``status`` (``ok`` only when no flag is raised and the verdict is
+        accurate; ``flagged``; ``wrong`` when the verdict is a FAILURE; ``failed`` when the
+        scene raised), ``reason`` (flag names joined by ``;``: :class:`FlagRules`' and
+        :data:`VERDICT_REASON`'s, ``wrong``; or the exception name), ``message``; the snapped
+        reference point ``ref_{x,y,z}_mm``; ``est_k1, est_k2, est_k1_std, est_k2_std,
+        est_umbilic, est_condition``, ``est_normal_{x,y,z}``, ``est_d1_{x,y,z}`` (unit
+        vectors), ``est_normal_std_deg`` (the largest curve fit's tangent std, deg: the
+        normal's reported uncertainty); ``verdict`` (:func:`toolkit.verdict.judge_estimate`
+        against the truth below, ``"not measured"`` without one), ``verdict_why``,
+        ``verdict_truth`` (``"exact"`` or ``"libigl"``: what it was judged against); ``exact_k1,
+        exact_k2`` (None for scans), ``libigl_k1, libigl_k2``;
         ``truth`` (``"exact"`` or ``"libigl"``), ``true_k1, true_k2``, ``curvature_mm``
         (``max(|k1|, |k2|)`` of the truth), ``anisotropy_mm`` (``|k1 - k2|``), ``err_k1,
         err_k2`` (estimate minus truth), ``err_abs`` (the larger magnitude), ``err_rel``
@@ -219,6 +245,12 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
                    curvature_mm=max(abs(truth.k1), abs(truth.k2)), anisotropy_mm=abs(truth.k1 - truth.k2))
     if truth_exact is not None and truth_lg is not None:
         row.update(libigl_minus_exact_k1=truth_lg.k1 - truth_exact.k1, libigl_minus_exact_k2=truth_lg.k2 - truth_exact.k2)
+    if est is not None:
+        row.update(verdict_truth=row["truth"], **_verdict_columns(est, truth))
+        if row["verdict"] == "FAILURE":
+            row.update(status="wrong", reason=";".join(["wrong", *filter(None, [row["reason"]])]))
+        elif row["verdict"] != "accurate":
+            row.update(status="flagged", reason=";".join(filter(None, [row["reason"], VERDICT_REASON[row["verdict"]]])))
     if est is not None and truth is not None:
         dk1, dk2 = est.k1 - truth.k1, est.k2 - truth.k2
         err = max(abs(dk1), abs(dk2))

@@ -26,7 +26,7 @@ from .common import (
     curvature_errors, in_domain, meshes_dir, scene_for, scene_task, simulate,
 )
 from .compare import METHODS
-from .stability import SEVERITY, classify, stability_case, stability_cases
+from .stability import SEVERITY, stability_case, stability_cases
 from .tradeoff import Setting, Spread, clearly_faster, factor_verdicts, tradeoff_settings
 
 _RUN_NAMES = ("STUDIES", "Study", "add_cli", "run_dir", "run_studies")
@@ -44,7 +44,7 @@ def __getattr__(name: str):
 
 __all__ = [
     "BOTTLE", "BUILTIN_SHAPES", "DEFAULT_MESHES", "METHODS", "MUSTARD", "SCAN_SHAPES", "SEVERITY",
-    "STUDIES", "Config", "Setting", "Shape", "Spread", "Study", "add_cli", "available_scans", "classify",
+    "STUDIES", "Config", "Setting", "Shape", "Spread", "Study", "add_cli", "available_scans",
     "clearly_faster", "curvature_errors", "factor_verdicts", "in_domain", "meshes_dir", "run_dir", "run_studies", "scene_for", "scene_task", "simulate",
     "stability_case", "stability_cases", "tradeoff_settings",
 ]

@@ -21,7 +21,7 @@ from .tables import (
 )
 from .compare import build_compare, compare_tasks
 from .tradeoff import build_tradeoff, tradeoff_tasks
-from .stability import build_stability, stability_tasks
+from .stability import build_stability, case_summary, case_toml, load_case, stability_case, stability_tasks
 from .strategies import build_strategies, strategies_tasks
 
 
@@ -122,11 +122,14 @@ def run_studies(
         for t in tasks:
             if "scene" in t.params:
                 (scenes_dir / f"{t.key}.toml").write_text(scene_toml(t.params["scene"]), encoding="utf-8")
+            elif "case" in t.params:  # a stability case: touchpatch stability --case FILE re-runs it
+                (scenes_dir / f"{t.key}.toml").write_text(case_toml(t.params["case"]), encoding="utf-8")
         outcome = run_tasks(tasks, d / "results", jobs=jobs, progress=progress, desc=label)
         report = Report(f"touchpatch {label}" + (" (quick)" if quick else ""), d)
         report.text(f"Configuration: quick = {quick}, real scans: {cfg.meshes or 'none (built-in meshes only)'}, "
                     f"jobs = {jobs}. {len(tasks)} scenes ({outcome.skipped} finished by an earlier run, {outcome.ran} now, "
-                    f"{len(outcome.errors)} raised). Every scene is in scenes/*.toml (runnable with touchpatch run), its "
+                    f"{len(outcome.errors)} raised). Every scene is in scenes/*.toml (runnable with touchpatch run; the stability "
+                    "cases with touchpatch stability --case), its "
                     "result in results/*.json; every table is in tables/*.csv and all numbers in numbers.json.")
         summaries = {}
         for n in names:
@@ -186,6 +189,30 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("tradeoff", help="speed against accuracy: compute time and sensing strategies' robot seconds")
     _common(p)
     p.set_defaults(func=_cmd(["tradeoff", "strategies"], "tradeoff"))
-    p = subparsers.add_parser("stability", help="extreme cases: accurate / flagged / clear error / FAILURE (exit 1 on a FAILURE)")
+    p = subparsers.add_parser("stability", help="extreme cases: accurate / flagged / overconfident / clear error / FAILURE "
+                                                "(exit 1 on a FAILURE or crash)")
     _common(p)
-    p.set_defaults(func=_cmd(["stability"], "stability", strict=True))
+    p.add_argument("--case", metavar="FILE.toml", default=None,
+                   help="re-run one case from its file (a report's scenes/st-*.toml) and print its outcome, why and numbers")
+    p.add_argument("--json", metavar="OUT.json", default=None, help="with --case: also write the case's result as JSON")
+    p.set_defaults(func=_stability_cmd(_cmd(["stability"], "stability", strict=True)))
+
+
+def _stability_cmd(study: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """``touchpatch stability``: the whole study, or with ``--case FILE`` that case alone (exit 2
+    on a bad file, 1 on a FAILURE or crash)."""
+    def run(args: argparse.Namespace) -> int:
+        if not args.case:
+            return study(args)
+        try:
+            result = stability_case(load_case(args.case))
+        except ValueError as err:
+            print(f"touchpatch stability: error: {err}", file=sys.stderr)
+            return 2
+        print(case_summary(result))
+        if args.json:
+            write_json(Path(args.json), result)
+            print(f"wrote {args.json}")
+        return 1 if result["outcome"] in ("FAILURE", "crash") else 0
+
+    return run

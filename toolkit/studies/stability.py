@@ -4,6 +4,7 @@ clear error, or a silent FAILURE."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -15,9 +16,11 @@ from ..geometry import orthonormal_basis
 from ..mesh import Mesh, builtin_mesh, builtin_surface, bottle_profile
 from ..patch import fit_patch
 from ..runner import Task
+from ..scene import read_toml, scene_toml
 from ..sensing import RaycastSensor, planes_from_angles
 from ..truth import exact_truth
-from .common import Config, angle_between_deg, error_in_domain, estimate_dict, slug, worker_threads
+from ..verdict import OUTCOMES, RULE, judge_estimate, judge_patch, worst
+from .common import Config, error_in_domain, estimate_dict, slug, worker_threads
 
 
 
@@ -83,14 +86,6 @@ STABILITY_SEEDS = 10
 STABILITY_SEEDS_QUICK = 3
 
 
-#: Outcome thresholds of the stability study.
-ACCURATE_REL = 0.05  # curvature error / max |k|
-ACCURATE_FLOOR = 1e-9  # 1/mm: curvature resolution floor (near-flat cases)
-ACCURATE_NORMAL_DEG = 1.0
-ACCURATE_D1_DEG = 5.0
-COVER_SIGMAS = 3.0
-
-
 def _case_data(case: dict[str, Any]) -> tuple[Any, np.ndarray, list[DataCurve], list[DataCurve], float, float]:
     """Surface, point, data curves, noise-free verification curves, noise sigma, half length."""
     rng = np.random.default_rng([ord(ch) for ch in case["key"]] + [int(case.get("seed", 0))])  # deterministic
@@ -147,54 +142,8 @@ def _case_data(case: dict[str, Any]) -> tuple[Any, np.ndarray, list[DataCurve], 
     return surf, p, curves, verify, float(sigma), float(half)
 
 
-def classify(est: dict[str, Any], truth: dict[str, Any]) -> tuple[str, str]:
-    """``(outcome, why)`` of an estimate against the truth: ``"accurate"``, ``"flagged"`` (wrong
-    beyond tolerance, but by no more than the estimate's own reported uncertainty, or
-    directions on a point it reports umbilic) or ``"FAILURE"`` (silently wrong)."""
-    scale = max(abs(truth["k1"]), abs(truth["k2"]))
-    tol = ACCURATE_REL * scale + ACCURATE_FLOOR
-    dk = np.array([est["k1"] - truth["k1"], est["k2"] - truth["k2"]])
-    std = np.array([est["k1_std"], est["k2_std"]])
-    normal_err = angle_between_deg(est["normal"], truth["normal"])
-    tangent_std_deg = np.degrees(max(f["tangent_std"] for f in est["fits"]))
-    gap = truth["k1"] - truth["k2"]
-    d1_err = None if gap <= tol else angle_between_deg(est["d1"], truth["d1"], line=True)
-    problems, covered = [], []
-    if np.any(np.abs(dk) > tol):
-        problems.append(f"curvature off by {np.max(np.abs(dk)):.3g} 1/mm (tolerance {tol:.3g})")
-        covered.append(bool(np.all(np.abs(dk) <= COVER_SIGMAS * std + tol)))
-    if normal_err > ACCURATE_NORMAL_DEG:
-        problems.append(f"normal off by {normal_err:.3g} deg")
-        covered.append(normal_err <= COVER_SIGMAS * tangent_std_deg + ACCURATE_NORMAL_DEG)
-    if d1_err is not None and d1_err > ACCURATE_D1_DEG:
-        problems.append(f"d1 off by {d1_err:.3g} deg")
-        d1_std = np.degrees(np.hypot(*std) / max(gap, 1e-300))
-        covered.append(bool(est["umbilic"]) or d1_err <= COVER_SIGMAS * d1_std + ACCURATE_D1_DEG)
-    if not problems:
-        return "accurate", f"max |dk| {np.max(np.abs(dk)):.2g} 1/mm, normal {normal_err:.2g} deg" + (
-            "; reported umbilic" if est["umbilic"] else "")
-    if all(covered):
-        return "flagged", "; ".join(problems) + f", within the reported uncertainty (k std {np.max(std):.3g} 1/mm" + (
-            ", umbilic" if est["umbilic"] else "") + ")"
-    return "FAILURE", "; ".join(problems) + f", beyond the reported uncertainty (k std {np.max(std):.3g} 1/mm)"
-
-
-#: A patch is accurate within ``2 sigma + PATCH_RTOL * half-length`` of the surface (between
-#: three curves it interpolates; the thesis's good bottle patch is 0.7 % of its radius off).
-PATCH_RTOL = 0.01
-
-
-def _classify_patch(err_truth: float, err_data: float, sigma: float, half: float) -> tuple[str, str]:
-    tol = 2.0 * sigma + PATCH_RTOL * half
-    if err_truth <= tol:
-        return "accurate", f"patch {err_truth:.3g} mm from the surface"
-    if err_truth <= 3.0 * err_data + PATCH_RTOL * half:
-        return "flagged", f"patch {err_truth:.3g} mm off, its data residual {err_data:.3g} mm shows the noise"
-    return "FAILURE", f"patch {err_truth:.3g} mm off while fitting its data to {err_data:.3g} mm"
-
-
-#: Outcomes from best to worst.
-SEVERITY = ("accurate", "flagged", "clear error", "FAILURE", "crash")
+#: Outcomes from best to worst (the verdict rule's, :data:`toolkit.verdict.OUTCOMES`).
+SEVERITY = OUTCOMES
 
 
 def stability_case(case: dict[str, Any]) -> dict[str, Any]:
@@ -224,19 +173,16 @@ def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
             return {**out, **_units_case(curves, verify, p, truth)}
         est = estimate_curvature(curves, p)
         e = estimate_dict(est)
-        outcome, why = classify(e, truth)
+        v_est = judge_estimate(e, truth)
         patch = fit_patch(curves, est)
         vpts = np.vstack([c.points for c in verify])
         dpts = np.vstack([c.points for c in curves])
-        err_v = error_in_domain(patch, vpts)
-        p_out, p_why = _classify_patch(err_v if err_v is not None else 0.0, patch.mean_abs_error(dpts), sigma, half)
+        v_patch = judge_patch(error_in_domain(patch, vpts), patch.mean_abs_error(dpts), sigma, half)
+        p_out, p_why = v_patch.outcome, v_patch.why
         if not np.isfinite(patch.tagc):
             p_out, p_why = "FAILURE", "patch TAGC is not finite"
-        worst = max((outcome, p_out), key=["accurate", "flagged", "FAILURE"].index)
-        out.update(outcome=worst, estimate_outcome=outcome, patch_outcome=p_out, why=f"{why}; {p_why}",
-                   k1=e["k1"], k2=e["k2"], k1_true=truth["k1"], k2_true=truth["k2"], k1_std=e["k1_std"],
-                   umbilic=e["umbilic"], noise_mm=sigma, half_length_mm=half,
-                   rel=max(abs(e["k1"] - truth["k1"]), abs(e["k2"] - truth["k2"])) / max(abs(truth["k1"]), abs(truth["k2"]), 1e-300))
+        out.update(_result(est, truth, v_est), outcome=worst([v_est.outcome, p_out]), patch_outcome=p_out,
+                   patch_verdict=v_patch.as_dict(), why=f"{v_est.why}; {p_why}", noise_mm=sigma, half_length_mm=half)
     except ValueError as err:  # DegenerateSampling is one
         msg = str(err)
         out.update(outcome="clear error" if msg else "FAILURE", why=f"{type(err).__name__}: {msg}" if msg else "ValueError without a message")
@@ -266,14 +212,12 @@ def _units_case(curves: list[DataCurve], verify: list[DataCurve], p: np.ndarray,
     dk = max(abs(est_m.k1 * 1e-3 - est_mm.k1), abs(est_m.k2 * 1e-3 - est_mm.k2)) / max(abs(est_mm.k1), abs(est_mm.k2))
     de = abs(e_m - e_mm) / max(e_mm, 1e-12)
     dobj = abs(pa_m.objective * 1e6 - pa_mm.objective) / max(pa_mm.objective, 1e-300)
-    base, why = classify(estimate_dict(est_mm), truth)
+    v = judge_estimate(estimate_dict(est_mm), truth)
     patch_ok = de < UNITS_PATCH_RTOL and dobj < UNITS_OBJECTIVE_RTOL
-    return {"outcome": base if dk < 1e-6 and patch_ok else "FAILURE", "estimate_outcome": base,
+    return {**_result(est_mm, truth, v), "outcome": v.outcome if dk < 1e-6 and patch_ok else "FAILURE",
             "patch_outcome": "accurate" if patch_ok else "FAILURE",
             "why": f"m vs mm: curvature differs by {dk:.2g} (relative), patch objective by {dobj:.2g}, "
-                   f"patch error by {de:.2g}; mm estimate: {why}",
-            "k1": est_mm.k1, "k2": est_mm.k2, "k1_true": truth["k1"], "k2_true": truth["k2"], "k1_std": est_mm.k1_std,
-            "umbilic": est_mm.umbilic}
+                   f"patch error by {de:.2g}; mm estimate: {v.why}"}
 
 
 def _traced(mesh: Mesh, guess: np.ndarray, half: float, spacing: float):
@@ -286,12 +230,18 @@ def _traced(mesh: Mesh, guess: np.ndarray, half: float, spacing: float):
     return est, exact_truth(mesh.surface, p)
 
 
+def _result(est, truth: dict[str, Any], v) -> dict[str, Any]:
+    """The estimate's part of a case result: its verdict ``v`` against ``truth``, the curvatures."""
+    return {"outcome": v.outcome, "estimate_outcome": v.outcome, "verdict": v.as_dict(), "why": v.why,
+            "k1": est.k1, "k2": est.k2, "k1_true": truth["k1"], "k2_true": truth["k2"], "k1_std": est.k1_std,
+            "k2_std": est.k2_std, "umbilic": est.umbilic,
+            "rel": max(abs(est.k1 - truth["k1"]), abs(est.k2 - truth["k2"])) / max(abs(truth["k1"]), abs(truth["k2"]), 1e-300)}
+
+
 def _mesh_outcome(est, truth) -> dict[str, Any]:
-    """The result of a ray-cast case: ``est`` classified against ``truth``."""
-    outcome, why = classify(estimate_dict(est), {"k1": truth.k1, "k2": truth.k2, "normal": truth.normal, "d1": truth.d1})
-    return {"outcome": outcome, "estimate_outcome": outcome, "patch_outcome": None, "why": why,
-            "k1": est.k1, "k2": est.k2, "k1_true": truth.k1, "k2_true": truth.k2, "k1_std": est.k1_std,
-            "umbilic": est.umbilic}
+    """The result of a ray-cast case: ``est`` judged against ``truth`` (no patch)."""
+    t = {"k1": truth.k1, "k2": truth.k2, "normal": truth.normal, "d1": truth.d1}
+    return {**_result(est, t, judge_estimate(estimate_dict(est), t)), "patch_outcome": None}
 
 
 def _mesh_offset_case(case: dict[str, Any]) -> dict[str, Any]:
@@ -320,11 +270,101 @@ def _mesh_facets_case(case: dict[str, Any]) -> dict[str, Any]:
     return _mesh_outcome(*_traced(mesh, guess, 8.0, 0.1))
 
 
+#: Parameters of a stability case per surface (besides ``name``, ``group``, ``key``, ``seeds``),
+#: and the optional ones.
+CASE_KEYS: dict[str, tuple[str, ...]] = {
+    "torus": ("scale", "where", "noise_rel"), "umbilic": ("eps", "noise"), "flat": ("k", "noise"),
+    "saddle": ("gap", "noise"), "bottle": ("noise_rel",), "random": ("family", "offset", "noise"),
+    "mesh-offset": ("offset",), "units": ("family", "noise"), "mesh-facets": ("mesh",),
+}
+CASE_OPTIONAL = ("points", "stray", "in_plane")
+
+
+def case_toml(case: dict[str, Any]) -> str:
+    """One stability case as a TOML document: a header saying how to re-run it, and a
+    ``[stability_case]`` table of its parameters (floats written to read back bit for bit)."""
+    header = (f"Stability case: {case['name']} ({case['group']}).\n"
+              f"Re-run it alone (from the folder holding this file): touchpatch stability --case {case['key']}.toml "
+              "[--json OUT.json]\n"
+              "(the worst of its seeds' outcomes, with why, as in the stability report).")
+    return scene_toml({"stability_case": case}, header)
+
+
+def load_case(path: str | Path) -> dict[str, Any]:
+    """The stability case in the TOML file ``path`` (as written by :func:`case_toml`).
+
+    Raises
+    ------
+    ValueError
+        The file is missing or not TOML, lacks ``[stability_case]``, or a key is missing,
+        unknown or of the wrong type; the message names the file and the key.
+    """
+    p = Path(path)
+    raw = read_toml(p, "stability case file", ValueError)
+    case = raw.get("stability_case")
+    if not isinstance(case, dict):
+        raise ValueError(f"{p}: no [stability_case] table (found {sorted(raw) or 'nothing'})")
+    for k in ("name", "group", "key", "surface"):
+        if not isinstance(case.get(k), str):
+            raise ValueError(f"{p}: stability_case.{k} must be a string, got {case.get(k)!r}")
+    if case["surface"] not in CASE_KEYS:
+        raise ValueError(f"{p}: stability_case.surface = {case['surface']!r}, expected one of {sorted(CASE_KEYS)}")
+    if case["key"] != "st-" + slug(case["name"]):
+        raise ValueError(f"{p}: stability_case.key = {case['key']!r} does not match its name (expected "
+                         f"{'st-' + slug(case['name'])!r})")
+    need = ("seeds",) + CASE_KEYS[case["surface"]]
+    for k in need:
+        if k not in case:
+            raise ValueError(f"{p}: missing stability_case.{k} (surface {case['surface']!r} needs {', '.join(need)})")
+    unknown = sorted(set(case) - {"name", "group", "key", "surface", *need, *CASE_OPTIONAL})
+    if unknown:
+        raise ValueError(f"{p}: unknown key stability_case.{unknown[0]} = {case[unknown[0]]!r}")
+    for k, v in case.items():
+        if k not in ("name", "group", "key", "surface", "where", "family", "mesh", "in_plane") and (
+                isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
+            raise ValueError(f"{p}: stability_case.{k} must be a finite number, got {v!r}")
+    if not isinstance(case["seeds"], int) or case["seeds"] < 1:
+        raise ValueError(f"{p}: stability_case.seeds must be an integer >= 1, got {case['seeds']!r}")
+    return case
+
+
+def case_summary(result: dict[str, Any]) -> str:
+    """A few readable lines of a :func:`stability_case` result: outcome, why and numbers."""
+    c = result["case"]
+    lines = [f"case {c['name']} ({c['group']}): {result['outcome']}"
+             + (f" (worst of {result['n_seeds']} seeds: seed {result['worst_seed']}; "
+                + ", ".join(f"{k} {v}" for k, v in result["counts"].items()) + ")" if result.get("n_seeds", 1) > 1 else ""),
+             f"why: {result['why']}"]
+    if result.get("k1") is not None:
+        lines.append(f"{'':10s} {'k1 (1/mm)':>12s} {'k2 (1/mm)':>12s}")
+        lines.append(f"{'estimate':10s} {result['k1']:12.6g} {result['k2']:12.6g}")
+        lines.append(f"{'  its std':10s} {result['k1_std']:12.3g} {result['k2_std']:12.3g}")
+        lines.append(f"{'true':10s} {result['k1_true']:12.6g} {result['k2_true']:12.6g}")
+    return "\n".join(lines)
+
+
 def stability_tasks(cfg: Config) -> list[Task]:
     return [Task(c["key"], "toolkit.studies.stability:stability_case", {"case": c}) for c in stability_cases(cfg.quick)]
 
 
-OUTCOMES = ("accurate", "flagged", "clear error", "FAILURE", "crash")
+def stability_findings(rows: list[dict[str, Any]], counts: dict[str, int]) -> list[str]:
+    """The study's findings in words (for the report's summary): the counts under the verdict
+    rule, the silently wrong and the overconfident cases by name."""
+    out = [f"Of {len(rows)} extreme cases, judged on each of k1, k2, the normal and d1 against both the tolerance "
+           f"and {RULE.sigmas:g} times the reported uncertainty: "
+           + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + "."]
+    silent = [r for r in rows if r["outcome"] in ("FAILURE", "crash")]
+    if silent:
+        out.append(f"{len(silent)} case(s) are silently wrong or crashed: "
+                   + "; ".join(f"{r['case']} ({r['why'].split('; ')[0]})" for r in silent) + ".")
+    else:
+        out.append("No silent failure: every answer outside its tolerance was flagged by its own uncertainty or "
+                   "refused with a clear error.")
+    over = [r["case"] for r in rows if r["outcome"] == "overconfident"]
+    if over:
+        out.append(f"{len(over)} case(s) are within tolerance but report an uncertainty too small for their error "
+                   f"(overconfident): {'; '.join(over)}.")
+    return out
 
 
 def build_stability(report, results: dict[str, dict], cfg: Config) -> dict[str, Any]:
@@ -339,28 +379,26 @@ def build_stability(report, results: dict[str, dict], cfg: Config) -> dict[str, 
                      "seeds": ", ".join(f"{k} {v}" for k, v in r.get("counts", {}).items()),
                      "estimate": r.get("estimate_outcome") or "", "patch": r.get("patch_outcome") or "",
                      "k1": r.get("k1"), "k2": r.get("k2"), "k1_true": r.get("k1_true"), "k2_true": r.get("k2_true"),
-                     "k1_std": r.get("k1_std"), "why": r["why"]})
+                     "k1_std": r.get("k1_std"), "k2_std": r.get("k2_std"), "why": r["why"], "file": f"scenes/{c['key']}.toml"})
     counts = {o: sum(r["outcome"] == o for r in rows) for o in OUTCOMES}
+    silent = counts["FAILURE"] + counts["crash"]
     report.section("Stability at the extremes",
                    "Exact plane sections of analytic surfaces (41 points, planes about 60 deg apart and tilted 4/-6/8 "
                    "deg unless the case says otherwise, seeded noise as stated, several realisations per noisy "
                    "case and the worst one reported), estimated with the defaults and "
-                   "fitted with the default regularised patch. Outcomes: **accurate** (curvatures within "
-                   f"{100 * ACCURATE_REL:g} % of max|k| + {ACCURATE_FLOOR:g} 1/mm, normal within {ACCURATE_NORMAL_DEG:g} "
-                   f"deg, d1 within {ACCURATE_D1_DEG:g} deg where the point is not umbilic; patch within 2 sigma + "
-                   f"{100 * PATCH_RTOL:g} % of the curve half-length of the surface, inside its domain); **flagged** (outside that, but within "
-                   f"{COVER_SIGMAS:g} times the uncertainty the result itself reports, or directions of a point it "
-                   "reports umbilic, or a patch whose data residual shows the noise); **clear error** (a ValueError "
-                   "whose message says what is wrong); **FAILURE** (a silently wrong answer) and **crash** (any other "
-                   "exception).")
+                   "fitted with the default regularised patch. " + RULE.describe() + " A case's outcome is the worse of "
+                   "its estimate's and its patch's; **clear error** is a ValueError whose message says what is wrong, "
+                   "**crash** any other exception. Each case re-runs alone from its file: touchpatch stability --case "
+                   "scenes/<key>.toml.")
     report.text("Outcome counts: " + ", ".join(f"{k} {v}" for k, v in counts.items()) + "."
-                + (" **There are silent failures.**" if counts["FAILURE"] or counts["crash"] else " No silent failure."))
+                + (f" **{silent} case(s) are silently wrong or crashed.**" if silent else " No silent failure."))
     report.table("stability", rows, [
         rp.Col("group", "group"), rp.Col("case", "case"), rp.Col("outcome", "outcome (worst)"),
         rp.Col("seeds", "outcomes over the noise realisations"), rp.Col("estimate", "estimate"),
-        rp.Col("patch", "patch"), rp.Col("k1", "k1", ".4g"), rp.Col("k1_true", "true k1", ".4g"), rp.Col("k2", "k2", ".4g"),
-        rp.Col("k2_true", "true k2", ".4g"), rp.Col("k1_std", "k1 std", ".2g"), rp.Col("why", "why"),
-    ], caption="Curvatures in 1/mm, of the worst realisation; 'why' explains that realisation's outcome. Noisy cases "
+        rp.Col("patch", "patch"), rp.Col("k1", "k1 (1/mm)", ".4g"), rp.Col("k1_true", "true k1 (1/mm)", ".4g"),
+        rp.Col("k1_std", "k1 std (1/mm)", ".2g"), rp.Col("k2", "k2 (1/mm)", ".4g"), rp.Col("k2_true", "true k2 (1/mm)", ".4g"),
+        rp.Col("k2_std", "k2 std (1/mm)", ".2g"), rp.Col("why", "why"), rp.Col("file", "re-run file"),
+    ], caption="Curvatures of the worst realisation; 'why' explains that realisation's outcome. Noisy cases "
                f"run {STABILITY_SEEDS_QUICK if cfg.quick else STABILITY_SEEDS} noise realisations each.")
     scale_rows = [dict(r, radius=float(c["scale"]) * 15.0) for c, r in zip(stability_cases(cfg.quick), rows)
                   if c["group"] == "curvature radius" and r.get("k1") is not None]
@@ -368,4 +406,4 @@ def build_stability(report, results: dict[str, dict], cfg: Config) -> dict[str, 
         report.figure("stability_scale", rp.fig_stability_scale(scale_rows),
                       "Relative curvature error against the tube radius (0.1 mm to 10 m) at the outer and inner "
                       "points of a torus, curves over +-min(15 mm, 0.35 r), noise 1e-4 of the half-length.")
-    return {"counts": counts}
+    return {"counts": counts, "findings": stability_findings(rows, counts)}
