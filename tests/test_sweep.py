@@ -406,3 +406,19 @@ def test_error_in_own_standard_errors(reference):
         assert r["err_sigmas"] == pytest.approx(expect)
     quant = (reference.report.parent / "tables" / "quantiles.csv").read_text().splitlines()
     assert "beyond_3_sigma" in quant[0]
+
+
+def test_status_follows_the_verdict(reference):
+    from toolkit.verdict import OUTCOMES
+
+    for r in reference.rows:
+        assert r["verdict"] in OUTCOMES and r["verdict_truth"] == "exact", r["scene_id"]
+        assert (r["status"] == "wrong") == (r["verdict"] == "FAILURE"), r["scene_id"]
+        if r["status"] == "ok":
+            assert r["verdict"] == "accurate" and r["reason"] == "", r["scene_id"]
+        if r["verdict"] in ("flagged", "overconfident"):
+            assert r["status"] == "flagged" and {"outside_tolerance", "overconfident"} & set(r["reason"].split(";"))
+    status = (reference.report.parent / "tables" / "status.csv").read_text().splitlines()
+    assert all(k in status[0] for k in ("ok", "flagged", "wrong", "failed", "verdicts"))
+    md = (reference.report.parent / "report.md").read_text(encoding="utf-8")
+    assert "AND its error is within 3 times the uncertainty" in md

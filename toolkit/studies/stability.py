@@ -393,7 +393,7 @@ def build_stability(report, results: dict[str, dict], cfg: Config) -> dict[str, 
     report.text("Outcome counts: " + ", ".join(f"{k} {v}" for k, v in counts.items()) + "."
                 + (f" **{silent} case(s) are silently wrong or crashed.**" if silent else " No silent failure."))
     report.table("stability", rows, [
-        rp.Col("group", "group"), rp.Col("case", "case"), rp.Col("outcome", "outcome (worst)"),
+        rp.Col("group", "group"), rp.Col("case", "case"), rp.Col("outcome", "worst outcome"),
         rp.Col("seeds", "outcomes over the noise realisations"), rp.Col("estimate", "estimate"),
         rp.Col("patch", "patch"), rp.Col("k1", "k1 (1/mm)", ".4g"), rp.Col("k1_true", "true k1 (1/mm)", ".4g"),
         rp.Col("k1_std", "k1 std (1/mm)", ".2g"), rp.Col("k2", "k2 (1/mm)", ".4g"), rp.Col("k2_true", "true k2 (1/mm)", ".4g"),
