@@ -247,6 +247,8 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
         row.update(libigl_minus_exact_k1=truth_lg.k1 - truth_exact.k1, libigl_minus_exact_k2=truth_lg.k2 - truth_exact.k2)
     if est is not None:
         row.update(verdict_truth=row["truth"], **_verdict_columns(est, truth))
+        if row["truth"] == "libigl":  # a scan: judged against libigl on a crop, not against an exact truth
+            row["verdict_why"] = "vs libigl: " + row["verdict_why"]
         if row["verdict"] == "FAILURE":
             row.update(status="wrong", reason=";".join(["wrong", *filter(None, [row["reason"]])]))
         elif row["verdict"] != "accurate":

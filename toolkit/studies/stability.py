@@ -1,6 +1,12 @@
 """The stability study: extreme cases (tiny and huge curvature, near-flat, umbilic,
-few points, offsets, units, degenerate planes, sensor effects), each accurate, flagged, a
-clear error, or a silent FAILURE."""
+few points, offsets, units, degenerate planes, sensor effects), each judged by the verdict
+rule of :mod:`toolkit.verdict` (accurate, flagged, overconfident, not measured) or ending in
+a clear error, a silent FAILURE or a crash.
+
+Every case is a flat dict of parameters (:func:`stability_cases`); :func:`case_toml` writes it
+as a file (a report folder's ``scenes/<key>.toml``) that :func:`load_case` reads back and
+``touchpatch stability --case FILE.toml [--json OUT.json]`` re-runs to the same result.
+Units: mm and 1/mm (convex is negative)."""
 
 from __future__ import annotations
 
@@ -149,13 +155,25 @@ SEVERITY = OUTCOMES
 def stability_case(case: dict[str, Any]) -> dict[str, Any]:
     """Run one extreme case over ``case["seeds"]`` noise realisations.
 
-    Returns the worst realisation's result (``outcome`` one of :data:`SEVERITY`, ``why``,
-    the curvatures), with ``counts`` of every outcome and ``worst_seed``.
+    Parameters
+    ----------
+    case : dict
+        One of :func:`stability_cases` (or read by :func:`load_case`).
+
+    Returns
+    -------
+    dict
+        The worst realisation's result: ``outcome`` (one of :data:`SEVERITY`, the worse of
+        the estimate's and the patch's), ``why``, ``estimate_outcome`` and ``verdict``
+        (:meth:`toolkit.verdict.Verdict.as_dict` of the estimate), ``patch_outcome`` and
+        ``patch_verdict`` (None and absent where the case fits no patch), ``k1, k2, k1_std, k2_std,
+        k1_true, k2_true`` (1/mm), ``rel`` (max |dk| / max |k|), with ``counts`` of every
+        outcome over the realisations, ``worst_seed`` and ``n_seeds``.
     """
     runs = [_stability_once({**case, "seed": seed}) for seed in range(int(case.get("seeds", 1)))]
-    worst = max(range(len(runs)), key=lambda i: SEVERITY.index(runs[i]["outcome"]))
+    w = max(range(len(runs)), key=lambda i: SEVERITY.index(runs[i]["outcome"]))
     counts = {o: sum(r["outcome"] == o for r in runs) for o in SEVERITY if any(r["outcome"] == o for r in runs)}
-    return {**runs[worst], "counts": counts, "worst_seed": worst, "n_seeds": len(runs)}
+    return {**runs[w], "counts": counts, "worst_seed": w, "n_seeds": len(runs)}
 
 
 def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
@@ -344,6 +362,7 @@ def case_summary(result: dict[str, Any]) -> str:
 
 
 def stability_tasks(cfg: Config) -> list[Task]:
+    """One task per case of :func:`stability_cases` (params ``{"case": case}``)."""
     return [Task(c["key"], "toolkit.studies.stability:stability_case", {"case": c}) for c in stability_cases(cfg.quick)]
 
 
@@ -356,7 +375,7 @@ def stability_findings(rows: list[dict[str, Any]], counts: dict[str, int]) -> li
     silent = [r for r in rows if r["outcome"] in ("FAILURE", "crash")]
     if silent:
         out.append(f"{len(silent)} case(s) are silently wrong or crashed: "
-                   + "; ".join(f"{r['case']} ({r['why'].split('; ')[0]})" for r in silent) + ".")
+                   + " / ".join(f"{r['case']}: {r['why']}" for r in silent) + ".")
     else:
         out.append("No silent failure: every answer outside its tolerance was flagged by its own uncertainty or "
                    "refused with a clear error.")
