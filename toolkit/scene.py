@@ -53,6 +53,7 @@ from .sensing import (
     SensorEffects,
     planes_from_angles,
 )
+from .verdict import judge_estimate
 from .truth import CurvatureTruth, LibiglSettings, curvature_errors, exact_truth, libigl_curvature, mesh_validation
 
 MESHES_ENV = "TOUCHPATCH_MESHES"
@@ -567,6 +568,8 @@ def scene_result(scene: Scene, mesh: Mesh, run: SceneRun, mesh_file: str, scene_
         "truth": truth,
         "errors": {"vs_exact": curvature_errors(e, truth["exact"]), "vs_libigl": curvature_errors(e, truth["libigl"]),
                    "libigl_vs_exact": curvature_errors(truth["libigl"], truth["exact"])},
+        "verdict": {side: None if truth[side] is None else judge_estimate(e, truth[side]).as_dict()
+                    for side in ("exact", "libigl")},
         "patches": {name: patch_summary(patch, data_pts, verify_pts)
                     for name, patch in (("plain", run.plain), ("regularised", run.regularised))},
         "validation": run.validation.as_dict() if run.validation is not None else None,
@@ -626,6 +629,12 @@ def summary(result: dict[str, Any]) -> str:
         lines.append(f"{'exact':18s} {t['exact']['k1']:11.5f} {t['exact']['k2']:11.5f}")
         d = result["errors"]["libigl_vs_exact"]
         lines.append(f"{'libigl - exact':18s} {d['dk1']:11.5f} {d['dk2']:11.5f}")
+    v = result["verdict"]
+    if v["exact"] is not None:
+        lines.append(f"verdict against the exact truth: {v['exact']['outcome']}: {v['exact']['why']}")
+    if v["libigl"] is not None:
+        lines.append(f"agreement with libigl ({'a check' if v['exact'] is not None else 'not a truth on a scan'}): "
+                     f"{v['libigl']['outcome']}: {v['libigl']['why']}")
     lines.append(f"{'patch':18s} {'TAGC':>9s} {'data err mm':>12s} {'verify err mm':>14s}")
     for label in ("plain", "regularised"):
         q = pt[label]
