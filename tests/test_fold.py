@@ -13,7 +13,7 @@ import pytest
 from toolkit.mesh import builtin_mesh
 from toolkit.report import Report
 from toolkit.runner import run_tasks
-from toolkit.sensing import RaycastSensor, planes_from_angles
+from toolkit.sensing import PositionNoise, RaycastSensor, SensorEffects, planes_from_angles
 from toolkit.studies import fold
 from toolkit.studies.common import Config, angle_between_deg
 
@@ -27,9 +27,9 @@ def _median(runs: list[dict], patch: str, metric: str) -> float:
 @pytest.fixture(scope="module")
 def fold_runs() -> list[dict]:
     """The thesis-size fold condition (Table 3.1 with its 0.05 mm noise in the planes)."""
-    options = dict(fold.FACTORS[[k for k, *_ in fold.FACTORS].index(fold.FOLD_ROW)][4])
-    assert options == {"in_plane_noise_mm": 0.05}
-    return [fold.fold_options_task(fold._scene({"noise_mm": 0.0}, s), options) for s in SEEDS]
+    overrides = fold.FACTORS[[k for k, *_ in fold.FACTORS].index(fold.FOLD_ROW)][3]
+    assert overrides == {"noise_mm": 0.05, "sensor": {"noise_off_plane_mm": 0.0}}
+    return [fold.fold_scene_task(fold._scene(overrides, s)) for s in SEEDS]
 
 
 @pytest.fixture(scope="module")
@@ -67,15 +67,16 @@ def test_planar_noise_stays_in_the_sampling_planes():
     planes = planes_from_angles(np.array([-1.0, 0.0, 0.0]), [10.0, 70.0, 130.0], [4.0, -6.0, 8.0])
     clean = [r.curve for r in inner.trace_detailed(p, planes, 12.0, 0.5)]
     for off in (0.0, 0.02):
-        noisy = [r.curve for r in fold.PlanarNoiseSensor(inner, 0.05, off, seed=3).trace_detailed(p, planes, 12.0, 0.5)]
+        noisy_sensor = RaycastSensor(mesh, SensorEffects(noise=PositionNoise(0.05, 3, off_plane_mm=off)))
+        noisy = [r.curve for r in noisy_sensor.trace_detailed(p, planes, 12.0, 0.5)]
         for c, n in zip(clean, noisy):
             d = n.points - c.points
             across = d @ c.plane_normal
             within = d - np.outer(across, c.plane_normal)
             assert np.std(across) == pytest.approx(off, rel=0.3, abs=1e-12)
             assert np.sqrt(np.mean(np.sum(within**2, axis=1)) / 2) == pytest.approx(0.05, rel=0.2)  # per in-plane axis
-    with pytest.raises(ValueError, match="in_plane_noise_mm must be a number >= 0"):
-        fold.PlanarNoiseSensor(inner, -0.1, 0.0, seed=1)
+    with pytest.raises(ValueError, match="off_plane_mm must be >= 0"):
+        PositionNoise(0.05, 1, off_plane_mm=-0.1)
 
 
 def test_perturbed_estimate_is_off_by_exactly_the_given_angles():
@@ -100,9 +101,9 @@ def test_bad_options_are_clear_errors():
     scene = fold._scene({}, 1)
     with pytest.raises(ValueError, match=r"unknown fold options \['noise_in_plane'\]"):
         fold.fold_run(scene, {"noise_in_plane": 0.05})
-    out = fold.fold_options_task(scene, {"in_plane_noise_mm": -1.0}, "negative")
-    assert out["status"] == "error" and "in_plane_noise_mm must be a number >= 0" in out["error"]
-    assert out["label"] == "negative" and out["options"] == {"in_plane_noise_mm": -1.0}
+    out = fold.fold_options_task(scene, {"normal_error": 1.0}, "misspelt")
+    assert out["status"] == "error" and "unknown fold options ['normal_error']" in out["error"]
+    assert out["label"] == "misspelt" and out["options"] == {"normal_error": 1.0}
 
 
 @pytest.fixture(scope="module")
@@ -139,11 +140,11 @@ def test_scene_rows_write_scene_files_and_option_rows_rerun_from_their_result(qu
     for t in tasks:  # run_studies writes scenes/<key>.toml for tasks with a "scene"
         has_options = any(t.key.startswith(f"fold-{k}-") for k, _, _, _, opts in fold.FACTORS + fold.FOLD_SWEEP if opts)
         assert ("scene" in t.params) != has_options and ("base_scene" in t.params) == has_options
-    path = d / "results" / f"fold-{fold.FOLD_ROW}-s1.json"
+    path = d / "results" / "fold-d1-10-s1.json"
     assert fold.main([str(path)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 6
     for line in lines:  # "<patch> <metric> <new>  (recorded <old>)": the same to the printed digits
         new, old = re.match(r"\S+\s+\S+\s+(\S+)\s+\(recorded (\S+)\)", line).groups()
         assert new == old
-    assert json.loads(path.read_text())["options"] == {"in_plane_noise_mm": 0.05}
+    assert json.loads(path.read_text())["options"] == {"d1_error_deg": 10.0}

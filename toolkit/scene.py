@@ -128,6 +128,7 @@ SCHEMA: dict[str, dict[str, tuple[_Check, str, Any]]] = {
     },
     "sensor": {
         "noise_mm": (_nonneg, "a number >= 0 (mm)", None),
+        "noise_off_plane_mm": (_nonneg, "a number >= 0 (mm)", None),
         "seed": (_int_ge(0), "an integer >= 0", 0),
         "spacing_along": (lambda v: v in ("track", "arc"), "'track' or 'arc'", None),
         "spacing_jitter_mm": (_nonneg, "a number >= 0 (mm)", None),
@@ -263,7 +264,8 @@ def sensor_effects(scene: Scene) -> SensorEffects:
     if s["spacing_along"] is not None or s["spacing_jitter_mm"] is not None:
         spacing = SampleSpacing(s["spacing_along"] or "track", s["spacing_jitter_mm"] or 0.0, seed)
     return SensorEffects(
-        noise=PositionNoise(s["noise_mm"], seed) if s["noise_mm"] is not None else None,
+        noise=(PositionNoise(s["noise_mm"] or 0.0, seed, s["noise_off_plane_mm"])
+               if s["noise_mm"] is not None or s["noise_off_plane_mm"] is not None else None),
         spacing=spacing,
         tip=ProbeTip(s["tip_radius_mm"], s["recover_contact"]) if s["tip_radius_mm"] is not None else None,
         deviation=(

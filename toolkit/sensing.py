@@ -141,13 +141,29 @@ def _check(cond: bool, message: str) -> None:
 
 @dataclass(frozen=True)
 class PositionNoise:
-    """Isotropic Gaussian error of each reported position, ``sigma_mm`` per axis (mm)."""
+    """Gaussian error of each reported position: ``sigma_mm`` per axis (mm), isotropic unless
+    ``off_plane_mm`` sets the sigma along the sampling plane's normal apart (mm; 0 is a
+    tracker that stays in its plane, as the thesis's robot did: its error lies in the plane)."""
 
     sigma_mm: float
     seed: int = 0
+    off_plane_mm: float | None = None
 
     def __post_init__(self) -> None:
         _check(np.isfinite(self.sigma_mm) and self.sigma_mm >= 0, f"noise sigma_mm must be >= 0, got {self.sigma_mm!r}")
+        _check(self.off_plane_mm is None or (np.isfinite(self.off_plane_mm) and self.off_plane_mm >= 0),
+               f"noise off_plane_mm must be >= 0, got {self.off_plane_mm!r}")
+
+    @property
+    def active(self) -> bool:
+        return self.sigma_mm > 0 or bool(self.off_plane_mm)
+
+    def sample(self, rng: np.random.Generator, n_points: int, plane_normal: np.ndarray) -> np.ndarray:
+        """``(n_points, 3)`` position errors (mm) for one curve in the plane of ``plane_normal``."""
+        e = rng.normal(0.0, self.sigma_mm, (n_points, 3))
+        if self.off_plane_mm is not None:  # replace the component along the normal
+            e += np.outer(rng.normal(0.0, self.off_plane_mm, n_points) - e @ plane_normal, plane_normal)
+        return e
 
 
 @dataclass(frozen=True)
@@ -641,8 +657,8 @@ class RaycastSensor:
                 force = np.maximum(force + self._rng(b.seed, index, 3).normal(0.0, b.force_sigma_n, len(pts)), 0.0)
             pts = pts - (b.error_mm_per_n * force)[:, None] * a
 
-        if fx.noise is not None and fx.noise.sigma_mm > 0 and len(pts):
-            pts = pts + self._rng(fx.noise.seed, index, 4).normal(0.0, fx.noise.sigma_mm, pts.shape)
+        if fx.noise is not None and fx.noise.active and len(pts):
+            pts = pts + fx.noise.sample(self._rng(fx.noise.seed, index, 4), len(pts), n)
 
         world = pts + sc.origin if needs_relative else pts
         curve = DataCurve(world, n, a, name=plane.name) if len(world) else None

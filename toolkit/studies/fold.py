@@ -8,11 +8,12 @@ level, the noise's direction, the curve layout, the Darboux frame, the curvature
 the TAGC grid) and then varies the one that matters (:data:`FOLD_SWEEP`).
 
 Most rows are plain scenes (:func:`fold_scene_task`: ``scenes/<key>.toml`` re-runs them with
-``touchpatch run``, whose ``patch`` block reports the same TAGC, errors, rank and
-condition). The others need what a scene cannot say (:data:`FOLD_OPTIONS`: a planar
-tracker's noise, which lies in the sampling plane, and errors put into the estimate's frame
-or curvatures); they run :func:`fold_options_task` on a base scene and write no scene file.
-``python -m toolkit.studies.fold results/<key>.json`` re-runs any of them from its result.
+``touchpatch run``, whose ``patches`` block reports the same TAGC, errors, rank and
+condition); a planar tracker's noise, which lies in the sampling plane, is the scene key
+``sensor.noise_off_plane_mm = 0``. The others put errors into the estimate's frame or
+curvatures, which no scene can say (:data:`FOLD_OPTIONS`); they run
+:func:`fold_options_task` on a base scene and write no scene file.
+``python -m toolkit.studies.fold results/<key>.json`` re-runs any row from its result.
 """
 
 from __future__ import annotations
@@ -25,13 +26,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..curves import DataCurve
 from ..estimate import CurvatureEstimate
 from ..geometry import rotation_about
 from ..patch import fit_patch
 from ..runner import Task
 from ..scene import SceneRun, patch_options, run_pipeline, sensor_effects, validate_scene
-from ..sensing import RaycastSensor, SamplingPlane, SensingError, TraceResult
+from ..sensing import RaycastSensor, SensingError
 from .common import (
     BOTTLE, Config, _mesh, _patch_geometry, curvature_errors, estimate_dict, ok_results, report_failures, scene_for,
     worker_threads,
@@ -39,13 +39,17 @@ from .common import (
 from .tables import T31, THESIS_TABLE_31
 
 #: Options of :func:`fold_options_task` (all default 0: Table 3.1's pipeline unchanged):
-#: ``in_plane_noise_mm`` and ``off_plane_noise_mm``, Gaussian position noise per axis within
-#: each sampling plane and along its normal (a planar tracker's error; seeded by the scene's
-#: ``sensor.seed``, added to the scene's own sensor effects); ``normal_error_deg``, the
+#: ``normal_error_deg``, the
 #: estimate's frame tilted by this angle about its d2 (the normal leans toward d1);
 #: ``d1_error_deg``, d1 and d2 turned about the normal; ``k_error``, k1 and k2 both
 #: multiplied by ``1 + k_error``. The frame and curvature errors act on the patch fits only.
-FOLD_OPTIONS = ("in_plane_noise_mm", "off_plane_noise_mm", "normal_error_deg", "d1_error_deg", "k_error")
+FOLD_OPTIONS = ("normal_error_deg", "d1_error_deg", "k_error")
+
+
+def _in_plane(sigma_mm: float, off_plane_mm: float = 0.0, **overrides: Any) -> dict[str, Any]:
+    """Scene overrides for position noise ``sigma_mm`` per axis within the sampling planes and
+    ``off_plane_mm`` along their normals (a planar tracker's error)."""
+    return {"noise_mm": sigma_mm, "sensor": {"noise_off_plane_mm": off_plane_mm}, **overrides}
 
 #: One factor of Table 3.1's setting changed at a time: ``(key, factor, label, scene
 #: overrides of scene_for, options of fold_options_task)``.
@@ -54,8 +58,7 @@ FACTORS: tuple[tuple[str, str, str, dict[str, Any], dict[str, float]], ...] = (
     ("iso0", "noise level", "no noise", {"noise_mm": 0.0}, {}),
     ("iso0.1", "noise level", "isotropic noise 0.1 mm", {"noise_mm": 0.1}, {}),
     ("iso0.2", "noise level", "isotropic noise 0.2 mm", {"noise_mm": 0.2}, {}),
-    ("plane0.05", "noise direction", "noise 0.05 mm in the sampling planes", {"noise_mm": 0.0},
-     {"in_plane_noise_mm": 0.05}),
+    ("plane0.05", "noise direction", "noise 0.05 mm in the sampling planes", _in_plane(0.05), {}),
     ("tilt0", "curve layout", "planes not tilted (0/0/0 deg)", {"tilts": (0.0, 0.0, 0.0)}, {}),
     ("half6", "curve layout", "curves +-6 mm (19 points)", {"half_length_mm": 6.0}, {}),
     ("pts9", "curve layout", "9 points per curve", {"points_per_curve": 9}, {}),
@@ -68,11 +71,11 @@ FACTORS: tuple[tuple[str, str, str, dict[str, Any], dict[str, float]], ...] = (
 
 #: The noise's direction and the plane tilts, the factors behind the thesis's fold.
 FOLD_SWEEP: tuple[tuple[str, str, str, dict[str, Any], dict[str, float]], ...] = (
-    ("plane0.1", "in-plane noise level", "noise 0.1 mm in the planes", {"noise_mm": 0.0}, {"in_plane_noise_mm": 0.1}),
-    *[(f"plane0.05-off{s:g}", "off-plane share", f"in-plane 0.05 mm, off-plane {0.05 * s:.4g} mm", {"noise_mm": 0.0},
-       {"in_plane_noise_mm": 0.05, "off_plane_noise_mm": 0.05 * s}) for s in (0.1, 0.2, 0.5, 1.0)],
+    ("plane0.1", "in-plane noise level", "noise 0.1 mm in the planes", _in_plane(0.1), {}),
+    *[(f"plane0.05-off{s:g}", "off-plane share", f"in-plane 0.05 mm, off-plane {0.05 * s:.4g} mm",
+       _in_plane(0.05, 0.05 * s), {}) for s in (0.1, 0.2, 0.5, 1.0)],
     *[(f"plane0.05-tilt{s:g}", "plane tilts", f"in-plane 0.05 mm, tilts x{s:g} ({', '.join(f'{s * t:g}' for t in T31['tilts'])} deg)",
-       {"noise_mm": 0.0, "tilts": tuple(s * t for t in T31["tilts"])}, {"in_plane_noise_mm": 0.05}) for s in (0.5, 2.0)],
+       _in_plane(0.05, tilts=tuple(s * t for t in T31["tilts"])), {}) for s in (0.5, 2.0)],
 )
 #: The row that reproduces the thesis's fold, and the one whose first seed the figure shows.
 FOLD_ROW = "plane0.05"
@@ -109,39 +112,6 @@ def fold_tasks(cfg: Config) -> list[Task]:
 
 
 # ----------------------------------------------------------------------------- the tasks
-
-
-class PlanarNoiseSensor:
-    """A sensor whose contacts get a planar tracker's position error on top of ``sensor``'s.
-
-    Each contact moves by Gaussian noise of ``in_plane_mm`` per axis within its sampling plane
-    and ``off_plane_mm`` along the plane's normal (mm; the two equal: isotropic noise). The
-    thesis's robot moved in the sampling plane (Section 2.2), so its error lay in the plane.
-    Curve ``i`` draws from ``numpy.random.default_rng([seed, i, 7])``.
-    """
-
-    def __init__(self, sensor: RaycastSensor, in_plane_mm: float, off_plane_mm: float, seed: int) -> None:
-        for name, v in (("in_plane_noise_mm", in_plane_mm), ("off_plane_noise_mm", off_plane_mm)):
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a number >= 0 (mm), got {v!r}")
-        self.sensor, self.in_plane_mm, self.off_plane_mm, self.seed = sensor, float(in_plane_mm), float(off_plane_mm), int(seed)
-
-    def snap_to_surface(self, point: np.ndarray, approach: np.ndarray) -> np.ndarray:
-        """The wrapped sensor's snap (the reference point is not noisy)."""
-        return self.sensor.snap_to_surface(point, approach)
-
-    def trace_detailed(self, reference: np.ndarray, planes: Sequence[SamplingPlane], half_length_mm: float,
-                       spacing_mm: float) -> list[TraceResult]:
-        """The wrapped sensor's traces (mm) with the planar noise added to every curve."""
-        out = self.sensor.trace_detailed(reference, planes, half_length_mm, spacing_mm)
-        return [r if r.curve is None else replace(r, curve=self._noisy(i, r.curve)) for i, r in enumerate(out)]
-
-    def _noisy(self, index: int, c: DataCurve) -> DataCurve:
-        rng = np.random.default_rng([self.seed, index, 7])
-        e = rng.normal(0.0, self.in_plane_mm, c.points.shape)
-        n = c.plane_normal
-        e += np.outer(rng.normal(0.0, self.off_plane_mm, len(e)) - e @ n, n)
-        return DataCurve(c.points + e, n, c.approach, name=c.name)
 
 
 def perturbed_estimate(est: CurvatureEstimate, normal_error_deg: float = 0.0, d1_error_deg: float = 0.0,
@@ -205,7 +175,7 @@ def fold_run(scene: dict[str, Any], options: dict[str, float], geometry: bool = 
     Raises
     ------
     ValueError
-        An unknown option or a negative noise; a regularised fit that ran away.
+        An unknown option; a regularised fit that ran away.
     SensingError
         A data curve too short.
     """
@@ -218,8 +188,6 @@ def fold_run(scene: dict[str, Any], options: dict[str, float], geometry: bool = 
     mesh = _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]), float(m["noise_mm"]), int(m["noise_seed"]))
     sensor = RaycastSensor(mesh, sensor_effects(sc), standoff_mm=sen["standoff_mm"], min_points=sen["min_points"],
                            nthreads=worker_threads())
-    if opt["in_plane_noise_mm"] or opt["off_plane_noise_mm"]:
-        sensor = PlanarNoiseSensor(sensor, opt["in_plane_noise_mm"], opt["off_plane_noise_mm"], sen["seed"])
     run = run_pipeline(sc, mesh, sensor, SceneRun(), libigl=False, validation=False)
     est, plain, reg = run.estimate, run.plain, run.regularised
     if opt["normal_error_deg"] or opt["d1_error_deg"] or opt["k_error"]:
