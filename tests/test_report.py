@@ -132,7 +132,9 @@ def test_figures_draw_from_result_rows():
     assert "thesis (not converged)" in [t.get_text() for t in panels[1].texts]
     plt.close(fig)
     fig = fig_stability_scale([{"case": "torus outer", "radius": r, "k1": -1 / r * 1.01, "k2": -1 / (3 * r),
-                                "k1_true": -1 / r, "k2_true": -1 / (3 * r)} for r in (0.1, 1.0, 10.0)])
-    line = fig.axes[0].get_lines()[0]
-    np.testing.assert_allclose(line.get_ydata(), 0.01, rtol=1e-9)
+                                "k1_true": -1 / r, "k2_true": -1 / (3 * r) * 1.2} for r in (0.1, 1.0, 10.0)], 0.05)
+    k1_line, k2_line, limit = fig.axes[0].get_lines()
+    np.testing.assert_allclose(k1_line.get_ydata(), 0.01, rtol=1e-9)  # each curvature against its own value
+    np.testing.assert_allclose(k2_line.get_ydata(), 1 / 6, rtol=1e-9)
+    np.testing.assert_allclose(limit.get_ydata(), 0.05)
     plt.close(fig)

@@ -594,22 +594,24 @@ def place_labels(ax, xy: Sequence[tuple[float, float]], texts: Sequence[str],
                     arrowprops=dict(arrowstyle="-", lw=0.5, color="grey", shrinkA=0, shrinkB=5) if moved else None)
 
 
-def fig_stability_scale(rows: Sequence[dict[str, Any]]) -> Figure:
-    """Relative curvature error against the curvature radius."""
+def fig_stability_scale(rows: Sequence[dict[str, Any]], k_rtol: float) -> Figure:
+    """Each principal curvature's error relative to its own true value, against the tube
+    radius (``k_rtol``: the verdict rule's per-curvature tolerance)."""
     fig, ax = plt.subplots(figsize=(7, 4.3))
     for where, marker in (("outer", "o"), ("inner", "s")):
         sel = sorted([r for r in rows if where in r["case"]], key=lambda r: r["radius"])
-        if not sel:
-            continue
-        rel = [max(abs(r["k1"] - r["k1_true"]), abs(r["k2"] - r["k2_true"])) / max(abs(r["k1_true"]), abs(r["k2_true"])) for r in sel]
-        ax.plot([r["radius"] for r in sel], np.maximum(rel, 1e-12), marker=marker, label=f"torus {where} point")
-    ax.axhline(0.05, color="red", ls="--", lw=1, label="'accurate' limit (5 %)")
+        for k, ls in (("k1", "-"), ("k2", ":")):
+            rel = [abs(r[k] - r[f"{k}_true"]) / max(abs(r[f"{k}_true"]), 1e-300) for r in sel]
+            if sel:
+                ax.plot([r["radius"] for r in sel], np.maximum(rel, 1e-12), marker=marker, ls=ls,
+                        label=f"{k}, torus {where} point")
+    ax.axhline(k_rtol, color="red", ls="--", lw=1, label=f"tolerance ({100 * k_rtol:g} % of its own |k|)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("tube radius (mm)")
-    ax.set_ylabel("max |dk| / max |k|")
+    ax.set_ylabel("|dk_i| / |k_i|")
     ax.grid(which="both", alpha=0.3)
-    ax.legend(fontsize=9)
+    ax.legend(fontsize=8, ncol=2)
     ax.set_title("curvature error from 0.1 mm to 10 m radius", fontsize=11)
     return fig
 

@@ -422,7 +422,8 @@ def build_stability(report, results: dict[str, dict], cfg: Config) -> dict[str, 
     scale_rows = [dict(r, radius=float(c["scale"]) * 15.0) for c, r in zip(stability_cases(cfg.quick), rows)
                   if c["group"] == "curvature radius" and r.get("k1") is not None]
     if scale_rows:
-        report.figure("stability_scale", rp.fig_stability_scale(scale_rows),
-                      "Relative curvature error against the tube radius (0.1 mm to 10 m) at the outer and inner "
+        report.figure("stability_scale", rp.fig_stability_scale(scale_rows, RULE.k_rtol),
+                      "Each principal curvature's error relative to its own true value against the tube radius "
+                      "(0.1 mm to 10 m) at the outer and inner "
                       "points of a torus, curves over +-min(15 mm, 0.35 r), noise 1e-4 of the half-length.")
     return {"counts": counts, "findings": stability_findings(rows, counts)}
