@@ -27,8 +27,8 @@ from ..sensing import RaycastSensor, SensingError, planes_from_angles
 
 
 HERE = Path(__file__).resolve().parents[2]
-#: Where the real scans are looked for when no folder is given: ``../shared/meshes`` beside
-#: the project, or ``$TOUCHPATCH_MESHES``.
+#: Development fallback for the real scans when neither ``--meshes`` nor ``$TOUCHPATCH_MESHES``
+#: is given: ``../shared/meshes`` beside the source checkout (absent from an installed wheel).
 DEFAULT_MESHES = HERE.parent / "shared" / "meshes"
 
 
@@ -112,17 +112,45 @@ MUSTARD = Shape(
 BOTTLE = BUILTIN_SHAPES[-1]
 
 
-def meshes_dir(given: str | Path | None = None) -> Path | None:
-    """The real-scan folder: ``given``, else ``$TOUCHPATCH_MESHES``, else ``../shared/meshes``;
-    None when it does not exist (the studies then use the built-in meshes only)."""
+def find_meshes(given: str | Path | None = None) -> tuple[Path | None, str]:
+    """The real-scan folder and where it came from.
+
+    In order: ``given`` (``--meshes``), else ``$TOUCHPATCH_MESHES`` (an empty value counts as
+    unset), else the development fallback :data:`DEFAULT_MESHES` when it exists.
+
+    Returns
+    -------
+    folder : Path or None
+        Resolved folder; None when nothing was given and there is no fallback (the studies
+        then use the built-in meshes only).
+    source : str
+        ``"--meshes"``, ``"$TOUCHPATCH_MESHES"``, ``"development fallback beside the source
+        checkout"`` or ``"none"``.
+
+    Raises
+    ------
+    ValueError
+        ``given``, or ``$TOUCHPATCH_MESHES`` when set, is not a folder.
+    """
+    from ..scene import MESHES_ENV  # here, so that this stays within the folder's own lines
+
     if given:
         if not Path(given).is_dir():
             raise ValueError(f"meshes folder not found: {given}")
-        return Path(given).resolve()
-    for cand in (os.environ.get("TOUCHPATCH_MESHES"), DEFAULT_MESHES):
-        if cand and Path(cand).is_dir():
-            return Path(cand).resolve()
-    return None
+        return Path(given).resolve(), "--meshes"
+    env = os.environ.get(MESHES_ENV)
+    if env:
+        if not Path(env).is_dir():
+            raise ValueError(f"${MESHES_ENV} is set to {env!r}, which is not a folder (unset it or point it at the scans)")
+        return Path(env).resolve(), f"${MESHES_ENV}"
+    if DEFAULT_MESHES.is_dir():
+        return DEFAULT_MESHES.resolve(), "development fallback beside the source checkout"
+    return None, "none"
+
+
+def meshes_dir(given: str | Path | None = None) -> Path | None:
+    """The folder of :func:`find_meshes`."""
+    return find_meshes(given)[0]
 
 
 def available_scans(folder: Path | None) -> list[Shape]:
