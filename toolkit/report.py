@@ -9,6 +9,29 @@ matplotlib figures, and :meth:`Report.write` produces, in its folder:
 - ``figures/*.png``, ``tables/*.csv`` (one per table and data set) and ``numbers.json`` (every
   table, every data set and the run's summary).
 
+The top of the HTML and of ``report.md`` answers what was run, with which code and what it
+found: the title, a one-line run description, the studies' findings and the provenance
+(:meth:`Report.summary`), then a table of contents linking every section (HTML).
+
+Column headers carry their unit in parentheses at the end (``"k1 (1/mm)"``, ``"err. verify
+(mm)"``); the CSV header and the key of the column in ``numbers.json`` (:attr:`Col.csv_key`)
+is the column key with that unit's suffix, not doubled when the key already ends with it:
+
+=========  ============  ==========================
+unit       suffix        example
+=========  ============  ==========================
+``mm``     ``_mm``       ``err_verify`` -> ``err_verify_mm``
+``1/mm``   ``_per_mm``   ``k1`` -> ``k1_per_mm``
+``deg``    ``_deg``      ``normal_err`` -> ``normal_err_deg``
+``s``      ``_s``        ``robot_s`` -> ``robot_s``
+``ms``     ``_ms``       ``total`` -> ``total_ms``
+``N/mm``   ``_n_per_mm`` ``stiffness`` -> ``stiffness_n_per_mm``
+``N``      ``_n``        ``force`` -> ``force_n``
+=========  ============  ==========================
+
+A column without a unit (counts, ratios, relative errors, TAGC, condition numbers, seeds, text)
+keeps its key; a trailing parenthesis that is not one of these units (``"(rel.)"``) is not a unit.
+
 The figure functions (``fig_*``) draw from the JSON-ready results of :mod:`toolkit.studies`.
 """
 
@@ -19,6 +42,7 @@ import csv
 import html
 import io
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -34,25 +58,47 @@ from matplotlib.figure import Figure  # noqa: E402
 from .runner import jsonable, write_json  # noqa: E402
 
 DPI = 110
+#: Units a column header may end with, in parentheses, and their suffix in :attr:`Col.csv_key`.
+UNIT_SUFFIXES = {"mm": "mm", "1/mm": "per_mm", "deg": "deg", "s": "s", "ms": "ms", "N/mm": "n_per_mm", "N": "n"}
+_UNIT = re.compile(r"\(([^()]*)\)\s*$")
 
 
 @dataclass(frozen=True)
 class Col:
-    """A table column: ``key`` in the rows, ``header`` text, ``fmt`` (format spec for numbers)
-    and ``ref`` (a reference value from the thesis, not ours: shaded and labelled)."""
+    """A table column: ``key`` in the rows, ``header`` text (ending with its unit in parentheses,
+    ``"k1 (1/mm)"``, when it has one), ``fmt`` (format spec for numbers) and ``ref`` (a reference
+    value from the thesis, not ours: shaded and labelled)."""
 
     key: str
     header: str
     fmt: str = ""
     ref: bool = False
 
+    @property
+    def unit(self) -> str | None:
+        """The unit at the end of the header (a key of :data:`UNIT_SUFFIXES`), or None."""
+        m = _UNIT.search(self.header)
+        return m.group(1).strip() if m and m.group(1).strip() in UNIT_SUFFIXES else None
+
+    @property
+    def csv_key(self) -> str:
+        """The CSV header and ``numbers.json`` key: ``key`` plus the unit's suffix (module docstring)."""
+        if self.unit is None:
+            return self.key
+        suffix = "_" + UNIT_SUFFIXES[self.unit]
+        return self.key if self.key.endswith(suffix) else self.key + suffix
+
     def render(self, value: Any) -> str:
-        if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        """The cell text: ``"-"`` for a missing or non-finite value, ``yes``/``no``, the number
+        in ``fmt``, where a number formatted as zero has no minus sign (``"0.000"``, not ``"-0.000"``)."""
+        if value is None or (isinstance(value, (float, np.floating)) and not np.isfinite(value)):
             return "-"
-        if isinstance(value, bool):
+        if isinstance(value, (bool, np.bool_)):
             return "yes" if value else "no"
-        if self.fmt and isinstance(value, (int, float, np.floating, np.integer)):
-            return format(value, self.fmt)
+        if isinstance(value, (int, float, np.floating, np.integer)):
+            text = format(value, self.fmt) if self.fmt else str(value)
+            mantissa = re.split(r"[eE]", text)[0]
+            return text[1:] if text.startswith("-") and not re.search(r"[1-9]", mantissa) else text
         return str(value)
 
 
@@ -73,8 +119,25 @@ class Report:
         self.tables: dict[str, dict[str, Any]] = {}
         self.datasets: dict[str, list[dict[str, Any]]] = {}
         self.figures: dict[str, bytes] = {}
+        self.top: dict[str, Any] = {"run": "", "findings": [], "facts": []}
 
     # -- content ---------------------------------------------------------------------
+
+    def summary(self, run: str, findings: Sequence[tuple[str, Sequence[str]]] = (),
+                facts: Sequence[tuple[str, str]] = ()) -> None:
+        """What goes first, under the title and above the table of contents.
+
+        Parameters
+        ----------
+        run : str
+            One line: what was run, on what, with which code.
+        findings : sequence of (title, sentences)
+            The main findings in words with their numbers, per study (studies without
+            findings are left out).
+        facts : sequence of (label, text)
+            Provenance lines (:func:`toolkit.provenance.describe`), shown compactly.
+        """
+        self.top = {"run": run, "findings": [(t, list(f)) for t, f in findings if f], "facts": list(facts)}
 
     def section(self, title: str, text: str = "") -> None:
         """A new section with an optional introductory paragraph."""
@@ -104,7 +167,7 @@ class Report:
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
         plt.close(fig)
-        self.figures[name] = buf.getvalue()
+        self.figures[name] = small_png(buf.getvalue())
         self.blocks.append(("figure", (name, caption)))
 
     def failures(self, title: str, records: Sequence[dict[str, Any]]) -> None:
@@ -123,15 +186,17 @@ class Report:
         (self.folder / "tables").mkdir(exist_ok=True)
         for name, png in self.figures.items():
             (self.folder / "figures" / f"{name}.png").write_bytes(png)
-        for name, t in self.tables.items():
-            _write_csv(self.folder / "tables" / f"{name}.csv", t["rows"], [c.key for c in t["columns"]])
+        tables = {n: {**t, "rows": _unit_keyed(n, t["rows"], t["columns"])} for n, t in self.tables.items()}
+        for name, t in tables.items():
+            _write_csv(self.folder / "tables" / f"{name}.csv", t["rows"], [c.csv_key for c in t["columns"]])
         for name, rows in self.datasets.items():
             keys = list(dict.fromkeys(k for r in rows for k in r))
             _write_csv(self.folder / "tables" / f"{name}.csv", rows, keys)
         numbers = {
             "title": self.title,
-            "tables": {n: {"caption": t["caption"], "columns": {c.key: {"header": c.header, "reference": c.ref} for c in t["columns"]},
-                           "rows": t["rows"]} for n, t in self.tables.items()},
+            "tables": {n: {"caption": t["caption"], "rows": t["rows"],
+                           "columns": {c.csv_key: {"header": c.header, "unit": c.unit, "reference": c.ref} for c in t["columns"]}}
+                       for n, t in tables.items()},
             "data": self.datasets,
             **(extra or {}),
         }
@@ -144,7 +209,14 @@ class Report:
         return index
 
     def _markdown(self) -> str:
-        out = [f"# {self.title}", ""]
+        top = self.top
+        out = [f"# {self.title}", ""] + ([top["run"], ""] if top["run"] else [])
+        if top["findings"]:
+            out += ["## Findings", ""]
+            for title, sentences in top["findings"]:
+                out += [f"**{title}**", ""] + [f"- {s}" for s in sentences] + [""]
+        if top["facts"]:
+            out += ["## Provenance", ""] + [f"- {label}: {text}" for label, text in top["facts"]] + [""]
         for kind, value in self.blocks:
             if kind == "h2":
                 out += [f"## {value}", ""]
@@ -155,10 +227,11 @@ class Report:
             elif kind == "table":
                 t = self.tables[value]
                 cols = t["columns"]
-                out.append("| " + " | ".join(c.header + (" [thesis]" if c.ref and "thesis" not in c.header else "") for c in cols) + " |")
+                out.append("| " + " | ".join(_md_cell(c.header + (" [thesis]" if c.ref and "thesis" not in c.header else ""))
+                                             for c in cols) + " |")
                 out.append("|" + "|".join("---" for _ in cols) + "|")
                 for r in t["rows"]:
-                    out.append("| " + " | ".join(c.render(r.get(c.key)).replace("|", "/") for c in cols) + " |")
+                    out.append("| " + " | ".join(_md_cell(c.render(r.get(c.key))) for c in cols) + " |")
                 out += ["", f"*{t['caption']}* (tables/{value}.csv)" if t["caption"] else f"(tables/{value}.csv)", ""]
             elif kind == "figure":
                 name, caption = value
@@ -172,10 +245,31 @@ class Report:
             parts = esc(text).split("**")
             return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
 
-        body = [f"<h1>{esc(self.title)}</h1>"]
-        for kind, value in self.blocks:
+        ids = self._anchors()
+        top = self.top
+        head = [f"<h1>{esc(self.title)}</h1>"] + ([f"<p class='run'>{para(top['run'])}</p>"] if top["run"] else [])
+        if top["findings"]:
+            head.append("<h2 id='findings'>Findings</h2>")
+            for title, sentences in top["findings"]:
+                head.append(f"<p><b>{esc(title)}</b></p><ul>" + "".join(f"<li>{para(x)}</li>" for x in sentences) + "</ul>")
+        if top["facts"]:
+            head.append("<details id='provenance' open><summary>Provenance</summary><dl class='prov'>"
+                        + "".join(f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in top["facts"]) + "</dl></details>")
+        toc, open_h3 = ["<nav id='contents'><b>Contents</b><ul>"], False
+        for i, (kind, value) in enumerate(self.blocks):
+            if kind == "h3" and not open_h3:
+                toc.append("<ul>")
+            elif kind == "h2" and open_h3:
+                toc.append("</ul>")
             if kind in ("h2", "h3"):
-                body.append(f"<{kind}>{esc(value)}</{kind}>")
+                open_h3 = kind == "h3"
+                toc.append(f"<li><a href='#{ids[i]}'>{esc(value)}</a></li>")
+        toc.append("</ul>" * (1 + open_h3) + "</nav>")
+        legend = "<p class='src'>Shaded italic columns are the thesis's own values, shown for reference.</p>"
+        body = head + (toc if ids else []) + [legend]
+        for i, (kind, value) in enumerate(self.blocks):
+            if kind in ("h2", "h3"):
+                body.append(f"<{kind} id='{ids[i]}'>{esc(value)}</{kind}>")
             elif kind == "p":
                 body.append(f"<p>{para(value)}</p>")
             elif kind == "table":
@@ -203,10 +297,56 @@ class Report:
             "th{background:#eee}td:first-child,th:first-child{text-align:left}.ref{background:#fff4d6;font-style:italic}"
             ".bad{background:#f8c0c0;font-weight:bold}caption{caption-side:bottom;text-align:left;font-size:12px;color:#555;padding-top:4px}"
             ".src{color:#999}figure{margin:1.5em 0}img{max-width:100%}figcaption{font-size:13px;color:#444}"
+            ".run{font-size:15px}.prov{display:grid;grid-template-columns:max-content auto;gap:0 1em;font-size:12px;margin:.3em 0}"
+            ".prov dt{color:#555}.prov dd{margin:0;font-family:monospace}details summary{font-weight:bold;cursor:pointer}"
+            "nav{font-size:14px}nav ul{margin:.2em 0}"
         )
-        legend = "<p class='src'>Shaded italic columns are the thesis's own values, shown for reference.</p>"
         return ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
-                f"<title>{esc(self.title)}</title><style>{style}</style></head><body>{legend}{''.join(body)}</body></html>\n")
+                f"<title>{esc(self.title)}</title><style>{style}</style></head><body>{''.join(body)}</body></html>\n")
+
+    def _anchors(self) -> dict[int, str]:
+        """A unique HTML id for every h2/h3 block, by block index (``"table-3-1"``, ``"table-3-1-2"``)."""
+        ids: dict[int, str] = {}
+        taken = {"findings", "provenance", "contents"}
+        for i, (kind, value) in enumerate(self.blocks):
+            if kind in ("h2", "h3"):
+                base = re.sub(r"[^a-z0-9]+", "-", value.lower()).strip("-") or "section"
+                slug, n = base, 1
+                while slug in taken:
+                    n += 1
+                    slug = f"{base}-{n}"
+                taken.add(slug)
+                ids[i] = slug
+        return ids
+
+
+def _md_cell(text: str) -> str:
+    """Text safe in a Markdown table cell: ``|`` escaped, line breaks as spaces."""
+    return text.replace("\\", "\\\\").replace("|", "\\|").replace("\r", " ").replace("\n", " ")
+
+
+def _unit_keyed(name: str, rows: Sequence[dict[str, Any]], columns: Sequence[Col]) -> list[dict[str, Any]]:
+    """``rows`` with each column's key replaced by its :attr:`Col.csv_key` (other keys kept)."""
+    rename = {c.key: c.csv_key for c in columns if c.csv_key != c.key}
+    out = []
+    for r in rows:
+        clash = [new for old, new in rename.items() if new in r]
+        if clash:
+            raise ValueError(f"table {name!r}: row key(s) {clash} clash with the unit-suffixed column keys")
+        out.append({rename.get(k, k): v for k, v in r.items()})
+    return out
+
+
+def small_png(png: bytes) -> bytes:
+    """``png`` with at most 256 colours (Pillow's median cut, no dithering, optimised), when
+    that is smaller; a figure of flat colours, lines and text looks the same."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(png)) as im:
+        rgb = im.convert("RGB")
+    buf = io.BytesIO()
+    rgb.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(buf, format="png", optimize=True)
+    return buf.getvalue() if buf.tell() < len(png) else png
 
 
 def _write_csv(path: Path, rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> None:
