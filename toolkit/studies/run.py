@@ -15,7 +15,7 @@ from typing import Any, Callable, Sequence
 
 from ..runner import FolderBusy, Task, folder_lock, run_tasks, write_json
 from ..scene import scene_toml
-from .common import Config, meshes_dir, reports_dir
+from .common import Config, find_meshes, reports_dir
 from .tables import (
     build_table31, build_table32, build_table33, table31_tasks, table32_tasks, table33_tasks,
 )
@@ -76,6 +76,7 @@ def run_studies(
     out: str | Path | None = None,
     progress: bool = True,
     fresh: bool = False,
+    argv: Sequence[str] | None = None,
 ) -> Path:
     """Run studies ``names`` and write their report; return the report folder.
 
@@ -88,7 +89,9 @@ def run_studies(
     quick : bool
         Small settings.
     meshes : path, optional
-        Real-scan folder (default: ``$TOUCHPATCH_MESHES`` or ``../shared/meshes`` when present).
+        Real-scan folder (default: ``$TOUCHPATCH_MESHES``, else the development fallback
+        ``../shared/meshes`` beside the source checkout when present; see
+        :func:`toolkit.studies.common.find_meshes`). The report says which one it used.
     jobs : int
         Local worker processes.
     out : path, optional
@@ -98,18 +101,22 @@ def run_studies(
         Progress bar.
     fresh : bool
         Never continue an unfinished folder.
+    argv : sequence of str, optional
+        The command line recorded in the report's provenance (default ``sys.argv``).
 
     Raises
     ------
     FolderBusy
         Another run holds the report folder (:func:`toolkit.runner.folder_lock`).
     """
+    from .. import provenance
     from ..report import Report
 
+    started = _dt.datetime.now(_dt.timezone.utc)
     unknown = [n for n in names if n not in STUDIES]
     if unknown:
         raise ValueError(f"unknown studies {unknown}; expected some of {list(STUDIES)}")
-    folder = meshes_dir(meshes)
+    folder, source = find_meshes(meshes)
     cfg = Config(quick=quick, meshes=str(folder) if folder else None)
     label = name or (names[0] if len(names) == 1 else "reproduce")
     d = Path(out) if out else run_dir(reports_dir(), label + ("-quick" if quick else ""), cfg, fresh)
@@ -135,7 +142,16 @@ def run_studies(
             report.failures("Tasks that raised (they run again on the next start)", list(outcome.errors.values()))
         wall = time.perf_counter() - t0
         report.text(f"Wall time of this run: {wall:.1f} s (tasks {outcome.wall_s:.1f} s).")
-        report.write(extra={"summary": summaries, "wall_s": wall, "task_errors": outcome.errors,
+        prov = {**provenance.collect(argv, started, (folder, source)), "wall_s": wall}
+        n_scenes = sum("scene" in t.params for t in tasks)
+        scans = f"real scans from {folder} ({source})" if folder else "built-in meshes only (no real-scan folder)"
+        report.summary(
+            f"Ran {', '.join(STUDIES[n].title for n in names)}: {len(tasks)} tasks ({n_scenes} scene files), "
+            f"{'quick' if quick else 'full'} settings, {scans}, with {provenance.code_label(prov)}; "
+            f"{len(outcome.errors)} task(s) raised.",
+            [(STUDIES[n].title, summaries[n].get("findings", [])) for n in names],
+            provenance.describe(prov))
+        report.write(extra={"summary": summaries, "wall_s": wall, "task_errors": outcome.errors, "provenance": prov,
                             "tasks": {"total": len(tasks), "ran": outcome.ran, "skipped": outcome.skipped}})
     return d
 
@@ -146,7 +162,8 @@ def run_studies(
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="small settings (seconds; for tests)")
     p.add_argument("--meshes", metavar="DIR", default=None,
-                   help="folder of real scans (default: $TOUCHPATCH_MESHES or ../shared/meshes when present)")
+                   help="folder of real scans (default: $TOUCHPATCH_MESHES; without it, ../shared/meshes beside "
+                        "the source checkout as a development fallback; the report says which it used)")
     p.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes (default 2)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="report folder (default reports/<timestamp>-<study>; an unfinished one is continued)")
@@ -161,7 +178,7 @@ def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Calla
         try:
             d = run_studies(list(args.studies) if getattr(args, "studies", None) else names, name=label,
                             quick=args.quick, meshes=args.meshes, jobs=args.jobs, out=args.out,
-                            progress=not args.no_progress, fresh=args.fresh)
+                            progress=not args.no_progress, fresh=args.fresh, argv=sys.argv)
         except FolderBusy as err:
             print(f"touchpatch: error: {err}", file=sys.stderr)
             return 2
