@@ -235,9 +235,9 @@ def build_strategies(report, results: dict[str, dict], cfg: Config) -> dict[str,
         "the world's: each condition is its own panel.")
     report.table("strategies", rows, [
         rp.Col("shape", "shape"), rp.Col("condition", "world"), rp.Col("family", "strategy"), rp.Col("plan", "plan"),
-        rp.Col("robot_s", "robot s", ".1f"), rp.Col("curv_median", "curv. median", ".4f"), rp.Col("curv_q", f"curv. {q}", ".4f"),
-        rp.Col("k1_q", f"k1 {q}", ".4f"), rp.Col("k2_q", f"k2 {q}", ".4f"), rp.Col("normal_q", f"normal {q} deg", ".3f"),
-        rp.Col("dir_q", f"d1 {q} deg", ".2f"), rp.Col("patch_q", f"patch {q} (rel.)", ".4f"), rp.Col("score", "score", ".4f"),
+        rp.Col("robot_s", "robot time (s)", ".1f"), rp.Col("curv_median", "curv. median", ".4f"), rp.Col("curv_q", f"curv. {q}", ".4f"),
+        rp.Col("k1_q", f"k1 {q}", ".4f"), rp.Col("k2_q", f"k2 {q}", ".4f"), rp.Col("normal_q", f"normal {q} (deg)", ".3f"),
+        rp.Col("dir_q", f"d1 {q} (deg)", ".2f"), rp.Col("patch_q", f"patch {q} (rel.)", ".4f"), rp.Col("score", "score", ".4f"),
         rp.Col("front", "front"), rp.Col("reason", "infeasible because"),
     ], caption=f"Relative errors are fractions; d1 is left out within 5 % of umbilic. Front: no other plan is both "
                f"cheaper and more accurate (score) in the same shape and world.")
@@ -250,9 +250,9 @@ def build_strategies(report, results: dict[str, dict], cfg: Config) -> dict[str,
                 "score mixes the plan's error with libigl's.")
     report.table("strategies_cheapest", cheapest, [
         rp.Col("shape", "shape"), rp.Col("condition", "world"), rp.Col("target", "target", ".2f"),
-        rp.Col("plan", "cheapest plan"), rp.Col("robot_s", "robot s", ".1f"), rp.Col("score", "score", ".4f"),
+        rp.Col("plan", "cheapest plan"), rp.Col("robot_s", "robot time (s)", ".1f"), rp.Col("score", "score", ".4f"),
         rp.Col("best_plan", "most accurate plan"), rp.Col("best_reachable", "its score", ".4f"),
-        rp.Col("best_robot_s", "its robot s", ".1f"),
+        rp.Col("best_robot_s", "its robot time (s)", ".1f"),
     ], caption="An empty cheapest plan: no strategy reaches that target; the most accurate one is shown.")
     if panels:
         ncols = max(len(c) for _, c in _targets(cfg))

@@ -494,21 +494,21 @@ def build_tradeoff(report, results: dict[str, dict], cfg: Config) -> dict[str, A
                    "part's load.")
     report.table("tradeoff", choice, [
         rp.Col("factor", "factor"), rp.Col("value", "value"), rp.Col("scenes", "scenes"),
-        rp.Col("pipeline_text", "total ms (quartiles)"), rp.Col("time_ratio", "x baseline", ".2f"),
-        rp.Col("curv_err", "rel. curv. error", ".4f"), rp.Col("patch_err", "patch err. mm", ".4f"),
+        rp.Col("pipeline_text", "total, median (quartiles) (ms)"), rp.Col("time_ratio", "x baseline", ".2f"),
+        rp.Col("curv_err", "rel. curv. error", ".4f"), rp.Col("patch_err", "patch err. (mm)", ".4f"),
         rp.Col("converged", "converged"), rp.Col("front_curv", "front (curv.)"), rp.Col("front_patch", "front (patch)"),
         rp.Col("never_worth_it", "never worth it"), rp.Col("beaten_by", "beaten by (same factor)"),
     ], caption=f"Settings of the method. The baseline belongs to every factor: its front and verdict columns hold "
                f"over all of them. Times: median over {REPETITIONS} interleaved repetitions; 'x baseline': median paired ratio.")
     report.table("tradeoff_world", world, [
         rp.Col("factor", "world condition"), rp.Col("value", "value"), rp.Col("scenes", "scenes"),
-        rp.Col("pipeline_text", "total ms (quartiles)"), rp.Col("time_ratio", "x baseline", ".2f"),
-        rp.Col("snap_text", "snap ms (quartiles)"),
-        rp.Col("curv_err", "rel. curv. error", ".4f"), rp.Col("patch_err", "patch err. mm", ".4f"),
+        rp.Col("pipeline_text", "total, median (quartiles) (ms)"), rp.Col("time_ratio", "x baseline", ".2f"),
+        rp.Col("snap_text", "snap, median (quartiles) (ms)"),
+        rp.Col("curv_err", "rel. curv. error", ".4f"), rp.Col("patch_err", "patch err. (mm)", ".4f"),
     ], caption="World conditions (not settings: never on a front, never in a verdict), at the baseline's settings.")
     report.table("tradeoff_stages", rows, [
         rp.Col("factor", "factor"), rp.Col("value", "value"),
-        *[rp.Col(f"{st}_text", f"{name} ms") for st, name in STAGES.items()],
+        *[rp.Col(f"{st}_text", f"{name} (ms)") for st, name in STAGES.items()],
     ], caption="CPU time per stage and scene: median (quartiles) over the repetitions; every stage of the pipeline.")
     lines = tradeoff_conclusion(rows, verdicts)
     for line in lines:
