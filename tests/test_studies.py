@@ -60,7 +60,7 @@ def test_table31_regularisation_cuts_the_verification_error(numbers: dict):
     assert reg["err_truth"] < plain["err_truth"]
     assert other["err_verify"] < plain["err_verify"]
     # the estimate is close to the exact neck curvatures (0.0172, -0.0424)
-    assert plain["k1"] == pytest.approx(0.0172, abs=0.003) and plain["k2"] == pytest.approx(-0.0424, abs=0.004)
+    assert plain["k1_per_mm"] == pytest.approx(0.0172, abs=0.003) and plain["k2_per_mm"] == pytest.approx(-0.0424, abs=0.004)
     assert plain["thesis_tagc"] == 16.3026 and reg["thesis_err_verify"] == 0.0826
     per_seed = numbers["data"]["table31_bottle-neck_per_seed"]
     assert len(per_seed) == 2 and all(r["regularised_err_verify"] < r["plain_err_verify"] for r in per_seed)
@@ -90,11 +90,11 @@ def test_table33_accuracy_of_sampled_data(numbers: dict):
     assert len(rows) == 5
     for r in rows:
         # 0.1 mm sensor noise: the mean |dz| to the mesh is of that order
-        assert 0.02 < r["err_data"] < 0.3, r
+        assert 0.02 < r["err_data_mm"] < 0.3, r
         assert r["n_vertices"] > 10 and r["n_data"] > 50
     if any(r["model"] == "pear" for r in rows):
         pear = next(r for r in rows if r["model"] == "pear")
-        assert pear["thesis_model"] == "Pear" and pear["thesis_err"] == 0.153
+        assert pear["thesis_model"] == "Pear" and pear["thesis_err_mm"] == 0.153
 
 
 def test_estimator_comparison(numbers: dict):
