@@ -124,6 +124,8 @@ def test_a_number_formatted_as_zero_has_no_minus_sign(value, fmt, text):
     ("err_mm", "err (mm)", "mm", "err_mm"),
     ("total", "total, median (quartiles) (ms)", "ms", "total_ms"),
     ("stiffness", "stiffness (N/mm)", "N/mm", "stiffness_n_per_mm"),
+    ("speed_mm_s", "speed (mm/s)", "mm/s", "speed_mm_s"),
+    ("gauss", "K (1/mm^2)", "1/mm^2", "gauss_per_mm2"),
     ("tagc", "TAGC", None, "tagc"),
     ("patch_q", "patch q75 (rel.)", None, "patch_q"),  # a parenthesis that is not a unit
     ("err", "error mm", None, "err"),  # a unit not in parentheses at the end is not one

@@ -17,17 +17,19 @@ Column headers carry their unit in parentheses at the end (``"k1 (1/mm)"``, ``"e
 (mm)"``); the CSV header and the key of the column in ``numbers.json`` (:attr:`Col.csv_key`)
 is the column key with that unit's suffix, not doubled when the key already ends with it:
 
-=========  ============  ==========================
-unit       suffix        example
-=========  ============  ==========================
-``mm``     ``_mm``       ``err_verify`` -> ``err_verify_mm``
-``1/mm``   ``_per_mm``   ``k1`` -> ``k1_per_mm``
-``deg``    ``_deg``      ``normal_err`` -> ``normal_err_deg``
-``s``      ``_s``        ``robot_s`` -> ``robot_s``
-``ms``     ``_ms``       ``total`` -> ``total_ms``
-``N/mm``   ``_n_per_mm`` ``stiffness`` -> ``stiffness_n_per_mm``
-``N``      ``_n``        ``force`` -> ``force_n``
-=========  ============  ==========================
+==========  =============  ========================================
+unit        suffix         example
+==========  =============  ========================================
+``mm``      ``_mm``        ``err_verify`` -> ``err_verify_mm``
+``1/mm``    ``_per_mm``    ``k1`` -> ``k1_per_mm``
+``1/mm^2``  ``_per_mm2``   ``gauss`` -> ``gauss_per_mm2``
+``deg``     ``_deg``       ``normal_err`` -> ``normal_err_deg``
+``s``       ``_s``         ``robot_s`` -> ``robot_s`` (not doubled)
+``ms``      ``_ms``        ``total`` -> ``total_ms``
+``mm/s``    ``_mm_s``      ``speed`` -> ``speed_mm_s``
+``N/mm``    ``_n_per_mm``  ``stiffness`` -> ``stiffness_n_per_mm``
+``N``       ``_n``         ``force`` -> ``force_n``
+==========  =============  ========================================
 
 A column without a unit (counts, ratios, relative errors, TAGC, condition numbers, seeds, text)
 keeps its key; a trailing parenthesis that is not one of these units (``"(rel.)"``) is not a unit.
@@ -59,7 +61,8 @@ from .runner import jsonable, write_json  # noqa: E402
 
 DPI = 110
 #: Units a column header may end with, in parentheses, and their suffix in :attr:`Col.csv_key`.
-UNIT_SUFFIXES = {"mm": "mm", "1/mm": "per_mm", "deg": "deg", "s": "s", "ms": "ms", "N/mm": "n_per_mm", "N": "n"}
+UNIT_SUFFIXES = {"mm": "mm", "1/mm": "per_mm", "1/mm^2": "per_mm2", "deg": "deg", "s": "s", "ms": "ms", "mm/s": "mm_s",
+                 "N/mm": "n_per_mm", "N": "n"}
 _UNIT = re.compile(r"\(([^()]*)\)\s*$")
 
 
