@@ -62,7 +62,7 @@ def test_table31_regularisation_cuts_the_verification_error(numbers: dict):
     assert reg["err_data"] >= plain["err_data"]  # the price: a slightly worse fit to the data
     assert reg["err_truth"] < plain["err_truth"]
     # the estimate is close to the exact neck curvatures (0.0172, -0.0424)
-    assert plain["k1"] == pytest.approx(0.0172, abs=0.003) and plain["k2"] == pytest.approx(-0.0424, abs=0.004)
+    assert plain["k1_per_mm"] == pytest.approx(0.0172, abs=0.003) and plain["k2_per_mm"] == pytest.approx(-0.0424, abs=0.004)
     assert plain["thesis_tagc"] == 16.3026 and reg["thesis_err_verify"] == 0.0826
     per_seed = numbers["data"]["table31_bottle-neck_per_seed"]
     assert len(per_seed) == 2 and all(r["regularised_err_verify"] < r["plain_err_verify"] for r in per_seed)
@@ -95,14 +95,14 @@ def test_table33_accuracy_of_sampled_data(numbers: dict):
     assert summary["objects"] == [stand_in if scan in summary["fallback"] else scan
                                   for scan, stand_in, _ in studies.tables.T33_OBJECTS]
     for r in rows:
-        assert r["e_abs_noise"] == pytest.approx(r["noise"] * np.sqrt(2 / np.pi), rel=1e-12)
-        assert 0.005 < r["err_data"] < 0.3, r
+        assert r["e_abs_noise_mm"] == pytest.approx(r["noise_mm"] * np.sqrt(2 / np.pi), rel=1e-12)
+        assert 0.005 < r["err_data_mm"] < 0.3, r
         assert r["n_vertices"] > 10 and r["n_data"] > 50
     for name in summary["objects"]:
-        by = {r["noise"]: r for r in rows if r["model"] == name}
-        assert by[0.0]["err_data"] < by[0.1]["err_data"], name  # the noise is most of the 0.1 mm row's error
+        by = {r["noise_mm"]: r for r in rows if r["model"] == name}
+        assert by[0.0]["err_data_mm"] < by[0.1]["err_data_mm"], name  # the noise is most of the 0.1 mm row's error
     if "pear" in summary["objects"]:
-        thesis = {r["model"]: (r["thesis_model"], r["thesis_err"]) for r in rows}
+        thesis = {r["model"]: (r["thesis_model"], r["thesis_err_mm"]) for r in rows}
         assert thesis["pear"] == ("Pear", 0.153) and thesis["stone flake"] == ("Stone", 0.169)
         assert thesis["bunny"] == ("", None)  # nearest to the figurines, but none of them
 
