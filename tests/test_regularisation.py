@@ -149,8 +149,8 @@ def test_one_cell_reruns_from_its_scene_file(bottle_runs, tmp_path):
     scene["patch"].update(degree=5, tagc_weight=1.0)
     path = tmp_path / "cell.toml"
     path.write_text(scene_toml(scene), encoding="utf-8")
-    got = run_scene(path)["patch"]["regularised"]
-    assert (got["tagc"], got["error_data_mm"], got["error_verify_mm"]) == (cell["tagc"], cell["err_data"], cell["err_verify"])
+    got = run_scene(path)["patches"]["regularised"]
+    assert (got["tagc"], got["err_data"], got["err_verify"]) == (cell["tagc"], cell["err_data"], cell["err_verify"])
 
 
 def test_a_scene_without_an_exact_surface_is_a_recorded_error(tmp_path):

@@ -108,7 +108,7 @@ def test_table33_accuracy_of_sampled_data(numbers: dict):
 
 
 def test_estimator_comparison(numbers: dict):
-    rows = {(r["noise"], r["method"]): r for r in _rows(numbers, "compare")}
+    rows = {(r["noise_mm"], r["method"]): r for r in _rows(numbers, "compare")}
     three = rows[(0.0, "three-curve (thesis, auto fits)")]
     jet2 = rows[(0.0, "jet degree 2, all points")]
     assert three["median_rel"] < 0.01  # noise-free curves: the estimator is accurate

@@ -14,7 +14,7 @@ TAGC on the patch's grid (:func:`true_tagc`).
 One cell re-runs from its scene file: the report's ``scenes/<key>.toml`` holds the scene with
 ``[patch] degree = 4`` and ``tagc_weight = 0.3``; with those two values set to the cell's,
 ``touchpatch run FILE --json OUT.json`` fits that cell's patch to the same curves (its
-``patch.regularised`` ``tagc``, ``error_data_mm`` and ``error_verify_mm`` are the cell's
+``patches.regularised`` ``tagc``, ``err_data`` and ``err_verify`` are the cell's
 ``tagc``, ``err_data`` and ``err_verify``, to the bit); the errors against the exact surface
 are this study's own: :func:`regularisation_fits` on the scene re-runs its whole grid.
 """
@@ -401,7 +401,7 @@ def build_regularisation(report, results: dict[str, dict], cfg: Config) -> dict[
         "over the same domain on the same grid, the sum the patch's TAGC makes. Values are medians over seeds. "
         "To re-run one cell: set [patch] degree and tagc_weight in its scene's file (e.g. "
         "scenes/reg-bottle-neck-n0.05-s1.toml) to the cell's and run 'touchpatch run FILE --json OUT.json': "
-        "OUT.json's patch.regularised.tagc, error_data_mm and error_verify_mm are the cell's TAGC, data and verification "
+        "OUT.json's patches.regularised.tagc, err_data and err_verify are the cell's TAGC, data and verification "
         "errors to the bit (tested); the errors against the true surface are this study's own measures "
         "(toolkit.studies.regularisation.regularisation_fits(scene) re-runs the scene's whole grid).")
     cells = _cells(results)
