@@ -338,6 +338,7 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
     verify_pts = np.vstack([c.points for c in verify]) if verify else None
 
     def summary(patch, fit_pts, check_pts) -> dict[str, Any]:
+        inside = in_domain(patch, check_pts) if check_pts is not None else np.zeros(0, bool)
         return {
             "tagc": patch.tagc,
             "err_data": patch.mean_abs_error(fit_pts),
@@ -346,6 +347,9 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
             "domain_mm": float(pdist(patch.domain).max()),
             "n_fit": len(fit_pts),
             "n_verify": 0 if check_pts is None else len(check_pts),
+            "err_verify_inside": patch.mean_abs_error(check_pts[inside]) if inside.any() else None,
+            "err_verify_outside": patch.mean_abs_error(check_pts[~inside]) if (~inside).any() else None,
+            "n_verify_inside": int(inside.sum()), "n_verify_outside": int((~inside).sum()),
             "method": patch.method, "converged": patch.converged, "iterations": patch.iterations,
             "objective": patch.objective, "grid_points": len(patch.grid),
         }
