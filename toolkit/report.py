@@ -660,3 +660,87 @@ def fig_strategy_fronts(panels: Sequence[dict[str, Any]], families: Sequence[str
     fig.tight_layout(rect=(0, 0.4 / (3.1 * nrows + 0.5), 1, 1))
     fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=min(len(handles), 8), fontsize=8, frameon=False)
     return fig
+
+
+# ----------------------------------------------------------------------------- object overview
+
+#: Faces per object in :func:`fig_object_overview` (meshes are downsampled to about this).
+OVERVIEW_FACES = 3000
+
+
+def _downsample(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """About ``n_faces`` faces of a mesh ``(n, 3) mm, (m, 3) int`` by vertex clustering (fast;
+    for drawing only); a mesh already that small is returned as it is."""
+    v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
+    if len(f) <= n_faces:
+        return v, f
+    from ._open3d import o3d
+
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(v)), o3d.utility.Vector3iVector(f.astype(np.int32)))
+    area = float(m.get_surface_area())
+    d = m.simplify_vertex_clustering(voxel_size=np.sqrt(2.0 * area / n_faces))
+    return np.asarray(d.vertices), np.asarray(d.triangles)
+
+
+def _view_basis(approach: np.ndarray, tilt_deg: float = 30.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Screen right, screen up and viewing direction (unit ``(3,)``) of a camera looking along
+    ``approach`` (the probe's direction), raised by ``tilt_deg`` towards world z (or y)."""
+    a = np.asarray(approach, float) / np.linalg.norm(approach)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    up0 = ref - a * (ref @ a)
+    up0 /= np.linalg.norm(up0)
+    t = np.radians(tilt_deg)
+    view = np.cos(t) * a - np.sin(t) * up0
+    right = np.cross(view, up0)
+    right /= np.linalg.norm(right)
+    return right, np.cross(right, view), view
+
+
+def fig_object_overview(panels: Sequence[dict[str, Any]], cols: int = 5) -> Figure:
+    """Each object whole, with its reference point and data curves (thesis Table 3.2's first
+    column, Figure 3.7): one small shaded view per panel, seen from the probe's side.
+
+    Parameters
+    ----------
+    panels : sequence of dict
+        ``name``; ``vertices`` (n, 3) float and ``faces`` (m, 3) int, the whole mesh in mm
+        (downsampled here to about :data:`OVERVIEW_FACES` faces); ``point`` (3,) mm;
+        ``curves``, a list of (k, 3) world points, mm; ``approach`` (3,), the probe direction.
+        The curves and the point are drawn over the mesh (visible even where it hides them).
+    cols : int
+        Panels per row.
+    """
+    from matplotlib.collections import PolyCollection
+
+    n = len(panels)
+    cols = max(1, min(cols, n))
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(1.7 * cols, 1.8 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, pan in zip(axes.ravel(), panels):
+        v, f = _downsample(pan["vertices"], pan["faces"], OVERVIEW_FACES)
+        right, up, view = _view_basis(pan["approach"])
+        screen = np.column_stack([v @ right, v @ up])
+        tri = v[f]
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+        # two-sided Lambert, light from the camera; 16 grey levels keep the PNG small
+        grey = np.round(16 * (0.3 + 0.65 * np.abs(normal @ view))) / 16
+        order = np.argsort(-(tri @ view).mean(axis=1))  # painter's: far faces first
+        colors = np.repeat(grey[order, None], 3, axis=1)
+        ax.add_collection(PolyCollection(screen[f[order]], facecolors=colors, edgecolors=colors, linewidths=0.3,
+                                     antialiased=False))
+        for c in pan["curves"]:
+            c = np.asarray(c, float)
+            ax.plot(c @ right, c @ up, "-", color="red", lw=1.4, solid_capstyle="round")
+        p = np.asarray(pan["point"], float)
+        ax.plot([p @ right], [p @ up], "o", ms=5, mfc="yellow", mec="black", mew=0.7)
+        lo, hi = screen.min(axis=0), screen.max(axis=0)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.set_title(f"{pan['name']} ({hi[0] - lo[0]:.0f} mm wide)", fontsize=8)
+    fig.suptitle("objects, reference points (yellow) and data curves (red)", fontsize=10)
+    fig.tight_layout()
+    return fig
