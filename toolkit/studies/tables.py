@@ -316,19 +316,22 @@ def scan_disagreement(r: dict[str, Any]) -> str | None:
             f"{small['radius_mm']:g} mm ({small['k1']:.4f}, {small['k2']:.4f}); libigl's {LibiglSettings().radius}-ring "
             f"neighbourhood reaches about {hood:.1f} mm (mean edge {r['mesh']['edge_mm']:.2f} mm)."]
     for k in off:
-        est_ok = all(_rel(est[k], j[k]) <= SCAN_DISAGREEMENT for j in jets)
-        lg_ok = all(_rel(lg[k], j[k]) <= SCAN_DISAGREEMENT for j in jets)
-        if est_ok and not lg_ok:
-            text.append(f"For {k} the mesh agrees with the estimate at both radii: the estimate measures the surface "
-                        f"at the curves' scale, libigl a detail of its smaller neighbourhood that neither jet sees.")
-        elif lg_ok and not est_ok:
-            text.append(f"For {k} the mesh agrees with libigl at both radii: the estimate is off.")
+        near = {name: min(jets, key=lambda j: abs(v - j[k])) for name, v in (("est", est[k]), ("lg", lg[k]))}
+        if abs(est[k] - lg[k]) <= 2 * est[f"{k}_std"]:
+            text.append(f"For {k} the difference ({est[k] - lg[k]:+.4f}) is within twice the estimate's own standard "
+                        f"error: not significant at this noise.")
         elif _rel(small[k], big[k]) > SCAN_DISAGREEMENT:
-            near = lambda v: min(jets, key=lambda j: abs(v - j[k]))["radius_mm"]  # noqa: E731
+            e, g = near["est"], near["lg"]
             text.append(f"For {k} the mesh's curvature changes with the scale ({small[k]:.4f} within "
                         f"{small['radius_mm']:g} mm, {big[k]:.4f} within {big['radius_mm']:g} mm): the estimate is "
-                        f"nearer the jet within {near(est[k]):g} mm, libigl nearer the one within {near(lg[k]):g} mm; "
-                        "they are the same surface seen at different scales.")
+                        f"nearest the jet within {e['radius_mm']:g} mm ({100 * _rel(est[k], e[k]):.0f} % off it), libigl "
+                        f"the one within {g['radius_mm']:g} mm ({100 * _rel(lg[k], g[k]):.0f} % off)"
+                        + ("; they see the same surface at different scales." if e is not g else "."))
+        elif all(_rel(est[k], j[k]) <= SCAN_DISAGREEMENT for j in jets):
+            text.append(f"For {k} the mesh agrees with the estimate at both radii: the estimate measures the surface "
+                        "at the curves' scale, libigl a detail of its smaller neighbourhood that neither jet sees.")
+        elif all(_rel(lg[k], j[k]) <= SCAN_DISAGREEMENT for j in jets):
+            text.append(f"For {k} the mesh agrees with libigl at both radii: the estimate is off.")
         else:
             text.append(f"For {k} neither the estimate nor libigl agrees with the mesh jets within "
                         f"{100 * SCAN_DISAGREEMENT:.0f} %: not resolved here.")
