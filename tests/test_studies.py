@@ -64,6 +64,13 @@ def test_table31_regularisation_cuts_the_verification_error(numbers: dict):
     assert plain["thesis_tagc"] == 16.3026 and reg["thesis_err_verify"] == 0.0826
     per_seed = numbers["data"]["table31_bottle-neck_per_seed"]
     assert len(per_seed) == 2 and all(r["regularised_err_verify"] < r["plain_err_verify"] for r in per_seed)
+    # interpolation and extrapolation apart: 24 of the 171 verification points lie outside the domain
+    for r in (plain, reg, other):
+        assert (r["n_verify_inside"], r["n_verify_outside"]) == (147, 24)
+        assert r["err_verify_inside"] < r["err_verify"] < r["err_verify_outside"]
+    assert numbers["tables"]["table31_bottle-neck"]["columns"]["err_verify"]["header"] == "err. verify, all 171 pts (mm)"
+    findings = numbers["summary"]["table31"]["findings"]
+    assert any(f.startswith("Table 3.1, bottle neck: the regularised patch's verification error") for f in findings)
 
 
 def test_table31_on_the_mustard_bottle(numbers: dict):
@@ -83,6 +90,17 @@ def test_table32_rows_have_truth_and_errors(numbers: dict):
         assert r["err_verify"] < r["plain_err_verify"] * 1.05, r  # regularising does not hurt
     for r in rows[: len(studies.BUILTIN_SHAPES)]:
         assert r["truth"] == "exact" and r["rel"] < 0.1 and r["normal_deg"] < 1.0, r
+        assert r["k1_exact"] is not None and 0 < r["k1_std"] < 0.01 and 0 < r["k2_std"] < 0.01, r
+    for r in rows[len(studies.BUILTIN_SHAPES):]:  # scans: libigl is the reference, no exact value
+        assert r["truth"] == "libigl" and r["k1_exact"] is None and r["k1_libigl"] is not None, r
+    headers = [c["header"] for c in numbers["tables"]["table32"]["columns"].values()]
+    assert "libigl k1 (1/mm)" in headers and not any("true k" in h for h in headers)
+    assert numbers["summary"]["table32"]["findings"]
+
+
+def test_table32_overview_figure(quick_run: Path):
+    png = quick_run / "figures" / "overview_t32.png"
+    assert png.is_file() and png.stat().st_size < 300_000
 
 
 def test_table33_accuracy_of_sampled_data(numbers: dict):
