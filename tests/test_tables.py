@@ -150,3 +150,31 @@ def test_overview_figure_draws_every_object_small_and_fast(tmp_path):
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=rp.DPI, bbox_inches="tight")
     assert 5_000 < len(buf.getvalue()) < 150_000
+
+
+def _scan_record(est, lg, jets):
+    return {"label": "scan", "truth": {"exact": None, "libigl": {"k1": lg[0], "k2": lg[1]}},
+            "estimate": {"k1": est[0], "k2": est[1], "k1_std": est[2], "k2_std": est[3]},
+            "mesh": {"edge_mm": 0.5}, "mesh_jets": [{"radius_mm": r, "n_vertices": n, "k1": a, "k2": b} for r, n, a, b in jets]}
+
+
+def test_scan_disagreement_paragraph_says_which_scale_each_measures():
+    big, small = (8.0, 900, -0.030, -0.047), (4.0, 300, -0.030, -0.052)
+    # agreement within 20 % in both curvatures: nothing to discuss; a built-in: never
+    assert tables.scan_disagreement(_scan_record((-0.03, -0.05, 0.001, 0.001), (-0.031, -0.055), [big, small])) is None
+    rec = _scan_record((-0.03, -0.05, 0.001, 0.001), (-0.031, -0.195), [big, small])
+    assert tables.scan_disagreement({**rec, "truth": {**rec["truth"], "exact": {"k1": 0, "k2": 0}}}) is None
+    text = tables.scan_disagreement(rec)
+    assert "k2 74 % off" in text and "For k1" not in text
+    assert "For k2 the mesh agrees with the estimate at both radii" in text and "about 2.5 mm" in text
+    # the mesh's curvature changes with the scale: which jet each is nearest
+    text = tables.scan_disagreement(_scan_record((-0.03, -0.012, 0.001, 0.001), (-0.031, -0.03), [
+        (5.0, 600, -0.03, -0.011), (2.5, 150, -0.03, -0.0305)]))
+    assert "the estimate is nearest the jet within 5 mm" in text and "libigl the one within 2.5 mm" in text
+    # a difference within twice the estimate's own standard error is not significant
+    text = tables.scan_disagreement(_scan_record((-0.0025, -0.05, 0.0057, 0.001), (0.0018, -0.05), [big, small]))
+    assert "For k1 the difference (-0.0043) is within twice" in text
+    # a neighbourhood with too few vertices has no jet, and says so
+    text = tables.scan_disagreement(_scan_record((-0.03, -0.02, 0.001, 0.001), (-0.031, -0.056), [
+        (7.0, 42, -0.028, -0.043), (3.5, 7, None, None)]))
+    assert "within 3.5 mm, 7 vertices, cannot be fitted" in text and "not resolved here" in text

@@ -35,6 +35,9 @@ SCAN_DISAGREEMENT = 0.2
 #: Degree of the osculating jets fitted to the mesh vertices around a scan's reference point
 #: (cubic, as the README's mustard-shoulder example).
 MESH_JET_DEGREE = 3
+#: Fewest crop vertices a mesh jet is fitted to: three per coefficient (fewer leave it
+#: under-determined or ruled by a few vertices; the jet is then not reported).
+MESH_JET_MIN_VERTICES = 3 * (MESH_JET_DEGREE + 1) * (MESH_JET_DEGREE + 2) // 2
 
 
 # ----------------------------------------------------------------------------- Table 3.1
@@ -74,7 +77,7 @@ def table31_tasks(cfg: Config) -> list[Task]:
     for shape in _t31_shapes(cfg):
         for seed in range(1, cfg.seeds + 1):
             opts = {"jets": False, "validation": seed == 1, "geometry": seed == 1}
-            tasks.append(study_task(f"t31-{slug(shape.name)}-s{seed}", table31_scene(shape, cfg, seed), opts, shape.name))
+            tasks.append(_scan_task(f"t31-{slug(shape.name)}-s{seed}", table31_scene(shape, cfg, seed), opts, shape.name))
             tasks.append(study_task(f"t31-{slug(shape.name)}-other-s{seed}", table31_scene(shape, cfg, seed, other=True),
                                     {"jets": False, "libigl": False, "validation": False}, shape.name))
     return tasks
@@ -134,8 +137,9 @@ def build_table31(report, results: dict[str, dict], cfg: Config) -> dict[str, An
         if others:
             rows.append(_t31_row(others, "other", "other triple of curves, lambda 0.3 (own scene)"))
         n_fit, n_ver = runs[0]["patches"]["plain"]["n_fit"], runs[0]["patches"]["plain"]["n_verify"]
-        src = ("libigl on the mesh (a scan: no exact truth; libigl's quadric fit over its "
-               f"{LibiglSettings().radius}-ring neighbourhood, not a truth)") if scan else "exact"
+        src = ("libigl's curvatures on the mesh (a scan: no exact truth; libigl's quadric fit over its "
+               f"{LibiglSettings().radius}-ring neighbourhood, not a truth; 'true surface' is the mesh)") if scan \
+            else "exact curvatures"
         report.table(
             f"table31_{s}", rows,
             [rp.Col("patch", "reconstructed patch"), rp.Col("k1", "k1 (1/mm)", ".4f"), rp.Col("k1_std", "k1 std (1/mm)", ".4f"),
@@ -151,7 +155,7 @@ def build_table31(report, results: dict[str, dict], cfg: Config) -> dict[str, An
              rp.Col("thesis_tagc", "thesis TAGC (dimensionless)", ".4f", ref=True),
              rp.Col("thesis_err_data", "thesis err. data (mm)", ".4f", ref=True),
              rp.Col("thesis_err_verify", "thesis err. verify, all pts (mm)", ".4f", ref=True)],
-            caption=f"{shape.name} ({runs[0]['mesh']['name']}, {runs[0]['mesh']['faces']} faces); curvatures by "
+            caption=f"{shape.name} ({runs[0]['mesh']['name']}, {runs[0]['mesh']['faces']} faces); "
                     f"{src}: k1 = {truth['k1']:.4f}, k2 = {truth['k2']:.4f} 1/mm. The thesis's err. verify compares "
                     "with our 'all pts' column. k1 >= k2 (toolkit convention): the thesis lists its curvatures the "
                     "other way round ('-0.0424, 0.0172'), shown here reordered. Row 'other' is its own scene "
@@ -175,6 +179,11 @@ def build_table31(report, results: dict[str, dict], cfg: Config) -> dict[str, An
              rp.Col("k2_truth", f"{'libigl' if scan else 'exact'} k2 (1/mm)", ".4f")],
             caption=f"{shape.name}: the spread of the estimated curvatures over the {len(runs)} noise realisations "
                     "(the medians above hide it).")
+        if scan:  # the estimate's medians against libigl, with the mesh's own jets
+            med = {k: rows[0][k] for k in ("k1", "k1_std", "k2", "k2_std")}
+            note = scan_disagreement({**runs[0], "estimate": med, "label": f"{shape.name} (medians over {len(runs)} seeds)"})
+            if note:
+                report.text(note)
         by_seed = {r["scene"]["sensor"]["seed"]: r for r in others}
         per_seed = []
         for r in runs:
@@ -257,7 +266,8 @@ def mesh_jets(scene: dict[str, Any], point_mm: np.ndarray) -> list[dict[str, Any
     Returns
     -------
     list of dict
-        Per radius: ``radius_mm``, ``n_vertices``, ``k1``, ``k2`` (1/mm, toolkit convention).
+        Per radius: ``radius_mm``, ``n_vertices``, ``k1``, ``k2`` (1/mm, toolkit convention;
+        None with fewer than :data:`MESH_JET_MIN_VERTICES` vertices).
     """
     sc = validate_scene(scene, "<table 3.2 scene>")
     m = sc["mesh"]
@@ -268,14 +278,14 @@ def mesh_jets(scene: dict[str, Any], point_mm: np.ndarray) -> list[dict[str, Any
     out = []
     for radius in (half, half / 2):
         v, _ = crop_mesh(mesh.vertices, mesh.faces, p, radius, index=mesh_index(mesh))
-        j = osculating_jet(v, p, outward, MESH_JET_DEGREE)
+        j = osculating_jet(v, p, outward, MESH_JET_DEGREE) if len(v) >= MESH_JET_MIN_VERTICES else {"k1": None, "k2": None}
         out.append({"radius_mm": radius, "n_vertices": len(v), "k1": j["k1"], "k2": j["k2"]})
     return out
 
 
-def table32_task(scene: dict[str, Any], options: dict[str, Any] | None = None, label: str = "") -> dict[str, Any]:
-    """Task of Table 3.2: :func:`~.common.scene_task`, and on a scan (no exact truth) the
-    :func:`mesh_jets` evidence under ``mesh_jets``."""
+def scan_task(scene: dict[str, Any], options: dict[str, Any] | None = None, label: str = "") -> dict[str, Any]:
+    """Task of Tables 3.1 and 3.2: :func:`~.common.scene_task`, and on a scan (no exact
+    truth) the :func:`mesh_jets` evidence under ``mesh_jets``."""
     out = scene_task(scene, options, label)
     if out["status"] == "ok" and not scene["mesh"]["path"].startswith(BUILTIN_PREFIX):
         out["mesh_jets"] = mesh_jets(scene, out["reference_point_mm"])
@@ -286,9 +296,12 @@ def table32_tasks(cfg: Config) -> list[Task]:
     tasks = []
     for shape in _shapes(cfg):
         scene = scene_for(shape, cfg.folder, tilts=shape.tilts, verify_curves=3, noise_mm=0.02, seed=1)
-        tasks.append(Task(f"t32-{slug(shape.name)}", "toolkit.studies.tables:table32_task",
-                          {"scene": scene, "options": {"validation": True, "geometry": True}, "label": shape.name}))
+        tasks.append(_scan_task(f"t32-{slug(shape.name)}", scene, {"validation": True, "geometry": True}, shape.name))
     return tasks
+
+
+def _scan_task(key: str, scene: dict[str, Any], options: dict[str, Any], label: str) -> Task:
+    return Task(key, "toolkit.studies.tables:scan_task", {"scene": scene, "options": options, "label": label})
 
 
 def _rel(a: float, b: float) -> float:
@@ -306,32 +319,39 @@ def scan_disagreement(r: dict[str, Any]) -> str | None:
     off = [k for k in ("k1", "k2") if _rel(est[k], lg[k]) > SCAN_DISAGREEMENT]
     if not off:
         return None
-    big, small = jets
     hood = LibiglSettings().radius * r["mesh"]["edge_mm"]
+    fitted = [j for j in jets if j["k1"] is not None]
+    said = [f"within {j['radius_mm']:g} mm" + (" (the curves' half length)" if i == 0 else "")
+            + f", {j['n_vertices']} vertices, "
+            + (f"gives ({j['k1']:.4f}, {j['k2']:.4f})" if j["k1"] is not None else "cannot be fitted")
+            for i, j in enumerate(jets)]
     text = [f"**{r['label']}**: the estimate (k1, k2) = ({est['k1']:.4f} +- {est['k1_std']:.4f}, "
             f"{est['k2']:.4f} +- {est['k2_std']:.4f}) 1/mm against libigl's ({lg['k1']:.4f}, {lg['k2']:.4f}) "
             "(" + ", ".join(f"{k} {100 * _rel(est[k], lg[k]):.0f} % off" for k in off) + "). A cubic jet fitted to "
-            f"the mesh's {big['n_vertices']} vertices within {big['radius_mm']:g} mm of the point (the curves' half "
-            f"length) gives ({big['k1']:.4f}, {big['k2']:.4f}), to its {small['n_vertices']} vertices within "
-            f"{small['radius_mm']:g} mm ({small['k1']:.4f}, {small['k2']:.4f}); libigl's {LibiglSettings().radius}-ring "
-            f"neighbourhood reaches about {hood:.1f} mm (mean edge {r['mesh']['edge_mm']:.2f} mm)."]
+            f"the mesh's vertices {'; '.join(said)} (a jet needs at least {MESH_JET_MIN_VERTICES}); libigl's "
+            f"{LibiglSettings().radius}-ring neighbourhood reaches about {hood:.1f} mm (mean edge "
+            f"{r['mesh']['edge_mm']:.2f} mm)."]
     for k in off:
-        near = {name: min(jets, key=lambda j: abs(v - j[k])) for name, v in (("est", est[k]), ("lg", lg[k]))}
+        agrees = {name: bool(fitted) and all(_rel(v, j[k]) <= SCAN_DISAGREEMENT for j in fitted)
+                  for name, v in (("est", est[k]), ("lg", lg[k]))}
         if abs(est[k] - lg[k]) <= 2 * est[f"{k}_std"]:
             text.append(f"For {k} the difference ({est[k] - lg[k]:+.4f}) is within twice the estimate's own standard "
                         f"error: not significant at this noise.")
-        elif _rel(small[k], big[k]) > SCAN_DISAGREEMENT:
-            e, g = near["est"], near["lg"]
+        elif len(fitted) == 2 and _rel(fitted[1][k], fitted[0][k]) > SCAN_DISAGREEMENT:
+            big, small = fitted
+            e, g = (min(fitted, key=lambda j: abs(v - j[k])) for v in (est[k], lg[k]))
             text.append(f"For {k} the mesh's curvature changes with the scale ({small[k]:.4f} within "
                         f"{small['radius_mm']:g} mm, {big[k]:.4f} within {big['radius_mm']:g} mm): the estimate is "
                         f"nearest the jet within {e['radius_mm']:g} mm ({100 * _rel(est[k], e[k]):.0f} % off it), libigl "
                         f"the one within {g['radius_mm']:g} mm ({100 * _rel(lg[k], g[k]):.0f} % off)"
                         + ("; they see the same surface at different scales." if e is not g else "."))
-        elif all(_rel(est[k], j[k]) <= SCAN_DISAGREEMENT for j in jets):
-            text.append(f"For {k} the mesh agrees with the estimate at both radii: the estimate measures the surface "
-                        "at the curves' scale, libigl a detail of its smaller neighbourhood that neither jet sees.")
-        elif all(_rel(lg[k], j[k]) <= SCAN_DISAGREEMENT for j in jets):
-            text.append(f"For {k} the mesh agrees with libigl at both radii: the estimate is off.")
+        elif agrees["est"] and not agrees["lg"]:
+            where = "both radii" if len(fitted) == 2 else f"{fitted[0]['radius_mm']:g} mm"
+            text.append(f"For {k} the mesh agrees with the estimate at {where}: the estimate measures the surface at "
+                        f"the curves' scale; libigl's value belongs to its own neighbourhood (about {hood:.1f} mm), "
+                        "which the jets do not reproduce.")
+        elif agrees["lg"] and not agrees["est"]:
+            text.append(f"For {k} the mesh agrees with libigl: the estimate is off.")
         else:
             text.append(f"For {k} neither the estimate nor libigl agrees with the mesh jets within "
                         f"{100 * SCAN_DISAGREEMENT:.0f} %: not resolved here.")
