@@ -9,9 +9,9 @@ import numpy as np
 
 from ..geometry import as_unit3, to_global
 from ..jets import osculating_jet
-from ..mesh import BUILTIN_PREFIX
+from ..mesh import BUILTIN_PREFIX, Mesh
 from ..runner import Task
-from ..scene import validate_scene, verify_azimuths
+from ..scene import Scene, validate_scene, verify_azimuths
 from ..truth import LibiglSettings, crop_mesh, mesh_index
 from .common import (
     BOTTLE, BUILTIN_SHAPES, Config, MUSTARD, Shape, _mesh, available_scans, median_of,
@@ -38,6 +38,116 @@ MESH_JET_DEGREE = 3
 #: Fewest crop vertices a mesh jet is fitted to: three per coefficient (fewer leave it
 #: under-determined or ruled by a few vertices; the jet is then not reported).
 MESH_JET_MIN_VERTICES = 3 * (MESH_JET_DEGREE + 1) * (MESH_JET_DEGREE + 2) // 2
+
+
+# ----------------------------------------------------------------------------- scans
+
+
+def _scene_mesh(sc: Scene) -> Mesh:
+    """The mesh of a validated scene ``sc``, through the cache of :mod:`.common`."""
+    m = sc["mesh"]
+    return _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]), float(m["noise_mm"]), int(m["noise_seed"]))
+
+
+def mesh_jets(scene: dict[str, Any], point_mm: np.ndarray) -> list[dict[str, Any]]:
+    """Osculating jets (degree :data:`MESH_JET_DEGREE`) fitted to the mesh's own vertices
+    around ``point_mm``, at two radii: the scene's curve half length and half of it.
+
+    The vertices are those of :func:`toolkit.truth.crop_mesh` (the sheet at the point, within
+    the radius): the evidence of which neighbourhood scale an estimate or libigl measures.
+
+    Parameters
+    ----------
+    scene : dict
+        A scene in the :mod:`toolkit.scene` schema (its mesh is loaded through the cache of
+        :mod:`.common`).
+    point_mm : (3,) float
+        The snapped reference point, mm.
+
+    Returns
+    -------
+    list of dict
+        Per radius: ``radius_mm``, ``n_vertices``, ``k1``, ``k2`` (1/mm, toolkit convention;
+        None with fewer than :data:`MESH_JET_MIN_VERTICES` vertices).
+    """
+    sc = validate_scene(scene, "<study scene>")
+    mesh = _scene_mesh(sc)
+    p = np.asarray(point_mm, float)
+    outward = -as_unit3(sc["reference"]["approach"], "reference.approach")
+    half = float(sc["sampling"]["half_length_mm"])
+    out = []
+    for radius in (half, half / 2):
+        v, _ = crop_mesh(mesh.vertices, mesh.faces, p, radius, index=mesh_index(mesh))
+        j = osculating_jet(v, p, outward, MESH_JET_DEGREE) if len(v) >= MESH_JET_MIN_VERTICES else {"k1": None, "k2": None}
+        out.append({"radius_mm": radius, "n_vertices": len(v), "k1": j["k1"], "k2": j["k2"]})
+    return out
+
+
+def scan_task(scene: dict[str, Any], options: dict[str, Any] | None = None, label: str = "") -> dict[str, Any]:
+    """Task of Tables 3.1 and 3.2: :func:`~.common.scene_task`, and on a scan (no exact
+    truth) the :func:`mesh_jets` evidence under ``mesh_jets``."""
+    out = scene_task(scene, options, label)
+    if out["status"] == "ok" and not scene["mesh"]["path"].startswith(BUILTIN_PREFIX):
+        out["mesh_jets"] = mesh_jets(scene, out["reference_point_mm"])
+    return out
+
+
+def _scan_task(key: str, scene: dict[str, Any], options: dict[str, Any], label: str) -> Task:
+    return Task(key, "toolkit.studies.tables:scan_task", {"scene": scene, "options": options, "label": label})
+
+
+def _rel(a: float, b: float) -> float:
+    """``|a - b|`` relative to ``|b|``."""
+    return abs(a - b) / max(abs(b), 1e-300)
+
+
+def scan_disagreement(r: dict[str, Any]) -> str | None:
+    """A paragraph on a scan whose estimate and libigl differ by more than
+    :data:`SCAN_DISAGREEMENT` in some curvature (None when they agree, or for a built-in):
+    the numbers, the mesh jets at two radii and which scale each one measures."""
+    lg, est, jets = r["truth"]["libigl"], r["estimate"], r.get("mesh_jets")
+    if r["truth"]["exact"] is not None or lg is None or not jets:
+        return None
+    off = [k for k in ("k1", "k2") if _rel(est[k], lg[k]) > SCAN_DISAGREEMENT]
+    if not off:
+        return None
+    hood = LibiglSettings().radius * r["mesh"]["edge_mm"]
+    fitted = [j for j in jets if j["k1"] is not None]
+    said = [f"within {j['radius_mm']:g} mm" + (" (the curves' half length)" if i == 0 else "")
+            + f", {j['n_vertices']} vertices, "
+            + (f"gives ({j['k1']:.4f}, {j['k2']:.4f})" if j["k1"] is not None else "cannot be fitted")
+            for i, j in enumerate(jets)]
+    text = [f"**{r['label']}**: the estimate (k1, k2) = ({est['k1']:.4f} +- {est['k1_std']:.4f}, "
+            f"{est['k2']:.4f} +- {est['k2_std']:.4f}) 1/mm against libigl's ({lg['k1']:.4f}, {lg['k2']:.4f}) "
+            "(" + ", ".join(f"{k} {100 * _rel(est[k], lg[k]):.0f} % off" for k in off) + "). A cubic jet fitted to "
+            f"the mesh's vertices {'; '.join(said)} (a jet needs at least {MESH_JET_MIN_VERTICES}); libigl's "
+            f"{LibiglSettings().radius}-ring neighbourhood reaches about {hood:.1f} mm (mean edge "
+            f"{r['mesh']['edge_mm']:.2f} mm)."]
+    for k in off:
+        agrees = {name: bool(fitted) and all(_rel(v, j[k]) <= SCAN_DISAGREEMENT for j in fitted)
+                  for name, v in (("est", est[k]), ("lg", lg[k]))}
+        if abs(est[k] - lg[k]) <= 2 * est[f"{k}_std"]:
+            text.append(f"For {k} the difference ({est[k] - lg[k]:+.4f}) is within twice the estimate's own standard "
+                        f"error: not significant at this noise.")
+        elif len(fitted) == 2 and _rel(fitted[1][k], fitted[0][k]) > SCAN_DISAGREEMENT:
+            big, small = fitted
+            e, g = (min(fitted, key=lambda j: abs(v - j[k])) for v in (est[k], lg[k]))
+            text.append(f"For {k} the mesh's curvature changes with the scale ({small[k]:.4f} within "
+                        f"{small['radius_mm']:g} mm, {big[k]:.4f} within {big['radius_mm']:g} mm): the estimate is "
+                        f"nearest the jet within {e['radius_mm']:g} mm ({100 * _rel(est[k], e[k]):.0f} % off it), libigl "
+                        f"the one within {g['radius_mm']:g} mm ({100 * _rel(lg[k], g[k]):.0f} % off)"
+                        + ("; they see the same surface at different scales." if e is not g else "."))
+        elif agrees["est"] and not agrees["lg"]:
+            where = "both radii" if len(fitted) == 2 else f"{fitted[0]['radius_mm']:g} mm"
+            text.append(f"For {k} the mesh agrees with the estimate at {where}: the estimate measures the surface at "
+                        f"the curves' scale; libigl's value belongs to its own neighbourhood (about {hood:.1f} mm), "
+                        "which the jets do not reproduce.")
+        elif agrees["lg"] and not agrees["est"]:
+            text.append(f"For {k} the mesh agrees with libigl: the estimate is off.")
+        else:
+            text.append(f"For {k} neither the estimate nor libigl agrees with the mesh jets within "
+                        f"{100 * SCAN_DISAGREEMENT:.0f} %: not resolved here.")
+    return " ".join(text)
 
 
 # ----------------------------------------------------------------------------- Table 3.1
@@ -248,114 +358,12 @@ def _shapes(cfg: Config) -> list[Shape]:
     return list(BUILTIN_SHAPES) + available_scans(cfg.folder)
 
 
-def mesh_jets(scene: dict[str, Any], point_mm: np.ndarray) -> list[dict[str, Any]]:
-    """Osculating jets (degree :data:`MESH_JET_DEGREE`) fitted to the mesh's own vertices
-    around ``point_mm``, at two radii: the scene's curve half length and half of it.
-
-    The vertices are those of :func:`toolkit.truth.crop_mesh` (the sheet at the point, within
-    the radius): the evidence of which neighbourhood scale an estimate or libigl measures.
-
-    Parameters
-    ----------
-    scene : dict
-        A scene in the :mod:`toolkit.scene` schema (its mesh is loaded through the cache of
-        :mod:`.common`).
-    point_mm : (3,) float
-        The snapped reference point, mm.
-
-    Returns
-    -------
-    list of dict
-        Per radius: ``radius_mm``, ``n_vertices``, ``k1``, ``k2`` (1/mm, toolkit convention;
-        None with fewer than :data:`MESH_JET_MIN_VERTICES` vertices).
-    """
-    sc = validate_scene(scene, "<table 3.2 scene>")
-    m = sc["mesh"]
-    mesh = _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]), float(m["noise_mm"]), int(m["noise_seed"]))
-    p = np.asarray(point_mm, float)
-    outward = -as_unit3(sc["reference"]["approach"], "reference.approach")
-    half = float(sc["sampling"]["half_length_mm"])
-    out = []
-    for radius in (half, half / 2):
-        v, _ = crop_mesh(mesh.vertices, mesh.faces, p, radius, index=mesh_index(mesh))
-        j = osculating_jet(v, p, outward, MESH_JET_DEGREE) if len(v) >= MESH_JET_MIN_VERTICES else {"k1": None, "k2": None}
-        out.append({"radius_mm": radius, "n_vertices": len(v), "k1": j["k1"], "k2": j["k2"]})
-    return out
-
-
-def scan_task(scene: dict[str, Any], options: dict[str, Any] | None = None, label: str = "") -> dict[str, Any]:
-    """Task of Tables 3.1 and 3.2: :func:`~.common.scene_task`, and on a scan (no exact
-    truth) the :func:`mesh_jets` evidence under ``mesh_jets``."""
-    out = scene_task(scene, options, label)
-    if out["status"] == "ok" and not scene["mesh"]["path"].startswith(BUILTIN_PREFIX):
-        out["mesh_jets"] = mesh_jets(scene, out["reference_point_mm"])
-    return out
-
-
 def table32_tasks(cfg: Config) -> list[Task]:
     tasks = []
     for shape in _shapes(cfg):
         scene = scene_for(shape, cfg.folder, tilts=shape.tilts, verify_curves=3, noise_mm=0.02, seed=1)
         tasks.append(_scan_task(f"t32-{slug(shape.name)}", scene, {"validation": True, "geometry": True}, shape.name))
     return tasks
-
-
-def _scan_task(key: str, scene: dict[str, Any], options: dict[str, Any], label: str) -> Task:
-    return Task(key, "toolkit.studies.tables:scan_task", {"scene": scene, "options": options, "label": label})
-
-
-def _rel(a: float, b: float) -> float:
-    """``|a - b|`` relative to ``|b|``."""
-    return abs(a - b) / max(abs(b), 1e-300)
-
-
-def scan_disagreement(r: dict[str, Any]) -> str | None:
-    """A paragraph on a scan whose estimate and libigl differ by more than
-    :data:`SCAN_DISAGREEMENT` in some curvature (None when they agree, or for a built-in):
-    the numbers, the mesh jets at two radii and which scale each one measures."""
-    lg, est, jets = r["truth"]["libigl"], r["estimate"], r.get("mesh_jets")
-    if r["truth"]["exact"] is not None or lg is None or not jets:
-        return None
-    off = [k for k in ("k1", "k2") if _rel(est[k], lg[k]) > SCAN_DISAGREEMENT]
-    if not off:
-        return None
-    hood = LibiglSettings().radius * r["mesh"]["edge_mm"]
-    fitted = [j for j in jets if j["k1"] is not None]
-    said = [f"within {j['radius_mm']:g} mm" + (" (the curves' half length)" if i == 0 else "")
-            + f", {j['n_vertices']} vertices, "
-            + (f"gives ({j['k1']:.4f}, {j['k2']:.4f})" if j["k1"] is not None else "cannot be fitted")
-            for i, j in enumerate(jets)]
-    text = [f"**{r['label']}**: the estimate (k1, k2) = ({est['k1']:.4f} +- {est['k1_std']:.4f}, "
-            f"{est['k2']:.4f} +- {est['k2_std']:.4f}) 1/mm against libigl's ({lg['k1']:.4f}, {lg['k2']:.4f}) "
-            "(" + ", ".join(f"{k} {100 * _rel(est[k], lg[k]):.0f} % off" for k in off) + "). A cubic jet fitted to "
-            f"the mesh's vertices {'; '.join(said)} (a jet needs at least {MESH_JET_MIN_VERTICES}); libigl's "
-            f"{LibiglSettings().radius}-ring neighbourhood reaches about {hood:.1f} mm (mean edge "
-            f"{r['mesh']['edge_mm']:.2f} mm)."]
-    for k in off:
-        agrees = {name: bool(fitted) and all(_rel(v, j[k]) <= SCAN_DISAGREEMENT for j in fitted)
-                  for name, v in (("est", est[k]), ("lg", lg[k]))}
-        if abs(est[k] - lg[k]) <= 2 * est[f"{k}_std"]:
-            text.append(f"For {k} the difference ({est[k] - lg[k]:+.4f}) is within twice the estimate's own standard "
-                        f"error: not significant at this noise.")
-        elif len(fitted) == 2 and _rel(fitted[1][k], fitted[0][k]) > SCAN_DISAGREEMENT:
-            big, small = fitted
-            e, g = (min(fitted, key=lambda j: abs(v - j[k])) for v in (est[k], lg[k]))
-            text.append(f"For {k} the mesh's curvature changes with the scale ({small[k]:.4f} within "
-                        f"{small['radius_mm']:g} mm, {big[k]:.4f} within {big['radius_mm']:g} mm): the estimate is "
-                        f"nearest the jet within {e['radius_mm']:g} mm ({100 * _rel(est[k], e[k]):.0f} % off it), libigl "
-                        f"the one within {g['radius_mm']:g} mm ({100 * _rel(lg[k], g[k]):.0f} % off)"
-                        + ("; they see the same surface at different scales." if e is not g else "."))
-        elif agrees["est"] and not agrees["lg"]:
-            where = "both radii" if len(fitted) == 2 else f"{fitted[0]['radius_mm']:g} mm"
-            text.append(f"For {k} the mesh agrees with the estimate at {where}: the estimate measures the surface at "
-                        f"the curves' scale; libigl's value belongs to its own neighbourhood (about {hood:.1f} mm), "
-                        "which the jets do not reproduce.")
-        elif agrees["lg"] and not agrees["est"]:
-            text.append(f"For {k} the mesh agrees with libigl: the estimate is off.")
-        else:
-            text.append(f"For {k} neither the estimate nor libigl agrees with the mesh jets within "
-                        f"{100 * SCAN_DISAGREEMENT:.0f} %: not resolved here.")
-    return " ".join(text)
 
 
 def build_table32(report, results: dict[str, dict], cfg: Config) -> dict[str, Any]:
@@ -431,8 +439,7 @@ def build_table32(report, results: dict[str, dict], cfg: Config) -> dict[str, An
 def _overview_panel(r: dict[str, Any]) -> dict[str, Any]:
     """What :func:`toolkit.report.fig_object_overview` draws for one Table 3.2 result: the
     whole mesh (cached load), the point and the data curves in world coordinates (mm)."""
-    m = validate_scene(r["scene"], "<table 3.2 scene>")["mesh"]
-    mesh = _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]), float(m["noise_mm"]), int(m["noise_seed"]))
+    mesh = _scene_mesh(validate_scene(r["scene"], "<study scene>"))
     frame = np.asarray(r["geometry"]["frame"], float)
     return {"name": r["label"], "vertices": mesh.vertices, "faces": mesh.faces,
             "point": np.asarray(r["reference_point_mm"], float),
