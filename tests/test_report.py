@@ -144,23 +144,30 @@ def test_a_row_key_clashing_with_a_unit_key_is_an_error(tmp_path: Path):
 
 
 #: Numeric columns that honestly have no unit: counts, ratios, relative errors, scores and
-#: targets (fractions), TAGC, condition numbers, seeds.
+#: targets (fractions), TAGC, condition numbers, seeds, lambda and the patch degree.
 UNITLESS = {
     "scenes", "seeds", "seed", "repetitions", "count", "rank", "time_ratio", "curv_err", "curv_median", "curv_q",
-    "k1_q", "k2_q", "patch_q", "score", "target", "best_reachable", "tagc", "condition",
+    "k1_q", "k2_q", "patch_q", "score", "target", "best_reachable", "tagc", "condition", "cond", "lambda", "degree", "n",
 }
+#: ... and keys of those kinds by their form: ``n_*`` counts, ``*tagc*``, ``*rel`` relative
+#: errors, ``best_*`` (a best lambda), ``ratio_*``.
+UNITLESS_FORM = re.compile(r"^(n_.*|.*tagc.*|.*_rel|rel|best_.*|ratio_.*)$")
+#: Units a header may state for a pure number.
+NO_UNIT = ("count", "dimensionless")
 
 
 def unit_violations(numbers: dict, tables: Sequence[str] | None = None) -> list[str]:
     """Numeric columns (some row holds a non-bool number) whose header has no unit and whose
-    key is not in :data:`UNITLESS`, as ``"table.key: header"``, over ``tables`` (default all)."""
+    key is not unitless (:data:`UNITLESS`, :data:`UNITLESS_FORM`, a header ending in one of
+    :data:`NO_UNIT`), as ``"table.key: header"``, over ``tables`` (default all)."""
     out = []
     for name, t in numbers["tables"].items():
         if tables is not None and name not in tables:
             continue
         for key, meta in t["columns"].items():
             numeric = any(isinstance(r.get(key), (int, float)) and not isinstance(r.get(key), bool) for r in t["rows"])
-            if numeric and meta["unit"] is None and key not in UNITLESS:
+            unitless = key in UNITLESS or UNITLESS_FORM.match(key) or meta["header"].endswith(tuple(f"({u})" for u in NO_UNIT))
+            if numeric and meta["unit"] is None and not unitless:
                 out.append(f"{name}.{key}: {meta['header']!r}")
     return out
 

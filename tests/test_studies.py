@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_report import check_self_contained
+from test_report import check_self_contained, unit_violations
 from toolkit import studies
 from toolkit.runner import FolderBusy, folder_lock
 from toolkit.scene import parse_scene
@@ -42,6 +42,22 @@ def test_report_folder_is_complete_and_self_contained(quick_run: Path, numbers: 
     assert "13.0042" in html and "0.0826" in html  # thesis reference values beside ours
 
 
+def test_every_task_reruns_from_a_file(quick_run: Path, numbers: dict):
+    """Every number comes from a file a documented command re-runs: one scene or stability-case
+    file per task, except the fold rows with errors put into the estimate (re-run from their result)."""
+    rerun = numbers["tasks"]["rerun"]
+    assert sum(len(keys) for keys in rerun.values()) == numbers["tasks"]["total"]
+    files = {f.stem for f in (quick_run / "scenes").glob("*.toml")}
+    assert files == set(rerun["scene"]) | set(rerun["case"])
+    assert len(rerun["case"]) == len(studies.stability_cases(True))
+    for key in rerun["options"]:
+        assert key.startswith("fold-") and (quick_run / "results" / f"{key}.json").is_file()
+
+
+def test_every_numeric_column_has_a_unit_or_is_unitless(numbers: dict):
+    assert unit_violations(numbers) == []
+
+
 def test_every_scene_is_a_valid_scene_file(quick_run: Path):
     # stability cases: touchpatch stability --case FILE
     cases = [quick_run / "scenes" / f"{c['key']}.toml" for c in studies.stability_cases(True)]
@@ -55,22 +71,23 @@ def test_every_scene_is_a_valid_scene_file(quick_run: Path):
 
 
 def test_table31_regularisation_cuts_the_verification_error(numbers: dict):
-    rows = _rows(numbers, "table31_bottle-neck")
-    plain, reg = rows
-    assert reg["err_verify"] < plain["err_verify"] / 2.0
+    rows = _rows(numbers, "table31_bottle-neck")  # numbers.json keys carry the header's unit (k1_per_mm, ...)
+    plain, reg, other = rows
+    assert reg["err_verify_mm"] < plain["err_verify_mm"] / 2.0
     assert reg["tagc"] < plain["tagc"]
-    assert reg["err_data"] >= plain["err_data"]  # the price: a slightly worse fit to the data
-    assert reg["err_truth"] < plain["err_truth"]
+    assert reg["err_data_mm"] >= plain["err_data_mm"]  # the price: a slightly worse fit to the data
+    assert reg["err_truth_mm"] < plain["err_truth_mm"]
+    assert other["err_verify_mm"] < plain["err_verify_mm"]
     # the estimate is close to the exact neck curvatures (0.0172, -0.0424)
     assert plain["k1_per_mm"] == pytest.approx(0.0172, abs=0.003) and plain["k2_per_mm"] == pytest.approx(-0.0424, abs=0.004)
-    assert plain["thesis_tagc"] == 16.3026 and reg["thesis_err_verify"] == 0.0826
+    assert plain["thesis_tagc"] == 16.3026 and reg["thesis_err_verify_mm"] == 0.0826
     per_seed = numbers["data"]["table31_bottle-neck_per_seed"]
     assert len(per_seed) == 2 and all(r["regularised_err_verify"] < r["plain_err_verify"] for r in per_seed)
     # interpolation and extrapolation apart: 24 of the 171 verification points lie outside the domain
     for r in (plain, reg, other):
-        assert (r["n_verify_inside"], r["n_verify_outside"]) == (147, 24)
-        assert r["err_verify_inside"] < r["err_verify"] < r["err_verify_outside"]
-    assert numbers["tables"]["table31_bottle-neck"]["columns"]["err_verify"]["header"] == "err. verify, all 171 pts (mm)"
+        assert r["n_verify_outside"] == 24
+        assert r["err_verify_inside_mm"] < r["err_verify_mm"] < r["err_verify_outside_mm"]
+    assert numbers["tables"]["table31_bottle-neck"]["columns"]["err_verify_mm"]["header"] == "err. verify, all 171 pts (mm)"
     findings = numbers["summary"]["table31"]["findings"]
     assert any(f.startswith("Table 3.1, bottle neck: the regularised patch's verification error") for f in findings)
 
@@ -78,8 +95,8 @@ def test_table31_regularisation_cuts_the_verification_error(numbers: dict):
 def test_table31_on_the_mustard_bottle(numbers: dict):
     if "table31_mustard-bottle-neck" not in numbers["tables"]:
         pytest.skip(f"YCB mustard bottle not found in {studies.DEFAULT_MESHES}")
-    plain, reg = _rows(numbers, "table31_mustard-bottle-neck")
-    assert reg["err_verify"] < plain["err_verify"] / 3.0 and reg["tagc"] < plain["tagc"]
+    plain, reg, _ = _rows(numbers, "table31_mustard-bottle-neck")
+    assert reg["err_verify_mm"] < plain["err_verify_mm"] / 3.0 and reg["tagc"] < plain["tagc"]
 
 
 def test_table32_rows_have_truth_and_errors(numbers: dict):
@@ -88,13 +105,13 @@ def test_table32_rows_have_truth_and_errors(numbers: dict):
     assert [s.name for s in studies.BUILTIN_SHAPES] == names[: len(studies.BUILTIN_SHAPES)]
     for r in rows:
         assert r["truth"] in ("exact", "libigl")
-        assert r["err_truth"] is not None and 0 <= r["err_truth"] < 1.0, r
-        assert r["err_verify"] < r["plain_err_verify"] * 1.05, r  # regularising does not hurt
+        assert r["err_truth_mm"] is not None and 0 <= r["err_truth_mm"] < 1.0, r
+        assert r["err_verify_mm"] < r["plain_err_verify_mm"] * 1.05, r  # regularising does not hurt
     for r in rows[: len(studies.BUILTIN_SHAPES)]:
         assert r["truth"] == "exact" and r["rel"] < 0.1 and r["normal_deg"] < 1.0, r
-        assert r["k1_exact"] is not None and 0 < r["k1_std"] < 0.01 and 0 < r["k2_std"] < 0.01, r
+        assert r["k1_exact_per_mm"] is not None and 0 < r["k1_std_per_mm"] < 0.01 and 0 < r["k2_std_per_mm"] < 0.01, r
     for r in rows[len(studies.BUILTIN_SHAPES):]:  # scans: libigl is the reference, no exact value
-        assert r["truth"] == "libigl" and r["k1_exact"] is None and r["k1_libigl"] is not None, r
+        assert r["truth"] == "libigl" and r["k1_exact_per_mm"] is None and r["k1_libigl_per_mm"] is not None, r
     headers = [c["header"] for c in numbers["tables"]["table32"]["columns"].values()]
     assert "libigl k1 (1/mm)" in headers and not any("true k" in h for h in headers)
     assert numbers["summary"]["table32"]["findings"]

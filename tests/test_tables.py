@@ -62,25 +62,17 @@ def test_other_row_is_its_own_scene_and_reruns_from_its_file(tmp_path):
     path = tmp_path / f"{other.key}.toml"
     path.write_text(scene_toml(other.params["scene"]), encoding="utf-8")
     rerun = run_scene(path)
-    a, b = _numbers_of_result(stored), _numbers_of_run_scene(rerun)
+    a, b = _numbers_of_result(stored), _numbers_of_result(rerun)  # one result schema
     assert a.keys() == b.keys()
     for k in a:
         assert b[k] == pytest.approx(a[k], rel=1e-12, abs=1e-15), k
 
 
 def _numbers_of_result(r: dict) -> dict[str, float]:
-    """Estimate and regularised-patch numbers of a study result (``results/<key>.json``)."""
+    """Estimate and regularised-patch numbers of a result (``results/<key>.json`` or ``touchpatch run``'s)."""
     e, p = r["estimate"], r["patches"]["regularised"]
     return {"k1": e["k1"], "k2": e["k2"], "k1_std": e["k1_std"], "k2_std": e["k2_std"],
             "tagc": p["tagc"], "err_data": p["err_data"], "err_verify": p["err_verify"]}
-
-
-def _numbers_of_run_scene(r: dict) -> dict[str, float]:
-    """The same numbers from :func:`toolkit.scene.run_scene`'s output (its key names are being
-    changed to the results' schema: adapt here)."""
-    e, p = r["estimate"], r["patch"]["regularised"]
-    return {"k1": e["k1"], "k2": e["k2"], "k1_std": e["k1_std"], "k2_std": e["k2_std"],
-            "tagc": p["tagc"], "err_data": p["error_data_mm"], "err_verify": p["error_verify_mm"]}
 
 
 def test_table31_rows_split_the_verification_error_and_say_what_they_show(tmp_path):

@@ -70,6 +70,47 @@ def run_dir(base: Path, name: str, cfg: Config, fresh: bool = False) -> Path:
     return d
 
 
+#: How each kind of task re-runs alone: ``kind -> (the file it is re-run from, the command)``.
+RERUN = {
+    "scene": ("scenes/<key>.toml", "touchpatch run scenes/<key>.toml"),
+    "case": ("scenes/<key>.toml", "touchpatch stability --case scenes/<key>.toml"),
+    "options": ("results/<key>.json", "python -m toolkit.studies.fold results/<key>.json"),
+}
+
+
+def write_rerun_files(tasks: Sequence[Task], scenes_dir: Path) -> dict[str, list[str]]:
+    """Write ``scenes/<key>.toml`` for every task that a scene (``touchpatch run``) or a
+    stability case (``touchpatch stability --case``) re-runs; return the task keys per kind of
+    :data:`RERUN` (``"options"``: the fold study's rows with errors put into the estimate, which
+    no scene can say, re-run from their stored result).
+
+    Raises
+    ------
+    ValueError
+        A task that none of the three re-runs (every number of a report must come from a file
+        a documented command re-runs).
+    """
+    kinds: dict[str, list[str]] = {kind: [] for kind in RERUN}
+    for t in tasks:
+        if "scene" in t.params:
+            text, kind = scene_toml(t.params["scene"]), "scene"
+        elif "case" in t.params:
+            text, kind = case_toml(t.params["case"]), "case"
+        elif {"base_scene", "options"} <= set(t.params):
+            text, kind = None, "options"
+        else:
+            raise ValueError(f"task {t.key} ({t.func}) has no re-runnable record: give it a scene or a case")
+        if text is not None:
+            (scenes_dir / f"{t.key}.toml").write_text(text, encoding="utf-8")
+        kinds[kind].append(t.key)
+    return kinds
+
+
+def rerun_text(kinds: dict[str, list[str]]) -> str:
+    """One sentence part per kind of :data:`RERUN` with tasks: how many, from what, by which command."""
+    return "; ".join(f"{len(keys)} from {RERUN[kind][0]} ({RERUN[kind][1]})" for kind, keys in kinds.items() if keys)
+
+
 def run_studies(
     names: Sequence[str],
     *,
@@ -130,18 +171,13 @@ def run_studies(
         tasks = [t for n in names for t in STUDIES[n].tasks(cfg)]
         scenes_dir = d / "scenes"
         scenes_dir.mkdir(exist_ok=True)
-        for t in tasks:
-            if "scene" in t.params:
-                (scenes_dir / f"{t.key}.toml").write_text(scene_toml(t.params["scene"]), encoding="utf-8")
-            elif "case" in t.params:  # a stability case: touchpatch stability --case FILE re-runs it
-                (scenes_dir / f"{t.key}.toml").write_text(case_toml(t.params["case"]), encoding="utf-8")
+        reruns = write_rerun_files(tasks, scenes_dir)
         outcome = run_tasks(tasks, d / "results", jobs=jobs, progress=progress, desc=label)
         report = Report(f"touchpatch {label}" + (" (quick)" if quick else ""), d)
         report.text(f"Configuration: quick = {quick}, real scans: {cfg.meshes or 'none (built-in meshes only)'}, "
                     f"jobs = {jobs}. {len(tasks)} scenes ({outcome.skipped} finished by an earlier run, {outcome.ran} now, "
-                    f"{len(outcome.errors)} raised). Every scene is in scenes/*.toml (runnable with touchpatch run; the stability "
-                    "cases with touchpatch stability --case), its "
-                    "result in results/*.json; every table is in tables/*.csv and all numbers in numbers.json.")
+                    f"{len(outcome.errors)} raised). Every task re-runs alone: {rerun_text(reruns)}. Each task's "
+                    "result is in results/<key>.json; every table is in tables/*.csv and all numbers in numbers.json.")
         summaries = {}
         for n in names:
             summaries[n] = STUDIES[n].build(report, outcome.results, cfg)
@@ -150,16 +186,16 @@ def run_studies(
         wall = time.perf_counter() - t0
         report.text(f"Wall time of this run: {wall:.1f} s (tasks {outcome.wall_s:.1f} s).")
         prov = {**provenance.collect(argv, started, (folder, source)), "wall_s": wall}
-        n_scenes = sum("scene" in t.params for t in tasks)
         scans = f"real scans from {folder} ({source})" if folder else "built-in meshes only (no real-scan folder)"
         report.summary(
-            f"Ran {', '.join(STUDIES[n].title for n in names)}: {len(tasks)} tasks ({n_scenes} scene files), "
+            f"Ran {', '.join(STUDIES[n].title for n in names)}: {len(tasks)} tasks ({len(reruns['scene'])} scene files), "
             f"{'quick' if quick else 'full'} settings, {scans}, with {provenance.code_label(prov)}; "
             f"{len(outcome.errors)} task(s) raised.",
             [(STUDIES[n].title, summaries[n].get("findings", [])) for n in names],
             provenance.describe(prov))
         report.write(extra={"summary": summaries, "wall_s": wall, "task_errors": outcome.errors, "provenance": prov,
-                            "tasks": {"total": len(tasks), "ran": outcome.ran, "skipped": outcome.skipped}})
+                            "tasks": {"total": len(tasks), "ran": outcome.ran, "skipped": outcome.skipped,
+                                      "rerun": {kind: sorted(keys) for kind, keys in reruns.items()}}})
     return d
 
 
