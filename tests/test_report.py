@@ -280,3 +280,18 @@ def test_figures_draw_from_result_rows():
     np.testing.assert_allclose(k2_line.get_ydata(), 1 / 6, rtol=1e-9)
     np.testing.assert_allclose(limit.get_ydata(), 0.05)
     plt.close(fig)
+
+
+def test_the_summary_shows_the_first_findings_and_the_section_all_of_them(tmp_path: Path):
+    rep = Report("r", tmp_path)
+    rep.section("Regularisation", "what was run")
+    found = [f"finding {i}: lambda 0.{i} gives {i}.5 mm" for i in range(5)]
+    rep.findings(found)
+    rep.summary("Ran it.", [("Regularisation", found)])
+    rep.write()
+    md = (tmp_path / "report.md").read_text()
+    top, section = md.split("## Regularisation", 1)
+    assert [s in top for s in found] == [True, True, True, False, False] and "and 2 more in the study's section" in top
+    assert all(f"- {s}" in section for s in found)
+    html = (tmp_path / "index.html").read_text()
+    assert html.count("finding 4: lambda 0.4 gives 4.5 mm") == 1 and html.count("finding 0:") == 2

@@ -142,6 +142,13 @@ class Report:
         """
         self.top = {"run": run, "findings": [(t, list(f)) for t, f in findings if f], "facts": list(facts)}
 
+    def findings(self, sentences: Sequence[str], at: int | None = None) -> None:
+        """A bulleted list of findings, appended or inserted at block index ``at`` (a study's
+        findings in full, inside its section; the summary on top shows the first
+        :data:`TOP_FINDINGS` of each)."""
+        block = ("ul", list(sentences))
+        self.blocks.insert(len(self.blocks) if at is None else at, block)
+
     def section(self, title: str, text: str = "") -> None:
         """A new section with an optional introductory paragraph."""
         self.blocks.append(("h2", title))
@@ -217,7 +224,7 @@ class Report:
         if top["findings"]:
             out += ["## Findings", ""]
             for title, sentences in top["findings"]:
-                out += [f"**{title}**", ""] + [f"- {s}" for s in sentences] + [""]
+                out += [f"**{title}**", ""] + [f"- {s}" for s in _top(sentences)] + [""]
         if top["facts"]:
             out += ["## Provenance", ""] + [f"- {label}: {text}" for label, text in top["facts"]] + [""]
         for kind, value in self.blocks:
@@ -227,6 +234,8 @@ class Report:
                 out += [f"### {value}", ""]
             elif kind == "p":
                 out += [value, ""]
+            elif kind == "ul":
+                out += [f"- {s}" for s in value] + [""]
             elif kind == "table":
                 t = self.tables[value]
                 cols = t["columns"]
@@ -254,7 +263,7 @@ class Report:
         if top["findings"]:
             head.append("<h2 id='findings'>Findings</h2>")
             for title, sentences in top["findings"]:
-                head.append(f"<p><b>{esc(title)}</b></p><ul>" + "".join(f"<li>{para(x)}</li>" for x in sentences) + "</ul>")
+                head.append(f"<p><b>{esc(title)}</b></p><ul>" + "".join(f"<li>{para(x)}</li>" for x in _top(sentences)) + "</ul>")
         if top["facts"]:
             head.append("<details id='provenance' open><summary>Provenance</summary><dl class='prov'>"
                         + "".join(f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in top["facts"]) + "</dl></details>")
@@ -275,6 +284,8 @@ class Report:
                 body.append(f"<{kind} id='{ids[i]}'>{esc(value)}</{kind}>")
             elif kind == "p":
                 body.append(f"<p>{para(value)}</p>")
+            elif kind == "ul":
+                body.append("<ul>" + "".join(f"<li>{para(x)}</li>" for x in value) + "</ul>")
             elif kind == "table":
                 t = self.tables[value]
                 cols = t["columns"]
@@ -321,6 +332,16 @@ class Report:
                 taken.add(slug)
                 ids[i] = slug
         return ids
+
+
+#: Findings per study in the summary on top (the rest are in the study's own section).
+TOP_FINDINGS = 3
+
+
+def _top(sentences: Sequence[str]) -> list[str]:
+    """The first :data:`TOP_FINDINGS` sentences, and a pointer to the rest."""
+    more = len(sentences) - TOP_FINDINGS
+    return list(sentences[:TOP_FINDINGS]) + ([f"... and {more} more in the study's section."] if more > 0 else [])
 
 
 def _md_cell(text: str) -> str:

@@ -180,7 +180,11 @@ def run_studies(
                     "result is in results/<key>.json; every table is in tables/*.csv and all numbers in numbers.json.")
         summaries = {}
         for n in names:
+            first = len(report.blocks)
             summaries[n] = STUDIES[n].build(report, outcome.results, cfg)
+            if summaries[n].get("findings"):  # in full at the top of the study's section, after its introduction
+                kinds = [k for k, _ in report.blocks[first:first + 2]]
+                report.findings(summaries[n]["findings"], first + (2 if kinds == ["h2", "p"] else 1 if kinds[:1] == ["h2"] else 0))
         if outcome.errors:
             report.failures("Tasks that raised (they run again on the next start)", list(outcome.errors.values()))
         wall = time.perf_counter() - t0
