@@ -323,8 +323,10 @@ def load_case(path: str | Path) -> dict[str, Any]:
     if not isinstance(case, dict):
         raise ValueError(f"{p}: no [stability_case] table (found {sorted(raw) or 'nothing'})")
     for k in ("name", "group", "key", "surface"):
-        if not isinstance(case.get(k), str):
-            raise ValueError(f"{p}: stability_case.{k} must be a string, got {case.get(k)!r}")
+        if k not in case:
+            raise ValueError(f"{p}: missing stability_case.{k}")
+        if not isinstance(case[k], str):
+            raise ValueError(f"{p}: stability_case.{k} must be a string, got {case[k]!r}")
     if case["surface"] not in CASE_KEYS:
         raise ValueError(f"{p}: stability_case.surface = {case['surface']!r}, expected one of {sorted(CASE_KEYS)}")
     if case["key"] != "st-" + slug(case["name"]):
