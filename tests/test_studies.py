@@ -396,3 +396,14 @@ def test_reports_go_under_the_folder_the_command_runs_in(tmp_path, monkeypatch):
     d = studies.run_dir(studies.common.reports_dir(), "tradeoff", studies.Config(quick=True))
     assert d.parent == tmp_path / "reports"
     assert d.name.endswith("-tradeoff")
+
+
+def test_a_task_without_a_rerun_record_is_an_error(tmp_path: Path):
+    from toolkit.runner import Task
+    from toolkit.studies.run import write_rerun_files
+
+    scene = studies.scene_for(studies.BOTTLE, None)
+    kinds = write_rerun_files([Task("a", "m:f", {"scene": scene}), Task("b", "m:f", {"plan": {}})], tmp_path)
+    assert kinds["scene"] == ["a"] and kinds["infeasible"] == ["b"] and [f.name for f in tmp_path.iterdir()] == ["a.toml"]
+    with pytest.raises(ValueError, match=r"task c \(m:g\) has no re-runnable record"):
+        write_rerun_files([Task("c", "m:g", {"x": 1})], tmp_path)

@@ -75,6 +75,7 @@ RERUN = {
     "scene": ("scenes/<key>.toml", "touchpatch run scenes/<key>.toml"),
     "case": ("scenes/<key>.toml", "touchpatch stability --case scenes/<key>.toml"),
     "options": ("results/<key>.json", "python -m toolkit.studies.fold results/<key>.json"),
+    "infeasible": ("results/<key>.json", "a sensing plan the tracker cannot hold: nothing is sensed, the result says why"),
 }
 
 
@@ -82,13 +83,14 @@ def write_rerun_files(tasks: Sequence[Task], scenes_dir: Path) -> dict[str, list
     """Write ``scenes/<key>.toml`` for every task that a scene (``touchpatch run``) or a
     stability case (``touchpatch stability --case``) re-runs; return the task keys per kind of
     :data:`RERUN` (``"options"``: the fold study's rows with errors put into the estimate, which
-    no scene can say, re-run from their stored result).
+    no scene can say, re-run from their stored result; ``"infeasible"``: sensing plans the
+    tracker cannot hold, which sense nothing).
 
     Raises
     ------
     ValueError
-        A task that none of the three re-runs (every number of a report must come from a file
-        a documented command re-runs).
+        A task of none of these kinds (every number of a report must come from a file a
+        documented command re-runs).
     """
     kinds: dict[str, list[str]] = {kind: [] for kind in RERUN}
     for t in tasks:
@@ -98,6 +100,8 @@ def write_rerun_files(tasks: Sequence[Task], scenes_dir: Path) -> dict[str, list
             text, kind = case_toml(t.params["case"]), "case"
         elif {"base_scene", "options"} <= set(t.params):
             text, kind = None, "options"
+        elif "plan" in t.params:  # the strategies study's infeasible plans (no scene to sense)
+            text, kind = None, "infeasible"
         else:
             raise ValueError(f"task {t.key} ({t.func}) has no re-runnable record: give it a scene or a case")
         if text is not None:
