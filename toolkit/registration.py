@@ -55,7 +55,7 @@ from .estimate import CurvatureEstimate
 from .geometry import as_points, rotation_about, unit
 from .mesh import Mesh, load_mesh
 from .patch import MongePatch
-from .truth import LibiglSettings, libigl_curvature, mesh_validation
+from .truth import LibiglSettings, curvature_errors, libigl_curvature, mesh_validation
 
 _reg = o3d.pipelines.registration
 
@@ -450,9 +450,11 @@ def _judge(fits: list[_Fit], contacts: np.ndarray, n_starts: int, how: str, s: R
         raise RegistrationError(
             f"registration from {how} is degenerate: the information matrix of the contacts' point-to-plane "
             f"residuals has condition {condition:.3g} (at most {s.max_condition:g}), its weakest direction mostly "
-            f"{kind} (rotation {np.round(weak[:3], 2).tolist()}, translation {np.round(weak[3:], 2).tolist()}): "
-            "the touched patch can slide along a symmetric surface (sphere, cylinder, surface of revolution, "
-            "plane), so the pose is not determined there")
+            f"{kind} (unit motion: rotation x RMS radius {np.round(weak[:3], 2).tolist()}, translation "
+            f"{np.round(weak[3:], 2).tolist()}): "
+            "the touched patch slides along the scan: the surface there is symmetric (sphere, cylinder, surface "
+            "of revolution, plane) or too gently curved at the scale of the curves, so the pose is not determined; "
+            "longer or more curves, or a point where the surface bends unevenly, help")
     accepted = [f for f in fitting if f.rmse_mm <= s.ambiguity_ratio * best.rmse_mm]
     diffs = [pose_difference(f.to_mesh, best.to_mesh, centroid) for f in accepted]
     spread_mm, spread_deg = max(d[0] for d in diffs), max(d[1] for d in diffs)
@@ -479,3 +481,164 @@ def _judge(fits: list[_Fit], contacts: np.ndarray, n_starts: int, how: str, s: R
         spread_mm=spread_mm, spread_deg=spread_deg, n_starts=n_starts, n_accepted=len(accepted),
         converged=True, why=why,
     )
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _estimate_dict(est: CurvatureEstimate) -> dict[str, Any]:
+    return {"k1": float(est.k1), "k2": float(est.k2), "normal": est.normal.tolist(),
+            "d1": None if est.umbilic else est.d1.tolist()}
+
+
+def validate_registered(
+    mesh: Mesh,
+    registration: Registration,
+    curves: Sequence[DataCurve],
+    estimate: CurvatureEstimate,
+    patch: MongePatch | None,
+    *,
+    libigl: LibiglSettings | None = None,
+) -> dict[str, Any]:
+    """Section 3.4.1 validation and the libigl comparison of a scan in the registered frame.
+
+    The mesh is moved into the robot frame by ``registration.transform``; then
+    :func:`toolkit.truth.mesh_validation` (as :func:`toolkit.scene.run_pipeline` calls it)
+    and :func:`toolkit.truth.libigl_curvature` at the estimate's reference point, oriented by
+    its outward normal, run there.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The scan in its own frame, mm.
+    registration : Registration
+        From :func:`register_scan`.
+    curves : sequence of DataCurve
+        The data curves (robot frame, mm).
+    estimate : CurvatureEstimate
+        Their estimate (the Darboux frame of the validation).
+    patch : MongePatch or None
+        The patch whose heights are compared with the mesh (None: data only).
+    libigl : LibiglSettings, optional
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``validation`` (:class:`~toolkit.truth.MeshValidation` values, mm),
+        ``libigl`` (the truth at the reference point: ``k1, k2`` 1/mm, ``d1, d2, normal``,
+        ``point`` mm, ``n_faces``), ``vs_libigl`` (estimate minus libigl: ``dk1, dk2`` 1/mm,
+        ``rel``, ``normal_deg``, ``d1_deg``) and ``registration`` (:meth:`Registration.summary`).
+    """
+    if not isinstance(registration, Registration):
+        raise ValueError(f"registration must be a Registration, got {type(registration).__name__}")
+    moved = Mesh(apply(registration.transform, mesh.vertices), mesh.faces, name=f"{mesh.name} (registered)",
+                 mm_per_unit=mesh.mm_per_unit, report=mesh.report)
+    validation = mesh_validation(moved, list(curves), estimate, height=patch)
+    truth = libigl_curvature(moved, estimate.reference, libigl, outward=estimate.normal)
+    return {
+        "validation": validation.as_dict(),
+        "libigl": truth.as_dict(),
+        "vs_libigl": curvature_errors(_estimate_dict(estimate), truth.as_dict()),
+        "registration": registration.summary(),
+    }
+
+
+def read_pose(path: str | Path) -> np.ndarray:
+    """A rough pose file: a ``(4, 4)`` mesh -> robot transform, mm.
+
+    Either JSON (a 4 x 4 nested list, or an object whose ``"transform"`` is one, such as the
+    ``registration`` of a previous :func:`scan_validation`) or text: four lines of four
+    numbers separated by spaces or commas (``#`` starts a comment).
+
+    Raises
+    ------
+    ValueError
+        Missing or unreadable file, or not a rigid 4 x 4 matrix; the message names the file.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ValueError(f"rough pose file {p}: cannot read it ({exc.strerror or exc})") from None
+    if text.lstrip().startswith(("[", "{")):
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"rough pose file {p}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
+        if isinstance(value, dict):
+            if "transform" not in value:
+                raise ValueError(f"rough pose file {p}: JSON object without a 'transform' key")
+            value = value["transform"]
+    else:
+        value = []
+        for number, line in enumerate(text.splitlines(), 1):
+            line = line.split("#", 1)[0].replace(",", " ").strip()
+            if not line:
+                continue
+            try:
+                value.append([float(x) for x in line.split()])
+            except ValueError:
+                raise ValueError(f"rough pose file {p}, line {number}: not numbers: {line!r}") from None
+    try:
+        return as_transform(value, f"rough pose file {p}")
+    except ValueError as exc:
+        if str(exc).startswith("rough pose"):
+            raise
+        raise ValueError(f"rough pose file {p}: expected 4 rows of 4 numbers") from None
+
+
+def scan_validation(
+    mesh_path: str,
+    units: str,
+    curves: Sequence[DataCurve],
+    estimate: CurvatureEstimate,
+    patch: MongePatch | None,
+    rough_pose: np.ndarray | str | Path | None = None,
+    *,
+    settings: RegistrationSettings | None = None,
+) -> dict[str, Any]:
+    """Load a scan, register it to the data curves and validate the fit in the registered frame
+    (what ``touchpatch fit DATA --scan MESH`` reports; ``docs/fit.md``, "Registering a scan").
+
+    Parameters
+    ----------
+    mesh_path : str
+        The scan file (anything :func:`toolkit.mesh.load_mesh` reads).
+    units : str
+        Its units: ``"mm"``, ``"cm"``, ``"m"`` or mm per unit.
+    curves : sequence of DataCurve
+        The data curves, robot frame, mm; all their points are the contacts.
+    estimate : CurvatureEstimate
+    patch : MongePatch or None
+    rough_pose : (4, 4) array, or a file path (:func:`read_pose`), optional
+        Mesh -> robot; None runs the global search.
+    settings : RegistrationSettings, optional
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``scan`` (``file``, ``units``, ``mm_per_unit``, ``faces``, ``edge_mm``,
+        ``report``), ``rough_pose`` (the matrix or None) and the keys of
+        :func:`validate_registered`.
+
+    Raises
+    ------
+    MeshFileError
+        The scan cannot be read.
+    RegistrationError
+        The registration does not converge (see :func:`register_scan`).
+    ValueError
+        Bad units, rough pose file or curves.
+    """
+    mesh = load_mesh(mesh_path, units)
+    pose = None
+    if rough_pose is not None:
+        pose = read_pose(rough_pose) if isinstance(rough_pose, (str, Path)) else as_transform(rough_pose, "rough_pose")
+    curves = list(curves)
+    if not curves or not all(isinstance(c, DataCurve) for c in curves):
+        raise ValueError("curves must be a non-empty sequence of DataCurve")
+    registration = register_scan(mesh, np.vstack([c.points for c in curves]), rough_pose=pose, settings=settings)
+    out = validate_registered(mesh, registration, curves, estimate, patch)
+    scan = {"file": str(mesh_path), "units": str(units), "mm_per_unit": float(mesh.mm_per_unit),
+            "faces": int(len(mesh.faces)), "edge_mm": float(mesh.mean_edge_length), "report": dict(mesh.report.__dict__)}
+    return {"scan": scan, "rough_pose": None if pose is None else pose.tolist(), **out}
