@@ -122,6 +122,12 @@ def test_global_search_registers_without_a_rough_pose(pebble):
     _check_pose(reg, motion, _contacts(run))
     assert "global search" in reg.why
     _check_validation(validate_registered(scan, reg, run.data, run.estimate, run.regularised), unmoved, truth, reg)
+    # the pebble's mirror placements fit at 0.097 mm against the true 0.021 mm: within a looser ratio, they compete
+    with pytest.raises(RegistrationError, match=r"ambiguous: \d+ ICP starts fit within 6 x the best residual"):
+        register_scan(scan, _contacts(run), settings=RegistrationSettings(ambiguity_ratio=6.0))
+    with pytest.raises(RegistrationError, match="too uncertain: RMS pose error .* mm .* deg expected"):
+        register_scan(scan, _contacts(run), rough_pose=np.linalg.inv(motion),
+                      settings=RegistrationSettings(max_std_mm=0.01))
 
 
 @pytest.mark.parametrize("case", [

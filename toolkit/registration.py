@@ -90,7 +90,8 @@ class RegistrationSettings:
         Largest condition number of the information matrix (rotations scaled by the contacts'
         RMS radius) before the pose counts as degenerate.
     max_std_deg, max_std_mm : float
-        Largest 1-sigma rotation / translation uncertainty accepted.
+        Largest rotation / translation uncertainty accepted (``Registration.rotation_std_deg``,
+        ``translation_std_mm``).
     max_iterations : int
         ICP iterations per stage.
     global_spacing_mm : float or None
@@ -143,10 +144,10 @@ class Registration:
     fitness : float
         Fraction of contacts with a mesh point within the refinement's correspondence distance.
     translation_std_mm : float
-        1-sigma uncertainty of the contacts' centroid along its worst direction (Gauss-Newton
-        covariance of the point-to-plane residuals), mm.
+        Expected RMS length of the error of the contacts' centroid (square root of the trace
+        of the translation block of ``covariance``), mm.
     rotation_std_deg : float
-        1-sigma rotation uncertainty about the worst axis (same covariance), deg.
+        Expected RMS rotation error angle (square root of the trace of the rotation block), deg.
     condition : float
         Condition number of the information matrix (rotations scaled by the contacts' RMS
         radius).
@@ -466,11 +467,11 @@ def _judge(fits: list[_Fit], contacts: np.ndarray, n_starts: int, how: str, s: R
             f"{s.agree_deg:g} deg): the touched patch fits the scan in more than one place or slides along it")
     var = best.rmse_mm**2 * (best.dof + 6) / best.dof
     cov = var * np.linalg.inv(best.information)
-    t_std = float(np.sqrt(np.linalg.eigvalsh(cov[3:, 3:])[-1]))
-    r_std = float(np.degrees(np.sqrt(np.linalg.eigvalsh(cov[:3, :3])[-1])))
+    t_std = float(np.sqrt(np.trace(cov[3:, 3:])))
+    r_std = float(np.degrees(np.sqrt(np.trace(cov[:3, :3]))))
     if t_std > s.max_std_mm or r_std > s.max_std_deg:
         raise RegistrationError(
-            f"registration from {how} is too uncertain: 1-sigma {t_std:.3g} mm and {r_std:.3g} deg (at most "
+            f"registration from {how} is too uncertain: RMS pose error {t_std:.3g} mm and {r_std:.3g} deg expected (at most "
             f"{s.max_std_mm:g} mm and {s.max_std_deg:g} deg)")
     why = (f"point-to-plane ICP from {how}: {len(accepted)} of {n_starts} starts reach fitness >= "
            f"{s.min_fitness:g} and RMS residual <= {max_rmse:.3g} mm and agree within {spread_mm:.3g} mm, "
