@@ -30,7 +30,8 @@ def contacts(mesh: Mesh, noise: float, seed: int) -> np.ndarray:
     scene = validate_scene({
         "mesh": {"path": "builtin:pebble"},
         "reference": {"point": [20.0, 10.0, 10.0], "approach": [-1.0, 0.0, -1.0]},
-        "sampling": {"azimuths_deg": [0, 60, 120], "tilts_deg": [0, 10, -10], "half_length_mm": 15.0, "spacing_mm": 0.5},
+        "sampling": {"azimuths_deg": [0, 60, 120], "tilts_deg": [0, 10, -10], "half_length_mm": 15.0,
+                     "spacing_mm": 0.5},
         "sensor": {"noise_mm": noise, "seed": seed},
     })
     run = run_pipeline(scene, mesh, configured_sensor(scene, mesh, 1), libigl=False, validation=False)

@@ -13,14 +13,16 @@ robot's. :func:`register_scan` finds the rigid transform mesh frame -> robot fra
    descriptors say little.)
 2. **ICP.** Open3D point-to-plane ICP of the contacts (source) onto the mesh vertices with
    their normals (target), then refined on a dense sample of the mesh faces near the contacts
-   (with face normals) at a tight correspondence distance.
-3. **Checks.** The best start is kept. It must reach ``min_fitness`` (fraction of contacts
-   within ``fine_distance_mm`` of the mesh) and an RMS point-to-plane residual of at most
-   ``rmse_factor * noise_mm``; every other start whose residual is within ``ambiguity_ratio``
-   of the best must agree with it within ``agree_mm`` / ``agree_deg``; the Gauss-Newton information matrix of the
-   point-to-plane residuals must be well conditioned (``max_condition``); and the pose's
-   standard deviations must stay below ``max_std_mm`` / ``max_std_deg``. Otherwise
-   :class:`RegistrationError`, never a silently shifted pose.
+   (normals interpolated from the vertex normals, so a surface symmetric in the large stays
+   symmetric in the residuals) at a tight correspondence distance.
+3. **Checks.** The start with the lowest residual is kept. It must reach ``min_fitness``
+   (fraction of contacts within ``fine_distance_mm`` of the mesh) and an RMS point-to-plane
+   residual of at most ``rmse_factor * noise_mm``; the Gauss-Newton information matrix of the
+   point-to-plane residuals must be well conditioned (``max_condition``); every other start
+   whose residual is within ``ambiguity_ratio`` of the best must agree with it within
+   ``agree_mm`` / ``agree_deg``; and the expected RMS pose error must stay below
+   ``max_std_mm`` / ``max_std_deg``. Otherwise :class:`RegistrationError`, never a silently
+   shifted pose.
 
 The uncertainty is the Gauss-Newton covariance ``s^2 H^-1`` of the point-to-plane problem,
 ``H = J^T J`` with rows ``J_i = [(p_i - c) x n_i, n_i]`` (rotation about the contacts'
@@ -30,12 +32,16 @@ surface sliding along itself, so it is not used.) It assumes independent residua
 not include a bias of the scan (its tessellation or a systematic scanner error).
 
 Where it does not work: three curves through one point see only a small patch. On a surface
-that is symmetric at that scale (a sphere, a cylinder, a surface of revolution, a plane) a
-motion slides the patch along itself; the information matrix is then singular and the error
-says so. The global search needs the patch to be distinctive on the whole object: on a
-nearly symmetric object (an ellipsoid) several placements fit and the starts disagree (an
-error); it also needs contacts and scan to overlap, and a scan whose touched region is
-missing cannot be registered.
+that is symmetric at that scale (a sphere, a cylinder, a surface of revolution, a plane), or
+too gently curved for the curves' length, a motion slides the patch along itself; the
+information matrix is then (nearly) singular and the error says so. The condition number
+does not tell an exact symmetry from a weak constraint (the bottle neck's 6e4 and the
+pebble's flat top's 1.2e5 with +-10 mm curves are both refused; +-15 mm curves where the
+pebble bends unevenly give 2.4e3). The global search needs the patch to be distinctive on the
+whole object: on a nearly symmetric object several placements fit and the starts disagree
+(an error; the pebble's mirror placements fit 5 times worse than the true one, so they do not
+compete); it also needs contacts and scan to overlap: a scan missing the touched region
+cannot be registered.
 """
 
 from __future__ import annotations
@@ -58,6 +64,9 @@ from .patch import MongePatch
 from .truth import LibiglSettings, curvature_errors, libigl_curvature, mesh_validation
 
 _reg = o3d.pipelines.registration
+
+MAX_GLOBAL_POINTS = 3000
+"""The global search's default spacing grows so that a large scan has about this many candidate points."""
 
 
 class RegistrationError(ValueError):
@@ -96,7 +105,8 @@ class RegistrationSettings:
         ICP iterations per stage.
     global_spacing_mm : float or None
         Spacing of the global search's candidate points (None: a third of the contacts'
-        RMS radius, at least the mesh's mean edge).
+        RMS radius, at least the mesh's mean edge, and coarse enough for about
+        :data:`MAX_GLOBAL_POINTS` points on the scan).
     global_spins : int
         Rotations about the normal tried per candidate point.
     global_keep : int
@@ -125,7 +135,8 @@ class RegistrationSettings:
         for name, value in self.__dict__.items():
             if name == "global_spacing_mm" and value is None:
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (number and math.isfinite(value) and value > 0):
                 raise ValueError(f"RegistrationSettings.{name} must be a positive number, got {value!r}")
         if self.min_fitness > 1:
             raise ValueError(f"RegistrationSettings.min_fitness must be in (0, 1], got {self.min_fitness!r}")
@@ -256,11 +267,13 @@ _BARY = np.array([(i, j, 5 - i - j) for i in range(1, 4) for j in range(1, 5 - i
 """Interior points of a level-5 barycentric grid: 6 samples per face, a fifth of an edge apart."""
 
 
-def _face_samples(mesh: Mesh, normals: np.ndarray, centre: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points on the faces within ``radius`` of ``centre`` and their normals interpolated from
-    the vertex normals ``(n, 3)`` (a dense target whose normal field is smooth, so a surface
-    symmetric in the large stays symmetric in the residuals, facets notwithstanding)."""
-    near = np.flatnonzero(np.linalg.norm(mesh.vertices[mesh.faces].mean(axis=1) - centre, axis=1) <= radius)
+def _face_samples(mesh: Mesh, normals: np.ndarray, face_tree: cKDTree, centre: np.ndarray,
+                  radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points on the faces whose centres (``face_tree``) lie within ``radius`` of ``centre``,
+    and their normals interpolated from the vertex normals ``(n, 3)``: a dense target whose
+    normal field is smooth, so a surface symmetric in the large stays symmetric in the
+    residuals, facets notwithstanding."""
+    near = np.asarray(face_tree.query_ball_point(centre, radius), dtype=np.int64)
     if len(near) == 0:
         raise RegistrationError(f"no mesh face lies within {radius:.3g} mm of the registered contacts")
     faces = mesh.faces[near]
@@ -342,7 +355,8 @@ def _global_starts(mesh: Mesh, normals: np.ndarray, contacts: np.ndarray, tree: 
     radius = float(np.sqrt(np.mean(np.sum(arm**2, axis=1))))
     m = np.linalg.eigh(arm.T @ arm)[1][:, 0]  # the contacts' plane normal
     anchor = contacts[int(np.argmin(np.linalg.norm(arm, axis=1)))]
-    spacing = s.global_spacing_mm or max(radius / 3.0, mesh.mean_edge_length)
+    area = float(mesh.trimesh.area)
+    spacing = s.global_spacing_mm or max(radius / 3.0, mesh.mean_edge_length, math.sqrt(area / MAX_GLOBAL_POINTS))
     down = _cloud(mesh.vertices, normals).voxel_down_sample(spacing)
     cand, cand_n = np.asarray(down.points), unit(np.asarray(down.normals))
     probe = contacts[np.linspace(0, len(contacts) - 1, min(len(contacts), 40)).astype(int)] - anchor
@@ -400,7 +414,7 @@ def register_scan(
     contacts = as_points(contacts_mm, "contacts_mm", 10)
     centroid = contacts.mean(axis=0)
     normals = _vertex_normals(mesh)
-    vtree = cKDTree(mesh.vertices)
+    vtree, face_tree = cKDTree(mesh.vertices), cKDTree(mesh.vertices[mesh.faces].mean(axis=1))
     if rough_pose is not None:
         starts, how = _rough_starts(as_transform(rough_pose, "rough_pose"), centroid, s), "the rough pose"
     else:
@@ -415,7 +429,8 @@ def register_scan(
             continue
         coarse = _icp(source, _cloud(mesh.vertices[near], normals[near]), start, s.coarse_distance_mm, s.max_iterations)
         try:
-            pts, fn = _face_samples(mesh, normals, apply(coarse, centroid[None])[0], reach + 2 * mesh.mean_edge_length)
+            pts, fn = _face_samples(mesh, normals, face_tree, apply(coarse, centroid[None])[0],
+                                    reach + 2 * mesh.mean_edge_length)
         except RegistrationError:
             continue
         fine = _icp(source, _cloud(pts, fn), coarse, s.fine_distance_mm, s.max_iterations)
@@ -471,7 +486,8 @@ def _judge(fits: list[_Fit], contacts: np.ndarray, n_starts: int, how: str, s: R
     r_std = float(np.degrees(np.sqrt(np.trace(cov[:3, :3]))))
     if t_std > s.max_std_mm or r_std > s.max_std_deg:
         raise RegistrationError(
-            f"registration from {how} is too uncertain: RMS pose error {t_std:.3g} mm and {r_std:.3g} deg expected (at most "
+            f"registration from {how} is too uncertain: RMS pose error {t_std:.3g} mm and {r_std:.3g} deg "
+            f"expected (at most "
             f"{s.max_std_mm:g} mm and {s.max_std_deg:g} deg)")
     why = (f"point-to-plane ICP from {how}: {len(accepted)} of {n_starts} starts reach fitness >= "
            f"{s.min_fitness:g} and RMS residual <= {max_rmse:.3g} mm and agree within {spread_mm:.3g} mm, "
@@ -641,5 +657,6 @@ def scan_validation(
     registration = register_scan(mesh, np.vstack([c.points for c in curves]), rough_pose=pose, settings=settings)
     out = validate_registered(mesh, registration, curves, estimate, patch)
     scan = {"file": str(mesh_path), "units": str(units), "mm_per_unit": float(mesh.mm_per_unit),
-            "faces": int(len(mesh.faces)), "edge_mm": float(mesh.mean_edge_length), "report": dict(mesh.report.__dict__)}
+            "faces": int(len(mesh.faces)), "edge_mm": float(mesh.mean_edge_length),
+            "report": dict(mesh.report.__dict__)}
     return {"scan": scan, "rough_pose": None if pose is None else pose.tolist(), **out}
