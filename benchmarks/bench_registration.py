@@ -20,9 +20,9 @@ import time
 
 import numpy as np
 
-from toolkit.geometry import rotation_about, unit
+from toolkit.geometry import rotation_about, to_global, unit
 from toolkit.mesh import Mesh, builtin_mesh
-from toolkit.registration import RegistrationError, apply, pose_difference, register_scan, rigid
+from toolkit.registration import RegistrationError, pose_difference, register_scan, rigid
 from toolkit.scene import configured_sensor, run_pipeline, validate_scene
 
 
@@ -55,7 +55,7 @@ def main() -> None:
         motion = rigid(rotation_about(unit(rng.normal(size=3)), np.radians(rng.uniform(9.0, 30.0))),
                        rng.uniform(-50.0, 50.0, 3))
         off = rigid(rotation_about(unit(rng.normal(size=3)), np.radians(4.0)), 3.0 * unit(rng.normal(size=3)))
-        scan = Mesh(apply(motion, mesh.vertices), mesh.faces, name="moved pebble")
+        scan = Mesh(to_global(motion, mesh.vertices), mesh.faces, name="moved pebble")
         starts = {"rough pose": off @ np.linalg.inv(motion)}
         if seed < args.global_seeds:
             starts["global search"] = None

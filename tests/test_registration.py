@@ -18,10 +18,10 @@ import json
 import numpy as np
 import pytest
 
-from toolkit.geometry import rotation_about, unit
+from toolkit.geometry import rotation_about, to_global, unit
 from toolkit.mesh import Mesh, builtin_mesh
 from toolkit.registration import (
-    Registration, RegistrationError, RegistrationSettings, apply, as_transform, pose_difference, read_pose,
+    Registration, RegistrationError, RegistrationSettings, as_transform, pose_difference, read_pose,
     register_scan, rigid, scan_validation, validate_registered,
 )
 from toolkit.scene import configured_sensor, run_pipeline, validate_scene
@@ -97,7 +97,7 @@ def _check_validation(out: dict, unmoved: dict, truth, reg: Registration) -> Non
 def test_rough_pose_registers_a_moved_scan_back(pebble, seed):
     mesh, run, unmoved, truth = pebble
     motion = _motion(seed)
-    scan = Mesh(apply(motion, mesh.vertices), mesh.faces, name="moved pebble")
+    scan = Mesh(to_global(motion, mesh.vertices), mesh.faces, name="moved pebble")
     rough = _off(seed, 4.0, 3.0) @ np.linalg.inv(motion)  # a few deg and mm off the truth
     reg = register_scan(scan, _contacts(run), rough_pose=rough)
     _check_pose(reg, motion, _contacts(run))
@@ -109,7 +109,7 @@ def test_rough_pose_registers_a_moved_scan_back(pebble, seed):
 def test_uncertainty_covers_the_error_under_other_noise(noise_seed):
     mesh, run = _scene(*PEBBLE, seed=noise_seed)
     motion = _motion(10 + noise_seed)
-    scan = Mesh(apply(motion, mesh.vertices), mesh.faces)
+    scan = Mesh(to_global(motion, mesh.vertices), mesh.faces)
     reg = register_scan(scan, _contacts(run), rough_pose=_off(noise_seed, 3.0, 2.0) @ np.linalg.inv(motion))
     _check_pose(reg, motion, _contacts(run))
 
@@ -117,7 +117,7 @@ def test_uncertainty_covers_the_error_under_other_noise(noise_seed):
 def test_global_search_registers_without_a_rough_pose(pebble):
     mesh, run, unmoved, truth = pebble
     motion = _motion(7)
-    scan = Mesh(apply(motion, mesh.vertices), mesh.faces)
+    scan = Mesh(to_global(motion, mesh.vertices), mesh.faces)
     reg = register_scan(scan, _contacts(run))
     _check_pose(reg, motion, _contacts(run))
     assert "global search" in reg.why
@@ -138,7 +138,7 @@ def test_global_search_registers_without_a_rough_pose(pebble):
 def test_a_patch_that_slides_along_the_scan_is_degenerate(case):
     mesh, run = _scene(*case)
     motion = _motion(3)
-    scan = Mesh(apply(motion, mesh.vertices), mesh.faces)
+    scan = Mesh(to_global(motion, mesh.vertices), mesh.faces)
     with pytest.raises(RegistrationError, match=r"degenerate: .* condition .* slides along the scan"):
         register_scan(scan, _contacts(run), rough_pose=_off(3, 2.0, 1.0) @ np.linalg.inv(motion))
 
@@ -158,7 +158,7 @@ def test_contacts_of_another_object_do_not_register(pebble):
 def test_a_far_off_rough_pose_is_an_error_not_a_shifted_validation(pebble):
     mesh, run, _, _ = pebble
     motion = _motion(4)
-    scan = Mesh(apply(motion, mesh.vertices), mesh.faces)
+    scan = Mesh(to_global(motion, mesh.vertices), mesh.faces)
     far = _off(4, 90.0, 20.0) @ np.linalg.inv(motion)
     with pytest.raises(RegistrationError, match="rough pose"):
         register_scan(scan, _contacts(run), rough_pose=far)
@@ -168,7 +168,7 @@ def test_scan_validation_reads_a_scan_in_metres_and_a_pose_file(pebble, tmp_path
     mesh, run, unmoved, truth = pebble
     motion = _motion(5)
     path = tmp_path / "scan.ply"
-    Mesh(apply(motion, mesh.vertices) / 1000.0, mesh.faces).trimesh.export(str(path))
+    Mesh(to_global(motion, mesh.vertices) / 1000.0, mesh.faces).trimesh.export(str(path))
     pose_file = tmp_path / "rough.txt"
     rough = _off(5, 3.0, 2.0) @ np.linalg.inv(motion)
     pose_file.write_text("# mesh (mm) -> robot (mm)\n" + "\n".join(" ".join(f"{x:.12g}" for x in row) for row in rough))

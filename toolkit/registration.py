@@ -58,7 +58,7 @@ from scipy.spatial import cKDTree
 from ._open3d import o3d
 from .curves import DataCurve
 from .estimate import CurvatureEstimate
-from .geometry import as_points, rotation_about, unit
+from .geometry import as_points, rotation_about, to_global, unit
 from .mesh import Mesh, load_mesh
 from .patch import MongePatch
 from .truth import LibiglSettings, curvature_errors, libigl_curvature, mesh_validation
@@ -233,15 +233,10 @@ def rigid(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     return t
 
 
-def apply(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``points (n, 3)`` mapped by the ``(4, 4)`` ``transform``."""
-    return points @ transform[:3, :3].T + transform[:3, 3]
-
-
 def pose_difference(a: np.ndarray, b: np.ndarray, at: np.ndarray) -> tuple[float, float]:
     """How far apart two transforms are: motion of the point ``at`` (3,) mm, and rotation deg."""
     d = a @ np.linalg.inv(b)
-    moved = float(np.linalg.norm(apply(a, at[None])[0] - apply(b, at[None])[0]))
+    moved = float(np.linalg.norm(to_global(a, at[None])[0] - to_global(b, at[None])[0]))
     cos = np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
     return moved, float(np.degrees(np.arccos(cos)))
 
@@ -307,7 +302,7 @@ def _residuals(contacts: np.ndarray, to_mesh: np.ndarray, tree: cKDTree, pts: np
                distance: float) -> _Fit:
     """Point-to-plane residuals of the contacts under ``to_mesh`` on the dense target, and the
     Gauss-Newton information of a small motion of the contacts about their centroid."""
-    moved = apply(to_mesh, contacts)
+    moved = to_global(to_mesh, contacts)
     d, idx = tree.query(moved, distance_upper_bound=distance)
     inl = np.isfinite(d)
     n_in = int(np.count_nonzero(inl))
@@ -423,13 +418,13 @@ def register_scan(
     reach = float(np.max(np.linalg.norm(contacts - centroid, axis=1)))
     fits = []
     for start in starts:
-        centre = apply(start, centroid[None])[0]
+        centre = to_global(start, centroid[None])[0]
         near = vtree.query_ball_point(centre, reach + s.coarse_distance_mm + 2 * mesh.mean_edge_length)
         if len(near) < 3:
             continue
         coarse = _icp(source, _cloud(mesh.vertices[near], normals[near]), start, s.coarse_distance_mm, s.max_iterations)
         try:
-            pts, fn = _face_samples(mesh, normals, face_tree, apply(coarse, centroid[None])[0],
+            pts, fn = _face_samples(mesh, normals, face_tree, to_global(coarse, centroid[None])[0],
                                     reach + 2 * mesh.mean_edge_length)
         except RegistrationError:
             continue
@@ -548,7 +543,7 @@ def validate_registered(
     """
     if not isinstance(registration, Registration):
         raise ValueError(f"registration must be a Registration, got {type(registration).__name__}")
-    moved = Mesh(apply(registration.transform, mesh.vertices), mesh.faces, name=f"{mesh.name} (registered)",
+    moved = Mesh(to_global(registration.transform, mesh.vertices), mesh.faces, name=f"{mesh.name} (registered)",
                  mm_per_unit=mesh.mm_per_unit, report=mesh.report)
     validation = mesh_validation(moved, list(curves), estimate, height=patch)
     truth = libigl_curvature(moved, estimate.reference, libigl, outward=estimate.normal)
