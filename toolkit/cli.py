@@ -11,6 +11,7 @@ from threadpoolctl import threadpool_limits
 
 from . import analytic
 from .estimate import estimate_curvature
+from .fit import add_cli as add_fit_cli
 from .patch import fit_patch
 from .plan import add_cli as add_plan_cli
 from .rig.cli import add_cli as add_rig_cli
@@ -76,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.set_defaults(func=demo)
     add_run_cli(sub)
+    add_fit_cli(sub)
     add_plan_cli(sub)
     add_studies_cli(sub)
     add_sweep_cli(sub)

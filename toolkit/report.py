@@ -423,12 +423,14 @@ def _scatter_curves(ax, curves: Sequence[Sequence[Sequence[float]]], color: str,
 def fig_patches_with_curves(geo: dict[str, Any], name: str) -> Figure:
     """Plain and regularised patch with data curves (red) and verification curves (black),
     in the Darboux frame (thesis Figures 3.4 b and 3.6); below each, a top view with the
-    patch's error ``z_patch - z`` at every verification point on one colour scale."""
+    patch's error ``z_patch - z`` at every verification point on one colour scale (at the data
+    points when there are no verification curves, as for recorded data)."""
     fig = plt.figure(figsize=(12.5, 10.5))
     zs = [np.asarray(c, float)[:, 2] for c in geo["data"] + geo["verify"]]
     zlo, zhi = float(min(z.min() for z in zs)), float(max(z.max() for z in zs))
     pad = 0.5 * (zhi - zlo) + 0.5
-    ver = np.vstack([np.asarray(c, float) for c in geo["verify"]])
+    at = "verification" if geo["verify"] else "data"
+    ver = np.vstack([np.asarray(c, float) for c in geo["verify"] or geo["data"]])
     res = {k: _height(geo[k]["coefficients"], ver[:, 0], ver[:, 1]) - ver[:, 2] for k in ("plain", "regularised")}
     lim = max(float(np.percentile(np.abs(res["plain"]), 95)), 1e-3)  # one scale for both panels
     sc = None
@@ -460,10 +462,10 @@ def fig_patches_with_curves(geo: dict[str, Any], name: str) -> Figure:
         ax2.set_aspect("equal")
         ax2.set_xlabel("x along d1 (mm)")
         ax2.set_ylabel("y along d2 (mm)")
-        ax2.set_title(f"error at the verification points: mean |dz| {np.mean(np.abs(res[key])):.3f} mm", fontsize=10)
+        ax2.set_title(f"error at the {at} points: mean |dz| {np.mean(np.abs(res[key])):.3f} mm", fontsize=10)
         ax2.legend(loc="upper right", fontsize=8)
     cb = fig.colorbar(sc, ax=[a for a in fig.axes if a.name != "3d"], shrink=0.8, pad=0.03, extend="both")
-    cb.set_label("z_patch - z_verification (mm; scale to the plain patch's 95th percentile)")
+    cb.set_label(f"z_patch - z_{at} (mm; scale to the plain patch's 95th percentile)")
     fig.suptitle(f"{name}: Monge patches in the Darboux frame", fontsize=12)
     return fig
 

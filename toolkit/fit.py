@@ -1,0 +1,237 @@
+"""``touchpatch fit``: the estimate and both patches on recorded data curves, with a report.
+
+The pipeline of :mod:`toolkit.scene` without the mesh: :func:`~toolkit.recorded.read_recorded`
+gives the curves, the reference point and the approach; :func:`fit_recorded` estimates the
+principal curvatures and fits the plain and the regularised patches with the scenes'
+default settings; :func:`recorded_result` builds the result in the one result schema
+(``docs/scene_format.md``, "Result schema"; the keys that need a mesh or a truth are null,
+the extra key ``recorded`` is in ``docs/fit.md``); :func:`write_report` writes a one-scene
+HTML report. ``touchpatch fit DATA [--reference X Y Z] [--json OUT.json] [--out DIR]`` runs
+them (:func:`add_cli`).
+
+A scan step (registration and the Section 3.4.1 validation) goes between
+:func:`recorded_result` and :func:`write_report` in :func:`_cmd_fit`: it takes
+``run.data``, ``run.estimate``, ``run.regularised`` and fills ``result["truth"]``,
+``["validation"]`` and ``geometry["mesh_crop"]`` (see the comment there).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import provenance
+from .estimate import estimate_curvature
+from .patch import fit_patch
+from .recorded import Recorded, read_recorded
+from .report import Report, fig_patches_with_curves
+from .runner import jsonable, write_json
+from .scene import SCHEMA, Scene, SceneRun, estimate_dict, estimate_options, patch_options, patch_summary
+from .scene import summary as scene_summary
+
+#: The scenes' default ``[estimate]`` and ``[patch]`` settings (``toolkit.scene.SCHEMA``).
+DEFAULTS = Scene(Path("<defaults>"), {s: {k: d for k, (_, _, d) in SCHEMA[s].items()} for s in ("estimate", "patch")})
+
+
+def fit_recorded(rec: Recorded) -> SceneRun:
+    """Estimate and fit both patches on recorded curves (the scenes' default settings).
+
+    Parameters
+    ----------
+    rec : Recorded
+        Curves (mm), reference point (mm) and approach.
+
+    Returns
+    -------
+    SceneRun
+        ``approach``, ``reference`` (mm), ``data`` (the curves), ``estimate``, ``plain``,
+        ``regularised`` and ``timing`` (wall seconds: ``estimate``, ``patch_plain``,
+        ``patch_regularised``); no mesh stage.
+
+    Raises
+    ------
+    ValueError
+        Naming ``rec.source`` and the curve: a curve that does not pass through the reference
+        point, a curve the local fit refuses, or degenerate sampling
+        (:class:`~toolkit.estimate.DegenerateSampling`, re-raised as such).
+    """
+    run = SceneRun(approach=rec.approach, reference=rec.reference_mm, data=list(rec.curves))
+    try:
+        est = run.estimate = run.stage("estimate", lambda: estimate_curvature(run.data, rec.reference_mm,
+                                                                             **estimate_options(DEFAULTS)))
+        run.plain = run.stage("patch_plain", lambda: fit_patch(run.data, est, **patch_options(DEFAULTS, regularised=False)))
+        run.regularised = run.stage("patch_regularised", lambda: fit_patch(run.data, est, **patch_options(DEFAULTS)))
+    except ValueError as exc:  # DegenerateSampling stays one
+        raise type(exc)(f"{rec.source}: {exc}") from None
+    return run
+
+
+def recorded_result(rec: Recorded, run: SceneRun) -> dict[str, Any]:
+    """The result schema of ``docs/scene_format.md`` for recorded data (JSON-ready).
+
+    ``mesh``, ``reference_point`` (mesh units), ``noise_mm`` (a simulated sensor's),
+    ``truth.*``, ``errors.*``, ``verdict.*`` and ``validation`` are null: they need a mesh or
+    a truth. ``curves[]`` has ``requested``, ``misses`` and ``gaps`` null (not recorded),
+    ``contacts`` the points fitted. ``patches.*.err_verify*`` are null (no verification
+    curves). ``recorded`` (``docs/fit.md``) says what was read. Lengths mm, curvatures 1/mm.
+    """
+    data_pts = np.vstack([c.points for c in run.data])
+    session = rec.session or {}
+    return jsonable({
+        "scene_file": None,
+        "mesh": None,
+        "reference_point": None,
+        "reference_point_mm": run.reference,
+        "approach": run.approach,
+        "noise_mm": None,
+        "curves": [{"name": c.name, "requested": None, "contacts": len(c), "misses": None, "gaps": None,
+                    "too_short": False} for c in run.data],
+        "estimate": estimate_dict(run.estimate),
+        "truth": {"exact": None, "libigl": None},
+        "errors": {"vs_exact": None, "vs_libigl": None, "libigl_vs_exact": None},
+        "verdict": {"exact": None, "libigl": None},
+        "patches": {name: patch_summary(patch, data_pts, None)
+                    for name, patch in (("plain", run.plain), ("regularised", run.regularised))},
+        "validation": None,
+        "timing_s": dict(run.timing),
+        "recorded": {
+            "source": rec.source,
+            "kind": "session" if rec.session is not None else "csv",
+            "reference_from": rec.reference_from,
+            "complete": session.get("complete"),
+            "stopped_by": session.get("stopped_by"),
+            "started_utc": session.get("started_utc"),
+            "skipped": list(rec.skipped),
+            "notes": list(rec.notes),
+        },
+    })
+
+
+def summary(result: dict[str, Any]) -> str:
+    """The summary ``touchpatch run`` prints (:func:`toolkit.scene.summary`), for recorded data.
+
+    ``scene.summary`` needs a mesh, a libigl truth and a mesh validation; until it takes
+    them null, its lines for those are replaced by the recorded data's own (source, reference
+    point in mm, contacts per curve, the reader's notes) and the rest is its text unchanged.
+    """
+    t, v = result["truth"], result["validation"]
+    view = {**result, "mesh": result["mesh"] or {"name": "", "faces": 0},
+            "reference_point": result["reference_point_mm"],
+            "curves": [{**c, "requested": c["requested"] or c["contacts"]} for c in result["curves"]],
+            "truth": {**t, "libigl": t["libigl"] or {"k1": 0.0, "k2": 0.0}},
+            "validation": v or {"error_data_mm": None, "error_height_mm": None, "n_selected": 0}}
+    lines = scene_summary(view).splitlines()[3:]  # after the scene, reference point and curves lines
+    drop = ("libigl (crop)" if t["libigl"] is None else None, "mesh validation" if v is None else None)
+    lines = [ln for ln in lines if not any(d and ln.startswith(d) for d in drop)]
+    r = result["recorded"]
+    head = [
+        f"recorded data {r['source']} ({r['kind']}): no mesh, no truth",
+        f"reference point (mm) {np.round(result['reference_point_mm'], 6).tolist()} (from {r['reference_from']})",
+        "curves: " + ", ".join(f"{c['name']} {c['contacts']} points" for c in result["curves"]),
+    ]
+    return "\n".join(head + [f"note: {n}" for n in r["notes"]] + lines)
+
+
+def patch_geometry(run: SceneRun) -> dict[str, Any]:
+    """The ``geometry`` dict the report's figures draw from (as ``studies.common.simulate``),
+    without ``mesh_crop``: curves and patches in the estimate's Darboux frame, mm."""
+    est = run.estimate
+
+    def patch(p: Any) -> dict[str, Any]:
+        return {"coefficients": [[i, j, a] for (i, j), a in p.coefficients.items()], "domain": p.domain, "frame": p.frame}
+
+    return jsonable({"frame": est.frame, "data": [est.to_frame(c.points) for c in run.data],
+                     "verify": [est.to_frame(c.points) for c in run.verify],
+                     "plain": patch(run.plain), "regularised": patch(run.regularised)})
+
+
+def write_report(result: dict[str, Any], geometry: dict[str, Any], folder: str | Path,
+                 argv: Sequence[str] | None = None, started: _dt.datetime | None = None) -> Path:
+    """A one-scene HTML report (``index.html`` with ``report.md``, ``figures/``,
+    ``numbers.json`` holding the result): the summary and the patch figures.
+
+    ``geometry`` is :func:`patch_geometry`'s; figures that need a mesh (the tangent-plane
+    projection, the patch over the mesh) are drawn only when it has ``mesh_crop``.
+    Returns the path of ``index.html``.
+    """
+    from .report import fig_patch_over_mesh, fig_tangent_projection
+
+    r = result["recorded"]
+    name = Path(r["source"]).name or r["source"]
+    prov = provenance.collect(argv, started or _dt.datetime.now(_dt.timezone.utc))
+    rep = Report(f"touchpatch fit: {name}", folder)
+    e = result["estimate"]
+    rep.summary(f"Estimate and patches on recorded data {r['source']} ({len(result['curves'])} curves), "
+                f"with {provenance.code_label(prov)}.",
+                [("Fit", [f"k1 = {e['k1']:.5f} +- {e['k1_std']:.5f} 1/mm, k2 = {e['k2']:.5f} +- {e['k2_std']:.5f} 1/mm "
+                          "(convex negative)"] + [f"note: {n}" for n in r["notes"]])],
+                provenance.describe(prov))
+    rep.section("Summary", "As printed by touchpatch fit:")
+    for line in summary(result).splitlines():
+        rep.text(line)
+    rep.section("Patches")
+    rep.figure("patches", fig_patches_with_curves(geometry, name),
+               "Plain and regularised patch with the data curves in the Darboux frame (no verification curves: "
+               "the errors shown are at the data points)." if not geometry["verify"] else
+               "Plain and regularised patch with the data and verification curves in the Darboux frame.")
+    if "mesh_crop" in geometry:
+        rep.figure("tangent_projection", fig_tangent_projection(geometry, name), "Mesh vertices and data curves "
+                   "projected on the tangent plane, with the curves' convex hull (thesis Figure 3.8).")
+        rep.figure("patch_over_mesh", fig_patch_over_mesh(geometry, name), "The regularised patch over the mesh.")
+    return rep.write(extra={"result": result, "provenance": prov})
+
+
+def default_folder(base: Path | None = None) -> Path:
+    """``./reports/<UTC timestamp>-fit`` under the current folder (``-2``, ``-3``... when taken)."""
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%SZ")
+    root = (base or Path.cwd() / "reports") / f"{stamp}-fit"
+    folder, n = root, 1
+    while folder.exists():
+        n += 1
+        folder = root.with_name(f"{root.name}-{n}")
+    return folder
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    started = _dt.datetime.now(_dt.timezone.utc)
+    t0 = time.perf_counter()
+    try:
+        rec = read_recorded(args.data, reference=args.reference)
+        run = fit_recorded(rec)
+        result = recorded_result(rec, run)
+        geometry = patch_geometry(run)
+        # The scan step goes here: registration.scan_validation(mesh_path, units, run.data, run.estimate,
+        # run.regularised) filling result["truth"], ["errors"], ["verdict"], ["validation"] and geometry["mesh_crop"].
+    except ValueError as err:
+        print(f"touchpatch fit: error: {err}", file=sys.stderr)
+        return 2
+    result["timing_s"]["total"] = time.perf_counter() - t0
+    print(summary(result))
+    try:
+        if args.json:
+            write_json(Path(args.json), result)
+            print(f"wrote {args.json}")
+        index = write_report(result, geometry, Path(args.out) if args.out else default_folder(), started=started)
+    except OSError as err:
+        print(f"touchpatch fit: error: cannot write {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
+        return 2
+    print(f"report: {index}")
+    return 0
+
+
+def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``touchpatch fit DATA [--reference X Y Z] [--json OUT.json] [--out DIR]``."""
+    p = subparsers.add_parser("fit", help="estimate and patches on recorded curves (a session folder, session.json or CSV)")
+    p.add_argument("data", metavar="DATA", help="a session folder (session.json, curves.csv), a session .json or a curves .csv")
+    p.add_argument("--reference", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="reference point, mm (default: the session's; for a CSV, where the curves meet)")
+    p.add_argument("--json", metavar="OUT.json", default=None, help="write the result (docs/scene_format.md schema) as JSON")
+    p.add_argument("--out", metavar="DIR", default=None, help="report folder (default ./reports/<UTC timestamp>-fit)")
+    p.set_defaults(func=_cmd_fit)
+    return p
