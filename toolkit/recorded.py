@@ -195,8 +195,9 @@ def _parse_csv(path: Path) -> tuple[list[_Raw], list[str]]:
         if found:
             units[axis] = found[0]
     if len(set(units.values())) > 1:
-        raise RecordedDataError(f"{path}, line 1: mixed units: " + " with ".join(f"{a}_{u}" for a, u in units.items())
-                                + "; give x, y and z all in mm (x_mm, ...) or all in metres (x_m, ...)")
+        groups = [", ".join(f"{a}_{u}" for a, v in units.items() if v == u) for u in POSITION_UNITS]
+        raise RecordedDataError(f"{path}, line 1: mixed units: {groups[0]} in mm with {groups[1]} in metres; "
+                                "give x, y and z all in mm (x_mm, ...) or all in metres (x_m, ...)")
     u = next(iter(units.values()), "mm")
     positions = [f"{a}_{u}" for a in "xyz"]
     missing = [c for c in ("curve", *positions, *DIRECTION_COLUMNS) if c not in header]
@@ -217,7 +218,8 @@ def _parse_csv(path: Path) -> tuple[list[_Raw], list[str]]:
         if not any(f.strip() for f in fields):
             continue
         if len(fields) != len(header):
-            raise RecordedDataError(f"{path}, line {line}: {len(fields)} fields, the header has {len(header)}")
+            curve = f", curve {fields[col['curve']].strip()!r}" if len(fields) > col["curve"] else ""
+            raise RecordedDataError(f"{path}, line {line}{curve}: {len(fields)} fields, the header has {len(header)}")
         name = fields[col["curve"]].strip()
         if not name:
             raise RecordedDataError(f"{path}, line {line}: empty curve name")
@@ -435,13 +437,14 @@ def meeting_point(curves: Sequence[DataCurve], where: str = "curves") -> tuple[n
         if step < MEET_STEP_MM:
             break
     dist = np.array([np.linalg.norm(_nearest_on_polyline(q, p)[0] - p) for q in pts])
-    for c, d in zip(curves, dist):
-        half = 0.5 * float(np.linalg.norm(np.ptp(c.points, axis=0)))
-        if d > TOL.reference_offset_rtol * half:
-            raise RecordedDataError(
-                f"{where}, curve {c.name!r}: the curves do not meet: it passes {d:.3g} mm from the point nearest to all "
-                f"curves {np.round(p, 4).tolist()} mm, more than {TOL.reference_offset_rtol:g} of its half extent "
-                f"{half:.3g} mm; give the reference point with --reference X Y Z")
+    halves = np.array([0.5 * float(np.linalg.norm(np.ptp(c.points, axis=0))) for c in curves])
+    worst = int(np.argmax(dist / halves))
+    c, d, half = curves[worst], dist[worst], halves[worst]
+    if d > TOL.reference_offset_rtol * half:
+        raise RecordedDataError(
+            f"{where}, curve {c.name!r}: the curves do not meet: it passes {d:.3g} mm from the point nearest to all "
+            f"curves {np.round(p, 4).tolist()} mm, more than {TOL.reference_offset_rtol:g} of its half extent "
+            f"{half:.3g} mm; give the reference point with --reference X Y Z")
     return p, dist
 
 

@@ -1,0 +1,307 @@
+"""Recorded curves (toolkit.recorded) and ``touchpatch fit`` (toolkit.fit) on exact ellipsoid sections."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolkit import analytic
+from toolkit.cli import main
+from toolkit.fit import fit_recorded, recorded_result
+from toolkit.recorded import MIN_CURVE_POINTS, RecordedDataError, meeting_point, read_recorded, write_curves_csv
+from toolkit.scene import patch_summary
+
+SURFACE = analytic.Ellipsoid(30.0, 40.0, 50.0)
+P = np.array([8.0, 5.0, 50.0 * np.sqrt(1.0 - (8.0 / 30.0) ** 2 - (5.0 / 40.0) ** 2)])
+EXACT = analytic.exact_curvature(SURFACE, P[None])
+APPROACH = -EXACT.normal[0]
+#: Exact sections, 41 points over +-10 mm, planes 60 deg apart, tilted 0/10/-10 deg: the
+#: estimate is within this fraction of the exact principal curvatures.
+EXACT_RTOL = 2e-3
+#: Result keys of toolkit.scene.scene_result (docs/scene_format.md, "Result schema"), plus fit's own.
+RESULT_KEYS = {"scene_file", "mesh", "reference_point", "reference_point_mm", "approach", "noise_mm", "curves",
+               "estimate", "truth", "errors", "verdict", "patches", "validation", "timing_s", "recorded"}
+
+
+def exact_curves(n_points: int = 41, noise: float = 0.0, seed: int = 0):
+    curves = analytic.exact_curves(SURFACE, P, (0, 60, 120), (0, 10, -10), 10.0, n_points, approach=APPROACH,
+                                   prefix="data")
+    rng = np.random.default_rng(seed)
+    return [c.with_points(c.points + rng.normal(0.0, noise, c.points.shape)) for c in curves] if noise else curves
+
+
+def write_session(folder: Path, curves, *, complete: bool = True, errors: dict[str, str] | None = None,
+                  csv: bool = True) -> Path:
+    """A session folder in the touchpatch-session-1 format of ``touchpatch rig touch``."""
+    errors = errors or {}
+    folder.mkdir(parents=True, exist_ok=True)
+    session = {
+        "format": "touchpatch-session-1", "reference_point_mm": P.tolist(), "approach": APPROACH.tolist(),
+        "curves": [{"name": c.name, "plane_normal": c.plane_normal.tolist(), "approach": c.approach.tolist(),
+                    "points_mm": c.points.tolist(), "n_contacts": len(c), "error": errors.get(c.name),
+                    "max_force_error_n": 0.1} for c in curves],
+        "devices": {"adept": "tcp://127.0.0.1:1"}, "started_utc": "2026-12-16T05:00:00+00:00", "wall_s": 12.0,
+        "robot_time": 10.0, "complete": complete, "stopped_by": None if complete else "ctrl-c",
+    }
+    (folder / "session.json").write_text(json.dumps(session, indent=1), encoding="utf-8")
+    if csv:
+        write_curves_csv(folder / "curves.csv", curves)
+    return folder
+
+
+def fitted(data, **kw):
+    rec = read_recorded(data, **kw)
+    return rec, recorded_result(rec, fit_recorded(rec))
+
+
+def assert_exact(result):
+    e = result["estimate"]
+    for k in ("k1", "k2"):
+        exact = getattr(EXACT, k)[0]
+        assert abs(e[k] - exact) <= EXACT_RTOL * abs(exact), (k, e[k], exact)
+
+
+# ----------------------------------------------------------------------------- good input
+
+
+def test_csv_and_session_fit_the_exact_curvatures_identically(tmp_path):
+    curves = exact_curves()
+    csv_file = write_curves_csv(tmp_path / "c.csv", curves)
+    folder = write_session(tmp_path / "session", curves)
+    _, from_csv = fitted(csv_file, reference=P)
+    rec, from_folder = fitted(folder)
+    _, from_json = fitted(folder / "session.json")
+    assert rec.reference_from == "session" and rec.notes == () and len(rec.curves) == 3
+    assert_exact(from_csv)
+    for other in (from_folder, from_json):
+        assert other["estimate"] == from_csv["estimate"]
+        assert other["patches"] == from_csv["patches"]
+    assert from_folder["recorded"]["kind"] == "session" and from_csv["recorded"]["kind"] == "csv"
+
+
+def test_noisy_curves_within_their_reported_error(tmp_path):
+    rec, result = fitted(write_curves_csv(tmp_path / "c.csv", exact_curves(noise=0.01, seed=3)))
+    e = result["estimate"]
+    for k in ("k1", "k2"):
+        assert abs(e[k] - getattr(EXACT, k)[0]) <= 3 * e[f"{k}_std"] + 1e-4, (k, e[k], e[f"{k}_std"])
+
+
+def test_metres_give_the_same_curvatures_in_per_mm(tmp_path):
+    curves = exact_curves()
+    _, mm = fitted(write_curves_csv(tmp_path / "mm.csv", curves))
+    rec, m = fitted(write_curves_csv(tmp_path / "m.csv", curves, units="m"))
+    assert "x_m" in (tmp_path / "m.csv").read_text().splitlines()[0]
+    assert any("metres" in n for n in rec.notes)
+    np.testing.assert_allclose(rec.curves[0].points, curves[0].points, rtol=1e-12, atol=1e-12)
+    for k in ("k1", "k2", "k1_std", "k2_std"):
+        assert m["estimate"][k] == pytest.approx(mm["estimate"][k], rel=1e-6, abs=1e-12)
+    assert_exact(m)
+
+
+#: With 40 points per curve p is not a sample, and 0.01 mm noise: the meeting point is within
+#: this distance of the true point, mm (three times the noise).
+MEET_ATOL_MM = 0.03
+
+
+def test_meeting_point_is_near_the_true_point(tmp_path):
+    for noise, seed in ((0.0, 0), (0.01, 1), (0.01, 2)):
+        curves = exact_curves(n_points=40, noise=noise, seed=seed)
+        rec = read_recorded(write_curves_csv(tmp_path / f"c{seed}.csv", curves))
+        assert rec.reference_from == "meeting point"
+        assert np.linalg.norm(rec.reference_mm - P) <= (MEET_ATOL_MM if noise else 2e-3)
+        assert any("where the curves meet" in n for n in rec.notes)
+    p, dist = meeting_point(exact_curves())
+    assert np.linalg.norm(p - P) < 1e-9 and dist.max() < 1e-9
+
+
+def test_curves_that_do_not_meet_are_refused(tmp_path):
+    curves = exact_curves()
+    curves[1] = curves[1].with_points(curves[1].points + 3.0 * curves[1].approach)  # along its plane, off p
+    path = write_curves_csv(tmp_path / "apart.csv", curves)
+    with pytest.raises(RecordedDataError, match=r"apart\.csv, curve 'data 1': the curves do not meet.*--reference"):
+        read_recorded(path)
+
+
+def test_incomplete_session_is_read_with_a_warning(tmp_path):
+    rec, result = fitted(write_session(tmp_path / "s", exact_curves(), complete=False))
+    assert any(n.startswith("WARNING: the session did not complete") for n in rec.notes)
+    assert result["recorded"]["complete"] is False and result["recorded"]["stopped_by"] == "ctrl-c"
+    assert_exact(result)
+
+
+def test_session_curve_with_an_error_is_skipped_with_a_note(tmp_path):
+    curves = exact_curves()
+    extra = analytic.exact_curves(SURFACE, P, (90,), None, 10.0, 41, approach=APPROACH, prefix="late")[0]
+    rec, result = fitted(write_session(tmp_path / "s", curves + [extra], errors={"late 0": "ERR 30 arm stopped"}))
+    assert [c.name for c in rec.curves] == ["data 0", "data 1", "data 2"]
+    assert rec.skipped == ({"name": "late 0", "error": "ERR 30 arm stopped", "n_contacts": 41},)
+    assert any("'late 0' skipped" in n and "ERR 30" in n for n in rec.notes)
+    assert result["recorded"]["skipped"][0]["name"] == "late 0"
+    # with only two good curves left the session is refused, saying why
+    with pytest.raises(RecordedDataError, match=r"2 curve\(s\) to fit \(1 skipped for errors: data 2\)"):
+        read_recorded(write_session(tmp_path / "s2", curves, errors={"data 2": "ERR 30"}))
+
+
+def test_session_csv_disagreeing_with_its_json_is_refused(tmp_path):
+    curves = exact_curves()
+    folder = write_session(tmp_path / "s", curves)
+    moved = list(curves)
+    moved[2] = moved[2].with_points(moved[2].points + np.array([0.0, 0.0, 1e-3]))
+    write_curves_csv(folder / "curves.csv", moved)
+    with pytest.raises(RecordedDataError, match=r"curves\.csv, line 84, curve 'data 2': point .* differs from .*session\.json"):
+        read_recorded(folder)
+    write_curves_csv(folder / "curves.csv", curves[:2])
+    with pytest.raises(RecordedDataError, match=r"curves\.csv: curve 'data 2' of .*session\.json is missing"):
+        read_recorded(folder)
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+def _edit(lines: list[str], line: int, column: str, value: str) -> None:
+    """Set ``column`` of file line ``line`` (1-based, header is line 1)."""
+    header = lines[0].split(",")
+    fields = lines[line - 1].split(",")
+    fields[header.index(column)] = value
+    lines[line - 1] = ",".join(fields)
+
+
+def _rename(lines: list[str], old: str, new: str) -> None:
+    lines[0] = ",".join(new if h == old else h for h in lines[0].split(","))
+
+
+def _drop_column(lines: list[str], column: str) -> None:
+    i = lines[0].split(",").index(column)
+    lines[:] = [",".join(f for j, f in enumerate(ln.split(",")) if j != i) for ln in lines]
+
+
+def _add_column(lines: list[str], column: str, value: str) -> None:
+    lines[:] = [lines[0] + "," + column] + [ln + "," + value for ln in lines[1:]]
+
+
+def _tilt_normal(lines: list[str], first: int, last: int, deg: float) -> None:
+    """Rotate curve rows' plane normal by ``deg`` about the z axis (off its plane)."""
+    header = lines[0].split(",")
+    cols = [header.index(f"normal_{a}") for a in "xyz"]
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    for i in range(first - 1, last):
+        f = lines[i].split(",")
+        x, y = float(f[cols[0]]), float(f[cols[1]])
+        f[cols[0]], f[cols[1]] = repr(float(c * x - s * y)), repr(float(s * x + c * y))
+        lines[i] = ",".join(f)
+
+
+# rows: line 1 header; curve 'data 0' lines 2-42, 'data 1' 43-83, 'data 2' 84-124
+BAD = {
+    "missing column": (lambda ls: _drop_column(ls, "approach_z"), r"line 1: missing column\(s\) approach_z"),
+    "non-numeric": (lambda ls: _edit(ls, 5, "y_mm", "abc"), r"line 5, curve 'data 0': y_mm = 'abc' is not a number"),
+    "non-finite": (lambda ls: _edit(ls, 50, "z_mm", "inf"), r"line 50, curve 'data 1': z_mm = 'inf' is not finite"),
+    "NaN direction": (lambda ls: _edit(ls, 90, "normal_y", "nan"), r"line 90, curve 'data 2': normal_y = 'nan' is not finite"),
+    "mixed units": (lambda ls: _rename(ls, "y_mm", "y_m"), r"line 1: mixed units: x_mm, z_mm in mm with y_m in metres"),
+    "both units": (lambda ls: _add_column(ls, "x_m", "1.0"), r"line 1: both x_mm and x_m"),
+    "normal changes": (lambda ls: _edit(ls, 60, "normal_x", "0.5"), r"line 60, curve 'data 1': the plane normal changes"),
+    "approach changes": (lambda ls: _edit(ls, 100, "approach_z", "0.3"), r"line 100, curve 'data 2': the approach changes"),
+    "off its plane": (lambda ls: _tilt_normal(ls, 43, 83, 30.0), r"line \d+, curve 'data 1': the curve is off its plane: a point lies [\d.]+ mm"),
+    "split curve": (lambda ls: ls.insert(60, ls[10]), r"line 61, curve 'data 0': the curve's rows must be consecutive"),
+    "short row": (lambda ls: ls.__setitem__(29, ls[29].rsplit(",", 2)[0]), r"line 30, curve 'data 0': 8 fields, the header has 10"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_csv_names_file_line_and_curve(tmp_path, case):
+    edit, message = BAD[case]
+    path = write_curves_csv(tmp_path / "bad.csv", exact_curves())
+    lines = path.read_text().splitlines()
+    edit(lines)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(RecordedDataError, match=re.escape(str(path)) + r", " + message):
+        read_recorded(path, reference=P)
+
+
+def test_too_few_points_is_what_the_estimator_needs(tmp_path):
+    curves = exact_curves()
+    path = write_curves_csv(tmp_path / "few.csv", [curves[0], curves[1].with_points(curves[1].points[18:22]), curves[2]])
+    with pytest.raises(RecordedDataError, match=rf"few\.csv, line 43 to line 46, curve 'data 1': 4 point\(s\), "
+                                                rf"the estimate needs at least {MIN_CURVE_POINTS} per curve"):
+        read_recorded(path, reference=P)
+
+
+def test_bad_session_names_file_path_and_curve(tmp_path):
+    folder = write_session(tmp_path / "s", exact_curves(), csv=False)
+    js = folder / "session.json"
+    s = json.loads(js.read_text())
+    s["curves"][1]["points_mm"][7] = [1.0, "x", 2.0]
+    js.write_text(json.dumps(s))
+    with pytest.raises(RecordedDataError, match=r"session\.json, curves\[1\], curve 'data 1': points_mm\[7\] must be three finite numbers"):
+        read_recorded(folder)
+    s = json.loads(js.read_text())
+    del s["complete"]
+    js.write_text(json.dumps(s))
+    with pytest.raises(RecordedDataError, match=r"session\.json: missing key\(s\) complete"):
+        read_recorded(js)
+    js.write_text("{\n\"format\": \n")
+    with pytest.raises(RecordedDataError, match=r"session\.json, line 3: not valid JSON"):
+        read_recorded(js)
+    with pytest.raises(RecordedDataError, match=r"a session folder holds session\.json and/or curves\.csv; found neither"):
+        read_recorded(tmp_path)
+    with pytest.raises(RecordedDataError, match=r"recorded data not found: .*nothing\.csv"):
+        read_recorded(tmp_path / "nothing.csv")
+
+
+# ----------------------------------------------------------------------------- the command
+
+
+def test_fit_command_writes_json_and_report(tmp_path, monkeypatch, capsys):
+    csv_file = write_curves_csv(tmp_path / "data" / "c.csv", exact_curves())
+    monkeypatch.chdir(tmp_path)
+    assert main(["fit", str(csv_file), "--json", "out/r.json"]) == 0
+    out = capsys.readouterr().out
+    assert "estimate" in out and "regularised" in out and "from meeting point" in out
+    assert "libigl" not in out and "mesh validation" not in out
+    result = json.loads((tmp_path / "out" / "r.json").read_text())
+    assert set(result) == RESULT_KEYS
+    assert result["mesh"] is None and result["truth"] == {"exact": None, "libigl": None} and result["validation"] is None
+    assert_exact(result)
+    reports = list((tmp_path / "reports").glob("*-fit/index.html"))
+    assert len(reports) == 1, reports
+    page = reports[0].read_text()
+    assert page.count("<img") == 1 and "data:image/png;base64," in page and "As printed by touchpatch fit" in page
+    assert (reports[0].parent / "figures" / "patches.png").stat().st_size > 10_000
+    numbers = json.loads((reports[0].parent / "numbers.json").read_text())
+    assert numbers["result"]["estimate"] == result["estimate"]
+
+
+def test_fit_command_patch_keys_match_the_scene_schema(tmp_path, capsys):
+    """Every per-patch key touchpatch run writes, fit writes too (same function)."""
+    rec, result = fitted(write_session(tmp_path / "s", exact_curves()))
+    run = fit_recorded(rec)
+    data_pts = np.vstack([c.points for c in run.data])
+    assert set(result["patches"]["regularised"]) == set(patch_summary(run.regularised, data_pts, data_pts))
+
+
+def test_fit_command_errors_exit_2_with_one_line(tmp_path, capsys):
+    path = write_curves_csv(tmp_path / "c.csv", exact_curves())
+    lines = path.read_text().splitlines()
+    _rename(lines, "z_mm", "z_m")
+    path.write_text("\n".join(lines) + "\n")
+    assert main(["fit", str(path), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("touchpatch fit: error: ") and "mixed units" in err[0]
+    assert main(["fit", str(tmp_path / "typo.csv")]) == 2
+    assert "recorded data not found" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_fit_command_ctrl_c_exits_130(tmp_path, monkeypatch, capsys):
+    import toolkit.fit
+
+    def interrupted(rec):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(toolkit.fit, "fit_recorded", interrupted)
+    assert main(["fit", str(write_curves_csv(tmp_path / "c.csv", exact_curves()))]) == 130
+    assert "touchpatch fit: interrupted" in capsys.readouterr().err
