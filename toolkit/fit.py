@@ -107,6 +107,7 @@ def recorded_result(rec: Recorded, run: SceneRun) -> dict[str, Any]:
             "complete": session.get("complete"),
             "stopped_by": session.get("stopped_by"),
             "started_utc": session.get("started_utc"),
+            "max_force_error_n": {c["name"]: c.get("max_force_error_n") for c in session.get("curves", [])},
             "skipped": list(rec.skipped),
             "notes": list(rec.notes),
         },
