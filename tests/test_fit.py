@@ -269,7 +269,7 @@ def test_fit_command_writes_json_and_report(tmp_path, monkeypatch, capsys):
     reports = list((tmp_path / "reports").glob("*-fit/index.html"))
     assert len(reports) == 1, reports
     page = reports[0].read_text()
-    assert page.count("<img") == 1 and "data:image/png;base64," in page and "As printed by touchpatch fit" in page
+    assert page.count("<img") == 1 and "data:image/png;base64," in page and "TAGC" in page
     assert (reports[0].parent / "figures" / "patches.png").stat().st_size > 10_000
     numbers = json.loads((reports[0].parent / "numbers.json").read_text())
     assert numbers["result"]["estimate"] == result["estimate"]

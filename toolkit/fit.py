@@ -30,7 +30,7 @@ from . import provenance
 from .estimate import estimate_curvature
 from .patch import fit_patch
 from .recorded import Recorded, read_recorded
-from .report import Report, fig_patches_with_curves
+from .report import Col, Report, fig_patches_with_curves
 from .runner import jsonable, write_json
 from .scene import SCHEMA, Scene, SceneRun, estimate_dict, estimate_options, patch_options, patch_summary
 from .scene import summary as scene_summary
@@ -172,10 +172,22 @@ def write_report(result: dict[str, Any], geometry: dict[str, Any], folder: str |
                 f"with {provenance.code_label(prov)}.",
                 [("Fit", [f"k1 = {e['k1']:.5f} +- {e['k1_std']:.5f} 1/mm, k2 = {e['k2']:.5f} +- {e['k2_std']:.5f} 1/mm "
                           "(convex negative)"] + [f"note: {n}" for n in r["notes"]])],
-                provenance.describe(prov))
-    rep.section("Summary", "As printed by touchpatch fit:")
-    for line in summary(result).splitlines():
-        rep.text(line)
+                [f for f in provenance.describe(prov) if f[0] != "real scans"])
+    rep.section("Summary", f"Reference point {np.round(result['reference_point_mm'], 4).tolist()} mm (from "
+                f"{r['reference_from']}); curves " + ", ".join(f"{c['name']} ({c['contacts']} points)" for c in result["curves"])
+                + ". Curvatures in the sign convention z along the outward normal, k = z_xx, convex negative.")
+    rep.table("estimate", [{"what": "estimate", **e}], [
+        Col("what", ""), Col("k1", "k1 (1/mm)", ".5f"), Col("k1_std", "k1 std (1/mm)", ".5f"),
+        Col("k2", "k2 (1/mm)", ".5f"), Col("k2_std", "k2 std (1/mm)", ".5f"), Col("method", "method"),
+        Col("umbilic", "umbilic")], "The principal curvatures at the reference point and their standard errors.")
+    rep.table("patches", [{"patch": k, **v} for k, v in result["patches"].items()], [
+        Col("patch", "patch"), Col("tagc_weight", "lambda", "g"), Col("tagc", "TAGC", ".4f"),
+        Col("err_data", "data err (mm)", ".4f"), Col("n_fit", "points"), Col("domain_mm", "domain (mm)", ".2f"),
+        Col("rank", "rank"), Col("free_coefficients", "coefficients"), Col("converged", "converged")],
+        "Plain least squares (3.4) and regularised (3.8) patch: TAGC (3.6) and mean |dz| over the data points (3.5).")
+    notes = [f"reader: {n}" for n in r["notes"]] + [f"estimate: {n}" for n in e["notes"]]
+    if notes:
+        rep.findings(notes)
     rep.section("Patches")
     rep.figure("patches", fig_patches_with_curves(geometry, name),
                "Plain and regularised patch with the data curves in the Darboux frame (no verification curves: "
