@@ -20,8 +20,9 @@ P = np.array([8.0, 5.0, 50.0 * np.sqrt(1.0 - (8.0 / 30.0) ** 2 - (5.0 / 40.0) **
 EXACT = analytic.exact_curvature(SURFACE, P[None])
 APPROACH = -EXACT.normal[0]
 #: Exact sections, 41 points over +-10 mm, planes 60 deg apart, tilted 0/10/-10 deg: the
-#: estimate is within this fraction of the exact principal curvatures.
-EXACT_RTOL = 2e-3
+#: estimate is within this fraction of the exact principal curvatures (measured: 3e-7 at p,
+#: 7e-6 at the meeting point of 40-point curves, 0.0013 mm from p).
+EXACT_RTOL = 1e-5
 #: Result keys of toolkit.scene.scene_result (docs/scene_format.md, "Result schema"), plus fit's own.
 RESULT_KEYS = {"scene_file", "mesh", "reference_point", "reference_point_mm", "approach", "noise_mm", "curves",
                "estimate", "truth", "errors", "verdict", "patches", "validation", "timing_s", "recorded"}
