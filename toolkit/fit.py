@@ -132,7 +132,8 @@ def summary(result: dict[str, Any]) -> str:
     lines = [ln for ln in lines if not any(d and ln.startswith(d) for d in drop)]
     r = result["recorded"]
     head = [
-        f"recorded data {r['source']} ({r['kind']}): no mesh, no truth",
+        f"recorded data {r['source']} ({r['kind']}): "
+        + ("no mesh, no truth" if result["mesh"] is None else f"scan {result['mesh']['name']} ({result['mesh']['faces']} faces)"),
         f"reference point (mm) {np.round(result['reference_point_mm'], 6).tolist()} (from {r['reference_from']})",
         "curves: " + ", ".join(f"{c['name']} {c['contacts']} points" for c in result["curves"]),
     ]
