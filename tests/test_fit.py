@@ -82,6 +82,12 @@ def test_csv_and_session_fit_the_exact_curvatures_identically(tmp_path):
         assert other["estimate"] == from_csv["estimate"]
         assert other["patches"] == from_csv["patches"]
     assert from_folder["recorded"]["kind"] == "session" and from_csv["recorded"]["kind"] == "csv"
+    # --reference overrides the session's, saying so; a folder with curves.csv alone is read as a CSV
+    rec = read_recorded(folder, reference=P + 0.001)
+    assert rec.reference_from == "--reference" and any("not the session's" in n for n in rec.notes)
+    (folder / "session.json").unlink()
+    rec = read_recorded(folder)
+    assert rec.session is None and rec.reference_from == "meeting point"
 
 
 def test_noisy_curves_within_their_reported_error(tmp_path):

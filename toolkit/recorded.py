@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .curves import AUTO_DEGREES, WINDOW_SPARE_POINTS, DataCurve
 from .geometry import unit
@@ -420,9 +421,9 @@ def meeting_point(curves: Sequence[DataCurve], where: str = "curves") -> tuple[n
     mids = []
     for i in range(len(pts)):
         for j in range(i + 1, len(pts)):
-            d = np.linalg.norm(pts[i][:, None, :] - pts[j][None, :, :], axis=2)
-            a, b = np.unravel_index(int(np.argmin(d)), d.shape)
-            mids.append(0.5 * (pts[i][a] + pts[j][b]))
+            d, b = cKDTree(pts[j]).query(pts[i])
+            a = int(np.argmin(d))
+            mids.append(0.5 * (pts[i][a] + pts[j][b[a]]))
     p = np.mean(mids, axis=0)
     for _ in range(MEET_ITERATIONS):
         lhs, rhs = np.zeros((3, 3)), np.zeros(3)
