@@ -300,6 +300,10 @@ def test_fit_command_errors_exit_2_with_one_line(tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith("touchpatch fit: error: ") and "mixed units" in err[0]
     assert main(["fit", str(tmp_path / "typo.csv")]) == 2
     assert "recorded data not found" in capsys.readouterr().err
+    assert main(["fit", str(path), "--reference", "nan", "0", "0"]) == 2
+    assert "--reference must be three finite numbers" in capsys.readouterr().err
+    assert main(["fit", str(path), "--json", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
 
 

@@ -215,6 +215,9 @@ def default_folder(base: Path | None = None) -> Path:
 def _cmd_fit(args: argparse.Namespace) -> int:
     started = _dt.datetime.now(_dt.timezone.utc)
     t0 = time.perf_counter()
+    if args.json and Path(args.json).is_dir():
+        print(f"touchpatch fit: error: --json {args.json} is a folder; give the JSON file's name", file=sys.stderr)
+        return 2
     try:
         rec = read_recorded(args.data, reference=args.reference)
         run = fit_recorded(rec)

@@ -142,7 +142,7 @@ def read_recorded(path: str | Path, reference: Sequence[float] | None = None) ->
         session.json, or curves that do not meet (:func:`meeting_point`).
     """
     p = Path(path)
-    given = None if reference is None else _vector(reference, "--reference", f"{p}: --reference")
+    given = None if reference is None else _vector(reference, "--reference", str(p))
     if p.is_dir():
         js, cs = p / SESSION_FILE, p / CURVES_FILE
         if not js.is_file() and not cs.is_file():
