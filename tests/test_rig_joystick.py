@@ -7,8 +7,12 @@ import pytest
 
 from _rig_helpers import TOP, sphere_bench  # noqa: F401  (fixture)
 from toolkit.rig.adept import Pose
-from toolkit.rig.errors import ConnectionLost, ProtocolError, RigTimeout
+import termios
+
+from toolkit.rig.emulators import JoystickEmulator, SimulatedRig
+from toolkit.rig.errors import CalibrationRefused, ConnectionLost, ProtocolError, RigError, RigTimeout
 from toolkit.rig.joystick import JoystickCalibration, JoystickSensor, SensorMount
+from toolkit.rig.world import AnalyticWorld
 
 
 def test_calibration_zero_gain_and_sign():
@@ -87,7 +91,7 @@ def test_only_corrupt_frames_is_a_protocol_error(sphere_bench):
 def test_silent_sensor_is_a_timeout(sphere_bench):
     b = sphere_bench
     b.joy_emu.mute = True
-    with pytest.raises(RigTimeout, match="no joystick frame"):
+    with pytest.raises(RigTimeout, match="no current joystick frame"):
         b.sensor.read()
     assert b.joy_emu.faults_fired.is_set()
 
@@ -114,3 +118,123 @@ def test_sensor_constructor_does_not_open():
     assert not s.is_open
     with pytest.raises(ConnectionLost, match="cannot open"):
         s.open()
+
+
+class _UnpluggedPort:
+    """A pyserial port whose device vanished: termios calls fail, as on a real USB adapter."""
+
+    def __init__(self, port) -> None:
+        self._port = port
+
+    def reset_input_buffer(self):
+        raise termios.error(5, "Input/output error")
+
+    def __getattr__(self, name):
+        return getattr(self._port, name)
+
+
+def test_unplugged_between_two_reads_is_a_rig_error_not_termios(sphere_bench):
+    """Issue 15: a termios.error (no OSError) escaped the driver; now it is ConnectionLost."""
+    b = sphere_bench
+    b.sensor.read()
+    b.sensor.transport._ser = _UnpluggedPort(b.sensor.transport._ser)
+    with pytest.raises(ConnectionLost, match="joystick read failed: error: .*Input/output error"):
+        b.sensor.read()
+
+
+def test_one_lost_poll_is_retried_within_the_budget(sphere_bench):
+    b = sphere_bench
+    _press(b, 0.05)
+    b.joy_emu.drop_next = 1  # the request never reaches the converter
+    r = b.sensor.read()
+    assert r.magnitude > 0.3 and b.sensor.lost_polls == 1
+    assert r.seq == b.joy_emu.last_seq
+
+
+def test_a_lost_frame_is_retried_and_the_count_follows(sphere_bench):
+    b = sphere_bench
+    b.sensor.read()
+    b.joy_emu.corrupt_next = 1  # a frame the host cannot use: asked for again at once
+    b.joy_emu.drop_next = 0
+    r = b.sensor.read()
+    assert r.seq == b.joy_emu.last_seq and b.sensor.stale_frames == 0
+
+
+def test_late_frame_within_a_reading_is_discarded(sphere_bench):
+    """The frame of a timed-out poll arrives during the retry: the retry's own frame is taken."""
+    b = sphere_bench
+    b.sensor.read()
+    b.joy_emu.delay_next, b.joy_emu.delay_s = 1, 0.15  # poll_timeout is 0.1 s
+    r = b.sensor.read()
+    assert b.joy_emu.late_sent.is_set()
+    assert b.sensor.stale_frames == 1 and b.sensor.lost_polls == 1
+    assert r.seq == b.joy_emu.last_seq  # the answer to the last poll, not the 0.15 s old one
+
+
+def test_late_frame_of_a_failed_reading_is_not_taken_by_the_next():
+    """A reading gives up; its frame arrives during the next reading and must not be used."""
+    rig = SimulatedRig(AnalyticWorld(_sphere()), stiffness_n_per_mm=50.0)
+    with JoystickEmulator(rig) as emu:
+        s = JoystickSensor(emu.url, calibration=rig.calibration, timeout=0.05).open()
+        try:
+            s.read()
+            emu.delay_next, emu.delay_s = 1, 0.12
+            with pytest.raises(RigTimeout):
+                s.read()
+            late_seq = (emu.last_seq + 1) % 65536  # the delayed frame's counter
+            s.timeout = 0.5  # polls of 0.05 s until the late frame and the current one come
+            r = s.read()  # the late frame lands in this reading's wait
+            assert emu.late_sent.is_set()
+            assert r.seq != late_seq and r.seq == emu.last_seq
+            assert s.stale_frames >= 1
+        finally:
+            s.close()
+
+
+def _sphere():
+    from _rig_helpers import sphere_surface
+
+    return sphere_surface()
+
+
+def test_tare_finds_the_zero_offset_and_removes_it(sphere_bench):
+    b = sphere_bench
+    b.rig.calibration = JoystickCalibration(zero=(530.0, 490.0))  # the converter drifted
+    b.sensor.calibration = JoystickCalibration()  # the host still believes 512, 512
+    _press(b, -2.0)  # pin free
+    assert np.allclose(b.sensor.read().force_n, [0.18, -0.22])
+    offsets = b.sensor.tare(samples=10)
+    assert np.allclose(offsets, (0.18, -0.22)) and b.sensor.calibration.zero == (530.0, 490.0)
+    assert np.allclose(b.sensor.read().force_n, 0.0)
+
+
+def test_calibrate_axis_sets_the_gain_from_a_known_load(sphere_bench):
+    b = sphere_bench
+    b.rig.calibration = JoystickCalibration(counts_per_newton=(100.0, 80.0))
+    b.sensor.calibration = JoystickCalibration()
+    _press(b, -2.0)
+    b.sensor.tare(samples=5)
+    _press(b, 0.1)
+    b.sensor.read()
+    known = float(b.rig.last_force_n[1])  # the load the emulated pin really carries, N
+    gain = b.sensor.calibrate_axis(1, known, samples=5)
+    assert gain == pytest.approx(80.0, rel=0.01)
+    assert b.sensor.calibration.counts_per_newton[0] == 100.0
+    assert b.sensor.read().force_n[1] == pytest.approx(known, rel=0.01)
+
+
+def test_tare_refuses_contact_noise_and_bad_arguments(sphere_bench):
+    b = sphere_bench
+    _press(b, 0.2)  # resting on the object: about 2.8 N
+    with pytest.raises(CalibrationRefused, match="in contact"):
+        b.sensor.tare(samples=5)
+    _press(b, -2.0)
+    b.rig.noise_n = 0.2
+    with pytest.raises(CalibrationRefused, match=r"spread .* more than 0.05 N"):
+        b.sensor.tare(samples=10)
+    assert b.sensor.calibration.zero == (512.0, 512.0)  # left as it was
+    with pytest.raises(ValueError, match="samples must be an integer >= 2"):
+        b.sensor.tare(samples=1)
+    with pytest.raises(ValueError, match="axis must be 0 or 1"):
+        b.sensor.calibrate_axis(2, 1.0)
+    assert issubclass(CalibrationRefused, RigError)

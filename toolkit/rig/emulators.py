@@ -560,8 +560,10 @@ class JoystickEmulator(_PtyEmulator):
     ``corrupt_next`` (that many frames with a wrong checksum), ``split`` (send each frame in
     two writes), ``corrupt_every`` (every that many-th frame with a wrong checksum),
     ``oversized_next`` (that many over-long junk lines first), ``saturate``
-    (report a converter rail), ``saturate_after`` (saturate from that many-th request on).
-    ``faults_fired`` is set when any fault first acts.
+    (report a converter rail), ``saturate_after`` (saturate from that many-th request on),
+    ``drop_next`` (ignore that many requests: lost polls, no frame and no count), ``delay_next``
+    (answer that many requests ``delay_s`` s late, with the force at the request: late frames).
+    ``faults_fired`` is set when any fault first acts; ``late_sent`` when a late frame is out.
     """
 
     def __init__(self, rig: SimulatedRig) -> None:
@@ -575,16 +577,26 @@ class JoystickEmulator(_PtyEmulator):
         self.oversized_next = 0
         self.saturate = False
         self.saturate_after: int | None = None
+        self.drop_next = 0
+        self.delay_next = 0
+        self.delay_s = 0.1
         self.requests = 0
         self.frames_sent = 0
         self.faults_fired = threading.Event()
+        self.late_sent = threading.Event()
         self._seq = 0
+
+    @property
+    def last_seq(self) -> int:
+        """Counter of the last frame sent."""
+        return (self._seq - 1) % 65536
 
     def _request(self, line: bytes) -> None:
         if line != b"R":
             return
         self.requests += 1
-        if self.mute:
+        if self.mute or self.drop_next > 0:
+            self.drop_next = max(self.drop_next - 1, 0)
             self.faults_fired.set()
             return
         out = bytearray()
@@ -611,12 +623,19 @@ class JoystickEmulator(_PtyEmulator):
         out += encode_joystick_frame(self._seq, raw[0], raw[1], corrupt=corrupt)
         self._seq = (self._seq + 1) % 65536
         self.frames_sent += 1
+        late = self.delay_next > 0
+        if late:
+            self.delay_next -= 1
+            self.faults_fired.set()
+            self._stop.wait(self.delay_s)
         if self.split:
             half = len(out) // 2
             self._send(bytes(out[:half]))
             self._send(bytes(out[half:]))
         else:
             self._send(bytes(out))
+        if late:
+            self.late_sent.set()
 
 
 # BH8 assumptions (see toolkit/rig/barrett.py): encoder ranges of the BH8-262.

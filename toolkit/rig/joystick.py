@@ -16,16 +16,24 @@ bending counted into the surface).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .adept import Pose
-from .errors import ProtocolError, RigTimeout
+from .errors import CalibrationRefused, ProtocolError, RigTimeout, device_faults
 from .framing import JS_RAW_MAX, DecoderStats, FrameError, JoystickFrame, parse_joystick_line
 from .transport import Device, LineReader, Transport, open_transport
 
 REQUEST = b"R\r\n"
+
+TARE_MAX_SPREAD_N = 0.05
+"""Largest standard deviation per axis of the readings a tare or calibration accepts, N
+(ten times the emulated rig's 0.005 N noise; a pin rubbing on something shows far more)."""
+
+TARE_MAX_OFFSET_N = 1.0
+"""Largest zero offset a tare accepts, N: the contact force the tracker holds (more is a
+pin resting on the object, not a drift of the converter)."""
 
 
 @dataclass(frozen=True)
@@ -147,71 +155,126 @@ class SensorMount:
 class JoystickSensor(Device):
     """Polling driver of the joystick on a serial port. Does not open the port until asked.
 
+    One reading may take several polls: a poll whose frame does not come within
+    ``poll_timeout`` is retried until the reading's budget ``timeout`` is spent, so one lost
+    request or frame does not end a curve. A frame that answers an earlier poll (it comes
+    late, after its poll timed out: a force measured up to ``timeout`` s ago) is never taken
+    for the current force: frames are matched to polls by the converter's frame counter,
+    which counts one per frame sent. Should the counter lag (the converter lost a request,
+    so its answer to the next one looks late), a poll that saw only late-looking frames
+    re-bases the count; the cost is one more poll, never an old frame.
+
     Parameters
     ----------
     url : str or Transport
         Serial device, e.g. ``/dev/ttyUSB0?baudrate=115200`` or a pseudo-terminal path.
     calibration : JoystickCalibration
+        Replace it with :meth:`tare` (zero offsets) and :meth:`calibrate_axis` (gain per
+        axis), or assign a new :class:`JoystickCalibration` to :attr:`calibration`.
     timeout : float
-        Time to wait for each frame, s.
+        Budget of one reading, s: every poll within it, retries included.
     retries : int
-        Requests per :meth:`read` before giving up on bad frames.
+        Corrupt frames per reading before giving up (each one is asked for again).
+    poll_timeout : float, optional
+        Wait for each poll's frame, s (default ``min(0.1, timeout)``).
     """
 
     def __init__(self, url: str | Transport, calibration: JoystickCalibration | None = None,
-                 timeout: float = 0.5, retries: int = 3) -> None:
+                 timeout: float = 0.5, retries: int = 3, poll_timeout: float | None = None) -> None:
         self.transport = open_transport(url, timeout=timeout) if isinstance(url, str) else url
         self.calibration = calibration or JoystickCalibration()
         self.timeout = float(timeout)
+        self.poll_timeout = min(0.1, self.timeout) if poll_timeout is None else float(poll_timeout)
+        if not 0 < self.poll_timeout <= self.timeout:
+            raise ValueError(f"need 0 < poll_timeout <= timeout, got {self.poll_timeout}, {self.timeout}")
         self.retries = int(retries)
         self._reader = LineReader(self.transport, max_line=64)
         self.stats = DecoderStats()
+        self.lost_polls = 0
+        """Polls that timed out (and were retried while the budget lasted)."""
+        self.stale_frames = 0
+        """Frames discarded because they answered an earlier poll."""
+        self._base_seq: int | None = None  # counter of the last frame matched to a poll
+        self._polls_since = 0  # polls sent since that frame
 
     def open(self) -> "JoystickSensor":
-        self.transport.open()
-        self._reader.discard()
+        with device_faults(f"{self.transport.url}: joystick open"):
+            self.transport.open()
+            self._reader.discard()
+        self._base_seq, self._polls_since = None, 0
         return self
 
     def read_frame(self) -> JoystickFrame:
-        """Request and return one valid frame, resending after bad ones.
+        """Poll until one valid, current frame arrives (retrying lost polls and bad frames).
 
         Raises
         ------
         RigTimeout
-            The sensor did not answer within :attr:`timeout` s.
+            No current frame within :attr:`timeout` s.
         ProtocolError
-            ``retries`` requests in a row gave only corrupt frames.
+            ``retries`` corrupt frames in one reading.
         ConnectionLost
+            The port failed (unplugged, I/O error), whatever the OS raised.
         """
-        last: FrameError | None = None
-        for _ in range(max(1, self.retries)):
-            self._reader.discard()  # a late frame from an earlier request must not be taken
+        with device_faults(f"{self.transport.url}: joystick read"):
+            return self._poll_until_fresh()
+
+    def _poll_until_fresh(self) -> JoystickFrame:
+        deadline = time.monotonic() + self.timeout
+        bad, last, polls = 0, None, 0
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise RigTimeout(f"{self.transport.url}: no current joystick frame within {self.timeout:.3g} s "
+                                 f"({polls} polls of {self.poll_timeout:.3g} s, {self.stale_frames} late "
+                                 "frames discarded so far)")
+            self._reader.discard()  # partial lines and frames already known to be late
             self.transport.write(REQUEST)
-            deadline = time.monotonic() + self.timeout
-            while True:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise RigTimeout(f"{self.transport.url}: no joystick frame within {self.timeout:.3g} s")
-                try:
-                    line = self._reader.read_line(left)
-                except RigTimeout:
-                    raise RigTimeout(f"{self.transport.url}: no joystick frame within "
-                                     f"{self.timeout:.3g} s") from None
-                if not line.strip():
-                    continue
-                try:
-                    frame = parse_joystick_line(line)
-                except FrameError as exc:
-                    self.stats.count(exc)
-                    last = exc
-                    if exc.reason == "no_frame":
-                        continue  # garbage line: the frame may still follow
-                    break  # corrupt frame: ask again
-                self.stats.frames += 1
-                self.stats.oversized = self._reader.oversized
+            polls += 1
+            self._polls_since += 1
+            frame, corrupt, late_seq = self._await(time.monotonic() + min(self.poll_timeout, left))
+            if frame is not None:
                 return frame
-        raise ProtocolError(f"{self.transport.url}: {self.retries} joystick requests gave only "
-                            f"bad frames (last: {last})")
+            if corrupt is not None:
+                bad, last = bad + 1, corrupt
+                if bad >= max(1, self.retries):
+                    raise ProtocolError(f"{self.transport.url}: {bad} joystick requests gave only "
+                                        f"bad frames (last: {last})")
+                continue
+            self.lost_polls += 1
+            if late_seq is not None:  # only late-looking frames: the counter lags, re-base
+                self._base_seq, self._polls_since = late_seq, 0
+
+    def _await(self, until: float) -> tuple[JoystickFrame | None, FrameError | None, int | None]:
+        """Frames until ``until`` (monotonic s): ``(current frame, corrupt frame, last late seq)``."""
+        late = None
+        while True:
+            left = until - time.monotonic()
+            if left <= 0:
+                return None, None, late
+            try:
+                line = self._reader.read_line(left)
+            except RigTimeout:
+                return None, None, late
+            if not line.strip():
+                continue
+            try:
+                frame = parse_joystick_line(line)
+            except FrameError as exc:
+                self.stats.count(exc)
+                if exc.reason == "no_frame":
+                    continue  # garbage line: the frame may still follow
+                return None, exc, late  # corrupt frame: ask again
+            if self._base_seq is not None:
+                behind = (self._base_seq + self._polls_since - frame.seq) % 65536
+                if 0 < behind < 32768:  # the answer to an earlier poll
+                    self.stale_frames += 1
+                    late = frame.seq
+                    continue
+            self._base_seq, self._polls_since = frame.seq, 0
+            self.stats.frames += 1
+            self.stats.oversized = self._reader.oversized
+            return frame, None, late
 
     def read(self) -> ForceReading:
         """One calibrated force reading (see :meth:`read_frame` for the errors)."""
@@ -220,3 +283,95 @@ class JoystickSensor(Device):
         sat = frame.at_rail or float(np.hypot(*force)) > self.calibration.rated_force_n
         return ForceReading(force, frame.raw, frame.seq, bool(sat))
 
+    # -- calibration ----------------------------------------------------------------------
+    def _sample(self, samples: int, what: str, max_spread_n: float) -> tuple[np.ndarray, np.ndarray]:
+        """Mean counts ``(2,)`` and mean force ``(2,)`` N of ``samples`` frames, refused when
+        an axis is at the rail or its standard deviation exceeds ``max_spread_n``."""
+        if not (isinstance(samples, int) and samples >= 2):
+            raise ValueError(f"{what}: samples must be an integer >= 2, got {samples!r}")
+        frames = [self.read_frame() for _ in range(samples)]
+        if any(f.at_rail for f in frames):
+            raise CalibrationRefused(f"{what}: the converter is at its rail; unload the pin")
+        raw = np.array([f.raw for f in frames], dtype=np.float64)
+        force = self.calibration.to_force(raw)
+        spread = force.std(axis=0, ddof=1)
+        if float(spread.max()) > max_spread_n:
+            raise CalibrationRefused(
+                f"{what}: readings spread {spread.round(4).tolist()} N (standard deviation per axis) over "
+                f"{samples} samples, more than {max_spread_n} N: the pin is touching something moving, "
+                "or the sensor is noisy")
+        return raw.mean(axis=0), force.mean(axis=0)
+
+    def tare(self, samples: int = 20, max_spread_n: float = TARE_MAX_SPREAD_N,
+             max_offset_n: float = TARE_MAX_OFFSET_N) -> tuple[float, float]:
+        """Zero the sensor: the mean of ``samples`` unloaded readings becomes the zero.
+
+        Run it with the pin free (off the object, the arm at rest).
+
+        Parameters
+        ----------
+        samples : int
+            Frames averaged, at least 2.
+        max_spread_n : float
+            Largest standard deviation per axis accepted, N.
+        max_offset_n : float
+            Largest zero offset accepted, N: beyond it the pin is taken to be in contact.
+
+        Returns
+        -------
+        (float, float)
+            The zero offsets found, N along the two sensing axes (what the old calibration
+            read with the pin free); :attr:`calibration` now has them removed.
+
+        Raises
+        ------
+        CalibrationRefused
+            The spread or the offset is beyond its bound, or an axis is at the rail; the
+            calibration is left as it was.
+        RigError
+            The sensor failed while sampling.
+        """
+        raw, offset = self._sample(samples, "joystick tare", max_spread_n)
+        if float(np.hypot(*offset)) > max_offset_n:
+            raise CalibrationRefused(f"joystick tare: offset {offset.round(4).tolist()} N is more than "
+                                     f"{max_offset_n} N: the pin seems to be in contact; lift it and tare again")
+        self.calibration = replace(self.calibration, zero=(float(raw[0]), float(raw[1])))
+        return float(offset[0]), float(offset[1])
+
+    def calibrate_axis(self, axis: int, force_n: float, samples: int = 20,
+                       max_spread_n: float = TARE_MAX_SPREAD_N) -> float:
+        """Set one axis's gain from a known load: ``force_n`` N along sensing axis ``axis``.
+
+        Tare first (the gain is measured from the zero). Hang a known weight on the pin, or
+        press it on a reference load cell, along that axis.
+
+        Parameters
+        ----------
+        axis : int
+            0 or 1, the mount's sensing axis.
+        force_n : float
+            The applied force along that axis, N (its sign as the axis counts).
+        samples : int
+        max_spread_n : float
+            As for :meth:`tare`, N.
+
+        Returns
+        -------
+        float
+            The new gain, counts per N (stored in :attr:`calibration`).
+        """
+        if axis not in (0, 1):
+            raise ValueError(f"joystick calibration: axis must be 0 or 1, got {axis!r}")
+        if not (np.isfinite(force_n) and abs(force_n) > 0):
+            raise ValueError(f"joystick calibration: force_n must be a non-zero finite force in N, got {force_n!r}")
+        raw, _ = self._sample(samples, f"joystick calibration of axis {axis}", max_spread_n)
+        cal = self.calibration
+        gain = cal.sign[axis] * (raw[axis] - cal.zero[axis]) / float(force_n)
+        if not gain > 0:
+            raise CalibrationRefused(f"joystick calibration of axis {axis}: {raw[axis]:.1f} counts against the "
+                                     f"zero {cal.zero[axis]:.1f} under {force_n} N gives a gain of {gain:.3g} "
+                                     "counts/N; check the load's direction and the axis sign")
+        gains = list(cal.counts_per_newton)
+        gains[axis] = float(gain)
+        self.calibration = replace(cal, counts_per_newton=(gains[0], gains[1]))
+        return float(gain)
