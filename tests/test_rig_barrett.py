@@ -81,3 +81,33 @@ def test_finger_angle_orients_the_pin_and_the_sensing_axes(hand):
     assert np.allclose(m.pin_offset_mm, [-40.0, 0.0, -20.0], atol=0.01)
     assert np.allclose(m.axes, [[0.0, 0.0, -1.0], [1.0, 0.0, 0.0]], atol=2e-4)
     assert finger_sensor_mount(base, joint, [0, 1, 0], 0.0) == base
+
+
+@pytest.mark.parametrize("echo", [False, True], ids=["no-echo", "echo"])
+def test_late_answer_is_never_handed_to_the_next_command(echo):
+    """Issue 15: after position('1') timed out, position('2') returned motor 1's value."""
+    with BarrettEmulator(echo=echo) as emu, BarrettHand(emu.url, timeout=0.1) as h:
+        emu.props["1"]["P"], emu.props["2"]["P"] = 100, 200
+        emu.answered.clear()
+        emu.delays = [0.3, 0.05]  # the first answer comes late; the next one a little later
+        with pytest.raises(RigTimeout):
+            h.position("1")
+        assert emu.answered.wait(2.0)  # motor 1's late answer is now waiting on the port
+        h.timeout = 1.0
+        assert h.position("2") == 200
+        assert h.late_answers == 1
+        assert h.position("1") == 100 and h.positions() == {"1": 100, "2": 200, "3": 0, "S": 0}
+
+
+def test_port_failure_of_any_kind_is_a_rig_error(monkeypatch):
+    import termios
+
+    import serial.serialposix
+
+    def unplugged(self):
+        raise termios.error(5, "Input/output error")
+
+    with BarrettEmulator() as emu:
+        monkeypatch.setattr(serial.serialposix.Serial, "reset_input_buffer", unplugged)
+        with pytest.raises(ConnectionLost, match="BH8 open failed: error: .*Input/output error"):
+            BarrettHand(emu.url, timeout=0.2).open()

@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from ..geometry import as_unit3, as_vector3, rotation_about
-from .errors import CommandRejected, ProtocolError, RigTimeout
+from .errors import CommandRejected, ProtocolError, RigTimeout, device_faults
 from .framing import split_bh8_responses
 from .joystick import SensorMount
 from .transport import Device, Transport, open_transport
@@ -69,16 +69,21 @@ class BarrettHand(Device):
         self.timeout = float(timeout)
         self.motion_timeout = float(motion_timeout)
         self._rest = b""
+        self._owed = 0  # prompts still due to commands that timed out
+        self.late_answers = 0
+        """Late prompts of timed-out commands, skipped."""
         self.initialized = False
 
     # -- connection -------------------------------------------------------------------
     def open(self) -> "BarrettHand":
         """Open the port and synchronise on a prompt (an empty command line)."""
-        self.transport.open()
+        with device_faults(f"{self.transport.url}: BH8 open"):
+            self.transport.open()
         try:
-            self.transport.discard_input()
-            self._rest = b""
-            self.command("")
+            with device_faults(f"{self.transport.url}: BH8 open"):
+                self.transport.discard_input()
+            self._rest, self._owed = b"", 0
+            self._exchange("", self.timeout, last=True)  # a banner may come before the prompt
         except BaseException:
             self.transport.close()
             raise
@@ -86,38 +91,56 @@ class BarrettHand(Device):
 
     # -- raw command ------------------------------------------------------------------
     def command(self, text: str, timeout: float | None = None) -> str:
-        """Send one command line, wait for the prompt, return the hand's text (maybe empty).
+        """Send one command line, wait for its prompt, return the hand's text (maybe empty).
+
+        Every command is answered by exactly one prompt, in order. A command that timed out
+        still owes its prompt: the next commands skip that many prompts before taking theirs,
+        so a late answer is never handed to a later command (:attr:`late_answers` counts them).
 
         Raises
         ------
         CommandRejected
             The hand answered with an ``ERR`` line.
         RigTimeout
-            No prompt within the timeout.
+            No prompt within the timeout (the answer, should it come, is skipped later).
+        ConnectionLost
+            The port failed (unplugged, I/O error), whatever the OS raised.
         """
         if "\r" in text or "\n" in text:
             raise ValueError(f"a BH8 command is a single line, got {text!r}")
-        self.transport.write(text.encode("ascii") + b"\r")
-        limit = self.timeout if timeout is None else timeout
-        deadline = time.monotonic() + limit
-        while True:
-            texts, self._rest = split_bh8_responses(self._rest)
-            if texts:
-                body = texts[-1]  # earlier ones: a banner or stale prompts
-                lines = [ln.strip() for ln in body.split("\n") if ln.strip()]
-                if lines and lines[0].upper() == text.strip().upper() and text.strip():
-                    lines = lines[1:]  # echo
-                out = "\n".join(lines)
-                for ln in lines:
-                    if ln.upper().startswith("ERR"):
-                        parts = ln.split(maxsplit=2)
-                        code = int(parts[1]) if len(parts) > 1 and parts[1].lstrip("-").isdigit() else -1
-                        raise CommandRejected(code, parts[2] if len(parts) > 2 else ln, command=text)
-                return out
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise RigTimeout(f"{self.transport.url}: no '=> ' prompt after {text!r} within {limit:.3g} s")
-            self._rest += self.transport.read_some(left)
+        return self._exchange(text, self.timeout if timeout is None else timeout)
+
+    def _exchange(self, text: str, limit: float, last: bool = False) -> str:
+        """Write ``text`` and return the body of its own prompt (the last one seen, with ``last``)."""
+        with device_faults(f"{self.transport.url}: BH8 command {text!r}"):
+            self.transport.write(text.encode("ascii") + b"\r")
+            deadline = time.monotonic() + limit
+            while True:
+                texts, self._rest = split_bh8_responses(self._rest)
+                skip = min(self._owed, len(texts))
+                self._owed -= skip
+                self.late_answers += skip
+                texts = texts[skip:]
+                if texts:
+                    return self._parse(texts[-1] if last else texts[0], text)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self._owed += 1  # its prompt may still come: the next command skips it
+                    raise RigTimeout(f"{self.transport.url}: no '=> ' prompt after {text!r} within {limit:.3g} s")
+                self._rest += self.transport.read_some(left)
+
+    @staticmethod
+    def _parse(body: str, text: str) -> str:
+        """The hand's text before one prompt: echo dropped, an ``ERR`` line raised."""
+        lines = [ln.strip() for ln in body.split("\n") if ln.strip()]
+        if lines and lines[0].upper() == text.strip().upper() and text.strip():
+            lines = lines[1:]  # echo
+        for ln in lines:
+            if ln.upper().startswith("ERR"):
+                parts = ln.split(maxsplit=2)
+                code = int(parts[1]) if len(parts) > 1 and parts[1].lstrip("-").isdigit() else -1
+                raise CommandRejected(code, parts[2] if len(parts) > 2 else ln, command=text)
+        return "\n".join(lines)
 
     # -- hand operations --------------------------------------------------------------
     def initialize(self) -> None:

@@ -652,6 +652,9 @@ class BarrettEmulator(_PtyEmulator):
     = all). Implemented: ``HI``, ``HOME``, ``C``, ``O``, ``M [pos]``, ``IC [step]``,
     ``IO [step]``, ``T``, ``FGET <prop>``, ``FSET <prop> <value>``, ``RESET``. Errors are
     answered ``ERR <code> <text>`` (an assumption; see the driver).
+
+    Fault switch: ``delays``, a list of seconds; each command takes the next one before its
+    answer (a slow hand; later commands wait behind it). ``answered`` is set after each answer.
     """
 
     terminator = b"\r"
@@ -659,6 +662,8 @@ class BarrettEmulator(_PtyEmulator):
     def __init__(self, echo: bool = False) -> None:
         super().__init__()
         self.echo = echo
+        self.delays: list[float] = []
+        self.answered = threading.Event()
         self.initialized = False
         self.props: dict[str, dict[str, int]] = {
             m: {"P": 0, "DP": 4000 if m != "S" else 1575, "DS": 2000 if m != "S" else 400,
@@ -678,7 +683,10 @@ class BarrettEmulator(_PtyEmulator):
         self.commands.append(text)
         body = self._execute(text) if text else ""
         out = (text + "\r\n" if self.echo else "") + (body + "\r\n" if body else "")
+        if self.delays:
+            self._stop.wait(self.delays.pop(0))
         self._send(out.encode() + BH8_PROMPT)
+        self.answered.set()
 
     def _execute(self, text: str) -> str:
         i = 0
