@@ -353,6 +353,8 @@ class AdeptEmulator(_Threaded):
         Close the connection, without replying, on receiving that many-th MOVE (1-based).
     ``mute_after`` : int or None
         After answering that many commands, read but never answer again.
+    ``pose_error_mm`` : float
+        The MOVE reply reports the reached pose that far off the target, along ``+x`` mm.
 
     Events: ``dropped`` and ``muted`` are set when those faults fire; ``client_gone`` when a
     client connection ends.
@@ -368,6 +370,7 @@ class AdeptEmulator(_Threaded):
         self.workspace = workspace or Workspace()
         self.drop_on_move: int | None = None
         self.mute_after: int | None = None
+        self.pose_error_mm = 0.0
         self.dropped = threading.Event()
         self.muted = threading.Event()
         self.client_gone = threading.Event()
@@ -478,7 +481,7 @@ class AdeptEmulator(_Threaded):
         self.state = "MOVING"
         self.rig.move(target, speed, self._stop)
         self.state = "IDLE"
-        return format_adept_reply(seq, True, target.fields())
+        return format_adept_reply(seq, True, (target.x + self.pose_error_mm,) + target.fields()[1:])
 
 
 class _PtyEmulator(_Threaded):

@@ -8,6 +8,7 @@ catch one type and still tell the cases apart::
     +-- RigTimeout          no (complete) answer within the deadline
     +-- ProtocolError       bytes that do not parse, a wrong sequence number, ...
     |   +-- CommandRejected the device understood the command and refused it (its error code)
+    +-- MissedTarget        the pose reported after a move is off its target
     +-- CalibrationRefused  a sensor tare or calibration whose readings show contact or noise
     +-- SafetyStop          the host stopped motion on purpose
         +-- LimitViolation  a command outside the workspace or speed limits, never sent
@@ -63,6 +64,10 @@ class CommandRejected(ProtocolError):
         self.command = command
         where = f" to {command!r}" if command else ""
         super().__init__(f"device error {self.code}{where}: {device_message}")
+
+
+class MissedTarget(RigError):
+    """The arm reported a pose after a move that is off the move's target beyond tolerance."""
 
 
 class CalibrationRefused(RigError):

@@ -14,7 +14,10 @@ probe each (the thesis's alternative to tracking, Chapter 4), with the same faul
 Stops: the requested length (``"length"``), loss of contact (``"contact_lost"``), no contact
 on approach (``"no_contact"``), force above the limit (``"force_limit"``) or sensor saturation
 (``"saturation"``) -- both retract first, then STOP -- and any rig error (``"error"``: timeout,
-connection lost, protocol error, refused command), after a best-effort retract and STOP.
+connection lost, protocol error, refused command, a pose reported off its target, and the
+OS's own errors of a failing port), after a best-effort retract and STOP, whichever device
+failed. Every MOVE's reported pose is checked against its target
+(:attr:`TrackerConfig.arrival_tolerance_mm`).
 Contacts go to an optional JSON-lines log as they are captured (:class:`ContactLog`); an
 interrupted run (Ctrl-C, a crash) loses none of them, and the arm is sent STOP on the way out.
 """
@@ -34,7 +37,7 @@ import numpy as np
 from ..curves import DataCurve
 from ..geometry import as_unit3, as_vector3, unit
 from .adept import Pose
-from .errors import ForceLimit, RigError, SafetyStop
+from .errors import LOW_LEVEL_ERRORS, ForceLimit, MissedTarget, RigError, SafetyStop, as_rig_error
 from .joystick import ForceReading, SensorMount
 
 STOP_LENGTH = "length"
@@ -128,6 +131,11 @@ class TrackerConfig:
         contacts near ``p`` are not taken at a lower force (a dent in the curve at ``p``).
     min_points : int
         Fewest contacts a curve may have in :meth:`ContourTracker.trace`.
+    arrival_tolerance_mm : float
+        Largest distance between a MOVE's target and the flange position the controller
+        reports on arrival, mm; beyond it the move is a :class:`~toolkit.rig.errors.MissedTarget`
+        fault (the Cobra 600's repeatability is +-0.017 mm; 0.1 mm leaves room for a
+        controller that reports the measured rather than the commanded pose).
     max_steps_factor : float
         Steps allowed per half curve, as a multiple of ``half_length / spacing``.
     """
@@ -154,6 +162,7 @@ class TrackerConfig:
     max_settle_steps: int = 40
     min_points: int = 5
     max_steps_factor: float = 3.0
+    arrival_tolerance_mm: float = 0.1
 
     def __post_init__(self) -> None:
         if not 0 < self.lost_threshold_n <= self.contact_threshold_n < self.force_n < self.force_limit_n:
@@ -162,6 +171,8 @@ class TrackerConfig:
                              f"{self.force_n}, {self.force_limit_n}")
         if not (isinstance(self.tangent_min_points, int) and self.tangent_min_points >= 3):
             raise ValueError(f"need tangent_min_points an integer >= 3, got {self.tangent_min_points!r}")
+        if not self.arrival_tolerance_mm > 0:
+            raise ValueError(f"need arrival_tolerance_mm > 0, got {self.arrival_tolerance_mm}")
         if not 0 < self.tangent_start_mm <= self.tangent_window_mm:
             raise ValueError("need 0 < tangent_start_mm <= tangent_window_mm, "
                              f"got {self.tangent_start_mm}, {self.tangent_window_mm}")
@@ -446,6 +457,7 @@ class ContourTracker:
         self.results: list[TrackResult] = []
         self.safety_stops = 0
         self.step_times_s: list[float] = []
+        self._target: Pose | None = None  # the last MOVE's target
 
     # -- TouchSensor interface ----------------------------------------------------------
     def snap_to_surface(self, point: np.ndarray, approach: np.ndarray) -> np.ndarray:
@@ -460,12 +472,12 @@ class ContourTracker:
         start = p - self.config.standoff_mm * a
         try:
             x, reading, pose = self._approach(start, a, nrm, yaw)
-        except _SensorFailure as fail:
-            self._retract(-a, yaw)
-            raise fail.error from None
         except _SafetyEvent as ev:
             self.safety_stops += 1
             raise ev.error from None
+        except (_SensorFailure, RigError, *LOW_LEVEL_ERRORS) as exc:
+            _, error, _ = self._fault(exc, a)
+            raise error from None
         if reading is None:
             raise RigError(f"no contact within {self.config.max_approach_mm} mm along {a.tolist()} from {start.tolist()}")
         contact = self.mount.contact_point(pose, reading.force_n)
@@ -564,7 +576,7 @@ class ContourTracker:
                 self._move_tip(p + lift * (-a_in), yaw, cfg.speed_mm_s)
                 if reason != STOP_LENGTH:
                     break
-        except (_SafetyEvent, _SensorFailure, RigError) as exc:
+        except (_SafetyEvent, _SensorFailure, RigError, *LOW_LEVEL_ERRORS) as exc:
             reason, error, retracted = self._fault(exc, a_in)
         except BaseException:
             self._interrupted("curve", name)
@@ -642,7 +654,7 @@ class ContourTracker:
                                     "flange": list(pose.fields())})
                 top = max(top, float((c - p) @ (-a)))
                 self._lift_to(q - (cfg.standoff_mm + top) * a, yaw)
-        except (_SafetyEvent, _SensorFailure, RigError) as exc:
+        except (_SafetyEvent, _SensorFailure, RigError, *LOW_LEVEL_ERRORS) as exc:
             reason, error, retracted = self._fault(exc, a)
         except BaseException:
             self._interrupted("grid", name)
@@ -662,7 +674,18 @@ class ContourTracker:
         return nrm, best_yaw(self.mount, nrm)
 
     def _move_tip(self, tip: np.ndarray, yaw: float, speed: float) -> Pose:
-        return self.robot.move_to(self.mount.flange_for_tip(tip, yaw), speed)
+        return self._move(self.mount.flange_for_tip(tip, yaw), speed)
+
+    def _move(self, target: Pose, speed: float) -> Pose:
+        """MOVE and check the reported pose against ``target`` (``arrival_tolerance_mm``)."""
+        reached = self.robot.move_to(target, speed)
+        self._target = target  # acknowledged: a retraction starts from it
+        dx, dy, dz = reached.x - target.x, reached.y - target.y, reached.z - target.z
+        off = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if not off <= self.config.arrival_tolerance_mm:  # also a NaN pose
+            raise MissedTarget(f"the arm reports {reached} after a MOVE to {target}: {off:.3f} mm off, "
+                               f"beyond the arrival tolerance {self.config.arrival_tolerance_mm} mm")
+        return reached
 
     def _in_plane_force(self, pose: Pose, reading: ForceReading, nrm: np.ndarray) -> np.ndarray:
         f = self.mount.force_world(pose, reading.force_n)
@@ -678,14 +701,16 @@ class ContourTracker:
             raise _SafetyEvent(reason, ForceLimit(f"{what}; retracted and stopped"), retracted)
 
     def _retract(self, outward: np.ndarray, yaw: float) -> bool:
-        """Back off along ``outward`` then STOP; True when the retraction move succeeded."""
+        """Back off along ``outward`` from the last target commanded then STOP; True when the
+        controller acknowledged the retraction move (its reported pose is not checked: after a
+        missed target it is not trusted)."""
         ok = False
         try:
-            pose = self.robot.last_pose or self.robot.where()
+            pose = self._target or self.robot.last_pose or self.robot.where()
             tip = self.mount.tip_at_rest(pose) + self.config.retract_mm * unit(outward)
-            self._move_tip(tip, yaw, self.config.approach_speed_mm_s)
+            self.robot.move_to(self.mount.flange_for_tip(tip, yaw), self.config.approach_speed_mm_s)
             ok = True
-        except RigError:
+        except (RigError, *LOW_LEVEL_ERRORS):
             pass
         self._try_stop()
         return ok
@@ -693,17 +718,16 @@ class ContourTracker:
     def _fault(self, exc: BaseException, a_in: np.ndarray) -> tuple[str, RigError, bool]:
         """How a fault ends a curve or a grid: ``(stop reason, error, retracted)``, the arm stopped.
 
-        A safety stop has already retracted and stopped; after a sensor failure the arm still
-        answers, so it backs off the surface (along ``-a_in``) and stops; when the arm itself
-        failed (or refused) it is only sent STOP.
+        A safety stop has already retracted and stopped. Any other fault, of the sensor or of
+        the arm (an error reply, a missed target, a timeout, a broken link, an OS error),
+        ends in a try to back off the surface (along ``-a_in``) and then STOP; when the arm
+        cannot move any more, ``retracted`` is False and only the STOP was tried.
         """
         if isinstance(exc, _SafetyEvent):
             self.safety_stops += 1
             return exc.reason, exc.error, exc.retracted
-        if isinstance(exc, _SensorFailure):
-            return STOP_ERROR, exc.error, self._emergency(a_in)
-        self._try_stop()
-        return STOP_ERROR, exc, False
+        error = exc.error if isinstance(exc, _SensorFailure) else as_rig_error(exc, "arm")
+        return STOP_ERROR, error, self._emergency(a_in)
 
     def _interrupted(self, kind: str, name: str) -> None:
         """Ctrl-C or a bug: stop the arm and close the log record (every contact so far is
@@ -715,14 +739,14 @@ class ContourTracker:
     def _try_stop(self) -> None:
         try:
             self.robot.stop()
-        except RigError:
+        except (RigError, *LOW_LEVEL_ERRORS):
             pass
 
     def _read(self) -> ForceReading:
         try:
             return self.sensor.read()
-        except RigError as exc:
-            raise _SensorFailure(exc) from exc
+        except (RigError, *LOW_LEVEL_ERRORS) as exc:
+            raise _SensorFailure(as_rig_error(exc, "force sensor")) from exc
 
     def _emergency(self, a_in: np.ndarray) -> bool:
         pose = self.robot.last_pose
@@ -858,8 +882,7 @@ class ContourTracker:
             x = x + advance * t_est - corr * n_est
             x = x - nrm * ((x - p) @ nrm)  # stay in the sampling plane
             target = x - offset
-            pose = self.robot.move_to(Pose(float(target[0]), float(target[1]), float(target[2]), yaw),
-                                      cfg.speed_mm_s)
+            pose = self._move(Pose(float(target[0]), float(target[1]), float(target[2]), yaw), cfg.speed_mm_s)
             reading = self._read()
             self.step_times_s.append(time.perf_counter() - t_step)
         return STOP_MAX_STEPS, max_steps + cfg.max_settle_steps, x
