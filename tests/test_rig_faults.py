@@ -146,6 +146,6 @@ def test_one_lost_joystick_poll_does_not_end_the_curve(sphere_bench, tmp_path):
     assert r.stop_reason == STOP_LENGTH and b.sensor.lost_polls >= 1
 
 
-def test_arrival_tolerance_must_be_positive():
-    with pytest.raises(ValueError, match="arrival_tolerance_mm > 0"):
-        TrackerConfig(arrival_tolerance_mm=0.0)
+def test_arrival_tolerance_must_be_positive(sphere_bench):
+    with pytest.raises(ValueError, match="arrival_tolerance_mm must be > 0 mm, got 0.0"):
+        ContourTracker(sphere_bench.robot, sphere_bench.sensor, arrival_tolerance_mm=0.0)

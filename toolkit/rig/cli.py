@@ -44,7 +44,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return rig
 
 
-PLAN_REPLACES = ("shape", "world", "stiffness", "half_length", "spacing")
+PLAN_REPLACES = ("shape", "world", "stiffness", "half_length", "spacing", "point", "approach")
 """``rig demo`` options that a tracking plan's own settings replace (refused with ``--plan``)."""
 
 
@@ -55,17 +55,37 @@ def _scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stiffness", type=float, default=50.0, help="object contact stiffness, N/mm (default 50)")
     p.add_argument("--noise", type=float, default=0.0, help="joystick force noise per axis, N (default 0)")
     p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--point", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
+                   help="a point near the surface, robot base frame, mm: p is where the line through it along "
+                        "the approach meets the surface (default: per shape, docs/rig.md)")
+    p.add_argument("--approach", type=float, nargs=3, metavar=("AX", "AY", "AZ"), default=None,
+                   help="pressing direction (default: per shape; 0 0 -1, the bottle -1 0 0)")
 
 
 def _emulate(args: argparse.Namespace) -> int:
+    import errno
+
     from .demo import make_scene, start_emulators
 
-    scene = make_scene(args.shape, args.world)
+    try:
+        scene = make_scene(args.shape, args.world, point_mm=args.point, approach=args.approach)
+    except ValueError as exc:
+        print(f"touchpatch rig emulate: error: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
-    with start_emulators(scene.world, port=args.port, stiffness_n_per_mm=args.stiffness,
-                         noise_n=args.noise, seed=args.seed, barrett=args.barrett) as emu:
+    try:
+        emu = start_emulators(scene.world, port=args.port, stiffness_n_per_mm=args.stiffness,
+                              noise_n=args.noise, seed=args.seed, barrett=args.barrett)
+    except OSError as exc:
+        why = (f"port {args.port} is in use (another emulator or program listens there); pick another "
+               "with --port, or --port 0 for any free one" if exc.errno == errno.EADDRINUSE else
+               f"cannot serve on port {args.port}: {exc}")
+        print(f"touchpatch rig emulate: error: {why}", file=sys.stderr)
+        return 2
+    with emu:
         print(json.dumps({"urls": emu.urls, "shape": args.shape, "world": args.world,
-                          "reference_mm": scene.reference.tolist()}), flush=True)
+                          "reference_mm": scene.reference.tolist(), "approach": scene.approach.tolist()}),
+              flush=True)
         try:
             stop.wait(args.duration)
         except KeyboardInterrupt:
@@ -111,21 +131,31 @@ def _run_demo(args: argparse.Namespace, dynamics, log: str) -> int:
     """``rig demo``: three curves on the emulated built-in shape."""
     from .demo import run_demo
 
-    out = run_demo(shape=args.shape, world=args.world, half_length_mm=args.half_length,
-                   spacing_mm=args.spacing, noise_n=args.noise, stiffness_n_per_mm=args.stiffness,
-                   seed=args.seed, log_path=log, real_time=args.real_time, dynamics=dynamics)
+    try:
+        out = run_demo(shape=args.shape, world=args.world, half_length_mm=args.half_length,
+                       spacing_mm=args.spacing, noise_n=args.noise, stiffness_n_per_mm=args.stiffness,
+                       seed=args.seed, log_path=log, real_time=args.real_time, dynamics=dynamics,
+                       point_mm=args.point, approach=args.approach)
+    except ValueError as exc:  # a bad shape, point, approach, stiffness, ...
+        print(f"touchpatch rig demo: error: {exc}", file=sys.stderr)
+        return 2
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(out, f, indent=1)
     t, r, e = out["tracked"], out["raycast"], out["exact"]
     print(f"rig demo on {out['shape']} ({out['world']} world), p = {[round(v, 3) for v in out['reference_mm']]} mm")
     for c in out["curves"]:
-        print(f"  {c['name']}: {c['n_contacts']} contacts, stop: {c['stop_reason']}, "
-              f"max distance to {out['reference_kind']}: {c['max_distance_to_reference_mm']:.4f} mm")
+        d = c["max_distance_to_reference_mm"]
+        print(f"  {c['name']}: {c['n_contacts']} contacts, stop: {c['stop_reason']}"
+              + ("" if d is None else f", max distance to {out['reference_kind']}: {d:.4f} mm")
+              + ("" if c["force_error_rms"] is None else f", force error {c['force_error_rms']:.3f} N RMS")
+              + ("" if c["error"] is None else f" ({c['error']})"))
     print_time(out["time"])
     print(f"    and {out['estimate_cpu_s']:.3f} s CPU for the curvature estimate")
+    for w in out["warnings"]:
+        print(f"  warning: {w}", file=sys.stderr)
     if t is None:
-        print("  tracking incomplete: no estimate", file=sys.stderr)
+        print(f"  tracking incomplete: no estimate; contact log {out['contact_log']}", file=sys.stderr)
         return 1
     print(f"  tracked: k1 = {t['k1']:.6f}, k2 = {t['k2']:.6f} 1/mm")
     print(f"  {out['reference_kind']}: k1 = {r['k1']:.6f}, k2 = {r['k2']:.6f} 1/mm")
@@ -136,7 +166,7 @@ def _run_demo(args: argparse.Namespace, dynamics, log: str) -> int:
           f"safety stops {out['safety_stops']}")
     if args.json:
         print(f"  wrote {args.json}")
-    return 0
+    return 1 if out["warnings"] else 0
 
 
 def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:

@@ -35,8 +35,10 @@ from .tracker import (
     STOP_MAX_STEPS,
     STOP_NO_CONTACT,
     STOP_SATURATION,
+    GAIN_REFERENCE_N_PER_MM,
     ContourTracker,
     TrackerConfig,
+    stiffness_matched,
 )
 
 #: What each stop reason means, for the reason of an infeasible setting.
@@ -55,9 +57,6 @@ TABLE_RESOURCE = "tracking_quality.json"
 QUALITY_FIGURES = ("force_error_rms_n", "force_error_max_n", "deviation_mm", "deviation_correlation_mm",
                    "surface_random_mm", "surface_bias_mm", "surface_systematic_mm", "along_error_mm")
 """The quality figures of :func:`measure_tracking`."""
-
-GAIN_REFERENCE_N_PER_MM = 50.0
-"""Object stiffness the tracker's default PI gains are set for (the rig demo's), N/mm."""
 
 GRID = {
     "speed_mm_s": [2.0, 5.0, 10.0, 20.0, 40.0, 80.0, 160.0],
@@ -91,12 +90,8 @@ def tracker_config(stiffness_n_per_mm: float, speed_mm_s: float, base: TrackerCo
     mount : SensorMount, optional
         For the beam compliance ``C`` (default :class:`SensorMount()`).
     """
-    base = base or TrackerConfig()
-    c = (mount or SensorMount()).compliance_mm_per_n
-    k = float(stiffness_n_per_mm)
-    scale = (GAIN_REFERENCE_N_PER_MM / (1.0 + c * GAIN_REFERENCE_N_PER_MM)) / (k / (1.0 + c * k))
-    return replace(base, speed_mm_s=float(speed_mm_s), kp_mm_per_n=base.kp_mm_per_n * scale,
-                   ki_mm_per_n=base.ki_mm_per_n * scale)
+    base = replace(base or TrackerConfig(), speed_mm_s=float(speed_mm_s))
+    return stiffness_matched(base, stiffness_n_per_mm, (mount or SensorMount()).compliance_mm_per_n)
 
 
 class _Witness:

@@ -17,7 +17,7 @@ on approach (``"no_contact"``), force above the limit (``"force_limit"``) or sen
 connection lost, protocol error, refused command, a pose reported off its target, and the
 OS's own errors of a failing port), after a best-effort retract and STOP, whichever device
 failed. Every MOVE's reported pose is checked against its target
-(:attr:`TrackerConfig.arrival_tolerance_mm`).
+(:data:`ARRIVAL_TOLERANCE_MM` unless the tracker is given another).
 Contacts go to an optional JSON-lines log as they are captured (:class:`ContactLog`); an
 interrupted run (Ctrl-C, a crash) loses none of them, and the arm is sent STOP on the way out.
 """
@@ -28,7 +28,7 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterator, Protocol, Sequence
 
@@ -131,11 +131,6 @@ class TrackerConfig:
         contacts near ``p`` are not taken at a lower force (a dent in the curve at ``p``).
     min_points : int
         Fewest contacts a curve may have in :meth:`ContourTracker.trace`.
-    arrival_tolerance_mm : float
-        Largest distance between a MOVE's target and the flange position the controller
-        reports on arrival, mm; beyond it the move is a :class:`~toolkit.rig.errors.MissedTarget`
-        fault (the Cobra 600's repeatability is +-0.017 mm; 0.1 mm leaves room for a
-        controller that reports the measured rather than the commanded pose).
     max_steps_factor : float
         Steps allowed per half curve, as a multiple of ``half_length / spacing``.
     """
@@ -162,7 +157,6 @@ class TrackerConfig:
     max_settle_steps: int = 40
     min_points: int = 5
     max_steps_factor: float = 3.0
-    arrival_tolerance_mm: float = 0.1
 
     def __post_init__(self) -> None:
         if not 0 < self.lost_threshold_n <= self.contact_threshold_n < self.force_n < self.force_limit_n:
@@ -171,11 +165,36 @@ class TrackerConfig:
                              f"{self.force_n}, {self.force_limit_n}")
         if not (isinstance(self.tangent_min_points, int) and self.tangent_min_points >= 3):
             raise ValueError(f"need tangent_min_points an integer >= 3, got {self.tangent_min_points!r}")
-        if not self.arrival_tolerance_mm > 0:
-            raise ValueError(f"need arrival_tolerance_mm > 0, got {self.arrival_tolerance_mm}")
         if not 0 < self.tangent_start_mm <= self.tangent_window_mm:
             raise ValueError("need 0 < tangent_start_mm <= tangent_window_mm, "
                              f"got {self.tangent_start_mm}, {self.tangent_window_mm}")
+
+
+ARRIVAL_TOLERANCE_MM = 0.1
+"""Largest distance between a MOVE's target and the flange position the controller reports on
+arrival, mm; beyond it the move is a :class:`~toolkit.rig.errors.MissedTarget` fault. The Cobra
+600's repeatability is +-0.017 mm; 0.1 mm leaves room for a controller that reports the
+measured rather than the commanded pose."""
+
+GAIN_REFERENCE_N_PER_MM = 50.0
+"""Object stiffness the tracker's default PI gains are set for (the rig demo's), N/mm."""
+
+
+def stiffness_matched(config: TrackerConfig, stiffness_n_per_mm: float, compliance_mm_per_n: float) -> TrackerConfig:
+    """``config`` with its PI gains scaled to an object of ``stiffness_n_per_mm`` N/mm.
+
+    The force changes by ``k_c = k / (1 + C k)`` N per mm the pin is pushed along the normal
+    (the object's stiffness ``k`` in series with the beam's compliance ``C``, mm/N), so the
+    loop gain per step is ``kp k_c``; ``kp`` and ``ki`` are scaled to keep it what it is on a
+    :data:`GAIN_REFERENCE_N_PER_MM` object (with the default gains a 5 N/mm object is
+    tracked too slowly to follow it, ``docs/rig.md``).
+    """
+    k, c = float(stiffness_n_per_mm), float(compliance_mm_per_n)
+    if not (math.isfinite(k) and k > 0):
+        raise ValueError(f"stiffness_n_per_mm must be a positive number of N/mm, got {stiffness_n_per_mm!r}")
+    ref = GAIN_REFERENCE_N_PER_MM
+    scale = (ref / (1.0 + c * ref)) / (k / (1.0 + c * k))
+    return replace(config, kp_mm_per_n=config.kp_mm_per_n * scale, ki_mm_per_n=config.ki_mm_per_n * scale)
 
 
 @dataclass(frozen=True, eq=False)
@@ -445,10 +464,17 @@ class ContourTracker:
     config : TrackerConfig
     log : ContactLog, optional
         Where contacts are written as they are captured.
+    arrival_tolerance_mm : float
+        Largest distance of the pose reported after a MOVE from its target, mm
+        (:data:`ARRIVAL_TOLERANCE_MM`).
     """
 
     def __init__(self, robot: Robot, sensor: ForceSensor, mount: SensorMount | None = None,
-                 config: TrackerConfig | None = None, log: ContactLog | None = None) -> None:
+                 config: TrackerConfig | None = None, log: ContactLog | None = None,
+                 arrival_tolerance_mm: float = ARRIVAL_TOLERANCE_MM) -> None:
+        if not arrival_tolerance_mm > 0:
+            raise ValueError(f"arrival_tolerance_mm must be > 0 mm, got {arrival_tolerance_mm!r}")
+        self.arrival_tolerance_mm = float(arrival_tolerance_mm)
         self.robot = robot
         self.sensor = sensor
         self.mount = mount or SensorMount()
@@ -682,9 +708,9 @@ class ContourTracker:
         self._target = target  # acknowledged: a retraction starts from it
         dx, dy, dz = reached.x - target.x, reached.y - target.y, reached.z - target.z
         off = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if not off <= self.config.arrival_tolerance_mm:  # also a NaN pose
+        if not off <= self.arrival_tolerance_mm:  # also a NaN pose
             raise MissedTarget(f"the arm reports {reached} after a MOVE to {target}: {off:.3f} mm off, "
-                               f"beyond the arrival tolerance {self.config.arrival_tolerance_mm} mm")
+                               f"beyond the arrival tolerance {self.arrival_tolerance_mm} mm")
         return reached
 
     def _in_plane_force(self, pose: Pose, reading: ForceReading, nrm: np.ndarray) -> np.ndarray:
