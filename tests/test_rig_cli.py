@@ -64,3 +64,108 @@ def test_ctrl_c_in_rig_demo_says_where_the_contacts_are(tmp_path, capsys, monkey
     assert main(["rig", "demo", "--log", str(log)]) == 130
     err = capsys.readouterr().err
     assert "interrupted" in err and "sent STOP" in err and str(log) in err and "Traceback" not in err
+
+
+# ----------------------------------------------------------------------------- issue 15 faults
+
+
+def test_noisy_demo_stops_the_session_after_a_safety_stop_and_names_each_error(tmp_path, capsys):
+    """Issue 15: --noise 0.3 crashed on a curve without contacts and tracked on against the
+    stopped arm (ERR 30); the error text was only in the contact log."""
+    out_path, log = tmp_path / "demo.json", tmp_path / "contacts.jsonl"
+    rc = main(["rig", "demo", "--noise", "0.3", "--json", str(out_path), "--log", str(log)])
+    cap = capsys.readouterr()
+    assert rc == 1 and "Traceback" not in cap.err
+    out = json.loads(out_path.read_text())
+    reasons = [c["stop_reason"] for c in out["curves"]]
+    assert reasons[1] == "saturation" and reasons[2] == "skipped", reasons
+    assert "joystick saturated" in out["curves"][1]["error"]
+    assert out["curves"][2]["error"] == "not tracked: the session stopped after curve1's saturation"
+    assert out["curves"][2]["max_force_error"] is None and out["curves"][2]["points_mm"] == []
+    assert not any("device error 30" in (c["error"] or "") for c in out["curves"])
+    assert "device error 30" not in log.read_text()
+    assert not out["complete"] and out["tracked"] is None
+    assert any("the session stopped after curve1" in w for w in out["warnings"])
+    assert "curve2: 0 contacts, stop: skipped (not tracked" in cap.out
+    assert "tracking incomplete" in cap.err and "warning: the session stopped" in cap.err
+
+
+def test_a_run_without_contacts_has_no_force_error(tmp_path, capsys):
+    """Issue 15: max_force_error was 0.0 in a run with no contacts (and the summary crashed)."""
+    out_path = tmp_path / "demo.json"
+    rc = main(["rig", "demo", "--noise", "3", "--world", "analytic", "--json", str(out_path),
+               "--log", str(tmp_path / "c.jsonl")])  # noise at the rail: saturated before any contact
+    assert rc == 1 and "Traceback" not in capsys.readouterr().err
+    out = json.loads(out_path.read_text())
+    assert [c["n_contacts"] for c in out["curves"]] == [0, 0, 0]
+    assert out["max_force_error"] is None and out["force_error_distance_bound_mm"] is None
+    assert all(c["max_force_error"] is None and c["force_error_rms"] is None for c in out["curves"])
+    assert out["curves"][0]["stop_reason"] == "saturation" and "saturated" in out["curves"][0]["error"]
+
+
+def test_soft_object_is_tracked_with_matched_gains(tmp_path, capsys):
+    """Issue 15: on a 5 N/mm object the curvatures were 33-64 % off and the run said complete."""
+    out_path = tmp_path / "demo.json"
+    assert main(["rig", "demo", "--stiffness", "5", "--world", "analytic", "--json", str(out_path),
+                 "--log", str(tmp_path / "c.jsonl")]) == 0
+    out = json.loads(out_path.read_text())
+    assert out["complete"] and out["warnings"] == [] and out["gains"]["matched_to_stiffness"]
+    assert out["agreement"]["k1_rel"] < 0.05 and out["agreement"]["k2_rel"] < 0.05
+    assert all(c["force_error_rms"] < 0.1 and not c["flagged"] for c in out["curves"])
+
+
+def test_soft_object_with_stiff_object_gains_is_flagged(tmp_path):
+    from toolkit.rig.demo import DEPTH_ERROR_FLAG_MM, run_demo
+    from toolkit.rig.tracker import TrackerConfig
+
+    out = run_demo(world="analytic", stiffness_n_per_mm=5.0, config=TrackerConfig(), log_path=tmp_path / "c.jsonl")
+    assert out["complete"]  # tracked to length: but the force was not held
+    assert all(c["flagged"] and c["depth_error_rms_mm"] > DEPTH_ERROR_FLAG_MM for c in out["curves"])
+    assert len(out["warnings"]) == 3 and "the force was not held" in out["warnings"][0]
+
+
+@pytest.mark.parametrize("shape", ["ellipsoid", "torus", "bottle", "pebble", "saddle"])
+def test_every_built_in_shape_runs_the_demo(shape, tmp_path):
+    """Issue 15: torus and bottle exited with 'projection onto the surface did not converge'."""
+    out_path = tmp_path / "demo.json"
+    assert main(["rig", "demo", "--shape", shape, "--world", "analytic", "--json", str(out_path),
+                 "--log", str(tmp_path / "c.jsonl")]) == 0
+    out = json.loads(out_path.read_text())
+    assert out["complete"] and out["warnings"] == []
+    t, e = out["tracked"], out["exact"]
+    scale = max(abs(e["k1"]), abs(e["k2"]))
+    assert abs(t["k1"] - e["k1"]) < 0.03 * scale and abs(t["k2"] - e["k2"]) < 0.03 * scale
+
+
+def test_point_and_approach_options_move_the_reference(tmp_path, capsys):
+    out_path = tmp_path / "demo.json"
+    assert main(["rig", "demo", "--world", "analytic", "--point", "340", "-5", "100", "--approach", "0", "0", "-1",
+                 "--half-length", "6", "--json", str(out_path), "--log", str(tmp_path / "c.jsonl")]) == 0
+    out = json.loads(out_path.read_text())
+    assert out["reference_mm"][:2] == pytest.approx([340.0, -5.0]) and out["approach"] == [0.0, 0.0, -1.0]
+    assert out["complete"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--shape", "toru"], "unknown shape 'toru'; expected one of"),
+    (["--point", "600", "0", "100"], "the line through the point [600.0, 0.0, 100.0] mm along the approach"),
+    (["--approach", "0", "0", "0"], "approach"),
+])
+def test_bad_scene_options_are_clear_errors(argv, message, tmp_path, capsys):
+    for cmd in (["rig", "demo", "--log", str(tmp_path / "c.jsonl")], ["rig", "emulate", "--duration", "0"]):
+        assert main(cmd + argv) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err
+
+
+def test_rig_emulate_on_a_port_in_use_is_a_clear_error(capsys):
+    """Issue 15: a port in use gave a raw OSError traceback."""
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        assert main(["rig", "emulate", "--world", "analytic", "--port", str(port), "--duration", "0"]) == 2
+    err = capsys.readouterr().err
+    assert f"touchpatch rig emulate: error: port {port} is in use" in err and "--port 0" in err

@@ -7,11 +7,12 @@ import termios
 
 import numpy as np
 import pytest
+import serial
 
 from _rig_helpers import TOP, sphere_bench  # noqa: F401  (fixture)
 from toolkit.geometry import sampling_planes
 from toolkit.rig.adept import Workspace
-from toolkit.rig.errors import CommandRejected, ConnectionLost, MissedTarget
+from toolkit.rig.errors import CommandRejected, ConnectionLost, MissedTarget, ProtocolError, RigTimeout
 from toolkit.rig.tracker import STOP_ERROR, STOP_LENGTH, ContactLog, ContourTracker, TrackerConfig, load_contact_log
 
 APPROACH = np.array([0.0, 0.0, -1.0])
@@ -102,11 +103,18 @@ def test_joystick_pseudo_terminal_hung_up_mid_curve(sphere_bench, tmp_path):
     _assert_safe_end(b, r, tmp_path, ConnectionLost, "read failed")
 
 
-def test_arm_link_raising_an_os_error_mid_curve(sphere_bench, tmp_path):
+@pytest.mark.parametrize("exc, error_type, match", [
+    (OSError(104, "Connection reset by peer"), ConnectionLost, "Connection reset by peer"),
+    (termios.error(5, "Input/output error"), ConnectionLost, "Input/output error"),
+    (serial.SerialException("device disconnected"), ConnectionLost, "device disconnected"),
+    (RigTimeout("no reply to MOVE"), RigTimeout, "no reply to MOVE"),
+    (ProtocolError("bad reply to MOVE: garbage"), ProtocolError, "garbage"),
+], ids=["OSError", "termios", "SerialException", "timeout", "garbage"])
+def test_arm_failing_mid_curve_in_any_way(sphere_bench, tmp_path, exc, error_type, match):
+    """The arm's link fails once (the controller still answers): retract, STOP, keep the data."""
     b = sphere_bench
-    arm = _ArmAtMove(b.robot, 55, OSError(104, "Connection reset by peer"))
-    r = _track(b, tmp_path, robot=arm)
-    _assert_safe_end(b, r, tmp_path, ConnectionLost, "Connection reset by peer")
+    r = _track(b, tmp_path, robot=_ArmAtMove(b.robot, 55, exc))
+    _assert_safe_end(b, r, tmp_path, error_type, match)
 
 
 def test_controller_refusing_a_move_mid_curve(sphere_bench, tmp_path):
