@@ -169,3 +169,8 @@ def test_rig_emulate_on_a_port_in_use_is_a_clear_error(capsys):
         assert main(["rig", "emulate", "--world", "analytic", "--port", str(port), "--duration", "0"]) == 2
     err = capsys.readouterr().err
     assert f"touchpatch rig emulate: error: port {port} is in use" in err and "--port 0" in err
+
+
+def test_rig_emulate_refuses_a_port_out_of_range(capsys):
+    assert main(["rig", "emulate", "--world", "analytic", "--port", "99999", "--duration", "0"]) == 2
+    assert "--port must be a TCP port 0..65535 (0: any free), got 99999" in capsys.readouterr().err

@@ -72,6 +72,10 @@ def _emulate(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"touchpatch rig emulate: error: {exc}", file=sys.stderr)
         return 2
+    if not 0 <= args.port <= 65535:
+        print(f"touchpatch rig emulate: error: --port must be a TCP port 0..65535 (0: any free), got {args.port}",
+              file=sys.stderr)
+        return 2
     stop = threading.Event()
     try:
         emu = start_emulators(scene.world, port=args.port, stiffness_n_per_mm=args.stiffness,
