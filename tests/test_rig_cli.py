@@ -150,6 +150,8 @@ def test_point_and_approach_options_move_the_reference(tmp_path, capsys):
     (["--shape", "toru"], "unknown shape 'toru'; expected one of"),
     (["--point", "600", "0", "100"], "the line through the point [600.0, 0.0, 100.0] mm along the approach"),
     (["--approach", "0", "0", "0"], "approach"),
+    (["--noise", "-1"], "the joystick noise must be >= 0 N per axis, got -1.0"),
+    (["--stiffness", "0"], "the object stiffness must be > 0 N/mm, got 0.0"),
 ])
 def test_bad_scene_options_are_clear_errors(argv, message, tmp_path, capsys):
     for cmd in (["rig", "demo", "--log", str(tmp_path / "c.jsonl")], ["rig", "emulate", "--duration", "0"]):

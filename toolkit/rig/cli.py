@@ -80,6 +80,9 @@ def _emulate(args: argparse.Namespace) -> int:
     try:
         emu = start_emulators(scene.world, port=args.port, stiffness_n_per_mm=args.stiffness,
                               noise_n=args.noise, seed=args.seed, barrett=args.barrett)
+    except ValueError as exc:
+        print(f"touchpatch rig emulate: error: {exc}", file=sys.stderr)
+        return 2
     except OSError as exc:
         why = (f"port {args.port} is in use (another emulator or program listens there); pick another "
                "with --port, or --port 0 for any free one" if exc.errno == errno.EADDRINUSE else

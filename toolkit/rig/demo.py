@@ -198,6 +198,10 @@ def start_emulators(world: World, port: int = 0, stiffness_n_per_mm: float = 50.
     every MOVE and reading takes its modelled duration in wall time; ``dynamics`` are the
     contact dynamics of :mod:`toolkit.rig.dynamics` (default none: quasi-static contact).
     """
+    if not (np.isfinite(noise_n) and noise_n >= 0):
+        raise ValueError(f"the joystick noise must be >= 0 N per axis, got {noise_n!r}")
+    if not (np.isfinite(stiffness_n_per_mm) and stiffness_n_per_mm > 0):
+        raise ValueError(f"the object stiffness must be > 0 N/mm, got {stiffness_n_per_mm!r}")
     rig = SimulatedRig(world, mount=mount or SensorMount(), stiffness_n_per_mm=stiffness_n_per_mm,
                        noise_n=noise_n, seed=seed, timing=timing or ArmTiming(), real_time=real_time,
                        dynamics=dynamics)
