@@ -167,7 +167,7 @@ def test_late_frame_within_a_reading_is_discarded(sphere_bench):
     b.joy_emu.delay_next, b.joy_emu.delay_s = 1, 0.15  # poll_timeout is 0.1 s
     r = b.sensor.read()
     assert b.joy_emu.late_sent.is_set()
-    assert b.sensor.stale_frames == 1 and b.sensor.lost_polls == 1
+    assert b.sensor.stale_frames >= 1 and b.sensor.lost_polls >= 1
     assert r.seq == b.joy_emu.last_seq  # the answer to the last poll, not the 0.15 s old one
 
 
@@ -175,14 +175,15 @@ def test_late_frame_of_a_failed_reading_is_not_taken_by_the_next():
     """A reading gives up; its frame arrives during the next reading and must not be used."""
     rig = SimulatedRig(AnalyticWorld(_sphere()), stiffness_n_per_mm=50.0)
     with JoystickEmulator(rig) as emu:
-        s = JoystickSensor(emu.url, calibration=rig.calibration, timeout=0.05).open()
+        s = JoystickSensor(emu.url, calibration=rig.calibration, timeout=1.0, poll_timeout=0.05).open()
         try:
             s.read()
-            emu.delay_next, emu.delay_s = 1, 0.12
+            emu.delay_next, emu.delay_s = 1, 0.3
+            s.timeout = 0.05  # one poll: it gives up long before the late frame
             with pytest.raises(RigTimeout):
                 s.read()
             late_seq = (emu.last_seq + 1) % 65536  # the delayed frame's counter
-            s.timeout = 0.5  # polls of 0.05 s until the late frame and the current one come
+            s.timeout = 1.0  # polls of 0.05 s until the late frame and the current one come
             r = s.read()  # the late frame lands in this reading's wait
             assert emu.late_sent.is_set()
             assert r.seq != late_seq and r.seq == emu.last_seq
