@@ -353,6 +353,8 @@ class AdeptEmulator(_Threaded):
         Close the connection, without replying, on receiving that many-th MOVE (1-based).
     ``mute_after`` : int or None
         After answering that many commands, read but never answer again.
+    ``pose_error_mm`` : float
+        The MOVE reply reports the reached pose that far off the target, along ``+x`` mm.
 
     Events: ``dropped`` and ``muted`` are set when those faults fire; ``client_gone`` when a
     client connection ends.
@@ -368,6 +370,7 @@ class AdeptEmulator(_Threaded):
         self.workspace = workspace or Workspace()
         self.drop_on_move: int | None = None
         self.mute_after: int | None = None
+        self.pose_error_mm = 0.0
         self.dropped = threading.Event()
         self.muted = threading.Event()
         self.client_gone = threading.Event()
@@ -478,7 +481,7 @@ class AdeptEmulator(_Threaded):
         self.state = "MOVING"
         self.rig.move(target, speed, self._stop)
         self.state = "IDLE"
-        return format_adept_reply(seq, True, target.fields())
+        return format_adept_reply(seq, True, (target.x + self.pose_error_mm,) + target.fields()[1:])
 
 
 class _PtyEmulator(_Threaded):
@@ -560,8 +563,10 @@ class JoystickEmulator(_PtyEmulator):
     ``corrupt_next`` (that many frames with a wrong checksum), ``split`` (send each frame in
     two writes), ``corrupt_every`` (every that many-th frame with a wrong checksum),
     ``oversized_next`` (that many over-long junk lines first), ``saturate``
-    (report a converter rail), ``saturate_after`` (saturate from that many-th request on).
-    ``faults_fired`` is set when any fault first acts.
+    (report a converter rail), ``saturate_after`` (saturate from that many-th request on),
+    ``drop_next`` (ignore that many requests: lost polls, no frame and no count), ``delay_next``
+    (answer that many requests ``delay_s`` s late, with the force at the request: late frames).
+    ``faults_fired`` is set when any fault first acts; ``late_sent`` when a late frame is out.
     """
 
     def __init__(self, rig: SimulatedRig) -> None:
@@ -575,16 +580,26 @@ class JoystickEmulator(_PtyEmulator):
         self.oversized_next = 0
         self.saturate = False
         self.saturate_after: int | None = None
+        self.drop_next = 0
+        self.delay_next = 0
+        self.delay_s = 0.1
         self.requests = 0
         self.frames_sent = 0
         self.faults_fired = threading.Event()
+        self.late_sent = threading.Event()
         self._seq = 0
+
+    @property
+    def last_seq(self) -> int:
+        """Counter of the last frame sent."""
+        return (self._seq - 1) % 65536
 
     def _request(self, line: bytes) -> None:
         if line != b"R":
             return
         self.requests += 1
-        if self.mute:
+        if self.mute or self.drop_next > 0:
+            self.drop_next = max(self.drop_next - 1, 0)
             self.faults_fired.set()
             return
         out = bytearray()
@@ -611,12 +626,19 @@ class JoystickEmulator(_PtyEmulator):
         out += encode_joystick_frame(self._seq, raw[0], raw[1], corrupt=corrupt)
         self._seq = (self._seq + 1) % 65536
         self.frames_sent += 1
+        late = self.delay_next > 0
+        if late:
+            self.delay_next -= 1
+            self.faults_fired.set()
+            self._stop.wait(self.delay_s)
         if self.split:
             half = len(out) // 2
             self._send(bytes(out[:half]))
             self._send(bytes(out[half:]))
         else:
             self._send(bytes(out))
+        if late:
+            self.late_sent.set()
 
 
 # BH8 assumptions (see toolkit/rig/barrett.py): encoder ranges of the BH8-262.
@@ -633,6 +655,9 @@ class BarrettEmulator(_PtyEmulator):
     = all). Implemented: ``HI``, ``HOME``, ``C``, ``O``, ``M [pos]``, ``IC [step]``,
     ``IO [step]``, ``T``, ``FGET <prop>``, ``FSET <prop> <value>``, ``RESET``. Errors are
     answered ``ERR <code> <text>`` (an assumption; see the driver).
+
+    Fault switch: ``delays``, a list of seconds; each command takes the next one before its
+    answer (a slow hand; later commands wait behind it). ``answered`` is set after each answer.
     """
 
     terminator = b"\r"
@@ -640,6 +665,8 @@ class BarrettEmulator(_PtyEmulator):
     def __init__(self, echo: bool = False) -> None:
         super().__init__()
         self.echo = echo
+        self.delays: list[float] = []
+        self.answered = threading.Event()
         self.initialized = False
         self.props: dict[str, dict[str, int]] = {
             m: {"P": 0, "DP": 4000 if m != "S" else 1575, "DS": 2000 if m != "S" else 400,
@@ -659,7 +686,10 @@ class BarrettEmulator(_PtyEmulator):
         self.commands.append(text)
         body = self._execute(text) if text else ""
         out = (text + "\r\n" if self.echo else "") + (body + "\r\n" if body else "")
+        if self.delays:
+            self._stop.wait(self.delays.pop(0))
         self._send(out.encode() + BH8_PROMPT)
+        self.answered.set()
 
     def _execute(self, text: str) -> str:
         i = 0
