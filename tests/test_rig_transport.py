@@ -137,3 +137,37 @@ def test_tcp_peer_close_and_silence():
         assert not t.is_open
     th.join(2)
     srv.close()
+
+
+def test_pyserial_standard_options_are_accepted_typed():
+    # rtscts and xonxoff were refused as unknown options (issue 15)
+    url = ("/dev/ttyUSB0?baudrate=9600&bytesize=7&parity=o&stopbits=1.5&timeout=0.2&write_timeout=0.3"
+           "&inter_byte_timeout=0.01&xonxoff=0&rtscts=1&dsrdtr=no&exclusive=true")
+    s = open_transport(url)
+    assert (s.port, s.timeout, s.write_timeout) == ("/dev/ttyUSB0", 0.2, 0.3)
+    assert s.settings == {"baudrate": 9600, "bytesize": 7, "parity": "O", "stopbits": 1.5,
+                          "inter_byte_timeout": 0.01, "xonxoff": False, "rtscts": True, "dsrdtr": False,
+                          "exclusive": True}
+
+
+@pytest.mark.parametrize("url, message", [
+    ("/dev/ttyS0?rtscts=maybe", "bad value rtscts='maybe': expected 1/0, true/false"),
+    ("/dev/ttyS0?baudrate=fast", "bad value baudrate='fast': not a number"),
+    ("/dev/ttyS0?baudrate=-9600", "bad value baudrate='-9600': expected a positive integer"),
+    ("/dev/ttyS0?bytesize=9", "bad value bytesize='9': expected one of 5, 6, 7, 8"),
+    ("/dev/ttyS0?parity=X", "bad value parity='X': expected one of N, E, O, M, S"),
+    ("/dev/ttyS0?stopbits=3", "bad value stopbits='3'"),
+    ("/dev/ttyS0?timeout=0", "bad value timeout='0': expected a positive number of seconds"),
+    ("tcp://127.0.0.1:7000?connect_timeout=soon", "bad value connect_timeout='soon': not a number"),
+    ("/dev/ttyS0?rts_cts=1", "unknown option 'rts_cts'"),
+])
+def test_bad_serial_option_values_are_named(url, message):
+    with pytest.raises(ValueError, match=message) as info:
+        open_transport(url)
+    assert str(info.value).startswith(url.split("?")[0])
+
+
+def test_flow_control_options_reach_pyserial_on_a_pseudo_terminal(pty_pair):
+    master, path = pty_pair
+    with open_transport(f"{path}?baudrate=115200&xonxoff=1&rtscts=0", timeout=0.5) as t:
+        assert t._ser.xonxoff is True and t._ser.rtscts is False and t._ser.baudrate == 115200

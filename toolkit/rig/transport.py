@@ -11,9 +11,13 @@ URL                                       transport
 ``socket://h:p``, ``rfc2217://h:p``, ...  any other pyserial URL, passed through
 ========================================  =========================================
 
-Query options: ``timeout`` (default read timeout, s), ``connect_timeout`` (s, TCP),
-``write_timeout`` (s, serial), ``baudrate``, ``bytesize``, ``parity``, ``stopbits`` (serial).
-Unknown options raise ``ValueError`` rather than being ignored.
+Query options: ``timeout`` (default read timeout, s) and ``connect_timeout`` (s) for TCP;
+for a serial device path pyserial's standard settings (:data:`SERIAL_OPTIONS`): ``baudrate``,
+``bytesize`` (5-8), ``parity`` (N, E, O, M, S), ``stopbits`` (1, 1.5, 2), ``timeout``,
+``write_timeout``, ``inter_byte_timeout`` (s), ``xonxoff``, ``rtscts``, ``dsrdtr``,
+``exclusive`` (1/0, true/false, yes/no, on/off), e.g. ``/dev/ttyUSB0?baudrate=9600&rtscts=1``.
+An unknown option or a bad value raises ``ValueError`` naming the URL and the option,
+rather than being ignored.
 
 Constructing a transport never touches the device; :meth:`Transport.open` (or ``with``) does.
 Every read takes a timeout and raises :class:`~toolkit.rig.errors.RigTimeout` when it expires;
@@ -35,8 +39,58 @@ from .errors import ConnectionLost, RigTimeout
 from .framing import DEFAULT_MAX_LINE, LineFramer
 
 DEFAULT_TIMEOUT_S = 1.0
-_TCP_OPTIONS = {"timeout", "connect_timeout"}
-_SERIAL_OPTIONS = {"timeout", "write_timeout", "baudrate", "bytesize", "parity", "stopbits"}
+def _seconds(text: str) -> float:
+    v = float(text)
+    if not v > 0 or v == float("inf"):
+        raise ValueError("expected a positive number of seconds")
+    return v
+
+
+def _flag(text: str) -> bool:
+    t = text.lower()
+    if t in ("1", "true", "yes", "on"):
+        return True
+    if t in ("0", "false", "no", "off"):
+        return False
+    raise ValueError("expected 1/0, true/false, yes/no or on/off")
+
+
+def _choice(values: dict[str, object]):
+    def parse(text: str) -> object:
+        if text.upper() not in values:
+            raise ValueError(f"expected one of {', '.join(values)}")
+        return values[text.upper()]
+    return parse
+
+
+def _baudrate(text: str) -> int:
+    v = int(text)
+    if v <= 0:
+        raise ValueError("expected a positive integer")
+    return v
+
+
+SERIAL_OPTIONS = {
+    "baudrate": _baudrate,
+    "bytesize": _choice({str(n): n for n in (5, 6, 7, 8)}),
+    "parity": _choice({p: p for p in (serial.PARITY_NONE, serial.PARITY_EVEN, serial.PARITY_ODD,
+                                      serial.PARITY_MARK, serial.PARITY_SPACE)}),
+    "stopbits": _choice({"1": serial.STOPBITS_ONE, "1.5": serial.STOPBITS_ONE_POINT_FIVE,
+                         "2": serial.STOPBITS_TWO}),
+    "timeout": _seconds,
+    "write_timeout": _seconds,
+    "inter_byte_timeout": _seconds,
+    "xonxoff": _flag,
+    "rtscts": _flag,
+    "dsrdtr": _flag,
+    "exclusive": _flag,
+}
+"""Query options of a serial device path -> their parser (text -> typed value, ValueError
+saying what is expected); ``timeout`` and ``write_timeout`` are the transport's own, the
+rest go to pyserial as they are named there."""
+
+TCP_OPTIONS = {"timeout": _seconds, "connect_timeout": _seconds}
+"""Query options of a ``tcp://`` URL -> their parser."""
 
 
 class Transport(ABC):
@@ -268,12 +322,19 @@ class SerialTransport(Transport):
             raise ConnectionLost(f"{self.url}: flush failed: {exc}") from exc
 
 
-def _options(query: str, allowed: set[str], url: str) -> dict[str, str]:
-    opts = dict(parse_qsl(query, keep_blank_values=True, strict_parsing=False))
-    unknown = set(opts) - allowed
-    if unknown:
-        raise ValueError(f"{url}: unknown option(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
-    return opts
+def _options(query: str, parsers: dict, url: str) -> dict[str, object]:
+    """The query options of ``url``, each typed by its parser; ValueError naming the URL and
+    the option for an unknown one or a bad value."""
+    out: dict[str, object] = {}
+    for key, text in parse_qsl(query, keep_blank_values=True, strict_parsing=False):
+        if key not in parsers:
+            raise ValueError(f"{url}: unknown option {key!r}; allowed: {sorted(parsers)}")
+        try:
+            out[key] = parsers[key](text)
+        except ValueError as exc:
+            reason = str(exc) if str(exc).startswith("expected") else "not a number"
+            raise ValueError(f"{url}: bad value {key}={text!r}: {reason}") from None
+    return out
 
 
 def open_transport(url: str, timeout: float | None = None) -> Transport:
@@ -292,25 +353,15 @@ def open_transport(url: str, timeout: float | None = None) -> Transport:
         parts = urlsplit(url)
         if not parts.hostname or parts.port is None:
             raise ValueError(f"{url}: expected tcp://host:port")
-        opts = _options(parts.query, _TCP_OPTIONS, url)
-        return TcpTransport(url, parts.hostname, parts.port,
-                            timeout=float(opts.get("timeout", default)),
-                            connect_timeout=float(opts.get("connect_timeout", 2.0)))
+        opts = _options(parts.query, TCP_OPTIONS, url)
+        return TcpTransport(url, parts.hostname, parts.port, timeout=opts.get("timeout", default),
+                            connect_timeout=opts.get("connect_timeout", 2.0))
     if "://" in url:  # loop://, socket://, rfc2217://, spy://, ... : pyserial parses these
         return SerialTransport(url, url, timeout=default)
     path, _, query = url.partition("?")
-    opts = _options(query, _SERIAL_OPTIONS, url)
-    settings: dict[str, object] = {}
-    if "baudrate" in opts:
-        settings["baudrate"] = int(opts["baudrate"])
-    if "bytesize" in opts:
-        settings["bytesize"] = int(opts["bytesize"])
-    if "parity" in opts:
-        settings["parity"] = opts["parity"].upper()
-    if "stopbits" in opts:
-        settings["stopbits"] = float(opts["stopbits"]) if "." in opts["stopbits"] else int(opts["stopbits"])
-    return SerialTransport(url, path, timeout=float(opts.get("timeout", default)),
-                           write_timeout=float(opts.get("write_timeout", 1.0)), **settings)
+    settings = _options(query, SERIAL_OPTIONS, url)
+    return SerialTransport(url, path, timeout=settings.pop("timeout", default),
+                           write_timeout=settings.pop("write_timeout", 1.0), **settings)
 
 
 class LineReader:
@@ -364,4 +415,4 @@ class LineReader:
             self.transport.discard_input()
 
 
-__all__ = ["Transport", "TcpTransport", "SerialTransport", "LineReader", "open_transport"]
+__all__ = ["Transport", "TcpTransport", "SerialTransport", "LineReader", "open_transport", "SERIAL_OPTIONS"]
