@@ -12,8 +12,8 @@ and the host's compute time over the same run.
 
 from __future__ import annotations
 
-import tempfile
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
@@ -299,15 +299,14 @@ def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: floa
     scene = make_scene(shape, world)
     p = scene.reference
     cfg = config or TrackerConfig()
-    if log_path is None:
-        log_path = Path(tempfile.mkdtemp(prefix="touchpatch-rig-")) / "contacts.jsonl"
-    log_path = Path(log_path)
+    # No log asked for: none is written (a temporary folder was left behind by every run).
+    contact_log = nullcontext() if log_path is None else ContactLog(log_path)
     sags = curve_sags(lambda x: project_to_surface(scene.surface, x, direction=APPROACH), p, scene.planes,
                       half_length_mm)
     with start_emulators(scene.world, stiffness_n_per_mm=stiffness_n_per_mm, noise_n=noise_n, seed=seed,
                          timing=timing, real_time=real_time, dynamics=dynamics) as emu, \
             AdeptCobra(emu.adept.url) as robot, JoystickSensor(emu.joystick.url) as sensor, \
-            ContactLog(log_path) as log:
+            contact_log as log:
         tracker = ContourTracker(robot, sensor, emu.rig.mount, cfg, log=log)
         predicted = tracking_time(cfg, len(scene.planes), half_length_mm, spacing_mm,
                                   stiffness_n_per_mm=stiffness_n_per_mm, sag_mm=sags, timing=emu.rig.timing,
@@ -366,7 +365,7 @@ def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: floa
         "safety_stops": tracker.safety_stops,
         "rejected_sensor_frames": rejected,
         "complete": complete,
-        "contact_log": str(log_path),
+        "contact_log": None if log_path is None else str(log_path),
         "median_step_ms": float(np.median(tracker.step_times_s) * 1e3) if tracker.step_times_s else None,
         "time": run_time.as_dict(),
         "estimate_cpu_s": estimate_cpu_s,

@@ -15,21 +15,22 @@ unknown, missing or wrong keys are errors that name the file and the key.
 from __future__ import annotations
 
 import re
-import tempfile
-from dataclasses import dataclass, fields
+from contextlib import nullcontext
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Iterator
 
 import numpy as np
 
 from ..geometry import orthonormal_basis, unit
 from ..scene import _angles, _number, _positive, _vec3, read_toml, scene_toml
 from .timing import ArmTiming, probing_time, tracking_time
-from .tracker import ContactLog, ContourTracker, TrackerConfig, error_text
+from .tracker import STOP_ERROR, ContactLog, ContourTracker, TrackerConfig, TrackResult, error_text
 
 if TYPE_CHECKING:
     from ..mesh import Mesh
     from .dynamics import ContactDynamics
+    from .world import World
 
 STRATEGIES = ("curves", "grid")
 DEFAULT_STIFFNESS_N_PER_MM = 50.0
@@ -80,6 +81,17 @@ class TrackingPlan:
         What the planner predicted (robot seconds, accuracy); informational: numbers,
         strings, booleans, lists of them, None (not written: TOML has no null) and tables of
         these, keys of letters, digits, ``_`` and ``-``.
+    adept_url : str or None
+        ``[devices]``, for ``touchpatch rig touch``: the Adept controller, ``tcp://host:port``.
+    joystick_url, barrett_url : str or None
+        ``[devices]``: the joystick's and the (optional) BH8's serial URLs with their options
+        (:mod:`toolkit.rig.transport`).
+    workspace_min_mm, workspace_max_mm : (3,) float or None
+        ``[workspace]``: the box, robot frame, mm, that every pin-tip point of the plan must
+        lie in (``touchpatch rig touch`` refuses the plan otherwise, before any move).
+    tracker : dict or None
+        ``[tracker]``: :class:`~toolkit.rig.tracker.TrackerConfig` fields to set, by name;
+        they override the gains matched to the stiffness (:meth:`tracker_config`).
     """
 
     reference_mm: tuple[float, float, float]
@@ -96,8 +108,22 @@ class TrackingPlan:
     emulate_units: str = "mm"
     emulate_placement_mm: tuple[float, float, float] = (350.0, 0.0, 40.0)
     predicted: dict | None = None
+    adept_url: str | None = None
+    joystick_url: str | None = None
+    barrett_url: str | None = None
+    workspace_min_mm: tuple[float, float, float] | None = None
+    workspace_max_mm: tuple[float, float, float] | None = None
+    tracker: dict | None = None
 
     def __post_init__(self) -> None:
+        if (self.workspace_min_mm is None) != (self.workspace_max_mm is None):
+            raise ValueError("give both workspace_min_mm and workspace_max_mm, or neither")
+        if self.workspace_min_mm is not None and not np.all(np.less(self.workspace_min_mm,
+                                                                    self.workspace_max_mm)):
+            raise ValueError(f"workspace min_mm {list(self.workspace_min_mm)} must be below max_mm "
+                             f"{list(self.workspace_max_mm)} in x, y and z")
+        if self.tracker:
+            self.tracker_config()  # unknown fields and inconsistent settings fail here
         if self.strategy not in STRATEGIES:
             raise ValueError(f"strategy must be one of {STRATEGIES}, got {self.strategy!r}")
         if not np.any(np.asarray(self.approach, dtype=np.float64)):
@@ -118,6 +144,28 @@ class TrackingPlan:
     def unit_approach(self) -> np.ndarray:
         """``(3,)`` unit approach."""
         return unit(np.asarray(self.approach, dtype=np.float64))
+
+    def tracker_config(self, base: TrackerConfig | None = None) -> TrackerConfig:
+        """The tracker settings the plan runs with: ``base`` (default ``TrackerConfig()``) at
+        the plan's speed, its PI gains matched to the stiffness
+        (:func:`toolkit.rig.quality.tracker_config`), then the plan's ``[tracker]`` settings."""
+        from .quality import tracker_config
+
+        cfg = tracker_config(self.stiffness_n_per_mm or DEFAULT_STIFFNESS_N_PER_MM, self.speed_mm_s, base)
+        try:
+            return replace(cfg, **(self.tracker or {}))
+        except TypeError:
+            unknown = sorted(set(self.tracker) - {f.name for f in fields(TrackerConfig)})
+            raise ValueError(f"unknown tracker setting(s) {unknown}; expected TrackerConfig fields "
+                             f"{sorted(f.name for f in fields(TrackerConfig))}") from None
+
+    def sampling_planes(self) -> list:
+        """The curves' sampling planes (:class:`toolkit.sensing.SamplingPlane`, named
+        ``curve0``, ``curve1``, ...) from the azimuths and tilts about the unit approach."""
+        from ..sensing import planes_from_angles
+
+        return planes_from_angles(self.unit_approach, list(self.azimuths_deg),
+                                  None if self.tilts_deg is None else list(self.tilts_deg))
 
     @property
     def grid_frame(self) -> tuple[np.ndarray, np.ndarray]:
@@ -163,6 +211,35 @@ def _dotted(table: dict, prefix: str = "") -> dict[str, Any]:
 
 _REQUIRED = object()
 
+
+def _url(kind: str):
+    """A check that a value is a device URL of ``kind`` (``"tcp"`` or ``"serial"``) that
+    :func:`~toolkit.rig.transport.open_transport` accepts (parsing it connects to nothing)."""
+    from .transport import open_transport
+
+    def check(v: Any) -> bool:
+        if not isinstance(v, str) or (v.startswith("tcp://") != (kind == "tcp")):
+            return False
+        try:
+            open_transport(v)
+        except ValueError:
+            return False
+        return True
+    return check
+
+
+def _tracker_table(given: dict, where: str) -> dict:
+    """``[tracker]``: TrackerConfig fields by name, numbers of the field's type."""
+    kinds = {f.name: f.type for f in fields(TrackerConfig)}
+    for key, value in given.items():
+        if key not in kinds:
+            raise PlanError(f"{where}: unknown key tracker.{key} = {value!r}; expected one of {sorted(kinds)}")
+        ok = (isinstance(value, int) and not isinstance(value, bool)) if kinds[key] == "int" else _number(value)
+        if not ok:
+            raise PlanError(f"{where}: tracker.{key} must be {'an integer' if kinds[key] == 'int' else 'a number'}, "
+                            f"got {value!r}")
+    return {k: (int(v) if kinds[k] == "int" else float(v)) for k, v in given.items()}
+
 SCHEMA: dict[str, dict[str, tuple[Any, str, str, Any]]] = {
     # section -> key -> (check, what is expected, TrackingPlan field, default)
     "plan": {
@@ -187,10 +264,24 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, str, Any]]] = {
         "placement_mm": (_vec3, "three numbers (mm, robot base frame)", "emulate_placement_mm",
                          [350.0, 0.0, 40.0]),
     },
+    "devices": {
+        "adept": (_url("tcp"), "a tcp://host:port URL", "adept_url", _REQUIRED),
+        "joystick": (_url("serial"), "a serial device URL (docs/rig.md, serial URLs)", "joystick_url", _REQUIRED),
+        "barrett": (_url("serial"), "a serial device URL (docs/rig.md, serial URLs)", "barrett_url", None),
+    },
+    "workspace": {
+        "min_mm": (_vec3, "three numbers (mm, robot base frame)", "workspace_min_mm", _REQUIRED),
+        "max_mm": (_vec3, "three numbers (mm, robot base frame)", "workspace_max_mm", _REQUIRED),
+    },
 }
-"""Plan file sections and keys; ``[predicted]`` is free-form (informational, see TrackingPlan)."""
+"""Plan file sections and keys; ``[predicted]`` is free-form (informational, see TrackingPlan),
+``[tracker]`` holds :class:`~toolkit.rig.tracker.TrackerConfig` fields by name."""
 
-_TUPLES = {"reference_mm", "approach", "azimuths_deg", "tilts_deg", "emulate_placement_mm"}
+OPTIONAL_SECTIONS = ("devices", "workspace")
+"""Sections whose required keys are required only when the section is given."""
+
+_TUPLES = {"reference_mm", "approach", "azimuths_deg", "tilts_deg", "emulate_placement_mm",
+           "workspace_min_mm", "workspace_max_mm"}
 
 
 def read_tracking_plan(path: str | Path) -> TrackingPlan:
@@ -206,9 +297,9 @@ def read_tracking_plan(path: str | Path) -> TrackingPlan:
     raw = read_toml(path, "tracking plan", PlanError)
     where = str(path)
     for section, value in raw.items():
-        if section not in SCHEMA and section != "predicted":
+        if section not in SCHEMA and section not in ("predicted", "tracker"):
             raise PlanError(f"{where}: unknown section [{section}]; expected one of "
-                            f"{sorted([*SCHEMA, 'predicted'])}")
+                            f"{sorted([*SCHEMA, 'predicted', 'tracker'])}")
         if not isinstance(value, dict):
             raise PlanError(f"{where}: {section} must be a table [{section}], got {value!r}")
     if "plan" not in raw:
@@ -219,7 +310,7 @@ def read_tracking_plan(path: str | Path) -> TrackingPlan:
         raise PlanError(f"{where}: section [grid] in a plan with plan.strategy = 'curves' (set strategy = 'grid')")
     kwargs: dict[str, Any] = {}
     for section, keys in SCHEMA.items():
-        if section == other:
+        if section == other or (section in OPTIONAL_SECTIONS and section not in raw):
             continue
         given = raw.get(section, {})
         for key in given:
@@ -242,6 +333,8 @@ def read_tracking_plan(path: str | Path) -> TrackingPlan:
             kwargs[name] = value
     if "predicted" in raw:
         kwargs["predicted"] = dict(raw["predicted"])
+    if "tracker" in raw:
+        kwargs["tracker"] = _tracker_table(raw["tracker"], where)
     try:
         return TrackingPlan(**kwargs)
     except ValueError as exc:
@@ -277,10 +370,14 @@ def write_tracking_plan(plan: TrackingPlan, path: str | Path) -> None:
             out[key] = _plain(v)
         if out:
             doc[section] = out
+    if plan.tracker:
+        doc["tracker"] = dict(plan.tracker)
     if plan.predicted:
         doc["predicted"] = _dotted(plan.predicted)
     header = (f"touchpatch tracking plan ({plan.strategy}); run on the emulators with\n"
               f"touchpatch rig demo --plan {Path(path).name}"
+              + (f"\nor on the devices of [devices]: touchpatch rig touch {Path(path).name}"
+                 if plan.strategy == "curves" else "")
               + ("\n[curves] is not executed by a grid plan" if plan.strategy == "grid" else ""))
     Path(path).write_text(scene_toml(doc, header), encoding="utf-8")
 
@@ -302,6 +399,30 @@ def _emulated_mesh(plan: TrackingPlan, base_dir: Path | None) -> "Mesh":
     return load_mesh(p, plan.emulate_units)
 
 
+def emulated_world(plan: TrackingPlan, base_dir: str | Path | None = None) -> tuple["Mesh", "World"]:
+    """The plan's ``[emulate]`` object placed in the robot frame: the posed mesh (mm) and the
+    :class:`~toolkit.rig.world.MeshWorld` the emulators press into (``base_dir``: the folder a
+    relative mesh path is relative to, the plan file's)."""
+    from .demo import place_mesh
+
+    return place_mesh(_emulated_mesh(plan, None if base_dir is None else Path(base_dir)),
+                      np.asarray(plan.emulate_placement_mm))
+
+
+def track_curves(tracker: ContourTracker, plan: TrackingPlan) -> Iterator[TrackResult]:
+    """Track the plan's curves one after the other, yielding each result as it ends.
+
+    Stops after a curve whose fault or safety stop sent the arm STOP (a stopped arm refuses
+    every later move: tracking on would only fail the rest with ERR 30).
+    """
+    p = np.asarray(plan.reference_mm, dtype=np.float64)
+    for pl in plan.sampling_planes():
+        r = tracker.track_curve(p, pl.normal, pl.approach, plan.half_length_mm, plan.spacing_mm, name=pl.name)
+        yield r
+        if r.safety_stop or r.stop_reason == STOP_ERROR:
+            return
+
+
 def execute_plan(plan: TrackingPlan, *, real_time: bool = False, log_path: str | Path | None = None,
                  base_dir: str | Path | None = None, config: TrackerConfig | None = None,
                  timing: ArmTiming | None = None, noise_n: float = 0.0, seed: int = 0,
@@ -318,7 +439,7 @@ def execute_plan(plan: TrackingPlan, *, real_time: bool = False, log_path: str |
     real_time : bool
         The emulators take every MOVE's and reading's modelled duration in wall time.
     log_path : path, optional
-        Contact log (JSON lines; default a temporary file).
+        Contact log (JSON lines; default none).
     base_dir : path, optional
         Folder that a relative ``emulate_mesh`` is relative to (the plan file's).
     config : TrackerConfig, optional
@@ -354,14 +475,12 @@ def execute_plan(plan: TrackingPlan, *, real_time: bool = False, log_path: str |
         The plan has no ``emulate_mesh``, or reaches beyond it (no surface under a probe or a
         curve end, so its robot time cannot be predicted).
     """
-    from ..sensing import RaycastSensor, SensingError, planes_from_angles
+    from ..sensing import RaycastSensor, SensingError
     from .adept import AdeptCobra
-    from .demo import RunClock, curve_sags, distance_to_start, place_mesh, start_emulators
+    from .demo import RunClock, curve_sags, distance_to_start, start_emulators
     from .joystick import JoystickSensor
-    from .quality import tracker_config
 
-    posed, world = place_mesh(_emulated_mesh(plan, None if base_dir is None else Path(base_dir)),
-                              np.asarray(plan.emulate_placement_mm))
+    posed, world = emulated_world(plan, base_dir)
     raycast = RaycastSensor(posed)
     p = np.asarray(plan.reference_mm, dtype=np.float64)
     a = plan.unit_approach
@@ -374,30 +493,29 @@ def execute_plan(plan: TrackingPlan, *, real_time: bool = False, log_path: str |
                              "robot time cannot be predicted") from None
 
     stiffness = plan.stiffness_n_per_mm or DEFAULT_STIFFNESS_N_PER_MM
-    cfg = tracker_config(stiffness, plan.speed_mm_s, config)
-    if log_path is None:
-        log_path = Path(tempfile.mkdtemp(prefix="touchpatch-plan-")) / "contacts.jsonl"
+    cfg = plan.tracker_config(config)
+    # No log asked for: none is written (a temporary folder was left behind by every run).
+    contact_log = nullcontext() if log_path is None else ContactLog(log_path)
     out: dict[str, Any] = {"strategy": plan.strategy, "reference_mm": p.tolist(), "approach": a.tolist(),
                            "speed_mm_s": plan.speed_mm_s, "stiffness_n_per_mm": stiffness,
                            "stiffness_assumed": plan.stiffness_n_per_mm is None,
-                           "planner_predicted": plan.predicted, "contact_log": str(log_path)}
+                           "planner_predicted": plan.predicted,
+                           "contact_log": None if log_path is None else str(log_path)}
     with start_emulators(world, stiffness_n_per_mm=stiffness, noise_n=noise_n, seed=seed, timing=timing,
                          real_time=real_time, dynamics=dynamics) as emu, \
             AdeptCobra(emu.adept.url) as robot, JoystickSensor(emu.joystick.url) as sensor, \
-            ContactLog(log_path) as log:
+            contact_log as log:
         tracker = ContourTracker(robot, sensor, emu.rig.mount, cfg, log=log)
         common = {"stiffness_n_per_mm": stiffness, "timing": emu.rig.timing,
                   "compliance_mm_per_n": emu.rig.mount.compliance_mm_per_n}
         if plan.strategy == "curves":
-            planes = planes_from_angles(a, list(plan.azimuths_deg),
-                                        None if plan.tilts_deg is None else list(plan.tilts_deg))
+            planes = plan.sampling_planes()
             predicted = tracking_time(
                 cfg, len(planes), plan.half_length_mm, plan.spacing_mm,
                 sag_mm=curve_sags(snap, p, planes, plan.half_length_mm),
                 from_mm=distance_to_start(emu.rig, p - cfg.standoff_mm * planes[0].approach), **common)
             with RunClock(emu) as clock:
-                results = [tracker.track_curve(p, pl.normal, pl.approach, plan.half_length_mm, plan.spacing_mm,
-                                               name=pl.name) for pl in planes]
+                results = list(track_curves(tracker, plan))
             out["curves"] = [{"name": r.name, "stop_reason": r.stop_reason, "n_contacts": r.n_contacts,
                               "points_mm": [] if r.curve is None else r.curve.points.tolist(),
                               "error": error_text(r.error)}
