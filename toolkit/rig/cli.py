@@ -1,4 +1,5 @@
-"""``touchpatch rig ...`` subcommands: ``rig emulate`` and ``rig demo`` (also ``--plan PLAN.toml``).
+"""``touchpatch rig ...`` subcommands: ``rig emulate``, ``rig demo`` (also ``--plan PLAN.toml``) and
+``rig touch PLAN.toml`` (a session on the devices, or ``--emulate``).
 
 Wire into the main parser with ``toolkit.rig.cli.add_cli(subparsers)``; each registered
 parser sets ``func`` (``args.func(args) -> int``).
@@ -13,7 +14,7 @@ import threading
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register ``rig`` with its ``emulate`` and ``demo`` subcommands on ``subparsers``."""
+    """Register ``rig`` with its ``emulate``, ``demo`` and ``touch`` subcommands on ``subparsers``."""
     rig = subparsers.add_parser("rig", help="physical rig: device emulators and the end-to-end demo")
     sub = rig.add_subparsers(dest="rig_command", required=True)
 
@@ -41,6 +42,18 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                       help="emulate contact dynamics (joystick lag, damping, friction; docs/rig.md), as the "
                            "planner's data quality was measured")
     demo.set_defaults(func=_demo, scene_defaults={k: demo.get_default(k) for k in PLAN_REPLACES})
+
+    touch = sub.add_parser("touch", help="run a tracking plan on the rig's devices ([devices]) into a session folder")
+    touch.add_argument("plan", metavar="PLAN.toml", help="tracking plan with [devices] and [workspace] (docs/rig.md)")
+    touch.add_argument("--out", default=None, metavar="DIR",
+                       help="session folder (default ./sessions/<UTC time>-touch); must be new or empty")
+    touch.add_argument("--emulate", action="store_true",
+                       help="run the same plan against the emulators on its [emulate] object")
+    touch.add_argument("--real-time", action="store_true",
+                       help="with --emulate: every MOVE and reading takes its modelled duration in wall time")
+    touch.add_argument("--reset", action="store_true",
+                       help="clear a STOPPED controller (RESET) after the STATUS check instead of refusing")
+    touch.set_defaults(func=_touch)
     return rig
 
 
@@ -186,5 +199,39 @@ def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
         print(f"  wrote {args.json}")
     if not out["complete"]:
         print("  plan incomplete (see the stop reasons)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _touch(args: argparse.Namespace) -> int:
+    """``rig touch``: the plan on its devices (or the emulators) into a session folder."""
+    from pathlib import Path
+
+    from .errors import RigError
+    from .plan_file import PlanError, read_tracking_plan
+    from .session import default_session_dir, run_session, summary_lines
+
+    out = Path(args.out) if args.out else default_session_dir()
+    if args.real_time and not args.emulate:
+        print("touchpatch rig touch: --real-time needs --emulate", file=sys.stderr)
+        return 2
+    try:
+        plan = read_tracking_plan(args.plan)
+        session = run_session(plan, out, emulate=args.emulate, base_dir=Path(args.plan).parent,
+                              real_time=args.real_time, reset=args.reset, plan_name=args.plan)
+    except KeyboardInterrupt:
+        print(f"touchpatch rig touch: interrupted by Ctrl-C; the arm was sent STOP, the session so far is in {out}",
+              file=sys.stderr)
+        return 130
+    except (PlanError, ValueError, OSError) as exc:
+        print(f"touchpatch rig touch: {exc}", file=sys.stderr)
+        return 2
+    except RigError as exc:
+        where = f"; the session record is in {out}" if (out / "session.json").exists() else ""
+        print(f"touchpatch rig touch: device check failed: {type(exc).__name__}: {exc}{where}", file=sys.stderr)
+        return 1
+    print("\n".join(summary_lines(session, plan, out)))
+    if not session["complete"]:
+        print("  session incomplete (see the stop reasons)", file=sys.stderr)
         return 1
     return 0
