@@ -1,0 +1,305 @@
+"""``touchpatch rig touch``: a plan with [devices] run against the emulators (``--emulate``) into a
+session folder; the workspace check before any MOVE; Ctrl-C half way; no temporary folders left."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import toolkit.rig.session as session_mod
+from toolkit.cli import main
+from toolkit.rig.joystick import JoystickSensor
+from toolkit.rig.plan_file import PlanError, read_tracking_plan, write_tracking_plan
+from toolkit.rig.session import CSV_HEADER, FILES, SESSION_FORMAT
+
+ROOT = Path(__file__).resolve().parents[1]
+
+PLAN = """
+[plan]
+reference_mm = [350.0, 0.0, 60.0]   # the top of the built-in ellipsoid placed at (350, 0, 40)
+approach = [0.0, 0.0, -1.0]
+speed_mm_s = 20.0
+stiffness_n_per_mm = 50.0
+
+[curves]
+azimuths_deg = [0.0, 60.0, 120.0]
+half_length_mm = {half}
+spacing_mm = 0.5
+
+[devices]
+adept = "tcp://192.168.0.10:7000"
+joystick = "/dev/ttyUSB0?baudrate=115200&rtscts=1&xonxoff=0"
+
+[workspace]
+min_mm = [300.0, -50.0, {zmin}]
+max_mm = [400.0, 50.0, 90.0]
+
+[tracker]
+force_n = 1.0
+
+[emulate]
+mesh = "builtin:ellipsoid"
+"""
+
+
+def _plan(tmp_path: Path, half: float = 3.0, zmin: float = 30.0, azimuths=None) -> Path:
+    text = PLAN.format(half=half, zmin=zmin)
+    if azimuths is not None:
+        text = text.replace("[0.0, 60.0, 120.0]", str(list(azimuths)))
+    path = tmp_path / "plan.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def emulators(monkeypatch):
+    """The emulator sets the sessions start, kept for inspection after the run."""
+    import toolkit.rig.demo as demo
+
+    started = []
+    real = demo.start_emulators
+
+    def recording(*a, **kw):
+        emu = real(*a, **kw)
+        started.append(emu)
+        return emu
+
+    monkeypatch.setattr(demo, "start_emulators", recording)
+    return started
+
+
+def test_an_emulated_session_writes_every_file_in_the_session_format(tmp_path, emulators, capsys):
+    plan = _plan(tmp_path)
+    out = tmp_path / "session"
+    assert main(["rig", "touch", str(plan), "--emulate", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == sorted(FILES)
+    s = json.loads((out / "session.json").read_text())
+    assert s["format"] == SESSION_FORMAT and s["complete"] is True and s["stopped_by"] is None
+    assert s["reference_mm"] == [350.0, 0.0, 60.0] and s["approach"] == [0.0, 0.0, -1.0]
+    assert [c["name"] for c in s["curves"]] == ["curve0", "curve1", "curve2"]
+    datetime_ok = re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d+\+00:00", s["started_utc"])
+    assert datetime_ok and s["wall_s"] > 0
+    assert s["robot_time"]["clock"] == "emulator" and s["robot_time"]["robot_s"] > 0
+    assert s["robot_time"]["adept_commands"] > 100 and s["robot_time"]["readings"] > 100
+    assert s["devices"]["emulated"] is True
+    assert s["devices"]["adept"]["hello"].endswith("OK TOUCHPATCH-VPLUS 1")
+    assert s["devices"]["adept"]["status"] == "IDLE 0" and s["devices"]["adept"]["url"] == emulators[0].adept.url
+    assert s["devices"]["joystick"]["tare_n"] == [0.0, 0.0]
+    for c in s["curves"]:
+        assert set(c) == {"name", "plane_normal", "approach", "points_mm", "n_contacts", "error", "max_force_error_n"}
+        assert c["n_contacts"] == len(c["points_mm"]) >= 10 and c["error"] is None
+        assert 0 < c["max_force_error_n"] < 0.3
+        pts = np.array(c["points_mm"])
+        assert np.allclose((pts - [350.0, 0.0, 60.0]) @ c["plane_normal"], 0.0, atol=1e-3)  # in its plane (0.1 um poses)
+        assert abs(np.linalg.norm(c["plane_normal"]) - 1) < 1e-12 and abs(np.linalg.norm(c["approach"]) - 1) < 1e-12
+    # the CSV and the JSON agree, row for row
+    rows = list(csv.reader((out / "curves.csv").open()))
+    assert tuple(rows[0]) == CSV_HEADER
+    for c in s["curves"]:
+        mine = [r for r in rows[1:] if r[0] == c["name"]]
+        assert np.array([[float(v) for v in r[1:4]] for r in mine]).tolist() == c["points_mm"]
+        assert all([float(v) for v in r[4:7]] == c["plane_normal"] for r in mine)
+        assert all([float(v) for v in r[7:10]] == c["approach"] for r in mine)
+    assert len(rows) - 1 == sum(c["n_contacts"] for c in s["curves"])
+    # the plan as run reads back equal; the contact log is the tracker's
+    assert read_tracking_plan(out / "plan.toml") == read_tracking_plan(plan)
+    log = [json.loads(line) for line in (out / "contacts.jsonl").open()]
+    assert sum(r["type"] == "contact" for r in log) == len(rows) - 1
+    # the summary is what was printed
+    printed = capsys.readouterr().out
+    assert (out / "summary.txt").read_text() == printed
+    assert "curve0:" in printed and "robot time" in printed and "complete" in printed
+
+
+def test_the_wire_log_holds_every_command_and_reply_with_timestamps(tmp_path, emulators):
+    out = tmp_path / "s"
+    assert main(["rig", "touch", str(_plan(tmp_path, half=1.0, azimuths=[0.0])), "--emulate", "--out", str(out)]) == 0
+    lines = (out / "wire.log").read_text().splitlines()
+    stamp = r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{6}\+00:00"
+    assert all(re.match(stamp + r" touchpatch\.rig\.(adept|joystick) ", line) for line in lines)
+    adept = [line.split(" ", 2)[2] for line in lines if " touchpatch.rig.adept " in line]
+    assert adept[1:3] == [r"> 1 HELLO\r\n", r"< 1 OK TOUCHPATCH-VPLUS 1\r\n"]
+    assert r"> 3 STATUS\r\n" in adept
+    moves = [a for a in adept if re.match(r"> \d+ MOVE ", a)]
+    assert len(moves) == emulators[0].adept.moves  # every MOVE the emulator served
+    joystick = [line for line in lines if " touchpatch.rig.joystick " in line]
+    assert sum(r"> R\r\n" in line for line in joystick) == emulators[0].joystick.requests
+    assert any(re.search(r"< \$JS,\d+,\d+,\d+\*[0-9A-F]{2}", line) for line in joystick)
+
+
+def test_a_point_outside_the_workspace_box_is_refused_before_any_move(tmp_path, emulators, capsys):
+    # the deepest approach of every curve goes 4 mm below p (z = 60): a box floor at z = 57 refuses it
+    out = tmp_path / "s"
+    assert main(["rig", "touch", str(_plan(tmp_path, zmin=57.0)), "--emulate", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "curve0 deepest approach at [350.0, 0.0, 56.0] mm is outside the [workspace] box" in err
+    assert str(tmp_path / "plan.toml") in err and "Traceback" not in err
+    assert emulators == [] and not out.exists()  # nothing started, nothing moved, nothing written
+
+
+def test_a_point_beyond_the_arm_is_refused_naming_it(tmp_path, emulators):
+    plan = read_tracking_plan(_plan(tmp_path))
+    from dataclasses import replace
+
+    far = replace(plan, reference_mm=(598.0, 0.0, 60.0), workspace_min_mm=(0.0, -700.0, 0.0),
+                  workspace_max_mm=(700.0, 700.0, 300.0))
+    with pytest.raises(PlanError, match=r"curve0 end \+3 mm at \[601.0, 0.0, 60.0\] mm is beyond the arm: "
+                                        r"flange radius 601.00 mm outside \[160.0, 600.0\] mm"):
+        session_mod.run_session(far, tmp_path / "s", emulate=True)
+    assert emulators == []
+
+
+def test_real_devices_need_the_devices_table_and_a_workspace(tmp_path, capsys):
+    text = PLAN.format(half=3.0, zmin=30.0)
+    bare = tmp_path / "bare.toml"
+    bare.write_text(text.split("[devices]")[0] + "[emulate]\nmesh = \"builtin:ellipsoid\"\n")
+    assert main(["rig", "touch", str(bare), "--out", str(tmp_path / "s")]) == 2
+    assert "needs a [workspace] box" in capsys.readouterr().err
+    no_dev = tmp_path / "nodev.toml"
+    no_dev.write_text(text.replace('adept = "tcp://192.168.0.10:7000"\n', ""))
+    assert main(["rig", "touch", str(no_dev)]) == 2
+    assert "missing required key devices.adept" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("rtscts=1", "rtscts=maybe"))
+    assert main(["rig", "touch", str(bad)]) == 2
+    assert "devices.joystick must be a serial device URL" in capsys.readouterr().err
+
+
+def test_an_unreachable_controller_is_a_clear_error_with_the_session_record(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    plan = _plan(tmp_path)
+    plan.write_text(plan.read_text().replace("tcp://192.168.0.10:7000", f"tcp://127.0.0.1:{port}?connect_timeout=0.2"))
+    out = tmp_path / "s"
+    assert main(["rig", "touch", str(plan), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "device check failed: ConnectionLost" in err and "cannot connect" in err and str(out) in err
+    s = json.loads((out / "session.json").read_text())
+    assert s["complete"] is False and s["stopped_by"].startswith("ConnectionLost") and s["curves"] == []
+
+
+def test_ctrl_c_half_way_stops_the_arm_and_keeps_the_partial_session(tmp_path, emulators, monkeypatch, capsys):
+    from toolkit.rig.tracker import ContactLog
+
+    contacts = {"curve1": 0}
+    real_write, real_read = ContactLog.write, JoystickSensor.read
+
+    def write(self, record):
+        real_write(self, record)
+        if record.get("curve") == "curve1" and record["type"] == "contact":
+            contacts["curve1"] += 1
+
+    def read(self):  # Ctrl-C in the middle of the second curve, after its 5th contact
+        if contacts["curve1"] >= 5:
+            raise KeyboardInterrupt
+        return real_read(self)
+
+    monkeypatch.setattr(ContactLog, "write", write)
+    monkeypatch.setattr(JoystickSensor, "read", read)
+    out = tmp_path / "s"
+    assert main(["rig", "touch", str(_plan(tmp_path)), "--emulate", "--out", str(out)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "interrupted by Ctrl-C" in err[0] and str(out) in err[0]
+    emu = emulators[0]
+    assert emu.adept.state == "STOPPED" and emu.adept.received[-1].endswith(" STOP")
+    s = json.loads((out / "session.json").read_text())
+    assert s["complete"] is False and s["stopped_by"] == "ctrl-c"
+    assert [c["name"] for c in s["curves"]] == ["curve0", "curve1"]
+    assert s["curves"][0]["error"] is None and s["curves"][0]["n_contacts"] >= 10
+    assert s["curves"][1]["error"].startswith("KeyboardInterrupt") and s["curves"][1]["n_contacts"] == 5
+    rows = list(csv.reader((out / "curves.csv").open()))[1:]
+    assert len(rows) == s["curves"][0]["n_contacts"] + s["curves"][1]["n_contacts"]
+    adept = [line.split(" ", 2)[2] for line in (out / "wire.log").read_text().splitlines() if ".adept " in line]
+    assert re.fullmatch(r"> (\d+) STOP\\r\\n", adept[-3]) and adept[-2].endswith(" OK\\r\\n")
+    assert adept[-1] == "close"  # the STOP and its reply, then nothing but the close
+
+
+def test_sigint_to_a_running_session_exits_130_with_the_data(tmp_path):
+    """A stranger's Ctrl-C: SIGINT to the command, run from another folder, in real time."""
+    plan = _plan(tmp_path, half=4.0)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "toolkit.cli", "rig", "touch", str(plan), "--emulate",
+                             "--real-time"], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 60
+        wire = None
+        while time.monotonic() < deadline:
+            found = list((tmp_path / "sessions").glob("*-touch/contacts.jsonl"))
+            if found and found[0].read_text().count('"type": "contact"') >= 3:  # tracking curve0
+                wire = found[0].parent / "wire.log"
+                break
+            time.sleep(0.1)
+        assert wire is not None, "the session did not start moving"
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert stderr.strip().count("\n") == 0 and "interrupted by Ctrl-C" in stderr and "Traceback" not in stderr
+    out = wire.parent
+    assert re.fullmatch(r"\d{8}T\d{6}Z-touch", out.name) and str(out) in stderr
+    s = json.loads((out / "session.json").read_text())
+    assert s["complete"] is False and s["stopped_by"] == "ctrl-c" and s["curves"][0]["n_contacts"] > 0
+    assert re.search(r"> \d+ STOP", wire.read_text())
+
+
+def test_tracker_settings_and_devices_round_trip_and_are_checked(tmp_path):
+    plan = read_tracking_plan(_plan(tmp_path))
+    assert plan.adept_url == "tcp://192.168.0.10:7000" and plan.joystick_url.endswith("rtscts=1&xonxoff=0")
+    assert plan.workspace_min_mm == (300.0, -50.0, 30.0) and plan.tracker == {"force_n": 1.0}
+    write_tracking_plan(plan, tmp_path / "again.toml")
+    assert read_tracking_plan(tmp_path / "again.toml") == plan
+    text = (tmp_path / "plan.toml").read_text()
+    for bad, message in [("force_n = 1.0", "unknown key tracker.force"),
+                         ("lost_steps = 2.5", "tracker.lost_steps must be an integer"),
+                         ("force_n = 9.0", "force_limit_n")]:
+        p = tmp_path / "bad.toml"
+        p.write_text(text.replace("force_n = 1.0", bad.replace("force_n = 1.0", "force = 1.0")))
+        with pytest.raises(PlanError, match=message):
+            read_tracking_plan(p)
+
+
+# ----------------------------------------------------------------------------- temporary folders
+
+
+@pytest.fixture
+def private_tmp(tmp_path, monkeypatch):
+    d = tmp_path / "tmp"
+    d.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(d))
+    assert tempfile.gettempdir() == str(d)
+    return d
+
+
+def test_a_demo_run_leaves_nothing_in_the_temporary_folder(private_tmp):
+    from toolkit.rig.demo import run_demo
+
+    out = run_demo(world="analytic", half_length_mm=2.0)
+    assert out["complete"] and out["contact_log"] is None
+    assert list(private_tmp.iterdir()) == []
+
+
+def test_a_plan_run_leaves_nothing_in_the_temporary_folder_also_on_ctrl_c(private_tmp, tmp_path, monkeypatch):
+    from toolkit.rig.plan_file import execute_plan
+
+    plan = read_tracking_plan(_plan(tmp_path, half=2.0))
+    assert execute_plan(plan)["contact_log"] is None
+    monkeypatch.setattr(JoystickSensor, "read", lambda self: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(KeyboardInterrupt):
+        execute_plan(plan)
+    assert list(private_tmp.iterdir()) == []
