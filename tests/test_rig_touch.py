@@ -303,3 +303,49 @@ def test_a_plan_run_leaves_nothing_in_the_temporary_folder_also_on_ctrl_c(privat
     with pytest.raises(KeyboardInterrupt):
         execute_plan(plan)
     assert list(private_tmp.iterdir()) == []
+
+
+def test_a_device_fault_mid_curve_ends_the_session_there_with_its_error(tmp_path, emulators, monkeypatch):
+    # The tracker retracts and STOPs on a sensor fault; the later curves are not tracked against
+    # the stopped arm (they would all fail with ERR 30), and the session says what stopped it.
+    from toolkit.rig.errors import RigTimeout
+
+    real_read, reads = JoystickSensor.read, {"n": 0}
+
+    def read(self):
+        reads["n"] += 1
+        if reads["n"] > 80:
+            raise RigTimeout("/dev/pts/9: no joystick frame within 0.5 s")
+        return real_read(self)
+
+    monkeypatch.setattr(JoystickSensor, "read", read)
+    out = tmp_path / "s"
+    assert main(["rig", "touch", str(_plan(tmp_path)), "--emulate", "--out", str(out)]) == 1
+    s = json.loads((out / "session.json").read_text())
+    assert s["complete"] is False and s["stopped_by"] == "RigTimeout: /dev/pts/9: no joystick frame within 0.5 s"
+    assert [c["name"] for c in s["curves"]] == ["curve0"] and s["curves"][0]["error"] == s["stopped_by"]
+    assert emulators[0].adept.state == "STOPPED"
+    assert not any(" ERR 30 " in line for line in (out / "wire.log").read_text().splitlines())
+
+
+def test_a_bh8_in_the_devices_is_opened_and_its_positions_recorded(tmp_path, emulators):
+    plan = _plan(tmp_path, half=1.0, azimuths=[0.0])
+    plan.write_text(plan.read_text().replace("[workspace]", 'barrett = "/dev/ttyUSB1?baudrate=9600"\n\n[workspace]'))
+    out = tmp_path / "s"
+    assert main(["rig", "touch", str(plan), "--emulate", "--out", str(out)]) == 0
+    s = json.loads((out / "session.json").read_text())
+    assert s["devices"]["barrett"] == {"url": emulators[0].barrett.url, "positions": {"1": 0, "2": 0, "3": 0, "S": 0}}
+    assert " touchpatch.rig.barrett > " in (out / "wire.log").read_text()
+
+
+def test_the_tare_uses_the_drivers_method_when_there_is_one():
+    from toolkit.rig.session import tare_joystick
+
+    class Tared:
+        def tare(self, samples: int = 20):
+            self.samples = samples
+            return (0.02, -0.01)
+
+    sensor = Tared()
+    offset, how = tare_joystick(sensor)
+    assert offset.tolist() == [0.02, -0.01] and sensor.samples == 20 and how == "JoystickSensor.tare(20)"
