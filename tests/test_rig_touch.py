@@ -101,7 +101,8 @@ def test_an_emulated_session_writes_every_file_in_the_session_format(tmp_path, e
         assert c["n_contacts"] == len(c["points_mm"]) >= 10 and c["error"] is None
         assert 0 < c["max_force_error_n"] < 0.3
         pts = np.array(c["points_mm"])
-        assert np.allclose((pts - [350.0, 0.0, 60.0]) @ c["plane_normal"], 0.0, atol=1e-3)  # in its plane (0.1 um poses)
+        # in its plane, to the emulator's 0.1 um poses
+        assert np.allclose((pts - [350.0, 0.0, 60.0]) @ c["plane_normal"], 0.0, atol=1e-3)
         assert abs(np.linalg.norm(c["plane_normal"]) - 1) < 1e-12 and abs(np.linalg.norm(c["approach"]) - 1) < 1e-12
     # the CSV and the JSON agree, row for row
     rows = list(csv.reader((out / "curves.csv").open()))
@@ -143,7 +144,8 @@ def test_a_point_outside_the_workspace_box_is_refused_before_any_move(tmp_path, 
     out = tmp_path / "s"
     assert main(["rig", "touch", str(_plan(tmp_path, zmin=57.0)), "--emulate", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "curve0 deepest approach at [350.0, 0.0, 56.0] mm is outside the [workspace] box" in err
+    assert ("curve0 deepest approach at [350.0, 0.0, 56.0] mm is outside the [workspace] box "
+            "[300.0, -50.0, 57.0] .. [400.0, 50.0, 90.0] mm") in err
     assert str(tmp_path / "plan.toml") in err and "Traceback" not in err
     assert emulators == [] and not out.exists()  # nothing started, nothing moved, nothing written
 

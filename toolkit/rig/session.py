@@ -161,7 +161,7 @@ def check_workspace(plan: TrackingPlan, config: TrackerConfig, mount: SensorMoun
     for curve, what, tip in plan_points(plan, config):
         at = f"{where}: {curve} {what} at {np.round(tip, 3).tolist()} mm"
         if np.any(tip < lo) or np.any(tip > hi):
-            raise PlanError(f"{at} is outside the [workspace] box {list(lo)} .. {list(hi)} mm")
+            raise PlanError(f"{at} is outside the [workspace] box {lo.tolist()} .. {hi.tolist()} mm")
         why = arm.violation(mount.flange_for_tip(tip, yaws[curve]), config.speed_mm_s)
         if why is not None:
             raise PlanError(f"{at} is beyond the arm: flange {why}")
@@ -395,10 +395,17 @@ def _curve_records(plan: TrackingPlan, results: list, log_path: Path, interrupte
 
 
 def _started(log_path: Path, name: str) -> bool:
+    """The contact log has the start record of curve ``name``."""
     if not log_path.exists():
         return False
-    return any(json.loads(line).get("name") == name for line in log_path.read_text(encoding="utf-8").splitlines()
-               if '"type": "curve"' in line)
+    for line in log_path.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:  # a line cut short by the interrupt
+            continue
+        if rec.get("type") == "curve" and rec.get("name") == name:
+            return True
+    return False
 
 
 def _finish(session: dict, plan: TrackingPlan, results: list, out: Path, t0: float, interrupted: str | None) -> None:
