@@ -351,3 +351,28 @@ def test_the_tare_uses_the_drivers_method_when_there_is_one():
     sensor = Tared()
     offset, how = tare_joystick(sensor)
     assert offset.tolist() == [0.02, -0.01] and sensor.samples == 20 and how == "JoystickSensor.tare(20)"
+
+
+@pytest.mark.parametrize("reset", [False, True])
+def test_a_stopped_controller_is_refused_unless_reset(tmp_path, monkeypatch, capsys, reset):
+    import toolkit.rig.demo as demo
+
+    real = demo.start_emulators
+    started = []
+
+    def stopped(*a, **kw):
+        emu = real(*a, **kw)
+        emu.adept.state = "STOPPED"  # left so by an earlier session's Ctrl-C
+        started.append(emu)
+        return emu
+
+    monkeypatch.setattr(demo, "start_emulators", stopped)
+    out = tmp_path / "s"
+    args = ["rig", "touch", str(_plan(tmp_path, half=1.0, azimuths=[0.0])), "--emulate", "--out", str(out)]
+    rc = main(args + (["--reset"] if reset else []))
+    if reset:
+        assert rc == 0 and json.loads((out / "session.json").read_text())["complete"]
+        assert any(line.endswith(" RESET") for line in started[0].adept.received)
+    else:
+        assert rc == 1 and started[0].adept.moves == 0
+        assert "the controller is STOPPED (code 0) before the session (rerun with --reset" in capsys.readouterr().err

@@ -26,11 +26,11 @@ import logging
 import signal
 import threading
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -293,7 +293,7 @@ def run_session(plan: TrackingPlan, out_dir: str | Path, *, emulate: bool = Fals
             robot = stack.enter_context(AdeptCobra(taps["adept"]))
             try:
                 _track(session, plan, robot, stack, taps, emu, cfg, mount, reset, out, results)
-            except KeyboardInterrupt:  # between curves or before them the tracker stopped nothing
+            except BaseException:  # Ctrl-C or a fault between curves or before them: nothing stopped the arm
                 with _no_sigint():
                     _try_stop(robot)
                 raise
@@ -356,17 +356,17 @@ def _try_stop(robot: AdeptCobra) -> None:
         pass
 
 
-class _no_sigint:
+@contextmanager
+def _no_sigint() -> Iterator[None]:
     """Ignore a second Ctrl-C while the arm is stopped and the data written (main thread only)."""
-
-    def __enter__(self) -> None:
-        self._old = None
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _curve_records(plan: TrackingPlan, results: list, log_path: Path, interrupted: str | None) -> list[dict]:
