@@ -117,6 +117,14 @@ def test_an_emulated_session_writes_every_file_in_the_session_format(tmp_path, e
     assert read_tracking_plan(out / "plan.toml") == read_tracking_plan(plan)
     log = [json.loads(line) for line in (out / "contacts.jsonl").open()]
     assert sum(r["type"] == "contact" for r in log) == len(rows) - 1
+    # the session's curves are data curves: they give the ellipsoid's curvature at its top
+    from toolkit.curves import DataCurve
+    from toolkit.estimate import estimate_curvature
+
+    est = estimate_curvature([DataCurve(np.array(c["points_mm"]), c["plane_normal"], c["approach"], name=c["name"])
+                              for c in s["curves"]], np.array(s["reference_mm"]))
+    exact = (-20.0 / 40.0**2, -20.0 / 30.0**2)  # semi-axes 40, 30, 20 mm: k = -c / a^2 (convex negative)
+    assert abs(est.k1 / exact[0] - 1) < 0.05 and abs(est.k2 / exact[1] - 1) < 0.05
     # the summary is what was printed
     printed = capsys.readouterr().out
     assert (out / "summary.txt").read_text() == printed
@@ -376,3 +384,13 @@ def test_a_stopped_controller_is_refused_unless_reset(tmp_path, monkeypatch, cap
     else:
         assert rc == 1 and started[0].adept.moves == 0
         assert "the controller is STOPPED (code 0) before the session (rerun with --reset" in capsys.readouterr().err
+
+
+def test_the_documented_example_plan_passes_the_workspace_check():
+    from toolkit.rig.adept import Workspace
+    from toolkit.rig.joystick import SensorMount
+    from toolkit.rig.session import check_workspace
+
+    plan = read_tracking_plan(ROOT / "docs" / "touch-plan.toml")
+    check_workspace(plan, plan.tracker_config(), SensorMount(), Workspace())
+    assert plan.joystick_url.startswith("/dev/ttyUSB0?") and plan.emulate_mesh == "builtin:ellipsoid"
