@@ -289,7 +289,7 @@ def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: floa
         JSON-ready: ``tracked`` and ``raycast`` estimates (``k1``, ``k2`` in 1/mm, ``d1``,
         ``d2``, ``normal``), ``exact`` curvature, ``agreement`` (relative differences, normal
         angle in degrees), ``curves`` (``points_mm``, stop reason, distances to the ray-cast
-        section), ``max_force_error`` (N), ``safety_stops``, ``contact_log``, step timing, and
+        section), ``max_force_error`` (N), ``safety_stops``, ``contact_log`` (None without ``log_path``: no log is written), step timing, and
         ``time`` (:meth:`RunTime.as_dict`: modelled robot seconds, the prediction by phase,
         host CPU and wall time of the tracking) and ``estimate_cpu_s`` (the curvature
         estimate from the tracked curves, host CPU s).
@@ -299,7 +299,7 @@ def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: floa
     scene = make_scene(shape, world)
     p = scene.reference
     cfg = config or TrackerConfig()
-    # No log asked for: none is written (a temporary folder was left behind by every run).
+    # No log asked for: none is written (not one in a temporary folder that nothing removes).
     contact_log = nullcontext() if log_path is None else ContactLog(log_path)
     sags = curve_sags(lambda x: project_to_surface(scene.surface, x, direction=APPROACH), p, scene.planes,
                       half_length_mm)

@@ -494,7 +494,7 @@ def execute_plan(plan: TrackingPlan, *, real_time: bool = False, log_path: str |
 
     stiffness = plan.stiffness_n_per_mm or DEFAULT_STIFFNESS_N_PER_MM
     cfg = plan.tracker_config(config)
-    # No log asked for: none is written (a temporary folder was left behind by every run).
+    # No log asked for: none is written (not one in a temporary folder that nothing removes).
     contact_log = nullcontext() if log_path is None else ContactLog(log_path)
     out: dict[str, Any] = {"strategy": plan.strategy, "reference_mm": p.tolist(), "approach": a.tolist(),
                            "speed_mm_s": plan.speed_mm_s, "stiffness_n_per_mm": stiffness,
