@@ -289,7 +289,8 @@ def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: floa
         JSON-ready: ``tracked`` and ``raycast`` estimates (``k1``, ``k2`` in 1/mm, ``d1``,
         ``d2``, ``normal``), ``exact`` curvature, ``agreement`` (relative differences, normal
         angle in degrees), ``curves`` (``points_mm``, stop reason, distances to the ray-cast
-        section), ``max_force_error`` (N), ``safety_stops``, ``contact_log`` (None without ``log_path``: no log is written), step timing, and
+        section), ``max_force_error`` (N), ``safety_stops``, ``contact_log`` (None without
+        ``log_path``: no log is written), step timing, and
         ``time`` (:meth:`RunTime.as_dict`: modelled robot seconds, the prediction by phase,
         host CPU and wall time of the tracking) and ``estimate_cpu_s`` (the curvature
         estimate from the tracked curves, host CPU s).
