@@ -12,8 +12,8 @@ and the host's compute time over the same run.
 
 from __future__ import annotations
 
-import tempfile
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
@@ -365,7 +365,8 @@ def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: floa
         to the ray-cast section, ``max_force_error`` and ``force_error_rms`` in N and
         ``depth_error_rms_mm``, None without contacts, ``flagged``), ``max_force_error``
         (N, None without contacts),
-        ``warnings``, ``safety_stops``, ``contact_log``, step timing, and ``time``
+        ``warnings``, ``safety_stops``, ``contact_log`` (None without ``log_path``: no log is
+        written), step timing, and ``time``
         (:meth:`RunTime.as_dict`: modelled robot seconds, the prediction by phase, host CPU
         and wall time of the tracking) and ``estimate_cpu_s`` (the curvature estimate from the
         tracked curves, host CPU s).
@@ -374,15 +375,14 @@ def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: floa
 
     scene = make_scene(shape, world, point_mm=point_mm, approach=approach)
     p, a = scene.reference, scene.approach
-    if log_path is None:
-        log_path = Path(tempfile.mkdtemp(prefix="touchpatch-rig-")) / "contacts.jsonl"
-    log_path = Path(log_path)
+    # No log asked for: none is written (not one in a temporary folder that nothing removes).
+    contact_log = nullcontext() if log_path is None else ContactLog(log_path)
     sags = curve_sags(lambda x: project_to_surface(scene.surface, x, direction=a), p, scene.planes,
                       half_length_mm)
     with start_emulators(scene.world, stiffness_n_per_mm=stiffness_n_per_mm, noise_n=noise_n, seed=seed,
                          timing=timing, real_time=real_time, dynamics=dynamics) as emu, \
             AdeptCobra(emu.adept.url) as robot, JoystickSensor(emu.joystick.url) as sensor, \
-            ContactLog(log_path) as log:
+            contact_log as log:
         cfg = config or stiffness_matched(TrackerConfig(), stiffness_n_per_mm, emu.rig.mount.compliance_mm_per_n)
         tracker = ContourTracker(robot, sensor, emu.rig.mount, cfg, log=log)
         predicted = tracking_time(cfg, len(scene.planes), half_length_mm, spacing_mm,
@@ -448,7 +448,7 @@ def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: floa
         "rejected_sensor_frames": rejected,
         "lost_sensor_polls": sensor.lost_polls,
         "complete": complete,
-        "contact_log": str(log_path),
+        "contact_log": None if log_path is None else str(log_path),
         "median_step_ms": float(np.median(tracker.step_times_s) * 1e3) if tracker.step_times_s else None,
         "time": run_time.as_dict(),
         "estimate_cpu_s": estimate_cpu_s,
