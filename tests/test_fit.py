@@ -316,3 +316,27 @@ def test_fit_command_ctrl_c_exits_130(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(toolkit.fit, "fit_recorded", interrupted)
     assert main(["fit", str(write_curves_csv(tmp_path / "c.csv", exact_curves()))]) == 130
     assert "touchpatch fit: interrupted" in capsys.readouterr().err
+
+
+def test_worked_example_from_an_emulated_session_to_a_scan_validated_patch(tmp_path):
+    """The README's example: rig touch on the emulated pebble, then fit --scan with the pebble's
+    mesh in its own frame, registered from a rough pose 2 mm and 2 deg off."""
+    from toolkit import cli
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    session, out = tmp_path / "session", tmp_path / "fit.json"
+    assert cli.main(["rig", "touch", str(docs / "touch-plan-pebble.toml"), "--emulate", "--out", str(session)]) == 0
+    assert json.loads((session / "session.json").read_text())["complete"]  # no curve runs down the pebble's side
+    assert cli.main(["fit", str(session), "--scan", "builtin:pebble", "--rough-pose", str(docs / "pebble-rough-pose.txt"),
+                     "--json", str(out), "--out", str(tmp_path / "report")]) == 0
+    r = json.loads(out.read_text())
+    reg = r["registration"]
+    # the emulated placement is a translation by (350, 0, 40) mm: recovered to 0.1 mm and 0.2 deg
+    t = np.array(reg["transform"])
+    assert np.allclose(t[:3, 3], [350.0, 0.0, 40.0], atol=0.1)
+    assert np.degrees(np.arccos(np.clip((np.trace(t[:3, :3]) - 1) / 2, -1, 1))) < 0.2
+    assert reg["rmse_mm"] < 0.02 and reg["fitness"] == 1.0
+    # Section 3.4.1 in the registered frame: the contacts lie on the scan, the patch near it
+    assert r["validation"]["error_data_mm"] < 0.01 and r["validation"]["error_height_mm"] < 0.5
+    assert r["verdict"]["libigl"]["outcome"] in ("accurate", "flagged")
+    assert r["truth"]["libigl"]["k1"] == pytest.approx(r["estimate"]["k1"], abs=0.003)

@@ -86,7 +86,7 @@ def test_an_emulated_session_writes_every_file_in_the_session_format(tmp_path, e
     assert sorted(p.name for p in out.iterdir()) == sorted(FILES)
     s = json.loads((out / "session.json").read_text())
     assert s["format"] == SESSION_FORMAT and s["complete"] is True and s["stopped_by"] is None
-    assert s["reference_mm"] == [350.0, 0.0, 60.0] and s["approach"] == [0.0, 0.0, -1.0]
+    assert s["reference_point_mm"] == [350.0, 0.0, 60.0] and s["approach"] == [0.0, 0.0, -1.0]
     assert [c["name"] for c in s["curves"]] == ["curve0", "curve1", "curve2"]
     datetime_ok = re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d+\+00:00", s["started_utc"])
     assert datetime_ok and s["wall_s"] > 0
@@ -122,7 +122,7 @@ def test_an_emulated_session_writes_every_file_in_the_session_format(tmp_path, e
     from toolkit.estimate import estimate_curvature
 
     est = estimate_curvature([DataCurve(np.array(c["points_mm"]), c["plane_normal"], c["approach"], name=c["name"])
-                              for c in s["curves"]], np.array(s["reference_mm"]))
+                              for c in s["curves"]], np.array(s["reference_point_mm"]))
     exact = (-20.0 / 40.0**2, -20.0 / 30.0**2)  # semi-axes 40, 30, 20 mm: k = -c / a^2 (convex negative)
     assert abs(est.k1 / exact[0] - 1) < 0.05 and abs(est.k2 / exact[1] - 1) < 0.05
     # the summary is what was printed

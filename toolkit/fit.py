@@ -223,8 +223,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         run = fit_recorded(rec)
         result = recorded_result(rec, run)
         geometry = patch_geometry(run)
-        # The scan step goes here: registration.scan_validation(mesh_path, units, run.data, run.estimate,
-        # run.regularised) filling result["truth"], ["errors"], ["verdict"], ["validation"] and geometry["mesh_crop"].
+        if args.scan:
+            from .registration import scan_validation
+
+            add_scan(result, scan_validation(args.scan, args.scan_units, run.data, run.estimate, run.regularised,
+                                             args.rough_pose))
     except ValueError as err:
         print(f"touchpatch fit: error: {err}", file=sys.stderr)
         return 2
@@ -242,13 +245,35 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_scan(result: dict[str, Any], scan: dict[str, Any]) -> None:
+    """Put a :func:`toolkit.registration.scan_validation` into ``result``: the registered scan
+    as ``mesh``, its libigl curvature as ``truth.libigl`` with ``errors.vs_libigl`` and the
+    verdict rule's agreement ``verdict.libigl``, the Section 3.4.1 ``validation`` in the
+    registered frame, and ``registration`` and ``scan`` as :func:`scan_validation` gives them."""
+    from .verdict import judge_estimate
+
+    sc = scan["scan"]
+    result["mesh"] = {"name": Path(sc["file"]).name, **{k: sc[k] for k in ("file", "mm_per_unit", "faces", "edge_mm", "report")}}
+    result["truth"]["libigl"] = scan["libigl"]
+    result["errors"]["vs_libigl"] = scan["vs_libigl"]
+    result["verdict"]["libigl"] = judge_estimate(result["estimate"], scan["libigl"]).as_dict()
+    result["validation"] = scan["validation"]
+    result["registration"] = scan["registration"]
+    result["scan"] = {**sc, "rough_pose": scan["rough_pose"]}
+
+
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register ``touchpatch fit DATA [--reference X Y Z] [--json OUT.json] [--out DIR]``."""
+    """Register ``touchpatch fit DATA [--reference X Y Z] [--json OUT.json] [--out DIR] [--scan MESH ...]``."""
     p = subparsers.add_parser("fit", help="estimate and patches on recorded curves (a session folder, session.json or CSV)")
     p.add_argument("data", metavar="DATA", help="a session folder (session.json, curves.csv), a session .json or a curves .csv")
     p.add_argument("--reference", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
                    help="reference point, mm (default: the session's; for a CSV, where the curves meet)")
     p.add_argument("--json", metavar="OUT.json", default=None, help="write the result (docs/scene_format.md schema) as JSON")
     p.add_argument("--out", metavar="DIR", default=None, help="report folder (default ./reports/<UTC timestamp>-fit)")
+    p.add_argument("--scan", metavar="MESH", default=None,
+                   help="a scan of the object in its own frame: register it to the curves and validate there (docs/fit.md)")
+    p.add_argument("--scan-units", default="mm", help="the scan's units (mm, cm, m; default mm)")
+    p.add_argument("--rough-pose", metavar="FILE", default=None,
+                   help="a rough scan -> robot pose (4x4, mm) to start the registration from (default: a global search)")
     p.set_defaults(func=_cmd_fit)
     return p

@@ -266,7 +266,7 @@ def run_session(plan: TrackingPlan, out_dir: str | Path, *, emulate: bool = Fals
     write_tracking_plan(plan, out / "plan.toml")
     stiffness = plan.stiffness_n_per_mm or DEFAULT_STIFFNESS_N_PER_MM
     session: dict[str, Any] = {
-        "format": SESSION_FORMAT, "reference_mm": list(plan.reference_mm), "approach": plan.unit_approach.tolist(),
+        "format": SESSION_FORMAT, "reference_point_mm": list(plan.reference_mm), "approach": plan.unit_approach.tolist(),
         "curves": [], "devices": {"emulated": emulate}, "started_utc": datetime.now(timezone.utc).isoformat(),
         "wall_s": 0.0, "robot_time": None, "complete": False, "stopped_by": None}
     wire = logging.FileHandler(out / "wire.log", encoding="utf-8")
@@ -431,7 +431,7 @@ def summary_lines(session: dict, plan: TrackingPlan, out: Path) -> list[str]:
     """What ``rig touch`` prints for a session: curves, contacts, robot seconds, errors."""
     dev = session["devices"]
     where = "the emulators" if dev.get("emulated") else dev.get("adept", {}).get("url", "the devices")
-    lines = [f"rig touch on {where}, p = {[round(v, 3) for v in session['reference_mm']]} mm, "
+    lines = [f"rig touch on {where}, p = {[round(v, 3) for v in session['reference_point_mm']]} mm, "
              f"{plan.speed_mm_s} mm/s, {plan.stiffness_n_per_mm or DEFAULT_STIFFNESS_N_PER_MM} N/mm"
              + ("" if plan.stiffness_n_per_mm else " (assumed)")]
     for c in session["curves"]:

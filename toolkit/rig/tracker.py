@@ -47,6 +47,10 @@ STOP_FORCE_LIMIT = "force_limit"
 STOP_SATURATION = "saturation"
 STOP_ERROR = "error"
 STOP_MAX_STEPS = "max_steps"
+#: A half curve also ends (``"length"``) once a contact is this many half lengths from p:
+#: where the surface falls away steeply along the track (down an object's side) the progress
+#: along the track stalls while the contacts run on (seen: 42 mm from p on a +-15 mm curve).
+MAX_REACH_FACTOR = 1.25
 STOP_DONE = "done"
 SAFETY_REASONS = (STOP_FORCE_LIMIT, STOP_SATURATION)
 COMPLETE_REASONS = (STOP_LENGTH,)
@@ -855,7 +859,9 @@ class ContourTracker:
                                     "i": len(state.contacts) - 1, "point_mm": c.tolist(),
                                     "force_n": reading.force_n.tolist(),
                                     "flange": list(pose.fields())})
-                if progress >= half_length:
+                # the length along the track, or (where the surface falls away steeply, so that
+                # the track barely advances) the contact's distance from p
+                if progress >= half_length or (progress > 0 and np.linalg.norm(c - p) >= MAX_REACH_FACTOR * half_length):
                     return STOP_LENGTH, k, x
             # Tangent fitted to the last tangent_window_mm of contacts once they span
             # tangent_start_mm; before that, from the force (TrackerConfig.tangent_start_mm).
