@@ -122,7 +122,7 @@ class ScriptedServer:
 
 def test_stale_replies_are_skipped_and_counted():
     server = ScriptedServer([
-        "{seq} OK TOUCHPATCH-VPLUS 1\r\n",
+        "{seq} OK TOUCHPATCH-VPLUS 2\r\n",
         "{seq} OK 300 0 100 0\r\n",
         "{old} OK 1 2 3 4\r\n{seq} OK 301 0 100 0\r\n",  # a late answer precedes the right one
     ])

@@ -3,22 +3,33 @@
 The host sends ``<seq> <VERB> [args]`` lines over TCP; the V+ server answers each with
 ``<seq> OK ...`` or ``<seq> ERR <code> <text>``. Workspace and speed limits are checked here,
 on the host, before any motion command leaves the machine.
+
+Threads (protocol v2): a reader thread takes every reply off the socket and hands it to the
+request waiting for its ``<seq>``; requests hold :attr:`AdeptCobra._cond` only to number,
+write and collect, never while waiting. So a ``STOP`` from a force monitor goes on the wire
+at once and gets its reply while the tracker's ``MOVE`` is still in flight, and no thread is
+ever handed another command's reply. An optional heartbeat thread sends ``BEAT`` for the
+controller's watchdog.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import CommandRejected, LimitViolation, ProtocolError, RigTimeout
-from .framing import FrameError, format_adept_command, parse_adept_reply
+from .errors import CommandRejected, ConnectionLost, LimitViolation, ProtocolError, RigError, RigTimeout
+from .framing import AdeptReply, FrameError, format_adept_command, parse_adept_reply
 from .transport import Device, LineReader, Transport, open_transport
 
 PROTOCOL_NAME = "TOUCHPATCH-VPLUS"
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+# ERR codes of protocol v2 the host acts on (docs/adept-protocol.md, "Error codes")
+E_STOPPED_DURING_MOVE = 31
+E_WATCHDOG = 32
 
 
 @dataclass(frozen=True)
@@ -119,8 +130,20 @@ class RobotStatus:
     message: str = ""
 
 
+class MoveInterrupted(CommandRejected):
+    """A ``MOVE`` ended early: a ``STOP`` (code 31) or the controller's watchdog (code 32)
+    stopped the arm on the way; :attr:`pose` is where it stopped."""
+
+    def __init__(self, code: int, device_message: str, pose: Pose) -> None:
+        super().__init__(code, device_message, command="MOVE")
+        self.pose = pose
+
+
 class AdeptCobra(Device):
     """Adept Cobra client. Constructing it connects to nothing; :meth:`open` does.
+
+    Safe to use from several threads at once (module docstring): e.g. the tracker's
+    :meth:`move_to` in one and a force monitor's :meth:`stop` in another.
 
     Parameters
     ----------
@@ -132,39 +155,77 @@ class AdeptCobra(Device):
         Reply timeout for non-motion commands, s.
     move_margin_s : float
         Extra time allowed on top of ``distance / speed`` for a move to be acknowledged, s.
+    watchdog_s : float or None
+        When set, :meth:`open` arms the controller's watchdog with this period
+        (``WATCHDOG <ms>``) and a thread sends ``BEAT`` every quarter of it until
+        :meth:`close`; a host that stops beating (hung, killed) gets the arm stopped by the
+        controller. ``None``: no watchdog.
     """
 
     def __init__(self, url: str | Transport, workspace: Workspace | None = None,
-                 timeout: float = 1.0, move_margin_s: float = 1.0) -> None:
+                 timeout: float = 1.0, move_margin_s: float = 1.0,
+                 watchdog_s: float | None = None) -> None:
         self.transport = open_transport(url, timeout=timeout) if isinstance(url, str) else url
         self.workspace = workspace or Workspace()
         self.timeout = float(timeout)
         self.move_margin_s = float(move_margin_s)
+        if watchdog_s is not None and not 0.05 <= watchdog_s <= 60.0:
+            raise ValueError(f"watchdog_s must be in [0.05, 60] s, got {watchdog_s}")
+        self.watchdog_s = watchdog_s
         self._reader = LineReader(self.transport, max_line=256)
         self._seq = 0
         self.last_pose: Pose | None = None
         self.stale_replies = 0
         self.commands_sent = 0
+        self.heartbeat_error: RigError | None = None
+        # _cond guards _seq, the wire writes, _waiting, _replies and _fatal; the reader
+        # thread fills _replies[seq] for the seqs in _waiting and notifies.
+        self._cond = threading.Condition()
+        self._waiting: set[int] = set()
+        self._replies: dict[int, AdeptReply | RigError] = {}
+        self._fatal: RigError | None = None
+        self._closing = threading.Event()
+        self._threads: list[threading.Thread] = []
 
     # -- connection -------------------------------------------------------------------
     def open(self) -> "AdeptCobra":
-        """Connect, check the protocol version and read the current pose."""
+        """Connect, check the protocol version, arm the watchdog and read the current pose."""
         self.transport.open()
         self._reader.discard()
+        self._closing.clear()
+        self._fatal = None
+        self._start(self._read_replies, "adept-reader")
         try:
             fields = self._request("HELLO")
             if len(fields) < 2 or fields[0] != PROTOCOL_NAME or fields[1] != str(PROTOCOL_VERSION):
                 raise ProtocolError(f"{self.transport.url}: expected '{PROTOCOL_NAME} "
                                     f"{PROTOCOL_VERSION}' from HELLO, got {' '.join(fields)!r}")
+            if self.watchdog_s is not None:
+                self._request("WATCHDOG", round(self.watchdog_s * 1000.0))
+                self._start(self._beat, "adept-heartbeat")
             self.where()
         except BaseException:
-            self.transport.close()
+            self.close()
             raise
         return self
 
+    def close(self) -> None:
+        """Stop the heartbeat and reader threads and close the connection."""
+        self._closing.set()
+        self.transport.close()
+        for t in self._threads:
+            if t is not threading.current_thread():
+                t.join(2.0)
+        self._threads = []
+
+    def _start(self, target, name: str) -> None:
+        t = threading.Thread(target=target, name=name, daemon=True)
+        self._threads.append(t)
+        t.start()
+
     # -- commands ---------------------------------------------------------------------
     def where(self) -> Pose:
-        """Current flange pose (``WHERE``)."""
+        """Current flange pose (``WHERE``; during a move, where the arm is now)."""
         self.last_pose = self._pose(self._request("WHERE"), "WHERE")
         return self.last_pose
 
@@ -188,6 +249,9 @@ class AdeptCobra(Device):
         ------
         LimitViolation
             Outside :attr:`workspace`; nothing is sent.
+        MoveInterrupted
+            A ``STOP`` (from another thread) or the controller's watchdog stopped the arm on
+            the way; :attr:`last_pose` is where it stopped.
         CommandRejected
             The controller refused (its own limits, a stopped state, ...).
         RigTimeout, ConnectionLost
@@ -197,17 +261,31 @@ class AdeptCobra(Device):
         dist = 0.0 if self.last_pose is None else float(
             np.linalg.norm(pose.position - self.last_pose.position))
         timeout = self.timeout + self.move_margin_s + dist / speed_mm_s
-        fields = self._request("MOVE", *pose.fields(), speed_mm_s, timeout=timeout)
+        try:
+            fields = self._request("MOVE", *pose.fields(), speed_mm_s, timeout=timeout)
+        except CommandRejected as exc:
+            if exc.code not in (E_STOPPED_DURING_MOVE, E_WATCHDOG):
+                raise
+            words = exc.device_message.split()
+            stopped = self._pose(tuple(words[:4]), "interrupted MOVE")
+            self.last_pose = stopped
+            raise MoveInterrupted(exc.code, exc.device_message, stopped) from None
         self.last_pose = self._pose(fields, "MOVE")
         return self.last_pose
 
-    def stop(self) -> None:
-        """Stop any motion now (``STOP``); later moves are refused until :meth:`reset`."""
-        self._request("STOP")
+    def stop(self) -> Pose:
+        """Stop any motion now (``STOP``; also from another thread while a :meth:`move_to` is
+        in flight); later moves are refused until :meth:`reset`. Returns where the arm stopped."""
+        self.last_pose = self._pose(self._request("STOP"), "STOP")
+        return self.last_pose
 
     def reset(self) -> None:
         """Clear a STOPPED or ERROR state (``RESET``)."""
         self._request("RESET")
+
+    def beat(self) -> None:
+        """One heartbeat (``BEAT``) for the controller's watchdog."""
+        self._request("BEAT")
 
     # -- plumbing ---------------------------------------------------------------------
     @staticmethod
@@ -219,30 +297,73 @@ class AdeptCobra(Device):
         except ValueError:
             raise ProtocolError(f"{verb} reply has a non-numeric pose: {fields}") from None
 
-    def _request(self, verb: str, *args: float, timeout: float | None = None) -> tuple[str, ...]:
-        self._seq = self._seq % 99999 + 1
-        seq = self._seq
-        self.transport.write(format_adept_command(seq, verb, *args))
-        self.commands_sent += 1
-        limit = self.timeout if timeout is None else timeout
-        deadline = time.monotonic() + limit
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise RigTimeout(f"{self.transport.url}: no reply to {verb} (seq {seq}) within {limit:.3g} s")
+    def _beat(self) -> None:
+        """Heartbeat thread: ``BEAT`` every quarter watchdog period until :meth:`close`; the
+        first failure is kept in :attr:`heartbeat_error` and ends the beating (the
+        controller's watchdog then stops the arm)."""
+        while not self._closing.wait(self.watchdog_s / 4.0):
             try:
-                line = self._reader.read_line(left)
+                self.beat()
+            except RigError as exc:
+                if not self._closing.is_set():
+                    self.heartbeat_error = exc
+                return
+
+    def _read_replies(self) -> None:
+        """Reader thread: hand each reply to the request waiting for its seq; count the rest
+        as stale. A seq-0 ``ERR`` (the controller could not tell which command) and an
+        unparsable line go to every waiting request; a broken link to every later one too."""
+        poll = min(self.timeout, 0.2)
+        while not self._closing.is_set():
+            try:
+                line = self._reader.read_line(poll)
             except RigTimeout:
-                raise RigTimeout(f"{self.transport.url}: no reply to {verb} (seq {seq}) "
-                                 f"within {limit:.3g} s") from None
-            try:
-                reply = parse_adept_reply(line)
-            except FrameError as exc:
-                raise ProtocolError(f"{self.transport.url}: bad reply to {verb}: {exc}") from exc
-            if reply.seq != seq:
-                # A late answer to an earlier command that timed out: skip it, count it.
-                self.stale_replies += 1
                 continue
-            if not reply.ok:
-                raise CommandRejected(reply.code, reply.message, command=verb)
-            return reply.fields
+            except RigError as exc:
+                with self._cond:
+                    self._fatal = exc if isinstance(exc, ConnectionLost) else ConnectionLost(str(exc))
+                    self._cond.notify_all()
+                return
+            try:
+                reply: AdeptReply | RigError = parse_adept_reply(line)
+            except FrameError as exc:
+                reply = ProtocolError(f"{self.transport.url}: bad reply: {exc}")
+            with self._cond:
+                if isinstance(reply, RigError) or (reply.seq == 0 and not reply.ok):
+                    for seq in self._waiting:
+                        self._replies.setdefault(seq, reply)
+                elif reply.seq in self._waiting:
+                    self._replies[reply.seq] = reply
+                else:  # a late answer to a command that timed out: skip it, count it
+                    self.stale_replies += 1
+                self._cond.notify_all()
+
+    def _request(self, verb: str, *args: float, timeout: float | None = None) -> tuple[str, ...]:
+        limit = self.timeout if timeout is None else timeout
+        with self._cond:
+            if self._fatal is not None:
+                raise ConnectionLost(f"{self.transport.url}: {verb} not sent: {self._fatal}")
+            self._seq = self._seq % 99999 + 1
+            seq = self._seq
+            self._waiting.add(seq)
+            try:
+                self.transport.write(format_adept_command(seq, verb, *args))
+                self.commands_sent += 1
+                deadline = time.monotonic() + limit
+                while seq not in self._replies:
+                    if self._fatal is not None:
+                        raise type(self._fatal)(f"{self._fatal} (waiting for {verb}, seq {seq})")
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise RigTimeout(f"{self.transport.url}: no reply to {verb} (seq {seq}) "
+                                         f"within {limit:.3g} s")
+                    self._cond.wait(left)
+                reply = self._replies.pop(seq)
+            finally:
+                self._waiting.discard(seq)
+                self._replies.pop(seq, None)
+        if isinstance(reply, RigError):
+            raise type(reply)(f"{reply} (to {verb})")
+        if not reply.ok:
+            raise CommandRejected(reply.code, reply.message, command=verb)
+        return reply.fields

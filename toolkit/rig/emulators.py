@@ -20,8 +20,11 @@ from __future__ import annotations
 import os
 import select
 import socket
+import re
 import threading
+import time
 import tty
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,6 +112,9 @@ class SimulatedRig:
         self._reading_t = 0.0
         self._rest: tuple[np.ndarray, float, np.ndarray] | None = None
         self._friction = np.zeros(3)
+        # the interruptible move in flight: (wall start, start pose, target, distance mm,
+        # speed mm/s, total s, motion s), or None
+        self._motion: tuple | None = None
 
     def set_pose(self, pose: Pose) -> None:
         with self.lock:
@@ -116,30 +122,63 @@ class SimulatedRig:
             self._rest = None
 
     def get_pose(self) -> Pose:
+        """The flange pose now: during an interruptible move (:meth:`move`), where the arm is
+        on its way at this wall time."""
         with self.lock:
-            return self.pose
+            if self._motion is None:
+                return self.pose
+            return self._pose_at(time.monotonic() - self._motion[0])
+
+    def _pose_at(self, elapsed_s: float) -> Pose:
+        """Pose ``elapsed_s`` into the move in flight (lock held): at rest during the
+        controller overhead, then along the trapezoid of :func:`motion_fraction`."""
+        _, start, target, dist, speed, total, motion = self._motion
+        t = min(max(elapsed_s - (total - motion), 0.0), motion)
+        u = float(motion_fraction(np.array([t]), dist, speed, self.timing)[0])
+        return Pose.from_position(start.position + u * (target.position - start.position),
+                                  start.yaw + u * (target.yaw - start.yaw))
 
     def advance(self, seconds: float, stop: threading.Event | None = None) -> None:
         """Let ``seconds`` of robot time pass: on :attr:`clock_s`, and in wall time too when
-        :attr:`real_time` (cut short when ``stop`` is set)."""
+        :attr:`real_time` (cut short when ``stop`` is set). During an interruptible move
+        the time overlaps the move's and is counted by it."""
         with self.lock:
-            self.clock_s += seconds
+            if self._motion is None:
+                self.clock_s += seconds
         if self.real_time and seconds > 0:
             (stop or threading.Event()).wait(seconds)
 
-    def move(self, target: Pose, speed_mm_s: float, stop: threading.Event | None = None) -> None:
-        """One ``MOVE`` to ``target`` at ``speed_mm_s`` mm/s, taking ``timing.move_s``.
+    def move(self, target: Pose, speed_mm_s: float, stop: threading.Event | None = None) -> Pose:
+        """One ``MOVE`` to ``target`` at ``speed_mm_s`` mm/s, taking ``timing.move_s``; returns
+        the pose reached.
 
-        With :attr:`dynamics` the controller overhead passes at rest, then the pin follows
-        the trapezoidal profile and the contact is integrated along it.
+        In :attr:`real_time` without :attr:`dynamics` the move is interruptible: the arm
+        passes through the intermediate poses in wall time (:meth:`get_pose`, which the
+        joystick emulator reads) and setting ``stop`` halts it where it is. Otherwise it
+        runs whole (``stop`` only cuts the wall-time wait short). With :attr:`dynamics` the
+        controller overhead passes at rest, then the pin follows the trapezoidal profile
+        and the contact is integrated along it.
         """
         start = self.get_pose()
         dist = float(np.linalg.norm(target.position - start.position))
         total = self.timing.move_s(dist, speed_mm_s)
+        if self.dynamics is None and self.real_time:
+            stop = stop or threading.Event()
+            with self.lock:
+                self._motion = (time.monotonic(), start, target, dist, speed_mm_s, total,
+                                self.timing.motion_s(dist, speed_mm_s))
+            stop.wait(total)
+            with self.lock:
+                elapsed = min(time.monotonic() - self._motion[0], total)
+                reached = target if elapsed >= total else self._pose_at(elapsed)
+                self._motion = None
+                self.clock_s += elapsed
+                self.pose, self._rest = reached, None
+            return reached
         if self.dynamics is None:
             self.advance(total, stop)
             self.set_pose(target)
-            return
+            return target
         motion = self.timing.motion_s(dist, speed_mm_s)
         self.advance(total - motion, stop)
         self._settle()
@@ -148,6 +187,18 @@ class SimulatedRig:
         with self.lock:
             self.pose = target
             self._reading_t = self.clock_s
+        return target
+
+    def forces_along(self, start: Pose, end: Pose, n: int = 101) -> np.ndarray:
+        """Magnitude ``(n,)`` N of the true (equilibrium) contact force at ``n`` poses evenly
+        along the straight flange path ``start`` -> ``end``: what the pin felt on the way,
+        seen or not by the host."""
+        u = np.linspace(0.0, 1.0, n)
+        poses = [Pose.from_position(start.position + s * (end.position - start.position),
+                                    start.yaw + s * (end.yaw - start.yaw)) for s in u]
+        x0 = np.stack([self.mount.tip_at_rest(p) for p in poses])
+        axes = np.stack([self.mount.axes_world(p) for p in poses])
+        return np.linalg.norm(self._equilibrium(x0, axes)[2], axis=1)
 
     def _equilibrium(self, x0: np.ndarray, axes: np.ndarray):
         """Quasi-static contact of undeflected tips ``x0`` ``(m, 3)`` with sensing axes
@@ -340,12 +391,24 @@ class _Threaded:
         self.stop()
 
 
+# Adept error codes (docs/adept-protocol.md, "Error codes")
+E_BUSY, E_CLIENT = 12, 22
+E_STOPPED_DURING_MOVE, E_WATCHDOG = 31, 32
+_ARITY = {"HELLO": 0, "WHERE": 0, "STATUS": 0, "STOP": 0, "RESET": 0, "BEAT": 0, "MOVE": 5, "WATCHDOG": 1}
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)")
+_SEQ = re.compile(r"[1-9]\d{0,4}")
+
+
 class AdeptEmulator(_Threaded):
-    """The V+ server of ``docs/adept-protocol.md`` on ``tcp://127.0.0.1:<port>``.
+    """The V+ server of ``docs/adept-protocol.md`` (version 2) on ``tcp://127.0.0.1:<port>``.
 
     A move takes its modelled duration (``rig.timing.move_s``) on the rig's clock, and in
-    wall time when ``rig.real_time``; then the reply gives the reached pose. The controller
-    side checks its own ``workspace`` too, as V+ would.
+    wall time when ``rig.real_time``; then the reply gives the reached pose. The MOVE runs
+    in a motion thread while the connection thread goes on reading, so a ``STOP`` (or the
+    watchdog, or the client going away) halts it on the way (in real time; instantly
+    modelled moves are over before anything else is read). The controller side checks its
+    own ``workspace`` too, as V+ would. One client at a time; a second one is answered
+    ``0 ERR 22`` and closed. The state (``STOPPED``) outlives a connection.
 
     Fault switches (attributes, settable while running):
 
@@ -355,7 +418,8 @@ class AdeptEmulator(_Threaded):
         After answering that many commands, read but never answer again.
 
     Events: ``dropped`` and ``muted`` are set when those faults fire; ``client_gone`` when a
-    client connection ends.
+    client connection ends; ``watchdog_fired`` when the watchdog stops the arm.
+    ``segments`` keeps the flange path ``(start, reached)`` of every move (the last 100000).
     """
 
     def __init__(self, rig: SimulatedRig, host: str = "127.0.0.1", port: int = 0,
@@ -371,12 +435,25 @@ class AdeptEmulator(_Threaded):
         self.dropped = threading.Event()
         self.muted = threading.Event()
         self.client_gone = threading.Event()
+        self.watchdog_fired = threading.Event()
         self.moves = 0
         self.answered = 0
         self.state = "IDLE"
         self.last_code = 0
         self.received: list[str] = []
+        self.segments: deque[tuple[Pose, Pose]] = deque(maxlen=100000)
         self._server: socket.socket | None = None
+        # per connection: the socket, its send lock, the motion thread, its abort event and
+        # code, the watchdog period (s, None: off) and the last command's wall time
+        self._conn: socket.socket | None = None
+        self._send_lock = threading.Lock()
+        self._motion: threading.Thread | None = None
+        self._in_flight = threading.Event()  # set while a MOVE is unanswered
+        self._abort = threading.Event()
+        self._abort_code = 0
+        self._watchdog_s: float | None = None
+        self._last_rx = 0.0
+        self._report_watchdog = False
 
     @property
     def url(self) -> str:
@@ -408,14 +485,19 @@ class AdeptEmulator(_Threaded):
             try:
                 self._serve(conn)
             finally:
+                self._halt(E_STOPPED)  # a client gone mid-move leaves the arm stopped
+                self._conn = None
                 conn.close()
                 self.client_gone.set()
 
     def _serve(self, conn: socket.socket) -> None:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.settimeout(0.05)
+        conn.settimeout(0.01)  # the watchdog's resolution
+        self._conn, self._watchdog_s, self._last_rx = conn, None, time.monotonic()
         framer = LineFramer(max_line=256)
         while not self._stop.is_set():
+            self._refuse_second_client()
+            self._check_watchdog()
             try:
                 data = conn.recv(4096)
             except socket.timeout:
@@ -427,6 +509,7 @@ class AdeptEmulator(_Threaded):
             for line in framer.feed(data):
                 if not line.strip():
                     continue
+                self._last_rx = time.monotonic()
                 self.received.append(line.decode("ascii", "replace"))
                 if self.mute_after is not None and self.answered >= self.mute_after:
                     self.muted.set()
@@ -434,38 +517,105 @@ class AdeptEmulator(_Threaded):
                 reply = self._handle(line)
                 if reply is None:  # dropped
                     return
-                conn.sendall(reply)
+                if reply:  # b"": the motion thread answers when the MOVE ends
+                    self._send(reply)
+
+    def _send(self, reply: bytes) -> None:
+        with self._send_lock:
+            try:
+                self._conn.sendall(reply)
                 self.answered += 1
+            except (OSError, AttributeError):
+                pass  # the client went away: nobody to answer
+
+    def _refuse_second_client(self) -> None:
+        """Answer a second client ``0 ERR 22`` and close it (spec: one client at a time)."""
+        r, _, _ = select.select([self._server], [], [], 0)
+        if r:
+            try:
+                other, _ = self._server.accept()
+            except OSError:
+                return
+            with other:
+                other.sendall(format_adept_reply(0, False, code=E_CLIENT,
+                                                 message="busy: another client is connected"))
+
+    def _check_watchdog(self) -> None:
+        if self._watchdog_s is not None and time.monotonic() - self._last_rx > self._watchdog_s:
+            self._watchdog_s = None  # fires once; a new WATCHDOG re-arms it
+            self._report_watchdog = True
+            self.last_code = E_WATCHDOG
+            self._halt(E_WATCHDOG)
+            self.watchdog_fired.set()
+
+    def _halt(self, code: int) -> None:
+        """Stop any motion now: the motion thread answers the MOVE with ``code`` and the pose
+        reached; the state becomes STOPPED when a motion was in flight or ``code`` says so."""
+        if self._in_flight.is_set():
+            self._abort_code = code
+            self._abort.set()
+            self._motion.join()
+            self.state = "STOPPED"
+        elif self._motion is not None:
+            self._motion.join()  # a reply being sent still goes first
+        elif code == E_WATCHDOG:
+            self.state = "STOPPED"
+
+    def _parse(self, line: bytes) -> tuple[int, str, tuple[float, ...]] | bytes:
+        """``(seq, verb, args)`` of a command line, or the ERR 20/21 reply to send."""
+        parts = line.decode("ascii", "replace").split()
+        if len(parts) < 2 or not _SEQ.fullmatch(parts[0]):
+            return format_adept_reply(0, False, code=E_SYNTAX,
+                                      message=f"expected '<seq 1..99999> <VERB> ...', got {line[:60]!r}")
+        seq, verb, args = int(parts[0]), parts[1].upper(), parts[2:]
+        if verb not in _ARITY:
+            return format_adept_reply(seq, False, code=E_SYNTAX, message=f"unknown verb {parts[1]!r}")
+        if len(args) != _ARITY[verb] or not all(_NUMBER.fullmatch(a) for a in args):
+            return format_adept_reply(seq, False, code=E_ARGS,
+                                      message=f"{verb} takes {_ARITY[verb]} numeric arguments, got {args}")
+        return seq, verb, tuple(float(a) for a in args)
 
     def _handle(self, line: bytes) -> bytes | None:
-        try:
-            cmd = parse_adept_command(line)
-        except FrameError as exc:
-            seq = line.split(b" ", 1)[0]
-            seq_i = int(seq) if seq.isdigit() else 0
-            self.last_code = E_SYNTAX
-            return format_adept_reply(seq_i, False, code=E_SYNTAX, message=str(exc))
-        seq, verb, args = cmd.seq, cmd.verb, cmd.args
+        cmd = self._parse(line)
+        if isinstance(cmd, bytes):
+            self.last_code = E_SYNTAX if b" ERR 20 " in cmd else E_ARGS
+            return cmd
+        seq, verb, args = cmd
+        moving = self._in_flight.is_set()
+        if self._report_watchdog and verb not in ("STATUS", "RESET", "STOP"):
+            self._report_watchdog = False  # once, in place of the command, which is not executed
+            return format_adept_reply(seq, False, code=E_WATCHDOG, message=self._stopped_text(
+                self.rig.get_pose(), E_WATCHDOG) + "; not executed, send RESET")
         if verb == "HELLO":
             return format_adept_reply(seq, True, (PROTOCOL_NAME, str(PROTOCOL_VERSION)))
         if verb == "WHERE":
             return format_adept_reply(seq, True, self.rig.get_pose().fields())
         if verb == "STATUS":
-            return format_adept_reply(seq, True, (self.state, str(self.last_code)))
-        if verb == "STOP":
-            self.state = "STOPPED"
+            return format_adept_reply(seq, True, ("MOVING" if moving else self.state, str(self.last_code)))
+        if verb == "BEAT":
             return format_adept_reply(seq, True)
+        if verb == "WATCHDOG":
+            ms = args[0]
+            if not (ms == 0 or 50 <= ms <= 60000):
+                return format_adept_reply(seq, False, code=E_ARGS, message=f"WATCHDOG period {ms:g} ms "
+                                          "outside 0 (off) or [50, 60000] ms")
+            self._watchdog_s = ms / 1000.0 if ms else None
+            return format_adept_reply(seq, True)
+        if verb == "STOP":
+            self._halt(E_STOPPED_DURING_MOVE)  # the MOVE's reply goes first
+            self.state = "STOPPED"
+            return format_adept_reply(seq, True, self.rig.get_pose().fields())
+        if moving:
+            self.last_code = E_BUSY
+            return format_adept_reply(seq, False, code=E_BUSY, message=f"{verb} refused: a MOVE is in flight")
         if verb == "RESET":
-            self.state, self.last_code = "IDLE", 0
+            self.state, self.last_code, self._report_watchdog = "IDLE", 0, False
             return format_adept_reply(seq, True)
         # MOVE x y z yaw speed
         self.moves += 1
         if self.drop_on_move is not None and self.moves >= self.drop_on_move:
             self.dropped.set()
             return None
-        if len(args) != 5:
-            self.last_code = E_ARGS
-            return format_adept_reply(seq, False, code=E_ARGS, message="MOVE needs x y z yaw speed")
         if self.state == "STOPPED":
             self.last_code = E_STOPPED
             return format_adept_reply(seq, False, code=E_STOPPED, message="stopped; send RESET")
@@ -476,9 +626,35 @@ class AdeptEmulator(_Threaded):
             self.last_code = code
             return format_adept_reply(seq, False, code=code, message=why)
         self.state = "MOVING"
-        self.rig.move(target, speed, self._stop)
-        self.state = "IDLE"
-        return format_adept_reply(seq, True, target.fields())
+        self._abort.clear()
+        self._in_flight.set()
+        self._motion = threading.Thread(target=self._run_move, args=(seq, target, speed),
+                                        name="AdeptEmulator-motion", daemon=True)
+        self._motion.start()
+        return b""
+
+    @staticmethod
+    def _stopped_text(pose: Pose, code: int) -> str:
+        """ERR 31/32 text: the pose where the arm stopped, then why."""
+        why = "stopped during the move" if code == E_STOPPED_DURING_MOVE else "stopped by the watchdog"
+        return " ".join(f"{v:.4f}" for v in pose.fields()) + " " + why
+
+    def _run_move(self, seq: int, target: Pose, speed: float) -> None:
+        """Motion thread: the move, then its reply (``OK`` and the pose, or the abort code
+        and the pose where it stopped)."""
+        start = self.rig.get_pose()
+        reached = self.rig.move(target, speed, self._abort)
+        self.segments.append((start, reached))
+        if self._abort.is_set() and reached != target:
+            self.last_code = self._abort_code
+            self._in_flight.clear()
+            self._send(format_adept_reply(seq, False, code=self._abort_code,
+                                          message=self._stopped_text(reached, self._abort_code)))
+        else:
+            if self.state == "MOVING":
+                self.state = "IDLE"
+            self._in_flight.clear()
+            self._send(format_adept_reply(seq, True, reached.fields()))
 
 
 class _PtyEmulator(_Threaded):

@@ -236,7 +236,7 @@ class JoystickDecoder:
 # Adept V+ line protocol (docs/adept-protocol.md)
 # ---------------------------------------------------------------------------------------
 
-ADEPT_VERBS = ("HELLO", "STATUS", "WHERE", "MOVE", "STOP", "RESET")
+ADEPT_VERBS = ("HELLO", "STATUS", "WHERE", "MOVE", "STOP", "RESET", "BEAT", "WATCHDOG")
 
 
 @dataclass(frozen=True)
