@@ -115,6 +115,7 @@ class SimulatedRig:
         # the interruptible move in flight: (wall start, start pose, target, distance mm,
         # speed mm/s, total s, motion s), or None
         self._motion: tuple | None = None
+        self._halted_s: float | None = None  # when halt() stopped it, s into the move
 
     def set_pose(self, pose: Pose) -> None:
         with self.lock:
@@ -169,7 +170,9 @@ class SimulatedRig:
                                 self.timing.motion_s(dist, speed_mm_s))
             stop.wait(total)
             with self.lock:
-                elapsed = min(time.monotonic() - self._motion[0], total)
+                elapsed = min(time.monotonic() - self._motion[0] if self._halted_s is None
+                              else self._halted_s, total)
+                self._halted_s = None
                 reached = target if elapsed >= total else self._pose_at(elapsed)
                 self._motion = None
                 self.clock_s += elapsed
@@ -188,6 +191,13 @@ class SimulatedRig:
             self.pose = target
             self._reading_t = self.clock_s
         return target
+
+    def halt(self) -> None:
+        """Stop the interruptible move in flight where it is now (the controller acting on
+        STOP in its servo cycle); :meth:`move` returns that pose once its ``stop`` is set."""
+        with self.lock:
+            if self._motion is not None and self._halted_s is None:
+                self._halted_s = time.monotonic() - self._motion[0]
 
     def forces_along(self, start: Pose, end: Pose, n: int = 101) -> np.ndarray:
         """Magnitude ``(n,)`` N of the true (equilibrium) contact force at ``n`` poses evenly
@@ -552,6 +562,7 @@ class AdeptEmulator(_Threaded):
         """Stop any motion now: the motion thread answers the MOVE with ``code`` and the pose
         reached; the state becomes STOPPED when a motion was in flight or ``code`` says so."""
         if self._in_flight.is_set():
+            self.rig.halt()
             self._abort_code = code
             self._abort.set()
             self._motion.join()

@@ -33,9 +33,10 @@ import numpy as np
 
 from ..curves import DataCurve
 from ..geometry import as_unit3, as_vector3, unit
-from .adept import Pose
+from .adept import MoveInterrupted, Pose
 from .errors import ForceLimit, RigError, SafetyStop
 from .joystick import ForceReading, SensorMount
+from .monitor import ForceMonitor
 
 STOP_LENGTH = "length"
 STOP_CONTACT_LOST = "contact_lost"
@@ -56,7 +57,8 @@ class Robot(Protocol):
 
     def where(self) -> Pose: ...
     def move_to(self, pose: Pose, speed_mm_s: float) -> Pose: ...
-    def stop(self) -> None: ...
+    def stop(self) -> Pose | None: ...
+    def reset(self) -> None: ...
 
 
 class ForceSensor(Protocol):
@@ -434,15 +436,25 @@ class ContourTracker:
     config : TrackerConfig
     log : ContactLog, optional
         Where contacts are written as they are captured.
+    monitor : bool
+        Protective stop during moves (:mod:`toolkit.rig.monitor`): every move that can touch
+        (approach, tracking steps, lifts and transits; not the retraction) runs with a
+        thread reading the sensor, which sends STOP mid-move above ``force_limit_n``; the
+        tracker then RESETs, retracts and STOPs. Needs a robot driver safe from two
+        threads and a controller that acts on STOP during a MOVE (protocol v2). Switch it
+        on for real hardware and real-time emulation; off (the default) the force is read
+        only between moves, and instantly modelled moves give the same counts as before.
     """
 
     def __init__(self, robot: Robot, sensor: ForceSensor, mount: SensorMount | None = None,
-                 config: TrackerConfig | None = None, log: ContactLog | None = None) -> None:
+                 config: TrackerConfig | None = None, log: ContactLog | None = None,
+                 monitor: bool = False) -> None:
         self.robot = robot
         self.sensor = sensor
         self.mount = mount or SensorMount()
         self.config = config or TrackerConfig()
         self.log = log
+        self.monitor = ForceMonitor(robot, sensor, self.config.force_limit_n) if monitor else None
         self.results: list[TrackResult] = []
         self.safety_stops = 0
         self.step_times_s: list[float] = []
@@ -469,7 +481,7 @@ class ContourTracker:
         if reading is None:
             raise RigError(f"no contact within {self.config.max_approach_mm} mm along {a.tolist()} from {start.tolist()}")
         contact = self.mount.contact_point(pose, reading.force_n)
-        self._lift_to(x - self.config.standoff_mm * a, yaw)
+        self._move_tip(x - self.config.standoff_mm * a, yaw, self.config.approach_speed_mm_s)  # away: unguarded
         return contact
 
     def trace(self, reference: np.ndarray, planes: Sequence, half_length_mm: float,
@@ -560,8 +572,8 @@ class ContourTracker:
                 hs = [(c - p) @ (-a_in) for h in halves.values() for c in h.contacts]
                 lift = max(max(hs, default=0.0), 0.0) + cfg.standoff_mm
                 x_up = x + (lift - (x - p) @ (-a_in)) * (-a_in)
-                self._move_tip(x_up, yaw, cfg.approach_speed_mm_s)
-                self._move_tip(p + lift * (-a_in), yaw, cfg.speed_mm_s)
+                self._move_tip(x_up, yaw, cfg.approach_speed_mm_s, -a_in)
+                self._move_tip(p + lift * (-a_in), yaw, cfg.speed_mm_s, -a_in)
                 if reason != STOP_LENGTH:
                     break
         except (_SafetyEvent, _SensorFailure, RigError) as exc:
@@ -630,7 +642,7 @@ class ContourTracker:
                 q = p + u * fu + v * fv
                 x, reading, pose = self._approach(q - (cfg.standoff_mm + top) * a, a, nrm, yaw)
                 if reading is None:
-                    self._lift_to(q - (cfg.standoff_mm + top) * a, yaw)
+                    self._lift_to(q - (cfg.standoff_mm + top) * a, yaw, -a)
                     reason = STOP_NO_CONTACT
                     break
                 c = self.mount.contact_point(pose, reading.force_n)
@@ -641,7 +653,7 @@ class ContourTracker:
                                     "point_mm": c.tolist(), "force_n": reading.force_n.tolist(),
                                     "flange": list(pose.fields())})
                 top = max(top, float((c - p) @ (-a)))
-                self._lift_to(q - (cfg.standoff_mm + top) * a, yaw)
+                self._lift_to(q - (cfg.standoff_mm + top) * a, yaw, -a)
         except (_SafetyEvent, _SensorFailure, RigError) as exc:
             reason, error, retracted = self._fault(exc, a)
         except BaseException:
@@ -661,8 +673,41 @@ class ContourTracker:
         nrm = unit(helper) if np.linalg.norm(helper) > 1e-6 else np.array([0.0, 1.0, 0.0])
         return nrm, best_yaw(self.mount, nrm)
 
-    def _move_tip(self, tip: np.ndarray, yaw: float, speed: float) -> Pose:
-        return self.robot.move_to(self.mount.flange_for_tip(tip, yaw), speed)
+    def _move_tip(self, tip: np.ndarray, yaw: float, speed: float, outward: np.ndarray | None = None) -> Pose:
+        """Move the pin tip to ``tip`` (3,) mm; guarded by the monitor unless ``outward``
+        (the retraction direction, (3,)) is ``None``, as for the retraction itself."""
+        pose = self.mount.flange_for_tip(tip, yaw)
+        if outward is None:
+            return self.robot.move_to(pose, speed)
+        return self._move(pose, speed, outward, yaw)
+
+    def _move(self, pose: Pose, speed: float, outward: np.ndarray, yaw: float) -> Pose:
+        """One move that can touch. With the monitor on, a force above the limit during it
+        stops the arm mid-move (:mod:`toolkit.rig.monitor`); then RESET, retract along
+        ``outward`` (3,) and STOP, and raise the safety stop; a sensor fault during it stops
+        the arm too and is raised as such (after RESET, so that the fault path can retract)."""
+        if self.monitor is None:
+            return self.robot.move_to(pose, speed)
+        reached = None
+        try:
+            with self.monitor.guard() as watch:
+                reached = self.robot.move_to(pose, speed)
+        except MoveInterrupted:
+            if watch.tripped is None and watch.error is None:
+                raise  # not ours (the controller's watchdog): an arm fault
+        if watch.tripped is None and watch.error is None:
+            return reached
+        if watch.stopped:
+            self.robot.reset()  # stopped by the monitor; a RigError here is an arm fault
+        if watch.error is not None:
+            raise _SensorFailure(watch.error)
+        r = watch.tripped
+        what = ("joystick saturated" if r.saturated else
+                f"contact force {r.magnitude:.3f} N reaching the limit {self.config.force_limit_n} N")
+        retracted = self._retract(outward, yaw)
+        raise _SafetyEvent(STOP_SATURATION if r.saturated else STOP_FORCE_LIMIT,
+                           ForceLimit(f"{what} during a move; stopped mid-move, retracted and stopped"),
+                           retracted)
 
     def _in_plane_force(self, pose: Pose, reading: ForceReading, nrm: np.ndarray) -> np.ndarray:
         f = self.mount.force_world(pose, reading.force_n)
@@ -731,7 +776,7 @@ class ContourTracker:
     def _approach(self, start: np.ndarray, a_in: np.ndarray, nrm: np.ndarray, yaw: float):
         """Guarded move from ``start`` along ``a_in`` until the force crosses the threshold."""
         cfg = self.config
-        pose = self._move_tip(start, yaw, cfg.speed_mm_s)
+        pose = self._move_tip(start, yaw, cfg.speed_mm_s, -a_in)
         n_steps = int(np.ceil(cfg.max_approach_mm / cfg.approach_step_mm))
         x = start.copy()
         for _ in range(n_steps + 1):
@@ -741,11 +786,11 @@ class ContourTracker:
             if np.linalg.norm(f_in) >= cfg.contact_threshold_n:
                 return x, reading, pose
             x = x + cfg.approach_step_mm * a_in
-            pose = self._move_tip(x, yaw, cfg.approach_speed_mm_s)
+            pose = self._move_tip(x, yaw, cfg.approach_speed_mm_s, -a_in)
         return x, None, pose
 
-    def _lift_to(self, tip: np.ndarray, yaw: float) -> None:
-        self._move_tip(tip, yaw, self.config.approach_speed_mm_s)
+    def _lift_to(self, tip: np.ndarray, yaw: float, outward: np.ndarray) -> None:
+        self._move_tip(tip, yaw, self.config.approach_speed_mm_s, outward)
 
     def _track_half(self, p, nrm, a_in, forward, sigma, x, reading, pose, yaw, half_length,
                     spacing, max_steps, state: _HalfState, name: str):
@@ -858,8 +903,8 @@ class ContourTracker:
             x = x + advance * t_est - corr * n_est
             x = x - nrm * ((x - p) @ nrm)  # stay in the sampling plane
             target = x - offset
-            pose = self.robot.move_to(Pose(float(target[0]), float(target[1]), float(target[2]), yaw),
-                                      cfg.speed_mm_s)
+            pose = self._move(Pose(float(target[0]), float(target[1]), float(target[2]), yaw),
+                              cfg.speed_mm_s, outward, yaw)
             reading = self._read()
             self.step_times_s.append(time.perf_counter() - t_step)
         return STOP_MAX_STEPS, max_steps + cfg.max_settle_steps, x
