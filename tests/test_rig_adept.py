@@ -150,3 +150,81 @@ def test_wrong_protocol_is_a_protocol_error_and_closes(hello, match):
 def test_pose_rotation_is_about_z():
     r = Pose(0, 0, 0, 90.0).rotation()
     assert np.allclose(r @ [1.0, 0, 0], [0, 1.0, 0]) and np.allclose(r @ [0, 0, 1.0], [0, 0, 1.0])
+
+
+# ----------------------------------------------------------------------------- conformance (v2)
+
+from test_rig_protect import Raw, free_rig  # noqa: E402
+
+
+@pytest.mark.parametrize("line, reply", [
+    ("7 WHERE 5", "7 ERR 21 "),            # argument counts are exact
+    ("8 STATUS 1 2", "8 ERR 21 "),
+    ("9 HELLO 9", "9 ERR 21 "),
+    ("10 STOP now", "10 ERR 21 "),
+    ("11 BEAT 1", "11 ERR 21 "),
+    ("12 WATCHDOG", "12 ERR 21 "),
+    ("13 MOVE 300 0 150 0", "13 ERR 21 "),
+    ("14 MOVE 300 0 150 0 fast", "14 ERR 21 "),  # and their kind: decimals, no exponent
+    ("15 MOVE 300 0 150 0 1e1", "15 ERR 21 "),
+    ("16 MOVE 300 0 nan 0 10", "16 ERR 21 "),
+    ("17 FLY", "17 ERR 20 "),              # an unknown verb keeps the line's seq
+    ("0 WHERE", "0 ERR 20 "),              # seq outside 1..99999: answered with seq 0
+    ("100000 WHERE", "0 ERR 20 "),
+    ("-3 WHERE", "0 ERR 20 "),
+    ("05 WHERE", "0 ERR 20 "),
+    ("x WHERE", "0 ERR 20 "),
+    ("18", "0 ERR 20 "),
+    ("   19 WHERE", "19 OK 300.0000 "),    # leading spaces are ignored
+    ("20   STATUS  ", "20 OK IDLE "),
+    ("99999 BEAT", "99999 OK"),
+])
+def test_emulator_answers_as_the_spec_decides(line, reply):
+    with AdeptEmulator(free_rig()) as emu:
+        raw = Raw(emu.url)
+        assert raw.ask(line).startswith(reply.rstrip()) and raw.ask("1 HELLO") == "1 OK TOUCHPATCH-VPLUS 2"
+        raw.close()
+
+
+def test_a_second_client_is_refused_and_the_first_goes_on():
+    with AdeptEmulator(free_rig()) as emu:
+        first = Raw(emu.url)
+        assert first.ask("1 HELLO") == "1 OK TOUCHPATCH-VPLUS 2"
+        second = Raw(emu.url)
+        assert second.line().startswith("0 ERR 22 busy") and second.line() == ""  # then closed
+        assert first.ask("2 STATUS") == "2 OK IDLE 0"
+        first.close()
+        second.close()
+
+
+def test_a_second_driver_gets_a_clear_error():
+    with AdeptEmulator(free_rig()) as emu, AdeptCobra(emu.url):
+        with pytest.raises(CommandRejected) as info:
+            AdeptCobra(emu.url, timeout=1.0).open()
+        assert info.value.code == 22
+
+
+def test_stopped_outlives_a_reconnect():
+    with AdeptEmulator(free_rig()) as emu:
+        with AdeptCobra(emu.url) as robot:
+            robot.stop()
+        assert emu.client_gone.wait(2.0)
+        with AdeptCobra(emu.url) as robot:
+            assert robot.status().state == "STOPPED"
+            with pytest.raises(CommandRejected) as info:
+                robot.move_to(Pose(300.0, 0.0, 140.0, 0.0), 20.0)
+            assert info.value.code == E_STOPPED
+            robot.reset()
+            assert robot.move_to(Pose(300.0, 0.0, 140.0, 0.0), 20.0).z == 140.0
+
+
+def test_a_client_gone_mid_move_leaves_the_arm_stopped():
+    rig = free_rig(real_time=True)
+    with AdeptEmulator(rig) as emu:
+        raw = Raw(emu.url)
+        raw.ask("1 HELLO")
+        raw.send("2 MOVE 300 60 150 0 20")
+        raw.ask("3 WHERE")
+        raw.close()
+        assert emu.client_gone.wait(2.0)
+        assert emu.state == "STOPPED" and rig.get_pose().y < 50.0

@@ -184,6 +184,7 @@ class AdeptCobra(Device):
         self._waiting: set[int] = set()
         self._replies: dict[int, AdeptReply | RigError] = {}
         self._fatal: RigError | None = None
+        self._unclaimed: AdeptReply | RigError | None = None  # a seq-0 error nobody waited for
         self._closing = threading.Event()
         self._threads: list[threading.Thread] = []
 
@@ -193,7 +194,7 @@ class AdeptCobra(Device):
         self.transport.open()
         self._reader.discard()
         self._closing.clear()
-        self._fatal = None
+        self._fatal = self._unclaimed = None
         self._start(self._read_replies, "adept-reader")
         try:
             fields = self._request("HELLO")
@@ -332,6 +333,8 @@ class AdeptCobra(Device):
                 if isinstance(reply, RigError) or (reply.seq == 0 and not reply.ok):
                     for seq in self._waiting:
                         self._replies.setdefault(seq, reply)
+                    if not self._waiting:  # e.g. "0 ERR 22 busy" before HELLO went out
+                        self._unclaimed = reply
                 elif reply.seq in self._waiting:
                     self._replies[reply.seq] = reply
                 else:  # a late answer to a command that timed out: skip it, count it
@@ -341,6 +344,11 @@ class AdeptCobra(Device):
     def _request(self, verb: str, *args: float, timeout: float | None = None) -> tuple[str, ...]:
         limit = self.timeout if timeout is None else timeout
         with self._cond:
+            reply, self._unclaimed = self._unclaimed, None
+            if reply is not None:  # the controller's complaint before this request: it first
+                if isinstance(reply, RigError):
+                    raise type(reply)(f"{reply} (before {verb})")
+                raise CommandRejected(reply.code, reply.message, command=verb)
             if self._fatal is not None:
                 raise ConnectionLost(f"{self.transport.url}: {verb} not sent: {self._fatal}")
             self._seq = self._seq % 99999 + 1
