@@ -177,12 +177,15 @@ from test_rig_protect import Raw, free_rig  # noqa: E402
     ("18", "0 ERR 20 "),
     ("   19 WHERE", "19 OK 300.0000 "),    # leading spaces are ignored
     ("20   STATUS  ", "20 OK IDLE "),
+    ("  21 FLY", "21 ERR 20 "),             # ... also for the error reply's seq
+    (" 22 MOVE 1 2 3 4 x", "22 ERR 21 "),
     ("99999 BEAT", "99999 OK"),
 ])
 def test_emulator_answers_as_the_spec_decides(line, reply):
     with AdeptEmulator(free_rig()) as emu:
         raw = Raw(emu.url)
-        assert raw.ask(line).startswith(reply.rstrip()) and raw.ask("1 HELLO") == "1 OK TOUCHPATCH-VPLUS 2"
+        assert raw.ask(line).startswith(reply.rstrip())
+        assert raw.ask("1 WHERE").startswith("1 OK ")  # the connection goes on
         raw.close()
 
 
