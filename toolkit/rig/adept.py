@@ -314,7 +314,8 @@ class AdeptCobra(Device):
         """Reader thread: hand each reply to the request waiting for its seq; count the rest
         as stale. A seq-0 ``ERR`` (the controller could not tell which command) and an
         unparsable line go to every waiting request; a broken link to every later one too."""
-        poll = min(self.timeout, 0.2)
+        poll = min(self.timeout, 0.02)  # how soon close() is noticed (the socket's close
+        # does not wake a recv in progress)
         while not self._closing.is_set():
             try:
                 line = self._reader.read_line(poll)
