@@ -237,3 +237,53 @@ def test_a_sensor_fault_during_a_guarded_move_stops_then_retracts():
         assert r.stop_reason == "error" and r.retracted and b.adept_emu.state == "STOPPED"
         verbs = [line.split()[1] for line in b.adept_emu.received]
         assert verbs[-4:] == ["STOP", "RESET", "MOVE", "STOP"]
+
+
+# ----------------------------------------------------------------------------- the monitor alone
+
+
+class _Readings:
+    """A sensor giving the scripted force magnitudes (N, along the first axis), then failing."""
+
+    def __init__(self, forces, fail=None):
+        self.forces, self.fail = list(forces), fail
+
+    def read(self):
+        from toolkit.rig.joystick import ForceReading
+
+        if not self.forces:
+            raise self.fail
+        return ForceReading(np.array([self.forces.pop(0), 0.0]), (0, 0), 0, False)
+
+
+class _Arm:
+    def __init__(self):
+        self.stops = 0
+
+    def stop(self):
+        self.stops += 1
+        return HOME
+
+
+def _guard_until_done(monitor):
+    with monitor.guard() as watch:  # a "move" lasting until the monitor fires
+        assert watch.fired.wait(5.0)
+    return watch
+
+
+def test_the_monitor_trips_when_the_force_will_pass_the_limit_by_the_next_reading():
+    from toolkit.rig.monitor import ForceMonitor
+
+    arm = _Arm()
+    watch = _guard_until_done(ForceMonitor(arm, _Readings([1.0, 1.0, 2.0, 3.0, 9.0]), 3.5))
+    # 3.0 N is below the limit, but rising 1 N a reading: 4.0 N at the next one
+    assert watch.tripped.magnitude == 3.0 and watch.readings == 4 and arm.stops == 1 and watch.stopped
+
+
+def test_a_sensor_fault_during_a_move_stops_the_arm():
+    from toolkit.rig.errors import RigTimeout
+    from toolkit.rig.monitor import ForceMonitor
+
+    arm = _Arm()
+    watch = _guard_until_done(ForceMonitor(arm, _Readings([1.0], fail=RigTimeout("unplugged")), 3.5))
+    assert isinstance(watch.error, RigTimeout) and watch.tripped is None and arm.stops == 1

@@ -504,6 +504,7 @@ class AdeptEmulator(_Threaded):
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.settimeout(0.01)  # the watchdog's resolution
         self._conn, self._watchdog_s, self._last_rx = conn, None, time.monotonic()
+        self._report_watchdog = False  # told to the watched connection only
         framer = LineFramer(max_line=256)
         while not self._stop.is_set():
             self._refuse_second_client()

@@ -46,6 +46,8 @@ class Watch:
         A sensor fault during the move (the monitor then sent STOP too), or a failed STOP.
     stopped : bool
         The monitor sent STOP (and the controller answered).
+    fired : threading.Event
+        Set once the monitor has tripped or failed and sent its STOP.
     """
 
     readings: int = 0
@@ -53,6 +55,7 @@ class Watch:
     tripped: ForceReading | None = None
     error: RigError | None = None
     stopped: bool = False
+    fired: threading.Event = field(default_factory=threading.Event, repr=False)
     _done: threading.Event = field(default_factory=threading.Event, repr=False)
 
 
@@ -117,3 +120,4 @@ class ForceMonitor:
             watch.stopped = True
         except RigError as exc:
             watch.error = watch.error or exc
+        watch.fired.set()
