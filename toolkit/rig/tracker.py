@@ -13,7 +13,9 @@ probe each (the thesis's alternative to tracking, Chapter 4), with the same faul
 
 Stops: the requested length (``"length"``), loss of contact (``"contact_lost"``), no contact
 on approach (``"no_contact"``), force above the limit (``"force_limit"``) or sensor saturation
-(``"saturation"``) -- both retract first, then STOP -- and any rig error (``"error"``: timeout,
+(``"saturation"``) -- both retract first, then STOP; with ``monitor=True`` these are also
+caught during a move, which the monitor STOPs mid-way before the tracker RESETs, retracts
+and STOPs (:mod:`toolkit.rig.monitor`) -- and any rig error (``"error"``: timeout,
 connection lost, protocol error, refused command), after a best-effort retract and STOP.
 Contacts go to an optional JSON-lines log as they are captured (:class:`ContactLog`); an
 interrupted run (Ctrl-C, a crash) loses none of them, and the arm is sent STOP on the way out.
