@@ -13,7 +13,6 @@ import threading
 import time
 
 import numpy as np
-import pytest
 
 from _rig_helpers import Bench, BoxWorld, UnionWorld
 from toolkit.analytic import Sphere

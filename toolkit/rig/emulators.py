@@ -29,23 +29,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .adept import PROTOCOL_NAME, PROTOCOL_VERSION, Pose, Workspace
+from .adept import E_STOPPED_DURING_MOVE, E_WATCHDOG, PROTOCOL_NAME, PROTOCOL_VERSION, Pose, Workspace
 from .dynamics import ContactDynamics, motion_fraction
 from .framing import (
     BH8_PROMPT,
     JS_RAW_MAX,
-    FrameError,
     LineFramer,
     encode_joystick_frame,
     format_adept_reply,
-    parse_adept_command,
 )
 from .joystick import JoystickCalibration, SensorMount
 from .timing import ArmTiming
 from .world import World
 
-# Adept error codes (docs/adept-protocol.md)
-E_WORKSPACE, E_SPEED, E_SYNTAX, E_ARGS, E_STOPPED = 10, 11, 20, 21, 30
+# Adept error codes (docs/adept-protocol.md; 31 and 32, which the host acts on, from adept.py)
+E_WORKSPACE, E_SPEED, E_BUSY, E_SYNTAX, E_ARGS, E_CLIENT, E_STOPPED = 10, 11, 12, 20, 21, 22, 30
 
 
 @dataclass
@@ -401,12 +399,17 @@ class _Threaded:
         self.stop()
 
 
-# Adept error codes (docs/adept-protocol.md, "Error codes")
-E_BUSY, E_CLIENT = 12, 22
-E_STOPPED_DURING_MOVE, E_WATCHDOG = 31, 32
 _ARITY = {"HELLO": 0, "WHERE": 0, "STATUS": 0, "STOP": 0, "RESET": 0, "BEAT": 0, "MOVE": 5, "WATCHDOG": 1}
 _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)")
 _SEQ = re.compile(r"[1-9]\d{0,4}")
+
+
+class _Refused(Exception):
+    """A command line the Adept emulator answers with an ERR without executing it."""
+
+    def __init__(self, seq: int, code: int, message: str) -> None:
+        super().__init__(message)
+        self.seq, self.code, self.message = seq, code, message
 
 
 class AdeptEmulator(_Threaded):
@@ -573,26 +576,26 @@ class AdeptEmulator(_Threaded):
         elif code == E_WATCHDOG:
             self.state = "STOPPED"
 
-    def _parse(self, line: bytes) -> tuple[int, str, tuple[float, ...]] | bytes:
-        """``(seq, verb, args)`` of a command line, or the ERR 20/21 reply to send."""
+    @staticmethod
+    def _parse(line: bytes) -> tuple[int, str, tuple[float, ...]]:
+        """``(seq, verb, args)`` of a command line; :class:`_Refused` (ERR 20/21, with the
+        reply's seq as the spec decides) when it is not a valid command."""
         parts = line.decode("ascii", "replace").split()
         if len(parts) < 2 or not _SEQ.fullmatch(parts[0]):
-            return format_adept_reply(0, False, code=E_SYNTAX,
-                                      message=f"expected '<seq 1..99999> <VERB> ...', got {line[:60]!r}")
+            raise _Refused(0, E_SYNTAX, f"expected '<seq 1..99999> <VERB> ...', got {line[:60]!r}")
         seq, verb, args = int(parts[0]), parts[1].upper(), parts[2:]
         if verb not in _ARITY:
-            return format_adept_reply(seq, False, code=E_SYNTAX, message=f"unknown verb {parts[1]!r}")
+            raise _Refused(seq, E_SYNTAX, f"unknown verb {parts[1]!r}")
         if len(args) != _ARITY[verb] or not all(_NUMBER.fullmatch(a) for a in args):
-            return format_adept_reply(seq, False, code=E_ARGS,
-                                      message=f"{verb} takes {_ARITY[verb]} numeric arguments, got {args}")
+            raise _Refused(seq, E_ARGS, f"{verb} takes {_ARITY[verb]} numeric arguments, got {args}")
         return seq, verb, tuple(float(a) for a in args)
 
     def _handle(self, line: bytes) -> bytes | None:
-        cmd = self._parse(line)
-        if isinstance(cmd, bytes):
-            self.last_code = E_SYNTAX if b" ERR 20 " in cmd else E_ARGS
-            return cmd
-        seq, verb, args = cmd
+        try:
+            seq, verb, args = self._parse(line)
+        except _Refused as no:
+            self.last_code = no.code
+            return format_adept_reply(no.seq, False, code=no.code, message=no.message)
         moving = self._in_flight.is_set()
         if self._report_watchdog and verb not in ("STATUS", "RESET", "STOP"):
             self._report_watchdog = False  # once, in place of the command, which is not executed
