@@ -89,6 +89,10 @@ def test_stop_during_a_long_move_stops_short_with_the_spec_replies():
         raw.send("2 MOVE " + " ".join(f"{v:.4f}" for v in (*FAR.fields(), 20.0)))
         seq, y_seen = _wait_moving(raw, 3)
         assert raw.ask(f"{seq} STATUS") == f"{seq} OK MOVING 0"
+        # one MOVE in flight at most; no RESET under it
+        assert raw.ask(f"{seq + 1} MOVE 300 0 150 0 20").startswith(f"{seq + 1} ERR 12 ")
+        assert raw.ask(f"{seq + 2} RESET").startswith(f"{seq + 2} ERR 12 ")
+        seq += 2
         raw.send(f"{seq + 1} STOP")
         moved, stopped = raw.line().split(), raw.line().split()
         # the interrupted MOVE first (ERR 31 and the pose), then the STOP (OK and the same pose)
