@@ -93,7 +93,7 @@ def test_an_emulated_session_writes_every_file_in_the_session_format(tmp_path, e
     assert s["robot_time"]["clock"] == "emulator" and s["robot_time"]["robot_s"] > 0
     assert s["robot_time"]["adept_commands"] > 100 and s["robot_time"]["readings"] > 100
     assert s["devices"]["emulated"] is True
-    assert s["devices"]["adept"]["hello"].endswith("OK TOUCHPATCH-VPLUS 1")
+    assert s["devices"]["adept"]["hello"].endswith("OK TOUCHPATCH-VPLUS 2")
     assert s["devices"]["adept"]["status"] == "IDLE 0" and s["devices"]["adept"]["url"] == emulators[0].adept.url
     assert s["devices"]["joystick"]["tare_n"] == [0.0, 0.0]
     for c in s["curves"]:
@@ -138,8 +138,8 @@ def test_the_wire_log_holds_every_command_and_reply_with_timestamps(tmp_path, em
     stamp = r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{6}\+00:00"
     assert all(re.match(stamp + r" touchpatch\.rig\.(adept|joystick) ", line) for line in lines)
     adept = [line.split(" ", 2)[2] for line in lines if " touchpatch.rig.adept " in line]
-    assert adept[1:3] == [r"> 1 HELLO\r\n", r"< 1 OK TOUCHPATCH-VPLUS 1\r\n"]
-    assert r"> 3 STATUS\r\n" in adept
+    assert adept[1:3] == [r"> 1 HELLO\r\n", r"< 1 OK TOUCHPATCH-VPLUS 2\r\n"]
+    assert r"> 2 WATCHDOG 1000.0000\r\n" in adept and any(re.fullmatch(r"> \d+ STATUS\\r\\n", a) for a in adept)
     moves = [a for a in adept if re.match(r"> \d+ MOVE ", a)]
     assert len(moves) == emulators[0].adept.moves  # every MOVE the emulator served
     joystick = [line for line in lines if " touchpatch.rig.joystick " in line]
@@ -234,7 +234,8 @@ def test_ctrl_c_half_way_stops_the_arm_and_keeps_the_partial_session(tmp_path, e
     rows = list(csv.reader((out / "curves.csv").open()))[1:]
     assert len(rows) == s["curves"][0]["n_contacts"] + s["curves"][1]["n_contacts"]
     adept = [line.split(" ", 2)[2] for line in (out / "wire.log").read_text().splitlines() if ".adept " in line]
-    assert re.fullmatch(r"> (\d+) STOP\\r\\n", adept[-3]) and adept[-2].endswith(" OK\\r\\n")
+    stop = re.fullmatch(r"> (\d+) STOP\\r\\n", adept[-3])  # protocol v2: STOP replies with the pose
+    assert stop and re.fullmatch(rf"< {stop.group(1)} OK [-0-9. ]+\\r\\n", adept[-2])
     assert adept[-1] == "close"  # the STOP and its reply, then nothing but the close
 
 
@@ -335,7 +336,11 @@ def test_a_device_fault_mid_curve_ends_the_session_there_with_its_error(tmp_path
     assert s["complete"] is False and s["stopped_by"] == "RigTimeout: /dev/pts/9: no joystick frame within 0.5 s"
     assert [c["name"] for c in s["curves"]] == ["curve0"] and s["curves"][0]["error"] == s["stopped_by"]
     assert emulators[0].adept.state == "STOPPED"
-    assert not any(" ERR 30 " in line for line in (out / "wire.log").read_text().splitlines())
+    adept = [line.split(" ", 2)[2] for line in (out / "wire.log").read_text().splitlines() if ".adept " in line]
+    # the monitor may STOP the arm before the step's MOVE reaches it (its first reading failed):
+    # that MOVE's ERR 30 is followed by the RESET before the retraction, and nothing else is refused
+    refused = [i for i, a in enumerate(adept) if " ERR 30 " in a]
+    assert len(refused) <= 1 and all(re.fullmatch(r"> \d+ RESET\\r\\n", adept[i + 1]) for i in refused)
 
 
 def test_a_bh8_in_the_devices_is_opened_and_its_positions_recorded(tmp_path, emulators):

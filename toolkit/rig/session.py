@@ -109,6 +109,11 @@ class WireTap(Transport):
         self.inner.discard_input()
 
 
+
+#: The controller's watchdog period during a session (protocol v2, ``WATCHDOG``): the driver
+#: sends BEAT every quarter of it; a host that stops sending lets the controller stop the arm.
+WATCHDOG_S = 1.0
+
 def _text(data: bytes) -> str:
     return data.decode("latin-1").encode("unicode_escape").decode("ascii")
 
@@ -290,7 +295,7 @@ def run_session(plan: TrackingPlan, out_dir: str | Path, *, emulate: bool = Fals
                 urls = {**dict.fromkeys(urls), **emu.urls}
             taps = {k: WireTap(open_transport(u, timeout=1.0 if k == "adept" else 0.5), WIRE_LOGGERS[k])
                     for k, u in urls.items() if u is not None}
-            robot = stack.enter_context(AdeptCobra(taps["adept"]))
+            robot = stack.enter_context(AdeptCobra(taps["adept"], watchdog_s=WATCHDOG_S))
             try:
                 _track(session, plan, robot, stack, taps, emu, cfg, mount, reset, out, results)
             except BaseException:  # Ctrl-C or a fault between curves or before them: nothing stopped the arm
@@ -329,7 +334,7 @@ def _track(session: dict, plan: TrackingPlan, robot: AdeptCobra, stack: ExitStac
         hand = stack.enter_context(BarrettHand(taps["barrett"]))
         session["devices"]["barrett"] = {"url": taps["barrett"].url, "positions": hand.positions()}
     log = stack.enter_context(ContactLog(out / "contacts.jsonl"))
-    tracker = ContourTracker(robot, sensor, mount, cfg, log=log)
+    tracker = ContourTracker(robot, sensor, mount, cfg, log=log, monitor=True)
     p = np.asarray(plan.reference_mm, dtype=np.float64)
     start = p - cfg.standoff_mm * plan.sampling_planes()[0].approach
     predicted = tracking_time(
