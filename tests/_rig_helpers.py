@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import termios
+
 import numpy as np
 import pytest
 
@@ -95,3 +97,17 @@ def table_with_an_infeasible_row(monkeypatch, stiffness: float, spacing: float, 
                       "object (curve0, after 2 contacts)")
     monkeypatch.setattr(quality, "load_table", lambda: table)
     return row
+
+
+class UnpluggedPort:
+    """A pyserial port whose device vanished: termios calls fail (``termios.error``, not an
+    ``OSError``), as on a real USB adapter."""
+
+    def __init__(self, port) -> None:
+        self._port = port
+
+    def reset_input_buffer(self):
+        raise termios.error(5, "Input/output error")
+
+    def __getattr__(self, name):
+        return getattr(self._port, name)

@@ -7,6 +7,8 @@ import termios
 
 import numpy as np
 import pytest
+
+from _rig_helpers import UnpluggedPort as _UnpluggedPort
 import serial
 
 from _rig_helpers import TOP, sphere_bench  # noqa: F401  (fixture)
@@ -20,17 +22,6 @@ NORMALS, _, APPROACHES = sampling_planes(APPROACH, [0.0, 60.0, 120.0])
 HALF, STEP = 8.0, 0.5
 
 
-class _UnpluggedPort:
-    """The pyserial port of a vanished USB adapter: termios calls fail (termios.error, no OSError)."""
-
-    def __init__(self, port) -> None:
-        self._port = port
-
-    def reset_input_buffer(self):
-        raise termios.error(5, "Input/output error")
-
-    def __getattr__(self, name):
-        return getattr(self._port, name)
 
 
 class _AtRead:

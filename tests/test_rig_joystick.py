@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _rig_helpers import UnpluggedPort as _UnpluggedPort
+
 from _rig_helpers import TOP, sphere_bench  # noqa: F401  (fixture)
 from toolkit.rig.adept import Pose
-import termios
 
 from toolkit.rig.emulators import JoystickEmulator, SimulatedRig
 from toolkit.rig.errors import CalibrationRefused, ConnectionLost, ProtocolError, RigError, RigTimeout
@@ -120,17 +121,6 @@ def test_sensor_constructor_does_not_open():
         s.open()
 
 
-class _UnpluggedPort:
-    """A pyserial port whose device vanished: termios calls fail, as on a real USB adapter."""
-
-    def __init__(self, port) -> None:
-        self._port = port
-
-    def reset_input_buffer(self):
-        raise termios.error(5, "Input/output error")
-
-    def __getattr__(self, name):
-        return getattr(self._port, name)
 
 
 def test_unplugged_between_two_reads_is_a_rig_error_not_termios(sphere_bench):
