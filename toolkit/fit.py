@@ -33,7 +33,7 @@ from .recorded import Recorded, read_recorded
 from .report import Col, Report, fig_patches_with_curves
 from .runner import jsonable, write_json
 from .scene import SCHEMA, Scene, SceneRun, estimate_dict, estimate_options, patch_options, patch_summary
-from .scene import summary as scene_summary
+from .scene import summary_lines
 
 #: The scenes' default ``[estimate]`` and ``[patch]`` settings (``toolkit.scene.SCHEMA``).
 DEFAULTS = Scene(Path("<defaults>"), {s: {k: d for k, (_, _, d) in SCHEMA[s].items()} for s in ("estimate", "patch")})
@@ -115,21 +115,10 @@ def recorded_result(rec: Recorded, run: SceneRun) -> dict[str, Any]:
 
 
 def summary(result: dict[str, Any]) -> str:
-    """The summary ``touchpatch run`` prints (:func:`toolkit.scene.summary`), for recorded data.
-
-    ``scene.summary`` needs a mesh, a libigl truth and a mesh validation; until it takes
-    them null, its lines for those are replaced by the recorded data's own (source, reference
-    point in mm, contacts per curve, the reader's notes) and the rest is its text unchanged.
-    """
-    t, v = result["truth"], result["validation"]
-    view = {**result, "mesh": result["mesh"] or {"name": "", "faces": 0},
-            "reference_point": result["reference_point_mm"],
-            "curves": [{**c, "requested": c["requested"] or c["contacts"]} for c in result["curves"]],
-            "truth": {**t, "libigl": t["libigl"] or {"k1": 0.0, "k2": 0.0}},
-            "validation": v or {"error_data_mm": None, "error_height_mm": None, "n_selected": 0}}
-    lines = scene_summary(view).splitlines()[3:]  # after the scene, reference point and curves lines
-    drop = ("libigl (crop)" if t["libigl"] is None else None, "mesh validation" if v is None else None)
-    lines = [ln for ln in lines if not any(d and ln.startswith(d) for d in drop)]
+    """The summary ``touchpatch run`` prints, for recorded data: the source, the reference
+    point in mm, the points per curve and the reader's notes, then the lines of
+    :func:`toolkit.scene.summary_lines` (which leave out the truths and the validation that
+    recorded data without a scan do not have)."""
     r = result["recorded"]
     head = [
         f"recorded data {r['source']} ({r['kind']}): "
@@ -137,7 +126,7 @@ def summary(result: dict[str, Any]) -> str:
         f"reference point (mm) {np.round(result['reference_point_mm'], 6).tolist()} (from {r['reference_from']})",
         "curves: " + ", ".join(f"{c['name']} {c['contacts']} points" for c in result["curves"]),
     ]
-    return "\n".join(head + [f"note: {n}" for n in r["notes"]] + lines)
+    return "\n".join(head + [f"note: {n}" for n in r["notes"]] + summary_lines(result))
 
 
 def patch_geometry(run: SceneRun) -> dict[str, Any]:

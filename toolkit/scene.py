@@ -617,20 +617,31 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
 
 def summary(result: dict[str, Any]) -> str:
     """A readable multi-line summary of a :func:`run_scene` result."""
-    e, t, pt, mv = result["estimate"], result["truth"], result["patches"], result["validation"]
-    lines = [
+    head = [
         f"scene {result['scene_file']}: mesh {result['mesh']['name']} ({result['mesh']['faces']} faces)",
         f"reference point (mesh units) {np.round(result['reference_point'], 6).tolist()}",
         "curves: " + ", ".join(f"{c['name']} {c['contacts']}/{c['requested']}" for c in result["curves"]),
+    ]
+    return "\n".join(head + summary_lines(result))
+
+
+def summary_lines(result: dict[str, Any]) -> list[str]:
+    """The lines of :func:`summary` after the scene, point and curves: curvatures, verdicts,
+    patches, mesh validation, notes, timing; a truth or a validation that is null (recorded
+    data without a scan) has no line."""
+    e, t, pt, mv = result["estimate"], result["truth"], result["patches"], result["validation"]
+    lines = [
         f"{'':18s} {'k1 (1/mm)':>11s} {'k2 (1/mm)':>11s}",
         f"{'estimate':18s} {e['k1']:11.5f} {e['k2']:11.5f}" + ("  [umbilic]" if e["umbilic"] else ""),
         f"{'  its std':18s} {e['k1_std']:11.5f} {e['k2_std']:11.5f}",
-        f"{'libigl (crop)':18s} {t['libigl']['k1']:11.5f} {t['libigl']['k2']:11.5f}",
     ]
+    if t["libigl"] is not None:
+        lines.append(f"{'libigl (crop)':18s} {t['libigl']['k1']:11.5f} {t['libigl']['k2']:11.5f}")
     if t["exact"] is not None:
         lines.append(f"{'exact':18s} {t['exact']['k1']:11.5f} {t['exact']['k2']:11.5f}")
         d = result["errors"]["libigl_vs_exact"]
-        lines.append(f"{'libigl - exact':18s} {d['dk1']:11.5f} {d['dk2']:11.5f}")
+        if d is not None:
+            lines.append(f"{'libigl - exact':18s} {d['dk1']:11.5f} {d['dk2']:11.5f}")
     v = result["verdict"]
     if v["exact"] is not None:
         lines.append(f"verdict against the exact truth: {v['exact']['outcome']}: {v['exact']['why']}")
@@ -641,13 +652,14 @@ def summary(result: dict[str, Any]) -> str:
     for label in ("plain", "regularised"):
         q = pt[label]
         lines.append(f"{label:18s} {q['tagc']:9.4f} {q['err_data']:12.4f} {_fmt(q['err_verify'], '14.4f'):>14s}")
-    lines.append(
-        f"mesh validation (Sec. 3.4.1): data vs mesh {_fmt(mv['error_data_mm'], '.4f')} mm, "
-        f"regularised patch vs mesh {_fmt(mv['error_height_mm'], '.4f')} mm over {mv['n_selected']} vertices"
-    )
+    if mv is not None:
+        lines.append(
+            f"mesh validation (Sec. 3.4.1): data vs mesh {_fmt(mv['error_data_mm'], '.4f')} mm, "
+            f"regularised patch vs mesh {_fmt(mv['error_height_mm'], '.4f')} mm over {mv['n_selected']} vertices"
+        )
     lines += [f"estimate note: {note}" for note in e["notes"]]
     lines.append("timing (s): " + ", ".join(f"{k} {v:.3f}" for k, v in result["timing_s"].items()))
-    return "\n".join(lines)
+    return lines
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
