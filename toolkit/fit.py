@@ -32,7 +32,7 @@ from .patch import fit_patch
 from .recorded import Recorded, read_recorded
 from .report import Col, Report, fig_patches_with_curves
 from .runner import jsonable, write_json
-from .scene import SCHEMA, Scene, SceneRun, estimate_dict, estimate_options, patch_options, patch_summary
+from .scene import SCHEMA, Scene, SceneRun, estimate_dict, frame_geometry, estimate_options, patch_options, patch_summary
 from .scene import summary_lines
 
 #: The scenes' default ``[estimate]`` and ``[patch]`` settings (``toolkit.scene.SCHEMA``).
@@ -130,16 +130,9 @@ def summary(result: dict[str, Any]) -> str:
 
 
 def patch_geometry(run: SceneRun) -> dict[str, Any]:
-    """The ``geometry`` dict the report's figures draw from (as ``studies.common.simulate``),
-    without ``mesh_crop``: curves and patches in the estimate's Darboux frame, mm."""
-    est = run.estimate
-
-    def patch(p: Any) -> dict[str, Any]:
-        return {"coefficients": [[i, j, a] for (i, j), a in p.coefficients.items()], "domain": p.domain, "frame": p.frame}
-
-    return jsonable({"frame": est.frame, "data": [est.to_frame(c.points) for c in run.data],
-                     "verify": [est.to_frame(c.points) for c in run.verify],
-                     "plain": patch(run.plain), "regularised": patch(run.regularised)})
+    """The ``geometry`` dict the report's figures draw from (:func:`toolkit.scene.frame_geometry`;
+    no ``mesh_crop``), JSON-ready."""
+    return jsonable(frame_geometry(run.estimate, run.data, run.verify, run.plain, run.regularised))
 
 
 def write_report(result: dict[str, Any], geometry: dict[str, Any], folder: str | Path,

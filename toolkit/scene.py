@@ -27,12 +27,12 @@ import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, get_args
+from typing import Any, Callable, Sequence, get_args
 
 import numpy as np
 from scipy.spatial.distance import pdist
 
-from .curves import MAX_FIT_DEGREE
+from .curves import MAX_FIT_DEGREE, DataCurve
 from .estimate import CurvatureEstimate, DegenerateSampling, Method as EstimateMethod, estimate_curvature
 from .geometry import as_unit3
 from .mesh import BUILTIN_PREFIX, Mesh, MeshFileError, builtin_mesh, load_mesh, parse_units
@@ -521,6 +521,20 @@ def patch_summary(patch: MongePatch, data_pts: np.ndarray, verify_pts: np.ndarra
 
 def _truth_dict(t: CurvatureTruth | None) -> dict[str, Any] | None:
     return None if t is None else t.as_dict()
+
+
+def frame_geometry(est: CurvatureEstimate, data: Sequence[DataCurve], verify: Sequence[DataCurve],
+                   plain: MongePatch, regularised: MongePatch) -> dict[str, Any]:
+    """What the report's patch figures draw (``toolkit.report.fig_patches_with_curves``):
+    ``frame`` (4 x 4, frame -> world), the ``data`` and ``verify`` curves' points in the
+    estimate's Darboux frame (lists of (n, 3) arrays, mm) and the ``plain`` and ``regularised``
+    patches (``coefficients`` as ``[i, j, a_ij]``, ``domain``, ``frame``)."""
+
+    def patch(p: MongePatch) -> dict[str, Any]:
+        return {"coefficients": [[i, j, a] for (i, j), a in p.coefficients.items()], "domain": p.domain, "frame": p.frame}
+
+    return {"frame": est.frame, "data": [est.to_frame(c.points) for c in data],
+            "verify": [est.to_frame(c.points) for c in verify], "plain": patch(plain), "regularised": patch(regularised)}
 
 
 def scene_result(scene: Scene, mesh: Mesh, run: SceneRun, mesh_file: str, scene_file: str | None = None) -> dict[str, Any]:

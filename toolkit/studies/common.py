@@ -18,7 +18,7 @@ from ..mesh import BUILTIN_PREFIX, UNITS_MM, Mesh, builtin_mesh, load_mesh
 from ..patch import error_in_domain, in_domain  # noqa: F401  (re-exported: studies import them from here)
 from ..runner import THREADS_ENV, Task
 from ..scene import (  # noqa: F401  (estimate_dict re-exported)
-    SceneRun, configured_sensor, estimate_dict, run_pipeline, scene_result, validate_scene, verify_azimuths,
+    SceneRun, configured_sensor, estimate_dict, frame_geometry, run_pipeline, scene_result, validate_scene, verify_azimuths,
 )
 from ..sensing import RaycastSensor, SensingError, planes_from_angles
 from ..truth import angle_between_deg, curvature_errors  # noqa: F401  (angle_between_deg re-exported)
@@ -242,11 +242,6 @@ _clock = time.process_time
 TRUTH_SPACING_MM = 0.25
 
 
-def _patch_geometry(patch) -> dict[str, Any]:
-    return {"coefficients": [[i, j, a] for (i, j), a in patch.coefficients.items()],
-            "domain": patch.domain, "frame": patch.frame}
-
-
 def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run one scene through the pipeline and measure everything the studies need.
 
@@ -316,13 +311,7 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
             result["jets"][f"jet{deg}"] = {**j, "vs_exact": curvature_errors(j, result["truth"]["exact"]),
                                            "vs_libigl": curvature_errors(j, result["truth"]["libigl"])}
     if o["geometry"]:
-        geo: dict[str, Any] = {
-            "frame": est.frame,
-            "data": [est.to_frame(c.points) for c in data],
-            "verify": [est.to_frame(c.points) for c in verify],
-            "plain": _patch_geometry(plain),
-            "regularised": _patch_geometry(reg),
-        }
+        geo = frame_geometry(est, data, verify, plain, reg)
         from ..truth import crop_mesh, mesh_index
 
         cv, cf = crop_mesh(mesh.vertices, mesh.faces, p, 1.6 * smp["half_length_mm"], index=mesh_index(mesh))

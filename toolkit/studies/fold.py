@@ -30,10 +30,10 @@ from ..estimate import CurvatureEstimate
 from ..geometry import rotation_about
 from ..patch import fit_patch
 from ..runner import Task
-from ..scene import SceneRun, patch_options, run_pipeline, sensor_effects, validate_scene
+from ..scene import SceneRun, frame_geometry, patch_options, run_pipeline, sensor_effects, validate_scene
 from ..sensing import RaycastSensor, SensingError
 from .common import (
-    BOTTLE, Config, _mesh, _patch_geometry, curvature_errors, estimate_dict, ok_results, report_failures, scene_for,
+    BOTTLE, Config, _mesh, curvature_errors, estimate_dict, ok_results, report_failures, scene_for,
     worker_threads,
 )
 from .tables import T31, THESIS_TABLE_31
@@ -208,9 +208,7 @@ def fold_run(scene: dict[str, Any], options: dict[str, float], geometry: bool = 
     out: dict[str, Any] = {"estimate": e, "errors": {"vs_exact": curvature_errors(e, truth)},
                            "patches": {"plain": summary(plain), "regularised": summary(reg)}}
     if geometry:
-        out["geometry"] = {"frame": est.frame, "data": [est.to_frame(c.points) for c in run.data],
-                           "verify": [est.to_frame(c.points) for c in run.verify],
-                           "plain": _patch_geometry(plain), "regularised": _patch_geometry(reg)}
+        out["geometry"] = frame_geometry(est, run.data, run.verify, plain, reg)
     return out
 
 
