@@ -30,7 +30,7 @@ from ..estimate import CurvatureEstimate
 from ..geometry import rotation_about
 from ..patch import fit_patch
 from ..runner import Task
-from ..scene import SceneRun, frame_geometry, patch_options, run_pipeline, sensor_effects, validate_scene
+from ..scene import SceneRun, frame_geometry, patch_options, patch_summary, run_pipeline, sensor_effects, validate_scene
 from ..sensing import RaycastSensor, SensingError
 from .common import (
     BOTTLE, Config, _mesh, curvature_errors, estimate_dict, ok_results, report_failures, scene_for,
@@ -168,8 +168,8 @@ def fold_run(scene: dict[str, Any], options: dict[str, float], geometry: bool = 
     dict
         ``estimate`` (of the frame the patches were fitted in), ``errors.vs_exact``
         (:func:`~toolkit.studies.common.curvature_errors`), ``patches.{plain, regularised}``
-        with ``tagc``, ``err_data``, ``err_verify`` (mm, (3.5) over the data and the
-        verification curves), ``rank`` and ``condition`` (of the least-squares system), and
+        (:func:`toolkit.scene.patch_summary`: ``tagc``, ``err_data``, ``err_verify`` in mm,
+        ``rank`` and ``condition`` of the least-squares system, ...), and
         with ``geometry`` the curves and patches in that frame (for the figure).
 
     Raises
@@ -197,16 +197,12 @@ def fold_run(scene: dict[str, Any], options: dict[str, float], geometry: bool = 
     data = np.vstack([c.points for c in run.data])
     verify = np.vstack([c.points for c in run.verify])
 
-    def summary(patch) -> dict[str, Any]:
-        return {"tagc": patch.tagc, "err_data": patch.mean_abs_error(data), "err_verify": patch.mean_abs_error(verify),
-                "rank": patch.rank, "free_coefficients": len(patch.exponents), "condition": patch.condition,
-                "converged": patch.converged}
-
     e = estimate_dict(est)
     truth = None if run.exact is None else {"k1": run.exact.k1, "k2": run.exact.k2, "normal": run.exact.normal,
                                             "d1": run.exact.d1}
     out: dict[str, Any] = {"estimate": e, "errors": {"vs_exact": curvature_errors(e, truth)},
-                           "patches": {"plain": summary(plain), "regularised": summary(reg)}}
+                           "patches": {name: patch_summary(patch, data, verify)
+                                       for name, patch in (("plain", plain), ("regularised", reg))}}
     if geometry:
         out["geometry"] = frame_geometry(est, run.data, run.verify, plain, reg)
     return out
