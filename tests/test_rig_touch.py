@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -213,8 +214,9 @@ def test_ctrl_c_half_way_stops_the_arm_and_keeps_the_partial_session(tmp_path, e
         if record.get("curve") == "curve1" and record["type"] == "contact":
             contacts["curve1"] += 1
 
-    def read(self):  # Ctrl-C in the middle of the second curve, after its 5th contact
-        if contacts["curve1"] >= 5:
+    def read(self):  # Ctrl-C in the middle of the second curve, after its 5th contact (Python
+        # delivers it to the main thread only, never to the force monitor's)
+        if contacts["curve1"] >= 5 and threading.current_thread() is threading.main_thread():
             raise KeyboardInterrupt
         return real_read(self)
 

@@ -8,12 +8,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from toolkit import runner
 from toolkit.runner import FolderBusy, Task, folder_lock, jsonable, load_results, run_tasks
 
 HERE = __name__  # this module, importable by spawned workers (pytest puts tests/ on sys.path)
@@ -38,9 +38,6 @@ def not_a_dict() -> list:
 def log_start(log: str, key: str) -> dict:
     with open(log, "a", encoding="utf-8") as f:  # one short line per task, appended
         f.write(key + "\n")
-    # a task that takes a while, as a scene does: a worker the OS holds up for a few ms
-    # between taking a task and logging it cannot fall two places behind the other
-    time.sleep(0.05)
     return {"key": key}
 
 
@@ -94,18 +91,25 @@ def test_parallel_jobs_give_the_same_results(tmp_path):
         assert parallel.results[k]["arr"] == serial.results[k]["arr"]
 
 
-def test_tasks_start_in_the_order_given(tmp_path):
+def test_tasks_start_in_the_order_given(tmp_path, monkeypatch):
     log = tmp_path / "starts.txt"
-    keys = [f"t-{i}" for i in np.random.default_rng(3).permutation(16)]
-    run_tasks([Task(k, f"{HERE}:log_start", {"log": str(log), "key": k}) for k in keys], tmp_path / "r", jobs=2,
-              progress=False)
-    started = log.read_text().split()
-    assert sorted(started) == sorted(keys)
-    # The first task of each worker also imports this module (about a second) before it logs;
-    # after those, two workers take tasks off one first-in-first-out queue: each starts at most
-    # one place early or late.
-    later = [k for k in started if k not in keys[:2]]
-    assert max(abs(later.index(k) - i) for i, k in enumerate(keys[2:])) <= 1
+    keys = [f"t-{i}" for i in np.random.default_rng(3).permutation(8)]
+    tasks = [Task(k, f"{HERE}:log_start", {"log": str(log), "key": k}) for k in keys]
+    # one worker: the tasks run one after another, exactly in the order given
+    run_tasks(tasks, tmp_path / "one", jobs=1, progress=False)
+    assert log.read_text().split() == keys
+    # several workers: they are handed to the pool in that order (its queue is first in, first
+    # out; when each then logs depends on how the OS schedules the workers, so it is not tested)
+    submitted = []
+
+    class Recording(runner.ProcessPoolExecutor):
+        def submit(self, fn, task, *args, **kw):
+            submitted.append(task.key)
+            return super().submit(fn, task, *args, **kw)
+
+    monkeypatch.setattr(runner, "ProcessPoolExecutor", Recording)
+    out = run_tasks(tasks, tmp_path / "two", jobs=2, progress=False)
+    assert submitted == keys and sorted(out.results) == sorted(keys)
 
 
 def test_damaged_result_file_counts_as_unfinished(tmp_path):

@@ -213,11 +213,11 @@ class AdeptCobra(Device):
     def close(self) -> None:
         """Stop the heartbeat and reader threads and close the connection."""
         self._closing.set()
-        self.transport.close()
-        for t in self._threads:
+        for t in self._threads:  # the reader notices within its poll, the heartbeat at once
             if t is not threading.current_thread():
                 t.join(2.0)
         self._threads = []
+        self.transport.close()
 
     def _start(self, target, name: str) -> None:
         t = threading.Thread(target=target, name=name, daemon=True)

@@ -204,20 +204,28 @@ class TcpTransport(Transport):
             finally:
                 self._sock = None
 
+    def _socket(self) -> socket.socket:
+        """The open socket, taken once: another thread (the driver's reader, or its close)
+        may close the transport at any moment, so ``self._sock`` is not read twice."""
+        sock = self._sock
+        if sock is None:
+            raise ConnectionLost(f"{self.url}: transport is not open (call open() first)")
+        return sock
+
     def write(self, data: bytes) -> None:
-        self._require_open()
+        sock = self._socket()
         try:
-            self._sock.settimeout(self.timeout)
-            self._sock.sendall(data)
+            sock.settimeout(self.timeout)
+            sock.sendall(data)
         except OSError as exc:  # includes socket.timeout: a peer that stopped reading
             self.close()
             raise ConnectionLost(f"{self.url}: send failed: {exc}") from exc
 
     def read_some(self, timeout: float) -> bytes:
-        self._require_open()
+        sock = self._socket()
         try:
-            self._sock.settimeout(max(timeout, 1e-6))
-            data = self._sock.recv(4096)
+            sock.settimeout(max(timeout, 1e-6))
+            data = sock.recv(4096)
         except socket.timeout:
             return b""
         except OSError as exc:
@@ -229,9 +237,9 @@ class TcpTransport(Transport):
         return data
 
     def discard_input(self) -> None:
-        self._require_open()
+        sock = self._socket()
         while True:
-            r, _, _ = select.select([self._sock], [], [], 0)
+            r, _, _ = select.select([sock], [], [], 0)
             if not r or not self.read_some(1e-6):
                 return
 
