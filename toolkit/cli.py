@@ -34,7 +34,7 @@ def demo(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     print(f"Three exact data curves of {args.points} points, planes 60 deg apart, tilted 0/10/20 deg;"
           f" noise sigma {args.noise} mm.\n")
-    header = f"{'surface':34s} {'k1 est':>10s} {'k1 exact':>10s} {'k2 est':>10s} {'k2 exact':>10s} {'normal err':>10s}  fits (degree, window mm)"
+    header = f"{'surface':34s} {'k1 est':>10s} {'k1 exact':>10s} {'k2 est':>10s} {'k2 exact':>10s} {'normal err':>10s}  joint fit"
     print(header)
     print("-" * len(header))
     for label, surface, point in DEMO_CASES:
@@ -47,7 +47,7 @@ def demo(args: argparse.Namespace) -> int:
             curves = [c.with_points(c.points + rng.normal(0.0, args.noise, c.points.shape)) for c in curves]
         est = estimate_curvature(curves, p)
         err = np.degrees(np.arccos(np.clip(est.normal @ exact.normal[0], -1, 1)))
-        fits = ", ".join(f"({f.degree}, {f.half_window:.2g})" for f in est.curve_fits)
+        fits = f"(degree {est.joint.degree}, radius {est.joint.half_window:.2g} mm)"
         flag = "  [umbilic]" if est.umbilic else ""
         print(f"{label:34s} {est.k1:10.6f} {exact.k1[0]:10.6f} {est.k2:10.6f} {exact.k2[0]:10.6f} {err:9.2e}d  {fits}{flag}")
 

@@ -202,7 +202,6 @@ def fit_curve(
     """
     name = curve.name
     p = np.asarray(reference, dtype=np.float64)
-    n = curve.plane_normal
     if degree is not None and not 2 <= int(degree) <= MAX_FIT_DEGREE:
         raise ValueError(f"{name}: degree must be between 2 and {MAX_FIT_DEGREE}, got {degree}")
     if half_window is not None and not half_window > 0:
@@ -213,6 +212,118 @@ def fit_curve(
             f"{name}: {len(curve)} points, the local fit needs at least {min_points}"
         )
 
+    run = plane_run(curve, p, min_points)
+    s, w, d0, rot, e_s, e_w, resolution = run.s, run.w, run.d, run.rot, run.e_s, run.e_w, run.resolution
+
+    # Position noise scatters contacts across the plane as it does within it: a second sample
+    # of it (the in-plane one alone underestimated it eightfold on a 7-point curve). Noise
+    # within the plane only, or a smooth stray from it, leaves the first.
+    local = max(float(np.max(local_noise_std(s, np.vstack([w, d0])))), resolution)
+    rough, tau = _roughness(s, w)
+    sigma = max(local, rough)
+    # Correlated deviations average out over fewer independent samples: variances grow by tau.
+    effective = max(local, rough * np.sqrt(tau))
+    candidates = _candidates(s, w, effective, degree, half_window, min_points)
+    if not candidates:
+        raise ValueError(
+            f"{name}: no fit window holds {min_points} points around the reference point"
+        )
+    best, c2_rmse = _least_risk(candidates, which=2)
+    tan_fit, c1_rmse = _least_risk(candidates, which=1)
+
+    c0, c1 = tan_fit.coef[:2]
+    slope = 1.0 + c1 * c1
+    offset = c0 / np.sqrt(slope)
+    if abs(offset) > max(TOL.reference_offset_rtol * tan_fit.h, TOL.reference_offset_sigmas * tan_fit.c0_std):
+        raise ValueError(
+            f"{name}: the curve passes {abs(offset):.3g} mm from the reference point "
+            f"(fit window +-{tan_fit.h:.3g} mm, noise {sigma:.2g} mm): it does not pass through it"
+        )
+    t_plane = rot.T @ np.array([1.0, c1]) / np.sqrt(slope)
+    nu_plane = rot.T @ np.array([-c1, 1.0]) / np.sqrt(slope)
+    # The curvature fit's own slope enters its curvature formula.
+    k_slope = 1.0 + best.coef[1] ** 2
+    tangent = t_plane[0] * e_s + t_plane[1] * e_w
+    normal = nu_plane[0] * e_s + nu_plane[1] * e_w
+    return CurveFit(
+        name=name,
+        tangent=tangent,
+        normal=normal,
+        curvature=float(2.0 * best.coef[2] / k_slope**1.5),
+        curvature_std=float(2.0 * c2_rmse / k_slope**1.5),
+        tangent_std=float(c1_rmse / slope),
+        degree=best.degree,
+        half_window=float(best.h),
+        n_used=best.n,
+        tangent_degree=tan_fit.degree,
+        tangent_half_window=float(tan_fit.h),
+        noise_std=float(sigma),
+        offset=float(offset),
+        noise_correlation=float((effective / sigma) ** 2),
+    )
+
+
+@dataclass(frozen=True)
+class PlaneRun:
+    """A data curve in its sampling plane, checked and cut to the run through ``p`` over which
+    it is a graph over its approximate tangent line (what :func:`plane_run` returns).
+
+    Attributes
+    ----------
+    index : (m,) int
+        The run's points, as indices into the curve's points, in the order of ``s``.
+    s, w, d : (m,) float
+        Their coordinates relative to ``p``, mm: along the approximate tangent (increasing),
+        along the in-plane normal on the outward side, and across the plane.
+    rot : (2, 2) float
+        Rotation from the plane axes ``(e_s, e_w)`` to ``(s, w)``.
+    e_s, e_w : (3,) float
+        In-plane axes: ``e_w`` on the outward side (against the approach), ``e_s = n x e_w``.
+    resolution : float
+        Position resolution of float64 at the curve's coordinates, mm.
+    """
+
+    index: np.ndarray
+    s: np.ndarray
+    w: np.ndarray
+    d: np.ndarray
+    rot: np.ndarray
+    e_s: np.ndarray
+    e_w: np.ndarray
+    resolution: float
+
+    @property
+    def tangent(self) -> np.ndarray:
+        """``(3,)`` unit direction of the approximate tangent line (the chord near ``p``)."""
+        t = self.rot[0, 0] * self.e_s + self.rot[0, 1] * self.e_w
+        return t / np.linalg.norm(t)
+
+
+def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> PlaneRun:
+    """Check ``curve`` against ``reference`` and cut it to its graph run through it.
+
+    Parameters
+    ----------
+    curve : DataCurve
+    reference : (3,) float
+        The reference point ``p``, mm.
+    min_points : int
+        Points the run must hold.
+
+    Returns
+    -------
+    PlaneRun
+
+    Raises
+    ------
+    ValueError
+        Naming the curve: all points at ``p``, points off the sampling plane, fewer than
+        ``min_points`` before the curve turns back over its tangent line, a curve that does
+        not pass near ``p``.
+    """
+    name = curve.name
+    p = np.asarray(reference, dtype=np.float64)
+    n = curve.plane_normal
     q = curve.points - p
     extent = float(np.max(np.linalg.norm(q, axis=1)))
     resolution = TOL.roundoff * max(extent, float(np.max(np.abs(curve.points))))
@@ -257,53 +368,8 @@ def fit_curve(
             f"{name}: the curve passes {nearest:.3g} mm from the reference point at its nearest "
             f"(curve half-extent {half_extent:.3g} mm): it does not pass through it"
         )
-
-    # Position noise scatters contacts across the plane as it does within it: a second sample
-    # of it (the in-plane one alone underestimated it eightfold on a 7-point curve). Noise
-    # within the plane only, or a smooth stray from it, leaves the first.
-    local = max(float(np.max(_noise_std(s, np.vstack([w, d0])))), resolution)
-    rough, tau = _roughness(s, w)
-    sigma = max(local, rough)
-    # Correlated deviations average out over fewer independent samples: variances grow by tau.
-    effective = max(local, rough * np.sqrt(tau))
-    candidates = _candidates(s, w, effective, degree, half_window, min_points)
-    if not candidates:
-        raise ValueError(
-            f"{name}: no fit window holds {min_points} points around the reference point"
-        )
-    best, c2_rmse = _least_risk(candidates, which=2)
-    tan_fit, c1_rmse = _least_risk(candidates, which=1)
-
-    c0, c1 = tan_fit.coef[:2]
-    slope = 1.0 + c1 * c1
-    offset = c0 / np.sqrt(slope)
-    if abs(offset) > max(TOL.reference_offset_rtol * tan_fit.h, TOL.reference_offset_sigmas * tan_fit.c0_std):
-        raise ValueError(
-            f"{name}: the curve passes {abs(offset):.3g} mm from the reference point "
-            f"(fit window +-{tan_fit.h:.3g} mm, noise {sigma:.2g} mm): it does not pass through it"
-        )
-    t_plane = rot.T @ np.array([1.0, c1]) / np.sqrt(slope)
-    nu_plane = rot.T @ np.array([-c1, 1.0]) / np.sqrt(slope)
-    # The curvature fit's own slope enters its curvature formula.
-    k_slope = 1.0 + best.coef[1] ** 2
-    tangent = t_plane[0] * e_s + t_plane[1] * e_w
-    normal = nu_plane[0] * e_s + nu_plane[1] * e_w
-    return CurveFit(
-        name=name,
-        tangent=tangent,
-        normal=normal,
-        curvature=float(2.0 * best.coef[2] / k_slope**1.5),
-        curvature_std=float(2.0 * c2_rmse / k_slope**1.5),
-        tangent_std=float(c1_rmse / slope),
-        degree=best.degree,
-        half_window=float(best.h),
-        n_used=best.n,
-        tangent_degree=tan_fit.degree,
-        tangent_half_window=float(tan_fit.h),
-        noise_std=float(sigma),
-        offset=float(offset),
-        noise_correlation=float((effective / sigma) ** 2),
-    )
+    return PlaneRun(index=np.arange(len(curve))[run][order], s=s, w=w, d=d0, rot=rot, e_s=e_s, e_w=e_w,
+                    resolution=resolution)
 
 
 def _polyline_distance(s: np.ndarray, w: np.ndarray) -> float:
@@ -355,7 +421,7 @@ def _graph_run(s: np.ndarray, w: np.ndarray) -> slice:
     return slice(lo, hi)
 
 
-def _noise_std(s: np.ndarray, values: np.ndarray) -> np.ndarray:
+def local_noise_std(s: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Position noise of each row of ``values`` ``(k, n)`` given at ``s`` ``(n,)``, from
     leave-in residuals of local quartic fits over sliding windows: ``(k,)``.
 
@@ -390,7 +456,7 @@ def _noise_std(s: np.ndarray, values: np.ndarray) -> np.ndarray:
 def _roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     """Deviation of ``w(s)`` that no smooth curve explains, mm, and its correlation, samples.
 
-    The local noise estimate (:func:`_noise_std`) sees a few points at a time: the facets of
+    The local noise estimate (:func:`local_noise_std`) sees a few points at a time: the facets of
     a mesh sampled finer than its edges look straight there, and its outlier rejection takes
     their kinks for outliers. So the whole graph run also gets Legendre fits of degrees 4,
     6, ... up to :data:`ROUGHNESS_MAX_DEGREE`: on a smooth curve their residual falls by
@@ -414,14 +480,20 @@ def _roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     best = int(np.argmin(per_dof))
     if best > 0 and per_dof[best] < ROUGHNESS_PLATEAU**2 * per_dof[best - 1]:
         return 0.0, 1.0  # still falling fast: smooth shape the degrees do not reach, not noise
-    r = residuals[:, best]
-    rough = float(np.sqrt(per_dof[best]))
+    return float(np.sqrt(per_dof[best])), correlation_length(residuals[:, best])
+
+
+def correlation_length(r: np.ndarray) -> float:
+    """How many consecutive samples of the deviations ``r`` ``(n,)`` err alike: their
+    integrated autocorrelation up to the first lag where it is no longer positive (1 for
+    independent noise, more for a mesh's facets sampled finer than their edges)."""
+    n = len(r)
     acf = np.fft.irfft(np.abs(np.fft.rfft(r, 2 * n)) ** 2, 2 * n)[:n]
     if not acf[0] > 0:
-        return rough, 1.0
+        return 1.0
     nonpositive = np.flatnonzero(acf <= 0.0)
     first = int(nonpositive[0]) if len(nonpositive) else n
-    return rough, float(1.0 + 2.0 * np.sum(acf[1:first]) / acf[0])
+    return float(1.0 + 2.0 * np.sum(acf[1:first]) / acf[0])
 
 
 def _candidates(

@@ -1,5 +1,11 @@
 """Principal curvatures, directions and the Darboux frame from three or more data curves.
 
+Two estimators on the same data. The default, ``estimator="joint"``, fits all points of all
+curves at once in a Monge frame (:mod:`toolkit.joint`): the maximum-likelihood estimate under
+isotropic position noise, with the degree and window chosen from the data. The thesis's own,
+``estimator="per-curve"``, is described next; both give the same result type and pass the
+same degeneracy checks (plane tilts, tangent spread, condition of Euler's formula).
+
 Section 3.1.2 of the thesis: each curve's local fit gives a tangent ``T_i`` and curvature
 ``k_i``; the normal minimises ``sum (N . T_i)^2``; Meusnier's theorem turns each ``k_i``
 into a normal curvature ``k_i cos(theta_i)``; and Euler's formula
@@ -18,6 +24,7 @@ import numpy as np
 
 from .curves import CurveFit, DataCurve, as_curves, fit_curve
 from .geometry import as_vector3, to_global, to_local, unit
+from .joint import JointFit, joint_fit
 from .tolerances import TOL
 
 
@@ -36,6 +43,9 @@ class DegenerateSampling(ValueError):
 
 
 Method = Literal["auto", "linear", "thesis"]
+Estimator = Literal["joint", "per-curve"]
+#: The estimators by name; the first is the default.
+ESTIMATORS = ("joint", "per-curve")
 
 
 @dataclass(frozen=True)
@@ -59,15 +69,24 @@ class CurvatureEstimate:
         ``k1`` and ``k2`` agree within tolerance: ``d1`` and ``d2`` are then an arbitrary
         orthonormal pair of the tangent plane.
     method : str
-        ``"linear"`` (Euler's formula by least squares) or ``"thesis"`` (the closed form).
+        ``"linear"`` (Euler's formula by least squares) or ``"thesis"`` (the closed form) for
+        the per-curve estimator; ``"joint"`` for the joint fit.
     condition : float
-        Relative condition number of the chosen curvature solve.
+        Relative condition number of the chosen curvature solve (for the joint fit, of
+        Euler's formula in the normal curvatures along the curves: the sampling's geometry).
     normal_curvatures : (m,) float
-        Meusnier normal curvature of each curve, 1/mm.
+        Normal curvature along each curve's tangent, 1/mm (Meusnier's, per curve).
     curve_fits : tuple of CurveFit
-        Per-curve local fits, with the degree and window each one chose.
+        Per-curve local fits, with the degree and window each one chose (empty for the
+        joint fit: see ``joint``).
     notes : tuple of str
         Human-readable remarks (umbilic point, method chosen, ...).
+    estimator : str
+        ``"joint"`` or ``"per-curve"``.
+    normal_std : float
+        Standard error of the normal's direction, rad (per curve: the largest tangent error).
+    joint : JointFit or None
+        The joint fit's details (degree, window, noise), ``None`` for the per-curve estimator.
     """
 
     k1: float
@@ -84,6 +103,9 @@ class CurvatureEstimate:
     normal_curvatures: np.ndarray
     curve_fits: tuple[CurveFit, ...]
     notes: tuple[str, ...] = field(default=())
+    estimator: str = "per-curve"
+    normal_std: float = 0.0
+    joint: JointFit | None = None
 
     @property
     def frame(self) -> np.ndarray:
@@ -118,6 +140,7 @@ def estimate_curvature(
     method: Method = "auto",
     degree: int | None = None,
     half_window: float | None = None,
+    estimator: Estimator = "joint",
 ) -> CurvatureEstimate:
     """Estimate principal curvatures and directions at ``reference`` from data curves.
 
@@ -128,13 +151,18 @@ def estimate_curvature(
     reference : (3,) float
         The point ``p`` where the curves meet, mm.
     method : {"auto", "linear", "thesis"}
-        How the normal curvatures become principal curvatures: ``"linear"`` solves
-        Euler's formula ``k_n = H + A cos 2phi + B sin 2phi`` (least squares for more than
-        three curves); ``"thesis"`` uses the thesis's closed form for three curves;
-        ``"auto"`` (default) takes the better conditioned of the two.
+        The per-curve estimator's step from normal curvatures to principal curvatures:
+        ``"linear"`` solves Euler's formula ``k_n = H + A cos 2phi + B sin 2phi`` (least
+        squares for more than three curves); ``"thesis"`` uses the thesis's closed form for
+        three curves; ``"auto"`` (default) takes the better conditioned of the two. The
+        joint fit takes ``"auto"`` only.
     degree, half_window : optional
-        Force every curve's local fit (see :func:`toolkit.curves.fit_curve`); by default
-        each curve chooses its own from the data.
+        Force the fit's polynomial degree and half window (mm): of every curve's local fit
+        (:func:`toolkit.curves.fit_curve`) for the per-curve estimator, of the joint fit's
+        radius about ``p`` (:func:`toolkit.joint.joint_fit`); by default chosen from the data.
+    estimator : {"joint", "per-curve"}
+        ``"joint"`` (default): all points fitted at once (:mod:`toolkit.joint`), as accurate
+        as the data allow; ``"per-curve"``: the thesis's estimate, each curve on its own.
 
     Returns
     -------
@@ -142,7 +170,7 @@ def estimate_curvature(
 
     Notes
     -----
-    Contacts off their sampling plane by more than the noise explains (a probe straying from
+    Per curve: contacts off their sampling plane by more than the noise explains (a probe straying from
     it, a round tip's recovered contacts) are slid into it along the estimated surface and
     their curves fitted again (:data:`SLIDE_PASSES` times; ``notes`` says which curves).
     What the last pass still changed joins ``k1_std`` and ``k2_std``.
@@ -158,9 +186,16 @@ def estimate_curvature(
     """
     if method not in ("auto", "linear", "thesis"):
         raise ValueError(f"method must be 'auto', 'linear' or 'thesis', got {method!r}")
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {', '.join(map(repr, ESTIMATORS))}, got {estimator!r}")
+    if estimator == "joint" and method != "auto":
+        raise ValueError(f"method={method!r} is a step of the per-curve estimator; pass estimator='per-curve' "
+                         "with it (the joint fit solves for the principal curvatures directly)")
     p = as_vector3(reference, "reference")
     curves = as_curves(curves, min_count=3)
     named = [c if c.name != "curve" else c.with_name(f"curve {i}") for i, c in enumerate(curves)]
+    if estimator == "joint":
+        return _joint(named, p, degree, half_window)
     if method == "thesis" and len(named) != 3:
         raise ValueError(f"method='thesis' takes exactly 3 curves, got {len(named)}")
     fits = [fit_curve(c, p, degree=degree, half_window=half_window) for c in named]
@@ -187,6 +222,50 @@ def estimate_curvature(
         est = replace(est, k1_std=float(np.hypot(est.k1_std, est.k1 - previous.k1)),
                       k2_std=float(np.hypot(est.k2_std, est.k2 - previous.k2)))
     return est
+
+
+def _joint(named: list[DataCurve], p: np.ndarray, degree: int | None, half_window: float | None) -> CurvatureEstimate:
+    """The joint fit (:func:`toolkit.joint.joint_fit`) through the per-curve estimator's checks."""
+    names = [c.name for c in named]
+    fit = joint_fit(named, p, degree=degree, half_window=half_window)
+    normal = fit.normal
+    # The tilt of each sampling plane from the normal plane through its tangent, signed by the
+    # side the curve's approach comes from (as the per-curve fits' in-plane normals are).
+    cos_theta = np.array([np.sqrt(max(1.0 - float(c.plane_normal @ normal) ** 2, 0.0)) * np.sign(-(c.approach @ normal))
+                          for c in named])
+    _check_tilts(names, cos_theta)
+    e1 = fit.tangents[0]
+    e2 = np.cross(normal, e1)
+    phi = np.arctan2(fit.tangents @ e2, fit.tangents @ e1)
+    _check_spread(names, phi)
+    design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
+    condition = _relative_condition(lambda k: _solve_linear(design, k), fit.normal_curvatures)
+    if condition > TOL.max_condition:
+        raise DegenerateSampling(
+            f"the curvature system is ill-conditioned (condition {condition:.3g}); {_spread_advice(names, phi)}")
+    allowed = max(TOL.reference_offset_rtol * fit.half_window, TOL.reference_offset_sigmas * fit.height_std)
+    if abs(fit.height) > allowed:
+        raise ValueError(
+            f"the curves' surface passes {abs(fit.height):.3g} mm from the reference point along its normal "
+            f"(fit radius {fit.half_window:.3g} mm, noise {fit.noise_std:.2g} mm): the curves do not pass through it")
+    notes = [f"joint fit of {fit.n_used} points of all curves: degree {fit.degree}, radius {fit.half_window:.3g} mm "
+             f"(of {fit.candidates} degrees and windows), noise {fit.noise_std:.2g} mm"]
+    scale = max(abs(fit.k1), abs(fit.k2))
+    umbilic = (fit.k1 - fit.k2) <= max(TOL.umbilic_sigmas * fit.diff_std, TOL.umbilic_rtol * scale)
+    d1 = fit.d1
+    if umbilic:
+        d1 = e1
+        notes.append(
+            f"umbilic point: k1 - k2 = {fit.k1 - fit.k2:.3g} 1/mm is within tolerance "
+            f"({max(TOL.umbilic_sigmas * fit.diff_std, TOL.umbilic_rtol * scale):.3g}); "
+            "d1, d2 are an arbitrary orthonormal pair"
+        )
+    return CurvatureEstimate(
+        k1=fit.k1, k2=fit.k2, d1=d1, d2=np.cross(normal, d1), normal=normal, reference=p,
+        k1_std=fit.k1_std, k2_std=fit.k2_std, umbilic=bool(umbilic), method="joint", condition=float(condition),
+        normal_curvatures=fit.normal_curvatures, curve_fits=(), notes=tuple(notes), estimator="joint",
+        normal_std=fit.normal_std, joint=fit,
+    )
 
 
 def _slide_into_plane(curve: DataCurve, est: CurvatureEstimate, noise_std: float) -> np.ndarray:
@@ -225,14 +304,15 @@ def _combine(
     tangents = np.array([f.tangent for f in fits])
     normal = _normal(tangents, np.array([c.approach for c in named]))
     cos_theta = np.array([f.normal @ normal for f in fits])
-    _check_tilts(fits, cos_theta)
+    names = [f.name for f in fits]
+    _check_tilts(names, cos_theta)
     kn = np.array([f.curvature for f in fits]) * cos_theta
     kn_std = np.array([f.curvature_std for f in fits]) * np.abs(cos_theta)
 
     e1 = unit(tangents[0] - normal * (tangents[0] @ normal))
     e2 = np.cross(normal, e1)
     phi = np.arctan2(tangents @ e2, tangents @ e1)
-    _check_spread(fits, phi)
+    _check_spread(names, phi)
 
     design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
     linear_cond = _relative_condition(lambda k: _solve_linear(design, k), kn)
@@ -252,7 +332,7 @@ def _combine(
     if condition > TOL.max_condition:
         raise DegenerateSampling(
             f"the curvature system is ill-conditioned (condition {condition:.3g}); "
-            f"{_spread_advice(fits, phi)}"
+            f"{_spread_advice(names, phi)}"
         )
 
     phi_std = np.array([f.tangent_std for f in fits])
@@ -283,6 +363,7 @@ def _combine(
         normal_curvatures=kn,
         curve_fits=fits,
         notes=tuple(notes),
+        normal_std=float(max(f.tangent_std for f in fits)),
     )
 
 
@@ -293,13 +374,13 @@ def _normal(tangents: np.ndarray, approaches: np.ndarray) -> np.ndarray:
     return -n if n @ approaches.sum(axis=0) > 0 else n
 
 
-def _check_tilts(fits: Sequence[CurveFit], cos_theta: np.ndarray) -> None:
+def _check_tilts(names: Sequence[str], cos_theta: np.ndarray) -> None:
     limit = np.cos(np.deg2rad(TOL.max_plane_tilt_deg))
-    for f, c in zip(fits, cos_theta):
+    for name, c in zip(names, cos_theta):
         if c < limit:
             tilt = np.rad2deg(np.arccos(np.clip(c, -1.0, 1.0)))
             raise DegenerateSampling(
-                f"{f.name}: its sampling plane is {tilt:.1f} deg from the normal plane through "
+                f"{name}: its sampling plane is {tilt:.1f} deg from the normal plane through "
                 f"its tangent (limit {TOL.max_plane_tilt_deg:g} deg): Meusnier's cos(theta) "
                 "would amplify its curvature error; tilt that plane towards the surface normal"
                 + (" (the curve bends away from the outward side: is its approach reversed?)" if c < 0 else "")
@@ -312,18 +393,18 @@ def _line_gaps(phi: np.ndarray) -> np.ndarray:
     return np.minimum(d, 180.0 - d)
 
 
-def _spread_advice(fits: Sequence[CurveFit], phi: np.ndarray) -> str:
+def _spread_advice(names: Sequence[str], phi: np.ndarray) -> str:
     gaps = _line_gaps(phi) + np.diag(np.full(len(phi), np.inf))
     i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
     target = 180.0 / len(phi)
     return (
-        f"the tangents of {fits[i].name} and {fits[j].name} are only {gaps[i, j]:.2f} deg apart "
+        f"the tangents of {names[i]} and {names[j]} are only {gaps[i, j]:.2f} deg apart "
         f"as lines in the tangent plane (thesis case (b)): rotate the sampling plane of "
-        f"{fits[j].name} about the approach so the tangents are spread about {target:.0f} deg apart"
+        f"{names[j]} about the approach so the tangents are spread about {target:.0f} deg apart"
     )
 
 
-def _check_spread(fits: Sequence[CurveFit], phi: np.ndarray) -> None:
+def _check_spread(names: Sequence[str], phi: np.ndarray) -> None:
     # Euler's formula has three unknowns: three tangent lines must be pairwise distinct.
     gaps = _line_gaps(phi)
     distinct = [0]
@@ -331,7 +412,7 @@ def _check_spread(fits: Sequence[CurveFit], phi: np.ndarray) -> None:
         if all(gaps[i, j] >= TOL.min_tangent_angle_deg for j in distinct):
             distinct.append(i)
     if len(distinct) < 3:
-        raise DegenerateSampling(_spread_advice(fits, phi))
+        raise DegenerateSampling(_spread_advice(names, phi))
 
 
 def _solve_linear(design: np.ndarray, kn: np.ndarray) -> tuple[float, float, float]:

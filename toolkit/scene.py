@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial.distance import pdist
 
 from .curves import MAX_FIT_DEGREE, DataCurve
-from .estimate import CurvatureEstimate, DegenerateSampling, Method as EstimateMethod, estimate_curvature
+from .estimate import ESTIMATORS, CurvatureEstimate, DegenerateSampling, Method as EstimateMethod, estimate_curvature
 from .geometry import as_unit3
 from .mesh import BUILTIN_PREFIX, Mesh, MeshFileError, builtin_mesh, load_mesh, parse_units
 from .patch import (
@@ -144,6 +144,7 @@ SCHEMA: dict[str, dict[str, tuple[_Check, str, Any]]] = {
         "min_points": (_int_ge(1), "an integer >= 1", 5),
     },
     "estimate": {
+        "estimator": (*_one_of(ESTIMATORS), ESTIMATORS[0]),
         "method": (*_one_of(get_args(EstimateMethod)), "auto"),
         "fit_degree": (lambda v: _int_ge(2)(v) and v <= MAX_FIT_DEGREE, f"an integer from 2 to {MAX_FIT_DEGREE}", None),
         "fit_half_window_mm": (_positive, "a positive number (mm)", None),
@@ -249,6 +250,10 @@ def validate_scene(raw: dict[str, Any], path: Path | str = "<scene>") -> Scene:
     sensor = values["sensor"]
     if (sensor["bending_force_n"] is None) != (sensor["bending_error_mm_per_n"] is None):
         raise SceneError(f"{where}: sensor.bending_force_n and sensor.bending_error_mm_per_n go together (got only one)")
+    est = values["estimate"]
+    if est["estimator"] == "joint" and est["method"] != "auto":
+        raise SceneError(f"{where}: estimate.method = {est['method']!r} is a step of the per-curve estimator; "
+                         "add estimate.estimator = \"per-curve\" (the joint fit solves for the principal curvatures directly)")
     given_patch = raw.get("patch", {})
     if "grid_points" in given_patch and "grid_spacing_mm" in given_patch:
         raise SceneError(f"{where}: patch.grid_points = {given_patch['grid_points']!r} and patch.grid_spacing_mm = "
@@ -283,7 +288,8 @@ def sensor_effects(scene: Scene) -> SensorEffects:
 def estimate_options(scene: Scene) -> dict[str, Any]:
     """Keyword arguments of :func:`~toolkit.estimate.estimate_curvature` from ``[estimate]``."""
     e = scene["estimate"]
-    return {"method": e["method"], "degree": e["fit_degree"], "half_window": e["fit_half_window_mm"]}
+    return {"estimator": e["estimator"], "method": e["method"], "degree": e["fit_degree"],
+            "half_window": e["fit_half_window_mm"]}
 
 
 def patch_options(scene: Scene, regularised: bool = True) -> dict[str, Any]:
@@ -459,11 +465,14 @@ def estimate_dict(est: CurvatureEstimate) -> dict[str, Any]:
     """The result schema's ``estimate`` (``docs/scene_format.md``, "Result schema") of an estimate."""
     return {
         "k1": est.k1, "k2": est.k2, "normal": est.normal, "d1": est.d1, "d2": est.d2,
-        "k1_std": est.k1_std, "k2_std": est.k2_std, "umbilic": est.umbilic, "method": est.method,
-        "condition": est.condition,
+        "k1_std": est.k1_std, "k2_std": est.k2_std, "umbilic": est.umbilic, "estimator": est.estimator,
+        "method": est.method, "condition": est.condition, "normal_std_deg": float(np.degrees(est.normal_std)),
         "fits": [{"name": f.name, "degree": f.degree, "half_window": f.half_window, "n_used": f.n_used,
                   "noise_std": f.noise_std, "noise_correlation": f.noise_correlation, "tangent_std": f.tangent_std}
                  for f in est.curve_fits],
+        "joint": None if est.joint is None else {
+            "degree": est.joint.degree, "half_window": est.joint.half_window, "n_used": est.joint.n_used,
+            "noise_std": est.joint.noise_std, "noise_correlation": est.joint.noise_correlation},
         "notes": list(est.notes),
     }
 

@@ -136,7 +136,7 @@ VERDICT_REASON = {"flagged": "outside_tolerance", "overconfident": "overconfiden
 def _verdict_columns(est, truth) -> dict[str, Any]:
     """The estimate's normal, d1 and normal uncertainty, and its verdict against ``truth``
     (:func:`toolkit.verdict.judge_estimate`; ``"not measured"`` without a truth)."""
-    normal_std = float(np.degrees(max(f.tangent_std for f in est.curve_fits)))
+    normal_std = float(np.degrees(est.normal_std))
     cols: dict[str, Any] = {f"est_normal_{a}": float(v) for a, v in zip("xyz", est.normal)}
     cols.update({f"est_d1_{a}": float(v) for a, v in zip("xyz", est.d1)}, est_normal_std_deg=normal_std)
     if truth is None:

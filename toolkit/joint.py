@@ -1,0 +1,465 @@
+"""The joint fit: principal curvatures from all data-curve points at once.
+
+The thesis fits each curve on its own and combines their tangents and curvatures by
+Meusnier's and Euler's formulas (:mod:`toolkit.estimate`, ``estimator="per-curve"``). The
+joint fit uses the same data and the same geometry in one least-squares problem: in a Monge
+frame at ``p`` the surface is ``z = f(x, y)``, and every contact of every curve is a sample
+of it. Its model, for a point of curve ``i``:
+
+    z = a0 + a1 x + a2 y + Phi(kappa_i, Q(x, y)) + sum_{m=3..d} c_im t^m
+
+- ``Q = A20 x^2 + A11 x y + A02 y^2`` is the quadratic part shared by all curves (the second
+  fundamental form: the unknowns that matter);
+- ``Phi(kappa, Q) = 2 Q / (1 + sqrt(1 - 2 kappa Q))`` lifts it onto a circle of the normal
+  curvature ``kappa_i = 2 Q(u_i)`` along the curve's direction ``u_i``: exact on a sphere,
+  and it takes the ``kappa^3 t^4 / 8`` term out of a quadratic fit's bias (the thesis's
+  quadratic is unbiased for circles only; a graph quadratic is not even that);
+- the terms above the quadratic are the curve's own, ``t = (x, y) . u_i`` along it: three
+  curves through ``p`` see only three combinations of each order's ``m + 1`` coefficients,
+  so one free coefficient per curve and order is the model's full rank;
+- ``a0, a1, a2`` are the tangent plane, shared: the curves meet at ``p`` and have one normal.
+
+Residuals are weighted by ``1 / (1 + |grad f|^2)``, so the fit minimises the contacts'
+distances to the surface: the maximum-likelihood estimate under isotropic position noise.
+The frame's normal is refined from the fit's own slopes. The degree ``d`` and a window (a
+radius about ``p`` in the tangent plane) are chosen from the data by the plug-in rule of the
+per-curve fits (:func:`toolkit.curves.fit_curve`), for the curvatures directly: each
+candidate's variance from the noise the residuals show, its bias predicted by a pilot fit two
+degrees higher over all points, less the part of it that the noise in that prediction
+explains (an unbiased estimate of the squared bias).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .curves import WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length, local_noise_std, plane_run
+from .geometry import orthonormal_basis, unit
+from .tolerances import TOL
+
+#: Degrees the automatic choice considers (5 and 8 serve as pilots only).
+DEGREES = (2, 3, 4, 6)
+#: Largest degree the fit may be forced to, and the highest pilot.
+MAX_DEGREE = 8
+#: A candidate's bias is predicted by a pilot fit this many degrees higher.
+PILOT_EXTRA_DEGREE = 2
+#: Ratio between successive candidate windows (radii), and how many there are.
+WINDOW_RATIO = 2.0**0.5
+WINDOWS = 6
+#: Gauss-Newton iterations of the base fit (the circle lift is a small nonlinearity, of the
+#: order of the squared slope: three reach round-off) ...
+GAUSS_NEWTON_STEPS = 4
+#: ... and of the other degrees' fits, started from it: their quadratic parts differ from its
+#: by the bias and noise of one degree, so two steps leave them at round-off too.
+DEGREE_STEPS = 2
+#: Gauss-Newton iterations of the passes that refine the frame's normal before the choice
+#: (the first is linear: a plain polynomial fit).
+FRAME_STEPS = (1, 2)
+#: The noise is estimated from the residuals of the highest degree whose parameters are at
+#: most this fraction of the points.
+NOISE_PARAMETER_SHARE = 0.5
+
+
+@dataclass(frozen=True)
+class JointFit:
+    """The joint fit's result at ``p``.
+
+    Attributes
+    ----------
+    k1, k2 : float
+        Principal curvatures, 1/mm, ``k1 >= k2``.
+    d1, normal : (3,) float
+        Unit principal direction of ``k1`` and unit outward normal.
+    k1_std, k2_std, diff_std : float
+        Estimated root mean squared errors of ``k1``, ``k2`` and ``k1 - k2``: the
+        noise-driven standard error and the predicted bias of the chosen fit, 1/mm.
+    normal_std : float
+        Standard error of the normal's direction, rad.
+    degree : int
+        Degree chosen (or forced).
+    half_window : float
+        Radius about ``p`` in the tangent plane of the points used, mm.
+    n_used : int
+        Points inside it.
+    noise_std : float
+        Position noise the residuals show (normal to the surface), mm.
+    noise_correlation : float
+        How many consecutive samples err alike (1 for independent noise): variances are
+        scaled by it.
+    tangents : (m, 3) float
+        Unit tangent of each curve at ``p``: its sampling plane's trace on the tangent plane.
+    normal_curvatures : (m,) float
+        The fitted surface's normal curvature along each tangent, 1/mm.
+    runs : tuple of PlaneRun
+        Each curve's checked graph run (the points the fit saw).
+    height : float
+        The fitted surface's height at ``p`` along the normal, mm (zero when the curves pass
+        through it).
+    height_std : float
+        Its standard error, mm.
+    candidates : int
+        Degrees and windows compared.
+    """
+
+    k1: float
+    k2: float
+    d1: np.ndarray
+    normal: np.ndarray
+    k1_std: float
+    k2_std: float
+    diff_std: float
+    normal_std: float
+    degree: int
+    half_window: float
+    n_used: int
+    noise_std: float
+    noise_correlation: float
+    tangents: np.ndarray
+    normal_curvatures: np.ndarray
+    runs: tuple[PlaneRun, ...]
+    height: float
+    height_std: float
+    candidates: int
+
+
+def joint_fit(
+    curves: Sequence[DataCurve],
+    reference: np.ndarray,
+    degree: int | None = None,
+    half_window: float | None = None,
+) -> JointFit:
+    """Fit all points of ``curves`` at once (see the module docstring).
+
+    Parameters
+    ----------
+    curves : sequence of DataCurve
+        Three or more checked, named data curves through ``reference``, mm.
+    reference : (3,) float
+        The point ``p``, mm.
+    degree : int, optional
+        Force this degree (2 to :data:`MAX_DEGREE`); by default chosen from the data.
+    half_window : float, optional
+        Force this radius about ``p`` (in the tangent plane), mm; by default chosen.
+
+    Returns
+    -------
+    JointFit
+
+    Raises
+    ------
+    ValueError
+        Naming the curve: too few points, points off its plane, a curve that does not pass
+        through ``p`` (:func:`toolkit.curves.plane_run`), or a forced window that leaves a
+        curve too few points.
+    """
+    if degree is not None and not (int(degree) == degree and 2 <= degree <= MAX_DEGREE):
+        raise ValueError(f"degree must be an integer between 2 and {MAX_DEGREE}, got {degree}")
+    if half_window is not None and not half_window > 0:
+        raise ValueError(f"half_window must be positive, got {half_window}")
+    p = np.asarray(reference, dtype=np.float64)
+    least = (degree or 2) + 1 + WINDOW_SPARE_POINTS
+    for c in curves:
+        if len(c) < least:
+            raise ValueError(f"{c.name}: {len(c)} points, the joint fit needs at least {least}")
+    runs = tuple(plane_run(c, p, least) for c in curves)
+    points = [c.points[r.index] - p for c, r in zip(curves, runs)]
+    outward = -np.sum([c.approach for c in curves], axis=0)
+    normal = _normal_from_tangents(np.array([r.tangent for r in runs]), outward)
+    # The chords' normal is off by about the curves' turning near p; a linear fit (the lift's
+    # first-order form) in its frame brings it within a small fraction of a degree, and the
+    # lifted fit in the next frame to round-off: the model's lift is that of a graph with no
+    # slope at p, so its frame must be the fitted normal's.
+    for steps in FRAME_STEPS:
+        lay = _Layout(points, curves, normal)
+        b, _ = _gauss_newton(lay, min(4, lay.max_degree(len(lay.z))), np.ones(len(lay.z)), steps=steps)
+        normal = lay.normal_of(b)
+    return _choose(_Layout(points, curves, normal, _straying(runs)), runs, degree, half_window)
+
+
+#: A curve's contacts stray from its plane when their root mean square distance from it is
+#: more than this many times the noise its local fits show across it.
+STRAY_RATIO = 3.0
+
+
+def _straying(runs: Sequence[PlaneRun]) -> np.ndarray:
+    """Indices of the curves whose contacts stray from their planes by more than noise."""
+    out = []
+    for i, r in enumerate(runs):
+        noise = max(float(local_noise_std(r.s, r.d[None])[0]), r.resolution)
+        if np.sqrt(np.mean(r.d**2)) > STRAY_RATIO * noise:
+            out.append(i)
+    return np.array(out, dtype=int)
+
+
+def _normal_from_tangents(tangents: np.ndarray, outward: np.ndarray) -> np.ndarray:
+    """Unit ``N`` minimising ``sum (N . T_i)^2``, on the side of ``outward``."""
+    _, vecs = np.linalg.eigh(tangents.T @ tangents)
+    n = vecs[:, 0]
+    return n if n @ outward >= 0 else -n
+
+
+class _Layout:
+    """All points in the Monge frame of ``normal``, in scaled coordinates ``(X, Y) = (x, y) /
+    rho`` (``rho`` the largest radius), with each point's curve and each curve's direction."""
+
+    def __init__(self, points: list[np.ndarray], curves: Sequence[DataCurve], normal: np.ndarray,
+                 straying: np.ndarray = np.zeros(0, dtype=int)):
+        e1, e2 = orthonormal_basis(normal)
+        self.axes = np.column_stack([e1, e2, normal])
+        local = np.vstack(points) @ self.axes
+        self.curve = np.repeat(np.arange(len(points)), [len(q) for q in points])
+        self.counts = np.array([len(q) for q in points])
+        # each curve's direction in the tangent plane: its sampling plane's trace there
+        traces = np.cross([c.plane_normal for c in curves], normal) @ np.column_stack([e1, e2])
+        self.u = traces / np.linalg.norm(traces, axis=1, keepdims=True)
+        r = np.hypot(local[:, 0], local[:, 1])
+        self.rho = float(r.max())
+        self.radius = r
+        self.X, self.Y, self.z = local[:, 0] / self.rho, local[:, 1] / self.rho, local[:, 2]
+        uc = self.u[self.curve]
+        self.T = self.X * uc[:, 0] + self.Y * uc[:, 1]
+        # Contacts beside a curve's line, by D across it, see each order's derivative across
+        # it too (the cubic's 3 C(u, u, v) t^2 D, ...): a t^(m-1) D term beside each t^m for
+        # the curves whose contacts stray from their planes.
+        self.across = self.Y * uc[:, 0] - self.X * uc[:, 1]
+        self.straying = straying
+        # d kappa_i / d (A20, A11, A02) for each point's curve, 1/mm^2 per mm
+        self.dkappa = np.column_stack([uc[:, 0] ** 2, uc[:, 0] * uc[:, 1], uc[:, 1] ** 2]) * (2.0 / self.rho**2)
+        self.quad = np.column_stack([self.X**2, self.X * self.Y, self.Y**2])
+        self.normal = normal
+        self.n_curves = len(points)
+        self._static: dict[int, np.ndarray] = {}
+
+    def n_params(self, d: int) -> int:
+        return 6 + (self.n_curves + len(self.straying)) * max(d - 2, 0)
+
+    def max_degree(self, n_points: int, counts: np.ndarray | None = None) -> int:
+        """Highest degree whose fit the points (``counts`` per curve) determine."""
+        counts = self.counts if counts is None else counts
+        fits = [d for d in range(2, MAX_DEGREE + 1)
+                if self.n_params(d) <= n_points - 1 and counts.min() >= d + 1 + WINDOW_SPARE_POINTS]
+        return max(fits) if fits else 1
+
+    def static(self, d: int) -> np.ndarray:
+        """The Jacobian's columns that do not depend on the coefficients: ``(N, n_params(d))``
+        with ``1, X, Y``, zeros for the quadratic and each curve's ``t^3 .. t^d`` (cached)."""
+        if d not in self._static:
+            n = len(self.z)
+            cols = np.zeros((n, self.n_params(d)))
+            cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
+            if d > 2:
+                powers = self.T[:, None] ** np.arange(3, d + 1)
+                rows = np.arange(n)
+                for k in range(d - 2):
+                    cols[rows, 6 + self.curve * (d - 2) + k] = powers[:, k]
+                for j, i in enumerate(self.straying):
+                    on = self.curve == i
+                    first = 6 + (self.n_curves + j) * (d - 2)
+                    cols[on, first : first + d - 2] = (self.T[on, None] ** np.arange(2, d)) * self.across[on, None]
+            self._static[d] = cols
+        return self._static[d]
+
+    def evaluate(self, b: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
+        """Heights ``(N,)`` mm and Jacobian ``(N, n_params(d))`` of the model at ``b``."""
+        quad = self.quad @ b[3:6]
+        kappa = self.dkappa @ b[3:6]
+        s = np.sqrt(np.maximum(1.0 - 2.0 * kappa * quad, 1e-12))
+        jac = self.static(d).copy()
+        jac[:, 3:6] = self.quad / s[:, None] + (2.0 * quad**2 / (s * (1.0 + s) ** 2))[:, None] * self.dkappa
+        height = jac[:, :3] @ b[:3] + 2.0 * quad / (1.0 + s)
+        if d > 2:
+            height += jac[:, 6:] @ b[6:]
+        return height, jac
+
+    def slopes(self, b: np.ndarray, d: int) -> np.ndarray:
+        """The model's gradient ``(N, 2)`` at every point (first order in the lift)."""
+        gx = b[1] + 2 * b[3] * self.X + b[4] * self.Y
+        gy = b[2] + b[4] * self.X + 2 * b[5] * self.Y
+        if d > 2:
+            m = np.arange(3, d + 1)
+            c = b[6 : 6 + self.n_curves * (d - 2)].reshape(self.n_curves, d - 2)[self.curve]
+            dt = np.sum(c * m * self.T[:, None] ** (m - 1), axis=1)
+            uc = self.u[self.curve]
+            gx, gy = gx + dt * uc[:, 0], gy + dt * uc[:, 1]
+        return np.column_stack([gx, gy]) / self.rho
+
+    def normal_of(self, b: np.ndarray) -> np.ndarray:
+        """The fitted surface's unit normal at ``p`` (world)."""
+        zx, zy = b[1] / self.rho, b[2] / self.rho
+        return unit(self.axes @ np.array([-zx, -zy, 1.0]))
+
+
+def _gauss_newton(lay: _Layout, d: int, weights: np.ndarray, start: np.ndarray | None = None,
+                  steps: int = GAUSS_NEWTON_STEPS) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted least-squares fit of degree ``d``, ``steps`` Gauss-Newton iterations from
+    ``start`` (from the plain polynomial fit if ``None``); returns the coefficients and the
+    weights ``1 / (1 + |grad f|^2)`` at the solution."""
+    sw = np.sqrt(weights)
+    b = np.zeros(lay.n_params(d)) if start is None else start
+    for _ in range(steps):
+        height, jac = lay.evaluate(b, d)
+        jw = jac * sw[:, None]
+        # normal equations: the columns are scaled (|X|, |Y| <= 1), and what their squared
+        # condition costs a step, the next step corrects from the exact residual
+        step = np.linalg.lstsq(jw.T @ jw, jw.T @ ((lay.z - height) * sw), rcond=None)[0]
+        b = b + step
+        if np.all(np.abs(step[3:6]) <= 1e-14 * (np.max(np.abs(b[3:6])) + 1e-300)):
+            break
+    g = lay.slopes(b, d)
+    return b, 1.0 / (1.0 + np.sum(g * g, axis=1))
+
+
+def _principal(b: np.ndarray, rho: float) -> np.ndarray:
+    """``(k1, k2)`` of coefficient rows ``b`` ``(..., p)``: the shape operator ``I^-1 II`` at
+    the origin, in closed form."""
+    zx, zy = b[..., 1] / rho, b[..., 2] / rho
+    zxx, zxy, zyy = 2 * b[..., 3] / rho**2, b[..., 4] / rho**2, 2 * b[..., 5] / rho**2
+    w2 = 1.0 + zx * zx + zy * zy
+    mean = ((1 + zy * zy) * zxx - 2 * zx * zy * zxy + (1 + zx * zx) * zyy) / (2 * w2**1.5)
+    gauss = (zxx * zyy - zxy * zxy) / (w2 * w2)
+    r = np.sqrt(np.maximum(mean * mean - gauss, 0.0))
+    return np.stack([mean + r, mean - r], axis=-1)
+
+
+def _gradient(b: np.ndarray, rho: float) -> np.ndarray:
+    """``d (k1, k2) / d b``: ``(2, p)`` by central differences (k depends on ``b[1:6]``)."""
+    h = 1e-6 * (np.abs(b[1:6]).max() + 1e-300)
+    steps = np.zeros((5, len(b)))
+    steps[np.arange(5), np.arange(1, 6)] = h
+    g = np.zeros((2, len(b)))
+    g[:, 1:6] = ((_principal(b + steps, rho) - _principal(b - steps, rho)) / (2 * h)).T
+    return g
+
+
+@dataclass
+class _Degree:
+    """One degree's fit over all points: coefficients, weighted Jacobian and residual."""
+
+    d: int
+    b: np.ndarray
+    height: np.ndarray
+    jac: np.ndarray  # weighted rows
+    resid: np.ndarray  # weighted
+    pinv: np.ndarray  # of jac
+    grad: np.ndarray  # (2, p)
+
+
+def _fit_degree(lay: _Layout, d: int, weights: np.ndarray, start: np.ndarray) -> _Degree:
+    b0 = np.zeros(lay.n_params(d))
+    b0[:6] = start[:6]
+    b, _ = _gauss_newton(lay, d, weights, b0, steps=DEGREE_STEPS)
+    height, jac = lay.evaluate(b, d)
+    sw = np.sqrt(weights)
+    jw = jac * sw[:, None]
+    q, r = np.linalg.qr(jw)
+    return _Degree(d, b, height, jw, (lay.z - height) * sw, np.linalg.solve(r, q.T), _gradient(b, lay.rho))
+
+
+def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], degree: int | None, half_window: float | None) -> JointFit:
+    n = len(lay.z)
+    top = lay.max_degree(n)
+    if degree is not None and degree > top:
+        raise ValueError(f"degree {degree}: the curves' {n} points (fewest {lay.counts.min()} on one curve) "
+                         f"determine at most degree {top}")
+    # A fit of degree 4 (or less) over all points gives the weights and the start of the others.
+    base, weights = _gauss_newton(lay, min(4, top), np.ones(n))
+    base, weights = _gauss_newton(lay, min(4, top), weights, base, steps=DEGREE_STEPS)
+    degrees = (degree,) if degree is not None else tuple(d for d in DEGREES if d <= top)
+    pilots = {min(d + PILOT_EXTRA_DEGREE, top) for d in degrees}
+    noise_degree = max([d for d in range(2, top + 1) if lay.n_params(d) <= NOISE_PARAMETER_SHARE * n] or [2])
+    fits = {d: _fit_degree(lay, d, weights, base) for d in sorted(set(degrees) | pilots | {noise_degree})}
+    noisy = fits[noise_degree]
+    dof = max(n - lay.n_params(noise_degree), 1)
+    # at least float64's resolution at the curves' coordinates: exact data are not exacter
+    sigma2 = max(float(noisy.resid @ noisy.resid) / dof, max(r.resolution for r in runs) ** 2)
+    tau = float(np.mean([correlation_length(noisy.resid[lay.curve == i]) for i in range(lay.n_curves)]))
+    var_scale = sigma2 * max(tau, 1.0)
+
+    if half_window is not None:
+        radii = np.array([float(half_window)])
+    else:
+        radii = lay.rho / WINDOW_RATIO ** np.arange(WINDOWS)
+    masks = lay.radius[None, :] <= radii[:, None] * (1.0 + 1e-12)
+    per_curve = np.stack([np.bincount(lay.curve[m], minlength=lay.n_curves) for m in masks])
+
+    best = None
+    count = 0
+    for d in degrees:
+        fit = fits[d]
+        use = per_curve.min(axis=1) >= d + 1 + WINDOW_SPARE_POINTS
+        use &= masks.sum(axis=1) >= lay.n_params(d) + WINDOW_SPARE_POINTS
+        if not use.any():
+            continue
+        mk = masks[use].astype(float)
+        jm = fit.jac[None] * mk[:, :, None]
+        q, r = np.linalg.qr(jm)
+        maps = np.linalg.solve(r, np.transpose(q, (0, 2, 1)))  # (W, p, N)
+        coef = fit.b[None] + maps @ fit.resid
+        gm = fit.grad[None] @ maps  # (W, 2, N)
+        var = var_scale * np.sum(gm * gm, axis=2)
+        pil = fits[min(d + PILOT_EXTRA_DEGREE, top)]
+        if pil.d > d:
+            shift = (pil.height - fit.height) * np.sqrt(weights)
+            bias = _principal(fit.b[None] + maps @ shift, lay.rho) - _principal(pil.b, lay.rho)[None]
+            lin = (gm @ pil.jac) @ pil.pinv - (gm @ fit.jac) @ fit.pinv + (fit.grad @ fit.pinv - pil.grad @ pil.pinv)[None]
+            bias_var = var_scale * np.sum(lin * lin, axis=2)
+        else:
+            bias, bias_var = np.zeros_like(var), np.zeros_like(var)
+        k = _principal(coef, lay.rho)
+        # The squared predicted bias less its noise's variance is an unbiased estimate of
+        # the squared bias. (Adding that variance instead, as the per-curve fits do, takes a
+        # fit over all points for worse than it is: its bias is predicted from the same noisy
+        # points as the pilot's, and it lost to fixed degrees and windows at every noise.)
+        risk = np.sum(np.maximum(bias**2 - bias_var, 0.0) + var, axis=1)
+        for j, w in enumerate(np.flatnonzero(use)):
+            count += 1
+            if np.all(np.isfinite(k[j])) and np.isfinite(risk[j]) and (best is None or risk[j] < best[0]):
+                best = (risk[j], d, w, coef[j], var[j], bias[j], maps[j])
+    if best is None:
+        if half_window is not None:
+            raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
+                             f"{(degree or 2) + 1 + WINDOW_SPARE_POINTS} points about the reference point")
+        raise ValueError("no degree and window of the joint fit hold enough points of every curve")
+    _, d, w, b, var, bias, m = best
+    return _result(lay, runs, d, radii[w], int(masks[w].sum()), b, var, bias, m, var_scale, sigma2, tau, count)
+
+
+def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, m, var_scale, sigma2, tau, count) -> JointFit:
+    rho = lay.rho
+    zx, zy = b[1] / rho, b[2] / rho
+    e1, e2, nz = lay.axes.T
+    xu, yu = e1 + zx * nz, e2 + zy * nz  # surface tangents along x and y at p
+    first = np.array([[1 + zx * zx, zx * zy], [zx * zy, 1 + zy * zy]])
+    second = np.array([[2 * b[3], b[4]], [b[4], 2 * b[5]]]) / rho**2 / np.sqrt(1 + zx * zx + zy * zy)
+    vals, vecs = np.linalg.eig(np.linalg.solve(first, second))
+    vals, vecs = vals.real, vecs.real
+    top = int(np.argmax(vals))
+    normal = unit(np.cross(xu, yu))
+    d1 = unit(vecs[0, top] * xu + vecs[1, top] * yu)
+    d1 = unit(d1 - normal * (d1 @ normal))
+    k1, k2 = _principal(b, rho)
+    grad = _gradient(b, rho)
+    cov = var_scale * (m @ m.T)
+    diff = grad[0] - grad[1]
+    slope_cov = cov[1:3, 1:3] / rho**2
+    tangents = []
+    for u in lay.u:
+        t = u[0] * xu + u[1] * yu
+        tangents.append(unit(t - normal * (t @ normal)))
+    tangents = np.array(tangents)
+    kn = []
+    for u in lay.u:
+        kn.append(float(u @ second @ u / (u @ first @ u)))
+    return JointFit(
+        k1=float(k1), k2=float(k2), d1=d1, normal=normal,
+        k1_std=float(np.sqrt(var[0] + bias[0] ** 2)), k2_std=float(np.sqrt(var[1] + bias[1] ** 2)),
+        diff_std=float(np.sqrt(max(diff @ cov @ diff, 0.0))),
+        normal_std=float(np.sqrt(max(np.linalg.eigvalsh(slope_cov)[-1], 0.0))),
+        degree=int(d), half_window=float(radius), n_used=n_used,
+        noise_std=float(np.sqrt(sigma2)), noise_correlation=float(max(tau, 1.0)),
+        tangents=tangents, normal_curvatures=np.array(kn), runs=runs,
+        height=float(b[0]), height_std=float(np.sqrt(max(cov[0, 0], 0.0))), candidates=count,
+    )
