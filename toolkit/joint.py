@@ -36,7 +36,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .curves import WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length, local_noise_std, plane_run
+from .curves import NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length, local_noise_std, plane_run
 from .geometry import orthonormal_basis, unit
 from .tolerances import TOL
 
@@ -358,6 +358,29 @@ def _fit_degree(lay: _Layout, d: int, weights: np.ndarray, start: np.ndarray) ->
     return _Degree(d, b, height, jw, (lay.z - height) * sw, np.linalg.solve(r, q.T), _gradient(b, lay.rho))
 
 
+def _noise(lay: _Layout, runs: Sequence[PlaneRun], fits: dict[int, _Degree], d: int) -> tuple[float, float]:
+    """The position noise's variance (mm^2) and correlation length (samples).
+
+    From the residuals of the degree-``d`` fit over all points, if they are a plateau (two
+    degrees fewer leave no more than ``1 / ROUGHNESS_PLATEAU^2`` times as much: noise, a
+    mesh's facets); residuals that still fall fast are shape the degrees do not reach, and
+    the noise is then what the curves' local fits show (:func:`toolkit.curves.local_noise_std`;
+    on curves too short for :data:`~toolkit.curves.NOISE_MIN_WINDOWS` of them, which see shape
+    too, at most the residuals'), and at least float64's resolution at the curves' coordinates.
+    """
+    fit, lower = fits[d], fits[max(d - 2, 2)]
+    per_dof = float(fit.resid @ fit.resid) / max(len(lay.z) - lay.n_params(d), 1)
+    lower_per_dof = float(lower.resid @ lower.resid) / max(len(lay.z) - lay.n_params(lower.d), 1)
+    floor = max(r.resolution for r in runs) ** 2
+    if lower.d < d and per_dof < ROUGHNESS_PLATEAU**2 * lower_per_dof:
+        local = float(np.mean([np.max(local_noise_std(r.s, np.vstack([r.w, r.d]))) ** 2 for r in runs]))
+        if min(len(r.s) for r in runs) < NOISE_WINDOW + NOISE_MIN_WINDOWS - 1:
+            local = min(local, per_dof)  # too few local windows: they see the curve's shape too
+        return max(local, floor), 1.0
+    tau = float(np.mean([correlation_length(fit.resid[lay.curve == i]) for i in range(lay.n_curves)]))
+    return max(per_dof, floor), max(tau, 1.0)
+
+
 def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], degree: int | None, half_window: float | None) -> JointFit:
     n = len(lay.z)
     top = lay.max_degree(n)
@@ -370,13 +393,10 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], degree: int | None, half_w
     degrees = (degree,) if degree is not None else tuple(d for d in DEGREES if d <= top)
     pilots = {min(d + PILOT_EXTRA_DEGREE, top) for d in degrees}
     noise_degree = max([d for d in range(2, top + 1) if lay.n_params(d) <= NOISE_PARAMETER_SHARE * n] or [2])
-    fits = {d: _fit_degree(lay, d, weights, base) for d in sorted(set(degrees) | pilots | {noise_degree})}
-    noisy = fits[noise_degree]
-    dof = max(n - lay.n_params(noise_degree), 1)
-    # at least float64's resolution at the curves' coordinates: exact data are not exacter
-    sigma2 = max(float(noisy.resid @ noisy.resid) / dof, max(r.resolution for r in runs) ** 2)
-    tau = float(np.mean([correlation_length(noisy.resid[lay.curve == i]) for i in range(lay.n_curves)]))
-    var_scale = sigma2 * max(tau, 1.0)
+    fits = {d: _fit_degree(lay, d, weights, base)
+            for d in sorted(set(degrees) | pilots | {noise_degree, max(noise_degree - 2, 2)})}
+    sigma2, tau = _noise(lay, runs, fits, noise_degree)
+    var_scale = sigma2 * tau
 
     if half_window is not None:
         radii = np.array([float(half_window)])
