@@ -40,8 +40,9 @@ from .curves import NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_S
 from .geometry import orthonormal_basis, unit
 from .tolerances import TOL
 
-#: Degrees the automatic choice considers (5 and 8 serve as pilots only).
-DEGREES = (2, 3, 4, 6)
+#: Degrees the automatic choice considers (8 serves as a pilot only). Odd terms barely bias
+#: a curvature over a window about p; an odd degree 3 beside them changed no benchmark cell.
+DEGREES = (2, 4, 6)
 #: Largest degree the fit may be forced to, and the highest pilot.
 MAX_DEGREE = 8
 #: A candidate's bias is predicted by a pilot fit this many degrees higher.
@@ -56,8 +57,8 @@ GAUSS_NEWTON_STEPS = 4
 #: by the bias and noise of one degree, so two steps leave them at round-off too.
 DEGREE_STEPS = 2
 #: Gauss-Newton iterations of the passes that refine the frame's normal before the choice
-#: (the first is linear: a plain polynomial fit).
-FRAME_STEPS = (1, 2)
+#: (one step: a plain polynomial fit; a second pass with the lift changed no benchmark cell).
+FRAME_STEPS = (1,)
 #: The noise is estimated from the residuals of the highest degree whose parameters are at
 #: most this fraction of the points.
 NOISE_PARAMETER_SHARE = 0.5
@@ -168,15 +169,17 @@ def joint_fit(
     points = [c.points[r.index] - p for c, r in zip(curves, runs)]
     outward = -np.sum([c.approach for c in curves], axis=0)
     normal = _normal_from_tangents(np.array([r.tangent for r in runs]), outward)
-    # The chords' normal is off by about the curves' turning near p; a linear fit (the lift's
-    # first-order form) in its frame brings it within a small fraction of a degree, and the
-    # lifted fit in the next frame to round-off: the model's lift is that of a graph with no
-    # slope at p, so its frame must be the fitted normal's.
+    # The chords' normal is off by about the curves' turning near p; a plain polynomial fit
+    # (the lift's first-order form) in its frame brings it within a small fraction of a
+    # degree: the model's lift is that of a graph with no slope at p, so its frame must be
+    # close to the fitted normal's (what is left, the slopes and the shape operator take).
     for steps in FRAME_STEPS:
         lay = _Layout(points, curves, normal)
         b, _ = _gauss_newton(lay, min(4, lay.max_degree(len(lay.z))), np.ones(len(lay.z)), steps=steps)
         normal = lay.normal_of(b)
-    return _choose(_Layout(points, curves, normal, _straying(runs)), runs, degree, half_window)
+    # each curve's local noise estimate, in its plane and across it (mm)
+    local = np.array([local_noise_std(r.s, np.vstack([r.w, r.d])) for r in runs])
+    return _choose(_Layout(points, curves, normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
 
 
 #: A curve's contacts stray from its plane when their root mean square distance from it is
@@ -184,14 +187,12 @@ def joint_fit(
 STRAY_RATIO = 3.0
 
 
-def _straying(runs: Sequence[PlaneRun]) -> np.ndarray:
-    """Indices of the curves whose contacts stray from their planes by more than noise."""
-    out = []
-    for i, r in enumerate(runs):
-        noise = max(float(local_noise_std(r.s, r.d[None])[0]), r.resolution)
-        if np.sqrt(np.mean(r.d**2)) > STRAY_RATIO * noise:
-            out.append(i)
-    return np.array(out, dtype=int)
+def _straying(runs: Sequence[PlaneRun], across: np.ndarray) -> np.ndarray:
+    """Indices of the curves whose contacts stray from their planes by more than the noise
+    ``across`` ``(m,)`` (mm) their local fits show across them."""
+    rms = np.array([np.sqrt(np.mean(r.d**2)) for r in runs])
+    floor = np.array([r.resolution for r in runs])
+    return np.flatnonzero(rms > STRAY_RATIO * np.maximum(across, floor))
 
 
 def _normal_from_tangents(tangents: np.ndarray, outward: np.ndarray) -> np.ndarray:
@@ -347,18 +348,33 @@ class _Degree:
     grad: np.ndarray  # (2, p)
 
 
-def _fit_degree(lay: _Layout, d: int, weights: np.ndarray, start: np.ndarray) -> _Degree:
-    b0 = np.zeros(lay.n_params(d))
-    b0[:6] = start[:6]
-    b, _ = _gauss_newton(lay, d, weights, b0, steps=DEGREE_STEPS)
-    height, jac = lay.evaluate(b, d)
+def _fit_degree(lay: _Layout, d: int, weights: np.ndarray, lift: np.ndarray, lift_jac: np.ndarray,
+                base: np.ndarray) -> _Degree:
+    """Degree ``d``'s fit over all points, linear in the lift about the base fit's quadratic
+    part ``base`` (``lift`` and ``lift_jac`` its heights and Jacobian there): the degrees'
+    quadratic parts differ by one degree's bias and noise, whose square the lift's small
+    curvature makes negligible (the chosen fit is then refined exactly, :func:`_refine`)."""
+    jac = lay.static(d).copy()
+    jac[:, 3:6] = lift_jac
+    offset = lift - lift_jac @ base
     sw = np.sqrt(weights)
     jw = jac * sw[:, None]
     q, r = np.linalg.qr(jw)
-    return _Degree(d, b, height, jw, (lay.z - height) * sw, np.linalg.solve(r, q.T), _gradient(b, lay.rho))
+    pinv = np.linalg.solve(r, q.T)
+    b = pinv @ ((lay.z - offset) * sw)
+    height = jac @ b + offset
+    return _Degree(d, b, height, jw, (lay.z - height) * sw, pinv, _gradient(b, lay.rho))
 
 
-def _noise(lay: _Layout, runs: Sequence[PlaneRun], fits: dict[int, _Degree], d: int) -> tuple[float, float]:
+def _refine(lay: _Layout, d: int, weights: np.ndarray, mask: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Gauss-Newton steps of the exact model from ``b`` on the points of ``mask``."""
+    on = weights * mask
+    b, _ = _gauss_newton(lay, d, on, b, steps=DEGREE_STEPS)
+    return b
+
+
+def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, fits: dict[int, _Degree],
+           d: int) -> tuple[float, float]:
     """The position noise's variance (mm^2) and correlation length (samples).
 
     From the residuals of the degree-``d`` fit over all points, if they are a plateau (two
@@ -373,15 +389,16 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], fits: dict[int, _Degree], d: 
     lower_per_dof = float(lower.resid @ lower.resid) / max(len(lay.z) - lay.n_params(lower.d), 1)
     floor = max(r.resolution for r in runs) ** 2
     if lower.d < d and per_dof < ROUGHNESS_PLATEAU**2 * lower_per_dof:
-        local = float(np.mean([np.max(local_noise_std(r.s, np.vstack([r.w, r.d]))) ** 2 for r in runs]))
+        noise = float(np.mean(np.max(local, axis=1) ** 2))
         if min(len(r.s) for r in runs) < NOISE_WINDOW + NOISE_MIN_WINDOWS - 1:
-            local = min(local, per_dof)  # too few local windows: they see the curve's shape too
-        return max(local, floor), 1.0
+            noise = min(noise, per_dof)  # too few local windows: they see the curve's shape too
+        return max(noise, floor), 1.0
     tau = float(np.mean([correlation_length(fit.resid[lay.curve == i]) for i in range(lay.n_curves)]))
     return max(per_dof, floor), max(tau, 1.0)
 
 
-def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], degree: int | None, half_window: float | None) -> JointFit:
+def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree: int | None,
+            half_window: float | None) -> JointFit:
     n = len(lay.z)
     top = lay.max_degree(n)
     if degree is not None and degree > top:
@@ -393,9 +410,11 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], degree: int | None, half_w
     degrees = (degree,) if degree is not None else tuple(d for d in DEGREES if d <= top)
     pilots = {min(d + PILOT_EXTRA_DEGREE, top) for d in degrees}
     noise_degree = max([d for d in range(2, top + 1) if lay.n_params(d) <= NOISE_PARAMETER_SHARE * n] or [2])
-    fits = {d: _fit_degree(lay, d, weights, base)
+    height, jac = lay.evaluate(base, 2)
+    lift = height - jac[:, :3] @ base[:3]
+    fits = {d: _fit_degree(lay, d, weights, lift, jac[:, 3:6], base[3:6])
             for d in sorted(set(degrees) | pilots | {noise_degree, max(noise_degree - 2, 2)})}
-    sigma2, tau = _noise(lay, runs, fits, noise_degree)
+    sigma2, tau = _noise(lay, runs, local, fits, noise_degree)
     var_scale = sigma2 * tau
 
     if half_window is not None:
@@ -444,6 +463,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], degree: int | None, half_w
                              f"{(degree or 2) + 1 + WINDOW_SPARE_POINTS} points about the reference point")
         raise ValueError("no degree and window of the joint fit hold enough points of every curve")
     _, d, w, b, var, bias, m = best
+    b = _refine(lay, d, weights, masks[w].astype(float), b)
     return _result(lay, runs, d, radii[w], int(masks[w].sum()), b, var, bias, m, var_scale, sigma2, tau, count)
 
 
