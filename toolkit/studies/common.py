@@ -13,6 +13,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from .. import analytic
+from ..bounds import cramer_rao, truth_degree
+from ..estimate import estimate_curvature
 from ..jets import osculating_jet
 from ..mesh import BUILTIN_PREFIX, UNITS_MM, Mesh, builtin_mesh, load_mesh
 from ..patch import error_in_domain, in_domain  # noqa: F401  (re-exported: studies import them from here)
@@ -158,6 +160,11 @@ def available_scans(folder: Path | None) -> list[Shape]:
     return [s for s in SCAN_SHAPES if (folder / s.mesh).is_file()]
 
 
+#: The estimator of the studies that reproduce the thesis's tables and its fold: the thesis's
+#: own per-curve estimate, so their numbers compare with its; the others use the default.
+THESIS_ESTIMATOR = "per-curve"
+
+
 def scene_for(
     shape: Shape,
     folder: Path | None,
@@ -172,10 +179,13 @@ def scene_for(
     resolution_mm: float = 1.5,
     tagc_weight: float = 0.3,
     sensor: dict[str, Any] | None = None,
+    estimator: str = "joint",
 ) -> dict[str, Any]:
     """A scene dict (the :mod:`toolkit.scene` schema) for ``shape``.
 
-    ``points_per_curve`` (odd) sets the spacing: ``2 half / (points - 1)``.
+    ``points_per_curve`` (odd) sets the spacing: ``2 half / (points - 1)``. ``estimator`` is
+    written into the scene (``estimate.estimator``) even when it is the default, so the scene
+    file re-runs the same estimate whatever a later default is.
     """
     half = float(half_length_mm or shape.half_length_mm)
     if points_per_curve < 3:
@@ -208,6 +218,7 @@ def scene_for(
         "reference": {"point": [float(c) / unit for c in shape.point_mm], "approach": [float(a) for a in shape.approach]},
         "sampling": sampling,
         "sensor": sens,
+        "estimate": {"estimator": estimator},
         "patch": {"degree": 4, "tagc_weight": float(tagc_weight)},
     }
 
@@ -254,8 +265,10 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
         are the scene's ``[estimate]`` and ``[patch]``): ``jets`` (degree-2/4 osculating
         jets), ``libigl``, ``validation`` (Section 3.4.1), ``truth_curves`` (noise-free
         verification curves: exact sections for built-ins, an ideal sensor on the mesh
-        otherwise) and ``geometry`` (store curves, patches and the mesh crop for figures);
-        all default to True except ``geometry``. Any other key is a ``ValueError``.
+        otherwise), ``geometry`` (store curves, patches and the mesh crop for figures),
+        ``alternative`` (the other estimator on the same data curves) and ``bound`` (the
+        Cramér-Rao floor on k1 and k2 at the data's layout and noise, on built-in meshes);
+        all default to True except the last three. Any other key is a ``ValueError``.
 
     Returns
     -------
@@ -264,10 +277,13 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
         ``truth.libigl`` and ``validation`` None when switched off, ``timing_s`` in CPU
         seconds per stage with their ``pipeline`` sum), and the study extras of that schema:
         ``patches.{plain, regularised}.err_truth`` (mm, against the noise-free verification
-        curves inside the patch domain; None without them), ``jets`` and ``geometry``
-        (when asked for).
+        curves inside the patch domain; None without them), ``jets``, ``geometry``,
+        ``alternative`` (``{estimator, k1, k2, k1_std, k2_std, normal, d1, vs_exact,
+        vs_libigl}``, or ``{estimator, error}`` when it refuses the data) and ``bound``
+        (``{k1_std, k2_std, degree}`` 1/mm, None without exact truth or noise) when asked for.
     """
-    o = {"jets": True, "libigl": True, "validation": True, "truth_curves": True, "geometry": False}
+    o = {"jets": True, "libigl": True, "validation": True, "truth_curves": True, "geometry": False,
+         "alternative": False, "bound": False}
     unknown = sorted(set(options or {}) - set(o))
     if unknown:
         raise ValueError(f"unknown simulate options {unknown}; expected some of {sorted(o)} "
@@ -310,6 +326,10 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
             j = osculating_jet(data_pts, p, -approach, deg)
             result["jets"][f"jet{deg}"] = {**j, "vs_exact": curvature_errors(j, result["truth"]["exact"]),
                                            "vs_libigl": curvature_errors(j, result["truth"]["libigl"])}
+    if o["alternative"]:
+        result["alternative"] = _alternative(data, p, est.estimator, result["truth"])
+    if o["bound"]:
+        result["bound"] = _bound(mesh, data, truth_exact, float(sen["noise_mm"]))
     if o["geometry"]:
         geo = frame_geometry(est, data, verify, plain, reg)
         from ..truth import crop_mesh, mesh_index
@@ -325,6 +345,34 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
             geo["libigl_d1"] = est.to_frame(truth_lg.d1 + p)
         result["geometry"] = geo
     return result
+
+
+def _alternative(data, p: np.ndarray, estimator: str, truth: dict[str, Any]) -> dict[str, Any]:
+    """The other estimator than ``estimator`` on the same data curves, with its errors."""
+    other = "per-curve" if estimator == "joint" else "joint"
+    try:
+        alt = estimate_curvature(data, p, estimator=other)
+    except ValueError as err:  # DegenerateSampling included: a refusal is a result
+        return {"estimator": other, "error": f"{type(err).__name__}: {err}"}
+    out = {"estimator": other, "k1": alt.k1, "k2": alt.k2, "k1_std": alt.k1_std, "k2_std": alt.k2_std,
+           "normal": alt.normal, "d1": alt.d1}
+    return {**out, "vs_exact": curvature_errors(out, truth["exact"]), "vs_libigl": curvature_errors(out, truth["libigl"])}
+
+
+def _bound(mesh: Mesh, data, exact, sigma: float) -> dict[str, Any] | None:
+    """The Cramér-Rao floor on k1, k2 (:func:`toolkit.bounds.cramer_rao`) at the data's layout
+    (the contacts moved onto the exact surface) and isotropic noise ``sigma`` mm, under the
+    polynomial model of the degree the truth needs there; None without exact truth or noise."""
+    if exact is None or not sigma > 0:
+        return None
+    points = analytic.project_to_surface(mesh.surface, np.vstack([c.points for c in data]))
+    index = np.repeat(np.arange(len(data)), [len(c) for c in data])
+    frame = np.eye(4)
+    frame[:3, :3] = np.column_stack([exact.d1, exact.d2, exact.normal])
+    frame[:3, 3] = exact.point
+    degree = truth_degree(points, index, frame, sigma)
+    b = cramer_rao(points, index, frame, exact.k1, exact.k2, sigma, degree)
+    return {"k1_std": b.k1_std, "k2_std": b.k2_std, "degree": b.degree}
 
 
 def scene_task(scene: dict[str, Any], options: dict[str, Any] | None = None, label: str = "") -> dict[str, Any]:

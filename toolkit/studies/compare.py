@@ -1,9 +1,9 @@
-"""The estimator comparison: the three-curve estimate against osculating jets
-over all points, at several noise levels."""
+"""The estimator comparison: the default joint fit against the thesis's per-curve estimate,
+osculating jets over all points and libigl, with an oracle and the Cramér-Rao floor, at
+several noise levels."""
 
 from __future__ import annotations
 
-import json
 from typing import Any, Sequence
 
 import numpy as np
@@ -12,11 +12,14 @@ from ..runner import Task
 from .common import BUILTIN_SHAPES, Config, Shape, ok_results, report_failures, scene_for, slug, study_task
 
 
-COMPARE_NOISE = (0.0, 0.02, 0.05)
+COMPARE_NOISE = (0.0, 0.01, 0.02, 0.05)
 #: Points per data curve (odd: the reference point is one of them).
 COMPARE_POINTS = 41
 #: Medians within this fraction of each other are called level, not a win.
 LEVEL = 0.10
+#: What each comparison scene measures besides its estimate: the other estimator and the
+#: Cramér-Rao floor on the same data curves, the jets and libigl.
+COMPARE_OPTIONS = {"validation": False, "truth_curves": False, "alternative": True, "bound": True}
 
 
 def compare_tasks(cfg: Config) -> list[Task]:
@@ -30,44 +33,29 @@ def compare_tasks(cfg: Config) -> list[Task]:
                     continue
                 scene = scene_for(shape, cfg.folder, points_per_curve=COMPARE_POINTS, noise_mm=noise, seed=seed,
                                   verify_curves=0)
-                tasks.append(study_task(f"cmp-{slug(shape.name)}-n{noise:g}-s{seed}", scene,
-                                        {"validation": False, "truth_curves": False}, shape.name))
+                tasks.append(study_task(f"cmp-{slug(shape.name)}-n{noise:g}-s{seed}", scene, COMPARE_OPTIONS,
+                                        shape.name))
     return tasks
 
 
-METHODS = (("three-curve (thesis, auto fits)", "estimate"), ("jet degree 2, all points", "jet2"),
-           ("jet degree 4, all points", "jet4"), ("libigl on the mesh", "libigl"))
+#: The rows: label and where a result keeps that estimator's answer (the scene's own estimate
+#: is the default joint fit; "alternative" the per-curve estimate on the same data curves).
+METHODS = (("joint fit (default)", "estimate"), ("per-curve (thesis)", "alternative"),
+           ("jet degree 2, all points", "jet2"), ("jet degree 4, all points", "jet4"),
+           ("libigl on the mesh", "libigl"))
+#: The estimators from the same data curves, of which the oracle takes the best per scene.
+DATA_METHODS = ("estimate", "alternative", "jet2", "jet4")
+ORACLE = "oracle (best of the four above per scene, knowing the truth)"
 
 
 def _method_err(r: dict, method: str, against: str = "vs_exact") -> dict | None:
     if method == "estimate":
         return r["errors"][against]
+    if method == "alternative":
+        return r["alternative"].get(against)
     if method == "libigl":
         return r["errors"].get("libigl_vs_exact") if against == "vs_exact" else None
     return r["jets"][method][against]
-
-
-def estimate_inputs(scene: dict[str, Any]) -> str:
-    """The scene content that determines its estimate, as a canonical string: the mesh, the
-    reference, the sampling planes and spacing, the sensor (noise, seed, effects) and the
-    estimator settings. The verification curves (traced after the data curves, from their own
-    random streams) and the patch settings do not enter it."""
-    sampling = {k: v for k, v in scene["sampling"].items() if k != "verify_curves"}
-    content = {k: scene.get(k) for k in ("mesh", "reference", "sensor", "estimate")}
-    return json.dumps({**content, "sampling": sampling}, sort_keys=True)
-
-
-def distinct_runs(runs: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], int]:
-    """``runs`` without the repeats of a scene (same :func:`estimate_inputs`; the first one
-    stays), and how many were dropped."""
-    seen: set[str] = set()
-    out = []
-    for r in runs:
-        sig = estimate_inputs(r["scene"])
-        if sig not in seen:
-            seen.add(sig)
-            out.append(r)
-    return out, len(runs) - len(out)
 
 
 def half_length_text(shapes: Sequence[Shape]) -> str:
@@ -86,22 +74,22 @@ def _stats(rel: np.ndarray) -> dict[str, float]:
     return {"median": float(med), "q25": float(q25), "q75": float(q75), "p90": float(p90)}
 
 
-def conclusion(noise: float, three: np.ndarray, jet4: np.ndarray) -> str:
-    """One sentence: which of the three-curve estimator and the degree-4 jet is more accurate
-    at ``noise`` (mm), from their relative errors over the same scenes (paired, shape (n,)).
+def conclusion(noise: float, default: np.ndarray, other: np.ndarray, other_name: str) -> str:
+    """One sentence: which of the default estimator and ``other_name`` is more accurate at
+    ``noise`` (mm), from their relative errors over the same scenes (paired, shape (n,)).
 
     One beats the other when its median is lower by more than :data:`LEVEL` and it is closer
     to the truth in more than half of the scenes; medians within :data:`LEVEL` are level;
     otherwise neither wins clearly (the lower median comes from a few shapes).
     """
-    three, jet4 = np.asarray(three, float), np.asarray(jet4, float)
-    if three.shape != jet4.shape or three.ndim != 1 or not len(three):
-        raise ValueError(f"conclusion needs paired errors of shape (n,), got {three.shape} and {jet4.shape}")
-    n = len(three)
-    st = {"three": _stats(three), "jet": _stats(jet4)}
-    name = {"three": "the three-curve estimator", "jet": "the degree-4 jet over all points"}
-    closer = {"jet": int(np.sum(jet4 < three)), "three": int(np.sum(three < jet4))}
-    win, lose = ("jet", "three") if st["jet"]["median"] < st["three"]["median"] else ("three", "jet")
+    default, other = np.asarray(default, float), np.asarray(other, float)
+    if default.shape != other.shape or default.ndim != 1 or not len(default):
+        raise ValueError(f"conclusion needs paired errors of shape (n,), got {default.shape} and {other.shape}")
+    n = len(default)
+    st = {"default": _stats(default), "other": _stats(other)}
+    name = {"default": "the default joint fit", "other": other_name}
+    closer = {"other": int(np.sum(other < default)), "default": int(np.sum(default < other))}
+    win, lose = ("other", "default") if st["other"]["median"] < st["default"]["median"] else ("default", "other")
     nums = (f"median relative error {st[win]['median']:.4f} (90th percentile {st[win]['p90']:.4f}) against "
             f"{st[lose]['median']:.4f} ({st[lose]['p90']:.4f})")
     where = f"At noise {noise:g} mm ({n} scenes)"
@@ -115,53 +103,78 @@ def conclusion(noise: float, three: np.ndarray, jet4: np.ndarray) -> str:
             f"{name[lose]} is closer to the truth in {closer[lose]} of {n} scenes.")
 
 
+def _floor_ratio(sel: list[dict], method: str) -> float | None:
+    """RMS error of k1 and k2 over ``sel`` as a multiple of the RMS Cramér-Rao floor."""
+    pairs = [(e, r["bound"]) for r in sel if r.get("bound") and (e := _method_err(r, method)) is not None]
+    if not pairs:
+        return None
+    err = np.mean([e["dk1"] ** 2 + e["dk2"] ** 2 for e, _ in pairs])
+    floor = np.mean([b["k1_std"] ** 2 + b["k2_std"] ** 2 for _, b in pairs])
+    return float(np.sqrt(err / floor))
+
+
 def build_compare(report, results: dict[str, dict], cfg: Config) -> dict[str, Any]:
     from .. import report as rp
 
-    candidates = ok_results(results, "cmp-") + [r for r in ok_results(results, "t32-") if r["truth"]["exact"] is not None]
-    runs, dropped = distinct_runs(candidates)
+    runs = ok_results(results, "cmp-")
     names = {r["label"] for r in runs}
     shapes = [s for s in BUILTIN_SHAPES if s.name in names]
     noises = sorted({r["noise_mm"] for r in runs})
     counts = {noise: sum(r["noise_mm"] == noise for r in runs) for noise in noises}
     count_text = ", ".join(f"{c} at noise {nz:g} mm" for nz, c in counts.items())
     report.section("Estimator comparison against exact truth",
-                   "The thesis's three-curve estimator (each curve's local fit chosen from the data) against an "
-                   "osculating jet of degree 2 and of degree 4 fitted to all curve points at once (as CGAL's jet "
-                   "fitting does, in the PCA frame, refitted once in the fitted normal's frame), and against "
-                   "libigl's principal_curvature on the mesh itself (5 rings, on a crop). Built-in meshes (1.5 mm "
-                   f"edges), exact curvature; three {COMPARE_POINTS}-point curves over "
-                   f"{half_length_text(shapes) if shapes else '-'}, planes 60 deg apart. {len(runs)} distinct scenes "
-                   f"({count_text}): {dropped} scene(s) with the mesh, reference, planes, spacing, noise and seed of "
-                   "another (the Table 3.2 scenes repeat the comparison's at noise 0.02 mm, seed 1: the same "
-                   "estimate) are counted once.")
+                   "The toolkit's default estimator, the joint fit of all curve points (toolkit/joint.py), against "
+                   "the thesis's per-curve estimate on the same data curves (each curve's local fit chosen from the "
+                   "data, then Meusnier and Euler), an osculating jet of degree 2 and of degree 4 fitted to all "
+                   "curve points at once (as CGAL's jet fitting does, in the PCA frame, refitted once in the fitted "
+                   "normal's frame), and libigl's principal_curvature on the mesh itself (5 rings, on a crop). "
+                   "Built-in meshes (1.5 mm edges), exact curvature; three "
+                   f"{COMPARE_POINTS}-point curves over {half_length_text(shapes) if shapes else '-'}, planes 60 "
+                   f"deg apart. {len(runs)} scenes ({count_text}). The oracle takes, in each scene, whichever of the "
+                   "four estimators from the data curves is closest to the truth: no estimator can know which, so "
+                   "it is a bound, not a method. The last column is each estimator's root mean squared error of k1 "
+                   "and k2 as a multiple of the Cramér-Rao floor (toolkit/bounds.py): the least error an unbiased "
+                   "estimate from these contacts can have under the noise, with the surface a polynomial of the "
+                   "degree the truth needs over them (the facets of the mesh add error the floor does not count).")
     rows = []
-    summary: dict[str, Any] = {"scenes": {f"{nz:g}": c for nz, c in counts.items()}, "duplicates_dropped": dropped}
+    summary: dict[str, Any] = {"scenes": {f"{nz:g}": c for nz, c in counts.items()}}
     findings = []
+    labels = dict((m, label) for label, m in METHODS)
     for noise in noises:
         sel = [r for r in runs if r["noise_mm"] == noise]
-        for label, method in METHODS:
-            errs = [e for e in (_method_err(r, method) for r in sel) if e is not None]
+        for label, method in (*METHODS, (ORACLE, "oracle")):
+            if method == "oracle":
+                errs = [min((e for m in DATA_METHODS if (e := _method_err(r, m)) is not None), key=lambda e: e["rel"])
+                        for r in sel]
+            else:
+                errs = [e for e in (_method_err(r, method) for r in sel) if e is not None]
             if not errs:
                 continue
             rel = np.array([e["rel"] for e in errs])
             st = _stats(rel)
             rows.append({"noise": noise, "method": label, "n": len(errs), "median_rel": st["median"],
                          "q25_rel": st["q25"], "q75_rel": st["q75"], "p90_rel": st["p90"], "max_rel": float(rel.max()),
-                         "median_normal": float(np.median([e["normal_deg"] for e in errs]))})
+                         "median_normal": float(np.median([e["normal_deg"] for e in errs])),
+                         "floor_ratio": None if method in ("libigl", "oracle") else _floor_ratio(sel, method)})
             summary[f"{method}@{noise:g}"] = st["median"]
-        pairs = [(_method_err(r, "estimate"), _method_err(r, "jet4")) for r in sel]
-        pairs = [(a["rel"], b["rel"]) for a, b in pairs if a is not None and b is not None]
-        if pairs:
-            three, jet4 = np.array(pairs).T
-            findings.append(conclusion(noise, three, jet4))
+        others = [m for m in DATA_METHODS if m != "estimate"]
+        paired = {m: [(a["rel"], b["rel"]) for r in sel
+                      if (a := _method_err(r, "estimate")) is not None and (b := _method_err(r, m)) is not None]
+                  for m in others}
+        medians = {m: np.median([b for _, b in v]) for m, v in paired.items() if v}
+        if medians:
+            best = min(medians, key=medians.get)  # the strongest other estimator at this noise
+            default, other = np.array(paired[best]).T
+            findings.append(conclusion(noise, default, other, f"the {labels[best]}"))
     report.table("compare", rows, [
         rp.Col("noise", "noise sigma (mm)", ".3g"), rp.Col("method", "estimator"), rp.Col("n", "scenes"),
         rp.Col("median_rel", "median rel. error", ".4f"), rp.Col("q25_rel", "25th pct rel. error", ".4f"),
         rp.Col("q75_rel", "75th pct rel. error", ".4f"), rp.Col("p90_rel", "90th pct rel. error", ".4f"),
         rp.Col("max_rel", "worst rel. error", ".4f"), rp.Col("median_normal", "median normal err. (deg)", ".3f"),
+        rp.Col("floor_ratio", "RMS error / Cramér-Rao floor", ".2f"),
     ], caption="Relative error max(|dk1|, |dk2|) / max(|k1|, |k2|) (unitless) against the exact curvature, over "
-               "the built-in shapes and noise realisations. libigl does not see the noise: it works on the mesh.")
+               "the built-in shapes and noise realisations. libigl does not see the noise: it works on the mesh. "
+               "The floor needs noise: none at 0 mm.")
     if findings:
         report.text("**Conclusion.** " + " ".join(findings))
     summary["findings"] = findings

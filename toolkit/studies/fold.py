@@ -33,8 +33,8 @@ from ..runner import Task
 from ..scene import SceneRun, frame_geometry, patch_options, patch_summary, run_pipeline, sensor_effects, validate_scene
 from ..sensing import RaycastSensor, SensingError
 from .common import (
-    BOTTLE, Config, _mesh, curvature_errors, estimate_dict, ok_results, report_failures, scene_for,
-    worker_threads,
+    BOTTLE, THESIS_ESTIMATOR, Config, _mesh, curvature_errors, estimate_dict, ok_results, report_failures,
+    scene_for, worker_threads,
 )
 from .tables import T31, THESIS_TABLE_31
 
@@ -85,7 +85,7 @@ def _scene(overrides: dict[str, Any], seed: int) -> dict[str, Any]:
     """Table 3.1's bottle scene (:data:`~toolkit.studies.tables.T31`) with ``overrides``."""
     kw = {"azimuths": T31["azimuths"], "tilts": T31["tilts"], "half_length_mm": BOTTLE.half_length_mm,
           "points_per_curve": T31["points"], "verify_curves": T31["verify"], "noise_mm": T31["noise_mm"],
-          "resolution_mm": 1.0}
+          "resolution_mm": 1.0, "estimator": THESIS_ESTIMATOR}
     grid = overrides.get("grid_points")
     kw.update({k: v for k, v in overrides.items() if k != "grid_points"})
     scene = scene_for(BOTTLE, None, seed=seed, **kw)
@@ -258,7 +258,8 @@ def build_fold(report, results: dict[str, dict], cfg: Config) -> dict[str, Any]:
         "the noise seeds with their range; the condition number is that of the plain least-squares system (3.4); "
         "err. verify is (3.5) over the noisy verification curves, as the thesis's. The noise 'in the sampling "
         "planes' is a planar tracker's (the thesis's robot moved in the plane, Section 2.2), Gaussian per axis "
-        "within the plane; the frame and curvature errors are put into the estimate before the patch fits (k1 "
+        "within the plane; the estimate is the thesis's per-curve one, as in Table 3.1; the frame and curvature "
+        "errors are put into the estimate before the patch fits (k1 "
         "and k2 enter the fit as its fixed quadratic terms, a20 = k1/2 and a02 = k2/2). "
         "Rows without these options are scene files (scenes/fold-*.toml, re-run by touchpatch run); the others "
         "write none and are re-run from their result by python -m toolkit.studies.fold results/KEY.json.")

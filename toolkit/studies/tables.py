@@ -15,10 +15,15 @@ from ..runner import Task
 from ..scene import Scene, validate_scene, verify_azimuths
 from ..truth import LibiglSettings, crop_mesh, mesh_index
 from .common import (
-    BOTTLE, BUILTIN_SHAPES, Config, MUSTARD, Shape, _mesh, available_scans, median_of,
+    BOTTLE, BUILTIN_SHAPES, THESIS_ESTIMATOR, Config, MUSTARD, Shape, _mesh, available_scans, median_of,
     ok_results, report_failures, scene_for, scene_task, slug, study_task,
 )
 
+
+#: Opens each table's section: which estimator its numbers come from.
+ESTIMATOR_TEXT = ("Estimator: the thesis's own (per-curve local fits, Meusnier and Euler; estimate.estimator = "
+                  "\"per-curve\" in the scene files), so the numbers compare with the thesis's; the toolkit's default "
+                  "joint fit is compared with it in the estimator comparison.")
 
 #: Thesis Table 3.1 (real plastic bottle), reference values shown beside ours. The thesis
 #: lists the curvatures as "-0.0424, 0.0172" (k2 first); here they are in our order k1 >= k2.
@@ -174,7 +179,7 @@ def table31_scene(shape: Shape, cfg: Config, seed: int, other: bool = False) -> 
     az, tilts = (t31_other_azimuths(), None) if other else (T31["azimuths"], T31["tilts"])
     return scene_for(shape, cfg.folder, azimuths=az, tilts=tilts, half_length_mm=shape.half_length_mm,
                      points_per_curve=T31["points"], verify_curves=T31["verify"], noise_mm=T31["noise_mm"],
-                     seed=seed, resolution_mm=1.0)
+                     seed=seed, resolution_mm=1.0, estimator=THESIS_ESTIMATOR)
 
 
 def _t31_shapes(cfg: Config) -> list[Shape]:
@@ -219,7 +224,7 @@ def build_table31(report, results: dict[str, dict], cfg: Config) -> dict[str, An
 
     other_az = ", ".join(f"{a:g}" for a in t31_other_azimuths())
     report.section("Table 3.1: the bottle neck, plain against regularised patch",
-                   "Three 19-point data curves over +-12 mm (+-7 mm on the mustard bottle, whose neck is smaller) "
+                   f"{ESTIMATOR_TEXT} Three 19-point data curves over +-12 mm (+-7 mm on the mustard bottle, whose neck is smaller) "
                    "through a hyperbolic point of a bottle neck "
                    f"(sensor noise sigma {T31['noise_mm']} mm), nine 19-point verification curves through the same "
                    "point. Rows as in the thesis: the plain least-squares patch (3.4), the regularised patch (3.8) with "
@@ -362,7 +367,8 @@ def _shapes(cfg: Config) -> list[Shape]:
 def table32_tasks(cfg: Config) -> list[Task]:
     tasks = []
     for shape in _shapes(cfg):
-        scene = scene_for(shape, cfg.folder, tilts=shape.tilts, verify_curves=3, noise_mm=0.02, seed=1)
+        scene = scene_for(shape, cfg.folder, tilts=shape.tilts, verify_curves=3, noise_mm=0.02, seed=1,
+                          estimator=THESIS_ESTIMATOR)
         tasks.append(_scan_task(f"t32-{slug(shape.name)}", scene, {"validation": True, "geometry": True}, shape.name))
     return tasks
 
@@ -374,7 +380,7 @@ def build_table32(report, results: dict[str, dict], cfg: Config) -> dict[str, An
 
     runs = ok_results(results, "t32-")
     report.section("Table 3.2: patches on different shapes",
-                   "Three 41-point data curves (planes 60 deg apart, tilted 0/10/-10 deg, sensor noise 0.02 mm) and "
+                   f"{ESTIMATOR_TEXT} Three 41-point data curves (planes 60 deg apart, tilted 0/10/-10 deg, sensor noise 0.02 mm) and "
                    "three extra curves through the same point for verification, as in the thesis. Beyond the "
                    "thesis's columns: the estimate's own standard errors (k1 std, k2 std), the exact principal "
                    "curvatures of the built-in analytic meshes, libigl's on the mesh (on a scan the only reference, "
@@ -512,7 +518,7 @@ def table33_tasks(cfg: Config) -> list[Task]:
             # +-10 mm everywhere, as the thesis's curves; one seed, so each noise level adds
             # noise to the same contacts (the other effects draw from their own streams)
             scene = scene_for(shape, cfg.folder, tilts=shape.tilts, half_length_mm=10.0, verify_curves=0, noise_mm=0.0,
-                              seed=7, sensor={**T33_SENSOR, "noise_mm": noise})
+                              seed=7, sensor={**T33_SENSOR, "noise_mm": noise}, estimator=THESIS_ESTIMATOR)
             tasks.append(study_task(_t33_key(shape, noise), scene,
                                     {"jets": False, "libigl": False, "truth_curves": False, "validation": True}, shape.name))
     return tasks
@@ -565,7 +571,7 @@ def build_table33(report, results: dict[str, dict], cfg: Config) -> dict[str, An
     objects = _t33_shapes(cfg)
     fallback = [scan for (shape, _), (scan, _, _) in zip(objects, T33_OBJECTS) if shape.name != scan]
     report.section("Table 3.3: accuracy of the sampled data against the mesh model",
-                   "Section 3.4.1: mesh vertices and the three data curves in the estimated Darboux frame, the "
+                   f"{ESTIMATOR_TEXT} Section 3.4.1: mesh vertices and the three data curves in the estimated Darboux frame, the "
                    "vertices projecting into the convex hull of the curves selected, and the mean |z| difference "
                    "between the data points and the mesh. Our probe is simulated with the effects of a real one "
                    f"({T33_SENSOR['tip_radius_mm']:g} mm ball tip with contact recovery, out-of-plane deviation "
