@@ -393,31 +393,27 @@ class SceneRun:
             self.timing[name] = self.clock() - t
 
 
-def run_pipeline(
+def sense_scene(
     scene: Scene,
     mesh: Mesh,
     sensor: RaycastSensor,
     run: SceneRun | None = None,
     *,
     libigl: bool = True,
-    validation: bool = True,
 ) -> SceneRun:
-    """The pipeline of one validated scene on a loaded mesh and a configured sensor.
+    """The sensing half of :func:`run_pipeline`: the data and verification curves and the truth.
 
     Snaps the reference point onto the mesh along the approach, computes the ground truth
-    (exact where the mesh knows its surface, libigl on a crop unless ``libigl`` is false),
-    senses the data and verification curves, estimates (the ``[estimate]`` settings,
-    :func:`estimate_options`), fits the plain and the regularised patch (the ``[patch]``
-    settings, :func:`patch_options`) and runs the
-    Section 3.4.1 mesh validation (unless ``validation`` is false), filling ``run`` (a new
-    :class:`SceneRun` by default) as it goes.
+    (exact where the mesh knows its surface, libigl on a crop unless ``libigl`` is false) and
+    senses the data and verification curves, filling ``run`` (a new :class:`SceneRun` by
+    default): ``approach``, ``reference``, ``exact``, ``libigl``, ``traces``, ``data`` and
+    ``verify``. Whoever needs a scene's curves without its estimate and patches (the
+    estimator benchmarks) starts here.
 
     Raises
     ------
     SensingError
         No surface along the approach, or a data curve too short (named).
-    DegenerateSampling
-        The sampling planes cannot determine the curvatures.
     """
     ref, smp, tr = scene["reference"], scene["sampling"], scene["truth"]
     run = run if run is not None else SceneRun()
@@ -438,7 +434,35 @@ def run_pipeline(
         raise CurveTooShort(short, sensor.min_points)
     run.data = [r.curve for r in data_traces]
     run.verify = [r.curve for r in run.traces[len(data_planes):] if not r.too_short]
+    return run
 
+
+def run_pipeline(
+    scene: Scene,
+    mesh: Mesh,
+    sensor: RaycastSensor,
+    run: SceneRun | None = None,
+    *,
+    libigl: bool = True,
+    validation: bool = True,
+) -> SceneRun:
+    """The pipeline of one validated scene on a loaded mesh and a configured sensor.
+
+    Senses the scene (:func:`sense_scene`: snap, ground truth, data and verification
+    curves), estimates (the ``[estimate]`` settings, :func:`estimate_options`), fits the
+    plain and the regularised patch (the ``[patch]`` settings, :func:`patch_options`) and
+    runs the Section 3.4.1 mesh validation (unless ``validation`` is false), filling ``run``
+    (a new :class:`SceneRun` by default) as it goes.
+
+    Raises
+    ------
+    SensingError
+        No surface along the approach, or a data curve too short (named).
+    DegenerateSampling
+        The sampling planes cannot determine the curvatures.
+    """
+    run = sense_scene(scene, mesh, sensor, run, libigl=libigl)
+    p = run.reference
     est = run.estimate = run.stage("estimate", lambda: estimate_curvature(run.data, p, **estimate_options(scene)))
     run.plain = run.stage("patch_plain", lambda: fit_patch(run.data, est, **patch_options(scene, regularised=False)))
     run.regularised = run.stage("patch_regularised", lambda: fit_patch(run.data, est, **patch_options(scene)))

@@ -222,6 +222,13 @@ def _mesh(path: str, units: str, resolution: float, noise: float, noise_seed: in
     return load_mesh(path, units)
 
 
+def scene_mesh(scene: Any) -> Mesh:
+    """The mesh of a validated ``scene`` (:func:`~toolkit.scene.validate_scene`), cached: the
+    last few meshes stay loaded (built-ins by resolution and mesh noise)."""
+    m = scene["mesh"]
+    return _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]), float(m["noise_mm"]), int(m["noise_seed"]))
+
+
 def worker_threads() -> int:
     """Open3D threads per sensor: one (scenes are small; the parallelism is across scenes)."""
     return int(os.environ.get(THREADS_ENV, "1"))
@@ -276,8 +283,7 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
     sc = validate_scene(scene, "<study scene>")
     m, smp, sen = sc["mesh"], sc["sampling"], sc["sensor"]
     run = SceneRun(clock=_clock)
-    mesh = run.stage("load_mesh", lambda: _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]),
-                                                 float(m["noise_mm"]), int(m["noise_seed"])))
+    mesh = run.stage("load_mesh", lambda: scene_mesh(sc))
     run_pipeline(sc, mesh, configured_sensor(sc, mesh, worker_threads()), run, libigl=o["libigl"],
                  validation=o["validation"])
     run.timing["pipeline"] = sum(run.timing[k] for k in PIPELINE_STAGES)
