@@ -179,7 +179,7 @@ def analytic_cases(n_cases: int, points: int, noises: Sequence[float]):
 def mesh_cases(points: int, noise: float, seeds: int, shapes=None):
     """The comparison study's scenes of the built-in meshes at ``points`` and ``noise``
     (seed 1 alone when noise-free), traced by :func:`toolkit.scene.sense_scene`; scenes whose
-    sensing fails are skipped (and counted by the caller from what is missing)."""
+    sensing fails are skipped (the tables give each cell's count)."""
     from toolkit.scene import configured_sensor, sense_scene, validate_scene
     from toolkit.sensing import SensingError
     from toolkit.studies.common import BUILTIN_SHAPES, scene_for, scene_mesh
@@ -229,8 +229,11 @@ def _k(est: Any, name: str) -> float:
 def _bound(case: Case, bounds) -> tuple[float, float] | None:
     if bounds is None or case.exact_points is None or not case.noise:
         return None
-    degree = bounds.truth_degree(case.exact_points, case.curve_index, case.frame, case.noise)
-    b = bounds.cramer_rao(case.exact_points, case.curve_index, case.frame, case.k1, case.k2, case.noise, degree)
+    try:
+        degree = bounds.truth_degree(case.exact_points, case.curve_index, case.frame, case.noise)
+        b = bounds.cramer_rao(case.exact_points, case.curve_index, case.frame, case.k1, case.k2, case.noise, degree)
+    except ValueError:  # a layout the model cannot estimate from: no bound (the floor's counts show it)
+        return None
     return float(b.k1_std), float(b.k2_std)
 
 
@@ -248,7 +251,8 @@ def evaluate(case: Case, points: int, bounds=None) -> Outcome:
             out.dk[name], out.rel[name] = (np.nan, np.nan), np.inf
             continue
         out.dk[name] = dk
-        out.rel[name] = max(abs(dk[0]), abs(dk[1])) / scale
+        rel = max(abs(dk[0]), abs(dk[1])) / scale
+        out.rel[name] = rel if np.isfinite(rel) else np.inf
         if name in (DEFAULT, "per-curve (auto)"):
             out.std[name] = (float(est.k1_std), float(est.k2_std))
     if not HAS_ESTIMATOR:
@@ -341,7 +345,8 @@ def _oracle(cell: list[Outcome]) -> np.ndarray:
 def oracle(outcomes: list[Outcome], source: str, points: Sequence[int], noises: Sequence[float]) -> bool:
     """Target 2: the default's median within :data:`TARGET_ORACLE` of the per-scene oracle's."""
     print(f"\n[{source}] default median / oracle median (the oracle: per scene the best candidate, knowing the truth)")
-    print(f"  {'noise mm':>8s}" + "".join(f"  {f'{p} pts':>8s}" for p in points) + f"  {'pooled':>8s}  {'default':>8s}  {'oracle':>8s}  within {TARGET_ORACLE:g}x")
+    print(f"  {'noise mm':>8s}" + "".join(f"  {f'{p} pts':>8s}" for p in points)
+          + f"  {'pooled':>8s}  {'default':>8s}  {'oracle':>8s}  within {TARGET_ORACLE:g}x")
     met_all = True
     for nz in noises:
         pooled = _cell(outcomes, source, None, nz)
@@ -376,7 +381,8 @@ def floor(outcomes: list[Outcome], points: Sequence[int], noises: Sequence[float
         cells = {nz: c for nz, c in cells.items() if c}
         if not cells:
             continue
-        print(f"  {pts} points per curve")
+        sizes = ", ".join(f"{len(c)} of {len(_cell(outcomes, 'analytic', pts, nz))} at {nz:g} mm" for nz, c in cells.items())
+        print(f"  {pts} points per curve (scenes with a bound: {sizes})")
         print(f"    {'estimator':34s}" + "".join(f"  {f'{nz:g} mm':>15s}" for nz in cells))
         bound = {nz: (_rms(np.array([o.bound[0] for o in c])), _rms(np.array([o.bound[1] for o in c])))
                  for nz, c in cells.items()}
@@ -436,7 +442,8 @@ def honest(outcomes: list[Outcome], sources: Sequence[str]) -> bool | None:
                 continue
             raised = sum(name not in o.std for o in noisy)
             within, beyond, worst = float(np.mean(z <= COVER_SIGMAS)), int(np.sum(z > MAX_SIGMAS)), float(np.max(z))
-            line = f"  [{source}] {name:18s} {within:6.1%} within, {beyond} of {len(z)} beyond, worst {worst:.1f}x" + (f" ({raised} scenes raised, left out)" if raised else "")
+            line = f"  [{source}] {name:18s} {within:6.1%} within, {beyond} of {len(z)} beyond, worst {worst:.1f}x"
+            line += f" ({raised} scenes raised, left out)" if raised else ""
             if source == "analytic" and name == DEFAULT:
                 met = bool(abs(within - TARGET_COVER) <= COVER_SLACK and beyond == 0)
                 line += f": {_verdict(met)}"
@@ -453,7 +460,8 @@ def speed(rounds: int) -> bool:
     scenes = list(_bench_estimator().scenes(len(analytic.FAMILIES), seed=SEED))
     for n_pts, target in SPEED_TARGETS_MS.items():
         times: dict[str, list[float]] = {DEFAULT: [], "per-curve": []}
-        calls = {DEFAULT: lambda c, p: estimate_curvature(c, p), "per-curve": lambda c, p: estimate_curvature(c, p, **PER_CURVE)}
+        calls = {DEFAULT: lambda c, p: estimate_curvature(c, p),
+                 "per-curve": lambda c, p: estimate_curvature(c, p, **PER_CURVE)}
         for i, (_, surface, p, _, kmax, az, tilts, _) in enumerate(scenes):
             rng = np.random.default_rng([SEED, i, n_pts])
             curves = [c.with_points(c.points + rng.normal(0.0, 0.01, c.points.shape))
