@@ -504,6 +504,7 @@ def benchmark(n_cases: int, points: Sequence[int] = POINTS, noises: Sequence[flo
     print(f"{n_cases} analytic scenes per cell" + (f"; the built-in meshes with {mesh_seeds} seed(s) per noisy cell"
                                                    if meshes else "; no meshes (--no-meshes)"))
     bounds, note = load_bounds()
+    print(f"Cramér-Rao floor: {note}" if note else f"Cramér-Rao floor: {bounds.__name__} from {bounds.__file__}")
     outcomes = collect(n_cases, points, noises, meshes, mesh_seeds, shapes, bounds)
     sources = ("analytic", "meshes") if meshes else ("analytic",)
     verdicts: dict[str, Any] = {}
