@@ -10,10 +10,13 @@ of it. Its model, for a point of curve ``i``:
 
 - ``Q = A20 x^2 + A11 x y + A02 y^2`` is the quadratic part shared by all curves (the second
   fundamental form: the unknowns that matter);
-- ``Phi(kappa, Q) = 2 Q / (1 + sqrt(1 - 2 kappa Q))`` lifts it onto a circle of the normal
-  curvature ``kappa_i = 2 Q(u_i)`` along the curve's direction ``u_i``: exact on a sphere,
-  and it takes the ``kappa^3 t^4 / 8`` term out of a quadratic fit's bias (the thesis's
-  quadratic is unbiased for circles only; a graph quadratic is not even that);
+- ``Phi(kappa, Q) = Q + kappa Q^2 / 2`` lifts it towards a circle of the normal curvature
+  ``kappa_i = 2 Q(u_i)`` along the curve's direction ``u_i``: the circle's first correction,
+  ``kappa^3 t^4 / 8``, which is most of a quadratic fit's bias (the thesis's quadratic is
+  unbiased for circles only; a graph quadratic is not even that). The circle itself,
+  ``2 Q / (1 + sqrt(1 - 2 kappa Q))``, is no more accurate where the data allow a low degree
+  (its next term is ``(kappa t)^2`` smaller) and has no value where a noisy estimate puts
+  the circle inside the data's extent;
 - the terms above the quadratic are the curve's own, ``t = (x, y) . u_i`` along it: three
   curves through ``p`` see only three combinations of each order's ``m + 1`` coefficients,
   so one free coefficient per curve and order is the model's full rank;
@@ -175,7 +178,7 @@ def joint_fit(
     # close to the fitted normal's (what is left, the slopes and the shape operator take).
     for steps in FRAME_STEPS:
         lay = _Layout(points, curves, normal)
-        b, _ = _gauss_newton(lay, min(4, lay.max_degree(len(lay.z))), np.ones(len(lay.z)), steps=steps)
+        b, _ = _gauss_newton(lay, min(4, lay.max_degree()), np.ones(len(lay.z)), steps=steps)
         normal = lay.normal_of(b)
     # each curve's local noise estimate, in its plane and across it (mm)
     local = np.array([local_noise_std(r.s, np.vstack([r.w, r.d])) for r in runs])
@@ -237,11 +240,11 @@ class _Layout:
     def n_params(self, d: int) -> int:
         return 6 + (self.n_curves + len(self.straying)) * max(d - 2, 0)
 
-    def max_degree(self, n_points: int, counts: np.ndarray | None = None) -> int:
-        """Highest degree whose fit the points (``counts`` per curve) determine."""
-        counts = self.counts if counts is None else counts
+    def max_degree(self, spare: int = WINDOW_SPARE_POINTS) -> int:
+        """Highest degree whose fit the points determine, with ``spare`` points per curve
+        beyond its own ``d + 1`` (1 if none)."""
         fits = [d for d in range(2, MAX_DEGREE + 1)
-                if self.n_params(d) <= n_points - 1 and counts.min() >= d + 1 + WINDOW_SPARE_POINTS]
+                if self.n_params(d) <= len(self.z) - 1 and self.counts.min() >= d + 1 + spare]
         return max(fits) if fits else 1
 
     def static(self, d: int) -> np.ndarray:
@@ -267,10 +270,9 @@ class _Layout:
         """Heights ``(N,)`` mm and Jacobian ``(N, n_params(d))`` of the model at ``b``."""
         quad = self.quad @ b[3:6]
         kappa = self.dkappa @ b[3:6]
-        s = np.sqrt(np.maximum(1.0 - 2.0 * kappa * quad, 1e-12))
         jac = self.static(d).copy()
-        jac[:, 3:6] = self.quad / s[:, None] + (2.0 * quad**2 / (s * (1.0 + s) ** 2))[:, None] * self.dkappa
-        height = jac[:, :3] @ b[:3] + 2.0 * quad / (1.0 + s)
+        jac[:, 3:6] = (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad**2)[:, None] * self.dkappa
+        height = jac[:, :3] @ b[:3] + quad + 0.5 * kappa * quad**2
         if d > 2:
             height += jac[:, 6:] @ b[6:]
         return height, jac
@@ -400,7 +402,10 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, fits: dict
 def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree: int | None,
             half_window: float | None) -> JointFit:
     n = len(lay.z)
-    top = lay.max_degree(n)
+    top = lay.max_degree()
+    # A pilot need not leave points to spare: it only predicts the others' bias (on short
+    # curves, with none it predicted none, and their errors were six times the reported).
+    pilot_top = lay.max_degree(spare=0)
     if degree is not None and degree > top:
         raise ValueError(f"degree {degree}: the curves' {n} points (fewest {lay.counts.min()} on one curve) "
                          f"determine at most degree {top}")
@@ -408,7 +413,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     base, weights = _gauss_newton(lay, min(4, top), np.ones(n))
     base, weights = _gauss_newton(lay, min(4, top), weights, base, steps=DEGREE_STEPS)
     degrees = (degree,) if degree is not None else tuple(d for d in DEGREES if d <= top)
-    pilots = {min(d + PILOT_EXTRA_DEGREE, top) for d in degrees}
+    pilots = {min(d + PILOT_EXTRA_DEGREE, pilot_top) for d in degrees}
     noise_degree = max([d for d in range(2, top + 1) if lay.n_params(d) <= NOISE_PARAMETER_SHARE * n] or [2])
     height, jac = lay.evaluate(base, 2)
     lift = height - jac[:, :3] @ base[:3]
@@ -439,14 +444,16 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         coef = fit.b[None] + maps @ fit.resid
         gm = fit.grad[None] @ maps  # (W, 2, N)
         var = var_scale * np.sum(gm * gm, axis=2)
-        pil = fits[min(d + PILOT_EXTRA_DEGREE, top)]
+        pil = fits[min(d + PILOT_EXTRA_DEGREE, pilot_top)]
         if pil.d > d:
             shift = (pil.height - fit.height) * np.sqrt(weights)
-            bias = _principal(fit.b[None] + maps @ shift, lay.rho) - _principal(pil.b, lay.rho)[None]
+            on_pilot = fit.b[None] + maps @ shift  # each window's fit of the pilot's surface
+            bias = _principal(on_pilot, lay.rho) - _principal(pil.b, lay.rho)[None]
+            slope_bias = (on_pilot[:, 1:3] - pil.b[1:3]) / lay.rho
             lin = (gm @ pil.jac) @ pil.pinv - (gm @ fit.jac) @ fit.pinv + (fit.grad @ fit.pinv - pil.grad @ pil.pinv)[None]
             bias_var = var_scale * np.sum(lin * lin, axis=2)
         else:
-            bias, bias_var = np.zeros_like(var), np.zeros_like(var)
+            bias, bias_var, slope_bias = np.zeros_like(var), np.zeros_like(var), np.zeros((len(var), 2))
         k = _principal(coef, lay.rho)
         # The squared predicted bias less its noise's variance is an unbiased estimate of
         # the squared bias. (Adding that variance instead, as the per-curve fits do, takes a
@@ -456,18 +463,20 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         for j, w in enumerate(np.flatnonzero(use)):
             count += 1
             if np.all(np.isfinite(k[j])) and np.isfinite(risk[j]) and (best is None or risk[j] < best[0]):
-                best = (risk[j], d, w, coef[j], var[j], bias[j], maps[j])
+                best = (risk[j], d, w, coef[j], var[j], bias[j], slope_bias[j], maps[j])
     if best is None:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
                              f"{(degree or 2) + 1 + WINDOW_SPARE_POINTS} points about the reference point")
         raise ValueError("no degree and window of the joint fit hold enough points of every curve")
-    _, d, w, b, var, bias, m = best
+    _, d, w, b, var, bias, slope_bias, m = best
     b = _refine(lay, d, weights, masks[w].astype(float), b)
-    return _result(lay, runs, d, radii[w], int(masks[w].sum()), b, var, bias, m, var_scale, sigma2, tau, count)
+    return _result(lay, runs, d, radii[w], int(masks[w].sum()), b, var, bias, slope_bias, m, var_scale, sigma2, tau,
+                   count)
 
 
-def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, m, var_scale, sigma2, tau, count) -> JointFit:
+def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, slope_bias, m, var_scale, sigma2, tau,
+            count) -> JointFit:
     rho = lay.rho
     zx, zy = b[1] / rho, b[2] / rho
     e1, e2, nz = lay.axes.T
@@ -497,7 +506,7 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, m, var_scale, s
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
         k1_std=float(np.sqrt(var[0] + bias[0] ** 2)), k2_std=float(np.sqrt(var[1] + bias[1] ** 2)),
         diff_std=float(np.sqrt(max(diff @ cov @ diff, 0.0))),
-        normal_std=float(np.sqrt(max(np.linalg.eigvalsh(slope_cov)[-1], 0.0))),
+        normal_std=float(np.sqrt(max(np.linalg.eigvalsh(slope_cov)[-1], 0.0) + slope_bias @ slope_bias)),
         degree=int(d), half_window=float(radius), n_used=n_used,
         noise_std=float(np.sqrt(sigma2)), noise_correlation=float(max(tau, 1.0)),
         tangents=tangents, normal_curvatures=np.array(kn), runs=runs,
