@@ -144,16 +144,22 @@ def test_table33_accuracy_of_sampled_data(numbers: dict):
 
 def test_estimator_comparison(numbers: dict):
     rows = {(r["noise_mm"], r["method"]): r for r in _rows(numbers, "compare")}
-    three = rows[(0.0, "three-curve (thesis, auto fits)")]
+    default, per_curve = rows[(0.0, "joint fit (default)")], rows[(0.0, "per-curve (thesis)")]
     jet2 = rows[(0.0, "jet degree 2, all points")]
-    assert three["median_rel"] < 0.01  # noise-free curves: the estimator is accurate
-    assert jet2["median_rel"] > three["median_rel"]  # a quadric over +-10 mm is biased
-    assert {m for _, m in rows} == {label for label, _ in studies.METHODS}
+    assert default["median_rel"] < 0.01 and per_curve["median_rel"] < 0.01  # noise-free curves: accurate
+    assert jet2["median_rel"] > default["median_rel"]  # a quadric over +-10 mm is biased
+    assert {m for _, m in rows} == {label for label, _ in studies.METHODS} | {studies.compare.ORACLE}
+    oracle = rows[(0.05, studies.compare.ORACLE)]
+    assert all(oracle["median_rel"] <= r["median_rel"] for (nz, m), r in rows.items() if nz == 0.05 and "libigl" not in m)
+    # the Cramér-Rao floor: every estimator from the data is above it at 0.05 mm, none without noise
+    assert all(r["ratio_floor"] is None for (nz, _), r in rows.items() if nz == 0.0)
+    assert all(r["ratio_floor"] > 1.0 for (nz, m), r in rows.items()
+               if nz == 0.05 and m in ("joint fit (default)", "per-curve (thesis)", "jet degree 4, all points"))
     summary = numbers["summary"]["compare"]
-    # quick: the comparison's noise levels 0 and 0.05 mm, Table 3.2's built-ins at 0.02 mm (no repeats)
-    assert summary["scenes"] == {"0": 6, "0.02": 6, "0.05": 6} and summary["duplicates_dropped"] == 0
+    # quick: the comparison's noise levels 0 and 0.05 mm
+    assert summary["scenes"] == {"0": 6, "0.05": 6}
     assert all(r["n"] == summary["scenes"][f"{nz:g}"] for (nz, _), r in rows.items())
-    assert [f.split(" (")[0] for f in summary["findings"]] == [f"At noise {nz:g} mm" for nz in (0.0, 0.02, 0.05)]
+    assert [f.split(" (")[0] for f in summary["findings"]] == [f"At noise {nz:g} mm" for nz in (0.0, 0.05)]
 
 
 def test_tradeoff_front_and_verdicts(numbers: dict, quick_run: Path):
@@ -234,14 +240,16 @@ def test_stability_outcome_counts(numbers: dict):
     rows = _rows(numbers, "stability")
     keys = {c["name"]: c["key"] for c in studies.stability_cases(True)}
     assert len(rows) == len(keys)
-    # judged on every curvature and against the reported uncertainty (toolkit.verdict): the
-    # torus-facets case is silently wrong (k1 37 % off, 4.8 of its std), the straying
-    # contacts' normal is within tolerance but 450 times its reported uncertainty
+    # judged on every curvature and against the reported uncertainty (toolkit.verdict), the
+    # default joint fit: no silent failure (the per-curve estimate had one, the torus facets'
+    # k1 37 % off and 4.8 of its std); the straying contacts' d1 is within tolerance but about
+    # 3 times its reported uncertainty
     counts = numbers["summary"]["stability"]["counts"]
-    assert {k: v for k, v in counts.items() if v} == {"accurate": 12, "flagged": 8, "overconfident": 1,
-                                                      "clear error": 2, "FAILURE": 1}
-    silent = [r["case"] for r in rows if r["outcome"] in ("FAILURE", "crash")]
-    assert silent == ["torus mesh (1.5 mm edges) sampled every 0.1 mm, three points"]
+    assert {k: v for k, v in counts.items() if v} == {"accurate": 11, "flagged": 10, "overconfident": 1,
+                                                      "clear error": 2}
+    assert [r["case"] for r in rows if r["outcome"] in ("FAILURE", "crash")] == []
+    assert [r["case"] for r in rows if r["outcome"] == "overconfident"] == [
+        "bottle neck, exact contacts straying up to 0.2 mm from their planes"]
     # the degenerate planes of thesis case (b) are refused with a message that says what to change
     degenerate = [r for r in rows if r["group"] == "degenerate planes" and r["outcome"] == "clear error"]
     assert degenerate and all("rotate the sampling plane" in r["why"] for r in degenerate)

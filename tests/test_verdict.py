@@ -31,7 +31,9 @@ def _cases() -> dict[str, dict]:
 
 
 def test_torus_facets_k1_37_percent_off_is_a_failure():
-    r = studies.stability_case(_cases()["torus mesh (1.5 mm edges) sampled every 0.1 mm, three points"])
+    # the thesis's per-curve estimate on the torus's facets: 37 % off, beyond its reported error
+    case = _cases()["torus mesh (1.5 mm edges) sampled every 0.1 mm, three points"]
+    r = studies.stability_case({**case, "estimator": "per-curve"})
     assert r["outcome"] == "FAILURE" and r["why"].startswith("k1 off by")
     assert r["k1_true"] == pytest.approx(-0.003815, abs=1e-6)
     assert r["k1"] == pytest.approx(-0.005229, abs=1e-6)  # 37 % off, 4.8 of its own std
@@ -39,6 +41,11 @@ def test_torus_facets_k1_37_percent_off_is_a_failure():
     assert not k1["within_tolerance"] and not k1["within_uncertainty"]
     assert abs(r["k1"] - r["k1_true"]) / r["k1_std"] == pytest.approx(4.8, abs=0.05)
     assert "37.1 % of |k1|" in r["why"]
+    # the default joint fit on the same curves: half the error, and within three of its std
+    r = studies.stability_case(case)
+    assert r["outcome"] == "flagged" and r["why"].startswith("k1 off by")
+    assert abs(r["k1"] - r["k1_true"]) / abs(r["k1_true"]) < 0.2
+    assert abs(r["k1"] - r["k1_true"]) / r["k1_std"] < 3.0
 
 
 def test_torus_at_1000_mm_k1_11_percent_off_is_not_accurate():
@@ -149,10 +156,11 @@ def test_every_stability_task_has_one_rerunnable_file(stability_run: Path):
     numbers = json.loads((stability_run / "numbers.json").read_text())
     summary = numbers["summary"]["stability"]
     assert sum(summary["counts"].values()) == len(tasks)
-    assert summary["findings"] and "FAILURE" in summary["findings"][0]
-    assert "torus mesh (1.5 mm edges)" in summary["findings"][1]
+    assert summary["findings"][0].startswith(f"Of {len(tasks)} extreme cases, judged on each of k1, k2, the normal")
+    assert summary["findings"][1].startswith("No silent failure")  # the default joint fit: none in the quick set
+    assert "overconfident" in summary["findings"][2]
     md = (stability_run / "report.md").read_text()
-    assert "AND its error is within 3 times the uncertainty" in md and "silently wrong" in md
+    assert "AND its error is within 3 times the uncertainty" in md and "No silent failure." in md
 
 
 @pytest.mark.parametrize("name", ["torus mesh (1.5 mm edges) sampled every 0.1 mm, three points",
@@ -206,16 +214,18 @@ def test_every_case_round_trips_through_its_file(tmp_path):
 # ----------------------------------------------------------------------------- sweeps
 
 
-def _sweep_scene(mesh: str, point: list[float], spacing: float) -> dict:
+def _sweep_scene(mesh: str, point: list[float], spacing: float, estimator: str = "joint") -> dict:
     return validate_scene({"mesh": {"path": mesh, "resolution_mm": 1.5},
                            "reference": {"point": point, "approach": [0, 0, -1.0]},
                            "sampling": {"azimuths_deg": [0.0, 60.0, 120.0], "tilts_deg": [0.0, 10.0, -10.0],
-                                        "half_length_mm": 8.0, "spacing_mm": spacing}})
+                                        "half_length_mm": 8.0, "spacing_mm": spacing},
+                           "estimate": {"estimator": estimator}})
 
 
 def test_sweep_row_carries_the_verdict_and_a_wrong_status():
-    # the stability study's torus-facets case as a sweep scene: silently 37 % off in k1
-    row = evaluate_scene(_sweep_scene("builtin:torus", [30.0, 30.0, 60.0], 0.1))
+    # the stability study's torus-facets case as a sweep scene: the per-curve estimate is
+    # silently 37 % off in k1 (the default joint fit is not: see the torus-facets test above)
+    row = evaluate_scene(_sweep_scene("builtin:torus", [30.0, 30.0, 60.0], 0.1, estimator="per-curve"))
     assert row["verdict"] == "FAILURE" and row["status"] == "wrong" and row["verdict_truth"] == "exact"
     assert row["reason"].split(";")[0] == "wrong" and row["verdict_why"].startswith("k1 off by")
     est = {"k1": row["est_k1"], "k2": row["est_k2"], "k1_std": row["est_k1_std"], "k2_std": row["est_k2_std"],

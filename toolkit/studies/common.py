@@ -335,7 +335,7 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
     if o["alternative"]:
         result["alternative"] = _alternative(data, p, est.estimator, result["truth"])
     if o["bound"]:
-        result["bound"] = _bound(mesh, data, truth_exact, float(sen["noise_mm"]))
+        result["bound"] = _bound(mesh, data, truth_exact, float(sen["noise_mm"] or 0.0))
     if o["geometry"]:
         geo = frame_geometry(est, data, verify, plain, reg)
         from ..truth import crop_mesh, mesh_index

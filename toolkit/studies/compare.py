@@ -103,7 +103,7 @@ def conclusion(noise: float, default: np.ndarray, other: np.ndarray, other_name:
             f"{name[lose]} is closer to the truth in {closer[lose]} of {n} scenes.")
 
 
-def _floor_ratio(sel: list[dict], method: str) -> float | None:
+def _ratio_floor(sel: list[dict], method: str) -> float | None:
     """RMS error of k1 and k2 over ``sel`` as a multiple of the RMS Cramér-Rao floor."""
     pairs = [(e, r["bound"]) for r in sel if r.get("bound") and (e := _method_err(r, method)) is not None]
     if not pairs:
@@ -155,7 +155,7 @@ def build_compare(report, results: dict[str, dict], cfg: Config) -> dict[str, An
             rows.append({"noise": noise, "method": label, "n": len(errs), "median_rel": st["median"],
                          "q25_rel": st["q25"], "q75_rel": st["q75"], "p90_rel": st["p90"], "max_rel": float(rel.max()),
                          "median_normal": float(np.median([e["normal_deg"] for e in errs])),
-                         "floor_ratio": None if method in ("libigl", "oracle") else _floor_ratio(sel, method)})
+                         "ratio_floor": None if method in ("libigl", "oracle") else _ratio_floor(sel, method)})
             summary[f"{method}@{noise:g}"] = st["median"]
         others = [m for m in DATA_METHODS if m != "estimate"]
         paired = {m: [(a["rel"], b["rel"]) for r in sel
@@ -171,7 +171,7 @@ def build_compare(report, results: dict[str, dict], cfg: Config) -> dict[str, An
         rp.Col("median_rel", "median rel. error", ".4f"), rp.Col("q25_rel", "25th pct rel. error", ".4f"),
         rp.Col("q75_rel", "75th pct rel. error", ".4f"), rp.Col("p90_rel", "90th pct rel. error", ".4f"),
         rp.Col("max_rel", "worst rel. error", ".4f"), rp.Col("median_normal", "median normal err. (deg)", ".3f"),
-        rp.Col("floor_ratio", "RMS error / Cramér-Rao floor", ".2f"),
+        rp.Col("ratio_floor", "RMS error / Cramér-Rao floor", ".2f"),
     ], caption="Relative error max(|dk1|, |dk2|) / max(|k1|, |k2|) (unitless) against the exact curvature, over "
                "the built-in shapes and noise realisations. libigl does not see the noise: it works on the mesh. "
                "The floor needs noise: none at 0 mm.")

@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import analytic
 from ..curves import DataCurve
-from ..estimate import estimate_curvature
+from ..estimate import ESTIMATORS, estimate_curvature
 from ..geometry import orthonormal_basis
 from ..mesh import Mesh, builtin_mesh, builtin_surface, bottle_profile
 from ..patch import fit_patch
@@ -188,8 +188,8 @@ def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
         ex = analytic.exact_curvature(surf, p[None])
         truth = {"k1": ex.k1[0], "k2": ex.k2[0], "normal": ex.normal[0], "d1": ex.d1[0]}
         if case["surface"] == "units":
-            return {**out, **_units_case(curves, verify, p, truth)}
-        est = estimate_curvature(curves, p)
+            return {**out, **_units_case(curves, verify, p, truth, _estimator(case))}
+        est = estimate_curvature(curves, p, estimator=_estimator(case))
         e = estimate_dict(est)
         v_est = judge_estimate(e, truth)
         patch = fit_patch(curves, est)
@@ -216,13 +216,14 @@ def _stability_once(case: dict[str, Any]) -> dict[str, Any]:
 UNITS_OBJECTIVE_RTOL, UNITS_PATCH_RTOL = 1e-5, 1e-3
 
 
-def _units_case(curves: list[DataCurve], verify: list[DataCurve], p: np.ndarray, truth: dict) -> dict[str, Any]:
+def _units_case(curves: list[DataCurve], verify: list[DataCurve], p: np.ndarray, truth: dict,
+                estimator: str) -> dict[str, Any]:
     """The same curves in mm and in m (scaled by 1e-3): curvatures must scale by 1e3 (to
     1e-6), the patch objectives by 1e-6 and the patch errors by 1e-3 (lambda scaled by
     1e-6, see ``fit_patch``), to :data:`UNITS_OBJECTIVE_RTOL` and :data:`UNITS_PATCH_RTOL`."""
-    est_mm = estimate_curvature(curves, p)
+    est_mm = estimate_curvature(curves, p, estimator=estimator)
     in_m = [c.with_points(c.points * 1e-3) for c in curves]
-    est_m = estimate_curvature(in_m, p * 1e-3)
+    est_m = estimate_curvature(in_m, p * 1e-3, estimator=estimator)
     v_mm = np.vstack([c.points for c in verify])
     pa_mm = fit_patch(curves, est_mm, tagc_weight=0.3)
     pa_m = fit_patch(in_m, est_m, tagc_weight=0.3e-6)
@@ -238,13 +239,14 @@ def _units_case(curves: list[DataCurve], verify: list[DataCurve], p: np.ndarray,
                    f"patch error by {de:.2g}; mm estimate: {v.why}"}
 
 
-def _traced(mesh: Mesh, guess: np.ndarray, half: float, spacing: float):
+def _traced(mesh: Mesh, guess: np.ndarray, half: float, spacing: float, estimator: str):
     """Estimate and exact truth at ``guess`` snapped down onto ``mesh``, from ideal ray-cast
     curves in the planes (0, 60, 120) deg tilted (0, 10, -10) deg."""
     sensor = RaycastSensor(mesh, None, nthreads=worker_threads())
     a = np.array([0, 0, -1.0])
     p = sensor.snap_to_surface(guess, a)
-    est = estimate_curvature(sensor.trace(p, planes_from_angles(a, (0, 60, 120), (0, 10, -10)), half, spacing), p)
+    est = estimate_curvature(sensor.trace(p, planes_from_angles(a, (0, 60, 120), (0, 10, -10)), half, spacing), p,
+                             estimator=estimator)
     return est, exact_truth(mesh.surface, p)
 
 
@@ -269,8 +271,8 @@ def _mesh_offset_case(case: dict[str, Any]) -> dict[str, Any]:
     moved = Mesh(base.vertices + off, base.faces, name="pebble+offset",
                  surface=analytic.Posed(base.surface, np.eye(3), off))
     guess = np.array([6.0, -4.0, 20.0])
-    e0, _ = _traced(base, guess, 10.0, 0.5)
-    e1, t1 = _traced(moved, guess + off, 10.0, 0.5)
+    e0, _ = _traced(base, guess, 10.0, 0.5, _estimator(case))
+    e1, t1 = _traced(moved, guess + off, 10.0, 0.5, _estimator(case))
     out = _mesh_outcome(e1, t1)
     same = abs(e1.k1 - e0.k1) + abs(e1.k2 - e0.k2)
     if same > 1e-3 * max(abs(e0.k1), abs(e0.k2)):
@@ -285,7 +287,7 @@ def _mesh_facets_case(case: dict[str, Any]) -> dict[str, Any]:
     surface: locally every sample lies on a flat facet."""
     mesh = builtin_mesh(case["mesh"], 1.5)
     guess = np.array(FACET_POINTS[case["mesh"]][int(case.get("seed", 0))])
-    return _mesh_outcome(*_traced(mesh, guess, 8.0, 0.1))
+    return _mesh_outcome(*_traced(mesh, guess, 8.0, 0.1, _estimator(case)))
 
 
 #: Parameters of a stability case per surface (besides ``name``, ``group``, ``key``, ``seeds``),
@@ -295,7 +297,12 @@ CASE_KEYS: dict[str, tuple[str, ...]] = {
     "saddle": ("gap", "noise"), "bottle": ("noise_rel",), "random": ("family", "offset", "noise"),
     "mesh-offset": ("offset",), "units": ("family", "noise"), "mesh-facets": ("mesh",),
 }
-CASE_OPTIONAL = ("points", "stray", "in_plane")
+CASE_OPTIONAL = ("points", "stray", "in_plane", "estimator")
+
+
+def _estimator(case: dict[str, Any]) -> str:
+    """The case's estimator (optional key ``estimator``; the default estimator if absent)."""
+    return case.get("estimator", ESTIMATORS[0])
 
 
 def case_toml(case: dict[str, Any]) -> str:
@@ -340,9 +347,11 @@ def load_case(path: str | Path) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"{p}: unknown key stability_case.{unknown[0]} = {case[unknown[0]]!r}")
     for k, v in case.items():
-        if k not in ("name", "group", "key", "surface", "where", "family", "mesh", "in_plane") and (
+        if k not in ("name", "group", "key", "surface", "where", "family", "mesh", "in_plane", "estimator") and (
                 isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
             raise ValueError(f"{p}: stability_case.{k} must be a finite number, got {v!r}")
+    if case.get("estimator", ESTIMATORS[0]) not in ESTIMATORS:
+        raise ValueError(f"{p}: stability_case.estimator = {case['estimator']!r}, expected one of {list(ESTIMATORS)}")
     if not isinstance(case["seeds"], int) or case["seeds"] < 1:
         raise ValueError(f"{p}: stability_case.seeds must be an integer >= 1, got {case['seeds']!r}")
     return case
@@ -406,7 +415,8 @@ def build_stability(report, results: dict[str, dict], cfg: Config) -> dict[str, 
     report.section("Stability at the extremes",
                    "Exact plane sections of analytic surfaces (41 points, planes about 60 deg apart and tilted 4/-6/8 "
                    "deg unless the case says otherwise, seeded noise as stated, several realisations per noisy "
-                   "case and the worst one reported), estimated with the defaults and "
+                   "case and the worst one reported), estimated with the default joint fit (a case may name another "
+                   "estimator) and "
                    "fitted with the default regularised patch. " + RULE.describe() + " A case's outcome is the worse of "
                    "its estimate's and its patch's; **clear error** is a ValueError whose message says what is wrong, "
                    "**crash** any other exception. Each case re-runs alone from its file: touchpatch stability --case "
