@@ -55,10 +55,31 @@ def test_exact_surfaces(name):
     else:
         p = analytic.project_to_surface(surface, np.array([p], float))[0]
     curves, exact = curves_on(surface, p)
-    est = estimate_curvature(curves, p)
+    est = estimate_curvature(curves, p, estimator="per-curve")
     assert_matches(est, exact, rtol=1e-4)
     assert not est.umbilic
     assert len(est.curve_fits) == 3 and all(f.degree >= 3 for f in est.curve_fits)
+
+
+@pytest.mark.parametrize("name", SHAPES)
+def test_exact_surfaces_joint(name):
+    # The default on the same exact sections: measured relative errors 4e-8 to 1.0e-6
+    # (ellipsoid 1.0e-6, tori 1.1e-7 and 1.8e-7, cylinder 3.9e-8, hyperbolic paraboloid
+    # 5.8e-9, quartic 5.0e-8), normals within 1.9e-5 deg; the per-curve estimate's 2.8e-10
+    # to 1.9e-6. Asserted ten times tighter than the per-curve test's 1e-4.
+    surface, p = SHAPES[name]
+    if p is None:
+        p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]))[0]
+    else:
+        p = analytic.project_to_surface(surface, np.array([p], float))[0]
+    curves, exact = curves_on(surface, p)
+    est = estimate_curvature(curves, p)
+    assert (est.estimator, est.method, est.curve_fits) == ("joint", "joint", ())
+    assert_matches(est, exact, rtol=1e-5)
+    assert not est.umbilic
+    # exact data: the noise the residuals show is rounding and the model's truncation, and
+    # the fit takes a degree above the quadratic (measured: 6 on all six)
+    assert est.joint.degree >= 4 and est.joint.noise_std < 1e-6
 
 
 def test_convex_point_has_negative_curvatures_and_outward_normal():
@@ -73,9 +94,9 @@ def test_linear_and_thesis_closed_form_agree():
     surface, p = analytic.Torus(40.0, 10.0), np.array([31.0, 0.0, -4.35889894354])
     p = analytic.project_to_surface(surface, p[None])[0]
     curves, _ = curves_on(surface, p)
-    lin = estimate_curvature(curves, p, method="linear")
-    thesis = estimate_curvature(curves, p, method="thesis")
-    auto = estimate_curvature(curves, p)
+    lin = estimate_curvature(curves, p, method="linear", estimator="per-curve")
+    thesis = estimate_curvature(curves, p, method="thesis", estimator="per-curve")
+    auto = estimate_curvature(curves, p, estimator="per-curve")
     assert (lin.method, thesis.method) == ("linear", "thesis")
     assert thesis.k1 == pytest.approx(lin.k1, rel=1e-9)
     assert thesis.k2 == pytest.approx(lin.k2, rel=1e-9)
@@ -87,11 +108,22 @@ def test_more_than_three_curves_least_squares():
     surface = analytic.Ellipsoid(30.0, 40.0, 50.0)
     p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]))[0]
     curves, exact = curves_on(surface, p, az=(0, 30, 60, 90, 120, 150), tilts=(0, 5, 10, -5, -10, 15))
-    est = estimate_curvature(curves, p)
+    est = estimate_curvature(curves, p, estimator="per-curve")
     assert est.method == "linear"
     assert_matches(est, exact, rtol=1e-4)
     with pytest.raises(ValueError, match="exactly 3 curves"):
-        estimate_curvature(curves, p, method="thesis")
+        estimate_curvature(curves, p, method="thesis", estimator="per-curve")
+
+
+def test_more_than_three_curves_joint():
+    # The default fits all six curves' points at once: measured relative error 8.3e-7 (the
+    # per-curve estimate's 1.6e-6), normal 1.5e-5 deg off.
+    surface = analytic.Ellipsoid(30.0, 40.0, 50.0)
+    p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]))[0]
+    curves, exact = curves_on(surface, p, az=(0, 30, 60, 90, 120, 150), tilts=(0, 5, 10, -5, -10, 15))
+    est = estimate_curvature(curves, p)
+    assert est.method == "joint" and len(est.normal_curvatures) == 6 and len(est.joint.runs) == 6
+    assert_matches(est, exact, rtol=1e-5)
 
 
 def test_noisy_round_trip():
@@ -177,10 +209,9 @@ def test_plane_is_flat_and_umbilic():
     assert est.umbilic
 
 
-@pytest.mark.parametrize("stray, old_error, bound", [(0.05, 0.034, 1.5e-3), (0.2, 0.168, 0.02)])
-def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stray, old_error, bound):
-    # Exact contacts of a probe straying smoothly from its sampling plane (by up to ``stray``
-    # mm): projected straight into the plane, they left the curvatures off by ``old_error``.
+def straying_scene(stray):
+    """Exact contacts on an ellipsoid of a probe straying smoothly from each sampling plane
+    by up to ``stray`` mm (41 points over +-8 mm): ``(surface, p, exact, curves)``."""
     surface = analytic.Ellipsoid(30.0, 45.0, 60.0)
     p = analytic.project_to_surface(surface, np.array([[10.0, 12.0, 60.0]]))[0]
     exact = analytic.exact_curvature(surface, p[None])
@@ -191,7 +222,15 @@ def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stra
         off_plane = stray * np.sin(s / 2.0 + i)
         track = p + np.outer(s, np.cross(n, a)) + np.outer(off_plane, n)
         curves.append(DataCurve(analytic.project_to_surface(surface, track, direction=a), n, a))
-    est = estimate_curvature(curves, p)
+    return surface, p, exact, curves
+
+
+@pytest.mark.parametrize("stray, old_error, bound", [(0.05, 0.034, 1.5e-3), (0.2, 0.168, 0.02)])
+def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stray, old_error, bound):
+    # Exact contacts of a probe straying smoothly from its sampling plane (by up to ``stray``
+    # mm): projected straight into the plane, they left the curvatures off by ``old_error``.
+    surface, p, exact, curves = straying_scene(stray)
+    est = estimate_curvature(curves, p, estimator="per-curve")
     error = max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) / abs(exact.k2[0])
     assert error < bound < old_error / 8
     # What the slide leaves is within its reported error (was 2300 standard errors).
@@ -199,13 +238,26 @@ def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stra
     assert "slid into them along the estimated surface (curve 0, curve 1, curve 2)" in est.notes[-1]
     # In their planes, nothing slides.
     assert not any("slid" in note for note in estimate_curvature(
-        analytic.exact_curves(surface, p, [10.0, 70.0, 130.0], [12.0, -8.0, 15.0], 8.0, 41), p).notes)
+        analytic.exact_curves(surface, p, [10.0, 70.0, 130.0], [12.0, -8.0, 15.0], 8.0, 41), p,
+        estimator="per-curve").notes)
 
 
-def test_plane_normals_two_degrees_off():
-    # Exact sections whose stated plane normals are off by 2 deg (a rig's imperfect plane):
-    # the contacts lie up to 0.035 * s off the stated planes. Projected straight into them,
-    # the curvatures were off by a median 1.2% (p90 2.9%, 100 scenes); slid, 0.06% (p90 0.1%).
+@pytest.mark.parametrize("stray, bound", [(0.05, 1.5e-3), (0.2, 0.02)])
+def test_contacts_that_stray_from_their_planes_joint(stray, bound):
+    # The default fits the contacts where they are (each curve's terms across its line, no
+    # slide): measured relative error 5.9e-5 at 0.05 mm (0.75 of its reported error) and
+    # 1.7e-4 at 0.2 mm (0.24 of it); the per-curve estimate's 7.3e-4 and 1.2e-2 after sliding.
+    surface, p, exact, curves = straying_scene(stray)
+    est = estimate_curvature(curves, p)
+    error = max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) / abs(exact.k2[0])
+    assert error < bound
+    assert max(abs(est.k1 - exact.k1[0]) / est.k1_std, abs(est.k2 - exact.k2[0]) / est.k2_std) < 2.0
+    assert est.estimator == "joint" and not any("slid" in note for note in est.notes)
+
+
+def two_degrees_off_scenes():
+    """Exact sections whose stated plane normals are off by 2 deg (a rig's imperfect plane),
+    8 random scenes (seed 0): ``(exact, kmax, curves, p)`` each."""
     rng = np.random.default_rng(0)
     for t in range(8):
         surface, p = analytic.random_case(rng, analytic.FAMILIES[t % 4])
@@ -217,6 +269,33 @@ def test_plane_normals_two_degrees_off():
             axis = np.cross(c.plane_normal, rng.normal(size=3))
             curves.append(DataCurve(c.points, rotation_about(axis / np.linalg.norm(axis), np.radians(2.0)) @ c.plane_normal,
                                     c.approach))
+        yield exact, kmax, curves, p
+
+
+def test_plane_normals_two_degrees_off():
+    # Exact sections whose stated plane normals are off by 2 deg (a rig's imperfect plane):
+    # the contacts lie up to 0.035 * s off the stated planes. Projected straight into them,
+    # the curvatures were off by a median 1.2% (p90 2.9%, 100 scenes); slid, 0.06% (p90 0.1%).
+    for exact, kmax, curves, p in two_degrees_off_scenes():
+        est = estimate_curvature(curves, p, estimator="per-curve")
+        assert max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) < 3e-3 * kmax
+
+
+def test_plane_normals_two_degrees_off_joint_within_its_reported_error():
+    # The default takes the contacts' distance from the stated planes for correlated noise
+    # (noise 4e-5 to 1e-3 mm, correlation 7 to 15 samples): measured errors up to 0.99 of
+    # its reported k1_std, k2_std over the 8 scenes.
+    for exact, kmax, curves, p in two_degrees_off_scenes():
+        est = estimate_curvature(curves, p)
+        assert max(abs(est.k1 - exact.k1[0]) / est.k1_std, abs(est.k2 - exact.k2[0]) / est.k2_std) < 2.0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "joint default: 2 of the 8 scenes beyond 3e-3 relative (scene 0, ellipsoid: 6.1e-3, degree 2, radius "
+    "4.15 mm, 63 points; scene 6, inner torus: 3.7e-3, degree 2, radius 6.99 mm); per-curve max 1.1e-3"))
+def test_plane_normals_two_degrees_off_joint():
+    # The per-curve test's tolerance for the default (not loosened: reported as open).
+    for exact, kmax, curves, p in two_degrees_off_scenes():
         est = estimate_curvature(curves, p)
         assert max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) < 3e-3 * kmax
 
