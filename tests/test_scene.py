@@ -94,7 +94,9 @@ def test_run_builtin_scene_structure_and_truth(tmp_path):
     assert _finite(r)
     for key in ("k1", "k2", "normal", "d1"):
         assert key in r["estimate"]
-    assert r["estimate"]["notes"][0].startswith("principal curvatures by the")
+    assert r["estimate"]["estimator"] == "joint" and r["estimate"]["fits"] == []
+    assert r["estimate"]["notes"][0].startswith("joint fit of ")
+    assert r["estimate"]["joint"]["n_used"] > 0 and r["estimate"]["normal_std_deg"] > 0
     ex, lg = r["truth"]["exact"], r["truth"]["libigl"]
     assert ex is not None and lg is not None
     # estimate, libigl and exact agree on a smooth ellipsoid (2e-3 1/mm ~ 10% here)
@@ -162,7 +164,7 @@ def test_cli_run_writes_json(tmp_path, capsys):
     result = json.loads(out.read_text())
     assert result["truth"]["exact"]["k2"] == pytest.approx(-0.0424, abs=1e-3)
     printed = capsys.readouterr().out
-    assert "timing (s)" in printed and "  its std" in printed and "estimate note: principal curvatures" in printed
+    assert "timing (s)" in printed and "  its std" in printed and "estimate note: joint fit of" in printed
 
 
 def test_cli_reports_errors(tmp_path, capsys):
@@ -260,6 +262,17 @@ def both_ways(tmp_path_factory):
     return run, study, failed
 
 
+@pytest.fixture(scope="module")
+def per_curve_study():
+    """The same scene with ``estimate.estimator = "per-curve"`` as a study task: the result
+    with ``estimate.fits[]`` filled in and ``estimate.joint`` null."""
+    scene = common.scene_for(common.BUILTIN_SHAPES[0], None, points_per_curve=21, verify_curves=3)
+    scene = dict(scene, estimate={**scene.get("estimate", {}), "estimator": "per-curve"})
+    _, study, error = execute(common.study_task("e-per-curve", scene))
+    assert error is None and study["status"] == "ok"
+    return json.loads(json.dumps(study, allow_nan=False))
+
+
 def test_touchpatch_run_and_a_report_result_agree_key_by_key(both_ways):
     run, study, _ = both_ways
     doc = _documented()
@@ -273,7 +286,7 @@ def test_touchpatch_run_and_a_report_result_agree_key_by_key(both_ways):
     # the same values for everything both compute (a deterministic pipeline: bit for bit)
     shared = _leaves(run) & _leaves(study)
     assert shared == _leaves(run) - {"timing_s.parse", "timing_s.total"} and len(shared) > 150
-    assert "curves[5].contacts" in shared and "estimate.fits[2].noise_std" in shared
+    assert "curves[5].contacts" in shared and "estimate.joint.noise_std" in shared
     differ = {k for k in shared if k != "scene_file" and not k.startswith("timing_s.") and a[k] != b[k]}
     assert differ == set()
     assert run["scene_file"] == "scenes/e.toml" and study["scene_file"] is None
@@ -282,12 +295,16 @@ def test_touchpatch_run_and_a_report_result_agree_key_by_key(both_ways):
     assert set(run["timing_s"]) - set(study["timing_s"]) == {"parse", "total"}
 
 
-def test_every_result_key_is_documented_and_every_documented_key_exists(both_ways):
+def test_every_result_key_is_documented_and_every_documented_key_exists(both_ways, per_curve_study):
     run, study, failed = both_ways
     assert failed["status"] == "error" and "no surface" in failed["error"]
+    # the default fills estimate.joint, the per-curve estimator estimate.fits[]
+    assert study["estimate"]["fits"] == [] and study["estimate"]["joint"] is not None
+    assert len(per_curve_study["estimate"]["fits"]) == 3 and per_curve_study["estimate"]["joint"] is None
     doc = _documented()
-    emitted = _schema(set().union(*(_leaves(r) for r in both_ways)))
-    nodes = _schema(set().union(*(_nodes(r) for r in both_ways)))
+    results = (*both_ways, per_curve_study)
+    emitted = _schema(set().union(*(_leaves(r) for r in results)))
+    nodes = _schema(set().union(*(_nodes(r) for r in results)))
     assert emitted - set(doc) == set(), "result keys missing from docs/scene_format.md"
     assert set(doc) - nodes == set(), "documented keys no result has"
 
