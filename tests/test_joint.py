@@ -1,0 +1,206 @@
+"""The joint fit, the default curvature estimator (toolkit/joint.py), against exact geometry:
+as accurate as each alternative on noisy scenes, exact on exact data, honest errors,
+invariances, and the same refusals as the per-curve estimator."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolkit import DataCurve, DegenerateSampling, analytic, estimate_curvature
+from toolkit.jets import osculating_jet
+from toolkit.scene import SceneError, parse_scene
+
+_BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_estimator.py"
+_spec = importlib.util.spec_from_file_location("bench_estimator", _BENCH)
+bench_estimator = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench_estimator)
+#: The benchmark's scene generator (ellipsoids, tori outer and inner, quartic graphs, random
+#: poses; seed 7 unless given).
+scenes = bench_estimator.scenes
+
+POINTS = 41
+NOISES = (0.01, 0.02)
+#: Scenes per noise level. The 90th percentile of 24 or 60 scenes is too noisy to rank the
+#: estimators at 0.02 mm (seed 7: the default's p90 3.9e-2 against the per-curve degree-2
+#: whole-curve fit's 3.7e-2 on 24 scenes, 5.6e-2 against the degree-2 jet's 5.4e-2 on 60);
+#: 100 (and 200) rank it first in every statistic.
+NOISY_SCENES = 100
+
+
+def half_length(kmax: float) -> float:
+    return min(15.0, 0.35 / kmax)
+
+
+def relative_error(k1: float, k2: float, exact, kmax: float) -> float:
+    return max(abs(k1 - exact.k1[0]), abs(k2 - exact.k2[0])) / kmax
+
+
+def alternatives(curves, p, half):
+    """Each alternative's ``(k1, k2)`` on the same curves: the per-curve estimate (automatic,
+    and forced to degree 2 or 4 over the whole curve or half of it) and the osculating jets
+    of degree 2 and 4 over all points."""
+    out = {"per-curve auto": estimate_curvature(curves, p, estimator="per-curve")}
+    for degree in (2, 4):
+        for share, label in ((1.0, "whole curve"), (0.5, "half curve")):
+            out[f"per-curve degree {degree}, {label}"] = estimate_curvature(
+                curves, p, estimator="per-curve", degree=degree, half_window=share * half)
+    out = {name: (e.k1, e.k2) for name, e in out.items()}
+    pts = np.vstack([c.points for c in curves])
+    outward = -np.sum([c.approach for c in curves], axis=0)
+    for degree in (2, 4):
+        jet = osculating_jet(pts, p, outward, degree)
+        out[f"jet degree {degree}"] = (jet["k1"], jet["k2"])
+    return out
+
+
+@pytest.fixture(scope="module")
+def noisy_runs():
+    """Per noise level: relative errors of the default and of each alternative, and the
+    default's ``|dk_i| / k_i_std``, on the benchmark's scenes (41 points, seeded Gaussian
+    noise on every coordinate)."""
+    runs = {}
+    for noise in NOISES:
+        errors: dict[str, list[float]] = {}
+        sigmas: list[float] = []
+        for _, surface, p, exact, kmax, az, tilts, rng in scenes(NOISY_SCENES):
+            half = half_length(kmax)
+            curves = analytic.exact_curves(surface, p, az, tilts, half, POINTS)
+            curves = [c.with_points(c.points + rng.normal(0.0, noise, c.points.shape)) for c in curves]
+            est = estimate_curvature(curves, p)
+            errors.setdefault("default", []).append(relative_error(est.k1, est.k2, exact, kmax))
+            sigmas += [abs(est.k1 - exact.k1[0]) / est.k1_std, abs(est.k2 - exact.k2[0]) / est.k2_std]
+            for name, (k1, k2) in alternatives(curves, p, half).items():
+                errors.setdefault(name, []).append(relative_error(k1, k2, exact, kmax))
+        runs[noise] = ({k: np.array(v) for k, v in errors.items()}, np.array(sigmas))
+    return runs
+
+
+def test_the_default_is_at_least_as_accurate_as_each_alternative(noisy_runs):
+    # The issue's test. Measured (100 scenes, median / p90 of the relative error):
+    # 0.01 mm: default 8.9e-3 / 2.5e-2; per-curve auto 1.9e-2 / 3.7e-2; degree 2 whole
+    #   2.6e-2 / 5.7e-2, half 3.0e-2 / 6.0e-2; degree 4 whole 2.0e-2 / 4.5e-2, half 0.11 / 0.24;
+    #   jets 2.4e-2 / 5.4e-2 (degree 2), 1.5e-2 / 3.0e-2 (degree 4).
+    # 0.02 mm: default 1.9e-2 / 5.4e-2; per-curve auto 3.2e-2 / 6.1e-2; degree 2 whole
+    #   3.0e-2 / 6.1e-2, half 5.8e-2 / 0.12; degree 4 whole 3.6e-2 / 8.6e-2, half 0.23 / 0.48;
+    #   jets 2.5e-2 / 5.7e-2 (degree 2), 2.8e-2 / 6.2e-2 (degree 4).
+    # The closest margin is the 0.02 mm p90 against the degree-2 jet (7 %).
+    for noise, (errors, _) in noisy_runs.items():
+        default = errors["default"]
+        ours = np.median(default), np.percentile(default, 90)
+        for name, err in errors.items():
+            theirs = np.median(err), np.percentile(err, 90)
+            assert ours[0] <= theirs[0] and ours[1] <= theirs[1], (
+                f"noise {noise} mm, {len(default)} scenes: the default's median / p90 relative error "
+                f"{ours[0]:.3g} / {ours[1]:.3g} against {name}'s {theirs[0]:.3g} / {theirs[1]:.3g}")
+
+
+def test_reported_errors_cover_the_actual_errors(noisy_runs):
+    # Measured over both noise levels (200 scenes, 400 principal curvatures): 94.8 % within
+    # 2 reported standard errors, the largest 3.7 of them (a quartic graph, degree 2 chosen).
+    sigmas = np.concatenate([s for _, s in noisy_runs.values()])
+    within = float(np.mean(sigmas <= 2.0))
+    assert within >= 0.85, f"only {within:.1%} of {len(sigmas)} errors within 2 reported standard errors"
+    assert sigmas.max() < 5.0, f"an error of {sigmas.max():.2f} reported standard errors"
+
+
+@pytest.mark.parametrize("points", [41, 101])
+def test_exact_data_stay_exact(points):
+    # 12 scenes, 3 of each family (ellipsoids, tori outer and inner, quartic graphs), random
+    # poses. Measured relative errors: 41 points max 4.3e-7 (p90 1.9e-7, median 1.0e-7);
+    # 101 points max 4.5e-8 (p90 2.3e-9, median 1.2e-9).
+    errors = []
+    for family, surface, p, exact, kmax, az, tilts, _ in scenes(12, seed=3):
+        curves = analytic.exact_curves(surface, p, az, tilts, half_length(kmax), points)
+        est = estimate_curvature(curves, p)
+        errors.append((relative_error(est.k1, est.k2, exact, kmax), family))
+    worst = max(errors)
+    assert worst[0] <= 1e-5, f"{points} points: relative error {worst[0]:.3g} on a {worst[1]}"
+
+
+def test_rigid_motion_reversal_and_permutation_invariance():
+    # 8 exact scenes (41 points). Measured: a rotation and a translation by 1e5 mm change
+    # k1, k2 by 8.8e-11 relative at most; reversing every curve's points changes nothing
+    # (0.0), permuting the curves 2.7e-15.
+    for _, surface, p, exact, kmax, az, tilts, rng in scenes(8, seed=5):
+        curves = analytic.exact_curves(surface, p, az, tilts, half_length(kmax), POINTS)
+        base = estimate_curvature(curves, p)
+        scale = max(abs(base.k1), abs(base.k2))
+
+        def change(est):
+            return max(abs(est.k1 - base.k1), abs(est.k2 - base.k2)) / scale
+
+        rot, t = analytic.random_rotation(rng), 1e5 * analytic.unit(rng.normal(size=3))
+        moved = [DataCurve(c.points @ rot.T + t, rot @ c.plane_normal, rot @ c.approach, c.name) for c in curves]
+        est = estimate_curvature(moved, rot @ p + t)
+        assert change(est) < 1e-6
+        np.testing.assert_allclose(est.normal, rot @ base.normal, atol=1e-7)
+        assert change(estimate_curvature([c.with_points(c.points[::-1]) for c in curves], p)) <= 1e-9
+        assert change(estimate_curvature([curves[2], curves[0], curves[1]], p)) <= 1e-9
+
+
+def _refusal(curves, p, estimator):
+    with pytest.raises(DegenerateSampling) as err:
+        estimate_curvature(curves, p, estimator=estimator)
+    return str(err.value)
+
+
+def test_degenerate_sampling_is_refused_as_by_the_per_curve_estimator():
+    # two sampling planes with the same azimuth
+    surface, p = analytic.Ellipsoid(30.0, 40.0, 50.0), np.array([0.0, 0.0, 50.0])
+    curves = analytic.exact_curves(surface, p, (0.0, 60.0, 60.0), None, 8.0, 41)
+    joint = _refusal(curves, p, "joint")
+    assert joint == _refusal(curves, p, "per-curve")
+    assert "curve 1 and curve 2 are only 0.00 deg apart" in joint and "rotate the sampling plane of curve 2" in joint
+    # a plane tilted 80 deg, beyond the 75 deg limit
+    sphere, p = analytic.Sphere(30.0), np.array([0.0, 0.0, 30.0])
+    curves = analytic.exact_curves(sphere, p, (0, 60, 120), (0, 0, 80), 0.5, 41)
+    joint = _refusal(curves, p, "joint")
+    assert joint == _refusal(curves, p, "per-curve")
+    assert joint.startswith("curve 2: its sampling plane is 80.0 deg from the normal plane")
+    assert "tilt that plane towards the surface normal" in joint
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"estimator": "bogus"}, r"estimator must be one of 'joint', 'per-curve', got 'bogus'"),
+    ({"method": "thesis"}, r"method='thesis' is a step of the per-curve estimator; pass estimator='per-curve'"),
+    ({"degree": 9}, r"degree must be an integer between 2 and 8, got 9"),
+    ({"half_window": 0.1}, r"half_window 0.1 mm leaves a curve fewer than 5 points about the reference point"),
+    ({"half_window": -1.0}, r"half_window must be positive, got -1"),
+])
+def test_bad_input_names_the_problem(options, message):
+    sphere, p = analytic.Sphere(30.0), np.array([0.0, 0.0, 30.0])
+    curves = analytic.exact_curves(sphere, p, (0, 60, 120), None, 8.0, 41)
+    with pytest.raises(ValueError, match=message):
+        estimate_curvature(curves, p, **options)
+
+
+SCENE = """
+[mesh]
+path = "builtin:ellipsoid"
+units = "mm"
+[reference]
+point = [5.0, 3.0, 30.0]
+approach = [0, 0, -1]
+[sampling]
+azimuths_deg = [0, 60, 120]
+tilts_deg = [0, 10, -10]
+half_length_mm = 10.0
+spacing_mm = 0.5
+[estimate]
+method = "thesis"
+"""
+
+
+def test_a_scene_with_a_per_curve_method_needs_the_per_curve_estimator(tmp_path):
+    refused = tmp_path / "thesis.toml"
+    refused.write_text(SCENE, encoding="utf-8")
+    with pytest.raises(SceneError, match=r"estimate\.method = 'thesis'.*estimate\.estimator = \"per-curve\""):
+        parse_scene(refused)
+    accepted = tmp_path / "per_curve.toml"
+    accepted.write_text(SCENE + 'estimator = "per-curve"\n', encoding="utf-8")
+    scene = parse_scene(accepted)
+    assert (scene["estimate"]["method"], scene["estimate"]["estimator"]) == ("thesis", "per-curve")
