@@ -12,8 +12,10 @@ import pytest
 from toolkit import analytic
 from toolkit.cli import main
 from toolkit.fit import fit_recorded, recorded_result
+from toolkit.mesh import builtin_mesh
 from toolkit.recorded import MIN_CURVE_POINTS, RecordedDataError, meeting_point, read_recorded, write_curves_csv
 from toolkit.scene import patch_summary
+from toolkit.truth import exact_truth
 
 SURFACE = analytic.Ellipsoid(30.0, 40.0, 50.0)
 P = np.array([8.0, 5.0, 50.0 * np.sqrt(1.0 - (8.0 / 30.0) ** 2 - (5.0 / 40.0) ** 2)])
@@ -338,5 +340,12 @@ def test_worked_example_from_an_emulated_session_to_a_scan_validated_patch(tmp_p
     assert reg["rmse_mm"] < 0.02 and reg["fitness"] == 1.0
     # Section 3.4.1 in the registered frame: the contacts lie on the scan, the patch near it
     assert r["validation"]["error_data_mm"] < 0.01 and r["validation"]["error_height_mm"] < 0.5
-    assert r["verdict"]["libigl"]["outcome"] in ("accurate", "flagged")
+    # libigl on the scan is the only reference `fit` has, and it is not a truth: its k2 is 2.6 %
+    # off the pebble's exact surface, farther than the estimate's reported error, so the
+    # agreement may be called overconfident. Against the exact surface (the emulated pebble is
+    # the analytic one, placed at (350, 0, 40) mm) the estimate is within 3 of its stds.
+    assert r["verdict"]["libigl"]["outcome"] in ("accurate", "flagged", "overconfident")
     assert r["truth"]["libigl"]["k1"] == pytest.approx(r["estimate"]["k1"], abs=0.003)
+    exact = exact_truth(builtin_mesh("pebble", 1.5).surface, np.array(r["reference_point_mm"]) - [350.0, 0.0, 40.0])
+    e = r["estimate"]
+    assert abs(e["k1"] - exact.k1) <= 3 * e["k1_std"] and abs(e["k2"] - exact.k2) <= 3 * e["k2_std"], (e, exact)

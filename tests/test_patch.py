@@ -112,10 +112,12 @@ def neck_scene(seed: int, noise: float = 0.05):
 
 
 def test_regularisation_fixes_folding_at_a_bottle_neck():
+    # Table 3.1's experiment on its own estimate, the thesis's per-curve one (the joint fit is
+    # 17 % off in k1 on seed 1 of these 19-point curves, the per-curve estimate 13 %)
     ratios = []
     for seed in range(10):
         data, verify = neck_scene(seed)
-        est = estimate_curvature(data, NECK_P)
+        est = estimate_curvature(data, NECK_P, estimator="per-curve")
         assert est.k2 == pytest.approx(-0.0424, rel=0.1) and est.k1 == pytest.approx(0.0172, rel=0.15)
         plain = fit_patch(data, est, tagc_weight=0.0)
         reg = fit_patch(data, est, tagc_weight=0.3)

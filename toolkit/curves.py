@@ -108,7 +108,7 @@ class CurveFit:
     noise_std : float
         Estimated position noise of the curve's points, mm: the largest of the local
         estimates normal to the curve and across its plane, and of what no smooth curve
-        explains (see :func:`_roughness`).
+        explains (see :func:`roughness`).
     offset : float
         Signed distance of the fitted curve from the reference point along ``normal``, mm.
     noise_correlation : float
@@ -150,7 +150,7 @@ NOISE_OUTLIER_RATIO = 25.0
 #: A candidate's bias is predicted by a pilot fit this many degrees higher.
 PILOT_EXTRA_DEGREE = 2
 #: Highest degree of the whole-curve fits that measure what no smooth curve explains
-#: (:func:`_roughness`); at most a third of the points.
+#: (:func:`roughness`); at most a third of the points.
 ROUGHNESS_MAX_DEGREE = 16
 #: ... and their least residual counts only if two degrees fewer leave no more than this
 #: many times less (a plateau: noise, facets), not while it still falls (smooth shape).
@@ -176,7 +176,7 @@ def fit_curve(
     its variance from the noise estimate and its bias predicted by a pilot fit two degrees
     higher over the whole curve (the choice also counting the noise in that prediction).
     The noise estimate is at least what no smooth curve of the whole run explains, and
-    correlated deviations (a mesh's facets) count as fewer samples (:func:`_roughness`).
+    correlated deviations (a mesh's facets) count as fewer samples (:func:`roughness`).
     On exact data this picks a small window and the highest degree; on noisy data, the
     widest window whose bias stays below the noise.
 
@@ -219,7 +219,7 @@ def fit_curve(
     # of it (the in-plane one alone underestimated it eightfold on a 7-point curve). Noise
     # within the plane only, or a smooth stray from it, leaves the first.
     local = max(float(np.max(local_noise_std(s, np.vstack([w, d0])))), resolution)
-    rough, tau = _roughness(s, w)
+    rough, tau = roughness(s, w)
     sigma = max(local, rough)
     # Correlated deviations average out over fewer independent samples: variances grow by tau.
     effective = max(local, rough * np.sqrt(tau))
@@ -453,7 +453,7 @@ def local_noise_std(s: np.ndarray, values: np.ndarray) -> np.ndarray:
     return np.array([np.sqrt(np.mean(z[z <= NOISE_OUTLIER_RATIO * np.median(z)])) for z in z2])
 
 
-def _roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+def roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     """Deviation of ``w(s)`` that no smooth curve explains, mm, and its correlation, samples.
 
     The local noise estimate (:func:`local_noise_std`) sees a few points at a time: the facets of

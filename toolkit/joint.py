@@ -39,7 +39,10 @@ from typing import Sequence
 
 import numpy as np
 
-from .curves import NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length, local_noise_std, plane_run
+from .curves import (
+    NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
+    local_noise_std, plane_run, roughness,
+)
 from .geometry import orthonormal_basis, unit
 from .tolerances import TOL
 
@@ -384,17 +387,23 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, fits: dict
     mesh's facets); residuals that still fall fast are shape the degrees do not reach, and
     the noise is then what the curves' local fits show (:func:`toolkit.curves.local_noise_std`;
     on curves too short for :data:`~toolkit.curves.NOISE_MIN_WINDOWS` of them, which see shape
-    too, at most the residuals'), and at least float64's resolution at the curves' coordinates.
+    too, at most the residuals'), at least what no smooth curve of a whole run explains with
+    its correlated samples counted as fewer (:func:`toolkit.curves.roughness`: a mesh's facets),
+    and at least float64's resolution at the curves' coordinates. (The variance then carries
+    the correlation: the length returned is 1.)
     """
     fit, lower = fits[d], fits[max(d - 2, 2)]
     per_dof = float(fit.resid @ fit.resid) / max(len(lay.z) - lay.n_params(d), 1)
     lower_per_dof = float(lower.resid @ lower.resid) / max(len(lay.z) - lay.n_params(lower.d), 1)
     floor = max(r.resolution for r in runs) ** 2
     if lower.d < d and per_dof < ROUGHNESS_PLATEAU**2 * lower_per_dof:
-        noise = float(np.mean(np.max(local, axis=1) ** 2))
+        noise = np.max(local, axis=1) ** 2
         if min(len(r.s) for r in runs) < NOISE_WINDOW + NOISE_MIN_WINDOWS - 1:
-            noise = min(noise, per_dof)  # too few local windows: they see the curve's shape too
-        return max(noise, floor), 1.0
+            noise = np.minimum(noise, per_dof)  # too few local windows: they see the curve's shape too
+        # ... and at least what no smooth curve of each whole run explains, its correlated
+        # samples counted as fewer (a mesh's facets look flat to the local fits)
+        rough = np.array([rms**2 * tau for rms, tau in (roughness(r.s, r.w) for r in runs)])
+        return max(float(np.mean(np.maximum(noise, rough))), floor), 1.0
     tau = float(np.mean([correlation_length(fit.resid[lay.curve == i]) for i in range(lay.n_curves)]))
     return max(per_dof, floor), max(tau, 1.0)
 

@@ -34,8 +34,8 @@ from ..runner import Task
 from ..scene import SceneRun, patch_options, run_pipeline, sensor_effects, validate_scene
 from ..sensing import RaycastSensor, SensingError
 from .common import (
-    BOTTLE, BUILTIN_SHAPES, Config, _clock, _mesh, median_of, ok_results, report_failures, scene_for, slug,
-    worker_threads,
+    BOTTLE, BUILTIN_SHAPES, THESIS_ESTIMATOR, Config, _clock, _mesh, median_of, ok_results, report_failures,
+    scene_for, slug, worker_threads,
 )
 from .tables import T31
 
@@ -177,9 +177,14 @@ class DomainTruth:
 
 def regularisation_scene(shape, noise_mm: float, seed: int) -> dict[str, Any]:
     """The scene of one task: ``shape`` sampled as Table 3.1 (:data:`.tables.T31`), its own
-    half length, ``[patch]`` at the thesis's degree 4 and lambda 0.3."""
+    half length, its estimator (the thesis's per-curve one), ``[patch]`` at the thesis's
+    degree 4 and lambda 0.3. (The plain patch's coefficients between the curves are barely
+    determined: on the noise-free bottle neck the joint fit's frame, 0.02 deg from the
+    per-curve one and nearer the truth, moves the plain patch's verification error from 0.03
+    to 0.6 mm. The study measures the regularisation on Table 3.1's own estimate.)"""
     return scene_for(shape, None, azimuths=T31["azimuths"], tilts=T31["tilts"], points_per_curve=T31["points"],
-                     verify_curves=T31["verify"], noise_mm=noise_mm, seed=seed, resolution_mm=1.0)
+                     verify_curves=T31["verify"], noise_mm=noise_mm, seed=seed, resolution_mm=1.0,
+                     estimator=THESIS_ESTIMATOR)
 
 
 def regularisation_tasks(cfg: Config) -> list[Task]:
@@ -389,7 +394,7 @@ def build_regularisation(report, results: dict[str, dict], cfg: Config) -> dict[
         f"The TAGC weight lambda of (3.8) from 0 (the plain fit) to 3 ({', '.join(map(_lam, REG_WEIGHTS))}) and the "
         f"patch degree {REG_DEGREES[0]} to {REG_DEGREES[-1]}, all fitted to the same data curves of each scene: "
         "Table 3.1's layout (three 19-point curves, planes at azimuths 10/70/130 deg tilted 4/-6/8 deg, nine "
-        "verification curves) on the bottle neck (+-12 mm, hyperbolic), the ellipsoid (+-10 mm, elliptic: not a "
+        "verification curves, the thesis's per-curve estimate) on the bottle neck (+-12 mm, hyperbolic), the ellipsoid (+-10 mm, elliptic: not a "
         "polynomial graph in any frame) and the saddle (+-10 mm, hyperbolic with larger curvatures, a quadric graph "
         "with a small cubic, nearly inside the patches' own family), at sensor noise "
         f"{', '.join(f'{n:g}' for n in (REG_NOISE_QUICK if cfg.quick else REG_NOISE))} mm "
