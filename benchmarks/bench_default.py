@@ -38,8 +38,7 @@ Figures, each with its target printed MET / NOT MET:
 6. speed, one core: the default on three 41-point curves (< 2 ms) and on three 1,001-point
    curves (< 20 ms), interleaved call by call with the per-curve estimate as baseline.
 
-Seeded: two runs print the same figures, timings aside. Until ``estimate_curvature`` takes
-``estimator=``, the default is today's per-curve estimate (the header says so).
+Seeded: two runs print the same figures, timings aside.
 
     python benchmarks/bench_default.py [--cases N] [--quick] [--no-meshes]
 """
@@ -53,7 +52,6 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import importlib.util  # noqa: E402
-import inspect  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
@@ -66,6 +64,7 @@ sys.path.insert(0, str(ROOT))  # this checkout's toolkit, not an installed one
 import numpy as np  # noqa: E402
 
 from toolkit import analytic, estimate_curvature  # noqa: E402
+from toolkit.bounds import cramer_rao, truth_degree  # noqa: E402
 from toolkit.curves import DataCurve  # noqa: E402
 from toolkit.geometry import unit  # noqa: E402
 from toolkit.jets import osculating_jet  # noqa: E402
@@ -90,8 +89,7 @@ TARGET_EXACT = 1e-5
 COVER_SIGMAS, TARGET_COVER, COVER_SLACK, MAX_SIGMAS = 2.0, 0.95, 0.03, 5.0
 SPEED_TARGETS_MS = {41: 2.0, 1001: 20.0}
 
-HAS_ESTIMATOR = "estimator" in inspect.signature(estimate_curvature).parameters
-PER_CURVE = {"estimator": "per-curve"} if HAS_ESTIMATOR else {}
+PER_CURVE = {"estimator": "per-curve"}
 DEFAULT = "default"
 
 
@@ -133,7 +131,7 @@ class Case:
 class Outcome:
     """Every estimator's errors on one :class:`Case` (1/mm; nan where it raised, and a
     relative error of inf), the default's and the per-curve estimate's reported standard
-    errors, and the Cramér-Rao bound (None without ``toolkit.bounds`` or without noise)."""
+    errors, and the Cramér-Rao bound (None without noise or where the layout has none)."""
 
     source: str
     label: str
@@ -226,24 +224,22 @@ def _k(est: Any, name: str) -> float:
     return float(est[name] if isinstance(est, dict) else getattr(est, name))
 
 
-def _bound(case: Case, bounds) -> tuple[float, float] | None:
-    if bounds is None or case.exact_points is None or not case.noise:
+def _bound(case: Case) -> tuple[float, float] | None:
+    if case.exact_points is None or not case.noise:
         return None
     try:
-        degree = bounds.truth_degree(case.exact_points, case.curve_index, case.frame, case.noise)
-        b = bounds.cramer_rao(case.exact_points, case.curve_index, case.frame, case.k1, case.k2, case.noise, degree)
+        degree = truth_degree(case.exact_points, case.curve_index, case.frame, case.noise)
+        b = cramer_rao(case.exact_points, case.curve_index, case.frame, case.k1, case.k2, case.noise, degree)
     except ValueError:  # a layout the model cannot estimate from: no bound (the floor's counts show it)
         return None
     return float(b.k1_std), float(b.k2_std)
 
 
-def evaluate(case: Case, points: int, bounds=None) -> Outcome:
+def evaluate(case: Case, points: int) -> Outcome:
     """Every estimator of :data:`ESTIMATORS` on ``case``."""
-    out = Outcome(case.source, case.label, points, case.noise, bound=_bound(case, bounds))
+    out = Outcome(case.source, case.label, points, case.noise, bound=_bound(case))
     scale = max(abs(case.k1), abs(case.k2))
     for name in ESTIMATORS:
-        if name == DEFAULT and not HAS_ESTIMATOR:
-            continue  # the same call as the per-curve estimate's: copied below
         try:
             est = estimate_curvature(case.curves, case.p) if name == DEFAULT else CANDIDATES[name](case)
             dk = (_k(est, "k1") - case.k1, _k(est, "k2") - case.k2)
@@ -255,20 +251,16 @@ def evaluate(case: Case, points: int, bounds=None) -> Outcome:
         out.rel[name] = rel if np.isfinite(rel) else np.inf
         if name in (DEFAULT, "per-curve (auto)"):
             out.std[name] = (float(est.k1_std), float(est.k2_std))
-    if not HAS_ESTIMATOR:
-        for d in (out.rel, out.dk, out.std):
-            if "per-curve (auto)" in d:
-                d[DEFAULT] = d["per-curve (auto)"]
     return out
 
 
 def collect(n_cases: int, points: Sequence[int], noises: Sequence[float], meshes: bool, mesh_seeds: int,
-            shapes=None, bounds=None) -> list[Outcome]:
+            shapes=None) -> list[Outcome]:
     """The :class:`Outcome` of every scene of every cell."""
     outcomes = []
     for pts in points:
         for per_noise in analytic_cases(n_cases, pts, noises):
-            outcomes += [evaluate(c, pts, bounds) for c in per_noise]
+            outcomes += [evaluate(c, pts) for c in per_noise]
         if meshes:
             for noise in noises:
                 outcomes += [evaluate(c, pts) for c in mesh_cases(pts, noise, mesh_seeds, shapes)]
@@ -367,13 +359,10 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else np.nan
 
 
-def floor(outcomes: list[Outcome], points: Sequence[int], noises: Sequence[float], bounds_note: str | None) -> bool | None:
+def floor(outcomes: list[Outcome], points: Sequence[int], noises: Sequence[float]) -> bool | None:
     """Target 3: RMS errors of k1, k2 as multiples of the RMS Cramér-Rao bound (analytic)."""
     print("\n[analytic] close to the statistical floor: RMS error of k1 / k2 over the cell's scenes, as a multiple "
           "of the RMS Cramér-Rao bound")
-    if bounds_note:
-        print(f"  Cramér-Rao floor: {bounds_note}")
-        return None
     noisy = [nz for nz in noises if nz]
     met = None
     for pts in points:
@@ -482,35 +471,20 @@ def speed(rounds: int) -> bool:
     return met_all
 
 
-def load_bounds():
-    """``toolkit.bounds`` and None, or None and why not."""
-    try:
-        from toolkit import bounds
-        return bounds, None
-    except ImportError:
-        return None, "toolkit.bounds not available"
-
-
 def benchmark(n_cases: int, points: Sequence[int] = POINTS, noises: Sequence[float] = NOISES, meshes: bool = True,
               mesh_seeds: int = MESH_SEEDS, shapes=None, speed_rounds: int = 100) -> dict[str, Any]:
     """Run and print every figure; return the targets' verdicts (None: not measured) and
     the outcomes."""
     t0 = time.perf_counter()
-    if HAS_ESTIMATOR:
-        print("default: estimate_curvature(curves, p); per-curve: estimate_curvature(curves, p, estimator='per-curve')")
-    else:
-        print("estimate_curvature takes no estimator= yet: the default is today's per-curve estimate, the same call as "
-              "the per-curve (auto) row")
+    print("default: estimate_curvature(curves, p); per-curve: estimate_curvature(curves, p, estimator='per-curve')")
     print(f"{n_cases} analytic scenes per cell" + (f"; the built-in meshes with {mesh_seeds} seed(s) per noisy cell"
                                                    if meshes else "; no meshes (--no-meshes)"))
-    bounds, note = load_bounds()
-    print(f"Cramér-Rao floor: {note}" if note else f"Cramér-Rao floor: {bounds.__name__} from {bounds.__file__}")
-    outcomes = collect(n_cases, points, noises, meshes, mesh_seeds, shapes, bounds)
+    outcomes = collect(n_cases, points, noises, meshes, mesh_seeds, shapes)
     sources = ("analytic", "meshes") if meshes else ("analytic",)
     verdicts: dict[str, Any] = {}
     verdicts["never_beaten"] = all([never_beaten(outcomes, s, points, noises) for s in sources])
     verdicts["oracle"] = all([oracle(outcomes, s, points, noises) for s in sources])
-    verdicts["floor"] = floor(outcomes, points, noises, note)
+    verdicts["floor"] = floor(outcomes, points, noises)
     verdicts["exact"] = exact(outcomes, sources)
     verdicts["honest"] = honest(outcomes, sources)
     t_acc = time.perf_counter() - t0

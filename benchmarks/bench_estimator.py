@@ -3,8 +3,9 @@
 Exact data curves of 41 points over +-min(15 mm, 0.35 / max|k|), three sampling planes about
 60 deg apart and tilted up to 25 deg from normal planes, random rigid poses, on ellipsoids,
 tori (outer and inner points) and quartic graphs. Figures: the 90th percentile of
-max(|dk1|, |dk2|) / max(|k1|, |k2|) and of the normal error, for the default estimator and,
-side by side on the same curves, the thesis's quadratic local fit and a fixed quartic fit.
+max(|dk1|, |dk2|) / max(|k1|, |k2|) and of the normal error, for the default estimator (the
+joint fit) and, side by side on the same curves, the per-curve estimate with automatic fits,
+with the thesis's quadratic local fit and with a fixed quartic fit.
 Then the same with Gaussian noise sigma = 0.01 mm on 101-point curves, and the noise-free
 scenes translated by 1e5 mm.
 
@@ -46,9 +47,10 @@ def errors(est, exact, kmax: float) -> tuple[float, float]:
 
 
 VARIANTS = {
-    "default (auto fit)": {},
-    "thesis quadratic, window L/3": {"degree": 2, "window": 1 / 3},
-    "quartic, whole curve": {"degree": 4, "window": 1.0},
+    "default (joint fit)": {},
+    "per-curve, auto fits": {"estimator": "per-curve"},
+    "thesis quadratic, window L/3": {"estimator": "per-curve", "degree": 2, "window": 1 / 3},
+    "quartic per curve, whole curve": {"estimator": "per-curve", "degree": 4, "window": 1.0},
 }
 
 
@@ -60,7 +62,8 @@ def run(n_cases: int, points: int, noise: float, offset: float = 0.0) -> dict[st
         if noise:
             curves = [c.with_points(c.points + rng.normal(0.0, noise, c.points.shape)) for c in curves]
         for name, v in VARIANTS.items():
-            kw = {} if not v else {"degree": v["degree"], "half_window": v["window"] * half}
+            kw = {k: (w * half if k == "window" else w) for k, w in v.items()}
+            kw = {("half_window" if k == "window" else k): w for k, w in kw.items()}
             out[name].append(errors(estimate_curvature(curves, p, **kw), exact, kmax))
     return {k: np.array(v) for k, v in out.items()}
 
@@ -70,7 +73,7 @@ def report(title: str, results: dict[str, np.ndarray], target: float, normal_tar
     print(f"  {'estimator':32s} {'median dk':>10s} {'p90 dk':>10s} {'p90 normal deg':>15s}")
     for name, r in results.items():
         print(f"  {name:32s} {np.median(r[:, 0]):10.2e} {np.percentile(r[:, 0], 90):10.2e} {np.percentile(r[:, 1], 90):15.2e}")
-    d = results["default (auto fit)"]
+    d = results["default (joint fit)"]
     ok = np.percentile(d[:, 0], 90) <= target and (normal_target is None or np.percentile(d[:, 1], 90) <= normal_target)
     extra = f", normal <= {normal_target} deg" if normal_target else ""
     print(f"  target p90 dk <= {target:g}{extra}: {'MET' if ok else 'NOT MET'}")
@@ -86,7 +89,7 @@ def main() -> None:
     report(f"Noise sigma 0.01 mm, 101 points, {args.cases} scenes", noisy, TARGET_NOISY, None)
     far = run(args.cases, 41, 0.0, offset=1e5)
     report("Exact curves, scenes translated by 1e5 mm", far, TARGET_EXACT, TARGET_NORMAL_DEG)
-    loss = np.abs(far["default (auto fit)"] - exact["default (auto fit)"])
+    loss = np.abs(far["default (joint fit)"] - exact["default (joint fit)"])
     print(f"  change from translating by 1e5 mm (default): max dk {loss[:, 0].max():.2e}, max normal {loss[:, 1].max():.2e} deg")
 
 

@@ -39,21 +39,3 @@ def test_tiny_run_prints_every_target(capsys):
         assert all(np.isfinite(v) for v in o.std[bench.DEFAULT])
         if o.bound is not None:
             assert all(np.isfinite(b) and b > 0 for b in o.bound)
-
-
-def test_the_estimator_keyword_is_used_once_it_exists(monkeypatch, capsys):
-    bench = _module()
-    real = bench.estimate_curvature
-    seen = []
-
-    def with_estimator(curves, p, estimator="joint", **kw):
-        seen.append(estimator)
-        return real(curves, p, **kw)
-
-    monkeypatch.setattr(bench, "estimate_curvature", with_estimator)
-    monkeypatch.setattr(bench, "HAS_ESTIMATOR", True)
-    monkeypatch.setattr(bench, "PER_CURVE", {"estimator": "per-curve"})
-    out = bench.benchmark(1, points=(41,), noises=(0.01,), meshes=False, speed_rounds=1)
-    assert "joint" in seen and "per-curve" in seen
-    assert "default: estimate_curvature(curves, p)" in capsys.readouterr().out
-    assert all(set(o.rel) == set(bench.ESTIMATORS) for o in out["outcomes"])

@@ -438,7 +438,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     masks = lay.radius[None, :] <= radii[:, None] * (1.0 + 1e-12)
     per_curve = np.stack([np.bincount(lay.curve[m], minlength=lay.n_curves) for m in masks])
 
-    best = None
+    best = tilt = None
     count = 0
     for d in degrees:
         fit = fits[d]
@@ -453,6 +453,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         coef = fit.b[None] + maps @ fit.resid
         gm = fit.grad[None] @ maps  # (W, 2, N)
         var = var_scale * np.sum(gm * gm, axis=2)
+        gs = maps[:, 1:3] / lay.rho  # the slopes at p, (W, 2, N)
+        slope_var = var_scale * np.sum(gs * gs, axis=2)
         pil = fits[min(d + PILOT_EXTRA_DEGREE, pilot_top)]
         if pil.d > d:
             shift = (pil.height - fit.height) * np.sqrt(weights)
@@ -461,30 +463,39 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             slope_bias = (on_pilot[:, 1:3] - pil.b[1:3]) / lay.rho
             lin = (gm @ pil.jac) @ pil.pinv - (gm @ fit.jac) @ fit.pinv + (fit.grad @ fit.pinv - pil.grad @ pil.pinv)[None]
             bias_var = var_scale * np.sum(lin * lin, axis=2)
+            slope_lin = ((gs @ pil.jac) @ pil.pinv - (gs @ fit.jac) @ fit.pinv
+                         + ((fit.pinv[1:3] - pil.pinv[1:3]) / lay.rho)[None])
+            slope_bias_var = var_scale * np.sum(slope_lin * slope_lin, axis=2)
         else:
-            bias, bias_var, slope_bias = np.zeros_like(var), np.zeros_like(var), np.zeros((len(var), 2))
+            bias, bias_var = np.zeros_like(var), np.zeros_like(var)
+            slope_bias, slope_bias_var = np.zeros_like(var), np.zeros_like(var)
         k = _principal(coef, lay.rho)
         # The squared predicted bias less its noise's variance is an unbiased estimate of
         # the squared bias. (Adding that variance instead, as the per-curve fits do, takes a
         # fit over all points for worse than it is: its bias is predicted from the same noisy
         # points as the pilot's, and it lost to fixed degrees and windows at every noise.)
         risk = np.sum(np.maximum(bias**2 - bias_var, 0.0) + var, axis=1)
+        # The normal is chosen on its own, by the same rule on the slopes at p (a curvature's
+        # best window is often too small for a slope: the per-curve fits choose apart too).
+        slope_risk = np.sum(np.maximum(slope_bias**2 - slope_bias_var, 0.0) + slope_var, axis=1)
         for j, w in enumerate(np.flatnonzero(use)):
             count += 1
             if np.all(np.isfinite(k[j])) and np.isfinite(risk[j]) and (best is None or risk[j] < best[0]):
-                best = (risk[j], d, w, coef[j], var[j], bias[j], slope_bias[j], maps[j])
+                best = (risk[j], d, w, coef[j], var[j], bias[j], maps[j])
+            if np.all(np.isfinite(coef[j, 1:3])) and (tilt is None or slope_risk[j] < tilt[0]):
+                tilt = (slope_risk[j], coef[j, 1:3] / lay.rho, slope_var[j], slope_bias[j])
     if best is None:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
                              f"{(degree or 2) + 1 + WINDOW_SPARE_POINTS} points about the reference point")
         raise ValueError("no degree and window of the joint fit hold enough points of every curve")
-    _, d, w, b, var, bias, slope_bias, m = best
+    _, d, w, b, var, bias, m = best
     b = _refine(lay, d, weights, masks[w].astype(float), b)
-    return _result(lay, runs, d, radii[w], int(masks[w].sum()), b, var, bias, slope_bias, m, var_scale, sigma2, tau,
+    return _result(lay, runs, d, radii[w], int(masks[w].sum()), b, var, bias, tilt[1:], m, var_scale, sigma2, tau,
                    count)
 
 
-def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, slope_bias, m, var_scale, sigma2, tau,
+def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, m, var_scale, sigma2, tau,
             count) -> JointFit:
     rho = lay.rho
     zx, zy = b[1] / rho, b[2] / rho
@@ -495,14 +506,17 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, slope_bias, m, 
     vals, vecs = np.linalg.eig(np.linalg.solve(first, second))
     vals, vecs = vals.real, vecs.real
     top = int(np.argmax(vals))
-    normal = unit(np.cross(xu, yu))
+    # the normal of the fit chosen for the slopes (``tilt``: its slopes, their variances and
+    # predicted biases); the principal directions of the one chosen for the curvatures, in
+    # that normal's tangent plane
+    slopes, slope_var, slope_bias = tilt
+    normal = unit(lay.axes @ np.array([-slopes[0], -slopes[1], 1.0]))
     d1 = unit(vecs[0, top] * xu + vecs[1, top] * yu)
     d1 = unit(d1 - normal * (d1 @ normal))
     k1, k2 = _principal(b, rho)
     grad = _gradient(b, rho)
     cov = var_scale * (m @ m.T)
     diff = grad[0] - grad[1]
-    slope_cov = cov[1:3, 1:3] / rho**2
     tangents = []
     for u in lay.u:
         t = u[0] * xu + u[1] * yu
@@ -515,7 +529,7 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, slope_bias, m, 
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
         k1_std=float(np.sqrt(var[0] + bias[0] ** 2)), k2_std=float(np.sqrt(var[1] + bias[1] ** 2)),
         diff_std=float(np.sqrt(max(diff @ cov @ diff, 0.0))),
-        normal_std=float(np.sqrt(max(np.linalg.eigvalsh(slope_cov)[-1], 0.0) + slope_bias @ slope_bias)),
+        normal_std=float(np.sqrt(np.sum(slope_var) + slope_bias @ slope_bias)),
         degree=int(d), half_window=float(radius), n_used=n_used,
         noise_std=float(np.sqrt(sigma2)), noise_correlation=float(max(tau, 1.0)),
         tangents=tangents, normal_curvatures=np.array(kn), runs=runs,
