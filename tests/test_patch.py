@@ -130,7 +130,7 @@ def test_regularisation_fixes_folding_at_a_bottle_neck():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_fast_reaches_the_thesis_and_powell_objectives(seed):
     data, _ = neck_scene(seed)
-    est = estimate_curvature(data, NECK_P)
+    est = estimate_curvature(data, NECK_P, estimator="per-curve")  # Table 3.1's estimate, as above
     fast = fit_patch(data, est, tagc_weight=0.3)
     thesis = fit_patch(data, est, tagc_weight=0.3, method="thesis", max_iter=300)
     powell = fit_patch(data, est, tagc_weight=0.3, method="powell")

@@ -245,7 +245,7 @@ def test_stability_outcome_counts(numbers: dict):
     # k1 37 % off and 4.8 of its std); the straying contacts' d1 is within tolerance but about
     # 3 times its reported uncertainty
     counts = numbers["summary"]["stability"]["counts"]
-    assert {k: v for k, v in counts.items() if v} == {"accurate": 11, "flagged": 10, "overconfident": 1,
+    assert {k: v for k, v in counts.items() if v} == {"accurate": 12, "flagged": 9, "overconfident": 1,
                                                       "clear error": 2}
     assert [r["case"] for r in rows if r["outcome"] in ("FAILURE", "crash")] == []
     assert [r["case"] for r in rows if r["outcome"] == "overconfident"] == [
