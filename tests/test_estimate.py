@@ -47,39 +47,29 @@ SHAPES = {
 }
 
 
+@pytest.mark.parametrize("estimator", ["per-curve", "joint"])
 @pytest.mark.parametrize("name", SHAPES)
-def test_exact_surfaces(name):
+def test_exact_surfaces(name, estimator):
+    # Measured relative errors: per curve 2.8e-10 to 1.9e-6; the default joint fit 4e-8 to
+    # 1.0e-6 (ellipsoid 1.0e-6, tori 1.1e-7 and 1.8e-7, cylinder 3.9e-8, hyperbolic paraboloid
+    # 5.8e-9, quartic 5.0e-8), asserted ten times tighter than the per-curve 1e-4.
     surface, p = SHAPES[name]
     if p is None:
         p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]))[0]
     else:
         p = analytic.project_to_surface(surface, np.array([p], float))[0]
     curves, exact = curves_on(surface, p)
-    est = estimate_curvature(curves, p, estimator="per-curve")
-    assert_matches(est, exact, rtol=1e-4)
-    assert not est.umbilic
-    assert len(est.curve_fits) == 3 and all(f.degree >= 3 for f in est.curve_fits)
-
-
-@pytest.mark.parametrize("name", SHAPES)
-def test_exact_surfaces_joint(name):
-    # The default on the same exact sections: measured relative errors 4e-8 to 1.0e-6
-    # (ellipsoid 1.0e-6, tori 1.1e-7 and 1.8e-7, cylinder 3.9e-8, hyperbolic paraboloid
-    # 5.8e-9, quartic 5.0e-8), normals within 1.9e-5 deg; the per-curve estimate's 2.8e-10
-    # to 1.9e-6. Asserted ten times tighter than the per-curve test's 1e-4.
-    surface, p = SHAPES[name]
-    if p is None:
-        p = analytic.project_to_surface(surface, np.array([[12.0, -9.0, 45.0]]))[0]
+    est = estimate_curvature(curves, p, estimator=estimator)
+    assert not est.umbilic and est.estimator == estimator
+    if estimator == "per-curve":
+        assert_matches(est, exact, rtol=1e-4)
+        assert len(est.curve_fits) == 3 and all(f.degree >= 3 for f in est.curve_fits)
     else:
-        p = analytic.project_to_surface(surface, np.array([p], float))[0]
-    curves, exact = curves_on(surface, p)
-    est = estimate_curvature(curves, p)
-    assert (est.estimator, est.method, est.curve_fits) == ("joint", "joint", ())
-    assert_matches(est, exact, rtol=1e-5)
-    assert not est.umbilic
-    # exact data: the noise the residuals show is rounding and the model's truncation, and
-    # the fit takes a degree above the quadratic (measured: 6 on all six)
-    assert est.joint.degree >= 4 and est.joint.noise_std < 1e-6
+        assert (est.method, est.curve_fits) == ("joint", ())
+        assert_matches(est, exact, rtol=1e-5)
+        # exact data: the noise the residuals show is rounding and the model's truncation, and
+        # the fit takes a degree above the quadratic (measured: 6 on all six)
+        assert est.joint.degree >= 4 and est.joint.noise_std < 1e-6
 
 
 def test_convex_point_has_negative_curvatures_and_outward_normal():
