@@ -135,7 +135,8 @@ def build_compare(report, results: dict[str, dict], cfg: Config) -> dict[str, An
                    "it is a bound, not a method. The last column is each estimator's root mean squared error of k1 "
                    "and k2 as a multiple of the Cramér-Rao floor (toolkit/bounds.py): the least error an unbiased "
                    "estimate from these contacts can have under the noise, with the surface a polynomial of the "
-                   "degree the truth needs over them (the facets of the mesh add error the floor does not count).")
+                   "degree the truth needs over them (the facets of the mesh add error the floor does not count; a "
+                   "biased estimate, as a low-degree fit is, can fall below it).")
     rows = []
     summary: dict[str, Any] = {"scenes": {f"{nz:g}": c for nz, c in counts.items()}}
     findings = []
