@@ -336,12 +336,31 @@ def _principal(b: np.ndarray, rho: float) -> np.ndarray:
 
 
 def _gradient(b: np.ndarray, rho: float) -> np.ndarray:
-    """``d (k1, k2) / d b``: ``(2, p)`` by central differences (k depends on ``b[1:6]``)."""
-    h = 1e-6 * (np.abs(b[1:6]).max() + 1e-300)
-    steps = np.zeros((5, len(b)))
-    steps[np.arange(5), np.arange(1, 6)] = h
+    """``d (k1, k2) / d b``: ``(2, p)`` in closed form (k depends on ``b[1:6]`` only).
+
+    ``k = H +- sqrt(H^2 - K)`` of :func:`_principal`, differentiated through the slopes too
+    (at the solution they are small, not zero). Where ``H^2 - K`` is clamped to zero (an
+    exact umbilic) the root's term is dropped.
+    """
+    zx, zy = b[1] / rho, b[2] / rho
+    zxx, zxy, zyy = 2 * b[3] / rho**2, b[4] / rho**2, 2 * b[5] / rho**2
+    w2 = 1.0 + zx * zx + zy * zy
+    w3 = w2**1.5
+    mean = ((1 + zy * zy) * zxx - 2 * zx * zy * zxy + (1 + zx * zx) * zyy) / (2 * w3)
+    gauss = (zxx * zyy - zxy * zxy) / (w2 * w2)
+    # derivatives by (zx, zy, zxx, zxy, zyy)
+    d_mean = np.array([(zx * zyy - zy * zxy) / w3 - 3 * mean * zx / w2,
+                       (zy * zxx - zx * zxy) / w3 - 3 * mean * zy / w2,
+                       (1 + zy * zy) / (2 * w3), -zx * zy / w3, (1 + zx * zx) / (2 * w3)])
+    d_gauss = np.array([-4 * gauss * zx / w2, -4 * gauss * zy / w2,
+                        zyy / (w2 * w2), -2 * zxy / (w2 * w2), zxx / (w2 * w2)])
+    disc = mean * mean - gauss
+    d_root = (2 * mean * d_mean - d_gauss) / (2 * np.sqrt(disc)) if disc > 0 else np.zeros(5)
+    # chain rule to (b1 .. b5)
+    scale = np.array([1 / rho, 1 / rho, 2 / rho**2, 1 / rho**2, 2 / rho**2])
     g = np.zeros((2, len(b)))
-    g[:, 1:6] = ((_principal(b + steps, rho) - _principal(b - steps, rho)) / (2 * h)).T
+    g[0, 1:6] = (d_mean + d_root) * scale
+    g[1, 1:6] = (d_mean - d_root) * scale
     return g
 
 
