@@ -8,7 +8,7 @@ and chooses the polynomial degree and window from the data (see :func:`fit_curve
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -430,27 +430,58 @@ def local_noise_std(s: np.ndarray, values: np.ndarray) -> np.ndarray:
     ``sqrt(1 - leverage)``, is an unbiased noise sample (at every point of the window, on
     curves with fewer than :data:`NOISE_MIN_WINDOWS` windows). The mean, without gross
     outliers, estimates the variance. The windows' fits depend on ``s`` alone: one
-    factorisation serves every row.
+    orthonormal basis serves every row. :func:`local_noise_stds` does several curves at once.
     """
-    m = min(NOISE_WINDOW, len(s))
-    deg = min(4, m - 3)
-    starts = np.arange(len(s) - m + 1)
-    idx = starts[:, None] + np.arange(m)[None, :]
-    ss, vv = s[idx], values[:, idx]
-    mid = m // 2
-    centre = ss[:, mid : mid + 1]
-    scale = np.max(np.abs(ss - centre), axis=1, keepdims=True)
-    x = (ss - centre) / scale
-    design = x[:, :, None] ** np.arange(deg + 1)[None, None, :]
-    qmat, _ = np.linalg.qr(design)
-    proj = np.einsum("wij,kwj->kwi", qmat, np.einsum("wji,kwj->kwi", qmat, vv))
-    # Middle points only, unless too few windows: then every point of every window (one
-    # residual of an 11-point curve underestimated the noise tenfold one time in twelve).
-    rows = slice(mid, mid + 1) if len(starts) >= NOISE_MIN_WINDOWS else slice(None)
-    resid = (vv - proj)[:, :, rows]
-    lev = np.sum(qmat[:, rows, :] ** 2, axis=2)
-    z2 = (resid**2 / np.maximum(1.0 - lev, 1e-12)).reshape(len(values), -1)
-    return np.array([np.sqrt(np.mean(z[z <= NOISE_OUTLIER_RATIO * np.median(z)])) for z in z2])
+    return local_noise_stds([(s, values)])[0]
+
+
+def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """:func:`local_noise_std` of each ``(s, values)`` pair: the windows of all pairs with the
+    same window length and number of rows are fitted together (numpy's cost per call, not
+    its arithmetic, is what short curves pay)."""
+    out: list[np.ndarray] = [np.zeros(0)] * len(samples)
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, (s, values) in enumerate(samples):
+        groups.setdefault((min(NOISE_WINDOW, len(s)), len(values)), []).append(i)
+    for (m, k), members in groups.items():
+        deg = min(4, m - 3)
+        mid = m // 2
+        windows = np.arange(m)[None, :]
+        ss = np.concatenate([samples[i][0][np.arange(len(samples[i][0]) - m + 1)[:, None] + windows] for i in members])
+        vv = np.concatenate([samples[i][1][:, np.arange(len(samples[i][0]) - m + 1)[:, None] + windows]
+                             for i in members], axis=1)  # (k, all windows, m)
+        centre = ss[:, mid : mid + 1]
+        x = (ss - centre) / np.max(np.abs(ss - centre), axis=1, keepdims=True)
+        basis, resid = _window_fits(x, deg, vv)
+        first = 0
+        for i in members:
+            count = len(samples[i][0]) - m + 1
+            # Middle points only, unless too few windows: then every point of every window (one
+            # residual of an 11-point curve underestimated the noise tenfold one time in twelve).
+            rows = slice(mid, mid + 1) if count >= NOISE_MIN_WINDOWS else slice(None)
+            lev = np.sum(basis[:, first : first + count, rows] ** 2, axis=0)
+            z2 = (resid[:, first : first + count, rows] ** 2 / np.maximum(1.0 - lev, 1e-12)).reshape(k, -1)
+            keep = z2 <= NOISE_OUTLIER_RATIO * np.median(z2, axis=1, keepdims=True)
+            out[i] = np.sqrt(np.sum(np.where(keep, z2, 0.0), axis=1) / np.sum(keep, axis=1))
+            first += count
+    return out
+
+
+def _window_fits(x: np.ndarray, deg: int, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares polynomials of degree ``deg`` in ``x`` ``(w, m)`` (each window's scaled
+    positions) to ``values`` ``(k, w, m)``: the windows' orthonormal bases ``(deg + 1, w, m)``
+    and the residuals ``(k, w, m)``, by modified Gram-Schmidt over all windows at once
+    (numerically a QR factorisation of the Vandermonde matrices augmented by the values)."""
+    basis = []
+    for j in range(deg + 1):
+        v = x**j
+        for q in basis:
+            v = v - np.sum(q * v, axis=-1, keepdims=True) * q
+        basis.append(v / np.sqrt(np.sum(v * v, axis=-1, keepdims=True)))
+    resid = values
+    for q in basis:
+        resid = resid - np.sum(q * resid, axis=-1, keepdims=True) * q
+    return np.array(basis), resid
 
 
 def roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:

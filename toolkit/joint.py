@@ -42,7 +42,7 @@ import numpy as np
 
 from .curves import (
     NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
-    local_noise_std, plane_run, roughness,
+    local_noise_stds, plane_run, roughness,
 )
 from .geometry import orthonormal_basis, unit
 from .tolerances import TOL
@@ -189,7 +189,7 @@ def joint_fit(
         b, _ = _gauss_newton(lay, min(4, lay.max_degree()), np.ones(len(lay.z)), steps=steps)
         normal = lay.normal_of(b)
     # each curve's local noise estimate, in its plane and across it (mm)
-    local = np.array([local_noise_std(r.s, np.vstack([r.w, r.d])) for r in runs])
+    local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
     return _choose(_Layout(points, curves, normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
 
 
