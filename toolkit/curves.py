@@ -471,16 +471,19 @@ def _window_fits(x: np.ndarray, deg: int, values: np.ndarray) -> tuple[np.ndarra
     """Least-squares polynomials of degree ``deg`` in ``x`` ``(w, m)`` (each window's scaled
     positions) to ``values`` ``(k, w, m)``: the windows' orthonormal bases ``(deg + 1, w, m)``
     and the residuals ``(k, w, m)``, by modified Gram-Schmidt over all windows at once
-    (numerically a QR factorisation of the Vandermonde matrices augmented by the values)."""
-    basis = []
-    for j in range(deg + 1):
-        v = x**j
+    (numerically a QR factorisation of the Vandermonde matrices augmented by the values).
+    Each new basis vector starts from ``x`` times the last one (the span of ``1 .. x^j``, as
+    in Vandermonde with Arnoldi: no powers, and better conditioned)."""
+    q = np.ones_like(x) / np.sqrt(x.shape[-1])
+    basis = [q]
+    for _ in range(deg):
+        v = x * basis[-1]
         for q in basis:
-            v = v - np.sum(q * v, axis=-1, keepdims=True) * q
-        basis.append(v / np.sqrt(np.sum(v * v, axis=-1, keepdims=True)))
-    resid = values
+            v -= np.einsum("wm,wm->w", q, v)[:, None] * q
+        basis.append(v / np.sqrt(np.einsum("wm,wm->w", v, v))[:, None])
+    resid = values.copy()
     for q in basis:
-        resid = resid - np.sum(q * resid, axis=-1, keepdims=True) * q
+        resid -= np.einsum("wm,kwm->kw", q, resid)[:, :, None] * q
     return np.array(basis), resid
 
 
