@@ -231,7 +231,7 @@ class _Layout:
         self.rho = float(r.max())
         self.radius = r
         self.X, self.Y, self.z = local[:, 0] / self.rho, local[:, 1] / self.rho, local[:, 2]
-        uc = self.u[self.curve]
+        self.uc = uc = self.u[self.curve]
         self.T = self.X * uc[:, 0] + self.Y * uc[:, 1]
         # Contacts beside a curve's line, by D across it, see each order's derivative across
         # it too (the cubic's 3 C(u, u, v) t^2 D, ...): a t^(m-1) D term beside each t^m for
@@ -290,11 +290,14 @@ class _Layout:
         gx = b[1] + 2 * b[3] * self.X + b[4] * self.Y
         gy = b[2] + b[4] * self.X + 2 * b[5] * self.Y
         if d > 2:
-            m = np.arange(3, d + 1)
-            c = b[6 : 6 + self.n_curves * (d - 2)].reshape(self.n_curves, d - 2)[self.curve]
-            dt = np.sum(c * m * self.T[:, None] ** (m - 1), axis=1)
-            uc = self.u[self.curve]
-            gx, gy = gx + dt * uc[:, 0], gy + dt * uc[:, 1]
+            # d/dt of each curve's sum c_m t^m (m = 3 .. d), by Horner's scheme (elementwise
+            # powers cost more than the rest of a Gauss-Newton step on long curves)
+            c = b[6 : 6 + self.n_curves * (d - 2)].reshape(self.n_curves, d - 2)
+            dt = np.full_like(self.T, 0.0)
+            for m in range(d, 2, -1):
+                dt = dt * self.T + m * c[self.curve, m - 3]
+            dt *= self.T * self.T
+            gx, gy = gx + dt * self.uc[:, 0], gy + dt * self.uc[:, 1]
         return np.column_stack([gx, gy]) / self.rho
 
     def normal_of(self, b: np.ndarray) -> np.ndarray:
