@@ -452,39 +452,37 @@ def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[n
                              for i in members], axis=1)  # (k, all windows, m)
         centre = ss[:, mid : mid + 1]
         x = (ss - centre) / np.max(np.abs(ss - centre), axis=1, keepdims=True)
-        basis, resid = _window_fits(x, deg, vv)
+        basis = _window_basis(x, deg)
+        coef = np.einsum("jwm,kwm->kjw", basis, vv)  # each window's fit, in its basis
         first = 0
         for i in members:
             count = len(samples[i][0]) - m + 1
             # Middle points only, unless too few windows: then every point of every window (one
             # residual of an 11-point curve underestimated the noise tenfold one time in twelve).
             rows = slice(mid, mid + 1) if count >= NOISE_MIN_WINDOWS else slice(None)
-            lev = np.sum(basis[:, first : first + count, rows] ** 2, axis=0)
-            z2 = (resid[:, first : first + count, rows] ** 2 / np.maximum(1.0 - lev, 1e-12)).reshape(k, -1)
+            q, part = basis[:, first : first + count, rows], slice(first, first + count)
+            resid = vv[:, part, rows] - np.einsum("jwm,kjw->kwm", q, coef[:, :, part])
+            lev = np.sum(q**2, axis=0)
+            z2 = (resid**2 / np.maximum(1.0 - lev, 1e-12)).reshape(k, -1)
             keep = z2 <= NOISE_OUTLIER_RATIO * np.median(z2, axis=1, keepdims=True)
             out[i] = np.sqrt(np.sum(np.where(keep, z2, 0.0), axis=1) / np.sum(keep, axis=1))
             first += count
     return out
 
 
-def _window_fits(x: np.ndarray, deg: int, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares polynomials of degree ``deg`` in ``x`` ``(w, m)`` (each window's scaled
-    positions) to ``values`` ``(k, w, m)``: the windows' orthonormal bases ``(deg + 1, w, m)``
-    and the residuals ``(k, w, m)``, by modified Gram-Schmidt over all windows at once
-    (numerically a QR factorisation of the Vandermonde matrices augmented by the values).
-    Each new basis vector starts from ``x`` times the last one (the span of ``1 .. x^j``, as
-    in Vandermonde with Arnoldi: no powers, and better conditioned)."""
-    q = np.ones_like(x) / np.sqrt(x.shape[-1])
-    basis = [q]
+def _window_basis(x: np.ndarray, deg: int) -> np.ndarray:
+    """Orthonormal bases ``(deg + 1, w, m)`` of the polynomials of degree ``deg`` at the
+    points ``x`` ``(w, m)`` (each window's scaled positions), for all windows at once: the
+    Q of their Vandermonde matrices' QR factorisations, by modified Gram-Schmidt. Each new
+    vector starts from ``x`` times the last one (Vandermonde with Arnoldi: the same span as
+    ``x^j``, better conditioned, and no elementwise powers)."""
+    basis = [np.full_like(x, 1.0 / np.sqrt(x.shape[-1]))]
     for _ in range(deg):
         v = x * basis[-1]
         for q in basis:
             v -= np.einsum("wm,wm->w", q, v)[:, None] * q
         basis.append(v / np.sqrt(np.einsum("wm,wm->w", v, v))[:, None])
-    resid = values.copy()
-    for q in basis:
-        resid -= np.einsum("wm,kwm->kw", q, resid)[:, :, None] * q
-    return np.array(basis), resid
+    return np.array(basis)
 
 
 def roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:
