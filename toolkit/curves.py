@@ -12,7 +12,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .geometry import as_points, as_unit3
+from .geometry import as_points, as_unit3, cross3
 from .tolerances import TOL
 
 
@@ -329,7 +329,8 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
     resolution = TOL.roundoff * max(extent, float(np.max(np.abs(curve.points))))
     if extent <= resolution:
         raise ValueError(f"{name}: all points coincide with the reference point")
-    off_plane = float(np.median(np.abs(q @ n)))
+    across = q @ n
+    off_plane = float(np.median(np.abs(across)))
     if off_plane > TOL.plane_offset_rtol * extent:
         raise ValueError(
             f"{name}: points lie a median {off_plane:.3g} mm from the sampling plane through "
@@ -341,12 +342,12 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
     a = curve.approach
     e_w = -(a - n * (a @ n))
     e_w /= np.linalg.norm(e_w)
-    e_s = np.cross(n, e_w)
+    e_s = cross3(n, e_w)
     s0, w0 = q @ e_s, q @ e_w
 
     run = _graph_run(s0, w0)
     s0, w0 = s0[run], w0[run]
-    d0 = (q @ n)[run]  # across the plane
+    d0 = across[run]
     if len(s0) < min_points:
         raise ValueError(
             f"{name}: only {len(s0)} points near the reference point before the curve turns "
@@ -377,10 +378,9 @@ def _polyline_distance(s: np.ndarray, w: np.ndarray) -> float:
     with a gap around the reference point still passes through it."""
     if len(s) == 1:
         return float(np.hypot(s[0], w[0]))
-    a = np.column_stack([s[:-1], w[:-1]])
-    d = np.column_stack([np.diff(s), np.diff(w)])
-    t = np.clip(-np.einsum("ij,ij->i", a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
-    return float(np.min(np.linalg.norm(a + t[:, None] * d, axis=1)))
+    s0, w0, ds, dw = s[:-1], w[:-1], np.diff(s), np.diff(w)
+    t = np.clip(-(s0 * ds + w0 * dw) / np.maximum(ds * ds + dw * dw, 1e-300), 0.0, 1.0)
+    return float(np.min(np.hypot(s0 + t * ds, w0 + t * dw)))
 
 
 @dataclass(frozen=True)

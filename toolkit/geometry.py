@@ -47,6 +47,12 @@ def unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` for two ``(3,)`` vectors: ``np.cross`` without its axis handling, which
+    costs ten times the product on one pair."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def orthonormal_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors ``(e1, e2)`` with ``e1 x e2 = normal`` (``normal`` unit, ``(3,)``).
 
@@ -55,7 +61,7 @@ def orthonormal_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     axis = np.eye(3)[int(np.argmin(np.abs(normal)))]
     e1 = unit(axis - normal * (axis @ normal))
-    return e1, np.cross(normal, e1)
+    return e1, cross3(normal, e1)
 
 
 def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
