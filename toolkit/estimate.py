@@ -23,7 +23,7 @@ from typing import Literal, Sequence
 import numpy as np
 
 from .curves import CurveFit, DataCurve, as_curves, fit_curve
-from .geometry import as_vector3, to_global, to_local, unit
+from .geometry import as_vector3, cross3, to_global, to_local, unit
 from .joint import JointFit, joint_fit
 from .tolerances import TOL
 
@@ -235,11 +235,11 @@ def _joint(named: list[DataCurve], p: np.ndarray, degree: int | None, half_windo
                           for c in named])
     _check_tilts(names, cos_theta)
     e1 = fit.tangents[0]
-    e2 = np.cross(normal, e1)
+    e2 = cross3(normal, e1)
     phi = np.arctan2(fit.tangents @ e2, fit.tangents @ e1)
     _check_spread(names, phi)
     design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
-    condition = _relative_condition(lambda k: _solve_linear(design, k), fit.normal_curvatures)
+    condition = _linear_condition(design, fit.normal_curvatures)
     if condition > TOL.max_condition:
         raise DegenerateSampling(
             f"the curvature system is ill-conditioned (condition {condition:.3g}); {_spread_advice(names, phi)}")
@@ -261,7 +261,7 @@ def _joint(named: list[DataCurve], p: np.ndarray, degree: int | None, half_windo
             "d1, d2 are an arbitrary orthonormal pair"
         )
     return CurvatureEstimate(
-        k1=fit.k1, k2=fit.k2, d1=d1, d2=np.cross(normal, d1), normal=normal, reference=p,
+        k1=fit.k1, k2=fit.k2, d1=d1, d2=cross3(normal, d1), normal=normal, reference=p,
         k1_std=fit.k1_std, k2_std=fit.k2_std, umbilic=bool(umbilic), method="joint", condition=float(condition),
         normal_curvatures=fit.normal_curvatures, curve_fits=(), notes=tuple(notes), estimator="joint",
         normal_std=fit.normal_std, joint=fit,
@@ -315,7 +315,7 @@ def _combine(
     _check_spread(names, phi)
 
     design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
-    linear_cond = _relative_condition(lambda k: _solve_linear(design, k), kn)
+    linear_cond = _linear_condition(design, kn)
     chosen = method
     if method == "auto":
         chosen = "linear"
@@ -467,6 +467,23 @@ def _relative_condition(solve, kn: np.ndarray) -> float:
     if not np.all(np.isfinite(jac)):
         return np.inf
     out_scale = max(float(np.max(np.abs(base))), scale)
+    return float(np.linalg.norm(jac, 2) * scale / out_scale)
+
+
+def _linear_condition(design: np.ndarray, kn: np.ndarray) -> float:
+    """:func:`_relative_condition` of :func:`_solve_linear`, its differences from one
+    least-squares call with all the perturbed ``kn`` as columns."""
+    m = len(kn)
+    scale = max(float(np.max(np.abs(kn))), np.finfo(float).tiny)
+    step = 1e-6 * scale
+    dk = step * np.eye(m)
+    (h, a, b), *_ = np.linalg.lstsq(design, np.column_stack([kn, kn[:, None] + dk, kn[:, None] - dk]), rcond=None)
+    r = np.hypot(a, b)
+    k = np.stack([h + r, h - r])  # (2, 1 + 2 m): at kn, then each kn[i] up, then down
+    jac = (k[:, 1 : m + 1] - k[:, m + 1 :]) / (2 * step)
+    if not np.all(np.isfinite(jac)):
+        return np.inf
+    out_scale = max(float(np.max(np.abs(k[:, 0]))), scale)
     return float(np.linalg.norm(jac, 2) * scale / out_scale)
 
 
