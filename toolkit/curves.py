@@ -437,36 +437,41 @@ def local_noise_std(s: np.ndarray, values: np.ndarray) -> np.ndarray:
 
 def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
     """:func:`local_noise_std` of each ``(s, values)`` pair: the windows of all pairs with the
-    same window length and number of rows are fitted together (numpy's cost per call, not
-    its arithmetic, is what short curves pay)."""
+    same window length, number of rows and choice of points are fitted together, and curves
+    of equal lengths averaged together (numpy's cost per call, not its arithmetic, is what
+    short curves pay)."""
     out: list[np.ndarray] = [np.zeros(0)] * len(samples)
-    groups: dict[tuple[int, int], list[int]] = {}
+    groups: dict[tuple[int, int, bool], list[int]] = {}
     for i, (s, values) in enumerate(samples):
-        groups.setdefault((min(NOISE_WINDOW, len(s)), len(values)), []).append(i)
-    for (m, k), members in groups.items():
+        m = min(NOISE_WINDOW, len(s))
+        # Middle points only, unless too few windows: then every point of every window (one
+        # residual of an 11-point curve underestimated the noise tenfold one time in twelve).
+        groups.setdefault((m, len(values), len(s) - m + 1 >= NOISE_MIN_WINDOWS), []).append(i)
+    for (m, k, middle), members in groups.items():
         deg = min(4, m - 3)
         mid = m // 2
         windows = np.arange(m)[None, :]
-        ss = np.concatenate([samples[i][0][np.arange(len(samples[i][0]) - m + 1)[:, None] + windows] for i in members])
-        vv = np.concatenate([samples[i][1][:, np.arange(len(samples[i][0]) - m + 1)[:, None] + windows]
-                             for i in members], axis=1)  # (k, all windows, m)
+        counts = [len(samples[i][0]) - m + 1 for i in members]
+        ss = np.concatenate([samples[i][0][np.arange(c)[:, None] + windows] for i, c in zip(members, counts)])
+        vv = np.concatenate([samples[i][1][:, np.arange(c)[:, None] + windows]
+                             for i, c in zip(members, counts)], axis=1)  # (k, all windows, m)
         centre = ss[:, mid : mid + 1]
         x = (ss - centre) / np.max(np.abs(ss - centre), axis=1, keepdims=True)
         basis = _window_basis(x, deg)
         coef = np.einsum("jwm,kwm->kjw", basis, vv)  # each window's fit, in its basis
-        first = 0
-        for i in members:
-            count = len(samples[i][0]) - m + 1
-            # Middle points only, unless too few windows: then every point of every window (one
-            # residual of an 11-point curve underestimated the noise tenfold one time in twelve).
-            rows = slice(mid, mid + 1) if count >= NOISE_MIN_WINDOWS else slice(None)
-            q, part = basis[:, first : first + count, rows], slice(first, first + count)
-            resid = vv[:, part, rows] - np.einsum("jwm,kjw->kwm", q, coef[:, :, part])
-            lev = np.sum(q**2, axis=0)
-            z2 = (resid**2 / np.maximum(1.0 - lev, 1e-12)).reshape(k, -1)
-            keep = z2 <= NOISE_OUTLIER_RATIO * np.median(z2, axis=1, keepdims=True)
-            out[i] = np.sqrt(np.sum(np.where(keep, z2, 0.0), axis=1) / np.sum(keep, axis=1))
-            first += count
+        rows = slice(mid, mid + 1) if middle else slice(None)
+        q = basis[:, :, rows]
+        resid = vv[:, :, rows] - np.einsum("jwm,kjw->kwm", q, coef)
+        z2 = resid**2 / np.maximum(1.0 - np.sum(q**2, axis=0), 1e-12)  # (k, all windows, rows)
+        # each curve's samples, a row per value: one call for curves of equal lengths
+        parts = ([z2.reshape(k, len(members), -1)] if len(set(counts)) == 1 else
+                 [z[:, None].reshape(k, 1, -1) for z in np.split(z2, np.cumsum(counts)[:-1], axis=1)])
+        found = []
+        for z in parts:
+            keep = z <= NOISE_OUTLIER_RATIO * np.median(z, axis=2, keepdims=True)
+            found.extend(np.sqrt(np.sum(np.where(keep, z, 0.0), axis=2) / np.sum(keep, axis=2)).T)
+        for i, noise in zip(members, found):
+            out[i] = noise
     return out
 
 
