@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from .geometry import as_points, as_unit3, cross3
 from .tolerances import TOL
@@ -450,11 +451,10 @@ def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[n
     for (m, k, middle), members in groups.items():
         deg = min(4, m - 3)
         mid = m // 2
-        windows = np.arange(m)[None, :]
         counts = [len(samples[i][0]) - m + 1 for i in members]
-        ss = np.concatenate([samples[i][0][np.arange(c)[:, None] + windows] for i, c in zip(members, counts)])
-        vv = np.concatenate([samples[i][1][:, np.arange(c)[:, None] + windows]
-                             for i, c in zip(members, counts)], axis=1)  # (k, all windows, m)
+        # every window of m consecutive points (views, copied once by the concatenation)
+        ss = np.concatenate([sliding_window_view(samples[i][0], m) for i in members])
+        vv = np.concatenate([sliding_window_view(samples[i][1], m, axis=1) for i in members], axis=1)  # (k, all windows, m)
         centre = ss[:, mid : mid + 1]
         x = (ss - centre) / np.max(np.abs(ss - centre), axis=1, keepdims=True)
         basis = _window_basis(x, deg)
