@@ -8,11 +8,12 @@ and chooses the polynomial degree and window from the data (see :func:`fit_curve
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
-from .geometry import as_points, as_unit3
+from .geometry import as_points, as_unit3, cross3
 from .tolerances import TOL
 
 
@@ -329,7 +330,8 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
     resolution = TOL.roundoff * max(extent, float(np.max(np.abs(curve.points))))
     if extent <= resolution:
         raise ValueError(f"{name}: all points coincide with the reference point")
-    off_plane = float(np.median(np.abs(q @ n)))
+    across = q @ n
+    off_plane = float(np.median(np.abs(across)))
     if off_plane > TOL.plane_offset_rtol * extent:
         raise ValueError(
             f"{name}: points lie a median {off_plane:.3g} mm from the sampling plane through "
@@ -341,12 +343,12 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
     a = curve.approach
     e_w = -(a - n * (a @ n))
     e_w /= np.linalg.norm(e_w)
-    e_s = np.cross(n, e_w)
+    e_s = cross3(n, e_w)
     s0, w0 = q @ e_s, q @ e_w
 
     run = _graph_run(s0, w0)
     s0, w0 = s0[run], w0[run]
-    d0 = (q @ n)[run]  # across the plane
+    d0 = across[run]
     if len(s0) < min_points:
         raise ValueError(
             f"{name}: only {len(s0)} points near the reference point before the curve turns "
@@ -377,10 +379,9 @@ def _polyline_distance(s: np.ndarray, w: np.ndarray) -> float:
     with a gap around the reference point still passes through it."""
     if len(s) == 1:
         return float(np.hypot(s[0], w[0]))
-    a = np.column_stack([s[:-1], w[:-1]])
-    d = np.column_stack([np.diff(s), np.diff(w)])
-    t = np.clip(-np.einsum("ij,ij->i", a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
-    return float(np.min(np.linalg.norm(a + t[:, None] * d, axis=1)))
+    s0, w0, ds, dw = s[:-1], w[:-1], np.diff(s), np.diff(w)
+    t = np.clip(-(s0 * ds + w0 * dw) / np.maximum(ds * ds + dw * dw, 1e-300), 0.0, 1.0)
+    return float(np.min(np.hypot(s0 + t * ds, w0 + t * dw)))
 
 
 @dataclass(frozen=True)
@@ -430,27 +431,63 @@ def local_noise_std(s: np.ndarray, values: np.ndarray) -> np.ndarray:
     ``sqrt(1 - leverage)``, is an unbiased noise sample (at every point of the window, on
     curves with fewer than :data:`NOISE_MIN_WINDOWS` windows). The mean, without gross
     outliers, estimates the variance. The windows' fits depend on ``s`` alone: one
-    factorisation serves every row.
+    orthonormal basis serves every row. :func:`local_noise_stds` does several curves at once.
     """
-    m = min(NOISE_WINDOW, len(s))
-    deg = min(4, m - 3)
-    starts = np.arange(len(s) - m + 1)
-    idx = starts[:, None] + np.arange(m)[None, :]
-    ss, vv = s[idx], values[:, idx]
-    mid = m // 2
-    centre = ss[:, mid : mid + 1]
-    scale = np.max(np.abs(ss - centre), axis=1, keepdims=True)
-    x = (ss - centre) / scale
-    design = x[:, :, None] ** np.arange(deg + 1)[None, None, :]
-    qmat, _ = np.linalg.qr(design)
-    proj = np.einsum("wij,kwj->kwi", qmat, np.einsum("wji,kwj->kwi", qmat, vv))
-    # Middle points only, unless too few windows: then every point of every window (one
-    # residual of an 11-point curve underestimated the noise tenfold one time in twelve).
-    rows = slice(mid, mid + 1) if len(starts) >= NOISE_MIN_WINDOWS else slice(None)
-    resid = (vv - proj)[:, :, rows]
-    lev = np.sum(qmat[:, rows, :] ** 2, axis=2)
-    z2 = (resid**2 / np.maximum(1.0 - lev, 1e-12)).reshape(len(values), -1)
-    return np.array([np.sqrt(np.mean(z[z <= NOISE_OUTLIER_RATIO * np.median(z)])) for z in z2])
+    return local_noise_stds([(s, values)])[0]
+
+
+def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """:func:`local_noise_std` of each ``(s, values)`` pair: the windows of all pairs with the
+    same window length, number of rows and choice of points are fitted together, and curves
+    of equal lengths averaged together (numpy's cost per call, not its arithmetic, is what
+    short curves pay)."""
+    out: list[np.ndarray] = [np.zeros(0)] * len(samples)
+    groups: dict[tuple[int, int, bool], list[int]] = {}
+    for i, (s, values) in enumerate(samples):
+        m = min(NOISE_WINDOW, len(s))
+        # Middle points only, unless too few windows: then every point of every window (one
+        # residual of an 11-point curve underestimated the noise tenfold one time in twelve).
+        groups.setdefault((m, len(values), len(s) - m + 1 >= NOISE_MIN_WINDOWS), []).append(i)
+    for (m, k, middle), members in groups.items():
+        deg = min(4, m - 3)
+        mid = m // 2
+        counts = [len(samples[i][0]) - m + 1 for i in members]
+        # every window of m consecutive points (views, copied once by the concatenation)
+        ss = np.concatenate([sliding_window_view(samples[i][0], m) for i in members])
+        vv = np.concatenate([sliding_window_view(samples[i][1], m, axis=1) for i in members], axis=1)  # (k, all windows, m)
+        centre = ss[:, mid : mid + 1]
+        x = (ss - centre) / np.max(np.abs(ss - centre), axis=1, keepdims=True)
+        basis = _window_basis(x, deg)
+        coef = np.einsum("jwm,kwm->kjw", basis, vv)  # each window's fit, in its basis
+        rows = slice(mid, mid + 1) if middle else slice(None)
+        q = basis[:, :, rows]
+        resid = vv[:, :, rows] - np.einsum("jwm,kjw->kwm", q, coef)
+        z2 = resid**2 / np.maximum(1.0 - np.sum(q**2, axis=0), 1e-12)  # (k, all windows, rows)
+        # each curve's samples, a row per value: one call for curves of equal lengths
+        parts = ([z2.reshape(k, len(members), -1)] if len(set(counts)) == 1 else
+                 [z[:, None].reshape(k, 1, -1) for z in np.split(z2, np.cumsum(counts)[:-1], axis=1)])
+        found = []
+        for z in parts:
+            keep = z <= NOISE_OUTLIER_RATIO * np.median(z, axis=2, keepdims=True)
+            found.extend(np.sqrt(np.sum(np.where(keep, z, 0.0), axis=2) / np.sum(keep, axis=2)).T)
+        for i, noise in zip(members, found):
+            out[i] = noise
+    return out
+
+
+def _window_basis(x: np.ndarray, deg: int) -> np.ndarray:
+    """Orthonormal bases ``(deg + 1, w, m)`` of the polynomials of degree ``deg`` at the
+    points ``x`` ``(w, m)`` (each window's scaled positions), for all windows at once: the
+    Q of their Vandermonde matrices' QR factorisations, by modified Gram-Schmidt. Each new
+    vector starts from ``x`` times the last one (Vandermonde with Arnoldi: the same span as
+    ``x^j``, better conditioned, and no elementwise powers)."""
+    basis = [np.full_like(x, 1.0 / np.sqrt(x.shape[-1]))]
+    for _ in range(deg):
+        v = x * basis[-1]
+        for q in basis:
+            v -= np.einsum("wm,wm->w", q, v)[:, None] * q
+        basis.append(v / np.sqrt(np.einsum("wm,wm->w", v, v))[:, None])
+    return np.array(basis)
 
 
 def roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:

@@ -42,7 +42,7 @@ import numpy as np
 
 from .curves import (
     NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
-    local_noise_std, plane_run, roughness,
+    local_noise_stds, plane_run, roughness,
 )
 from .geometry import orthonormal_basis, unit
 from .tolerances import TOL
@@ -189,7 +189,7 @@ def joint_fit(
         b, _ = _gauss_newton(lay, min(4, lay.max_degree()), np.ones(len(lay.z)), steps=steps)
         normal = lay.normal_of(b)
     # each curve's local noise estimate, in its plane and across it (mm)
-    local = np.array([local_noise_std(r.s, np.vstack([r.w, r.d])) for r in runs])
+    local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
     return _choose(_Layout(points, curves, normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
 
 
@@ -231,7 +231,7 @@ class _Layout:
         self.rho = float(r.max())
         self.radius = r
         self.X, self.Y, self.z = local[:, 0] / self.rho, local[:, 1] / self.rho, local[:, 2]
-        uc = self.u[self.curve]
+        self.uc = uc = self.u[self.curve]
         self.T = self.X * uc[:, 0] + self.Y * uc[:, 1]
         # Contacts beside a curve's line, by D across it, see each order's derivative across
         # it too (the cubic's 3 C(u, u, v) t^2 D, ...): a t^(m-1) D term beside each t^m for
@@ -290,11 +290,14 @@ class _Layout:
         gx = b[1] + 2 * b[3] * self.X + b[4] * self.Y
         gy = b[2] + b[4] * self.X + 2 * b[5] * self.Y
         if d > 2:
-            m = np.arange(3, d + 1)
-            c = b[6 : 6 + self.n_curves * (d - 2)].reshape(self.n_curves, d - 2)[self.curve]
-            dt = np.sum(c * m * self.T[:, None] ** (m - 1), axis=1)
-            uc = self.u[self.curve]
-            gx, gy = gx + dt * uc[:, 0], gy + dt * uc[:, 1]
+            # d/dt of each curve's sum c_m t^m (m = 3 .. d), by Horner's scheme (elementwise
+            # powers cost more than the rest of a Gauss-Newton step on long curves)
+            c = b[6 : 6 + self.n_curves * (d - 2)].reshape(self.n_curves, d - 2)
+            dt = np.full_like(self.T, 0.0)
+            for m in range(d, 2, -1):
+                dt = dt * self.T + m * c[self.curve, m - 3]
+            dt *= self.T * self.T
+            gx, gy = gx + dt * self.uc[:, 0], gy + dt * self.uc[:, 1]
         return np.column_stack([gx, gy]) / self.rho
 
     def normal_of(self, b: np.ndarray) -> np.ndarray:
@@ -336,12 +339,31 @@ def _principal(b: np.ndarray, rho: float) -> np.ndarray:
 
 
 def _gradient(b: np.ndarray, rho: float) -> np.ndarray:
-    """``d (k1, k2) / d b``: ``(2, p)`` by central differences (k depends on ``b[1:6]``)."""
-    h = 1e-6 * (np.abs(b[1:6]).max() + 1e-300)
-    steps = np.zeros((5, len(b)))
-    steps[np.arange(5), np.arange(1, 6)] = h
+    """``d (k1, k2) / d b``: ``(2, p)`` in closed form (k depends on ``b[1:6]`` only).
+
+    ``k = H +- sqrt(H^2 - K)`` of :func:`_principal`, differentiated through the slopes too
+    (at the solution they are small, not zero). Where ``H^2 - K`` is clamped to zero (an
+    exact umbilic) the root's term is dropped.
+    """
+    zx, zy = b[1] / rho, b[2] / rho
+    zxx, zxy, zyy = 2 * b[3] / rho**2, b[4] / rho**2, 2 * b[5] / rho**2
+    w2 = 1.0 + zx * zx + zy * zy
+    w3 = w2**1.5
+    mean = ((1 + zy * zy) * zxx - 2 * zx * zy * zxy + (1 + zx * zx) * zyy) / (2 * w3)
+    gauss = (zxx * zyy - zxy * zxy) / (w2 * w2)
+    # derivatives by (zx, zy, zxx, zxy, zyy)
+    d_mean = np.array([(zx * zyy - zy * zxy) / w3 - 3 * mean * zx / w2,
+                       (zy * zxx - zx * zxy) / w3 - 3 * mean * zy / w2,
+                       (1 + zy * zy) / (2 * w3), -zx * zy / w3, (1 + zx * zx) / (2 * w3)])
+    d_gauss = np.array([-4 * gauss * zx / w2, -4 * gauss * zy / w2,
+                        zyy / (w2 * w2), -2 * zxy / (w2 * w2), zxx / (w2 * w2)])
+    disc = mean * mean - gauss
+    d_root = (2 * mean * d_mean - d_gauss) / (2 * np.sqrt(disc)) if disc > 0 else np.zeros(5)
+    # chain rule to (b1 .. b5)
+    scale = np.array([1 / rho, 1 / rho, 2 / rho**2, 1 / rho**2, 2 / rho**2])
     g = np.zeros((2, len(b)))
-    g[:, 1:6] = ((_principal(b + steps, rho) - _principal(b - steps, rho)) / (2 * h)).T
+    g[0, 1:6] = (d_mean + d_root) * scale
+    g[1, 1:6] = (d_mean - d_root) * scale
     return g
 
 
