@@ -465,8 +465,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     masks = lay.radius[None, :] <= radii[:, None] * (1.0 + 1e-12)
     per_curve = np.stack([np.bincount(lay.curve[m], minlength=lay.n_curves) for m in masks])
 
-    best = tilt = None
-    pool = []
+    tilt = None
+    pool = []  # every candidate: risk, its standard error, variance, degree, window, ...
     count = 0
     for d in degrees:
         fit = fits[d]
@@ -502,33 +502,31 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         # the squared bias. (Adding that variance instead, as the per-curve fits do, takes a
         # fit over all points for worse than it is: its bias is predicted from the same noisy
         # points as the pilot's, and it lost to fixed degrees and windows at every noise.)
-        risk = np.sum(np.maximum(bias**2 - bias_var, 0.0) + var, axis=1)
+        squared_bias = np.maximum(bias**2 - bias_var, 0.0)
+        risk = np.sum(squared_bias + var, axis=1)
+        # ... and that estimate's own standard error (of the squared predicted bias)
+        risk_se = np.sqrt(np.sum(2.0 * bias_var**2 + 4.0 * squared_bias * bias_var, axis=1))
         # The normal is chosen on its own, by the same rule on the slopes at p (a curvature's
         # best window is often too small for a slope: the per-curve fits choose apart too).
         slope_risk = np.sum(np.maximum(slope_bias**2 - slope_bias_var, 0.0) + slope_var, axis=1)
-        # the risk estimate's own standard error: that of the squared predicted bias
-        b2 = np.maximum(bias**2 - bias_var, 0.0)
-        risk_se = np.sqrt(np.sum(2.0 * bias_var**2 + 4.0 * b2 * bias_var, axis=1))
         for j, w in enumerate(np.flatnonzero(use)):
             count += 1
             if np.all(np.isfinite(k[j])) and np.isfinite(risk[j]):
-                pool.append((risk[j], risk_se[j], float(np.sum(var[j])), (risk[j], d, w, coef[j], var[j], bias[j], maps[j])))
+                pool.append((risk[j], risk_se[j], float(np.sum(var[j])), d, w, coef[j], var[j], bias[j], maps[j]))
             if np.all(np.isfinite(coef[j, 1:3])) and (tilt is None or slope_risk[j] < tilt[0]):
                 tilt = (slope_risk[j], coef[j, 1:3] / lay.rho, slope_var[j], slope_bias[j])
-    if pool:
-        # The one-standard-error rule: of the candidates whose estimated risk is within
-        # RISK_SE standard errors (of that estimate) of the least, the one of least variance.
-        # The least estimated risk alone often belongs to a candidate whose bias the noise
-        # happens to hide; at 0.05 mm noise its 90th-percentile error was twice a jet's.
-        least = min(pool, key=lambda c: c[0])
-        near = [c for c in pool if c[0] <= least[0] + RISK_SE * least[1]]
-        best = min(near, key=lambda c: c[2])[3]
-    if best is None:
+    if not pool:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
                              f"{(degree or 2) + 1 + WINDOW_SPARE_POINTS} points about the reference point")
         raise ValueError("no degree and window of the joint fit hold enough points of every curve")
-    _, d, w, b, var, bias, m = best
+    # The one-standard-error rule: of the candidates whose estimated risk is within RISK_SE
+    # standard errors (of that estimate) of the least, the one of least variance. The least
+    # estimated risk alone often belongs to a candidate whose bias the noise happens to hide
+    # (at 0.05 mm noise its 90th-percentile error was twice a jet's).
+    least = min(pool, key=lambda c: c[0])
+    _, _, _, d, w, b, var, bias, m = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]),
+                                         key=lambda c: c[2])
     b = _refine(lay, d, weights, masks[w].astype(float), b)
     return _result(lay, runs, d, radii[w], int(masks[w].sum()), b, var, bias, tilt[1:], m, var_scale, sigma2, tau,
                    count)
