@@ -273,22 +273,20 @@ def test_plane_normals_two_degrees_off():
 
 
 def test_plane_normals_two_degrees_off_joint_within_its_reported_error():
-    # The default takes the contacts' distance from the stated planes for correlated noise
-    # (noise 4e-5 to 1e-3 mm, correlation 7 to 15 samples): measured errors up to 0.99 of
-    # its reported k1_std, k2_std over the 8 scenes.
+    # ... and within twice its reported k1_std, k2_std (noise shown 1e-9 to 9e-8 mm: rounding
+    # and truncation of the exact sections).
     for exact, kmax, curves, p in two_degrees_off_scenes():
         est = estimate_curvature(curves, p)
         assert max(abs(est.k1 - exact.k1[0]) / est.k1_std, abs(est.k2 - exact.k2[0]) / est.k2_std) < 2.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "joint default: 2 of the 8 scenes beyond 3e-3 relative (scene 0, ellipsoid: 6.1e-3, degree 2, radius "
-    "4.15 mm, 63 points; scene 6, inner torus: 3.7e-3, degree 2, radius 6.99 mm); per-curve max 1.1e-3"))
 def test_plane_normals_two_degrees_off_joint():
-    # The per-curve test's tolerance for the default (not loosened: reported as open).
+    # The default fits the contacts where they are, each order's term across a straying
+    # curve's line included: measured relative errors 2.7e-10 to 2.4e-8 (the per-curve
+    # estimate's up to 1.1e-3 after sliding), asserted at 1e-6 (the per-curve test's 3e-3).
     for exact, kmax, curves, p in two_degrees_off_scenes():
         est = estimate_curvature(curves, p)
-        assert max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) < 3e-3 * kmax
+        assert max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) < 1e-6 * kmax
 
 
 def test_offset_by_a_million_mm():

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .curves import (
     NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
@@ -274,6 +275,33 @@ class _Layout:
             self._static[d] = cols
         return self._static[d]
 
+    def nested(self, d: int, lift_jac: np.ndarray) -> np.ndarray:
+        """The linearised model's Jacobian ``(N, n_params(d))`` (the lift's columns
+        ``lift_jac``) with the columns in degree order: ``1, X, Y``, the quadratic's three, then
+        for each order ``m = 3 .. d`` every curve's ``t^m`` and every straying curve's
+        ``t^(m-1) D``. Each lower degree's columns are then a prefix, so one QR factorisation
+        serves all degrees (:func:`_windows`); :meth:`from_nested` reorders coefficients."""
+        n = len(self.z)
+        groups = self.n_curves + len(self.straying)
+        cols = np.empty((n, self.n_params(d)))
+        cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
+        cols[:, 3:6] = lift_jac
+        if d > 2:
+            block = np.zeros((n, d - 2, groups))
+            block[np.arange(n), :, self.curve] = self.T[:, None] ** np.arange(3, d + 1)
+            for j, i in enumerate(self.straying):
+                on = self.curve == i
+                block[on, :, self.n_curves + j] = (self.T[on, None] ** np.arange(2, d)) * self.across[on, None]
+            cols[:, 6:] = block.reshape(n, -1)
+        return cols
+
+    def from_nested(self, b: np.ndarray, d: int) -> np.ndarray:
+        """Coefficients ``(n_params(d),)`` of :meth:`nested`'s order in :meth:`static`'s."""
+        out = b.copy()
+        if d > 2:
+            out[6:] = b[6:].reshape(d - 2, -1).T.ravel()
+        return out
+
     def evaluate(self, b: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
         """Heights ``(N,)`` mm and Jacobian ``(N, n_params(d))`` of the model at ``b``."""
         quad = self.quad @ b[3:6]
@@ -367,35 +395,40 @@ def _gradient(b: np.ndarray, rho: float) -> np.ndarray:
     return g
 
 
-@dataclass
-class _Degree:
-    """One degree's fit over all points: coefficients, weighted Jacobian and residual."""
-
-    d: int
-    b: np.ndarray
-    height: np.ndarray
-    jac: np.ndarray  # weighted rows
-    resid: np.ndarray  # weighted
-    pinv: np.ndarray  # of jac
-    grad: np.ndarray  # (2, p)
+def _qr_r(a: np.ndarray) -> np.ndarray:
+    """The triangular factor ``R`` of ``a`` ``(m, n)``: ``(min(m, n), n)``. LAPACK's
+    ``dgeqrf`` directly: ``np.linalg.qr`` would also form ``Q``, which the fits never need."""
+    qr, _, _, info = lapack.dgeqrf(a)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dgeqrf failed (info {info})")
+    return np.triu(qr[: min(a.shape)])
 
 
-def _fit_degree(lay: _Layout, d: int, weights: np.ndarray, lift: np.ndarray, lift_jac: np.ndarray,
-                base: np.ndarray) -> _Degree:
-    """Degree ``d``'s fit over all points, linear in the lift about the base fit's quadratic
-    part ``base`` (``lift`` and ``lift_jac`` its heights and Jacobian there): the degrees'
-    quadratic parts differ by one degree's bias and noise, whose square the lift's small
-    curvature makes negligible (the chosen fit is then refined exactly, :func:`_refine`)."""
-    jac = lay.static(d).copy()
-    jac[:, 3:6] = lift_jac
-    offset = lift - lift_jac @ base
-    sw = np.sqrt(weights)
-    jw = jac * sw[:, None]
-    q, r = np.linalg.qr(jw)
-    pinv = np.linalg.solve(r, q.T)
-    b = pinv @ ((lay.z - offset) * sw)
-    height = jac @ b + offset
-    return _Degree(d, b, height, jw, (lay.z - height) * sw, pinv, _gradient(b, lay.rho))
+def _solve_upper(r: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``r^-1 y`` for upper triangular ``r`` ``(q, q)`` and ``y`` ``(q,)``."""
+    x, info = lapack.dtrtrs(r, y)
+    if info != 0:
+        raise np.linalg.LinAlgError("singular triangular factor")
+    return x
+
+
+def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: np.ndarray) -> dict[int, np.ndarray]:
+    """The triangular factors of the weighted least-squares problems ``design @ b ~ target``
+    on nested windows: the rows ``order[:size]`` for each of ``sizes`` and all rows.
+
+    ``R`` of ``[design | target]`` on a window holds every degree's fit there (the columns
+    are in degree order, :meth:`_Layout.nested`): for ``p`` columns, ``R[:p, :p]`` is the
+    degree's factor, ``R[:p, -1]`` is ``Q^T target`` and ``R[:p, p:q]`` is ``Q^T`` times the
+    higher degree's further columns. A window's factor is that of the next smaller one
+    stacked on the rows between them, so every row is factorised once.
+    """
+    full = np.column_stack([design, target])[order]
+    factors: dict[int, np.ndarray] = {}
+    r, done = full[:0], 0
+    for size in sorted(set(int(s) for s in sizes if s > 0) | {len(full)}):
+        r = _qr_r(np.vstack([r, full[done:size]]))
+        factors[size], done = r, size
+    return factors
 
 
 def _refine(lay: _Layout, d: int, weights: np.ndarray, mask: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -405,7 +438,7 @@ def _refine(lay: _Layout, d: int, weights: np.ndarray, mask: np.ndarray, b: np.n
     return b
 
 
-def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, fits: dict[int, _Degree],
+def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dict[int, np.ndarray],
            d: int) -> tuple[float, float]:
     """The position noise's variance (mm^2) and correlation length (samples).
 
@@ -419,11 +452,12 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, fits: dict
     and at least float64's resolution at the curves' coordinates. (The variance then carries
     the correlation: the length returned is 1.)
     """
-    fit, lower = fits[d], fits[max(d - 2, 2)]
-    per_dof = float(fit.resid @ fit.resid) / max(len(lay.z) - lay.n_params(d), 1)
-    lower_per_dof = float(lower.resid @ lower.resid) / max(len(lay.z) - lay.n_params(lower.d), 1)
+    lower_d = max(d - 2, 2)
+    fit, lower = resid[d], resid[lower_d]
+    per_dof = float(fit @ fit) / max(len(lay.z) - lay.n_params(d), 1)
+    lower_per_dof = float(lower @ lower) / max(len(lay.z) - lay.n_params(lower_d), 1)
     floor = max(r.resolution for r in runs) ** 2
-    if lower.d < d and per_dof < ROUGHNESS_PLATEAU**2 * lower_per_dof:
+    if lower_d < d and per_dof < ROUGHNESS_PLATEAU**2 * lower_per_dof:
         noise = np.max(local, axis=1) ** 2
         if min(len(r.s) for r in runs) < NOISE_WINDOW + NOISE_MIN_WINDOWS - 1:
             noise = np.minimum(noise, per_dof)  # too few local windows: they see the curve's shape too
@@ -431,7 +465,7 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, fits: dict
         # samples counted as fewer (a mesh's facets look flat to the local fits)
         rough = np.array([rms**2 * tau for rms, tau in (roughness(r.s, r.w) for r in runs)])
         return max(float(np.mean(np.maximum(noise, rough))), floor), 1.0
-    tau = float(np.mean([correlation_length(fit.resid[lay.curve == i]) for i in range(lay.n_curves)]))
+    tau = float(np.mean([correlation_length(fit[lay.curve == i]) for i in range(lay.n_curves)]))
     return max(per_dof, floor), max(tau, 1.0)
 
 
@@ -449,55 +483,93 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     base, weights = _gauss_newton(lay, min(4, top), np.ones(n))
     base, weights = _gauss_newton(lay, min(4, top), weights, base, steps=DEGREE_STEPS)
     degrees = (degree,) if degree is not None else tuple(d for d in DEGREES if d <= top)
-    pilots = {min(d + PILOT_EXTRA_DEGREE, pilot_top) for d in degrees}
     noise_degree = max([d for d in range(2, top + 1) if lay.n_params(d) <= NOISE_PARAMETER_SHARE * n] or [2])
+    # Every fit is linear in the lift about the base fit's quadratic part: the degrees'
+    # quadratic parts differ by one degree's bias and noise, whose square the lift's small
+    # curvature makes negligible (the chosen fit is then refined exactly, :func:`_refine`).
+    # So every candidate is a linear least-squares fit of one weighted design on a window's
+    # rows, its columns in degree order (:meth:`_Layout.nested`), and one triangular factor
+    # per window (:func:`_windows`) gives all of them: with ``R`` the factor's degree-``d``
+    # block and ``g`` a gradient (of k1, k2, or of the slopes), the coefficients are
+    # ``R^-1 Q^T z``, the noise variance ``|g R^-1|^2`` per unit noise, and the bias the
+    # pilot's heights refitted (``R^-1 Q^T`` of its further columns) less the pilot's.
     height, jac = lay.evaluate(base, 2)
-    lift = height - jac[:, :3] @ base[:3]
-    fits = {d: _fit_degree(lay, d, weights, lift, jac[:, 3:6], base[3:6])
-            for d in sorted(set(degrees) | pilots | {noise_degree, max(noise_degree - 2, 2)})}
-    sigma2, tau = _noise(lay, runs, local, fits, noise_degree)
-    var_scale = sigma2 * tau
+    offset = height - jac[:, :3] @ base[:3] - jac[:, 3:6] @ base[3:6]
+    sw = np.sqrt(weights)
+    design = lay.nested(pilot_top, jac[:, 3:6]) * sw[:, None]
+    target = (lay.z - offset) * sw
 
     if half_window is not None:
         radii = np.array([float(half_window)])
     else:
         radii = lay.rho / WINDOW_RATIO ** np.arange(WINDOWS)
-    masks = lay.radius[None, :] <= radii[:, None] * (1.0 + 1e-12)
-    per_curve = np.stack([np.bincount(lay.curve[m], minlength=lay.n_curves) for m in masks])
+    # Windows are the points within a radius: prefixes of the points ordered by radius.
+    order = np.argsort(lay.radius, kind="stable")
+    sizes = np.searchsorted(lay.radius[order], radii * (1.0 + 1e-12), side="right")
+    seen = np.cumsum(lay.curve[order][:, None] == np.arange(lay.n_curves), axis=0)
+    per_curve = np.vstack([np.zeros(lay.n_curves, dtype=int), seen])[sizes]
+    # the windows that hold enough points of every curve for each degree
+    usable = {d: (per_curve.min(axis=1) >= d + 1 + WINDOW_SPARE_POINTS) & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS)
+              for d in degrees}
+    factors = _windows(design, target, order, sizes[np.logical_or.reduce([np.zeros(len(sizes), bool), *usable.values()])])
+
+    # Every degree's fit over all points (coefficients in degree order): the candidates',
+    # the pilots' and the noise's; and the gradients of (k1, k2) and of the slopes by them.
+    whole = factors[n]
+    fits, grads, resid = {}, {}, {}
+    for d in sorted(set(degrees) | {min(d + PILOT_EXTRA_DEGREE, pilot_top) for d in degrees}
+                    | {noise_degree, max(noise_degree - 2, 2)}):
+        q = lay.n_params(d)
+        fits[d] = _solve_upper(whole[:q, :q], whole[:q, -1])
+        slopes = np.zeros((2, q))
+        slopes[0, 1] = slopes[1, 2] = 1.0 / lay.rho
+        grads[d] = np.vstack([_gradient(fits[d], lay.rho), slopes])  # (4, q): k1, k2, zx, zy
+        resid[d] = target - design[:, :q] @ fits[d]
+    sigma2, tau = _noise(lay, runs, local, resid, noise_degree)
+    var_scale = sigma2 * tau
 
     tilt = None
     pool = []  # every candidate: risk, its standard error, variance, degree, window, ...
     count = 0
     for d in degrees:
-        fit = fits[d]
-        use = per_curve.min(axis=1) >= d + 1 + WINDOW_SPARE_POINTS
-        use &= masks.sum(axis=1) >= lay.n_params(d) + WINDOW_SPARE_POINTS
+        use = usable[d]
         if not use.any():
             continue
-        mk = masks[use].astype(float)
-        jm = fit.jac[None] * mk[:, :, None]
-        q, r = np.linalg.qr(jm)
-        maps = np.linalg.solve(r, np.transpose(q, (0, 2, 1)))  # (W, p, N)
-        coef = fit.b[None] + maps @ fit.resid
-        gm = fit.grad[None] @ maps  # (W, 2, N)
-        var = var_scale * np.sum(gm * gm, axis=2)
-        gs = maps[:, 1:3] / lay.rho  # the slopes at p, (W, 2, N)
-        slope_var = var_scale * np.sum(gs * gs, axis=2)
-        pil = fits[min(d + PILOT_EXTRA_DEGREE, pilot_top)]
-        if pil.d > d:
-            shift = (pil.height - fit.height) * np.sqrt(weights)
-            on_pilot = fit.b[None] + maps @ shift  # each window's fit of the pilot's surface
-            bias = _principal(on_pilot, lay.rho) - _principal(pil.b, lay.rho)[None]
-            slope_bias = (on_pilot[:, 1:3] - pil.b[1:3]) / lay.rho
-            lin = (gm @ pil.jac) @ pil.pinv - (gm @ fit.jac) @ fit.pinv + (fit.grad @ fit.pinv - pil.grad @ pil.pinv)[None]
-            bias_var = var_scale * np.sum(lin * lin, axis=2)
-            slope_lin = ((gs @ pil.jac) @ pil.pinv - (gs @ fit.jac) @ fit.pinv
-                         + ((fit.pinv[1:3] - pil.pinv[1:3]) / lay.rho)[None])
-            slope_bias_var = var_scale * np.sum(slope_lin * slope_lin, axis=2)
+        q, grad = lay.n_params(d), grads[d]
+        pil = min(d + PILOT_EXTRA_DEGREE, pilot_top)
+        qp = lay.n_params(pil)
+        r = np.stack([factors[size][:q] for size in sizes[use]])  # (W, q, cols) upper trapezoidal
+        rr = r[:, :, :q]
+        # The coefficients (W, q), R^-1 Q^T z, and the pilot's heights refitted: its
+        # coefficients of this degree's columns plus the fit of its further columns (R^-1 Q^T
+        # times them) scaled by its further coefficients.
+        further = fits[pil][q:qp]
+        fitted = np.linalg.solve(rr, np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ further[:, None]], axis=2))
+        coef = fitted[..., 0]
+        # g R^-1 (W, q, 4): the map from the window's noise to (k1, k2, zx, zy), per unit noise
+        root = np.linalg.solve(np.transpose(rr, (0, 2, 1)), np.broadcast_to(grad.T, (len(rr), q, 4)))
+        spread = var_scale * np.sum(root * root, axis=1)
+        var, slope_var = spread[:, :2], spread[:, 2:]
+        # (k1, k2) of the candidates, of the refitted pilots and of the pilot, in one call
+        n_w = len(rr)
+        refitted = fits[pil][None, :q] + fitted[..., 1]
+        ks = _principal(np.concatenate([coef, refitted, fits[pil][None, :q]]), lay.rho)
+        k = ks[:n_w]
+        if pil > d:
+            bias = ks[n_w : 2 * n_w] - ks[2 * n_w :]
+            slope_bias = (refitted[:, 1:3] - fits[pil][1:3]) / lay.rho
+            # The noise in those biases, through the pilot's fit over all points: the map from
+            # the heights to the refitted pilot's (k1, k2, zx, zy) less the pilot's, times the
+            # pilot's pseudo-inverse (R_pil^-1 Q_pil^T), whose squared norm is |. R_pil^-1|^2.
+            lin = np.empty((n_w, 4, qp))
+            lin[:, :, :q] = grad[None] - grads[pil][None, :, :q]
+            lin[:, :, q:] = np.transpose(root, (0, 2, 1)) @ r[:, :, q:qp] - grads[pil][None, :, q:]
+            noise = np.linalg.solve(whole[:qp, :qp].T, lin.reshape(-1, qp).T)  # (qp, 4 W)
+            bias_spread = var_scale * np.sum(noise * noise, axis=0).reshape(n_w, 4)
+            bias_var, slope_bias_var = bias_spread[:, :2], bias_spread[:, 2:]
         else:
             bias, bias_var = np.zeros_like(var), np.zeros_like(var)
             slope_bias, slope_bias_var = np.zeros_like(var), np.zeros_like(var)
-        k = _principal(coef, lay.rho)
         # The squared predicted bias less its noise's variance is an unbiased estimate of
         # the squared bias. (Adding that variance instead, as the per-curve fits do, takes a
         # fit over all points for worse than it is: its bias is predicted from the same noisy
@@ -512,7 +584,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         for j, w in enumerate(np.flatnonzero(use)):
             count += 1
             if np.all(np.isfinite(k[j])) and np.isfinite(risk[j]):
-                pool.append((risk[j], risk_se[j], float(np.sum(var[j])), d, w, coef[j], var[j], bias[j], maps[j]))
+                pool.append((risk[j], risk_se[j], float(np.sum(var[j])), d, w, coef[j], var[j], bias[j], rr[j]))
             if np.all(np.isfinite(coef[j, 1:3])) and (tilt is None or slope_risk[j] < tilt[0]):
                 tilt = (slope_risk[j], coef[j, 1:3] / lay.rho, slope_var[j], slope_bias[j])
     if not pool:
@@ -525,10 +597,12 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # estimated risk alone often belongs to a candidate whose bias the noise happens to hide
     # (at 0.05 mm noise its 90th-percentile error was twice a jet's).
     least = min(pool, key=lambda c: c[0])
-    _, _, _, d, w, b, var, bias, m = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]),
-                                         key=lambda c: c[2])
-    b = _refine(lay, d, weights, masks[w].astype(float), b)
-    return _result(lay, runs, d, radii[w], int(masks[w].sum()), b, var, bias, tilt[1:], m, var_scale, sigma2, tau,
+    _, _, _, d, w, b, var, bias, rr = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]),
+                                          key=lambda c: c[2])
+    b = _refine(lay, d, weights, (lay.radius <= radii[w] * (1.0 + 1e-12)).astype(float), lay.from_nested(b, d))
+    # the coefficients' covariance per unit noise is R^-1 R^-T (R^-1 Q^T times its transpose)
+    inverse = np.linalg.solve(rr, np.eye(len(rr)))
+    return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
                    count)
 
 
