@@ -460,7 +460,11 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dic
     if lower_d < d and per_dof < ROUGHNESS_PLATEAU**2 * lower_per_dof:
         noise = np.max(local, axis=1) ** 2
         if min(len(r.s) for r in runs) < NOISE_WINDOW + NOISE_MIN_WINDOWS - 1:
-            noise = np.minimum(noise, per_dof)  # too few local windows: they see the curve's shape too
+            # too few local windows: they see the curve's shape too, as the residuals do; the
+            # highest degree fitted (a pilot's) leaves the least of it
+            top = max(resid)
+            top_per_dof = float(resid[top] @ resid[top]) / max(len(lay.z) - lay.n_params(top), 1)
+            noise = np.minimum(noise, min(per_dof, top_per_dof))
         # ... and at least what no smooth curve of each whole run explains, its correlated
         # samples counted as fewer (a mesh's facets look flat to the local fits)
         rough = np.array([rms**2 * tau for rms, tau in (roughness(r.s, r.w) for r in runs)])
