@@ -172,11 +172,15 @@ def test_late_frame_of_a_failed_reading_is_not_taken_by_the_next():
             s.timeout = 0.05  # one poll: it gives up long before the late frame
             with pytest.raises(RigTimeout):
                 s.read()
-            late_seq = (emu.last_seq + 1) % 65536  # the delayed frame's counter
             s.timeout = 1.0  # polls of 0.05 s until the late frame and the current one come
             r = s.read()  # the late frame lands in this reading's wait
             assert emu.late_sent.is_set()
-            assert r.seq != late_seq and r.seq == emu.last_seq
+            # a frame of this reading's own polls, after the late one (the emulator's record of
+            # its counter: computed here from the last one sent, it was one off whenever the
+            # emulator had already taken that poll). Not necessarily the last frame sent: on a
+            # loaded machine the emulator still answers this reading's queued polls after it.
+            newer = (r.seq - emu.late_seq) % 65536
+            assert 0 < newer <= (emu.last_seq - emu.late_seq) % 65536
             assert s.stale_frames >= 1
         finally:
             s.close()

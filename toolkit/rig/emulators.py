@@ -757,7 +757,8 @@ class JoystickEmulator(_PtyEmulator):
     (report a converter rail), ``saturate_after`` (saturate from that many-th request on),
     ``drop_next`` (ignore that many requests: lost polls, no frame and no count), ``delay_next``
     (answer that many requests ``delay_s`` s late, with the force at the request: late frames).
-    ``faults_fired`` is set when any fault first acts; ``late_sent`` when a late frame is out.
+    ``faults_fired`` is set when any fault first acts; ``late_sent`` when a late frame is out
+    (its counter in ``late_seq``).
     """
 
     def __init__(self, rig: SimulatedRig) -> None:
@@ -778,6 +779,7 @@ class JoystickEmulator(_PtyEmulator):
         self.frames_sent = 0
         self.faults_fired = threading.Event()
         self.late_sent = threading.Event()
+        self.late_seq: int | None = None  # counter of the last frame sent late
         self._seq = 0
 
     @property
@@ -820,6 +822,7 @@ class JoystickEmulator(_PtyEmulator):
         late = self.delay_next > 0
         if late:
             self.delay_next -= 1
+            self.late_seq = (self._seq - 1) % 65536
             self.faults_fired.set()
             self._stop.wait(self.delay_s)
         if self.split:
