@@ -239,7 +239,7 @@ def _joint(named: list[DataCurve], p: np.ndarray, degree: int | None, half_windo
     phi = np.arctan2(fit.tangents @ e2, fit.tangents @ e1)
     _check_spread(names, phi)
     design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
-    condition = _linear_condition(design, fit.normal_curvatures)
+    condition = _relative_condition(lambda ks: _linear_columns(design, ks), fit.normal_curvatures)
     if condition > TOL.max_condition:
         raise DegenerateSampling(
             f"the curvature system is ill-conditioned (condition {condition:.3g}); {_spread_advice(names, phi)}")
@@ -250,19 +250,14 @@ def _joint(named: list[DataCurve], p: np.ndarray, degree: int | None, half_windo
             f"(fit radius {fit.half_window:.3g} mm, noise {fit.noise_std:.2g} mm): the curves do not pass through it")
     notes = [f"joint fit of {fit.n_used} points of all curves: degree {fit.degree}, radius {fit.half_window:.3g} mm "
              f"(of {fit.candidates} degrees and windows), noise {fit.noise_std:.2g} mm"]
-    scale = max(abs(fit.k1), abs(fit.k2))
-    umbilic = (fit.k1 - fit.k2) <= max(TOL.umbilic_sigmas * fit.diff_std, TOL.umbilic_rtol * scale)
+    umbilic = _umbilic_note(fit.k1, fit.k2, fit.diff_std)
     d1 = fit.d1
     if umbilic:
         d1 = e1
-        notes.append(
-            f"umbilic point: k1 - k2 = {fit.k1 - fit.k2:.3g} 1/mm is within tolerance "
-            f"({max(TOL.umbilic_sigmas * fit.diff_std, TOL.umbilic_rtol * scale):.3g}); "
-            "d1, d2 are an arbitrary orthonormal pair"
-        )
+        notes.append(umbilic)
     return CurvatureEstimate(
         k1=fit.k1, k2=fit.k2, d1=d1, d2=cross3(normal, d1), normal=normal, reference=p,
-        k1_std=fit.k1_std, k2_std=fit.k2_std, umbilic=bool(umbilic), method="joint", condition=float(condition),
+        k1_std=fit.k1_std, k2_std=fit.k2_std, umbilic=umbilic is not None, method="joint", condition=float(condition),
         normal_curvatures=fit.normal_curvatures, curve_fits=(), notes=tuple(notes), estimator="joint",
         normal_std=fit.normal_std, joint=fit,
     )
@@ -315,20 +310,12 @@ def _combine(
     _check_spread(names, phi)
 
     design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
-    linear_cond = _linear_condition(design, kn)
-    chosen = method
-    if method == "auto":
-        chosen = "linear"
-        if len(fits) == 3:
-            thesis_cond = _relative_condition(lambda k: _solve_thesis(phi, k), kn)
-            if thesis_cond < linear_cond:
-                chosen = "thesis"
-    if chosen == "linear":
-        k1, k2, phi1 = _solve_linear(design, kn)
-        condition = linear_cond
-    else:
-        k1, k2, phi1 = _solve_thesis(phi, kn)
-        condition = _relative_condition(lambda k: _solve_thesis(phi, k), kn)
+    condition = {"linear": _relative_condition(lambda ks: _linear_columns(design, ks), kn), "thesis": np.inf}
+    if method == "thesis" or (method == "auto" and len(fits) == 3):
+        condition["thesis"] = _relative_condition(lambda ks: _thesis_columns(phi, ks), kn)
+    chosen = min(condition, key=condition.get) if method == "auto" else method
+    condition = condition[chosen]
+    k1, k2, phi1 = _solve_linear(design, kn) if chosen == "linear" else _solve_thesis(phi, kn)
     if condition > TOL.max_condition:
         raise DegenerateSampling(
             f"the curvature system is ill-conditioned (condition {condition:.3g}); "
@@ -338,15 +325,10 @@ def _combine(
     phi_std = np.array([f.tangent_std for f in fits])
     k1_std, k2_std, diff_std = _propagate(design, phi, kn, kn_std, phi_std)
     notes = [f"principal curvatures by the {chosen} form (condition {condition:.3g})", *notes]
-    scale = max(abs(k1), abs(k2))
-    umbilic = (k1 - k2) <= max(TOL.umbilic_sigmas * diff_std, TOL.umbilic_rtol * scale)
+    umbilic = _umbilic_note(k1, k2, diff_std)
     if umbilic:
         phi1 = 0.0
-        notes.append(
-            f"umbilic point: k1 - k2 = {k1 - k2:.3g} 1/mm is within tolerance "
-            f"({max(TOL.umbilic_sigmas * diff_std, TOL.umbilic_rtol * scale):.3g}); "
-            "d1, d2 are an arbitrary orthonormal pair"
-        )
+        notes.append(umbilic)
     d1 = np.cos(phi1) * e1 + np.sin(phi1) * e2
     return CurvatureEstimate(
         k1=float(k1),
@@ -357,7 +339,7 @@ def _combine(
         reference=p,
         k1_std=float(k1_std),
         k2_std=float(k2_std),
-        umbilic=bool(umbilic),
+        umbilic=umbilic is not None,
         method=chosen,
         condition=float(condition),
         normal_curvatures=kn,
@@ -455,36 +437,41 @@ def _solve_thesis(phi: np.ndarray, kn: np.ndarray) -> tuple[float, float, float]
 
 
 def _relative_condition(solve, kn: np.ndarray) -> float:
-    """Relative condition number of ``(k1, k2) = solve(kn)`` by central differences."""
-    base = np.array(solve(kn)[:2])
-    scale = max(float(np.max(np.abs(kn))), np.finfo(float).tiny)
-    step = 1e-6 * scale
-    jac = np.empty((2, len(kn)))
-    for i in range(len(kn)):
-        dk = np.zeros_like(kn)
-        dk[i] = step
-        jac[:, i] = (np.array(solve(kn + dk)[:2]) - np.array(solve(kn - dk)[:2])) / (2 * step)
-    if not np.all(np.isfinite(jac)):
-        return np.inf
-    out_scale = max(float(np.max(np.abs(base))), scale)
-    return float(np.linalg.norm(jac, 2) * scale / out_scale)
-
-
-def _linear_condition(design: np.ndarray, kn: np.ndarray) -> float:
-    """:func:`_relative_condition` of :func:`_solve_linear`, its differences from one
-    least-squares call with all the perturbed ``kn`` as columns."""
+    """Relative condition number of ``(k1, k2)`` in the normal curvatures ``kn`` ``(m,)`` by
+    central differences: ``solve`` maps columns of normal curvatures ``(m, c)`` to their
+    ``(k1, k2)`` ``(2, c)`` (one call for ``kn`` and all its perturbations)."""
     m = len(kn)
     scale = max(float(np.max(np.abs(kn))), np.finfo(float).tiny)
     step = 1e-6 * scale
     dk = step * np.eye(m)
-    (h, a, b), *_ = np.linalg.lstsq(design, np.column_stack([kn, kn[:, None] + dk, kn[:, None] - dk]), rcond=None)
-    r = np.hypot(a, b)
-    k = np.stack([h + r, h - r])  # (2, 1 + 2 m): at kn, then each kn[i] up, then down
+    k = solve(np.column_stack([kn, kn[:, None] + dk, kn[:, None] - dk]))  # at kn, each up, each down
     jac = (k[:, 1 : m + 1] - k[:, m + 1 :]) / (2 * step)
     if not np.all(np.isfinite(jac)):
         return np.inf
     out_scale = max(float(np.max(np.abs(k[:, 0]))), scale)
     return float(np.linalg.norm(jac, 2) * scale / out_scale)
+
+
+def _linear_columns(design: np.ndarray, kn: np.ndarray) -> np.ndarray:
+    """``(k1, k2)`` ``(2, c)`` of Euler's formula by least squares for each column of ``kn``."""
+    (h, a, b), *_ = np.linalg.lstsq(design, kn, rcond=None)
+    r = np.hypot(a, b)
+    return np.stack([h + r, h - r])
+
+
+def _thesis_columns(phi: np.ndarray, kn: np.ndarray) -> np.ndarray:
+    """``(k1, k2)`` ``(2, c)`` of the thesis's closed form for each column of ``kn``."""
+    return np.array([_solve_thesis(phi, column)[:2] for column in kn.T]).T
+
+
+def _umbilic_note(k1: float, k2: float, diff_std: float) -> str | None:
+    """The note of an umbilic point (``k1 - k2`` within :data:`TOL`'s tolerance of zero, from
+    its standard error ``diff_std`` or relative to the curvatures), or None."""
+    tol = max(TOL.umbilic_sigmas * diff_std, TOL.umbilic_rtol * max(abs(k1), abs(k2)))
+    if k1 - k2 > tol:
+        return None
+    return (f"umbilic point: k1 - k2 = {k1 - k2:.3g} 1/mm is within tolerance ({tol:.3g}); "
+            "d1, d2 are an arbitrary orthonormal pair")
 
 
 def _propagate(
