@@ -235,8 +235,8 @@ def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stra
 @pytest.mark.parametrize("stray, bound", [(0.05, 1.5e-3), (0.2, 0.02)])
 def test_contacts_that_stray_from_their_planes_joint(stray, bound):
     # The default fits the contacts where they are (each curve's terms across its line, no
-    # slide): measured relative error 1.8e-4 at 0.05 mm (2.0 of its reported error) and
-    # 1.7e-4 at 0.2 mm (0.2 of it); the per-curve estimate's 7.3e-4 and 1.2e-2 after sliding.
+    # slide): measured relative error 6.8e-4 at 0.05 mm (0.6 of its reported error) and
+    # 5.8e-4 at 0.2 mm (0.4 of it); the per-curve estimate's 7.3e-4 and 1.2e-2 after sliding.
     # Within the verdict rule's 3 reported errors.
     surface, p, exact, curves = straying_scene(stray)
     est = estimate_curvature(curves, p)

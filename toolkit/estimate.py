@@ -23,7 +23,7 @@ from typing import Literal, Sequence
 import numpy as np
 
 from .curves import CurveFit, DataCurve, as_curves, fit_curve
-from .geometry import as_vector3, cross3, to_global, to_local, unit
+from .geometry import as_vector3, cross3, normal_to_tangents, to_global, to_local, unit
 from .joint import JointFit, joint_fit
 from .tolerances import TOL
 
@@ -297,7 +297,7 @@ def _combine(
     """Normal, Meusnier normal curvatures and principal curvatures from the curves' fits."""
     fits = tuple(fits)
     tangents = np.array([f.tangent for f in fits])
-    normal = _normal(tangents, np.array([c.approach for c in named]))
+    normal = normal_to_tangents(tangents, np.array([c.approach for c in named]))
     cos_theta = np.array([f.normal @ normal for f in fits])
     names = [f.name for f in fits]
     _check_tilts(names, cos_theta)
@@ -347,13 +347,6 @@ def _combine(
         notes=tuple(notes),
         normal_std=float(max(f.tangent_std for f in fits)),
     )
-
-
-def _normal(tangents: np.ndarray, approaches: np.ndarray) -> np.ndarray:
-    """Unit ``N`` minimising ``sum (N . T_i)^2``, oriented against the mean approach."""
-    _, vecs = np.linalg.eigh(tangents.T @ tangents)
-    n = vecs[:, 0]
-    return -n if n @ approaches.sum(axis=0) > 0 else n
 
 
 def _check_tilts(names: Sequence[str], cos_theta: np.ndarray) -> None:

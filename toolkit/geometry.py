@@ -53,6 +53,14 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
+def normal_to_tangents(tangents: np.ndarray, approaches: np.ndarray) -> np.ndarray:
+    """Unit ``N`` ``(3,)`` minimising ``sum (N . T_i)^2`` over the ``tangents`` ``(m, 3)``,
+    oriented against the summed ``approaches`` ``(m, 3)`` (the outward side)."""
+    _, vecs = np.linalg.eigh(tangents.T @ tangents)
+    n = vecs[:, 0]
+    return -n if n @ approaches.sum(axis=0) > 0 else n
+
+
 def orthonormal_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors ``(e1, e2)`` with ``e1 x e2 = normal`` (``normal`` unit, ``(3,)``).
 

@@ -45,7 +45,7 @@ from .curves import (
     NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
     local_noise_stds, plane_run, roughness,
 )
-from .geometry import orthonormal_basis, unit
+from .geometry import normal_to_tangents, orthonormal_basis, unit
 from .tolerances import TOL
 
 #: Degrees the automatic choice considers (8 serves as a pilot only). Odd terms barely bias
@@ -179,8 +179,7 @@ def joint_fit(
             raise ValueError(f"{c.name}: {len(c)} points, the joint fit needs at least {least}")
     runs = tuple(plane_run(c, p, least) for c in curves)
     points = [c.points[r.index] - p for c, r in zip(curves, runs)]
-    outward = -np.sum([c.approach for c in curves], axis=0)
-    normal = _normal_from_tangents(np.array([r.tangent for r in runs]), outward)
+    normal = normal_to_tangents(np.array([r.tangent for r in runs]), np.array([c.approach for c in curves]))
     # The chords' normal is off by about the curves' turning near p; a plain polynomial fit
     # (the lift's first-order form) in its frame brings it within a small fraction of a
     # degree: the model's lift is that of a graph with no slope at p, so its frame must be
@@ -205,13 +204,6 @@ def _straying(runs: Sequence[PlaneRun], across: np.ndarray) -> np.ndarray:
     rms = np.array([np.sqrt(np.mean(r.d**2)) for r in runs])
     floor = np.array([r.resolution for r in runs])
     return np.flatnonzero(rms > STRAY_RATIO * np.maximum(across, floor))
-
-
-def _normal_from_tangents(tangents: np.ndarray, outward: np.ndarray) -> np.ndarray:
-    """Unit ``N`` minimising ``sum (N . T_i)^2``, on the side of ``outward``."""
-    _, vecs = np.linalg.eigh(tangents.T @ tangents)
-    n = vecs[:, 0]
-    return n if n @ outward >= 0 else -n
 
 
 class _Layout:
@@ -244,7 +236,7 @@ class _Layout:
         self.quad = np.column_stack([self.X**2, self.X * self.Y, self.Y**2])
         self.normal = normal
         self.n_curves = len(points)
-        self._static: dict[int, np.ndarray] = {}
+        self._columns: dict[int, np.ndarray] = {}
 
     def n_params(self, d: int) -> int:
         return 6 + (self.n_curves + len(self.straying)) * max(d - 2, 0)
@@ -256,58 +248,39 @@ class _Layout:
                 if self.n_params(d) <= len(self.z) - 1 and self.counts.min() >= d + 1 + spare]
         return max(fits) if fits else 1
 
-    def static(self, d: int) -> np.ndarray:
-        """The Jacobian's columns that do not depend on the coefficients: ``(N, n_params(d))``
-        with ``1, X, Y``, zeros for the quadratic and each curve's ``t^3 .. t^d`` (cached)."""
-        if d not in self._static:
+    def columns(self, d: int) -> np.ndarray:
+        """The Jacobian's columns that do not depend on the coefficients, ``(N, n_params(d))``,
+        in degree order: ``1, X, Y``, zeros for the quadratic's three, then for each order
+        ``m = 3 .. d`` every curve's ``t^m`` and every straying curve's ``t^(m-1) D`` (cached).
+        Each lower degree's columns are a prefix, so one QR factorisation serves all degrees
+        (:func:`_windows`)."""
+        if d not in self._columns:
             n = len(self.z)
+            groups = self.n_curves + len(self.straying)
             cols = np.zeros((n, self.n_params(d)))
             cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
             if d > 2:
-                powers = self.T[:, None] ** np.arange(3, d + 1)
-                rows = np.arange(n)
-                for k in range(d - 2):
-                    cols[rows, 6 + self.curve * (d - 2) + k] = powers[:, k]
+                block = np.zeros((n, d - 2, groups))
+                block[np.arange(n), :, self.curve] = self.T[:, None] ** np.arange(3, d + 1)
                 for j, i in enumerate(self.straying):
                     on = self.curve == i
-                    first = 6 + (self.n_curves + j) * (d - 2)
-                    cols[on, first : first + d - 2] = (self.T[on, None] ** np.arange(2, d)) * self.across[on, None]
-            self._static[d] = cols
-        return self._static[d]
+                    block[on, :, self.n_curves + j] = (self.T[on, None] ** np.arange(2, d)) * self.across[on, None]
+                cols[:, 6:] = block.reshape(n, -1)
+            self._columns[d] = cols
+        return self._columns[d]
 
-    def nested(self, d: int, lift_jac: np.ndarray) -> np.ndarray:
-        """The linearised model's Jacobian ``(N, n_params(d))`` (the lift's columns
-        ``lift_jac``) with the columns in degree order: ``1, X, Y``, the quadratic's three, then
-        for each order ``m = 3 .. d`` every curve's ``t^m`` and every straying curve's
-        ``t^(m-1) D``. Each lower degree's columns are then a prefix, so one QR factorisation
-        serves all degrees (:func:`_windows`); :meth:`from_nested` reorders coefficients."""
-        n = len(self.z)
-        groups = self.n_curves + len(self.straying)
-        cols = np.empty((n, self.n_params(d)))
-        cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
+    def linearised(self, d: int, lift_jac: np.ndarray) -> np.ndarray:
+        """The model's Jacobian ``(N, n_params(d))`` with the lift's columns ``lift_jac``
+        ``(N, 3)`` held fixed (:meth:`columns`' order)."""
+        cols = self.columns(d).copy()
         cols[:, 3:6] = lift_jac
-        if d > 2:
-            block = np.zeros((n, d - 2, groups))
-            block[np.arange(n), :, self.curve] = self.T[:, None] ** np.arange(3, d + 1)
-            for j, i in enumerate(self.straying):
-                on = self.curve == i
-                block[on, :, self.n_curves + j] = (self.T[on, None] ** np.arange(2, d)) * self.across[on, None]
-            cols[:, 6:] = block.reshape(n, -1)
         return cols
-
-    def from_nested(self, b: np.ndarray, d: int) -> np.ndarray:
-        """Coefficients ``(n_params(d),)`` of :meth:`nested`'s order in :meth:`static`'s."""
-        out = b.copy()
-        if d > 2:
-            out[6:] = b[6:].reshape(d - 2, -1).T.ravel()
-        return out
 
     def evaluate(self, b: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
         """Heights ``(N,)`` mm and Jacobian ``(N, n_params(d))`` of the model at ``b``."""
         quad = self.quad @ b[3:6]
         kappa = self.dkappa @ b[3:6]
-        jac = self.static(d).copy()
-        jac[:, 3:6] = (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad**2)[:, None] * self.dkappa
+        jac = self.linearised(d, (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad**2)[:, None] * self.dkappa)
         height = jac[:, :3] @ b[:3] + quad + 0.5 * kappa * quad**2
         if d > 2:
             height += jac[:, 6:] @ b[6:]
@@ -320,10 +293,10 @@ class _Layout:
         if d > 2:
             # d/dt of each curve's sum c_m t^m (m = 3 .. d), by Horner's scheme (elementwise
             # powers cost more than the rest of a Gauss-Newton step on long curves)
-            c = b[6 : 6 + self.n_curves * (d - 2)].reshape(self.n_curves, d - 2)
+            c = b[6:].reshape(d - 2, -1)  # (order, curve), the straying curves' terms after
             dt = np.full_like(self.T, 0.0)
             for m in range(d, 2, -1):
-                dt = dt * self.T + m * c[self.curve, m - 3]
+                dt = dt * self.T + m * c[m - 3, self.curve]
             dt *= self.T * self.T
             gx, gy = gx + dt * self.uc[:, 0], gy + dt * self.uc[:, 1]
         return np.column_stack([gx, gy]) / self.rho
@@ -417,7 +390,7 @@ def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: n
     on nested windows: the rows ``order[:size]`` for each of ``sizes`` and all rows.
 
     ``R`` of ``[design | target]`` on a window holds every degree's fit there (the columns
-    are in degree order, :meth:`_Layout.nested`): for ``p`` columns, ``R[:p, :p]`` is the
+    are in degree order, :meth:`_Layout.columns`): for ``p`` columns, ``R[:p, :p]`` is the
     degree's factor, ``R[:p, -1]`` is ``Q^T target`` and ``R[:p, p:q]`` is ``Q^T`` times the
     higher degree's further columns. A window's factor is that of the next smaller one
     stacked on the rows between them, so every row is factorised once.
@@ -492,7 +465,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # quadratic parts differ by one degree's bias and noise, whose square the lift's small
     # curvature makes negligible (the chosen fit is then refined exactly, :func:`_refine`).
     # So every candidate is a linear least-squares fit of one weighted design on a window's
-    # rows, its columns in degree order (:meth:`_Layout.nested`), and one triangular factor
+    # rows, its columns in degree order (:meth:`_Layout.columns`), and one triangular factor
     # per window (:func:`_windows`) gives all of them: with ``R`` the factor's degree-``d``
     # block and ``g`` a gradient (of k1, k2, or of the slopes), the coefficients are
     # ``R^-1 Q^T z``, the noise variance ``|g R^-1|^2`` per unit noise, and the bias the
@@ -500,7 +473,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     height, jac = lay.evaluate(base, 2)
     offset = height - jac[:, :3] @ base[:3] - jac[:, 3:6] @ base[3:6]
     sw = np.sqrt(weights)
-    design = lay.nested(pilot_top, jac[:, 3:6]) * sw[:, None]
+    design = lay.linearised(pilot_top, jac[:, 3:6]) * sw[:, None]
     target = (lay.z - offset) * sw
 
     if half_window is not None:
@@ -603,7 +576,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     least = min(pool, key=lambda c: c[0])
     _, _, _, d, w, b, var, bias, rr = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]),
                                           key=lambda c: c[2])
-    b = _refine(lay, d, weights, (lay.radius <= radii[w] * (1.0 + 1e-12)).astype(float), lay.from_nested(b, d))
+    b = _refine(lay, d, weights, (lay.radius <= radii[w] * (1.0 + 1e-12)).astype(float), b)
     # the coefficients' covariance per unit noise is R^-1 R^-T (R^-1 Q^T times its transpose)
     inverse = np.linalg.solve(rr, np.eye(len(rr)))
     return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
