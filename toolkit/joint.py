@@ -404,13 +404,6 @@ def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: n
     return factors
 
 
-def _refine(lay: _Layout, d: int, weights: np.ndarray, mask: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Gauss-Newton steps of the exact model from ``b`` on the points of ``mask``."""
-    on = weights * mask
-    b, _ = _gauss_newton(lay, d, on, b, steps=DEGREE_STEPS)
-    return b
-
-
 def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dict[int, np.ndarray],
            d: int) -> tuple[float, float]:
     """The position noise's variance (mm^2) and correlation length (samples).
@@ -463,7 +456,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     noise_degree = max([d for d in range(2, top + 1) if lay.n_params(d) <= NOISE_PARAMETER_SHARE * n] or [2])
     # Every fit is linear in the lift about the base fit's quadratic part: the degrees'
     # quadratic parts differ by one degree's bias and noise, whose square the lift's small
-    # curvature makes negligible (the chosen fit is then refined exactly, :func:`_refine`).
+    # curvature makes negligible (the chosen fit is then refined exactly, the Gauss-Newton steps after the choice).
     # So every candidate is a linear least-squares fit of one weighted design on a window's
     # rows, its columns in degree order (:meth:`_Layout.columns`), and one triangular factor
     # per window (:func:`_windows`) gives all of them: with ``R`` the factor's degree-``d``
@@ -576,14 +569,15 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     least = min(pool, key=lambda c: c[0])
     _, _, _, d, w, b, var, bias, rr = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]),
                                           key=lambda c: c[2])
-    b = _refine(lay, d, weights, (lay.radius <= radii[w] * (1.0 + 1e-12)).astype(float), b)
+    # Gauss-Newton steps of the exact model (the lift no longer linearised) on the window
+    b, _ = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
     # the coefficients' covariance per unit noise is R^-1 R^-T (R^-1 Q^T times its transpose)
     inverse = np.linalg.solve(rr, np.eye(len(rr)))
     return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
                    count)
 
 
-def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, m, var_scale, sigma2, tau,
+def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, var_scale, sigma2, tau,
             count) -> JointFit:
     rho = lay.rho
     zx, zy = b[1] / rho, b[2] / rho
@@ -603,7 +597,7 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, m, var_sc
     d1 = unit(d1 - normal * (d1 @ normal))
     k1, k2 = _principal(b, rho)
     grad = _gradient(b, rho)
-    cov = var_scale * (m @ m.T)
+    cov = var_scale * (inverse @ inverse.T)  # of the coefficients: R^-1 R^-T
     diff = grad[0] - grad[1]
     tangents = []
     for u in lay.u:
