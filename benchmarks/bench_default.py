@@ -64,9 +64,9 @@ sys.path.insert(0, str(ROOT))  # this checkout's toolkit, not an installed one
 import numpy as np  # noqa: E402
 
 from toolkit import analytic, estimate_curvature  # noqa: E402
-from toolkit.bounds import cramer_rao, truth_degree  # noqa: E402
+from toolkit.bounds import statistical_floor  # noqa: E402
 from toolkit.curves import DataCurve  # noqa: E402
-from toolkit.geometry import unit  # noqa: E402
+from toolkit.geometry import frame_matrix, unit  # noqa: E402
 from toolkit.jets import osculating_jet  # noqa: E402
 
 NOISES = (0.0, 0.005, 0.01, 0.02, 0.05)
@@ -150,13 +150,6 @@ def _bench_estimator():
     return module
 
 
-def _frame(exact: analytic.ExactCurvature, p: np.ndarray) -> np.ndarray:
-    m = np.eye(4)
-    m[:3, :3] = np.column_stack([exact.d1[0], exact.d2[0], exact.normal[0]])
-    m[:3, 3] = p
-    return m
-
-
 def analytic_cases(n_cases: int, points: int, noises: Sequence[float]):
     """Per scene of bench_estimator's ``scenes()`` (seed :data:`SEED`), its :class:`Case` at
     each of ``noises``: the same exact contacts, noise of its own per (scene, points, noise)."""
@@ -170,7 +163,7 @@ def analytic_cases(n_cases: int, points: int, noises: Sequence[float]):
             rng = np.random.default_rng([SEED, i, points, int(round(noise * 1e4))])
             noisy = [c.with_points(c.points + rng.normal(0.0, noise, c.points.shape)) for c in curves] if noise else curves
             out.append(Case("analytic", family, noisy, p, half, noise, float(exact.k1[0]), float(exact.k2[0]),
-                            pts, index, _frame(exact, p)))
+                            pts, index, frame_matrix(exact.d1[0], exact.d2[0], exact.normal[0], p)))
         yield out
 
 
@@ -228,8 +221,7 @@ def _bound(case: Case) -> tuple[float, float] | None:
     if case.exact_points is None or not case.noise:
         return None
     try:
-        degree = truth_degree(case.exact_points, case.curve_index, case.frame, case.noise)
-        b = cramer_rao(case.exact_points, case.curve_index, case.frame, case.k1, case.k2, case.noise, degree)
+        b = statistical_floor(case.exact_points, case.curve_index, case.frame, case.k1, case.k2, case.noise)
     except ValueError:  # a layout the model cannot estimate from: no bound (the floor's counts show it)
         return None
     return float(b.k1_std), float(b.k2_std)

@@ -14,6 +14,7 @@ from toolkit.bounds import (
     cramer_rao,
     truth_degree,
 )
+from toolkit.geometry import frame_matrix
 
 
 def line_layout(azimuths_deg, half: float, n: int, k1: float, k2: float):
@@ -40,9 +41,7 @@ def analytic_layout(seed: int, n: int, family: str = "ellipsoid"):
     curves = analytic.exact_curves(surface, p, azimuths, tilts, min(15.0, 0.35 / kmax), n)
     points = np.concatenate([c.points for c in curves])
     index = np.concatenate([np.full(len(c.points), i) for i, c in enumerate(curves)])
-    frame = np.eye(4)
-    frame[:3, :3] = np.column_stack([exact.d1[0], exact.d2[0], exact.normal[0]])
-    frame[:3, 3] = p
+    frame = frame_matrix(exact.d1[0], exact.d2[0], exact.normal[0], p)
     return points, index, frame, float(exact.k1[0]), float(exact.k2[0])
 
 
@@ -155,9 +154,7 @@ def test_umbilic_sphere_uses_normal_curvatures_along_the_frame_axes():
     curves = analytic.exact_curves(surface, p, (0.0, 60.0, 120.0), None, 8.0, 41)
     points = np.concatenate([c.points for c in curves])
     index = np.repeat(np.arange(3), 41)
-    frame = np.eye(4)
-    frame[:3, :3] = np.column_stack([exact.d1[0], exact.d2[0], exact.normal[0]])
-    frame[:3, 3] = p
+    frame = frame_matrix(exact.d1[0], exact.d2[0], exact.normal[0], p)
     k = float(exact.k1[0])
     b = cramer_rao(points, index, frame, k, k, 0.01, 4)
     along_d1 = coefficient_bound(points, index, frame, k, k, 0.01, 4, {(2, 0): 2.0})

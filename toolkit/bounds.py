@@ -540,3 +540,10 @@ def truth_degree(
         if rms <= TRUTH_RESIDUAL_FRACTION * sigma:
             return d
     return max_degree
+
+
+def statistical_floor(points: np.ndarray, curve_index: np.ndarray, frame: np.ndarray, k1: float, k2: float,
+                      sigma: float) -> CurvatureBound:
+    """:func:`cramer_rao` under the model of the degree the truth needs (:func:`truth_degree`):
+    the statistical floor of a scene's layout and noise (arguments as there)."""
+    return cramer_rao(points, curve_index, frame, k1, k2, sigma, truth_degree(points, curve_index, frame, sigma))

@@ -23,7 +23,7 @@ from typing import Literal, Sequence
 import numpy as np
 
 from .curves import CurveFit, DataCurve, as_curves, fit_curve
-from .geometry import as_vector3, cross3, normal_to_tangents, to_global, to_local, unit
+from .geometry import as_vector3, cross3, frame_matrix, normal_to_tangents, to_global, to_local, unit
 from .joint import JointFit, joint_fit
 from .tolerances import TOL
 
@@ -110,10 +110,7 @@ class CurvatureEstimate:
     @property
     def frame(self) -> np.ndarray:
         """``(4, 4)`` transform from Darboux-frame to world coordinates (mm)."""
-        m = np.eye(4)
-        m[:3, :3] = np.column_stack([self.d1, self.d2, self.normal])
-        m[:3, 3] = self.reference
-        return m
+        return frame_matrix(self.d1, self.d2, self.normal, self.reference)
 
     @property
     def gaussian(self) -> float:

@@ -124,6 +124,15 @@ def sampling_planes(
     return np.array(normals), np.array(directions), np.array(approaches)
 
 
+def frame_matrix(d1: np.ndarray, d2: np.ndarray, normal: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """``(4, 4)`` transform from the frame of axes ``d1, d2, normal`` ``(3,)`` at ``origin``
+    ``(3,)`` mm to world coordinates (a Darboux frame: columns ``d1, d2, normal, origin``)."""
+    m = np.eye(4)
+    m[:3, :3] = np.column_stack([d1, d2, normal])
+    m[:3, 3] = origin
+    return m
+
+
 def to_local(frame: np.ndarray, points: np.ndarray) -> np.ndarray:
     """World points ``(n, 3)`` -> coordinates in ``frame`` (a ``(4, 4)`` frame -> world transform)."""
     pts = np.asarray(points, dtype=np.float64)

@@ -13,8 +13,9 @@ from typing import Any, Sequence
 import numpy as np
 
 from .. import analytic
-from ..bounds import cramer_rao, truth_degree
-from ..estimate import estimate_curvature
+from ..bounds import statistical_floor
+from ..estimate import ESTIMATORS, estimate_curvature
+from ..geometry import frame_matrix
 from ..jets import osculating_jet
 from ..mesh import BUILTIN_PREFIX, UNITS_MM, Mesh, builtin_mesh, load_mesh
 from ..patch import error_in_domain, in_domain  # noqa: F401  (re-exported: studies import them from here)
@@ -355,7 +356,7 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
 
 def _alternative(data, p: np.ndarray, estimator: str, truth: dict[str, Any]) -> dict[str, Any]:
     """The other estimator than ``estimator`` on the same data curves, with its errors."""
-    other = "per-curve" if estimator == "joint" else "joint"
+    other = next(e for e in ESTIMATORS if e != estimator)
     try:
         alt = estimate_curvature(data, p, estimator=other)
     except ValueError as err:  # DegenerateSampling included: a refusal is a result
@@ -373,11 +374,8 @@ def _bound(mesh: Mesh, data, exact, sigma: float) -> dict[str, Any] | None:
         return None
     points = analytic.project_to_surface(mesh.surface, np.vstack([c.points for c in data]))
     index = np.repeat(np.arange(len(data)), [len(c) for c in data])
-    frame = np.eye(4)
-    frame[:3, :3] = np.column_stack([exact.d1, exact.d2, exact.normal])
-    frame[:3, 3] = exact.point
-    degree = truth_degree(points, index, frame, sigma)
-    b = cramer_rao(points, index, frame, exact.k1, exact.k2, sigma, degree)
+    frame = frame_matrix(exact.d1, exact.d2, exact.normal, exact.point)
+    b = statistical_floor(points, index, frame, exact.k1, exact.k2, sigma)
     return {"k1_std": b.k1_std, "k2_std": b.k2_std, "degree": b.degree}
 
 
