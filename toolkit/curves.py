@@ -465,7 +465,7 @@ def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[n
         z2 = resid**2 / np.maximum(1.0 - np.sum(q**2, axis=0), 1e-12)  # (k, all windows, rows)
         # each curve's samples, a row per value: one call for curves of equal lengths
         parts = ([z2.reshape(k, len(members), -1)] if len(set(counts)) == 1 else
-                 [z[:, None].reshape(k, 1, -1) for z in np.split(z2, np.cumsum(counts)[:-1], axis=1)])
+                 [z.reshape(k, 1, -1) for z in np.split(z2, np.cumsum(counts)[:-1], axis=1)])
         found = []
         for z in parts:
             keep = z <= NOISE_OUTLIER_RATIO * np.median(z, axis=2, keepdims=True)
