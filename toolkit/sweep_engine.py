@@ -38,6 +38,11 @@ TaskFn = Callable[[dict[str, Any]], dict[str, Any]]
 IN_FLIGHT_PER_WORKER = 2
 
 
+class EngineLost(RuntimeError):
+    """The engine can no longer run jobs (a Dask scheduler that died or cannot be reached).
+    Every outcome yielded before it was raised stands; the jobs not yielded did not finish."""
+
+
 @dataclass(frozen=True)
 class Outcome:
     """What became of one job: ``row`` (the task's result) or ``error`` (a record with

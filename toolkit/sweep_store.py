@@ -153,3 +153,29 @@ def _parse(text: str) -> Any:
         except ValueError:
             pass
     return text
+
+
+def read_columns(path: str | Path, columns: Sequence[str]) -> dict[str, list[Any]]:
+    """Only ``columns`` of a table written by :func:`write_table` (a Parquet file, a folder of
+    Parquet parts, or a CSV file), as lists in row order; a column the table lacks is a list of
+    None. Reads Parquet column by column, so memory grows with the columns asked for, not
+    with the table's width."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"results table not found: {path}")
+    if path.is_dir() or path.suffix == ".parquet":
+        import pyarrow.dataset as ds
+
+        data = ds.dataset(path, format="parquet")
+        have = [c for c in columns if c in data.schema.names]
+        table = data.to_table(columns=have)
+        n = table.num_rows
+        return {c: (table.column(c).to_pylist() if c in have else [None] * n) for c in columns}
+    if path.suffix != ".csv":
+        raise ValueError(f"results table must be .parquet or .csv, got {path}")
+    out: dict[str, list[Any]] = {c: [] for c in columns}
+    with open(path, newline="", encoding="utf-8") as fh:
+        for r in csv.DictReader(fh):
+            for c in columns:
+                out[c].append(_parse(r.get(c) or ""))
+    return out
