@@ -316,15 +316,22 @@ def _gauss_newton(lay: _Layout, d: int, weights: np.ndarray, start: np.ndarray |
     b = np.zeros(lay.n_params(d)) if start is None else start
     for _ in range(steps):
         height, jac = lay.evaluate(b, d)
-        jw = jac * sw[:, None]
-        # normal equations: the columns are scaled (|X|, |Y| <= 1), and what their squared
-        # condition costs a step, the next step corrects from the exact residual
-        step = np.linalg.lstsq(jw.T @ jw, jw.T @ ((lay.z - height) * sw), rcond=None)[0]
+        step = _least_squares(jac * sw[:, None], (lay.z - height) * sw)
         b = b + step
         if np.all(np.abs(step[3:6]) <= 1e-14 * (np.max(np.abs(b[3:6])) + 1e-300)):
             break
     g = lay.slopes(b, d)
     return b, 1.0 / (1.0 + np.sum(g * g, axis=1))
+
+
+def _least_squares(a: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``argmin |a x - y|`` for ``a`` ``(m, n)`` of full column rank, by LAPACK's QR solver
+    ``dgels`` (the normal equations would square the condition, up to 1e13 on short curves);
+    by the SVD where ``a`` is singular to working precision."""
+    _, x, info = lapack.dgels(a, y)
+    if info != 0:
+        return np.linalg.lstsq(a, y, rcond=None)[0]
+    return x[: a.shape[1]]
 
 
 def _principal(b: np.ndarray, rho: float) -> np.ndarray:
