@@ -331,7 +331,9 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
     if extent <= resolution:
         raise ValueError(f"{name}: all points coincide with the reference point")
     across = q @ n
-    off_plane = float(np.median(np.abs(across)))
+    off_plane = float(np.max(np.abs(across)))
+    if off_plane > TOL.plane_offset_rtol * extent:
+        off_plane = float(np.median(np.abs(across)))  # the median only where it may fail
     if off_plane > TOL.plane_offset_rtol * extent:
         raise ValueError(
             f"{name}: points lie a median {off_plane:.3g} mm from the sampling plane through "
@@ -354,17 +356,23 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
             f"{name}: only {len(s0)} points near the reference point before the curve turns "
             f"back over its tangent line; the local fit needs at least {min_points}"
         )
-    # Rotate so s runs along the chord of the points nearest p: a good tangent guess.
-    near = np.argsort(np.hypot(s0, w0))[: max(min_points, len(s0) // 4)]
-    local = np.column_stack([s0[near], w0[near]])
-    _, _, vt = np.linalg.svd(local - local.mean(axis=0))
-    t2 = vt[0] if vt[0][0] >= 0 else -vt[0]
-    rot = np.array([[t2[0], t2[1]], [-t2[1], t2[0]]])
-    s, w = rot @ np.vstack([s0, w0])
+    # Rotate so s runs along the chord of the points nearest p: a good tangent guess (the
+    # principal axis of their scatter, in closed form: the angle of the 2x2 covariance's
+    # larger eigenvector, whose s component is then >= 0).
+    radius = np.hypot(s0, w0)
+    near = np.argsort(radius)[: max(min_points, len(s0) // 4)]
+    ds, dw = s0[near] - s0[near].mean(), w0[near] - w0[near].mean()
+    angle = 0.5 * np.arctan2(2.0 * (ds @ dw), ds @ ds - dw @ dw)
+    c, si = np.cos(angle), np.sin(angle)
+    rot = np.array([[c, si], [-si, c]])
+    s, w = c * s0 + si * w0, c * w0 - si * s0
     order = np.argsort(s)
     s, w, d0 = s[order], w[order], d0[order]
-    nearest = _polyline_distance(s, w)
     half_extent = 0.5 * float(s[-1] - s[0])
+    # the nearest sample bounds the polyline's distance: the segments only where it is far
+    nearest = float(radius.min())
+    if nearest > TOL.nearest_point_rtol * half_extent:
+        nearest = _polyline_distance(s, w)
     if nearest > TOL.nearest_point_rtol * half_extent:
         raise ValueError(
             f"{name}: the curve passes {nearest:.3g} mm from the reference point at its nearest "
@@ -520,12 +528,18 @@ def roughness(s: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(per_dof[best])), correlation_length(residuals[:, best])
 
 
+#: Samples up to which :func:`correlation_length` sums the products directly, not by FFT.
+CORRELATION_DIRECT_MAX = 256
+
+
 def correlation_length(r: np.ndarray) -> float:
     """How many consecutive samples of the deviations ``r`` ``(n,)`` err alike: their
     integrated autocorrelation up to the first lag where it is no longer positive (1 for
     independent noise, more for a mesh's facets sampled finer than their edges)."""
     n = len(r)
-    acf = np.fft.irfft(np.abs(np.fft.rfft(r, 2 * n)) ** 2, 2 * n)[:n]
+    # directly on short curves (numpy's cost per FFT call is most of it there)
+    acf = (np.correlate(r, r, "full")[n - 1 :] if n <= CORRELATION_DIRECT_MAX else
+           np.fft.irfft(np.abs(np.fft.rfft(r, 2 * n)) ** 2, 2 * n)[:n])
     if not acf[0] > 0:
         return 1.0
     nonpositive = np.flatnonzero(acf <= 0.0)

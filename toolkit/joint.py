@@ -217,8 +217,9 @@ class _Layout:
         local = np.vstack(points) @ self.axes
         self.curve = np.repeat(np.arange(len(points)), [len(q) for q in points])
         self.counts = np.array([len(q) for q in points])
-        # each curve's direction in the tangent plane: its sampling plane's trace there
-        traces = np.cross([c.plane_normal for c in curves], normal) @ np.column_stack([e1, e2])
+        # each curve's direction in the tangent plane: its sampling plane's trace there,
+        # (n_i x N) . (e1, e2) = n_i . (N x e1, N x e2) = n_i . (e2, -e1)
+        traces = np.array([c.plane_normal for c in curves]) @ np.column_stack([e2, -e1])
         self.u = traces / np.linalg.norm(traces, axis=1, keepdims=True)
         r = np.hypot(local[:, 0], local[:, 1])
         self.rho = float(r.max())
@@ -457,7 +458,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         raise ValueError(f"degree {degree}: the curves' {n} points (fewest {lay.counts.min()} on one curve) "
                          f"determine at most degree {top}")
     # A fit of degree 4 (or less) over all points gives the weights and the start of the others.
-    base, weights = _gauss_newton(lay, min(4, top), np.ones(n))
+    base, weights = _gauss_newton(lay, min(4, top), np.ones(n), steps=DEGREE_STEPS)
     base, weights = _gauss_newton(lay, min(4, top), weights, base, steps=DEGREE_STEPS)
     degrees = (degree,) if degree is not None else tuple(d for d in DEGREES if d <= top)
     noise_degree = max([d for d in range(2, top + 1) if lay.n_params(d) <= NOISE_PARAMETER_SHARE * n] or [2])
@@ -558,12 +559,15 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         # The normal is chosen on its own, by the same rule on the slopes at p (a curvature's
         # best window is often too small for a slope: the per-curve fits choose apart too).
         slope_risk = np.sum(np.maximum(slope_bias**2 - slope_bias_var, 0.0) + slope_var, axis=1)
-        for j, w in enumerate(np.flatnonzero(use)):
-            count += 1
-            if np.all(np.isfinite(k[j])) and np.isfinite(risk[j]):
-                pool.append((risk[j], risk_se[j], float(np.sum(var[j])), d, w, coef[j], var[j], bias[j], rr[j]))
-            if np.all(np.isfinite(coef[j, 1:3])) and (tilt is None or slope_risk[j] < tilt[0]):
-                tilt = (slope_risk[j], coef[j, 1:3] / lay.rho, slope_var[j], slope_bias[j])
+        count += n_w
+        total_var = np.sum(var, axis=1)
+        windows = np.flatnonzero(use)
+        for j in np.flatnonzero(np.isfinite(k).all(axis=1) & np.isfinite(risk)):
+            pool.append((risk[j], risk_se[j], total_var[j], d, windows[j], coef[j], var[j], bias[j], rr[j]))
+        slope_risk[~(np.isfinite(coef[:, 1:3]).all(axis=1) & np.isfinite(slope_risk))] = np.inf
+        j = int(np.argmin(slope_risk))
+        if np.isfinite(slope_risk[j]) and (tilt is None or slope_risk[j] < tilt[0]):
+            tilt = (slope_risk[j], coef[j, 1:3] / lay.rho, slope_var[j], slope_bias[j])
     if not pool:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
