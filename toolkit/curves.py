@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from .geometry import as_points, as_unit3, cross3
 from .tolerances import TOL
@@ -460,9 +459,12 @@ def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[n
         deg = min(4, m - 3)
         mid = m // 2
         counts = [len(samples[i][0]) - m + 1 for i in members]
-        # every window of m consecutive points (views, copied once by the concatenation)
-        ss = np.concatenate([sliding_window_view(samples[i][0], m) for i in members])
-        vv = np.concatenate([sliding_window_view(samples[i][1], m, axis=1) for i in members], axis=1)  # (k, all windows, m)
+        # every window of m consecutive points of every member, gathered at once
+        starts = np.concatenate([np.arange(c) + off for c, off in
+                                 zip(counts, np.cumsum([0] + [len(samples[i][0]) for i in members[:-1]]))])
+        take = starts[:, None] + np.arange(m)
+        ss = np.concatenate([samples[i][0] for i in members])[take]
+        vv = np.concatenate([samples[i][1] for i in members], axis=1)[:, take]  # (k, all windows, m)
         centre = ss[:, mid : mid + 1]
         x = (ss - centre) / np.max(np.abs(ss - centre), axis=1, keepdims=True)
         basis = _window_basis(x, deg)

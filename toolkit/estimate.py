@@ -439,7 +439,10 @@ def _relative_condition(solve, kn: np.ndarray) -> float:
     if not np.all(np.isfinite(jac)):
         return np.inf
     out_scale = max(float(np.max(np.abs(k[:, 0]))), scale)
-    return float(np.linalg.norm(jac, 2) * scale / out_scale)
+    # the spectral norm of the (2, m) Jacobian: the root of its Gram matrix's larger eigenvalue
+    (a, b), (_, c) = jac @ jac.T
+    norm = np.sqrt(0.5 * (a + c + np.hypot(a - c, 2.0 * b)))
+    return float(norm * scale / out_scale)
 
 
 def _linear_columns(design: np.ndarray, kn: np.ndarray) -> np.ndarray:

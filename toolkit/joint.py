@@ -68,9 +68,6 @@ GAUSS_NEWTON_STEPS = 4
 #: ... and of the other degrees' fits, started from it: their quadratic parts differ from its
 #: by the bias and noise of one degree, so two steps leave them at round-off too.
 DEGREE_STEPS = 2
-#: Gauss-Newton iterations of the passes that refine the frame's normal before the choice
-#: (one step: a plain polynomial fit; a second pass with the lift changed no benchmark cell).
-FRAME_STEPS = (1,)
 #: The noise is estimated from the residuals of the highest degree whose parameters are at
 #: most this fraction of the points.
 NOISE_PARAMETER_SHARE = 0.5
@@ -184,10 +181,9 @@ def joint_fit(
     # (the lift's first-order form) in its frame brings it within a small fraction of a
     # degree: the model's lift is that of a graph with no slope at p, so its frame must be
     # close to the fitted normal's (what is left, the slopes and the shape operator take).
-    for steps in FRAME_STEPS:
-        lay = _Layout(points, curves, normal)
-        b, _ = _gauss_newton(lay, min(4, lay.max_degree()), np.ones(len(lay.z)), steps=steps)
-        normal = lay.normal_of(b)
+    # (A second pass, or one with the lift, changed no benchmark cell.)
+    lay = _Layout(points, curves, normal)
+    normal = lay.normal_of(_least_squares(lay.linearised(min(4, lay.max_degree()), lay.quad), lay.z))
     # each curve's local noise estimate, in its plane and across it (mm)
     local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
     return _choose(_Layout(points, curves, normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
