@@ -107,18 +107,21 @@ def test_reported_errors_cover_the_actual_errors(noisy_runs):
     assert sigmas.max() < 5.0, f"an error of {sigmas.max():.2f} reported standard errors"
 
 
-@pytest.mark.parametrize("points", [41, 101])
-def test_exact_data_stay_exact(points):
+@pytest.mark.parametrize("points, worst_allowed", [(11, 1e-4), (41, 1e-5), (101, 1e-5)])
+def test_exact_data_stay_exact(points, worst_allowed):
     # 12 scenes, 3 of each family (ellipsoids, tori outer and inner, quartic graphs), random
-    # poses. Measured relative errors: 41 points max 4.3e-7 (p90 1.9e-7, median 1.0e-7);
-    # 101 points max 4.5e-8 (p90 2.3e-9, median 1.2e-9).
+    # poses. Measured relative errors: 11 points max 1.4e-5, p90 4.2e-7 (degree 8 over all
+    # points, its bias extrapolated: degree 6 left a p90 of 3e-5); 41 points max 4.6e-7, p90
+    # 4.0e-7; 101 points max 4.8e-9, p90 4.2e-9. The target: a p90 of at most 1e-5.
     errors = []
     for family, surface, p, exact, kmax, az, tilts, _ in scenes(12, seed=3):
         curves = analytic.exact_curves(surface, p, az, tilts, half_length(kmax), points)
         est = estimate_curvature(curves, p)
         errors.append((relative_error(est.k1, est.k2, exact, kmax), family))
+    p90 = float(np.percentile([e for e, _ in errors], 90))
+    assert p90 <= 1e-5, f"{points} points: 90th percentile relative error {p90:.3g}"
     worst = max(errors)
-    assert worst[0] <= 1e-5, f"{points} points: relative error {worst[0]:.3g} on a {worst[1]}"
+    assert worst[0] <= worst_allowed, f"{points} points: relative error {worst[0]:.3g} on a {worst[1]}"
 
 
 def test_rigid_motion_reversal_and_permutation_invariance():

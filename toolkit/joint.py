@@ -31,6 +31,9 @@ candidate's variance from the noise the residuals show, its bias predicted by a 
 degrees higher over all points, less the part of it that the noise in that prediction
 explains (an unbiased estimate of the squared bias); of the candidates within half a standard
 error of that estimate of the least (:data:`RISK_SE`), the one of least variance is taken.
+The highest pilot is a candidate too, over all points, its bias extrapolated from the two
+degrees below it: on short curves, whose windows cannot shrink, it is what leaves exact
+data exact.
 """
 
 from __future__ import annotations
@@ -48,8 +51,9 @@ from .curves import (
 from .geometry import normal_to_tangents, orthonormal_basis, unit
 from .tolerances import TOL
 
-#: Degrees the automatic choice considers (8 serves as a pilot only). Odd terms barely bias
-#: a curvature over a window about p; an odd degree 3 beside them changed no benchmark cell.
+#: Degrees the automatic choice considers over every window (8 is their highest pilot, and a
+#: candidate over all points, :func:`_extrapolated`). Odd terms barely bias a curvature over
+#: a window about p; an odd degree 3 beside them changed no benchmark cell.
 DEGREES = (2, 4, 6)
 #: Largest degree the fit may be forced to, and the highest pilot.
 MAX_DEGREE = 8
@@ -505,6 +509,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     tilt = None
     pool = []  # every candidate: risk, its standard error, variance, degree, window, ...
     count = 0
+    whole_bias: dict[int, np.ndarray] = {}  # each degree's squared bias over all points
     for d in degrees:
         use = usable[d]
         if not use.any():
@@ -556,6 +561,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         # best window is often too small for a slope: the per-curve fits choose apart too).
         slope_risk = np.sum(np.maximum(slope_bias**2 - slope_bias_var, 0.0) + slope_var, axis=1)
         count += n_w
+        if use[0]:
+            whole_bias[d] = squared_bias[0]
         total_var = np.sum(var, axis=1)
         windows = np.flatnonzero(use)
         for j in np.flatnonzero(np.isfinite(k).all(axis=1) & np.isfinite(risk)):
@@ -564,6 +571,11 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         j = int(np.argmin(slope_risk))
         if np.isfinite(slope_risk[j]) and (tilt is None or slope_risk[j] < tilt[0]):
             tilt = (slope_risk[j], coef[j, 1:3] / lay.rho, slope_var[j], slope_bias[j])
+    if degree is None:
+        extra = _extrapolated(lay, whole, fits, grads, whole_bias, var_scale, top)
+        if extra is not None:
+            count += 1
+            pool.append(extra)
     if not pool:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
@@ -582,6 +594,34 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     inverse = np.linalg.solve(rr, np.eye(len(rr)))
     return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
                    count)
+
+
+def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, grads: dict, whole_bias: dict[int, np.ndarray],
+                  var_scale: float, top: int) -> tuple | None:
+    """The candidate of the highest pilot's degree over all points, whose bias no higher
+    pilot predicts: extrapolated from the two degrees below it, whose squared biases over
+    all points fall by a factor per two degrees (about ``(k rho)^4`` on a smooth surface),
+    ``b_d^2 = b_(d-2)^4 / b_(d-4)^2``. None unless that degree is fitted and determined with
+    points to spare, and both lower degrees are candidates over all points.
+
+    Where the windows cannot shrink (short curves), it is what removes the highest
+    candidate's bias from exact data; with noise, its variance (the largest) rules it out.
+    """
+    d = max(fits)
+    lower, lowest = d - PILOT_EXTRA_DEGREE, d - 2 * PILOT_EXTRA_DEGREE
+    if d > top or d in whole_bias or lower not in whole_bias or lowest not in whole_bias:
+        return None
+    q = lay.n_params(d)
+    rr = whole[:q, :q]
+    root = np.linalg.solve(rr.T, grads[d].T)  # (q, 4): g R^-1, transposed
+    var = var_scale * np.sum(root[:, :2] ** 2, axis=0)
+    b2, b4 = whole_bias[lower], whole_bias[lowest]
+    squared_bias = np.where(b4 > 0, b2 * b2 / np.where(b4 > 0, b4, 1.0), b2)
+    k = _principal(fits[d][None], lay.rho)
+    if not (np.all(np.isfinite(k)) and np.all(np.isfinite(var))):
+        return None
+    # no standard error of that extrapolation: it competes on its estimated risk alone
+    return (float(np.sum(squared_bias + var)), 0.0, float(np.sum(var)), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
 
 
 def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, var_scale, sigma2, tau,
