@@ -25,7 +25,9 @@ relative error is max(|dk1|, |dk2|) / max(|k1|, |k2|) of the truth.
 Figures, each with its target printed MET / NOT MET:
 
 1. never beaten: per cell, every candidate's median and 90th percentile relative error and
-   the default's; the default's must be no worse than the best candidate's in both;
+   the default's; the default's must be no worse than the best candidate's in both (each
+   loss is printed with a paired-bootstrap 95% interval of its size, and counted as resolved
+   by the cell's scenes only when that interval excludes zero);
 2. close to an oracle that picks, per scene and knowing the truth, the best candidate: the
    default's median within 1.25 times the oracle's, per noise level (pooled over points);
 3. close to the statistical floor (analytic scenes): the RMS errors of k1 and k2 of every
@@ -82,6 +84,9 @@ SEED = 2026  # the analytic scenes: not bench_estimator's seed 7
 #: A candidate beats the default only by more than this (relative error): noise-free errors
 #: below it are at the exact curves' own precision (Newton-projected contacts).
 TIE = 1e-9
+#: Bootstrap resamples of a cell's scenes for the uncertainty of a loss (paired: the default
+#: and the candidate that beat it on the same resampled scenes).
+BOOTSTRAP = 2000
 TARGET_ORACLE = 1.25
 TARGET_FLOOR, FLOOR_CELL, TARGET_FLOOR_P90 = 2.0, (101, 0.01), 0.01
 TARGET_EXACT = 1e-5
@@ -286,8 +291,10 @@ def _verdict(ok: bool) -> str:
 
 
 def never_beaten(outcomes: list[Outcome], source: str, points: Sequence[int], noises: Sequence[float]) -> bool:
-    """Target 1: per cell, the default's median and p90 no worse than any candidate's."""
+    """Target 1: per cell, the default's median and p90 no worse than any candidate's; each
+    loss with its paired-bootstrap interval (:func:`_loss_interval`)."""
     met_all = True
+    losses = resolved_losses = 0
     for pts in points:
         cells = {nz: _cell(outcomes, source, pts, nz) for nz in noises}
         cells = {nz: c for nz, c in cells.items() if c}
@@ -313,13 +320,33 @@ def never_beaten(outcomes: list[Outcome], source: str, points: Sequence[int], no
             why = ""
             if not ok:
                 parts = []
-                if beaten_med:
-                    parts.append(f"on median by {best_med}: {stats[best_med][0]:.2e} < {med:.2e}")
-                if beaten_p90:
-                    parts.append(f"on p90 by {best_p90}: {stats[best_p90][1]:.2e} < {p90:.2e}")
-                why = f" (beaten {', '.join(parts)})"
+                for beaten, q, best, mine in ((beaten_med, 0, best_med, med), (beaten_p90, 1, best_p90, p90)):
+                    if beaten:
+                        lo, hi = _loss_interval(_rel(c, DEFAULT), _rel(c, best), q)
+                        resolved = "resolved" if lo > 0 else "within the noise"
+                        losses += 1
+                        resolved_losses += lo > 0
+                        parts.append(f"on {('median', 'p90')[q]} by {best}: {stats[best][q]:.2e} < {mine:.2e}, "
+                                     f"{resolved}: 95% interval of the excess {lo:+.1e} .. {hi:+.1e}")
+                why = f" (beaten {'; '.join(parts)})"
             print(f"  {pts} points, noise {nz:g} mm: never beaten: {_verdict(ok)}{why}")
+    print(f"  [{source}] losses (a cell's median or p90): {losses}, of which resolved by the cell's scenes "
+          f"(95% interval of the excess above 0): {resolved_losses}")
     return met_all
+
+
+def _loss_interval(mine: np.ndarray, theirs: np.ndarray, q: int) -> tuple[float, float]:
+    """95% paired-bootstrap interval of (the default's statistic ``q``, 0 median or 1 p90)
+    less the candidate's, over resampled scenes of one cell. A loss whose interval holds 0
+    is not resolved by the cell's scenes. (The candidate was picked as the best on these same
+    scenes, so even the interval flatters it.)"""
+    rng = np.random.default_rng(SEED)
+    pick = rng.integers(0, len(mine), size=(BOOTSTRAP, len(mine)))
+    level = (50, 90)[q]
+    diff = (np.percentile(np.minimum(mine[pick], 1e300), level, axis=1)
+            - np.percentile(np.minimum(theirs[pick], 1e300), level, axis=1))
+    lo, hi = np.percentile(diff, [2.5, 97.5])
+    return float(lo), float(hi)
 
 
 def _oracle(cell: list[Outcome]) -> np.ndarray:

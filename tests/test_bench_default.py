@@ -39,3 +39,16 @@ def test_tiny_run_prints_every_target(capsys):
         assert all(np.isfinite(v) for v in o.std[bench.DEFAULT])
         if o.bound is not None:
             assert all(np.isfinite(b) and b > 0 for b in o.bound)
+
+
+def test_a_loss_is_resolved_only_when_the_scenes_show_it():
+    bench = _module()
+    rng = np.random.default_rng(0)
+    theirs = rng.lognormal(-4.0, 0.5, 40)
+    # twice the errors on every scene: resolved for both statistics
+    for q in (0, 1):
+        lo, hi = bench._loss_interval(2.0 * theirs, theirs, q)
+        assert 0 < lo < hi
+    # the same errors in another order: a median "loss" of this size is noise
+    lo, hi = bench._loss_interval(rng.permutation(theirs) * 1.02, theirs, 0)
+    assert lo < 0 < hi
