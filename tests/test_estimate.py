@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from toolkit import DataCurve, DegenerateSampling, analytic, estimate_curvature
+from toolkit.estimate import ESTIMATORS
 from toolkit.geometry import rotation_about, sampling_planes
 
 AZ = (0.0, 60.0, 120.0)
@@ -199,13 +200,19 @@ def test_plane_is_flat_and_umbilic():
     assert est.umbilic
 
 
-def straying_scene(stray):
+TILTS = [12.0, -8.0, 15.0]
+#: The planes tilted the other way: another layout, not the scene's mirror image (the
+#: ellipsoid and the stray are not symmetric about any plane through p).
+TILTS_REVERSED = [-12.0, 8.0, -15.0]
+
+
+def straying_scene(stray, tilts=TILTS):
     """Exact contacts on an ellipsoid of a probe straying smoothly from each sampling plane
     by up to ``stray`` mm (41 points over +-8 mm): ``(surface, p, exact, curves)``."""
     surface = analytic.Ellipsoid(30.0, 45.0, 60.0)
     p = analytic.project_to_surface(surface, np.array([[10.0, 12.0, 60.0]]))[0]
     exact = analytic.exact_curvature(surface, p[None])
-    normals, _, approaches = sampling_planes(-exact.normal[0], [10.0, 70.0, 130.0], [12.0, -8.0, 15.0])
+    normals, _, approaches = sampling_planes(-exact.normal[0], [10.0, 70.0, 130.0], tilts)
     curves = []
     for i, (n, a) in enumerate(zip(normals, approaches)):
         s = np.linspace(-8.0, 8.0, 41)
@@ -215,35 +222,65 @@ def straying_scene(stray):
     return surface, p, exact, curves
 
 
-@pytest.mark.parametrize("stray, old_error, bound", [(0.05, 0.034, 1.5e-3), (0.2, 0.168, 0.02)])
-def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stray, old_error, bound):
+def _errors(est, exact) -> tuple[float, float]:
+    """Relative error over |k2| (the larger curvature here), and the larger error in
+    reported standard errors."""
+    error = max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) / abs(exact.k2[0])
+    return error, max(abs(est.k1 - exact.k1[0]) / est.k1_std, abs(est.k2 - exact.k2[0]) / est.k2_std)
+
+
+@pytest.mark.parametrize("tilts", [TILTS, TILTS_REVERSED], ids=["tilts", "reversed"])
+@pytest.mark.parametrize("stray, old_error, bound", [(0.05, 0.034, 6e-4), (0.2, 0.168, 1e-2)])
+def test_contacts_that_stray_from_their_planes_slide_back_along_the_surface(stray, old_error, bound, tilts):
     # Exact contacts of a probe straying smoothly from its sampling plane (by up to ``stray``
     # mm): projected straight into the plane, they left the curvatures off by ``old_error``.
-    surface, p, exact, curves = straying_scene(stray)
+    # Slid back along the estimated surface to second order, measured: 2.8e-4 (tilts) and
+    # 1.7e-4 (reversed) at 0.05 mm, 4.7e-3 and 2.6e-3 at 0.2 mm, each within 0.45 of its
+    # reported error. (The move's first-order part alone left 7.3e-4 and 6.8e-4 at 0.05 mm,
+    # and the reported error then counted only the last pass's change: 1.8 and 8.0 reported
+    # errors on the two layouts.)
+    surface, p, exact, curves = straying_scene(stray, tilts)
     est = estimate_curvature(curves, p, estimator="per-curve")
-    error = max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) / abs(exact.k2[0])
+    error, z = _errors(est, exact)
     assert error < bound < old_error / 8
-    # What the slide leaves is within its reported error (was 2300 standard errors).
-    assert max(abs(est.k1 - exact.k1[0]) / est.k1_std, abs(est.k2 - exact.k2[0]) / est.k2_std) < 2.0
+    assert z < 1.0, f"an error of {z:.2f} reported standard errors"
     assert "slid into them along the estimated surface (curve 0, curve 1, curve 2)" in est.notes[-1]
     # In their planes, nothing slides.
     assert not any("slid" in note for note in estimate_curvature(
-        analytic.exact_curves(surface, p, [10.0, 70.0, 130.0], [12.0, -8.0, 15.0], 8.0, 41), p,
+        analytic.exact_curves(surface, p, [10.0, 70.0, 130.0], tilts, 8.0, 41), p,
         estimator="per-curve").notes)
 
 
-@pytest.mark.parametrize("stray, bound", [(0.05, 1.5e-3), (0.2, 0.02)])
-def test_contacts_that_stray_from_their_planes_joint(stray, bound):
+@pytest.mark.parametrize("tilts", [TILTS, TILTS_REVERSED], ids=["tilts", "reversed"])
+@pytest.mark.parametrize("stray, bound", [(0.05, 2.5e-3), (0.2, 4e-3)])
+def test_contacts_that_stray_from_their_planes_joint(stray, bound, tilts):
     # The default fits the contacts where they are (each curve's terms across its line, no
-    # slide): measured relative error 6.8e-4 at 0.05 mm (0.6 of its reported error) and
-    # 5.8e-4 at 0.2 mm (0.4 of it); the per-curve estimate's 7.3e-4 and 1.2e-2 after sliding.
-    # Within the verdict rule's 3 reported errors.
-    surface, p, exact, curves = straying_scene(stray)
+    # slide): measured relative errors 6.8e-4 (tilts) and 1.2e-3 (reversed) at 0.05 mm, 5.8e-4
+    # and 1.8e-3 at 0.2 mm, the largest 1.0 of its reported error. Within the verdict rule's
+    # 3 reported errors.
+    surface, p, exact, curves = straying_scene(stray, tilts)
     est = estimate_curvature(curves, p)
-    error = max(abs(est.k1 - exact.k1[0]), abs(est.k2 - exact.k2[0])) / abs(exact.k2[0])
+    error, z = _errors(est, exact)
     assert error < bound
-    assert max(abs(est.k1 - exact.k1[0]) / est.k1_std, abs(est.k2 - exact.k2[0]) / est.k2_std) < 3.0
+    assert z < 3.0, f"an error of {z:.2f} reported standard errors"
     assert est.estimator == "joint" and not any("slid" in note for note in est.notes)
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+@pytest.mark.parametrize("stray", [0.0, 0.05])
+def test_a_mirror_image_gives_the_same_estimate(estimator, stray):
+    # The scene reflected through a plane (x -> -x: points, plane normals, approaches):
+    # curvatures, their reported errors and the normal's angle are a reflection's invariants.
+    # Measured: equal to 1e-14 relative for both estimators.
+    _, p, _, curves = straying_scene(stray)
+    mirror = np.diag([-1.0, 1.0, 1.0])
+    reflected = [DataCurve(c.points @ mirror, mirror @ c.plane_normal, mirror @ c.approach) for c in curves]
+    est = estimate_curvature(curves, p, estimator=estimator)
+    image = estimate_curvature(reflected, mirror @ p, estimator=estimator)
+    for name in ("k1", "k2", "k1_std", "k2_std"):
+        assert getattr(image, name) == pytest.approx(getattr(est, name), rel=1e-9, abs=1e-15), name
+    np.testing.assert_allclose(image.normal, mirror @ est.normal, atol=1e-12)
+    assert abs(image.d1 @ (mirror @ est.d1)) == pytest.approx(1.0, abs=1e-9)
 
 
 def two_degrees_off_scenes():

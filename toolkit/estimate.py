@@ -29,8 +29,9 @@ from .tolerances import TOL
 
 
 #: Passes of :func:`_slide_into_plane`: on exact contacts straying 0.05 mm from their planes
-#: (an ellipsoid, 41 points over +-8 mm), the curvature error is 3.4% without, 0.18% after
-#: one pass, 0.07% after two and no less after more.
+#: (an ellipsoid, 41 points over +-8 mm, planes tilted 12, -8 and 15 deg), the curvature error
+#: is 3.4% without, 0.24% after one pass, 0.028% after two and no less after more (0.07%
+#: after two with the move's first-order part alone).
 SLIDE_PASSES = 2
 
 #: A curve is fitted again after sliding its contacts into its plane when one of them moved
@@ -211,13 +212,22 @@ def estimate_curvature(
                 slid.append(c.name)
         if not slid:
             break
+        moved = slid
         note = f"contacts off their sampling planes slid into them along the estimated surface ({', '.join(slid)})"
         previous, est = est, _combine(named, fits, p, method, (note,))
     if previous is not est:
-        # What the last pass still changed stands for what more passes, and the slide's
-        # first-order model, leave: it joins the standard errors.
-        est = replace(est, k1_std=float(np.hypot(est.k1_std, est.k1 - previous.k1)),
-                      k2_std=float(np.hypot(est.k2_std, est.k2 - previous.k2)))
+        # What the last pass still changed stands for what more passes leave, and what the
+        # slide's second-order term changed for what its model leaves (the surface's normal
+        # along the curve from a quadric: higher terms tilt it, the first-order part of the
+        # move with it): both join the standard errors.
+        first = list(fits)
+        for i, c in enumerate(named):
+            if c.name in moved:
+                shift = _slide_into_plane(c, previous, noise[i], second_order=False)
+                first[i] = fit_curve(c.with_points(c.points + shift), p, degree=degree, half_window=half_window)
+        model = _combine(named, first, p, method, ())
+        est = replace(est, k1_std=float(np.linalg.norm([est.k1_std, est.k1 - previous.k1, est.k1 - model.k1])),
+                      k2_std=float(np.linalg.norm([est.k2_std, est.k2 - previous.k2, est.k2 - model.k2])))
     return est
 
 
@@ -260,7 +270,8 @@ def _joint(named: list[DataCurve], p: np.ndarray, degree: int | None, half_windo
     )
 
 
-def _slide_into_plane(curve: DataCurve, est: CurvatureEstimate, noise_std: float) -> np.ndarray:
+def _slide_into_plane(curve: DataCurve, est: CurvatureEstimate, noise_std: float,
+                      second_order: bool = True) -> np.ndarray:
     """Moves ``(n, 3)`` that take ``curve``'s contacts, on the surface, into its sampling plane.
 
     Contacts off the plane by ``d`` (a probe that strays from it, a round tip's recovered
@@ -268,8 +279,9 @@ def _slide_into_plane(curve: DataCurve, est: CurvatureEstimate, noise_std: float
     them straight into the plane leaves them off the surface by ``d`` times the surface's
     slope across the plane, which grows along the curve (curvatures were biased by several
     %). Each moves instead along the surface's tangent plane there, by ``-d`` along the
-    plane normal: exact to first order in ``d``, with the surface normal at the contact from
-    ``est``'s quadric ``z = (k1 x^2 + k2 y^2) / 2``. Position noise (``noise_std`` along the
+    plane normal, and down to the quadric there (unless not ``second_order``): exact to
+    second order in ``d``, with the surface normal at the contact from ``est``'s quadric
+    ``z = (k1 x^2 + k2 y^2) / 2``. Position noise (``noise_std`` along the
     curve's normal, as much across the plane) puts contacts off the plane too, but not on
     the surface beside it: the moves shrink by the share of ``d``'s mean square that the
     noise explains, and are none when it may explain all of it (noisy in-plane contacts).
@@ -285,7 +297,13 @@ def _slide_into_plane(curve: DataCurve, est: CurvatureEstimate, noise_std: float
     c = nq @ n  # the sine of the surface's slope across the plane
     along = n - c[:, None] * nq  # the plane normal's part in the tangent plane, |along|^2 = 1 - c^2
     share = 1.0 - noise_std**2 / mean_square
-    return -(share * d / (1.0 - c * c))[:, None] * along
+    move = -(share * d / (1.0 - c * c))[:, None] * along
+    if not second_order:
+        return move
+    # ... and down to the surface's quadric there: at a tangent move v the surface is
+    # k_v |v|^2 / 2 along the normal (k_v the normal curvature along v), second order in d
+    bend = 0.5 * (est.k1 * (move @ est.d1) ** 2 + est.k2 * (move @ est.d2) ** 2)
+    return move + bend[:, None] * nq
 
 
 def _combine(
