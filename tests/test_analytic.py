@@ -83,6 +83,19 @@ def test_sampling_planes_contain_approach_and_tilt():
     np.testing.assert_allclose(angles, [0, 60, 120], atol=1e-12)
 
 
+@pytest.mark.parametrize("tilt", [30.0, -30.0])
+def test_sampling_plane_tilt_and_azimuth_signs(tilt):
+    # Worked by hand for the approach -z: the azimuths start at x and turn right-handed about
+    # the approach (90 deg is -y); a plane tilts right-handed about its tracking direction,
+    # so +30 deg swings the approach towards +x and -30 deg towards -x (arccos of the angle
+    # to the approach, as above, cannot tell the two apart).
+    normals, directions, approaches = sampling_planes([0, 0, -1], [90.0], [tilt])
+    s, c = np.sin(np.radians(tilt)), np.cos(np.radians(tilt))
+    np.testing.assert_allclose(directions[0], [0.0, -1.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(approaches[0], [s, 0.0, -c], atol=1e-15)
+    np.testing.assert_allclose(normals[0], [-c, 0.0, -s], atol=1e-15)
+
+
 def test_random_case_rejects_unknown_family():
     with pytest.raises(ValueError, match="family"):
         analytic.random_case(np.random.default_rng(0), "blob")

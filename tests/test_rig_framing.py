@@ -79,12 +79,23 @@ def test_line_framer_never_raises_and_bounds_memory(data):
 
 
 def test_joystick_frame_round_trip_and_checksum_value():
-    line = encode_joystick_frame(7, 512, 1000).rstrip(b"\r\n")
-    assert line.startswith(b"$JS,7,512,1000*")
-    assert int(line[-2:], 16) == nmea_checksum(b"JS,7,512,1000")
-    frame = parse_joystick_line(line)
+    # Known values, not the function under test: the XOR of the body's bytes worked out by
+    # hand (an additive checksum would give B1 for this body).
+    line = encode_joystick_frame(7, 512, 1000)
+    assert line == b"$JS,7,512,1000*35\r\n"
+    frame = parse_joystick_line(line.rstrip(b"\r\n"))
     assert (frame.seq, frame.raw) == (7, (512, 1000))
     assert not frame.at_rail
+
+
+@pytest.mark.parametrize("body, checksum", [
+    # NMEA 0183 sentences with their published checksums (the same XOR as the joystick's)
+    (b"GPGGA,092750.000,5321.6802,N,00630.3372,W,1,8,1.03,61.7,M,55.2,M,,", 0x76),
+    (b"GPGLL,4916.45,N,12311.12,W,225444,A", 0x31),
+    (b"", 0x00),
+])
+def test_checksum_known_values(body, checksum):
+    assert nmea_checksum(body) == checksum
 
 
 @pytest.mark.parametrize("raw, rail", [((0, 500), True), ((500, JS_RAW_MAX), True), ((1, 1022), False)])
@@ -179,10 +190,15 @@ def test_adept_reply_round_trip_ok_and_error():
     assert (err.ok, err.seq, err.code, err.message) == (False, 6, 10, "radius 700 mm outside")
 
 
-@pytest.mark.parametrize("line", [b"", b"OK", b"x OK", b"3 MAYBE", b"3 ERR", b"3 ERR x text"])
-def test_adept_reply_rejects_malformed_lines(line):
-    with pytest.raises(FrameError):
+@pytest.mark.parametrize("line, detail", [
+    (b"", "expected '<seq> OK|ERR ...'"), (b"OK", "expected '<seq> OK|ERR ...'"),
+    (b"x OK", "sequence 'x' is not an integer"), (b"3 MAYBE", "reply kind 'MAYBE' is neither OK nor ERR"),
+    (b"3 ERR", "ERR reply without a code"), (b"3 ERR x text", "error code 'x' is not an integer"),
+])
+def test_adept_reply_rejects_malformed_lines(line, detail):
+    with pytest.raises(FrameError) as info:
         parse_adept_reply(line)
+    assert info.value.reason == "malformed" and detail in str(info.value)
 
 
 @pytest.mark.parametrize("line, reason", [(b"1 JUMP 1", "verb"), (b"x MOVE", "malformed"),
