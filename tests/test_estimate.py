@@ -384,3 +384,62 @@ def test_five_point_curves_are_accurate_within_their_reported_error():
     assert abs(est.k1 - exact.k1[0]) <= 3 * est.k1_std + 1e-12
     assert abs(est.k2 - exact.k2[0]) <= 3 * est.k2_std + 1e-12
     assert max(est.k1_std, est.k2_std) < 0.05 * abs(exact.k2[0])
+
+
+# --- the reported errors, read back ------------------------------------------------------
+
+#: Planes tilted 25 deg (Meusnier's cos theta is 0.91 there) whose layout makes k2's error
+#: 3.7 times k1's on this ellipsoid: a swap of the two, or a normal curvature's error not
+#: scaled back by cos theta (10% here), shows.
+UNEQUAL_LAYOUT = ([10.0, 40.0, 130.0], [25.0, 25.0, -25.0])
+
+
+def _unequal_scene():
+    surface = analytic.Ellipsoid(30.0, 45.0, 60.0)
+    p = analytic.project_to_surface(surface, np.array([[10.0, 12.0, 60.0]]))[0]
+    curves = [c.with_name(f"curve {i}") for i, c in
+              enumerate(analytic.exact_curves(surface, p, *UNEQUAL_LAYOUT, 8.0, 41))]
+    return p, analytic.exact_curvature(surface, p[None]), curves
+
+
+def test_per_curve_errors_propagate_to_k1_and_k2():
+    # The curves' curvatures drawn about their exact fits with known standard errors (1, 3
+    # and 2 e-4 1/mm; tangents exact): the spread of k1 and k2 over 2000 draws against what
+    # the estimate reports for each. Measured: reported / observed 0.99 (k1) and 1.003 (k2);
+    # the observed spread is known to about 1.6% (2000 draws).
+    from dataclasses import replace
+
+    from toolkit.curves import fit_curve
+    from toolkit.estimate import _combine
+
+    p, _, curves = _unequal_scene()
+    sigma = np.array([1e-4, 3e-4, 2e-4])
+    fits = [replace(fit_curve(c, p), curvature_std=s, tangent_std=0.0) for c, s in zip(curves, sigma)]
+    method = "linear"  # the thesis form propagates through the same linear map
+    est = _combine(curves, fits, p, method, ())
+    rng = np.random.default_rng(0)
+    ks = np.array([(e.k1, e.k2) for e in (
+        _combine(curves, [replace(f, curvature=f.curvature + rng.normal(0.0, s)) for f, s in zip(fits, sigma)],
+                 p, method, ()) for _ in range(2000))])
+    observed = ks.std(axis=0)
+    assert observed[1] > 3 * observed[0]  # the layout tells k1's error from k2's
+    assert est.k1_std / observed[0] == pytest.approx(1.0, abs=0.05)
+    assert est.k2_std / observed[1] == pytest.approx(1.0, abs=0.05)
+
+
+def test_default_errors_are_k1s_and_k2s_own():
+    # 100 noisy draws (0.01 mm): the root mean square of the reported k1_std and k2_std
+    # against the RMS errors. Measured (200 draws): errors 2.5e-4 and 7.1e-4, reported 3.8e-4
+    # and 7.9e-4; ratio k1/k2 0.35 observed, 0.48 reported (a swap would report 2.1).
+    p, exact, curves = _unequal_scene()
+    rng = np.random.default_rng(1)
+    errors, reported = [], []
+    for _ in range(100):
+        est = estimate_curvature([c.with_points(c.points + rng.normal(0.0, 0.01, c.points.shape)) for c in curves], p)
+        errors.append((est.k1 - exact.k1[0], est.k2 - exact.k2[0]))
+        reported.append((est.k1_std, est.k2_std))
+    rms_error = np.sqrt(np.mean(np.square(errors), axis=0))
+    rms_reported = np.sqrt(np.mean(np.square(reported), axis=0))
+    assert 0.7 < rms_reported[0] / rms_error[0] < 2.0 and 0.7 < rms_reported[1] / rms_error[1] < 2.0
+    observed, claimed = rms_error[0] / rms_error[1], rms_reported[0] / rms_reported[1]
+    assert 1 / 1.6 < claimed / observed < 1.6, f"k1/k2 error ratio {observed:.2f} observed, {claimed:.2f} reported"
