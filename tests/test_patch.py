@@ -44,6 +44,14 @@ def test_exact_quartic_is_recovered_by_plain_least_squares():
     assert patch.coefficients[(2, 0)] == pytest.approx(est.k1 / 2)
     assert patch.coefficients[(0, 2)] == pytest.approx(est.k2 / 2)
     assert patch.coefficients[(1, 1)] == 0.0
+    # Every coefficient is the quartic's own in the estimate's frame: x along d1 = +-y, y
+    # along d2 = +-x, z along the normal (+-z), so x^a y^b carries c_(b, a) with those signs.
+    # Measured: within 6e-6 relative, and 2.4e-11 where the quartic has none.
+    s1, s2, sn = np.sign(est.d1[1]), np.sign(est.d2[0]), np.sign(est.normal[2])
+    assert abs(est.d1[1]) > 1 - 1e-9 and abs(est.d2[0]) > 1 - 1e-9 and abs(est.normal[2]) > 1 - 1e-9
+    for (a, b), value in patch.coefficients.items():
+        expected = sn * coefficients.get((b, a), 0.0) * s2**b * s1**a
+        assert value == pytest.approx(expected, rel=1e-4, abs=1e-9), (a, b)
 
 
 def test_mean_abs_error_is_equation_3_5():
