@@ -201,6 +201,14 @@ def test_position_noise_is_gaussian_and_seeded(ellipsoid):
     assert abs(np.mean(err)) < 4 * 0.05 / np.sqrt(err.size)
     assert all(np.array_equal(x.points, y.points) for x, y in zip(a, b))
     assert not np.array_equal(a[0].points, c[0].points)
+    # Each curve draws its own noise: the errors of two curves, sample by sample, are
+    # uncorrelated (one stream for all curves would repeat the same errors on each).
+    errs = [x.points - y.points for x, y in zip(a, clean)]
+    n = min(len(e) for e in errs)
+    for i in range(len(errs)):
+        for j in range(i):
+            r = np.corrcoef(errs[i][:n].ravel(), errs[j][:n].ravel())[0, 1]
+            assert abs(r) < 4 / np.sqrt(3 * n), f"curves {i} and {j}: noise correlation {r:.3f}"
 
 
 def test_sample_spacing_along_arc(sphere):
