@@ -161,7 +161,10 @@ def test_export_and_builtin_path(tmp_path):
     path = export_builtin("saddle", tmp_path)
     m = load_mesh(path)
     assert m.report.n_faces == builtin_mesh("saddle").report.n_faces
-    assert load_mesh("builtin:torus").surface is not None
+    # the built-in path carries its analytic surface, and the mesh's vertices lie on it
+    torus = load_mesh("builtin:torus")
+    assert type(torus.surface).__name__ == "Torus" and (torus.surface.R, torus.surface.r) == (40.0, 15.0)
+    assert np.abs(torus.surface.value(torus.vertices)).max() < 1e-9  # measured 3e-13
 
 
 def test_real_scan_in_metres(scan_path):

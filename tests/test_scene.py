@@ -99,16 +99,24 @@ def test_run_builtin_scene_structure_and_truth(tmp_path):
     assert r["estimate"]["joint"]["n_used"] > 0 and r["estimate"]["normal_std_deg"] > 0
     ex, lg = r["truth"]["exact"], r["truth"]["libigl"]
     assert ex is not None and lg is not None
-    # estimate, libigl and exact agree on a smooth ellipsoid (2e-3 1/mm ~ 10% here)
+    # Estimate, libigl and exact agree on a smooth ellipsoid (k1 -0.013, k2 -0.023 1/mm).
+    # Measured (seed 4): the estimate off by 1.7e-4 and 3.5e-4, libigl by 1.0e-4 and 1.4e-4;
+    # the bounds are about twice that.
     for k in ("k1", "k2"):
-        assert abs(r["estimate"][k] - ex[k]) < 2e-3
-        assert abs(lg[k] - ex[k]) < 1e-3
+        assert abs(r["estimate"][k] - ex[k]) < 7e-4
+        assert abs(lg[k] - ex[k]) < 3e-4
     assert r["errors"]["libigl_vs_exact"]["dk1"] == pytest.approx(lg["k1"] - ex["k1"])
-    for label in ("plain", "regularised"):
-        q = r["patches"][label]
-        assert q["err_data"] >= 0 and q["err_verify"] >= 0 and q["tagc"] >= 0
-        assert q["free_coefficients"] == 9 and 6 <= q["rank"] <= 9 and q["condition"] >= 1
-    assert 0 <= r["validation"]["error_data_mm"] < 0.05
+    plain, reg = r["patches"]["plain"], r["patches"]["regularised"]
+    for q in (plain, reg):
+        # the patch follows its data to their noise (0.01 mm: a mean |error| of 0.8 sigma);
+        # measured 0.0084 plain, 0.0097 regularised
+        assert 0.004 < q["err_data"] < 0.02
+        # nine free coefficients, all determined; the design's condition measured 706
+        assert q["free_coefficients"] == 9 and q["rank"] == 9 and 300 < q["condition"] < 1500
+    # between the curves the regularised patch folds less and follows the surface better:
+    # measured TAGC 0.354 plain, 0.033 regularised; verification error 0.23 and 0.11 mm
+    assert reg["tagc"] < plain["tagc"] / 5 and reg["err_verify"] < 0.2 < plain["err_verify"] < 0.5
+    assert 0.004 < r["validation"]["error_data_mm"] < 0.017  # measured 0.0083
     assert set(r["timing_s"]) >= {"load_mesh", "sense", "estimate", "patch_plain", "patch_regularised", "truth_libigl", "mesh_validation"}
     p = np.array(r["reference_point"])
     assert np.abs(builtin_mesh("ellipsoid").surface.value(p[None]))[0] < 1e-3  # snapped onto the surface
