@@ -228,7 +228,8 @@ def test_higher_degrees_fit_no_worse(seed):
     fits = {d: fit_patch(data, est, degree=d) for d in (4, 5, 6, 7)}
     for d in (5, 6, 7):
         assert fits[d].objective <= 1.02 * fits[d - 1].objective
-        assert fits[d].mean_abs_error(verify) < 0.2
+        # measured 0.066-0.093 mm over degrees 5-7 and both seeds (0.061-0.068 at degree 4)
+        assert fits[d].mean_abs_error(verify) < 0.18
 
 
 def test_a_runaway_fit_is_a_clear_error():

@@ -42,7 +42,16 @@ def test_rig_demo_tracks_three_curves_that_match_the_simulation(world, tmp_path,
     assert a["k1_rel"] < 0.03 and a["k2_rel"] < 0.03 and a["normal_angle_deg"] < 0.5
     assert abs(out["tracked"]["k1"] - out["exact"]["k1"]) < 0.03 * abs(out["exact"]["k1"])
     assert out["max_force_error"] < 0.3
-    assert log.exists() and sum(1 for _ in log.open()) > 3 * 40
+    # the contact log holds each curve's record, its contacts (the points the JSON reports)
+    # and its end with the same stop reason
+    records = [json.loads(line) for line in log.open()]
+    for c in out["curves"]:
+        mine = [r for r in records if r.get("curve") == c["name"] or r.get("name") == c["name"]]
+        assert [r["type"] for r in mine][0] == "curve" and mine[-1] == {**mine[-1], "type": "end", "reason": c["stop_reason"]}
+        logged = np.array([r["point_mm"] for r in mine if r["type"] == "contact"])
+        pts = np.array(c["points_mm"])
+        assert logged.shape == pts.shape
+        np.testing.assert_allclose(np.sort(logged, axis=0), np.sort(pts, axis=0), atol=1e-9)
     assert "agreement" in capsys.readouterr().out
 
 

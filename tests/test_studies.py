@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import tomllib
 from pathlib import Path
@@ -31,13 +32,26 @@ def _rows(numbers: dict, table: str) -> list[dict]:
 
 
 def test_report_folder_is_complete_and_self_contained(quick_run: Path, numbers: dict):
-    for name in ("index.html", "report.md", "numbers.json", "config.json"):
-        assert (quick_run / name).is_file(), name
     html = (quick_run / "index.html").read_text()
     n_img = check_self_contained(html)
     assert n_img == len(list((quick_run / "figures").glob("*.png"))) >= 6
-    for table in numbers["tables"]:
-        assert (quick_run / "tables" / f"{table}.csv").is_file(), table
+    report = (quick_run / "report.md").read_text()
+    assert report.startswith("# touchpatch reproduce (quick)") and "## Findings" in report
+    assert set(json.loads((quick_run / "config.json").read_text())) >= {"config", "studies", "jobs"}
+    # every table's CSV holds the numbers.json table: its columns in order, its rows, its values
+    for name, table in numbers["tables"].items():
+        with open(quick_run / "tables" / f"{name}.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        columns = list(table["columns"])
+        assert list(rows[0]) == columns if rows else not table["rows"], name
+        assert len(rows) == len(table["rows"]), name
+        for got, want in zip(rows, table["rows"]):
+            for c in columns:
+                value = want.get(c)
+                if isinstance(value, float):
+                    assert float(got[c]) == pytest.approx(value, rel=1e-9, abs=1e-12), (name, c)
+                elif value is not None and not isinstance(value, (list, dict)):
+                    assert got[c] == str(value), (name, c)
     assert numbers["task_errors"] == {}
     assert "13.0042" in html and "0.0826" in html  # thesis reference values beside ours
 
@@ -99,19 +113,30 @@ def test_table31_on_the_mustard_bottle(numbers: dict):
     assert reg["err_verify_mm"] < plain["err_verify_mm"] / 3.0 and reg["tagc"] < plain["tagc"]
 
 
+#: Table 3.2's relative curvature error against libigl on each scan, as the quick run measures it.
+SCAN_REL_MEASURED = {"pear": 0.043, "stone flake": 0.54, "apple": 0.090, "lemon": 0.23, "orange": 0.021,
+                     "bunny": 0.13, "scallop shell": 0.73}
+
+
 def test_table32_rows_have_truth_and_errors(numbers: dict):
     rows = _rows(numbers, "table32")
     names = [r["shape"] for r in rows]
     assert [s.name for s in studies.BUILTIN_SHAPES] == names[: len(studies.BUILTIN_SHAPES)]
     for r in rows:
         assert r["truth"] in ("exact", "libigl")
-        assert r["err_truth_mm"] is not None and 0 <= r["err_truth_mm"] < 1.0, r
         assert r["err_verify_mm"] < r["plain_err_verify_mm"] * 1.05, r  # regularising does not hurt
+    # Patch against the truth (mm): measured (quick) at most 0.139 on the built-in shapes (the
+    # outer torus) and 0.341 on the scans (the bunny); bounds about twice that.
     for r in rows[: len(studies.BUILTIN_SHAPES)]:
-        assert r["truth"] == "exact" and r["rel"] < 0.1 and r["normal_deg"] < 1.0, r
+        assert r["truth"] == "exact" and r["rel"] < 0.1 and r["normal_deg"] < 1.0, r  # measured 0.068, 0.16 deg
+        assert r["err_truth_mm"] < 0.3, r
         assert r["k1_exact_per_mm"] is not None and 0 < r["k1_std_per_mm"] < 0.01 and 0 < r["k2_std_per_mm"] < 0.01, r
     for r in rows[len(studies.BUILTIN_SHAPES):]:  # scans: libigl is the reference, no exact value
         assert r["truth"] == "libigl" and r["k1_exact_per_mm"] is None and r["k1_libigl_per_mm"] is not None, r
+        assert r["err_truth_mm"] < 0.7, r
+        # the estimate against libigl, per scan: about twice what the quick run measures (the
+        # thin, ridged scallop shell and the chipped stone flake are far from libigl's)
+        assert r["rel"] < 2 * SCAN_REL_MEASURED[r["shape"]], r
     headers = [c["header"] for c in numbers["tables"]["table32"]["columns"].values()]
     assert "libigl k1 (1/mm)" in headers and not any("true k" in h for h in headers)
     assert numbers["summary"]["table32"]["findings"]
