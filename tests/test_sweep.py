@@ -214,11 +214,13 @@ def test_dask_engine_rejects_bad_address():
 def test_limit_then_resume_computes_only_what_is_missing(spec_file, reference, tmp_path):
     first = run_sweep(spec_file, tmp_path, engine=InlineEngine(), limit=5, progress=False, report=False)
     assert first.ran == 5 and not first.complete and len(first.rows) == 5
-    stamps = {f.name: f.stat().st_mtime_ns for f in (tmp_path / "results").glob("*.json")}
+    stamps = ResultStore(tmp_path).index()  # scene id -> storage sequence number
+    assert len(stamps) == 5
     second = run_sweep(spec_file, tmp_path, engine=InlineEngine(), progress=False, report=False)
     assert second.skipped == 5 and second.ran == N_SCENES - 5 and second.complete
-    for name, stamp in stamps.items():  # finished scenes are never recomputed or rewritten
-        assert (tmp_path / "results" / name).stat().st_mtime_ns == stamp
+    after = ResultStore(tmp_path).index()
+    for sid, stamp in stamps.items():  # finished scenes are never recomputed or rewritten
+        assert after[sid] == stamp
     assert _identity(second.rows) == _identity(reference.rows)
     third = run_sweep(spec_file, tmp_path, engine=InlineEngine(), progress=False, report=False)
     assert third.ran == 0 and third.skipped == N_SCENES and third.duplicates == 0
@@ -268,26 +270,40 @@ def test_raising_scene_is_reported_and_retried_next_run(spec_file, tmp_path):
     assert again.ran == len(bad) and again.complete and not (tmp_path / "errors.json").exists()
 
 
+def _stored(db: Path) -> int:
+    """Rows committed in a store's database, read without writing to it (0 before it exists)."""
+    import sqlite3
+
+    if not db.is_file():
+        return 0
+    try:
+        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as con:
+            return con.execute("SELECT count(*) FROM rows").fetchone()[0]
+    except sqlite3.OperationalError:  # created but its tables not yet
+        return 0
+
+
 def test_killed_sweep_restarts_where_it_stopped(spec_file, tmp_path):
     """A real SIGKILL of the command, then the same command again."""
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "toolkit.cli", "sweep", str(spec_file), "--jobs", "0", "--out", str(out), "--quiet", "--no-report"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
-    results = out / "results"
+    db = out / "results.sqlite"
     while time.monotonic() < deadline and proc.poll() is None:
-        if results.is_dir() and len(list(results.glob("*.json"))) >= 3:
+        if _stored(db) >= 3:
             break
-        time.sleep(0.02)  # polling a folder (no event to wait on across processes)
+        time.sleep(0.02)  # polling the store (no event to wait on across processes)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
-    before = {f.name: f.stat().st_mtime_ns for f in results.glob("*.json")}
+    before = ResultStore(out).index()
     assert 3 <= len(before) < N_SCENES, "the sweep finished before it could be killed"
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert f"computed {N_SCENES - len(before)}, already stored {len(before)}" in done.stdout
-    for name, stamp in before.items():
-        assert (results / name).stat().st_mtime_ns == stamp
+    after = ResultStore(out).index()
+    for sid, stamp in before.items():  # never recomputed or rewritten
+        assert after[sid] == stamp
     ids = [r["scene_id"] for r in read_table(out / "results.parquet" if (out / "results.parquet").exists() else out / "results.csv")]
     assert len(ids) == len(set(ids)) == N_SCENES
 
@@ -316,17 +332,18 @@ def test_failures_are_rows_with_their_reason(tmp_path):
 
 
 def test_csv_fallback_without_pyarrow(reference, tmp_path, monkeypatch):
+    rows = reference.rows  # read back from the Parquet table before pyarrow goes
     monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow now raises ImportError
     monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)
-    path = write_table(reference.rows, tmp_path / "results")
+    path = write_table(rows, tmp_path / "results")
     assert path.suffix == ".csv"
     back = read_table(path)
-    assert [r["scene_id"] for r in back] == [r["scene_id"] for r in reference.rows]
-    for a, b in zip(back, reference.rows):
+    assert [r["scene_id"] for r in back] == [r["scene_id"] for r in rows]
+    for a, b in zip(back, rows):
         assert a["est_k1"] == b["est_k1"]  # repr round trip
         assert a["status"] == b["status"]
     with pytest.raises(ValueError, match="needs pyarrow"):
-        write_table(reference.rows, tmp_path / "r2", fmt="parquet")
+        write_table(rows, tmp_path / "r2", fmt="parquet")
 
 
 def test_report_is_self_contained_and_lists_worst_cases(reference):

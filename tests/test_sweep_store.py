@@ -1,0 +1,401 @@
+"""The result store and the sweep's resume path: damaged records are detected, kept aside and
+recomputed; rows are restricted to the plan; versions are recorded and a version change is
+explicit; the table grows by parts; Ctrl-C and a lost engine keep what finished.
+
+The scenes here are evaluated by a fake task (deterministic rows from the scene id, no ray
+casting), so that these tests exercise the store and the resume path in seconds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from toolkit.runner import write_json
+from toolkit.sweep import plan_sweep, run_sweep, validate_sweep_spec
+from toolkit.sweep_engine import EngineLost, InlineEngine, Outcome
+from toolkit.sweep_store import (BATCH, DB_NAME, ResultStore, read_columns, read_table, result_versions, sync_table,
+                                 toolkit_version, write_table)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SPEC = """
+[sweep]
+name = "store"
+seed = 5
+
+[points]
+per_mesh = 3
+approach = [0, 0, -1]
+max_incidence_deg = 45
+
+[[meshes]]
+path = "builtin:saddle"
+
+[[meshes]]
+path = "builtin:ellipsoid"
+name = "egg"
+
+[scene.sampling]
+azimuths_deg = [0, 60, 120]
+half_length_mm = 5.0
+spacing_mm = 0.5
+
+[settings]
+"sensor.noise_mm" = [0.0, 0.02]
+"""
+N = 12  # 2 meshes x 3 points x 2 settings
+
+
+def _spec(text: str = SPEC):
+    import tomllib
+
+    return validate_sweep_spec(tomllib.loads(text), "store.toml")
+
+
+def fake_row(job: dict) -> dict:
+    """A plausible result row, a deterministic function of the scene id (no ray casting)."""
+    h = int(hashlib.sha1(job["id"].encode()).hexdigest()[:8], 16)
+    err = 1e-5 * (1 + h % 997)
+    k1, k2 = -0.05 - 1e-4 * (h % 13), -0.02
+    status = ("ok", "ok", "flagged", "failed")[h % 4]
+    row = {"scene_id": job["id"], **job["columns"], "status": status, "reason": "" if status == "ok" else "umbilic",
+           "message": "", "truth": "exact", "true_k1": k1, "true_k2": k2, "curvature_mm": abs(k1),
+           "anisotropy_mm": abs(k1 - k2), "t_total_s": 1e-3}
+    if status != "failed":
+        row.update(est_k1=k1 + err, est_k2=k2 - err, err_abs=err, err_rel=err / abs(k1), err_normal_deg=0.1,
+                   err_sigmas=1.0, verdict="accurate", verdict_truth="exact", verdict_why="")
+    return row
+
+
+def _run(out: Path, spec=None, **kw):
+    kw.setdefault("engine", InlineEngine())
+    kw.setdefault("task", fake_row)
+    kw.setdefault("progress", False)
+    kw.setdefault("report", False)
+    return run_sweep(spec if spec is not None else _spec(), out, **kw)
+
+
+def _ids(res) -> list:
+    return [r["scene_id"] for r in res.rows]
+
+
+def _legacy_folder(out: Path) -> list[str]:
+    """A sweep folder as the older code left it: every row in ``results/<id>.json``."""
+    plan = plan_sweep(_spec(), out)
+    for job in plan.jobs:
+        write_json(out / "results" / f"{job['id']}.json", fake_row(job))
+    return plan.ids
+
+
+# ----------------------------------------------------------------------------- damaged records
+
+
+def test_truncated_result_file_is_moved_aside_and_recomputed(tmp_path):
+    """Issue 17, fault 1: a truncated ``results/<id>.json`` was never computed again."""
+    ids = _legacy_folder(tmp_path)
+    victim = tmp_path / "results" / f"{ids[4]}.json"
+    cut = victim.read_text()[:25]
+    victim.write_text(cut)
+    res = _run(tmp_path)
+    assert res.complete and res.stored == N
+    assert _ids(res) == sorted(ids)
+    assert [d.key for d in res.damaged] == [ids[4]] and "not JSON" in res.damaged[0].reason
+    kept = tmp_path / "damaged" / victim.name
+    assert kept.read_text() == cut  # kept for inspection, never deleted
+    again = _run(tmp_path)  # and the next run has nothing left to do
+    assert again.complete and again.ran == 0 and again.damaged == []
+
+
+def test_older_layout_resumes_its_rows_when_stale_rows_are_accepted(tmp_path):
+    ids = _legacy_folder(tmp_path)
+    (tmp_path / "results" / f"{ids[0]}.json").write_text("{\"scene_id\": ")
+    res = _run(tmp_path, reuse_stale=True)
+    assert res.ran == 1 and res.skipped == N - 1 and res.stale == N - 1 and res.complete
+    rows = {r["scene_id"]: r for r in res.rows}
+    jobs = {j["id"]: j for j in res.plan.jobs}
+    for sid, r in rows.items():
+        want = fake_row(jobs[sid])
+        assert {k: r[k] for k in want} == want
+        # migrated rows have no version record; the recomputed one has this run's
+        assert r["version.toolkit"] == (toolkit_version() if sid == ids[0] else None)
+    assert not (tmp_path / "results").exists()  # migrated into the store
+
+
+@pytest.mark.parametrize("content, why", [
+    ("{}", "no scene_id, status"),
+    ("[1, 2]", "not a row: a JSON list"),
+    ("null", "not a row: a JSON NoneType"),
+    ("\"text\"", "not a row: a JSON str"),
+    ("OTHER", "is not the key"),
+    ("NOSTATUS", "no status"),
+])
+def test_valid_json_that_is_not_a_row_is_damaged(tmp_path, content, why):
+    """Issue 17, fault 2: ``{}`` gave a row with a null id, ``[1, 2]`` a TypeError, a row of
+    another id a duplicate id in a sweep called complete."""
+    ids = _legacy_folder(tmp_path)
+    victim = tmp_path / "results" / f"{ids[7]}.json"
+    if content == "OTHER":
+        content = json.dumps({**json.loads(victim.read_text()), "scene_id": ids[8]})
+    elif content == "NOSTATUS":
+        content = json.dumps({k: v for k, v in json.loads(victim.read_text()).items() if k != "status"})
+    victim.write_text(content)
+    res = _run(tmp_path)
+    assert _ids(res) == sorted(ids)  # every id once, none null
+    assert res.complete and sum(res.counts.values()) == N and None not in {r["status"] for r in res.rows}
+    assert len(res.damaged) == 1 and res.damaged[0].key == ids[7] and why in res.damaged[0].reason
+    assert (tmp_path / "damaged" / victim.name).read_text() == content
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "empty"])
+def test_damaged_database_is_moved_aside_and_recomputed(tmp_path, damage):
+    first = _run(tmp_path)
+    assert first.complete
+    db = tmp_path / DB_NAME
+    data = db.read_bytes()
+    db.write_bytes({"truncate": data[: len(data) // 2], "garbage": b"\x00garbage" * 64 + data[512:], "empty": b""}[damage])
+    res = _run(tmp_path)
+    assert res.complete and res.ran == N and _ids(res) == sorted(first.plan.ids)
+    assert len(res.damaged) == 1 and res.damaged[0].key is None and DB_NAME in res.damaged[0].where
+    kept = Path(res.damaged[0].kept)
+    assert kept.parent == tmp_path / "damaged" and kept.is_file()
+
+
+def test_row_edited_into_garbage_is_moved_aside_and_recomputed(tmp_path):
+    first = _run(tmp_path)
+    victim = first.plan.ids[3]
+    with sqlite3.connect(tmp_path / DB_NAME) as con:  # changed behind the store's back
+        con.execute("UPDATE rows SET row = ? WHERE id = ?", ('{"scene_id": "', victim))
+    con.close()
+    res = _run(tmp_path)
+    assert res.ran == 1 and res.complete and _ids(res) == sorted(first.plan.ids)
+    assert [d.key for d in res.damaged] == [victim] and "not JSON" in res.damaged[0].reason
+    with sqlite3.connect(tmp_path / DB_NAME) as con:  # kept for inspection
+        assert con.execute("SELECT id, row FROM damaged").fetchall() == [(victim, '{"scene_id": "')]
+    con.close()
+
+
+def test_a_cleanly_closed_store_is_trusted_without_reading_it(tmp_path):
+    ResultStore(tmp_path).close()
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok"})
+    with ResultStore(tmp_path) as s:
+        assert s.checked == "trusted"
+    s = ResultStore(tmp_path)  # not closed: as after a kill
+    s.put({"scene_id": "b", "status": "ok"})
+    with ResultStore(tmp_path) as again:
+        assert again.checked == "crashed" and again.done() == {"a", "b"}
+    s.close()
+
+
+# ----------------------------------------------------------------------------- the plan's rows only
+
+
+def test_rows_are_restricted_to_the_plan(tmp_path):
+    """Issue 19: spec B with limit 0 in spec A's folder is not complete and has no row of A."""
+    a = _run(tmp_path, limit=3)
+    assert a.stored == 3 and not a.complete
+    spec_b = _spec(SPEC.replace('"sensor.noise_mm" = [0.0, 0.02]', '"sensor.noise_mm" = [0.01]'))
+    b = _run(tmp_path, spec_b, limit=0)
+    assert not set(b.plan.ids) & set(a.plan.ids)
+    assert not b.complete and b.stored == 0 and b.skipped == 0 and b.rows == [] and b.table is None
+    assert b.counts == {}
+    again = _run(tmp_path, limit=0)  # A's rows are still stored, and its table is A's alone
+    assert again.skipped == 3 and again.stored == 3 and set(_ids(again)) == set(_ids(a))
+
+
+# ----------------------------------------------------------------------------- versions
+
+
+def test_every_row_records_its_versions(tmp_path):
+    import numpy
+    import scipy
+
+    res = _run(tmp_path)
+    cols = read_columns(res.table, ["version.toolkit", "version.numpy", "version.scipy", "version.open3d",
+                                    "version.libigl", "version.trimesh"])
+    assert set(cols["version.toolkit"]) == {toolkit_version()}
+    assert set(cols["version.numpy"]) == {numpy.__version__} and set(cols["version.scipy"]) == {scipy.__version__}
+    assert all(len(set(v)) == 1 and None not in v for v in cols.values())
+
+
+def test_rows_of_other_versions_are_stale(tmp_path, monkeypatch):
+    import toolkit.sweep_store as store
+
+    first = _run(tmp_path)
+    assert first.stale == 0 and first.complete
+    upgraded = {**result_versions(), "toolkit": "99.0"}
+    monkeypatch.setattr(store, "result_versions", lambda: upgraded)
+    res = _run(tmp_path, limit=5)  # recomputed by default, and counted
+    assert res.stale == N and res.ran == 5 and res.skipped == 0 and not res.complete and res.stored == 5
+    assert set(read_columns(res.table, ["version.toolkit"])["version.toolkit"]) == {"99.0"}
+    kept = _run(tmp_path, reuse_stale=True, limit=0)  # the old rows kept on request
+    assert kept.complete and kept.ran == 0 and kept.stale == N - 5
+    assert sorted(read_columns(kept.table, ["version.toolkit"])["version.toolkit"]) == [toolkit_version()] * (N - 5) + ["99.0"] * 5
+    done = _run(tmp_path)
+    assert done.ran == N - 5 and done.complete and done.duplicates == 0
+    assert _ids(done) == sorted(first.plan.ids)
+
+
+# ----------------------------------------------------------------------------- the table
+
+
+def test_a_resume_appends_a_part_and_leaves_the_earlier_ones(tmp_path):
+    first = _run(tmp_path, limit=5)
+    parts = {p.name: p.stat().st_mtime_ns for p in first.table.iterdir()}
+    assert first.table.name == "results.parquet" and len(parts) == 1
+    (first.table / "part-99999-0000.parquet").write_bytes(b"a part written by a run killed before recording it")
+    second = _run(tmp_path)
+    after = {p.name: p.stat().st_mtime_ns for p in second.table.iterdir()}
+    assert all(after[name] == stamp for name, stamp in parts.items())  # never rewritten
+    assert len(after) == 2 and "part-99999-0000.parquet" not in after
+    ids = read_columns(second.table, ["scene_id"])["scene_id"]
+    assert sorted(ids) == sorted(second.plan.ids)
+
+
+def test_csv_table_is_appended(tmp_path):
+    first = _run(tmp_path, limit=5, fmt="csv")
+    head = first.table.read_bytes()
+    with open(first.table, "ab") as fh:  # a half-written line, as after a kill mid-append
+        fh.write(b"half a li")
+    second = _run(tmp_path, fmt="csv")
+    assert second.table.read_bytes().startswith(head)
+    assert sorted(_ids(second)) == sorted(second.plan.ids) and len(second.rows) == N
+    assert not (tmp_path / "results.parquet").exists()
+
+
+def test_write_table_streams_rows_whose_columns_change(tmp_path):
+    n = 2 * BATCH + 7
+    pulled = []
+
+    def rows():
+        for i in range(n):
+            pulled.append(i)
+            r = {"scene_id": f"s{i:06d}", "status": "ok", "x": i if i < BATCH else i + 0.5, "note": None}
+            if i >= BATCH + 3:
+                r.update(late=f"v{i}", note="n")
+            yield r
+
+    for fmt in ("parquet", "csv"):
+        pulled.clear()
+        path = write_table(rows(), tmp_path / f"t_{fmt}", fmt)
+        cols = read_columns(path, ["scene_id", "x", "late", "note", "absent"])
+        assert len(pulled) == n and cols["scene_id"] == [f"s{i:06d}" for i in range(n)]
+        assert cols["x"] == [i if i < BATCH else i + 0.5 for i in range(n)]
+        assert cols["late"] == [None] * (BATCH + 3) + [f"v{i}" for i in range(BATCH + 3, n)]
+        assert cols["note"] == [None] * (BATCH + 3) + ["n"] * (n - BATCH - 3)
+        assert cols["absent"] == [None] * n
+    empty = write_table(iter(()), tmp_path / "empty", "parquet")
+    assert read_columns(empty, ["scene_id"]) == {"scene_id": []} and read_table(empty) == []
+
+
+def test_sync_table_rewrites_when_a_published_row_is_replaced(tmp_path):
+    with ResultStore(tmp_path, required=("status",)) as s:
+        for i in range(4):
+            s.put({"scene_id": f"k{i}", "status": "ok", "v": i})
+        ids = [f"k{i}" for i in range(4)]
+        t = sync_table(s, ids, tmp_path / "results")
+        assert read_columns(t, ["v"])["v"] == [0, 1, 2, 3]
+    with ResultStore(tmp_path, required=("status",), versions={**result_versions(), "numpy": "0.0"}) as s:
+        assert s.put({"scene_id": "k2", "status": "ok", "v": 20})  # stale: replaced
+        t = sync_table(s, ids, tmp_path / "results", reuse_stale=True)
+        assert sorted(read_columns(t, ["v"])["v"]) == [0, 1, 3, 20]
+
+
+# ----------------------------------------------------------------------------- interruptions
+
+
+class _Interrupt:
+    """A task function that is interrupted (Ctrl-C) on its fourth call."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def __call__(self, job: dict) -> dict:
+        self.calls += 1
+        if self.calls == 4:
+            raise KeyboardInterrupt
+        return fake_row(job)
+
+
+def test_ctrl_c_keeps_what_finished_in_the_table_and_the_report(tmp_path):
+    try:
+        res = _run(tmp_path, task=_Interrupt(), report=True)
+    except KeyboardInterrupt:
+        pytest.fail("Ctrl-C escaped run_sweep: no table, no report")
+    assert res.interrupted and res.ran == 3 and not res.complete and res.stored == 3
+    assert len(read_columns(res.table, ["scene_id"])["scene_id"]) == 3
+    assert res.report is not None and "3 scenes" in res.report.read_text(encoding="utf-8")
+    rest = _run(tmp_path)
+    assert rest.ran == N - 3 and rest.complete and not rest.interrupted
+
+
+class _LosingEngine:
+    """An engine whose scheduler dies after three scenes."""
+
+    name = "lost"
+    workers = 1
+
+    def run(self, fn, jobs):
+        for job in jobs[:3]:
+            yield Outcome(job, fn(job), None)
+        raise EngineLost("scheduler tcp://10.0.0.1:8786 is gone")
+
+
+def test_a_lost_engine_keeps_what_finished_then_raises(tmp_path):
+    with pytest.raises(EngineLost, match="is gone"):
+        _run(tmp_path, engine=_LosingEngine(), report=True)
+    cols = read_columns(tmp_path / "results.parquet", ["scene_id"])
+    assert len(cols["scene_id"]) == 3
+    assert (tmp_path / "report" / "index.html").is_file()
+    assert _run(tmp_path).ran == N - 3
+
+
+# ----------------------------------------------------------------------------- the store's own API
+
+
+def test_store_api_keys_done_rows_and_an_older_flat_folder(tmp_path):
+    """What the studies' runner needs: a row under a key, what is done, rows back, damaged
+    files found, in a folder of ``<key>.json`` files of the older layout."""
+    write_json(tmp_path / "old-a.json", {"value": 1.0})
+    (tmp_path / "old-b.json").write_text("{\"value\": ")
+    write_json(tmp_path / "old-c.error.json", {"type": "RuntimeError"})
+    s = ResultStore(tmp_path, id_column="key", legacy=tmp_path)
+    assert s.migrated == 1 and [d.key for d in s.damaged] == ["old-b"]
+    assert (tmp_path / "old-c.error.json").is_file()  # error records are not results
+    assert s.put({"value": 2.0}, key="new-a")
+    assert not s.put({"value": 3.0}, key="new-a") and s.duplicates == 1
+    assert s.done() == {"new-a"} and s.done(reuse_stale=True) == {"new-a", "old-a"}
+    assert s.get("old-a") == {"value": 1.0} and s.get("nope") is None
+    assert s.rows() == [{"value": 2.0}, {"value": 1.0}]  # sorted by key: new-a, old-a
+    with pytest.raises(ValueError, match="key 'x' is not the key 'y'"):
+        s.put({"key": "x"}, key="y")
+    with pytest.raises(ValueError, match="file-safe string key, got '../up'"):
+        s.put({}, key="../up")
+    s.close()
+
+
+def test_one_record_is_inspectable_with_one_command(tmp_path):
+    res = _run(tmp_path)
+    sid = res.plan.ids[0]
+    out = subprocess.run([sys.executable, "-m", "toolkit.sweep_store", str(tmp_path), sid], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    record = json.loads(out.stdout)
+    assert record["row"]["scene_id"] == sid and record["versions"] == result_versions()
+    miss = subprocess.run([sys.executable, "-m", "toolkit.sweep_store", str(tmp_path), "nope"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert miss.returncode == 1 and "no record 'nope'" in miss.stderr
+
+
+def test_no_file_repeats_every_row(tmp_path):
+    res = _run(tmp_path)
+    sweep = (tmp_path / "sweep.json").read_text(encoding="utf-8")
+    assert not any(sid in sweep for sid in res.plan.ids)
+    assert not list(tmp_path.glob("results/*.json")) and sorted(p.name for p in tmp_path.glob("*.json")) == ["sweep.json"]
