@@ -392,6 +392,8 @@ def test_one_record_is_inspectable_with_one_command(tmp_path):
     miss = subprocess.run([sys.executable, "-m", "toolkit.sweep_store", str(tmp_path), "nope"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert miss.returncode == 1 and "no record 'nope'" in miss.stderr
+    with ResultStore(tmp_path) as s:  # looking does not cost the next start a check
+        assert s.checked == "trusted"
 
 
 def test_no_file_repeats_every_row(tmp_path):

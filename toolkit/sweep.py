@@ -9,8 +9,8 @@ scene, each validated with :func:`toolkit.scene.validate_scene`, written out as 
 (``<out>/scenes/<id>.toml``: re-run any one alone with ``touchpatch run``) and keyed by a
 deterministic id (a digest of the scene). :func:`run_sweep` runs what is not yet stored
 (:mod:`toolkit.sweep_store`) on an engine (:mod:`toolkit.sweep_engine`: local processes by
-default, Dask with ``--scheduler``), stores every row as it arrives, merges them into
-``<out>/results.parquet`` (``results.csv`` without pyarrow) and writes the summary report
+default, Dask with ``--scheduler``), stores every row as it arrives, appends the new rows to
+the table ``<out>/results.parquet/`` (``results.csv`` without pyarrow) and writes the summary report
 (:mod:`toolkit.sweep_report`).
 
 Noise seeds: every scene of one reference point gets the same ``sensor.seed`` (the base seed
@@ -534,7 +534,7 @@ def run_sweep(
     engine = engine if engine is not None else make_engine()
     out = Path(out)
     with folder_lock(out, "; wait for it to finish, or sweep into another folder"):
-        plan = plan_sweep(spec, out, meshes_dir)  # TODO(merge): engine=engine once plan_sweep takes it
+        plan = plan_sweep(spec, out, meshes_dir)
         ids = plan.ids
         wanted = set(ids)
         store = ResultStore(out, required=ROW_REQUIRED)

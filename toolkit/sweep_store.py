@@ -241,12 +241,13 @@ class ResultStore:
 
     def _closed_state(self) -> str:
         """How far the database on disk can be trusted: ``"trusted"`` (as this class closed it:
-        same size and mtime, no write-ahead log left), ``"new"`` (none yet), ``"crashed"`` (a
+        same size and mtime, no write-ahead log with frames left), ``"new"`` (none yet), ``"crashed"`` (a
         write-ahead log is left: a run was killed) or ``"changed"`` (touched by something else
         since, or never closed by this class)."""
         if not self.path.exists():
             return "new"
-        if Path(f"{self.path}-wal").exists():
+        wal = Path(f"{self.path}-wal")
+        if wal.exists() and wal.stat().st_size > 0:  # (a reader, such as main() below, may leave an empty one)
             return "crashed"
         try:
             size, mtime = (int(x) for x in self._stamp.read_text(encoding="utf-8").split())
