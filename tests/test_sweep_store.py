@@ -401,3 +401,14 @@ def test_no_file_repeats_every_row(tmp_path):
     sweep = (tmp_path / "sweep.json").read_text(encoding="utf-8")
     assert not any(sid in sweep for sid in res.plan.ids)
     assert not list(tmp_path.glob("results/*.json")) and sorted(p.name for p in tmp_path.glob("*.json")) == ["sweep.json"]
+
+
+def test_a_table_of_many_parts_is_rewritten_as_one(tmp_path, monkeypatch):
+    import toolkit.sweep_store as store
+
+    monkeypatch.setattr(store, "MAX_PARTS", 2)
+    for _ in range(3):
+        res = _run(tmp_path, limit=3)
+    assert len(list(res.table.iterdir())) == 1  # the third run found two parts: one table again
+    res = _run(tmp_path)
+    assert len(list(res.table.iterdir())) == 2 and sorted(read_columns(res.table, ["scene_id"])["scene_id"]) == sorted(res.plan.ids)

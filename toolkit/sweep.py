@@ -420,7 +420,9 @@ class SweepOutcome:
     stored : int
         Stored rows of the plan (the rows of :attr:`table`).
     damaged : list of toolkit.sweep_store.Damaged
-        Damaged result records found (moved aside, kept; their scenes were run again).
+        Damaged result records found (each with its file and why; moved aside and kept).
+        Their scenes run again: in this run when found at its start (the usual case), else in
+        the next.
     stale : int
         Scenes of the plan whose stored row was made by other versions
         (:func:`toolkit.sweep_store.result_versions`) when the run started: recomputed, or

@@ -22,7 +22,12 @@ holding its own key in ``id_column`` and every ``required`` column). A record th
 is damaged: it is moved aside (out of ``rows`` into the ``damaged`` table of the same
 database, kept for inspection, never deleted), listed in :attr:`ResultStore.damaged`, and its
 key counts as not done, so it runs again. A database that SQLite cannot read is moved
-whole to ``<folder>/damaged/`` and a fresh one started (listed the same way).
+whole to ``<folder>/damaged/`` and a fresh one started (listed the same way). Opening costs
+what the database's state asks for (:attr:`ResultStore.checked`): nothing when this class
+closed it cleanly and its size and mtime are unchanged since (``results.sqlite.closed``);
+SQLite's structural check (``PRAGMA quick_check``, one read of the file) after a killed run;
+that and every row checked after any other change; and a database shorter than at its last
+close is moved aside whole.
 
 Folders of the older layout (``<folder>/results/<key>.json``, one file per row) are migrated
 on opening: every valid file becomes a record (with unknown versions, so stale: see below)
@@ -80,6 +85,9 @@ VERSION_PREFIX = "version."
 
 #: Rows per Parquet row group and per CSV write (the table writer's memory bound).
 BATCH = 5000
+
+#: Parquet parts of a table (one is added per run) beyond which it is rewritten as one.
+MAX_PARTS = 64
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS rows (
@@ -697,8 +705,9 @@ def sync_table(store: ResultStore, ids: Sequence[str], stem: str | Path, fmt: Fo
 
     Appends the rows stored since the last call for the same plan, format and accepted
     versions (a new Parquet part, or rows appended to the CSV); otherwise (another plan,
-    another format, other versions accepted, a published row replaced or moved aside, or a
-    table file changed behind its back) rewrites it from the store, streaming. Every row
+    another format, other versions accepted, a published row replaced or moved aside, a
+    CSV shorter than written, or :data:`MAX_PARTS` parts) rewrites it from the store,
+    streaming. Every row
     gets its versions as ``version.<name>`` columns. Stale rows are included only with
     ``reuse_stale``.
 
@@ -719,7 +728,7 @@ def sync_table(store: ResultStore, ids: Sequence[str], stem: str | Path, fmt: Fo
     want = {"plan": plan_digest(ids), "format": fmt, "accept": "any" if reuse_stale else store._vtext,
             "removals": store.meta("removals") or 0, "path": str(path.name)}
     state = store.meta("table") or {}
-    fresh = all(state.get(k) == v for k, v in want.items()) and path.exists()
+    fresh = all(state.get(k) == v for k, v in want.items()) and path.exists() and len(state.get("parts", [])) < MAX_PARTS
     if fresh and fmt == "csv" and path.stat().st_size < state.get("bytes", 0):
         fresh = False  # the CSV lost rows behind our back
     last = [int(state.get("upto", 0)) if fresh else 0]
