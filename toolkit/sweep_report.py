@@ -383,11 +383,11 @@ def fig_error_map(cols: Columns, setting_labels: Sequence[str] | None = None) ->
     fig, axes = plt.subplots(1, 2, figsize=(max(8.0, 5.0 + 2 * n_set * cell), max(3.5, 2.5 + n_mesh * cell)),
                              layout="constrained", squeeze=False)
     finite = med[np.isfinite(med)]
-    panels = ((axes[0, 0], med, "median error", plt.get_cmap("viridis").copy(),
+    panels = ((axes[0, 0], med, "median error", plt.get_cmap("viridis").with_extremes(bad="lightgrey"),
                LogNorm(finite.min(), finite.max()) if len(finite) and finite.max() > finite.min() else None, ERR_LABEL),
-              (axes[0, 1], bad, "scenes not ok", plt.get_cmap("YlOrRd").copy(), Normalize(0.0, 100.0), "scenes not ok (%)"))
+              (axes[0, 1], bad, "scenes not ok", plt.get_cmap("YlOrRd").with_extremes(bad="lightgrey"), Normalize(0.0, 100.0),
+               "scenes not ok (%)"))
     for ax, data, title, cmap, norm, label in panels:
-        cmap.set_bad("lightgrey")
         im = ax.imshow(np.ma.masked_invalid(data), aspect="auto", interpolation="nearest", cmap=cmap, norm=norm)
         fig.colorbar(im, ax=ax, label=label, shrink=0.9)
         _tick_labels(ax, "y", list(cols.meshes))
