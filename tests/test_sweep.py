@@ -332,7 +332,7 @@ def test_csv_fallback_without_pyarrow(reference, tmp_path, monkeypatch):
 def test_report_is_self_contained_and_lists_worst_cases(reference):
     index = reference.report
     html = index.read_text(encoding="utf-8")
-    assert html.count("<img") == 2
+    assert html.count("<img") == 4  # distributions, error map, histograms (a small sweep), error vs geometry
     assert all(src.startswith("data:image/png;base64,") for src in re.findall(r'src="([^"]+)"', html))
     md = (index.parent / "report.md").read_text(encoding="utf-8")
     assert "## Worst cases" in md and "touchpatch run " in md
@@ -381,7 +381,7 @@ def test_cli_registers_sweep_and_reports_bad_specs(tmp_path, capsys, spec_file):
     assert "points.per_mesh must be an integer >= 1, got -2" in capsys.readouterr().err
     args = parser.parse_args(["sweep", str(spec_file), "--jobs", "0", "--out", str(tmp_path / "o"), "--limit", "2",
                               "--quiet", "--format", "csv", "--no-report"])
-    assert args.func(args) == 0
+    assert args.func(args) == 3  # incomplete (tests/test_sweep_cli.py: every exit status)
     out = capsys.readouterr().out
     assert "computed 2, already stored 0" in out and "incomplete: 10 scenes left" in out
     assert (tmp_path / "o" / "results.csv").is_file() and not (tmp_path / "o" / "report").exists()

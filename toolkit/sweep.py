@@ -38,7 +38,7 @@ from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
 from .runner import FolderBusy, folder_lock, progress_bar, write_json
 from .sampling_points import CurveCheck, PointSelection, SensorCache, select_reference_points
 from .scene import MESHES_ENV, SCHEMA, SceneError, read_toml, resolve_mesh_path, scene_toml, validate_scene
-from .sweep_engine import DaskEngine, Engine, InlineEngine, LocalEngine
+from .sweep_engine import DaskEngine, Engine, EngineLost, InlineEngine, LocalEngine
 from .sweep_store import ResultStore, write_table
 from .sweep_worker import evaluate_job
 
@@ -545,41 +545,95 @@ def _mesh_summary(m: MeshPlan) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- CLI
 
 
+#: Exit status of ``touchpatch sweep`` (also in its ``--help`` and docs/sweep.md).
+EXIT_COMPLETE = 0
+EXIT_SCENE_ERRORS = 1
+EXIT_BAD_INPUT = 2
+EXIT_INCOMPLETE = 3
+EXIT_INTERRUPTED = 130
+
+EXIT_EPILOG = f"""exit status:
+  {EXIT_COMPLETE:<4} complete: every scene of the plan is stored and none raised
+  {EXIT_SCENE_ERRORS:<4} some scenes raised (listed in OUT/errors.json); they run again on the next start
+  {EXIT_BAD_INPUT:<4} bad input (spec, options, meshes, a folder in use) or a lost engine (the Dask
+       scheduler died or cannot be reached); every stored scene is kept
+  {EXIT_INCOMPLETE:<4} incomplete: --limit stopped the run before every scene was stored
+  {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C): the table and the report of what finished are written
+A second run of the same command computes only the scenes not yet stored."""
+
+
+def _finalise_interrupted(spec: SweepSpec, out: Path, **kw: Any) -> SweepOutcome | None:
+    """After a Ctrl-C that ``run_sweep`` did not handle itself: merge the table and write the
+    report of what finished (a run computing nothing, inline), keeping ``errors.json`` as the
+    interrupted run left it; None when interrupted again."""
+    err_file = out / "errors.json"
+    errors = err_file.read_bytes() if err_file.is_file() else None
+    try:
+        return run_sweep(spec, out, engine=InlineEngine(), limit=0, progress=False, **kw)
+    except KeyboardInterrupt:
+        return None
+    finally:
+        if errors is not None:
+            err_file.write_bytes(errors)
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    interrupted = False
     try:
         spec = parse_sweep_spec(args.spec)
         engine = make_engine(args.jobs, args.scheduler)
         out = Path(args.out) if args.out else Path("sweeps") / spec.name
-        res = run_sweep(spec, out, engine=engine, meshes_dir=args.meshes, limit=args.limit, fmt=args.format,
-                        report=not args.no_report, progress=not args.quiet)
-    except (SweepSpecError, SceneError, ValueError, OSError, FolderBusy) as err:
+        kw = {"meshes_dir": args.meshes, "fmt": args.format, "report": not args.no_report}
+        try:
+            res = run_sweep(spec, out, engine=engine, limit=args.limit, progress=not args.quiet, **kw)
+        except KeyboardInterrupt:
+            interrupted = True
+            res = _finalise_interrupted(spec, out, **kw)
+            if res is None:
+                print("interrupted: the finished scenes are stored; run the same command again to continue", file=sys.stderr)
+                return EXIT_INTERRUPTED
+    except (SweepSpecError, SceneError, ValueError, OSError, FolderBusy, EngineLost) as err:
         print(f"touchpatch sweep: error: {err}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    interrupted = interrupted or bool(getattr(res, "interrupted", False))
     for m in res.plan.meshes:
         if len(m.selection) < spec.points["per_mesh"]:
             print(f"note: mesh {m.label}: {len(m.selection)} of {spec.points['per_mesh']} reference points "
                   f"(skipped candidates: {m.selection.skipped})", file=sys.stderr)
-    counts: dict[str, int] = {}
-    for r in res.rows:
-        counts[r["status"]] = counts.get(r["status"], 0) + 1
-    print(f"sweep {spec.name}: {len(res.plan.jobs)} scenes ({len(res.plan.meshes)} meshes x points x "
-          f"{len(spec.settings)} settings); computed {res.ran}, already stored {res.skipped}, "
-          f"{res.wall_s:.1f} s on {res.engine} ({res.workers} workers)")
-    print("status: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    counts = getattr(res, "counts", None)
+    if counts is None:  # an outcome without the per-status counts: count its rows
+        counts = {}
+        for r in res.rows:
+            counts[r["status"]] = counts.get(r["status"], 0) + 1
+    stored = getattr(res, "stored", None)
+    stored = sum(counts.values()) if stored is None else stored
+    total = len(res.plan.jobs)
+    done = (f"{stored} stored" if interrupted and not res.ran else f"computed {res.ran}, already stored {res.skipped}, "
+            f"{res.wall_s:.1f} s on {res.engine} ({res.workers} workers)")
+    print(f"sweep {spec.name}: {total} scenes ({len(res.plan.meshes)} meshes x points x {len(spec.settings)} settings); {done}")
+    print("status: " + (", ".join(f"{k} {v}" for k, v in sorted(counts.items()) if v) or "no scene stored"))
     if res.table:
         print(f"results: {res.table}")
     if res.report:
         print(f"report: {res.report}")
     if res.errors:
         print(f"{len(res.errors)} scenes raised (see {out / 'errors.json'}); they run again on the next start", file=sys.stderr)
+    if interrupted:
+        print(f"interrupted: {stored} of {total} scenes stored; run the same command again to continue")
+        return EXIT_INTERRUPTED
     if not res.complete:
-        print(f"incomplete: {len(res.plan.jobs) - len(res.rows)} scenes left; run the same command again to continue")
-    return 1 if res.errors else 0
+        print(f"incomplete: {total - stored} scenes left; run the same command again to continue")
+    if res.errors:
+        return EXIT_SCENE_ERRORS
+    return EXIT_COMPLETE if res.complete else EXIT_INCOMPLETE
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``touchpatch sweep SPEC.toml [--scheduler ADDR] [--jobs N] [--out DIR] [--meshes DIR]``."""
-    p = subparsers.add_parser("sweep", help="validate over meshes x reference points x settings (local or Dask)")
+    p = subparsers.add_parser("sweep", help="validate over meshes x reference points x settings (local or Dask)",
+                              description="Validate over meshes x reference points x settings, on local processes or a "
+                                          "Dask cluster (docs/sweep.md). Every finished scene is stored at once.",
+                              epilog=EXIT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", help="sweep spec (.toml); see docs/sweep.md")
     p.add_argument("--scheduler", metavar="ADDR", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: local processes)")
     p.add_argument("--jobs", type=int, default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")

@@ -1,0 +1,152 @@
+"""``touchpatch sweep`` as a user meets it: exit status (0 complete, 1 scenes raised, 2 bad
+input or a lost engine, 3 incomplete, 130 interrupted) and a clean Ctrl-C that keeps the
+table and the report of what finished."""
+
+from __future__ import annotations
+
+import functools
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from _sweep_helpers import raising_task
+from test_sweep import N_SCENES, SPEC
+from toolkit import sweep
+from toolkit.cli import main
+from toolkit.sweep_engine import EngineLost, InlineEngine
+from toolkit.sweep_store import read_columns
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture()
+def spec_file(tmp_path) -> Path:
+    p = tmp_path / "tiny.toml"
+    p.write_text(SPEC, encoding="utf-8")
+    return p
+
+
+def _sweep(spec_file: Path, out: Path, *extra: str) -> int:
+    return main(["sweep", str(spec_file), "--jobs", "0", "--out", str(out), "--quiet", *extra])
+
+
+def test_incomplete_exits_3_and_complete_0(spec_file, tmp_path, capsys):
+    """An incomplete sweep (--limit) exited 0, as a complete one."""
+    out = tmp_path / "o"
+    assert _sweep(spec_file, out, "--limit", "5", "--no-report") == 3
+    text = capsys.readouterr().out
+    assert "computed 5, already stored 0" in text and f"incomplete: {N_SCENES - 5} scenes left" in text
+    assert _sweep(spec_file, out, "--no-report") == 0
+    text = capsys.readouterr().out
+    assert f"computed {N_SCENES - 5}, already stored 5" in text and "incomplete:" not in text
+
+
+def test_scenes_that_raise_exit_1(spec_file, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sweep, "run_sweep", functools.partial(sweep.run_sweep, task=raising_task))
+    assert _sweep(spec_file, tmp_path / "o", "--no-report") == 1
+    captured = capsys.readouterr()
+    assert "4 scenes raised (see" in captured.err  # point 1 of each mesh, two settings
+    assert "incomplete: 4 scenes left" in captured.out
+
+
+class _LosesScheduler:
+    """An engine that delivers ``n`` scenes, then loses its scheduler."""
+
+    name = "dask"
+    workers = 1
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def run(self, fn, jobs):
+        for i, outcome in enumerate(InlineEngine().run(fn, jobs)):
+            if i == self.n:
+                raise EngineLost("the Dask scheduler at tcp://127.0.0.1:8786 is gone (connection closed)")
+            yield outcome
+
+
+def test_lost_engine_exits_2_with_a_one_line_error_and_keeps_the_stored_scenes(spec_file, tmp_path, capsys, monkeypatch):
+    """EngineLost escaped as a traceback."""
+    monkeypatch.setattr(sweep, "make_engine", lambda jobs=None, scheduler=None: _LosesScheduler(3))
+    assert _sweep(spec_file, tmp_path / "o", "--no-report") == 2
+    err = capsys.readouterr().err
+    assert "touchpatch sweep: error: the Dask scheduler at tcp://127.0.0.1:8786 is gone (connection closed)" in err
+    assert "Traceback" not in err
+    monkeypatch.undo()
+    assert _sweep(spec_file, tmp_path / "o", "--no-report", "--limit", "0") == 3
+    assert "computed 0, already stored 3" in capsys.readouterr().out
+
+
+def test_bad_spec_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SPEC.replace("per_mesh = 3", "per_mesh = -2"), encoding="utf-8")
+    assert _sweep(bad, tmp_path / "o") == 2
+    assert "touchpatch sweep: error: " in capsys.readouterr().err
+
+
+def test_help_lists_the_exit_status(capsys):
+    with pytest.raises(SystemExit):
+        main(["sweep", "--help"])
+    text = capsys.readouterr().out
+    for code, what in ((0, "complete"), (1, "some scenes raised"), (2, "bad input"), (3, "incomplete"), (130, "interrupted")):
+        assert re.search(rf"^  {code}\s+{what}", text, re.M), (code, text)
+    docs = (ROOT / "docs" / "sweep.md").read_text(encoding="utf-8")
+    for code in (0, 1, 2, 3, 130):
+        assert re.search(rf"^\| `{code}` \|", docs, re.M), code
+
+
+# The CLI in a child process, its sweep with a task that sleeps first (so that the SIGINT
+# arrives there) and marks each start in $MARKS.
+DRIVER = """
+import functools, os, sys, time
+from pathlib import Path
+from toolkit import sweep
+from toolkit.sweep_worker import evaluate_job
+
+def slow_task(job):
+    marks = Path(os.environ["MARKS"])
+    (marks / f"start-{len(list(marks.iterdir()))}").write_text(job["id"])
+    time.sleep(1.5)
+    return evaluate_job(job)
+
+sweep.run_sweep = functools.partial(sweep.run_sweep, task=slow_task)
+from toolkit.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_ctrl_c_prints_one_line_keeps_table_and_report_and_exits_130(spec_file, tmp_path, capsys):
+    """Ctrl-C wrote neither table nor report of what had finished."""
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    out = tmp_path / "o"
+    env = {**os.environ, "MARKS": str(marks), "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER, "sweep", str(spec_file), "--jobs", "0", "--out", str(out), "--quiet"],
+                            env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (marks / "start-2").exists():  # scenes 0 and 1 are stored when scene 2 starts
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, (stdout, stderr)
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    assert f"interrupted: 2 of {N_SCENES} scenes stored; run the same command again to continue" in stdout
+    table = re.search(r"^results: (.+)$", stdout, re.M).group(1)
+    stored = read_columns(Path(tmp_path, table), ["scene_id"])["scene_id"]
+    assert sorted(stored) == sorted((marks / f"start-{i}").read_text() for i in range(2))
+    assert (out / "report" / "index.html").is_file()
+    # the same command again computes only the rest
+    assert _sweep(spec_file, out, "--no-report") == 0
+    assert f"computed {N_SCENES - 2}, already stored 2" in capsys.readouterr().out
