@@ -4,7 +4,7 @@ sweep table (default 100k scenes: 50 meshes x 200 points x 10 settings), against
 side by side on the same table.
 
     PYTHONPATH=$PWD python benchmarks/bench_sweep_report.py [--meshes 50] [--points 200] [--settings 10]
-        [--repeats 3] [--baseline /path/to/old/checkout] [--keep DIR]
+        [--repeats 3] [--baseline /path/to/old/checkout [--baseline-repeats 1]] [--keep DIR]
 
 The table is made of synthetic rows (no scene is evaluated): every column the report reads,
 with plausible values (log-normal errors that grow with the setting's noise, a few flagged,
@@ -208,6 +208,7 @@ def main() -> None:
     ap.add_argument("--settings", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--baseline", type=Path, default=None, help="checkout whose report reads every row (side by side)")
+    ap.add_argument("--baseline-repeats", type=int, default=1, help="runs of the baseline (minutes each at 100k rows)")
     ap.add_argument("--keep", type=Path, default=None, help="write the table and reports here (default: a temporary folder)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
@@ -232,12 +233,12 @@ def main() -> None:
             runs["baseline"] = []
         for r in range(args.repeats):  # interleaved: both see the same machine load
             runs["report"].append(_measure(here, table, folder / "new", args, False))
-            if args.baseline:
+            if args.baseline and r < args.baseline_repeats:
                 runs["baseline"].append(_measure(args.baseline, table, folder / "old", args, True))
         med = {k: {m: statistics.median(x[m] for x in v) for m in ("wall_s", "peak_mb", "numbers_mb")} for k, v in runs.items()}
         for k, m in med.items():
             each = ", ".join(f"{x['wall_s']:.1f}" for x in runs[k])
-            print(f"{k:8s}: wall {m['wall_s']:6.1f} s (median of {args.repeats}; {each}), peak RSS {m['peak_mb']:6.0f} MB, "
+            print(f"{k:8s}: wall {m['wall_s']:6.1f} s (median of {len(runs[k])}; {each}), peak RSS {m['peak_mb']:6.0f} MB, "
                   f"numbers.json {m['numbers_mb']:.2f} MB")
         new = med["report"]
         print(f"target  : under {TARGET_S:.0f} s and {TARGET_MB:.0f} MB -> "

@@ -68,6 +68,15 @@ def test_figures_stay_bounded_at_50_meshes(tmp_path):
         assert w <= limit[0] and h <= limit[1], (name, w, h)
     w, h = sizes["error_vs_geometry"]
     assert h > 0.35 * w  # the panels keep their shape: no legend that grows with the meshes
+    # 2000 rows per mesh and setting: in the CSV (same columns as a short one); shown per mesh and per setting
+    status = (index.parent / "tables" / "status.csv").read_text().splitlines()
+    assert len(status) == 1 + 50 * 40 and status[0] == ",".join(c.csv_key for c in sweep_report.STATUS_COLUMNS)
+    quant = (index.parent / "tables" / "quantiles.csv").read_text().splitlines()
+    assert len(quant) == 1 + 50 * 40 and "q50_per_mm" in quant[0]
+    md = (index.parent / "report.md").read_text(encoding="utf-8")
+    for name, n in (("status_by_mesh", 50), ("status_by_setting", 40), ("quantiles_by_mesh", 50), ("quantiles_by_setting", 40)):
+        assert len((index.parent / "tables" / f"{name}.csv").read_text().splitlines()) == 1 + n
+    assert len(md.splitlines()) < 500
 
 
 def test_ok_flagged_and_wrong_are_drawn_apart_in_one_colour_each(tmp_path):
@@ -138,6 +147,12 @@ def test_aggregates_match_a_plain_computation_over_the_rows(tmp_path, fmt):
         assert r["rel_median"] == pytest.approx(np.median([x["err_rel"] for x in g]), rel=1e-12)
         assert r["beyond_3_sigma"] == pytest.approx(100 * np.mean([x["err_sigmas"] > 3 for x in g]), abs=1e-9)
         assert r["time_ms_median"] == pytest.approx(1e3 * np.median([x["t_total_s"] for x in g]), rel=1e-12)
+    by_mesh = {r["mesh"]: r for r in sweep_report.quantile_rows(cols, "mesh")}
+    for m, r in by_mesh.items():
+        e = np.array([x["err_abs"] for x in rows if x["mesh"] == m and x.get("err_abs") is not None])
+        assert r["setting"] == "all" and r["n"] == len(e) and r["q90"] == pytest.approx(np.quantile(e, 0.9), rel=1e-12)
+    for r in sweep_report.status_rows(cols, "setting"):
+        assert r["mesh"] == "all" and r["failed"] == sum(x["status"] == "failed" for x in rows if x["setting"] == r["setting"])
     index = sweep_report.write_sweep_report(res, tmp_path / "report")
     worst = sorted((x for x in rows if x.get("err_abs") is not None), key=lambda x: -x["err_abs"])[:sweep_report.WORST]
     md = (index.parent / "report.md").read_text(encoding="utf-8")

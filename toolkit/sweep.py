@@ -592,7 +592,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             if res is None:
                 print("interrupted: the finished scenes are stored; run the same command again to continue", file=sys.stderr)
                 return EXIT_INTERRUPTED
-    except (SweepSpecError, SceneError, ValueError, OSError, FolderBusy, EngineLost) as err:
+    except EngineLost as err:
+        print(f"touchpatch sweep: error: {err}; the finished scenes are stored: run the same command again to continue",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (SweepSpecError, SceneError, ValueError, OSError, FolderBusy) as err:
         print(f"touchpatch sweep: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     interrupted = interrupted or bool(getattr(res, "interrupted", False))

@@ -151,7 +151,14 @@ def read_report_columns(table: str | Path, meshes: Sequence[str] = (), settings:
 
 def take_rows(table: str | Path, indices: Sequence[int], ids: Sequence[str], columns: Sequence[str]) -> list[dict[str, Any]]:
     """``columns`` of the few rows at ``indices`` of ``table`` (whose scene ids are ``ids``),
-    in that order; a column the table lacks is None. Parquet reads only those rows."""
+    in that order; a column the table lacks is None. From Parquet only those rows are read
+    (``pyarrow.dataset.Dataset.take``); a CSV table is read whole (it has no index).
+
+    Raises
+    ------
+    ValueError
+        The rows at ``indices`` are not those of ``ids`` (the table changed meanwhile).
+    """
     table = Path(table)
     want = ["scene_id", *dict.fromkeys(c for c in columns if c != "scene_id")]
     if not len(indices):
@@ -168,7 +175,7 @@ def take_rows(table: str | Path, indices: Sequence[int], ids: Sequence[str], col
         rows = data.take(list(map(int, indices)), columns=have).to_pylist()
         if [r["scene_id"] for r in rows] != list(ids):  # parts listed in another order: look the ids up
             found = {r["scene_id"]: r for r in data.to_table(columns=have, filter=pc.field("scene_id").isin(list(ids))).to_pylist()}
-            rows = [found[i] for i in ids]
+            rows = [found[i] for i in ids if i in found]
         rows = [{c: r.get(c) for c in want} for r in rows]
     if [r["scene_id"] for r in rows] != list(ids):
         raise ValueError(f"results table {table}: rows changed while the report read them")
@@ -193,6 +200,24 @@ def _grid(cols: Columns) -> tuple[np.ndarray, int]:
     return cols.mesh * n_set + cols.setting, len(cols.meshes) * n_set
 
 
+#: Groupings of the report's tables: per mesh and setting, per mesh (over its settings), per
+#: setting (over the meshes).
+BY = ("mesh x setting", "mesh", "setting")
+
+
+def _grouping(cols: Columns, by: str) -> tuple[np.ndarray, int, Any]:
+    """Group code of every row, the number of groups and ``g -> {"mesh", "setting"}`` (``"all"``
+    where pooled) for the grouping ``by`` (one of :data:`BY`)."""
+    if by == "mesh x setting":
+        group, n_groups = _grid(cols)
+        return group, n_groups, lambda g: {"mesh": cols.meshes[g // len(cols.settings)], "setting": cols.settings[g % len(cols.settings)]}
+    if by == "mesh":
+        return cols.mesh, len(cols.meshes), lambda g: {"mesh": cols.meshes[g], "setting": "all"}
+    if by == "setting":
+        return cols.setting, len(cols.settings), lambda g: {"mesh": "all", "setting": cols.settings[g]}
+    raise ValueError(f"tables are grouped by one of {', '.join(BY)}, got {by!r}")
+
+
 def _label_counts(values: np.ndarray, group: np.ndarray, n_groups: int, skip: np.ndarray | None = None) -> list[dict[str, int]]:
     """Per group: each label of ``values`` (object array; None and "" left out, and the rows
     where ``skip``) with its count. A label holding ``;`` counts once per part."""
@@ -213,11 +238,11 @@ def _stat(arr: np.ndarray, fn) -> float | None:
     return float(fn(arr)) if len(arr) else None
 
 
-def status_rows(cols: Columns) -> list[dict[str, Any]]:
-    """Per mesh and setting (those with a stored scene): scenes, ok, flagged, wrong, failed,
-    the verdicts with counts (:mod:`toolkit.verdict`, against the truth named in
-    ``verdict_truth``) and the reasons with counts."""
-    group, n_groups = _grid(cols)
+def status_rows(cols: Columns, by: str = "mesh x setting") -> list[dict[str, Any]]:
+    """Per mesh and setting (or as ``by`` says, :data:`BY`; the groups with a stored scene):
+    scenes, ok, flagged, wrong, failed, the verdicts with counts (:mod:`toolkit.verdict`,
+    against the truth named in ``verdict_truth``) and the reasons with counts."""
+    group, n_groups, key = _grouping(cols, by)
     n = np.bincount(group, minlength=n_groups)
     by_status = np.bincount(group * len(STATUSES) + cols.status, minlength=n_groups * len(STATUSES)).reshape(n_groups, -1)
     verdicts = _label_counts(cols.text["verdict"], group, n_groups)
@@ -225,21 +250,21 @@ def status_rows(cols: Columns) -> list[dict[str, Any]]:
     reasons = _label_counts(cols.text["reason"], group, n_groups, skip=cols.status == STATUSES.index("ok"))
     out = []
     for g in np.flatnonzero(n).tolist():
-        mi, si = divmod(g, len(cols.settings))
         v = ", ".join(f"{k} {verdicts[g][k]}" for k in OUTCOMES if verdicts[g].get(k))
         t = sorted(truths[g])
-        out.append({"mesh": cols.meshes[mi], "setting": cols.settings[si], "n": int(n[g]),
+        out.append({**key(g), "n": int(n[g]),
                     **{st: int(by_status[g, i]) for i, st in enumerate(STATUSES)},
                     "verdicts": (v + (f" (vs {', '.join(t)})" if t else "")) or "-",
                     "reasons": ", ".join(f"{k} {c}" for k, c in sorted(reasons[g].items())) or "-"})
     return out
 
 
-def quantile_rows(cols: Columns) -> list[dict[str, Any]]:
-    """Per mesh and setting: quantiles of ``err_abs`` (1/mm), median ``err_rel`` and normal
-    error, the percentage of scenes whose error exceeds three of the estimator's own standard
-    errors, median total time (ms), over the scenes with an estimate."""
-    group, n_groups = _grid(cols)
+def quantile_rows(cols: Columns, by: str = "mesh x setting") -> list[dict[str, Any]]:
+    """Per mesh and setting (or as ``by`` says, :data:`BY`): quantiles of ``err_abs`` (1/mm),
+    median ``err_rel`` and normal error, the percentage of scenes whose error exceeds three of
+    the estimator's own standard errors, median total time (ms), over the scenes with an
+    estimate."""
+    group, n_groups, key = _grouping(cols, by)
     num = cols.num
     has = np.isfinite(num["err_abs"])
     errs = _sorted_groups(num["err_abs"], group, n_groups)
@@ -251,9 +276,8 @@ def quantile_rows(cols: Columns) -> list[dict[str, Any]]:
     stored = np.bincount(group, minlength=n_groups)
     out = []
     for g in np.flatnonzero(stored).tolist():
-        mi, si = divmod(g, len(cols.settings))
         e = errs[g]
-        row: dict[str, Any] = {"mesh": cols.meshes[mi], "setting": cols.settings[si], "n": len(e),
+        row: dict[str, Any] = {**key(g), "n": len(e),
                                "truth": ",".join(sorted(truths[g])) or "-"}
         for q in QUANTILES:
             row[f"q{int(q * 100)}"] = float(np.quantile(e, q)) if len(e) else None
@@ -493,6 +517,34 @@ def worst_rows(cols: Columns, table: str | Path, out: Path, meshes_dir: str | No
     return out_rows
 
 
+STATUS_COLUMNS = (Col("mesh", "mesh"), Col("setting", "setting"), Col("n", "scenes"), *(Col(st, st) for st in STATUSES),
+                  Col("verdicts", "verdicts"), Col("reasons", "reasons (flags, verdicts and failures)"))
+QUANTILE_COLUMNS = (
+    Col("mesh", "mesh"), Col("setting", "setting"), Col("n", "n"), Col("truth", "truth"),
+    Col("q50", "median (1/mm)", ".2e"), Col("q90", "90 % (1/mm)", ".2e"), Col("q99", "99 % (1/mm)", ".2e"),
+    Col("max", "max (1/mm)", ".2e"), Col("rel_median", "median rel.", ".3f"),
+    Col("normal_deg_median", "median normal err (deg)", ".3f"),
+    Col("beyond_3_sigma", "error > 3 own std (%)", ".0f"), Col("time_ms_median", "median time (ms)", ".0f"))
+#: A table per mesh and setting longer than this is written to its CSV only; the report shows
+#: it per mesh and per setting instead.
+GRID_SHOWN = 60
+
+
+def _grid_table(rep: Report, cols: Columns, name: str, make, columns: Sequence[Col], what: str, note: str = "") -> None:
+    """The table ``name`` per mesh and setting (``make(cols, by)``): shown when it has at most
+    :data:`GRID_SHOWN` rows; else shown per mesh and per setting, and written whole to
+    ``tables/<name>.csv`` (the same columns) and ``numbers.json``."""
+    grid = make(cols)
+    if len(grid) <= GRID_SHOWN:
+        rep.table(name, grid, columns, f"{what} per mesh and setting{note}")
+        return
+    rep.data(name, [{c.csv_key: r.get(c.key) for c in columns} for r in grid])
+    for by in ("mesh", "setting"):
+        rep.table(f"{name}_by_{by}", make(cols, by), columns,
+                  f"{what} per {by} (over all {'settings' if by == 'mesh' else 'meshes'}; per mesh and setting, "
+                  f"{len(grid)} rows: tables/{name}.csv){note}")
+
+
 def write_sweep_report(res: SweepResult, folder: str | Path) -> Path:
     """Write the report of a sweep outcome into ``folder``; return its ``index.html``.
 
@@ -555,19 +607,11 @@ def write_sweep_report(res: SweepResult, folder: str | Path) -> Path:
                 "accurate and no flag; flagged: a flag (umbilic, ill-conditioned, incomplete curves, patch not converged) "
                 "or a verdict flagged, overconfident or not measured; wrong: a FAILURE verdict (silently wrong); failed: "
                 "the scene raised (no estimate).")
-    rep.table("status", status_rows(cols), [Col("mesh", "mesh"), Col("setting", "setting"), Col("n", "scenes"),
-                                            *(Col(st, st) for st in STATUSES), Col("verdicts", "verdicts"),
-                                            Col("reasons", "reasons (flags, verdicts and failures)")],
-              "status per mesh and setting")
+    _grid_table(rep, cols, "status", status_rows, STATUS_COLUMNS, "status")
     rep.section("Error distributions")
-    rep.table("quantiles", quantile_rows(cols), [
-        Col("mesh", "mesh"), Col("setting", "setting"), Col("n", "n"), Col("truth", "truth"),
-        Col("q50", "median (1/mm)", ".2e"), Col("q90", "90 % (1/mm)", ".2e"), Col("q99", "99 % (1/mm)", ".2e"),
-        Col("max", "max (1/mm)", ".2e"), Col("rel_median", "median rel.", ".3f"),
-        Col("normal_deg_median", "median normal err (deg)", ".3f"),
-        Col("beyond_3_sigma", "error > 3 own std (%)", ".0f"), Col("time_ms_median", "median time (ms)", ".0f")],
-        "curvature error quantiles over the scenes with an estimate; 'error > 3 own std': scenes whose error exceeds "
-        "three of the estimator's own standard errors (noise-free scenes: the mesh's facets, not noise, dominate)")
+    _grid_table(rep, cols, "quantiles", quantile_rows, QUANTILE_COLUMNS, "curvature error quantiles",
+                " over the scenes with an estimate; 'error > 3 own std': scenes whose error exceeds three of the "
+                "estimator's own standard errors (noise-free scenes: the mesh's facets, not noise, dominate)")
     if np.any(cols.num["err_abs"] > 0):
         rep.figure("distributions", fig_distributions(cols, labels),
                    "Curvature error per mesh (over all its settings) and per setting (over all meshes): box 25-75 %, "
