@@ -8,6 +8,7 @@ execution; ``die-<scene id>`` makes the first execution of that scene kill its p
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -35,3 +36,26 @@ def raising_task(job: dict[str, Any]) -> dict[str, Any]:
     if job["columns"]["point"] == 1:
         raise RuntimeError(f"injected bug in {job['id']}")
     return evaluate_job(job)
+
+
+def echo_task(job: dict[str, Any]) -> dict[str, Any]:
+    """A cheap job, ``{"scene_id": id, "y": x * x}``, after sleeping ``job["sleep"]`` s (default 0).
+
+    With ``$TOUCHPATCH_SWEEP_FAULTS`` set it records each execution like :func:`counting_task`
+    and its process id as ``pids/<pid>``; ``die-<id>`` kills the process at the first execution
+    of that job, ``always-die-<id>`` at every execution.
+    """
+    if os.environ.get(ENV):
+        folder = Path(os.environ[ENV])
+        for sub in ("calls", "pids"):
+            (folder / sub).mkdir(exist_ok=True)
+        n = len(list((folder / "calls").glob(f"{job['id']}.*")))
+        (folder / "calls" / f"{job['id']}.{os.getpid()}.{n}").write_text("")
+        (folder / "pids" / str(os.getpid())).write_text("")
+        die = folder / f"die-{job['id']}"
+        if die.exists() or (folder / f"always-die-{job['id']}").exists():
+            die.unlink(missing_ok=True)
+            time.sleep(0.2)  # dying mid-job, once the worker has reported what it finished before
+            os._exit(17)
+    time.sleep(float(job.get("sleep", 0.0)))
+    return {"scene_id": job["id"], "y": float(job["x"]) ** 2}

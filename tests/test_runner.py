@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolkit import runner
+from toolkit import sweep_engine
 from toolkit.runner import FolderBusy, Task, folder_lock, jsonable, load_results, run_tasks
 
 HERE = __name__  # this module, importable by spawned workers (pytest puts tests/ on sys.path)
@@ -29,6 +29,10 @@ def fail(message: str) -> dict:
 
 def interrupt() -> dict:
     raise KeyboardInterrupt
+
+
+def die() -> dict:
+    os._exit(17)  # the worker process dies (no cleanup, like a kill -9)
 
 
 def not_a_dict() -> list:
@@ -102,12 +106,12 @@ def test_tasks_start_in_the_order_given(tmp_path, monkeypatch):
     # out; when each then logs depends on how the OS schedules the workers, so it is not tested)
     submitted = []
 
-    class Recording(runner.ProcessPoolExecutor):
-        def submit(self, fn, task, *args, **kw):
-            submitted.append(task.key)
-            return super().submit(fn, task, *args, **kw)
+    class Recording(sweep_engine.ProcessPoolExecutor):
+        def submit(self, fn, task_fn, batch, *args, **kw):  # the engine submits call_batch(task_fn, jobs)
+            submitted.extend(job["id"] for job in batch)
+            return super().submit(fn, task_fn, batch, *args, **kw)
 
-    monkeypatch.setattr(runner, "ProcessPoolExecutor", Recording)
+    monkeypatch.setattr(sweep_engine, "ProcessPoolExecutor", Recording)
     out = run_tasks(tasks, tmp_path / "two", jobs=2, progress=False)
     assert submitted == keys and sorted(out.results) == sorted(keys)
 
@@ -168,3 +172,46 @@ def test_folder_lock_of_a_killed_run_is_released(tmp_path):
         proc.wait(timeout=10)
     with folder_lock(tmp_path):  # nothing left to clean up
         pass
+
+
+def test_worker_that_dies_is_the_task_error_not_a_crash(tmp_path):
+    """A task that kills its worker process broke the whole run (BrokenProcessPool); it is now
+    that task's error after the engine's attempts, and the other tasks finish."""
+    tasks = [*_tasks(3), Task("dies", f"{HERE}:die")]
+    out = run_tasks(tasks, tmp_path, jobs=2, progress=False)
+    assert sorted(out.results) == ["sq-0", "sq-1", "sq-2"]
+    assert out.errors["dies"]["type"] == "WorkerDied" and out.errors["dies"]["attempts"] == 3
+    assert json.loads((tmp_path / "dies.error.json").read_text())["type"] == "WorkerDied"
+
+
+def test_dask_engine_gives_the_local_results(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    from toolkit.sweep_engine import DaskEngine
+
+    local = run_tasks(_tasks(4), tmp_path / "local", jobs=2, progress=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as client:
+        dask = run_tasks(_tasks(4), tmp_path / "dask", progress=False, engine=DaskEngine(client))
+        layout = sorted(p.name for p in (tmp_path / "dask").glob("*.json"))
+        # the --scheduler path: an address, connected and closed by the engine; resumes the folder
+        again = run_tasks(_tasks(5), tmp_path / "dask", progress=False, engine=DaskEngine(cluster.scheduler_address))
+    assert dask.ran == 4 and not dask.errors
+    assert layout == sorted(p.name for p in (tmp_path / "local").glob("*.json"))
+    for k, v in local.results.items():
+        assert {n: x for n, x in dask.results[k].items() if n != "task_wall_s"} == \
+            {n: x for n, x in v.items() if n != "task_wall_s"}
+    assert (again.ran, again.skipped) == (1, 4) and again.results["sq-4"]["y"] == 16.0
+
+
+def test_reproduce_takes_a_scheduler_and_rejects_a_bad_one(tmp_path, capsys):
+    import argparse
+
+    from toolkit.studies.run import add_cli
+
+    parser = argparse.ArgumentParser(prog="touchpatch")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["reproduce", "--quick", "--scheduler", "localhost:8786", "--out", str(tmp_path / "r")])
+    assert args.scheduler == "localhost:8786"
+    assert args.func(args) == 2
+    assert "--scheduler: scheduler address must look like 'tcp://host:8786', got 'localhost:8786'" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

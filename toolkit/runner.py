@@ -2,8 +2,9 @@
 
 A study is a list of :class:`Task` objects (a unique key, a function named as
 ``"module:function"`` and JSON parameters). :func:`run_tasks` runs the ones whose result file
-is not yet in the results folder, on ``jobs`` local processes (``concurrent.futures``), shows
-a progress bar, and writes each result atomically as soon as it arrives, so a run that is
+is not yet in the results folder on an engine of :mod:`toolkit.sweep_engine` (``jobs`` local
+processes by default, in this process, or a Dask cluster: the engines of the sweeps, with
+their handling of dying workers, lost schedulers and Ctrl-C), shows a progress bar, and writes each result atomically as soon as it arrives, so a run that is
 killed half way loses nothing that had finished and, started again on the same folder, only
 runs what is left.
 
@@ -19,14 +20,11 @@ from __future__ import annotations
 import importlib
 import json
 import math
-import multiprocessing
 import os
 import re
 import socket
 import sys
 import time
-import traceback
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,9 +32,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-#: Environment variable a worker process sets so that libraries inside one task use one thread
-#: (the parallelism is across processes).
-THREADS_ENV = "TOUCHPATCH_THREADS"
+from .sweep_engine import THREADS_ENV, WORKER_ENV, Engine, InlineEngine, LocalEngine, call  # noqa: F401 (re-exported)
 
 _KEY_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.=+-]*$")
 
@@ -165,32 +161,28 @@ def resolve(func: str) -> Callable[..., dict[str, Any]]:
         raise ValueError(f"cannot find task function {func!r}: {err}") from None
 
 
+def run_job(job: dict[str, Any]) -> dict[str, Any]:
+    """The engine task of :func:`run_tasks`: run the task a job carries (``func`` and
+    ``params`` of a :class:`Task`) and return its JSON-ready result, with ``task_wall_s``
+    (s) unless the function reports its own. Raises what the task function raises."""
+    t0 = time.perf_counter()
+    out = resolve(job["func"])(**job["params"])
+    if not isinstance(out, dict):
+        raise TypeError(f"task function {job['func']} returned a {type(out).__name__}, expected a dict")
+    out = jsonable(out)
+    out.setdefault("task_wall_s", time.perf_counter() - t0)
+    return out
+
+
+def task_job(task: Task) -> dict[str, Any]:
+    """The engine job of ``task`` (its key as ``id``)."""
+    return {"id": task.key, "func": task.func, "params": task.params}
+
+
 def execute(task: Task) -> tuple[str, dict[str, Any] | None, dict[str, Any] | None]:
     """Run one task here: ``(key, result, None)`` or ``(key, None, error record)``."""
-    t0 = time.perf_counter()
-    try:
-        out = resolve(task.func)(**task.params)
-        if not isinstance(out, dict):
-            raise TypeError(f"task function {task.func} returned a {type(out).__name__}, expected a dict")
-        out = jsonable(out)
-        out.setdefault("task_wall_s", time.perf_counter() - t0)
-        return task.key, out, None
-    except Exception as err:  # recorded, the run goes on; KeyboardInterrupt is not caught
-        return task.key, None, {
-            "key": task.key,
-            "type": type(err).__name__,
-            "message": str(err),
-            "traceback": traceback.format_exc(limit=8),
-        }
-
-
-#: Environment of the worker processes: one thread per library, so that scenes run side by
-#: side without oversubscribing the cores and their CPU times are comparable.
-WORKER_ENV = {THREADS_ENV: "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
-def _worker_init() -> None:
-    os.environ.update(WORKER_ENV)
+    result, error = call(run_job, task_job(task))
+    return task.key, result, None if error is None else {"key": task.key, **error}
 
 
 def load_results(results_dir: Path, keys: Iterable[str] | None = None) -> dict[str, dict[str, Any]]:
@@ -218,6 +210,7 @@ def run_tasks(
     progress: bool = True,
     desc: str = "tasks",
     inline: bool = False,
+    engine: Engine | None = None,
 ) -> RunOutcome:
     """Run ``tasks`` not yet finished in ``results_dir``; return every finished result.
 
@@ -228,27 +221,44 @@ def run_tasks(
     results_dir : path
         Folder of ``<key>.json`` results (created if missing).
     jobs : int
-        Worker processes (spawned, one library thread each: see :data:`WORKER_ENV`).
+        Worker processes (spawned, one library thread each: see
+        :data:`toolkit.sweep_engine.WORKER_ENV`) when no ``engine`` is given.
     inline : bool
-        Run in this process instead (no pool; for debugging). CPU timings then include
-        whatever threads the libraries of this process use.
+        Run in this process instead (:class:`~toolkit.sweep_engine.InlineEngine`; for
+        debugging). CPU timings then include whatever threads the libraries of this process
+        use.
     progress : bool
         Show a tqdm progress bar on stderr.
     desc : str
         Label of the progress bar.
+    engine : Engine, optional
+        Where the tasks run (:mod:`toolkit.sweep_engine`: ``DaskEngine`` for a cluster);
+        default: ``LocalEngine(jobs)``, or ``InlineEngine()`` with ``inline``. The workers
+        must import the task functions (``Task.func``).
 
     Returns
     -------
     RunOutcome
 
+    Raises
+    ------
+    toolkit.sweep_engine.EngineLost
+        The engine can no longer run tasks (a Dask scheduler lost); every result that had
+        arrived is on disk.
+
     Notes
     -----
-    Tasks start in the order given (the pool's queue is first in, first out; ``jobs`` of them
-    run at a time), so a study that interleaves its settings (:mod:`toolkit.studies.tradeoff`)
-    has them measured in that order.
+    Tasks start in the order given (the engines submit them first in, first out; ``jobs`` of
+    them run at a time), so a study that interleaves its settings
+    (:mod:`toolkit.studies.tradeoff`) has them measured in that order.
 
-    On ``KeyboardInterrupt`` the pool is shut down without waiting for queued tasks and the
-    interrupt propagates; every result that had arrived is already on disk.
+    A worker process that dies costs only the tasks it had in flight: they run again, and a
+    task that keeps killing its worker is recorded as an error (``WorkerDied`` locally,
+    ``KilledWorker`` on Dask) like one that raises.
+
+    On ``KeyboardInterrupt`` the engine stops without waiting for running tasks (local worker
+    processes are terminated, Dask futures cancelled) and the interrupt propagates; every
+    result that had arrived is already on disk.
     """
     if int(jobs) != jobs or jobs < 1:
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
@@ -263,6 +273,8 @@ def run_tasks(
     todo = [t for t in tasks if t.key not in done]
     errors: dict[str, dict[str, Any]] = {}
     bar = progress_bar(len(tasks), len(done), desc, progress)
+    if engine is None:
+        engine = InlineEngine() if inline else LocalEngine(min(int(jobs), len(todo)) or 1)
 
     def record(key: str, result: dict | None, error: dict | None) -> None:
         if result is not None:
@@ -276,36 +288,16 @@ def run_tasks(
         if errors:
             bar.set_postfix(errors=len(errors))
 
+    gen = engine.run(run_job, [task_job(t) for t in todo]) if todo else iter(())
     try:
-        if inline:
-            for task in todo:
-                record(*execute(task))
-        else:
-            # spawned workers import numpy afresh with WORKER_ENV in their environment (workers
-            # start on the first submits, so the variables stay set while the pool runs)
-            saved = {k: os.environ.get(k) for k in WORKER_ENV}
-            os.environ.update(WORKER_ENV)
-            try:
-                with ProcessPoolExecutor(max_workers=min(int(jobs), len(todo)) or 1, initializer=_worker_init,
-                                         mp_context=multiprocessing.get_context("spawn")) as pool:
-                    pending: set[Future] = {pool.submit(execute, t) for t in todo}
-                    try:
-                        while pending:
-                            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                            for fut in finished:
-                                record(*fut.result())
-                    except BaseException:
-                        for fut in pending:
-                            fut.cancel()
-                        pool.shutdown(wait=False, cancel_futures=True)
-                        raise
-            finally:
-                for k, v in saved.items():
-                    if v is None:
-                        os.environ.pop(k, None)
-                    else:
-                        os.environ[k] = v
+        for outcome in gen:
+            key = outcome.job["id"]
+            error = None if outcome.error is None else {"key": key, **outcome.error, "attempts": outcome.attempts}
+            record(key, outcome.row, error)
     finally:
+        close = getattr(gen, "close", None)
+        if close is not None:
+            close()  # stops the engine's workers when leaving early
         bar.close()
     return RunOutcome(
         results={k: done[k] for k in keys if k in done},

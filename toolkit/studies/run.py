@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..runner import FolderBusy, Task, folder_lock, run_tasks, write_json
+from ..sweep_engine import DaskEngine, EngineLost
 from ..scene import scene_toml
 from .common import Config, find_meshes, reports_dir
 from .tables import (
@@ -126,6 +127,7 @@ def run_studies(
     progress: bool = True,
     fresh: bool = False,
     argv: Sequence[str] | None = None,
+    scheduler: Any = None,
 ) -> Path:
     """Run studies ``names`` and write their report; return the report folder.
 
@@ -152,11 +154,17 @@ def run_studies(
         Never continue an unfinished folder.
     argv : sequence of str, optional
         The command line recorded in the report's provenance (default ``sys.argv``).
+    scheduler : str or distributed.Client, optional
+        Run the tasks on this Dask cluster (``"tcp://host:8786"``) instead of ``jobs`` local
+        processes (:class:`toolkit.sweep_engine.DaskEngine`); its workers need the toolkit
+        installed and the real scans at the same path.
 
     Raises
     ------
     FolderBusy
         Another run holds the report folder (:func:`toolkit.runner.folder_lock`).
+    toolkit.sweep_engine.EngineLost
+        The Dask scheduler was lost; the finished tasks are stored, a new run continues.
     """
     from .. import provenance
     from ..report import Report
@@ -170,16 +178,19 @@ def run_studies(
     label = name or (names[0] if len(names) == 1 else "reproduce")
     d = Path(out) if out else run_dir(reports_dir(), label + ("-quick" if quick else ""), cfg, fresh)
     with folder_lock(d, "; wait for it to finish, or pass --fresh or --out for another folder"):
-        write_json(d / "config.json", {"config": cfg.as_dict(), "studies": list(names), "jobs": jobs})
+        engine = DaskEngine(scheduler) if scheduler is not None else None
+        where = f"Dask scheduler {scheduler}" if isinstance(scheduler, str) else "a Dask client" if engine else f"jobs = {jobs}"
+        write_json(d / "config.json", {"config": cfg.as_dict(), "studies": list(names), "jobs": jobs,
+                                       "scheduler": scheduler if isinstance(scheduler, str) else None})
         t0 = time.perf_counter()
         tasks = [t for n in names for t in STUDIES[n].tasks(cfg)]
         scenes_dir = d / "scenes"
         scenes_dir.mkdir(exist_ok=True)
         reruns = write_rerun_files(tasks, scenes_dir)
-        outcome = run_tasks(tasks, d / "results", jobs=jobs, progress=progress, desc=label)
+        outcome = run_tasks(tasks, d / "results", jobs=jobs, progress=progress, desc=label, engine=engine)
         report = Report(f"touchpatch {label}" + (" (quick)" if quick else ""), d)
         report.text(f"Configuration: quick = {quick}, real scans: {cfg.meshes or 'none (built-in meshes only)'}, "
-                    f"jobs = {jobs}. {len(tasks)} scenes ({outcome.skipped} finished by an earlier run, {outcome.ran} now, "
+                    f"{where}. {len(tasks)} scenes ({outcome.skipped} finished by an earlier run, {outcome.ran} now, "
                     f"{len(outcome.errors)} raised). Every task re-runs alone: {rerun_text(reruns)}. Each task's "
                     "result is in results/<key>.json; every table is in tables/*.csv and all numbers in numbers.json.")
         summaries = {}
@@ -216,6 +227,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="folder of real scans (default: $TOUCHPATCH_MESHES; without it, ../shared/meshes beside "
                         "the source checkout as a development fallback; the report says which it used)")
     p.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes (default 2)")
+    p.add_argument("--scheduler", metavar="ADDR", default=None,
+                   help="run the tasks on a Dask cluster, e.g. tcp://host:8786 (its workers need the toolkit and the "
+                        "real scans at the same path; default: --jobs local processes)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="report folder (default reports/<timestamp>-<study>; an unfinished one is continued)")
     p.add_argument("--fresh", action="store_true", help="start a new report folder even if an unfinished one exists")
@@ -226,11 +240,19 @@ def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Calla
     """The command running ``names``; with ``strict`` it exits 1 on a silent stability failure."""
     def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
+        scheduler = getattr(args, "scheduler", None)
+        try:
+            if scheduler is not None:
+                DaskEngine(scheduler)  # a bad address or no dask.distributed: one line, before any folder is made
+        except ValueError as err:
+            print(f"touchpatch: error: --scheduler: {err}", file=sys.stderr)
+            return 2
         try:
             d = run_studies(list(args.studies) if getattr(args, "studies", None) else names, name=label,
                             quick=args.quick, meshes=args.meshes, jobs=args.jobs, out=args.out,
-                            progress=not args.no_progress, fresh=args.fresh, argv=sys.argv)
-        except FolderBusy as err:
+                            progress=not args.no_progress, fresh=args.fresh, argv=sys.argv,
+                            scheduler=scheduler)
+        except (FolderBusy, EngineLost) as err:
             print(f"touchpatch: error: {err}", file=sys.stderr)
             return 2
         print(f"report: {d / 'index.html'}  ({time.perf_counter() - t0:.1f} s)")
