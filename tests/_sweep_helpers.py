@@ -12,8 +12,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from toolkit.sweep_worker import evaluate_job
-
 ENV = "TOUCHPATCH_SWEEP_FAULTS"
 
 
@@ -28,6 +26,8 @@ def counting_task(job: dict[str, Any]) -> dict[str, Any]:
     if die.exists():
         die.unlink()
         os._exit(17)  # a worker process dying mid-scene (no cleanup, like a kill -9)
+    from toolkit.sweep_worker import evaluate_job  # here: echo_task's workers start without it
+
     return evaluate_job(job)
 
 
@@ -35,6 +35,8 @@ def raising_task(job: dict[str, Any]) -> dict[str, Any]:
     """Raises a bug-like error for scenes of point 1, runs the others."""
     if job["columns"]["point"] == 1:
         raise RuntimeError(f"injected bug in {job['id']}")
+    from toolkit.sweep_worker import evaluate_job  # here: echo_task's workers start without it
+
     return evaluate_job(job)
 
 

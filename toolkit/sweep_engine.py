@@ -34,8 +34,11 @@ A worker that dies
       fails with ``KilledWorker``. A *batch* that fails so (or with any other error of the
       task itself) is split: each of its jobs is submitted again alone, and a job alone that
       fails so yields that error (``KilledWorker``) as its outcome; the rest of the run goes
-      on. A task cancelled under the engine (a scheduler restart) is submitted again, up
-      to ``max_attempts`` times.
+      on. A task cancelled under the engine (a scheduler restart) or whose result cannot be
+      fetched is submitted again, up to ``max_attempts`` (3) times in all. Dask counts a death
+      against every task *assigned* to the dying worker, so with the scheduler's
+      ``worker-saturation`` above 1 a job beside the killer can rarely end as ``KilledWorker``
+      too (a sweep runs it again at the next start).
 
 Timeouts (Dask)
     Connecting: ``timeout_s`` (30 s), else :class:`EngineLost`. A scheduler that dies or
@@ -69,7 +72,7 @@ import time
 import traceback
 import uuid
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Protocol, Sequence
@@ -358,7 +361,7 @@ class LocalEngine:
                             continue
                         sizer.record(len(batch), seconds)
                         for job, (row, err) in zip(batch, results):
-                            yield Outcome(job, row, err, attempts[job["id"]])
+                            yield Outcome(job, row, err, attempts.pop(job["id"]))  # kept only while unfinished
                     if lost or getattr(pool, "_broken", False):
                         # a worker died: every task still in flight is lost with the pool
                         lost += list(pending.values())
@@ -367,6 +370,7 @@ class LocalEngine:
                         for job in (j for batch in lost for j in batch):
                             n = attempts[job["id"]]
                             if n >= self.max_attempts:
+                                del attempts[job["id"]]
                                 yield Outcome(job, None, {
                                     "type": "WorkerDied",
                                     "message": f"a worker process died running this job (or beside it) {n} times",
@@ -484,6 +488,22 @@ class DaskEngine:
                     return False
                 ac.thread_condition.wait(_POLL_S)
 
+    def _result(self, fut: Any) -> tuple[str, Any]:
+        """``(status, value)`` of a completed future: ``("finished", its result)``, ``("error",
+        (type, exception, traceback))`` when its task failed (``KilledWorker`` among others),
+        ``("cancelled", CancelledError)``, or ``("lost", exception)`` when its result could
+        not be fetched within ``lost_timeout_s``."""
+        status = str(fut.status)
+        try:
+            if status == "error":
+                exc = fut.exception(timeout=self.lost_timeout_s)
+                return "error", (type(exc), exc, fut.traceback(timeout=self.lost_timeout_s))
+            return "finished", fut.result(timeout=self.lost_timeout_s)
+        except CancelledError as err:  # distributed's FutureCancelledError among them
+            return "cancelled", err
+        except Exception as err:  # the result could not be fetched (a worker lost with it, a timeout)
+            return "lost", err
+
     def run(self, fn: TaskFn, jobs: Sequence[dict[str, Any]]) -> Iterator[Outcome]:
         from distributed import as_completed
 
@@ -496,7 +516,7 @@ class DaskEngine:
         attempts: dict[str, int] = {}
         sizer = BatchSizer(self.batch_size)
         pending: dict[str, tuple[Any, list[dict[str, Any]]]] = {}
-        ac = as_completed(with_results=True, raise_errors=False)
+        ac = as_completed()
         lost = False
         self.tasks = 0
         try:
@@ -523,27 +543,27 @@ class DaskEngine:
                     ac.add(fut)
                 while not ac.has_ready():
                     self._connected(client, unfinished, ac)
-                fut, result = next(ac)
+                fut = next(ac)
                 _, batch = pending.pop(fut.key)
-                status = fut.status
+                status, result = self._result(fut)
                 fut.release()
                 if status == "finished":
                     results, seconds = result
                     sizer.record(len(batch), seconds)
                     for job, (row, err) in zip(batch, results):
-                        yield Outcome(job, row, err, attempts[job["id"]])
-                elif status == "cancelled":  # the connection or the scheduler was lost: run it again
-                    over = [j for j in batch if attempts[j["id"]] >= self.max_attempts]
-                    for job in over:
-                        yield Outcome(job, None, _error_record(result, f"cancelled {attempts[job['id']]} times"),
-                                      attempts[job["id"]])
+                        yield Outcome(job, row, err, attempts.pop(job["id"]))  # kept only while unfinished
+                elif status == "error" and len(batch) > 1:  # KilledWorker or another failure of the task
+                    alone.extend(batch)
+                elif status == "error":
+                    yield Outcome(batch[0], None, _error_record(result), attempts.pop(batch[0]["id"]))
+                else:  # cancelled (the scheduler or the connection lost), or its result lost: again
                     rest = [j for j in batch if attempts[j["id"]] < self.max_attempts]
+                    for job in batch:
+                        if attempts[job["id"]] >= self.max_attempts:
+                            n = attempts.pop(job["id"])
+                            yield Outcome(job, None, _error_record(result, f"{status} {n} times"), n)
                     if rest:
                         again.append(rest)
-                elif len(batch) > 1:  # KilledWorker or another failure of the task: its jobs alone
-                    alone.extend(batch)
-                else:
-                    yield Outcome(batch[0], None, _error_record(result), attempts[batch[0]["id"]])
         except EngineLost:
             lost = True
             raise
