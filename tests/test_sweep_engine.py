@@ -56,6 +56,19 @@ def _gone(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
 
 
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (Linux ``/proc``)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
 def _wait_for(cond, timeout: float, step: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -278,8 +291,10 @@ def test_sigkilled_local_run_leaves_no_worker_behind(faults):
     script = RUNNER.format(tests=TESTS, root=str(ROOT), sleeps=[60.0, 60.0, 60.0])
     proc = subprocess.Popen([PY, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        pids = _pids(faults, 2)
-        assert len(pids) == 2 and proc.pid not in pids
+        workers = _pids(faults, 2)
+        assert len(workers) == 2 and proc.pid not in workers
+        pids = _children(proc.pid)  # the workers and multiprocessing's resource tracker
+        assert set(workers) <= set(pids)
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
         assert _wait_for(lambda: all(_gone(p) for p in pids), 5.0), [p for p in pids if not _gone(p)]
@@ -293,13 +308,14 @@ def test_ctrl_c_stops_local_workers_without_a_worker_traceback(faults):
     """SIGINT to the whole process group (a terminal's Ctrl-C): the parent stops at once,
     its workers go, and no worker prints a KeyboardInterrupt traceback."""
     # one worker sleeps in its job, the other waits idle for work: both must ignore SIGINT
-    script = RUNNER.format(tests=TESTS, root=str(ROOT), sleeps=[0.0, 0.0, 60.0])
+    script = RUNNER.format(tests=TESTS, root=str(ROOT), sleeps=[0.0, 60.0])
     proc = subprocess.Popen([PY, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
-        pids = _pids(faults, 2)
-        assert _wait_for(lambda: len(list((faults / "calls").glob("j2.*"))) == 1, 30)
-        time.sleep(0.5)  # the other worker is back waiting for a job
+        assert _wait_for(lambda: len(list((faults / "calls").glob("j1.*"))) == 1, 60)
+        time.sleep(0.5)  # the other worker is up and waiting for a job
+        pids = _children(proc.pid)
+        assert len(pids) >= 2  # two workers (and the resource tracker)
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=15)
         assert proc.returncode == 130 and "interrupted" in out

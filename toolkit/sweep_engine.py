@@ -25,10 +25,14 @@ Batching and the in-flight bound
     runs one job per task unless told otherwise.
 
 A worker that dies
-    - Local: a dying process breaks the pool; the pool is rebuilt and every job that was in
-      flight (in any batch) is submitted again *alone*, up to ``max_attempts`` (3) times in
-      all, after which it yields a ``WorkerDied`` error. Finished jobs are never lost or
-      recomputed.
+    - Local: a dying process breaks the pool, and every job in flight (in any batch) is
+      lost with it. The pool is rebuilt and those jobs submitted again *alone* (one job per
+      task, side by side); a job lost again is then run *isolated*, the only task in the
+      pool, so that a death there is certainly its own. A job ends as a ``WorkerDied`` error
+      once its worker died while it ran isolated and it has had ``max_attempts`` (3)
+      submissions (with the default: in a batch, alone, isolated); a job that was only
+      beside the one that killed the worker always gets its isolated run and completes.
+      Finished jobs are never lost or recomputed.
     - Dask: the scheduler itself reruns the tasks of a worker that dies; a task that was
       running at ``distributed.scheduler.allowed-failures`` + 1 deaths (default 3 + 1)
       fails with ``KilledWorker``. A *batch* that fails so (or with any other error of the
@@ -305,7 +309,8 @@ class LocalEngine:
     jobs : int
         Worker processes, >= 1.
     max_attempts : int
-        Times a job is submitted before a dying worker counts as its error (``WorkerDied``).
+        Submissions of a job, the last one isolated, before a dying worker counts as its error
+        (``WorkerDied``).
     batch_size : int or None
         Jobs per task (default 1); ``None``: sized automatically (:class:`BatchSizer`).
     in_flight : int
@@ -327,37 +332,47 @@ class LocalEngine:
                                    mp_context=multiprocessing.get_context("spawn"))
 
     def run(self, fn: TaskFn, jobs: Sequence[dict[str, Any]]) -> Iterator[Outcome]:
-        queue = deque(jobs)
-        alone: deque = deque()  # jobs of batches lost with a worker: submitted one per task
+        tiers: dict[str, deque] = {
+            "queue": deque(jobs),  # not yet submitted: in batches
+            "alone": deque(),  # lost once with a worker: one job per task, side by side
+            "isolated": deque(),  # lost again: one job in the whole pool at a time, so a death is its own
+        }
         attempts: dict[str, int] = {}
         window = self.workers * self.in_flight
         sizer = BatchSizer(self.batch_size)
-        pending: dict[Future, list[dict[str, Any]]] = {}
+        pending: dict[Future, tuple[list[dict[str, Any]], str]] = {}
         with worker_environment():
             pool = self._pool()
             try:
-                while queue or alone or pending:
-                    while (queue or alone) and len(pending) < window:
-                        batch = [alone.popleft()] if alone else _take(queue, sizer.next(len(queue), window))
+                while any(tiers.values()) or pending:
+                    while any(tiers.values()) and len(pending) < (1 if tiers["isolated"] else window):
+                        if tiers["isolated"]:
+                            if pending:  # wait until the pool is empty
+                                break
+                            tier, batch = "isolated", [tiers["isolated"].popleft()]
+                        elif tiers["alone"]:
+                            tier, batch = "alone", [tiers["alone"].popleft()]
+                        else:
+                            tier, batch = "queue", _take(tiers["queue"], sizer.next(len(tiers["queue"]), window))
                         try:
                             fut = pool.submit(call_batch, fn, batch)
                         except BrokenProcessPool:
-                            alone.extendleft(reversed(batch))
+                            tiers[tier].extendleft(reversed(batch))
                             break
                         for job in batch:
                             attempts[job["id"]] = attempts.get(job["id"], 0) + 1
-                        pending[fut] = batch
+                        pending[fut] = (batch, tier)
                     if not pending:  # the pool broke before anything could be submitted
                         pool = self._restart(pool)
                         continue
                     done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
                     lost = []
                     for fut in done:
-                        batch = pending.pop(fut)
+                        batch, tier = pending.pop(fut)
                         try:
                             results, seconds = fut.result()
                         except BrokenProcessPool:
-                            lost.append(batch)
+                            lost.append((batch, tier))
                             continue
                         sizer.record(len(batch), seconds)
                         for job, (row, err) in zip(batch, results):
@@ -367,17 +382,19 @@ class LocalEngine:
                         lost += list(pending.values())
                         pending.clear()
                         pool = self._restart(pool)
-                        for job in (j for batch in lost for j in batch):
-                            n = attempts[job["id"]]
-                            if n >= self.max_attempts:
-                                del attempts[job["id"]]
-                                yield Outcome(job, None, {
-                                    "type": "WorkerDied",
-                                    "message": f"a worker process died running this job (or beside it) {n} times",
-                                    "traceback": "",
-                                }, n)
-                            else:
-                                alone.append(job)
+                        for batch, tier in lost:
+                            for job in batch:
+                                n = attempts[job["id"]]
+                                if tier == "isolated" and n >= self.max_attempts:
+                                    del attempts[job["id"]]
+                                    yield Outcome(job, None, {
+                                        "type": "WorkerDied",
+                                        "message": f"its worker process died while it ran alone in the pool "
+                                                   f"({n} attempts)",
+                                        "traceback": "",
+                                    }, n)
+                                else:
+                                    tiers["isolated" if tier != "queue" or n >= self.max_attempts else "alone"].append(job)
             finally:
                 if pending:  # stopped early: do not wait for running tasks
                     _stop_pool(pool)
