@@ -116,6 +116,7 @@ def test_local_batch_lost_with_its_worker_runs_its_jobs_alone(faults):
     assert list(errors) == ["j005"] and errors["j005"].error["type"] == "WorkerDied"
     # three submissions; its first batch may have been lost beside j002 before j005 started
     assert errors["j005"].attempts == 3 and 2 <= _calls(faults, "j005") <= 3
+    # every other job completes, also those lost beside j005 (they end with a run isolated)
     assert _rows(out) == {k: v for k, v in REFERENCE.items() if k in {j["id"] for j in jobs} - {"j005"}}
     assert _calls(faults, "j002") == 2
 
