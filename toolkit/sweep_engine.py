@@ -595,9 +595,9 @@ class DaskEngine:
 
 
 def _error_record(result: Any, note: str = "") -> dict[str, Any]:
-    """The error record of a failed Dask task from what ``as_completed(with_results=True,
-    raise_errors=False)`` gives for it: a ``(type, exception, traceback)`` tuple for an erred
-    future, the ``CancelledError`` for a cancelled one."""
+    """The error record of a failed Dask task from what :meth:`DaskEngine._result` gives for
+    it: a ``(type, exception, traceback)`` tuple for an erred future, the exception itself
+    for a cancelled one or one whose result was lost."""
     exc, tb = result, None
     if isinstance(result, tuple) and len(result) == 3:
         _, exc, tb = result
