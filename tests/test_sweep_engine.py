@@ -178,6 +178,25 @@ def test_dask_worker_killed_mid_run_gives_the_clean_results(faults):
     assert _gone(victim_pid)
 
 
+def test_dask_keeps_a_bounded_number_of_tasks_and_cancels_them_when_closed():
+    """At most in_flight tasks per worker thread on the scheduler whatever the number of jobs
+    (all were submitted up front before); closing the generator early releases them all."""
+    distributed = pytest.importorskip("distributed")
+    from toolkit.sweep_engine import DaskEngine
+
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as client:
+        gen = DaskEngine(client, batch_size=1).run(echo_task, _jobs(30, sleep=0.1))
+        seen = []
+        for o in gen:
+            seen.append(len(cluster.scheduler.tasks))
+            if len(seen) == 10:
+                break
+        assert max(seen) <= 2 * 2, seen
+        gen.close()
+        assert _wait_for(lambda: not cluster.scheduler.tasks, 5.0), list(cluster.scheduler.tasks)
+
+
 # ----------------------------------------------------------------------------- Dask: lost scheduler
 
 
