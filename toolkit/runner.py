@@ -3,10 +3,10 @@
 A study is a list of :class:`Task` objects (a unique key, a function named as
 ``"module:function"`` and JSON parameters). :func:`run_tasks` runs the ones whose result file
 is not yet in the results folder on an engine of :mod:`toolkit.sweep_engine` (``jobs`` local
-processes by default, in this process, or a Dask cluster: the engines of the sweeps, with
-their handling of dying workers, lost schedulers and Ctrl-C), shows a progress bar, and writes each result atomically as soon as it arrives, so a run that is
-killed half way loses nothing that had finished and, started again on the same folder, only
-runs what is left.
+processes by default, this process, or a Dask cluster: the engines of the sweeps, with their
+handling of dying workers, lost schedulers and Ctrl-C), shows a progress bar, and writes each
+result atomically as soon as it arrives, so a run that is killed half way loses nothing that
+had finished and, started again on the same folder, only runs what is left.
 
 A task that raises is recorded in ``<key>.error.json`` (type, message, traceback) and run
 again on the next start; the run itself carries on with the other tasks.
