@@ -286,7 +286,9 @@ def worker_environment() -> Iterator[None]:
 
 def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = 5.0) -> None:
     """Shut ``pool`` down without waiting for running tasks: cancel the queued ones and
-    terminate the worker processes (SIGTERM, then SIGKILL after ``grace_s``)."""
+    terminate the worker processes (SIGTERM, then SIGKILL after ``grace_s``). The executor
+    has no public handle on its processes before Python 3.14 (``terminate_workers``), hence
+    ``_processes``."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
