@@ -4,21 +4,27 @@ Data flows one way: mesh -> sensing -> data curves -> estimate -> patch -> error
 
     from toolkit import DataCurve, estimate_curvature, fit_patch, DegenerateSampling
 
-The estimator core is imported eagerly; meshes, sensing (Open3D), ground truth (libigl)
-and scenes load on first use, so ``import toolkit`` stays fast.
+Every name loads its module on first use, so ``import toolkit`` (and the command line's
+``touchpatch --help``, which imports it) pulls in neither numpy nor scipy, let alone Open3D
+(sensing), trimesh (meshes) or libigl (ground truth).
 """
 
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .curves import CurveFit, DataCurve, fit_curve
-from .estimate import CurvatureEstimate, DegenerateSampling, estimate_curvature
-from .patch import MongePatch, fit_patch
-from .tolerances import TOL, Tolerances
+if TYPE_CHECKING:  # for type checkers and editors; at run time the names load on first use
+    from .curves import CurveFit, DataCurve, fit_curve
+    from .estimate import CurvatureEstimate, DegenerateSampling, estimate_curvature
+    from .patch import MongePatch, fit_patch
+    from .tolerances import TOL, Tolerances
 
 _LAZY = {
+    "curves": ("CurveFit", "DataCurve", "fit_curve"),
+    "estimate": ("CurvatureEstimate", "DegenerateSampling", "estimate_curvature"),
+    "patch": ("MongePatch", "fit_patch"),
+    "tolerances": ("TOL", "Tolerances"),
     "mesh": ("Mesh", "MeshReport", "MeshFileError", "load_mesh", "builtin_mesh", "BUILTINS"),
     "sensing": (
         "TouchSensor", "RaycastSensor", "SamplingPlane", "planes_from_angles", "SensorEffects",
@@ -32,19 +38,7 @@ _LAZY = {
 }
 _WHERE = {name: module for module, names in _LAZY.items() for name in names}
 
-__all__ = [
-    "TOL",
-    "CurvatureEstimate",
-    "CurveFit",
-    "DataCurve",
-    "DegenerateSampling",
-    "MongePatch",
-    "Tolerances",
-    "estimate_curvature",
-    "fit_curve",
-    "fit_patch",
-    *_WHERE,
-]
+__all__ = [*_WHERE]
 
 
 def __getattr__(name: str) -> Any:

@@ -1,92 +1,125 @@
-"""The ``touchpatch`` command line."""
+"""The ``touchpatch`` command line.
+
+Each command lives in its own module, which registers its arguments with
+``add_cli(subparsers)``. This module knows only the commands' names, modules and help lines
+(:data:`COMMANDS`): a command's module, and with it the heavy libraries it needs (Open3D,
+trimesh, matplotlib, scipy), is imported when that command is parsed, so ``touchpatch --help``
+imports none of them and ``touchpatch run`` only what a run uses.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
-from typing import Sequence
+from dataclasses import dataclass
+from typing import Any, Sequence
 
-import numpy as np
-from threadpoolctl import threadpool_limits
 
-from . import analytic
-from .estimate import estimate_curvature
-from .fit import add_cli as add_fit_cli
-from .patch import fit_patch
-from .plan import add_cli as add_plan_cli
-from .rig.cli import add_cli as add_rig_cli
-from .scene import add_cli as add_run_cli
-from .studies import add_cli as add_studies_cli
-from .sweep import add_cli as add_sweep_cli
+@dataclass(frozen=True)
+class Command:
+    """One ``touchpatch`` command: its name, the module whose ``add_cli`` registers it, its help line."""
 
-#: Demo cases: (label, surface, reference point on it), mm.
-DEMO_CASES = (
-    ("sphere r=25 (umbilic)", analytic.Sphere(25.0), (0.0, 0.0, 25.0)),
-    ("ellipsoid 30x40x50, pole", analytic.Ellipsoid(30.0, 40.0, 50.0), (0.0, 0.0, 50.0)),
-    ("torus 40/10, outer", analytic.Torus(40.0, 10.0), (50.0, 0.0, 0.0)),
-    ("torus 81.7/23.6, inner (neck)", analytic.Torus(81.7, 23.6), (58.1, 0.0, 0.0)),
-    ("saddle z=(0.02x^2-0.01y^2)/2", analytic.PolynomialGraph({(2, 0): 0.01, (0, 2): -0.005, (3, 0): 1e-4}), (0.0, 0.0, 0.0)),
+    name: str
+    module: str
+    help: str
+
+
+#: Every command, in the order ``touchpatch --help`` lists them. The help lines are the ones the
+#: modules' ``add_cli`` register (tests/test_cli.py checks they agree).
+COMMANDS: tuple[Command, ...] = (
+    Command("demo", "toolkit.demo", "estimator and patch on exact analytic curves"),
+    Command("run", "toolkit.scene", "run one experiment from a TOML scene file"),
+    Command("fit", "toolkit.fit", "estimate and patches on recorded curves (a session folder, session.json or CSV)"),
+    Command("plan", "toolkit.plan", "the cheapest sensing plan reaching a target accuracy, simulated on the mesh"),
+    Command("reproduce", "toolkit.studies.run",
+            "run every study (Tables 3.1-3.3, comparison, trade-off, stability) and write the report"),
+    Command("tradeoff", "toolkit.studies.run",
+            "speed against accuracy: compute time and sensing strategies' robot seconds"),
+    Command("stability", "toolkit.studies.run",
+            "extreme cases: accurate / flagged / overconfident / clear error / FAILURE (exit 1 on a FAILURE or crash)"),
+    Command("sweep", "toolkit.sweep", "validate over meshes x reference points x settings (local or Dask)"),
+    Command("rig", "toolkit.rig.cli", "physical rig: device emulators and the end-to-end demo"),
 )
 
 
-def demo(args: argparse.Namespace) -> int:
-    """Estimator and patch on exact analytic curves: estimated against exact curvatures."""
-    rng = np.random.default_rng(args.seed)
-    print(f"Three exact data curves of {args.points} points, planes 60 deg apart, tilted 0/10/20 deg;"
-          f" noise sigma {args.noise} mm.\n")
-    header = f"{'surface':34s} {'k1 est':>10s} {'k1 exact':>10s} {'k2 est':>10s} {'k2 exact':>10s} {'normal err':>10s}  joint fit"
-    print(header)
-    print("-" * len(header))
-    for label, surface, point in DEMO_CASES:
-        p = np.array(point, dtype=float)
-        exact = analytic.exact_curvature(surface, p[None])
-        kmax = max(abs(exact.k1[0]), abs(exact.k2[0]))
-        half = min(15.0, 0.35 / kmax)
-        curves = analytic.exact_curves(surface, p, (0, 60, 120), (0, 10, 20), half, args.points)
-        if args.noise:
-            curves = [c.with_points(c.points + rng.normal(0.0, args.noise, c.points.shape)) for c in curves]
-        est = estimate_curvature(curves, p)
-        err = np.degrees(np.arccos(np.clip(est.normal @ exact.normal[0], -1, 1)))
-        fits = f"(degree {est.joint.degree}, radius {est.joint.half_window:.2g} mm)"
-        flag = "  [umbilic]" if est.umbilic else ""
-        print(f"{label:34s} {est.k1:10.6f} {exact.k1[0]:10.6f} {est.k2:10.6f} {exact.k2[0]:10.6f} {err:9.2e}d  {fits}{flag}")
+class _CommandParser(argparse.ArgumentParser):
+    """A command's parser, filled in by its module's ``add_cli`` when it first parses or prints help."""
 
-    # Folding: the thesis's bottle-neck experiment (Table 3.1) on an exact hyperbolic neck.
-    surface, p = analytic.Torus(81.7, 23.6), np.array([58.1, 0.0, 0.0])
-    data = analytic.exact_curves(surface, p, (10, 70, 130), (4, -6, 8), 12.0, 19)
-    verify = analytic.exact_curves(surface, p, np.arange(9) * 20.0 + 5.0, None, 12.0, 19, prefix="verify")
-    data = [c.with_points(c.points + rng.normal(0.0, 0.02, c.points.shape)) for c in data]
-    est = estimate_curvature(data, p)
-    data_pts = np.vstack([c.points for c in data])
-    verify_pts = np.vstack([c.points for c in verify])
-    print("\nHyperbolic neck (as thesis Table 3.1), 3 x 19 data points with 0.02 mm noise, 9 x 19 verification points:")
-    print(f"{'patch':24s} {'TAGC':>10s} {'data err mm':>12s} {'verify err mm':>14s}")
-    for label, weight in (("plain least squares", 0.0), ("regularised, lambda 0.3", 0.3)):
-        patch = fit_patch(data, est, tagc_weight=weight)
-        print(f"{label:24s} {patch.tagc:10.4f} {patch.mean_abs_error(data_pts):12.4f} {patch.mean_abs_error(verify_pts):14.4f}")
-    print("(thesis, real bottle: TAGC 16.3026 -> 0.0083, verification error 13.0042 -> 0.0826 mm)")
-    return 0
+    def __init__(self, *args: Any, command: Command, parsers: dict[str, _CommandParser], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.command = command
+        self.loaded = False
+        self._parsers = parsers  # every command's parser, by name, shared
+
+    def load(self) -> None:
+        """Import the command's module and let its ``add_cli`` add the arguments (once)."""
+        if self.loaded:
+            return
+        module = importlib.import_module(self.command.module)
+        module.add_cli(_Registrar(self._parsers, self.command.module))
+        if not self.loaded:
+            raise RuntimeError(f"{self.command.module}.add_cli did not register the command {self.command.name!r}")
+
+    def parse_known_args(self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None):
+        self.load()
+        return super().parse_known_args(args, namespace)
+
+    def format_usage(self) -> str:
+        self.load()
+        return super().format_usage()
+
+    def format_help(self) -> str:
+        self.load()
+        return super().format_help()
+
+    def add_subparsers(self, **kwargs: Any) -> argparse._SubParsersAction:
+        # A command's own subcommands (``rig emulate``) are ordinary parsers.
+        kwargs.setdefault("parser_class", argparse.ArgumentParser)
+        return super().add_subparsers(**kwargs)
+
+
+class _Registrar:
+    """What a module's ``add_cli`` sees as the subparsers: it hands out the command parsers
+    :data:`COMMANDS` already made, so the module fills them in instead of adding new ones."""
+
+    _SETTABLE = ("description", "epilog")
+
+    def __init__(self, parsers: dict[str, _CommandParser], module: str) -> None:
+        self._parsers = parsers
+        self._module = module
+
+    def add_parser(self, name: str, **kwargs: Any) -> _CommandParser:
+        parser = self._parsers.get(name)
+        if parser is None or parser.command.module != self._module:
+            raise RuntimeError(f"{self._module}.add_cli registers the command {name!r}, "
+                               f"which toolkit.cli.COMMANDS does not list for that module")
+        kwargs.pop("help", None)  # the listing uses COMMANDS' help line (the same text, tested)
+        unknown = sorted(set(kwargs) - set(self._SETTABLE))
+        if unknown:
+            raise TypeError(f"{self._module}.add_cli: add_parser({name!r}) options {unknown} are not "
+                            f"supported by toolkit.cli (only help, {', '.join(self._SETTABLE)})")
+        for key, value in kwargs.items():
+            setattr(parser, key, value)
+        parser.loaded = True
+        return parser
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="touchpatch", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="estimator and patch on exact analytic curves")
-    p.add_argument("--points", type=int, default=41, help="points per curve (default 41)")
-    p.add_argument("--noise", type=float, default=0.0, help="Gaussian noise sigma, mm (default 0)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    p.set_defaults(func=demo)
-    add_run_cli(sub)
-    add_fit_cli(sub)
-    add_plan_cli(sub)
-    add_studies_cli(sub)
-    add_sweep_cli(sub)
-    add_rig_cli(sub)
+    """The ``touchpatch`` parser. Building it imports no command module: a command's module is
+    imported when the command is parsed (or its help printed)."""
+    parser = argparse.ArgumentParser(prog="touchpatch", description="The touchpatch command line.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_CommandParser)
+    parsers: dict[str, _CommandParser] = {}
+    for command in COMMANDS:
+        parsers[command.name] = sub.add_parser(command.name, help=command.help, command=command, parsers=parsers)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from threadpoolctl import threadpool_limits
+
     try:
         # The toolkit's matrices are small: threaded BLAS only adds contention, and on a
         # busy 2-core machine it made some stages a hundred times slower.
