@@ -23,7 +23,6 @@ from time import perf_counter
 from typing import Literal, Sequence
 
 import numpy as np
-from scipy import optimize
 from scipy.spatial import ConvexHull, QhullError
 
 from .curves import DataCurve, as_curves
@@ -511,104 +510,50 @@ def fit_patch(
     if grid_spacing is not None and not grid_spacing > 0:
         raise ValueError(f"grid_spacing must be positive, got {grid_spacing}")
     curves = as_curves(curves, min_count=1)
+    degree = int(degree)
 
     t_begin = perf_counter()
+    # The data points in the estimate's Darboux frame, through its origin p; the patch domain D,
+    # the convex hull of their projections onto the tangent plane; the data radius rho.
     frame = estimate.frame
     pts = to_local(frame, np.vstack([c.points for c in curves]))
     _check_reference(pts)
-    x, y, z = pts.T
-    exps = monomials(int(degree))
     hull = _hull(pts[:, :2])
     domain = pts[hull.vertices, :2]
     rho = float(np.max(np.abs(domain)))
     k1, k2 = estimate.k1, estimate.k2
 
-    design = _basis(int(degree), x, y, rho)
-    target = z - 0.5 * (k1 * x * x + k2 * y * y)
-    b_ls, _, rank, sv = np.linalg.lstsq(design, target, rcond=RCOND)
-    condition = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
+    # (3.4): least squares over the data points.
+    data = _LeastSquares.over(degree, pts, k1, k2, rho)
+    b_ls, rank, condition = data.solve()
+    # (3.7): the TAGC on the grid of spacing h over D; (3.8): f + lambda n g.
+    h, grid = _tagc_grid(hull, grid_spacing, grid_points)
+    tagc = _Tagc.on_grid(degree, grid, rho, k1, k2, h * h)
+    lam_n = float(tagc_weight) * len(pts)
 
-    h = grid_spacing or float(np.sqrt(hull.volume / grid_points))  # a 2-d hull's volume is its area
-    if hull.volume / (h * h) > MAX_GRID_POINTS:
-        raise ValueError(f"grid spacing {h:.3g} mm puts about {hull.volume / (h * h):.3g} grid points in the "
-                         f"patch domain ({hull.volume:.3g} mm^2), more than {MAX_GRID_POINTS:,}; "
-                         f"use a spacing of at least {np.sqrt(hull.volume / MAX_GRID_POINTS):.3g} mm")
-    grid = _grid(hull, h)
-    tagc = _Tagc.on_grid(int(degree), grid, rho, k1, k2, h * h)
-
-    n = len(pts)
-    lam_n = float(tagc_weight) * n
-
-    def objective(b: np.ndarray, signs: np.ndarray | None = None) -> float:
-        r = design @ b - target
-        return float(r @ r) + lam_n * tagc.value(b, signs)
-
-    iterations, converged, used, calls = 0, True, "lstsq", []
-    b, final = b_ls, objective(b_ls)
+    iterations, converged, evaluations, used = 0, True, 0, "lstsq"
+    b, final = b_ls, _objective_mm(data, tagc, lam_n, b_ls)
     t_setup = perf_counter()
     timing = {"setup": t_setup - t_begin, "start": 0.0, "minimise": 0.0}
     if tagc_weight > 0:
         used = method
-        b0 = _thesis_start(int(degree), pts, [len(c.points) for c in curves], k1, k2, rho)
-        f0, start = objective(b0), b0
-        if method != "thesis" and final < f0 and _slope(tagc, b_ls) <= RUNAWAY_SLOPE:
-            f0, start = final, b_ls  # the plain fit is the better start, and has not run away itself
-        # Minimise in dimensionless terms, so tolerances mean the same in mm and in m:
-        # coefficients beta = b / rho, objective relative to its value at the start.
+        # Section 3.2.2: the initial coefficients a^(0), then the minimisation of (3.8) from them.
+        b0 = _thesis_start(degree, pts, [len(c.points) for c in curves], k1, k2, rho)
+        start, f0 = _start(method, tagc, (b0, _objective_mm(data, tagc, lam_n, b0)), (b_ls, final))
         f0 = max(f0, np.finfo(float).tiny)
-        design_beta, target_beta = design * (rho / np.sqrt(f0)), target / np.sqrt(f0)
-        double_design = 2.0 * design_beta
-        tagc_beta = replace(tagc, lift=tagc.lift * rho, weight=tagc.weight * lam_n / f0)  # lambda n g
-
-        def obj(beta: np.ndarray, signs: np.ndarray | None = None) -> float:
-            calls.append(None)
-            r = design_beta @ beta - target_beta
-            return float(r @ r) + tagc_beta.value(beta, signs)
-
-        def obj_state(beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, tuple]:
-            calls.append(None)
-            r = design_beta @ beta - target_beta
-            g_val, state = tagc_beta.evaluate(beta, signs)
-            return float(r @ r) + g_val, (r, state)
-
-        def obj_gradient(state: tuple) -> np.ndarray:
-            r, tagc_state = state
-            return r @ double_design + tagc_beta.gradient(tagc_state)
-
-        def obj_grad(beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
-            value, state = obj_state(beta, signs)
-            return value, obj_gradient(state)
-
+        objective = _Objective.scaled(data, tagc, lam_n, rho, f0)
         t_start = perf_counter()
         timing["start"] = t_start - t_setup
-        if method == "thesis":
-            beta, value, iterations, converged = _steepest_descent(
-                obj, obj_grad, tagc_beta.signs, start / rho, max_iter, tol
-            )
-        elif method == "powell":
-            res = optimize.minimize(obj, start / rho, method="Powell",
-                                    options={"maxiter": max_iter * 50, "xtol": POWELL_XTOL, "ftol": tol})
-            beta, value, iterations, converged = res.x, float(res.fun), int(res.nit), bool(res.success)
-        else:
-            # The start's curvature (the TAGC part from a third of the grid) starts BFGS.
-            hessian = design_beta.T @ double_design + tagc_beta.hessian(start / rho, _third(grid, h))
-            beta, value, iterations, converged = _bfgs(
-                obj_state, obj_gradient, start / rho, hessian, max_iter, tol
-            )
-        b, final = beta * rho, value * f0
+        beta, value, iterations, converged = _minimise(method, objective, start / rho, grid, h, max_iter, tol)
+        b, final, evaluations = beta * rho, value * f0, objective.evaluations
         timing["minimise"] = perf_counter() - t_start
-        slope = _slope(tagc, b)
-        if not slope <= RUNAWAY_SLOPE:
-            raise ValueError(
-                f"the regularised fit ran away: the degree-{int(degree)} patch's slope reaches {slope:.3g} in its "
-                f"domain (more than {RUNAWAY_SLOPE:g}); the curves determine {rank} of its {len(exps)} free "
-                f"coefficients (condition {condition:.2g}): use a lower degree, more curves or a smaller tagc_weight"
-            )
+        _check_runaway(tagc, b, degree, rank, condition)
 
+    exps = monomials(degree)
     return MongePatch(
         k1=k1,
         k2=k2,
-        degree=int(degree),
+        degree=degree,
         exponents=exps,
         free_coefficients=b / rho ** np.array([i + j for i, j in exps], dtype=float),
         frame=frame,
@@ -619,15 +564,160 @@ def fit_patch(
         method=used,
         objective=final,
         iterations=int(iterations),
-        evaluations=len(calls),
+        evaluations=evaluations,
         converged=bool(converged),
         condition=condition,
         rank=int(rank),
-        n_points=n,
+        n_points=len(pts),
         timing=timing,
         _tagc=tagc,
         _scaled=b,
     )
+
+
+@dataclass(frozen=True)
+class _LeastSquares:
+    """The least-squares fit (3.4) in the scaled coefficients ``b``: ``f(b) = |design b - target|^2``.
+
+    ``design`` ``(n, nb)`` holds the scaled free monomials (:func:`_basis`) at the points,
+    ``target`` ``(n,)`` their heights less the fixed part ``(k1 x^2 + k2 y^2) / 2``.
+    """
+
+    design: np.ndarray
+    target: np.ndarray
+
+    @classmethod
+    def over(cls, degree: int, pts: np.ndarray, k1: float, k2: float, rho: float) -> _LeastSquares:
+        """The fit over the Darboux-frame points ``pts`` ``(n, 3)``, mm."""
+        x, y, z = pts.T
+        return cls(_basis(degree, x, y, rho), z - 0.5 * (k1 * x * x + k2 * y * y))
+
+    def solve(self) -> tuple[np.ndarray, int, float]:
+        """The minimiser ``b`` (minimum norm along singular values below :data:`RCOND`),
+        the system's rank and its condition number."""
+        b, _, rank, sv = np.linalg.lstsq(self.design, self.target, rcond=RCOND)
+        return b, int(rank), float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
+
+    def value(self, b: np.ndarray) -> float:
+        """``f(b)``, mm^2."""
+        r = self.design @ b - self.target
+        return float(r @ r)
+
+
+def _objective_mm(data: _LeastSquares, tagc: _Tagc, lam_n: float, b: np.ndarray) -> float:
+    """The objective (3.8), ``f(b) + lambda n g(b)``, mm^2."""
+    return data.value(b) + lam_n * tagc.value(b)
+
+
+@dataclass(eq=False)
+class _Objective:
+    """The objective (3.8) as the minimisers see it: value, gradient and Hessian.
+
+    In dimensionless terms, so that tolerances mean the same in mm and in m: the coefficients
+    are ``beta = b / rho`` and the objective is relative to ``f0``, its value at the start
+    (:meth:`scaled`). ``evaluations`` counts the values computed (line-search trials included).
+    ``signs`` given (the signs ``delta_j`` of the grid ``K``), the TAGC term is the thesis's
+    ``g_bar`` (``|K_j|`` replaced by ``delta_j K_j``).
+    """
+
+    design: np.ndarray  # (n, nb): the least-squares system (3.4) in beta, over sqrt(f0)
+    target: np.ndarray  # (n,)
+    tagc: _Tagc  # lambda n g / f0 in beta
+    evaluations: int = 0
+
+    @classmethod
+    def scaled(cls, data: _LeastSquares, tagc: _Tagc, lam_n: float, rho: float, f0: float) -> _Objective:
+        """(3.8) of ``data`` and ``tagc`` with ``lambda n = lam_n``, relative to ``f0`` (> 0), in ``b / rho``."""
+        root = np.sqrt(f0)
+        return cls(data.design * (rho / root), data.target / root,
+                   replace(tagc, lift=tagc.lift * rho, weight=tagc.weight * lam_n / f0))
+
+    @cached_property
+    def _double_design(self) -> np.ndarray:
+        return 2.0 * self.design
+
+    def value(self, beta: np.ndarray, signs: np.ndarray | None = None) -> float:
+        self.evaluations += 1
+        r = self.design @ beta - self.target
+        return float(r @ r) + self.tagc.value(beta, signs)
+
+    def evaluate(self, beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, tuple]:
+        """The value, and the state :meth:`gradient` finishes the gradient from (a rejected
+        line-search trial costs the value only)."""
+        self.evaluations += 1
+        r = self.design @ beta - self.target
+        g_val, state = self.tagc.evaluate(beta, signs)
+        return float(r @ r) + g_val, (r, state)
+
+    def gradient(self, state: tuple) -> np.ndarray:
+        """Gradient ``(nb,)`` at the point :meth:`evaluate` returned ``state`` for (once)."""
+        r, tagc_state = state
+        return r @ self._double_design + self.tagc.gradient(tagc_state)
+
+    def value_grad(self, beta: np.ndarray, signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        value, state = self.evaluate(beta, signs)
+        return value, self.gradient(state)
+
+    def hessian(self, beta: np.ndarray, subset: np.ndarray | None = None) -> np.ndarray:
+        """Hessian ``(nb, nb)``, that of ``g_bar`` with the signs at ``beta`` in the TAGC term
+        (estimated from the grid points ``subset`` alone, if given: see :meth:`_Tagc.hessian`)."""
+        return self.design.T @ self._double_design + self.tagc.hessian(beta, subset)
+
+    def signs(self, beta: np.ndarray) -> np.ndarray:
+        """The signs ``delta_j`` of the grid Gaussian curvatures at ``beta``."""
+        return self.tagc.signs(beta)
+
+
+def _tagc_grid(hull: ConvexHull, grid_spacing: float | None, grid_points: int) -> tuple[float, np.ndarray]:
+    """The TAGC grid's spacing ``h`` (mm; by default about ``grid_points`` points in the
+    domain) and its points ``(m, 2)``; ``ValueError`` beyond :data:`MAX_GRID_POINTS`."""
+    area = hull.volume  # a 2-d hull's volume is its area
+    h = grid_spacing or float(np.sqrt(area / grid_points))
+    if area / (h * h) > MAX_GRID_POINTS:
+        raise ValueError(f"grid spacing {h:.3g} mm puts about {area / (h * h):.3g} grid points in the "
+                         f"patch domain ({area:.3g} mm^2), more than {MAX_GRID_POINTS:,}; "
+                         f"use a spacing of at least {np.sqrt(area / MAX_GRID_POINTS):.3g} mm")
+    return h, _grid(hull, h)
+
+
+def _start(method: PatchMethod, tagc: _Tagc, thesis: tuple[np.ndarray, float],
+           plain: tuple[np.ndarray, float]) -> tuple[np.ndarray, float]:
+    """The start of the minimisation: the thesis's initial fit ``a^(0)`` (:func:`_thesis_start`)
+    or, except for ``method="thesis"``, the plain fit (3.4) when its objective is the lower and
+    it has not run away itself (:data:`RUNAWAY_SLOPE`). Each given and returned as (scaled
+    coefficients, objective (3.8) in mm^2)."""
+    b_ls, f_ls = plain
+    if method != "thesis" and f_ls < thesis[1] and _slope(tagc, b_ls) <= RUNAWAY_SLOPE:
+        return plain
+    return thesis
+
+
+def _minimise(method: PatchMethod, objective: _Objective, beta0: np.ndarray, grid: np.ndarray, h: float,
+              max_iter: int, tol: float) -> tuple[np.ndarray, float, int, bool]:
+    """Minimise ``objective`` from ``beta0`` by ``method`` (see :func:`fit_patch`): the
+    minimiser, its value, the iterations and whether it converged."""
+    if method == "thesis":
+        return _steepest_descent(objective.value, objective.value_grad, objective.signs, beta0, max_iter, tol)
+    if method == "powell":
+        from scipy import optimize
+
+        res = optimize.minimize(objective.value, beta0, method="Powell",
+                                options={"maxiter": max_iter * 50, "xtol": POWELL_XTOL, "ftol": tol})
+        return res.x, float(res.fun), int(res.nit), bool(res.success)
+    # The start's curvature (the TAGC part from a third of the grid) starts BFGS.
+    hessian = objective.hessian(beta0, _third(grid, h))
+    return _bfgs(objective.evaluate, objective.gradient, beta0, hessian, max_iter, tol)
+
+
+def _check_runaway(tagc: _Tagc, b: np.ndarray, degree: int, rank: int, condition: float) -> None:
+    """``ValueError`` when the regularised patch ``b`` is steeper than :data:`RUNAWAY_SLOPE` on the grid."""
+    slope = _slope(tagc, b)
+    if not slope <= RUNAWAY_SLOPE:
+        raise ValueError(
+            f"the regularised fit ran away: the degree-{degree} patch's slope reaches {slope:.3g} in its "
+            f"domain (more than {RUNAWAY_SLOPE:g}); the curves determine {rank} of its {len(b)} free "
+            f"coefficients (condition {condition:.2g}): use a lower degree, more curves or a smaller tagc_weight"
+        )
 
 
 def _slope(tagc: _Tagc, b: np.ndarray) -> float:
@@ -756,10 +846,7 @@ def _thesis_start(degree: int, pts: np.ndarray, sizes: list[int], k1: float, k2:
     the artificial points: the thesis's ``a^(0)``."""
     ends = np.cumsum(sizes)
     pts = np.vstack([pts, artificial_points([pts[e - n:e] for n, e in zip(sizes, ends)])])
-    x, y, z = pts.T
-    design = _basis(degree, x, y, rho)
-    b, *_ = np.linalg.lstsq(design, z - 0.5 * (k1 * x * x + k2 * y * y), rcond=RCOND)
-    return b
+    return _LeastSquares.over(degree, pts, k1, k2, rho).solve()[0]
 
 
 def _bfgs(objective, gradient, start: np.ndarray, hessian: np.ndarray, max_iter: int, tol: float):
@@ -834,6 +921,8 @@ def _steepest_descent(objective, objective_grad, signs_of, b0, max_iter: int, to
     The thesis stops on the sign test alone, which can end after a single step. Returns
     as :func:`_bfgs` does.
     """
+    from scipy.optimize import minimize_scalar  # the thesis's method only (scipy.optimize is slow to import)
+
     b = np.array(b0, dtype=float)
     signs = signs_of(b)
     value = objective(b)
@@ -848,7 +937,7 @@ def _steepest_descent(objective, objective_grad, signs_of, b0, max_iter: int, to
             return objective(b + t * d, s)
 
         scale = max(float(np.linalg.norm(b)), 1e-3)
-        res = optimize.minimize_scalar(along, bracket=(0.0, 1e-3 * scale), options={"xtol": 1e-10})
+        res = minimize_scalar(along, bracket=(0.0, 1e-3 * scale), options={"xtol": 1e-10})
         if not res.fun < value:  # no descent along the gradient: a (local) minimum
             return b, value, it, True
         b_new = b + res.x * direction
