@@ -201,8 +201,26 @@ def fit_curve(
         Naming the curve: too few points, points off the sampling plane, a curve that does
         not pass near ``reference``.
     """
-    name = curve.name
     p = np.asarray(reference, dtype=np.float64)
+    min_points = _check_fit_settings(curve, degree, half_window)
+    run = plane_run(curve, p, min_points)
+    sigma, effective = _noise_levels(run)
+    candidates = _candidates(run.s, run.w, effective, degree, half_window, min_points)
+    if not candidates:
+        raise ValueError(
+            f"{curve.name}: no fit window holds {min_points} points around the reference point"
+        )
+    # The fits of least estimated error: one for the curvature, one for the tangent.
+    best, c2_rmse = _least_risk(candidates, which=2)
+    tan_fit, c1_rmse = _least_risk(candidates, which=1)
+    offset = _reference_offset(curve.name, tan_fit, sigma)
+    return _curve_fit(curve.name, run, best, c2_rmse, tan_fit, c1_rmse, sigma, effective, offset)
+
+
+def _check_fit_settings(curve: DataCurve, degree: int | None, half_window: float | None) -> int:
+    """The fewest points a fit of ``curve`` needs; ``ValueError`` naming the curve for bad
+    forced settings or too few points."""
+    name = curve.name
     if degree is not None and not 2 <= int(degree) <= MAX_FIT_DEGREE:
         raise ValueError(f"{name}: degree must be between 2 and {MAX_FIT_DEGREE}, got {degree}")
     if half_window is not None and not half_window > 0:
@@ -212,44 +230,50 @@ def fit_curve(
         raise ValueError(
             f"{name}: {len(curve)} points, the local fit needs at least {min_points}"
         )
+    return min_points
 
-    run = plane_run(curve, p, min_points)
-    s, w, d0, rot, e_s, e_w, resolution = run.s, run.w, run.d, run.rot, run.e_s, run.e_w, run.resolution
 
+def _noise_levels(run: PlaneRun) -> tuple[float, float]:
+    """The position noise of the run's points, mm, and the (larger) level the fits' variances
+    take for it, correlated deviations counted as fewer samples (:func:`roughness`)."""
     # Position noise scatters contacts across the plane as it does within it: a second sample
     # of it (the in-plane one alone underestimated it eightfold on a 7-point curve). Noise
     # within the plane only, or a smooth stray from it, leaves the first.
-    local = max(float(np.max(local_noise_std(s, np.vstack([w, d0])))), resolution)
-    rough, tau = roughness(s, w)
+    local = max(float(np.max(local_noise_std(run.s, np.vstack([run.w, run.d])))), run.resolution)
+    rough, tau = roughness(run.s, run.w)
     sigma = max(local, rough)
     # Correlated deviations average out over fewer independent samples: variances grow by tau.
     effective = max(local, rough * np.sqrt(tau))
-    candidates = _candidates(s, w, effective, degree, half_window, min_points)
-    if not candidates:
-        raise ValueError(
-            f"{name}: no fit window holds {min_points} points around the reference point"
-        )
-    best, c2_rmse = _least_risk(candidates, which=2)
-    tan_fit, c1_rmse = _least_risk(candidates, which=1)
+    return sigma, effective
 
+
+def _reference_offset(name: str, tan_fit: _Candidate, sigma: float) -> float:
+    """Signed distance of the tangent fit from the reference point along the in-plane normal,
+    mm; ``ValueError`` when the curve does not pass through the point (see :data:`TOL`)."""
     c0, c1 = tan_fit.coef[:2]
-    slope = 1.0 + c1 * c1
-    offset = c0 / np.sqrt(slope)
+    offset = c0 / np.sqrt(1.0 + c1 * c1)
     if abs(offset) > max(TOL.reference_offset_rtol * tan_fit.h, TOL.reference_offset_sigmas * tan_fit.c0_std):
         raise ValueError(
             f"{name}: the curve passes {abs(offset):.3g} mm from the reference point "
             f"(fit window +-{tan_fit.h:.3g} mm, noise {sigma:.2g} mm): it does not pass through it"
         )
-    t_plane = rot.T @ np.array([1.0, c1]) / np.sqrt(slope)
-    nu_plane = rot.T @ np.array([-c1, 1.0]) / np.sqrt(slope)
+    return offset
+
+
+def _curve_fit(name: str, run: PlaneRun, best: _Candidate, c2_rmse: float, tan_fit: _Candidate, c1_rmse: float,
+               sigma: float, effective: float, offset: float) -> CurveFit:
+    """The :class:`CurveFit` of the curvature fit ``best`` and the tangent fit ``tan_fit``,
+    their directions taken from the run's plane ``(s, w)`` to 3-d."""
+    c1 = tan_fit.coef[1]
+    slope = 1.0 + c1 * c1
+    t_plane = run.rot.T @ np.array([1.0, c1]) / np.sqrt(slope)
+    nu_plane = run.rot.T @ np.array([-c1, 1.0]) / np.sqrt(slope)
     # The curvature fit's own slope enters its curvature formula.
     k_slope = 1.0 + best.coef[1] ** 2
-    tangent = t_plane[0] * e_s + t_plane[1] * e_w
-    normal = nu_plane[0] * e_s + nu_plane[1] * e_w
     return CurveFit(
         name=name,
-        tangent=tangent,
-        normal=normal,
+        tangent=t_plane[0] * run.e_s + t_plane[1] * run.e_w,
+        normal=nu_plane[0] * run.e_s + nu_plane[1] * run.e_w,
         curvature=float(2.0 * best.coef[2] / k_slope**1.5),
         curvature_std=float(2.0 * c2_rmse / k_slope**1.5),
         tangent_std=float(c1_rmse / slope),
