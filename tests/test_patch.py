@@ -9,7 +9,7 @@ import pytest
 from scipy import integrate
 
 from toolkit import analytic, estimate_curvature, fit_patch, patch
-from toolkit.patch import _third, artificial_points, monomials
+from toolkit.patch import _LeastSquares, _Objective, _objective_mm, _third, artificial_points, monomials
 
 NECK = analytic.Torus(81.7, 23.6)  # inner equator: k = -1/23.6 = -0.0424, 1/58.1 = 0.0172
 NECK_P = np.array([58.1, 0.0, 0.0])
@@ -329,6 +329,33 @@ def test_tagc_hessian_matches_finite_differences(degree):
     # From a third of the grid: an estimate of it, as the fast fit's first curvature.
     thinned = tagc.hessian(b, _third(patch.grid, patch.grid_spacing))
     assert np.linalg.norm(thinned - hessian) <= 0.1 * np.linalg.norm(hessian)
+
+
+def test_the_minimisers_objective_is_3_8_in_scaled_terms():
+    """_Objective is (3.8) in beta = b / rho relative to f0: its value, gradient and Hessian
+    (of g_bar, the signs fixed) agree with (3.8) in mm and with finite differences."""
+    data, _ = neck_scene(2)
+    patch_ = fit_patch(data, estimate_curvature(data, NECK_P))
+    rho, tagc, lam_n = patch_._rho, patch_._tagc, patch_.tagc_weight * patch_.n_points
+    fit = _LeastSquares.over(patch_.degree, patch_.to_frame(np.vstack([c.points for c in data])),
+                             patch_.k1, patch_.k2, rho)
+    assert _objective_mm(fit, tagc, lam_n, patch_._scaled) == pytest.approx(patch_.objective, rel=1e-12)
+    f0 = 3.7
+    objective = _Objective.scaled(fit, tagc, lam_n, rho, f0)
+    beta = patch_._scaled / rho + np.random.default_rng(5).normal(0, 0.02, patch_._scaled.shape)
+    assert objective.value(beta) * f0 == pytest.approx(_objective_mm(fit, tagc, lam_n, beta * rho), rel=1e-12)
+    signs = objective.signs(beta)
+    value, grad = objective.value_grad(beta, signs)
+    assert value == objective.value(beta, signs)
+    eps = 1e-6
+    steps = np.eye(len(beta)) * eps
+    numeric = np.array([(objective.value(beta + e, signs) - objective.value(beta - e, signs)) / (2 * eps) for e in steps])
+    np.testing.assert_allclose(grad, numeric, rtol=1e-5, atol=1e-7 * np.abs(grad).max())
+    numeric = np.array([(objective.value_grad(beta + e, signs)[1] - objective.value_grad(beta - e, signs)[1]) / (2 * eps)
+                        for e in steps])
+    hessian = objective.hessian(beta)
+    np.testing.assert_allclose(hessian, numeric, rtol=0, atol=1e-6 * np.abs(hessian).max())
+    assert objective.evaluations == 3 + 4 * len(beta)  # value, value_grad, value, then the differences
 
 
 def test_fit_reports_its_stages_and_evaluations():

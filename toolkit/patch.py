@@ -540,7 +540,7 @@ def fit_patch(
         # Section 3.2.2: the initial coefficients a^(0), then the minimisation of (3.8) from them.
         b0 = _thesis_start(degree, pts, [len(c.points) for c in curves], k1, k2, rho)
         start, f0 = _start(method, tagc, (b0, _objective_mm(data, tagc, lam_n, b0)), (b_ls, final))
-        f0 = max(f0, np.finfo(float).tiny)
+        f0 = max(f0, np.finfo(float).tiny)  # the scale of the dimensionless objective (see _Objective)
         objective = _Objective.scaled(data, tagc, lam_n, rho, f0)
         t_start = perf_counter()
         timing["start"] = t_start - t_setup

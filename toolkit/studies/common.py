@@ -290,6 +290,31 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
         vs_libigl}``, or ``{estimator, error}`` when it refuses the data) and ``bound``
         (``{k1_std, k2_std, degree}`` 1/mm, None without exact truth or noise) when asked for.
     """
+    o = _simulate_options(options)
+    sc = validate_scene(scene, "<study scene>")
+    run = SceneRun(clock=_clock)
+    mesh = run.stage("load_mesh", lambda: scene_mesh(sc))
+    run_pipeline(sc, mesh, configured_sensor(sc, mesh, worker_threads()), run, libigl=o["libigl"],
+                 validation=o["validation"])
+    run.timing["pipeline"] = sum(run.timing[k] for k in PIPELINE_STAGES)
+    result = scene_result(sc, mesh, run, sc["mesh"]["path"])
+
+    truth_pts = _truth_points(sc, mesh, run) if o["truth_curves"] else None
+    for name, patch in (("plain", run.plain), ("regularised", run.regularised)):
+        result["patches"][name]["err_truth"] = error_in_domain(patch, truth_pts)
+    if o["jets"]:
+        result["jets"] = _jets(run, result["truth"])
+    if o["alternative"]:
+        result["alternative"] = _alternative(run.data, run.reference, run.estimate.estimator, result["truth"])
+    if o["bound"]:
+        result["bound"] = _bound(mesh, run.data, run.exact, float(sc["sensor"]["noise_mm"] or 0.0))
+    if o["geometry"]:
+        result["geometry"] = _geometry(sc, mesh, run)
+    return result
+
+
+def _simulate_options(options: dict[str, Any] | None) -> dict[str, bool]:
+    """:func:`simulate`'s options, the defaults filled in; ``ValueError`` for an unknown one."""
     o = {"jets": True, "libigl": True, "validation": True, "truth_curves": True, "geometry": False,
          "alternative": False, "bound": False}
     unknown = sorted(set(options or {}) - set(o))
@@ -297,61 +322,59 @@ def simulate(scene: dict[str, Any], options: dict[str, Any] | None = None) -> di
         raise ValueError(f"unknown simulate options {unknown}; expected some of {sorted(o)} "
                          "(estimate and patch settings belong in the scene's [estimate] and [patch])")
     o.update(options or {})
-    sc = validate_scene(scene, "<study scene>")
-    m, smp, sen = sc["mesh"], sc["sampling"], sc["sensor"]
-    run = SceneRun(clock=_clock)
-    mesh = run.stage("load_mesh", lambda: scene_mesh(sc))
-    run_pipeline(sc, mesh, configured_sensor(sc, mesh, worker_threads()), run, libigl=o["libigl"],
-                 validation=o["validation"])
-    run.timing["pipeline"] = sum(run.timing[k] for k in PIPELINE_STAGES)
-    result = scene_result(sc, mesh, run, m["path"])
-    approach, p, data, verify = run.approach, run.reference, run.data, run.verify
-    est, plain, reg, truth_exact, truth_lg = run.estimate, run.plain, run.regularised, run.exact, run.libigl
-    verify_planes = planes_from_angles(approach, verify_azimuths(smp["azimuths_deg"], smp["verify_curves"]),
-                                       prefix="verify") if smp["verify_curves"] else []
+    return o
 
-    # noise-free verification curves: exact sections where the surface is known
-    truth_pts = None
-    if o["truth_curves"] and verify_planes:
-        step = min(smp["spacing_mm"], TRUTH_SPACING_MM)
-        if truth_exact is not None:
-            n_pts = int(round(2 * smp["half_length_mm"] / step)) + 1
-            tc = [analytic.section_curve(mesh.surface, truth_exact.point, pl.normal, pl.approach,
-                                         smp["half_length_mm"], n_pts) for pl in verify_planes]
-        else:
-            ideal = RaycastSensor(mesh, None, standoff_mm=sen["standoff_mm"], nthreads=worker_threads())
-            tc = [r.curve for r in ideal.trace_detailed(p, verify_planes, smp["half_length_mm"], step)
+
+def _truth_points(sc: dict[str, Any], mesh: Mesh, run: SceneRun) -> np.ndarray | None:
+    """Points ``(k, 3)`` of noise-free verification curves, mm, in the scene's verification
+    planes: exact sections where the surface is known, an ideal sensor's on the mesh otherwise;
+    None without verification curves (or when none could be traced)."""
+    smp = sc["sampling"]
+    if not smp["verify_curves"]:
+        return None
+    planes = planes_from_angles(run.approach, verify_azimuths(smp["azimuths_deg"], smp["verify_curves"]),
+                                prefix="verify")
+    step = min(smp["spacing_mm"], TRUTH_SPACING_MM)
+    if run.exact is not None:
+        n_pts = int(round(2 * smp["half_length_mm"] / step)) + 1
+        curves = [analytic.section_curve(mesh.surface, run.exact.point, pl.normal, pl.approach,
+                                         smp["half_length_mm"], n_pts) for pl in planes]
+    else:
+        ideal = RaycastSensor(mesh, None, standoff_mm=sc["sensor"]["standoff_mm"], nthreads=worker_threads())
+        curves = [r.curve for r in ideal.trace_detailed(run.reference, planes, smp["half_length_mm"], step)
                   if not r.too_short]
-        truth_pts = np.vstack([c.points for c in tc]) if tc else None
-    for name, patch in (("plain", plain), ("regularised", reg)):
-        result["patches"][name]["err_truth"] = error_in_domain(patch, truth_pts)
+    return np.vstack([c.points for c in curves]) if curves else None
 
-    if o["jets"]:
-        data_pts = np.vstack([c.points for c in data])
-        result["jets"] = {}
-        for deg in (2, 4):
-            j = osculating_jet(data_pts, p, -approach, deg)
-            result["jets"][f"jet{deg}"] = {**j, "vs_exact": curvature_errors(j, result["truth"]["exact"]),
-                                           "vs_libigl": curvature_errors(j, result["truth"]["libigl"])}
-    if o["alternative"]:
-        result["alternative"] = _alternative(data, p, est.estimator, result["truth"])
-    if o["bound"]:
-        result["bound"] = _bound(mesh, data, truth_exact, float(sen["noise_mm"] or 0.0))
-    if o["geometry"]:
-        geo = frame_geometry(est, data, verify, plain, reg)
-        from ..truth import crop_mesh, mesh_index
 
-        cv, cf = crop_mesh(mesh.vertices, mesh.faces, p, 1.6 * smp["half_length_mm"], index=mesh_index(mesh))
-        lv = est.to_frame(cv)
-        keep = lv[:, 2] > -0.5 * smp["half_length_mm"]  # the sheet at p, not the far side
-        faces_ok = keep[cf].all(axis=1)
-        geo["mesh_crop"] = {"vertices": lv, "faces": cf[faces_ok]}
-        if truth_exact is not None:
-            geo["true_d1"], geo["true_d2"] = est.to_frame(truth_exact.d1 + p), est.to_frame(truth_exact.d2 + p)
-        if truth_lg is not None:
-            geo["libigl_d1"] = est.to_frame(truth_lg.d1 + p)
-        result["geometry"] = geo
-    return result
+def _jets(run: SceneRun, truth: dict[str, Any]) -> dict[str, Any]:
+    """The degree-2 and degree-4 osculating jets of the data points, with their errors."""
+    data_pts = np.vstack([c.points for c in run.data])
+    jets = {}
+    for deg in (2, 4):
+        j = osculating_jet(data_pts, run.reference, -run.approach, deg)
+        jets[f"jet{deg}"] = {**j, "vs_exact": curvature_errors(j, truth["exact"]),
+                             "vs_libigl": curvature_errors(j, truth["libigl"])}
+    return jets
+
+
+def _geometry(sc: dict[str, Any], mesh: Mesh, run: SceneRun) -> dict[str, Any]:
+    """What the figures draw, in the estimate's frame: curves, patches
+    (:func:`~toolkit.scene.frame_geometry`), the mesh crop's sheet at the reference point and
+    the true (exact, libigl) principal directions."""
+    from ..truth import crop_mesh, mesh_index
+
+    est, p, half = run.estimate, run.reference, sc["sampling"]["half_length_mm"]
+    geo = frame_geometry(est, run.data, run.verify, run.plain, run.regularised)
+    cv, cf = crop_mesh(mesh.vertices, mesh.faces, p, 1.6 * half, index=mesh_index(mesh))
+    lv = est.to_frame(cv)
+    keep = lv[:, 2] > -0.5 * half  # the sheet at p, not the far side
+    faces_ok = keep[cf].all(axis=1)
+    geo["mesh_crop"] = {"vertices": lv, "faces": cf[faces_ok]}
+    if run.exact is not None:
+        geo["true_d1"], geo["true_d2"] = est.to_frame(run.exact.d1 + p), est.to_frame(run.exact.d2 + p)
+    if run.libigl is not None:
+        geo["libigl_d1"] = est.to_frame(run.libigl.d1 + p)
+    return geo
 
 
 def _alternative(data, p: np.ndarray, estimator: str, truth: dict[str, Any]) -> dict[str, Any]:
