@@ -355,7 +355,7 @@ def test_the_minimisers_objective_is_3_8_in_scaled_terms():
     assert objective.value(beta) * f0 == pytest.approx(_objective_mm(fit, tagc, lam_n, beta * rho), rel=1e-12)
     signs = objective.signs(beta)
     value, grad = objective.value_grad(beta, signs)
-    assert value == objective.value(beta, signs)
+    assert value == pytest.approx(objective.value(beta, signs), rel=1e-14)  # one value, two code paths (round-off)
     eps = 1e-6
     steps = np.eye(len(beta)) * eps
     numeric = np.array([(objective.value(beta + e, signs) - objective.value(beta - e, signs)) / (2 * eps) for e in steps])

@@ -83,7 +83,7 @@ class _Registrar:
     """What a module's ``add_cli`` sees as the subparsers: it hands out the command parsers
     :data:`COMMANDS` already made, so the module fills them in instead of adding new ones."""
 
-    _SETTABLE = ("description", "epilog")
+    _SETTABLE = ("description", "epilog", "formatter_class")
 
     def __init__(self, parsers: dict[str, _CommandParser], module: str) -> None:
         self._parsers = parsers
