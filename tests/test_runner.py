@@ -1,4 +1,5 @@
-"""The resumable parallel runner: results per task on disk, restarts skip finished work."""
+"""The resumable parallel runner: results per task in the sweeps' store, restarts skip
+finished work, damaged and stale records run again."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import json
 import math
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +16,7 @@ import numpy as np
 import pytest
 
 from toolkit import sweep_engine
-from toolkit.runner import FolderBusy, Task, folder_lock, jsonable, load_results, run_tasks
+from toolkit.runner import FolderBusy, Task, folder_lock, jsonable, load_results, run_tasks, task_store
 
 HERE = __name__  # this module, importable by spawned workers (pytest puts tests/ on sys.path)
 
@@ -45,18 +47,69 @@ def log_start(log: str, key: str) -> dict:
     return {"key": key}
 
 
+def own_key(key: str) -> dict:
+    return {"task_key": key}
+
+
 def _tasks(n: int) -> list[Task]:
     return [Task(f"sq-{i}", f"{HERE}:square", {"x": float(i)}) for i in range(n)]
 
 
-def test_results_are_written_per_task_and_restart_skips_them(tmp_path):
+def test_results_are_stored_per_task_and_restart_skips_them(tmp_path, capsys):
+    from toolkit import sweep_store
+
     out = run_tasks(_tasks(4), tmp_path, inline=True, progress=False)
-    assert (out.ran, out.skipped) == (4, 0)
-    assert sorted(p.name for p in tmp_path.glob("*.json")) == [f"sq-{i}.json" for i in range(4)]
-    assert json.loads((tmp_path / "sq-3.json").read_text())["y"] == 9.0
+    assert (out.ran, out.skipped, out.damaged, out.stale) == (4, 0, [], 0)
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith(".")) == ["results.sqlite",
+                                                                                       "results.sqlite.closed"]
+    assert load_results(tmp_path)["sq-3"]["y"] == 9.0
+    assert out.results["sq-3"]["task_key"] == "sq-3" and out.results["sq-3"]["task_wall_s"] >= 0
+    assert sweep_store.main([str(tmp_path), "sq-3"]) == 0  # the documented way to print one record
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["row"] == out.results["sq-3"] and printed["versions"] == sweep_store.result_versions()
     again = run_tasks(_tasks(6), tmp_path, inline=True, progress=False)
     assert (again.ran, again.skipped) == (2, 4)
     assert [again.results[f"sq-{i}"]["y"] for i in range(6)] == [float(i * i) for i in range(6)]
+
+
+def test_old_folder_of_json_files_is_migrated(tmp_path):
+    """A report folder of the older layout (``<key>.json`` per task, ``<key>.error.json``)
+    moves into the store: its results are kept, stale (made by unknown versions), so run
+    again unless reused."""
+    old = {f"sq-{i}": {"x": float(i), "y": float(i * i), "arr": [0.0, i, 2.0 * i], "task_wall_s": 0.5}
+           for i in range(3)}
+    for key, result in old.items():
+        (tmp_path / f"{key}.json").write_text(json.dumps(result))
+    (tmp_path / "bad.error.json").write_text(json.dumps({"key": "bad", "type": "ValueError"}))
+    reference = run_tasks(_tasks(4), tmp_path / "copy", inline=True, progress=False)  # a fresh folder, for comparison
+    import shutil
+
+    twin = tmp_path / "twin"
+    shutil.copytree(tmp_path, twin, ignore=shutil.ignore_patterns("copy"))
+    out = run_tasks(_tasks(4), tmp_path, inline=True, progress=False, reuse_stale=True)
+    assert (out.ran, out.skipped, out.stale, out.damaged) == (1, 3, 3, [])
+    assert {k: out.results[k] for k in old} == old  # migrated as they were
+    assert not list(tmp_path.glob("sq-*.json")) and (tmp_path / "bad.error.json").is_file()
+    assert set(load_results(tmp_path)) == {"sq-0", "sq-1", "sq-2", "sq-3"}
+    # without reuse_stale they are recomputed (and then current)
+    fresh = run_tasks(_tasks(4), twin, inline=True, progress=False)
+    assert (fresh.ran, fresh.skipped, fresh.stale) == (4, 0, 3)
+    assert {k: v["y"] for k, v in fresh.results.items()} == {k: v["y"] for k, v in reference.results.items()}
+    assert run_tasks(_tasks(4), twin, inline=True, progress=False).stale == 0
+
+
+def test_result_of_other_versions_is_stale_and_recomputed(tmp_path):
+    """A result stored by another toolkit or library version was reused as if current."""
+    run_tasks(_tasks(2), tmp_path, inline=True, progress=False)
+    with task_store(tmp_path, versions={"toolkit": "0.0.1", "numpy": "1.0"}) as store:
+        store.put({"x": 5.0, "y": -1.0, "task_wall_s": 0.0, "task_key": "sq-5"}, "sq-5")
+    tasks = _tasks(2) + [Task("sq-5", f"{HERE}:square", {"x": 5.0})]
+    reused = run_tasks(tasks, tmp_path, inline=True, progress=False, reuse_stale=True)
+    assert (reused.ran, reused.stale, reused.results["sq-5"]["y"]) == (0, 1, -1.0)
+    out = run_tasks(tasks, tmp_path, inline=True, progress=False)
+    assert (out.ran, out.skipped, out.stale) == (1, 2, 1) and out.results["sq-5"]["y"] == 25.0
+    again = run_tasks(tasks, tmp_path, inline=True, progress=False)
+    assert (again.ran, again.stale) == (0, 0)
 
 
 def test_interrupted_run_keeps_what_finished_and_continues(tmp_path):
@@ -84,6 +137,13 @@ def test_failing_task_is_recorded_and_retried(tmp_path):
 def test_non_dict_result_is_an_error(tmp_path):
     out = run_tasks([Task("odd", f"{HERE}:not_a_dict")], tmp_path, inline=True, progress=False)
     assert "expected a dict" in out.errors["odd"]["message"]
+
+
+def test_result_naming_another_task_is_an_error(tmp_path):
+    out = run_tasks([Task("k-1", f"{HERE}:own_key", {"key": "k-2"}), Task("k-3", f"{HERE}:own_key", {"key": "k-3"})],
+                    tmp_path, inline=True, progress=False)
+    assert "returned task_key 'k-2' for task 'k-1'" in out.errors["k-1"]["message"]
+    assert set(out.results) == {"k-3"}
 
 
 def test_parallel_jobs_give_the_same_results(tmp_path):
@@ -116,11 +176,51 @@ def test_tasks_start_in_the_order_given(tmp_path, monkeypatch):
     assert submitted == keys and sorted(out.results) == sorted(keys)
 
 
-def test_damaged_result_file_counts_as_unfinished(tmp_path):
-    run_tasks(_tasks(2), tmp_path, inline=True, progress=False)
-    (tmp_path / "sq-1.json").write_text("{truncated")
-    out = run_tasks(_tasks(2), tmp_path, inline=True, progress=False)
-    assert out.ran == 1 and out.results["sq-1"]["y"] == 1.0
+def _set_record(folder: Path, key: str, text: str) -> None:
+    """Put ``text`` as the stored record of ``key`` behind the store's back (a disk fault, a
+    hand edit)."""
+    db = sqlite3.connect(folder / "results.sqlite")
+    with db:
+        assert db.execute("UPDATE rows SET row = ? WHERE id = ?", (text, key)).rowcount == 1
+    db.close()
+
+
+DAMAGED = [
+    ('{"x": 1.0, "y": 1.0, "task_wall_s": 0.1, "task_key": "sq-1"', "not JSON"),  # a truncated record
+    ("[1, 2]", "not a row: a JSON list"),
+    ("{}", "no task_wall_s"),
+    ('{"x": 2.0, "y": 4.0, "task_wall_s": 0.1, "task_key": "sq-2"}', "task_key 'sq-2' is not the key 'sq-1'"),
+]
+
+
+@pytest.mark.parametrize(("text", "why"), DAMAGED, ids=["truncated", "list", "empty", "other-task"])
+def test_damaged_result_record_is_moved_aside_reported_and_recomputed(tmp_path, text, why):
+    """A damaged record was trusted when it parsed as JSON (``[1, 2]``, ``{}``, another task's
+    result became the result); every one is now moved aside, reported and its task run again."""
+    run_tasks(_tasks(3), tmp_path, inline=True, progress=False)
+    _set_record(tmp_path, "sq-1", text)
+    out = run_tasks(_tasks(3), tmp_path, inline=True, progress=False)
+    assert (out.ran, out.skipped) == (1, 2)
+    assert out.results["sq-1"]["y"] == 1.0 and out.results["sq-1"]["task_key"] == "sq-1"
+    assert [(d.key, d.reason.startswith(why)) for d in out.damaged] == [("sq-1", True)], out.damaged
+    db = sqlite3.connect(tmp_path / "results.sqlite")  # kept for inspection, never deleted
+    assert db.execute("SELECT id, row FROM damaged").fetchall() == [("sq-1", text)]
+    db.close()
+    assert run_tasks(_tasks(3), tmp_path, inline=True, progress=False).ran == 0
+
+
+@pytest.mark.parametrize(("text", "why"), [*DAMAGED[:3], ('{"x": 1.0, "y": 1.0}', "no task_wall_s")],
+                         ids=["truncated", "list", "empty", "no-wall-time"])
+def test_damaged_file_of_an_old_folder_is_moved_aside_and_recomputed(tmp_path, text, why):
+    """An old folder's ``<key>.json`` that parses but is no result was taken as one."""
+    run_tasks(_tasks(2), tmp_path / "old", inline=True, progress=False)
+    for key in ("sq-0", "sq-1"):  # the older layout: one <key>.json per task
+        (tmp_path / f"{key}.json").write_text(json.dumps(load_results(tmp_path / "old")[key]))
+    (tmp_path / "sq-1.json").write_text(text)
+    out = run_tasks(_tasks(2), tmp_path, inline=True, progress=False, reuse_stale=True)
+    assert (out.ran, out.skipped) == (1, 1) and out.results["sq-1"]["y"] == 1.0
+    assert [(d.key, d.reason.startswith(why)) for d in out.damaged] == [("sq-1", True)], out.damaged
+    assert (tmp_path / "damaged" / "sq-1.json").read_text() == text
 
 
 @pytest.mark.parametrize(
@@ -192,11 +292,11 @@ def test_dask_engine_gives_the_local_results(tmp_path):
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=":0") as cluster, distributed.Client(cluster) as client:
         dask = run_tasks(_tasks(4), tmp_path / "dask", progress=False, engine=DaskEngine(client))
-        layout = sorted(p.name for p in (tmp_path / "dask").glob("*.json"))
+        layout = sorted(load_results(tmp_path / "dask"))
         # the --scheduler path: an address, connected and closed by the engine; resumes the folder
         again = run_tasks(_tasks(5), tmp_path / "dask", progress=False, engine=DaskEngine(cluster.scheduler_address))
     assert dask.ran == 4 and not dask.errors
-    assert layout == sorted(p.name for p in (tmp_path / "local").glob("*.json"))
+    assert layout == sorted(load_results(tmp_path / "local"))
     for k, v in local.results.items():
         assert {n: x for n, x in dask.results[k].items() if n != "task_wall_s"} == \
             {n: x for n, x in v.items() if n != "task_wall_s"}

@@ -1,15 +1,27 @@
-"""Resumable, parallel execution of study tasks: one JSON result file per finished task.
+"""Resumable, parallel execution of study tasks, their results kept in the sweeps' store.
 
 A study is a list of :class:`Task` objects (a unique key, a function named as
-``"module:function"`` and JSON parameters). :func:`run_tasks` runs the ones whose result file
-is not yet in the results folder on an engine of :mod:`toolkit.sweep_engine` (``jobs`` local
-processes by default, this process, or a Dask cluster: the engines of the sweeps, with their
-handling of dying workers, lost schedulers and Ctrl-C), shows a progress bar, and writes each
-result atomically as soon as it arrives, so a run that is killed half way loses nothing that
-had finished and, started again on the same folder, only runs what is left.
+``"module:function"`` and JSON parameters). :func:`run_tasks` runs the ones whose result is
+not yet stored in the results folder on an engine of :mod:`toolkit.sweep_engine` (``jobs``
+local processes by default, this process, or a Dask cluster: the engines of the sweeps, with
+their handling of dying workers, lost schedulers and Ctrl-C), shows a progress bar, and stores
+each result as soon as it arrives, so a run that is killed half way loses nothing that had
+finished and, started again on the same folder, only runs what is left.
 
-A task that raises is recorded in ``<key>.error.json`` (type, message, traceback) and run
-again on the next start; the run itself carries on with the other tasks.
+The results are records of a :class:`toolkit.sweep_store.ResultStore`, the sweeps' store,
+in ``<results folder>/results.sqlite`` (:func:`task_store`): one record per task key, each
+committed atomically, with the versions that made it. A record that is damaged (not JSON,
+not a dict, without ``task_wall_s``, or holding another task's ``task_key``) is moved aside,
+reported in :attr:`RunOutcome.damaged` and its task run again; a record made by other
+versions of the toolkit or its libraries is stale: run again (or reused with
+``reuse_stale``), counted in :attr:`RunOutcome.stale`. A folder of the older layout (one
+``<key>.json`` file per task) is migrated into the store when first opened (its records have
+unknown versions, so they are stale). ``python -m toolkit.sweep_store FOLDER KEY`` prints
+one record; :func:`load_results` reads them.
+
+A task that raises is recorded in ``<results folder>/<key>.error.json`` (type, message,
+traceback) and run again on the next start, which removes the file once the task succeeds;
+the run itself carries on with the other tasks.
 
 A run holds its folder with :func:`folder_lock`, so a second run started on the same folder
 stops with :class:`FolderBusy` instead of computing the same tasks twice.
@@ -33,6 +45,15 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import numpy as np
 
 from .sweep_engine import THREADS_ENV, WORKER_ENV, Engine, InlineEngine, LocalEngine, call  # noqa: F401 (re-exported)
+from .sweep_store import DB_NAME, Damaged, ResultStore
+
+#: The column of a stored task result holding its task's key (a record whose value differs
+#: from its key is damaged).
+KEY_COLUMN = "task_key"
+
+#: Columns every stored task result has (:func:`run_job` adds ``task_wall_s``; a record
+#: without it is damaged).
+REQUIRED = ("task_wall_s",)
 
 _KEY_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.=+-]*$")
 
@@ -44,11 +65,12 @@ class Task:
     Attributes
     ----------
     key : str
-        Unique within a run and file-system safe (letters, digits, ``_ . = + -``): the result
-        is stored as ``<key>.json``.
+        Unique within a run and file-system safe (letters, digits, ``_ . = + -``): the key of
+        its result's record in the store (and of its ``<key>.error.json``).
     func : str
         ``"package.module:function"``; called as ``function(**params)`` and returning a
-        JSON-ready dict (numpy values are converted).
+        JSON-ready dict (numpy values are converted) without a ``task_key`` (the runner adds
+        it) or with this task's.
     params : dict
         JSON-serialisable keyword arguments.
     """
@@ -78,6 +100,13 @@ class RunOutcome:
         Tasks run now, and tasks skipped because an earlier run had finished them.
     wall_s : float
         Wall time of this call, s.
+    damaged : list of toolkit.sweep_store.Damaged
+        Damaged result records found (each with where it was, where it is kept and why):
+        moved aside, their tasks run again in this run. ``len(damaged)`` is their count.
+    stale : int
+        Tasks whose stored result was made by other versions
+        (:func:`toolkit.sweep_store.result_versions`) when the run started: run again, or
+        reused with ``reuse_stale``.
     """
 
     results: dict[str, dict[str, Any]]
@@ -85,6 +114,8 @@ class RunOutcome:
     ran: int
     skipped: int
     wall_s: float
+    damaged: list[Damaged] = field(default_factory=list)
+    stale: int = 0
 
 
 def jsonable(value: Any) -> Any:
@@ -162,14 +193,20 @@ def resolve(func: str) -> Callable[..., dict[str, Any]]:
 
 
 def run_job(job: dict[str, Any]) -> dict[str, Any]:
-    """The engine task of :func:`run_tasks`: run the task a job carries (``func`` and
+    """The engine task of :func:`run_tasks`: run the task a job carries (``id``, ``func`` and
     ``params`` of a :class:`Task`) and return its JSON-ready result, with ``task_wall_s``
-    (s) unless the function reports its own. Raises what the task function raises."""
+    (s) unless the function reports its own, and the task's key as ``task_key``. Raises what
+    the task function raises, and TypeError for a result that is not a dict or holds another
+    ``task_key``."""
     t0 = time.perf_counter()
     out = resolve(job["func"])(**job["params"])
     if not isinstance(out, dict):
         raise TypeError(f"task function {job['func']} returned a {type(out).__name__}, expected a dict")
     out = jsonable(out)
+    if out.get(KEY_COLUMN, job["id"]) != job["id"]:
+        raise TypeError(f"task function {job['func']} returned {KEY_COLUMN} {out[KEY_COLUMN]!r} for task {job['id']!r} "
+                        f"({KEY_COLUMN} is the runner's column)")
+    out[KEY_COLUMN] = job["id"]
     out.setdefault("task_wall_s", time.perf_counter() - t0)
     return out
 
@@ -185,22 +222,45 @@ def execute(task: Task) -> tuple[str, dict[str, Any] | None, dict[str, Any] | No
     return task.key, result, None if error is None else {"key": task.key, **error}
 
 
-def load_results(results_dir: Path, keys: Iterable[str] | None = None) -> dict[str, dict[str, Any]]:
-    """Finished results in ``results_dir`` (all, or only ``keys``)."""
+def task_store(results_dir: str | Path, *, versions: dict[str, str] | None = None) -> ResultStore:
+    """The result store of a folder of task results (``results_dir/results.sqlite``, created
+    if missing), opened as :func:`run_tasks` opens it: records keyed by task key, checked for
+    ``task_key`` and :data:`REQUIRED`, and ``results_dir/<key>.json`` files of the older
+    layout migrated. Close it after use (``with task_store(d) as store: ...``).
+
+    Parameters
+    ----------
+    results_dir : path
+    versions : dict, optional
+        The versions new records get (default :func:`toolkit.sweep_store.result_versions`;
+        tests store "other versions" with it).
+    """
     results_dir = Path(results_dir)
+    return ResultStore(results_dir, id_column=KEY_COLUMN, required=REQUIRED, legacy=results_dir, versions=versions)
+
+
+def load_results(results_dir: str | Path, keys: Iterable[str] | None = None, *,
+                 reuse_stale: bool = True) -> dict[str, dict[str, Any]]:
+    """Stored results in ``results_dir`` (all, or only ``keys``): ``key -> result``, sorted
+    by key.
+
+    Opens the folder's store (:func:`task_store`), so damaged records found are moved aside
+    (and so missing here), and an older folder of ``<key>.json`` files is migrated first.
+    Results made by other versions are included unless ``reuse_stale`` is false.
+
+    Raises
+    ------
+    ValueError
+        ``results_dir`` holds no results (neither ``results.sqlite`` nor ``<key>.json`` files).
+    """
+    results_dir = Path(results_dir)
+    legacy = results_dir.is_dir() and any(f.suffix == ".json" and not f.name.endswith(".error.json")
+                                          and not f.name.startswith(".") for f in results_dir.iterdir())
+    if not (results_dir / DB_NAME).is_file() and not legacy:
+        raise ValueError(f"no task results in {results_dir} (no {DB_NAME})")
     wanted = None if keys is None else set(keys)
-    out = {}
-    for f in sorted(results_dir.glob("*.json")):
-        if f.name.endswith(".error.json") or f.name.startswith("."):
-            continue
-        key = f.name[: -len(".json")]
-        if wanted is not None and key not in wanted:
-            continue
-        try:
-            out[key] = json.loads(f.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError):
-            continue  # a damaged file counts as not finished: the task runs again
-    return out
+    with task_store(results_dir) as store:
+        return dict(sorted((key, row) for _, key, _, row in store.records(wanted, reuse_stale=reuse_stale)))
 
 
 def run_tasks(
@@ -211,6 +271,8 @@ def run_tasks(
     desc: str = "tasks",
     inline: bool = False,
     engine: Engine | None = None,
+    *,
+    reuse_stale: bool = False,
 ) -> RunOutcome:
     """Run ``tasks`` not yet finished in ``results_dir``; return every finished result.
 
@@ -219,7 +281,9 @@ def run_tasks(
     tasks : sequence of Task
         Keys must be unique.
     results_dir : path
-        Folder of ``<key>.json`` results (created if missing).
+        Folder of the results (created if missing): the store ``results.sqlite``
+        (:func:`task_store`; a folder of ``<key>.json`` files of the older layout is
+        migrated into it), ``<key>.error.json`` of tasks that raised, and ``damaged/``.
     jobs : int
         Worker processes (spawned, one library thread each: see
         :data:`toolkit.sweep_engine.WORKER_ENV`) when no ``engine`` is given.
@@ -235,6 +299,10 @@ def run_tasks(
         Where the tasks run (:mod:`toolkit.sweep_engine`: ``DaskEngine`` for a cluster);
         default: ``LocalEngine(jobs)``, or ``InlineEngine()`` with ``inline``. The workers
         must import the task functions (``Task.func``).
+    reuse_stale : bool
+        Keep results stored by other versions of the toolkit or of the result libraries
+        (:func:`toolkit.sweep_store.result_versions`) instead of running their tasks again;
+        either way they are counted in :attr:`RunOutcome.stale`.
 
     Returns
     -------
@@ -244,7 +312,7 @@ def run_tasks(
     ------
     toolkit.sweep_engine.EngineLost
         The engine can no longer run tasks (a Dask scheduler lost); every result that had
-        arrived is on disk.
+        arrived is stored.
 
     Notes
     -----
@@ -258,7 +326,11 @@ def run_tasks(
 
     On ``KeyboardInterrupt`` the engine stops without waiting for running tasks (local worker
     processes are terminated, Dask futures cancelled) and the interrupt propagates; every
-    result that had arrived is already on disk.
+    result that had arrived is already stored (each is committed as it arrives).
+
+    A stored result is read back and checked before its task counts as finished: a damaged
+    record (see the module docstring) is moved aside, reported in :attr:`RunOutcome.damaged`
+    and its task run again in this run.
     """
     if int(jobs) != jobs or jobs < 1:
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
@@ -267,44 +339,54 @@ def run_tasks(
     if dupes:
         raise ValueError(f"task keys must be unique; repeated: {dupes}")
     results_dir = Path(results_dir)
-    results_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    done = load_results(results_dir, keys)
-    todo = [t for t in tasks if t.key not in done]
-    errors: dict[str, dict[str, Any]] = {}
-    bar = progress_bar(len(tasks), len(done), desc, progress)
-    if engine is None:
-        engine = InlineEngine() if inline else LocalEngine(min(int(jobs), len(todo)) or 1)
-
-    def record(key: str, result: dict | None, error: dict | None) -> None:
-        if result is not None:
-            write_json(results_dir / f"{key}.json", result)
-            (results_dir / f"{key}.error.json").unlink(missing_ok=True)
-            done[key] = result
-        else:
-            write_json(results_dir / f"{key}.error.json", error)
-            errors[key] = error  # type: ignore[assignment]
-        bar.update(1)
-        if errors:
-            bar.set_postfix(errors=len(errors))
-
-    gen = engine.run(run_job, [task_job(t) for t in todo]) if todo else iter(())
+    store = task_store(results_dir)
     try:
-        for outcome in gen:
-            key = outcome.job["id"]
-            error = None if outcome.error is None else {"key": key, **outcome.error, "attempts": outcome.attempts}
-            record(key, outcome.row, error)
+        wanted = set(keys)
+        stale = sum(1 for key, _, current in store.scan() if key in wanted and not current)
+        # every record of the plan is read and checked (a damaged one is moved aside when the
+        # scan ends, so its task is not done); stale ones are skipped unless reused
+        done = {key: row for _, key, _, row in store.records(wanted, reuse_stale=reuse_stale)}
+        todo = [t for t in tasks if t.key not in done]
+        errors: dict[str, dict[str, Any]] = {}
+        bar = progress_bar(len(tasks), len(done), desc, progress)
+        if engine is None:
+            engine = InlineEngine() if inline else LocalEngine(min(int(jobs), len(todo)) or 1)
+
+        def record(key: str, result: dict | None, error: dict | None) -> None:
+            if result is not None:
+                store.put(result, key)
+                (results_dir / f"{key}.error.json").unlink(missing_ok=True)
+                done[key] = result
+            else:
+                write_json(results_dir / f"{key}.error.json", error)
+                errors[key] = error  # type: ignore[assignment]
+            bar.update(1)
+            if errors:
+                bar.set_postfix(errors=len(errors))
+
+        gen = engine.run(run_job, [task_job(t) for t in todo]) if todo else iter(())
+        try:
+            for outcome in gen:
+                key = outcome.job["id"]
+                error = None if outcome.error is None else {"key": key, **outcome.error, "attempts": outcome.attempts}
+                record(key, outcome.row, error)
+        finally:
+            close = getattr(gen, "close", None)
+            if close is not None:
+                close()  # stops the engine's workers when leaving early
+            bar.close()
+        damaged = list(store.damaged)
     finally:
-        close = getattr(gen, "close", None)
-        if close is not None:
-            close()  # stops the engine's workers when leaving early
-        bar.close()
+        store.close()
     return RunOutcome(
         results={k: done[k] for k in keys if k in done},
         errors=errors,
         ran=len(todo),
         skipped=len(tasks) - len(todo),
         wall_s=time.perf_counter() - t0,
+        damaged=damaged,
+        stale=stale,
     )
 
 
