@@ -12,7 +12,8 @@ import pytest
 
 from toolkit.mesh import builtin_mesh
 from toolkit.report import Report
-from toolkit.runner import run_tasks
+from toolkit import sweep_store
+from toolkit.runner import load_results, run_tasks
 from toolkit.sensing import PositionNoise, RaycastSensor, SensorEffects, planes_from_angles
 from toolkit.studies import fold
 from toolkit.studies.common import Config, angle_between_deg
@@ -140,11 +141,32 @@ def test_scene_rows_write_scene_files_and_option_rows_rerun_from_their_result(qu
     for t in tasks:  # run_studies writes scenes/<key>.toml for tasks with a "scene"
         has_options = any(t.key.startswith(f"fold-{k}-") for k, _, _, _, opts in fold.FACTORS + fold.FOLD_SWEEP if opts)
         assert ("scene" in t.params) != has_options and ("base_scene" in t.params) == has_options
-    path = d / "results" / "fold-d1-10-s1.json"
-    assert fold.main([str(path)]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    key = "fold-d1-10-s1"
+    assert load_results(d / "results", [key])[key]["options"] == {"d1_error_deg": 10.0}
+    # from the report folder (or its results folder) and the key, and from the record that
+    # python -m toolkit.sweep_store prints, saved as JSON
+    assert sweep_store.main([str(d / "results"), key]) == 0
+    saved = d / f"{key}.json"
+    saved.write_text(capsys.readouterr().out, encoding="utf-8")
+    outputs = []
+    for args in ([str(d), key], [str(d / "results"), key], [str(saved)]):
+        assert fold.main(args) == 0, args
+        outputs.append(capsys.readouterr().out)
+    assert outputs[1] == outputs[0] and outputs[2] == outputs[0]
+    lines = outputs[0].splitlines()
     assert len(lines) == 6
     for line in lines:  # "<patch> <metric> <new>  (recorded <old>)": the same to the printed digits
         new, old = re.match(r"\S+\s+\S+\s+(\S+)\s+\(recorded (\S+)\)", line).groups()
         assert new == old
-    assert json.loads(path.read_text())["options"] == {"d1_error_deg": 10.0}
+
+
+def test_rerun_names_what_is_wrong_with_its_arguments(quick_section, capsys, tmp_path):
+    _, _, d = quick_section
+    assert fold.main([str(d), "fold-no-such-row"]) == 2
+    assert "no result 'fold-no-such-row' in " in capsys.readouterr().err
+    assert fold.main([str(tmp_path), "fold-d1-10-s1"]) == 2
+    assert f"no task results in {tmp_path} (no results.sqlite)" in capsys.readouterr().err
+    (tmp_path / "list.json").write_text("[1, 2]")
+    assert fold.main([str(tmp_path / "list.json")]) == 2
+    assert "a result is a JSON object, got a list" in capsys.readouterr().err
+    assert fold.main([]) == 2 and "usage: python -m toolkit.studies.fold REPORT KEY" in capsys.readouterr().err

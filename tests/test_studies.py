@@ -12,7 +12,7 @@ import pytest
 
 from test_report import check_self_contained, unit_violations
 from toolkit import studies
-from toolkit.runner import FolderBusy, folder_lock
+from toolkit.runner import FolderBusy, folder_lock, load_results
 from toolkit.scene import parse_scene
 
 @pytest.fixture(scope="module")
@@ -64,8 +64,9 @@ def test_every_task_reruns_from_a_file(quick_run: Path, numbers: dict):
     files = {f.stem for f in (quick_run / "scenes").glob("*.toml")}
     assert files == set(rerun["scene"]) | set(rerun["case"])
     assert len(rerun["case"]) == len(studies.stability_cases(True))
+    stored = load_results(quick_run / "results", rerun["options"])
     for key in rerun["options"]:
-        assert key.startswith("fold-") and (quick_run / "results" / f"{key}.json").is_file()
+        assert key.startswith("fold-") and "base_scene" in stored[key]
 
 
 def test_every_numeric_column_has_a_unit_or_is_unitless(numbers: dict):
@@ -217,7 +218,8 @@ def test_tradeoff_front_and_verdicts(numbers: dict, quick_run: Path):
     md = (quick_run / "report.md").read_text()
     assert "**Where the time goes.**" in md and "not converged (stopped at" in md and "**Never worth it" in md
     # the total is the sum of every stage, the snap included
-    result = json.loads(next((quick_run / "results").glob("tr-*--baseline--*-r1.json")).read_text())
+    results = load_results(quick_run / "results")
+    result = results[next(k for k in results if k.startswith("tr-") and "--baseline--" in k and k.endswith("-r1"))]
     t = result["timing_s"]
     assert t["pipeline"] == pytest.approx(sum(t[k] for k in studies.common.PIPELINE_STAGES), rel=1e-12)
 
@@ -226,14 +228,14 @@ def test_tradeoff_scene_files_carry_their_setting(quick_run: Path):
     from toolkit.scene import run_scene
 
     tr = studies.tradeoff
-    scenes, results = quick_run / "scenes", quick_run / "results"
+    scenes, results = quick_run / "scenes", load_results(quick_run / "results")
     settings = {s.label: s for s in studies.tradeoff_settings(True)}
     for label in ("optimiser = thesis", "fit degree (forced) = 2", "TAGC grid points = 5000"):
         s = settings[label]
         base = (scenes / f"{tr.task_prefix(s.factor, settings['baseline'])}bottle-neck-s1-r1.toml").read_bytes()
         path = scenes / f"{tr.task_prefix(s.factor, s)}bottle-neck-s1-r1.toml"
         assert path.read_bytes() != base, label
-        study = json.loads((results / path.with_suffix(".json").name).read_text())
+        study = results[path.stem]
         again = run_scene(path)
         for k in ("k1", "k2"):
             assert again["estimate"][k] == pytest.approx(study["estimate"][k], rel=1e-9), (label, k)

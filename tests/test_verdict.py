@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from toolkit import studies
+from toolkit.runner import load_results
 from toolkit.mesh import builtin_mesh
 from toolkit.scene import validate_scene
 from toolkit.studies import stability as st
@@ -168,7 +169,7 @@ def test_every_stability_task_has_one_rerunnable_file(stability_run: Path):
 def test_a_case_file_reruns_to_the_stored_result(stability_run: Path, name: str, capsys, tmp_path):
     key = "st-" + studies.common.slug(name)
     path = stability_run / "scenes" / f"{key}.toml"
-    stored = json.loads((stability_run / "results" / f"{key}.json").read_text())
+    stored = load_results(stability_run / "results", [key])[key]
     again = studies.stability_case(st.load_case(path))
     assert again["outcome"] == stored["outcome"] and again["counts"] == stored["counts"]
     for k in ("k1", "k2", "k1_std", "k2_std", "k1_true", "k2_true"):

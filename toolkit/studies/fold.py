@@ -13,7 +13,10 @@ condition); a planar tracker's noise, which lies in the sampling plane, is the s
 ``sensor.noise_off_plane_mm = 0``. The others put errors into the estimate's frame or
 curvatures, which no scene can say (:data:`FOLD_OPTIONS`); they run
 :func:`fold_options_task` on a base scene and write no scene file.
-``python -m toolkit.studies.fold results/<key>.json`` re-runs any row from its result.
+``python -m toolkit.studies.fold REPORT KEY`` re-runs any row from its stored result (in the
+report's result store ``REPORT/results/results.sqlite``), as does ``python -m
+toolkit.studies.fold FILE.json`` from a result saved as JSON (such as ``python -m
+toolkit.sweep_store REPORT/results KEY > FILE.json`` prints).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import numpy as np
 from ..estimate import CurvatureEstimate
 from ..geometry import rotation_about
 from ..patch import fit_patch
-from ..runner import Task
+from ..runner import DB_NAME, Task, load_results
 from ..scene import SceneRun, frame_geometry, patch_options, patch_summary, run_pipeline, sensor_effects, validate_scene
 from ..sensing import RaycastSensor, SensingError
 from .common import (
@@ -262,7 +265,7 @@ def build_fold(report, results: dict[str, dict], cfg: Config) -> dict[str, Any]:
         "errors are put into the estimate before the patch fits (k1 "
         "and k2 enter the fit as its fixed quadratic terms, a20 = k1/2 and a02 = k2/2). "
         "Rows without these options are scene files (scenes/fold-*.toml, re-run by touchpatch run); the others "
-        "write none and are re-run from their result by python -m toolkit.studies.fold results/KEY.json.")
+        "write none and are re-run from their stored result by python -m toolkit.studies.fold REPORT KEY.")
     rows: dict[str, dict[str, Any]] = {}
     for key, factor, label, _, _ in FACTORS + FOLD_SWEEP:
         runs = ok_results(results, f"fold-{key}-s")
@@ -360,23 +363,61 @@ def _findings(rows: dict[str, dict[str, Any]]) -> list[str]:
 # ----------------------------------------------------------------------------- re-run
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m toolkit.studies.fold results/KEY.json``: re-run a fold task from its result
-    and print its patches' TAGC and errors beside the recorded ones."""
-    args = list(sys.argv[1:] if argv is None else argv)
+USAGE = "usage: python -m toolkit.studies.fold REPORT KEY  (or FILE.json, a result saved as JSON)"
+
+
+def stored_result(args: Sequence[str]) -> tuple[str, dict[str, Any]]:
+    """The fold result that :func:`main`'s arguments name, and how to call it in messages.
+
+    ``[REPORT, KEY]``: the result of task ``KEY`` in the report folder ``REPORT`` (its
+    ``results/`` store) or in a results folder itself; ``[FILE.json]``: a result saved as JSON,
+    bare or as ``python -m toolkit.sweep_store`` prints it (``{"key", "versions", "row"}``).
+
+    Raises
+    ------
+    ValueError
+        The arguments name no readable result (the message says what is wrong).
+    """
+    if len(args) == 2:
+        folder, key = Path(args[0]), args[1]
+        if not (folder / DB_NAME).is_file() and (folder / "results").is_dir():
+            folder = folder / "results"
+        found = load_results(folder, [key])
+        if key not in found:
+            raise ValueError(f"no result {key!r} in {folder} (python -m toolkit.sweep_store {folder} lists what is stored)")
+        return f"{folder} {key}", found[key]
     if len(args) != 1:
-        print("usage: python -m toolkit.studies.fold results/KEY.json", file=sys.stderr)
+        raise ValueError(USAGE)
+    try:
+        rec = json.loads(Path(args[0]).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{args[0]}: cannot read a JSON result ({err})") from None
+    if isinstance(rec, dict) and {"key", "versions", "row"} <= set(rec) and isinstance(rec["row"], dict):
+        rec = rec["row"]  # as python -m toolkit.sweep_store prints it
+    if not isinstance(rec, dict):
+        raise ValueError(f"{args[0]}: a result is a JSON object, got a {type(rec).__name__}")
+    return args[0], rec
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m toolkit.studies.fold REPORT KEY`` (or ``FILE.json``): re-run a fold task
+    from its stored result (see :func:`stored_result`) and print its patches' TAGC and errors
+    beside the recorded ones. Exit 2 on bad arguments, 1 when the re-run fails."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    try:
+        where, rec = stored_result(args)
+    except ValueError as err:
+        print(f"error: {err}" if str(err) != USAGE else USAGE, file=sys.stderr)
         return 2
-    rec = json.loads(Path(args[0]).read_text(encoding="utf-8"))
     if "base_scene" in rec:
         new = fold_options_task(rec["base_scene"], rec["options"], rec.get("label", ""))
     elif "scene" in rec:
         new = fold_scene_task(rec["scene"], rec.get("label", ""))
     else:
-        print(f"{args[0]}: not a fold study result (no scene or base_scene)", file=sys.stderr)
+        print(f"{where}: not a fold study result (no scene or base_scene)", file=sys.stderr)
         return 2
     if new["status"] != "ok":
-        print(f"{args[0]}: {new['error_type']}: {new['error']}", file=sys.stderr)
+        print(f"{where}: {new['error_type']}: {new['error']}", file=sys.stderr)
         return 1
     for patch in ("plain", "regularised"):
         for m in ("tagc", "err_data", "err_verify"):

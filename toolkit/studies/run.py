@@ -75,9 +75,13 @@ def run_dir(base: Path, name: str, cfg: Config, fresh: bool = False) -> Path:
 RERUN = {
     "scene": ("scenes/<key>.toml", "touchpatch run scenes/<key>.toml"),
     "case": ("scenes/<key>.toml", "touchpatch stability --case scenes/<key>.toml"),
-    "options": ("results/<key>.json", "python -m toolkit.studies.fold results/<key>.json"),
-    "infeasible": ("results/<key>.json", "a sensing plan the tracker cannot hold: nothing is sensed, the result says why"),
+    "options": ("their stored result", "python -m toolkit.studies.fold <report> <key>"),
+    "infeasible": ("their stored result", "a sensing plan the tracker cannot hold: nothing is sensed, the result says why"),
 }
+
+#: Where a report keeps every task's result, and how to print one (the report says so).
+RESULTS_TEXT = ("Each task's result is stored in results/results.sqlite (python -m toolkit.sweep_store "
+                "<report>/results <key> prints one as JSON)")
 
 
 def write_rerun_files(tasks: Sequence[Task], scenes_dir: Path) -> dict[str, list[str]]:
@@ -116,6 +120,18 @@ def rerun_text(kinds: dict[str, list[str]]) -> str:
     return "; ".join(f"{len(keys)} from {RERUN[kind][0]} ({RERUN[kind][1]})" for kind, keys in kinds.items() if keys)
 
 
+def store_text(outcome: Any, reuse_stale: bool) -> str:
+    """``"; 2 damaged stored results moved aside and run again; ..."``: what the result store
+    found (:class:`toolkit.runner.RunOutcome` ``damaged`` and ``stale``), empty when nothing."""
+    parts = []
+    if outcome.damaged:
+        parts.append(f"{len(outcome.damaged)} damaged stored result(s) moved aside and run again")
+    if outcome.stale:
+        parts.append(f"{outcome.stale} stored result(s) of other toolkit or library versions "
+                     + ("reused (--reuse-stale)" if reuse_stale else "run again"))
+    return "".join(f"; {p}" for p in parts)
+
+
 def run_studies(
     names: Sequence[str],
     *,
@@ -128,6 +144,7 @@ def run_studies(
     fresh: bool = False,
     argv: Sequence[str] | None = None,
     scheduler: Any = None,
+    reuse_stale: bool = False,
 ) -> Path:
     """Run studies ``names`` and write their report; return the report folder.
 
@@ -158,6 +175,10 @@ def run_studies(
         Run the tasks on this Dask cluster (``"tcp://host:8786"``) instead of ``jobs`` local
         processes (:class:`toolkit.sweep_engine.DaskEngine`); its workers need the toolkit
         installed and the real scans at the same path.
+    reuse_stale : bool
+        Keep task results stored by other versions of the toolkit or its libraries (such as
+        those of a report folder of the older ``results/<key>.json`` layout, migrated) instead
+        of running them again (:func:`toolkit.runner.run_tasks`).
 
     Raises
     ------
@@ -187,12 +208,13 @@ def run_studies(
         scenes_dir = d / "scenes"
         scenes_dir.mkdir(exist_ok=True)
         reruns = write_rerun_files(tasks, scenes_dir)
-        outcome = run_tasks(tasks, d / "results", jobs=jobs, progress=progress, desc=label, engine=engine)
+        outcome = run_tasks(tasks, d / "results", jobs=jobs, progress=progress, desc=label, engine=engine,
+                            reuse_stale=reuse_stale)
         report = Report(f"touchpatch {label}" + (" (quick)" if quick else ""), d)
         report.text(f"Configuration: quick = {quick}, real scans: {cfg.meshes or 'none (built-in meshes only)'}, "
                     f"{where}. {len(tasks)} scenes ({outcome.skipped} finished by an earlier run, {outcome.ran} now, "
-                    f"{len(outcome.errors)} raised). Every task re-runs alone: {rerun_text(reruns)}. Each task's "
-                    "result is in results/<key>.json; every table is in tables/*.csv and all numbers in numbers.json.")
+                    f"{len(outcome.errors)} raised{store_text(outcome, reuse_stale)}). Every task re-runs alone: "
+                    f"{rerun_text(reruns)}. {RESULTS_TEXT}; every table is in tables/*.csv and all numbers in numbers.json.")
         summaries = {}
         for n in names:
             first = len(report.blocks)
@@ -214,6 +236,8 @@ def run_studies(
             provenance.describe(prov))
         report.write(extra={"summary": summaries, "wall_s": wall, "task_errors": outcome.errors, "provenance": prov,
                             "tasks": {"total": len(tasks), "ran": outcome.ran, "skipped": outcome.skipped,
+                                      "damaged": [str(x) for x in outcome.damaged], "stale": outcome.stale,
+                                      "reuse_stale": reuse_stale,
                                       "rerun": {kind: sorted(keys) for kind, keys in reruns.items()}}})
     return d
 
@@ -233,6 +257,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", default=None,
                    help="report folder (default reports/<timestamp>-<study>; an unfinished one is continued)")
     p.add_argument("--fresh", action="store_true", help="start a new report folder even if an unfinished one exists")
+    p.add_argument("--reuse-stale", action="store_true",
+                   help="keep stored task results made by other versions of the toolkit or its libraries (default: "
+                        "run them again)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -251,12 +278,19 @@ def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Calla
             d = run_studies(list(args.studies) if getattr(args, "studies", None) else names, name=label,
                             quick=args.quick, meshes=args.meshes, jobs=args.jobs, out=args.out,
                             progress=not args.no_progress, fresh=args.fresh, argv=sys.argv,
-                            scheduler=scheduler)
+                            scheduler=scheduler, reuse_stale=args.reuse_stale)
         except (FolderBusy, EngineLost) as err:
             print(f"touchpatch: error: {err}", file=sys.stderr)
             return 2
         print(f"report: {d / 'index.html'}  ({time.perf_counter() - t0:.1f} s)")
         numbers = json.loads((d / "numbers.json").read_text())
+        found = numbers.get("tasks", {})
+        if found.get("damaged"):
+            print(f"{len(found['damaged'])} damaged stored result(s) were moved aside and run again: "
+                  + "; ".join(found["damaged"][:3]) + (" ..." if len(found["damaged"]) > 3 else ""), file=sys.stderr)
+        if found.get("stale"):
+            print(f"{found['stale']} stored result(s) came from other versions of the toolkit or its libraries and were "
+                  f"{'reused (--reuse-stale)' if found.get('reuse_stale') else 'run again'}", file=sys.stderr)
         st = numbers.get("summary", {}).get("stability")
         if st and (st["counts"].get("FAILURE") or st["counts"].get("crash")):
             print(f"stability: {st['counts'].get('FAILURE', 0)} silently wrong and {st['counts'].get('crash', 0)} crashed "
