@@ -253,7 +253,7 @@ def _documented() -> dict[str, str]:
 @pytest.fixture(scope="module")
 def both_ways(tmp_path_factory):
     """One small built-in scene run by ``touchpatch run --json`` (from another folder, relative
-    paths) and as a study task (what a report's ``results/<key>.json`` holds)."""
+    paths) and as a study task (what a report's result store holds for it)."""
     scene = common.scene_for(common.BUILTIN_SHAPES[0], None, points_per_curve=21, verify_curves=3)
     work = tmp_path_factory.mktemp("elsewhere")
     (work / "scenes").mkdir()
@@ -264,7 +264,7 @@ def both_ways(tmp_path_factory):
     run = json.loads((work / "out" / "e.json").read_text())
     key, study, error = execute(common.study_task("e", scene, {"geometry": True}))
     assert error is None and study["status"] == "ok"
-    study = json.loads(json.dumps(study, allow_nan=False))  # as stored in results/e.json
+    study = json.loads(json.dumps(study, allow_nan=False))  # as stored in a report's result store
     far = dict(scene, reference={"point": [500.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]})
     _, failed, _ = execute(common.study_task("bad", far))
     return run, study, failed

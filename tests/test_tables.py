@@ -69,7 +69,7 @@ def test_other_row_is_its_own_scene_and_reruns_from_its_file(tmp_path):
 
 
 def _numbers_of_result(r: dict) -> dict[str, float]:
-    """Estimate and regularised-patch numbers of a result (``results/<key>.json`` or ``touchpatch run``'s)."""
+    """Estimate and regularised-patch numbers of a result (a report's stored result or ``touchpatch run``'s)."""
     e, p = r["estimate"], r["patches"]["regularised"]
     return {"k1": e["k1"], "k2": e["k2"], "k1_std": e["k1_std"], "k2_std": e["k2_std"],
             "tagc": p["tagc"], "err_data": p["err_data"], "err_verify": p["err_verify"]}

@@ -572,8 +572,9 @@ def frame_geometry(est: CurvatureEstimate, data: Sequence[DataCurve], verify: Se
 
 def scene_result(scene: Scene, mesh: Mesh, run: SceneRun, mesh_file: str, scene_file: str | None = None) -> dict[str, Any]:
     """The result of one scene's pipeline in the one result schema of ``touchpatch run`` and
-    of a report's ``results/*.json`` (every key, its unit and when it is null:
-    ``docs/scene_format.md``, section "Result schema").
+    of a report's stored results (``REPORT/results/results.sqlite``, one record per task:
+    ``python -m toolkit.sweep_store REPORT/results KEY`` prints one; every key, its unit and
+    when it is null: ``docs/scene_format.md``, section "Result schema").
 
     Parameters
     ----------
