@@ -170,3 +170,38 @@ def test_rerun_names_what_is_wrong_with_its_arguments(quick_section, capsys, tmp
     assert fold.main([str(tmp_path / "list.json")]) == 2
     assert "a result is a JSON object, got a list" in capsys.readouterr().err
     assert fold.main([]) == 2 and "usage: python -m toolkit.studies.fold REPORT KEY" in capsys.readouterr().err
+
+
+def test_reproduce_says_what_the_store_found(tmp_path, capsys):
+    """``touchpatch reproduce`` on a report folder with a damaged and a stale result: both run
+    again, and the command and the report say how many it found."""
+    import argparse
+    import sqlite3
+
+    from toolkit.runner import task_store
+    from toolkit.studies.run import add_cli
+
+    out = tmp_path / "r"
+    parser = argparse.ArgumentParser(prog="touchpatch")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["reproduce", "--studies", "fold", "--quick", "--jobs", "1", "--no-progress", "--out", str(out)])
+    assert args.func(args) == 0
+    assert "damaged" not in capsys.readouterr().err
+    results = load_results(out / "results")
+    bad, old = sorted(results)[:2]
+    with task_store(out / "results", versions={"toolkit": "0.0.1"}) as store:  # as an older toolkit stored it
+        store.put(results[old], old)
+    db = sqlite3.connect(out / "results" / "results.sqlite")  # a record damaged behind the store's back
+    with db:
+        db.execute("UPDATE rows SET row = '[1, 2]' WHERE id = ?", (bad,))
+    db.close()
+    assert args.func(args) == 0
+    err = capsys.readouterr().err
+    assert f"1 damaged stored result(s) were moved aside and run again: {out / 'results' / 'results.sqlite'} (row {bad})" in err
+    assert "1 stored result(s) came from other versions of the toolkit or its libraries and were run again" in err
+    tasks = json.loads((out / "numbers.json").read_text())["tasks"]
+    assert (tasks["ran"], tasks["stale"], len(tasks["damaged"])) == (2, 1, 1)
+    assert ("1 damaged stored result(s) moved aside and run again; 1 stored result(s) of other toolkit or library "
+            "versions run again") in (out / "report.md").read_text()
+    again = load_results(out / "results", [bad, old], reuse_stale=False)
+    assert again[bad]["patches"] == results[bad]["patches"] and again[old]["patches"] == results[old]["patches"]

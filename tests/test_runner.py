@@ -315,3 +315,11 @@ def test_reproduce_takes_a_scheduler_and_rejects_a_bad_one(tmp_path, capsys):
     assert args.func(args) == 2
     assert "--scheduler: scheduler address must look like 'tcp://host:8786', got 'localhost:8786'" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_load_results_warns_of_a_damaged_record(tmp_path):
+    run_tasks(_tasks(2), tmp_path, inline=True, progress=False)
+    _set_record(tmp_path, "sq-0", "{}")
+    with pytest.warns(UserWarning, match=r"1 damaged result record\(s\) moved aside .*row sq-0.*no task_wall_s"):
+        assert set(load_results(tmp_path)) == {"sq-1"}
+    assert run_tasks(_tasks(2), tmp_path, inline=True, progress=False).ran == 1

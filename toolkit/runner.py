@@ -37,6 +37,7 @@ import re
 import socket
 import sys
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -245,7 +246,8 @@ def load_results(results_dir: str | Path, keys: Iterable[str] | None = None, *,
     by key.
 
     Opens the folder's store (:func:`task_store`), so damaged records found are moved aside
-    (and so missing here), and an older folder of ``<key>.json`` files is migrated first.
+    (so missing here; a warning names them), and an older folder of ``<key>.json`` files is
+    migrated first.
     Results made by other versions are included unless ``reuse_stale`` is false.
 
     Raises
@@ -260,7 +262,12 @@ def load_results(results_dir: str | Path, keys: Iterable[str] | None = None, *,
         raise ValueError(f"no task results in {results_dir} (no {DB_NAME})")
     wanted = None if keys is None else set(keys)
     with task_store(results_dir) as store:
-        return dict(sorted((key, row) for _, key, _, row in store.records(wanted, reuse_stale=reuse_stale)))
+        out = dict(sorted((key, row) for _, key, _, row in store.records(wanted, reuse_stale=reuse_stale)))
+        if store.damaged:
+            warnings.warn(f"{len(store.damaged)} damaged result record(s) moved aside (their tasks run again on the "
+                          "next run): " + "; ".join(str(d) for d in store.damaged[:3])
+                          + (" ..." if len(store.damaged) > 3 else ""), stacklevel=2)
+    return out
 
 
 def run_tasks(

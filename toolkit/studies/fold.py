@@ -384,7 +384,8 @@ def stored_result(args: Sequence[str]) -> tuple[str, dict[str, Any]]:
             folder = folder / "results"
         found = load_results(folder, [key])
         if key not in found:
-            raise ValueError(f"no result {key!r} in {folder} (python -m toolkit.sweep_store {folder} lists what is stored)")
+            raise ValueError(f"no result {key!r} in {folder} (python -m toolkit.sweep_store {folder} counts what is stored "
+                             "and what was moved aside as damaged)")
         return f"{folder} {key}", found[key]
     if len(args) != 1:
         raise ValueError(USAGE)
