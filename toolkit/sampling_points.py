@@ -29,7 +29,8 @@ from scipy.spatial import cKDTree
 from ._open3d import o3d
 from .geometry import as_unit3
 from .mesh import Mesh
-from .sensing import REBASE_MM, RaycastSensor, SensingError, planes_from_angles
+from .sensing import RaycastSensor, SensingError, planes_from_angles
+from .sensor_cache import CELL_MM, SensorCache  # noqa: F401  (SensorCache's home; re-exported)
 
 JUMP_FACTOR = 4.0
 """A step between neighbouring contacts longer than this many sample spacings means the curve
@@ -39,58 +40,7 @@ REACH_RTOL = 1e-6
 """A candidate is reachable when the first hit of its ray is within this fraction of the mesh
 extent of the candidate itself."""
 
-#: Edge of the cells of :class:`SensorCache`: every point of a cell is within 0.9 REBASE_MM
-#: of the cell centre, so one ray-casting scene (built at the centre) serves the whole cell.
-CELL_MM = 0.9 * 2.0 * REBASE_MM / np.sqrt(3.0)
-
 Approach = Sequence[float] | Literal["normal"]
-
-
-class SensorCache:
-    """Ideal :class:`RaycastSensor` objects of one mesh, one per :data:`CELL_MM` cell.
-
-    The cells form a grid centred on the mesh's bounding box. Each sensor's ray-casting
-    scene is built at its cell's centre (the sensor builds its scene at the first point it is
-    asked about, and keeps it for points within ``REBASE_MM``), so which scene serves a point
-    depends on the point only, never on the order of the queries: results are reproducible
-    whatever ran before in the process.
-
-    Parameters
-    ----------
-    mesh : Mesh
-    nthreads : int
-        Open3D threads per query (1: the parallelism is across scenes).
-    """
-
-    def __init__(self, mesh: Mesh, nthreads: int = 1) -> None:
-        self.mesh = mesh
-        self.nthreads = int(nthreads)
-        self._sensors: dict[tuple, RaycastSensor] = {}
-        # cells are centred on the bounding box's centre: an object up to CELL_MM across
-        # needs one scene
-        self._origin = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
-
-    def __len__(self) -> int:
-        return len(self._sensors)
-
-    def sensor(self, point_mm: np.ndarray, approach: np.ndarray, standoff_mm: float | None = None) -> RaycastSensor:
-        """The sensor for ``point_mm (3,)`` (mm), built on first use; ideal (no effects).
-
-        Callers may set its ``effects`` and ``min_points`` per scene (one thread uses it at a
-        time; see :class:`toolkit.sweep_worker.WorkerCache`).
-        """
-        cell = tuple(np.rint((np.asarray(point_mm, float) - self._origin) / CELL_MM).astype(int).tolist())
-        key = (cell, None if standoff_mm is None else float(standoff_mm))
-        s = self._sensors.get(key)
-        if s is None:
-            s = RaycastSensor(self.mesh, None, standoff_mm=standoff_mm, nthreads=self.nthreads)
-            centre = self._origin + np.asarray(cell, float) * CELL_MM
-            try:  # the first query builds the scene at the centre, whatever it finds there
-                s.snap_to_surface(centre, approach)
-            except SensingError:
-                pass
-            self._sensors[key] = s
-        return s
 
 
 @dataclass(frozen=True)
@@ -230,6 +180,43 @@ def curve_leaves_surface(sensor: RaycastSensor, point: np.ndarray, approach: np.
     return False
 
 
+def _farthest_points(pool: np.ndarray, pool_app: np.ndarray, n: int, seed: int, min_distance_mm: float | None,
+                     curve_checks: Sequence[CurveCheck], sensors: SensorCache, skipped: dict[str, int]) -> list[int]:
+    """Farthest-point sampling of ``pool (m, 3)`` with the curve check at each pick.
+
+    ``dist[i]`` is candidate ``i``'s distance to the nearest chosen point (-inf once chosen or
+    rejected). A new point can only lower the distances of candidates nearer to it than the
+    current largest distance, so only those (a k-d tree ball query) are updated: the same
+    values as updating every candidate, in about ``m log n`` work instead of ``m n``.
+    """
+    tree = cKDTree(pool)
+    dist = np.full(len(pool), np.inf)
+    chosen: list[int] = []
+    rng = np.random.default_rng([seed, 1])
+    nxt = int(rng.integers(len(pool)))
+    while len(chosen) < n:
+        reach = dist[nxt]
+        if np.isneginf(reach):
+            break  # every candidate is chosen or rejected
+        if chosen and min_distance_mm is not None and reach < min_distance_mm:
+            break
+        p, a = pool[nxt], pool_app[nxt]
+        s = sensors.sensor(p, a)
+        if any(curve_leaves_surface(s, p, a, c) for c in curve_checks):
+            skipped["curve_leaves_surface"] += 1
+        else:
+            chosen.append(nxt)
+            if np.isinf(reach):
+                near = np.arange(len(pool))
+            else:  # a hair wider than the largest distance: the tree's rounding is not ours
+                near = np.asarray(tree.query_ball_point(p, reach * (1 + 1e-9) + 1e-12), dtype=np.intp)
+            dist[near] = np.minimum(dist[near], np.linalg.norm(pool[near] - p, axis=1))
+        dist[nxt] = -np.inf
+        dist[chosen] = -np.inf
+        nxt = int(np.argmax(dist))
+    return chosen
+
+
 def select_reference_points(
     mesh: Mesh,
     n: int,
@@ -312,27 +299,8 @@ def select_reference_points(
         keep[idx[near]] = False
 
     pool, pool_app, pool_n = pts[keep], app[keep], normals[keep]
-    chosen: list[int] = []
-    if len(pool):
-        sensors = sensors if sensors is not None else SensorCache(mesh)
-        dist = np.full(len(pool), np.inf)
-        rng = np.random.default_rng([seed, 1])
-        nxt = int(rng.integers(len(pool)))
-        while len(chosen) < n:
-            if np.isneginf(dist[nxt]):
-                break  # every candidate is chosen or rejected
-            if chosen and min_distance_mm is not None and dist[nxt] < min_distance_mm:
-                break
-            p, a = pool[nxt], pool_app[nxt]
-            s = sensors.sensor(p, a)
-            if any(curve_leaves_surface(s, p, a, c) for c in curve_checks):
-                skipped["curve_leaves_surface"] += 1
-            else:
-                chosen.append(nxt)
-                dist = np.minimum(dist, np.linalg.norm(pool - p, axis=1))
-            dist[nxt] = -np.inf
-            dist[chosen] = -np.inf
-            nxt = int(np.argmax(dist))
+    chosen = _farthest_points(pool, pool_app, n, seed, min_distance_mm, curve_checks,
+                              sensors if sensors is not None else SensorCache(mesh), skipped) if len(pool) else []
     sel = np.asarray(chosen, int)
     chosen_pts = pool[sel] if len(sel) else np.zeros((0, 3))
     if len(sel) > 1:
