@@ -152,3 +152,145 @@ def test_surface_samples_are_area_weighted(saddle):
     counts, _ = np.histogram(pts[:, 0], bins=6, range=(-30, 30))
     assert counts.min() > 0.8 * counts.max()
     assert np.allclose(np.linalg.norm(normals, axis=1), 1.0)
+
+
+# ----------------------------------------------------------------------------- bounded memory
+
+
+def _traces(cache, mesh, points, approach, half=8.0):
+    from toolkit.sensing import planes_from_angles
+
+    planes = planes_from_angles(approach, [0.0, 60.0, 120.0], [0.0, 15.0, -15.0])
+    out = []
+    for p in points:
+        r = cache.sensor(p, approach).trace_detailed(p, planes, half, 0.5)
+        out.append([None if x.curve is None else x.curve.points for x in r])
+    return out
+
+
+def _top_points(mesh, n, seed=0):
+    """Points on the upper half of a mesh (touchable from above), spread over every cell."""
+    pts, normals = surface_samples(mesh, 20 * n, seed)
+    up = pts[normals[:, 2] > 0.5]
+    return up[np.random.default_rng(seed).choice(len(up), n, replace=False)]
+
+
+@pytest.fixture(scope="module")
+def big_ellipsoid() -> Mesh:
+    """320 x 240 x 160 mm: many cells, each crop a part of the mesh."""
+    e = builtin_mesh("ellipsoid", resolution_mm=0.75)
+    return Mesh(e.vertices * 4.0, e.faces, name="big ellipsoid")
+
+
+def test_a_cell_scene_holds_the_triangles_near_it_not_the_whole_mesh(big_ellipsoid):
+    """Fault 8: every cell's scene was a ray-casting scene of the whole mesh, never freed."""
+    from toolkit.sensor_cache import BYTES_PER_FACE, REBASE_MM
+
+    cache = SensorCache(big_ellipsoid, reach_mm=10.0)
+    for p in _top_points(big_ellipsoid, 12):
+        cache.sensor(p, [0, 0, -1])
+    assert len(cache) >= 4
+    centroids = big_ellipsoid.vertices[big_ellipsoid.faces].mean(axis=1)
+    for s in cache._sensors.values():
+        crop = s._scene.scene
+        assert 0 < len(crop.faces) < 0.25 * len(big_ellipsoid.faces)
+        assert crop.nbytes == BYTES_PER_FACE * len(crop.faces)
+        near = np.linalg.norm(centroids - s.centre, axis=1) < REBASE_MM + 10.0
+        assert np.isin(np.flatnonzero(near), crop.faces).all()  # every triangle of the ball is kept
+
+
+def test_cache_stays_under_its_budget_and_releases_what_it_evicts(big_ellipsoid):
+    import gc
+    import weakref
+
+    from toolkit.sensor_cache import ScenePool
+
+    pts = _top_points(big_ellipsoid, 16, seed=1)
+    a = np.array([0.0, 0.0, -1.0])
+    roomy = SensorCache(big_ellipsoid, reach_mm=10.0, pool=ScenePool(2**34))
+    expected = _traces(roomy, big_ellipsoid, pts, a)
+    assert roomy.pool.evictions == 0
+    budget = int(1.5 * max(s.nbytes for s in roomy._sensors.values()))  # room for one cell's scene, not all
+    pool = ScenePool(budget)
+    tight = SensorCache(big_ellipsoid, reach_mm=10.0, pool=pool)
+    scenes = []
+    peak = 0
+    for i in [*range(len(pts)), *range(len(pts))[::-1]]:  # every cell visited, twice, in two orders
+        s = tight.sensor(pts[i], a)
+        peak = max(peak, pool.live_bytes)
+        scenes.append(weakref.ref(s._scene))
+        for x, y in zip(_traces(tight, big_ellipsoid, [pts[i]], a)[0], expected[i]):
+            assert np.array_equal(x, y)  # results with eviction equal results without
+    assert pool.evictions > 0 and peak <= budget
+    gc.collect()
+    held = {id(s._scene) for s in tight._sensors.values() if s._scene is not None}
+    alive = {id(r()) for r in scenes if r() is not None}
+    assert alive == held and pool.live_bytes <= budget  # what was evicted is freed
+
+
+def test_results_on_a_crop_equal_the_whole_mesh_where_other_parts_block_the_probe(fine_torus, saddle):
+    """A ray that a triangle left out of the crop could stop goes to the whole mesh: the torus
+    seen along x (across its hole, or past its near wall), a saddle's curves running off its
+    edge. Same contacts, same errors, as a sensor on the whole mesh with the same origin
+    (the crop alone would give contacts where the whole mesh reports the near wall)."""
+    from toolkit.sensing import RaycastSensor, SensingError, planes_from_angles
+
+    cases = [(fine_torus, [25.0, 0.0, 0.0], [1.0, 0.0, 0.0]), (fine_torus, [-55.0, 0.0, 0.0], [1.0, 0.0, 0.0]),
+             (fine_torus, [-40.0, 0.0, 14.5], [0.3, 0.0, -1.0]), (saddle, [27.0, 0.0, 0.0], [0.0, 0.0, -1.0])]
+    whole_mesh_rays = 0
+    for mesh, p, a in cases:
+        a = np.asarray(a) / np.linalg.norm(a)
+        planes = planes_from_angles(a, [0.0, 90.0], [0.0, 20.0])
+        cell = SensorCache(mesh, reach_mm=0.0).sensor(p, a)
+        whole = RaycastSensor(mesh)
+        whole._scene_at(cell.centre)  # the same scene origin
+        outcomes = []
+        for sensor in (whole, cell):
+            try:
+                outcomes.append([r.curve.points if r.curve is not None else None for r in sensor.trace_detailed(p, planes, 12.0, 0.5)])
+            except SensingError as err:
+                outcomes.append(str(err))
+        whole_mesh_rays += cell._scene.scene.full_rays
+        if isinstance(outcomes[0], str):
+            assert outcomes[0] == outcomes[1]
+        else:
+            assert len(outcomes[0]) == len(outcomes[1])
+            for x, y in zip(*outcomes):
+                # a ray exactly through an edge or a vertex (grid-aligned samples on the torus)
+                # may be reported on either triangle by the two scenes: float64 round-off apart
+                assert (x is None and y is None) or np.allclose(x, y, rtol=0.0, atol=1e-9)
+    assert whole_mesh_rays > 0  # the crop alone would not have done
+
+
+def _scene(path, point, approach=(0.0, 0.0, -1.0)):
+    from toolkit.scene import validate_scene
+
+    return validate_scene({"mesh": {"path": path}, "reference": {"point": list(point), "approach": list(approach)},
+                           "sampling": {"azimuths_deg": [0, 60, 120], "half_length_mm": 5.0, "spacing_mm": 0.5},
+                           "sensor": {"noise_mm": 0.01, "seed": 3}}, "<test>")
+
+
+def test_worker_memory_stays_within_its_budget_across_meshes_and_rows_are_unchanged():
+    """A worker's meshes and scenes share one budget; what is released is rebuilt the same,
+    and the cell's build time is its own stage column, t_cell_s."""
+    from toolkit.sweep_worker import WorkerCache, evaluate_scene, volatile
+
+    scenes = [_scene("builtin:ellipsoid", [30.0, 0.0, 12.0]), _scene("builtin:torus", [40.0, 0.0, 15.0]),
+              _scene("builtin:ellipsoid", [-30.0, 5.0, 12.0]), _scene("builtin:torus", [-40.0, 0.0, 15.0]),
+              _scene("builtin:ellipsoid", [30.0, 0.0, 12.0])]
+    roomy = WorkerCache(2**34)
+    want = [evaluate_scene(s, cache=roomy) for s in scenes]
+    from toolkit.sweep_worker import mesh_bytes
+
+    # room for one mesh and one of its scenes, not for both meshes
+    budget = int(1.2 * max(mesh_bytes(m, c) + max(s.nbytes for s in c._sensors.values()) for m, c in roomy.meshes.values()))
+    assert roomy.live_bytes > budget
+    tight = WorkerCache(budget)
+    for scene, expected in zip(scenes, want):
+        row = evaluate_scene(scene, cache=tight)
+        assert tight.live_bytes <= budget
+        assert {k: v for k, v in row.items() if not volatile(k)} == {k: v for k, v in expected.items() if not volatile(k)}
+        assert row["status"] in ("ok", "flagged") and row["t_cell_s"] >= 0
+        assert row["t_cell_s"] <= row["t_total_s"]
+    assert tight.loads > roomy.loads  # a mesh was dropped and loaded again
+    assert tight.pool.evictions > 0 or len(tight.meshes) == 1

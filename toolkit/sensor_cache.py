@@ -31,7 +31,7 @@ from __future__ import annotations
 import os
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -88,6 +88,12 @@ def default_budget_bytes() -> int:
     return int(mb * 2**20)
 
 
+def _check_budget(b: Any) -> int:
+    if isinstance(b, bool) or not isinstance(b, (int, np.integer)) or b <= 0:
+        raise ValueError(f"budget_bytes must be a positive integer, got {b!r}")
+    return int(b)
+
+
 class ScenePool:
     """Least-recently-used accounting of live ray-casting scenes under a byte budget.
 
@@ -96,13 +102,19 @@ class ScenePool:
     budget_bytes : int, optional
         Default :func:`default_budget_bytes`. The scene in use is never released, so one
         scene larger than the budget is still served (alone).
+    reserved : callable, optional
+        Bytes held beside the scenes that count against the same budget (the meshes of a
+        :class:`toolkit.sweep_worker.WorkerCache`).
+    overflow : callable, optional
+        Called with the sensor in use when releasing every other scene was not enough (the
+        worker cache then drops other meshes).
     """
 
-    def __init__(self, budget_bytes: int | None = None) -> None:
-        b = default_budget_bytes() if budget_bytes is None else budget_bytes
-        if isinstance(b, bool) or not isinstance(b, (int, np.integer)) or b <= 0:
-            raise ValueError(f"budget_bytes must be a positive integer, got {budget_bytes!r}")
-        self.budget_bytes = int(b)
+    def __init__(self, budget_bytes: int | None = None, reserved: Callable[[], int] | None = None,
+                 overflow: "Callable[[CellSensor | None], None] | None" = None) -> None:
+        self.budget_bytes = _check_budget(default_budget_bytes() if budget_bytes is None else budget_bytes)
+        self.reserved = reserved if reserved is not None else (lambda: 0)
+        self.overflow = overflow
         self._live: OrderedDict[int, CellSensor] = OrderedDict()
         self.evictions = 0
         self.peak_bytes = 0
@@ -125,8 +137,9 @@ class ScenePool:
         """Release least recently used sensors (other than ``keep``) until within the budget."""
         total = self.live_bytes
         self.peak_bytes = max(self.peak_bytes, total)
+        room = self.budget_bytes - int(self.reserved())
         for key in list(self._live):
-            if total <= self.budget_bytes:
+            if total <= room:
                 break
             s = self._live[key]
             if s is keep:
@@ -135,6 +148,8 @@ class ScenePool:
             self.forget(s)
             s.release()
             self.evictions += 1
+        if total > room and self.overflow is not None:
+            self.overflow(keep)
 
     def forget(self, sensor: "CellSensor") -> None:
         """Stop counting ``sensor`` (it holds nothing, or its owner dropped it)."""
@@ -257,6 +272,7 @@ class _Crop:
         d = np.linalg.norm(cache.centroids - origin, axis=1)
         self.faces = np.flatnonzero(d - cache.tri_radius <= self.radius + 1e-6)
         self.scene = self  # what RaycastSensor calls .compute_distance() etc. on
+        cache.occupancy  # built with the first scene, so that the budget sees it
         self.near = _build(mesh.vertices, mesh.faces[self.faces], origin, nthreads) if len(self.faces) else None
         self.full: Any = None
         self.full_rays = 0

@@ -1,12 +1,14 @@
 """What a sweep worker does with one scene: the :func:`toolkit.scene.run_scene` pipeline on a
 cached mesh and ray-casting scene, flattened into one result row.
 
-:class:`WorkerCache` keeps, per worker thread, every mesh it has loaded and the ray-casting
-scenes built on it (:class:`~toolkit.sampling_points.SensorCache`: one per ~50 mm cell, built
-at the cell centre), so a worker pays for loading a mesh and building its scenes once, not
-once per task, and the result of a scene does not depend on what the worker ran before. The
-cache is thread-local, so a Dask worker running several threads never shares a sensor
-between two scenes at once.
+:class:`WorkerCache` keeps, per worker thread, the meshes it has loaded and the ray-casting
+scenes built on them (:class:`~toolkit.sensor_cache.SensorCache`: one per ~50 mm cell, built
+at the cell centre from the triangles near it), so a worker pays for loading a mesh and
+building its scenes once, not once per task, and the result of a scene does not depend on
+what the worker ran before. Its memory is bounded by a budget (default 1 GB per thread,
+``$TOUCHPATCH_SCENE_BUDGET_MB`` or a sweep's ``sweep.scene_budget_mb``): the least recently
+used scenes, then meshes, are released to stay within it. The cache is thread-local, so a
+Dask worker running several threads never shares a sensor between two scenes at once.
 
 :func:`evaluate_job` is the task function of both engines (:mod:`toolkit.sweep_engine`). A
 scene that fails for a reason of its own (no surface, a curve too short, degenerate sampling)
@@ -23,6 +25,7 @@ import socket
 import threading
 import time
 import weakref
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +34,7 @@ import numpy as np
 from .estimate import DegenerateSampling
 from .geometry import as_unit3
 from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
-from .sampling_points import SensorCache
+from .sensor_cache import ScenePool, SensorCache, _check_budget
 from .runner import jsonable
 from .scene import Scene, SceneRun, resolve_mesh_path, run_pipeline, sensor_effects, validate_scene
 from .sensing import SensingError
@@ -72,12 +75,52 @@ def mesh_key(mesh_section: dict[str, Any]) -> tuple:
     return (m["path"], str(m["units"]), float(m["resolution_mm"]), float(m["noise_mm"]), int(m["noise_seed"]))
 
 
-class WorkerCache:
-    """Meshes and ray-casting scenes of one worker thread (see the module docstring)."""
+def mesh_bytes(mesh: Mesh, sensors: SensorCache) -> int:
+    """Estimated bytes a loaded mesh holds beside its scenes: its vertex and face arrays, twice
+    (an allowance for the copies derived from them: the trimesh view, the truth's crop), the
+    per-face arrays and occupancy grid of its sensors, and 8 B per face of transient work."""
+    arrays = mesh.vertices.nbytes + mesh.faces.nbytes
+    return 2 * arrays + sensors.fixed_bytes + 8 * len(mesh.faces)
 
-    def __init__(self) -> None:
-        self.meshes: dict[tuple, tuple[Mesh, SensorCache]] = {}
+
+class WorkerCache:
+    """Meshes and ray-casting scenes of one worker thread (see the module docstring), in
+    memory bounded by ``budget_bytes``.
+
+    The scenes of every mesh share one :class:`~toolkit.sensor_cache.ScenePool`, whose budget
+    also counts the loaded meshes (:func:`mesh_bytes`): a new scene releases the least
+    recently used scenes, and a new mesh drops the least recently used other meshes (with
+    their scenes) until both fit. Results do not depend on what was released.
+
+    Parameters
+    ----------
+    budget_bytes : int, optional
+        Default :func:`toolkit.sensor_cache.default_budget_bytes` (``$TOUCHPATCH_SCENE_BUDGET_MB``,
+        else 1 GB).
+    """
+
+    def __init__(self, budget_bytes: int | None = None) -> None:
+        self.meshes: "OrderedDict[tuple, tuple[Mesh, SensorCache]]" = OrderedDict()
         self.loads = 0
+        self.pool = ScenePool(budget_bytes, reserved=self.held_mesh_bytes, overflow=self._overflow)
+
+    @property
+    def budget_bytes(self) -> int:
+        return self.pool.budget_bytes
+
+    @budget_bytes.setter
+    def budget_bytes(self, value: int) -> None:
+        self.pool.budget_bytes = _check_budget(value)
+        self.pool.trim()
+
+    def held_mesh_bytes(self) -> int:
+        """Estimated bytes of the loaded meshes (their scenes aside)."""
+        return sum(mesh_bytes(m, s) for m, s in self.meshes.values())
+
+    @property
+    def live_bytes(self) -> int:
+        """Estimated bytes of everything held: meshes and live scenes."""
+        return self.held_mesh_bytes() + self.pool.live_bytes
 
     def mesh(self, scene: Scene, meshes_dir: str | None) -> tuple[Mesh, SensorCache]:
         """The scene's mesh and its sensors, loaded on first use."""
@@ -90,10 +133,32 @@ class WorkerCache:
                 mesh = builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"])
             else:
                 mesh = load_mesh(where, m["units"])
-            got = (mesh, SensorCache(mesh, nthreads=1))
+            got = (mesh, SensorCache(mesh, nthreads=1, pool=self.pool))
             self.meshes[key] = got
             self.loads += 1
+            self._drop_meshes(keep=key)
+        self.meshes.move_to_end(key)
         return got
+
+    def _overflow(self, sensor: Any) -> None:
+        keep = [k for k, (_, c) in self.meshes.items() if sensor is not None and c is sensor.cache]
+        self._drop_meshes(keep[0] if keep else None)
+
+    def _drop_meshes(self, keep: tuple | None) -> None:
+        """Drop least recently used meshes other than ``keep`` while over the budget."""
+        for key in list(self.meshes):
+            if self.live_bytes <= self.budget_bytes:
+                return
+            if key != keep:
+                self.meshes.pop(key)[1].clear()
+
+    def clear(self) -> int:
+        """Forget every mesh and scene; returns how many meshes were dropped."""
+        n = len(self.meshes)
+        for _, sensors in self.meshes.values():
+            sensors.clear()
+        self.meshes.clear()
+        return n
 
 
 _LOCAL = threading.local()
@@ -112,11 +177,7 @@ def worker_cache() -> WorkerCache:
 def clear_worker_cache() -> int:
     """Forget the meshes and scenes of every thread of this process (benchmarks; call it
     between tasks, not during one). Returns how many meshes were dropped."""
-    dropped = 0
-    for c in list(_ALL):
-        dropped += len(c.meshes)
-        c.meshes.clear()
-    return dropped
+    return sum(c.clear() for c in list(_ALL))
 
 
 def _truth(t, prefix: str) -> dict[str, Any]:
@@ -177,7 +238,9 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
         err_k2`` (estimate minus truth), ``err_abs`` (the larger magnitude), ``err_rel``
         (``err_abs / curvature``), ``err_normal_deg``, ``err_sigmas`` (the larger of
         ``|err_k| / est_k_std``); ``libigl_minus_exact_k1/k2``; patch
-        and mesh-validation errors (mm); curve counts; ``t_<stage>_s`` wall times.
+        and mesh-validation errors (mm); curve counts; ``t_<stage>_s`` wall times
+        (``t_load_mesh_s``, ``t_cell_s``: finding or building the cell's ray-casting scene,
+        then the pipeline's stages, and ``t_total_s``).
         Curvatures in 1/mm.
 
     Raises
@@ -192,7 +255,9 @@ def evaluate_scene(scene: Scene, meshes_dir: str | None = None, cache: WorkerCac
     ref, sen = scene["reference"], scene["sensor"]
     guess = np.asarray(ref["point"], float) * mesh.mm_per_unit
     row: dict[str, Any] = {"status": "ok", "reason": "", "message": ""}
-    sensor = sensors.sensor(guess, as_unit3(ref["approach"], "reference.approach"), sen["standoff_mm"])
+    # the cell's ray-casting scene: built here when the worker has none for it (the crop of
+    # the mesh near the cell; sensor_cache), else found
+    sensor = run.stage("cell", lambda: sensors.sensor(guess, as_unit3(ref["approach"], "reference.approach"), sen["standoff_mm"]))
     sensor.effects = sensor_effects(scene)
     sensor.min_points = int(sen["min_points"])
     try:
@@ -274,10 +339,16 @@ def evaluate_job(job: dict[str, Any]) -> dict[str, Any]:
     ----------
     job : dict
         ``id``, ``scene`` (a scene dict), ``scene_file`` (where it is written, for the
-        relative mesh lookup and the report), ``meshes_dir`` and ``columns`` (the inputs:
-        mesh, point index, setting and its values).
+        relative mesh lookup and the report), ``meshes_dir``, ``columns`` (the inputs:
+        mesh, point index, setting and its values) and optionally ``scene_budget_mb`` (this
+        worker thread's memory budget, :class:`WorkerCache`).
     """
     scene = validate_scene(job["scene"], job["scene_file"])
+    if job.get("scene_budget_mb") is not None:
+        cache = worker_cache()
+        budget = int(float(job["scene_budget_mb"]) * 2**20)
+        if cache.budget_bytes != budget:
+            cache.budget_bytes = budget
     row = {"scene_id": job["id"], **job["columns"]}
     row.update(evaluate_scene(scene, job.get("meshes_dir")))
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
