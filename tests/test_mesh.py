@@ -219,3 +219,80 @@ def test_builtin_surface_derivatives(name):
     hess = np.stack([(s.gradient(x + h * e) - s.gradient(x - h * e)) / (2 * h) for e in eye], axis=2)
     np.testing.assert_allclose(s.gradient(x), grad, atol=1e-8)
     np.testing.assert_allclose(s.hessian(x), hess, atol=1e-8)
+
+
+# ----------------------------------------------------------------------------- units mistakes
+
+
+@pytest.mark.parametrize("name, units, size, likely", [
+    ("016_pear_nontextured.ply", "mm", "0.137 mm", 'metres: units = "m" (137 mm across)'),
+    ("016_pear_nontextured.ply", "cm", "1.37 mm", 'metres: units = "m"'),
+    ("scallopPLY.ply", "m", "54.4 m", 'millimetres: units = "mm" (54.4 mm across)'),
+    ("demoFlake1.ply", "m", "104 m", 'millimetres: units = "mm"'),
+])
+def test_a_units_mistake_is_an_error_naming_the_likely_units(scan_path, name, units, size, likely):
+    """Fault 9: the pear in metres read as mm gave "0 of 3 points, 0 scenes" and exit 0; the
+    scallop in mm read as metres failed every scene with "increase the crop radius"."""
+    from toolkit.mesh import MeshUnitsError
+
+    with pytest.raises(MeshUnitsError) as err:
+        load_mesh(scan_path(name), units=units)
+    text = str(err.value)
+    assert name in text and f"the mesh is {size} across" in text and f'units = "{units}"' in text
+    assert f"its units are probably {likely}" in text
+    assert isinstance(err.value, MeshFileError)  # every caller that names a bad mesh file names this one
+
+
+def test_plausible_sizes_load_and_the_check_can_be_skipped(tmp_path, scan_path):
+    from toolkit.mesh import PLAUSIBLE_SIZE_MM, MeshUnitsError, check_units
+
+    assert load_mesh(scan_path("016_pear_nontextured.ply"), units="m").extent == pytest.approx(137.2, abs=0.1)
+    m = load_mesh(scan_path("016_pear_nontextured.ply"), units="mm", check_size=False)
+    assert m.extent < 1.0  # loaded as asked
+    lo, hi = PLAUSIBLE_SIZE_MM
+    cube = trimesh.creation.box(extents=[1.0, 1.0, 1.0])
+    v, f = np.asarray(cube.vertices), np.asarray(cube.faces)
+    check_units(v * 1.01 * lo / np.sqrt(3), f, "mm", "small.ply")  # just inside the range
+    check_units(v * 0.99 * hi / np.sqrt(3), f, "mm", "large.ply")
+    with pytest.raises(MeshUnitsError, match=r'small\.ply: the mesh is 4.95 mm across .* probably centimetres: '
+                                             r'units = "cm" \(49.5 mm across\)'):
+        check_units(v * 0.99 * lo / np.sqrt(3), f, "mm", "small.ply")
+    with pytest.raises(MeshUnitsError, match=r"the mesh is 5e\+06 m across .*no named unit makes it plausible"):
+        check_units(v * 1e6 * hi / np.sqrt(3), f, "m", "huge.ply")
+
+
+def test_micron_scale_edges_are_a_units_mistake():
+    from toolkit.mesh import MeshUnitsError, check_units
+
+    ico = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    v, f = np.asarray(ico.vertices), np.asarray(ico.faces)
+    fine = np.vstack([v * 1e-4, [[10.0, 10.0, 10.0]]])  # a plausible box, but every edge ~0.05 um
+    with pytest.raises(MeshUnitsError, match=r"tiny\.ply: its median edge is 2.99e-05 mm .*implausibly fine"):
+        check_units(fine, f, "mm", "tiny.ply")
+
+
+def test_units_mistakes_stop_a_scene_and_a_sweep_with_the_message(scan_path, tmp_path, capsys):
+    """`touchpatch run` and `touchpatch sweep` on the pear given units = "mm": exit 2 naming the
+    likely units (before: "0 of 3 points, 0 scenes" and exit 0)."""
+    import argparse
+
+    from toolkit import scene as scene_mod
+    from toolkit import sweep as sweep_mod
+
+    pear = scan_path("016_pear_nontextured.ply")
+    scene = tmp_path / "pear.toml"
+    scene.write_text(f'[mesh]\npath = "{pear}"\nunits = "mm"\n[reference]\npoint = [0.0, 0.0, 0.05]\n'
+                     'approach = [0, 0, -1]\n[sampling]\nazimuths_deg = [0, 60, 120]\nhalf_length_mm = 5.0\n'
+                     'spacing_mm = 0.5\n', encoding="utf-8")
+    spec = tmp_path / "pear_sweep.toml"
+    spec.write_text(f'[sweep]\nname = "pear"\n[points]\nper_mesh = 3\n[[meshes]]\npath = "{pear}"\nunits = "mm"\n'
+                    '[scene.sampling]\nazimuths_deg = [0, 60, 120]\nhalf_length_mm = 5.0\nspacing_mm = 0.5\n', encoding="utf-8")
+    for mod, argv in ((scene_mod, ["run", str(scene)]),
+                      (sweep_mod, ["sweep", str(spec), "--jobs", "0", "--out", str(tmp_path / "out"), "--quiet"])):
+        parser = argparse.ArgumentParser(prog="touchpatch")
+        mod.add_cli(parser.add_subparsers(dest="command", required=True))
+        args = parser.parse_args(argv)
+        assert args.func(args) == 2, argv[0]
+        err = capsys.readouterr().err
+        assert "016_pear_nontextured.ply: the mesh is 0.137 mm across" in err, err
+        assert 'its units are probably metres: units = "m"' in err

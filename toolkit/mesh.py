@@ -39,8 +39,23 @@ CACHE_DIR = Path(__file__).resolve().parents[1] / "meshes" / "cache"
 """Default folder of :func:`export_builtin` (git-ignored)."""
 
 
+PLAUSIBLE_SIZE_MM: tuple[float, float] = (5.0, 5000.0)
+"""Bounding-box diagonals (mm) a touched object can have: a mesh outside this range in its
+stated units is almost surely in other units (a factor of 10 or 1000 off)."""
+
+MIN_MEDIAN_EDGE_MM = 1e-3
+"""A median edge shorter than this (mm) is a units mistake, whatever the object's size."""
+
+_UNIT_NAMES = {"mm": "millimetres", "cm": "centimetres", "m": "metres"}
+
+
 class MeshFileError(ValueError):
     """A mesh file is missing, empty, unreadable or has no triangles; the message names it."""
+
+
+class MeshUnitsError(MeshFileError):
+    """A mesh's size in its stated units is implausible for a touched object; the message
+    names the file, its size and the units it is probably in."""
 
 
 @dataclass(frozen=True)
@@ -282,7 +297,53 @@ def _read_arrays(path: Path) -> tuple[np.ndarray, np.ndarray]:
     raise MeshFileError(f"cannot read a triangle mesh from {path}: " + "; ".join(problems))
 
 
-def load_mesh(path: str | Path, units: str | float = "mm", *, clean: bool = True) -> Mesh:
+def _fmt_mm(x: float) -> str:
+    return f"{x:.3g} mm" if x < 1000 else f"{x / 1000:.3g} m"
+
+
+def check_units(vertices_mm: np.ndarray, faces: np.ndarray, units: str | float, where: str) -> None:
+    """Reject a mesh whose size in its stated units is implausible for a touched object.
+
+    Parameters
+    ----------
+    vertices_mm : (n, 3) float
+        Vertices already scaled to mm with ``units``.
+    faces : (m, 3) int
+    units : str or float
+        The units given (named in the message).
+    where : str
+        The file (named in the message).
+
+    Raises
+    ------
+    MeshUnitsError
+        The bounding-box diagonal is outside :data:`PLAUSIBLE_SIZE_MM`, or the median edge is
+        shorter than :data:`MIN_MEDIAN_EDGE_MM`; the message names the likely units, for
+        example ``the mesh is 0.09 mm across ...; its units are probably metres: units = "m"``.
+    """
+    diag = float(np.linalg.norm(vertices_mm.max(axis=0) - vertices_mm.min(axis=0)))
+    tri = vertices_mm[faces]
+    edge = float(np.median(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)))
+    lo, hi = PLAUSIBLE_SIZE_MM
+    if lo <= diag <= hi and edge >= MIN_MEDIAN_EDGE_MM:
+        return
+    scale = parse_units(units)
+    raw = diag / scale  # in the file's own numbers
+    fits = {name: raw * mm for name, mm in UNITS_MM.items() if lo <= raw * mm <= hi and edge / scale * mm >= MIN_MEDIAN_EDGE_MM}
+    given = f"units = {units!r}".replace("'", '"')
+    what = (f"the mesh is {_fmt_mm(diag)} across (bounding-box diagonal) with {given}, implausible for a "
+            f"touched object ({_fmt_mm(lo)} to {_fmt_mm(hi)} across)" if not lo <= diag <= hi
+            else f"its median edge is {edge:.3g} mm with {given}, implausibly fine for a scanned surface "
+                 f"(at least {MIN_MEDIAN_EDGE_MM:g} mm)")
+    if fits:  # the plausible unit nearest a hand-sized object (about 150 mm)
+        name = min(fits, key=lambda k: abs(np.log(fits[k] / 150.0)))
+        hint = f"its units are probably {_UNIT_NAMES[name]}: units = \"{name}\" ({_fmt_mm(fits[name])} across)"
+    else:
+        hint = "no named unit makes it plausible: check the file's units and scale"
+    raise MeshUnitsError(f"mesh file {where}: {what}; {hint}")
+
+
+def load_mesh(path: str | Path, units: str | float = "mm", *, clean: bool = True, check_size: bool = True) -> Mesh:
     """Load a mesh file, scale it to mm and clean it.
 
     Parameters
@@ -294,6 +355,10 @@ def load_mesh(path: str | Path, units: str | float = "mm", *, clean: bool = True
         ``"mm"`` (default), ``"cm"``, ``"m"``, or mm per file unit.
     clean : bool
         Merge duplicates and drop degenerate / duplicate faces (default True).
+    check_size : bool
+        Reject a mesh whose size in ``units`` is implausible for a touched object
+        (:func:`check_units`; default True: a units mistake is an error, not a silent sweep
+        of nothing). False loads it anyway (programmatic use only).
 
     Returns
     -------
@@ -304,6 +369,8 @@ def load_mesh(path: str | Path, units: str | float = "mm", *, clean: bool = True
     ------
     MeshFileError
         Missing, empty, unreadable file or no triangles; the message names the file.
+    MeshUnitsError
+        The mesh is implausibly small or large in ``units`` (a subclass of MeshFileError).
     ValueError
         Bad ``units``.
     """
@@ -327,6 +394,8 @@ def load_mesh(path: str | Path, units: str | float = "mm", *, clean: bool = True
         v, f, removed = clean_mesh(v, f)
         if len(f) == 0:
             raise MeshFileError(f"mesh file {p} has only degenerate faces")
+    if check_size:
+        check_units(v, f, units, str(p))
     report = inspect_mesh(v, f)
     report = MeshReport(**{**report.__dict__, **removed})
     return Mesh(v, f, name=p.name, mm_per_unit=scale, report=report)
