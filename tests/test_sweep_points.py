@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -294,3 +297,134 @@ def test_worker_memory_stays_within_its_budget_across_meshes_and_rows_are_unchan
         assert row["t_cell_s"] <= row["t_total_s"]
     assert tight.loads > roomy.loads  # a mesh was dropped and loaded again
     assert tight.pool.evictions > 0 or len(tight.meshes) == 1
+
+
+# ----------------------------------------------------------------------------- scale: the client
+
+
+def test_farthest_point_picking_with_a_tree_picks_what_the_full_update_picked():
+    """The k-d tree update (only candidates nearer than the largest distance) against the
+    former full update of every candidate at every pick: the same points in the same order."""
+    from toolkit.sampling_points import _farthest_points
+
+    class Always:  # no curve check: every pick is kept
+        def sensor(self, p, a):
+            return None
+
+    rng = np.random.default_rng(7)
+    pool = np.vstack([rng.normal(size=(3000, 3)) * [40, 30, 5], rng.uniform(-1, 1, (500, 3))])
+    pool[10] = pool[20]  # a repeated candidate: a tie in distance
+    for n, min_d in ((1, None), (150, None), (3500, None), (400, 4.0)):
+        got = _farthest_points(pool, pool, n, 3, min_d, (), Always(), {"curve_leaves_surface": 0})
+        dist = np.full(len(pool), np.inf)
+        want: list[int] = []
+        nxt = int(np.random.default_rng([3, 1]).integers(len(pool)))
+        while len(want) < n and not np.isneginf(dist[nxt]):
+            if want and min_d is not None and dist[nxt] < min_d:
+                break
+            want.append(nxt)
+            dist = np.minimum(dist, np.linalg.norm(pool - pool[nxt], axis=1))
+            dist[want] = -np.inf
+            nxt = int(np.argmax(dist))
+        assert got == want, n
+
+
+SPEC = """
+[sweep]
+name = "plan"
+seed = 1
+[points]
+per_mesh = 3
+approach = [0, 0, -1]
+max_incidence_deg = 45
+[[meshes]]
+path = "builtin:saddle"
+[[meshes]]
+path = "{egg}"
+name = "egg"
+[scene.sampling]
+azimuths_deg = [0, 60, 120]
+spacing_mm = 0.5
+half_length_mm = 5.0
+[settings]
+"sensor.noise_mm" = [0.0, 0.02]
+"""
+
+
+@pytest.fixture()
+def plan_spec(tmp_path, ellipsoid):
+    import trimesh
+
+    from toolkit.sweep import parse_sweep_spec
+
+    egg = tmp_path / "egg.ply"
+    trimesh.Trimesh(ellipsoid.vertices, ellipsoid.faces, process=False).export(str(egg))
+    path = tmp_path / "plan.toml"
+    path.write_text(SPEC.format(egg=egg), encoding="utf-8")
+    return path, egg, parse_sweep_spec
+
+
+def test_points_and_scene_files_are_stored_and_read_back_until_the_spec_or_mesh_changes(plan_spec, tmp_path):
+    """The client re-chose every point at every start; now an unchanged mesh of an unchanged
+    spec is read back from <out>/plan/, and only missing scene files are written."""
+    from toolkit.sweep import plan_sweep
+
+    path, egg, parse = plan_spec
+    out = tmp_path / "out"
+    first = plan_sweep(parse(path), out)
+    assert [m.stored for m in first.meshes] == [False, False] and first.scenes_written == 12
+    again = plan_sweep(parse(path), out)
+    assert [m.stored for m in again.meshes] == [True, True] and again.scenes_written == 0
+    assert again.jobs == first.jobs  # points read back bit for bit: the same scenes and ids
+    for a, b in zip(first.meshes, again.meshes):
+        assert np.array_equal(a.selection.points, b.selection.points) and a.selection.skipped == b.selection.skipped
+    Path(first.jobs[0]["scene_file"]).unlink()
+    assert plan_sweep(parse(path), out).scenes_written == 1  # the missing one only
+    # a damaged plan file, a touched mesh file, a changed spec: chosen again
+    (out / "plan" / "saddle.json").write_text('{"key": ', encoding="utf-8")
+    assert [m.stored for m in plan_sweep(parse(path), out).meshes] == [False, True]
+    os.utime(egg, ns=(egg.stat().st_atime_ns, egg.stat().st_mtime_ns + 10**9))
+    assert [m.stored for m in plan_sweep(parse(path), out).meshes] == [True, False]
+    path.write_text(path.read_text().replace("per_mesh = 3", "per_mesh = 2"), encoding="utf-8")
+    changed = plan_sweep(parse(path), out)
+    assert [m.stored for m in changed.meshes] == [False, False] and len(changed.jobs) == 8
+
+
+def test_points_are_chosen_on_the_engine_one_job_per_mesh(plan_spec, tmp_path):
+    from toolkit.sweep import plan_sweep
+    from toolkit.sweep_engine import InlineEngine, LocalEngine
+
+    path, egg, parse = plan_spec
+    inline = plan_sweep(parse(path), tmp_path / "a", write_scenes=False)
+
+    class Recording(InlineEngine):
+        def run(self, fn, jobs):
+            self.ran = [j["id"] for j in jobs]
+            self.fn = fn
+            yield from super().run(fn, jobs)
+
+    eng = Recording()
+    on_engine = plan_sweep(parse(path), tmp_path / "b", write_scenes=False, engine=eng)
+    assert eng.ran == ["points-saddle", "points-egg"] and eng.fn.__module__ == "toolkit.sweep"
+    def scenes(plan):
+        return [(j["id"], j["scene"], j["columns"]) for j in plan.jobs]
+
+    assert scenes(on_engine) == scenes(inline)
+    local = plan_sweep(parse(path), tmp_path / "c", write_scenes=False, engine=LocalEngine(2))  # spawned workers
+    assert scenes(local) == scenes(inline)
+
+
+def test_a_mesh_whose_points_fail_is_named(plan_spec, tmp_path):
+    from toolkit.sweep import PointsError, plan_sweep
+    from toolkit.sweep_engine import InlineEngine
+
+    path, egg, parse = plan_spec
+    path.write_text(path.read_text().replace('name = "egg"', 'name = "egg"\nunits = "m"'), encoding="utf-8")
+    for engine in (None, InlineEngine()):
+        with pytest.raises(PointsError, match=r"mesh egg \(.*egg.ply\): cannot choose reference points: .*"
+                                              r"the mesh is 108 m across .*probably millimetres"):
+            plan_sweep(parse(path), tmp_path / "out", engine=engine)
+    assert (tmp_path / "out" / "plan" / "saddle.json").is_file()  # the mesh before it stays chosen
+    egg.unlink()
+    with pytest.raises(PointsError, match=r"mesh egg: mesh file not found: .*egg.ply"):
+        plan_sweep(parse(path), tmp_path / "out")
