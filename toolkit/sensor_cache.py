@@ -284,6 +284,7 @@ class _Crop:
 
     def whole(self) -> Any:
         if self.full is None:
+            self.cache.whole_builds += 1
             self.full = _build(self.cache.mesh.vertices, self.cache.mesh.faces, self.origin, self.nthreads)
             self.cache.pool.trim(keep=self.owner)  # the whole mesh counts now
         return self.full
@@ -437,6 +438,7 @@ class SensorCache:
         self.pool = pool if pool is not None else ScenePool()
         self.reach_mm = float(reach_mm)
         self._sensors: dict[tuple, CellSensor] = {}
+        self.whole_builds = 0  # scenes of the whole mesh built beside a crop (rays it could not answer)
         # cells are centred on the bounding box's centre: an object up to CELL_MM across
         # needs one scene
         self._origin = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
