@@ -203,7 +203,6 @@ def test_a_cell_scene_holds_the_triangles_near_it_not_the_whole_mesh(big_ellipso
 
 
 def test_cache_stays_under_its_budget_and_releases_what_it_evicts(big_ellipsoid):
-    import gc
     import weakref
 
     from toolkit.sensor_cache import ScenePool
@@ -225,7 +224,7 @@ def test_cache_stays_under_its_budget_and_releases_what_it_evicts(big_ellipsoid)
         for x, y in zip(_traces(tight, big_ellipsoid, [pts[i]], a)[0], expected[i]):
             assert np.array_equal(x, y)  # results with eviction equal results without
     assert pool.evictions > 0 and peak <= budget
-    gc.collect()
+    # freed at once, by reference counting (no cycle waits for the garbage collector)
     held = {id(s._scene) for s in tight._sensors.values() if s._scene is not None}
     alive = {id(r()) for r in scenes if r() is not None}
     assert alive == held and pool.live_bytes <= budget  # what was evicted is freed

@@ -156,8 +156,12 @@ class Mesh:
 
     @cached_property
     def mean_edge_length(self) -> float:
-        """Mean length of the unique edges, mm."""
-        return float(self.trimesh.edges_unique_length.mean())
+        """Mean length of the unique edges, mm.
+
+        Computed on :attr:`trimesh` when that view is already made, else on a transient one:
+        trimesh's caches of the unique edges (about 230 B per face) are not kept for this."""
+        tm = self.__dict__.get("trimesh") or trimesh.Trimesh(self.vertices, self.faces, process=False)
+        return float(tm.edges_unique_length.mean())
 
     @property
     def extent(self) -> float:

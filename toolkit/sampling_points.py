@@ -299,8 +299,15 @@ def select_reference_points(
         keep[idx[near]] = False
 
     pool, pool_app, pool_n = pts[keep], app[keep], normals[keep]
-    chosen = _farthest_points(pool, pool_app, n, seed, min_distance_mm, curve_checks,
-                              sensors if sensors is not None else SensorCache(mesh), skipped) if len(pool) else []
+    chosen: list[int] = []
+    if len(pool):
+        own = sensors is None
+        sensors = SensorCache(mesh) if own else sensors
+        try:
+            chosen = _farthest_points(pool, pool_app, n, seed, min_distance_mm, curve_checks, sensors, skipped)
+        finally:
+            if own:  # its scenes go now, not when the garbage collector finds the cache
+                sensors.clear()
     sel = np.asarray(chosen, int)
     chosen_pts = pool[sel] if len(sel) else np.zeros((0, 3))
     if len(sel) > 1:

@@ -29,6 +29,7 @@ Units: mm; memory in bytes.
 from __future__ import annotations
 
 import os
+import weakref
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -266,27 +267,33 @@ class _Crop:
 
     def __init__(self, cache: "SensorCache", owner: "CellSensor", origin: np.ndarray, nthreads: int) -> None:
         mesh = cache.mesh
-        self.cache, self.owner, self.origin, self.nthreads = cache, owner, origin, nthreads
+        # weak references: no cycle keeps a released scene alive until the garbage collector runs
+        self._cache, self._owner = weakref.ref(cache), weakref.ref(owner)
+        self.origin, self.nthreads = origin, nthreads
         self.radius = REBASE_MM + cache.reach_mm
         # every triangle that meets the ball (its bounding sphere about the centroid does)
         d = np.linalg.norm(cache.centroids - origin, axis=1)
         self.faces = np.flatnonzero(d - cache.tri_radius <= self.radius + 1e-6)
-        self.scene = self  # what RaycastSensor calls .compute_distance() etc. on
         cache.occupancy  # built with the first scene, so that the budget sees it
         self.near = _build(mesh.vertices, mesh.faces[self.faces], origin, nthreads) if len(self.faces) else None
         self.full: Any = None
         self.full_rays = 0
+        self.whole_faces = len(mesh.faces)
+
+    @property
+    def cache(self) -> "SensorCache":
+        return self._cache()  # type: ignore[return-value]
 
     @property
     def nbytes(self) -> int:
-        whole = len(self.cache.mesh.faces) if self.full is not None else 0
+        whole = self.whole_faces if self.full is not None else 0
         return BYTES_PER_FACE * (len(self.faces) + whole)
 
     def whole(self) -> Any:
         if self.full is None:
             self.cache.whole_builds += 1
             self.full = _build(self.cache.mesh.vertices, self.cache.mesh.faces, self.origin, self.nthreads)
-            self.cache.pool.trim(keep=self.owner)  # the whole mesh counts now
+            self.cache.pool.trim(keep=self._owner())  # the whole mesh counts now
         return self.full
 
     def _ball(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -350,8 +357,13 @@ class CellSensor(RaycastSensor):
 
     def __init__(self, cache: "SensorCache", centre: np.ndarray, standoff_mm: float | None, nthreads: int) -> None:
         super().__init__(cache.mesh, None, standoff_mm=standoff_mm, nthreads=nthreads)
-        self.cache = cache
+        self._strong_cache = cache  # a sensor keeps its cache (and the mesh's grid) alive
         self.centre = np.asarray(centre, float)
+
+    @property
+    def cache(self) -> "SensorCache":
+        """The :class:`SensorCache` this sensor belongs to."""
+        return self._strong_cache
 
     @property
     def nbytes(self) -> int:
