@@ -113,9 +113,9 @@ def child_worker(folder: Path, limit: int | None) -> None:
     cache = worker_cache()
     pool = getattr(cache, "pool", None)
     sensors = sum(len(c) for _, c in cache.meshes.values())
-    whole = sum(c.whole_builds for _, c in cache.meshes.values()) if hasattr(cache, "pool") else None
+    whole = sum(c.beyond_builds for _, c in cache.meshes.values()) if hasattr(cache, "pool") else None
     print(json.dumps({
-        "scenes": len(jobs), "whole_builds": whole, "median_s": statistics.median(times), "first_s": times[0], "total_s": sum(times),
+        "scenes": len(jobs), "beyond_builds": whole, "median_s": statistics.median(times), "first_s": times[0], "total_s": sum(times),
         "median_cell_s": statistics.median(cells), "max_cell_s": max(cells), "statuses": statuses, "cells": sensors,
         "evictions": getattr(pool, "evictions", None),
         "estimated_peak_mb": None if pool is None else pool.peak_bytes / 2**20,
@@ -162,8 +162,8 @@ def main() -> None:
               f"reading back {plan['read_back_s']:.3f} s; peak RSS {plan['peak_mb']:.0f} MB")
         w = _run("worker", folder, ROOT, env)
         print(f"worker (budget {w['budget_mb']:.0f} MB of scenes and meshes): {w['scenes']} scenes, {w['cells']} cells, "
-              f"{w['evictions']} scenes released, {w.get('whole_builds')} whole-mesh scenes built for rays a crop "
-              f"could not answer; cache's estimate at its peak {w['estimated_peak_mb']:.0f} MB")
+              f"{w['evictions']} scenes released, {w.get('beyond_builds')} small scenes built for rays a crop "
+              f"could not answer (beyond it); cache's estimate at its peak {w['estimated_peak_mb']:.0f} MB")
         print(f"  time per scene: median {w['median_s']:.3f} s (first {w['first_s']:.2f} s), t_cell_s median "
               f"{w['median_cell_s']:.4f} s, max {w['max_cell_s']:.2f} s; total {w['total_s']:.0f} s; {w['statuses']}")
         ok = w["peak_mb"] <= args.limit_mb

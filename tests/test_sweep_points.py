@@ -252,6 +252,8 @@ def test_results_on_a_crop_equal_the_whole_mesh_where_other_parts_block_the_prob
                 outcomes.append([r.curve.points if r.curve is not None else None for r in sensor.trace_detailed(p, planes, 12.0, 0.5)])
             except SensingError as err:
                 outcomes.append(str(err))
+        # the snap's second ray starts at the point and runs through the object to its far side
+        assert np.allclose(cell.snap_to_surface(p, a), whole.snap_to_surface(p, a), rtol=0.0, atol=1e-9)
         whole_mesh_rays += cell._scene.scene.full_rays
         if isinstance(outcomes[0], str):
             assert outcomes[0] == outcomes[1]

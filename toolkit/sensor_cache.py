@@ -14,14 +14,15 @@ the queries). Two things keep the memory bounded whatever the mesh and the numbe
    sensor rebuilds the same scene, at its cell centre, when it is used again).
 
 Results are those of a :class:`~toolkit.sensing.RaycastSensor` on the whole mesh with the
-same scene origin: a ray is cast on the crop, and it is cast again on the whole mesh (built
-at the same origin on first need, counted in the budget too) whenever the part of it that
-lies outside the ball, before its hit (or all of it, for a miss), passes through a voxel of
-the mesh's :class:`Occupancy` grid, that is, wherever a triangle left out of the crop could
-have stopped it first. The test is conservative: it can send a ray to the whole mesh without
-need (a ray grazing the surface just outside the ball), never the other way round. The same
-holds for the distance queries of a round tip: a distance found in the crop is kept where no
-left-out triangle can be nearer.
+same scene origin: a ray is cast on the crop, and it is cast again, on a transient scene of
+every triangle that can meet it (found with a k-d tree of the triangle centroids), whenever
+the part of it that lies outside the ball, before its hit (or all of it, for a miss), passes
+through a voxel of the mesh's :class:`Occupancy` grid, that is, wherever a triangle left out
+of the crop could have stopped it first (a ray through the object to its far side, past a
+silhouette, across a hole). The test is conservative: it can send a ray beyond the crop
+without need (one grazing the surface just outside the ball), never the other way round. The
+same holds for the distance queries of a round tip: a distance found in the crop is kept
+where no left-out triangle can be nearer, else it is found among the triangles that can be.
 
 Units: mm; memory in bytes.
 """
@@ -51,9 +52,9 @@ crop's size and how often a ray needs the whole mesh, never the result."""
 
 BYTES_PER_FACE = 130
 """Estimated bytes per triangle of a live scene: Open3D's ``RaycastingScene`` with its
-bounding-volume hierarchy built (about 64 B, measured on 1.3M faces, see
-``benchmarks/bench_sweep_memory.py``), the float64 face planes (32 B) and the crop's
-index and vertex arrays."""
+bounding-volume hierarchy built (about 64 B, measured on 1.3M faces), the float64 face planes
+(32 B) and the crop's index and vertex arrays (the resident memory of a worker follows this
+estimate to within ~10 %, ``benchmarks/bench_sweep_memory.py``)."""
 
 BUDGET_ENV = "TOUCHPATCH_SCENE_BUDGET_MB"
 """Environment variable: the scene budget of every :class:`ScenePool` made without an
@@ -203,6 +204,19 @@ class Occupancy:
     def nbytes(self) -> int:
         return int(self.grid.nbytes)
 
+    def clip(self, origins: np.ndarray, dirs: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The part ``[enter, leave]`` of each ``[t0, t1]`` whose points lie in the grid's box
+        (``leave < enter``: none). Outside the box there is no triangle."""
+        o = np.asarray(origins, float)
+        d = np.asarray(dirs, float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+            ta = (self.lo - o) * inv
+            tb = (self.hi - o) * inv
+        ta = np.where(np.isnan(ta), -np.inf, ta)
+        tb = np.where(np.isnan(tb), np.inf, tb)
+        return np.maximum(np.minimum(ta, tb).max(axis=1), t0), np.minimum(np.maximum(ta, tb).min(axis=1), t1)
+
     def segments_free(self, origins: np.ndarray, dirs: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
         """True where the segment ``origins + t dirs`` for ``t in [t0, t1]`` meets no marked
         voxel (world coordinates, mm; ``dirs`` unit; ``t1 < t0`` is an empty segment).
@@ -212,14 +226,7 @@ class Occupancy:
         """
         o = np.asarray(origins, float)
         d = np.asarray(dirs, float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / d
-            ta = (self.lo - o) * inv
-            tb = (self.hi - o) * inv
-        ta = np.where(np.isnan(ta), -np.inf, ta)
-        tb = np.where(np.isnan(tb), np.inf, tb)
-        enter = np.maximum(np.minimum(ta, tb).max(axis=1), t0)
-        leave = np.minimum(np.maximum(ta, tb).min(axis=1), t1)
+        enter, leave = self.clip(o, d, t0, t1)
         free = np.ones(len(o), bool)
         busy = np.flatnonzero(leave > enter)
         if len(busy) == 0:
@@ -228,9 +235,9 @@ class Occupancy:
         k = int(np.ceil((leave[busy] - enter[busy]).max() / step)) + 1
         chunk = max(1, 400_000 // k)
         shape = np.asarray(self.grid.shape) - 1
+        frac = np.linspace(0.0, 1.0, k)
         for s in range(0, len(busy), chunk):
             rows = busy[s:s + chunk]
-            frac = np.linspace(0.0, 1.0, k)
             t = enter[rows, None] + (leave[rows] - enter[rows])[:, None] * frac[None, :]
             pts = o[rows, None, :] + t[..., None] * d[rows, None, :]
             idx = np.clip(np.floor((pts - self.lo) / self.voxel_mm).astype(np.int64), 0, shape)
@@ -259,10 +266,14 @@ def _build(vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray, nthreads
 
 
 class _Crop:
-    """The crop of one scene origin, with the whole mesh built beside it on first need.
+    """The crop of one scene origin, and the exact answers beyond it.
 
     Stands in for Open3D's scene in :class:`~toolkit.sensing._Scene`: provides the distance
     and closest-point queries of the round tip; rays go through :meth:`CellSensor._hit_planes`.
+    What the crop cannot answer is answered on a small scene built for those queries only, of
+    every triangle that can meet the rays (or lie nearest the points), found with the mesh's
+    centroid tree (:meth:`SensorCache.faces_along`, :meth:`SensorCache.faces_near`); the
+    same float32 coordinates, so the same contacts as the whole mesh.
     """
 
     def __init__(self, cache: "SensorCache", owner: "CellSensor", origin: np.ndarray, nthreads: int) -> None:
@@ -276,25 +287,24 @@ class _Crop:
         self.faces = np.flatnonzero(d - cache.tri_radius <= self.radius + 1e-6)
         cache.occupancy  # built with the first scene, so that the budget sees it
         self.near = _build(mesh.vertices, mesh.faces[self.faces], origin, nthreads) if len(self.faces) else None
-        self.full: Any = None
-        self.full_rays = 0
-        self.whole_faces = len(mesh.faces)
+        self.beyond_rays = 0  # queries answered beyond the crop
 
     @property
     def cache(self) -> "SensorCache":
         return self._cache()  # type: ignore[return-value]
 
     @property
-    def nbytes(self) -> int:
-        whole = self.whole_faces if self.full is not None else 0
-        return BYTES_PER_FACE * (len(self.faces) + whole)
+    def full_rays(self) -> int:
+        return self.beyond_rays
 
-    def whole(self) -> Any:
-        if self.full is None:
-            self.cache.whole_builds += 1
-            self.full = _build(self.cache.mesh.vertices, self.cache.mesh.faces, self.origin, self.nthreads)
-            self.cache.pool.trim(keep=self._owner())  # the whole mesh counts now
-        return self.full
+    @property
+    def nbytes(self) -> int:
+        return BYTES_PER_FACE * len(self.faces)
+
+    def _beyond(self, faces: np.ndarray) -> tuple[Any, np.ndarray]:
+        """A transient scene of ``faces`` (mesh indices, sorted) at this origin, and them."""
+        self.cache.beyond_builds += 1
+        return _build(self.cache.mesh.vertices, self.cache.mesh.faces[faces], self.origin, self.nthreads), faces
 
     def _ball(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Entry and exit ray parameters of the ball (``t_enter > t_exit`` for a miss)."""
@@ -335,7 +345,9 @@ class _Crop:
         bad = ~self._points_exact(q, dist.astype(np.float64))
         if bad.any():
             dist = dist.copy()
-            dist[bad] = self.whole().compute_distance(o3d.core.Tensor(q[bad].astype(np.float32)), nthreads=nthreads).numpy()
+            scene, _ = self._beyond(self.cache.faces_near(q[bad] + self.origin))
+            dist[bad] = scene.compute_distance(o3d.core.Tensor(q[bad].astype(np.float32)), nthreads=nthreads).numpy()
+            self.beyond_rays += int(bad.sum())
         return o3d.core.Tensor(dist)
 
     def compute_closest_points(self, query: Any, nthreads: int = 0) -> dict[str, Any]:
@@ -347,7 +359,9 @@ class _Crop:
             pts, bad = np.zeros((len(q), 3), np.float32), np.ones(len(q), bool)
         if bad.any():
             pts = pts.copy()
-            pts[bad] = self.whole().compute_closest_points(o3d.core.Tensor(q[bad].astype(np.float32)), nthreads=nthreads)["points"].numpy()
+            scene, _ = self._beyond(self.cache.faces_near(q[bad] + self.origin))
+            pts[bad] = scene.compute_closest_points(o3d.core.Tensor(q[bad].astype(np.float32)), nthreads=nthreads)["points"].numpy()
+            self.beyond_rays += int(bad.sum())
         return {"points": o3d.core.Tensor(pts)}
 
 
@@ -402,15 +416,20 @@ class CellSensor(RaycastSensor):
             t = np.full(n, np.inf)
         redo = ~crop.rays_exact(rays, hit, t)
         if redo.any():
-            out = crop.whole().cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays[redo])), nthreads=self.nthreads)
-            ids = out["primitive_ids"].numpy()
-            got = ids != _INVALID_ID
             rows = np.flatnonzero(redo)
+            sub = np.ascontiguousarray(rays[rows])
+            d = sub[:, 3:].astype(np.float64)
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            scene, faces = crop._beyond(self.cache.faces_along(sub[:, :3].astype(np.float64) + sc.origin, d))
+            got = np.zeros(len(rows), bool)
+            if len(faces):
+                ids = scene.cast_rays(o3d.core.Tensor.from_numpy(sub), nthreads=self.nthreads)["primitive_ids"].numpy()
+                got = ids != _INVALID_ID
             hit[rows] = got
             planes[rows] = self._missing_plane
             if got.any():
-                planes[rows[got]] = _face_planes(self.mesh.vertices, self.mesh.faces[ids[got]], sc.origin)
-            crop.full_rays += int(redo.sum())
+                planes[rows[got]] = _face_planes(self.mesh.vertices, self.mesh.faces[faces[ids[got]]], sc.origin)
+            crop.beyond_rays += len(rows)
         return hit, bool(hit.all()), planes
 
 
@@ -450,7 +469,8 @@ class SensorCache:
         self.pool = pool if pool is not None else ScenePool()
         self.reach_mm = float(reach_mm)
         self._sensors: dict[tuple, CellSensor] = {}
-        self.whole_builds = 0  # scenes of the whole mesh built beside a crop (rays it could not answer)
+        self.beyond_builds = 0  # transient scenes built for queries a crop could not answer
+        self._tree: Any = None
         # cells are centred on the bounding box's centre: an object up to CELL_MM across
         # needs one scene
         self._origin = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
@@ -481,10 +501,48 @@ class SensorCache:
         return self._occupancy
 
     @property
+    def tree(self) -> Any:
+        """k-d tree of the triangle centroids (scipy ``cKDTree``), built on first need."""
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.centroids)
+            self._tri_radius_max = float(self.tri_radius.max())
+        return self._tree
+
+    @property
     def fixed_bytes(self) -> int:
-        """Bytes held per mesh whatever the cells: the occupancy grid and triangle bounds."""
+        """Bytes held per mesh whatever the cells: the occupancy grid, the triangle bounds
+        (32 B a face) and the centroid tree (about 48 B a face)."""
         grid = self._occupancy.nbytes if self._occupancy is not None else 0
-        return grid + (32 * len(self.mesh.faces) if self._centroids is not None else 0)
+        bounds = 32 * len(self.mesh.faces) if self._centroids is not None else 0
+        return grid + bounds + (48 * len(self.mesh.faces) if self._tree is not None else 0)
+
+    def faces_along(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Sorted indices of every triangle that can meet a ray ``origins (n, 3) + t dirs``,
+        ``t >= 0`` (world coordinates, unit ``dirs``): those whose centroid lies within half a
+        sample step plus the largest triangle radius of a sample of the ray (inside the
+        grid's box; a superset of the triangles the ray meets)."""
+        tree, occ = self.tree, self.occupancy
+        enter, leave = occ.clip(origins, dirs, np.zeros(len(origins)), np.full(len(origins), np.inf))
+        step = occ.voxel_mm
+        found = []
+        for o, d, a, b in zip(origins, dirs, enter, leave):
+            if b < a:
+                continue
+            t = np.linspace(a, b, int(np.ceil((b - a) / step)) + 1)
+            near = tree.query_ball_point(o + t[:, None] * d, 0.5 * step + self._tri_radius_max + 1e-9)
+            found.extend(i for lst in near for i in lst)
+        return np.unique(np.asarray(found, dtype=np.intp))
+
+    def faces_near(self, points: np.ndarray) -> np.ndarray:
+        """Sorted indices of every triangle that can be nearest to one of ``points (n, 3)``
+        (world coordinates): the nearest centroid lies on its triangle, so the nearest
+        triangle's centroid is within that distance plus the largest triangle radius."""
+        tree = self.tree
+        c, _ = tree.query(points)
+        near = tree.query_ball_point(points, c + self._tri_radius_max + 1e-9)
+        return np.unique(np.asarray([i for lst in near for i in lst], dtype=np.intp))
 
     def cell_of(self, point_mm: np.ndarray) -> tuple[int, int, int]:
         """Integer cell index of ``point_mm (3,)``."""
