@@ -6,8 +6,8 @@ cell centre (so which scene serves a point depends on the point only, never on t
 the queries). Two things keep the memory bounded whatever the mesh and the number of cells:
 
 1. **Crop.** A cell's scene holds only the triangles that meet the ball of radius
-   ``REBASE_MM + reach_mm`` about its origin (a few percent of a large mesh), not the whole
-   mesh, so its size scales with the faces near the cell.
+   ``REBASE_MM + reach_mm`` about its origin (90 mm by default: a part of a large mesh),
+   not the whole mesh, so its size scales with the faces near the cell.
 2. **Budget.** Live scenes are counted in estimated bytes (:data:`BYTES_PER_FACE` per
    triangle held) in a :class:`ScenePool`, shared by every cache of a worker; when a new scene
    takes the total over the budget, the least recently used scenes are released (a released
@@ -32,7 +32,6 @@ from __future__ import annotations
 import os
 import weakref
 from collections import OrderedDict
-from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -431,14 +430,6 @@ class CellSensor(RaycastSensor):
                 planes[rows[got]] = _face_planes(self.mesh.vertices, self.mesh.faces[faces[ids[got]]], sc.origin)
             crop.beyond_rays += len(rows)
         return hit, bool(hit.all()), planes
-
-
-@dataclass
-class CacheStats:
-    """What a :class:`SensorCache` built: cells served, scenes built, and seconds spent."""
-
-    builds: int = 0
-    build_s: float = 0.0
 
 
 class SensorCache:
