@@ -480,6 +480,7 @@ def plan_sweep(spec: SweepSpec, out: str | Path, meshes_dir: str | Path | None =
             records[o.job["label"]] = {**o.row, "stored": False}
 
     existing = set(os.listdir(scenes_dir)) if write_scenes and scenes_dir.is_dir() else set()
+    scenes_root = str(scenes_dir)
     written = 0
     jobs: list[dict[str, Any]] = []
     mesh_plans = []
@@ -497,23 +498,23 @@ def plan_sweep(spec: SweepSpec, out: str | Path, meshes_dir: str | Path | None =
             for s in spec.settings:
                 scene = _scene_dict(entry.section, point, approach, spec.base, s.values, global_point)
                 sid = scene_id(entry.label, pi, s.index, scene)
-                scene_file = scenes_dir / f"{sid}.toml"
+                scene_file = f"{scenes_root}/{sid}.toml"  # a string: 100k Path joins cost a second
                 columns = {"mesh": entry.label, "point": pi, "setting": s.label, "setting_index": s.index,
                            "approach_x": approach[0], "approach_y": approach[1], "approach_z": approach[2],
                            "scene_file": f"scenes/{sid}.toml",
                            **{f"set.{k}": (json.dumps(v) if isinstance(v, (list, dict)) else v) for k, v in s.values.items()}}
-                job = {"id": sid, "scene": scene, "scene_file": str(scene_file), "meshes_dir": mdir, "columns": columns}
+                job = {"id": sid, "scene": scene, "scene_file": scene_file, "meshes_dir": mdir, "columns": columns}
                 if budget is not None:
                     job["scene_budget_mb"] = budget
                 jobs.append(job)
-                if write_scenes and scene_file.name not in existing:
+                if write_scenes and f"{sid}.toml" not in existing:
                     header = (f"sweep {spec.name}: mesh {entry.label}, point {pi}, setting {s.label}\n"
                               f"re-run alone: touchpatch run {scene_file}" + (f" --meshes {mdir}" if mdir else ""))
-                    scene_file.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = scene_file.with_name(f".{scene_file.name}.{os.getpid()}.tmp")
+                    scenes_dir.mkdir(parents=True, exist_ok=True)
+                    tmp = scenes_dir / f".{sid}.toml.{os.getpid()}.tmp"
                     tmp.write_text(scene_toml(scene, header), encoding="utf-8")
                     os.replace(tmp, scene_file)
-                    existing.add(scene_file.name)
+                    existing.add(f"{sid}.toml")
                     written += 1
             global_point += 1
     ids = [j["id"] for j in jobs]
