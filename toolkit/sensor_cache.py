@@ -284,7 +284,9 @@ class _Crop:
         # every triangle that meets the ball (its bounding sphere about the centroid does)
         d = np.linalg.norm(cache.centroids - origin, axis=1)
         self.faces = np.flatnonzero(d - cache.tri_radius <= self.radius + 1e-6)
-        cache.occupancy  # built with the first scene, so that the budget sees it
+        self.complete = len(self.faces) == len(mesh.faces)  # the whole mesh: every answer is exact
+        if not self.complete:
+            cache.occupancy  # built with the first crop that needs it, so that the budget sees it
         self.near = _build(mesh.vertices, mesh.faces[self.faces], origin, nthreads) if len(self.faces) else None
         self.beyond_rays = 0  # queries answered beyond the crop
 
@@ -341,7 +343,7 @@ class _Crop:
     def compute_distance(self, query: Any, nthreads: int = 0) -> Any:
         q = query.numpy().astype(np.float64)
         dist = self.near.compute_distance(query, nthreads=nthreads).numpy() if self.near is not None else np.full(len(q), np.inf, np.float32)
-        bad = ~self._points_exact(q, dist.astype(np.float64))
+        bad = np.zeros(len(q), bool) if self.complete else ~self._points_exact(q, dist.astype(np.float64))
         if bad.any():
             dist = dist.copy()
             scene, _ = self._beyond(self.cache.faces_near(q[bad] + self.origin))
@@ -353,7 +355,8 @@ class _Crop:
         q = query.numpy().astype(np.float64)
         if self.near is not None:
             pts = self.near.compute_closest_points(query, nthreads=nthreads)["points"].numpy()
-            bad = ~self._points_exact(q, np.linalg.norm(pts.astype(np.float64) - q, axis=1))
+            bad = (np.zeros(len(q), bool) if self.complete
+                   else ~self._points_exact(q, np.linalg.norm(pts.astype(np.float64) - q, axis=1)))
         else:
             pts, bad = np.zeros((len(q), 3), np.float32), np.ones(len(q), bool)
         if bad.any():
@@ -413,7 +416,7 @@ class CellSensor(RaycastSensor):
             t = out["t_hit"].numpy().astype(np.float64)
         else:
             t = np.full(n, np.inf)
-        redo = ~crop.rays_exact(rays, hit, t)
+        redo = np.zeros(n, bool) if crop.complete else ~crop.rays_exact(rays, hit, t)
         if redo.any():
             rows = np.flatnonzero(redo)
             sub = np.ascontiguousarray(rays[rows])
