@@ -337,7 +337,8 @@ def test_ctrl_c_keeps_what_finished_in_the_table_and_the_report(tmp_path):
 
 
 class _LosingEngine:
-    """An engine whose scheduler dies after three scenes."""
+    """An engine whose scheduler dies after three scenes (the plan's few point-choosing jobs,
+    one per mesh, run to the end)."""
 
     name = "lost"
     workers = 1
@@ -345,7 +346,8 @@ class _LosingEngine:
     def run(self, fn, jobs):
         for job in jobs[:3]:
             yield Outcome(job, fn(job), None)
-        raise EngineLost("scheduler tcp://10.0.0.1:8786 is gone")
+        if len(jobs) > 3:
+            raise EngineLost("scheduler tcp://10.0.0.1:8786 is gone")
 
 
 def test_a_lost_engine_keeps_what_finished_then_raises(tmp_path):
