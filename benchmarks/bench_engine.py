@@ -36,7 +36,7 @@ import threading
 import time
 from typing import Any, Callable
 
-from toolkit.sweep_engine import DaskEngine, Engine, InlineEngine, LocalEngine
+from toolkit.execution.engine import DaskEngine, Engine, InlineEngine, LocalEngine
 
 
 def sleepy(job: dict[str, Any]) -> dict[str, Any]:

@@ -32,8 +32,8 @@ from typing import Any, Callable
 
 from toolkit.scene import parse_scene, run_scene
 from toolkit.sweep import parse_sweep_spec, plan_sweep
-from toolkit.sweep_engine import DaskEngine, InlineEngine, LocalEngine
-from toolkit.sweep_worker import clear_worker_cache, evaluate_job, evaluate_scene
+from toolkit.execution.engine import DaskEngine, InlineEngine, LocalEngine
+from toolkit.sweep.worker import clear_worker_cache, evaluate_job, evaluate_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 

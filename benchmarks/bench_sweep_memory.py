@@ -11,7 +11,7 @@ is then planned and run, each part in a fresh subprocess so that its peak reside
 
 - ``plan``: the client choosing the points (inline, :func:`toolkit.sweep.plan_sweep`), then
   planning again (read back from ``plan/``);
-- ``worker``: every scene, one after the other, through :func:`toolkit.sweep_worker.evaluate_job`
+- ``worker``: every scene, one after the other, through :func:`toolkit.sweep.worker.evaluate_job`
   in one worker thread whose scene budget is ``--budget-mb`` (``$TOUCHPATCH_SCENE_BUDGET_MB``);
   the time per scene (median, and the cell-building stage ``t_cell_s``), the cells built,
   the scenes released and the cache's own estimate of its peak are printed with the peak RSS.
@@ -97,7 +97,7 @@ def child_plan(folder: Path) -> None:
 
 
 def child_worker(folder: Path, limit: int | None) -> None:
-    from toolkit.sweep_worker import evaluate_job, worker_cache
+    from toolkit.sweep.worker import evaluate_job, worker_cache
 
     with open(folder / "jobs.pkl", "rb") as fh:
         jobs = pickle.load(fh)

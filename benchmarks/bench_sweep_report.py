@@ -9,7 +9,7 @@ side by side on the same table.
 The table is made of synthetic rows (no scene is evaluated): every column the report reads,
 with plausible values (log-normal errors that grow with the setting's noise, a few flagged,
 wrong and failed scenes), plus 60 filler columns so that it is as wide as a real results
-table (about 80 columns), written with :func:`toolkit.sweep_store.write_table`. Each report
+table (about 80 columns), written with :func:`toolkit.execution.store.write_table`. Each report
 is written in a fresh process (``--child``), which prints its own wall time and peak RSS
 (``VmHWM``, including the interpreter and imports); the medians over ``--repeats`` are
 printed. The baseline is the report of a checkout whose ``write_sweep_report`` reads
@@ -176,11 +176,11 @@ def _peak_rss_mb() -> float:
 def _child(table: str, out: str, meshes: int, points: int, settings: int, baseline: bool) -> None:
     """Write one report in this (fresh) process; print wall time and peak RSS as JSON."""
     t0 = time.perf_counter()
-    from toolkit.sweep_report import write_sweep_report
+    from toolkit.sweep.report import write_sweep_report
 
     rows = None
     if baseline:
-        from toolkit.sweep_store import read_table
+        from toolkit.execution.store import read_table
 
         rows = read_table(table)
     res = fake_outcome(Path(table), Path(out), meshes, points, settings, rows=rows)
@@ -217,7 +217,7 @@ def main() -> None:
     if args.child:
         _child(args.child, args.out, args.meshes, args.points, args.settings, args.as_baseline)
         return
-    from toolkit.sweep_store import write_table
+    from toolkit.execution.store import write_table
 
     here = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:

@@ -16,7 +16,7 @@ process, so its peak RSS (``resource.getrusage``) is its own:
 (b) ``resume``: a start with scenes left, computing ``left`` of them (``repeats`` times, the
     last one with exactly ``left`` left; the median is printed), table brought up to date;
 (c) ``report``: a start with nothing left, then the full report
-    (:func:`toolkit.sweep_report.write_sweep_report`), its own time printed apart.
+    (:func:`toolkit.sweep.report.write_sweep_report`), its own time printed apart.
 
 Targets (issue 17): (b) under 10 s and 1 GB; (c) under 30 s and 1 GB. With ``--baseline
 PATH`` (a checkout of the code to compare with, e.g. the main branch before the store moved to
@@ -51,7 +51,7 @@ _STATUSES = ("ok",) * 6 + ("flagged",) * 3 + ("wrong", "failed")
 
 def fake_scene(job: dict[str, Any]) -> dict[str, Any]:
     """A plausible result row for ``job``: the real columns of
-    :func:`toolkit.sweep_worker.evaluate_job`, values drawn from a generator seeded by the
+    :func:`toolkit.sweep.worker.evaluate_job`, values drawn from a generator seeded by the
     scene id (deterministic), in microseconds."""
     rng = random.Random(int(hashlib.sha1(job["id"].encode()).hexdigest()[:12], 16))
     status = rng.choice(_STATUSES)
@@ -121,18 +121,18 @@ def _peak_mb() -> float:
 
 def phase(name: str, out: Path, scenes: int, limit: int | None) -> dict[str, Any]:
     """One phase in this process (see the module docstring); returns its figures."""
-    import toolkit.sweep as sweep
-    from toolkit.sweep_engine import InlineEngine
+    import toolkit.sweep.run as sweep
+    from toolkit.execution.engine import InlineEngine
 
     spec, plan = synthetic(out, scenes)
-    sweep.plan_sweep = lambda *a, **k: plan  # planning is not measured
+    sweep.plan_sweep = lambda *a, **k: plan  # planning is not measured (run_sweep's own name)
     rss0 = _peak_mb()
     t0 = time.perf_counter()
     res = sweep.run_sweep(spec, out, engine=InlineEngine(), limit=limit, report=False, progress=False, task=fake_scene)
     figures = {"phase": name, "run_s": time.perf_counter() - t0, "ran": res.ran, "skipped": res.skipped,
                "complete": res.complete, "rss_before_mb": rss0}
     if name == "report":
-        from toolkit.sweep_report import write_sweep_report
+        from toolkit.sweep.report import write_sweep_report
 
         t1 = time.perf_counter()
         write_sweep_report(res, out / "report")

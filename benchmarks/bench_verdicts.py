@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from toolkit.runner import run_tasks
+from toolkit.execution.tasks import run_tasks
 from toolkit.studies.common import Config
 from toolkit.studies.tradeoff import MIN_GAIN, REPETITIONS, STAGES, tradeoff_summary, tradeoff_tasks
 

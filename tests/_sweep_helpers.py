@@ -26,7 +26,7 @@ def counting_task(job: dict[str, Any]) -> dict[str, Any]:
     if die.exists():
         die.unlink()
         os._exit(17)  # a worker process dying mid-scene (no cleanup, like a kill -9)
-    from toolkit.sweep_worker import evaluate_job  # here: echo_task's workers start without it
+    from toolkit.sweep.worker import evaluate_job  # here: echo_task's workers start without it
 
     return evaluate_job(job)
 
@@ -35,7 +35,7 @@ def raising_task(job: dict[str, Any]) -> dict[str, Any]:
     """Raises a bug-like error for scenes of point 1, runs the others."""
     if job["columns"]["point"] == 1:
         raise RuntimeError(f"injected bug in {job['id']}")
-    from toolkit.sweep_worker import evaluate_job  # here: echo_task's workers start without it
+    from toolkit.sweep.worker import evaluate_job  # here: echo_task's workers start without it
 
     return evaluate_job(job)
 

@@ -12,8 +12,8 @@ import pytest
 
 from toolkit.mesh import builtin_mesh
 from toolkit.report import Report
-from toolkit import sweep_store
-from toolkit.runner import load_results, run_tasks
+from toolkit.execution import store as sweep_store
+from toolkit.execution.tasks import load_results, run_tasks
 from toolkit.sensing import PositionNoise, RaycastSensor, SensorEffects, planes_from_angles
 from toolkit.studies import fold
 from toolkit.studies.common import Config, angle_between_deg
@@ -144,7 +144,7 @@ def test_scene_rows_write_scene_files_and_option_rows_rerun_from_their_result(qu
     key = "fold-d1-10-s1"
     assert load_results(d / "results", [key])[key]["options"] == {"d1_error_deg": 10.0}
     # from the report folder (or its results folder) and the key, and from the record that
-    # python -m toolkit.sweep_store prints, saved as JSON
+    # python -m toolkit.execution.store prints, saved as JSON
     assert sweep_store.main([str(d / "results"), key]) == 0
     saved = d / f"{key}.json"
     saved.write_text(capsys.readouterr().out, encoding="utf-8")
@@ -178,7 +178,7 @@ def test_reproduce_says_what_the_store_found(tmp_path, capsys):
     import argparse
     import sqlite3
 
-    from toolkit.runner import task_store
+    from toolkit.execution.tasks import task_store
     from toolkit.studies.run import add_cli
 
     out = tmp_path / "r"

@@ -280,7 +280,7 @@ def test_units_mistakes_stop_a_scene_and_a_sweep_with_the_message(scan_path, tmp
     import argparse
 
     from toolkit import scene as scene_mod
-    from toolkit import sweep as sweep_mod
+    from toolkit.sweep import cli as sweep_mod
 
     pear = scan_path("016_pear_nontextured.ply")
     scene = tmp_path / "pear.toml"

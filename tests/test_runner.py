@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolkit import sweep_engine
-from toolkit.runner import FolderBusy, Task, folder_lock, jsonable, load_results, run_tasks, task_store
+from toolkit.execution import engine as sweep_engine
+from toolkit.execution.tasks import FolderBusy, Task, folder_lock, jsonable, load_results, run_tasks, task_store
 
 HERE = __name__  # this module, importable by spawned workers (pytest puts tests/ on sys.path)
 
@@ -56,7 +56,7 @@ def _tasks(n: int) -> list[Task]:
 
 
 def test_results_are_stored_per_task_and_restart_skips_them(tmp_path, capsys):
-    from toolkit import sweep_store
+    from toolkit.execution import store as sweep_store
 
     out = run_tasks(_tasks(4), tmp_path, inline=True, progress=False)
     assert (out.ran, out.skipped, out.damaged, out.stale) == (4, 0, [], 0)
@@ -258,7 +258,7 @@ def test_folder_lock_stops_a_second_run_and_names_the_holder(tmp_path):
 
 
 def test_folder_lock_of_a_killed_run_is_released(tmp_path):
-    holder = ("import sys, time; from toolkit.runner import folder_lock\n"
+    holder = ("import sys, time; from toolkit.execution.tasks import folder_lock\n"
               "with folder_lock(sys.argv[1]):\n    print('held', flush=True); time.sleep(60)")
     proc = subprocess.Popen([sys.executable, "-c", holder, str(tmp_path)], stdout=subprocess.PIPE, text=True,
                             cwd=Path(__file__).resolve().parents[1])
@@ -286,7 +286,7 @@ def test_worker_that_dies_is_the_task_error_not_a_crash(tmp_path):
 
 def test_dask_engine_gives_the_local_results(tmp_path):
     distributed = pytest.importorskip("distributed")
-    from toolkit.sweep_engine import DaskEngine
+    from toolkit.execution.engine import DaskEngine
 
     local = run_tasks(_tasks(4), tmp_path / "local", jobs=2, progress=False)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,

@@ -15,7 +15,7 @@ import trimesh
 from toolkit import analytic, estimate_curvature, fit_patch
 from toolkit.mesh import builtin_mesh
 from toolkit.patch import error_in_domain, in_domain
-from toolkit.runner import execute
+from toolkit.execution.tasks import execute
 from toolkit.scene import SceneError, add_cli, parse_scene, patch_summary, run_scene, scene_toml
 from toolkit.studies import common
 

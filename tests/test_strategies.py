@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from toolkit import studies
+from toolkit.execution.tasks import load_results
 from toolkit.scene import run_scene
 from toolkit.studies.strategies import CONFIDENCE, TARGETS
 
@@ -68,14 +69,13 @@ def test_cheapest_plan_per_target_is_the_cheapest_within_it(numbers: dict):
 
 
 def test_a_scene_file_reproduces_its_numbers(run: Path):
-    results = sorted((run / "results").glob("st-*-s1.json"))
+    results = {k: r for k, r in sorted(load_results(run / "results").items()) if k.startswith("st-") and k.endswith("-s1")}
     assert results
-    picked = [p for p in results if json.loads(p.read_text())["status"] == "ok"][:: 3]
-    for path in picked:
-        stored = json.loads(path.read_text())
-        again = run_scene(run / "scenes" / f"{path.stem}.toml")
+    picked = [k for k, r in results.items() if r["status"] == "ok"][:: 3]
+    for key in picked:
+        again = run_scene(run / "scenes" / f"{key}.toml")
         rel = again["errors"]["vs_exact"]["rel"]
-        assert rel == pytest.approx(stored["metrics"]["curvature"], rel=REPRODUCE_RTOL), path.name
+        assert rel == pytest.approx(results[key]["metrics"]["curvature"], rel=REPRODUCE_RTOL), key
 
 
 def test_the_report_says_which_strategy_is_cheapest(run: Path):

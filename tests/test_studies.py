@@ -12,7 +12,7 @@ import pytest
 
 from test_report import check_self_contained, unit_violations
 from toolkit import studies
-from toolkit.runner import FolderBusy, folder_lock, load_results
+from toolkit.execution.tasks import FolderBusy, folder_lock, load_results
 from toolkit.scene import parse_scene
 
 @pytest.fixture(scope="module")
@@ -435,7 +435,7 @@ def test_reports_go_under_the_folder_the_command_runs_in(tmp_path, monkeypatch):
 
 
 def test_a_task_without_a_rerun_record_is_an_error(tmp_path: Path):
-    from toolkit.runner import Task
+    from toolkit.execution.tasks import Task
     from toolkit.studies.run import write_rerun_files
 
     scene = studies.scene_for(studies.BOTTLE, None)

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 from _sweep_helpers import ENV as FAULTS_ENV
-from toolkit.runner import FolderBusy, folder_lock
+from toolkit.execution.tasks import FolderBusy, folder_lock
 from toolkit.scene import parse_scene, run_scene
 from toolkit.sweep import SweepSpecError, make_engine, parse_sweep_spec, plan_sweep, run_sweep, validate_sweep_spec
-from toolkit.sweep_engine import InlineEngine, LocalEngine
-from toolkit.sweep_store import ResultStore, read_table, write_table
-from toolkit.sweep_worker import volatile
+from toolkit.execution.engine import InlineEngine, LocalEngine
+from toolkit.execution.store import ResultStore, read_table, write_table
+from toolkit.sweep.worker import volatile
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -186,7 +186,7 @@ def test_local_processes_identical_to_inline(spec_file, reference, tmp_path):
 
 def test_dask_localcluster_identical_to_local(spec_file, reference, tmp_path):
     distributed = pytest.importorskip("distributed")
-    from toolkit.sweep_engine import DaskEngine
+    from toolkit.execution.engine import DaskEngine
 
     # in-process workers (no network at all); two threads: the per-thread caches are exercised
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
@@ -202,7 +202,7 @@ def test_dask_localcluster_identical_to_local(spec_file, reference, tmp_path):
 
 def test_dask_engine_rejects_bad_address():
     pytest.importorskip("distributed")
-    from toolkit.sweep_engine import DaskEngine
+    from toolkit.execution.engine import DaskEngine
 
     with pytest.raises(ValueError, match="tcp://host:8786.*'localhost'"):
         DaskEngine("localhost")
@@ -364,7 +364,7 @@ def test_dask_worker_that_dies_is_replaced_and_its_scene_retried(spec_file, refe
     """A real worker process (loopback LocalCluster with a nanny) killed mid-scene."""
     distributed = pytest.importorskip("distributed")
     from _sweep_helpers import counting_task
-    from toolkit.sweep_engine import DaskEngine
+    from toolkit.execution.engine import DaskEngine
 
     faults = tmp_path / "faults"
     faults.mkdir()
@@ -387,7 +387,7 @@ def test_dask_worker_that_dies_is_replaced_and_its_scene_retried(spec_file, refe
 def test_cli_registers_sweep_and_reports_bad_specs(tmp_path, capsys, spec_file):
     import argparse
 
-    from toolkit.sweep import add_cli
+    from toolkit.sweep.cli import add_cli
 
     parser = argparse.ArgumentParser(prog="touchpatch")
     add_cli(parser.add_subparsers(dest="command", required=True))
@@ -405,7 +405,7 @@ def test_cli_registers_sweep_and_reports_bad_specs(tmp_path, capsys, spec_file):
 
 
 def test_meshes_and_scenes_are_built_once_per_worker(spec_file, tmp_path):
-    from toolkit.sweep_worker import clear_worker_cache, worker_cache
+    from toolkit.sweep.worker import clear_worker_cache, worker_cache
 
     clear_worker_cache()
     cache = worker_cache()

@@ -19,8 +19,9 @@ from _sweep_helpers import raising_task
 from test_sweep import N_SCENES, SPEC
 from toolkit import sweep
 from toolkit.cli import main
-from toolkit.sweep_engine import EngineLost, InlineEngine
-from toolkit.sweep_store import read_columns
+from toolkit.execution.engine import EngineLost, InlineEngine
+from toolkit.execution.store import read_columns
+from toolkit.sweep import cli as sweep_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,7 +49,7 @@ def test_incomplete_exits_3_and_complete_0(spec_file, tmp_path, capsys):
 
 
 def test_scenes_that_raise_exit_1(spec_file, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(sweep, "run_sweep", functools.partial(sweep.run_sweep, task=raising_task))
+    monkeypatch.setattr(sweep_cli, "run_sweep", functools.partial(sweep.run_sweep, task=raising_task))
     assert _sweep(spec_file, tmp_path / "o", "--no-report") == 1
     captured = capsys.readouterr()
     assert "4 scenes raised (see" in captured.err  # point 1 of each mesh, two settings
@@ -73,7 +74,7 @@ class _LosesScheduler:
 
 def test_lost_engine_exits_2_with_a_one_line_error_and_keeps_the_stored_scenes(spec_file, tmp_path, capsys, monkeypatch):
     """EngineLost escaped as a traceback."""
-    monkeypatch.setattr(sweep, "make_engine", lambda jobs=None, scheduler=None: _LosesScheduler(3))
+    monkeypatch.setattr(sweep_cli, "make_engine", lambda jobs=None, scheduler=None: _LosesScheduler(3))
     assert _sweep(spec_file, tmp_path / "o", "--no-report") == 2
     err = capsys.readouterr().err
     assert "touchpatch sweep: error: the Dask scheduler at tcp://127.0.0.1:8786 is gone (connection closed)" in err
@@ -107,7 +108,8 @@ DRIVER = """
 import functools, os, sys, time
 from pathlib import Path
 from toolkit import sweep
-from toolkit.sweep_worker import evaluate_job
+from toolkit.sweep import cli as sweep_cli
+from toolkit.sweep.worker import evaluate_job
 
 def slow_task(job):
     marks = Path(os.environ["MARKS"])
@@ -115,7 +117,7 @@ def slow_task(job):
     time.sleep(1.5)
     return evaluate_job(job)
 
-sweep.run_sweep = functools.partial(sweep.run_sweep, task=slow_task)
+sweep_cli.run_sweep = functools.partial(sweep.run_sweep, task=slow_task)
 from toolkit.cli import main
 sys.exit(main(sys.argv[1:]))
 """

@@ -16,7 +16,7 @@ import pytest
 
 from _sweep_helpers import ENV as FAULTS_ENV
 from _sweep_helpers import echo_task
-from toolkit.sweep_engine import BatchSizer, EngineLost, InlineEngine, LocalEngine, Outcome
+from toolkit.execution.engine import BatchSizer, EngineLost, InlineEngine, LocalEngine, Outcome
 
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = str(Path(__file__).resolve().parent)
@@ -143,7 +143,7 @@ def process_cluster(faults):
 def test_dask_job_that_kills_its_worker_is_its_own_failure(process_cluster, faults, batch_size):
     """Fault 3: the erred future's (type, exc, tb) result broke the engine ('too many values
     to unpack'); now the job ends as a KilledWorker error and the run completes."""
-    from toolkit.sweep_engine import DaskEngine
+    from toolkit.execution.engine import DaskEngine
 
     jobs = _jobs(6)
     (faults / "always-die-j001").write_text("")
@@ -158,7 +158,7 @@ def test_dask_worker_killed_mid_run_gives_the_clean_results(faults):
     """A worker process SIGKILLed once while batches run: the nanny replaces it, Dask reruns
     its tasks, and every job ends once with the clean run's row."""
     distributed = pytest.importorskip("distributed")
-    from toolkit.sweep_engine import DaskEngine
+    from toolkit.execution.engine import DaskEngine
 
     jobs = _jobs(40, sleep=0.05)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -182,7 +182,7 @@ def test_dask_keeps_a_bounded_number_of_tasks_and_cancels_them_when_closed():
     """At most in_flight tasks per worker thread on the scheduler whatever the number of jobs
     (all were submitted up front before); closing the generator early releases them all."""
     distributed = pytest.importorskip("distributed")
-    from toolkit.sweep_engine import DaskEngine
+    from toolkit.execution.engine import DaskEngine
 
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=":0") as cluster, distributed.Client(cluster) as client:
@@ -218,7 +218,7 @@ def test_dask_scheduler_that_dies_raises_engine_lost_in_bounded_time(tmp_path, f
     the client's reconnection timeout (the engine's own client) or ``lost_timeout_s`` (a
     client passed in), with every outcome yielded before it standing."""
     distributed = pytest.importorskip("distributed")
-    from toolkit.sweep_engine import DaskEngine
+    from toolkit.execution.engine import DaskEngine
 
     sched, address = _start_scheduler(tmp_path)
     worker = subprocess.Popen([PY, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--no-nanny",
@@ -267,7 +267,7 @@ def test_dask_scheduler_that_dies_raises_engine_lost_in_bounded_time(tmp_path, f
 
 def test_dask_unreachable_scheduler_is_engine_lost():
     pytest.importorskip("distributed")
-    from toolkit.sweep_engine import DaskEngine
+    from toolkit.execution.engine import DaskEngine
 
     with pytest.raises(EngineLost, match=r"cannot reach the Dask scheduler at tcp://127.0.0.1:9 within 2 s"):
         next(DaskEngine("tcp://127.0.0.1:9", timeout_s=2).run(echo_task, _jobs(1)))
@@ -281,7 +281,7 @@ RUNNER = textwrap.dedent("""
     import sys
     sys.path[:0] = [{tests!r}, {root!r}]
     from _sweep_helpers import echo_task
-    from toolkit.sweep_engine import LocalEngine
+    from toolkit.execution.engine import LocalEngine
     jobs = [{{"id": f"j{{i}}", "x": i, "sleep": s}} for i, s in enumerate({sleeps!r})]
     try:
         for o in LocalEngine(2).run(echo_task, jobs):

@@ -277,14 +277,14 @@ def _scene(path, point, approach=(0.0, 0.0, -1.0)):
 def test_worker_memory_stays_within_its_budget_across_meshes_and_rows_are_unchanged():
     """A worker's meshes and scenes share one budget; what is released is rebuilt the same,
     and the cell's build time is its own stage column, t_cell_s."""
-    from toolkit.sweep_worker import WorkerCache, evaluate_scene, volatile
+    from toolkit.sweep.worker import WorkerCache, evaluate_scene, volatile
 
     scenes = [_scene("builtin:ellipsoid", [30.0, 0.0, 12.0]), _scene("builtin:torus", [40.0, 0.0, 15.0]),
               _scene("builtin:ellipsoid", [-30.0, 5.0, 12.0]), _scene("builtin:torus", [-40.0, 0.0, 15.0]),
               _scene("builtin:ellipsoid", [30.0, 0.0, 12.0])]
     roomy = WorkerCache(2**34)
     want = [evaluate_scene(s, cache=roomy) for s in scenes]
-    from toolkit.sweep_worker import mesh_bytes
+    from toolkit.sweep.worker import mesh_bytes
 
     # room for one mesh and one of its scenes, not for both meshes
     budget = int(1.2 * max(mesh_bytes(m, c) + max(s.nbytes for s in c._sensors.values()) for m, c in roomy.meshes.values()))
@@ -393,7 +393,7 @@ def test_points_and_scene_files_are_stored_and_read_back_until_the_spec_or_mesh_
 
 def test_points_are_chosen_on_the_engine_one_job_per_mesh(plan_spec, tmp_path):
     from toolkit.sweep import plan_sweep
-    from toolkit.sweep_engine import InlineEngine, LocalEngine
+    from toolkit.execution.engine import InlineEngine, LocalEngine
 
     path, egg, parse = plan_spec
     inline = plan_sweep(parse(path), tmp_path / "a", write_scenes=False)
@@ -406,7 +406,7 @@ def test_points_are_chosen_on_the_engine_one_job_per_mesh(plan_spec, tmp_path):
 
     eng = Recording()
     on_engine = plan_sweep(parse(path), tmp_path / "b", write_scenes=False, engine=eng)
-    assert eng.ran == ["points-saddle", "points-egg"] and eng.fn.__module__ == "toolkit.sweep"
+    assert eng.ran == ["points-saddle", "points-egg"] and eng.fn.__module__ == "toolkit.sweep.plan"
     def scenes(plan):
         return [(j["id"], j["scene"], j["columns"]) for j in plan.jobs]
 
@@ -417,7 +417,7 @@ def test_points_are_chosen_on_the_engine_one_job_per_mesh(plan_spec, tmp_path):
 
 def test_a_mesh_whose_points_fail_is_named(plan_spec, tmp_path):
     from toolkit.sweep import PointsError, plan_sweep
-    from toolkit.sweep_engine import InlineEngine
+    from toolkit.execution.engine import InlineEngine
 
     path, egg, parse = plan_spec
     path.write_text(path.read_text().replace('name = "egg"', 'name = "egg"\nunits = "m"'), encoding="utf-8")

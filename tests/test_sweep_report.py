@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from toolkit import sweep_report
+from toolkit.sweep import report as sweep_report
 from toolkit.report import DPI
-from toolkit.sweep_store import write_table
+from toolkit.execution.store import write_table
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks" / "bench_sweep_report.py"
@@ -212,8 +212,12 @@ def test_a_row_without_status_is_named(tmp_path):
 
 def test_report_does_not_import_the_sweep():
     """sweep.py and sweep_report.py imported each other (the report's TYPE_CHECKING import of
-    SweepOutcome); data flows one way: the sweep calls the report."""
-    tree = ast.parse((ROOT / "toolkit" / "sweep_report.py").read_text(encoding="utf-8"))
-    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
-    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert not {m for m in imported if m and m.lstrip(".").split(".")[-1] == "sweep"}, imported
+    SweepOutcome); data flows one way: the sweep's run calls the report, which imports none of
+    the sweep's spec, plan, run or command."""
+    tree = ast.parse((ROOT / "toolkit" / "sweep" / "report.py").read_text(encoding="utf-8"))
+    sweep_modules = {"spec", "plan", "run", "cli"}
+    imported = [(n.level, n.module or "") for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    imported += [(0, a.name) for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    bad = [m for level, m in imported
+           if (level == 1 and (m.split(".")[0] in sweep_modules or m == "")) or m.startswith("toolkit.sweep")]
+    assert not bad, imported

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import pytest
 
-from toolkit.runner import write_json
+from toolkit.execution.tasks import write_json
 from toolkit.sweep import plan_sweep, run_sweep, validate_sweep_spec
-from toolkit.sweep_engine import EngineLost, InlineEngine, Outcome
-from toolkit.sweep_store import (BATCH, DB_NAME, ResultStore, read_columns, read_table, result_versions, sync_table,
+from toolkit.execution.engine import EngineLost, InlineEngine, Outcome
+from toolkit.execution.store import (BATCH, DB_NAME, ResultStore, read_columns, read_table, result_versions, sync_table,
                                  toolkit_version, write_table)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -226,7 +226,7 @@ def test_every_row_records_its_versions(tmp_path):
 
 
 def test_rows_of_other_versions_are_stale(tmp_path, monkeypatch):
-    import toolkit.sweep_store as store
+    import toolkit.execution.store as store
 
     first = _run(tmp_path)
     assert first.stale == 0 and first.complete
@@ -386,12 +386,12 @@ def test_store_api_keys_done_rows_and_an_older_flat_folder(tmp_path):
 def test_one_record_is_inspectable_with_one_command(tmp_path):
     res = _run(tmp_path)
     sid = res.plan.ids[0]
-    out = subprocess.run([sys.executable, "-m", "toolkit.sweep_store", str(tmp_path), sid], cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "toolkit.execution.store", str(tmp_path), sid], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     record = json.loads(out.stdout)
     assert record["row"]["scene_id"] == sid and record["versions"] == result_versions()
-    miss = subprocess.run([sys.executable, "-m", "toolkit.sweep_store", str(tmp_path), "nope"], cwd=ROOT,
+    miss = subprocess.run([sys.executable, "-m", "toolkit.execution.store", str(tmp_path), "nope"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert miss.returncode == 1 and "no record 'nope'" in miss.stderr
     with ResultStore(tmp_path) as s:  # looking does not cost the next start a check
@@ -406,7 +406,7 @@ def test_no_file_repeats_every_row(tmp_path):
 
 
 def test_a_table_of_many_parts_is_rewritten_as_one(tmp_path, monkeypatch):
-    import toolkit.sweep_store as store
+    import toolkit.execution.store as store
 
     monkeypatch.setattr(store, "MAX_PARTS", 2)
     for _ in range(3):

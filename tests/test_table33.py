@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from toolkit.report import Report
-from toolkit.runner import jsonable
+from toolkit.execution.tasks import jsonable
 from toolkit.studies import SCAN_SHAPES, Config
 from toolkit.studies.common import scene_task
 from toolkit.studies.tables import (

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from toolkit.report import Report
-from toolkit.runner import jsonable, resolve
+from toolkit.execution.tasks import jsonable, resolve
 from toolkit.scene import run_scene, scene_toml, verify_azimuths
 from toolkit.studies import Config, Shape, scene_for, simulate
 from toolkit.studies import tables

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from toolkit import studies
-from toolkit.runner import load_results
+from toolkit.execution.tasks import load_results
 from toolkit.mesh import builtin_mesh
 from toolkit.scene import validate_scene
 from toolkit.studies import stability as st
-from toolkit.sweep_worker import evaluate_scene
+from toolkit.sweep.worker import evaluate_scene
 from toolkit.truth import exact_truth
 from toolkit.verdict import OUTCOMES, RULE, judge_estimate, judge_patch, worst
 

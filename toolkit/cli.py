@@ -38,7 +38,7 @@ COMMANDS: tuple[Command, ...] = (
             "speed against accuracy: compute time and sensing strategies' robot seconds"),
     Command("stability", "toolkit.studies.run",
             "extreme cases: accurate / flagged / overconfident / clear error / FAILURE (exit 1 on a FAILURE or crash)"),
-    Command("sweep", "toolkit.sweep", "validate over meshes x reference points x settings (local or Dask)"),
+    Command("sweep", "toolkit.sweep.cli", "validate over meshes x reference points x settings (local or Dask)"),
     Command("rig", "toolkit.rig.cli", "physical rig: device emulators and the end-to-end demo"),
 )
 

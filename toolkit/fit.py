@@ -31,7 +31,7 @@ from .estimate import estimate_curvature
 from .patch import fit_patch
 from .recorded import Recorded, read_recorded
 from .report import Col, Report, fig_patches_with_curves
-from .runner import jsonable, write_json
+from .execution.tasks import jsonable, write_json
 from .scene import SCHEMA, Scene, SceneRun, estimate_dict, frame_geometry, estimate_options, patch_options, patch_summary
 from .scene import summary_lines
 

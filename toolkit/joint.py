@@ -49,7 +49,6 @@ from .curves import (
     local_noise_stds, plane_run, roughness,
 )
 from .geometry import normal_to_tangents, orthonormal_basis, unit
-from .tolerances import TOL
 
 #: Degrees the automatic choice considers over every window (8 is their highest pilot, and a
 #: candidate over all points, :func:`_extrapolated`). Odd terms barely bias a curvature over

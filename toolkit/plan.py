@@ -56,7 +56,7 @@ from .rig.plan_file import TrackingPlan, write_tracking_plan
 from .rig.quality import TrackingQuality, tracker_config, tracking_quality
 from .rig.timing import RobotTime, probing_time, tracking_time
 from .rig.tracker import TrackerConfig
-from .runner import jsonable
+from .execution.tasks import jsonable
 from .scene import SceneError, parse_scene, resolve_mesh_path, scene_toml, validate_scene
 from .sensing import RaycastSensor, SensingError, planes_from_angles
 from .studies.common import Shape, scene_for, simulate

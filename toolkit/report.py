@@ -57,7 +57,7 @@ from matplotlib import ticker  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from .runner import jsonable, write_json  # noqa: E402
+from .execution.tasks import jsonable, write_json  # noqa: E402
 
 DPI = 110
 #: Units a column header may end with, in parentheses, and their suffix in :attr:`Col.csv_key`.

@@ -39,7 +39,7 @@ from .mesh import BUILTIN_PREFIX, Mesh, MeshFileError, builtin_mesh, load_mesh, 
 from .patch import (
     DEFAULT_GRID_POINTS, DEFAULT_MAX_ITER, DEFAULT_TOL, MAX_GRID_POINTS, MongePatch, PatchMethod, fit_patch, in_domain,
 )
-from .runner import jsonable
+from .execution.tasks import jsonable
 from .sensing import (
     BeamBending,
     OutOfPlaneDeviation,
@@ -573,7 +573,7 @@ def frame_geometry(est: CurvatureEstimate, data: Sequence[DataCurve], verify: Se
 def scene_result(scene: Scene, mesh: Mesh, run: SceneRun, mesh_file: str, scene_file: str | None = None) -> dict[str, Any]:
     """The result of one scene's pipeline in the one result schema of ``touchpatch run`` and
     of a report's stored results (``REPORT/results/results.sqlite``, one record per task:
-    ``python -m toolkit.sweep_store REPORT/results KEY`` prints one; every key, its unit and
+    ``python -m toolkit.execution.store REPORT/results KEY`` prints one; every key, its unit and
     when it is null: ``docs/scene_format.md``, section "Result schema").
 
     Parameters

@@ -105,7 +105,7 @@ class ScenePool:
         scene larger than the budget is still served (alone).
     reserved : callable, optional
         Bytes held beside the scenes that count against the same budget (the meshes of a
-        :class:`toolkit.sweep_worker.WorkerCache`).
+        :class:`toolkit.sweep.worker.WorkerCache`).
     overflow : callable, optional
         Called with the sensor in use when releasing every other scene was not enough (the
         worker cache then drops other meshes).
@@ -546,7 +546,7 @@ class SensorCache:
         """The sensor for ``point_mm (3,)`` (mm), its scene built on first use; ideal (no effects).
 
         Callers may set its ``effects`` and ``min_points`` per scene (one thread uses it at a
-        time; see :class:`toolkit.sweep_worker.WorkerCache`). ``approach`` is not needed (kept
+        time; see :class:`toolkit.sweep.worker.WorkerCache`). ``approach`` is not needed (kept
         for the callers of the former cache).
         """
         cell = self.cell_of(point_mm)

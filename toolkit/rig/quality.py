@@ -35,7 +35,6 @@ from .tracker import (
     STOP_MAX_STEPS,
     STOP_NO_CONTACT,
     STOP_SATURATION,
-    GAIN_REFERENCE_N_PER_MM,
     ContourTracker,
     TrackerConfig,
     stiffness_matched,

@@ -1,7 +1,7 @@
 """Study definitions: the thesis's Tables 3.1-3.3, an estimator comparison, the
 speed/accuracy trade, the stability study and the regularisation study.
 
-Each study is a list of :class:`toolkit.runner.Task` (one per scene: the scene itself is a
+Each study is a list of :class:`toolkit.execution.tasks.Task` (one per scene: the scene itself is a
 dict in the schema of :mod:`toolkit.scene`, so every scene can also be written out as TOML and
 run with ``touchpatch run``) and a ``build_*`` function that turns the finished results into
 report sections (:mod:`toolkit.report`). :func:`run_studies` runs the tasks of several studies

@@ -19,7 +19,7 @@ from ..geometry import frame_matrix
 from ..jets import osculating_jet
 from ..mesh import BUILTIN_PREFIX, UNITS_MM, Mesh, builtin_mesh, load_mesh
 from ..patch import error_in_domain, in_domain  # noqa: F401  (re-exported: studies import them from here)
-from ..runner import THREADS_ENV, Task
+from ..execution.tasks import THREADS_ENV, Task
 from ..scene import (  # noqa: F401  (estimate_dict re-exported)
     SceneRun, configured_sensor, estimate_dict, frame_geometry, run_pipeline, scene_result, validate_scene, verify_azimuths,
 )

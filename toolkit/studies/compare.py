@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..runner import Task
+from ..execution.tasks import Task
 from .common import BUILTIN_SHAPES, Config, Shape, ok_results, report_failures, scene_for, slug, study_task
 
 

@@ -16,7 +16,7 @@ curvatures, which no scene can say (:data:`FOLD_OPTIONS`); they run
 ``python -m toolkit.studies.fold REPORT KEY`` re-runs any row from its stored result (in the
 report's result store ``REPORT/results/results.sqlite``), as does ``python -m
 toolkit.studies.fold FILE.json`` from a result saved as JSON (such as ``python -m
-toolkit.sweep_store REPORT/results KEY > FILE.json`` prints).
+toolkit.execution.store REPORT/results KEY > FILE.json`` prints).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import numpy as np
 from ..estimate import CurvatureEstimate
 from ..geometry import rotation_about
 from ..patch import fit_patch
-from ..runner import DB_NAME, Task, load_results
+from ..execution.tasks import DB_NAME, Task, load_results
 from ..scene import SceneRun, frame_geometry, patch_options, patch_summary, run_pipeline, sensor_effects, validate_scene
 from ..sensing import RaycastSensor, SensingError
 from .common import (
@@ -371,7 +371,7 @@ def stored_result(args: Sequence[str]) -> tuple[str, dict[str, Any]]:
 
     ``[REPORT, KEY]``: the result of task ``KEY`` in the report folder ``REPORT`` (its
     ``results/`` store) or in a results folder itself; ``[FILE.json]``: a result saved as JSON,
-    bare or as ``python -m toolkit.sweep_store`` prints it (``{"key", "versions", "row"}``).
+    bare or as ``python -m toolkit.execution.store`` prints it (``{"key", "versions", "row"}``).
 
     Raises
     ------
@@ -384,7 +384,7 @@ def stored_result(args: Sequence[str]) -> tuple[str, dict[str, Any]]:
             folder = folder / "results"
         found = load_results(folder, [key])
         if key not in found:
-            raise ValueError(f"no result {key!r} in {folder} (python -m toolkit.sweep_store {folder} counts what is stored "
+            raise ValueError(f"no result {key!r} in {folder} (python -m toolkit.execution.store {folder} counts what is stored "
                              "and what was moved aside as damaged)")
         return f"{folder} {key}", found[key]
     if len(args) != 1:
@@ -394,7 +394,7 @@ def stored_result(args: Sequence[str]) -> tuple[str, dict[str, Any]]:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ValueError(f"{args[0]}: cannot read a JSON result ({err})") from None
     if isinstance(rec, dict) and {"key", "versions", "row"} <= set(rec) and isinstance(rec["row"], dict):
-        rec = rec["row"]  # as python -m toolkit.sweep_store prints it
+        rec = rec["row"]  # as python -m toolkit.execution.store prints it
     if not isinstance(rec, dict):
         raise ValueError(f"{args[0]}: a result is a JSON object, got a {type(rec).__name__}")
     return args[0], rec

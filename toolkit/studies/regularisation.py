@@ -30,7 +30,7 @@ from matplotlib.path import Path as MPath
 from .. import analytic
 from ..analytic import ImplicitSurface
 from ..patch import MongePatch, fit_patch
-from ..runner import Task
+from ..execution.tasks import Task
 from ..scene import SceneRun, patch_options, run_pipeline, sensor_effects, validate_scene
 from ..sensing import RaycastSensor, SensingError
 from .common import (

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from ..runner import FolderBusy, Task, folder_lock, run_tasks, write_json
-from ..sweep_engine import DaskEngine, EngineLost
+from ..execution.tasks import FolderBusy, Task, folder_lock, run_tasks, write_json
+from ..execution.engine import DaskEngine, EngineLost
 from ..scene import scene_toml
 from .common import Config, find_meshes, reports_dir
 from .tables import (
@@ -80,7 +80,7 @@ RERUN = {
 }
 
 #: Where a report keeps every task's result, and how to print one (the report says so).
-RESULTS_TEXT = ("Each task's result is stored in results/results.sqlite (python -m toolkit.sweep_store "
+RESULTS_TEXT = ("Each task's result is stored in results/results.sqlite (python -m toolkit.execution.store "
                 "<report>/results <key> prints one as JSON)")
 
 
@@ -122,7 +122,7 @@ def rerun_text(kinds: dict[str, list[str]]) -> str:
 
 def store_text(outcome: Any, reuse_stale: bool) -> str:
     """``"; 2 damaged stored results moved aside and run again; ..."``: what the result store
-    found (:class:`toolkit.runner.RunOutcome` ``damaged`` and ``stale``), empty when nothing."""
+    found (:class:`toolkit.execution.tasks.RunOutcome` ``damaged`` and ``stale``), empty when nothing."""
     parts = []
     if outcome.damaged:
         parts.append(f"{len(outcome.damaged)} damaged stored result(s) moved aside and run again")
@@ -173,18 +173,18 @@ def run_studies(
         The command line recorded in the report's provenance (default ``sys.argv``).
     scheduler : str or distributed.Client, optional
         Run the tasks on this Dask cluster (``"tcp://host:8786"``) instead of ``jobs`` local
-        processes (:class:`toolkit.sweep_engine.DaskEngine`); its workers need the toolkit
+        processes (:class:`toolkit.execution.engine.DaskEngine`); its workers need the toolkit
         installed and the real scans at the same path.
     reuse_stale : bool
         Keep task results stored by other versions of the toolkit or its libraries (such as
         those of a report folder of the older ``results/<key>.json`` layout, migrated) instead
-        of running them again (:func:`toolkit.runner.run_tasks`).
+        of running them again (:func:`toolkit.execution.tasks.run_tasks`).
 
     Raises
     ------
     FolderBusy
-        Another run holds the report folder (:func:`toolkit.runner.folder_lock`).
-    toolkit.sweep_engine.EngineLost
+        Another run holds the report folder (:func:`toolkit.execution.tasks.folder_lock`).
+    toolkit.execution.engine.EngineLost
         The Dask scheduler was lost; the finished tasks are stored, a new run continues.
     """
     from .. import provenance

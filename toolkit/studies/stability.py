@@ -21,7 +21,7 @@ from ..estimate import ESTIMATORS, estimate_curvature
 from ..geometry import orthonormal_basis
 from ..mesh import Mesh, builtin_mesh, builtin_surface, bottle_profile
 from ..patch import fit_patch
-from ..runner import Task
+from ..execution.tasks import Task
 from ..scene import read_toml, scene_toml
 from ..sensing import RaycastSensor, planes_from_angles
 from ..truth import exact_truth

@@ -21,7 +21,7 @@ from ..plan import (
     plan_from_dict, plan_scene, run_plan_scene,
 )
 from ..rig.timing import PHASES, RobotTime
-from ..runner import Task
+from ..execution.tasks import Task
 from .common import BUILTIN_SHAPES, Config, Shape, available_scans, slug
 
 #: World conditions: (label, conditions). Noise levels and stiffness are the world's.

@@ -11,7 +11,7 @@ import numpy as np
 from ..geometry import as_unit3, to_global
 from ..jets import osculating_jet
 from ..mesh import BUILTIN_PREFIX, Mesh
-from ..runner import Task
+from ..execution.tasks import Task
 from ..scene import Scene, validate_scene, verify_azimuths
 from ..truth import LibiglSettings, crop_mesh, mesh_index
 from .common import (

@@ -2,7 +2,7 @@
 measured so that a verdict means something.
 
 Every setting runs in every repetition, and the repetitions follow one another (round robin:
-repetition 1 of all settings, then repetition 2, ...; :func:`toolkit.runner.run_tasks`
+repetition 1 of all settings, then repetition 2, ...; :func:`toolkit.execution.tasks.run_tasks`
 dispatches tasks in the order given). Within a repetition the factors come in a seeded
 random order, each as a block of the baseline and the factor's values (in random order), so
 the settings a verdict compares ran within a second of each other. The machine's load
@@ -30,7 +30,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..patch import DEFAULT_GRID_POINTS, DEFAULT_TOL
-from ..runner import Task
+from ..execution.tasks import Task
 from .common import (
     BOTTLE, BUILTIN_SHAPES, PIPELINE_STAGES, Config, median_of, report_failures, scene_for, slug, study_task,
 )

@@ -7,7 +7,7 @@ figures, ``report.md``, ``tables/*.csv``, ``numbers.json``). The error of a scen
 and against libigl on the crop for scans (the ``truth`` column says which).
 
 The report works from aggregates: it reads only the columns it needs from the merged table
-(:func:`toolkit.sweep_store.read_columns`, one column at a time from Parquet) into numpy
+(:func:`toolkit.execution.store.read_columns`, one column at a time from Parquet) into numpy
 arrays, groups them by mesh and setting, and reads full rows only for the few worst and
 failed scenes it lists. Its tables and ``numbers.json`` hold one row per mesh and setting,
 never one per scene (every scene is in the results table). The figures keep a bounded size
@@ -32,9 +32,9 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter  # noqa: E402
 
-from .report import Col, Report  # noqa: E402
-from .sweep_store import read_columns  # noqa: E402
-from .verdict import OUTCOMES, RULE  # noqa: E402
+from ..report import Col, Report  # noqa: E402
+from ..execution.store import read_columns  # noqa: E402
+from ..verdict import OUTCOMES, RULE  # noqa: E402
 
 #: Quantiles shown per mesh and setting.
 QUANTILES = (0.5, 0.9, 0.99)
@@ -42,7 +42,7 @@ QUANTILES = (0.5, 0.9, 0.99)
 WORST = 12
 #: Failed scenes listed with their messages.
 FAILED_LISTED = 50
-#: Row statuses, best to worst (see :func:`toolkit.sweep_worker.evaluate_scene`).
+#: Row statuses, best to worst (see :func:`toolkit.sweep.worker.evaluate_scene`).
 STATUSES = ("ok", "flagged", "wrong", "failed")
 #: Histograms per mesh (one outline per setting) are drawn up to these counts; beyond, the
 #: box plots and the map carry the distributions.
@@ -111,7 +111,7 @@ def read_report_columns(table: str | Path, meshes: Sequence[str] = (), settings:
     Parameters
     ----------
     table : path
-        Written by :func:`toolkit.sweep_store.write_table`.
+        Written by :func:`toolkit.execution.store.write_table`.
     meshes, settings : sequence of str
         Preferred order of the mesh and setting labels (the plan's); labels not listed follow
         in order of appearance.

@@ -14,7 +14,7 @@ one JSON file per scene:
 - the done set is one indexed column (key, status, versions) read without parsing any row,
   so a resume costs what is left to do, not what is done; at a million scenes it is one file,
   not a million inodes in one folder;
-- one record stays inspectable with one command (``python -m toolkit.sweep_store OUT ID``
+- one record stays inspectable with one command (``python -m toolkit.execution.store OUT ID``
   prints it as JSON; or ``sqlite3 OUT/results.sqlite "select row from rows where id='ID'"``).
 
 Every row is checked when it is stored and again whenever it is read back (a JSON object,
@@ -873,11 +873,11 @@ def read_columns(path: str | Path, columns: Sequence[str]) -> dict[str, list[Any
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m toolkit.sweep_store FOLDER [KEY ...]``: print the records of ``KEY`` as
+    """``python -m toolkit.execution.store FOLDER [KEY ...]``: print the records of ``KEY`` as
     JSON (with their versions), or, without keys, the counts per status and version."""
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m toolkit.sweep_store", description="inspect a result store")
+    p = argparse.ArgumentParser(prog="python -m toolkit.execution.store", description="inspect a result store")
     p.add_argument("folder", help="the store's folder (a sweep's output folder)")
     p.add_argument("keys", nargs="*", help="keys (scene ids) to print")
     args = p.parse_args(argv)

@@ -2,13 +2,13 @@
 
 A study is a list of :class:`Task` objects (a unique key, a function named as
 ``"module:function"`` and JSON parameters). :func:`run_tasks` runs the ones whose result is
-not yet stored in the results folder on an engine of :mod:`toolkit.sweep_engine` (``jobs``
+not yet stored in the results folder on an engine of :mod:`toolkit.execution.engine` (``jobs``
 local processes by default, this process, or a Dask cluster: the engines of the sweeps, with
 their handling of dying workers, lost schedulers and Ctrl-C), shows a progress bar, and stores
 each result as soon as it arrives, so a run that is killed half way loses nothing that had
 finished and, started again on the same folder, only runs what is left.
 
-The results are records of a :class:`toolkit.sweep_store.ResultStore`, the sweeps' store,
+The results are records of a :class:`toolkit.execution.store.ResultStore`, the sweeps' store,
 in ``<results folder>/results.sqlite`` (:func:`task_store`): one record per task key, each
 committed atomically, with the versions that made it. A record that is damaged (not JSON,
 not a dict, without ``task_wall_s``, or holding another task's ``task_key``) is moved aside,
@@ -16,7 +16,7 @@ reported in :attr:`RunOutcome.damaged` and its task run again; a record made by 
 versions of the toolkit or its libraries is stale: run again (or reused with
 ``reuse_stale``), counted in :attr:`RunOutcome.stale`. A folder of the older layout (one
 ``<key>.json`` file per task) is migrated into the store when first opened (its records have
-unknown versions, so they are stale). ``python -m toolkit.sweep_store FOLDER KEY`` prints
+unknown versions, so they are stale). ``python -m toolkit.execution.store FOLDER KEY`` prints
 one record; :func:`load_results` reads them.
 
 A task that raises is recorded in ``<results folder>/<key>.error.json`` (type, message,
@@ -45,8 +45,8 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from .sweep_engine import THREADS_ENV, WORKER_ENV, Engine, InlineEngine, LocalEngine, call  # noqa: F401 (re-exported)
-from .sweep_store import DB_NAME, Damaged, ResultStore
+from .engine import THREADS_ENV, WORKER_ENV, Engine, InlineEngine, LocalEngine, call  # noqa: F401 (re-exported)
+from .store import DB_NAME, Damaged, ResultStore
 
 #: The column of a stored task result holding its task's key (a record whose value differs
 #: from its key is damaged).
@@ -101,12 +101,12 @@ class RunOutcome:
         Tasks run now, and tasks skipped because an earlier run had finished them.
     wall_s : float
         Wall time of this call, s.
-    damaged : list of toolkit.sweep_store.Damaged
+    damaged : list of toolkit.execution.store.Damaged
         Damaged result records found (each with where it was, where it is kept and why):
         moved aside, their tasks run again in this run. ``len(damaged)`` is their count.
     stale : int
         Tasks whose stored result was made by other versions
-        (:func:`toolkit.sweep_store.result_versions`) when the run started: run again, or
+        (:func:`toolkit.execution.store.result_versions`) when the run started: run again, or
         reused with ``reuse_stale``.
     """
 
@@ -233,7 +233,7 @@ def task_store(results_dir: str | Path, *, versions: dict[str, str] | None = Non
     ----------
     results_dir : path
     versions : dict, optional
-        The versions new records get (default :func:`toolkit.sweep_store.result_versions`;
+        The versions new records get (default :func:`toolkit.execution.store.result_versions`;
         tests store "other versions" with it).
     """
     results_dir = Path(results_dir)
@@ -293,9 +293,9 @@ def run_tasks(
         migrated into it), ``<key>.error.json`` of tasks that raised, and ``damaged/``.
     jobs : int
         Worker processes (spawned, one library thread each: see
-        :data:`toolkit.sweep_engine.WORKER_ENV`) when no ``engine`` is given.
+        :data:`toolkit.execution.engine.WORKER_ENV`) when no ``engine`` is given.
     inline : bool
-        Run in this process instead (:class:`~toolkit.sweep_engine.InlineEngine`; for
+        Run in this process instead (:class:`~toolkit.execution.engine.InlineEngine`; for
         debugging). CPU timings then include whatever threads the libraries of this process
         use.
     progress : bool
@@ -303,12 +303,12 @@ def run_tasks(
     desc : str
         Label of the progress bar.
     engine : Engine, optional
-        Where the tasks run (:mod:`toolkit.sweep_engine`: ``DaskEngine`` for a cluster);
+        Where the tasks run (:mod:`toolkit.execution.engine`: ``DaskEngine`` for a cluster);
         default: ``LocalEngine(jobs)``, or ``InlineEngine()`` with ``inline``. The workers
         must import the task functions (``Task.func``).
     reuse_stale : bool
         Keep results stored by other versions of the toolkit or of the result libraries
-        (:func:`toolkit.sweep_store.result_versions`) instead of running their tasks again;
+        (:func:`toolkit.execution.store.result_versions`) instead of running their tasks again;
         either way they are counted in :attr:`RunOutcome.stale`.
 
     Returns
@@ -317,7 +317,7 @@ def run_tasks(
 
     Raises
     ------
-    toolkit.sweep_engine.EngineLost
+    toolkit.execution.engine.EngineLost
         The engine can no longer run tasks (a Dask scheduler lost); every result that had
         arrived is stored.
 

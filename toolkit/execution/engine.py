@@ -3,7 +3,7 @@
 An engine's :meth:`~Engine.run` takes a task function and jobs (dicts with a unique ``id``)
 and yields one :class:`Outcome` per job as it finishes, in completion order. A job whose
 function raises yields the error record (type, message, traceback) and the run carries on.
-Sweeps (:mod:`toolkit.sweep`) and the studies (:func:`toolkit.runner.run_tasks`) both run
+Sweeps (:mod:`toolkit.sweep`) and the studies (:func:`toolkit.execution.tasks.run_tasks`) both run
 through these classes, so they share the fault handling below.
 
 - :class:`InlineEngine`: in this process, one job after the other (debugging, tiny runs).
@@ -60,7 +60,7 @@ Stopping early and orphans
     SIGKILL)``, and everywhere a watchdog thread that exits the worker within
     :data:`PARENT_POLL_S` of its parent process changing (``os.getppid()``).
 
-Workers keep meshes and ray-casting scenes between tasks (:mod:`toolkit.sweep_worker`).
+Workers keep meshes and ray-casting scenes between tasks (:mod:`toolkit.sweep.worker`).
 """
 
 from __future__ import annotations

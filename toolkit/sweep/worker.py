@@ -10,7 +10,7 @@ what the worker ran before. Its memory is bounded by a budget (default 1 GB per 
 used scenes, then meshes, are released to stay within it. The cache is thread-local, so a
 Dask worker running several threads never shares a sensor between two scenes at once.
 
-:func:`evaluate_job` is the task function of both engines (:mod:`toolkit.sweep_engine`). A
+:func:`evaluate_job` is the task function of both engines (:mod:`toolkit.execution.engine`). A
 scene that fails for a reason of its own (no surface, a curve too short, degenerate sampling)
 is a result with ``status = "failed"`` and the exception's name as ``reason``; anything else
 (a bug, a missing mesh) raises, is reported and runs again on the next start.
@@ -31,14 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from .estimate import DegenerateSampling
-from .geometry import as_unit3
-from .mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
-from .sensor_cache import ScenePool, SensorCache, _check_budget
-from .runner import jsonable
-from .scene import Scene, SceneRun, resolve_mesh_path, run_pipeline, sensor_effects, validate_scene
-from .sensing import SensingError
-from .verdict import judge_estimate
+from ..estimate import DegenerateSampling
+from ..geometry import as_unit3
+from ..mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
+from ..sensor_cache import ScenePool, SensorCache, _check_budget
+from ..execution.tasks import jsonable
+from ..scene import Scene, SceneRun, resolve_mesh_path, run_pipeline, sensor_effects, validate_scene
+from ..sensing import SensingError
+from ..verdict import judge_estimate
 
 
 @dataclass(frozen=True)
