@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from test_sweep import SPEC
 from toolkit.mesh import Mesh, builtin_mesh
 from toolkit.sampling_points import (
     CurveCheck,
@@ -330,26 +331,6 @@ def test_farthest_point_picking_with_a_tree_picks_what_the_full_update_picked():
         assert got == want, n
 
 
-SPEC = """
-[sweep]
-name = "plan"
-seed = 1
-[points]
-per_mesh = 3
-approach = [0, 0, -1]
-max_incidence_deg = 45
-[[meshes]]
-path = "builtin:saddle"
-[[meshes]]
-path = "{egg}"
-name = "egg"
-[scene.sampling]
-azimuths_deg = [0, 60, 120]
-spacing_mm = 0.5
-half_length_mm = 5.0
-[settings]
-"sensor.noise_mm" = [0.0, 0.02]
-"""
 
 
 @pytest.fixture()
@@ -361,7 +342,9 @@ def plan_spec(tmp_path, ellipsoid):
     egg = tmp_path / "egg.ply"
     trimesh.Trimesh(ellipsoid.vertices, ellipsoid.faces, process=False).export(str(egg))
     path = tmp_path / "plan.toml"
-    path.write_text(SPEC.format(egg=egg), encoding="utf-8")
+    # the sweep tests' tiny spec, its ellipsoid a mesh file (a file's identity is what a stored
+    # plan is keyed by)
+    path.write_text(SPEC.replace('path = "builtin:ellipsoid"', f'path = "{egg}"'), encoding="utf-8")
     return path, egg, parse_sweep_spec
 
 

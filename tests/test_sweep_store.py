@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from test_sweep import N_SCENES, SPEC
 from toolkit.execution.tasks import write_json
 from toolkit.sweep import plan_sweep, run_sweep, validate_sweep_spec
 from toolkit.execution.engine import EngineLost, InlineEngine, Outcome
@@ -25,32 +26,9 @@ from toolkit.execution.store import (BATCH, DB_NAME, ResultStore, read_columns, 
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SPEC = """
-[sweep]
-name = "store"
-seed = 5
-
-[points]
-per_mesh = 3
-approach = [0, 0, -1]
-max_incidence_deg = 45
-
-[[meshes]]
-path = "builtin:saddle"
-
-[[meshes]]
-path = "builtin:ellipsoid"
-name = "egg"
-
-[scene.sampling]
-azimuths_deg = [0, 60, 120]
-half_length_mm = 5.0
-spacing_mm = 0.5
-
-[settings]
-"sensor.noise_mm" = [0.0, 0.02]
-"""
-N = 12  # 2 meshes x 3 points x 2 settings
+# the sweep tests' tiny spec (2 meshes x 3 points x 2 settings; its scenes computed only by
+# fake_row here)
+N = N_SCENES
 
 
 def _spec(text: str = SPEC):
