@@ -6,6 +6,8 @@ Every fault ends in a safe stop with a clear error, and the contacts captured so
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -328,3 +330,7 @@ def test_an_interrupted_run_loses_no_contact_and_stops_the_arm(sphere_bench, tmp
     assert kept is not None and len(kept) > 10
     _assert_on_sphere(kept.points, b)
     assert b.adept_emu.state == "STOPPED"
+    # the pin backed off the surface before the STOP (it was left pressed on it)
+    assert np.allclose(b.rig.contact()[0], 0.0)
+    end = [json.loads(line) for line in (tmp_path / "contacts.jsonl").read_text().splitlines()][-1]
+    assert end["type"] == "end" and end["reason"] == "interrupted" and end["retracted"] is True

@@ -142,7 +142,8 @@ def _demo(args: argparse.Namespace) -> int:
     try:
         return _run_plan(args, dynamics, log) if args.plan is not None else _run_demo(args, dynamics, log)
     except KeyboardInterrupt:  # the tracker has sent the arm STOP and closed the log's record
-        print(f"touchpatch rig demo: interrupted; the arm was sent STOP, the contacts so far are in {log}",
+        print(f"touchpatch rig demo: interrupted; the pin was backed off the surface and the arm sent STOP, "
+              f"the contacts so far are in {log}",
               file=sys.stderr)
         return 130
 
@@ -257,7 +258,8 @@ def _touch(args: argparse.Namespace) -> int:
         session = run_session(plan, out, emulate=args.emulate, base_dir=Path(args.plan).parent,
                               real_time=args.real_time, reset=args.reset, plan_name=args.plan)
     except KeyboardInterrupt:
-        print(f"touchpatch rig touch: interrupted by Ctrl-C; the arm was sent STOP, the session so far is in {out}",
+        print(f"touchpatch rig touch: interrupted by Ctrl-C; the pin was backed off the surface and the arm sent STOP, "
+              f"the session so far is in {out}",
               file=sys.stderr)
         return 130
     except (PlanError, ValueError, OSError) as exc:

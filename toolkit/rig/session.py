@@ -23,14 +23,12 @@ from __future__ import annotations
 import csv
 import json
 import logging
-import signal
-import threading
 import time
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +39,7 @@ from .joystick import JoystickSensor, SensorMount
 from .plan_file import (DEFAULT_STIFFNESS_N_PER_MM, PlanError, TrackingPlan, emulated_world, track_curves,
                         write_tracking_plan)
 from .timing import tracking_time
-from .tracker import ContactLog, ContourTracker, TrackerConfig, best_yaw, error_text, load_contact_log
+from .tracker import ContactLog, ContourTracker, TrackerConfig, best_yaw, error_text, load_contact_log, sigint_ignored
 from .transport import Transport, open_transport
 
 SESSION_FORMAT = "touchpatch-session-1"
@@ -299,11 +297,11 @@ def run_session(plan: TrackingPlan, out_dir: str | Path, *, emulate: bool = Fals
             try:
                 _track(session, plan, robot, stack, taps, emu, cfg, mount, reset, out, results)
             except BaseException:  # Ctrl-C or a fault between curves or before them: nothing stopped the arm
-                with _no_sigint():
+                with sigint_ignored():
                     _try_stop(robot)
                 raise
     except KeyboardInterrupt:
-        with _no_sigint():
+        with sigint_ignored():
             session["stopped_by"] = "ctrl-c"
             _finish(session, plan, results, out, t0, "KeyboardInterrupt: interrupted by Ctrl-C")
         raise
@@ -359,19 +357,6 @@ def _try_stop(robot: AdeptCobra) -> None:
         robot.stop()
     except RigError:
         pass
-
-
-@contextmanager
-def _no_sigint() -> Iterator[None]:
-    """Ignore a second Ctrl-C while the arm is stopped and the data written (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
 
 
 def _curve_records(plan: TrackingPlan, results: list, log_path: Path, interrupted: str | None) -> list[dict]:

@@ -29,7 +29,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterator, Protocol, Sequence
@@ -458,6 +461,20 @@ class _HalfState:
     errors: list = field(default_factory=list)
 
 
+@contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """Ignore Ctrl-C while the arm is brought to a safe stop and the data written (in the main
+    thread, the only one Python delivers it to; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 class ContourTracker:
     """Hybrid force/position planar contour tracker over the rig drivers.
 
@@ -622,7 +639,7 @@ class ContourTracker:
         except (_SafetyEvent, _SensorFailure, RigError, *LOW_LEVEL_ERRORS) as exc:
             reason, error, retracted = self._fault(exc, a_in)
         except BaseException:
-            self._interrupted("curve", name)
+            self._interrupted("curve", name, a_in)
             raise
         h1, h2 = halves[1], halves[-1]
         pts = list(reversed(h2.contacts)) + h1.contacts
@@ -700,7 +717,7 @@ class ContourTracker:
         except (_SafetyEvent, _SensorFailure, RigError, *LOW_LEVEL_ERRORS) as exc:
             reason, error, retracted = self._fault(exc, a)
         except BaseException:
-            self._interrupted("grid", name)
+            self._interrupted("grid", name, a)
             raise
         if self.log:
             self.log.write({"type": "end", "grid": name, "reason": reason,
@@ -804,12 +821,15 @@ class ContourTracker:
         error = exc.error if isinstance(exc, _SensorFailure) else as_rig_error(exc, "arm")
         return STOP_ERROR, error, self._emergency(a_in)
 
-    def _interrupted(self, kind: str, name: str) -> None:
-        """Ctrl-C or a bug: stop the arm and close the log record (every contact so far is
-        already in it); the caller lets the exception go on."""
-        self._try_stop()
-        if self.log:
-            self.log.write({"type": "end", kind: name, "reason": "interrupted", "error": None})
+    def _interrupted(self, kind: str, name: str, a_in: np.ndarray) -> None:
+        """Ctrl-C or a bug: back the pin off the surface and stop the arm (a second Ctrl-C
+        ignored meanwhile), and close the log record (every contact so far is already in
+        it); the caller lets the exception go on."""
+        with sigint_ignored():
+            retracted = self._emergency(a_in)
+            if self.log:
+                self.log.write({"type": "end", kind: name, "reason": "interrupted", "error": None,
+                                "retracted": retracted})
 
     def _try_stop(self) -> None:
         try:
