@@ -221,3 +221,68 @@ def test_bh8_responses_split_at_prompts_and_keep_the_tail():
     texts, rest = split_bh8_responses(b"\r\nBarrett BH8\r\n=> 1FGET P\r\n4000\r\n=> ERR 5 x\r\n=> 12")
     assert texts == ["Barrett BH8", "1FGET P\n\n4000", "ERR 5 x"]
     assert rest == b"12"
+
+
+# ------------------------------------------------------------------ from the mutation run (docs/mutation.md)
+
+
+def test_joystick_frame_known_values_upper_case_hex_wrap_and_corruption():
+    # XORs worked out by hand: "JS,8,100,200" -> 0x0E (a letter: the hex must be upper case),
+    # "JS,0,5,5" -> 0x05; the corrupt frame is the true checksum XOR 0x5A (0x35 -> 0x6F).
+    assert encode_joystick_frame(8, 100, 200) == b"$JS,8,100,200*0E\r\n"
+    assert encode_joystick_frame(65536, 5, 5) == b"$JS,0,5,5*05\r\n"  # the counter wraps at 2**16
+    assert encode_joystick_frame(65535, 5, 5).startswith(b"$JS,65535,5,5*")
+    assert encode_joystick_frame(7, 512, 1000, corrupt=True) == b"$JS,7,512,1000*6F\r\n"
+
+
+def test_joystick_line_keeps_its_carriage_return_and_the_last_frame_wins():
+    assert parse_joystick_line(b"$JS,8,100,200*0E\r").raw == (100, 200)  # '\r' before the '\n' cut
+    # a cut-off frame before a whole one on the same line: the whole (last) one is parsed
+    assert parse_joystick_line(b"$JS,9,1" + b"$JS,8,100,200*0E").seq == 8
+
+
+@pytest.mark.parametrize("line, reason", [
+    (b"$JS,0,5,5*5", "malformed"),  # one hex digit, although 0x5 is the right checksum
+    (b"$JS,0,5,5*005", "malformed"),  # three digits
+    (b"$JS,8,100,200*0E ", "malformed"),  # anything after the two digits
+    (b"$JS,1*2,3*00", "checksum"),  # the checksum is the text after the last '*'
+])
+def test_joystick_checksum_field_is_exactly_two_hex_digits_at_the_end(line, reason):
+    with pytest.raises(FrameError) as info:
+        parse_joystick_line(line)
+    assert info.value.reason == reason
+
+
+def test_joystick_error_messages_quote_the_line():
+    with pytest.raises(FrameError, match=r"no_frame: no '\$JS,' in b'hello'"):
+        parse_joystick_line(b"hello")
+
+
+def test_decoder_counts_accumulate_over_lines_and_feeds():
+    d = JoystickDecoder()
+    good = encode_joystick_frame(1, 10, 20) + encode_joystick_frame(2, 10, 20)
+    bad = b"noise\r\n" * 2 + b"$JS,1,2\r\n" * 3
+    assert len(d.feed(good + bad)) == 2
+    assert len(d.feed(good)) == 2
+    assert (d.stats.frames, d.stats.garbage_lines, d.stats.malformed, d.stats.checksum_errors) == (4, 2, 3, 0)
+    assert d.stats.rejected == 5
+
+
+def test_non_ascii_bytes_are_a_frame_error_not_a_decode_error():
+    # the protocols are ASCII: every other byte (even of valid UTF-8, "\xc3\xa9" = e-acute)
+    # becomes U+FFFD, so a line is rejected by what it says
+    with pytest.raises(FrameError) as info:
+        parse_adept_command(b"1 MOVE \xff")
+    assert info.value.reason == "malformed"
+    assert parse_adept_reply(b"4 OK \xc3\xa9").fields == ("\ufffd\ufffd",)
+    assert split_bh8_responses(b"\xc3\xa9t\xff=> ") == (["\ufffd\ufffdt\ufffd"], b"")
+
+
+@pytest.mark.parametrize("line, detail", [
+    (b"1", "expected '<seq> <VERB> ...', got b'1'"), (b"1 JUMP 1", "unknown verb 'JUMP'"),
+    (b"1 MOVE a b", "non-numeric argument in b'1 MOVE a b'"),
+])
+def test_adept_command_errors_name_what_is_wrong(line, detail):
+    with pytest.raises(FrameError) as info:
+        parse_adept_command(line)
+    assert detail in str(info.value)
