@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from toolkit.rig.errors import ProtocolError
 from toolkit.rig.framing import (
     JS_RAW_MAX,
+    AdeptReply,
     FrameError,
     JoystickDecoder,
     LineFramer,
@@ -286,3 +287,23 @@ def test_adept_command_errors_name_what_is_wrong(line, detail):
     with pytest.raises(FrameError) as info:
         parse_adept_command(line)
     assert detail in str(info.value)
+
+
+@pytest.mark.parametrize("line, message", [
+    (b"$JS,1,2,3", "malformed: missing '*HH' checksum in b'JS,1,2,3'"),
+    (b"$JS,1,2,3*ZZ", "malformed: checksum b'ZZ' is not hex"),
+    (b"$JS,1,2,3*00", "checksum: checksum b'00' does not match b'JS,1,2,3'"),
+    (b"$JS,1,2*" + b"%02X" % nmea_checksum(b"JS,1,2"), "malformed: expected 3 fields, got 2 in b'JS,1,2'"),
+    (b"$JS,1,x,3*" + b"%02X" % nmea_checksum(b"JS,1,x,3"), "malformed: non-integer field in b'JS,1,x,3'"),
+    (b"$JS,65536,1,1*" + b"%02X" % nmea_checksum(b"JS,65536,1,1"), "range: field out of range in b'JS,65536,1,1'"),
+])
+def test_joystick_errors_say_what_is_wrong(line, message):
+    with pytest.raises(FrameError) as info:
+        parse_joystick_line(line)
+    assert str(info.value) == message
+
+
+def test_adept_error_reply_defaults_and_non_ascii_message():
+    assert format_adept_reply(3, False) == b"3 ERR 0\r\n"
+    assert format_adept_reply(6, False, code=1, message="caf\u00e9") == b"6 ERR 1 caf?\r\n"
+    assert parse_adept_reply(b"3 ERR 5") == AdeptReply(3, False, code=5, message="")
