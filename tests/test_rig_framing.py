@@ -307,3 +307,13 @@ def test_adept_error_reply_defaults_and_non_ascii_message():
     assert format_adept_reply(3, False) == b"3 ERR 0\r\n"
     assert format_adept_reply(6, False, code=1, message="caf\u00e9") == b"6 ERR 1 caf?\r\n"
     assert parse_adept_reply(b"3 ERR 5") == AdeptReply(3, False, code=5, message="")
+
+
+def test_line_framer_holds_a_full_line_whose_newline_is_late_and_counts_each_oversized_tail():
+    f = LineFramer(max_line=5)
+    assert f.feed(b"abcde\r") == [] and f.pending == 6  # max_line bytes and the '\r': kept
+    assert f.feed(b"\n") == [b"abcde"]
+    for _ in range(2):  # two over-long tails, each dropped and counted once
+        assert f.feed(b"x" * 7) == [] and f.pending == 0
+        assert f.feed(b"\n") == []
+    assert f.oversized == 2
