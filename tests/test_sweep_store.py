@@ -145,6 +145,25 @@ def test_damaged_database_is_moved_aside_and_recomputed(tmp_path, damage):
     assert kept.parent == tmp_path / "damaged" and kept.is_file()
 
 
+def test_database_damaged_inside_is_found_by_sqlites_check_and_moved_aside(tmp_path):
+    """A page in the middle overwritten (the header intact, so the file opens): SQLite's
+    structural check finds it after the outside change, and the database is moved aside."""
+    first = _run(tmp_path)
+    db = tmp_path / DB_NAME
+    data = bytearray(db.read_bytes())
+    page = int.from_bytes(data[16:18], "big")  # the page size, from the SQLite header
+    mid = (len(data) // page // 2) * page
+    data[mid + 8: mid + page - 8] = b"\xa5" * (page - 16)
+    db.write_bytes(bytes(data))
+    res = _run(tmp_path)
+    assert res.complete and res.ran == N and _ids(res) == sorted(first.plan.ids)
+    assert len(res.damaged) == 1
+    bad = res.damaged[0]
+    assert bad.key is None and bad.where == str(db)
+    assert bad.reason.startswith("damaged database: ") and "tree page" in bad.reason
+    assert Path(bad.kept).parent == tmp_path / "damaged" and Path(bad.kept).read_bytes() == bytes(data)
+
+
 def test_row_edited_into_garbage_is_moved_aside_and_recomputed(tmp_path):
     first = _run(tmp_path)
     victim = first.plan.ids[3]
@@ -154,6 +173,8 @@ def test_row_edited_into_garbage_is_moved_aside_and_recomputed(tmp_path):
     res = _run(tmp_path)
     assert res.ran == 1 and res.complete and _ids(res) == sorted(first.plan.ids)
     assert [d.key for d in res.damaged] == [victim] and "not JSON" in res.damaged[0].reason
+    db = tmp_path / DB_NAME
+    assert (res.damaged[0].where, res.damaged[0].kept) == (f"{db} (row {victim})", f"{db} (table damaged)")
     with sqlite3.connect(tmp_path / DB_NAME) as con:  # kept for inspection
         assert con.execute("SELECT id, row FROM damaged").fetchall() == [(victim, '{"scene_id": "')]
     con.close()
@@ -246,6 +267,12 @@ def test_csv_table_is_appended(tmp_path):
     assert second.table.read_bytes().startswith(head)
     assert sorted(_ids(second)) == sorted(second.plan.ids) and len(second.rows) == N
     assert not (tmp_path / "results.parquet").exists()
+
+
+def test_csv_table_reads_back_each_kind_of_cell(tmp_path):
+    row = {"b": True, "f": False, "none": None, "i": 2, "x": 1.5, "s": "text, quoted"}
+    path = write_table([row], tmp_path / "t", fmt="csv")
+    assert read_columns(path, list(row)) == {k: [v] for k, v in row.items()}
 
 
 def test_write_table_streams_rows_whose_columns_change(tmp_path):
@@ -354,6 +381,9 @@ def test_store_api_keys_done_rows_and_an_older_flat_folder(tmp_path):
     assert s.done() == {"new-a"} and s.done(reuse_stale=True) == {"new-a", "old-a"}
     assert s.get("old-a") == {"value": 1.0} and s.get("nope") is None
     assert s.rows() == [{"value": 2.0}, {"value": 1.0}]  # sorted by key: new-a, old-a
+    assert s.done(["new-a", "zzz"]) == {"new-a"} and s.done(["old-a"]) == set()  # a list, not a set
+    assert s.done({"old-a"}, reuse_stale=True) == {"old-a"}
+    assert s.rows(["old-a"]) == [{"value": 1.0}]
     with pytest.raises(ValueError, match="key 'x' is not the key 'y'"):
         s.put({"key": "x"}, key="y")
     with pytest.raises(ValueError, match="file-safe string key, got '../up'"):
