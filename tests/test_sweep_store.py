@@ -275,6 +275,43 @@ def test_csv_table_reads_back_each_kind_of_cell(tmp_path):
     assert read_columns(path, list(row)) == {k: [v] for k, v in row.items()}
 
 
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_read_table_sorts_by_scene_id_and_reads_one_row(tmp_path, fmt):
+    rows = [{"scene_id": "b", "v": 2}, {"scene_id": "a", "v": 1}]
+    assert read_table(write_table(rows, tmp_path / "two", fmt=fmt)) == sorted(rows, key=lambda r: r["scene_id"])
+    assert read_table(write_table(rows[:1], tmp_path / "one", fmt=fmt)) == rows[:1]
+
+
+def test_read_table_names_a_missing_or_unknown_table(tmp_path):
+    with pytest.raises(ValueError, match="results table not found: .*nope.csv"):
+        read_table(tmp_path / "nope.csv")
+    (tmp_path / "t.txt").write_text("x")
+    with pytest.raises(ValueError, match="results table must be .parquet or .csv, got .*t.txt"):
+        read_table(tmp_path / "t.txt")
+
+
+def test_toolkit_version_falls_back_to_pyproject_then_unknown(monkeypatch):
+    import builtins
+    import tomllib
+    from importlib import metadata
+
+    def not_installed(name):
+        raise metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(metadata, "version", not_installed)
+    with open(ROOT / "pyproject.toml", "rb") as fh:
+        assert toolkit_version() == tomllib.load(fh)["project"]["version"] == "0.1.0"
+    real_open = builtins.open
+
+    def no_pyproject(file, *a, **k):
+        if str(file).endswith("pyproject.toml"):
+            raise OSError("gone")
+        return real_open(file, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", no_pyproject)
+    assert toolkit_version() == "unknown"
+
+
 def test_write_table_streams_rows_whose_columns_change(tmp_path):
     n = 2 * BATCH + 7
     pulled = []

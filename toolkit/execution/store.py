@@ -138,7 +138,7 @@ def toolkit_version() -> str:
     import tomllib
 
     try:
-        with open(Path(__file__).resolve().parents[1] / "pyproject.toml", "rb") as fh:
+        with open(Path(__file__).resolve().parents[2] / "pyproject.toml", "rb") as fh:
             return str(tomllib.load(fh)["project"]["version"])
     except (OSError, KeyError, tomllib.TOMLDecodeError):
         return "unknown"
