@@ -421,6 +421,9 @@ def test_store_api_keys_done_rows_and_an_older_flat_folder(tmp_path):
     assert s.done(["new-a", "zzz"]) == {"new-a"} and s.done(["old-a"]) == set()  # a list, not a set
     assert s.done({"old-a"}, reuse_stale=True) == {"old-a"}
     assert s.rows(["old-a"]) == [{"value": 1.0}]
+    assert "new-a" in s and "old-a" not in s and "nope" not in s  # only current records count
+    assert len(s) == 1 and sorted(s.index()) == ["new-a", "old-a"]
+    assert s.index()["new-a"] > s.index()["old-a"]  # stored after the migrated record
     with pytest.raises(ValueError, match="key 'x' is not the key 'y'"):
         s.put({"key": "x"}, key="y")
     with pytest.raises(ValueError, match="file-safe string key, got '../up'"):
@@ -441,6 +444,34 @@ def test_one_record_is_inspectable_with_one_command(tmp_path):
     assert miss.returncode == 1 and "no record 'nope'" in miss.stderr
     with ResultStore(tmp_path) as s:  # looking does not cost the next start a check
         assert s.checked == "trusted"
+
+
+def test_the_inspection_command_in_process(tmp_path, capsys):
+    """The same command as a function (what the subprocess test runs): records as JSON, counts
+    without keys, exit 1 for a missing key and 2 for a folder without a store."""
+    from toolkit.execution.store import main
+
+    res = _run(tmp_path)
+    sid = res.plan.ids[0]
+    assert main([str(tmp_path), sid]) == 0
+    record = json.loads(capsys.readouterr().out)
+    with ResultStore(tmp_path) as store:
+        stored = store.get(sid)
+    assert record == {"key": sid, "versions": result_versions(), "row": stored} and stored["scene_id"] == sid
+    assert main([str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    counts = {}
+    for line in lines[:-1]:
+        n, status, versions = line.split("\t")
+        assert json.loads(versions) == result_versions()
+        counts[status] = counts.get(status, 0) + int(n)
+    assert counts == {st: sum(r["status"] == st for r in res.rows) for st in {r["status"] for r in res.rows}}
+    assert lines[-1] == "0\tdamaged (moved aside)"
+    assert main([str(tmp_path), sid, "nope"]) == 1
+    out = capsys.readouterr()
+    assert json.loads(out.out)["key"] == sid and out.err == f"error: no record 'nope' in {tmp_path / DB_NAME}\n"
+    assert main([str(tmp_path / "empty")]) == 2
+    assert capsys.readouterr().err == f"error: no result store in {tmp_path / 'empty'} (no {DB_NAME})\n"
 
 
 def test_no_file_repeats_every_row(tmp_path):
