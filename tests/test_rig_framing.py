@@ -192,7 +192,7 @@ def test_adept_reply_round_trip_ok_and_error():
 
 
 @pytest.mark.parametrize("line, detail", [
-    (b"", "expected '<seq> OK|ERR ...'"), (b"OK", "expected '<seq> OK|ERR ...'"),
+    (b"", "expected '<seq> OK|ERR ...'"), (b"OK", "expected '<seq> OK|ERR ...', got 'OK'"),
     (b"x OK", "sequence 'x' is not an integer"), (b"3 MAYBE", "reply kind 'MAYBE' is neither OK nor ERR"),
     (b"3 ERR", "ERR reply without a code"), (b"3 ERR x text", "error code 'x' is not an integer"),
 ])
@@ -275,6 +275,8 @@ def test_non_ascii_bytes_are_a_frame_error_not_a_decode_error():
     with pytest.raises(FrameError) as info:
         parse_adept_command(b"1 MOVE \xff")
     assert info.value.reason == "malformed"
+    with pytest.raises(FrameError, match="non-numeric"):  # float() reads Arabic-Indic digits: ASCII only
+        parse_adept_command("1 MOVE \u0661".encode())
     assert parse_adept_reply(b"4 OK \xc3\xa9").fields == ("\ufffd\ufffd",)
     assert split_bh8_responses(b"\xc3\xa9t\xff=> ") == (["\ufffd\ufffdt\ufffd"], b"")
 
