@@ -145,7 +145,7 @@ def test_damaged_database_is_moved_aside_and_recomputed(tmp_path, damage):
     assert kept.parent == tmp_path / "damaged" and kept.is_file()
 
 
-def test_database_damaged_inside_is_found_by_sqlites_check_and_moved_aside(tmp_path):
+def test_database_damaged_inside_is_found_by_sqlites_check_and_moved_aside(tmp_path, monkeypatch):
     """A page in the middle overwritten (the header intact, so the file opens): SQLite's
     structural check finds it after the outside change, and the database is moved aside."""
     first = _run(tmp_path)
@@ -162,6 +162,17 @@ def test_database_damaged_inside_is_found_by_sqlites_check_and_moved_aside(tmp_p
     assert bad.key is None and bad.where == str(db)
     assert bad.reason.startswith("damaged database: ") and "tree page" in bad.reason
     assert Path(bad.kept).parent == tmp_path / "damaged" and Path(bad.kept).read_bytes() == bytes(data)
+    # damaged again within the same second (the kept copy's name has a one-second stamp):
+    # kept beside the first one, which is not overwritten
+    import toolkit.execution.store as store
+
+    monkeypatch.setattr(store.time, "strftime", lambda fmt: "20260101-000000")
+    _run(tmp_path)
+    db.write_bytes(b"")
+    again = _run(tmp_path)
+    db.write_bytes(b"")
+    third = _run(tmp_path)
+    assert again.complete and third.complete and len(list((tmp_path / "damaged").iterdir())) == 3
 
 
 def test_row_edited_into_garbage_is_moved_aside_and_recomputed(tmp_path):
@@ -467,7 +478,7 @@ def test_the_inspection_command_in_process(tmp_path, capsys):
         counts[status] = counts.get(status, 0) + int(n)
     assert counts == {st: sum(r["status"] == st for r in res.rows) for st in {r["status"] for r in res.rows}}
     assert lines[-1] == "0\tdamaged (moved aside)"
-    assert main([str(tmp_path), sid, "nope"]) == 1
+    assert main([str(tmp_path), "nope", sid]) == 1  # a missing key does not stop the others
     out = capsys.readouterr()
     assert json.loads(out.out)["key"] == sid and out.err == f"error: no record 'nope' in {tmp_path / DB_NAME}\n"
     assert main([str(tmp_path / "empty")]) == 2

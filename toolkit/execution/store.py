@@ -309,7 +309,10 @@ class ResultStore:
         dest = self.folder / "damaged"
         dest.mkdir(exist_ok=True)
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        kept = dest / f"{DB_NAME}.{stamp}.{os.getpid()}"
+        base = kept = dest / f"{DB_NAME}.{stamp}.{os.getpid()}"
+        n = 1
+        while any(Path(f"{kept}{s}").exists() for s in ("", "-wal", "-shm")):  # a second one this second
+            kept, n = Path(f"{base}.{n}"), n + 1
         for suffix in ("", "-wal", "-shm"):
             src = Path(f"{self.path}{suffix}")
             if src.exists():
