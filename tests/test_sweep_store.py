@@ -145,6 +145,36 @@ def test_damaged_database_is_moved_aside_and_recomputed(tmp_path, damage):
     assert kept.parent == tmp_path / "damaged" and kept.is_file()
 
 
+def test_database_damaged_inside_is_found_by_sqlites_check_and_moved_aside(tmp_path, monkeypatch):
+    """A page in the middle overwritten (the header intact, so the file opens): SQLite's
+    structural check finds it after the outside change, and the database is moved aside."""
+    first = _run(tmp_path)
+    db = tmp_path / DB_NAME
+    data = bytearray(db.read_bytes())
+    page = int.from_bytes(data[16:18], "big")  # the page size, from the SQLite header
+    mid = (len(data) // page // 2) * page
+    data[mid + 8: mid + page - 8] = b"\xa5" * (page - 16)
+    db.write_bytes(bytes(data))
+    res = _run(tmp_path)
+    assert res.complete and res.ran == N and _ids(res) == sorted(first.plan.ids)
+    assert len(res.damaged) == 1
+    bad = res.damaged[0]
+    assert bad.key is None and bad.where == str(db)
+    assert bad.reason.startswith("damaged database: ") and "tree page" in bad.reason
+    assert Path(bad.kept).parent == tmp_path / "damaged" and Path(bad.kept).read_bytes() == bytes(data)
+    # damaged again within the same second (the kept copy's name has a one-second stamp):
+    # kept beside the first one, which is not overwritten
+    import toolkit.execution.store as store
+
+    monkeypatch.setattr(store.time, "strftime", lambda fmt: "20260101-000000")
+    _run(tmp_path)
+    db.write_bytes(b"")
+    again = _run(tmp_path)
+    db.write_bytes(b"")
+    third = _run(tmp_path)
+    assert again.complete and third.complete and len(list((tmp_path / "damaged").iterdir())) == 3
+
+
 def test_row_edited_into_garbage_is_moved_aside_and_recomputed(tmp_path):
     first = _run(tmp_path)
     victim = first.plan.ids[3]
@@ -154,6 +184,8 @@ def test_row_edited_into_garbage_is_moved_aside_and_recomputed(tmp_path):
     res = _run(tmp_path)
     assert res.ran == 1 and res.complete and _ids(res) == sorted(first.plan.ids)
     assert [d.key for d in res.damaged] == [victim] and "not JSON" in res.damaged[0].reason
+    db = tmp_path / DB_NAME
+    assert (res.damaged[0].where, res.damaged[0].kept) == (f"{db} (row {victim})", f"{db} (table damaged)")
     with sqlite3.connect(tmp_path / DB_NAME) as con:  # kept for inspection
         assert con.execute("SELECT id, row FROM damaged").fetchall() == [(victim, '{"scene_id": "')]
     con.close()
@@ -246,6 +278,49 @@ def test_csv_table_is_appended(tmp_path):
     assert second.table.read_bytes().startswith(head)
     assert sorted(_ids(second)) == sorted(second.plan.ids) and len(second.rows) == N
     assert not (tmp_path / "results.parquet").exists()
+
+
+def test_csv_table_reads_back_each_kind_of_cell(tmp_path):
+    row = {"b": True, "f": False, "none": None, "i": 2, "x": 1.5, "s": "text, quoted"}
+    path = write_table([row], tmp_path / "t", fmt="csv")
+    assert read_columns(path, list(row)) == {k: [v] for k, v in row.items()}
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_read_table_sorts_by_scene_id_and_reads_one_row(tmp_path, fmt):
+    rows = [{"scene_id": "b", "v": 2}, {"scene_id": "a", "v": 1}]
+    assert read_table(write_table(rows, tmp_path / "two", fmt=fmt)) == sorted(rows, key=lambda r: r["scene_id"])
+    assert read_table(write_table(rows[:1], tmp_path / "one", fmt=fmt)) == rows[:1]
+
+
+def test_read_table_names_a_missing_or_unknown_table(tmp_path):
+    with pytest.raises(ValueError, match="results table not found: .*nope.csv"):
+        read_table(tmp_path / "nope.csv")
+    (tmp_path / "t.txt").write_text("x")
+    with pytest.raises(ValueError, match="results table must be .parquet or .csv, got .*t.txt"):
+        read_table(tmp_path / "t.txt")
+
+
+def test_toolkit_version_falls_back_to_pyproject_then_unknown(monkeypatch):
+    import builtins
+    import tomllib
+    from importlib import metadata
+
+    def not_installed(name):
+        raise metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(metadata, "version", not_installed)
+    with open(ROOT / "pyproject.toml", "rb") as fh:
+        assert toolkit_version() == tomllib.load(fh)["project"]["version"] == "0.1.0"
+    real_open = builtins.open
+
+    def no_pyproject(file, *a, **k):
+        if str(file).endswith("pyproject.toml"):
+            raise OSError("gone")
+        return real_open(file, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", no_pyproject)
+    assert toolkit_version() == "unknown"
 
 
 def test_write_table_streams_rows_whose_columns_change(tmp_path):
@@ -354,6 +429,12 @@ def test_store_api_keys_done_rows_and_an_older_flat_folder(tmp_path):
     assert s.done() == {"new-a"} and s.done(reuse_stale=True) == {"new-a", "old-a"}
     assert s.get("old-a") == {"value": 1.0} and s.get("nope") is None
     assert s.rows() == [{"value": 2.0}, {"value": 1.0}]  # sorted by key: new-a, old-a
+    assert s.done(["new-a", "zzz"]) == {"new-a"} and s.done(["old-a"]) == set()  # a list, not a set
+    assert s.done({"old-a"}, reuse_stale=True) == {"old-a"}
+    assert s.rows(["old-a"]) == [{"value": 1.0}]
+    assert "new-a" in s and "old-a" not in s and "nope" not in s  # only current records count
+    assert len(s) == 1 and sorted(s.index()) == ["new-a", "old-a"]
+    assert s.index()["new-a"] > s.index()["old-a"]  # stored after the migrated record
     with pytest.raises(ValueError, match="key 'x' is not the key 'y'"):
         s.put({"key": "x"}, key="y")
     with pytest.raises(ValueError, match="file-safe string key, got '../up'"):
@@ -374,6 +455,34 @@ def test_one_record_is_inspectable_with_one_command(tmp_path):
     assert miss.returncode == 1 and "no record 'nope'" in miss.stderr
     with ResultStore(tmp_path) as s:  # looking does not cost the next start a check
         assert s.checked == "trusted"
+
+
+def test_the_inspection_command_in_process(tmp_path, capsys):
+    """The same command as a function (what the subprocess test runs): records as JSON, counts
+    without keys, exit 1 for a missing key and 2 for a folder without a store."""
+    from toolkit.execution.store import main
+
+    res = _run(tmp_path)
+    sid = res.plan.ids[0]
+    assert main([str(tmp_path), sid]) == 0
+    record = json.loads(capsys.readouterr().out)
+    with ResultStore(tmp_path) as store:
+        stored = store.get(sid)
+    assert record == {"key": sid, "versions": result_versions(), "row": stored} and stored["scene_id"] == sid
+    assert main([str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    counts = {}
+    for line in lines[:-1]:
+        n, status, versions = line.split("\t")
+        assert json.loads(versions) == result_versions()
+        counts[status] = counts.get(status, 0) + int(n)
+    assert counts == {st: sum(r["status"] == st for r in res.rows) for st in {r["status"] for r in res.rows}}
+    assert lines[-1] == "0\tdamaged (moved aside)"
+    assert main([str(tmp_path), "nope", sid]) == 1  # a missing key does not stop the others
+    out = capsys.readouterr()
+    assert json.loads(out.out)["key"] == sid and out.err == f"error: no record 'nope' in {tmp_path / DB_NAME}\n"
+    assert main([str(tmp_path / "empty")]) == 2
+    assert capsys.readouterr().err == f"error: no result store in {tmp_path / 'empty'} (no {DB_NAME})\n"
 
 
 def test_no_file_repeats_every_row(tmp_path):
