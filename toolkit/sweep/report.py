@@ -68,6 +68,7 @@ class SweepResult(Protocol):
     wall_s: float
     engine: str
     workers: int
+    interrupted: bool
 
 
 # ----------------------------------------------------------------------------- columns
@@ -574,7 +575,7 @@ def write_sweep_report(res: SweepResult, folder: str | Path) -> Path:
     counts = np.bincount(cols.status, minlength=len(STATUSES))
     rep = Report(f"Sweep {spec.name}: {n} scenes", folder)
     state = ""
-    if getattr(res, "interrupted", False):
+    if res.interrupted:
         state = " **The sweep was interrupted: run it again to continue.**"
     elif not res.complete:
         state = " **The sweep is incomplete: run it again to continue.**"
@@ -638,5 +639,5 @@ def write_sweep_report(res: SweepResult, folder: str | Path) -> Path:
         rep.failures(f"Failed scenes{more}", [
             {"key": f"{r['scene_id']} ({r['scene_file']})", "error_type": r["reason"], "error": r["message"] or ""}
             for r in take_rows(res.table, shown, ids, ("scene_file", "reason", "message"))])
-    return rep.write({"sweep": spec.name, "complete": bool(res.complete), "interrupted": bool(getattr(res, "interrupted", False)),
+    return rep.write({"sweep": spec.name, "complete": bool(res.complete), "interrupted": bool(res.interrupted),
                       "scenes": len(plan.jobs), "stored": n, "table": str(Path(res.table).resolve())})

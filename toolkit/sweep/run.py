@@ -1,23 +1,8 @@
-"""Dataset-scale validation: meshes x reference points x settings, on one machine or a Dask
-cluster (``touchpatch sweep SPEC.toml``).
-
-A sweep spec (TOML; examples in ``experiments/sweeps/``, format in ``docs/sweep.md``) names
-meshes, how to choose reference points on them (:mod:`toolkit.sampling_points`), a base scene
-(the :mod:`toolkit.scene` schema without ``[mesh]`` and ``[reference]``) and a grid of
-settings (``"section.key" = [values]``). :func:`plan_sweep` expands it into jobs, one per
-scene, each validated with :func:`toolkit.scene.validate_scene`, written out as a scene file
-(``<out>/scenes/<id>.toml``: re-run any one alone with ``touchpatch run``) and keyed by a
-deterministic id (a digest of the scene). :func:`run_sweep` runs what is not yet stored
-(:mod:`toolkit.execution.store`) on an engine (:mod:`toolkit.execution.engine`: local processes by
-default, Dask with ``--scheduler``), stores every row as it arrives, appends the new rows to
-the table ``<out>/results.parquet/`` (``results.csv`` without pyarrow) and writes the summary report
-(:mod:`toolkit.sweep.report`).
-
-Noise seeds: every scene of one reference point gets the same ``sensor.seed`` (the base seed
-plus the point's index in the sweep), so settings are compared on common random numbers.
-
-Units: mm and 1/mm, except ``reference.point`` in the scene files (mesh units).
-"""
+"""Running a sweep (:func:`run_sweep`): the scenes of the plan not yet stored
+(:mod:`toolkit.execution.store`) computed on an engine (:mod:`toolkit.execution.engine`: local
+processes by default, Dask with ``--scheduler``), every row stored as it arrives, the new rows
+appended to the table ``<out>/results.parquet/`` (``results.csv`` without pyarrow), and the
+summary report written (:mod:`toolkit.sweep.report`), also after a Ctrl-C or a lost engine."""
 
 from __future__ import annotations
 
