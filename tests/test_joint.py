@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from test_scene import BASE
 from toolkit import DataCurve, DegenerateSampling, analytic, estimate_curvature
 from toolkit.jets import osculating_jet
 from toolkit.scene import SceneError, parse_scene
@@ -181,21 +182,8 @@ def test_bad_input_names_the_problem(options, message):
         estimate_curvature(curves, p, **options)
 
 
-SCENE = """
-[mesh]
-path = "builtin:ellipsoid"
-units = "mm"
-[reference]
-point = [5.0, 3.0, 30.0]
-approach = [0, 0, -1]
-[sampling]
-azimuths_deg = [0, 60, 120]
-tilts_deg = [0, 10, -10]
-half_length_mm = 10.0
-spacing_mm = 0.5
-[estimate]
-method = "thesis"
-"""
+# the scene tests' built-in ellipsoid scene, with the thesis's three-curve form
+SCENE = BASE.format(path="builtin:ellipsoid", units='"mm"', point="[5.0, 3.0, 30.0]") + '[estimate]\nmethod = "thesis"\n'
 
 
 def test_a_scene_with_a_per_curve_method_needs_the_per_curve_estimator(tmp_path):
