@@ -56,6 +56,7 @@ import argparse  # noqa: E402
 import importlib.util  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import zlib  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any, Callable, Sequence  # noqa: E402
@@ -66,7 +67,7 @@ sys.path.insert(0, str(ROOT))  # this checkout's toolkit, not an installed one
 import numpy as np  # noqa: E402
 
 from toolkit import analytic, estimate_curvature  # noqa: E402
-from toolkit.bounds import statistical_floor  # noqa: E402
+from toolkit.bounds import CurvatureBound, statistical_floor  # noqa: E402
 from toolkit.curves import DataCurve  # noqa: E402
 from toolkit.geometry import frame_matrix, unit  # noqa: E402
 from toolkit.jets import osculating_jet  # noqa: E402
@@ -90,6 +91,8 @@ BOOTSTRAP = 2000
 TARGET_ORACLE = 1.25
 TARGET_FLOOR, FLOOR_CELL, TARGET_FLOOR_P90 = 2.0, (101, 0.01), 0.01
 TARGET_EXACT = 1e-5
+#: Draws per scene of the estimator at the Cramér-Rao bound (:func:`_at_bound`).
+AT_BOUND_DRAWS = 400
 #: |dk| within COVER_SIGMAS standard errors in TARGET_COVER +- COVER_SLACK of the cases, none beyond MAX_SIGMAS.
 COVER_SIGMAS, TARGET_COVER, COVER_SLACK, MAX_SIGMAS = 2.0, 0.95, 0.03, 5.0
 SPEED_TARGETS_MS = {41: 2.0, 1001: 20.0}
@@ -146,6 +149,7 @@ class Outcome:
     dk: dict[str, tuple[float, float]] = field(default_factory=dict)
     std: dict[str, tuple[float, float]] = field(default_factory=dict)
     bound: tuple[float, float] | None = None
+    at_bound: np.ndarray | None = None
 
 
 def _bench_estimator():
@@ -222,20 +226,28 @@ def _k(est: Any, name: str) -> float:
     return float(est[name] if isinstance(est, dict) else getattr(est, name))
 
 
-def _bound(case: Case) -> tuple[float, float] | None:
+def _bound(case: Case) -> CurvatureBound | None:
     if case.exact_points is None or not case.noise:
         return None
     try:
-        b = statistical_floor(case.exact_points, case.curve_index, case.frame, case.k1, case.k2, case.noise)
+        return statistical_floor(case.exact_points, case.curve_index, case.frame, case.k1, case.k2, case.noise)
     except ValueError:  # a layout the model cannot estimate from: no bound (the floor's counts show it)
         return None
-    return float(b.k1_std), float(b.k2_std)
+
+
+def _at_bound(bound: CurvatureBound, scale: float, seed: Sequence[int]) -> np.ndarray:
+    """Relative errors of :data:`AT_BOUND_DRAWS` draws of an estimator at the bound: unbiased,
+    Gaussian, with the bound's covariance of (k1, k2) (what an efficient estimator reaches)."""
+    dk = np.random.default_rng(seed).multivariate_normal([0.0, 0.0], bound.covariance, AT_BOUND_DRAWS)
+    return np.max(np.abs(dk), axis=1) / scale
 
 
 def evaluate(case: Case, points: int) -> Outcome:
     """Every estimator of :data:`ESTIMATORS` on ``case``."""
-    out = Outcome(case.source, case.label, points, case.noise, bound=_bound(case))
+    b = _bound(case)
     scale = max(abs(case.k1), abs(case.k2))
+    out = Outcome(case.source, case.label, points, case.noise, bound=None if b is None else (b.k1_std, b.k2_std),
+                  at_bound=None if b is None else _at_bound(b, scale, [SEED, points, zlib.crc32(case.label.encode())]))
     for name in ESTIMATORS:
         try:
             est = estimate_curvature(case.curves, case.p) if name == DEFAULT else CANDIDATES[name](case)
@@ -356,8 +368,11 @@ def _oracle(cell: list[Outcome]) -> np.ndarray:
 def oracle(outcomes: list[Outcome], source: str, points: Sequence[int], noises: Sequence[float]) -> bool:
     """Target 2: the default's median within :data:`TARGET_ORACLE` of the per-scene oracle's."""
     print(f"\n[{source}] default median / oracle median (the oracle: per scene the best candidate, knowing the truth)")
+    if source == "analytic":
+        print("  (at bound: the median of an estimator at the Cramér-Rao bound, unbiased and Gaussian, on the same "
+              "scenes: an oracle below it by more than the target is out of reach of any unbiased estimator)")
     print(f"  {'noise mm':>8s}" + "".join(f"  {f'{p} pts':>8s}" for p in points)
-          + f"  {'pooled':>8s}  {'default':>8s}  {'oracle':>8s}  within {TARGET_ORACLE:g}x")
+          + f"  {'pooled':>8s}  {'default':>8s}  {'oracle':>8s}  {'at bound':>8s}  within {TARGET_ORACLE:g}x")
     met_all = True
     for nz in noises:
         pooled = _cell(outcomes, source, None, nz)
@@ -370,7 +385,9 @@ def oracle(outcomes: list[Outcome], source: str, points: Sequence[int], noises: 
         d, o = _stats(_rel(pooled, DEFAULT))[0], _stats(_oracle(pooled))[0]
         ok = d <= TARGET_ORACLE * o
         met_all &= ok
-        print(f"  {nz:8g}" + "".join(f"  {r:8.2f}" for r in ratios) + f"  {d / o:8.2f}  {_fmt(d)}  {_fmt(o)}  {_verdict(ok)}")
+        draws = [o.at_bound for o in pooled if o.at_bound is not None]
+        at = _fmt(float(np.median(np.concatenate(draws)))) if draws else f"{'-':>8s}"
+        print(f"  {nz:8g}" + "".join(f"  {r:8.2f}" for r in ratios) + f"  {d / o:8.2f}  {_fmt(d)}  {_fmt(o)}  {at}  {_verdict(ok)}")
     return met_all
 
 
@@ -409,9 +426,11 @@ def floor(outcomes: list[Outcome], points: Sequence[int], noises: Sequence[float
         r1 = _rms(dk[:, 0]) / _rms(np.array([o.bound[0] for o in c]))
         r2 = _rms(dk[:, 1]) / _rms(np.array([o.bound[1] for o in c]))
         p90 = _stats(_rel(c, DEFAULT))[1]
+        at_p90 = float(np.percentile(np.concatenate([o.at_bound for o in c]), 90))
         met = bool(r1 <= TARGET_FLOOR and r2 <= TARGET_FLOOR and p90 <= TARGET_FLOOR_P90)
         print(f"  at {nz:g} mm, {pts} points: default RMS k1 {r1:.2f}x, k2 {r2:.2f}x the bound (target <= "
-              f"{TARGET_FLOOR:g}x), p90 relative error {p90:.2e} (target <= {TARGET_FLOOR_P90:g}): {_verdict(met)}")
+              f"{TARGET_FLOOR:g}x), p90 relative error {p90:.2e} (target <= {TARGET_FLOOR_P90:g}; an estimator at the "
+              f"bound, unbiased and Gaussian: {at_p90:.2e}): {_verdict(met)}")
     return met
 
 

@@ -75,6 +75,23 @@ def test_bound_matches_monte_carlo_of_efficient_least_squares():
     assert abs(np.mean(k[:, 1]) - k1) < 4 * bound.k1_std / np.sqrt(n_draws)
 
 
+def test_covariance_matches_monte_carlo_on_a_lopsided_layout():
+    # As above, on lines 0, 25 and 70 deg, where the errors of k1 and k2 are correlated (on
+    # lines 60 deg apart they are nearly not): the bound's k1-k2 correlation against the
+    # sample correlation of the efficient estimator (whose std is (1 - r^2) / sqrt(N) < 0.016).
+    k1, k2, sigma = 0.005, -0.003, 0.002
+    points, index, frame = line_layout([0.0, 25.0, 70.0], 10.0, 41, k1, k2)
+    bound = cramer_rao(points, index, frame, k1, k2, sigma, 2)
+    assert abs(bound.k1_k2_correlation) > 0.2
+    rng = np.random.default_rng(20261217)
+    x, y = points[:, 0], points[:, 1]
+    design = np.column_stack([np.ones_like(x), x, y, x**2, x * y, y**2])
+    a = np.linalg.lstsq(design, (points[:, 2] + rng.normal(0.0, sigma, (4000, len(points)))).T, rcond=None)[0]
+    k = np.linalg.eigvalsh(np.stack([[2 * a[3], a[4]], [a[4], 2 * a[5]]]).transpose(2, 0, 1))
+    assert np.corrcoef(k[:, 1], k[:, 0])[0, 1] == pytest.approx(bound.k1_k2_correlation, abs=0.05)
+    assert np.cov(k[:, 1], k[:, 0]) == pytest.approx(bound.covariance, rel=0.08)
+
+
 def test_invariant_to_rigid_motion_and_linear_in_sigma():
     points, index, frame, k1, k2 = analytic_layout(3, 41)
     base = cramer_rao(points, index, frame, k1, k2, 0.01, 4)

@@ -134,6 +134,9 @@ class CurvatureBound:
     n_parameters : int
         Identifiable parameters: the rank of the Fisher information (at most
         ``6 + n_curves (degree - 2)``; that for curves in distinct directions).
+    k1_k2_correlation : float
+        Correlation of the errors of ``k1`` and ``k2`` in the bound's covariance (an
+        efficient estimator's): with the two stds, the whole 2 x 2 bound (0 when a std is 0).
     """
 
     k1_std: float
@@ -141,6 +144,13 @@ class CurvatureBound:
     degree: int
     n_points: int
     n_parameters: int
+    k1_k2_correlation: float = 0.0
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The ``(2, 2)`` bound on the covariance of ``(k1, k2)``, 1/mm^2."""
+        c = self.k1_k2_correlation * self.k1_std * self.k2_std
+        return np.array([[self.k1_std**2, c], [c, self.k2_std**2]])
 
 
 def _as_int(value: object, name: str, minimum: int) -> int:
@@ -348,8 +358,10 @@ class _Information:
         self.rank = int(np.sum(s > RANK_RTOL * s[0]))
         self.singular, self.rows = s[: self.rank], vt[: self.rank]
 
-    def std(self, gradient: Mapping[tuple[int, int], float], sigma: float, what: str, detail: str) -> float:
-        """Bound on the std of a function of ``a`` with ``gradient`` (over the shared ``a_ij``)."""
+    def error_vector(self, gradient: Mapping[tuple[int, int], float], sigma: float, what: str, detail: str) -> np.ndarray:
+        """The bound's error of a function of ``a`` with ``gradient`` (over the shared ``a_ij``),
+        as a vector over the information's principal directions: its norm is the bound on the
+        function's std, and two functions' vectors' dot product their covariance."""
         c = np.zeros(len(self.labels))
         for (i, j), g in gradient.items():
             if (i, j) not in SHARED:
@@ -360,7 +372,7 @@ class _Information:
             c[SHARED.index((i, j))] = g / self.radius ** (i + j)  # d/db_ij, b_ij = a_ij R^(i+j)
         norm = float(np.linalg.norm(c))
         if norm == 0.0:
-            return 0.0
+            return np.zeros(self.rank)
         proj = self.rows @ c
         outside = float(np.linalg.norm(c - self.rows.T @ proj))
         if outside > ROW_SPACE_RTOL * norm:
@@ -369,7 +381,7 @@ class _Information:
                 "Fisher information's row space (the curves see too few directions of the "
                 "tangent plane, e.g. all run along one line, or there are too few points)"
             )
-        return float(sigma * np.linalg.norm(proj / self.singular))
+        return sigma * proj / self.singular
 
 
 def _prepare(points, curve_index, frame, k1, k2, sigma, degree, coefficients):
@@ -436,17 +448,19 @@ def cramer_rao(
     )
     # At the truth the eigenvectors are the frame's axes (also the choice at an umbilic).
     jet = np.array([0.0, 0.0, 0.5 * k1, 0.0, 0.5 * k2])
-    stds = []
+    errors = []
     for name, v in (("k1", [1.0, 0.0]), ("k2", [0.0, 1.0])):
         _, g = _curvature_gradient(jet, np.array(v))
         gradient = dict(zip([(1, 0), (0, 1), (2, 0), (1, 1), (0, 2)], g))
-        stds.append(info.std(gradient, sigma, name, detail))
+        errors.append(info.error_vector(gradient, sigma, name, detail))
+    s1, s2 = (float(np.linalg.norm(e)) for e in errors)
     return CurvatureBound(
-        k1_std=stds[0],
-        k2_std=stds[1],
+        k1_std=s1,
+        k2_std=s2,
         degree=degree,
         n_points=len(np.asarray(points)),
         n_parameters=info.rank,
+        k1_k2_correlation=float(errors[0] @ errors[1]) / (s1 * s2) if s1 and s2 else 0.0,
     )
 
 
@@ -487,7 +501,7 @@ def coefficient_bound(
         if not isinstance(key, tuple) or len(key) != 2:
             raise ValueError(f"gradient keys must be exponent pairs (i, j), got {key!r}")
         clean[(int(key[0]), int(key[1]))] = _as_float(value, f"gradient[{key}]")
-    return info.std(clean, sigma, "this function of the coefficients", detail)
+    return float(np.linalg.norm(info.error_vector(clean, sigma, "this function of the coefficients", detail)))
 
 
 def truth_degree(
