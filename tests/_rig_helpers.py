@@ -62,8 +62,11 @@ class Bench:
     def __enter__(self):
         self.adept_emu.start()
         self.joy_emu.start()
-        self.robot = AdeptCobra(self.adept_emu.url, timeout=0.5).open()
-        self.sensor = JoystickSensor(self.joy_emu.url, calibration=self.rig.calibration, timeout=0.3).open()
+        # Timeouts long enough for emulator threads starved by a loaded machine (at 0.3 s a
+        # mutation run beside other work timed the joystick out); the fault tests that want a
+        # timeout mute a device and wait this long, or set a shorter one themselves.
+        self.robot = AdeptCobra(self.adept_emu.url, timeout=1.0).open()
+        self.sensor = JoystickSensor(self.joy_emu.url, calibration=self.rig.calibration, timeout=1.0).open()
         return self
 
     def __exit__(self, *exc):
