@@ -364,6 +364,62 @@ def _combine(
     )
 
 
+def check_planes(names: Sequence[str], plane_normals: np.ndarray, approaches: np.ndarray, normal: np.ndarray) -> float:
+    """The estimator's degeneracy checks on sampling planes before anything is touched.
+
+    Each plane's tangent at ``p`` is predicted as the line where it meets the tangent plane
+    of the expected ``normal``; then the checks :func:`estimate_curvature` makes on traced
+    curves run on those: every plane within ``TOL.max_plane_tilt_deg`` of the normal plane
+    through its tangent, three tangent lines pairwise ``TOL.min_tangent_angle_deg`` apart
+    (never the thesis's case (b)), and Euler's formula's design matrix of condition at most
+    ``TOL.max_condition``.
+
+    Parameters
+    ----------
+    names : sequence of str
+        One name per plane, for the messages.
+    plane_normals : (m, 3) float
+        Unit normals of the sampling planes.
+    approaches : (m, 3) float
+        Their in-plane approach directions (outside -> inside).
+    normal : (3,) float
+        The expected outward surface normal at ``p``.
+
+    Returns
+    -------
+    float
+        The condition number of Euler's formula's design matrix: ``sqrt(2)``, its least,
+        for tangents spread evenly over 180 deg.
+
+    Raises
+    ------
+    DegenerateSampling
+        A plane too far from a normal plane, tangents too close, or an ill-conditioned system.
+    """
+    nrm = unit(as_vector3(normal, "normal"))
+    pn = unit(np.asarray(plane_normals, float).reshape(-1, 3))
+    app = np.asarray(approaches, float).reshape(-1, 3)
+    if len(pn) < 3 or len(app) != len(pn) or len(names) != len(pn):
+        raise ValueError(f"check_planes: need three or more planes with one approach and one name each, "
+                         f"got {len(pn)} planes, {len(app)} approaches, {len(names)} names")
+    names = list(names)
+    # as in _joint: the tilt of each plane from the normal plane through its tangent, signed
+    # by the side its approach comes from
+    cos_theta = np.sqrt(np.maximum(1.0 - (pn @ nrm) ** 2, 0.0)) * np.sign(-(app @ nrm))
+    _check_tilts(names, cos_theta)
+    tangents = unit(np.cross(pn, nrm))
+    e1 = tangents[0]
+    e2 = cross3(nrm, e1)
+    phi = np.arctan2(tangents @ e2, tangents @ e1)
+    _check_spread(names, phi)
+    design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
+    condition = float(np.linalg.cond(design))
+    if condition > TOL.max_condition:
+        raise DegenerateSampling(f"the curvature system is ill-conditioned (condition {condition:.3g}); "
+                                 f"{_spread_advice(names, phi)}")
+    return condition
+
+
 def _check_tilts(names: Sequence[str], cos_theta: np.ndarray) -> None:
     limit = np.cos(np.deg2rad(TOL.max_plane_tilt_deg))
     for name, c in zip(names, cos_theta):

@@ -162,6 +162,18 @@ def _first_hits(mesh: Mesh, points: np.ndarray, approaches: np.ndarray, standoff
     return scene.cast_rays(o3d.core.Tensor(rays), nthreads=1)["t_hit"].numpy().astype(float)
 
 
+def reachable(mesh: Mesh, points: np.ndarray, approaches: np.ndarray) -> np.ndarray:
+    """Which of ``points (n, 3)`` a probe coming from outside along ``approaches (n, 3)`` (unit,
+    into the surface) touches first: the first hit of a ray from one mesh extent behind the
+    point is the point itself, within :data:`REACH_RTOL` of the extent. Returns ``(n,)`` bool."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    if len(pts) == 0:
+        return np.zeros(0, bool)
+    standoff = max(mesh.extent, 1.0)
+    t_hit = _first_hits(mesh, pts, np.asarray(approaches, float).reshape(-1, 3), standoff)
+    return np.abs(t_hit - standoff) <= REACH_RTOL * standoff + 1e-6 * mesh.mean_edge_length + 1e-4
+
+
 def curve_leaves_surface(sensor: RaycastSensor, point: np.ndarray, approach: np.ndarray, check: CurveCheck) -> bool:
     """True when an ideal trace of ``check``'s curves at ``point`` misses the surface somewhere,
     jumps (a step longer than :data:`JUMP_FACTOR` spacings between neighbouring contacts), or
@@ -286,9 +298,7 @@ def select_reference_points(
     oblique = cos < np.cos(np.radians(max_incidence_deg))
     skipped["oblique"] = int(oblique.sum())
     keep = ~oblique
-    standoff = max(mesh.extent, 1.0)
-    t_hit = _first_hits(mesh, pts[keep], app[keep], standoff)
-    reach = np.abs(t_hit - standoff) <= REACH_RTOL * standoff + 1e-6 * mesh.mean_edge_length + 1e-4
+    reach = reachable(mesh, pts[keep], app[keep])
     idx = np.flatnonzero(keep)
     skipped["unreachable"] = int((~reach).sum())
     keep[idx[~reach]] = False
