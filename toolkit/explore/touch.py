@@ -1,10 +1,13 @@
 """Touching one site: a scene for it, the pipeline of ``touchpatch run``, a :class:`SitePatch`.
 
-:func:`touch_site` writes the scene of one site (the spec's mesh, sensor, patch, estimate and
-truth sections; the site's point, approach and sampling planes), runs it through
-:func:`toolkit.scene.run_pipeline` (no mesh validation; exact truth on built-in meshes,
-libigl on scans) and keeps what later stages need as a :class:`~.site.SitePatch`, with the
-predicted robot seconds of its touches when the spec has a ``[robot]`` model.
+:func:`touch_site` writes the scene of one site (:func:`site_scene`: the spec's mesh, sensor,
+patch, estimate and truth sections; the site's point, approach and the sampling planes of
+:func:`~.sites.site_planes`), runs it through :func:`toolkit.scene.run_pipeline` (no mesh
+validation; exact truth on built-in meshes, libigl on scans) and keeps what later stages need
+as a :class:`~.site.SitePatch`, with the predicted robot seconds of its touches
+(:func:`toolkit.plan.robot_time`) when the spec has a ``[robot]`` model. A site that cannot
+be touched or reconstructed raises :class:`SiteFailed` with the reason, so that the
+exploration records it and goes on.
 
 Lengths in mm, curvatures in 1/mm.
 """
@@ -15,10 +18,19 @@ from typing import Any
 
 import numpy as np
 
+from ..estimate import DegenerateSampling
+from ..geometry import as_unit3, as_vector3
 from ..mesh import Mesh
-from ..sensing import RaycastSensor
+from ..plan import SensingPlan, WorldConditions, robot_time
+from ..rig.demo import curve_sags
+from ..scene import Scene, SceneRun, configured_sensor, run_pipeline, validate_scene
+from ..sensing import CurveTooShort, RaycastSensor, SensingError, planes_from_angles
 from .site import SitePatch
+from .sites import site_planes
 from .spec import ExploreSpec
+
+#: Reasons a site fails (:attr:`SiteFailed.reason`).
+REASONS = ("no_surface", "curve_too_short", "degenerate", "robot_cannot_reach", "fit_failed")
 
 
 class SiteFailed(ValueError):
@@ -28,8 +40,7 @@ class SiteFailed(ValueError):
     ----------
     site_id : str
     reason : str
-        ``"no_surface"``, ``"curve_too_short"``, ``"degenerate"``, ``"unreachable_robot"`` or
-        ``"fit_failed"``.
+        One of :data:`REASONS`.
     """
 
     def __init__(self, site_id: str, reason: str, message: str) -> None:
@@ -38,22 +49,68 @@ class SiteFailed(ValueError):
         self.reason = reason
 
 
+def _seed(spec: ExploreSpec, order: int) -> int:
+    return int(spec.sensor.get("seed", 0)) + int(order)
+
+
 def site_scene(spec: ExploreSpec, mesh: Mesh, point: np.ndarray, approach: np.ndarray, azimuths_deg: list[float],
                tilts_deg: list[float], order: int) -> dict[str, Any]:
-    """The scene dict (:mod:`toolkit.scene` schema) of one site: ``point`` (mm, written in mesh
-    units), ``approach``, the planes, and the spec's sections; the noise seed is
-    ``spec.sensor["seed"] + order`` (independent noise at each site)."""
-    raise NotImplementedError
+    """The scene dict (:mod:`toolkit.scene` schema) of one site.
+
+    ``point`` (mm) is written in mesh units, the planes as given, the spec's sections as
+    they are, and the noise seed is ``spec.sensor["seed"] + order``: independent noise at
+    each site, the same at the same place in the touch order of both strategies.
+    """
+    p = as_vector3(point, "point") / mesh.mm_per_unit
+    smp = spec.sampling
+    sections = spec.scene_sections()
+    return {
+        "mesh": sections["mesh"],
+        "reference": {"point": p.tolist(), "approach": as_unit3(approach, "approach").tolist()},
+        "sampling": {"azimuths_deg": [float(a) for a in azimuths_deg], "tilts_deg": [float(t) for t in tilts_deg],
+                     "half_length_mm": float(smp["half_length_mm"]), "spacing_mm": float(smp["spacing_mm"]),
+                     "verify_curves": int(smp["verify_curves"])},
+        "sensor": {**sections["sensor"], "seed": _seed(spec, order)},
+        "patch": sections["patch"],
+        "estimate": sections["estimate"],
+        "truth": sections["truth"],
+    }
 
 
-def site_sensor(spec: ExploreSpec, mesh: Mesh, order: int) -> RaycastSensor:
-    """The ray-cast sensor of the site at ``order``: the spec's effects, noise seed
-    ``spec.sensor["seed"] + order``."""
-    raise NotImplementedError
+def site_sensor(spec: ExploreSpec, mesh: Mesh, order: int, nthreads: int = 0) -> RaycastSensor:
+    """The ray-cast sensor of the site at ``order``: the spec's effects, stand-off and minimum
+    points, noise seed ``spec.sensor["seed"] + order`` (``nthreads``: Open3D threads, 0 all)."""
+    scene = validate_scene({"mesh": spec.scene_sections()["mesh"],
+                            "reference": {"point": [0.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]},
+                            "sampling": {"azimuths_deg": [0.0], "half_length_mm": 1.0, "spacing_mm": 1.0},
+                            "sensor": {**spec.sensor, "seed": _seed(spec, order)}}, spec.path)
+    return configured_sensor(scene, mesh, nthreads=nthreads)
+
+
+def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSensor, site_id: str) -> float | None:
+    """Predicted robot seconds of the site's curves, or None without a robot model."""
+    if spec.robot is None:
+        return None
+    smp = scene["sampling"]
+    plan = SensingPlan("curves", len(smp["azimuths_deg"]), float(smp["half_length_mm"]), float(smp["spacing_mm"]),
+                       float(spec.robot["speed_mm_s"]), tuple(smp["tilts_deg"]))
+    world = WorldConditions(noise_mm=float(spec.sensor.get("noise_mm") or 0.0),
+                            stiffness_n_per_mm=float(spec.robot["stiffness_n_per_mm"]))
+    p, a = run.reference, run.approach
+    planes = planes_from_angles(a, smp["azimuths_deg"], smp["tilts_deg"])
+    try:
+        sags = curve_sags(lambda q: np.array([sensor.snap_to_surface(x, a) for x in q]), p, planes, plan.half_length_mm)
+    except SensingError:  # an end beyond the silhouette: the traced curves' own ends
+        sags = [float(np.mean((c.points[[0, -1]] - p) @ pl.approach)) for c, pl in zip(run.data, planes)]
+    try:
+        return float(robot_time(plan, world, sags).total_s)
+    except ValueError as err:
+        raise SiteFailed(site_id, "robot_cannot_reach", f"the tracker would not reach the surface: {err}") from None
 
 
 def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, point: np.ndarray, approach: np.ndarray, *,
-               site_id: str, order: int, strategy: str, normal_guess: np.ndarray | None = None) -> SitePatch:
+               site_id: str, order: int, strategy: str, normal_guess: np.ndarray | None = None,
+               nthreads: int = 0) -> SitePatch:
     """Touch the site at ``point`` and reconstruct its patch.
 
     Parameters
@@ -64,13 +121,15 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
         noise seed).
     spec : ExploreSpec
     point : (3,) float
-        The site on (or near) the surface, mm; snapped along ``approach``.
+        The site on (or near) the surface, mm; snapped onto it along ``approach``.
     approach : (3,) float
         Unit approach, into the surface.
     site_id, order, strategy
-        Stored in the :class:`SitePatch`.
+        Stored in the :class:`SitePatch`; ``order`` also picks the noise seed.
     normal_guess : (3,) float, optional
         Expected outward normal (default ``-approach``) for :func:`~.sites.site_planes`.
+    nthreads : int
+        Open3D threads of the site's own sensor (0: all).
 
     Returns
     -------
@@ -80,6 +139,42 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
     ------
     SiteFailed
         No surface along the approach, a curve too short, degenerate sampling, a failed fit
-        or a robot that cannot reach; named, with its ``reason``.
+        or a robot that cannot reach; named, with its ``reason`` (:data:`REASONS`).
     """
-    raise NotImplementedError
+    a = as_unit3(approach, "approach")
+    guess = -a if normal_guess is None else as_unit3(normal_guess, "normal_guess")
+    try:
+        azimuths, tilts = site_planes(point, a, guess, spec.sampling["half_length_mm"], spec.sampling["n_curves"])
+    except DegenerateSampling as err:
+        raise SiteFailed(site_id, "degenerate", f"no well-conditioned sampling planes: {err}") from None
+    scene = validate_scene(site_scene(spec, mesh, point, a, azimuths, tilts, order), f"{spec.path} (site {site_id})")
+    sensor = sensor if sensor is not None else site_sensor(spec, mesh, order, nthreads)
+    run = SceneRun()
+    try:
+        run_pipeline(scene, mesh, sensor, run, libigl=mesh.surface is None, validation=False)
+    except CurveTooShort as err:
+        raise SiteFailed(site_id, "curve_too_short", str(err)) from None
+    except SensingError as err:
+        raise SiteFailed(site_id, "no_surface", str(err)) from None
+    except DegenerateSampling as err:
+        raise SiteFailed(site_id, "degenerate", str(err)) from None
+    except (ValueError, np.linalg.LinAlgError) as err:
+        stage = "estimate" if run.estimate is None else "patch fit"
+        raise SiteFailed(site_id, "fit_failed", f"the {stage} failed: {err}") from None
+    est, patch = run.estimate, run.regularised
+    data = np.vstack([c.points for c in run.data])
+    residual = patch.residuals(data)
+    truth = run.exact if run.exact is not None else run.libigl
+    truth_row = None if truth is None else {**truth.as_dict(), "source": truth.source}
+    return SitePatch(
+        site_id=str(site_id), order=int(order), strategy=str(strategy), point=np.asarray(run.reference, float),
+        approach=np.asarray(run.approach, float), frame=np.asarray(patch.frame, float), k1=float(est.k1),
+        k2=float(est.k2), k1_std=float(est.k1_std), k2_std=float(est.k2_std), normal_std=float(est.normal_std),
+        coefficients=dict(patch.coefficients), domain=np.asarray(patch.domain, float),
+        curves=tuple(np.asarray(c.points, float) for c in run.data),
+        residual_rms_mm=float(np.sqrt(np.mean(residual ** 2))),
+        robot_s=_robot_s(spec, scene, run, sensor, site_id), truth=truth_row,
+    )
+
+
+__all__ = ["REASONS", "SiteFailed", "site_scene", "site_sensor", "touch_site"]
