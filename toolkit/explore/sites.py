@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
 from ..estimate import DegenerateSampling, check_planes
@@ -172,14 +171,16 @@ class PredictedError:
     Attributes
     ----------
     error_mm : (m,) float
-        Predicted height error of the best patch there, mm.
+        Predicted height error of the patches combined there, mm.
     disagreement_mm : (m,) float
-        Spread of the patches' heights there along the sample's normal, over the patches
-        whose domains hold it, mm (0 under fewer than two).
+        Weighted standard deviation of the heights of the patches whose domains hold the
+        sample, along its normal, mm (0 under fewer than two).
     gap_mm : (m,) float
         Distance beyond the domain of the nearest patch, mm (0 inside one).
+    n_patches : (m,) int
+        Patch domains holding the sample.
     score : (m,) float
-        ``error_mm + disagreement_mm``.
+        What one more patch there would take off ``error_mm``, mm.
     gain : (m,) float
         Area-weighted sum of ``score`` over the samples within one curve half length of
         each sample, mm^3: what touching there would settle.
@@ -188,6 +189,7 @@ class PredictedError:
     error_mm: np.ndarray
     disagreement_mm: np.ndarray
     gap_mm: np.ndarray
+    n_patches: np.ndarray
     score: np.ndarray
     gain: np.ndarray
 
@@ -206,11 +208,11 @@ def _outside_distance(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     return np.where(inside, 0.0, d)
 
 
-def _site_error(site: SitePatch, r: np.ndarray, gap: np.ndarray) -> np.ndarray:
+def _site_error(site: SitePatch, r: np.ndarray, gap: np.ndarray, kappa_prior: float) -> np.ndarray:
     """Predicted height error ``(n,)`` mm of ``site``'s patch at tangent-plane distance ``r``
     from ``p`` and ``gap`` beyond its domain (see :func:`predicted_error`)."""
     k_std = max(site.k1_std, site.k2_std)
-    kappa = max(abs(site.k1), abs(site.k2)) + 2.0 * k_std
+    kappa = max(abs(site.k1), abs(site.k2), kappa_prior) + 2.0 * k_std
     inside = np.sqrt(site.residual_rms_mm ** 2 + (site.normal_std * r) ** 2 + (0.5 * k_std * r ** 2) ** 2)
     return inside + 0.5 * kappa * gap ** 2
 
@@ -223,17 +225,26 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
     Darboux frame the sample is at tangent-plane distance ``r`` from ``p`` and ``g`` beyond the
     patch domain (0 inside). The site's predicted height error there is::
 
-        e_s = sqrt(res^2 + (sigma_n r)^2 + (sigma_k r^2 / 2)^2) + (|k|max + 2 sigma_k) g^2 / 2
+        e_s = sqrt(res^2 + (sigma_n r)^2 + (sigma_k r^2 / 2)^2) + (kappa + 2 sigma_k) g^2 / 2
 
     with ``res`` the patch's residual RMS, ``sigma_n`` its normal's standard error (rad),
-    ``sigma_k = max(k1_std, k2_std)`` and ``|k|max = max(|k1|, |k2|)``: inside the domain the
-    propagated uncertainty of the estimate; beyond it, how far a surface curving as the patch
-    does (by two standard errors more) can leave its tangent continuation over the gap. The
-    sample's error is that of its best site, ``min_s e_s``; a sample no site speaks for takes
-    the nearest site's formula with ``g`` its distance from that site's ``p`` less the site's
-    radius. Where two or more domains hold the sample, the spread of their patches' heights
-    along its normal is the disagreement. ``score = error + disagreement``; the ``gain`` of a
-    candidate sums ``score x area`` over the samples within ``radius_mm`` of it.
+    ``sigma_k = max(k1_std, k2_std)`` and ``kappa = max(|k1|, |k2|, kappa_med)``,
+    ``kappa_med`` the median of that over all sites (an untouched surface curves at least as
+    the object typically does): inside the domain the propagated uncertainty of the estimate;
+    beyond it, how far a surface curving so can leave the patch's continuation over the gap.
+    The patches combine as independent estimates weighted ``w_s = 1 / e_s^2``. Where no
+    domain holds the sample (a gap), the error is ``E = 1 / sqrt(sum w_s)`` (a sample no site
+    speaks for takes the nearest site's ``e_s`` with ``g`` its distance from that site's ``p``
+    less the site's radius), and a patch there would take all of it off: ``score = E``. Where
+    ``n >= 1`` domains hold it, their heights along its normal disagree by ``D`` (weighted
+    standard deviation, 0 for one patch), one patch's error is taken as
+    ``sigma = sqrt((sqrt(n) E_n)^2 + D^2)`` (``E_n`` over those ``n``: the prediction, or
+    the disagreement where that shows the prediction too small), the combined error is
+    ``sigma / sqrt(n)`` and one more patch would take off
+    ``score = sigma (1 / sqrt(n) - 1 / sqrt(n + 1))``: gaps first, then where patches are
+    few or disagree, with diminishing returns where many already overlap. The ``gain`` of
+    a candidate sums ``score x area`` over the samples within ``radius_mm`` of it: what
+    touching there would settle.
 
     Parameters
     ----------
@@ -251,45 +262,55 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
         raise ValueError("predicted_error needs at least one site")
     x, nrm = reach.points, reach.normals
     m = len(x)
-    error = np.full(m, np.inf)
+    kappa_prior = float(np.median([max(abs(s.k1), abs(s.k2)) for s in sites]))
+    weight = np.zeros(m)  # sum of 1 / e_s^2
     gap_best = np.full(m, np.inf)
-    z_lo, z_hi = np.full(m, np.inf), np.full(m, -np.inf)
+    w_in, wz, wz2 = np.zeros(m), np.zeros(m), np.zeros(m)  # over the domains holding each sample
     n_in = np.zeros(m, int)
-    site_pts = np.array([s.point for s in sites])
     for s in sites:
-        rho = s.radius_mm
         dist = np.linalg.norm(x - s.point, axis=1)
-        sel = np.flatnonzero((nrm @ s.normal >= FACING_COS) & (dist <= REACH_RADII * max(rho, radius_mm)))
+        sel = np.flatnonzero((nrm @ s.normal >= FACING_COS) & (dist <= REACH_RADII * max(s.radius_mm, radius_mm)))
         if not len(sel):
             continue
         local = to_local(s.frame, x[sel])
         r = np.hypot(local[:, 0], local[:, 1])
         g = _outside_distance(local[:, :2], s.domain)
-        e = _site_error(s, r, g)
-        error[sel] = np.minimum(error[sel], e)
+        w = 1.0 / np.maximum(_site_error(s, r, g, kappa_prior), 1e-12) ** 2
+        weight[sel] += w
         gap_best[sel] = np.minimum(gap_best[sel], g)
-        held = sel[g == 0]
+        inside = g == 0
+        held = sel[inside]
         if len(held):
-            pts, _ = s.surface_points(local[g == 0, :2])
+            pts, _ = s.surface_points(local[inside, :2])
             z = np.einsum("ij,ij->i", pts - x[held], nrm[held])
-            z_lo[held] = np.minimum(z_lo[held], z)
-            z_hi[held] = np.maximum(z_hi[held], z)
+            w_in[held] += w[inside]
+            wz[held] += w[inside] * z
+            wz2[held] += w[inside] * z * z
             n_in[held] += 1
-    lone = np.flatnonzero(~np.isfinite(error))
+    error = np.full(m, np.inf)
+    spoken = weight > 0
+    error[spoken] = 1.0 / np.sqrt(weight[spoken])
+    lone = np.flatnonzero(~spoken)
     if len(lone):
-        d, j = cKDTree(site_pts).query(x[lone])
+        d, j = cKDTree(np.array([s.point for s in sites])).query(x[lone])
         for k in np.unique(j):
             at = j == k
             g = np.maximum(d[at] - sites[k].radius_mm, 0.0)
-            error[lone[at]] = _site_error(sites[k], d[at], g)
+            error[lone[at]] = _site_error(sites[k], d[at], g, kappa_prior)
             gap_best[lone[at]] = g
-    disagreement = np.where(n_in >= 2, z_hi - z_lo, 0.0)
-    score = error + disagreement
+    score = error.copy()  # gaps: a patch there takes it all off
+    disagreement = np.zeros(m)
+    held = n_in >= 1
+    n = n_in[held].astype(float)
+    mean = wz[held] / w_in[held]
+    disagreement[held] = np.sqrt(np.maximum(wz2[held] / w_in[held] - mean ** 2, 0.0))
+    sigma = np.sqrt(n / w_in[held] + disagreement[held] ** 2)  # one patch's error there
+    error[held] = sigma / np.sqrt(n)
+    score[held] = sigma * (1.0 / np.sqrt(n) - 1.0 / np.sqrt(n + 1.0))
     tree = cKDTree(x)
     pairs = tree.sparse_distance_matrix(tree, radius_mm, output_type="coo_matrix")  # each sample with itself too
-    near = csr_matrix((np.ones(len(pairs.row)), (pairs.row, pairs.col)), shape=(m, m))
-    gain = near @ (score * reach.area_mm2)
-    return PredictedError(error, disagreement, gap_best, score, gain)
+    gain = np.bincount(pairs.row, weights=(score * reach.area_mm2)[pairs.col], minlength=m)
+    return PredictedError(error, disagreement, gap_best, n_in, score, gain)
 
 
 def next_active(reach: ReachableSurface, sites: Sequence[SitePatch], candidates_mask: np.ndarray | None = None,
