@@ -179,19 +179,25 @@ class PredictedError:
         Distance beyond the domain of the nearest patch, mm (0 inside one).
     n_patches : (m,) int
         Patch domains holding the sample.
+    hole : (m,) bool
+        Gaps wider than ``hole_mm``: no model there at all.
     score : (m,) float
         What one more patch there would take off ``error_mm``, mm.
     gain : (m,) float
         Area-weighted sum of ``score`` over the samples within one curve half length of
         each sample, mm^3: what touching there would settle.
+    hole_gain : (m,) float
+        The same over the hole samples only (0 where none is in reach).
     """
 
     error_mm: np.ndarray
     disagreement_mm: np.ndarray
     gap_mm: np.ndarray
     n_patches: np.ndarray
+    hole: np.ndarray
     score: np.ndarray
     gain: np.ndarray
+    hole_gain: np.ndarray
 
 
 def _outside_distance(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
@@ -217,7 +223,8 @@ def _site_error(site: SitePatch, r: np.ndarray, gap: np.ndarray, kappa_prior: fl
     return inside + 0.5 * kappa * gap ** 2
 
 
-def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_mm: float) -> PredictedError:
+def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_mm: float,
+                    hole_mm: float | None = None) -> PredictedError:
     """What the patches so far leave uncertain at each reachable sample.
 
     A site speaks for a sample when their normals are within 60 deg (:data:`FACING_COS`) and
@@ -241,10 +248,12 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
     ``sigma = sqrt((sqrt(n) E_n)^2 + D^2)`` (``E_n`` over those ``n``: the prediction, or
     the disagreement where that shows the prediction too small), the combined error is
     ``sigma / sqrt(n)`` and one more patch would take off
-    ``score = sigma (1 / sqrt(n) - 1 / sqrt(n + 1))``: gaps first, then where patches are
-    few or disagree, with diminishing returns where many already overlap. The ``gain`` of
-    a candidate sums ``score x area`` over the samples within ``radius_mm`` of it: what
-    touching there would settle.
+    ``score = sigma (1 / sqrt(n) - 1 / sqrt(n + 1))``: where patches are few or disagree,
+    with diminishing returns where many already overlap. The ``gain`` of a candidate sums
+    ``score x area`` over the samples within ``radius_mm`` of it: what touching there would
+    settle. A gap wider than ``hole_mm`` is a hole the merged model leaves open (no model at
+    all there); ``hole_gain`` sums over the holes alone, and :func:`next_active` fills holes
+    first (the largest, most curved first) and refines by ``gain`` once none is left.
 
     Parameters
     ----------
@@ -253,6 +262,8 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
         At least one.
     radius_mm : float
         Radius of the surface one touch covers (the curves' half length), mm.
+    hole_mm : float, optional
+        Gaps wider than this are holes (default ``radius_mm / 4``), mm.
 
     Returns
     -------
@@ -307,17 +318,21 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
     sigma = np.sqrt(n / w_in[held] + disagreement[held] ** 2)  # one patch's error there
     error[held] = sigma / np.sqrt(n)
     score[held] = sigma * (1.0 / np.sqrt(n) - 1.0 / np.sqrt(n + 1.0))
+    hole = gap_best > (0.25 * radius_mm if hole_mm is None else float(hole_mm))
     tree = cKDTree(x)
     pairs = tree.sparse_distance_matrix(tree, radius_mm, output_type="coo_matrix")  # each sample with itself too
-    gain = np.bincount(pairs.row, weights=(score * reach.area_mm2)[pairs.col], minlength=m)
-    return PredictedError(error, disagreement, gap_best, n_in, score, gain)
+    weighted = score * reach.area_mm2
+    gain = np.bincount(pairs.row, weights=weighted[pairs.col], minlength=m)
+    hole_gain = np.bincount(pairs.row, weights=(weighted * hole)[pairs.col], minlength=m)
+    return PredictedError(error, disagreement, gap_best, n_in, hole, score, gain, hole_gain)
 
 
 def next_active(reach: ReachableSurface, sites: Sequence[SitePatch], candidates_mask: np.ndarray | None = None,
-                touched_points: np.ndarray | None = None, radius_mm: float | None = None) -> int:
+                touched_points: np.ndarray | None = None, radius_mm: float | None = None,
+                hole_mm: float | None = None) -> int:
     """The candidate where the current model is least certain: the largest ``gain`` of
-    :func:`predicted_error` (predicted patch error, gap and disagreement between neighbouring
-    patches, summed over the surface a touch there covers).
+    :func:`predicted_error` (holes first, then the predicted patch error, gaps and the
+    disagreement between neighbouring patches, summed over the surface a touch there covers).
 
     Parameters
     ----------
@@ -330,6 +345,9 @@ def next_active(reach: ReachableSurface, sites: Sequence[SitePatch], candidates_
         Points touched so far that are not in ``sites`` (failed sites), mm.
     radius_mm : float, optional
         Radius a touch covers (default the largest patch radius of ``sites``).
+    hole_mm : float, optional
+        Gaps wider than this are holes, filled first (default ``radius_mm / 4``; the
+        exploration passes ``merge.covered_within_mm``).
 
     Returns
     -------
@@ -347,6 +365,8 @@ def next_active(reach: ReachableSurface, sites: Sequence[SitePatch], candidates_
     touched = np.vstack([others, np.array([s.point for s in sites])])
     mask = _mask(reach, candidates_mask, touched)
     radius = float(radius_mm) if radius_mm is not None else max(s.radius_mm for s in sites)
-    gain = predicted_error(reach, sites, radius).gain
+    pe = predicted_error(reach, sites, radius, hole_mm)
     idx = np.flatnonzero(mask)
-    return int(idx[int(np.argmax(gain[idx]))])
+    holes = pe.hole_gain[idx]
+    gain = holes if holes.max() > 0 else pe.gain[idx]
+    return int(idx[int(np.argmax(gain))])
