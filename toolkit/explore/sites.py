@@ -6,8 +6,10 @@
   degeneracy check (:func:`toolkit.estimate.check_planes`) before anything is touched: never
   the thesis's case (b).
 * :func:`next_uniform`: farthest-point sampling over the reachable surface.
-* :func:`next_active`: the candidate where the current model is least certain, by the
-  predicted error of :func:`predicted_error` summed over the surface one touch would cover.
+* :func:`next_active`: the candidate where the current model is least certain, by what one
+  more patch would take off the predicted error of :func:`predicted_error` (gaps, the
+  patches' own uncertainty, their disagreement), summed over the surface one touch would
+  cover; holes (gaps the merged model leaves open) first.
 
 Both choosers are deterministic (ties go to the lowest index; the reachable samples' order
 is the seeded draw's) and never return a sample within :data:`TOUCHED_MM` of a point
@@ -346,8 +348,8 @@ def next_active(reach: ReachableSurface, sites: Sequence[SitePatch], candidates_
     radius_mm : float, optional
         Radius a touch covers (default the largest patch radius of ``sites``).
     hole_mm : float, optional
-        Gaps wider than this are holes, filled first (default ``radius_mm / 4``; the
-        exploration passes ``merge.covered_within_mm``).
+        Gaps wider than this are holes, filled first (default ``radius_mm / 4``;
+        ``merge.covered_within_mm`` is the natural value).
 
     Returns
     -------
