@@ -189,7 +189,7 @@ class PredictedError:
         Area-weighted sum of ``score`` over the samples within one curve half length of
         each sample, mm^3: what touching there would settle.
     hole_gain : (m,) float
-        The same over the hole samples only (0 where none is in reach).
+        Hole area within one curve half length of each sample, mm^2 (0 where none is).
     """
 
     error_mm: np.ndarray
@@ -226,7 +226,7 @@ def _site_error(site: SitePatch, r: np.ndarray, gap: np.ndarray, kappa_prior: fl
 
 
 def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_mm: float,
-                    hole_mm: float | None = None) -> PredictedError:
+                    hole_mm: float | None = None, failed_points: np.ndarray | None = None) -> PredictedError:
     """What the patches so far leave uncertain at each reachable sample.
 
     A site speaks for a sample when their normals are within 60 deg (:data:`FACING_COS`) and
@@ -244,7 +244,10 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
     The patches combine as independent estimates weighted ``w_s = 1 / e_s^2``. Where no
     domain holds the sample (a gap), the error is ``E = 1 / sqrt(sum w_s)`` (a sample no site
     speaks for takes the nearest site's ``e_s`` with ``g`` its distance from that site's ``p``
-    less the site's radius), and a patch there would take all of it off: ``score = E``. Where
+    less the site's radius), and a patch there would take all of it off: ``score = E``, or
+    ``E / (1 + t)`` where ``t`` sites lie within half a patch radius, or failed sites within
+    one, and left the gap (a ridge, a patch too small, curves that jump: touching there
+    again does not close it). Where
     ``n >= 1`` domains hold it, their heights along its normal disagree by ``D`` (weighted
     standard deviation, 0 for one patch), one patch's error is taken as
     ``sigma = sqrt((sqrt(n) E_n)^2 + D^2)`` (``E_n`` over those ``n``: the prediction, or
@@ -254,8 +257,10 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
     with diminishing returns where many already overlap. The ``gain`` of a candidate sums
     ``score x area`` over the samples within ``radius_mm`` of it: what touching there would
     settle. A gap wider than ``hole_mm`` is a hole the merged model leaves open (no model at
-    all there); ``hole_gain`` sums over the holes alone, and :func:`next_active` fills holes
-    first (the largest, most curved first) and refines by ``gain`` once none is left.
+    all there; such gaps with ``t > 0`` are not); ``hole_gain`` is the hole area within
+    ``radius_mm``, and :func:`next_active`
+    fills holes first (the most hole area a touch covers, ties by ``gain``) and refines by
+    ``gain`` once none is left.
 
     Parameters
     ----------
@@ -266,6 +271,8 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
         Radius of the surface one touch covers (the curves' half length), mm.
     hole_mm : float, optional
         Gaps wider than this are holes (default ``radius_mm / 4``), mm.
+    failed_points : (k, 3) float, optional
+        Sites tried that failed, mm (they count in ``t``).
 
     Returns
     -------
@@ -311,7 +318,13 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
             g = np.maximum(d[at] - sites[k].radius_mm, 0.0)
             error[lone[at]] = _site_error(sites[k], d[at], g, kappa_prior)
             gap_best[lone[at]] = g
-    score = error.copy()  # gaps: a patch there takes it all off
+    # gaps: a patch there takes it all off, unless patches were made there already and left the
+    # gap (a ridge, a patch too small): then each of them has shown it will not
+    tried = cKDTree(np.array([s.point for s in sites])).query_ball_point(x, 0.5 * radius_mm, return_length=True)
+    failed = _points(failed_points, "failed_points")
+    if len(failed):  # a failed site's neighbours within its curves' reach would likely fail as well
+        tried = tried + cKDTree(failed).query_ball_point(x, radius_mm, return_length=True)
+    score = error / (1.0 + tried)
     disagreement = np.zeros(m)
     held = n_in >= 1
     n = n_in[held].astype(float)
@@ -320,12 +333,12 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
     sigma = np.sqrt(n / w_in[held] + disagreement[held] ** 2)  # one patch's error there
     error[held] = sigma / np.sqrt(n)
     score[held] = sigma * (1.0 / np.sqrt(n) - 1.0 / np.sqrt(n + 1.0))
-    hole = gap_best > (0.25 * radius_mm if hole_mm is None else float(hole_mm))
+    hole = (gap_best > (0.25 * radius_mm if hole_mm is None else float(hole_mm))) & (tried == 0)
     tree = cKDTree(x)
     pairs = tree.sparse_distance_matrix(tree, radius_mm, output_type="coo_matrix")  # each sample with itself too
     weighted = score * reach.area_mm2
     gain = np.bincount(pairs.row, weights=weighted[pairs.col], minlength=m)
-    hole_gain = np.bincount(pairs.row, weights=(weighted * hole)[pairs.col], minlength=m)
+    hole_gain = np.bincount(pairs.row, weights=(reach.area_mm2 * hole)[pairs.col], minlength=m)
     return PredictedError(error, disagreement, gap_best, n_in, hole, score, gain, hole_gain)
 
 
@@ -344,7 +357,9 @@ def next_active(reach: ReachableSurface, sites: Sequence[SitePatch], candidates_
     candidates_mask : (m,) bool, optional
         Samples that may be chosen (default all).
     touched_points : (k, 3) float, optional
-        Points touched so far that are not in ``sites`` (failed sites), mm.
+        Points touched so far that are not in ``sites`` (failed sites), mm: never chosen
+        again, and gaps near them are no longer holes (``failed_points`` of
+        :func:`predicted_error`).
     radius_mm : float, optional
         Radius a touch covers (default the largest patch radius of ``sites``).
     hole_mm : float, optional
@@ -367,8 +382,10 @@ def next_active(reach: ReachableSurface, sites: Sequence[SitePatch], candidates_
     touched = np.vstack([others, np.array([s.point for s in sites])])
     mask = _mask(reach, candidates_mask, touched)
     radius = float(radius_mm) if radius_mm is not None else max(s.radius_mm for s in sites)
-    pe = predicted_error(reach, sites, radius, hole_mm)
+    pe = predicted_error(reach, sites, radius, hole_mm, others)
     idx = np.flatnonzero(mask)
-    holes = pe.hole_gain[idx]
-    gain = holes if holes.max() > 0 else pe.gain[idx]
+    holes, gain = pe.hole_gain[idx], pe.gain[idx]
+    if holes.max() > 0:  # the most hole area, ties by gain
+        best = np.flatnonzero(holes >= holes.max() * (1 - 1e-12))
+        return int(idx[best[int(np.argmax(gain[best]))]])
     return int(idx[int(np.argmax(gain))])

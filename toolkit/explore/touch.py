@@ -23,6 +23,7 @@ from ..geometry import as_unit3, as_vector3
 from ..mesh import Mesh
 from ..plan import SensingPlan, WorldConditions, robot_time
 from ..rig.demo import curve_sags
+from ..sampling_points import JUMP_FACTOR
 from ..scene import Scene, SceneRun, configured_sensor, run_pipeline, validate_scene
 from ..sensing import CurveTooShort, RaycastSensor, SensingError, planes_from_angles
 from .site import SitePatch
@@ -30,7 +31,7 @@ from .sites import site_planes
 from .spec import ExploreSpec
 
 #: Reasons a site fails (:attr:`SiteFailed.reason`).
-REASONS = ("no_surface", "curve_too_short", "degenerate", "robot_cannot_reach", "fit_failed")
+REASONS = ("no_surface", "curve_too_short", "curve_leaves_surface", "degenerate", "robot_cannot_reach", "fit_failed")
 
 
 class SiteFailed(ValueError):
@@ -108,6 +109,20 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
         raise SiteFailed(site_id, "robot_cannot_reach", f"the tracker would not reach the surface: {err}") from None
 
 
+def _check_jumps(run: SceneRun, scene: Scene, site_id: str) -> None:
+    """:class:`SiteFailed` when a data curve jumps to another part of the surface: a step
+    between neighbouring contacts longer than :data:`~toolkit.sampling_points.JUMP_FACTOR`
+    sample spacings (the test :func:`~toolkit.sampling_points.curve_leaves_surface` makes on
+    an ideal trace, here on the curves traced)."""
+    limit = JUMP_FACTOR * float(scene["sampling"]["spacing_mm"])
+    for curve in run.data:
+        steps = np.linalg.norm(np.diff(curve.points, axis=0), axis=1)
+        if len(steps) and steps.max() > limit:
+            raise SiteFailed(site_id, "curve_leaves_surface",
+                             f"curve {curve.name} jumps {steps.max():.3g} mm between neighbouring contacts (more than "
+                             f"{JUMP_FACTOR:g} spacings, {limit:.3g} mm): it left the local surface")
+
+
 def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, point: np.ndarray, approach: np.ndarray, *,
                site_id: str, order: int, strategy: str, normal_guess: np.ndarray | None = None,
                nthreads: int = 0) -> SitePatch:
@@ -138,8 +153,9 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
     Raises
     ------
     SiteFailed
-        No surface along the approach, a curve too short, degenerate sampling, a failed fit
-        or a robot that cannot reach; named, with its ``reason`` (:data:`REASONS`).
+        No surface along the approach, a curve too short or jumping to another part of the
+        surface, degenerate sampling, a failed fit or a robot that cannot reach; named, with
+        its ``reason`` (:data:`REASONS`).
     """
     a = as_unit3(approach, "approach")
     guess = -a if normal_guess is None else as_unit3(normal_guess, "normal_guess")
@@ -159,8 +175,11 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
     except DegenerateSampling as err:
         raise SiteFailed(site_id, "degenerate", str(err)) from None
     except (ValueError, np.linalg.LinAlgError) as err:
+        if run.data:
+            _check_jumps(run, scene, site_id)
         stage = "estimate" if run.estimate is None else "patch fit"
         raise SiteFailed(site_id, "fit_failed", f"the {stage} failed: {err}") from None
+    _check_jumps(run, scene, site_id)
     est, patch = run.estimate, run.regularised
     data = np.vstack([c.points for c in run.data])
     residual = patch.residuals(data)
