@@ -332,3 +332,17 @@ def test_a_site_on_a_scan_keeps_libigl_truth(scan_path):
                       normal_guess=r.normals[0])
     assert site.truth["source"] == "libigl"
     assert angle_deg(site.normal, np.asarray(site.truth["normal"])) < 5.0
+
+
+def test_a_curve_jumping_onto_another_part_fails_the_site():
+    # beside the block's shadow on the plate, some samples of a curve land on the block's top
+    mesh = _boxes()
+    spec = spec_of("boxes.ply", approach={"directions": [[0, 0, -1]]})
+    with pytest.raises(SiteFailed, match=r"site 'j': curve data\d jumps 20 mm between neighbouring contacts") as info:
+        touch_site(mesh, None, spec, np.array([8.0, 1.0, 2.0]), np.array([0, 0, -1.0]), site_id="j", order=0,
+                   strategy="uniform", normal_guess=np.array([0, 0, 1.0]))
+    assert info.value.reason == "curve_leaves_surface"
+    # far from the block the plate is touched and flat
+    site = touch_site(mesh, None, spec, np.array([-10.0, -10.0, 2.0]), np.array([0, 0, -1.0]), site_id="f", order=0,
+                      strategy="uniform")
+    assert max(abs(site.k1), abs(site.k2)) < 0.005 and angle_deg(site.normal, np.array([0, 0, 1.0])) < 0.5
