@@ -126,3 +126,17 @@ def test_site_scene_is_a_valid_scene_with_its_own_noise_seed(tmp_path):
     assert s["reference"]["point"] == [1.0, 2.0, 20.0] and s["sampling"]["tilts_deg"] == [0.0, 5.0, -5.0]
     assert s["sampling"]["half_length_mm"] == 8.0 and s["patch"]["degree"] == 5 and s["truth"]["libigl_radius"] == 3
     assert s["sensor"]["noise_mm"] == 0.02 and spec.sensor["seed"] == 3  # the spec itself is untouched
+
+
+def test_the_mesh_is_found_as_a_scene_finds_its_own(tmp_path, scan_path):
+    from toolkit.explore.touch import explore_mesh
+    from toolkit.mesh import MeshFileError
+
+    mesh, where = explore_mesh(parse_explore(EXPLORE / "pebble.toml"))
+    assert where == "builtin:pebble" and mesh.surface is not None
+    pear = scan_path("016_pear_nontextured.ply")
+    mesh, where = explore_mesh(parse_explore(EXPLORE / "pear.toml"), meshes_dir=pear.parent)
+    assert where == str(pear) and mesh.mm_per_unit == 1000.0
+    lost = parse_explore(write(tmp_path, "[mesh]\npath = \"nowhere.ply\"\n"))
+    with pytest.raises(MeshFileError, match=r"mesh file 'nowhere.ply' \(mesh.path in .*obj.toml\) not found; tried"):
+        explore_mesh(lost, meshes_dir=tmp_path / "meshes")

@@ -14,17 +14,18 @@ Lengths in mm, curvatures in 1/mm.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..estimate import DegenerateSampling
 from ..geometry import as_unit3, as_vector3
-from ..mesh import Mesh
+from ..mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
 from ..plan import SensingPlan, WorldConditions, robot_time
 from ..rig.demo import curve_sags
 from ..sampling_points import JUMP_FACTOR
-from ..scene import Scene, SceneRun, configured_sensor, run_pipeline, validate_scene
+from ..scene import Scene, SceneRun, configured_sensor, resolve_mesh_path, run_pipeline, validate_scene
 from ..sensing import CurveTooShort, RaycastSensor, SensingError, planes_from_angles
 from .site import SitePatch
 from .sites import site_planes
@@ -78,14 +79,35 @@ def site_scene(spec: ExploreSpec, mesh: Mesh, point: np.ndarray, approach: np.nd
     }
 
 
+def _bare_scene(spec: ExploreSpec, order: int = 0) -> Scene:
+    """A scene of the spec's mesh and sensor (site ``order``'s noise seed) at a made-up site."""
+    return validate_scene({"mesh": spec.scene_sections()["mesh"],
+                           "reference": {"point": [0.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]},
+                           "sampling": {"azimuths_deg": [0.0], "half_length_mm": 1.0, "spacing_mm": 1.0},
+                           "sensor": {**spec.sensor, "seed": _seed(spec, order)}}, spec.path)
+
+
+def explore_mesh(spec: ExploreSpec, meshes_dir: str | Path | None = None) -> tuple[Mesh, str]:
+    """The spec's mesh, loaded as ``touchpatch run`` loads a scene's, and where it came from
+    (``builtin:NAME`` or the file; looked up as :func:`toolkit.scene.resolve_mesh_path` does).
+
+    Raises
+    ------
+    toolkit.mesh.MeshFileError
+        Not found (every place tried is named), unreadable, or implausibly sized in its units.
+    """
+    scene = _bare_scene(spec)
+    where = resolve_mesh_path(scene, meshes_dir)
+    m = scene["mesh"]
+    if where.startswith(BUILTIN_PREFIX):
+        return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"]), where
+    return load_mesh(where, m["units"]), where
+
+
 def site_sensor(spec: ExploreSpec, mesh: Mesh, order: int, nthreads: int = 0) -> RaycastSensor:
     """The ray-cast sensor of the site at ``order``: the spec's effects, stand-off and minimum
     points, noise seed ``spec.sensor["seed"] + order`` (``nthreads``: Open3D threads, 0 all)."""
-    scene = validate_scene({"mesh": spec.scene_sections()["mesh"],
-                            "reference": {"point": [0.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]},
-                            "sampling": {"azimuths_deg": [0.0], "half_length_mm": 1.0, "spacing_mm": 1.0},
-                            "sensor": {**spec.sensor, "seed": _seed(spec, order)}}, spec.path)
-    return configured_sensor(scene, mesh, nthreads=nthreads)
+    return configured_sensor(_bare_scene(spec, order), mesh, nthreads=nthreads)
 
 
 def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSensor, site_id: str) -> float | None:
@@ -196,4 +218,4 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
     )
 
 
-__all__ = ["REASONS", "SiteFailed", "site_scene", "site_sensor", "touch_site"]
+__all__ = ["REASONS", "SiteFailed", "explore_mesh", "site_scene", "site_sensor", "touch_site"]
