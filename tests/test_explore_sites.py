@@ -346,3 +346,16 @@ def test_a_curve_jumping_onto_another_part_fails_the_site():
     site = touch_site(mesh, None, spec, np.array([-10.0, -10.0, 2.0]), np.array([0, 0, -1.0]), site_id="f", order=0,
                       strategy="uniform")
     assert max(abs(site.k1), abs(site.k2)) < 0.005 and angle_deg(site.normal, np.array([0, 0, 1.0])) < 0.5
+
+
+def test_gaps_that_failed_sites_left_are_not_holes():
+    r = _grid_reach(61, 60.0)
+    sites = [_flat_site("a", (-15.0, 0.0), half=10.0)]
+    failed = np.array([[20.0, 0.0, 0.0]])
+    plain = predicted_error(r, sites, 10.0)
+    seen = predicted_error(r, sites, 10.0, failed_points=failed)
+    near = np.linalg.norm(r.points - failed, axis=1) <= 10.0
+    assert plain.hole[near].all() and not seen.hole[near].any() and seen.hole[~near & plain.hole].all()
+    assert np.allclose(seen.score[near], plain.score[near] / 2) and np.allclose(seen.score[~near], plain.score[~near])
+    i = next_active(r, sites, touched_points=failed, radius_mm=10.0)
+    assert np.linalg.norm(r.points[i] - failed[0]) > 10.0  # the holes elsewhere first

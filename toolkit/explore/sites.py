@@ -238,29 +238,35 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
 
     with ``res`` the patch's residual RMS, ``sigma_n`` its normal's standard error (rad),
     ``sigma_k = max(k1_std, k2_std)`` and ``kappa = max(|k1|, |k2|, kappa_med)``,
-    ``kappa_med`` the median of that over all sites (an untouched surface curves at least as
-    the object typically does): inside the domain the propagated uncertainty of the estimate;
-    beyond it, how far a surface curving so can leave the patch's continuation over the gap.
-    The patches combine as independent estimates weighted ``w_s = 1 / e_s^2``. Where no
-    domain holds the sample (a gap), the error is ``E = 1 / sqrt(sum w_s)`` (a sample no site
-    speaks for takes the nearest site's ``e_s`` with ``g`` its distance from that site's ``p``
-    less the site's radius), and a patch there would take all of it off: ``score = E``, or
-    ``E / (1 + t)`` where ``t`` sites lie within half a patch radius, or failed sites within
-    one, and left the gap (a ridge, a patch too small, curves that jump: touching there
-    again does not close it). Where
-    ``n >= 1`` domains hold it, their heights along its normal disagree by ``D`` (weighted
-    standard deviation, 0 for one patch), one patch's error is taken as
-    ``sigma = sqrt((sqrt(n) E_n)^2 + D^2)`` (``E_n`` over those ``n``: the prediction, or
-    the disagreement where that shows the prediction too small), the combined error is
-    ``sigma / sqrt(n)`` and one more patch would take off
-    ``score = sigma (1 / sqrt(n) - 1 / sqrt(n + 1))``: where patches are few or disagree,
-    with diminishing returns where many already overlap. The ``gain`` of a candidate sums
-    ``score x area`` over the samples within ``radius_mm`` of it: what touching there would
-    settle. A gap wider than ``hole_mm`` is a hole the merged model leaves open (no model at
-    all there; such gaps with ``t > 0`` are not); ``hole_gain`` is the hole area within
-    ``radius_mm``, and :func:`next_active`
-    fills holes first (the most hole area a touch covers, ties by ``gain``) and refines by
-    ``gain`` once none is left.
+    ``kappa_med`` the median of ``max(|k1|, |k2|)`` over all sites (an untouched surface
+    curves at least as the object typically does): inside the domain the propagated
+    uncertainty of the estimate; beyond it, how far a surface curving so can leave the
+    patch's continuation over the gap. The patches combine as independent estimates weighted
+    ``w_s = 1 / e_s^2``:
+
+    * In a gap (no domain holds the sample) the error is ``E = 1 / sqrt(sum w_s)`` (a sample
+      no site speaks for takes the nearest site's ``e_s`` with ``g`` its distance from that
+      site's ``p`` less the site's radius), and a patch there would take all of it off:
+      ``score = E``; or ``E / (1 + t)`` where ``t`` sites lie within half a patch radius, or
+      failed sites within one, and left the gap anyway (a ridge, a patch too small, curves
+      that jump: touching there again does not close it).
+    * Where ``n >= 1`` domains hold it, their heights along its normal disagree by ``D``
+      (weighted standard deviation, 0 for one patch); one patch's error is taken as
+      ``sigma = sqrt(n E_n^2 + D^2)`` (``E_n = 1 / sqrt(sum w_s)`` over those ``n``: the
+      prediction, or the disagreement where that shows the prediction too small), the
+      combined error as ``sigma / sqrt(n)``, and one more patch would take off
+      ``score = sigma (1 / sqrt(n) - 1 / sqrt(n + 1))``: where patches are few or disagree,
+      with diminishing returns where many already overlap.
+
+    The ``gain`` of a candidate sums ``score x area`` over the samples within ``radius_mm``
+    of it: what touching there would settle. A gap wider than ``hole_mm`` with ``t = 0`` is a
+    hole the merged model leaves open (no model there at all); ``hole_gain`` is the hole
+    area within ``radius_mm``, and :func:`next_active` fills holes first (the most hole area
+    a touch covers, ties by ``gain``), then refines by ``gain``.
+
+    The samples' positions say only where the surface is to be touched: nothing here compares
+    a patch with the mesh (the disagreement is the spread of the patches' heights, whatever
+    the sample's own height).
 
     Parameters
     ----------
