@@ -134,15 +134,20 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
 def _check_jumps(run: SceneRun, scene: Scene, site_id: str) -> None:
     """:class:`SiteFailed` when a data curve jumps to another part of the surface: a step
     between neighbouring contacts longer than :data:`~toolkit.sampling_points.JUMP_FACTOR`
-    sample spacings (the test :func:`~toolkit.sampling_points.curve_leaves_surface` makes on
-    an ideal trace, here on the curves traced)."""
-    limit = JUMP_FACTOR * float(scene["sampling"]["spacing_mm"])
+    times the curve's median step or the sample spacing, whichever is longer (the test of
+    :func:`~toolkit.sampling_points.curve_leaves_surface`, here on the curves traced and
+    relative to their own steps: an oblique approach stretches every step of a curve alike,
+    a jump is one step apart)."""
+    spacing = float(scene["sampling"]["spacing_mm"])
     for curve in run.data:
         steps = np.linalg.norm(np.diff(curve.points, axis=0), axis=1)
-        if len(steps) and steps.max() > limit:
+        if not len(steps):
+            continue
+        limit = JUMP_FACTOR * max(spacing, float(np.median(steps)))
+        if steps.max() > limit:
             raise SiteFailed(site_id, "curve_leaves_surface",
                              f"curve {curve.name} jumps {steps.max():.3g} mm between neighbouring contacts (more than "
-                             f"{JUMP_FACTOR:g} spacings, {limit:.3g} mm): it left the local surface")
+                             f"{JUMP_FACTOR:g} times its median step or the spacing, {limit:.3g} mm): it left the local surface")
 
 
 def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, point: np.ndarray, approach: np.ndarray, *,
