@@ -14,6 +14,7 @@ from toolkit.explore.spec import validate_explore
 from toolkit.explore.touch import SiteFailed, touch_site
 from toolkit.geometry import frame_matrix, orthonormal_basis
 from toolkit.mesh import Mesh, builtin_mesh, load_mesh
+from toolkit.sampling_points import boundary_distance
 from toolkit.sensing import planes_from_angles
 from toolkit.truth import exact_truth
 
@@ -107,7 +108,6 @@ def test_open_bottle_keeps_away_from_its_rims():
     bottle = builtin_mesh("bottle")
     assert not bottle.report.watertight
     r = reachable_surface(bottle, spec_of("builtin:bottle", approach={"boundary_margin_mm": 6.0}), n_samples=2000)
-    from toolkit.sampling_points import boundary_distance
     assert r.skipped["near_boundary"] > 0 and np.all(boundary_distance(bottle, r.points) >= 6.0)
     # the outside only: normals point away from the axis of revolution (z)
     radial = r.points[:, :2] / np.linalg.norm(r.points[:, :2], axis=1, keepdims=True)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from toolkit.explore.spec import DEFAULT_SITES, ExploreSpecError, parse_explore, validate_explore
-from toolkit.explore.touch import site_scene
-from toolkit.mesh import builtin_mesh
+from toolkit.explore.touch import explore_mesh, site_scene
+from toolkit.mesh import MeshFileError, builtin_mesh
 from toolkit.scene import validate_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,9 +129,6 @@ def test_site_scene_is_a_valid_scene_with_its_own_noise_seed(tmp_path):
 
 
 def test_the_mesh_is_found_as_a_scene_finds_its_own(tmp_path, scan_path):
-    from toolkit.explore.touch import explore_mesh
-    from toolkit.mesh import MeshFileError
-
     mesh, where = explore_mesh(parse_explore(EXPLORE / "pebble.toml"))
     assert where == "builtin:pebble" and mesh.surface is not None
     pear = scan_path("016_pear_nontextured.ply")
