@@ -303,6 +303,12 @@ def test_each_site_has_its_own_noise_and_none_without_a_robot(ellipsoid):
     assert all(np.array_equal(c, d) for c, d in zip(first.curves, again.curves))
     assert not np.allclose(first.curves[0], other.curves[0])
     assert first.robot_s is None
+    timed = spec_of(robot={})
+    here = touch_site(ellipsoid, None, timed, p, a, site_id="a", order=0, strategy="uniform")
+    moved = touch_site(ellipsoid, None, timed, p, a, site_id="a", order=0, strategy="uniform",
+                       from_point=p + [0.0, 60.0, 0.0])
+    # the 60 mm transit at the tracker's speed (20 mm/s) and no more
+    assert moved.robot_s - here.robot_s == pytest.approx(60.0 / 20.0, rel=0.05)
 
 
 @pytest.mark.parametrize("where, reason, message", [

@@ -306,17 +306,19 @@ def surface_sag(scene: dict[str, Any], plan: SensingPlan) -> tuple[np.ndarray, l
     return p, ((snap(p + off[:, :1] * e1 + off[:, 1:] * e2) - p) @ a).tolist()
 
 
-def robot_time(plan: SensingPlan, world: WorldConditions, sag_mm: Sequence[float]) -> RobotTime:
+def robot_time(plan: SensingPlan, world: WorldConditions, sag_mm: Sequence[float], from_mm: float = 0.0) -> RobotTime:
     """Predicted robot seconds of ``plan`` (:mod:`toolkit.rig.timing`) on an object of the
-    world's stiffness, with the surface's sag per curve or probe (:func:`surface_sag`).
+    world's stiffness, with the surface's sag per curve or probe (:func:`surface_sag`), the
+    arm starting ``from_mm`` from the plan's first approach start (0: already there).
 
     Raises ValueError when the tracker would not reach the surface (beyond its approach travel).
     """
     config = tracker_config(world.stiffness_n_per_mm, plan.speed_mm_s)  # the gains the quality was measured with
     if plan.strategy == "grid":
-        return probing_time(config, plan.offsets_mm(), stiffness_n_per_mm=world.stiffness_n_per_mm, sag_mm=list(sag_mm))
+        return probing_time(config, plan.offsets_mm(), stiffness_n_per_mm=world.stiffness_n_per_mm, sag_mm=list(sag_mm),
+                            from_mm=float(from_mm) if from_mm else None)
     return tracking_time(config, plan.n, plan.half_length_mm, plan.spacing_mm,
-                         stiffness_n_per_mm=world.stiffness_n_per_mm, sag_mm=list(sag_mm))
+                         stiffness_n_per_mm=world.stiffness_n_per_mm, sag_mm=list(sag_mm), from_mm=float(from_mm))
 
 
 def run_metrics(result: dict[str, Any]) -> dict[str, Any]:

@@ -110,8 +110,10 @@ def site_sensor(spec: ExploreSpec, mesh: Mesh, order: int, nthreads: int = 0) ->
     return configured_sensor(_bare_scene(spec, order), mesh, nthreads=nthreads)
 
 
-def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSensor, site_id: str) -> float | None:
-    """Predicted robot seconds of the site's curves, or None without a robot model."""
+def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSensor, site_id: str,
+             from_point: np.ndarray | None) -> float | None:
+    """Predicted robot seconds of the site's curves (and of the move from ``from_point``),
+    or None without a robot model."""
     if spec.robot is None:
         return None
     smp = scene["sampling"]
@@ -126,7 +128,8 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
     except SensingError:  # an end beyond the silhouette: the traced curves' own ends
         sags = [float(np.mean((c.points[[0, -1]] - p) @ pl.approach)) for c, pl in zip(run.data, planes)]
     try:
-        return float(robot_time(plan, world, sags).total_s)
+        from_mm = 0.0 if from_point is None else float(np.linalg.norm(p - as_vector3(from_point, "from_point")))
+        return float(robot_time(plan, world, sags, from_mm=from_mm).total_s)
     except ValueError as err:
         raise SiteFailed(site_id, "robot_cannot_reach", f"the tracker would not reach the surface: {err}") from None
 
@@ -152,7 +155,7 @@ def _check_jumps(run: SceneRun, scene: Scene, site_id: str) -> None:
 
 def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, point: np.ndarray, approach: np.ndarray, *,
                site_id: str, order: int, strategy: str, normal_guess: np.ndarray | None = None,
-               nthreads: int = 0) -> SitePatch:
+               nthreads: int = 0, from_point: np.ndarray | None = None) -> SitePatch:
     """Touch the site at ``point`` and reconstruct its patch.
 
     Parameters
@@ -172,6 +175,11 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
         Expected outward normal (default ``-approach``) for :func:`~.sites.site_planes`.
     nthreads : int
         Open3D threads of the site's own sensor (0: all).
+    from_point : (3,) float, optional
+        Where the arm was before this site (the previous site's point), mm: the straight-line
+        distance from there to this site's point is timed as a transit in ``robot_s`` (a
+        lower bound: the arm may have to go round the object). None: the arm starts at the
+        site.
 
     Returns
     -------
@@ -219,7 +227,7 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
         coefficients=dict(patch.coefficients), domain=np.asarray(patch.domain, float),
         curves=tuple(np.asarray(c.points, float) for c in run.data),
         residual_rms_mm=float(np.sqrt(np.mean(residual ** 2))),
-        robot_s=_robot_s(spec, scene, run, sensor, site_id), truth=truth_row,
+        robot_s=_robot_s(spec, scene, run, sensor, site_id, from_point), truth=truth_row,
     )
 
 
