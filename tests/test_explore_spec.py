@@ -47,7 +47,7 @@ def test_shipped_files_parse_and_scans_use_the_scene_files_meshes():
         assert spec.budget["sites"] >= 3 and spec.robot is not None
     for name in ("pear", "flake"):  # the same mesh sections as the scene files
         scene_mesh = tomllib.loads((SCENES / f"{name}.toml").read_text())["mesh"]
-        assert specs[name].mesh == scene_mesh
+        assert {k: specs[name].mesh[k] for k in scene_mesh} == scene_mesh
     assert specs["pear"].approach["mode"] == "directions" and specs["bottle"].approach["mode"] == "cone"
 
 
@@ -59,6 +59,10 @@ def test_defaults(tmp_path):
     assert spec.budget == {"sites": DEFAULT_SITES, "robot_s": None} and spec.robot is None
     assert spec.sampling == {"half_length_mm": 10.0, "spacing_mm": 0.5, "n_curves": 3, "verify_curves": 0}
     assert set(spec.merge) == {"spacing_mm", "poisson_depth", "density_quantile", "max_gap_mm", "covered_within_mm"}
+    # the scene sections have every key, the scene format's defaults filled in (None: not modelled)
+    assert spec.mesh == {"path": "builtin:pebble", "units": "mm", "resolution_mm": 1.5, "noise_mm": 0.0, "noise_seed": 0}
+    assert spec.sensor["seed"] == 0 and spec.sensor["noise_mm"] is None and spec.patch["degree"] == 4
+    assert "noise_mm" not in spec.scene_sections()["sensor"]
 
 
 def test_approach_forms_are_normalised(tmp_path):

@@ -125,7 +125,9 @@ class ExploreSpec:
     name : str
         ``explore.name`` (default the file's stem): labels the outputs.
     mesh : dict
-        The scene format's ``[mesh]`` (``path``, ``units``, ``resolution_mm``, ...).
+        The scene format's ``[mesh]`` (``path``, ``units``, ``resolution_mm``, ...), every key
+        with the scene format's defaults filled in (as are ``sensor``, ``patch``, ``estimate``
+        and ``truth``; None: not modelled).
     approach : dict
         ``mode``: ``"normal"`` (every point along its inward normal, the default),
         ``"directions"`` or ``"cone"``; ``directions`` ((d, 3) list of unit vectors into the
@@ -135,15 +137,15 @@ class ExploreSpec:
         approach within that angle of the axis; ``boundary_margin_mm``: a site keeps this far
         from holes and boundary edges (default the curves' half length).
     sensor : dict
-        The scene format's ``[sensor]`` effects (as given; defaults filled by the scene).
+        The scene format's ``[sensor]`` effects.
     sampling : dict
         ``half_length_mm``, ``spacing_mm``, ``n_curves`` (3 to 8), ``verify_curves``.
     patch : dict
-        The scene format's ``[patch]`` (as given).
+        The scene format's ``[patch]``.
     estimate : dict
-        The scene format's ``[estimate]`` (as given).
+        The scene format's ``[estimate]``.
     truth : dict
-        The scene format's ``[truth]`` (as given).
+        The scene format's ``[truth]``.
     budget : dict
         ``sites`` (int >= 3 or None) and ``robot_s`` (seconds or None); at least one is set
         (default ``sites = DEFAULT_SITES``); with both the exploration stops at the first spent.
@@ -181,9 +183,9 @@ class ExploreSpec:
         return ("uniform", "active") if self.strategy == "both" else (self.strategy,)
 
     def scene_sections(self) -> dict[str, dict[str, Any]]:
-        """The scene-format sections as given (``mesh``, ``sensor``, ``patch``, ``estimate``,
-        ``truth``; copies), for the scene of a site."""
-        return {s: dict(getattr(self, s)) for s in SCENE_SECTIONS}
+        """The scene-format sections (``mesh``, ``sensor``, ``patch``, ``estimate``, ``truth``;
+        copies without the keys that are None, "not modelled"), for the scene of a site."""
+        return {s: {k: v for k, v in getattr(self, s).items() if v is not None} for s in SCENE_SECTIONS}
 
 
 def _did_you_mean(word: str, known: list[str]) -> str:
@@ -254,9 +256,10 @@ def validate_explore(raw: dict[str, Any], path: str | Path = "<explore>") -> Exp
              "sampling": {"azimuths_deg": [0.0, 60.0, 120.0], "half_length_mm": smp["half_length_mm"],
                           "spacing_mm": smp["spacing_mm"]}}
     try:
-        validate_scene(probe, where)
+        checked = validate_scene(probe, where)
     except SceneError as err:
         raise ExploreSpecError(str(err)) from None
+    scene = {section: dict(checked[section]) for section in SCENE_SECTIONS}  # every key, defaults filled
 
     approach = _approach(vals["approach"], raw.get("approach", {}), smp["half_length_mm"], where)
     budget = vals["budget"]

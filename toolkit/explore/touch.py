@@ -52,7 +52,7 @@ class SiteFailed(ValueError):
 
 
 def _seed(spec: ExploreSpec, order: int) -> int:
-    return int(spec.sensor.get("seed", 0)) + int(order)
+    return int(spec.sensor["seed"]) + int(order)
 
 
 def site_scene(spec: ExploreSpec, mesh: Mesh, point: np.ndarray, approach: np.ndarray, azimuths_deg: list[float],
@@ -84,7 +84,7 @@ def _bare_scene(spec: ExploreSpec, order: int = 0) -> Scene:
     return validate_scene({"mesh": spec.scene_sections()["mesh"],
                            "reference": {"point": [0.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]},
                            "sampling": {"azimuths_deg": [0.0], "half_length_mm": 1.0, "spacing_mm": 1.0},
-                           "sensor": {**spec.sensor, "seed": _seed(spec, order)}}, spec.path)
+                           "sensor": {**spec.scene_sections()["sensor"], "seed": _seed(spec, order)}}, spec.path)
 
 
 def explore_mesh(spec: ExploreSpec, meshes_dir: str | Path | None = None) -> tuple[Mesh, str]:
@@ -119,7 +119,7 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
     smp = scene["sampling"]
     plan = SensingPlan("curves", len(smp["azimuths_deg"]), float(smp["half_length_mm"]), float(smp["spacing_mm"]),
                        float(spec.robot["speed_mm_s"]), tuple(smp["tilts_deg"]))
-    world = WorldConditions(noise_mm=float(spec.sensor.get("noise_mm") or 0.0),
+    world = WorldConditions(noise_mm=float(spec.sensor["noise_mm"] or 0.0),
                             stiffness_n_per_mm=float(spec.robot["stiffness_n_per_mm"]))
     p, a = run.reference, run.approach
     planes = planes_from_angles(a, smp["azimuths_deg"], smp["tilts_deg"])
