@@ -186,10 +186,10 @@ class PredictedError:
     score : (m,) float
         What one more patch there would take off ``error_mm``, mm.
     gain : (m,) float
-        Area-weighted sum of ``score`` over the samples within one curve half length of
-        each sample, mm^3: what touching there would settle.
+        Area-weighted sum of ``score`` over the samples within ``radius_mm`` of each sample and
+        facing its way (normals within 60 deg), mm^3: what touching there would settle.
     hole_gain : (m,) float
-        Hole area within one curve half length of each sample, mm^2 (0 where none is).
+        Hole area among those samples, mm^2 (0 where none is).
     """
 
     error_mm: np.ndarray
@@ -259,7 +259,8 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
       with diminishing returns where many already overlap.
 
     The ``gain`` of a candidate sums ``score x area`` over the samples within ``radius_mm``
-    of it: what touching there would settle. A gap wider than ``hole_mm`` with ``t = 0`` is a
+    of it whose normals are within 60 deg of its own (its sheet: a touch does not reach round
+    an edge): what touching there would settle. A gap wider than ``hole_mm`` with ``t = 0`` is a
     hole the merged model leaves open (no model there at all); ``hole_gain`` is the hole
     area within ``radius_mm``, and :func:`next_active` fills holes first (the most hole area
     a touch covers, ties by ``gain``), then refines by ``gain``.
@@ -342,9 +343,12 @@ def predicted_error(reach: ReachableSurface, sites: Sequence[SitePatch], radius_
     hole = (gap_best > (0.25 * radius_mm if hole_mm is None else float(hole_mm))) & (tried == 0)
     tree = cKDTree(x)
     pairs = tree.sparse_distance_matrix(tree, radius_mm, output_type="coo_matrix")  # each sample with itself too
-    weighted = score * reach.area_mm2
-    gain = np.bincount(pairs.row, weights=weighted[pairs.col], minlength=m)
-    hole_gain = np.bincount(pairs.row, weights=(reach.area_mm2 * hole)[pairs.col], minlength=m)
+    row, col = pairs.row, pairs.col
+    # what a touch at ``row`` can settle: the samples near it on its own sheet (facing its way)
+    same = np.einsum("ij,ij->i", nrm[row], nrm[col]) >= FACING_COS
+    row, col = row[same], col[same]
+    gain = np.bincount(row, weights=(score * reach.area_mm2)[col], minlength=m)
+    hole_gain = np.bincount(row, weights=(reach.area_mm2 * hole)[col], minlength=m)
     return PredictedError(error, disagreement, gap_best, n_in, hole, score, gain, hole_gain)
 
 
@@ -364,10 +368,10 @@ def next_active(reach: ReachableSurface, sites: Sequence[SitePatch], candidates_
         Samples that may be chosen (default all).
     touched_points : (k, 3) float, optional
         Points touched so far that are not in ``sites`` (failed sites), mm: never chosen
-        again, and gaps near them are no longer holes (``failed_points`` of
-        :func:`predicted_error`).
+        again, nor (while others are left) a candidate within half a patch radius of one,
+        and gaps near them are no longer holes (``failed_points`` of :func:`predicted_error`).
     radius_mm : float, optional
-        Radius a touch covers (default the largest patch radius of ``sites``).
+        Radius a touch covers (default the median patch radius of ``sites``).
     hole_mm : float, optional
         Gaps wider than this are holes, filled first (default ``radius_mm / 4``;
         ``merge.covered_within_mm`` is the natural value).
@@ -387,8 +391,12 @@ def next_active(reach: ReachableSurface, sites: Sequence[SitePatch], candidates_
         return next_uniform(reach, others, candidates_mask)
     touched = np.vstack([others, np.array([s.point for s in sites])])
     mask = _mask(reach, candidates_mask, touched)
-    radius = float(radius_mm) if radius_mm is not None else max(s.radius_mm for s in sites)
+    radius = float(radius_mm) if radius_mm is not None else float(np.median([s.radius_mm for s in sites]))
     pe = predicted_error(reach, sites, radius, hole_mm, others)
+    if len(others):  # a failed site's near neighbours would likely fail too: others first
+        away = cKDTree(others).query(reach.points)[0] > 0.5 * radius
+        if (mask & away).any():
+            mask &= away
     idx = np.flatnonzero(mask)
     holes, gain = pe.hole_gain[idx], pe.gain[idx]
     if holes.max() > 0:  # the most hole area, ties by gain
