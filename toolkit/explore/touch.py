@@ -1,0 +1,234 @@
+"""Touching one site: a scene for it, the pipeline of ``touchpatch run``, a :class:`SitePatch`.
+
+:func:`touch_site` writes the scene of one site (:func:`site_scene`: the spec's mesh, sensor,
+patch, estimate and truth sections; the site's point, approach and the sampling planes of
+:func:`~.sites.site_planes`), runs it through :func:`toolkit.scene.run_pipeline` (no mesh
+validation; exact truth on built-in meshes, libigl on scans) and keeps what later stages need
+as a :class:`~.site.SitePatch`, with the predicted robot seconds of its touches
+(:func:`toolkit.plan.robot_time`) when the spec has a ``[robot]`` model. A site that cannot
+be touched or reconstructed raises :class:`SiteFailed` with the reason, so that the
+exploration records it and goes on.
+
+Lengths in mm, curvatures in 1/mm.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..estimate import DegenerateSampling
+from ..geometry import as_unit3, as_vector3
+from ..mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
+from ..plan import SensingPlan, WorldConditions, robot_time
+from ..rig.demo import curve_sags
+from ..sampling_points import JUMP_FACTOR
+from ..scene import Scene, SceneRun, configured_sensor, resolve_mesh_path, run_pipeline, validate_scene
+from ..sensing import CurveTooShort, RaycastSensor, SensingError, planes_from_angles
+from .site import SitePatch
+from .sites import site_planes
+from .spec import ExploreSpec
+
+#: Reasons a site fails (:attr:`SiteFailed.reason`).
+REASONS = ("no_surface", "curve_too_short", "curve_leaves_surface", "degenerate", "robot_cannot_reach", "fit_failed")
+
+
+class SiteFailed(ValueError):
+    """A site could not be touched or reconstructed; the message names the site and why.
+
+    Attributes
+    ----------
+    site_id : str
+    reason : str
+        One of :data:`REASONS`.
+    """
+
+    def __init__(self, site_id: str, reason: str, message: str) -> None:
+        super().__init__(f"site {site_id!r}: {message}")
+        self.site_id = site_id
+        self.reason = reason
+
+
+def _seed(spec: ExploreSpec, order: int) -> int:
+    return int(spec.sensor["seed"]) + int(order)
+
+
+def site_scene(spec: ExploreSpec, mesh: Mesh, point: np.ndarray, approach: np.ndarray, azimuths_deg: list[float],
+               tilts_deg: list[float], order: int) -> dict[str, Any]:
+    """The scene dict (:mod:`toolkit.scene` schema) of one site.
+
+    ``point`` (mm) is written in mesh units, the planes as given, the spec's sections as
+    they are, and the noise seed is ``spec.sensor["seed"] + order``: independent noise at
+    each site, the same at the same place in the touch order of both strategies.
+    """
+    p = as_vector3(point, "point") / mesh.mm_per_unit
+    smp = spec.sampling
+    sections = spec.scene_sections()
+    return {
+        "mesh": sections["mesh"],
+        "reference": {"point": p.tolist(), "approach": as_unit3(approach, "approach").tolist()},
+        "sampling": {"azimuths_deg": [float(a) for a in azimuths_deg], "tilts_deg": [float(t) for t in tilts_deg],
+                     "half_length_mm": float(smp["half_length_mm"]), "spacing_mm": float(smp["spacing_mm"]),
+                     "verify_curves": int(smp["verify_curves"])},
+        "sensor": {**sections["sensor"], "seed": _seed(spec, order)},
+        "patch": sections["patch"],
+        "estimate": sections["estimate"],
+        "truth": sections["truth"],
+    }
+
+
+def _bare_scene(spec: ExploreSpec, order: int = 0) -> Scene:
+    """A scene of the spec's mesh and sensor (site ``order``'s noise seed) at a made-up site."""
+    return validate_scene({"mesh": spec.scene_sections()["mesh"],
+                           "reference": {"point": [0.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]},
+                           "sampling": {"azimuths_deg": [0.0], "half_length_mm": 1.0, "spacing_mm": 1.0},
+                           "sensor": {**spec.scene_sections()["sensor"], "seed": _seed(spec, order)}}, spec.path)
+
+
+def explore_mesh(spec: ExploreSpec, meshes_dir: str | Path | None = None) -> tuple[Mesh, str]:
+    """The spec's mesh, loaded as ``touchpatch run`` loads a scene's, and where it came from
+    (``builtin:NAME`` or the file; looked up as :func:`toolkit.scene.resolve_mesh_path` does).
+
+    Raises
+    ------
+    toolkit.mesh.MeshFileError
+        Not found (every place tried is named), unreadable, or implausibly sized in its units.
+    """
+    scene = _bare_scene(spec)
+    where = resolve_mesh_path(scene, meshes_dir)
+    m = scene["mesh"]
+    if where.startswith(BUILTIN_PREFIX):
+        return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"]), where
+    return load_mesh(where, m["units"]), where
+
+
+def site_sensor(spec: ExploreSpec, mesh: Mesh, order: int, nthreads: int = 0) -> RaycastSensor:
+    """The ray-cast sensor of the site at ``order``: the spec's effects, stand-off and minimum
+    points, noise seed ``spec.sensor["seed"] + order`` (``nthreads``: Open3D threads, 0 all)."""
+    return configured_sensor(_bare_scene(spec, order), mesh, nthreads=nthreads)
+
+
+def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSensor, site_id: str,
+             from_point: np.ndarray | None) -> float | None:
+    """Predicted robot seconds of the site's curves (and of the move from ``from_point``),
+    or None without a robot model."""
+    if spec.robot is None:
+        return None
+    smp = scene["sampling"]
+    plan = SensingPlan("curves", len(smp["azimuths_deg"]), float(smp["half_length_mm"]), float(smp["spacing_mm"]),
+                       float(spec.robot["speed_mm_s"]), tuple(smp["tilts_deg"]))
+    world = WorldConditions(noise_mm=float(spec.sensor["noise_mm"] or 0.0),
+                            stiffness_n_per_mm=float(spec.robot["stiffness_n_per_mm"]))
+    p, a = run.reference, run.approach
+    planes = planes_from_angles(a, smp["azimuths_deg"], smp["tilts_deg"])
+    try:
+        sags = curve_sags(lambda q: np.array([sensor.snap_to_surface(x, a) for x in q]), p, planes, plan.half_length_mm)
+    except SensingError:  # an end beyond the silhouette: the traced curves' own ends
+        sags = [float(np.mean((c.points[[0, -1]] - p) @ pl.approach)) for c, pl in zip(run.data, planes)]
+    try:
+        from_mm = 0.0 if from_point is None else float(np.linalg.norm(p - as_vector3(from_point, "from_point")))
+        return float(robot_time(plan, world, sags, from_mm=from_mm).total_s)
+    except ValueError as err:
+        raise SiteFailed(site_id, "robot_cannot_reach", f"the tracker would not reach the surface: {err}") from None
+
+
+def _check_jumps(run: SceneRun, scene: Scene, site_id: str) -> None:
+    """:class:`SiteFailed` when a data curve jumps to another part of the surface: a step
+    between neighbouring contacts longer than :data:`~toolkit.sampling_points.JUMP_FACTOR`
+    times the curve's median step or the sample spacing, whichever is longer (the test of
+    :func:`~toolkit.sampling_points.curve_leaves_surface`, here on the curves traced and
+    relative to their own steps: an oblique approach stretches every step of a curve alike,
+    a jump is one step apart)."""
+    spacing = float(scene["sampling"]["spacing_mm"])
+    for curve in run.data:
+        steps = np.linalg.norm(np.diff(curve.points, axis=0), axis=1)
+        if not len(steps):
+            continue
+        limit = JUMP_FACTOR * max(spacing, float(np.median(steps)))
+        if steps.max() > limit:
+            raise SiteFailed(site_id, "curve_leaves_surface",
+                             f"curve {curve.name} jumps {steps.max():.3g} mm between neighbouring contacts (more than "
+                             f"{JUMP_FACTOR:g} times its median step or the spacing, {limit:.3g} mm): it left the local surface")
+
+
+def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, point: np.ndarray, approach: np.ndarray, *,
+               site_id: str, order: int, strategy: str, normal_guess: np.ndarray | None = None,
+               nthreads: int = 0, from_point: np.ndarray | None = None) -> SitePatch:
+    """Touch the site at ``point`` and reconstruct its patch.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    sensor : RaycastSensor or None
+        The sensor to touch with; None (recommended): :func:`site_sensor` (the site's own
+        noise seed).
+    spec : ExploreSpec
+    point : (3,) float
+        The site on (or near) the surface, mm; snapped onto it along ``approach``.
+    approach : (3,) float
+        Unit approach, into the surface.
+    site_id, order, strategy
+        Stored in the :class:`SitePatch`; ``order`` also picks the noise seed.
+    normal_guess : (3,) float, optional
+        Expected outward normal (default ``-approach``) for :func:`~.sites.site_planes`.
+    nthreads : int
+        Open3D threads of the site's own sensor (0: all).
+    from_point : (3,) float, optional
+        Where the arm was before this site (the previous site's point), mm: the straight-line
+        distance from there to this site's point is timed as a transit in ``robot_s`` (a
+        lower bound: the arm may have to go round the object). None: the arm starts at the
+        site.
+
+    Returns
+    -------
+    SitePatch
+
+    Raises
+    ------
+    SiteFailed
+        No surface along the approach, a curve too short or jumping to another part of the
+        surface, degenerate sampling, a failed fit or a robot that cannot reach; named, with
+        its ``reason`` (:data:`REASONS`).
+    """
+    a = as_unit3(approach, "approach")
+    guess = -a if normal_guess is None else as_unit3(normal_guess, "normal_guess")
+    try:
+        azimuths, tilts = site_planes(point, a, guess, spec.sampling["half_length_mm"], spec.sampling["n_curves"])
+    except DegenerateSampling as err:
+        raise SiteFailed(site_id, "degenerate", f"no well-conditioned sampling planes: {err}") from None
+    scene = validate_scene(site_scene(spec, mesh, point, a, azimuths, tilts, order), f"{spec.path} (site {site_id})")
+    sensor = sensor if sensor is not None else site_sensor(spec, mesh, order, nthreads)
+    run = SceneRun()
+    try:
+        run_pipeline(scene, mesh, sensor, run, libigl=mesh.surface is None, validation=False)
+    except CurveTooShort as err:
+        raise SiteFailed(site_id, "curve_too_short", str(err)) from None
+    except SensingError as err:
+        raise SiteFailed(site_id, "no_surface", str(err)) from None
+    except DegenerateSampling as err:
+        raise SiteFailed(site_id, "degenerate", str(err)) from None
+    except (ValueError, np.linalg.LinAlgError) as err:
+        if run.data:
+            _check_jumps(run, scene, site_id)
+        stage = "estimate" if run.estimate is None else "patch fit"
+        raise SiteFailed(site_id, "fit_failed", f"the {stage} failed: {err}") from None
+    _check_jumps(run, scene, site_id)
+    est, patch = run.estimate, run.regularised
+    data = np.vstack([c.points for c in run.data])
+    residual = patch.residuals(data)
+    truth = run.exact if run.exact is not None else run.libigl
+    truth_row = None if truth is None else {**truth.as_dict(), "source": truth.source}
+    return SitePatch(
+        site_id=str(site_id), order=int(order), strategy=str(strategy), point=np.asarray(run.reference, float),
+        approach=np.asarray(run.approach, float), frame=np.asarray(patch.frame, float), k1=float(est.k1),
+        k2=float(est.k2), k1_std=float(est.k1_std), k2_std=float(est.k2_std), normal_std=float(est.normal_std),
+        coefficients=dict(patch.coefficients), domain=np.asarray(patch.domain, float),
+        curves=tuple(np.asarray(c.points, float) for c in run.data),
+        residual_rms_mm=float(np.sqrt(np.mean(residual ** 2))),
+        robot_s=_robot_s(spec, scene, run, sensor, site_id, from_point), truth=truth_row,
+    )
+
+
+__all__ = ["REASONS", "SiteFailed", "explore_mesh", "site_scene", "site_sensor", "touch_site"]
