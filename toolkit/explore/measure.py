@@ -20,12 +20,16 @@ from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from ..analytic import exact_curvature, project_to_surface
 from ..mesh import Mesh
-from .merge import MergedModel
+from ..truth import LibiglSettings, libigl_curvature
+from .merge import MergedModel, overlap, sample_patches
 from .site import SitePatch
 
 if TYPE_CHECKING:
+    from .._open3d import o3d
     from .reach import ReachableSurface
 
 
@@ -83,9 +87,25 @@ class ModelErrors:
         return asdict(self)
 
 
+def _scene(vertices: np.ndarray, triangles: np.ndarray) -> "o3d.t.geometry.RaycastingScene":
+    """An Open3D ``RaycastingScene`` of one triangle mesh (float32, as Open3D computes)."""
+    from .._open3d import o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(triangles, np.uint32)))
+    return scene
+
+
+def _query(points: np.ndarray) -> "o3d.core.Tensor":
+    from .._open3d import o3d
+
+    return o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
+
+
 def vertex_errors(model: MergedModel, mesh: Mesh) -> np.ndarray:
     """Distance of each merged vertex to the mesh, mm, ``(v,)`` (exact point-to-triangle)."""
-    raise NotImplementedError
+    return _scene(mesh.vertices, mesh.faces).compute_distance(_query(model.vertices)).numpy().astype(np.float64)
 
 
 def measure_model(
@@ -96,7 +116,7 @@ def measure_model(
     covered_within_mm: float = 1.0,
     *,
     spacing_mm: float = 1.0,
-    curvature_points: int = 400,
+    curvature_points: int = 200,
     seed: int = 0,
 ) -> ModelErrors:
     """The errors of a merged model against the mesh, within the covered region.
@@ -123,4 +143,106 @@ def measure_model(
     -------
     ModelErrors
     """
-    raise NotImplementedError
+    within = float(covered_within_mm)
+    if not (np.isfinite(within) and within > 0):
+        raise ValueError(f"covered_within_mm must be a positive number of mm, got {covered_within_mm!r}")
+    area = np.asarray(reach.area_mm2, float)
+    if len(area) == 0 or not area.sum() > 0:
+        raise ValueError("the reachable surface has no area: nothing to measure coverage against")
+    samples = model.samples if model is not None else sample_patches(sites, spacing_mm)
+    covered = np.zeros(len(area), bool)
+    if len(samples):
+        dist, _ = cKDTree(samples.points).query(reach.points, distance_upper_bound=within)
+        covered = np.isfinite(dist)
+    agree = model.overlap if model is not None else overlap(sites, samples)
+    seconds = [s.robot_s for s in sites]
+    base = dict(
+        n_sites=len(sites), coverage=float(area[covered].sum() / area.sum()),
+        overlap_rms_mm=float(agree.rms_mm),
+        robot_s=None if not seconds or any(t is None for t in seconds) else float(sum(seconds)),
+    )
+    if model is None:
+        return ModelErrors(**base)
+
+    mesh_scene = _scene(mesh.vertices, mesh.faces)
+    closest = mesh_scene.compute_closest_points(_query(model.vertices))
+    on_mesh = closest["points"].numpy().astype(np.float64)
+    to_mesh = np.linalg.norm(model.vertices - on_mesh, axis=1)
+    if mesh.surface is not None:  # the exact outward normal: a flipped model shows as 180 deg
+        g = mesh.surface.gradient(on_mesh)
+        truth_n = g / np.linalg.norm(g, axis=1, keepdims=True)
+        cos = np.einsum("ij,ij->i", model.vertex_normals, truth_n)
+    else:  # a scan's winding is not trusted: angles between lines (0 to 90 deg)
+        cos = np.abs(np.einsum("ij,ij->i", model.vertex_normals, closest["primitive_normals"].numpy()))
+    normal_deg = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+    if covered.any():
+        to_model = _scene(model.vertices, model.triangles).compute_distance(_query(reach.points[covered])).numpy()
+        w = area[covered]
+        m2m_mean, m2m_max = float(np.sum(w * to_model) / w.sum()), float(to_model.max())
+    else:
+        m2m_mean = m2m_max = None
+    k_med, k_p90, k_truth = _curvature_errors(model, mesh, curvature_points, seed)
+    model_mean, model_max = float(to_mesh.mean()), float(to_mesh.max())
+    return ModelErrors(
+        **base,
+        chamfer_mm=None if m2m_mean is None else (model_mean + m2m_mean) / 2.0,
+        model_to_mesh_mean_mm=model_mean, mesh_to_model_mean_mm=m2m_mean,
+        hausdorff_mm=model_max if m2m_max is None else max(model_max, m2m_max),
+        model_to_mesh_max_mm=model_max, mesh_to_model_max_mm=m2m_max,
+        normal_deg_mean=float(normal_deg.mean()), normal_deg_p90=float(np.percentile(normal_deg, 90)),
+        curvature_rel_median=k_med, curvature_rel_p90=k_p90, curvature_truth=k_truth,
+    )
+
+
+CURVATURE_SETTINGS = LibiglSettings(radius=5)
+"""libigl's settings on the merged mesh (its 5-ring quadric fit, as for the scans' truth)."""
+
+CURVATURE_MARGIN_RINGS = 7
+"""Curvature is compared only at merged vertices farther than this many mean edge lengths
+from the model's open boundary (libigl's ring neighbourhood is one-sided there); the crop
+around each such vertex has the same radius."""
+
+
+def interior_vertices(model: MergedModel, margin_mm: float) -> np.ndarray:
+    """Indices of the merged vertices farther than ``margin_mm`` from its open boundary."""
+    f = np.asarray(model.triangles, np.int64)
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    boundary = np.unique(uniq[counts == 1])
+    used = np.unique(f)
+    if len(boundary) == 0:
+        return used
+    dist, _ = cKDTree(model.vertices[boundary]).query(model.vertices[used])
+    return used[dist > margin_mm]
+
+
+def _curvature_errors(model: MergedModel, mesh: Mesh, n_points: int, seed: int) -> tuple[float | None, float | None, str]:
+    """Median and 90th percentile of the relative curvature error at interior merged vertices,
+    and the truth used (``"exact"`` or ``"libigl"``)."""
+    truth_name = "exact" if mesh.surface is not None else "libigl"
+    tri = model.vertices[model.triangles]
+    edge = float(np.mean(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)))
+    inner = interior_vertices(model, CURVATURE_MARGIN_RINGS * edge)
+    if len(inner) == 0 or n_points <= 0:
+        return None, None, truth_name
+    rng = np.random.default_rng(seed)
+    chosen = np.sort(rng.choice(inner, size=min(int(n_points), len(inner)), replace=False))
+    merged = Mesh(model.vertices, model.triangles, name="merged model")
+    settings = LibiglSettings(radius=CURVATURE_SETTINGS.radius, use_kring=CURVATURE_SETTINGS.use_kring,
+                              crop_radius_mm=CURVATURE_MARGIN_RINGS * edge)
+    est = np.array([[t.k1, t.k2] for t in (libigl_curvature(merged, model.vertices[i], settings, outward=model.vertex_normals[i])
+                                           for i in chosen)])
+    if mesh.surface is not None:
+        on = project_to_surface(mesh.surface, model.vertices[chosen])
+        e = exact_curvature(mesh.surface, on)
+        true = np.column_stack([e.k1, e.k2])
+    else:
+        true = np.array([[t.k1, t.k2] for t in (libigl_curvature(mesh, model.vertices[i], CURVATURE_SETTINGS,
+                                                                  outward=model.vertex_normals[i]) for i in chosen)])
+    rel = np.linalg.norm(est - true, axis=1) / np.maximum(np.linalg.norm(true, axis=1), CURVATURE_FLOOR_PER_MM)
+    return float(np.median(rel)), float(np.percentile(rel, 90)), truth_name
+
+
+CURVATURE_FLOOR_PER_MM = 1e-3
+"""Smallest true curvature norm (1/mm) a relative error divides by (flat regions)."""

@@ -20,10 +20,12 @@ Lengths in mm; normals unit and outward.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .site import SitePatch
 
@@ -112,8 +114,8 @@ class MergedModel:
     n_sites : int
         Number of sites merged.
     trimmed_fraction : float
-        Fraction of the Poisson surface's triangles removed by the density and gap trimming
-        (the part of the closed Poisson surface over untouched space).
+        Fraction of the Poisson surface's area removed by the density and gap trimming (the
+        part of the closed Poisson surface over untouched space).
     timing : dict of str to float
         Seconds spent in each step (``sample``, ``overlap``, ``fuse``, ``poisson``, ``trim``,
         ``total``).
@@ -130,7 +132,12 @@ class MergedModel:
 
     def to_open3d(self) -> "o3d.geometry.TriangleMesh":
         """The mesh as an Open3D ``TriangleMesh`` with its vertex normals (a new object)."""
-        raise NotImplementedError
+        from .._open3d import o3d
+
+        out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(self.vertices),
+                                        o3d.utility.Vector3iVector(np.asarray(self.triangles, np.int32)))
+        out.vertex_normals = o3d.utility.Vector3dVector(self.vertex_normals)
+        return out
 
 
 def sample_sigma_mm(site: SitePatch, xy: np.ndarray) -> np.ndarray:
@@ -150,7 +157,34 @@ def sample_sigma_mm(site: SitePatch, xy: np.ndarray) -> np.ndarray:
     -------
     (n,) float
     """
-    raise NotImplementedError
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    r2 = np.einsum("ij,ij->i", xy, xy)
+    k_std2 = (site.k1_std**2 + site.k2_std**2) / 2.0
+    return np.sqrt(site.residual_rms_mm**2 + r2 * site.normal_std**2 + r2**2 * k_std2 / 4.0)
+
+
+def _check_positive(value: float, name: str) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a positive number of mm, got {value!r}")
+    return v
+
+
+def _inside_convex(polygon: np.ndarray, xy: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Mask of ``xy (n, 2)`` inside the counter-clockwise convex ``polygon (k, 2)``."""
+    a = polygon
+    e = np.roll(polygon, -1, axis=0) - a
+    cross = e[:, 0][None] * (xy[:, 1][:, None] - a[:, 1][None]) - e[:, 1][None] * (xy[:, 0][:, None] - a[:, 0][None])
+    return np.all(cross >= -tol * np.linalg.norm(e, axis=1)[None], axis=1)
+
+
+def _domain_grid(site: SitePatch, spacing_mm: float) -> np.ndarray:
+    """Grid points ``(m, 2)`` of spacing ``spacing_mm`` (through the origin) inside the domain."""
+    lo, hi = site.domain.min(axis=0), site.domain.max(axis=0)
+    ax = [spacing_mm * np.arange(np.floor(lo[k] / spacing_mm), np.ceil(hi[k] / spacing_mm) + 1) for k in (0, 1)]
+    gx, gy = np.meshgrid(ax[0], ax[1], indexing="ij")
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    return xy[_inside_convex(site.domain, xy)]
 
 
 def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0) -> PatchSamples:
@@ -174,7 +208,19 @@ def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0) -> Patch
     ValueError
         ``spacing_mm`` is not a positive number.
     """
-    raise NotImplementedError
+    s = _check_positive(spacing_mm, "spacing_mm")
+    points, normals, sigma, index = [], [], [], []
+    for i, site in enumerate(sites):
+        xy = _domain_grid(site, s)
+        p, n = site.surface_points(xy)
+        points.append(p)
+        normals.append(n)
+        sigma.append(sample_sigma_mm(site, xy))
+        index.append(np.full(len(xy), i, np.int64))
+    if not points:
+        empty = np.zeros((0, 3))
+        return PatchSamples(empty, empty.copy(), np.zeros(0), np.zeros(0, np.int64))
+    return PatchSamples(np.vstack(points), np.vstack(normals), np.concatenate(sigma), np.concatenate(index))
 
 
 def overlap(sites: Sequence[SitePatch], samples: PatchSamples) -> Overlap:
@@ -197,7 +243,61 @@ def overlap(sites: Sequence[SitePatch], samples: PatchSamples) -> Overlap:
     -------
     Overlap
     """
-    raise NotImplementedError
+    n = len(samples)
+    per_sample = np.zeros(n)
+    covered = np.zeros(n, bool)
+    pairs: list[tuple[int, int, int, float, float, float]] = []
+    all_d: list[np.ndarray] = []
+    rows = [np.flatnonzero(samples.site == i) for i in range(len(sites))]
+    centres = np.array([s.point for s in sites]).reshape(-1, 3)
+    radii = np.array([s.radius_mm for s in sites])
+    for i in range(len(sites)):
+        for j in range(i + 1, len(sites)):
+            if np.linalg.norm(centres[i] - centres[j]) > radii[i] + radii[j]:
+                continue
+            d_parts, angle_parts = [], []
+            for a, b in ((i, j), (j, i)):
+                hit, d, angle = _heights_over(sites[b], samples.points[rows[a]], samples.normals[rows[a]])
+                if hit.any():
+                    idx = rows[a][hit]
+                    per_sample[idx] = np.maximum(per_sample[idx], np.abs(d))
+                    covered[idx] = True
+                    d_parts.append(d)
+                    angle_parts.append(angle)
+            if d_parts:
+                d = np.concatenate(d_parts)
+                pairs.append((i, j, int(len(d)), float(np.sqrt(np.mean(d**2))), float(np.max(np.abs(d))),
+                              float(np.mean(np.concatenate(angle_parts)))))
+                all_d.append(d)
+    if all_d:
+        d = np.concatenate(all_d)
+        rms, largest = float(np.sqrt(np.mean(d**2))), float(np.max(np.abs(d)))
+    else:
+        rms = largest = 0.0
+    return Overlap(pairs, rms, largest, per_sample, covered)
+
+
+SAME_SHEET_DEG = 60.0
+"""A sample is on another patch's sheet when its normal is within this angle of that patch's."""
+
+
+def _heights_over(site: SitePatch, points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which of ``points (m, 3)`` (with ``normals``) lie over ``site``'s patch on its sheet,
+    their heights over it along its frame normal (mm) and their normals' angle to it (deg)."""
+    r = site.frame[:3, :3]
+    local = (points - site.frame[:3, 3]) @ r
+    hit = (np.abs(local[:, 2]) <= site.radius_mm) & _inside_convex(site.domain, local[:, :2])
+    if not hit.any():
+        return hit, np.zeros(0), np.zeros(0)
+    x, y = local[hit, 0], local[hit, 1]
+    zx, zy = site.gradient(x, y)
+    own = np.column_stack([-zx, -zy, np.ones_like(x)])
+    own /= np.linalg.norm(own, axis=1, keepdims=True)
+    cos = np.clip(np.einsum("ij,ij->i", normals[hit] @ r, own), -1.0, 1.0)
+    same = cos >= np.cos(np.radians(SAME_SHEET_DEG))
+    hit[np.flatnonzero(hit)[~same]] = False
+    d = local[hit, 2] - site.height(x[same], y[same])
+    return hit, d, np.degrees(np.arccos(cos[same]))
 
 
 def merge_patches(
@@ -207,6 +307,7 @@ def merge_patches(
     poisson_depth: int = 8,
     density_quantile: float = 0.02,
     max_gap_mm: float | None = None,
+    samples_per_node: float = 3.0,
     n_threads: int = 1,
 ) -> MergedModel:
     """Merge the sites' patches into one trimmed surface mesh.
@@ -233,6 +334,9 @@ def merge_patches(
     max_gap_mm : float, optional
         Largest distance of a kept vertex from the nearest fused point, mm; default
         ``1.5 * spacing_mm``.
+    samples_per_node : float
+        Fewest fused points per finest octree node (Open3D's ``samples_per_node``): larger
+        values give a coarser, smoother and faster surface.
     n_threads : int
         Threads of the Poisson solver (1: the one-core figure; -1: all cores).
 
@@ -247,4 +351,100 @@ def merge_patches(
     ValueError
         A parameter out of range (named).
     """
-    raise NotImplementedError
+    from .._open3d import o3d
+
+    t0 = time.perf_counter()
+    if len(sites) < MIN_SITES:
+        raise MergeError(f"merging needs at least {MIN_SITES} sites, got {len(sites)}: "
+                         "report the patches alone as a partial model")
+    s = _check_positive(spacing_mm, "spacing_mm")
+    gap = 1.5 * s if max_gap_mm is None else _check_positive(max_gap_mm, "max_gap_mm")
+    if isinstance(poisson_depth, bool) or not isinstance(poisson_depth, (int, np.integer)) or not 4 <= poisson_depth <= 12:
+        raise ValueError(f"poisson_depth must be an integer from 4 to 12, got {poisson_depth!r}")
+    q = float(density_quantile)
+    if not 0.0 <= q < 1.0:
+        raise ValueError(f"density_quantile must be in [0, 1), got {density_quantile!r}")
+    timing: dict[str, float] = {}
+
+    samples = sample_patches(sites, s)
+    timing["sample"] = time.perf_counter() - t0
+    t = time.perf_counter()
+    agree = overlap(sites, samples)
+    timing["overlap"] = time.perf_counter() - t
+    t = time.perf_counter()
+    points, normals = fuse_samples(samples, s)
+    timing["fuse"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    cloud.normals = o3d.utility.Vector3dVector(normals)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        surface, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+            cloud, depth=int(poisson_depth), linear_fit=True, n_threads=int(n_threads),
+            samples_per_node=float(samples_per_node))
+    timing["poisson"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    area_before = surface.get_surface_area()
+    vertices = np.asarray(surface.vertices)
+    density = np.asarray(density)
+    far, _ = cKDTree(points).query(vertices, distance_upper_bound=gap)
+    drop = ~np.isfinite(far)
+    if q > 0:
+        drop |= density < np.quantile(density, q)
+    surface.remove_vertices_by_mask(drop)
+    surface.remove_unreferenced_vertices()
+    if len(surface.triangles) == 0:
+        raise MergeError(f"nothing of the Poisson surface of {len(sites)} sites lies within {gap:g} mm of a "
+                         "patch sample: the patches are too sparse for spacing_mm / max_gap_mm")
+    surface.compute_vertex_normals()
+    timing["trim"] = time.perf_counter() - t
+    timing["total"] = time.perf_counter() - t0
+    return MergedModel(
+        vertices=np.asarray(surface.vertices).copy(),
+        triangles=np.asarray(surface.triangles, np.int64).copy(),
+        vertex_normals=np.asarray(surface.vertex_normals).copy(),
+        samples=samples, overlap=agree, n_sites=len(sites),
+        trimmed_fraction=float(1.0 - surface.get_surface_area() / max(area_before, 1e-300)), timing=timing,
+    )
+
+
+def fuse_samples(samples: PatchSamples, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Confidence-weighted fusion of the patch samples per cube and normal direction.
+
+    Samples are grouped by the cube of side ``cell_mm`` they fall in and by the dominant
+    axis and sign of their normal (six bins: the two sides of a thin object stay apart); each
+    group becomes the ``1 / sigma_mm^2`` weighted mean of its points and of its normals
+    (renormalised). Where patches overlap the more certain one dominates; elsewhere a patch's
+    samples pass through almost unchanged.
+
+    Parameters
+    ----------
+    samples : PatchSamples
+    cell_mm : float
+        Cube side, mm.
+
+    Returns
+    -------
+    points : (m, 3) float
+    normals : (m, 3) float
+        Unit.
+    """
+    c = _check_positive(cell_mm, "cell_mm")
+    if len(samples) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    cell = np.floor(samples.points / c).astype(np.int64)
+    axis = np.argmax(np.abs(samples.normals), axis=1)
+    sign = samples.normals[np.arange(len(axis)), axis] > 0
+    key = np.column_stack([cell, 2 * axis + sign])
+    _, group = np.unique(key, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    w = 1.0 / np.maximum(samples.sigma_mm, SIGMA_FLOOR_MM) ** 2
+    total = np.bincount(group, w)
+    points = np.column_stack([np.bincount(group, w * samples.points[:, k]) for k in range(3)]) / total[:, None]
+    normals = np.column_stack([np.bincount(group, w * samples.normals[:, k]) for k in range(3)])
+    return points, normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+SIGMA_FLOOR_MM = 1e-6
+"""Smallest ``sigma_mm`` a weight is computed from (exact patches report 0)."""
