@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from ..analytic import exact_curvature, project_to_surface
 from ..mesh import Mesh
 from ..truth import LibiglSettings, libigl_curvature
-from .merge import MergedModel, overlap, sample_patches
+from .merge import MAX_SIGMA_MM, MergedModel, overlap, sample_patches
 from .site import SitePatch
 
 if TYPE_CHECKING:
@@ -116,6 +116,7 @@ def measure_model(
     covered_within_mm: float = 1.0,
     *,
     spacing_mm: float = 1.0,
+    max_sigma_mm: float | None = MAX_SIGMA_MM,
     curvature_points: int = 200,
     seed: int = 0,
 ) -> ModelErrors:
@@ -133,8 +134,9 @@ def measure_model(
         The reachable surface's samples (``points``, ``normals``, ``area_mm2``).
     covered_within_mm : float
         A reachable sample is covered when a patch sample lies within this distance, mm.
-    spacing_mm : float
-        Patch sampling spacing when ``model`` is None (else the model's samples are used), mm.
+    spacing_mm, max_sigma_mm : float
+        Patch sampling spacing and predicted-error cap when ``model`` is None (else the
+        model's samples are used), mm (:func:`~toolkit.explore.merge.sample_patches`).
     curvature_points : int
         Interior merged vertices (seeded choice) where curvature is compared.
     seed : int
@@ -149,12 +151,12 @@ def measure_model(
     area = np.asarray(reach.area_mm2, float)
     if len(area) == 0 or not area.sum() > 0:
         raise ValueError("the reachable surface has no area: nothing to measure coverage against")
-    samples = model.samples if model is not None else sample_patches(sites, spacing_mm)
+    samples = model.samples if model is not None else sample_patches(sites, spacing_mm, max_sigma_mm)
     covered = np.zeros(len(area), bool)
     if len(samples):
         dist, _ = cKDTree(samples.points).query(reach.points, distance_upper_bound=within)
         covered = np.isfinite(dist)
-    agree = model.overlap if model is not None else overlap(sites, samples)
+    agree = model.overlap if model is not None else overlap(sites, samples, max_sigma_mm)
     seconds = [s.robot_s for s in sites]
     base = dict(
         n_sites=len(sites), coverage=float(area[covered].sum() / area.sum()),
@@ -198,10 +200,12 @@ def measure_model(
 CURVATURE_SETTINGS = LibiglSettings(radius=5)
 """libigl's settings on the merged mesh (its 5-ring quadric fit, as for the scans' truth)."""
 
-CURVATURE_MARGIN_RINGS = 7
+CURVATURE_MARGIN_RINGS = 5
 """Curvature is compared only at merged vertices farther than this many mean edge lengths
-from the model's open boundary (libigl's ring neighbourhood is one-sided there); the crop
-around each such vertex has the same radius."""
+from the model's open boundary (libigl's 5-ring neighbourhood is one-sided nearer)."""
+
+CURVATURE_CROP_RINGS = 8
+"""Radius of the crop libigl computes on around each such vertex, in mean edge lengths."""
 
 
 def interior_vertices(model: MergedModel, margin_mm: float) -> np.ndarray:
@@ -230,7 +234,7 @@ def _curvature_errors(model: MergedModel, mesh: Mesh, n_points: int, seed: int) 
     chosen = np.sort(rng.choice(inner, size=min(int(n_points), len(inner)), replace=False))
     merged = Mesh(model.vertices, model.triangles, name="merged model")
     settings = LibiglSettings(radius=CURVATURE_SETTINGS.radius, use_kring=CURVATURE_SETTINGS.use_kring,
-                              crop_radius_mm=CURVATURE_MARGIN_RINGS * edge)
+                              crop_radius_mm=CURVATURE_CROP_RINGS * edge)
     est = np.array([[t.k1, t.k2] for t in (libigl_curvature(merged, model.vertices[i], settings, outward=model.vertex_normals[i])
                                            for i in chosen)])
     if mesh.surface is not None:

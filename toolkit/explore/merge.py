@@ -22,10 +22,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.special import binom
 
 from .site import SitePatch
 
@@ -40,6 +41,12 @@ class MergeError(ValueError):
 
 MIN_SITES = 3
 """Fewest sites :func:`merge_patches` merges (fewer raise :class:`MergeError`)."""
+
+MAX_SIGMA_MM = 0.15
+"""Default cap on a patch sample's predicted error (:func:`sample_sigma_mm`), mm: on pipeline
+patches at 0.02 mm noise it keeps the merged surface's mean error below 0.1 mm while 50
+sites still cover over 90% of the built-in ellipsoid and pebble
+(``benchmarks/bench_explore_merge.py`` prints both)."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +126,10 @@ class MergedModel:
     timing : dict of str to float
         Seconds spent in each step (``sample``, ``overlap``, ``fuse``, ``poisson``, ``trim``,
         ``total``).
+    params : dict
+        The :func:`merge_patches` settings it was built with (``spacing_mm``, ``max_gap_mm``,
+        ``max_sigma_mm``, ``poisson_depth``, ``density_quantile``, ``samples_per_node``,
+        ``n_fused``: the number of fused points the Poisson solver got).
     """
 
     vertices: np.ndarray
@@ -129,6 +140,7 @@ class MergedModel:
     n_sites: int
     trimmed_fraction: float
     timing: dict[str, float] = field(default_factory=dict)
+    params: dict[str, Any] = field(default_factory=dict)
 
     def to_open3d(self) -> "o3d.geometry.TriangleMesh":
         """The mesh as an Open3D ``TriangleMesh`` with its vertex normals (a new object)."""
@@ -140,12 +152,32 @@ class MergedModel:
         return out
 
 
+INTERPOLATION_GAIN = 0.08
+"""``beta`` (dimensionless) of the interpolation term of :func:`sample_sigma_mm`, calibrated on pipeline patches of the built-in ellipsoid, pebble and bottle at 0.02 mm noise
+(half length 10 mm): the median ratio of the actual RMS height error to the prediction is
+0.84 there, its 10th and 90th percentiles 0.2 and 2."""
+
+
 def sample_sigma_mm(site: SitePatch, xy: np.ndarray) -> np.ndarray:
     """Predicted height error of a site's patch at tangent-plane points, mm.
 
-    ``sqrt(residual_rms^2 + (r normal_std)^2 + (r^2 k_std / 2)^2)`` with ``r = |xy|`` the
-    distance from the reference point and ``k_std = sqrt((k1_std^2 + k2_std^2) / 2)``: the
-    fit's own scatter, the tilt of a wrong normal, and the bend of a wrong curvature.
+    ``sqrt(fit^2 + (r normal_std)^2 + (r^2 k_std / 2)^2 + truncation^2 + interpolation^2)``
+    with ``r = |xy|`` the distance from the reference point:
+
+    * ``fit = residual_rms sqrt(n_coefficients / n_data_points)``: the fit's own scatter
+      averaged over its data (``residual_rms`` itself when the site keeps no curves);
+    * ``r normal_std``: the tilt of a wrong normal;
+    * ``r^2 k_std / 2`` with ``k_std = sqrt((k1_std^2 + k2_std^2) / 2)``: the bend of a wrong
+      curvature;
+    * ``truncation = c_m kappa^(2m - 1) r^(2m)``: the first term of a sphere of the site's
+      largest curvature ``kappa = max(|k1|, |k2|)`` that a patch of degree ``d`` cannot
+      follow (``2m`` the first even power above ``d``, ``c_m`` its coefficient in
+      ``R - sqrt(R^2 - r^2)``: 1/16 for degree 4);
+    * ``interpolation = beta kappa r^1.5 d_c^0.5`` with ``d_c`` the distance to the nearest
+      data-curve point in the tangent plane: the patch is measured only along its curves, and
+      between them (the cubic vanishing on three lines through ``p`` is unseen by the data)
+      its error grows with both (``beta`` = :data:`INTERPOLATION_GAIN`, an empirical fit; a
+      site without curves, an exact patch, has no such term).
 
     Parameters
     ----------
@@ -160,7 +192,17 @@ def sample_sigma_mm(site: SitePatch, xy: np.ndarray) -> np.ndarray:
     xy = np.asarray(xy, float).reshape(-1, 2)
     r2 = np.einsum("ij,ij->i", xy, xy)
     k_std2 = (site.k1_std**2 + site.k2_std**2) / 2.0
-    return np.sqrt(site.residual_rms_mm**2 + r2 * site.normal_std**2 + r2**2 * k_std2 / 4.0)
+    n_data = sum(len(c) for c in site.curves)
+    fit2 = site.residual_rms_mm**2 * (min(1.0, len(site.coefficients) / n_data) if n_data else 1.0)
+    m = max(i + j for i, j in site.coefficients) // 2 + 1
+    kappa = max(abs(site.k1), abs(site.k2))
+    truncation = abs(float(binom(0.5, m))) * kappa ** (2 * m - 1) * r2**m
+    interpolation = np.zeros(len(xy))
+    if n_data:
+        curves = (np.vstack(site.curves) - site.frame[:3, 3]) @ site.frame[:3, :2]
+        d_c, _ = cKDTree(curves).query(xy)
+        interpolation = INTERPOLATION_GAIN * kappa * r2**0.75 * np.sqrt(d_c)
+    return np.sqrt(fit2 + r2 * site.normal_std**2 + r2**2 * k_std2 / 4.0 + truncation**2 + interpolation**2)
 
 
 def _check_positive(value: float, name: str) -> float:
@@ -187,7 +229,7 @@ def _domain_grid(site: SitePatch, spacing_mm: float) -> np.ndarray:
     return xy[_inside_convex(site.domain, xy)]
 
 
-def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0) -> PatchSamples:
+def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0, max_sigma_mm: float | None = None) -> PatchSamples:
     """Sample each patch on a square grid of ``spacing_mm`` over its domain.
 
     Parameters
@@ -195,6 +237,9 @@ def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0) -> Patch
     sites : sequence of SitePatch
     spacing_mm : float
         Grid spacing in each patch's tangent plane, mm (> 0).
+    max_sigma_mm : float, optional
+        Keep only samples whose predicted error is at most this, mm (the reference point is
+        always kept): the part of each patch it can vouch for. None keeps the whole domain.
 
     Returns
     -------
@@ -206,16 +251,21 @@ def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0) -> Patch
     Raises
     ------
     ValueError
-        ``spacing_mm`` is not a positive number.
+        ``spacing_mm`` or ``max_sigma_mm`` is not a positive number.
     """
     s = _check_positive(spacing_mm, "spacing_mm")
+    cap = None if max_sigma_mm is None else _check_positive(max_sigma_mm, "max_sigma_mm")
     points, normals, sigma, index = [], [], [], []
     for i, site in enumerate(sites):
         xy = _domain_grid(site, s)
+        sig = sample_sigma_mm(site, xy)
+        if cap is not None:
+            keep = (sig <= cap) | np.all(xy == 0.0, axis=1)
+            xy, sig = xy[keep], sig[keep]
         p, n = site.surface_points(xy)
         points.append(p)
         normals.append(n)
-        sigma.append(sample_sigma_mm(site, xy))
+        sigma.append(sig)
         index.append(np.full(len(xy), i, np.int64))
     if not points:
         empty = np.zeros((0, 3))
@@ -223,7 +273,7 @@ def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0) -> Patch
     return PatchSamples(np.vstack(points), np.vstack(normals), np.concatenate(sigma), np.concatenate(index))
 
 
-def overlap(sites: Sequence[SitePatch], samples: PatchSamples) -> Overlap:
+def overlap(sites: Sequence[SitePatch], samples: PatchSamples, max_sigma_mm: float | None = None) -> Overlap:
     """Disagreement of the patches where they overlap.
 
     A sample of patch ``i`` counts for patch ``j`` when, in ``j``'s Darboux frame, it projects
@@ -238,6 +288,9 @@ def overlap(sites: Sequence[SitePatch], samples: PatchSamples) -> Overlap:
     sites : sequence of SitePatch
     samples : PatchSamples
         From :func:`sample_patches` of the same ``sites``.
+    max_sigma_mm : float, optional
+        Where patch ``j``'s predicted error (:func:`sample_sigma_mm`) exceeds this, mm, it
+        vouches for nothing and is not compared (the cap the samples were taken with).
 
     Returns
     -------
@@ -257,7 +310,7 @@ def overlap(sites: Sequence[SitePatch], samples: PatchSamples) -> Overlap:
                 continue
             d_parts, angle_parts = [], []
             for a, b in ((i, j), (j, i)):
-                hit, d, angle = _heights_over(sites[b], samples.points[rows[a]], samples.normals[rows[a]])
+                hit, d, angle = _heights_over(sites[b], samples.points[rows[a]], samples.normals[rows[a]], max_sigma_mm)
                 if hit.any():
                     idx = rows[a][hit]
                     per_sample[idx] = np.maximum(per_sample[idx], np.abs(d))
@@ -281,12 +334,17 @@ SAME_SHEET_DEG = 60.0
 """A sample is on another patch's sheet when its normal is within this angle of that patch's."""
 
 
-def _heights_over(site: SitePatch, points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Which of ``points (m, 3)`` (with ``normals``) lie over ``site``'s patch on its sheet,
-    their heights over it along its frame normal (mm) and their normals' angle to it (deg)."""
+def _heights_over(site: SitePatch, points: np.ndarray, normals: np.ndarray,
+                  max_sigma_mm: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which of ``points (m, 3)`` (with ``normals``) lie over ``site``'s patch on its sheet
+    (where its predicted error is at most ``max_sigma_mm``), their heights over it along its
+    frame normal (mm) and their normals' angle to it (deg)."""
     r = site.frame[:3, :3]
     local = (points - site.frame[:3, 3]) @ r
     hit = (np.abs(local[:, 2]) <= site.radius_mm) & _inside_convex(site.domain, local[:, :2])
+    if max_sigma_mm is not None and hit.any():
+        idx = np.flatnonzero(hit)
+        hit[idx[sample_sigma_mm(site, local[idx, :2]) > max_sigma_mm]] = False
     if not hit.any():
         return hit, np.zeros(0), np.zeros(0)
     x, y = local[hit, 0], local[hit, 1]
@@ -307,6 +365,7 @@ def merge_patches(
     poisson_depth: int = 8,
     density_quantile: float = 0.02,
     max_gap_mm: float | None = None,
+    max_sigma_mm: float | None = MAX_SIGMA_MM,
     samples_per_node: float = 3.0,
     n_threads: int = 1,
 ) -> MergedModel:
@@ -334,6 +393,9 @@ def merge_patches(
     max_gap_mm : float, optional
         Largest distance of a kept vertex from the nearest fused point, mm; default
         ``1.5 * spacing_mm``.
+    max_sigma_mm : float or None
+        Patch samples predicted worse than this are left out (:func:`sample_patches`), mm; the
+        surface there stays open until a better site covers it. None keeps every sample.
     samples_per_node : float
         Fewest fused points per finest octree node (Open3D's ``samples_per_node``): larger
         values give a coarser, smoother and faster surface.
@@ -366,10 +428,10 @@ def merge_patches(
         raise ValueError(f"density_quantile must be in [0, 1), got {density_quantile!r}")
     timing: dict[str, float] = {}
 
-    samples = sample_patches(sites, s)
+    samples = sample_patches(sites, s, max_sigma_mm)
     timing["sample"] = time.perf_counter() - t0
     t = time.perf_counter()
-    agree = overlap(sites, samples)
+    agree = overlap(sites, samples, max_sigma_mm)
     timing["overlap"] = time.perf_counter() - t
     t = time.perf_counter()
     points, normals = fuse_samples(samples, s)
@@ -406,6 +468,8 @@ def merge_patches(
         vertex_normals=np.asarray(surface.vertex_normals).copy(),
         samples=samples, overlap=agree, n_sites=len(sites),
         trimmed_fraction=float(1.0 - surface.get_surface_area() / max(area_before, 1e-300)), timing=timing,
+        params={"spacing_mm": s, "max_gap_mm": gap, "max_sigma_mm": max_sigma_mm, "poisson_depth": int(poisson_depth),
+                "density_quantile": q, "samples_per_node": float(samples_per_node), "n_fused": int(len(points))},
     )
 
 
