@@ -153,8 +153,9 @@ class MergedModel:
 
 
 INTERPOLATION_GAIN = 0.08
-"""``beta`` (dimensionless) of the interpolation term of :func:`sample_sigma_mm`, calibrated on pipeline patches of the built-in ellipsoid, pebble and bottle at 0.02 mm noise
-(half length 10 mm): the median ratio of the actual RMS height error to the prediction is
+"""``beta`` (dimensionless) of the interpolation term of :func:`sample_sigma_mm`, calibrated
+on pipeline patches of the built-in ellipsoid, pebble and bottle at 0.02 mm noise (three
+curves of half length 10 mm, degree 4): the median ratio of the actual RMS height error to the prediction is
 0.84 there, its 10th and 90th percentiles 0.2 and 2."""
 
 
@@ -189,7 +190,18 @@ def sample_sigma_mm(site: SitePatch, xy: np.ndarray) -> np.ndarray:
     -------
     (n,) float
     """
-    xy = np.asarray(xy, float).reshape(-1, 2)
+    return _sigma(site, np.asarray(xy, float).reshape(-1, 2), _curve_tree(site))
+
+
+def _curve_tree(site: SitePatch) -> cKDTree | None:
+    """k-d tree of the site's data-curve points in its tangent plane (None without curves)."""
+    if not site.curves:
+        return None
+    return cKDTree((np.vstack(site.curves) - site.frame[:3, 3]) @ site.frame[:3, :2])
+
+
+def _sigma(site: SitePatch, xy: np.ndarray, curves: cKDTree | None) -> np.ndarray:
+    """:func:`sample_sigma_mm` with the site's curve tree (:func:`_curve_tree`) given."""
     r2 = np.einsum("ij,ij->i", xy, xy)
     k_std2 = (site.k1_std**2 + site.k2_std**2) / 2.0
     n_data = sum(len(c) for c in site.curves)
@@ -198,9 +210,8 @@ def sample_sigma_mm(site: SitePatch, xy: np.ndarray) -> np.ndarray:
     kappa = max(abs(site.k1), abs(site.k2))
     truncation = abs(float(binom(0.5, m))) * kappa ** (2 * m - 1) * r2**m
     interpolation = np.zeros(len(xy))
-    if n_data:
-        curves = (np.vstack(site.curves) - site.frame[:3, 3]) @ site.frame[:3, :2]
-        d_c, _ = cKDTree(curves).query(xy)
+    if curves is not None:
+        d_c, _ = curves.query(xy)
         interpolation = INTERPOLATION_GAIN * kappa * r2**0.75 * np.sqrt(d_c)
     return np.sqrt(fit2 + r2 * site.normal_std**2 + r2**2 * k_std2 / 4.0 + truncation**2 + interpolation**2)
 
@@ -258,7 +269,7 @@ def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0, max_sigm
     points, normals, sigma, index = [], [], [], []
     for i, site in enumerate(sites):
         xy = _domain_grid(site, s)
-        sig = sample_sigma_mm(site, xy)
+        sig = _sigma(site, xy, _curve_tree(site))
         if cap is not None:
             keep = (sig <= cap) | np.all(xy == 0.0, axis=1)
             xy, sig = xy[keep], sig[keep]
@@ -302,6 +313,7 @@ def overlap(sites: Sequence[SitePatch], samples: PatchSamples, max_sigma_mm: flo
     pairs: list[tuple[int, int, int, float, float, float]] = []
     all_d: list[np.ndarray] = []
     rows = [np.flatnonzero(samples.site == i) for i in range(len(sites))]
+    trees = [_curve_tree(s) for s in sites] if max_sigma_mm is not None else [None] * len(sites)
     centres = np.array([s.point for s in sites]).reshape(-1, 3)
     radii = np.array([s.radius_mm for s in sites])
     for i in range(len(sites)):
@@ -310,7 +322,8 @@ def overlap(sites: Sequence[SitePatch], samples: PatchSamples, max_sigma_mm: flo
                 continue
             d_parts, angle_parts = [], []
             for a, b in ((i, j), (j, i)):
-                hit, d, angle = _heights_over(sites[b], samples.points[rows[a]], samples.normals[rows[a]], max_sigma_mm)
+                hit, d, angle = _heights_over(sites[b], samples.points[rows[a]], samples.normals[rows[a]],
+                                              max_sigma_mm, trees[b])
                 if hit.any():
                     idx = rows[a][hit]
                     per_sample[idx] = np.maximum(per_sample[idx], np.abs(d))
@@ -334,8 +347,8 @@ SAME_SHEET_DEG = 60.0
 """A sample is on another patch's sheet when its normal is within this angle of that patch's."""
 
 
-def _heights_over(site: SitePatch, points: np.ndarray, normals: np.ndarray,
-                  max_sigma_mm: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _heights_over(site: SitePatch, points: np.ndarray, normals: np.ndarray, max_sigma_mm: float | None = None,
+                  curves: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Which of ``points (m, 3)`` (with ``normals``) lie over ``site``'s patch on its sheet
     (where its predicted error is at most ``max_sigma_mm``), their heights over it along its
     frame normal (mm) and their normals' angle to it (deg)."""
@@ -344,7 +357,7 @@ def _heights_over(site: SitePatch, points: np.ndarray, normals: np.ndarray,
     hit = (np.abs(local[:, 2]) <= site.radius_mm) & _inside_convex(site.domain, local[:, :2])
     if max_sigma_mm is not None and hit.any():
         idx = np.flatnonzero(hit)
-        hit[idx[sample_sigma_mm(site, local[idx, :2]) > max_sigma_mm]] = False
+        hit[idx[_sigma(site, local[idx, :2], curves) > max_sigma_mm]] = False
     if not hit.any():
         return hit, np.zeros(0), np.zeros(0)
     x, y = local[hit, 0], local[hit, 1]

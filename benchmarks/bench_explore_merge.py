@@ -1,0 +1,219 @@
+"""Merging touched patches into one surface (issue 18): time on one core, accuracy, and
+nothing invented over untouched space, printed with the targets MET / NOT MET.
+
+Sites: ``--sites`` (50) reference points spread by farthest-point sampling over area-uniform
+samples of each mesh (built-in ellipsoid, pebble and bottle at 1 mm resolution; the YCB pear
+from ``--meshes`` / ``$TOUCHPATCH_MESHES`` / ``../shared/meshes`` when present), each touched
+along its inward normal and fitted by the real pipeline (``toolkit.scene.run_pipeline``: three
+10 mm curves, 0.5 mm spacing, sensor noise 0.02 mm, degree-4 regularised patch), as
+``touchpatch run`` does; a site the pipeline refuses (a curve leaving the surface) is skipped
+and counted.
+
+Figures per object:
+
+1. merging time of all its sites, one core (``merge_patches(n_threads=1)``), median of
+   ``--repeats`` runs, with its steps; beside it, measured the same way on the same sites, the
+   baseline a plain use of Open3D gives: every raw patch sample into Poisson at Open3D's
+   defaults (depth 8, ``samples_per_node`` 1.5), no fusion, the same trimming. Target: under
+   2 s for 50 sites.
+2. accuracy within the covered region (``measure_model``): coverage of the mesh, mean
+   distance both ways, Hausdorff, normal and curvature errors, the patches' disagreement.
+   Target: mean distance to the mesh below 0.1 mm (at 0.02 mm noise).
+3. nothing invented: a model of the first 8 sites only; every mesh sample farther than 4 mm
+   from any patch sample must be farther than 2 mm from the merged surface (target), where
+   the untrimmed Poisson surface of the same samples comes within 1 mm of most of them.
+
+Run: ``PYTHONPATH=$PWD python benchmarks/bench_explore_merge.py [--sites 50] [--repeats 5]
+[--objects ellipsoid,pebble] [--meshes DIR]``. :func:`time_merge` is importable for other
+benchmarks (``bench_explore.py``): the one-core median merging time of given sites.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from toolkit._open3d import o3d
+from toolkit.explore.measure import measure_model
+from toolkit.explore.merge import MergeError, fuse_samples, merge_patches, sample_patches
+from toolkit.explore.reach import ReachableSurface
+from toolkit.explore.site import SitePatch
+from toolkit.mesh import Mesh, builtin_mesh, load_mesh
+from toolkit.sampling_points import outward_sign, surface_samples
+from toolkit.scene import configured_sensor, run_pipeline, validate_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+MERGE_TARGET_S = 2.0
+DISTANCE_TARGET_MM = 0.1
+NOISE_MM = 0.02
+
+
+def whole_reach(mesh: Mesh, n: int = 4000, seed: int = 0) -> ReachableSurface:
+    """Every part of ``mesh`` as reachable: ``n`` area-uniform samples, outward normals."""
+    points, normals = surface_samples(mesh, n, seed)
+    normals = normals * outward_sign(mesh)
+    area = np.full(n, float(mesh.trimesh.area) / n)
+    return ReachableSurface(points, normals, -normals, area, float(area.sum()), float(area.sum()))
+
+
+def farthest_points(points: np.ndarray, n: int) -> np.ndarray:
+    """Indices of ``n`` of ``points (m, 3)`` by farthest-point sampling from the first."""
+    chosen = [0]
+    dist = np.linalg.norm(points - points[0], axis=1)
+    for _ in range(n - 1):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(points - points[chosen[-1]], axis=1))
+    return np.array(chosen)
+
+
+def pipeline_sites(mesh: Mesh, reach: ReachableSurface, n: int) -> tuple[list[SitePatch], int]:
+    """Up to ``n`` sites touched and fitted by the pipeline, and how many it refused."""
+    sensor = None
+    sites, refused = [], 0
+    for k, i in enumerate(farthest_points(reach.points, n)):
+        raw = {"mesh": {"path": mesh.name},
+               "reference": {"point": reach.points[i].tolist(), "approach": reach.approaches[i].tolist()},
+               "sampling": {"azimuths_deg": [10, 70, 130], "tilts_deg": [4, -6, 8], "half_length_mm": 10.0,
+                            "spacing_mm": 0.5, "verify_curves": 0},
+               "sensor": {"noise_mm": NOISE_MM, "seed": k + 1}, "patch": {"degree": 4, "tagc_weight": 0.3}}
+        scene = validate_scene(raw)
+        sensor = configured_sensor(scene, mesh, nthreads=1)
+        try:
+            run = run_pipeline(scene, mesh, sensor, libigl=False, validation=False)
+        except ValueError:
+            refused += 1
+            continue
+        e, p = run.estimate, run.regularised
+        pts = np.vstack([c.points for c in run.data])
+        sites.append(SitePatch(f"site{k}", k, "uniform", e.reference, run.approach, p.frame, e.k1, e.k2, e.k1_std,
+                               e.k2_std, e.normal_std, p.coefficients, p.domain, tuple(c.points for c in run.data),
+                               float(np.sqrt(np.mean(p.residuals(pts) ** 2)))))
+    return sites, refused
+
+
+def time_merge(sites: Sequence[SitePatch], repeats: int = 5, **options: Any) -> dict[str, float]:
+    """Median one-core seconds of :func:`merge_patches` on ``sites`` over ``repeats`` runs, and
+    the median of each of its steps (``sample``, ``overlap``, ``fuse``, ``poisson``, ``trim``,
+    ``total``)."""
+    runs = [merge_patches(sites, n_threads=1, **options).timing for _ in range(repeats)]
+    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+
+
+def time_baseline(sites: Sequence[SitePatch], repeats: int = 5) -> float:
+    """Median seconds of plain Open3D use on the same sites: every raw sample into Poisson at
+    Open3D's defaults (depth 8, samples_per_node 1.5), one thread, trimmed the same way."""
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        samples = sample_patches(sites, 1.0)
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(samples.points))
+        cloud.normals = o3d.utility.Vector3dVector(samples.normals)
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(cloud, depth=8, n_threads=1)
+        far, _ = cKDTree(samples.points).query(np.asarray(mesh.vertices), distance_upper_bound=1.5)
+        density = np.asarray(density)
+        mesh.remove_vertices_by_mask(~np.isfinite(far) | (density < np.quantile(density, 0.02)))
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def untouched_check(mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePatch]) -> tuple[float, float, int]:
+    """Nearest merged and untrimmed-Poisson distances (min, 10th percentile) of the mesh
+    samples farther than 4 mm from any patch sample, and their count, for these sites."""
+    model = merge_patches(sites, n_threads=1)
+    gap, _ = cKDTree(model.samples.points).query(reach.points)
+    far = reach.points[gap > 4.0]
+    loose = merge_patches(sites, max_gap_mm=1e3, density_quantile=0.0, n_threads=1)
+
+    def distances(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+        return scene.compute_distance(o3d.core.Tensor(far.astype(np.float32))).numpy()
+
+    return (float(distances(model.vertices, model.triangles).min()),
+            float(np.percentile(distances(loose.vertices, loose.triangles), 10)), int(len(far)))
+
+
+def objects(names: Sequence[str], meshes_dir: Path) -> list[Mesh]:
+    out = []
+    for name in names:
+        if name == "pear":
+            path = meshes_dir / "016_pear_nontextured.ply"
+            if not path.exists():
+                print(f"pear: {path} not found, skipped (--meshes DIR)")
+                continue
+            out.append(load_mesh(path, units="m"))
+        else:
+            out.append(builtin_mesh(name, resolution_mm=1.0))
+    return out
+
+
+def default_meshes() -> Path:
+    """``$TOUCHPATCH_MESHES``, else the first ``shared/meshes`` beside the checkout or above it."""
+    if os.environ.get("TOUCHPATCH_MESHES"):
+        return Path(os.environ["TOUCHPATCH_MESHES"])
+    for up in ROOT.parents:
+        if (up / "shared" / "meshes").is_dir():
+            return up / "shared" / "meshes"
+    return ROOT.parent / "shared" / "meshes"
+
+
+def verdict(ok: bool) -> str:
+    return "MET" if ok else "NOT MET"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sites", type=int, default=50)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--objects", default="ellipsoid,pebble,bottle,pear")
+    ap.add_argument("--meshes", type=Path, default=default_meshes())
+    args = ap.parse_args(argv)
+    all_met = True
+    print(f"merging {args.sites} pipeline sites per object (noise {NOISE_MM} mm), one core, median of {args.repeats}\n")
+    for mesh in objects(args.objects.split(","), args.meshes):
+        reach = whole_reach(mesh)
+        sites, refused = pipeline_sites(mesh, reach, args.sites)
+        name = mesh.name
+        try:
+            t = time_merge(sites, args.repeats)
+        except MergeError as exc:
+            print(f"{name}: {exc}")
+            all_met = False
+            continue
+        base = time_baseline(sites, args.repeats)
+        model = merge_patches(sites, n_threads=1)
+        e = measure_model(model, sites, mesh, reach, covered_within_mm=1.0)
+        inside, loose, n_far = untouched_check(mesh, reach, sites[:8])
+        fast = t["total"] < MERGE_TARGET_S * len(sites) / 50 if len(sites) <= 50 else t["total"] < MERGE_TARGET_S
+        close = e.model_to_mesh_mean_mm is not None and e.model_to_mesh_mean_mm < DISTANCE_TARGET_MM
+        open_ = inside > 2.0
+        all_met &= fast and close and open_
+        steps = ", ".join(f"{k} {v:.3f}" for k, v in t.items() if k != "total")
+        print(f"{name}: {len(sites)} sites ({refused} refused by the pipeline), {model.params['n_fused']} fused points, "
+              f"{len(model.triangles)} triangles, {model.trimmed_fraction:.0%} of the Poisson surface trimmed")
+        print(f"  merge {t['total']:.3f} s ({steps}); baseline (raw samples, Open3D defaults) {base:.3f} s: "
+              f"ratio {t['total'] / base:.2f}   [target < {MERGE_TARGET_S:g} s for 50 sites: {verdict(fast)}]")
+        print(f"  coverage {e.coverage:.1%}; mean distance model->mesh {e.model_to_mesh_mean_mm:.4f} mm, "
+              f"mesh->model {e.mesh_to_model_mean_mm:.4f} mm, chamfer {e.chamfer_mm:.4f} mm, Hausdorff "
+              f"{e.hausdorff_mm:.3f} mm   [target mean < {DISTANCE_TARGET_MM:g} mm: {verdict(close)}]")
+        k_text = ("n/a" if e.curvature_rel_median is None
+                  else f"{e.curvature_rel_median:.3f} median, {e.curvature_rel_p90:.3f} p90 vs {e.curvature_truth}")
+        print(f"  normals {e.normal_deg_mean:.2f} deg mean, {e.normal_deg_p90:.2f} p90; curvature relative error "
+              f"{k_text}; overlapping patches disagree by {e.overlap_rms_mm:.3f} mm RMS")
+        print(f"  untouched space (8 sites, {n_far} mesh samples > 4 mm from any patch): nearest merged surface "
+              f"{inside:.2f} mm, untrimmed Poisson 10th percentile {loose:.2f} mm   [target > 2 mm: {verdict(open_)}]\n")
+    print("all targets MET" if all_met else "some targets NOT MET")
+    return 0 if all_met else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
