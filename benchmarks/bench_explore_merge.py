@@ -42,13 +42,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from toolkit._open3d import o3d
+from toolkit.estimate import DegenerateSampling
 from toolkit.explore.measure import measure_model
-from toolkit.explore.merge import MergeError, fuse_samples, merge_patches, sample_patches
+from toolkit.explore.merge import MergeError, merge_patches, sample_patches
 from toolkit.explore.reach import ReachableSurface
 from toolkit.explore.site import SitePatch
 from toolkit.mesh import Mesh, builtin_mesh, load_mesh
 from toolkit.sampling_points import outward_sign, surface_samples
 from toolkit.scene import configured_sensor, run_pipeline, validate_scene
+from toolkit.sensing import SensingError
 
 ROOT = Path(__file__).resolve().parents[1]
 MERGE_TARGET_S = 2.0
@@ -76,11 +78,11 @@ def farthest_points(points: np.ndarray, n: int) -> np.ndarray:
 
 def pipeline_sites(mesh: Mesh, reach: ReachableSurface, n: int) -> tuple[list[SitePatch], int]:
     """Up to ``n`` sites touched and fitted by the pipeline, and how many it refused."""
-    sensor = None
     sites, refused = [], 0
     for k, i in enumerate(farthest_points(reach.points, n)):
         raw = {"mesh": {"path": mesh.name},
-               "reference": {"point": reach.points[i].tolist(), "approach": reach.approaches[i].tolist()},
+               "reference": {"point": (reach.points[i] / mesh.mm_per_unit).tolist(),  # the scene's mesh units
+                             "approach": reach.approaches[i].tolist()},
                "sampling": {"azimuths_deg": [10, 70, 130], "tilts_deg": [4, -6, 8], "half_length_mm": 10.0,
                             "spacing_mm": 0.5, "verify_curves": 0},
                "sensor": {"noise_mm": NOISE_MM, "seed": k + 1}, "patch": {"degree": 4, "tagc_weight": 0.3}}
@@ -88,7 +90,7 @@ def pipeline_sites(mesh: Mesh, reach: ReachableSurface, n: int) -> tuple[list[Si
         sensor = configured_sensor(scene, mesh, nthreads=1)
         try:
             run = run_pipeline(scene, mesh, sensor, libigl=False, validation=False)
-        except ValueError:
+        except (SensingError, DegenerateSampling):  # no surface, a curve too short, degenerate planes
             refused += 1
             continue
         e, p = run.estimate, run.regularised

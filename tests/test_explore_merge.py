@@ -60,7 +60,9 @@ def distance_to(model: MergedModel, points: np.ndarray) -> np.ndarray:
     return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
 
 
-def plane_site(site_id: str, origin, rotation=np.eye(3), radius: float = 8.0, coefficients=None, order: int = 0) -> SitePatch:
+def plane_site(site_id: str, origin, rotation=None, radius: float = 8.0, coefficients=None, order: int = 0) -> SitePatch:
+    """A small patch (a plane unless ``coefficients`` say otherwise) with small stated errors."""
+    rotation = np.eye(3) if rotation is None else rotation
     frame = np.eye(4)
     frame[:3, :3], frame[:3, 3] = rotation, origin
     angle = np.linspace(0, 2 * np.pi, 8, endpoint=False)
@@ -114,10 +116,10 @@ def test_sample_sigma_has_the_truncation_of_a_sphere_and_grows_away_from_the_cur
     on, between = sample_sigma_mm(traced, np.array([[6.0, 0.0], [6.0 / np.sqrt(2), 6.0 / np.sqrt(2)]]))
     assert between > on > sample_sigma_mm(traced, np.zeros((1, 2)))[0]
     assert sample_sigma_mm(traced, np.zeros((1, 2)))[0] == pytest.approx(0.02 * np.sqrt(3 / 66))
-    # the cap keeps only the samples the patch vouches for, and p itself
+    # the cap keeps only the samples the patch vouches for: none when even p is worse
     capped = sample_patches([traced], 0.5, max_sigma_mm=0.01)
     assert np.all(capped.sigma_mm <= 0.01) and 0 < len(capped) < len(sample_patches([traced], 0.5))
-    assert sample_patches([traced], 0.5, max_sigma_mm=1e-9).points.tolist() == [[0.0, 0.0, 0.0]]
+    assert len(sample_patches([traced], 0.5, max_sigma_mm=1e-3)) == 0
 
 
 # ----------------------------------------------------------------------------- overlap
@@ -215,6 +217,9 @@ def test_too_few_sites_or_bad_parameters_are_named(exact_sites):
         merge_patches(exact_sites[:3], density_quantile=1.0)
     with pytest.raises(ValueError, match="max_gap_mm must be a positive"):
         merge_patches(exact_sites[:3], max_gap_mm=-1.0)
+    noisy = [dataclasses.replace(s, residual_rms_mm=0.5) for s in exact_sites[:3]]  # exact sites keep no curves
+    with pytest.raises(MergeError, match="0 samples predicted within max_sigma_mm = 0.15 mm, too few"):
+        merge_patches(noisy)
 
 
 # ----------------------------------------------------------------------------- measuring

@@ -117,7 +117,7 @@ def measure_model(
     *,
     spacing_mm: float = 1.0,
     max_sigma_mm: float | None = MAX_SIGMA_MM,
-    curvature_points: int = 200,
+    curvature_points: int = 100,
     seed: int = 0,
 ) -> ModelErrors:
     """The errors of a merged model against the mesh, within the covered region.

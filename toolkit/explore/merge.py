@@ -42,6 +42,9 @@ class MergeError(ValueError):
 MIN_SITES = 3
 """Fewest sites :func:`merge_patches` merges (fewer raise :class:`MergeError`)."""
 
+MIN_FUSED_POINTS = 20
+"""Fewest fused samples :func:`merge_patches` reconstructs a surface from."""
+
 MAX_SIGMA_MM = 0.15
 """Default cap on a patch sample's predicted error (:func:`sample_sigma_mm`), mm: on pipeline
 patches at 0.02 mm noise it keeps the merged surface's mean error below 0.1 mm while 50
@@ -249,14 +252,15 @@ def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0, max_sigm
     spacing_mm : float
         Grid spacing in each patch's tangent plane, mm (> 0).
     max_sigma_mm : float, optional
-        Keep only samples whose predicted error is at most this, mm (the reference point is
-        always kept): the part of each patch it can vouch for. None keeps the whole domain.
+        Keep only samples whose predicted error is at most this, mm: the part of each patch
+        it can vouch for (none of a site whose fit is worse than this even at its reference
+        point: a lone point would be no surface). None keeps the whole domain.
 
     Returns
     -------
     PatchSamples
         Points and normals from :meth:`SitePatch.surface_points` at the grid points inside the
-        domain polygon (the reference point always among them), ``sigma_mm`` from
+        domain polygon (the reference point among them unless the cap drops it), ``sigma_mm`` from
         :func:`sample_sigma_mm`, ``site`` the index into ``sites``.
 
     Raises
@@ -271,7 +275,7 @@ def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0, max_sigm
         xy = _domain_grid(site, s)
         sig = _sigma(site, xy, _curve_tree(site))
         if cap is not None:
-            keep = (sig <= cap) | np.all(xy == 0.0, axis=1)
+            keep = sig <= cap
             xy, sig = xy[keep], sig[keep]
         p, n = site.surface_points(xy)
         points.append(p)
@@ -422,7 +426,8 @@ def merge_patches(
     Raises
     ------
     MergeError
-        Fewer than :data:`MIN_SITES` sites, or no surface left after trimming.
+        Fewer than :data:`MIN_SITES` sites, fewer than :data:`MIN_FUSED_POINTS` fused samples
+        under the cap, or no surface left after trimming.
     ValueError
         A parameter out of range (named).
     """
@@ -449,6 +454,9 @@ def merge_patches(
     t = time.perf_counter()
     points, normals = fuse_samples(samples, s)
     timing["fuse"] = time.perf_counter() - t
+    if len(points) < MIN_FUSED_POINTS:
+        raise MergeError(f"the {len(sites)} patches give {len(points)} samples predicted within max_sigma_mm = "
+                         f"{max_sigma_mm} mm, too few for a surface (at least {MIN_FUSED_POINTS})")
 
     t = time.perf_counter()
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
