@@ -241,6 +241,7 @@ def test_measures_against_the_mesh(ellipsoid, merged, exact_sites):
     assert e.hausdorff_mm == max(e.model_to_mesh_max_mm, e.mesh_to_model_max_mm)
     assert e.normal_deg_mean < 3.0 and e.normal_deg_p90 < 5.0
     assert e.curvature_truth == "exact" and e.curvature_rel_median < 0.1
+    assert e.curvature_points == 100 and e.curvature_failed == 0
     assert e.overlap_rms_mm == merged.overlap.rms_mm and e.robot_s is None and e.n_sites == 40
     assert set(e.to_dict()) == set(ModelErrors.__dataclass_fields__)
 
@@ -273,3 +274,19 @@ def test_pipeline_patches_at_sensor_noise_meet_the_distance_target(ellipsoid):
     whole = measure_model(merge_patches(sites, max_sigma_mm=None), sites, ellipsoid, whole_reach(ellipsoid), 1.0,
                           curvature_points=0)
     assert whole.model_to_mesh_mean_mm > e.model_to_mesh_mean_mm and whole.coverage > e.coverage
+
+
+def test_a_vertex_where_libigl_fails_is_skipped_and_counted(ellipsoid, merged, exact_sites, monkeypatch):
+    from toolkit.explore import measure
+
+    real, calls = measure.libigl_curvature, []
+
+    def flaky(*args, **kwargs):
+        calls.append(1)
+        if len(calls) % 4 == 0:
+            raise np.linalg.LinAlgError("Eigenvalues did not converge")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(measure, "libigl_curvature", flaky)
+    e = measure_model(merged, exact_sites, ellipsoid, whole_reach(ellipsoid), 1.0, curvature_points=40)
+    assert e.curvature_failed == 10 and e.curvature_points == 30 and e.curvature_rel_median < 0.1

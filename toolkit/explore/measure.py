@@ -64,6 +64,9 @@ class ModelErrors:
         RMS disagreement of overlapping patches (:class:`~toolkit.explore.merge.Overlap`).
     robot_s : float or None
         Sum of the sites' predicted robot seconds (None when a site has none).
+    curvature_points, curvature_failed : int or None
+        Interior merged vertices the curvature was compared at, and those skipped because
+        libigl failed on their crop (None for the patches alone).
     """
 
     n_sites: int
@@ -81,6 +84,8 @@ class ModelErrors:
     curvature_truth: str | None = None
     overlap_rms_mm: float | None = None
     robot_s: float | None = None
+    curvature_points: int | None = None
+    curvature_failed: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict of every field."""
@@ -184,7 +189,7 @@ def measure_model(
         m2m_mean, m2m_max = float(np.sum(w * to_model) / w.sum()), float(to_model.max())
     else:
         m2m_mean = m2m_max = None
-    k_med, k_p90, k_truth = _curvature_errors(model, mesh, curvature_points, seed)
+    k_med, k_p90, k_truth, k_n, k_failed = _curvature_errors(model, mesh, curvature_points, seed)
     model_mean, model_max = float(to_mesh.mean()), float(to_mesh.max())
     return ModelErrors(
         **base,
@@ -194,6 +199,7 @@ def measure_model(
         model_to_mesh_max_mm=model_max, mesh_to_model_max_mm=m2m_max,
         normal_deg_mean=float(normal_deg.mean()), normal_deg_p90=float(np.percentile(normal_deg, 90)),
         curvature_rel_median=k_med, curvature_rel_p90=k_p90, curvature_truth=k_truth,
+        curvature_points=k_n, curvature_failed=k_failed,
     )
 
 
@@ -221,31 +227,43 @@ def interior_vertices(model: MergedModel, margin_mm: float) -> np.ndarray:
     return used[dist > margin_mm]
 
 
-def _curvature_errors(model: MergedModel, mesh: Mesh, n_points: int, seed: int) -> tuple[float | None, float | None, str]:
+def _curvature_errors(model: MergedModel, mesh: Mesh, n_points: int, seed: int
+                      ) -> tuple[float | None, float | None, str, int, int]:
     """Median and 90th percentile of the relative curvature error at interior merged vertices,
-    and the truth used (``"exact"`` or ``"libigl"``)."""
+    the truth used (``"exact"`` or ``"libigl"``), the vertices compared and those where libigl
+    failed (a degenerate crop: skipped and counted, the others stand)."""
     truth_name = "exact" if mesh.surface is not None else "libigl"
     tri = model.vertices[model.triangles]
     edge = float(np.mean(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)))
     inner = interior_vertices(model, CURVATURE_MARGIN_RINGS * edge)
     if len(inner) == 0 or n_points <= 0:
-        return None, None, truth_name
+        return None, None, truth_name, 0, 0
     rng = np.random.default_rng(seed)
     chosen = np.sort(rng.choice(inner, size=min(int(n_points), len(inner)), replace=False))
     merged = Mesh(model.vertices, model.triangles, name="merged model")
     settings = LibiglSettings(radius=CURVATURE_SETTINGS.radius, use_kring=CURVATURE_SETTINGS.use_kring,
                               crop_radius_mm=CURVATURE_CROP_RINGS * edge)
-    est = np.array([[t.k1, t.k2] for t in (libigl_curvature(merged, model.vertices[i], settings, outward=model.vertex_normals[i])
-                                           for i in chosen)])
+    est, true, kept = [], [], []
+    for i in chosen:
+        v, n = model.vertices[i], model.vertex_normals[i]
+        try:
+            t = libigl_curvature(merged, v, settings, outward=n)
+            if mesh.surface is None:
+                ref = libigl_curvature(mesh, v, CURVATURE_SETTINGS, outward=n)
+                true.append((ref.k1, ref.k2))
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        est.append((t.k1, t.k2))
+        kept.append(i)
+    failed = len(chosen) - len(kept)
+    if not kept:
+        return None, None, truth_name, 0, failed
     if mesh.surface is not None:
-        on = project_to_surface(mesh.surface, model.vertices[chosen])
-        e = exact_curvature(mesh.surface, on)
+        e = exact_curvature(mesh.surface, project_to_surface(mesh.surface, model.vertices[kept]))
         true = np.column_stack([e.k1, e.k2])
-    else:
-        true = np.array([[t.k1, t.k2] for t in (libigl_curvature(mesh, model.vertices[i], CURVATURE_SETTINGS,
-                                                                  outward=model.vertex_normals[i]) for i in chosen)])
-    rel = np.linalg.norm(est - true, axis=1) / np.maximum(np.linalg.norm(true, axis=1), CURVATURE_FLOOR_PER_MM)
-    return float(np.median(rel)), float(np.percentile(rel, 90)), truth_name
+    est_a, true_a = np.asarray(est), np.asarray(true)
+    rel = np.linalg.norm(est_a - true_a, axis=1) / np.maximum(np.linalg.norm(true_a, axis=1), CURVATURE_FLOOR_PER_MM)
+    return float(np.median(rel)), float(np.percentile(rel, 90)), truth_name, len(kept), failed
 
 
 CURVATURE_FLOOR_PER_MM = 1e-3
