@@ -3,7 +3,8 @@ nothing invented over untouched space, printed with the targets MET / NOT MET.
 
 Sites: ``--sites`` (50) reference points spread by farthest-point sampling over area-uniform
 samples of each mesh (built-in ellipsoid, pebble and bottle at 1 mm resolution; the YCB pear
-from ``--meshes`` / ``$TOUCHPATCH_MESHES`` / ``../shared/meshes`` when present), each touched
+and the stone flake from ``--meshes`` / ``$TOUCHPATCH_MESHES`` / ``../shared/meshes`` when
+present), each touched
 along its inward normal and fitted by the real pipeline (``toolkit.scene.run_pipeline``: three
 10 mm curves, 0.5 mm spacing, sensor noise 0.02 mm, degree-4 regularised patch), as
 ``touchpatch run`` does; a site the pipeline refuses (a curve leaving the surface) is skipped
@@ -56,6 +57,8 @@ ROOT = Path(__file__).resolve().parents[1]
 MERGE_TARGET_S = 2.0
 DISTANCE_TARGET_MM = 0.1
 NOISE_MM = 0.02
+SCANS = {"pear": ("016_pear_nontextured.ply", "m"), "flake": ("demoFlake1.ply", "mm")}
+"""Scans of ``--meshes``: file and units (as ``experiments/scenes/pear.toml`` and ``flake.toml``)."""
 
 
 def whole_reach(mesh: Mesh, n: int = 4000, seed: int = 0) -> ReachableSurface:
@@ -147,12 +150,13 @@ def untouched_check(mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePat
 def objects(names: Sequence[str], meshes_dir: Path) -> list[Mesh]:
     out = []
     for name in names:
-        if name == "pear":
-            path = meshes_dir / "016_pear_nontextured.ply"
+        if name in SCANS:
+            file, units = SCANS[name]
+            path = meshes_dir / file
             if not path.exists():
-                print(f"pear: {path} not found, skipped (--meshes DIR)")
+                print(f"{name}: {path} not found, skipped (--meshes DIR)")
                 continue
-            out.append(load_mesh(path, units="m"))
+            out.append(load_mesh(path, units=units))
         else:
             out.append(builtin_mesh(name, resolution_mm=1.0))
     return out
@@ -176,7 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sites", type=int, default=50)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--objects", default="ellipsoid,pebble,bottle,pear")
+    ap.add_argument("--objects", default="ellipsoid,pebble,bottle,pear,flake")
     ap.add_argument("--meshes", type=Path, default=default_meshes())
     args = ap.parse_args(argv)
     all_met = True

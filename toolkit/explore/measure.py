@@ -57,7 +57,9 @@ class ModelErrors:
         normal at the nearest point, degrees.
     curvature_rel_median, curvature_rel_p90 : float or None
         Median and 90th percentile over interior merged vertices of
-        ``|(k1, k2) - (k1, k2)_true| / |(k1, k2)_true|``.
+        ``|(k1, k2) - (k1, k2)_true| / max(|(k1, k2)_true|, 2 / extent)``: a surface flatter
+        than a sphere as large as the object (``extent`` its bounding-box diagonal, mm) is
+        compared on that sphere's scale, not on its own near-zero curvature.
     curvature_truth : str or None
         ``"exact"`` (built-in mesh) or ``"libigl"`` (scan).
     overlap_rms_mm : float or None
@@ -262,9 +264,8 @@ def _curvature_errors(model: MergedModel, mesh: Mesh, n_points: int, seed: int
         e = exact_curvature(mesh.surface, project_to_surface(mesh.surface, model.vertices[kept]))
         true = np.column_stack([e.k1, e.k2])
     est_a, true_a = np.asarray(est), np.asarray(true)
-    rel = np.linalg.norm(est_a - true_a, axis=1) / np.maximum(np.linalg.norm(true_a, axis=1), CURVATURE_FLOOR_PER_MM)
+    floor = 2.0 / max(mesh.extent, 1e-9)  # a sphere as large as the object: flatter is "flat"
+    rel = np.linalg.norm(est_a - true_a, axis=1) / np.maximum(np.linalg.norm(true_a, axis=1), floor)
     return float(np.median(rel)), float(np.percentile(rel, 90)), truth_name, len(kept), failed
 
 
-CURVATURE_FLOOR_PER_MM = 1e-3
-"""Smallest true curvature norm (1/mm) a relative error divides by (flat regions)."""
