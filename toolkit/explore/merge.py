@@ -127,8 +127,9 @@ class MergedModel:
         Fraction of the Poisson surface's area removed by the density and gap trimming (the
         part of the closed Poisson surface over untouched space).
     timing : dict of str to float
-        Seconds spent in each step (``sample``, ``overlap``, ``fuse``, ``poisson``, ``trim``,
-        ``total``).
+        Wall seconds spent in each step (``sample``, ``overlap``, ``fuse``, ``poisson``,
+        ``trim``, ``total``) and the process's CPU seconds over all of it (``cpu``: with
+        ``n_threads=1`` the cost on one core, whatever else the machine is running).
     params : dict
         The :func:`merge_patches` settings it was built with (``spacing_mm``, ``max_gap_mm``,
         ``max_sigma_mm``, ``poisson_depth``, ``density_quantile``, ``samples_per_node``,
@@ -433,7 +434,7 @@ def merge_patches(
     """
     from .._open3d import o3d
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     if len(sites) < MIN_SITES:
         raise MergeError(f"merging needs at least {MIN_SITES} sites, got {len(sites)}: "
                          "report the patches alone as a partial model")
@@ -483,6 +484,7 @@ def merge_patches(
     surface.compute_vertex_normals()
     timing["trim"] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0
+    timing["cpu"] = time.process_time() - cpu0
     return MergedModel(
         vertices=np.asarray(surface.vertices).copy(),
         triangles=np.asarray(surface.triangles, np.int64).copy(),
