@@ -141,6 +141,23 @@ def test_two_copies_shifted_along_the_normal_disagree_by_the_shift():
     assert np.allclose(o.per_sample_mm, 0.05, atol=1e-9) and o.overlapped.all()
 
 
+def test_overlap_is_compared_only_where_the_other_patch_vouches():
+    curves = (np.column_stack([np.linspace(-8, 8, 33), np.zeros(33), np.zeros(33)]),)
+    curved = {(2, 0): -0.05, (0, 2): -0.05}
+    a = dataclasses.replace(plane_site("a", [0.0, 0.0, 0.0], coefficients=curved), k1=-0.1, k2=-0.1, curves=curves)
+    b = dataclasses.replace(a, site_id="b", order=1, frame=a.frame + np.pad([[0.0], [0.0], [0.03]], ((0, 1), (3, 0))))
+    s = sample_patches([a, b], spacing_mm=0.5)
+    everywhere = overlap([a, b], s)
+    cap = 0.05
+    vouched = overlap([a, b], s, max_sigma_mm=cap)
+    assert 0 < vouched.pairs[0][2] < everywhere.pairs[0][2] == len(s)
+    assert vouched.pairs[0][3] == pytest.approx(0.03, abs=1e-9)
+    # every compared sample lies where the other patch's predicted error is within the cap
+    xy = s.points[vouched.overlapped][:, :2]  # both frames are axis-aligned, 0.03 mm apart
+    assert np.all(sample_sigma_mm(a, xy) <= cap + 1e-12)
+    assert np.all(sample_sigma_mm(a, s.points[~vouched.overlapped][:, :2]) > cap - 1e-12)
+
+
 def test_overlap_counts_only_the_shared_part_and_the_same_sheet():
     a = plane_site("a", [0.0, 0.0, 0.0])
     b = plane_site("b", [10.0, 0.0, 0.02], order=1)  # overlaps a on 6 of its 16 mm, 0.02 mm higher
