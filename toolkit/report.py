@@ -180,6 +180,11 @@ class Report:
         self.figures[name] = small_png(buf.getvalue())
         self.blocks.append(("figure", (name, caption)))
 
+    def links(self, items: Sequence[tuple[str, str, str]]) -> None:
+        """A list of links to files beside the report: ``(text, href, note)``, ``href``
+        relative to the report's folder (no network address: the report stays offline)."""
+        self.blocks.append(("links", [tuple(i) for i in items]))
+
     def failures(self, title: str, records: Sequence[dict[str, Any]]) -> None:
         """A list of scenes or tasks that failed, with their messages."""
         self.blocks.append(("h3", title))
@@ -236,6 +241,8 @@ class Report:
                 out += [value, ""]
             elif kind == "ul":
                 out += [f"- {s}" for s in value] + [""]
+            elif kind == "links":
+                out += [f"- [{text}]({href}){' ' + note if note else ''}" for text, href, note in value] + [""]
             elif kind == "table":
                 t = self.tables[value]
                 cols = t["columns"]
@@ -286,6 +293,9 @@ class Report:
                 body.append(f"<p>{para(value)}</p>")
             elif kind == "ul":
                 body.append("<ul>" + "".join(f"<li>{para(x)}</li>" for x in value) + "</ul>")
+            elif kind == "links":
+                body.append("<ul>" + "".join(f"<li><a href=\"{esc(href)}\">{esc(text)}</a>{' ' + para(note) if note else ''}</li>"
+                                             for text, href, note in value) + "</ul>")
             elif kind == "table":
                 t = self.tables[value]
                 cols = t["columns"]

@@ -43,7 +43,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int = VIEW_FACES)
         return v, f
     from .._open3d import o3d
 
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(v)), o3d.utility.Vector3iVector(f.astype(np.int32)))
     d = m.simplify_quadric_decimation(target_number_of_triangles=int(n_faces))
     d.remove_unreferenced_vertices()
     return np.asarray(d.vertices), np.asarray(d.triangles, np.int64)
