@@ -266,3 +266,54 @@ def test_bad_history_is_named():
         check_history({"uniform": [{"n_sites": 3}, {"coverage": 0.5}]})
     with pytest.raises(ValueError, match=r"n_sites must increase, got \[3, 3\]"):
         check_history({"uniform": [{"n_sites": 3}, {"n_sites": 3}]})
+
+
+# ----------------------------------------------------------------------------- with the real merge
+
+
+def _hemisphere_sites() -> list[SitePatch]:
+    """Sphere patches at the points of a Fibonacci spiral above z = 0.1 R (18 sites)."""
+    golden = (1 + 5**0.5) / 2
+    out = []
+    for i in range(40):
+        z = 1 - (i + 0.5) / 20
+        if z > 0.1:
+            r, a = np.sqrt(1 - z * z), 2 * np.pi * i / golden
+            out.append(sphere_site(len(out), (r * np.cos(a), r * np.sin(a), z), "active"))
+    return out
+
+
+def test_a_merged_model_of_the_hemisphere_goes_through_every_output(tmp_path: Path):
+    from toolkit.explore.measure import vertex_errors
+    from toolkit.explore.merge import merge_patches, sample_patches
+
+    sites = _hemisphere_sites()
+    model = merge_patches(sites, spacing_mm=1.0)
+    ico = trimesh.creation.icosphere(subdivisions=5, radius=R)
+    mesh = Mesh(ico.vertices, ico.faces, name="sphere")
+    error = vertex_errors(model, mesh)
+    assert np.median(error) < 0.1  # the merged surface is the sphere's (a check of the inputs, not of merge)
+    files = write_model(tmp_path, model, sites, vertex_error=error)
+    for key in ("merged_ply", "merged_obj"):
+        back = trimesh.load(files[key], process=False)
+        assert (len(back.vertices), len(back.faces)) == (len(model.vertices), len(model.triangles)), key
+    assert len(o3d.t.io.read_point_cloud(str(files["patches"])).point.positions) == len(model.samples)
+    view = write_view(tmp_path / "view.html", mesh, model, sites, error)
+    history = {"active": [{"n_sites": len(sites), "coverage": 0.5, "chamfer_mm": float(np.mean(error)), "robot_s": None}]}
+    page = write_report(tmp_path, spec_name="hemisphere", mesh=mesh, history=history, model=model, sites=sites,
+                        vertex_error=error, numbers={}, files=files)
+    data = json.loads((tmp_path / "numbers.json").read_text())
+    assert data["model"]["overlap"]["rms_mm"] == pytest.approx(model.overlap.rms_mm)
+    assert len(data["model"]["overlap"]["pairs"]) == len(model.overlap.pairs) > 0
+    assert data["model"]["vertex_error_mm"]["max"] == pytest.approx(float(error.max()))
+    assert 'href="view.html"' in page.read_text(encoding="utf-8") and view.is_file()
+
+    # a partial model: the patches sampled afresh, no merged files
+    partial = write_model(tmp_path / "partial", None, sites[:2], spacing_mm=0.5)
+    assert set(partial) == {"patches", "curves"}
+    expect = sample_patches(sites[:2], 0.5)
+    cloud = o3d.t.io.read_point_cloud(str(partial["patches"]))
+    assert np.allclose(cloud.point.positions.numpy(), expect.points)
+    assert np.array_equal(cloud.point.site.numpy().ravel(), expect.site)
+    with pytest.raises(ValueError, match="no merged model to colour"):
+        write_model(tmp_path / "bad", None, sites[:2], vertex_error=error)
