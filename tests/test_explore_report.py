@@ -179,7 +179,7 @@ def test_view_is_self_contained_toggleable_and_decimated(scene, tmp_path: Path):
     assert names[2:] == ["patches (samples)", "data curves", "touched points"]
     assert all(t.showlegend is not False for t in fig.data)  # every layer has a legend entry: a click hides it
     original, merged = fig.data[0], fig.data[1]
-    assert len(mesh.faces) == 81920 and len(original.i) <= 1.05 * VIEW_FACES
+    assert len(mesh.faces) == 81920 and len(original.i) <= 1.1 * VIEW_FACES
     assert np.allclose(np.asarray(merged.intensity), error, atol=1e-6) and merged.cmax == pytest.approx(error_scale(error))
     assert len(merged.i) == len(model.triangles)
     curves = fig.data[3]

@@ -36,16 +36,21 @@ class NoDisplay(RuntimeError):
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int = VIEW_FACES) -> tuple[np.ndarray, np.ndarray]:
-    """About ``n_faces`` triangles of a mesh ``(n, 3) mm, (m, 3) int`` by Open3D's quadric
-    decimation (the shape kept, for drawing); a mesh already that small is returned as it is."""
+    """At most about ``n_faces`` triangles (within 10 %) of a mesh ``(n, 3) mm, (m, 3) int``,
+    by Open3D's vertex clustering (fast: a quarter of a second for 150k triangles; for
+    drawing only); a mesh already that small is returned as it is."""
     v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
     if len(f) <= n_faces:
         return v, f
     from .._open3d import o3d
 
     m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(v)), o3d.utility.Vector3iVector(f.astype(np.int32)))
-    d = m.simplify_quadric_decimation(target_number_of_triangles=int(n_faces))
-    d.remove_unreferenced_vertices()
+    voxel = np.sqrt(2.0 * float(m.get_surface_area()) / n_faces)  # a triangle per half voxel face
+    for _ in range(4):
+        d = m.simplify_vertex_clustering(voxel_size=voxel)
+        if len(d.triangles) <= 1.1 * n_faces:
+            break
+        voxel *= np.sqrt(len(d.triangles) / n_faces)  # faces go as 1 / voxel^2
     return np.asarray(d.vertices), np.asarray(d.triangles, np.int64)
 
 
