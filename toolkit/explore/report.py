@@ -335,7 +335,8 @@ def _findings(final: Mapping[str, Mapping[str, Any]], compared: Mapping[str, Any
     if compared is not None and len(compared["sites"]) > 1:
         ref = compared["reference"]
         parts = [f"{s} {'never' if n is None else f'after {n} sites'}" for s, n in compared["sites"].items()]
-        text = (f"Reaching the {ref} strategy's final {compared['key'].replace('_mm', '')} of {compared['target']:.4f} mm: "
+        what = next((label.split(" (")[0] for key, label, _, _ in CURVES if key == compared["key"]), compared["key"])
+        text = (f"Reaching the {ref} strategy's final {what} of {compared['target']:.4f} mm: "
                 + ", ".join(parts))
         if compared["saving"] is not None:
             other = next(s for s in compared["sites"] if s != ref)
@@ -402,8 +403,9 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
     merged = (f"merged into one surface of {len(model.vertices)} vertices and {len(model.triangles)} triangles "
               f"({100 * model.trimmed_fraction:.0f} % of the Poisson surface trimmed away as untouched)"
               if model is not None else "not merged (fewer than three sites or merging failed): the patches alone")
-    rep.summary(f"touchpatch explore {spec_name}: {len(sites)} sites touched on {mesh.name} ({len(mesh.faces)} faces, "
-                f"{mesh.extent:.1f} mm across), strategies {strategies}; the shown sites {merged}.",
+    size = float(np.ptp(mesh.vertices, axis=0).max())
+    rep.summary(f"touchpatch explore {spec_name} on {mesh.name} ({len(mesh.faces)} faces, largest side {size:.1f} mm), "
+                f"strategies {strategies}; the {len(sites)} sites shown {merged}.",
                 [("Final numbers", _findings(final, compared))])
 
     rep.section("The model", "The merged surface beside the original mesh, coloured by the distance of each merged "
@@ -416,7 +418,7 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
                       "(opens offline in a browser: turn it with the mouse; mesh, merged surface coloured by error, "
                       "curves and patches, each toggled in the legend)"))
     for key, path in (files or {}).items():
-        links.append((Path(path).name, _relative(path, folder), f"({key})"))
+        links.append((_relative(path, folder), _relative(path, folder), f"({key})"))
     if links:
         rep.links(links)
     rep.figure("surfaces", fig_surfaces(mesh, model, sites, err),
