@@ -48,8 +48,10 @@ CURVES = (
 )
 #: The error whose uniform final value the strategies are compared on (sites to reach it).
 COMPARED = "chamfer_mm"
-#: Faces of each mesh in the surface figure (both are downsampled to about this).
+#: Faces of the original mesh and of the merged surface in the surface figure (each is
+#: downsampled to about this).
 FIGURE_FACES = 6000
+MERGED_FACES = 15000
 #: Overlapping pairs listed (the largest disagreements).
 PAIRS_LISTED = 15
 
@@ -186,19 +188,23 @@ def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePa
     """The original mesh with the touched points and curves (left) beside the merged surface
     coloured by its distance to the mesh over the original in light grey (right), seen from
     the probe's side (top) and from the opposite side (bottom); drawn by the painter's
-    algorithm on meshes downsampled to about :data:`FIGURE_FACES` faces."""
+    algorithm on meshes downsampled to about :data:`FIGURE_FACES` and :data:`MERGED_FACES`
+    faces."""
     err = check_vertex_error(model, vertex_error)
     v0, f0 = _downsample(mesh.vertices, mesh.faces, FIGURE_FACES)
     if model is not None:
-        vm, fm = _downsample(model.vertices, model.triangles, FIGURE_FACES)
+        vm, fm = _downsample(model.vertices, model.triangles, MERGED_FACES)
         if err is not None:  # the error of a downsampled vertex: that of the nearest merged vertex
             from scipy.spatial import cKDTree
 
             em = err[cKDTree(model.vertices).query(vm)[1]]
     vmax = error_scale(err)
     cmap, norm = plt.get_cmap(ERROR_CMAP), Normalize(0.0, vmax)
-    fig, axes = plt.subplots(2, 2, figsize=(10, 9.2), squeeze=False)
     base = _view_direction(sites)
+    right, up, _ = _view_basis(base)
+    wide = np.ptp(v0 @ right) / max(np.ptp(v0 @ up), 1e-9)  # the object's aspect on screen
+    height = float(np.clip(2 * 4.6 / wide + 1.0, 4.0, 11.0))
+    fig, axes = plt.subplots(2, 2, figsize=(10.5, height), squeeze=False, layout="constrained")
     colours = site_colors(len(sites))
     # the merged surface is drawn over the original where they coincide: its faces' depth is
     # lifted by about the original's face size (a centroid's depth varies that much between
@@ -285,6 +291,11 @@ def fig_history(history: Mapping[str, Sequence[Mapping[str, Any]]], x: str = "n_
         ax.set_title(label, fontsize=9)
         ax.tick_params(labelsize=7)
         ax.grid(which="both", alpha=0.25)
+    xs = [e[x] for entries in history.values() for e in entries if e.get(x) is not None]
+    if xs and max(xs) > min(xs):
+        pad = 0.04 * (max(xs) - min(xs))
+        for ax in axes.flat:
+            ax.set_xlim(min(xs) - pad, max(xs) + pad)  # the same range on every panel
     for ax in axes.flat[len(CURVES):]:
         ax.set_visible(False)
     handles = {}
@@ -460,8 +471,8 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
         ov = model.overlap
         rep.text(f"{len(ov.pairs)} pairs of sites overlap; over every overlapping sample, the height of one patch over "
                  f"the other along its normal has RMS {ov.rms_mm:.4f} mm and maximum {ov.max_mm:.4f} mm.")
-        rep.figure("overlap", fig_overlap(model), "Disagreement of each sample that another patch covers.")
         if ov.pairs:
+            rep.figure("overlap", fig_overlap(model), "Disagreement of each sample that another patch covers.")
             rep.table("overlap_pairs", pair_rows(model, sites), [
                 Col("a", "site"), Col("b", "other site"), Col("n", "samples"), Col("rms", "RMS (mm)", ".4f"),
                 Col("max", "max (mm)", ".4f"), Col("normal", "normal angle (deg)", ".2f")],
