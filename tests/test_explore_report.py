@@ -317,3 +317,23 @@ def test_a_merged_model_of_the_hemisphere_goes_through_every_output(tmp_path: Pa
     assert np.array_equal(cloud.point.site.numpy().ravel(), expect.site)
     with pytest.raises(ValueError, match="no merged model to colour"):
         write_model(tmp_path / "bad", None, sites[:2], vertex_error=error)
+
+
+def test_show_with_a_display_hands_open3d_the_mesh_the_model_and_the_curves(scene, monkeypatch):
+    mesh, model, sites, error = scene
+    shown = {}
+
+    def draw(geometries, **kwargs):
+        shown["geometries"], shown["kwargs"] = geometries, kwargs
+
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(o3d.visualization, "draw_geometries", draw)
+    show(mesh, model, sites, vertex_error=error)
+    wire, merged, curves, *balls = shown["geometries"]
+    assert isinstance(wire, o3d.geometry.LineSet) and len(wire.lines) > 0
+    assert len(merged.vertices) == len(model.vertices)
+    assert np.allclose(np.asarray(merged.vertex_colors), error_colors(error, error_scale(error)))
+    assert np.allclose(np.asarray(curves.points), np.vstack([c for s in sites for c in s.curves]))
+    assert len(balls) == len(sites)
+    assert np.allclose([np.asarray(b.vertices).mean(axis=0) for b in balls], [s.point for s in sites], atol=1e-9)
+    assert "sphere" in shown["kwargs"]["window_name"]
