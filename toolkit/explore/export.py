@@ -28,7 +28,7 @@ if TYPE_CHECKING:  # annotations only: the merged model is duck-typed here
 
 #: Colour of everything without an error value (RGB in [0, 1]).
 GREY = (0.7, 0.7, 0.7)
-#: Colour map of the distance to the mesh (small: dark blue, large: yellow) and of the sites.
+#: Colour map of the distance to the mesh (small: dark violet, large: yellow) and of the sites.
 ERROR_CMAP = "viridis"
 SITE_CMAP = "tab20"
 
@@ -102,15 +102,20 @@ def curve_points(sites: Sequence[SitePatch]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _replace_into(path: Path, write) -> Path:
-    """Call ``write(tmp)`` for a temporary file beside ``path`` (same suffix) and rename it to
-    ``path``; raise OSError naming ``path`` when the writer reports failure."""
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    """Call ``write(tmp)`` for a file of the same name in a temporary folder beside ``path``
+    (an OBJ names its object after its file) and rename it to ``path``; raise OSError naming
+    ``path`` when the writer reports failure."""
+    tmp_dir = path.parent / f".{path.name}.{os.getpid()}.tmp"
+    tmp_dir.mkdir(exist_ok=True)
+    tmp = tmp_dir / path.name
     try:
         if not write(str(tmp)):
             raise OSError(f"Open3D could not write {path}")
         os.replace(tmp, path)
     finally:
-        tmp.unlink(missing_ok=True)
+        for left in tmp_dir.iterdir():  # a material file or a failed write's remains
+            left.unlink()
+        tmp_dir.rmdir()
     return path
 
 
