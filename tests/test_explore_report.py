@@ -184,6 +184,22 @@ def test_view_is_self_contained_toggleable_and_decimated(scene, tmp_path: Path):
     assert len(merged.i) == len(model.triangles)
     curves = fig.data[3]
     assert np.sum(np.isnan(np.asarray(curves.x, float))) == 3 * len(sites)  # each curve is its own line
+    patches = fig.data[2]
+    assert np.array_equal(np.asarray(patches.marker.color), model.samples.site)  # coloured by site
+    assert len(patches.marker.colorscale) == len(sites) and patches.marker.cmax == len(sites) - 1
+
+
+def test_a_large_merged_surface_is_decimated_in_the_view_keeping_its_errors(scene, monkeypatch):
+    mesh, model, sites, error = scene
+    monkeypatch.setattr("toolkit.explore.view.VIEW_MERGED_FACES", 800)
+    merged = view_figure(mesh, model, sites, error).data[1]
+    assert len(merged.i) <= 880 < len(model.triangles)
+    v = np.column_stack([merged.x, merged.y, merged.z])  # float32: nearest up to ties within 1e-4 mm
+    dist = np.linalg.norm(v[:, None] - model.vertices[None], axis=2)
+    tied = dist <= dist.min(axis=1, keepdims=True) + 1e-4
+    shows = np.abs(np.asarray(merged.intensity)[:, None] - error[None]) < 1e-6
+    assert np.all(np.any(tied & shows, axis=1))  # each shows the error of its nearest merged vertex
+    assert merged.name == f"merged surface ({len(merged.i)} of {len(model.triangles)} triangles)"
 
 
 def test_show_without_a_display_points_at_the_html_view(scene, monkeypatch):

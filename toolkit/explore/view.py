@@ -27,6 +27,9 @@ if TYPE_CHECKING:  # annotations only: the merged model is duck-typed here
 
 #: The original mesh is drawn with at most about this many triangles (decimated beyond).
 VIEW_FACES = 20000
+#: The merged surface is drawn with at most about this many triangles (decimated beyond; a
+#: decimated vertex shows the error of the nearest merged vertex).
+VIEW_MERGED_FACES = 40000
 #: Patch samples drawn at most (an even subsample beyond).
 VIEW_SAMPLES = 20000
 
@@ -74,6 +77,14 @@ def _rgb(colors: np.ndarray) -> list[str]:
     return [f"rgb({r},{g},{b})" for r, g, b in np.round(255 * np.asarray(colors)).astype(int)]
 
 
+def _site_scale(colours: np.ndarray) -> dict[str, Any]:
+    """Marker settings that colour a site index ``i`` (a compact number per point) exactly
+    ``colours[i]``: a colour scale with one stop per site."""
+    n = len(colours)
+    stops = [[i / max(n - 1, 1), c] for i, c in enumerate(_rgb(colours))]
+    return {"colorscale": stops if n > 1 else [[0.0, stops[0][1]], [1.0, stops[0][1]]], "cmin": 0, "cmax": max(n - 1, 1)}
+
+
 def view_figure(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePatch], vertex_error: np.ndarray | None,
                 spacing_mm: float = 0.5) -> Any:
     """The plotly figure :func:`write_view` writes (arguments as there; ``spacing_mm``: the
@@ -92,15 +103,21 @@ def view_figure(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePat
             "intensity": err.astype(np.float32), "colorscale": "Viridis", "cmin": 0.0, "cmax": vmax,
             "colorbar": {"title": {"text": "distance to<br>mesh (mm)"}, "len": 0.6},
             "hovertemplate": "distance to mesh %{intensity:.4f} mm<extra>merged</extra>"}
-        traces.append(_mesh3d(model.vertices, model.triangles, name=f"merged surface ({len(model.triangles)} triangles)",
-                              **style))
+        vm, fm = decimate(model.vertices, model.triangles, VIEW_MERGED_FACES)
+        if err is not None and len(vm) != len(model.vertices):
+            from scipy.spatial import cKDTree
+
+            style["intensity"] = err[cKDTree(model.vertices).query(vm)[1]].astype(np.float32)
+        shown = f"{len(fm)} of {len(model.triangles)}" if len(fm) < len(model.triangles) else f"{len(fm)}"
+        traces.append(_mesh3d(vm, fm, name=f"merged surface ({shown} triangles)", **style))
     colours = site_colors(len(sites))
     if len(sites):
         samples = patch_samples(model, sites, spacing_mm)
         keep = _even_subsample(len(samples.points), VIEW_SAMPLES)
         pts = np.asarray(samples.points, np.float32)[keep]
         traces.append(go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="markers", name="patches (samples)",
-                                   marker={"size": 1.5, "color": _rgb(colours[np.asarray(samples.site)[keep]])},
+                                   marker={"size": 1.5, "color": np.asarray(samples.site)[keep].astype(np.uint16),
+                                           **_site_scale(colours)},
                                    hoverinfo="skip", visible="legendonly" if model is not None else True))
         lines = []  # one trace for every curve: a NaN row breaks the line between two curves
         for site in sites:
