@@ -30,7 +30,7 @@ if TYPE_CHECKING:  # annotations only: the merged model is duck-typed here
 GREY = (0.7, 0.7, 0.7)
 #: Colour map of the distance to the mesh (small: dark violet, large: yellow) and of the sites.
 ERROR_CMAP = "viridis"
-SITE_CMAP = "tab20"
+SITE_CMAP = "tab10"
 
 
 def error_scale(values: np.ndarray | None) -> float:

@@ -28,7 +28,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from ..mesh import Mesh  # noqa: E402
 from ..report import Col, Report, _downsample, _view_basis  # noqa: E402
-from .export import ERROR_CMAP, check_vertex_error, error_scale, site_colors  # noqa: E402
+from .export import ERROR_CMAP, check_vertex_error, error_scale, patch_samples, site_colors  # noqa: E402
 from .site import SitePatch  # noqa: E402
 
 if TYPE_CHECKING:  # annotations only: the merged model is duck-typed here
@@ -52,6 +52,11 @@ COMPARED = "chamfer_mm"
 #: downsampled to about this).
 FIGURE_FACES = 6000
 MERGED_FACES = 15000
+#: Shading tints of the original mesh: on its own (left) and behind the merged surface (right).
+ORIGINAL_TINT = np.array([0.78, 0.78, 0.8])
+ORIGINAL_BEHIND = np.array([0.84, 0.84, 0.84])
+#: Sample spacing of the patches drawn for a partial model (no merged surface), mm.
+PARTIAL_SPACING_MM = 0.5
 #: Overlapping pairs listed (the largest disagreements).
 PAIRS_LISTED = 15
 
@@ -186,7 +191,8 @@ def _shade(v: np.ndarray, f: np.ndarray, view: np.ndarray) -> np.ndarray:
 def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePatch],
                  vertex_error: np.ndarray | None) -> Figure:
     """The original mesh with the touched points and curves (left) beside the merged surface
-    coloured by its distance to the mesh over the original in light grey (right), seen from
+    coloured by its distance to the mesh over the original in light grey (right; a partial
+    model: the patches' samples coloured by site), seen from
     the probe's side (top) and from the opposite side (bottom); drawn by the painter's
     algorithm on meshes downsampled to about :data:`FIGURE_FACES` and :data:`MERGED_FACES`
     faces."""
@@ -198,6 +204,8 @@ def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePa
             from scipy.spatial import cKDTree
 
             em = err[cKDTree(model.vertices).query(vm)[1]]
+    elif len(sites):
+        samples = patch_samples(None, sites, PARTIAL_SPACING_MM)
     vmax = error_scale(err)
     cmap, norm = plt.get_cmap(ERROR_CMAP), Normalize(0.0, vmax)
     base = _view_direction(sites)
@@ -215,10 +223,9 @@ def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePa
         for col, ax in enumerate(axes[row]):
             ax.axis("off")
             polys, colors, depth = [], [], []
-            grey = _shade(v0, f0, view)
-            g = (0.93 if col else 1.0) * grey[:, None] * (np.array([0.9, 0.9, 0.9]) if col else np.array([0.78, 0.78, 0.8]))
+            tint = ORIGINAL_BEHIND if col else ORIGINAL_TINT  # lighter behind the merged surface
             polys.append(np.stack([v0[f0] @ right, v0[f0] @ up], axis=-1))
-            colors.append(np.column_stack([g, np.ones(len(f0))]))
+            colors.append(np.column_stack([_shade(v0, f0, view)[:, None] * tint, np.ones(len(f0))]))
             depth.append((v0[f0] @ view).mean(axis=1))
             if col and model is not None:
                 shade = _shade(vm, fm, view)[:, None]
@@ -230,6 +237,10 @@ def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePa
             order = np.argsort(-d)  # painter's: far faces first
             ax.add_collection(PolyCollection(poly[order], facecolors=color[order], edgecolors=color[order],
                                              linewidths=0.2, antialiased=False))
+            if col and model is None and len(sites):  # a partial model: the patches' samples facing the camera
+                front = samples.normals @ view < 0.0
+                ax.scatter(samples.points[front] @ right, samples.points[front] @ up, s=2.5, linewidths=0,
+                           c=colours[samples.site[front]])
             if col == 0:
                 for s, c in zip(sites, colours):
                     facing = float(s.normal @ view) < 0.0  # on the side the camera sees
@@ -248,7 +259,7 @@ def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePa
             if col == 0:
                 ax.set_title(f"original mesh, {len(sites)} sites and their curves\n({label})", fontsize=9)
             elif model is None:
-                ax.set_title(f"no merged surface: the patches alone\n({label})", fontsize=9)
+                ax.set_title(f"no merged surface: the patches alone, by site\n({label})", fontsize=9)
             else:
                 ax.set_title(f"merged surface{' by distance to the mesh' if err is not None else ''}\n({label})", fontsize=9)
     if model is not None and err is not None:
