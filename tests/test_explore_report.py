@@ -266,9 +266,15 @@ def test_sites_to_reach_compares_the_strategies_on_the_uniform_final_error():
 def test_a_partial_model_is_reported_without_a_surface(scene, tmp_path: Path):
     mesh, _, sites, _ = scene
     history = {"uniform": [{"n_sites": 2, "coverage": 0.1, "robot_s": None}]}
+    failed = {"uniform": [{"order": 2, "point": [1.0, 2.0, 3.0], "reason": "curve too short", "type": "SiteFailed",
+                           "message": "site 2: curve 1 has 3 points"}]}
     page = write_report(tmp_path, spec_name="tiny", mesh=mesh, history=history, model=None, sites=sites[:2],
-                        vertex_error=None, numbers={})
+                        vertex_error=None, numbers={}, failed=failed, state="The exploration was interrupted.")
     html = page.read_text(encoding="utf-8")
+    assert "<b>The exploration was interrupted.</b>" in html
+    assert "site #2 at (1.00, 2.00, 3.00) mm: curve too short: site 2: curve 1 has 3 points" in html  # listed
+    data = json.loads((tmp_path / "numbers.json").read_text())
+    assert data["failed"] == failed and data["tables"]["final"]["rows"][0]["failed"] == 1
     data = json.loads((tmp_path / "numbers.json").read_text())
     assert data["model"] is None and data["history"] == history and data["sites_to_reach"] is None  # no distance measured
     assert "not merged" in html and "overlap of the patches is not measured" in html

@@ -367,6 +367,11 @@ def _findings(final: Mapping[str, Mapping[str, Any]], compared: Mapping[str, Any
     return out
 
 
+def _point(p: Any) -> str:
+    """``(x, y, z) mm`` of a point given as a sequence, for a message."""
+    return "(" + ", ".join(f"{float(c):.2f}" for c in p) + ") mm"
+
+
 def _relative(target: str | Path, folder: Path) -> str:
     return Path(os.path.relpath(Path(target).resolve(), folder.resolve())).as_posix()
 
@@ -374,7 +379,8 @@ def _relative(target: str | Path, folder: Path) -> str:
 def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Mapping[str, Sequence[Mapping[str, Any]]],
                  model: "MergedModel | None", sites: Sequence[SitePatch], vertex_error: np.ndarray | None,
                  numbers: Mapping[str, Any], view: str | Path | None = None,
-                 files: Mapping[str, str | Path] | None = None) -> Path:
+                 files: Mapping[str, str | Path] | None = None,
+                 failed: Mapping[str, Sequence[Mapping[str, Any]]] | None = None, state: str = "") -> Path:
     """Write the exploration's report into ``folder``; return its ``report.html``.
 
     Parameters
@@ -403,6 +409,12 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
         ``view.html`` in ``folder`` when it exists.
     files : mapping of str to path or None
         The model's files (:func:`toolkit.explore.export.write_model`) to list and link.
+    failed : mapping of str to sequence of dict or None
+        Per strategy, the sites that failed (``order``, ``reason``, ``type``, ``message``,
+        ``point``: any of them): counted in the final table and listed with their messages.
+    state : str
+        A line on how the run ended when it did not end normally (``"interrupted: run it
+        again to continue"``), shown in bold on top.
 
     Returns
     -------
@@ -426,8 +438,9 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
               f"({100 * model.trimmed_fraction:.0f} % of the Poisson surface trimmed away as untouched)"
               if model is not None else "not merged (fewer than three sites or merging failed): the patches alone")
     size = float(np.ptp(mesh.vertices, axis=0).max())
+    failed = {str(k): [dict(r) for r in v] for k, v in (failed or {}).items()}
     rep.summary(f"touchpatch explore {spec_name} on {mesh.name} ({len(mesh.faces)} faces, largest side {size:.1f} mm), "
-                f"strategies {strategies}; the {len(sites)} sites shown {merged}.",
+                f"strategies {strategies}; the {len(sites)} sites shown {merged}." + (f" **{state}**" if state else ""),
                 [("Final numbers", _findings(final, compared))])
 
     rep.section("The model", "The merged surface beside the original mesh, coloured by the distance of each merged "
@@ -463,7 +476,8 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
                    "Each error against the predicted robot seconds spent (the robot-time model of toolkit.plan).")
     else:
         rep.text("No robot-time model in the exploration: the errors against robot seconds are not drawn.")
-    rep.table("final", [_final_row(s, e) for s, e in final.items()], FINAL_COLUMNS,
+    rep.table("final", [{**_final_row(s, e), "failed": len(failed.get(s, ()))} for s, e in final.items()],
+              (*FINAL_COLUMNS[:2], Col("failed", "failed sites"), *FINAL_COLUMNS[2:]),
               "final numbers per strategy (the last measurement of each)")
     for strategy, entries in hist.items():
         rep.table(f"history_{strategy}", [_final_row(strategy, e) for e in entries], FINAL_COLUMNS,
@@ -481,7 +495,9 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
     else:
         ov = model.overlap
         rep.text(f"{len(ov.pairs)} pairs of sites overlap; over every overlapping sample, the height of one patch over "
-                 f"the other along its normal has RMS {ov.rms_mm:.4f} mm and maximum {ov.max_mm:.4f} mm.")
+                 f"the other along its normal has RMS {ov.rms_mm:.4f} mm and maximum {ov.max_mm:.4f} mm." if ov.pairs else
+                 "No two patches overlap: their disagreement is not measured (the merged surface bridges the gaps "
+                 "between them only where they are closer than the merge's gap limit).")
         if ov.pairs:
             rep.figure("overlap", fig_overlap(model), "Disagreement of each sample that another patch covers.")
             rep.table("overlap_pairs", pair_rows(model, sites), [
@@ -492,6 +508,11 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
     rep.section("Sites", "Every site of the shown model, in touch order: its estimate, its own reported errors and, "
                 "where the truth is known, its curvature error.")
     rep.table("sites", site_rows(sites), SITE_COLUMNS)
+    for strategy, rows in failed.items():
+        if rows:
+            rep.failures(f"Failed sites of strategy {strategy} ({len(rows)})", [
+                {"key": f"site #{r.get('order', '?')}" + (f" at {_point(r['point'])}" if r.get("point") is not None else ""),
+                 "error_type": r.get("reason") or r.get("type") or "failed", "error": r.get("message") or ""} for r in rows])
 
     extra: dict[str, Any] = {
         "exploration": spec_name, "mesh": mesh.name, "history": hist, "final": final, "sites_to_reach": compared,
@@ -504,6 +525,7 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
                                   for p in model.overlap.pairs]},
             "vertex_error_mm": None if err is None else {"mean": float(np.mean(err)), "max": float(np.max(err))}},
         "files": {k: str(v) for k, v in (files or {}).items()},
+        "failed": failed, "state": state or None,
     }
     index = rep.write(extra)
     page = folder / "report.html"
