@@ -103,6 +103,11 @@ def sites_to_reach(history: Mapping[str, Sequence[Mapping[str, Any]]], key: str 
                    reference: str = "uniform") -> dict[str, Any] | None:
     """How many sites each strategy needs to reach the ``reference`` strategy's final ``key``.
 
+    A strategy reaches it at its first measurement at or below that value, the reference
+    strategy included: its error need not fall monotonically, so it may reach its final value
+    before its last site, and the comparison is then against that earlier count (the
+    conservative choice: it never flatters the other strategy).
+
     Returns
     -------
     dict or None
