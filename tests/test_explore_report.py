@@ -261,6 +261,11 @@ def test_sites_to_reach_compares_the_strategies_on_the_uniform_final_error():
     assert sites_to_reach({"active": history["active"]}) is None  # nothing to compare against
     never = {"uniform": history["uniform"], "active": [dict(e, chamfer_mm=1.0) for e in history["active"]]}
     assert sites_to_reach(never)["sites"]["active"] is None and sites_to_reach(never)["saving"] is None
+    # a reference that dipped to its final error before its last site is counted from the dip
+    dip = [{"n_sites": 3, "chamfer_mm": 0.3}, {"n_sites": 4, "chamfer_mm": 0.1}, {"n_sites": 6, "chamfer_mm": 0.2},
+           {"n_sites": 8, "chamfer_mm": 0.15}]
+    got = sites_to_reach({"uniform": dip, "active": [{"n_sites": 3, "chamfer_mm": 0.14}]})
+    assert got["target"] == 0.15 and got["sites"] == {"uniform": 4, "active": 3} and got["saving"] == pytest.approx(0.25)
 
 
 def test_a_partial_model_is_reported_without_a_surface(scene, tmp_path: Path):
