@@ -219,3 +219,208 @@ def test_libigl_on_other_builtins(name, guess):
     scale = max(abs(ex.k1), abs(ex.k2))
     assert lg.k1 == pytest.approx(ex.k1, abs=LIBIGL_RTOL * scale)
     assert lg.k2 == pytest.approx(ex.k2, abs=LIBIGL_RTOL * scale)
+
+
+# ----------------------------------------------------------------------------- known values
+# (added for the mutation review, docs/mutation.md: each checks a value a user reads)
+
+import json  # noqa: E402
+
+from toolkit.truth import (  # noqa: E402
+    CROP_MARGIN,
+    CurvatureTruth,
+    MeshIndex,
+    MeshValidation,
+    angle_between_deg,
+    curvature_errors,
+    mesh_index,
+)
+
+
+def test_angle_between_known_values():
+    assert angle_between_deg([1.0, 0.0, 0.0], [0.0, 2.0, 0.0]) == pytest.approx(90.0, abs=1e-12)
+    assert angle_between_deg([1.0, 0.0, 0.0], [3.0, 3.0, 0.0]) == pytest.approx(45.0, abs=1e-12)
+    assert angle_between_deg([1, 0, 0], [-1, 1, 0]) == pytest.approx(135.0, abs=1e-12)  # ints too
+    assert angle_between_deg([1, 0, 0], [-1, 1, 0], line=True) == pytest.approx(45.0, abs=1e-12)
+    assert angle_between_deg([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]) == pytest.approx(180.0, abs=1e-12)
+    # unit([1, 1, 1]) . itself is 1.0000000000000002: clipped, not arccos(> 1) = nan
+    assert angle_between_deg([1.0, 1.0, 1.0], [1.0, 1.0, 1.0]) == 0.0
+    assert angle_between_deg([1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]) == 180.0
+    assert angle_between_deg([1.0, 1.0, 1.0], [-1.0, -1.0, -1.0], line=True) == 0.0
+
+
+def _rot_z(deg):
+    t = np.radians(deg)
+    return [np.cos(t), np.sin(t), 0.0]
+
+
+def test_curvature_errors_known_values():
+    tilt = np.radians(3.0)
+    truth = {"k1": -0.02, "k2": -0.05, "normal": [0.0, 0.0, 1.0], "d1": [1.0, 0.0, 0.0]}
+    est = {"k1": -0.021, "k2": -0.048, "normal": [np.sin(tilt), 0.0, np.cos(tilt)], "d1": _rot_z(170.0)}
+    e = curvature_errors(est, truth)
+    assert set(e) == {"dk1", "dk2", "rel", "normal_deg", "d1_deg"}
+    assert e["dk1"] == pytest.approx(-0.001, abs=1e-15)  # estimate minus truth
+    assert e["dk2"] == pytest.approx(0.002, abs=1e-15)
+    assert e["rel"] == pytest.approx(0.002 / 0.05, rel=1e-12)  # the larger error over the larger |k|
+    assert e["normal_deg"] == pytest.approx(3.0, abs=1e-9)
+    assert e["d1_deg"] == pytest.approx(10.0, abs=1e-9)  # as lines: 170 deg is 10 deg
+    # hyperbolic, |k1| > |k2| and |dk1| > |dk2|
+    truth = {"k1": 0.06, "k2": -0.01, "normal": [0.0, 0.0, 1.0], "d1": [1.0, 0.0, 0.0]}
+    est = {"k1": 0.057, "k2": -0.011, "normal": [0.0, 0.0, 1.0], "d1": _rot_z(20.0)}
+    e = curvature_errors(est, truth)
+    assert e["dk1"] == pytest.approx(-0.003, abs=1e-15) and e["dk2"] == pytest.approx(-0.001, abs=1e-15)
+    assert e["rel"] == pytest.approx(0.003 / 0.06, rel=1e-12)
+    assert e["normal_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert e["d1_deg"] == pytest.approx(20.0, abs=1e-9)
+
+
+def test_curvature_errors_umbilic_missing_and_flat():
+    truth = {"k1": -0.02, "k2": -0.05, "normal": [0.0, 0.0, 1.0], "d1": [1.0, 0.0, 0.0]}
+    est = {"k1": -0.02, "k2": -0.05, "normal": [0.0, 0.0, 1.0]}
+    assert curvature_errors(est, truth)["d1_deg"] is None  # no direction estimated
+    assert curvature_errors(dict(est, d1=None), truth)["d1_deg"] is None
+    assert curvature_errors(None, truth) is None and curvature_errors(est, None) is None
+    # within 5 % of umbilic (k1 - k2 = 0.001 < 0.05 * 0.041): the direction means nothing
+    near = {"k1": -0.040, "k2": -0.041, "normal": [0.0, 0.0, 1.0], "d1": [1.0, 0.0, 0.0]}
+    e = curvature_errors(dict(est, d1=_rot_z(30.0)), near)
+    assert e["d1_deg"] is None and e["rel"] == pytest.approx(0.02 / 0.041, rel=1e-12)
+    # 10 % from umbilic: the direction counts
+    far = {"k1": -0.036, "k2": -0.040, "normal": [0.0, 0.0, 1.0], "d1": [1.0, 0.0, 0.0]}
+    assert curvature_errors(dict(est, d1=_rot_z(30.0)), far)["d1_deg"] == pytest.approx(30.0, abs=1e-9)
+    # a plane: no division by zero; an exact estimate has zero error
+    plane = {"k1": 0.0, "k2": 0.0, "normal": [0.0, 0.0, 1.0], "d1": [1.0, 0.0, 0.0]}
+    e = curvature_errors({"k1": 0.0, "k2": 0.0, "normal": [0.0, 0.0, 1.0], "d1": [0.0, 1.0, 0.0]}, plane)
+    assert e["rel"] == 0.0 and e["dk1"] == 0.0 and e["d1_deg"] is None
+
+
+def test_truth_as_dict_round_trips_through_json():
+    t = exact_truth(Sphere(25.0), [0.0, 0.0, 26.0])
+    assert t.source == "exact" and t.n_faces == 0
+    d = json.loads(json.dumps(t.as_dict()))
+    assert set(d) == {"k1", "k2", "d1", "d2", "normal", "point", "n_faces"}
+    assert d["k1"] == pytest.approx(-0.04, abs=1e-12) and d["k2"] == pytest.approx(-0.04, abs=1e-12)
+    np.testing.assert_allclose(d["point"], [0.0, 0.0, 25.0], atol=1e-12)
+    np.testing.assert_allclose(d["normal"], [0.0, 0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(d["d1"], t.d1, atol=0) and np.testing.assert_allclose(d["d2"], t.d2, atol=0)
+    assert d["n_faces"] == 0
+    made = CurvatureTruth(np.zeros(3), 0.5, -0.25, np.eye(3)[0], np.eye(3)[1], np.eye(3)[2], "libigl", 7)
+    assert made.as_dict() == {"k1": 0.5, "k2": -0.25, "d1": [1.0, 0.0, 0.0], "d2": [0.0, 1.0, 0.0],
+                              "normal": [0.0, 0.0, 1.0], "point": [0.0, 0.0, 0.0], "n_faces": 7}
+    v = MeshValidation(12, 0.01, 0.03, 40, 0.002, None)
+    assert v.as_dict() == {"n_selected": 12, "error_data_mm": 0.01, "max_error_data_mm": 0.03,
+                           "n_data_points": 40, "error_height_mm": 0.002, "max_error_height_mm": None}
+
+
+def test_libigl_settings_validation():
+    assert LibiglSettings(radius=1).radius == 1
+    assert LibiglSettings(radius=np.int64(3)).radius == 3
+    assert LibiglSettings(crop_radius_mm=0.5).crop_radius_mm == 0.5
+    for bad in (0, -2, True, 2.5, "5"):
+        with pytest.raises(ValueError, match=r"^libigl radius must be an integer >= 1, got "):
+            LibiglSettings(radius=bad)
+    for bad in (0.0, -1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match=r"^crop_radius_mm must be > 0 or None, got "):
+            LibiglSettings(crop_radius_mm=bad)
+
+
+# a single triangle (edges 3, 4, 5 mm) and a square of two triangles
+TRI_V = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
+SQ_V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [5.0, 5.0, 0.0]])
+SQ_F = np.array([[0, 1, 2], [0, 2, 3]])  # vertex 4 is in no face
+
+
+def test_mesh_index_faces_and_edge_length():
+    idx = mesh_index((SQ_V, SQ_F))
+    assert isinstance(idx, MeshIndex)
+    np.testing.assert_array_equal(idx.faces_of(np.array([1])), [0])  # a corner of one face
+    np.testing.assert_array_equal(idx.faces_of(np.array([0])), [0, 1])
+    np.testing.assert_array_equal(idx.faces_of(np.array([1, 3])), [0, 1])
+    assert len(idx.faces_of(np.array([4]))) == 0 and len(idx.faces_of(np.array([], np.int64))) == 0
+    # the faces around the vertex nearest the point: (1 + 1 + sqrt 2) / 3 mm
+    assert idx.local_edge_length([0.9, 0.1, 0.0]) == pytest.approx((2 + np.sqrt(2)) / 3, abs=1e-12)
+    one = mesh_index((TRI_V, [[0, 1, 2]]))  # three vertices are enough
+    assert one.local_edge_length([0.1, 0.1, 0.0]) == pytest.approx(4.0, abs=1e-12)
+    # faces as whole-number floats (as read from a text file) are taken as indices
+    assert mesh_index((TRI_V, [[0.0, 1.0, 2.0]])).local_edge_length([0.1, 0.1, 0.0]) == pytest.approx(4.0, abs=1e-12)
+
+
+def test_mesh_index_is_cached_per_mesh(ellipsoid):
+    a = mesh_index(ellipsoid)
+    assert isinstance(a, MeshIndex) and mesh_index(ellipsoid) is a
+
+
+def test_bad_meshes_points_and_frames_are_named():
+    with pytest.raises(ValueError, match=r"^mesh must be a Mesh or a \(vertices \(n, 3\), faces \(m, 3\)\) pair$"):
+        mesh_index(5)
+    with pytest.raises(ValueError, match=r"^mesh vertices has 2 points, at least 3 are needed"):
+        mesh_index((TRI_V[:2], [[0, 1, 1]]))
+    for faces in ([[0, 1, 2, 0]], [0, 1, 2], np.zeros((0, 3))):
+        with pytest.raises(ValueError, match=r"^mesh faces must have shape \(m, 3\) with m >= 1, got \("):
+            mesh_index((TRI_V, faces))
+    with pytest.raises(ValueError, match=r"^point must have shape \(3,\), got \(2,\)"):
+        crop_mesh(TRI_V, np.array([[0, 1, 2]]), [0.0, 0.0], 5.0)
+    with pytest.raises(ValueError, match=r"^point must have shape \(3,\)"):
+        libigl_curvature((TRI_V, [[0, 1, 2]]), [0.0, 0.0])
+    with pytest.raises(ValueError, match=r"^point must have shape \(3,\)"):
+        exact_truth(Sphere(25.0), [0.0, 0.0])
+    pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"^points must have shape \(n, 3\)"):
+        to_frame(pts[:, :2], (np.zeros(3), np.eye(3)))
+    with pytest.raises(ValueError, match=r"^frame must be \(origin \(3,\), axes \(3, 3\)\) or have a to_frame method$"):
+        to_frame(pts, "not a frame")
+    with pytest.raises(ValueError, match=r"^frame origin must have shape \(3,\)"):
+        to_frame(pts, (np.zeros(2), np.eye(3)))
+    with pytest.raises(ValueError, match=r"^frame origin must have shape \(3,\)"):
+        frame_axes((np.zeros(2), np.eye(3)))
+    for axes in (1.2 * np.eye(3), np.eye(3)[:2], [[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]):
+        with pytest.raises(ValueError, match=r"^frame axes must be a \(3, 3\) orthonormal matrix with rows x, y, z$"):
+            to_frame(pts, (np.zeros(3), axes))
+
+    class Squash:
+        def to_frame(self, p):
+            return np.asarray(p)[:, :2]
+
+    with pytest.raises(ValueError, match=r"^frame.to_frame returned shape \(2, 2\), expected \(2, 3\)$"):
+        to_frame(pts, Squash())
+
+
+def test_to_frame_and_frame_axes_known_values():
+    c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
+    axes = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    origin = np.array([1.0, 2.0, 3.0])
+    local = to_frame([[1.0 + c, 2.0 + s, 4.0]], (origin, axes))
+    np.testing.assert_allclose(local, [[1.0, 0.0, 1.0]], atol=1e-12)
+    o, r = frame_axes((origin.tolist(), axes.tolist()))
+    np.testing.assert_allclose(o, origin, atol=0) and np.testing.assert_allclose(r, axes, atol=0)
+    o, r = frame_axes(_Frame(origin, axes, None))
+    np.testing.assert_allclose(o, origin, atol=1e-12) and np.testing.assert_allclose(r, axes, atol=1e-12)
+
+
+def test_crop_radius_is_inclusive_and_faces_touching_at_a_vertex_only():
+    # a unit grid split along one diagonal: at radius 1 exactly, the two faces whose other
+    # corners are axis neighbours (at 1.0 mm) lie within the radius
+    g = np.arange(-3, 4, dtype=float)
+    xx, yy = np.meshgrid(g, g, indexing="ij")
+    v = np.column_stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)])
+    n = len(g)
+    f = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a, b, c, d = i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1
+            f += [[a, b, c], [a, c, d]]
+    f = np.array(f)
+    # they touch at the centre vertex only (no shared edge): two components, one is kept
+    cv, cf = crop_mesh(v, f, [0.0, 0.0, 0.0], 1.0)
+    assert len(cf) == 1 and len(cv) == 3 and np.linalg.norm(cv, axis=1).max() == 1.0
+    assert sorted(np.linalg.norm(cv, axis=1).tolist()) == [0.0, 1.0, 1.0]
+    cv2, cf2 = crop_mesh(v, f, [0.0, 0.0, 0.0], 1.0, index=mesh_index((v, f)))
+    assert len(cf2) == 1 and sorted(np.linalg.norm(cv2, axis=1).tolist()) == [0.0, 1.0, 1.0]
+    with pytest.raises(ValueError, match=r"^no mesh face lies within 1 mm of \[50.0, 0.0, 0.0\]: increase the crop radius$"):
+        crop_mesh(v, f, [50.0, 0.0, 0.0], 1.0, index=mesh_index((v, f)))
+    # a lone triangle 1 mm under the sheet, inside the ball but connected to nothing: dropped
+    lone_v = np.vstack([v, [[0.2, 0.2, -1.0], [0.8, 0.2, -1.0], [0.2, 0.8, -1.0]]])
+    lone_f = np.vstack([f, [[len(v), len(v) + 1, len(v) + 2]]])
+    cv3, cf3 = crop_mesh(lone_v, lone_f, [0.0, 0.0, 0.0], 2.5)
+    inside = np.all(np.linalg.norm(v[f], axis=2) <= 2.5, axis=1).sum()
+    assert len(cf3) == inside and np.all(cv3[:, 2] == 0.0)

@@ -249,7 +249,9 @@ def crop_mesh(
     components = trimesh.graph.connected_components(sub.face_adjacency, nodes=np.arange(len(sub.faces)), min_len=1)
     if len(components) > 1:
         tri = _closest(np.asarray(sub.vertices), np.asarray(sub.faces, np.int64), p)[1]
-        keep = next(c for c in components if tri in set(c.tolist()))
+        # trimesh gives arrays, or lists when no two faces share an edge (faces touching at
+        # a vertex only)
+        keep = next(c for c in components if tri in set(np.asarray(c).tolist()))
         sub.update_faces(np.isin(np.arange(len(sub.faces)), keep))
         sub.remove_unreferenced_vertices()
     return np.asarray(sub.vertices), np.asarray(sub.faces, np.int64)
