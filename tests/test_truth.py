@@ -424,3 +424,98 @@ def test_crop_radius_is_inclusive_and_faces_touching_at_a_vertex_only():
     cv3, cf3 = crop_mesh(lone_v, lone_f, [0.0, 0.0, 0.0], 2.5)
     inside = np.all(np.linalg.norm(v[f], axis=2) <= 2.5, axis=1).sum()
     assert len(cf3) == inside and np.all(cv3[:, 2] == 0.0)
+
+
+def _grid(xs, ys):
+    """A flat grid (z = 0) on the given coordinates, each cell split along one diagonal."""
+    xx, yy = np.meshgrid(xs, ys, indexing="ij")
+    v = np.column_stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)])
+    n = len(ys)
+    f = [[i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1] for i in range(len(xs) - 1) for j in range(n - 1)]
+    f += [[i * n + j, (i + 1) * n + j + 1, i * n + j + 1] for i in range(len(xs) - 1) for j in range(n - 1)]
+    return v, np.array(f)
+
+
+def _faces_within(v, f, p, r):
+    return int(np.all(np.linalg.norm(v[f] - p, axis=2) <= r, axis=1).sum())
+
+
+def test_libigl_on_a_plane_is_zero():
+    # libigl returns zero principal directions on a plane; normalising them gave NaN and
+    # numpy's LinAlgError ("Eigenvalues did not converge") instead of k1 = k2 = 0
+    v, f = _grid(np.arange(0.0, 20.5, 1.0), np.arange(0.0, 20.5, 1.0))
+    t = libigl_curvature((v, f), [10.3, 9.6, 0.2])
+    assert t.k1 == 0.0 and t.k2 == 0.0
+    np.testing.assert_allclose(t.point, [10.3, 9.6, 0.0], atol=1e-12)
+    np.testing.assert_allclose(t.normal, [0.0, 0.0, 1.0], atol=1e-12)  # the winding's side
+    np.testing.assert_allclose([t.d1 @ t.normal, np.linalg.norm(t.d1)], [0.0, 1.0], atol=1e-12)
+
+
+def test_automatic_crop_radius_follows_the_local_edge_length():
+    # spacing in x grows by 8 % a step: the local mean edge length differs from the mesh's
+    xs = np.concatenate([[0.0], np.cumsum(0.4 * 1.08 ** np.arange(40))])
+    v, f = _grid(xs, np.arange(0.0, 40.5, 1.0))
+    p = np.array([xs[25] + 0.1, 20.1, 0.0])
+    near = int(np.argmin(np.linalg.norm(v - p, axis=1)))
+    tri = v[f[np.any(f == near, axis=1)]]
+    edge = np.mean([np.linalg.norm(t[k] - t[(k + 1) % 3]) for t in tri for k in range(3)])
+    s = LibiglSettings(radius=2)
+    expected = _faces_within(v, f, p, CROP_MARGIN * (2 + 2) * edge)
+    arrays = libigl_curvature((v, f), p, s)
+    indexed = libigl_curvature(Mesh(v, f), p, s)
+    assert arrays.n_faces == indexed.n_faces == expected
+    assert arrays.source == "libigl" and abs(arrays.k1) < 1e-9 and abs(arrays.k2) < 1e-9  # a plane
+    np.testing.assert_allclose(arrays.point, p, atol=1e-12)  # on the mesh already
+    np.testing.assert_allclose(np.abs(arrays.normal), [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_given_crop_radius_and_the_closest_point(fine_torus):
+    ex = exact_truth(fine_torus.surface, [25.0, 0.0, 0.0])
+    lg = libigl_curvature(fine_torus, ex.point, LibiglSettings(crop_radius_mm=6.0))
+    assert lg.n_faces == _faces_within(fine_torus.vertices, fine_torus.faces, ex.point, 6.0)
+    # from 0.3 mm off the surface: the values hold at the closest surface point
+    off = libigl_curvature(fine_torus, ex.point + 0.3 * ex.normal)
+    assert off.source == "libigl"
+    assert np.linalg.norm(off.point - ex.point) < 0.01  # the mesh's chord error here is < 0.01 mm
+    with pytest.raises(ValueError, match=r"^outward must be a non-zero direction"):
+        libigl_curvature(fine_torus, ex.point, outward=[0.0, 0.0, 0.0])
+
+
+def test_validation_on_a_single_triangle_sheet_and_its_errors():
+    # one flat triangle (corners 4 mm from the origin) and data 0.01 mm above it
+    v = np.array([[4.0, 0.0, 0.0], [-2.0, 2.0 * np.sqrt(3), 0.0], [-2.0, -2.0 * np.sqrt(3), 0.0]])
+    t = np.linspace(-1.5, 1.5, 7)
+    curves = [np.column_stack([t * np.cos(a), t * np.sin(a), np.full(7, 0.01)]) for a in (0.0, 1.0, 2.0)]
+    frame = (np.zeros(3), np.eye(3))
+    r = mesh_validation((v, [[0, 1, 2]]), curves, frame, height=lambda x, y: 0.0 * x + 0.002, crop_radius_mm=5.0)
+    assert r.n_data_points == 21 and r.n_selected == 0  # the corners lie outside the data's hull
+    assert r.error_data_mm == pytest.approx(0.01, abs=1e-12) and r.max_error_data_mm == pytest.approx(0.01, abs=1e-12)
+    assert r.error_height_mm is None and r.max_error_height_mm is None
+    # the default crop (1.5 x the data's reach, 2.25 mm) holds no face of it
+    with pytest.raises(ValueError, match=r"^no mesh face lies within 2.25\d* mm"):
+        mesh_validation((v, [[0, 1, 2]]), curves, frame)
+    with pytest.raises(ValueError, match=r"^curves must contain at least one data curve$"):
+        mesh_validation((v, [[0, 1, 2]]), [], frame)
+    with pytest.raises(ValueError, match=r"^curve points must have shape \(n, 3\)"):
+        mesh_validation((v, [[0, 1, 2]]), [curves[0][:, :2]], frame)
+    with pytest.raises(ValueError, match=r"^data points do not span an area in the tangent plane: "):
+        mesh_validation((v, [[0, 1, 2]]), curves[:1], frame, crop_radius_mm=5.0)
+
+
+def test_validation_max_errors_crop_radius_and_bad_heights(saddle_setup):
+    mesh, height, planes = saddle_setup
+    curves = RaycastSensor(mesh).trace([0.0, 0.0, 0.0], planes, 10.0, 0.5)
+    frame = (np.zeros(3), np.eye(3))
+    v = mesh_validation(mesh, curves, frame, height=height)
+    assert v.max_error_height_mm < 1e-12  # the vertices lie on the exact height function
+    assert v.error_data_mm <= v.max_error_data_mm < 1.0**2 * 0.05 / 8 + 1e-9  # the chord sagitta bound
+    # a crop of 5 mm: only the data within it are compared (the saddle is nearly flat there)
+    pts = np.concatenate([c.points for c in curves])
+    small = mesh_validation(mesh, curves, frame, height=height, crop_radius_mm=5.0)
+    assert np.sum(np.linalg.norm(pts, axis=1) <= 4.0) <= small.n_data_points <= np.sum(np.linalg.norm(pts, axis=1) <= 5.0)
+    assert small.n_selected < v.n_selected
+    for bad in (lambda x, y: 0.0, lambda x, y: x * np.nan, lambda x, y: x[:-1]):
+        with pytest.raises(ValueError, match=r"^height\(x, y\) must return \d+ finite values$"):
+            mesh_validation(mesh, curves, frame, height=bad)
+    with pytest.raises(ValueError, match=r"^height must be callable as height\(x, y\) or have a \.height\(x, y\) method$"):
+        mesh_validation(mesh, curves, frame, height=3.0)

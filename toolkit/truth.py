@@ -313,7 +313,8 @@ def libigl_curvature(
     sign = 1.0 if flip else -1.0  # libigl's value relative to the winding normal
     tensor = np.zeros((3, 3))
     for w, c in zip(bary, corners):
-        a, b = unit(pd1[c]), unit(pd2[c])
+        # libigl gives zero directions (with zero values) where the surface is flat
+        a, b = (unit(d) if np.any(d) else d for d in (pd1[c], pd2[c]))
         tensor += w * sign * (pv1[c] * np.outer(a, a) + pv2[c] * np.outer(b, b))
     n = -n_wind if flip else n_wind
     proj = np.eye(3) - np.outer(n, n)
