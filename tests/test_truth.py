@@ -491,6 +491,11 @@ def test_validation_on_a_single_triangle_sheet_and_its_errors():
     assert r.n_data_points == 21 and r.n_selected == 0  # the corners lie outside the data's hull
     assert r.error_data_mm == pytest.approx(0.01, abs=1e-12) and r.max_error_data_mm == pytest.approx(0.01, abs=1e-12)
     assert r.error_height_mm is None and r.max_error_height_mm is None
+    # data beyond the triangle: none is compared
+    t_far = np.linspace(4.2, 4.8, 7)  # the corners are 4 mm from the origin
+    far = [np.column_stack([t_far * np.cos(a), t_far * np.sin(a), np.full(7, 0.01)]) for a in (0.0, 2.0, 4.0)]
+    r = mesh_validation((v, [[0, 1, 2]]), far, frame, crop_radius_mm=5.0)
+    assert r.n_data_points == 0 and r.error_data_mm is None and r.max_error_data_mm is None
     # the default crop (1.5 x the data's reach, 2.25 mm) holds no face of it
     with pytest.raises(ValueError, match=r"^no mesh face lies within 2.25\d* mm"):
         mesh_validation((v, [[0, 1, 2]]), curves, frame)
@@ -519,3 +524,43 @@ def test_validation_max_errors_crop_radius_and_bad_heights(saddle_setup):
             mesh_validation(mesh, curves, frame, height=bad)
     with pytest.raises(ValueError, match=r"^height must be callable as height\(x, y\) or have a \.height\(x, y\) method$"):
         mesh_validation(mesh, curves, frame, height=3.0)
+
+
+def test_at_a_vertex_the_truth_is_libigls_value_in_the_toolkit_convention():
+    # libigl's own values at a vertex, converted (k1 = -PV2, k2 = -PV1, d1 = +-PD2): the
+    # settings (ring or ball, radius) reach libigl; on a noisy mesh they give different values
+    import igl
+
+    mesh = builtin_mesh("ellipsoid", resolution_mm=1.5, noise_mm=0.05, seed=1)
+    vi = int(np.argmax(mesh.vertices[:, 2]))
+    seen = []
+    for r, ring in ((3, False), (3, True), (6, True)):
+        pd1, pd2, pv1, pv2, _ = igl.principal_curvature(mesh.vertices, mesh.faces, r, ring)
+        t = libigl_curvature(mesh, mesh.vertices[vi], LibiglSettings(radius=r, use_kring=ring), crop=False)
+        assert t.k1 == pytest.approx(-pv2[vi], abs=1e-12) and t.k2 == pytest.approx(-pv1[vi], abs=1e-12)
+        assert abs(t.d1 @ pd2[vi]) / np.linalg.norm(pd2[vi]) == pytest.approx(1.0, abs=1e-9)
+        seen.append((t.k1, t.k2))
+    assert min(np.abs(np.subtract(a, b)).max() for i, a in enumerate(seen) for b in seen[i + 1:]) > 1e-4
+
+
+def _lens():
+    ico = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
+    return np.asarray(ico.vertices) * [40.0, 30.0, 5.0], np.asarray(ico.faces)
+
+
+def test_validation_keeps_the_side_the_nearest_vertex_faces():
+    # a thin lens cropped whole (100 mm): the far side is left out by its normals, whichever
+    # way the faces are wound; the result is that of the default (local) crop
+    v, f = _lens()
+    t = np.linspace(-8.0, 8.0, 17)
+    curves = []
+    for a in (0.0, 1.0, 2.0):
+        x, y = t * np.cos(a), t * np.sin(a)
+        curves.append(np.column_stack([x, y, 5.0 * np.sqrt(1 - x**2 / 1600 - y**2 / 900)]))
+    frame = (np.array([0.0, 0.0, 5.0]), np.eye(3))
+    local = mesh_validation((v, f), curves, frame)
+    assert local.n_data_points == 51 and local.error_data_mm < 1e-3 and local.n_selected > 20
+    for faces in (f, f[:, ::-1]):
+        whole = mesh_validation((v, faces), curves, frame, crop_radius_mm=100.0)
+        assert whole.n_selected == local.n_selected and whole.n_data_points == 51
+        assert whole.error_data_mm == pytest.approx(local.error_data_mm, abs=1e-12)
