@@ -544,13 +544,17 @@ def test_at_a_vertex_the_truth_is_libigls_value_in_the_toolkit_convention():
 
 
 def _lens():
+    """A thin lens (semi-axes 40, 30, 5), vertices numbered from the bottom up."""
     ico = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
-    return np.asarray(ico.vertices) * [40.0, 30.0, 5.0], np.asarray(ico.faces)
+    v = np.asarray(ico.vertices) * [40.0, 30.0, 5.0]
+    order = np.argsort(v[:, 2], kind="stable")
+    return v[order], np.argsort(order)[np.asarray(ico.faces)]
 
 
 def test_validation_keeps_the_side_the_nearest_vertex_faces():
     # a thin lens cropped whole (100 mm): the far side is left out by its normals, whichever
-    # way the faces are wound; the result is that of the default (local) crop
+    # way the faces are wound (the side is the one the vertex nearest the reference point
+    # faces, not the first vertex's, on the bottom); the result is the default (local) crop's
     v, f = _lens()
     t = np.linspace(-8.0, 8.0, 17)
     curves = []
