@@ -568,3 +568,13 @@ def test_validation_keeps_the_side_the_nearest_vertex_faces():
         whole = mesh_validation((v, faces), curves, frame, crop_radius_mm=100.0)
         assert whole.n_selected == local.n_selected and whole.n_data_points == 51
         assert whole.error_data_mm == pytest.approx(local.error_data_mm, abs=1e-12)
+
+
+def test_crop_keeps_distinct_vertices_however_close():
+    # as clean_mesh does (mesh.py): distinct vertices 1e-10 mm apart are not merged, which
+    # would leave a face with a repeated corner
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0 + 1e-10, 0.0]])
+    f = np.array([[0, 1, 3], [0, 3, 2], [1, 4, 3]])
+    cv, cf = crop_mesh(v, f, [0.5, 0.5, 0.0], 2.0)
+    assert len(cv) == 5 and len(cf) == 3
+    assert all(len(set(face)) == 3 for face in cf.tolist())
