@@ -578,3 +578,28 @@ def test_crop_keeps_distinct_vertices_however_close():
     cv, cf = crop_mesh(v, f, [0.5, 0.5, 0.0], 2.0)
     assert len(cv) == 5 and len(cf) == 3
     assert all(len(set(face)) == 3 for face in cf.tolist())
+
+
+def test_between_vertices_the_tensors_are_combined_in_the_tangent_plane():
+    # the documented combination: sum of w_i (k1 d1 d1^T + k2 d2 d2^T) over the closest
+    # triangle's corners (barycentric w_i), restricted to the tangent plane of the
+    # interpolated normal; on a coarse sphere the corners' normals differ by ~20 deg
+    import igl
+
+    ico = trimesh.creation.icosphere(subdivisions=1, radius=10.0)
+    v, f = np.asarray(ico.vertices), np.asarray(ico.faces, np.int64)
+    corners = f[0]
+    w = np.array([0.6, 0.3, 0.1])
+    p = w @ v[corners]
+    t = libigl_curvature((v, f), p, LibiglSettings(radius=2), crop=False)
+    pd1, pd2, pv1, pv2, _ = igl.principal_curvature(v, f, 2, True)
+    normals = igl.per_vertex_normals(v, f)
+    n = w @ normals[corners]
+    n /= np.linalg.norm(n)
+    tensor = -sum(wi * (pv1[c] * np.outer(pd1[c], pd1[c]) + pv2[c] * np.outer(pd2[c], pd2[c])) for wi, c in zip(w, corners))
+    t1 = np.cross(n, [1.0, 0.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    basis = np.stack([t1, np.cross(n, t1)])
+    k2, k1 = np.linalg.eigvalsh(basis @ tensor @ basis.T)
+    assert t.k1 == pytest.approx(k1, abs=1e-12) and t.k2 == pytest.approx(k2, abs=1e-12)
+    np.testing.assert_allclose(t.normal, n, atol=1e-12)
