@@ -603,3 +603,15 @@ def test_between_vertices_the_tensors_are_combined_in_the_tangent_plane():
     k2, k1 = np.linalg.eigvalsh(basis @ tensor @ basis.T)
     assert t.k1 == pytest.approx(k1, abs=1e-12) and t.k2 == pytest.approx(k2, abs=1e-12)
     np.testing.assert_allclose(t.normal, n, atol=1e-12)
+
+
+def test_validation_with_too_few_facing_vertices_compares_no_data():
+    # two faces folded back on each other at the reference point: only the vertex there faces
+    # the frame's z axis (the fold's vertex normals point down), so no sheet to interpolate
+    v = np.array([[0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [-0.1, 0.0, 0.0], [-10.0, 0.0, -3.0]])
+    f = np.array([[0, 1, 2], [1, 0, 3]])
+    t = np.linspace(-0.5, 0.5, 5)
+    curves = [np.column_stack([t * np.cos(a) - 0.1, t * np.sin(a), np.zeros(5)]) for a in (0.0, 1.0, 2.0)]
+    r = mesh_validation((v, f), curves, (v[2], np.eye(3)), height=lambda x, y: 0.0 * x, crop_radius_mm=20.0)
+    assert r.n_data_points == 0 and r.error_data_mm is None and r.max_error_data_mm is None
+    assert r.n_selected == 1 and r.error_height_mm == 0.0  # the one facing vertex, on h = 0
