@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+
+import igl
 import numpy as np
 import pytest
 import trimesh
@@ -10,11 +13,18 @@ from toolkit.analytic import Sphere
 from toolkit.mesh import Mesh, builtin_mesh, load_mesh
 from toolkit.sensing import PositionNoise, RaycastSensor, SensorEffects, planes_from_angles
 from toolkit.truth import (
+    CROP_MARGIN,
+    CurvatureTruth,
     LibiglSettings,
+    MeshIndex,
+    MeshValidation,
+    angle_between_deg,
     crop_mesh,
+    curvature_errors,
     exact_truth,
     frame_axes,
     libigl_curvature,
+    mesh_index,
     mesh_validation,
     to_frame,
 )
@@ -199,8 +209,6 @@ def test_validation_rejects_bad_frames(ellipsoid):
 
 
 def test_indexed_crop_equals_linear_crop(fine_torus):
-    from toolkit.truth import mesh_index
-
     p = exact_truth(fine_torus.surface, [25.0, 0.0, 0.0]).point
     a = crop_mesh(fine_torus.vertices, fine_torus.faces, p, 9.0)
     b = crop_mesh(fine_torus.vertices, fine_torus.faces, p, 9.0, index=mesh_index(fine_torus))
@@ -223,18 +231,6 @@ def test_libigl_on_other_builtins(name, guess):
 
 # ----------------------------------------------------------------------------- known values
 # (added for the mutation review, docs/mutation.md: each checks a value a user reads)
-
-import json  # noqa: E402
-
-from toolkit.truth import (  # noqa: E402
-    CROP_MARGIN,
-    CurvatureTruth,
-    MeshIndex,
-    MeshValidation,
-    angle_between_deg,
-    curvature_errors,
-    mesh_index,
-)
 
 
 def test_angle_between_known_values():
@@ -302,7 +298,8 @@ def test_truth_as_dict_round_trips_through_json():
     assert d["k1"] == pytest.approx(-0.04, abs=1e-12) and d["k2"] == pytest.approx(-0.04, abs=1e-12)
     np.testing.assert_allclose(d["point"], [0.0, 0.0, 25.0], atol=1e-12)
     np.testing.assert_allclose(d["normal"], [0.0, 0.0, 1.0], atol=1e-12)
-    np.testing.assert_allclose(d["d1"], t.d1, atol=0) and np.testing.assert_allclose(d["d2"], t.d2, atol=0)
+    np.testing.assert_allclose(d["d1"], t.d1, atol=0)
+    np.testing.assert_allclose(d["d2"], t.d2, atol=0)
     assert d["n_faces"] == 0
     made = CurvatureTruth(np.zeros(3), 0.5, -0.25, np.eye(3)[0], np.eye(3)[1], np.eye(3)[2], "libigl", 7)
     assert made.as_dict() == {"k1": 0.5, "k2": -0.25, "d1": [1.0, 0.0, 0.0], "d2": [0.0, 1.0, 0.0],
@@ -392,9 +389,11 @@ def test_to_frame_and_frame_axes_known_values():
     local = to_frame([[1.0 + c, 2.0 + s, 4.0]], (origin, axes))
     np.testing.assert_allclose(local, [[1.0, 0.0, 1.0]], atol=1e-12)
     o, r = frame_axes((origin.tolist(), axes.tolist()))
-    np.testing.assert_allclose(o, origin, atol=0) and np.testing.assert_allclose(r, axes, atol=0)
+    np.testing.assert_allclose(o, origin, atol=0)
+    np.testing.assert_allclose(r, axes, atol=0)
     o, r = frame_axes(_Frame(origin, axes, None))
-    np.testing.assert_allclose(o, origin, atol=1e-12) and np.testing.assert_allclose(r, axes, atol=1e-12)
+    np.testing.assert_allclose(o, origin, atol=1e-12)
+    np.testing.assert_allclose(r, axes, atol=1e-12)
 
 
 def test_crop_radius_is_inclusive_and_faces_touching_at_a_vertex_only():
@@ -529,8 +528,6 @@ def test_validation_max_errors_crop_radius_and_bad_heights(saddle_setup):
 def test_at_a_vertex_the_truth_is_libigls_value_in_the_toolkit_convention():
     # libigl's own values at a vertex, converted (k1 = -PV2, k2 = -PV1, d1 = +-PD2): the
     # settings (ring or ball, radius) reach libigl; on a noisy mesh they give different values
-    import igl
-
     mesh = builtin_mesh("ellipsoid", resolution_mm=1.5, noise_mm=0.05, seed=1)
     vi = int(np.argmax(mesh.vertices[:, 2]))
     seen = []
