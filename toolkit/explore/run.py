@@ -1,0 +1,806 @@
+"""The exploration loop: touch an object site after site, merge, measure, write the outputs.
+
+:func:`explore` runs one exploration file (:mod:`.spec`) for one or both strategies:
+
+1. the object's mesh and its reachable surface (:func:`~.reach.reachable_surface`), in this
+   process, so that bad input (a missing mesh, an approach region from which nothing is
+   reachable, a budget too small for three sites) stops with one clear line before any work;
+2. one *job* per strategy on an engine of :mod:`toolkit.execution.engine` (this process,
+   local processes or a Dask cluster; :func:`explore_many` puts the jobs of many objects on
+   one engine, a sweep). A job (:func:`explore_job`) is the loop of :func:`run_strategy`: the
+   next site (:func:`~.sites.next_uniform` or :func:`~.sites.next_active`), touched
+   (:func:`~.touch.touch_site`, which chooses its sampling planes with
+   :func:`~.sites.site_planes`), its row stored at once in the strategy's
+   :class:`~toolkit.execution.store.ResultStore` (``OUT/<strategy>/results.sqlite``), until
+   the budget is spent; after 3, 4, 5, 6, 8, 10, 12, ... sites (:func:`checkpoints`) and at the
+   end the patches are merged (:func:`~.merge.merge_patches`) and measured
+   (:func:`~.measure.measure_model`), and that history is stored too;
+3. the outputs (:func:`finish`): per strategy the merged mesh and the point clouds
+   (:func:`~.export.write_model`, in ``OUT/<strategy>/``), and for the object the interactive
+   view (``OUT/view.html``, :func:`~.view.write_view`) and the report (``OUT/report.html``
+   with ``numbers.json``, :func:`~.report.write_report`), written also after Ctrl-C (of what
+   finished) and after a lost engine.
+
+Resuming
+    Every site's row (its :meth:`~.site.SitePatch.to_row`, or a failed site with its reason)
+    is committed as the site finishes. A stopped exploration started again reads the rows
+    back (exactly: JSON floats read back bit for bit), so the next choice sees the same
+    sites as it would have without the stop, and the loop goes on from there: the same
+    sites in the same order as one uninterrupted run (the choices and the touches are
+    seeded), none touched twice. The store remembers the settings it was made with (every
+    section of the file but the budget and the strategy); another file on the same folder is
+    an error. A larger budget continues a finished exploration; a smaller one uses its first
+    sites.
+
+Budget
+    ``sites = N``: N sites that gave a patch (failed sites are stored with their reason and
+    do not count; :data:`MAX_CONSECUTIVE_FAILURES` failures in a row end the loop).
+    ``robot_s = T``: sites are touched while the predicted robot seconds spent, plus those of
+    the next site (predicted as the mean of the sites so far), stay within ``T``.
+
+Failures
+    A site that fails for a reason of its own (:class:`~.touch.SiteFailed`: no surface, a
+    curve too short, degenerate sampling) is stored as a failed row and the loop goes on; the
+    region within half a curve length of it is not chosen again. Fewer than three sites give
+    a partial model: the patches alone are measured and written, no surface is merged (so
+    no Poisson surface is ever invented over untouched space).
+
+Lengths in mm, curvatures in 1/mm, robot time in s.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from ..execution.engine import Engine, EngineLost, InlineEngine, LocalEngine
+from ..execution.store import ResultStore
+from ..execution.tasks import folder_lock, jsonable, progress_bar
+from ..mesh import Mesh
+from .measure import ModelErrors, measure_model, vertex_errors
+from .merge import MIN_SITES, MergedModel, MergeError, merge_patches
+from .reach import ReachableSurface, reachable_surface
+from .site import SitePatch
+from .sites import next_active, next_uniform
+from .spec import ExploreSpec, ExploreSpecError, parse_explore
+from .touch import SiteFailed, load_mesh_and_sensor, touch_site
+
+#: The strategies, in the order they run and are reported.
+STRATEGIES = ("uniform", "active")
+
+#: Failed sites in a row that end a strategy's loop (the region cannot be touched).
+MAX_CONSECUTIVE_FAILURES = 20
+
+#: Columns every stored row has (a record without them is damaged and runs again).
+ROW_REQUIRED = ("key", "kind", "status")
+
+#: Samples of the reachable surface (the candidate sites and the coverage's reference).
+REACH_SAMPLES = 4000
+
+
+class ExploreError(ValueError):
+    """An exploration cannot run: its folder holds another exploration, its budget is too
+    small, ... (the message names the file and what to do)."""
+
+
+# ----------------------------------------------------------------------------- schedule
+
+
+def checkpoints(n: int) -> list[int]:
+    """Numbers of sites after which the model is merged and measured, up to ``n``: every
+    number from 3 to 6, then about every 25 % more (8, 10, 12, 15, 19, 24, 30, 38, 48, ...),
+    and ``n`` itself (the final model).
+
+    Parameters
+    ----------
+    n : int
+        The last number of sites.
+
+    Returns
+    -------
+    list of int
+        Increasing, each >= :data:`~.merge.MIN_SITES`, ending with ``n`` (empty when ``n`` < 3).
+    """
+    if n < MIN_SITES:
+        return []
+    out = [k for k in range(MIN_SITES, 7) if k <= n]
+    k = 6.0
+    while True:
+        k *= 1.25
+        m = int(round(k))
+        if m >= n:
+            break
+        if m > out[-1]:
+            out.append(m)
+    if out[-1] != n:
+        out.append(n)
+    return out
+
+
+def spec_digest(spec: ExploreSpec) -> str:
+    """Digest of everything in ``spec`` that changes which sites are touched and what they give
+    (every section but the budget and the strategy): a store made with another digest is
+    another exploration."""
+    keep = {"mesh": spec.mesh, "approach": spec.approach, "sensor": spec.sensor, "sampling": spec.sampling,
+            "patch": spec.patch, "merge": spec.merge, "seed": spec.seed, "robot": _robot(spec)}
+    canon = json.dumps(jsonable(keep), sort_keys=True)
+    return hashlib.sha1(canon.encode()).hexdigest()[:12]
+
+
+def _robot(spec: ExploreSpec) -> Any:
+    return getattr(spec, "robot", None)
+
+
+# ----------------------------------------------------------------------------- budget
+
+
+@dataclass(frozen=True)
+class Budget:
+    """What a strategy may spend: ``sites`` (sites that gave a patch) or ``robot_s`` (predicted
+    robot seconds), one of them."""
+
+    sites: int | None = None
+    robot_s: float | None = None
+
+    @classmethod
+    def of(cls, spec: ExploreSpec, sites: int | None = None) -> "Budget":
+        """The spec's budget, or ``sites`` when given (``--sites N``)."""
+        if sites is not None:
+            if not isinstance(sites, int) or isinstance(sites, bool) or sites < 1:
+                raise ExploreError(f"--sites must be an integer >= 1, got {sites!r}")
+            return cls(sites=sites)
+        b = spec.budget
+        if b.get("sites") is not None:
+            return cls(sites=int(b["sites"]))
+        return cls(robot_s=float(b["robot_s"]))
+
+    def label(self) -> str:
+        return f"{self.sites} sites" if self.sites is not None else f"{self.robot_s:g} robot s"
+
+    def check(self, where: str) -> None:
+        """Raises :class:`ExploreError` when a sites budget cannot pay for three sites."""
+        if self.sites is not None and self.sites < MIN_SITES:
+            raise ExploreError(f"{where}: a budget of {self.sites} sites is too small: merging a model takes at least "
+                               f"{MIN_SITES} sites (give budget.sites >= {MIN_SITES} or --sites {MIN_SITES})")
+
+    def left(self, n_ok: int, robot_s: float) -> bool:
+        """Whether another site may be touched after ``n_ok`` sites costing ``robot_s``."""
+        if self.sites is not None:
+            return n_ok < self.sites
+        mean = robot_s / n_ok if n_ok else 0.0
+        return robot_s + mean <= self.robot_s  # type: ignore[operator]
+
+    def spent(self, n_ok: int, robot_s: float) -> bool:
+        """Whether the budget is used up (as opposed to the loop ending for another reason)."""
+        return not self.left(n_ok, robot_s)
+
+
+# ----------------------------------------------------------------------------- rows
+
+
+def site_key(order: int) -> str:
+    """Store key of the site touched ``order``-th (0-based)."""
+    return f"site-{order:04d}"
+
+
+def history_key(n_sites: int) -> str:
+    """Store key of the model measured after ``n_sites`` sites."""
+    return f"after-{n_sites:04d}"
+
+
+class Rows:
+    """Where a strategy's rows go: a :class:`ResultStore` (the command's folders), or memory
+    only (``store=None``: the reproduce study's tasks, whose whole result is stored)."""
+
+    def __init__(self, store: ResultStore | None = None) -> None:
+        self.store = store
+        self._mem: dict[str, dict[str, Any]] = {}
+        if store is not None:
+            for _, key, _, row in store.records(reuse_stale=False):
+                self._mem[key] = row
+
+    def put(self, row: dict[str, Any]) -> None:
+        row = jsonable(row)
+        if self.store is not None:
+            self.store.put(row, row["key"])
+        self._mem[row["key"]] = row
+
+    def of_kind(self, kind: str) -> list[dict[str, Any]]:
+        return sorted((r for r in self._mem.values() if r.get("kind") == kind), key=lambda r: r["key"])
+
+
+def open_store(folder: Path, spec: ExploreSpec, strategy: str) -> ResultStore:
+    """The store of one strategy's rows in ``folder`` (created), checked to be of ``spec``.
+
+    Raises
+    ------
+    ExploreError
+        The folder holds the rows of another exploration (other settings or another strategy).
+    """
+    store = ResultStore(folder, id_column="key", required=ROW_REQUIRED)
+    want = {"digest": spec_digest(spec), "strategy": strategy}
+    have = store.meta("explore")
+    if have is None:
+        store.set_meta("explore", {**want, "spec": str(spec.path)})
+    elif {k: have.get(k) for k in want} != want:
+        store.close()
+        raise ExploreError(f"{folder} holds an exploration made with other settings ({have.get('spec')}, strategy "
+                           f"{have.get('strategy')}); explore into another folder (--out) or remove it")
+    return store
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+@dataclass
+class StrategyRun:
+    """What one strategy's loop has: its sites, failures and history.
+
+    Attributes
+    ----------
+    strategy : str
+    sites : list of SitePatch
+        The sites that gave a patch, in touch order.
+    failed : list of dict
+        Failed sites: ``order``, ``point``, ``reason``, ``type``.
+    history : list of dict
+        :meth:`ModelErrors.to_dict` after each checkpoint's number of sites, in order, with
+        ``n_failed``, ``merge_s``, ``measure_s`` and ``merge_error`` (None, or why no surface
+        was merged).
+    stop : str
+        Why the loop ended: ``"budget"`` (spent), ``"no candidates"``, ``"failures"``,
+        ``"interrupted"`` or ``"not run"``.
+    touched_now : int
+        Sites touched by this call (the others were read back from the store).
+    wall_s : float
+        Wall time of the loop, s.
+    """
+
+    strategy: str
+    sites: list[SitePatch] = field(default_factory=list)
+    failed: list[dict[str, Any]] = field(default_factory=list)
+    history: list[dict[str, Any]] = field(default_factory=list)
+    stop: str = "not run"
+    touched_now: int = 0
+    wall_s: float = 0.0
+
+    @property
+    def robot_s(self) -> float | None:
+        """Predicted robot seconds of the sites (None without a robot-time model)."""
+        vals = [s.robot_s for s in self.sites]
+        return None if not vals or any(v is None for v in vals) else float(sum(vals))  # type: ignore[arg-type]
+
+    def summary(self) -> dict[str, Any]:
+        """A JSON-ready summary (no site geometry)."""
+        return {"strategy": self.strategy, "n_sites": len(self.sites), "n_failed": len(self.failed),
+                "robot_s": self.robot_s, "stop": self.stop, "touched_now": self.touched_now, "wall_s": self.wall_s,
+                "history": self.history, "failed": self.failed}
+
+
+def _choose(strategy: str, reach: ReachableSurface, sites: list[SitePatch], touched: np.ndarray,
+            mask: np.ndarray) -> int:
+    if strategy == "uniform":
+        return int(next_uniform(reach, touched, mask))
+    return int(next_active(reach, sites, mask))
+
+
+def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePatch],
+                  n_failed: int = 0) -> tuple[dict[str, Any], MergedModel | None]:
+    """Merge ``sites`` and measure the model: the history entry and the model (None with
+    fewer than three sites or when merging fails: then the patches alone are measured and
+    ``merge_error`` says why)."""
+    m = spec.merge
+    t0 = time.perf_counter()
+    model, why = None, None
+    try:
+        model = merge_patches(sites, spacing_mm=m["spacing_mm"], poisson_depth=m["poisson_depth"],
+                              density_quantile=m["density_quantile"], max_gap_mm=m.get("max_gap_mm"))
+    except MergeError as err:
+        why = str(err)
+    t1 = time.perf_counter()
+    errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"], seed=spec.seed)
+    t2 = time.perf_counter()
+    entry = {**errors.to_dict(), "n_failed": n_failed, "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why}
+    return jsonable(entry), model
+
+
+def run_strategy(
+    spec: ExploreSpec,
+    strategy: str,
+    mesh: Mesh,
+    sensor: Any,
+    reach: ReachableSurface,
+    rows: Rows,
+    budget: Budget,
+    *,
+    schedule: Callable[[int], Iterable[int]] = checkpoints,
+    note: Callable[[str], None] | None = None,
+) -> StrategyRun:
+    """One strategy's loop on a loaded mesh (see the module docstring).
+
+    Parameters
+    ----------
+    spec : ExploreSpec
+    strategy : {"uniform", "active"}
+    mesh : Mesh
+    sensor : RaycastSensor
+        The configured sensor on ``mesh`` (:func:`~.touch.load_mesh_and_sensor`).
+    reach : ReachableSurface
+        The candidate sites.
+    rows : Rows
+        Where the rows go; the rows already there are the sites touched before (resume).
+    budget : Budget
+    schedule : callable
+        ``schedule(n)``: the numbers of sites up to ``n`` after which the model is measured
+        (default :func:`checkpoints`). The final number of sites is always measured.
+    note : callable, optional
+        Receives one line per measured model (progress).
+
+    Returns
+    -------
+    StrategyRun
+        ``stop = "interrupted"`` never: a ``KeyboardInterrupt`` propagates, every finished
+        site and measured model already stored.
+    """
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    t0 = time.perf_counter()
+    run = StrategyRun(strategy)
+    stored = rows.of_kind("site")
+    exclude = 0.5 * float(spec.sampling["half_length_mm"])
+    used = np.zeros(len(reach.points), bool)
+    touched: list[np.ndarray] = []
+    robot = 0.0
+    streak = 0
+    for r in stored:  # what earlier runs touched, in order (the keys sort by order)
+        if budget.sites is not None and not budget.left(len(run.sites), robot):
+            break
+        used[int(r["index"])] = True
+        touched.append(np.asarray(r["point"], float))
+        if r["status"] == "ok":
+            site = SitePatch.from_row(r["site"])
+            run.sites.append(site)
+            robot += site.robot_s or 0.0
+            streak = 0
+        else:
+            run.failed.append({k: r.get(k) for k in ("order", "point", "reason", "type")})
+            used |= np.linalg.norm(reach.points - np.asarray(r["point"], float), axis=1) < exclude
+            streak += 1
+    order = len(run.sites) + len(run.failed)
+    measured = {int(r["n_sites"]): r for r in rows.of_kind("history")}
+
+    def checkpoint(n: int) -> None:
+        if n in measured:
+            entry = measured[n]
+        else:
+            entry, _ = measure_entry(spec, mesh, reach, run.sites[:n], len(run.failed))
+            rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
+            measured[n] = entry
+        run.history.append(entry)
+        if note is not None:
+            note(_history_line(spec, strategy, entry))
+
+    def catch_up(n: int) -> None:
+        marks = set(schedule(max(n, MIN_SITES)))
+        for k in sorted(marks):
+            if k <= n and not any(e["n_sites"] == k for e in run.history):
+                if k < n and k not in measured:
+                    continue  # a mark passed before this run; measured at the end only if it is the last
+                checkpoint(k)
+
+    catch_up(len(run.sites))
+    run.stop = "budget"
+    while budget.left(len(run.sites), robot):
+        if streak >= MAX_CONSECUTIVE_FAILURES:
+            run.stop = "failures"
+            break
+        mask = ~used
+        if not mask.any():
+            run.stop = "no candidates"
+            break
+        idx = _choose(strategy, reach, run.sites, np.array(touched).reshape(-1, 3), mask)
+        if used[idx]:
+            raise RuntimeError(f"{strategy} chose sample {idx}, which is not a candidate (a bug in the choice)")
+        point, approach = reach.points[idx], reach.approaches[idx]
+        row: dict[str, Any] = {"key": site_key(order), "kind": "site", "order": order, "index": idx,
+                               "point": point, "approach": approach}
+        try:
+            site = touch_site(mesh, sensor, spec, point, approach, site_id=f"{strategy}-{order:04d}", order=order,
+                              strategy=strategy)
+        except SiteFailed as err:
+            row.update(status="failed", reason=str(err), type=type(err).__name__)
+            rows.put(row)
+            run.failed.append({k: row.get(k) for k in ("order", "point", "reason", "type")})
+            used |= np.linalg.norm(reach.points - point, axis=1) < exclude
+            used[idx] = True
+            streak += 1
+        else:
+            rows.put({**row, "status": "ok", "site": site.to_row()})
+            run.sites.append(site)
+            robot += site.robot_s or 0.0
+            used[idx] = True
+            streak = 0
+            n = len(run.sites)
+            if n in set(schedule(n)) and n not in (e["n_sites"] for e in run.history):
+                checkpoint(n)
+        touched.append(point)
+        order += 1
+        run.touched_now += 1
+    n = len(run.sites)
+    if n and not any(e["n_sites"] == n for e in run.history):
+        checkpoint(n)  # the final model (also with fewer than three sites: the patches alone)
+    run.wall_s = time.perf_counter() - t0
+    return run
+
+
+def _history_line(spec: ExploreSpec, strategy: str, e: dict[str, Any]) -> str:
+    def mm(v: Any) -> str:
+        return "-" if v is None else f"{v:.3f} mm"
+
+    robot = "" if e.get("robot_s") is None else f", {e['robot_s']:.0f} robot s"
+    return (f"{_name(spec)} {strategy}: {e['n_sites']} sites{robot}, coverage {100 * e['coverage']:.1f} %, "
+            f"chamfer {mm(e.get('chamfer_mm'))}, hausdorff {mm(e.get('hausdorff_mm'))}")
+
+
+def _name(spec: ExploreSpec) -> str:
+    return Path(spec.path).stem
+
+
+# ----------------------------------------------------------------------------- jobs
+
+
+def explore_job(job: dict[str, Any]) -> dict[str, Any]:
+    """The engine task of one (object, strategy): its loop, its rows stored in
+    ``job["folder"]`` as they finish; returns :meth:`StrategyRun.summary` with ``id``.
+
+    ``job`` holds ``id``, ``spec`` (the file's path), ``strategy``, ``folder`` (absolute: on a
+    Dask cluster the workers need it, and the meshes, at the same path), ``meshes_dir``,
+    ``sites`` (a ``--sites`` override or None) and ``progress`` (one line per measured model
+    on stderr).
+    """
+    spec = parse_explore(job["spec"])
+    budget = Budget.of(spec, job.get("sites"))
+    mesh, sensor = load_mesh_and_sensor(spec, job.get("meshes_dir"))
+    reach = reachable_surface(mesh, spec, n_samples=REACH_SAMPLES, seed=spec.seed)
+    note = (lambda line: print(line, file=sys.stderr, flush=True)) if job.get("progress") else None
+    store = open_store(Path(job["folder"]), spec, job["strategy"])
+    try:
+        run = run_strategy(spec, job["strategy"], mesh, sensor, reach, Rows(store), budget, note=note)
+        store.set_meta("stop", run.stop)
+    finally:
+        store.close()
+    return {"id": job["id"], **run.summary()}
+
+
+# ----------------------------------------------------------------------------- outcome
+
+
+@dataclass
+class ExploreOutcome:
+    """What :func:`explore` did for one exploration file.
+
+    Attributes
+    ----------
+    spec : ExploreSpec
+    out : Path
+        The exploration's folder.
+    runs : dict of str to StrategyRun
+        Per strategy run (or read back), its sites and history.
+    errors : dict of str to dict
+        Per strategy whose job raised, the error record (its finished sites are stored; it
+        runs again on the next start).
+    files : dict of str to Path
+        What was written: ``report``, ``view``, ``numbers`` and per strategy
+        ``<strategy>.merged_ply``, ... (:func:`~.export.write_model`).
+    interrupted : bool
+        Stopped by Ctrl-C: the outputs are of what finished.
+    partial : bool
+        Some strategy has fewer than three sites: its model is the patches alone.
+    reach_samples : int
+        Samples of the reachable surface.
+    mesh_info : dict
+        ``faces``, ``boundary_edges`` (a mesh with holes has some), ``mm_per_unit``.
+    wall_s : float
+    """
+
+    spec: ExploreSpec
+    out: Path
+    runs: dict[str, StrategyRun] = field(default_factory=dict)
+    errors: dict[str, dict[str, Any]] = field(default_factory=dict)
+    files: dict[str, Path] = field(default_factory=dict)
+    interrupted: bool = False
+    partial: bool = False
+    reach_samples: int = 0
+    mesh_info: dict[str, Any] = field(default_factory=dict)
+    wall_s: float = 0.0
+    budget: Budget | None = None
+
+    @property
+    def complete(self) -> bool:
+        """Every strategy spent its budget, none raised, nothing interrupted, no partial model."""
+        return (not self.interrupted and not self.errors and not self.partial and bool(self.runs)
+                and all(r.stop == "budget" for r in self.runs.values()))
+
+
+@dataclass
+class _Prepared:
+    spec: ExploreSpec
+    out: Path
+    strategies: tuple[str, ...]
+    budget: Budget
+    mesh: Mesh
+    reach: ReachableSurface
+
+
+def _strategies(spec: ExploreSpec, strategy: str | None) -> tuple[str, ...]:
+    s = strategy or spec.strategy
+    if s == "both":
+        return STRATEGIES
+    if s not in STRATEGIES:
+        raise ExploreError(f"strategy must be 'uniform', 'active' or 'both', got {s!r}")
+    return (s,)
+
+
+def prepare(spec: ExploreSpec | str | Path, out: str | Path, *, meshes_dir: str | Path | None = None,
+            strategy: str | None = None, sites: int | None = None) -> _Prepared:
+    """Check one exploration before any work: the file, the budget, the mesh and its reachable
+    surface (raises their one-line errors: :class:`~.spec.ExploreSpecError`,
+    :class:`ExploreError`, :class:`~toolkit.mesh.MeshFileError`,
+    :class:`~.reach.NothingReachable`)."""
+    if not isinstance(spec, ExploreSpec):
+        spec = parse_explore(spec)
+    budget = Budget.of(spec, sites)
+    budget.check(str(spec.path))
+    mesh, _ = load_mesh_and_sensor(spec, meshes_dir)
+    reach = reachable_surface(mesh, spec, n_samples=REACH_SAMPLES, seed=spec.seed)
+    return _Prepared(spec, Path(out), _strategies(spec, strategy), budget, mesh, reach)
+
+
+def explore(
+    spec: ExploreSpec | str | Path,
+    out: str | Path,
+    *,
+    meshes_dir: str | Path | None = None,
+    strategy: str | None = None,
+    engine: Engine | None = None,
+    progress: bool = True,
+    sites: int | None = None,
+) -> ExploreOutcome:
+    """Explore one object (see the module docstring) and write its outputs into ``out``.
+
+    Parameters
+    ----------
+    spec : ExploreSpec or path
+        The exploration file (:mod:`.spec`).
+    out : path
+        The exploration's folder: ``uniform/`` and ``active/`` (each the strategy's store
+        ``results.sqlite`` and its model ``merged.ply``, ``merged.obj``, ``patches.ply``,
+        ``curves.ply``), ``report.html``, ``numbers.json``, ``view.html``. A second run resumes.
+    meshes_dir : path, optional
+        Folder searched first for a relative mesh path.
+    strategy : {"uniform", "active", "both"}, optional
+        Default: the file's.
+    engine : Engine, optional
+        Where the strategies' loops run (one job each); default: this process for one
+        strategy, two local processes for both.
+    progress : bool
+        One line on stderr per measured model.
+    sites : int, optional
+        Budget of this many sites instead of the file's.
+
+    Returns
+    -------
+    ExploreOutcome
+        Also after Ctrl-C (``interrupted``): the outputs are of what finished.
+
+    Raises
+    ------
+    ExploreSpecError, ExploreError, MeshFileError, NothingReachable
+        Bad input, before any site is touched.
+    FolderBusy
+        Another run holds ``out``.
+    EngineLost
+        The Dask scheduler was lost (after the outputs of what finished are written).
+    """
+    return explore_many([spec], [out], meshes_dir=meshes_dir, strategy=strategy, engine=engine, progress=progress,
+                        sites=sites)[0]
+
+
+def default_engine(n_jobs: int) -> Engine:
+    """This process for one job, else local processes, one per job up to two (the target
+    machine's cores)."""
+    return InlineEngine() if n_jobs <= 1 else LocalEngine(min(n_jobs, 2))
+
+
+def explore_many(
+    specs: Sequence[ExploreSpec | str | Path],
+    outs: Sequence[str | Path],
+    *,
+    meshes_dir: str | Path | None = None,
+    strategy: str | None = None,
+    engine: Engine | None = None,
+    progress: bool = True,
+    sites: int | None = None,
+    task: Callable[[dict[str, Any]], dict[str, Any]] = explore_job,
+) -> list[ExploreOutcome]:
+    """Explore several objects as one sweep: one job per object and strategy on ``engine``
+    (see :func:`explore`, whose arguments these are, per object; ``task`` is the job
+    function, tests inject faults through it)."""
+    if len(specs) != len(outs):
+        raise ValueError(f"{len(specs)} exploration files but {len(outs)} output folders")
+    t0 = time.perf_counter()
+    prepared = [prepare(s, o, meshes_dir=meshes_dir, strategy=strategy, sites=sites) for s, o in zip(specs, outs)]
+    folders = [p.out.resolve() for p in prepared]
+    if len(set(folders)) != len(folders):
+        raise ExploreError("two exploration files would write into the same folder; give them different names or --out")
+    results = [ExploreOutcome(p.spec, p.out, budget=p.budget, reach_samples=len(p.reach.points)) for p in prepared]
+    jobs = []
+    for i, p in enumerate(prepared):
+        for s in p.strategies:
+            jobs.append({"id": f"{i}.{s}", "spec": str(Path(p.spec.path).resolve()), "strategy": s,
+                         "folder": str(folders[i] / s), "meshes_dir": None if meshes_dir is None else str(Path(meshes_dir).resolve()),
+                         "sites": sites, "progress": progress})
+    with contextlib.ExitStack() as locks:
+        for f in folders:
+            locks.enter_context(folder_lock(f, "; wait for it to finish, or explore into another folder (--out)"))
+        for i, p in enumerate(prepared):  # another exploration in a folder: an error before any work
+            for s in p.strategies:
+                open_store(folders[i] / s, p.spec, s).close()
+        engine = engine if engine is not None else default_engine(len(jobs))
+        interrupted = False
+        lost: EngineLost | None = None
+        bar = progress_bar(len(jobs), 0, "explore", progress and len(jobs) > 1)
+        gen = engine.run(task, jobs)
+        try:
+            for outcome in gen:
+                i, s = outcome.job["id"].split(".")
+                if outcome.error is not None:
+                    results[int(i)].errors[s] = {**outcome.error, "attempts": outcome.attempts}
+                bar.update(1)
+        except KeyboardInterrupt:
+            interrupted = True
+        except EngineLost as err:
+            lost = err
+        finally:
+            gen.close()
+            bar.close()
+        for p, res in zip(prepared, results):
+            res.interrupted = interrupted
+            try:
+                finish(p, res)
+            except KeyboardInterrupt:  # a second Ctrl-C while writing: what is written stands
+                res.interrupted = True
+                interrupted = True
+                break
+            res.wall_s = time.perf_counter() - t0
+    if lost is not None:
+        raise lost
+    return results
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def finish(p: _Prepared, res: ExploreOutcome) -> None:
+    """Read every strategy's rows back, complete the final model's measurement when the loop
+    was stopped before it, and write the outputs (see the module docstring) into ``res``."""
+    from .export import write_model
+    from .report import write_report
+    from .view import write_view
+
+    spec, out = p.spec, p.out
+    models: dict[str, MergedModel | None] = {}
+    for s in p.strategies:
+        folder = out / s
+        store = open_store(folder, spec, s)
+        try:
+            rows = Rows(store)
+            run = StrategyRun(s)
+            budget = p.budget
+            for r in rows.of_kind("site"):
+                if budget.sites is not None and len(run.sites) >= budget.sites:
+                    break
+                if r["status"] == "ok":
+                    run.sites.append(SitePatch.from_row(r["site"]))
+                else:
+                    run.failed.append({k: r.get(k) for k in ("order", "point", "reason", "type")})
+            n = len(run.sites)
+            measured = {int(r["n_sites"]): r for r in rows.of_kind("history")}
+            run.history = [measured[k] for k in sorted(measured) if k <= n]
+            entry, model = measure_entry(spec, p.mesh, p.reach, run.sites, len(run.failed)) if n else (None, None)
+            if entry is not None and n not in measured:
+                rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
+                run.history.append(entry)
+            run.stop = _stop_reason(run, budget, res, s, store.meta("stop"))
+        finally:
+            store.close()
+        res.runs[s] = run
+        models[s] = model
+        if n:
+            verr = vertex_errors(model, p.mesh) if model is not None else None
+            for k, v in write_model(folder, model, run.sites, vertex_error=verr).items():
+                res.files[f"{s}.{k}"] = v
+    res.partial = any(len(r.sites) < MIN_SITES for r in res.runs.values())
+    shown = next((s for s in ("active", "uniform") if s in res.runs and res.runs[s].sites), None)
+    res.mesh_info = mesh_info(p.mesh)
+    if shown is None:
+        return
+    model, sites = models[shown], res.runs[shown].sites
+    verr = vertex_errors(model, p.mesh) if model is not None else None
+    res.files["view"] = write_view(out / "view.html", p.mesh, model, sites, verr)
+    numbers = {
+        "spec": str(spec.path), "name": _name(spec), "budget": p.budget.label(), "shown": shown,
+        "reach_samples": len(p.reach.points), "reach_area_mm2": float(p.reach.total_area_mm2),
+        "mesh": res.mesh_info, "interrupted": res.interrupted, "partial": res.partial,
+        "errors": res.errors, "strategies": {s: r.summary() for s, r in res.runs.items()},
+        "comparison": compare_strategies({s: r.history for s, r in res.runs.items()}),
+        "settings": {"sampling": spec.sampling, "sensor": spec.sensor, "patch": spec.patch, "merge": spec.merge,
+                     "approach": spec.approach, "seed": spec.seed},
+    }
+    files = {k: v for k, v in res.files.items() if k.startswith(shown + ".")}
+    res.files["report"] = write_report(out, spec_name=_name(spec), mesh=p.mesh,
+                                       history={s: r.history for s, r in res.runs.items() if r.history},
+                                       model=model, sites=sites, vertex_error=verr, numbers=jsonable(numbers),
+                                       view=res.files["view"], files=files)
+    res.files["numbers"] = out / "numbers.json"
+
+
+def _stop_reason(run: StrategyRun, budget: Budget, res: ExploreOutcome, strategy: str, recorded: str | None) -> str:
+    """Why a strategy's loop ended, as far as its stored rows tell: ``"error"`` (its job
+    raised), ``"budget"`` (spent), ``"interrupted"``, or the reason its job recorded when it
+    ended early (``"no candidates"``, ``"failures"``)."""
+    if strategy in res.errors:
+        return "error"
+    if budget.spent(len(run.sites), run.robot_s or 0.0):
+        return "budget"
+    if res.interrupted:
+        return "interrupted"
+    return recorded or "not run"
+
+
+def mesh_info(mesh: Mesh) -> dict[str, Any]:
+    """``faces``, ``holes``, ``boundary_edges`` (from the mesh's load report; None when it has
+    none) and ``mm_per_unit`` of ``mesh``."""
+    rep = mesh.report
+    return {"faces": int(len(mesh.faces)), "holes": None if rep is None else int(rep.holes),
+            "boundary_edges": None if rep is None else int(rep.boundary_edges), "mm_per_unit": float(mesh.mm_per_unit)}
+
+
+# ----------------------------------------------------------------------------- comparison
+
+
+#: The error the strategies are compared by (a key of :class:`ModelErrors`).
+COMPARE_BY = "chamfer_mm"
+
+
+def sites_to_reach(history: Sequence[dict[str, Any]], target: float, key: str = COMPARE_BY) -> int | None:
+    """The fewest sites after which the error ``key`` is at most ``target`` and stays so at
+    every later measured number of sites (None when it never does)."""
+    ok = [(int(e["n_sites"]), e.get(key)) for e in history]
+    best = None
+    for n, v in reversed(ok):
+        if v is None or v > target:
+            break
+        best = n
+    return best
+
+
+def compare_strategies(histories: dict[str, Sequence[dict[str, Any]]], key: str = COMPARE_BY) -> dict[str, Any] | None:
+    """Sites each strategy needs to reach the uniform strategy's final error ``key`` (and to
+    stay there), and the active strategy's saving: ``{"key", "target", "uniform_sites",
+    "active_sites", "saving"}`` (``saving = 1 - active / uniform``), None without both."""
+    u, a = histories.get("uniform"), histories.get("active")
+    if not u or not a or u[-1].get(key) is None:
+        return None
+    target = float(u[-1][key])
+    nu, na = sites_to_reach(u, target, key), sites_to_reach(a, target, key)
+    return {"key": key, "target": target, "uniform_sites": nu, "active_sites": na,
+            "saving": None if nu is None or na is None else 1.0 - na / nu}
