@@ -39,6 +39,8 @@ COMMANDS: tuple[Command, ...] = (
     Command("stability", "toolkit.studies.run",
             "extreme cases: accurate / flagged / overconfident / clear error / FAILURE (exit 1 on a FAILURE or crash)"),
     Command("sweep", "toolkit.sweep.cli", "validate over meshes x reference points x settings (local or Dask)"),
+    Command("explore", "toolkit.explore.cli",
+            "touch an object at many sites, merge the patches into one surface and measure it against the mesh"),
     Command("rig", "toolkit.rig.cli", "physical rig: device emulators and the end-to-end demo"),
 )
 

@@ -57,21 +57,22 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
 from ..execution.engine import Engine, EngineLost, InlineEngine, LocalEngine
 from ..execution.store import ResultStore
 from ..execution.tasks import folder_lock, jsonable, progress_bar
-from ..mesh import Mesh
-from .measure import ModelErrors, measure_model, vertex_errors
+from ..mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh as read_mesh
+from ..scene import SCHEMA as SCENE_SCHEMA, Scene, resolve_mesh_path
+from .measure import measure_model, vertex_errors
 from .merge import MIN_SITES, MergedModel, MergeError, merge_patches
 from .reach import ReachableSurface, reachable_surface
 from .site import SitePatch
-from .sites import next_active, next_uniform
-from .spec import ExploreSpec, ExploreSpecError, parse_explore
-from .touch import SiteFailed, load_mesh_and_sensor, touch_site
+from .sites import NoSiteLeft, next_active, next_uniform
+from .spec import ExploreSpec, parse_explore
+from .touch import SiteFailed, touch_site
 
 #: The strategies, in the order they run and are reported.
 STRATEGIES = ("uniform", "active")
@@ -94,35 +95,36 @@ class ExploreError(ValueError):
 # ----------------------------------------------------------------------------- schedule
 
 
-def checkpoints(n: int) -> list[int]:
-    """Numbers of sites after which the model is merged and measured, up to ``n``: every
-    number from 3 to 6, then about every 25 % more (8, 10, 12, 15, 19, 24, 30, 38, 48, ...),
-    and ``n`` itself (the final model).
+def checkpoints(n: int, every: int | None = None) -> list[int]:
+    """Numbers of sites up to ``n`` after which the model is merged and measured (the final
+    number of sites is measured besides, whatever it is).
 
     Parameters
     ----------
     n : int
-        The last number of sites.
+        The number of sites so far.
+    every : int, optional
+        Measure after every ``every`` sites from 3 (3, 3 + every, ...); default: every number
+        from 3 to 6, then about every 25 % more (8, 10, 12, 15, 19, 24, 30, 37, 47, 58, ...).
 
     Returns
     -------
     list of int
-        Increasing, each >= :data:`~.merge.MIN_SITES`, ending with ``n`` (empty when ``n`` < 3).
+        Increasing, each from :data:`~.merge.MIN_SITES` to ``n``.
     """
-    if n < MIN_SITES:
-        return []
+    if every is not None:
+        if not isinstance(every, int) or isinstance(every, bool) or every < 1:
+            raise ValueError(f"every must be an integer >= 1, got {every!r}")
+        return list(range(MIN_SITES, n + 1, every))
     out = [k for k in range(MIN_SITES, 7) if k <= n]
     k = 6.0
     while True:
         k *= 1.25
         m = int(round(k))
-        if m >= n:
-            break
+        if m > n:
+            return out
         if m > out[-1]:
             out.append(m)
-    if out[-1] != n:
-        out.append(n)
-    return out
 
 
 def spec_digest(spec: ExploreSpec) -> str:
@@ -130,13 +132,10 @@ def spec_digest(spec: ExploreSpec) -> str:
     (every section but the budget and the strategy): a store made with another digest is
     another exploration."""
     keep = {"mesh": spec.mesh, "approach": spec.approach, "sensor": spec.sensor, "sampling": spec.sampling,
-            "patch": spec.patch, "merge": spec.merge, "seed": spec.seed, "robot": _robot(spec)}
+            "patch": spec.patch, "estimate": spec.estimate, "truth": spec.truth, "merge": spec.merge,
+            "seed": spec.seed, "robot": spec.robot}
     canon = json.dumps(jsonable(keep), sort_keys=True)
     return hashlib.sha1(canon.encode()).hexdigest()[:12]
-
-
-def _robot(spec: ExploreSpec) -> Any:
-    return getattr(spec, "robot", None)
 
 
 # ----------------------------------------------------------------------------- budget
@@ -144,39 +143,45 @@ def _robot(spec: ExploreSpec) -> Any:
 
 @dataclass(frozen=True)
 class Budget:
-    """What a strategy may spend: ``sites`` (sites that gave a patch) or ``robot_s`` (predicted
-    robot seconds), one of them."""
+    """What a strategy may spend: ``sites`` (sites that gave a patch) and/or ``robot_s``
+    (predicted robot seconds); with both, the first spent ends the loop."""
 
     sites: int | None = None
     robot_s: float | None = None
 
     @classmethod
     def of(cls, spec: ExploreSpec, sites: int | None = None) -> "Budget":
-        """The spec's budget, or ``sites`` when given (``--sites N``)."""
+        """The spec's budget, or ``sites`` alone when given (``--sites N``).
+
+        Raises
+        ------
+        ExploreError
+            ``sites`` is not an integer >= 3 (a merged model needs three sites).
+        """
         if sites is not None:
-            if not isinstance(sites, int) or isinstance(sites, bool) or sites < 1:
-                raise ExploreError(f"--sites must be an integer >= 1, got {sites!r}")
+            if not isinstance(sites, int) or isinstance(sites, bool) or sites < MIN_SITES:
+                raise ExploreError(f"--sites {sites!r} is too small: merging a model takes at least {MIN_SITES} sites "
+                                   f"(give --sites {MIN_SITES} or more)")
             return cls(sites=sites)
         b = spec.budget
-        if b.get("sites") is not None:
-            return cls(sites=int(b["sites"]))
-        return cls(robot_s=float(b["robot_s"]))
+        return cls(sites=None if b.get("sites") is None else int(b["sites"]),
+                   robot_s=None if b.get("robot_s") is None else float(b["robot_s"]))
 
     def label(self) -> str:
-        return f"{self.sites} sites" if self.sites is not None else f"{self.robot_s:g} robot s"
-
-    def check(self, where: str) -> None:
-        """Raises :class:`ExploreError` when a sites budget cannot pay for three sites."""
-        if self.sites is not None and self.sites < MIN_SITES:
-            raise ExploreError(f"{where}: a budget of {self.sites} sites is too small: merging a model takes at least "
-                               f"{MIN_SITES} sites (give budget.sites >= {MIN_SITES} or --sites {MIN_SITES})")
+        """``"50 sites"``, ``"120 robot s"`` or both."""
+        parts = ([f"{self.sites} sites"] if self.sites is not None else []) + (
+            [f"{self.robot_s:g} robot s"] if self.robot_s is not None else [])
+        return " or ".join(parts)
 
     def left(self, n_ok: int, robot_s: float) -> bool:
-        """Whether another site may be touched after ``n_ok`` sites costing ``robot_s``."""
-        if self.sites is not None:
-            return n_ok < self.sites
-        mean = robot_s / n_ok if n_ok else 0.0
-        return robot_s + mean <= self.robot_s  # type: ignore[operator]
+        """Whether another site may be touched after ``n_ok`` sites costing ``robot_s``
+        (robot seconds: the next site is predicted to cost the mean of those so far)."""
+        if self.sites is not None and n_ok >= self.sites:
+            return False
+        if self.robot_s is not None:
+            mean = robot_s / n_ok if n_ok else 0.0
+            return robot_s + mean <= self.robot_s
+        return True
 
     def spent(self, n_ok: int, robot_s: float) -> bool:
         """Whether the budget is used up (as opposed to the loop ending for another reason)."""
@@ -285,11 +290,28 @@ class StrategyRun:
                 "history": self.history, "failed": self.failed}
 
 
-def _choose(strategy: str, reach: ReachableSurface, sites: list[SitePatch], touched: np.ndarray,
-            mask: np.ndarray) -> int:
-    if strategy == "uniform":
-        return int(next_uniform(reach, touched, mask))
-    return int(next_active(reach, sites, mask))
+def merge_model(spec: ExploreSpec, sites: Sequence[SitePatch]) -> tuple[MergedModel | None, str | None]:
+    """The merged model of ``sites`` with the spec's ``[merge]`` settings, or ``(None, why)``
+    when there is none (fewer than three sites, nothing left after trimming)."""
+    m = spec.merge
+    try:
+        return merge_patches(sites, spacing_mm=m["spacing_mm"], poisson_depth=m["poisson_depth"],
+                             density_quantile=m["density_quantile"], max_gap_mm=m["max_gap_mm"]), None
+    except MergeError as err:
+        return None, str(err)
+
+
+def replay(rows: "Rows", budget: Budget) -> Iterator[dict[str, Any]]:
+    """The stored site rows in touch order, as far as ``budget`` goes (a smaller budget than
+    the one they were touched with: the first sites)."""
+    n_ok, robot = 0, 0.0
+    for r in rows.of_kind("site"):
+        if not budget.left(n_ok, robot):
+            return
+        if r["status"] == "ok":
+            n_ok += 1
+            robot += r["site"].get("robot_s") or 0.0
+        yield r
 
 
 def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePatch],
@@ -299,12 +321,7 @@ def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites:
     ``merge_error`` says why)."""
     m = spec.merge
     t0 = time.perf_counter()
-    model, why = None, None
-    try:
-        model = merge_patches(sites, spacing_mm=m["spacing_mm"], poisson_depth=m["poisson_depth"],
-                              density_quantile=m["density_quantile"], max_gap_mm=m.get("max_gap_mm"))
-    except MergeError as err:
-        why = str(err)
+    model, why = merge_model(spec, sites)
     t1 = time.perf_counter()
     errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"], seed=spec.seed)
     t2 = time.perf_counter()
@@ -312,16 +329,19 @@ def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites:
     return jsonable(entry), model
 
 
+def _failed(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: row.get(k) for k in ("order", "point", "reason", "type", "message")}
+
+
 def run_strategy(
     spec: ExploreSpec,
     strategy: str,
     mesh: Mesh,
-    sensor: Any,
     reach: ReachableSurface,
     rows: Rows,
     budget: Budget,
     *,
-    schedule: Callable[[int], Iterable[int]] = checkpoints,
+    every: int | None = None,
     note: Callable[[str], None] | None = None,
 ) -> StrategyRun:
     """One strategy's loop on a loaded mesh (see the module docstring).
@@ -331,112 +351,106 @@ def run_strategy(
     spec : ExploreSpec
     strategy : {"uniform", "active"}
     mesh : Mesh
-    sensor : RaycastSensor
-        The configured sensor on ``mesh`` (:func:`~.touch.load_mesh_and_sensor`).
     reach : ReachableSurface
         The candidate sites.
     rows : Rows
         Where the rows go; the rows already there are the sites touched before (resume).
     budget : Budget
-    schedule : callable
-        ``schedule(n)``: the numbers of sites up to ``n`` after which the model is measured
-        (default :func:`checkpoints`). The final number of sites is always measured.
+    every : int, optional
+        Measure the model after every ``every`` sites (default :func:`checkpoints`' schedule).
+        The final number of sites is always measured.
     note : callable, optional
         Receives one line per measured model (progress).
 
     Returns
     -------
     StrategyRun
-        ``stop = "interrupted"`` never: a ``KeyboardInterrupt`` propagates, every finished
-        site and measured model already stored.
+        A ``KeyboardInterrupt`` propagates instead; every finished site and measured model is
+        already stored.
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
     t0 = time.perf_counter()
     run = StrategyRun(strategy)
-    stored = rows.of_kind("site")
     exclude = 0.5 * float(spec.sampling["half_length_mm"])
     used = np.zeros(len(reach.points), bool)
-    touched: list[np.ndarray] = []
+    failed_points: list[np.ndarray] = []
     robot = 0.0
     streak = 0
-    for r in stored:  # what earlier runs touched, in order (the keys sort by order)
-        if budget.sites is not None and not budget.left(len(run.sites), robot):
-            break
+
+    def fail(row: dict[str, Any]) -> None:
+        nonlocal streak
+        run.failed.append(_failed(row))
+        point = np.asarray(row["point"], float)
+        failed_points.append(point)
+        used[np.linalg.norm(reach.points - point, axis=1) < exclude] = True  # not chosen again
+        streak += 1
+
+    def succeed(site: SitePatch) -> None:
+        nonlocal robot, streak
+        run.sites.append(site)
+        robot += site.robot_s or 0.0
+        streak = 0
+
+    for r in replay(rows, budget):  # what earlier runs touched, in order
         used[int(r["index"])] = True
-        touched.append(np.asarray(r["point"], float))
         if r["status"] == "ok":
-            site = SitePatch.from_row(r["site"])
-            run.sites.append(site)
-            robot += site.robot_s or 0.0
-            streak = 0
+            succeed(SitePatch.from_row(r["site"]))
         else:
-            run.failed.append({k: r.get(k) for k in ("order", "point", "reason", "type")})
-            used |= np.linalg.norm(reach.points - np.asarray(r["point"], float), axis=1) < exclude
-            streak += 1
+            fail(r)
     order = len(run.sites) + len(run.failed)
     measured = {int(r["n_sites"]): r for r in rows.of_kind("history")}
 
-    def checkpoint(n: int) -> None:
-        if n in measured:
-            entry = measured[n]
-        else:
-            entry, _ = measure_entry(spec, mesh, reach, run.sites[:n], len(run.failed))
+    def measure(n: int) -> None:
+        if n not in measured:  # the first n sites: the same entry whenever it is measured
+            last = run.sites[n - 1].order
+            entry, _ = measure_entry(spec, mesh, reach, run.sites[:n], sum(1 for f in run.failed if f["order"] < last))
             rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
             measured[n] = entry
-        run.history.append(entry)
+        run.history.append(measured[n])
         if note is not None:
-            note(_history_line(spec, strategy, entry))
+            note(_history_line(spec, strategy, measured[n]))
 
-    def catch_up(n: int) -> None:
-        marks = set(schedule(max(n, MIN_SITES)))
-        for k in sorted(marks):
-            if k <= n and not any(e["n_sites"] == k for e in run.history):
-                if k < n and k not in measured:
-                    continue  # a mark passed before this run; measured at the end only if it is the last
-                checkpoint(k)
-
-    catch_up(len(run.sites))
+    for k in checkpoints(len(run.sites), every):  # those of earlier runs (and any a stop skipped)
+        measure(k)
     run.stop = "budget"
     while budget.left(len(run.sites), robot):
         if streak >= MAX_CONSECUTIVE_FAILURES:
             run.stop = "failures"
             break
-        mask = ~used
-        if not mask.any():
+        touched = np.array([s.point for s in run.sites] + failed_points, float).reshape(-1, 3)
+        try:
+            if strategy == "uniform":
+                idx = int(next_uniform(reach, touched, ~used))
+            else:
+                idx = int(next_active(reach, run.sites, ~used, np.array(failed_points, float).reshape(-1, 3)))
+        except NoSiteLeft:
             run.stop = "no candidates"
             break
-        idx = _choose(strategy, reach, run.sites, np.array(touched).reshape(-1, 3), mask)
         if used[idx]:
-            raise RuntimeError(f"{strategy} chose sample {idx}, which is not a candidate (a bug in the choice)")
+            raise RuntimeError(f"the {strategy} choice returned sample {idx}, which is not a candidate")
+        used[idx] = True
         point, approach = reach.points[idx], reach.approaches[idx]
         row: dict[str, Any] = {"key": site_key(order), "kind": "site", "order": order, "index": idx,
                                "point": point, "approach": approach}
         try:
-            site = touch_site(mesh, sensor, spec, point, approach, site_id=f"{strategy}-{order:04d}", order=order,
-                              strategy=strategy)
+            site = touch_site(mesh, None, spec, point, approach, site_id=f"{strategy}-{order:04d}", order=order,
+                              strategy=strategy, normal_guess=reach.normals[idx])
         except SiteFailed as err:
-            row.update(status="failed", reason=str(err), type=type(err).__name__)
+            row.update(status="failed", reason=err.reason, type=type(err).__name__, message=str(err))
             rows.put(row)
-            run.failed.append({k: row.get(k) for k in ("order", "point", "reason", "type")})
-            used |= np.linalg.norm(reach.points - point, axis=1) < exclude
-            used[idx] = True
-            streak += 1
+            fail(row)
         else:
             rows.put({**row, "status": "ok", "site": site.to_row()})
-            run.sites.append(site)
-            robot += site.robot_s or 0.0
-            used[idx] = True
-            streak = 0
+            succeed(site)
             n = len(run.sites)
-            if n in set(schedule(n)) and n not in (e["n_sites"] for e in run.history):
-                checkpoint(n)
-        touched.append(point)
+            if n in checkpoints(n, every):
+                measure(n)
         order += 1
         run.touched_now += 1
     n = len(run.sites)
-    if n and not any(e["n_sites"] == n for e in run.history):
-        checkpoint(n)  # the final model (also with fewer than three sites: the patches alone)
+    if n and not (run.history and run.history[-1]["n_sites"] == n):
+        measure(n)  # the final model (also with fewer than three sites: the patches alone)
     run.wall_s = time.perf_counter() - t0
     return run
 
@@ -446,15 +460,29 @@ def _history_line(spec: ExploreSpec, strategy: str, e: dict[str, Any]) -> str:
         return "-" if v is None else f"{v:.3f} mm"
 
     robot = "" if e.get("robot_s") is None else f", {e['robot_s']:.0f} robot s"
-    return (f"{_name(spec)} {strategy}: {e['n_sites']} sites{robot}, coverage {100 * e['coverage']:.1f} %, "
+    return (f"{spec.name} {strategy}: {e['n_sites']} sites{robot}, coverage {100 * e['coverage']:.1f} %, "
             f"chamfer {mm(e.get('chamfer_mm'))}, hausdorff {mm(e.get('hausdorff_mm'))}")
 
 
-def _name(spec: ExploreSpec) -> str:
-    return Path(spec.path).stem
-
-
 # ----------------------------------------------------------------------------- jobs
+
+
+def load_mesh(spec: ExploreSpec, meshes_dir: str | Path | None = None) -> Mesh:
+    """The exploration's mesh, mm: ``builtin:NAME``, or a file looked up as ``touchpatch run``
+    looks up a scene's (:func:`toolkit.scene.resolve_mesh_path`: ``meshes_dir``, the file's
+    folder, ``$TOUCHPATCH_MESHES``).
+
+    Raises
+    ------
+    toolkit.mesh.MeshFileError
+        Not found (every place tried is named) or unreadable.
+    """
+    m = {k: default for k, (_, _, default) in SCENE_SCHEMA["mesh"].items()}
+    m.update(spec.mesh)
+    where = resolve_mesh_path(Scene(path=Path(spec.path), values={"mesh": m}, mesh_path=m["path"]), meshes_dir)
+    if where.startswith(BUILTIN_PREFIX):
+        return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"])
+    return read_mesh(where, m["units"])
 
 
 def explore_job(job: dict[str, Any]) -> dict[str, Any]:
@@ -468,12 +496,12 @@ def explore_job(job: dict[str, Any]) -> dict[str, Any]:
     """
     spec = parse_explore(job["spec"])
     budget = Budget.of(spec, job.get("sites"))
-    mesh, sensor = load_mesh_and_sensor(spec, job.get("meshes_dir"))
+    mesh = load_mesh(spec, job.get("meshes_dir"))
     reach = reachable_surface(mesh, spec, n_samples=REACH_SAMPLES, seed=spec.seed)
     note = (lambda line: print(line, file=sys.stderr, flush=True)) if job.get("progress") else None
     store = open_store(Path(job["folder"]), spec, job["strategy"])
     try:
-        run = run_strategy(spec, job["strategy"], mesh, sensor, reach, Rows(store), budget, note=note)
+        run = run_strategy(spec, job["strategy"], mesh, reach, Rows(store), budget, every=job.get("every"), note=note)
         store.set_meta("stop", run.stop)
     finally:
         store.close()
@@ -509,6 +537,11 @@ class ExploreOutcome:
     mesh_info : dict
         ``faces``, ``boundary_edges`` (a mesh with holes has some), ``mm_per_unit``.
     wall_s : float
+    budget : Budget
+    mesh : Mesh
+        The object's mesh, mm.
+    models : dict of str to MergedModel or None
+        Per strategy, the final merged model (None: a partial model, the patches alone).
     """
 
     spec: ExploreSpec
@@ -522,6 +555,8 @@ class ExploreOutcome:
     mesh_info: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
     budget: Budget | None = None
+    mesh: Mesh | None = field(default=None, repr=False)
+    models: dict[str, MergedModel | None] = field(default_factory=dict, repr=False)
 
     @property
     def complete(self) -> bool:
@@ -558,8 +593,7 @@ def prepare(spec: ExploreSpec | str | Path, out: str | Path, *, meshes_dir: str 
     if not isinstance(spec, ExploreSpec):
         spec = parse_explore(spec)
     budget = Budget.of(spec, sites)
-    budget.check(str(spec.path))
-    mesh, _ = load_mesh_and_sensor(spec, meshes_dir)
+    mesh = load_mesh(spec, meshes_dir)
     reach = reachable_surface(mesh, spec, n_samples=REACH_SAMPLES, seed=spec.seed)
     return _Prepared(spec, Path(out), _strategies(spec, strategy), budget, mesh, reach)
 
@@ -573,6 +607,7 @@ def explore(
     engine: Engine | None = None,
     progress: bool = True,
     sites: int | None = None,
+    every: int | None = None,
 ) -> ExploreOutcome:
     """Explore one object (see the module docstring) and write its outputs into ``out``.
 
@@ -595,6 +630,8 @@ def explore(
         One line on stderr per measured model.
     sites : int, optional
         Budget of this many sites instead of the file's.
+    every : int, optional
+        Measure the model after every ``every`` sites (default: :func:`checkpoints`).
 
     Returns
     -------
@@ -611,7 +648,7 @@ def explore(
         The Dask scheduler was lost (after the outputs of what finished are written).
     """
     return explore_many([spec], [out], meshes_dir=meshes_dir, strategy=strategy, engine=engine, progress=progress,
-                        sites=sites)[0]
+                        sites=sites, every=every)[0]
 
 
 def default_engine(n_jobs: int) -> Engine:
@@ -629,6 +666,7 @@ def explore_many(
     engine: Engine | None = None,
     progress: bool = True,
     sites: int | None = None,
+    every: int | None = None,
     task: Callable[[dict[str, Any]], dict[str, Any]] = explore_job,
 ) -> list[ExploreOutcome]:
     """Explore several objects as one sweep: one job per object and strategy on ``engine``
@@ -641,13 +679,14 @@ def explore_many(
     folders = [p.out.resolve() for p in prepared]
     if len(set(folders)) != len(folders):
         raise ExploreError("two exploration files would write into the same folder; give them different names or --out")
-    results = [ExploreOutcome(p.spec, p.out, budget=p.budget, reach_samples=len(p.reach.points)) for p in prepared]
+    results = [ExploreOutcome(p.spec, p.out, budget=p.budget, reach_samples=len(p.reach.points), mesh=p.mesh)
+               for p in prepared]
     jobs = []
     for i, p in enumerate(prepared):
         for s in p.strategies:
             jobs.append({"id": f"{i}.{s}", "spec": str(Path(p.spec.path).resolve()), "strategy": s,
                          "folder": str(folders[i] / s), "meshes_dir": None if meshes_dir is None else str(Path(meshes_dir).resolve()),
-                         "sites": sites, "progress": progress})
+                         "sites": sites, "every": every, "progress": progress})
     with contextlib.ExitStack() as locks:
         for f in folders:
             locks.enter_context(folder_lock(f, "; wait for it to finish, or explore into another folder (--out)"))
@@ -675,7 +714,7 @@ def explore_many(
         for p, res in zip(prepared, results):
             res.interrupted = interrupted
             try:
-                finish(p, res)
+                finish(p, res, every)
             except KeyboardInterrupt:  # a second Ctrl-C while writing: what is written stands
                 res.interrupted = True
                 interrupted = True
@@ -689,67 +728,69 @@ def explore_many(
 # ----------------------------------------------------------------------------- outputs
 
 
-def finish(p: _Prepared, res: ExploreOutcome) -> None:
-    """Read every strategy's rows back, complete the final model's measurement when the loop
-    was stopped before it, and write the outputs (see the module docstring) into ``res``."""
+def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
+    """Read every strategy's rows back, measure the final model when the loop was stopped
+    before it did, and write the outputs (see the module docstring), listed in ``res.files``."""
     from .export import write_model
     from .report import write_report
     from .view import write_view
 
     spec, out = p.spec, p.out
-    models: dict[str, MergedModel | None] = {}
+    models: dict[str, tuple[MergedModel | None, np.ndarray | None]] = {}
     for s in p.strategies:
         folder = out / s
         store = open_store(folder, spec, s)
         try:
             rows = Rows(store)
             run = StrategyRun(s)
-            budget = p.budget
-            for r in rows.of_kind("site"):
-                if budget.sites is not None and len(run.sites) >= budget.sites:
-                    break
+            for r in replay(rows, p.budget):
                 if r["status"] == "ok":
                     run.sites.append(SitePatch.from_row(r["site"]))
                 else:
-                    run.failed.append({k: r.get(k) for k in ("order", "point", "reason", "type")})
+                    run.failed.append(_failed(r))
             n = len(run.sites)
             measured = {int(r["n_sites"]): r for r in rows.of_kind("history")}
-            run.history = [measured[k] for k in sorted(measured) if k <= n]
-            entry, model = measure_entry(spec, p.mesh, p.reach, run.sites, len(run.failed)) if n else (None, None)
-            if entry is not None and n not in measured:
+            run.history = [measured[k] for k in checkpoints(n, every) if k in measured]
+            model = None
+            if n and n in measured:
+                model, _ = merge_model(spec, run.sites)
+            elif n:  # stopped before the loop measured its last sites
+                entry, model = measure_entry(spec, p.mesh, p.reach, run.sites, len(run.failed))
                 rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
-                run.history.append(entry)
-            run.stop = _stop_reason(run, budget, res, s, store.meta("stop"))
+                measured[n] = entry
+            if n and not (run.history and run.history[-1]["n_sites"] == n):
+                run.history.append(measured[n])
+            run.stop = _stop_reason(run, p.budget, res, s, store.meta("stop"))
         finally:
             store.close()
         res.runs[s] = run
-        models[s] = model
+        verr = vertex_errors(model, p.mesh) if model is not None else None
+        models[s] = (model, verr)
+        res.models[s] = model
         if n:
-            verr = vertex_errors(model, p.mesh) if model is not None else None
             for k, v in write_model(folder, model, run.sites, vertex_error=verr).items():
-                res.files[f"{s}.{k}"] = v
+                res.files[f"{s}.{k}"] = Path(v)
     res.partial = any(len(r.sites) < MIN_SITES for r in res.runs.values())
-    shown = next((s for s in ("active", "uniform") if s in res.runs and res.runs[s].sites), None)
     res.mesh_info = mesh_info(p.mesh)
+    shown = next((s for s in ("active", "uniform") if s in res.runs and res.runs[s].sites), None)
     if shown is None:
         return
-    model, sites = models[shown], res.runs[shown].sites
-    verr = vertex_errors(model, p.mesh) if model is not None else None
-    res.files["view"] = write_view(out / "view.html", p.mesh, model, sites, verr)
+    (model, verr), sites = models[shown], res.runs[shown].sites
+    res.files["view"] = Path(write_view(out / "view.html", p.mesh, model, sites, verr))
     numbers = {
-        "spec": str(spec.path), "name": _name(spec), "budget": p.budget.label(), "shown": shown,
+        "spec": str(spec.path), "name": spec.name, "budget": p.budget.label(), "shown": shown,
         "reach_samples": len(p.reach.points), "reach_area_mm2": float(p.reach.total_area_mm2),
         "mesh": res.mesh_info, "interrupted": res.interrupted, "partial": res.partial,
         "errors": res.errors, "strategies": {s: r.summary() for s, r in res.runs.items()},
         "comparison": compare_strategies({s: r.history for s, r in res.runs.items()}),
         "settings": {"sampling": spec.sampling, "sensor": spec.sensor, "patch": spec.patch, "merge": spec.merge,
-                     "approach": spec.approach, "seed": spec.seed},
+                     "approach": spec.approach, "robot": spec.robot, "seed": spec.seed},
     }
-    files = {k: v for k, v in res.files.items() if k.startswith(shown + ".")}
-    res.files["report"] = write_report(out, spec_name=_name(spec), mesh=p.mesh,
-                                       history={s: r.history for s, r in res.runs.items() if r.history},
-                                       model=model, sites=sites, vertex_error=verr, numbers=jsonable(numbers),
-                                       view=res.files["view"], files=files)
+    files = {k.partition(".")[2]: v for k, v in res.files.items() if k.startswith(shown + ".")}
+    res.files["report"] = Path(write_report(out, spec_name=spec.name, mesh=p.mesh,
+                                            history={s: r.history for s, r in res.runs.items() if r.history},
+                                            model=model, sites=sites, vertex_error=verr, numbers=jsonable(numbers),
+                                            view=res.files["view"], files=files))
     res.files["numbers"] = out / "numbers.json"
 
 
