@@ -14,7 +14,7 @@ from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
 from ..scene import MESHES_ENV, SceneError
 from .reach import NothingReachable
-from .run import STRATEGIES, ExploreError, ExploreOutcome, compare_strategies, explore_many
+from .run import STRATEGIES, ExploreError, ExploreOutcome, explore_many
 from .spec import ExploreSpecError, parse_explore
 
 #: Exit status of ``touchpatch explore`` (also in its ``--help`` and docs/explore.md).
@@ -97,14 +97,14 @@ def print_outcome(res: ExploreOutcome) -> None:
     for s in STRATEGIES:
         if s in res.runs:
             print(_line(s, res))
-    cmp = compare_strategies({s: r.history for s, r in res.runs.items()})
+    cmp = res.comparison
     if cmp is not None:
-        if cmp["active_sites"] is None:
-            print(f"  active does not reach the uniform strategy's final Chamfer {_mm(cmp['target'])} "
-                  f"(uniform: {cmp['uniform_sites']} sites)")
+        n_u, n_a = cmp["sites"].get("uniform"), cmp["sites"].get("active")
+        what = f"the uniform strategy's final {cmp['key'].removesuffix('_mm')} {_mm(cmp['target'], '.4f')}"
+        if n_a is None:
+            print(f"  active does not reach {what} within its {len(res.runs['active'].sites)} sites")
         else:
-            print(f"  to reach the uniform strategy's final Chamfer {_mm(cmp['target'])}: active {cmp['active_sites']} "
-                  f"sites, uniform {cmp['uniform_sites']} ({100 * cmp['saving']:.0f} % fewer)")
+            print(f"  sites to reach {what}: active {n_a}, uniform {n_u} ({100 * cmp['saving']:.0f} % fewer)")
     for s, err in res.errors.items():
         print(f"touchpatch explore: {res.spec.name} {s} raised {err.get('type')}: {err.get('message')}; its finished "
               "sites are stored and it continues on the next start", file=sys.stderr)

@@ -51,6 +51,7 @@ Lengths in mm, curvatures in 1/mm, robot time in s.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import sys
@@ -489,12 +490,12 @@ def explore_job(job: dict[str, Any]) -> dict[str, Any]:
     """The engine task of one (object, strategy): its loop, its rows stored in
     ``job["folder"]`` as they finish; returns :meth:`StrategyRun.summary` with ``id``.
 
-    ``job`` holds ``id``, ``spec`` (the file's path), ``strategy``, ``folder`` (absolute: on a
-    Dask cluster the workers need it, and the meshes, at the same path), ``meshes_dir``,
-    ``sites`` (a ``--sites`` override or None) and ``progress`` (one line per measured model
-    on stderr).
+    ``job`` holds ``id``, ``spec`` (the :class:`~.spec.ExploreSpec`, or its file's path),
+    ``strategy``, ``folder`` (absolute: on a Dask cluster the workers need it, and the meshes,
+    at the same path), ``meshes_dir``, ``sites`` (a ``--sites`` override or None), ``every``
+    and ``progress`` (one line per measured model on stderr).
     """
-    spec = parse_explore(job["spec"])
+    spec = job["spec"] if isinstance(job["spec"], ExploreSpec) else parse_explore(job["spec"])
     budget = Budget.of(spec, job.get("sites"))
     mesh = load_mesh(spec, job.get("meshes_dir"))
     reach = reachable_surface(mesh, spec, n_samples=REACH_SAMPLES, seed=spec.seed)
@@ -540,6 +541,9 @@ class ExploreOutcome:
     budget : Budget
     mesh : Mesh
         The object's mesh, mm.
+    comparison : dict or None
+        With both strategies, the sites each needs to reach the uniform strategy's final
+        Chamfer distance (:func:`toolkit.explore.report.sites_to_reach`).
     models : dict of str to MergedModel or None
         Per strategy, the final merged model (None: a partial model, the patches alone).
     """
@@ -555,6 +559,7 @@ class ExploreOutcome:
     mesh_info: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
     budget: Budget | None = None
+    comparison: dict[str, Any] | None = None
     mesh: Mesh | None = field(default=None, repr=False)
     models: dict[str, MergedModel | None] = field(default_factory=dict, repr=False)
 
@@ -592,6 +597,8 @@ def prepare(spec: ExploreSpec | str | Path, out: str | Path, *, meshes_dir: str 
     :class:`~.reach.NothingReachable`)."""
     if not isinstance(spec, ExploreSpec):
         spec = parse_explore(spec)
+    if str(spec.path) != "<explore>":  # workers elsewhere look a relative mesh up beside the file
+        spec = dataclasses.replace(spec, path=Path(spec.path).resolve())
     budget = Budget.of(spec, sites)
     mesh = load_mesh(spec, meshes_dir)
     reach = reachable_surface(mesh, spec, n_samples=REACH_SAMPLES, seed=spec.seed)
@@ -684,7 +691,7 @@ def explore_many(
     jobs = []
     for i, p in enumerate(prepared):
         for s in p.strategies:
-            jobs.append({"id": f"{i}.{s}", "spec": str(Path(p.spec.path).resolve()), "strategy": s,
+            jobs.append({"id": f"{i}.{s}", "spec": p.spec, "strategy": s,
                          "folder": str(folders[i] / s), "meshes_dir": None if meshes_dir is None else str(Path(meshes_dir).resolve()),
                          "sites": sites, "every": every, "progress": progress})
     with contextlib.ExitStack() as locks:
@@ -732,7 +739,7 @@ def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
     """Read every strategy's rows back, measure the final model when the loop was stopped
     before it did, and write the outputs (see the module docstring), listed in ``res.files``."""
     from .export import write_model
-    from .report import write_report
+    from .report import sites_to_reach, write_report
     from .view import write_view
 
     spec, out = p.spec, p.out
@@ -776,19 +783,21 @@ def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
     if shown is None:
         return
     (model, verr), sites = models[shown], res.runs[shown].sites
+    histories = {s: r.history for s, r in res.runs.items() if r.history}
+    res.comparison = sites_to_reach(histories) if len(histories) > 1 else None
     res.files["view"] = Path(write_view(out / "view.html", p.mesh, model, sites, verr))
     numbers = {
         "spec": str(spec.path), "name": spec.name, "budget": p.budget.label(), "shown": shown,
         "reach_samples": len(p.reach.points), "reach_area_mm2": float(p.reach.total_area_mm2),
         "mesh": res.mesh_info, "interrupted": res.interrupted, "partial": res.partial,
         "errors": res.errors, "strategies": {s: r.summary() for s, r in res.runs.items()},
-        "comparison": compare_strategies({s: r.history for s, r in res.runs.items()}),
+        "comparison": res.comparison,
         "settings": {"sampling": spec.sampling, "sensor": spec.sensor, "patch": spec.patch, "merge": spec.merge,
                      "approach": spec.approach, "robot": spec.robot, "seed": spec.seed},
     }
     files = {k.partition(".")[2]: v for k, v in res.files.items() if k.startswith(shown + ".")}
     res.files["report"] = Path(write_report(out, spec_name=spec.name, mesh=p.mesh,
-                                            history={s: r.history for s, r in res.runs.items() if r.history},
+                                            history=histories,
                                             model=model, sites=sites, vertex_error=verr, numbers=jsonable(numbers),
                                             view=res.files["view"], files=files))
     res.files["numbers"] = out / "numbers.json"
@@ -813,35 +822,3 @@ def mesh_info(mesh: Mesh) -> dict[str, Any]:
     rep = mesh.report
     return {"faces": int(len(mesh.faces)), "holes": None if rep is None else int(rep.holes),
             "boundary_edges": None if rep is None else int(rep.boundary_edges), "mm_per_unit": float(mesh.mm_per_unit)}
-
-
-# ----------------------------------------------------------------------------- comparison
-
-
-#: The error the strategies are compared by (a key of :class:`ModelErrors`).
-COMPARE_BY = "chamfer_mm"
-
-
-def sites_to_reach(history: Sequence[dict[str, Any]], target: float, key: str = COMPARE_BY) -> int | None:
-    """The fewest sites after which the error ``key`` is at most ``target`` and stays so at
-    every later measured number of sites (None when it never does)."""
-    ok = [(int(e["n_sites"]), e.get(key)) for e in history]
-    best = None
-    for n, v in reversed(ok):
-        if v is None or v > target:
-            break
-        best = n
-    return best
-
-
-def compare_strategies(histories: dict[str, Sequence[dict[str, Any]]], key: str = COMPARE_BY) -> dict[str, Any] | None:
-    """Sites each strategy needs to reach the uniform strategy's final error ``key`` (and to
-    stay there), and the active strategy's saving: ``{"key", "target", "uniform_sites",
-    "active_sites", "saving"}`` (``saving = 1 - active / uniform``), None without both."""
-    u, a = histories.get("uniform"), histories.get("active")
-    if not u or not a or u[-1].get(key) is None:
-        return None
-    target = float(u[-1][key])
-    nu, na = sites_to_reach(u, target, key), sites_to_reach(a, target, key)
-    return {"key": key, "target": target, "uniform_sites": nu, "active_sites": na,
-            "saving": None if nu is None or na is None else 1.0 - na / nu}
