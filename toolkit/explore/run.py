@@ -41,9 +41,14 @@ Budget
 Failures
     A site that fails for a reason of its own (:class:`~.touch.SiteFailed`: no surface, a
     curve too short, degenerate sampling) is stored as a failed row and the loop goes on; the
-    region within half a curve length of it is not chosen again. Fewer than three sites give
+    region around it is not chosen again (see Spacing). Fewer than three sites give
     a partial model: the patches alone are measured and written, no surface is merged (so
     no Poisson surface is ever invented over untouched space).
+
+Spacing
+    No site is chosen within :data:`SPACING_FRACTION` of the curves' half length of a site
+    touched before (a site that close would add little): the candidates given to the choice
+    exclude them, whichever strategy chooses.
 
 Lengths in mm, curvatures in 1/mm, robot time in s.
 """
@@ -56,6 +61,7 @@ import hashlib
 import json
 import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
@@ -64,7 +70,7 @@ import numpy as np
 
 from ..execution.engine import Engine, EngineLost, InlineEngine, LocalEngine
 from ..execution.store import ResultStore
-from ..execution.tasks import folder_lock, jsonable, progress_bar
+from ..execution.tasks import folder_lock, jsonable
 from ..mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh as read_mesh
 from ..scene import SCHEMA as SCENE_SCHEMA, Scene, resolve_mesh_path
 from .measure import measure_model, vertex_errors
@@ -83,6 +89,15 @@ MAX_CONSECUTIVE_FAILURES = 20
 
 #: Columns every stored row has (a record without them is damaged and runs again).
 ROW_REQUIRED = ("key", "kind", "status")
+
+#: No site is chosen within this fraction of the curves' half length of a site touched before
+#: (failed or not): its curves would cover little that the other's did not.
+SPACING_FRACTION = 0.5
+
+#: Merged vertices where each measured model's curvature is compared with the truth (libigl
+#: on the merged mesh costs about 17 ms a vertex: 100 keep a 50-site exploration within its
+#: minute while the median stays within a few per cent).
+CURVATURE_POINTS = 100
 
 #: Samples of the reachable surface (the candidate sites and the coverage's reference).
 REACH_SAMPLES = 4000
@@ -105,8 +120,8 @@ def checkpoints(n: int, every: int | None = None) -> list[int]:
     n : int
         The number of sites so far.
     every : int, optional
-        Measure after every ``every`` sites from 3 (3, 3 + every, ...); default: every number
-        from 3 to 6, then about every 25 % more (8, 10, 12, 15, 19, 24, 30, 37, 47, 58, ...).
+        Measure after every ``every`` sites from 3 (3, 3 + every, ...); default: 3, 4, 6, 8,
+        12, 16, 24, 32, 48, 64, ... (powers of two and one and a half times them).
 
     Returns
     -------
@@ -117,15 +132,14 @@ def checkpoints(n: int, every: int | None = None) -> list[int]:
         if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
         return list(range(MIN_SITES, n + 1, every))
-    out = [k for k in range(MIN_SITES, 7) if k <= n]
-    k = 6.0
-    while True:
-        k *= 1.25
-        m = int(round(k))
-        if m > n:
-            return out
-        if m > out[-1]:
-            out.append(m)
+    out, k = [], 2
+    while True:  # 3, 4, 6, 8, 12, 16, 24, ...: powers of two and 1.5 times them
+        for m in (k + k // 2, 2 * k):
+            if m > n:
+                return out
+            if m >= MIN_SITES:
+                out.append(m)
+        k *= 2
 
 
 def spec_digest(spec: ExploreSpec) -> str:
@@ -319,14 +333,23 @@ def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites:
                   n_failed: int = 0) -> tuple[dict[str, Any], MergedModel | None]:
     """Merge ``sites`` and measure the model: the history entry and the model (None with
     fewer than three sites or when merging fails: then the patches alone are measured and
-    ``merge_error`` says why)."""
+    ``merge_error`` says why). When libigl's curvature of the merged mesh fails, the entry
+    has no curvature errors and ``curvature_error`` says why."""
     m = spec.merge
     t0 = time.perf_counter()
     model, why = merge_model(spec, sites)
     t1 = time.perf_counter()
-    errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"], seed=spec.seed)
+    curvature_error = None
+    try:
+        errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"],
+                               seed=spec.seed, curvature_points=CURVATURE_POINTS)
+    except np.linalg.LinAlgError as err:  # libigl's curvature of the merged mesh failed at a vertex: the rest stands
+        curvature_error = f"{type(err).__name__}: {err}"
+        errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"],
+                               seed=spec.seed, curvature_points=0)
     t2 = time.perf_counter()
-    entry = {**errors.to_dict(), "n_failed": n_failed, "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why}
+    entry = {**errors.to_dict(), "n_failed": n_failed, "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why,
+             "curvature_error": curvature_error}
     return jsonable(entry), model
 
 
@@ -373,30 +396,34 @@ def run_strategy(
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
     t0 = time.perf_counter()
     run = StrategyRun(strategy)
-    exclude = 0.5 * float(spec.sampling["half_length_mm"])
+    exclude = SPACING_FRACTION * float(spec.sampling["half_length_mm"])
     used = np.zeros(len(reach.points), bool)
     failed_points: list[np.ndarray] = []
     robot = 0.0
     streak = 0
+
+    def near(point: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(reach.points - point, axis=1) < exclude
 
     def fail(row: dict[str, Any]) -> None:
         nonlocal streak
         run.failed.append(_failed(row))
         point = np.asarray(row["point"], float)
         failed_points.append(point)
-        used[np.linalg.norm(reach.points - point, axis=1) < exclude] = True  # not chosen again
+        used[near(point)] = True
         streak += 1
 
-    def succeed(site: SitePatch) -> None:
+    def succeed(site: SitePatch, point: np.ndarray) -> None:
         nonlocal robot, streak
         run.sites.append(site)
         robot += site.robot_s or 0.0
+        used[near(point)] = True
         streak = 0
 
     for r in replay(rows, budget):  # what earlier runs touched, in order
         used[int(r["index"])] = True
         if r["status"] == "ok":
-            succeed(SitePatch.from_row(r["site"]))
+            succeed(SitePatch.from_row(r["site"]), np.asarray(r["point"], float))
         else:
             fail(r)
     order = len(run.sites) + len(run.failed)
@@ -443,7 +470,7 @@ def run_strategy(
             fail(row)
         else:
             rows.put({**row, "status": "ok", "site": site.to_row()})
-            succeed(site)
+            succeed(site, point)
             n = len(run.sites)
             if n in checkpoints(n, every):
                 measure(n)
@@ -703,21 +730,18 @@ def explore_many(
         engine = engine if engine is not None else default_engine(len(jobs))
         interrupted = False
         lost: EngineLost | None = None
-        bar = progress_bar(len(jobs), 0, "explore", progress and len(jobs) > 1)
         gen = engine.run(task, jobs)
         try:
             for outcome in gen:
                 i, s = outcome.job["id"].split(".")
                 if outcome.error is not None:
                     results[int(i)].errors[s] = {**outcome.error, "attempts": outcome.attempts}
-                bar.update(1)
         except KeyboardInterrupt:
             interrupted = True
         except EngineLost as err:
             lost = err
         finally:
             gen.close()
-            bar.close()
         for p, res in zip(prepared, results):
             res.interrupted = interrupted
             try:
@@ -735,72 +759,93 @@ def explore_many(
 # ----------------------------------------------------------------------------- outputs
 
 
+def _error_record(err: Exception, what: str) -> dict[str, Any]:
+    return {"type": type(err).__name__, "message": f"{what}: {err}", "traceback": traceback.format_exc(limit=8)}
+
+
+def read_strategy(p: _Prepared, res: ExploreOutcome, strategy: str, every: int | None) -> tuple[StrategyRun, MergedModel | None]:
+    """One strategy's sites and history read back from its store, the final model measured
+    when its loop was stopped before it did (and stored), and the final merged model."""
+    spec = p.spec
+    store = open_store(p.out / strategy, spec, strategy)
+    try:
+        rows = Rows(store)
+        run = StrategyRun(strategy)
+        for r in replay(rows, p.budget):
+            if r["status"] == "ok":
+                run.sites.append(SitePatch.from_row(r["site"]))
+            else:
+                run.failed.append(_failed(r))
+        n = len(run.sites)
+        measured = {int(r["n_sites"]): r for r in rows.of_kind("history")}
+        run.history = [measured[k] for k in checkpoints(n, every) if k in measured]
+        run.stop = _stop_reason(run, p.budget, res, strategy, store.meta("stop"))
+        res.runs[strategy] = run  # kept should the measuring below raise
+        model = None
+        if n and n in measured:
+            model, _ = merge_model(spec, run.sites)
+        elif n:  # stopped before its loop measured the last sites
+            entry, model = measure_entry(spec, p.mesh, p.reach, run.sites, len(run.failed))
+            rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
+            measured[n] = entry
+        if n and not (run.history and run.history[-1]["n_sites"] == n):
+            run.history.append(measured[n])
+    finally:
+        store.close()
+    return run, model
+
+
 def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
-    """Read every strategy's rows back, measure the final model when the loop was stopped
-    before it did, and write the outputs (see the module docstring), listed in ``res.files``."""
+    """Read every strategy's rows back (:func:`read_strategy`) and write the outputs (see the
+    module docstring), listed in ``res.files``. A step that raises is recorded in
+    ``res.errors`` (``"<strategy>"``, ``"view"``, ``"report"``) and the others go on."""
     from .export import write_model
     from .report import sites_to_reach, write_report
     from .view import write_view
 
     spec, out = p.spec, p.out
-    models: dict[str, tuple[MergedModel | None, np.ndarray | None]] = {}
-    for s in p.strategies:
-        folder = out / s
-        store = open_store(folder, spec, s)
-        try:
-            rows = Rows(store)
-            run = StrategyRun(s)
-            for r in replay(rows, p.budget):
-                if r["status"] == "ok":
-                    run.sites.append(SitePatch.from_row(r["site"]))
-                else:
-                    run.failed.append(_failed(r))
-            n = len(run.sites)
-            measured = {int(r["n_sites"]): r for r in rows.of_kind("history")}
-            run.history = [measured[k] for k in checkpoints(n, every) if k in measured]
-            model = None
-            if n and n in measured:
-                model, _ = merge_model(spec, run.sites)
-            elif n:  # stopped before the loop measured its last sites
-                entry, model = measure_entry(spec, p.mesh, p.reach, run.sites, len(run.failed))
-                rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
-                measured[n] = entry
-            if n and not (run.history and run.history[-1]["n_sites"] == n):
-                run.history.append(measured[n])
-            run.stop = _stop_reason(run, p.budget, res, s, store.meta("stop"))
-        finally:
-            store.close()
-        res.runs[s] = run
-        verr = vertex_errors(model, p.mesh) if model is not None else None
-        models[s] = (model, verr)
-        res.models[s] = model
-        if n:
-            for k, v in write_model(folder, model, run.sites, vertex_error=verr).items():
-                res.files[f"{s}.{k}"] = Path(v)
-    res.partial = any(len(r.sites) < MIN_SITES for r in res.runs.values())
     res.mesh_info = mesh_info(p.mesh)
-    shown = next((s for s in ("active", "uniform") if s in res.runs and res.runs[s].sites), None)
+    errors: dict[str, np.ndarray | None] = {}
+    for s in p.strategies:
+        try:
+            run, model = read_strategy(p, res, s, every)
+            res.runs[s], res.models[s] = run, model
+            errors[s] = vertex_errors(model, p.mesh) if model is not None else None
+            if run.sites:
+                for k, v in write_model(out / s, model, run.sites, vertex_error=errors[s]).items():
+                    res.files[f"{s}.{k}"] = Path(v)
+        except Exception as err:  # recorded and reported (exit status 1); the sites stay stored
+            res.errors.setdefault(s, _error_record(err, f"reading back and writing the {s} model"))
+            res.runs.setdefault(s, StrategyRun(s, stop="error"))
+    res.partial = any(len(r.sites) < MIN_SITES for r in res.runs.values())
+    shown = next((s for s in ("active", "uniform") if s in res.models and res.runs[s].sites), None)
     if shown is None:
         return
-    (model, verr), sites = models[shown], res.runs[shown].sites
+    model, verr, sites = res.models[shown], errors[shown], res.runs[shown].sites
     histories = {s: r.history for s, r in res.runs.items() if r.history}
     res.comparison = sites_to_reach(histories) if len(histories) > 1 else None
-    res.files["view"] = Path(write_view(out / "view.html", p.mesh, model, sites, verr))
+    try:
+        res.files["view"] = Path(write_view(out / "view.html", p.mesh, model, sites, verr))
+    except Exception as err:
+        res.errors["view"] = _error_record(err, "writing the interactive view")
     numbers = {
         "spec": str(spec.path), "name": spec.name, "budget": p.budget.label(), "shown": shown,
         "reach_samples": len(p.reach.points), "reach_area_mm2": float(p.reach.total_area_mm2),
-        "mesh": res.mesh_info, "interrupted": res.interrupted, "partial": res.partial,
-        "errors": res.errors, "strategies": {s: r.summary() for s, r in res.runs.items()},
+        "reach_skipped": dict(p.reach.skipped), "mesh": res.mesh_info, "interrupted": res.interrupted,
+        "partial": res.partial, "errors": res.errors, "strategies": {s: r.summary() for s, r in res.runs.items()},
         "comparison": res.comparison,
-        "settings": {"sampling": spec.sampling, "sensor": spec.sensor, "patch": spec.patch, "merge": spec.merge,
-                     "approach": spec.approach, "robot": spec.robot, "seed": spec.seed},
+        "settings": {"sampling": spec.sampling, "sensor": spec.sensor, "patch": spec.patch, "estimate": spec.estimate,
+                     "merge": spec.merge, "approach": spec.approach, "robot": spec.robot, "seed": spec.seed,
+                     "spacing_fraction": SPACING_FRACTION},
     }
     files = {k.partition(".")[2]: v for k, v in res.files.items() if k.startswith(shown + ".")}
-    res.files["report"] = Path(write_report(out, spec_name=spec.name, mesh=p.mesh,
-                                            history=histories,
-                                            model=model, sites=sites, vertex_error=verr, numbers=jsonable(numbers),
-                                            view=res.files["view"], files=files))
-    res.files["numbers"] = out / "numbers.json"
+    try:
+        res.files["report"] = Path(write_report(out, spec_name=spec.name, mesh=p.mesh, history=histories, model=model,
+                                                sites=sites, vertex_error=verr, numbers=jsonable(numbers),
+                                                view=res.files.get("view"), files=files))
+        res.files["numbers"] = out / "numbers.json"
+    except Exception as err:
+        res.errors["report"] = _error_record(err, "writing the report")
 
 
 def _stop_reason(run: StrategyRun, budget: Budget, res: ExploreOutcome, strategy: str, recorded: str | None) -> str:
