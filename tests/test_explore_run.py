@@ -156,7 +156,7 @@ def test_sites_are_never_chosen_twice_nor_next_to_each_other(tmp_path):
 DRIVER = """
 import functools, sys
 from toolkit.explore import cli, run
-from _explore_helpers import slow_job
+from _explore_loop_helpers import slow_job
 
 cli.explore_many = functools.partial(run.explore_many, task=slow_job)
 from toolkit.cli import main
@@ -174,7 +174,7 @@ def test_ctrl_c_keeps_finished_sites_writes_the_outputs_exits_130_and_resumes(tm
     marks = tmp_path / "marks"
     marks.mkdir()
     out = tmp_path / "o"
-    paths = [str(ROOT), str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")]  # the workers import _explore_helpers
+    paths = [str(ROOT), str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")]  # the workers import _explore_loop_helpers
     env = {**os.environ, "MARKS": str(marks), "PYTHONPATH": os.pathsep.join(paths)}
     cmd = [sys.executable, "-c", DRIVER, "explore", str(spec), "--out", str(out), "--jobs", jobs, "--quiet"]
     proc = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
