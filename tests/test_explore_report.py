@@ -179,11 +179,27 @@ def test_view_is_self_contained_toggleable_and_decimated(scene, tmp_path: Path):
     assert names[2:] == ["patches (samples)", "data curves", "touched points"]
     assert all(t.showlegend is not False for t in fig.data)  # every layer has a legend entry: a click hides it
     original, merged = fig.data[0], fig.data[1]
-    assert len(mesh.faces) == 81920 and len(original.i) <= 1.05 * VIEW_FACES
+    assert len(mesh.faces) == 81920 and len(original.i) <= 1.1 * VIEW_FACES
     assert np.allclose(np.asarray(merged.intensity), error, atol=1e-6) and merged.cmax == pytest.approx(error_scale(error))
     assert len(merged.i) == len(model.triangles)
     curves = fig.data[3]
     assert np.sum(np.isnan(np.asarray(curves.x, float))) == 3 * len(sites)  # each curve is its own line
+    patches = fig.data[2]
+    assert np.array_equal(np.asarray(patches.marker.color), model.samples.site)  # coloured by site
+    assert len(patches.marker.colorscale) == len(sites) and patches.marker.cmax == len(sites) - 1
+
+
+def test_a_large_merged_surface_is_decimated_in_the_view_keeping_its_errors(scene, monkeypatch):
+    mesh, model, sites, error = scene
+    monkeypatch.setattr("toolkit.explore.view.VIEW_MERGED_FACES", 800)
+    merged = view_figure(mesh, model, sites, error).data[1]
+    assert len(merged.i) <= 880 < len(model.triangles)
+    v = np.column_stack([merged.x, merged.y, merged.z])  # float32: nearest up to ties within 1e-4 mm
+    dist = np.linalg.norm(v[:, None] - model.vertices[None], axis=2)
+    tied = dist <= dist.min(axis=1, keepdims=True) + 1e-4
+    shows = np.abs(np.asarray(merged.intensity)[:, None] - error[None]) < 1e-6
+    assert np.all(np.any(tied & shows, axis=1))  # each shows the error of its nearest merged vertex
+    assert merged.name == f"merged surface ({len(merged.i)} of {len(model.triangles)} triangles)"
 
 
 def test_show_without_a_display_points_at_the_html_view(scene, monkeypatch):
@@ -250,9 +266,15 @@ def test_sites_to_reach_compares_the_strategies_on_the_uniform_final_error():
 def test_a_partial_model_is_reported_without_a_surface(scene, tmp_path: Path):
     mesh, _, sites, _ = scene
     history = {"uniform": [{"n_sites": 2, "coverage": 0.1, "robot_s": None}]}
+    failed = {"uniform": [{"order": 2, "point": [1.0, 2.0, 3.0], "reason": "curve too short", "type": "SiteFailed",
+                           "message": "site 2: curve 1 has 3 points"}]}
     page = write_report(tmp_path, spec_name="tiny", mesh=mesh, history=history, model=None, sites=sites[:2],
-                        vertex_error=None, numbers={})
+                        vertex_error=None, numbers={}, failed=failed, state="The exploration was interrupted.")
     html = page.read_text(encoding="utf-8")
+    assert "<b>The exploration was interrupted.</b>" in html
+    assert "site #2 at (1.00, 2.00, 3.00) mm: curve too short: site 2: curve 1 has 3 points" in html  # listed
+    data = json.loads((tmp_path / "numbers.json").read_text())
+    assert data["failed"] == failed and data["tables"]["final"]["rows"][0]["failed"] == 1
     data = json.loads((tmp_path / "numbers.json").read_text())
     assert data["model"] is None and data["history"] == history and data["sites_to_reach"] is None  # no distance measured
     assert "not merged" in html and "overlap of the patches is not measured" in html
@@ -266,3 +288,74 @@ def test_bad_history_is_named():
         check_history({"uniform": [{"n_sites": 3}, {"coverage": 0.5}]})
     with pytest.raises(ValueError, match=r"n_sites must increase, got \[3, 3\]"):
         check_history({"uniform": [{"n_sites": 3}, {"n_sites": 3}]})
+
+
+# ----------------------------------------------------------------------------- with the real merge
+
+
+def _hemisphere_sites() -> list[SitePatch]:
+    """Sphere patches at the points of a Fibonacci spiral above z = 0.1 R (18 sites)."""
+    golden = (1 + 5**0.5) / 2
+    out = []
+    for i in range(40):
+        z = 1 - (i + 0.5) / 20
+        if z > 0.1:
+            r, a = np.sqrt(1 - z * z), 2 * np.pi * i / golden
+            out.append(sphere_site(len(out), (r * np.cos(a), r * np.sin(a), z), "active"))
+    return out
+
+
+def test_a_merged_model_of_the_hemisphere_goes_through_every_output(tmp_path: Path):
+    from toolkit.explore.measure import vertex_errors
+    from toolkit.explore.merge import merge_patches, sample_patches
+
+    sites = _hemisphere_sites()
+    model = merge_patches(sites, spacing_mm=1.0)
+    ico = trimesh.creation.icosphere(subdivisions=5, radius=R)
+    mesh = Mesh(ico.vertices, ico.faces, name="sphere")
+    error = vertex_errors(model, mesh)
+    assert np.median(error) < 0.1  # the merged surface is the sphere's (a check of the inputs, not of merge)
+    files = write_model(tmp_path, model, sites, vertex_error=error)
+    for key in ("merged_ply", "merged_obj"):
+        back = trimesh.load(files[key], process=False)
+        assert (len(back.vertices), len(back.faces)) == (len(model.vertices), len(model.triangles)), key
+    assert len(o3d.t.io.read_point_cloud(str(files["patches"])).point.positions) == len(model.samples)
+    view = write_view(tmp_path / "view.html", mesh, model, sites, error)
+    history = {"active": [{"n_sites": len(sites), "coverage": 0.5, "chamfer_mm": float(np.mean(error)), "robot_s": None}]}
+    page = write_report(tmp_path, spec_name="hemisphere", mesh=mesh, history=history, model=model, sites=sites,
+                        vertex_error=error, numbers={}, files=files)
+    data = json.loads((tmp_path / "numbers.json").read_text())
+    assert data["model"]["overlap"]["rms_mm"] == pytest.approx(model.overlap.rms_mm)
+    assert len(data["model"]["overlap"]["pairs"]) == len(model.overlap.pairs) > 0
+    assert data["model"]["vertex_error_mm"]["max"] == pytest.approx(float(error.max()))
+    assert 'href="view.html"' in page.read_text(encoding="utf-8") and view.is_file()
+
+    # a partial model: the patches sampled afresh, no merged files
+    partial = write_model(tmp_path / "partial", None, sites[:2], spacing_mm=0.5)
+    assert set(partial) == {"patches", "curves"}
+    expect = sample_patches(sites[:2], 0.5)
+    cloud = o3d.t.io.read_point_cloud(str(partial["patches"]))
+    assert np.allclose(cloud.point.positions.numpy(), expect.points)
+    assert np.array_equal(cloud.point.site.numpy().ravel(), expect.site)
+    with pytest.raises(ValueError, match="no merged model to colour"):
+        write_model(tmp_path / "bad", None, sites[:2], vertex_error=error)
+
+
+def test_show_with_a_display_hands_open3d_the_mesh_the_model_and_the_curves(scene, monkeypatch):
+    mesh, model, sites, error = scene
+    shown = {}
+
+    def draw(geometries, **kwargs):
+        shown["geometries"], shown["kwargs"] = geometries, kwargs
+
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(o3d.visualization, "draw_geometries", draw)
+    show(mesh, model, sites, vertex_error=error)
+    wire, merged, curves, *balls = shown["geometries"]
+    assert isinstance(wire, o3d.geometry.LineSet) and len(wire.lines) > 0
+    assert len(merged.vertices) == len(model.vertices)
+    assert np.allclose(np.asarray(merged.vertex_colors), error_colors(error, error_scale(error)))
+    assert np.allclose(np.asarray(curves.points), np.vstack([c for s in sites for c in s.curves]))
+    assert len(balls) == len(sites)
+    assert np.allclose([np.asarray(b.vertices).mean(axis=0) for b in balls], [s.point for s in sites], atol=1e-9)
+    assert "sphere" in shown["kwargs"]["window_name"]

@@ -28,7 +28,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from ..mesh import Mesh  # noqa: E402
 from ..report import Col, Report, _downsample, _view_basis  # noqa: E402
-from .export import ERROR_CMAP, check_vertex_error, error_scale, site_colors  # noqa: E402
+from .export import ERROR_CMAP, check_vertex_error, error_scale, patch_samples, site_colors  # noqa: E402
 from .site import SitePatch  # noqa: E402
 
 if TYPE_CHECKING:  # annotations only: the merged model is duck-typed here
@@ -48,8 +48,15 @@ CURVES = (
 )
 #: The error whose uniform final value the strategies are compared on (sites to reach it).
 COMPARED = "chamfer_mm"
-#: Faces of each mesh in the surface figure (both are downsampled to about this).
+#: Faces of the original mesh and of the merged surface in the surface figure (each is
+#: downsampled to about this).
 FIGURE_FACES = 6000
+MERGED_FACES = 15000
+#: Shading tints of the original mesh: on its own (left) and behind the merged surface (right).
+ORIGINAL_TINT = np.array([0.78, 0.78, 0.8])
+ORIGINAL_BEHIND = np.array([0.84, 0.84, 0.84])
+#: Sample spacing of the patches drawn for a partial model (no merged surface), mm.
+PARTIAL_SPACING_MM = 0.5
 #: Overlapping pairs listed (the largest disagreements).
 PAIRS_LISTED = 15
 
@@ -184,21 +191,28 @@ def _shade(v: np.ndarray, f: np.ndarray, view: np.ndarray) -> np.ndarray:
 def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePatch],
                  vertex_error: np.ndarray | None) -> Figure:
     """The original mesh with the touched points and curves (left) beside the merged surface
-    coloured by its distance to the mesh over the original in light grey (right), seen from
+    coloured by its distance to the mesh over the original in light grey (right; a partial
+    model: the patches' samples coloured by site), seen from
     the probe's side (top) and from the opposite side (bottom); drawn by the painter's
-    algorithm on meshes downsampled to about :data:`FIGURE_FACES` faces."""
+    algorithm on meshes downsampled to about :data:`FIGURE_FACES` and :data:`MERGED_FACES`
+    faces."""
     err = check_vertex_error(model, vertex_error)
     v0, f0 = _downsample(mesh.vertices, mesh.faces, FIGURE_FACES)
     if model is not None:
-        vm, fm = _downsample(model.vertices, model.triangles, FIGURE_FACES)
+        vm, fm = _downsample(model.vertices, model.triangles, MERGED_FACES)
         if err is not None:  # the error of a downsampled vertex: that of the nearest merged vertex
             from scipy.spatial import cKDTree
 
             em = err[cKDTree(model.vertices).query(vm)[1]]
+    elif len(sites):
+        samples = patch_samples(None, sites, PARTIAL_SPACING_MM)
     vmax = error_scale(err)
     cmap, norm = plt.get_cmap(ERROR_CMAP), Normalize(0.0, vmax)
-    fig, axes = plt.subplots(2, 2, figsize=(10, 9.2), squeeze=False)
     base = _view_direction(sites)
+    right, up, _ = _view_basis(base)
+    wide = np.ptp(v0 @ right) / max(np.ptp(v0 @ up), 1e-9)  # the object's aspect on screen
+    height = float(np.clip(2 * 4.6 / wide + 1.0, 4.0, 11.0))
+    fig, axes = plt.subplots(2, 2, figsize=(10.5, height), squeeze=False, layout="constrained")
     colours = site_colors(len(sites))
     # the merged surface is drawn over the original where they coincide: its faces' depth is
     # lifted by about the original's face size (a centroid's depth varies that much between
@@ -209,10 +223,9 @@ def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePa
         for col, ax in enumerate(axes[row]):
             ax.axis("off")
             polys, colors, depth = [], [], []
-            grey = _shade(v0, f0, view)
-            g = (0.93 if col else 1.0) * grey[:, None] * (np.array([0.9, 0.9, 0.9]) if col else np.array([0.78, 0.78, 0.8]))
+            tint = ORIGINAL_BEHIND if col else ORIGINAL_TINT  # lighter behind the merged surface
             polys.append(np.stack([v0[f0] @ right, v0[f0] @ up], axis=-1))
-            colors.append(np.column_stack([g, np.ones(len(f0))]))
+            colors.append(np.column_stack([_shade(v0, f0, view)[:, None] * tint, np.ones(len(f0))]))
             depth.append((v0[f0] @ view).mean(axis=1))
             if col and model is not None:
                 shade = _shade(vm, fm, view)[:, None]
@@ -224,6 +237,10 @@ def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePa
             order = np.argsort(-d)  # painter's: far faces first
             ax.add_collection(PolyCollection(poly[order], facecolors=color[order], edgecolors=color[order],
                                              linewidths=0.2, antialiased=False))
+            if col and model is None and len(sites):  # a partial model: the patches' samples facing the camera
+                front = samples.normals @ view < 0.0
+                ax.scatter(samples.points[front] @ right, samples.points[front] @ up, s=2.5, linewidths=0,
+                           c=colours[samples.site[front]])
             if col == 0:
                 for s, c in zip(sites, colours):
                     facing = float(s.normal @ view) < 0.0  # on the side the camera sees
@@ -242,7 +259,7 @@ def fig_surfaces(mesh: Mesh, model: "MergedModel | None", sites: Sequence[SitePa
             if col == 0:
                 ax.set_title(f"original mesh, {len(sites)} sites and their curves\n({label})", fontsize=9)
             elif model is None:
-                ax.set_title(f"no merged surface: the patches alone\n({label})", fontsize=9)
+                ax.set_title(f"no merged surface: the patches alone, by site\n({label})", fontsize=9)
             else:
                 ax.set_title(f"merged surface{' by distance to the mesh' if err is not None else ''}\n({label})", fontsize=9)
     if model is not None and err is not None:
@@ -285,6 +302,11 @@ def fig_history(history: Mapping[str, Sequence[Mapping[str, Any]]], x: str = "n_
         ax.set_title(label, fontsize=9)
         ax.tick_params(labelsize=7)
         ax.grid(which="both", alpha=0.25)
+    xs = [e[x] for entries in history.values() for e in entries if e.get(x) is not None]
+    if xs and max(xs) > min(xs):
+        pad = 0.04 * (max(xs) - min(xs))
+        for ax in axes.flat:
+            ax.set_xlim(min(xs) - pad, max(xs) + pad)  # the same range on every panel
     for ax in axes.flat[len(CURVES):]:
         ax.set_visible(False)
     handles = {}
@@ -335,13 +357,19 @@ def _findings(final: Mapping[str, Mapping[str, Any]], compared: Mapping[str, Any
     if compared is not None and len(compared["sites"]) > 1:
         ref = compared["reference"]
         parts = [f"{s} {'never' if n is None else f'after {n} sites'}" for s, n in compared["sites"].items()]
-        text = (f"Reaching the {ref} strategy's final {compared['key'].replace('_mm', '')} of {compared['target']:.4f} mm: "
+        what = next((label.split(" (")[0] for key, label, _, _ in CURVES if key == compared["key"]), compared["key"])
+        text = (f"Reaching the {ref} strategy's final {what} of {compared['target']:.4f} mm: "
                 + ", ".join(parts))
         if compared["saving"] is not None:
             other = next(s for s in compared["sites"] if s != ref)
             text += f" ({other} needs {100 * compared['saving']:.0f} % fewer sites)"
         out.append(text + ".")
     return out
+
+
+def _point(p: Any) -> str:
+    """``(x, y, z) mm`` of a point given as a sequence, for a message."""
+    return "(" + ", ".join(f"{float(c):.2f}" for c in p) + ") mm"
 
 
 def _relative(target: str | Path, folder: Path) -> str:
@@ -351,7 +379,8 @@ def _relative(target: str | Path, folder: Path) -> str:
 def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Mapping[str, Sequence[Mapping[str, Any]]],
                  model: "MergedModel | None", sites: Sequence[SitePatch], vertex_error: np.ndarray | None,
                  numbers: Mapping[str, Any], view: str | Path | None = None,
-                 files: Mapping[str, str | Path] | None = None) -> Path:
+                 files: Mapping[str, str | Path] | None = None,
+                 failed: Mapping[str, Sequence[Mapping[str, Any]]] | None = None, state: str = "") -> Path:
     """Write the exploration's report into ``folder``; return its ``report.html``.
 
     Parameters
@@ -380,6 +409,12 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
         ``view.html`` in ``folder`` when it exists.
     files : mapping of str to path or None
         The model's files (:func:`toolkit.explore.export.write_model`) to list and link.
+    failed : mapping of str to sequence of dict or None
+        Per strategy, the sites that failed (``order``, ``reason``, ``type``, ``message``,
+        ``point``: any of them): counted in the final table and listed with their messages.
+    state : str
+        A line on how the run ended when it did not end normally (``"interrupted: run it
+        again to continue"``), shown in bold on top.
 
     Returns
     -------
@@ -402,8 +437,10 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
     merged = (f"merged into one surface of {len(model.vertices)} vertices and {len(model.triangles)} triangles "
               f"({100 * model.trimmed_fraction:.0f} % of the Poisson surface trimmed away as untouched)"
               if model is not None else "not merged (fewer than three sites or merging failed): the patches alone")
-    rep.summary(f"touchpatch explore {spec_name}: {len(sites)} sites touched on {mesh.name} ({len(mesh.faces)} faces, "
-                f"{mesh.extent:.1f} mm across), strategies {strategies}; the shown sites {merged}.",
+    size = float(np.ptp(mesh.vertices, axis=0).max())
+    failed = {str(k): [dict(r) for r in v] for k, v in (failed or {}).items()}
+    rep.summary(f"touchpatch explore {spec_name} on {mesh.name} ({len(mesh.faces)} faces, largest side {size:.1f} mm), "
+                f"strategies {strategies}; the {len(sites)} sites shown {merged}." + (f" **{state}**" if state else ""),
                 [("Final numbers", _findings(final, compared))])
 
     rep.section("The model", "The merged surface beside the original mesh, coloured by the distance of each merged "
@@ -416,7 +453,7 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
                       "(opens offline in a browser: turn it with the mouse; mesh, merged surface coloured by error, "
                       "curves and patches, each toggled in the legend)"))
     for key, path in (files or {}).items():
-        links.append((Path(path).name, _relative(path, folder), f"({key})"))
+        links.append((_relative(path, folder), _relative(path, folder), f"({key})"))
     if links:
         rep.links(links)
     rep.figure("surfaces", fig_surfaces(mesh, model, sites, err),
@@ -439,7 +476,8 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
                    "Each error against the predicted robot seconds spent (the robot-time model of toolkit.plan).")
     else:
         rep.text("No robot-time model in the exploration: the errors against robot seconds are not drawn.")
-    rep.table("final", [_final_row(s, e) for s, e in final.items()], FINAL_COLUMNS,
+    rep.table("final", [{**_final_row(s, e), "failed": len(failed.get(s, ()))} for s, e in final.items()],
+              (*FINAL_COLUMNS[:2], Col("failed", "failed sites"), *FINAL_COLUMNS[2:]),
               "final numbers per strategy (the last measurement of each)")
     for strategy, entries in hist.items():
         rep.table(f"history_{strategy}", [_final_row(strategy, e) for e in entries], FINAL_COLUMNS,
@@ -457,9 +495,11 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
     else:
         ov = model.overlap
         rep.text(f"{len(ov.pairs)} pairs of sites overlap; over every overlapping sample, the height of one patch over "
-                 f"the other along its normal has RMS {ov.rms_mm:.4f} mm and maximum {ov.max_mm:.4f} mm.")
-        rep.figure("overlap", fig_overlap(model), "Disagreement of each sample that another patch covers.")
+                 f"the other along its normal has RMS {ov.rms_mm:.4f} mm and maximum {ov.max_mm:.4f} mm." if ov.pairs else
+                 "No two patches overlap: their disagreement is not measured (the merged surface bridges the gaps "
+                 "between them only where they are closer than the merge's gap limit).")
         if ov.pairs:
+            rep.figure("overlap", fig_overlap(model), "Disagreement of each sample that another patch covers.")
             rep.table("overlap_pairs", pair_rows(model, sites), [
                 Col("a", "site"), Col("b", "other site"), Col("n", "samples"), Col("rms", "RMS (mm)", ".4f"),
                 Col("max", "max (mm)", ".4f"), Col("normal", "normal angle (deg)", ".2f")],
@@ -468,6 +508,11 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
     rep.section("Sites", "Every site of the shown model, in touch order: its estimate, its own reported errors and, "
                 "where the truth is known, its curvature error.")
     rep.table("sites", site_rows(sites), SITE_COLUMNS)
+    for strategy, rows in failed.items():
+        if rows:
+            rep.failures(f"Failed sites of strategy {strategy} ({len(rows)})", [
+                {"key": f"site #{r.get('order', '?')}" + (f" at {_point(r['point'])}" if r.get("point") is not None else ""),
+                 "error_type": r.get("reason") or r.get("type") or "failed", "error": r.get("message") or ""} for r in rows])
 
     extra: dict[str, Any] = {
         "exploration": spec_name, "mesh": mesh.name, "history": hist, "final": final, "sites_to_reach": compared,
@@ -480,6 +525,7 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
                                   for p in model.overlap.pairs]},
             "vertex_error_mm": None if err is None else {"mean": float(np.mean(err)), "max": float(np.max(err))}},
         "files": {k: str(v) for k, v in (files or {}).items()},
+        "failed": failed, "state": state or None,
     }
     index = rep.write(extra)
     page = folder / "report.html"
