@@ -568,6 +568,9 @@ class ExploreOutcome:
     budget : Budget
     mesh : Mesh
         The object's mesh, mm.
+    jobs : dict of str to dict
+        Per strategy whose loop finished in this call: ``touched_now`` (sites touched by it),
+        ``wall_s`` (its loop's wall time, s) and ``stop``.
     comparison : dict or None
         With both strategies, the sites each needs to reach the uniform strategy's final
         Chamfer distance (:func:`toolkit.explore.report.sites_to_reach`).
@@ -587,6 +590,7 @@ class ExploreOutcome:
     wall_s: float = 0.0
     budget: Budget | None = None
     comparison: dict[str, Any] | None = None
+    jobs: dict[str, dict[str, Any]] = field(default_factory=dict)
     mesh: Mesh | None = field(default=None, repr=False)
     models: dict[str, MergedModel | None] = field(default_factory=dict, repr=False)
 
@@ -736,6 +740,8 @@ def explore_many(
                 i, s = outcome.job["id"].split(".")
                 if outcome.error is not None:
                     results[int(i)].errors[s] = {**outcome.error, "attempts": outcome.attempts}
+                else:
+                    results[int(i)].jobs[s] = {k: outcome.row.get(k) for k in ("touched_now", "wall_s", "stop")}
         except KeyboardInterrupt:
             interrupted = True
         except EngineLost as err:
@@ -809,6 +815,8 @@ def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
     for s in p.strategies:
         try:
             run, model = read_strategy(p, res, s, every)
+            if s in res.jobs:
+                run.touched_now, run.wall_s = int(res.jobs[s]["touched_now"]), float(res.jobs[s]["wall_s"])
             res.runs[s], res.models[s] = run, model
             errors[s] = vertex_errors(model, p.mesh) if model is not None else None
             if run.sites:

@@ -26,6 +26,7 @@ from .stability import build_stability, case_summary, case_toml, load_case, stab
 from .strategies import build_strategies, strategies_tasks
 from .fold import build_fold, fold_tasks
 from .regularisation import build_regularisation, regularisation_tasks
+from ..explore.study import build_explore, explore_tasks, explore_toml
 
 
 
@@ -46,6 +47,7 @@ STUDIES: dict[str, Study] = {
     "compare": Study("compare", "Estimator comparison", compare_tasks, build_compare),
     "tradeoff": Study("tradeoff", "Speed vs accuracy", tradeoff_tasks, build_tradeoff),
     "strategies": Study("strategies", "Sensing strategies", strategies_tasks, build_strategies),
+    "explore": Study("explore", "Exploration", explore_tasks, build_explore),
     "stability": Study("stability", "Stability", stability_tasks, build_stability),
 }
 
@@ -77,6 +79,7 @@ RERUN = {
     "case": ("scenes/<key>.toml", "touchpatch stability --case scenes/<key>.toml"),
     "options": ("their stored result", "python -m toolkit.studies.fold <report> <key>"),
     "infeasible": ("their stored result", "a sensing plan the tracker cannot hold: nothing is sensed, the result says why"),
+    "explore": ("explore/<key>.toml", "touchpatch explore explore/<key>.toml"),
 }
 
 #: Where a report keeps every task's result, and how to print one (the report says so).
@@ -107,6 +110,11 @@ def write_rerun_files(tasks: Sequence[Task], scenes_dir: Path) -> dict[str, list
             text, kind = None, "options"
         elif "plan" in t.params:  # the strategies study's infeasible plans (no scene to sense)
             text, kind = None, "infeasible"
+        elif "explore" in t.params:  # an exploration (touchpatch explore), beside the scenes
+            folder = scenes_dir.parent / "explore"
+            folder.mkdir(exist_ok=True)
+            (folder / f"{t.key}.toml").write_text(explore_toml(t.params["explore"], t.params["strategy"]), encoding="utf-8")
+            text, kind = None, "explore"
         else:
             raise ValueError(f"task {t.key} ({t.func}) has no re-runnable record: give it a scene or a case")
         if text is not None:
