@@ -192,6 +192,9 @@ def main() -> int:
     print(f"   a 50-site exploration of the ellipsoid, both strategies on two local processes, outputs written: "
           f"{wall:.1f} s (target < {EXPLORE_TARGET_S:.0f} s): {verdict(wall < EXPLORE_TARGET_S and whole.complete)}"
           f"{'' if whole.complete else ' (not complete: ' + str(whole.errors) + ')'}")
+    tt = whole.timing
+    print(f"     checking the input {tt['prepare']:.1f} s, the two loops (with starting the workers) {tt['jobs']:.1f} s, "
+          f"the outputs {tt['finish']:.1f} s")
     for s, run in whole.runs.items():
         merge = sum(e.get("merge_s") or 0 for e in run.history)
         meas = sum(e.get("measure_s") or 0 for e in run.history)

@@ -282,6 +282,8 @@ class StrategyRun:
         Sites touched by this call (the others were read back from the store).
     wall_s : float
         Wall time of the loop, s.
+    model : MergedModel or None
+        The model of the sites as the loop ended, when it merged it (not in :meth:`summary`).
     """
 
     strategy: str
@@ -291,6 +293,7 @@ class StrategyRun:
     stop: str = "not run"
     touched_now: int = 0
     wall_s: float = 0.0
+    model: MergedModel | None = field(default=None, repr=False)
 
     @property
     def robot_s(self) -> float | None:
@@ -432,9 +435,10 @@ def run_strategy(
     def measure(n: int) -> None:
         if n not in measured:  # the first n sites: the same entry whenever it is measured
             last = run.sites[n - 1].order
-            entry, _ = measure_entry(spec, mesh, reach, run.sites[:n], sum(1 for f in run.failed if f["order"] < last))
+            entry, model = measure_entry(spec, mesh, reach, run.sites[:n], sum(1 for f in run.failed if f["order"] < last))
             rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
             measured[n] = entry
+            run.model = model  # the latest: the final one once the loop ends
         run.history.append(measured[n])
         if note is not None:
             note(_history_line(spec, strategy, measured[n]))
@@ -533,7 +537,28 @@ def explore_job(job: dict[str, Any]) -> dict[str, Any]:
         store.set_meta("stop", run.stop)
     finally:
         store.close()
-    return {"id": job["id"], **run.summary()}
+    model, verr, files = write_outputs(spec, mesh, run, Path(job["folder"]))
+    return {"id": job["id"], **run.summary(), "model": model, "vertex_error": verr, "files": files}
+
+
+def write_outputs(spec: ExploreSpec, mesh: Mesh, run: StrategyRun,
+                  folder: Path) -> tuple[MergedModel | None, np.ndarray | None, dict[str, str]]:
+    """The final model of a strategy's loop (merged again unless the loop's last measurement
+    left it), its vertices' distances to the mesh, and its files in ``folder``
+    (:func:`~.export.write_model`; none without sites)."""
+    from .export import write_model
+
+    if not run.sites:
+        return None, None, {}
+    model = run.model if run.model is not None and run.model.n_sites == len(run.sites) else merge_model(spec, run.sites)[0]
+    if model is not None and not (model.vertices.flags.writeable and model.triangles.flags.writeable):
+        # measuring wraps the model's arrays in a Mesh, which makes them read-only; Open3D's
+        # vectors (the files) need writeable ones
+        model = dataclasses.replace(model, vertices=model.vertices.copy(), triangles=model.triangles.copy(),
+                                    vertex_normals=model.vertex_normals.copy())
+    verr = vertex_errors(model, mesh) if model is not None else None
+    files = write_model(folder, model, run.sites, vertex_error=verr)
+    return model, verr, {k: str(v) for k, v in files.items()}
 
 
 # ----------------------------------------------------------------------------- outcome
@@ -569,8 +594,11 @@ class ExploreOutcome:
     mesh : Mesh
         The object's mesh, mm.
     jobs : dict of str to dict
-        Per strategy whose loop finished in this call: ``touched_now`` (sites touched by it),
-        ``wall_s`` (its loop's wall time, s) and ``stop``.
+        Per strategy whose loop finished in this call, what its job returned
+        (:func:`explore_job`: ``touched_now``, ``wall_s``, ``stop``, the final ``model``, ...).
+    timing : dict of str to float
+        Wall seconds of ``prepare`` (checking the input of every object), ``jobs`` (the
+        engine running every loop) and ``finish`` (this object's outputs).
     comparison : dict or None
         With both strategies, the sites each needs to reach the uniform strategy's final
         Chamfer distance (:func:`toolkit.explore.report.sites_to_reach`).
@@ -591,6 +619,7 @@ class ExploreOutcome:
     budget: Budget | None = None
     comparison: dict[str, Any] | None = None
     jobs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    timing: dict[str, float] = field(default_factory=dict)
     mesh: Mesh | None = field(default=None, repr=False)
     models: dict[str, MergedModel | None] = field(default_factory=dict, repr=False)
 
@@ -714,6 +743,7 @@ def explore_many(
         raise ValueError(f"{len(specs)} exploration files but {len(outs)} output folders")
     t0 = time.perf_counter()
     prepared = [prepare(s, o, meshes_dir=meshes_dir, strategy=strategy, sites=sites) for s, o in zip(specs, outs)]
+    t_prepared = time.perf_counter()
     folders = [p.out.resolve() for p in prepared]
     if len(set(folders)) != len(folders):
         raise ExploreError("two exploration files would write into the same folder; give them different names or --out")
@@ -735,27 +765,32 @@ def explore_many(
         interrupted = False
         lost: EngineLost | None = None
         gen = engine.run(task, jobs)
+        t_jobs = time.perf_counter()
         try:
             for outcome in gen:
                 i, s = outcome.job["id"].split(".")
                 if outcome.error is not None:
                     results[int(i)].errors[s] = {**outcome.error, "attempts": outcome.attempts}
                 else:
-                    results[int(i)].jobs[s] = {k: outcome.row.get(k) for k in ("touched_now", "wall_s", "stop")}
+                    results[int(i)].jobs[s] = outcome.row
         except KeyboardInterrupt:
             interrupted = True
         except EngineLost as err:
             lost = err
         finally:
             gen.close()
+        t_ran = time.perf_counter()
         for p, res in zip(prepared, results):
             res.interrupted = interrupted
+            res.timing.update(prepare=t_prepared - t0, jobs=t_ran - t_jobs)
+            t = time.perf_counter()
             try:
                 finish(p, res, every)
             except KeyboardInterrupt:  # a second Ctrl-C while writing: what is written stands
                 res.interrupted = True
                 interrupted = True
                 break
+            res.timing["finish"] = time.perf_counter() - t
             res.wall_s = time.perf_counter() - t0
     if lost is not None:
         raise lost
@@ -769,9 +804,11 @@ def _error_record(err: Exception, what: str) -> dict[str, Any]:
     return {"type": type(err).__name__, "message": f"{what}: {err}", "traceback": traceback.format_exc(limit=8)}
 
 
-def read_strategy(p: _Prepared, res: ExploreOutcome, strategy: str, every: int | None) -> tuple[StrategyRun, MergedModel | None]:
+def read_strategy(p: _Prepared, res: ExploreOutcome, strategy: str, every: int | None, *,
+                  merge: bool = True) -> tuple[StrategyRun, MergedModel | None]:
     """One strategy's sites and history read back from its store, the final model measured
-    when its loop was stopped before it did (and stored), and the final merged model."""
+    when its loop was stopped before it did (and stored), and the final merged model (None
+    without ``merge``, when the final model was measured already)."""
     spec = p.spec
     store = open_store(p.out / strategy, spec, strategy)
     try:
@@ -789,7 +826,7 @@ def read_strategy(p: _Prepared, res: ExploreOutcome, strategy: str, every: int |
         res.runs[strategy] = run  # kept should the measuring below raise
         model = None
         if n and n in measured:
-            model, _ = merge_model(spec, run.sites)
+            model = merge_model(spec, run.sites)[0] if merge else None
         elif n:  # stopped before its loop measured the last sites
             entry, model = measure_entry(spec, p.mesh, p.reach, run.sites, len(run.failed))
             rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
@@ -805,23 +842,26 @@ def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
     """Read every strategy's rows back (:func:`read_strategy`) and write the outputs (see the
     module docstring), listed in ``res.files``. A step that raises is recorded in
     ``res.errors`` (``"<strategy>"``, ``"view"``, ``"report"``) and the others go on."""
-    from .export import write_model
     from .report import sites_to_reach, write_report
     from .view import write_view
 
     spec, out = p.spec, p.out
     res.mesh_info = mesh_info(p.mesh)
-    errors: dict[str, np.ndarray | None] = {}
+    verrs: dict[str, np.ndarray | None] = {}
     for s in p.strategies:
         try:
-            run, model = read_strategy(p, res, s, every)
-            if s in res.jobs:
-                run.touched_now, run.wall_s = int(res.jobs[s]["touched_now"]), float(res.jobs[s]["wall_s"])
+            job = res.jobs.get(s)
+            if job is not None:  # its loop finished: its sites and history, and its model as the job left it
+                run, _ = read_strategy(p, res, s, every, merge=False)
+                run.touched_now, run.wall_s = int(job["touched_now"]), float(job["wall_s"])
+                model, verrs[s] = job["model"], job["vertex_error"]
+                res.files.update({f"{s}.{k}": Path(v) for k, v in job["files"].items()})
+            else:  # stopped (or raised) before: read back and measured here
+                run, model = read_strategy(p, res, s, every)
+                run.model = model
+                model, verrs[s], files = write_outputs(spec, p.mesh, run, out / s)
+                res.files.update({f"{s}.{k}": Path(v) for k, v in files.items()})
             res.runs[s], res.models[s] = run, model
-            errors[s] = vertex_errors(model, p.mesh) if model is not None else None
-            if run.sites:
-                for k, v in write_model(out / s, model, run.sites, vertex_error=errors[s]).items():
-                    res.files[f"{s}.{k}"] = Path(v)
         except Exception as err:  # recorded and reported (exit status 1); the sites stay stored
             res.errors.setdefault(s, _error_record(err, f"reading back and writing the {s} model"))
             res.runs.setdefault(s, StrategyRun(s, stop="error"))
@@ -829,7 +869,7 @@ def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
     shown = next((s for s in ("active", "uniform") if s in res.models and res.runs[s].sites), None)
     if shown is None:
         return
-    model, verr, sites = res.models[shown], errors[shown], res.runs[shown].sites
+    model, verr, sites = res.models[shown], verrs[shown], res.runs[shown].sites
     histories = {s: r.history for s, r in res.runs.items() if r.history}
     res.comparison = sites_to_reach(histories) if len(histories) > 1 else None
     try:
