@@ -14,23 +14,25 @@ Lengths in mm, curvatures in 1/mm.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..estimate import DegenerateSampling
 from ..geometry import as_unit3, as_vector3
-from ..mesh import Mesh
+from ..mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
 from ..plan import SensingPlan, WorldConditions, robot_time
 from ..rig.demo import curve_sags
-from ..scene import Scene, SceneRun, configured_sensor, run_pipeline, validate_scene
+from ..sampling_points import JUMP_FACTOR
+from ..scene import Scene, SceneRun, configured_sensor, resolve_mesh_path, run_pipeline, validate_scene
 from ..sensing import CurveTooShort, RaycastSensor, SensingError, planes_from_angles
 from .site import SitePatch
 from .sites import site_planes
 from .spec import ExploreSpec
 
 #: Reasons a site fails (:attr:`SiteFailed.reason`).
-REASONS = ("no_surface", "curve_too_short", "degenerate", "robot_cannot_reach", "fit_failed")
+REASONS = ("no_surface", "curve_too_short", "curve_leaves_surface", "degenerate", "robot_cannot_reach", "fit_failed")
 
 
 class SiteFailed(ValueError):
@@ -77,14 +79,35 @@ def site_scene(spec: ExploreSpec, mesh: Mesh, point: np.ndarray, approach: np.nd
     }
 
 
+def _bare_scene(spec: ExploreSpec, order: int = 0) -> Scene:
+    """A scene of the spec's mesh and sensor (site ``order``'s noise seed) at a made-up site."""
+    return validate_scene({"mesh": spec.scene_sections()["mesh"],
+                           "reference": {"point": [0.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]},
+                           "sampling": {"azimuths_deg": [0.0], "half_length_mm": 1.0, "spacing_mm": 1.0},
+                           "sensor": {**spec.sensor, "seed": _seed(spec, order)}}, spec.path)
+
+
+def explore_mesh(spec: ExploreSpec, meshes_dir: str | Path | None = None) -> tuple[Mesh, str]:
+    """The spec's mesh, loaded as ``touchpatch run`` loads a scene's, and where it came from
+    (``builtin:NAME`` or the file; looked up as :func:`toolkit.scene.resolve_mesh_path` does).
+
+    Raises
+    ------
+    toolkit.mesh.MeshFileError
+        Not found (every place tried is named), unreadable, or implausibly sized in its units.
+    """
+    scene = _bare_scene(spec)
+    where = resolve_mesh_path(scene, meshes_dir)
+    m = scene["mesh"]
+    if where.startswith(BUILTIN_PREFIX):
+        return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"]), where
+    return load_mesh(where, m["units"]), where
+
+
 def site_sensor(spec: ExploreSpec, mesh: Mesh, order: int, nthreads: int = 0) -> RaycastSensor:
     """The ray-cast sensor of the site at ``order``: the spec's effects, stand-off and minimum
     points, noise seed ``spec.sensor["seed"] + order`` (``nthreads``: Open3D threads, 0 all)."""
-    scene = validate_scene({"mesh": spec.scene_sections()["mesh"],
-                            "reference": {"point": [0.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]},
-                            "sampling": {"azimuths_deg": [0.0], "half_length_mm": 1.0, "spacing_mm": 1.0},
-                            "sensor": {**spec.sensor, "seed": _seed(spec, order)}}, spec.path)
-    return configured_sensor(scene, mesh, nthreads=nthreads)
+    return configured_sensor(_bare_scene(spec, order), mesh, nthreads=nthreads)
 
 
 def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSensor, site_id: str) -> float | None:
@@ -106,6 +129,20 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
         return float(robot_time(plan, world, sags).total_s)
     except ValueError as err:
         raise SiteFailed(site_id, "robot_cannot_reach", f"the tracker would not reach the surface: {err}") from None
+
+
+def _check_jumps(run: SceneRun, scene: Scene, site_id: str) -> None:
+    """:class:`SiteFailed` when a data curve jumps to another part of the surface: a step
+    between neighbouring contacts longer than :data:`~toolkit.sampling_points.JUMP_FACTOR`
+    sample spacings (the test :func:`~toolkit.sampling_points.curve_leaves_surface` makes on
+    an ideal trace, here on the curves traced)."""
+    limit = JUMP_FACTOR * float(scene["sampling"]["spacing_mm"])
+    for curve in run.data:
+        steps = np.linalg.norm(np.diff(curve.points, axis=0), axis=1)
+        if len(steps) and steps.max() > limit:
+            raise SiteFailed(site_id, "curve_leaves_surface",
+                             f"curve {curve.name} jumps {steps.max():.3g} mm between neighbouring contacts (more than "
+                             f"{JUMP_FACTOR:g} spacings, {limit:.3g} mm): it left the local surface")
 
 
 def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, point: np.ndarray, approach: np.ndarray, *,
@@ -138,8 +175,9 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
     Raises
     ------
     SiteFailed
-        No surface along the approach, a curve too short, degenerate sampling, a failed fit
-        or a robot that cannot reach; named, with its ``reason`` (:data:`REASONS`).
+        No surface along the approach, a curve too short or jumping to another part of the
+        surface, degenerate sampling, a failed fit or a robot that cannot reach; named, with
+        its ``reason`` (:data:`REASONS`).
     """
     a = as_unit3(approach, "approach")
     guess = -a if normal_guess is None else as_unit3(normal_guess, "normal_guess")
@@ -159,8 +197,11 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
     except DegenerateSampling as err:
         raise SiteFailed(site_id, "degenerate", str(err)) from None
     except (ValueError, np.linalg.LinAlgError) as err:
+        if run.data:
+            _check_jumps(run, scene, site_id)
         stage = "estimate" if run.estimate is None else "patch fit"
         raise SiteFailed(site_id, "fit_failed", f"the {stage} failed: {err}") from None
+    _check_jumps(run, scene, site_id)
     est, patch = run.estimate, run.regularised
     data = np.vstack([c.points for c in run.data])
     residual = patch.residuals(data)
@@ -177,4 +218,4 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
     )
 
 
-__all__ = ["REASONS", "SiteFailed", "site_scene", "site_sensor", "touch_site"]
+__all__ = ["REASONS", "SiteFailed", "explore_mesh", "site_scene", "site_sensor", "touch_site"]
