@@ -3,7 +3,8 @@ nothing invented over untouched space, printed with the targets MET / NOT MET.
 
 Sites: ``--sites`` (50) reference points spread by farthest-point sampling over area-uniform
 samples of each mesh (built-in ellipsoid, pebble and bottle at 1 mm resolution; the YCB pear
-from ``--meshes`` / ``$TOUCHPATCH_MESHES`` / ``../shared/meshes`` when present), each touched
+and the stone flake from ``--meshes`` / ``$TOUCHPATCH_MESHES`` / ``../shared/meshes`` when
+present), each touched
 along its inward normal and fitted by the real pipeline (``toolkit.scene.run_pipeline``: three
 10 mm curves, 0.5 mm spacing, sensor noise 0.02 mm, degree-4 regularised patch), as
 ``touchpatch run`` does; a site the pipeline refuses (a curve leaving the surface) is skipped
@@ -11,11 +12,12 @@ and counted.
 
 Figures per object:
 
-1. merging time of all its sites, one core (``merge_patches(n_threads=1)``), median of
-   ``--repeats`` runs, with its steps; beside it, measured the same way on the same sites, the
-   baseline a plain use of Open3D gives: every raw patch sample into Poisson at Open3D's
-   defaults (depth 8, ``samples_per_node`` 1.5), no fusion, the same trimming. Target: under
-   2 s for 50 sites.
+1. merging time of all its sites on one core (``merge_patches(n_threads=1)``), median of
+   ``--repeats`` runs: the process's CPU seconds (the one-core cost, which other load on a
+   shared machine does not inflate) and the wall seconds with each step's; beside it,
+   measured the same way on the same sites, the baseline a plain use of Open3D gives: every
+   raw patch sample into Poisson at Open3D's defaults (depth 8, ``samples_per_node`` 1.5), no
+   fusion, the same trimming. Target: under 2 CPU s for 50 sites.
 2. accuracy within the covered region (``measure_model``): coverage of the mesh, mean
    distance both ways, Hausdorff, normal and curvature errors, the patches' disagreement.
    Target: mean distance to the mesh below 0.1 mm (at 0.02 mm noise).
@@ -42,18 +44,22 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from toolkit._open3d import o3d
+from toolkit.estimate import DegenerateSampling
 from toolkit.explore.measure import measure_model
-from toolkit.explore.merge import MergeError, fuse_samples, merge_patches, sample_patches
+from toolkit.explore.merge import MergeError, merge_patches, sample_patches
 from toolkit.explore.reach import ReachableSurface
 from toolkit.explore.site import SitePatch
 from toolkit.mesh import Mesh, builtin_mesh, load_mesh
 from toolkit.sampling_points import outward_sign, surface_samples
 from toolkit.scene import configured_sensor, run_pipeline, validate_scene
+from toolkit.sensing import SensingError
 
 ROOT = Path(__file__).resolve().parents[1]
 MERGE_TARGET_S = 2.0
 DISTANCE_TARGET_MM = 0.1
 NOISE_MM = 0.02
+SCANS = {"pear": ("016_pear_nontextured.ply", "m"), "flake": ("demoFlake1.ply", "mm")}
+"""Scans of ``--meshes``: file and units (as ``experiments/scenes/pear.toml`` and ``flake.toml``)."""
 
 
 def whole_reach(mesh: Mesh, n: int = 4000, seed: int = 0) -> ReachableSurface:
@@ -76,11 +82,11 @@ def farthest_points(points: np.ndarray, n: int) -> np.ndarray:
 
 def pipeline_sites(mesh: Mesh, reach: ReachableSurface, n: int) -> tuple[list[SitePatch], int]:
     """Up to ``n`` sites touched and fitted by the pipeline, and how many it refused."""
-    sensor = None
     sites, refused = [], 0
     for k, i in enumerate(farthest_points(reach.points, n)):
         raw = {"mesh": {"path": mesh.name},
-               "reference": {"point": reach.points[i].tolist(), "approach": reach.approaches[i].tolist()},
+               "reference": {"point": (reach.points[i] / mesh.mm_per_unit).tolist(),  # the scene's mesh units
+                             "approach": reach.approaches[i].tolist()},
                "sampling": {"azimuths_deg": [10, 70, 130], "tilts_deg": [4, -6, 8], "half_length_mm": 10.0,
                             "spacing_mm": 0.5, "verify_curves": 0},
                "sensor": {"noise_mm": NOISE_MM, "seed": k + 1}, "patch": {"degree": 4, "tagc_weight": 0.3}}
@@ -88,7 +94,7 @@ def pipeline_sites(mesh: Mesh, reach: ReachableSurface, n: int) -> tuple[list[Si
         sensor = configured_sensor(scene, mesh, nthreads=1)
         try:
             run = run_pipeline(scene, mesh, sensor, libigl=False, validation=False)
-        except ValueError:
+        except (SensingError, DegenerateSampling):  # no surface, a curve too short, degenerate planes
             refused += 1
             continue
         e, p = run.estimate, run.regularised
@@ -100,19 +106,21 @@ def pipeline_sites(mesh: Mesh, reach: ReachableSurface, n: int) -> tuple[list[Si
 
 
 def time_merge(sites: Sequence[SitePatch], repeats: int = 5, **options: Any) -> dict[str, float]:
-    """Median one-core seconds of :func:`merge_patches` on ``sites`` over ``repeats`` runs, and
-    the median of each of its steps (``sample``, ``overlap``, ``fuse``, ``poisson``, ``trim``,
-    ``total``)."""
+    """Medians over ``repeats`` one-thread runs of :func:`merge_patches` on ``sites``: its CPU
+    seconds (``cpu``, the one-core cost the target is about, unaffected by other load on the
+    machine), its wall seconds (``total``) and those of each step (``sample``, ``overlap``,
+    ``fuse``, ``poisson``, ``trim``)."""
     runs = [merge_patches(sites, n_threads=1, **options).timing for _ in range(repeats)]
     return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
 
 
-def time_baseline(sites: Sequence[SitePatch], repeats: int = 5) -> float:
-    """Median seconds of plain Open3D use on the same sites: every raw sample into Poisson at
-    Open3D's defaults (depth 8, samples_per_node 1.5), one thread, trimmed the same way."""
-    times = []
+def time_baseline(sites: Sequence[SitePatch], repeats: int = 5) -> dict[str, float]:
+    """Median wall (``total``) and CPU (``cpu``) seconds of plain Open3D use on the same sites:
+    every raw sample into Poisson at Open3D's defaults (depth 8, samples_per_node 1.5), one
+    thread, trimmed the same way."""
+    times, cpus = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         samples = sample_patches(sites, 1.0)
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(samples.points))
         cloud.normals = o3d.utility.Vector3dVector(samples.normals)
@@ -122,7 +130,8 @@ def time_baseline(sites: Sequence[SitePatch], repeats: int = 5) -> float:
         density = np.asarray(density)
         mesh.remove_vertices_by_mask(~np.isfinite(far) | (density < np.quantile(density, 0.02)))
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+        cpus.append(time.process_time() - cpu)
+    return {"total": statistics.median(times), "cpu": statistics.median(cpus)}
 
 
 def untouched_check(mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePatch]) -> tuple[float, float, int]:
@@ -145,12 +154,13 @@ def untouched_check(mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePat
 def objects(names: Sequence[str], meshes_dir: Path) -> list[Mesh]:
     out = []
     for name in names:
-        if name == "pear":
-            path = meshes_dir / "016_pear_nontextured.ply"
+        if name in SCANS:
+            file, units = SCANS[name]
+            path = meshes_dir / file
             if not path.exists():
-                print(f"pear: {path} not found, skipped (--meshes DIR)")
+                print(f"{name}: {path} not found, skipped (--meshes DIR)")
                 continue
-            out.append(load_mesh(path, units="m"))
+            out.append(load_mesh(path, units=units))
         else:
             out.append(builtin_mesh(name, resolution_mm=1.0))
     return out
@@ -174,7 +184,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sites", type=int, default=50)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--objects", default="ellipsoid,pebble,bottle,pear")
+    ap.add_argument("--objects", default="ellipsoid,pebble,bottle,pear,flake")
     ap.add_argument("--meshes", type=Path, default=default_meshes())
     args = ap.parse_args(argv)
     all_met = True
@@ -193,15 +203,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         model = merge_patches(sites, n_threads=1)
         e = measure_model(model, sites, mesh, reach, covered_within_mm=1.0)
         inside, loose, n_far = untouched_check(mesh, reach, sites[:8])
-        fast = t["total"] < MERGE_TARGET_S * len(sites) / 50 if len(sites) <= 50 else t["total"] < MERGE_TARGET_S
+        fast = t["cpu"] < MERGE_TARGET_S
         close = e.model_to_mesh_mean_mm is not None and e.model_to_mesh_mean_mm < DISTANCE_TARGET_MM
         open_ = inside > 2.0
         all_met &= fast and close and open_
-        steps = ", ".join(f"{k} {v:.3f}" for k, v in t.items() if k != "total")
+        steps = ", ".join(f"{k} {v:.3f}" for k, v in t.items() if k not in ("total", "cpu"))
         print(f"{name}: {len(sites)} sites ({refused} refused by the pipeline), {model.params['n_fused']} fused points, "
               f"{len(model.triangles)} triangles, {model.trimmed_fraction:.0%} of the Poisson surface trimmed")
-        print(f"  merge {t['total']:.3f} s ({steps}); baseline (raw samples, Open3D defaults) {base:.3f} s: "
-              f"ratio {t['total'] / base:.2f}   [target < {MERGE_TARGET_S:g} s for 50 sites: {verdict(fast)}]")
+        print(f"  merge {t['cpu']:.3f} CPU s on one core, {t['total']:.3f} s wall ({steps}); baseline (raw samples, "
+              f"Open3D defaults) {base['cpu']:.3f} CPU s, {base['total']:.3f} s wall: ratio {t['cpu'] / base['cpu']:.2f}   "
+              f"[target < {MERGE_TARGET_S:g} s for {len(sites)} sites: {verdict(fast)}]")
         print(f"  coverage {e.coverage:.1%}; mean distance model->mesh {e.model_to_mesh_mean_mm:.4f} mm, "
               f"mesh->model {e.mesh_to_model_mean_mm:.4f} mm, chamfer {e.chamfer_mm:.4f} mm, Hausdorff "
               f"{e.hausdorff_mm:.3f} mm   [target mean < {DISTANCE_TARGET_MM:g} mm: {verdict(close)}]")

@@ -42,6 +42,9 @@ class MergeError(ValueError):
 MIN_SITES = 3
 """Fewest sites :func:`merge_patches` merges (fewer raise :class:`MergeError`)."""
 
+MIN_FUSED_POINTS = 20
+"""Fewest fused samples :func:`merge_patches` reconstructs a surface from."""
+
 MAX_SIGMA_MM = 0.15
 """Default cap on a patch sample's predicted error (:func:`sample_sigma_mm`), mm: on pipeline
 patches at 0.02 mm noise it keeps the merged surface's mean error below 0.1 mm while 50
@@ -124,8 +127,9 @@ class MergedModel:
         Fraction of the Poisson surface's area removed by the density and gap trimming (the
         part of the closed Poisson surface over untouched space).
     timing : dict of str to float
-        Seconds spent in each step (``sample``, ``overlap``, ``fuse``, ``poisson``, ``trim``,
-        ``total``).
+        Wall seconds spent in each step (``sample``, ``overlap``, ``fuse``, ``poisson``,
+        ``trim``, ``total``) and the process's CPU seconds over all of it (``cpu``: with
+        ``n_threads=1`` the cost on one core, whatever else the machine is running).
     params : dict
         The :func:`merge_patches` settings it was built with (``spacing_mm``, ``max_gap_mm``,
         ``max_sigma_mm``, ``poisson_depth``, ``density_quantile``, ``samples_per_node``,
@@ -249,14 +253,15 @@ def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0, max_sigm
     spacing_mm : float
         Grid spacing in each patch's tangent plane, mm (> 0).
     max_sigma_mm : float, optional
-        Keep only samples whose predicted error is at most this, mm (the reference point is
-        always kept): the part of each patch it can vouch for. None keeps the whole domain.
+        Keep only samples whose predicted error is at most this, mm: the part of each patch
+        it can vouch for (none of a site whose fit is worse than this even at its reference
+        point: a lone point would be no surface). None keeps the whole domain.
 
     Returns
     -------
     PatchSamples
         Points and normals from :meth:`SitePatch.surface_points` at the grid points inside the
-        domain polygon (the reference point always among them), ``sigma_mm`` from
+        domain polygon (the reference point among them unless the cap drops it), ``sigma_mm`` from
         :func:`sample_sigma_mm`, ``site`` the index into ``sites``.
 
     Raises
@@ -271,7 +276,7 @@ def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0, max_sigm
         xy = _domain_grid(site, s)
         sig = _sigma(site, xy, _curve_tree(site))
         if cap is not None:
-            keep = (sig <= cap) | np.all(xy == 0.0, axis=1)
+            keep = sig <= cap
             xy, sig = xy[keep], sig[keep]
         p, n = site.surface_points(xy)
         points.append(p)
@@ -422,13 +427,14 @@ def merge_patches(
     Raises
     ------
     MergeError
-        Fewer than :data:`MIN_SITES` sites, or no surface left after trimming.
+        Fewer than :data:`MIN_SITES` sites, fewer than :data:`MIN_FUSED_POINTS` fused samples
+        under the cap, or no surface left after trimming.
     ValueError
         A parameter out of range (named).
     """
     from .._open3d import o3d
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     if len(sites) < MIN_SITES:
         raise MergeError(f"merging needs at least {MIN_SITES} sites, got {len(sites)}: "
                          "report the patches alone as a partial model")
@@ -449,6 +455,9 @@ def merge_patches(
     t = time.perf_counter()
     points, normals = fuse_samples(samples, s)
     timing["fuse"] = time.perf_counter() - t
+    if len(points) < MIN_FUSED_POINTS:
+        raise MergeError(f"the {len(sites)} patches give {len(points)} samples predicted within max_sigma_mm = "
+                         f"{max_sigma_mm} mm, too few for a surface (at least {MIN_FUSED_POINTS})")
 
     t = time.perf_counter()
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
@@ -475,6 +484,7 @@ def merge_patches(
     surface.compute_vertex_normals()
     timing["trim"] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0
+    timing["cpu"] = time.process_time() - cpu0
     return MergedModel(
         vertices=np.asarray(surface.vertices).copy(),
         triangles=np.asarray(surface.triangles, np.int64).copy(),
