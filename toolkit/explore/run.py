@@ -71,15 +71,14 @@ import numpy as np
 from ..execution.engine import Engine, EngineLost, InlineEngine, LocalEngine
 from ..execution.store import ResultStore
 from ..execution.tasks import folder_lock, jsonable
-from ..mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh as read_mesh
-from ..scene import SCHEMA as SCENE_SCHEMA, Scene, resolve_mesh_path
+from ..mesh import Mesh
 from .measure import measure_model, vertex_errors
 from .merge import MIN_SITES, MergedModel, MergeError, merge_patches
 from .reach import ReachableSurface, reachable_surface
 from .site import SitePatch
 from .sites import NoSiteLeft, next_active, next_uniform
 from .spec import ExploreSpec, parse_explore
-from .touch import SiteFailed, touch_site
+from .touch import SiteFailed, explore_mesh, touch_site
 
 #: The strategies, in the order they run and are reported.
 STRATEGIES = ("uniform", "active")
@@ -500,21 +499,15 @@ def _history_line(spec: ExploreSpec, strategy: str, e: dict[str, Any]) -> str:
 
 
 def load_mesh(spec: ExploreSpec, meshes_dir: str | Path | None = None) -> Mesh:
-    """The exploration's mesh, mm: ``builtin:NAME``, or a file looked up as ``touchpatch run``
-    looks up a scene's (:func:`toolkit.scene.resolve_mesh_path`: ``meshes_dir``, the file's
-    folder, ``$TOUCHPATCH_MESHES``).
+    """The exploration's mesh, mm (:func:`~.touch.explore_mesh`: ``builtin:NAME``, or a file
+    looked up as ``touchpatch run`` looks up a scene's).
 
     Raises
     ------
     toolkit.mesh.MeshFileError
         Not found (every place tried is named) or unreadable.
     """
-    m = {k: default for k, (_, _, default) in SCENE_SCHEMA["mesh"].items()}
-    m.update(spec.mesh)
-    where = resolve_mesh_path(Scene(path=Path(spec.path), values={"mesh": m}, mesh_path=m["path"]), meshes_dir)
-    if where.startswith(BUILTIN_PREFIX):
-        return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"])
-    return read_mesh(where, m["units"])
+    return explore_mesh(spec, meshes_dir)[0]
 
 
 def explore_job(job: dict[str, Any]) -> dict[str, Any]:
