@@ -88,6 +88,14 @@ def _line(strategy: str, res: ExploreOutcome) -> str:
             f"curvature (median rel.) {curv}; stopped: {run.stop}{model}")
 
 
+def _shown(path: Path) -> str:
+    """``path`` relative to the working folder when it is inside it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def print_outcome(res: ExploreOutcome) -> None:
     """The summary of one exploration on stdout (problems on stderr)."""
     mi = res.mesh_info
@@ -113,12 +121,12 @@ def print_outcome(res: ExploreOutcome) -> None:
             print(f"note: {res.spec.name} {s}: only {len(run.sites)} sites, a partial model (the patches alone, "
                   "no merged surface)", file=sys.stderr)
     if "report" in res.files:
-        print(f"report: {res.files['report']}")
+        print(f"report: {_shown(res.files['report'])}")
     if "view" in res.files:
-        print(f"view: {res.files['view']} (interactive 3D view, self-contained: opens offline in a browser)")
+        print(f"view: {_shown(res.files['view'])} (interactive 3D view, self-contained: opens offline in a browser)")
     shown = [res.files[k] for k in sorted(res.files) if k.endswith(".merged_ply") or k.endswith(".merged_obj")]
     if shown:
-        print("merged: " + ", ".join(str(f) for f in shown))
+        print("merged: " + ", ".join(_shown(f) for f in shown))
 
 
 def _cmd_explore(args: argparse.Namespace) -> int:
@@ -136,8 +144,11 @@ def _cmd_explore(args: argparse.Namespace) -> int:
         print(f"touchpatch explore: error: {err}; the finished sites are stored: run the same command again to "
               "continue", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (ExploreSpecError, ExploreError, SceneError, MeshFileError, NothingReachable, FolderBusy, ValueError,
-            OSError) as err:
+    except MeshFileError as err:
+        hint = "" if "not found" not in str(err) or args.meshes else f" (give --meshes DIR or set ${MESHES_ENV})"
+        print(f"touchpatch explore: error: {err}{hint}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (ExploreSpecError, ExploreError, SceneError, NothingReachable, FolderBusy, ValueError, OSError) as err:
         print(f"touchpatch explore: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     for res in results:
@@ -176,7 +187,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--strategy", choices=(*STRATEGIES, "both"), default=None, help="how sites are chosen (default: the file's)")
     p.add_argument("--sites", type=int, default=None, metavar="N", help="budget of N sites instead of the file's (N >= 3)")
     p.add_argument("--every", type=int, default=None, metavar="K",
-                   help="merge and measure after every K sites (default 3, 4, 5, 6, then about every 25 %% more)")
+                   help="merge and measure after every K sites (default after 3, 4, 6, 8, 12, 16, 24, ... sites)")
     p.add_argument("--meshes", metavar="DIR", default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=int, default=None, metavar="N",

@@ -768,6 +768,9 @@ def explore_many(
                     results[int(i)].jobs[s] = outcome.row
         except KeyboardInterrupt:
             interrupted = True
+            if progress:
+                print("interrupted: writing the report of what finished (Ctrl-C again to skip it; every finished site "
+                      "is stored)", file=sys.stderr, flush=True)
         except EngineLost as err:
             lost = err
         finally:
