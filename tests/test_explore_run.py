@@ -136,6 +136,14 @@ def test_a_stopped_exploration_resumes_with_the_same_rows_and_touches_nothing_tw
     third = Counting()
     monkeypatch.setattr(run_mod, "touch_site", third)
     assert explore(spec, tmp_path / "run", engine=InlineEngine(), progress=False).complete and third.calls == 0
+    # other merge settings: the stored sites merged and measured again, nothing touched
+    spec.write_text(spec.read_text().replace("poisson_depth = 7", "poisson_depth = 6"), encoding="utf-8")
+    fourth = Counting()
+    monkeypatch.setattr(run_mod, "touch_site", fourth)
+    remerged = explore(spec, tmp_path / "run", engine=InlineEngine(), progress=False)
+    assert remerged.complete and fourth.calls == 0
+    assert [e["n_sites"] for e in remerged.runs["active"].history] == [3, 4, 5]
+    assert len(stored(tmp_path / "run", "active", "history")) == 6  # both settings' measurements kept
 
 
 def test_sites_are_never_chosen_twice_nor_next_to_each_other(tmp_path):

@@ -12,7 +12,7 @@
    (:func:`~.touch.touch_site`, which chooses its sampling planes with
    :func:`~.sites.site_planes`), its row stored at once in the strategy's
    :class:`~toolkit.execution.store.ResultStore` (``OUT/<strategy>/results.sqlite``), until
-   the budget is spent; after 3, 4, 5, 6, 8, 10, 12, ... sites (:func:`checkpoints`) and at the
+   the budget is spent; after 3, 4, 6, 8, 12, 16, ... sites (:func:`checkpoints`) and at the
    end the patches are merged (:func:`~.merge.merge_patches`) and measured
    (:func:`~.measure.measure_model`), and that history is stored too;
 3. the outputs (:func:`finish`): per strategy the merged mesh and the point clouds
@@ -28,9 +28,9 @@ Resuming
     sites as it would have without the stop, and the loop goes on from there: the same
     sites in the same order as one uninterrupted run (the choices and the touches are
     seeded), none touched twice. The store remembers the settings it was made with (every
-    section of the file but the budget and the strategy); another file on the same folder is
-    an error. A larger budget continues a finished exploration; a smaller one uses its first
-    sites.
+    section of the file but the budget, the strategy and ``[merge]``); another file on the
+    same folder is an error. A larger budget continues a finished exploration; a smaller one
+    uses its first sites; other ``[merge]`` settings merge and measure the stored sites again.
 
 Budget
     ``sites = N``: N sites that gave a patch (failed sites are stored with their reason and
@@ -93,11 +93,6 @@ ROW_REQUIRED = ("key", "kind", "status")
 #: (failed or not): its curves would cover little that the other's did not.
 SPACING_FRACTION = 0.5
 
-#: Merged vertices where each measured model's curvature is compared with the truth (libigl
-#: on the merged mesh costs about 17 ms a vertex: 100 keep a 50-site exploration within its
-#: minute while the median stays within a few per cent).
-CURVATURE_POINTS = 100
-
 #: Samples of the reachable surface (the candidate sites and the coverage's reference).
 REACH_SAMPLES = 4000
 
@@ -141,15 +136,23 @@ def checkpoints(n: int, every: int | None = None) -> list[int]:
         k *= 2
 
 
+def _digest(value: Any) -> str:
+    return hashlib.sha1(json.dumps(jsonable(value), sort_keys=True).encode()).hexdigest()[:12]
+
+
 def spec_digest(spec: ExploreSpec) -> str:
     """Digest of everything in ``spec`` that changes which sites are touched and what they give
-    (every section but the budget and the strategy): a store made with another digest is
-    another exploration."""
-    keep = {"mesh": spec.mesh, "approach": spec.approach, "sensor": spec.sensor, "sampling": spec.sampling,
-            "patch": spec.patch, "estimate": spec.estimate, "truth": spec.truth, "merge": spec.merge,
-            "seed": spec.seed, "robot": spec.robot}
-    canon = json.dumps(jsonable(keep), sort_keys=True)
-    return hashlib.sha1(canon.encode()).hexdigest()[:12]
+    (every section but the budget, the strategy and ``[merge]``): a store made with another
+    digest is another exploration."""
+    return _digest({"mesh": spec.mesh, "approach": spec.approach, "sensor": spec.sensor, "sampling": spec.sampling,
+                    "patch": spec.patch, "estimate": spec.estimate, "truth": spec.truth, "seed": spec.seed,
+                    "robot": spec.robot})
+
+
+def merge_digest(spec: ExploreSpec) -> str:
+    """Digest of ``spec.merge``: a measured model is of the merge settings it was made with
+    (other settings merge and measure the same sites again)."""
+    return _digest(spec.merge)
 
 
 # ----------------------------------------------------------------------------- budget
@@ -210,9 +213,23 @@ def site_key(order: int) -> str:
     return f"site-{order:04d}"
 
 
-def history_key(n_sites: int) -> str:
-    """Store key of the model measured after ``n_sites`` sites."""
-    return f"after-{n_sites:04d}"
+def history_key(n_sites: int, merge: str) -> str:
+    """Store key of the model measured after ``n_sites`` sites with the merge settings of
+    digest ``merge`` (:func:`merge_digest`)."""
+    return f"after-{n_sites:04d}-{merge}"
+
+
+def measured_entries(rows: "Rows", spec: ExploreSpec) -> dict[int, dict[str, Any]]:
+    """Number of sites -> the stored model measurement of those sites with ``spec``'s merge
+    settings."""
+    want = merge_digest(spec)
+    return {int(r["n_sites"]): r for r in rows.of_kind("history") if r.get("merge_digest") == want}
+
+
+def history_row(n: int, spec: ExploreSpec, entry: dict[str, Any]) -> dict[str, Any]:
+    """The stored row of a model measurement."""
+    d = merge_digest(spec)
+    return {"key": history_key(n, d), "kind": "history", "status": "ok", "merge_digest": d, **entry}
 
 
 class Rows:
@@ -320,9 +337,13 @@ def merge_model(spec: ExploreSpec, sites: Sequence[SitePatch]) -> tuple[MergedMo
 
 def replay(rows: "Rows", budget: Budget) -> Iterator[dict[str, Any]]:
     """The stored site rows in touch order, as far as ``budget`` goes (a smaller budget than
-    the one they were touched with: the first sites)."""
+    the one they were touched with: the first sites) and up to the first missing one (a
+    damaged record the store moved aside: the sites from there are touched again, the same
+    ones, as the choices are deterministic)."""
     n_ok, robot = 0, 0.0
-    for r in rows.of_kind("site"):
+    for order, r in enumerate(rows.of_kind("site")):
+        if int(r["order"]) != order:  # a record moved aside (damaged): from there on touched again
+            return
         if not budget.left(n_ok, robot):
             return
         if r["status"] == "ok":
@@ -335,23 +356,14 @@ def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites:
                   n_failed: int = 0) -> tuple[dict[str, Any], MergedModel | None]:
     """Merge ``sites`` and measure the model: the history entry and the model (None with
     fewer than three sites or when merging fails: then the patches alone are measured and
-    ``merge_error`` says why). When libigl's curvature of the merged mesh fails, the entry
-    has no curvature errors and ``curvature_error`` says why."""
+    ``merge_error`` says why)."""
     m = spec.merge
     t0 = time.perf_counter()
     model, why = merge_model(spec, sites)
     t1 = time.perf_counter()
-    curvature_error = None
-    try:
-        errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"],
-                               seed=spec.seed, curvature_points=CURVATURE_POINTS)
-    except np.linalg.LinAlgError as err:  # libigl's curvature of the merged mesh failed at a vertex: the rest stands
-        curvature_error = f"{type(err).__name__}: {err}"
-        errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"],
-                               seed=spec.seed, curvature_points=0)
+    errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"], seed=spec.seed)
     t2 = time.perf_counter()
-    entry = {**errors.to_dict(), "n_failed": n_failed, "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why,
-             "curvature_error": curvature_error}
+    entry = {**errors.to_dict(), "n_failed": n_failed, "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why}
     return jsonable(entry), model
 
 
@@ -429,13 +441,13 @@ def run_strategy(
         else:
             fail(r)
     order = len(run.sites) + len(run.failed)
-    measured = {int(r["n_sites"]): r for r in rows.of_kind("history")}
+    measured = measured_entries(rows, spec)
 
     def measure(n: int) -> None:
         if n not in measured:  # the first n sites: the same entry whenever it is measured
             last = run.sites[n - 1].order
             entry, model = measure_entry(spec, mesh, reach, run.sites[:n], sum(1 for f in run.failed if f["order"] < last))
-            rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
+            rows.put(history_row(n, spec, entry))
             measured[n] = entry
             run.model = model  # the latest: the final one once the loop ends
         run.history.append(measured[n])
@@ -816,7 +828,7 @@ def read_strategy(p: _Prepared, res: ExploreOutcome, strategy: str, every: int |
             else:
                 run.failed.append(_failed(r))
         n = len(run.sites)
-        measured = {int(r["n_sites"]): r for r in rows.of_kind("history")}
+        measured = measured_entries(rows, spec)
         run.history = [measured[k] for k in checkpoints(n, every) if k in measured]
         run.stop = _stop_reason(run, p.budget, res, strategy, store.meta("stop"))
         res.runs[strategy] = run  # kept should the measuring below raise
@@ -825,7 +837,7 @@ def read_strategy(p: _Prepared, res: ExploreOutcome, strategy: str, every: int |
             model = merge_model(spec, run.sites)[0] if merge else None
         elif n:  # stopped before its loop measured the last sites
             entry, model = measure_entry(spec, p.mesh, p.reach, run.sites, len(run.failed))
-            rows.put({"key": history_key(n), "kind": "history", "status": "ok", **entry})
+            rows.put(history_row(n, spec, entry))
             measured[n] = entry
         if n and not (run.history and run.history[-1]["n_sites"] == n):
             run.history.append(measured[n])
