@@ -320,3 +320,24 @@ def test_local_engine_default_for_both_strategies():
     eng = run_mod.default_engine(2)
     assert isinstance(eng, LocalEngine) and eng.workers == 2
     assert isinstance(run_mod.default_engine(1), InlineEngine)
+
+
+def test_a_dask_cluster_gives_the_rows_of_this_process(tmp_path):
+    """Both strategies as two tasks on a Dask cluster (in-process workers, two threads): the same
+    sites as in this process, and the --scheduler path (an address) too."""
+    distributed = pytest.importorskip("distributed")
+    from toolkit.execution.engine import DaskEngine
+    from toolkit.explore.cli import make_engine
+
+    spec = write_spec(tmp_path, strategy="both", budget="sites = 3")
+    ref = explore(spec, tmp_path / "inline", engine=InlineEngine(), progress=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        res = explore(spec, tmp_path / "dask", engine=DaskEngine(client), progress=False)
+        by_address = explore(spec, tmp_path / "address", engine=make_engine(None, cluster.scheduler_address, 2),
+                             progress=False)
+    assert ref.complete and res.complete and by_address.complete
+    for s in ("uniform", "active"):
+        assert site_rows(tmp_path / "dask", s) == site_rows(tmp_path / "inline", s)
+        assert site_rows(tmp_path / "address", s) == site_rows(tmp_path / "inline", s)
+    assert (tmp_path / "dask" / "report.html").is_file()
