@@ -13,6 +13,7 @@ from ..execution.engine import DaskEngine, Engine, EngineLost, InlineEngine, Loc
 from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
 from ..scene import MESHES_ENV, SceneError
+from .merge import MIN_SITES
 from .reach import NothingReachable
 from .run import STRATEGIES, ExploreError, ExploreOutcome, explore_many
 from .spec import ExploreSpecError, parse_explore
@@ -117,7 +118,7 @@ def print_outcome(res: ExploreOutcome) -> None:
         print(f"touchpatch explore: {res.spec.name} {s} raised {err.get('type')}: {err.get('message')}; its finished "
               "sites are stored and it continues on the next start", file=sys.stderr)
     for s, run in res.runs.items():
-        if 0 < len(run.sites) < 3:
+        if 0 < len(run.sites) < MIN_SITES:
             print(f"note: {res.spec.name} {s}: only {len(run.sites)} sites, a partial model (the patches alone, "
                   "no merged surface)", file=sys.stderr)
     if "report" in res.files:
@@ -169,7 +170,12 @@ def _cmd_explore(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
     if any(r.errors for r in results):
         return EXIT_JOB_ERRORS
-    return EXIT_COMPLETE if all(r.complete for r in results) else EXIT_INCOMPLETE
+    short = [f"{r.spec.name} {s} ({run.stop}, {len(run.sites)} sites)" for r in results for s, run in r.runs.items()
+             if run.stop != "budget" or len(run.sites) < MIN_SITES]
+    if short:
+        print("incomplete: " + "; ".join(short) + " ended before its budget was spent or with a partial model")
+        return EXIT_INCOMPLETE
+    return EXIT_COMPLETE
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
