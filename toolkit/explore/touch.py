@@ -52,7 +52,7 @@ class SiteFailed(ValueError):
 
 
 def _seed(spec: ExploreSpec, order: int) -> int:
-    return int(spec.sensor.get("seed", 0)) + int(order)
+    return int(spec.sensor["seed"]) + int(order)
 
 
 def site_scene(spec: ExploreSpec, mesh: Mesh, point: np.ndarray, approach: np.ndarray, azimuths_deg: list[float],
@@ -84,7 +84,7 @@ def _bare_scene(spec: ExploreSpec, order: int = 0) -> Scene:
     return validate_scene({"mesh": spec.scene_sections()["mesh"],
                            "reference": {"point": [0.0, 0.0, 0.0], "approach": [0.0, 0.0, -1.0]},
                            "sampling": {"azimuths_deg": [0.0], "half_length_mm": 1.0, "spacing_mm": 1.0},
-                           "sensor": {**spec.sensor, "seed": _seed(spec, order)}}, spec.path)
+                           "sensor": {**spec.scene_sections()["sensor"], "seed": _seed(spec, order)}}, spec.path)
 
 
 def explore_mesh(spec: ExploreSpec, meshes_dir: str | Path | None = None) -> tuple[Mesh, str]:
@@ -110,14 +110,16 @@ def site_sensor(spec: ExploreSpec, mesh: Mesh, order: int, nthreads: int = 0) ->
     return configured_sensor(_bare_scene(spec, order), mesh, nthreads=nthreads)
 
 
-def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSensor, site_id: str) -> float | None:
-    """Predicted robot seconds of the site's curves, or None without a robot model."""
+def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSensor, site_id: str,
+             from_point: np.ndarray | None) -> float | None:
+    """Predicted robot seconds of the site's curves (and of the move from ``from_point``),
+    or None without a robot model."""
     if spec.robot is None:
         return None
     smp = scene["sampling"]
     plan = SensingPlan("curves", len(smp["azimuths_deg"]), float(smp["half_length_mm"]), float(smp["spacing_mm"]),
                        float(spec.robot["speed_mm_s"]), tuple(smp["tilts_deg"]))
-    world = WorldConditions(noise_mm=float(spec.sensor.get("noise_mm") or 0.0),
+    world = WorldConditions(noise_mm=float(spec.sensor["noise_mm"] or 0.0),
                             stiffness_n_per_mm=float(spec.robot["stiffness_n_per_mm"]))
     p, a = run.reference, run.approach
     planes = planes_from_angles(a, smp["azimuths_deg"], smp["tilts_deg"])
@@ -126,7 +128,8 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
     except SensingError:  # an end beyond the silhouette: the traced curves' own ends
         sags = [float(np.mean((c.points[[0, -1]] - p) @ pl.approach)) for c, pl in zip(run.data, planes)]
     try:
-        return float(robot_time(plan, world, sags).total_s)
+        from_mm = 0.0 if from_point is None else float(np.linalg.norm(p - as_vector3(from_point, "from_point")))
+        return float(robot_time(plan, world, sags, from_mm=from_mm).total_s)
     except ValueError as err:
         raise SiteFailed(site_id, "robot_cannot_reach", f"the tracker would not reach the surface: {err}") from None
 
@@ -134,20 +137,25 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
 def _check_jumps(run: SceneRun, scene: Scene, site_id: str) -> None:
     """:class:`SiteFailed` when a data curve jumps to another part of the surface: a step
     between neighbouring contacts longer than :data:`~toolkit.sampling_points.JUMP_FACTOR`
-    sample spacings (the test :func:`~toolkit.sampling_points.curve_leaves_surface` makes on
-    an ideal trace, here on the curves traced)."""
-    limit = JUMP_FACTOR * float(scene["sampling"]["spacing_mm"])
+    times the curve's median step or the sample spacing, whichever is longer (the test of
+    :func:`~toolkit.sampling_points.curve_leaves_surface`, here on the curves traced and
+    relative to their own steps: an oblique approach stretches every step of a curve alike,
+    a jump is one step apart)."""
+    spacing = float(scene["sampling"]["spacing_mm"])
     for curve in run.data:
         steps = np.linalg.norm(np.diff(curve.points, axis=0), axis=1)
-        if len(steps) and steps.max() > limit:
+        if not len(steps):
+            continue
+        limit = JUMP_FACTOR * max(spacing, float(np.median(steps)))
+        if steps.max() > limit:
             raise SiteFailed(site_id, "curve_leaves_surface",
                              f"curve {curve.name} jumps {steps.max():.3g} mm between neighbouring contacts (more than "
-                             f"{JUMP_FACTOR:g} spacings, {limit:.3g} mm): it left the local surface")
+                             f"{JUMP_FACTOR:g} times its median step or the spacing, {limit:.3g} mm): it left the local surface")
 
 
 def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, point: np.ndarray, approach: np.ndarray, *,
                site_id: str, order: int, strategy: str, normal_guess: np.ndarray | None = None,
-               nthreads: int = 0) -> SitePatch:
+               nthreads: int = 0, from_point: np.ndarray | None = None) -> SitePatch:
     """Touch the site at ``point`` and reconstruct its patch.
 
     Parameters
@@ -167,6 +175,11 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
         Expected outward normal (default ``-approach``) for :func:`~.sites.site_planes`.
     nthreads : int
         Open3D threads of the site's own sensor (0: all).
+    from_point : (3,) float, optional
+        Where the arm was before this site (the previous site's point), mm: the straight-line
+        distance from there to this site's point is timed as a transit in ``robot_s`` (a
+        lower bound: the arm may have to go round the object). None: the arm starts at the
+        site.
 
     Returns
     -------
@@ -214,7 +227,7 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
         coefficients=dict(patch.coefficients), domain=np.asarray(patch.domain, float),
         curves=tuple(np.asarray(c.points, float) for c in run.data),
         residual_rms_mm=float(np.sqrt(np.mean(residual ** 2))),
-        robot_s=_robot_s(spec, scene, run, sensor, site_id), truth=truth_row,
+        robot_s=_robot_s(spec, scene, run, sensor, site_id, from_point), truth=truth_row,
     )
 
 
