@@ -135,8 +135,28 @@ def report_objects(results: list[ExploreOutcome]) -> dict[str, list[bool | None]
               f"{'never (within ' + str(len(res.runs['active'].sites)) + ')' if na is None else na} sites; saving "
               f"{'-' if sav is None else f'{100 * sav:.0f} %'}: {verdict(ok)}")
     good = [x for x in met["saving"] if x is not None]
-    print(f"   active >= {100 * SAVING_TARGET:.0f} % fewer sites: {verdict(all(good) if good else None)} "
+    print(f"   active >= {100 * SAVING_TARGET:.0f} % fewer sites (the report's comparison): {verdict(all(good) if good else None)} "
           f"({sum(good)} of {len(met['saving'])} objects)")
+    print("   the same, reaching the uniform strategy's final coverage and Chamfer distance together (the Chamfer "
+          "distance alone is measured within the covered region, so a few sites covering little can reach it)")
+    met["saving_with_coverage"] = []
+    for res in results:
+        u, a = res.runs.get("uniform"), res.runs.get("active")
+        if not (u and a and u.history and a.history) or u.history[-1].get("chamfer_mm") is None:
+            met["saving_with_coverage"].append(None)
+            continue
+        cov, cham = u.history[-1]["coverage"], u.history[-1]["chamfer_mm"]
+
+        def reach(h: list[dict[str, Any]]) -> int | None:
+            return next((int(e["n_sites"]) for e in h if e.get("chamfer_mm") is not None
+                         and e["coverage"] >= cov and e["chamfer_mm"] <= cham), None)
+
+        nu, na = reach(u.history), reach(a.history)
+        sav = None if nu is None or na is None else 1 - na / nu
+        ok = None if nu is None else (sav is not None and sav >= SAVING_TARGET)
+        met["saving_with_coverage"].append(ok)
+        print(f"{res.spec.name:10s} coverage >= {100 * cov:.1f} % and Chamfer <= {cham:.4f} mm: uniform {nu}, active "
+              f"{'never' if na is None else na}; saving {'-' if sav is None else f'{100 * sav:.0f} %'}: {verdict(ok)}")
     return met
 
 

@@ -36,7 +36,8 @@ Budget
     ``sites = N``: N sites that gave a patch (failed sites are stored with their reason and
     do not count; :data:`MAX_CONSECUTIVE_FAILURES` failures in a row end the loop).
     ``robot_s = T``: sites are touched while the predicted robot seconds spent, plus those of
-    the next site (predicted as the mean of the sites so far), stay within ``T``.
+    the next site (predicted as the mean of the sites so far), stay within ``T``. A site's
+    seconds (:func:`~.touch.touch_site`) include the arm's move from the site touched before.
 
 Failures
     A site that fails for a reason of its own (:class:`~.touch.SiteFailed`: no surface, a
@@ -415,20 +416,22 @@ def run_strategy(
     failed_points: list[np.ndarray] = []
     robot = 0.0
     streak = 0
+    last: np.ndarray | None = None  # where the arm was: the site touched last (failed or not)
 
     def near(point: np.ndarray) -> np.ndarray:
         return np.linalg.norm(reach.points - point, axis=1) < exclude
 
     def fail(row: dict[str, Any]) -> None:
-        nonlocal streak
+        nonlocal streak, last
         run.failed.append(_failed(row))
-        point = np.asarray(row["point"], float)
+        point = last = np.asarray(row["point"], float)
         failed_points.append(point)
         used[near(point)] = True
         streak += 1
 
     def succeed(site: SitePatch, point: np.ndarray) -> None:
-        nonlocal robot, streak
+        nonlocal robot, streak, last
+        last = point
         run.sites.append(site)
         robot += site.robot_s or 0.0
         used[near(point)] = True
@@ -478,7 +481,7 @@ def run_strategy(
                                "point": point, "approach": approach}
         try:
             site = touch_site(mesh, None, spec, point, approach, site_id=f"{strategy}-{order:04d}", order=order,
-                              strategy=strategy, normal_guess=reach.normals[idx])
+                              strategy=strategy, normal_guess=reach.normals[idx], nthreads=1, from_point=last)
         except SiteFailed as err:
             row.update(status="failed", reason=err.reason, type=type(err).__name__, message=str(err))
             rows.put(row)
