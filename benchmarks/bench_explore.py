@@ -131,8 +131,10 @@ def report_objects(results: list[ExploreOutcome]) -> dict[str, list[bool | None]
         ok = None if cmp["sites"]["uniform"] is None else (sav is not None and sav >= SAVING_TARGET)
         met["saving"].append(ok)
         na = cmp["sites"]["active"]
+        ru, ra = cmp["robot_s"].get("uniform"), cmp["robot_s"].get("active")
+        robot = "" if ru is None or ra is None else f" (robot s: uniform {ru:.0f}, active {ra:.0f})"
         print(f"{res.spec.name:10s} target {cmp['target']:.4f} mm: uniform {cmp['sites']['uniform']} sites, active "
-              f"{'never (within ' + str(len(res.runs['active'].sites)) + ')' if na is None else na} sites; saving "
+              f"{'never (within ' + str(len(res.runs['active'].sites)) + ')' if na is None else na} sites{robot}; saving "
               f"{'-' if sav is None else f'{100 * sav:.0f} %'}: {verdict(ok)}")
     good = [x for x in met["saving"] if x is not None]
     print(f"   active >= {100 * SAVING_TARGET:.0f} % fewer sites (the report's comparison): {verdict(all(good) if good else None)} "
@@ -193,7 +195,8 @@ def main() -> int:
     ap.add_argument("--sites", type=int, default=None, help="budget of every object (default: its file's)")
     ap.add_argument("--every", type=int, default=4)
     ap.add_argument("--meshes", default=None)
-    ap.add_argument("--out", default=None, help="keep the explorations here (default: a temporary folder)")
+    ap.add_argument("--out", default=None, help="keep the objects' explorations here (default: a temporary folder); "
+                                                "a second run resumes them (the 50-site timing always starts afresh)")
     ap.add_argument("--skip-objects", action="store_true", help="only the cost figures (3.)")
     args = ap.parse_args()
     folder, source = find_meshes(args.meshes)
@@ -206,7 +209,7 @@ def main() -> int:
     # 3 first, on an otherwise idle benchmark: the whole exploration's wall time on two cores
     ell = noisy(parse_explore(ROOT / "experiments" / "explore" / "ellipsoid.toml"))
     t = time.perf_counter()
-    whole = explore(ell, base / "ellipsoid-50", strategy="both", sites=50, engine=LocalEngine(2), progress=False)
+    whole = explore(ell, Path(tmp.name) / "ellipsoid-50", strategy="both", sites=50, engine=LocalEngine(2), progress=False)
     wall = time.perf_counter() - t
     print("\n3. cost")
     print(f"   a 50-site exploration of the ellipsoid, both strategies on two local processes, outputs written: "
