@@ -341,3 +341,26 @@ def test_a_dask_cluster_gives_the_rows_of_this_process(tmp_path):
         assert site_rows(tmp_path / "dask", s) == site_rows(tmp_path / "inline", s)
         assert site_rows(tmp_path / "address", s) == site_rows(tmp_path / "inline", s)
     assert (tmp_path / "dask" / "report.html").is_file()
+
+
+def test_the_reproduce_section_reruns_from_its_exploration_files(tmp_path, capsys, monkeypatch):
+    """The exploration section of touchpatch reproduce (quick): both strategies' tasks, the
+    figure and the table, every column with its unit; each task's explore/<key>.toml re-run
+    with touchpatch explore gives the same history."""
+    from test_report import unit_violations
+    from toolkit.studies.run import run_studies
+
+    d = run_studies(["explore"], quick=True, jobs=1, out=tmp_path / "rep", progress=False)
+    numbers = json.loads((d / "numbers.json").read_text())
+    assert numbers["task_errors"] == {} and numbers["tasks"]["rerun"]["explore"] == ["ex-ellipsoid-active",
+                                                                                   "ex-ellipsoid-uniform"]
+    assert unit_violations(numbers) == []
+    assert (d / "figures" / "explore_history.png").is_file()
+    assert [r["strategy"] for r in numbers["tables"]["explore_final"]["rows"]] == ["uniform", "active"]
+    history = numbers["data"]["explore_history"]
+    monkeypatch.chdir(tmp_path)
+    code, _, err = _explore_cli([str(d / "explore" / "ex-ellipsoid-active.toml"), "--out", "again"], capsys)
+    assert code == 0, err
+    again = json.loads((tmp_path / "again" / "numbers.json").read_text())["numbers"]["strategies"]["active"]["history"]
+    keys = ("n_sites", "coverage", "chamfer_mm", "hausdorff_mm", "normal_deg_mean", "robot_s")
+    assert [{k: e[k] for k in keys} for e in again] == [{k: e[k] for k in keys} for e in history if e["strategy"] == "active"]
