@@ -261,6 +261,8 @@ def test_measures_against_the_mesh(ellipsoid, merged, exact_sites):
     assert e.curvature_points == 100 and e.curvature_failed == 0
     assert e.overlap_rms_mm == merged.overlap.rms_mm and e.robot_s is None and e.n_sites == 40
     assert set(e.to_dict()) == set(ModelErrors.__dataclass_fields__)
+    # a measured model still converts for its files (measuring made a Mesh of its arrays)
+    assert np.array_equal(np.asarray(merged.to_open3d().vertices), merged.vertices)
 
 
 def test_patches_alone_and_a_scan_without_exact_surface(ellipsoid, merged, exact_sites):

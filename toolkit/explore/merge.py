@@ -150,9 +150,10 @@ class MergedModel:
         """The mesh as an Open3D ``TriangleMesh`` with its vertex normals (a new object)."""
         from .._open3d import o3d
 
-        out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(self.vertices),
-                                        o3d.utility.Vector3iVector(np.asarray(self.triangles, np.int32)))
-        out.vertex_normals = o3d.utility.Vector3dVector(self.vertex_normals)
+        # copies: Open3D's vectors refuse read-only arrays (a Mesh made of the model freezes them)
+        out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(self.vertices, np.float64)),
+                                        o3d.utility.Vector3iVector(np.array(self.triangles, np.int32)))
+        out.vertex_normals = o3d.utility.Vector3dVector(np.array(self.vertex_normals, np.float64))
         return out
 
 

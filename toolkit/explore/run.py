@@ -559,11 +559,6 @@ def write_outputs(spec: ExploreSpec, mesh: Mesh, run: StrategyRun,
     if not run.sites:
         return None, None, {}
     model = run.model if run.model is not None and run.model.n_sites == len(run.sites) else merge_model(spec, run.sites)[0]
-    if model is not None and not (model.vertices.flags.writeable and model.triangles.flags.writeable):
-        # measuring wraps the model's arrays in a Mesh, which makes them read-only; Open3D's
-        # vectors (the files) need writeable ones
-        model = dataclasses.replace(model, vertices=model.vertices.copy(), triangles=model.triangles.copy(),
-                                    vertex_normals=model.vertex_normals.copy())
     verr = vertex_errors(model, mesh) if model is not None else None
     files = write_model(folder, model, run.sites, vertex_error=verr)
     return model, verr, {k: str(v) for k, v in files.items()}
