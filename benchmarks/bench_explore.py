@@ -14,8 +14,8 @@ Figures:
    the uniform strategy needs to cover 90 %. Targets: coverage >= 90 %, mean distance
    < 0.1 mm.
 2. active against uniform: the sites each needs to reach the uniform strategy's final
-   Chamfer distance (:func:`toolkit.explore.report.sites_to_reach`, the report's
-   comparison). Target: the active strategy needs at least 30 % fewer.
+   coverage and Chamfer distance together (:func:`toolkit.explore.compare.sites_to_reach`,
+   the report's comparison). Target: the active strategy needs at least 30 % fewer.
 3. cost: merging the ellipsoid's first 50 uniform sites on one core (median of 5,
    :func:`bench_explore_merge.time_merge`), target under 2 s; one site's touch against one
    ``touchpatch run`` of the same scene (``run_scene``, mesh validation off as in a site),
@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from toolkit.execution.engine import LocalEngine  # noqa: E402
-from toolkit.explore.report import sites_to_reach  # noqa: E402
+from toolkit.explore.compare import describe_targets, sites_to_reach  # noqa: E402
 from toolkit.explore.run import ExploreOutcome, explore, explore_many, load_mesh  # noqa: E402
 from toolkit.explore.spec import ExploreSpec, parse_explore  # noqa: E402
 from toolkit.explore.touch import site_scene, touch_site  # noqa: E402
@@ -119,7 +119,9 @@ def report_objects(results: list[ExploreOutcome]) -> dict[str, list[bool | None]
           f"{verdict(all(bool(x) for x in met['distance']) if met['distance'] else None)} "
           f"({sum(bool(x) for x in met['distance'])} of {len(met['distance'])} objects)")
 
-    print("\n2. active against uniform: sites to reach the uniform strategy's final Chamfer distance")
+    print("\n2. active against uniform: sites to reach the uniform strategy's final coverage and Chamfer distance "
+          "together (the report's comparison); the Chamfer distance alone beside it, for information (it is "
+          "measured within the covered region, so a few sites covering little can reach it)")
     for res in results:
         hist = {s: r.history for s, r in res.runs.items() if r.history}
         cmp = sites_to_reach(hist) if len(hist) == 2 else None
@@ -133,32 +135,14 @@ def report_objects(results: list[ExploreOutcome]) -> dict[str, list[bool | None]
         na = cmp["sites"]["active"]
         ru, ra = cmp["robot_s"].get("uniform"), cmp["robot_s"].get("active")
         robot = "" if ru is None or ra is None else f" (robot s: uniform {ru:.0f}, active {ra:.0f})"
-        print(f"{res.spec.name:10s} target {cmp['target']:.4f} mm: uniform {cmp['sites']['uniform']} sites, active "
+        alone = sites_to_reach(hist, keys=("chamfer_mm",))
+        print(f"{res.spec.name:10s} {describe_targets(cmp)}: uniform {cmp['sites']['uniform']} sites, active "
               f"{'never (within ' + str(len(res.runs['active'].sites)) + ')' if na is None else na} sites{robot}; saving "
-              f"{'-' if sav is None else f'{100 * sav:.0f} %'}: {verdict(ok)}")
+              f"{'-' if sav is None else f'{100 * sav:.0f} %'}: {verdict(ok)}; Chamfer alone: uniform "
+              f"{alone['sites']['uniform']}, active {alone['sites']['active']}")
     good = [x for x in met["saving"] if x is not None]
-    print(f"   active >= {100 * SAVING_TARGET:.0f} % fewer sites (the report's comparison): {verdict(all(good) if good else None)} "
+    print(f"   active >= {100 * SAVING_TARGET:.0f} % fewer sites: {verdict(all(good) if good else None)} "
           f"({sum(good)} of {len(met['saving'])} objects)")
-    print("   the same, reaching the uniform strategy's final coverage and Chamfer distance together (the Chamfer "
-          "distance alone is measured within the covered region, so a few sites covering little can reach it)")
-    met["saving_with_coverage"] = []
-    for res in results:
-        u, a = res.runs.get("uniform"), res.runs.get("active")
-        if not (u and a and u.history and a.history) or u.history[-1].get("chamfer_mm") is None:
-            met["saving_with_coverage"].append(None)
-            continue
-        cov, cham = u.history[-1]["coverage"], u.history[-1]["chamfer_mm"]
-
-        def reach(h: list[dict[str, Any]]) -> int | None:
-            return next((int(e["n_sites"]) for e in h if e.get("chamfer_mm") is not None
-                         and e["coverage"] >= cov and e["chamfer_mm"] <= cham), None)
-
-        nu, na = reach(u.history), reach(a.history)
-        sav = None if nu is None or na is None else 1 - na / nu
-        ok = None if nu is None else (sav is not None and sav >= SAVING_TARGET)
-        met["saving_with_coverage"].append(ok)
-        print(f"{res.spec.name:10s} coverage >= {100 * cov:.1f} % and Chamfer <= {cham:.4f} mm: uniform {nu}, active "
-              f"{'never' if na is None else na}; saving {'-' if sav is None else f'{100 * sav:.0f} %'}: {verdict(ok)}")
     return met
 
 

@@ -20,7 +20,8 @@ import trimesh
 from toolkit._open3d import o3d
 from toolkit.explore.export import error_colors, error_scale, write_model
 from toolkit.explore.merge import MergedModel, Overlap, PatchSamples
-from toolkit.explore.report import check_history, sites_to_reach, write_report
+from toolkit.explore.compare import describe_targets, sites_to_reach
+from toolkit.explore.report import check_history, write_report
 from toolkit.explore.site import SitePatch
 from toolkit.explore.view import VIEW_FACES, NoDisplay, show, view_figure, write_view
 from toolkit.mesh import Mesh
@@ -251,21 +252,31 @@ def test_report_numbers_equal_the_inputs_and_the_page_is_self_contained(scene, t
 
 def test_sites_to_reach_compares_the_strategies_on_the_uniform_final_error():
     history = _history()
-    # uniform ends at 0.4 / 12 mm; active's 0.6 / n^1.5 is below that from n = 6 (0.0408 <= 0.0333? no: n = 8)
+    # on the Chamfer distance alone: uniform ends at 0.4 / 12 mm, active's 0.6 / n^1.5 is below it from n = 8
     target = 0.4 / 12
     first = next(n for n in (3, 4, 6, 8, 12) if 0.6 / n**1.5 <= target)
-    got = sites_to_reach(history)
-    assert got["target"] == target and got["sites"] == {"uniform": 12, "active": first}
+    got = sites_to_reach(history, keys=("chamfer_mm",))
+    assert got["targets"] == {"chamfer_mm": target} and got["sites"] == {"uniform": 12, "active": first}
     assert got["saving"] == pytest.approx(1 - first / 12)
     assert got["robot_s"]["active"] == 12.5 * first
+    # by default the coverage must be reached too: uniform's 0.96, which active's 0.1 n reaches at 12 sites
+    got = sites_to_reach(history)
+    assert got["targets"] == {"coverage": pytest.approx(0.96), "chamfer_mm": target}
+    assert got["sites"] == {"uniform": 12, "active": 12} and got["saving"] == 0.0
+    assert describe_targets(got) == "the uniform strategy's final coverage (96.0 %) and Chamfer distance (0.0333 mm)"
     assert sites_to_reach({"active": history["active"]}) is None  # nothing to compare against
     never = {"uniform": history["uniform"], "active": [dict(e, chamfer_mm=1.0) for e in history["active"]]}
     assert sites_to_reach(never)["sites"]["active"] is None and sites_to_reach(never)["saving"] is None
+    # a close model of little of the surface does not count
+    small = {"uniform": history["uniform"], "active": [dict(e, chamfer_mm=0.001, coverage=0.2) for e in history["active"]]}
+    assert sites_to_reach(small)["sites"]["active"] is None
+    assert sites_to_reach(small, keys=("chamfer_mm",))["sites"]["active"] == 3
     # a reference that dipped to its final error before its last site is counted from the dip
     dip = [{"n_sites": 3, "chamfer_mm": 0.3}, {"n_sites": 4, "chamfer_mm": 0.1}, {"n_sites": 6, "chamfer_mm": 0.2},
            {"n_sites": 8, "chamfer_mm": 0.15}]
-    got = sites_to_reach({"uniform": dip, "active": [{"n_sites": 3, "chamfer_mm": 0.14}]})
-    assert got["target"] == 0.15 and got["sites"] == {"uniform": 4, "active": 3} and got["saving"] == pytest.approx(0.25)
+    got = sites_to_reach({"uniform": dip, "active": [{"n_sites": 3, "chamfer_mm": 0.14}]}, keys=("chamfer_mm",))
+    assert got["targets"] == {"chamfer_mm": 0.15} and got["sites"] == {"uniform": 4, "active": 3}
+    assert got["saving"] == pytest.approx(0.25)
 
 
 def test_a_partial_model_is_reported_without_a_surface(scene, tmp_path: Path):

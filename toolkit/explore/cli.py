@@ -13,6 +13,7 @@ from ..execution.engine import DaskEngine, Engine, EngineLost, InlineEngine, Loc
 from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
 from ..scene import MESHES_ENV, SceneError
+from .compare import describe_targets
 from .merge import MIN_SITES
 from .reach import NothingReachable
 from .run import STRATEGIES, ExploreError, ExploreOutcome, explore_many
@@ -109,7 +110,7 @@ def print_outcome(res: ExploreOutcome) -> None:
     cmp = res.comparison
     if cmp is not None:
         n_u, n_a = cmp["sites"].get("uniform"), cmp["sites"].get("active")
-        what = f"the uniform strategy's final {cmp['key'].removesuffix('_mm')} {_mm(cmp['target'], '.4f')}"
+        what = describe_targets(cmp)
         if n_a is None:
             print(f"  active does not reach {what} within its {len(res.runs['active'].sites)} sites")
         else:

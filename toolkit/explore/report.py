@@ -29,6 +29,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from ..mesh import Mesh  # noqa: E402
 from ..report import Col, Report, _downsample, _view_basis  # noqa: E402
 from .export import ERROR_CMAP, check_vertex_error, error_scale, patch_samples, site_colors  # noqa: E402
+from .compare import describe_targets, sites_to_reach  # noqa: E402
 from .site import SitePatch  # noqa: E402
 
 if TYPE_CHECKING:  # annotations only: the merged model is duck-typed here
@@ -46,8 +47,6 @@ CURVES = (
     ("normal_deg_mean", "mean normal error (deg)", 1.0, None),
     ("curvature_rel_median", "median curvature error (rel.)", 1.0, None),
 )
-#: The error whose uniform final value the strategies are compared on (sites to reach it).
-COMPARED = "chamfer_mm"
 #: Faces of the original mesh and of the merged surface in the surface figure (each is
 #: downsampled to about this).
 FIGURE_FACES = 6000
@@ -97,40 +96,6 @@ def check_history(history: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[st
             raise ValueError(f"history of strategy {strategy!r}: n_sites must increase, got {n}")
         out[str(strategy)] = entries
     return out
-
-
-def sites_to_reach(history: Mapping[str, Sequence[Mapping[str, Any]]], key: str = COMPARED,
-                   reference: str = "uniform") -> dict[str, Any] | None:
-    """How many sites each strategy needs to reach the ``reference`` strategy's final ``key``.
-
-    A strategy reaches it at its first measurement at or below that value, the reference
-    strategy included: its error need not fall monotonically, so it may reach its final value
-    before its last site, and the comparison is then against that earlier count (the
-    conservative choice: it never flatters the other strategy).
-
-    Returns
-    -------
-    dict or None
-        ``{"key", "target", "sites": {strategy: n or None}, "robot_s": {strategy: s or None},
-        "saving": 1 - n_other / n_reference or None}`` (``saving`` for the one other strategy
-        when there are exactly two, e.g. ``active`` against ``uniform``; ``n`` None: never
-        reached); None when the reference strategy has no finite final ``key``.
-    """
-    ref = history.get(reference)
-    target = ref[-1].get(key) if ref else None
-    if target is None or not np.isfinite(target):
-        return None
-    sites: dict[str, int | None] = {}
-    robot: dict[str, float | None] = {}
-    for strategy, entries in history.items():
-        hit = next((e for e in entries if e.get(key) is not None and e[key] <= target), None)
-        sites[strategy] = None if hit is None else int(hit["n_sites"])
-        robot[strategy] = None if hit is None else hit.get("robot_s")
-    others = [s for s in history if s != reference]
-    saving = None
-    if len(others) == 1 and sites[others[0]] is not None and sites[reference]:
-        saving = 1.0 - sites[others[0]] / sites[reference]
-    return {"key": key, "target": float(target), "reference": reference, "sites": sites, "robot_s": robot, "saving": saving}
 
 
 def _final_row(strategy: str, e: Mapping[str, Any]) -> dict[str, Any]:
@@ -293,8 +258,8 @@ def fig_history(history: Mapping[str, Sequence[Mapping[str, Any]]], x: str = "n_
             color, marker = STRATEGY_STYLE.get(strategy, ("tab:grey", "^"))
             ax.plot(*zip(*pts), marker=marker, ms=4, color=color, lw=1.2, label=strategy)
             drawn += [p[1] for p in pts]
-        if compared is not None and key == compared["key"]:
-            ax.axhline(compared["target"], color="grey", ls=":", lw=1,
+        if compared is not None and key in compared["targets"]:
+            ax.axhline(scale * compared["targets"][key], color="grey", ls=":", lw=1,
                        label=f"{compared['reference']} final")
         if target is not None and drawn:
             ax.axhline(target, color="grey", ls="--", lw=0.8, label="the issue's target")
@@ -362,9 +327,7 @@ def _findings(final: Mapping[str, Mapping[str, Any]], compared: Mapping[str, Any
     if compared is not None and len(compared["sites"]) > 1:
         ref = compared["reference"]
         parts = [f"{s} {'never' if n is None else f'after {n} sites'}" for s, n in compared["sites"].items()]
-        what = next((label.split(" (")[0] for key, label, _, _ in CURVES if key == compared["key"]), compared["key"])
-        text = (f"Reaching the {ref} strategy's final {what} of {compared['target']:.4f} mm: "
-                + ", ".join(parts))
+        text = f"Reaching {describe_targets(compared)} together: " + ", ".join(parts)
         if compared["saving"] is not None:
             other = next(s for s in compared["sites"] if s != ref)
             text += f" ({other} needs {100 * compared['saving']:.0f} % fewer sites)"
@@ -474,7 +437,7 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
                 "the exact ones on built-in shapes, against libigl's on the scan.")
     rep.figure("errors_vs_sites", fig_history(hist, "n_sites", compared),
                "Each error against the number of sites, one line per strategy"
-               + (f"; dotted: the {compared['reference']} strategy's final {compared['key']}." if compared else "."))
+               + (f"; dotted: {describe_targets(compared)}, which the strategies are compared on." if compared else "."))
     has_robot = any(e.get("robot_s") is not None for entries in hist.values() for e in entries)
     if has_robot:
         rep.figure("errors_vs_robot_s", fig_history(hist, "robot_s", compared),
@@ -491,8 +454,7 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
         rep.table("sites_to_reach", [{"strategy": s, "sites": n, "robot_s": compared["robot_s"][s]}
                                      for s, n in compared["sites"].items()],
                   [Col("strategy", "strategy"), Col("sites", "sites needed"), Col("robot_s", "robot time (s)", ".1f")],
-                  f"sites each strategy needs to reach the {compared['reference']} strategy's final {compared['key']} "
-                  f"({compared['target']:.4f} mm); '-': not reached")
+                  f"sites each strategy needs to reach {describe_targets(compared)} together; '-': not reached")
 
     rep.section("Disagreement where patches overlap")
     if model is None:

@@ -604,7 +604,7 @@ class ExploreOutcome:
         engine running every loop) and ``finish`` (this object's outputs).
     comparison : dict or None
         With both strategies, the sites each needs to reach the uniform strategy's final
-        Chamfer distance (:func:`toolkit.explore.report.sites_to_reach`).
+        coverage and Chamfer distance together (:func:`toolkit.explore.compare.sites_to_reach`).
     models : dict of str to MergedModel or None
         Per strategy, the final merged model (None: a partial model, the patches alone).
     """
@@ -848,7 +848,8 @@ def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
     """Read every strategy's rows back (:func:`read_strategy`) and write the outputs (see the
     module docstring), listed in ``res.files``. A step that raises is recorded in
     ``res.errors`` (``"<strategy>"``, ``"view"``, ``"report"``) and the others go on."""
-    from .report import sites_to_reach, write_report
+    from .compare import sites_to_reach
+    from .report import write_report
     from .view import write_view
 
     spec, out = p.spec, p.out

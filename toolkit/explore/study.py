@@ -87,9 +87,11 @@ def _columns() -> list[Any]:
 def build_explore(report: Any, results: dict[str, dict[str, Any]], cfg: Any) -> dict[str, Any]:
     """The section: the errors against the number of sites and robot seconds for both
     strategies (:func:`toolkit.explore.report.fig_history`), the table of the final numbers
-    and the sites each strategy needs to reach the uniform strategy's final Chamfer distance.
+    and the sites each strategy needs to reach the uniform strategy's final coverage and
+    Chamfer distance together.
     Returns the summary (``findings``, ``final``, ``comparison``)."""
-    from .report import fig_history, sites_to_reach
+    from .compare import describe_targets, sites_to_reach
+    from .report import fig_history
 
     runs = {s: results.get(f"ex-{OBJECT}-{s}") for s in STRATEGIES}
     runs = {s: r for s, r in runs.items() if r and r.get("status") == "ok" and r.get("history")}
@@ -136,7 +138,7 @@ def build_explore(report: Any, results: dict[str, dict[str, Any]], cfg: Any) -> 
             f"({row.get('merge_error')})")
     if compared is not None:
         na, nu = compared["sites"].get("active"), compared["sites"].get("uniform")
-        target = f"the uniform strategy's final Chamfer distance ({compared['target']:.3f} mm)"
+        target = describe_targets(compared)
         findings.append(f"The active strategy reaches {target} after {na} sites, the uniform after {nu}"
                         + (f" ({100 * compared['saving']:.0f} % fewer)" if compared.get("saving") is not None else "")
                         if na is not None else f"The active strategy does not reach {target} within its "
