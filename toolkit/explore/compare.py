@@ -22,6 +22,7 @@ HIGHER_IS_BETTER = frozenset({"coverage"})
 NAMES = {"coverage": "coverage", "chamfer_mm": "Chamfer distance", "model_to_mesh_mean_mm": "mean distance",
          "hausdorff_mm": "Hausdorff distance"}
 
+
 def sites_to_reach(history: Mapping[str, Sequence[Mapping[str, Any]]], keys: Sequence[str] = COMPARED,
                    reference: str = "uniform") -> dict[str, Any] | None:
     """How many sites each strategy needs to reach the ``reference`` strategy's final value of
