@@ -186,3 +186,49 @@ def test_heavy_noise_never_picks_a_wild_small_window():
         z.append(abs(f.curvature + 1 / 30.0) / f.curvature_std)
         assert abs(f.tangent @ [1, 0, 0]) > 0.9
     assert max(z) < 5.0
+
+
+# --- Known values of the helpers and of the reported fields (the mutation run's survivors,
+# docs/mutation.md). Each checks a value against an independent computation or a property the
+# docstrings promise, with its tolerance stated.
+
+from toolkit import curves as C  # noqa: E402
+
+
+def _acf_length(r):
+    """The integrated autocorrelation as documented, summed lag by lag in plain Python."""
+    n = len(r)
+    acf = [float(np.dot(r[: n - j], r[j:])) for j in range(n)]
+    total = 0.0
+    for j in range(1, n):
+        if acf[j] <= 0.0:
+            break
+        total += acf[j]
+    return 1.0 + 2.0 * total / acf[0]
+
+
+class TestCorrelationLength:
+    @pytest.mark.parametrize("n", [40, 256, 257, 600])
+    def test_equals_the_integrated_autocorrelation_on_both_paths(self, n):
+        # n <= 256 is summed directly, above by FFT: both must give the documented value, to
+        # rounding (1e-9 relative). A moving average of 3 white samples: tau near 3.
+        rng = np.random.default_rng(n)
+        r = np.convolve(rng.normal(size=n + 2), np.ones(3), mode="valid")
+        assert C.correlation_length(r) == pytest.approx(_acf_length(r), rel=1e-9)
+        if n >= 256:
+            assert 2.0 < C.correlation_length(r) < 4.0
+
+    def test_a_lag_of_exactly_zero_correlation_ends_the_sum(self):
+        # acf = [3, 0, 2, 0, 1]: the sum stops at lag 1 (acf <= 0), giving exactly 1.
+        assert C.correlation_length(np.array([1.0, 0.0, 1.0, 0.0, 1.0])) == 1.0
+
+    def test_no_deviation_counts_as_one_sample(self):
+        assert C.correlation_length(np.zeros(10)) == 1.0
+        assert C.correlation_length(np.zeros(300)) == 1.0
+
+    def test_blocks_of_equal_values(self):
+        # Alternating blocks of 4 equal values (+1 then -1): the acf falls linearly from 1 to 0
+        # at lag 2 (1/2 at lag 1), so tau = 1 + 2 / 2 = 2, up to the end effect of 400 samples
+        # (1 %).
+        r = np.repeat(np.tile([1.0, -1.0], 50), 4)
+        assert C.correlation_length(r) == pytest.approx(2.0, rel=0.01)
