@@ -232,3 +232,59 @@ class TestCorrelationLength:
         # (1 %).
         r = np.repeat(np.tile([1.0, -1.0], 50), 4)
         assert C.correlation_length(r) == pytest.approx(2.0, rel=0.01)
+
+
+def _roughness_oracle(s, w):
+    """:func:`roughness` as documented, by one Legendre least-squares fit per degree."""
+    n = len(s)
+    top = min(C.ROUGHNESS_MAX_DEGREE, (len(np.unique(s)) - 1) // 3)
+    if top < 4:
+        return 0.0, 1.0
+    x = 2.0 * (s - s.min()) / (s.max() - s.min()) - 1.0
+    degrees = list(range(4, top + 1, 2))
+    resid = [w - np.polynomial.legendre.legval(x, np.polynomial.legendre.legfit(x, w, d)) for d in degrees]
+    per_dof = [float(r @ r) / (n - d - 1) for r, d in zip(resid, degrees)]
+    best = int(np.argmin(per_dof))
+    if best > 0 and per_dof[best] < C.ROUGHNESS_PLATEAU**2 * per_dof[best - 1]:
+        return 0.0, 1.0
+    return float(np.sqrt(per_dof[best])), _acf_length(resid[best])
+
+
+class TestRoughness:
+    @pytest.mark.parametrize("n", [13, 16, 17, 20, 41, 200])
+    def test_white_noise_on_a_smooth_curve(self, n):
+        # 13 to 18 points reach only the quartic, 19 to 21 the sextic too, 200 every even
+        # degree to 16: the value is the least residual per degree of freedom (1e-6 relative
+        # against separate fits), and that of white noise is near its std.
+        rng = np.random.default_rng(n)
+        s = np.sort(rng.uniform(-3.0, 3.0, n))
+        w = 0.05 * s**2 + rng.normal(0.0, 0.01, n)
+        rough, tau = C.roughness(s, w)
+        want_rough, want_tau = _roughness_oracle(s, w)
+        assert rough == pytest.approx(want_rough, rel=1e-6)
+        assert tau == pytest.approx(want_tau, rel=1e-6)
+        if n == 200:
+            assert rough == pytest.approx(0.01, rel=0.2) and tau < 1.5
+
+    def test_too_short_for_a_quartic(self):
+        s = np.linspace(-1.0, 1.0, 12)  # (12 - 1) // 3 = 3 < 4
+        assert C.roughness(s, np.random.default_rng(0).normal(size=12)) == (0.0, 1.0)
+
+    @pytest.mark.parametrize("ratio, plateau", [(0.18, False), (0.35, True)])
+    def test_the_plateau_rule(self, ratio, plateau):
+        # 20 points: degrees 4 and 6. A sextic part sized so that the sextic's residual per
+        # degree of freedom is `ratio` times the quartic's: below ROUGHNESS_PLATEAU^2 = 0.25
+        # the residual still falls (smooth shape, not noise: (0, 1)), above it is the plateau.
+        n = 20
+        s = np.linspace(-2.0, 2.0, n)
+        q, _ = np.linalg.qr(np.polynomial.legendre.legvander(s / 2.0, 6))
+        e = np.random.default_rng(4).normal(size=n)
+        e -= q @ (q.T @ e)  # the part no sextic explains
+        u = q[:, 5] + q[:, 6]  # degree 5 and 6 parts the quartic misses
+        # (|e|^2 / 13) / ((|e|^2 + a^2 |u|^2) / 15) = ratio
+        a = np.sqrt((15.0 / (13.0 * ratio) - 1.0) * (e @ e) / (u @ u))
+        rough, tau = C.roughness(s, e + a * u)
+        if plateau:
+            assert rough == pytest.approx(np.sqrt(e @ e / 13.0), rel=1e-9)
+        else:
+            assert (rough, tau) == (0.0, 1.0)
