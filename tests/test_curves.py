@@ -288,3 +288,64 @@ class TestRoughness:
             assert rough == pytest.approx(np.sqrt(e @ e / 13.0), rel=1e-9)
         else:
             assert (rough, tau) == (0.0, 1.0)
+
+
+def _noise_oracle(s, v):
+    """:func:`local_noise_std` of one row ``v`` as documented, window by window: a polynomial
+    fit, the residual divided by sqrt(1 - leverage) (the hat matrix's diagonal), at the middle
+    point (every point when fewer than NOISE_MIN_WINDOWS windows), outliers above
+    NOISE_OUTLIER_RATIO times the median dropped."""
+    n = len(s)
+    m = min(C.NOISE_WINDOW, n)
+    deg = min(4, m - 3)
+    middle = n - m + 1 >= C.NOISE_MIN_WINDOWS
+    z = []
+    for start in range(n - m + 1):
+        ss, vv = s[start : start + m], v[start : start + m]
+        x = (ss - ss[m // 2]) / np.max(np.abs(ss - ss[m // 2]))
+        a = np.vander(x, deg + 1)
+        hat = a @ np.linalg.solve(a.T @ a, a.T)
+        r = vv - hat @ vv
+        rows = [m // 2] if middle else range(m)
+        z.extend(r[i] ** 2 / (1.0 - hat[i, i]) for i in rows)
+    z = np.array(z)
+    z = z[z <= C.NOISE_OUTLIER_RATIO * np.median(z)]
+    return float(np.sqrt(np.mean(z)))
+
+
+class TestLocalNoise:
+    @pytest.mark.parametrize("n", [6, 7, 11, 17, 18, 19, 60])
+    def test_equals_the_windowed_fits(self, n):
+        # 6 to 11 points: one window, a polynomial of degree m - 3 up to 4, every point; 18 points
+        # make 8 windows, the fewest that use middle points only. 1e-8 relative.
+        rng = np.random.default_rng(n)
+        s = np.sort(rng.uniform(-2.0, 2.0, n))
+        v = np.vstack([np.sin(s) + rng.normal(0.0, 0.01, n), rng.normal(0.0, 0.03, n)])
+        got = C.local_noise_std(s, v)
+        assert got.shape == (2,)
+        np.testing.assert_allclose(got, [_noise_oracle(s, row) for row in v], rtol=1e-8)
+
+    def test_an_outlier_is_dropped(self):
+        rng = np.random.default_rng(1)
+        s = np.linspace(0.0, 5.0, 60)
+        v = rng.normal(0.0, 0.01, 60)
+        v[30] += 5.0  # 500 sigma
+        got = float(C.local_noise_std(s, v[None, :])[0])
+        assert got == pytest.approx(_noise_oracle(s, v), rel=1e-8)
+        assert got < 0.02
+
+    def test_several_curves_at_once_as_each_alone(self):
+        # Curves of equal and of unequal lengths in one call (one group, fitted together, then
+        # split per curve): each as it is alone, 1e-12 relative.
+        rng = np.random.default_rng(2)
+        samples = []
+        for n, sd in [(30, 0.01), (45, 0.05), (30, 0.2), (45, 0.001), (9, 0.02), (70, 0.1)]:
+            s = np.sort(rng.uniform(-3.0, 3.0, n))
+            samples.append((s, np.vstack([s**2 / 10 + rng.normal(0.0, sd, n), rng.normal(0.0, sd, n)])))
+        together = C.local_noise_stds(samples)
+        for (s, v), got in zip(samples, together):
+            np.testing.assert_allclose(got, C.local_noise_std(s, v), rtol=1e-12)
+            np.testing.assert_allclose(got, [_noise_oracle(s, row) for row in v], rtol=1e-8)
+        equal = C.local_noise_stds([samples[0], samples[2]])
+        np.testing.assert_allclose(equal[1], together[2], rtol=1e-12)
+        assert C.local_noise_stds([]) == []
