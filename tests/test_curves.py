@@ -349,3 +349,35 @@ class TestLocalNoise:
         equal = C.local_noise_stds([samples[0], samples[2]])
         np.testing.assert_allclose(equal[1], together[2], rtol=1e-12)
         assert C.local_noise_stds([]) == []
+
+
+class TestPolylineDistance:
+    def test_one_point(self):
+        assert C._polyline_distance(np.array([3.0]), np.array([4.0])) == 5.0
+
+    def test_nearest_inside_a_segment(self):
+        # One segment from (-1, 2) to (3, 2): nearest at (0, 2), distance 2 (its ends are
+        # sqrt(5) and sqrt(13) away). Two segments, the second farther.
+        assert C._polyline_distance(np.array([-1.0, 3.0]), np.array([2.0, 2.0])) == pytest.approx(2.0, abs=1e-12)
+        got = C._polyline_distance(np.array([-1.0, 3.0, 4.0]), np.array([2.0, 2.0, 5.0]))
+        assert got == pytest.approx(2.0, abs=1e-12)
+        # a slanted segment from (-2, 1) to (2, 3): the line x - 2y + 4 = 0, 4 / sqrt(5) away
+        got = C._polyline_distance(np.array([-2.0, 2.0]), np.array([1.0, 3.0]))
+        assert got == pytest.approx(4.0 / np.sqrt(5.0), abs=1e-12)
+        # a short segment (0.6 mm) and a second segment nearer than the first
+        assert C._polyline_distance(np.array([-0.3, 0.3]), np.array([0.2, 0.2])) == pytest.approx(0.2, abs=1e-12)
+        got = C._polyline_distance(np.array([3.0, 1.0, -1.0]), np.array([4.0, 1.0, 1.0]))
+        assert got == pytest.approx(1.0, abs=1e-12)
+
+    def test_nearest_at_an_end(self):
+        # segments from (1, 1) to (2, 1) to (5, 3): the nearest point is the first vertex
+        got = C._polyline_distance(np.array([1.0, 2.0, 5.0]), np.array([1.0, 1.0, 3.0]))
+        assert got == pytest.approx(np.sqrt(2.0), abs=1e-12)
+        # ... and the last, the segments pointing away from the origin beyond it
+        got = C._polyline_distance(np.array([-5.0, -3.0]), np.array([-4.0, -1.0]))
+        assert got == pytest.approx(np.hypot(3.0, 1.0), abs=1e-12)
+
+    def test_a_repeated_point(self):
+        # a zero-length segment (two equal samples) is its point, not NaN
+        got = C._polyline_distance(np.array([1.0, 1.0, 2.0]), np.array([0.5, 0.5, 0.5]))
+        assert got == pytest.approx(np.hypot(1.0, 0.5), abs=1e-12)
