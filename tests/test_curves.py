@@ -381,3 +381,92 @@ class TestPolylineDistance:
         # a zero-length segment (two equal samples) is its point, not NaN
         got = C._polyline_distance(np.array([1.0, 1.0, 2.0]), np.array([0.5, 0.5, 0.5]))
         assert got == pytest.approx(np.hypot(1.0, 0.5), abs=1e-12)
+
+
+@pytest.mark.parametrize("radius, half_angle, n, noise", [(20.0, 0.6, 101, 0.01), (10.0, 0.5, 41, 0.005)])
+def test_reported_errors_match_the_actual_rms_errors(radius, half_angle, n, noise):
+    # 200 noisy arcs: the reported curvature_std and tangent_std (root mean squared errors,
+    # noise and predicted bias) against the actual RMS errors of curvature and tangent angle.
+    # Measured ratios 0.99 / 0.87 and 1.02 / 0.94; the bounds allow 25 % (the RMS of 200
+    # samples scatters by about 5 %). The tangent is chosen separately from the curvature.
+    rng = np.random.default_rng(7)
+    dk, dt, sk, st, separate = [], [], [], [], []
+    for _ in range(200):
+        f = fit_curve(circle_curve(radius, half_angle, n, rng, noise), [0, 0, radius])
+        t = f.tangent * np.sign(f.tangent[0])
+        dk.append(f.curvature + 1.0 / radius)
+        dt.append(np.arctan2(t[2], t[0]))
+        sk.append(f.curvature_std)
+        st.append(f.tangent_std)
+        separate.append((f.tangent_degree, f.tangent_half_window) != (f.degree, f.half_window))
+    rms = lambda a: float(np.sqrt(np.mean(np.square(a))))  # noqa: E731
+    assert 0.8 <= rms(dk) / rms(sk) <= 1.25
+    assert 0.75 <= rms(dt) / rms(st) <= 1.25
+    assert np.mean(separate) > 0.5
+
+
+class TestFitFields:
+    def test_names_and_counts(self):
+        c = circle_curve(10.0, 0.5, 41)
+        assert c.with_points(c.points + [0.0, 0.0, 1e-3]).name == "arc"
+        f = fit_curve(c, [0, 0, 10.0])
+        assert f.name == "arc"
+        # n_used is the points in the curvature window (the arc is its own graph run: |x| <= h)
+        x = c.points[:, 0]
+        assert f.n_used == int(np.sum(np.abs(x) <= f.half_window * (1 + 1e-9)))
+        # every window holds WINDOW_SPARE_POINTS beyond the degree's own
+        assert f.n_used >= f.degree + 1 + C.WINDOW_SPARE_POINTS
+        assert f.tangent_degree in C.AUTO_DEGREES
+        assert 0.0 < f.tangent_half_window <= 5.0
+        assert np.sum(np.abs(x) <= f.tangent_half_window * (1 + 1e-9)) >= f.tangent_degree + 1 + C.WINDOW_SPARE_POINTS
+
+    def test_exact_data_uses_the_smallest_window_with_spare_points(self):
+        surface = analytic.Ellipsoid(30.0, 45.0, 60.0)
+        p = analytic.project_to_surface(surface, np.array([[10.0, 12.0, 60.0]]))[0]
+        normals, _, approaches = sampling_planes([0.1, 0.2, -1], [33.0], [17.0])
+        f = fit_curve(analytic.section_curve(surface, p, normals[0], approaches[0], 6.0, 41), p)
+        assert f.degree + 1 + C.WINDOW_SPARE_POINTS <= f.n_used
+
+    @pytest.mark.parametrize("delta", [0.02, -0.05])
+    def test_offset_from_the_reference(self, delta):
+        # The reference point moved delta up (along the outward normal, +z): the fitted curve
+        # passes delta farther below it, the offset falls by delta (1e-7 mm: the fit is linear
+        # in w and the constant goes to c0; one forced fit for both points; the frame turns a
+        # little with the point).
+        c = circle_curve(10.0, 0.5, 41)
+        at_top = fit_curve(c, [0, 0, 10.0], degree=4, half_window=2.0)
+        f = fit_curve(c, [0, 0, 10.0 + delta], degree=4, half_window=2.0)
+        assert f.offset - at_top.offset == pytest.approx(-delta, abs=1e-7)  # measured 3e-9, 2e-8
+        assert abs(at_top.offset) < 1e-5  # a quartic's c0 bias on the arc
+
+    def test_forced_settings_at_their_bounds(self):
+        c = circle_curve(10.0, 0.5, 41)
+        assert fit_curve(c, [0, 0, 10.0], degree=8).degree == 8
+        assert fit_curve(c, [0, 0, 10.0], half_window=0.5).half_window == 0.5
+        with pytest.raises(ValueError, match="arc: half_window must be positive, got 0"):
+            fit_curve(c, [0, 0, 10.0], half_window=0.0)
+        with pytest.raises(ValueError, match="arc: degree must be between 2 and 8, got 9"):
+            fit_curve(c, [0, 0, 10.0], degree=9)
+
+    def test_a_forced_window_too_small(self):
+        # 41 points over +-4.8 mm, 0.24 mm apart: +-0.3 mm holds 3, a quadratic needs 5
+        with pytest.raises(ValueError, match="arc: no fit window holds 5 points around the reference point"):
+            fit_curve(circle_curve(10.0, 0.5, 41), [0, 0, 10.0], half_window=0.3)
+
+    def test_noise_correlation_is_the_roughness_correlation_on_facets(self):
+        # A polygon's section (as in test_facets_sampled_finer_than_their_edges): the local
+        # noise sees almost nothing, so noise_std is the roughness and noise_correlation its
+        # correlation length tau (both to 1e-12 relative), several samples.
+        rng = np.random.default_rng(3)
+        xs = np.cumsum(rng.uniform(0.9, 2.1, 12))
+        xs -= xs[6] + 0.7
+        vz = np.sqrt(15.0**2 - xs**2)
+        x = np.arange(-5.0, 5.0 + 1e-9, 0.1)
+        curve = DataCurve(np.column_stack([x, 0.0 * x, np.interp(x, xs, vz)]), [0, 1, 0], [0, 0, -1])
+        p = [0.0, 0.0, np.interp(0.0, xs, vz)]
+        run = C.plane_run(curve, np.array(p), 5)
+        rough, tau = C.roughness(run.s, run.w)
+        f = fit_curve(curve, p)
+        assert f.noise_std == pytest.approx(rough, rel=1e-12)
+        assert f.noise_correlation == pytest.approx(tau, rel=1e-12)
+        assert tau > 1.5
