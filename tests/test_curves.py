@@ -470,3 +470,42 @@ class TestFitFields:
         assert f.noise_std == pytest.approx(rough, rel=1e-12)
         assert f.noise_correlation == pytest.approx(tau, rel=1e-12)
         assert tau > 1.5
+
+
+class TestGraphRun:
+    # A hairpin: out along w = 0 at s = -5, -4, ..., 14, back along w = 2 at s = 13, ..., -5
+    # (39 points, stride k = min(5, 38 // 4) = 5). Comparisons j -> j + 5 retreat from j = 17
+    # on (s[22] = 11 < s[17] = 12), so the first run of 5 retreats starts at 17 and the run
+    # ends at 17 + 5 = 22: the out leg and the two points of the turn within the stride.
+    S = np.concatenate([np.arange(20.0), 18.0 - np.arange(19.0)]) - 5.0
+    W = np.concatenate([np.zeros(20), np.full(19, 2.0)])
+
+    def test_a_hairpin_is_cut_at_its_turn(self):
+        assert C._graph_run(self.S, self.W) == slice(0, 22)
+        # the same points in the opposite order: the run starts 22 points from the end
+        assert C._graph_run(self.S[::-1], self.W[::-1]) == slice(17, 39)
+        # s pointing the other way (decreasing along the out leg): the same cut
+        assert C._graph_run(-self.S, self.W) == slice(0, 22)
+        # the reference point on the return leg: the turn is before it, the run starts at 17
+        assert C._graph_run(self.S, self.W - 2.0) == slice(17, 39)
+
+    def test_two_hairpins_cut_on_both_sides(self):
+        # a zig-zag: back (s from 14 down to -5), out (-5 .. 14), back again; p on the middle leg
+        s = np.concatenate([14.0 - np.arange(20.0), np.arange(-4.0, 15.0), 13.0 - np.arange(19.0)])
+        w = np.concatenate([np.full(20, -2.0), np.zeros(19), np.full(19, 2.0)])
+        # 58 points, k = 5, p at index 24. Comparisons retreat for j <= 16 and j >= 36: the
+        # last run of 5 retreats wholly before p starts at 12 (lo = 12 + 5 = 17), the first
+        # after it at 36 (hi = 36 + 5 = 41): the middle leg (20 to 38) and two points of each turn.
+        assert C._graph_run(s, w) == slice(17, 41)
+
+    @pytest.mark.parametrize("n", [1, 2, 3, 5, 12, 40])
+    def test_a_graph_is_kept_whole(self, n):
+        s = np.arange(n) - n // 2 + 0.1
+        assert range(n)[C._graph_run(s, 0.0 * s)] == range(n)
+        assert range(n)[C._graph_run(-s, 0.0 * s)] == range(n)
+
+    def test_neighbours_swapped_by_noise_do_not_cut_it(self):
+        s = np.arange(40.0) - 20.0
+        s[[10, 11]] = s[[11, 10]]
+        s[[30, 31]] = s[[31, 30]]
+        assert range(40)[C._graph_run(s, 0.0 * s)] == range(40)
