@@ -509,3 +509,73 @@ class TestGraphRun:
         s[[10, 11]] = s[[11, 10]]
         s[[30, 31]] = s[[31, 30]]
         assert range(40)[C._graph_run(s, 0.0 * s)] == range(40)
+
+
+class TestPlaneRun:
+    def test_errors_name_the_curve(self):
+        at_p = DataCurve(np.zeros((6, 3)), [0, 1, 0], [0, 0, -1], name="arc")
+        with pytest.raises(ValueError, match="^arc: all points coincide with the reference point$"):
+            C.plane_run(at_p, np.zeros(3), 5)
+        with pytest.raises(ValueError, match="^arc: all points coincide"):
+            C.plane_run(at_p.with_points(np.full((6, 3), 7.0)), np.full(3, 7.0), 5)
+        with pytest.raises(ValueError, match="^arc: points lie a median 1 mm from the sampling plane"):
+            C.plane_run(circle_curve(10.0, 0.5, 41).with_points(circle_curve(10.0, 0.5, 41).points + [0, 1.0, 0]),
+                        np.array([0, 0, 10.0]), 5)
+        with pytest.raises(ValueError, match="^arc: only 41 points near the reference point before the curve turns back"):
+            C.plane_run(circle_curve(10.0, 0.5, 41), np.array([0, 0, 10.0]), 42)
+        with pytest.raises(ValueError, match="^arc: the curve passes 1.5 mm from the reference point at its nearest"):
+            C.plane_run(circle_curve(10.0, 0.5, 41), np.array([0, 0, 11.5]), 5)
+
+    def test_the_nearest_point_tolerance_is_a_quarter_of_the_half_extent(self):
+        # 11 points on an arc of radius 10 mm, +-0.5 rad: half-extent 10 sin 0.5 = 4.794 mm, a
+        # sample at the top. The reference point 0.245 half-extents above it passes the nearest
+        # point check (0.25) and fails only the fit's own offset check; 0.255 fails the first.
+        half = 10.0 * np.sin(0.5)
+        c = circle_curve(10.0, 0.5, 11)
+        assert C.plane_run(c, np.array([0, 0, 10.0 + 0.245 * half]), 5).s[-1] == pytest.approx(half, rel=1e-12)
+        with pytest.raises(ValueError, match="at its nearest"):
+            C.plane_run(c, np.array([0, 0, 10.0 + 0.255 * half]), 5)
+
+    def test_resolution_is_float64s_at_the_coordinates(self):
+        # TOL.roundoff (1e-13) times the larger of the extent and the largest coordinate
+        c = circle_curve(10.0, 0.5, 41)
+        far = c.with_points(c.points + [1000.0, 0.0, 0.0])
+        assert C.plane_run(far, np.array([1000.0, 0, 10.0]), 5).resolution == pytest.approx(1e-13 * 1010.0, rel=1e-12)
+        assert C.plane_run(c, np.array([0, 0, 10.0]), 5).resolution == pytest.approx(1e-13 * 10.0, rel=1e-12)
+
+    @pytest.mark.parametrize("approach", [[0.0, 0.6, -0.8], [0.5, 0.0, -1.0], [0.5, 0.3, -1.0]])
+    def test_the_frame_follows_the_curve_whatever_the_approach(self, approach):
+        # An approach out of the plane or tilted within it: e_w is the unit outward in-plane
+        # direction, and the run's s axis turns onto the chord near p: the tangent at the top
+        # of the arc, +-x, to 0.02 rad (the 10 nearest of 41 points are one short of symmetric
+        # about p: 0.0125 rad). The curvature as with a straight approach (1e-5 relative).
+        c = circle_curve(10.0, 0.5, 41)
+        c = DataCurve(c.points, [0, 1, 0], approach, name="arc")
+        run = C.plane_run(c, np.array([0, 0, 10.0]), 5)
+        assert np.linalg.norm(run.e_w) == pytest.approx(1.0, abs=1e-12)
+        assert run.e_w @ [0, 0, 1] > 0.0
+        assert abs(run.tangent @ [1, 0, 0]) > np.cos(0.02)
+        assert fit_curve(c, [0, 0, 10.0]).curvature == pytest.approx(-0.1, rel=1e-5)
+
+    def test_one_sided_curve_tangent_guess(self):
+        # Only x >= 0 sampled, approach tilted 30 deg in the plane: the guess is the chord of
+        # the nearest points (x up to about 1.2 mm on the arc), within 0.15 rad of the tangent
+        # at p, and the fitted tangent is the tangent at p (1e-6).
+        c = circle_curve(10.0, 0.5, 41)
+        c = DataCurve(c.points[20:], [0, 1, 0], [np.sin(0.5), 0.0, -np.cos(0.5)], name="arc")
+        run = C.plane_run(c, np.array([0, 0, 10.0]), 5)
+        assert abs(run.tangent @ [1, 0, 0]) > np.cos(0.15)
+        assert abs(fit_curve(c, [0, 0, 10.0]).tangent @ [1, 0, 0]) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_labels_and_counts_of_curves():
+    c = circle_curve(10.0, 0.5, 9)
+    assert DataCurve(c.points, [0, 1, 0], [0, 0, -1]).name == "curve"
+    assert DataCurve(c.points, [0, 1, 0], [0, 0, -1], name="").name == "curve"
+    assert C.as_curves(iter([c, c]), 2) == [c, c]
+    with pytest.raises(ValueError, match="^at least 2 data curves needed, got 1$"):
+        C.as_curves([c], 2)
+    with pytest.raises(ValueError, match="^at least 1 data curve needed, got 0$"):
+        C.as_curves([], 1)
+    with pytest.raises(ValueError, match="^curve 1 is a str, expected a DataCurve$"):
+        C.as_curves([c, "x"], 1)
