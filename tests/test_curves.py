@@ -579,3 +579,14 @@ def test_labels_and_counts_of_curves():
         C.as_curves([], 1)
     with pytest.raises(ValueError, match="^curve 1 is a str, expected a DataCurve$"):
         C.as_curves([c, "x"], 1)
+
+
+def test_the_offset_tolerance_of_a_noisy_curve_in_a_forced_window():
+    # 201 points over +-4.8 mm, noise 0.01 mm, the window forced to +-0.5 mm (21 points): the
+    # tangent fit's c0 has a standard error of 0.0035 mm, so the tolerance is 0.1 h = 0.05 mm
+    # (8 c0_std = 0.028 mm is less): a curve passing 0.057 mm from the point is refused, one
+    # 0.027 mm from it accepted.
+    c = circle_curve(10.0, 0.5, 201, np.random.default_rng(5), 0.01)
+    assert fit_curve(c, [0, 0, 10.03], half_window=0.5).offset == pytest.approx(-0.027, abs=0.002)
+    with pytest.raises(ValueError, match=r"^arc: the curve passes 0.05\d+ mm from the reference point \(fit window \+-0.5 mm"):
+        fit_curve(c, [0, 0, 10.06], half_window=0.5)
