@@ -590,3 +590,54 @@ def test_the_offset_tolerance_of_a_noisy_curve_in_a_forced_window():
     assert fit_curve(c, [0, 0, 10.03], half_window=0.5).offset == pytest.approx(-0.027, abs=0.002)
     with pytest.raises(ValueError, match=r"^arc: the curve passes 0.05\d+ mm from the reference point \(fit window \+-0.5 mm"):
         fit_curve(c, [0, 0, 10.06], half_window=0.5)
+
+
+def test_reported_values_of_a_sloped_fit():
+    # A one-sided noisy arc with a tilted approach: the chosen fits have a slope c1 of about
+    # 0.05 in the run's frame, so the slope's factors show (0.25 % to 0.9 %). Each reported
+    # value against the chosen fit's coefficients, 1e-9 relative: the curvature's relative
+    # error is that of c2 (kappa = 2 c2 / (1 + c1^2)^1.5, the error linear in c2); the
+    # tangent angle's error is the slope's times d atan(c1) / d c1 = 1 / (1 + c1^2); the
+    # offset is the distance from p to the line w = c0 + c1 s.
+    c = circle_curve(10.0, 0.5, 41, np.random.default_rng(5), 0.003)
+    c = DataCurve(c.points[20:], [0, 1, 0], [np.sin(0.5), 0.0, -np.cos(0.5)], name="arc")
+    p = np.array([0, 0, 10.02])
+    run = C.plane_run(c, p, 5)
+    sigma, effective = C._noise_levels(run)
+    candidates = C._candidates(run.s, run.w, effective, None, None, 5)
+    best, c2_rmse = C._least_risk(candidates, 2)
+    tan, c1_rmse = C._least_risk(candidates, 1)
+    assert abs(tan.coef[1]) > 0.03 and abs(best.coef[1]) > 0.03
+    f = fit_curve(c, p)
+    assert f.curvature_std / abs(f.curvature) == pytest.approx(c2_rmse / abs(best.coef[2]), rel=1e-9)
+    assert f.tangent_std == pytest.approx(c1_rmse / (1.0 + tan.coef[1] ** 2), rel=1e-9)
+    assert f.offset == pytest.approx(tan.coef[0] / np.hypot(1.0, tan.coef[1]), rel=1e-9)
+    assert f.curvature == pytest.approx(-0.1, rel=0.1)  # -0.106 (3.1 reported errors: one-sided)
+
+
+@pytest.mark.parametrize("degree", [2, 3, 4, 6])
+def test_candidates_are_the_windowed_fits_and_their_predicted_bias(degree):
+    # Every candidate against its own least-squares fit over |s| <= h, 1e-7 relative: its
+    # coefficients, their standard errors (sigma times the norm of the fit's row), and the
+    # bias predicted by the pilot (a fit of PILOT_EXTRA_DEGREE more over the whole run): the
+    # pilot's terms above the degree pushed through the candidate's fit, with their noise.
+    rng = np.random.default_rng(degree)
+    s = np.sort(rng.uniform(-3.0, 3.5, 61))
+    w = -0.05 * s**2 + 0.004 * s**3 + 0.002 * s**5 - 1e-4 * s**7 + rng.normal(0.0, 0.001, 61)
+    sigma = 0.002
+    cands = C._candidates(s, w, sigma, degree, None, degree + 3)
+    assert len(cands) >= 4 and cands[0].h == max(-s[0], s[-1])
+    top = degree + C.PILOT_EXTRA_DEGREE
+    pilot_map = np.linalg.pinv(np.vander(s, top + 1, increasing=True))[degree + 1 :]  # (k, n)
+    for cand in cands:
+        inside = np.abs(s) <= cand.h * (1 + 1e-12)
+        assert cand.n == int(inside.sum()) and cand.n >= degree + 3
+        fit_map = np.zeros((degree + 1, len(s)))
+        fit_map[:, inside] = np.linalg.pinv(np.vander(s[inside], degree + 1, increasing=True))
+        np.testing.assert_allclose(cand.coef, fit_map @ w, rtol=1e-7, atol=1e-12)
+        norms = np.linalg.norm(fit_map, axis=1)
+        np.testing.assert_allclose([cand.c0_std, cand.c1_std, cand.c2_std], sigma * norms[:3], rtol=1e-7)
+        bias_map = fit_map[1:3] @ np.vander(s, top + 1, increasing=True)[:, degree + 1 :] @ pilot_map
+        np.testing.assert_allclose([cand.c1_bias, cand.c2_bias], bias_map @ w, rtol=1e-6, atol=1e-12)
+        np.testing.assert_allclose([cand.c1_bias_std, cand.c2_bias_std],
+                                   sigma * np.linalg.norm(bias_map, axis=1), rtol=1e-6)
