@@ -641,3 +641,15 @@ def test_candidates_are_the_windowed_fits_and_their_predicted_bias(degree):
         np.testing.assert_allclose([cand.c1_bias, cand.c2_bias], bias_map @ w, rtol=1e-6, atol=1e-12)
         np.testing.assert_allclose([cand.c1_bias_std, cand.c2_bias_std],
                                    sigma * np.linalg.norm(bias_map, axis=1), rtol=1e-6)
+
+
+def test_points_given_as_lists_or_integers_are_stored_as_float_arrays():
+    c = DataCurve([[0, 0, 1], [1, 0, 1], [2, 0, 1]], (0, 1, 0), (0, 0, -1))
+    assert isinstance(c.points, np.ndarray) and c.points.dtype == np.float64 and c.points.shape == (3, 3)
+    np.testing.assert_array_equal(c.points[:, 0], [0.0, 1.0, 2.0])
+    assert not c.points.flags.writeable
+
+
+def test_a_zero_approach_names_the_curve():
+    with pytest.raises(ValueError, match="^alpha: approach"):
+        DataCurve(np.zeros((5, 3)), [0, 1, 0], [0, 0, 0], name="alpha")
