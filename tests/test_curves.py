@@ -348,6 +348,9 @@ class TestLocalNoise:
             np.testing.assert_allclose(got, [_noise_oracle(s, row) for row in v], rtol=1e-8)
         equal = C.local_noise_stds([samples[0], samples[2]])
         np.testing.assert_allclose(equal[1], together[2], rtol=1e-12)
+        two_lengths = C.local_noise_stds([samples[0], samples[1], samples[2]])  # 30, 45, 30 points
+        for got, i in zip(two_lengths, [0, 1, 2]):
+            np.testing.assert_allclose(got, together[i], rtol=1e-12)
         assert C.local_noise_stds([]) == []
 
 
