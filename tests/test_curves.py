@@ -656,3 +656,15 @@ def test_points_given_as_lists_or_integers_are_stored_as_float_arrays():
 def test_a_zero_approach_names_the_curve():
     with pytest.raises(ValueError, match="^alpha: approach"):
         DataCurve(np.zeros((5, 3)), [0, 1, 0], [0, 0, 0], name="alpha")
+
+
+@pytest.mark.parametrize("ip", [14, 15, 16, 17, 18, 19])
+def test_graph_run_with_the_reference_point_near_a_turn(ip):
+    # A hairpin of 41 points (out along s = 0 .. 20, back at w = 0.5), p on the out leg up to
+    # one point before the apex: k = 5, comparisons j -> j + 5 retreat from j = 18 on, so the
+    # first run of 5 retreats at or after p starts at 18 (at 19 for p at 19) and the run ends
+    # 5 later. It always holds p and the out leg before it.
+    s = np.concatenate([np.arange(21.0), 19.0 - np.arange(20.0)])
+    w = np.concatenate([np.zeros(21), np.full(20, 0.5)])
+    s, w = s - s[ip], w + 0.01
+    assert C._graph_run(s, w) == slice(0, 24 if ip == 19 else 23)
