@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from toolkit import DataCurve, analytic, fit_curve
+from toolkit import curves as C
 from toolkit.geometry import sampling_planes
 
 
@@ -191,8 +192,6 @@ def test_heavy_noise_never_picks_a_wild_small_window():
 # --- Known values of the helpers and of the reported fields (the mutation run's survivors,
 # docs/mutation.md). Each checks a value against an independent computation or a property the
 # docstrings promise, with its tolerance stated.
-
-from toolkit import curves as C  # noqa: E402
 
 
 def _acf_length(r):
