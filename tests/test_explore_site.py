@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from toolkit.explore.site import SitePatch
-from toolkit.scene import _load, configured_sensor, parse_scene, resolve_mesh_path, run_pipeline
+from toolkit.scene import configured_sensor, load_scene_mesh, parse_scene, resolve_mesh_path, run_pipeline
 
 SCENE = Path(__file__).resolve().parents[1] / "experiments" / "scenes" / "bottle_neck.toml"
 
@@ -14,7 +14,7 @@ SCENE = Path(__file__).resolve().parents[1] / "experiments" / "scenes" / "bottle
 @pytest.fixture(scope="module")
 def fitted():
     scene = parse_scene(SCENE)
-    mesh = _load(scene, resolve_mesh_path(scene))
+    mesh = load_scene_mesh(scene["mesh"], resolve_mesh_path(scene))
     run = run_pipeline(scene, mesh, configured_sensor(scene, mesh), libigl=False, validation=False)
     e, p = run.estimate, run.regularised
     pts = np.vstack([c.points for c in run.data])

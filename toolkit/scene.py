@@ -356,9 +356,16 @@ def verify_azimuths(data_az: list[float], n: int) -> list[float]:
     return [start + (i + 0.5) * 180.0 / n for i in range(n)]
 
 
-def _load(scene: Scene, where: str) -> Mesh:
-    """The scene's mesh from ``where`` (:func:`resolve_mesh_path`)."""
-    m = scene["mesh"]
+def load_scene_mesh(m: dict[str, Any], where: str) -> Mesh:
+    """The mesh of a validated ``[mesh]`` section ``m`` found at ``where``
+    (:func:`resolve_mesh_path`): a built-in generated at the section's ``resolution_mm`` and
+    mesh noise, or the file read in the section's ``units``.
+
+    Raises
+    ------
+    toolkit.mesh.MeshFileError
+        Unreadable, or implausibly sized in its units.
+    """
     if where.startswith(BUILTIN_PREFIX):
         return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"])
     return load_mesh(where, m["units"])
@@ -657,7 +664,7 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
     run = SceneRun()
     scene = run.stage("parse", lambda: parse_scene(path))
     mesh_file = resolve_mesh_path(scene, meshes_dir)
-    mesh = run.stage("load_mesh", lambda: _load(scene, mesh_file))
+    mesh = run.stage("load_mesh", lambda: load_scene_mesh(scene["mesh"], mesh_file))
     run_pipeline(scene, mesh, configured_sensor(scene, mesh), run)
     run.timing["total"] = time.perf_counter() - t_start
     return scene_result(scene, mesh, run, mesh_file, str(scene.path))

@@ -21,11 +21,11 @@ import numpy as np
 
 from ..estimate import DegenerateSampling
 from ..geometry import as_unit3, as_vector3
-from ..mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
+from ..mesh import Mesh
 from ..plan import SensingPlan, WorldConditions, robot_time
 from ..rig.demo import curve_sags
 from ..sampling_points import JUMP_FACTOR
-from ..scene import Scene, SceneRun, configured_sensor, resolve_mesh_path, run_pipeline, validate_scene
+from ..scene import Scene, SceneRun, configured_sensor, load_scene_mesh, resolve_mesh_path, run_pipeline, validate_scene
 from ..sensing import CurveTooShort, RaycastSensor, SensingError, planes_from_angles
 from .site import SitePatch
 from .sites import site_planes
@@ -98,10 +98,7 @@ def explore_mesh(spec: ExploreSpec, meshes_dir: str | Path | None = None) -> tup
     """
     scene = _bare_scene(spec)
     where = resolve_mesh_path(scene, meshes_dir)
-    m = scene["mesh"]
-    if where.startswith(BUILTIN_PREFIX):
-        return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"]), where
-    return load_mesh(where, m["units"]), where
+    return load_scene_mesh(scene["mesh"], where), where
 
 
 def site_sensor(spec: ExploreSpec, mesh: Mesh, order: int, nthreads: int = 0) -> RaycastSensor:

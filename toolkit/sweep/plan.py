@@ -24,9 +24,9 @@ import numpy as np
 
 from ..execution.engine import Engine, Outcome
 from ..execution.tasks import write_json
-from ..mesh import BUILTIN_PREFIX, Mesh, MeshFileError, builtin_mesh, load_mesh
+from ..mesh import BUILTIN_PREFIX, MeshFileError
 from ..sampling_points import CurveCheck, PointSelection, select_reference_points
-from ..scene import SceneError, resolve_mesh_path, scene_toml, validate_scene
+from ..scene import SceneError, load_scene_mesh, resolve_mesh_path, scene_toml, validate_scene
 from .spec import MeshEntry, SweepSpec, SweepSpecError, _scene_dict
 
 
@@ -99,12 +99,6 @@ def _mesh_section(entry: MeshEntry, spec: SweepSpec, meshes_dir: str | None) -> 
     return sc["mesh"], resolve_mesh_path(sc, meshes_dir)
 
 
-def _load_mesh_at(m: dict[str, Any], where: str) -> Mesh:
-    if where.startswith(BUILTIN_PREFIX):
-        return builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"])
-    return load_mesh(where, m["units"])
-
-
 def mesh_identity(where: str) -> list[Any]:
     """What identifies a mesh's content without reading it: ``[where]`` for a built-in (its
     parameters are in the spec), ``[resolved path, size, mtime_ns]`` for a file."""
@@ -122,7 +116,7 @@ def choose_points_job(job: dict[str, Any]) -> dict[str, Any]:
     mesh, choose its reference points, return them as a JSON-able record (what
     ``<out>/plan/<label>.json`` stores)."""
     t0 = time.perf_counter()
-    mesh = _load_mesh_at(job["mesh"], job["where"])
+    mesh = load_scene_mesh(job["mesh"], job["where"])
     sel = select_reference_points(mesh, job["per_mesh"], job["approach"], curve_checks=[CurveCheck(*c) for c in job["checks"]],
                                   **job["options"])
     return {"id": job["id"], "key": job["key"], "label": job["label"], "path": job["where"], "faces": len(mesh.faces),

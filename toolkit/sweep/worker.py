@@ -33,10 +33,10 @@ import numpy as np
 
 from ..estimate import DegenerateSampling
 from ..geometry import as_unit3
-from ..mesh import BUILTIN_PREFIX, Mesh, builtin_mesh, load_mesh
+from ..mesh import Mesh
 from ..sensor_cache import ScenePool, SensorCache, _check_budget
 from ..execution.tasks import jsonable
-from ..scene import Scene, SceneRun, resolve_mesh_path, run_pipeline, sensor_effects, validate_scene
+from ..scene import Scene, SceneRun, load_scene_mesh, resolve_mesh_path, run_pipeline, sensor_effects, validate_scene
 from ..sensing import SensingError
 from ..verdict import judge_estimate
 
@@ -127,12 +127,7 @@ class WorkerCache:
         key = mesh_key(scene["mesh"])
         got = self.meshes.get(key)
         if got is None:
-            where = resolve_mesh_path(scene, meshes_dir)
-            m = scene["mesh"]
-            if where.startswith(BUILTIN_PREFIX):
-                mesh = builtin_mesh(where[len(BUILTIN_PREFIX):], m["resolution_mm"], m["noise_mm"], m["noise_seed"])
-            else:
-                mesh = load_mesh(where, m["units"])
+            mesh = load_scene_mesh(scene["mesh"], resolve_mesh_path(scene, meshes_dir))
             got = (mesh, SensorCache(mesh, nthreads=1, pool=self.pool))
             self.meshes[key] = got
             self.loads += 1
