@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..estimate import DegenerateSampling, check_planes
-from ..geometry import as_unit3, as_vector3, cross3, orthonormal_basis, to_local
+from ..geometry import as_points, as_unit3, as_vector3, cross3, orthonormal_basis, to_local
 from ..sensing import planes_from_angles
 from .reach import ReachableSurface
 from .site import SitePatch
@@ -127,12 +127,8 @@ def _mask(reach: ReachableSurface, candidates_mask: np.ndarray | None, touched: 
 
 
 def _points(points: np.ndarray | None, name: str) -> np.ndarray:
-    if points is None:
-        return np.zeros((0, 3))
-    pts = np.asarray(points, float).reshape(-1, 3)
-    if not np.isfinite(pts).all():
-        raise ValueError(f"{name} has NaN or inf")
-    return pts
+    """``points`` as ``(k, 3)`` (any flat layout of triples; None: none), finite."""
+    return as_points(np.zeros((0, 3)) if points is None else np.asarray(points, float).reshape(-1, 3), name, 0)
 
 
 def next_uniform(reach: ReachableSurface, touched_points: np.ndarray, candidates_mask: np.ndarray | None = None) -> int:
