@@ -9,15 +9,14 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from _ctrl_c import ctrl_c_when
 from toolkit.cli import main
 from toolkit.execution.engine import InlineEngine, LocalEngine
 from toolkit.explore import run as run_mod
@@ -185,19 +184,9 @@ def test_ctrl_c_keeps_finished_sites_writes_the_outputs_exits_130_and_resumes(tm
     paths = [str(ROOT), str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")]  # the workers import _explore_loop_helpers
     env = {**os.environ, "MARKS": str(marks), "PYTHONPATH": os.pathsep.join(paths)}
     cmd = [sys.executable, "-c", DRIVER, "explore", str(spec), "--out", str(out), "--jobs", jobs, "--quiet"]
-    proc = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        deadline = time.monotonic() + 180
-        while len(list(marks.iterdir())) < 5:  # a few sites stored
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
-        stdout, stderr = proc.communicate(timeout=180)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, (stdout, stderr)
+    code, stdout, stderr = ctrl_c_when(cmd, lambda: len(list(marks.iterdir())) >= 5,  # a few sites stored
+                                       env=env, cwd=tmp_path)
+    assert code == 130, (stdout, stderr)
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     strategies = ("active",) if strategy == "active" else ("uniform", "active")
     kept = {s: len(site_rows(out, s)) if (out / s / "results.sqlite").exists() else 0 for s in strategies}

@@ -7,14 +7,12 @@ from __future__ import annotations
 import functools
 import os
 import re
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from _ctrl_c import ctrl_c_when
 from _sweep_helpers import raising_task
 from test_sweep import N_SCENES, SPEC
 from toolkit import sweep
@@ -129,20 +127,10 @@ def test_ctrl_c_prints_one_line_keeps_table_and_report_and_exits_130(spec_file, 
     marks.mkdir()
     out = tmp_path / "o"
     env = {**os.environ, "MARKS": str(marks), "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER, "sweep", str(spec_file), "--jobs", "0", "--out", str(out), "--quiet"],
-                            env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        deadline = time.monotonic() + 120
-        while not (marks / "start-2").exists():  # scenes 0 and 1 are stored when scene 2 starts
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
-        stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, (stdout, stderr)
+    cmd = [sys.executable, "-c", DRIVER, "sweep", str(spec_file), "--jobs", "0", "--out", str(out), "--quiet"]
+    code, stdout, stderr = ctrl_c_when(cmd, (marks / "start-2").exists,  # scenes 0 and 1 are stored when 2 starts
+                                       env=env, cwd=tmp_path, timeout=120)
+    assert code == 130, (stdout, stderr)
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     assert f"interrupted: 2 of {N_SCENES} scenes stored; run the same command again to continue" in stdout
     table = re.search(r"^results: (.+)$", stdout, re.M).group(1)
