@@ -15,7 +15,10 @@ Figures:
    < 0.1 mm.
 2. active against uniform: the sites each needs to reach the uniform strategy's final
    coverage and Chamfer distance together (:func:`toolkit.explore.compare.sites_to_reach`,
-   the report's comparison). Target: the active strategy needs at least 30 % fewer.
+   the report's comparison). Target: the active strategy needs at least 30 % fewer. Beside
+   it, what any strategy could at best do (:func:`coverage_bound`): the fewest sites that
+   would reach that coverage if every site covered as much as the largest footprints of the
+   sites seen (both strategies) and no two overlapped.
 3. cost: merging the ellipsoid's first 50 uniform sites on one core (median of 5,
    :func:`bench_explore_merge.time_merge`), target under 2 s; one site's touch against one
    ``touchpatch run`` of the same scene (``run_scene``, mesh validation off as in a site),
@@ -39,6 +42,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -136,14 +141,59 @@ def report_objects(results: list[ExploreOutcome]) -> dict[str, list[bool | None]
         ru, ra = cmp["robot_s"].get("uniform"), cmp["robot_s"].get("active")
         robot = "" if ru is None or ra is None else f" (robot s: uniform {ru:.0f}, active {ra:.0f})"
         alone = sites_to_reach(hist, keys=("chamfer_mm",))
-        print(f"{res.spec.name:10s} {describe_targets(cmp)}: uniform {cmp['sites']['uniform']} sites, active "
+        nu = cmp["sites"]["uniform"]
+        bound = coverage_bound(res, cmp["targets"]["coverage"])
+        allowed = "-" if nu is None else str(int(np.floor((1 - SAVING_TARGET) * nu)))
+        print(f"{res.spec.name:10s} {describe_targets(cmp)}: uniform {nu} sites, active "
               f"{'never (within ' + str(len(res.runs['active'].sites)) + ')' if na is None else na} sites{robot}; saving "
               f"{'-' if sav is None else f'{100 * sav:.0f} %'}: {verdict(ok)}; Chamfer alone: uniform "
               f"{alone['sites']['uniform']}, active {alone['sites']['active']}")
+        print(f"{'':10s} the target allows at most {allowed} sites; any strategy needs at least {bound['sites']} for that "
+              f"coverage of {bound['area_mm2']:.0f} mm^2 (site footprints: median {bound['median_mm2']:.0f} mm^2, largest "
+              f"{bound['max_mm2']:.0f} mm^2, none overlapping), {np.ceil(cmp['targets']['coverage'] * bound['area_mm2'] / bound['median_mm2']):.0f} "
+              f"at the median footprint")
     good = [x for x in met["saving"] if x is not None]
     print(f"   active >= {100 * SAVING_TARGET:.0f} % fewer sites: {verdict(all(good) if good else None)} "
           f"({sum(good)} of {len(met['saving'])} objects)")
     return met
+
+
+def coverage_bound(res: ExploreOutcome, coverage: float) -> dict[str, float]:
+    """The fewest sites any strategy would need for ``coverage`` of ``res``'s reachable
+    surface if its sites' footprints were the largest seen and none overlapped.
+
+    A site's footprint is the reachable area within ``covered_within_mm`` of its own patch
+    samples (the coverage measure of :func:`toolkit.explore.measure.measure_model`, one site
+    at a time), over every site of both strategies. Sites are taken largest footprint first
+    until their summed area reaches ``coverage`` times the reachable area: a lower bound for a
+    strategy choosing among such sites (real footprints overlap, and on a closed surface they
+    cannot tile without overlap), so a saving target needing fewer sites than this cannot be
+    met by choosing sites, only by larger patches.
+
+    Returns
+    -------
+    dict
+        ``{"sites": n, "median_mm2": median footprint, "max_mm2": largest, "area_mm2": reachable area}``.
+    """
+    from scipy.spatial import cKDTree
+
+    from toolkit.explore.merge import MAX_SIGMA_MM, sample_patches
+    from toolkit.explore.reach import reachable_surface
+    from toolkit.explore.run import REACH_SAMPLES
+
+    spec = res.spec
+    reach = reachable_surface(load_mesh(spec), spec, n_samples=REACH_SAMPLES, seed=spec.seed)
+    m = spec.merge
+    feet = []
+    for run in res.runs.values():
+        samples = sample_patches(run.sites, m["spacing_mm"], MAX_SIGMA_MM)
+        for k in np.unique(samples.site):
+            d, _ = cKDTree(samples.points[samples.site == k]).query(reach.points, distance_upper_bound=m["covered_within_mm"])
+            feet.append(float(reach.area_mm2[np.isfinite(d)].sum()))
+    area = float(reach.area_mm2.sum())
+    largest = np.sort(feet)[::-1]
+    n = int(np.searchsorted(np.cumsum(largest), coverage * area)) + 1
+    return {"sites": n, "median_mm2": float(np.median(feet)), "max_mm2": float(largest[0]), "area_mm2": area}
 
 
 def touch_cost(spec: ExploreSpec, results: list[ExploreOutcome], n: int = 7) -> None:
