@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import select
 import socket
 import threading
 
@@ -12,6 +13,7 @@ from _rig_helpers import sphere_bench  # noqa: F401  (fixture)
 from toolkit.rig.adept import AdeptCobra, Pose, Workspace
 from toolkit.rig.emulators import E_STOPPED, E_WORKSPACE, AdeptEmulator, SimulatedRig
 from toolkit.rig.errors import CommandRejected, ConnectionLost, LimitViolation, ProtocolError, RigTimeout
+from toolkit.rig.transport import TcpTransport
 from toolkit.rig.world import AnalyticWorld
 from toolkit.analytic import Sphere
 
@@ -204,6 +206,26 @@ def test_a_second_driver_gets_a_clear_error():
     with AdeptEmulator(free_rig()) as emu, AdeptCobra(emu.url):
         with pytest.raises(CommandRejected) as info:
             AdeptCobra(emu.url, timeout=1.0).open()
+        assert info.value.code == 22
+
+
+class _ReplyFirst(TcpTransport):
+    """A TCP transport whose ``open`` returns only once the controller's first bytes are in."""
+
+    def open(self) -> None:
+        super().open()
+        assert select.select([self._sock], [], [], 2.0)[0], "the emulator sent nothing within 2 s"
+
+
+def test_a_refusal_already_received_when_the_driver_opens_is_read_not_discarded():
+    # the second driver's connection is refused with "0 ERR 22 busy" before its HELLO goes out;
+    # under load that line can be in before open() goes on (it was discarded, and open() failed
+    # with "connection closed by the peer")
+    with AdeptEmulator(free_rig()) as emu, AdeptCobra(emu.url):
+        host, port = emu.url.removeprefix("tcp://").rsplit(":", 1)
+        second = AdeptCobra(_ReplyFirst(emu.url, host, int(port), timeout=1.0), timeout=1.0)
+        with pytest.raises(CommandRejected, match="busy") as info:
+            second.open()
         assert info.value.code == 22
 
 

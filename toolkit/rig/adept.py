@@ -191,8 +191,10 @@ class AdeptCobra(Device):
     # -- connection -------------------------------------------------------------------
     def open(self) -> "AdeptCobra":
         """Connect, check the protocol version, arm the watchdog and read the current pose."""
-        self.transport.open()
+        # the previous connection's lines go, but nothing of this one: a controller that
+        # refuses the connection says why as soon as it accepts ("0 ERR 22 busy")
         self._reader.discard()
+        self.transport.open()
         self._closing.clear()
         self._fatal = self._unclaimed = None
         self._start(self._read_replies, "adept-reader")
