@@ -491,9 +491,9 @@ def test_in_domain_and_error_in_domain():
     def world(xy, height):
         return fit.to_world(np.column_stack([xy, height]))
 
-    # Points 0.5e-9 mm outside an edge count as inside (DOMAIN_TOLERANCE_MM = 1e-9), 3e-9 mm do not.
-    assert np.all(patch.in_domain(fit, world(mid + 0.5e-9 * outward, z)))
-    assert not np.any(patch.in_domain(fit, world(mid + 3e-9 * outward, z)))
+    # Points 0.9e-9 mm outside an edge count as inside (DOMAIN_TOLERANCE_MM = 1e-9), 1.1e-9 mm do not.
+    assert np.all(patch.in_domain(fit, world(mid + 0.9e-9 * outward, z)))
+    assert not np.any(patch.in_domain(fit, world(mid + 1.1e-9 * outward, z)))
     assert np.all(patch.in_domain(fit, world(mid - 1e-6 * outward, z)))
     assert np.all(patch.in_domain(fit, world(dom, z)))
     # Elsewhere, as a triangulation of the domain finds them.
@@ -629,11 +629,15 @@ def test_tagc_and_objective_with_frozen_signs():
 
 
 def test_least_squares_condition_and_rank():
-    # A zero column: rank 1, condition inf, minimum norm along it.
-    lsq = _LeastSquares(np.array([[1.0, 0.0], [0.0, 0.0], [2.0, 0.0]]), np.array([1.0, 5.0, 2.0]))
-    b, rank, condition = lsq.solve()
-    assert rank == 1 and condition == np.inf
-    np.testing.assert_allclose(b, [1.0, 0.0], rtol=0, atol=1e-15)
+    import warnings
+
+    # A zero column: rank 2, condition inf (without dividing by zero), minimum norm along it.
+    lsq = _LeastSquares(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 3.0], [2.0, 0.0, 0.0]]), np.array([1.0, 6.0, 2.0]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        b, rank, condition = lsq.solve()
+    assert rank == 2 and condition == np.inf
+    np.testing.assert_allclose(b, [1.0, 0.0, 2.0], rtol=0, atol=1e-15)
     # Singular values 4, 2 and 1 (orthogonal columns): condition 4.
     design = np.array([[4.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
     b, rank, condition = _LeastSquares(design, np.array([4.0, 2.0, 3.0, 1.0])).solve()
@@ -864,6 +868,19 @@ def test_bfgs_first_step_line_search_and_stop_rule():
     result = patch._bfgs(square.objective, square.gradient, np.array([1.0]), np.eye(1), 50, 1e-7)
     _check_bfgs_run(square, [1.0], result, 1e-7)
     assert square.log[2][1][0] == -1.0 and square.log[2][2] == square.f(np.array([1.0]))
+    # Trials that decrease f, yet by less than the Armijo fraction: the quadratic's minimum lies
+    # beyond 0.5 t, which caps it (at t = 1, then at t = 0.1 after a step 20 times too long).
+    for h in (1.0001, 0.2 / (2.0 - 1e-4)):
+        square = _Logged(lambda x: float(x @ x) + 1.0, lambda x: 2.0 * x)
+        result = patch._bfgs(square.objective, square.gradient, np.array([1.0]), np.array([[h]]), 50, 1e-7)
+        _check_bfgs_run(square, [1.0], result, 1e-7)
+        log = square.log
+        assert any(a[0] == b[0] == "f" and a[2] < 2.0 for a, b in zip(log[2:], log[3:]))  # rejected, lower
+    # Started near the minimum: the first decrease is already within tol (two needed).
+    square = _Logged(lambda x: float(x @ x) + 1000.0, lambda x: 2.0 * x)
+    result = patch._bfgs(square.objective, square.gradient, np.array([1e-3, -2e-3]), 2.5 * np.eye(2), 50, 1e-7)
+    _check_bfgs_run(square, [1e-3, -2e-3], result, 1e-7)
+    assert result[2] == 2
     assert interior > 0  # the quadratic's minimum was taken somewhere, not only the clips
 
 
@@ -919,7 +936,11 @@ def test_steepest_descent_with_sign_fixing_replayed():
     problem = _Kinked()
     b0 = np.array([-3.0, 4.0])
     tol = 1e-7
-    b, value, it, converged = patch._steepest_descent(problem.value, problem.value_grad, problem.signs, b0, 200, tol)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # scipy's line search knows its options
+        b, value, it, converged = patch._steepest_descent(problem.value, problem.value_grad, problem.signs, b0, 200, tol)
     iterates = problem.grad_calls + [b]
     assert converged is True and it == len(problem.grad_calls) and 5 < it < 200
     np.testing.assert_array_equal(iterates[0], b0)
