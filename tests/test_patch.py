@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 
 import numpy as np
 import pytest
-from scipy import integrate
+from scipy import integrate, optimize
+from scipy.spatial import Delaunay
 
 from toolkit import analytic, estimate_curvature, fit_patch, patch
-from toolkit.patch import _LeastSquares, _Objective, _objective_mm, _third, artificial_points, monomials
+from toolkit.patch import (_grid, _hull, _interp_rows, _LeastSquares, _Objective, _objective_mm, _third, artificial_points,
+                           monomials)
 
 NECK = analytic.Torus(81.7, 23.6)  # inner equator: k = -1/23.6 = -0.0424, 1/58.1 = 0.0172
 NECK_P = np.array([58.1, 0.0, 0.0])
@@ -479,8 +482,6 @@ def test_fit_reports_every_field_of_the_plain_and_regularised_fits():
 
 
 def test_in_domain_and_error_in_domain():
-    from scipy.spatial import Delaunay
-
     fit, data, est, verify = _regularised_neck_patch(1)
     dom = fit.domain
     edge = np.roll(dom, -1, axis=0) - dom
@@ -562,10 +563,6 @@ def test_the_thesis_and_powell_methods_run_as_documented():
     # The thesis's method: steepest descent with sign fixing from a^(0), even where the plain fit
     # has the lower objective (a small weight); Powell: scipy's, with maxiter = 50 max_iter,
     # xtol = POWELL_XTOL and ftol = tol, from the start the fast fit takes, every option known to scipy.
-    import warnings
-
-    from scipy import optimize
-
     data, _ = neck_scene(2)
     est = estimate_curvature(data, NECK_P)
     weight = 1e-3
@@ -629,8 +626,6 @@ def test_tagc_and_objective_with_frozen_signs():
 
 
 def test_least_squares_condition_and_rank():
-    import warnings
-
     # A zero column: rank 2, condition inf (without dividing by zero), minimum norm along it.
     lsq = _LeastSquares(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 3.0], [2.0, 0.0, 0.0]]), np.array([1.0, 6.0, 2.0]))
     with warnings.catch_warnings():
@@ -650,8 +645,6 @@ def test_least_squares_condition_and_rank():
 
 
 def test_grid_of_exactly_three_points_and_the_edge_tolerance_scale():
-    from toolkit.patch import _grid, _hull
-
     triangle = _hull(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
     np.testing.assert_array_equal(_grid(triangle, 1.0), [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     with pytest.raises(ValueError, match=r"^grid spacing 1.5 mm leaves fewer than 3 grid points in the patch domain$"):
@@ -669,8 +662,6 @@ def test_third_is_the_lattice_i_equal_j_mod_3():
 
 
 def test_interp_rows_is_linear_interpolation_per_row():
-    from toolkit.patch import _interp_rows
-
     at = np.array([[0.0, 1.0, 3.0, 6.0], [0.0, 2.0, 2.5, 7.0]])
     rows = np.stack([np.column_stack([at[0] ** 2, np.sin(at[0])]), np.column_stack([at[1] ** 3, np.cos(at[1])])])
     r = np.array([[0.5, 1.0, 2.0, 5.5, 6.0], [0.1, 2.2, 2.5, 6.9, 7.0]])
@@ -936,8 +927,6 @@ def test_steepest_descent_with_sign_fixing_replayed():
     problem = _Kinked()
     b0 = np.array([-3.0, 4.0])
     tol = 1e-7
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # scipy's line search knows its options
         b, value, it, converged = patch._steepest_descent(problem.value, problem.value_grad, problem.signs, b0, 200, tol)
