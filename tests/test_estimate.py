@@ -536,6 +536,11 @@ def test_check_planes_names_the_closest_tangent_lines():
     assert str(err.value) == (
         "the tangents of p0 and p2 are only 3.00 deg apart as lines in the tangent plane (thesis case (b)): "
         "rotate the sampling plane of p2 about the approach so the tangents are spread about 60 deg apart")
+    # Lines at 0, 92 and -90.5 deg: the last two are 182.5 deg apart as directions, 2.5 deg
+    # as lines.
+    pn, app = planes_about(normal, [0.0, 92.0, -90.5], [0.0, 0.0, 0.0])
+    with pytest.raises(DegenerateSampling, match=r"^the tangents of p1 and p2 are only 2.50 deg apart as lines"):
+        check_planes(["p0", "p1", "p2"], pn, app, normal)
     # Eight planes in two bundles 90 deg apart: two distinct lines only, the closest 0.5 deg
     # apart; the advice spreads them 180 / 8 = 22.5 deg apart (formatted "22").
     psi = [0.0, 1.0, 2.0, 3.0, 90.0, 91.5, 92.0, 93.0]
