@@ -8,8 +8,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from toolkit import DataCurve, DegenerateSampling, analytic, estimate_curvature
-from toolkit.estimate import ESTIMATORS
-from toolkit.geometry import rotation_about, sampling_planes
+from toolkit.estimate import (
+    ESTIMATORS,
+    CurvatureEstimate,
+    _propagate,
+    _slide_into_plane,
+    _solve_thesis,
+    check_planes,
+)
+from toolkit.geometry import orthonormal_basis, rotation_about, sampling_planes
 
 AZ = (0.0, 60.0, 120.0)
 TILTS = (0.0, 12.0, -20.0)
@@ -447,15 +454,6 @@ def test_default_errors_are_k1s_and_k2s_own():
 
 # --- check_planes: the degeneracy checks on planes before anything is touched --------------
 
-from toolkit.estimate import (  # noqa: E402
-    CurvatureEstimate,
-    _propagate,
-    _slide_into_plane,
-    _solve_thesis,
-    check_planes,
-)
-from toolkit.geometry import orthonormal_basis  # noqa: E402
-
 
 def planes_about(normal, psi_deg, tau_deg, reversed_=()):
     """Sampling planes whose tangent lines lie at ``psi_deg`` in the tangent plane of
@@ -748,7 +746,7 @@ def test_joint_fit_refuses_curves_that_miss_the_reference_point():
 def test_slid_contacts_report_errors_of_their_size():
     # The straying scene of 0.05 mm: what the slide's last pass and its model change joins the
     # reported errors; measured k1_std 1.3e-4 and k2_std 3.5e-5 1/mm (|k2| = 0.051 1/mm).
-    _, p, exact, curves = straying_scene(0.05)
+    _, p, _, curves = straying_scene(0.05)
     est = estimate_curvature(curves, p, estimator="per-curve")
     assert 1e-5 < est.k1_std < 4e-4 and 1e-5 < est.k2_std < 1e-4
 
