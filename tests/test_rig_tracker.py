@@ -7,20 +7,33 @@ Every fault ends in a safe stop with a clear error, and the contacts captured so
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
 
-from _rig_helpers import CENTRE, RADIUS, TOP, Bench, BoxWorld, sphere_bench, sphere_surface  # noqa: F401
+from _rig_helpers import CENTRE, RADIUS, TOP, Bench, BoxWorld, UnionWorld, sphere_bench, sphere_surface  # noqa: F401
 from toolkit.analytic import section_curve
 from toolkit.curves import DataCurve
 from toolkit.geometry import sampling_planes
-from toolkit.rig.adept import Workspace
+from toolkit.rig.adept import MoveInterrupted, Pose, Workspace
 from toolkit.rig.emulators import SimulatedRig
-from toolkit.rig.errors import ConnectionLost, ForceLimit, LimitViolation, ProtocolError, RigTimeout
+from toolkit.rig.errors import (
+    ConnectionLost,
+    ForceLimit,
+    LimitViolation,
+    MissedTarget,
+    ProtocolError,
+    RigError,
+    RigTimeout,
+)
 from toolkit.rig.framing import parse_adept_command
+from toolkit.rig.joystick import ForceReading
+from toolkit.rig.monitor import Watch
 from toolkit.rig.tracker import (
+    GAIN_REFERENCE_N_PER_MM,
     STOP_CONTACT_LOST,
+    STOP_DONE,
     STOP_ERROR,
     STOP_FORCE_LIMIT,
     STOP_LENGTH,
@@ -30,8 +43,11 @@ from toolkit.rig.tracker import (
     ContourTracker,
     TrackerConfig,
     TrackingAborted,
+    as_offsets,
     best_yaw,
     load_contact_log,
+    load_probe_log,
+    stiffness_matched,
     tangent_from_contacts,
 )
 from toolkit.rig.world import AnalyticWorld
@@ -334,3 +350,498 @@ def test_an_interrupted_run_loses_no_contact_and_stops_the_arm(sphere_bench, tmp
     assert np.allclose(b.rig.contact()[0], 0.0)
     end = [json.loads(line) for line in (tmp_path / "contacts.jsonl").read_text().splitlines()][-1]
     assert end["type"] == "end" and end["reason"] == "interrupted" and end["retracted"] is True
+
+
+# ----------------------------------------------------------------------------- gain matching
+
+
+def test_stiffness_matched_keeps_the_loop_gain_of_the_reference_object():
+    cfg = TrackerConfig(kp_mm_per_n=0.04, ki_mm_per_n=0.008)
+    m = stiffness_matched(cfg, 5.0, 0.05)
+    # k_c = k / (1 + C k): 50 N/mm behind a 0.05 mm/N beam is 50 / 3.5, 5 N/mm is 5 / 1.25
+    scale = (50.0 / 3.5) / (5.0 / 1.25)
+    assert m.kp_mm_per_n == pytest.approx(0.04 * scale, rel=1e-12)
+    assert m.ki_mm_per_n == pytest.approx(0.008 * scale, rel=1e-12)
+    # the documented property: the gain per step kp k_c is the reference object's
+    for k, c in [(5.0, 0.05), (2.0, 0.0), (200.0, 0.01), (1e-3, 0.3)]:
+        got = stiffness_matched(cfg, k, c)
+        ref = GAIN_REFERENCE_N_PER_MM / (1.0 + c * GAIN_REFERENCE_N_PER_MM)
+        assert got.kp_mm_per_n * k / (1.0 + c * k) == pytest.approx(cfg.kp_mm_per_n * ref, rel=1e-12)
+        assert got.ki_mm_per_n * k / (1.0 + c * k) == pytest.approx(cfg.ki_mm_per_n * ref, rel=1e-12)
+    # the reference object itself keeps the gains; nothing else changes
+    same = stiffness_matched(cfg, GAIN_REFERENCE_N_PER_MM, 0.2)
+    assert same.kp_mm_per_n == pytest.approx(0.04, rel=1e-12) and same.ki_mm_per_n == pytest.approx(0.008, rel=1e-12)
+    assert {f: getattr(m, f) for f in cfg.__dataclass_fields__ if not f.endswith("_mm_per_n")} == \
+        {f: getattr(cfg, f) for f in cfg.__dataclass_fields__ if not f.endswith("_mm_per_n")}
+    assert stiffness_matched(cfg, 5, 0).kp_mm_per_n == pytest.approx(0.04 * 10.0, rel=1e-12)  # integers too
+
+
+@pytest.mark.parametrize("k", [0.0, -5.0, float("nan"), float("inf")])
+def test_stiffness_matched_refuses_a_stiffness_that_is_not_a_positive_number(k):
+    with pytest.raises(ValueError, match=rf"^stiffness_n_per_mm must be a positive number of N/mm, got {k!r}$"):
+        stiffness_matched(TrackerConfig(), k, 0.05)
+
+
+# ----------------------------------------------------------------------------- offsets and the probe log
+
+
+def test_as_offsets_gives_a_float_n_by_2_array():
+    off = as_offsets([[1, 2], [3, 4]], "g")
+    assert off.dtype == np.float64 and off.shape == (2, 2) and np.array_equal(off, [[1.0, 2.0], [3.0, 4.0]])
+    one = as_offsets(np.array([[0.5, -0.5]], dtype=np.float32), "g")
+    assert one.dtype == np.float64 and one.shape == (1, 2)
+
+
+@pytest.mark.parametrize("bad, shape", [([1.0, 2.0], "(2,)"), (np.zeros((3, 3)), "(3, 3)"), (np.zeros((3, 1)), "(3, 1)"),
+                                        (np.zeros((0, 2)), "(0, 2)"), (np.zeros((1, 2, 1)), "(1, 2, 1)"),
+                                        ([[0.0, np.nan]], "(1, 2)"), ([[np.inf, 0.0], [0.0, 0.0]], "(2, 2)")])
+def test_as_offsets_refuses_what_is_not_a_finite_n_by_2_array(bad, shape):
+    msg = f"grid7: offsets_mm must be a finite (n, 2) array with n >= 1, got shape {shape}"
+    with pytest.raises(ValueError) as info:
+        as_offsets(bad, "grid7")
+    assert str(info.value) == msg
+
+
+def _write_log(path, records, tail=""):
+    path.write_text("".join(json.dumps(r) + "\n" for r in records) + tail, encoding="utf-8")
+
+
+def test_load_probe_log_reads_each_grids_probes_in_order(tmp_path):
+    log = tmp_path / "log.jsonl"
+    _write_log(log, [
+        {"type": "grid", "name": "a"},
+        {"type": "probe", "grid": "a", "i": 0, "point_mm": [1, 2, 3]},  # integers: read as floats
+        {"type": "curve", "name": "c"},
+        {"type": "contact", "curve": "c", "half": 1, "i": 0, "point_mm": [9.0, 9.0, 9.0]},
+        {"type": "grid", "name": "b"},
+        {"type": "probe", "grid": "a", "i": 1, "point_mm": [4.5, 5.5, 6.5]},
+        {"type": "probe", "grid": "zz", "i": 0, "point_mm": [7.0, 7.0, 7.0]},  # no grid record: not a grid
+        {"type": "end", "grid": "a", "reason": "done", "error": None},
+        {"type": "grid", "name": "empty"},
+        {"point_mm": [8.0, 8.0, 8.0]},  # no type
+    ], tail='{"type": "probe", "grid": "b", "i": 0, "point_mm": [1.0, 2')  # died mid-write
+    got = load_probe_log(log)
+    assert sorted(got) == ["a", "b", "empty"]
+    assert got["a"].dtype == np.float64 and np.array_equal(got["a"], [[1.0, 2.0, 3.0], [4.5, 5.5, 6.5]])
+    assert got["b"].shape == (0, 3) and got["empty"].shape == (0, 3) and got["empty"].dtype == np.float64
+    # a grid logged again under the same name (a repeated run) holds the last run's probes
+    _write_log(log, [{"type": "grid", "name": "a"}, {"type": "probe", "grid": "a", "point_mm": [1.0, 1.0, 1.0]},
+                     {"type": "grid", "name": "a"}, {"type": "probe", "grid": "a", "point_mm": [2.0, 2.0, 2.0]}])
+    assert np.array_equal(load_probe_log(log)["a"], [[2.0, 2.0, 2.0]])
+    assert load_probe_log(str(log)).keys() == {"a"}  # a path given as text
+
+
+# ----------------------------------------------------------------------------- grid probing, in process
+#
+# The arm and the sensor straight on a SimulatedRig (no transport): each command and its
+# speed is kept, so the probe sequence, the lifts and every fault's retract-then-STOP are
+# checked exactly, and the faults are injected at a chosen MOVE or reading.
+
+FLAT_Z = 40.0  # the top face of the box
+RAISED_X = 353.0  # beyond it the top is 1 mm higher
+P0 = np.array([350.0, 0.0, FLAT_Z])
+DOWN = np.array([0.0, 0.0, -1.0])
+UP = -DOWN
+FU, FV = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+PROBES = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 3.0], [-2.0, -2.5]])  # the second on the raised part
+
+
+def _stepped_rig():
+    world = UnionWorld(BoxWorld([300.0, -50.0, 0.0], [400.0, 50.0, FLAT_Z]),
+                       BoxWorld([RAISED_X, -50.0, 0.0], [400.0, 50.0, FLAT_Z + 1.0]))
+    return SimulatedRig(world, stiffness_n_per_mm=50.0)
+
+
+def _face_z(points):
+    return np.where(points[:, 0] > RAISED_X, FLAT_Z + 1.0, FLAT_Z)
+
+
+class _Arm:
+    """The arm's interface on a SimulatedRig. ``fail`` maps a MOVE's number (from 0) to the
+    error it raises instead of moving; from ``dead_from`` on every MOVE raises ``dead_error``;
+    ``off`` maps a MOVE's number to a reported pose that many mm beside its target (along x);
+    ``stop_error`` is raised by STOP."""
+
+    def __init__(self, rig):
+        self.rig, self.last_pose, self.calls = rig, None, []
+        self.fail, self.off = {}, {}
+        self.dead_from, self.dead_error, self.stop_error = None, None, None
+
+    @property
+    def moves(self):
+        return [c for c in self.calls if c[0] == "MOVE"]
+
+    def where(self):
+        self.calls.append(("WHERE",))
+        return self.rig.get_pose()
+
+    def move_to(self, pose, speed):
+        n = len(self.moves)
+        self.calls.append(("MOVE", pose, speed))
+        if n in self.fail:
+            raise self.fail[n]
+        if self.dead_from is not None and n >= self.dead_from:
+            raise self.dead_error
+        reached = self.rig.move(pose, speed)
+        if n in self.off:
+            reached = Pose(reached.x + self.off[n], reached.y, reached.z, reached.yaw)
+        self.last_pose = reached
+        return reached
+
+    def stop(self):
+        self.calls.append(("STOP",))
+        if self.stop_error is not None:
+            raise self.stop_error
+        return self.last_pose
+
+    def reset(self):
+        self.calls.append(("RESET",))
+
+
+class _Sensor:
+    """The rig's force at the current pose, no converter. ``fail`` maps a reading's number (from
+    0) to the error it raises; from ``saturate_from`` on the readings are saturated; from
+    ``scale_from[0]`` on the force is multiplied by ``scale_from[1]``."""
+
+    def __init__(self, rig):
+        self.rig, self.reads, self.fail = rig, 0, {}
+        self.saturate_from, self.scale_from = None, None
+
+    def read(self):
+        n = self.reads
+        self.reads += 1
+        if n in self.fail:
+            raise self.fail[n]
+        f = self.rig.contact()[0]
+        if self.scale_from is not None and n >= self.scale_from[0]:
+            f = f * self.scale_from[1]
+        return ForceReading(f, (0, 0), n, self.saturate_from is not None and n >= self.saturate_from)
+
+
+def _prober(tmp_path, monitor=False, **cfg):
+    rig = _stepped_rig()
+    arm, sensor = _Arm(rig), _Sensor(rig)
+    tr = ContourTracker(arm, sensor, rig.mount, TrackerConfig(**cfg), log=ContactLog(tmp_path / "log.jsonl"),
+                        monitor=monitor)
+    return tr, arm, sensor
+
+
+def _records(tmp_path):
+    return [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+
+
+def _tip(tr, pose):
+    return tr.mount.tip_at_rest(pose)
+
+
+def _probe(tr, name="g", offsets=PROBES):
+    return tr.probe(P0, offsets, DOWN, FU, FV, name=name)
+
+
+def test_probe_takes_each_contact_on_the_surface_and_lifts_above_every_contact_so_far(tmp_path):
+    tr, arm, _ = _prober(tmp_path)
+    r = _probe(tr)
+    assert r.stop_reason == STOP_DONE and r.complete and r.error is None and not r.retracted
+    assert r.name == "g" and r.n_contacts == len(PROBES) and tr.safety_stops == 0
+    assert r.offsets_mm.dtype == np.float64 and np.array_equal(r.offsets_mm, PROBES)
+    pts, k = r.points, 50.0
+    assert pts.shape == (4, 3) and r.forces_n.shape == (4,)
+    # on a flat face the force is vertical: the contact is straight below the grid point,
+    # inside the face by force / stiffness, and the force the first one above the threshold
+    assert np.allclose(pts[:, :2], P0[:2] + PROBES, atol=1e-9)
+    assert np.allclose(r.forces_n, k * (_face_z(pts) - pts[:, 2]), rtol=1e-9)
+    k_c = k / (1.0 + tr.mount.compliance_mm_per_n * k)  # N per mm of travel, beam in series
+    cfg = tr.config
+    assert np.all(r.forces_n >= cfg.contact_threshold_n)
+    assert np.all(r.forces_n < cfg.contact_threshold_n + k_c * cfg.approach_step_mm + 1e-9)
+    # the moves: per probe a transit above it at speed_mm_s, approach steps of approach_step_mm
+    # at approach_speed_mm_s, and a lift to standoff_mm above the highest contact so far
+    moves = arm.moves
+    assert arm.calls == moves  # no STOP, RESET or WHERE in a grid without faults
+    transits = [i for i, m in enumerate(moves) if m[2] == cfg.speed_mm_s]
+    assert len(transits) == len(PROBES) and transits[0] == 0
+    top = 0.0
+    for j, start in enumerate(transits):
+        end = transits[j + 1] if j + 1 < len(transits) else len(moves)
+        q = P0 + PROBES[j, 0] * FU + PROBES[j, 1] * FV
+        seg = [_tip(tr, m[1]) for m in moves[start:end]]
+        assert np.allclose(seg[0], q + (cfg.standoff_mm + top) * UP, atol=1e-9)
+        assert all(m[2] == cfg.approach_speed_mm_s for m in moves[start + 1:end])
+        steps = np.diff(np.array(seg[:-1]), axis=0)
+        assert np.allclose(steps, cfg.approach_step_mm * DOWN, atol=1e-9)
+        # the last approach step is where the contact was read: its tip at rest plus the
+        # beam's deflection C f is the contact
+        f_world = np.array([0.0, 0.0, r.forces_n[j]])
+        assert np.allclose(seg[-2] + tr.mount.compliance_mm_per_n * f_world, pts[j], atol=1e-9)
+        top = max(top, pts[j, 2] - FLAT_Z)
+        assert np.allclose(seg[-1], q + (cfg.standoff_mm + top) * UP, atol=1e-9)
+    assert top == pytest.approx(pts[1, 2] - FLAT_Z) and 0.9 < top < 1.0  # the raised probe's
+    # every pose at the yaw that puts the sensing axes in the vertical plane of the approach
+    assert all(abs(m[1].yaw) < 1e-6 for m in moves)
+
+
+def test_probe_writes_every_contact_to_the_log_as_it_goes(tmp_path):
+    tr, arm, _ = _prober(tmp_path)
+    r = _probe(tr, name="grid3")
+    tr.log.close()
+    recs = _records(tmp_path)
+    assert recs[0] == {"type": "grid", "name": "grid3", "reference": P0.tolist(), "approach": DOWN.tolist(),
+                       "frame_u": FU.tolist(), "frame_v": FV.tolist()}
+    probes = recs[1:-1]
+    assert [p["type"] for p in probes] == ["probe"] * 4 and [p["i"] for p in probes] == [0, 1, 2, 3]
+    assert all(p["grid"] == "grid3" for p in probes)
+    assert [p["offset_mm"] for p in probes] == PROBES.tolist()
+    assert np.array_equal([p["point_mm"] for p in probes], r.points)
+    for p, f in zip(probes, r.forces_n):
+        assert np.allclose(p["force_n"], [0.0, f], atol=1e-12)  # along the tool's z axis, N
+        flange = Pose(*p["flange"])
+        assert np.allclose(_tip(tr, flange) + tr.mount.compliance_mm_per_n * np.array([0.0, 0.0, f]),
+                           p["point_mm"], atol=1e-9)
+    assert recs[-1] == {"type": "end", "grid": "grid3", "reason": STOP_DONE, "error": None}
+    assert np.array_equal(load_probe_log(tmp_path / "log.jsonl")["grid3"], r.points)
+
+
+def test_a_probe_that_touches_nothing_lifts_back_and_ends_the_grid(tmp_path):
+    tr, arm, _ = _prober(tmp_path)
+    r = _probe(tr, offsets=[[0.0, 0.0], [4.0, 0.0], [0.0, 60.0], [1.0, 1.0]])  # the third beside the box
+    assert r.stop_reason == STOP_NO_CONTACT and not r.complete and r.error is None and not r.retracted
+    assert r.n_contacts == 2 and np.allclose(r.points[:, :2], P0[:2] + [[0.0, 0.0], [4.0, 0.0]], atol=1e-9)
+    assert r.offsets_mm.shape == (4, 2) and r.forces_n.shape == (2,)
+    cfg, moves = tr.config, arm.moves
+    q = P0 + 60.0 * FV
+    top = r.points[1, 2] - FLAT_Z
+    last = [_tip(tr, m[1]) for m in moves[-3:]]
+    # the approach went max_approach_mm (to within a step) below its start, then lifted back
+    start = q + (cfg.standoff_mm + top) * UP
+    depth = (last[-2] - start) @ DOWN
+    assert cfg.max_approach_mm <= depth <= cfg.max_approach_mm + cfg.approach_step_mm + 1e-9
+    assert np.allclose(last[-1], start, atol=1e-9) and moves[-1][2] == cfg.approach_speed_mm_s
+    assert arm.calls[-1][0] == "MOVE"  # not a fault: no STOP
+    tr.log.close()
+    assert _records(tmp_path)[-1] == {"type": "end", "grid": "g", "reason": STOP_NO_CONTACT, "error": None}
+
+
+def _retracted_then_stopped(tr, arm, from_pose, outward, calls_before=()):
+    """The calls end in ``calls_before``, a MOVE ``retract_mm`` along ``outward`` from the tip
+    at ``from_pose`` at the approach speed, then STOP."""
+    tail = arm.calls[-2 - len(calls_before):]
+    assert [c[0] for c in tail] == [*calls_before, "MOVE", "STOP"]
+    move = tail[-2]
+    assert np.allclose(_tip(tr, move[1]), _tip(tr, from_pose) + tr.config.retract_mm * outward, atol=1e-9)
+    assert move[2] == tr.config.approach_speed_mm_s
+
+
+def test_an_arm_fault_mid_grid_retracts_stops_and_keeps_the_probes(tmp_path):
+    tr, arm, _ = _prober(tmp_path)
+    n = 60  # a MOVE of the second probe's approach (the first probe takes 43)
+    arm.fail[n] = ConnectionLost("the controller hung up")
+    r = _probe(tr)
+    assert r.stop_reason == STOP_ERROR and r.error is arm.fail[n] and r.retracted and not r.complete
+    assert r.n_contacts == 1 and tr.safety_stops == 0
+    # backed off along -approach from the last target the arm acknowledged, then STOP
+    _retracted_then_stopped(tr, arm, arm.moves[n - 1][1], UP)
+    assert len(arm.moves) == n + 2
+    tr.log.close()
+    recs = _records(tmp_path)
+    assert recs[-1] == {"type": "end", "grid": "g", "reason": STOP_ERROR,
+                        "error": "ConnectionLost: the controller hung up"}
+    assert np.array_equal(load_probe_log(tmp_path / "log.jsonl")["g"], r.points)
+
+
+def test_a_dead_arm_mid_grid_is_not_retracted_but_still_sent_stop(tmp_path):
+    tr, arm, _ = _prober(tmp_path)
+    arm.dead_from, arm.dead_error = 60, OSError(5, "Input/output error")
+    arm.stop_error = RigTimeout("no reply to STOP")
+    r = _probe(tr)
+    assert r.stop_reason == STOP_ERROR and not r.retracted and r.n_contacts == 1
+    # an OS error of the arm's port is a lost connection, named as the arm's
+    assert isinstance(r.error, ConnectionLost) and str(r.error) == "arm failed: OSError: [Errno 5] Input/output error"
+    assert [c[0] for c in arm.calls[-3:]] == ["MOVE", "MOVE", "STOP"]  # the failed move, the retraction tried
+    assert np.allclose(_tip(tr, arm.calls[-2][1]), _tip(tr, arm.moves[59][1]) + 3.0 * UP, atol=1e-9)
+
+
+@pytest.mark.parametrize("exc, kind, text", [
+    (RigTimeout("joystick: no frame within 1 s"), RigTimeout, "joystick: no frame within 1 s"),
+    (OSError(19, "No such device"), ConnectionLost, "force sensor failed: OSError: [Errno 19] No such device"),
+])
+def test_a_sensor_fault_mid_grid_retracts_stops_and_keeps_the_probes(tmp_path, exc, kind, text):
+    tr, arm, sensor = _prober(tmp_path)
+    sensor.fail[50] = exc  # a reading of the second probe's approach (the first takes 42)
+    r = _probe(tr)
+    assert r.stop_reason == STOP_ERROR and isinstance(r.error, kind) and str(r.error) == text
+    assert r.retracted and r.n_contacts == 1 and tr.safety_stops == 0
+    _retracted_then_stopped(tr, arm, arm.moves[-2][1], UP)
+    tr.log.close()
+    assert _records(tmp_path)[-1]["error"] == f"{kind.__name__}: {text}"
+
+
+def test_saturation_mid_grid_retracts_then_stops(tmp_path):
+    tr, arm, sensor = _prober(tmp_path)
+    sensor.saturate_from = 50
+    r = _probe(tr)
+    assert r.stop_reason == STOP_SATURATION and r.retracted and r.n_contacts == 1
+    assert isinstance(r.error, ForceLimit) and str(r.error) == "joystick saturated; retracted and stopped"
+    assert tr.safety_stops == 1
+    _retracted_then_stopped(tr, arm, arm.moves[-2][1], UP)
+    tr.log.close()
+    assert _records(tmp_path)[-1] == {"type": "end", "grid": "g", "reason": STOP_SATURATION,
+                                      "error": "ForceLimit: joystick saturated; retracted and stopped"}
+
+
+def test_a_force_above_the_limit_mid_grid_retracts_then_stops(tmp_path):
+    tr, arm, sensor = _prober(tmp_path, force_limit_n=2.0)
+    # the second probe's contact read as 4 times its force: 0.71 N -> 2.86 N
+    sensor.scale_from = (60, 4.0)
+    r = _probe(tr)
+    assert r.stop_reason == STOP_FORCE_LIMIT and r.retracted and r.n_contacts == 1 and tr.safety_stops == 1
+    assert isinstance(r.error, ForceLimit)
+    assert str(r.error) == "contact force 2.857 N above the limit 2.0 N; retracted and stopped"
+    _retracted_then_stopped(tr, arm, arm.moves[-2][1], UP)
+
+
+def test_a_pose_reported_off_its_target_mid_grid_is_a_fault(tmp_path):
+    tr, arm, _ = _prober(tmp_path)
+    arm.off[60] = 0.2
+    r = _probe(tr)
+    assert r.stop_reason == STOP_ERROR and isinstance(r.error, MissedTarget) and r.retracted
+    assert "0.200 mm off, beyond the arrival tolerance 0.1 mm" in str(r.error)
+    # the retraction starts from the target, not from the pose reported
+    _retracted_then_stopped(tr, arm, arm.moves[60][1], UP)
+
+
+def test_an_interrupted_grid_keeps_its_probes_retracts_and_stops(tmp_path):
+    tr, arm, sensor = _prober(tmp_path)
+    sensor.fail[50] = KeyboardInterrupt()
+    with pytest.raises(KeyboardInterrupt):
+        _probe(tr, name="cut")
+    tr.log.close()
+    _retracted_then_stopped(tr, arm, arm.moves[-2][1], UP)
+    recs = _records(tmp_path)
+    assert recs[-1] == {"type": "end", "grid": "cut", "reason": "interrupted", "error": None, "retracted": True}
+    assert len(load_probe_log(tmp_path / "log.jsonl")["cut"]) == 1
+
+
+def test_probe_refuses_a_frame_that_is_not_orthonormal_to_the_approach(tmp_path):
+    tr, arm, _ = _prober(tmp_path)
+    for fu, fv in [(FU, [0.0, 0.0, 1.0]), ([0.0, 0.0, 1.0], FV), (FU, [0.6, 0.8, 0.0])]:
+        with pytest.raises(ValueError, match=r"^g: frame_u and frame_v must be orthonormal and perpendicular "
+                                             r"to the approach$"):
+            tr.probe(P0, PROBES, DOWN, fu, fv, name="g")
+    with pytest.raises(ValueError, match=r"^g: offsets_mm must be a finite \(n, 2\) array"):
+        tr.probe(P0, [[0.0, 0.0, 0.0]], DOWN, FU, FV, name="g")
+    assert arm.calls == [] and not (tmp_path / "log.jsonl").exists()  # nothing moved, nothing logged
+    # a frame off by rounding is accepted; frames are normalised
+    r = tr.probe(P0, PROBES[:1], DOWN, 2.0 * FU, [1e-9, 1.0, 0.0], name="g")
+    assert r.complete
+
+
+# ----------------------------------------------------------------------------- the guarded move
+
+
+class _Monitor:
+    """Stands in for the ForceMonitor (whose thread reads the sensor at its own pace): guarded
+    move number ``at`` (from 0) reports the given ``Watch`` fields; with ``interrupt`` the
+    arm's MOVE then raises ``MoveInterrupted``, as when the monitor's STOP lands mid-move."""
+
+    def __init__(self, arm, at=None, interrupt=True, **watch):
+        self.arm, self.at, self.interrupt, self.watch, self.guarded = arm, at, interrupt, watch, 0
+
+    @contextmanager
+    def guard(self):
+        w = Watch()
+        if self.guarded == self.at:
+            for key, value in self.watch.items():
+                setattr(w, key, value)
+            if self.interrupt:
+                self.arm.fail[len(self.arm.moves)] = MoveInterrupted(31, "stopped during move", self.arm.last_pose)
+        self.guarded += 1
+        yield w
+
+
+def _guarded_prober(tmp_path, at=None, interrupt=True, **watch):
+    tr, arm, sensor = _prober(tmp_path, monitor=True)
+    tr.monitor = _Monitor(arm, at, interrupt, **watch)
+    return tr, arm, sensor
+
+
+def test_with_the_monitor_every_move_of_a_grid_is_guarded_but_not_the_retraction(tmp_path):
+    tr, arm, _ = _guarded_prober(tmp_path)
+    r = _probe(tr)
+    assert r.complete and tr.monitor.guarded == len(arm.moves)  # transits, approaches and lifts
+    plain, parm, _ = _prober(tmp_path)
+    ref = plain.probe(P0, PROBES, DOWN, FU, FV, name="h")
+    assert np.array_equal(r.points, ref.points) and [m[1:] for m in arm.moves] == [m[1:] for m in parm.moves]
+
+
+def test_a_force_trip_during_a_guarded_move_resets_retracts_and_stops(tmp_path):
+    reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
+    tr, arm, _ = _guarded_prober(tmp_path, at=5, tripped=reading, stopped=True)
+    r = _probe(tr)
+    assert r.stop_reason == STOP_FORCE_LIMIT and r.retracted and r.n_contacts == 0 and tr.safety_stops == 1
+    assert isinstance(r.error, ForceLimit)
+    assert str(r.error) == ("contact force 4.000 N reaching the limit 3.5 N during a move; "
+                            "stopped mid-move, retracted and stopped")
+    # the interrupted MOVE (number 5), RESET, the retraction from the last target reached, STOP
+    assert len(arm.moves) == 7
+    _retracted_then_stopped(tr, arm, arm.moves[4][1], UP, calls_before=("MOVE", "RESET"))
+    tr.log.close()
+    assert _records(tmp_path)[-1]["reason"] == STOP_FORCE_LIMIT
+
+
+def test_a_saturation_trip_after_the_move_ended_is_a_saturation_stop(tmp_path):
+    reading = ForceReading(np.array([0.0, 1.0]), (0, 0), 7, True)
+    tr, arm, _ = _guarded_prober(tmp_path, at=3, interrupt=False, tripped=reading, stopped=True)
+    r = _probe(tr)
+    assert r.stop_reason == STOP_SATURATION and r.retracted and tr.safety_stops == 1
+    assert str(r.error) == "joystick saturated during a move; stopped mid-move, retracted and stopped"
+    _retracted_then_stopped(tr, arm, arm.moves[2][1], UP, calls_before=("MOVE", "RESET"))
+
+
+def test_a_trip_whose_retraction_fails_still_stops(tmp_path):
+    reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
+    tr, arm, _ = _guarded_prober(tmp_path, at=5, tripped=reading, stopped=True)
+    arm.dead_from, arm.dead_error = 6, ConnectionLost("gone")
+    r = _probe(tr)
+    assert r.stop_reason == STOP_FORCE_LIMIT and not r.retracted and tr.safety_stops == 1
+    assert [c[0] for c in arm.calls[-4:]] == ["MOVE", "RESET", "MOVE", "STOP"]
+
+
+def test_a_sensor_fault_during_a_guarded_move_resets_then_retracts_and_stops(tmp_path):
+    fault = RigTimeout("joystick: no frame within 1 s")
+    tr, arm, _ = _guarded_prober(tmp_path, at=5, error=fault, stopped=True)
+    r = _probe(tr)
+    assert r.stop_reason == STOP_ERROR and r.error is fault and r.retracted and tr.safety_stops == 0
+    _retracted_then_stopped(tr, arm, arm.moves[4][1], UP, calls_before=("MOVE", "RESET"))
+
+
+def test_a_failed_monitor_stop_is_an_error_without_reset(tmp_path):
+    # the monitor tripped but its STOP got no answer: nothing to RESET; the fault path retracts
+    reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
+    fault = RigTimeout("no reply to STOP")
+    tr, arm, _ = _guarded_prober(tmp_path, at=5, interrupt=False, tripped=reading, error=fault, stopped=False)
+    r = _probe(tr)
+    assert r.stop_reason == STOP_ERROR and r.error is fault and r.retracted and tr.safety_stops == 0
+    assert ("RESET",) not in arm.calls
+    # from the last target acknowledged: the move the monitor failed in is not trusted
+    _retracted_then_stopped(tr, arm, arm.moves[4][1], UP, calls_before=("MOVE",))
+
+
+def test_an_arm_fault_during_a_guarded_move_without_a_trip_is_the_arms(tmp_path):
+    tr, arm, _ = _guarded_prober(tmp_path)
+    arm.fail[5] = MoveInterrupted(32, "watchdog: no heartbeat", None)
+    r = _probe(tr)
+    assert r.stop_reason == STOP_ERROR and r.error is arm.fail[5] and r.retracted
+    assert ("RESET",) not in arm.calls
+    _retracted_then_stopped(tr, arm, arm.moves[4][1], UP, calls_before=("MOVE",))
+
+
+def test_the_guarded_lift_of_a_grid_trips_too(tmp_path):
+    # the lift after the first contact is the first move at approach speed that rises
+    tr, arm, _ = _prober(tmp_path)
+    _probe(tr, offsets=PROBES[:1])
+    n_lift = len(arm.moves) - 1
+    reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
+    tr, arm, _ = _guarded_prober(tmp_path, at=n_lift, tripped=reading, stopped=True)
+    r = _probe(tr, name="lift")
+    assert r.stop_reason == STOP_FORCE_LIMIT and r.n_contacts == 1
+    _retracted_then_stopped(tr, arm, arm.moves[n_lift - 1][1], UP, calls_before=("MOVE", "RESET"))
