@@ -43,8 +43,10 @@ from toolkit.rig.tracker import (
     ContourTracker,
     TrackerConfig,
     TrackingAborted,
+    TrackResult,
     as_offsets,
     best_yaw,
+    error_text,
     load_contact_log,
     load_probe_log,
     stiffness_matched,
@@ -653,7 +655,7 @@ def test_a_dead_arm_mid_grid_is_not_retracted_but_still_sent_stop(tmp_path):
     arm.dead_from, arm.dead_error = 60, OSError(5, "Input/output error")
     arm.stop_error = RigTimeout("no reply to STOP")
     r = _probe(tr)
-    assert r.stop_reason == STOP_ERROR and not r.retracted and r.n_contacts == 1
+    assert r.stop_reason == STOP_ERROR and r.retracted is False and r.n_contacts == 1
     # an OS error of the arm's port is a lost connection, named as the arm's
     assert isinstance(r.error, ConnectionLost) and str(r.error) == "arm failed: OSError: [Errno 5] Input/output error"
     assert [c[0] for c in arm.calls[-3:]] == ["MOVE", "MOVE", "STOP"]  # the failed move, the retraction tried
@@ -802,7 +804,7 @@ def test_a_trip_whose_retraction_fails_still_stops(tmp_path):
     tr, arm, _ = _guarded_prober(tmp_path, at=5, tripped=reading, stopped=True)
     arm.dead_from, arm.dead_error = 6, ConnectionLost("gone")
     r = _probe(tr)
-    assert r.stop_reason == STOP_FORCE_LIMIT and not r.retracted and tr.safety_stops == 1
+    assert r.stop_reason == STOP_FORCE_LIMIT and r.retracted is False and tr.safety_stops == 1
     assert [c[0] for c in arm.calls[-4:]] == ["MOVE", "RESET", "MOVE", "STOP"]
 
 
@@ -845,3 +847,199 @@ def test_the_guarded_lift_of_a_grid_trips_too(tmp_path):
     r = _probe(tr, name="lift")
     assert r.stop_reason == STOP_FORCE_LIMIT and r.n_contacts == 1
     _retracted_then_stopped(tr, arm, arm.moves[n_lift - 1][1], UP, calls_before=("MOVE", "RESET"))
+
+
+# ----------------------------------------------------------------------------- the log, the messages
+
+
+def test_contact_log_appends_flushed_lines_and_reopens_after_close(tmp_path, monkeypatch):
+    synced = []
+    monkeypatch.setattr("toolkit.rig.tracker.os.fsync", synced.append)
+    path = tmp_path / "log.jsonl"
+    log = ContactLog(path)
+    assert log.fsync is False
+    log.close()  # never opened: nothing to close
+    log.write({"type": "curve", "name": "a"})
+    assert path.read_text() == '{"type": "curve", "name": "a"}\n'  # flushed at once
+    log.close()
+    log.write({"type": "end", "curve": "a"})  # opened again, appended
+    log.close()
+    assert [json.loads(x) for x in path.read_text().splitlines()] == [{"type": "curve", "name": "a"},
+                                                                       {"type": "end", "curve": "a"}]
+    assert synced == []
+    with ContactLog(path, fsync=True) as log:
+        log.write({"type": "x"})
+        assert synced == [log._f.fileno()]
+    assert log._f is None
+
+
+def test_a_log_whose_last_run_died_mid_line_loses_nothing_of_the_next_run(tmp_path):
+    # The first run died mid-write; the next one appends to the same log (the demo's --log):
+    # its first record must not be glued to the partial line (it was, and the whole next curve
+    # was lost with its header).
+    path = tmp_path / "log.jsonl"
+    _write_log(path, [{"type": "curve", "name": "a", "plane_normal": [0, 1, 0], "approach": [0, 0, -1]},
+                      {"type": "contact", "curve": "a", "half": 1, "i": 0, "point_mm": [0.0, 0.0, 0.0]}],
+               tail='{"type": "contact", "curve": "a", "half": 1, "i": 1, "point_mm": [1.0, 0')
+    with ContactLog(path) as log:
+        log.write({"type": "curve", "name": "b", "plane_normal": [0, 1, 0], "approach": [0, 0, -1]})
+        for i, pt in enumerate([[5.0, 0.0, 0.0], [6.0, 0.0, 0.0]]):
+            log.write({"type": "contact", "curve": "b", "half": -1, "i": i, "point_mm": pt})
+        log.write({"type": "contact", "curve": "b", "half": 1, "i": 0, "point_mm": [7.0, 0.0, 0.0]})
+    curves = load_contact_log(path)
+    assert sorted(curves) == ["a", "b"]
+    assert np.array_equal(curves["a"].points, [[0.0, 0.0, 0.0]]) and curves["a"].name == "a"
+    # the -1 half reversed, then the +1 half
+    assert np.array_equal(curves["b"].points, [[6.0, 0.0, 0.0], [5.0, 0.0, 0.0], [7.0, 0.0, 0.0]])
+    assert curves["b"].name == "b"
+    assert sum(1 for _ in path.read_text().splitlines()) == 7  # the partial line kept on its own
+
+
+def test_error_text_is_the_type_and_the_message():
+    assert error_text(None) is None
+    assert error_text(RigTimeout("no reply to MOVE")) == "RigTimeout: no reply to MOVE"
+    assert error_text(ValueError("")) == "ValueError: "
+
+
+def test_tracking_aborted_names_each_incomplete_curve_and_its_error():
+    def result(name, reason, n, error=None):
+        curve = DataCurve(np.column_stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)]), [0, 1, 0],
+                          [0, 0, -1], name=name) if n else None
+        return TrackResult(name, curve, reason, error, np.zeros(n), np.zeros(n), 10)
+
+    results = [result("c0", STOP_LENGTH, 5), result("c1", STOP_ERROR, 3, RigTimeout("no reply to MOVE")),
+               result("c2", STOP_NO_CONTACT, 0)]
+    exc = TrackingAborted(results)
+    assert exc.results == results and exc.results is not results
+    assert str(exc) == ("tracking aborted: c1: error after 3 contacts (no reply to MOVE); "
+                        "c2: no_contact after 0 contacts")
+
+
+# ----------------------------------------------------------------------------- the TouchSensor interface, in process
+
+
+def _flat_tracker(tmp_path=None, **cfg):
+    rig = SimulatedRig(BoxWorld([300.0, -50.0, 0.0], [400.0, 50.0, FLAT_Z]), stiffness_n_per_mm=50.0)
+    arm, sensor = _Arm(rig), _Sensor(rig)
+    log = ContactLog(tmp_path / "log.jsonl") if tmp_path is not None else None
+    return ContourTracker(arm, sensor, rig.mount, TrackerConfig(**cfg), log=log), arm, sensor
+
+
+def test_snap_to_surface_returns_the_first_contact_and_backs_off(tmp_path):
+    tr, arm, _ = _flat_tracker()
+    hit = tr.snap_to_surface(P0 + [1.0, 2.0, 0.5], DOWN)
+    k = 50.0
+    f = k * (FLAT_Z - hit[2])
+    assert np.allclose(hit[:2], P0[:2] + [1.0, 2.0], atol=1e-9)
+    assert tr.config.contact_threshold_n <= f < tr.config.contact_threshold_n + 0.05 * k / 3.5 + 1e-9
+    moves = arm.moves
+    assert np.allclose(_tip(tr, moves[0][1]), P0 + [1.0, 2.0, 0.5] + 2.0 * UP, atol=1e-9)  # standoff before it
+    # last: back along -approach by standoff_mm from where the contact was read, at approach speed
+    assert np.allclose(_tip(tr, moves[-1][1]), _tip(tr, moves[-2][1]) + 2.0 * UP, atol=1e-9)
+    assert moves[-1][2] == tr.config.approach_speed_mm_s
+    assert np.allclose(_tip(tr, moves[-2][1]) + tr.mount.compliance_mm_per_n * np.array([0.0, 0.0, f]), hit,
+                       atol=1e-9)
+
+
+def test_snap_to_surface_errors_name_the_input_and_the_fault(tmp_path):
+    tr, arm, sensor = _flat_tracker()
+    with pytest.raises(ValueError, match=r"^point must have shape \(3,\)"):
+        tr.snap_to_surface([1.0, 2.0], DOWN)
+    with pytest.raises(ValueError, match=r"^approach must be a non-zero direction"):
+        tr.snap_to_surface(P0, [0.0, 0.0, 0.0])
+    assert arm.calls == []
+    with pytest.raises(RigError) as info:
+        tr.snap_to_surface(P0 + [0.0, 0.0, 20.0], DOWN)
+    assert str(info.value) == "no contact within 6.0 mm along [0.0, 0.0, -1.0] from [350.0, 0.0, 62.0]"
+    # a sensor fault: raised as it is, after the retraction and STOP
+    fault = RigTimeout("joystick: no frame")
+    sensor.fail[sensor.reads + 3] = fault
+    with pytest.raises(RigTimeout) as info:
+        tr.snap_to_surface(P0, DOWN)
+    assert info.value is fault
+    _retracted_then_stopped(tr, arm, arm.moves[-2][1], UP)
+    # an OS error of the arm: a lost connection of the arm
+    arm.fail[len(arm.moves) + 2] = OSError(5, "Input/output error")
+    with pytest.raises(ConnectionLost, match=r"^arm failed: OSError: \[Errno 5\] Input/output error$"):
+        tr.snap_to_surface(P0, DOWN)
+    assert tr.safety_stops == 0
+    # safety stops: raised as the ForceLimit, counted each
+    sensor.saturate_from = sensor.reads
+    for n in (1, 2):
+        with pytest.raises(ForceLimit, match="^joystick saturated; retracted and stopped$"):
+            tr.snap_to_surface(P0, DOWN)
+        assert tr.safety_stops == n
+
+
+def test_a_tilted_approach_puts_the_sensing_axes_in_its_vertical_plane(tmp_path):
+    a = np.array([0.5, 0.5, -1.0]) / np.sqrt(1.5)
+    n_vertical = np.cross(a, [0.0, 0.0, 1.0])
+    n_vertical /= np.linalg.norm(n_vertical)
+    tr, arm, sensor = _flat_tracker()
+    hit = tr.snap_to_surface(P0, a)
+    assert hit[2] == pytest.approx(FLAT_Z, abs=0.05)
+    for m in arm.moves:
+        assert np.allclose(tr.mount.axes_world(m[1]) @ n_vertical, 0.0, atol=2e-3)
+    yaw = arm.moves[0][1].yaw
+    assert abs(yaw) > 10.0  # not the vertical approach's yaw
+    # a fault: the retraction keeps that yaw
+    sensor.fail[sensor.reads + 3] = RigTimeout("joystick: no frame")
+    with pytest.raises(RigTimeout):
+        tr.snap_to_surface(P0, a)
+    assert arm.calls[-2][1].yaw == yaw and np.allclose(_tip(tr, arm.calls[-2][1]),
+                                                       _tip(tr, arm.moves[-2][1]) - 3.0 * a, atol=1e-9)
+
+
+def test_a_fault_before_any_move_retracts_from_where_the_arm_is(tmp_path):
+    # no target commanded yet: from the arm's last known pose, else from WHERE
+    tr, arm, _ = _flat_tracker()
+    here = tr.mount.flange_for_tip(P0 + [0.0, 0.0, 5.0], 0.0)
+    arm.rig.set_pose(here)
+    arm.fail[0] = ConnectionLost("gone")
+    r = tr.probe(P0, PROBES[:1], DOWN, FU, FV)
+    assert r.stop_reason == STOP_ERROR and r.retracted is True
+    assert arm.calls[1] == ("WHERE",)
+    _retracted_then_stopped(tr, arm, here, UP)
+    tr, arm, _ = _flat_tracker()
+    known = arm.last_pose = tr.mount.flange_for_tip(P0 + [0.0, 0.0, 7.0], 0.0)
+    arm.fail[0] = ConnectionLost("gone")
+    r = tr.probe(P0, PROBES[:1], DOWN, FU, FV)
+    assert r.retracted is True and ("WHERE",) not in arm.calls
+    _retracted_then_stopped(tr, arm, known, UP)
+
+
+def test_trace_names_unnamed_planes_and_refuses_short_curves(tmp_path):
+    class Plane:
+        def __init__(self, normal, approach):
+            self.normal, self.approach = normal, approach
+
+    planes = [Plane([0.0, 1.0, 0.0], DOWN), Plane([1.0, 0.0, 0.0], DOWN)]
+    tr, arm, _ = _flat_tracker()
+    curves = tr.trace(P0, planes, 1.5, 0.4)
+    assert [c.name for c in curves] == ["curve0", "curve1"] and [r.name for r in tr.results] == ["curve0", "curve1"]
+    # the spacing asked for, along the flat top
+    steps = np.linalg.norm(np.diff(curves[0].points, axis=0), axis=1)
+    assert np.median(steps) == pytest.approx(0.4, rel=0.05)
+    n = min(len(c) for c in curves)
+    assert n >= 5
+    tr, _, _ = _flat_tracker(min_points=n)  # exactly min_points contacts: enough
+    assert len(tr.trace(P0, planes, 1.5, 0.4)) == 2
+    tr, _, _ = _flat_tracker(min_points=n + 1)
+    from toolkit.sensing import CurveTooShort
+
+    with pytest.raises(CurveTooShort) as info:
+        tr.trace(P0, planes, 1.5, 0.4)
+    short = [r for r in tr.results if r.n_contacts == n]
+    assert [t.name for t in info.value.results] == [r.name for r in short]
+    for t, r in zip(info.value.results, short):
+        assert (t.curve is r.curve and t.n_requested == 0 and t.n_contacts == n and t.n_misses == 0
+                and t.n_gaps == 0 and t.too_short is True)
+    assert str(info.value).startswith(f"curve too short: {short[0].name}: {n} contacts of 0 requested (0 missed "
+                                      f"the mesh, 0 beyond the reach limit), need {n + 1}")
+
+
+def test_sense_tracks_at_half_a_millimetre_by_default(tmp_path):
+    tr, _, _ = _flat_tracker()
+    curve = tr.sense(P0, [0.0, 1.0, 0.0], DOWN, 2.0)
+    assert curve.name == "curve"
+    assert np.median(np.linalg.norm(np.diff(curve.points, axis=0), axis=1)) == pytest.approx(0.5, rel=0.05)

@@ -327,7 +327,10 @@ class ContactLog:
 
     def open(self) -> None:
         if self._f is None:
+            partial = _ends_mid_line(self.path)
             self._f = open(self.path, "a", encoding="utf-8")
+            if partial:  # an earlier run died mid-write: end its line, or the next record is lost
+                self._f.write("\n")
 
     def close(self) -> None:
         if self._f is not None:
@@ -340,6 +343,18 @@ class ContactLog:
         self._f.flush()
         if self.fsync:
             os.fsync(self._f.fileno())
+
+
+def _ends_mid_line(path: Path) -> bool:
+    """``path`` exists, is not empty and does not end in a newline (a process died mid-write)."""
+    try:
+        with open(path, "rb") as f:
+            if f.seek(0, os.SEEK_END) == 0:
+                return False
+            f.seek(-1, os.SEEK_END)
+            return f.read(1) != b"\n"
+    except FileNotFoundError:
+        return False
 
 
 def _log_records(path: str | os.PathLike) -> Iterator[dict]:
