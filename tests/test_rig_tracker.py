@@ -502,11 +502,12 @@ class _Arm:
 
 class _Sensor:
     """The rig's force at the current pose, no converter. ``fail`` maps a reading's number (from
-    0) to the error it raises; from ``saturate_from`` on the readings are saturated; from
-    ``scale_from[0]`` on the force is multiplied by ``scale_from[1]``."""
+    0) to the error it raises; the readings numbered in ``blank`` are zero (contact lost); from
+    ``saturate_from`` on the readings are saturated; from ``scale_from[0]`` on the force is
+    multiplied by ``scale_from[1]``. ``seen`` keeps every force returned."""
 
     def __init__(self, rig):
-        self.rig, self.reads, self.fail = rig, 0, {}
+        self.rig, self.reads, self.fail, self.blank, self.seen = rig, 0, {}, set(), []
         self.saturate_from, self.scale_from = None, None
 
     def read(self):
@@ -514,9 +515,10 @@ class _Sensor:
         self.reads += 1
         if n in self.fail:
             raise self.fail[n]
-        f = self.rig.contact()[0]
+        f = np.zeros(2) if n in self.blank else self.rig.contact()[0]
         if self.scale_from is not None and n >= self.scale_from[0]:
             f = f * self.scale_from[1]
+        self.seen.append(f)
         return ForceReading(f, (0, 0), n, self.saturate_from is not None and n >= self.saturate_from)
 
 
@@ -918,8 +920,10 @@ def test_tracking_aborted_names_each_incomplete_curve_and_its_error():
 # ----------------------------------------------------------------------------- the TouchSensor interface, in process
 
 
-def _flat_tracker(tmp_path=None, **cfg):
-    rig = SimulatedRig(BoxWorld([300.0, -50.0, 0.0], [400.0, 50.0, FLAT_Z]), stiffness_n_per_mm=50.0)
+def _flat_tracker(tmp_path=None, stiffness=50.0, mount=None, **cfg):
+    rig = SimulatedRig(BoxWorld([300.0, -50.0, 0.0], [400.0, 50.0, FLAT_Z]), stiffness_n_per_mm=stiffness)
+    if mount is not None:
+        rig.mount = mount
     arm, sensor = _Arm(rig), _Sensor(rig)
     log = ContactLog(tmp_path / "log.jsonl") if tmp_path is not None else None
     return ContourTracker(arm, sensor, rig.mount, TrackerConfig(**cfg), log=log), arm, sensor
@@ -1043,3 +1047,112 @@ def test_sense_tracks_at_half_a_millimetre_by_default(tmp_path):
     curve = tr.sense(P0, [0.0, 1.0, 0.0], DOWN, 2.0)
     assert curve.name == "curve"
     assert np.median(np.linalg.norm(np.diff(curve.points, axis=0), axis=1)) == pytest.approx(0.5, rel=0.05)
+
+
+# ----------------------------------------------------------------------------- the control loop's rules, in process
+
+Y_PLANE = np.array([0.0, 1.0, 0.0])  # tracks along x over the flat top
+
+
+def test_contact_is_lost_after_lost_steps_readings_below_the_threshold_in_a_row():
+    tr, _, sensor = _flat_tracker(lost_steps=3)
+    r = tr.track_curve(P0, Y_PLANE, DOWN, 5.0, 0.5)
+    assert r.complete
+    a0 = next(i for i, f in enumerate(sensor.seen) if np.hypot(*f) >= tr.config.contact_threshold_n)
+    first = a0 + 8  # in the first half's tracking (settled, 10 steps to go)
+    for blanks, reason in [(2, STOP_LENGTH), (3, STOP_CONTACT_LOST)]:
+        tr, _, sensor = _flat_tracker(lost_steps=3)
+        sensor.blank = set(range(first, first + blanks))
+        r = tr.track_curve(P0, Y_PLANE, DOWN, 5.0, 0.5)
+        assert r.stop_reason == reason, blanks
+
+
+def test_the_halves_split_at_p_without_taking_its_contacts_twice(tmp_path):
+    tr, _, _ = _flat_tracker(tmp_path)
+    spacing = 0.5
+    r = tr.track_curve(P0, Y_PLANE, DOWN, 3.0, spacing, name="c")
+    tr.log.close()
+    t0 = np.cross(Y_PLANE, DOWN)
+    recs = [x for x in _records(tmp_path) if x["type"] == "contact"]
+    plus = np.array([x["point_mm"] for x in recs if x["half"] == 1])
+    minus = np.array([x["point_mm"] for x in recs if x["half"] == -1])
+    assert abs((plus[0] - P0) @ t0) < 0.5 * spacing  # the first half starts at p
+    s_minus = (minus - P0) @ -t0
+    assert np.all(s_minus >= 0.5 * spacing) and s_minus[0] < 1.5 * spacing  # the second from half a step on
+    assert np.all(np.diff((r.curve.points - P0) @ t0) > 0)
+
+
+def test_settling_waits_for_settle_steps_readings_within_the_tolerance(tmp_path):
+    # a soft object (0.2 N per approach step) and a threshold near the force: the approach's
+    # last reading can already be within the tolerance
+    for cfg in [dict(contact_threshold_n=0.95, settle_tolerance_n=0.2, settle_steps=2),
+                dict(settle_tolerance_n=0.05, settle_steps=3),
+                dict(settle_tolerance_n=1e-9, max_settle_steps=5)]:  # never calm: the timeout settles
+        tr, _, sensor = _flat_tracker(tmp_path, stiffness=5.0, **cfg)
+        tr.track_curve(P0, Y_PLANE, DOWN, 1.0, 0.5, name="c")
+        tr.log.close()
+        c = tr.config
+        mags = [float(np.hypot(*f)) for f in sensor.seen]
+        a0 = next(i for i, m in enumerate(mags) if m >= c.contact_threshold_n)  # the approach's contact
+        calm, k = 0, 0
+        while True:  # the documented rule, over the tracking readings from a0 on
+            calm = calm + 1 if abs(c.force_n - mags[a0 + k]) <= c.settle_tolerance_n else 0
+            if calm >= c.settle_steps or k >= c.max_settle_steps:
+                break
+            k += 1
+        first = next(x for x in _records(tmp_path) if x["type"] == "contact")
+        assert first["force_n"] == sensor.seen[a0 + k].tolist(), cfg
+        (tmp_path / "log.jsonl").unlink()
+
+
+def test_the_tangent_is_fitted_over_the_documented_window(monkeypatch, tmp_path):
+    import toolkit.rig.tracker as tracker_module
+
+    calls = []
+    real = tracker_module.tangent_from_contacts
+
+    def spy(contacts, plane_normal, forward):
+        calls.append(np.array(contacts))
+        return real(contacts, plane_normal, forward)
+
+    monkeypatch.setattr(tracker_module, "tangent_from_contacts", spy)
+    tr, _, _ = _flat_tracker(tmp_path, tangent_window_mm=2.0, tangent_start_mm=0.5, tangent_min_points=4)
+    tr.track_curve(P0, Y_PLANE, DOWN, 4.0, 0.1, name="c")
+    tr.log.close()
+    c = tr.config
+    recs = [x for x in _records(tmp_path) if x["type"] == "contact"]
+    halves = {h: np.array([x["point_mm"] for x in recs if x["half"] == h]) for h in (1, -1)}
+    assert len(calls) > 40
+    starts = {}
+    for cs in calls:
+        h = 1 if any(np.array_equal(cs[-1], q) for q in halves[1]) else -1
+        pts = halves[h]
+        m = next(i for i, q in enumerate(pts) if np.array_equal(q, cs[-1])) + 1  # contacts so far
+        starts.setdefault(h, (cs, m))
+        d = np.linalg.norm(cs - cs[-1], axis=1)
+        # the contacts back from the last until one is tangent_window_mm away, and at least
+        # tangent_min_points of them
+        assert len(cs) >= min(c.tangent_min_points, m)
+        assert np.all(d[1:len(cs) - c.tangent_min_points + 1] < c.tangent_window_mm)
+        assert d[0] >= c.tangent_window_mm or np.array_equal(cs[0], pts[0])
+    assert set(starts) == {1, -1}
+    for h, (cs, m) in starts.items():
+        # the fit starts once the half's contacts span tangent_start_mm, not a step earlier
+        pts = halves[h]
+        assert np.linalg.norm(pts[m - 1] - pts[0]) >= c.tangent_start_mm
+        assert np.linalg.norm(pts[m - 2] - pts[0]) < c.tangent_start_mm
+    assert max(len(cs) for cs in calls) > 2.0 / 0.1 - 2  # the window did reach its length
+
+
+def test_a_pin_beside_the_flange_axis_is_tracked_at_its_yaw():
+    # the pin 5 mm off the flange's axis, and a plane whose best yaw is not 0
+    from toolkit.rig.joystick import SensorMount
+
+    mount = SensorMount(pin_offset_mm=(5.0, 0.0, -60.0))
+    tr, arm, _ = _flat_tracker(mount=mount)
+    x_plane = np.array([1.0, 0.0, 0.0])
+    r = tr.track_curve(P0, x_plane, DOWN, 2.0, 0.5)
+    assert r.complete and abs(arm.moves[-1][1].yaw) > 45.0
+    pts = r.curve.points
+    assert np.max(np.abs((pts - P0) @ x_plane)) < 1e-6  # in the sampling plane
+    assert np.all(pts[:, 2] <= FLAT_Z + 1e-9) and np.all(pts[:, 2] > FLAT_Z - 0.05)
