@@ -431,6 +431,8 @@ def test_load_probe_log_reads_each_grids_probes_in_order(tmp_path):
                      {"type": "grid", "name": "a"}, {"type": "probe", "grid": "a", "point_mm": [2.0, 2.0, 2.0]}])
     assert np.array_equal(load_probe_log(log)["a"], [[2.0, 2.0, 2.0]])
     assert load_probe_log(str(log)).keys() == {"a"}  # a path given as text
+    _write_log(log, [{"type": "grid", "name": "n"}, {"type": "probe", "grid": "n", "point_mm": [1, 2, 3]}])
+    assert load_probe_log(log)["n"].dtype == np.float64  # integers only
 
 
 # ----------------------------------------------------------------------------- grid probing, in process
@@ -734,9 +736,16 @@ def test_probe_refuses_a_frame_that_is_not_orthonormal_to_the_approach(tmp_path)
     with pytest.raises(ValueError, match=r"^g: offsets_mm must be a finite \(n, 2\) array"):
         tr.probe(P0, [[0.0, 0.0, 0.0]], DOWN, FU, FV, name="g")
     assert arm.calls == [] and not (tmp_path / "log.jsonl").exists()  # nothing moved, nothing logged
-    # a frame off by rounding is accepted; frames are normalised
-    r = tr.probe(P0, PROBES[:1], DOWN, 2.0 * FU, [1e-9, 1.0, 0.0], name="g")
-    assert r.complete
+    for args, what in [((P0[:2], PROBES, DOWN, FU, FV), r"^reference must have shape \(3,\)"),
+                       ((P0, PROBES, [0.0, 0.0, 0.0], FU, FV), "^approach must be a non-zero direction"),
+                       ((P0, PROBES, DOWN, [0.0, 0.0, 0.0], FV), "^frame_u must be a non-zero direction"),
+                       ((P0, PROBES, DOWN, FU, [0.0, 0.0, 0.0]), "^frame_v must be a non-zero direction")]:
+        with pytest.raises(ValueError, match=what):
+            tr.probe(*args)
+    assert arm.calls == [] and not (tmp_path / "log.jsonl").exists()  # nothing moved, nothing logged
+    # a frame off by rounding is accepted; frames are normalised; the default name
+    r = tr.probe(P0, PROBES[:1], DOWN, 2.0 * FU, [1e-9, 1.0, 0.0])
+    assert r.complete and r.name == "grid"
 
 
 # ----------------------------------------------------------------------------- the guarded move
@@ -1156,3 +1165,15 @@ def test_a_pin_beside_the_flange_axis_is_tracked_at_its_yaw():
     pts = r.curve.points
     assert np.max(np.abs((pts - P0) @ x_plane)) < 1e-6  # in the sampling plane
     assert np.all(pts[:, 2] <= FLAT_Z + 1e-9) and np.all(pts[:, 2] > FLAT_Z - 0.05)
+
+
+def test_the_lift_after_a_probe_that_touched_nothing_is_guarded_too(tmp_path):
+    offsets = [[0.0, 0.0], [0.0, 60.0]]  # the second beside the box
+    tr, arm, _ = _prober(tmp_path)
+    assert _probe(tr, offsets=offsets).stop_reason == STOP_NO_CONTACT
+    n_lift = len(arm.moves) - 1
+    reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
+    tr, arm, _ = _guarded_prober(tmp_path, at=n_lift, tripped=reading, stopped=True)
+    r = _probe(tr, offsets=offsets, name="lift")
+    assert r.stop_reason == STOP_FORCE_LIMIT and r.n_contacts == 1 and tr.monitor.guarded == n_lift + 1
+    _retracted_then_stopped(tr, arm, arm.moves[n_lift - 1][1], UP, calls_before=("MOVE", "RESET"))
