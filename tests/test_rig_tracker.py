@@ -1089,6 +1089,14 @@ def test_the_halves_split_at_p_without_taking_its_contacts_twice(tmp_path):
     s_minus = (minus - P0) @ -t0
     assert np.all(s_minus >= 0.5 * spacing) and s_minus[0] < 1.5 * spacing  # the second from half a step on
     assert np.all(np.diff((r.curve.points - P0) @ t0) > 0)
+    # each record: its number within the half, the reading and the flange pose it came from
+    for h, pts in ((1, plus), (-1, minus)):
+        assert [x["i"] for x in recs if x["half"] == h] == list(range(len(pts)))
+    for x in recs:
+        flange = Pose(*x["flange"])
+        f_world = np.asarray(x["force_n"]) @ tr.mount.axes_world(flange)
+        assert np.allclose(tr.mount.tip_at_rest(flange) + tr.mount.compliance_mm_per_n * f_world, x["point_mm"],
+                           atol=1e-9)
 
 
 def test_settling_waits_for_settle_steps_readings_within_the_tolerance(tmp_path):
