@@ -692,6 +692,7 @@ def test_saturation_mid_grid_retracts_then_stops(tmp_path):
     tr.log.close()
     assert _records(tmp_path)[-1] == {"type": "end", "grid": "g", "reason": STOP_SATURATION,
                                       "error": "ForceLimit: joystick saturated; retracted and stopped"}
+    assert _probe(tr, name="again").stop_reason == STOP_SATURATION and tr.safety_stops == 2  # counted each
 
 
 def test_a_force_above_the_limit_mid_grid_retracts_then_stops(tmp_path):
