@@ -1031,6 +1031,7 @@ def test_trace_names_unnamed_planes_and_refuses_short_curves(tmp_path):
     tr, arm, _ = _flat_tracker()
     curves = tr.trace(P0, planes, 1.5, 0.4)
     assert [c.name for c in curves] == ["curve0", "curve1"] and [r.name for r in tr.results] == ["curve0", "curve1"]
+    assert [c.name for c in tr.trace(P0, [_P([0.0, 1.0, 0.0], DOWN, "mine")], 1.5, 0.4)] == ["mine"]
     # the spacing asked for, along the flat top
     steps = np.linalg.norm(np.diff(curves[0].points, axis=0), axis=1)
     assert np.median(steps) == pytest.approx(0.4, rel=0.05)
@@ -1134,7 +1135,7 @@ def test_the_tangent_is_fitted_over_the_documented_window(monkeypatch, tmp_path)
         return real(contacts, plane_normal, forward)
 
     monkeypatch.setattr(tracker_module, "tangent_from_contacts", spy)
-    tr, _, _ = _flat_tracker(tmp_path, tangent_window_mm=2.0, tangent_start_mm=0.5, tangent_min_points=4)
+    tr, _, _ = _flat_tracker(tmp_path, tangent_window_mm=3.0, tangent_start_mm=0.5, tangent_min_points=4)
     tr.track_curve(P0, Y_PLANE, DOWN, 4.0, 0.1, name="c")
     tr.log.close()
     c = tr.config
@@ -1159,21 +1160,25 @@ def test_the_tangent_is_fitted_over_the_documented_window(monkeypatch, tmp_path)
         pts = halves[h]
         assert np.linalg.norm(pts[m - 1] - pts[0]) >= c.tangent_start_mm
         assert np.linalg.norm(pts[m - 2] - pts[0]) < c.tangent_start_mm
-    assert max(len(cs) for cs in calls) > 2.0 / 0.1 - 2  # the window did reach its length
+    assert max(len(cs) for cs in calls) > 3.0 / 0.1 - 2  # the window did reach its length
 
 
 def test_a_pin_beside_the_flange_axis_is_tracked_at_its_yaw():
-    # the pin 5 mm off the flange's axis, and a plane whose best yaw is not 0
+    # the pin 5 mm off the flange's axis, and a plane whose best yaw is not 0, on the sphere
+    # (a flat face would hide a wrong offset or wrong axes: its force is the same everywhere)
     from toolkit.rig.joystick import SensorMount
 
-    mount = SensorMount(pin_offset_mm=(5.0, 0.0, -60.0))
-    tr, arm, _ = _flat_tracker(mount=mount)
+    rig = SimulatedRig(AnalyticWorld(sphere_surface()), mount=SensorMount(pin_offset_mm=(5.0, 0.0, -60.0)),
+                       stiffness_n_per_mm=50.0)
+    arm = _Arm(rig)
+    tr = ContourTracker(arm, _Sensor(rig), rig.mount, TrackerConfig())
     x_plane = np.array([1.0, 0.0, 0.0])
-    r = tr.track_curve(P0, x_plane, DOWN, 2.0, 0.5)
+    r = tr.track_curve(TOP, x_plane, DOWN, 4.0, 0.5)
     assert r.complete and abs(arm.moves[-1][1].yaw) > 45.0
     pts = r.curve.points
-    assert np.max(np.abs((pts - P0) @ x_plane)) < 1e-6  # in the sampling plane
-    assert np.all(pts[:, 2] <= FLAT_Z + 1e-9) and np.all(pts[:, 2] > FLAT_Z - 0.05)
+    assert np.max(np.abs((pts - TOP) @ x_plane)) < 1e-3  # in the sampling plane
+    dist = np.linalg.norm(pts - CENTRE, axis=1) - RADIUS  # inside by force / stiffness, no more
+    assert np.all(dist <= 1e-3) and np.all(dist >= -1.25 / 50.0 - 1e-3), (dist.min(), dist.max())
 
 
 def test_the_lift_after_a_probe_that_touched_nothing_is_guarded_too(tmp_path):
