@@ -1191,3 +1191,50 @@ def test_the_lift_after_a_probe_that_touched_nothing_is_guarded_too(tmp_path):
     r = _probe(tr, offsets=offsets, name="lift")
     assert r.stop_reason == STOP_FORCE_LIMIT and r.n_contacts == 1 and tr.monitor.guarded == n_lift + 1
     _retracted_then_stopped(tr, arm, arm.moves[n_lift - 1][1], UP, calls_before=("MOVE", "RESET"))
+
+
+# ----------------------------------------------------------------------------- small pieces
+
+
+def test_cross_is_the_cross_product():
+    from toolkit.rig.tracker import _cross
+
+    rng = np.random.default_rng(4)
+    for a, b in rng.normal(size=(20, 2, 3)):
+        assert np.allclose(_cross(a, b), np.cross(a, b), rtol=1e-14, atol=1e-14)
+
+
+def test_tangent_from_contacts_is_exact_on_a_parabola_across_its_chord():
+    # h = 0.05 s^2 over a chord from s = -2 to 2 (tilted in the plane by 30 deg): the fit is
+    # exact, its slope at the last point is 0.2
+    n = np.array([0.0, 1.0, 0.0])
+    c, s_ = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
+    et, en = np.array([c, 0.0, s_]), np.cross(n, [c, 0.0, s_])
+    s = np.linspace(-2.0, 2.0, 6)
+    pts = np.array([10.0, 5.0, 3.0]) + s[:, None] * et + (0.05 * s**2)[:, None] * en
+    true = (et + 0.2 * en) / np.linalg.norm(et + 0.2 * en)
+    assert np.allclose(tangent_from_contacts(pts, n, et), true, atol=1e-12)
+    # forward the other way: the same line, the other sense
+    assert np.allclose(tangent_from_contacts(pts, n, -et), -true, atol=1e-12)
+    # contacts straying off the plane: the tangent stays in it, the in-plane part unchanged
+    off = pts + np.outer(np.linspace(0.0, 0.3, 6), n)
+    t = tangent_from_contacts(off, n, et)
+    assert abs(t @ n) < 1e-12 and np.allclose(t, true, atol=1e-12)
+    # two points: the chord; one point, or two at the same place: none
+    assert np.allclose(tangent_from_contacts(pts[[0, 5]], n, et), et, atol=1e-12)
+    assert tangent_from_contacts(pts[[2, 2]], n, et) is None
+
+
+def test_arrival_tolerance_must_be_positive():
+    rig = _stepped_rig()
+    with pytest.raises(ValueError, match=r"^arrival_tolerance_mm must be > 0 mm, got 0$"):
+        ContourTracker(_Arm(rig), _Sensor(rig), rig.mount, arrival_tolerance_mm=0)
+
+
+def test_a_half_ends_after_its_steps_and_each_step_is_timed():
+    # 30 mm at 0.5 mm steps needs 60 steps; the factor allows ceil(0.1 * 60) + 10 = 16, plus
+    # max_settle_steps
+    tr, _, _ = _flat_tracker(max_steps_factor=0.1, max_settle_steps=40)
+    r = tr.track_curve(P0, Y_PLANE, DOWN, 30.0, 0.5)
+    assert r.stop_reason == "max_steps" and not r.complete and r.steps == 16 + 40
+    assert len(tr.step_times_s) == r.steps and all(0.0 < t < 1.0 for t in tr.step_times_s)
