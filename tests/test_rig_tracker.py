@@ -1238,3 +1238,30 @@ def test_a_half_ends_after_its_steps_and_each_step_is_timed():
     r = tr.track_curve(P0, Y_PLANE, DOWN, 30.0, 0.5)
     assert r.stop_reason == "max_steps" and not r.complete and r.steps == 16 + 40
     assert len(tr.step_times_s) == r.steps and all(0.0 < t < 1.0 for t in tr.step_times_s)
+
+
+def test_a_tilted_sampling_plane_counts_only_the_in_plane_force(tmp_path):
+    # the arm's four axes cannot put the sensing axes in a tilted plane: part of the measured
+    # force is across it, and the thresholds and the recorded forces use the rest
+    n = np.array([0.0, np.cos(np.radians(30.0)), np.sin(np.radians(30.0))])
+    tr, arm, sensor = _flat_tracker(tmp_path)
+    r = tr.track_curve(P0, n, DOWN, 2.0, 0.5, name="tilt")
+    tr.log.close()
+    assert r.complete
+    axes = tr.mount.axes_world(Pose(0.0, 0.0, 0.0, arm.moves[0][1].yaw))
+    f_world = np.array(sensor.seen) @ axes
+    mags = np.linalg.norm(f_world - np.outer(f_world @ n, n), axis=1)
+    assert np.abs(f_world @ n).max() > 0.1
+    thr = tr.config.contact_threshold_n
+    recs = [x for x in _records(tmp_path) if x["type"] == "contact"]
+    logged = np.array([x["force_n"] for x in recs]) @ axes
+    expect = np.linalg.norm(logged - np.outer(logged @ n, n), axis=1)
+    assert np.allclose(np.sort(r.forces_n), np.sort(expect), rtol=1e-12)
+    # the approach stopped at the first reading whose in-plane force reached the threshold: a
+    # transit, one approach step per reading below it, then the first tracking step
+    a0 = int(np.argmax(mags >= thr))
+    assert a0 > 0 and mags[a0 - 1] < thr
+    speeds = [m[2] for m in arm.moves]
+    c = tr.config
+    assert speeds[0] == c.speed_mm_s and speeds[1:1 + a0] == [c.approach_speed_mm_s] * a0
+    assert speeds[1 + a0] == c.speed_mm_s
