@@ -883,6 +883,11 @@ def test_contact_log_appends_flushed_lines_and_reopens_after_close(tmp_path, mon
         log.write({"type": "x"})
         assert synced == [log._f.fileno()]
     assert log._f is None
+    empty = tmp_path / "empty.jsonl"
+    empty.touch()  # an existing empty log: nothing to end
+    with ContactLog(empty) as log:
+        log.write({"type": "x"})
+    assert empty.read_text() == '{"type": "x"}\n'
 
 
 def test_a_log_whose_last_run_died_mid_line_loses_nothing_of_the_next_run(tmp_path):
@@ -1124,7 +1129,8 @@ def test_settling_waits_for_settle_steps_readings_within_the_tolerance(tmp_path)
         (tmp_path / "log.jsonl").unlink()
 
 
-def test_the_tangent_is_fitted_over_the_documented_window(monkeypatch, tmp_path):
+@pytest.mark.parametrize("window, min_points, spacing", [(3.0, 4, 0.1), (3.0, 6, 0.25)])
+def test_the_tangent_is_fitted_over_the_documented_window(monkeypatch, tmp_path, window, min_points, spacing):
     import toolkit.rig.tracker as tracker_module
 
     calls = []
@@ -1135,13 +1141,13 @@ def test_the_tangent_is_fitted_over_the_documented_window(monkeypatch, tmp_path)
         return real(contacts, plane_normal, forward)
 
     monkeypatch.setattr(tracker_module, "tangent_from_contacts", spy)
-    tr, _, _ = _flat_tracker(tmp_path, tangent_window_mm=3.0, tangent_start_mm=0.5, tangent_min_points=4)
-    tr.track_curve(P0, Y_PLANE, DOWN, 4.0, 0.1, name="c")
+    tr, _, _ = _flat_tracker(tmp_path, tangent_window_mm=window, tangent_start_mm=0.5, tangent_min_points=min_points)
+    tr.track_curve(P0, Y_PLANE, DOWN, 4.0, spacing, name="c")
     tr.log.close()
     c = tr.config
     recs = [x for x in _records(tmp_path) if x["type"] == "contact"]
     halves = {h: np.array([x["point_mm"] for x in recs if x["half"] == h]) for h in (1, -1)}
-    assert len(calls) > 40
+    assert len(calls) > 10
     starts = {}
     for cs in calls:
         h = 1 if any(np.array_equal(cs[-1], q) for q in halves[1]) else -1
@@ -1160,7 +1166,7 @@ def test_the_tangent_is_fitted_over_the_documented_window(monkeypatch, tmp_path)
         pts = halves[h]
         assert np.linalg.norm(pts[m - 1] - pts[0]) >= c.tangent_start_mm
         assert np.linalg.norm(pts[m - 2] - pts[0]) < c.tangent_start_mm
-    assert max(len(cs) for cs in calls) > 3.0 / 0.1 - 2  # the window did reach its length
+    assert max(np.linalg.norm(cs[0] - cs[-1]) for cs in calls) >= window  # the window did reach its length
 
 
 def test_a_pin_beside_the_flange_axis_is_tracked_at_its_yaw():
