@@ -1271,3 +1271,41 @@ def test_a_tilted_sampling_plane_counts_only_the_in_plane_force(tmp_path):
     c = tr.config
     assert speeds[0] == c.speed_mm_s and speeds[1:1 + a0] == [c.approach_speed_mm_s] * a0
     assert speeds[1 + a0] == c.speed_mm_s
+
+
+def test_track_curve_checks_its_input_and_logs_the_plane(tmp_path):
+    tr, arm, _ = _flat_tracker(tmp_path)
+    bad = [((P0[:2], Y_PLANE, DOWN, 2.0, 0.5), r"^reference must have shape \(3,\)"),
+           ((P0, [0.0, 0.0, 0.0], DOWN, 2.0, 0.5), "^plane_normal must be a non-zero direction"),
+           ((P0, Y_PLANE, [0.0, 0.0, 0.0], 2.0, 0.5), "^approach must be a non-zero direction"),
+           ((P0, Y_PLANE, [0.0, 1.0, 0.0], 2.0, 0.5), "^c: approach is perpendicular to the sampling plane$"),
+           ((P0, Y_PLANE, DOWN, 0.0, 0.5), r"^half_length_mm and spacing_mm must be > 0, got 0.0, 0.5$"),
+           ((P0, Y_PLANE, DOWN, 2.0, 0.0), r"^half_length_mm and spacing_mm must be > 0, got 2.0, 0.0$"),
+           ((P0, Y_PLANE, DOWN, -1.0, -1.0), r"^half_length_mm and spacing_mm must be > 0, got -1.0, -1.0$")]
+    for args, what in bad:
+        with pytest.raises(ValueError, match=what):
+            tr.track_curve(*args, name="c")
+    assert arm.calls == [] and not (tmp_path / "log.jsonl").exists()
+    # the approach's part along the plane normal is dropped; a short half length is fine
+    a = np.array([0.0, 0.3, -1.0])
+    r = tr.track_curve(P0, Y_PLANE, a, 0.6, 0.2)
+    assert r.complete and r.name == "curve" and np.allclose(r.curve.approach, DOWN, atol=1e-12)
+    tr.log.close()
+    assert _records(tmp_path)[0] == {"type": "curve", "name": "curve", "reference": P0.tolist(),
+                                     "plane_normal": Y_PLANE.tolist(), "approach": [0.0, 0.0, -1.0]}
+    tr, _, _ = _flat_tracker()
+    r = tr.track_curve(P0, Y_PLANE, DOWN, 2.0)  # at 0.5 mm by default
+    assert np.median(np.linalg.norm(np.diff(r.curve.points, axis=0), axis=1)) == pytest.approx(0.5, rel=0.05)
+
+
+def test_the_tracker_defaults_and_its_monitor():
+    from toolkit.rig.joystick import SensorMount
+    from toolkit.rig.monitor import ForceMonitor
+
+    rig = _stepped_rig()
+    arm, sensor = _Arm(rig), _Sensor(rig)
+    tr = ContourTracker(arm, sensor)
+    assert tr.mount == SensorMount() and tr.config == TrackerConfig() and tr.monitor is None and tr.log is None
+    tr = ContourTracker(arm, sensor, config=TrackerConfig(force_limit_n=2.5), monitor=True)
+    m = tr.monitor
+    assert isinstance(m, ForceMonitor) and m.robot is arm and m.sensor is sensor and m.limit_n == 2.5
