@@ -1309,3 +1309,49 @@ def test_the_tracker_defaults_and_its_monitor():
     tr = ContourTracker(arm, sensor, config=TrackerConfig(force_limit_n=2.5), monitor=True)
     m = tr.monitor
     assert isinstance(m, ForceMonitor) and m.robot is arm and m.sensor is sensor and m.limit_n == 2.5
+
+
+class _RampWorld:
+    """The half space below the plane ``z = FLAT_Z + slope (x - P0[0])`` (mm)."""
+
+    def __init__(self, slope):
+        self.slope = slope
+        self.normal = np.array([-slope, 0.0, 1.0]) / np.hypot(slope, 1.0)
+
+    def penetration(self, points):
+        x = np.asarray(points, float)
+        depth = (FLAT_Z + self.slope * (x[:, 0] - P0[0]) - x[:, 2]) * self.normal[2]
+        return np.maximum(depth, 0.0), np.tile(self.normal, (len(x), 1))
+
+
+def test_between_halves_the_pin_lifts_above_every_contact_then_returns_over_p():
+    rig = SimulatedRig(_RampWorld(0.2), stiffness_n_per_mm=50.0)
+    arm = _Arm(rig)
+    tr = ContourTracker(arm, _Sensor(rig), rig.mount, TrackerConfig())
+    r = tr.track_curve(P0, Y_PLANE, DOWN, 3.0, 0.5)
+    assert r.complete and r.retracted is False and r.steps == len(tr.step_times_s) > 0
+    high = np.max(r.curve.points[:, 2]) - FLAT_Z
+    assert high > 0.5  # the ramp rises along the first half
+    tips = [_tip(tr, m[1]) for m in arm.moves]
+    # after each half: straight up to standoff_mm above the highest contact so far (or above
+    # p, when all are below it), at the approach speed, then over p at the tracking speed
+    c = tr.config
+    lifts = [i for i in range(1, len(tips)) if tips[i][2] - tips[i - 1][2] > 0.6]
+    assert len(lifts) == 2
+    t0 = np.cross(Y_PLANE, DOWN)
+    first = r.curve.points[(r.curve.points - P0) @ t0 > 0]  # the first half's (downhill here)
+    for i, top in zip(lifts, [max(np.max(first[:, 2]) - FLAT_Z, 0.0), high]):
+        z = FLAT_Z + top + c.standoff_mm
+        assert np.allclose(tips[i], [tips[i - 1][0], tips[i - 1][1], z], atol=1e-9)
+        assert arm.moves[i][2] == c.approach_speed_mm_s
+        assert np.allclose(tips[i + 1], [P0[0], P0[1], z], atol=1e-9) and arm.moves[i + 1][2] == c.speed_mm_s
+    assert np.max(first[:, 2]) < FLAT_Z  # so the first lift is to standoff_mm above p
+
+
+def test_a_half_that_loses_the_contact_at_once_lifts_standoff_above_p():
+    tr, arm, sensor = _flat_tracker()
+    a0 = 41  # the approach's contact on the flat top: its 42nd reading (2 mm at 0.05 mm steps)
+    sensor.blank = {a0 + 1, a0 + 2, a0 + 3}
+    r = tr.track_curve(P0, Y_PLANE, DOWN, 2.0, 0.5)
+    assert r.stop_reason == STOP_CONTACT_LOST and r.curve is None and r.error is None and r.steps == 3
+    assert np.allclose(_tip(tr, arm.moves[-1][1]), P0 + tr.config.standoff_mm * UP, atol=1e-9)
