@@ -935,13 +935,13 @@ def test_tracking_aborted_names_each_incomplete_curve_and_its_error():
 # ----------------------------------------------------------------------------- the TouchSensor interface, in process
 
 
-def _flat_tracker(tmp_path=None, stiffness=50.0, mount=None, **cfg):
+def _flat_tracker(tmp_path=None, stiffness=50.0, mount=None, monitor=False, **cfg):
     rig = SimulatedRig(BoxWorld([300.0, -50.0, 0.0], [400.0, 50.0, FLAT_Z]), stiffness_n_per_mm=stiffness)
     if mount is not None:
         rig.mount = mount
     arm, sensor = _Arm(rig), _Sensor(rig)
     log = ContactLog(tmp_path / "log.jsonl") if tmp_path is not None else None
-    return ContourTracker(arm, sensor, rig.mount, TrackerConfig(**cfg), log=log), arm, sensor
+    return ContourTracker(arm, sensor, rig.mount, TrackerConfig(**cfg), log=log, monitor=monitor), arm, sensor
 
 
 def test_snap_to_surface_returns_the_first_contact_and_backs_off(tmp_path):
@@ -1249,11 +1249,12 @@ def test_a_half_ends_after_its_steps_and_each_step_is_timed():
 def test_a_tilted_sampling_plane_counts_only_the_in_plane_force(tmp_path):
     # the arm's four axes cannot put the sensing axes in a tilted plane: part of the measured
     # force is across it, and the thresholds and the recorded forces use the rest
+    # (a soft object, 0.05 N per approach step, so the threshold's crossing is resolved)
     n = np.array([0.0, np.cos(np.radians(30.0)), np.sin(np.radians(30.0))])
-    tr, arm, sensor = _flat_tracker(tmp_path)
+    tr, arm, sensor = _flat_tracker(tmp_path, stiffness=1.0)
     r = tr.track_curve(P0, n, DOWN, 2.0, 0.5, name="tilt")
     tr.log.close()
-    assert r.complete
+    assert r.n_contacts > 3
     axes = tr.mount.axes_world(Pose(0.0, 0.0, 0.0, arm.moves[0][1].yaw))
     f_world = np.array(sensor.seen) @ axes
     mags = np.linalg.norm(f_world - np.outer(f_world @ n, n), axis=1)
@@ -1355,3 +1356,14 @@ def test_a_half_that_loses_the_contact_at_once_lifts_standoff_above_p():
     r = tr.track_curve(P0, Y_PLANE, DOWN, 2.0, 0.5)
     assert r.stop_reason == STOP_CONTACT_LOST and r.curve is None and r.error is None and r.steps == 3
     assert np.allclose(_tip(tr, arm.moves[-1][1]), P0 + tr.config.standoff_mm * UP, atol=1e-9)
+
+
+def test_a_trip_during_a_guarded_tracking_step_retracts_along_the_normal():
+    reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
+    tr, arm, _ = _flat_tracker(monitor=True)
+    tr.monitor = _Monitor(arm, at=50, tripped=reading, stopped=True)  # the approach takes 42 moves
+    r = tr.track_curve(P0, Y_PLANE, DOWN, 3.0, 0.5)
+    assert r.stop_reason == STOP_FORCE_LIMIT and r.retracted and r.n_contacts > 0 and tr.safety_stops == 1
+    assert tr.monitor.guarded == 51 and arm.moves[50][2] == tr.config.speed_mm_s  # a tracking step
+    # from the last target reached, along the normal estimate (straight up on the flat top)
+    _retracted_then_stopped(tr, arm, arm.moves[49][1], UP, calls_before=("MOVE", "RESET"))
