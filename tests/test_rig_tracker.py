@@ -1367,3 +1367,29 @@ def test_a_trip_during_a_guarded_tracking_step_retracts_along_the_normal():
     assert tr.monitor.guarded == 51 and arm.moves[50][2] == tr.config.speed_mm_s  # a tracking step
     # from the last target reached, along the normal estimate (straight up on the flat top)
     _retracted_then_stopped(tr, arm, arm.moves[49][1], UP, calls_before=("MOVE", "RESET"))
+
+
+@pytest.mark.parametrize("which", ["lift", "over p"])
+def test_the_lift_and_the_move_over_p_between_halves_are_guarded(which):
+    tr, arm, _ = _flat_tracker()
+    tr.track_curve(P0, Y_PLANE, DOWN, 2.0, 0.5)
+    tips = [_tip(tr, m[1]) for m in arm.moves]
+    lift = next(i for i in range(1, len(tips)) if tips[i][2] - tips[i - 1][2] > 0.6)
+    at = lift if which == "lift" else lift + 1
+    reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
+    tr, arm, _ = _flat_tracker(monitor=True)
+    tr.monitor = _Monitor(arm, at=at, tripped=reading, stopped=True)
+    r = tr.track_curve(P0, Y_PLANE, DOWN, 2.0, 0.5)
+    assert r.stop_reason == STOP_FORCE_LIMIT and r.retracted and tr.monitor.guarded == at + 1
+    _retracted_then_stopped(tr, arm, arm.moves[at - 1][1], UP, calls_before=("MOVE", "RESET"))
+
+
+def test_an_interrupted_curve_is_closed_in_the_log(tmp_path):
+    tr, arm, sensor = _flat_tracker(tmp_path)
+    sensor.fail[50] = KeyboardInterrupt()
+    with pytest.raises(KeyboardInterrupt):
+        tr.track_curve(P0, Y_PLANE, DOWN, 2.0, 0.5, name="cut")
+    tr.log.close()
+    _retracted_then_stopped(tr, arm, arm.moves[-2][1], UP)
+    assert _records(tmp_path)[-1] == {"type": "end", "curve": "cut", "reason": "interrupted", "error": None,
+                                      "retracted": True}
