@@ -1393,3 +1393,28 @@ def test_an_interrupted_curve_is_closed_in_the_log(tmp_path):
     _retracted_then_stopped(tr, arm, arm.moves[-2][1], UP)
     assert _records(tmp_path)[-1] == {"type": "end", "curve": "cut", "reason": "interrupted", "error": None,
                                       "retracted": True}
+
+
+def test_each_curve_ends_with_its_record_in_the_log(tmp_path):
+    tr, arm, _ = _flat_tracker(tmp_path)
+    tr.track_curve(P0, Y_PLANE, DOWN, 1.0, 0.5, name="ok")
+    arm.fail[len(arm.moves) + 50] = ConnectionLost("gone")
+    tr.track_curve(P0, Y_PLANE, DOWN, 1.0, 0.5, name="bad")
+    tr.log.close()
+    ends = [x for x in _records(tmp_path) if x["type"] == "end"]
+    assert ends == [{"type": "end", "curve": "ok", "reason": STOP_LENGTH, "error": None},
+                    {"type": "end", "curve": "bad", "reason": STOP_ERROR, "error": "ConnectionLost: gone"}]
+    assert [r.name for r in tr.results] == ["ok", "bad"]
+
+
+def test_a_trip_in_a_tracking_step_at_a_yaw_retracts_at_that_yaw():
+    reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
+    tr, arm, _ = _flat_tracker(monitor=True)
+    tr.monitor = _Monitor(arm, at=50, tripped=reading, stopped=True)
+    r = tr.track_curve(P0, [1.0, 0.0, 0.0], DOWN, 3.0, 0.5)  # tracks along y: a yaw of 90 deg
+    assert r.stop_reason == STOP_FORCE_LIMIT and abs(arm.moves[49][1].yaw) > 45.0
+    assert [c[0] for c in arm.calls[-4:]] == ["MOVE", "RESET", "MOVE", "STOP"]
+    assert arm.calls[-2][1].yaw == arm.moves[49][1].yaw
+    # along the normal estimate, up to the start-up's tilt
+    back = _tip(tr, arm.calls[-2][1]) - _tip(tr, arm.moves[49][1])
+    assert np.allclose(back, tr.config.retract_mm * UP, atol=0.01)
