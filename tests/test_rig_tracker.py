@@ -1407,14 +1407,15 @@ def test_each_curve_ends_with_its_record_in_the_log(tmp_path):
     assert [r.name for r in tr.results] == ["ok", "bad"]
 
 
-def test_a_trip_in_a_tracking_step_at_a_yaw_retracts_at_that_yaw():
+@pytest.mark.parametrize("at", [50, 5])  # a tracking step, an approach step
+def test_a_trip_in_a_tracking_step_at_a_yaw_retracts_at_that_yaw(at):
     reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
     tr, arm, _ = _flat_tracker(monitor=True)
-    tr.monitor = _Monitor(arm, at=50, tripped=reading, stopped=True)
+    tr.monitor = _Monitor(arm, at=at, tripped=reading, stopped=True)
     r = tr.track_curve(P0, [1.0, 0.0, 0.0], DOWN, 3.0, 0.5)  # tracks along y: a yaw of 90 deg
-    assert r.stop_reason == STOP_FORCE_LIMIT and abs(arm.moves[49][1].yaw) > 45.0
+    assert r.stop_reason == STOP_FORCE_LIMIT and abs(arm.moves[at - 1][1].yaw) > 45.0
     assert [c[0] for c in arm.calls[-4:]] == ["MOVE", "RESET", "MOVE", "STOP"]
-    assert arm.calls[-2][1].yaw == arm.moves[49][1].yaw
+    assert arm.calls[-2][1].yaw == arm.moves[at - 1][1].yaw
     # along the normal estimate, up to the start-up's tilt
-    back = _tip(tr, arm.calls[-2][1]) - _tip(tr, arm.moves[49][1])
+    back = _tip(tr, arm.calls[-2][1]) - _tip(tr, arm.moves[at - 1][1])
     assert np.allclose(back, tr.config.retract_mm * UP, atol=0.01)
