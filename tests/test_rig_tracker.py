@@ -1419,3 +1419,38 @@ def test_a_trip_in_a_tracking_step_at_a_yaw_retracts_at_that_yaw(at):
     # along the normal estimate, up to the start-up's tilt
     back = _tip(tr, arm.calls[-2][1]) - _tip(tr, arm.moves[at - 1][1])
     assert np.allclose(back, tr.config.retract_mm * UP, atol=0.01)
+
+
+def test_config_thresholds_at_their_boundaries():
+    TrackerConfig(lost_threshold_n=0.3, contact_threshold_n=0.3)  # equal: allowed
+    TrackerConfig(tangent_start_mm=4.0, tangent_window_mm=4.0)
+    for bad in [dict(lost_threshold_n=0.0), dict(contact_threshold_n=1.0, force_n=1.0),
+                dict(force_n=3.5, force_limit_n=3.5)]:
+        with pytest.raises(ValueError) as info:
+            TrackerConfig(**bad)
+        assert str(info.value).startswith("need 0 < lost_threshold_n <= contact_threshold_n < force_n < force_limit_n, got ")
+
+
+def test_best_yaw_is_the_grid_yaw_of_least_out_of_plane_axes():
+    from toolkit.rig.joystick import SensorMount
+
+    mount = SensorMount()
+    yaws = np.round(np.arange(-1800, 1801) * 0.1, 10)
+    for az, tilt in [(30.3, 0.0), (-47.0, 25.0), (100.0, 60.0)]:
+        n = np.array([np.cos(np.radians(az)) * np.cos(np.radians(tilt)),
+                      np.sin(np.radians(az)) * np.cos(np.radians(tilt)), np.sin(np.radians(tilt))])
+        cost = np.array([np.sum((mount.axes_world(Pose(0.0, 0.0, 0.0, y)) @ n) ** 2) for y in yaws])
+        best = yaws[cost <= cost.min() + 1e-12]
+        expect = best[np.argmin(np.abs(best))]
+        assert best_yaw(mount, n) == pytest.approx(expect, abs=1e-9), (az, tilt)
+    assert best_yaw(mount, np.array([np.cos(np.radians(30.3)), np.sin(np.radians(30.3)), 0.0])) == \
+        pytest.approx(-59.7, abs=1e-9)  # to the 0.1 deg of the grid
+
+
+def test_a_trip_in_the_first_transit_retracts_from_where_the_arm_is(tmp_path):
+    reading = ForceReading(np.array([0.0, 4.0]), (0, 0), 7, False)
+    tr, arm, _ = _guarded_prober(tmp_path, at=0, tripped=reading, stopped=True)
+    here = arm.rig.get_pose()
+    r = _probe(tr)
+    assert r.stop_reason == STOP_FORCE_LIMIT and r.retracted
+    _retracted_then_stopped(tr, arm, here, UP, calls_before=("MOVE", "RESET", "WHERE"))
