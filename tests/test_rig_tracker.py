@@ -1434,16 +1434,17 @@ def test_config_thresholds_at_their_boundaries():
 def test_best_yaw_is_the_grid_yaw_of_least_out_of_plane_axes():
     from toolkit.rig.joystick import SensorMount
 
-    mount = SensorMount()
     yaws = np.round(np.arange(-1800, 1801) * 0.1, 10)
-    for az, tilt in [(30.3, 0.0), (-47.0, 25.0), (100.0, 60.0)]:
+    # the default axes (tool x and z), and axes mixing x with z and along y
+    for mount, (az, tilt) in [(m, d) for m in (SensorMount(), SensorMount(axes=((0.8, 0.0, 0.6), (0.0, 1.0, 0.0))))
+                              for d in [(30.3, 0.0), (-47.0, 25.0), (100.0, 60.0)]]:
         n = np.array([np.cos(np.radians(az)) * np.cos(np.radians(tilt)),
                       np.sin(np.radians(az)) * np.cos(np.radians(tilt)), np.sin(np.radians(tilt))])
         cost = np.array([np.sum((mount.axes_world(Pose(0.0, 0.0, 0.0, y)) @ n) ** 2) for y in yaws])
         best = yaws[cost <= cost.min() + 1e-12]
         expect = best[np.argmin(np.abs(best))]
         assert best_yaw(mount, n) == pytest.approx(expect, abs=1e-9), (az, tilt)
-    assert best_yaw(mount, np.array([np.cos(np.radians(30.3)), np.sin(np.radians(30.3)), 0.0])) == \
+    assert best_yaw(SensorMount(), np.array([np.cos(np.radians(30.3)), np.sin(np.radians(30.3)), 0.0])) == \
         pytest.approx(-59.7, abs=1e-9)  # to the 0.1 deg of the grid
 
 
