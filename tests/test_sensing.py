@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import trimesh
@@ -315,3 +317,194 @@ def test_scene_reuse_near_reference_is_exact(ellipsoid, effects):
     for a, b in zip(reused.trace(p, planes, 10.0, 0.5), fresh.trace(p, planes, 10.0, 0.5)):
         # float32 distance queries place the tip centre to ~1e-5 mm; bare contacts are float64
         np.testing.assert_allclose(a.points, b.points, atol=1e-5 if "tip" in effects else 1e-9)
+
+
+# ----------------------------------------------------------------------------- parameters and messages
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: PositionNoise(-0.1), "noise sigma_mm must be >= 0, got -0.1"),
+    (lambda: PositionNoise(np.inf), "noise sigma_mm must be >= 0, got inf"),
+    (lambda: PositionNoise(np.nan), "noise sigma_mm must be >= 0, got nan"),
+    (lambda: PositionNoise(0.1, off_plane_mm=-0.1), "noise off_plane_mm must be >= 0, got -0.1"),
+    (lambda: PositionNoise(0.1, off_plane_mm=np.inf), "noise off_plane_mm must be >= 0, got inf"),
+    (lambda: SampleSpacing("chord"), "spacing along must be 'arc' or 'track', got 'chord'"),
+    (lambda: SampleSpacing(jitter_mm=-0.1), "spacing jitter_mm must be >= 0, got -0.1"),
+    (lambda: SampleSpacing(jitter_mm=np.inf), "spacing jitter_mm must be >= 0, got inf"),
+    (lambda: ProbeTip(0.0), "tip radius_mm must be > 0, got 0.0"),
+    (lambda: ProbeTip(np.inf), "tip radius_mm must be > 0, got inf"),
+    (lambda: OutOfPlaneDeviation(-0.1), "deviation sigma_mm must be >= 0, got -0.1"),
+    (lambda: OutOfPlaneDeviation(np.inf), "deviation sigma_mm must be >= 0, got inf"),
+    (lambda: OutOfPlaneDeviation(0.1, correlation_mm=-1.0), "deviation correlation_mm must be >= 0, got -1.0"),
+    (lambda: OutOfPlaneDeviation(0.1, correlation_mm=np.inf), "deviation correlation_mm must be >= 0, got inf"),
+    (lambda: ReachLimit(0.0), "reach max_slope_deg must be in (0, 90], got 0.0"),
+    (lambda: ReachLimit(90.5), "reach max_slope_deg must be in (0, 90], got 90.5"),
+    (lambda: ReachLimit(np.nan), "reach max_slope_deg must be in (0, 90], got nan"),
+    (lambda: BeamBending(-1.0, 0.03), "bending force_n must be >= 0, got -1.0"),
+    (lambda: BeamBending(np.inf, 0.03), "bending force_n must be >= 0, got inf"),
+    (lambda: BeamBending(1.0, np.inf), "bending error_mm_per_n must be finite, got inf"),
+    (lambda: BeamBending(1.0, 0.03, force_sigma_n=-0.1), "bending force_sigma_n must be >= 0, got -0.1"),
+    (lambda: BeamBending(1.0, 0.03, force_sigma_n=np.inf), "bending force_sigma_n must be >= 0, got inf"),
+])
+def test_bad_effect_parameters_are_refused_with_their_message(make, message):
+    with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
+        make()
+
+
+def test_effect_parameters_at_their_bounds_are_accepted():
+    # zero where ">= 0" is documented, values below 1 where "> 0" is, and the inclusive 90 deg
+    assert not PositionNoise(0.0).active
+    assert PositionNoise(0.0, off_plane_mm=0.5).active and not PositionNoise(0.1, off_plane_mm=0.0).off_plane_mm
+    assert SampleSpacing("track", jitter_mm=0.0).jitter_mm == 0.0
+    assert ProbeTip(0.5).radius_mm == 0.5
+    assert OutOfPlaneDeviation(0.0, correlation_mm=0.0).sigma_mm == 0.0
+    assert ReachLimit(0.5).max_slope_deg == 0.5 and ReachLimit(90.0).max_slope_deg == 90.0
+    assert BeamBending(0.0, 0.0).force_n == 0.0 and BeamBending(0.5, -0.02, force_sigma_n=0.0).error_mm_per_n == -0.02
+
+
+def test_bad_planes_and_points_are_named():
+    with pytest.raises(ValueError, match=r"^c7: normal must be a non-zero direction, got \[0.0, 0.0, 0.0\]$"):
+        SamplingPlane([0.0, 0.0, 0.0], APPROACH, "c7")
+    with pytest.raises(ValueError, match=r"^c7: approach contains NaN or inf: \[nan, 0.0, -1.0\]$"):
+        SamplingPlane([1.0, 0.0, 0.0], [np.nan, 0.0, -1.0], "c7")
+    sensor = RaycastSensor(builtin_mesh("ellipsoid"))
+    with pytest.raises(ValueError, match=r"^point must have shape \(3,\), got \(2,\)$"):
+        sensor.snap_to_surface([1.0, 2.0], APPROACH)
+    with pytest.raises(ValueError, match=r"^approach must be a non-zero direction, got \[0.0, 0.0, 0.0\]$"):
+        sensor.snap_to_surface([1.0, 2.0, 3.0], [0.0, 0.0, 0.0])
+
+
+def test_curve_too_short_message_names_every_short_curve():
+    saddle = builtin_mesh("saddle")
+    sensor = RaycastSensor(saddle, min_points=40)
+    p = sensor.snap_to_surface([25.0, 0.0, 10.0], APPROACH)
+    planes = [SamplingPlane([0.0, 1.0, 0.0], APPROACH, "across"), SamplingPlane([1.0, 0.0, 0.0], APPROACH, "along"),
+              SamplingPlane([0.0, 1.0, 0.0], APPROACH, "again")]
+    (a, b, c) = sensor.trace_detailed(p, planes, 12.0, 0.5)
+    assert (a.n_requested, a.n_misses, a.too_short, b.n_contacts, b.too_short) == (49, a.n_requested - a.n_contacts, True, 49, False)
+    part = f"{a.n_contacts} contacts of 49 requested ({a.n_misses} missed the mesh, 0 beyond the reach limit), need 40"
+    with pytest.raises(CurveTooShort, match="^" + re.escape(f"curve too short: across: {part}; again: {part}") + "$") as err:
+        sensor.trace(p, planes, 12.0, 0.5)
+    assert [r.name for r in err.value.results] == ["across", "again"]
+
+
+# ----------------------------------------------------------------------------- snapping and the scene
+
+
+def test_snap_picks_the_nearer_of_the_surfaces_around_the_point(ellipsoid):
+    sensor = RaycastSensor(ellipsoid)
+    semi = np.array([40.0, 30.0, 20.0])  # the built-in ellipsoid's semi-axes
+    z = 20.0 * np.sqrt(1.0 - (6.0 / 40.0) ** 2 - (4.0 / 30.0) ** 2)  # its sheets at x = 6, y = -4
+    # inside, nearer the far (bottom) sheet than the first surface the probe meets from outside
+    p = sensor.snap_to_surface([6.0, -4.0, -15.0], APPROACH)
+    np.testing.assert_allclose(p[:2], [6.0, -4.0], atol=1e-12)
+    assert p[2] == pytest.approx(-z, abs=0.05)  # facets lie within ~0.05 mm of the ellipsoid here
+    assert mesh_distance(ellipsoid, p[None], p)[0] < ON_MESH_MM
+    # below the object the ray ahead of the point misses; the one from behind still counts
+    q = sensor.snap_to_surface([6.0, -4.0, -30.0], APPROACH)
+    np.testing.assert_allclose(q[:2], [6.0, -4.0], atol=1e-12)
+    assert mesh_distance(ellipsoid, q[None], q)[0] < ON_MESH_MM
+    assert abs(np.sum((q / semi) ** 2) - 1.0) < 0.01
+
+
+def test_scene_is_rebuilt_only_when_the_reference_moves_beyond_rebase(sphere):
+    sensor = RaycastSensor(sphere)
+    first = np.array([0.0, 0.0, 40.0])
+    sensor.snap_to_surface(first, APPROACH)
+    np.testing.assert_array_equal(sensor._scene.origin, first)
+    built = sensor._scene
+    near = first + [0.4 * sensing.REBASE_MM, 0.0, 0.0]
+    assert sensor.snap_to_surface(near, APPROACH)[2] > 0.0
+    assert sensor._scene is built  # within REBASE_MM of the scene's origin: kept
+    far = np.array([0.0, 0.0, -40.0])  # 80 mm from the origin
+    assert sensor.snap_to_surface(far, -APPROACH)[2] == pytest.approx(-30.0, abs=0.01)
+    assert sensor._scene is not built
+    np.testing.assert_array_equal(sensor._scene.origin, far)
+
+
+# ----------------------------------------------------------------------------- effects, further
+
+
+def test_position_noise_off_plane_sigma_replaces_the_normal_component():
+    n = unit(np.array([1.0, 2.0, 2.0]))
+    m = 4000  # the sample std of 4000 Gaussian draws is within ~1.1 % (one sigma) of sigma
+    iso = PositionNoise(0.05).sample(np.random.default_rng(11), m, n)
+    e = PositionNoise(0.05, off_plane_mm=0.3).sample(np.random.default_rng(11), m, n)
+    in_plane = np.eye(3) - np.outer(n, n)
+    np.testing.assert_allclose(e @ in_plane, iso @ in_plane, rtol=0.0, atol=1e-15)  # kept exactly
+    along = e @ n
+    assert np.std(along) == pytest.approx(0.3, rel=0.05)
+    assert abs(np.mean(along)) < 4 * 0.3 / np.sqrt(m)
+    assert abs(np.corrcoef(along, iso @ n)[0, 1]) < 4 / np.sqrt(m)  # a fresh draw, not the old one
+    flat = PositionNoise(0.05, off_plane_mm=0.0).sample(np.random.default_rng(11), m, n)
+    np.testing.assert_allclose(flat, iso @ in_plane, rtol=0.0, atol=1e-15)
+
+
+def test_in_plane_noise_keeps_contacts_in_their_planes(ellipsoid):
+    p = RaycastSensor(ellipsoid).snap_to_surface([5.0, 3.0, 25.0], APPROACH)
+    planes = planes_from_angles(APPROACH, [0.0, 60.0, 120.0])
+    clean = ideal(ellipsoid, p, planes, step=0.1)
+    noisy = ideal(ellipsoid, p, planes, step=0.1, noise=PositionNoise(0.05, seed=4, off_plane_mm=0.0))
+    for c, x in zip(clean, noisy):
+        assert np.abs((x.points - p) @ x.plane_normal).max() < 1e-9
+        assert np.std(x.points - c.points) * np.sqrt(3.0 / 2.0) == pytest.approx(0.05, rel=STAT_RTOL)
+
+
+def test_reach_limit_keeps_contacts_up_to_the_limit_on_a_small_facetted_sphere():
+    # facets of about 0.1 mm^2, so the face normals' scale matters if they are not unit
+    small = trimesh.creation.icosphere(subdivisions=4, radius=5.0)
+    mesh = Mesh(small.vertices, small.faces)
+    limit = 30.0
+    (r,) = RaycastSensor(mesh, SensorEffects(reach=ReachLimit(limit))).trace_detailed(
+        [0.0, 0.0, 5.0], planes_from_angles(APPROACH, [0.0]), 4.5, 0.05)
+    assert r.n_misses == 0 and r.n_gaps + r.n_contacts == r.n_requested
+    x = np.abs(r.curve.points[:, 0])
+    # the sphere's slope is asin(|x| / 5); facet normals differ from it by < 2 deg
+    assert 5.0 * np.sin(np.radians(limit - 2.0)) <= x.max() <= 5.0 * np.sin(np.radians(limit + 2.0))
+
+
+@pytest.mark.parametrize("standoff", [None, 2.8])
+def test_probe_tip_centres_on_the_offset_surface_up_to_steep_slopes(sphere, standoff):
+    """Slopes up to 56 deg (the ball touches 3.6 mm before the bare ray's hit), and a probe that
+    starts 0.8 mm before the ball touches the apex."""
+    r = 2.0
+    p = np.array([0.0, 0.0, 30.0])
+    half = 25.0 if standoff is None else 5.0
+    sensor = RaycastSensor(sphere, SensorEffects(tip=ProbeTip(r)), standoff_mm=standoff)
+    (c,) = sensor.trace(p, planes_from_angles(APPROACH, [20.0]), half, 1.0)
+    assert len(c) == 2 * int(half) + 1
+    np.testing.assert_allclose(mesh_distance(sphere, c.points, p), r, atol=1e-4)
+    np.testing.assert_allclose(np.linalg.norm(c.points, axis=1), 30.0 + r, atol=0.02)
+
+
+EFFECT_STREAMS = [
+    dict(noise=PositionNoise(0.05, seed=1)),
+    dict(noise=PositionNoise(0.05, seed=1, off_plane_mm=0.1)),
+    dict(deviation=OutOfPlaneDeviation(0.1, seed=1)),
+    dict(spacing=SampleSpacing("track", jitter_mm=0.1, seed=1)),
+    dict(bending=BeamBending(1.0, 0.03, force_sigma_n=0.3, seed=1)),
+]
+
+
+@pytest.mark.parametrize("effects", EFFECT_STREAMS)
+def test_each_curve_draws_its_own_random_stream(effects):
+    """Issue 19: one random stream for all curves (the same noise on every curve) must fail.
+
+    Three curves in the same plane differ only by their random draws: each curve must draw its
+    own. A curve's draws depend on the seed and its index only: not on an earlier call, nor on
+    the curves before it (a stream shared by the curves would continue after the first curve's
+    draws, whose number depends on its misses)."""
+    saddle = builtin_mesh("saddle")
+    sensor = RaycastSensor(saddle, SensorEffects(**effects))
+    p = RaycastSensor(saddle).snap_to_surface([25.0, 0.0, 10.0], APPROACH)
+    along = SamplingPlane([1.0, 0.0, 0.0], APPROACH, "along")
+    across = SamplingPlane([0.0, 1.0, 0.0], APPROACH, "across")  # runs over the mesh's edge: misses
+    same = sensor.trace(p, [along, along, along], 8.0, 0.2)
+    for i in range(3):
+        for j in range(i):
+            assert not np.allclose(same[i].points, same[j].points, rtol=0.0, atol=1e-6), f"curves {i}, {j}"
+    again = sensor.trace(p, [along, along, along], 8.0, 0.2)
+    assert all(np.array_equal(x.points, y.points) for x, y in zip(same, again))
+    first, second = sensor.trace_detailed(p, [across, along], 8.0, 0.2)
+    assert first.n_misses > 0
+    np.testing.assert_array_equal(second.curve.points, same[1].points)
