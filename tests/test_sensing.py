@@ -508,3 +508,118 @@ def test_each_curve_draws_its_own_random_stream(effects):
     first, second = sensor.trace_detailed(p, [across, along], 8.0, 0.2)
     assert first.n_misses > 0
     np.testing.assert_array_equal(second.curve.points, same[1].points)
+
+
+def test_sampling_plane_normalises_and_projects_its_directions():
+    pl = SamplingPlane([0.0, 0.0, 2.0], [3.0, 0.0, -3.0], "c")
+    np.testing.assert_allclose(pl.normal, [0.0, 0.0, 1.0], rtol=0.0, atol=1e-15)
+    np.testing.assert_allclose(pl.approach, [1.0, 0.0, 0.0], rtol=0.0, atol=1e-15)  # the in-plane part, unit
+    np.testing.assert_allclose(pl.track, [0.0, 1.0, 0.0], rtol=0.0, atol=1e-15)  # normal x approach
+
+
+def test_bad_sensor_arguments_are_refused_with_their_message(ellipsoid):
+    cases = [
+        (lambda: RaycastSensor("mesh.ply"), "mesh must be a toolkit.mesh.Mesh, got str"),
+        (lambda: RaycastSensor(ellipsoid, {"noise": None}), "effects must be a SensorEffects, got dict"),
+        (lambda: RaycastSensor(ellipsoid, standoff_mm=0.0), "standoff_mm must be > 0, got 0.0"),
+        (lambda: RaycastSensor(ellipsoid, standoff_mm=-1), "standoff_mm must be > 0, got -1"),
+        (lambda: RaycastSensor(ellipsoid, standoff_mm=np.inf), "standoff_mm must be > 0, got inf"),
+        (lambda: RaycastSensor(ellipsoid, min_points=0), "min_points must be >= 1, got 0"),
+    ]
+    for make, message in cases:
+        with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
+            make()
+
+
+def test_sensor_defaults_and_bounds(ellipsoid):
+    sensor = RaycastSensor(ellipsoid)
+    assert sensor.standoff_mm == ellipsoid.extent and sensor.min_points == sensing.DEFAULT_MIN_POINTS
+    assert sensor.effects == SensorEffects()
+    tiny = Mesh(np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.0, 0.2, 0.0]]), np.array([[0, 1, 2]]))
+    assert RaycastSensor(tiny).standoff_mm == 1.0  # at least 1 mm for a mesh smaller than that
+    given = RaycastSensor(ellipsoid, standoff_mm=0.5, min_points=1, nthreads=1)
+    assert (given.standoff_mm, given.min_points, given.nthreads) == (0.5, 1, 1)
+    # one contact is enough with min_points=1 (a probe 0.5 mm behind the surface reaches it)
+    p = sensor.snap_to_surface([0.0, 0.0, 30.0], APPROACH)
+    (c,) = given.trace(p, planes_from_angles(APPROACH, [0.0]), 0.3, 0.3)
+    assert len(c) == 3
+
+
+def test_reference_check_threshold_and_messages(sphere):
+    """The ray through the reference point must touch within 0.25 of the half-length of it."""
+    sensor = RaycastSensor(sphere)
+    planes = planes_from_angles(APPROACH, [0.0])
+    top = sensor.snap_to_surface([0.0, 0.0, 40.0], APPROACH)
+    (c,) = sensor.trace(top + [0.0, 0.0, 0.3], planes, 2.0, 0.5)  # 0.3 mm off: within 0.5 mm
+    assert len(c) == 9
+    depth = 0.8
+    with pytest.raises(SensingError, match="^" + re.escape(
+            f"curve0: the probe's first contact along the approach through the reference point is {depth:.3g} mm "
+            "beyond it (half-length 2 mm): the probe passes the reference point without touching the mesh "
+            "there: is the point on the surface?") + "$"):
+        sensor.trace(top + [0.0, 0.0, depth], planes, 2.0, 0.5)
+    with pytest.raises(SensingError, match="^" + re.escape(
+            f"curve0: the probe's first contact along the approach through the reference point is {depth:.3g} mm "
+            f"before it (half-length 2 mm): another part of the object blocks the way from the probe's start "
+            f"{sensor.standoff_mm:.3g} mm behind it; give a smaller standoff_mm or another approach") + "$"):
+        sensor.trace(top - [0.0, 0.0, depth], planes, 2.0, 0.5)
+
+
+def test_a_reference_ray_that_misses_is_not_checked():
+    """Beyond the mesh's edge the ray through the reference point misses: the curve is what the
+    other rays touched (the check concerns a ray that touches, farther away than expected)."""
+    saddle = builtin_mesh("saddle")
+    sensor = RaycastSensor(saddle)
+    p = sensor.snap_to_surface([29.5, 0.0, 10.0], APPROACH) + [1.6, 0.0, 0.0]  # x = 31.1, the edge at 30
+    (r,) = sensor.trace_detailed(p, [SamplingPlane([0.0, 1.0, 0.0], APPROACH)], 4.0, 0.5)
+    assert r.n_misses == 11 and r.n_contacts == 6  # x from 27.1 to 35.1 in steps of 0.5: x <= 30 hit
+    assert r.curve.points[:, 0].max() <= 30.0 + 1e-9
+
+
+def test_bad_trace_requests_are_refused_with_their_message(sphere):
+    sensor = RaycastSensor(sphere)
+    planes = planes_from_angles(APPROACH, [0.0])
+    p = [0.0, 0.0, 30.0]
+    cases = [
+        (([0.0, 30.0], planes, 2.0, 0.5), "reference must have shape (3,), got (2,)"),
+        ((p, planes, 0.0, 0.5), "half_length_mm must be > 0, got 0.0"),
+        ((p, planes, np.inf, 0.5), "half_length_mm must be > 0, got inf"),
+        ((p, planes, 2.0, 0.0), "spacing_mm must be in (0, half_length_mm], got 0.0"),
+        ((p, planes, 2.0, 2.5), "spacing_mm must be in (0, half_length_mm], got 2.5"),
+        ((p, planes, 2.0, np.inf), "spacing_mm must be in (0, half_length_mm], got inf"),
+        ((p, [], 2.0, 0.5), "planes must be a non-empty sequence of SamplingPlane"),
+        ((p, [planes[0], "curve1"], 2.0, 0.5), "planes must be a non-empty sequence of SamplingPlane"),
+    ]
+    for args, message in cases:
+        with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
+            sensor.trace_detailed(*args)
+    # the bounds themselves: a half-length under 1 mm, a spacing equal to it
+    (r,) = sensor.trace_detailed(p, planes, 0.5, 0.5)
+    assert r.n_requested == 3 and r.n_contacts == 3
+
+
+def test_arc_spacing_puts_samples_at_whole_steps_of_arc_from_the_reference(sphere):
+    """On a sphere of radius R through its apex, a point's arc from the apex is R times its
+    angle there: the samples sit at every whole step of arc within the half-length, the
+    reference point one of them."""
+    p = np.array([0.0, 0.0, 30.0])
+    plane = planes_from_angles(APPROACH, [35.0])[0]
+    (r,) = RaycastSensor(sphere, SensorEffects(spacing=SampleSpacing("arc"))).trace_detailed(p, [plane], 20.0, 1.0)
+    pts = r.curve.points
+    arc = 30.0 * np.arctan2(pts @ plane.track, pts[:, 2])
+    assert r.n_requested == 41  # -20 .. 20 mm of arc, both ends included
+    # facets (edges of ~1.1 mm) lie within ~0.005 mm of the sphere; the arc is measured on them
+    np.testing.assert_allclose(arc, np.arange(-20.0, 21.0), atol=0.02)
+    assert np.linalg.norm(pts - p, axis=1).min() < 1e-9  # the sample at arc 0 is the reference
+
+
+def test_jitter_is_centred_and_drawn_apart_from_the_deviation(sphere):
+    p = np.array([0.0, 0.0, 30.0])
+    plane = planes_from_angles(APPROACH, [0.0])[0]
+    effects = SensorEffects(spacing=SampleSpacing("track", jitter_mm=0.05, seed=1), deviation=OutOfPlaneDeviation(0.1, seed=1))
+    (c,) = RaycastSensor(sphere, effects).trace(p, [plane], 20.0, 0.5)
+    along = (c.points - p) @ plane.track - 0.5 * np.arange(-40, 41)  # the jitter, sample by sample
+    off = (c.points - p) @ plane.normal  # the deviation
+    m = len(along)
+    assert np.std(along) == pytest.approx(0.05, rel=0.25) and abs(np.mean(along)) < 4 * 0.05 / np.sqrt(m)
+    assert abs(np.corrcoef(along, off)[0, 1]) < 4 / np.sqrt(m)  # one seed, two streams
