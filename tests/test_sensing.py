@@ -604,12 +604,12 @@ def test_arc_spacing_puts_samples_at_whole_steps_of_arc_from_the_reference(spher
     reference point one of them."""
     p = np.array([0.0, 0.0, 30.0])
     plane = planes_from_angles(APPROACH, [35.0])[0]
-    (r,) = RaycastSensor(sphere, SensorEffects(spacing=SampleSpacing("arc"))).trace_detailed(p, [plane], 20.0, 1.0)
+    (r,) = RaycastSensor(sphere, SensorEffects(spacing=SampleSpacing("arc"))).trace_detailed(p, [plane], 20.0, 0.5)
     pts = r.curve.points
     arc = 30.0 * np.arctan2(pts @ plane.track, pts[:, 2])
-    assert r.n_requested == 41  # -20 .. 20 mm of arc, both ends included
+    assert r.n_requested == 81  # -20 .. 20 mm of arc, both ends included
     # facets (edges of ~1.1 mm) lie within ~0.005 mm of the sphere; the arc is measured on them
-    np.testing.assert_allclose(arc, np.arange(-20.0, 21.0), atol=0.02)
+    np.testing.assert_allclose(arc, 0.5 * np.arange(-40, 41), atol=0.02)
     assert np.linalg.norm(pts - p, axis=1).min() < 1e-9  # the sample at arc 0 is the reference
 
 
@@ -623,3 +623,18 @@ def test_jitter_is_centred_and_drawn_apart_from_the_deviation(sphere):
     m = len(along)
     assert np.std(along) == pytest.approx(0.05, rel=0.25) and abs(np.mean(along)) < 4 * 0.05 / np.sqrt(m)
     assert abs(np.corrcoef(along, off)[0, 1]) < 4 / np.sqrt(m)  # one seed, two streams
+
+
+@pytest.mark.parametrize("azimuth", [0.0, 17.0, 45.0])
+def test_arc_spacing_on_a_plane_is_the_track_grid(azimuth):
+    """On a flat face the arc is the track: the same 2 k + 1 samples, both ends included (the
+    arc's end, summed from dense chords, can fall short of k steps by rounding)."""
+    box = trimesh.creation.box(extents=[40.0, 40.0, 2.0])
+    mesh = Mesh(box.vertices, box.faces)
+    p = np.array([0.3, 0.2, 1.0])
+    plane = planes_from_angles(APPROACH, [azimuth])[0]
+    for half, step, n in [(5.0, 0.5, 21), (10.0, 0.1, 201), (7.3, 0.7, 21), (2.1, 0.3, 15)]:
+        (track,) = RaycastSensor(mesh).trace(p, [plane], half, step)
+        (arc,) = RaycastSensor(mesh, SensorEffects(spacing=SampleSpacing("arc"))).trace(p, [plane], half, step)
+        assert len(arc) == len(track) == n
+        np.testing.assert_allclose(arc.points, track.points, rtol=0.0, atol=1e-9)

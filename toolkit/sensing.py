@@ -583,8 +583,10 @@ class RaycastSensor:
                 du, dp = dense_u[ok], pts[ok]
                 arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dp, axis=0), axis=1))])
                 arc -= np.interp(0.0, du, arc)  # arc length measured from the reference
-                targets = step * np.arange(-int(np.ceil(-arc[0] / step)), int(np.floor(arc[-1] / step)) + 1)
-                targets = targets[(targets >= -half) & (targets <= half)]
+                # whole steps within the measured arc, as the track grid's k (the arc, summed
+                # from chords, can fall short of a whole step by rounding, as on a plane)
+                targets = step * np.arange(-int(np.ceil(-arc[0] / step - 1e-9)), int(np.floor(arc[-1] / step + 1e-9)) + 1)
+                targets = targets[np.abs(targets) <= half * (1.0 + 1e-9)]
                 u = np.interp(targets, arc, du)
         if spacing.jitter_mm > 0:
             u = np.sort(u + self._rng(spacing.seed, index, 1).normal(0.0, spacing.jitter_mm, len(u)))
