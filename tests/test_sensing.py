@@ -638,3 +638,60 @@ def test_arc_spacing_on_a_plane_is_the_track_grid(azimuth):
         (arc,) = RaycastSensor(mesh, SensorEffects(spacing=SampleSpacing("arc"))).trace(p, [plane], half, step)
         assert len(arc) == len(track) == n
         np.testing.assert_allclose(arc.points, track.points, rtol=0.0, atol=1e-9)
+
+
+def _sheet(x0: float, x1: float, z0: float, slope: float, base: int) -> tuple[list, list]:
+    """A rectangle x in [x0, x1], y in [-5, 5] at height z0 + slope * x: two triangles."""
+    v = [[x, y, z0 + slope * x] for x, y in [(x0, -5.0), (x1, -5.0), (x1, 5.0), (x0, 5.0)]]
+    return v, [[base, base + 1, base + 2], [base, base + 2, base + 3]]
+
+
+@pytest.fixture(scope="module")
+def terrace() -> Mesh:
+    """A sheet rising 0.1 along x with a pit 0.5 mm wide and 20 mm deep at x = 0.25 .. 0.75."""
+    parts = [_sheet(-10.0, 0.25, 0.0, 0.1, 0), _sheet(0.25, 0.75, -20.0, 0.0, 4), _sheet(0.75, 10.0, 0.0, 0.1, 8)]
+    return Mesh(np.concatenate([v for v, _ in parts]), np.concatenate([f for _, f in parts]))
+
+
+def test_suspect_rays_are_cast_again_beside_themselves_and_the_nearest_hit_kept(terrace, monkeypatch):
+    """A ray deeper than both neighbours by more than SLIP_DEPTH_STEPS samples, or missed beside
+    a hit, is cast again SLIP_OFFSET steps to either side along the track, and the nearest of
+    the three hits is kept. Two such faults are injected into the curve's sweep (Open3D's real
+    slips are rare and depend on the mesh); the pit is real and stays."""
+    real = RaycastSensor._cast_sweep
+    inject: dict = {}
+
+    def faulty(self, sc, coeffs, dirs, shift, c32=None):
+        ok, t, n = real(self, sc, coeffs, dirs, shift, c32)
+        if inject:  # the curve's own sweep; the recasts run as they are
+            u = coeffs[:, 0]  # track coordinates from the reference point
+            ok, t = ok.copy(), t.copy()
+            for ui, what in inject.items():
+                i = int(np.argmin(np.abs(u - ui)))
+                if what == "miss":
+                    ok[i] = False
+                else:
+                    t[i] += what
+            inject.clear()
+        return ok, t, n
+
+    monkeypatch.setattr(RaycastSensor, "_cast_sweep", faulty)
+    sensor = RaycastSensor(terrace)
+    plane = SamplingPlane([0.0, -1.0, 0.0], APPROACH)  # track = normal x approach = +x
+    assert np.allclose(plane.track, [1.0, 0.0, 0.0])
+    step = 0.5
+    delta = sensing.SLIP_OFFSET * step
+    limit = sensing.SLIP_DEPTH_STEPS * step  # 5 mm: the injected 8 mm is beyond it, not beyond 20
+    inject.update({-2.0: 8.0, -3.5: "miss"})
+    (r,) = sensor.trace_detailed([0.0, 1.0, 0.0], [plane], 5.0, step)
+    assert 8.0 > limit and (r.n_requested, r.n_contacts, r.n_misses) == (21, 21, 0)
+    x = np.arange(-5.0, 5.25, 0.5)
+    x[[3, 6]] += delta  # -3.5 and -2: the side the sheet rises to is nearer
+    z = np.where(np.abs(x - 0.5) < 0.25, -20.0, 0.1 * x)  # the pit's sample is real: kept as cast
+    np.testing.assert_allclose(r.curve.points, np.column_stack([x, np.ones_like(x), z]), rtol=0.0, atol=1e-9)
+    # a missed ray alone (no jump in depth anywhere) is cast again too
+    inject.update({-1.0: "miss"})  # at x = -5
+    (r,) = sensor.trace_detailed([-4.0, 1.0, -0.4], [plane], 2.0, step)
+    x = np.arange(-6.0, -1.75, 0.5)
+    x[2] += delta
+    np.testing.assert_allclose(r.curve.points, np.column_stack([x, np.ones_like(x), 0.1 * x]), rtol=0.0, atol=1e-9)
