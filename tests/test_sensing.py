@@ -695,3 +695,36 @@ def test_suspect_rays_are_cast_again_beside_themselves_and_the_nearest_hit_kept(
     x = np.arange(-6.0, -1.75, 0.5)
     x[2] += delta
     np.testing.assert_allclose(r.curve.points, np.column_stack([x, np.ones_like(x), 0.1 * x]), rtol=0.0, atol=1e-9)
+
+
+def test_arc_spacing_near_a_plane_edge_is_the_track_grid_too():
+    """Where the curve runs off the mesh the arc is measured up to the last dense hit: the arc
+    samples are the track grid's contacts, none repeated."""
+    box = trimesh.creation.box(extents=[40.0, 40.0, 2.0])  # its top face ends at x = 20
+    mesh = Mesh(box.vertices, box.faces)
+    plane = SamplingPlane([0.0, -1.0, 0.0], APPROACH)  # track +x
+    for p in ([17.2, 0.3, 1.0], [-17.2, 0.3, 1.0]):
+        (track,) = RaycastSensor(mesh).trace_detailed(p, [plane], 5.0, 0.5)
+        (arc,) = RaycastSensor(mesh, SensorEffects(spacing=SampleSpacing("arc"))).trace_detailed(p, [plane], 5.0, 0.5)
+        assert track.n_contacts == 16
+        np.testing.assert_allclose(arc.curve.points, track.curve.points, rtol=0.0, atol=1e-9)
+
+
+def test_deviation_is_centred_drawn_apart_from_the_force_and_smoothed_below_one_mm(sphere):
+    p = np.array([0.0, 0.0, 30.0])
+    plane = planes_from_angles(APPROACH, [0.0])[0]
+    effects = SensorEffects(deviation=OutOfPlaneDeviation(0.1, seed=1), bending=BeamBending(1.0, 0.03, force_sigma_n=0.3, seed=1))
+    (c,) = RaycastSensor(sphere, effects).trace(p, [plane], 20.0, 0.1)
+    (clean,) = RaycastSensor(sphere).trace(p, [plane], 20.0, 0.1)
+    off = (c.points - p) @ plane.normal
+    m = len(off)
+    assert np.std(off) == pytest.approx(0.1, rel=STAT_RTOL) and abs(np.mean(off)) < 4 * 0.1 / np.sqrt(m)
+    # the bending's force varies per contact (behind the surface along the approach; the
+    # deviation moves the contact on the sphere by ~0.1 mm, which changes its height by < 1e-3)
+    behind = (c.points - clean.points) @ plane.approach
+    assert abs(np.corrcoef(behind, off)[0, 1]) < 4 / np.sqrt(m)  # one seed, two streams
+    smooth = RaycastSensor(sphere, SensorEffects(deviation=OutOfPlaneDeviation(0.1, correlation_mm=0.5, seed=1)))
+    (s,) = smooth.trace(p, [plane], 20.0, 0.1)
+    off_s = (s.points - p) @ plane.normal
+    # a Gaussian kernel of 5 samples: neighbours differ far less than white noise's sqrt(2) sigma
+    assert np.std(np.diff(off_s)) < 0.5 * np.sqrt(2.0) * 0.1

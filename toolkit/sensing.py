@@ -583,9 +583,9 @@ class RaycastSensor:
                 du, dp = dense_u[ok], pts[ok]
                 arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dp, axis=0), axis=1))])
                 arc -= np.interp(0.0, du, arc)  # arc length measured from the reference
-                # whole steps within the measured arc, as the track grid's k (the arc, summed
-                # from chords, can fall short of a whole step by rounding, as on a plane)
-                targets = step * np.arange(-int(np.ceil(-arc[0] / step - 1e-9)), int(np.floor(arc[-1] / step + 1e-9)) + 1)
+                # whole steps within the measured arc at both ends (the arc, summed from chords,
+                # can fall short of a whole step by rounding, as on a plane: hence the 1e-9)
+                targets = step * np.arange(-int(np.floor(-arc[0] / step + 1e-9)), int(np.floor(arc[-1] / step + 1e-9)) + 1)
                 targets = targets[np.abs(targets) <= half * (1.0 + 1e-9)]
                 u = np.interp(targets, arc, du)
         if spacing.jitter_mm > 0:
