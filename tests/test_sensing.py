@@ -728,3 +728,55 @@ def test_deviation_is_centred_drawn_apart_from_the_force_and_smoothed_below_one_
     off_s = (s.points - p) @ plane.normal
     # a Gaussian kernel of 5 samples: neighbours differ far less than white noise's sqrt(2) sigma
     assert np.std(np.diff(off_s)) < 0.5 * np.sqrt(2.0) * 0.1
+
+
+def test_probe_tip_reach_is_judged_by_the_contact_normal(sphere):
+    """With a tip the slope is that of the contact normal (centre minus contact): on a sphere
+    the centre's own direction from the sphere's centre."""
+    p = np.array([0.0, 0.0, 30.0])
+    limit = 30.0
+    effects = SensorEffects(tip=ProbeTip(2.0), reach=ReachLimit(limit))
+    (r,) = RaycastSensor(sphere, effects).trace_detailed(p, planes_from_angles(APPROACH, [0.0]), 20.0, 0.25)
+    assert r.n_gaps > 0 and r.n_gaps + r.n_contacts == r.n_requested
+    slope = np.degrees(np.arccos(np.clip(unit(r.curve.points) @ -APPROACH, -1.0, 1.0)))
+    assert limit - 1.5 <= slope.max() <= limit + 1.0  # facet normals differ by < 1 deg, steps 0.5 deg
+
+
+def test_bending_force_is_centred_clipped_at_zero_and_drawn_apart_from_the_noise(sphere):
+    p = np.array([0.0, 0.0, 30.0])
+    plane = planes_from_angles(APPROACH, [0.0])[0]
+    (clean,) = RaycastSensor(sphere).trace(p, [plane], 20.0, 0.05)
+    bend = BeamBending(1.0, 0.03, force_sigma_n=0.3, seed=1)
+    (c,) = RaycastSensor(sphere, SensorEffects(bending=bend)).trace(p, [plane], 20.0, 0.05)
+    force = ((clean.points - c.points) @ plane.approach) / 0.03  # newtons, contact by contact
+    m = len(force)
+    # the force is 1 N +- 0.3 N (clipped at 0, which at 3.3 sigma hardly ever matters)
+    assert np.std(force) == pytest.approx(0.3, rel=STAT_RTOL) and abs(np.mean(force) - 1.0) < 4 * 0.3 / np.sqrt(m)
+    heavy = BeamBending(0.1, 0.03, force_sigma_n=0.3, seed=1)  # 0.1 N +- 0.3 N: mostly clipped
+    (h,) = RaycastSensor(sphere, SensorEffects(bending=heavy)).trace(p, [plane], 20.0, 0.05)
+    f = ((clean.points - h.points) @ plane.approach) / 0.03
+    assert f.min() >= -1e-9 and np.mean(f < 1e-9) == pytest.approx(0.37, abs=0.05)  # P(z < -1/3)
+    both = SensorEffects(bending=bend, noise=PositionNoise(0.05, seed=1, off_plane_mm=0.0))
+    (b,) = RaycastSensor(sphere, both).trace(p, [plane], 20.0, 0.05)
+    noise = (b.points - c.points) @ plane.track  # in-plane noise across the approach
+    assert abs(np.corrcoef(force - 1.0, noise)[0, 1]) < 4 / np.sqrt(m)  # one seed, two streams
+
+
+def test_a_sensor_reused_for_other_grids_traces_each_as_a_fresh_one(ellipsoid):
+    p = RaycastSensor(ellipsoid).snap_to_surface([5.0, 3.0, 25.0], APPROACH)
+    planes = planes_from_angles(APPROACH, [0.0, 60.0])
+    reused = RaycastSensor(ellipsoid)
+    for half, step in [(10.0, 0.5), (6.0, 0.5), (6.0, 0.25), (10.0, 0.5)]:
+        fresh = RaycastSensor(ellipsoid).trace(p, planes, half, step)
+        for a, b in zip(reused.trace(p, planes, half, step), fresh):
+            assert len(a) == 2 * int(half / step) + 1
+            np.testing.assert_array_equal(a.points, b.points)
+
+
+def test_a_curve_with_exactly_min_points_is_kept_and_named_after_its_plane():
+    saddle = builtin_mesh("saddle")
+    p = RaycastSensor(saddle).snap_to_surface([25.0, 0.0, 10.0], APPROACH)
+    plane = SamplingPlane([0.0, 1.0, 0.0], APPROACH, "across-edge")
+    (r,) = RaycastSensor(saddle).trace_detailed(p, [plane], 12.0, 0.5)
+    (c,) = RaycastSensor(saddle, min_points=r.n_contacts).trace(p, [plane], 12.0, 0.5)
+    assert len(c) == r.n_contacts and c.name == "across-edge" and r.n_gaps == 0
