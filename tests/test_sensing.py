@@ -756,10 +756,13 @@ def test_bending_force_is_centred_clipped_at_zero_and_drawn_apart_from_the_noise
     (h,) = RaycastSensor(sphere, SensorEffects(bending=heavy)).trace(p, [plane], 20.0, 0.05)
     f = ((clean.points - h.points) @ plane.approach) / 0.03
     assert f.min() >= -1e-9 and np.mean(f < 1e-9) == pytest.approx(0.37, abs=0.05)  # P(z < -1/3)
-    both = SensorEffects(bending=bend, noise=PositionNoise(0.05, seed=1, off_plane_mm=0.0))
+    both = SensorEffects(bending=bend, noise=PositionNoise(0.05, seed=1))
     (b,) = RaycastSensor(sphere, both).trace(p, [plane], 20.0, 0.05)
-    noise = (b.points - c.points) @ plane.track  # in-plane noise across the approach
-    assert abs(np.corrcoef(force - 1.0, noise)[0, 1]) < 4 / np.sqrt(m)  # one seed, two streams
+    noise = (b.points - c.points).ravel()  # x, y, z of each contact in turn: the order drawn
+    # one seed, two streams: the force's variation is uncorrelated with the noise, whether
+    # paired contact by contact or draw by draw
+    assert abs(np.corrcoef(force - 1.0, noise[0::3])[0, 1]) < 4 / np.sqrt(m)
+    assert abs(np.corrcoef(force - 1.0, noise[:m])[0, 1]) < 4 / np.sqrt(m)
 
 
 def test_a_sensor_reused_for_other_grids_traces_each_as_a_fresh_one(ellipsoid):
