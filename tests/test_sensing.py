@@ -783,3 +783,13 @@ def test_a_curve_with_exactly_min_points_is_kept_and_named_after_its_plane():
     (r,) = RaycastSensor(saddle).trace_detailed(p, [plane], 12.0, 0.5)
     (c,) = RaycastSensor(saddle, min_points=r.n_contacts).trace(p, [plane], 12.0, 0.5)
     assert len(c) == r.n_contacts and c.name == "across-edge" and r.n_gaps == 0
+
+
+def test_a_curve_without_contacts_has_no_curve_and_is_named_as_too_short():
+    saddle = builtin_mesh("saddle")
+    plane = SamplingPlane([1.0, 0.0, 0.0], APPROACH, "off-mesh")  # tracks along y at x = 40
+    sensor = RaycastSensor(saddle)
+    (r,) = sensor.trace_detailed([40.0, 0.0, 10.0], [plane], 4.0, 0.5)
+    assert r.curve is None and (r.n_requested, r.n_contacts, r.n_misses, r.too_short) == (17, 0, 17, True)
+    with pytest.raises(CurveTooShort, match=re.escape("off-mesh: 0 contacts of 17 requested (17 missed the mesh, 0 beyond")):
+        sensor.trace([40.0, 0.0, 10.0], [plane], 4.0, 0.5)
