@@ -793,3 +793,25 @@ def test_a_curve_without_contacts_has_no_curve_and_is_named_as_too_short():
     assert r.curve is None and (r.n_requested, r.n_contacts, r.n_misses, r.too_short) == (17, 0, 17, True)
     with pytest.raises(CurveTooShort, match=re.escape("off-mesh: 0 contacts of 17 requested (17 missed the mesh, 0 beyond")):
         sensor.trace([40.0, 0.0, 10.0], [plane], 4.0, 0.5)
+
+
+def test_a_suspect_ray_keeps_the_recast_behind_it_along_the_track_when_that_is_nearer(terrace, monkeypatch):
+    """The mirror of the case above: the track runs along -x, so the nearer recast (toward +x,
+    where the sheet rises) is the one SLIP_OFFSET steps *behind* the ray along the track."""
+    real = RaycastSensor._cast_sweep
+    inject = {"done": False}
+
+    def faulty(self, sc, coeffs, dirs, shift, c32=None):
+        ok, t, n = real(self, sc, coeffs, dirs, shift, c32)
+        if not inject["done"]:
+            inject["done"] = True
+            t = t.copy()
+            t[int(np.argmin(np.abs(coeffs[:, 0] - 2.0)))] += 8.0  # u = 2: x = -2
+        return ok, t, n
+
+    monkeypatch.setattr(RaycastSensor, "_cast_sweep", faulty)
+    plane = SamplingPlane([0.0, 1.0, 0.0], APPROACH)  # track -x
+    (r,) = RaycastSensor(terrace).trace_detailed([-4.0, 1.0, -0.4], [plane], 2.0, 0.5)
+    x = -4.0 - 0.5 * np.arange(-4, 5)  # u from -2 to 2
+    x[8] += sensing.SLIP_OFFSET * 0.5
+    np.testing.assert_allclose(r.curve.points, np.column_stack([x, np.ones_like(x), 0.1 * x]), rtol=0.0, atol=1e-9)
