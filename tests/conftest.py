@@ -6,9 +6,16 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 from threadpoolctl import threadpool_limits
 
 from toolkit.mesh import Mesh, builtin_mesh
+
+# Hypothesis's per-example deadline (200 ms) measures the machine's load, not the code: on
+# the shared 2-core machines a framing example went over it once under a mutation run. The
+# example counts stay as each test sets them.
+settings.register_profile("touchpatch", deadline=None)
+settings.load_profile("touchpatch")
 
 # As the CLI does: single-threaded BLAS (small matrices; threads only contend on 2 cores).
 threadpool_limits(limits=1, user_api="blas")
