@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,12 @@ from toolkit.mesh import Mesh, builtin_mesh
 # example counts stay as each test sets them.
 settings.register_profile("touchpatch", deadline=None)
 settings.load_profile("touchpatch")
+
+# A shell without job control starts a background job (``pytest ... &``, some CI runners) with
+# SIGINT ignored, and the commands the Ctrl-C tests start would inherit that and never see
+# their Ctrl-C: give this process Python's own handler, which an exec resets to the default.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # As the CLI does: single-threaded BLAS (small matrices; threads only contend on 2 cores).
 threadpool_limits(limits=1, user_api="blas")
