@@ -501,3 +501,280 @@ def test_a_table_of_many_parts_is_rewritten_as_one(tmp_path, monkeypatch):
     assert len(list(res.table.iterdir())) == 1  # the third run found two parts: one table again
     res = _run(tmp_path)
     assert len(list(res.table.iterdir())) == 2 and sorted(read_columns(res.table, ["scene_id"])["scene_id"]) == sorted(res.plan.ids)
+
+
+# ----------------------------------------------------------------------------- damaged databases, in detail
+
+
+def _closed_store(folder: Path, n: int = 2) -> None:
+    with ResultStore(folder) as s:
+        for i in range(n):
+            s.put({"scene_id": f"k{i}", "status": "ok"})
+
+
+def _check_fails_with(monkeypatch, result=None, error=None):
+    """Make SQLite's structural check report ``result`` (a list of lines) or raise ``error``."""
+    import toolkit.execution.store as store
+
+    class Checked(sqlite3.Connection):
+        def execute(self, sql, *args):
+            if "quick_check" in sql.lower():
+                if error is not None:
+                    raise error
+                return super().execute(" UNION ALL ".join(["SELECT ?"] * len(result)), result)
+            return super().execute(sql, *args)
+
+    real = sqlite3.connect
+    monkeypatch.setattr(store.sqlite3, "connect", lambda *a, **k: real(*a, factory=Checked, **k))
+
+
+@pytest.mark.parametrize("result, error, why", [
+    (["*** in database main ***", "Page 3: btreeInitPage() returns error code 11"], None,
+     "*** in database main ***; Page 3: btreeInitPage() returns error code 11"),
+    (None, sqlite3.DatabaseError("database disk image is malformed"), "database disk image is malformed"),
+])
+def test_a_failed_structural_check_moves_the_database_aside(tmp_path, monkeypatch, result, error, why):
+    """The check's report (its lines joined by "; "), or the error it raised, is the reason;
+    the database is moved aside and a fresh one started."""
+    _closed_store(tmp_path)
+    (tmp_path / f"{DB_NAME}.closed").unlink()  # changed behind the store's back: checked
+    data = (tmp_path / DB_NAME).read_bytes()
+    _check_fails_with(monkeypatch, result, error)
+    with ResultStore(tmp_path) as s:
+        assert s.checked == "changed" and len(s.damaged) == 1
+        bad = s.damaged[0]
+        assert (bad.key, bad.where, bad.reason) == (None, str(tmp_path / DB_NAME), f"damaged database: {why}")
+        assert Path(bad.kept).parent == tmp_path / "damaged" and Path(bad.kept).read_bytes() == data
+        assert s.done() == set() and len(s) == 0  # a fresh database
+        assert s.put({"scene_id": "k0", "status": "ok"})
+
+
+def test_a_passed_structural_check_keeps_the_database(tmp_path, monkeypatch):
+    _closed_store(tmp_path)
+    (tmp_path / f"{DB_NAME}.closed").unlink()
+    _check_fails_with(monkeypatch, ["ok"])
+    with ResultStore(tmp_path) as s:
+        assert s.checked == "changed" and s.damaged == [] and s.done() == {"k0", "k1"}
+
+
+def test_a_database_moved_aside_takes_its_log_files_and_never_replaces_a_kept_file(tmp_path, monkeypatch):
+    """The kept copy is ``damaged/results.sqlite.<time stamp>.<pid>``, with its ``-wal`` and
+    ``-shm`` beside it; a name already taken (by the database or either file, within the
+    same second) gets the next free number ``.1``, ``.2``, ..."""
+    import os
+    import time
+
+    import toolkit.execution.store as store
+
+    real = time.strftime
+    formats = []
+
+    def at_epoch(fmt):
+        formats.append(fmt)
+        return real(fmt, time.gmtime(0))
+
+    monkeypatch.setattr(store.time, "strftime", at_epoch)
+    base = f"{DB_NAME}.19700101-000000.{os.getpid()}"
+    db = tmp_path / DB_NAME
+    kept = tmp_path / "damaged"
+
+    def truncate_and_open(extra=()):
+        _closed_store(tmp_path)
+        db.write_bytes(b"")  # shorter than at the clean close: moved aside whole
+        for suffix, data in extra:
+            Path(f"{db}{suffix}").write_bytes(data)
+        s = ResultStore(tmp_path)
+        assert s.checked == "truncated" and len(s.damaged) == 1 and s.done() == set()
+        s.close()
+        return s.damaged[0]
+
+    first = truncate_and_open([("-wal", b""), ("-shm", b"shared memory")])
+    assert formats == ["%Y%m%d-%H%M%S"] and first.kept == str(kept / base)
+    assert first.reason == "truncated database (0 bytes, shorter than when it was last closed)"
+    assert (kept / f"{base}-wal").read_bytes() == b"" and (kept / f"{base}-shm").read_bytes() == b"shared memory"
+    assert truncate_and_open().kept == str(kept / f"{base}.1")
+    (kept / f"{base}.2-wal").write_bytes(b"wal")  # kept files whose database is gone
+    (kept / f"{base}.3-shm").write_bytes(b"shm")
+    assert truncate_and_open().kept == str(kept / f"{base}.4")
+    assert (kept / f"{base}.2-wal").read_bytes() == b"wal" and (kept / f"{base}.3-shm").read_bytes() == b"shm"
+    assert sorted(p.name for p in kept.iterdir()) == sorted([base, f"{base}-wal", f"{base}-shm", f"{base}.1", f"{base}.4",
+                                                             f"{base}.2-wal", f"{base}.3-shm"])
+
+
+# ----------------------------------------------------------------------------- versions, in detail
+
+
+def test_toolkit_version_is_the_installed_one_else_the_repositorys_pyproject(monkeypatch):
+    """Installed: ``importlib.metadata``'s version, without reading any file; not installed:
+    the ``pyproject.toml`` of the repository holding the package (the one beside tests/)."""
+    import builtins
+    from importlib import metadata
+
+    installed = metadata.version("touchpatch")
+    real_open = builtins.open
+    opened = []
+
+    def watched(file, *a, **k):
+        if str(file).endswith("pyproject.toml"):
+            opened.append(Path(file))
+            raise OSError("not to be read")
+        return real_open(file, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", watched)
+    assert toolkit_version() == installed and opened == []
+
+    def not_installed(name):
+        raise metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(metadata, "version", not_installed)
+    assert toolkit_version() == "unknown" and opened == [ROOT / "pyproject.toml"]
+
+
+# ----------------------------------------------------------------------------- tables, in detail
+
+
+def test_a_table_given_as_one_parquet_file_and_stray_files_in_a_folder(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rows = [{"scene_id": "b", "v": 2.5}, {"scene_id": "a", "v": 1.5}]
+    one = tmp_path / "one.parquet"
+    pq.write_table(pa.Table.from_pylist(rows), one)
+    assert read_table(one) == sorted(rows, key=lambda r: r["scene_id"])
+    assert read_columns(one, ["v", "absent"]) == {"v": [2.5, 1.5], "absent": [None, None]}
+    folder = write_table(rows, tmp_path / "t", fmt="parquet")
+    (folder / "notes.txt").write_text("not a part")  # neither is read
+    (folder / ".part-00001-0000.parquet").write_bytes(b"hidden: a part being written")
+    assert read_table(folder) == sorted(rows, key=lambda r: r["scene_id"])
+    assert read_columns(folder, ["v"]) == {"v": [2.5, 1.5]}
+    with pytest.raises(ValueError, match="results table not found: .*nope.parquet"):
+        read_columns(tmp_path / "nope.parquet", ["v"])
+    (tmp_path / "t.txt").write_text("x")
+    with pytest.raises(ValueError, match="results table must be .parquet or .csv, got .*t.txt"):
+        read_columns(tmp_path / "t.txt", ["v"])
+
+
+def test_csv_cells_and_names_holding_line_breaks_survive_appends_and_rewrites(tmp_path):
+    """A cell (or a column name) holding ``\\r``, ``\\n`` or ``\\r\\n`` reads back as written,
+    also after the CSV was appended to and rewritten with a wider header."""
+    name = "two\r\nlines"
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok", "note": "cr\rhere", name: 1})
+        s.put({"scene_id": "b", "status": "ok", "note": "crlf\r\nhere", name: 2})
+        ids = ["a", "b", "c", "d"]
+        t = sync_table(s, ids, tmp_path / "results", "csv")
+        s.put({"scene_id": "c", "status": "ok", "note": "lf\nhere", name: 3})
+        assert sync_table(s, ids, tmp_path / "results", "csv") == t  # appended
+        s.put({"scene_id": "d", "status": "ok", "note": "end\r", name: 4, "late": "x"})
+        assert sync_table(s, ids, tmp_path / "results", "csv") == t  # rewritten with the new column
+    got = read_table(t)
+    assert all(sorted(r) == sorted(["scene_id", "status", "note", name, "late", "version.toolkit", *[
+        f"version.{lib}" for lib in ("numpy", "scipy", "open3d", "libigl", "trimesh")]]) for r in got)
+    assert [(r["scene_id"], r["note"], r[name], r["late"]) for r in got] == [
+        ("a", "cr\rhere", 1, None), ("b", "crlf\r\nhere", 2, None), ("c", "lf\nhere", 3, None), ("d", "end\r", 4, "x")]
+    assert read_columns(t, ["note", name]) == {"note": ["cr\rhere", "crlf\r\nhere", "lf\nhere", "end\r"], name: [1, 2, 3, 4]}
+
+
+def test_sync_table_switched_to_the_other_format_removes_the_old_table(tmp_path):
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok", "v": 1})
+        parquet = sync_table(s, ["a"], tmp_path / "results", "parquet")
+        csv_table = sync_table(s, ["a"], tmp_path / "results", "csv")
+        assert csv_table == tmp_path / "results.csv" and not parquet.exists() and read_table(csv_table)[0]["v"] == 1
+        again = sync_table(s, ["a"], tmp_path / "results", "parquet")
+        assert again == parquet and not csv_table.exists() and read_table(again)[0]["v"] == 1
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_sync_table_rewrites_when_a_row_is_replaced_under_the_same_accepted_versions(tmp_path, fmt):
+    """With stale rows accepted in both calls only the count of rows removed from the store
+    tells the table that a row it holds is gone (here a second replacement after a first)."""
+    ids = [f"k{i}" for i in range(4)]
+    with ResultStore(tmp_path) as s:
+        for i in range(4):
+            s.put({"scene_id": f"k{i}", "status": "ok", "v": i})
+    with ResultStore(tmp_path, versions={**result_versions(), "numpy": "0.0"}) as s:
+        assert s.put({"scene_id": "k1", "status": "ok", "v": 10})  # stale: replaced
+        sync_table(s, ids, tmp_path / "results", fmt, reuse_stale=True)
+        assert s.put({"scene_id": "k2", "status": "ok", "v": 20})
+        t = sync_table(s, ids, tmp_path / "results", fmt, reuse_stale=True)
+        assert s.meta("table")["rows"] == 4 and s.meta("removals") == 2
+    assert read_columns(t, ["scene_id", "v"]) == {"scene_id": ["k0", "k3", "k1", "k2"], "v": [0, 3, 10, 20]}
+
+
+# ----------------------------------------------------------------------------- the inspection command, in detail
+
+
+def test_the_inspection_commands_help_and_record_layout(tmp_path, capsys):
+    from toolkit.execution.store import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["-h"])
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: python -m toolkit.execution.store [-h] folder [keys ...]\n")
+    assert "\n\ninspect a result store\n\n" in out
+    words = " ".join(out.split())
+    for text in ("folder the store's folder (a sweep's output folder)", "keys keys (scene ids) to print"):
+        assert text in words
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok", "v": [1, 2]})
+    assert main([str(tmp_path), "a"]) == 0  # one field per line, indented by one
+    want = {"key": "a", "versions": dict(sorted(result_versions().items())), "row": {"scene_id": "a", "status": "ok", "v": [1, 2]}}
+    assert capsys.readouterr().out == json.dumps(want, indent=1) + "\n"
+
+
+def test_sync_table_leaves_stale_rows_out_by_default_and_gives_unknown_versions_a_column(tmp_path):
+    """Rows of other versions go into the table only with ``reuse_stale``; a row migrated
+    from the older layout (no versions known) still has a ``version.toolkit`` cell, null."""
+    write_json(tmp_path / "results" / "old.json", {"scene_id": "old", "status": "ok", "v": 0})
+    with ResultStore(tmp_path) as s:
+        assert s.migrated == 1
+        t = sync_table(s, ["old"], tmp_path / "results", "parquet", reuse_stale=True)
+        assert read_table(t) == [{"scene_id": "old", "status": "ok", "v": 0, "version.toolkit": None}]
+        assert sync_table(s, ["old"], tmp_path / "mine", "parquet") is None  # stale: left out
+        s.put({"scene_id": "new", "status": "ok", "v": 1})
+        mine = sync_table(s, ["old", "new"], tmp_path / "mine", "parquet")
+        assert [r["scene_id"] for r in read_table(mine)] == ["new"]
+
+
+def test_a_csv_table_is_appended_in_place_and_rewritten_when_cut_short(tmp_path):
+    import os
+
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok", "v": 1})
+        t = sync_table(s, ["a", "b", "c"], tmp_path / "results", "csv")
+        inode = os.stat(t).st_ino
+        s.put({"scene_id": "b", "status": "ok", "v": 2})
+        assert sync_table(s, ["a", "b", "c"], tmp_path / "results", "csv") == t
+        assert os.stat(t).st_ino == inode and read_columns(t, ["v"]) == {"v": [1, 2]}  # appended, not rewritten
+        t.write_bytes(t.read_bytes()[:-5])  # cut short behind the store's back
+        s.put({"scene_id": "c", "status": "ok", "v": 3})
+        assert sync_table(s, ["a", "b", "c"], tmp_path / "results", "csv") == t
+        assert read_columns(t, ["scene_id", "v"]) == {"scene_id": ["a", "b", "c"], "v": [1, 2, 3]}  # rewritten whole
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_two_tables_of_one_store_kept_in_turn(tmp_path, fmt):
+    """The store records the state of the last table written: a table at another path is
+    rewritten, not appended from where the other one stood."""
+    ids = ["a", "b", "c"]
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok"})
+        one = sync_table(s, ids, tmp_path / "one", fmt)
+        s.put({"scene_id": "b", "status": "ok"})
+        two = sync_table(s, ids, tmp_path / "two", fmt)
+        s.put({"scene_id": "c", "status": "ok"})
+        assert sync_table(s, ids, tmp_path / "one", fmt) == one
+        assert sorted(read_columns(one, ["scene_id"])["scene_id"]) == ids
+        assert sorted(read_columns(two, ["scene_id"])["scene_id"]) == ["a", "b"]
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_a_plan_without_stored_rows_removes_the_table_of_another_plan(tmp_path, fmt):
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok"})
+        t = sync_table(s, ["a"], tmp_path / "results", fmt)
+        assert t.exists()
+        assert sync_table(s, ["b"], tmp_path / "results", fmt) is None and not t.exists()
+        assert sync_table(s, ["a"], tmp_path / "results", fmt) == t and read_columns(t, ["scene_id"]) == {"scene_id": ["a"]}
