@@ -778,3 +778,40 @@ def test_a_plan_without_stored_rows_removes_the_table_of_another_plan(tmp_path, 
         assert t.exists()
         assert sync_table(s, ["b"], tmp_path / "results", fmt) is None and not t.exists()
         assert sync_table(s, ["a"], tmp_path / "results", fmt) == t and read_columns(t, ["scene_id"]) == {"scene_id": ["a"]}
+        assert sync_table(s, ["a"], tmp_path / "results", fmt) == t  # nothing new: still the table's path
+
+
+def test_a_table_rewritten_over_one_leaves_no_old_folder_even_after_a_crashed_rewrite(tmp_path):
+    import os
+
+    rows = [{"scene_id": "a", "v": 1}]
+    t = write_table(rows, tmp_path / "t", "parquet")
+    leftover = tmp_path / f".t.parquet.{os.getpid()}.old"  # as a rewrite killed mid-swap leaves it
+    leftover.mkdir()
+    (leftover / "part-00000-0000.parquet").write_bytes(b"old part")
+    assert write_table([{"scene_id": "b", "v": 2}], tmp_path / "t", "parquet") == t
+    assert read_table(t) == [{"scene_id": "b", "v": 2}] and sorted(p.name for p in tmp_path.iterdir()) == ["t.parquet"]
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_three_appends_keep_every_row_once_and_count_them(tmp_path, fmt):
+    ids = ["a", "b", "c"]
+    with ResultStore(tmp_path) as s:
+        for n, key in enumerate(ids, 1):
+            s.put({"scene_id": key, "status": "ok", "v": n})
+            t = sync_table(s, ids, tmp_path / "results", fmt)
+            state = s.meta("table")
+            assert state["rows"] == n and state["upto"] == n  # the sequence numbers are 1, 2, 3
+        assert read_columns(t, ["scene_id", "v"]) == {"scene_id": ids, "v": [1, 2, 3]}
+        if fmt == "parquet":
+            assert state["parts"] == sorted(p.name for p in t.iterdir()) == [
+                "part-00000-0000.parquet", "part-00001-0000.parquet", "part-00002-0000.parquet"]
+        else:
+            assert state["bytes"] == t.stat().st_size and state["columns"] == _csv_header_of(t)
+
+
+def _csv_header_of(path: Path) -> list:
+    import csv
+
+    with open(path, newline="", encoding="utf-8") as fh:
+        return next(csv.reader(fh))
