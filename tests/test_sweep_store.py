@@ -801,7 +801,8 @@ def test_three_appends_keep_every_row_once_and_count_them(tmp_path, fmt):
             s.put({"scene_id": key, "status": "ok", "v": n})
             t = sync_table(s, ids, tmp_path / "results", fmt)
             state = s.meta("table")
-            assert state["rows"] == n and state["upto"] == n  # the sequence numbers are 1, 2, 3
+            assert state["rows"] == n and state["upto"] == 2 * n - 1  # the sequence numbers are 1, 3, 5
+            s.put({"scene_id": f"{key}-other", "status": "ok", "v": 0})  # outside the plan: never in its table
         assert read_columns(t, ["scene_id", "v"]) == {"scene_id": ids, "v": [1, 2, 3]}
         if fmt == "parquet":
             assert state["parts"] == sorted(p.name for p in t.iterdir()) == [
@@ -815,3 +816,20 @@ def _csv_header_of(path: Path) -> list:
 
     with open(path, newline="", encoding="utf-8") as fh:
         return next(csv.reader(fh))
+
+
+def test_an_append_with_stale_rows_accepted_takes_a_stale_row_stored_since(tmp_path):
+    """A row stored by other versions after the last call, and a stray folder in the table."""
+    old = {**result_versions(), "numpy": "0.0"}
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok"})
+        t = sync_table(s, ["a", "b"], tmp_path / "results", "parquet", reuse_stale=True)
+    with ResultStore(tmp_path, versions=old) as s:
+        s.put({"scene_id": "b", "status": "ok"})
+    (t / "stray").mkdir()  # not a part: removed like an unrecorded part
+    with ResultStore(tmp_path) as s:
+        assert sync_table(s, ["a", "b"], tmp_path / "results", "parquet", reuse_stale=True) == t
+        assert len(s.meta("table")["parts"]) == 2  # appended
+    assert read_columns(t, ["scene_id", "version.numpy"]) == {"scene_id": ["a", "b"],
+                                                              "version.numpy": [result_versions()["numpy"], "0.0"]}
+    assert not (t / "stray").exists()
