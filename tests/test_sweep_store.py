@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sqlite3
 import subprocess
 import sys
@@ -833,3 +834,12 @@ def test_an_append_with_stale_rows_accepted_takes_a_stale_row_stored_since(tmp_p
     assert read_columns(t, ["scene_id", "version.numpy"]) == {"scene_id": ["a", "b"],
                                                               "version.numpy": [result_versions()["numpy"], "0.0"]}
     assert not (t / "stray").exists()
+
+
+@pytest.mark.parametrize("key", ["a/b", "a\\b", ".hidden", "", 5, None])
+def test_a_key_that_is_not_a_file_safe_string_is_refused(tmp_path, key):
+    """Keys name files of the older layout and of ``damaged/``: no separator, no dot file."""
+    with ResultStore(tmp_path) as s:
+        with pytest.raises(ValueError, match=f"a result row needs a file-safe string scene_id, got {re.escape(repr(key))}$"):
+            s.put({"status": "ok"}, key=key)
+        assert len(s) == 0 and s.put({"status": "ok"}, key="a.b-c_d")  # dots and dashes inside are fine
