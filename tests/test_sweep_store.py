@@ -819,20 +819,25 @@ def _csv_header_of(path: Path) -> list:
         return next(csv.reader(fh))
 
 
-def test_an_append_with_stale_rows_accepted_takes_a_stale_row_stored_since(tmp_path):
-    """A row stored by other versions after the last call, and a stray folder in the table."""
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_an_append_with_stale_rows_accepted_takes_a_stale_row_stored_since(tmp_path, fmt):
+    """A row stored by other versions after the last call (and a stray folder in a Parquet
+    table, removed like an unrecorded part)."""
     old = {**result_versions(), "numpy": "0.0"}
     with ResultStore(tmp_path) as s:
         s.put({"scene_id": "a", "status": "ok"})
-        t = sync_table(s, ["a", "b"], tmp_path / "results", "parquet", reuse_stale=True)
+        t = sync_table(s, ["a", "b"], tmp_path / "results", fmt, reuse_stale=True)
+        size = t.stat().st_size
     with ResultStore(tmp_path, versions=old) as s:
         s.put({"scene_id": "b", "status": "ok"})
-    (t / "stray").mkdir()  # not a part: removed like an unrecorded part
+    if fmt == "parquet":
+        (t / "stray").mkdir()
     with ResultStore(tmp_path) as s:
-        assert sync_table(s, ["a", "b"], tmp_path / "results", "parquet", reuse_stale=True) == t
-        assert len(s.meta("table")["parts"]) == 2  # appended
-    assert read_columns(t, ["scene_id", "version.numpy"]) == {"scene_id": ["a", "b"],
-                                                              "version.numpy": [result_versions()["numpy"], "0.0"]}
+        assert sync_table(s, ["a", "b"], tmp_path / "results", fmt, reuse_stale=True) == t
+        state = s.meta("table")
+        assert len(state["parts"]) == 2 if fmt == "parquet" else state["bytes"] > size  # appended
+    cols = read_columns(t, ["scene_id", "version.numpy"])
+    assert cols["scene_id"] == ["a", "b"] and [str(v) for v in cols["version.numpy"]] == [result_versions()["numpy"], "0.0"]
     assert not (t / "stray").exists()
 
 
