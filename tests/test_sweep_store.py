@@ -848,3 +848,38 @@ def test_a_key_that_is_not_a_file_safe_string_is_refused(tmp_path, key):
         with pytest.raises(ValueError, match=f"a result row needs a file-safe string scene_id, got {re.escape(repr(key))}$"):
             s.put({"status": "ok"}, key=key)
         assert len(s) == 0 and s.put({"status": "ok"}, key="a.b-c_d")  # dots and dashes inside are fine
+
+
+def test_parquet_row_groups_hold_batch_rows(tmp_path):
+    import pyarrow.parquet as pq
+
+    t = write_table(({"scene_id": f"s{i:05d}", "v": i} for i in range(BATCH + 1)), tmp_path / "t", "parquet")
+    (part,) = t.iterdir()
+    meta = pq.ParquetFile(part).metadata
+    assert [meta.row_group(i).num_rows for i in range(meta.num_row_groups)] == [BATCH, 1]
+
+
+def test_a_status_that_is_not_text_is_recorded_as_none(tmp_path):
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": 3})
+        s.put({"scene_id": "b", "status": "ok"})
+        assert sorted(s.scan()) == [("a", None, True), ("b", "ok", True)] and s.get("a")["status"] == 3
+
+
+def test_without_pyarrow_tables_are_csv(tmp_path, monkeypatch):
+    import builtins
+
+    import toolkit.execution.store as store
+
+    real_import = builtins.__import__
+
+    def no_pyarrow(name, *a, **k):
+        if name == "pyarrow" or name.startswith("pyarrow."):
+            raise ImportError(f"No module named {name!r}")
+        return real_import(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_pyarrow)
+    assert not store.have_pyarrow()
+    assert write_table([{"scene_id": "a"}], tmp_path / "t") == tmp_path / "t.csv"
+    with pytest.raises(ValueError, match=r"table format 'parquet' needs pyarrow \(pip install pyarrow\), which is not installed"):
+        write_table([{"scene_id": "a"}], tmp_path / "t", "parquet")
