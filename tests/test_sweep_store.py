@@ -883,3 +883,15 @@ def test_without_pyarrow_tables_are_csv(tmp_path, monkeypatch):
     assert write_table([{"scene_id": "a"}], tmp_path / "t") == tmp_path / "t.csv"
     with pytest.raises(ValueError, match=r"table format 'parquet' needs pyarrow \(pip install pyarrow\), which is not installed"):
         write_table([{"scene_id": "a"}], tmp_path / "t", "parquet")
+
+
+def test_a_csv_table_widened_by_two_appends_in_turn(tmp_path):
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok", "v": 1})
+        t = sync_table(s, ["a", "b", "c"], tmp_path / "results", "csv")
+        s.put({"scene_id": "b", "status": "ok", "v": 2, "x": 20})
+        sync_table(s, ["a", "b", "c"], tmp_path / "results", "csv")
+        s.put({"scene_id": "c", "status": "ok", "v": 3, "y": 30})
+        sync_table(s, ["a", "b", "c"], tmp_path / "results", "csv")
+        assert s.meta("table")["columns"] == _csv_header_of(t)
+    assert read_columns(t, ["scene_id", "x", "y"]) == {"scene_id": ["a", "b", "c"], "x": [None, 20, None], "y": [None, None, 30]}
