@@ -895,3 +895,31 @@ def test_a_csv_table_widened_by_two_appends_in_turn(tmp_path):
         sync_table(s, ["a", "b", "c"], tmp_path / "results", "csv")
         assert s.meta("table")["columns"] == _csv_header_of(t)
     assert read_columns(t, ["scene_id", "x", "y"]) == {"scene_id": ["a", "b", "c"], "x": [None, 20, None], "y": [None, None, 30]}
+
+
+def test_records_go_on_past_a_damaged_row_and_name_a_database_failing_mid_read(tmp_path, monkeypatch):
+    import toolkit.execution.store as store
+
+    with ResultStore(tmp_path) as s:
+        for key in ("a", "b", "c", "d"):
+            s.put({"scene_id": key, "status": "ok"})
+        for key in ("b", "c"):
+            s._db.execute("UPDATE rows SET row = ? WHERE id = ?", ("{", key))
+        assert [k for _, k, _, _ in s.records()] == ["a", "d"] and [d.key for d in s.damaged] == ["b", "c"]
+
+    class Failing(sqlite3.Cursor):
+        def fetchmany(self, *a):
+            raise sqlite3.DatabaseError("database disk image is malformed")
+
+    class Connection(sqlite3.Connection):
+        def cursor(self, *a):
+            return super().cursor(Failing)
+
+    real = sqlite3.connect
+    monkeypatch.setattr(store.sqlite3, "connect", lambda *a, **k: real(*a, factory=Connection, **k))
+    with ResultStore(tmp_path) as s:
+        db = tmp_path / DB_NAME
+        with pytest.raises(store.StoreDamaged) as err:
+            list(s.records())
+        assert str(err.value) == (f"{db} is damaged (database disk image is malformed); move it aside and run again "
+                                  f"(what SQLite can still read: sqlite3 {db} .recover)")
