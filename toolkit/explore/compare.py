@@ -68,9 +68,8 @@ def sites_to_reach(history: Mapping[str, Sequence[Mapping[str, Any]]], keys: Seq
 
 def describe_targets(compared: Mapping[str, Any]) -> str:
     """``"the uniform strategy's final coverage (95.9 %) and Chamfer distance (0.0755 mm)"``."""
-    names = NAMES
-    parts = [f"{names.get(k, k)} ({100 * t:.1f} %)" if k == "coverage" else
-             f"{names.get(k, k)} ({t:.4f} mm)" if k.endswith("_mm") else f"{names.get(k, k)} ({t:.4g})"
+    parts = [f"{NAMES.get(k, k)} ({100 * t:.1f} %)" if k == "coverage" else
+             f"{NAMES.get(k, k)} ({t:.4f} mm)" if k.endswith("_mm") else f"{NAMES.get(k, k)} ({t:.4g})"
              for k, t in compared["targets"].items()]
     both = " and ".join([", ".join(parts[:-1]), parts[-1]] if len(parts) > 1 else parts)
     return f"the {compared['reference']} strategy's final {both}"

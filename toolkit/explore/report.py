@@ -61,12 +61,12 @@ PAIRS_LISTED = 15
 
 FINAL_COLUMNS = (
     Col("strategy", "strategy"), Col("n_sites", "sites"), Col("robot_s", "robot time (s)", ".1f"),
-    Col("coverage_pct", "coverage (%)", ".1f"), Col("chamfer_mm", "Chamfer (mm)", ".4f"),
+    Col("coverage_pct", "coverage, % of the reachable area (dimensionless)", ".1f"), Col("chamfer_mm", "Chamfer (mm)", ".4f"),
     Col("model_to_mesh_mean_mm", "model to mesh mean (mm)", ".4f"),
     Col("mesh_to_model_mean_mm", "mesh to model mean (mm)", ".4f"),
     Col("hausdorff_mm", "Hausdorff (mm)", ".3f"), Col("normal_deg_mean", "normal mean (deg)", ".2f"),
-    Col("normal_deg_p90", "normal 90 % (deg)", ".2f"), Col("curvature_rel_median", "curvature median (rel.)", ".3f"),
-    Col("curvature_rel_p90", "curvature 90 % (rel.)", ".3f"), Col("curvature_truth", "curvature truth"),
+    Col("normal_deg_p90", "normal 90 % (deg)", ".2f"), Col("curvature_rel_median", "curvature median, relative (dimensionless)", ".3f"),
+    Col("curvature_rel_p90", "curvature 90 %, relative (dimensionless)", ".3f"), Col("curvature_truth", "curvature truth"),
     Col("overlap_rms_mm", "overlap RMS (mm)", ".4f"),
 )
 
@@ -98,7 +98,9 @@ def check_history(history: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[st
     return out
 
 
-def _final_row(strategy: str, e: Mapping[str, Any]) -> dict[str, Any]:
+def final_row(strategy: str, e: Mapping[str, Any]) -> dict[str, Any]:
+    """One measured model ``e`` as a row of :data:`FINAL_COLUMNS`: with its ``strategy`` and
+    its coverage in percent (``coverage_pct``)."""
     cov = e.get("coverage")
     return {**e, "strategy": strategy, "coverage_pct": None if cov is None else 100.0 * cov}
 
@@ -444,11 +446,11 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
                    "Each error against the predicted robot seconds spent (the robot-time model of toolkit.plan).")
     else:
         rep.text("No robot-time model in the exploration: the errors against robot seconds are not drawn.")
-    rep.table("final", [{**_final_row(s, e), "failed": len(failed.get(s, ()))} for s, e in final.items()],
+    rep.table("final", [{**final_row(s, e), "failed": len(failed.get(s, ()))} for s, e in final.items()],
               (*FINAL_COLUMNS[:2], Col("failed", "failed sites"), *FINAL_COLUMNS[2:]),
               "final numbers per strategy (the last measurement of each)")
     for strategy, entries in hist.items():
-        rep.table(f"history_{strategy}", [_final_row(strategy, e) for e in entries], FINAL_COLUMNS,
+        rep.table(f"history_{strategy}", [final_row(strategy, e) for e in entries], FINAL_COLUMNS,
                   f"strategy {strategy}: the model measured after each number of sites")
     if compared is not None:
         rep.table("sites_to_reach", [{"strategy": s, "sites": n, "robot_s": compared["robot_s"][s]}

@@ -69,29 +69,15 @@ def explore_task(explore: dict[str, dict[str, Any]], strategy: str) -> dict[str,
             "reach_samples": len(reach.points), "reach_area_mm2": float(reach.total_area_mm2)}
 
 
-def _columns() -> list[Any]:
-    from ..report import Col
-
-    return [
-        Col("strategy", "strategy"), Col("n_sites", "sites"), Col("n_failed", "failed sites"),
-        Col("robot_s", "robot time (s)", ".0f"), Col("coverage_pct", "coverage, % of the reachable area (dimensionless)", ".1f"),
-        Col("model_to_mesh_mean_mm", "model to mesh mean (mm)", ".4f"),
-        Col("mesh_to_model_mean_mm", "mesh to model mean (mm)", ".4f"), Col("chamfer_mm", "Chamfer (mm)", ".4f"),
-        Col("hausdorff_mm", "Hausdorff (mm)", ".3f"), Col("normal_deg_mean", "normal mean (deg)", ".2f"),
-        Col("normal_deg_p90", "normal 90 % (deg)", ".2f"), Col("curv_median_rel", "curvature median (rel.)", ".3f"),
-        Col("curv_p90_rel", "curvature 90 % (rel.)", ".3f"), Col("curvature_truth", "curvature truth"),
-        Col("overlap_rms_mm", "overlap RMS (mm)", ".4f"),
-    ]
-
-
 def build_explore(report: Any, results: dict[str, dict[str, Any]], cfg: Any) -> dict[str, Any]:
     """The section: the errors against the number of sites and robot seconds for both
     strategies (:func:`toolkit.explore.report.fig_history`), the table of the final numbers
     and the sites each strategy needs to reach the uniform strategy's final coverage and
     Chamfer distance together.
     Returns the summary (``findings``, ``final``, ``comparison``)."""
+    from ..report import Col
     from .compare import describe_targets, sites_to_reach
-    from .report import fig_history
+    from .report import FINAL_COLUMNS, fig_history, final_row
 
     runs = {s: results.get(f"ex-{OBJECT}-{s}") for s in STRATEGIES}
     runs = {s: r for s, r in runs.items() if r and r.get("status") == "ok" and r.get("history")}
@@ -113,19 +99,14 @@ def build_explore(report: Any, results: dict[str, dict[str, Any]], cfg: Any) -> 
     hist = {s: r["history"] for s, r in runs.items()}
     compared = sites_to_reach(hist) if len(hist) == 2 else None
     report.figure("explore_history", fig_history(hist, compared=compared),
-                  "Errors of the merged model against the number of sites, per strategy (dashed: the issue's targets; "
-                  "dotted: the uniform strategy's final Chamfer distance).")
+                  "Errors of the merged model against the number of sites, per strategy (dashed: the issue's targets"
+                  + (f"; dotted: {describe_targets(compared)}, which the strategies are compared on)." if compared else ")."))
     if all(e.get("robot_s") is not None for h in hist.values() for e in h):
         report.figure("explore_history_robot", fig_history(hist, x="robot_s"),
                       "The same errors against the predicted robot seconds of the sites touched.")
-    rows = []
-    for s, r in runs.items():
-        e = r["history"][-1]
-        rows.append({**e, "strategy": s, "coverage_pct": None if e.get("coverage") is None else 100 * e["coverage"],
-                     "curv_median_rel": e.get("curvature_rel_median"), "curv_p90_rel": e.get("curvature_rel_p90"),
-                     "n_failed": len(r.get("failed") or [])})
-    report.table("explore_final", rows, _columns(), f"The final model of each strategy ({raw['budget']['sites']} "
-                 "sites); distances within the covered region.")
+    rows = [{**final_row(s, r["history"][-1]), "n_failed": len(r.get("failed") or [])} for s, r in runs.items()]
+    report.table("explore_final", rows, (*FINAL_COLUMNS[:2], Col("n_failed", "failed sites"), *FINAL_COLUMNS[2:]),
+                 f"The final model of each strategy ({raw['budget']['sites']} sites); distances within the covered region.")
     report.data("explore_history", [{"strategy": s, **e} for s, h in hist.items() for e in h])
     findings = []
     for row in rows:
