@@ -1027,6 +1027,24 @@ def test_a_fault_before_any_move_retracts_from_where_the_arm_is(tmp_path):
     _retracted_then_stopped(tr, arm, known, UP)
 
 
+@pytest.mark.parametrize("known", [False, True])
+def test_a_fault_before_any_move_retracts_without_turning_the_wrist(known):
+    # the arm at yaw 30 deg, no target commanded yet: the retraction keeps that yaw (a wrist
+    # turn would swing an off-axis pin across the surface), whether the pose comes from the
+    # driver's last known pose or from WHERE
+    tr, arm, _ = _flat_tracker()
+    here = tr.mount.flange_for_tip(P0 + [0.0, 0.0, 5.0], 30.0)
+    arm.rig.set_pose(here)
+    if known:
+        arm.last_pose = here
+    arm.fail[0] = ConnectionLost("gone")
+    r = tr.probe(P0, PROBES[:1], DOWN, FU, FV)
+    assert r.stop_reason == STOP_ERROR and r.retracted is True
+    assert (("WHERE",) in arm.calls) is not known
+    _retracted_then_stopped(tr, arm, here, UP)
+    assert arm.calls[-2][1].yaw == 30.0
+
+
 def test_trace_names_unnamed_planes_and_refuses_short_curves(tmp_path):
     class Plane:
         def __init__(self, normal, approach):

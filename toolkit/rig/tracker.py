@@ -807,14 +807,16 @@ class ContourTracker:
             retracted = self._retract(outward, yaw)
             raise _SafetyEvent(reason, ForceLimit(f"{what}; retracted and stopped"), retracted)
 
-    def _retract(self, outward: np.ndarray, yaw: float) -> bool:
-        """Back off along ``outward`` from the last target commanded then STOP; True when the
+    def _retract(self, outward: np.ndarray, yaw: float | None) -> bool:
+        """Back off along ``outward`` from the last target acknowledged (else the arm's last
+        known pose, else WHERE), at ``yaw`` (``None``: that pose's), then STOP; True when the
         controller acknowledged the retraction move (its reported pose is not checked: after a
         missed target it is not trusted)."""
         ok = False
         try:
             pose = self._target or self.robot.last_pose or self.robot.where()
             tip = self.mount.tip_at_rest(pose) + self.config.retract_mm * unit(outward)
+            yaw = pose.yaw if yaw is None else yaw
             self.robot.move_to(self.mount.flange_for_tip(tip, yaw), self.config.approach_speed_mm_s)
             ok = True
         except (RigError, *LOW_LEVEL_ERRORS):
@@ -859,8 +861,8 @@ class ContourTracker:
             raise _SensorFailure(as_rig_error(exc, "force sensor")) from exc
 
     def _emergency(self, a_in: np.ndarray) -> bool:
-        pose = self.robot.last_pose
-        return self._retract(-a_in, pose.yaw if pose else 0.0)
+        """Back off against ``a_in`` from where the arm is and STOP, the wrist not turned."""
+        return self._retract(-a_in, None)
 
     def _approach(self, start: np.ndarray, a_in: np.ndarray, nrm: np.ndarray, yaw: float):
         """Guarded move from ``start`` along ``a_in`` until the force crosses the threshold."""
