@@ -454,10 +454,10 @@ def fit_patch(
     method : {"fast", "thesis", "powell"}
         Minimiser of (3.8): ``"fast"`` is BFGS with analytic gradients, started from
         whichever of the plain fit (3.4) and the thesis's initial fit (below) has the lower
-        objective, with the exact Hessian there as its first curvature estimate (from the
-        plain fit alone, fits of degree 6 and more can end 100 times higher; a plain fit
-        steeper than :data:`RUNAWAY_SLOPE`, whose steepness buys it a low TAGC, is passed
-        over);
+        objective, with the Hessian there as its first curvature estimate (exact for the
+        data term, the TAGC term's from a third of the grid; from the plain fit alone,
+        fits of degree 6 and more can end 100 times higher; a plain fit steeper than
+        :data:`RUNAWAY_SLOPE`, whose steepness buys it a low TAGC, is passed over);
         ``"thesis"`` is the thesis's steepest descent with sign fixing (Section 3.2.2),
         initialised by least squares over the data and linearly interpolated artificial
         points; ``"powell"`` is scipy's derivative-free Powell method (a baseline, from
@@ -786,8 +786,9 @@ def artificial_points(local_curves: Sequence[np.ndarray]) -> np.ndarray:
 
     Each curve (Darboux-frame points ``(n, 3)``) is split at its point nearest the origin
     into two branches; branches are ordered by their direction around the normal, and
-    between each neighbouring pair points matched by distance from the origin are blended
-    at :data:`ARTIFICIAL_FRACTIONS`. Returns ``(k, 3)`` Darboux-frame points, mm.
+    between each neighbouring pair points matched by distance (in the tangent plane) from
+    each branch's first point, the one nearest the origin, are blended at
+    :data:`ARTIFICIAL_FRACTIONS`. Returns ``(k, 3)`` Darboux-frame points, mm.
     """
     branches = []
     for c in local_curves:
@@ -850,7 +851,7 @@ def _thesis_start(degree: int, pts: np.ndarray, sizes: list[int], k1: float, k2:
 
 
 def _bfgs(objective, gradient, start: np.ndarray, hessian: np.ndarray, max_iter: int, tol: float):
-    """BFGS with analytic gradients of (3.8), from the exact Hessian at the start.
+    """BFGS with analytic gradients of (3.8), from ``hessian`` ``(p, p)``, the start's.
 
     ``objective(x)`` returns the value and a state from which ``gradient(state)`` finishes
     the gradient, so that rejected line-search trials cost a value only. The objective is
