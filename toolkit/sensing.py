@@ -273,7 +273,8 @@ class TouchSensor(Protocol):
     """
 
     def snap_to_surface(self, point: np.ndarray, approach: np.ndarray) -> np.ndarray:
-        """The surface point nearest ``point`` ``(3,)`` along the line through it in ``approach``."""
+        """Where a probe coming along ``approach`` ``(3,)`` touches the surface near ``point``
+        ``(3,)``, on the line through it, mm (its first contact)."""
         ...
 
     def trace(
@@ -476,7 +477,12 @@ class RaycastSensor:
     # -- public API --------------------------------------------------------------------
 
     def snap_to_surface(self, point: np.ndarray, approach: np.ndarray) -> np.ndarray:
-        """Nearest surface point to ``point`` on the line through it along ``approach``.
+        """The surface point on the line through ``point`` along ``approach`` where a probe
+        lands: of the first surface met from ``standoff_mm`` behind ``point`` (a probe's first
+        contact, as the rig's tracker snaps) and the first one ahead of ``point``, the nearer
+        to ``point``. Both are the surface nearest ``point`` on the line when ``point`` is
+        near the surface; deep inside an object, or beyond its far side, the nearest surface
+        on the line can be another one.
 
         Parameters
         ----------
