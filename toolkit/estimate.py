@@ -372,7 +372,8 @@ def check_planes(names: Sequence[str], plane_normals: np.ndarray, approaches: np
     curves run on those: every plane within ``TOL.max_plane_tilt_deg`` of the normal plane
     through its tangent, three tangent lines pairwise ``TOL.min_tangent_angle_deg`` apart
     (never the thesis's case (b)), and Euler's formula's design matrix of condition at most
-    ``TOL.max_condition``.
+    ``TOL.max_condition`` (a backstop: lines pairwise 5 deg apart, the default, bound the
+    condition by about 226, so the spread decides unless that angle is set near zero).
 
     Parameters
     ----------
