@@ -923,3 +923,175 @@ def test_records_go_on_past_a_damaged_row_and_name_a_database_failing_mid_read(t
             list(s.records())
         assert str(err.value) == (f"{db} is damaged (database disk image is malformed); move it aside and run again "
                                   f"(what SQLite can still read: sqlite3 {db} .recover)")
+
+
+# ----------------------------------------------------------------------------- opening, migrating and writing, in detail
+
+
+def test_a_store_and_a_table_in_folders_not_yet_made(tmp_path):
+    with ResultStore(tmp_path / "a" / "b") as s:
+        assert s.checked == "new" and (tmp_path / "a" / "b" / DB_NAME).is_file()
+        assert s.put({"scene_id": "k", "status": "ok"})
+    for fmt in ("csv", "parquet"):
+        t = write_table([{"scene_id": "k", "v": 1}], tmp_path / fmt / "deep" / "t", fmt)
+        assert t == tmp_path / fmt / "deep" / f"t.{fmt}" and read_table(t) == [{"scene_id": "k", "v": 1}]
+
+
+def test_after_a_killed_run_the_structural_check_runs(tmp_path, monkeypatch):
+    """A write-ahead log left with frames (a run killed): SQLite's check runs, and a failing
+    one moves the database aside (the rows are not read one by one: only ``"changed"`` does)."""
+    killed = ResultStore(tmp_path)
+    killed.put({"scene_id": "a", "status": "ok"})  # still open: its log holds the commit
+    _check_fails_with(monkeypatch, ["Page 2: btreeInitPage() returns error code 11"])
+    with ResultStore(tmp_path) as s:
+        assert s.checked == "crashed" and len(s.damaged) == 1
+        assert s.damaged[0].reason == "damaged database: Page 2: btreeInitPage() returns error code 11"
+        assert s.done() == set()
+    killed._db.close()
+
+
+def test_an_unreadable_database_is_named_with_sqlites_reason(tmp_path):
+    (tmp_path / DB_NAME).write_bytes(b"not a database " * 64)
+    with ResultStore(tmp_path) as s:
+        (bad,) = s.damaged
+        assert (bad.key, bad.where, bad.reason) == (None, str(tmp_path / DB_NAME), "unreadable database: file is not a database")
+        assert Path(bad.kept).read_bytes() == b"not a database " * 64 and s.done() == set()
+
+
+def test_the_connection_waits_30_s_for_another_writers_lock(tmp_path):
+    """Two processes writing one store (two sweeps, a sweep and the inspection command) wait
+    for each other's commits rather than failing at once: SQLite's busy timeout, in ms."""
+    with ResultStore(tmp_path) as s:
+        assert s._db.execute("PRAGMA busy_timeout").fetchone() == (30000,)
+
+
+def test_migration_in_detail(tmp_path):
+    """Every valid file migrated (counted), dot files left alone, damaged and unreadable files
+    kept with their key, place and reason, and a file whose key is already stored kept aside
+    while the stored record stands."""
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "e", "status": "ok", "v": "stored"})
+    legacy, kept = tmp_path / "results", tmp_path / "damaged"
+    legacy.mkdir()
+    for key in ("a", "b", "e"):
+        write_json(legacy / f"{key}.json", {"scene_id": key, "status": "ok", "v": "legacy"})
+    write_json(legacy / ".hidden.json", {"scene_id": ".hidden", "status": "ok"})
+    (legacy / "c.json").write_text("{\"scene_id\": ")
+    (legacy / "d.json").write_bytes(b"\xff\xfe{}")
+    e_text = (legacy / "e.json").read_text()
+    with ResultStore(tmp_path) as s:
+        assert s.migrated == 2 and s.done(reuse_stale=True) == {"a", "b", "e"}
+        assert s.damaged == [
+            store_mod().Damaged("c", str(legacy / "c.json"), str(kept / "c.json"),
+                                "not JSON (Expecting value: line 1 column 14 (char 13))"),
+            store_mod().Damaged("d", str(legacy / "d.json"), str(kept / "d.json"),
+                                "unreadable: 'utf-8' codec can't decode byte 0xff in position 0: invalid start byte"),
+            store_mod().Damaged("e", str(legacy / "e.json"), str(kept / "e.json"), "a record of this key is already stored"),
+        ]
+        assert s.get("e")["v"] == "stored" and "e" in s and s.get("a")["v"] == "legacy"
+    assert (kept / "e.json").read_text() == e_text and (kept / "d.json").read_bytes() == b"\xff\xfe{}"
+    assert sorted(p.name for p in legacy.iterdir()) == [".hidden.json"]  # left alone, so the folder stays
+
+
+def test_a_migrated_file_never_replaces_one_kept_earlier(tmp_path):
+    """Found by this review: a damaged legacy file, or one of a key already stored, was moved
+    to ``damaged/<key>.json`` over a file kept there by an earlier migration (the older layout
+    written again, or another ``legacy`` folder), which was lost."""
+    kept = tmp_path / "damaged"
+    kept.mkdir()
+    (kept / "a.json").write_text("kept first")
+    (kept / "a.json.1").write_text("kept second")
+    (kept / "b.json").write_text("kept b")
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "b", "status": "ok"})
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "a.json").write_text("damaged again")
+    write_json(tmp_path / "results" / "b.json", {"scene_id": "b", "status": "ok", "v": 1})
+    with ResultStore(tmp_path) as s:
+        assert [d.kept for d in s.damaged] == [str(kept / "a.json.2"), str(kept / "b.json.1")]
+    assert [(kept / n).read_text() for n in ("a.json", "a.json.1", "a.json.2", "b.json")] == [
+        "kept first", "kept second", "damaged again", "kept b"]
+    assert json.loads((kept / "b.json.1").read_text())["v"] == 1
+
+
+def store_mod():
+    import toolkit.execution.store as store
+
+    return store
+
+
+def test_put_refuses_what_is_not_a_row_or_not_strict_json_and_counts_duplicates(tmp_path):
+    with ResultStore(tmp_path) as s:
+        with pytest.raises(ValueError, match=r"^a result row must be a dict, got list$"):
+            s.put([("scene_id", "a")])
+        for bad in (float("nan"), float("inf")):  # JSON has no NaN: another reader could not read the row
+            with pytest.raises(ValueError, match="not JSON compliant"):
+                s.put({"scene_id": "a", "status": "ok", "v": bad})
+        assert len(s) == 0 and s.get("a") is None
+        assert s.put({"scene_id": "a", "status": "ok"})
+        assert not s.put({"scene_id": "a", "status": "ok"}) and not s.put({"scene_id": "a", "status": "ok"})
+        assert s.duplicates == 2
+
+
+def test_only_the_last_connection_closing_records_the_clean_close(tmp_path):
+    stamp = tmp_path / f"{DB_NAME}.closed"
+    first, second = ResultStore(tmp_path), ResultStore(tmp_path)
+    first.put({"scene_id": "a", "status": "ok"})
+    first.close()
+    assert not stamp.exists()  # the other one is open: its log is not checkpointed yet
+    second.close()
+    st = (tmp_path / DB_NAME).stat()
+    assert stamp.read_text(encoding="utf-8") == f"{st.st_size} {st.st_mtime_ns}\n"
+    with ResultStore(tmp_path) as s:
+        assert s.checked == "trusted" and s.done() == {"a"}
+    gone = ResultStore(tmp_path)
+    for suffix in ("", "-wal", "-shm"):
+        Path(f"{tmp_path / DB_NAME}{suffix}").unlink(missing_ok=True)
+    gone.close()  # its database deleted behind its back: nothing to record, no error
+    assert not stamp.exists()
+
+
+def test_table_format_errors_are_exact(tmp_path, monkeypatch):
+    import builtins
+
+    with pytest.raises(ValueError, match=r"^table format must be 'auto', 'parquet' or 'csv', got 'xlsx'$"):
+        write_table([{"scene_id": "a"}], tmp_path / "t", "xlsx")
+    real_import = builtins.__import__
+
+    def no_pyarrow(name, *a, **k):
+        if name == "pyarrow" or name.startswith("pyarrow."):
+            raise ImportError(f"No module named {name!r}")
+        return real_import(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_pyarrow)
+    with pytest.raises(ValueError, match=r"^table format 'parquet' needs pyarrow \(pip install pyarrow\), which is not installed$"):
+        write_table([{"scene_id": "a"}], tmp_path / "t", "parquet")
+
+
+def test_a_value_that_does_not_fit_the_parts_types_starts_a_new_part(tmp_path):
+    """Found by this review: a column of integers in the first :data:`BATCH` rows and a float
+    (0.5) in a later batch: the float was cast into the part's integer column, **silently
+    truncated** to 0. Now that batch starts a new part and reads back exactly."""
+    rows = [{"scene_id": f"s{i:05d}", "v": i} for i in range(BATCH)] + [{"scene_id": "t0", "v": 0.5}, {"scene_id": "t1", "v": 2}]
+    t = write_table(iter(rows), tmp_path / "t", "parquet")
+    assert sorted(p.name for p in t.iterdir()) == ["part-00000-0000.parquet", "part-00000-0001.parquet"]
+    cols = read_columns(t, ["scene_id", "v"])
+    got = dict(zip(cols["scene_id"], cols["v"]))
+    assert got["t0"] == 0.5 and got["t1"] == 2 and all(got[f"s{i:05d}"] == i for i in range(BATCH))
+
+
+def test_write_table_over_the_leftover_of_a_crashed_write(tmp_path):
+    import os
+
+    left = tmp_path / f".t.parquet.{os.getpid()}.tmp"
+    left.mkdir()
+    (left / "part-00000-0007.parquet").write_bytes(b"half a part")
+    t = write_table([{"scene_id": "a"}], tmp_path / "t", "parquet")
+    assert [p.name for p in t.iterdir()] == ["part-00000-0000.parquet"] and not left.exists()
+    assert read_table(t) == [{"scene_id": "a"}]
+
+
+def test_an_empty_csv_table_is_an_empty_file(tmp_path):
+    t = write_table(iter(()), tmp_path / "t", "csv")
+    assert t == tmp_path / "t.csv" and t.read_bytes() == b""
+    assert read_table(t) == [] and read_columns(t, ["scene_id"]) == {"scene_id": []}

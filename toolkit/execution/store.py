@@ -32,7 +32,8 @@ close is moved aside whole.
 Folders of the older layout (``<folder>/results/<key>.json``, one file per row) are migrated
 on opening: every valid file becomes a record (with unknown versions, so stale: see below)
 and is then removed; a damaged file (truncated, not JSON, not a row, another key) is moved to
-``<folder>/damaged/`` and reported.
+``<folder>/damaged/`` (as ``<key>.json``, or ``<key>.json.1``, ``.2``, ... beside one kept
+earlier) and reported.
 
 Versions
 --------
@@ -337,8 +338,7 @@ class ResultStore:
             except (OSError, UnicodeDecodeError) as err:
                 row, why = None, f"unreadable: {err}"
             if row is None:
-                dest.mkdir(exist_ok=True)
-                kept = dest / f.name
+                kept = _free_name(dest, f.name)
                 os.replace(f, kept)
                 self.damaged.append(Damaged(key, str(f), str(kept), why))
                 continue
@@ -350,9 +350,9 @@ class ResultStore:
                                      (key, _status(row), "null", f.stat().st_mtime, text))
                     self.migrated += 1
             if exists:  # two records of one key: the stored one stands, the file is kept aside
-                dest.mkdir(exist_ok=True)
-                os.replace(f, dest / f.name)
-                self.damaged.append(Damaged(key, str(f), str(dest / f.name), "a record of this key is already stored"))
+                kept = _free_name(dest, f.name)
+                os.replace(f, kept)
+                self.damaged.append(Damaged(key, str(f), str(kept), "a record of this key is already stored"))
             else:
                 f.unlink()
         if not any(legacy.iterdir()):
@@ -528,6 +528,16 @@ class ResultStore:
         self.close()
 
 
+def _free_name(folder: Path, name: str) -> Path:
+    """``folder/name`` (the folder made), or ``name.1``, ``name.2``, ... when that is taken: a
+    file kept there earlier is never replaced."""
+    folder.mkdir(exist_ok=True)
+    path, n = folder / name, 1
+    while path.exists():
+        path, n = folder / f"{name}.{n}", n + 1
+    return path
+
+
 def _status(row: dict[str, Any]) -> str | None:
     s = row.get("status")
     return s if isinstance(s, str) else None
@@ -568,7 +578,7 @@ def _resolve_format(fmt: str) -> str:
 
 class _Parts:
     """Writes batches of rows as Parquet parts into a folder: one part while the columns
-    stay the same (a row group per batch), a new part when they change."""
+    stay the same and every value fits their types (a row group per batch), a new part otherwise."""
 
     def __init__(self, folder: Path, prefix: str) -> None:
         self.folder = folder
@@ -584,9 +594,9 @@ class _Parts:
 
         table = None
         if self._writer is not None and {k for r in batch for k in r} <= set(self._schema.names):
-            try:
-                table = pa.Table.from_pylist(batch, schema=self._schema)
-            except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):
+            try:  # a safe cast: a value the part's types would change (0.5 in an int column) starts a new part
+                table = pa.Table.from_pylist([{c: r.get(c) for c in self._schema.names} for r in batch]).cast(self._schema)
+            except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError, TypeError):
                 table = None
         if table is None:
             self.close()
