@@ -277,29 +277,33 @@ class _Layout:
         return cols
 
     def evaluate(self, b: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
-        """Heights ``(N,)`` mm and Jacobian ``(N, n_params(d))`` of the model at ``b``."""
+        """Heights ``(N,)`` mm of the model at ``b``, and the lift's columns of its Jacobian
+        ``(N, 3)`` there (the others are :meth:`columns`)."""
         quad = self.quad @ b[3:6]
         kappa = self.dkappa @ b[3:6]
-        jac = self.linearised(d, (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad**2)[:, None] * self.dkappa)
-        height = jac[:, :3] @ b[:3] + quad + 0.5 * kappa * quad**2
+        lift_jac = (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad**2)[:, None] * self.dkappa
+        cols = self.columns(d)
+        height = cols[:, :3] @ b[:3] + quad + 0.5 * kappa * quad**2
         if d > 2:
-            height += jac[:, 6:] @ b[6:]
-        return height, jac
+            height += cols[:, 6:] @ b[6:]
+        return height, lift_jac
 
-    def slopes(self, b: np.ndarray, d: int) -> np.ndarray:
-        """The model's gradient ``(N, 2)`` at every point (first order in the lift)."""
+    def weights(self, b: np.ndarray, d: int) -> np.ndarray:
+        """The weights ``1 / (1 + |grad f|^2)`` ``(N,)`` of the model at every point (its
+        gradient to first order in the lift)."""
         gx = b[1] + 2 * b[3] * self.X + b[4] * self.Y
         gy = b[2] + b[4] * self.X + 2 * b[5] * self.Y
         if d > 2:
             # d/dt of each curve's sum c_m t^m (m = 3 .. d), by Horner's scheme (elementwise
             # powers cost more than the rest of a Gauss-Newton step on long curves)
             c = b[6:].reshape(d - 2, -1)  # (order, curve), the straying curves' terms after
-            dt = np.full_like(self.T, 0.0)
-            for m in range(d, 2, -1):
+            dt = d * c[d - 3, self.curve]
+            for m in range(d - 1, 2, -1):
                 dt = dt * self.T + m * c[m - 3, self.curve]
             dt *= self.T * self.T
             gx, gy = gx + dt * self.uc[:, 0], gy + dt * self.uc[:, 1]
-        return np.column_stack([gx, gy]) / self.rho
+        gx, gy = gx / self.rho, gy / self.rho
+        return 1.0 / (1.0 + (gx * gx + gy * gy))
 
     def normal_of(self, b: np.ndarray) -> np.ndarray:
         """The fitted surface's unit normal at ``p`` (world)."""
@@ -314,14 +318,28 @@ def _gauss_newton(lay: _Layout, d: int, weights: np.ndarray, start: np.ndarray |
     weights ``1 / (1 + |grad f|^2)`` at the solution."""
     sw = np.sqrt(weights)
     b = np.zeros(lay.n_params(d)) if start is None else start
+    # the weighted Jacobian: only the lift's three columns change from step to step
+    jac = lay.columns(d) * sw[:, None]
     for _ in range(steps):
-        height, jac = lay.evaluate(b, d)
-        step = _least_squares(jac * sw[:, None], (lay.z - height) * sw)
+        height, lift_jac = lay.evaluate(b, d)
+        jac[:, 3:6] = lift_jac * sw[:, None]
+        step = _least_squares(jac, (lay.z - height) * sw)
         b = b + step
-        if np.all(np.abs(step[3:6]) <= 1e-14 * (np.max(np.abs(b[3:6])) + 1e-300)):
+        if _converged(step[3:6], b[3:6]):
             break
-    g = lay.slopes(b, d)
-    return b, 1.0 / (1.0 + np.sum(g * g, axis=1))
+    return b, lay.weights(b, d)
+
+
+def _converged(step: np.ndarray, quad: np.ndarray) -> bool:
+    """Whether a Gauss-Newton ``step`` ``(3,)`` of the quadratic part ``quad`` ``(3,)`` is
+    at round-off: no component above 1e-14 of its largest coefficient. In Python floats:
+    numpy's reductions cost more than the test on three numbers (a NaN coefficient is not
+    converged, as numpy's maximum would have it)."""
+    q = [abs(v) for v in quad.tolist()]
+    if any(v != v for v in q):
+        return False
+    tol = 1e-14 * (max(q) + 1e-300)
+    return all(abs(v) <= tol for v in step.tolist())
 
 
 def _least_squares(a: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -470,10 +488,11 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # block and ``g`` a gradient (of k1, k2, or of the slopes), the coefficients are
     # ``R^-1 Q^T z``, the noise variance ``|g R^-1|^2`` per unit noise, and the bias the
     # pilot's heights refitted (``R^-1 Q^T`` of its further columns) less the pilot's.
-    height, jac = lay.evaluate(base, 2)
-    offset = height - jac[:, :3] @ base[:3] - jac[:, 3:6] @ base[3:6]
+    height, lift_jac = lay.evaluate(base, 2)
+    offset = height - lay.columns(2)[:, :3] @ base[:3] - lift_jac @ base[3:6]
     sw = np.sqrt(weights)
-    design = lay.linearised(pilot_top, jac[:, 3:6]) * sw[:, None]
+    design = lay.linearised(pilot_top, lift_jac)
+    design *= sw[:, None]
     target = (lay.z - offset) * sw
 
     if half_window is not None:
