@@ -402,9 +402,11 @@ def _qr_r(a: np.ndarray) -> np.ndarray:
     return np.triu(qr[: min(a.shape)])
 
 
-def _solve_upper(r: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``r^-1 y`` for upper triangular ``r`` ``(q, q)`` and ``y`` ``(q,)``."""
-    x, info = lapack.dtrtrs(r, y)
+def _solve_upper(r: np.ndarray, y: np.ndarray, transposed: bool = False) -> np.ndarray:
+    """``r^-1 y`` (``r^-T y`` if ``transposed``) for upper triangular ``r`` ``(q, q)`` and
+    ``y`` ``(q,)`` or ``(q, k)``, by LAPACK's ``dtrtrs`` (``np.linalg.solve`` would factorise
+    the triangle again, with row exchanges for ``r^T``); ``LinAlgError`` if ``r`` is singular."""
+    x, info = lapack.dtrtrs(r, y, trans=int(transposed))
     if info != 0:
         raise np.linalg.LinAlgError("singular triangular factor")
     return x
@@ -541,10 +543,13 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         # coefficients of this degree's columns plus the fit of its further columns (R^-1 Q^T
         # times them) scaled by its further coefficients.
         further = fits[pil][q:qp]
-        fitted = np.linalg.solve(rr, np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ further[:, None]], axis=2))
+        # (Triangular solves window by window: a batched np.linalg.solve factorises each
+        # triangle again, and costs more than this loop of LAPACK calls.)
+        rhs = np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ further[:, None]], axis=2)
+        fitted = np.array([_solve_upper(a, y) for a, y in zip(rr, rhs)])
         coef = fitted[..., 0]
         # g R^-1 (W, q, 4): the map from the window's noise to (k1, k2, zx, zy), per unit noise
-        root = np.linalg.solve(np.transpose(rr, (0, 2, 1)), np.broadcast_to(grad.T, (len(rr), q, 4)))
+        root = np.array([_solve_upper(a, grad.T, transposed=True) for a in rr])
         spread = var_scale * np.sum(root * root, axis=1)
         var, slope_var = spread[:, :2], spread[:, 2:]
         # (k1, k2) of the candidates, of the refitted pilots and of the pilot, in one call
@@ -561,7 +566,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             lin = np.empty((n_w, 4, qp))
             lin[:, :, :q] = grad[None] - grads[pil][None, :, :q]
             lin[:, :, q:] = np.transpose(root, (0, 2, 1)) @ r[:, :, q:qp] - grads[pil][None, :, q:]
-            noise = np.linalg.solve(whole[:qp, :qp].T, lin.reshape(-1, qp).T)  # (qp, 4 W)
+            noise = _solve_upper(whole[:qp, :qp], lin.reshape(-1, qp).T, transposed=True)  # (qp, 4 W)
             bias_spread = var_scale * np.sum(noise * noise, axis=0).reshape(n_w, 4)
             bias_var, slope_bias_var = bias_spread[:, :2], bias_spread[:, 2:]
         else:
@@ -609,7 +614,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # Gauss-Newton steps of the exact model (the lift no longer linearised) on the window
     b, _ = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
     # the coefficients' covariance per unit noise is R^-1 R^-T (R^-1 Q^T times its transpose)
-    inverse = np.linalg.solve(rr, np.eye(len(rr)))
+    inverse = _solve_upper(rr, np.eye(len(rr)))
     return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
                    count)
 
@@ -631,7 +636,7 @@ def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, grads: dict, whol
         return None
     q = lay.n_params(d)
     rr = whole[:q, :q]
-    root = np.linalg.solve(rr.T, grads[d].T)  # (q, 4): g R^-1, transposed
+    root = _solve_upper(rr, grads[d].T, transposed=True)  # (q, 4): g R^-1, transposed
     var = var_scale * np.sum(root[:, :2] ** 2, axis=0)
     b2, b4 = whole_bias[lower], whole_bias[lowest]
     squared_bias = np.where(b4 > 0, b2 * b2 / np.where(b4 > 0, b4, 1.0), b2)
