@@ -38,6 +38,7 @@ data exact.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -189,7 +190,7 @@ def joint_fit(
     normal = lay.normal_of(_least_squares(lay.linearised(min(4, lay.max_degree()), lay.quad), lay.z))
     # each curve's local noise estimate, in its plane and across it (mm)
     local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
-    return _choose(_Layout(points, curves, normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
+    return _choose(lay.reframed(normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
 
 
 #: A curve's contacts stray from its plane when their root mean square distance from it is
@@ -211,14 +212,29 @@ class _Layout:
 
     def __init__(self, points: list[np.ndarray], curves: Sequence[DataCurve], normal: np.ndarray,
                  straying: np.ndarray = np.zeros(0, dtype=int)):
+        # what does not depend on the frame (:meth:`reframed` keeps it)
+        self.points = np.vstack(points)  # (N, 3) mm, relative to p
+        self.counts = np.array([len(q) for q in points])
+        self.curve = np.repeat(np.arange(len(points)), self.counts)
+        self.ends = np.cumsum(self.counts).tolist()  # each curve's points are consecutive
+        self.plane_normals = np.array([c.plane_normal for c in curves])
+        self.n_curves = len(points)
+        self._frame(normal, straying)
+
+    def reframed(self, normal: np.ndarray, straying: np.ndarray) -> "_Layout":
+        """The same points in the Monge frame of another ``normal``, with the curves
+        ``straying`` from their planes."""
+        other = copy.copy(self)
+        other._frame(normal, straying)
+        return other
+
+    def _frame(self, normal: np.ndarray, straying: np.ndarray) -> None:
         e1, e2 = orthonormal_basis(normal)
         self.axes = np.column_stack([e1, e2, normal])
-        local = np.vstack(points) @ self.axes
-        self.curve = np.repeat(np.arange(len(points)), [len(q) for q in points])
-        self.counts = np.array([len(q) for q in points])
+        local = self.points @ self.axes
         # each curve's direction in the tangent plane: its sampling plane's trace there,
         # (n_i x N) . (e1, e2) = n_i . (N x e1, N x e2) = n_i . (e2, -e1)
-        traces = np.array([c.plane_normal for c in curves]) @ np.column_stack([e2, -e1])
+        traces = self.plane_normals @ np.column_stack([e2, -e1])
         self.u = traces / np.linalg.norm(traces, axis=1, keepdims=True)
         r = np.hypot(local[:, 0], local[:, 1])
         self.rho = float(r.max())
@@ -231,43 +247,43 @@ class _Layout:
         # the curves whose contacts stray from their planes.
         self.across = self.Y * uc[:, 0] - self.X * uc[:, 1]
         self.straying = straying
+        self.groups = self.n_curves + len(straying)  # columns per order above the quadratic
         # d kappa_i / d (A20, A11, A02) for each point's curve, 1/mm^2 per mm
         self.dkappa = np.column_stack([uc[:, 0] ** 2, uc[:, 0] * uc[:, 1], uc[:, 1] ** 2]) * (2.0 / self.rho**2)
         self.quad = np.column_stack([self.X**2, self.X * self.Y, self.Y**2])
         self.normal = normal
-        self.n_curves = len(points)
-        self._columns: dict[int, np.ndarray] = {}
+        self._columns, self._columns_degree = None, 0  # none built yet
 
     def n_params(self, d: int) -> int:
-        return 6 + (self.n_curves + len(self.straying)) * max(d - 2, 0)
+        return 6 + self.groups * max(d - 2, 0)
 
     def max_degree(self, spare: int = WINDOW_SPARE_POINTS) -> int:
         """Highest degree whose fit the points determine, with ``spare`` points per curve
         beyond its own ``d + 1`` (1 if none)."""
-        fits = [d for d in range(2, MAX_DEGREE + 1)
-                if self.n_params(d) <= len(self.z) - 1 and self.counts.min() >= d + 1 + spare]
+        fewest, n = int(self.counts.min()), len(self.z)
+        fits = [d for d in range(2, MAX_DEGREE + 1) if self.n_params(d) <= n - 1 and fewest >= d + 1 + spare]
         return max(fits) if fits else 1
 
     def columns(self, d: int) -> np.ndarray:
         """The Jacobian's columns that do not depend on the coefficients, ``(N, n_params(d))``,
         in degree order: ``1, X, Y``, zeros for the quadratic's three, then for each order
-        ``m = 3 .. d`` every curve's ``t^m`` and every straying curve's ``t^(m-1) D`` (cached).
+        ``m = 3 .. d`` every curve's ``t^m`` and every straying curve's ``t^(m-1) D``.
         Each lower degree's columns are a prefix, so one QR factorisation serves all degrees
-        (:func:`_windows`)."""
-        if d not in self._columns:
+        (:func:`_windows`), and the columns of the highest degree asked for so far serve
+        every lower one (a view of them; ask for the highest first to build them once)."""
+        if d > self._columns_degree:
             n = len(self.z)
-            groups = self.n_curves + len(self.straying)
             cols = np.zeros((n, self.n_params(d)))
             cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
             if d > 2:
-                block = np.zeros((n, d - 2, groups))
+                block = np.zeros((n, d - 2, self.groups))
                 block[np.arange(n), :, self.curve] = self.T[:, None] ** np.arange(3, d + 1)
                 for j, i in enumerate(self.straying):
                     on = self.curve == i
                     block[on, :, self.n_curves + j] = (self.T[on, None] ** np.arange(2, d)) * self.across[on, None]
                 cols[:, 6:] = block.reshape(n, -1)
-            self._columns[d] = cols
-        return self._columns[d]
+            self._columns, self._columns_degree = cols, d
+        return self._columns[:, : self.n_params(d)]
 
     def linearised(self, d: int, lift_jac: np.ndarray) -> np.ndarray:
         """The model's Jacobian ``(N, n_params(d))`` with the lift's columns ``lift_jac``
@@ -462,7 +478,7 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dic
         # samples counted as fewer (a mesh's facets look flat to the local fits)
         rough = np.array([rms**2 * tau for rms, tau in (roughness(r.s, r.w) for r in runs)])
         return max(float(np.mean(np.maximum(noise, rough))), floor), 1.0
-    tau = float(np.mean([correlation_length(fit[lay.curve == i]) for i in range(lay.n_curves)]))
+    tau = float(np.mean([correlation_length(fit[end - count : end]) for count, end in zip(lay.counts.tolist(), lay.ends)]))
     return max(per_dof, floor), max(tau, 1.0)
 
 
@@ -477,6 +493,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         raise ValueError(f"degree {degree}: the curves' {n} points (fewest {lay.counts.min()} on one curve) "
                          f"determine at most degree {top}")
     # A fit of degree 4 (or less) over all points gives the weights and the start of the others.
+    lay.columns(pilot_top)  # the widest columns first: every degree's are a view of them (:meth:`_Layout.columns`)
     base, weights = _gauss_newton(lay, min(4, top), np.ones(n), steps=DEGREE_STEPS)
     base, weights = _gauss_newton(lay, min(4, top), weights, base, steps=DEGREE_STEPS)
     degrees = (degree,) if degree is not None else tuple(d for d in DEGREES if d <= top)
