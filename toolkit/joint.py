@@ -39,6 +39,7 @@ data exact.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -381,31 +382,39 @@ def _principal(b: np.ndarray, rho: float) -> np.ndarray:
 
 
 def _gradient(b: np.ndarray, rho: float) -> np.ndarray:
-    """``d (k1, k2) / d b``: ``(2, p)`` in closed form (k depends on ``b[1:6]`` only).
+    """``d (k1, k2, zx, zy) / d b``: ``(4, p)`` in closed form (k depends on ``b[1:6]`` only,
+    the slopes at p are ``b[1:3] / rho``).
 
     ``k = H +- sqrt(H^2 - K)`` of :func:`_principal`, differentiated through the slopes too
     (at the solution they are small, not zero). Where ``H^2 - K`` is clamped to zero (an
-    exact umbilic) the root's term is dropped.
+    exact umbilic) the root's term is dropped. In Python floats: numpy's cost per call on
+    scalars was most of this function's.
     """
-    zx, zy = b[1] / rho, b[2] / rho
-    zxx, zxy, zyy = 2 * b[3] / rho**2, b[4] / rho**2, 2 * b[5] / rho**2
+    b1, b2, b3, b4, b5 = b[1:6].tolist()
+    zx, zy = b1 / rho, b2 / rho
+    zxx, zxy, zyy = 2 * b3 / rho**2, b4 / rho**2, 2 * b5 / rho**2
     w2 = 1.0 + zx * zx + zy * zy
-    w3 = w2**1.5
+    try:
+        w3 = w2**1.5
+    except OverflowError:  # numpy's power gives inf there (absurd slopes: the candidate is not finite)
+        w3 = math.inf
     mean = ((1 + zy * zy) * zxx - 2 * zx * zy * zxy + (1 + zx * zx) * zyy) / (2 * w3)
     gauss = (zxx * zyy - zxy * zxy) / (w2 * w2)
     # derivatives by (zx, zy, zxx, zxy, zyy)
-    d_mean = np.array([(zx * zyy - zy * zxy) / w3 - 3 * mean * zx / w2,
-                       (zy * zxx - zx * zxy) / w3 - 3 * mean * zy / w2,
-                       (1 + zy * zy) / (2 * w3), -zx * zy / w3, (1 + zx * zx) / (2 * w3)])
-    d_gauss = np.array([-4 * gauss * zx / w2, -4 * gauss * zy / w2,
-                        zyy / (w2 * w2), -2 * zxy / (w2 * w2), zxx / (w2 * w2)])
+    d_mean = [(zx * zyy - zy * zxy) / w3 - 3 * mean * zx / w2,
+              (zy * zxx - zx * zxy) / w3 - 3 * mean * zy / w2,
+              (1 + zy * zy) / (2 * w3), -zx * zy / w3, (1 + zx * zx) / (2 * w3)]
+    d_gauss = [-4 * gauss * zx / w2, -4 * gauss * zy / w2,
+               zyy / (w2 * w2), -2 * zxy / (w2 * w2), zxx / (w2 * w2)]
     disc = mean * mean - gauss
-    d_root = (2 * mean * d_mean - d_gauss) / (2 * np.sqrt(disc)) if disc > 0 else np.zeros(5)
+    d_root = ([(2 * mean * dm - dg) / (2 * math.sqrt(disc)) for dm, dg in zip(d_mean, d_gauss)] if disc > 0 else
+              [0.0] * 5)
     # chain rule to (b1 .. b5)
-    scale = np.array([1 / rho, 1 / rho, 2 / rho**2, 1 / rho**2, 2 / rho**2])
-    g = np.zeros((2, len(b)))
-    g[0, 1:6] = (d_mean + d_root) * scale
-    g[1, 1:6] = (d_mean - d_root) * scale
+    scale = [1 / rho, 1 / rho, 2 / rho**2, 1 / rho**2, 2 / rho**2]
+    g = np.zeros((4, len(b)))
+    g[0, 1:6] = [(dm + dr) * sc for dm, dr, sc in zip(d_mean, d_root, scale)]
+    g[1, 1:6] = [(dm - dr) * sc for dm, dr, sc in zip(d_mean, d_root, scale)]
+    g[2, 1] = g[3, 2] = 1.0 / rho
     return g
 
 
@@ -536,9 +545,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
                     | {noise_degree, max(noise_degree - 2, 2)}):
         q = lay.n_params(d)
         fits[d] = _solve_upper(whole[:q, :q], whole[:q, -1])
-        slopes = np.zeros((2, q))
-        slopes[0, 1] = slopes[1, 2] = 1.0 / lay.rho
-        grads[d] = np.vstack([_gradient(fits[d], lay.rho), slopes])  # (4, q): k1, k2, zx, zy
+        grads[d] = _gradient(fits[d], lay.rho)  # (4, q): k1, k2, zx, zy
         resid[d] = target - design[:, :q] @ fits[d]
     sigma2, tau = _noise(lay, runs, local, resid, noise_degree)
     var_scale = sigma2 * tau
@@ -567,7 +574,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         coef = fitted[..., 0]
         # g R^-1 (W, q, 4): the map from the window's noise to (k1, k2, zx, zy), per unit noise
         root = np.array([_solve_upper(a, grad.T, transposed=True) for a in rr])
-        spread = var_scale * np.sum(root * root, axis=1)
+        spread = var_scale * (root * root).sum(axis=1)
         var, slope_var = spread[:, :2], spread[:, 2:]
         # (k1, k2) of the candidates, of the refitted pilots and of the pilot, in one call
         n_w = len(rr)
@@ -584,7 +591,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             lin[:, :, :q] = grad[None] - grads[pil][None, :, :q]
             lin[:, :, q:] = np.transpose(root, (0, 2, 1)) @ r[:, :, q:qp] - grads[pil][None, :, q:]
             noise = _solve_upper(whole[:qp, :qp], lin.reshape(-1, qp).T, transposed=True)  # (qp, 4 W)
-            bias_spread = var_scale * np.sum(noise * noise, axis=0).reshape(n_w, 4)
+            bias_spread = var_scale * (noise * noise).sum(axis=0).reshape(n_w, 4)
             bias_var, slope_bias_var = bias_spread[:, :2], bias_spread[:, 2:]
         else:
             bias, bias_var = np.zeros_like(var), np.zeros_like(var)
@@ -594,16 +601,16 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         # fit over all points for worse than it is: its bias is predicted from the same noisy
         # points as the pilot's, and it lost to fixed degrees and windows at every noise.)
         squared_bias = np.maximum(bias**2 - bias_var, 0.0)
-        risk = np.sum(squared_bias + var, axis=1)
+        risk = (squared_bias + var).sum(axis=1)
         # ... and that estimate's own standard error (of the squared predicted bias)
-        risk_se = np.sqrt(np.sum(2.0 * bias_var**2 + 4.0 * squared_bias * bias_var, axis=1))
+        risk_se = np.sqrt((2.0 * bias_var**2 + 4.0 * squared_bias * bias_var).sum(axis=1))
         # The normal is chosen on its own, by the same rule on the slopes at p (a curvature's
         # best window is often too small for a slope: the per-curve fits choose apart too).
-        slope_risk = np.sum(np.maximum(slope_bias**2 - slope_bias_var, 0.0) + slope_var, axis=1)
+        slope_risk = (np.maximum(slope_bias**2 - slope_bias_var, 0.0) + slope_var).sum(axis=1)
         count += n_w
         if use[0]:
             whole_bias[d] = squared_bias[0]
-        total_var = np.sum(var, axis=1)
+        total_var = var.sum(axis=1)
         windows = np.flatnonzero(use)
         for j in np.flatnonzero(np.isfinite(k).all(axis=1) & np.isfinite(risk)):
             pool.append((risk[j], risk_se[j], total_var[j], d, windows[j], coef[j], var[j], bias[j], rr[j]))
@@ -654,27 +661,28 @@ def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, grads: dict, whol
     q = lay.n_params(d)
     rr = whole[:q, :q]
     root = _solve_upper(rr, grads[d].T, transposed=True)  # (q, 4): g R^-1, transposed
-    var = var_scale * np.sum(root[:, :2] ** 2, axis=0)
+    var = var_scale * (root[:, :2] ** 2).sum(axis=0)
     b2, b4 = whole_bias[lower], whole_bias[lowest]
     squared_bias = np.where(b4 > 0, b2 * b2 / np.where(b4 > 0, b4, 1.0), b2)
     k = _principal(fits[d][None], lay.rho)
-    if not (np.all(np.isfinite(k)) and np.all(np.isfinite(var))):
+    if not all(map(math.isfinite, k[0].tolist() + var.tolist())):
         return None
     # no standard error of that extrapolation: it competes on its estimated risk alone
-    return (float(np.sum(squared_bias + var)), 0.0, float(np.sum(var)), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
+    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
 
 
 def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, var_scale, sigma2, tau,
             count) -> JointFit:
     rho = lay.rho
-    zx, zy = b[1] / rho, b[2] / rho
+    b1, b2, b3, b4, b5 = b[1:6].tolist()  # scalars as Python floats: numpy's cost per call is most of theirs
+    zx, zy = b1 / rho, b2 / rho
     e1, e2, nz = lay.axes.T
     xu, yu = e1 + zx * nz, e2 + zy * nz  # surface tangents along x and y at p
     first = np.array([[1 + zx * zx, zx * zy], [zx * zy, 1 + zy * zy]])
-    second = np.array([[2 * b[3], b[4]], [b[4], 2 * b[5]]]) / rho**2 / np.sqrt(1 + zx * zx + zy * zy)
+    second = np.array([[2 * b3, b4], [b4, 2 * b5]]) / rho**2 / math.sqrt(1 + zx * zx + zy * zy)
     vals, vecs = np.linalg.eig(np.linalg.solve(first, second))
-    vals, vecs = vals.real, vecs.real
-    top = int(np.argmax(vals))
+    vals, vecs = vals.real.tolist(), vecs.real
+    top = int(vals[1] > vals[0])  # the first of equal ones, as np.argmax (eig refuses NaN)
     # the normal of the fit chosen for the slopes (``tilt``: its slopes, their variances and
     # predicted biases); the principal directions of the one chosen for the curvatures, in
     # that normal's tangent plane
@@ -686,21 +694,17 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, 
     grad = _gradient(b, rho)
     cov = var_scale * (inverse @ inverse.T)  # of the coefficients: R^-1 R^-T
     diff = grad[0] - grad[1]
-    tangents = []
-    for u in lay.u:
-        t = u[0] * xu + u[1] * yu
-        tangents.append(unit(t - normal * (t @ normal)))
-    tangents = np.array(tangents)
-    kn = []
-    for u in lay.u:
-        kn.append(float(u @ second @ u / (u @ first @ u)))
+    # (curve by curve, as 1-d products: the estimate's condition number is a central
+    # difference of these, which turns a vectorised form's round-off into 1e-10 of it)
+    tangents = np.array([unit(t - normal * (t @ normal)) for t in (u[0] * xu + u[1] * yu for u in lay.u)])
+    kn = np.array([float(u @ second @ u / (u @ first @ u)) for u in lay.u])
     return JointFit(
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
         k1_std=float(np.sqrt(var[0] + bias[0] ** 2)), k2_std=float(np.sqrt(var[1] + bias[1] ** 2)),
         diff_std=float(np.sqrt(max(diff @ cov @ diff, 0.0))),
-        normal_std=float(np.sqrt(np.sum(slope_var) + slope_bias @ slope_bias)),
+        normal_std=float(np.sqrt(slope_var.sum() + slope_bias @ slope_bias)),
         degree=int(d), half_window=float(radius), n_used=n_used,
         noise_std=float(np.sqrt(sigma2)), noise_correlation=float(max(tau, 1.0)),
-        tangents=tangents, normal_curvatures=np.array(kn), runs=runs,
+        tangents=tangents, normal_curvatures=kn, runs=runs,
         height=float(b[0]), height_std=float(np.sqrt(max(cov[0, 0], 0.0))), candidates=count,
     )
