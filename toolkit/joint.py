@@ -50,7 +50,7 @@ from .curves import (
     NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
     local_noise_stds, plane_run, roughness,
 )
-from .geometry import normal_to_tangents, orthonormal_basis, unit
+from .geometry import normal_to_tangents, orthonormal_basis
 
 #: Degrees the automatic choice considers over every window (8 is their highest pilot, and a
 #: candidate over all points, :func:`_extrapolated`). Odd terms barely bias a curvature over
@@ -202,7 +202,7 @@ STRAY_RATIO = 3.0
 def _straying(runs: Sequence[PlaneRun], across: np.ndarray) -> np.ndarray:
     """Indices of the curves whose contacts stray from their planes by more than the noise
     ``across`` ``(m,)`` (mm) their local fits show across them."""
-    rms = np.array([np.sqrt(np.mean(r.d**2)) for r in runs])
+    rms = np.array([math.sqrt((r.d * r.d).sum() / len(r.d)) for r in runs])  # np.mean's arithmetic
     floor = np.array([r.resolution for r in runs])
     return np.flatnonzero(rms > STRAY_RATIO * np.maximum(across, floor))
 
@@ -325,7 +325,7 @@ class _Layout:
     def normal_of(self, b: np.ndarray) -> np.ndarray:
         """The fitted surface's unit normal at ``p`` (world)."""
         zx, zy = b[1] / self.rho, b[2] / self.rho
-        return unit(self.axes @ np.array([-zx, -zy, 1.0]))
+        return _unit(self.axes @ np.array([-zx, -zy, 1.0]))
 
 
 def _gauss_newton(lay: _Layout, d: int, weights: np.ndarray, start: np.ndarray | None = None,
@@ -352,11 +352,18 @@ def _converged(step: np.ndarray, quad: np.ndarray) -> bool:
     at round-off: no component above 1e-14 of its largest coefficient. In Python floats:
     numpy's reductions cost more than the test on three numbers (a NaN coefficient is not
     converged, as numpy's maximum would have it)."""
-    q = [abs(v) for v in quad.tolist()]
-    if any(v != v for v in q):
+    q0, q1, q2 = quad.tolist()
+    if q0 != q0 or q1 != q1 or q2 != q2:
         return False
-    tol = 1e-14 * (max(q) + 1e-300)
-    return all(abs(v) <= tol for v in step.tolist())
+    tol = 1e-14 * (max(abs(q0), abs(q1), abs(q2)) + 1e-300)
+    s0, s1, s2 = step.tolist()
+    return abs(s0) <= tol and abs(s1) <= tol and abs(s2) <= tol
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    """:func:`toolkit.geometry.unit` of one ``(3,)`` vector, in the same arithmetic (the
+    norm's sum of squares), without ``np.linalg.norm``'s cost per call."""
+    return v / math.sqrt((v * v).sum())
 
 
 def _least_squares(a: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -418,13 +425,17 @@ def _gradient(b: np.ndarray, rho: float) -> np.ndarray:
     return g
 
 
-def _qr_r(a: np.ndarray) -> np.ndarray:
+def _qr_r(a: np.ndarray, below: np.ndarray) -> np.ndarray:
     """The triangular factor ``R`` of ``a`` ``(m, n)``: ``(min(m, n), n)``. LAPACK's
-    ``dgeqrf`` directly: ``np.linalg.qr`` would also form ``Q``, which the fits never need."""
+    ``dgeqrf`` directly: ``np.linalg.qr`` would also form ``Q``, which the fits never need.
+    ``below`` is the strict lower triangle's mask of ``n`` columns and at least
+    ``min(m, n)`` rows, ``np.tri(k, n, -1, dtype=bool)``: what ``np.triu`` zeroes (the
+    reflectors), its mask made once by the caller instead of on every call."""
     qr, _, _, info = lapack.dgeqrf(a)
     if info != 0:
         raise np.linalg.LinAlgError(f"dgeqrf failed (info {info})")
-    return np.triu(qr[: min(a.shape)])
+    k = min(a.shape)
+    return np.where(below[:k], 0.0, qr[:k])
 
 
 def _solve_upper(r: np.ndarray, y: np.ndarray, transposed: bool = False) -> np.ndarray:
@@ -448,10 +459,11 @@ def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: n
     stacked on the rows between them, so every row is factorised once.
     """
     full = np.column_stack([design, target])[order]
+    below = np.tri(full.shape[1], full.shape[1], -1, dtype=bool)
     factors: dict[int, np.ndarray] = {}
     r, done = full[:0], 0
     for size in sorted(set(int(s) for s in sizes if s > 0) | {len(full)}):
-        r = _qr_r(np.vstack([r, full[done:size]]))
+        r = _qr_r(np.vstack([r, full[done:size]]), below)
         factors[size], done = r, size
     return factors
 
@@ -687,16 +699,16 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, 
     # predicted biases); the principal directions of the one chosen for the curvatures, in
     # that normal's tangent plane
     slopes, slope_var, slope_bias = tilt
-    normal = unit(lay.axes @ np.array([-slopes[0], -slopes[1], 1.0]))
-    d1 = unit(vecs[0, top] * xu + vecs[1, top] * yu)
-    d1 = unit(d1 - normal * (d1 @ normal))
+    normal = _unit(lay.axes @ np.array([-slopes[0], -slopes[1], 1.0]))
+    d1 = _unit(vecs[0, top] * xu + vecs[1, top] * yu)
+    d1 = _unit(d1 - normal * (d1 @ normal))
     k1, k2 = _principal(b, rho)
     grad = _gradient(b, rho)
     cov = var_scale * (inverse @ inverse.T)  # of the coefficients: R^-1 R^-T
     diff = grad[0] - grad[1]
     # (curve by curve, as 1-d products: the estimate's condition number is a central
     # difference of these, which turns a vectorised form's round-off into 1e-10 of it)
-    tangents = np.array([unit(t - normal * (t @ normal)) for t in (u[0] * xu + u[1] * yu for u in lay.u)])
+    tangents = np.array([_unit(t - normal * (t @ normal)) for t in (u[0] * xu + u[1] * yu for u in lay.u)])
     kn = np.array([float(u @ second @ u / (u @ first @ u)) for u in lay.u])
     return JointFit(
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
