@@ -7,6 +7,7 @@ and chooses the polynomial degree and window from the data (see :func:`fit_curve
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
@@ -349,12 +350,13 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
     p = np.asarray(reference, dtype=np.float64)
     n = curve.plane_normal
     q = curve.points - p
-    extent = float(np.max(np.linalg.norm(q, axis=1)))
-    resolution = TOL.roundoff * max(extent, float(np.max(np.abs(curve.points))))
+    # (np.linalg.norm's arithmetic: the root of the largest sum of squares is the largest root)
+    extent = math.sqrt(float((q * q).sum(axis=1).max()))
+    resolution = TOL.roundoff * max(extent, float(np.abs(curve.points).max()))
     if extent <= resolution:
         raise ValueError(f"{name}: all points coincide with the reference point")
     across = q @ n
-    off_plane = float(np.max(np.abs(across)))
+    off_plane = float(np.abs(across).max())
     if off_plane > TOL.plane_offset_rtol * extent:
         off_plane = float(np.median(np.abs(across)))  # the median only where it may fail
     if off_plane > TOL.plane_offset_rtol * extent:
@@ -367,7 +369,7 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
     # In-plane frame: w along the outward side (against the approach), s along the curve.
     a = curve.approach
     e_w = -(a - n * (a @ n))
-    e_w /= np.linalg.norm(e_w)
+    e_w /= math.sqrt(e_w @ e_w)
     e_s = cross3(n, e_w)
     s0, w0 = q @ e_s, q @ e_w
 
@@ -384,7 +386,8 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
     # larger eigenvector, whose s component is then >= 0).
     radius = np.hypot(s0, w0)
     near = np.argsort(radius)[: max(min_points, len(s0) // 4)]
-    ds, dw = s0[near] - s0[near].mean(), w0[near] - w0[near].mean()
+    s_near, w_near = s0[near], w0[near]
+    ds, dw = s_near - s_near.sum() / len(near), w_near - w_near.sum() / len(near)  # np.mean's arithmetic
     angle = 0.5 * np.arctan2(2.0 * (ds @ dw), ds @ ds - dw @ dw)
     c, si = np.cos(angle), np.sin(angle)
     rot = np.array([[c, si], [-si, c]])
@@ -401,7 +404,7 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
             f"{name}: the curve passes {nearest:.3g} mm from the reference point at its nearest "
             f"(curve half-extent {half_extent:.3g} mm): it does not pass through it"
         )
-    return PlaneRun(index=np.arange(len(curve))[run][order], s=s, w=w, d=d0, rot=rot, e_s=e_s, e_w=e_w,
+    return PlaneRun(index=order + run.start, s=s, w=w, d=d0, rot=rot, e_s=e_s, e_w=e_w,
                     resolution=resolution)
 
 
@@ -489,24 +492,35 @@ def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[n
         take = starts[:, None] + np.arange(m)
         ss = np.concatenate([samples[i][0] for i in members])[take]
         vv = np.concatenate([samples[i][1] for i in members], axis=1)[:, take]  # (k, all windows, m)
-        centre = ss[:, mid : mid + 1]
-        x = (ss - centre) / np.max(np.abs(ss - centre), axis=1, keepdims=True)
+        dev = ss - ss[:, mid : mid + 1]  # from each window's centre
+        x = dev / np.abs(dev).max(axis=1, keepdims=True)
         basis = _window_basis(x, deg)
         coef = np.einsum("jwm,kwm->kjw", basis, vv)  # each window's fit, in its basis
         rows = slice(mid, mid + 1) if middle else slice(None)
         q = basis[:, :, rows]
         resid = vv[:, :, rows] - np.einsum("jwm,kjw->kwm", q, coef)
-        z2 = resid**2 / np.maximum(1.0 - np.sum(q**2, axis=0), 1e-12)  # (k, all windows, rows)
+        z2 = resid**2 / np.maximum(1.0 - (q * q).sum(axis=0), 1e-12)  # (k, all windows, rows)
         # each curve's samples, a row per value: one call for curves of equal lengths
         parts = ([z2.reshape(k, len(members), -1)] if len(set(counts)) == 1 else
                  [z.reshape(k, 1, -1) for z in np.split(z2, np.cumsum(counts)[:-1], axis=1)])
         found = []
         for z in parts:
-            keep = z <= NOISE_OUTLIER_RATIO * np.median(z, axis=2, keepdims=True)
-            found.extend(np.sqrt(np.sum(np.where(keep, z, 0.0), axis=2) / np.sum(keep, axis=2)).T)
+            keep = z <= NOISE_OUTLIER_RATIO * _median_last(z)
+            found.extend(np.sqrt(np.where(keep, z, 0.0).sum(axis=2) / keep.sum(axis=2)).T)
         for i, noise in zip(members, found):
             out[i] = noise
     return out
+
+
+def _median_last(z: np.ndarray) -> np.ndarray:
+    """``np.median(z, axis=-1, keepdims=True)`` in its own arithmetic (the partition, the
+    mean of the middle one or two, NaN where a row holds one), without its cost per call,
+    which was a fifth of :func:`local_noise_stds` on short curves."""
+    n = z.shape[-1]
+    middle = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+    part = np.partition(z, middle + [-1], axis=-1)
+    median = part[..., middle].sum(axis=-1, keepdims=True) / len(middle)
+    return np.where(np.isnan(part[..., -1:]), np.nan, median)
 
 
 def _window_basis(x: np.ndarray, deg: int) -> np.ndarray:
