@@ -388,8 +388,9 @@ def _principal(b: np.ndarray, rho: float) -> np.ndarray:
     return np.stack([mean + r, mean - r], axis=-1)
 
 
-def _gradient(b: np.ndarray, rho: float) -> np.ndarray:
-    """``d (k1, k2, zx, zy) / d b``: ``(4, p)`` in closed form (k depends on ``b[1:6]`` only,
+def _principal_gradient(b: np.ndarray, rho: float) -> tuple[tuple[float, float], np.ndarray]:
+    """``(k1, k2)`` of the coefficients ``b`` ``(p,)`` (:func:`_principal`'s arithmetic), and
+    ``d (k1, k2, zx, zy) / d b``: ``(4, p)`` in closed form (k depends on ``b[1:6]`` only,
     the slopes at p are ``b[1:3] / rho``).
 
     ``k = H +- sqrt(H^2 - K)`` of :func:`_principal`, differentiated through the slopes too
@@ -422,7 +423,8 @@ def _gradient(b: np.ndarray, rho: float) -> np.ndarray:
     g[0, 1:6] = [(dm + dr) * sc for dm, dr, sc in zip(d_mean, d_root, scale)]
     g[1, 1:6] = [(dm - dr) * sc for dm, dr, sc in zip(d_mean, d_root, scale)]
     g[2, 1] = g[3, 2] = 1.0 / rho
-    return g
+    root = math.sqrt(max(disc, 0.0))
+    return (mean + root, mean - root), g
 
 
 def _qr_r(a: np.ndarray, below: np.ndarray) -> np.ndarray:
@@ -550,51 +552,61 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     factors = _windows(design, target, order, sizes[np.logical_or.reduce([np.zeros(len(sizes), bool), *usable.values()])])
 
     # Every degree's fit over all points (coefficients in degree order): the candidates',
-    # the pilots' and the noise's; and the gradients of (k1, k2) and of the slopes by them.
+    # the pilots' and the noise's; their (k1, k2) and the gradients of (k1, k2) and of the
+    # slopes by them.
     whole = factors[n]
-    fits, grads, resid = {}, {}, {}
+    fits, ks_whole, grads, resid = {}, {}, {}, {}
     for d in sorted(set(degrees) | {min(d + PILOT_EXTRA_DEGREE, pilot_top) for d in degrees}
                     | {noise_degree, max(noise_degree - 2, 2)}):
         q = lay.n_params(d)
         fits[d] = _solve_upper(whole[:q, :q], whole[:q, -1])
-        grads[d] = _gradient(fits[d], lay.rho)  # (4, q): k1, k2, zx, zy
+        ks_whole[d], grads[d] = _principal_gradient(fits[d], lay.rho)  # (k1, k2); (4, q): by k1, k2, zx, zy
         resid[d] = target - design[:, :q] @ fits[d]
     sigma2, tau = _noise(lay, runs, local, resid, noise_degree)
     var_scale = sigma2 * tau
+
+    # Each degree's candidates on its windows: the coefficients (W, q), R^-1 Q^T z; the
+    # pilot's heights refitted: its coefficients of this degree's columns plus the fit of its
+    # further columns (R^-1 Q^T times them) scaled by its further coefficients; and g R^-1
+    # (W, q, 4), the map from the window's noise to (k1, k2, zx, zy), per unit noise.
+    # (Triangular solves window by window: a batched np.linalg.solve factorises each
+    # triangle again, and costs more than this loop of LAPACK calls.)
+    solved = {}
+    for d in degrees:
+        use = usable[d]
+        if not use.any():
+            continue
+        q, pil = lay.n_params(d), min(d + PILOT_EXTRA_DEGREE, pilot_top)
+        qp = lay.n_params(pil)
+        r = np.stack([factors[size][:q] for size in sizes[use]])  # (W, q, cols) upper trapezoidal
+        rr = r[:, :, :q]
+        rhs = np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ fits[pil][q:qp, None]], axis=2)
+        fitted = np.array([_solve_upper(a, y) for a, y in zip(rr, rhs)])
+        root = np.array([_solve_upper(a, grads[d].T, transposed=True) for a in rr])
+        solved[d] = (r, fitted[..., 0], fits[pil][None, :q] + fitted[..., 1], root)
+    # (k1, k2) of the candidates, of the refitted pilots and of the pilot, of every degree in
+    # one call (numpy's cost per call is most of it; the curvatures read the first six
+    # coefficients only): a (2 W + 1, 2) block per degree
+    rows = [x[:, :6] for d, (_, coef, refitted, _) in solved.items()
+            for x in (coef, refitted, fits[min(d + PILOT_EXTRA_DEGREE, pilot_top)][None])]
+    ks = np.split(_principal(np.concatenate(rows), lay.rho), np.cumsum([len(x) for x in rows])[2:-1:3]) if rows else []
 
     tilt = None
     pool = []  # every candidate: risk, its standard error, variance, degree, window, ...
     count = 0
     whole_bias: dict[int, np.ndarray] = {}  # each degree's squared bias over all points
-    for d in degrees:
+    for (d, (r, coef, refitted, root)), ks_d in zip(solved.items(), ks):
         use = usable[d]
-        if not use.any():
-            continue
         q, grad = lay.n_params(d), grads[d]
         pil = min(d + PILOT_EXTRA_DEGREE, pilot_top)
         qp = lay.n_params(pil)
-        r = np.stack([factors[size][:q] for size in sizes[use]])  # (W, q, cols) upper trapezoidal
         rr = r[:, :, :q]
-        # The coefficients (W, q), R^-1 Q^T z, and the pilot's heights refitted: its
-        # coefficients of this degree's columns plus the fit of its further columns (R^-1 Q^T
-        # times them) scaled by its further coefficients.
-        further = fits[pil][q:qp]
-        # (Triangular solves window by window: a batched np.linalg.solve factorises each
-        # triangle again, and costs more than this loop of LAPACK calls.)
-        rhs = np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ further[:, None]], axis=2)
-        fitted = np.array([_solve_upper(a, y) for a, y in zip(rr, rhs)])
-        coef = fitted[..., 0]
-        # g R^-1 (W, q, 4): the map from the window's noise to (k1, k2, zx, zy), per unit noise
-        root = np.array([_solve_upper(a, grad.T, transposed=True) for a in rr])
         spread = var_scale * (root * root).sum(axis=1)
         var, slope_var = spread[:, :2], spread[:, 2:]
-        # (k1, k2) of the candidates, of the refitted pilots and of the pilot, in one call
         n_w = len(rr)
-        refitted = fits[pil][None, :q] + fitted[..., 1]
-        ks = _principal(np.concatenate([coef, refitted, fits[pil][None, :q]]), lay.rho)
-        k = ks[:n_w]
+        k = ks_d[:n_w]
         if pil > d:
-            bias = ks[n_w : 2 * n_w] - ks[2 * n_w :]
+            bias = ks_d[n_w : 2 * n_w] - ks_d[2 * n_w :]
             slope_bias = (refitted[:, 1:3] - fits[pil][1:3]) / lay.rho
             # The noise in those biases, through the pilot's fit over all points: the map from
             # the heights to the refitted pilot's (k1, k2, zx, zy) less the pilot's, times the
@@ -631,7 +643,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         if np.isfinite(slope_risk[j]) and (tilt is None or slope_risk[j] < tilt[0]):
             tilt = (slope_risk[j], coef[j, 1:3] / lay.rho, slope_var[j], slope_bias[j])
     if degree is None:
-        extra = _extrapolated(lay, whole, fits, grads, whole_bias, var_scale, top)
+        extra = _extrapolated(lay, whole, fits, ks_whole, grads, whole_bias, var_scale, top)
         if extra is not None:
             count += 1
             pool.append(extra)
@@ -655,7 +667,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
                    count)
 
 
-def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, grads: dict, whole_bias: dict[int, np.ndarray],
+def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: dict, whole_bias: dict[int, np.ndarray],
                   var_scale: float, top: int) -> tuple | None:
     """The candidate of the highest pilot's degree over all points, whose bias no higher
     pilot predicts: extrapolated from the two degrees below it, whose squared biases over
@@ -676,8 +688,7 @@ def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, grads: dict, whol
     var = var_scale * (root[:, :2] ** 2).sum(axis=0)
     b2, b4 = whole_bias[lower], whole_bias[lowest]
     squared_bias = np.where(b4 > 0, b2 * b2 / np.where(b4 > 0, b4, 1.0), b2)
-    k = _principal(fits[d][None], lay.rho)
-    if not all(map(math.isfinite, k[0].tolist() + var.tolist())):
+    if not all(map(math.isfinite, [*ks[d], *var.tolist()])):
         return None
     # no standard error of that extrapolation: it competes on its estimated risk alone
     return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
@@ -702,8 +713,7 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, 
     normal = _unit(lay.axes @ np.array([-slopes[0], -slopes[1], 1.0]))
     d1 = _unit(vecs[0, top] * xu + vecs[1, top] * yu)
     d1 = _unit(d1 - normal * (d1 @ normal))
-    k1, k2 = _principal(b, rho)
-    grad = _gradient(b, rho)
+    (k1, k2), grad = _principal_gradient(b, rho)
     cov = var_scale * (inverse @ inverse.T)  # of the coefficients: R^-1 R^-T
     diff = grad[0] - grad[1]
     # (curve by curve, as 1-d products: the estimate's condition number is a central
