@@ -694,6 +694,24 @@ def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: 
     return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
 
 
+def _eig2(first: np.ndarray, second: np.ndarray) -> tuple[list[float], np.ndarray]:
+    """The real parts of the eigenvalues (two floats) and eigenvectors ``(2, 2)`` (columns)
+    of ``first^-1 second``, both ``(2, 2)``: ``np.linalg.eig(np.linalg.solve(first,
+    second))``, by the same LAPACK routines (``dgesv``, ``dgeev``; the same numbers, their
+    conventions and errors) called directly, without numpy's cost per call (five times
+    theirs on a 2x2). Of a complex pair, ``dgeev`` packs the real part in the first column,
+    which is the one the larger real part picks (equal: the first)."""
+    _, _, shape, info = lapack.dgesv(first, second)
+    if info > 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    if not np.isfinite(shape).all():
+        raise np.linalg.LinAlgError("Array must not contain infs or NaNs")
+    vals, _, _, vecs, info = lapack.dgeev(shape, compute_vl=0, compute_vr=1)
+    if info > 0:
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
+    return vals.tolist(), vecs
+
+
 def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, var_scale, sigma2, tau,
             count) -> JointFit:
     rho = lay.rho
@@ -703,8 +721,7 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, 
     xu, yu = e1 + zx * nz, e2 + zy * nz  # surface tangents along x and y at p
     first = np.array([[1 + zx * zx, zx * zy], [zx * zy, 1 + zy * zy]])
     second = np.array([[2 * b3, b4], [b4, 2 * b5]]) / rho**2 / math.sqrt(1 + zx * zx + zy * zy)
-    vals, vecs = np.linalg.eig(np.linalg.solve(first, second))
-    vals, vecs = vals.real.tolist(), vecs.real
+    vals, vecs = _eig2(first, second)
     top = int(vals[1] > vals[0])  # the first of equal ones, as np.argmax (eig refuses NaN)
     # the normal of the fit chosen for the slopes (``tilt``: its slopes, their variances and
     # predicted biases); the principal directions of the one chosen for the curvatures, in
