@@ -298,9 +298,10 @@ class _Layout:
         ``(N, 3)`` there (the others are :meth:`columns`)."""
         quad = self.quad @ b[3:6]
         kappa = self.dkappa @ b[3:6]
-        lift_jac = (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad**2)[:, None] * self.dkappa
+        quad2 = quad**2
+        lift_jac = (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad2)[:, None] * self.dkappa
         cols = self.columns(d)
-        height = cols[:, :3] @ b[:3] + quad + 0.5 * kappa * quad**2
+        height = cols[:, :3] @ b[:3] + quad + 0.5 * kappa * quad2
         if d > 2:
             height += cols[:, 6:] @ b[6:]
         return height, lift_jac
@@ -308,15 +309,16 @@ class _Layout:
     def weights(self, b: np.ndarray, d: int) -> np.ndarray:
         """The weights ``1 / (1 + |grad f|^2)`` ``(N,)`` of the model at every point (its
         gradient to first order in the lift)."""
-        gx = b[1] + 2 * b[3] * self.X + b[4] * self.Y
-        gy = b[2] + b[4] * self.X + 2 * b[5] * self.Y
+        b1, b2, b3, b4, b5 = b[1:6].tolist()
+        gx = b1 + 2 * b3 * self.X + b4 * self.Y
+        gy = b2 + b4 * self.X + 2 * b5 * self.Y
         if d > 2:
             # d/dt of each curve's sum c_m t^m (m = 3 .. d), by Horner's scheme (elementwise
             # powers cost more than the rest of a Gauss-Newton step on long curves)
-            c = b[6:].reshape(d - 2, -1)  # (order, curve), the straying curves' terms after
-            dt = d * c[d - 3, self.curve]
+            c = b[6:].reshape(d - 2, -1)[:, self.curve]  # (order, point): its curve's (the straying curves' terms after)
+            dt = d * c[d - 3]
             for m in range(d - 1, 2, -1):
-                dt = dt * self.T + m * c[m - 3, self.curve]
+                dt = dt * self.T + m * c[m - 3]
             dt *= self.T * self.T
             gx, gy = gx + dt * self.uc[:, 0], gy + dt * self.uc[:, 1]
         gx, gy = gx / self.rho, gy / self.rho
@@ -328,23 +330,33 @@ class _Layout:
         return _unit(self.axes @ np.array([-zx, -zy, 1.0]))
 
 
-def _gauss_newton(lay: _Layout, d: int, weights: np.ndarray, start: np.ndarray | None = None,
-                  steps: int = GAUSS_NEWTON_STEPS) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted least-squares fit of degree ``d``, ``steps`` Gauss-Newton iterations from
-    ``start`` (from the plain polynomial fit if ``None``); returns the coefficients and the
-    weights ``1 / (1 + |grad f|^2)`` at the solution."""
-    sw = np.sqrt(weights)
+def _gauss_newton(lay: _Layout, d: int, weights: np.ndarray | None, start: np.ndarray | None = None,
+                  steps: int = GAUSS_NEWTON_STEPS) -> np.ndarray:
+    """Weighted least-squares fit of degree ``d`` (unweighted if ``weights`` is None),
+    ``steps`` Gauss-Newton iterations from ``start`` (from zero if ``None``: the first step
+    is the plain polynomial fit); returns the coefficients (:meth:`_Layout.weights` gives
+    the weights ``1 / (1 + |grad f|^2)`` at them)."""
+    sw = None if weights is None else np.sqrt(weights)[:, None]
+    # the (weighted) Jacobian: only the lift's three columns change from step to step
+    jac = lay.columns(d).copy() if sw is None else lay.columns(d) * sw
     b = np.zeros(lay.n_params(d)) if start is None else start
-    # the weighted Jacobian: only the lift's three columns change from step to step
-    jac = lay.columns(d) * sw[:, None]
-    for _ in range(steps):
-        height, lift_jac = lay.evaluate(b, d)
-        jac[:, 3:6] = lift_jac * sw[:, None]
-        step = _least_squares(jac, (lay.z - height) * sw)
+    for i in range(steps):
+        if i == 0 and start is None:
+            # at zero the model's heights are zero and its lift's columns the quadratic's
+            residual, lift_jac = lay.z, lay.quad
+        else:
+            height, lift_jac = lay.evaluate(b, d)
+            residual = lay.z - height
+        if sw is None:
+            jac[:, 3:6] = lift_jac
+        else:
+            jac[:, 3:6] = lift_jac * sw
+            residual = residual * sw[:, 0]
+        step = _least_squares(jac, residual)
         b = b + step
         if _converged(step[3:6], b[3:6]):
             break
-    return b, lay.weights(b, d)
+    return b
 
 
 def _converged(step: np.ndarray, quad: np.ndarray) -> bool:
@@ -517,8 +529,9 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
                          f"determine at most degree {top}")
     # A fit of degree 4 (or less) over all points gives the weights and the start of the others.
     lay.columns(pilot_top)  # the widest columns first: every degree's are a view of them (:meth:`_Layout.columns`)
-    base, weights = _gauss_newton(lay, min(4, top), np.ones(n), steps=DEGREE_STEPS)
-    base, weights = _gauss_newton(lay, min(4, top), weights, base, steps=DEGREE_STEPS)
+    base = _gauss_newton(lay, min(4, top), None, steps=DEGREE_STEPS)
+    base = _gauss_newton(lay, min(4, top), lay.weights(base, min(4, top)), base, steps=DEGREE_STEPS)
+    weights = lay.weights(base, min(4, top))
     degrees = (degree,) if degree is not None else tuple(d for d in DEGREES if d <= top)
     noise_degree = max([d for d in range(2, top + 1) if lay.n_params(d) <= NOISE_PARAMETER_SHARE * n] or [2])
     # Every fit is linear in the lift about the base fit's quadratic part: the degrees'
@@ -660,7 +673,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     _, _, _, d, w, b, var, bias, rr = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]),
                                           key=lambda c: c[2])
     # Gauss-Newton steps of the exact model (the lift no longer linearised) on the window
-    b, _ = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
+    b = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
     # the coefficients' covariance per unit noise is R^-1 R^-T (R^-1 Q^T times its transpose)
     inverse = _solve_upper(rr, np.eye(len(rr)))
     return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
