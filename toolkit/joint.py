@@ -277,12 +277,14 @@ class _Layout:
             cols = np.zeros((n, self.n_params(d)))
             cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
             if d > 2:
-                block = np.zeros((n, d - 2, self.groups))
-                block[np.arange(n), :, self.curve] = self.T[:, None] ** np.arange(3, d + 1)
+                powers = self.T[:, None] ** np.arange(2, d + 1)  # (N, d - 1): t^2 .. t^d
+                # order m's columns are 6 + (m - 3) groups + group; each curve's points consecutive
+                first = [0, *self.ends[:-1]]
+                for i, (a, b) in enumerate(zip(first, self.ends)):
+                    cols[a:b, 6 + i :: self.groups] = powers[a:b, 1:]
                 for j, i in enumerate(self.straying):
-                    on = self.curve == i
-                    block[on, :, self.n_curves + j] = (self.T[on, None] ** np.arange(2, d)) * self.across[on, None]
-                cols[:, 6:] = block.reshape(n, -1)
+                    a, b = first[i], self.ends[i]
+                    cols[a:b, 6 + self.n_curves + j :: self.groups] = powers[a:b, :-1] * self.across[a:b, None]
             self._columns, self._columns_degree = cols, d
         return self._columns[:, : self.n_params(d)]
 
