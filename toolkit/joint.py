@@ -606,23 +606,19 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             for x in (coef, refitted, fits[min(d + PILOT_EXTRA_DEGREE, pilot_top)][None])]
     ks = np.split(_principal(np.concatenate(rows), lay.rho), np.cumsum([len(x) for x in rows])[2:-1:3]) if rows else []
 
-    tilt = None
-    pool = []  # every candidate: risk, its standard error, variance, degree, window, ...
-    count = 0
-    whole_bias: dict[int, np.ndarray] = {}  # each degree's squared bias over all points
+    # Each degree's variances and predicted biases on its windows, of (k1, k2) and of the
+    # slopes ((W, 4) each), gathered over all degrees for the risk arithmetic below (one
+    # numpy call for each step, not one per degree).
+    spreads, biases, bias_spreads = [], [], []
     for (d, (r, coef, refitted, root)), ks_d in zip(solved.items(), ks):
-        use = usable[d]
         q, grad = lay.n_params(d), grads[d]
         pil = min(d + PILOT_EXTRA_DEGREE, pilot_top)
         qp = lay.n_params(pil)
-        rr = r[:, :, :q]
-        spread = var_scale * (root * root).sum(axis=1)
-        var, slope_var = spread[:, :2], spread[:, 2:]
-        n_w = len(rr)
-        k = ks_d[:n_w]
+        n_w = len(coef)
+        spreads.append(var_scale * (root * root).sum(axis=1))
         if pil > d:
-            bias = ks_d[n_w : 2 * n_w] - ks_d[2 * n_w :]
-            slope_bias = (refitted[:, 1:3] - fits[pil][1:3]) / lay.rho
+            biases.append(np.concatenate([ks_d[n_w : 2 * n_w] - ks_d[2 * n_w :],
+                                          (refitted[:, 1:3] - fits[pil][1:3]) / lay.rho], axis=1))
             # The noise in those biases, through the pilot's fit over all points: the map from
             # the heights to the refitted pilot's (k1, k2, zx, zy) less the pilot's, times the
             # pilot's pseudo-inverse (R_pil^-1 Q_pil^T), whose squared norm is |. R_pil^-1|^2.
@@ -630,11 +626,20 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             lin[:, :, :q] = grad[None] - grads[pil][None, :, :q]
             lin[:, :, q:] = np.transpose(root, (0, 2, 1)) @ r[:, :, q:qp] - grads[pil][None, :, q:]
             noise = _solve_upper(whole[:qp, :qp], lin.reshape(-1, qp).T, transposed=True)  # (qp, 4 W)
-            bias_spread = var_scale * (noise * noise).sum(axis=0).reshape(n_w, 4)
-            bias_var, slope_bias_var = bias_spread[:, :2], bias_spread[:, 2:]
+            bias_spreads.append(var_scale * (noise * noise).sum(axis=0).reshape(n_w, 4))
         else:
-            bias, bias_var = np.zeros_like(var), np.zeros_like(var)
-            slope_bias, slope_bias_var = np.zeros_like(var), np.zeros_like(var)
+            biases.append(np.zeros((n_w, 4)))
+            bias_spreads.append(np.zeros((n_w, 4)))
+
+    tilt = None
+    pool = []  # every candidate: risk, its standard error, variance, degree, window, ...
+    count = 0
+    whole_bias: dict[int, np.ndarray] = {}  # each degree's squared bias over all points
+    if solved:
+        spread, predicted, bias_spread = np.concatenate(spreads), np.concatenate(biases), np.concatenate(bias_spreads)
+        var, slope_var = spread[:, :2], spread[:, 2:]
+        bias, slope_bias = predicted[:, :2], predicted[:, 2:]
+        bias_var, slope_bias_var = bias_spread[:, :2], bias_spread[:, 2:]
         # The squared predicted bias less its noise's variance is an unbiased estimate of
         # the squared bias. (Adding that variance instead, as the per-curve fits do, takes a
         # fit over all points for worse than it is: its bias is predicted from the same noisy
@@ -646,17 +651,25 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         # The normal is chosen on its own, by the same rule on the slopes at p (a curvature's
         # best window is often too small for a slope: the per-curve fits choose apart too).
         slope_risk = (np.maximum(slope_bias**2 - slope_bias_var, 0.0) + slope_var).sum(axis=1)
-        count += n_w
-        if use[0]:
-            whole_bias[d] = squared_bias[0]
         total_var = var.sum(axis=1)
-        windows = np.flatnonzero(use)
-        for j in np.flatnonzero(np.isfinite(k).all(axis=1) & np.isfinite(risk)):
-            pool.append((risk[j], risk_se[j], total_var[j], d, windows[j], coef[j], var[j], bias[j], rr[j]))
-        slope_risk[~(np.isfinite(coef[:, 1:3]).all(axis=1) & np.isfinite(slope_risk))] = np.inf
+        k = np.concatenate([ks_d[: len(c[1])] for c, ks_d in zip(solved.values(), ks)])
+        finite = np.isfinite(k).all(axis=1) & np.isfinite(risk)
+        # the candidates in degree and window order (the choice below takes the first of equals)
+        for d, (r, coef, _, _) in solved.items():
+            n_w, q = len(coef), lay.n_params(d)
+            if usable[d][0]:
+                whole_bias[d] = squared_bias[count]
+            windows = np.flatnonzero(usable[d])
+            for j in np.flatnonzero(finite[count : count + n_w]):
+                c = count + j
+                pool.append((risk[c], risk_se[c], total_var[c], d, windows[j], coef[j], var[c], bias[c], r[j, :, :q]))
+            count += n_w
+        # the normal's: the first of the least slope risk, in the same order
+        slopes = np.concatenate([coef[:, 1:3] for _, coef, _, _ in solved.values()])
+        slope_risk[~(np.isfinite(slopes).all(axis=1) & np.isfinite(slope_risk))] = np.inf
         j = int(np.argmin(slope_risk))
-        if np.isfinite(slope_risk[j]) and (tilt is None or slope_risk[j] < tilt[0]):
-            tilt = (slope_risk[j], coef[j, 1:3] / lay.rho, slope_var[j], slope_bias[j])
+        if np.isfinite(slope_risk[j]):
+            tilt = (slope_risk[j], slopes[j] / lay.rho, slope_var[j], slope_bias[j])
     if degree is None:
         extra = _extrapolated(lay, whole, fits, ks_whole, grads, whole_bias, var_scale, top)
         if extra is not None:
