@@ -236,7 +236,7 @@ class _Layout:
         # each curve's direction in the tangent plane: its sampling plane's trace there,
         # (n_i x N) . (e1, e2) = n_i . (N x e1, N x e2) = n_i . (e2, -e1)
         traces = self.plane_normals @ np.column_stack([e2, -e1])
-        self.u = traces / np.linalg.norm(traces, axis=1, keepdims=True)
+        self.u = traces / np.sqrt((traces * traces).sum(axis=1, keepdims=True))  # np.linalg.norm's arithmetic
         r = np.hypot(local[:, 0], local[:, 1])
         self.rho = float(r.max())
         self.radius = r
@@ -515,7 +515,8 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dic
         # samples counted as fewer (a mesh's facets look flat to the local fits)
         rough = np.array([rms**2 * tau for rms, tau in (roughness(r.s, r.w) for r in runs)])
         return max(float(np.mean(np.maximum(noise, rough))), floor), 1.0
-    tau = float(np.mean([correlation_length(fit[end - count : end]) for count, end in zip(lay.counts.tolist(), lay.ends)]))
+    taus = np.array([correlation_length(fit[end - count : end]) for count, end in zip(lay.counts.tolist(), lay.ends)])
+    tau = float(taus.sum() / len(taus))  # np.mean's arithmetic
     return max(per_dof, floor), max(tau, 1.0)
 
 
@@ -571,12 +572,15 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # slopes by them.
     whole = factors[n]
     fits, ks_whole, grads, resid = {}, {}, {}, {}
-    for d in sorted(set(degrees) | {min(d + PILOT_EXTRA_DEGREE, pilot_top) for d in degrees}
-                    | {noise_degree, max(noise_degree - 2, 2)}):
+    fitted_degrees = sorted(set(degrees) | {min(d + PILOT_EXTRA_DEGREE, pilot_top) for d in degrees}
+                            | {noise_degree, max(noise_degree - 2, 2)})
+    noise_fits = {noise_degree, max(noise_degree - 2, 2), fitted_degrees[-1]}  # the residuals _noise reads
+    for d in fitted_degrees:
         q = lay.n_params(d)
         fits[d] = _solve_upper(whole[:q, :q], whole[:q, -1])
         ks_whole[d], grads[d] = _principal_gradient(fits[d], lay.rho)  # (k1, k2); (4, q): by k1, k2, zx, zy
-        resid[d] = target - design[:, :q] @ fits[d]
+        if d in noise_fits:
+            resid[d] = target - design[:, :q] @ fits[d]
     sigma2, tau = _noise(lay, runs, local, resid, noise_degree)
     var_scale = sigma2 * tau
 
@@ -763,8 +767,12 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, 
     diff = grad[0] - grad[1]
     # (curve by curve, as 1-d products: the estimate's condition number is a central
     # difference of these, which turns a vectorised form's round-off into 1e-10 of it)
-    tangents = np.array([_unit(t - normal * (t @ normal)) for t in (u[0] * xu + u[1] * yu for u in lay.u)])
-    kn = np.array([float(u @ second @ u / (u @ first @ u)) for u in lay.u])
+    tangents, kn = [], []
+    for u in lay.u:
+        t = u[0] * xu + u[1] * yu
+        tangents.append(_unit(t - normal * (t @ normal)))
+        kn.append(float(u @ second @ u / (u @ first @ u)))
+    tangents, kn = np.array(tangents), np.array(kn)
     return JointFit(
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
         k1_std=float(np.sqrt(var[0] + bias[0] ** 2)), k2_std=float(np.sqrt(var[1] + bias[1] ** 2)),
