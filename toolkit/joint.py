@@ -277,11 +277,12 @@ class _Layout:
             cols = np.zeros((n, self.n_params(d)))
             cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
             if d > 2:
-                powers = self.T[:, None] ** np.arange(2, d + 1)  # (N, d - 1): t^2 .. t^d
+                low = 2 if len(self.straying) else 3  # t^2 for the straying curves' terms only
+                powers = self.T[:, None] ** np.arange(low, d + 1)  # (N, d + 1 - low): t^low .. t^d
                 # order m's columns are 6 + (m - 3) groups + group; each curve's points consecutive
                 first = [0, *self.ends[:-1]]
                 for i, (a, b) in enumerate(zip(first, self.ends)):
-                    cols[a:b, 6 + i :: self.groups] = powers[a:b, 1:]
+                    cols[a:b, 6 + i :: self.groups] = powers[a:b, 3 - low :]
                 for j, i in enumerate(self.straying):
                     a, b = first[i], self.ends[i]
                     cols[a:b, 6 + self.n_curves + j :: self.groups] = powers[a:b, :-1] * self.across[a:b, None]
