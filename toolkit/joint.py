@@ -637,7 +637,9 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             bias_spreads.append(np.zeros((n_w, 4)))
 
     tilt = None
-    pool = []  # every candidate: risk, its standard error, variance, degree, window, ...
+    # every candidate: risk, its standard error, variance, degree, window, and what gives its
+    # coefficients, variances, predicted biases and triangular factor (taken for the chosen one only)
+    pool = []
     count = 0
     whole_bias: dict[int, np.ndarray] = {}  # each degree's squared bias over all points
     if solved:
@@ -660,14 +662,16 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         k = np.concatenate([ks_d[: len(c[1])] for c, ks_d in zip(solved.values(), ks)])
         finite = np.isfinite(k).all(axis=1) & np.isfinite(risk)
         # the candidates in degree and window order (the choice below takes the first of equals)
+        risks, risk_ses, total_vars = risk.tolist(), risk_se.tolist(), total_var.tolist()
         for d, (r, coef, _, _) in solved.items():
             n_w, q = len(coef), lay.n_params(d)
             if usable[d][0]:
                 whole_bias[d] = squared_bias[count]
-            windows = np.flatnonzero(usable[d])
-            for j in np.flatnonzero(finite[count : count + n_w]):
+            windows = np.flatnonzero(usable[d]).tolist()
+            for j in np.flatnonzero(finite[count : count + n_w]).tolist():
                 c = count + j
-                pool.append((risk[c], risk_se[c], total_var[c], d, windows[j], coef[j], var[c], bias[c], r[j, :, :q]))
+                pool.append((risks[c], risk_ses[c], total_vars[c], d, windows[j],
+                             lambda r=r, coef=coef, j=j, c=c, q=q, v=var, e=bias: (coef[j], v[c], e[c], r[j, :, :q])))
             count += n_w
         # the normal's: the first of the least slope risk, in the same order
         slopes = np.concatenate([coef[:, 1:3] for _, coef, _, _ in solved.values()])
@@ -679,7 +683,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         extra = _extrapolated(lay, whole, fits, ks_whole, grads, whole_bias, var_scale, top)
         if extra is not None:
             count += 1
-            pool.append(extra)
+            pool.append((*extra[:5], lambda: extra[5:]))
     if not pool:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
@@ -690,8 +694,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # estimated risk alone often belongs to a candidate whose bias the noise happens to hide
     # (at 0.05 mm noise its 90th-percentile error was twice a jet's).
     least = min(pool, key=lambda c: c[0])
-    _, _, _, d, w, b, var, bias, rr = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]),
-                                          key=lambda c: c[2])
+    _, _, _, d, w, details = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]), key=lambda c: c[2])
+    b, var, bias, rr = details()
     # Gauss-Newton steps of the exact model (the lift no longer linearised) on the window
     b = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
     # the coefficients' covariance per unit noise is R^-1 R^-T (R^-1 Q^T times its transpose)
