@@ -564,7 +564,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     seen = np.cumsum(lay.curve[order][:, None] == np.arange(lay.n_curves), axis=0)
     per_curve = np.vstack([np.zeros(lay.n_curves, dtype=int), seen])[sizes]
     # the windows that hold enough points of every curve for each degree
-    usable = {d: (per_curve.min(axis=1) >= d + 1 + WINDOW_SPARE_POINTS) & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS)
+    fewest = per_curve.min(axis=1)
+    usable = {d: (fewest >= d + 1 + WINDOW_SPARE_POINTS) & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS)
               for d in degrees}
     factors = _windows(design, target, order, sizes[np.logical_or.reduce([np.zeros(len(sizes), bool), *usable.values()])])
 
