@@ -318,7 +318,9 @@ class _Layout:
         if d > 2:
             # d/dt of each curve's sum c_m t^m (m = 3 .. d), by Horner's scheme (elementwise
             # powers cost more than the rest of a Gauss-Newton step on long curves)
-            c = b[6:].reshape(d - 2, -1)[:, self.curve]  # (order, point): its curve's (the straying curves' terms after)
+            # (order, point): each point's own curve's coefficients (the straying curves' terms,
+            # after the curves' in each order, do not enter)
+            c = b[6:].reshape(d - 2, -1)[:, self.curve]
             dt = d * c[d - 3]
             for m in range(d - 1, 2, -1):
                 dt = dt * self.T + m * c[m - 3]
