@@ -38,6 +38,8 @@ data exact.
 
 from __future__ import annotations
 
+import copy
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -48,7 +50,7 @@ from .curves import (
     NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
     local_noise_stds, plane_run, roughness,
 )
-from .geometry import normal_to_tangents, orthonormal_basis, unit
+from .geometry import normal_to_tangents, orthonormal_basis
 
 #: Degrees the automatic choice considers over every window (8 is their highest pilot, and a
 #: candidate over all points, :func:`_extrapolated`). Odd terms barely bias a curvature over
@@ -189,7 +191,7 @@ def joint_fit(
     normal = lay.normal_of(_least_squares(lay.linearised(min(4, lay.max_degree()), lay.quad), lay.z))
     # each curve's local noise estimate, in its plane and across it (mm)
     local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
-    return _choose(_Layout(points, curves, normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
+    return _choose(lay.reframed(normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
 
 
 #: A curve's contacts stray from its plane when their root mean square distance from it is
@@ -200,7 +202,7 @@ STRAY_RATIO = 3.0
 def _straying(runs: Sequence[PlaneRun], across: np.ndarray) -> np.ndarray:
     """Indices of the curves whose contacts stray from their planes by more than the noise
     ``across`` ``(m,)`` (mm) their local fits show across them."""
-    rms = np.array([np.sqrt(np.mean(r.d**2)) for r in runs])
+    rms = np.array([math.sqrt((r.d * r.d).sum() / len(r.d)) for r in runs])  # np.mean's arithmetic
     floor = np.array([r.resolution for r in runs])
     return np.flatnonzero(rms > STRAY_RATIO * np.maximum(across, floor))
 
@@ -211,15 +213,30 @@ class _Layout:
 
     def __init__(self, points: list[np.ndarray], curves: Sequence[DataCurve], normal: np.ndarray,
                  straying: np.ndarray = np.zeros(0, dtype=int)):
+        # what does not depend on the frame (:meth:`reframed` keeps it)
+        self.points = np.vstack(points)  # (N, 3) mm, relative to p
+        self.counts = np.array([len(q) for q in points])
+        self.curve = np.repeat(np.arange(len(points)), self.counts)
+        self.ends = np.cumsum(self.counts).tolist()  # each curve's points are consecutive
+        self.plane_normals = np.array([c.plane_normal for c in curves])
+        self.n_curves = len(points)
+        self._frame(normal, straying)
+
+    def reframed(self, normal: np.ndarray, straying: np.ndarray) -> "_Layout":
+        """The same points in the Monge frame of another ``normal``, with the curves
+        ``straying`` from their planes."""
+        other = copy.copy(self)
+        other._frame(normal, straying)
+        return other
+
+    def _frame(self, normal: np.ndarray, straying: np.ndarray) -> None:
         e1, e2 = orthonormal_basis(normal)
         self.axes = np.column_stack([e1, e2, normal])
-        local = np.vstack(points) @ self.axes
-        self.curve = np.repeat(np.arange(len(points)), [len(q) for q in points])
-        self.counts = np.array([len(q) for q in points])
+        local = self.points @ self.axes
         # each curve's direction in the tangent plane: its sampling plane's trace there,
         # (n_i x N) . (e1, e2) = n_i . (N x e1, N x e2) = n_i . (e2, -e1)
-        traces = np.array([c.plane_normal for c in curves]) @ np.column_stack([e2, -e1])
-        self.u = traces / np.linalg.norm(traces, axis=1, keepdims=True)
+        traces = self.plane_normals @ np.column_stack([e2, -e1])
+        self.u = traces / np.sqrt((traces * traces).sum(axis=1, keepdims=True))  # np.linalg.norm's arithmetic
         r = np.hypot(local[:, 0], local[:, 1])
         self.rho = float(r.max())
         self.radius = r
@@ -231,43 +248,46 @@ class _Layout:
         # the curves whose contacts stray from their planes.
         self.across = self.Y * uc[:, 0] - self.X * uc[:, 1]
         self.straying = straying
+        self.groups = self.n_curves + len(straying)  # columns per order above the quadratic
         # d kappa_i / d (A20, A11, A02) for each point's curve, 1/mm^2 per mm
         self.dkappa = np.column_stack([uc[:, 0] ** 2, uc[:, 0] * uc[:, 1], uc[:, 1] ** 2]) * (2.0 / self.rho**2)
         self.quad = np.column_stack([self.X**2, self.X * self.Y, self.Y**2])
         self.normal = normal
-        self.n_curves = len(points)
-        self._columns: dict[int, np.ndarray] = {}
+        self._columns, self._columns_degree = None, 0  # none built yet
 
     def n_params(self, d: int) -> int:
-        return 6 + (self.n_curves + len(self.straying)) * max(d - 2, 0)
+        return 6 + self.groups * max(d - 2, 0)
 
     def max_degree(self, spare: int = WINDOW_SPARE_POINTS) -> int:
         """Highest degree whose fit the points determine, with ``spare`` points per curve
         beyond its own ``d + 1`` (1 if none)."""
-        fits = [d for d in range(2, MAX_DEGREE + 1)
-                if self.n_params(d) <= len(self.z) - 1 and self.counts.min() >= d + 1 + spare]
+        fewest, n = int(self.counts.min()), len(self.z)
+        fits = [d for d in range(2, MAX_DEGREE + 1) if self.n_params(d) <= n - 1 and fewest >= d + 1 + spare]
         return max(fits) if fits else 1
 
     def columns(self, d: int) -> np.ndarray:
         """The Jacobian's columns that do not depend on the coefficients, ``(N, n_params(d))``,
         in degree order: ``1, X, Y``, zeros for the quadratic's three, then for each order
-        ``m = 3 .. d`` every curve's ``t^m`` and every straying curve's ``t^(m-1) D`` (cached).
+        ``m = 3 .. d`` every curve's ``t^m`` and every straying curve's ``t^(m-1) D``.
         Each lower degree's columns are a prefix, so one QR factorisation serves all degrees
-        (:func:`_windows`)."""
-        if d not in self._columns:
+        (:func:`_windows`), and the columns of the highest degree asked for so far serve
+        every lower one (a view of them; ask for the highest first to build them once)."""
+        if d > self._columns_degree:
             n = len(self.z)
-            groups = self.n_curves + len(self.straying)
             cols = np.zeros((n, self.n_params(d)))
             cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
             if d > 2:
-                block = np.zeros((n, d - 2, groups))
-                block[np.arange(n), :, self.curve] = self.T[:, None] ** np.arange(3, d + 1)
+                low = 2 if len(self.straying) else 3  # t^2 for the straying curves' terms only
+                powers = self.T[:, None] ** np.arange(low, d + 1)  # (N, d + 1 - low): t^low .. t^d
+                # order m's columns are 6 + (m - 3) groups + group; each curve's points consecutive
+                first = [0, *self.ends[:-1]]
+                for i, (a, b) in enumerate(zip(first, self.ends)):
+                    cols[a:b, 6 + i :: self.groups] = powers[a:b, 3 - low :]
                 for j, i in enumerate(self.straying):
-                    on = self.curve == i
-                    block[on, :, self.n_curves + j] = (self.T[on, None] ** np.arange(2, d)) * self.across[on, None]
-                cols[:, 6:] = block.reshape(n, -1)
-            self._columns[d] = cols
-        return self._columns[d]
+                    a, b = first[i], self.ends[i]
+                    cols[a:b, 6 + self.n_curves + j :: self.groups] = powers[a:b, :-1] * self.across[a:b, None]
+            self._columns, self._columns_degree = cols, d
+        return self._columns[:, : self.n_params(d)]
 
     def linearised(self, d: int, lift_jac: np.ndarray) -> np.ndarray:
         """The model's Jacobian ``(N, n_params(d))`` with the lift's columns ``lift_jac``
@@ -277,51 +297,90 @@ class _Layout:
         return cols
 
     def evaluate(self, b: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
-        """Heights ``(N,)`` mm and Jacobian ``(N, n_params(d))`` of the model at ``b``."""
+        """Heights ``(N,)`` mm of the model at ``b``, and the lift's columns of its Jacobian
+        ``(N, 3)`` there (the others are :meth:`columns`)."""
         quad = self.quad @ b[3:6]
         kappa = self.dkappa @ b[3:6]
-        jac = self.linearised(d, (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad**2)[:, None] * self.dkappa)
-        height = jac[:, :3] @ b[:3] + quad + 0.5 * kappa * quad**2
+        quad2 = quad**2
+        lift_jac = (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad2)[:, None] * self.dkappa
+        cols = self.columns(d)
+        height = cols[:, :3] @ b[:3] + quad + 0.5 * kappa * quad2
         if d > 2:
-            height += jac[:, 6:] @ b[6:]
-        return height, jac
+            height += cols[:, 6:] @ b[6:]
+        return height, lift_jac
 
-    def slopes(self, b: np.ndarray, d: int) -> np.ndarray:
-        """The model's gradient ``(N, 2)`` at every point (first order in the lift)."""
-        gx = b[1] + 2 * b[3] * self.X + b[4] * self.Y
-        gy = b[2] + b[4] * self.X + 2 * b[5] * self.Y
+    def weights(self, b: np.ndarray, d: int) -> np.ndarray:
+        """The weights ``1 / (1 + |grad f|^2)`` ``(N,)`` of the model at every point (its
+        gradient to first order in the lift)."""
+        b1, b2, b3, b4, b5 = b[1:6].tolist()
+        gx = b1 + 2 * b3 * self.X + b4 * self.Y
+        gy = b2 + b4 * self.X + 2 * b5 * self.Y
         if d > 2:
             # d/dt of each curve's sum c_m t^m (m = 3 .. d), by Horner's scheme (elementwise
             # powers cost more than the rest of a Gauss-Newton step on long curves)
-            c = b[6:].reshape(d - 2, -1)  # (order, curve), the straying curves' terms after
-            dt = np.full_like(self.T, 0.0)
-            for m in range(d, 2, -1):
-                dt = dt * self.T + m * c[m - 3, self.curve]
+            # (order, point): each point's own curve's coefficients (the straying curves' terms,
+            # after the curves' in each order, do not enter)
+            c = b[6:].reshape(d - 2, -1)[:, self.curve]
+            dt = d * c[d - 3]
+            for m in range(d - 1, 2, -1):
+                dt = dt * self.T + m * c[m - 3]
             dt *= self.T * self.T
             gx, gy = gx + dt * self.uc[:, 0], gy + dt * self.uc[:, 1]
-        return np.column_stack([gx, gy]) / self.rho
+        gx, gy = gx / self.rho, gy / self.rho
+        return 1.0 / (1.0 + (gx * gx + gy * gy))
 
     def normal_of(self, b: np.ndarray) -> np.ndarray:
         """The fitted surface's unit normal at ``p`` (world)."""
         zx, zy = b[1] / self.rho, b[2] / self.rho
-        return unit(self.axes @ np.array([-zx, -zy, 1.0]))
+        return _unit(self.axes @ np.array([-zx, -zy, 1.0]))
 
 
-def _gauss_newton(lay: _Layout, d: int, weights: np.ndarray, start: np.ndarray | None = None,
-                  steps: int = GAUSS_NEWTON_STEPS) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted least-squares fit of degree ``d``, ``steps`` Gauss-Newton iterations from
-    ``start`` (from the plain polynomial fit if ``None``); returns the coefficients and the
-    weights ``1 / (1 + |grad f|^2)`` at the solution."""
-    sw = np.sqrt(weights)
+def _gauss_newton(lay: _Layout, d: int, weights: np.ndarray | None, start: np.ndarray | None = None,
+                  steps: int = GAUSS_NEWTON_STEPS) -> np.ndarray:
+    """Weighted least-squares fit of degree ``d`` (unweighted if ``weights`` is None),
+    ``steps`` Gauss-Newton iterations from ``start`` (from zero if ``None``: the first step
+    is the plain polynomial fit); returns the coefficients (:meth:`_Layout.weights` gives
+    the weights ``1 / (1 + |grad f|^2)`` at them)."""
+    sw = None if weights is None else np.sqrt(weights)[:, None]
+    # the (weighted) Jacobian: only the lift's three columns change from step to step
+    jac = lay.columns(d).copy() if sw is None else lay.columns(d) * sw
     b = np.zeros(lay.n_params(d)) if start is None else start
-    for _ in range(steps):
-        height, jac = lay.evaluate(b, d)
-        step = _least_squares(jac * sw[:, None], (lay.z - height) * sw)
+    for i in range(steps):
+        if i == 0 and start is None:
+            # at zero the model's heights are zero and its lift's columns the quadratic's
+            residual, lift_jac = lay.z, lay.quad
+        else:
+            height, lift_jac = lay.evaluate(b, d)
+            residual = lay.z - height
+        if sw is None:
+            jac[:, 3:6] = lift_jac
+        else:
+            jac[:, 3:6] = lift_jac * sw
+            residual = residual * sw[:, 0]
+        step = _least_squares(jac, residual)
         b = b + step
-        if np.all(np.abs(step[3:6]) <= 1e-14 * (np.max(np.abs(b[3:6])) + 1e-300)):
+        if _converged(step[3:6], b[3:6]):
             break
-    g = lay.slopes(b, d)
-    return b, 1.0 / (1.0 + np.sum(g * g, axis=1))
+    return b
+
+
+def _converged(step: np.ndarray, quad: np.ndarray) -> bool:
+    """Whether a Gauss-Newton ``step`` ``(3,)`` of the quadratic part ``quad`` ``(3,)`` is
+    at round-off: no component above 1e-14 of its largest coefficient. In Python floats:
+    numpy's reductions cost more than the test on three numbers (a NaN coefficient is not
+    converged, as numpy's maximum would have it)."""
+    q0, q1, q2 = quad.tolist()
+    if q0 != q0 or q1 != q1 or q2 != q2:
+        return False
+    tol = 1e-14 * (max(abs(q0), abs(q1), abs(q2)) + 1e-300)
+    s0, s1, s2 = step.tolist()
+    return abs(s0) <= tol and abs(s1) <= tol and abs(s2) <= tol
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    """:func:`toolkit.geometry.unit` of one ``(3,)`` vector, in the same arithmetic (the
+    norm's sum of squares), without ``np.linalg.norm``'s cost per call."""
+    return v / math.sqrt((v * v).sum())
 
 
 def _least_squares(a: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -346,47 +405,63 @@ def _principal(b: np.ndarray, rho: float) -> np.ndarray:
     return np.stack([mean + r, mean - r], axis=-1)
 
 
-def _gradient(b: np.ndarray, rho: float) -> np.ndarray:
-    """``d (k1, k2) / d b``: ``(2, p)`` in closed form (k depends on ``b[1:6]`` only).
+def _principal_gradient(b: np.ndarray, rho: float) -> tuple[tuple[float, float], np.ndarray]:
+    """``(k1, k2)`` of the coefficients ``b`` ``(p,)`` (:func:`_principal`'s arithmetic), and
+    ``d (k1, k2, zx, zy) / d b``: ``(4, p)`` in closed form (k depends on ``b[1:6]`` only,
+    the slopes at p are ``b[1:3] / rho``).
 
     ``k = H +- sqrt(H^2 - K)`` of :func:`_principal`, differentiated through the slopes too
     (at the solution they are small, not zero). Where ``H^2 - K`` is clamped to zero (an
-    exact umbilic) the root's term is dropped.
+    exact umbilic) the root's term is dropped. In Python floats: numpy's cost per call on
+    scalars was most of this function's.
     """
-    zx, zy = b[1] / rho, b[2] / rho
-    zxx, zxy, zyy = 2 * b[3] / rho**2, b[4] / rho**2, 2 * b[5] / rho**2
+    b1, b2, b3, b4, b5 = b[1:6].tolist()
+    zx, zy = b1 / rho, b2 / rho
+    zxx, zxy, zyy = 2 * b3 / rho**2, b4 / rho**2, 2 * b5 / rho**2
     w2 = 1.0 + zx * zx + zy * zy
-    w3 = w2**1.5
+    try:
+        w3 = w2**1.5
+    except OverflowError:  # numpy's power gives inf there (absurd slopes: the candidate is not finite)
+        w3 = math.inf
     mean = ((1 + zy * zy) * zxx - 2 * zx * zy * zxy + (1 + zx * zx) * zyy) / (2 * w3)
     gauss = (zxx * zyy - zxy * zxy) / (w2 * w2)
     # derivatives by (zx, zy, zxx, zxy, zyy)
-    d_mean = np.array([(zx * zyy - zy * zxy) / w3 - 3 * mean * zx / w2,
-                       (zy * zxx - zx * zxy) / w3 - 3 * mean * zy / w2,
-                       (1 + zy * zy) / (2 * w3), -zx * zy / w3, (1 + zx * zx) / (2 * w3)])
-    d_gauss = np.array([-4 * gauss * zx / w2, -4 * gauss * zy / w2,
-                        zyy / (w2 * w2), -2 * zxy / (w2 * w2), zxx / (w2 * w2)])
+    d_mean = [(zx * zyy - zy * zxy) / w3 - 3 * mean * zx / w2,
+              (zy * zxx - zx * zxy) / w3 - 3 * mean * zy / w2,
+              (1 + zy * zy) / (2 * w3), -zx * zy / w3, (1 + zx * zx) / (2 * w3)]
+    d_gauss = [-4 * gauss * zx / w2, -4 * gauss * zy / w2,
+               zyy / (w2 * w2), -2 * zxy / (w2 * w2), zxx / (w2 * w2)]
     disc = mean * mean - gauss
-    d_root = (2 * mean * d_mean - d_gauss) / (2 * np.sqrt(disc)) if disc > 0 else np.zeros(5)
+    d_root = ([(2 * mean * dm - dg) / (2 * math.sqrt(disc)) for dm, dg in zip(d_mean, d_gauss)] if disc > 0 else
+              [0.0] * 5)
     # chain rule to (b1 .. b5)
-    scale = np.array([1 / rho, 1 / rho, 2 / rho**2, 1 / rho**2, 2 / rho**2])
-    g = np.zeros((2, len(b)))
-    g[0, 1:6] = (d_mean + d_root) * scale
-    g[1, 1:6] = (d_mean - d_root) * scale
-    return g
+    scale = [1 / rho, 1 / rho, 2 / rho**2, 1 / rho**2, 2 / rho**2]
+    g = np.zeros((4, len(b)))
+    g[0, 1:6] = [(dm + dr) * sc for dm, dr, sc in zip(d_mean, d_root, scale)]
+    g[1, 1:6] = [(dm - dr) * sc for dm, dr, sc in zip(d_mean, d_root, scale)]
+    g[2, 1] = g[3, 2] = 1.0 / rho
+    root = math.sqrt(max(disc, 0.0))
+    return (mean + root, mean - root), g
 
 
-def _qr_r(a: np.ndarray) -> np.ndarray:
+def _qr_r(a: np.ndarray, below: np.ndarray) -> np.ndarray:
     """The triangular factor ``R`` of ``a`` ``(m, n)``: ``(min(m, n), n)``. LAPACK's
-    ``dgeqrf`` directly: ``np.linalg.qr`` would also form ``Q``, which the fits never need."""
+    ``dgeqrf`` directly: ``np.linalg.qr`` would also form ``Q``, which the fits never need.
+    ``below`` is the strict lower triangle's mask of ``n`` columns and at least
+    ``min(m, n)`` rows, ``np.tri(k, n, -1, dtype=bool)``: what ``np.triu`` zeroes (the
+    reflectors), its mask made once by the caller instead of on every call."""
     qr, _, _, info = lapack.dgeqrf(a)
     if info != 0:
         raise np.linalg.LinAlgError(f"dgeqrf failed (info {info})")
-    return np.triu(qr[: min(a.shape)])
+    k = min(a.shape)
+    return np.where(below[:k], 0.0, qr[:k])
 
 
-def _solve_upper(r: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``r^-1 y`` for upper triangular ``r`` ``(q, q)`` and ``y`` ``(q,)``."""
-    x, info = lapack.dtrtrs(r, y)
+def _solve_upper(r: np.ndarray, y: np.ndarray, transposed: bool = False) -> np.ndarray:
+    """``r^-1 y`` (``r^-T y`` if ``transposed``) for upper triangular ``r`` ``(q, q)`` and
+    ``y`` ``(q,)`` or ``(q, k)``, by LAPACK's ``dtrtrs`` (``np.linalg.solve`` would factorise
+    the triangle again, with row exchanges for ``r^T``); ``LinAlgError`` if ``r`` is singular."""
+    x, info = lapack.dtrtrs(r, y, trans=int(transposed))
     if info != 0:
         raise np.linalg.LinAlgError("singular triangular factor")
     return x
@@ -403,10 +478,11 @@ def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: n
     stacked on the rows between them, so every row is factorised once.
     """
     full = np.column_stack([design, target])[order]
+    below = np.tri(full.shape[1], full.shape[1], -1, dtype=bool)
     factors: dict[int, np.ndarray] = {}
     r, done = full[:0], 0
     for size in sorted(set(int(s) for s in sizes if s > 0) | {len(full)}):
-        r = _qr_r(np.vstack([r, full[done:size]]))
+        r = _qr_r(np.vstack([r, full[done:size]]), below)
         factors[size], done = r, size
     return factors
 
@@ -442,7 +518,8 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dic
         # samples counted as fewer (a mesh's facets look flat to the local fits)
         rough = np.array([rms**2 * tau for rms, tau in (roughness(r.s, r.w) for r in runs)])
         return max(float(np.mean(np.maximum(noise, rough))), floor), 1.0
-    tau = float(np.mean([correlation_length(fit[lay.curve == i]) for i in range(lay.n_curves)]))
+    taus = np.array([correlation_length(fit[end - count : end]) for count, end in zip(lay.counts.tolist(), lay.ends)])
+    tau = float(taus.sum() / len(taus))  # np.mean's arithmetic
     return max(per_dof, floor), max(tau, 1.0)
 
 
@@ -457,8 +534,10 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         raise ValueError(f"degree {degree}: the curves' {n} points (fewest {lay.counts.min()} on one curve) "
                          f"determine at most degree {top}")
     # A fit of degree 4 (or less) over all points gives the weights and the start of the others.
-    base, weights = _gauss_newton(lay, min(4, top), np.ones(n), steps=DEGREE_STEPS)
-    base, weights = _gauss_newton(lay, min(4, top), weights, base, steps=DEGREE_STEPS)
+    lay.columns(pilot_top)  # the widest columns first: every degree's are a view of them (:meth:`_Layout.columns`)
+    base = _gauss_newton(lay, min(4, top), None, steps=DEGREE_STEPS)
+    base = _gauss_newton(lay, min(4, top), lay.weights(base, min(4, top)), base, steps=DEGREE_STEPS)
+    weights = lay.weights(base, min(4, top))
     degrees = (degree,) if degree is not None else tuple(d for d in DEGREES if d <= top)
     noise_degree = max([d for d in range(2, top + 1) if lay.n_params(d) <= NOISE_PARAMETER_SHARE * n] or [2])
     # Every fit is linear in the lift about the base fit's quadratic part: the degrees'
@@ -470,10 +549,11 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # block and ``g`` a gradient (of k1, k2, or of the slopes), the coefficients are
     # ``R^-1 Q^T z``, the noise variance ``|g R^-1|^2`` per unit noise, and the bias the
     # pilot's heights refitted (``R^-1 Q^T`` of its further columns) less the pilot's.
-    height, jac = lay.evaluate(base, 2)
-    offset = height - jac[:, :3] @ base[:3] - jac[:, 3:6] @ base[3:6]
+    height, lift_jac = lay.evaluate(base, 2)
+    offset = height - lay.columns(2)[:, :3] @ base[:3] - lift_jac @ base[3:6]
     sw = np.sqrt(weights)
-    design = lay.linearised(pilot_top, jac[:, 3:6]) * sw[:, None]
+    design = lay.linearised(pilot_top, lift_jac)
+    design *= sw[:, None]
     target = (lay.z - offset) * sw
 
     if half_window is not None:
@@ -486,95 +566,127 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     seen = np.cumsum(lay.curve[order][:, None] == np.arange(lay.n_curves), axis=0)
     per_curve = np.vstack([np.zeros(lay.n_curves, dtype=int), seen])[sizes]
     # the windows that hold enough points of every curve for each degree
-    usable = {d: (per_curve.min(axis=1) >= d + 1 + WINDOW_SPARE_POINTS) & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS)
+    fewest = per_curve.min(axis=1)
+    usable = {d: (fewest >= d + 1 + WINDOW_SPARE_POINTS) & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS)
               for d in degrees}
     factors = _windows(design, target, order, sizes[np.logical_or.reduce([np.zeros(len(sizes), bool), *usable.values()])])
 
     # Every degree's fit over all points (coefficients in degree order): the candidates',
-    # the pilots' and the noise's; and the gradients of (k1, k2) and of the slopes by them.
+    # the pilots' and the noise's; their (k1, k2) and the gradients of (k1, k2) and of the
+    # slopes by them.
     whole = factors[n]
-    fits, grads, resid = {}, {}, {}
-    for d in sorted(set(degrees) | {min(d + PILOT_EXTRA_DEGREE, pilot_top) for d in degrees}
-                    | {noise_degree, max(noise_degree - 2, 2)}):
+    fits, ks_whole, grads, resid = {}, {}, {}, {}
+    fitted_degrees = sorted(set(degrees) | {min(d + PILOT_EXTRA_DEGREE, pilot_top) for d in degrees}
+                            | {noise_degree, max(noise_degree - 2, 2)})
+    noise_fits = {noise_degree, max(noise_degree - 2, 2), fitted_degrees[-1]}  # the residuals _noise reads
+    for d in fitted_degrees:
         q = lay.n_params(d)
         fits[d] = _solve_upper(whole[:q, :q], whole[:q, -1])
-        slopes = np.zeros((2, q))
-        slopes[0, 1] = slopes[1, 2] = 1.0 / lay.rho
-        grads[d] = np.vstack([_gradient(fits[d], lay.rho), slopes])  # (4, q): k1, k2, zx, zy
-        resid[d] = target - design[:, :q] @ fits[d]
+        ks_whole[d], grads[d] = _principal_gradient(fits[d], lay.rho)  # (k1, k2); (4, q): by k1, k2, zx, zy
+        if d in noise_fits:
+            resid[d] = target - design[:, :q] @ fits[d]
     sigma2, tau = _noise(lay, runs, local, resid, noise_degree)
     var_scale = sigma2 * tau
 
-    tilt = None
-    pool = []  # every candidate: risk, its standard error, variance, degree, window, ...
-    count = 0
-    whole_bias: dict[int, np.ndarray] = {}  # each degree's squared bias over all points
+    # Each degree's candidates on its windows: the coefficients (W, q), R^-1 Q^T z; the
+    # pilot's heights refitted: its coefficients of this degree's columns plus the fit of its
+    # further columns (R^-1 Q^T times them) scaled by its further coefficients; and g R^-1
+    # (W, q, 4), the map from the window's noise to (k1, k2, zx, zy), per unit noise.
+    # (Triangular solves window by window: a batched np.linalg.solve factorises each
+    # triangle again, and costs more than this loop of LAPACK calls.)
+    solved = {}
     for d in degrees:
         use = usable[d]
         if not use.any():
             continue
-        q, grad = lay.n_params(d), grads[d]
-        pil = min(d + PILOT_EXTRA_DEGREE, pilot_top)
+        q, pil = lay.n_params(d), min(d + PILOT_EXTRA_DEGREE, pilot_top)
         qp = lay.n_params(pil)
         r = np.stack([factors[size][:q] for size in sizes[use]])  # (W, q, cols) upper trapezoidal
         rr = r[:, :, :q]
-        # The coefficients (W, q), R^-1 Q^T z, and the pilot's heights refitted: its
-        # coefficients of this degree's columns plus the fit of its further columns (R^-1 Q^T
-        # times them) scaled by its further coefficients.
-        further = fits[pil][q:qp]
-        fitted = np.linalg.solve(rr, np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ further[:, None]], axis=2))
-        coef = fitted[..., 0]
-        # g R^-1 (W, q, 4): the map from the window's noise to (k1, k2, zx, zy), per unit noise
-        root = np.linalg.solve(np.transpose(rr, (0, 2, 1)), np.broadcast_to(grad.T, (len(rr), q, 4)))
-        spread = var_scale * np.sum(root * root, axis=1)
-        var, slope_var = spread[:, :2], spread[:, 2:]
-        # (k1, k2) of the candidates, of the refitted pilots and of the pilot, in one call
-        n_w = len(rr)
-        refitted = fits[pil][None, :q] + fitted[..., 1]
-        ks = _principal(np.concatenate([coef, refitted, fits[pil][None, :q]]), lay.rho)
-        k = ks[:n_w]
+        rhs = np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ fits[pil][q:qp, None]], axis=2)
+        fitted = np.array([_solve_upper(a, y) for a, y in zip(rr, rhs)])
+        root = np.array([_solve_upper(a, grads[d].T, transposed=True) for a in rr])
+        solved[d] = (r, fitted[..., 0], fits[pil][None, :q] + fitted[..., 1], root)
+    # (k1, k2) of the candidates, of the refitted pilots and of the pilot, of every degree in
+    # one call (numpy's cost per call is most of it; the curvatures read the first six
+    # coefficients only): a (2 W + 1, 2) block per degree
+    rows = [x[:, :6] for d, (_, coef, refitted, _) in solved.items()
+            for x in (coef, refitted, fits[min(d + PILOT_EXTRA_DEGREE, pilot_top)][None])]
+    ks = np.split(_principal(np.concatenate(rows), lay.rho), np.cumsum([len(x) for x in rows])[2:-1:3]) if rows else []
+
+    # Each degree's variances and predicted biases on its windows, of (k1, k2) and of the
+    # slopes ((W, 4) each), gathered over all degrees for the risk arithmetic below (one
+    # numpy call for each step, not one per degree).
+    spreads, biases, bias_spreads = [], [], []
+    for (d, (r, coef, refitted, root)), ks_d in zip(solved.items(), ks):
+        q, grad = lay.n_params(d), grads[d]
+        pil = min(d + PILOT_EXTRA_DEGREE, pilot_top)
+        qp = lay.n_params(pil)
+        n_w = len(coef)
+        spreads.append(var_scale * (root * root).sum(axis=1))
         if pil > d:
-            bias = ks[n_w : 2 * n_w] - ks[2 * n_w :]
-            slope_bias = (refitted[:, 1:3] - fits[pil][1:3]) / lay.rho
+            biases.append(np.concatenate([ks_d[n_w : 2 * n_w] - ks_d[2 * n_w :],
+                                          (refitted[:, 1:3] - fits[pil][1:3]) / lay.rho], axis=1))
             # The noise in those biases, through the pilot's fit over all points: the map from
             # the heights to the refitted pilot's (k1, k2, zx, zy) less the pilot's, times the
             # pilot's pseudo-inverse (R_pil^-1 Q_pil^T), whose squared norm is |. R_pil^-1|^2.
             lin = np.empty((n_w, 4, qp))
             lin[:, :, :q] = grad[None] - grads[pil][None, :, :q]
             lin[:, :, q:] = np.transpose(root, (0, 2, 1)) @ r[:, :, q:qp] - grads[pil][None, :, q:]
-            noise = np.linalg.solve(whole[:qp, :qp].T, lin.reshape(-1, qp).T)  # (qp, 4 W)
-            bias_spread = var_scale * np.sum(noise * noise, axis=0).reshape(n_w, 4)
-            bias_var, slope_bias_var = bias_spread[:, :2], bias_spread[:, 2:]
+            noise = _solve_upper(whole[:qp, :qp], lin.reshape(-1, qp).T, transposed=True)  # (qp, 4 W)
+            bias_spreads.append(var_scale * (noise * noise).sum(axis=0).reshape(n_w, 4))
         else:
-            bias, bias_var = np.zeros_like(var), np.zeros_like(var)
-            slope_bias, slope_bias_var = np.zeros_like(var), np.zeros_like(var)
+            biases.append(np.zeros((n_w, 4)))
+            bias_spreads.append(np.zeros((n_w, 4)))
+
+    tilt = None
+    # every candidate: risk, its standard error, variance, degree, window, and what gives its
+    # coefficients, variances, predicted biases and triangular factor (taken for the chosen one only)
+    pool = []
+    count = 0
+    whole_bias: dict[int, np.ndarray] = {}  # each degree's squared bias over all points
+    if solved:
+        spread, predicted, bias_spread = np.concatenate(spreads), np.concatenate(biases), np.concatenate(bias_spreads)
+        var, slope_var = spread[:, :2], spread[:, 2:]
+        bias, slope_bias = predicted[:, :2], predicted[:, 2:]
+        bias_var, slope_bias_var = bias_spread[:, :2], bias_spread[:, 2:]
         # The squared predicted bias less its noise's variance is an unbiased estimate of
         # the squared bias. (Adding that variance instead, as the per-curve fits do, takes a
         # fit over all points for worse than it is: its bias is predicted from the same noisy
         # points as the pilot's, and it lost to fixed degrees and windows at every noise.)
         squared_bias = np.maximum(bias**2 - bias_var, 0.0)
-        risk = np.sum(squared_bias + var, axis=1)
+        risk = (squared_bias + var).sum(axis=1)
         # ... and that estimate's own standard error (of the squared predicted bias)
-        risk_se = np.sqrt(np.sum(2.0 * bias_var**2 + 4.0 * squared_bias * bias_var, axis=1))
+        risk_se = np.sqrt((2.0 * bias_var**2 + 4.0 * squared_bias * bias_var).sum(axis=1))
         # The normal is chosen on its own, by the same rule on the slopes at p (a curvature's
         # best window is often too small for a slope: the per-curve fits choose apart too).
-        slope_risk = np.sum(np.maximum(slope_bias**2 - slope_bias_var, 0.0) + slope_var, axis=1)
-        count += n_w
-        if use[0]:
-            whole_bias[d] = squared_bias[0]
-        total_var = np.sum(var, axis=1)
-        windows = np.flatnonzero(use)
-        for j in np.flatnonzero(np.isfinite(k).all(axis=1) & np.isfinite(risk)):
-            pool.append((risk[j], risk_se[j], total_var[j], d, windows[j], coef[j], var[j], bias[j], rr[j]))
-        slope_risk[~(np.isfinite(coef[:, 1:3]).all(axis=1) & np.isfinite(slope_risk))] = np.inf
+        slope_risk = (np.maximum(slope_bias**2 - slope_bias_var, 0.0) + slope_var).sum(axis=1)
+        total_var = var.sum(axis=1)
+        k = np.concatenate([ks_d[: len(c[1])] for c, ks_d in zip(solved.values(), ks)])
+        finite = np.isfinite(k).all(axis=1) & np.isfinite(risk)
+        # the candidates in degree and window order (the choice below takes the first of equals)
+        risks, risk_ses, total_vars = risk.tolist(), risk_se.tolist(), total_var.tolist()
+        for d, (r, coef, _, _) in solved.items():
+            n_w, q = len(coef), lay.n_params(d)
+            if usable[d][0]:
+                whole_bias[d] = squared_bias[count]
+            windows = np.flatnonzero(usable[d]).tolist()
+            for j in np.flatnonzero(finite[count : count + n_w]).tolist():
+                c = count + j
+                pool.append((risks[c], risk_ses[c], total_vars[c], d, windows[j],
+                             lambda r=r, coef=coef, j=j, c=c, q=q, v=var, e=bias: (coef[j], v[c], e[c], r[j, :, :q])))
+            count += n_w
+        # the normal's: the first of the least slope risk, in the same order
+        slopes = np.concatenate([coef[:, 1:3] for _, coef, _, _ in solved.values()])
+        slope_risk[~(np.isfinite(slopes).all(axis=1) & np.isfinite(slope_risk))] = np.inf
         j = int(np.argmin(slope_risk))
-        if np.isfinite(slope_risk[j]) and (tilt is None or slope_risk[j] < tilt[0]):
-            tilt = (slope_risk[j], coef[j, 1:3] / lay.rho, slope_var[j], slope_bias[j])
+        if np.isfinite(slope_risk[j]):
+            tilt = (slope_risk[j], slopes[j] / lay.rho, slope_var[j], slope_bias[j])
     if degree is None:
-        extra = _extrapolated(lay, whole, fits, grads, whole_bias, var_scale, top)
+        extra = _extrapolated(lay, whole, fits, ks_whole, grads, whole_bias, var_scale, top)
         if extra is not None:
             count += 1
-            pool.append(extra)
+            pool.append((*extra[:5], lambda: extra[5:]))
     if not pool:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
@@ -585,17 +697,17 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # estimated risk alone often belongs to a candidate whose bias the noise happens to hide
     # (at 0.05 mm noise its 90th-percentile error was twice a jet's).
     least = min(pool, key=lambda c: c[0])
-    _, _, _, d, w, b, var, bias, rr = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]),
-                                          key=lambda c: c[2])
+    _, _, _, d, w, details = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]), key=lambda c: c[2])
+    b, var, bias, rr = details()
     # Gauss-Newton steps of the exact model (the lift no longer linearised) on the window
-    b, _ = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
+    b = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
     # the coefficients' covariance per unit noise is R^-1 R^-T (R^-1 Q^T times its transpose)
-    inverse = np.linalg.solve(rr, np.eye(len(rr)))
+    inverse = _solve_upper(rr, np.eye(len(rr)))
     return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
                    count)
 
 
-def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, grads: dict, whole_bias: dict[int, np.ndarray],
+def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: dict, whole_bias: dict[int, np.ndarray],
                   var_scale: float, top: int) -> tuple | None:
     """The candidate of the highest pilot's degree over all points, whose bias no higher
     pilot predicts: extrapolated from the two degrees below it, whose squared biases over
@@ -612,54 +724,70 @@ def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, grads: dict, whol
         return None
     q = lay.n_params(d)
     rr = whole[:q, :q]
-    root = np.linalg.solve(rr.T, grads[d].T)  # (q, 4): g R^-1, transposed
-    var = var_scale * np.sum(root[:, :2] ** 2, axis=0)
+    root = _solve_upper(rr, grads[d].T, transposed=True)  # (q, 4): g R^-1, transposed
+    var = var_scale * (root[:, :2] ** 2).sum(axis=0)
     b2, b4 = whole_bias[lower], whole_bias[lowest]
     squared_bias = np.where(b4 > 0, b2 * b2 / np.where(b4 > 0, b4, 1.0), b2)
-    k = _principal(fits[d][None], lay.rho)
-    if not (np.all(np.isfinite(k)) and np.all(np.isfinite(var))):
+    if not all(map(math.isfinite, [*ks[d], *var.tolist()])):
         return None
     # no standard error of that extrapolation: it competes on its estimated risk alone
-    return (float(np.sum(squared_bias + var)), 0.0, float(np.sum(var)), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
+    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
+
+
+def _eig2(first: np.ndarray, second: np.ndarray) -> tuple[list[float], np.ndarray]:
+    """The real parts of the eigenvalues (two floats) and eigenvectors ``(2, 2)`` (columns)
+    of ``first^-1 second``, both ``(2, 2)``: ``np.linalg.eig(np.linalg.solve(first,
+    second))``, by the same LAPACK routines (``dgesv``, ``dgeev``; the same numbers, their
+    conventions and errors) called directly, without numpy's cost per call (five times
+    theirs on a 2x2). Of a complex pair, ``dgeev`` packs the real part in the first column,
+    which is the one the larger real part picks (equal: the first)."""
+    _, _, shape, info = lapack.dgesv(first, second)
+    if info > 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    if not np.isfinite(shape).all():
+        raise np.linalg.LinAlgError("Array must not contain infs or NaNs")
+    vals, _, _, vecs, info = lapack.dgeev(shape, compute_vl=0, compute_vr=1)
+    if info > 0:
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
+    return vals.tolist(), vecs
 
 
 def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, var_scale, sigma2, tau,
             count) -> JointFit:
     rho = lay.rho
-    zx, zy = b[1] / rho, b[2] / rho
+    b1, b2, b3, b4, b5 = b[1:6].tolist()  # scalars as Python floats: numpy's cost per call is most of theirs
+    zx, zy = b1 / rho, b2 / rho
     e1, e2, nz = lay.axes.T
     xu, yu = e1 + zx * nz, e2 + zy * nz  # surface tangents along x and y at p
     first = np.array([[1 + zx * zx, zx * zy], [zx * zy, 1 + zy * zy]])
-    second = np.array([[2 * b[3], b[4]], [b[4], 2 * b[5]]]) / rho**2 / np.sqrt(1 + zx * zx + zy * zy)
-    vals, vecs = np.linalg.eig(np.linalg.solve(first, second))
-    vals, vecs = vals.real, vecs.real
-    top = int(np.argmax(vals))
+    second = np.array([[2 * b3, b4], [b4, 2 * b5]]) / rho**2 / math.sqrt(1 + zx * zx + zy * zy)
+    vals, vecs = _eig2(first, second)
+    top = int(vals[1] > vals[0])  # the first of equal ones, as np.argmax (eig refuses NaN)
     # the normal of the fit chosen for the slopes (``tilt``: its slopes, their variances and
     # predicted biases); the principal directions of the one chosen for the curvatures, in
     # that normal's tangent plane
     slopes, slope_var, slope_bias = tilt
-    normal = unit(lay.axes @ np.array([-slopes[0], -slopes[1], 1.0]))
-    d1 = unit(vecs[0, top] * xu + vecs[1, top] * yu)
-    d1 = unit(d1 - normal * (d1 @ normal))
-    k1, k2 = _principal(b, rho)
-    grad = _gradient(b, rho)
+    normal = _unit(lay.axes @ np.array([-slopes[0], -slopes[1], 1.0]))
+    d1 = _unit(vecs[0, top] * xu + vecs[1, top] * yu)
+    d1 = _unit(d1 - normal * (d1 @ normal))
+    (k1, k2), grad = _principal_gradient(b, rho)
     cov = var_scale * (inverse @ inverse.T)  # of the coefficients: R^-1 R^-T
     diff = grad[0] - grad[1]
-    tangents = []
+    # (curve by curve, as 1-d products: the estimate's condition number is a central
+    # difference of these, which turns a vectorised form's round-off into 1e-10 of it)
+    tangents, kn = [], []
     for u in lay.u:
         t = u[0] * xu + u[1] * yu
-        tangents.append(unit(t - normal * (t @ normal)))
-    tangents = np.array(tangents)
-    kn = []
-    for u in lay.u:
+        tangents.append(_unit(t - normal * (t @ normal)))
         kn.append(float(u @ second @ u / (u @ first @ u)))
+    tangents, kn = np.array(tangents), np.array(kn)
     return JointFit(
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
         k1_std=float(np.sqrt(var[0] + bias[0] ** 2)), k2_std=float(np.sqrt(var[1] + bias[1] ** 2)),
         diff_std=float(np.sqrt(max(diff @ cov @ diff, 0.0))),
-        normal_std=float(np.sqrt(np.sum(slope_var) + slope_bias @ slope_bias)),
+        normal_std=float(np.sqrt(slope_var.sum() + slope_bias @ slope_bias)),
         degree=int(d), half_window=float(radius), n_used=n_used,
         noise_std=float(np.sqrt(sigma2)), noise_correlation=float(max(tau, 1.0)),
-        tangents=tangents, normal_curvatures=np.array(kn), runs=runs,
+        tangents=tangents, normal_curvatures=kn, runs=runs,
         height=float(b[0]), height_std=float(np.sqrt(max(cov[0, 0], 0.0))), candidates=count,
     )
