@@ -245,7 +245,7 @@ def _joint(named: list[DataCurve], p: np.ndarray, degree: int | None, half_windo
     e2 = cross3(normal, e1)
     phi = np.arctan2(fit.tangents @ e2, fit.tangents @ e1)
     _check_spread(names, phi)
-    design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
+    design = _euler_design(phi)
     condition = _relative_condition(lambda ks: _linear_columns(design, ks), fit.normal_curvatures)
     if condition > TOL.max_condition:
         raise DegenerateSampling(
@@ -324,7 +324,7 @@ def _combine(
     phi = np.arctan2(tangents @ e2, tangents @ e1)
     _check_spread(names, phi)
 
-    design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
+    design = _euler_design(phi)
     condition = {"linear": _relative_condition(lambda ks: _linear_columns(design, ks), kn), "thesis": np.inf}
     if method == "thesis" or (method == "auto" and len(fits) == 3):
         condition["thesis"] = _relative_condition(lambda ks: _thesis_columns(phi, ks), kn)
@@ -413,7 +413,7 @@ def check_planes(names: Sequence[str], plane_normals: np.ndarray, approaches: np
     e2 = cross3(nrm, e1)
     phi = np.arctan2(tangents @ e2, tangents @ e1)
     _check_spread(names, phi)
-    design = np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
+    design = _euler_design(phi)
     condition = float(np.linalg.cond(design))
     if condition > TOL.max_condition:
         raise DegenerateSampling(f"the curvature system is ill-conditioned (condition {condition:.3g}); "
@@ -518,6 +518,12 @@ def _relative_condition(solve, kn: np.ndarray) -> float:
     (a, b), (_, c) = jac @ jac.T
     norm = np.sqrt(0.5 * (a + c + np.hypot(a - c, 2.0 * b)))
     return float(norm * scale / out_scale)
+
+
+def _euler_design(phi: np.ndarray) -> np.ndarray:
+    """Euler's formula ``k_n = H + A cos 2phi + B sin 2phi`` as a design ``(m, 3)`` for the
+    tangents' angles ``phi`` ``(m,)`` (rad) from the first."""
+    return np.column_stack([np.ones_like(phi), np.cos(2 * phi), np.sin(2 * phi)])
 
 
 def _linear_columns(design: np.ndarray, kn: np.ndarray) -> np.ndarray:
