@@ -593,9 +593,16 @@ class _Parts:
         import pyarrow.parquet as pq
 
         table = None
-        if self._writer is not None and {k for r in batch for k in r} <= set(self._schema.names):
+        keys = {k for r in batch for k in r}
+        if self._writer is not None and keys <= set(self._schema.names):
+            names = self._schema.names
+            # pyarrow takes the columns from the first row: rows lacking one are filled first
+            whole = len(keys) == len(names) and all(len(r) == len(names) for r in batch)
             try:  # a safe cast: a value the part's types would change (0.5 in an int column) starts a new part
-                table = pa.Table.from_pylist([{c: r.get(c) for c in self._schema.names} for r in batch]).cast(self._schema)
+                table = pa.Table.from_pylist(batch if whole else [{c: r.get(c) for c in names} for r in batch])
+                table = table.select(names)
+                if table.schema != self._schema:
+                    table = table.cast(self._schema)
             except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError, TypeError):
                 table = None
         if table is None:
