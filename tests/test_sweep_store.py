@@ -1080,6 +1080,20 @@ def test_a_value_that_does_not_fit_the_parts_types_starts_a_new_part(tmp_path):
     assert got["t0"] == 0.5 and got["t1"] == 2 and all(got[f"s{i:05d}"] == i for i in range(BATCH))
 
 
+def test_a_later_batch_that_fits_the_part_stays_in_it_with_every_value(tmp_path):
+    # the part's columns from a first batch of floats; the second batch's rows lack columns
+    # (none has all three, its first row lacks one), hold them in another order, and hold
+    # integers where the part has floats (cast exactly, no new part): one part, every value read back
+    first = [{"scene_id": f"s{i:05d}", "v": i + 0.25, "w": "x"} for i in range(BATCH)]
+    second = [{"scene_id": "t0", "w": "y"}, {"v": 3, "scene_id": "t1"}, {"scene_id": "t2", "v": 4}]
+    t = write_table(iter(first + second), tmp_path / "t", "parquet")
+    assert [p.name for p in t.iterdir()] == ["part-00000-0000.parquet"]
+    cols = read_columns(t, ["scene_id", "v", "w"])
+    got = {k: (v, w) for k, v, w in zip(cols["scene_id"], cols["v"], cols["w"])}
+    assert got["t0"] == (None, "y") and got["t1"] == (3.0, None) and got["t2"] == (4.0, None)
+    assert all(got[f"s{i:05d}"] == (i + 0.25, "x") for i in range(BATCH))
+
+
 def test_write_table_over_the_leftover_of_a_crashed_write(tmp_path):
     import os
 
