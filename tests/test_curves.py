@@ -667,3 +667,34 @@ def test_graph_run_with_the_reference_point_near_a_turn(ip):
     w = np.concatenate([np.zeros(21), np.full(20, 0.5)])
     s, w = s - s[ip], w + 0.01
     assert C._graph_run(s, w) == slice(0, 24 if ip == 19 else 23)
+
+
+@pytest.mark.parametrize("ip", [30, 35])
+def test_plane_run_indexes_the_curves_own_points_when_its_run_starts_late(ip):
+    # The hairpin above in the plane y = 0, p on the way back: the graph run through p starts
+    # at the apex (index 18), not at the curve's first point, and each entry of `index` is
+    # the curve point whose in-plane coordinates are that row of (s, w).
+    s = np.concatenate([np.arange(21.0), 19.0 - np.arange(20.0)])
+    w = np.concatenate([np.zeros(21), np.full(20, 0.5)])
+    pts = np.column_stack([s, np.zeros_like(s), w + 0.01 * s**2 / 20])
+    curve = DataCurve(pts, np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0]), name="hairpin")
+    r = C.plane_run(curve, pts[ip], 5)
+    assert sorted(r.index.tolist()) == list(range(18, 41))
+    q = pts[r.index] - pts[ip]
+    assert np.allclose(np.column_stack([q @ r.e_s, q @ r.e_w]) @ r.rot.T, np.column_stack([r.s, r.w]), atol=1e-12)
+
+
+@pytest.mark.parametrize("n", range(1, 10))
+def test_median_last_is_numpys_median_along_the_last_axis(n):
+    # odd and even lengths, ties, and rows holding a NaN anywhere: the same values as
+    # np.median (to the bit: the same arithmetic), NaN exactly where a row holds one
+    rng = np.random.default_rng(n)
+    z = rng.integers(0, 4, size=(3, 5, n)).astype(float) + rng.random((3, 5, n))
+    z[0, 1, -1] = z[0, 1, 0]  # a tie
+    z[1, 2, n // 2] = np.nan
+    z[2, 0, 0] = np.nan
+    want = np.median(z, axis=-1, keepdims=True)
+    got = C._median_last(z)
+    assert got.shape == (3, 5, 1)
+    assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(got).sum() == 2
+    assert np.array_equal(got[~np.isnan(got)], want[~np.isnan(want)])
