@@ -866,10 +866,9 @@ def test_a_status_that_is_not_text_is_recorded_as_none(tmp_path):
         assert sorted(s.scan()) == [("a", None, True), ("b", "ok", True)] and s.get("a")["status"] == 3
 
 
-def test_without_pyarrow_tables_are_csv(tmp_path, monkeypatch):
+def _without_pyarrow(monkeypatch) -> None:
+    """Make every import of pyarrow fail from here on in the test, as where it is not installed."""
     import builtins
-
-    import toolkit.execution.store as store
 
     real_import = builtins.__import__
 
@@ -879,6 +878,12 @@ def test_without_pyarrow_tables_are_csv(tmp_path, monkeypatch):
         return real_import(name, *a, **k)
 
     monkeypatch.setattr(builtins, "__import__", no_pyarrow)
+
+
+def test_without_pyarrow_tables_are_csv(tmp_path, monkeypatch):
+    import toolkit.execution.store as store
+
+    _without_pyarrow(monkeypatch)
     assert not store.have_pyarrow()
     assert write_table([{"scene_id": "a"}], tmp_path / "t") == tmp_path / "t.csv"
     with pytest.raises(ValueError, match=r"table format 'parquet' needs pyarrow \(pip install pyarrow\), which is not installed"):
@@ -1052,18 +1057,9 @@ def test_only_the_last_connection_closing_records_the_clean_close(tmp_path):
 
 
 def test_table_format_errors_are_exact(tmp_path, monkeypatch):
-    import builtins
-
     with pytest.raises(ValueError, match=r"^table format must be 'auto', 'parquet' or 'csv', got 'xlsx'$"):
         write_table([{"scene_id": "a"}], tmp_path / "t", "xlsx")
-    real_import = builtins.__import__
-
-    def no_pyarrow(name, *a, **k):
-        if name == "pyarrow" or name.startswith("pyarrow."):
-            raise ImportError(f"No module named {name!r}")
-        return real_import(name, *a, **k)
-
-    monkeypatch.setattr(builtins, "__import__", no_pyarrow)
+    _without_pyarrow(monkeypatch)
     with pytest.raises(ValueError, match=r"^table format 'parquet' needs pyarrow \(pip install pyarrow\), which is not installed$"):
         write_table([{"scene_id": "a"}], tmp_path / "t", "parquet")
 
