@@ -5,6 +5,8 @@ All functions take and return float64 numpy arrays; lengths are in mm unless sta
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .tolerances import TOL
@@ -44,6 +46,10 @@ def as_points(value: object, name: str, min_points: int = 1) -> np.ndarray:
 
 def unit(v: np.ndarray) -> np.ndarray:
     """Normalise vectors along the last axis. ``v``: ``(..., 3)``."""
+    if isinstance(v, np.ndarray) and v.ndim == 1 and v.dtype == np.float64:
+        # one vector: np.linalg.norm's arithmetic (the root of the sum of squares) without
+        # its cost per call, several times the division's (the estimators call this in loops)
+        return v / math.sqrt((v * v).sum())
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 

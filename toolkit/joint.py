@@ -50,7 +50,7 @@ from .curves import (
     NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
     local_noise_stds, plane_run, roughness,
 )
-from .geometry import normal_to_tangents, orthonormal_basis
+from .geometry import normal_to_tangents, orthonormal_basis, unit
 
 #: Degrees the automatic choice considers over every window (8 is their highest pilot, and a
 #: candidate over all points, :func:`_extrapolated`). Odd terms barely bias a curvature over
@@ -332,7 +332,7 @@ class _Layout:
     def normal_of(self, b: np.ndarray) -> np.ndarray:
         """The fitted surface's unit normal at ``p`` (world)."""
         zx, zy = b[1] / self.rho, b[2] / self.rho
-        return _unit(self.axes @ np.array([-zx, -zy, 1.0]))
+        return unit(self.axes @ np.array([-zx, -zy, 1.0]))
 
 
 def _gauss_newton(lay: _Layout, d: int, weights: np.ndarray | None, start: np.ndarray | None = None,
@@ -375,12 +375,6 @@ def _converged(step: np.ndarray, quad: np.ndarray) -> bool:
     tol = 1e-14 * (max(abs(q0), abs(q1), abs(q2)) + 1e-300)
     s0, s1, s2 = step.tolist()
     return abs(s0) <= tol and abs(s1) <= tol and abs(s2) <= tol
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    """:func:`toolkit.geometry.unit` of one ``(3,)`` vector, in the same arithmetic (the
-    norm's sum of squares), without ``np.linalg.norm``'s cost per call."""
-    return v / math.sqrt((v * v).sum())
 
 
 def _least_squares(a: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -767,9 +761,9 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, 
     # predicted biases); the principal directions of the one chosen for the curvatures, in
     # that normal's tangent plane
     slopes, slope_var, slope_bias = tilt
-    normal = _unit(lay.axes @ np.array([-slopes[0], -slopes[1], 1.0]))
-    d1 = _unit(vecs[0, top] * xu + vecs[1, top] * yu)
-    d1 = _unit(d1 - normal * (d1 @ normal))
+    normal = unit(lay.axes @ np.array([-slopes[0], -slopes[1], 1.0]))
+    d1 = unit(vecs[0, top] * xu + vecs[1, top] * yu)
+    d1 = unit(d1 - normal * (d1 @ normal))
     (k1, k2), grad = _principal_gradient(b, rho)
     cov = var_scale * (inverse @ inverse.T)  # of the coefficients: R^-1 R^-T
     diff = grad[0] - grad[1]
@@ -778,7 +772,7 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, 
     tangents, kn = [], []
     for u in lay.u:
         t = u[0] * xu + u[1] * yu
-        tangents.append(_unit(t - normal * (t @ normal)))
+        tangents.append(unit(t - normal * (t @ normal)))
         kn.append(float(u @ second @ u / (u @ first @ u)))
     tangents, kn = np.array(tangents), np.array(kn)
     return JointFit(
