@@ -270,17 +270,26 @@ def test_stability_outcome_counts(numbers: dict):
     assert len(rows) == len(keys)
     # judged on every curvature and against the reported uncertainty (toolkit.verdict), the
     # default joint fit: no silent failure (the per-curve estimate had one, the torus facets'
-    # k1 37 % off and 4.8 of its std); the straying contacts' d1 is within tolerance but about
-    # 3 times its reported uncertainty
+    # k1 37 % off and 4.8 of its std), none overconfident (the straying contacts' d1 was beyond
+    # 3 times its reported uncertainty before that counted the across terms' model change)
     counts = numbers["summary"]["stability"]["counts"]
-    assert {k: v for k, v in counts.items() if v} == {"accurate": 12, "flagged": 9, "overconfident": 1,
-                                                      "clear error": 2}
-    assert [r["case"] for r in rows if r["outcome"] in ("FAILURE", "crash")] == []
-    assert [r["case"] for r in rows if r["outcome"] == "overconfident"] == [
-        "bottle neck, exact contacts straying up to 0.2 mm from their planes"]
+    assert {k: v for k, v in counts.items() if v} == {"accurate": 13, "flagged": 9, "clear error": 2}
+    assert [r["case"] for r in rows if r["outcome"] in ("FAILURE", "crash", "overconfident")] == []
     # the degenerate planes of thesis case (b) are refused with a message that says what to change
     degenerate = [r for r in rows if r["group"] == "degenerate planes" and r["outcome"] == "clear error"]
     assert degenerate and all("rotate the sampling plane" in r["why"] for r in degenerate)
+
+
+def test_exact_contacts_straying_smoothly_report_errors_that_cover_them():
+    # On the bottle neck, the across terms of contacts straying by a smooth 0.05 mm are nearly
+    # collinear with the curves' own terms: the fit with them was 0.7 % off in k1 at 8 of its
+    # reported errors, without them 1e-5 off. The reported errors now count the change between
+    # the two fits: measured 0.99 and 1.02 of them (k1, 0.05 and 0.2 mm), 0.99 and 0.91 (k2).
+    for case in (c for c in studies.stability_cases(False) if c.get("stray")):
+        result = studies.stability_case(case)
+        assert result["outcome"] == "accurate", result["why"]
+        for k in ("k1", "k2"):
+            assert abs(result[k] - result[k + "_true"]) < 1.1 * result[k + "_std"], (case["name"], k)
 
 
 def test_heavy_in_plane_noise_is_not_silently_wrong():

@@ -39,6 +39,7 @@ data exact.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -90,9 +91,11 @@ class JointFit:
         Unit principal direction of ``k1`` and unit outward normal.
     k1_std, k2_std, diff_std : float
         Estimated root mean squared errors of ``k1``, ``k2`` and ``k1 - k2``: the
-        noise-driven standard error and the predicted bias of the chosen fit, 1/mm.
+        noise-driven standard error and the predicted bias of the chosen fit, and where
+        curves stray from their planes the change from the fit without their terms across
+        their lines (:func:`_with_model_change`), 1/mm.
     normal_std : float
-        Standard error of the normal's direction, rad.
+        Standard error of the normal's direction (with that change too), rad.
     degree : int
         Degree chosen (or forced).
     half_window : float
@@ -191,7 +194,23 @@ def joint_fit(
     normal = lay.normal_of(_least_squares(lay.linearised(min(4, lay.max_degree()), lay.quad), lay.z))
     # each curve's local noise estimate, in its plane and across it (mm)
     local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
-    return _choose(lay.reframed(normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
+    straying = _straying(runs, local[:, 1])
+    fit = _choose(lay.reframed(normal, straying), runs, local, degree, half_window)
+    if len(straying):
+        fit = _with_model_change(fit, _choose(lay.reframed(normal, straying[:0]), runs, local, degree, half_window))
+    return fit
+
+
+def _with_model_change(fit: JointFit, plain: JointFit) -> JointFit:
+    """``fit`` (with the straying curves' terms across their lines) with its reported errors
+    widened by how far the ``plain`` fit (without them) lies from it: the across terms are a
+    first-order model of the contacts' offsets, nearly collinear with the curves' own terms
+    where the offsets vary smoothly, and the data cannot tell which model's curvatures hold."""
+    angle = math.acos(min(1.0, abs(float(fit.normal @ plain.normal))))
+    return dataclasses.replace(
+        fit, k1_std=math.hypot(fit.k1_std, fit.k1 - plain.k1), k2_std=math.hypot(fit.k2_std, fit.k2 - plain.k2),
+        diff_std=math.hypot(fit.diff_std, (fit.k1 - fit.k2) - (plain.k1 - plain.k2)),
+        normal_std=math.hypot(fit.normal_std, angle))
 
 
 #: A curve's contacts stray from its plane when their root mean square distance from it is
