@@ -195,3 +195,45 @@ def test_a_scene_with_a_per_curve_method_needs_the_per_curve_estimator(tmp_path)
     accepted.write_text(SCENE + 'estimator = "per-curve"\n', encoding="utf-8")
     scene = parse_scene(accepted)
     assert (scene["estimate"]["method"], scene["estimate"]["estimator"]) == ("thesis", "per-curve")
+
+
+def _straying(curves, half, rng):
+    """The curves' contacts pushed off their planes by ``0.02 half t^2`` (``t`` from -1 to 1
+    along each curve) plus 0.002 mm normal noise: a probe that strays smoothly."""
+    out = []
+    for c in curves:
+        t = np.linspace(-1.0, 1.0, len(c.points))
+        off = 0.02 * half * t**2 + rng.normal(0.0, 0.002, len(t))
+        out.append(c.with_points(c.points + off[:, None] * c.plane_normal))
+    return out
+
+
+def _round_off_spread(curves, p, repeats=3, **options):
+    """The estimate, and how far ``(k1, k2)`` move when every coordinate changes by a few
+    ulps (relative 4e-16, seeded): round-off's effect on it, 1/mm."""
+    est = estimate_curvature(curves, p, **options)
+    rng = np.random.default_rng(1)
+    spread = 0.0
+    for _ in range(repeats):
+        again = estimate_curvature([c.with_points(c.points * (1.0 + 4e-16 * rng.standard_normal(c.points.shape)))
+                                    for c in curves], p, **options)
+        spread = max(spread, abs(again.k1 - est.k1), abs(again.k2 - est.k2))
+    return est, spread
+
+
+def test_a_forced_window_takes_no_fit_its_points_do_not_determine():
+    # The check's scene (bench_default's analytic scene 16, an ellipsoid, 21-point curves),
+    # its three curves straying: a t^(m-1) D column beside each t^m, degree 8 has 42
+    # parameters. Over all 63 points that fit is determined; refined on a forced window's 34
+    # points it was not, and round-off chose its curvatures: (0.19, -0.83) 1/mm, reported
+    # std 6e-5, on an ellipsoid of (-0.0065, -0.032), moving by 0.25-0.76 1/mm under ulps.
+    _, surface, p, exact, kmax, az, tilts, _ = list(scenes(17, seed=2026))[16]
+    half = half_length(kmax)
+    curves = _straying(analytic.exact_curves(surface, p, az, tilts, half, 21), half, np.random.default_rng(40))
+    est, spread = _round_off_spread(curves, p, half_window=0.6 * half)
+    fit = est.joint
+    assert 6 + 6 * (fit.degree - 2) + 2 <= fit.n_used  # determined, with the windows' two points to spare
+    assert spread <= 1e-9 * kmax  # round-off moves it by round-off (it was 0.76 / 0.032 = 24 kmax)
+    # The contacts are off the surface (their sideways shift is up to 0.2 mm, and the surface
+    # curves across the plane): 4 % off the ellipsoid's curvatures is the data's, not the fit's.
+    assert relative_error(est.k1, est.k2, exact, kmax) < 0.1

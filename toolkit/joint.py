@@ -677,7 +677,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         if np.isfinite(slope_risk[j]):
             tilt = (slope_risk[j], slopes[j] / lay.rho, slope_var[j], slope_bias[j])
     if degree is None:
-        extra = _extrapolated(lay, whole, fits, ks_whole, grads, whole_bias, var_scale, top)
+        extra = _extrapolated(lay, whole, fits, ks_whole, grads, whole_bias, var_scale, top,
+                              int(sizes[0]), int(fewest[0]))
         if extra is not None:
             count += 1
             pool.append((*extra[:5], lambda: extra[5:]))
@@ -702,12 +703,15 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
 
 
 def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: dict, whole_bias: dict[int, np.ndarray],
-                  var_scale: float, top: int) -> tuple | None:
+                  var_scale: float, top: int, size: int, fewest: int) -> tuple | None:
     """The candidate of the highest pilot's degree over all points, whose bias no higher
     pilot predicts: extrapolated from the two degrees below it, whose squared biases over
     all points fall by a factor per two degrees (about ``(k rho)^4`` on a smooth surface),
     ``b_d^2 = b_(d-2)^4 / b_(d-4)^2``. None unless that degree is fitted and determined with
-    points to spare, and both lower degrees are candidates over all points.
+    points to spare, and both lower degrees are candidates over all points; and, as the
+    chosen candidate is refined on the first window (``size`` points, ``fewest`` of them on
+    one curve: all points unless a window is forced), unless it is determined there too
+    (:func:`_refinable`).
 
     Where the windows cannot shrink (short curves), it is what removes the highest
     candidate's bias from exact data; with noise, its variance (the largest) rules it out.
@@ -715,6 +719,8 @@ def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: 
     d = max(fits)
     lower, lowest = d - PILOT_EXTRA_DEGREE, d - 2 * PILOT_EXTRA_DEGREE
     if d > top or d in whole_bias or lower not in whole_bias or lowest not in whole_bias:
+        return None
+    if not _refinable(lay, d, size, fewest):
         return None
     q = lay.n_params(d)
     rr = whole[:q, :q]
@@ -726,6 +732,25 @@ def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: 
         return None
     # no standard error of that extrapolation: it competes on its estimated risk alone
     return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
+
+
+def _refinable(lay: _Layout, d: int, size: int, fewest: int) -> bool:
+    """Whether a fit of degree ``d`` over all points can be refined on a window of ``size``
+    points, ``fewest`` of them on one curve: by the windows' rule (``d + 1`` points per
+    curve and the fit's parameters, each with :data:`~toolkit.curves.WINDOW_SPARE_POINTS`
+    to spare) where the window is smaller than all points (a forced one), always over all
+    points (:meth:`_Layout.max_degree` decided that).
+
+    A fit refined on fewer points than its parameters is underdetermined: its triangular
+    factor is singular to working precision, not exactly (``dgels`` does not refuse it), and
+    round-off chooses its null space. (Straying curves of 21 points, three more columns per
+    order: degree 8's 42 parameters refined on a forced window's 34 points moved k2 by 25 %
+    under a change of round-off, reported 0.83 1/mm at a std of 6e-5 where the surface's is
+    0.032.)
+    """
+    if size >= len(lay.z):
+        return True
+    return fewest >= d + 1 + WINDOW_SPARE_POINTS and size >= lay.n_params(d) + WINDOW_SPARE_POINTS
 
 
 def _eig2(first: np.ndarray, second: np.ndarray) -> tuple[list[float], np.ndarray]:
