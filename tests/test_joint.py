@@ -197,14 +197,17 @@ def test_a_scene_with_a_per_curve_method_needs_the_per_curve_estimator(tmp_path)
     assert (scene["estimate"]["method"], scene["estimate"]["estimator"]) == ("thesis", "per-curve")
 
 
-def _straying(curves, half, rng):
-    """The curves' contacts pushed off their planes by ``0.02 half t^2`` (``t`` from -1 to 1
-    along each curve) plus 0.002 mm normal noise: a probe that strays smoothly."""
+def _straying(curves, half, rng, which=None):
+    """The contacts of curves ``which`` (all if None) pushed off their planes by
+    ``0.02 half t^2`` (``t`` from -1 to 1 along each curve) plus 0.002 mm normal noise: a
+    probe that strays smoothly."""
     out = []
-    for c in curves:
-        t = np.linspace(-1.0, 1.0, len(c.points))
-        off = 0.02 * half * t**2 + rng.normal(0.0, 0.002, len(t))
-        out.append(c.with_points(c.points + off[:, None] * c.plane_normal))
+    for i, c in enumerate(curves):
+        if which is None or i in which:
+            t = np.linspace(-1.0, 1.0, len(c.points))
+            off = 0.02 * half * t**2 + rng.normal(0.0, 0.002, len(t))
+            c = c.with_points(c.points + off[:, None] * c.plane_normal)
+        out.append(c)
     return out
 
 
@@ -237,3 +240,24 @@ def test_a_forced_window_takes_no_fit_its_points_do_not_determine():
     # The contacts are off the surface (their sideways shift is up to 0.2 mm, and the surface
     # curves across the plane): 4 % off the ellipsoid's curvatures is the data's, not the fit's.
     assert relative_error(est.k1, est.k2, exact, kmax) < 0.1
+
+
+def test_a_straying_curve_needs_points_for_its_terms_across_its_line():
+    # One straying curve of 21 (bench_default's analytic scene 4, an ellipsoid): its own
+    # columns at degree 8 are t^3..t^8 and t^2 D..t^7 D, 12 of them, and a forced window
+    # leaves it 11 points. Counted as a plain curve's d + 1 + 2 = 11, degree 8 was taken and
+    # round-off chose its curvatures: 6e4 times the largest off at a reported std of 1e-5.
+    _, surface, p, exact, kmax, az, tilts, _ = list(scenes(5, seed=2026))[4]
+    half = half_length(kmax)
+    curves = _straying(analytic.exact_curves(surface, p, az, tilts, half, 21), half, np.random.default_rng(4), [0])
+    est, spread = _round_off_spread(curves, p, half_window=0.6 * half)
+    assert est.joint.degree < 8
+    assert spread <= 1e-9 * kmax  # it was 6e2 kmax
+    assert relative_error(est.k1, est.k2, exact, kmax) < 0.1  # its contacts are off the surface: 2 %
+    # forced to degree 8 on 13-point curves, the straying one's 12 columns and 2 to spare
+    # are more than its points: refused, saying why
+    curves = _straying(analytic.exact_curves(surface, p, az, tilts, half, 13), half, np.random.default_rng(4), [0])
+    with pytest.raises(ValueError, match=r"degree 8: the curves' 39 points \(fewest 13 on one curve\) determine at "
+                                         r"most degree 7 \(1 curve strays from its plane and needs 14 points at "
+                                         r"degree 8, for the terms across its line too\)"):
+        estimate_curvature(curves, p, degree=8)

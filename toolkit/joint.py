@@ -207,6 +207,17 @@ def _straying(runs: Sequence[PlaneRun], across: np.ndarray) -> np.ndarray:
     return np.flatnonzero(rms > STRAY_RATIO * np.maximum(across, floor))
 
 
+def _straying_points(d: int) -> int:
+    """Points a straying curve needs for a fit of degree ``d`` (before any to spare): a plain
+    curve's ``d + 1``, and at least as many as its own columns (``t^m`` and ``t^(m-1) D``,
+    ``m = 3 .. d``: ``2 (d - 2)``, more from degree 6 on). Its own columns are zero off its
+    points, so fewer points than them leave the fit singular: to working precision, not
+    exactly (the QR solvers do not refuse it), and round-off chooses the curvatures (one
+    straying 21-point curve on a forced window of 11 of its points, degree 8: 6e4 times the
+    largest curvature off, at a reported std of 1e-5)."""
+    return max(d + 1, 2 * (d - 2))
+
+
 class _Layout:
     """All points in the Monge frame of ``normal``, in scaled coordinates ``(X, Y) = (x, y) /
     rho`` (``rho`` the largest radius), with each point's curve and each curve's direction."""
@@ -258,11 +269,22 @@ class _Layout:
     def n_params(self, d: int) -> int:
         return 6 + self.groups * max(d - 2, 0)
 
+    def points_needed(self, d: int, spare: int) -> np.ndarray:
+        """Points ``(n_curves,)`` each curve needs for a fit of degree ``d``: ``d + 1``, or
+        :func:`_straying_points` for a straying curve, and ``spare``."""
+        need = np.full(self.n_curves, d + 1 + spare)
+        need[self.straying] = _straying_points(d) + spare
+        return need
+
     def max_degree(self, spare: int = WINDOW_SPARE_POINTS) -> int:
         """Highest degree whose fit the points determine, with ``spare`` points per curve
-        beyond its own ``d + 1`` (1 if none)."""
-        fewest, n = int(self.counts.min()), len(self.z)
-        fits = [d for d in range(2, MAX_DEGREE + 1) if self.n_params(d) <= n - 1 and fewest >= d + 1 + spare]
+        beyond what it needs (:meth:`points_needed`; 1 if none)."""
+        n, counts, straying = len(self.z), self.counts.tolist(), set(self.straying.tolist())
+        # (in Python ints: numpy's cost per call on three numbers was six times the rest)
+        plain = min([c for i, c in enumerate(counts) if i not in straying], default=math.inf)
+        stray = min([counts[i] for i in straying], default=math.inf)
+        fits = [d for d in range(2, MAX_DEGREE + 1)
+                if self.n_params(d) <= n - 1 and plain >= d + 1 + spare and stray >= _straying_points(d) + spare]
         return max(fits) if fits else 1
 
     def columns(self, d: int) -> np.ndarray:
@@ -525,8 +547,12 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # curves, with none it predicted none, and their errors were six times the reported).
     pilot_top = lay.max_degree(spare=0)
     if degree is not None and degree > top:
+        k = len(lay.straying)
+        stray = (f" ({k} curve{'s' * (k > 1)} stray{'s' * (k == 1)} from {'their planes' if k > 1 else 'its plane'} "
+                 f"and need{'s' * (k == 1)} {lay.points_needed(degree, WINDOW_SPARE_POINTS).max()} points at degree "
+                 f"{degree}, for the terms across {'their lines' if k > 1 else 'its line'} too)" if k else "")
         raise ValueError(f"degree {degree}: the curves' {n} points (fewest {lay.counts.min()} on one curve) "
-                         f"determine at most degree {top}")
+                         f"determine at most degree {top}{stray}")
     # A fit of degree 4 (or less) over all points gives the weights and the start of the others.
     lay.columns(pilot_top)  # the widest columns first: every degree's are a view of them (:meth:`_Layout.columns`)
     base = _gauss_newton(lay, min(4, top), None, steps=DEGREE_STEPS)
@@ -560,9 +586,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     seen = np.cumsum(lay.curve[order][:, None] == np.arange(lay.n_curves), axis=0)
     per_curve = np.vstack([np.zeros(lay.n_curves, dtype=int), seen])[sizes]
     # the windows that hold enough points of every curve for each degree
-    fewest = per_curve.min(axis=1)
-    usable = {d: (fewest >= d + 1 + WINDOW_SPARE_POINTS) & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS)
-              for d in degrees}
+    usable = {d: (per_curve >= lay.points_needed(d, WINDOW_SPARE_POINTS)).all(axis=1)
+                 & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS) for d in degrees}
     factors = _windows(design, target, order, sizes[np.logical_or.reduce([np.zeros(len(sizes), bool), *usable.values()])])
 
     # Every degree's fit over all points (coefficients in degree order): the candidates',
@@ -678,7 +703,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             tilt = (slope_risk[j], slopes[j] / lay.rho, slope_var[j], slope_bias[j])
     if degree is None:
         extra = _extrapolated(lay, whole, fits, ks_whole, grads, whole_bias, var_scale, top,
-                              int(sizes[0]), int(fewest[0]))
+                              int(sizes[0]), per_curve[0])
         if extra is not None:
             count += 1
             pool.append((*extra[:5], lambda: extra[5:]))
@@ -703,14 +728,14 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
 
 
 def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: dict, whole_bias: dict[int, np.ndarray],
-                  var_scale: float, top: int, size: int, fewest: int) -> tuple | None:
+                  var_scale: float, top: int, size: int, per_curve: np.ndarray) -> tuple | None:
     """The candidate of the highest pilot's degree over all points, whose bias no higher
     pilot predicts: extrapolated from the two degrees below it, whose squared biases over
     all points fall by a factor per two degrees (about ``(k rho)^4`` on a smooth surface),
     ``b_d^2 = b_(d-2)^4 / b_(d-4)^2``. None unless that degree is fitted and determined with
     points to spare, and both lower degrees are candidates over all points; and, as the
-    chosen candidate is refined on the first window (``size`` points, ``fewest`` of them on
-    one curve: all points unless a window is forced), unless it is determined there too
+    chosen candidate is refined on the first window (``size`` points, ``per_curve`` ``(m,)``
+    of each curve: all points unless a window is forced), unless it is determined there too
     (:func:`_refinable`).
 
     Where the windows cannot shrink (short curves), it is what removes the highest
@@ -720,7 +745,7 @@ def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: 
     lower, lowest = d - PILOT_EXTRA_DEGREE, d - 2 * PILOT_EXTRA_DEGREE
     if d > top or d in whole_bias or lower not in whole_bias or lowest not in whole_bias:
         return None
-    if not _refinable(lay, d, size, fewest):
+    if not _refinable(lay, d, size, per_curve):
         return None
     q = lay.n_params(d)
     rr = whole[:q, :q]
@@ -734,12 +759,12 @@ def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: 
     return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
 
 
-def _refinable(lay: _Layout, d: int, size: int, fewest: int) -> bool:
+def _refinable(lay: _Layout, d: int, size: int, per_curve: np.ndarray) -> bool:
     """Whether a fit of degree ``d`` over all points can be refined on a window of ``size``
-    points, ``fewest`` of them on one curve: by the windows' rule (``d + 1`` points per
-    curve and the fit's parameters, each with :data:`~toolkit.curves.WINDOW_SPARE_POINTS`
-    to spare) where the window is smaller than all points (a forced one), always over all
-    points (:meth:`_Layout.max_degree` decided that).
+    points, ``per_curve`` ``(m,)`` of each curve: by the windows' rule (what each curve
+    needs, :meth:`_Layout.points_needed`, and the fit's parameters, each with
+    :data:`~toolkit.curves.WINDOW_SPARE_POINTS` to spare) where the window is smaller than
+    all points (a forced one), always over all points (:meth:`_Layout.max_degree` decided that).
 
     A fit refined on fewer points than its parameters is underdetermined: its triangular
     factor is singular to working precision, not exactly (``dgels`` does not refuse it), and
@@ -750,7 +775,8 @@ def _refinable(lay: _Layout, d: int, size: int, fewest: int) -> bool:
     """
     if size >= len(lay.z):
         return True
-    return fewest >= d + 1 + WINDOW_SPARE_POINTS and size >= lay.n_params(d) + WINDOW_SPARE_POINTS
+    return (bool((per_curve >= lay.points_needed(d, WINDOW_SPARE_POINTS)).all())
+            and size >= lay.n_params(d) + WINDOW_SPARE_POINTS)
 
 
 def _eig2(first: np.ndarray, second: np.ndarray) -> tuple[list[float], np.ndarray]:
