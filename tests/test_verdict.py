@@ -159,7 +159,8 @@ def test_every_stability_task_has_one_rerunnable_file(stability_run: Path):
     assert sum(summary["counts"].values()) == len(tasks)
     assert summary["findings"][0].startswith(f"Of {len(tasks)} extreme cases, judged on each of k1, k2, the normal")
     assert summary["findings"][1].startswith("No silent failure")  # the default joint fit: none in the quick set
-    assert "overconfident" in summary["findings"][2]
+    # none overconfident in the quick set since the straying contacts' errors count the across terms' change
+    assert summary["findings"][2].startswith("None overconfident")
     md = (stability_run / "report.md").read_text()
     assert "AND its error is within 3 times the uncertainty" in md and "No silent failure." in md
 

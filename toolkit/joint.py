@@ -682,7 +682,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # coefficients, variances, predicted biases and triangular factor (taken for the chosen one only)
     pool = []
     count = 0
-    whole_bias: dict[int, np.ndarray] = {}  # each degree's squared bias over all points
+    first_bias: dict[int, np.ndarray] = {}  # each degree's squared bias on the first window (all points unless forced)
     if solved:
         spread, predicted, bias_spread = np.concatenate(spreads), np.concatenate(biases), np.concatenate(bias_spreads)
         var, slope_var = spread[:, :2], spread[:, 2:]
@@ -707,7 +707,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         for d, (r, coef, _, _) in solved.items():
             n_w, q = len(coef), lay.n_params(d)
             if usable[d][0]:
-                whole_bias[d] = squared_bias[count]
+                first_bias[d] = squared_bias[count]
             windows = np.flatnonzero(usable[d]).tolist()
             for j in np.flatnonzero(finite[count : count + n_w]).tolist():
                 c = count + j
@@ -721,8 +721,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         if np.isfinite(slope_risk[j]):
             tilt = (slope_risk[j], slopes[j] / lay.rho, slope_var[j], slope_bias[j])
     if degree is None:
-        extra = _extrapolated(lay, whole, fits, ks_whole, grads, whole_bias, var_scale, top,
-                              int(sizes[0]), per_curve[0])
+        extra = _extrapolated(lay, factors, int(sizes[0]), per_curve[0], fits, ks_whole, grads, first_bias,
+                              var_scale, top)
         if extra is not None:
             count += 1
             pool.append((*extra[:5], lambda: extra[5:]))
@@ -746,51 +746,58 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
                    count)
 
 
-def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: dict, whole_bias: dict[int, np.ndarray],
-                  var_scale: float, top: int, size: int, per_curve: np.ndarray) -> tuple | None:
-    """The candidate of the highest pilot's degree over all points, whose bias no higher
-    pilot predicts: extrapolated from the two degrees below it, whose squared biases over
-    all points fall by a factor per two degrees (about ``(k rho)^4`` on a smooth surface),
-    ``b_d^2 = b_(d-2)^4 / b_(d-4)^2``. None unless that degree is fitted and determined with
-    points to spare, and both lower degrees are candidates over all points; and, as the
-    chosen candidate is refined on the first window (``size`` points, ``per_curve`` ``(m,)``
-    of each curve: all points unless a window is forced), unless it is determined there too
-    (:func:`_refinable`).
+def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_curve: np.ndarray, fits: dict,
+                  ks: dict, grads: dict, first_bias: dict[int, np.ndarray], var_scale: float, top: int) -> tuple | None:
+    """The candidate of the highest pilot's degree on the first window (all points, or the
+    forced one: ``size`` points, ``per_curve`` ``(m,)`` of each curve; ``factors`` the
+    windows' triangular factors, :func:`_windows`), whose bias no higher pilot predicts:
+    extrapolated from the two degrees below it there (``first_bias``: each candidate
+    degree's squared bias on that window), whose squared biases fall by a factor per two
+    degrees (about ``(k rho)^4`` on a smooth surface), ``b_d^2 = b_(d-2)^4 / b_(d-4)^2``.
+    None unless that degree is fitted, the window's points determine it with points to
+    spare (:func:`_determined`), and both lower degrees are candidates there.
 
     Where the windows cannot shrink (short curves), it is what removes the highest
     candidate's bias from exact data; with noise, its variance (the largest) rules it out.
     """
     d = max(fits)
     lower, lowest = d - PILOT_EXTRA_DEGREE, d - 2 * PILOT_EXTRA_DEGREE
-    if d > top or d in whole_bias or lower not in whole_bias or lowest not in whole_bias:
+    if d > top or d in first_bias or lower not in first_bias or lowest not in first_bias:
         return None
-    if not _refinable(lay, d, size, per_curve):
+    if not _determined(lay, d, size, per_curve):
         return None
     q = lay.n_params(d)
-    rr = whole[:q, :q]
-    root = _solve_upper(rr, grads[d].T, transposed=True)  # (q, 4): g R^-1, transposed
+    rr = factors[size][:q, :q]
+    if size < len(lay.z):
+        # A forced window: the candidate is the fit on it that the result says it is, its
+        # coefficients, factor and variance. (Fitted over all points and refined on the
+        # window, it reported the variance of all points: up to 4 times too small a std.)
+        coef = _solve_upper(rr, factors[size][:q, -1])
+        k, grad = _principal_gradient(coef, lay.rho)
+    else:
+        coef, k, grad = fits[d], ks[d], grads[d]
+    root = _solve_upper(rr, grad.T, transposed=True)  # (q, 4): g R^-1, transposed
     var = var_scale * (root[:, :2] ** 2).sum(axis=0)
-    b2, b4 = whole_bias[lower], whole_bias[lowest]
+    b2, b4 = first_bias[lower], first_bias[lowest]
     squared_bias = np.where(b4 > 0, b2 * b2 / np.where(b4 > 0, b4, 1.0), b2)
-    if not all(map(math.isfinite, [*ks[d], *var.tolist()])):
+    if not all(map(math.isfinite, [*k, *var.tolist()])):
         return None
     # no standard error of that extrapolation: it competes on its estimated risk alone
-    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
+    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, coef, var, np.sqrt(squared_bias), rr)
 
 
-def _refinable(lay: _Layout, d: int, size: int, per_curve: np.ndarray) -> bool:
-    """Whether a fit of degree ``d`` over all points can be refined on a window of ``size``
-    points, ``per_curve`` ``(m,)`` of each curve: by the windows' rule (what each curve
-    needs, :meth:`_Layout.points_needed`, and the fit's parameters, each with
-    :data:`~toolkit.curves.WINDOW_SPARE_POINTS` to spare) where the window is smaller than
-    all points (a forced one), always over all points (:meth:`_Layout.max_degree` decided that).
+def _determined(lay: _Layout, d: int, size: int, per_curve: np.ndarray) -> bool:
+    """Whether a window of ``size`` points, ``per_curve`` ``(m,)`` of each curve, determines
+    a fit of degree ``d``: always over all points (:meth:`_Layout.max_degree` decided that);
+    on a forced window by the windows' rule (what each curve needs,
+    :meth:`_Layout.points_needed`, and the fit's parameters, each with
+    :data:`~toolkit.curves.WINDOW_SPARE_POINTS` to spare).
 
-    A fit refined on fewer points than its parameters is underdetermined: its triangular
-    factor is singular to working precision, not exactly (``dgels`` does not refuse it), and
-    round-off chooses its null space. (Straying curves of 21 points, three more columns per
-    order: degree 8's 42 parameters refined on a forced window's 34 points moved k2 by 25 %
-    under a change of round-off, reported 0.83 1/mm at a std of 6e-5 where the surface's is
-    0.032.)
+    A fit on fewer points than its parameters is underdetermined: its triangular factor is
+    singular to working precision, not exactly (``dgels`` does not refuse it), and round-off
+    chooses its null space. (Straying curves of 21 points, three more columns per order:
+    degree 8's 42 parameters on a forced window's 34 points moved k2 by 25 % under a change
+    of round-off, reported 0.83 1/mm at a std of 6e-5 where the surface's is 0.032.)
     """
     if size >= len(lay.z):
         return True

@@ -394,6 +394,9 @@ def stability_findings(rows: list[dict[str, Any]], counts: dict[str, int]) -> li
     if over:
         out.append(f"{len(over)} case(s) are within tolerance but report an uncertainty too small for their error "
                    f"(overconfident): {'; '.join(over)}.")
+    else:
+        out.append(f"None overconfident: no answer within its tolerances had an error beyond {RULE.sigmas:g} times the "
+                   "uncertainty it reported.")
     return out
 
 
