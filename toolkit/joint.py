@@ -39,6 +39,7 @@ data exact.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -90,9 +91,11 @@ class JointFit:
         Unit principal direction of ``k1`` and unit outward normal.
     k1_std, k2_std, diff_std : float
         Estimated root mean squared errors of ``k1``, ``k2`` and ``k1 - k2``: the
-        noise-driven standard error and the predicted bias of the chosen fit, 1/mm.
+        noise-driven standard error and the predicted bias of the chosen fit, and where
+        curves stray from their planes the change from the fit without their terms across
+        their lines (:func:`_with_model_change`), 1/mm.
     normal_std : float
-        Standard error of the normal's direction, rad.
+        Standard error of the normal's direction (with that change too), rad.
     degree : int
         Degree chosen (or forced).
     half_window : float
@@ -191,7 +194,23 @@ def joint_fit(
     normal = lay.normal_of(_least_squares(lay.linearised(min(4, lay.max_degree()), lay.quad), lay.z))
     # each curve's local noise estimate, in its plane and across it (mm)
     local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
-    return _choose(lay.reframed(normal, _straying(runs, local[:, 1])), runs, local, degree, half_window)
+    straying = _straying(runs, local[:, 1])
+    fit = _choose(lay.reframed(normal, straying), runs, local, degree, half_window)
+    if len(straying):
+        fit = _with_model_change(fit, _choose(lay.reframed(normal, straying[:0]), runs, local, degree, half_window))
+    return fit
+
+
+def _with_model_change(fit: JointFit, plain: JointFit) -> JointFit:
+    """``fit`` (with the straying curves' terms across their lines) with its reported errors
+    widened by how far the ``plain`` fit (without them) lies from it: the across terms are a
+    first-order model of the contacts' offsets, nearly collinear with the curves' own terms
+    where the offsets vary smoothly, and the data cannot tell which model's curvatures hold."""
+    angle = math.acos(min(1.0, abs(float(fit.normal @ plain.normal))))
+    return dataclasses.replace(
+        fit, k1_std=math.hypot(fit.k1_std, fit.k1 - plain.k1), k2_std=math.hypot(fit.k2_std, fit.k2 - plain.k2),
+        diff_std=math.hypot(fit.diff_std, (fit.k1 - fit.k2) - (plain.k1 - plain.k2)),
+        normal_std=math.hypot(fit.normal_std, angle))
 
 
 #: A curve's contacts stray from its plane when their root mean square distance from it is
@@ -205,6 +224,17 @@ def _straying(runs: Sequence[PlaneRun], across: np.ndarray) -> np.ndarray:
     rms = np.array([math.sqrt((r.d * r.d).sum() / len(r.d)) for r in runs])  # np.mean's arithmetic
     floor = np.array([r.resolution for r in runs])
     return np.flatnonzero(rms > STRAY_RATIO * np.maximum(across, floor))
+
+
+def _straying_points(d: int) -> int:
+    """Points a straying curve needs for a fit of degree ``d`` (before any to spare): a plain
+    curve's ``d + 1``, and at least as many as its own columns (``t^m`` and ``t^(m-1) D``,
+    ``m = 3 .. d``: ``2 (d - 2)``, more from degree 6 on). Its own columns are zero off its
+    points, so fewer points than them leave the fit singular: to working precision, not
+    exactly (the QR solvers do not refuse it), and round-off chooses the curvatures (one
+    straying 21-point curve on a forced window of 11 of its points, degree 8: 6e4 times the
+    largest curvature off, at a reported std of 1e-5)."""
+    return max(d + 1, 2 * (d - 2))
 
 
 class _Layout:
@@ -258,11 +288,22 @@ class _Layout:
     def n_params(self, d: int) -> int:
         return 6 + self.groups * max(d - 2, 0)
 
+    def points_needed(self, d: int, spare: int) -> np.ndarray:
+        """Points ``(n_curves,)`` each curve needs for a fit of degree ``d``: ``d + 1``, or
+        :func:`_straying_points` for a straying curve, and ``spare``."""
+        need = np.full(self.n_curves, d + 1 + spare)
+        need[self.straying] = _straying_points(d) + spare
+        return need
+
     def max_degree(self, spare: int = WINDOW_SPARE_POINTS) -> int:
         """Highest degree whose fit the points determine, with ``spare`` points per curve
-        beyond its own ``d + 1`` (1 if none)."""
-        fewest, n = int(self.counts.min()), len(self.z)
-        fits = [d for d in range(2, MAX_DEGREE + 1) if self.n_params(d) <= n - 1 and fewest >= d + 1 + spare]
+        beyond what it needs (:meth:`points_needed`; 1 if none)."""
+        n, counts, straying = len(self.z), self.counts.tolist(), set(self.straying.tolist())
+        # (in Python ints: numpy's cost per call on three numbers was six times the rest)
+        plain = min([c for i, c in enumerate(counts) if i not in straying], default=math.inf)
+        stray = min([counts[i] for i in straying], default=math.inf)
+        fits = [d for d in range(2, MAX_DEGREE + 1)
+                if self.n_params(d) <= n - 1 and plain >= d + 1 + spare and stray >= _straying_points(d) + spare]
         return max(fits) if fits else 1
 
     def columns(self, d: int) -> np.ndarray:
@@ -525,8 +566,12 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # curves, with none it predicted none, and their errors were six times the reported).
     pilot_top = lay.max_degree(spare=0)
     if degree is not None and degree > top:
+        k = len(lay.straying)
+        stray = (f" ({k} curve{'s' * (k > 1)} stray{'s' * (k == 1)} from {'their planes' if k > 1 else 'its plane'} "
+                 f"and need{'s' * (k == 1)} {lay.points_needed(degree, WINDOW_SPARE_POINTS).max()} points at degree "
+                 f"{degree}, for the terms across {'their lines' if k > 1 else 'its line'} too)" if k else "")
         raise ValueError(f"degree {degree}: the curves' {n} points (fewest {lay.counts.min()} on one curve) "
-                         f"determine at most degree {top}")
+                         f"determine at most degree {top}{stray}")
     # A fit of degree 4 (or less) over all points gives the weights and the start of the others.
     lay.columns(pilot_top)  # the widest columns first: every degree's are a view of them (:meth:`_Layout.columns`)
     base = _gauss_newton(lay, min(4, top), None, steps=DEGREE_STEPS)
@@ -560,9 +605,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     seen = np.cumsum(lay.curve[order][:, None] == np.arange(lay.n_curves), axis=0)
     per_curve = np.vstack([np.zeros(lay.n_curves, dtype=int), seen])[sizes]
     # the windows that hold enough points of every curve for each degree
-    fewest = per_curve.min(axis=1)
-    usable = {d: (fewest >= d + 1 + WINDOW_SPARE_POINTS) & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS)
-              for d in degrees}
+    usable = {d: (per_curve >= lay.points_needed(d, WINDOW_SPARE_POINTS)).all(axis=1)
+                 & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS) for d in degrees}
     factors = _windows(design, target, order, sizes[np.logical_or.reduce([np.zeros(len(sizes), bool), *usable.values()])])
 
     # Every degree's fit over all points (coefficients in degree order): the candidates',
@@ -638,7 +682,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # coefficients, variances, predicted biases and triangular factor (taken for the chosen one only)
     pool = []
     count = 0
-    whole_bias: dict[int, np.ndarray] = {}  # each degree's squared bias over all points
+    first_bias: dict[int, np.ndarray] = {}  # each degree's squared bias on the first window (all points unless forced)
     if solved:
         spread, predicted, bias_spread = np.concatenate(spreads), np.concatenate(biases), np.concatenate(bias_spreads)
         var, slope_var = spread[:, :2], spread[:, 2:]
@@ -663,7 +707,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         for d, (r, coef, _, _) in solved.items():
             n_w, q = len(coef), lay.n_params(d)
             if usable[d][0]:
-                whole_bias[d] = squared_bias[count]
+                first_bias[d] = squared_bias[count]
             windows = np.flatnonzero(usable[d]).tolist()
             for j in np.flatnonzero(finite[count : count + n_w]).tolist():
                 c = count + j
@@ -677,7 +721,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         if np.isfinite(slope_risk[j]):
             tilt = (slope_risk[j], slopes[j] / lay.rho, slope_var[j], slope_bias[j])
     if degree is None:
-        extra = _extrapolated(lay, whole, fits, ks_whole, grads, whole_bias, var_scale, top)
+        extra = _extrapolated(lay, factors, int(sizes[0]), per_curve[0], fits, ks_whole, grads, first_bias,
+                              var_scale, top)
         if extra is not None:
             count += 1
             pool.append((*extra[:5], lambda: extra[5:]))
@@ -701,31 +746,63 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
                    count)
 
 
-def _extrapolated(lay: _Layout, whole: np.ndarray, fits: dict, ks: dict, grads: dict, whole_bias: dict[int, np.ndarray],
-                  var_scale: float, top: int) -> tuple | None:
-    """The candidate of the highest pilot's degree over all points, whose bias no higher
-    pilot predicts: extrapolated from the two degrees below it, whose squared biases over
-    all points fall by a factor per two degrees (about ``(k rho)^4`` on a smooth surface),
-    ``b_d^2 = b_(d-2)^4 / b_(d-4)^2``. None unless that degree is fitted and determined with
-    points to spare, and both lower degrees are candidates over all points.
+def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_curve: np.ndarray, fits: dict,
+                  ks: dict, grads: dict, first_bias: dict[int, np.ndarray], var_scale: float, top: int) -> tuple | None:
+    """The candidate of the highest pilot's degree on the first window (all points, or the
+    forced one: ``size`` points, ``per_curve`` ``(m,)`` of each curve; ``factors`` the
+    windows' triangular factors, :func:`_windows`), whose bias no higher pilot predicts:
+    extrapolated from the two degrees below it there (``first_bias``: each candidate
+    degree's squared bias on that window), whose squared biases fall by a factor per two
+    degrees (about ``(k rho)^4`` on a smooth surface), ``b_d^2 = b_(d-2)^4 / b_(d-4)^2``.
+    None unless that degree is fitted, the window's points determine it with points to
+    spare (:func:`_determined`), and both lower degrees are candidates there.
 
     Where the windows cannot shrink (short curves), it is what removes the highest
     candidate's bias from exact data; with noise, its variance (the largest) rules it out.
     """
     d = max(fits)
     lower, lowest = d - PILOT_EXTRA_DEGREE, d - 2 * PILOT_EXTRA_DEGREE
-    if d > top or d in whole_bias or lower not in whole_bias or lowest not in whole_bias:
+    if d > top or d in first_bias or lower not in first_bias or lowest not in first_bias:
+        return None
+    if not _determined(lay, d, size, per_curve):
         return None
     q = lay.n_params(d)
-    rr = whole[:q, :q]
-    root = _solve_upper(rr, grads[d].T, transposed=True)  # (q, 4): g R^-1, transposed
+    rr = factors[size][:q, :q]
+    if size < len(lay.z):
+        # A forced window: the candidate is the fit on it that the result says it is, its
+        # coefficients, factor and variance. (Fitted over all points and refined on the
+        # window, it reported the variance of all points: up to 4 times too small a std.)
+        coef = _solve_upper(rr, factors[size][:q, -1])
+        k, grad = _principal_gradient(coef, lay.rho)
+    else:
+        coef, k, grad = fits[d], ks[d], grads[d]
+    root = _solve_upper(rr, grad.T, transposed=True)  # (q, 4): g R^-1, transposed
     var = var_scale * (root[:, :2] ** 2).sum(axis=0)
-    b2, b4 = whole_bias[lower], whole_bias[lowest]
+    b2, b4 = first_bias[lower], first_bias[lowest]
     squared_bias = np.where(b4 > 0, b2 * b2 / np.where(b4 > 0, b4, 1.0), b2)
-    if not all(map(math.isfinite, [*ks[d], *var.tolist()])):
+    if not all(map(math.isfinite, [*k, *var.tolist()])):
         return None
     # no standard error of that extrapolation: it competes on its estimated risk alone
-    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, fits[d], var, np.sqrt(squared_bias), rr)
+    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, coef, var, np.sqrt(squared_bias), rr)
+
+
+def _determined(lay: _Layout, d: int, size: int, per_curve: np.ndarray) -> bool:
+    """Whether a window of ``size`` points, ``per_curve`` ``(m,)`` of each curve, determines
+    a fit of degree ``d``: always over all points (:meth:`_Layout.max_degree` decided that);
+    on a forced window by the windows' rule (what each curve needs,
+    :meth:`_Layout.points_needed`, and the fit's parameters, each with
+    :data:`~toolkit.curves.WINDOW_SPARE_POINTS` to spare).
+
+    A fit on fewer points than its parameters is underdetermined: its triangular factor is
+    singular to working precision, not exactly (``dgels`` does not refuse it), and round-off
+    chooses its null space. (Straying curves of 21 points, three more columns per order:
+    degree 8's 42 parameters on a forced window's 34 points moved k2 by 25 % under a change
+    of round-off, reported 0.83 1/mm at a std of 6e-5 where the surface's is 0.032.)
+    """
+    if size >= len(lay.z):
+        return True
+    return (bool((per_curve >= lay.points_needed(d, WINDOW_SPARE_POINTS)).all())
+            and size >= lay.n_params(d) + WINDOW_SPARE_POINTS)
 
 
 def _eig2(first: np.ndarray, second: np.ndarray) -> tuple[list[float], np.ndarray]:
