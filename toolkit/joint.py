@@ -295,6 +295,14 @@ class _Layout:
         need[self.straying] = _straying_points(d) + spare
         return need
 
+    def determines(self, d: int, sizes: np.ndarray, per_curve: np.ndarray) -> np.ndarray:
+        """Which windows of ``sizes`` ``(W,)`` points, ``per_curve`` ``(W, n_curves)`` of each
+        curve, determine a fit of degree ``d`` with
+        :data:`~toolkit.curves.WINDOW_SPARE_POINTS` to spare: what each curve needs
+        (:meth:`points_needed`) and the fit's parameters: ``(W,)`` bool."""
+        return ((per_curve >= self.points_needed(d, WINDOW_SPARE_POINTS)).all(axis=-1)
+                & (sizes >= self.n_params(d) + WINDOW_SPARE_POINTS))
+
     def max_degree(self, spare: int = WINDOW_SPARE_POINTS) -> int:
         """Highest degree whose fit the points determine, with ``spare`` points per curve
         beyond what it needs (:meth:`points_needed`; 1 if none)."""
@@ -605,8 +613,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     seen = np.cumsum(lay.curve[order][:, None] == np.arange(lay.n_curves), axis=0)
     per_curve = np.vstack([np.zeros(lay.n_curves, dtype=int), seen])[sizes]
     # the windows that hold enough points of every curve for each degree
-    usable = {d: (per_curve >= lay.points_needed(d, WINDOW_SPARE_POINTS)).all(axis=1)
-                 & (sizes >= lay.n_params(d) + WINDOW_SPARE_POINTS) for d in degrees}
+    usable = {d: lay.determines(d, sizes, per_curve) for d in degrees}
     factors = _windows(design, target, order, sizes[np.logical_or.reduce([np.zeros(len(sizes), bool), *usable.values()])])
 
     # Every degree's fit over all points (coefficients in degree order): the candidates',
@@ -789,9 +796,7 @@ def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_c
 def _determined(lay: _Layout, d: int, size: int, per_curve: np.ndarray) -> bool:
     """Whether a window of ``size`` points, ``per_curve`` ``(m,)`` of each curve, determines
     a fit of degree ``d``: always over all points (:meth:`_Layout.max_degree` decided that);
-    on a forced window by the windows' rule (what each curve needs,
-    :meth:`_Layout.points_needed`, and the fit's parameters, each with
-    :data:`~toolkit.curves.WINDOW_SPARE_POINTS` to spare).
+    on a forced window by the windows' rule (:meth:`_Layout.determines`).
 
     A fit on fewer points than its parameters is underdetermined: its triangular factor is
     singular to working precision, not exactly (``dgels`` does not refuse it), and round-off
@@ -799,10 +804,7 @@ def _determined(lay: _Layout, d: int, size: int, per_curve: np.ndarray) -> bool:
     degree 8's 42 parameters on a forced window's 34 points moved k2 by 25 % under a change
     of round-off, reported 0.83 1/mm at a std of 6e-5 where the surface's is 0.032.)
     """
-    if size >= len(lay.z):
-        return True
-    return (bool((per_curve >= lay.points_needed(d, WINDOW_SPARE_POINTS)).all())
-            and size >= lay.n_params(d) + WINDOW_SPARE_POINTS)
+    return size >= len(lay.z) or bool(lay.determines(d, np.array(size), per_curve))
 
 
 def _eig2(first: np.ndarray, second: np.ndarray) -> tuple[list[float], np.ndarray]:
