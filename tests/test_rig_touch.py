@@ -159,6 +159,19 @@ def test_a_point_outside_the_workspace_box_is_refused_before_any_move(tmp_path, 
     assert emulators == [] and not out.exists()  # nothing started, nothing moved, nothing written
 
 
+def test_the_deepest_approach_checked_is_the_one_the_tracker_makes(tmp_path):
+    # max_approach_mm of 4.02 mm in 0.05 mm steps: the approach reads and stops 81 steps in
+    # (4.05 mm), the point the plan check must refuse or accept, not 4.02 mm in
+    from toolkit.rig.tracker import TrackerConfig
+
+    plan = read_tracking_plan(_plan(tmp_path))
+    config = TrackerConfig(max_approach_mm=4.02, approach_step_mm=0.05)
+    assert config.approach_steps == 81
+    points = dict(((c, what), q) for c, what, q in session_mod.plan_points(plan, config))
+    start, deepest = points["curve0", "approach start"], points["curve0", "deepest approach"]
+    assert np.linalg.norm(deepest - start) == pytest.approx(81 * 0.05, abs=1e-9)
+
+
 def test_a_point_beyond_the_arm_is_refused_naming_it(tmp_path, emulators):
     plan = read_tracking_plan(_plan(tmp_path))
     from dataclasses import replace

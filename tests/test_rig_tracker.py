@@ -7,6 +7,7 @@ Every fault ends in a safe stop with a clear error, and the contacts captured so
 from __future__ import annotations
 
 import json
+import math
 from contextlib import contextmanager
 
 import numpy as np
@@ -617,10 +618,11 @@ def test_a_probe_that_touches_nothing_lifts_back_and_ends_the_grid(tmp_path):
     q = P0 + 60.0 * FV
     top = r.points[1, 2] - FLAT_Z
     last = [_tip(tr, m[1]) for m in moves[-3:]]
-    # the approach went max_approach_mm (to within a step) below its start, then lifted back
+    # the approach went max_approach_mm (in whole steps, the last one read) below its start, then lifted back
     start = q + (cfg.standoff_mm + top) * UP
     depth = (last[-2] - start) @ DOWN
-    assert cfg.max_approach_mm <= depth <= cfg.max_approach_mm + cfg.approach_step_mm + 1e-9
+    whole_steps = math.ceil(cfg.max_approach_mm / cfg.approach_step_mm) * cfg.approach_step_mm
+    assert depth == pytest.approx(whole_steps, abs=1e-9)
     assert np.allclose(last[-1], start, atol=1e-9) and moves[-1][2] == cfg.approach_speed_mm_s
     assert arm.calls[-1][0] == "MOVE"  # not a fault: no STOP
     tr.log.close()
@@ -988,6 +990,19 @@ def test_snap_to_surface_errors_name_the_input_and_the_fault(tmp_path):
         with pytest.raises(ForceLimit, match="^joystick saturated; retracted and stopped$"):
             tr.snap_to_surface(P0, DOWN)
         assert tr.safety_stops == n
+
+
+def test_an_approach_that_finds_nothing_moves_no_deeper_than_it_has_read():
+    # max_approach_mm in whole steps, each position read: the approach once made one more
+    # step after its last reading, into a surface it then reported as no contact.
+    tr, arm, sensor = _flat_tracker()
+    cfg = tr.config
+    with pytest.raises(RigError, match="^no contact within"):
+        tr.snap_to_surface(P0 + [0.0, 0.0, 20.0], DOWN)
+    heights = [_tip(tr, m[1])[2] for m in arm.moves]
+    n_steps = math.ceil(cfg.max_approach_mm / cfg.approach_step_mm)
+    assert min(heights) == pytest.approx(heights[0] - n_steps * cfg.approach_step_mm, abs=1e-9)
+    assert sensor.reads == n_steps + 1  # at the start and after every step
 
 
 def test_a_tilted_approach_puts_the_sensing_axes_in_its_vertical_plane(tmp_path):

@@ -127,15 +127,16 @@ class _UtcFormatter(logging.Formatter):
 def plan_points(plan: TrackingPlan, config: TrackerConfig) -> list[tuple[str, str, np.ndarray]]:
     """The pin-tip points a curves plan visits by design: per curve ``(curve, what, (3,) mm)``:
     the approach start (``standoff_mm`` outside ``p``), the deepest approach
-    (``max_approach_mm`` further), both curve ends (``+-half_length_mm`` along the tracking
-    direction) and the lift-off above each end. Robot frame, mm."""
+    (``max_approach_mm`` further, in whole steps: :attr:`TrackerConfig.approach_steps`), both
+    curve ends (``+-half_length_mm`` along the tracking direction) and the lift-off above each
+    end. Robot frame, mm."""
     p = np.asarray(plan.reference_mm, dtype=np.float64)
     out = []
     for pl in plan.sampling_planes():
         a, t = pl.approach, np.cross(pl.normal, pl.approach)
         up = -config.standoff_mm * a
         out += [(pl.name, "approach start", p + up),
-                (pl.name, "deepest approach", p + up + config.max_approach_mm * a)]
+                (pl.name, "deepest approach", p + up + config.approach_steps * config.approach_step_mm * a)]
         for sign, end in ((1, "+"), (-1, "-")):
             q = p + sign * plan.half_length_mm * t
             out += [(pl.name, f"end {end}{plan.half_length_mm:g} mm", q), (pl.name, f"lift-off over end {end}", q + up)]

@@ -182,7 +182,7 @@ def _approach_steps(cfg: "TrackerConfig", contact: _Contact, gap_mm: float, what
     """
     need = gap_mm + cfg.contact_threshold_n / contact.k_eff
     steps = max(math.ceil(need / cfg.approach_step_mm - 1e-9), 0)
-    if steps > math.ceil(cfg.max_approach_mm / cfg.approach_step_mm):
+    if steps > cfg.approach_steps:
         raise ValueError(f"{what}: the surface is {gap_mm:.3f} mm below the approach start, beyond "
                          f"max_approach_mm = {cfg.max_approach_mm} (no contact)")
     return steps, contact.k_eff * max(steps * cfg.approach_step_mm - gap_mm, 0.0)

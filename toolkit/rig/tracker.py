@@ -106,7 +106,8 @@ class TrackerConfig:
     approach_step_mm : float
         Step of the guarded approach.
     max_approach_mm : float
-        Approach travel after which there is no contact (``"no_contact"``).
+        Approach travel after which there is no contact (``"no_contact"``), in whole steps
+        (:attr:`approach_steps`), each read.
     retract_mm : float
         Retraction along the outward normal after a safety stop.
     tangent_window_mm : float
@@ -168,6 +169,12 @@ class TrackerConfig:
     max_settle_steps: int = 40
     min_points: int = 5
     max_steps_factor: float = 3.0
+
+    @property
+    def approach_steps(self) -> int:
+        """Steps of a guarded approach that finds nothing: ``max_approach_mm`` in whole
+        ``approach_step_mm`` steps, rounded up; its deepest point is that many steps in."""
+        return math.ceil(self.max_approach_mm / self.approach_step_mm)
 
     def __post_init__(self) -> None:
         if not 0 < self.lost_threshold_n <= self.contact_threshold_n < self.force_n < self.force_limit_n:
@@ -865,19 +872,22 @@ class ContourTracker:
         return self._retract(-a_in, None)
 
     def _approach(self, start: np.ndarray, a_in: np.ndarray, nrm: np.ndarray, yaw: float):
-        """Guarded move from ``start`` along ``a_in`` until the force crosses the threshold."""
+        """Guarded move from ``start`` along ``a_in`` until the force crosses the threshold:
+        a reading before each step and after the last (:attr:`TrackerConfig.approach_steps`),
+        so the pin never moves deeper than a reading has checked."""
         cfg = self.config
         pose = self._move_tip(start, yaw, cfg.speed_mm_s, -a_in)
-        n_steps = int(np.ceil(cfg.max_approach_mm / cfg.approach_step_mm))
+        n_steps = cfg.approach_steps
         x = start.copy()
-        for _ in range(n_steps + 1):
+        for i in range(n_steps + 1):
             reading = self._read()
             f_in = self._in_plane_force(pose, reading, nrm)
             self._check_safety(reading, f_in, -a_in, yaw)
             if np.linalg.norm(f_in) >= cfg.contact_threshold_n:
                 return x, reading, pose
-            x = x + cfg.approach_step_mm * a_in
-            pose = self._move_tip(x, yaw, cfg.approach_speed_mm_s, -a_in)
+            if i < n_steps:
+                x = x + cfg.approach_step_mm * a_in
+                pose = self._move_tip(x, yaw, cfg.approach_speed_mm_s, -a_in)
         return x, None, pose
 
     def _lift_to(self, tip: np.ndarray, yaw: float, outward: np.ndarray) -> None:
