@@ -261,3 +261,25 @@ def test_a_straying_curve_needs_points_for_its_terms_across_its_line():
                                          r"most degree 7 \(1 curve strays from its plane and needs 14 points at "
                                          r"degree 8, for the terms across its line too\)"):
         estimate_curvature(curves, p, degree=8)
+
+
+def test_the_model_change_of_straying_curves_joins_every_reported_error():
+    # _with_model_change: the fit's values kept, each reported error the root sum of squares
+    # of its own and the change from the plain fit (the normal's by its angle, down to 1e-9 rad)
+    from dataclasses import replace
+
+    from toolkit.geometry import rotation_about
+    from toolkit.joint import _with_model_change, joint_fit
+
+    _, surface, p, exact, kmax, az, tilts, _ = list(scenes(1, seed=2026))[0]
+    fit = joint_fit(analytic.exact_curves(surface, p, az, tilts, half_length(kmax), 41), p)
+    axis = np.cross(fit.normal, [1.0, 0.0, 0.0])
+    for angle in (1e-9, 0.01):
+        plain = replace(fit, k1=fit.k1 + 3e-4, k2=fit.k2 - 4e-4,
+                        normal=rotation_about(axis / np.linalg.norm(axis), angle) @ fit.normal)
+        out = _with_model_change(fit, plain)
+        assert (out.k1, out.k2, out.degree) == (fit.k1, fit.k2, fit.degree) and out.normal is fit.normal
+        assert out.k1_std == pytest.approx(np.hypot(fit.k1_std, 3e-4), rel=1e-12)
+        assert out.k2_std == pytest.approx(np.hypot(fit.k2_std, 4e-4), rel=1e-12)
+        assert out.diff_std == pytest.approx(np.hypot(fit.diff_std, 7e-4), rel=1e-9)
+        assert out.normal_std == pytest.approx(np.hypot(fit.normal_std, angle), rel=1e-6)

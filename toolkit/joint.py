@@ -51,7 +51,7 @@ from .curves import (
     NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
     local_noise_stds, plane_run, roughness,
 )
-from .geometry import normal_to_tangents, orthonormal_basis, unit
+from .geometry import cross3, normal_to_tangents, orthonormal_basis, unit
 
 #: Degrees the automatic choice considers over every window (8 is their highest pilot, and a
 #: candidate over all points, :func:`_extrapolated`). Odd terms barely bias a curvature over
@@ -206,7 +206,9 @@ def _with_model_change(fit: JointFit, plain: JointFit) -> JointFit:
     widened by how far the ``plain`` fit (without them) lies from it: the across terms are a
     first-order model of the contacts' offsets, nearly collinear with the curves' own terms
     where the offsets vary smoothly, and the data cannot tell which model's curvatures hold."""
-    angle = math.acos(min(1.0, abs(float(fit.normal @ plain.normal))))
+    # (the angle by atan2 of the cross and dot products: acos loses it below about 1e-8 rad)
+    cross = cross3(fit.normal, plain.normal)
+    angle = math.atan2(math.sqrt(float(cross @ cross)), abs(float(fit.normal @ plain.normal)))
     return dataclasses.replace(
         fit, k1_std=math.hypot(fit.k1_std, fit.k1 - plain.k1), k2_std=math.hypot(fit.k2_std, fit.k2 - plain.k2),
         diff_std=math.hypot(fit.diff_std, (fit.k1 - fit.k2) - (plain.k1 - plain.k2)),
