@@ -239,3 +239,26 @@ def test_unknown_option_is_refused():
     with pytest.raises(SystemExit) as exc:
         main(["plan", "--target", "0.02", "--no-such-option"])
     assert exc.value.code == 2
+
+
+def test_no_feasible_plan_says_why_on_the_terminal(tmp_path, capsys):
+    """A point with no surface along the approach: every plan is infeasible, and the line says
+    why (it pointed at "the infeasible plans", which only plan.json lists)."""
+    code, plan = _plan(["--mesh", "builtin:ellipsoid", "--point", "800", "5", "25", "--approach", "0", "0", "-1",
+                        "--target", "0.05", "--seeds", "2", "--curves", "3", "--half-lengths", "10",
+                        "--spacings", "0.5", "--speeds", "20", "--grid-diameters"], tmp_path)
+    out, err = capsys.readouterr()
+    assert code == 1 and plan["best"] is None and plan["infeasible"]
+    assert ("touchpatch plan: no candidate plan is feasible here (robot time: no surface along the approach "
+            "[0.0, 0.0, -1.0] through [800.0, 5.0, 25.0]; every plan's reason: plan.json \"infeasible\"); "
+            "target 5.00% not reached") in err.splitlines()
+    assert "truth: none (no plan simulated)" in out
+
+
+@pytest.mark.parametrize("target", ["1", "2"])
+def test_a_target_of_one_or_more_is_refused_as_a_percentage(tmp_path, capsys, target):
+    assert main(["plan", "--mesh", "builtin:ellipsoid", "--point", "8", "5", "25", "--approach", "0", "0", "-1",
+                 "--target", target, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"touchpatch plan: error: target is a relative error below 1 (0.02 is 2 %), got {float(target)!r}: "
+                   f"for {target} % give {float(target) / 100:g}")

@@ -526,9 +526,13 @@ class PlanChoice:
 
 
 def check_target(target: float, confidence: float) -> None:
-    """ValueError unless ``target > 0`` and ``0 < confidence < 1``."""
+    """ValueError unless ``0 < target < 1`` and ``0 < confidence < 1``. A target of 1 or more
+    is a relative error of 100 % or more: almost surely a percentage (2 for 2 %)."""
     if not (math.isfinite(target) and target > 0):
         raise ValueError(f"target must be a positive number (a relative error, e.g. 0.02), got {target!r}")
+    if target >= 1:
+        raise ValueError(f"target is a relative error below 1 (0.02 is 2 %), got {target!r}: "
+                         f"for {target:g} % give {target / 100:g}")
     if not (math.isfinite(confidence) and 0 < confidence < 1):
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
 
@@ -602,7 +606,10 @@ def unreachable_message(choice: PlanChoice) -> str:
     """What to say when no plan reaches the target."""
     q = f"p{100 * choice.confidence:g}"
     if choice.best is None:
-        return f"no candidate plan is feasible here (see the infeasible plans); target {_pct(choice.target)} not reached"
+        reasons = list(dict.fromkeys(r.reason for r in choice.infeasible if r.reason))
+        why = "; ".join(reasons[:3]) + (f"; and {len(reasons) - 3} more reasons" if len(reasons) > 3 else "")
+        return (f"no candidate plan is feasible here ({why or 'no reason given'}; every plan's reason: "
+                f"plan.json \"infeasible\"); target {_pct(choice.target)} not reached")
     return (f"no candidate plan reaches {_pct(choice.target)} at {q}: the best reachable is "
             f"{_pct(choice.best.score(choice.confidence))} ({choice.best.plan.label}) at "
             f"{choice.best.robot_s:.1f} robot seconds")
@@ -694,7 +701,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     where = f"p = {np.round(ref, 3).tolist()} mm (snapped, mesh frame)" if ref is not None else \
         f"p near {list(shape.point_mm)} mm (mesh frame)"
     print(f"touchpatch plan: {shape.mesh} at {where}, approach {list(shape.approach)}; world: {world.label}; "
-          f"truth: {truth}")
+          f"truth: {truth or 'none (no plan simulated)'}")
     print(f"{len(plans)} candidate plans, {sum(not r.feasible and not r.runs for r in results)} infeasible before "
           f"simulation, {len(simulated)} simulated cheapest first over seeds {seeds[0]}-{seeds[-1]}; "
           f"verdict: k1, k2 (relative to max|k|), normal (rad) and patch (relative to its domain) at "
