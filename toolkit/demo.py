@@ -59,11 +59,35 @@ def demo(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Fewest points per curve the joint fit takes.
+MIN_POINTS = 5
+
+
+def _points(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if n < MIN_POINTS:
+        raise argparse.ArgumentTypeError(f"must be at least {MIN_POINTS} (the joint fit's minimum per curve), got {n}")
+    return n
+
+
+def _noise(text: str) -> float:
+    try:
+        sigma = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of mm, got {text!r}") from None
+    if not (np.isfinite(sigma) and sigma >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number of mm >= 0, got {text}")
+    return sigma
+
+
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``touchpatch demo [--points N] [--noise SIGMA] [--seed S]``."""
     p = subparsers.add_parser("demo", help="estimator and patch on exact analytic curves")
-    p.add_argument("--points", type=int, default=41, help="points per curve (default 41)")
-    p.add_argument("--noise", type=float, default=0.0, help="Gaussian noise sigma, mm (default 0)")
+    p.add_argument("--points", type=_points, default=41, help=f"points per curve, at least {MIN_POINTS} (default 41)")
+    p.add_argument("--noise", type=_noise, default=0.0, help="Gaussian noise sigma, mm, >= 0 (default 0)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.set_defaults(func=demo)
     return p
