@@ -73,6 +73,15 @@ def run_dir(base: Path, name: str, cfg: Config, fresh: bool = False) -> Path:
     return d
 
 
+class StudiesInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_studies`: the tasks finished so far are stored in ``folder``'s
+    result store, and the same command continues there."""
+
+    def __init__(self, folder: Path) -> None:
+        super().__init__(str(folder))
+        self.folder = folder
+
+
 #: How each kind of task re-runs alone: ``kind -> (the file it is re-run from, the command)``.
 RERUN = {
     "scene": ("scenes/<key>.toml", "touchpatch run scenes/<key>.toml"),
@@ -194,10 +203,9 @@ def run_studies(
         Another run holds the report folder (:func:`toolkit.execution.tasks.folder_lock`).
     toolkit.execution.engine.EngineLost
         The Dask scheduler was lost; the finished tasks are stored, a new run continues.
+    StudiesInterrupted
+        Ctrl-C: the finished tasks are stored in the folder it names, a new run continues.
     """
-    from .. import provenance
-    from ..report import Report
-
     started = _dt.datetime.now(_dt.timezone.utc)
     unknown = [n for n in names if n not in STUDIES]
     if unknown:
@@ -206,6 +214,19 @@ def run_studies(
     cfg = Config(quick=quick, meshes=str(folder) if folder else None)
     label = name or (names[0] if len(names) == 1 else "reproduce")
     d = Path(out) if out else run_dir(reports_dir(), label + ("-quick" if quick else ""), cfg, fresh)
+    try:
+        return _run_in(d, names, cfg, quick, folder, source, jobs, progress, label, scheduler, reuse_stale, argv, started)
+    except KeyboardInterrupt:
+        raise StudiesInterrupted(d) from None
+
+
+def _run_in(d: Path, names: Sequence[str], cfg: Config, quick: bool, folder: Path | None, source: str, jobs: int,
+            progress: bool, label: str, scheduler: Any, reuse_stale: bool, argv: Sequence[str] | None,
+            started: _dt.datetime) -> Path:
+    """:func:`run_studies` in its report folder ``d``."""
+    from .. import provenance
+    from ..report import Report
+
     with folder_lock(d, "; wait for it to finish, or pass --fresh or --out for another folder"):
         engine = DaskEngine(scheduler) if scheduler is not None else None
         where = f"Dask scheduler {scheduler}" if isinstance(scheduler, str) else "a Dask client" if engine else f"jobs = {jobs}"
@@ -290,9 +311,16 @@ def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Calla
         except (FolderBusy, EngineLost) as err:
             print(f"touchpatch: error: {err}", file=sys.stderr)
             return 2
+        except StudiesInterrupted as stop:
+            print(f"touchpatch {args.command}: interrupted; the finished tasks are kept in {stop.folder / 'results'}; "
+                  f"the same command continues there (--fresh starts over)", file=sys.stderr)
+            return 130
         print(f"report: {d / 'index.html'}  ({time.perf_counter() - t0:.1f} s)")
         numbers = json.loads((d / "numbers.json").read_text())
         found = numbers.get("tasks", {})
+        if found.get("skipped"):
+            print(f"continued: {found['skipped']} of {found['total']} tasks were finished by an earlier run in {d}",
+                  file=sys.stderr)
         if found.get("damaged"):
             print(f"{len(found['damaged'])} damaged stored result(s) were moved aside and run again: "
                   + "; ".join(found["damaged"][:3]) + (" ..." if len(found["damaged"]) > 3 else ""), file=sys.stderr)
