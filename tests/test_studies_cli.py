@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from toolkit.cli import main
 from toolkit.studies import run as studies_run
 
@@ -35,3 +37,37 @@ def test_a_continued_run_says_how_many_tasks_it_found(tmp_path, monkeypatch, cap
     assert main(["stability", "--quick", "--no-progress", "--jobs", "1", "--out", str(out)]) == 0
     n = json.loads((out / "numbers.json").read_text())["tasks"]["total"]
     assert f"continued: 3 of {n} tasks were finished by an earlier run in {out}" in capsys.readouterr().err
+
+
+def _case_file(tmp_path, **change) -> str:
+    from toolkit.studies.stability import case_toml, stability_cases
+
+    case = next(c for c in stability_cases(True) if c["name"] == "bottle neck, 5-point curves")
+    path = tmp_path / "case.toml"
+    text = case_toml({**case, "seeds": 1})
+    for old, new in change.items():
+        text = text.replace(old, new)
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("points = 5", "points = -5", "stability_case.points must be an integer >= 1 (points per curve), got -5"),
+    ("points = 5", "points = 0", "stability_case.points must be an integer >= 1 (points per curve), got 0"),
+    ("noise_rel = 0.0", "noise_rel = -0.1", "stability_case.noise_rel must be >= 0, got -0.1"),
+    ("points = 5", "pionts = 5", "unknown key stability_case.pionts = 5; expected one of ['estimator', 'group', "
+     "'in_plane', 'key', 'name', 'noise_rel', 'points', 'seeds', 'stray', 'surface'] (surface 'bottle')"),
+])
+def test_a_bad_case_file_is_one_line_exit_2(tmp_path, capsys, old, new, message):
+    """A negative point count or noise was run, and reported as the case's 'clear error' with
+    numpy's message ("Number of samples, -5, must be non-negative.") and exit 0."""
+    path = _case_file(tmp_path, **{old: new})
+    assert main(["stability", "--case", path]) == 2
+    assert capsys.readouterr().err.strip() == f"touchpatch stability: error: {path}: {message}"
+
+
+def test_json_without_case_is_refused(tmp_path, capsys):
+    assert main(["stability", "--quick", "--json", str(tmp_path / "x.json"), "--out", str(tmp_path / "rep")]) == 2
+    assert capsys.readouterr().err.strip() == ("touchpatch stability: error: --json needs --case (the whole study's "
+                                               "numbers are in its report's numbers.json)")
+    assert not (tmp_path / "rep").exists()

@@ -360,6 +360,10 @@ def _stability_cmd(study: Callable[[argparse.Namespace], int]) -> Callable[[argp
     on a bad file, 1 on a FAILURE or crash)."""
     def run(args: argparse.Namespace) -> int:
         if not args.case:
+            if args.json:
+                print("touchpatch stability: error: --json needs --case (the whole study's numbers are in its "
+                      "report's numbers.json)", file=sys.stderr)
+                return 2
             return study(args)
         try:
             result = stability_case(load_case(args.case))

@@ -345,7 +345,9 @@ def load_case(path: str | Path) -> dict[str, Any]:
             raise ValueError(f"{p}: missing stability_case.{k} (surface {case['surface']!r} needs {', '.join(need)})")
     unknown = sorted(set(case) - {"name", "group", "key", "surface", *need, *CASE_OPTIONAL})
     if unknown:
-        raise ValueError(f"{p}: unknown key stability_case.{unknown[0]} = {case[unknown[0]]!r}")
+        known = sorted({"name", "group", "key", "surface", *need, *CASE_OPTIONAL})
+        raise ValueError(f"{p}: unknown key stability_case.{unknown[0]} = {case[unknown[0]]!r}; expected one of {known} "
+                         f"(surface {case['surface']!r})")
     for k, v in case.items():
         if k not in ("name", "group", "key", "surface", "where", "family", "mesh", "in_plane", "estimator") and (
                 isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
@@ -354,7 +356,16 @@ def load_case(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{p}: stability_case.estimator = {case['estimator']!r}, expected one of {list(ESTIMATORS)}")
     if not isinstance(case["seeds"], int) or case["seeds"] < 1:
         raise ValueError(f"{p}: stability_case.seeds must be an integer >= 1, got {case['seeds']!r}")
+    if "points" in case and (not isinstance(case["points"], int) or case["points"] < 1):
+        raise ValueError(f"{p}: stability_case.points must be an integer >= 1 (points per curve), got {case['points']!r}")
+    for k in NONNEGATIVE_KEYS:
+        if k in case and case[k] < 0:
+            raise ValueError(f"{p}: stability_case.{k} must be >= 0, got {case[k]!r}")
     return case
+
+
+#: Case keys that are sizes of an effect (noise, a stray), never negative.
+NONNEGATIVE_KEYS = ("noise", "noise_rel", "stray")
 
 
 def case_summary(result: dict[str, Any]) -> str:
