@@ -71,3 +71,10 @@ def test_json_without_case_is_refused(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == ("touchpatch stability: error: --json needs --case (the whole study's "
                                                "numbers are in its report's numbers.json)")
     assert not (tmp_path / "rep").exists()
+
+
+def test_the_stability_study_prints_its_counts(tmp_path, capsys):
+    assert main(["stability", "--quick", "--no-progress", "--jobs", "1", "--out", str(tmp_path / "rep")]) == 0
+    counts = json.loads((tmp_path / "rep" / "numbers.json").read_text())["summary"]["stability"]["counts"]
+    line = f"stability: {sum(counts.values())} cases: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v)
+    assert line in capsys.readouterr().out.splitlines()

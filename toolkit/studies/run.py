@@ -328,6 +328,9 @@ def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Calla
             print(f"{found['stale']} stored result(s) came from other versions of the toolkit or its libraries and were "
                   f"{'reused (--reuse-stale)' if found.get('reuse_stale') else 'run again'}", file=sys.stderr)
         st = numbers.get("summary", {}).get("stability")
+        if st:
+            print(f"stability: {sum(st['counts'].values())} cases: "
+                  + ", ".join(f"{v} {k}" for k, v in st["counts"].items() if v))
         if st and (st["counts"].get("FAILURE") or st["counts"].get("crash")):
             print(f"stability: {st['counts'].get('FAILURE', 0)} silently wrong and {st['counts'].get('crash', 0)} crashed "
                   "case(s), see the report", file=sys.stderr)
