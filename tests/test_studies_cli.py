@@ -78,3 +78,23 @@ def test_the_stability_study_prints_its_counts(tmp_path, capsys):
     counts = json.loads((tmp_path / "rep" / "numbers.json").read_text())["summary"]["stability"]["counts"]
     line = f"stability: {sum(counts.values())} cases: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v)
     assert line in capsys.readouterr().out.splitlines()
+
+
+@pytest.mark.parametrize("jobs", ["0", "-2"])
+def test_jobs_below_one_is_refused_before_a_folder_is_made(tmp_path, monkeypatch, capsys, jobs):
+    """``--jobs 0`` made an empty reports/<timestamp>-stability-quick before its error."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        main(["stability", "--quick", "--jobs", jobs])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"touchpatch stability: error: argument --jobs: must be an integer >= 1, got {jobs}")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_out_that_is_a_file_is_one_line(tmp_path, capsys):
+    """It was a FileExistsError traceback, exit 1."""
+    (tmp_path / "afile").write_text("")
+    assert main(["tradeoff", "--quick", "--out", str(tmp_path / "afile")]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"touchpatch: error: --out {tmp_path / 'afile'} is a file; give a folder (new, or a report folder to continue)")

@@ -214,6 +214,8 @@ def run_studies(
     cfg = Config(quick=quick, meshes=str(folder) if folder else None)
     label = name or (names[0] if len(names) == 1 else "reproduce")
     d = Path(out) if out else run_dir(reports_dir(), label + ("-quick" if quick else ""), cfg, fresh)
+    if d.exists() and not d.is_dir():
+        raise ValueError(f"--out {d} is a file; give a folder (new, or a report folder to continue)")
     try:
         return _run_in(d, names, cfg, quick, folder, source, jobs, progress, label, scheduler, reuse_stale, argv, started)
     except KeyboardInterrupt:
@@ -274,12 +276,23 @@ def _run_in(d: Path, names: Sequence[str], cfg: Config, quick: bool, folder: Pat
 # ----------------------------------------------------------------------------- CLI
 
 
+def _jobs(text: str) -> int:
+    """``--jobs``: an integer >= 1, refused by the parser before a report folder is made."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {n}")
+    return n
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="small settings (seconds; for tests)")
     p.add_argument("--meshes", metavar="DIR", default=None,
                    help="folder of real scans (default: $TOUCHPATCH_MESHES; without it, ../shared/meshes beside "
                         "the source checkout as a development fallback; the report says which it used)")
-    p.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes (default 2)")
+    p.add_argument("--jobs", type=_jobs, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes (default 2)")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="run the tasks on a Dask cluster, e.g. tcp://host:8786 (its workers need the toolkit and the "
                         "real scans at the same path; default: --jobs local processes)")
