@@ -140,3 +140,25 @@ def test_ctrl_c_prints_one_line_keeps_table_and_report_and_exits_130(spec_file, 
     # the same command again computes only the rest
     assert _sweep(spec_file, out, "--no-report") == 0
     assert f"computed {N_SCENES - 2}, already stored 2" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("module, name, phase", [
+    ("toolkit.sweep.run", "sync_table", "writing the results table"),
+    ("toolkit.sweep.report", "write_sweep_report", "writing the report"),
+])
+def test_ctrl_c_after_the_scenes_says_so_not_while_planning(spec_file, tmp_path, capsys, monkeypatch, module, name, phase):
+    """Ctrl-C while the report was written said "interrupted while planning"."""
+    import importlib
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(importlib.import_module(module), name, interrupted)
+    out = tmp_path / "o"
+    assert _sweep(spec_file, out) == 130
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"interrupted while {phase}; the finished scenes are stored: run the same command again to write it")
+    monkeypatch.undo()
+    assert _sweep(spec_file, out) == 0
+    assert f"computed 0, already stored {N_SCENES}" in capsys.readouterr().out
+    assert (out / "report" / "index.html").is_file()

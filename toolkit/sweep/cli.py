@@ -10,7 +10,7 @@ from pathlib import Path
 from ..execution.engine import EngineLost
 from ..execution.tasks import FolderBusy
 from ..scene import MESHES_ENV, SceneError
-from .run import make_engine, run_sweep
+from .run import SweepInterrupted, make_engine, run_sweep
 from .spec import SweepSpecError, parse_sweep_spec
 
 
@@ -41,6 +41,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else Path("sweeps") / spec.name
         res = run_sweep(spec, out, engine=engine, limit=args.limit, progress=not args.quiet, meshes_dir=args.meshes,
                         fmt=args.format, report=not args.no_report, reuse_stale=args.reuse_stale)
+    except SweepInterrupted as stop:
+        print(f"interrupted while {stop.phase}; the finished scenes are stored: run the same command again to "
+              "write it", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except KeyboardInterrupt:  # while planning: run_sweep finalises an interrupt of the scenes itself
         print("interrupted while planning; the finished scenes are stored: run the same command again to continue",
               file=sys.stderr)

@@ -107,6 +107,15 @@ def make_engine(jobs: int | None = None, scheduler: Any = None) -> Engine:
 ROW_REQUIRED = ("scene_id", "status")
 
 
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C after the scenes, while :func:`run_sweep` wrote the table or the report (``phase``):
+    every finished scene is stored, and the same command writes them again."""
+
+    def __init__(self, phase: str) -> None:
+        super().__init__(phase)
+        self.phase = phase
+
+
 def run_sweep(
     spec: SweepSpec | str | Path,
     out: str | Path,
@@ -222,7 +231,10 @@ def run_sweep(
                     write_json(err_file, errors)
                 else:
                     err_file.unlink(missing_ok=True)
-            table = sync_table(store, ids, out / "results", fmt, reuse_stale=reuse_stale)  # type: ignore[arg-type]
+            try:
+                table = sync_table(store, ids, out / "results", fmt, reuse_stale=reuse_stale)  # type: ignore[arg-type]
+            except KeyboardInterrupt:
+                raise SweepInterrupted("writing the results table") from None
             counts: dict[str, int] = {}
             stored = 0
             for key, status, current in store.scan():
@@ -237,7 +249,10 @@ def run_sweep(
         if report and stored:
             from .report import write_sweep_report
 
-            result.report = write_sweep_report(result, out / "report")
+            try:
+                result.report = write_sweep_report(result, out / "report")
+            except KeyboardInterrupt:
+                raise SweepInterrupted("writing the report") from None
         if lost is not None:
             raise lost
         return result
