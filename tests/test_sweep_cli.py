@@ -162,3 +162,13 @@ def test_ctrl_c_after_the_scenes_says_so_not_while_planning(spec_file, tmp_path,
     assert _sweep(spec_file, out) == 0
     assert f"computed 0, already stored {N_SCENES}" in capsys.readouterr().out
     assert (out / "report" / "index.html").is_file()
+
+
+def test_negative_jobs_is_refused_by_the_parser(spec_file, tmp_path, capsys):
+    """It was 'jobs must be an integer >= 1, got -1', which contradicts --help's '0 = in this process'."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["sweep", str(spec_file), "--jobs", "-1", "--out", str(tmp_path / "o")])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "touchpatch sweep: error: argument --jobs: must be an integer >= 0 (0: in this process), got -1")
+    assert not (tmp_path / "o").exists()

@@ -34,6 +34,17 @@ EXIT_EPILOG = f"""exit status:
 A second run of the same command computes only the scenes not yet stored."""
 
 
+def _jobs(text: str) -> int:
+    """``--jobs``: an integer >= 0 (0: in this process), refused by the parser."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (0: in this process), got {n}")
+    return n
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
         spec = parse_sweep_spec(args.spec)
@@ -95,7 +106,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               epilog=EXIT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", help="sweep spec (.toml); see docs/sweep.md")
     p.add_argument("--scheduler", metavar="ADDR", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: local processes)")
-    p.add_argument("--jobs", type=int, default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")
+    p.add_argument("--jobs", type=_jobs, default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")
     p.add_argument("--out", metavar="DIR", default=None, help="sweep folder (default sweeps/<name>); a second run resumes it")
     p.add_argument("--meshes", metavar="DIR", default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="compute at most N new scenes, then stop")
