@@ -239,6 +239,19 @@ def test_a_budget_of_fewer_than_three_sites_on_the_command_line_is_refused(tmp_p
     assert code == 2 and "--sites 2 is too small" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("every", ["0", "-2"])
+def test_every_below_one_is_refused_before_any_touch(tmp_path, capsys, monkeypatch, every):
+    """Each strategy's loop raised "every must be an integer >= 1", exit 1, a report folder made."""
+    monkeypatch.chdir(tmp_path)
+    spec = write_spec(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        main(["explore", str(spec), "--every", every, "--quiet"])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"touchpatch explore: error: argument --every: must be an integer >= 1 (sites between measurements), got {every}")
+    assert not (tmp_path / "reports").exists()
+
+
 def test_a_folder_of_another_exploration_is_refused_before_any_touch(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     a = write_spec(tmp_path, "a", budget="sites = 3")

@@ -131,6 +131,17 @@ def print_outcome(res: ExploreOutcome) -> None:
         print("merged: " + ", ".join(_shown(f) for f in shown))
 
 
+def _every(text: str) -> int:
+    """``--every K``: an integer >= 1, refused by the parser (each loop raised, exit 1)."""
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1 (sites between measurements), got {k}")
+    return k
+
+
 def _cmd_explore(args: argparse.Namespace) -> int:
     try:
         folders = _folders(args.files, args.out)
@@ -193,7 +204,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "<name>/ folders; a second run resumes it")
     p.add_argument("--strategy", choices=(*STRATEGIES, "both"), default=None, help="how sites are chosen (default: the file's)")
     p.add_argument("--sites", type=int, default=None, metavar="N", help="budget of N sites instead of the file's (N >= 3)")
-    p.add_argument("--every", type=int, default=None, metavar="K",
+    p.add_argument("--every", type=_every, default=None, metavar="K",
                    help="merge and measure after every K sites (default after 3, 4, 6, 8, 12, 16, 24, ... sites)")
     p.add_argument("--meshes", metavar="DIR", default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     where = p.add_mutually_exclusive_group()
