@@ -169,6 +169,29 @@ def test_bad_scene_options_are_clear_errors(argv, message, tmp_path, capsys):
         assert message in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["--spacing", "50"], "spacing_mm must be in (0, half_length_mm = 12], got 50.0"),
+    (["--half-length", "0"], "half_length_mm must be > 0, got 0.0"),
+])
+def test_bad_curve_options_are_refused_before_tracking_or_a_log(argv, message, tmp_path, capsys):
+    """--spacing 50 tracked all three curves, then failed on the ray-cast reference naming its
+    half, 25.0; a zero half length left an empty contact log."""
+    log = tmp_path / "c.jsonl"
+    assert main(["rig", "demo", "--log", str(log), *argv]) == 2
+    assert capsys.readouterr().err.strip() == f"touchpatch rig demo: error: {message}"
+    assert not log.exists()
+
+
+def test_demo_says_where_its_contact_log_is_and_makes_the_folders(tmp_path, capsys):
+    """The demo wrote rig-contacts-<time>.jsonl without saying so; a --json or --log in a
+    folder that did not exist was a FileNotFoundError traceback."""
+    log, out = tmp_path / "logs" / "c.jsonl", tmp_path / "out" / "demo.json"
+    assert main(["rig", "demo", "--log", str(log), "--json", str(out), "--half-length", "5"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert f"  contact log: {log}" in lines and f"  wrote {out}" in lines
+    assert log.stat().st_size > 0 and json.loads(out.read_text())["contact_log"] == str(log)
+
+
 def test_rig_emulate_on_a_port_in_use_is_a_clear_error(capsys):
     """Issue 15: a port in use gave a raw OSError traceback."""
     import socket

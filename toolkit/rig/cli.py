@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 import threading
+from pathlib import Path
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -140,6 +141,13 @@ def _demo(args: argparse.Namespace) -> int:
     dynamics = ContactDynamics() if args.dynamics else None
     log = args.log or _default_log()
     try:
+        for path in (log, args.json):
+            if path:
+                Path(path).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        print(f"touchpatch rig demo: error: cannot make the folder of {err.filename}: {err.strerror}", file=sys.stderr)
+        return 2
+    try:
         return _run_plan(args, dynamics, log) if args.plan is not None else _run_demo(args, dynamics, log)
     except KeyboardInterrupt:  # the tracker has sent the arm STOP and closed the log's record
         print(f"touchpatch rig demo: interrupted; the pin was backed off the surface and the arm sent STOP, "
@@ -185,6 +193,7 @@ def _run_demo(args: argparse.Namespace, dynamics, log: str) -> int:
     print(f"  agreement: k1 {100 * a['k1_rel']:.2f} %, k2 {100 * a['k2_rel']:.2f} %, "
           f"normal {a['normal_angle_deg']:.4f} deg; max force error {out['max_force_error']:.3f} N; "
           f"safety stops {out['safety_stops']}")
+    print(f"  contact log: {out['contact_log']}")
     if args.json:
         print(f"  wrote {args.json}")
     return 1 if out["warnings"] else 0

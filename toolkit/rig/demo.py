@@ -373,6 +373,11 @@ def run_demo(shape: str = "ellipsoid", world: str = "mesh", half_length_mm: floa
     """
     from ..estimate import estimate_curvature
 
+    half, step = float(half_length_mm), float(spacing_mm)
+    if not (np.isfinite(half) and half > 0):
+        raise ValueError(f"half_length_mm must be > 0, got {half_length_mm!r}")
+    if not (np.isfinite(step) and 0 < step <= half):  # before any log is opened or any curve tracked
+        raise ValueError(f"spacing_mm must be in (0, half_length_mm = {half:g}], got {spacing_mm!r}")
     scene = make_scene(shape, world, point_mm=point_mm, approach=approach)
     p, a = scene.reference, scene.approach
     # No log asked for: none is written (not one in a temporary folder that nothing removes).
