@@ -119,3 +119,20 @@ def test_description_and_epilog_reach_the_command(monkeypatch, capsys):
         cli.main(["fake", "--help"])
     out = capsys.readouterr().out
     assert "What fake does." in out and "See docs." in out and "--level" in out
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "scene.toml"],
+    ["plan", "scene.toml", "--target", "0.05"],
+    ["sweep", "spec.toml"],
+    ["explore", "explore.toml"],
+])
+def test_a_meshes_folder_that_does_not_exist_is_refused(argv, tmp_path, capsys):
+    """``--meshes /typo`` was passed over silently (the mesh was found elsewhere, or the error
+    named every other place), where ``reproduce`` refuses it."""
+    missing = tmp_path / "no-such-folder"
+    with pytest.raises(SystemExit) as exit_:
+        cli.main([*argv, "--meshes", str(missing)])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"touchpatch {argv[0]}: error: argument --meshes: not a folder: {missing}")

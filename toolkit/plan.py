@@ -57,7 +57,7 @@ from .rig.quality import TrackingQuality, tracker_config, tracking_quality
 from .rig.timing import RobotTime, probing_time, tracking_time
 from .rig.tracker import TrackerConfig
 from .execution.tasks import jsonable
-from .scene import SceneError, parse_scene, resolve_mesh_path, scene_toml, validate_scene
+from .scene import SceneError, meshes_dir_option, parse_scene, resolve_mesh_path, scene_toml, validate_scene
 from .sensing import RaycastSensor, SensingError, planes_from_angles
 from .studies.common import Shape, scene_for, simulate
 
@@ -761,7 +761,8 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--confidence", type=float, default=0.9, help="quantile over noise seeds (default 0.9)")
     p.add_argument("--json", metavar="OUT.json", default=None, help="also write the full result here")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default ./reports/<timestamp>-plan)")
-    p.add_argument("--meshes", metavar="DIR", default=None, help="folder searched first for relative mesh paths")
+    p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None,
+                   help="folder searched first for relative mesh paths")
     p.add_argument("--mesh", default=None, help="instead of a scene: a mesh file or builtin:NAME")
     p.add_argument("--point", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"), help="reference point, mesh units")
     p.add_argument("--approach", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"), help="probe direction")

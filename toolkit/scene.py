@@ -60,6 +60,15 @@ MESHES_ENV = "TOUCHPATCH_MESHES"
 """Environment variable naming a folder where relative mesh paths are also looked up."""
 
 
+def meshes_dir_option(text: str) -> str:
+    """``--meshes DIR`` of ``run``, ``plan``, ``sweep`` and ``explore``: an existing folder,
+    refused by the parser otherwise (a typo'd folder was silently passed over, as ``reproduce``
+    does not)."""
+    if not Path(text).expanduser().is_dir():
+        raise argparse.ArgumentTypeError(f"not a folder: {text}")
+    return text
+
+
 class SceneError(ValueError):
     """A scene file is unreadable or invalid; the message names the file, key and value."""
 
@@ -737,6 +746,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser("run", help="run one experiment from a TOML scene file")
     p.add_argument("scene", help="scene file (.toml)")
     p.add_argument("--json", metavar="OUT.json", default=None, help="write the full result as JSON")
-    p.add_argument("--meshes", metavar="DIR", default=None, help="folder searched first for relative mesh paths")
+    p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None,
+                   help="folder searched first for relative mesh paths")
     p.set_defaults(func=_cmd_run)
     return p

@@ -12,7 +12,7 @@ from typing import Any
 from ..execution.engine import DaskEngine, Engine, EngineLost, InlineEngine, LocalEngine
 from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
-from ..scene import MESHES_ENV, SceneError
+from ..scene import MESHES_ENV, SceneError, meshes_dir_option
 from .compare import describe_targets
 from .merge import MIN_SITES
 from .reach import NothingReachable
@@ -206,7 +206,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--sites", type=int, default=None, metavar="N", help="budget of N sites instead of the file's (N >= 3)")
     p.add_argument("--every", type=_every, default=None, metavar="K",
                    help="merge and measure after every K sites (default after 3, 4, 6, 8, 12, 16, 24, ... sites)")
-    p.add_argument("--meshes", metavar="DIR", default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
+    p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=int, default=None, metavar="N",
                        help="local worker processes (default: one per object and strategy, at most every core; 0 = "

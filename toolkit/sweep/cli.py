@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..execution.engine import EngineLost
 from ..execution.tasks import FolderBusy
-from ..scene import MESHES_ENV, SceneError
+from ..scene import MESHES_ENV, SceneError, meshes_dir_option
 from .run import SweepInterrupted, make_engine, run_sweep
 from .spec import SweepSpecError, parse_sweep_spec
 
@@ -108,7 +108,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDR", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: local processes)")
     p.add_argument("--jobs", type=_jobs, default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")
     p.add_argument("--out", metavar="DIR", default=None, help="sweep folder (default sweeps/<name>); a second run resumes it")
-    p.add_argument("--meshes", metavar="DIR", default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
+    p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="compute at most N new scenes, then stop")
     p.add_argument("--format", choices=("auto", "parquet", "csv"), default="auto", help="results table format (auto: parquet if pyarrow)")
     p.add_argument("--no-report", action="store_true", help="do not write the summary report")
