@@ -136,3 +136,26 @@ def test_a_meshes_folder_that_does_not_exist_is_refused(argv, tmp_path, capsys):
     assert exit_.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1] == (
         f"touchpatch {argv[0]}: error: argument --meshes: not a folder: {missing}")
+
+
+def _options(name: str, parser: argparse.ArgumentParser):
+    """``(command, action)`` of every option of ``parser`` and its subcommands."""
+    parser.format_help()  # a command's parser is filled in when first used
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub, p in action.choices.items():
+                yield from _options(f"{name} {sub}", p)
+        elif action.option_strings and not isinstance(action, argparse._HelpAction):
+            yield name, action
+
+
+def test_every_option_with_a_default_states_it_in_its_help():
+    """rig demo's --seed, rig emulate's --port, plan's --standoff and sweep's --format did not."""
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    silent = [(name, a.option_strings[0], a.default) for n, p in sub.choices.items() for name, a in _options(n, p)
+              if a.default is not None and a.default is not False and a.default is not argparse.SUPPRESS
+              and "default" not in (a.help or "")]
+    assert silent == []
+    plan = sub.choices["plan"]
+    assert "default: the mesh's extent" in next(a.help for a in plan._actions if "--standoff" in a.option_strings)

@@ -767,7 +767,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--point", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"), help="reference point, mesh units")
     p.add_argument("--approach", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"), help="probe direction")
     p.add_argument("--units", default="mm", help="mesh units with --mesh: mm, cm or m (default mm)")
-    p.add_argument("--standoff", type=float, default=None, help="with --mesh: ray start behind each sample, mm")
+    p.add_argument("--standoff", type=float, default=None, help="with --mesh: ray start behind each sample, mm (default: the mesh's extent)")
     p.add_argument("--noise", type=float, default=None,
                    help="world: sensor noise sigma, mm (default the scene's sensor.noise_mm, else 0.02)")
     p.add_argument("--stiffness", type=float, default=50.0, help="world: object stiffness, N/mm (default 50)")

@@ -21,7 +21,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
     emu = sub.add_parser("emulate", help="serve emulated Adept (TCP) and joystick (pty) devices on a built-in shape")
     _scene_args(emu)
-    emu.add_argument("--port", type=int, default=0, help="loopback TCP port of the Adept emulator (0: any free)")
+    emu.add_argument("--port", type=int, default=0, help="loopback TCP port of the Adept emulator (default 0: any free)")
     emu.add_argument("--barrett", action="store_true", help="also emulate a Barrett BH8 hand on a second pty")
     emu.add_argument("--duration", type=float, default=None,
                      help="serve this many seconds, then exit (default: until Ctrl-C)")
@@ -68,7 +68,7 @@ def _scene_args(p: argparse.ArgumentParser) -> None:
                    help="emulate contact on the built-in triangle mesh (default) or the exact surface")
     p.add_argument("--stiffness", type=float, default=50.0, help="object contact stiffness, N/mm (default 50)")
     p.add_argument("--noise", type=float, default=0.0, help="joystick force noise per axis, N (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--point", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
                    help="a point near the surface, robot base frame, mm: p is where the line through it along "
                         "the approach meets the surface (default: per shape, docs/rig.md)")

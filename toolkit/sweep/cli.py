@@ -110,7 +110,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", default=None, help="sweep folder (default sweeps/<name>); a second run resumes it")
     p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="compute at most N new scenes, then stop")
-    p.add_argument("--format", choices=("auto", "parquet", "csv"), default="auto", help="results table format (auto: parquet if pyarrow)")
+    p.add_argument("--format", choices=("auto", "parquet", "csv"), default="auto", help="results table format (default auto: parquet if pyarrow, else csv)")
     p.add_argument("--no-report", action="store_true", help="do not write the summary report")
     p.add_argument("--reuse-stale", action="store_true",
                    help="keep stored results of other toolkit or library versions instead of running them again")
