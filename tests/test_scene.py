@@ -120,6 +120,11 @@ def test_run_builtin_scene_structure_and_truth(tmp_path):
     assert set(r["timing_s"]) >= {"load_mesh", "sense", "estimate", "patch_plain", "patch_regularised", "truth_libigl", "mesh_validation"}
     p = np.array(r["reference_point"])
     assert np.abs(builtin_mesh("ellipsoid").surface.value(p[None]))[0] < 1e-3  # snapped onto the surface
+    # the summary says the point it prints is not the scene's own but that one snapped
+    from toolkit.scene import summary
+
+    assert summary(r).splitlines()[1] == (f"reference point (mesh units) {np.round(p, 6).tolist()} (the scene's point "
+                                          f"snapped onto the mesh along the approach {np.round(r['approach'], 6).tolist()})")
 
 
 def test_estimate_and_patch_settings_are_honoured(tmp_path):

@@ -683,7 +683,8 @@ def summary(result: dict[str, Any]) -> str:
     """A readable multi-line summary of a :func:`run_scene` result."""
     head = [
         f"scene {result['scene_file']}: mesh {result['mesh']['name']} ({result['mesh']['faces']} faces)",
-        f"reference point (mesh units) {np.round(result['reference_point'], 6).tolist()}",
+        f"reference point (mesh units) {np.round(result['reference_point'], 6).tolist()} "
+        f"(the scene's point snapped onto the mesh along the approach {np.round(result['approach'], 6).tolist()})",
         "curves: " + ", ".join(f"{c['name']} {c['contacts']}/{c['requested']}" for c in result["curves"]),
     ]
     return "\n".join(head + summary_lines(result))
