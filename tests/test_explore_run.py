@@ -366,3 +366,15 @@ def test_the_reproduce_section_reruns_from_its_exploration_files(tmp_path, capsy
     again = json.loads((tmp_path / "again" / "numbers.json").read_text())["numbers"]["strategies"]["active"]["history"]
     keys = ("n_sites", "coverage", "chamfer_mm", "hausdorff_mm", "normal_deg_mean", "robot_s")
     assert [{k: e[k] for k in keys} for e in again] == [{k: e[k] for k in keys} for e in history if e["strategy"] == "active"]
+
+
+def test_a_continued_run_says_how_many_sites_an_earlier_run_touched(tmp_path, capsys, monkeypatch):
+    """A resumed exploration printed its sites as if it had touched them all."""
+    monkeypatch.chdir(tmp_path)
+    spec = write_spec(tmp_path, strategy="uniform", budget="sites = 3")
+    assert main(["explore", str(spec), "--jobs", "0", "--quiet"]) == 0
+    first = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("  uniform ")]
+    assert len(first) == 1 and first[0].startswith("  uniform  3 sites: ") and "earlier run" not in first[0]
+    assert main(["explore", str(spec), "--jobs", "0", "--quiet", "--sites", "4"]) == 0
+    again = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("  uniform ")]
+    assert len(again) == 1 and again[0].startswith("  uniform  4 sites (3 from an earlier run): "), again

@@ -80,6 +80,10 @@ def _line(strategy: str, res: ExploreOutcome) -> str:
     e = run.history[-1] if run.history else {}
     robot = "" if run.robot_s is None else f", {run.robot_s:.0f} robot s"
     failed = f" ({len(run.failed)} failed)" if run.failed else ""
+    # touched_now is known when the loop finished in this call (not after a Ctrl-C or a raise)
+    earlier = len(run.sites) + len(run.failed) - run.touched_now if strategy in res.jobs else 0
+    if earlier > 0:
+        failed += f" ({earlier} from an earlier run)"
     if not e:
         return f"  {strategy:<8} no site touched ({run.stop})"
     model = "" if e.get("merge_error") is None else f"; no merged surface: {e['merge_error']}"
