@@ -226,6 +226,8 @@ def test_ctrl_c_half_way_stops_the_arm_and_keeps_the_partial_session(tmp_path, e
     assert main(["rig", "touch", str(_plan(tmp_path)), "--emulate", "--out", str(out)]) == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "interrupted by Ctrl-C" in err[0] and str(out) in err[0]
+    # it says how to go on (a session folder is never continued; the real controller stays STOPPED)
+    assert err[0].endswith(f"the session so far is in {out}; a new session needs a new --out")
     emu = emulators[0]
     assert emu.adept.state == "STOPPED" and emu.adept.received[-1].endswith(" STOP")
     s = json.loads((out / "session.json").read_text())

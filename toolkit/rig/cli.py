@@ -267,8 +267,9 @@ def _touch(args: argparse.Namespace) -> int:
         session = run_session(plan, out, emulate=args.emulate, base_dir=Path(args.plan).parent,
                               real_time=args.real_time, reset=args.reset, plan_name=args.plan)
     except KeyboardInterrupt:
+        again = "a new session needs a new --out" + ("" if args.emulate else " and --reset (the controller is STOPPED)")
         print(f"touchpatch rig touch: interrupted by Ctrl-C; the pin was backed off the surface and the arm sent STOP, "
-              f"the session so far is in {out}",
+              f"the session so far is in {out}; {again}",
               file=sys.stderr)
         return 130
     except (PlanError, ValueError, OSError) as exc:
