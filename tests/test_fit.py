@@ -349,3 +349,19 @@ def test_worked_example_from_an_emulated_session_to_a_scan_validated_patch(tmp_p
     exact = exact_truth(builtin_mesh("pebble", 1.5).surface, np.array(r["reference_point_mm"]) - [350.0, 0.0, 40.0])
     e = r["estimate"]
     assert abs(e["k1"] - exact.k1) <= 3 * e["k1_std"] and abs(e["k2"] - exact.k2) <= 3 * e["k2_std"], (e, exact)
+
+
+def test_positions_in_metres_in_mm_columns_are_refused_as_a_units_mistake(tmp_path, capsys):
+    """The pebble session's curves written in metres under x_mm were fitted (k1 -18 1/mm, a
+    0.05 mm radius) without a word; in x_m columns the same numbers fit."""
+    metres = [c.with_points(c.points / 1000.0) for c in exact_curves()]
+    wrong = write_curves_csv(tmp_path / "wrong.csv", metres)  # metres under x_mm
+    assert main(["fit", str(wrong), "--out", str(tmp_path / "r1")]) == 2
+    longest = max(float(np.linalg.norm(np.ptp(c.points, axis=0))) for c in metres)
+    assert capsys.readouterr().err.strip() == (
+        f"touchpatch fit: error: {wrong}: the longest curve spans {longest:.3g} mm, implausible for touched curves "
+        "(at least 0.5 mm): are the positions in metres? (a CSV says so with columns x_m, y_m, z_m)")
+    right = tmp_path / "right.csv"
+    right.write_text(wrong.read_text().replace("x_mm,y_mm,z_mm", "x_m,y_m,z_m", 1))
+    _, result = fitted(right, reference=P)
+    assert_exact(result)

@@ -41,6 +41,9 @@ POSITION_UNITS = {"mm": 1.0, "m": 1000.0}
 MIN_CURVE_POINTS = min(AUTO_DEGREES) + 1 + WINDOW_SPARE_POINTS
 #: The fewest curves :func:`toolkit.estimate.estimate_curvature` takes.
 MIN_CURVES = 3
+#: The longest curve shorter than this (mm, end to end) is a units mistake: positions in metres
+#: in mm columns (the pebble session's 24 mm curves read as 0.026 "mm" were fitted to -18 1/mm).
+MIN_CURVE_EXTENT_MM = 0.5
 #: A curve's plane normal or approach "changes from row to row" beyond this (unit vectors).
 DIRECTION_ATOL = 1e-9
 #: session.json and curves.csv of one session must agree to this, mm (and on the unit vectors).
@@ -357,6 +360,11 @@ def _checked(raw: list[_Raw], path: Path, skipped: Sequence[str] = ()) -> list[D
     if len(curves) < MIN_CURVES:
         also = f" ({len(skipped)} skipped for errors: {', '.join(skipped)})" if skipped else ""
         raise RecordedDataError(f"{path}: {len(curves)} curve(s) to fit{also}; the estimate needs at least {MIN_CURVES}")
+    longest = max(float(np.linalg.norm(np.ptp(c.points, axis=0))) for c in curves)
+    if longest < MIN_CURVE_EXTENT_MM:
+        raise RecordedDataError(
+            f"{path}: the longest curve spans {longest:.3g} mm, implausible for touched curves (at least "
+            f"{MIN_CURVE_EXTENT_MM:g} mm): are the positions in metres? (a CSV says so with columns x_m, y_m, z_m)")
     return curves
 
 
