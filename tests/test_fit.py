@@ -365,3 +365,17 @@ def test_positions_in_metres_in_mm_columns_are_refused_as_a_units_mistake(tmp_pa
     right.write_text(wrong.read_text().replace("x_mm,y_mm,z_mm", "x_m,y_m,z_m", 1))
     _, result = fitted(right, reference=P)
     assert_exact(result)
+
+
+@pytest.mark.parametrize("scan", ["builtin:pebble", "scan.ply"])
+def test_bad_scan_units_are_named_also_for_a_built_in_scan(tmp_path, capsys, scan):
+    """--scan-units inch was ignored on a built-in scan (the run went on), and on a file the
+    error did not say which units."""
+    folder = write_session(tmp_path / "session", exact_curves())
+    if scan == "scan.ply":
+        from toolkit.mesh import export_builtin
+
+        scan = str(export_builtin("pebble", tmp_path))
+    assert main(["fit", str(folder), "--scan", scan, "--scan-units", "inch", "--out", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "touchpatch fit: error: scan units must be one of ['cm', 'm', 'mm'] or a number of mm per unit, got 'inch'")

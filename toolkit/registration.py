@@ -59,7 +59,7 @@ from ._open3d import o3d
 from .curves import DataCurve
 from .estimate import CurvatureEstimate
 from .geometry import as_points, rotation_about, to_global, unit
-from .mesh import Mesh, load_mesh
+from .mesh import Mesh, load_mesh, parse_units
 from .patch import MongePatch
 from .truth import LibiglSettings, curvature_errors, libigl_curvature, mesh_validation
 
@@ -642,6 +642,10 @@ def scan_validation(
     ValueError
         Bad units, rough pose file or curves.
     """
+    try:
+        parse_units(units)  # also for a built-in scan, whose units load_mesh ignores (built-ins are in mm)
+    except ValueError as err:
+        raise ValueError(f"scan {err}") from None
     mesh = load_mesh(mesh_path, units)
     pose = None
     if rough_pose is not None:
