@@ -159,3 +159,28 @@ def test_every_option_with_a_default_states_it_in_its_help():
     assert silent == []
     plan = sub.choices["plan"]
     assert "default: the mesh's extent" in next(a.help for a in plan._actions if "--standoff" in a.option_strings)
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "scene.toml"],
+    ["plan", "scene.toml", "--target", "0.05"],
+    ["stability", "--case", "case.toml"],
+    ["rig", "demo"],
+])
+def test_a_json_output_that_is_a_folder_is_refused_before_the_run(argv, tmp_path, capsys):
+    """It was an IsADirectoryError traceback once the run had finished."""
+    with pytest.raises(SystemExit) as exit_:
+        cli.main([*argv, "--json", str(tmp_path)])
+    assert exit_.value.code == 2
+    name = " ".join(argv[:2]) if argv[0] == "rig" else argv[0]
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"touchpatch {name}: error: argument --json: {tmp_path} is a folder; give the JSON file's name")
+
+
+def test_plan_out_that_is_a_file_is_refused_before_simulating(tmp_path, capsys):
+    """It was a FileExistsError traceback after every candidate had been simulated."""
+    out = tmp_path / "afile"
+    out.write_text("")
+    assert cli.main(["plan", "--mesh", "builtin:ellipsoid", "--point", "8", "5", "25", "--approach", "0", "0", "-1",
+                     "--target", "0.05", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == f"touchpatch plan: error: --out {out} is a file; give a folder"

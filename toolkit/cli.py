@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -43,6 +44,27 @@ COMMANDS: tuple[Command, ...] = (
             "touch an object at many sites, merge the patches into one surface and measure it against the mesh"),
     Command("rig", "toolkit.rig.cli", "physical rig: device emulators and the end-to-end demo"),
 )
+
+
+# ----------------------------------------------------------------------------- option types
+# Shared by the commands' modules; here, where importing them costs nothing.
+
+
+def json_file_option(text: str) -> str:
+    """``--json OUT.json`` of ``run``, ``plan``, ``stability --case`` and ``rig demo``: not an
+    existing folder, refused by the parser (it was an IsADirectoryError traceback after the run)."""
+    if os.path.isdir(os.path.expanduser(text)):
+        raise argparse.ArgumentTypeError(f"{text} is a folder; give the JSON file's name")
+    return text
+
+
+def meshes_dir_option(text: str) -> str:
+    """``--meshes DIR`` of ``run``, ``plan``, ``sweep`` and ``explore``: an existing folder,
+    refused by the parser otherwise (a typo'd folder was silently passed over, as ``reproduce``
+    does not)."""
+    if not os.path.isdir(os.path.expanduser(text)):
+        raise argparse.ArgumentTypeError(f"not a folder: {text}")
+    return text
 
 
 class _CommandParser(argparse.ArgumentParser):

@@ -57,7 +57,8 @@ from .rig.quality import TrackingQuality, tracker_config, tracking_quality
 from .rig.timing import RobotTime, probing_time, tracking_time
 from .rig.tracker import TrackerConfig
 from .execution.tasks import jsonable
-from .scene import SceneError, meshes_dir_option, parse_scene, resolve_mesh_path, scene_toml, validate_scene
+from .cli import json_file_option, meshes_dir_option
+from .scene import SceneError, parse_scene, resolve_mesh_path, scene_toml, validate_scene
 from .sensing import RaycastSensor, SensingError, planes_from_angles
 from .studies.common import Shape, scene_for, simulate
 
@@ -664,6 +665,8 @@ UNIT_NAMES = tuple(UNITS_MM)
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     try:
+        if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+            raise ValueError(f"--out {args.out} is a file; give a folder")
         check_target(args.target, args.confidence)
         if args.seeds < 2:
             raise ValueError(f"--seeds must be at least 2 (a quantile of one run means nothing), got {args.seeds}")
@@ -759,7 +762,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("scene", nargs="?", default=None, help="scene file (.toml): mesh, reference point, approach")
     p.add_argument("--target", type=float, required=True, help="relative error to reach, e.g. 0.02")
     p.add_argument("--confidence", type=float, default=0.9, help="quantile over noise seeds (default 0.9)")
-    p.add_argument("--json", metavar="OUT.json", default=None, help="also write the full result here")
+    p.add_argument("--json", metavar="OUT.json", type=json_file_option, default=None, help="also write the full result here")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default ./reports/<timestamp>-plan)")
     p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None,
                    help="folder searched first for relative mesh paths")

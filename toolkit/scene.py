@@ -55,18 +55,10 @@ from .sensing import (
 )
 from .verdict import judge_estimate
 from .truth import CurvatureTruth, LibiglSettings, curvature_errors, exact_truth, libigl_curvature, mesh_validation
+from .cli import json_file_option, meshes_dir_option
 
 MESHES_ENV = "TOUCHPATCH_MESHES"
 """Environment variable naming a folder where relative mesh paths are also looked up."""
-
-
-def meshes_dir_option(text: str) -> str:
-    """``--meshes DIR`` of ``run``, ``plan``, ``sweep`` and ``explore``: an existing folder,
-    refused by the parser otherwise (a typo'd folder was silently passed over, as ``reproduce``
-    does not)."""
-    if not Path(text).expanduser().is_dir():
-        raise argparse.ArgumentTypeError(f"not a folder: {text}")
-    return text
 
 
 class SceneError(ValueError):
@@ -746,7 +738,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``touchpatch run SCENE.toml [--json OUT.json] [--meshes DIR]``."""
     p = subparsers.add_parser("run", help="run one experiment from a TOML scene file")
     p.add_argument("scene", help="scene file (.toml)")
-    p.add_argument("--json", metavar="OUT.json", default=None, help="write the full result as JSON")
+    p.add_argument("--json", metavar="OUT.json", type=json_file_option, default=None, help="write the full result as JSON")
     p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None,
                    help="folder searched first for relative mesh paths")
     p.set_defaults(func=_cmd_run)

@@ -12,7 +12,8 @@ from typing import Any
 from ..execution.engine import DaskEngine, Engine, EngineLost, InlineEngine, LocalEngine
 from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
-from ..scene import MESHES_ENV, SceneError, meshes_dir_option
+from ..cli import meshes_dir_option
+from ..scene import MESHES_ENV, SceneError
 from .compare import describe_targets
 from .merge import MIN_SITES
 from .reach import NothingReachable

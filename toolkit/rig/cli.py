@@ -13,6 +13,8 @@ import sys
 import threading
 from pathlib import Path
 
+from ..cli import json_file_option
+
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``rig`` with its ``emulate``, ``demo`` and ``touch`` subcommands on ``subparsers``."""
@@ -33,7 +35,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     demo.add_argument("--spacing", type=float, default=0.5, help="control step along the curve, mm (default 0.5)")
     demo.add_argument("--log", default=None,
                       help="contact log (JSON lines), default rig-contacts-<time>.jsonl in the current directory")
-    demo.add_argument("--json", default=None, metavar="OUT.json", help="write the full result here")
+    demo.add_argument("--json", type=json_file_option, default=None, metavar="OUT.json", help="write the full result here")
     demo.add_argument("--real-time", action="store_true",
                       help="the emulators take every MOVE's and reading's modelled duration in wall time")
     demo.add_argument("--plan", default=None, metavar="PLAN.toml",

@@ -15,6 +15,7 @@ from typing import Any, Callable, Sequence
 
 from ..execution.tasks import FolderBusy, Task, folder_lock, run_tasks, write_json
 from ..execution.engine import DaskEngine, EngineLost
+from ..cli import json_file_option
 from ..scene import scene_toml
 from .common import Config, find_meshes, reports_dir
 from .tables import (
@@ -367,7 +368,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     _common(p)
     p.add_argument("--case", metavar="FILE.toml", default=None,
                    help="re-run one case from its file (a report's scenes/st-*.toml) and print its outcome, why and numbers")
-    p.add_argument("--json", metavar="OUT.json", default=None, help="with --case: also write the case's result as JSON")
+    p.add_argument("--json", metavar="OUT.json", type=json_file_option, default=None, help="with --case: also write the case's result as JSON")
     p.set_defaults(func=_stability_cmd(_cmd(["stability"], "stability", strict=True)))
 
 

@@ -9,7 +9,8 @@ from pathlib import Path
 
 from ..execution.engine import EngineLost
 from ..execution.tasks import FolderBusy
-from ..scene import MESHES_ENV, SceneError, meshes_dir_option
+from ..cli import meshes_dir_option
+from ..scene import MESHES_ENV, SceneError
 from .run import SweepInterrupted, make_engine, run_sweep
 from .spec import SweepSpecError, parse_sweep_spec
 
