@@ -28,3 +28,14 @@ def test_bad_values_are_one_line_and_exit_2(capsys, args, message):
 def test_the_fewest_points_run(capsys):
     assert main(["demo", "--points", "5"]) == 0
     assert "Three exact data curves of 5 points" in capsys.readouterr().out
+
+
+def test_the_tables_state_their_units(capsys):
+    """The normal error was printed as '0.00e+00d' under 'normal err', the curvatures without a unit."""
+    assert main(["demo"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "k1, k2 in 1/mm (convex negative); normal error in degrees." in lines
+    assert any(ln.startswith("surface ") and "normal (deg)" in ln for ln in lines)
+    assert any(ln.startswith("patch ") and ln.endswith("data err (mm)  verify err (mm)") for ln in lines)
+    sphere = next(ln for ln in lines if ln.startswith("sphere r=25"))
+    assert "     0.00e+00  (degree " in sphere and "e+00d" not in sphere

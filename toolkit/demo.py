@@ -25,7 +25,9 @@ def demo(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     print(f"Three exact data curves of {args.points} points, planes 60 deg apart, tilted 0/10/20 deg;"
           f" noise sigma {args.noise} mm.\n")
-    header = f"{'surface':34s} {'k1 est':>10s} {'k1 exact':>10s} {'k2 est':>10s} {'k2 exact':>10s} {'normal err':>10s}  joint fit"
+    print("k1, k2 in 1/mm (convex negative); normal error in degrees.")
+    header = (f"{'surface':34s} {'k1 est':>10s} {'k1 exact':>10s} {'k2 est':>10s} {'k2 exact':>10s} "
+              f"{'normal (deg)':>12s}  joint fit")
     print(header)
     print("-" * len(header))
     for label, surface, point in DEMO_CASES:
@@ -40,7 +42,7 @@ def demo(args: argparse.Namespace) -> int:
         err = np.degrees(np.arccos(np.clip(est.normal @ exact.normal[0], -1, 1)))
         fits = f"(degree {est.joint.degree}, radius {est.joint.half_window:.2g} mm)"
         flag = "  [umbilic]" if est.umbilic else ""
-        print(f"{label:34s} {est.k1:10.6f} {exact.k1[0]:10.6f} {est.k2:10.6f} {exact.k2[0]:10.6f} {err:9.2e}d  {fits}{flag}")
+        print(f"{label:34s} {est.k1:10.6f} {exact.k1[0]:10.6f} {est.k2:10.6f} {exact.k2[0]:10.6f} {err:12.2e}  {fits}{flag}")
 
     # Folding: the thesis's bottle-neck experiment (Table 3.1) on an exact hyperbolic neck.
     surface, p = analytic.Torus(81.7, 23.6), np.array([58.1, 0.0, 0.0])
@@ -51,10 +53,10 @@ def demo(args: argparse.Namespace) -> int:
     data_pts = np.vstack([c.points for c in data])
     verify_pts = np.vstack([c.points for c in verify])
     print("\nHyperbolic neck (as thesis Table 3.1), 3 x 19 data points with 0.02 mm noise, 9 x 19 verification points:")
-    print(f"{'patch':24s} {'TAGC':>10s} {'data err mm':>12s} {'verify err mm':>14s}")
+    print(f"{'patch':24s} {'TAGC':>10s} {'data err (mm)':>14s} {'verify err (mm)':>16s}")
     for label, weight in (("plain least squares", 0.0), ("regularised, lambda 0.3", 0.3)):
         patch = fit_patch(data, est, tagc_weight=weight)
-        print(f"{label:24s} {patch.tagc:10.4f} {patch.mean_abs_error(data_pts):12.4f} {patch.mean_abs_error(verify_pts):14.4f}")
+        print(f"{label:24s} {patch.tagc:10.4f} {patch.mean_abs_error(data_pts):14.4f} {patch.mean_abs_error(verify_pts):16.4f}")
     print("(thesis, real bottle: TAGC 16.3026 -> 0.0083, verification error 13.0042 -> 0.0826 mm)")
     return 0
 
