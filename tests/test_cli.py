@@ -184,3 +184,17 @@ def test_plan_out_that_is_a_file_is_refused_before_simulating(tmp_path, capsys):
     assert cli.main(["plan", "--mesh", "builtin:ellipsoid", "--point", "8", "5", "25", "--approach", "0", "0", "-1",
                      "--target", "0.05", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip() == f"touchpatch plan: error: --out {out} is a file; give a folder"
+
+
+@pytest.mark.parametrize("argv", [["sweep", "spec.toml", "--jobs", "0"], ["explore", "explore.toml", "--jobs", "0"]])
+def test_sweep_and_explore_out_that_is_a_file_is_one_plain_line(argv, tmp_path, capsys):
+    """It was "[Errno 17] File exists: 'af'"."""
+    out = tmp_path / "afile"
+    out.write_text("")
+    assert cli.main([*argv, "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == f"touchpatch {argv[0]}: error: --out {out} is a file; give a folder"
+
+
+def test_error_text_names_an_os_errors_file_and_reason():
+    assert cli.error_text(FileExistsError(17, "File exists", "af")) == "af: File exists"
+    assert cli.error_text(ValueError("bad value")) == "bad value"

@@ -67,6 +67,14 @@ def meshes_dir_option(text: str) -> str:
     return text
 
 
+def error_text(err: BaseException) -> str:
+    """An error's one line: an OSError as its file and reason (``af: File exists``, not
+    ``[Errno 17] File exists: 'af'``), anything else as its message."""
+    if isinstance(err, OSError) and err.filename is not None and err.strerror:
+        return f"{err.filename}: {err.strerror}"
+    return str(err)
+
+
 class _CommandParser(argparse.ArgumentParser):
     """A command's parser, filled in by its module's ``add_cli`` when it first parses or prints help."""
 

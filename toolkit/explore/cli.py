@@ -12,7 +12,7 @@ from typing import Any
 from ..execution.engine import DaskEngine, Engine, EngineLost, InlineEngine, LocalEngine
 from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
-from ..cli import meshes_dir_option
+from ..cli import error_text, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
 from .compare import describe_targets
 from .merge import MIN_SITES
@@ -149,6 +149,8 @@ def _every(text: str) -> int:
 
 def _cmd_explore(args: argparse.Namespace) -> int:
     try:
+        if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+            raise ValueError(f"--out {args.out} is a file; give a folder")
         folders = _folders(args.files, args.out)
         n_jobs = sum(len(parse_explore(f).strategies) if args.strategy is None else (2 if args.strategy == "both" else 1)
                      for f in args.files)
@@ -167,7 +169,7 @@ def _cmd_explore(args: argparse.Namespace) -> int:
         print(f"touchpatch explore: error: {err}{hint}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except (ExploreSpecError, ExploreError, SceneError, NothingReachable, FolderBusy, ValueError, OSError) as err:
-        print(f"touchpatch explore: error: {err}", file=sys.stderr)
+        print(f"touchpatch explore: error: {error_text(err)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     for res in results:
         print_outcome(res)

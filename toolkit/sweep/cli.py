@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..execution.engine import EngineLost
 from ..execution.tasks import FolderBusy
-from ..cli import meshes_dir_option
+from ..cli import error_text, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
 from .run import SweepInterrupted, make_engine, run_sweep
 from .spec import SweepSpecError, parse_sweep_spec
@@ -48,6 +48,8 @@ def _jobs(text: str) -> int:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
+        if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+            raise ValueError(f"--out {args.out} is a file; give a folder")
         spec = parse_sweep_spec(args.spec)
         engine = make_engine(args.jobs, args.scheduler)
         out = Path(args.out) if args.out else Path("sweeps") / spec.name
@@ -66,7 +68,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_BAD_INPUT
     except (SweepSpecError, SceneError, ValueError, OSError, FolderBusy) as err:
-        print(f"touchpatch sweep: error: {err}", file=sys.stderr)
+        print(f"touchpatch sweep: error: {error_text(err)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     for m in res.plan.meshes:
         if len(m.selection) < spec.points["per_mesh"]:
