@@ -262,3 +262,17 @@ def test_a_target_of_one_or_more_is_refused_as_a_percentage(tmp_path, capsys, ta
     err = capsys.readouterr().err.strip()
     assert err == (f"touchpatch plan: error: target is a relative error below 1 (0.02 is 2 %), got {float(target)!r}: "
                    f"for {target} % give {float(target) / 100:g}")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--half-lengths", "0"], "--half-lengths must be positive (mm), got 0"),
+    (["--half-lengths", "10", "-5"], "--half-lengths must be positive (mm), got -5"),
+    (["--grid-rings", "0"], "--grid-rings must be at least 2 (a diameter's fit needs 5 probes), got 0"),
+    (["--curves", "--grid-diameters"], "no candidate plans: --curves and --grid-diameters are both empty"),
+])
+def test_bad_candidate_options_are_named(tmp_path, capsys, args, message):
+    """--grid-rings 0 was a ZeroDivisionError traceback; a zero or negative half length, or no
+    curves and no grids, said "every --spacings value exceeds every half length"."""
+    assert main(["plan", "--mesh", "builtin:ellipsoid", "--point", "8", "5", "25", "--approach", "0", "0", "-1",
+                 "--target", "0.05", "--seeds", "2", *args, "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip() == f"touchpatch plan: error: {message}"

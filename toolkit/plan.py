@@ -674,6 +674,14 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         noise = args.noise if args.noise is not None else (scene_noise if scene_noise is not None else 0.02)
         world = WorldConditions(float(noise), float(args.stiffness))
         halves = args.half_lengths or [f * scale for f in HALF_LENGTH_FACTORS]
+        bad = [h for h in halves if not (math.isfinite(h) and h > 0)]
+        if bad:
+            raise ValueError(f"--half-lengths must be positive (mm), got {bad[0]:g}")
+        bad = [r for r in args.grid_rings if r < 2]
+        if bad:
+            raise ValueError(f"--grid-rings must be at least 2 (a diameter's fit needs 5 probes), got {bad[0]}")
+        if not args.curves and not args.grid_diameters:
+            raise ValueError("no candidate plans: --curves and --grid-diameters are both empty")
         plans = candidate_plans(args.curves, halves, args.spacings, args.speeds, args.grid_diameters, args.grid_rings)
         if not plans:
             raise ValueError("no candidate plans: every --spacings value exceeds every half length")
