@@ -403,3 +403,16 @@ def test_the_documented_example_plan_passes_the_workspace_check():
     plan = read_tracking_plan(ROOT / "docs" / "touch-plan.toml")
     check_workspace(plan, plan.tracker_config(), SensorMount(), Workspace())
     assert plan.joystick_url.startswith("/dev/ttyUSB0?") and plan.emulate_mesh == "builtin:ellipsoid"
+
+
+def test_a_plan_of_fewer_curves_than_fit_needs_says_so_before_touching(tmp_path, capsys):
+    """A two-curve plan ran to a 'complete' session that touchpatch fit then refused."""
+    from toolkit.recorded import MIN_CURVES
+    from toolkit.rig.cli import MIN_FIT_CURVES
+
+    assert MIN_FIT_CURVES == MIN_CURVES
+    plan = _plan(tmp_path, azimuths=(0.0, 90.0))
+    assert main(["rig", "touch", str(plan), "--emulate", "--out", str(tmp_path / "s")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0] == (f"touchpatch rig touch: note: {plan} has 2 curve(s) (curves.azimuths_deg); "
+                      "touchpatch fit needs at least 3 to estimate")
