@@ -416,3 +416,16 @@ def test_a_plan_of_fewer_curves_than_fit_needs_says_so_before_touching(tmp_path,
     err = capsys.readouterr().err.strip().splitlines()
     assert err[0] == (f"touchpatch rig touch: note: {plan} has 2 curve(s) (curves.azimuths_deg); "
                       "touchpatch fit needs at least 3 to estimate")
+
+
+def test_a_bad_emulated_object_is_named_and_leaves_no_session_folder(tmp_path, capsys):
+    """It left a session folder (plan.toml, wire.log, session.json) and did not name the key."""
+    plan = tmp_path / "plan.toml"
+    plan.write_text(_plan(tmp_path).read_text().replace('"builtin:ellipsoid"', '"builtin:elipsoid"'))
+    assert '"builtin:elipsoid"' in plan.read_text()
+    out = tmp_path / "s"
+    assert main(["rig", "touch", str(plan), "--emulate", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"touchpatch rig touch: {plan}: [emulate] mesh = 'builtin:elipsoid': unknown built-in mesh 'elipsoid'; "
+        "expected one of ['ellipsoid', 'torus', 'bottle', 'pebble', 'saddle']")
+    assert not out.exists()

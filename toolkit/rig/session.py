@@ -265,6 +265,12 @@ def run_session(plan: TrackingPlan, out_dir: str | Path, *, emulate: bool = Fals
     out = Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise PlanError(f"{out}: the session folder exists and is not empty; give a new --out")
+    world = None
+    if emulate:  # before the session folder is made: a bad [emulate] object leaves nothing behind
+        try:
+            _, world = emulated_world(plan, base_dir)
+        except (OSError, ValueError) as err:
+            raise PlanError(f"{plan_name}: [emulate] mesh = {plan.emulate_mesh!r}: {err}") from None
     out.mkdir(parents=True, exist_ok=True)
     write_tracking_plan(plan, out / "plan.toml")
     stiffness = plan.stiffness_n_per_mm or DEFAULT_STIFFNESS_N_PER_MM
@@ -287,7 +293,6 @@ def run_session(plan: TrackingPlan, out_dir: str | Path, *, emulate: bool = Fals
             if emulate:
                 from .demo import start_emulators
 
-                _, world = emulated_world(plan, base_dir)
                 emu = stack.enter_context(start_emulators(world, stiffness_n_per_mm=stiffness, real_time=real_time,
                                                           barrett=plan.barrett_url is not None))
                 urls = {**dict.fromkeys(urls), **emu.urls}
