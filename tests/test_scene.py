@@ -123,6 +123,7 @@ def test_run_builtin_scene_structure_and_truth(tmp_path):
     # the summary says the point it prints is not the scene's own but that one snapped
     from toolkit.scene import summary
 
+    assert f"{'patch':18s} {'TAGC':>9s}  data err (mm)  verify err (mm)" in summary(r).splitlines()
     assert summary(r).splitlines()[1] == (f"reference point (mesh units) {np.round(p, 6).tolist()} (the scene's point "
                                           f"snapped onto the mesh along the approach {np.round(r['approach'], 6).tolist()})")
 

@@ -705,10 +705,10 @@ def summary_lines(result: dict[str, Any]) -> list[str]:
     if v["libigl"] is not None:
         lines.append(f"agreement with libigl ({'a check' if v['exact'] is not None else 'not a truth on a scan'}): "
                      f"{v['libigl']['outcome']}: {v['libigl']['why']}")
-    lines.append(f"{'patch':18s} {'TAGC':>9s} {'data err mm':>12s} {'verify err mm':>14s}")
+    lines.append(f"{'patch':18s} {'TAGC':>9s} {'data err (mm)':>14s} {'verify err (mm)':>16s}")
     for label in ("plain", "regularised"):
         q = pt[label]
-        lines.append(f"{label:18s} {q['tagc']:9.4f} {q['err_data']:12.4f} {_fmt(q['err_verify'], '14.4f'):>14s}")
+        lines.append(f"{label:18s} {q['tagc']:9.4f} {q['err_data']:14.4f} {_fmt(q['err_verify'], '16.4f'):>16s}")
     if mv is not None:
         lines.append(
             f"mesh validation (Sec. 3.4.1): data vs mesh {_fmt(mv['error_data_mm'], '.4f')} mm, "
