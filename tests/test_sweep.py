@@ -97,6 +97,8 @@ def _raw(**changes):
         ({"points__approach": "sideways"}, r"points\.approach must be .*got 'sideways'"),
         ({"points__spacing": 3}, r"unknown key points\.spacing = 3"),
         ({"settings": {"sensor.noise": [0.1]}}, r"settings key 'sensor\.noise'"),
+        ({"settings": {"sensor.noise_mn": [0.1]}},
+         r"settings key 'sensor\.noise_mn' .* = \[0\.1\] \(did you mean 'sensor\.noise_mm'\?\)$"),
         ({"settings": {"reference.point": [[0, 0, 0]]}}, r"settings key 'reference\.point'"),
         ({"settings": {"sensor.noise_mm": 0.1}}, r"settings\.\"sensor\.noise_mm\" must be a non-empty list, got 0\.1|must be a non-empty list of values, got 0\.1"),
         ({"settings": {"sensor.noise_mm": [-1.0]}}, r"sensor\.noise_mm must be a number >= 0 \(mm\), got -1\.0"),

@@ -3,6 +3,7 @@ settings, read from TOML and checked key by key (format in ``docs/sweep.md``).""
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import itertools
 import json
@@ -195,9 +196,12 @@ def validate_sweep_spec(raw: dict[str, Any], path: str | Path = "<sweep>") -> Sw
     for key, values in grid.items():
         section, _, name = key.partition(".")
         if section in ("mesh", "reference") or section not in SCHEMA or name not in SCHEMA.get(section, {}):
+            known = [f"{sec}.{k}" for sec, keys in SCHEMA.items() if sec not in ("mesh", "reference") for k in keys]
+            close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise SweepSpecError(
                 f"{where}: settings key {key!r} must be \"section.key\" of a scene key outside [mesh] and [reference] "
-                f"(for example \"sensor.noise_mm\"), got {key!r} = {values!r}")
+                f"(for example \"sensor.noise_mm\"), got {key!r} = {values!r}{hint}")
         if not isinstance(values, list) or not values:
             raise SweepSpecError(f"{where}: settings.\"{key}\" must be a non-empty list of values, got {values!r}")
         axes.append((key, values))
