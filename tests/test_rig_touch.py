@@ -426,6 +426,19 @@ def test_a_bad_emulated_object_is_named_and_leaves_no_session_folder(tmp_path, c
     out = tmp_path / "s"
     assert main(["rig", "touch", str(plan), "--emulate", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip() == (
-        f"touchpatch rig touch: {plan}: [emulate] mesh = 'builtin:elipsoid': unknown built-in mesh 'elipsoid'; "
+        f"touchpatch rig touch: error: {plan}: [emulate] mesh = 'builtin:elipsoid': unknown built-in mesh 'elipsoid'; "
         "expected one of ['ellipsoid', 'torus', 'bottle', 'pebble', 'saddle']")
     assert not out.exists()
+
+
+def test_errors_read_like_every_other_command_s(tmp_path, capsys):
+    """rig touch and rig demo --plan printed "touchpatch rig touch: FILE: ..." without the
+    "error:" every other command's one-line error has."""
+    plan = tmp_path / "plan.toml"
+    plan.write_text(_plan(tmp_path).read_text().replace("speed_mm_s", "sped_mm_s", 1))
+    for cmd in (["rig", "touch", str(plan), "--emulate", "--out", str(tmp_path / "s")], ["rig", "demo", "--plan", str(plan)]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"touchpatch rig {cmd[1]}: error: {plan}: unknown key plan.sped_mm_s"), err
+    assert main(["rig", "touch", str(plan), "--real-time"]) == 2
+    assert capsys.readouterr().err.strip() == "touchpatch rig touch: error: --real-time needs --emulate"

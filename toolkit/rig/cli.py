@@ -210,7 +210,7 @@ def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
 
     given = [k for k, v in args.scene_defaults.items() if getattr(args, k) != v]
     if given:
-        print("touchpatch rig demo: --plan sets the object and the tracking itself; drop "
+        print("touchpatch rig demo: error: --plan sets the object and the tracking itself; drop "
               + ", ".join("--" + k.replace("_", "-") for k in given), file=sys.stderr)
         return 2
     try:
@@ -219,7 +219,7 @@ def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
                            base_dir=Path(args.plan).parent,
                            noise_n=args.noise, seed=args.seed)
     except (PlanError, ValueError, OSError) as exc:
-        print(f"touchpatch rig demo: {exc}", file=sys.stderr)
+        print(f"touchpatch rig demo: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
@@ -266,7 +266,7 @@ def _touch(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else default_session_dir()
     if args.real_time and not args.emulate:
-        print("touchpatch rig touch: --real-time needs --emulate", file=sys.stderr)
+        print("touchpatch rig touch: error: --real-time needs --emulate", file=sys.stderr)
         return 2
     try:
         plan = read_tracking_plan(args.plan)
@@ -282,11 +282,11 @@ def _touch(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 130
     except (PlanError, ValueError, OSError) as exc:
-        print(f"touchpatch rig touch: {exc}", file=sys.stderr)
+        print(f"touchpatch rig touch: error: {exc}", file=sys.stderr)
         return 2
     except RigError as exc:
         where = f"; the session record is in {out}" if (out / "session.json").exists() else ""
-        print(f"touchpatch rig touch: device check failed: {type(exc).__name__}: {exc}{where}", file=sys.stderr)
+        print(f"touchpatch rig touch: error: device check failed: {type(exc).__name__}: {exc}{where}", file=sys.stderr)
         return 1
     print("\n".join(summary_lines(session, plan, out)))
     if not session["complete"]:
