@@ -119,3 +119,82 @@ def test_description_and_epilog_reach_the_command(monkeypatch, capsys):
         cli.main(["fake", "--help"])
     out = capsys.readouterr().out
     assert "What fake does." in out and "See docs." in out and "--level" in out
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "scene.toml"],
+    ["plan", "scene.toml", "--target", "0.05"],
+    ["sweep", "spec.toml"],
+    ["explore", "explore.toml"],
+])
+def test_a_meshes_folder_that_does_not_exist_is_refused(argv, tmp_path, capsys):
+    """``--meshes /typo`` was passed over silently (the mesh was found elsewhere, or the error
+    named every other place), where ``reproduce`` refuses it."""
+    missing = tmp_path / "no-such-folder"
+    with pytest.raises(SystemExit) as exit_:
+        cli.main([*argv, "--meshes", str(missing)])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"touchpatch {argv[0]}: error: argument --meshes: not a folder: {missing}")
+
+
+def _options(name: str, parser: argparse.ArgumentParser):
+    """``(command, action)`` of every option of ``parser`` and its subcommands."""
+    parser.format_help()  # a command's parser is filled in when first used
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub, p in action.choices.items():
+                yield from _options(f"{name} {sub}", p)
+        elif action.option_strings and not isinstance(action, argparse._HelpAction):
+            yield name, action
+
+
+def test_every_option_with_a_default_states_it_in_its_help():
+    """rig demo's --seed, rig emulate's --port, plan's --standoff and sweep's --format did not."""
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    silent = [(name, a.option_strings[0], a.default) for n, p in sub.choices.items() for name, a in _options(n, p)
+              if a.default is not None and a.default is not False and a.default is not argparse.SUPPRESS
+              and "default" not in (a.help or "")]
+    assert silent == []
+    plan = sub.choices["plan"]
+    assert "default: the mesh's extent" in next(a.help for a in plan._actions if "--standoff" in a.option_strings)
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "scene.toml"],
+    ["plan", "scene.toml", "--target", "0.05"],
+    ["stability", "--case", "case.toml"],
+    ["rig", "demo"],
+])
+def test_a_json_output_that_is_a_folder_is_refused_before_the_run(argv, tmp_path, capsys):
+    """It was an IsADirectoryError traceback once the run had finished."""
+    with pytest.raises(SystemExit) as exit_:
+        cli.main([*argv, "--json", str(tmp_path)])
+    assert exit_.value.code == 2
+    name = " ".join(argv[:2]) if argv[0] == "rig" else argv[0]
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"touchpatch {name}: error: argument --json: {tmp_path} is a folder; give the JSON file's name")
+
+
+def test_plan_out_that_is_a_file_is_refused_before_simulating(tmp_path, capsys):
+    """It was a FileExistsError traceback after every candidate had been simulated."""
+    out = tmp_path / "afile"
+    out.write_text("")
+    assert cli.main(["plan", "--mesh", "builtin:ellipsoid", "--point", "8", "5", "25", "--approach", "0", "0", "-1",
+                     "--target", "0.05", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == f"touchpatch plan: error: --out {out} is a file; give a folder"
+
+
+@pytest.mark.parametrize("argv", [["sweep", "spec.toml", "--jobs", "0"], ["explore", "explore.toml", "--jobs", "0"]])
+def test_sweep_and_explore_out_that_is_a_file_is_one_plain_line(argv, tmp_path, capsys):
+    """It was "[Errno 17] File exists: 'af'"."""
+    out = tmp_path / "afile"
+    out.write_text("")
+    assert cli.main([*argv, "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == f"touchpatch {argv[0]}: error: --out {out} is a file; give a folder"
+
+
+def test_error_text_names_an_os_errors_file_and_reason():
+    assert cli.error_text(FileExistsError(17, "File exists", "af")) == "af: File exists"
+    assert cli.error_text(ValueError("bad value")) == "bad value"

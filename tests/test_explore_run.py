@@ -239,6 +239,19 @@ def test_a_budget_of_fewer_than_three_sites_on_the_command_line_is_refused(tmp_p
     assert code == 2 and "--sites 2 is too small" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("every", ["0", "-2"])
+def test_every_below_one_is_refused_before_any_touch(tmp_path, capsys, monkeypatch, every):
+    """Each strategy's loop raised "every must be an integer >= 1", exit 1, a report folder made."""
+    monkeypatch.chdir(tmp_path)
+    spec = write_spec(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        main(["explore", str(spec), "--every", every, "--quiet"])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"touchpatch explore: error: argument --every: must be an integer >= 1 (sites between measurements), got {every}")
+    assert not (tmp_path / "reports").exists()
+
+
 def test_a_folder_of_another_exploration_is_refused_before_any_touch(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     a = write_spec(tmp_path, "a", budget="sites = 3")
@@ -353,3 +366,15 @@ def test_the_reproduce_section_reruns_from_its_exploration_files(tmp_path, capsy
     again = json.loads((tmp_path / "again" / "numbers.json").read_text())["numbers"]["strategies"]["active"]["history"]
     keys = ("n_sites", "coverage", "chamfer_mm", "hausdorff_mm", "normal_deg_mean", "robot_s")
     assert [{k: e[k] for k in keys} for e in again] == [{k: e[k] for k in keys} for e in history if e["strategy"] == "active"]
+
+
+def test_a_continued_run_says_how_many_sites_an_earlier_run_touched(tmp_path, capsys, monkeypatch):
+    """A resumed exploration printed its sites as if it had touched them all."""
+    monkeypatch.chdir(tmp_path)
+    spec = write_spec(tmp_path, strategy="uniform", budget="sites = 3")
+    assert main(["explore", str(spec), "--jobs", "0", "--quiet"]) == 0
+    first = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("  uniform ")]
+    assert len(first) == 1 and first[0].startswith("  uniform  3 sites: ") and "earlier run" not in first[0]
+    assert main(["explore", str(spec), "--jobs", "0", "--quiet", "--sites", "4"]) == 0
+    again = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("  uniform ")]
+    assert len(again) == 1 and again[0].startswith("  uniform  4 sites (3 from an earlier run): "), again

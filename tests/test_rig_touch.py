@@ -239,6 +239,8 @@ def test_ctrl_c_half_way_stops_the_arm_and_keeps_the_partial_session(tmp_path, e
     assert main(["rig", "touch", str(_plan(tmp_path)), "--emulate", "--out", str(out)]) == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "interrupted by Ctrl-C" in err[0] and str(out) in err[0]
+    # it says how to go on (a session folder is never continued; the real controller stays STOPPED)
+    assert err[0].endswith(f"the session so far is in {out}; a new session needs a new --out")
     emu = emulators[0]
     assert emu.adept.state == "STOPPED" and emu.adept.received[-1].endswith(" STOP")
     s = json.loads((out / "session.json").read_text())
@@ -414,3 +416,42 @@ def test_the_documented_example_plan_passes_the_workspace_check():
     plan = read_tracking_plan(ROOT / "docs" / "touch-plan.toml")
     check_workspace(plan, plan.tracker_config(), SensorMount(), Workspace())
     assert plan.joystick_url.startswith("/dev/ttyUSB0?") and plan.emulate_mesh == "builtin:ellipsoid"
+
+
+def test_a_plan_of_fewer_curves_than_fit_needs_says_so_before_touching(tmp_path, capsys):
+    """A two-curve plan ran to a 'complete' session that touchpatch fit then refused."""
+    from toolkit.recorded import MIN_CURVES
+    from toolkit.rig.cli import MIN_FIT_CURVES
+
+    assert MIN_FIT_CURVES == MIN_CURVES
+    plan = _plan(tmp_path, azimuths=(0.0, 90.0))
+    assert main(["rig", "touch", str(plan), "--emulate", "--out", str(tmp_path / "s")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0] == (f"touchpatch rig touch: note: {plan} has 2 curve(s) (curves.azimuths_deg); "
+                      "touchpatch fit needs at least 3 to estimate")
+
+
+def test_a_bad_emulated_object_is_named_and_leaves_no_session_folder(tmp_path, capsys):
+    """It left a session folder (plan.toml, wire.log, session.json) and did not name the key."""
+    plan = tmp_path / "plan.toml"
+    plan.write_text(_plan(tmp_path).read_text().replace('"builtin:ellipsoid"', '"builtin:elipsoid"'))
+    assert '"builtin:elipsoid"' in plan.read_text()
+    out = tmp_path / "s"
+    assert main(["rig", "touch", str(plan), "--emulate", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"touchpatch rig touch: error: {plan}: [emulate] mesh = 'builtin:elipsoid': unknown built-in mesh 'elipsoid'; "
+        "expected one of ['ellipsoid', 'torus', 'bottle', 'pebble', 'saddle']")
+    assert not out.exists()
+
+
+def test_errors_read_like_every_other_command_s(tmp_path, capsys):
+    """rig touch and rig demo --plan printed "touchpatch rig touch: FILE: ..." without the
+    "error:" every other command's one-line error has."""
+    plan = tmp_path / "plan.toml"
+    plan.write_text(_plan(tmp_path).read_text().replace("speed_mm_s", "sped_mm_s", 1))
+    for cmd in (["rig", "touch", str(plan), "--emulate", "--out", str(tmp_path / "s")], ["rig", "demo", "--plan", str(plan)]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"touchpatch rig {cmd[1]}: error: {plan}: unknown key plan.sped_mm_s"), err
+    assert main(["rig", "touch", str(plan), "--real-time"]) == 2
+    assert capsys.readouterr().err.strip() == "touchpatch rig touch: error: --real-time needs --emulate"

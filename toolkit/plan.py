@@ -57,6 +57,7 @@ from .rig.quality import TrackingQuality, tracker_config, tracking_quality
 from .rig.timing import RobotTime, probing_time, tracking_time
 from .rig.tracker import TrackerConfig
 from .execution.tasks import jsonable
+from .cli import json_file_option, meshes_dir_option
 from .scene import SceneError, parse_scene, resolve_mesh_path, scene_toml, validate_scene
 from .sensing import RaycastSensor, SensingError, planes_from_angles
 from .studies.common import Shape, scene_for, simulate
@@ -526,9 +527,13 @@ class PlanChoice:
 
 
 def check_target(target: float, confidence: float) -> None:
-    """ValueError unless ``target > 0`` and ``0 < confidence < 1``."""
+    """ValueError unless ``0 < target < 1`` and ``0 < confidence < 1``. A target of 1 or more
+    is a relative error of 100 % or more: almost surely a percentage (2 for 2 %)."""
     if not (math.isfinite(target) and target > 0):
         raise ValueError(f"target must be a positive number (a relative error, e.g. 0.02), got {target!r}")
+    if target >= 1:
+        raise ValueError(f"target is a relative error below 1 (0.02 is 2 %), got {target!r}: "
+                         f"for {target:g} % give {target / 100:g}")
     if not (math.isfinite(confidence) and 0 < confidence < 1):
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
 
@@ -602,7 +607,10 @@ def unreachable_message(choice: PlanChoice) -> str:
     """What to say when no plan reaches the target."""
     q = f"p{100 * choice.confidence:g}"
     if choice.best is None:
-        return f"no candidate plan is feasible here (see the infeasible plans); target {_pct(choice.target)} not reached"
+        reasons = list(dict.fromkeys(r.reason for r in choice.infeasible if r.reason))
+        why = "; ".join(reasons[:3]) + (f"; and {len(reasons) - 3} more reasons" if len(reasons) > 3 else "")
+        return (f"no candidate plan is feasible here ({why or 'no reason given'}; every plan's reason: "
+                f"plan.json \"infeasible\"); target {_pct(choice.target)} not reached")
     return (f"no candidate plan reaches {_pct(choice.target)} at {q}: the best reachable is "
             f"{_pct(choice.best.score(choice.confidence))} ({choice.best.plan.label}) at "
             f"{choice.best.robot_s:.1f} robot seconds")
@@ -657,6 +665,8 @@ UNIT_NAMES = tuple(UNITS_MM)
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     try:
+        if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+            raise ValueError(f"--out {args.out} is a file; give a folder")
         check_target(args.target, args.confidence)
         if args.seeds < 2:
             raise ValueError(f"--seeds must be at least 2 (a quantile of one run means nothing), got {args.seeds}")
@@ -664,6 +674,14 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         noise = args.noise if args.noise is not None else (scene_noise if scene_noise is not None else 0.02)
         world = WorldConditions(float(noise), float(args.stiffness))
         halves = args.half_lengths or [f * scale for f in HALF_LENGTH_FACTORS]
+        bad = [h for h in halves if not (math.isfinite(h) and h > 0)]
+        if bad:
+            raise ValueError(f"--half-lengths must be positive (mm), got {bad[0]:g}")
+        bad = [r for r in args.grid_rings if r < 2]
+        if bad:
+            raise ValueError(f"--grid-rings must be at least 2 (a diameter's fit needs 5 probes), got {bad[0]}")
+        if not args.curves and not args.grid_diameters:
+            raise ValueError("no candidate plans: --curves and --grid-diameters are both empty")
         plans = candidate_plans(args.curves, halves, args.spacings, args.speeds, args.grid_diameters, args.grid_rings)
         if not plans:
             raise ValueError("no candidate plans: every --spacings value exceeds every half length")
@@ -694,7 +712,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     where = f"p = {np.round(ref, 3).tolist()} mm (snapped, mesh frame)" if ref is not None else \
         f"p near {list(shape.point_mm)} mm (mesh frame)"
     print(f"touchpatch plan: {shape.mesh} at {where}, approach {list(shape.approach)}; world: {world.label}; "
-          f"truth: {truth}")
+          f"truth: {truth or 'none (no plan simulated)'}")
     print(f"{len(plans)} candidate plans, {sum(not r.feasible and not r.runs for r in results)} infeasible before "
           f"simulation, {len(simulated)} simulated cheapest first over seeds {seeds[0]}-{seeds[-1]}; "
           f"verdict: k1, k2 (relative to max|k|), normal (rad) and patch (relative to its domain) at "
@@ -752,14 +770,15 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("scene", nargs="?", default=None, help="scene file (.toml): mesh, reference point, approach")
     p.add_argument("--target", type=float, required=True, help="relative error to reach, e.g. 0.02")
     p.add_argument("--confidence", type=float, default=0.9, help="quantile over noise seeds (default 0.9)")
-    p.add_argument("--json", metavar="OUT.json", default=None, help="also write the full result here")
+    p.add_argument("--json", metavar="OUT.json", type=json_file_option, default=None, help="also write the full result here")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default ./reports/<timestamp>-plan)")
-    p.add_argument("--meshes", metavar="DIR", default=None, help="folder searched first for relative mesh paths")
+    p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None,
+                   help="folder searched first for relative mesh paths")
     p.add_argument("--mesh", default=None, help="instead of a scene: a mesh file or builtin:NAME")
     p.add_argument("--point", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"), help="reference point, mesh units")
     p.add_argument("--approach", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"), help="probe direction")
     p.add_argument("--units", default="mm", help="mesh units with --mesh: mm, cm or m (default mm)")
-    p.add_argument("--standoff", type=float, default=None, help="with --mesh: ray start behind each sample, mm")
+    p.add_argument("--standoff", type=float, default=None, help="with --mesh: ray start behind each sample, mm (default: the mesh's extent)")
     p.add_argument("--noise", type=float, default=None,
                    help="world: sensor noise sigma, mm (default the scene's sensor.noise_mm, else 0.02)")
     p.add_argument("--stiffness", type=float, default=50.0, help="world: object stiffness, N/mm (default 50)")

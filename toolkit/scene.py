@@ -55,6 +55,7 @@ from .sensing import (
 )
 from .verdict import judge_estimate
 from .truth import CurvatureTruth, LibiglSettings, curvature_errors, exact_truth, libigl_curvature, mesh_validation
+from .cli import json_file_option, meshes_dir_option
 
 MESHES_ENV = "TOUCHPATCH_MESHES"
 """Environment variable naming a folder where relative mesh paths are also looked up."""
@@ -674,7 +675,8 @@ def summary(result: dict[str, Any]) -> str:
     """A readable multi-line summary of a :func:`run_scene` result."""
     head = [
         f"scene {result['scene_file']}: mesh {result['mesh']['name']} ({result['mesh']['faces']} faces)",
-        f"reference point (mesh units) {np.round(result['reference_point'], 6).tolist()}",
+        f"reference point (mesh units) {np.round(result['reference_point'], 6).tolist()} "
+        f"(the scene's point snapped onto the mesh along the approach {np.round(result['approach'], 6).tolist()})",
         "curves: " + ", ".join(f"{c['name']} {c['contacts']}/{c['requested']}" for c in result["curves"]),
     ]
     return "\n".join(head + summary_lines(result))
@@ -703,10 +705,10 @@ def summary_lines(result: dict[str, Any]) -> list[str]:
     if v["libigl"] is not None:
         lines.append(f"agreement with libigl ({'a check' if v['exact'] is not None else 'not a truth on a scan'}): "
                      f"{v['libigl']['outcome']}: {v['libigl']['why']}")
-    lines.append(f"{'patch':18s} {'TAGC':>9s} {'data err mm':>12s} {'verify err mm':>14s}")
+    lines.append(f"{'patch':18s} {'TAGC':>9s} {'data err (mm)':>14s} {'verify err (mm)':>16s}")
     for label in ("plain", "regularised"):
         q = pt[label]
-        lines.append(f"{label:18s} {q['tagc']:9.4f} {q['err_data']:12.4f} {_fmt(q['err_verify'], '14.4f'):>14s}")
+        lines.append(f"{label:18s} {q['tagc']:9.4f} {q['err_data']:14.4f} {_fmt(q['err_verify'], '16.4f'):>16s}")
     if mv is not None:
         lines.append(
             f"mesh validation (Sec. 3.4.1): data vs mesh {_fmt(mv['error_data_mm'], '.4f')} mm, "
@@ -736,7 +738,8 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``touchpatch run SCENE.toml [--json OUT.json] [--meshes DIR]``."""
     p = subparsers.add_parser("run", help="run one experiment from a TOML scene file")
     p.add_argument("scene", help="scene file (.toml)")
-    p.add_argument("--json", metavar="OUT.json", default=None, help="write the full result as JSON")
-    p.add_argument("--meshes", metavar="DIR", default=None, help="folder searched first for relative mesh paths")
+    p.add_argument("--json", metavar="OUT.json", type=json_file_option, default=None, help="write the full result as JSON")
+    p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None,
+                   help="folder searched first for relative mesh paths")
     p.set_defaults(func=_cmd_run)
     return p

@@ -12,6 +12,7 @@ from typing import Any
 from ..execution.engine import DaskEngine, Engine, EngineLost, InlineEngine, LocalEngine
 from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
+from ..cli import error_text, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
 from .compare import describe_targets
 from .merge import MIN_SITES
@@ -80,6 +81,10 @@ def _line(strategy: str, res: ExploreOutcome) -> str:
     e = run.history[-1] if run.history else {}
     robot = "" if run.robot_s is None else f", {run.robot_s:.0f} robot s"
     failed = f" ({len(run.failed)} failed)" if run.failed else ""
+    # touched_now is known when the loop finished in this call (not after a Ctrl-C or a raise)
+    earlier = len(run.sites) + len(run.failed) - run.touched_now if strategy in res.jobs else 0
+    if earlier > 0:
+        failed += f" ({earlier} from an earlier run)"
     if not e:
         return f"  {strategy:<8} no site touched ({run.stop})"
     model = "" if e.get("merge_error") is None else f"; no merged surface: {e['merge_error']}"
@@ -131,8 +136,21 @@ def print_outcome(res: ExploreOutcome) -> None:
         print("merged: " + ", ".join(_shown(f) for f in shown))
 
 
+def _every(text: str) -> int:
+    """``--every K``: an integer >= 1, refused by the parser (each loop raised, exit 1)."""
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1 (sites between measurements), got {k}")
+    return k
+
+
 def _cmd_explore(args: argparse.Namespace) -> int:
     try:
+        if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+            raise ValueError(f"--out {args.out} is a file; give a folder")
         folders = _folders(args.files, args.out)
         n_jobs = sum(len(parse_explore(f).strategies) if args.strategy is None else (2 if args.strategy == "both" else 1)
                      for f in args.files)
@@ -151,7 +169,7 @@ def _cmd_explore(args: argparse.Namespace) -> int:
         print(f"touchpatch explore: error: {err}{hint}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except (ExploreSpecError, ExploreError, SceneError, NothingReachable, FolderBusy, ValueError, OSError) as err:
-        print(f"touchpatch explore: error: {err}", file=sys.stderr)
+        print(f"touchpatch explore: error: {error_text(err)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     for res in results:
         print_outcome(res)
@@ -193,9 +211,9 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "<name>/ folders; a second run resumes it")
     p.add_argument("--strategy", choices=(*STRATEGIES, "both"), default=None, help="how sites are chosen (default: the file's)")
     p.add_argument("--sites", type=int, default=None, metavar="N", help="budget of N sites instead of the file's (N >= 3)")
-    p.add_argument("--every", type=int, default=None, metavar="K",
+    p.add_argument("--every", type=_every, default=None, metavar="K",
                    help="merge and measure after every K sites (default after 3, 4, 6, 8, 12, 16, 24, ... sites)")
-    p.add_argument("--meshes", metavar="DIR", default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
+    p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=int, default=None, metavar="N",
                        help="local worker processes (default: one per object and strategy, at most every core; 0 = "

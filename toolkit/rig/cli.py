@@ -11,6 +11,9 @@ import argparse
 import json
 import sys
 import threading
+from pathlib import Path
+
+from ..cli import json_file_option
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -20,7 +23,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
     emu = sub.add_parser("emulate", help="serve emulated Adept (TCP) and joystick (pty) devices on a built-in shape")
     _scene_args(emu)
-    emu.add_argument("--port", type=int, default=0, help="loopback TCP port of the Adept emulator (0: any free)")
+    emu.add_argument("--port", type=int, default=0, help="loopback TCP port of the Adept emulator (default 0: any free)")
     emu.add_argument("--barrett", action="store_true", help="also emulate a Barrett BH8 hand on a second pty")
     emu.add_argument("--duration", type=float, default=None,
                      help="serve this many seconds, then exit (default: until Ctrl-C)")
@@ -32,7 +35,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     demo.add_argument("--spacing", type=float, default=0.5, help="control step along the curve, mm (default 0.5)")
     demo.add_argument("--log", default=None,
                       help="contact log (JSON lines), default rig-contacts-<time>.jsonl in the current directory")
-    demo.add_argument("--json", default=None, metavar="OUT.json", help="write the full result here")
+    demo.add_argument("--json", type=json_file_option, default=None, metavar="OUT.json", help="write the full result here")
     demo.add_argument("--real-time", action="store_true",
                       help="the emulators take every MOVE's and reading's modelled duration in wall time")
     demo.add_argument("--plan", default=None, metavar="PLAN.toml",
@@ -67,7 +70,7 @@ def _scene_args(p: argparse.ArgumentParser) -> None:
                    help="emulate contact on the built-in triangle mesh (default) or the exact surface")
     p.add_argument("--stiffness", type=float, default=50.0, help="object contact stiffness, N/mm (default 50)")
     p.add_argument("--noise", type=float, default=0.0, help="joystick force noise per axis, N (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--point", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
                    help="a point near the surface, robot base frame, mm: p is where the line through it along "
                         "the approach meets the surface (default: per shape, docs/rig.md)")
@@ -140,6 +143,13 @@ def _demo(args: argparse.Namespace) -> int:
     dynamics = ContactDynamics() if args.dynamics else None
     log = args.log or _default_log()
     try:
+        for path in (log, args.json):
+            if path:
+                Path(path).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        print(f"touchpatch rig demo: error: cannot make the folder of {err.filename}: {err.strerror}", file=sys.stderr)
+        return 2
+    try:
         return _run_plan(args, dynamics, log) if args.plan is not None else _run_demo(args, dynamics, log)
     except KeyboardInterrupt:  # the tracker has sent the arm STOP and closed the log's record
         print(f"touchpatch rig demo: interrupted; the pin was backed off the surface and the arm sent STOP, "
@@ -185,6 +195,7 @@ def _run_demo(args: argparse.Namespace, dynamics, log: str) -> int:
     print(f"  agreement: k1 {100 * a['k1_rel']:.2f} %, k2 {100 * a['k2_rel']:.2f} %, "
           f"normal {a['normal_angle_deg']:.4f} deg; max force error {out['max_force_error']:.3f} N; "
           f"safety stops {out['safety_stops']}")
+    print(f"  contact log: {out['contact_log']}")
     if args.json:
         print(f"  wrote {args.json}")
     return 1 if out["warnings"] else 0
@@ -199,7 +210,7 @@ def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
 
     given = [k for k, v in args.scene_defaults.items() if getattr(args, k) != v]
     if given:
-        print("touchpatch rig demo: --plan sets the object and the tracking itself; drop "
+        print("touchpatch rig demo: error: --plan sets the object and the tracking itself; drop "
               + ", ".join("--" + k.replace("_", "-") for k in given), file=sys.stderr)
         return 2
     try:
@@ -208,7 +219,7 @@ def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
                            base_dir=Path(args.plan).parent,
                            noise_n=args.noise, seed=args.seed)
     except (PlanError, ValueError, OSError) as exc:
-        print(f"touchpatch rig demo: {exc}", file=sys.stderr)
+        print(f"touchpatch rig demo: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
@@ -241,6 +252,10 @@ def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
     return 0
 
 
+#: The fewest curves ``touchpatch fit`` estimates from (:data:`toolkit.recorded.MIN_CURVES`).
+MIN_FIT_CURVES = 3
+
+
 def _touch(args: argparse.Namespace) -> int:
     """``rig touch``: the plan on its devices (or the emulators) into a session folder."""
     from pathlib import Path
@@ -251,23 +266,27 @@ def _touch(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else default_session_dir()
     if args.real_time and not args.emulate:
-        print("touchpatch rig touch: --real-time needs --emulate", file=sys.stderr)
+        print("touchpatch rig touch: error: --real-time needs --emulate", file=sys.stderr)
         return 2
     try:
         plan = read_tracking_plan(args.plan)
+        if plan.strategy == "curves" and len(plan.azimuths_deg) < MIN_FIT_CURVES:
+            print(f"touchpatch rig touch: note: {args.plan} has {len(plan.azimuths_deg)} curve(s) (curves.azimuths_deg); "
+                  f"touchpatch fit needs at least {MIN_FIT_CURVES} to estimate", file=sys.stderr)
         session = run_session(plan, out, emulate=args.emulate, base_dir=Path(args.plan).parent,
                               real_time=args.real_time, reset=args.reset, plan_name=args.plan)
     except KeyboardInterrupt:
+        again = "a new session needs a new --out" + ("" if args.emulate else " and --reset (the controller is STOPPED)")
         print(f"touchpatch rig touch: interrupted by Ctrl-C; the pin was backed off the surface and the arm sent STOP, "
-              f"the session so far is in {out}",
+              f"the session so far is in {out}; {again}",
               file=sys.stderr)
         return 130
     except (PlanError, ValueError, OSError) as exc:
-        print(f"touchpatch rig touch: {exc}", file=sys.stderr)
+        print(f"touchpatch rig touch: error: {exc}", file=sys.stderr)
         return 2
     except RigError as exc:
         where = f"; the session record is in {out}" if (out / "session.json").exists() else ""
-        print(f"touchpatch rig touch: device check failed: {type(exc).__name__}: {exc}{where}", file=sys.stderr)
+        print(f"touchpatch rig touch: error: device check failed: {type(exc).__name__}: {exc}{where}", file=sys.stderr)
         return 1
     print("\n".join(summary_lines(session, plan, out)))
     if not session["complete"]:

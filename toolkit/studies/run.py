@@ -15,6 +15,7 @@ from typing import Any, Callable, Sequence
 
 from ..execution.tasks import FolderBusy, Task, folder_lock, run_tasks, write_json
 from ..execution.engine import DaskEngine, EngineLost
+from ..cli import json_file_option
 from ..scene import scene_toml
 from .common import Config, find_meshes, reports_dir
 from .tables import (
@@ -71,6 +72,15 @@ def run_dir(base: Path, name: str, cfg: Config, fresh: bool = False) -> Path:
         d = base / f"{stamp}-{n}-{name}"
         n += 1
     return d
+
+
+class StudiesInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_studies`: the tasks finished so far are stored in ``folder``'s
+    result store, and the same command continues there."""
+
+    def __init__(self, folder: Path) -> None:
+        super().__init__(str(folder))
+        self.folder = folder
 
 
 #: How each kind of task re-runs alone: ``kind -> (the file it is re-run from, the command)``.
@@ -194,10 +204,9 @@ def run_studies(
         Another run holds the report folder (:func:`toolkit.execution.tasks.folder_lock`).
     toolkit.execution.engine.EngineLost
         The Dask scheduler was lost; the finished tasks are stored, a new run continues.
+    StudiesInterrupted
+        Ctrl-C: the finished tasks are stored in the folder it names, a new run continues.
     """
-    from .. import provenance
-    from ..report import Report
-
     started = _dt.datetime.now(_dt.timezone.utc)
     unknown = [n for n in names if n not in STUDIES]
     if unknown:
@@ -206,6 +215,21 @@ def run_studies(
     cfg = Config(quick=quick, meshes=str(folder) if folder else None)
     label = name or (names[0] if len(names) == 1 else "reproduce")
     d = Path(out) if out else run_dir(reports_dir(), label + ("-quick" if quick else ""), cfg, fresh)
+    if d.exists() and not d.is_dir():
+        raise ValueError(f"--out {d} is a file; give a folder (new, or a report folder to continue)")
+    try:
+        return _run_in(d, names, cfg, quick, folder, source, jobs, progress, label, scheduler, reuse_stale, argv, started)
+    except KeyboardInterrupt:
+        raise StudiesInterrupted(d) from None
+
+
+def _run_in(d: Path, names: Sequence[str], cfg: Config, quick: bool, folder: Path | None, source: str, jobs: int,
+            progress: bool, label: str, scheduler: Any, reuse_stale: bool, argv: Sequence[str] | None,
+            started: _dt.datetime) -> Path:
+    """:func:`run_studies` in its report folder ``d``."""
+    from .. import provenance
+    from ..report import Report
+
     with folder_lock(d, "; wait for it to finish, or pass --fresh or --out for another folder"):
         engine = DaskEngine(scheduler) if scheduler is not None else None
         where = f"Dask scheduler {scheduler}" if isinstance(scheduler, str) else "a Dask client" if engine else f"jobs = {jobs}"
@@ -253,12 +277,23 @@ def run_studies(
 # ----------------------------------------------------------------------------- CLI
 
 
+def _jobs(text: str) -> int:
+    """``--jobs``: an integer >= 1, refused by the parser before a report folder is made."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {n}")
+    return n
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="small settings (seconds; for tests)")
     p.add_argument("--meshes", metavar="DIR", default=None,
                    help="folder of real scans (default: $TOUCHPATCH_MESHES; without it, ../shared/meshes beside "
                         "the source checkout as a development fallback; the report says which it used)")
-    p.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes (default 2)")
+    p.add_argument("--jobs", type=_jobs, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes (default 2)")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="run the tasks on a Dask cluster, e.g. tcp://host:8786 (its workers need the toolkit and the "
                         "real scans at the same path; default: --jobs local processes)")
@@ -290,9 +325,16 @@ def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Calla
         except (FolderBusy, EngineLost) as err:
             print(f"touchpatch: error: {err}", file=sys.stderr)
             return 2
+        except StudiesInterrupted as stop:
+            print(f"touchpatch {args.command}: interrupted; the finished tasks are kept in {stop.folder / 'results'}; "
+                  f"the same command continues there (--fresh starts over)", file=sys.stderr)
+            return 130
         print(f"report: {d / 'index.html'}  ({time.perf_counter() - t0:.1f} s)")
         numbers = json.loads((d / "numbers.json").read_text())
         found = numbers.get("tasks", {})
+        if found.get("skipped"):
+            print(f"continued: {found['skipped']} of {found['total']} tasks were finished by an earlier run in {d}",
+                  file=sys.stderr)
         if found.get("damaged"):
             print(f"{len(found['damaged'])} damaged stored result(s) were moved aside and run again: "
                   + "; ".join(found["damaged"][:3]) + (" ..." if len(found["damaged"]) > 3 else ""), file=sys.stderr)
@@ -300,6 +342,9 @@ def _cmd(names: Sequence[str], label: str | None, strict: bool = False) -> Calla
             print(f"{found['stale']} stored result(s) came from other versions of the toolkit or its libraries and were "
                   f"{'reused (--reuse-stale)' if found.get('reuse_stale') else 'run again'}", file=sys.stderr)
         st = numbers.get("summary", {}).get("stability")
+        if st:
+            print(f"stability: {sum(st['counts'].values())} cases: "
+                  + ", ".join(f"{v} {k}" for k, v in st["counts"].items() if v))
         if st and (st["counts"].get("FAILURE") or st["counts"].get("crash")):
             print(f"stability: {st['counts'].get('FAILURE', 0)} silently wrong and {st['counts'].get('crash', 0)} crashed "
                   "case(s), see the report", file=sys.stderr)
@@ -323,7 +368,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     _common(p)
     p.add_argument("--case", metavar="FILE.toml", default=None,
                    help="re-run one case from its file (a report's scenes/st-*.toml) and print its outcome, why and numbers")
-    p.add_argument("--json", metavar="OUT.json", default=None, help="with --case: also write the case's result as JSON")
+    p.add_argument("--json", metavar="OUT.json", type=json_file_option, default=None, help="with --case: also write the case's result as JSON")
     p.set_defaults(func=_stability_cmd(_cmd(["stability"], "stability", strict=True)))
 
 
@@ -332,6 +377,10 @@ def _stability_cmd(study: Callable[[argparse.Namespace], int]) -> Callable[[argp
     on a bad file, 1 on a FAILURE or crash)."""
     def run(args: argparse.Namespace) -> int:
         if not args.case:
+            if args.json:
+                print("touchpatch stability: error: --json needs --case (the whole study's numbers are in its "
+                      "report's numbers.json)", file=sys.stderr)
+                return 2
             return study(args)
         try:
             result = stability_case(load_case(args.case))

@@ -9,8 +9,9 @@ from pathlib import Path
 
 from ..execution.engine import EngineLost
 from ..execution.tasks import FolderBusy
+from ..cli import error_text, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
-from .run import make_engine, run_sweep
+from .run import SweepInterrupted, make_engine, run_sweep
 from .spec import SweepSpecError, parse_sweep_spec
 
 
@@ -34,13 +35,30 @@ EXIT_EPILOG = f"""exit status:
 A second run of the same command computes only the scenes not yet stored."""
 
 
+def _jobs(text: str) -> int:
+    """``--jobs``: an integer >= 0 (0: in this process), refused by the parser."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (0: in this process), got {n}")
+    return n
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
+        if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+            raise ValueError(f"--out {args.out} is a file; give a folder")
         spec = parse_sweep_spec(args.spec)
         engine = make_engine(args.jobs, args.scheduler)
         out = Path(args.out) if args.out else Path("sweeps") / spec.name
         res = run_sweep(spec, out, engine=engine, limit=args.limit, progress=not args.quiet, meshes_dir=args.meshes,
                         fmt=args.format, report=not args.no_report, reuse_stale=args.reuse_stale)
+    except SweepInterrupted as stop:
+        print(f"interrupted while {stop.phase}; the finished scenes are stored: run the same command again to "
+              "write it", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except KeyboardInterrupt:  # while planning: run_sweep finalises an interrupt of the scenes itself
         print("interrupted while planning; the finished scenes are stored: run the same command again to continue",
               file=sys.stderr)
@@ -50,7 +68,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_BAD_INPUT
     except (SweepSpecError, SceneError, ValueError, OSError, FolderBusy) as err:
-        print(f"touchpatch sweep: error: {err}", file=sys.stderr)
+        print(f"touchpatch sweep: error: {error_text(err)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     for m in res.plan.meshes:
         if len(m.selection) < spec.points["per_mesh"]:
@@ -91,11 +109,11 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               epilog=EXIT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", help="sweep spec (.toml); see docs/sweep.md")
     p.add_argument("--scheduler", metavar="ADDR", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: local processes)")
-    p.add_argument("--jobs", type=int, default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")
+    p.add_argument("--jobs", type=_jobs, default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")
     p.add_argument("--out", metavar="DIR", default=None, help="sweep folder (default sweeps/<name>); a second run resumes it")
-    p.add_argument("--meshes", metavar="DIR", default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
+    p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="compute at most N new scenes, then stop")
-    p.add_argument("--format", choices=("auto", "parquet", "csv"), default="auto", help="results table format (auto: parquet if pyarrow)")
+    p.add_argument("--format", choices=("auto", "parquet", "csv"), default="auto", help="results table format (default auto: parquet if pyarrow, else csv)")
     p.add_argument("--no-report", action="store_true", help="do not write the summary report")
     p.add_argument("--reuse-stale", action="store_true",
                    help="keep stored results of other toolkit or library versions instead of running them again")
