@@ -12,8 +12,8 @@ from toolkit.cli import main
     (["--noise", "-1"], "argument --noise: must be a number of mm >= 0, got -1"),
     (["--noise", "nan"], "argument --noise: must be a number of mm >= 0, got nan"),
     (["--noise", "abc"], "argument --noise: expected a number of mm, got 'abc'"),
-    (["--points", "2"], "argument --points: must be at least 5 (the joint fit's minimum per curve), got 2"),
-    (["--points", "-3"], "argument --points: must be at least 5 (the joint fit's minimum per curve), got -3"),
+    (["--points", "2"], "argument --points: must be an integer >= 5 (the joint fit's minimum per curve), got 2"),
+    (["--points", "-3"], "argument --points: must be an integer >= 5 (the joint fit's minimum per curve), got -3"),
     (["--points", "x"], "argument --points: expected an integer, got 'x'"),
 ])
 def test_bad_values_are_one_line_and_exit_2(capsys, args, message):

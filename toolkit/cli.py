@@ -14,7 +14,7 @@ import importlib
 import os
 import sys
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,20 @@ def meshes_dir_option(text: str) -> str:
     if not os.path.isdir(os.path.expanduser(text)):
         raise argparse.ArgumentTypeError(f"not a folder: {text}")
     return text
+
+
+def int_option(least: int, why: str = "") -> Callable[[str], int]:
+    """An option type: an integer of at least ``least`` (``why`` in brackets after it in the
+    error), refused by the parser before anything runs."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if n < least:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {least}{f' ({why})' if why else ''}, got {n}")
+        return n
+    return parse
 
 
 def error_text(err: BaseException) -> str:

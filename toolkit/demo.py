@@ -7,6 +7,7 @@ import argparse
 import numpy as np
 
 from . import analytic
+from .cli import int_option
 from .estimate import estimate_curvature
 from .patch import fit_patch
 
@@ -65,16 +66,6 @@ def demo(args: argparse.Namespace) -> int:
 MIN_POINTS = 5
 
 
-def _points(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if n < MIN_POINTS:
-        raise argparse.ArgumentTypeError(f"must be at least {MIN_POINTS} (the joint fit's minimum per curve), got {n}")
-    return n
-
-
 def _noise(text: str) -> float:
     try:
         sigma = float(text)
@@ -88,7 +79,8 @@ def _noise(text: str) -> float:
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``touchpatch demo [--points N] [--noise SIGMA] [--seed S]``."""
     p = subparsers.add_parser("demo", help="estimator and patch on exact analytic curves")
-    p.add_argument("--points", type=_points, default=41, help=f"points per curve, at least {MIN_POINTS} (default 41)")
+    p.add_argument("--points", type=int_option(MIN_POINTS, "the joint fit's minimum per curve"), default=41,
+                   help=f"points per curve, at least {MIN_POINTS} (default 41)")
     p.add_argument("--noise", type=_noise, default=0.0, help="Gaussian noise sigma, mm, >= 0 (default 0)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.set_defaults(func=demo)

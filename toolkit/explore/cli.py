@@ -12,7 +12,7 @@ from typing import Any
 from ..execution.engine import DaskEngine, Engine, EngineLost, InlineEngine, LocalEngine
 from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
-from ..cli import error_text, meshes_dir_option
+from ..cli import error_text, int_option, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
 from .compare import describe_targets
 from .merge import MIN_SITES
@@ -136,17 +136,6 @@ def print_outcome(res: ExploreOutcome) -> None:
         print("merged: " + ", ".join(_shown(f) for f in shown))
 
 
-def _every(text: str) -> int:
-    """``--every K``: an integer >= 1, refused by the parser (each loop raised, exit 1)."""
-    try:
-        k = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1 (sites between measurements), got {k}")
-    return k
-
-
 def _cmd_explore(args: argparse.Namespace) -> int:
     try:
         if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
@@ -211,7 +200,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "<name>/ folders; a second run resumes it")
     p.add_argument("--strategy", choices=(*STRATEGIES, "both"), default=None, help="how sites are chosen (default: the file's)")
     p.add_argument("--sites", type=int, default=None, metavar="N", help="budget of N sites instead of the file's (N >= 3)")
-    p.add_argument("--every", type=_every, default=None, metavar="K",
+    p.add_argument("--every", type=int_option(1, "sites between measurements"), default=None, metavar="K",
                    help="merge and measure after every K sites (default after 3, 4, 6, 8, 12, 16, 24, ... sites)")
     p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     where = p.add_mutually_exclusive_group()

@@ -15,7 +15,7 @@ from typing import Any, Callable, Sequence
 
 from ..execution.tasks import FolderBusy, Task, folder_lock, run_tasks, write_json
 from ..execution.engine import DaskEngine, EngineLost
-from ..cli import json_file_option
+from ..cli import int_option, json_file_option
 from ..scene import scene_toml
 from .common import Config, find_meshes, reports_dir
 from .tables import (
@@ -277,23 +277,12 @@ def _run_in(d: Path, names: Sequence[str], cfg: Config, quick: bool, folder: Pat
 # ----------------------------------------------------------------------------- CLI
 
 
-def _jobs(text: str) -> int:
-    """``--jobs``: an integer >= 1, refused by the parser before a report folder is made."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {n}")
-    return n
-
-
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="small settings (seconds; for tests)")
     p.add_argument("--meshes", metavar="DIR", default=None,
                    help="folder of real scans (default: $TOUCHPATCH_MESHES; without it, ../shared/meshes beside "
                         "the source checkout as a development fallback; the report says which it used)")
-    p.add_argument("--jobs", type=_jobs, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes (default 2)")
+    p.add_argument("--jobs", type=int_option(1), default=max(1, min(2, os.cpu_count() or 1)), help="worker processes (default 2)")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="run the tasks on a Dask cluster, e.g. tcp://host:8786 (its workers need the toolkit and the "
                         "real scans at the same path; default: --jobs local processes)")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..execution.engine import EngineLost
 from ..execution.tasks import FolderBusy
-from ..cli import error_text, meshes_dir_option
+from ..cli import error_text, int_option, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
 from .run import SweepInterrupted, make_engine, run_sweep
 from .spec import SweepSpecError, parse_sweep_spec
@@ -33,17 +33,6 @@ EXIT_EPILOG = f"""exit status:
   {EXIT_INCOMPLETE:<4} incomplete: --limit stopped the run before every scene was stored
   {EXIT_INTERRUPTED:<4} interrupted (Ctrl-C): the table and the report of what finished are written
 A second run of the same command computes only the scenes not yet stored."""
-
-
-def _jobs(text: str) -> int:
-    """``--jobs``: an integer >= 0 (0: in this process), refused by the parser."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (0: in this process), got {n}")
-    return n
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -109,7 +98,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               epilog=EXIT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", help="sweep spec (.toml); see docs/sweep.md")
     p.add_argument("--scheduler", metavar="ADDR", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: local processes)")
-    p.add_argument("--jobs", type=_jobs, default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")
+    p.add_argument("--jobs", type=int_option(0, "0: in this process"), default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")
     p.add_argument("--out", metavar="DIR", default=None, help="sweep folder (default sweeps/<name>); a second run resumes it")
     p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="compute at most N new scenes, then stop")
