@@ -520,7 +520,9 @@ class TestPlaneRun:
             C.plane_run(at_p, np.zeros(3), 5)
         with pytest.raises(ValueError, match="^arc: all points coincide"):
             C.plane_run(at_p.with_points(np.full((6, 3), 7.0)), np.full(3, 7.0), 5)
-        with pytest.raises(ValueError, match="^arc: points lie a median 1 mm from the sampling plane"):
+        with pytest.raises(ValueError, match=r"^arc: points lie a median 1 mm from the sampling plane through the "
+                                             r"reference point \(curve extent 5.\d+ mm\); check plane_normal, reference "
+                                             r"and the noise \(noise of that size puts points there too"):
             C.plane_run(circle_curve(10.0, 0.5, 41).with_points(circle_curve(10.0, 0.5, 41).points + [0, 1.0, 0]),
                         np.array([0, 0, 10.0]), 5)
         with pytest.raises(ValueError, match="^arc: only 41 points near the reference point before the curve turns back"):

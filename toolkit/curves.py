@@ -362,8 +362,9 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
     if off_plane > TOL.plane_offset_rtol * extent:
         raise ValueError(
             f"{name}: points lie a median {off_plane:.3g} mm from the sampling plane through "
-            f"the reference point (curve extent {extent:.3g} mm); check plane_normal and reference "
-            "(a round tip's contacts stray from the plane by up to its radius times the slope across it)"
+            f"the reference point (curve extent {extent:.3g} mm); check plane_normal, reference and the noise "
+            "(noise of that size puts points there too, and a round tip's contacts stray from the plane by up to its "
+            "radius times the slope across it)"
         )
 
     # In-plane frame: w along the outward side (against the approach), s along the curve.
