@@ -73,6 +73,17 @@ def test_json_without_case_is_refused(tmp_path, capsys):
     assert not (tmp_path / "rep").exists()
 
 
+def test_whole_study_options_with_a_case_are_refused(tmp_path, capsys):
+    # --quick with --case was ignored without a word: the case file runs as it is written
+    path = _case_file(tmp_path)
+    assert main(["stability", "--case", path, "--quick", "--out", str(tmp_path / "rep")]) == 2
+    assert capsys.readouterr().err.strip() == ("touchpatch stability: error: --quick, --out apply to the whole study; "
+                                               "--case runs its file as it is written (its seeds and settings are in "
+                                               "the file)")
+    assert not (tmp_path / "rep").exists()
+    assert main(["stability", "--case", path]) == 0  # the same file alone runs
+
+
 def test_the_stability_study_prints_its_counts(tmp_path, capsys):
     assert main(["stability", "--quick", "--no-progress", "--jobs", "1", "--out", str(tmp_path / "rep")]) == 0
     counts = json.loads((tmp_path / "rep" / "numbers.json").read_text())["summary"]["stability"]["counts"]

@@ -371,6 +371,12 @@ def _stability_cmd(study: Callable[[argparse.Namespace], int]) -> Callable[[argp
                       "report's numbers.json)", file=sys.stderr)
                 return 2
             return study(args)
+        whole = [f"--{k.replace('_', '-')}" for k in ("quick", "out", "fresh", "reuse_stale", "scheduler")
+                 if getattr(args, k, None)]
+        if whole:
+            print(f"touchpatch stability: error: {', '.join(whole)} apply to the whole study; --case runs its file as "
+                  "it is written (its seeds and settings are in the file)", file=sys.stderr)
+            return 2
         try:
             result = stability_case(load_case(args.case))
         except ValueError as err:
