@@ -117,9 +117,9 @@ def print_outcome(res: ExploreOutcome) -> None:
         n_u, n_a = cmp["sites"].get("uniform"), cmp["sites"].get("active")
         what = describe_targets(cmp)
         if n_a is None:
-            print(f"  active does not reach {what} within its {len(res.runs['active'].sites)} sites")
+            print(f"  active does not reach {what} together within its {len(res.runs['active'].sites)} sites")
         else:
-            print(f"  sites to reach {what}: active {n_a}, uniform {n_u} ({100 * cmp['saving']:.0f} % fewer)")
+            print(f"  sites to reach {what} together: active {n_a}, uniform {n_u} ({100 * cmp['saving']:.0f} % fewer)")
     for s, err in res.errors.items():
         print(f"touchpatch explore: {res.spec.name} {s} raised {err.get('type')}: {err.get('message')}; its finished "
               "sites are stored and it continues on the next start", file=sys.stderr)

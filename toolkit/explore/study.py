@@ -120,9 +120,9 @@ def build_explore(report: Any, results: dict[str, dict[str, Any]], cfg: Any) -> 
     if compared is not None:
         na, nu = compared["sites"].get("active"), compared["sites"].get("uniform")
         target = describe_targets(compared)
-        findings.append(f"The active strategy reaches {target} after {na} sites, the uniform after {nu}"
+        findings.append(f"The active strategy reaches {target} together after {na} sites, the uniform after {nu}"
                         + (f" ({100 * compared['saving']:.0f} % fewer)" if compared.get("saving") is not None else "")
-                        if na is not None else f"The active strategy does not reach {target} within its "
+                        if na is not None else f"The active strategy does not reach {target} together within its "
                         f"{runs['active']['n_sites']} sites (the uniform: {nu}).")
     return {"findings": findings, "final": {r["strategy"]: {k: r.get(k) for k in ("n_sites", "coverage", "chamfer_mm",
                                                                                   "model_to_mesh_mean_mm", "robot_s")}

@@ -65,7 +65,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                   f"(skipped candidates: {m.selection.skipped})", file=sys.stderr)
     total = len(res.plan.jobs)
     print(f"sweep {spec.name}: {total} scenes ({len(res.plan.meshes)} meshes x points x {len(spec.settings)} settings); "
-          f"computed {res.ran}, already stored {res.skipped}, {res.wall_s:.1f} s on {res.engine} ({res.workers} workers)")
+          f"computed {res.ran}, already stored {res.skipped}, {res.wall_s:.1f} s on {res.engine} ({res.workers} worker{'s' * (res.workers != 1)})")
     print("status: " + (", ".join(f"{k} {v}" for k, v in sorted(res.counts.items()) if v) or "no scene stored"))
     if res.damaged:
         print(f"{len(res.damaged)} damaged result records were moved aside and run again: "

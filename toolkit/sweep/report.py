@@ -582,7 +582,7 @@ def write_sweep_report(res: SweepResult, folder: str | Path) -> Path:
     rep.section("Overview", (
         f"Spec {spec.path} ({len(plan.meshes)} meshes, {len(spec.settings)} settings). "
         f"{n} of {len(plan.jobs)} scenes stored: " + ", ".join(f"{k} {int(v)}" for k, v in zip(STATUSES, counts)) + "." + state
-        + f" This run computed {res.ran} scenes in {res.wall_s:.1f} s ({res.engine}, {res.workers} workers)."
+        + f" This run computed {res.ran} scenes in {res.wall_s:.1f} s ({res.engine}, {res.workers} worker{'s' * (res.workers != 1)})."
         + f" Every row is in {Path(res.table).resolve()}."))
     rep.text("Error = max(|k1 - k1 true|, |k2 - k2 true|) in 1/mm, against the exact curvature on built-in meshes and "
              "against libigl (on a crop of the mesh) for scans, where the figure includes libigl's own error on the scan "
