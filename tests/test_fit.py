@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import re
 from pathlib import Path
@@ -320,7 +321,7 @@ def test_fit_command_ctrl_c_exits_130(tmp_path, monkeypatch, capsys):
     assert "touchpatch fit: interrupted" in capsys.readouterr().err
 
 
-def test_worked_example_from_an_emulated_session_to_a_scan_validated_patch(tmp_path):
+def test_worked_example_from_an_emulated_session_to_a_scan_validated_patch(tmp_path, capsys):
     """The README's example: rig touch on the emulated pebble, then fit --scan with the pebble's
     mesh in its own frame, registered from a rough pose 2 mm and 2 deg off."""
     from toolkit import cli
@@ -333,6 +334,16 @@ def test_worked_example_from_an_emulated_session_to_a_scan_validated_patch(tmp_p
                      "--json", str(out), "--out", str(tmp_path / "report")]) == 0
     r = json.loads(out.read_text())
     reg = r["registration"]
+    # the registration is printed and reported, not only in the JSON
+    u = reg["uncertainty"]
+    line = (f"registration of the scan to the curves: RMSE {reg['rmse_mm']:.4f} mm, fitness {reg['fitness']:.3f}, "
+            f"translation std {u['translation_std_mm']:.3g} mm, rotation std {u['rotation_std_deg']:.3g} deg, converged")
+    assert line in capsys.readouterr().out.splitlines()
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "## Scan" in md and line.split(": ", 1)[1] in md and "Agreement with libigl" in md and "Mesh validation" in md
+    with open(tmp_path / "report" / "tables" / "registration.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert np.allclose([[float(row[f"c{j}"]) for j in range(4)] for row in rows], reg["transform"], atol=5e-7)
     # the emulated placement is a translation by (350, 0, 40) mm: recovered to 0.1 mm and 0.2 deg
     t = np.array(reg["transform"])
     assert np.allclose(t[:3, 3], [350.0, 0.0, 40.0], atol=0.1)

@@ -126,7 +126,19 @@ def summary(result: dict[str, Any]) -> str:
         f"reference point (mm) {np.round(result['reference_point_mm'], 6).tolist()} (from {r['reference_from']})",
         "curves: " + ", ".join(f"{c['name']} {c['contacts']} points" for c in result["curves"]),
     ]
+    reg = result.get("registration")
+    if reg is not None:
+        head.append(registration_line(reg))
     return "\n".join(head + [f"note: {n}" for n in r["notes"]] + summary_lines(result))
+
+
+def registration_line(reg: dict[str, Any]) -> str:
+    """One line of a :meth:`toolkit.registration.Registration.summary`: the scan's fit to the
+    curves (RMSE mm, fitness), its uncertainty and whether it converged."""
+    u = reg["uncertainty"]
+    return (f"registration of the scan to the curves: RMSE {reg['rmse_mm']:.4f} mm, fitness {reg['fitness']:.3f}, "
+            f"translation std {u['translation_std_mm']:.3g} mm, rotation std {u['rotation_std_deg']:.3g} deg, "
+            + ("converged" if reg["converged"] else f"not converged ({reg['why']})"))
 
 
 def patch_geometry(run: SceneRun) -> dict[str, Any]:
@@ -171,6 +183,17 @@ def write_report(result: dict[str, Any], geometry: dict[str, Any], folder: str |
     notes = [f"reader: {n}" for n in r["notes"]] + [f"estimate: {n}" for n in e["notes"]]
     if notes:
         rep.findings(notes)
+    if result.get("registration") is not None:
+        reg = result["registration"]
+        # the terminal summary's lines of the scan's checks, in the registered frame
+        checks = [line for line in summary_lines(result) if line.startswith(("agreement with libigl", "mesh validation"))]
+        rep.section("Scan", f"The scan {result['mesh']['name']} registered to the curves (docs/fit.md), "
+                    + registration_line(reg).split(": ", 1)[1] + ". " + ". ".join(c[0].upper() + c[1:] for c in checks)
+                    + ".")
+        t = np.asarray(reg["transform"])
+        rep.table("registration", [{"row": i, **{f"c{j}": t[i, j] for j in range(4)}} for i in range(4)],
+                  [Col("row", "row")] + [Col(f"c{j}", f"column {j}", ".6f") for j in range(4)],
+                  "The scan -> robot transform (rotation, and translation in mm in the last column).")
     rep.section("Patches")
     rep.figure("patches", fig_patches_with_curves(geometry, name),
                "Plain and regularised patch with the data curves in the Darboux frame (no verification curves: "
