@@ -341,6 +341,9 @@ def test_worked_example_from_an_emulated_session_to_a_scan_validated_patch(tmp_p
     assert line in capsys.readouterr().out.splitlines()
     md = (tmp_path / "report" / "report.md").read_text()
     assert "## Scan" in md and line.split(": ", 1)[1] in md and "Agreement with libigl" in md and "Mesh validation" in md
+    # ... and the registered scan is drawn under the patch (docs/fit.md: "only with a registered scan")
+    assert {f.name for f in (tmp_path / "report" / "figures").iterdir()} >= {"tangent_projection.png",
+                                                                              "patch_over_mesh.png"}
     with open(tmp_path / "report" / "tables" / "registration.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert np.allclose([[float(row[f"c{j}"]) for j in range(4)] for row in rows], reg["transform"], atol=5e-7)

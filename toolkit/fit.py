@@ -33,7 +33,7 @@ from .recorded import Recorded, read_recorded
 from .report import Col, Report, fig_patches_with_curves
 from .execution.tasks import jsonable, write_json
 from .scene import SCHEMA, Scene, SceneRun, estimate_dict, frame_geometry, estimate_options, patch_options, patch_summary
-from .scene import summary_lines
+from .scene import mesh_crop_geometry, summary_lines
 
 #: The scenes' default ``[estimate]`` and ``[patch]`` settings (``toolkit.scene.SCHEMA``).
 DEFAULTS = Scene(Path("<defaults>"), {s: {k: d for k, (_, _, d) in SCHEMA[s].items()} for s in ("estimate", "patch")})
@@ -143,7 +143,7 @@ def registration_line(reg: dict[str, Any]) -> str:
 
 def patch_geometry(run: SceneRun) -> dict[str, Any]:
     """The ``geometry`` dict the report's figures draw from (:func:`toolkit.scene.frame_geometry`;
-    no ``mesh_crop``), JSON-ready."""
+    ``mesh_crop`` is added by the scan step of :func:`_cmd_fit`), JSON-ready."""
     return jsonable(frame_geometry(run.estimate, run.data, run.verify, run.plain, run.regularised))
 
 
@@ -229,10 +229,15 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         result = recorded_result(rec, run)
         geometry = patch_geometry(run)
         if args.scan:
-            from .registration import scan_validation
+            from .mesh import load_mesh
+            from .registration import registered_mesh, scan_validation
 
             add_scan(result, scan_validation(args.scan, args.scan_units, run.data, run.estimate, run.regularised,
                                              args.rough_pose))
+            # the mesh figures' crop of the registered scan, as wide as the curves reach from p
+            half = max(float(np.max(np.linalg.norm(c.points - run.estimate.reference, axis=1))) for c in run.data)
+            scan = registered_mesh(load_mesh(args.scan, args.scan_units), result["registration"]["transform"])
+            geometry["mesh_crop"] = jsonable(mesh_crop_geometry(run.estimate, scan, half))
     except ValueError as err:
         print(f"touchpatch fit: error: {err}", file=sys.stderr)
         return 2

@@ -503,6 +503,12 @@ def _estimate_dict(est: CurvatureEstimate) -> dict[str, Any]:
             "d1": None if est.umbilic else est.d1.tolist()}
 
 
+def registered_mesh(mesh: Mesh, transform: np.ndarray) -> Mesh:
+    """``mesh`` moved by the rigid ``transform`` ``(4, 4)`` (scan -> robot, mm), named as registered."""
+    return Mesh(to_global(as_transform(transform, "transform"), mesh.vertices), mesh.faces,
+                name=f"{mesh.name} (registered)", mm_per_unit=mesh.mm_per_unit, report=mesh.report)
+
+
 def validate_registered(
     mesh: Mesh,
     registration: Registration,
@@ -543,8 +549,7 @@ def validate_registered(
     """
     if not isinstance(registration, Registration):
         raise ValueError(f"registration must be a Registration, got {type(registration).__name__}")
-    moved = Mesh(to_global(registration.transform, mesh.vertices), mesh.faces, name=f"{mesh.name} (registered)",
-                 mm_per_unit=mesh.mm_per_unit, report=mesh.report)
+    moved = registered_mesh(mesh, registration.transform)
     validation = mesh_validation(moved, list(curves), estimate, height=patch)
     truth = libigl_curvature(moved, estimate.reference, libigl, outward=estimate.normal)
     return {

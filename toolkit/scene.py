@@ -578,6 +578,19 @@ def frame_geometry(est: CurvatureEstimate, data: Sequence[DataCurve], verify: Se
             "verify": [est.to_frame(c.points) for c in verify], "plain": patch(plain), "regularised": patch(regularised)}
 
 
+def mesh_crop_geometry(est: CurvatureEstimate, mesh: Mesh, half: float) -> dict[str, Any]:
+    """The mesh the report's mesh figures draw (``toolkit.report.fig_tangent_projection``,
+    ``fig_patch_over_mesh``): ``vertices`` in the estimate's Darboux frame (mm) and ``faces``
+    of the crop within ``1.6 half`` mm of the reference point (:func:`toolkit.truth.crop_mesh`),
+    its sheet there (vertices less than ``half / 2`` below the tangent plane), not the far side."""
+    from .truth import crop_mesh, mesh_index
+
+    cv, cf = crop_mesh(mesh.vertices, mesh.faces, est.reference, 1.6 * half, index=mesh_index(mesh))
+    lv = est.to_frame(cv)
+    keep = lv[:, 2] > -0.5 * half
+    return {"vertices": lv, "faces": cf[keep[cf].all(axis=1)]}
+
+
 def scene_result(scene: Scene, mesh: Mesh, run: SceneRun, mesh_file: str, scene_file: str | None = None) -> dict[str, Any]:
     """The result of one scene's pipeline in the one result schema of ``touchpatch run`` and
     of a report's stored results (``REPORT/results/results.sqlite``, one record per task:

@@ -21,7 +21,7 @@ from ..mesh import BUILTIN_PREFIX, UNITS_MM, Mesh, builtin_mesh, load_mesh
 from ..patch import error_in_domain, in_domain  # noqa: F401  (re-exported: studies import them from here)
 from ..execution.tasks import THREADS_ENV, Task
 from ..scene import (  # noqa: F401  (estimate_dict re-exported)
-    SceneRun, configured_sensor, estimate_dict, frame_geometry, run_pipeline, scene_result, validate_scene, verify_azimuths,
+    SceneRun, configured_sensor, estimate_dict, frame_geometry, mesh_crop_geometry, run_pipeline, scene_result, validate_scene, verify_azimuths,
 )
 from ..sensing import RaycastSensor, SensingError, planes_from_angles
 from ..truth import angle_between_deg, curvature_errors  # noqa: F401  (angle_between_deg re-exported)
@@ -361,15 +361,9 @@ def _geometry(sc: dict[str, Any], mesh: Mesh, run: SceneRun) -> dict[str, Any]:
     """What the figures draw, in the estimate's frame: curves, patches
     (:func:`~toolkit.scene.frame_geometry`), the mesh crop's sheet at the reference point and
     the true (exact, libigl) principal directions."""
-    from ..truth import crop_mesh, mesh_index
-
-    est, p, half = run.estimate, run.reference, sc["sampling"]["half_length_mm"]
+    est, p = run.estimate, run.reference
     geo = frame_geometry(est, run.data, run.verify, run.plain, run.regularised)
-    cv, cf = crop_mesh(mesh.vertices, mesh.faces, p, 1.6 * half, index=mesh_index(mesh))
-    lv = est.to_frame(cv)
-    keep = lv[:, 2] > -0.5 * half  # the sheet at p, not the far side
-    faces_ok = keep[cf].all(axis=1)
-    geo["mesh_crop"] = {"vertices": lv, "faces": cf[faces_ok]}
+    geo["mesh_crop"] = mesh_crop_geometry(est, mesh, sc["sampling"]["half_length_mm"])
     if run.exact is not None:
         geo["true_d1"], geo["true_d2"] = est.to_frame(run.exact.d1 + p), est.to_frame(run.exact.d2 + p)
     if run.libigl is not None:
