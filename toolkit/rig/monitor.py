@@ -71,6 +71,14 @@ class ForceMonitor:
     limit_n : float
         Force magnitude along the sensing axes above which the arm is stopped, N (also when
         the last two readings say it will be above it at the next one).
+
+    Attributes
+    ----------
+    trips : int
+        Guarded moves the monitor stopped.
+    readings : int
+        Sensor readings taken by the monitor over all guarded moves (on the rig they overlap
+        the moves; the instantly modelled emulator adds each to its clock).
     """
 
     def __init__(self, robot: Robot, sensor: ForceSensor, limit_n: float) -> None:
@@ -78,6 +86,7 @@ class ForceMonitor:
             raise ValueError(f"limit_n must be > 0 N, got {limit_n}")
         self.robot, self.sensor, self.limit_n = robot, sensor, float(limit_n)
         self.trips = 0
+        self.readings = 0
 
     @contextmanager
     def guard(self) -> Iterator[Watch]:
@@ -90,6 +99,7 @@ class ForceMonitor:
         finally:
             watch._done.set()
             thread.join()
+            self.readings += watch.readings
             if watch.tripped is not None:
                 self.trips += 1
 

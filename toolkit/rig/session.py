@@ -352,10 +352,16 @@ def _track(session: dict, plan: TrackingPlan, robot: AdeptCobra, stack: ExitStac
         for r in track_curves(tracker, plan):
             results.append(r)
     finally:
+        # The monitor reads while each guarded MOVE is in flight: on the rig (and in real-time
+        # emulation) those readings overlap the move; the instantly modelled emulator adds
+        # every one to its clock (as many as the host manages), so they are taken out there.
+        monitored = 0 if tracker.monitor is None else tracker.monitor.readings
+        overlap_s = monitored * emu.rig.timing.read_s if emu is not None and not emu.rig.real_time else 0.0
         session["robot_time"] = {
-            "robot_s": clock() - t0, "clock": "emulator" if emu is not None else "wall",
+            "robot_s": clock() - t0 - overlap_s, "clock": "emulator" if emu is not None else "wall",
             "predicted": predicted.as_dict(), "adept_commands": robot.commands_sent - commands0,
-            "readings": sensor.stats.frames - frames0}
+            "readings": sensor.stats.frames - frames0, "monitor_readings": monitored,
+            "monitor_overlap_s": overlap_s}
 
 
 def _try_stop(robot: AdeptCobra) -> None:
