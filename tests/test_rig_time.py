@@ -208,3 +208,6 @@ def test_the_protective_stops_readings_overlap_the_moves_on_the_emulator_clock(t
     assert with_monitor["robot_s"] == pytest.approx(without["robot_s"], rel=1e-6)
     # flat enough at +-2 mm on the ellipsoid's top: the flat-object prediction within 1 %
     assert without["robot_s"] == pytest.approx(without["predicted"]["total_s"], rel=0.01)
+    summary = (tmp_path / "on" / "summary.txt").read_text()
+    assert f"protective stop's {with_monitor['monitor_readings']} readings during moves overlap them" in summary
+    assert "the prediction assumes a flat object" in summary and "left out" in summary

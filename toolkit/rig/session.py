@@ -443,9 +443,13 @@ def summary_lines(session: dict, plan: TrackingPlan, out: Path) -> list[str]:
     t = session["robot_time"]
     if t is not None:
         p = t["predicted"]
-        lines.append(f"  robot time: {t['robot_s']:.2f} s ({t['clock']} clock), {p['total_s']:.2f} s predicted "
-                     f"(a flat object); {t['adept_commands']} Adept commands, {t['readings']} readings; "
-                     f"{session['wall_s']:.2f} s wall")
+        overlap = (f"; the protective stop's {t['monitor_readings']} readings during moves overlap them"
+                   if t.get("monitor_readings") else "")
+        lines.append(f"  robot time: {t['robot_s']:.2f} s ({t['clock']} clock{overlap}), {p['total_s']:.2f} s predicted "
+                     f"({100 * (t['robot_s'] / p['total_s'] - 1):+.1f} %); {t['adept_commands']} Adept commands, "
+                     f"{t['readings']} readings; {session['wall_s']:.2f} s wall")
+        lines.append("    the prediction assumes a flat object (its shape is not known to the host) along the "
+                     "approach: a curved one's higher lifts and longer arcs, and a normal off the approach, are left out")
     lines.append("  complete" if session["complete"] else
                  f"  incomplete: {len(session['curves'])} of {len(plan.azimuths_deg)} curves started"
                  + (f", stopped by {session['stopped_by']}" if session["stopped_by"] else ""))
