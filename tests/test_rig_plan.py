@@ -9,6 +9,7 @@ every fault ends in a retract-and-STOP with the probes so far kept and logged.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,6 +34,7 @@ from toolkit.rig.tracker import (
 )
 from toolkit.rig.world import AnalyticWorld
 
+ROOT = Path(__file__).resolve().parents[1]
 APPROACH = np.array([0.0, 0.0, -1.0])
 PLACEMENT = np.array([350.0, 0.0, 40.0])
 ELLIPSOID_TOP = PLACEMENT + [0.0, 0.0, 20.0]  # semi-axes 40, 30, 20: the top is at z = 20
@@ -319,3 +321,28 @@ def test_probe_rejects_a_bad_frame_or_offsets(sphere, tmp_path):
         tr.probe(TOP, GRID, APPROACH, [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
     with pytest.raises(ValueError, match=r"\(n, 2\)"):
         tr.probe(TOP, np.zeros((3, 3)), APPROACH, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+
+
+def test_the_planners_robot_seconds_leave_out_the_first_move_the_emulated_run_makes(tmp_path, capsys, monkeypatch):
+    """``touchpatch plan`` prices a plan from its first approach start; ``rig demo --plan`` from
+    the emulator's home pose. On the bottle neck the two differ by that first move alone (the
+    move's time less a zero-length MOVE's overhead, to 1e-9 s), and both printouts say so."""
+    import glob
+
+    from toolkit.rig.timing import ArmTiming
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["plan", str(ROOT / "experiments" / "scenes" / "bottle_neck.toml"), "--target", "0.2", "--seeds",
+                 "2", "--curves", "3", "--spacings", "0.5", "--speeds", "20", "--grid-diameters"]) == 0
+    assert "the arm starting at the first approach start: the move there from wherever it is, is not priced" \
+        in capsys.readouterr().out
+    plan_path = glob.glob(str(tmp_path / "reports" / "*-plan" / "tracking-plan.toml"))[0]
+    assert main(["rig", "demo", "--plan", plan_path, "--json", "out.json"]) == 0
+    printed = capsys.readouterr().out
+    out = json.loads((tmp_path / "out.json").read_text())
+    d = out["start_distance_mm"]
+    assert d == pytest.approx(np.hypot(75.587, 50.0), abs=0.01)  # home (300, 0, 90) to (375.587, 0, 40) mm
+    assert f"this run's starts it at the emulator's home pose, {d:.1f} mm from there" in printed
+    first_move = ArmTiming().move_s(d, 20.0) - ArmTiming().move_s(0.0, 20.0)
+    assert out["time"]["predicted"]["total_s"] == pytest.approx(out["planner_predicted"]["robot_s"] + first_move,
+                                                                 abs=1e-9)

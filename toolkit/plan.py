@@ -723,7 +723,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print(f"cheapest plan: {describe(c, conf)}")
         print("  robot seconds: " + ", ".join(f"{k[:-2]} {v:.1f}" for k, v in c.robot.as_dict().items()
                                              if k.endswith("_s") and k != "total_s")
-              + f" (moves {c.robot.moves}, readings {c.robot.readings})")
+              + f" (moves {c.robot.moves}, readings {c.robot.readings}); the arm starting at the first approach "
+              "start: the move there from wherever it is, is not priced")
         for i, r in enumerate(choice.runner_ups, 1):
             print(f"  runner-up {i}: {describe(r, conf)}")
         scene = plan_scene(shape, folder, c.plan, world, CHECK_SEED, resolution_mm=resolution)

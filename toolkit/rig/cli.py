@@ -243,6 +243,9 @@ def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
     if plan.predicted:
         print("  planner predicted: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
                                                   for k, v in plan.predicted.items()))
+        print(f"    the planner's robot_s starts the arm at the first approach start; this run's starts it at "
+              f"the emulator's home pose, {out['start_distance_mm']:.1f} mm from there (that move is in the "
+              f"run's transit)")
     print(f"  contact log: {out['contact_log']}")
     if args.json:
         print(f"  wrote {args.json}")

@@ -464,7 +464,9 @@ def execute_plan(plan: TrackingPlan, *, real_time: bool = False, log_path: str |
         ``n_contacts`` of ``n_probes``, ``points_mm``, ``error``), ``stiffness_n_per_mm`` and
         whether it was ``stiffness_assumed``, ``time`` (modelled robot seconds against the
         prediction by phase, host CPU and wall time:
-        :meth:`toolkit.rig.demo.RunTime.as_dict`), the planner's ``planner_predicted``,
+        :meth:`toolkit.rig.demo.RunTime.as_dict`), ``start_distance_mm`` (the pin tip's distance
+        from the first approach start when the run begins, the prediction's ``from_mm``; the
+        planner's prediction takes 0), the planner's ``planner_predicted``,
         ``contact_log`` and, for three or more complete curves, ``estimate`` (``k1``, ``k2``,
         their std, 1/mm, ``normal``; on a built-in mesh ``exact`` and ``rel_error``, max |dk|
         over max |k|).
@@ -510,10 +512,11 @@ def execute_plan(plan: TrackingPlan, *, real_time: bool = False, log_path: str |
                   "compliance_mm_per_n": emu.rig.mount.compliance_mm_per_n}
         if plan.strategy == "curves":
             planes = plan.sampling_planes()
+            out["start_distance_mm"] = distance_to_start(emu.rig, p - cfg.standoff_mm * planes[0].approach)
             predicted = tracking_time(
                 cfg, len(planes), plan.half_length_mm, plan.spacing_mm,
                 sag_mm=curve_sags(snap, p, planes, plan.half_length_mm),
-                from_mm=distance_to_start(emu.rig, p - cfg.standoff_mm * planes[0].approach), **common)
+                from_mm=out["start_distance_mm"], **common)
             with RunClock(emu) as clock:
                 results = list(track_curves(tracker, plan))
             out["curves"] = [{"name": r.name, "stop_reason": r.stop_reason, "n_contacts": r.n_contacts,
@@ -528,8 +531,8 @@ def execute_plan(plan: TrackingPlan, *, real_time: bool = False, log_path: str |
             e1, e2 = plan.grid_frame
             points = p + offsets[:, :1] * e1 + offsets[:, 1:] * e2
             sags = (snap(points) - p) @ a
-            predicted = probing_time(cfg, offsets, sag_mm=sags,
-                                     from_mm=distance_to_start(emu.rig, points[0] - cfg.standoff_mm * a), **common)
+            out["start_distance_mm"] = distance_to_start(emu.rig, points[0] - cfg.standoff_mm * a)
+            predicted = probing_time(cfg, offsets, sag_mm=sags, from_mm=out["start_distance_mm"], **common)
             with RunClock(emu) as clock:
                 r = tracker.probe(p, offsets, a, e1, e2, name="grid")
             out["grid"] = {"stop_reason": r.stop_reason, "n_contacts": r.n_contacts, "n_probes": len(offsets),
