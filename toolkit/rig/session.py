@@ -352,10 +352,16 @@ def _track(session: dict, plan: TrackingPlan, robot: AdeptCobra, stack: ExitStac
         for r in track_curves(tracker, plan):
             results.append(r)
     finally:
+        # The monitor reads while each guarded MOVE is in flight: on the rig (and in real-time
+        # emulation) those readings overlap the move; the instantly modelled emulator adds
+        # every one to its clock (as many as the host manages), so they are taken out there.
+        monitored = 0 if tracker.monitor is None else tracker.monitor.readings
+        overlap_s = monitored * emu.rig.timing.read_s if emu is not None and not emu.rig.real_time else 0.0
         session["robot_time"] = {
-            "robot_s": clock() - t0, "clock": "emulator" if emu is not None else "wall",
+            "robot_s": clock() - t0 - overlap_s, "clock": "emulator" if emu is not None else "wall",
             "predicted": predicted.as_dict(), "adept_commands": robot.commands_sent - commands0,
-            "readings": sensor.stats.frames - frames0}
+            "readings": sensor.stats.frames - frames0, "monitor_readings": monitored,
+            "monitor_overlap_s": overlap_s}
 
 
 def _try_stop(robot: AdeptCobra) -> None:
@@ -437,9 +443,13 @@ def summary_lines(session: dict, plan: TrackingPlan, out: Path) -> list[str]:
     t = session["robot_time"]
     if t is not None:
         p = t["predicted"]
-        lines.append(f"  robot time: {t['robot_s']:.2f} s ({t['clock']} clock), {p['total_s']:.2f} s predicted "
-                     f"(a flat object); {t['adept_commands']} Adept commands, {t['readings']} readings; "
-                     f"{session['wall_s']:.2f} s wall")
+        overlap = (f"; the protective stop's {t['monitor_readings']} readings during moves overlap them"
+                   if t.get("monitor_readings") else "")
+        lines.append(f"  robot time: {t['robot_s']:.2f} s ({t['clock']} clock{overlap}), {p['total_s']:.2f} s predicted "
+                     f"({100 * (t['robot_s'] / p['total_s'] - 1):+.1f} %); {t['adept_commands']} Adept commands, "
+                     f"{t['readings']} readings; {session['wall_s']:.2f} s wall")
+        lines.append("    the prediction assumes a flat object (its shape is not known to the host) along the "
+                     "approach: a curved one's higher lifts and longer arcs, and a normal off the approach, are left out")
     lines.append("  complete" if session["complete"] else
                  f"  incomplete: {len(session['curves'])} of {len(plan.azimuths_deg)} curves started"
                  + (f", stopped by {session['stopped_by']}" if session["stopped_by"] else ""))
