@@ -163,42 +163,16 @@ def test_the_demo_reports_its_robot_time_beside_the_host_time(tmp_path):
     assert out["estimate_cpu_s"] > 0
 
 
-TOUCH_PLAN = """
-[plan]
-reference_mm = [350.0, 0.0, 60.0]   # the top of the built-in ellipsoid placed at (350, 0, 40)
-approach = [0.0, 0.0, -1.0]
-speed_mm_s = 20.0
-stiffness_n_per_mm = 50.0
-
-[curves]
-azimuths_deg = [0.0, 90.0]
-half_length_mm = 2.0
-spacing_mm = 0.5
-
-[devices]
-adept = "tcp://192.168.0.10:7000"
-joystick = "/dev/ttyUSB0?baudrate=115200"
-
-[workspace]
-min_mm = [300.0, -50.0, 30.0]
-max_mm = [400.0, 50.0, 160.0]
-
-[emulate]
-mesh = "builtin:ellipsoid"
-"""
-
-
 def test_the_protective_stops_readings_overlap_the_moves_on_the_emulator_clock(tmp_path, monkeypatch):
     """``rig touch --emulate`` runs with the force monitor, which reads the joystick while each
     guarded MOVE is in flight (on the rig, during the move). The instantly modelled emulator
     would add those readings (a host-speed-dependent number) to its clock: the session takes
     them out, so its robot seconds are the same with and without the monitor (within 1e-6)."""
     import toolkit.rig.session as session_mod
+    from test_rig_touch import _plan
     from toolkit.rig.plan_file import read_tracking_plan
 
-    path = tmp_path / "plan.toml"
-    path.write_text(TOUCH_PLAN)
-    plan = read_tracking_plan(path)
+    plan = read_tracking_plan(_plan(tmp_path, half=2.0, azimuths=[0.0, 90.0]))
     with_monitor = session_mod.run_session(plan, tmp_path / "on", emulate=True)["robot_time"]
     real = session_mod.ContourTracker
     monkeypatch.setattr(session_mod, "ContourTracker", lambda *a, monitor, **kw: real(*a, monitor=False, **kw))
