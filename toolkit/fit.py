@@ -229,15 +229,15 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         result = recorded_result(rec, run)
         geometry = patch_geometry(run)
         if args.scan:
-            from .mesh import load_mesh
-            from .registration import registered_mesh, scan_validation
+            from .registration import load_scan, registered_mesh, scan_validation
 
+            scan = load_scan(args.scan, args.scan_units)
             add_scan(result, scan_validation(args.scan, args.scan_units, run.data, run.estimate, run.regularised,
-                                             args.rough_pose))
+                                             args.rough_pose, scan=scan))
             # the mesh figures' crop of the registered scan, as wide as the curves reach from p
             half = max(float(np.max(np.linalg.norm(c.points - run.estimate.reference, axis=1))) for c in run.data)
-            scan = registered_mesh(load_mesh(args.scan, args.scan_units), result["registration"]["transform"])
-            geometry["mesh_crop"] = jsonable(mesh_crop_geometry(run.estimate, scan, half))
+            moved = registered_mesh(scan, result["registration"]["transform"])
+            geometry["mesh_crop"] = jsonable(mesh_crop_geometry(run.estimate, moved, half))
     except ValueError as err:
         print(f"touchpatch fit: error: {err}", file=sys.stderr)
         return 2

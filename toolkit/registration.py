@@ -604,6 +604,17 @@ def read_pose(path: str | Path) -> np.ndarray:
         raise ValueError(f"rough pose file {p}: expected 4 rows of 4 numbers") from None
 
 
+def load_scan(mesh_path: str, units: str) -> Mesh:
+    """The scan at ``mesh_path`` (anything :func:`toolkit.mesh.load_mesh` reads) in ``units``,
+    which are checked also for a built-in scan, whose units ``load_mesh`` ignores (built-ins
+    are in mm); ``ValueError`` naming them as the scan's."""
+    try:
+        parse_units(units)
+    except ValueError as err:
+        raise ValueError(f"scan {err}") from None
+    return load_mesh(mesh_path, units)
+
+
 def scan_validation(
     mesh_path: str,
     units: str,
@@ -613,6 +624,7 @@ def scan_validation(
     rough_pose: np.ndarray | str | Path | None = None,
     *,
     settings: RegistrationSettings | None = None,
+    scan: Mesh | None = None,
 ) -> dict[str, Any]:
     """Load a scan, register it to the data curves and validate the fit in the registered frame
     (what ``touchpatch fit DATA --scan MESH`` reports; ``docs/fit.md``, "Registering a scan").
@@ -630,6 +642,9 @@ def scan_validation(
     rough_pose : (4, 4) array, or a file path (:func:`read_pose`), optional
         Mesh -> robot; None runs the global search.
     settings : RegistrationSettings, optional
+    scan : Mesh, optional
+        The scan already read by :func:`load_scan` from ``mesh_path`` in ``units`` (read
+        here if None).
 
     Returns
     -------
@@ -647,11 +662,7 @@ def scan_validation(
     ValueError
         Bad units, rough pose file or curves.
     """
-    try:
-        parse_units(units)  # also for a built-in scan, whose units load_mesh ignores (built-ins are in mm)
-    except ValueError as err:
-        raise ValueError(f"scan {err}") from None
-    mesh = load_mesh(mesh_path, units)
+    mesh = load_scan(mesh_path, units) if scan is None else scan
     pose = None
     if rough_pose is not None:
         pose = read_pose(rough_pose) if isinstance(rough_pose, (str, Path)) else as_transform(rough_pose, "rough_pose")
