@@ -421,14 +421,13 @@ def test_the_documented_example_plan_passes_the_workspace_check():
 def test_a_plan_of_fewer_curves_than_fit_needs_says_so_before_touching(tmp_path, capsys):
     """A two-curve plan ran to a 'complete' session that touchpatch fit then refused."""
     from toolkit.recorded import MIN_CURVES
-    from toolkit.rig.cli import MIN_FIT_CURVES
 
-    assert MIN_FIT_CURVES == MIN_CURVES
+    assert MIN_CURVES == 3
     plan = _plan(tmp_path, azimuths=(0.0, 90.0))
     assert main(["rig", "touch", str(plan), "--emulate", "--out", str(tmp_path / "s")]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert err[0] == (f"touchpatch rig touch: note: {plan} has 2 curve(s) (curves.azimuths_deg); "
-                      "touchpatch fit needs at least 3 to estimate")
+                      f"touchpatch fit needs at least {MIN_CURVES} to estimate")
 
 
 def test_a_bad_emulated_object_is_named_and_leaves_no_session_folder(tmp_path, capsys):

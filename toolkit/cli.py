@@ -67,6 +67,13 @@ def meshes_dir_option(text: str) -> str:
     return text
 
 
+def check_out_folder(out: str | None) -> None:
+    """``ValueError`` when ``--out`` (of ``plan``, ``sweep``, ``explore``) names an existing file:
+    it must be a folder, new or one to continue (it was a FileExistsError once the run had begun)."""
+    if out and os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"--out {out} is a file; give a folder")
+
+
 def int_option(least: int, why: str = "") -> Callable[[str], int]:
     """An option type: an integer of at least ``least`` (``why`` in brackets after it in the
     error), refused by the parser before anything runs."""

@@ -57,7 +57,7 @@ from .rig.quality import TrackingQuality, tracker_config, tracking_quality
 from .rig.timing import RobotTime, probing_time, tracking_time
 from .rig.tracker import TrackerConfig
 from .execution.tasks import jsonable
-from .cli import json_file_option, meshes_dir_option
+from .cli import check_out_folder, json_file_option, meshes_dir_option
 from .scene import SceneError, parse_scene, resolve_mesh_path, scene_toml, validate_scene
 from .sensing import RaycastSensor, SensingError, planes_from_angles
 from .studies.common import Shape, scene_for, simulate
@@ -665,8 +665,7 @@ UNIT_NAMES = tuple(UNITS_MM)
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     try:
-        if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
-            raise ValueError(f"--out {args.out} is a file; give a folder")
+        check_out_folder(args.out)
         check_target(args.target, args.confidence)
         if args.seeds < 2:
             raise ValueError(f"--seeds must be at least 2 (a quantile of one run means nothing), got {args.seeds}")

@@ -12,7 +12,7 @@ from typing import Any
 from ..execution.engine import DaskEngine, Engine, EngineLost, InlineEngine, LocalEngine
 from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
-from ..cli import error_text, int_option, meshes_dir_option
+from ..cli import check_out_folder, error_text, int_option, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
 from .compare import describe_targets
 from .merge import MIN_SITES
@@ -138,8 +138,7 @@ def print_outcome(res: ExploreOutcome) -> None:
 
 def _cmd_explore(args: argparse.Namespace) -> int:
     try:
-        if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
-            raise ValueError(f"--out {args.out} is a file; give a folder")
+        check_out_folder(args.out)
         folders = _folders(args.files, args.out)
         n_jobs = sum(len(parse_explore(f).strategies) if args.strategy is None else (2 if args.strategy == "both" else 1)
                      for f in args.files)

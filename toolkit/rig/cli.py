@@ -255,14 +255,11 @@ def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
     return 0
 
 
-#: The fewest curves ``touchpatch fit`` estimates from (:data:`toolkit.recorded.MIN_CURVES`).
-MIN_FIT_CURVES = 3
-
-
 def _touch(args: argparse.Namespace) -> int:
     """``rig touch``: the plan on its devices (or the emulators) into a session folder."""
     from pathlib import Path
 
+    from ..recorded import MIN_CURVES
     from .errors import RigError
     from .plan_file import PlanError, read_tracking_plan
     from .session import default_session_dir, run_session, summary_lines
@@ -273,9 +270,9 @@ def _touch(args: argparse.Namespace) -> int:
         return 2
     try:
         plan = read_tracking_plan(args.plan)
-        if plan.strategy == "curves" and len(plan.azimuths_deg) < MIN_FIT_CURVES:
+        if plan.strategy == "curves" and len(plan.azimuths_deg) < MIN_CURVES:
             print(f"touchpatch rig touch: note: {args.plan} has {len(plan.azimuths_deg)} curve(s) (curves.azimuths_deg); "
-                  f"touchpatch fit needs at least {MIN_FIT_CURVES} to estimate", file=sys.stderr)
+                  f"touchpatch fit needs at least {MIN_CURVES} to estimate", file=sys.stderr)
         session = run_session(plan, out, emulate=args.emulate, base_dir=Path(args.plan).parent,
                               real_time=args.real_time, reset=args.reset, plan_name=args.plan)
     except KeyboardInterrupt:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..execution.engine import EngineLost
 from ..execution.tasks import FolderBusy
-from ..cli import error_text, int_option, meshes_dir_option
+from ..cli import check_out_folder, error_text, int_option, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
 from .run import SweepInterrupted, make_engine, run_sweep
 from .spec import SweepSpecError, parse_sweep_spec
@@ -37,8 +37,7 @@ A second run of the same command computes only the scenes not yet stored."""
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
-        if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
-            raise ValueError(f"--out {args.out} is a file; give a folder")
+        check_out_folder(args.out)
         spec = parse_sweep_spec(args.spec)
         engine = make_engine(args.jobs, args.scheduler)
         out = Path(args.out) if args.out else Path("sweeps") / spec.name
