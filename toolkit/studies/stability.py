@@ -343,11 +343,11 @@ def load_case(path: str | Path) -> dict[str, Any]:
     for k in need:
         if k not in case:
             raise ValueError(f"{p}: missing stability_case.{k} (surface {case['surface']!r} needs {', '.join(need)})")
-    unknown = sorted(set(case) - {"name", "group", "key", "surface", *need, *CASE_OPTIONAL})
+    known = {"name", "group", "key", "surface", *need, *CASE_OPTIONAL}
+    unknown = sorted(set(case) - known)
     if unknown:
-        known = sorted({"name", "group", "key", "surface", *need, *CASE_OPTIONAL})
-        raise ValueError(f"{p}: unknown key stability_case.{unknown[0]} = {case[unknown[0]]!r}; expected one of {known} "
-                         f"(surface {case['surface']!r})")
+        raise ValueError(f"{p}: unknown key stability_case.{unknown[0]} = {case[unknown[0]]!r}; expected one of "
+                         f"{sorted(known)} (surface {case['surface']!r})")
     for k, v in case.items():
         if k not in ("name", "group", "key", "surface", "where", "family", "mesh", "in_plane", "estimator") and (
                 isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
