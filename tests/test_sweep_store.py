@@ -1030,8 +1030,10 @@ def test_put_refuses_what_is_not_a_row_or_not_strict_json_and_counts_duplicates(
         with pytest.raises(ValueError, match=r"^a result row must be a dict, got list$"):
             s.put([("scene_id", "a")])
         for bad in (float("nan"), float("inf")):  # JSON has no NaN: another reader could not read the row
-            with pytest.raises(ValueError, match="not JSON compliant"):
+            with pytest.raises(ValueError, match=r"^result row a: v is not finite \(Out of range float values"):
                 s.put({"scene_id": "a", "status": "ok", "v": bad})
+        with pytest.raises(ValueError, match=r"^result row a: errors\.k1\[1\], errors\.k2\[0\] are not finite "):
+            s.put({"scene_id": "a", "status": "ok", "errors": {"k1": [0.1, float("nan")], "k2": [float("-inf")]}})
         assert len(s) == 0 and s.get("a") is None
         assert s.put({"scene_id": "a", "status": "ok"})
         assert not s.put({"scene_id": "a", "status": "ok"}) and not s.put({"scene_id": "a", "status": "ok"})

@@ -61,6 +61,7 @@ from __future__ import annotations
 import csv
 import functools
 import json
+import math
 import os
 import shutil
 import sqlite3
@@ -412,7 +413,12 @@ class ResultStore:
         checked, why = self._check(key, row)
         if checked is None:
             raise ValueError(f"result row {key}: {why}")
-        text = json.dumps(row, allow_nan=False)
+        try:
+            text = json.dumps(row, allow_nan=False)
+        except ValueError as err:  # JSON has no NaN or inf: another reader could not read the row
+            where = _non_finite(row) or ["a value"]
+            verb = "is" if len(where) == 1 else "are"
+            raise ValueError(f"result row {key}: {', '.join(where)} {verb} not finite ({err})") from None
         with self._db:
             self._db.execute("BEGIN IMMEDIATE")
             old = self._db.execute("SELECT versions FROM rows WHERE id = ?", (key,)).fetchone()
@@ -536,6 +542,17 @@ def _free_name(folder: Path, name: str) -> Path:
     while path.exists():
         path, n = folder / f"{name}.{n}", n + 1
     return path
+
+
+def _non_finite(value: Any, path: str = "") -> list[str]:
+    """Where ``value`` (a row's JSON-like content) holds NaN or inf: ``key.sub[2]`` paths."""
+    if isinstance(value, float):
+        return [] if math.isfinite(value) else [path or "the row"]
+    if isinstance(value, dict):
+        return [p for k, v in value.items() for p in _non_finite(v, f"{path}.{k}" if path else str(k))]
+    if isinstance(value, (list, tuple)):
+        return [p for i, v in enumerate(value) for p in _non_finite(v, f"{path}[{i}]")]
+    return []
 
 
 def _status(row: dict[str, Any]) -> str | None:
