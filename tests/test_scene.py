@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import re
@@ -179,6 +180,35 @@ def test_cli_run_writes_json(tmp_path, capsys):
     assert result["truth"]["exact"]["k2"] == pytest.approx(-0.0424, abs=1e-3)
     printed = capsys.readouterr().out
     assert "timing (s)" in printed and "  its std" in printed and "estimate note: joint fit of" in printed
+
+
+def test_cli_run_exits_1_on_a_silently_wrong_answer_only(tmp_path, capsys, monkeypatch):
+    # As the stability study: FAILURE against the truth (the exact one, else libigl's on a scan)
+    # exits 1 and says so; a flagged or overconfident one is reported and exits 0.
+    import toolkit.scene as scene_mod
+
+    parser = argparse.ArgumentParser(prog="touchpatch")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["run", str(SCENES / "bottle_neck.toml")])
+    real = run_scene(SCENES / "bottle_neck.toml")
+    assert real["verdict"]["exact"]["outcome"] == "accurate"
+
+    def verdict(exact, libigl):
+        r = copy.deepcopy(real)
+        r["verdict"] = {side: None if o is None else {**real["verdict"]["exact"], "outcome": o}
+                        for side, o in (("exact", exact), ("libigl", libigl))}
+        return r
+
+    for exact, libigl, status in (("FAILURE", None, 1), ("FAILURE", "accurate", 1), ("accurate", "FAILURE", 0),
+                                  (None, "FAILURE", 1), ("flagged", None, 0), ("overconfident", None, 0),
+                                  (None, "overconfident", 0)):
+        monkeypatch.setattr(scene_mod, "run_scene", lambda *a, r=verdict(exact, libigl), **k: r)
+        capsys.readouterr()
+        assert args.func(args) == status, (exact, libigl)
+        err = capsys.readouterr().err
+        side = "exact" if exact is not None else "libigl"
+        assert err == ("" if status == 0 else
+                       f"touchpatch run: the estimate is a silently wrong answer against the {side} truth (FAILURE): exit 1\n")
 
 
 def test_cli_reports_errors(tmp_path, capsys):

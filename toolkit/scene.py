@@ -744,12 +744,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8")
         print(f"wrote {out}")
-    return 0
+    return _exit_status(result["verdict"])
+
+
+def _exit_status(verdict: dict[str, Any]) -> int:
+    """``run``'s exit status, as the stability study's: 1 when the verdict against the truth
+    (the exact one, else libigl's on a scan) is a silently wrong answer (``FAILURE``), and says
+    so on stderr; 0 otherwise (a flagged or overconfident estimate is reported, not failed)."""
+    side = "exact" if verdict["exact"] is not None else "libigl"
+    if verdict[side] is None or verdict[side]["outcome"] != "FAILURE":
+        return 0
+    print(f"touchpatch run: the estimate is a silently wrong answer against the {side} truth (FAILURE): exit 1",
+          file=sys.stderr)
+    return 1
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``touchpatch run SCENE.toml [--json OUT.json] [--meshes DIR]``."""
-    p = subparsers.add_parser("run", help="run one experiment from a TOML scene file")
+    p = subparsers.add_parser(
+        "run", help="run one experiment from a TOML scene file",
+        epilog="Exit status: 0 when the run finished (its verdict printed), 1 when the verdict against the truth "
+               "(the exact one, else libigl's on a scan) is FAILURE, a silently wrong answer; 2 on bad input.")
     p.add_argument("scene", help="scene file (.toml)")
     p.add_argument("--json", metavar="OUT.json", type=json_file_option, default=None, help="write the full result as JSON")
     p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None,
