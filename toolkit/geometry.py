@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .tolerances import TOL
 
@@ -62,7 +63,10 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def normal_to_tangents(tangents: np.ndarray, approaches: np.ndarray) -> np.ndarray:
     """Unit ``N`` ``(3,)`` minimising ``sum (N . T_i)^2`` over the ``tangents`` ``(m, 3)``,
     oriented against the summed ``approaches`` ``(m, 3)`` (the outward side)."""
-    _, vecs = np.linalg.eigh(tangents.T @ tangents)
+    # LAPACK's dsyevd, which np.linalg.eigh calls (the same numbers), without numpy's cost per call
+    _, vecs, info = lapack.dsyevd(tangents.T @ tangents, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
     n = vecs[:, 0]
     return -n if n @ approaches.sum(axis=0) > 0 else n
 
@@ -73,8 +77,11 @@ def orthonormal_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Deterministic: ``e1`` is the world axis least aligned with ``normal`` (x before y
     before z on ties), made orthogonal to it.
     """
-    axis = np.eye(3)[int(np.argmin(np.abs(normal)))]
-    e1 = unit(axis - normal * (axis @ normal))
+    i = int(np.argmin(np.abs(normal)))
+    # the axis i less its part along the normal, in np.eye(3)[i]'s arithmetic (its zeros' signs too)
+    e1 = 0.0 - normal * normal[i]
+    e1[i] = 1.0 - normal[i] * normal[i]
+    e1 = unit(e1)
     return e1, cross3(normal, e1)
 
 
