@@ -859,3 +859,27 @@ def test_propagation_at_a_flat_point():
     s = 2e-4
     got = _propagate(design, phi, np.zeros(3), np.full(3, s), np.full(3, 0.01))
     np.testing.assert_allclose(got, [s, s, 2 * s * np.sqrt(2.0 / 3.0)], rtol=1e-12)
+
+
+def test_euler_condition_in_closed_form_is_the_analytic_one():
+    # The joint fit's condition (_euler_condition, its own closed form by dgels) against this
+    # module's analytic one (by the SVD's pseudo-inverse) to 1e-12, for three and five tangents,
+    # with and without a saddle, and near an umbilic (|(a, b)| 1e-5 of k), where the central
+    # differences of the per-curve estimator's _relative_condition are off by 4e-7 (their step
+    # is 3e-3 of |(a, b)|) and far from one, where they agree to 1e-9; inf when the tangents
+    # leave Euler's formula singular (two angles 180 degrees apart are one direction).
+    from toolkit.estimate import _euler_condition, _euler_design, _linear_columns, _relative_condition
+
+    for phi, kn, differences in (([0.0, 1.0, 2.1], [-0.03, -0.02, -0.025], 1e-9),
+                                 ([0.0, 0.4, 2.9], [0.01, -0.02, 0.005], 1e-9),
+                                 ([0.0, 0.7, 1.3, 2.0, 2.6], [-0.05, -0.04, -0.02, -0.03, -0.045], 1e-9),
+                                 ([0.0, 1.0, 2.1], [-0.03, -0.03 + 1e-5, -0.03 - 1e-5], 1e-6)):
+        design, phi, kn = _euler_design(np.array(phi)), np.array(phi), np.array(kn)
+        closed = _euler_condition(design, kn)
+        assert closed == pytest.approx(relative_condition(phi, kn), rel=1e-12)
+        assert closed == pytest.approx(_relative_condition(lambda ks: _linear_columns(design, ks), kn), rel=differences)
+    # a narrow spread (10 degrees in all) is ill-conditioned the same way; one tangent thrice, exactly singular
+    design, kn = _euler_design(np.radians([0.0, 5.0, 10.0])), np.array([-0.03, -0.0301, -0.0303])
+    closed = _euler_condition(design, kn)
+    assert closed > 100 and closed == pytest.approx(relative_condition(np.radians([0.0, 5.0, 10.0]), kn), rel=1e-9)
+    assert _euler_condition(_euler_design(np.zeros(3)), np.array([-0.03, -0.03, -0.03])) == np.inf

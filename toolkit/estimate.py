@@ -17,10 +17,12 @@ moved are fitted again (:func:`_slide_into_plane`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Literal, Sequence
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .curves import CurveFit, DataCurve, as_curves, fit_curve
 from .geometry import as_vector3, cross3, frame_matrix, normal_to_tangents, to_global, to_local, unit
@@ -246,7 +248,7 @@ def _joint(named: list[DataCurve], p: np.ndarray, degree: int | None, half_windo
     phi = np.arctan2(fit.tangents @ e2, fit.tangents @ e1)
     _check_spread(names, phi)
     design = _euler_design(phi)
-    condition = _relative_condition(lambda ks: _linear_columns(design, ks), fit.normal_curvatures)
+    condition = _euler_condition(design, fit.normal_curvatures)
     if condition > TOL.max_condition:
         raise DegenerateSampling(
             f"the curvature system is ill-conditioned (condition {condition:.3g}); {_spread_advice(names, phi)}")
@@ -518,6 +520,30 @@ def _relative_condition(solve, kn: np.ndarray) -> float:
     (a, b), (_, c) = jac @ jac.T
     norm = np.sqrt(0.5 * (a + c + np.hypot(a - c, 2.0 * b)))
     return float(norm * scale / out_scale)
+
+
+def _euler_condition(design: np.ndarray, kn: np.ndarray) -> float:
+    """:func:`_relative_condition` of Euler's formula by least squares (:func:`_linear_columns`)
+    from its Jacobian in closed form: ``(h, a, b) = D^+ kn`` for the ``design`` ``D`` ``(m, 3)``
+    and ``k = h +- |(a, b)|``, so ``dk / dkn = D^+_0 +- (a D^+_1 + b D^+_2) / |(a, b)|`` (the
+    root's term dropped at an exact umbilic, as the central differences have it). One LAPACK
+    call for ``D^+`` (``dgels`` on the identity); inf where ``D`` is singular."""
+    m = len(kn)
+    _, pinv, info = lapack.dgels(design, np.eye(m))
+    if info != 0:
+        return np.inf
+    pinv = pinv[:3]
+    h, a, b = (pinv @ kn).tolist()
+    r = math.hypot(a, b)
+    root = (a * pinv[1] + b * pinv[2]) / r if r > 0 else np.zeros(m)
+    jac = np.stack([pinv[0] + root, pinv[0] - root])
+    if not np.all(np.isfinite(jac)):
+        return np.inf
+    scale = max(float(np.max(np.abs(kn))), np.finfo(float).tiny)
+    out_scale = max(abs(h) + r, scale)
+    (g11, g12), (_, g22) = (jac @ jac.T).tolist()
+    norm = math.sqrt(0.5 * (g11 + g22 + math.hypot(g11 - g22, 2.0 * g12)))
+    return norm * scale / out_scale
 
 
 def _euler_design(phi: np.ndarray) -> np.ndarray:
