@@ -512,6 +512,15 @@ def _solve_upper(r: np.ndarray, y: np.ndarray, transposed: bool = False) -> np.n
     return x
 
 
+def _inverse_upper(r: np.ndarray) -> np.ndarray:
+    """``r^-1`` of an upper triangular ``r`` ``(q, q)`` (zero below its diagonal), by LAPACK's
+    ``dtrtri``; ``LinAlgError`` if ``r`` is singular."""
+    inverse, info = lapack.dtrtri(r)
+    if info != 0:
+        raise np.linalg.LinAlgError("singular triangular factor")
+    return inverse
+
+
 def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: np.ndarray) -> dict[int, np.ndarray]:
     """The triangular factors of the weighted least-squares problems ``design @ b ~ target``
     on nested windows: the rows ``order[:size]`` for each of ``sizes`` and all rows.
@@ -527,7 +536,7 @@ def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: n
     factors: dict[int, np.ndarray] = {}
     r, done = full[:0], 0
     for size in sorted(set(int(s) for s in sizes if s > 0) | {len(full)}):
-        r = _qr_r(np.vstack([r, full[done:size]]), below)
+        r = _qr_r(np.concatenate([r, full[done:size]]), below)
         factors[size], done = r, size
     return factors
 
@@ -639,8 +648,18 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # pilot's heights refitted: its coefficients of this degree's columns plus the fit of its
     # further columns (R^-1 Q^T times them) scaled by its further coefficients; and g R^-1
     # (W, q, 4), the map from the window's noise to (k1, k2, zx, zy), per unit noise.
-    # (Triangular solves window by window: a batched np.linalg.solve factorises each
-    # triangle again, and costs more than this loop of LAPACK calls.)
+    # R^-1 is one inverse per window (``dtrtri``), of the factor of the highest degree the
+    # window holds: an upper triangle's leading block inverts to its inverse's leading block,
+    # so every lower degree's is a view of it, and each degree's solves on all its windows
+    # are two batched products. (Triangular solves window by window and degree by degree,
+    # two dozen LAPACK calls, cost more in numpy's cost per call; a batched np.linalg.solve
+    # factorises each triangle again. The results agree to round-off, 4e-14 of k.)
+    inverses = {}
+    for w in range(len(sizes)):
+        held = [d for d in degrees if usable[d][w]]
+        if held:
+            q = lay.n_params(max(held))
+            inverses[w] = _inverse_upper(factors[int(sizes[w])][:q, :q])
     solved = {}
     for d in degrees:
         use = usable[d]
@@ -648,24 +667,27 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             continue
         q, pil = lay.n_params(d), min(d + PILOT_EXTRA_DEGREE, pilot_top)
         qp = lay.n_params(pil)
-        r = np.stack([factors[size][:q] for size in sizes[use]])  # (W, q, cols) upper trapezoidal
-        rr = r[:, :, :q]
+        # (np.array, not np.stack: the same array without its cost per call)
+        r = np.array([factors[size][:q] for size in sizes[use]])  # (W, q, cols) upper trapezoidal
+        inverse = np.array([inverses[w][:q, :q] for w in use.nonzero()[0].tolist()])  # (W, q, q)
         rhs = np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ fits[pil][q:qp, None]], axis=2)
-        fitted = np.array([_solve_upper(a, y) for a, y in zip(rr, rhs)])
-        root = np.array([_solve_upper(a, grads[d].T, transposed=True) for a in rr])
-        solved[d] = (r, fitted[..., 0], fits[pil][None, :q] + fitted[..., 1], root)
+        fitted = inverse @ rhs
+        root = np.transpose(inverse, (0, 2, 1)) @ grads[d].T
+        solved[d] = (r, fitted[..., 0], fits[pil][None, :q] + fitted[..., 1], root, inverse)
     # (k1, k2) of the candidates, of the refitted pilots and of the pilot, of every degree in
     # one call (numpy's cost per call is most of it; the curvatures read the first six
     # coefficients only): a (2 W + 1, 2) block per degree
-    rows = [x[:, :6] for d, (_, coef, refitted, _) in solved.items()
+    rows = [x[:, :6] for d, (_, coef, refitted, _, _) in solved.items()
             for x in (coef, refitted, fits[min(d + PILOT_EXTRA_DEGREE, pilot_top)][None])]
-    ks = np.split(_principal(np.concatenate(rows), lay.rho), np.cumsum([len(x) for x in rows])[2:-1:3]) if rows else []
+    every = _principal(np.concatenate(rows), lay.rho) if rows else None
+    ends = np.cumsum([len(x) for x in rows]).tolist()[2::3]  # each degree's block ends there
+    ks = [every[start:end] for start, end in zip([0, *ends[:-1]], ends)]
 
     # Each degree's variances and predicted biases on its windows, of (k1, k2) and of the
     # slopes ((W, 4) each), gathered over all degrees for the risk arithmetic below (one
     # numpy call for each step, not one per degree).
     spreads, biases, bias_spreads = [], [], []
-    for (d, (r, coef, refitted, root)), ks_d in zip(solved.items(), ks):
+    for (d, (r, coef, refitted, root, _)), ks_d in zip(solved.items(), ks):
         q, grad = lay.n_params(d), grads[d]
         pil = min(d + PILOT_EXTRA_DEGREE, pilot_top)
         qp = lay.n_params(pil)
@@ -713,18 +735,18 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         finite = np.isfinite(k).all(axis=1) & np.isfinite(risk)
         # the candidates in degree and window order (the choice below takes the first of equals)
         risks, risk_ses, total_vars = risk.tolist(), risk_se.tolist(), total_var.tolist()
-        for d, (r, coef, _, _) in solved.items():
-            n_w, q = len(coef), lay.n_params(d)
+        for d, (_, coef, _, _, inverse) in solved.items():
+            n_w = len(coef)
             if usable[d][0]:
                 first_bias[d] = squared_bias[count]
-            windows = np.flatnonzero(usable[d]).tolist()
-            for j in np.flatnonzero(finite[count : count + n_w]).tolist():
+            windows = usable[d].nonzero()[0].tolist()
+            for j in finite[count : count + n_w].nonzero()[0].tolist():
                 c = count + j
                 pool.append((risks[c], risk_ses[c], total_vars[c], d, windows[j],
-                             lambda r=r, coef=coef, j=j, c=c, q=q, v=var, e=bias: (coef[j], v[c], e[c], r[j, :, :q])))
+                             lambda inverse=inverse, coef=coef, j=j, c=c, v=var, e=bias: (coef[j], v[c], e[c], inverse[j])))
             count += n_w
         # the normal's: the first of the least slope risk, in the same order
-        slopes = np.concatenate([coef[:, 1:3] for _, coef, _, _ in solved.values()])
+        slopes = np.concatenate([coef[:, 1:3] for _, coef, _, _, _ in solved.values()])
         slope_risk[~(np.isfinite(slopes).all(axis=1) & np.isfinite(slope_risk))] = np.inf
         j = int(np.argmin(slope_risk))
         if np.isfinite(slope_risk[j]):
@@ -734,7 +756,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
                               var_scale, top)
         if extra is not None:
             count += 1
-            pool.append((*extra[:5], lambda: extra[5:]))
+            pool.append((*extra[:5], lambda: (*extra[5:8], _inverse_upper(extra[8]))))
     if not pool:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
@@ -746,11 +768,9 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # (at 0.05 mm noise its 90th-percentile error was twice a jet's).
     least = min(pool, key=lambda c: c[0])
     _, _, _, d, w, details = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]), key=lambda c: c[2])
-    b, var, bias, rr = details()
+    b, var, bias, inverse = details()  # the coefficients' covariance per unit noise is R^-1 R^-T
     # Gauss-Newton steps of the exact model (the lift no longer linearised) on the window
     b = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
-    # the coefficients' covariance per unit noise is R^-1 R^-T (R^-1 Q^T times its transpose)
-    inverse = _solve_upper(rr, np.eye(len(rr)))
     return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
                    count)
 
