@@ -56,7 +56,7 @@ from .rig.plan_file import TrackingPlan, write_tracking_plan
 from .rig.quality import TrackingQuality, tracker_config, tracking_quality
 from .rig.timing import RobotTime, probing_time, tracking_time
 from .rig.tracker import TrackerConfig
-from .execution.tasks import jsonable
+from .execution.tasks import FolderBusy, folder_lock, jsonable, write_json
 from .cli import check_out_folder, json_file_option, meshes_dir_option
 from .scene import SceneError, parse_scene, resolve_mesh_path, scene_toml, validate_scene
 from .sensing import RaycastSensor, SensingError, planes_from_angles
@@ -447,15 +447,133 @@ def run_plan_scene(scene: dict[str, Any], shape: Shape) -> dict[str, Any]:
         raise PlanRunFailed(f"seed {scene['sensor']['seed']}: {type(err).__name__}: {err}") from err
 
 
+#: Version of a stored run's record: part of its key, so records of another layout are
+#: other keys (never read as this one).
+RUN_RECORD = 1
+
+#: Where an output folder of ``touchpatch plan`` keeps its finished runs (the studies' name).
+RUNS_DIR = "results"
+
+
+def run_key(scene: dict[str, Any], shape: Shape, plan: SensingPlan, world: WorldConditions,
+            resolution_mm: float) -> str:
+    """The store key of one simulated run (``scene``, one seed of ``plan`` in ``world``):
+    ``<strategy>-n<n>-seed<seed>-<digest>``, the digest of everything that determines the run:
+    the scene dict (mesh, ``p``, approach, sampling, sensor effects, seed), the mesh's identity
+    (a file's resolved path, size and mtime: an edited scan is another run), the plan, the
+    world, the resolution and the truth used (libigl on scans). The code's versions are not in
+    the key: the store records them with each run (as the studies' tasks), and a run made by
+    other versions is stale, simulated again."""
+    import hashlib
+
+    from .sweep.plan import mesh_identity
+
+    ident = {"record": RUN_RECORD, "scene": scene, "mesh": mesh_identity(str(scene["mesh"]["path"])),
+             "plan": plan.as_dict(), "world": dataclasses.asdict(world), "resolution_mm": float(resolution_mm),
+             "libigl": not shape.builtin}
+    digest = hashlib.sha1(json.dumps(jsonable(ident), sort_keys=True).encode()).hexdigest()[:16]
+    return f"{plan.strategy}-n{plan.n}-seed{int(scene['sensor']['seed'])}-{digest}"
+
+
+class PlanRuns:
+    """The finished simulated runs of plans (one plan x one seed each: its :func:`run_metrics`,
+    or the :class:`PlanRunFailed` reason), kept in a
+    :class:`~toolkit.execution.store.ResultStore` in ``folder`` (``folder/results.sqlite``)
+    as each finishes, under :func:`run_key`, so an interrupted search loses none and a new one
+    reuses them.
+
+    Parameters
+    ----------
+    folder : path
+        The store's folder (created).
+    reuse : bool
+        Read the runs stored there back instead of simulating them again (False: simulate
+        every run; the stored ones stay).
+
+    Attributes
+    ----------
+    kept : int
+        Current runs stored when opened (made by the current versions).
+    stale : int
+        Runs stored by other versions of the toolkit or its libraries (simulated again).
+    reused, simulated : int
+        Runs read back, and runs simulated (and stored) by this instance.
+    store : ResultStore
+        Its ``damaged`` lists damaged records found (moved aside; their runs simulated again).
+
+    Use it as a context manager, or :meth:`close` it.
+    """
+
+    def __init__(self, folder: str | Path, *, reuse: bool = True) -> None:
+        from .execution.store import ResultStore
+
+        self.folder = Path(folder)
+        self.store = ResultStore(self.folder, id_column="key", required=("key", "seed", "status"))
+        self._rows = {key: row for _, key, _, row in self.store.records(reuse_stale=False) if _usable(row)}
+        self.kept = len(self._rows)
+        self.stale = sum(1 for _, _, current in self.store.scan() if not current)
+        if not reuse:
+            self._rows = {}
+        self.reused = self.simulated = 0
+
+    def run(self, scene: dict[str, Any], shape: Shape, plan: SensingPlan, world: WorldConditions,
+            resolution_mm: float) -> dict[str, Any]:
+        """:func:`run_plan_scene` of ``scene``, read back when stored, else simulated and stored
+        at once; its :func:`run_metrics` as JSON gives them (numpy numbers as Python ones).
+
+        Raises :class:`PlanRunFailed` for a run that failed (stored too: it fails again)."""
+        key = run_key(scene, shape, plan, world, resolution_mm)
+        row = self._rows.get(key)
+        if row is not None:
+            self.reused += 1
+        else:
+            try:
+                outcome: dict[str, Any] = {"status": "ok", "metrics": run_plan_scene(scene, shape)}
+            except PlanRunFailed as err:
+                outcome = {"status": "failed", "reason": str(err)}
+            row = jsonable({"key": key, "seed": int(scene["sensor"]["seed"]), **outcome, "plan": plan.as_dict(),
+                            "world": dataclasses.asdict(world)})
+            self.store.put(row, key)
+            self._rows[key] = row
+            self.simulated += 1
+        if row["status"] != "ok":
+            raise PlanRunFailed(row["reason"])
+        return dict(row["metrics"])
+
+    @property
+    def count(self) -> int:
+        """Runs stored now (current versions)."""
+        return len(self.store)
+
+    def close(self) -> None:
+        self.store.close()
+
+    def __enter__(self) -> "PlanRuns":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _usable(row: dict[str, Any]) -> bool:
+    """A stored run holds what :meth:`PlanRuns.run` gives back (else it is simulated again)."""
+    return (row.get("status") == "ok" and isinstance(row.get("metrics"), dict)) or (
+        row.get("status") == "failed" and isinstance(row.get("reason"), str))
+
+
 def simulate_plan(result: PlanResult, shape: Shape, folder: Path | None, seeds: Sequence[int], *,
-                  resolution_mm: float = 1.5) -> PlanResult:
+                  resolution_mm: float = 1.5, store: PlanRuns | None = None) -> PlanResult:
     """Fill ``result.runs`` (a feasible :func:`plan_cost` result) with one simulation per
     seed; a run that fails for the plan's sake (a curve too short, degenerate sampling, no
-    verification point in the domain) makes it infeasible with the reason."""
+    verification point in the domain) makes it infeasible with the reason. With a ``store``
+    each run is read back from it when stored there, else simulated and stored as it
+    finishes."""
     for seed in seeds:
         scene = plan_scene(shape, folder, result.plan, result.world, seed, resolution_mm=resolution_mm)
         try:
-            result.runs.append({"seed": int(seed), **run_plan_scene(scene, shape)})
+            metrics = run_plan_scene(scene, shape) if store is None else \
+                store.run(scene, shape, result.plan, result.world, resolution_mm)
+            result.runs.append({"seed": int(seed), **metrics})
         except PlanRunFailed as err:
             result.feasible, result.reason = False, str(err)
             break
@@ -463,27 +581,32 @@ def simulate_plan(result: PlanResult, shape: Shape, folder: Path | None, seeds: 
 
 
 def evaluate_plan(shape: Shape, folder: Path | None, plan: SensingPlan, world: WorldConditions,
-                  seeds: Sequence[int] = (1, 2, 3, 4, 5), *, resolution_mm: float = 1.5) -> PlanResult:
-    """:func:`plan_cost` then :func:`simulate_plan`: ``plan`` on ``shape`` in ``world``."""
+                  seeds: Sequence[int] = (1, 2, 3, 4, 5), *, resolution_mm: float = 1.5,
+                  store: PlanRuns | None = None) -> PlanResult:
+    """:func:`plan_cost` then :func:`simulate_plan` (with ``store``, if given): ``plan`` on
+    ``shape`` in ``world``."""
     r = plan_cost(shape, folder, plan, world, resolution_mm=resolution_mm)
-    return simulate_plan(r, shape, folder, seeds, resolution_mm=resolution_mm) if r.feasible else r
+    return simulate_plan(r, shape, folder, seeds, resolution_mm=resolution_mm, store=store) if r.feasible else r
 
 
 def search_plans(shape: Shape, folder: Path | None, plans: Sequence[SensingPlan], world: WorldConditions,
                  target: float, confidence: float = 0.9, seeds: Sequence[int] = (1, 2, 3, 4, 5), *,
                  runner_ups: int = 4, resolution_mm: float = 1.5,
-                 progress: Callable[[int, int, PlanResult], None] | None = None) -> tuple[PlanChoice, list[PlanResult]]:
+                 progress: Callable[[int, int, PlanResult], None] | None = None,
+                 store: PlanRuns | None = None) -> tuple[PlanChoice, list[PlanResult]]:
     """Simulate ``plans`` cheapest first (robot seconds need no simulation) until the
     cheapest plan reaching ``target`` and ``runner_ups`` more are found; every plan when none
     reaches it. Returns the :class:`PlanChoice` and every result (unsimulated ones have no
     runs: they cost more than the last runner-up). ``progress(i, n, result)`` is called after
-    each simulated plan (``i`` of at most ``n`` feasible ones)."""
+    each simulated plan (``i`` of at most ``n`` feasible ones). With a ``store``
+    (:class:`PlanRuns`) every run is kept as it finishes and runs stored earlier are read back,
+    so an interrupted search started again gives what an uninterrupted one gives."""
     check_target(target, confidence)
     costed = sorted((plan_cost(shape, folder, p, world, resolution_mm=resolution_mm) for p in plans),
                     key=lambda r: r.robot_s)
     reached, n_feasible = 0, sum(r.feasible for r in costed)
     for i, r in enumerate((r for r in costed if r.feasible), 1):
-        simulate_plan(r, shape, folder, seeds, resolution_mm=resolution_mm)
+        simulate_plan(r, shape, folder, seeds, resolution_mm=resolution_mm, store=store)
         if progress is not None:
             progress(i, n_feasible, r)
         reached += r.reaches(target, confidence)
@@ -685,25 +808,86 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         if not plans:
             raise ValueError("no candidate plans: every --spacings value exceeds every half length")
         seeds = list(range(1, args.seeds + 1))
-
-        def progress(i: int, n: int, r: PlanResult) -> None:
-            verdict = "reaches" if r.reaches(args.target, args.confidence) else "misses"
-            print(f"  [{i}/{n} at most] {r.plan.label}: {r.robot_s:.1f} robot s, {verdict} "
-                  f"{_pct(args.target)}", file=sys.stderr, flush=True)
-
-        print(f"touchpatch plan: simulating candidate plans cheapest first ({len(seeds)} seeds each; "
-              "Ctrl-C stops without writing anything)", file=sys.stderr, flush=True)
-        choice, results = search_plans(shape, folder, plans, world, args.target, args.confidence, seeds,
-                                       resolution_mm=resolution, progress=progress)
-    except (SceneError, MeshFileError, SensingError, ValueError) as err:
+        config = plan_config(shape, folder, resolution, world, plans, seeds, args.target, args.confidence)
+        out = Path(args.out) if args.out else plan_dir(Path.cwd() / "reports", config, args.fresh)
+        with folder_lock(out, "; wait for it to finish, or pass --fresh or --out for another folder"):
+            write_json(out / "config.json", {"config": config})
+            with PlanRuns(out / RUNS_DIR, reuse=not args.fresh) as runs:
+                try:
+                    choice, results = _search(args, out, runs, shape, folder, plans, world, seeds, resolution)
+                    return _write_outputs(args, out, runs, shape, folder, plans, world, seeds, resolution, choice,
+                                          results)
+                except KeyboardInterrupt:
+                    print(f"touchpatch plan: interrupted; the {runs.count} finished runs are kept in {runs.folder}; "
+                          "the same command continues there (--fresh starts over)", file=sys.stderr)
+                    return 130
+    except (SceneError, MeshFileError, SensingError, ValueError, FolderBusy) as err:
         print(f"touchpatch plan: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("touchpatch plan: interrupted; nothing written", file=sys.stderr)
+    except KeyboardInterrupt:  # before the search began: nothing was simulated
+        print("touchpatch plan: interrupted before any plan was simulated", file=sys.stderr)
         return 130
-    out = Path(args.out) if args.out else Path.cwd() / "reports" / (
-        _dt.datetime.now().strftime("%Y%m%d-%H%M%S") + "-plan")
-    out.mkdir(parents=True, exist_ok=True)
+
+
+def plan_config(shape: Shape, folder: Path | None, resolution_mm: float, world: WorldConditions,
+                plans: Sequence[SensingPlan], seeds: Sequence[int], target: float, confidence: float) -> dict[str, Any]:
+    """What determines a ``touchpatch plan`` run's outputs, JSON-ready: the mesh (its
+    identity: a file's path, size and mtime), ``p``, the approach, the standoff, the resolution,
+    the world, the candidate plans, the seeds, the target and the confidence (its output
+    folder's ``config.json``; :func:`plan_dir` continues a folder of the same one)."""
+    from .sweep.plan import mesh_identity
+
+    where = shape.mesh if folder is None else str(folder / shape.mesh)
+    return jsonable({"mesh": mesh_identity(where), "units": shape.units, "point_mm": shape.point_mm,
+                     "approach": shape.approach, "standoff_mm": shape.standoff_mm, "resolution_mm": resolution_mm,
+                     "world": dataclasses.asdict(world), "plans": [p.as_dict() for p in plans], "seeds": list(seeds),
+                     "target": target, "confidence": confidence})
+
+
+def plan_dir(base: Path, config: dict[str, Any], fresh: bool = False) -> Path:
+    """The output folder of a ``touchpatch plan`` run: the newest unfinished (no ``plan.json``)
+    ``<base>/<timestamp>-plan`` of the same :func:`plan_config`, so the same command continues
+    an interrupted run there; else (or with ``fresh``) a new one."""
+    if not fresh and base.is_dir():
+        for d in sorted(base.glob("*-plan"), reverse=True):
+            try:
+                same = json.loads((d / "config.json").read_text(encoding="utf-8"))["config"] == config
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+            if same and not (d / "plan.json").is_file():
+                return d
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    d, n = base / f"{stamp}-plan", 1
+    while d.exists():
+        d, n = base / f"{stamp}-{n}-plan", n + 1
+    return d
+
+
+def _search(args: argparse.Namespace, out: Path, runs: PlanRuns, shape: Shape, folder: Path | None,
+            plans: Sequence[SensingPlan], world: WorldConditions, seeds: Sequence[int],
+            resolution: float) -> tuple[PlanChoice, list[PlanResult]]:
+    """``touchpatch plan``'s search, saying on stderr where its runs are kept and how it goes."""
+    seen = [0]
+
+    def progress(i: int, n: int, r: PlanResult) -> None:
+        verdict = "reaches" if r.reaches(args.target, args.confidence) else "misses"
+        reused, seen[0] = runs.reused - seen[0], runs.reused
+        print(f"  [{i}/{n} at most] {r.plan.label}: {r.robot_s:.1f} robot s, {verdict} {_pct(args.target)}"
+              + (f" ({reused} runs reused)" if reused else ""), file=sys.stderr, flush=True)
+
+    if runs.kept and not args.fresh:
+        print(f"touchpatch plan: continuing in {out}: {runs.kept} finished runs kept in {runs.folder} are reused",
+              file=sys.stderr, flush=True)
+    print(f"touchpatch plan: simulating candidate plans cheapest first ({len(seeds)} seeds each); every finished "
+          f"run is kept in {runs.folder} (after Ctrl-C the same command continues)", file=sys.stderr, flush=True)
+    return search_plans(shape, folder, plans, world, args.target, args.confidence, seeds,
+                        resolution_mm=resolution, progress=progress, store=runs)
+
+
+def _write_outputs(args: argparse.Namespace, out: Path, runs: PlanRuns, shape: Shape, folder: Path | None,
+                   plans: Sequence[SensingPlan], world: WorldConditions, seeds: Sequence[int], resolution: float,
+                   choice: PlanChoice, results: list[PlanResult]) -> int:
+    """Print the choice and write ``scene.toml``, ``tracking-plan.toml`` and ``plan.json``."""
     conf = args.confidence
     simulated = [r for r in results if r.runs]
     truth = simulated[0].truth if simulated else None
@@ -754,12 +938,22 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         "not_simulated": [{"plan": r.plan.as_dict(), "robot_s": r.robot_s} for r in results if r.feasible and not r.runs],
         "robot_frame": {"placement_mm": [float(x) for x in PLACEMENT_MM], "rule": "robot = mesh (mm) + placement, axes unchanged"},
         "files": files,
+        "runs": {"folder": str(runs.folder), "reused": runs.reused, "simulated": runs.simulated, "stale": runs.stale},
     }
     text = json.dumps(jsonable(result), indent=2, allow_nan=False) + "\n"
     (out / "plan.json").write_text(text, encoding="utf-8")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(text, encoding="utf-8")
+    if runs.reused:
+        print(f"touchpatch plan: reused {runs.reused} finished runs of an earlier run in {runs.folder}, "
+              f"simulated {runs.simulated} now", file=sys.stderr)
+    if runs.stale:
+        print(f"touchpatch plan: {runs.stale} stored runs came from other versions of the toolkit or its libraries "
+              "and were simulated again", file=sys.stderr)
+    if runs.store.damaged:
+        print(f"touchpatch plan: {len(runs.store.damaged)} damaged stored runs were moved aside and simulated again: "
+              + "; ".join(str(d) for d in runs.store.damaged[:3]), file=sys.stderr)
     print(f"report: {out / 'plan.json'}")
     return 0 if choice.reached else 1
 
@@ -771,7 +965,12 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--target", type=float, required=True, help="relative error to reach, e.g. 0.02")
     p.add_argument("--confidence", type=float, default=0.9, help="quantile over noise seeds (default 0.9)")
     p.add_argument("--json", metavar="OUT.json", type=json_file_option, default=None, help="also write the full result here")
-    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default ./reports/<timestamp>-plan)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder (default ./reports/<timestamp>-plan; an unfinished one of the same settings is "
+                        "continued, its finished runs reused)")
+    p.add_argument("--fresh", action="store_true",
+                   help="reuse no finished run: a new output folder even if an unfinished one exists (with --out, "
+                        "every run simulated again)")
     p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None,
                    help="folder searched first for relative mesh paths")
     p.add_argument("--mesh", default=None, help="instead of a scene: a mesh file or builtin:NAME")
