@@ -217,7 +217,9 @@ def test_cli_from_another_folder_writes_under_that_folder(tmp_path):
     assert proc.returncode == 0, proc.stderr
     made = list((tmp_path / "reports").glob("*-plan"))
     assert len(made) == 1
-    assert {f.name for f in made[0].iterdir()} == {"plan.json", "scene.toml", "tracking-plan.toml"}
+    assert {f.name for f in made[0].iterdir()} == {"plan.json", "scene.toml", "tracking-plan.toml", "config.json",
+                                                   "results", ".lock"}
+    assert {f.name for f in (made[0] / "results").iterdir()} == {"results.sqlite", "results.sqlite.closed"}
     assert not list((ROOT / "toolkit").glob("**/reports"))
 
 
