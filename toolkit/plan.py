@@ -32,6 +32,11 @@ when at that quantile every verdict quantity is within it (:data:`VERDICT`): the
 errors relative to max|k|, the normal's angle in radians, and the patch's mean error along
 noise-free verification sections inside its domain divided by the domain's diameter.
 :func:`choose_plan` picks the cheapest plan that does.
+
+Finished runs (one plan x one seed) can be kept as they finish in a result store of
+:mod:`toolkit.execution.store` (:class:`PlanRuns`, keyed by :func:`run_key`): ``touchpatch
+plan`` keeps them in its output folder's ``results/``, so Ctrl-C loses none and the same
+command continues there, reusing them (:func:`plan_dir`).
 """
 
 from __future__ import annotations
