@@ -89,6 +89,15 @@ def test_ctrl_c_keeps_the_finished_runs_and_the_same_command_gives_the_uninterru
     assert (out / "scene.toml").read_text() == (whole / "scene.toml").read_text()
 
 
+def test_ctrl_c_before_any_run_finished_says_so(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(plan_mod, "run_plan_scene", Counting(stop_at=1))
+    out = tmp_path / "out"
+    assert main(["plan", *ONE, "--out", str(out)]) == 130
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"touchpatch plan: interrupted before any run finished; runs are kept as they finish in {out / RUNS_DIR}; "
+        "the same command continues there (--fresh starts over)")
+
+
 def test_a_finished_folder_is_not_continued_and_fresh_reuses_nothing(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["plan", *ONE]) == 0

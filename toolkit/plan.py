@@ -823,8 +823,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
                     return _write_outputs(args, out, runs, shape, folder, plans, world, seeds, resolution, choice,
                                           results)
                 except KeyboardInterrupt:
-                    print(f"touchpatch plan: interrupted; the {runs.count} finished runs are kept in {runs.folder}; "
-                          "the same command continues there (--fresh starts over)", file=sys.stderr)
+                    kept = (f"interrupted; the {runs.count} finished runs are kept" if runs.count else
+                            "interrupted before any run finished; runs are kept as they finish")
+                    print(f"touchpatch plan: {kept} in {runs.folder}; the same command continues there "
+                          "(--fresh starts over)", file=sys.stderr)
                     return 130
     except (SceneError, MeshFileError, SensingError, ValueError, FolderBusy) as err:
         print(f"touchpatch plan: error: {err}", file=sys.stderr)
