@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime as _dt
 import functools
 import json
 import math
@@ -61,7 +60,7 @@ from .rig.plan_file import TrackingPlan, write_tracking_plan
 from .rig.quality import TrackingQuality, tracker_config, tracking_quality
 from .rig.timing import RobotTime, probing_time, tracking_time
 from .rig.tracker import TrackerConfig
-from .execution.tasks import FolderBusy, folder_lock, jsonable, write_json
+from .execution.tasks import FolderBusy, continued_dir, folder_lock, jsonable, write_json
 from .cli import check_out_folder, json_file_option, meshes_dir_option
 from .scene import SceneError, parse_scene, resolve_mesh_path, scene_toml, validate_scene
 from .sensing import RaycastSensor, SensingError, planes_from_angles
@@ -854,20 +853,9 @@ def plan_config(shape: Shape, folder: Path | None, resolution_mm: float, world: 
 def plan_dir(base: Path, config: dict[str, Any], fresh: bool = False) -> Path:
     """The output folder of a ``touchpatch plan`` run: the newest unfinished (no ``plan.json``)
     ``<base>/<timestamp>-plan`` of the same :func:`plan_config`, so the same command continues
-    an interrupted run there; else (or with ``fresh``) a new one."""
-    if not fresh and base.is_dir():
-        for d in sorted(base.glob("*-plan"), reverse=True):
-            try:
-                same = json.loads((d / "config.json").read_text(encoding="utf-8"))["config"] == config
-            except (OSError, ValueError, KeyError, TypeError):
-                continue
-            if same and not (d / "plan.json").is_file():
-                return d
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    d, n = base / f"{stamp}-plan", 1
-    while d.exists():
-        d, n = base / f"{stamp}-{n}-plan", n + 1
-    return d
+    an interrupted run there; else (or with ``fresh``) a new one
+    (:func:`~toolkit.execution.tasks.continued_dir`)."""
+    return continued_dir(base, "plan", config, "plan.json", fresh)
 
 
 def _search(args: argparse.Namespace, out: Path, runs: PlanRuns, shape: Shape, folder: Path | None,

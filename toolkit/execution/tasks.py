@@ -154,6 +154,27 @@ class FolderBusy(RuntimeError):
     """Another run holds the folder (see :func:`folder_lock`)."""
 
 
+def continued_dir(base: Path, name: str, config: dict[str, Any], finished: str, fresh: bool = False) -> Path:
+    """The output folder of a resumable command: the newest unfinished ``<base>/<timestamp>-<name>``
+    (no ``finished`` file in it) whose ``config.json`` holds the same ``config``, so the same
+    command continues an interrupted run there; else (or with ``fresh``) a new one, named by
+    the local time (``-1``, ``-2``, ... before ``-<name>`` when taken)."""
+    base = Path(base)
+    if not fresh and base.is_dir():
+        for d in sorted(base.glob(f"*-{name}"), reverse=True):
+            try:
+                same = json.loads((d / "config.json").read_text(encoding="utf-8"))["config"] == config
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+            if same and not (d / finished).is_file():
+                return d
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    d, n = base / f"{stamp}-{name}", 1
+    while d.exists():
+        d, n = base / f"{stamp}-{n}-{name}", n + 1
+    return d
+
+
 @contextmanager
 def folder_lock(folder: Path, hint: str = "") -> Iterator[None]:
     """Hold ``folder`` (created if missing) for one run: an exclusive ``flock`` on its

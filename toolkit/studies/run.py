@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from ..execution.tasks import FolderBusy, Task, folder_lock, run_tasks, write_json
+from ..execution.tasks import FolderBusy, Task, continued_dir, folder_lock, run_tasks, write_json
 from ..execution.engine import DaskEngine, EngineLost
 from ..cli import int_option, json_file_option
 from ..scene import scene_toml
@@ -54,24 +54,10 @@ STUDIES: dict[str, Study] = {
 
 
 def run_dir(base: Path, name: str, cfg: Config, fresh: bool = False) -> Path:
-    """The report folder for a run: the newest unfinished ``<base>/<timestamp>-<name>`` with the
-    same configuration (so a restarted run continues), else a new one."""
-    base = Path(base)
-    if not fresh and base.is_dir():
-        for d in sorted(base.glob(f"*-{name}"), reverse=True):
-            try:
-                same = json.loads((d / "config.json").read_text())["config"] == cfg.as_dict()
-            except (OSError, ValueError, KeyError):
-                continue
-            if same and not (d / "index.html").is_file():
-                return d
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    d = base / f"{stamp}-{name}"
-    n = 1
-    while d.exists():
-        d = base / f"{stamp}-{n}-{name}"
-        n += 1
-    return d
+    """The report folder for a run: the newest unfinished (no ``index.html``)
+    ``<base>/<timestamp>-<name>`` with the same configuration (so a restarted run continues),
+    else a new one (:func:`~toolkit.execution.tasks.continued_dir`)."""
+    return continued_dir(base, name, cfg.as_dict(), "index.html", fresh)
 
 
 class StudiesInterrupted(KeyboardInterrupt):
