@@ -721,7 +721,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             for j in np.flatnonzero(finite[count : count + n_w]).tolist():
                 c = count + j
                 pool.append((risks[c], risk_ses[c], total_vars[c], d, windows[j],
-                             lambda r=r, coef=coef, j=j, c=c, q=q, v=var, e=bias: (coef[j], v[c], e[c], r[j, :, :q])))
+                             lambda r=r, coef=coef, j=j, c=c, q=q, v=var, e=bias, ev=bias_var:
+                             (coef[j], v[c], e[c], ev[c], r[j, :, :q])))
             count += n_w
         # the normal's: the first of the least slope risk, in the same order
         slopes = np.concatenate([coef[:, 1:3] for _, coef, _, _ in solved.values()])
@@ -746,13 +747,13 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # (at 0.05 mm noise its 90th-percentile error was twice a jet's).
     least = min(pool, key=lambda c: c[0])
     _, _, _, d, w, details = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]), key=lambda c: c[2])
-    b, var, bias, rr = details()
+    b, var, bias, bias_var, rr = details()
     # Gauss-Newton steps of the exact model (the lift no longer linearised) on the window
     b = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
     # the coefficients' covariance per unit noise is R^-1 R^-T (R^-1 Q^T times its transpose)
     inverse = _solve_upper(rr, np.eye(len(rr)))
-    return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
-                   count)
+    return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, bias_var, tilt[1:], inverse, var_scale,
+                   sigma2, tau, count)
 
 
 def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_curve: np.ndarray, fits: dict,
@@ -792,7 +793,9 @@ def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_c
     if not all(map(math.isfinite, [*k, *var.tolist()])):
         return None
     # no standard error of that extrapolation: it competes on its estimated risk alone
-    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, coef, var, np.sqrt(squared_bias), rr)
+    # (and no noise variance of its bias: zeros)
+    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, coef, var, np.sqrt(squared_bias),
+            np.zeros(2), rr)
 
 
 def _determined(lay: _Layout, d: int, size: int, per_curve: np.ndarray) -> bool:
@@ -827,7 +830,7 @@ def _eig2(first: np.ndarray, second: np.ndarray) -> tuple[list[float], np.ndarra
     return vals.tolist(), vecs
 
 
-def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, var_scale, sigma2, tau,
+def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, bias_var, tilt, inverse, var_scale, sigma2, tau,
             count) -> JointFit:
     rho = lay.rho
     b1, b2, b3, b4, b5 = b[1:6].tolist()  # scalars as Python floats: numpy's cost per call is most of theirs
