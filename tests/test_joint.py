@@ -100,12 +100,33 @@ def test_the_default_is_at_least_as_accurate_as_each_alternative(noisy_runs):
 
 
 def test_reported_errors_cover_the_actual_errors(noisy_runs):
-    # Measured over both noise levels (200 scenes, 400 principal curvatures): 94.8 % within
-    # 2 reported standard errors, the largest 3.7 of them (a quartic graph, degree 2 chosen).
+    # Measured over both noise levels (200 scenes, 400 principal curvatures): 96.2 % within
+    # 2 reported standard errors, the largest 3.7 of them (a quartic graph, degree 2 chosen);
+    # before the unresolved bias was counted (UNRESOLVED_BIAS), 94.8 % and 4.7 (an ellipsoid).
     sigmas = np.concatenate([s for _, s in noisy_runs.values()])
     within = float(np.mean(sigmas <= 2.0))
     assert within >= 0.85, f"only {within:.1%} of {len(sigmas)} errors within 2 reported standard errors"
     assert sigmas.max() < 5.0, f"an error of {sigmas.max():.2f} reported standard errors"
+
+
+def test_a_bias_its_pilot_does_not_resolve_stays_within_five_reported_errors():
+    # bench_default's analytic scene 39 (seed 2026) at 41 points and 0.02 mm, noised as the
+    # benchmark does: a quartic graph whose degree-2 fit over all points is biased by 5.5e-3
+    # 1/mm in k2, 1.9 times the noise (2.9e-3) of its degree-4 pilot's prediction, which came
+    # out -1.6e-5. Its k2 error of 5.3e-3 was 6.3 times the k2_std reported (8.4e-4, the
+    # fit's own noise); with the bias counted at least UNRESOLVED_BIAS of that prediction's
+    # noise (k2_std 1.4e-3) it is 3.7 times. The estimate itself is the same.
+    from toolkit.joint import joint_fit
+
+    _, surface, p, exact, kmax, az, tilts, _ = list(scenes(40, seed=2026))[39]
+    rng = np.random.default_rng([2026, 39, POINTS, 200])
+    curves = [c.with_points(c.points + rng.normal(0.0, 0.02, c.points.shape))
+              for c in analytic.exact_curves(surface, p, az, tilts, half_length(kmax), POINTS)]
+    fit = joint_fit(curves, p)
+    assert (fit.degree, fit.n_used) == (2, 3 * POINTS)  # the case: degree 2 over all points
+    assert fit.k2 - exact.k2[0] == pytest.approx(5.29e-3, rel=1e-2)
+    sigmas = abs(fit.k1 - exact.k1[0]) / fit.k1_std, abs(fit.k2 - exact.k2[0]) / fit.k2_std
+    assert max(sigmas) < 5.0, f"errors of {sigmas[0]:.2f} and {sigmas[1]:.2f} reported standard errors"
 
 
 @pytest.mark.parametrize("points, worst_allowed", [(11, 1e-4), (41, 1e-5), (101, 1e-5)])

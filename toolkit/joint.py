@@ -77,6 +77,17 @@ DEGREE_STEPS = 2
 #: The noise is estimated from the residuals of the highest degree whose parameters are at
 #: most this fraction of the points.
 NOISE_PARAMETER_SHARE = 0.5
+#: The reported k1_std and k2_std count a bias of at least this fraction of its prediction's
+#: standard error: a prediction near zero does not rule out a bias of two of its standard
+#: errors (at 95 %), and such a bias then stays within five reported standard deviations (the
+#: default-estimator issue's limit of honest errors). A floor, not a term added: a resolved
+#: prediction's square counts more. The prediction is noisy where the pilot's extra degrees
+#: cost much variance: on a degree-2 fit over all points its noise was 3.5 times the fit's,
+#: and a true bias of 1.9 times that noise, predicted as 0.006 of it, was 6.3 reported
+#: standard deviations off. (bench_default --cases 40, noisy scenes: analytic 97.5 % within
+#: 2 reported stds and none beyond 5, from 95.5 % and one; meshes 92.8 % and none, from 91.4 %
+#: and two. Adding the prediction's whole noise variance instead: 99.4 % and 97.6 %.)
+UNRESOLVED_BIAS = 2.0 / 5.0
 
 
 @dataclass(frozen=True)
@@ -91,7 +102,8 @@ class JointFit:
         Unit principal direction of ``k1`` and unit outward normal.
     k1_std, k2_std, diff_std : float
         Estimated root mean squared errors of ``k1``, ``k2`` and ``k1 - k2``: the
-        noise-driven standard error and the predicted bias of the chosen fit, and where
+        noise-driven standard error and the predicted bias of the chosen fit (at least
+        :data:`UNRESOLVED_BIAS` of that prediction's own standard error), and where
         curves stray from their planes the change from the fit without their terms across
         their lines (:func:`_with_model_change`), 1/mm.
     normal_std : float
@@ -793,7 +805,8 @@ def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_c
     if not all(map(math.isfinite, [*k, *var.tolist()])):
         return None
     # no standard error of that extrapolation: it competes on its estimated risk alone
-    # (and no noise variance of its bias: zeros)
+    # (and no noise variance of its bias: its reported std counts no unresolved bias,
+    # :data:`UNRESOLVED_BIAS`)
     return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, coef, var, np.sqrt(squared_bias),
             np.zeros(2), rr)
 
@@ -861,7 +874,8 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, bias_var, tilt,
     tangents, kn = np.array(tangents), np.array(kn)
     return JointFit(
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
-        k1_std=float(np.sqrt(var[0] + bias[0] ** 2)), k2_std=float(np.sqrt(var[1] + bias[1] ** 2)),
+        k1_std=float(np.sqrt(var[0] + max(bias[0] ** 2, UNRESOLVED_BIAS**2 * bias_var[0]))),
+        k2_std=float(np.sqrt(var[1] + max(bias[1] ** 2, UNRESOLVED_BIAS**2 * bias_var[1]))),
         diff_std=float(np.sqrt(max(diff @ cov @ diff, 0.0))),
         normal_std=float(np.sqrt(slope_var.sum() + slope_bias @ slope_bias)),
         degree=int(d), half_window=float(radius), n_used=n_used,
