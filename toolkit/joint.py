@@ -77,6 +77,17 @@ DEGREE_STEPS = 2
 #: The noise is estimated from the residuals of the highest degree whose parameters are at
 #: most this fraction of the points.
 NOISE_PARAMETER_SHARE = 0.5
+#: The reported k1_std and k2_std count a bias of at least this fraction of its prediction's
+#: standard error: a prediction near zero does not rule out a bias of two of its standard
+#: errors (at 95 %), and such a bias then stays within five reported standard deviations (the
+#: default-estimator issue's limit of honest errors). A floor, not a term added: a resolved
+#: prediction's square counts more. The prediction is noisy where the pilot's extra degrees
+#: cost much variance: on a degree-2 fit over all points its noise was 3.5 times the fit's,
+#: and a true bias of 1.9 times that noise, predicted as 0.006 of it, was 6.3 reported
+#: standard deviations off. (bench_default --cases 40, noisy scenes: analytic 97.5 % within
+#: 2 reported stds and none beyond 5, from 95.5 % and one; meshes 92.8 % and none, from 91.4 %
+#: and two. Adding the prediction's whole noise variance instead: 99.4 % and 97.6 %.)
+UNRESOLVED_BIAS = 2.0 / 5.0
 
 
 @dataclass(frozen=True)
@@ -91,7 +102,8 @@ class JointFit:
         Unit principal direction of ``k1`` and unit outward normal.
     k1_std, k2_std, diff_std : float
         Estimated root mean squared errors of ``k1``, ``k2`` and ``k1 - k2``: the
-        noise-driven standard error and the predicted bias of the chosen fit, and where
+        noise-driven standard error and the predicted bias of the chosen fit (at least
+        :data:`UNRESOLVED_BIAS` of that prediction's own standard error), and where
         curves stray from their planes the change from the fit without their terms across
         their lines (:func:`_with_model_change`), 1/mm.
     normal_std : float
@@ -743,7 +755,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             for j in finite[count : count + n_w].nonzero()[0].tolist():
                 c = count + j
                 pool.append((risks[c], risk_ses[c], total_vars[c], d, windows[j],
-                             lambda inverse=inverse, coef=coef, j=j, c=c, v=var, e=bias: (coef[j], v[c], e[c], inverse[j])))
+                             lambda inverse=inverse, coef=coef, j=j, c=c, v=var, e=bias, ev=bias_var:
+                             (coef[j], v[c], e[c], ev[c], inverse[j])))
             count += n_w
         # the normal's: the first of the least slope risk, in the same order
         slopes = np.concatenate([coef[:, 1:3] for _, coef, _, _, _ in solved.values()])
@@ -756,7 +769,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
                               var_scale, top)
         if extra is not None:
             count += 1
-            pool.append((*extra[:5], lambda: (*extra[5:8], _inverse_upper(extra[8]))))
+            pool.append((*extra[:5], lambda: (*extra[5:9], _inverse_upper(extra[9]))))
     if not pool:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
@@ -768,11 +781,11 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # (at 0.05 mm noise its 90th-percentile error was twice a jet's).
     least = min(pool, key=lambda c: c[0])
     _, _, _, d, w, details = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]), key=lambda c: c[2])
-    b, var, bias, inverse = details()  # the coefficients' covariance per unit noise is R^-1 R^-T
+    b, var, bias, bias_var, inverse = details()  # the coefficients' covariance per unit noise is R^-1 R^-T
     # Gauss-Newton steps of the exact model (the lift no longer linearised) on the window
     b = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
-    return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, tilt[1:], inverse, var_scale, sigma2, tau,
-                   count)
+    return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, bias_var, tilt[1:], inverse, var_scale,
+                   sigma2, tau, count)
 
 
 def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_curve: np.ndarray, fits: dict,
@@ -812,7 +825,10 @@ def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_c
     if not all(map(math.isfinite, [*k, *var.tolist()])):
         return None
     # no standard error of that extrapolation: it competes on its estimated risk alone
-    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, coef, var, np.sqrt(squared_bias), rr)
+    # (and no noise variance of its bias: its reported std counts no unresolved bias,
+    # :data:`UNRESOLVED_BIAS`)
+    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, coef, var, np.sqrt(squared_bias),
+            np.zeros(2), rr)
 
 
 def _determined(lay: _Layout, d: int, size: int, per_curve: np.ndarray) -> bool:
@@ -847,7 +863,7 @@ def _eig2(first: np.ndarray, second: np.ndarray) -> tuple[list[float], np.ndarra
     return vals.tolist(), vecs
 
 
-def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, var_scale, sigma2, tau,
+def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, bias_var, tilt, inverse, var_scale, sigma2, tau,
             count) -> JointFit:
     rho = lay.rho
     b1, b2, b3, b4, b5 = b[1:6].tolist()  # scalars as Python floats: numpy's cost per call is most of theirs
@@ -878,7 +894,8 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, tilt, inverse, 
     tangents, kn = np.array(tangents), np.array(kn)
     return JointFit(
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
-        k1_std=float(np.sqrt(var[0] + bias[0] ** 2)), k2_std=float(np.sqrt(var[1] + bias[1] ** 2)),
+        k1_std=float(np.sqrt(var[0] + max(bias[0] ** 2, UNRESOLVED_BIAS**2 * bias_var[0]))),
+        k2_std=float(np.sqrt(var[1] + max(bias[1] ** 2, UNRESOLVED_BIAS**2 * bias_var[1]))),
         diff_std=float(np.sqrt(max(diff @ cov @ diff, 0.0))),
         normal_std=float(np.sqrt(slope_var.sum() + slope_bias @ slope_bias)),
         degree=int(d), half_window=float(radius), n_used=n_used,
