@@ -292,6 +292,17 @@ def test_exact_contacts_straying_smoothly_report_errors_that_cover_them():
             assert abs(result[k] - result[k + "_true"]) < 1.1 * result[k + "_std"], (case["name"], k)
 
 
+def test_an_exact_umbilic_reports_errors_that_cover_its_sorted_curvatures():
+    # At an umbilic (the a = b ellipsoid, noise 0.001 mm) k1 and k2 are the mean curvature
+    # plus and minus the length of a noisy 2-vector: the estimate's k2 is biased low by it,
+    # and its linearised std counted only its noise along one direction. Seed 9's k2 was
+    # 0.00027 1/mm off at 3.8 of its std (overconfident); with each std widened by the
+    # half-difference of a point reported umbilic, every seed is accurate (seed 9 at 1.8).
+    case = next(c for c in studies.stability_cases(False) if c["name"] == "near-umbilic ellipsoid, a/b - 1 = 0")
+    result = studies.stability_case({**case, "seeds": 10})
+    assert result["counts"] == {"accurate": 10}, result["why"]
+
+
 def test_heavy_in_plane_noise_is_not_silently_wrong():
     # Noise (1.2 mm) above the sample spacing (0.6 mm) once cut the curve at swapped
     # neighbours and left a 7-point fit that under-reported its error.

@@ -260,13 +260,14 @@ def _joint(named: list[DataCurve], p: np.ndarray, degree: int | None, half_windo
     notes = [f"joint fit of {fit.n_used} points of all curves: degree {fit.degree}, radius {fit.half_window:.3g} mm "
              f"(of {fit.candidates} degrees and windows), noise {fit.noise_std:.2g} mm"]
     umbilic = _umbilic_note(fit.k1, fit.k2, fit.diff_std)
-    d1 = fit.d1
+    d1, k1_std, k2_std = fit.d1, fit.k1_std, fit.k2_std
     if umbilic:
         d1 = e1
         notes.append(umbilic)
+        k1_std, k2_std = _umbilic_stds(fit.k1, fit.k2, k1_std, k2_std)
     return CurvatureEstimate(
         k1=fit.k1, k2=fit.k2, d1=d1, d2=cross3(normal, d1), normal=normal, reference=p,
-        k1_std=fit.k1_std, k2_std=fit.k2_std, umbilic=umbilic is not None, method="joint", condition=float(condition),
+        k1_std=k1_std, k2_std=k2_std, umbilic=umbilic is not None, method="joint", condition=float(condition),
         normal_curvatures=fit.normal_curvatures, curve_fits=(), notes=tuple(notes), estimator="joint",
         normal_std=fit.normal_std, joint=fit,
     )
@@ -346,6 +347,7 @@ def _combine(
     if umbilic:
         phi1 = 0.0
         notes.append(umbilic)
+        k1_std, k2_std = _umbilic_stds(k1, k2, k1_std, k2_std)
     d1 = np.cos(phi1) * e1 + np.sin(phi1) * e2
     return CurvatureEstimate(
         k1=float(k1),
@@ -562,6 +564,17 @@ def _linear_columns(design: np.ndarray, kn: np.ndarray) -> np.ndarray:
 def _thesis_columns(phi: np.ndarray, kn: np.ndarray) -> np.ndarray:
     """``(k1, k2)`` ``(2, c)`` of the thesis's closed form for each column of ``kn``."""
     return np.array([_solve_thesis(phi, column)[:2] for column in kn.T]).T
+
+
+def _umbilic_stds(k1: float, k2: float, k1_std: float, k2_std: float) -> tuple[float, float]:
+    """``k1_std``, ``k2_std`` at a point reported umbilic, widened by each curvature's distance
+    to the mean curvature, ``(k1 - k2) / 2`` (1/mm). The data cannot tell the estimate from
+    an exact umbilic there (``k1 = k2 = H``), and the linearised errors miss what sorting two
+    noisy curvatures does to them: the half-difference of an exact umbilic's estimate is the
+    length of a noisy 2-vector, which is never negative, and its error is that length, not
+    its noise along one direction."""
+    half = 0.5 * (k1 - k2)
+    return float(math.hypot(k1_std, half)), float(math.hypot(k2_std, half))
 
 
 def _umbilic_note(k1: float, k2: float, diff_std: float) -> str | None:
