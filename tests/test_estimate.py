@@ -883,3 +883,4 @@ def test_euler_condition_in_closed_form_is_the_analytic_one():
     closed = _euler_condition(design, kn)
     assert closed > 100 and closed == pytest.approx(relative_condition(np.radians([0.0, 5.0, 10.0]), kn), rel=1e-9)
     assert _euler_condition(_euler_design(np.zeros(3)), np.array([-0.03, -0.03, -0.03])) == np.inf
+    assert _euler_condition(_euler_design(np.radians([0.0, 60.0, 120.0])), np.array([-0.03, np.nan, -0.02])) == np.inf

@@ -529,7 +529,7 @@ def _euler_condition(design: np.ndarray, kn: np.ndarray) -> float:
     from its Jacobian in closed form: ``(h, a, b) = D^+ kn`` for the ``design`` ``D`` ``(m, 3)``
     and ``k = h +- |(a, b)|``, so ``dk / dkn = D^+_0 +- (a D^+_1 + b D^+_2) / |(a, b)|`` (the
     root's term dropped at an exact umbilic, as the central differences have it). One LAPACK
-    call for ``D^+`` (``dgels`` on the identity); inf where ``D`` is singular."""
+    call for ``D^+`` (``dgels`` on the identity); inf where ``D`` is singular or a normal curvature is not finite."""
     m = len(kn)
     _, pinv, info = lapack.dgels(design, np.eye(m))
     if info != 0:
@@ -545,7 +545,8 @@ def _euler_condition(design: np.ndarray, kn: np.ndarray) -> float:
     out_scale = max(abs(h) + r, scale)
     (g11, g12), (_, g22) = (jac @ jac.T).tolist()
     norm = math.sqrt(0.5 * (g11 + g22 + math.hypot(g11 - g22, 2.0 * g12)))
-    return norm * scale / out_scale
+    condition = norm * scale / out_scale
+    return condition if math.isfinite(condition) else math.inf  # a NaN curvature is no condition
 
 
 def _euler_design(phi: np.ndarray) -> np.ndarray:
