@@ -529,7 +529,8 @@ def _euler_condition(design: np.ndarray, kn: np.ndarray) -> float:
     from its Jacobian in closed form: ``(h, a, b) = D^+ kn`` for the ``design`` ``D`` ``(m, 3)``
     and ``k = h +- |(a, b)|``, so ``dk / dkn = D^+_0 +- (a D^+_1 + b D^+_2) / |(a, b)|`` (the
     root's term dropped at an exact umbilic, as the central differences have it). One LAPACK
-    call for ``D^+`` (``dgels`` on the identity); inf where ``D`` is singular or a normal curvature is not finite."""
+    call for ``D^+`` (``dgels`` on the identity); inf where ``D`` is singular or a normal
+    curvature is not finite."""
     m = len(kn)
     _, pinv, info = lapack.dgels(design, np.eye(m))
     if info != 0:
