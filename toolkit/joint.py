@@ -884,8 +884,7 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, bias_var, tilt,
     (k1, k2), grad = _principal_gradient(b, rho)
     cov = var_scale * (inverse @ inverse.T)  # of the coefficients: R^-1 R^-T
     diff = grad[0] - grad[1]
-    # (curve by curve, as 1-d products: the estimate's condition number is a central
-    # difference of these, which turns a vectorised form's round-off into 1e-10 of it)
+    # (curve by curve: on three curves a vectorised form measured no faster)
     tangents, kn = [], []
     for u in lay.u:
         t = u[0] * xu + u[1] * yu
