@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -884,3 +886,31 @@ def test_euler_condition_in_closed_form_is_the_analytic_one():
     assert closed > 100 and closed == pytest.approx(relative_condition(np.radians([0.0, 5.0, 10.0]), kn), rel=1e-9)
     assert _euler_condition(_euler_design(np.zeros(3)), np.array([-0.03, -0.03, -0.03])) == np.inf
     assert _euler_condition(_euler_design(np.radians([0.0, 60.0, 120.0])), np.array([-0.03, np.nan, -0.02])) == np.inf
+    # a flat point (every normal curvature 0: |(a, b)| exactly 0) drops the root's term:
+    # both rows of the Jacobian are H's, (1, 1, 1) / 3 for an even spread, norm sqrt(2 / 3)
+    flat = _euler_condition(_euler_design(np.radians([0.0, 60.0, 120.0])), np.zeros(3))
+    assert flat == pytest.approx(math.sqrt(2.0 / 3.0), rel=1e-12)
+
+
+def test_a_point_reported_umbilic_widens_each_std_by_the_half_difference(monkeypatch):
+    # _umbilic_stds against its formula, with unequal stds and curvatures; and both estimators
+    # at a noisy sphere (an exact umbilic, reported as one): each one's stds are those it
+    # reports without the widening (the joint fit's own; the per-curve ones with
+    # _umbilic_stds made the identity) widened by (k1 - k2) / 2.
+    import toolkit.estimate as estimate_mod
+    from toolkit.estimate import _umbilic_stds
+
+    assert _umbilic_stds(-0.02, -0.0206, 1e-4, 2e-4) == pytest.approx((math.hypot(1e-4, 3e-4), math.hypot(2e-4, 3e-4)), rel=1e-12)
+    rng = np.random.default_rng(7)
+    curves, _ = curves_on(analytic.Sphere(30.0), [0, 0, 30.0])
+    noisy = [c.with_points(c.points + rng.normal(0.0, 0.005, c.points.shape)) for c in curves]
+    joint = estimate_curvature(noisy, [0, 0, 30.0])
+    half = 0.5 * (joint.k1 - joint.k2)
+    assert joint.umbilic and half > 0.1 * joint.joint.k1_std
+    assert (joint.k1_std, joint.k2_std) == (math.hypot(joint.joint.k1_std, half), math.hypot(joint.joint.k2_std, half))
+    per_curve = estimate_curvature(noisy, [0, 0, 30.0], estimator="per-curve")
+    monkeypatch.setattr(estimate_mod, "_umbilic_stds", lambda k1, k2, s1, s2: (s1, s2))
+    plain = estimate_curvature(noisy, [0, 0, 30.0], estimator="per-curve")
+    half = 0.5 * (per_curve.k1 - per_curve.k2)
+    assert per_curve.umbilic and half > 0.1 * plain.k1_std
+    assert (per_curve.k1_std, per_curve.k2_std) == (math.hypot(plain.k1_std, half), math.hypot(plain.k2_std, half))
