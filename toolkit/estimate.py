@@ -67,7 +67,9 @@ class CurvatureEstimate:
     reference : (3,) float
         The reference point ``p`` (origin of the Darboux frame), mm.
     k1_std, k2_std : float
-        Standard errors of ``k1`` and ``k2`` propagated from the curve fits, 1/mm.
+        Estimated errors of ``k1`` and ``k2``, 1/mm: propagated from the curve fits (the
+        per-curve estimator) or the joint fit's (:class:`~toolkit.joint.JointFit`), and at a
+        point reported ``umbilic`` widened by the half-difference ``(k1 - k2) / 2``.
     umbilic : bool
         ``k1`` and ``k2`` agree within tolerance: ``d1`` and ``d2`` are then an arbitrary
         orthonormal pair of the tangent plane.
