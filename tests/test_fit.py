@@ -305,9 +305,33 @@ def test_fit_command_errors_exit_2_with_one_line(tmp_path, capsys):
     assert "recorded data not found" in capsys.readouterr().err
     assert main(["fit", str(path), "--reference", "nan", "0", "0"]) == 2
     assert "--reference must be three finite numbers" in capsys.readouterr().err
-    assert main(["fit", str(path), "--json", str(tmp_path)]) == 2
-    assert "is a folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:  # refused by the parser, before any work
+        main(["fit", str(path), "--json", str(tmp_path)])
+    assert stop.value.code == 2
+    assert f"argument --json: {tmp_path} is a folder; give the JSON file's name" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_fit_exits_1_when_its_scan_verdict_is_a_silently_wrong_answer(tmp_path, capsys, monkeypatch):
+    # As run: FAILURE against the truth (libigl's on the registered scan) exits 1 and says so;
+    # recorded data without a scan have no verdict and exit 0.
+    import toolkit.fit as fit_mod
+
+    path = write_curves_csv(tmp_path / "c.csv", exact_curves())
+    assert main(["fit", str(path), "--out", str(tmp_path / "plain")]) == 0
+    assert "FAILURE" not in capsys.readouterr().err
+    real = fit_mod.recorded_result
+
+    def failed(rec, run):
+        result = real(rec, run)
+        result["verdict"]["libigl"] = {"outcome": "FAILURE", "why": "k1 off (a test's verdict)"}
+        return result
+
+    monkeypatch.setattr(fit_mod, "recorded_result", failed)
+    assert main(["fit", str(path), "--out", str(tmp_path / "failed")]) == 1
+    assert capsys.readouterr().err == ("touchpatch fit: the estimate is a silently wrong answer against the libigl "
+                                       "truth (FAILURE): exit 1\n")
+    assert (tmp_path / "failed" / "index.html").is_file()  # the report is written all the same
 
 
 def test_fit_command_ctrl_c_exits_130(tmp_path, monkeypatch, capsys):

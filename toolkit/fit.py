@@ -31,9 +31,10 @@ from .estimate import estimate_curvature
 from .patch import fit_patch
 from .recorded import Recorded, read_recorded
 from .report import Col, Report, fig_patches_with_curves
+from .cli import json_file_option
 from .execution.tasks import jsonable, write_json
 from .scene import SCHEMA, Scene, SceneRun, estimate_dict, frame_geometry, estimate_options, patch_options, patch_summary
-from .scene import mesh_crop_geometry, summary_lines
+from .scene import mesh_crop_geometry, summary_lines, verdict_exit_status
 
 #: The scenes' default ``[estimate]`` and ``[patch]`` settings (``toolkit.scene.SCHEMA``).
 DEFAULTS = Scene(Path("<defaults>"), {s: {k: d for k, (_, _, d) in SCHEMA[s].items()} for s in ("estimate", "patch")})
@@ -220,9 +221,6 @@ def default_folder(base: Path | None = None) -> Path:
 def _cmd_fit(args: argparse.Namespace) -> int:
     started = _dt.datetime.now(_dt.timezone.utc)
     t0 = time.perf_counter()
-    if args.json and Path(args.json).is_dir():
-        print(f"touchpatch fit: error: --json {args.json} is a folder; give the JSON file's name", file=sys.stderr)
-        return 2
     try:
         rec = read_recorded(args.data, reference=args.reference)
         run = fit_recorded(rec)
@@ -252,7 +250,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         print(f"touchpatch fit: error: cannot write {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
         return 2
     print(f"report: {index}")
-    return 0
+    return verdict_exit_status(result["verdict"], "fit")
 
 
 def add_scan(result: dict[str, Any], scan: dict[str, Any]) -> None:
@@ -274,11 +272,15 @@ def add_scan(result: dict[str, Any], scan: dict[str, Any]) -> None:
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``touchpatch fit DATA [--reference X Y Z] [--json OUT.json] [--out DIR] [--scan MESH ...]``."""
-    p = subparsers.add_parser("fit", help="estimate and patches on recorded curves (a session folder, session.json or CSV)")
+    p = subparsers.add_parser(
+        "fit", help="estimate and patches on recorded curves (a session folder, session.json or CSV)",
+        epilog="Exit status: 0 when the fit finished (its report written), 1 when with --scan the agreement with "
+               "libigl on the registered scan is FAILURE, a silently wrong answer; 2 on bad input.")
     p.add_argument("data", metavar="DATA", help="a session folder (session.json, curves.csv), a session .json or a curves .csv")
     p.add_argument("--reference", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
                    help="reference point, mm (default: the session's; for a CSV, where the curves meet)")
-    p.add_argument("--json", metavar="OUT.json", default=None, help="write the result (docs/scene_format.md schema) as JSON")
+    p.add_argument("--json", metavar="OUT.json", type=json_file_option, default=None,
+                   help="write the result (docs/scene_format.md schema) as JSON")
     p.add_argument("--out", metavar="DIR", default=None, help="report folder (default ./reports/<UTC timestamp>-fit)")
     p.add_argument("--scan", metavar="MESH", default=None,
                    help="a scan of the object in its own frame: register it to the curves and validate there (docs/fit.md)")

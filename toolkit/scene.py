@@ -744,18 +744,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8")
         print(f"wrote {out}")
-    return _exit_status(result["verdict"])
+    return verdict_exit_status(result["verdict"], "run")
 
 
-def _exit_status(verdict: dict[str, Any]) -> int:
-    """``run``'s exit status, as the stability study's: 1 when the verdict against the truth
-    (the exact one, else libigl's on a scan) is a silently wrong answer (``FAILURE``), and says
-    so on stderr; 0 otherwise (a flagged or overconfident estimate is reported, not failed)."""
+def verdict_exit_status(verdict: dict[str, Any], command: str) -> int:
+    """The exit status of ``command`` (``run``, ``fit``) for a result's ``verdict``, as the
+    stability study's: 1 when the verdict against the truth (the exact one, else libigl's on a
+    scan) is a silently wrong answer (``FAILURE``), and says so on stderr; 0 otherwise (a
+    flagged or overconfident estimate is reported, not failed; recorded data without a scan
+    have no verdict)."""
     side = "exact" if verdict["exact"] is not None else "libigl"
     if verdict[side] is None or verdict[side]["outcome"] != "FAILURE":
         return 0
-    print(f"touchpatch run: the estimate is a silently wrong answer against the {side} truth (FAILURE): exit 1",
-          file=sys.stderr)
+    print(f"touchpatch {command}: the estimate is a silently wrong answer against the {side} truth (FAILURE): "
+          "exit 1", file=sys.stderr)
     return 1
 
 
