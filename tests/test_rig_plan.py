@@ -228,7 +228,7 @@ def test_rig_demo_plan_prints_contacts_and_robot_time_and_writes_json(tmp_path, 
     assert "grid: 9 of 9 probes, stop: done" in printed and "s modelled" in printed and "host time" in printed
     out = json.loads((tmp_path / "out.json").read_text())
     assert out["grid"]["n_contacts"] == 9 and out["time"]["robot_s"] > 0
-    assert len(list(tmp_path.glob("rig-contacts-*.jsonl"))) == 1  # the log lands where the command runs
+    assert len(list((tmp_path / "reports").glob("rig-contacts-*.jsonl"))) == 1  # under reports/ where it runs
     assert main(["rig", "demo", "--plan", "grid.toml", "--spacing", "0.3"]) == 2
     assert "drop --spacing" in capsys.readouterr().err
 

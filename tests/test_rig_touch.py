@@ -267,7 +267,7 @@ def test_sigint_to_a_running_session_exits_130_with_the_data(tmp_path):
         deadline = time.monotonic() + 60
         wire = None
         while time.monotonic() < deadline:
-            found = list((tmp_path / "sessions").glob("*-touch/contacts.jsonl"))
+            found = list((tmp_path / "reports" / "sessions").glob("*-touch/contacts.jsonl"))
             if found and found[0].read_text().count('"type": "contact"') >= 3:  # tracking curve0
                 wire = found[0].parent / "wire.log"
                 break

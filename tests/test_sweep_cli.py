@@ -172,3 +172,21 @@ def test_negative_jobs_is_refused_by_the_parser(spec_file, tmp_path, capsys):
     assert capsys.readouterr().err.strip().splitlines()[-1] == (
         "touchpatch sweep: error: argument --jobs: must be an integer >= 0 (0: in this process), got -1")
     assert not (tmp_path / "o").exists()
+
+
+def test_the_default_folder_is_under_reports_and_an_earlier_versions_sweep_continues_where_it_is(
+        spec_file, tmp_path, capsys, monkeypatch):
+    # A new sweep goes to ./reports/sweeps/<name>; one whose store earlier versions put in
+    # ./sweeps/<name> (their default) is continued there, and the command says so.
+    monkeypatch.chdir(tmp_path)
+    name = sweep.parse_sweep_spec(spec_file).name
+    assert main(["sweep", str(spec_file), "--jobs", "0", "--quiet", "--limit", "2"]) == 3
+    new = tmp_path / "reports" / "sweeps" / name
+    assert (new / "results.sqlite").is_file() and "note: continuing" not in capsys.readouterr().err
+    (tmp_path / "sweeps").mkdir()
+    new.rename(tmp_path / "sweeps" / name)  # as an earlier version left it
+    assert main(["sweep", str(spec_file), "--jobs", "0", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert f"note: continuing the sweep stored in sweeps/{name}/ (where earlier versions put it; a new sweep goes " \
+           "to reports/sweeps/)" in err
+    assert not new.exists() and len(read_columns(tmp_path / "sweeps" / name / "results.parquet", ["scene_id"])["scene_id"]) == N_SCENES

@@ -34,7 +34,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     demo.add_argument("--half-length", type=float, default=12.0, help="half curve length, mm (default 12)")
     demo.add_argument("--spacing", type=float, default=0.5, help="control step along the curve, mm (default 0.5)")
     demo.add_argument("--log", default=None,
-                      help="contact log (JSON lines), default rig-contacts-<time>.jsonl in the current directory")
+                      help="contact log (JSON lines), default reports/rig-contacts-<time>.jsonl under the current directory")
     demo.add_argument("--json", type=json_file_option, default=None, metavar="OUT.json", help="write the full result here")
     demo.add_argument("--real-time", action="store_true",
                       help="the emulators take every MOVE's and reading's modelled duration in wall time")
@@ -49,7 +49,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     touch = sub.add_parser("touch", help="run a tracking plan on the rig's devices ([devices]) into a session folder")
     touch.add_argument("plan", metavar="PLAN.toml", help="tracking plan with [devices] and [workspace] (docs/rig.md)")
     touch.add_argument("--out", default=None, metavar="DIR",
-                       help="session folder (default ./sessions/<UTC time>-touch); must be new or empty")
+                       help="session folder (default ./reports/sessions/<UTC time>-touch); must be new or empty")
     touch.add_argument("--emulate", action="store_true",
                        help="run the same plan against the emulators on its [emulate] object")
     touch.add_argument("--real-time", action="store_true",
@@ -117,10 +117,10 @@ def _emulate(args: argparse.Namespace) -> int:
 
 
 def _default_log() -> str:
-    """A new contact log name in the current directory."""
+    """A new contact log name, ``reports/rig-contacts-<time>.jsonl`` under the current directory."""
     import time
 
-    return f"rig-contacts-{time.strftime('%Y%m%d-%H%M%S')}.jsonl"
+    return str(Path("reports") / f"rig-contacts-{time.strftime('%Y%m%d-%H%M%S')}.jsonl")
 
 
 def print_time(t: dict) -> None:

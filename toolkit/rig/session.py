@@ -216,8 +216,8 @@ def _check_devices(robot: AdeptCobra, sensor: JoystickSensor, config: TrackerCon
 
 
 def default_session_dir() -> Path:
-    """``./sessions/<UTC timestamp>-touch`` under the current directory."""
-    return Path.cwd() / "sessions" / f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-touch"
+    """``./reports/sessions/<UTC timestamp>-touch`` under the current directory."""
+    return Path.cwd() / "reports" / "sessions" / f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-touch"
 
 
 def run_session(plan: TrackingPlan, out_dir: str | Path, *, emulate: bool = False, base_dir: str | Path | None = None,

@@ -8,6 +8,7 @@ from pathlib import Path
 
 
 from ..execution.engine import EngineLost
+from ..execution.store import DB_NAME
 from ..execution.tasks import FolderBusy
 from ..cli import check_out_folder, error_text, int_option, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
@@ -35,12 +36,29 @@ EXIT_EPILOG = f"""exit status:
 A second run of the same command computes only the scenes not yet stored."""
 
 
+#: Where a sweep's folder went by default before it moved under ``reports/`` (its store kept there
+#: is continued there: :func:`default_sweep_dir`).
+LEGACY_SWEEPS_DIR = Path("sweeps")
+
+
+def default_sweep_dir(name: str) -> Path:
+    """A sweep's default folder under the current directory: ``reports/sweeps/<name>``; or
+    ``sweeps/<name>``, where earlier versions put it, when a sweep's store is there and none
+    under ``reports/`` (so that the same command still continues it, and says where)."""
+    new, old = Path("reports") / "sweeps" / name, LEGACY_SWEEPS_DIR / name
+    if not new.exists() and (old / DB_NAME).is_file():
+        print(f"note: continuing the sweep stored in {old}/ (where earlier versions put it; a new sweep goes to "
+              f"{new.parent}/)", file=sys.stderr)
+        return old
+    return new
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
         check_out_folder(args.out)
         spec = parse_sweep_spec(args.spec)
         engine = make_engine(args.jobs, args.scheduler)
-        out = Path(args.out) if args.out else Path("sweeps") / spec.name
+        out = Path(args.out) if args.out else default_sweep_dir(spec.name)
         res = run_sweep(spec, out, engine=engine, limit=args.limit, progress=not args.quiet, meshes_dir=args.meshes,
                         fmt=args.format, report=not args.no_report, reuse_stale=args.reuse_stale)
     except SweepInterrupted as stop:
@@ -98,7 +116,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("spec", help="sweep spec (.toml); see docs/sweep.md")
     p.add_argument("--scheduler", metavar="ADDR", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: local processes)")
     p.add_argument("--jobs", type=int_option(0, "0: in this process"), default=None, metavar="N", help="local worker processes (default: every core; 0 = in this process)")
-    p.add_argument("--out", metavar="DIR", default=None, help="sweep folder (default sweeps/<name>); a second run resumes it")
+    p.add_argument("--out", metavar="DIR", default=None, help="sweep folder (default reports/sweeps/<name>); a second run resumes it")
     p.add_argument("--meshes", metavar="DIR", type=meshes_dir_option, default=None, help=f"folder searched first for relative mesh paths (also ${MESHES_ENV})")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="compute at most N new scenes, then stop")
     p.add_argument("--format", choices=("auto", "parquet", "csv"), default="auto", help="results table format (default auto: parquet if pyarrow, else csv)")
