@@ -204,8 +204,6 @@ def _run_demo(args: argparse.Namespace, dynamics, log: str) -> int:
 def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
     """``rig demo --plan``: the plan file on the emulators, with ``dynamics`` (a
     :class:`~toolkit.rig.dynamics.ContactDynamics` or None) and the contact log ``log``."""
-    from pathlib import Path
-
     from .plan_file import PlanError, execute_plan, read_tracking_plan
 
     given = [k for k, v in args.scene_defaults.items() if getattr(args, k) != v]
@@ -257,8 +255,6 @@ def _run_plan(args: argparse.Namespace, dynamics, log: str) -> int:
 
 def _touch(args: argparse.Namespace) -> int:
     """``rig touch``: the plan on its devices (or the emulators) into a session folder."""
-    from pathlib import Path
-
     from ..recorded import MIN_CURVES
     from .errors import RigError
     from .plan_file import PlanError, read_tracking_plan

@@ -335,7 +335,6 @@ class ContactLog:
     def open(self) -> None:
         if self._f is None:
             partial = _ends_mid_line(self.path)
-            self.path.parent.mkdir(parents=True, exist_ok=True)
             self._f = open(self.path, "a", encoding="utf-8")
             if partial:  # an earlier run died mid-write: end its line, or the next record is lost
                 self._f.write("\n")
