@@ -67,11 +67,12 @@ def meshes_dir_option(text: str) -> str:
     return text
 
 
-def check_out_folder(out: str | None) -> None:
-    """``ValueError`` when ``--out`` (of ``plan``, ``sweep``, ``explore``) names an existing file:
-    it must be a folder, new or one to continue (it was a FileExistsError once the run had begun)."""
+def check_out_folder(out: str | os.PathLike | None, hint: str = "") -> None:
+    """``ValueError`` when ``--out`` (of ``plan``, ``sweep``, ``explore``, the studies) names an
+    existing file: it must be a folder, new or one to continue (it was a FileExistsError once
+    the run had begun); ``hint`` follows the message."""
     if out and os.path.exists(out) and not os.path.isdir(out):
-        raise ValueError(f"--out {out} is a file; give a folder")
+        raise ValueError(f"--out {out} is a file; give a folder{hint}")
 
 
 def int_option(least: int, why: str = "") -> Callable[[str], int]:

@@ -15,7 +15,7 @@ from typing import Any, Callable, Sequence
 
 from ..execution.tasks import FolderBusy, Task, continued_dir, folder_lock, run_tasks, write_json
 from ..execution.engine import DaskEngine, EngineLost
-from ..cli import int_option, json_file_option
+from ..cli import check_out_folder, int_option, json_file_option
 from ..scene import scene_toml
 from .common import Config, find_meshes, reports_dir
 from .tables import (
@@ -201,8 +201,7 @@ def run_studies(
     cfg = Config(quick=quick, meshes=str(folder) if folder else None)
     label = name or (names[0] if len(names) == 1 else "reproduce")
     d = Path(out) if out else run_dir(reports_dir(), label + ("-quick" if quick else ""), cfg, fresh)
-    if d.exists() and not d.is_dir():
-        raise ValueError(f"--out {d} is a file; give a folder (new, or a report folder to continue)")
+    check_out_folder(d, " (new, or a report folder to continue)")
     try:
         return _run_in(d, names, cfg, quick, folder, source, jobs, progress, label, scheduler, reuse_stale, argv, started)
     except KeyboardInterrupt:
