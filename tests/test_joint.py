@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from test_scene import BASE
-from toolkit import DataCurve, DegenerateSampling, analytic, estimate_curvature
+from toolkit import DataCurve, DegenerateSampling, analytic, estimate_curvature, joint
 from toolkit.jets import osculating_jet
 from toolkit.scene import SceneError, parse_scene
 
@@ -129,21 +129,42 @@ def test_a_bias_its_pilot_does_not_resolve_stays_within_five_reported_errors():
     assert max(sigmas) < 5.0, f"errors of {sigmas[0]:.2f} and {sigmas[1]:.2f} reported standard errors"
 
 
-@pytest.mark.parametrize("points, worst_allowed", [(11, 1e-4), (41, 1e-5), (101, 1e-5)])
-def test_exact_data_stay_exact(points, worst_allowed):
+@pytest.mark.parametrize("points, worst_allowed, p90_allowed", [(11, 1e-4, 1e-6), (41, 2e-7, 2e-8), (101, 2e-8, 2e-9)])
+def test_exact_data_stay_exact(points, worst_allowed, p90_allowed):
     # 12 scenes, 3 of each family (ellipsoids, tori outer and inner, quartic graphs), random
     # poses. Measured relative errors: 11 points max 1.4e-5, p90 4.2e-7 (degree 8 over all
-    # points, its bias extrapolated: degree 6 left a p90 of 3e-5); 41 points max 4.6e-7, p90
-    # 4.0e-7; 101 points max 4.8e-9, p90 4.2e-9. The target: a p90 of at most 1e-5.
+    # points, its bias extrapolated: degree 6 left a p90 of 3e-5); 41 points max 5.2e-8, p90
+    # 5.2e-9; 101 points max 4.1e-9, p90 4.1e-10. (Before the noise was bounded by the windows'
+    # fits, the local fits' truncation, taken for noise, kept the fits from their small
+    # windows: 41 points max 4.6e-7, p90 4.0e-7; 101 points max 4.8e-9, p90 4.2e-9.) The
+    # issue's target: a p90 of at most 1e-5.
     errors = []
     for family, surface, p, exact, kmax, az, tilts, _ in scenes(12, seed=3):
         curves = analytic.exact_curves(surface, p, az, tilts, half_length(kmax), points)
         est = estimate_curvature(curves, p)
         errors.append((relative_error(est.k1, est.k2, exact, kmax), family))
     p90 = float(np.percentile([e for e, _ in errors], 90))
-    assert p90 <= 1e-5, f"{points} points: 90th percentile relative error {p90:.3g}"
+    assert p90 <= p90_allowed, f"{points} points: 90th percentile relative error {p90:.3g}"
     worst = max(errors)
     assert worst[0] <= worst_allowed, f"{points} points: relative error {worst[0]:.3g} on a {worst[1]}"
+
+
+def test_the_noise_is_a_window_fit_s_only_below_a_plateau_share_of_the_local_fits(monkeypatch):
+    # On exact data the local fits' residuals are their truncation: the windows' fits leave
+    # far less, and that bounds the noise. A window that leaves a little less than the local
+    # fits (what the least of several noisy estimates does) changes nothing.
+    _, surface, p, exact, kmax, az, tilts, _ = list(scenes(4, seed=3))[1]  # an outer torus
+    seen = []
+    real = joint._noise
+    monkeypatch.setattr(joint, "_noise", lambda *args: seen.append(args) or real(*args))
+    estimate_curvature(analytic.exact_curves(surface, p, az, tilts, half_length(kmax), POINTS), p)
+    lay, runs, local, resid, d, windowed = seen[0]
+    local_var = np.max(local, axis=1) ** 2
+    window = windowed()
+    assert window < 1e-4 * local_var.mean()
+    assert real(lay, runs, local, resid, d, lambda: window)[0] == pytest.approx(np.minimum(local_var, window).mean())
+    for share, expected in ((0.3, local_var), (0.2, np.minimum(local_var, 0.2 * local_var.mean()))):
+        assert real(lay, runs, local, resid, d, lambda: share * local_var.mean())[0] == pytest.approx(expected.mean())
 
 
 def test_rigid_motion_reversal_and_permutation_invariance():

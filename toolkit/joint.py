@@ -42,7 +42,7 @@ import copy
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from scipy.linalg import lapack
@@ -77,6 +77,12 @@ DEGREE_STEPS = 2
 #: The noise is estimated from the residuals of the highest degree whose parameters are at
 #: most this fraction of the points.
 NOISE_PARAMETER_SHARE = 0.5
+#: ... and bounded by a window's fit with at least this many degrees of freedom where the
+#: local fits show more (:func:`_window_noise`): an estimate of a noise variance on 24 degrees
+#: of freedom falls below a quarter of it (:data:`~toolkit.curves.ROUGHNESS_PLATEAU` squared)
+#: with a chance of 7e-5, so a window's fit that leaves less than that finds shape in the
+#: local fits' residuals.
+WINDOW_NOISE_DOF = 24
 #: The reported k1_std and k2_std count a bias of at least this fraction of its prediction's
 #: standard error: a prediction near zero does not rule out a bias of two of its standard
 #: errors (at 95 %), and such a bias then stays within five reported standard deviations (the
@@ -207,9 +213,15 @@ def joint_fit(
     # each curve's local noise estimate, in its plane and across it (mm)
     local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
     straying = _straying(runs, local[:, 1])
-    fit = _choose(lay.reframed(normal, straying), runs, local, degree, half_window)
+    # (Where contacts stray, the noise is never the windows' (:func:`_noise`): the terms across
+    # their lines are a first-order model of the offsets, and what it leaves the windows' fits
+    # take into their curvatures with residuals near round-off: exact contacts straying by
+    # 0.2 mm were 7 reported errors off.)
+    window_noise = not len(straying)
+    fit = _choose(lay.reframed(normal, straying), runs, local, degree, half_window, window_noise)
     if len(straying):
-        fit = _with_model_change(fit, _choose(lay.reframed(normal, straying[:0]), runs, local, degree, half_window))
+        fit = _with_model_change(fit, _choose(lay.reframed(normal, straying[:0]), runs, local, degree, half_window,
+                                              window_noise))
     return fit
 
 
@@ -553,8 +565,30 @@ def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: n
     return factors
 
 
+def _window_noise(lay: _Layout, factors: dict[int, np.ndarray], sizes: np.ndarray, per_curve: np.ndarray,
+                  top: int) -> float:
+    """The least residual variance per degree of freedom (mm^2) of the windows' fits: on each
+    window of ``sizes`` ``(W,)`` points (``per_curve`` ``(W, m)`` of each curve) that has a
+    triangular factor in ``factors`` (:func:`_windows`), of the highest degree up to ``top``
+    that it determines (:meth:`_Layout.determines`) with at most
+    :data:`NOISE_PARAMETER_SHARE` of its points as parameters and at least
+    :data:`WINDOW_NOISE_DOF` degrees of freedom. Each is the noise and what shape that
+    degree leaves there; inf if no window has such a degree."""
+    degree = np.zeros(len(sizes), dtype=int)
+    for d in range(2, top + 1):
+        q = lay.n_params(d)
+        degree[lay.determines(d, sizes, per_curve) & (q <= NOISE_PARAMETER_SHARE * sizes)
+               & (sizes - q >= WINDOW_NOISE_DOF)] = d
+    least = math.inf
+    for size, d in zip(sizes.tolist(), degree.tolist()):
+        if d and size in factors:
+            q, r = lay.n_params(d), factors[size]
+            least = min(least, float(r[q:, -1] @ r[q:, -1]) / (size - q))  # R's last column is Q^T z
+    return least
+
+
 def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dict[int, np.ndarray],
-           d: int) -> tuple[float, float]:
+           d: int, windowed: Callable[[], float]) -> tuple[float, float]:
     """The position noise's variance (mm^2) and correlation length (samples).
 
     From the residuals of the degree-``d`` fit over all points, if they are a plateau (two
@@ -562,10 +596,14 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dic
     mesh's facets); residuals that still fall fast are shape the degrees do not reach, and
     the noise is then what the curves' local fits show (:func:`toolkit.curves.local_noise_std`;
     on curves too short for :data:`~toolkit.curves.NOISE_MIN_WINDOWS` of them, which see shape
-    too, at most the residuals'), at least what no smooth curve of a whole run explains with
-    its correlated samples counted as fewer (:func:`toolkit.curves.roughness`: a mesh's facets),
-    and at least float64's resolution at the curves' coordinates. (The variance then carries
-    the correlation: the length returned is 1.)
+    too, at most the residuals'), or, where a candidate's window leaves less than a plateau's
+    share of that (``windowed()``, :func:`_window_noise`), what it leaves: the local fits then
+    see shape too (exact data: their residuals are their truncation, and taken for noise they
+    kept exact data from the small windows of high degree that leave them exact). Then at
+    least what no smooth curve of a whole run explains with its correlated samples counted
+    as fewer (:func:`toolkit.curves.roughness`: a mesh's facets), and at least float64's
+    resolution at the curves' coordinates. (The variance then carries the correlation: the
+    length returned is 1.)
     """
     lower_d = max(d - 2, 2)
     fit, lower = resid[d], resid[lower_d]
@@ -580,6 +618,11 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dic
             top = max(resid)
             top_per_dof = float(resid[top] @ resid[top]) / max(len(lay.z) - lay.n_params(top), 1)
             noise = np.minimum(noise, min(per_dof, top_per_dof))
+        # (a window's estimate under a plateau's share of the local fits' is not noise alone
+        # there: :data:`WINDOW_NOISE_DOF`)
+        window = windowed()
+        if window < ROUGHNESS_PLATEAU**2 * float(noise.mean()):
+            noise = np.minimum(noise, window)
         # ... and at least what no smooth curve of each whole run explains, its correlated
         # samples counted as fewer (a mesh's facets look flat to the local fits)
         rough = np.array([rms**2 * tau for rms, tau in (roughness(r.s, r.w) for r in runs)])
@@ -590,7 +633,7 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dic
 
 
 def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree: int | None,
-            half_window: float | None) -> JointFit:
+            half_window: float | None, window_noise: bool) -> JointFit:
     n = len(lay.z)
     top = lay.max_degree()
     # A pilot need not leave points to spare: it only predicts the others' bias (on short
@@ -653,7 +696,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         ks_whole[d], grads[d] = _principal_gradient(fits[d], lay.rho)  # (k1, k2); (4, q): by k1, k2, zx, zy
         if d in noise_fits:
             resid[d] = target - design[:, :q] @ fits[d]
-    sigma2, tau = _noise(lay, runs, local, resid, noise_degree)
+    sigma2, tau = _noise(lay, runs, local, resid, noise_degree,
+                         lambda: _window_noise(lay, factors, sizes, per_curve, pilot_top) if window_noise else math.inf)
     var_scale = sigma2 * tau
 
     # Each degree's candidates on its windows: the coefficients (W, q), R^-1 Q^T z; the
