@@ -42,7 +42,7 @@ import copy
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 from scipy.linalg import lapack
@@ -632,6 +632,20 @@ def _noise(lay: _Layout, runs: Sequence[PlaneRun], local: np.ndarray, resid: dic
     return max(per_dof, floor), max(tau, 1.0)
 
 
+class _Candidate(NamedTuple):
+    """One degree and window of :func:`_choose`: its estimated risk (the squared errors of
+    k1 and k2 summed, 1/mm^2), that estimate's standard error, its variance, and what gives
+    its coefficients, variances, predicted biases, their noise's variances and ``R^-1``
+    (``details()``, made for the chosen one only)."""
+
+    risk: float
+    risk_se: float
+    variance: float
+    degree: int
+    window: int
+    details: Callable[[], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+
+
 def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree: int | None,
             half_window: float | None, window_noise: bool) -> JointFit:
     n = len(lay.z)
@@ -765,9 +779,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             bias_spreads.append(np.zeros((n_w, 4)))
 
     tilt = None
-    # every candidate: risk, its standard error, variance, degree, window, and what gives its
-    # coefficients, variances, predicted biases and triangular factor (taken for the chosen one only)
-    pool = []
+    pool: list[_Candidate] = []
     count = 0
     first_bias: dict[int, np.ndarray] = {}  # each degree's squared bias on the first window (all points unless forced)
     if solved:
@@ -798,9 +810,9 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
             windows = usable[d].nonzero()[0].tolist()
             for j in finite[count : count + n_w].nonzero()[0].tolist():
                 c = count + j
-                pool.append((risks[c], risk_ses[c], total_vars[c], d, windows[j],
-                             lambda inverse=inverse, coef=coef, j=j, c=c, v=var, e=bias, ev=bias_var:
-                             (coef[j], v[c], e[c], ev[c], inverse[j])))
+                pool.append(_Candidate(risks[c], risk_ses[c], total_vars[c], d, windows[j],
+                                       lambda inverse=inverse, coef=coef, j=j, c=c, v=var, e=bias, ev=bias_var:
+                                       (coef[j], v[c], e[c], ev[c], inverse[j])))
             count += n_w
         # the normal's: the first of the least slope risk, in the same order
         slopes = np.concatenate([coef[:, 1:3] for _, coef, _, _, _ in solved.values()])
@@ -813,7 +825,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
                               var_scale, top)
         if extra is not None:
             count += 1
-            pool.append((*extra[:5], lambda: (*extra[5:9], _inverse_upper(extra[9]))))
+            pool.append(extra)
     if not pool:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
@@ -823,9 +835,10 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # standard errors (of that estimate) of the least, the one of least variance. The least
     # estimated risk alone often belongs to a candidate whose bias the noise happens to hide
     # (at 0.05 mm noise its 90th-percentile error was twice a jet's).
-    least = min(pool, key=lambda c: c[0])
-    _, _, _, d, w, details = min((c for c in pool if c[0] <= least[0] + RISK_SE * least[1]), key=lambda c: c[2])
-    b, var, bias, bias_var, inverse = details()  # the coefficients' covariance per unit noise is R^-1 R^-T
+    least = min(pool, key=lambda c: c.risk)
+    chosen = min((c for c in pool if c.risk <= least.risk + RISK_SE * least.risk_se), key=lambda c: c.variance)
+    d, w = chosen.degree, chosen.window
+    b, var, bias, bias_var, inverse = chosen.details()  # the coefficients' covariance per unit noise is R^-1 R^-T
     # Gauss-Newton steps of the exact model (the lift no longer linearised) on the window
     b = _gauss_newton(lay, d, weights * (lay.radius <= radii[w] * (1.0 + 1e-12)), b, steps=DEGREE_STEPS)
     return _result(lay, runs, d, radii[w], int(sizes[w]), b, var, bias, bias_var, tilt[1:], inverse, var_scale,
@@ -833,7 +846,8 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
 
 
 def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_curve: np.ndarray, fits: dict,
-                  ks: dict, grads: dict, first_bias: dict[int, np.ndarray], var_scale: float, top: int) -> tuple | None:
+                  ks: dict, grads: dict, first_bias: dict[int, np.ndarray], var_scale: float,
+                  top: int) -> _Candidate | None:
     """The candidate of the highest pilot's degree on the first window (all points, or the
     forced one: ``size`` points, ``per_curve`` ``(m,)`` of each curve; ``factors`` the
     windows' triangular factors, :func:`_windows`), whose bias no higher pilot predicts:
@@ -871,8 +885,8 @@ def _extrapolated(lay: _Layout, factors: dict[int, np.ndarray], size: int, per_c
     # no standard error of that extrapolation: it competes on its estimated risk alone
     # (and no noise variance of its bias: its reported std counts no unresolved bias,
     # :data:`UNRESOLVED_BIAS`)
-    return (float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0, coef, var, np.sqrt(squared_bias),
-            np.zeros(2), rr)
+    return _Candidate(float((squared_bias + var).sum()), 0.0, float(var.sum()), d, 0,
+                      lambda: (coef, var, np.sqrt(squared_bias), np.zeros(2), _inverse_upper(rr)))
 
 
 def _determined(lay: _Layout, d: int, size: int, per_curve: np.ndarray) -> bool:
