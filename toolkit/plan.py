@@ -44,6 +44,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import hashlib
 import json
 import math
 import sys
@@ -60,11 +61,13 @@ from .rig.plan_file import TrackingPlan, write_tracking_plan
 from .rig.quality import TrackingQuality, tracker_config, tracking_quality
 from .rig.timing import RobotTime, probing_time, tracking_time
 from .rig.tracker import TrackerConfig
+from .execution.store import ResultStore
 from .execution.tasks import FolderBusy, continued_dir, folder_lock, jsonable, write_json
 from .cli import check_out_folder, json_file_option, meshes_dir_option
 from .scene import SceneError, parse_scene, resolve_mesh_path, scene_toml, validate_scene
 from .sensing import RaycastSensor, SensingError, planes_from_angles
-from .studies.common import Shape, scene_for, simulate
+from .studies.common import Shape, _mesh, scene_for, simulate
+from .sweep.plan import mesh_identity
 
 STRATEGIES = ("curves", "grid")
 #: Curves a plan may track (the thesis's three, up to eight).
@@ -292,8 +295,6 @@ def surface_sag(scene: dict[str, Any], plan: SensingPlan) -> tuple[np.ndarray, l
 
     Raises :class:`~toolkit.sensing.SensingError` when a ray misses the mesh.
     """
-    from .studies.common import _mesh
-
     sc = validate_scene(scene, "<plan scene>")
     m, ref, smp = sc["mesh"], sc["reference"], sc["sampling"]
     mesh = _mesh(m["path"], str(m["units"]), float(m["resolution_mm"]), float(m["noise_mm"]), int(m["noise_seed"]))
@@ -468,10 +469,6 @@ def run_key(scene: dict[str, Any], shape: Shape, plan: SensingPlan, world: World
     world, the resolution and the truth used (libigl on scans). The code's versions are not in
     the key: the store records them with each run (as the studies' tasks), and a run made by
     other versions is stale, simulated again."""
-    import hashlib
-
-    from .sweep.plan import mesh_identity
-
     ident = {"record": RUN_RECORD, "scene": scene, "mesh": mesh_identity(str(scene["mesh"]["path"])),
              "plan": plan.as_dict(), "world": dataclasses.asdict(world), "resolution_mm": float(resolution_mm),
              "libigl": not shape.builtin}
@@ -509,8 +506,6 @@ class PlanRuns:
     """
 
     def __init__(self, folder: str | Path, *, reuse: bool = True) -> None:
-        from .execution.store import ResultStore
-
         self.folder = Path(folder)
         self.store = ResultStore(self.folder, id_column="key", required=("key", "seed", "status"))
         self._rows = {key: row for _, key, _, row in self.store.records(reuse_stale=False) if _usable(row)}
@@ -841,8 +836,6 @@ def plan_config(shape: Shape, folder: Path | None, resolution_mm: float, world: 
     identity: a file's path, size and mtime), ``p``, the approach, the standoff, the resolution,
     the world, the candidate plans, the seeds, the target and the confidence (its output
     folder's ``config.json``; :func:`plan_dir` continues a folder of the same one)."""
-    from .sweep.plan import mesh_identity
-
     where = shape.mesh if folder is None else str(folder / shape.mesh)
     return jsonable({"mesh": mesh_identity(where), "units": shape.units, "point_mm": shape.point_mm,
                      "approach": shape.approach, "standoff_mm": shape.standoff_mm, "resolution_mm": resolution_mm,
