@@ -49,7 +49,7 @@ def cold_run(tmp_path_factory) -> tuple[Path, Path, tuple[list[str], list[str]]]
 
 def test_report_goes_under_the_folder_it_runs_in_and_nothing_beside_the_source(cold_run):
     cwd, d, before = cold_run
-    assert d.parent == cwd / "reports" and d.name.endswith("-reproduce-quick")
+    assert d.parent == cwd / "reports" and re.fullmatch(r"\d{8}-\d{6}Z-reproduce-quick", d.name)
     assert (d / "index.html").is_file()
     assert _beside_source() == before
 
@@ -90,6 +90,14 @@ def test_provenance_on_the_first_screen_of_the_html_and_markdown(cold_run):
                        f"wall time {prov['wall_s']:.1f} s", "quick settings"):
             assert needle in head, needle
     assert html.index("id='provenance'") < html.index("<nav id='contents'>")
+
+
+def test_folders_are_named_by_the_utc_time():
+    before = dt.datetime.now(dt.timezone.utc).replace(microsecond=0)
+    stamp = provenance.folder_stamp()
+    after = dt.datetime.now(dt.timezone.utc)
+    assert re.fullmatch(r"\d{8}-\d{6}Z", stamp)
+    assert before <= dt.datetime.strptime(stamp, "%Y%m%d-%H%M%SZ").replace(tzinfo=dt.timezone.utc) <= after
 
 
 def test_git_commit_and_dirty_flag_are_those_of_the_checkout():

@@ -280,7 +280,7 @@ def test_sigint_to_a_running_session_exits_130_with_the_data(tmp_path):
     assert proc.returncode == 130, stderr
     assert stderr.strip().count("\n") == 0 and "interrupted by Ctrl-C" in stderr and "Traceback" not in stderr
     out = wire.parent
-    assert re.fullmatch(r"\d{8}T\d{6}Z-touch", out.name) and str(out) in stderr
+    assert re.fullmatch(r"\d{8}-\d{6}Z-touch", out.name) and str(out) in stderr
     s = json.loads((out / "session.json").read_text())
     assert s["complete"] is False and s["stopped_by"] == "ctrl-c" and s["curves"][0]["n_contacts"] > 0
     assert re.search(r"> \d+ STOP", wire.read_text())

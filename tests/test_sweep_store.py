@@ -167,7 +167,7 @@ def test_database_damaged_inside_is_found_by_sqlites_check_and_moved_aside(tmp_p
     # kept beside the first one, which is not overwritten
     import toolkit.execution.store as store
 
-    monkeypatch.setattr(store.time, "strftime", lambda fmt: "20260101-000000")
+    monkeypatch.setattr(store, "folder_stamp", lambda: "20260101-000000Z")
     _run(tmp_path)
     db.write_bytes(b"")
     again = _run(tmp_path)
@@ -563,19 +563,12 @@ def test_a_database_moved_aside_takes_its_log_files_and_never_replaces_a_kept_fi
     ``-shm`` beside it; a name already taken (by the database or either file, within the
     same second) gets the next free number ``.1``, ``.2``, ..."""
     import os
-    import time
 
     import toolkit.execution.store as store
 
-    real = time.strftime
-    formats = []
-
-    def at_epoch(fmt):
-        formats.append(fmt)
-        return real(fmt, time.gmtime(0))
-
-    monkeypatch.setattr(store.time, "strftime", at_epoch)
-    base = f"{DB_NAME}.19700101-000000.{os.getpid()}"
+    calls = []
+    monkeypatch.setattr(store, "folder_stamp", lambda: calls.append(1) or "19700101-000000Z")
+    base = f"{DB_NAME}.19700101-000000Z.{os.getpid()}"
     db = tmp_path / DB_NAME
     kept = tmp_path / "damaged"
 
@@ -590,7 +583,7 @@ def test_a_database_moved_aside_takes_its_log_files_and_never_replaces_a_kept_fi
         return s.damaged[0]
 
     first = truncate_and_open([("-wal", b""), ("-shm", b"shared memory")])
-    assert formats == ["%Y%m%d-%H%M%S"] and first.kept == str(kept / base)
+    assert calls == [1] and first.kept == str(kept / base)
     assert first.reason == "truncated database (0 bytes, shorter than when it was last closed)"
     assert (kept / f"{base}-wal").read_bytes() == b"" and (kept / f"{base}-shm").read_bytes() == b"shared memory"
     assert truncate_and_open().kept == str(kept / f"{base}.1")

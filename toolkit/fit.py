@@ -209,8 +209,7 @@ def write_report(result: dict[str, Any], geometry: dict[str, Any], folder: str |
 
 def default_folder(base: Path | None = None) -> Path:
     """``./reports/<UTC timestamp>-fit`` under the current folder (``-2``, ``-3``... when taken)."""
-    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%SZ")
-    root = (base or Path.cwd() / "reports") / f"{stamp}-fit"
+    root = (base or Path.cwd() / "reports") / f"{provenance.folder_stamp()}-fit"
     folder, n = root, 1
     while folder.exists():
         n += 1

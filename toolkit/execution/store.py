@@ -71,6 +71,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Collection, Iterable, Iterator, Literal, Sequence
 
+from ..provenance import folder_stamp
+
 Format = Literal["auto", "parquet", "csv"]
 
 #: Columns first in the table, in this order (the rest follow, sorted; the versions last).
@@ -310,7 +312,7 @@ class ResultStore:
     def _quarantine_db(self) -> Path:
         dest = self.folder / "damaged"
         dest.mkdir(exist_ok=True)
-        stamp = time.strftime("%Y%m%d-%H%M%S")
+        stamp = folder_stamp()
         base = kept = dest / f"{DB_NAME}.{stamp}.{os.getpid()}"
         n = 1
         while any(Path(f"{kept}{s}").exists() for s in ("", "-wal", "-shm")):  # a second one this second

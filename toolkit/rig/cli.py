@@ -14,6 +14,7 @@ import threading
 from pathlib import Path
 
 from ..cli import json_file_option
+from ..provenance import folder_stamp
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -117,10 +118,8 @@ def _emulate(args: argparse.Namespace) -> int:
 
 
 def _default_log() -> str:
-    """A new contact log name, ``reports/rig-contacts-<time>.jsonl`` under the current directory."""
-    import time
-
-    return str(Path("reports") / f"rig-contacts-{time.strftime('%Y%m%d-%H%M%S')}.jsonl")
+    """A new contact log name, ``reports/rig-contacts-<UTC time>.jsonl`` under the current directory."""
+    return str(Path("reports") / f"rig-contacts-{folder_stamp()}.jsonl")
 
 
 def print_time(t: dict) -> None:

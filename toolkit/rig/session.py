@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry import unit
+from ..provenance import folder_stamp
 from .adept import AdeptCobra, Workspace
 from .errors import RigError
 from .joystick import JoystickSensor, SensorMount
@@ -216,8 +217,9 @@ def _check_devices(robot: AdeptCobra, sensor: JoystickSensor, config: TrackerCon
 
 
 def default_session_dir() -> Path:
-    """``./reports/sessions/<UTC timestamp>-touch`` under the current directory."""
-    return Path.cwd() / "reports" / "sessions" / f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-touch"
+    """``./reports/sessions/<UTC timestamp>-touch`` under the current directory
+    (:func:`~toolkit.provenance.folder_stamp`)."""
+    return Path.cwd() / "reports" / "sessions" / f"{folder_stamp()}-touch"
 
 
 def run_session(plan: TrackingPlan, out_dir: str | Path, *, emulate: bool = False, base_dir: str | Path | None = None,
