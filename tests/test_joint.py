@@ -167,6 +167,31 @@ def test_the_noise_is_a_window_fit_s_only_below_a_plateau_share_of_the_local_fit
         assert real(lay, runs, local, resid, d, lambda: share * local_var.mean())[0] == pytest.approx(expected.mean())
 
 
+def test_the_windows_noise_bound_is_the_least_residual_per_degree_of_freedom_of_their_fits(monkeypatch):
+    # _window_noise against its definition: per window (the rows nearest p), the least-squares
+    # residual of the highest degree it determines with at most half its points as
+    # parameters and WINDOW_NOISE_DOF degrees of freedom, per degree of freedom; the least.
+    _, surface, p, exact, kmax, az, tilts, _ = list(scenes(4, seed=3))[1]  # an outer torus, exact data
+    seen, solved = [], []
+    real_windows, real_bound = joint._windows, joint._window_noise
+    monkeypatch.setattr(joint, "_windows", lambda *args: solved.append(args) or real_windows(*args))
+    monkeypatch.setattr(joint, "_window_noise", lambda *args: seen.append(args) or real_bound(*args))
+    estimate_curvature(analytic.exact_curves(surface, p, az, tilts, half_length(kmax), POINTS), p)
+    lay, factors, sizes, per_curve, top = seen[0]
+    design, target, order, _ = solved[0]
+    expected = []
+    for size, counts in zip(sizes.tolist(), per_curve):
+        fits = [d for d in range(2, top + 1) if lay.determines(d, np.array([size]), counts[None])[0]
+                and 2 * lay.n_params(d) <= size and size - lay.n_params(d) >= joint.WINDOW_NOISE_DOF]
+        if fits and size in factors:
+            q, rows = lay.n_params(max(fits)), order[:size]
+            _, rss, _, _ = np.linalg.lstsq(design[rows, :q], target[rows], rcond=None)
+            expected.append(float(rss[0]) / (size - q))
+    assert len(expected) >= 2
+    assert real_bound(lay, factors, sizes, per_curve, top) == pytest.approx(min(expected), rel=1e-6)
+    assert joint._window_noise(lay, {}, sizes, per_curve, top) == np.inf  # no window's factor: no bound
+
+
 def test_rigid_motion_reversal_and_permutation_invariance():
     # 8 exact scenes (41 points). Measured: a rotation and a translation by 1e5 mm change
     # k1, k2 by 8.8e-11 relative at most; reversing every curve's points changes nothing
