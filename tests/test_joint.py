@@ -162,9 +162,12 @@ def test_the_noise_is_a_window_fit_s_only_below_a_plateau_share_of_the_local_fit
     local_var = np.max(local, axis=1) ** 2
     window = windowed()
     assert window < 1e-4 * local_var.mean()
-    assert real(lay, runs, local, resid, d, lambda: window)[0] == pytest.approx(np.minimum(local_var, window).mean())
+    # (abs=0: pytest.approx's default absolute tolerance, 1e-12, would pass any of these mm^2)
+    taken = real(lay, runs, local, resid, d, lambda: window)[0]
+    assert taken == pytest.approx(np.minimum(local_var, window).mean(), rel=1e-12, abs=0)
     for share, expected in ((0.3, local_var), (0.2, np.minimum(local_var, 0.2 * local_var.mean()))):
-        assert real(lay, runs, local, resid, d, lambda: share * local_var.mean())[0] == pytest.approx(expected.mean())
+        noise = real(lay, runs, local, resid, d, lambda: share * local_var.mean())[0]
+        assert noise == pytest.approx(expected.mean(), rel=1e-12, abs=0)
 
 
 def test_the_windows_noise_bound_is_the_least_residual_per_degree_of_freedom_of_their_fits(monkeypatch):
@@ -188,7 +191,7 @@ def test_the_windows_noise_bound_is_the_least_residual_per_degree_of_freedom_of_
             _, rss, _, _ = np.linalg.lstsq(design[rows, :q], target[rows], rcond=None)
             expected.append(float(rss[0]) / (size - q))
     assert len(expected) >= 2
-    assert real_bound(lay, factors, sizes, per_curve, top) == pytest.approx(min(expected), rel=1e-6)
+    assert real_bound(lay, factors, sizes, per_curve, top) == pytest.approx(min(expected), rel=1e-6, abs=0)
     assert joint._window_noise(lay, {}, sizes, per_curve, top) == np.inf  # no window's factor: no bound
 
 
