@@ -149,7 +149,7 @@ def test_exact_data_stay_exact(points, worst_allowed, p90_allowed):
     assert worst[0] <= worst_allowed, f"{points} points: relative error {worst[0]:.3g} on a {worst[1]}"
 
 
-def test_the_noise_is_a_window_fit_s_only_below_a_plateau_share_of_the_local_fits(monkeypatch):
+def test_a_window_fit_bounds_the_noise_only_below_a_plateau_share_of_the_local_fits(monkeypatch):
     # On exact data the local fits' residuals are their truncation: the windows' fits leave
     # far less, and that bounds the noise. A window that leaves a little less than the local
     # fits (what the least of several noisy estimates does) changes nothing.
