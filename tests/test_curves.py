@@ -544,8 +544,11 @@ class TestPlaneRun:
         # TOL.roundoff (1e-13) times the larger of the extent and the largest coordinate
         c = circle_curve(10.0, 0.5, 41)
         far = c.with_points(c.points + [1000.0, 0.0, 0.0])
-        assert C.plane_run(far, np.array([1000.0, 0, 10.0]), 5).resolution == pytest.approx(1e-13 * 1010.0, rel=1e-12)
-        assert C.plane_run(c, np.array([0, 0, 10.0]), 5).resolution == pytest.approx(1e-13 * 10.0, rel=1e-12)
+        # (abs=0: pytest.approx's default absolute tolerance, 1e-12, passed a wrong 1010 here)
+        largest = float(np.abs(far.points).max())  # 1004.8 mm: the curve spans 9.6 mm in x
+        resolution = C.plane_run(far, np.array([1000.0, 0, 10.0]), 5).resolution
+        assert resolution == pytest.approx(1e-13 * largest, rel=1e-12, abs=0)
+        assert C.plane_run(c, np.array([0, 0, 10.0]), 5).resolution == pytest.approx(1e-13 * 10.0, rel=1e-12, abs=0)
 
     @pytest.mark.parametrize("approach", [[0.0, 0.6, -0.8], [0.5, 0.0, -1.0], [0.5, 0.3, -1.0]])
     def test_the_frame_follows_the_curve_whatever_the_approach(self, approach):
