@@ -353,7 +353,9 @@ class _Layout:
             cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
             if d > 2:
                 low = 2 if len(self.straying) else 3  # t^2 for the straying curves' terms only
-                powers = self.T[:, None] ** np.arange(low, d + 1)  # (N, d + 1 - low): t^low .. t^d
+                # (N, d + 1 - low): t^low .. t^d, by repeated products: ``T ** k`` calls libm's
+                # pow per element, which was most of this method (and 2 % of an estimate)
+                powers = np.cumprod(np.broadcast_to(self.T[:, None], (n, d)), axis=1)[:, low - 1 :]
                 # order m's columns are 6 + (m - 3) groups + group; each curve's points consecutive
                 first = [0, *self.ends[:-1]]
                 for i, (a, b) in enumerate(zip(first, self.ends)):
