@@ -492,7 +492,9 @@ def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[n
                                  zip(counts, np.cumsum([0] + [len(samples[i][0]) for i in members[:-1]]))])
         take = starts[:, None] + np.arange(m)
         ss = np.concatenate([samples[i][0] for i in members])[take]
-        vv = np.concatenate([samples[i][1] for i in members], axis=1)[:, take]  # (k, all windows, m)
+        # (k, all windows, m), by take: indexing [:, take] leaves it strided (k innermost), and
+        # the einsums below on that were five times as slow
+        vv = np.concatenate([samples[i][1] for i in members], axis=1).take(take, axis=1)
         dev = ss - ss[:, mid : mid + 1]  # from each window's centre
         x = dev / np.abs(dev).max(axis=1, keepdims=True)
         basis = _window_basis(x, deg)
