@@ -449,8 +449,10 @@ def _graph_run(s: np.ndarray, w: np.ndarray) -> slice:
     ahead = np.sign(s[k:] - s[:-k])  # ahead[j] compares points j and j + k
     near = ahead[max(0, i0 - k) : i0 + 1]
     direction = 1.0 if near.sum() >= 0 else -1.0
-    back = (ahead != direction).astype(float)
-    turns = np.flatnonzero(np.convolve(back, np.ones(k), mode="valid") >= k)
+    back = ahead != direction
+    if np.count_nonzero(back) < k:
+        return slice(0, n)  # fewer than k retreats in all: no turn (without the search's calls)
+    turns = np.flatnonzero(np.convolve(back.astype(float), np.ones(k), mode="valid") >= k)
     after, before = turns[turns >= i0], turns[turns + k <= i0]
     hi = int(after[0]) + k if len(after) else n
     lo = int(before[-1]) + k if len(before) else 0
