@@ -380,10 +380,10 @@ class _Layout:
         kappa = self.dkappa @ b[3:6]
         quad2 = quad**2
         lift_jac = (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad2)[:, None] * self.dkappa
+        # the fixed columns in one product: the quadratic's three are zero there (:meth:`columns`;
+        # two products and their slices cost more, in numpy's cost per call, than its arithmetic)
         cols = self.columns(d)
-        height = cols[:, :3] @ b[:3] + quad + 0.5 * kappa * quad2
-        if d > 2:
-            height += cols[:, 6:] @ b[6:]
+        height = cols @ b[: cols.shape[1]] + (quad + 0.5 * kappa * quad2)
         return height, lift_jac
 
     def weights(self, b: np.ndarray, d: int) -> np.ndarray:
