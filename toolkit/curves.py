@@ -537,7 +537,11 @@ def _window_basis(x: np.ndarray, deg: int) -> np.ndarray:
     basis = [np.full_like(x, 1.0 / np.sqrt(x.shape[-1]))]
     for _ in range(deg):
         v = x * basis[-1]
-        for q in basis:
+        # x times the last vector is orthogonal to all but the last two (multiplying by x is
+        # symmetric in the points' inner product): Stieltjes' three-term recurrence, in modified
+        # Gram-Schmidt's order (the projections on the others, zero to round-off, were a third
+        # of this function's numpy calls)
+        for q in basis[-2:]:
             v -= np.einsum("wm,wm->w", q, v)[:, None] * q
         basis.append(v / np.sqrt(np.einsum("wm,wm->w", v, v))[:, None])
     return np.array(basis)
