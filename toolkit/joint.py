@@ -944,13 +944,12 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, bias_var, tilt,
     (k1, k2), grad = _principal_gradient(b, rho)
     cov = var_scale * (inverse @ inverse.T)  # of the coefficients: R^-1 R^-T
     diff = grad[0] - grad[1]
-    # (curve by curve: on three curves a vectorised form measured no faster)
-    tangents, kn = [], []
-    for u in lay.u:
-        t = u[0] * xu + u[1] * yu
-        tangents.append(unit(t - normal * (t @ normal)))
-        kn.append(float(u @ second @ u / (u @ first @ u)))
-    tangents, kn = np.array(tangents), np.array(kn)
+    # every curve's at once (a curve at a time cost three times numpy's calls per curve)
+    u = lay.u
+    tangents = u[:, :1] * xu + u[:, 1:] * yu
+    tangents -= (tangents @ normal)[:, None] * normal
+    tangents /= np.sqrt((tangents * tangents).sum(axis=1, keepdims=True))
+    kn = ((u @ second) * u).sum(axis=1) / ((u @ first) * u).sum(axis=1)
     return JointFit(
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
         k1_std=float(np.sqrt(var[0] + max(bias[0] ** 2, UNRESOLVED_BIAS**2 * bias_var[0]))),
