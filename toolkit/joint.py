@@ -263,6 +263,15 @@ def _straying_points(d: int) -> int:
     return max(d + 1, 2 * (d - 2))
 
 
+def _stacked(*columns: np.ndarray) -> np.ndarray:
+    """The ``(n,)`` ``columns`` side by side, ``(n, k)``: ``np.column_stack``'s array (the same
+    bits, C order) without its cost per call, twice the copy's on the layout's arrays."""
+    out = np.empty((len(columns[0]), len(columns)))
+    for j, c in enumerate(columns):
+        out[:, j] = c
+    return out
+
+
 class _Layout:
     """All points in the Monge frame of ``normal``, in scaled coordinates ``(X, Y) = (x, y) /
     rho`` (``rho`` the largest radius), with each point's curve and each curve's direction."""
@@ -287,11 +296,11 @@ class _Layout:
 
     def _frame(self, normal: np.ndarray, straying: np.ndarray) -> None:
         e1, e2 = orthonormal_basis(normal)
-        self.axes = np.column_stack([e1, e2, normal])
+        self.axes = _stacked(e1, e2, normal)
         local = self.points @ self.axes
         # each curve's direction in the tangent plane: its sampling plane's trace there,
         # (n_i x N) . (e1, e2) = n_i . (N x e1, N x e2) = n_i . (e2, -e1)
-        traces = self.plane_normals @ np.column_stack([e2, -e1])
+        traces = self.plane_normals @ _stacked(e2, -e1)
         self.u = traces / np.sqrt((traces * traces).sum(axis=1, keepdims=True))  # np.linalg.norm's arithmetic
         r = np.hypot(local[:, 0], local[:, 1])
         self.rho = float(r.max())
@@ -306,8 +315,8 @@ class _Layout:
         self.straying = straying
         self.groups = self.n_curves + len(straying)  # columns per order above the quadratic
         # d kappa_i / d (A20, A11, A02) for each point's curve, 1/mm^2 per mm
-        self.dkappa = np.column_stack([uc[:, 0] ** 2, uc[:, 0] * uc[:, 1], uc[:, 1] ** 2]) * (2.0 / self.rho**2)
-        self.quad = np.column_stack([self.X**2, self.X * self.Y, self.Y**2])
+        self.dkappa = _stacked(uc[:, 0] ** 2, uc[:, 0] * uc[:, 1], uc[:, 1] ** 2) * (2.0 / self.rho**2)
+        self.quad = _stacked(self.X**2, self.X * self.Y, self.Y**2)
         self.normal = normal
         self._columns, self._columns_degree = None, 0  # none built yet
 
@@ -336,9 +345,9 @@ class _Layout:
         # (in Python ints: numpy's cost per call on three numbers was six times the rest)
         plain = min([c for i, c in enumerate(counts) if i not in straying], default=math.inf)
         stray = min([counts[i] for i in straying], default=math.inf)
-        fits = [d for d in range(2, MAX_DEGREE + 1)
-                if self.n_params(d) <= n - 1 and plain >= d + 1 + spare and stray >= _straying_points(d) + spare]
-        return max(fits) if fits else 1
+        # (from the top: the first that fits, usually the first tried)
+        return next((d for d in range(MAX_DEGREE, 1, -1) if self.n_params(d) <= n - 1 and plain >= d + 1 + spare
+                     and stray >= _straying_points(d) + spare), 1)
 
     def columns(self, d: int) -> np.ndarray:
         """The Jacobian's columns that do not depend on the coefficients, ``(N, n_params(d))``,
@@ -355,7 +364,7 @@ class _Layout:
                 low = 2 if len(self.straying) else 3  # t^2 for the straying curves' terms only
                 # (N, d + 1 - low): t^low .. t^d, by repeated products: ``T ** k`` calls libm's
                 # pow per element, which was most of this method (and 2 % of an estimate)
-                powers = np.cumprod(np.broadcast_to(self.T[:, None], (n, d)), axis=1)[:, low - 1 :]
+                powers = np.cumprod(np.repeat(self.T[:, None], d, axis=1), axis=1)[:, low - 1 :]
                 # order m's columns are 6 + (m - 3) groups + group; each curve's points consecutive
                 first = [0, *self.ends[:-1]]
                 for i, (a, b) in enumerate(zip(first, self.ends)):
