@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Callable, NamedTuple, Sequence
@@ -736,21 +737,24 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # two dozen LAPACK calls, cost more in numpy's cost per call; a batched np.linalg.solve
     # factorises each triangle again. The results agree to round-off, 4e-14 of k.)
     inverses = {}
-    for w in range(len(sizes)):
-        held = [d for d in degrees if usable[d][w]]
+    # (the windows' sizes and each degree's usable ones as Python lists: numpy's cost per call
+    # on one element was most of this bookkeeping)
+    window_sizes, held_by = sizes.tolist(), {d: usable[d].tolist() for d in degrees}
+    for w, size in enumerate(window_sizes):
+        held = [d for d in degrees if held_by[d][w]]
         if held:
             q = lay.n_params(max(held))
-            inverses[w] = _inverse_upper(factors[int(sizes[w])][:q, :q])
+            inverses[w] = _inverse_upper(factors[size][:q, :q])
     solved = {}
     for d in degrees:
-        use = usable[d]
-        if not use.any():
+        on = [w for w, held in enumerate(held_by[d]) if held]  # its windows
+        if not on:
             continue
         q, pil = lay.n_params(d), min(d + PILOT_EXTRA_DEGREE, pilot_top)
         qp = lay.n_params(pil)
         # (np.array, not np.stack: the same array without its cost per call)
-        r = np.array([factors[size][:q] for size in sizes[use]])  # (W, q, cols) upper trapezoidal
-        inverse = np.array([inverses[w][:q, :q] for w in use.nonzero()[0].tolist()])  # (W, q, q)
+        r = np.array([factors[window_sizes[w]][:q] for w in on])  # (W, q, cols) upper trapezoidal
+        inverse = np.array([inverses[w][:q, :q] for w in on])  # (W, q, q)
         rhs = np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ fits[pil][q:qp, None]], axis=2)
         fitted = inverse @ rhs
         root = np.transpose(inverse, (0, 2, 1)) @ grads[d].T
@@ -761,7 +765,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     rows = [x[:, :6] for d, (_, coef, refitted, _, _) in solved.items()
             for x in (coef, refitted, fits[min(d + PILOT_EXTRA_DEGREE, pilot_top)][None])]
     every = _principal(np.concatenate(rows), lay.rho) if rows else None
-    ends = np.cumsum([len(x) for x in rows]).tolist()[2::3]  # each degree's block ends there
+    ends = list(itertools.accumulate(len(x) for x in rows))[2::3]  # each degree's block ends there
     ks = [every[start:end] for start, end in zip([0, *ends[:-1]], ends)]
 
     # Each degree's variances and predicted biases on its windows, of (k1, k2) and of the
