@@ -212,7 +212,7 @@ def joint_fit(
     lay = _Layout(points, curves, normal)
     normal = lay.normal_of(_least_squares(lay.linearised(min(4, lay.max_degree()), lay.quad), lay.z))
     # each curve's local noise estimate, in its plane and across it (mm)
-    local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
+    local = np.array(local_noise_stds([(r.s, np.array([r.w, r.d])) for r in runs]))
     straying = _straying(runs, local[:, 1])
     # (Where contacts stray, the noise is never the windows' (:func:`_noise`): the terms across
     # their lines are a first-order model of the offsets, and what it leaves the windows' fits
@@ -283,7 +283,7 @@ class _Layout:
         self.points = np.vstack(points)  # (N, 3) mm, relative to p
         self.counts = np.array([len(q) for q in points])
         self.curve = np.repeat(np.arange(len(points)), self.counts)
-        self.ends = np.cumsum(self.counts).tolist()  # each curve's points are consecutive
+        self.ends = list(itertools.accumulate(self.counts.tolist()))  # each curve's points are consecutive
         self.plane_normals = np.array([c.plane_normal for c in curves])
         self.n_curves = len(points)
         self._frame(normal, straying)
@@ -328,7 +328,8 @@ class _Layout:
         """Points ``(n_curves,)`` each curve needs for a fit of degree ``d``: ``d + 1``, or
         :func:`_straying_points` for a straying curve, and ``spare``."""
         need = np.full(self.n_curves, d + 1 + spare)
-        need[self.straying] = _straying_points(d) + spare
+        if len(self.straying):  # (an empty fancy assignment costs as much as the rest)
+            need[self.straying] = _straying_points(d) + spare
         return need
 
     def determines(self, d: int, sizes: np.ndarray, per_curve: np.ndarray) -> np.ndarray:
@@ -963,10 +964,12 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, bias_var, tilt,
     tangents -= (tangents @ normal)[:, None] * normal
     tangents /= np.sqrt((tangents * tangents).sum(axis=1, keepdims=True))
     kn = ((u @ second) * u).sum(axis=1) / ((u @ first) * u).sum(axis=1)
+    # (the reported stds in Python floats: numpy's cost per call on scalars was most of theirs)
+    (v1, v2), (bias1, bias2), (bv1, bv2) = var.tolist(), bias.tolist(), bias_var.tolist()
     return JointFit(
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
-        k1_std=float(np.sqrt(var[0] + max(bias[0] ** 2, UNRESOLVED_BIAS**2 * bias_var[0]))),
-        k2_std=float(np.sqrt(var[1] + max(bias[1] ** 2, UNRESOLVED_BIAS**2 * bias_var[1]))),
+        k1_std=math.sqrt(v1 + max(bias1**2, UNRESOLVED_BIAS**2 * bv1)),
+        k2_std=math.sqrt(v2 + max(bias2**2, UNRESOLVED_BIAS**2 * bv2)),
         diff_std=float(np.sqrt(max(diff @ cov @ diff, 0.0))),
         normal_std=float(np.sqrt(slope_var.sum() + slope_bias @ slope_bias)),
         degree=int(d), half_window=float(radius), n_used=n_used,
