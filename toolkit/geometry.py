@@ -56,8 +56,11 @@ def unit(v: np.ndarray) -> np.ndarray:
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a x b`` for two ``(3,)`` vectors: ``np.cross`` without its axis handling, which
-    costs ten times the product on one pair."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    costs ten times the product on one pair (and in Python floats, the same IEEE products,
+    without numpy's cost per scalar)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def normal_to_tangents(tangents: np.ndarray, approaches: np.ndarray) -> np.ndarray:
@@ -77,11 +80,15 @@ def orthonormal_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Deterministic: ``e1`` is the world axis least aligned with ``normal`` (x before y
     before z on ties), made orthogonal to it.
     """
-    i = int(np.argmin(np.abs(normal)))
+    # (in Python floats: the same IEEE arithmetic, bit for bit, without numpy's cost per call
+    # on three numbers, which was most of this function's)
+    n = normal.tolist()
+    i = min(range(3), key=lambda j: abs(n[j]))  # the first of the least, as np.argmin
     # the axis i less its part along the normal, in np.eye(3)[i]'s arithmetic (its zeros' signs too)
-    e1 = 0.0 - normal * normal[i]
-    e1[i] = 1.0 - normal[i] * normal[i]
-    e1 = unit(e1)
+    e1 = [0.0 - c * n[i] for c in n]
+    e1[i] = 1.0 - n[i] * n[i]
+    # unit()'s arithmetic: the root of the sum of squares, summed in order
+    e1 = np.array(e1) / math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
     return e1, cross3(normal, e1)
 
 
