@@ -7,6 +7,7 @@ and chooses the polynomial degree and window from the data (see :func:`fit_curve
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
@@ -405,7 +406,7 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
             f"{name}: the curve passes {nearest:.3g} mm from the reference point at its nearest "
             f"(curve half-extent {half_extent:.3g} mm): it does not pass through it"
         )
-    return PlaneRun(index=order + run.start, s=s, w=w, d=d0, rot=rot, e_s=e_s, e_w=e_w,
+    return PlaneRun(index=order + run.start if run.start else order, s=s, w=w, d=d0, rot=rot, e_s=e_s, e_w=e_w,
                     resolution=resolution)
 
 
@@ -490,8 +491,8 @@ def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[n
         mid = m // 2
         counts = [len(samples[i][0]) - m + 1 for i in members]
         # every window of m consecutive points of every member, gathered at once
-        starts = np.concatenate([np.arange(c) + off for c, off in
-                                 zip(counts, np.cumsum([0] + [len(samples[i][0]) for i in members[:-1]]))])
+        offsets = [0, *itertools.accumulate(len(samples[i][0]) for i in members[:-1])]
+        starts = np.concatenate([np.arange(off, off + c) for c, off in zip(counts, offsets)])
         take = starts[:, None] + np.arange(m)
         ss = np.concatenate([samples[i][0] for i in members])[take]
         # (k, all windows, m), by take: indexing [:, take] leaves it strided (k innermost), and
