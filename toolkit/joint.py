@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -558,6 +559,15 @@ def _inverse_upper(r: np.ndarray) -> np.ndarray:
     return inverse
 
 
+@functools.lru_cache(maxsize=16)
+def _strict_lower(n: int) -> np.ndarray:
+    """The strict lower triangle's mask ``(n, n)``, ``np.tri(n, n, -1, dtype=bool)``, made once
+    per size (read-only: every fit shares it)."""
+    mask = np.tri(n, n, -1, dtype=bool)
+    mask.flags.writeable = False
+    return mask
+
+
 def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: np.ndarray) -> dict[int, np.ndarray]:
     """The triangular factors of the weighted least-squares problems ``design @ b ~ target``
     on nested windows: the rows ``order[:size]`` for each of ``sizes`` and all rows.
@@ -568,8 +578,8 @@ def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: n
     higher degree's further columns. A window's factor is that of the next smaller one
     stacked on the rows between them, so every row is factorised once.
     """
-    full = np.column_stack([design, target])[order]
-    below = np.tri(full.shape[1], full.shape[1], -1, dtype=bool)
+    full = np.concatenate([design, target[:, None]], axis=1)[order]  # (np.column_stack's array, at less cost)
+    below = _strict_lower(full.shape[1])
     factors: dict[int, np.ndarray] = {}
     r, done = full[:0], 0
     for size in sorted(set(int(s) for s in sizes if s > 0) | {len(full)}):
