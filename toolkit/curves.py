@@ -490,22 +490,27 @@ def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[n
         deg = min(4, m - 3)
         mid = m // 2
         counts = [len(samples[i][0]) - m + 1 for i in members]
-        # every window of m consecutive points of every member, gathered at once
+        # every window of m consecutive points of every member, gathered at once, a window per
+        # column ((m, all windows): the windows' sums are then sums of rows, which numpy does
+        # faster than short sums along the last axis)
         offsets = [0, *itertools.accumulate(len(samples[i][0]) for i in members[:-1])]
         starts = np.concatenate([np.arange(off, off + c) for c, off in zip(counts, offsets)])
-        take = starts[:, None] + np.arange(m)
+        take = np.arange(m)[:, None] + starts
         ss = np.concatenate([samples[i][0] for i in members])[take]
-        # (k, all windows, m), by take: indexing [:, take] leaves it strided (k innermost), and
-        # the einsums below on that were five times as slow
+        # (k, m, all windows), by take (C-contiguous: strided values made the einsums below
+        # five times as slow)
         vv = np.concatenate([samples[i][1] for i in members], axis=1).take(take, axis=1)
-        dev = ss - ss[:, mid : mid + 1]  # from each window's centre
-        x = dev / np.abs(dev).max(axis=1, keepdims=True)
+        dev = ss - ss[mid]  # from each window's centre
+        x = dev / np.abs(dev).max(axis=0)
         basis = _window_basis(x, deg)
-        coef = np.einsum("jwm,kwm->kjw", basis, vv)  # each window's fit, in its basis
-        rows = slice(mid, mid + 1) if middle else slice(None)
-        q = basis[:, :, rows]
-        resid = vv[:, :, rows] - np.einsum("jwm,kjw->kwm", q, coef)
-        z2 = resid**2 / np.maximum(1.0 - (q * q).sum(axis=0), 1e-12)  # (k, all windows, rows)
+        coef = np.einsum("jmw,kmw->kjw", basis, vv)  # each window's fit, in its basis
+        if middle:
+            q = basis[:, mid]  # (deg + 1, all windows)
+            resid = vv[:, mid] - np.einsum("jw,kjw->kw", q, coef)
+            z2 = (resid**2 / np.maximum(1.0 - (q * q).sum(axis=0), 1e-12))[:, :, None]  # (k, all windows, 1)
+        else:
+            resid = vv - np.einsum("jmw,kjw->kmw", basis, coef)
+            z2 = (resid**2 / np.maximum(1.0 - (basis * basis).sum(axis=0), 1e-12)).transpose(0, 2, 1)  # (k, windows, m)
         # each curve's samples, a row per value: one call for curves of equal lengths
         parts = ([z2.reshape(k, len(members), -1)] if len(set(counts)) == 1 else
                  [z.reshape(k, 1, -1) for z in np.split(z2, np.cumsum(counts)[:-1], axis=1)])
@@ -530,12 +535,12 @@ def _median_last(z: np.ndarray) -> np.ndarray:
 
 
 def _window_basis(x: np.ndarray, deg: int) -> np.ndarray:
-    """Orthonormal bases ``(deg + 1, w, m)`` of the polynomials of degree ``deg`` at the
-    points ``x`` ``(w, m)`` (each window's scaled positions), for all windows at once: the
-    Q of their Vandermonde matrices' QR factorisations, by modified Gram-Schmidt. Each new
-    vector starts from ``x`` times the last one (Vandermonde with Arnoldi: the same span as
-    ``x^j``, better conditioned, and no elementwise powers)."""
-    basis = [np.full_like(x, 1.0 / np.sqrt(x.shape[-1]))]
+    """Orthonormal bases ``(deg + 1, m, w)`` of the polynomials of degree ``deg`` at the
+    points ``x`` ``(m, w)`` (each window's scaled positions, a window per column), for all
+    windows at once: the Q of their Vandermonde matrices' QR factorisations, by modified
+    Gram-Schmidt. Each new vector starts from ``x`` times the last one (Vandermonde with
+    Arnoldi: the same span as ``x^j``, better conditioned, and no elementwise powers)."""
+    basis = [np.full_like(x, 1.0 / np.sqrt(x.shape[0]))]
     for _ in range(deg):
         v = x * basis[-1]
         # x times the last vector is orthogonal to all but the last two (multiplying by x is
@@ -543,8 +548,8 @@ def _window_basis(x: np.ndarray, deg: int) -> np.ndarray:
         # Gram-Schmidt's order (the projections on the others, zero to round-off, were a third
         # of this function's numpy calls)
         for q in basis[-2:]:
-            v -= np.einsum("wm,wm->w", q, v)[:, None] * q
-        basis.append(v / np.sqrt(np.einsum("wm,wm->w", v, v))[:, None])
+            v -= (q * v).sum(axis=0) * q
+        basis.append(v / np.sqrt((v * v).sum(axis=0)))
     return np.array(basis)
 
 
