@@ -7,6 +7,7 @@ and chooses the polynomial degree and window from the data (see :func:`fit_curve
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
@@ -405,7 +406,7 @@ def plane_run(curve: DataCurve, reference: np.ndarray, min_points: int) -> Plane
             f"{name}: the curve passes {nearest:.3g} mm from the reference point at its nearest "
             f"(curve half-extent {half_extent:.3g} mm): it does not pass through it"
         )
-    return PlaneRun(index=order + run.start, s=s, w=w, d=d0, rot=rot, e_s=e_s, e_w=e_w,
+    return PlaneRun(index=order + run.start if run.start else order, s=s, w=w, d=d0, rot=rot, e_s=e_s, e_w=e_w,
                     resolution=resolution)
 
 
@@ -449,8 +450,10 @@ def _graph_run(s: np.ndarray, w: np.ndarray) -> slice:
     ahead = np.sign(s[k:] - s[:-k])  # ahead[j] compares points j and j + k
     near = ahead[max(0, i0 - k) : i0 + 1]
     direction = 1.0 if near.sum() >= 0 else -1.0
-    back = (ahead != direction).astype(float)
-    turns = np.flatnonzero(np.convolve(back, np.ones(k), mode="valid") >= k)
+    back = ahead != direction
+    if np.count_nonzero(back) < k:
+        return slice(0, n)  # fewer than k retreats in all: no turn (without the search's calls)
+    turns = np.flatnonzero(np.convolve(back.astype(float), np.ones(k), mode="valid") >= k)
     after, before = turns[turns >= i0], turns[turns + k <= i0]
     hi = int(after[0]) + k if len(after) else n
     lo = int(before[-1]) + k if len(before) else 0
@@ -487,20 +490,27 @@ def local_noise_stds(samples: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[n
         deg = min(4, m - 3)
         mid = m // 2
         counts = [len(samples[i][0]) - m + 1 for i in members]
-        # every window of m consecutive points of every member, gathered at once
-        starts = np.concatenate([np.arange(c) + off for c, off in
-                                 zip(counts, np.cumsum([0] + [len(samples[i][0]) for i in members[:-1]]))])
-        take = starts[:, None] + np.arange(m)
+        # every window of m consecutive points of every member, gathered at once, a window per
+        # column ((m, all windows): the windows' sums are then sums of rows, which numpy does
+        # faster than short sums along the last axis)
+        offsets = [0, *itertools.accumulate(len(samples[i][0]) for i in members[:-1])]
+        starts = np.concatenate([np.arange(off, off + c) for c, off in zip(counts, offsets)])
+        take = np.arange(m)[:, None] + starts
         ss = np.concatenate([samples[i][0] for i in members])[take]
-        vv = np.concatenate([samples[i][1] for i in members], axis=1)[:, take]  # (k, all windows, m)
-        dev = ss - ss[:, mid : mid + 1]  # from each window's centre
-        x = dev / np.abs(dev).max(axis=1, keepdims=True)
+        # (k, m, all windows), by take (C-contiguous: strided values made the einsums below
+        # five times as slow)
+        vv = np.concatenate([samples[i][1] for i in members], axis=1).take(take, axis=1)
+        dev = ss - ss[mid]  # from each window's centre
+        x = dev / np.abs(dev).max(axis=0)
         basis = _window_basis(x, deg)
-        coef = np.einsum("jwm,kwm->kjw", basis, vv)  # each window's fit, in its basis
-        rows = slice(mid, mid + 1) if middle else slice(None)
-        q = basis[:, :, rows]
-        resid = vv[:, :, rows] - np.einsum("jwm,kjw->kwm", q, coef)
-        z2 = resid**2 / np.maximum(1.0 - (q * q).sum(axis=0), 1e-12)  # (k, all windows, rows)
+        coef = np.einsum("jmw,kmw->kjw", basis, vv)  # each window's fit, in its basis
+        if middle:
+            q = basis[:, mid]  # (deg + 1, all windows)
+            resid = vv[:, mid] - np.einsum("jw,kjw->kw", q, coef)
+            z2 = (resid**2 / np.maximum(1.0 - (q * q).sum(axis=0), 1e-12))[:, :, None]  # (k, all windows, 1)
+        else:
+            resid = vv - np.einsum("jmw,kjw->kmw", basis, coef)
+            z2 = (resid**2 / np.maximum(1.0 - (basis * basis).sum(axis=0), 1e-12)).transpose(0, 2, 1)  # (k, windows, m)
         # each curve's samples, a row per value: one call for curves of equal lengths
         parts = ([z2.reshape(k, len(members), -1)] if len(set(counts)) == 1 else
                  [z.reshape(k, 1, -1) for z in np.split(z2, np.cumsum(counts)[:-1], axis=1)])
@@ -525,17 +535,21 @@ def _median_last(z: np.ndarray) -> np.ndarray:
 
 
 def _window_basis(x: np.ndarray, deg: int) -> np.ndarray:
-    """Orthonormal bases ``(deg + 1, w, m)`` of the polynomials of degree ``deg`` at the
-    points ``x`` ``(w, m)`` (each window's scaled positions), for all windows at once: the
-    Q of their Vandermonde matrices' QR factorisations, by modified Gram-Schmidt. Each new
-    vector starts from ``x`` times the last one (Vandermonde with Arnoldi: the same span as
-    ``x^j``, better conditioned, and no elementwise powers)."""
-    basis = [np.full_like(x, 1.0 / np.sqrt(x.shape[-1]))]
+    """Orthonormal bases ``(deg + 1, m, w)`` of the polynomials of degree ``deg`` at the
+    points ``x`` ``(m, w)`` (each window's scaled positions, a window per column), for all
+    windows at once: the Q of their Vandermonde matrices' QR factorisations, by modified
+    Gram-Schmidt. Each new vector starts from ``x`` times the last one (Vandermonde with
+    Arnoldi: the same span as ``x^j``, better conditioned, and no elementwise powers)."""
+    basis = [np.full_like(x, 1.0 / np.sqrt(x.shape[0]))]
     for _ in range(deg):
         v = x * basis[-1]
-        for q in basis:
-            v -= np.einsum("wm,wm->w", q, v)[:, None] * q
-        basis.append(v / np.sqrt(np.einsum("wm,wm->w", v, v))[:, None])
+        # x times the last vector is orthogonal to all but the last two (multiplying by x is
+        # symmetric in the points' inner product): Stieltjes' three-term recurrence, in modified
+        # Gram-Schmidt's order (the projections on the others, zero to round-off, were a third
+        # of this function's numpy calls)
+        for q in basis[-2:]:
+            v -= (q * v).sum(axis=0) * q
+        basis.append(v / np.sqrt((v * v).sum(axis=0)))
     return np.array(basis)
 
 

@@ -40,6 +40,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Callable, NamedTuple, Sequence
@@ -211,7 +213,7 @@ def joint_fit(
     lay = _Layout(points, curves, normal)
     normal = lay.normal_of(_least_squares(lay.linearised(min(4, lay.max_degree()), lay.quad), lay.z))
     # each curve's local noise estimate, in its plane and across it (mm)
-    local = np.array(local_noise_stds([(r.s, np.vstack([r.w, r.d])) for r in runs]))
+    local = np.array(local_noise_stds([(r.s, np.array([r.w, r.d])) for r in runs]))
     straying = _straying(runs, local[:, 1])
     # (Where contacts stray, the noise is never the windows' (:func:`_noise`): the terms across
     # their lines are a first-order model of the offsets, and what it leaves the windows' fits
@@ -263,6 +265,15 @@ def _straying_points(d: int) -> int:
     return max(d + 1, 2 * (d - 2))
 
 
+def _stacked(*columns: np.ndarray) -> np.ndarray:
+    """The ``(n,)`` ``columns`` side by side, ``(n, k)``: ``np.column_stack``'s array (the same
+    bits, C order) without its cost per call, twice the copy's on the layout's arrays."""
+    out = np.empty((len(columns[0]), len(columns)))
+    for j, c in enumerate(columns):
+        out[:, j] = c
+    return out
+
+
 class _Layout:
     """All points in the Monge frame of ``normal``, in scaled coordinates ``(X, Y) = (x, y) /
     rho`` (``rho`` the largest radius), with each point's curve and each curve's direction."""
@@ -273,7 +284,7 @@ class _Layout:
         self.points = np.vstack(points)  # (N, 3) mm, relative to p
         self.counts = np.array([len(q) for q in points])
         self.curve = np.repeat(np.arange(len(points)), self.counts)
-        self.ends = np.cumsum(self.counts).tolist()  # each curve's points are consecutive
+        self.ends = list(itertools.accumulate(self.counts.tolist()))  # each curve's points are consecutive
         self.plane_normals = np.array([c.plane_normal for c in curves])
         self.n_curves = len(points)
         self._frame(normal, straying)
@@ -287,11 +298,11 @@ class _Layout:
 
     def _frame(self, normal: np.ndarray, straying: np.ndarray) -> None:
         e1, e2 = orthonormal_basis(normal)
-        self.axes = np.column_stack([e1, e2, normal])
+        self.axes = _stacked(e1, e2, normal)
         local = self.points @ self.axes
         # each curve's direction in the tangent plane: its sampling plane's trace there,
         # (n_i x N) . (e1, e2) = n_i . (N x e1, N x e2) = n_i . (e2, -e1)
-        traces = self.plane_normals @ np.column_stack([e2, -e1])
+        traces = self.plane_normals @ _stacked(e2, -e1)
         self.u = traces / np.sqrt((traces * traces).sum(axis=1, keepdims=True))  # np.linalg.norm's arithmetic
         r = np.hypot(local[:, 0], local[:, 1])
         self.rho = float(r.max())
@@ -306,8 +317,8 @@ class _Layout:
         self.straying = straying
         self.groups = self.n_curves + len(straying)  # columns per order above the quadratic
         # d kappa_i / d (A20, A11, A02) for each point's curve, 1/mm^2 per mm
-        self.dkappa = np.column_stack([uc[:, 0] ** 2, uc[:, 0] * uc[:, 1], uc[:, 1] ** 2]) * (2.0 / self.rho**2)
-        self.quad = np.column_stack([self.X**2, self.X * self.Y, self.Y**2])
+        self.dkappa = _stacked(uc[:, 0] ** 2, uc[:, 0] * uc[:, 1], uc[:, 1] ** 2) * (2.0 / self.rho**2)
+        self.quad = _stacked(self.X**2, self.X * self.Y, self.Y**2)
         self.normal = normal
         self._columns, self._columns_degree = None, 0  # none built yet
 
@@ -318,7 +329,8 @@ class _Layout:
         """Points ``(n_curves,)`` each curve needs for a fit of degree ``d``: ``d + 1``, or
         :func:`_straying_points` for a straying curve, and ``spare``."""
         need = np.full(self.n_curves, d + 1 + spare)
-        need[self.straying] = _straying_points(d) + spare
+        if len(self.straying):  # (an empty fancy assignment costs as much as the rest)
+            need[self.straying] = _straying_points(d) + spare
         return need
 
     def determines(self, d: int, sizes: np.ndarray, per_curve: np.ndarray) -> np.ndarray:
@@ -336,9 +348,9 @@ class _Layout:
         # (in Python ints: numpy's cost per call on three numbers was six times the rest)
         plain = min([c for i, c in enumerate(counts) if i not in straying], default=math.inf)
         stray = min([counts[i] for i in straying], default=math.inf)
-        fits = [d for d in range(2, MAX_DEGREE + 1)
-                if self.n_params(d) <= n - 1 and plain >= d + 1 + spare and stray >= _straying_points(d) + spare]
-        return max(fits) if fits else 1
+        # (from the top: the first that fits, usually the first tried)
+        return next((d for d in range(MAX_DEGREE, 1, -1) if self.n_params(d) <= n - 1 and plain >= d + 1 + spare
+                     and stray >= _straying_points(d) + spare), 1)
 
     def columns(self, d: int) -> np.ndarray:
         """The Jacobian's columns that do not depend on the coefficients, ``(N, n_params(d))``,
@@ -353,7 +365,9 @@ class _Layout:
             cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, self.X, self.Y
             if d > 2:
                 low = 2 if len(self.straying) else 3  # t^2 for the straying curves' terms only
-                powers = self.T[:, None] ** np.arange(low, d + 1)  # (N, d + 1 - low): t^low .. t^d
+                # (N, d + 1 - low): t^low .. t^d, by repeated products: ``T ** k`` calls libm's
+                # pow per element, which was most of this method (and 2 % of an estimate)
+                powers = np.cumprod(np.repeat(self.T[:, None], d, axis=1), axis=1)[:, low - 1 :]
                 # order m's columns are 6 + (m - 3) groups + group; each curve's points consecutive
                 first = [0, *self.ends[:-1]]
                 for i, (a, b) in enumerate(zip(first, self.ends)):
@@ -378,10 +392,10 @@ class _Layout:
         kappa = self.dkappa @ b[3:6]
         quad2 = quad**2
         lift_jac = (1.0 + kappa * quad)[:, None] * self.quad + (0.5 * quad2)[:, None] * self.dkappa
+        # the fixed columns in one product: the quadratic's three are zero there (:meth:`columns`;
+        # two products and their slices cost more, in numpy's cost per call, than its arithmetic)
         cols = self.columns(d)
-        height = cols[:, :3] @ b[:3] + quad + 0.5 * kappa * quad2
-        if d > 2:
-            height += cols[:, 6:] @ b[6:]
+        height = cols @ b[: cols.shape[1]] + (quad + 0.5 * kappa * quad2)
         return height, lift_jac
 
     def weights(self, b: np.ndarray, d: int) -> np.ndarray:
@@ -545,6 +559,15 @@ def _inverse_upper(r: np.ndarray) -> np.ndarray:
     return inverse
 
 
+@functools.lru_cache(maxsize=16)
+def _strict_lower(n: int) -> np.ndarray:
+    """The strict lower triangle's mask ``(n, n)``, ``np.tri(n, n, -1, dtype=bool)``, made once
+    per size (read-only: every fit shares it)."""
+    mask = np.tri(n, n, -1, dtype=bool)
+    mask.flags.writeable = False
+    return mask
+
+
 def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: np.ndarray) -> dict[int, np.ndarray]:
     """The triangular factors of the weighted least-squares problems ``design @ b ~ target``
     on nested windows: the rows ``order[:size]`` for each of ``sizes`` and all rows.
@@ -555,8 +578,8 @@ def _windows(design: np.ndarray, target: np.ndarray, order: np.ndarray, sizes: n
     higher degree's further columns. A window's factor is that of the next smaller one
     stacked on the rows between them, so every row is factorised once.
     """
-    full = np.column_stack([design, target])[order]
-    below = np.tri(full.shape[1], full.shape[1], -1, dtype=bool)
+    full = np.concatenate([design, target[:, None]], axis=1)[order]  # (np.column_stack's array, at less cost)
+    below = _strict_lower(full.shape[1])
     factors: dict[int, np.ndarray] = {}
     r, done = full[:0], 0
     for size in sorted(set(int(s) for s in sizes if s > 0) | {len(full)}):
@@ -725,21 +748,24 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     # two dozen LAPACK calls, cost more in numpy's cost per call; a batched np.linalg.solve
     # factorises each triangle again. The results agree to round-off, 4e-14 of k.)
     inverses = {}
-    for w in range(len(sizes)):
-        held = [d for d in degrees if usable[d][w]]
+    # (the windows' sizes and each degree's usable ones as Python lists: numpy's cost per call
+    # on one element was most of this bookkeeping)
+    window_sizes, held_by = sizes.tolist(), {d: usable[d].tolist() for d in degrees}
+    for w, size in enumerate(window_sizes):
+        held = [d for d in degrees if held_by[d][w]]
         if held:
             q = lay.n_params(max(held))
-            inverses[w] = _inverse_upper(factors[int(sizes[w])][:q, :q])
+            inverses[w] = _inverse_upper(factors[size][:q, :q])
     solved = {}
     for d in degrees:
-        use = usable[d]
-        if not use.any():
+        on = [w for w, held in enumerate(held_by[d]) if held]  # its windows
+        if not on:
             continue
         q, pil = lay.n_params(d), min(d + PILOT_EXTRA_DEGREE, pilot_top)
         qp = lay.n_params(pil)
         # (np.array, not np.stack: the same array without its cost per call)
-        r = np.array([factors[size][:q] for size in sizes[use]])  # (W, q, cols) upper trapezoidal
-        inverse = np.array([inverses[w][:q, :q] for w in use.nonzero()[0].tolist()])  # (W, q, q)
+        r = np.array([factors[window_sizes[w]][:q] for w in on])  # (W, q, cols) upper trapezoidal
+        inverse = np.array([inverses[w][:q, :q] for w in on])  # (W, q, q)
         rhs = np.concatenate([r[:, :, -1:], r[:, :, q:qp] @ fits[pil][q:qp, None]], axis=2)
         fitted = inverse @ rhs
         root = np.transpose(inverse, (0, 2, 1)) @ grads[d].T
@@ -750,7 +776,7 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
     rows = [x[:, :6] for d, (_, coef, refitted, _, _) in solved.items()
             for x in (coef, refitted, fits[min(d + PILOT_EXTRA_DEGREE, pilot_top)][None])]
     every = _principal(np.concatenate(rows), lay.rho) if rows else None
-    ends = np.cumsum([len(x) for x in rows]).tolist()[2::3]  # each degree's block ends there
+    ends = list(itertools.accumulate(len(x) for x in rows))[2::3]  # each degree's block ends there
     ks = [every[start:end] for start, end in zip([0, *ends[:-1]], ends)]
 
     # Each degree's variances and predicted biases on its windows, of (k1, k2) and of the
@@ -942,17 +968,18 @@ def _result(lay: _Layout, runs, d, radius, n_used, b, var, bias, bias_var, tilt,
     (k1, k2), grad = _principal_gradient(b, rho)
     cov = var_scale * (inverse @ inverse.T)  # of the coefficients: R^-1 R^-T
     diff = grad[0] - grad[1]
-    # (curve by curve: on three curves a vectorised form measured no faster)
-    tangents, kn = [], []
-    for u in lay.u:
-        t = u[0] * xu + u[1] * yu
-        tangents.append(unit(t - normal * (t @ normal)))
-        kn.append(float(u @ second @ u / (u @ first @ u)))
-    tangents, kn = np.array(tangents), np.array(kn)
+    # every curve's at once (a curve at a time cost three times numpy's calls per curve)
+    u = lay.u
+    tangents = u[:, :1] * xu + u[:, 1:] * yu
+    tangents -= (tangents @ normal)[:, None] * normal
+    tangents /= np.sqrt((tangents * tangents).sum(axis=1, keepdims=True))
+    kn = ((u @ second) * u).sum(axis=1) / ((u @ first) * u).sum(axis=1)
+    # (the reported stds in Python floats: numpy's cost per call on scalars was most of theirs)
+    (v1, v2), (bias1, bias2), (bv1, bv2) = var.tolist(), bias.tolist(), bias_var.tolist()
     return JointFit(
         k1=float(k1), k2=float(k2), d1=d1, normal=normal,
-        k1_std=float(np.sqrt(var[0] + max(bias[0] ** 2, UNRESOLVED_BIAS**2 * bias_var[0]))),
-        k2_std=float(np.sqrt(var[1] + max(bias[1] ** 2, UNRESOLVED_BIAS**2 * bias_var[1]))),
+        k1_std=math.sqrt(v1 + max(bias1**2, UNRESOLVED_BIAS**2 * bv1)),
+        k2_std=math.sqrt(v2 + max(bias2**2, UNRESOLVED_BIAS**2 * bv2)),
         diff_std=float(np.sqrt(max(diff @ cov @ diff, 0.0))),
         normal_std=float(np.sqrt(slope_var.sum() + slope_bias @ slope_bias)),
         degree=int(d), half_window=float(radius), n_used=n_used,
