@@ -14,6 +14,7 @@ import pytest
 
 from test_report import unit_violations
 from toolkit import provenance, studies
+from toolkit.execution.store import folder_stamp
 from toolkit.studies import common
 from toolkit.studies.run import STUDIES, Study
 
@@ -94,7 +95,7 @@ def test_provenance_on_the_first_screen_of_the_html_and_markdown(cold_run):
 
 def test_folders_are_named_by_the_utc_time():
     before = dt.datetime.now(dt.timezone.utc).replace(microsecond=0)
-    stamp = provenance.folder_stamp()
+    stamp = folder_stamp()
     after = dt.datetime.now(dt.timezone.utc)
     assert re.fullmatch(r"\d{8}-\d{6}Z", stamp)
     assert before <= dt.datetime.strptime(stamp, "%Y%m%d-%H%M%SZ").replace(tzinfo=dt.timezone.utc) <= after

@@ -32,6 +32,7 @@ from .patch import fit_patch
 from .recorded import Recorded, read_recorded
 from .report import Col, Report, fig_patches_with_curves
 from .cli import json_file_option
+from .execution.store import folder_stamp
 from .execution.tasks import jsonable, write_json
 from .scene import SCHEMA, Scene, SceneRun, estimate_dict, frame_geometry, estimate_options, patch_options, patch_summary
 from .scene import mesh_crop_geometry, summary_lines, verdict_exit_status
@@ -209,7 +210,7 @@ def write_report(result: dict[str, Any], geometry: dict[str, Any], folder: str |
 
 def default_folder(base: Path | None = None) -> Path:
     """``./reports/<UTC timestamp>-fit`` under the current folder (``-2``, ``-3``... when taken)."""
-    root = (base or Path.cwd() / "reports") / f"{provenance.folder_stamp()}-fit"
+    root = (base or Path.cwd() / "reports") / f"{folder_stamp()}-fit"
     folder, n = root, 1
     while folder.exists():
         n += 1

@@ -81,12 +81,6 @@ def _memory_gb() -> float | None:
         return None
 
 
-def folder_stamp() -> str:
-    """The current UTC time as every output folder and file is named by it,
-    ``20261217-004500Z``: sortable, and the same on every machine of a cluster."""
-    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%SZ")
-
-
 def touchpatch_version() -> str:
     """``toolkit.__version__`` if defined, else the installed ``touchpatch`` metadata, else ``"unknown"``."""
     import toolkit

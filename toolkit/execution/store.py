@@ -71,9 +71,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Collection, Iterable, Iterator, Literal, Sequence
 
-from ..provenance import folder_stamp
-
 Format = Literal["auto", "parquet", "csv"]
+
+
+def folder_stamp() -> str:
+    """The current UTC time as every output folder and file of the toolkit is named by it,
+    ``20261217-004500Z``: sortable, and the same on every machine of a cluster. (Here, at
+    the bottom of the layers, because a damaged store's kept copy is named by it too.)"""
+    return time.strftime("%Y%m%d-%H%M%SZ", time.gmtime())
 
 #: Columns first in the table, in this order (the rest follow, sorted; the versions last).
 LEADING = ("scene_id", "mesh", "point", "setting", "status", "reason")

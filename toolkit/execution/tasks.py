@@ -45,9 +45,8 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from ..provenance import folder_stamp
 from .engine import THREADS_ENV, WORKER_ENV, Engine, InlineEngine, LocalEngine, call  # noqa: F401 (re-exported)
-from .store import DB_NAME, Damaged, ResultStore
+from .store import DB_NAME, Damaged, ResultStore, folder_stamp
 
 #: The column of a stored task result holding its task's key (a record whose value differs
 #: from its key is damaged).
@@ -159,7 +158,7 @@ def continued_dir(base: Path, name: str, config: dict[str, Any], finished: str, 
     """The output folder of a resumable command: the newest unfinished ``<base>/<timestamp>-<name>``
     (no ``finished`` file in it) whose ``config.json`` holds the same ``config``, so the same
     command continues an interrupted run there; else (or with ``fresh``) a new one, named by
-    the UTC time (:func:`~toolkit.provenance.folder_stamp`; ``-1``, ``-2``, ... before ``-<name>`` when taken)."""
+    the UTC time (:func:`~toolkit.execution.store.folder_stamp`; ``-1``, ``-2``, ... before ``-<name>`` when taken)."""
     base = Path(base)
     if not fresh and base.is_dir():
         for d in sorted(base.glob(f"*-{name}"), reverse=True):

@@ -14,7 +14,7 @@ import threading
 from pathlib import Path
 
 from ..cli import json_file_option
-from ..provenance import folder_stamp
+from ..execution.store import folder_stamp
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

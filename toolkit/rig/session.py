@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry import unit
-from ..provenance import folder_stamp
+from ..execution.store import folder_stamp
 from .adept import AdeptCobra, Workspace
 from .errors import RigError
 from .joystick import JoystickSensor, SensorMount
@@ -218,7 +218,7 @@ def _check_devices(robot: AdeptCobra, sensor: JoystickSensor, config: TrackerCon
 
 def default_session_dir() -> Path:
     """``./reports/sessions/<UTC timestamp>-touch`` under the current directory
-    (:func:`~toolkit.provenance.folder_stamp`)."""
+    (:func:`~toolkit.execution.store.folder_stamp`)."""
     return Path.cwd() / "reports" / "sessions" / f"{folder_stamp()}-touch"
 
 
