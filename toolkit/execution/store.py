@@ -80,6 +80,7 @@ def folder_stamp() -> str:
     the bottom of the layers, because a damaged store's kept copy is named by it too.)"""
     return time.strftime("%Y%m%d-%H%M%SZ", time.gmtime())
 
+
 #: Columns first in the table, in this order (the rest follow, sorted; the versions last).
 LEADING = ("scene_id", "mesh", "point", "setting", "status", "reason")
 

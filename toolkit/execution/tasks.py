@@ -158,7 +158,8 @@ def continued_dir(base: Path, name: str, config: dict[str, Any], finished: str, 
     """The output folder of a resumable command: the newest unfinished ``<base>/<timestamp>-<name>``
     (no ``finished`` file in it) whose ``config.json`` holds the same ``config``, so the same
     command continues an interrupted run there; else (or with ``fresh``) a new one, named by
-    the UTC time (:func:`~toolkit.execution.store.folder_stamp`; ``-1``, ``-2``, ... before ``-<name>`` when taken)."""
+    the UTC time (:func:`~toolkit.execution.store.folder_stamp`; ``-1``, ``-2``, ... before
+    ``-<name>`` when taken)."""
     base = Path(base)
     if not fresh and base.is_dir():
         for d in sorted(base.glob(f"*-{name}"), reverse=True):
