@@ -417,3 +417,21 @@ def test_bad_scan_units_are_named_also_for_a_built_in_scan(tmp_path, capsys, sca
     assert main(["fit", str(folder), "--scan", scan, "--scan-units", "inch", "--out", str(tmp_path / "r")]) == 2
     assert capsys.readouterr().err.strip() == (
         "touchpatch fit: error: scan units must be one of ['cm', 'm', 'mm'] or a number of mm per unit, got 'inch'")
+
+
+def test_the_default_report_folder_is_named_as_every_output_folder(tmp_path, monkeypatch):
+    # reports/<UTC time>-fit, and within the same second -1, -2, ... before -fit, as the
+    # studies' and plan's folders (toolkit.execution.tasks.new_dir)
+    import toolkit.execution.tasks as tasks
+    from toolkit.fit import default_folder
+
+    monkeypatch.setattr(tasks, "folder_stamp", lambda: "20261217-004500Z")
+    first = default_folder(tmp_path)
+    assert first == tmp_path / "20261217-004500Z-fit" and not first.exists()
+    first.mkdir()
+    second = default_folder(tmp_path)
+    assert second == tmp_path / "20261217-004500Z-1-fit"
+    second.mkdir()
+    assert default_folder(tmp_path) == tmp_path / "20261217-004500Z-2-fit"
+    monkeypatch.chdir(tmp_path)
+    assert default_folder() == tmp_path / "reports" / "20261217-004500Z-fit"

@@ -32,8 +32,7 @@ from .patch import fit_patch
 from .recorded import Recorded, read_recorded
 from .report import Col, Report, fig_patches_with_curves
 from .cli import json_file_option
-from .execution.store import folder_stamp
-from .execution.tasks import jsonable, write_json
+from .execution.tasks import jsonable, new_dir, write_json
 from .scene import SCHEMA, Scene, SceneRun, estimate_dict, frame_geometry, estimate_options, patch_options, patch_summary
 from .scene import mesh_crop_geometry, summary_lines, verdict_exit_status
 
@@ -209,13 +208,9 @@ def write_report(result: dict[str, Any], geometry: dict[str, Any], folder: str |
 
 
 def default_folder(base: Path | None = None) -> Path:
-    """``./reports/<UTC timestamp>-fit`` under the current folder (``-2``, ``-3``... when taken)."""
-    root = (base or Path.cwd() / "reports") / f"{folder_stamp()}-fit"
-    folder, n = root, 1
-    while folder.exists():
-        n += 1
-        folder = root.with_name(f"{root.name}-{n}")
-    return folder
+    """``./reports/<UTC timestamp>-fit`` under the current folder (``base`` instead of
+    ``./reports``), named as every output folder (:func:`~toolkit.execution.tasks.new_dir`)."""
+    return new_dir(base or Path.cwd() / "reports", "fit")
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:

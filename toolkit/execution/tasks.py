@@ -154,12 +154,22 @@ class FolderBusy(RuntimeError):
     """Another run holds the folder (see :func:`folder_lock`)."""
 
 
+def new_dir(base: Path, name: str) -> Path:
+    """A new output folder ``<base>/<timestamp>-<name>``, named by the UTC time
+    (:func:`~toolkit.execution.store.folder_stamp`; ``-1``, ``-2``, ... before ``-<name>``
+    when taken), not created."""
+    stamp = folder_stamp()
+    d, n = Path(base) / f"{stamp}-{name}", 1
+    while d.exists():
+        d, n = Path(base) / f"{stamp}-{n}-{name}", n + 1
+    return d
+
+
 def continued_dir(base: Path, name: str, config: dict[str, Any], finished: str, fresh: bool = False) -> Path:
     """The output folder of a resumable command: the newest unfinished ``<base>/<timestamp>-<name>``
     (no ``finished`` file in it) whose ``config.json`` holds the same ``config``, so the same
-    command continues an interrupted run there; else (or with ``fresh``) a new one, named by
-    the UTC time (:func:`~toolkit.execution.store.folder_stamp`; ``-1``, ``-2``, ... before
-    ``-<name>`` when taken)."""
+    command continues an interrupted run there; else (or with ``fresh``) a new one
+    (:func:`new_dir`)."""
     base = Path(base)
     if not fresh and base.is_dir():
         for d in sorted(base.glob(f"*-{name}"), reverse=True):
@@ -169,11 +179,7 @@ def continued_dir(base: Path, name: str, config: dict[str, Any], finished: str, 
                 continue
             if same and not (d / finished).is_file():
                 return d
-    stamp = folder_stamp()
-    d, n = base / f"{stamp}-{name}", 1
-    while d.exists():
-        d, n = base / f"{stamp}-{n}-{name}", n + 1
-    return d
+    return new_dir(base, name)
 
 
 @contextmanager
