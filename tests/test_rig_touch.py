@@ -286,6 +286,18 @@ def test_sigint_to_a_running_session_exits_130_with_the_data(tmp_path):
     assert re.search(r"> \d+ STOP", wire.read_text())
 
 
+def test_a_second_session_in_the_same_second_gets_its_own_folder(tmp_path, monkeypatch):
+    import toolkit.execution.tasks as tasks
+    from toolkit.rig.session import default_session_dir
+
+    monkeypatch.setattr(tasks, "folder_stamp", lambda: "20261217-004500Z")
+    monkeypatch.chdir(tmp_path)
+    first = default_session_dir()
+    assert first == tmp_path / "reports" / "sessions" / "20261217-004500Z-touch"
+    first.mkdir(parents=True)
+    assert default_session_dir() == first.with_name("20261217-004500Z-1-touch")
+
+
 def test_tracker_settings_and_devices_round_trip_and_are_checked(tmp_path):
     plan = read_tracking_plan(_plan(tmp_path))
     assert plan.adept_url == "tcp://192.168.0.10:7000" and plan.joystick_url.endswith("rtscts=1&xonxoff=0")

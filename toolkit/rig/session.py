@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry import unit
-from ..execution.store import folder_stamp
+from ..execution.tasks import new_dir
 from .adept import AdeptCobra, Workspace
 from .errors import RigError
 from .joystick import JoystickSensor, SensorMount
@@ -217,9 +217,10 @@ def _check_devices(robot: AdeptCobra, sensor: JoystickSensor, config: TrackerCon
 
 
 def default_session_dir() -> Path:
-    """``./reports/sessions/<UTC timestamp>-touch`` under the current directory
-    (:func:`~toolkit.execution.store.folder_stamp`)."""
-    return Path.cwd() / "reports" / "sessions" / f"{folder_stamp()}-touch"
+    """``./reports/sessions/<UTC timestamp>-touch`` under the current directory, named as every
+    output folder (:func:`~toolkit.execution.tasks.new_dir`: a second session started in the
+    same second gets ``-1-touch``, not a taken folder)."""
+    return new_dir(Path.cwd() / "reports" / "sessions", "touch")
 
 
 def run_session(plan: TrackingPlan, out_dir: str | Path, *, emulate: bool = False, base_dir: str | Path | None = None,
