@@ -149,16 +149,24 @@ def test_exact_data_stay_exact(points, worst_allowed, p90_allowed):
     assert worst[0] <= worst_allowed, f"{points} points: relative error {worst[0]:.3g} on a {worst[1]}"
 
 
+def _spied_exact_torus(monkeypatch, *names: str) -> dict[str, list[tuple]]:
+    """The arguments of every call of the joint fit's functions ``names`` while it estimates
+    an outer torus from exact 41-point curves (each function still runs)."""
+    calls: dict[str, list[tuple]] = {name: [] for name in names}
+    for name in names:
+        real = getattr(joint, name)
+        monkeypatch.setattr(joint, name, lambda *args, real=real, seen=calls[name]: seen.append(args) or real(*args))
+    _, surface, p, _, kmax, az, tilts, _ = list(scenes(4, seed=3))[1]
+    estimate_curvature(analytic.exact_curves(surface, p, az, tilts, half_length(kmax), POINTS), p)
+    return calls
+
+
 def test_a_window_fit_bounds_the_noise_only_below_a_plateau_share_of_the_local_fits(monkeypatch):
     # On exact data the local fits' residuals are their truncation: the windows' fits leave
     # far less, and that bounds the noise. A window that leaves a little less than the local
     # fits (what the least of several noisy estimates does) changes nothing.
-    _, surface, p, exact, kmax, az, tilts, _ = list(scenes(4, seed=3))[1]  # an outer torus
-    seen = []
     real = joint._noise
-    monkeypatch.setattr(joint, "_noise", lambda *args: seen.append(args) or real(*args))
-    estimate_curvature(analytic.exact_curves(surface, p, az, tilts, half_length(kmax), POINTS), p)
-    lay, runs, local, resid, d, windowed = seen[0]
+    lay, runs, local, resid, d, windowed = _spied_exact_torus(monkeypatch, "_noise")["_noise"][0]
     local_var = np.max(local, axis=1) ** 2
     window = windowed()
     assert window < 1e-4 * local_var.mean()
@@ -174,14 +182,10 @@ def test_the_windows_noise_bound_is_the_least_residual_per_degree_of_freedom_of_
     # _window_noise against its definition: per window (the rows nearest p), the least-squares
     # residual of the highest degree it determines with at most half its points as
     # parameters and WINDOW_NOISE_DOF degrees of freedom, per degree of freedom; the least.
-    _, surface, p, exact, kmax, az, tilts, _ = list(scenes(4, seed=3))[1]  # an outer torus, exact data
-    seen, solved = [], []
-    real_windows, real_bound = joint._windows, joint._window_noise
-    monkeypatch.setattr(joint, "_windows", lambda *args: solved.append(args) or real_windows(*args))
-    monkeypatch.setattr(joint, "_window_noise", lambda *args: seen.append(args) or real_bound(*args))
-    estimate_curvature(analytic.exact_curves(surface, p, az, tilts, half_length(kmax), POINTS), p)
-    lay, factors, sizes, per_curve, top = seen[0]
-    design, target, order, _ = solved[0]
+    real_bound = joint._window_noise
+    calls = _spied_exact_torus(monkeypatch, "_windows", "_window_noise")
+    lay, factors, sizes, per_curve, top = calls["_window_noise"][0]
+    design, target, order, _ = calls["_windows"][0]
     expected = []
     for size, counts in zip(sizes.tolist(), per_curve):
         fits = [d for d in range(2, top + 1) if lay.determines(d, np.array([size]), counts[None])[0]
@@ -192,7 +196,7 @@ def test_the_windows_noise_bound_is_the_least_residual_per_degree_of_freedom_of_
             expected.append(float(rss[0]) / (size - q))
     assert len(expected) >= 2
     assert real_bound(lay, factors, sizes, per_curve, top) == pytest.approx(min(expected), rel=1e-6, abs=0)
-    assert joint._window_noise(lay, {}, sizes, per_curve, top) == np.inf  # no window's factor: no bound
+    assert real_bound(lay, {}, sizes, per_curve, top) == np.inf  # no window's factor: no bound
 
 
 def test_rigid_motion_reversal_and_permutation_invariance():
