@@ -23,7 +23,7 @@ from toolkit.execution.tasks import write_json
 from toolkit.sweep import plan_sweep, run_sweep, validate_sweep_spec
 from toolkit.execution.engine import EngineLost, InlineEngine, Outcome
 from toolkit.execution.store import (BATCH, DB_NAME, ResultStore, read_columns, read_table, result_versions, sync_table,
-                                 toolkit_version, write_table)
+                                 take_rows, toolkit_version, write_table)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -695,6 +695,29 @@ def test_sync_table_rewrites_when_a_row_is_replaced_under_the_same_accepted_vers
         assert s.meta("table")["rows"] == 4 and s.meta("removals") == 2
     assert read_columns(t, ["scene_id", "v"]) == {"scene_id": ["k0", "k3", "k1", "k2"], "v": [0, 3, 10, 20]}
 
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_take_rows_reads_columns_of_later_parts_and_promotes_their_ints(tmp_path, fmt):
+    """A table appended to in runs is several Parquet parts whose columns differ: rows failing
+    only in the second run bring their ``reason`` and ``message``, and a value that was an int
+    in the first part is a float in the second. The worst and failed rows a sweep report lists
+    (``take_rows``) read them as the whole table does, not as the first part's schema."""
+    ids = ["a", "b", "c"]
+    with ResultStore(tmp_path) as s:
+        s.put({"scene_id": "a", "status": "ok", "v": 1})
+        t = sync_table(s, ids, tmp_path / "results", fmt)
+        s.put({"scene_id": "b", "status": "ok", "v": 2.5})
+        s.put({"scene_id": "c", "status": "fail", "reason": "SensingError", "message": "no contact"})
+        assert sync_table(s, ids, tmp_path / "results", fmt) == t
+        parts = s.meta("table")["parts"]
+    assert fmt == "csv" or len(parts) == 2  # appended: the case under test
+    assert take_rows(t, [2, 1], ["c", "b"], ["v", "reason", "message", "absent"]) == [
+        {"scene_id": "c", "v": None, "reason": "SensingError", "message": "no contact", "absent": None},
+        {"scene_id": "b", "v": 2.5, "reason": None, "message": None, "absent": None}]
+    assert take_rows(t, [], [], ["v"]) == []
+    with pytest.raises(ValueError, match="rows changed while the report read them"):
+        take_rows(t, [0], ["z"], ["v"])
 
 # ----------------------------------------------------------------------------- the inspection command, in detail
 

@@ -914,6 +914,42 @@ def read_columns(path: str | Path, columns: Sequence[str]) -> dict[str, list[Any
     return out
 
 
+def take_rows(table: str | Path, indices: Sequence[int], ids: Sequence[str], columns: Sequence[str]) -> list[dict[str, Any]]:
+    """``columns`` of the few rows at ``indices`` of ``table`` (whose scene ids are ``ids``),
+    in that order; a column the table lacks is None. From Parquet only those rows are read
+    (``pyarrow.dataset.Dataset.take``, over the parts' unified schema: a column of later
+    parts only is read, an int column of one part promoted to another's floats); a CSV table
+    is read whole (it has no index).
+
+    Raises
+    ------
+    ValueError
+        The rows at ``indices`` are not those of ``ids`` (the table changed meanwhile).
+    """
+    table = Path(table)
+    want = ["scene_id", *dict.fromkeys(c for c in columns if c != "scene_id")]
+    if not len(indices):
+        return []
+    if table.suffix == ".csv":
+        data = read_columns(table, want)
+        rows = [{c: data[c][i] for c in want} for i in indices]
+    else:
+        import pyarrow.compute as pc
+
+        dataset = _parquet_dataset(table)
+        rows = []
+        if dataset is not None:
+            have = [c for c in want if c in dataset.schema.names]
+            rows = dataset.take(list(map(int, indices)), columns=have).to_pylist()
+            if [r["scene_id"] for r in rows] != list(ids):  # parts listed in another order: look the ids up
+                found = {r["scene_id"]: r for r in dataset.to_table(columns=have, filter=pc.field("scene_id").isin(list(ids))).to_pylist()}
+                rows = [found[i] for i in ids if i in found]
+        rows = [{c: r.get(c) for c in want} for r in rows]
+    if [r["scene_id"] for r in rows] != list(ids):
+        raise ValueError(f"results table {table}: rows changed while the report read them")
+    return rows
+
+
 # ----------------------------------------------------------------------------- inspection
 
 

@@ -33,7 +33,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter  # noqa: E402
 
 from ..report import Col, Report  # noqa: E402
-from ..execution.store import read_columns  # noqa: E402
+from ..execution.store import read_columns, take_rows  # noqa: E402
 from ..verdict import OUTCOMES, RULE  # noqa: E402
 
 #: Quantiles shown per mesh and setting.
@@ -148,39 +148,6 @@ def read_report_columns(table: str | Path, meshes: Sequence[str] = (), settings:
     index = {s: i for i, s in enumerate(STATUSES)}
     status = np.fromiter((index[s] for s in text.pop("status")), np.int64, len(mesh))
     return Columns(mesh_labels, setting_labels, mesh, setting, status, text, num)
-
-
-def take_rows(table: str | Path, indices: Sequence[int], ids: Sequence[str], columns: Sequence[str]) -> list[dict[str, Any]]:
-    """``columns`` of the few rows at ``indices`` of ``table`` (whose scene ids are ``ids``),
-    in that order; a column the table lacks is None. From Parquet only those rows are read
-    (``pyarrow.dataset.Dataset.take``); a CSV table is read whole (it has no index).
-
-    Raises
-    ------
-    ValueError
-        The rows at ``indices`` are not those of ``ids`` (the table changed meanwhile).
-    """
-    table = Path(table)
-    want = ["scene_id", *dict.fromkeys(c for c in columns if c != "scene_id")]
-    if not len(indices):
-        return []
-    if table.suffix == ".csv":
-        data = read_columns(table, want)
-        rows = [{c: data[c][i] for c in want} for i in indices]
-    else:
-        import pyarrow.compute as pc
-        import pyarrow.dataset as ds
-
-        data = ds.dataset(table, format="parquet")
-        have = [c for c in want if c in data.schema.names]
-        rows = data.take(list(map(int, indices)), columns=have).to_pylist()
-        if [r["scene_id"] for r in rows] != list(ids):  # parts listed in another order: look the ids up
-            found = {r["scene_id"]: r for r in data.to_table(columns=have, filter=pc.field("scene_id").isin(list(ids))).to_pylist()}
-            rows = [found[i] for i in ids if i in found]
-        rows = [{c: r.get(c) for c in want} for r in rows]
-    if [r["scene_id"] for r in rows] != list(ids):
-        raise ValueError(f"results table {table}: rows changed while the report read them")
-    return rows
 
 
 # ----------------------------------------------------------------------------- aggregates
