@@ -719,6 +719,69 @@ def test_take_rows_reads_columns_of_later_parts_and_promotes_their_ints(tmp_path
     with pytest.raises(ValueError, match="rows changed while the report read them"):
         take_rows(t, [0], ["z"], ["v"])
 
+
+MIXED = [1, "x", [0, 0, -1], True, 2.5, None, "3", {"k": [1, "a"]}]
+
+
+@pytest.mark.parametrize("values", [MIXED, [[0, 0, -1], "normal"], [True, 2], [None, "x", 3]])
+def test_a_column_mixing_kinds_in_one_batch_reads_back_as_written(tmp_path, values):
+    """pyarrow holds no column of numbers and text (nor lists and text, booleans and
+    numbers): such a column is written as JSON text and read back value for value."""
+    rows = [{"scene_id": f"k{i}", "v": v} for i, v in enumerate(values)]
+    t = write_table(rows, tmp_path / "t", fmt="parquet")
+    assert read_table(t) == rows
+    assert read_columns(t, ["v"]) == {"v": values}
+    assert take_rows(t, [1, 0], ["k1", "k0"], ["v"]) == [{"scene_id": "k1", "v": values[1]}, {"scene_id": "k0", "v": values[0]}]
+
+
+def test_a_column_whose_kind_changes_between_batches_and_runs_reads_back_as_written(tmp_path):
+    """The ints of a first batch (a part written already) and then text: the part already
+    written is rewritten as JSON text too, in a table written whole and in one appended to
+    run by run (where later runs' ints are then JSON text as well, and a column no later part
+    has stays as it was)."""
+    import pyarrow.parquet as pq
+
+    from toolkit.execution import store as store_module
+
+    rows = [{"scene_id": f"k{i:05d}", "v": i, "w": 0.5} for i in range(BATCH)] + [{"scene_id": "z", "v": "last", "w": 1}]
+    t = write_table(rows, tmp_path / "whole", fmt="parquet")
+    assert read_table(t) == rows
+    parts = sorted(t.iterdir())
+    assert len(parts) == 2 and all(pq.read_schema(p).field("v").metadata == store_module.JSON_FIELD for p in parts)
+    assert pq.read_schema(parts[0]).field("w").type == "double"  # a column that did not mix stays typed
+
+    ids = [f"k{i}" for i in range(6)]
+    with ResultStore(tmp_path / "store") as s:
+        for i in range(2):
+            s.put({"scene_id": f"k{i}", "status": "ok", "v": i})
+        t = sync_table(s, ids, tmp_path / "results", "parquet")
+        s.put({"scene_id": "k2", "status": "ok", "v": "two"})
+        assert sync_table(s, ids, tmp_path / "results", "parquet") == t  # appended: a part of text
+        s.put({"scene_id": "k3", "status": "ok", "v": 3})
+        s.put({"scene_id": "k4", "status": "ok", "v": [4]})
+        s.put({"scene_id": "k5", "status": "ok"})
+        assert sync_table(s, ids, tmp_path / "results", "parquet") == t
+        assert len(s.meta("table")["parts"]) == 3  # appended each time, not rewritten
+    assert read_columns(t, ["scene_id", "v"]) == {"scene_id": ids, "v": [0, 1, "two", 3, [4], None]}
+    assert [r["v"] for r in read_table(t)] == [0, 1, "two", 3, [4], None]
+    assert take_rows(t, [2, 0], ["k2", "k0"], ["v", "status"]) == [
+        {"scene_id": "k2", "v": "two", "status": "ok"}, {"scene_id": "k0", "v": 0, "status": "ok"}]
+
+
+def test_a_table_whose_parts_disagree_on_a_type_is_a_clear_error(tmp_path):
+    """Parts written by another program (or by an older toolkit, which started a new part
+    of text after one of ints) that no reader can unify: one line saying what to do."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    folder = tmp_path / "t.parquet"
+    folder.mkdir()
+    pq.write_table(pa.Table.from_pylist([{"scene_id": "a", "v": 1}]), folder / "part-00000-0000.parquet")
+    pq.write_table(pa.Table.from_pylist([{"scene_id": "b", "v": "x"}]), folder / "part-00000-0001.parquet")
+    for read in (read_table, lambda t: read_columns(t, ["v"])):
+        with pytest.raises(ValueError, match=r"t.parquet: its parts disagree on a column's type .*delete it and run the same command again"):
+            read(folder)
+
 # ----------------------------------------------------------------------------- the inspection command, in detail
 
 

@@ -601,9 +601,33 @@ def _resolve_format(fmt: str) -> str:
     return fmt
 
 
+#: Parquet field metadata of a column written as JSON text (:class:`_Parts`): its values mix
+#: kinds that no one Arrow type holds (numbers and text, lists and text, booleans and numbers),
+#: in one batch or across the parts of a table.
+JSON_FIELD = {b"touchpatch.encoding": b"json"}
+
+
+def _json_text(v: Any) -> str | None:
+    return None if v is None else json.dumps(v, default=lambda o: o.item() if hasattr(o, "item") else str(o))
+
+
+def _is_json(field: Any) -> bool:
+    return (field.metadata or {}).get(b"touchpatch.encoding") == b"json"
+
+
+def _parts_in(folder: Path) -> list[Path]:
+    """The Parquet parts of a table folder, in the order the table reads them."""
+    return sorted(p for p in folder.iterdir() if p.suffix == ".parquet" and not p.name.startswith("."))
+
+
 class _Parts:
     """Writes batches of rows as Parquet parts into a folder: one part while the columns
-    stay the same and every value fits their types (a row group per batch), a new part otherwise."""
+    stay the same and every value fits their types (a row group per batch), a new part otherwise.
+
+    A column whose values no one Arrow type holds, within a batch or against a part already in
+    the folder (an int column there, text now), is written as JSON text (field metadata
+    :data:`JSON_FIELD`) in every part, the parts already written rewritten so; the readers
+    decode it, so every value reads back as it was given."""
 
     def __init__(self, folder: Path, prefix: str) -> None:
         self.folder = folder
@@ -612,6 +636,71 @@ class _Parts:
         self._writer = None
         self._schema = None
         self._tmp: Path | None = None
+        self._schemas: dict[Path, Any] | None = None  # every closed part's schema, read when first needed
+        self.json_columns: set[str] = set()
+
+    def _closed_schemas(self) -> dict[Path, Any]:
+        import pyarrow.parquet as pq
+
+        if self._schemas is None:
+            self._schemas = {p: pq.read_schema(p) for p in _parts_in(self.folder)}
+            self.json_columns |= {f.name for sch in self._schemas.values() for f in sch if _is_json(f)}
+        return self._schemas
+
+    def _encoded(self, batch: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        cols = self.json_columns
+        if not cols:
+            return batch
+        return [{k: (_json_text(v) if k in cols else v) for k, v in r.items()} for r in batch]
+
+    def _to_json(self, columns: set[str]) -> None:
+        """Write ``columns`` as JSON text from now on, and in every closed part that holds
+        one of them as another type (rewritten batch by batch, atomically)."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        self.json_columns |= columns
+        for path, schema in list(self._closed_schemas().items()):
+            convert = [f.name for f in schema if f.name in columns and not _is_json(f)]
+            if not convert:
+                continue
+            fields = [pa.field(f.name, pa.string(), metadata=JSON_FIELD) if f.name in convert else f for f in schema]
+            target = pa.schema(fields, metadata=schema.metadata)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.json.tmp")
+            with pq.ParquetWriter(tmp, target) as writer:
+                for rb in pq.ParquetFile(path).iter_batches(batch_size=BATCH):
+                    arrays = [pa.array([_json_text(v) for v in rb.column(f.name).to_pylist()], pa.string())
+                              if f.name in convert else rb.column(f.name) for f in schema]
+                    writer.write_table(pa.Table.from_arrays(arrays, schema=target))
+            os.replace(tmp, path)
+            self._schemas[path] = target
+
+    def _new_table(self, batch: list[dict[str, Any]]) -> Any:
+        """The table of ``batch`` for a new part: its columns typed by pyarrow, those that
+        mix kinds, or whose type no closed part's type promotes to, as JSON text."""
+        import pyarrow as pa
+
+        cols = columns_of(batch)
+        closed = self._closed_schemas()  # (and the columns they hold as JSON text)
+        while True:
+            rows = [{c: r.get(c) for c in cols} for r in self._encoded(batch)]
+            try:
+                table = pa.Table.from_pylist(rows)
+            except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError, TypeError):
+                mixed = {c for c in cols if c not in self.json_columns and not _arrow_typed([r[c] for r in rows])}
+                if not mixed:
+                    raise
+                self._to_json(mixed)
+                continue
+            conflicts = {f.name for f in table.schema if f.name not in self.json_columns for sch in closed.values()
+                         if f.name in sch.names and not _promotable(sch.field(f.name), f)}
+            if not conflicts:
+                break
+            self._to_json(conflicts)
+        if self.json_columns & set(cols):
+            table = table.cast(pa.schema([pa.field(f.name, pa.string(), metadata=JSON_FIELD) if f.name in self.json_columns
+                                          else f for f in table.schema]))
+        return table
 
     def write(self, batch: list[dict[str, Any]]) -> None:
         import pyarrow as pa
@@ -621,10 +710,11 @@ class _Parts:
         keys = {k for r in batch for k in r}
         if self._writer is not None and keys <= set(self._schema.names):
             names = self._schema.names
+            rows = self._encoded(batch)
             # pyarrow takes the columns from the first row: rows lacking one are filled first
-            whole = len(keys) == len(names) and all(len(r) == len(names) for r in batch)
+            whole = len(keys) == len(names) and all(len(r) == len(names) for r in rows)
             try:  # a safe cast: a value the part's types would change (0.5 in an int column) starts a new part
-                table = pa.Table.from_pylist(batch if whole else [{c: r.get(c) for c in names} for r in batch])
+                table = pa.Table.from_pylist(rows if whole else [{c: r.get(c) for c in names} for r in rows])
                 table = table.select(names)
                 if table.schema != self._schema:
                     table = table.cast(self._schema)
@@ -632,8 +722,7 @@ class _Parts:
                 table = None
         if table is None:
             self.close()
-            cols = columns_of(batch)
-            table = pa.Table.from_pylist([{c: r.get(c) for c in cols} for r in batch])
+            table = self._new_table(batch)
             self._schema = table.schema
             name = f"{self.prefix}-{len(self.names):04d}.parquet"
             self._tmp = self.folder / f".{name}.{os.getpid()}.tmp"
@@ -644,8 +733,36 @@ class _Parts:
     def close(self) -> None:
         if self._writer is not None:
             self._writer.close()
-            os.replace(self._tmp, self.folder / self.names[-1])
+            path = self.folder / self.names[-1]
+            os.replace(self._tmp, path)
             self._writer = None
+            if self._schemas is not None:
+                self._schemas[path] = self._schema
+
+
+def _arrow_typed(values: list[Any]) -> bool:
+    """Whether pyarrow gives ``values`` one type."""
+    import pyarrow as pa
+
+    try:
+        pa.array(values)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError, TypeError):
+        return False
+    return True
+
+
+def _promotable(a: Any, b: Any) -> bool:
+    """Whether Parquet fields ``a`` and ``b`` of two parts read as one column (the readers'
+    permissive unification: int and float promote, nulls take any type)."""
+    import pyarrow as pa
+
+    if a.type == b.type:
+        return True
+    try:
+        pa.unify_schemas([pa.schema([a.with_name("c")]), pa.schema([b.with_name("c")])], promote_options="permissive")
+    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+        return False
+    return True
 
 
 def _csv_cell(v: Any) -> Any:
@@ -840,18 +957,34 @@ def _csv_header(path: Path) -> list[str]:
 
 def _parquet_dataset(path: Path):
     """A pyarrow dataset of a Parquet file or folder of parts, with the parts' schemas
-    unified (a column missing from a part reads as nulls; int and float promote)."""
+    unified (a column missing from a part reads as nulls; int and float promote), and the
+    names of its columns held as JSON text (:class:`_Parts`; :func:`_decoded`)."""
     import pyarrow as pa
     import pyarrow.dataset as ds
     import pyarrow.parquet as pq
 
-    if path.is_dir():
-        files = sorted(str(p) for p in path.iterdir() if p.suffix == ".parquet" and not p.name.startswith("."))
-        if not files:
-            return None
-        schema = pa.unify_schemas([pq.read_schema(f) for f in files], promote_options="permissive")
-        return ds.dataset(files, schema=schema, format="parquet")
-    return ds.dataset(path, format="parquet")
+    files = [str(p) for p in _parts_in(path)] if path.is_dir() else [str(path)]
+    if not files:
+        return None, set()
+    schemas = [pq.read_schema(f) for f in files]
+    as_json = {f.name for sch in schemas for f in sch if _is_json(f)}
+    try:
+        schema = pa.unify_schemas(schemas, promote_options="permissive")
+    except (pa.ArrowInvalid, pa.ArrowTypeError) as err:
+        raise ValueError(f"results table {path}: its parts disagree on a column's type ({err}); delete it and "
+                         "run the same command again, which writes it afresh from its result store") from None
+    return ds.dataset(files, schema=schema, format="parquet"), as_json
+
+
+def _decoded(name: str, values: list[Any], as_json: set[str]) -> list[Any]:
+    """Column ``name``'s ``values`` as written: JSON text decoded where ``as_json`` has it."""
+    return [None if v is None else json.loads(v) for v in values] if name in as_json else values
+
+
+def _decoded_rows(rows: list[dict[str, Any]], as_json: set[str]) -> list[dict[str, Any]]:
+    if not as_json:
+        return rows
+    return [{k: (json.loads(v) if v is not None and k in as_json else v) for k, v in r.items()} for r in rows]
 
 
 def read_table(path: str | Path) -> list[dict[str, Any]]:
@@ -863,8 +996,8 @@ def read_table(path: str | Path) -> list[dict[str, Any]]:
     if not path.exists():
         raise ValueError(f"results table not found: {path}")
     if path.is_dir() or path.suffix == ".parquet":
-        data = _parquet_dataset(path)
-        rows = data.to_table().to_pylist() if data is not None else []
+        data, as_json = _parquet_dataset(path)
+        rows = _decoded_rows(data.to_table().to_pylist(), as_json) if data is not None else []
     elif path.suffix == ".csv":
         with open(path, newline="", encoding="utf-8") as fh:
             rows = [{k: _parse(v) for k, v in r.items()} for r in csv.DictReader(fh)]
@@ -897,13 +1030,13 @@ def read_columns(path: str | Path, columns: Sequence[str]) -> dict[str, list[Any
     if not path.exists():
         raise ValueError(f"results table not found: {path}")
     if path.is_dir() or path.suffix == ".parquet":
-        data = _parquet_dataset(path)
+        data, as_json = _parquet_dataset(path)
         if data is None:
             return {c: [] for c in columns}
         have = [c for c in columns if c in data.schema.names]
         table = data.to_table(columns=have)
         n = table.num_rows
-        return {c: (table.column(c).to_pylist() if c in have else [None] * n) for c in columns}
+        return {c: (_decoded(c, table.column(c).to_pylist(), as_json) if c in have else [None] * n) for c in columns}
     if path.suffix != ".csv":
         raise ValueError(f"results table must be .parquet or .csv, got {path}")
     out: dict[str, list[Any]] = {c: [] for c in columns}
@@ -936,7 +1069,7 @@ def take_rows(table: str | Path, indices: Sequence[int], ids: Sequence[str], col
     else:
         import pyarrow.compute as pc
 
-        dataset = _parquet_dataset(table)
+        dataset, as_json = _parquet_dataset(table)
         rows = []
         if dataset is not None:
             have = [c for c in want if c in dataset.schema.names]
@@ -944,7 +1077,7 @@ def take_rows(table: str | Path, indices: Sequence[int], ids: Sequence[str], col
             if [r["scene_id"] for r in rows] != list(ids):  # parts listed in another order: look the ids up
                 found = {r["scene_id"]: r for r in dataset.to_table(columns=have, filter=pc.field("scene_id").isin(list(ids))).to_pylist()}
                 rows = [found[i] for i in ids if i in found]
-        rows = [{c: r.get(c) for c in want} for r in rows]
+        rows = _decoded_rows([{c: r.get(c) for c in want} for r in rows], as_json)
     if [r["scene_id"] for r in rows] != list(ids):
         raise ValueError(f"results table {table}: rows changed while the report read them")
     return rows
