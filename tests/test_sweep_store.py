@@ -16,6 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from test_sweep import N_SCENES, SPEC
@@ -732,6 +733,16 @@ def test_a_column_mixing_kinds_in_one_batch_reads_back_as_written(tmp_path, valu
     assert read_table(t) == rows
     assert read_columns(t, ["v"]) == {"v": values}
     assert take_rows(t, [1, 0], ["k1", "k0"], ["v"]) == [{"scene_id": "k1", "v": values[1]}, {"scene_id": "k0", "v": values[0]}]
+
+
+def test_numpy_values_and_other_objects_in_a_mixed_column(tmp_path):
+    """numpy scalars and arrays read back as their values, an object JSON has no form for as
+    its text (as a CSV cell holds it)."""
+    values = [np.int64(3), np.float64(2.5), np.bool_(True), np.array([1, 2]), Path("a/b"), "text"]
+    t = write_table([{"v": v} for v in values], tmp_path / "t", fmt="parquet")
+    got = read_columns(t, ["v"])["v"]
+    assert got == [3, 2.5, True, [1, 2], "a/b", "text"]
+    assert [type(v) for v in got[:3]] == [int, float, bool]
 
 
 def test_a_column_whose_kind_changes_between_batches_and_runs_reads_back_as_written(tmp_path):

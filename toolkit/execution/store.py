@@ -608,7 +608,9 @@ JSON_FIELD = {b"touchpatch.encoding": b"json"}
 
 
 def _json_text(v: Any) -> str | None:
-    return None if v is None else json.dumps(v, default=lambda o: o.item() if hasattr(o, "item") else str(o))
+    """``v`` as JSON text (numpy scalars and arrays as their values, anything else JSON has no
+    form for as its ``str``, as a CSV cell holds it); None stays None."""
+    return None if v is None else json.dumps(v, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
 
 
 def _is_json(field: Any) -> bool:
