@@ -779,6 +779,31 @@ def test_a_column_whose_kind_changes_between_batches_and_runs_reads_back_as_writ
         {"scene_id": "k2", "v": "two", "status": "ok"}, {"scene_id": "k0", "v": 0, "status": "ok"}]
 
 
+def test_columns_turning_mixed_in_different_parts_are_all_kept_as_written(tmp_path):
+    """Text in a first run's part, ints in a second run's part that lacks that column, then a
+    run that mixes the first column within its batch and brings text for the second: both
+    columns become JSON text, in every part that holds them (the text part's values encoded,
+    not left raw), and every value reads back as stored."""
+    import pyarrow.parquet as pq
+
+    from toolkit.execution import store as store_module
+
+    ids = ["r1", "r2", "r3", "r4"]
+    runs = [[{"scene_id": "r1", "status": "ok", "a": "text"}],
+            [{"scene_id": "r2", "status": "ok", "b": 1}],
+            [{"scene_id": "r3", "status": "ok", "a": 5, "b": "x"}, {"scene_id": "r4", "status": "ok", "a": "y", "b": "z"}]]
+    with ResultStore(tmp_path / "store") as s:
+        for rows in runs:
+            for r in rows:
+                s.put(r)
+            t = sync_table(s, ids, tmp_path / "results", "parquet")
+        assert len(s.meta("table")["parts"]) == 3  # appended each run
+    assert read_columns(t, ["scene_id", "a", "b"]) == {"scene_id": ids, "a": ["text", None, 5, "y"], "b": [None, 1, "x", "z"]}
+    for part in sorted(t.iterdir()):
+        schema = pq.read_schema(part)
+        assert all(schema.field(c).metadata == store_module.JSON_FIELD for c in ("a", "b") if c in schema.names)
+
+
 def test_a_table_whose_parts_disagree_on_a_type_is_a_clear_error(tmp_path):
     """Parts written by another program (or by an older toolkit, which started a new part
     of text after one of ints) that no reader can unify: one line saying what to do."""
