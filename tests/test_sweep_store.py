@@ -761,7 +761,7 @@ def test_a_column_whose_kind_changes_between_batches_and_runs_reads_back_as_writ
     assert len(parts) == 2 and all(pq.read_schema(p).field("v").metadata == store_module.JSON_FIELD for p in parts)
     assert pq.read_schema(parts[0]).field("w").type == "double"  # a column that did not mix stays typed
 
-    ids = [f"k{i}" for i in range(6)]
+    ids = [f"k{i}" for i in range(7)]
     with ResultStore(tmp_path / "store") as s:
         for i in range(2):
             s.put({"scene_id": f"k{i}", "status": "ok", "v": i})
@@ -772,9 +772,12 @@ def test_a_column_whose_kind_changes_between_batches_and_runs_reads_back_as_writ
         s.put({"scene_id": "k4", "status": "ok", "v": [4]})
         s.put({"scene_id": "k5", "status": "ok"})
         assert sync_table(s, ids, tmp_path / "results", "parquet") == t
-        assert len(s.meta("table")["parts"]) == 3  # appended each time, not rewritten
-    assert read_columns(t, ["scene_id", "v"]) == {"scene_id": ids, "v": [0, 1, "two", 3, [4], None]}
-    assert [r["v"] for r in read_table(t)] == [0, 1, "two", 3, [4], None]
+        s.put({"scene_id": "k6", "status": "ok", "v": "six"})  # text alone: JSON text too, as the parts before say
+        assert sync_table(s, ids, tmp_path / "results", "parquet") == t
+        assert len(s.meta("table")["parts"]) == 4  # appended each time, not rewritten
+    values = [0, 1, "two", 3, [4], None, "six"]
+    assert read_columns(t, ["scene_id", "v"]) == {"scene_id": ids, "v": values}
+    assert [r["v"] for r in read_table(t)] == values
     assert take_rows(t, [2, 0], ["k2", "k0"], ["v", "status"]) == [
         {"scene_id": "k2", "v": "two", "status": "ok"}, {"scene_id": "k0", "v": 0, "status": "ok"}]
 
