@@ -614,7 +614,7 @@ def _json_text(v: Any) -> str | None:
 
 
 def _is_json(field: Any) -> bool:
-    return (field.metadata or {}).get(b"touchpatch.encoding") == b"json"
+    return all((field.metadata or {}).get(k) == v for k, v in JSON_FIELD.items())
 
 
 def _parts_in(folder: Path) -> list[Path]:
@@ -978,15 +978,20 @@ def _parquet_dataset(path: Path):
     return ds.dataset(files, schema=schema, format="parquet"), as_json
 
 
+def _from_json(v: str | None) -> Any:
+    return None if v is None else json.loads(v)
+
+
 def _decoded(name: str, values: list[Any], as_json: set[str]) -> list[Any]:
     """Column ``name``'s ``values`` as written: JSON text decoded where ``as_json`` has it."""
-    return [None if v is None else json.loads(v) for v in values] if name in as_json else values
+    return [_from_json(v) for v in values] if name in as_json else values
 
 
 def _decoded_rows(rows: list[dict[str, Any]], as_json: set[str]) -> list[dict[str, Any]]:
+    """``rows`` as written: the JSON text of the columns ``as_json`` has decoded."""
     if not as_json:
         return rows
-    return [{k: (json.loads(v) if v is not None and k in as_json else v) for k, v in r.items()} for r in rows]
+    return [{k: (_from_json(v) if k in as_json else v) for k, v in r.items()} for r in rows]
 
 
 def read_table(path: str | Path) -> list[dict[str, Any]]:
