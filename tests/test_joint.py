@@ -339,7 +339,9 @@ def test_a_straying_curve_needs_points_for_its_terms_across_its_line():
 
 def test_the_model_change_of_straying_curves_joins_every_reported_error():
     # _with_model_change: the fit's values kept, each reported error the root sum of squares
-    # of its own and the change from the plain fit (the normal's by its angle, down to 1e-9 rad)
+    # of its own and the change from the plain fit (the normal's by its angle, down to 1e-9 rad).
+    # The fit's own k errors are set to the changes' order (an exact fit's, about 1e-10 1/mm,
+    # would leave each sum equal to the change alone): 3-4-5 and 7-24-25 triangles.
     from dataclasses import replace
 
     from toolkit.geometry import rotation_about
@@ -347,13 +349,14 @@ def test_the_model_change_of_straying_curves_joins_every_reported_error():
 
     _, surface, p, exact, kmax, az, tilts, _ = list(scenes(1, seed=2026))[0]
     fit = joint_fit(analytic.exact_curves(surface, p, az, tilts, half_length(kmax), 41), p)
+    fit = replace(fit, k1_std=4e-4, k2_std=3e-4, diff_std=2.4e-3)
     axis = np.cross(fit.normal, [1.0, 0.0, 0.0])
     for angle in (1e-9, 0.01):
         plain = replace(fit, k1=fit.k1 + 3e-4, k2=fit.k2 - 4e-4,
                         normal=rotation_about(axis / np.linalg.norm(axis), angle) @ fit.normal)
         out = _with_model_change(fit, plain)
         assert (out.k1, out.k2, out.degree) == (fit.k1, fit.k2, fit.degree) and out.normal is fit.normal
-        assert out.k1_std == pytest.approx(np.hypot(fit.k1_std, 3e-4), rel=1e-12)
-        assert out.k2_std == pytest.approx(np.hypot(fit.k2_std, 4e-4), rel=1e-12)
-        assert out.diff_std == pytest.approx(np.hypot(fit.diff_std, 7e-4), rel=1e-9)
-        assert out.normal_std == pytest.approx(np.hypot(fit.normal_std, angle), rel=1e-6)
+        assert out.k1_std == pytest.approx(5e-4, rel=1e-9, abs=0)
+        assert out.k2_std == pytest.approx(5e-4, rel=1e-9, abs=0)
+        assert out.diff_std == pytest.approx(2.5e-3, rel=1e-9, abs=0)
+        assert out.normal_std == pytest.approx(np.hypot(fit.normal_std, angle), rel=1e-6, abs=0)
