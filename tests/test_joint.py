@@ -360,3 +360,110 @@ def test_the_model_change_of_straying_curves_joins_every_reported_error():
         assert out.k2_std == pytest.approx(5e-4, rel=1e-9, abs=0)
         assert out.diff_std == pytest.approx(2.5e-3, rel=1e-9, abs=0)
         assert out.normal_std == pytest.approx(np.hypot(fit.normal_std, angle), rel=1e-6, abs=0)
+
+
+def _principal_jacobian(b, rho):
+    """``d (k1, k2) / d b`` ``(2, p)`` by central differences of the closed form
+    (:func:`toolkit.joint._principal`), independent of :func:`toolkit.joint._principal_gradient`."""
+    jac = np.zeros((2, len(b)))
+    for i in range(1, 6):  # k depends on b[1:6] only
+        h = 1e-6 * max(abs(b[i]), 1e-3)
+        up, down = b.copy(), b.copy()
+        up[i] += h
+        down[i] -= h
+        jac[:, i] = (joint._principal(up, rho) - joint._principal(down, rho)) / (2 * h)
+    return jac
+
+
+def _window_fit(design, target, rows, q, var_scale, rho):
+    """The least-squares fit of the first ``q`` columns on ``rows`` by ``np.linalg.lstsq``, and
+    the variances of its ``(k1, k2)``: ``var_scale g (A^T A)^-1 g^T`` with ``g`` by central
+    differences."""
+    a = design[rows, :q]
+    coef = np.linalg.lstsq(a, target[rows], rcond=None)[0]
+    g = _principal_jacobian(coef, rho)
+    cov = np.linalg.inv(a.T @ a)
+    return coef, var_scale * np.einsum("ip,pq,iq->i", g, cov, g)
+
+
+def test_the_extrapolated_candidate_is_the_highest_pilot_with_its_bias_extrapolated(monkeypatch):
+    # _extrapolated against its definition on the exact torus (41-point curves: the highest
+    # pilot is degree 8, the candidates 2, 4 and 6 over all 123 points): degree 8 over all
+    # points, window 0, its variance that of the least-squares fit, its squared bias
+    # b_6^4 / b_4^2 per curvature (b_6^2 where b_4^2 is 0), no standard error of the risk.
+    real = joint._extrapolated
+    calls = _spied_exact_torus(monkeypatch, "_windows", "_extrapolated")
+    args = calls["_extrapolated"][0]
+    lay, factors, size, per_curve, fits, ks, grads, first_bias, var_scale, top = args
+    design, target, order, _ = calls["_windows"][0]
+    n, q = len(lay.z), lay.n_params(8)
+    assert (size, max(fits), top, sorted(first_bias)) == (n, 8, 8, [2, 4, 6])
+    cand = real(*args)
+    assert (cand.degree, cand.window, cand.risk_se) == (8, 0, 0.0)
+    coef, var = _window_fit(design, target, np.arange(n), q, var_scale, lay.rho)
+    squared_bias = first_bias[6] ** 2 / first_bias[4]
+    assert cand.variance == pytest.approx(var.sum(), rel=1e-5, abs=0)
+    assert cand.risk == pytest.approx((squared_bias + var).sum(), rel=1e-5, abs=0)
+    b, v, bias, bias_var, inverse = cand.details()
+    assert b is fits[8]
+    np.testing.assert_allclose(joint._principal(b, lay.rho), joint._principal(coef, lay.rho), rtol=1e-9)
+    np.testing.assert_allclose(v, var, rtol=1e-5, atol=0)
+    np.testing.assert_allclose(bias, np.sqrt(squared_bias), rtol=1e-12, atol=0)
+    assert bias_var.tolist() == [0.0, 0.0]
+    np.testing.assert_allclose(inverse @ factors[n][:q, :q], np.eye(q), rtol=0, atol=1e-9)
+    # a squared bias of 0 two degrees below: the one below is taken as it is, per curvature,
+    # without a division by zero (numpy's floating-point errors raised)
+    zero = {**first_bias, 4: np.array([0.0, first_bias[4][1]])}
+    expected = np.array([first_bias[6][0], first_bias[6][1] ** 2 / first_bias[4][1]])
+    with np.errstate(all="raise"):
+        cand = real(lay, factors, size, per_curve, fits, ks, grads, zero, var_scale, top)
+    np.testing.assert_allclose(cand.details()[2], np.sqrt(expected), rtol=1e-12, atol=0)
+
+
+def test_the_extrapolated_candidate_on_a_forced_window_is_the_fit_there(monkeypatch):
+    # On a forced window (fewer points than all) the candidate is the degree-8 fit on the
+    # window's rows (the points nearest p), with that fit's variance and factor.
+    real = joint._extrapolated
+    calls = _spied_exact_torus(monkeypatch, "_windows", "_extrapolated")
+    lay, factors, _, _, fits, ks, grads, first_bias, var_scale, top = calls["_extrapolated"][0]
+    design, target, order, _ = calls["_windows"][0]
+    q = lay.n_params(8)
+    for size in (87, 45):
+        assert size in factors
+        rows = order[:size]
+        per_curve = np.bincount(lay.curve[rows], minlength=lay.n_curves)
+        cand = real(lay, factors, size, per_curve, fits, ks, grads, first_bias, var_scale, top)
+        coef, var = _window_fit(design, target, rows, q, var_scale, lay.rho)
+        assert (cand.degree, cand.window, cand.risk_se) == (8, 0, 0.0)
+        b, v, bias, _, inverse = cand.details()
+        np.testing.assert_allclose(b, coef, rtol=1e-6, atol=1e-9 * np.abs(coef).max())
+        np.testing.assert_allclose(v, var, rtol=1e-5, atol=0)
+        assert cand.variance == pytest.approx(var.sum(), rel=1e-5, abs=0)
+        assert cand.risk == pytest.approx((bias**2 + var).sum(), rel=1e-12, abs=0)
+        np.testing.assert_allclose(inverse @ factors[size][:q, :q], np.eye(q), rtol=0, atol=1e-9)
+    # a window of 21 points (7 of each curve) does not determine degree 8: no candidate
+    rows = order[:21]
+    assert real(lay, factors, 21, np.bincount(lay.curve[rows], minlength=3), fits, ks, grads, first_bias,
+                var_scale, top) is None
+
+
+def test_the_extrapolated_candidate_is_made_only_when_its_definition_allows(monkeypatch):
+    # None unless the highest pilot's degree is within the degrees the points determine with
+    # points to spare (top), is not a candidate itself, and both degrees below it are; and
+    # None when its variance is not finite.
+    real = joint._extrapolated
+    args = _spied_exact_torus(monkeypatch, "_extrapolated")["_extrapolated"][0]
+    lay, factors, size, per_curve, fits, ks, grads, first_bias, var_scale, top = args
+    assert real(*args) is not None
+
+    def made(first_bias=first_bias, var_scale=var_scale, top=top):
+        return real(lay, factors, size, per_curve, fits, ks, grads, first_bias, var_scale, top) is not None
+
+    assert not made(top=7)
+    assert not made(first_bias={**first_bias, 8: first_bias[6]})
+    assert not made(top=7, first_bias={**first_bias, 8: first_bias[6]})
+    assert not made(first_bias={d: first_bias[d] for d in (2, 4)})
+    assert not made(first_bias={d: first_bias[d] for d in (2, 6)})
+    assert not made(first_bias={d: first_bias[d] for d in (2,)})
+    assert not made(var_scale=np.inf)
+    assert not made(var_scale=np.nan)
