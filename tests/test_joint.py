@@ -5,6 +5,7 @@ invariances, and the same refusals as the per-curve estimator."""
 from __future__ import annotations
 
 import importlib.util
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -149,15 +150,15 @@ def test_exact_data_stay_exact(points, worst_allowed, p90_allowed):
     assert worst[0] <= worst_allowed, f"{points} points: relative error {worst[0]:.3g} on a {worst[1]}"
 
 
-def _spied_exact_torus(monkeypatch, *names: str) -> dict[str, list[tuple]]:
+def _spied_exact_torus(monkeypatch, *names: str, points: int = POINTS) -> dict[str, list[tuple]]:
     """The arguments of every call of the joint fit's functions ``names`` while it estimates
-    an outer torus from exact 41-point curves (each function still runs)."""
+    an outer torus from exact curves of ``points`` points (each function still runs)."""
     calls: dict[str, list[tuple]] = {name: [] for name in names}
     for name in names:
         real = getattr(joint, name)
         monkeypatch.setattr(joint, name, lambda *args, real=real, seen=calls[name]: seen.append(args) or real(*args))
     _, surface, p, _, kmax, az, tilts, _ = list(scenes(4, seed=3))[1]
-    estimate_curvature(analytic.exact_curves(surface, p, az, tilts, half_length(kmax), POINTS), p)
+    estimate_curvature(analytic.exact_curves(surface, p, az, tilts, half_length(kmax), points), p)
     return calls
 
 
@@ -467,3 +468,159 @@ def test_the_extrapolated_candidate_is_made_only_when_its_definition_allows(monk
     assert not made(first_bias={d: first_bias[d] for d in (2,)})
     assert not made(var_scale=np.inf)
     assert not made(var_scale=np.nan)
+
+
+def _per_dof(lay, r, d):
+    """A residual vector's sum of squares per degree of freedom of the degree-``d`` fit."""
+    return float(r @ r) / (len(lay.z) - lay.n_params(d))
+
+
+def test_the_noise_on_a_plateau_is_the_residual_per_degree_of_freedom_its_correlation_counted(monkeypatch):
+    # _noise's plateau branch: degree d's residual per degree of freedom over all points is no
+    # less than ROUGHNESS_PLATEAU^2 of degree d - 2's, so it is noise: its variance, and the
+    # mean of the curves' correlation lengths (toolkit.curves.correlation_length of each
+    # curve's residuals, its points consecutive); at least float64's resolution squared.
+    from toolkit.curves import ROUGHNESS_PLATEAU, correlation_length
+
+    real = joint._noise
+    lay, runs, local, _, d, _ = _spied_exact_torus(monkeypatch, "_noise")["_noise"][0]
+    assert (d, lay.counts.tolist()) == (8, [41, 41, 41])
+    rng = np.random.default_rng(8)
+    # the curves' residuals: independent, in pairs, in fours (distinct correlation lengths)
+    segments = [rng.normal(0.0, 1e-3, 41), np.repeat(rng.normal(0.0, 2e-3, 21), 2)[:41],
+                np.repeat(rng.normal(0.0, 3e-3, 11), 4)[:41]]
+    r = np.concatenate(segments)
+    taus = [correlation_length(x) for x in segments]
+    assert len(set(taus)) == 3 and 1.0 < min(taus)
+    floor = max(run.resolution for run in runs) ** 2
+
+    def noise(resid, d=d):
+        return real(lay, runs, local, resid, d, lambda: pytest.fail("no window bound on a plateau"))
+
+    # a plateau at any ratio of degree d's to degree d - 2's above the threshold, just above it too
+    for ratio in (1.0, 0.5, 1.001 * ROUGHNESS_PLATEAU**2):
+        lower = r * np.sqrt(_per_dof(lay, r, 8) / (ratio * _per_dof(lay, r, 6)))
+        assert _per_dof(lay, r, 8) == pytest.approx(ratio * _per_dof(lay, lower, 6), rel=1e-12, abs=0)
+        var, tau = noise({8: r, 6: lower})
+        assert var == pytest.approx(float(r @ r) / (123 - 24), rel=1e-12, abs=0)
+        assert tau == pytest.approx(np.mean(taus), rel=1e-12, abs=0)
+    # just below the threshold it is shape: the local fits' noise (the first curve's the
+    # largest), the correlation length 1
+    lower = r * np.sqrt(_per_dof(lay, r, 8) / (0.999 * ROUGHNESS_PLATEAU**2 * _per_dof(lay, r, 6)))
+    below = real(lay, runs, local, {8: r, 6: lower}, d, lambda: np.inf)
+    assert below == (pytest.approx(np.mean(np.max(local, axis=1) ** 2), rel=1e-12, abs=0), 1.0)
+    # the first curve's residuals alone: its correlation length (the others' zero: 1 each)
+    alone = np.concatenate([segments[0], np.zeros(82)])
+    var, tau = noise({8: alone, 6: alone})
+    assert (var, tau) == (pytest.approx(float(alone @ alone) / 99, rel=1e-12, abs=0),
+                          pytest.approx((taus[0] + 2.0) / 3, rel=1e-12, abs=0))
+    # independent residuals whose correlation lengths are all 1: 1, not less
+    ones = np.zeros(123)
+    ones[[0, 41, 82]] = 1e-3
+    assert noise({8: ones, 6: ones})[1] == 1.0
+    # residuals below float64's resolution at the coordinates: that resolution (the largest
+    # curve's) squared
+    tiny = 1e-16 * r
+    assert noise({8: tiny, 6: tiny}) == (floor, pytest.approx(np.mean(taus), rel=1e-12, abs=0))
+    assert floor > min(run.resolution for run in runs) ** 2
+    # residuals of exactly zero (a surface the degrees fit exactly): two degrees fewer leave
+    # no more than a plateau's share, so a plateau too: the resolution, correlation length 1
+    assert noise({8: np.zeros(123), 6: np.zeros(123)}) == (floor, 1.0)
+    # degree 2 has no lower degree to compare: always a plateau
+    var, tau = noise({2: r}, d=2)
+    assert var == pytest.approx(float(r @ r) / (123 - 6), rel=1e-12, abs=0)
+
+
+def test_the_noise_below_a_plateau_is_the_local_fits_at_least_the_roughness(monkeypatch):
+    # _noise's other branch (degree d's residual below ROUGHNESS_PLATEAU^2 of degree d - 2's:
+    # shape, not noise), on curves long enough for the local fits: each curve's larger local
+    # noise squared, at least its roughness (rms^2 tau, toolkit.curves.roughness), averaged
+    # over the curves; correlation length 1 (the variance carries it).
+    from toolkit.curves import ROUGHNESS_PLATEAU, roughness
+
+    real = joint._noise
+    lay, runs, _, resid, d, _ = _spied_exact_torus(monkeypatch, "_noise")["_noise"][0]
+    assert _per_dof(lay, resid[8], 8) < ROUGHNESS_PLATEAU**2 * _per_dof(lay, resid[6], 6)
+    # the curves as facets: a sawtooth of 5e-3 mm, 4 samples a period, on the second and the
+    # third (their roughness 2.5e-5 and more), the first smooth (roughness 0)
+    saw = 5e-3 * (np.arange(41) % 4 - 1.5) / 1.5
+    faceted = [runs[0], replace(runs[1], w=runs[1].w + saw), replace(runs[2], w=runs[2].w + 2 * saw)]
+    rough = np.array([rms**2 * tau for rms, tau in (roughness(run.s, run.w) for run in faceted)])
+    assert rough[0] == 0.0 and 0.0 < rough[1] < rough[2]
+    # local noise (in the plane, across it): the in-plane one above the roughness on the first
+    # two curves, the one across it the larger on the second, below the roughness on the third
+    local = np.array([[2e-3, 1e-3], [1e-3, 1.2 * np.sqrt(rough[1])], [0.5 * np.sqrt(rough[2]), 1e-4]])
+    expected = np.mean([4e-6, 1.44 * rough[1], rough[2]])
+    var, tau = real(lay, faceted, local, resid, d, lambda: np.inf)
+    assert (var, tau) == (pytest.approx(expected, rel=1e-12, abs=0), 1.0)
+    # with the window's bound under a plateau's share of the local fits' (the first test)
+    # it bounds each curve's local variance, not its roughness
+    window = 1e-7
+    var, tau = real(lay, faceted, local, resid, d, lambda: window)
+    assert var == pytest.approx(np.mean([window, max(window, rough[1]), rough[2]]), rel=1e-12, abs=0)
+    # a window's bound of exactly a plateau's share of the local fits' mean is not under it
+    share = ROUGHNESS_PLATEAU**2 * float(np.mean(np.max(local, axis=1) ** 2))
+    var, tau = real(lay, faceted, local, resid, d, lambda: share)
+    assert (var, tau) == (pytest.approx(expected, rel=1e-12, abs=0), 1.0)
+    # all of it below float64's resolution at the coordinates: that resolution squared
+    floor = max(run.resolution for run in runs) ** 2
+    assert real(lay, runs, np.zeros((3, 2)), resid, d, lambda: np.inf) == (floor, 1.0)
+
+
+def test_the_noise_of_curves_too_short_for_the_local_fits_is_at_most_the_residuals(monkeypatch):
+    # Curves of fewer than NOISE_WINDOW + NOISE_MIN_WINDOWS - 1 points (17): the local fits
+    # see the curves' shape too, so each curve's local variance is at most the least of the
+    # residual per degree of freedom of degree d and of the highest degree fitted.
+    from toolkit.curves import NOISE_MIN_WINDOWS, NOISE_WINDOW
+
+    real = joint._noise
+    lay, runs, _, resid, d, _ = _spied_exact_torus(monkeypatch, "_noise", points=17)["_noise"][0]
+    assert NOISE_WINDOW + NOISE_MIN_WINDOWS - 1 == 18 and lay.counts.tolist() == [17, 17, 17]
+    assert (d, sorted(resid)) == (8, [6, 8])  # the highest degree fitted is d itself here
+    smooth = [replace(run, w=np.zeros(17)) for run in runs]  # roughness 0
+    rng = np.random.default_rng(17)
+    r6 = rng.normal(0.0, 1e-2, 51)
+    r8 = 1e-2 * r6  # falling fast: the local fits' branch
+    # (d, resid): the highest degree above d (a pilot's residuals), then at d itself
+    top = rng.normal(0.0, 1e-5, 51)
+    for resid, least in (({6: r6, 8: r8}, _per_dof(lay, r8, 8)),
+                         ({4: r6, 6: r8, 8: top}, min(_per_dof(lay, r8, 6), _per_dof(lay, top, 8))),
+                         ({4: r6, 6: 1e-3 * r8, 8: top}, min(_per_dof(lay, 1e-3 * r8, 6), _per_dof(lay, top, 8)))):
+        local = np.sqrt(least) * np.array([[0.5, 0.1], [0.1, 2.0], [3.0, 4.0]])
+        var, tau = real(lay, smooth, local, resid, max(resid) if len(resid) == 2 else 6, lambda: np.inf)
+        assert (var, tau) == (pytest.approx(np.mean([0.25 * least, least, least]), rel=1e-12, abs=0), 1.0)
+
+
+def test_curves_of_eighteen_points_are_long_enough_for_the_local_fits(monkeypatch):
+    # the boundary of the short curves' rule: 18 points take the local fits' variance as it is
+    real = joint._noise
+    lay, runs, _, _, _, _ = _spied_exact_torus(monkeypatch, "_noise", points=18)["_noise"][0]
+    assert lay.counts.tolist() == [18, 18, 18]
+    smooth = [replace(run, w=np.zeros(18)) for run in runs]
+    rng = np.random.default_rng(18)
+    r6 = rng.normal(0.0, 1e-2, 54)
+    local = np.array([[1e-3, 0.0], [2e-3, 0.0], [3e-3, 0.0]])
+    var, tau = real(lay, smooth, local, {6: r6, 8: 1e-2 * r6}, 8, lambda: np.inf)
+    assert (var, tau) == (pytest.approx(14e-6 / 3, rel=1e-12, abs=0), 1.0)
+
+
+def test_short_straying_curves_bound_the_noise_by_a_pilot_with_one_degree_of_freedom(monkeypatch):
+    # Three straying curves of 14, 14 and 15 points: degree 8 has 6 + 6 x 6 = 42 parameters,
+    # one fewer than the 43 points, so the highest pilot leaves one degree of freedom, and
+    # its residual's square is the per-degree-of-freedom variance that bounds the local fits'.
+    from types import SimpleNamespace
+
+    real = joint._noise
+    lay, runs, _, _, _, _ = _spied_exact_torus(monkeypatch, "_noise", points=17)["_noise"][0]
+    points = [lay.points[a:b][:k] for a, b, k in zip([0, *lay.ends[:-1]], lay.ends, (14, 14, 15))]
+    short = joint._Layout(points, [SimpleNamespace(plane_normal=n) for n in lay.plane_normals], lay.normal,
+                          np.arange(3))
+    assert (len(short.z), short.n_params(8), short.max_degree(spare=0)) == (43, 42, 8)
+    smooth = [replace(run, s=run.s[:k], w=np.zeros(k)) for run, k in zip(runs, (14, 14, 15))]
+    rng = np.random.default_rng(43)
+    r4, r6, r8 = rng.normal(0.0, 1e-2, 43), rng.normal(0.0, 1e-4, 43), rng.normal(0.0, 1e-6, 43)
+    least = float(r8 @ r8)  # over one degree of freedom
+    assert least < float(r6 @ r6) / (43 - short.n_params(6))
+    local = np.sqrt(least) * np.array([[0.5, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    var, tau = real(short, smooth, local, {4: r4, 6: r6, 8: r8}, 6, lambda: np.inf)
+    assert (var, tau) == (pytest.approx(np.mean([0.25 * least, least, least]), rel=1e-12, abs=0), 1.0)
