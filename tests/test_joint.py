@@ -604,6 +604,45 @@ def test_curves_of_eighteen_points_are_long_enough_for_the_local_fits(monkeypatc
     assert (var, tau) == (pytest.approx(14e-6 / 3, rel=1e-12, abs=0), 1.0)
 
 
+def test_curves_stray_when_their_contacts_rms_across_the_plane_is_over_three_times_its_noise(monkeypatch):
+    # _straying: a curve strays when the root mean square of its contacts' distances across
+    # its plane is more than STRAY_RATIO (3) times the noise its local fits show across it, or
+    # than 3 times float64's resolution at its coordinates where that is larger.
+    lay, runs, _, _, _, _ = _spied_exact_torus(monkeypatch, "_noise")["_noise"][0]
+    assert joint.STRAY_RATIO == 3.0
+    sign = (-1.0) ** np.arange(41)  # alternating: the root mean square is the amplitude
+
+    def strays(amplitudes, across, resolutions=(1e-12, 1e-12, 1e-12)):
+        moved = [replace(run, d=a * sign, resolution=res)
+                 for run, a, res in zip(runs, amplitudes, resolutions)]
+        return joint._straying(moved, np.array(across)).tolist()
+
+    assert strays([3.01e-3, 2.99e-3, 0.0], [1e-3, 1e-3, 1e-3]) == [0]
+    assert strays([2.99e-3, 3.01e-3, 9.1e-3], [1e-3, 1e-3, 3e-3]) == [1, 2]
+    assert strays([0.0, 0.0, 0.0], [0.0, 0.0, 0.0]) == []
+    # exactly 3 times (a root mean square of exactly 3.0 mm, the noise 1.0 mm) is not more
+    assert strays([3.0, 3.0, 3.0], [1.0, 1.0, 0.99]) == [2]
+    # the resolution as the floor of the noise: 3.01 times it strays, 2.99 times not
+    assert strays([3.01e-9, 2.99e-9, 3.01e-9], [0.0, 0.0, 1e-8], (1e-9, 1e-9, 1e-9)) == [0]
+    # one contact off the plane among 41: its distance / sqrt(41) is the root mean square
+    one = [replace(run, d=np.where(np.arange(41) == 20, 3.01e-3 * np.sqrt(41), 0.0)) for run in runs]
+    assert joint._straying(one, np.array([1e-3, 1.1e-3, 0.9e-3])).tolist() == [0, 2]
+
+
+def test_a_straying_curve_needs_a_plain_curves_points_and_at_least_its_own_columns(monkeypatch):
+    # _straying_points: max(d + 1, the straying curve's own columns), those counted in the
+    # layout's design: the columns nonzero on its rows and zero on every other curve's
+    lay = _spied_exact_torus(monkeypatch, "_noise")["_noise"][0][0]
+    stray = lay.reframed(lay.normal, np.array([0]))
+    rows = stray.curve == 0
+    for d in range(2, 9):
+        cols = stray.columns(d)[:, 6:]
+        own = int(np.sum((np.abs(cols[rows]) > 0).any(axis=0) & (cols[~rows] == 0).all(axis=0)))
+        assert own == 2 * (d - 2)
+        assert joint._straying_points(d) == max(d + 1, own)
+    assert [joint._straying_points(d) for d in range(2, 9)] == [3, 4, 5, 6, 8, 10, 12]
+
+
 def test_short_straying_curves_bound_the_noise_by_a_pilot_with_one_degree_of_freedom(monkeypatch):
     # Three straying curves of 14, 14 and 15 points: degree 8 has 6 + 6 x 6 = 42 parameters,
     # one fewer than the 43 points, so the highest pilot leaves one degree of freedom, and
