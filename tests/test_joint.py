@@ -406,7 +406,7 @@ def test_the_extrapolated_candidate_is_the_highest_pilot_with_its_bias_extrapola
     assert cand.variance == pytest.approx(var.sum(), rel=1e-5, abs=0)
     assert cand.risk == pytest.approx((squared_bias + var).sum(), rel=1e-5, abs=0)
     b, v, bias, bias_var, inverse = cand.details()
-    assert b is fits[8]
+    np.testing.assert_array_equal(b, fits[8])  # the fit over all points, as made for the candidates
     np.testing.assert_allclose(joint._principal(b, lay.rho), joint._principal(coef, lay.rho), rtol=1e-9)
     np.testing.assert_allclose(v, var, rtol=1e-5, atol=0)
     np.testing.assert_allclose(bias, np.sqrt(squared_bias), rtol=1e-12, atol=0)
