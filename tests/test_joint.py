@@ -541,12 +541,15 @@ def test_the_noise_below_a_plateau_is_the_local_fits_at_least_the_roughness(monk
     real = joint._noise
     lay, runs, _, resid, d, _ = _spied_exact_torus(monkeypatch, "_noise")["_noise"][0]
     assert _per_dof(lay, resid[8], 8) < ROUGHNESS_PLATEAU**2 * _per_dof(lay, resid[6], 6)
-    # the curves as facets: a sawtooth of 5e-3 mm, 4 samples a period, on the second and the
-    # third (their roughness 2.5e-5 and more), the first smooth (roughness 0)
-    saw = 5e-3 * (np.arange(41) % 4 - 1.5) / 1.5
-    faceted = [runs[0], replace(runs[1], w=runs[1].w + saw), replace(runs[2], w=runs[2].w + 2 * saw)]
-    rough = np.array([rms**2 * tau for rms, tau in (roughness(run.s, run.w) for run in faceted)])
-    assert rough[0] == 0.0 and 0.0 < rough[1] < rough[2]
+    # the curves as facets: a triangle wave of 5e-3 mm peak to peak, 8 samples a period, on
+    # the second and (twice it) the third, whose deviations err alike over about two samples
+    # (tau 1.96: the roughness counts it), the first smooth (roughness 0)
+    facets = 2.5e-3 * (np.abs(np.arange(41) % 8 - 4) - 2)
+    faceted = [runs[0], replace(runs[1], w=runs[1].w + facets), replace(runs[2], w=runs[2].w + 2 * facets)]
+    rms_tau = [roughness(run.s, run.w) for run in faceted]
+    assert rms_tau[0] == (0.0, 1.0) and min(rms_tau[1][1], rms_tau[2][1]) > 1.9
+    rough = np.array([rms**2 * tau for rms, tau in rms_tau])
+    assert 0.0 < rough[1] < rough[2]
     # local noise (in the plane, across it): the in-plane one above the roughness on the first
     # two curves, the one across it the larger on the second, below the roughness on the third
     local = np.array([[2e-3, 1e-3], [1e-3, 1.2 * np.sqrt(rough[1])], [0.5 * np.sqrt(rough[2]), 1e-4]])
