@@ -719,6 +719,13 @@ def test_take_rows_reads_columns_of_later_parts_and_promotes_their_ints(tmp_path
     assert take_rows(t, [], [], ["v"]) == []
     with pytest.raises(ValueError, match="rows changed while the report read them"):
         take_rows(t, [0], ["z"], ["v"])
+    if fmt == "parquet":
+        # rows not at the positions given (parts read in another order) are looked up by their ids
+        assert take_rows(t, [0, 1], ["b", "a"], ["v"]) == [{"scene_id": "b", "v": 2.5}, {"scene_id": "a", "v": 1}]
+        empty = tmp_path / "empty.parquet"
+        empty.mkdir()
+        with pytest.raises(ValueError, match="rows changed while the report read them"):
+            take_rows(empty, [0], ["a"], ["v"])
 
 
 MIXED = [1, "x", [0, 0, -1], True, 2.5, None, "3", {"k": [1, "a"]}]
