@@ -22,6 +22,7 @@ from toolkit.execution.engine import InlineEngine, LocalEngine
 from toolkit.explore import run as run_mod
 from toolkit.execution.store import ResultStore
 from toolkit.explore.run import Budget, Rows, checkpoints, explore
+from toolkit.explore.touch import SiteFailed
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -280,6 +281,34 @@ def test_a_budget_in_robot_seconds_is_kept(tmp_path):
     assert run.stop == "budget" and res.complete
     assert run.history[-1]["robot_s"] == pytest.approx(total)
     assert res.budget.label() == "160 robot s"
+
+
+def test_failed_touches_count_in_the_robot_time_where_they_traced_their_curves(tmp_path, monkeypatch):
+    """Every third touch fails after tracing its curves (7 robot s stored with it): the
+    budget, the run's robot time and each measured model's count it, and a second run reads
+    the same back from the store."""
+    real = run_mod.touch_site
+
+    def touch(*args, **kw):
+        site = real(*args, **kw)
+        if kw["order"] % 3 == 2:
+            raise SiteFailed(kw["site_id"], "uncertain", "a test's failure", robot_s=7.0)
+        return site
+
+    monkeypatch.setattr(run_mod, "touch_site", touch)
+    spec = write_spec(tmp_path, strategy="uniform", budget="robot_s = 160.0", extra=ROBOT)
+    run = explore(spec, tmp_path / "o", engine=InlineEngine(), progress=False).runs["uniform"]
+    sites = sum(s.robot_s for s in run.sites)
+    assert run.failed and all(f["reason"] == "uncertain" and f["robot_s"] == 7.0 for f in run.failed)
+    total = sites + 7.0 * len(run.failed)
+    assert run.robot_s == pytest.approx(total, rel=1e-12)
+    assert total <= 160.0 < total + total / len(run.sites)  # the budget counted the failures
+    last = run.sites[-1].order
+    assert run.history[-1]["robot_s"] == pytest.approx(sites + 7.0 * sum(f["order"] < last for f in run.failed),
+                                                       rel=1e-12)
+    again = explore(spec, tmp_path / "o", engine=InlineEngine(), progress=False).runs["uniform"]
+    assert again.touched_now == 0 and again.robot_s == pytest.approx(total, rel=1e-12)
+    assert again.history == run.history
 
 
 def test_a_budget_for_fewer_than_three_sites_gives_a_partial_model_without_a_surface(tmp_path, capsys, monkeypatch):

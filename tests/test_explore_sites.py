@@ -315,9 +315,12 @@ def test_each_site_has_its_own_noise_and_none_without_a_robot(ellipsoid):
     ("off", "no_surface", r"site 'x': no surface along the approach"),
     ("grazing", "degenerate", r"site 'x': no well-conditioned sampling planes: .* deg from the inward normal"),
     ("short", "curve_too_short", r"site 'x': .*min_points|site 'x': .*too short|site 'x': .*contacts"),
+    # 1 mm noise: the fit's residual RMS is about 1 mm, its predicted error at p about a third of it
+    ("noisy", "uncertain", r"site 'x': the patch's predicted height error is 0\.[2-4]\d* mm even at its reference "
+                           r"point, over the 0\.15 mm a merged model takes"),
 ])
 def test_failed_sites_are_named_with_their_reason(ellipsoid, where, reason, message):
-    spec = spec_of(sensor={"min_points": 1000} if where == "short" else {})
+    spec = spec_of(sensor={"min_points": 1000} if where == "short" else {"noise_mm": 1.0} if where == "noisy" else {})
     p, a, guess = np.array([0.0, 0.0, 20.0]), np.array([0.0, 0.0, -1.0]), None
     if where == "off":
         p = np.array([100.0, 0.0, 20.0])  # beside the object: the line along the approach misses it
@@ -326,6 +329,25 @@ def test_failed_sites_are_named_with_their_reason(ellipsoid, where, reason, mess
     with pytest.raises(SiteFailed, match=message) as info:
         touch_site(ellipsoid, None, spec, p, a, site_id="x", order=0, strategy="uniform", normal_guess=guess)
     assert info.value.reason == reason and info.value.site_id == "x"
+    assert info.value.robot_s is None  # no robot-time model
+
+
+def test_a_failed_touch_that_traced_its_curves_keeps_their_robot_time(ellipsoid):
+    """An uncertain patch (1 mm noise) has cost what the same site at 0.02 mm costs (the
+    robot time does not depend on the noise), the move from the previous site included; one
+    that failed before tracing (nothing along the approach) is not timed."""
+    p, a, before = np.array([0.0, 0.0, 20.0]), np.array([0.0, 0.0, -1.0]), np.array([0.0, 60.0, 20.0])
+    ok = touch_site(ellipsoid, None, spec_of(robot={}), p, a, site_id="x", order=0, strategy="uniform",
+                    from_point=before)
+    with pytest.raises(SiteFailed) as info:
+        touch_site(ellipsoid, None, spec_of(robot={}, sensor={"noise_mm": 1.0}), p, a, site_id="x", order=0,
+                   strategy="uniform", from_point=before)
+    assert info.value.reason == "uncertain"
+    assert ok.robot_s > 60.0 / 20.0 and info.value.robot_s == pytest.approx(ok.robot_s, rel=1e-12)
+    with pytest.raises(SiteFailed) as info:
+        touch_site(ellipsoid, None, spec_of(robot={}), np.array([100.0, 0.0, 20.0]), a, site_id="x", order=0,
+                   strategy="uniform")
+    assert info.value.reason == "no_surface" and info.value.robot_s is None
 
 
 def test_a_site_on_a_scan_keeps_libigl_truth(scan_path):

@@ -36,12 +36,14 @@ Budget
     ``sites = N``: N sites that gave a patch (failed sites are stored with their reason and
     do not count; :data:`MAX_CONSECUTIVE_FAILURES` failures in a row end the loop).
     ``robot_s = T``: sites are touched while the predicted robot seconds spent, plus those of
-    the next site (predicted as the mean of the sites so far), stay within ``T``. A site's
-    seconds (:func:`~.touch.touch_site`) include the arm's move from the site touched before.
+    the next site (predicted as the mean per site so far), stay within ``T``. A site's
+    seconds (:func:`~.touch.touch_site`) include the arm's move from the site touched before;
+    the seconds a failed touch took count too where its curves were traced
+    (:attr:`~.touch.SiteFailed.robot_s`), in the budget and in every ``robot_s`` reported.
 
 Failures
     A site that fails for a reason of its own (:class:`~.touch.SiteFailed`: no surface, a
-    curve too short, degenerate sampling) is stored as a failed row and the loop goes on; the
+    curve too short, degenerate sampling, a patch too uncertain to enter a model) is stored as a failed row and the loop goes on; the
     region around it is not chosen again (see Spacing). Fewer than three sites give
     a partial model: the patches alone are measured and written, no surface is merged (so
     no Poisson surface is ever invented over untouched space).
@@ -65,7 +67,7 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -314,9 +316,8 @@ class StrategyRun:
 
     @property
     def robot_s(self) -> float | None:
-        """Predicted robot seconds of the sites (None without a robot-time model)."""
-        vals = [s.robot_s for s in self.sites]
-        return None if not vals or any(v is None for v in vals) else float(sum(vals))  # type: ignore[arg-type]
+        """Predicted robot seconds of the sites and the failed touches (None without a robot-time model)."""
+        return spent_robot_s(self.sites, self.failed)
 
     def summary(self) -> dict[str, Any]:
         """A JSON-ready summary (no site geometry)."""
@@ -349,27 +350,39 @@ def replay(rows: "Rows", budget: Budget) -> Iterator[dict[str, Any]]:
             return
         if r["status"] == "ok":
             n_ok += 1
-            robot += r["site"].get("robot_s") or 0.0
+        robot += (r["site"] if r["status"] == "ok" else r).get("robot_s") or 0.0
         yield r
 
 
+def spent_robot_s(sites: Sequence[SitePatch], failed: Sequence[Mapping[str, Any]] = ()) -> float | None:
+    """Predicted robot seconds of ``sites`` and of the ``failed`` touches (their rows' ``robot_s``,
+    none where a touch failed before its curves were traced), s; None without a robot-time
+    model (a site without ``robot_s``) or without sites."""
+    vals = [s.robot_s for s in sites]
+    if not vals or any(v is None for v in vals):
+        return None
+    return float(sum(vals)) + sum(float(f.get("robot_s") or 0.0) for f in failed)  # type: ignore[arg-type]
+
+
 def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePatch],
-                  n_failed: int = 0) -> tuple[dict[str, Any], MergedModel | None]:
+                  failed: Sequence[Mapping[str, Any]] = ()) -> tuple[dict[str, Any], MergedModel | None]:
     """Merge ``sites`` and measure the model: the history entry and the model (None with
     fewer than three sites or when merging fails: then the patches alone are measured and
-    ``merge_error`` says why)."""
+    ``merge_error`` says why). ``failed``: the rows of the sites that failed before the
+    last of ``sites`` (their count is ``n_failed``, their robot seconds in ``robot_s``)."""
     m = spec.merge
     t0 = time.perf_counter()
     model, why = merge_model(spec, sites)
     t1 = time.perf_counter()
     errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"], seed=spec.seed)
     t2 = time.perf_counter()
-    entry = {**errors.to_dict(), "n_failed": n_failed, "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why}
+    entry = {**errors.to_dict(), "robot_s": spent_robot_s(sites, failed), "n_failed": len(failed),
+             "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why}
     return jsonable(entry), model
 
 
 def _failed(row: dict[str, Any]) -> dict[str, Any]:
-    return {k: row.get(k) for k in ("order", "point", "reason", "type", "message")}
+    return {k: row.get(k) for k in ("order", "point", "reason", "type", "message", "robot_s")}
 
 
 def run_strategy(
@@ -422,8 +435,9 @@ def run_strategy(
         return np.linalg.norm(reach.points - point, axis=1) < exclude
 
     def fail(row: dict[str, Any]) -> None:
-        nonlocal streak, last
+        nonlocal robot, streak, last
         run.failed.append(_failed(row))
+        robot += row.get("robot_s") or 0.0
         point = last = np.asarray(row["point"], float)
         failed_points.append(point)
         used[near(point)] = True
@@ -449,7 +463,7 @@ def run_strategy(
     def measure(n: int) -> None:
         if n not in measured:  # the first n sites: the same entry whenever it is measured
             last = run.sites[n - 1].order
-            entry, model = measure_entry(spec, mesh, reach, run.sites[:n], sum(1 for f in run.failed if f["order"] < last))
+            entry, model = measure_entry(spec, mesh, reach, run.sites[:n], [f for f in run.failed if f["order"] < last])
             rows.put(history_row(n, spec, entry))
             measured[n] = entry
             run.model = model  # the latest: the final one once the loop ends
@@ -483,7 +497,7 @@ def run_strategy(
             site = touch_site(mesh, None, spec, point, approach, site_id=f"{strategy}-{order:04d}", order=order,
                               strategy=strategy, normal_guess=reach.normals[idx], nthreads=1, from_point=last)
         except SiteFailed as err:
-            row.update(status="failed", reason=err.reason, type=type(err).__name__, message=str(err))
+            row.update(status="failed", reason=err.reason, type=type(err).__name__, message=str(err), robot_s=err.robot_s)
             rows.put(row)
             fail(row)
         else:
@@ -834,7 +848,7 @@ def read_strategy(p: _Prepared, res: ExploreOutcome, strategy: str, every: int |
         if n and n in measured:
             model = merge_model(spec, run.sites)[0] if merge else None
         elif n:  # stopped before its loop measured the last sites
-            entry, model = measure_entry(spec, p.mesh, p.reach, run.sites, len(run.failed))
+            entry, model = measure_entry(spec, p.mesh, p.reach, run.sites, run.failed)
             rows.put(history_row(n, spec, entry))
             measured[n] = entry
         if n and not (run.history and run.history[-1]["n_sites"] == n):

@@ -15,7 +15,7 @@ Lengths in mm, curvatures in 1/mm.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -27,12 +27,14 @@ from ..rig.demo import curve_sags
 from ..sampling_points import JUMP_FACTOR
 from ..scene import Scene, SceneRun, configured_sensor, load_scene_mesh, resolve_mesh_path, run_pipeline, validate_scene
 from ..sensing import CurveTooShort, RaycastSensor, SensingError, planes_from_angles
+from .merge import MAX_SIGMA_MM, sample_sigma_mm
 from .site import SitePatch
 from .sites import site_planes
 from .spec import ExploreSpec
 
 #: Reasons a site fails (:attr:`SiteFailed.reason`).
-REASONS = ("no_surface", "curve_too_short", "curve_leaves_surface", "degenerate", "robot_cannot_reach", "fit_failed")
+REASONS = ("no_surface", "curve_too_short", "curve_leaves_surface", "degenerate", "robot_cannot_reach", "fit_failed",
+           "uncertain")
 
 
 class SiteFailed(ValueError):
@@ -43,12 +45,18 @@ class SiteFailed(ValueError):
     site_id : str
     reason : str
         One of :data:`REASONS`.
+    robot_s : float or None
+        Predicted robot seconds the failed touch took, where its curves were traced (a curve
+        that jumps, a failed fit, an uncertain patch: as a site's ``robot_s``, the move there
+        included); None where it failed before (nothing along the approach, a curve cut
+        short, no planes, a robot that cannot reach) or without a robot-time model.
     """
 
-    def __init__(self, site_id: str, reason: str, message: str) -> None:
+    def __init__(self, site_id: str, reason: str, message: str, robot_s: float | None = None) -> None:
         super().__init__(f"site {site_id!r}: {message}")
         self.site_id = site_id
         self.reason = reason
+        self.robot_s = robot_s
 
 
 def _seed(spec: ExploreSpec, order: int) -> int:
@@ -131,13 +139,13 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
         raise SiteFailed(site_id, "robot_cannot_reach", f"the tracker would not reach the surface: {err}") from None
 
 
-def _check_jumps(run: SceneRun, scene: Scene, site_id: str) -> None:
+def _check_jumps(run: SceneRun, scene: Scene, site_id: str, spent: Callable[[], float | None]) -> None:
     """:class:`SiteFailed` when a data curve jumps to another part of the surface: a step
     between neighbouring contacts longer than :data:`~toolkit.sampling_points.JUMP_FACTOR`
     times the curve's median step or the sample spacing, whichever is longer (the test of
     :func:`~toolkit.sampling_points.curve_leaves_surface`, here on the curves traced and
     relative to their own steps: an oblique approach stretches every step of a curve alike,
-    a jump is one step apart)."""
+    a jump is one step apart); ``spent()`` its robot seconds."""
     spacing = float(scene["sampling"]["spacing_mm"])
     for curve in run.data:
         steps = np.linalg.norm(np.diff(curve.points, axis=0), axis=1)
@@ -147,7 +155,8 @@ def _check_jumps(run: SceneRun, scene: Scene, site_id: str) -> None:
         if steps.max() > limit:
             raise SiteFailed(site_id, "curve_leaves_surface",
                              f"curve {curve.name} jumps {steps.max():.3g} mm between neighbouring contacts (more than "
-                             f"{JUMP_FACTOR:g} times its median step or the spacing, {limit:.3g} mm): it left the local surface")
+                             f"{JUMP_FACTOR:g} times its median step or the spacing, {limit:.3g} mm): it left the local surface",
+                             spent())
 
 
 def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, point: np.ndarray, approach: np.ndarray, *,
@@ -186,8 +195,9 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
     ------
     SiteFailed
         No surface along the approach, a curve too short or jumping to another part of the
-        surface, degenerate sampling, a failed fit or a robot that cannot reach; named, with
-        its ``reason`` (:data:`REASONS`).
+        surface, degenerate sampling, a failed fit, a patch too uncertain for any of it to
+        enter a merged model, or a robot that cannot reach; named, with its ``reason``
+        (:data:`REASONS`).
     """
     a = as_unit3(approach, "approach")
     guess = -a if normal_guess is None else as_unit3(normal_guess, "normal_guess")
@@ -198,6 +208,13 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
     scene = validate_scene(site_scene(spec, mesh, point, a, azimuths, tilts, order), f"{spec.path} (site {site_id})")
     sensor = sensor if sensor is not None else site_sensor(spec, mesh, order, nthreads)
     run = SceneRun()
+
+    def spent() -> float | None:  # the robot seconds of a touch that failed after tracing its curves
+        try:
+            return _robot_s(spec, scene, run, sensor, site_id, from_point)
+        except SiteFailed:
+            return None
+
     try:
         run_pipeline(scene, mesh, sensor, run, libigl=mesh.surface is None, validation=False)
     except CurveTooShort as err:
@@ -208,16 +225,16 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
         raise SiteFailed(site_id, "degenerate", str(err)) from None
     except (ValueError, np.linalg.LinAlgError) as err:
         if run.data:
-            _check_jumps(run, scene, site_id)
+            _check_jumps(run, scene, site_id, spent)
         stage = "estimate" if run.estimate is None else "patch fit"
-        raise SiteFailed(site_id, "fit_failed", f"the {stage} failed: {err}") from None
-    _check_jumps(run, scene, site_id)
+        raise SiteFailed(site_id, "fit_failed", f"the {stage} failed: {err}", spent() if run.data else None) from None
+    _check_jumps(run, scene, site_id, spent)
     est, patch = run.estimate, run.regularised
     data = np.vstack([c.points for c in run.data])
     residual = patch.residuals(data)
     truth = run.exact if run.exact is not None else run.libigl
     truth_row = None if truth is None else {**truth.as_dict(), "source": truth.source}
-    return SitePatch(
+    site = SitePatch(
         site_id=str(site_id), order=int(order), strategy=str(strategy), point=np.asarray(run.reference, float),
         approach=np.asarray(run.approach, float), frame=np.asarray(patch.frame, float), k1=float(est.k1),
         k2=float(est.k2), k1_std=float(est.k1_std), k2_std=float(est.k2_std), normal_std=float(est.normal_std),
@@ -226,6 +243,22 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
         residual_rms_mm=float(np.sqrt(np.mean(residual ** 2))),
         robot_s=_robot_s(spec, scene, run, sensor, site_id, from_point), truth=truth_row,
     )
+    _check_certain(site)
+    return site
+
+
+def _check_certain(site: SitePatch) -> None:
+    """:class:`SiteFailed` (``uncertain``) when the patch's predicted height error
+    (:func:`~.merge.sample_sigma_mm`) exceeds the merge's cap (:data:`~.merge.MAX_SIGMA_MM`)
+    even at its reference point: no part of it would enter a merged model, so it is no patch
+    of the surface (curves over an edge or a ridge, whose fit cannot follow them)."""
+    at_p = float(sample_sigma_mm(site, np.zeros((1, 2)))[0])
+    if not at_p <= MAX_SIGMA_MM:
+        raise SiteFailed(site.site_id, "uncertain",
+                         f"the patch's predicted height error is {at_p:.3g} mm even at its reference point, over the "
+                         f"{MAX_SIGMA_MM:g} mm a merged model takes (its fit's residual RMS {site.residual_rms_mm:.3g} "
+                         f"mm over {sum(len(c) for c in site.curves)} points): no part of it would enter the model",
+                         site.robot_s)
 
 
 __all__ = ["REASONS", "SiteFailed", "explore_mesh", "site_scene", "site_sensor", "touch_site"]
