@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests._explore_helpers import exact_site, spread_points
+from toolkit.explore.merge import DENSITY_QUANTILE, merge_patches
 from toolkit.explore.spec import DEFAULT_SITES, ExploreSpecError, parse_explore, validate_explore
 from toolkit.explore.touch import explore_mesh, site_scene
 from toolkit.mesh import MeshFileError, builtin_mesh
@@ -58,11 +60,27 @@ def test_defaults(tmp_path):
                              "cone_half_angle_deg": None, "boundary_margin_mm": 10.0}  # the default half length
     assert spec.budget == {"sites": DEFAULT_SITES, "robot_s": None} and spec.robot is None
     assert spec.sampling == {"half_length_mm": 10.0, "spacing_mm": 0.5, "n_curves": 3, "verify_curves": 0}
-    assert set(spec.merge) == {"spacing_mm", "poisson_depth", "density_quantile", "max_gap_mm", "covered_within_mm"}
+    assert spec.merge == {"spacing_mm": 1.0, "poisson_depth": 8, "density_quantile": 0.05, "max_gap_mm": 2.0,
+                          "covered_within_mm": 2.0}
     # the scene sections have every key, the scene format's defaults filled in (None: not modelled)
     assert spec.mesh == {"path": "builtin:pebble", "units": "mm", "resolution_mm": 1.5, "noise_mm": 0.0, "noise_seed": 0}
     assert spec.sensor["seed"] == 0 and spec.sensor["noise_mm"] is None and spec.patch["degree"] == 4
     assert "noise_mm" not in spec.scene_sections()["sensor"]
+
+
+def test_the_merge_defaults_are_merge_patches_own(tmp_path):
+    """One default for each merge setting: the spec's ``max_gap_mm`` follows its spacing as
+    ``merge_patches``' does, and a ``merge_patches`` call with the spec's spacing alone trims as
+    the exploration does."""
+    spec = parse_explore(write(tmp_path, "[mesh]\npath = \"builtin:pebble\"\n[merge]\nspacing_mm = 0.75\n"))
+    assert spec.merge["max_gap_mm"] == 1.5 and spec.merge["density_quantile"] == DENSITY_QUANTILE
+    surface = builtin_mesh("ellipsoid", resolution_mm=1.0).surface
+    model = merge_patches([exact_site(surface, p, order=k) for k, p in enumerate(spread_points(surface, 12))],
+                          spacing_mm=0.75)
+    assert {k: model.params[k] for k in ("spacing_mm", "max_gap_mm", "poisson_depth", "density_quantile")} == \
+        {k: spec.merge[k] for k in ("spacing_mm", "max_gap_mm", "poisson_depth", "density_quantile")}
+    given = parse_explore(write(tmp_path, "[mesh]\npath = \"builtin:pebble\"\n[merge]\nmax_gap_mm = 3.5\n"))
+    assert given.merge["max_gap_mm"] == 3.5
 
 
 def test_approach_forms_are_normalised(tmp_path):

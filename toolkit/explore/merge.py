@@ -45,6 +45,15 @@ MIN_SITES = 3
 MIN_FUSED_POINTS = 20
 """Fewest fused samples :func:`merge_patches` reconstructs a surface from."""
 
+DENSITY_QUANTILE = 0.05
+"""Default share of the Poisson vertices of lowest density trimmed (:func:`merge_patches`)."""
+
+MAX_GAP_SPACINGS = 2.0
+"""Default ``max_gap_mm`` of :func:`merge_patches`, in sample spacings: measured on
+``benchmarks/bench_explore.py``'s ellipsoid, pear and flake against 1.5 spacings, it gave the
+smaller Chamfer distance on the ellipsoid and pear, and the larger sites saving of the active
+strategy (a tighter trim opens holes between patches, which the mesh-to-model distance sees)."""
+
 MAX_SIGMA_MM = 0.15
 """Default cap on a patch sample's predicted error (:func:`sample_sigma_mm`), mm: on pipeline
 patches at 0.02 mm noise it keeps the merged surface's mean error below 0.1 mm while 50
@@ -382,7 +391,7 @@ def merge_patches(
     *,
     spacing_mm: float = 1.0,
     poisson_depth: int = 8,
-    density_quantile: float = 0.02,
+    density_quantile: float = DENSITY_QUANTILE,
     max_gap_mm: float | None = None,
     max_sigma_mm: float | None = MAX_SIGMA_MM,
     samples_per_node: float = 3.0,
@@ -411,7 +420,7 @@ def merge_patches(
         In ``[0, 1)``: the Poisson vertices of lowest density removed.
     max_gap_mm : float, optional
         Largest distance of a kept vertex from the nearest fused point, mm; default
-        ``1.5 * spacing_mm``.
+        :data:`MAX_GAP_SPACINGS` ``* spacing_mm``.
     max_sigma_mm : float or None
         Patch samples predicted worse than this are left out (:func:`sample_patches`), mm; the
         surface there stays open until a better site covers it. None keeps every sample.
@@ -440,7 +449,7 @@ def merge_patches(
         raise MergeError(f"merging needs at least {MIN_SITES} sites, got {len(sites)}: "
                          "report the patches alone as a partial model")
     s = _check_positive(spacing_mm, "spacing_mm")
-    gap = 1.5 * s if max_gap_mm is None else _check_positive(max_gap_mm, "max_gap_mm")
+    gap = MAX_GAP_SPACINGS * s if max_gap_mm is None else _check_positive(max_gap_mm, "max_gap_mm")
     if isinstance(poisson_depth, bool) or not isinstance(poisson_depth, (int, np.integer)) or not 4 <= poisson_depth <= 12:
         raise ValueError(f"poisson_depth must be an integer from 4 to 12, got {poisson_depth!r}")
     q = float(density_quantile)

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..plan import CURVE_COUNTS
 from ..scene import SCHEMA, SceneError, read_toml, validate_scene
+from .merge import DENSITY_QUANTILE, MAX_GAP_SPACINGS
 
 
 class ExploreSpecError(ValueError):
@@ -102,8 +103,8 @@ EXPLORE_SCHEMA: dict[str, dict[str, tuple[_Check, str, Any]]] = {
     "merge": {
         "spacing_mm": (_positive, "a positive number (mm)", 1.0),
         "poisson_depth": (lambda v: _int_ge(4)(v) and v <= 12, "an integer from 4 to 12", 8),
-        "density_quantile": (lambda v: _number(v) and 0 <= v < 1, "a number in [0, 1)", 0.05),
-        "max_gap_mm": (_positive, "a positive number (mm)", 2.0),
+        "density_quantile": (lambda v: _number(v) and 0 <= v < 1, "a number in [0, 1)", DENSITY_QUANTILE),
+        "max_gap_mm": (_positive, "a positive number (mm)", None),  # MAX_GAP_SPACINGS x spacing_mm
         "covered_within_mm": (_positive, "a positive number (mm)", 2.0),
     },
 }
@@ -156,7 +157,8 @@ class ExploreSpec:
         ``"uniform"``, ``"active"`` or ``"both"``.
     merge : dict
         ``spacing_mm`` (patch sample spacing), ``poisson_depth``, ``density_quantile``,
-        ``max_gap_mm`` (merged vertices farther than this from every sample are trimmed),
+        ``max_gap_mm`` (merged vertices farther than this from every sample are trimmed;
+        by default :data:`~.merge.MAX_GAP_SPACINGS` times ``spacing_mm``, as :func:`~.merge.merge_patches`),
         ``covered_within_mm`` (coverage radius).
     seed : int
         Seed of the reachable-surface draw; the sensor noise has its own ``sensor.seed``.
@@ -247,6 +249,9 @@ def validate_explore(raw: dict[str, Any], path: str | Path = "<explore>") -> Exp
     if "path" not in scene["mesh"]:
         raise ExploreSpecError(f"{where}: missing required key mesh.path")
 
+    merge = vals["merge"]
+    if merge["max_gap_mm"] is None:
+        merge["max_gap_mm"] = MAX_GAP_SPACINGS * merge["spacing_mm"]
     smp = vals["sampling"]
     if smp["spacing_mm"] > smp["half_length_mm"]:
         raise ExploreSpecError(f"{where}: sampling.spacing_mm = {smp['spacing_mm']!r} exceeds "
