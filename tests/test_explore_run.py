@@ -121,6 +121,8 @@ def test_a_stopped_exploration_resumes_with_the_same_rows_and_touches_nothing_tw
     # the outputs of what finished are written: three sites, so a merged surface
     assert (tmp_path / "run" / "report.html").is_file() and (tmp_path / "run" / "active" / "merged.ply").is_file()
     assert json.loads((tmp_path / "run" / "numbers.json").read_text())["numbers"]["interrupted"] is True
+    html = (tmp_path / "run" / "report.html").read_text(encoding="utf-8")
+    assert "<b>interrupted: 3 sites stored, run the same command again to continue</b>" in html  # the report says so
 
     again = Counting()
     monkeypatch.setattr(run_mod, "touch_site", again)
@@ -309,6 +311,12 @@ def test_failed_touches_count_in_the_robot_time_where_they_traced_their_curves(t
     again = explore(spec, tmp_path / "o", engine=InlineEngine(), progress=False).runs["uniform"]
     assert again.touched_now == 0 and again.robot_s == pytest.approx(total, rel=1e-12)
     assert again.history == run.history
+    # the report counts and lists them, with their reason and message
+    data = json.loads((tmp_path / "o" / "numbers.json").read_text())
+    assert [f["order"] for f in data["failed"]["uniform"]] == [f["order"] for f in run.failed]
+    assert data["tables"]["final"]["rows"][0]["failed"] == len(run.failed)
+    html = (tmp_path / "o" / "report.html").read_text(encoding="utf-8")
+    assert f"Failed sites of strategy uniform ({len(run.failed)})" in html and "a test&#x27;s failure" in html
 
 
 def test_a_budget_for_fewer_than_three_sites_gives_a_partial_model_without_a_surface(tmp_path, capsys, monkeypatch):

@@ -908,10 +908,14 @@ def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
                      "spacing_fraction": SPACING_FRACTION},
     }
     files = {k.partition(".")[2]: v for k, v in res.files.items() if k.startswith(shown + ".")}
+    state = "; ".join(([f"interrupted: {sum(len(r.sites) for r in res.runs.values())} sites stored, run the same "
+                        "command again to continue"] if res.interrupted else [])
+                      + [f"{key}: {e.get('message') or e.get('type')}" for key, e in res.errors.items()])
     try:
         res.files["report"] = Path(write_report(out, spec_name=spec.name, mesh=p.mesh, history=histories, model=model,
                                                 sites=sites, vertex_error=verr, numbers=jsonable(numbers),
-                                                view=res.files.get("view"), files=files))
+                                                view=res.files.get("view"), files=files,
+                                                failed={s: r.failed for s, r in res.runs.items()}, state=state))
         res.files["numbers"] = out / "numbers.json"
     except Exception as err:
         res.errors["report"] = _error_record(err, "writing the report")
