@@ -17,7 +17,7 @@ Lengths in mm, angles in degrees, curvatures in 1/mm.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -26,7 +26,7 @@ from ..analytic import exact_curvature, project_to_surface
 from ..mesh import Mesh
 from ..truth import LibiglSettings, libigl_curvature
 from .merge import MAX_SIGMA_MM, MergedModel, overlap, sample_patches
-from .site import SitePatch
+from .site import SitePatch, spent_robot_s
 
 if TYPE_CHECKING:
     from .._open3d import o3d
@@ -65,7 +65,8 @@ class ModelErrors:
     overlap_rms_mm : float or None
         RMS disagreement of overlapping patches (:class:`~toolkit.explore.merge.Overlap`).
     robot_s : float or None
-        Sum of the sites' predicted robot seconds (None when a site has none).
+        Predicted robot seconds of the sites and of the failed touches among them (None when
+        a site has none).
     curvature_points, curvature_failed : int or None
         Interior merged vertices the curvature was compared at, and those skipped because
         libigl failed on their crop (None for the patches alone).
@@ -126,6 +127,7 @@ def measure_model(
     max_sigma_mm: float | None = MAX_SIGMA_MM,
     curvature_points: int = 100,
     seed: int = 0,
+    failed: Sequence[Mapping[str, Any]] = (),
 ) -> ModelErrors:
     """The errors of a merged model against the mesh, within the covered region.
 
@@ -147,6 +149,9 @@ def measure_model(
     curvature_points : int
         Interior merged vertices (seeded choice) where curvature is compared.
     seed : int
+    failed : sequence of dict
+        The rows of the touches that failed among the sites (their ``robot_s`` counts in the
+        model's robot time, :func:`~.site.spent_robot_s`).
 
     Returns
     -------
@@ -164,11 +169,10 @@ def measure_model(
         dist, _ = cKDTree(samples.points).query(reach.points, distance_upper_bound=within)
         covered = np.isfinite(dist)
     agree = model.overlap if model is not None else overlap(sites, samples, max_sigma_mm)
-    seconds = [s.robot_s for s in sites]
     base = dict(
         n_sites=len(sites), coverage=float(area[covered].sum() / area.sum()),
         overlap_rms_mm=float(agree.rms_mm),
-        robot_s=None if not seconds or any(t is None for t in seconds) else float(sum(seconds)),
+        robot_s=spent_robot_s(sites, failed),
     )
     if model is None:
         return ModelErrors(**base)

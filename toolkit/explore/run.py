@@ -78,7 +78,7 @@ from ..mesh import Mesh
 from .measure import measure_model, vertex_errors
 from .merge import MIN_SITES, MergedModel, MergeError, merge_patches
 from .reach import ReachableSurface, reachable_surface
-from .site import SitePatch
+from .site import SitePatch, spent_robot_s
 from .sites import NoSiteLeft, next_active, next_uniform
 from .spec import ExploreSpec, parse_explore
 from .touch import SiteFailed, explore_mesh, touch_site
@@ -354,16 +354,6 @@ def replay(rows: "Rows", budget: Budget) -> Iterator[dict[str, Any]]:
         yield r
 
 
-def spent_robot_s(sites: Sequence[SitePatch], failed: Sequence[Mapping[str, Any]] = ()) -> float | None:
-    """Predicted robot seconds of ``sites`` and of the ``failed`` touches (their rows' ``robot_s``,
-    none where a touch failed before its curves were traced), s; None without a robot-time
-    model (a site without ``robot_s``) or without sites."""
-    vals = [s.robot_s for s in sites]
-    if not vals or any(v is None for v in vals):
-        return None
-    return float(sum(vals)) + sum(float(f.get("robot_s") or 0.0) for f in failed)  # type: ignore[arg-type]
-
-
 def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePatch],
                   failed: Sequence[Mapping[str, Any]] = ()) -> tuple[dict[str, Any], MergedModel | None]:
     """Merge ``sites`` and measure the model: the history entry and the model (None with
@@ -374,10 +364,10 @@ def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites:
     t0 = time.perf_counter()
     model, why = merge_model(spec, sites)
     t1 = time.perf_counter()
-    errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"], seed=spec.seed)
+    errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"], seed=spec.seed,
+                           failed=failed)
     t2 = time.perf_counter()
-    entry = {**errors.to_dict(), "robot_s": spent_robot_s(sites, failed), "n_failed": len(failed),
-             "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why}
+    entry = {**errors.to_dict(), "n_failed": len(failed), "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why}
     return jsonable(entry), model
 
 

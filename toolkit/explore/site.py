@@ -14,7 +14,7 @@ has negative curvature).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -174,3 +174,13 @@ class SitePatch:
         if domain.ndim != 2 or domain.shape[1] != 2 or len(domain) < 3:
             raise ValueError(f"{where}: domain must be a polygon of shape (k >= 3, 2), got {domain.shape}")
         return out
+
+
+def spent_robot_s(sites: Sequence[SitePatch], failed: Sequence[Mapping[str, Any]] = ()) -> float | None:
+    """Predicted robot seconds of ``sites`` and of the ``failed`` touches (their rows'
+    ``robot_s``: none where a touch failed before its curves were traced), s; None without a
+    robot-time model (a site without ``robot_s``) or without sites."""
+    vals = [s.robot_s for s in sites]
+    if not vals or any(v is None for v in vals):
+        return None
+    return float(sum(vals)) + sum(float(f.get("robot_s") or 0.0) for f in failed)  # type: ignore[arg-type]
