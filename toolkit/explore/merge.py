@@ -49,10 +49,14 @@ DENSITY_QUANTILE = 0.05
 """Default share of the Poisson vertices of lowest density trimmed (:func:`merge_patches`)."""
 
 MAX_GAP_SPACINGS = 2.0
-"""Default ``max_gap_mm`` of :func:`merge_patches`, in sample spacings: measured on
-``benchmarks/bench_explore.py``'s ellipsoid, pear and flake against 1.5 spacings, it gave the
-smaller Chamfer distance on the ellipsoid and pear, and the larger sites saving of the active
-strategy (a tighter trim opens holes between patches, which the mesh-to-model distance sees)."""
+"""Default ``max_gap_mm`` of :func:`merge_patches`, in sample spacings. Against 1.5 spacings on
+``benchmarks/bench_explore.py``'s ellipsoid, pear and flake (2026-12-17, uniform strategy's
+final models): the Chamfer distance 0.0756 / 0.0967 / 0.1310 mm against 0.0870 / 0.0970 /
+0.1350 mm (a tighter trim opens holes between patches, which the mesh-to-model distance
+sees), the model-to-mesh mean 0.0631 / 0.0605 / 0.0891 mm against 0.0620 / 0.0605 / 0.0726 mm
+(it trims more of the Poisson rim). On ``bench_explore_merge.py``'s 50 sites of lower coverage
+(72-73 % on the scans) the rim weighs more: the model-to-mesh mean is 0.101 mm on the pear and
+0.126 mm on the flake, over that benchmark's 0.1 mm."""
 
 MAX_SIGMA_MM = 0.15
 """Default cap on a patch sample's predicted error (:func:`sample_sigma_mm`), mm: on pipeline
