@@ -666,3 +666,158 @@ def test_short_straying_curves_bound_the_noise_by_a_pilot_with_one_degree_of_fre
     local = np.sqrt(least) * np.array([[0.5, 0.0], [2.0, 0.0], [3.0, 0.0]])
     var, tau = real(short, smooth, local, {4: r4, 6: r6, 8: r8}, 6, lambda: np.inf)
     assert (var, tau) == (pytest.approx(np.mean([0.25 * least, least, least]), rel=1e-12, abs=0), 1.0)
+
+
+def test_the_result_reads_the_chosen_fit_by_the_surface_geometry_and_the_stds_definitions(monkeypatch):
+    # _result against its definitions, on the arguments spied from the exact torus's estimate
+    # with the chosen fit's slopes at p set to (0.2, -0.15) and the normal's fit (``tilt``)
+    # given slopes of its own, (0.05, 0.1): the graph z = f(x, y) in the frame (e1, e2, nz),
+    # f_x, f_y = b1 / rho, b2 / rho, f_xx, f_xy, f_yy = (2 b3, b4, 2 b5) / rho^2. Its
+    # principal curvatures and directions from the fundamental forms of the surface's tangents
+    # r_x = e1 + f_x nz, r_y = e2 + f_y nz and its normal r_x x r_y (np.linalg.eig); the normal
+    # that of the tilt's slopes; d1 and the tangents in that normal's tangent plane; each
+    # curve's normal curvature by Euler's formula; the stds as documented.
+    real = joint._result
+    args = _spied_exact_torus(monkeypatch, "_result")["_result"][0]
+    lay, runs, d, _, _, b0, _, _, _, _, inverse, _, _, _, _ = args
+    rho, (e1, e2, nz) = lay.rho, lay.axes.T
+    assert (d, len(b0), inverse.shape) == (6, 18, (18, 18))
+    # (var, bias, bias_var) of (k1, k2): each std 5e-4, by its squared bias on one, by
+    # UNRESOLVED_BIAS^2 of its bias's variance on the other (3-4-5: 9e-8 + 1.6e-7 and
+    # 1.6e-7 + 0.16 x 5.625e-7), then the other way round
+    errors = [(np.array([9e-8, 1.6e-7]), np.array([4e-4, 1e-5]), np.array([1e-7, 5.625e-7]))]
+    errors.append(tuple(x[::-1] for x in errors[0]))
+    slope_var, slope_bias = np.array([1e-8, 2e-8]), np.array([3e-4, 4e-4])
+    tilt = (np.array([0.05, 0.1]), slope_var, slope_bias)
+    normal = np.cross(e1 + 0.05 * nz, e2 + 0.1 * nz)
+    normal /= np.linalg.norm(normal)
+    var_scale = 2.5e-7
+    orders = set()
+    # the torus's quadratic part, and the same with b3 and b5 swapped (the larger curvature
+    # along the other axis: LAPACK's eigenvalues in the other order)
+    for quad, (var, bias, bias_var) in zip((b0[3:6], b0[5:2:-1]), errors):
+        b = b0.copy()
+        b[0], b[1:3], b[3:6] = 3e-3, rho * np.array([0.2, -0.15]), quad
+        fx, fy = b[1] / rho, b[2] / rho
+        hess = np.array([[2 * b[3], b[4]], [b[4], 2 * b[5]]]) / rho**2
+        rx, ry = e1 + fx * nz, e2 + fy * nz
+        n_fit = np.cross(rx, ry) / np.linalg.norm(np.cross(rx, ry))
+        first = np.array([[rx @ rx, rx @ ry], [ry @ rx, ry @ ry]])
+        second = hess * (nz @ n_fit)  # r_xx . n: r_xx = f_xx nz
+        vals, vecs = np.linalg.eig(np.linalg.solve(first, second))
+        orders.add(int(np.argmax(vals)))
+        k1, k2 = vals.max(), vals.min()
+        along = vecs[0, np.argmax(vals)] * rx + vecs[1, np.argmax(vals)] * ry  # d1 on the surface
+        along /= np.linalg.norm(along)
+        fit = real(lay, runs, 6, 1.25, 33, b, var, bias, bias_var, tilt, inverse, var_scale, 4e-6, 2.5, 17)
+        assert (fit.k1, fit.k2) == (pytest.approx(k1, rel=1e-12, abs=0), pytest.approx(k2, rel=1e-12, abs=0))
+        np.testing.assert_allclose(fit.normal, normal, rtol=0, atol=1e-15)
+        d1 = along - (along @ normal) * normal
+        d1 /= np.linalg.norm(d1)
+        np.testing.assert_allclose(fit.d1 * np.sign(fit.d1 @ d1), d1, rtol=0, atol=1e-12)
+        assert abs(along @ normal) > 1e-2  # (the projection moves it)
+        # each curve's tangent: its direction u_i in the frame's plane carried onto the surface,
+        # then into the normal's tangent plane; its normal curvature by Euler's formula
+        on_surface = lay.u[:, :1] * rx + lay.u[:, 1:] * ry
+        on_surface /= np.linalg.norm(on_surface, axis=1, keepdims=True)
+        tangents = on_surface - (on_surface @ normal)[:, None] * normal
+        tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+        np.testing.assert_allclose(fit.tangents, tangents, rtol=0, atol=1e-12)
+        assert np.abs(on_surface @ normal).min() > 1e-2
+        cos2 = (on_surface @ along) ** 2
+        np.testing.assert_allclose(fit.normal_curvatures, k1 * cos2 + k2 * (1 - cos2), rtol=1e-10, atol=0)
+        # the stds: each k's variance plus its squared predicted bias, or UNRESOLVED_BIAS^2 of
+        # that prediction's variance where more
+        assert joint.UNRESOLVED_BIAS == 0.4
+        assert (fit.k1_std, fit.k2_std) == (pytest.approx(5e-4, rel=1e-12, abs=0),
+                                            pytest.approx(5e-4, rel=1e-12, abs=0))
+        # the difference's: the gradient of k1 - k2 (central differences) through the
+        # coefficients' covariance var_scale R^-1 R^-T
+        jac = _principal_jacobian(b, rho)
+        spread = (jac[0] - jac[1]) @ inverse
+        assert fit.diff_std == pytest.approx(np.sqrt(var_scale * spread @ spread), rel=1e-7, abs=0)
+        assert fit.normal_std == pytest.approx(np.sqrt(3e-8 + 25e-8), rel=1e-12, abs=0)
+        assert fit.height == 3e-3
+        assert fit.height_std == pytest.approx(np.sqrt(var_scale * inverse[0] @ inverse[0]), rel=1e-12, abs=0)
+        assert fit.noise_std == pytest.approx(2e-3, rel=1e-15, abs=0)
+        assert (fit.degree, fit.half_window, fit.n_used, fit.noise_correlation, fit.candidates) == (6, 1.25, 33, 2.5, 17)
+        assert fit.runs is runs
+    assert orders == {0, 1}
+    # a correlation length below 1 is reported as 1
+    assert real(lay, runs, 6, 1.25, 33, b, var, bias, bias_var, tilt, inverse, var_scale, 4e-6, 0.5,
+                17).noise_correlation == 1.0
+
+
+def test_at_an_exact_umbilic_the_result_takes_the_first_principal_direction(monkeypatch):
+    # Equal eigenvalues of the shape operator (b3 = b5, b4 = 0, no slopes): d1 is the first
+    # eigenvector, as np.argmax takes the first of equal ones: the frame's e1.
+    real = joint._result
+    args = list(_spied_exact_torus(monkeypatch, "_result")["_result"][0])
+    lay, b = args[0], args[5].copy()
+    b[1:6] = [0.0, 0.0, -0.2, 0.0, -0.2]
+    args[5], args[9] = b, (np.zeros(2), np.zeros(2), np.zeros(2))
+    fit = real(*args)
+    assert fit.k1 == fit.k2 == pytest.approx(-0.4 / lay.rho**2, rel=1e-15, abs=0)
+    np.testing.assert_allclose(fit.d1, lay.axes[:, 0], rtol=0, atol=1e-15)
+
+
+def _central(f, b, steps):
+    """Central differences ``(m, p)`` of ``f`` ``(p,) -> (m,)`` at ``b``, step ``steps[i]`` in
+    ``b[i]`` (zero: that column left 0)."""
+    cols = []
+    for i, h in enumerate(steps):
+        up, down = b.copy(), b.copy()
+        up[i] += h
+        down[i] -= h
+        cols.append((f(up) - f(down)) / (2 * h) if h else np.zeros_like(f(b)))
+    return np.array(cols).T
+
+
+@pytest.mark.parametrize("slopes, quad", [
+    ((0.0, 0.0), (-0.39, -0.50, -0.52)),  # the torus's quadratic, no slopes
+    ((0.3, -0.2), (-0.39, -0.50, -0.52)),  # slopes of 0.3 and -0.2 (b[1:3] / rho)
+    ((-0.25, 0.4), (0.8, 0.3, -0.6)),  # a saddle, other slopes
+    ((0.1, 0.05), None),  # near an umbilic (below), with slopes
+])
+def test_the_principal_gradient_is_the_central_difference_of_the_closed_form(slopes, quad):
+    # _principal_gradient against its definition: (k1, k2) as _principal's, and d (k1, k2, zx,
+    # zy) / d b by central differences of _principal and of the slopes b[1:3] / rho (steps of
+    # 1e-6, each row to 1e-6 of its largest entry), every other coefficient's column zero
+    # (b[0] and the terms above the quadratic do not enter).
+    rho = 4.05
+    if quad is None:
+        # an umbilic has II = c I: the Hessian c sqrt(w2) (1 + grad f grad f^T) (here c = 0.1
+        # 1/mm), with f_xx moved by 1e-4 1/mm: k1 - k2 about 1e-3 of k
+        grad_f = np.array(slopes)
+        hess = 0.1 * np.sqrt(1 + grad_f @ grad_f) * (np.eye(2) + np.outer(grad_f, grad_f)) + np.diag([1e-4, 0.0])
+        quad = rho**2 * np.array([hess[0, 0] / 2, hess[0, 1], hess[1, 1] / 2])
+    b = np.array([2e-3, *(rho * np.array(slopes)), *quad, 0.07, -0.02, 0.01, 0.3, -0.1, 0.05])
+    ks, grad = joint._principal_gradient(b, rho)
+    assert ks == tuple(pytest.approx(k, rel=1e-13, abs=0) for k in joint._principal(b, rho))
+    if slopes == (0.1, 0.05):
+        assert 1e-4 * ks[0] < ks[0] - ks[1] < 2e-3 * ks[0]
+    steps = [0.0] + [1e-6 * max(abs(x), 1.0) for x in b[1:6]] + [1e-6] * 6
+    expected = _central(lambda c: np.array([*joint._principal(c, rho), c[1] / rho, c[2] / rho]), b, steps)
+    assert grad.shape == (4, 12)
+    for row, want in zip(grad, expected):  # each row to 1e-6 of its largest entry
+        np.testing.assert_allclose(row, want, rtol=0, atol=1e-6 * np.abs(want).max())
+    assert (grad[:, 0] == 0).all() and (grad[:, 6:] == 0).all()
+    np.testing.assert_array_equal(grad[2:, 1:3], np.eye(2) / rho)
+    assert (grad[2:, 3:] == 0).all()
+
+
+def test_the_principal_gradient_at_an_exact_umbilic_is_the_mean_curvatures():
+    # H^2 - K exactly zero (b3 = b5, b4 = 0, no slopes): the root's term is dropped, both rows
+    # the gradient of the mean curvature (k1 + k2) / 2, which is smooth there.
+    rho = 4.05
+    b = np.array([0.0, 0.0, 0.0, -0.4, 0.0, -0.4, 0.2])
+    ks, grad = joint._principal_gradient(b, rho)
+    assert ks == (-0.8 / rho**2, -0.8 / rho**2)
+    mean = _central(lambda c: np.array([joint._principal(c, rho).mean()]), b, [0.0] + [1e-6] * 5 + [0.0])[0]
+    np.testing.assert_allclose(grad[0], mean, rtol=0, atol=1e-6 * np.abs(mean).max())
+    np.testing.assert_array_equal(grad[0], grad[1])
+    # slopes so large that w^3 overflows a Python float: numpy's arithmetic (inf), not an error
+    huge = np.array([0.0, 1e110 * rho, 0.0, -0.4, 0.1, -0.3])
+    ks, grad = joint._principal_gradient(huge, rho)
+    with np.errstate(over="ignore"):
+        np.testing.assert_array_equal(ks, joint._principal(huge, rho))
