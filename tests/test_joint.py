@@ -821,3 +821,38 @@ def test_the_principal_gradient_at_an_exact_umbilic_is_the_mean_curvatures():
     ks, grad = joint._principal_gradient(huge, rho)
     with np.errstate(over="ignore"):
         np.testing.assert_array_equal(ks, joint._principal(huge, rho))
+
+
+def test_gauss_newton_steps_reach_the_weighted_least_squares_fit_from_where_they_start(monkeypatch):
+    # _gauss_newton against its definition, on the exact torus's layout with its heights
+    # noised (0.01 mm, so the residuals and the weights matter) and weights from 0.2 to 1:
+    # its fit is the weighted least-squares fit of the model (:meth:`_Layout.evaluate`), where
+    # the gradient J^T W r is zero (J the Jacobian, the lift's columns at the fit); one step
+    # from zero is the plain polynomial fit (the lift's columns the quadratic's), and one step
+    # from that fit stays there.
+    import copy
+
+    lay = copy.copy(_spied_exact_torus(monkeypatch, "_noise")["_noise"][0][0])
+    rng = np.random.default_rng(4)
+    lay.z = lay.z + rng.normal(0.0, 0.01, len(lay.z))
+    weights = rng.uniform(0.2, 1.0, len(lay.z))
+
+    def gradient(b, w):
+        """J^T W r at ``b``, relative to |J| |W r| (0 at the fit, of order 1 elsewhere)."""
+        height, lift_jac = lay.evaluate(b, 4)
+        jac, r = lay.linearised(4, lift_jac), w * (lay.z - height)
+        return np.linalg.norm(jac.T @ r) / (np.linalg.norm(jac) * np.linalg.norm(r))
+
+    ones = np.ones(len(lay.z))
+    plain = joint._gauss_newton(lay, 4, None)
+    weighted = joint._gauss_newton(lay, 4, weights)
+    assert gradient(plain, ones) < 1e-12 and gradient(weighted, weights) < 1e-12
+    assert gradient(plain, weights) > 1e-3 and gradient(weighted, ones) > 1e-3  # the weights matter
+    # one step from zero: the linear fit of the heights with the quadratic's columns for the lift's
+    cols = lay.linearised(4, lay.quad)
+    first = np.linalg.lstsq(cols * np.sqrt(weights)[:, None], lay.z * np.sqrt(weights), rcond=None)[0]
+    np.testing.assert_allclose(joint._gauss_newton(lay, 4, weights, steps=1), first, rtol=1e-9, atol=0)
+    assert gradient(first, weights) > 1e-6  # (not the fit: the lift is nonlinear)
+    # one step from the fit: the fit (a step of round-off)
+    again = joint._gauss_newton(lay, 4, weights, weighted.copy(), steps=1)
+    np.testing.assert_allclose(again, weighted, rtol=1e-9, atol=1e-12 * np.abs(weighted).max())
