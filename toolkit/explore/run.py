@@ -43,8 +43,9 @@ Budget
 
 Failures
     A site that fails for a reason of its own (:class:`~.touch.SiteFailed`: no surface, a
-    curve too short, degenerate sampling, a patch too uncertain to enter a model) is stored as a failed row and the loop goes on; the
-    region around it is not chosen again (see Spacing). Fewer than three sites give
+    curve too short, degenerate sampling, a patch too uncertain to enter a model) is stored
+    as a failed row and the loop goes on; the region around it is not chosen again (see
+    Spacing). Fewer than three sites give
     a partial model: the patches alone are measured and written, no surface is merged (so
     no Poisson surface is ever invented over untouched space).
 
@@ -364,8 +365,8 @@ def measure_entry(spec: ExploreSpec, mesh: Mesh, reach: ReachableSurface, sites:
     t0 = time.perf_counter()
     model, why = merge_model(spec, sites)
     t1 = time.perf_counter()
-    errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"], seed=spec.seed,
-                           failed=failed)
+    errors = measure_model(model, sites, mesh, reach, m["covered_within_mm"], spacing_mm=m["spacing_mm"],
+                           seed=spec.seed, failed=failed)
     t2 = time.perf_counter()
     entry = {**errors.to_dict(), "n_failed": len(failed), "merge_s": t1 - t0, "measure_s": t2 - t1, "merge_error": why}
     return jsonable(entry), model
@@ -487,7 +488,8 @@ def run_strategy(
             site = touch_site(mesh, None, spec, point, approach, site_id=f"{strategy}-{order:04d}", order=order,
                               strategy=strategy, normal_guess=reach.normals[idx], nthreads=1, from_point=last)
         except SiteFailed as err:
-            row.update(status="failed", reason=err.reason, type=type(err).__name__, message=str(err), robot_s=err.robot_s)
+            row.update(status="failed", reason=err.reason, type=type(err).__name__, message=str(err),
+                       robot_s=err.robot_s)
             rows.put(row)
             fail(row)
         else:
@@ -898,14 +900,16 @@ def finish(p: _Prepared, res: ExploreOutcome, every: int | None = None) -> None:
                      "spacing_fraction": SPACING_FRACTION},
     }
     files = {k.partition(".")[2]: v for k, v in res.files.items() if k.startswith(shown + ".")}
-    state = "; ".join(([f"interrupted: {sum(len(r.sites) for r in res.runs.values())} sites stored, run the same "
-                        "command again to continue"] if res.interrupted else [])
-                      + [f"{key}: {e.get('message') or e.get('type')}" for key, e in res.errors.items()])
+    # how the run ended, on top of the report when not normally
+    ended = [f"{key}: {e.get('message') or e.get('type')}" for key, e in res.errors.items()]
+    if res.interrupted:
+        stored = sum(len(r.sites) for r in res.runs.values())
+        ended.insert(0, f"interrupted: {stored} sites stored, run the same command again to continue")
     try:
         res.files["report"] = Path(write_report(out, spec_name=spec.name, mesh=p.mesh, history=histories, model=model,
                                                 sites=sites, vertex_error=verr, numbers=jsonable(numbers),
-                                                view=res.files.get("view"), files=files,
-                                                failed={s: r.failed for s, r in res.runs.items()}, state=state))
+                                                view=res.files.get("view"), files=files, state="; ".join(ended),
+                                                failed={s: r.failed for s, r in res.runs.items()}))
         res.files["numbers"] = out / "numbers.json"
     except Exception as err:
         res.errors["report"] = _error_record(err, "writing the report")
