@@ -856,3 +856,154 @@ def test_gauss_newton_steps_reach_the_weighted_least_squares_fit_from_where_they
     # one step from the fit: the fit (a step of round-off)
     again = joint._gauss_newton(lay, 4, weights, weighted.copy(), steps=1)
     np.testing.assert_allclose(again, weighted, rtol=1e-9, atol=1e-12 * np.abs(weighted).max())
+
+
+def _upper(rng, q):
+    """A well-conditioned upper triangular ``(q, q)``: diagonal entries 1 to 2 of either sign,
+    the entries above it up to 0.3 (its condition number below 10 for q <= 8)."""
+    r = np.triu(rng.uniform(-0.3, 0.3, (q, q)), 1)
+    return r + np.diag(rng.uniform(1.0, 2.0, q) * rng.choice([-1.0, 1.0], q))
+
+
+def test_least_squares_is_numpys_least_squares_solution_full_rank_or_singular():
+    # _least_squares against np.linalg.lstsq: on well-conditioned matrices (LAPACK's QR) to
+    # 1e-12 of the solution, and on matrices with an exactly zero column (singular: dgels
+    # refuses them, info the column's number, from 1) the minimum-norm solution, the zero
+    # column's coefficient 0 to round-off.
+    rng = np.random.default_rng(11)
+    for m, n in ((20, 6), (7, 7), (41, 15)):
+        a, y = rng.standard_normal((m, n)), rng.standard_normal(m)
+        expected = np.linalg.lstsq(a, y, rcond=None)[0]
+        x = joint._least_squares(a, y)
+        assert x.shape == (n,)
+        np.testing.assert_allclose(x, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+    for zero in (0, 1, 5):  # dgels' info 1, 2 and 6
+        a, y = rng.standard_normal((20, 6)), rng.standard_normal(20)
+        a[:, zero] = 0.0
+        expected = np.linalg.lstsq(a, y, rcond=None)[0]
+        x = joint._least_squares(a, y)
+        assert x.shape == (6,) and abs(x[zero]) <= 1e-12 * np.abs(x).max()
+        np.testing.assert_allclose(x, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+
+
+def test_qr_r_is_the_triangular_factor_of_tall_square_and_wide_matrices():
+    # _qr_r against its definition: (min(m, n), n), exactly zero below the diagonal, and
+    # R^T R = A^T A (1e-12 of its largest entry); its diagonal numpy's R's up to sign. An
+    # empty matrix is LAPACK's error, raised (not a factor of garbage).
+    rng = np.random.default_rng(12)
+    for m, n in ((9, 5), (5, 5), (3, 5), (1, 4)):
+        a = rng.standard_normal((m, n))
+        r = joint._qr_r(a, np.tri(max(m, n), n, -1, dtype=bool))
+        assert r.shape == (min(m, n), n)
+        assert np.array_equal(r, np.triu(r)) and r.dtype == np.float64
+        gram = a.T @ a
+        np.testing.assert_allclose(r.T @ r, gram, rtol=0, atol=1e-12 * np.abs(gram).max())
+        np.testing.assert_allclose(np.abs(np.diag(r)), np.abs(np.diag(np.linalg.qr(a, mode="r"))), rtol=1e-12)
+    with pytest.raises(np.linalg.LinAlgError, match=r"^dgeqrf failed \(info -\d+\)$"):
+        joint._qr_r(np.zeros((0, 4)), np.tri(4, 4, -1, dtype=bool))
+
+
+def test_solve_upper_solves_the_triangle_and_its_transpose_and_refuses_a_singular_one():
+    # _solve_upper against np.linalg.solve of r and of r^T, for one and for several right-hand
+    # sides (1e-12 relative on matrices of condition below 10); a zero on the diagonal raises.
+    rng = np.random.default_rng(13)
+    for q in (1, 4, 8):
+        r = _upper(rng, q)
+        for y in (rng.standard_normal(q), rng.standard_normal((q, 3))):
+            np.testing.assert_allclose(joint._solve_upper(r, y), np.linalg.solve(r, y), rtol=1e-12, atol=1e-13)
+            np.testing.assert_allclose(joint._solve_upper(r, y, transposed=True), np.linalg.solve(r.T, y),
+                                       rtol=1e-12, atol=1e-13)
+            np.testing.assert_allclose(joint._solve_upper(r, y, False), np.linalg.solve(r, y), rtol=1e-12, atol=1e-13)
+    r = _upper(rng, 5)
+    r[2, 2] = 0.0
+    for transposed in (False, True):
+        with pytest.raises(np.linalg.LinAlgError, match="^singular triangular factor$"):
+            joint._solve_upper(r, np.ones(5), transposed)
+
+
+def test_inverse_upper_is_the_inverse_and_refuses_a_singular_triangle():
+    # _inverse_upper against np.linalg.inv (1e-12 relative, condition below 10), upper
+    # triangular; a zero on the diagonal (the first, or a later one) raises.
+    rng = np.random.default_rng(14)
+    for q in (1, 3, 8):
+        r = _upper(rng, q)
+        inverse = joint._inverse_upper(r)
+        np.testing.assert_allclose(inverse, np.linalg.inv(r), rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(np.triu(inverse), inverse, rtol=0, atol=0)
+    for zero in (0, 3):
+        r = _upper(rng, 5)
+        r[zero, zero] = 0.0
+        with pytest.raises(np.linalg.LinAlgError, match="^singular triangular factor$"):
+            joint._inverse_upper(r)
+
+
+def test_windows_factor_each_nested_window_of_the_ordered_rows_once():
+    # _windows against its definition: for each positive size (a size twice: one factor; 0:
+    # none) and all rows, the triangular factor R of [design | target] on the rows
+    # order[:size]: (min(size, q), q), exactly zero below the diagonal, R^T R the window's
+    # Gram matrix (1e-12 of its largest entry). Windows of 1 and 3 rows, fewer than the
+    # columns, too.
+    rng = np.random.default_rng(15)
+    n, p = 40, 6
+    design, target, order = rng.standard_normal((n, p)), rng.standard_normal(n), rng.permutation(n)
+    factors = joint._windows(design, target, order, np.array([25, 0, 1, 10, 3, 10]))
+    assert sorted(factors) == [1, 3, 10, 25, n]
+    full = np.column_stack([design, target])
+    for size, r in factors.items():
+        rows = full[order[:size]]
+        assert r.shape == (min(size, p + 1), p + 1)
+        assert np.array_equal(r, np.triu(r))
+        gram = rows.T @ rows
+        np.testing.assert_allclose(r.T @ r, gram, rtol=0, atol=1e-12 * np.abs(gram).max())
+    assert sorted(joint._windows(design, target, order, np.array([0]))) == [n]  # all rows only
+
+
+def test_a_fit_over_all_points_is_determined_and_a_forced_window_by_the_windows_rule(monkeypatch):
+    # _determined against its definition on the exact torus's layout: a window of all points
+    # (or more) determines every degree whatever its per-curve counts say; a smaller one
+    # exactly where _Layout.determines says so.
+    lay = _spied_exact_torus(monkeypatch, "_noise")["_noise"][0][0]
+    n = len(lay.z)
+    nothing = np.zeros(lay.n_curves, dtype=int)
+    verdicts = set()
+    for d in range(2, 9):
+        assert joint._determined(lay, d, n, nothing) is True
+        assert joint._determined(lay, d, n + 1, nothing) is True
+        for size in (n - 1, n // 2, 20, 12):
+            per_curve = np.full(lay.n_curves, size // lay.n_curves)
+            expected = bool(lay.determines(d, np.array([size]), per_curve[None])[0])
+            assert joint._determined(lay, d, size, per_curve) is expected
+            verdicts.add(expected)
+    assert verdicts == {True, False}
+
+
+def test_converged_means_no_step_component_above_1e14_of_the_largest_coefficient():
+    # _converged against its definition: the tolerance 1e-14 of the largest |coefficient|,
+    # whichever of the three it is; a step at exactly the tolerance converged, one component
+    # just above it not, whichever; a zero step of zero coefficients converged, a tiny step of
+    # them not (no absolute tolerance); a NaN coefficient, any of the three, never.
+    conv = joint._converged
+    for big in range(3):
+        quad = np.ones(3)
+        quad[big] = -100.0  # tolerance 1e-12
+        assert conv(np.full(3, 1e-12), quad) is True
+        assert conv(np.full(3, 0.5e-12), quad) is True
+        for i in range(3):
+            step = np.full(3, 0.5e-12)
+            step[i] = -1.01e-12
+            assert conv(step, quad) is False
+    assert conv(np.full(3, 1e-14), np.array([1.0, 0.0, 0.0])) is True  # exactly at the tolerance
+    for i in range(3):
+        step = np.zeros(3)
+        step[i] = 1e-14
+        assert conv(step, np.array([0.0, 0.0, 1.0])) is True
+        step[i] = np.nextafter(1e-14, 1.0)
+        assert conv(step, np.array([0.0, 0.0, 1.0])) is False
+    assert conv(np.zeros(3), np.full(3, 1e-3)) is True
+    assert conv(np.full(3, 2e-17), np.full(3, 1e-3)) is False  # 1e-14 of 1e-3, not of 1
+    assert conv(np.zeros(3), np.zeros(3)) is True
+    assert conv(np.full(3, 1e-16), np.zeros(3)) is False
+    for i in range(3):
+        quad = np.array([1.0, 2.0, 3.0])
+        quad[i] = np.nan
+        assert conv(np.zeros(3), quad) is False
