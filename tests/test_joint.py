@@ -363,17 +363,23 @@ def test_the_model_change_of_straying_curves_joins_every_reported_error():
         assert out.normal_std == pytest.approx(np.hypot(fit.normal_std, angle), rel=1e-6, abs=0)
 
 
-def _principal_jacobian(b, rho):
-    """``d (k1, k2) / d b`` ``(2, p)`` by central differences of the closed form
-    (:func:`toolkit.joint._principal`), independent of :func:`toolkit.joint._principal_gradient`."""
-    jac = np.zeros((2, len(b)))
-    for i in range(1, 6):  # k depends on b[1:6] only
-        h = 1e-6 * max(abs(b[i]), 1e-3)
+def _central(f, b, steps):
+    """Central differences ``(m, p)`` of ``f`` ``(p,) -> (m,)`` at ``b``, step ``steps[i]`` in
+    ``b[i]`` (zero: that column left 0)."""
+    cols = []
+    for i, h in enumerate(steps):
         up, down = b.copy(), b.copy()
         up[i] += h
         down[i] -= h
-        jac[:, i] = (joint._principal(up, rho) - joint._principal(down, rho)) / (2 * h)
-    return jac
+        cols.append((f(up) - f(down)) / (2 * h) if h else np.zeros_like(f(b)))
+    return np.array(cols).T
+
+
+def _principal_jacobian(b, rho):
+    """``d (k1, k2) / d b`` ``(2, p)`` by central differences of the closed form
+    (:func:`toolkit.joint._principal`), independent of :func:`toolkit.joint._principal_gradient`."""
+    steps = [1e-6 * max(abs(x), 1e-3) if 1 <= i < 6 else 0.0 for i, x in enumerate(b)]  # k depends on b[1:6] only
+    return _central(lambda c: joint._principal(c, rho), b, steps)
 
 
 def _window_fit(design, target, rows, q, var_scale, rho):
@@ -759,18 +765,6 @@ def test_at_an_exact_umbilic_the_result_takes_the_first_principal_direction(monk
     fit = real(*args)
     assert fit.k1 == fit.k2 == pytest.approx(-0.4 / lay.rho**2, rel=1e-15, abs=0)
     np.testing.assert_allclose(fit.d1, lay.axes[:, 0], rtol=0, atol=1e-15)
-
-
-def _central(f, b, steps):
-    """Central differences ``(m, p)`` of ``f`` ``(p,) -> (m,)`` at ``b``, step ``steps[i]`` in
-    ``b[i]`` (zero: that column left 0)."""
-    cols = []
-    for i, h in enumerate(steps):
-        up, down = b.copy(), b.copy()
-        up[i] += h
-        down[i] -= h
-        cols.append((f(up) - f(down)) / (2 * h) if h else np.zeros_like(f(b)))
-    return np.array(cols).T
 
 
 @pytest.mark.parametrize("slopes, quad", [
