@@ -45,6 +45,12 @@ MIN_SITES = 3
 MIN_FUSED_POINTS = 20
 """Fewest fused samples :func:`merge_patches` reconstructs a surface from."""
 
+SPACING_MM = 1.0
+"""Default sample spacing and fusion cell of :func:`merge_patches`, mm."""
+
+POISSON_DEPTH = 8
+"""Default octree depth of :func:`merge_patches`' Poisson reconstruction."""
+
 DENSITY_QUANTILE = 0.05
 """Default share of the Poisson vertices of lowest density trimmed (:func:`merge_patches`)."""
 
@@ -258,7 +264,7 @@ def _domain_grid(site: SitePatch, spacing_mm: float) -> np.ndarray:
     return xy[_inside_convex(site.domain, xy)]
 
 
-def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = 1.0, max_sigma_mm: float | None = None) -> PatchSamples:
+def sample_patches(sites: Sequence[SitePatch], spacing_mm: float = SPACING_MM, max_sigma_mm: float | None = None) -> PatchSamples:
     """Sample each patch on a square grid of ``spacing_mm`` over its domain.
 
     Parameters
@@ -393,8 +399,8 @@ def _heights_over(site: SitePatch, points: np.ndarray, normals: np.ndarray, max_
 def merge_patches(
     sites: Sequence[SitePatch],
     *,
-    spacing_mm: float = 1.0,
-    poisson_depth: int = 8,
+    spacing_mm: float = SPACING_MM,
+    poisson_depth: int = POISSON_DEPTH,
     density_quantile: float = DENSITY_QUANTILE,
     max_gap_mm: float | None = None,
     max_sigma_mm: float | None = MAX_SIGMA_MM,

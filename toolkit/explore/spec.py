@@ -25,7 +25,7 @@ import numpy as np
 
 from ..plan import CURVE_COUNTS
 from ..scene import SCHEMA, SceneError, read_toml, validate_scene
-from .merge import DENSITY_QUANTILE, MAX_GAP_SPACINGS
+from .merge import DENSITY_QUANTILE, MAX_GAP_SPACINGS, POISSON_DEPTH, SPACING_MM
 
 
 class ExploreSpecError(ValueError):
@@ -101,8 +101,8 @@ EXPLORE_SCHEMA: dict[str, dict[str, tuple[_Check, str, Any]]] = {
         "speed_mm_s": (_positive, "a positive number (mm/s)", 20.0),
     },
     "merge": {
-        "spacing_mm": (_positive, "a positive number (mm)", 1.0),
-        "poisson_depth": (lambda v: _int_ge(4)(v) and v <= 12, "an integer from 4 to 12", 8),
+        "spacing_mm": (_positive, "a positive number (mm)", SPACING_MM),
+        "poisson_depth": (lambda v: _int_ge(4)(v) and v <= 12, "an integer from 4 to 12", POISSON_DEPTH),
         "density_quantile": (lambda v: _number(v) and 0 <= v < 1, "a number in [0, 1)", DENSITY_QUANTILE),
         "max_gap_mm": (_positive, "a positive number (mm)", None),  # MAX_GAP_SPACINGS x spacing_mm
         "covered_within_mm": (_positive, "a positive number (mm)", 2.0),
