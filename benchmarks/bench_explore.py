@@ -16,7 +16,8 @@ Figures:
 2. active against uniform: the sites each needs to reach the uniform strategy's final
    coverage and Chamfer distance together (:func:`toolkit.explore.compare.sites_to_reach`,
    the report's comparison). Target: the active strategy needs at least 30 % fewer. Beside
-   it, what any strategy could at best do (:func:`coverage_bound`): the fewest sites that
+   it, each strategy's sites tried to get them (the failed touches included) and robot
+   seconds, and the savings in those; then what any strategy could at best do (:func:`coverage_bound`): the fewest sites that
    would reach that coverage if every site covered as much as the largest footprints of the
    sites seen (both strategies) and no two overlapped.
 3. cost: merging the ellipsoid's first 50 uniform sites on one core (median of 5,
@@ -49,7 +50,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from toolkit.execution.engine import LocalEngine  # noqa: E402
-from toolkit.explore.compare import describe_targets, sites_to_reach  # noqa: E402
+from toolkit.explore.compare import describe_counts, describe_saving, describe_targets, sites_to_reach  # noqa: E402
 from toolkit.explore.run import ExploreOutcome, explore, explore_many, load_mesh  # noqa: E402
 from toolkit.explore.spec import ExploreSpec, parse_explore  # noqa: E402
 from toolkit.explore.touch import site_scene, touch_site  # noqa: E402
@@ -138,16 +139,15 @@ def report_objects(results: list[ExploreOutcome]) -> dict[str, list[bool | None]
         ok = None if cmp["sites"]["uniform"] is None else (sav is not None and sav >= SAVING_TARGET)
         met["saving"].append(ok)
         na = cmp["sites"]["active"]
-        ru, ra = cmp["robot_s"].get("uniform"), cmp["robot_s"].get("active")
-        robot = "" if ru is None or ra is None else f" (robot s: uniform {ru:.0f}, active {ra:.0f})"
         alone = sites_to_reach(hist, keys=("chamfer_mm",))
         nu = cmp["sites"]["uniform"]
         bound = coverage_bound(res, cmp["targets"]["coverage"])
         allowed = "-" if nu is None else str(int(np.floor((1 - SAVING_TARGET) * nu)))
-        print(f"{res.spec.name:10s} {describe_targets(cmp)}: uniform {nu} sites, active "
-              f"{'never (within ' + str(len(res.runs['active'].sites)) + ')' if na is None else na} sites{robot}; saving "
-              f"{'-' if sav is None else f'{100 * sav:.0f} %'}: {verdict(ok)}; Chamfer alone: uniform "
-              f"{alone['sites']['uniform']}, active {alone['sites']['active']}")
+        print(f"{res.spec.name:10s} {describe_targets(cmp)}: uniform {describe_counts(cmp, 'uniform')}, active "
+              f"{'never (within ' + str(len(res.runs['active'].sites)) + ' sites)' if na is None else describe_counts(cmp, 'active')}; "
+              f"saving {'-' if sav is None else f'{100 * sav:.0f} %'}: {verdict(ok)}"
+              + (f" ({describe_saving(cmp)})" if sav is not None else "")
+              + f"; Chamfer alone: uniform {alone['sites']['uniform']}, active {alone['sites']['active']}")
         print(f"{'':10s} the target allows at most {allowed} sites; any strategy needs at least {bound['sites']} for that "
               f"coverage of {bound['area_mm2']:.0f} mm^2 (site footprints: median {bound['median_mm2']:.0f} mm^2, largest "
               f"{bound['max_mm2']:.0f} mm^2, none overlapping), {np.ceil(cmp['targets']['coverage'] * bound['area_mm2'] / bound['median_mm2']):.0f} "

@@ -20,7 +20,7 @@ import trimesh
 from toolkit._open3d import o3d
 from toolkit.explore.export import error_colors, error_scale, write_model
 from toolkit.explore.merge import MergedModel, Overlap, PatchSamples
-from toolkit.explore.compare import describe_targets, sites_to_reach
+from toolkit.explore.compare import describe_counts, describe_saving, describe_targets, sites_to_reach
 from toolkit.explore.report import check_history, write_report
 from toolkit.explore.site import SitePatch
 from toolkit.explore.view import VIEW_FACES, NoDisplay, show, view_figure, write_view
@@ -277,6 +277,37 @@ def test_sites_to_reach_compares_the_strategies_on_the_uniform_final_error():
     got = sites_to_reach({"uniform": dip, "active": [{"n_sites": 3, "chamfer_mm": 0.14}]}, keys=("chamfer_mm",))
     assert got["targets"] == {"chamfer_mm": 0.15} and got["sites"] == {"uniform": 4, "active": 3}
     assert got["saving"] == pytest.approx(0.25)
+    # entries without n_failed (an old store): the sites tried are not known
+    assert got["touches"] == {"uniform": None, "active": None} and got["touch_saving"] is None
+
+
+def test_sites_to_reach_counts_the_failed_touches_beside_the_sites():
+    # uniform fails one touch in five, active one in two: fewer sites, more tries
+    history = {s: [dict(e, n_failed=e["n_sites"] // k) for e in entries]
+               for (s, entries), k in zip(_history().items(), (5, 2))}
+    got = sites_to_reach(history, keys=("chamfer_mm",))
+    first = got["sites"]["active"]
+    assert got["sites"]["uniform"] == 12 and first < 12
+    assert got["touches"] == {"uniform": 12 + 12 // 5, "active": first + first // 2}
+    assert got["touch_saving"] == pytest.approx(1 - (first + first // 2) / 14)
+    assert describe_counts(got, "uniform") == "12 sites (14 tried, 150 robot s)"
+    assert describe_counts(got, "active") == f"{first} sites ({first + first // 2} tried, {12.5 * first:,.0f} robot s)"
+    saving = 1 - first / 12
+    assert describe_saving(got) == (f"{100 * saving:.0f} % fewer sites, {100 * got['touch_saving']:.0f} % fewer tried, "
+                                    f"{100 * saving:.0f} % fewer robot seconds")
+    # a strategy that needs more is said so, and one that never reaches has no saving
+    # (uniform ends at 0.4 / 6 mm after 6 sites; 0.6 / n reaches that at 12)
+    slow = [dict(e, chamfer_mm=0.6 / e["n_sites"]) for e in history["uniform"]]
+    more = sites_to_reach({"uniform": history["uniform"][:3], "active": slow}, keys=("chamfer_mm",))
+    assert more["sites"] == {"uniform": 6, "active": 12}
+    assert describe_saving(more) == "100 % more sites, 100 % more tried, 100 % more robot seconds"
+    never = sites_to_reach({"uniform": history["uniform"], "active": [dict(e, chamfer_mm=1.0) for e in history["active"]]})
+    assert describe_counts(never, "active") == "never" and describe_saving(never) == ""
+    assert never["touches"]["active"] is None and never["touch_saving"] is None
+    # no robot-time model: the counts alone
+    bare = sites_to_reach({s: [dict(e, robot_s=None) for e in h] for s, h in history.items()}, keys=("chamfer_mm",))
+    assert describe_counts(bare, "uniform") == "12 sites (14 tried)"
+    assert describe_saving(bare) == f"{100 * saving:.0f} % fewer sites, {100 * got['touch_saving']:.0f} % fewer tried"
 
 
 def test_a_partial_model_is_reported_without_a_surface(scene, tmp_path: Path):

@@ -160,6 +160,29 @@ def test_sites_are_never_chosen_twice_nor_next_to_each_other(tmp_path):
         assert [h["n_sites"] for h in res.runs[s].history] == [3, 4, 6]
 
 
+def test_the_summary_compares_the_strategies_by_sites_tried_and_robot_seconds_too(tmp_path, capsys):
+    from toolkit.explore.cli import print_outcome
+
+    spec = write_spec(tmp_path, strategy="both", budget="sites = 4", extra="\n[robot]\n")
+    res = explore(spec, tmp_path / "o", engine=InlineEngine(), progress=False)
+    cmp = res.comparison
+    for s in ("uniform", "active"):
+        entries = res.runs[s].history
+        assert all(e["n_failed"] == len([f for f in res.runs[s].failed if f["order"] < e["n_sites"] + e["n_failed"]])
+                   for e in entries)
+    capsys.readouterr()
+    print_outcome(res)
+    line = next(x for x in capsys.readouterr().out.splitlines() if "the uniform strategy's final" in x)
+    n_u = cmp["sites"]["uniform"]
+    assert f"uniform {n_u} sites ({cmp['touches']['uniform']} tried, {cmp['robot_s']['uniform']:,.0f} robot s)" in line
+    if cmp["sites"]["active"] is None:
+        assert line.startswith("  active does not reach the uniform strategy's final coverage (")
+    else:
+        n_a = cmp["sites"]["active"]
+        assert f"active {n_a} sites ({cmp['touches']['active']} tried, " in line
+        assert line.endswith(f"% {'fewer' if n_a <= n_u else 'more'} robot seconds"), line
+
+
 # ----------------------------------------------------------------------------- Ctrl-C
 
 

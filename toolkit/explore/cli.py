@@ -14,7 +14,7 @@ from ..execution.tasks import FolderBusy
 from ..mesh import MeshFileError
 from ..cli import check_out_folder, error_text, int_option, meshes_dir_option
 from ..scene import MESHES_ENV, SceneError
-from .compare import describe_targets
+from .compare import describe_counts, describe_saving, describe_targets
 from .merge import MIN_SITES
 from .reach import NothingReachable
 from .run import STRATEGIES, ExploreError, ExploreOutcome, explore_many
@@ -114,12 +114,14 @@ def print_outcome(res: ExploreOutcome) -> None:
             print(_line(s, res))
     cmp = res.comparison
     if cmp is not None:
-        n_u, n_a = cmp["sites"].get("uniform"), cmp["sites"].get("active")
         what = describe_targets(cmp)
-        if n_a is None:
-            print(f"  active does not reach {what} together within its {len(res.runs['active'].sites)} sites")
+        if cmp["sites"].get("active") is None:
+            print(f"  active does not reach {what} together within its {len(res.runs['active'].sites)} sites; "
+                  f"uniform {describe_counts(cmp, 'uniform')}")
         else:
-            print(f"  sites to reach {what} together: active {n_a}, uniform {n_u} ({100 * cmp['saving']:.0f} % fewer)")
+            saving = describe_saving(cmp)
+            print(f"  to reach {what} together: active {describe_counts(cmp, 'active')}, uniform "
+                  f"{describe_counts(cmp, 'uniform')}" + (f": {saving}" if saving else ""))
     for s, err in res.errors.items():
         print(f"touchpatch explore: {res.spec.name} {s} raised {err.get('type')}: {err.get('message')}; its finished "
               "sites are stored and it continues on the next start", file=sys.stderr)

@@ -38,10 +38,13 @@ def sites_to_reach(history: Mapping[str, Sequence[Mapping[str, Any]]], keys: Seq
     -------
     dict or None
         ``{"keys", "targets": {key: value}, "reference", "sites": {strategy: n or None},
-        "robot_s": {strategy: s or None}, "saving": 1 - n_other / n_reference or None}``
-        (``saving`` for the one other strategy when there are exactly two, e.g. ``active``
-        against ``uniform``; ``n`` None: never reached); None when the reference strategy has
-        no finite final value of some key.
+        "touches": {strategy: t or None}, "robot_s": {strategy: s or None},
+        "saving": 1 - n_other / n_reference or None, "touch_saving": 1 - t_other / t_reference
+        or None}``: ``n`` the sites that gave a patch, ``t`` the sites tried to get them (the
+        failed ones among them included: the entries' ``n_failed``; None where an entry has
+        none), both None where never reached; the savings for the one other strategy when
+        there are exactly two, e.g. ``active`` against ``uniform``. None when the reference
+        strategy has no finite final value of some key.
     """
     ref = history.get(reference)
     targets = {k: ref[-1].get(k) for k in keys} if ref else {}
@@ -53,17 +56,52 @@ def sites_to_reach(history: Mapping[str, Sequence[Mapping[str, Any]]], keys: Seq
                    for k, t in targets.items())
 
     sites: dict[str, int | None] = {}
+    touches: dict[str, int | None] = {}
     robot: dict[str, float | None] = {}
     for strategy, entries in history.items():
         hit = next((e for e in entries if reached(e)), None)
         sites[strategy] = None if hit is None else int(hit["n_sites"])
+        failed = None if hit is None else hit.get("n_failed")
+        touches[strategy] = None if failed is None else int(hit["n_sites"]) + int(failed)
         robot[strategy] = None if hit is None else hit.get("robot_s")
     others = [s for s in history if s != reference]
-    saving = None
-    if len(others) == 1 and sites[others[0]] is not None and sites[reference]:
-        saving = 1.0 - sites[others[0]] / sites[reference]
+
+    def saving(counts: Mapping[str, int | None]) -> float | None:
+        if len(others) == 1 and counts[others[0]] is not None and counts[reference]:
+            return 1.0 - counts[others[0]] / counts[reference]
+        return None
+
     return {"keys": tuple(keys), "targets": {k: float(t) for k, t in targets.items()}, "reference": reference,
-            "sites": sites, "robot_s": robot, "saving": saving}
+            "sites": sites, "touches": touches, "robot_s": robot, "saving": saving(sites),
+            "touch_saving": saving(touches)}
+
+
+def describe_counts(compared: Mapping[str, Any], strategy: str) -> str:
+    """``"60 sites (72 tried, 1,850 robot s)"``: what ``strategy`` needed to reach the
+    targets of ``compared`` (:func:`sites_to_reach`), or ``"never"``; the sites tried and
+    the robot seconds where known."""
+    n = compared["sites"].get(strategy)
+    if n is None:
+        return "never"
+    extra = [f"{compared['touches'][strategy]} tried" if compared.get("touches", {}).get(strategy) is not None else "",
+             f"{compared['robot_s'][strategy]:,.0f} robot s" if compared["robot_s"].get(strategy) is not None else ""]
+    extra = [x for x in extra if x]
+    return f"{n} sites" + (f" ({', '.join(extra)})" if extra else "")
+
+
+def describe_saving(compared: Mapping[str, Any]) -> str:
+    """``"25 % fewer sites, 18 % fewer tried, 4 % more robot seconds"``: the other strategy's
+    saving against the reference (:func:`sites_to_reach`), by every count known; ``""``
+    where it is not compared."""
+    ref, others = compared["reference"], [s for s in compared["sites"] if s != compared["reference"]]
+    if compared["saving"] is None or len(others) != 1:
+        return ""
+    robot = compared["robot_s"]
+    robot_saving = (1.0 - robot[others[0]] / robot[ref] if robot.get(others[0]) is not None and robot.get(ref)
+                    else None)
+    parts = [(compared["saving"], "sites"), (compared.get("touch_saving"), "tried"), (robot_saving, "robot seconds")]
+    return ", ".join(f"{abs(100 * x):.0f} % {'fewer' if x >= 0 else 'more'} {what}" for x, what in parts
+                     if x is not None)
 
 
 def describe_targets(compared: Mapping[str, Any]) -> str:

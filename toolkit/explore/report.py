@@ -29,7 +29,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from ..mesh import Mesh  # noqa: E402
 from ..report import Col, Report, _downsample, _view_basis  # noqa: E402
 from .export import ERROR_CMAP, check_vertex_error, error_scale, patch_samples, site_colors  # noqa: E402
-from .compare import describe_targets, sites_to_reach  # noqa: E402
+from .compare import describe_counts, describe_saving, describe_targets, sites_to_reach  # noqa: E402
 from .site import SitePatch  # noqa: E402
 
 if TYPE_CHECKING:  # annotations only: the merged model is duck-typed here
@@ -328,11 +328,12 @@ def _findings(final: Mapping[str, Mapping[str, Any]], compared: Mapping[str, Any
                    f"{_fmt(e.get('curvature_rel_median'), '.3f')} (rel., vs {e.get('curvature_truth') or '-'}).")
     if compared is not None and len(compared["sites"]) > 1:
         ref = compared["reference"]
-        parts = [f"{s} {'never' if n is None else f'after {n} sites'}" for s, n in compared["sites"].items()]
+        parts = [f"{s} {'never' if n is None else 'after ' + describe_counts(compared, s)}"
+                 for s, n in compared["sites"].items()]
         text = f"Reaching {describe_targets(compared)} together: " + ", ".join(parts)
         if compared["saving"] is not None:
             other = next(s for s in compared["sites"] if s != ref)
-            text += f" ({other} needs {100 * compared['saving']:.0f} % fewer sites)"
+            text += f" ({other} needs {describe_saving(compared)})"
         out.append(text + ".")
     return out
 
@@ -453,10 +454,12 @@ def write_report(folder: str | Path, *, spec_name: str, mesh: Mesh, history: Map
         rep.table(f"history_{strategy}", [final_row(strategy, e) for e in entries], FINAL_COLUMNS,
                   f"strategy {strategy}: the model measured after each number of sites")
     if compared is not None:
-        rep.table("sites_to_reach", [{"strategy": s, "sites": n, "robot_s": compared["robot_s"][s]}
-                                     for s, n in compared["sites"].items()],
-                  [Col("strategy", "strategy"), Col("sites", "sites needed"), Col("robot_s", "robot time (s)", ".1f")],
-                  f"sites each strategy needs to reach {describe_targets(compared)} together; '-': not reached")
+        rep.table("sites_to_reach", [{"strategy": s, "sites": n, "touches": compared["touches"].get(s),
+                                      "robot_s": compared["robot_s"][s]} for s, n in compared["sites"].items()],
+                  [Col("strategy", "strategy"), Col("sites", "sites needed"), Col("touches", "sites tried"),
+                   Col("robot_s", "robot time (s)", ".1f")],
+                  f"sites each strategy needs to reach {describe_targets(compared)} together, and the sites it "
+                  "tried to get them (failed touches included); '-': not reached")
 
     rep.section("Disagreement where patches overlap")
     if model is None:

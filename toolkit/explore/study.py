@@ -76,7 +76,7 @@ def build_explore(report: Any, results: dict[str, dict[str, Any]], cfg: Any) -> 
     Chamfer distance together.
     Returns the summary (``findings``, ``final``, ``comparison``)."""
     from ..report import Col
-    from .compare import describe_targets, sites_to_reach
+    from .compare import describe_counts, describe_saving, describe_targets, sites_to_reach
     from .report import FINAL_COLUMNS, fig_history, final_row
 
     runs = {s: results.get(f"ex-{OBJECT}-{s}") for s in STRATEGIES}
@@ -118,12 +118,12 @@ def build_explore(report: Any, results: dict[str, dict[str, Any]], cfg: Any) -> 
             f"{row['strategy']}: {row['n_sites']} sites cover {row['coverage_pct']:.1f} %; no merged surface "
             f"({row.get('merge_error')})")
     if compared is not None:
-        na, nu = compared["sites"].get("active"), compared["sites"].get("uniform")
-        target = describe_targets(compared)
-        findings.append(f"The active strategy reaches {target} together after {na} sites, the uniform after {nu}"
-                        + (f" ({100 * compared['saving']:.0f} % fewer)" if compared.get("saving") is not None else "")
-                        if na is not None else f"The active strategy does not reach {target} together within its "
-                        f"{runs['active']['n_sites']} sites (the uniform: {nu}).")
+        target, saving = describe_targets(compared), describe_saving(compared)
+        findings.append(f"The active strategy reaches {target} together after {describe_counts(compared, 'active')}, "
+                        f"the uniform after {describe_counts(compared, 'uniform')}" + (f": {saving}" if saving else "")
+                        if compared["sites"].get("active") is not None else
+                        f"The active strategy does not reach {target} together within its "
+                        f"{runs['active']['n_sites']} sites (the uniform: {describe_counts(compared, 'uniform')}).")
     return {"findings": findings, "final": {r["strategy"]: {k: r.get(k) for k in ("n_sites", "coverage", "chamfer_mm",
                                                                                   "model_to_mesh_mean_mm", "robot_s")}
                                             for r in rows},
