@@ -8,6 +8,7 @@ around them, so every distance is known in closed form.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from html.parser import HTMLParser
@@ -217,6 +218,7 @@ def test_show_without_a_display_points_at_the_html_view(scene, monkeypatch):
 
 def test_report_numbers_equal_the_inputs_and_the_page_is_self_contained(scene, tmp_path: Path):
     mesh, model, sites, error = scene
+    sites = [dataclasses.replace(sites[0], cut_points=(0, 3, 4)), *sites[1:]]  # the first site's curves jumped
     out = tmp_path / "ellipsoid"
     files = write_model(out, model, sites, vertex_error=error)
     view = write_view(out / "view.html", mesh, model, sites, error)
@@ -236,6 +238,7 @@ def test_report_numbers_equal_the_inputs_and_the_page_is_self_contained(scene, t
     rows = data["tables"]["sites"]["rows"]
     assert [r["site_id"] for r in rows] == [s.site_id for s in sites]
     assert rows[0]["k1_per_mm"] == pytest.approx(-1 / R) and rows[0]["dk_per_mm"] == 0.0
+    assert [r["cut"] for r in rows] == [7] + [0] * (len(sites) - 1)
     final = {r["strategy"]: r for r in data["tables"]["final"]["rows"]}
     assert final["active"]["chamfer_mm"] == history["active"][-1]["chamfer_mm"]
     assert final["uniform"]["coverage_pct"] == pytest.approx(96.0)

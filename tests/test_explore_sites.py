@@ -11,7 +11,8 @@ from toolkit.explore.reach import NothingReachable, ReachableSurface, reachable_
 from toolkit.explore.site import SitePatch
 from toolkit.explore.sites import NoSiteLeft, next_active, next_uniform, predicted_error, site_planes
 from toolkit.explore.spec import validate_explore
-from toolkit.explore.touch import SiteFailed, touch_site
+from toolkit.curves import DataCurve
+from toolkit.explore.touch import SiteFailed, cut_at_jumps, touch_site
 from toolkit.geometry import frame_matrix, orthonormal_basis
 from toolkit.mesh import Mesh, builtin_mesh, load_mesh
 from toolkit.sampling_points import boundary_distance
@@ -362,13 +363,51 @@ def test_a_site_on_a_scan_keeps_libigl_truth(scan_path):
     assert angle_deg(site.normal, np.asarray(site.truth["normal"])) < 5.0
 
 
-def test_a_curve_jumping_onto_another_part_fails_the_site():
-    # beside the block's shadow on the plate, some samples of a curve land on the block's top
+def test_a_curve_is_cut_at_the_jumps_nearest_the_reference_point():
+    x = np.arange(21) * 0.5
+    z = np.where((x > 2.2) & (x < 7.8), 0.0, 20.0)  # on the surface from 2.5 to 7.5 mm, 20 mm off beyond
+    z[[0, 1]] = 40.0  # a second jump farther out
+    curve = DataCurve(np.column_stack([x, np.zeros_like(x), z]), [0, 1.0, 0], [0, 0, -1.0], name="c")
+    part, jump = cut_at_jumps(curve, np.array([5.0, 0.0, 0.0]), 0.5)
+    assert part.name == "c" and jump == np.hypot(0.5, 20.0)
+    np.testing.assert_array_equal(part.points, curve.points[5:16])  # x 2.5 to 7.5
+    np.testing.assert_array_equal(part.plane_normal, curve.plane_normal)
+    np.testing.assert_array_equal(part.approach, curve.approach)
+    # from a reference point on the far part, that part (between the two jumps) is kept
+    part, jump = cut_at_jumps(curve, np.array([1.0, 0.0, 20.0]), 0.5)
+    np.testing.assert_array_equal(part.points, curve.points[2:5])
+    assert jump == np.hypot(0.5, 20.0)
+    # at the curve's first contact, up to the first jump; a curve that does not jump is itself
+    assert len(cut_at_jumps(curve, curve.points[0], 0.5)[0]) == 2
+    smooth = DataCurve(curve.points * [1, 1, 0], [0, 1.0, 0], [0, 0, -1.0])
+    assert cut_at_jumps(smooth, np.zeros(3), 0.5) == (smooth, 0.0)
+    # the limit is four times the median step (0.5 mm) or the spacing, whichever is longer: a
+    # step of 1.965 mm is no jump, one of 2.256 mm is unless the spacing is over 0.564 mm
+    def step(dz: float) -> DataCurve:
+        return DataCurve(np.column_stack([x, np.zeros_like(x), np.where(x > 5.2, dz, 0.0)]), [0, 1.0, 0], [0, 0, -1.0])
+    assert cut_at_jumps(step(1.9), np.zeros(3), 0.5)[1] == 0.0 and cut_at_jumps(step(1.9), np.zeros(3), 0.3)[1] == 0.0
+    assert len(cut_at_jumps(step(2.2), np.zeros(3), 0.5)[0]) == 11
+    assert cut_at_jumps(step(2.2), np.zeros(3), 0.6)[1] == 0.0
+
+
+def test_a_curve_jumping_onto_another_part_is_cut_there_or_fails_the_site():
+    # beside the block's shadow on the plate, some samples of a curve land on the block's top:
+    # the curve is cut there, and the site is a patch of the plate
     mesh = _boxes()
     spec = spec_of("boxes.ply", approach={"directions": [[0, 0, -1]]})
-    with pytest.raises(SiteFailed, match=r"site 'j': curve data\d jumps 20 mm between neighbouring contacts") as info:
-        touch_site(mesh, None, spec, np.array([8.0, 1.0, 2.0]), np.array([0, 0, -1.0]), site_id="j", order=0,
-                   strategy="uniform", normal_guess=np.array([0, 0, 1.0]))
+    site = touch_site(mesh, None, spec, np.array([8.0, 1.0, 2.0]), np.array([0, 0, -1.0]), site_id="j", order=0,
+                      strategy="uniform", normal_guess=np.array([0, 0, 1.0]))
+    assert len(site.cut_points) == 3 and sum(n > 0 for n in site.cut_points) >= 1
+    assert np.all(np.abs(np.vstack(site.curves)[:, 2] - 2.0) < 0.15)  # the plate's top only (noise 0.02 mm)
+    assert max(abs(site.k1), abs(site.k2)) < 0.005 and angle_deg(site.normal, np.array([0, 0, 1.0])) < 0.5
+    assert SitePatch.from_row(site.to_row()).cut_points == site.cut_points
+    # ... unless what is left is too short for a curve
+    with pytest.raises(SiteFailed, match=r"^site 'j': curve data\d jumps 20 mm between neighbouring contacts \(more "
+                       r"than 4 times its median step or the spacing\): it leaves the local surface, where \d+ of its "
+                       r"\d+ contacts lie, fewer than the 25 a curve needs$") as info:
+        touch_site(mesh, None, spec_of("boxes.ply", approach={"directions": [[0, 0, -1]]}, sensor={"min_points": 25}),
+                   np.array([8.0, 1.0, 2.0]), np.array([0, 0, -1.0]), site_id="j", order=0, strategy="uniform",
+                   normal_guess=np.array([0, 0, 1.0]))
     assert info.value.reason == "curve_leaves_surface"
     # far from the block the plate is touched and flat
     site = touch_site(mesh, None, spec, np.array([-10.0, -10.0, 2.0]), np.array([0, 0, -1.0]), site_id="f", order=0,

@@ -475,7 +475,20 @@ def run_pipeline(
     DegenerateSampling
         The sampling planes cannot determine the curvatures.
     """
-    run = sense_scene(scene, mesh, sensor, run, libigl=libigl)
+    return reconstruct_scene(scene, mesh, sense_scene(scene, mesh, sensor, run, libigl=libigl), validation=validation)
+
+
+def reconstruct_scene(scene: Scene, mesh: Mesh, run: SceneRun, *, validation: bool = True) -> SceneRun:
+    """The reconstruction half of :func:`run_pipeline`, on the curves of a sensed ``run``
+    (:func:`sense_scene`): the estimate, the plain and the regularised patch, and the mesh
+    validation unless ``validation`` is false, filling ``run`` as it goes. Whoever edits the
+    sensed curves first (an exploration cutting a curve where it jumps) continues here.
+
+    Raises
+    ------
+    DegenerateSampling
+        The sampling planes cannot determine the curvatures.
+    """
     p = run.reference
     est = run.estimate = run.stage("estimate", lambda: estimate_curvature(run.data, p, **estimate_options(scene)))
     run.plain = run.stage("patch_plain", lambda: fit_patch(run.data, est, **patch_options(scene, regularised=False)))

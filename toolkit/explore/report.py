@@ -107,7 +107,8 @@ def final_row(strategy: str, e: Mapping[str, Any]) -> dict[str, Any]:
 
 def site_rows(sites: Sequence[SitePatch]) -> list[dict[str, Any]]:
     """One row per site: where, what it estimated and its own errors (and the truth's, when
-    known: ``dk`` = max |k_i - k_i true|, 1/mm)."""
+    known: ``dk`` = max |k_i - k_i true|, 1/mm), and the contacts its curves lost where they
+    jumped (``cut``, :attr:`SitePatch.cut_points` summed)."""
     rows = []
     for s in sites:
         t = s.truth or {}
@@ -118,7 +119,8 @@ def site_rows(sites: Sequence[SitePatch]) -> list[dict[str, Any]]:
                      "x": float(s.point[0]), "y": float(s.point[1]), "z": float(s.point[2]),
                      "k1": s.k1, "k2": s.k2, "k1_std": s.k1_std, "k2_std": s.k2_std,
                      "normal_std": float(np.degrees(s.normal_std)), "radius": s.radius_mm,
-                     "residual": s.residual_rms_mm, "robot_s": s.robot_s, "dk": dk, "truth": t.get("source")})
+                     "residual": s.residual_rms_mm, "cut": sum(s.cut_points), "robot_s": s.robot_s, "dk": dk,
+                     "truth": t.get("source")})
     return rows
 
 
@@ -127,8 +129,8 @@ SITE_COLUMNS = (
     Col("y", "y (mm)", ".2f"), Col("z", "z (mm)", ".2f"), Col("k1", "k1 (1/mm)", ".4f"), Col("k2", "k2 (1/mm)", ".4f"),
     Col("k1_std", "k1 std (1/mm)", ".1e"), Col("k2_std", "k2 std (1/mm)", ".1e"),
     Col("normal_std", "normal std (deg)", ".3f"), Col("radius", "patch radius (mm)", ".1f"),
-    Col("residual", "fit residual RMS (mm)", ".1e"), Col("robot_s", "robot time (s)", ".1f"),
-    Col("dk", "error max |dk| (1/mm)", ".1e"), Col("truth", "truth"),
+    Col("residual", "fit residual RMS (mm)", ".1e"), Col("cut", "contacts cut at jumps"),
+    Col("robot_s", "robot time (s)", ".1f"), Col("dk", "error max |dk| (1/mm)", ".1e"), Col("truth", "truth"),
 )
 
 

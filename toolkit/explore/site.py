@@ -60,6 +60,10 @@ class SitePatch:
     truth : dict or None
         Exact or libigl ground truth at ``point`` (``k1``, ``k2``, ``normal``, ``source``), for
         reports only: nothing that chooses or merges reads it.
+    cut_points : tuple of int
+        Per data curve, the contacts cut from it where it jumped off the local surface
+        (:func:`toolkit.explore.touch.cut_at_jumps`; ``curves`` are what is left); empty for
+        a row stored before curves were cut.
     """
 
     site_id: str
@@ -79,6 +83,7 @@ class SitePatch:
     residual_rms_mm: float
     robot_s: float | None = None
     truth: dict[str, Any] | None = field(default=None)
+    cut_points: tuple[int, ...] = ()
 
     @property
     def normal(self) -> np.ndarray:
@@ -142,6 +147,7 @@ class SitePatch:
             "coefficients": [[i, j, a] for (i, j), a in sorted(self.coefficients.items())],
             "domain": self.domain.tolist(), "curves": [c.tolist() for c in self.curves],
             "residual_rms_mm": self.residual_rms_mm, "robot_s": self.robot_s, "truth": self.truth,
+            "cut_points": list(self.cut_points),
         }
 
     @classmethod
@@ -166,6 +172,7 @@ class SitePatch:
                 coefficients={(int(i), int(j)): float(a) for i, j, a in row["coefficients"]},
                 domain=domain, curves=curves, residual_rms_mm=float(row["residual_rms_mm"]),
                 robot_s=None if row.get("robot_s") is None else float(row["robot_s"]), truth=row.get("truth"),
+                cut_points=tuple(int(n) for n in row.get("cut_points", ())),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"{where}: not a site row ({type(e).__name__}: {e})") from e
@@ -173,6 +180,9 @@ class SitePatch:
             raise ValueError(f"{where}: point, approach and frame must have shapes (3,), (3,), (4, 4)")
         if domain.ndim != 2 or domain.shape[1] != 2 or len(domain) < 3:
             raise ValueError(f"{where}: domain must be a polygon of shape (k >= 3, 2), got {domain.shape}")
+        if out.cut_points and len(out.cut_points) != len(curves):
+            raise ValueError(f"{where}: cut_points must have one count per curve ({len(curves)}), got "
+                             f"{list(out.cut_points)}")
         return out
 
 

@@ -19,13 +19,15 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..curves import DataCurve
 from ..estimate import DegenerateSampling
 from ..geometry import as_unit3, as_vector3
 from ..mesh import Mesh
 from ..plan import SensingPlan, WorldConditions, robot_time
 from ..rig.demo import curve_sags
 from ..sampling_points import JUMP_FACTOR
-from ..scene import Scene, SceneRun, configured_sensor, load_scene_mesh, resolve_mesh_path, run_pipeline, validate_scene
+from ..scene import (Scene, SceneRun, configured_sensor, load_scene_mesh, reconstruct_scene, resolve_mesh_path,
+                     sense_scene, validate_scene)
 from ..sensing import CurveTooShort, RaycastSensor, SensingError, planes_from_angles
 from .merge import MAX_SIGMA_MM, sample_sigma_mm
 from .site import SitePatch
@@ -47,9 +49,10 @@ class SiteFailed(ValueError):
         One of :data:`REASONS`.
     robot_s : float or None
         Predicted robot seconds the failed touch took, where its curves were traced (a curve
-        that jumps, a failed fit, an uncertain patch: as a site's ``robot_s``, the move there
-        included); None where it failed before (nothing along the approach, a curve cut
-        short, no planes, a robot that cannot reach) or without a robot-time model.
+        left too short by a jump, sampling the estimate finds degenerate, a failed fit, an
+        uncertain patch: as a site's ``robot_s``, the move there included); None where it
+        failed before (nothing along the approach, a curve cut short, no well-conditioned
+        planes, a robot that cannot reach) or without a robot-time model.
     """
 
     def __init__(self, site_id: str, reason: str, message: str, robot_s: float | None = None) -> None:
@@ -131,7 +134,7 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
     try:
         sags = curve_sags(lambda q: np.array([sensor.snap_to_surface(x, a) for x in q]), p, planes, plan.half_length_mm)
     except SensingError:  # an end beyond the silhouette: the traced curves' own ends
-        sags = [float(np.mean((c.points[[0, -1]] - p) @ pl.approach)) for c, pl in zip(run.data, planes)]
+        sags = [float(np.mean((t.curve.points[[0, -1]] - p) @ pl.approach)) for t, pl in zip(run.traces, planes)]
     try:
         from_mm = 0.0 if from_point is None else float(np.linalg.norm(p - as_vector3(from_point, "from_point")))
         return float(robot_time(plan, world, sags, from_mm=from_mm).total_s)
@@ -139,24 +142,69 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
         raise SiteFailed(site_id, "robot_cannot_reach", f"the tracker would not reach the surface: {err}") from None
 
 
-def _check_jumps(run: SceneRun, scene: Scene, site_id: str, spent: Callable[[], float | None]) -> None:
-    """:class:`SiteFailed` when a data curve jumps to another part of the surface: a step
-    between neighbouring contacts longer than :data:`~toolkit.sampling_points.JUMP_FACTOR`
-    times the curve's median step or the sample spacing, whichever is longer (the test of
-    :func:`~toolkit.sampling_points.curve_leaves_surface`, here on the curves traced and
-    relative to their own steps: an oblique approach stretches every step of a curve alike,
-    a jump is one step apart); ``spent()`` its robot seconds."""
+def cut_at_jumps(curve: DataCurve, p: np.ndarray, spacing_mm: float) -> tuple[DataCurve, float]:
+    """The part of ``curve`` on the local surface at ``p``: the contacts between the jumps
+    nearest the contact nearest ``p``, and the longer of those jumps (mm; 0 when there is none).
+
+    A jump is a step between neighbouring contacts longer than
+    :data:`~toolkit.sampling_points.JUMP_FACTOR` times the curve's median step or
+    ``spacing_mm``, whichever is longer (the test of
+    :func:`~toolkit.sampling_points.curve_leaves_surface`, here relative to the curve's own
+    steps: an oblique approach stretches every step of a curve alike, a jump is one step
+    apart); beyond it the contacts lie on another part of the object (a rim hiding the surface
+    from the approach, the far side of an edge).
+
+    Parameters
+    ----------
+    curve : DataCurve
+        Contacts in order along the curve, mm.
+    p : (3,) float
+        The reference point, mm.
+    spacing_mm : float
+        The sample spacing along the curve, mm.
+
+    Returns
+    -------
+    DataCurve
+        ``curve`` itself when it does not jump, else its contiguous part about ``p`` (same
+        plane, approach and name).
+    float
+        The longer of the (one or two) jumps it is cut at, mm (0.0: none).
+    """
+    pts = curve.points
+    steps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    if not len(steps):
+        return curve, 0.0
+    jumps = np.flatnonzero(steps > JUMP_FACTOR * max(float(spacing_mm), float(np.median(steps))))
+    if not len(jumps):
+        return curve, 0.0
+    at = int(np.argmin(np.linalg.norm(pts - as_vector3(p, "p"), axis=1)))
+    before, after = jumps[jumps < at], jumps[jumps >= at]
+    ends = [int(j) for j in (*before[-1:], *after[:1])]  # the jumps cut at
+    lo = int(before[-1]) + 1 if len(before) else 0
+    hi = int(after[0]) + 1 if len(after) else len(pts)
+    return DataCurve(pts[lo:hi], curve.plane_normal, curve.approach, name=curve.name), float(steps[ends].max())
+
+
+def _cut_jumps(run: SceneRun, scene: Scene, min_points: int, site_id: str,
+               spent: Callable[[], float | None]) -> tuple[int, ...]:
+    """Each data curve of ``run`` cut to its part on the local surface (:func:`cut_at_jumps`),
+    in place; the contacts cut from each. :class:`SiteFailed` (``curve_leaves_surface``,
+    ``spent()`` its robot seconds) when a part left has fewer than ``min_points`` contacts."""
     spacing = float(scene["sampling"]["spacing_mm"])
+    kept, cut = [], []
     for curve in run.data:
-        steps = np.linalg.norm(np.diff(curve.points, axis=0), axis=1)
-        if not len(steps):
-            continue
-        limit = JUMP_FACTOR * max(spacing, float(np.median(steps)))
-        if steps.max() > limit:
+        part, jump = cut_at_jumps(curve, run.reference, spacing)
+        if len(part) < min_points:
             raise SiteFailed(site_id, "curve_leaves_surface",
-                             f"curve {curve.name} jumps {steps.max():.3g} mm between neighbouring contacts (more than "
-                             f"{JUMP_FACTOR:g} times its median step or the spacing, {limit:.3g} mm): it left the local surface",
-                             spent())
+                             f"curve {curve.name} jumps {jump:.3g} mm between neighbouring contacts (more than "
+                             f"{JUMP_FACTOR:g} times its median step or the spacing): it leaves the local surface, "
+                             f"where {len(part)} of its {len(curve)} contacts lie, fewer than the {min_points} a curve "
+                             "needs", spent())
+        kept.append(part)
+        cut.append(len(curve) - len(part))
+    run.data = kept
+    return tuple(cut)
 
 
 def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, point: np.ndarray, approach: np.ndarray, *,
@@ -216,19 +264,19 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
             return None
 
     try:
-        run_pipeline(scene, mesh, sensor, run, libigl=mesh.surface is None, validation=False)
+        sense_scene(scene, mesh, sensor, run, libigl=mesh.surface is None)
     except CurveTooShort as err:
         raise SiteFailed(site_id, "curve_too_short", str(err)) from None
     except SensingError as err:
         raise SiteFailed(site_id, "no_surface", str(err)) from None
+    cut = _cut_jumps(run, scene, sensor.min_points, site_id, spent)
+    try:
+        reconstruct_scene(scene, mesh, run, validation=False)
     except DegenerateSampling as err:
-        raise SiteFailed(site_id, "degenerate", str(err)) from None
+        raise SiteFailed(site_id, "degenerate", str(err), spent()) from None
     except (ValueError, np.linalg.LinAlgError) as err:
-        if run.data:
-            _check_jumps(run, scene, site_id, spent)
         stage = "estimate" if run.estimate is None else "patch fit"
-        raise SiteFailed(site_id, "fit_failed", f"the {stage} failed: {err}", spent() if run.data else None) from None
-    _check_jumps(run, scene, site_id, spent)
+        raise SiteFailed(site_id, "fit_failed", f"the {stage} failed: {err}", spent()) from None
     est, patch = run.estimate, run.regularised
     data = np.vstack([c.points for c in run.data])
     residual = patch.residuals(data)
@@ -241,7 +289,7 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
         coefficients=dict(patch.coefficients), domain=np.asarray(patch.domain, float),
         curves=tuple(np.asarray(c.points, float) for c in run.data),
         residual_rms_mm=float(np.sqrt(np.mean(residual ** 2))),
-        robot_s=_robot_s(spec, scene, run, sensor, site_id, from_point), truth=truth_row,
+        robot_s=_robot_s(spec, scene, run, sensor, site_id, from_point), truth=truth_row, cut_points=cut,
     )
     _check_certain(site)
     return site
