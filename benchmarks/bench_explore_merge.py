@@ -4,11 +4,11 @@ nothing invented over untouched space, printed with the targets MET / NOT MET.
 Sites: ``--sites`` (50) reference points spread by farthest-point sampling over area-uniform
 samples of each mesh (built-in ellipsoid, pebble and bottle at 1 mm resolution; the YCB pear
 and the stone flake from ``--meshes`` / ``$TOUCHPATCH_MESHES`` / ``../shared/meshes`` when
-present), each touched
-along its inward normal and fitted by the real pipeline (``toolkit.scene.run_pipeline``: three
-10 mm curves, 0.5 mm spacing, sensor noise 0.02 mm, degree-4 regularised patch), as
-``touchpatch run`` does; a site the pipeline refuses (a curve leaving the surface) is skipped
-and counted.
+present), each touched along its inward normal as ``touchpatch explore`` touches a site
+(:func:`toolkit.explore.touch.touch_site`: three 10 mm normal sections, 0.5 mm spacing, sensor
+noise 0.02 mm, the real pipeline with a degree-4 regularised patch, curves cut where they jump
+off the local surface); a site it refuses (nothing along the approach, a curve too short, a
+patch too uncertain for a merged model, ...) is skipped and counted by reason.
 
 Figures per object:
 
@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+from collections import Counter
 import sys
 import time
 from pathlib import Path
@@ -44,15 +45,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from toolkit._open3d import o3d
-from toolkit.estimate import DegenerateSampling
 from toolkit.explore.measure import measure_model
 from toolkit.explore.merge import MergeError, merge_patches, sample_patches
 from toolkit.explore.reach import ReachableSurface
 from toolkit.explore.site import SitePatch
+from toolkit.explore.spec import validate_explore
+from toolkit.explore.touch import SiteFailed, touch_site
 from toolkit.mesh import Mesh, builtin_mesh, load_mesh
 from toolkit.sampling_points import outward_sign, surface_samples
-from toolkit.scene import configured_sensor, run_pipeline, validate_scene
-from toolkit.sensing import SensingError
 
 ROOT = Path(__file__).resolve().parents[1]
 MERGE_TARGET_S = 2.0
@@ -80,28 +80,20 @@ def farthest_points(points: np.ndarray, n: int) -> np.ndarray:
     return np.array(chosen)
 
 
-def pipeline_sites(mesh: Mesh, reach: ReachableSurface, n: int) -> tuple[list[SitePatch], int]:
-    """Up to ``n`` sites touched and fitted by the pipeline, and how many it refused."""
-    sites, refused = [], 0
+def touched_sites(mesh: Mesh, reach: ReachableSurface, n: int, mesh_section: dict[str, Any]
+                  ) -> tuple[list[SitePatch], Counter]:
+    """Up to ``n`` sites touched as an exploration touches them (``mesh_section``: the
+    exploration file's ``[mesh]`` of ``mesh``), and how many were refused, by reason."""
+    spec = validate_explore({"mesh": mesh_section, "sampling": {"half_length_mm": 10.0, "spacing_mm": 0.5},
+                             "sensor": {"noise_mm": NOISE_MM, "seed": 1}, "patch": {"degree": 4, "tagc_weight": 0.3}},
+                            "bench_explore_merge")
+    sites, refused = [], Counter()
     for k, i in enumerate(farthest_points(reach.points, n)):
-        raw = {"mesh": {"path": mesh.name},
-               "reference": {"point": (reach.points[i] / mesh.mm_per_unit).tolist(),  # the scene's mesh units
-                             "approach": reach.approaches[i].tolist()},
-               "sampling": {"azimuths_deg": [10, 70, 130], "tilts_deg": [4, -6, 8], "half_length_mm": 10.0,
-                            "spacing_mm": 0.5, "verify_curves": 0},
-               "sensor": {"noise_mm": NOISE_MM, "seed": k + 1}, "patch": {"degree": 4, "tagc_weight": 0.3}}
-        scene = validate_scene(raw)
-        sensor = configured_sensor(scene, mesh, nthreads=1)
         try:
-            run = run_pipeline(scene, mesh, sensor, libigl=False, validation=False)
-        except (SensingError, DegenerateSampling):  # no surface, a curve too short, degenerate planes
-            refused += 1
-            continue
-        e, p = run.estimate, run.regularised
-        pts = np.vstack([c.points for c in run.data])
-        sites.append(SitePatch(f"site{k}", k, "uniform", e.reference, run.approach, p.frame, e.k1, e.k2, e.k1_std,
-                               e.k2_std, e.normal_std, p.coefficients, p.domain, tuple(c.points for c in run.data),
-                               float(np.sqrt(np.mean(p.residuals(pts) ** 2)))))
+            sites.append(touch_site(mesh, None, spec, reach.points[i], reach.approaches[i], site_id=f"site{k}", order=k,
+                                    strategy="uniform", normal_guess=reach.normals[i], nthreads=1))
+        except SiteFailed as err:
+            refused[err.reason] += 1
     return sites, refused
 
 
@@ -151,7 +143,8 @@ def untouched_check(mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePat
             float(np.percentile(distances(loose.vertices, loose.triangles), 10)), int(len(far)))
 
 
-def objects(names: Sequence[str], meshes_dir: Path) -> list[Mesh]:
+def objects(names: Sequence[str], meshes_dir: Path) -> list[tuple[Mesh, dict[str, Any]]]:
+    """Each object's mesh and its ``[mesh]`` section (a scan missing from ``meshes_dir`` is skipped, and said so)."""
     out = []
     for name in names:
         if name in SCANS:
@@ -160,9 +153,9 @@ def objects(names: Sequence[str], meshes_dir: Path) -> list[Mesh]:
             if not path.exists():
                 print(f"{name}: {path} not found, skipped (--meshes DIR)")
                 continue
-            out.append(load_mesh(path, units=units))
+            out.append((load_mesh(path, units=units), {"path": str(path), "units": units}))
         else:
-            out.append(builtin_mesh(name, resolution_mm=1.0))
+            out.append((builtin_mesh(name, resolution_mm=1.0), {"path": f"builtin:{name}", "resolution_mm": 1.0}))
     return out
 
 
@@ -188,10 +181,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--meshes", type=Path, default=default_meshes())
     args = ap.parse_args(argv)
     all_met = True
-    print(f"merging {args.sites} pipeline sites per object (noise {NOISE_MM} mm), one core, median of {args.repeats}\n")
-    for mesh in objects(args.objects.split(","), args.meshes):
+    print(f"merging {args.sites} touched sites per object (noise {NOISE_MM} mm), one core, median of {args.repeats}\n")
+    for mesh, section in objects(args.objects.split(","), args.meshes):
         reach = whole_reach(mesh)
-        sites, refused = pipeline_sites(mesh, reach, args.sites)
+        sites, refused = touched_sites(mesh, reach, args.sites, section)
         name = mesh.name
         try:
             t = time_merge(sites, args.repeats)
@@ -208,7 +201,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         open_ = inside > 2.0
         all_met &= fast and close and open_
         steps = ", ".join(f"{k} {v:.3f}" for k, v in t.items() if k not in ("total", "cpu"))
-        print(f"{name}: {len(sites)} sites ({refused} refused by the pipeline), {model.params['n_fused']} fused points, "
+        why = ", ".join(f"{n} {reason}" for reason, n in sorted(refused.items())) or "none"
+        print(f"{name}: {len(sites)} sites (refused: {why}), {model.params['n_fused']} fused points, "
               f"{len(model.triangles)} triangles, {model.trimmed_fraction:.0%} of the Poisson surface trimmed")
         print(f"  merge {t['cpu']:.3f} CPU s on one core, {t['total']:.3f} s wall ({steps}); baseline (raw samples, "
               f"Open3D defaults) {base['cpu']:.3f} CPU s, {base['total']:.3f} s wall: ratio {t['cpu'] / base['cpu']:.2f}   "
