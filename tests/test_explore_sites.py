@@ -334,9 +334,9 @@ def test_failed_sites_are_named_with_their_reason(ellipsoid, where, reason, mess
 
 
 def test_a_failed_touch_that_traced_its_curves_keeps_their_robot_time(ellipsoid):
-    """An uncertain patch (1 mm noise) has cost what the same site at 0.02 mm costs (the
-    robot time does not depend on the noise), the move from the previous site included; one
-    that failed before tracing (nothing along the approach) is not timed."""
+    """An uncertain patch (1 mm noise) and curves with too few contacts have cost what the same
+    site at 0.02 mm costs (the robot time depends on neither), the move from the previous site
+    included; one that failed before tracing (nothing along the approach) is not timed."""
     p, a, before = np.array([0.0, 0.0, 20.0]), np.array([0.0, 0.0, -1.0]), np.array([0.0, 60.0, 20.0])
     ok = touch_site(ellipsoid, None, spec_of(robot={}), p, a, site_id="x", order=0, strategy="uniform",
                     from_point=before)
@@ -345,6 +345,10 @@ def test_a_failed_touch_that_traced_its_curves_keeps_their_robot_time(ellipsoid)
                    strategy="uniform", from_point=before)
     assert info.value.reason == "uncertain"
     assert ok.robot_s > 60.0 / 20.0 and info.value.robot_s == pytest.approx(ok.robot_s, rel=1e-12)
+    with pytest.raises(SiteFailed) as info:
+        touch_site(ellipsoid, None, spec_of(robot={}, sensor={"min_points": 1000}), p, a, site_id="x", order=0,
+                   strategy="uniform", from_point=before)
+    assert info.value.reason == "curve_too_short" and info.value.robot_s == pytest.approx(ok.robot_s, rel=1e-12)
     with pytest.raises(SiteFailed) as info:
         touch_site(ellipsoid, None, spec_of(robot={}), np.array([100.0, 0.0, 20.0]), a, site_id="x", order=0,
                    strategy="uniform")

@@ -49,10 +49,10 @@ class SiteFailed(ValueError):
         One of :data:`REASONS`.
     robot_s : float or None
         Predicted robot seconds the failed touch took, where its curves were traced (a curve
-        left too short by a jump, sampling the estimate finds degenerate, a failed fit, an
-        uncertain patch: as a site's ``robot_s``, the move there included); None where it
-        failed before (nothing along the approach, a curve cut short, no well-conditioned
-        planes, a robot that cannot reach) or without a robot-time model.
+        with too few contacts or left too short by a jump, sampling the estimate finds
+        degenerate, a failed fit, an uncertain patch: as a site's ``robot_s``, the move there
+        included); None where it failed before (nothing along the approach, no
+        well-conditioned planes, a robot that cannot reach) or without a robot-time model.
     """
 
     def __init__(self, site_id: str, reason: str, message: str, robot_s: float | None = None) -> None:
@@ -133,8 +133,9 @@ def _robot_s(spec: ExploreSpec, scene: Scene, run: SceneRun, sensor: RaycastSens
     planes = planes_from_angles(a, smp["azimuths_deg"], smp["tilts_deg"])
     try:
         sags = curve_sags(lambda q: np.array([sensor.snap_to_surface(x, a) for x in q]), p, planes, plan.half_length_mm)
-    except SensingError:  # an end beyond the silhouette: the traced curves' own ends
-        sags = [float(np.mean((t.curve.points[[0, -1]] - p) @ pl.approach)) for t, pl in zip(run.traces, planes)]
+    except SensingError:  # an end beyond the silhouette: the traced curves' own ends (none: level)
+        sags = [0.0 if t.curve is None else float(np.mean((t.curve.points[[0, -1]] - p) @ pl.approach))
+                for t, pl in zip(run.traces, planes)]
     try:
         from_mm = 0.0 if from_point is None else float(np.linalg.norm(p - as_vector3(from_point, "from_point")))
         return float(robot_time(plan, world, sags, from_mm=from_mm).total_s)
@@ -265,8 +266,8 @@ def touch_site(mesh: Mesh, sensor: RaycastSensor | None, spec: ExploreSpec, poin
 
     try:
         sense_scene(scene, mesh, sensor, run, libigl=mesh.surface is None)
-    except CurveTooShort as err:
-        raise SiteFailed(site_id, "curve_too_short", str(err)) from None
+    except CurveTooShort as err:  # the tracker ran the curves, whatever it met
+        raise SiteFailed(site_id, "curve_too_short", str(err), spent()) from None
     except SensingError as err:
         raise SiteFailed(site_id, "no_surface", str(err)) from None
     cut = _cut_jumps(run, scene, sensor.min_points, site_id, spent)
