@@ -5,9 +5,10 @@ patch, estimate and truth sections; the site's point, approach and the sampling 
 :func:`~.sites.site_planes`), runs it through :func:`toolkit.scene.run_pipeline` (no mesh
 validation; exact truth on built-in meshes, libigl on scans) and keeps what later stages need
 as a :class:`~.site.SitePatch`, with the predicted robot seconds of its touches
-(:func:`toolkit.plan.robot_time`) when the spec has a ``[robot]`` model. A site that cannot
-be touched or reconstructed raises :class:`SiteFailed` with the reason, so that the
-exploration records it and goes on.
+(:func:`toolkit.plan.robot_time`) when the spec has a ``[robot]`` model. A curve that jumps
+off the local surface is cut to its part about ``p`` first (:func:`cut_at_jumps`). A site
+that cannot be touched or reconstructed raises :class:`SiteFailed` with the reason, so that
+the exploration records it and goes on.
 
 Lengths in mm, curvatures in 1/mm.
 """
@@ -180,11 +181,11 @@ def cut_at_jumps(curve: DataCurve, p: np.ndarray, spacing_mm: float) -> tuple[Da
     if not len(jumps):
         return curve, 0.0
     at = int(np.argmin(np.linalg.norm(pts - as_vector3(p, "p"), axis=1)))
-    before, after = jumps[jumps < at], jumps[jumps >= at]
-    ends = [int(j) for j in (*before[-1:], *after[:1])]  # the jumps cut at
-    lo = int(before[-1]) + 1 if len(before) else 0
+    before, after = jumps[jumps < at][-1:], jumps[jumps >= at][:1]  # the jumps cut at
+    lo = int(before[0]) + 1 if len(before) else 0
     hi = int(after[0]) + 1 if len(after) else len(pts)
-    return DataCurve(pts[lo:hi], curve.plane_normal, curve.approach, name=curve.name), float(steps[ends].max())
+    return (DataCurve(pts[lo:hi], curve.plane_normal, curve.approach, name=curve.name),
+            float(steps[np.concatenate([before, after])].max()))
 
 
 def _cut_jumps(run: SceneRun, scene: Scene, min_points: int, site_id: str,
