@@ -703,3 +703,25 @@ def test_median_last_is_numpys_median_along_the_last_axis(n):
     assert got.shape == (3, 5, 1)
     assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(got).sum() == 2
     assert np.array_equal(got[~np.isnan(got)], want[~np.isnan(want)])
+
+
+def test_jumps_are_steps_over_four_median_steps_or_spacings():
+    x = np.arange(21) * 0.5
+    z = np.zeros_like(x)
+    z[15:] = 3.0  # a 3.04 mm step between contacts 14 and 15; the others 0.5 mm
+    z[18:] = 9.0  # and a 6.02 mm one between 17 and 18
+    pts = np.column_stack([x, np.zeros_like(x), z])
+    index, length = C.jumps(pts)
+    np.testing.assert_array_equal(index, [14, 17])
+    np.testing.assert_allclose(length, [np.hypot(0.5, 3.0), np.hypot(0.5, 6.0)], rtol=1e-15)
+    # a spacing over the median sets the limit instead: 4 x 0.8 mm passes the first, not the second
+    np.testing.assert_array_equal(C.jumps(pts, spacing_mm=0.8)[0], [17])
+    np.testing.assert_array_equal(C.jumps(pts, spacing_mm=0.3)[0], [14, 17])  # (under the median: the median's)
+    # exactly four median steps is no jump; a hair more is
+    at = np.column_stack([np.r_[0.0, 1.0, 2.0, 6.0], np.zeros(4), np.zeros(4)])
+    assert len(C.jumps(at)[0]) == 0 and C.jumps(at + np.array([[0, 0, 0]] * 3 + [[1e-9, 0, 0]]))[0].tolist() == [2]
+    # nothing to step between
+    for few in (np.zeros((1, 3)), np.zeros((0, 3))):
+        index, length = C.jumps(few)
+        assert index.shape == (0,) and length.shape == (0,) and index.dtype.kind == "i"
+    assert C.JUMP_FACTOR == 4.0

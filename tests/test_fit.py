@@ -12,7 +12,7 @@ import pytest
 
 from toolkit import analytic
 from toolkit.cli import main
-from toolkit.fit import fit_recorded, recorded_result
+from toolkit.fit import fit_recorded, recorded_result, summary as fit_summary
 from toolkit.mesh import builtin_mesh
 from toolkit.recorded import MIN_CURVE_POINTS, RecordedDataError, meeting_point, read_recorded, write_curves_csv
 from toolkit.scene import patch_summary
@@ -141,6 +141,32 @@ def test_incomplete_session_is_read_with_a_warning(tmp_path):
     assert any(n.startswith("WARNING: the session did not complete") for n in rec.notes)
     assert result["recorded"]["complete"] is False and result["recorded"]["stopped_by"] == "ctrl-c"
     assert_exact(result)
+
+
+def test_a_curve_that_jumps_is_fitted_with_a_warning_naming_where(tmp_path):
+    curves = exact_curves()
+    assert not any("jumps" in n for n in read_recorded(write_session(tmp_path / "ok", curves)).notes)
+    # the last five contacts of curve 1 lie 6 mm deeper along the approach: it slid onto another part
+    pts = curves[1].points.copy()
+    pts[36:] += 6.0 * APPROACH
+    jumped = [curves[0], curves[1].with_points(pts), curves[2]]
+    warning = (r"WARNING: {where}, curve 'data 1': the curve jumps 6\.\d+ mm from the contact before, over 4 times its "
+               r"median step: it may have left the local surface \(slid off an edge, or onto another part of the "
+               r"object\); it is fitted as it is")
+    rec = read_recorded(write_session(tmp_path / "s", jumped, csv=False))
+    hits = [n for n in rec.notes if "jumps" in n]
+    assert len(hits) == 1 and re.fullmatch(warning.format(where=re.escape(f"{tmp_path / 's' / 'session.json'}, "
+                                                                            "curves[1].points_mm[36]")), hits[0]), hits
+    result = recorded_result(rec, fit_recorded(rec))
+    jump = np.linalg.norm(pts[36] - pts[35])
+    assert [c["jump_mm"] for c in result["curves"]] == [None, pytest.approx(jump, rel=1e-12), None] and jump > 6.0
+    assert (f"curves: data 0 41 points, data 1 41 points (jumps {jump:.3g} mm: it may have left the local surface), "
+            "data 2 41 points\n") in fit_summary(result)
+    write_curves_csv(tmp_path / "c.csv", jumped)
+    hits = [n for n in read_recorded(tmp_path / "c.csv").notes if "jumps" in n]
+    line = 2 + 41 + 36  # the header, curve 0's 41 rows, then curve 1's 37th
+    assert len(hits) == 1 and re.fullmatch(warning.format(where=re.escape(f"{tmp_path / 'c.csv'}, line {line}")),
+                                           hits[0]), hits
 
 
 def test_session_curve_with_an_error_is_skipped_with_a_note(tmp_path):

@@ -17,7 +17,8 @@ from toolkit import analytic, estimate_curvature, fit_patch
 from toolkit.mesh import builtin_mesh
 from toolkit.patch import error_in_domain, in_domain
 from toolkit.execution.tasks import execute
-from toolkit.scene import SceneError, add_cli, parse_scene, patch_summary, run_scene, scene_toml
+from toolkit.scene import (SceneError, add_cli, curves_line, longest_jump_mm, parse_scene, patch_summary, run_scene,
+                           scene_toml)
 from toolkit.studies import common
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,6 +99,7 @@ def test_run_builtin_scene_structure_and_truth(tmp_path):
     assert r["estimate"]["estimator"] == "joint" and r["estimate"]["fits"] == []
     assert r["estimate"]["notes"][0].startswith("joint fit of ")
     assert r["estimate"]["joint"]["n_used"] > 0 and r["estimate"]["normal_std_deg"] > 0
+    assert [c["jump_mm"] for c in r["curves"]] == [None] * len(r["curves"])  # a smooth convex section never jumps
     ex, lg = r["truth"]["exact"], r["truth"]["libigl"]
     assert ex is not None and lg is not None
     # Estimate, libigl and exact agree on a smooth ellipsoid (k1 -0.013, k2 -0.023 1/mm).
@@ -385,3 +387,14 @@ def test_verification_error_inside_and_outside_the_patch_domain():
     assert only_inside["err_verify_outside"] is None and only_inside["n_verify_outside"] == 0
     none = patch_summary(patch, data, None)
     assert none["err_verify"] is None and none["err_verify_inside"] is None and none["n_verify"] == 0
+
+
+def test_a_jumping_curve_is_named_in_the_summary():
+    x = np.arange(11) * 0.5
+    pts = np.column_stack([x, np.zeros_like(x), np.where(x > 3.2, 20.0, 0.0)])
+    assert longest_jump_mm(pts) == np.hypot(0.5, 20.0)
+    assert longest_jump_mm(pts * [1, 1, 0]) is None and longest_jump_mm(pts, spacing_mm=6.0) is None
+    curves = [{"name": "data0", "contacts": 11, "requested": 11, "jump_mm": None},
+              {"name": "data1", "contacts": 9, "requested": 11, "jump_mm": 20.006}]
+    assert curves_line(curves, lambda c: f"{c['contacts']}/{c['requested']}") == (
+        "curves: data0 11/11, data1 9/11 (jumps 20 mm: it may have left the local surface)")

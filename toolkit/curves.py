@@ -65,6 +65,39 @@ class DataCurve:
         return DataCurve(points, self.plane_normal, self.approach, name=self.name)
 
 
+JUMP_FACTOR = 4.0
+"""A step between neighbouring contacts longer than this many sample spacings (or median
+steps, :func:`jumps`) means the curve left the local sheet (jumped to another part of the
+surface); a slope of ~75 deg is allowed."""
+
+
+def jumps(points: np.ndarray, spacing_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Where a curve jumps: the steps between neighbouring contacts longer than
+    :data:`JUMP_FACTOR` times its median step or ``spacing_mm``, whichever is longer (relative
+    to the curve's own steps: an oblique approach stretches every step of a curve alike, a
+    jump is one step apart).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Contacts in order along the curve, mm.
+    spacing_mm : float
+        The sample spacing, mm (0: the median step alone).
+
+    Returns
+    -------
+    index : (k,) int
+        Each jump's step, from ``points[i]`` to ``points[i + 1]``, increasing.
+    length : (k,) float
+        Its length, mm.
+    """
+    steps = np.linalg.norm(np.diff(np.asarray(points, float), axis=0), axis=1)
+    if not len(steps):
+        return np.zeros(0, int), np.zeros(0)
+    at = np.flatnonzero(steps > JUMP_FACTOR * max(float(spacing_mm), float(np.median(steps))))
+    return at, steps[at]
+
+
 def as_curves(curves: Iterable[DataCurve], min_count: int) -> list[DataCurve]:
     """``curves`` as a list of at least ``min_count`` data curves; ``ValueError`` naming the
     first item that is not a :class:`DataCurve`, or giving the count."""

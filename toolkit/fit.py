@@ -34,7 +34,7 @@ from .report import Col, Report, fig_patches_with_curves
 from .cli import json_file_option
 from .execution.tasks import jsonable, new_dir, write_json
 from .scene import SCHEMA, Scene, SceneRun, estimate_dict, frame_geometry, estimate_options, patch_options, patch_summary
-from .scene import mesh_crop_geometry, summary_lines, verdict_exit_status
+from .scene import curves_line, longest_jump_mm, mesh_crop_geometry, summary_lines, verdict_exit_status
 
 #: The scenes' default ``[estimate]`` and ``[patch]`` settings (``toolkit.scene.SCHEMA``).
 DEFAULTS = Scene(Path("<defaults>"), {s: {k: d for k, (_, _, d) in SCHEMA[s].items()} for s in ("estimate", "patch")})
@@ -92,7 +92,7 @@ def recorded_result(rec: Recorded, run: SceneRun) -> dict[str, Any]:
         "approach": run.approach,
         "noise_mm": None,
         "curves": [{"name": c.name, "requested": None, "contacts": len(c), "misses": None, "gaps": None,
-                    "too_short": False} for c in run.data],
+                    "too_short": False, "jump_mm": longest_jump_mm(c.points)} for c in run.data],
         "estimate": estimate_dict(run.estimate),
         "truth": {"exact": None, "libigl": None},
         "errors": {"vs_exact": None, "vs_libigl": None, "libigl_vs_exact": None},
@@ -125,7 +125,7 @@ def summary(result: dict[str, Any]) -> str:
         f"recorded data {r['source']} ({r['kind']}): "
         + ("no mesh, no truth" if result["mesh"] is None else f"scan {result['mesh']['name']} ({result['mesh']['faces']} faces)"),
         f"reference point (mm) {np.round(result['reference_point_mm'], 6).tolist()} (from {r['reference_from']})",
-        "curves: " + ", ".join(f"{c['name']} {c['contacts']} points" for c in result["curves"]),
+        curves_line(result["curves"], lambda c: f"{c['contacts']} points"),
     ]
     reg = result.get("registration")
     if reg is not None:

@@ -27,7 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .curves import AUTO_DEGREES, WINDOW_SPARE_POINTS, DataCurve
+from .curves import AUTO_DEGREES, JUMP_FACTOR, WINDOW_SPARE_POINTS, DataCurve, jumps
 from .geometry import unit
 from .tolerances import TOL
 
@@ -267,6 +267,7 @@ def _parse_csv(path: Path) -> tuple[list[_Raw], list[str]]:
 def _from_csv(path: Path, reference: np.ndarray | None, source: str) -> Recorded:
     raw, notes = _parse_csv(path)
     curves = _checked(raw, path)
+    notes += jump_notes(raw)
     approach = unit(np.mean([c.approach for c in curves], axis=0))
     if reference is not None:
         return Recorded(curves, reference, approach, source, None, "--reference", tuple(notes))
@@ -327,10 +328,26 @@ def _from_session(path: Path, reference: np.ndarray | None, source: str) -> Reco
                         _vector(c["approach"], "approach", where, unit_length=True),
                         [f"{key}.points_mm[{j}]" for j in range(len(pts))], path))
     curves = _checked(raw, path, skipped=[s["name"] for s in skipped])
+    notes += jump_notes(raw)
     if reference is not None:
         notes.append(f"reference point from --reference, not the session's {p.tolist()}")
     return Recorded(curves, p if reference is None else reference, approach, source, session,
                     "session" if reference is None else "--reference", tuple(notes), tuple(skipped))
+
+
+def jump_notes(raw: Sequence[_Raw]) -> list[str]:
+    """A warning for each curve that jumps (:func:`toolkit.curves.jumps`, relative to its own
+    median step): where, how far, and that it is fitted as it is."""
+    notes = []
+    for r in raw:
+        index, length = jumps(r.points)
+        if len(index):
+            i = int(index[np.argmax(length)])
+            more = f" (and {len(index) - 1} more)" if len(index) > 1 else ""
+            notes.append(f"WARNING: {r.at(i + 1)}: the curve jumps {length.max():.3g} mm from the contact before"
+                         f"{more}, over {JUMP_FACTOR:g} times its median step: it may have left the local surface "
+                         "(slid off an edge, or onto another part of the object); it is fitted as it is")
+    return notes
 
 
 def _checked(raw: list[_Raw], path: Path, skipped: Sequence[str] = ()) -> list[DataCurve]:

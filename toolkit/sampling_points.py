@@ -27,14 +27,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ._open3d import o3d
+from .curves import JUMP_FACTOR
 from .geometry import as_unit3
 from .mesh import Mesh
 from .sensing import RaycastSensor, SensingError, planes_from_angles
 from .sensor_cache import CELL_MM, SensorCache  # noqa: F401  (SensorCache's home; re-exported)
-
-JUMP_FACTOR = 4.0
-"""A step between neighbouring contacts longer than this many sample spacings means the curve
-left the local sheet (jumped to another part of the surface); a slope of ~75 deg is allowed."""
 
 REACH_RTOL = 1e-6
 """A candidate is reachable when the first hit of its ray is within this fraction of the mesh

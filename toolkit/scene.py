@@ -32,7 +32,7 @@ from typing import Any, Callable, Sequence, get_args
 import numpy as np
 from scipy.spatial.distance import pdist
 
-from .curves import MAX_FIT_DEGREE, DataCurve
+from .curves import MAX_FIT_DEGREE, DataCurve, jumps
 from .estimate import ESTIMATORS, CurvatureEstimate, DegenerateSampling, Method as EstimateMethod, estimate_curvature
 from .geometry import as_unit3
 from .mesh import BUILTIN_PREFIX, Mesh, MeshFileError, builtin_mesh, load_mesh, parse_units
@@ -645,7 +645,8 @@ def scene_result(scene: Scene, mesh: Mesh, run: SceneRun, mesh_file: str, scene_
         "noise_mm": scene["sensor"]["noise_mm"] or 0.0,
         "curves": [
             {"name": r.name, "requested": r.n_requested, "contacts": r.n_contacts, "misses": r.n_misses,
-             "gaps": r.n_gaps, "too_short": r.too_short}
+             "gaps": r.n_gaps, "too_short": r.too_short,
+             "jump_mm": None if r.curve is None else longest_jump_mm(r.curve.points, scene["sampling"]["spacing_mm"])}
             for r in run.traces
         ],
         "estimate": e,
@@ -697,13 +698,30 @@ def run_scene(path: str | Path, meshes_dir: str | Path | None = None) -> dict[st
     return scene_result(scene, mesh, run, mesh_file, str(scene.path))
 
 
+def longest_jump_mm(points: np.ndarray, spacing_mm: float = 0.0) -> float | None:
+    """The longest jump of a curve's contacts ``(n, 3)`` mm (:func:`toolkit.curves.jumps`), mm;
+    None when it does not jump (the result schema's ``curves[].jump_mm``)."""
+    _, length = jumps(points, spacing_mm)
+    return float(length.max()) if len(length) else None
+
+
+def curves_line(curves: Sequence[dict[str, Any]], counts: Callable[[dict[str, Any]], str]) -> str:
+    """``"curves: data0 41/41, data1 41/41 (jumps 20 mm: it may have left the local surface)"``
+    of the result schema's ``curves``, each with ``counts(curve)``."""
+    def one(c: dict[str, Any]) -> str:
+        jump = c.get("jump_mm")
+        return f"{c['name']} {counts(c)}" + ("" if jump is None else
+                                               f" (jumps {jump:.3g} mm: it may have left the local surface)")
+    return "curves: " + ", ".join(one(c) for c in curves)
+
+
 def summary(result: dict[str, Any]) -> str:
     """A readable multi-line summary of a :func:`run_scene` result."""
     head = [
         f"scene {result['scene_file']}: mesh {result['mesh']['name']} ({result['mesh']['faces']} faces)",
         f"reference point (mesh units) {np.round(result['reference_point'], 6).tolist()} "
         f"(the scene's point snapped onto the mesh along the approach {np.round(result['approach'], 6).tolist()})",
-        "curves: " + ", ".join(f"{c['name']} {c['contacts']}/{c['requested']}" for c in result["curves"]),
+        curves_line(result["curves"], lambda c: f"{c['contacts']}/{c['requested']}"),
     ]
     return "\n".join(head + summary_lines(result))
 

@@ -20,13 +20,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..curves import DataCurve
+from ..curves import JUMP_FACTOR, DataCurve, jumps
 from ..estimate import DegenerateSampling
 from ..geometry import as_unit3, as_vector3
 from ..mesh import Mesh
 from ..plan import SensingPlan, WorldConditions, robot_time
 from ..rig.demo import curve_sags
-from ..sampling_points import JUMP_FACTOR
 from ..scene import (Scene, SceneRun, configured_sensor, load_scene_mesh, reconstruct_scene, resolve_mesh_path,
                      sense_scene, validate_scene)
 from ..sensing import CurveTooShort, RaycastSensor, SensingError, planes_from_angles
@@ -148,13 +147,10 @@ def cut_at_jumps(curve: DataCurve, p: np.ndarray, spacing_mm: float) -> tuple[Da
     """The part of ``curve`` on the local surface at ``p``: the contacts between the jumps
     nearest the contact nearest ``p``, and the longer of those jumps (mm; 0 when there is none).
 
-    A jump is a step between neighbouring contacts longer than
-    :data:`~toolkit.sampling_points.JUMP_FACTOR` times the curve's median step or
-    ``spacing_mm``, whichever is longer (the test of
-    :func:`~toolkit.sampling_points.curve_leaves_surface`, here relative to the curve's own
-    steps: an oblique approach stretches every step of a curve alike, a jump is one step
-    apart); beyond it the contacts lie on another part of the object (a rim hiding the surface
-    from the approach, the far side of an edge).
+    A jump (:func:`toolkit.curves.jumps`) is a step between neighbouring contacts longer than
+    :data:`~toolkit.curves.JUMP_FACTOR` times the curve's median step or ``spacing_mm``,
+    whichever is longer; beyond it the contacts lie on another part of the object (a rim
+    hiding the surface from the approach, the far side of an edge).
 
     Parameters
     ----------
@@ -174,18 +170,15 @@ def cut_at_jumps(curve: DataCurve, p: np.ndarray, spacing_mm: float) -> tuple[Da
         The longer of the (one or two) jumps it is cut at, mm (0.0: none).
     """
     pts = curve.points
-    steps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    if not len(steps):
-        return curve, 0.0
-    jumps = np.flatnonzero(steps > JUMP_FACTOR * max(float(spacing_mm), float(np.median(steps))))
-    if not len(jumps):
+    index, length = jumps(pts, spacing_mm)
+    if not len(index):
         return curve, 0.0
     at = int(np.argmin(np.linalg.norm(pts - as_vector3(p, "p"), axis=1)))
-    before, after = jumps[jumps < at][-1:], jumps[jumps >= at][:1]  # the jumps cut at
-    lo = int(before[0]) + 1 if len(before) else 0
-    hi = int(after[0]) + 1 if len(after) else len(pts)
-    return (DataCurve(pts[lo:hi], curve.plane_normal, curve.approach, name=curve.name),
-            float(steps[np.concatenate([before, after])].max()))
+    before, after = index < at, index >= at
+    lo = int(index[before][-1]) + 1 if before.any() else 0
+    hi = int(index[after][0]) + 1 if after.any() else len(pts)
+    cut_at = np.concatenate([length[before][-1:], length[after][:1]])  # the jumps cut at
+    return DataCurve(pts[lo:hi], curve.plane_normal, curve.approach, name=curve.name), float(cut_at.max())
 
 
 def _cut_jumps(run: SceneRun, scene: Scene, min_points: int, site_id: str,
