@@ -1001,3 +1001,48 @@ def test_converged_means_no_step_component_above_1e14_of_the_largest_coefficient
         quad = np.array([1.0, 2.0, 3.0])
         quad[i] = np.nan
         assert conv(np.zeros(3), quad) is False
+
+
+def test_eig2_is_numpys_eig_of_the_solved_shape_operator_and_refuses_as_numpy_does():
+    # _eig2 against its definition, np.linalg.eig(np.linalg.solve(first, second)): on first
+    # fundamental forms I + g g^T and second forms symmetric or not (complex pairs too, of
+    # which dgeev packs the first eigenvector's real and imaginary parts in the two columns),
+    # the real parts of the eigenvalues as Python floats and the eigenvectors (1e-12 relative,
+    # the same LAPACK routines: bit for bit here); each real pair solves second v = k first v.
+    # A singular first form (dgesv's info 1: a zero first column; info 2: a zero second pivot)
+    # and a shape operator with NaN or inf raise numpy's own errors (matched whole).
+    rng = np.random.default_rng(16)
+    kinds = set()
+    for i in range(200):
+        g = rng.uniform(-0.5, 0.5, 2)
+        first = np.eye(2) + np.outer(g, g)
+        second = rng.standard_normal((2, 2))
+        if i % 2:
+            second = second + second.T
+        vals, vecs = joint._eig2(first, second)
+        w, v = np.linalg.eig(np.linalg.solve(first, second))
+        assert type(vals) is list and [type(x) for x in vals] == [float, float]
+        assert vecs.shape == (2, 2) and vecs.dtype == np.float64
+        np.testing.assert_allclose(vals, w.real, rtol=1e-12, atol=1e-15)
+        if np.iscomplexobj(w):
+            kinds.add("complex")
+            np.testing.assert_allclose(vecs, np.column_stack([v[:, 0].real, v[:, 0].imag]), rtol=1e-12, atol=1e-15)
+        else:
+            kinds.add("real")
+            np.testing.assert_allclose(vecs, v, rtol=1e-12, atol=1e-15)
+            for k, x in zip(vals, vecs.T):
+                np.testing.assert_allclose(second @ x, k * (first @ x), rtol=0, atol=1e-12 * np.abs(second).max())
+    assert kinds == {"real", "complex"}
+    for first in (np.array([[0.0, 1.0], [0.0, 2.0]]), np.array([[1.0, 2.0], [2.0, 4.0]])):
+        with pytest.raises(np.linalg.LinAlgError, match="^Singular matrix$"):
+            np.linalg.solve(first, np.eye(2))
+        with pytest.raises(np.linalg.LinAlgError, match="^Singular matrix$"):
+            joint._eig2(first, np.eye(2))
+    # NaN or inf in the second form, NaN in the first (an infinite first form solves to a
+    # finite shape operator, as in numpy)
+    eye, nan, inf = np.eye(2), np.diag([np.nan, 1.0]), np.diag([np.inf, 1.0])
+    for first, second in ((eye, nan), (eye, inf), (nan, eye)):
+        with pytest.raises(np.linalg.LinAlgError, match="^Array must not contain infs or NaNs$"):
+            np.linalg.eig(np.linalg.solve(first, second))
+        with pytest.raises(np.linalg.LinAlgError, match="^Array must not contain infs or NaNs$"):
+            joint._eig2(first, second)
