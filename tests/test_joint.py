@@ -1046,3 +1046,104 @@ def test_eig2_is_numpys_eig_of_the_solved_shape_operator_and_refuses_as_numpy_do
             np.linalg.eig(np.linalg.solve(first, second))
         with pytest.raises(np.linalg.LinAlgError, match="^Array must not contain infs or NaNs$"):
             joint._eig2(first, second)
+
+
+def test_joint_fit_refuses_a_bad_degree_or_window_and_curves_too_short_naming_them():
+    # joint_fit's refusals, matched whole: a degree that is not an integer from 2 to
+    # MAX_DEGREE (2.5, 1, 0, 9; 2 and 8 taken), a half_window not positive (0, 0.0, -1, NaN),
+    # and a curve of fewer than degree + 1 + WINDOW_SPARE_POINTS points (degree 2 unless
+    # forced: 4 points refused, 5 taken; forced to 8: 10 refused, 11 taken), named.
+    from toolkit.joint import joint_fit
+
+    sphere, p = analytic.Sphere(30.0), np.array([0.0, 0.0, 30.0])
+    curves = analytic.exact_curves(sphere, p, (0, 60, 120), None, 8.0, 41)
+    for degree in (2.5, 1, 0, 9):
+        with pytest.raises(ValueError, match=rf"^degree must be an integer between 2 and 8, got {degree}$"):
+            joint_fit(curves, p, degree=degree)
+    assert [joint_fit(curves, p, degree=degree).degree for degree in (2, 8)] == [2, 8]
+    for half_window, shown in ((0, "0"), (0.0, "0.0"), (-1.0, "-1.0"), (np.nan, "nan")):
+        with pytest.raises(ValueError, match=rf"^half_window must be positive, got {shown}$"):
+            joint_fit(curves, p, half_window=half_window)
+    for degree, least in ((None, 5), (8, 11)):
+        short = analytic.exact_curves(sphere, p, (0, 60, 120), None, 8.0, least - 1)
+        with pytest.raises(ValueError, match=rf"^curve 1: {least - 1} points, the joint fit needs at least {least}$"):
+            joint_fit([curves[0], short[1], curves[2]], p, degree=degree)
+        enough = analytic.exact_curves(sphere, p, (0, 60, 120), None, 8.0, least)
+        fit = joint_fit(enough, p, degree=degree)
+        assert (fit.degree, fit.n_used) == (degree or 2, 3 * least)
+
+
+def _plain_fit_normal(points, plane_normals, normal, degree):
+    """The normal of the plain polynomial fit of ``degree`` by ``np.linalg.lstsq`` in the frame
+    of ``normal``, in mm: ``z = a0 + a1 x + a2 y + A20 x^2 + A11 x y + A02 y^2`` plus each
+    curve's own ``t^m`` (``m = 3 .. degree``, ``t`` along its plane's trace), normal
+    ``unit(-a1 e1 - a2 e2 + normal)`` (any orthonormal ``e1, e2`` in the tangent plane)."""
+    e1 = np.cross(normal, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    every = np.vstack(points)
+    x, y, z = every @ e1, every @ e2, every @ normal
+    curve = np.repeat(np.arange(len(points)), [len(q) for q in points])
+    u = np.cross(plane_normals, normal)
+    t = (x * (u @ e1)[curve] + y * (u @ e2)[curve]) / np.linalg.norm(u, axis=1)[curve]
+    cols = [np.ones_like(x), x, y, x * x, x * y, y * y]
+    cols += [np.where(curve == i, t**m, 0.0) for m in range(3, degree + 1) for i in range(len(points))]
+    a = np.linalg.lstsq(np.column_stack(cols), z, rcond=None)[0]
+    n = normal - a[1] * e1 - a[2] * e2
+    return n / np.linalg.norm(n)
+
+
+@pytest.mark.parametrize("stray, degree, window", [(False, None, None), (False, 4, 0.8), (True, None, 0.9),
+                                                   (True, 6, None)])
+def test_joint_fit_chooses_in_a_plain_fits_frame_and_widens_by_the_model_change(monkeypatch, stray, degree, window):
+    # joint_fit against its definition, by the calls of _choose it makes (spied; each still
+    # runs) on the exact torus (41-point curves: the points determine degree 8): the points,
+    # relative to p, of each curve's checked run (toolkit.curves.plane_run); the frame of the
+    # plain polynomial fit of degree min(4, 8) = 4 over all points in the chords' normal's
+    # frame (np.linalg.lstsq in mm, 1e-12 rad; degree 5's is 2.5e-5 rad off); each run's
+    # local noise in its plane and across it; the forced degree and window passed on (or
+    # None); the windows' bound on the noise where no curve strays, and where one does (the
+    # first, its contacts pushed off its plane; a forced window, then a forced degree) a
+    # second _choose without its terms, in the same frame, with the same options, the bound
+    # off both times, the result the first widened by the change (_with_model_change).
+    from toolkit.curves import local_noise_stds, plane_run
+    from toolkit.geometry import normal_to_tangents
+    from toolkit.joint import _with_model_change, joint_fit
+
+    calls = []
+    real = joint._choose
+
+    def spy(*args):
+        calls.append((args, real(*args)))
+        return calls[-1][1]
+
+    monkeypatch.setattr(joint, "_choose", spy)
+    _, surface, p, _, kmax, az, tilts, _ = list(scenes(4, seed=3))[1]
+    half = half_length(kmax)
+    curves = analytic.exact_curves(surface, p, az, tilts, half, POINTS)
+    if stray:
+        curves = _straying(curves, half, np.random.default_rng(2), [0])
+    half_window = None if window is None else window * half
+    fit = joint_fit(curves, p, degree=degree, half_window=half_window)
+    runs = [plane_run(c, p, (degree or 2) + 3) for c in curves]
+    points = [c.points[r.index] - p for c, r in zip(curves, runs)]
+    chords = normal_to_tangents(np.array([r.tangent for r in runs]), np.array([c.approach for c in curves]))
+    normal = _plain_fit_normal(points, np.array([c.plane_normal for c in curves]), chords, 4)
+    local = np.array(local_noise_stds([(r.s, np.array([r.w, r.d])) for r in runs]))
+    straying = [0] if stray else []
+    assert len(calls) == 1 + len(straying)
+    for (lay, got_runs, got_local, got_degree, got_window, window_noise), _ in calls:
+        np.testing.assert_array_equal(lay.points, np.vstack(points))
+        assert np.linalg.norm(np.cross(lay.normal, normal)) <= 1e-12 and lay.normal @ normal > 0
+        assert [r.index.tolist() for r in got_runs] == [r.index.tolist() for r in runs]
+        np.testing.assert_array_equal(got_local, local)
+        assert (got_degree, got_window, window_noise) == (degree, half_window, not straying)
+    assert calls[0][0][0].straying.tolist() == straying
+    if straying:
+        assert calls[1][0][0].straying.tolist() == []
+        expected = _with_model_change(calls[0][1], calls[1][1])
+    else:
+        expected = calls[0][1]
+    for name in ("k1", "k2", "k1_std", "k2_std", "diff_std", "normal_std", "degree", "half_window", "n_used"):
+        assert getattr(fit, name) == getattr(expected, name), name
+    np.testing.assert_array_equal(fit.normal, expected.normal)
