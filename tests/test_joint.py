@@ -1147,3 +1147,190 @@ def test_joint_fit_chooses_in_a_plain_fits_frame_and_widens_by_the_model_change(
     for name in ("k1", "k2", "k1_std", "k2_std", "diff_std", "normal_std", "degree", "half_window", "n_used"):
         assert getattr(fit, name) == getattr(expected, name), name
     np.testing.assert_array_equal(fit.normal, expected.normal)
+
+
+def _uneven_layout(monkeypatch, straying=(1,)):
+    """A layout of the exact torus's points cut to 14, 17 and 15 per curve (each curve's
+    nearest to p and more), in the frame of a normal tilted off the estimate's, with the
+    curves ``straying``: nothing in it the same for every curve."""
+    from types import SimpleNamespace
+
+    lay = _spied_exact_torus(monkeypatch, "_noise")["_noise"][0][0]
+    points = [lay.points[a:b][k:k + n] for a, b, k, n in zip([0, *lay.ends[:-1]], lay.ends, (10, 12, 13), (14, 17, 15))]
+    normal = lay.normal + np.array([0.05, -0.03, 0.02])
+    normal /= np.linalg.norm(normal)
+    curves = [SimpleNamespace(plane_normal=n) for n in lay.plane_normals]
+    return joint._Layout(points, curves, normal, np.array(straying, dtype=int)), points
+
+
+def _columns_by_definition(lay, d):
+    """:meth:`_Layout.columns` written out: 1, X, Y, three zeros, then for each order m = 3..d
+    every curve's t^m on its own rows and every straying curve's t^(m-1) D on its rows."""
+    g = lay.n_curves + len(lay.straying)
+    cols = np.zeros((len(lay.z), 6 + g * max(d - 2, 0)))
+    cols[:, 0], cols[:, 1], cols[:, 2] = 1.0, lay.X, lay.Y
+    for m in range(3, d + 1):
+        for i in range(lay.n_curves):
+            rows = lay.curve == i
+            cols[rows, 6 + (m - 3) * g + i] = lay.T[rows] ** m
+        for j, i in enumerate(lay.straying.tolist()):
+            rows = lay.curve == i
+            cols[rows, 6 + (m - 3) * g + lay.n_curves + j] = lay.T[rows] ** (m - 1) * lay.across[rows]
+    return cols
+
+
+def test_a_layout_holds_the_points_in_the_monge_frame_of_its_normal(monkeypatch):
+    # _Layout.__init__, _frame and reframed against their definitions (uneven curves, one
+    # straying, a tilted normal): the points stacked with their curve's index and each curve's
+    # end; the frame (e1, e2, N) of toolkit.geometry.orthonormal_basis; (X, Y) the tangent-plane
+    # coordinates over rho, the largest radius there, z the height; each curve's direction u
+    # the unit trace of its sampling plane, n_i x N in (e1, e2); t and D along and across it;
+    # dkappa the normal curvature's gradient 2 (ux^2, ux uy, uy^2) / rho^2 and the quadratic's
+    # columns (X^2, X Y, Y^2) (1e-14 relative); one group of columns per curve and per
+    # straying curve; no columns built yet (degree 1's are the first).
+    from toolkit.geometry import orthonormal_basis
+
+    lay, points = _uneven_layout(monkeypatch)
+    every = np.vstack(points)
+    np.testing.assert_array_equal(lay.points, every)
+    assert lay.counts.tolist() == [14, 17, 15] and lay.ends == [14, 31, 46] and lay.n_curves == 3
+    assert lay.curve.tolist() == [0] * 14 + [1] * 17 + [2] * 15
+    normal = lay.normal
+    e1, e2 = orthonormal_basis(normal)
+    np.testing.assert_array_equal(lay.axes, np.column_stack([e1, e2, normal]))
+    x, y, z = every @ e1, every @ e2, every @ normal
+    rho = np.max(np.hypot(x, y))
+    assert lay.rho == pytest.approx(rho, rel=1e-15, abs=0) and type(lay.rho) is float
+    np.testing.assert_allclose(lay.radius, np.hypot(x, y), rtol=1e-14, atol=0)
+    for got, want in ((lay.X, x / rho), (lay.Y, y / rho), (lay.z, z)):
+        np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-15 * np.abs(want).max())
+    trace = np.cross(lay.plane_normals, normal)
+    u = np.column_stack([trace @ e1, trace @ e2]) / np.linalg.norm(trace, axis=1)[:, None]
+    np.testing.assert_allclose(lay.u, u, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(lay.uc, u[lay.curve], rtol=1e-14, atol=1e-15)
+    ux, uy = u[lay.curve, 0], u[lay.curve, 1]
+    t, across = (x * ux + y * uy) / rho, (y * ux - x * uy) / rho
+    np.testing.assert_allclose(lay.T, t, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(lay.across, across, rtol=0, atol=1e-14)
+    assert lay.straying.tolist() == [1] and lay.groups == 4
+    np.testing.assert_allclose(lay.dkappa, 2.0 * np.column_stack([ux * ux, ux * uy, uy * uy]) / rho**2,
+                               rtol=1e-13, atol=1e-16)
+    np.testing.assert_allclose(lay.quad, np.column_stack([x * x, x * y, y * y]) / rho**2, rtol=1e-13, atol=1e-16)
+    np.testing.assert_array_equal(lay.columns(1), _columns_by_definition(lay, 1))  # (built on the first call)
+    # reframed: another layout of the same points in another frame, without straying curves;
+    # the first one unchanged
+    other = lay.reframed(np.array([0.0, 0.0, 1.0]), np.zeros(0, dtype=int))
+    assert other is not lay and other.points is lay.points and other.counts is lay.counts
+    np.testing.assert_array_equal(other.axes[:, 2], [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(other.z, every[:, 2], rtol=0, atol=0)
+    assert (other.groups, other.straying.tolist(), lay.groups, lay.straying.tolist()) == (3, [], 4, [1])
+    np.testing.assert_array_equal(lay.axes, np.column_stack([e1, e2, normal]))
+    np.testing.assert_allclose(other.columns(4), _columns_by_definition(other, 4), rtol=1e-13, atol=0)
+
+
+def test_a_layouts_columns_are_every_curves_own_powers_in_degree_order(monkeypatch):
+    # _Layout.columns against its definition (_columns_by_definition, T^m by powers, 1e-13
+    # relative) with no, one and two straying curves at degrees 1 to 8; the columns of the
+    # highest degree built serve the lower ones (a view of them), and a higher one is built
+    # anew; linearised is a copy of them with the lift's columns in place of the zeros.
+    for straying in ((), (1,), (0, 2)):
+        lay, _ = _uneven_layout(monkeypatch, straying)
+        for d in (2, 3, 5, 8, 4, 1):
+            cols = lay.columns(d)
+            assert cols.shape == (46, lay.n_params(d))
+            np.testing.assert_allclose(cols, _columns_by_definition(lay, d), rtol=1e-13, atol=0)
+        assert np.shares_memory(lay.columns(4), lay.columns(8))
+        fresh = lay.reframed(lay.normal, lay.straying)
+        for d in (3, 6):  # the lower first: the higher built again
+            np.testing.assert_allclose(fresh.columns(d), _columns_by_definition(fresh, d), rtol=1e-13, atol=0)
+        lift = np.arange(46 * 3, dtype=float).reshape(46, 3)
+        before = fresh.columns(6).copy()
+        lin = fresh.linearised(5, lift)
+        expected = _columns_by_definition(fresh, 5)
+        expected[:, 3:6] = lift
+        np.testing.assert_allclose(lin, expected, rtol=1e-13, atol=0)
+        np.testing.assert_array_equal(fresh.columns(6), before)  # (a copy: the columns kept)
+
+
+def test_a_layouts_degrees_parameters_and_points_needed_follow_their_counts():
+    # n_params, points_needed, determines and max_degree against their definitions, on
+    # layouts of random points (only the counts matter) of 1 to 4 curves of 3 to 20 points,
+    # some straying: 6 + groups max(d - 2, 0) parameters; d + 1 + spare points per curve,
+    # _straying_points(d) + spare for a straying one; a window determines degree d when each
+    # curve has its points with WINDOW_SPARE_POINTS to spare and the window the parameters
+    # and as many; the highest degree (at most MAX_DEGREE) with at most n - 1 parameters and
+    # every curve its points with ``spare`` to spare, else 1.
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(21)
+    spare2 = joint.WINDOW_SPARE_POINTS
+    seen = set()
+    for case in range(300):
+        m = int(rng.integers(1, 5))
+        counts = rng.integers(3, 21, m)
+        straying = np.flatnonzero(rng.random(m) < 0.4)
+        points = [rng.normal(size=(int(k), 3)) for k in counts]
+        curves = [SimpleNamespace(plane_normal=joint.unit(rng.normal(size=3))) for _ in range(m)]
+        lay = joint._Layout(points, curves, np.array([0.0, 0.0, 1.0]), straying)
+        groups = m + len(straying)
+        for d in range(0, 9):
+            assert lay.n_params(d) == 6 + groups * max(d - 2, 0)
+        for d in range(2, 9):
+            for spare in (0, 2, 3):
+                need = np.array([(joint._straying_points(d) if i in straying else d + 1) + spare for i in range(m)])
+                np.testing.assert_array_equal(lay.points_needed(d, spare), need)
+            # windows: per-curve counts at, above and below what each curve needs; sizes at,
+            # above and below the parameters and their spare points
+            need = lay.points_needed(d, spare2)
+            per_curve = need + rng.integers(-1, 2, (7, m))
+            sizes = lay.n_params(d) + spare2 + rng.integers(-1, 2, 7)
+            expected = [all(per_curve[w] >= need) and sizes[w] >= lay.n_params(d) + spare2 for w in range(7)]
+            assert lay.determines(d, sizes, per_curve).tolist() == expected
+        for spare in (0, 1, 2, 5):
+            fits = [d for d in range(2, joint.MAX_DEGREE + 1) if lay.n_params(d) <= sum(counts) - 1
+                    and all(counts[i] >= (joint._straying_points(d) if i in straying else d + 1) + spare
+                            for i in range(m))]
+            expected = max(fits, default=1)
+            assert lay.max_degree(spare) == expected, (counts, straying, spare)
+            seen.add(expected)
+        assert lay.max_degree() == lay.max_degree(spare2)
+    assert seen == {1, 2, 3, 4, 5, 6, 7, 8}
+
+
+def test_a_layouts_model_its_lift_its_weights_and_its_normal_by_their_definitions(monkeypatch):
+    # evaluate, weights and normal_of against their definitions on the uneven layout (one
+    # straying curve) at coefficients of order 1 (slopes, a quadratic, every curve's terms):
+    # the height b0 + b1 X + b2 Y + Q + kappa Q^2 / 2 + each curve's own terms, Q = b3 X^2 +
+    # b4 X Y + b5 Y^2, kappa = 2 Q(u) / rho^2 along the point's curve; the lift's columns its
+    # derivatives in b3..b5 (central differences, 1e-8 of the largest); the weights
+    # 1 / (1 + |grad f|^2) of the polynomial without the lift and without the straying
+    # curve's terms across its line, in mm (1e-12 relative); the normal that of the tangents
+    # e1 + f_x N and e2 + f_y N at p (1e-14).
+    lay, _ = _uneven_layout(monkeypatch)
+    rng = np.random.default_rng(22)
+    ux, uy = lay.uc[:, 0], lay.uc[:, 1]
+    X, Y = lay.X, lay.Y
+    for d in (2, 3, 4, 6, 8):
+        b = rng.uniform(-0.6, 0.6, lay.n_params(d))
+        q = b[3] * X**2 + b[4] * X * Y + b[5] * Y**2
+        kappa = 2.0 * (b[3] * ux**2 + b[4] * ux * uy + b[5] * uy**2) / lay.rho**2
+        height, lift_jac = lay.evaluate(b, d)
+        want = _columns_by_definition(lay, d) @ b + q + 0.5 * kappa * q**2
+        np.testing.assert_allclose(height, want, rtol=0, atol=1e-13 * np.abs(want).max())
+        steps = [1e-6 if 3 <= i < 6 else 0.0 for i in range(len(b))]
+        jac = _central(lambda c: lay.evaluate(c, d)[0], b, steps)[:, 3:6]
+        np.testing.assert_allclose(lift_jac, jac, rtol=0, atol=1e-8 * np.abs(jac).max())
+        assert np.abs(0.5 * q**2 * kappa).max() > 1e-3 * np.abs(q).max()  # (the lift is seen)
+        # the polynomial's gradient in (X, Y), each point's own curve's terms m c t^(m-1) u
+        fX = b[1] + 2 * b[3] * X + b[4] * Y
+        fY = b[2] + b[4] * X + 2 * b[5] * Y
+        for m in range(3, d + 1):
+            c = b[6 + (m - 3) * lay.groups : 6 + (m - 3) * lay.groups + lay.n_curves][lay.curve]
+            fX, fY = fX + m * c * lay.T ** (m - 1) * ux, fY + m * c * lay.T ** (m - 1) * uy
+        grad2 = (fX**2 + fY**2) / lay.rho**2
+        assert grad2.max() > 0.1 * grad2.min() + 1e-3  # (the weights vary)
+        np.testing.assert_allclose(lay.weights(b, d), 1.0 / (1.0 + grad2), rtol=1e-12, atol=0)
+        e1, e2, n = lay.axes.T
+        tangent_x, tangent_y = e1 + b[1] / lay.rho * n, e2 + b[2] / lay.rho * n
+        normal = np.cross(tangent_x, tangent_y)
+        np.testing.assert_allclose(lay.normal_of(b), normal / np.linalg.norm(normal), rtol=0, atol=1e-14)
