@@ -447,7 +447,7 @@ class TestFitFields:
         assert fit_curve(c, [0, 0, 10.0], half_window=0.5).half_window == 0.5
         with pytest.raises(ValueError, match="arc: half_window must be positive, got 0"):
             fit_curve(c, [0, 0, 10.0], half_window=0.0)
-        with pytest.raises(ValueError, match="arc: degree must be between 2 and 8, got 9"):
+        with pytest.raises(ValueError, match="arc: degree must be an integer between 2 and 8, got 9"):
             fit_curve(c, [0, 0, 10.0], degree=9)
 
     def test_a_forced_window_too_small(self):
@@ -725,3 +725,18 @@ def test_jumps_are_steps_over_four_median_steps_or_spacings():
         index, length = C.jumps(few)
         assert index.shape == (0,) and length.shape == (0,) and index.dtype.kind == "i"
     assert C.JUMP_FACTOR == 4.0
+
+
+def test_a_forced_degree_is_an_integer_in_range_or_named():
+    assert C.check_degree(None, 2, 8) is None
+    for ok in (2, 8, np.int64(5), np.int32(3)):
+        got = C.check_degree(ok, 2, 8)
+        assert got == ok and type(got) is int
+    for bad, shown in ((1, "1"), (9, "9"), (4.0, "4.0"), (4.5, "4.5"), (True, "True"), ("4", "'4'"), (np.float64(4), "4.0")):
+        with pytest.raises(ValueError, match=rf"^degree must be an integer between 2 and 8, got {shown}$"):
+            C.check_degree(bad, 2, 8)
+    # the per-curve fit names the curve
+    sphere, p = analytic.Sphere(30.0), np.array([0.0, 0.0, 30.0])
+    curve = analytic.exact_curves(sphere, p, (0,), None, 8.0, 41)[0]
+    with pytest.raises(ValueError, match=r"^curve 0: degree must be an integer between 2 and 8, got 4.0$"):
+        fit_curve(curve, p, degree=4.0)

@@ -1057,10 +1057,12 @@ def test_joint_fit_refuses_a_bad_degree_or_window_and_curves_too_short_naming_th
 
     sphere, p = analytic.Sphere(30.0), np.array([0.0, 0.0, 30.0])
     curves = analytic.exact_curves(sphere, p, (0, 60, 120), None, 8.0, 41)
-    for degree in (2.5, 1, 0, 9):
+    for degree in (2.5, 1, 0, 9, 4.0, True):  # (4.0 once passed and raised a TypeError deep in the fit)
         with pytest.raises(ValueError, match=rf"^degree must be an integer between 2 and 8, got {degree}$"):
             joint_fit(curves, p, degree=degree)
-    assert [joint_fit(curves, p, degree=degree).degree for degree in (2, 8)] == [2, 8]
+    with pytest.raises(ValueError, match=r"^degree must be an integer between 2 and 8, got '4'$"):
+        joint_fit(curves, p, degree="4")
+    assert [joint_fit(curves, p, degree=degree).degree for degree in (2, 8, np.int64(4))] == [2, 8, 4]
     for half_window, shown in ((0, "0"), (0.0, "0.0"), (-1.0, "-1.0"), (np.nan, "nan")):
         with pytest.raises(ValueError, match=rf"^half_window must be positive, got {shown}$"):
             joint_fit(curves, p, half_window=half_window)

@@ -98,6 +98,17 @@ def jumps(points: np.ndarray, spacing_mm: float = 0.0) -> tuple[np.ndarray, np.n
     return at, steps[at]
 
 
+def check_degree(degree: object, low: int, high: int) -> int | None:
+    """A forced fit degree: None (automatic) or an integer from ``low`` to ``high``, as a
+    Python int; ``ValueError`` otherwise (a float such as 4.0 too, a bool, a string)."""
+    if degree is None:
+        return None
+    if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or not low <= degree <= high:
+        shown = repr(degree) if isinstance(degree, str) else degree
+        raise ValueError(f"degree must be an integer between {low} and {high}, got {shown}")
+    return int(degree)
+
+
 def as_curves(curves: Iterable[DataCurve], min_count: int) -> list[DataCurve]:
     """``curves`` as a list of at least ``min_count`` data curves; ``ValueError`` naming the
     first item that is not a :class:`DataCurve`, or giving the count."""
@@ -255,8 +266,10 @@ def _check_fit_settings(curve: DataCurve, degree: int | None, half_window: float
     """The fewest points a fit of ``curve`` needs; ``ValueError`` naming the curve for bad
     forced settings or too few points."""
     name = curve.name
-    if degree is not None and not 2 <= int(degree) <= MAX_FIT_DEGREE:
-        raise ValueError(f"{name}: degree must be between 2 and {MAX_FIT_DEGREE}, got {degree}")
+    try:
+        degree = check_degree(degree, 2, MAX_FIT_DEGREE)
+    except ValueError as err:
+        raise ValueError(f"{name}: {err}") from None
     if half_window is not None and not half_window > 0:
         raise ValueError(f"{name}: half_window must be positive, got {half_window}")
     min_points = (degree or 2) + 1 + WINDOW_SPARE_POINTS

@@ -51,7 +51,7 @@ from scipy.linalg import lapack
 
 from .curves import (
     NOISE_MIN_WINDOWS, NOISE_WINDOW, ROUGHNESS_PLATEAU, WINDOW_SPARE_POINTS, DataCurve, PlaneRun, correlation_length,
-    local_noise_stds, plane_run, roughness,
+    check_degree, local_noise_stds, plane_run, roughness,
 )
 from .geometry import cross3, normal_to_tangents, orthonormal_basis, unit
 
@@ -193,8 +193,7 @@ def joint_fit(
         through ``p`` (:func:`toolkit.curves.plane_run`), or a forced window that leaves a
         curve too few points.
     """
-    if degree is not None and not (int(degree) == degree and 2 <= degree <= MAX_DEGREE):
-        raise ValueError(f"degree must be an integer between 2 and {MAX_DEGREE}, got {degree}")
+    degree = check_degree(degree, 2, MAX_DEGREE)
     if half_window is not None and not half_window > 0:
         raise ValueError(f"half_window must be positive, got {half_window}")
     p = np.asarray(reference, dtype=np.float64)
