@@ -169,6 +169,31 @@ def test_validation_exact_patch_and_clean_data(saddle_setup):
     assert v.n_data_points == sum(len(c) for c in curves)
 
 
+def test_validation_interpolates_with_one_blas_thread(saddle_setup, monkeypatch):
+    # threaded, scipy's interpolation took 7 s instead of 4 ms with another process on the
+    # other core (toolkit._threads): it runs under one BLAS thread whatever the caller set
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import toolkit.truth as truth
+
+    seen = []
+
+    class Spy(truth.LinearNDInterpolator):
+        def __call__(self, *args):
+            seen.append({d["filepath"]: d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"})
+            return super().__call__(*args)
+
+    monkeypatch.setattr(truth, "LinearNDInterpolator", Spy)
+    mesh, height, planes = saddle_setup
+    curves = RaycastSensor(mesh).trace([0.0, 0.0, 0.0], planes, 10.0, 0.5)
+    with threadpool_limits(2, user_api="blas"):
+        before = {d["filepath"]: d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"}
+        v = mesh_validation(mesh, curves, (np.zeros(3), np.eye(3)), height=height)
+        after = {d["filepath"]: d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"}
+    assert before and set(before.values()) == {2} and after == before  # (the caller's limit is restored)
+    assert seen == [dict.fromkeys(before, 1)] and v.n_data_points == sum(len(c) for c in curves)
+
+
 def test_validation_measures_data_noise(saddle_setup):
     mesh, height, planes = saddle_setup
     sigma = 0.05

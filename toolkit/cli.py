@@ -172,12 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from threadpoolctl import threadpool_limits
+    from ._threads import one_blas_thread
 
     try:
-        # The toolkit's matrices are small: threaded BLAS only adds contention, and on a
-        # busy 2-core machine it made some stages a hundred times slower.
-        with threadpool_limits(limits=1, user_api="blas"):
+        with one_blas_thread():  # small matrices on shared cores (toolkit._threads)
             return args.func(args)
     except ValueError as err:
         print(f"touchpatch: error: {err}", file=sys.stderr)

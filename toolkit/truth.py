@@ -25,6 +25,7 @@ import trimesh
 from scipy.interpolate import LinearNDInterpolator
 from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 
+from ._threads import one_blas_thread
 from .analytic import ImplicitSurface, exact_curvature, project_to_surface
 from .curves import DataCurve
 from .geometry import as_points, as_unit3, as_vector3, unit
@@ -491,7 +492,8 @@ def mesh_validation(
     if len(sheet) >= 3:
         try:
             interp = LinearNDInterpolator(Delaunay(sheet[:, :2]), sheet[:, 2])
-            z_mesh = interp(local_data[:, :2])
+            with one_blas_thread():  # threaded, it took 7 s instead of 4 ms on a busy machine
+                z_mesh = interp(local_data[:, :2])
             ok = np.isfinite(z_mesh)
             n_data = int(np.count_nonzero(ok))
             if n_data:
