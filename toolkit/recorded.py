@@ -267,7 +267,7 @@ def _parse_csv(path: Path) -> tuple[list[_Raw], list[str]]:
 def _from_csv(path: Path, reference: np.ndarray | None, source: str) -> Recorded:
     raw, notes = _parse_csv(path)
     curves = _checked(raw, path)
-    notes += jump_notes(raw)
+    notes += _jump_notes(raw)
     approach = unit(np.mean([c.approach for c in curves], axis=0))
     if reference is not None:
         return Recorded(curves, reference, approach, source, None, "--reference", tuple(notes))
@@ -328,14 +328,14 @@ def _from_session(path: Path, reference: np.ndarray | None, source: str) -> Reco
                         _vector(c["approach"], "approach", where, unit_length=True),
                         [f"{key}.points_mm[{j}]" for j in range(len(pts))], path))
     curves = _checked(raw, path, skipped=[s["name"] for s in skipped])
-    notes += jump_notes(raw)
+    notes += _jump_notes(raw)
     if reference is not None:
         notes.append(f"reference point from --reference, not the session's {p.tolist()}")
     return Recorded(curves, p if reference is None else reference, approach, source, session,
                     "session" if reference is None else "--reference", tuple(notes), tuple(skipped))
 
 
-def jump_notes(raw: Sequence[_Raw]) -> list[str]:
+def _jump_notes(raw: Sequence[_Raw]) -> list[str]:
     """A warning for each curve that jumps (:func:`toolkit.curves.jumps`, relative to its own
     median step): where, how far, and that it is fitted as it is."""
     notes = []
