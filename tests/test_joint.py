@@ -5,6 +5,8 @@ invariances, and the same refusals as the per-curve estimator."""
 from __future__ import annotations
 
 import importlib.util
+import itertools
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -1336,3 +1338,241 @@ def test_a_layouts_model_its_lift_its_weights_and_its_normal_by_their_definition
         tangent_x, tangent_y = e1 + b[1] / lay.rho * n, e2 + b[2] / lay.rho * n
         normal = np.cross(tangent_x, tangent_y)
         np.testing.assert_allclose(lay.normal_of(b), normal / np.linalg.norm(normal), rtol=0, atol=1e-14)
+
+
+def _noisy_scene(index, noise, points=POINTS):
+    """The benchmark's scene ``index`` of 12 (seed 7) with its curves noised as the noisy-scene
+    tests do (Gaussian noise of ``noise`` mm on every coordinate, the scene's own rng)."""
+    for _, surface, p, exact, kmax, az, tilts, rng in itertools.islice(scenes(12, seed=7), index + 1):
+        curves = analytic.exact_curves(surface, p, az, tilts, half_length(kmax), points)
+        curves = [c.with_points(c.points + rng.normal(0.0, noise, c.points.shape)) for c in curves]
+    return curves, p, kmax
+
+
+def _spied_choice(monkeypatch, curves, p, table=None, **options):
+    """joint_fit on ``curves`` with the calls (arguments, result) of _choose, _windows,
+    _noise, _extrapolated, _gauss_newton and _result recorded (each still runs), and every
+    _Candidate made (in the order made); ``table`` ``{(degree, window): (risk, risk_se,
+    variance)}`` replaces those three of every candidate, (1e3, 0, 1) where it names none
+    (their details are kept)."""
+    from toolkit.joint import joint_fit
+
+    calls: dict[str, list] = {"_Candidate": []}
+    for name in ("_choose", "_windows", "_noise", "_extrapolated", "_gauss_newton", "_result"):
+        real = getattr(joint, name)
+
+        def spy(*args, real=real, seen=calls.setdefault(name, []), **kwargs):
+            seen.append((args, kwargs, real(*args, **kwargs)))
+            return seen[-1][2]
+
+        monkeypatch.setattr(joint, name, spy)
+    real_candidate = joint._Candidate
+
+    def candidate(risk, risk_se, variance, degree, window, details):
+        if table is not None:
+            risk, risk_se, variance = table.get((degree, window), (1e3, 0.0, 1.0))
+        calls["_Candidate"].append(real_candidate(risk, risk_se, variance, degree, window, details))
+        return calls["_Candidate"][-1]
+
+    monkeypatch.setattr(joint, "_Candidate", candidate)
+    return joint_fit(curves, p, **options), calls
+
+
+def _candidates_by_definition(lay, design, target, var_scale, degrees, radii, pilot_top):
+    """Each degree's candidates on the windows (the points within each radius) that determine
+    it, written out with ``np.linalg.lstsq`` and ``np.linalg.pinv`` on the weighted design's
+    rows: the coefficients; the variances of (k1, k2, zx, zy), ``var_scale g A^+ A^+T g^T``
+    with ``g`` the gradient at the degree's fit over all points; the predicted bias, the
+    pilot's heights on the window (two degrees higher, fitted over all points) refitted by
+    the degree less the pilot, in (k1, k2) and in the slopes; its noise's variance, through
+    the pilot's fit (``var_scale |L P^+|^2``, ``L`` the linear map from the pilot's
+    coefficients to that bias); the squared bias less that variance (not below 0) plus the
+    variance summed over k1 and k2 as the risk, ``sqrt(sum(2 v^2 + 4 b^2 v))`` its
+    standard error; ``cov`` the coefficients' covariance per unit noise, ``A^+ A^+T``."""
+    n, out = len(lay.z), []
+    every = np.arange(n)
+    for d in degrees:
+        q, pil = lay.n_params(d), min(d + 2, pilot_top)
+        qp = lay.n_params(pil)
+        whole = np.linalg.lstsq(design[:, :q], target, rcond=None)[0]
+        pilot = np.linalg.lstsq(design[every, :qp], target, rcond=None)[0]
+        g = joint._principal_gradient(whole, lay.rho)[1]
+        g_pilot = joint._principal_gradient(pilot, lay.rho)[1]
+        pilot_pinv = np.linalg.pinv(design[:, :qp])
+        for w, radius in enumerate(radii):
+            rows = np.nonzero(lay.radius <= radius * (1.0 + 1e-12))[0]
+            per_curve = np.bincount(lay.curve[rows], minlength=lay.n_curves)
+            if not lay.determines(d, np.array([len(rows)]), per_curve[None])[0]:
+                continue
+            a = design[rows, :q]
+            a_pinv = np.linalg.pinv(a)
+            coef = a_pinv @ target[rows]
+            var = var_scale * ((g @ a_pinv) ** 2).sum(axis=1)
+            if pil > d:
+                refitted = np.linalg.lstsq(a, design[rows, :qp] @ pilot, rcond=None)[0]
+                bias = np.r_[joint._principal(refitted, lay.rho) - joint._principal(pilot, lay.rho),
+                             (refitted[1:3] - pilot[1:3]) / lay.rho]
+                lin = np.hstack([g, g @ a_pinv @ design[rows, q:qp]]) - g_pilot
+                bias_var = var_scale * ((lin @ pilot_pinv) ** 2).sum(axis=1)
+            else:
+                bias, bias_var = np.zeros(4), np.zeros(4)
+            squared = np.maximum(bias**2 - bias_var, 0.0)
+            out.append({"degree": d, "window": w, "size": len(rows), "coef": coef, "var": var, "bias": bias,
+                        "bias_var": bias_var, "risk": float((squared[:2] + var[:2]).sum()),
+                        "risk_se": float(np.sqrt((2 * bias_var[:2] ** 2 + 4 * squared[:2] * bias_var[:2]).sum())),
+                        "variance": float(var[:2].sum()), "cov": a_pinv @ a_pinv.T})
+    return out
+
+
+@pytest.mark.parametrize("index, noise, options", [(3, 0.05, {}), (4, 0.01, {}), (4, 0.02, {"degree": 4}),
+                                                   (3, 0.02, {"degree": 6, "half_window": 5.0})])
+def test_each_candidate_is_its_windows_fit_with_its_variance_and_its_bias_less_its_noise(monkeypatch, index,
+                                                                                         noise, options):
+    # _choose's candidates against their definition (the module docstring and _choose's
+    # comments), on noisy scenes of the benchmark (41-point curves; 0.05 mm on scene 3: the
+    # one-standard-error rule takes degree 2 over all points where window 1 has the least
+    # risk), automatic, forced to a degree, and to a degree and a window: the design the
+    # weighted linearised one about the base fit (degree 4, weighted by its own weights,
+    # two Gauss-Newton steps each), the windows' radii rho / sqrt(2)^j (j < 6) or the forced
+    # one, every candidate made in degree and window order with its risk, the risk's
+    # standard error and its variance (1e-6 relative), its details (coefficients, variances,
+    # biases, their noise's variances, R^-1) by the definition; the chosen one the rule's on
+    # the candidates made; the normal's fit the least slope risk's; the chosen fit refined by
+    # two Gauss-Newton steps on its window's points from its coefficients.
+    curves, p, _ = _noisy_scene(index, noise)
+    fit, calls = _spied_choice(monkeypatch, curves, p, **options)
+    (lay, _, _, degree, half_window, _), _, _ = calls["_choose"][0]
+    (design, target, order, _), _, _ = calls["_windows"][0]
+    sigma2, tau = calls["_noise"][0][2]
+    top, pilot_top = lay.max_degree(), lay.max_degree(spare=0)
+    assert (top, pilot_top) == (8, 8)
+    # the base fit and its weights
+    gn = calls["_gauss_newton"]
+    assert [(args[1], args[2] is None, len(args) > 3, kwargs) for args, kwargs, _ in gn] == [
+        (4, True, False, {"steps": 2}), (4, False, True, {"steps": 2}), (fit.degree, False, True, {"steps": 2})]
+    np.testing.assert_array_equal(gn[1][0][2], lay.weights(gn[0][2], 4))
+    assert gn[1][0][3] is gn[0][2]
+    base = gn[1][2]
+    weights = lay.weights(base, 4)
+    height, lift_jac = lay.evaluate(base, 2)
+    sw = np.sqrt(weights)
+    np.testing.assert_allclose(design, lay.linearised(8, lift_jac) * sw[:, None], rtol=1e-14, atol=0)
+    want_target = (lay.z - height + lay.columns(2)[:, :3] @ base[:3] + lift_jac @ base[3:6]) * sw
+    np.testing.assert_allclose(target, want_target, rtol=0, atol=1e-14 * np.abs(want_target).max())
+    np.testing.assert_array_equal(order, np.argsort(lay.radius, kind="stable"))
+    radii = np.array([half_window]) if half_window is not None else lay.rho / (2.0**0.5) ** np.arange(6)
+    degrees = (degree,) if degree is not None else (2, 4, 6)
+    want = _candidates_by_definition(lay, design, target, sigma2 * tau, degrees, radii, pilot_top)
+    made = calls["_Candidate"]
+    extra = [c for c in made if c.degree == 8 and degree is None]
+    assert len(extra) == (degree is None)  # the extrapolated candidate (its own test) when not forced
+    made = [c for c in made if c not in extra]
+    assert [(c.degree, c.window) for c in made] == [(c["degree"], c["window"]) for c in want]
+    assert fit.candidates == len(made) + len(extra)
+    for got, c in zip(made, want):
+        assert got.risk == pytest.approx(c["risk"], rel=1e-6, abs=0)
+        assert got.risk_se == pytest.approx(c["risk_se"], rel=1e-6, abs=0)
+        assert got.variance == pytest.approx(c["variance"], rel=1e-6, abs=0)
+        b, var, bias, bias_var, inverse = got.details()
+        np.testing.assert_allclose(b, c["coef"], rtol=0, atol=1e-8 * np.abs(c["coef"]).max())
+        np.testing.assert_allclose(var, c["var"][:2], rtol=1e-6, atol=0)
+        np.testing.assert_allclose(bias, c["bias"][:2], rtol=1e-5, atol=1e-9 * np.abs(c["bias"][:2]).max())
+        np.testing.assert_allclose(bias_var, c["bias_var"][:2], rtol=1e-6, atol=0)
+        cov = inverse @ inverse.T  # R^-1 R^-T: the coefficients' covariance per unit noise
+        np.testing.assert_allclose(cov, c["cov"], rtol=0, atol=1e-9 * np.abs(c["cov"]).max())
+    # the rule on the candidates made: the least variance within RISK_SE standard errors of
+    # the least risk (the first of equals)
+    pool = made + extra
+    least = min(pool, key=lambda c: c.risk)
+    chosen = min((c for c in pool if c.risk <= least.risk + 0.5 * least.risk_se), key=lambda c: c.variance)
+    if (index, noise, options) == (3, 0.05, {}):
+        assert ((least.degree, least.window), (chosen.degree, chosen.window)) == ((2, 1), (2, 0))
+    w = chosen.window
+    assert (fit.degree, fit.half_window, fit.n_used) == (chosen.degree, radii[w],
+                                                         int((lay.radius <= radii[w] * (1 + 1e-12)).sum()))
+    args = calls["_result"][0][0]
+    b, var, bias, bias_var, inverse = chosen.details()
+    for got, expected in zip(args[6:9] + args[10:11], (var, bias, bias_var, inverse)):
+        np.testing.assert_array_equal(got, expected)
+    assert args[11:] == (sigma2 * tau, sigma2, tau, fit.candidates)
+    # the refinement on the window's points, from the chosen coefficients
+    (_, d, gn_weights, start), _, refined = gn[2]
+    np.testing.assert_array_equal(start, b)
+    np.testing.assert_array_equal(gn_weights, weights * (lay.radius <= radii[w] * (1 + 1e-12)))
+    np.testing.assert_array_equal(args[5], refined)
+    # the normal's fit: the first of the least slope risk (the same rule on the slopes at p)
+    slope_risk = [(np.maximum(c["bias"][2:] ** 2 - c["bias_var"][2:], 0.0) + c["var"][2:]).sum() for c in want]
+    j = int(np.argmin(slope_risk))
+    assert len(want) == 1 or sorted(slope_risk)[1] > (1 + 1e-6) * slope_risk[j]  # (not a near tie)
+    slopes, slope_var, slope_bias = args[9]
+    np.testing.assert_allclose(slopes, want[j]["coef"][1:3] / lay.rho, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(slope_var, want[j]["var"][2:], rtol=1e-6, atol=0)
+    np.testing.assert_allclose(slope_bias, want[j]["bias"][2:], rtol=1e-5, atol=0)
+
+
+@pytest.mark.parametrize("table, chosen", [
+    # least risk 1 at a standard error of 2: within 1 + 0.5 * 2 = 2 exactly (not the next
+    # float above), the least variance of those
+    ({(4, 2): (1.0, 2.0, 0.5), (2, 0): (2.0, 0.0, 0.1), (6, 1): (math.nextafter(2.0, 3.0), 0.0, 0.05),
+      (2, 3): (1.5, 0.0, 0.2)}, (2, 0)),
+    # equal least risks: the first one's standard error sets the bound (0: only those of that risk)
+    ({(2, 1): (1.0, 0.0, 0.9), (4, 1): (1.0, 4.0, 0.8), (6, 0): (2.0, 0.0, 0.1)}, (4, 1)),
+    # ... and with the larger standard error first
+    ({(2, 1): (1.0, 4.0, 0.9), (4, 1): (1.0, 0.0, 0.8), (6, 0): (2.0, 0.0, 0.1), (6, 3): (3.5, 0.0, 0.01)}, (6, 0)),
+    # equal variances within the bound: the first in degree and window order
+    ({(4, 0): (1.0, 0.0, 0.3), (2, 2): (1.0, 0.0, 0.3), (6, 4): (1.0, 0.0, 0.4)}, (2, 2)),
+    # the extrapolated candidate (no standard error) of least risk and variance
+    ({(8, 0): (0.5, 0.0, 0.2), (2, 0): (0.6, 0.0, 0.1), (6, 2): (0.9, 0.0, 0.3)}, (8, 0)),
+    # the least risk of least variance: itself, whatever its standard error
+    ({(4, 3): (0.1, 0.5, 0.01), (2, 0): (0.2, 0.0, 0.02), (2, 5): (0.4, 0.0, 0.001)}, (4, 3)),
+])
+def test_the_choice_is_the_least_variance_within_half_a_standard_error_of_the_least_risk(monkeypatch, table,
+                                                                                          chosen):
+    # The one-standard-error rule (RISK_SE = 0.5) on candidates whose risk, its standard
+    # error and variance are set by the test (every other candidate at risk 1e3, variance 1):
+    # of the candidates whose risk is at most the least risk plus half of that candidate's
+    # standard error, the one of least variance, the first of equals; the fit is then that
+    # degree on that window (the exact torus's curves: windows rho / sqrt(2)^j, the
+    # extrapolated degree 8 on window 0).
+    curves, p, _ = _noisy_scene(1, 0.0)
+    fit, calls = _spied_choice(monkeypatch, curves, p, table=table)
+    lay = calls["_choose"][0][0][0]
+    assert set(table) <= {(c.degree, c.window) for c in calls["_Candidate"]}
+    radius = lay.rho / (2.0**0.5) ** chosen[1]
+    assert (fit.degree, fit.half_window, fit.n_used) == (chosen[0], radius,
+                                                         int((lay.radius <= radius * (1 + 1e-12)).sum()))
+    picked = next(c for c in calls["_Candidate"] if (c.degree, c.window) == chosen)
+    var, bias, bias_var, _, inverse = calls["_result"][0][0][6:11]
+    for got, expected in zip((var, bias, bias_var, inverse), picked.details()[1:]):
+        np.testing.assert_array_equal(got, expected)
+
+
+def test_a_forced_degree_the_points_do_not_determine_is_refused_saying_what_they_determine(monkeypatch):
+    # the message of _choose's refusal, matched whole: the points, the fewest on a curve, the
+    # highest degree they determine and, where curves stray, how many points each needs
+    # (one curve or several: the grammar follows)
+    lay, runs, local, _, _, window_noise = _spied_exact_torus(monkeypatch, "_choose")["_choose"][0]
+    with pytest.raises(ValueError, match=r"^degree 9: the curves' 123 points \(fewest 41 on one curve\) determine "
+                                         r"at most degree 8$"):
+        joint._choose(lay, runs, local, 9, None, window_noise)
+    _, surface, p, _, kmax, az, tilts, _ = list(scenes(5, seed=2026))[4]
+    half = half_length(kmax)
+    for which, message in (([0], r"1 curve strays from its plane and needs 14 points at degree 8, for the terms "
+                                 r"across its line too"),
+                           ([0, 2], r"2 curves stray from their planes and need 14 points at degree 8, for the "
+                                    r"terms across their lines too")):
+        curves = _straying(analytic.exact_curves(surface, p, az, tilts, half, 13), half, np.random.default_rng(4),
+                           which)
+        with pytest.raises(ValueError, match=r"^degree 8: the curves' 39 points \(fewest 13 on one curve\) determine "
+                                             rf"at most degree 7 \({message}\)$"):
+            estimate_curvature(curves, p, degree=8)
+
+
+@pytest.mark.parametrize("degree, least", [(None, 5), (2, 5), (4, 7), (8, 11)])
+def test_a_forced_window_too_small_is_refused_naming_the_points_a_curve_needs(degree, least):
+    # (degree or 2) + 1 + WINDOW_SPARE_POINTS points about p, matched whole
+    sphere, p = analytic.Sphere(30.0), np.array([0.0, 0.0, 30.0])
+    curves = analytic.exact_curves(sphere, p, (0, 60, 120), None, 8.0, 41)
+    with pytest.raises(ValueError, match=rf"^half_window 0.25 mm leaves a curve fewer than {least} points about the "
+                                         r"reference point$"):
+        estimate_curvature(curves, p, degree=degree, half_window=0.25)
