@@ -1463,6 +1463,21 @@ def test_each_candidate_is_its_windows_fit_with_its_variance_and_its_bias_less_i
     radii = np.array([half_window]) if half_window is not None else lay.rho / (2.0**0.5) ** np.arange(6)
     degrees = (degree,) if degree is not None else (2, 4, 6)
     want = _candidates_by_definition(lay, design, target, sigma2 * tau, degrees, radii, pilot_top)
+    # the windows factored: those that determine some degree; the noise from the residuals of
+    # the highest degree whose parameters are at most half the points and of two degrees
+    # fewer (lstsq over all points), the windows' bound on those windows
+    inside = [lay.radius <= r * (1 + 1e-12) for r in radii]
+    sizes = np.array([int(m.sum()) for m in inside])
+    per_curve = np.array([np.bincount(lay.curve[m], minlength=lay.n_curves) for m in inside])
+    held = [any(lay.determines(d, sizes[w : w + 1], per_curve[w : w + 1])[0] for d in degrees)
+            for w in range(len(radii))]
+    np.testing.assert_array_equal(calls["_windows"][0][0][3], sizes[held])
+    _, _, _, resid, noise_degree, windowed = calls["_noise"][0][0]
+    assert noise_degree == max(d for d in range(2, top + 1) if lay.n_params(d) <= 0.5 * len(lay.z)) == 8
+    for d in (6, 8):
+        fitted = design[:, : lay.n_params(d)] @ np.linalg.lstsq(design[:, : lay.n_params(d)], target, rcond=None)[0]
+        np.testing.assert_allclose(resid[d], target - fitted, rtol=0, atol=1e-9 * np.abs(target - fitted).max())
+    assert windowed() == joint._window_noise(lay, calls["_windows"][0][2], sizes, per_curve, pilot_top)
     made = calls["_Candidate"]
     extra = [c for c in made if c.degree == 8 and degree is None]
     assert len(extra) == (degree is None)  # the extrapolated candidate (its own test) when not forced
