@@ -1591,3 +1591,23 @@ def test_a_forced_window_too_small_is_refused_naming_the_points_a_curve_needs(de
     with pytest.raises(ValueError, match=rf"^half_window 0.25 mm leaves a curve fewer than {least} points about the "
                                          r"reference point$"):
         estimate_curvature(curves, p, degree=degree, half_window=0.25)
+
+
+def test_a_forced_degree_no_window_determines_with_points_to_spare_is_refused(monkeypatch):
+    # Three straying curves of 14, 14 and 15 points: degree 8's 42 parameters are at most the
+    # 43 points less one (the highest degree they determine, with each curve's points to
+    # spare), but no window, all 43 points included, holds the windows' two points to spare
+    # beyond them: forced to degree 8 there is no candidate (matched whole).
+    from types import SimpleNamespace
+
+    lay, runs, _, _, _, _ = _spied_exact_torus(monkeypatch, "_noise", points=17)["_noise"][0]
+    points = [lay.points[a:b][:k] for a, b, k in zip([0, *lay.ends[:-1]], lay.ends, (14, 14, 15))]
+    short = joint._Layout(points, [SimpleNamespace(plane_normal=n) for n in lay.plane_normals], lay.normal,
+                          np.arange(3))
+    assert (len(short.z), short.n_params(8), short.max_degree()) == (43, 42, 8)
+    short_runs = tuple(replace(run, s=run.s[:k], w=run.w[:k]) for run, k in zip(runs, (14, 14, 15)))
+    local = np.full((3, 2), 1e-3)
+    with pytest.raises(ValueError, match=r"^no degree and window of the joint fit hold enough points of every "
+                                         r"curve$"):
+        joint._choose(short, short_runs, local, 8, None, False)
+    assert joint._choose(short, short_runs, local, 6, None, False).degree == 6  # (degree 6 has its candidates)
