@@ -1611,3 +1611,34 @@ def test_a_forced_degree_no_window_determines_with_points_to_spare_is_refused(mo
                                          r"curve$"):
         joint._choose(short, short_runs, local, 8, None, False)
     assert joint._choose(short, short_runs, local, 6, None, False).degree == 6  # (degree 6 has its candidates)
+
+
+@pytest.mark.parametrize("row", [0, 1])
+def test_candidates_and_slopes_that_are_not_finite_are_not_chosen(monkeypatch, row):
+    # Window 1's R^-1 made NaN in one row (row 0: its intercepts and so every variance, the
+    # curvatures finite; row 1: its x slopes too, so its curvatures): its candidates are not
+    # made (their risk, or curvatures, not finite), the other windows' are, the choice is the
+    # rule's on those, and the normal's fit is the least finite slope risk's.
+    curves, p, _ = _noisy_scene(3, 0.05)
+    real = joint._inverse_upper
+    seen = []
+
+    def poisoned(r):
+        out = real(r)
+        seen.append(out)
+        if len(seen) == 2:  # window 1 (window 0, all points, is the first)
+            out = out.copy()
+            out[row] = np.nan
+        return out
+
+    monkeypatch.setattr(joint, "_inverse_upper", poisoned)
+    fit, calls = _spied_choice(monkeypatch, curves, p)
+    made = calls["_Candidate"]
+    assert {c.window for c in made if c.degree != 8} == {0, 2, 3, 4, 5}
+    assert all(math.isfinite(c.risk) for c in made)
+    least = min(made, key=lambda c: c.risk)
+    chosen = min((c for c in made if c.risk <= least.risk + 0.5 * least.risk_se), key=lambda c: c.variance)
+    assert (fit.degree, fit.n_used) == (chosen.degree, int(calls["_result"][0][0][4]))
+    assert fit.half_window == calls["_choose"][0][0][0].rho / (2.0**0.5) ** chosen.window
+    slopes, slope_var, slope_bias = calls["_result"][0][0][9]
+    assert np.isfinite(slopes).all() and np.isfinite(slope_var).all() and np.isfinite(fit.normal).all()
