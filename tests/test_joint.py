@@ -7,6 +7,7 @@ from __future__ import annotations
 import importlib.util
 import itertools
 import math
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -1607,8 +1608,10 @@ def test_a_forced_degree_no_window_determines_with_points_to_spare_is_refused(mo
     assert (len(short.z), short.n_params(8), short.max_degree()) == (43, 42, 8)
     short_runs = tuple(replace(run, s=run.s[:k], w=run.w[:k]) for run, k in zip(runs, (14, 14, 15)))
     local = np.full((3, 2), 1e-3)
-    with pytest.raises(ValueError, match=r"^no degree and window of the joint fit hold enough points of every "
-                                         r"curve$"):
+    need = short.points_needed(8, 2).tolist()
+    with pytest.raises(ValueError, match=rf"^degree 8: no window of the joint fit holds its 42 parameters and 2 points "
+                                         rf"to spare in all \(the curves have 43\) and per curve {re.escape(str(need))} "
+                                         r"\(they have \[14, 14, 15\]\); force a lower degree$"):
         joint._choose(short, short_runs, local, 8, None, False)
     assert joint._choose(short, short_runs, local, 6, None, False).degree == 6  # (degree 6 has its candidates)
 

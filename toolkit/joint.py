@@ -855,6 +855,11 @@ def _choose(lay: _Layout, runs: tuple[PlaneRun, ...], local: np.ndarray, degree:
         if half_window is not None:
             raise ValueError(f"half_window {half_window:g} mm leaves a curve fewer than "
                              f"{(degree or 2) + 1 + WINDOW_SPARE_POINTS} points about the reference point")
+        if degree is not None:  # the points determine it (max_degree) but leave no window its points to spare
+            raise ValueError(f"degree {degree}: no window of the joint fit holds its {lay.n_params(degree)} parameters "
+                             f"and {WINDOW_SPARE_POINTS} points to spare in all (the curves have {n}) and per curve "
+                             f"{lay.points_needed(degree, WINDOW_SPARE_POINTS).tolist()} (they have "
+                             f"{lay.counts.tolist()}); force a lower degree")
         raise ValueError("no degree and window of the joint fit hold enough points of every curve")
     # The one-standard-error rule: of the candidates whose estimated risk is within RISK_SE
     # standard errors (of that estimate) of the least, the one of least variance. The least
