@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Set up and run touchpatch on a fresh machine that has only ``python3``.
 
-    python3 dev.py demo     # create .venv if missing, install, run the main job (touchpatch reproduce)
+    python3 dev.py demo     # create .venv if missing, install, run the main job (touchpatch reproduce,
+                            # its report under ./reports of the folder it is run from)
     python3 dev.py test     # create .venv if missing, install, run the test suite
 
 Extra arguments after the command are passed on (to ``touchpatch`` or ``pytest``).
@@ -69,11 +70,10 @@ def main(argv: list[str]) -> int:
         return 2
     ensure_environment()
     command, rest = argv[0], argv[1:]
-    if command == "demo":
-        cmd = [BIN / "touchpatch", "reproduce", *rest]
-    else:
-        cmd = [PYTHON, "-m", "pytest", "-q", *rest]
-    return subprocess.run([str(c) for c in cmd], cwd=ROOT).returncode
+    if command == "demo":  # in the folder it is run from: its reports go under ./reports there
+        return subprocess.run([str(BIN / "touchpatch"), "reproduce", *rest]).returncode
+    # the tests from the checkout (pytest's settings and the test paths are relative to it)
+    return subprocess.run([str(PYTHON), "-m", "pytest", "-q", *rest], cwd=ROOT).returncode
 
 
 if __name__ == "__main__":
