@@ -40,9 +40,9 @@ def sites_to_reach(history: Mapping[str, Sequence[Mapping[str, Any]]], keys: Seq
         ``{"keys", "targets": {key: value}, "reference", "sites": {strategy: n or None},
         "touches": {strategy: t or None}, "robot_s": {strategy: s or None},
         "saving": 1 - n_other / n_reference or None, "touch_saving": 1 - t_other / t_reference
-        or None}``: ``n`` the sites that gave a patch, ``t`` the sites tried to get them (the
-        failed ones among them included: the entries' ``n_failed``; None where an entry has
-        none), both None where never reached; the savings for the one other strategy when
+        or None, "robot_saving": the same of the robot seconds}``: ``n`` the sites that gave a
+        patch, ``t`` the sites tried to get them (the failed ones among them included: the
+        entries' ``n_failed``; None where an entry has none), both None where never reached; the savings for the one other strategy when
         there are exactly two, e.g. ``active`` against ``uniform``. None when the reference
         strategy has no finite final value of some key.
     """
@@ -66,14 +66,14 @@ def sites_to_reach(history: Mapping[str, Sequence[Mapping[str, Any]]], keys: Seq
         robot[strategy] = None if hit is None else hit.get("robot_s")
     others = [s for s in history if s != reference]
 
-    def saving(counts: Mapping[str, int | None]) -> float | None:
+    def saving(counts: Mapping[str, float | None]) -> float | None:
         if len(others) == 1 and counts[others[0]] is not None and counts[reference]:
             return 1.0 - counts[others[0]] / counts[reference]
         return None
 
     return {"keys": tuple(keys), "targets": {k: float(t) for k, t in targets.items()}, "reference": reference,
             "sites": sites, "touches": touches, "robot_s": robot, "saving": saving(sites),
-            "touch_saving": saving(touches)}
+            "touch_saving": saving(touches), "robot_saving": saving(robot)}
 
 
 def describe_counts(compared: Mapping[str, Any], strategy: str) -> str:
@@ -93,13 +93,10 @@ def describe_saving(compared: Mapping[str, Any]) -> str:
     """``"25 % fewer sites, 18 % fewer tried, 4 % more robot seconds"``: the other strategy's
     saving against the reference (:func:`sites_to_reach`), by every count known; ``""``
     where it is not compared."""
-    ref, others = compared["reference"], [s for s in compared["sites"] if s != compared["reference"]]
-    if compared["saving"] is None or len(others) != 1:
+    if compared["saving"] is None:  # (set only with exactly one other strategy)
         return ""
-    robot = compared["robot_s"]
-    robot_saving = (1.0 - robot[others[0]] / robot[ref] if robot.get(others[0]) is not None and robot.get(ref)
-                    else None)
-    parts = [(compared["saving"], "sites"), (compared.get("touch_saving"), "tried"), (robot_saving, "robot seconds")]
+    parts = [(compared["saving"], "sites"), (compared.get("touch_saving"), "tried"),
+             (compared.get("robot_saving"), "robot seconds")]
     return ", ".join(f"{abs(100 * x):.0f} % {'fewer' if x >= 0 else 'more'} {what}" for x, what in parts
                      if x is not None)
 
