@@ -364,3 +364,25 @@ def test_inline_engine_runs_in_order():
     out = list(InlineEngine().run(echo_task, _jobs(5)))
     assert [o.job["id"] for o in out] == [j["id"] for j in _jobs(5)]
     assert _rows(out) == {k: REFERENCE[k] for k in _rows(out)}
+
+
+def test_inline_engine_runs_its_jobs_with_one_thread_per_library():
+    # like the local workers (WORKER_ENV): every BLAS and OpenMP pool at one thread inside a
+    # job, whatever the caller set, and the caller's limits back afterwards
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def pools() -> dict[str, int]:
+        return {d["filepath"]: d["num_threads"] for d in threadpool_info()}
+
+    seen = []
+
+    def task(job: dict) -> dict:
+        seen.append(pools())
+        return {"x": job["x"]}
+
+    with threadpool_limits(2):
+        before = pools()
+        out = list(InlineEngine().run(task, _jobs(2)))
+        after = pools()
+    assert before and set(before.values()) == {2} and after == before
+    assert seen == [dict.fromkeys(before, 1)] * 2 and [o.row for o in out] == [{"x": 0}, {"x": 1}]

@@ -81,6 +81,8 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Protocol, Sequence
 
+from .._threads import one_thread_each
+
 TaskFn = Callable[[dict[str, Any]], dict[str, Any]]
 
 #: Environment variable a worker process sets so that libraries inside one task use one thread
@@ -212,20 +214,10 @@ class InlineEngine:
     workers = 1
 
     def run(self, fn: TaskFn, jobs: Sequence[dict[str, Any]]) -> Iterator[Outcome]:
-        with _one_thread():
+        with one_thread_each():
             for job in jobs:
                 row, err = call(fn, job)
                 yield Outcome(job, row, err)
-
-
-def _one_thread():
-    """Context limiting BLAS/OpenMP pools to one thread (threadpoolctl), or doing nothing
-    when threadpoolctl is not installed."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return contextlib.nullcontext()
-    return threadpool_limits(1)
 
 
 # ----------------------------------------------------------------------------- local processes
