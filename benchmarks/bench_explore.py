@@ -20,16 +20,19 @@ Figures:
    seconds, and the savings in those; then what any strategy could at best do (:func:`coverage_bound`): the fewest sites that
    would reach that coverage if every site covered as much as the largest footprints of the
    sites seen (both strategies) and no two overlapped.
-3. cost: merging the ellipsoid's first 50 uniform sites on one core (median of 5,
-   :func:`bench_explore_merge.time_merge`), target under 2 s; one site's touch against one
-   ``touchpatch run`` of the same scene (``run_scene``, mesh validation off as in a site),
-   medians side by side; and a whole 50-site exploration of the ellipsoid (both strategies,
-   two local processes, the default measuring schedule, outputs written), wall time from the
-   call to its return, target under a minute on two cores.
+3. cost, beside how fast plain Python runs on the machine that day: merging the ellipsoid's
+   first 50 uniform sites on one core (:func:`bench_explore_merge.merge_timings`, median and
+   range of 5), target under 2 s; one site's touch against one ``touchpatch run`` of the same
+   scene (``run_scene``, mesh validation off as in a site), interleaved, medians and ranges
+   side by side; and a whole 50-site exploration of the ellipsoid (both strategies, two local
+   processes, the default measuring schedule, outputs written), wall time from the call to
+   its return, ``--cost-repeats`` runs (3) each into a fresh folder, target: the median under
+   a minute on two cores.
 
 Run: ``PYTHONPATH=$PWD python benchmarks/bench_explore.py [--objects ellipsoid,pear]
-[--sites N] [--every K] [--meshes DIR] [--skip-objects] [--out DIR]``. The machine is shared:
-the wall times are of one run (the cost figures are medians where repeated).
+[--sites N] [--every K] [--meshes DIR] [--skip-objects] [--cost-repeats R] [--out DIR]``. The
+machine is shared: the objects' wall times (1., 2.) are of one run; the cost figures (3.) are
+medians with their ranges.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_explore_merge import merge_timings, spread  # noqa: E402
 from toolkit.execution.engine import LocalEngine  # noqa: E402
 from toolkit.explore.compare import describe_counts, describe_saving, describe_targets, sites_to_reach  # noqa: E402
 from toolkit.explore.run import ExploreOutcome, explore, explore_many, load_mesh  # noqa: E402
@@ -196,6 +200,17 @@ def coverage_bound(res: ExploreOutcome, coverage: float) -> dict[str, float]:
     return {"sites": n, "median_mm2": float(np.median(feet)), "max_mm2": float(largest[0]), "area_mm2": area}
 
 
+def python_ms(repeats: int = 5) -> float:
+    """Median milliseconds of ``sum(range(10**6))``: how fast plain Python runs on this
+    machine today, beside the wall times (the shared machines differ by up to 4 times)."""
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        sum(range(10**6))
+        times.append(1e3 * (time.perf_counter() - t))
+    return statistics.median(times)
+
+
 def touch_cost(spec: ExploreSpec, results: list[ExploreOutcome], n: int = 7) -> None:
     """Median seconds of ``touch_site`` at the first ``n`` uniform sites of ``spec``'s
     exploration against ``run_scene`` of the same sites' scenes, side by side."""
@@ -219,8 +234,9 @@ def touch_cost(spec: ExploreSpec, results: list[ExploreOutcome], n: int = 7) -> 
             run_scene(path)
             t_run.append(time.perf_counter() - t)
     a, b = statistics.median(t_touch), statistics.median(t_run)
-    print(f"   one site: touch_site {a:.3f} s, touchpatch run of its scene {b:.3f} s (median of {len(sites)}; ratio "
-          f"{a / b:.2f}; the run includes mesh loading and the mesh validation a site skips)")
+    print(f"   one site: touch_site {spread(t_touch)} s, touchpatch run of its scene {spread(t_run)} s (median, range "
+          f"of {len(sites)} sites, the two interleaved; ratio {a / b:.2f}; the run includes mesh loading and the mesh "
+          "validation a site skips)")
 
 
 def main() -> int:
@@ -232,6 +248,7 @@ def main() -> int:
     ap.add_argument("--out", default=None, help="keep the objects' explorations here (default: a temporary folder); "
                                                 "a second run resumes them (the 50-site timing always starts afresh)")
     ap.add_argument("--skip-objects", action="store_true", help="only the cost figures (3.)")
+    ap.add_argument("--cost-repeats", type=int, default=3, help="runs of the 50-site exploration timed (default 3)")
     args = ap.parse_args()
     folder, source = find_meshes(args.meshes)
     if folder is not None:
@@ -240,31 +257,41 @@ def main() -> int:
     base = Path(args.out) if args.out else Path(tmp.name)
     print(f"bench_explore: scans from {folder} ({source}); outputs in {base}; {os.cpu_count()} cores (shared)")
 
-    # 3 first, on an otherwise idle benchmark: the whole exploration's wall time on two cores
+    # 3 first, on an otherwise idle benchmark: the whole exploration's wall time on two cores,
+    # repeated (each into a fresh folder: nothing resumed), quoted as the median and range
+    print("\n3. cost (plain Python on this machine: sum(range(10**6)) in "
+          f"{python_ms():.1f} ms, median of 5; it varies from day to day)")
     ell = noisy(parse_explore(ROOT / "experiments" / "explore" / "ellipsoid.toml"))
-    t = time.perf_counter()
-    whole = explore(ell, Path(tmp.name) / "ellipsoid-50", strategy="both", sites=50, engine=LocalEngine(2), progress=False)
-    wall = time.perf_counter() - t
-    print("\n3. cost")
+    walls, runs = [], []
+    for k in range(args.cost_repeats):
+        t = time.perf_counter()
+        runs.append(explore(ell, Path(tmp.name) / f"ellipsoid-50-{k}", strategy="both", sites=50, engine=LocalEngine(2),
+                            progress=False))
+        walls.append(time.perf_counter() - t)
+    whole = runs[-1]
+    wall = statistics.median(walls)
+    complete = all(r.complete for r in runs)
     print(f"   a 50-site exploration of the ellipsoid, both strategies on two local processes, outputs written: "
-          f"{wall:.1f} s (target < {EXPLORE_TARGET_S:.0f} s): {verdict(wall < EXPLORE_TARGET_S and whole.complete)}"
-          f"{'' if whole.complete else ' (not complete: ' + str(whole.errors) + ')'}")
+          f"{spread(walls, '.1f')} s (median, range of {len(walls)} runs; target < {EXPLORE_TARGET_S:.0f} s): "
+          f"{verdict(wall < EXPLORE_TARGET_S and complete)}"
+          f"{'' if complete else ' (not complete: ' + str([r.errors for r in runs]) + ')'}")
     tt = whole.timing
-    print(f"     checking the input {tt['prepare']:.1f} s, the two loops (with starting the workers) {tt['jobs']:.1f} s, "
-          f"the outputs {tt['finish']:.1f} s")
+    print(f"     the last run: checking the input {tt['prepare']:.1f} s, the two loops (with starting the workers) "
+          f"{tt['jobs']:.1f} s, the outputs {tt['finish']:.1f} s")
     for s, run in whole.runs.items():
         merge = sum(e.get("merge_s") or 0 for e in run.history)
         meas = sum(e.get("measure_s") or 0 for e in run.history)
         print(f"     {s}: loop {run.wall_s:.1f} s, of which merging {merge:.1f} s and measuring {meas:.1f} s over "
               f"{len(run.history)} models")
-    from bench_explore_merge import time_merge
 
     sites50 = whole.runs["uniform"].sites[:50]
     m = ell.merge
-    tm = time_merge(sites50, repeats=5, spacing_mm=m["spacing_mm"], poisson_depth=m["poisson_depth"],
-                    density_quantile=m["density_quantile"], max_gap_mm=m["max_gap_mm"])
-    print(f"   merging 50 sites on one core: {tm['total']:.2f} s median of 5 (poisson {tm['poisson']:.2f} s; target < "
-          f"{MERGE_TARGET_S:.0f} s): {verdict(tm['total'] < MERGE_TARGET_S)}")
+    tm = merge_timings(sites50, repeats=5, spacing_mm=m["spacing_mm"], poisson_depth=m["poisson_depth"],
+                       density_quantile=m["density_quantile"], max_gap_mm=m["max_gap_mm"])
+    total = statistics.median(r["total"] for r in tm)
+    print(f"   merging 50 sites on one core: {spread([r['total'] for r in tm])} s wall, {spread([r['cpu'] for r in tm])} "
+          f"CPU s (median, range of 5; Poisson {statistics.median(r['poisson'] for r in tm):.2f} s; target < "
+          f"{MERGE_TARGET_S:.0f} s): {verdict(total < MERGE_TARGET_S)}")
     touch_cost(ell, [whole])
     if args.skip_objects:
         return 0

@@ -12,12 +12,13 @@ patch too uncertain for a merged model, ...) is skipped and counted by reason.
 
 Figures per object:
 
-1. merging time of all its sites on one core (``merge_patches(n_threads=1)``), median of
-   ``--repeats`` runs: the process's CPU seconds (the one-core cost, which other load on a
-   shared machine does not inflate) and the wall seconds with each step's; beside it,
-   measured the same way on the same sites, the baseline a plain use of Open3D gives: every
-   raw patch sample into Poisson at Open3D's defaults (depth 8, ``samples_per_node`` 1.5), no
-   fusion, the same trimming. Target: under 2 CPU s for 50 sites.
+1. merging time of all its sites on one core (``merge_patches(n_threads=1)``), median and
+   range of ``--repeats`` runs: the process's CPU seconds (the one-core cost, which other
+   load on a shared machine does not inflate) and the wall seconds with each step's; beside
+   it, measured the same way on the same sites, each run interleaved with one of the merge's,
+   the baseline a plain use of Open3D gives: every raw patch sample into Poisson at Open3D's
+   defaults (depth 8, ``samples_per_node`` 1.5), no fusion, the same trimming. Target: a
+   median under 2 CPU s for 50 sites.
 2. accuracy within the covered region (``measure_model``): coverage of the mesh, mean
    distance both ways, Hausdorff, normal and curvature errors, the patches' disagreement.
    Target: mean distance to the mesh below 0.1 mm (at 0.02 mm noise).
@@ -26,8 +27,8 @@ Figures per object:
    the untrimmed Poisson surface of the same samples comes within 1 mm of most of them.
 
 Run: ``PYTHONPATH=$PWD python benchmarks/bench_explore_merge.py [--sites 50] [--repeats 5]
-[--objects ellipsoid,pebble] [--meshes DIR]``. :func:`time_merge` is importable for other
-benchmarks (``bench_explore.py``): the one-core median merging time of given sites.
+[--objects ellipsoid,pebble] [--meshes DIR]``. :func:`merge_timings` is importable for
+other benchmarks (``bench_explore.py``): each run's one-core merging times of given sites.
 """
 
 from __future__ import annotations
@@ -97,33 +98,33 @@ def touched_sites(mesh: Mesh, reach: ReachableSurface, n: int, mesh_section: dic
     return sites, refused
 
 
-def time_merge(sites: Sequence[SitePatch], repeats: int = 5, **options: Any) -> dict[str, float]:
-    """Medians over ``repeats`` one-thread runs of :func:`merge_patches` on ``sites``: its CPU
-    seconds (``cpu``, the one-core cost the target is about, unaffected by other load on the
-    machine), its wall seconds (``total``) and those of each step (``sample``, ``overlap``,
-    ``fuse``, ``poisson``, ``trim``)."""
-    runs = [merge_patches(sites, n_threads=1, **options).timing for _ in range(repeats)]
-    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+def merge_timings(sites: Sequence[SitePatch], repeats: int = 5, **options: Any) -> list[dict[str, float]]:
+    """The ``timing`` of each of ``repeats`` one-thread runs of :func:`merge_patches` on
+    ``sites``: its CPU seconds (``cpu``, the one-core cost the target is about, unaffected by
+    other load on the machine), its wall seconds (``total``) and those of each step
+    (``sample``, ``overlap``, ``fuse``, ``poisson``, ``trim``)."""
+    return [merge_patches(sites, n_threads=1, **options).timing for _ in range(repeats)]
 
 
-def time_baseline(sites: Sequence[SitePatch], repeats: int = 5) -> dict[str, float]:
-    """Median wall (``total``) and CPU (``cpu``) seconds of plain Open3D use on the same sites:
+def baseline_timing(sites: Sequence[SitePatch]) -> dict[str, float]:
+    """Wall (``total``) and CPU (``cpu``) seconds of one plain use of Open3D on the same sites:
     every raw sample into Poisson at Open3D's defaults (depth 8, samples_per_node 1.5), one
     thread, trimmed the same way."""
-    times, cpus = [], []
-    for _ in range(repeats):
-        t, cpu = time.perf_counter(), time.process_time()
-        samples = sample_patches(sites, 1.0)
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(samples.points))
-        cloud.normals = o3d.utility.Vector3dVector(samples.normals)
-        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(cloud, depth=8, n_threads=1)
-        far, _ = cKDTree(samples.points).query(np.asarray(mesh.vertices), distance_upper_bound=1.5)
-        density = np.asarray(density)
-        mesh.remove_vertices_by_mask(~np.isfinite(far) | (density < np.quantile(density, 0.02)))
-        times.append(time.perf_counter() - t)
-        cpus.append(time.process_time() - cpu)
-    return {"total": statistics.median(times), "cpu": statistics.median(cpus)}
+    t, cpu = time.perf_counter(), time.process_time()
+    samples = sample_patches(sites, 1.0)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(samples.points))
+    cloud.normals = o3d.utility.Vector3dVector(samples.normals)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(cloud, depth=8, n_threads=1)
+    far, _ = cKDTree(samples.points).query(np.asarray(mesh.vertices), distance_upper_bound=1.5)
+    density = np.asarray(density)
+    mesh.remove_vertices_by_mask(~np.isfinite(far) | (density < np.quantile(density, 0.02)))
+    return {"total": time.perf_counter() - t, "cpu": time.process_time() - cpu}
+
+
+def spread(values: Sequence[float], fmt: str = ".3f") -> str:
+    """``"1.234 (1.200-1.300)"``: the median and the range of ``values`` (seconds)."""
+    return f"{statistics.median(values):{fmt}} ({min(values):{fmt}}-{max(values):{fmt}})"
 
 
 def untouched_check(mesh: Mesh, reach: ReachableSurface, sites: Sequence[SitePatch]) -> tuple[float, float, int]:
@@ -186,13 +187,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         reach = whole_reach(mesh)
         sites, refused = touched_sites(mesh, reach, args.sites, section)
         name = mesh.name
+        runs, base_runs = [], []
         try:
-            t = time_merge(sites, args.repeats)
+            for _ in range(args.repeats):  # interleaved: the same load on both
+                runs.append(merge_patches(sites, n_threads=1).timing)
+                base_runs.append(baseline_timing(sites))
         except MergeError as exc:
             print(f"{name}: {exc}")
             all_met = False
             continue
-        base = time_baseline(sites, args.repeats)
+        t = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+        base = {k: statistics.median(r[k] for r in base_runs) for k in base_runs[0]}
         model = merge_patches(sites, n_threads=1)
         e = measure_model(model, sites, mesh, reach, covered_within_mm=1.0)
         inside, loose, n_far = untouched_check(mesh, reach, sites[:8])
@@ -204,8 +209,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         why = ", ".join(f"{n} {reason}" for reason, n in sorted(refused.items())) or "none"
         print(f"{name}: {len(sites)} sites (refused: {why}), {model.params['n_fused']} fused points, "
               f"{len(model.triangles)} triangles, {model.trimmed_fraction:.0%} of the Poisson surface trimmed")
-        print(f"  merge {t['cpu']:.3f} CPU s on one core, {t['total']:.3f} s wall ({steps}); baseline (raw samples, "
-              f"Open3D defaults) {base['cpu']:.3f} CPU s, {base['total']:.3f} s wall: ratio {t['cpu'] / base['cpu']:.2f}   "
+        print(f"  merge {spread([r['cpu'] for r in runs])} CPU s on one core (median, range of {args.repeats}), "
+              f"{t['total']:.3f} s wall ({steps}); baseline (raw samples, Open3D defaults, interleaved) "
+              f"{spread([r['cpu'] for r in base_runs])} CPU s, {base['total']:.3f} s wall: ratio {t['cpu'] / base['cpu']:.2f}   "
               f"[target < {MERGE_TARGET_S:g} s for {len(sites)} sites: {verdict(fast)}]")
         print(f"  coverage {e.coverage:.1%}; mean distance model->mesh {e.model_to_mesh_mean_mm:.4f} mm, "
               f"mesh->model {e.mesh_to_model_mean_mm:.4f} mm, chamfer {e.chamfer_mm:.4f} mm, Hausdorff "
