@@ -90,10 +90,15 @@ def main() -> int:
     rate = n_rays / t_ours
     ratio = t_ours / t_raw
     print(f"mesh: {mesh.name}, {len(mesh.faces)} faces; {len(planes)} curves x {len(u)} rays = {n_rays} rays, 1 thread")
-    print(f"RaycastSensor.trace : median {t_ours * 1e3:8.1f} ms  -> {rate / 1e6:6.2f} M rays/s per core")
-    print(f"raw cast_rays       : median {t_raw * 1e3:8.1f} ms  -> {n_rays / t_raw / 1e6:6.2f} M rays/s per core")
+    def ms_range(times: list[float]) -> str:
+        return f"({min(times) * 1e3:.1f}-{max(times) * 1e3:.1f})"
+
+    ratios = [a / b for a, b in zip(ours, raw)]
+    print(f"RaycastSensor.trace : median {t_ours * 1e3:8.1f} ms {ms_range(ours)} -> {rate / 1e6:6.2f} M rays/s per core")
+    print(f"raw cast_rays       : median {t_raw * 1e3:8.1f} ms {ms_range(raw)} -> {n_rays / t_raw / 1e6:6.2f} M rays/s per core")
+    print(f"  (median and range of {args.repeats} interleaved runs)")
     print(f"  of which DataCurve construction (input validation): {t_dc * 1e3:.1f} ms")
-    print(f"overhead ratio (ours / raw): {ratio:.2f}x  (target <= {MAX_OVERHEAD}x)")
+    print(f"overhead ratio (ours / raw): {ratio:.2f}x, per run {min(ratios):.2f}-{max(ratios):.2f}x  (target <= {MAX_OVERHEAD}x)")
     print(f"rate target >= {TARGET_RAYS_PER_S / 1e6:.1f} M rays/s per core: {'PASS' if rate >= TARGET_RAYS_PER_S else 'FAIL'}")
     print(f"overhead target: {'PASS' if ratio <= MAX_OVERHEAD else 'FAIL'}")
     return 0 if rate >= TARGET_RAYS_PER_S and ratio <= MAX_OVERHEAD else 1
