@@ -22,7 +22,7 @@ Figures:
    sites seen (both strategies) and no two overlapped.
 3. cost, beside how fast plain Python runs on the machine that day: merging the ellipsoid's
    first 50 uniform sites on one core (:func:`bench_explore_merge.merge_timings`, median and
-   range of 5), target under 2 s; one site's touch against one ``touchpatch run`` of the same
+   range of 5), target under 2 CPU s; one site's touch against one ``touchpatch run`` of the same
    scene (``run_scene``, mesh validation off as in a site), interleaved, medians and ranges
    side by side; and a whole 50-site exploration of the ellipsoid (both strategies, two local
    processes, the default measuring schedule, outputs written), wall time from the call to
@@ -288,10 +288,11 @@ def main() -> int:
     m = ell.merge
     tm = merge_timings(sites50, repeats=5, spacing_mm=m["spacing_mm"], poisson_depth=m["poisson_depth"],
                        density_quantile=m["density_quantile"], max_gap_mm=m["max_gap_mm"])
-    total = statistics.median(r["total"] for r in tm)
-    print(f"   merging 50 sites on one core: {spread([r['total'] for r in tm])} s wall, {spread([r['cpu'] for r in tm])} "
-          f"CPU s (median, range of 5; Poisson {statistics.median(r['poisson'] for r in tm):.2f} s; target < "
-          f"{MERGE_TARGET_S:.0f} s): {verdict(total < MERGE_TARGET_S)}")
+    cpu = statistics.median(r["cpu"] for r in tm)
+    print(f"   merging 50 sites on one core: {spread([r['cpu'] for r in tm])} CPU s, {spread([r['total'] for r in tm])} "
+          f"s wall (median, range of 5; Poisson {statistics.median(r['poisson'] for r in tm):.2f} s wall; target < "
+          f"{MERGE_TARGET_S:.0f} s on one core, the CPU seconds as in bench_explore_merge: the wall time counts what "
+          f"else the machine runs): {verdict(cpu < MERGE_TARGET_S)}")
     touch_cost(ell, [whole])
     if args.skip_objects:
         return 0
