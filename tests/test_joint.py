@@ -1341,10 +1341,12 @@ def test_a_layouts_model_its_lift_its_weights_and_its_normal_by_their_definition
         np.testing.assert_allclose(lay.normal_of(b), normal / np.linalg.norm(normal), rtol=0, atol=1e-14)
 
 
-def _noisy_scene(index, noise, points=POINTS):
+def _noisy_scene(index, noise, points=POINTS, azimuths=None):
     """The benchmark's scene ``index`` of 12 (seed 7) with its curves noised as the noisy-scene
-    tests do (Gaussian noise of ``noise`` mm on every coordinate, the scene's own rng)."""
+    tests do (Gaussian noise of ``noise`` mm on every coordinate, the scene's own rng); its
+    curves' planes at ``azimuths`` (deg) instead of the scene's if given."""
     for _, surface, p, exact, kmax, az, tilts, rng in itertools.islice(scenes(12, seed=7), index + 1):
+        az = az if azimuths is None else azimuths
         curves = analytic.exact_curves(surface, p, az, tilts, half_length(kmax), points)
         curves = [c.with_points(c.points + rng.normal(0.0, noise, c.points.shape)) for c in curves]
     return curves, p, kmax
@@ -1645,3 +1647,102 @@ def test_candidates_and_slopes_that_are_not_finite_are_not_chosen(monkeypatch, r
     assert fit.half_window == calls["_choose"][0][0][0].rho / (2.0**0.5) ** chosen.window
     slopes, slope_var, slope_bias = calls["_result"][0][0][9]
     assert np.isfinite(slopes).all() and np.isfinite(slope_var).all() and np.isfinite(fit.normal).all()
+
+
+@pytest.mark.parametrize("index, noise, azimuths", [(1, 0.02, (68.0, 86.0, 104.0)), (0, 0.005, (61.0, 73.0, 85.0))])
+def test_the_normals_fit_is_the_least_slope_risk_with_each_slopes_own_bias_noise_subtracted(monkeypatch, index,
+                                                                                           noise, azimuths):
+    # The normal's fit by its definition (the one-standard-error rule's risk on the slopes at
+    # p, without the rule: the least of sum over zx and zy of max(b^2 - v_b, 0) + v, each
+    # slope's squared predicted bias less that bias's own noise variance), on curves whose
+    # planes are 18 deg and 12 deg apart (the slopes across them poorly determined: zx's and
+    # zy's bias noise variances differ) where the slope risks' order depends on it: adding
+    # the bias's noise variance instead, or subtracting zy's from zx's squared bias too,
+    # would take another candidate (checked below, so that the scene keeps telling them
+    # apart). Candidates, variances and biases written out with np.linalg.lstsq and pinv
+    # (_candidates_by_definition; their own test checks them against _choose's); the
+    # slopes, their variances and biases passed to _result those of that candidate (1e-6,
+    # 1e-5 relative).
+    curves, p, _ = _noisy_scene(index, noise, azimuths=azimuths)
+    fit, calls = _spied_choice(monkeypatch, curves, p)
+    (lay, _, _, degree, half_window, _), _, _ = calls["_choose"][0]
+    (design, target, _, _), _, _ = calls["_windows"][0]
+    sigma2, tau = calls["_noise"][0][2]
+    radii = lay.rho / (2.0**0.5) ** np.arange(6)
+    want = _candidates_by_definition(lay, design, target, sigma2 * tau, (2, 4, 6), radii, lay.max_degree(spare=0))
+    bias = np.array([c["bias"][2:] for c in want])
+    bias_var = np.array([c["bias_var"][2:] for c in want])
+    var = np.array([c["var"][2:] for c in want])
+    slope_risk = (np.maximum(bias**2 - bias_var, 0.0) + var).sum(axis=1)
+    j = int(np.argmin(slope_risk))
+    assert sorted(slope_risk)[1] > 1.25 * slope_risk[j]  # (far from a tie)
+    # the alternatives the scene tells apart, each taking another candidate by a margin
+    added = (bias**2 + bias_var + var).sum(axis=1)
+    zy_for_both = (np.maximum(bias**2 - bias_var[:, 1:], 0.0) + var).sum(axis=1)
+    for other in (added, zy_for_both):
+        k = int(np.argmin(other))
+        assert k != j and other[j] > 1.2 * other[k]
+    slopes, slope_var, slope_bias = calls["_result"][0][0][9]
+    np.testing.assert_allclose(slopes, want[j]["coef"][1:3] / lay.rho, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(slope_var, want[j]["var"][2:], rtol=1e-6, atol=0)
+    np.testing.assert_allclose(slope_bias, want[j]["bias"][2:], rtol=1e-5, atol=0)
+    np.testing.assert_allclose(fit.normal, lay.normal_of(np.r_[0.0, want[j]["coef"][1:3]]), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("degree", [None, 4])
+def test_short_curves_choose_up_to_their_top_degree_with_pilots_and_noise_fits_of_no_spare(monkeypatch, degree):
+    # Curves of 7, 8 and 9 points (24 in all) of the torus, noised (0.01 mm): the points determine degree
+    # 4 with the windows' two points to spare (7 - 1 - 2), its pilot needs none (degree 6:
+    # 7 - 1); the noise is read from the highest degree whose parameters are at most half the
+    # points (degree 4: 12 of 24, exactly half) and two degrees fewer (2). So the automatic
+    # choice's candidates are degrees 2 and 4 (every one of DEGREES up to that top, 4
+    # included) on all points, forced degree 4's only that one; each candidate's risk,
+    # standard error and variance its definition's with degree 4's bias predicted by the
+    # degree-6 pilot (1e-6 relative, abs=0); the noise from the residuals of degrees 4 and 2
+    # and of the highest degree fitted (6, the pilot's: the short curves' bound), each
+    # target - design b by np.linalg.lstsq over all points (1e-9 of the largest); no
+    # extrapolated candidate (degree 6 is above the top).
+    _, surface, p, _, kmax, az, tilts, _ = list(scenes(4, seed=3))[1]
+    half = half_length(kmax)
+    rng = np.random.default_rng(5)
+    curves = [analytic.exact_curves(surface, p, az, tilts, half, n)[i] for i, n in enumerate((7, 8, 9))]
+    curves = [c.with_points(c.points + rng.normal(0.0, 0.01, c.points.shape)) for c in curves]
+    fit, calls = _spied_choice(monkeypatch, curves, p, degree=degree)
+    lay = calls["_choose"][0][0][0]
+    assert (len(lay.z), lay.max_degree(), lay.max_degree(spare=0)) == (24, 4, 6)
+    (design, target, _, _), _, _ = calls["_windows"][0]
+    (_, _, _, resid, noise_degree, _), _, (sigma2, tau) = calls["_noise"][0]
+    assert noise_degree == 4 and lay.n_params(4) == 12
+    assert sorted(resid) == [2, 4, 6]
+    for d, got in resid.items():
+        q = lay.n_params(d)
+        want_resid = target - design[:, :q] @ np.linalg.lstsq(design[:, :q], target, rcond=None)[0]
+        np.testing.assert_allclose(got, want_resid, rtol=0, atol=1e-9 * np.abs(want_resid).max())
+    degrees = (2, 4) if degree is None else (4,)
+    want = _candidates_by_definition(lay, design, target, sigma2 * tau, degrees, lay.rho / (2.0**0.5) ** np.arange(6),
+                                     6)
+    made = calls["_Candidate"]
+    assert [(c.degree, c.window) for c in made] == [(c["degree"], c["window"]) for c in want] == [
+        (d, 0) for d in degrees]
+    for got, c in zip(made, want):
+        assert got.risk == pytest.approx(c["risk"], rel=1e-6, abs=0)
+        assert got.risk_se == pytest.approx(c["risk_se"], rel=1e-6, abs=0)
+        assert got.variance == pytest.approx(c["variance"], rel=1e-6, abs=0)
+    assert [call[2] for call in calls["_extrapolated"]] == ([None] if degree is None else [])
+    assert fit.n_used == 24 and fit.degree in degrees
+
+
+def test_the_windows_noise_bound_is_offered_to_the_noise_only_where_asked(monkeypatch):
+    # _choose's window_noise: True (no curve strays) offers _noise the windows' bound
+    # (_window_noise of its windows' factors, far below the local fits' variance on exact
+    # data); False (the plain fit beside straying curves) offers none: windowed() is inf.
+    lay, runs, local, _, _, _ = _spied_exact_torus(monkeypatch, "_choose")["_choose"][0]
+    seen = []
+    real = joint._noise
+    monkeypatch.setattr(joint, "_noise", lambda *args: seen.append(args) or real(*args))
+    joint._choose(lay, runs, local, None, None, True)
+    joint._choose(lay, runs, local, None, None, False)
+    (_, _, _, _, _, bound), (_, _, _, _, _, none) = seen
+    window = bound()
+    assert window < 1e-4 * float(np.mean(np.max(local, axis=1) ** 2))
+    assert none() == math.inf
