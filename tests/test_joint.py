@@ -1746,3 +1746,21 @@ def test_the_windows_noise_bound_is_offered_to_the_noise_only_where_asked(monkey
     window = bound()
     assert window < 1e-4 * float(np.mean(np.max(local, axis=1) ** 2))
     assert none() == math.inf
+
+
+def test_curves_that_determine_no_degree_leave_no_candidate_and_are_refused(monkeypatch):
+    # _choose on curves of 4 points each (joint_fit refuses them first: degree 2 needs 5 per
+    # curve, its 3 points and WINDOW_SPARE_POINTS): the points determine no degree
+    # (max_degree 1), no automatic degree has a window, the extrapolated degree 2 is above
+    # that top, so there is no candidate, refused by _choose itself (matched whole).
+    from types import SimpleNamespace
+
+    lay, runs, _, _, _, _ = _spied_exact_torus(monkeypatch, "_noise", points=17)["_noise"][0]
+    points = [lay.points[a:b][:4] for a, b in zip([0, *lay.ends[:-1]], lay.ends)]
+    short = joint._Layout(points, [SimpleNamespace(plane_normal=n) for n in lay.plane_normals], lay.normal,
+                          np.array([], dtype=int))
+    assert (len(short.z), short.max_degree()) == (12, 1)
+    short_runs = tuple(replace(run, s=run.s[:4], w=run.w[:4]) for run in runs)
+    with pytest.raises(ValueError, match=r"^no degree and window of the joint fit hold enough points of every "
+                                         r"curve$"):
+        joint._choose(short, short_runs, np.full((3, 2), 1e-3), None, None, True)
