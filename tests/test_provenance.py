@@ -94,11 +94,14 @@ def test_provenance_on_the_first_screen_of_the_html_and_markdown(cold_run):
 
 
 def test_folders_are_named_by_the_utc_time():
+    # the machines' wall clock is stepped now and then (a CI run saw a stamp 1 s before the
+    # time read just ahead of it): 2 s of slack either side, far below any time-zone error
+    slack = dt.timedelta(seconds=2)
     before = dt.datetime.now(dt.timezone.utc).replace(microsecond=0)
     stamp = folder_stamp()
     after = dt.datetime.now(dt.timezone.utc)
     assert re.fullmatch(r"\d{8}-\d{6}Z", stamp)
-    assert before <= dt.datetime.strptime(stamp, "%Y%m%d-%H%M%SZ").replace(tzinfo=dt.timezone.utc) <= after
+    assert before - slack <= dt.datetime.strptime(stamp, "%Y%m%d-%H%M%SZ").replace(tzinfo=dt.timezone.utc) <= after + slack
 
 
 def test_git_commit_and_dirty_flag_are_those_of_the_checkout():

@@ -171,7 +171,7 @@ def test_validation_exact_patch_and_clean_data(saddle_setup):
 
 def test_validation_interpolates_with_one_blas_thread(saddle_setup, monkeypatch):
     # threaded, scipy's interpolation took 7 s instead of 4 ms with another process on the
-    # other core (toolkit._threads): it runs under one BLAS thread whatever the caller set
+    # other core (toolkit.execution.threads): it runs under one BLAS thread whatever the caller set
     from threadpoolctl import threadpool_info, threadpool_limits
 
     import toolkit.truth as truth

@@ -172,10 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from ._threads import one_blas_thread
+    from .execution.threads import one_blas_thread
 
     try:
-        with one_blas_thread():  # small matrices on shared cores (toolkit._threads)
+        with one_blas_thread():  # small matrices on shared cores (toolkit.execution.threads)
             return args.func(args)
     except ValueError as err:
         print(f"touchpatch: error: {err}", file=sys.stderr)

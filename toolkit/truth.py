@@ -25,9 +25,9 @@ import trimesh
 from scipy.interpolate import LinearNDInterpolator
 from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 
-from ._threads import one_blas_thread
 from .analytic import ImplicitSurface, exact_curvature, project_to_surface
 from .curves import DataCurve
+from .execution.threads import one_blas_thread
 from .geometry import as_points, as_unit3, as_vector3, unit
 from .mesh import Mesh
 

@@ -9,6 +9,8 @@
   from it (Parquet parts appended per run, or CSV);
 - :mod:`toolkit.execution.tasks`: the studies' tasks (a key, a function, JSON parameters),
   run on an engine and stored in the store, a folder held by one run at a time.
+- :mod:`toolkit.execution.threads`: the one-thread limits of the numerical libraries (BLAS,
+  OpenMP) that the engines, the command line and the core's small matrices run under.
 
 The layer knows nothing of meshes, scenes or estimates: the sweeps (:mod:`toolkit.sweep`) and
 the studies (:mod:`toolkit.studies`) sit on it, never the other way round.

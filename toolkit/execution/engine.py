@@ -81,7 +81,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Protocol, Sequence
 
-from .._threads import one_thread_each
+from .threads import one_thread_each
 
 TaskFn = Callable[[dict[str, Any]], dict[str, Any]]
 

@@ -1,4 +1,5 @@
-"""BLAS thread limits for the toolkit's small matrices.
+"""BLAS thread limits for the toolkit's small matrices (here, at the bottom of the layers, for
+the engines and the rest of the toolkit alike).
 
 The toolkit's linear algebra is on matrices of a few dozen rows: a threaded BLAS only adds
 contention, and on a busy 2-core machine its threads waiting for one another made some
