@@ -171,11 +171,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    from .execution.threads import one_blas_thread
+    from .execution.threads import blas_threads_from_the_start, one_blas_thread
 
+    blas_threads_from_the_start()  # small matrices on shared cores (toolkit.execution.threads)
+    args = build_parser().parse_args(argv)
     try:
-        with one_blas_thread():  # small matrices on shared cores (toolkit.execution.threads)
+        with one_blas_thread():  # and the libraries loaded already, if any
             return args.func(args)
     except ValueError as err:
         print(f"touchpatch: error: {err}", file=sys.stderr)

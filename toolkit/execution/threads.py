@@ -12,15 +12,35 @@ workers' environment).
 
 from __future__ import annotations
 
-import functools
+import os
+import sys
 from typing import ContextManager
 
 from threadpoolctl import ThreadpoolController
 
+#: Environment variables a BLAS library reads when it loads (OpenBLAS, MKL): set before numpy
+#: is imported, they bound every BLAS the process loads later.
+BLAS_ENV = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
-@functools.lru_cache(maxsize=1)
+_cached: tuple[int, ThreadpoolController] | None = None
+
+
 def _controller() -> ThreadpoolController:
-    return ThreadpoolController()  # inspecting the loaded libraries costs ms: once per process
+    """A controller of the libraries loaded now. Inspecting them costs milliseconds, so it is
+    kept, and made again only once modules were imported since (a library loaded after a
+    controller was made is not in it: a limit through it would leave that library threaded)."""
+    global _cached
+    if _cached is None or _cached[0] != len(sys.modules):
+        _cached = (len(sys.modules), ThreadpoolController())
+    return _cached[1]
+
+
+def blas_threads_from_the_start() -> None:
+    """One BLAS thread for every BLAS library this process loads from now on, unless the
+    environment already says how many (:data:`BLAS_ENV`); the command line calls it first,
+    before numpy is imported, when no limit through a controller could reach a library yet."""
+    for var in BLAS_ENV:
+        os.environ.setdefault(var, "1")
 
 
 def one_blas_thread() -> ContextManager[object]:
