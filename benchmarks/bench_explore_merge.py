@@ -190,7 +190,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         runs, base_runs = [], []
         try:
             for _ in range(args.repeats):  # interleaved: the same load on both
-                runs.append(merge_patches(sites, n_threads=1).timing)
+                model = merge_patches(sites, n_threads=1)  # (the last one is measured below)
+                runs.append(model.timing)
                 base_runs.append(baseline_timing(sites))
         except MergeError as exc:
             print(f"{name}: {exc}")
@@ -198,7 +199,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             continue
         t = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
         base = {k: statistics.median(r[k] for r in base_runs) for k in base_runs[0]}
-        model = merge_patches(sites, n_threads=1)
         e = measure_model(model, sites, mesh, reach, covered_within_mm=1.0)
         inside, loose, n_far = untouched_check(mesh, reach, sites[:8])
         fast = t["cpu"] < MERGE_TARGET_S

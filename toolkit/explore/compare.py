@@ -42,9 +42,10 @@ def sites_to_reach(history: Mapping[str, Sequence[Mapping[str, Any]]], keys: Seq
         "saving": 1 - n_other / n_reference or None, "touch_saving": 1 - t_other / t_reference
         or None, "robot_saving": the same of the robot seconds}``: ``n`` the sites that gave a
         patch, ``t`` the sites tried to get them (the failed ones among them included: the
-        entries' ``n_failed``; None where an entry has none), both None where never reached; the savings for the one other strategy when
-        there are exactly two, e.g. ``active`` against ``uniform``. None when the reference
-        strategy has no finite final value of some key.
+        entries' ``n_failed``; None where an entry has none), both None where never reached;
+        the savings for the one other strategy when there are exactly two, e.g. ``active``
+        against ``uniform``. None when the reference strategy has no finite final value of
+        some key.
     """
     ref = history.get(reference)
     targets = {k: ref[-1].get(k) for k in keys} if ref else {}
